@@ -1,0 +1,275 @@
+"""Unicycle robots: exact zero-order-hold integration, the offset point P, the true actuation gain.
+
+Units: metres, seconds, radians. Poses are arrays ``[..., 3]`` of ``(x, y, theta)`` (the wheel-axle
+centre and heading); wheel-level commands are arrays ``[..., 2]`` of ``(v, omega)`` in m/s and rad/s.
+Every function is vectorised over the leading axes (one row per robot).
+
+Gain model (what a robot's estimator must learn, paper eqs. 16-21). The agent commands ``(v_c,
+omega_c)``, which by eq. 14 corresponds to the commanded velocity of the offset point P,
+``u = R(theta) [v_c, l omega_c]`` (the inverse of eq. 14). The robot's actuation scales that velocity
+per WORLD axis by its true gain ``K = diag(kx, ky)``, so P actually moves with ``K u``; eq. 14 maps
+``K u`` back to the wheel-level ``(v_a, omega_a)`` the robot executes, which is finally saturated to
+the robot's physical limits (:func:`saturate`, a common factor on ``v`` and ``omega`` so that P keeps
+its direction and only slows down). Without saturation, at every instant
+
+    pdot_P = K R(theta) [v_c, l omega_c],
+
+i.e. P moves K times as fast (per axis) as the held command would move it with a nominal robot.
+
+A command is held constant over a control period (zero-order hold). :class:`World` re-applies the
+gain map at the current heading at every physics sub-step, then integrates each sub-step exactly
+(:func:`integrate_unicycle`). For an isotropic gain ``kx = ky = k`` the map is heading-independent,
+``(v_a, omega_a) = k (v_c, omega_c)``, so the result is the exact arc whatever the physics rate; for
+an anisotropic gain the physics rate sets how closely the piecewise-constant heading follows the
+continuous model above.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+TURTLEBOT2_V_MAX = 0.65
+"""Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
+
+TURTLEBOT2_OMEGA_MAX = math.pi
+"""Kobuki angular speed limit, 180 deg/s, rad/s."""
+
+DEFAULT_PHYSICS_HZ = 200.0
+"""Default physics rate, Hz: 10 sub-steps per period at the paper's 20 Hz control rate."""
+
+_SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error < a^4/120 < 1e-17)
+
+
+def wrap_angle(theta) -> np.ndarray:
+    """Angle(s) wrapped into [-pi, pi) (rad)."""
+    return np.mod(np.asarray(theta, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+
+
+def _sin_over(a: np.ndarray) -> np.ndarray:
+    """sin(a) / a, equal to 1 at a = 0 and free of 0/0 near it."""
+    small = np.abs(a) < _SERIES_BELOW
+    safe = np.where(small, 1.0, a)
+    return np.where(small, 1.0 - a * a / 6.0, np.sin(safe) / safe)
+
+
+def integrate_unicycle(poses, commands, dt: float) -> np.ndarray:
+    """Poses after holding ``(v, omega)`` constant for ``dt`` seconds, integrated exactly.
+
+    Solves x' = v cos th, y' = v sin th, th' = omega in closed form: the robot moves along the
+    chord of its arc, of length ``v dt sin(omega dt / 2) / (omega dt / 2)``, in the direction of the
+    mid-step heading ``th + omega dt / 2``. This form has no ``v / omega`` and no difference of
+    sines, so the straight-line limit ``omega -> 0`` is reached without cancellation. The returned
+    heading is wrapped into [-pi, pi).
+    """
+    p = np.asarray(poses, dtype=float)
+    c = np.asarray(commands, dtype=float)
+    v, omega = c[..., 0], c[..., 1]
+    half = 0.5 * omega * dt
+    chord = v * dt * _sin_over(half)
+    mid = p[..., 2] + half
+    out = np.empty(np.broadcast_shapes(p.shape, c.shape[:-1] + (3,)))
+    out[..., 0] = p[..., 0] + chord * np.cos(mid)
+    out[..., 1] = p[..., 1] + chord * np.sin(mid)
+    out[..., 2] = wrap_angle(p[..., 2] + omega * dt)
+    return out
+
+
+def offset_point(poses, l: float) -> np.ndarray:
+    """The offset point P = (x + l cos th, y + l sin th), ``l`` metres ahead of the axle (m)."""
+    p = np.asarray(poses, dtype=float)
+    th = p[..., 2]
+    return np.stack([p[..., 0] + l * np.cos(th), p[..., 1] + l * np.sin(th)], axis=-1)
+
+
+def offset_velocity(poses, commands, l: float) -> np.ndarray:
+    """World-frame velocity of P produced by ``(v, omega)`` (m/s): the inverse of eq. 14.
+
+    ``pdot = R(th) [v, l omega]``, i.e. ``(v cos th - l omega sin th, v sin th + l omega cos th)``.
+    """
+    p = np.asarray(poses, dtype=float)
+    c = np.asarray(commands, dtype=float)
+    th = p[..., 2]
+    cos, sin = np.cos(th), np.sin(th)
+    v, lw = c[..., 0], l * c[..., 1]
+    return np.stack([v * cos - lw * sin, v * sin + lw * cos], axis=-1)
+
+
+def unicycle_command(poses, p_velocity, l: float) -> np.ndarray:
+    """Wheel-level ``(v, omega)`` that gives P the world-frame velocity ``p_velocity`` (eq. 14)."""
+    p = np.asarray(poses, dtype=float)
+    u = np.asarray(p_velocity, dtype=float)
+    th = p[..., 2]
+    cos, sin = np.cos(th), np.sin(th)
+    ux, uy = u[..., 0], u[..., 1]
+    return np.stack([cos * ux + sin * uy, (-sin * ux + cos * uy) / l], axis=-1)
+
+
+def apply_actuation_gain(poses, commands, gains, l: float) -> np.ndarray:
+    """Wheel-level ``(v, omega)`` actually executed for the command, before saturation.
+
+    The command's P velocity (inverse of eq. 14) is scaled per world axis by ``gains = (kx, ky)``
+    and mapped back by eq. 14, so the executed motion gives P the velocity ``K u`` (eqs. 16-21).
+    """
+    u = offset_velocity(poses, commands, l)
+    return unicycle_command(poses, np.asarray(gains, dtype=float) * u, l)
+
+
+def saturate(commands, v_max: float, omega_max: float) -> np.ndarray:
+    """Commands scaled by one factor per robot so that |v| <= v_max and |omega| <= omega_max.
+
+    A common factor keeps the ratio v : omega, hence the direction of P's velocity (eq. 14 is
+    linear): a saturated robot still heads for its goal, only slower. Limits may be ``inf``.
+    """
+    c = np.asarray(commands, dtype=float)
+    av, aw = np.abs(c[..., 0]), np.abs(c[..., 1])
+    scale = np.ones_like(av)
+    over_v = av > v_max
+    over_w = aw > omega_max
+    scale = np.where(over_v, v_max / np.where(over_v, av, 1.0), scale)
+    scale = np.minimum(scale, np.where(over_w, omega_max / np.where(over_w, aw, 1.0), 1.0))
+    return c * scale[..., None]
+
+
+def actuate(poses, commands, gains, l: float, v_max: float, omega_max: float) -> np.ndarray:
+    """Executed ``(v, omega)``: the true gain applied to the command, then the physical limits."""
+    return saturate(apply_actuation_gain(poses, commands, gains, l), v_max, omega_max)
+
+
+def substep_count(dt: float, physics_hz: float) -> int:
+    """Number of equal physics sub-steps for a period of ``dt`` s at ``physics_hz`` (at least 1)."""
+    return max(1, math.ceil(dt * physics_hz - 1e-9))
+
+
+def step_poses(
+    poses,
+    commands,
+    gains,
+    dt: float,
+    *,
+    l: float,
+    v_max: float = TURTLEBOT2_V_MAX,
+    omega_max: float = TURTLEBOT2_OMEGA_MAX,
+    substeps: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses after holding ``commands`` for ``dt`` s, and the (v, omega) executed in the last sub-step.
+
+    The period is cut into ``substeps`` equal parts; in each, :func:`actuate` maps the held command
+    at the current heading and :func:`integrate_unicycle` integrates it exactly.
+    """
+    p = np.asarray(poses, dtype=float)
+    h = dt / substeps
+    executed = np.zeros(p.shape[:-1] + (2,))
+    for _ in range(substeps):
+        executed = actuate(p, commands, gains, l, v_max, omega_max)
+        p = integrate_unicycle(p, executed, h)
+    return p, executed
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not value > 0.0:
+        raise ValueError(f"{name}: must be > 0, got {value!r}")
+    return value
+
+
+class World:
+    """The true state of n unicycle robots, advanced one control period at a time.
+
+    This is the simulator's ground truth: agents never read it directly (they see poses through the
+    localisation model and do not know ``gains``).
+    """
+
+    def __init__(
+        self,
+        poses,
+        gains,
+        *,
+        l: float,
+        v_max: float = TURTLEBOT2_V_MAX,
+        omega_max: float = TURTLEBOT2_OMEGA_MAX,
+        physics_hz: float = DEFAULT_PHYSICS_HZ,
+    ) -> None:
+        p = np.array(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"poses: expected shape (n, 3), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("poses: contain NaN or infinite values")
+        try:
+            g = np.array(np.broadcast_to(np.asarray(gains, dtype=float), (len(p), 2)))
+        except ValueError:
+            raise ValueError(f"gains: expected shape ({len(p)}, 2), got {np.shape(gains)}") from None
+        if not np.all(np.isfinite(g)) or np.any(g <= 0.0):
+            raise ValueError("gains: must be finite and > 0")
+        self.l = _positive("l", l)
+        self.v_max = _positive("v_max", v_max)
+        self.omega_max = _positive("omega_max", omega_max)
+        self.physics_hz = _positive("physics_hz", physics_hz)
+        p[:, 2] = wrap_angle(p[:, 2])
+        self._poses = p
+        self._gains = g
+        self._gains.setflags(write=False)
+        self._executed = np.zeros((len(p), 2))
+        self._time = 0.0
+
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return len(self._poses)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since construction (s)."""
+        return self._time
+
+    @property
+    def poses(self) -> np.ndarray:
+        """Copy of the true poses ``(n, 3)`` (m, m, rad)."""
+        return self._poses.copy()
+
+    @property
+    def gains(self) -> np.ndarray:
+        """The true per-axis actuation gains ``(n, 2)`` (read-only)."""
+        return self._gains
+
+    @property
+    def executed(self) -> np.ndarray:
+        """Copy of the (v, omega) executed during the last physics sub-step ``(n, 2)`` (m/s, rad/s)."""
+        return self._executed.copy()
+
+    def offset_points(self) -> np.ndarray:
+        """True positions of the offset points P ``(n, 2)`` (m)."""
+        return offset_point(self._poses, self.l)
+
+    def offset_velocities(self) -> np.ndarray:
+        """True velocities of P during the last physics sub-step, at the current heading (m/s)."""
+        return offset_velocity(self._poses, self._executed, self.l)
+
+    def step(self, commands, dt: float) -> np.ndarray:
+        """Hold ``commands`` ``(n, 2)`` of (v, omega) for ``dt`` s; return the new true poses.
+
+        The period runs as :func:`substep_count` sub-steps at about ``physics_hz``.
+        """
+        c = np.asarray(commands, dtype=float)
+        if c.shape != (self.n, 2):
+            raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("commands: contain NaN or infinite values")
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        if dt == 0.0:
+            return self.poses
+        self._poses, self._executed = step_poses(
+            self._poses,
+            c,
+            self._gains,
+            dt,
+            l=self.l,
+            v_max=self.v_max,
+            omega_max=self.omega_max,
+            substeps=substep_count(dt, self.physics_hz),
+        )
+        self._time += dt
+        return self.poses
