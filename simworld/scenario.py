@@ -1,0 +1,610 @@
+"""Scenario files: a coverage run described in TOML (workspace, density, parameters, robots).
+
+:func:`parse_scenario` turns an already-read mapping into a validated, frozen :class:`Scenario`
+and is pure; :func:`load_scenario` is the only function here that touches files. Every rejected
+value raises ``ValueError`` naming its key path, e.g. ``robots[3].radius: must be >= 0, got -0.1``
+(array indices count from 0, as positions in the TOML array).
+
+Schema (units m, s, rad; keys not listed are rejected):
+
+- ``name`` (string), ``description`` (string, optional), ``duration_s`` (> 0), ``control_hz``
+  (> 0), ``seed`` (integer >= 0, the root of every random stream of the run);
+- ``[workspace] polygon = [[x, y], ...]``: a convex polygon S, at least 3 vertices, either
+  orientation, the closing vertex may be repeated;
+- ``[density]`` (optional, default uniform): ``kind = "uniform"``; or ``kind =
+  "gaussian_mixture"`` with ``means = [[x, y], ...]``, ``sigmas = [s, ...]`` (isotropic standard
+  deviations, m, > 0), optional ``weights`` (>= 0, default 1 each) and ``baseline`` (>= 0,
+  default 0), i.e. phi(q) = baseline + sum_k w_k exp(-|q - m_k|^2 / (2 s_k^2)); or ``kind =
+  "raster"`` with ``values`` (inline 2-D array) or ``file`` (a ``.npy``, ``.csv`` or whitespace
+  ``.txt`` file, relative to the scenario file) and ``bounds = [xmin, ymin, xmax, ymax]`` covering
+  the workspace; ``values[j][i]`` is the density of the cell whose centre is
+  ``(xmin + (i + 0.5) dx, ymin + (j + 0.5) dy)``, so row 0 is the bottom (y = ymin) row;
+- ``[params]``: ``k_w`` (eq. 31), ``kp`` (eq. 9; a number or ``[kx, ky]``), ``r_robot`` (body
+  radius), ``l`` (offset of P, eq. 14), ``alpha`` and ``beta`` (eq. 13), all required; optional
+  ``v_max`` (default 0.65 m/s, the paper's Turtlebot 2), ``omega_max`` (default pi rad/s, Kobuki's
+  180 deg/s) and ``physics_hz`` (default 200 Hz, must be >= ``control_hz``);
+- ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
+  ``heading_bound_rad`` (default 0), see :mod:`simworld.localisation`;
+- ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
+  workspace and bodies not overlapping, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
+  :mod:`simworld.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
+
+Where bundled scenarios live: the files are kept in the top-level ``scenarios/`` folder of the
+repository, found relative to this package, which covers a source checkout and the editable install
+the README uses. For a regular install the loader also looks in
+``<data prefix>/share/swarm-gpvd/scenarios`` (where ``[tool.setuptools.data-files]`` would put
+them) under ``sysconfig``'s data path and ``sys.prefix``. The first folder holding a name wins.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import sysconfig
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any, ClassVar, NoReturn, Union
+
+import numpy as np
+
+from simworld.dynamics import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
+from simworld.localisation import DEFAULT_TAU_S
+
+INSTALLED_SUBDIR = ("share", "swarm-gpvd", "scenarios")
+"""Path below an environment's data prefix where an installed copy of the scenarios is looked for."""
+
+DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster")
+
+
+# ---------------------------------------------------------------------------------------------
+# Typed, frozen results
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UniformDensitySpec:
+    """phi(q) = 1 on the workspace."""
+
+    kind: ClassVar[str] = "uniform"
+
+
+def _frozen_array(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class GaussianMixtureSpec:
+    """phi(q) = baseline + sum_k weights[k] exp(-|q - means[k]|^2 / (2 sigmas[k]^2)) (m)."""
+
+    means: np.ndarray
+    sigmas: np.ndarray
+    weights: np.ndarray
+    baseline: float
+    kind: ClassVar[str] = "gaussian_mixture"
+
+    def __post_init__(self) -> None:
+        for name in ("means", "sigmas", "weights"):
+            object.__setattr__(self, name, _frozen_array(getattr(self, name)))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GaussianMixtureSpec):
+            return NotImplemented
+        return (
+            np.array_equal(self.means, other.means)
+            and np.array_equal(self.sigmas, other.sigmas)
+            and np.array_equal(self.weights, other.weights)
+            and self.baseline == other.baseline
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.means.tobytes(), self.sigmas.tobytes(), self.weights.tobytes(), self.baseline))
+
+
+@dataclass(frozen=True, eq=False)
+class RasterDensitySpec:
+    """Piecewise-constant density on a grid over ``bounds = (xmin, ymin, xmax, ymax)`` (m).
+
+    ``values[j, i]`` belongs to the cell centred at ``(xmin + (i + 0.5) dx, ymin + (j + 0.5) dy)``.
+    """
+
+    values: np.ndarray
+    bounds: tuple[float, float, float, float]
+    kind: ClassVar[str] = "raster"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values", _frozen_array(self.values))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, RasterDensitySpec):
+            return NotImplemented
+        return self.bounds == other.bounds and np.array_equal(self.values, other.values)
+
+    def __hash__(self) -> int:
+        return hash((self.values.shape, self.values.tobytes(), self.bounds))
+
+
+DensitySpec = Union[UniformDensitySpec, GaussianMixtureSpec, RasterDensitySpec]
+
+
+@dataclass(frozen=True)
+class Params:
+    """Algorithm and robot parameters (paper section 5 for the bundled runs)."""
+
+    k_w: float
+    kp: tuple[float, float]
+    r_robot: float
+    l: float
+    alpha: float
+    beta: float
+    v_max: float = TURTLEBOT2_V_MAX
+    omega_max: float = TURTLEBOT2_OMEGA_MAX
+    physics_hz: float = DEFAULT_PHYSICS_HZ
+
+    @property
+    def collision_radius(self) -> float:
+        """rho = l + r_robot, the radius checked around P against collisions (section 3.1), m."""
+        return self.l + self.r_robot
+
+
+@dataclass(frozen=True)
+class LocalisationSpec:
+    """Parameters of the bounded localisation error (:class:`simworld.localisation.LocalisationError`)."""
+
+    tau_s: float = DEFAULT_TAU_S
+    spread: float = 1.0
+    heading_bound_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot: id, initial pose (m, m, rad), true gain (kx, ky) and uncertainty radius r_i (m)."""
+
+    id: int
+    pose: tuple[float, float, float]
+    gain: tuple[float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated coverage run."""
+
+    name: str
+    duration_s: float
+    control_hz: float
+    seed: int
+    polygon: tuple[tuple[float, float], ...]
+    density: DensitySpec
+    params: Params
+    robots: tuple[RobotSpec, ...]
+    localisation: LocalisationSpec = field(default_factory=LocalisationSpec)
+    description: str = ""
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots."""
+        return len(self.robots)
+
+    @property
+    def dt(self) -> float:
+        """Control period 1 / control_hz (s)."""
+        return 1.0 / self.control_hz
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control periods that cover duration_s."""
+        return max(1, math.ceil(self.duration_s * self.control_hz - 1e-9))
+
+    def polygon_array(self) -> np.ndarray:
+        """Workspace vertices ``(m, 2)`` (m), as written, without a repeated closing vertex."""
+        return np.array(self.polygon, dtype=float)
+
+    def ids(self) -> np.ndarray:
+        """Robot ids ``(n,)``."""
+        return np.array([r.id for r in self.robots], dtype=int)
+
+    def poses(self) -> np.ndarray:
+        """Initial poses ``(n, 3)`` (m, m, rad)."""
+        return np.array([r.pose for r in self.robots], dtype=float)
+
+    def gains(self) -> np.ndarray:
+        """True actuation gains ``(n, 2)``."""
+        return np.array([r.gain for r in self.robots], dtype=float)
+
+    def radii(self) -> np.ndarray:
+        """Uncertainty radii r_i ``(n,)`` (m)."""
+        return np.array([r.radius for r in self.robots], dtype=float)
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation helpers (pure)
+# ---------------------------------------------------------------------------------------------
+
+
+def _fail(path: str, message: str) -> NoReturn:
+    raise ValueError(f"{path}: {message}")
+
+
+def _join(parent: str, key: str) -> str:
+    return f"{parent}.{key}" if parent else key
+
+
+def _table(value: Any, path: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        _fail(path, f"must be a table, got {type(value).__name__}")
+    return value
+
+
+def _check_keys(
+    table: Mapping[str, Any], parent: str, required: tuple[str, ...], optional: tuple[str, ...] = ()
+) -> None:
+    allowed = required + optional
+    for key in table:
+        if key not in allowed:
+            _fail(_join(parent, str(key)), f"unknown key (allowed: {', '.join(allowed)})")
+    for key in required:
+        if key not in table:
+            _fail(_join(parent, key), "missing required key")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _number(
+    value: Any, path: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None
+) -> float:
+    if not _is_number(value):
+        _fail(path, f"must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        _fail(path, f"must be a finite number, got {x!r}")
+    if gt is not None and not x > gt:
+        _fail(path, f"must be > {gt:g}, got {x!r}")
+    if ge is not None and not x >= ge:
+        _fail(path, f"must be >= {ge:g}, got {x!r}")
+    if le is not None and not x <= le:
+        _fail(path, f"must be <= {le:g}, got {x!r}")
+    return x
+
+
+def _integer(value: Any, path: str, *, ge: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(path, f"must be an integer, got {value!r}")
+    if ge is not None and value < ge:
+        _fail(path, f"must be >= {ge}, got {value!r}")
+    return int(value)
+
+
+def _string(value: Any, path: str, *, nonempty: bool = True) -> str:
+    if not isinstance(value, str):
+        _fail(path, f"must be a string, got {value!r}")
+    if nonempty and not value.strip():
+        _fail(path, "must not be empty")
+    return value
+
+
+def _list(value: Any, path: str) -> list[Any]:
+    if not isinstance(value, (list, tuple)):
+        _fail(path, f"must be an array, got {value!r}")
+    return list(value)
+
+
+def _vector(value: Any, path: str, length: int, **bounds: float) -> tuple[float, ...]:
+    items = _list(value, path)
+    if len(items) != length:
+        _fail(path, f"must have {length} elements, got {len(items)}")
+    return tuple(_number(x, f"{path}[{k}]", **bounds) for k, x in enumerate(items))
+
+
+def _numbers(value: Any, path: str, **bounds: float) -> np.ndarray:
+    """A non-empty 1-D array of numbers."""
+    items = _list(value, path)
+    if not items:
+        _fail(path, "must not be empty")
+    return np.array([_number(x, f"{path}[{k}]", **bounds) for k, x in enumerate(items)])
+
+
+def _grid(value: Any, path: str, *, columns: int | None = None) -> np.ndarray:
+    """A non-empty rectangular 2-D array of finite numbers (a nested list or a numeric ndarray)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf" or value.ndim != 2 or value.size == 0:
+            _fail(path, f"must be a non-empty 2-D numeric array, got dtype {value.dtype} shape {value.shape}")
+        a = value.astype(float)
+        bad = np.argwhere(~np.isfinite(a))
+        if len(bad):
+            j, i = bad[0]
+            _fail(f"{path}[{j}][{i}]", f"must be a finite number, got {a[j, i]!r}")
+    else:
+        items = _list(value, path)
+        if not items:
+            _fail(path, "must not be empty")
+        rows = [_numbers(row, f"{path}[{j}]") for j, row in enumerate(items)]
+        widths = sorted({len(row) for row in rows})
+        if len(widths) != 1:
+            _fail(path, f"rows must all have the same length, got lengths {widths}")
+        a = np.vstack(rows)
+    if columns is not None and a.shape[1] != columns:
+        _fail(path, f"each row must have {columns} elements, got {a.shape[1]}")
+    return a
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections
+# ---------------------------------------------------------------------------------------------
+
+
+def _polygon(value: Any, path: str) -> tuple[tuple[float, float], ...]:
+    """Validated convex polygon (either orientation, closing vertex dropped)."""
+    items = _list(value, path)
+    v = np.array([_vector(p, f"{path}[{k}]", 2) for k, p in enumerate(items)]).reshape(-1, 2)
+    if len(v) > 1 and np.array_equal(v[0], v[-1]):
+        v = v[:-1]
+    if len(v) < 3:
+        _fail(path, f"needs at least 3 distinct vertices, got {len(v)}")
+    size = max(1.0, float(np.ptp(v, axis=0).max()))
+    edges = np.roll(v, -1, axis=0) - v
+    lengths = np.linalg.norm(edges, axis=1)
+    short = np.flatnonzero(lengths <= 1e-12 * size)
+    if len(short):
+        k = int(short[0])
+        _fail(path, f"vertices {k} and {(k + 1) % len(v)} coincide")
+    w = np.roll(v, -1, axis=0)
+    area2 = float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))
+    if abs(area2) <= 1e-12 * size**2:
+        _fail(path, "degenerate polygon (zero area)")
+    nxt = np.roll(edges, -1, axis=0)
+    cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
+    scale = lengths * np.roll(lengths, -1)
+    sign = 1.0 if area2 > 0 else -1.0
+    turning = np.arctan2(cross, np.einsum("ij,ij->i", edges, nxt))
+    if np.any(sign * cross < -1e-12 * scale) or abs(abs(turning.sum()) - 2.0 * math.pi) > 1e-6:
+        _fail(path, "must be a convex polygon")
+    return tuple((float(x), float(y)) for x, y in v)
+
+
+def _inside_convex(polygon: np.ndarray, point: np.ndarray) -> bool:
+    """True if ``point`` lies in the convex polygon, boundary included (small tolerance)."""
+    v, w = polygon, np.roll(polygon, -1, axis=0)
+    e = w - v
+    area2 = float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))
+    cross = e[:, 0] * (point[1] - v[:, 1]) - e[:, 1] * (point[0] - v[:, 0])
+    tol = 1e-12 * max(1.0, float(np.ptp(polygon, axis=0).max())) * np.linalg.norm(e, axis=1)
+    return bool(np.all(np.sign(area2) * cross >= -tol))
+
+
+def _density(value: Any, polygon: np.ndarray) -> DensitySpec:
+    table = _table(value, "density")
+    if "kind" not in table:
+        _fail("density.kind", "missing required key")
+    kind = _string(table["kind"], "density.kind")
+    if kind not in DENSITY_KINDS:
+        _fail("density.kind", f"must be one of {', '.join(DENSITY_KINDS)}, got {kind!r}")
+    if kind == "uniform":
+        _check_keys(table, "density", ("kind",))
+        return UniformDensitySpec()
+    if kind == "gaussian_mixture":
+        _check_keys(table, "density", ("kind", "means", "sigmas"), ("weights", "baseline"))
+        means = _grid(table["means"], "density.means", columns=2)
+        m = len(means)
+        sigmas = _numbers(table["sigmas"], "density.sigmas", gt=0.0)
+        if len(sigmas) != m:
+            _fail("density.sigmas", f"must have one entry per mean ({m}), got {len(sigmas)}")
+        if "weights" in table:
+            weights = _numbers(table["weights"], "density.weights", ge=0.0)
+            if len(weights) != m:
+                _fail("density.weights", f"must have one entry per mean ({m}), got {len(weights)}")
+        else:
+            weights = np.ones(m)
+        baseline = _number(table.get("baseline", 0.0), "density.baseline", ge=0.0)
+        if not (weights.sum() > 0.0 or baseline > 0.0):
+            _fail("density.weights", "all weights and the baseline are zero: the density vanishes")
+        return GaussianMixtureSpec(means, sigmas, weights, baseline)
+    # raster
+    if "file" in table:
+        _fail("density.file", "files are read by load_scenario; parse_scenario needs inline values")
+    _check_keys(table, "density", ("kind", "values", "bounds"))
+    values = _grid(table["values"], "density.values")
+    negative = np.argwhere(values < 0.0)
+    if len(negative):
+        j, i = negative[0]
+        _fail(f"density.values[{j}][{i}]", f"must be >= 0, got {values[j, i]!r}")
+    if not values.sum() > 0.0:
+        _fail("density.values", "all values are zero: the density vanishes")
+    bounds = _vector(table["bounds"], "density.bounds", 4)
+    xmin, ymin, xmax, ymax = bounds
+    if not xmax > xmin:
+        _fail("density.bounds", f"xmax must exceed xmin, got {bounds!r}")
+    if not ymax > ymin:
+        _fail("density.bounds", f"ymax must exceed ymin, got {bounds!r}")
+    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
+    tol = 1e-9 * max(1.0, float(np.ptp(polygon, axis=0).max()))
+    if xmin > lo[0] + tol or ymin > lo[1] + tol or xmax < hi[0] - tol or ymax < hi[1] - tol:
+        _fail(
+            "density.bounds",
+            f"must cover the workspace [{lo[0]:g}, {lo[1]:g}, {hi[0]:g}, {hi[1]:g}], got {list(bounds)}",
+        )
+    return RasterDensitySpec(values, bounds)
+
+
+def _params(value: Any, control_hz: float) -> Params:
+    table = _table(value, "params")
+    required = ("k_w", "kp", "r_robot", "l", "alpha", "beta")
+    _check_keys(table, "params", required, ("v_max", "omega_max", "physics_hz"))
+    kp_raw = table["kp"]
+    if _is_number(kp_raw):
+        kp = (_number(kp_raw, "params.kp", gt=0.0),) * 2
+    else:
+        kp = _vector(kp_raw, "params.kp", 2, gt=0.0)
+    physics_hz = _number(table.get("physics_hz", DEFAULT_PHYSICS_HZ), "params.physics_hz", gt=0.0)
+    if physics_hz < control_hz:
+        _fail("params.physics_hz", f"must be >= control_hz ({control_hz:g}), got {physics_hz!r}")
+    return Params(
+        k_w=_number(table["k_w"], "params.k_w", gt=0.0),
+        kp=(kp[0], kp[1]),
+        r_robot=_number(table["r_robot"], "params.r_robot", ge=0.0),
+        l=_number(table["l"], "params.l", gt=0.0),
+        alpha=_number(table["alpha"], "params.alpha", gt=0.0),
+        beta=_number(table["beta"], "params.beta", gt=0.0),
+        v_max=_number(table.get("v_max", TURTLEBOT2_V_MAX), "params.v_max", gt=0.0),
+        omega_max=_number(table.get("omega_max", TURTLEBOT2_OMEGA_MAX), "params.omega_max", gt=0.0),
+        physics_hz=physics_hz,
+    )
+
+
+def _localisation(value: Any) -> LocalisationSpec:
+    table = _table(value, "localisation")
+    _check_keys(table, "localisation", (), ("tau_s", "spread", "heading_bound_rad"))
+    return LocalisationSpec(
+        tau_s=_number(table.get("tau_s", DEFAULT_TAU_S), "localisation.tau_s", gt=0.0),
+        spread=_number(table.get("spread", 1.0), "localisation.spread", gt=0.0),
+        heading_bound_rad=_number(
+            table.get("heading_bound_rad", 0.0), "localisation.heading_bound_rad", ge=0.0, le=math.pi
+        ),
+    )
+
+
+def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec, ...]:
+    items = _list(value, "robots")
+    if not items:
+        _fail("robots", "at least one robot is needed")
+    robots: list[RobotSpec] = []
+    seen: dict[int, int] = {}
+    for k, item in enumerate(items):
+        path = f"robots[{k}]"
+        table = _table(item, path)
+        _check_keys(table, path, ("id", "pose", "gain", "radius"))
+        rid = _integer(table["id"], f"{path}.id", ge=0)
+        if rid in seen:
+            _fail(f"{path}.id", f"duplicate id {rid} (also robots[{seen[rid]}].id)")
+        seen[rid] = k
+        pose = _vector(table["pose"], f"{path}.pose", 3)
+        if not _inside_convex(polygon, np.array(pose[:2])):
+            _fail(f"{path}.pose", f"(x, y) = ({pose[0]:g}, {pose[1]:g}) lies outside the workspace polygon")
+        for j, other in enumerate(robots):
+            d = math.hypot(pose[0] - other.pose[0], pose[1] - other.pose[1])
+            if d < 2.0 * params.r_robot:
+                _fail(
+                    f"{path}.pose",
+                    f"body overlaps robots[{j}] (centre distance {d:g} m < 2 r_robot = {2 * params.r_robot:g} m)",
+                )
+        gain = _vector(table["gain"], f"{path}.gain", 2, gt=0.0)
+        radius = _number(table["radius"], f"{path}.radius", ge=0.0)
+        robots.append(RobotSpec(id=rid, pose=(pose[0], pose[1], pose[2]), gain=(gain[0], gain[1]), radius=radius))
+    return tuple(robots)
+
+
+_TOP_REQUIRED = ("name", "duration_s", "control_hz", "seed", "workspace", "params", "robots")
+_TOP_OPTIONAL = ("description", "density", "localisation")
+
+
+def parse_scenario(data: Mapping[str, Any]) -> Scenario:
+    """Validate a scenario mapping (as produced by ``tomllib``) into a :class:`Scenario`. Pure."""
+    table = _table(data, "scenario")
+    _check_keys(table, "", _TOP_REQUIRED, _TOP_OPTIONAL)
+    name = _string(table["name"], "name")
+    description = _string(table.get("description", ""), "description", nonempty=False)
+    duration_s = _number(table["duration_s"], "duration_s", gt=0.0)
+    control_hz = _number(table["control_hz"], "control_hz", gt=0.0)
+    seed = _integer(table["seed"], "seed", ge=0)
+    workspace = _table(table["workspace"], "workspace")
+    _check_keys(workspace, "workspace", ("polygon",))
+    polygon = _polygon(workspace["polygon"], "workspace.polygon")
+    poly = np.array(polygon)
+    density = _density(table["density"], poly) if "density" in table else UniformDensitySpec()
+    params = _params(table["params"], control_hz)
+    localisation = _localisation(table["localisation"]) if "localisation" in table else LocalisationSpec()
+    robots = _robots(table["robots"], poly, params)
+    return Scenario(
+        name=name,
+        duration_s=duration_s,
+        control_hz=control_hz,
+        seed=seed,
+        polygon=polygon,
+        density=density,
+        params=params,
+        robots=robots,
+        localisation=localisation,
+        description=description,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Files (the only I/O of the package's scenario handling)
+# ---------------------------------------------------------------------------------------------
+
+
+def scenario_dirs() -> tuple[Path, ...]:
+    """Existing folders searched for bundled scenarios, in search order (see the module docstring)."""
+    candidates = [Path(__file__).resolve().parent.parent / "scenarios"]
+    for prefix in (sysconfig.get_path("data"), sys.prefix):
+        if prefix:
+            candidates.append(Path(prefix).joinpath(*INSTALLED_SUBDIR))
+    seen: list[Path] = []
+    for c in candidates:
+        if c.is_dir() and c not in seen:
+            seen.append(c)
+    return tuple(seen)
+
+
+def bundled_scenarios() -> tuple[str, ...]:
+    """Names of the bundled scenarios (file names without ``.toml``), sorted."""
+    return tuple(sorted({p.stem for d in scenario_dirs() for p in d.glob("*.toml")}))
+
+
+def resolve_scenario(ref: str | PathLike[str]) -> Path:
+    """The file for ``ref``: an existing path, or the name of a bundled scenario (``"paper-15"``)."""
+    path = Path(ref)
+    if path.is_file():
+        return path
+    if path.suffix == ".toml" or len(path.parts) != 1:
+        raise FileNotFoundError(f"scenario file not found: {path}")
+    for folder in scenario_dirs():
+        candidate = folder / f"{path.name}.toml"
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"no bundled scenario named {str(ref)!r} (bundled: {', '.join(bundled_scenarios()) or 'none'})"
+    )
+
+
+def _read_raster(file_value: Any, base_dir: Path) -> np.ndarray:
+    name = _string(file_value, "density.file")
+    path = Path(name) if Path(name).is_absolute() else base_dir / name
+    try:
+        if path.suffix == ".npy":
+            return np.load(path, allow_pickle=False)
+        if path.suffix in (".csv", ".txt"):
+            return np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None, ndmin=2)
+    except (OSError, ValueError) as exc:
+        _fail("density.file", f"cannot read {path}: {exc}")
+    _fail("density.file", f"unsupported file type {path.suffix!r} (use .npy, .csv or .txt)")
+
+
+def load_scenario(ref: str | PathLike[str]) -> Scenario:
+    """Read and validate a scenario given by bundled name or by path.
+
+    Errors in the content are ``ValueError("<file>: <key path>: <reason>")``; a missing file is
+    ``FileNotFoundError``.
+    """
+    path = resolve_scenario(ref)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+        density = data.get("density")
+        if isinstance(density, dict) and density.get("kind") == "raster" and "file" in density:
+            if "values" in density:
+                _fail("density", "give either values or file, not both")
+            density = dict(density)
+            density["values"] = _read_raster(density.pop("file"), path.parent)
+            data = {**data, "density": density}
+        return parse_scenario(data)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
