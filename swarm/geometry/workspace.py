@@ -53,6 +53,10 @@ class Workspace:
         lengths = np.linalg.norm(edges, axis=1)
         self.normals: np.ndarray = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
         self.offsets: np.ndarray = np.einsum("ij,ij->i", self.normals, v)
+        #: Edge rows (n_x, n_y, offset, 0) in the layout of ``constraints``.
+        self.edge_rows: np.ndarray = np.column_stack([self.normals, self.offsets,
+                                                      np.zeros(len(self.offsets))])
+        self.edge_rows.setflags(write=False)
         self.vertices.setflags(write=False)
         self.normals.setflags(write=False)
         self.offsets.setflags(write=False)

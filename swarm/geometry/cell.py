@@ -1,0 +1,267 @@
+"""The public cell API: input checks, the ``Cell`` result, its boundary and its polygon.
+
+The tracing itself (compiled) is in ``tracing``; docs/geometry.md states the method and bounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import shapely
+
+from . import tracing
+from .workspace import Workspace
+
+#: Rays cast on the first pass around the pole.
+N_RAYS = 48
+#: Neighbours kept before pruning tests (nearest first); with fewer agents all are used.
+N_NEAREST = 12
+#: Relative tolerance of the Gauss-Kronrod error estimate of the area, per cell.
+QUAD_RTOL = 1e-10
+#: Hausdorff tolerance (m) of the default inscribed polygon ``Cell.polygon``.
+POLYGON_TOL = 1e-4
+_ANGLE_OFFSET = 0.123456789  # keeps the first rays off axis-aligned degeneracies
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """The exact boundary of a non-empty cell: arcs [starts, ends] (rad, seen from ``pole``).
+
+    ``cons``/``n_pairs``/``site`` are the constraint rows of ``constraints``; arc a lies on
+    constraint ``which[a]`` (a pairwise region if < n_pairs, else a workspace edge).
+    """
+
+    cons: np.ndarray
+    n_pairs: int
+    js: np.ndarray
+    site: np.ndarray
+    pole: np.ndarray
+    from_site: bool
+    t_cap: float
+    starts: np.ndarray
+    ends: np.ndarray
+    which: np.ndarray
+
+    def radius(self, phi: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """rho (m) at angles ``phi`` on the arcs of constraints ``which`` (same shape)."""
+        phi = np.asarray(phi, dtype=float)
+        flat = tracing.radii_on(self.cons, self.n_pairs, self.site, self.pole[0], self.pole[1],
+                                self.from_site, self.t_cap, phi.ravel(),
+                                np.asarray(which, dtype=np.int64).ravel())
+        return flat.reshape(phi.shape)
+
+    def vertex_angles(self) -> np.ndarray:
+        """Arc end angles (rad) refined to full double precision."""
+        return tracing.refined_vertices(self.cons, self.n_pairs, self.site, self.pole[0],
+                                        self.pole[1], self.from_site, self.t_cap, self.starts,
+                                        self.ends, self.which)
+
+
+@dataclass(frozen=True)
+class Moments:
+    """Mass (m^2 times density), centroid (m) and second moment about p_i of a cell region."""
+
+    mass: float
+    centroid: np.ndarray
+    second: float
+
+
+@dataclass(eq=False)
+class Cell:
+    """Cell V_i of robot ``index``: the points of S guaranteed closer to i in power distance.
+
+    ``area`` (m^2), ``centroid`` (m, uniform density, NaN when empty) and ``second`` (the
+    integral of |q - p_i|^2 over the cell, m^4) are computed exactly up to the quadrature
+    tolerance; ``polygon`` is an inscribed polygon within ``POLYGON_TOL`` of the boundary.
+    """
+
+    index: int
+    site: np.ndarray
+    weight: float
+    area: float
+    centroid: np.ndarray
+    second: float
+    neighbors: np.ndarray
+    boundary: Boundary | None
+    quad_error: float = 0.0
+    _polygons: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def is_empty(self) -> bool:
+        return self.boundary is None
+
+    @property
+    def polygon(self) -> shapely.Polygon:
+        """Inscribed polygon within ``POLYGON_TOL`` m of the exact boundary (empty if empty)."""
+        return self.boundary_polygon(POLYGON_TOL)
+
+    def boundary_polygon(self, tol: float) -> shapely.Polygon:
+        """Inscribed polygon whose Hausdorff distance to the cell is at most ``tol`` (m)."""
+        if not (tol > 0 and np.isfinite(tol)):
+            raise ValueError(f"tol: must be a positive finite length, got {tol!r}")
+        if tol not in self._polygons:
+            if self.boundary is None:
+                self._polygons[tol] = shapely.Polygon()
+            else:
+                self._polygons[tol] = shapely.Polygon(boundary_points(self.boundary, tol))
+        return self._polygons[tol]
+
+    @cached_property
+    def vertices(self) -> np.ndarray:
+        """Corner points (m) of the cell boundary where the bounding constraint changes."""
+        if self.boundary is None or len(self.boundary.which) < 2:
+            return np.empty((0, 2))
+        b = self.boundary
+        phi = b.vertex_angles()
+        rho = b.radius(phi, b.which)
+        return b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
+
+    def moments(self, density=None) -> Moments:
+        """Mass, mass centroid and second moment about p_i under ``density`` (None: uniform)."""
+        if density is None or getattr(density, "is_uniform", False):
+            scale = 1.0 if density is None else density.level
+            return Moments(scale * self.area, self.centroid.copy(), scale * self.second)
+        if self.boundary is None:
+            return Moments(0.0, np.full(2, np.nan), 0.0)
+        return density.cell_moments(self)
+
+    def mass(self, density=None) -> float:
+        """Mass M_V of eq. 6 under ``density`` (None: uniform, the area)."""
+        return self.moments(density).mass
+
+    def mass_centroid(self, density=None) -> np.ndarray:
+        """Centroid C_V of eq. 5 under ``density`` (m); NaN when the mass is zero."""
+        return self.moments(density).centroid
+
+
+# ----------------------------------------------------------------------------------------------
+# Input checking
+
+
+def _as_config(i, positions, radii, weights, ws):
+    if not isinstance(ws, Workspace):
+        raise ValueError(f"ws: expected a Workspace, got {type(ws).__name__}")
+    try:
+        p = np.asarray(positions, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("positions: not an array of numbers") from None
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
+        raise ValueError(f"positions: expected shape (n, 2) with n >= 1, got {p.shape}")
+    n = len(p)
+    r = _vector("radii", radii, n)
+    w = _vector("weights", weights, n)
+    if not np.all(np.isfinite(p)):
+        raise ValueError("positions: contain NaN or infinite values")
+    if np.any(r < 0):
+        raise ValueError("radii: must be >= 0")
+    if i is not None:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise ValueError(f"i: expected an integer index, got {i!r}")
+        if not 0 <= i < n:
+            raise ValueError(f"i: index {i} out of range for {n} agents")
+    return p, r, w
+
+
+def _vector(name, values, n):
+    try:
+        v = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not an array of numbers") from None
+    if v.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: contain NaN or infinite values")
+    return v
+
+
+# ----------------------------------------------------------------------------------------------
+# Construction
+
+
+def gpvd_cell(i: int, positions, radii, weights, ws: Workspace) -> Cell:
+    """Guaranteed power Voronoi cell of robot ``i`` (paper eq. 1, guaranteed distance).
+
+    positions (n, 2) m, radii (n,) m >= 0 (uncertainty radii r_j), weights (n,) m^2.
+    Bad input raises ValueError naming the argument.
+    """
+    p, r, w = _as_config(i, positions, radii, weights, ws)
+    return build_cell(int(i), p, r, w, ws)
+
+
+def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
+    """All n cells of a configuration (see ``gpvd_cell``)."""
+    p, r, w = _as_config(None, positions, radii, weights, ws)
+    return [build_cell(i, p, r, w, ws) for i in range(len(p))]
+
+
+def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspace) -> Cell:
+    """``gpvd_cell`` on validated float arrays (no checks: for callers that validated once)."""
+    (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, mx, my, sec,
+     err) = tracing.build(i, p, r, w, ws.edge_rows, ws.diameter, N_RAYS, N_NEAREST,
+                          _ANGLE_OFFSET, QUAD_RTOL)
+    if status == tracing.EMPTY or not area > 0.0:
+        return Cell(i, p[i].copy(), float(w[i]), 0.0, np.full(2, np.nan), 0.0,
+                    np.empty(0, dtype=np.int64), None)
+    pole = np.array([px, py])
+    boundary = Boundary(cons, n_pairs, js, np.array([p[i, 0], p[i, 1], r[i], w[i]]), pole,
+                        bool(from_site), 4.0 * ws.diameter, starts, ends, which)
+    neighbors = np.unique(js[which[which < n_pairs]])
+    return Cell(i, p[i].copy(), float(w[i]), float(area), pole + np.array([mx, my]) / area,
+                float(sec), neighbors, boundary, float(err))
+
+
+def _turning(points: np.ndarray):
+    """Chord lengths and exterior angles of a closed convex polygon (CCW), for the apex bound.
+
+    Segment m runs from points[m] to points[m+1]; ``a[m]`` is the turn at its start, ``b[m]`` the
+    turn at its end (rad, clamped >= 0). By convexity the boundary between the two points lies
+    in the triangle on the chord with base angles a and b.
+    """
+    chord = np.roll(points, -1, axis=0) - points
+    length = np.hypot(chord[:, 0], chord[:, 1])
+    prev = np.roll(chord, 1, axis=0)
+    turn = np.arctan2(prev[:, 0] * chord[:, 1] - prev[:, 1] * chord[:, 0],
+                      prev[:, 0] * chord[:, 0] + prev[:, 1] * chord[:, 1])
+    turn = np.maximum(turn, 0.0)
+    return length, turn, np.roll(turn, -1)
+
+
+def boundary_points(b: Boundary, tol: float) -> np.ndarray:
+    """Points (m) on the exact boundary, CCW, whose polygon is within ``tol`` of the cell.
+
+    Refines every segment whose apex-triangle height (a rigorous bound of the distance between
+    the chord and the convex boundary it spans) exceeds ``tol``.
+    """
+    phi_v = b.vertex_angles()
+    starts = np.roll(phi_v, 1)
+    if len(phi_v) > 1:
+        starts[0] -= 2 * np.pi
+    else:
+        starts = b.starts.copy()
+        phi_v = b.ends.copy()
+    # Four points per arc to start with: its start vertex and three interior points.
+    frac = np.array([0.0, 0.25, 0.5, 0.75])
+    phi = (starts[:, None] + (phi_v - starts)[:, None] * frac[None, :]).ravel()
+    which = np.repeat(b.which, frac.size)
+    for _ in range(40):
+        rho = b.radius(phi, which)
+        pts = b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
+        length, ta, tb = _turning(pts)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            height = length * np.sin(ta) * np.sin(tb) / np.sin(ta + tb)
+        height = np.where((ta + tb) >= np.pi - 1e-12, np.inf, np.nan_to_num(height, nan=0.0))
+        nxt_phi = np.roll(phi, -1)
+        nxt_phi[-1] += 2 * np.pi
+        # A segment spanning a vertex (its ends on different arcs) is split at the vertex
+        # already; only refine within an arc.
+        refine = (height > tol) & (nxt_phi - phi > 1e-12)
+        if not refine.any():
+            break
+        mid = 0.5 * (phi[refine] + nxt_phi[refine])
+        phi = np.concatenate([phi, mid])
+        which = np.concatenate([which, which[refine]])
+        order = np.argsort(phi, kind="stable")
+        phi, which = phi[order], which[order]
+    return pts
