@@ -1,0 +1,104 @@
+"""The linear-in-parameters model of the closed loop (eqs. 16-25, 29) shared by all estimators.
+
+With the coverage law applied to the offset point P, u = Kp (C - P) (eq. 9), and a robot whose
+actuation scales every command by an unknown gain K, the point moves as pdot = K u. Per axis
+
+    y = P - C = a theta,   a = -pdot,   theta = 1 / (K Kp)            (eqs. 19-25)
+
+so theta is in s and K_hat = 1 / theta_hat (eq. 29) is in 1/s; with the paper's Kp = 1 /s it reads
+as the dimensionless actuation gain K. The model is diagonal (eq. 23), so each axis is estimated
+on its own. y and pdot must belong to the same point P and the same instant; pairing a position
+with a velocity one control step later or earlier biases the estimate (to about K (1 - K dt)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def as_vector2(name: str, value) -> np.ndarray:
+    """`value` as a finite float array of shape (2,), else ValueError naming `name`."""
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a pair of numbers, got {value!r}") from None
+    if v.shape != (2,):
+        raise ValueError(f"{name}: expected shape (2,), got {v.shape}")
+    if not (math.isfinite(v[0]) and math.isfinite(v[1])):
+        raise ValueError(f"{name}: contains NaN or infinite values ({v.tolist()})")
+    return v
+
+
+def as_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
+    """`value` as a finite float, optionally required > 0 or >= 0, else ValueError naming `name`."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: must be finite, got {v}")
+    if positive and not v > 0.0:
+        raise ValueError(f"{name}: must be > 0, got {v}")
+    if nonnegative and not v >= 0.0:
+        raise ValueError(f"{name}: must be >= 0, got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One sample of the model y = A theta (eqs. 23-25) for the offset point P.
+
+    pdot: measured velocity of P (m/s); y: P - C at the same instant (m). Stored as tuples.
+    """
+
+    pdot: tuple[float, float]
+    y: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pdot", tuple(float(v) for v in as_vector2("pdot", self.pdot)))
+        object.__setattr__(self, "y", tuple(float(v) for v in as_vector2("y", self.y)))
+
+    @property
+    def regressor(self) -> np.ndarray:
+        """Diagonal of A = diag(-pdot_x, -pdot_y) (eq. 23), m/s."""
+        return -np.asarray(self.pdot)
+
+
+def measurement_from_centroid(p, c, pdot) -> Measurement:
+    """Sample with y = P - C (eq. 24): offset point P (m), target C (m), velocity of P (m/s).
+
+    Exact only while the command really was u = Kp (C - P): once saturation or the collision guard
+    shortens the command, use `measurement_from_command`.
+    """
+    return Measurement(pdot=as_vector2("pdot", pdot), y=as_vector2("p", p) - as_vector2("c", c))
+
+
+def measurement_from_command(u, pdot, kp=1.0) -> Measurement:
+    """Sample with y = -u / Kp, u the velocity command of P actually sent (m/s), Kp in 1/s.
+
+    Equal to eq. 24 when u = Kp (C - P), and still consistent with pdot = K u when u was saturated
+    or guarded, so theta keeps meaning 1 / (K Kp). kp: scalar or per-axis pair (diagonal Kp).
+    """
+    u = as_vector2("u", u)
+    k = np.broadcast_to(np.asarray(kp, dtype=float), (2,)) if np.ndim(kp) == 0 else as_vector2("kp", kp)
+    if not np.all(np.isfinite(k)) or np.any(k <= 0.0):
+        raise ValueError(f"kp: must be finite and > 0, got {kp!r}")
+    return Measurement(pdot=as_vector2("pdot", pdot), y=-u / k)
+
+
+def gain_from_theta(theta, theta_floor: float) -> np.ndarray:
+    """K_hat = 1 / theta_hat per axis (eq. 29), in 1/s, bounded by 1 / theta_floor.
+
+    theta_hat is a network output and may pass through 0 (or turn negative) on inconsistent data;
+    inverting it there would give an unbounded gain and weights. Where |theta| < theta_floor the
+    magnitude is clamped to theta_floor, keeping the sign (theta = 0 counts as positive).
+    """
+    t = as_vector2("theta", theta)
+    floor = as_scalar("theta_floor", theta_floor, positive=True)
+    mag = np.maximum(np.abs(t), floor)
+    return np.where(t < 0.0, -1.0, 1.0) / mag

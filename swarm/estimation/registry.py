@@ -1,0 +1,59 @@
+"""Estimators by name, for configuration and command-line flags (`--estimator hnn|base|explicit`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import numpy as np
+
+from .explicit import ExplicitHnnEstimator, ExplicitHnnParams
+from .gradient import GradientEstimator, GradientParams
+from .hnn import HnnEstimator, HnnParams
+from .model import Measurement
+
+
+class Estimator(Protocol):
+    """What every estimator offers: pure steps over an immutable state."""
+
+    name: str
+
+    def initial_state(self) -> Any: ...
+
+    def step(self, state: Any, measurement: Measurement, dt: float) -> Any: ...
+
+    def theta(self, state: Any) -> np.ndarray: ...
+
+    def gain(self, state: Any) -> np.ndarray: ...
+
+
+_REGISTRY: dict[str, tuple[type, type]] = {
+    "hnn": (HnnEstimator, HnnParams),
+    "base": (GradientEstimator, GradientParams),
+    "explicit": (ExplicitHnnEstimator, ExplicitHnnParams),
+}
+
+ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def make_estimator(name: str, params: Any = None) -> Estimator:
+    """Estimator called `name` ("hnn", "base" or "explicit") with `params`.
+
+    params: None for the defaults, an instance of the matching parameter class (HnnParams,
+    GradientParams, ExplicitHnnParams), or a mapping of field overrides such as {"alpha": 6000}.
+    """
+    if name not in _REGISTRY:
+        raise ValueError(f"name: unknown estimator {name!r}; choose one of {', '.join(ESTIMATOR_NAMES)}")
+    cls, params_cls = _REGISTRY[name]
+    if params is None:
+        return cls(params_cls())
+    if isinstance(params, Mapping):
+        fields = {f.name for f in dataclasses.fields(params_cls)}
+        unknown = sorted(set(params) - fields)
+        if unknown:
+            raise ValueError(f"params: unknown field(s) {unknown} for {name!r}; known: {sorted(fields)}")
+        return cls(params_cls(**params))
+    if type(params) is not params_cls:
+        raise ValueError(f"params: expected {params_cls.__name__} for {name!r}, got {type(params).__name__}")
+    return cls(params)

@@ -1,0 +1,175 @@
+"""Power-cell weights from estimated gains (eqs. 30-31) and the mass-normalised form of [22].
+
+    delta_i = w_i - f(K_hat_i),   f(K) = |K| (Euclidean norm of the 2-vector K_hat)        (eq. 30)
+    w_i'    = -k_w sum_{j in N_i} (delta_i - delta_j)                 law "paper", eq. 31
+    w_i'    = -(k_w / M_i) sum_{j in N_i} (delta_i - delta_j)         law "pierson", [22]
+
+Weights are in m^2 (they enter the power distance of eq. 1), K_hat in 1/s, so f carries the
+paper's implicit unit conversion (1 m^2 per 1/s); k_w is in 1/s, M_i is the cell mass (m^2 for a
+uniform density of 1).
+
+Integration ("discrete-time trapezoidal integration", paper section 4): the rate r_k is sampled
+once per control step from the latest data (own w before the update, own K_hat, the neighbours'
+latest deltas) and integrated by the trapezoidal rule over the last two samples,
+
+    w_{k+1} = w_k + dt (r_k + r_{k-1}) / 2,
+
+the discrete integrator dt/2 (z + 1)/(z - 1) also used in the authors' estimator code; the first
+step has no r_{k-1} and uses r_k. For the consensus mode with Laplacian eigenvalue lambda this is
+stable iff dt k_w lambda < 2 (dt k_w lambda / M_i for [22]); lambda <= 2 max degree, so for
+k_w = 0.2 /s and six neighbours any dt < 0.83 s is stable (divide by M_i for "pierson").
+With symmetric neighbour sets the paper law conserves sum_i w_i exactly (eq. 38), and [22]'s law
+conserves sum_i M_i w_i for fixed masses; at steady state all deltas are equal, so
+w_i - w_j = f(K_i) - f(K_j) (Corollary 1, eq. 41).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .estimation.model import as_scalar, as_vector2
+
+LAWS: tuple[str, ...] = ("paper", "pierson")
+
+
+@dataclass(frozen=True)
+class WeightParams:
+    """k_w (1/s, paper: 0.2), law "paper" (eq. 31) or "pierson" ([22]), mass_floor (m^2).
+
+    mass_floor bounds the [22] gain k_w / M_i: an empty cell has M_i = 0.
+    """
+
+    k_w: float = 0.2
+    law: str = "paper"
+    mass_floor: float = 1e-2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "k_w", as_scalar("k_w", self.k_w, positive=True))
+        if self.law not in LAWS:
+            raise ValueError(f"law: must be one of {LAWS}, got {self.law!r}")
+        object.__setattr__(self, "mass_floor", as_scalar("mass_floor", self.mass_floor, positive=True))
+
+
+@dataclass(frozen=True)
+class WeightState:
+    """Weight w (m^2) and the rate sampled at the previous step (m^2/s), None before the first."""
+
+    w: float
+    rate: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "w", as_scalar("w", self.w))
+        if self.rate is not None:
+            object.__setattr__(self, "rate", as_scalar("rate", self.rate))
+
+
+def performance(k_hat) -> float:
+    """f(K_hat) = |K_hat|, Euclidean norm of the estimated gain pair (paper section 3.3)."""
+    return float(np.linalg.norm(as_vector2("k_hat", k_hat)))
+
+
+def weight_delta(w: float, k_hat) -> float:
+    """delta = w - f(K_hat) (eq. 30), in m^2."""
+    return as_scalar("w", w) - performance(k_hat)
+
+
+def _neighbour_deltas(neighbour_deltas) -> np.ndarray:
+    try:
+        d = np.asarray(neighbour_deltas, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"neighbour_deltas: expected a sequence of numbers, got {neighbour_deltas!r}") from None
+    if d.ndim > 1:
+        raise ValueError(f"neighbour_deltas: expected a 1-D sequence, got shape {d.shape}")
+    if not np.all(np.isfinite(d)):
+        raise ValueError("neighbour_deltas: contain NaN or infinite values")
+    return d.reshape(-1)
+
+
+def _mass_gain(params: WeightParams, mass) -> float:
+    if params.law == "paper":
+        return params.k_w
+    if mass is None:
+        raise ValueError("mass: required by the 'pierson' law")
+    m = as_scalar("mass", mass, nonnegative=True)
+    return params.k_w / max(m, params.mass_floor)
+
+
+def weight_rate(delta_i: float, neighbour_deltas, params: WeightParams = WeightParams(), mass: float | None = None) -> float:
+    """w_i' (m^2/s) from eq. 31, or [22]'s form with the cell mass M_i (m^2) for law "pierson".
+
+    No neighbours give a zero rate.
+    """
+    d_i = as_scalar("delta_i", delta_i)
+    d = _neighbour_deltas(neighbour_deltas)
+    return -_mass_gain(params, mass) * float(np.sum(d_i - d))
+
+
+def weight_step(
+    state: WeightState,
+    k_hat,
+    neighbour_deltas,
+    dt: float,
+    params: WeightParams = WeightParams(),
+    mass: float | None = None,
+) -> WeightState:
+    """One agent's weight after dt (s): trapezoidal rule over the previous and the current rate.
+
+    The current rate uses this agent's weight before the update, its K_hat (1/s), the neighbours'
+    latest deltas (m^2) and, for "pierson", its cell mass (m^2).
+    """
+    if not isinstance(state, WeightState):
+        raise ValueError(f"state: expected a WeightState, got {type(state).__name__}")
+    dt = as_scalar("dt", dt, nonnegative=True)
+    rate = weight_rate(weight_delta(state.w, k_hat), neighbour_deltas, params, mass)
+    previous = rate if state.rate is None else state.rate
+    return WeightState(w=state.w + 0.5 * dt * (rate + previous), rate=rate)
+
+
+def fleet_weight_step(
+    w,
+    prev_rate,
+    k_hat,
+    adjacency,
+    dt: float,
+    params: WeightParams = WeightParams(),
+    masses=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`weight_step` for a whole fleet at once: returns (new weights (n,), current rates (n,)).
+
+    w: (n,) weights (m^2); prev_rate: (n,) previous rates or None; k_hat: (n, 2) gains (1/s);
+    adjacency: (n, n) 0/1 neighbour matrix, adjacency[i, j] = 1 when j is in N_i (the diagonal is
+    irrelevant); masses: (n,) cell masses (m^2) for "pierson".
+    """
+    w = np.asarray(w, dtype=float)
+    if w.ndim != 1 or not np.all(np.isfinite(w)):
+        raise ValueError(f"w: expected a finite 1-D array, got shape {w.shape}")
+    n = w.shape[0]
+    k = np.asarray(k_hat, dtype=float)
+    if k.shape != (n, 2) or not np.all(np.isfinite(k)):
+        raise ValueError(f"k_hat: expected a finite array of shape ({n}, 2), got {k.shape}")
+    adj = np.asarray(adjacency, dtype=float)
+    if adj.shape != (n, n) or not np.all((adj == 0.0) | (adj == 1.0)):
+        raise ValueError(f"adjacency: expected a 0/1 matrix of shape ({n}, {n})")
+    dt = as_scalar("dt", dt, nonnegative=True)
+    if params.law == "paper":
+        gains = np.full(n, params.k_w)
+    else:
+        if masses is None:
+            raise ValueError("masses: required by the 'pierson' law")
+        m = np.asarray(masses, dtype=float)
+        if m.shape != (n,) or not np.all(np.isfinite(m)) or np.any(m < 0.0):
+            raise ValueError(f"masses: expected {n} finite values >= 0")
+        gains = params.k_w / np.maximum(m, params.mass_floor)
+    delta = w - np.linalg.norm(k, axis=1)
+    adj = adj.copy()
+    np.fill_diagonal(adj, 0.0)
+    rate = -gains * (adj.sum(axis=1) * delta - adj @ delta)
+    if prev_rate is None:
+        previous = rate
+    else:
+        previous = np.asarray(prev_rate, dtype=float)
+        if previous.shape != (n,) or not np.all(np.isfinite(previous)):
+            raise ValueError(f"prev_rate: expected {n} finite values or None")
+    return w + 0.5 * dt * (rate + previous), rate

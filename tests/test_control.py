@@ -1,0 +1,239 @@
+"""Point-offset control (eqs. 8-9, 14-15): kinematics, saturation, collision guard, no NaN."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from swarm.control import (
+    Command,
+    ControlParams,
+    axle_centre,
+    collision_guard,
+    coverage_velocity,
+    offset_point,
+    point_velocity,
+    saturate,
+    unicycle_command,
+    unicycle_from_point_velocity,
+)
+from swarm.estimation import make_estimator, measurement_from_command
+
+finite = dict(allow_nan=False, allow_infinity=False)
+coord = st.floats(-5.0, 5.0, **finite)
+angle = st.floats(-10.0, 10.0, **finite)
+speed = st.floats(-3.0, 3.0, **finite)
+
+
+def unicycle_exact(pose, v, omega, t):
+    """Exact unicycle pose after time t at constant (v, omega) (chord form, no 0/0 at omega = 0)."""
+    x, y, th = pose
+    half = 0.5 * omega * t
+    chord = v * t * (math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6.0)
+    return np.array([x + chord * math.cos(th + half), y + chord * math.sin(th + half), th + omega * t])
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=coord, y=coord, th=angle, v=speed, omega=speed, l=st.floats(0.02, 0.5))
+def test_eq_14_matches_finite_difference_of_the_offset_point(x, y, th, v, omega, l):
+    pose = np.array([x, y, th])
+    eps = 1e-6
+    p_plus = offset_point(unicycle_exact(pose, v, omega, eps), l)
+    p_minus = offset_point(unicycle_exact(pose, v, omega, -eps), l)
+    fd = (p_plus - p_minus) / (2 * eps)
+    assert point_velocity(v, omega, th, l) == pytest.approx(fd, abs=1e-6)
+    # eq. 14 is the inverse map: the (v, omega) that produce this point velocity are (v, omega).
+    v2, w2 = unicycle_from_point_velocity(fd, th, l)
+    assert (v2, w2) == pytest.approx((v, omega), abs=1e-5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(ux=speed, uy=speed, th=angle, l=st.floats(0.02, 0.5))
+def test_eq_14_then_its_inverse_is_identity(ux, uy, th, l):
+    v, w = unicycle_from_point_velocity((ux, uy), th, l)
+    assert point_velocity(v, w, th, l) == pytest.approx([ux, uy], abs=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=coord, y=coord, th=angle, l=st.floats(0.01, 1.0))
+def test_offset_point_and_axle_centre_are_inverse(x, y, th, l):
+    p = offset_point((x, y, th), l)
+    assert np.linalg.norm(p - [x, y]) == pytest.approx(l)
+    assert axle_centre(p, th, l) == pytest.approx([x, y], abs=1e-12)
+
+
+def test_coverage_law_eq_9():
+    assert coverage_velocity([1.0, 2.0], [2.0, 0.0], 0.5) == pytest.approx([0.5, -1.0])
+    assert coverage_velocity([1.0, 2.0], [2.0, 0.0], (1.0, 2.0)) == pytest.approx([1.0, -4.0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(v=st.floats(-20, 20, **finite), w=st.floats(-50, 50, **finite), th=angle)
+def test_saturation_respects_limits_and_keeps_the_direction_of_p(v, w, th):
+    p = ControlParams()
+    vs, ws, scale = saturate(v, w, p.v_max, p.omega_max)
+    assert abs(vs) <= p.v_max * (1 + 1e-12)
+    assert abs(ws) <= p.omega_max * (1 + 1e-12)
+    assert 0.0 < scale <= 1.0
+    assert (vs, ws) == pytest.approx((scale * v, scale * w))
+    if abs(v) <= p.v_max and abs(w) <= p.omega_max:
+        assert scale == 1.0
+    else:
+        assert max(abs(vs) / p.v_max, abs(ws) / p.omega_max) == pytest.approx(1.0)  # as fast as allowed
+    before = point_velocity(v, w, th, p.l)
+    after = point_velocity(vs, ws, th, p.l)
+    assert after == pytest.approx(scale * before, abs=1e-12)  # same direction of motion of P
+
+
+def test_command_without_neighbours_is_eq_15_when_not_saturated():
+    pose, target, p = (1.0, 2.0, 0.7), (1.2, 2.1), ControlParams()
+    cmd = unicycle_command(pose, target, 0.1, p)
+    point = offset_point(pose, p.l)
+    u = p.kp * (np.asarray(target) - point)
+    assert cmd.scale == 1.0 and not cmd.guarded
+    assert (cmd.v, cmd.omega) == pytest.approx(unicycle_from_point_velocity(u, pose[2], p.l))
+    assert cmd.point_velocity == pytest.approx(u)
+
+
+def test_command_saturates_far_targets_but_still_heads_for_them():
+    pose, target, p = (0.0, 0.0, 0.0), (3.0, 4.0), ControlParams()
+    cmd = unicycle_command(pose, target, 0.1, p)
+    assert abs(cmd.v) <= p.v_max + 1e-12 and abs(cmd.omega) <= p.omega_max + 1e-12
+    assert cmd.scale < 1.0
+    u = p.kp * (np.asarray(target) - offset_point(pose, p.l))
+    pv = np.asarray(cmd.point_velocity)
+    assert pv / np.linalg.norm(pv) == pytest.approx(u / np.linalg.norm(u))
+
+
+def test_target_at_p_gives_zero_command_and_nan_target_raises():
+    pose, p = (0.3, -0.2, 1.0), ControlParams()
+    cmd = unicycle_command(pose, offset_point(pose, p.l), 0.1, p)  # empty cell: caller passes P
+    assert (cmd.v, cmd.omega) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="target"):
+        unicycle_command(pose, (math.nan, 0.0), 0.1, p)
+    with pytest.raises(ValueError, match="target"):
+        unicycle_command(pose, (0.0, math.inf), 0.1, p)
+
+
+# --------------------------------------------------------------------------- collision guard
+
+
+def test_guard_removes_the_approach_component_in_contact_and_lets_sideways_motion_pass():
+    rho, dt = 0.21, 0.1
+    p = np.zeros(2)
+    other, r = np.array([[0.3, 0.0]]), np.array([0.1])  # gap = 0.3 - 0.21 - 0.1 < 0
+    u = collision_guard(p, [0.5, 0.4], other, r, rho, dt)
+    assert u == pytest.approx([0.0, 0.4])
+    u = collision_guard(p, [-0.5, 0.4], other, r, rho, dt)  # moving away: untouched
+    assert u == pytest.approx([-0.5, 0.4])
+
+
+def test_guard_limits_approach_speed_to_the_gap_per_step_and_ignores_distant_robots():
+    rho, dt = 0.21, 0.1
+    p = np.zeros(2)
+    other, r = np.array([[0.5, 0.0]]), np.array([0.1])  # gap 0.19 m -> 1.9 m/s allowed
+    assert collision_guard(p, [0.6, 0.0], other, r, rho, dt) == pytest.approx([0.6, 0.0])
+    other = np.array([[0.34, 0.0]])  # gap 0.03 m -> 0.3 m/s toward it
+    assert collision_guard(p, [0.6, 0.2], other, r, rho, dt) == pytest.approx([0.3, 0.2])
+
+
+def test_guard_between_two_neighbours_stops_the_wedge():
+    rho, dt = 0.21, 0.1
+    others = np.array([[0.25, 0.1], [0.25, -0.1]])
+    r = np.array([0.1, 0.1])  # both touching or overlapping P's disk
+    u = collision_guard(np.zeros(2), [1.0, 0.0], others, r, rho, dt)
+    assert u == pytest.approx([0.0, 0.0], abs=1e-12)
+
+
+def test_guard_with_coincident_neighbour_returns_zero_not_nan():
+    u = collision_guard([1.0, 1.0], [0.3, 0.2], [[1.0, 1.0]], [0.1], 0.21, 0.1)
+    assert u.tolist() == [0.0, 0.0]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 5),
+    ux=speed,
+    uy=speed,
+)
+def test_guard_result_is_feasible_and_the_nearest_feasible_velocity(seed, n, ux, uy):
+    rng = np.random.default_rng(seed)
+    rho, dt = 0.21, 0.1
+    p = np.zeros(2)
+    others = rng.uniform(-0.6, 0.6, size=(n, 2))
+    assume(np.all(np.linalg.norm(others, axis=1) > 1e-3))
+    r = rng.uniform(0.0, 0.2, size=n)
+    u = np.array([ux, uy])
+    g = collision_guard(p, u, others, r, rho, dt)
+    nrm = others / np.linalg.norm(others, axis=1)[:, None]
+    bound = np.maximum(np.linalg.norm(others, axis=1) - rho - r, 0.0) / dt
+    assert np.all(nrm @ g <= bound + 1e-9)
+    assert np.linalg.norm(g) <= np.linalg.norm(u) + 1e-12
+    # No feasible velocity among many samples is closer to u.
+    samples = rng.uniform(-3.5, 3.5, size=(4000, 2))
+    samples = np.vstack([samples, g + rng.normal(scale=1e-3, size=(500, 2))])
+    ok = np.all(samples @ nrm.T <= bound, axis=1)
+    if ok.any():
+        assert np.linalg.norm(g - u) <= np.min(np.linalg.norm(samples[ok] - u, axis=1)) + 1e-9
+
+
+def test_guarded_command_keeps_the_constraint_after_saturation_and_no_disk_overlap_forms():
+    # Drive straight at a parked neighbour: the gap shrinks but never closes.
+    p = ControlParams()
+    dt, pose = 0.1, np.array([0.0, 0.0, 0.0])
+    other, r = np.array([[1.0, 0.0]]), np.array([0.1])
+    for _ in range(100):
+        cmd = unicycle_command(pose, (2.0, 0.0), dt, p, other, r)
+        assert isinstance(cmd, Command)
+        pose = unicycle_exact(pose, cmd.v, cmd.omega, dt)
+        gap = np.linalg.norm(offset_point(pose, p.l) - other[0]) - p.rho - r[0]
+        assert gap >= -1e-9
+    assert gap < 0.01  # it did get close
+
+
+def test_command_feeds_a_consistent_measurement_to_the_estimator():
+    # A unicycle whose actuation is 0.9 of the command; saturation active; the estimator sees
+    # y = -u_sent / Kp and the offset point's actual velocity at the same instant.
+    p, dt, k = ControlParams(), 0.1, 0.9
+    est = make_estimator("hnn")
+    state, pose = est.initial_state(), np.array([0.0, 0.0, 0.3])
+    for step in range(60):
+        target = (2.0, 1.0) if step < 30 else (0.0, 1.5)
+        cmd = unicycle_command(pose, target, dt, p)
+        pdot = point_velocity(k * cmd.v, k * cmd.omega, pose[2], p.l)
+        state = est.step(state, measurement_from_command(cmd.point_velocity, pdot, p.kp), dt)
+        pose = unicycle_exact(pose, k * cmd.v, k * cmd.omega, dt)
+    assert est.gain(state) == pytest.approx([k, k], rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda: ControlParams(l=0.0), "l"),
+        (lambda: ControlParams(kp=-1.0), "kp"),
+        (lambda: ControlParams(kp=(1.0, 0.0)), "kp"),
+        (lambda: ControlParams(v_max=math.nan), "v_max"),
+        (lambda: ControlParams(omega_max=0.0), "omega_max"),
+        (lambda: ControlParams(r_robot=-0.1), "r_robot"),
+        (lambda: offset_point((0.0, 0.0), 0.1), "pose"),
+        (lambda: offset_point((0.0, math.nan, 0.0), 0.1), "pose"),
+        (lambda: unicycle_command((0.0, 0.0, 0.0), (1.0, 1.0), 0.0), "dt"),
+        (lambda: unicycle_command((0.0, 0.0, 0.0), (1.0, 1.0), -0.1), "dt"),
+        (lambda: unicycle_command((0.0, 0.0, 0.0), (1.0, 1.0), 0.1, params=None), "params"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, 1.0]], radii=[0.1, 0.2]), "radii"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, math.nan]], radii=[0.1]), "others"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, 1.0]], radii=[-0.1]), "radii"),
+        (lambda: collision_guard([0, 0], [1, 0], [[1, 0]], [0.1], 0.2, math.inf), "dt"),
+        (lambda: saturate(1.0, math.nan, 0.65, 3.0), "omega"),
+        (lambda: unicycle_from_point_velocity((1.0, 0.0), 0.0, -0.1), "l"),
+        (lambda: point_velocity(1.0, 0.0, math.nan, 0.1), "theta"),
+    ],
+)
+def test_bad_input_raises_value_error_naming_the_argument(call, name):
+    with pytest.raises(ValueError, match=name):
+        call()
