@@ -141,21 +141,19 @@ class Cell:
 
 
 def _as_config(i, positions, radii, weights, ws):
+    """Arrays of a configuration with their shapes checked; numbers are checked in the kernel."""
     if not isinstance(ws, Workspace):
         raise ValueError(f"ws: expected a Workspace, got {type(ws).__name__}")
-    try:
-        p = np.asarray(positions, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError("positions: not an array of numbers") from None
+    p = _array("positions", positions)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
         raise ValueError(f"positions: expected shape (n, 2) with n >= 1, got {p.shape}")
     n = len(p)
-    r = _vector("radii", radii, n)
-    w = _vector("weights", weights, n)
-    if not np.all(np.isfinite(p)):
-        raise ValueError("positions: contain NaN or infinite values")
-    if np.any(r < 0):
-        raise ValueError("radii: must be >= 0")
+    r = _array("radii", radii)
+    w = _array("weights", weights)
+    if r.shape != (n,):
+        raise ValueError(f"radii: expected shape ({n},), got {r.shape}")
+    if w.shape != (n,):
+        raise ValueError(f"weights: expected shape ({n},), got {w.shape}")
     if i is not None:
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
             raise ValueError(f"i: expected an integer index, got {i!r}")
@@ -164,16 +162,20 @@ def _as_config(i, positions, radii, weights, ws):
     return p, r, w
 
 
-def _vector(name, values, n):
+def _array(name, values):
+    if type(values) is np.ndarray and values.dtype == np.float64:
+        return values
     try:
-        v = np.asarray(values, dtype=float)
+        return np.asarray(values, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: not an array of numbers") from None
-    if v.shape != (n,):
-        raise ValueError(f"{name}: expected shape ({n},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: contain NaN or infinite values")
-    return v
+
+
+_BAD_INPUT = {
+    tracing.BAD_POSITIONS: "positions: contain NaN or infinite values",
+    tracing.BAD_RADII: "radii: must be finite and >= 0",
+    tracing.BAD_WEIGHTS: "weights: contain NaN or infinite values",
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,18 +200,17 @@ def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
 
 def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspace) -> Cell:
     """``gpvd_cell`` on validated float arrays (no checks: for callers that validated once)."""
-    (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, mx, my, sec,
-     err) = tracing.build(i, p, r, w, ws.edge_rows, ws.diameter, N_RAYS, N_NEAREST,
-                          _ANGLE_OFFSET, QUAD_RTOL)
-    if status == tracing.EMPTY or not area > 0.0:
-        return Cell(i, p[i].copy(), float(w[i]), 0.0, np.full(2, np.nan), 0.0,
-                    np.empty(0, dtype=np.int64), None)
-    pole = np.array([px, py])
-    boundary = Boundary(cons, n_pairs, js, np.array([p[i, 0], p[i, 1], r[i], w[i]]), pole,
-                        bool(from_site), 4.0 * ws.diameter, starts, ends, which)
-    neighbors = np.unique(js[which[which < n_pairs]])
-    return Cell(i, p[i].copy(), float(w[i]), float(area), pole + np.array([mx, my]) / area,
-                float(sec), neighbors, boundary, float(err))
+    (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, cx, cy, sec, err,
+     neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.diameter, N_RAYS, N_NEAREST,
+                                _ANGLE_OFFSET, QUAD_RTOL)
+    if status != tracing.OK:
+        if status in _BAD_INPUT:
+            raise ValueError(_BAD_INPUT[status])
+        return Cell(i, p[i].copy(), float(w[i]), 0.0, np.full(2, np.nan), 0.0, neighbors, None)
+    boundary = Boundary(cons, n_pairs, js, np.array([p[i, 0], p[i, 1], r[i], w[i]]),
+                        np.array([px, py]), from_site, 4.0 * ws.diameter, starts, ends, which)
+    return Cell(i, p[i].copy(), float(w[i]), area, np.array([cx, cy]), sec, neighbors, boundary,
+                err)
 
 
 def _turning(points: np.ndarray):

@@ -28,8 +28,9 @@ _INF = math.inf
 @njit(cache=True)
 def pair_value(qx, qy, xi, yi, ri, wi, xj, yj, rj, wj):
     """g_ij(q) of eq. 1 (guaranteed form): <= 0 where q is in the pairwise region (m^2)."""
-    di = math.hypot(qx - xi, qy - yi)
-    dj = math.hypot(qx - xj, qy - yj)
+    ax, ay, bx, by = qx - xi, qy - yi, qx - xj, qy - yj
+    di = math.sqrt(ax * ax + ay * ay)
+    dj = math.sqrt(bx * bx + by * by)
     out = max(dj - rj, 0.0)
     return (di + ri) ** 2 - wi - out * out + wj
 
@@ -154,8 +155,8 @@ def general_exit(xi, yi, ri, wi, xj, yj, rj, wj, px, py, ux, uy, t_max):
         qx, qy = px + t * ux, py + t * uy
         ax, ay = qx - xi, qy - yi
         bx, by = qx - xj, qy - yj
-        di = math.hypot(ax, ay)
-        dj = math.hypot(bx, by)
+        di = math.sqrt(ax * ax + ay * ay)
+        dj = math.sqrt(bx * bx + by * by)
         out = max(dj - rj, 0.0)
         g = (di + ri) ** 2 - wi - out * out + wj
         if g <= 0.0:
@@ -183,7 +184,6 @@ def exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap):
     xj, yj, rj, wj = cons[k, 0], cons[k, 1], cons[k, 2], cons[k, 3]
     if from_site:
         return min(site_exit(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy), t_cap)
-    t_max = t_cap
-    for e in range(n_pairs, cons.shape[0]):
-        t_max = min(t_max, edge_exit(cons[e, 0], cons[e, 1], cons[e, 2], px, py, ux, uy))
-    return min(general_exit(xi, yi, ri, wi, xj, yj, rj, wj, px, py, ux, uy, t_max), t_cap)
+    # Searching up to t_cap (not just to the workspace edge) keeps T continuous, which the
+    # certification of arcs near the workspace boundary relies on.
+    return min(general_exit(xi, yi, ri, wi, xj, yj, rj, wj, px, py, ux, uy, t_cap), t_cap)

@@ -21,11 +21,29 @@ from .constraints import exit_distance, pair_value, site_interval
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 
 TWO_PI = 2.0 * math.pi
+#: Widest piece of a curved arc integrated by one Gauss-Kronrod rule (rad).
+PIECE_MAX = math.pi / 6.0
 _INF = math.inf
 
 # Outcome codes of ``build``.
 EMPTY = 0
 OK = 1
+BAD_POSITIONS = 2  # NaN or infinite positions
+BAD_RADII = 3  # NaN, infinite or negative radii
+BAD_WEIGHTS = 4  # NaN or infinite weights
+
+
+@njit(cache=True)
+def check_config(p, r, w):
+    """Status code of a configuration: OK, or which argument holds a bad number."""
+    for j in range(p.shape[0]):
+        if not (math.isfinite(p[j, 0]) and math.isfinite(p[j, 1])):
+            return BAD_POSITIONS
+        if not (math.isfinite(r[j]) and r[j] >= 0.0):
+            return BAD_RADII
+        if not math.isfinite(w[j]):
+            return BAD_WEIGHTS
+    return OK
 
 
 @njit(cache=True)
@@ -114,20 +132,13 @@ def reach_bound(phi, rho):
 
 
 @njit(cache=True)
-def _column(cons, n_pairs, site, px, py, from_site, phi, t_cap):
-    col = np.empty(cons.shape[0])
-    ux, uy = math.cos(phi), math.sin(phi)
-    for k in range(cons.shape[0]):
-        col[k] = exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap)
-    return col
-
-
-@njit(cache=True)
 def sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap):
     """Exit distances (K, M) of every constraint along the rays at angles ``phi``."""
     t = np.empty((cons.shape[0], len(phi)))
     for m in range(len(phi)):
-        t[:, m] = _column(cons, n_pairs, site, px, py, from_site, phi[m], t_cap)
+        ux, uy = math.cos(phi[m]), math.sin(phi[m])
+        for k in range(cons.shape[0]):
+            t[k, m] = exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap)
     return t
 
 
@@ -191,26 +202,34 @@ def _insert(phi, t, new_phi, new_t, offset):
 def _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol):
     """Arcs between the vertices found between consecutive rays.
 
-    Returns (starts, ends, which, cut_phi): ``cut_phi`` lists vertex estimates where a third
-    constraint cuts in; those rays must join the sample set before the arcs are final.
+    Returns (starts, ends, which, act, sw, rv, cut): ``act`` the bounding constraint on each
+    ray, ``sw`` the rays after which a vertex lies, ``rv`` the vertices' distances from the
+    pole, and ``cut`` the vertex angles where a third constraint cuts in (those rays must join
+    the sample set before the arcs are final).
     """
     m = len(phi)
     act = np.empty(m, dtype=np.int64)
     for k in range(m):
         act[k] = np.argmin(t[:, k])
-    sw = []
+    n_sw = 0
     for k in range(m):
         if act[k] != act[(k + 1) % m]:
-            sw.append(k)
+            n_sw += 1
+    sw = np.empty(n_sw, dtype=np.int64)
+    q = 0
+    for k in range(m):
+        if act[k] != act[(k + 1) % m]:
+            sw[q] = k
+            q += 1
     cut = []
-    if len(sw) == 0:
+    if n_sw == 0:
         starts = np.array([phi[0]])
         ends = np.array([phi[0] + TWO_PI])
         which = np.array([act[0]])
-        return starts, ends, which, np.array(cut, dtype=np.float64)
-    n_sw = len(sw)
+        return starts, ends, which, act, sw, np.empty(0), np.array(cut, dtype=np.float64)
     ends = np.empty(n_sw)
     which = np.empty(n_sw, dtype=np.int64)
+    rv = np.empty(n_sw)
     for s in range(n_sw):
         k = sw[s]
         k2 = (k + 1) % m
@@ -232,19 +251,127 @@ def _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol):
                     break
         ends[s] = x
         which[s] = a
+        rv[s] = min(ta, tb)
     starts = np.empty(n_sw)
     starts[1:] = ends[:-1]
     starts[0] = ends[-1] - TWO_PI
-    return starts, ends, which, np.array(cut, dtype=np.float64)
+    return starts, ends, which, act, sw, rv, np.array(cut, dtype=np.float64)
 
 
 @njit(cache=True)
-def _gk_arc(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, tol, ox, oy):
-    """Gauss-Kronrod (7, 15) polar moments of one arc, or a cut angle if another constraint
-    bounds the cell at a node. Returns (cut, area, area_error, m1x, m1y, second).
+def is_straight(k, n_pairs, cons, site):
+    """Whether constraint k's boundary is a line: a workspace edge, or a pair with r_i = r_j = 0
+    (the power-diagram bisector)."""
+    return k >= n_pairs or (site[2] == 0.0 and cons[k, 2] == 0.0)
 
-    The error estimate is QUADPACK's for QK15: |K15 - G7| scaled by (200 |K15 - G7| / resasc)^1.5
-    (resasc measures the integrand's variation), which tracks the K15 error of smooth integrands.
+
+@njit(cache=True)
+def _merge(phi, t, act, sw, xv, rv, bk):
+    """Boundary points in angular order: every ray's exit point and the vertices between rays.
+
+    Returns (ang, rho, seg): ``seg[k]`` is the constraint bounding the cell from point k to
+    point k+1 (cyclic).
+    """
+    m_rays, n_sw = len(phi), len(sw)
+    n = m_rays + n_sw
+    ang = np.empty(n)
+    rho = np.empty(n)
+    seg = np.empty(n, dtype=np.int64)
+    k = 0
+    s = 0
+    for m in range(m_rays):
+        ang[k], rho[k], seg[k] = phi[m], t[act[m], m], act[m]
+        k += 1
+        if s < n_sw and sw[s] == m:
+            ang[k], rho[k], seg[k] = xv[s], rv[s], bk[s]
+            k += 1
+            s += 1
+    return ang, rho, seg
+
+
+@njit(cache=True)
+def _uncertified(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, tol_g):
+    """Midpoint angles of the curved segments that no constraint provably leaves alone.
+
+    The boundary of convex R_A between two of its points lies in the triangle on their chord
+    whose other sides extend the chords to R_A's boundary points one segment-width before and
+    after. If every other region contains the triangle's apex (it contains the other two
+    corners already, and regions are convex), no constraint can cut the segment. Otherwise the
+    segment is split (its midpoint returned), as it is when the triangle does not close or a
+    neighbouring ray misses R_A's boundary.
+    """
+    n = len(ang)
+    out = []
+    for k in range(n):
+        a = seg[k]
+        if is_straight(a, n_pairs, cons, site):
+            continue
+        k1 = (k + 1) % n
+        a0 = ang[k]
+        a1 = ang[k1] + (TWO_PI if k1 == 0 else 0.0)
+        width = a1 - a0
+        mid = 0.5 * (a0 + a1)
+        if width <= 1e-12:
+            continue
+        p_prev, p_next = a0 - width, a1 + width
+        t_prev = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(p_prev),
+                               math.sin(p_prev), t_cap)
+        t_next = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(p_next),
+                               math.sin(p_next), t_cap)
+        if t_prev >= t_cap or t_next >= t_cap:
+            out.append(mid)
+            continue
+        x0, y0 = t_prev * math.cos(p_prev), t_prev * math.sin(p_prev)
+        x1, y1 = rho[k] * math.cos(a0), rho[k] * math.sin(a0)
+        x2, y2 = rho[k1] * math.cos(a1), rho[k1] * math.sin(a1)
+        x3, y3 = t_next * math.cos(p_next), t_next * math.sin(p_next)
+        dx0, dy0 = x1 - x0, y1 - y0
+        cx, cy = x2 - x1, y2 - y1
+        dx1, dy1 = x3 - x2, y3 - y2
+        l0, lc, l1 = math.hypot(dx0, dy0), math.hypot(cx, cy), math.hypot(dx1, dy1)
+        if lc == 0.0:
+            continue
+        if l0 == 0.0 or l1 == 0.0:
+            out.append(mid)
+            continue
+        sa = max((dx0 * cy - dy0 * cx) / (l0 * lc), 0.0)
+        ca = (dx0 * cx + dy0 * cy) / (l0 * lc)
+        sb = max((cx * dy1 - cy * dx1) / (lc * l1), 0.0)
+        cb = (cx * dx1 + cy * dy1) / (lc * l1)
+        sab = sa * cb + ca * sb
+        if sab <= 1e-12:
+            out.append(mid)
+            continue
+        side = lc * sb / sab
+        qx = px + x1 + side * dx0 / l0
+        qy = py + y1 + side * dy0 / l0
+        before, after = seg[k - 1], seg[k1]
+        for q in range(cons.shape[0]):
+            # The constraints meeting A at the segment's end vertices cross A there; the test
+            # would fail for them whenever they cross at a shallow angle, so they are left out
+            # (a third crossing within one segment would need nearly coincident curves).
+            if q == a or q == before or q == after:
+                continue
+            if q >= n_pairs:
+                ok = cons[q, 0] * qx + cons[q, 1] * qy - cons[q, 2] <= tol_g
+            else:
+                same = (cons[q, 0] == cons[a, 0] and cons[q, 1] == cons[a, 1]
+                        and cons[q, 2] == cons[a, 2] and cons[q, 3] == cons[a, 3])
+                ok = same or pair_value(qx, qy, site[0], site[1], site[2], site[3], cons[q, 0],
+                                        cons[q, 1], cons[q, 2], cons[q, 3]) <= tol_g
+            if not ok:
+                out.append(mid)
+                break
+    return np.array(out, dtype=np.float64)
+
+
+@njit(cache=True)
+def _gk_segment(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, ox, oy):
+    """Gauss-Kronrod (7, 15) polar moments of the cell between angles s and e, on constraint k.
+
+    Returns (area, area_error, m1x, m1y, second). The error estimate is QUADPACK's for QK15:
+    |K15 - G7| scaled by (200 |K15 - G7| / resasc)^1.5, resasc measuring the integrand's
+    variation, which tracks the K15 error of smooth integrands.
     """
     half = 0.5 * (e - s)
     mid = 0.5 * (e + s)
@@ -255,11 +382,6 @@ def _gk_arc(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, tol, ox, oy)
         x = mid + half * NODES[j]
         ux, uy = math.cos(x), math.sin(x)
         rho = exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap)
-        lim = rho - tol
-        for q in range(cons.shape[0]):
-            if q != k:
-                if exit_distance(q, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap) < lim:
-                    return x, 0.0, 0.0, 0.0, 0.0, 0.0
         r2 = rho * rho
         r3 = r2 * rho / 3.0
         f_area = 0.5 * r2
@@ -278,28 +400,67 @@ def _gk_arc(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, tol, ox, oy)
     if resasc > 0.0 and err > 0.0:
         err = resasc * min(1.0, (200.0 * err / resasc) ** 1.5)
     err = max(err, 50.0 * 2.2e-16 * abs(ak))
-    return _INF, half * ak, abs(half) * err, half * mx, half * my, half * sec
+    return half * ak, abs(half) * err, half * mx, half * my, half * sec
 
 
 @njit(cache=True)
-def _integrate(starts, ends, which, cons, n_pairs, site, px, py, from_site, t_cap, tol, rtol):
-    """Polar moments over the arcs, halving arcs until the error estimate meets the tolerance.
+def _triangle(x1, y1, x2, y2, ox, oy):
+    """Area, first moment about the pole and second moment about p_i of the triangle
+    (pole, pole + P1, pole + P2), P relative to the pole; ``o`` = pole - p_i. Signed (CCW > 0)."""
+    area = 0.5 * (x1 * y2 - x2 * y1)
+    gx, gy = (x1 + x2) / 3.0, (y1 + y2) / 3.0
+    # Second moment about the centroid: area * (sum of squared corner distances) / 12.
+    s2 = (gx * gx + gy * gy) + (x1 - gx) ** 2 + (y1 - gy) ** 2 + (x2 - gx) ** 2 + (y2 - gy) ** 2
+    cx, cy = gx + ox, gy + oy
+    return area, area * gx, area * gy, area * (s2 / 12.0 + cx * cx + cy * cy)
 
-    The tolerance is ``rtol`` times the area, shared among arcs in proportion to their angle.
-    Returns (cut, area, m1x, m1y, second, err); ``cut`` is finite when a node showed a constraint
-    cutting an arc between the first rays (that ray must join the samples first).
+
+@njit(cache=True)
+def _integrate(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, rtol):
+    """Polar moments of the cell, segment by segment between consecutive boundary points.
+
+    Straight segments are exact triangles; curved ones use Gauss-Kronrod, halved until the
+    error estimate meets ``rtol`` times the area (shared in proportion to angle).
+    Returns (area, m1x, m1y, second, err).
     """
     ox, oy = px - site[0], py - site[1]
-    n = len(starts)
+    n = len(ang)
+    # Pieces: straight segments one by one (exact triangles); consecutive curved segments on
+    # the same constraint merged up to PIECE_MAX rad, so that quadrature nodes are not wasted.
     res = np.empty((n, 5))
+    p_s = np.empty(n)
+    p_e = np.empty(n)
+    p_k = np.empty(n, dtype=np.int64)
+    n_p = 0
     total = 0.0
-    for idx in range(n):
-        cut, a_k, a_e, m_x, m_y, se = _gk_arc(starts[idx], ends[idx], which[idx], cons, n_pairs,
-                                              site, px, py, from_site, t_cap, tol, ox, oy)
-        if cut < _INF:
-            return cut, 0.0, 0.0, 0.0, 0.0, 0.0
-        res[idx, 0], res[idx, 1], res[idx, 2], res[idx, 3], res[idx, 4] = a_k, a_e, m_x, m_y, se
-        total += a_k
+    k = 0
+    while k < n:
+        a = seg[k]
+        k1 = (k + 1) % n
+        a0 = ang[k]
+        a1 = ang[k1] + (TWO_PI if k1 == 0 else 0.0)
+        if is_straight(a, n_pairs, cons, site):
+            x1, y1 = rho[k] * math.cos(a0), rho[k] * math.sin(a0)
+            x2, y2 = rho[k1] * math.cos(a1), rho[k1] * math.sin(a1)
+            ar, m_x, m_y, se = _triangle(x1, y1, x2, y2, ox, oy)
+            res[n_p, 0], res[n_p, 1], res[n_p, 2], res[n_p, 3], res[n_p, 4] = ar, -1.0, m_x, \
+                m_y, se
+            k += 1
+        else:
+            while k + 1 < n and seg[k + 1] == a:
+                k2 = (k + 2) % n
+                nxt = ang[k2] + (TWO_PI if k2 == 0 else 0.0)
+                if nxt - a0 > PIECE_MAX:
+                    break
+                k += 1
+                a1 = nxt
+            k += 1
+            ar, er, m_x, m_y, se = _gk_segment(a0, a1, a, cons, n_pairs, site, px, py,
+                                               from_site, t_cap, ox, oy)
+            res[n_p, 0], res[n_p, 1], res[n_p, 2], res[n_p, 3], res[n_p, 4] = ar, er, m_x, m_y, se
+        p_s[n_p], p_e[n_p], p_k[n_p] = a0, a1, a
+        n_p += 1
+        total += ar
     budget = rtol * max(total, 1e-300) / TWO_PI
     area = mx = my = sec = err = 0.0
     stack_s = [0.0]
@@ -308,30 +469,28 @@ def _integrate(starts, ends, which, cons, n_pairs, site, px, py, from_site, t_ca
     stack_s.pop()
     stack_e.pop()
     stack_k.pop()
-    for idx in range(n):
-        d = res[idx, 1]
-        if d <= budget * (ends[idx] - starts[idx]):
-            area += res[idx, 0]
-            mx += res[idx, 2]
-            my += res[idx, 3]
-            sec += res[idx, 4]
-            err += d
+    for k in range(n_p):
+        d = res[k, 1]
+        if d <= budget * (p_e[k] - p_s[k]):
+            area += res[k, 0]
+            mx += res[k, 2]
+            my += res[k, 3]
+            sec += res[k, 4]
+            err += max(d, 0.0)
         else:
-            stack_s.append(starts[idx])
-            stack_e.append(ends[idx])
-            stack_k.append(which[idx])
+            stack_s.append(p_s[k])
+            stack_e.append(p_e[k])
+            stack_k.append(p_k[k])
     while len(stack_s) > 0:
-        s0, e0, k = stack_s.pop(), stack_e.pop(), stack_k.pop()
+        s0, e0, a = stack_s.pop(), stack_e.pop(), stack_k.pop()
         m0 = 0.5 * (s0 + e0)
         for half in range(2):
             s = s0 if half == 0 else m0
             e = m0 if half == 0 else e0
-            cut, a_k, d, m_x, m_y, se = _gk_arc(s, e, k, cons, n_pairs, site, px, py,
-                                                from_site, t_cap, tol, ox, oy)
-            if cut < _INF:
-                return cut, 0.0, 0.0, 0.0, 0.0, 0.0
+            ar, d, m_x, m_y, se = _gk_segment(s, e, a, cons, n_pairs, site, px, py, from_site,
+                                              t_cap, ox, oy)
             if d <= budget * (e - s) or e - s <= 1e-12:
-                area += a_k
+                area += ar
                 mx += m_x
                 my += m_y
                 sec += se
@@ -339,30 +498,35 @@ def _integrate(starts, ends, which, cons, n_pairs, site, px, py, from_site, t_ca
             else:
                 stack_s.append(s)
                 stack_e.append(e)
-                stack_k.append(k)
-    return _INF, area, mx, my, sec, err
+                stack_k.append(a)
+    return area, mx, my, sec, err
 
 
 @njit(cache=True)
 def trace(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol, rtol, offset):
     """Arcs and polar moments of the cell from the first rays (see module docstring).
 
+    Rays are added wherever a vertex or a segment is not certified, until none is left.
     Returns (starts, ends, which, area, m1x, m1y, second, err); m1 is the first moment about
     the pole (m^3), second the integral of |q - p_i|^2 (m^4), err the quadrature estimate (m^2).
     """
-    for _ in range(200):
-        starts, ends, which, cut = _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap,
-                                         tol)
+    tol_g = tol * (t_cap + 1.0)
+    for _ in range(400):
+        starts, ends, which, act, sw, rv, cut = _arcs(cons, n_pairs, site, px, py, from_site,
+                                                      phi, t, t_cap, tol)
         if len(cut) == 0:
-            c, area, mx, my, sec, err = _integrate(starts, ends, which, cons, n_pairs, site, px,
-                                                   py, from_site, t_cap, tol, rtol)
-            if c == _INF:
+            bk = np.empty(len(sw), dtype=np.int64)
+            for s in range(len(sw)):
+                bk[s] = act[(sw[s] + 1) % len(phi)]
+            ang, rho, seg = _merge(phi, t, act, sw, ends, rv, bk)
+            cut = _uncertified(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap,
+                               tol_g)
+            if len(cut) == 0:
+                area, mx, my, sec, err = _integrate(ang, rho, seg, cons, n_pairs, site, px, py,
+                                                    from_site, t_cap, rtol)
                 return starts, ends, which, area, mx, my, sec, err
-            cut = np.array([c])
-        cols = np.empty((cons.shape[0], len(cut)))
-        for q in range(len(cut)):
-            cols[:, q] = _column(cons, n_pairs, site, px, py, from_site, cut[q], t_cap)
-        phi, t = _insert(phi, t, cut, cols, offset)
+        phi, t = _insert(phi, t, cut, sample_rays(cons, n_pairs, site, px, py, from_site, cut,
+                                                   t_cap), offset)
     raise RuntimeError("cell boundary did not settle")
 
 
@@ -392,10 +556,17 @@ def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol):
 
     Neighbours are pruned: the nearest ``n_nearest`` first; any other j whose region might not
     contain the disk of radius ``reach`` (a rigorous bound of the cell's extent) around p_i is
-    added and the cell traced again. Returns (status, js, cons, n_pairs, pole_x, pole_y,
-    from_site, starts, ends, which, area, m1x, m1y, second, err).
+    added and the cell traced again. Input numbers are checked first (``check_config``).
+    Returns (status, js, cons, n_pairs, pole_x, pole_y, from_site, starts, ends, which, area,
+    centroid_x, centroid_y, second, err, neighbors).
     """
     n = p.shape[0]
+    e0 = np.empty(0)
+    i0 = np.empty(0, dtype=np.int64)
+    status = check_config(p, r, w)
+    if status != OK:
+        return (status, i0, np.empty((0, 4)), 0, 0.0, 0.0, False, e0, e0, i0, 0.0, 0.0, 0.0,
+                0.0, 0.0, i0)
     site = np.array([p[i, 0], p[i, 1], r[i], w[i]])
     others = np.empty(n - 1, dtype=np.int64)
     dist = np.empty(n - 1)
@@ -418,9 +589,8 @@ def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol):
         cons, js, n_pairs = assemble(i, chosen, others, p, r, w, edges)
         found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset)
         if not found:
-            e0 = np.empty(0)
-            return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0,
-                    np.empty(0, dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0)
+            return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0, i0, 0.0, 0.0, 0.0, 0.0,
+                    0.0, i0)
         t = sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap)
         if chosen.all():
             break
@@ -441,8 +611,16 @@ def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol):
             break
     starts, ends, which, area, mx, my, sec, err = trace(cons, n_pairs, site, px, py, from_site,
                                                         phi, t, t_cap, tol, rtol, offset)
-    return (OK, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, mx, my, sec,
-            err)
+    if not area > 0.0:
+        return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0, i0, 0.0, 0.0, 0.0, 0.0,
+                0.0, i0)
+    bounding = np.zeros(len(js), dtype=np.bool_)
+    for a in range(len(which)):
+        if which[a] < n_pairs:
+            bounding[which[a]] = True
+    neighbors = np.sort(js[bounding])
+    return (OK, js, cons, n_pairs, px, py, from_site, starts, ends, which, area,
+            px + mx / area, py + my / area, sec, err, neighbors)
 
 
 @njit(cache=True)
