@@ -1,9 +1,17 @@
 """Guaranteed power Voronoi cells, their moments under a density, and the coverage cost.
 
-Pure numpy/shapely computation, no I/O. See docs/geometry.md for the method and its error bounds.
+Pure computation (numpy, numba kernels, shapely for output polygons), no I/O. See
+docs/geometry.md for the method and its error bounds.
 """
 
-from .cell import Cell, Moments, gpvd_cell, gpvd_cells
+from .cell import Boundary, Cell, Moments, build_cell, gpvd_cell, gpvd_cells
+from .coverage import (NeutralRegion, cells_of, coverage_cost, neutral_region, region_ratios,
+                       workspace_mass)
+from .density import GaussianMixture, RasterDensity, UniformDensity
 from .workspace import Workspace
 
-__all__ = ["Cell", "Moments", "Workspace", "gpvd_cell", "gpvd_cells"]
+__all__ = [
+    "Boundary", "Cell", "GaussianMixture", "Moments", "NeutralRegion", "RasterDensity",
+    "UniformDensity", "Workspace", "build_cell", "cells_of", "coverage_cost", "gpvd_cell",
+    "gpvd_cells", "neutral_region", "region_ratios", "workspace_mass",
+]

@@ -39,10 +39,15 @@ class Boundary:
     site: np.ndarray
     pole: np.ndarray
     from_site: bool
-    t_cap: float
+    scale: float  # workspace diameter (m)
     starts: np.ndarray
     ends: np.ndarray
     which: np.ndarray
+
+    @property
+    def t_cap(self) -> float:
+        """Cap on exit distances used by the kernels (m): beyond any point of the workspace."""
+        return 4.0 * self.scale
 
     def radius(self, phi: np.ndarray, which: np.ndarray) -> np.ndarray:
         """rho (m) at angles ``phi`` on the arcs of constraints ``which`` (same shape)."""
@@ -105,8 +110,16 @@ class Cell:
             if self.boundary is None:
                 self._polygons[tol] = shapely.Polygon()
             else:
-                self._polygons[tol] = shapely.Polygon(boundary_points(self.boundary, tol))
+                self._polygons[tol] = shapely.Polygon(self.boundary_points(tol))
         return self._polygons[tol]
+
+    def boundary_points(self, tol: float) -> np.ndarray:
+        """Points (m, CCW) on the exact boundary whose polygon is within ``tol`` m of the cell."""
+        if not (tol > 0 and np.isfinite(tol)):
+            raise ValueError(f"tol: must be a positive finite length, got {tol!r}")
+        if self.boundary is None:
+            return np.empty((0, 2))
+        return boundary_points(self.boundary, tol)
 
     @cached_property
     def vertices(self) -> np.ndarray:
@@ -208,7 +221,7 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
             raise ValueError(_BAD_INPUT[status])
         return Cell(i, p[i].copy(), float(w[i]), 0.0, np.full(2, np.nan), 0.0, neighbors, None)
     boundary = Boundary(cons, n_pairs, js, np.array([p[i, 0], p[i, 1], r[i], w[i]]),
-                        np.array([px, py]), from_site, 4.0 * ws.diameter, starts, ends, which)
+                        np.array([px, py]), from_site, ws.diameter, starts, ends, which)
     return Cell(i, p[i].copy(), float(w[i]), area, np.array([cx, cy]), sec, neighbors, boundary,
                 err)
 

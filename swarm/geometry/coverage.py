@@ -1,0 +1,70 @@
+"""Whole-configuration quantities: coverage cost H (eqs. 2-3, 7), region ratios, neutral region."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from .cell import Cell, _as_config, build_cell
+from .workspace import Workspace
+
+
+@dataclass(frozen=True)
+class NeutralRegion:
+    """The points of S that no cell claims (GPVD cells do not tile S)."""
+
+    area: float  # m^2, exact up to the cells' quadrature tolerance
+    ratio: float  # area / area(S)
+    polygon: shapely.Geometry  # S minus the cells' inscribed polygons
+
+
+def cells_of(positions, radii, weights, ws: Workspace) -> list[Cell]:
+    """All cells of a configuration, inputs validated once."""
+    p, r, w = _as_config(None, positions, radii, weights, ws)
+    return [build_cell(i, p, r, w, ws) for i in range(len(p))]
+
+
+def coverage_cost(positions, radii, weights, ws: Workspace, density=None,
+                  cells: list[Cell] | None = None) -> float:
+    """H of eq. 7 with l(d) = d^2: sum_i int_{V_i} (|q - p_i|^2 - w_i) phi(q) dq (m^4 phi).
+
+    ``density`` None means phi = 1. Pass ``cells`` to reuse cells already computed for the same
+    configuration.
+    """
+    if cells is None:
+        cells = cells_of(positions, radii, weights, ws)
+    total = 0.0
+    for c in cells:
+        if c.is_empty:
+            continue
+        m = c.moments(density)
+        total += m.second - c.weight * m.mass
+    return float(total)
+
+
+def workspace_mass(ws: Workspace, density=None) -> float:
+    """Mass of S under ``density`` (its area when None)."""
+    whole = build_cell(0, ws.centroid[None, :].copy(), np.zeros(1), np.zeros(1), ws)
+    return whole.mass(density)
+
+
+def region_ratios(positions, radii, weights, ws: Workspace, density=None,
+                  cells: list[Cell] | None = None) -> np.ndarray:
+    """Mass of each V_i over the mass of S (area ratios when ``density`` is None)."""
+    if cells is None:
+        cells = cells_of(positions, radii, weights, ws)
+    total = ws.area if density is None else workspace_mass(ws, density)
+    return np.array([c.mass(density) / total for c in cells])
+
+
+def neutral_region(positions, radii, weights, ws: Workspace,
+                   cells: list[Cell] | None = None) -> NeutralRegion:
+    """The part of S outside every cell: its area, its share of S and a polygon of it."""
+    if cells is None:
+        cells = cells_of(positions, radii, weights, ws)
+    area = max(ws.area - sum(c.area for c in cells), 0.0)
+    polys = [c.polygon for c in cells if not c.is_empty]
+    rest = ws.polygon.difference(shapely.union_all(polys)) if polys else ws.polygon
+    return NeutralRegion(float(area), float(area / ws.area), rest)
