@@ -1,0 +1,85 @@
+"""Command line entry point of ``swarm``: the robot's agent and the demo."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Parser of the ``swarm`` command and its subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="swarm", description="Decentralised coverage agent: guaranteed power Voronoi cells, "
+        "Hopfield-network gain estimation, point-offset control.")
+    sub = parser.add_subparsers(dest="command")
+    demo = sub.add_parser("demo", help="compute and draw the GPVD cells of a random fleet")
+    demo.add_argument("--agents", type=int, default=15, help="number of robots (default 15)")
+    demo.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    demo.add_argument("--size", type=float, default=10.0, help="workspace side, m (default 10)")
+    demo.add_argument("--out", type=Path, default=Path("out/demo"),
+                      help="output folder (default out/demo)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the chosen subcommand; print the help when there is none."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "demo":
+        return _demo(args)
+    parser.print_help()
+    return 0
+
+
+def _demo(args) -> int:
+    from swarm.geometry import Workspace, gpvd_cells, neutral_region
+    from swarm.viz.cells import plot_cells
+
+    if args.agents < 1:
+        print("swarm demo: --agents must be >= 1", file=sys.stderr)
+        return 2
+    if not args.size > 0:
+        print("swarm demo: --size must be > 0", file=sys.stderr)
+        return 2
+    rng = np.random.default_rng(args.seed)
+    n, side = args.agents, args.size
+    ws = Workspace.rectangle(0.0, 0.0, side, side)
+    # Jittered grid, so that uncertainty disks do not overlap (overlapping disks of equal weight
+    # empty both cells, which is correct but a dull picture).
+    cols = int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / cols))
+    k = np.arange(n)
+    cell_w, cell_h = side / cols, side / rows
+    positions = np.column_stack([(k % cols + 0.5) * cell_w, (k // cols + 0.5) * cell_h])
+    positions += rng.uniform(-0.3, 0.3, (n, 2)) * [cell_w, cell_h]
+    radii = rng.uniform(0.05, 0.2, n) * min(cell_w, cell_h)
+    # Robot 1 degraded to half the gain, as in the paper; weights at the steady state of the
+    # weight law, w_i = |K_i| + const (Corollary 1).
+    gains = np.where(k == 0, 0.5, 1.0)
+    weights = np.sqrt(2.0) * gains
+    t0 = time.perf_counter()
+    cells = gpvd_cells(positions, radii, weights, ws)
+    elapsed = time.perf_counter() - t0
+    neutral = neutral_region(positions, radii, weights, ws, cells=cells)
+    print(f"{n} robots in a {side:g} x {side:g} m workspace (seed {args.seed})")
+    print(f"{'robot':>5} {'radius m':>9} {'weight':>7} {'area m2':>9} {'ratio':>7} "
+          f"{'neighbours':<}")
+    for c, r in zip(cells, radii):
+        nb = " ".join(str(j + 1) for j in c.neighbors) or "-"
+        print(f"{c.index + 1:>5} {r:9.3f} {c.weight:7.3f} {c.area:9.4f} "
+              f"{c.area / ws.area:7.4f} {nb}")
+    print(f"neutral region: {neutral.area:.4f} m2 ({neutral.ratio:.4f} of S)")
+    print(f"cells computed in {elapsed * 1e3:.1f} ms ({elapsed / n * 1e6:.0f} us per cell, "
+          "first call includes compilation)")
+    png = plot_cells(args.out / "cells.png", cells, positions, radii, ws,
+                     title=f"GPVD of {n} robots (robot 1 degraded)")
+    print(f"figure: {png}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Figures of cells and fleets (matplotlib, Agg backend; files only)."""

@@ -1,0 +1,43 @@
+"""Picture of a GPVD configuration: cells, uncertainty circles, sites and centroids."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "") -> Path:
+    """Write a PNG of the cells (filled), the uncertainty disks and the centroids to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    wx, wy = np.append(ws.vertices[:, 0], ws.vertices[0, 0]), np.append(ws.vertices[:, 1],
+                                                                           ws.vertices[0, 1])
+    ax.fill(wx, wy, color="0.92", zorder=0, label="neutral region")
+    ax.plot(wx, wy, color="k", lw=1.2)
+    cmap = plt.get_cmap("tab20")
+    for c in cells:
+        if c.is_empty:
+            continue
+        xy = np.asarray(c.polygon.exterior.coords)
+        ax.fill(xy[:, 0], xy[:, 1], color=cmap(c.index % 20), alpha=0.55, lw=0)
+        ax.plot(xy[:, 0], xy[:, 1], color=cmap(c.index % 20), lw=1.0)
+        ax.plot(*c.centroid, marker="x", color="k", ms=6)
+    for k, (p, r) in enumerate(zip(positions, radii)):
+        ax.add_patch(plt.Circle(p, max(r, 1e-3), fill=False, color="k", lw=0.8))
+        ax.plot(*p, marker="o", color="k", ms=2.5)
+        ax.annotate(str(k + 1), p, xytext=(3, 3), textcoords="offset points", fontsize=7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or "Guaranteed power Voronoi cells")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
