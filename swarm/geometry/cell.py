@@ -15,7 +15,7 @@ from . import tracing
 from .workspace import Workspace
 
 #: Rays cast on the first pass around the pole.
-N_RAYS = 48
+N_RAYS = 32
 #: Neighbours kept before pruning tests (nearest first); with fewer agents all are used.
 N_NEAREST = 12
 #: Relative tolerance of the Gauss-Kronrod error estimate of the area, per cell.
@@ -195,14 +195,16 @@ _BAD_INPUT = {
 # Construction
 
 
-def gpvd_cell(i: int, positions, radii, weights, ws: Workspace) -> Cell:
+def gpvd_cell(i: int, positions, radii, weights, ws: Workspace, *, hint=None) -> Cell:
     """Guaranteed power Voronoi cell of robot ``i`` (paper eq. 1, guaranteed distance).
 
-    positions (n, 2) m, radii (n,) m >= 0 (uncertainty radii r_j), weights (n,) m^2.
-    Bad input raises ValueError naming the argument.
+    positions (n, 2) m, radii (n,) m >= 0 (uncertainty radii r_j), weights (n,) m^2. ``hint``:
+    indices likely to bound the cell (its neighbours a moment ago) to start the neighbour search
+    from; the result does not depend on it, only the time taken. Bad input raises ValueError
+    naming the argument.
     """
     p, r, w = _as_config(i, positions, radii, weights, ws)
-    return build_cell(int(i), p, r, w, ws)
+    return build_cell(int(i), p, r, w, ws, hint)
 
 
 def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
@@ -211,11 +213,16 @@ def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
     return [build_cell(i, p, r, w, ws) for i in range(len(p))]
 
 
-def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspace) -> Cell:
-    """``gpvd_cell`` on validated float arrays (no checks: for callers that validated once)."""
+_NO_HINT = np.empty(0, dtype=np.int64)
+
+
+def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspace,
+               hint=None) -> Cell:
+    """``gpvd_cell`` on arrays whose shapes were checked (numbers are checked by the kernel)."""
+    hint = _NO_HINT if hint is None else np.asarray(hint, dtype=np.int64).ravel()
     (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, cx, cy, sec, err,
      neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.diameter, N_RAYS, N_NEAREST,
-                                _ANGLE_OFFSET, QUAD_RTOL)
+                                _ANGLE_OFFSET, QUAD_RTOL, hint)
     if status != tracing.OK:
         if status in _BAD_INPUT:
             raise ValueError(_BAD_INPUT[status])

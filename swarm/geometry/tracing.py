@@ -551,10 +551,11 @@ def assemble(i, chosen, others, p, r, w, edges):
 
 
 @njit(cache=True)
-def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol):
+def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol, hint):
     """Trace cell i of the configuration (positions p, radii r, weights w; workspace ``edges``).
 
-    Neighbours are pruned: the nearest ``n_nearest`` first; any other j whose region might not
+    Neighbours are pruned: the nearest ``n_nearest`` first (or the indices in ``hint`` when it is
+    not empty); any other j whose region might not
     contain the disk of radius ``reach`` (a rigorous bound of the cell's extent) around p_i is
     added and the cell traced again. Input numbers are checked first (``check_config``).
     Returns (status, js, cons, n_pairs, pole_x, pole_y, from_site, starts, ends, which, area,
@@ -577,7 +578,15 @@ def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol):
             dist[q] = math.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1])
             q += 1
     chosen = np.zeros(n - 1, dtype=np.bool_)
-    if n - 1 > n_nearest:
+    if len(hint) > 0:
+        # Start from the given neighbours (e.g. the cell's neighbours one control step ago);
+        # the reach test below adds whatever else might touch the cell.
+        for j in hint:
+            if 0 <= j < n and j != i:
+                chosen[j if j < i else j - 1] = True
+        if not chosen.any():
+            chosen[np.argmin(dist)] = True
+    elif n - 1 > n_nearest:
         order = np.argsort(dist - r[others])
         chosen[order[:n_nearest]] = True
     else:
