@@ -57,12 +57,6 @@ class Boundary:
                                 np.asarray(which, dtype=np.int64).ravel())
         return flat.reshape(phi.shape)
 
-    def vertex_angles(self) -> np.ndarray:
-        """Arc end angles (rad) refined to full double precision."""
-        return tracing.refined_vertices(self.cons, self.n_pairs, self.site, self.pole[0],
-                                        self.pole[1], self.from_site, self.t_cap, self.starts,
-                                        self.ends, self.which)
-
 
 @dataclass(frozen=True)
 class Moments:
@@ -127,7 +121,7 @@ class Cell:
         if self.boundary is None or len(self.boundary.which) < 2:
             return np.empty((0, 2))
         b = self.boundary
-        phi = b.vertex_angles()
+        phi = b.ends
         rho = b.radius(phi, b.which)
         return b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
 
@@ -233,56 +227,8 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
                 err)
 
 
-def _turning(points: np.ndarray):
-    """Chord lengths and exterior angles of a closed convex polygon (CCW), for the apex bound.
-
-    Segment m runs from points[m] to points[m+1]; ``a[m]`` is the turn at its start, ``b[m]`` the
-    turn at its end (rad, clamped >= 0). By convexity the boundary between the two points lies
-    in the triangle on the chord with base angles a and b.
-    """
-    chord = np.roll(points, -1, axis=0) - points
-    length = np.hypot(chord[:, 0], chord[:, 1])
-    prev = np.roll(chord, 1, axis=0)
-    turn = np.arctan2(prev[:, 0] * chord[:, 1] - prev[:, 1] * chord[:, 0],
-                      prev[:, 0] * chord[:, 0] + prev[:, 1] * chord[:, 1])
-    turn = np.maximum(turn, 0.0)
-    return length, turn, np.roll(turn, -1)
-
-
 def boundary_points(b: Boundary, tol: float) -> np.ndarray:
-    """Points (m) on the exact boundary, CCW, whose polygon is within ``tol`` of the cell.
-
-    Refines every segment whose apex-triangle height (a rigorous bound of the distance between
-    the chord and the convex boundary it spans) exceeds ``tol``.
-    """
-    phi_v = b.vertex_angles()
-    starts = np.roll(phi_v, 1)
-    if len(phi_v) > 1:
-        starts[0] -= 2 * np.pi
-    else:
-        starts = b.starts.copy()
-        phi_v = b.ends.copy()
-    # Four points per arc to start with: its start vertex and three interior points.
-    frac = np.array([0.0, 0.25, 0.5, 0.75])
-    phi = (starts[:, None] + (phi_v - starts)[:, None] * frac[None, :]).ravel()
-    which = np.repeat(b.which, frac.size)
-    for _ in range(40):
-        rho = b.radius(phi, which)
-        pts = b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
-        length, ta, tb = _turning(pts)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            height = length * np.sin(ta) * np.sin(tb) / np.sin(ta + tb)
-        height = np.where((ta + tb) >= np.pi - 1e-12, np.inf, np.nan_to_num(height, nan=0.0))
-        nxt_phi = np.roll(phi, -1)
-        nxt_phi[-1] += 2 * np.pi
-        # A segment spanning a vertex (its ends on different arcs) is split at the vertex
-        # already; only refine within an arc.
-        refine = (height > tol) & (nxt_phi - phi > 1e-12)
-        if not refine.any():
-            break
-        mid = 0.5 * (phi[refine] + nxt_phi[refine])
-        phi = np.concatenate([phi, mid])
-        which = np.concatenate([which, which[refine]])
-        order = np.argsort(phi, kind="stable")
-        phi, which = phi[order], which[order]
-    return pts
+    """Points (m) on the exact boundary, CCW, whose polygon is within ``tol`` of the cell
+    (``tracing.polygon_points``: a rigorous apex-triangle bound per chord)."""
+    return tracing.polygon_points(b.cons, b.n_pairs, b.site, b.pole[0], b.pole[1], b.from_site,
+                                  b.t_cap, b.starts, b.ends, b.which, float(tol))

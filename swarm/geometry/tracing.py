@@ -643,27 +643,97 @@ def radii_on(cons, n_pairs, site, px, py, from_site, t_cap, phi, which):
 
 
 @njit(cache=True)
-def refined_vertices(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, which):
-    """Vertex angles (rad) recomputed to full precision from the arcs' end angles."""
-    n = len(which)
-    out = ends.copy()
-    if n < 2:
-        return out
-    for s in range(n):
-        a = which[s]
-        s2 = (s + 1) % n
-        b = which[s2]
-        lo = ends[s] - 0.5 * (ends[s] - starts[s])
-        nxt_s = starts[s2] + (TWO_PI if s2 == 0 else 0.0)
-        nxt_e = ends[s2] + (TWO_PI if s2 == 0 else 0.0)
-        hi = ends[s] + 0.5 * (nxt_e - nxt_s)
-        ul, vl = math.cos(lo), math.sin(lo)
-        uh, vh = math.cos(hi), math.sin(hi)
-        f_lo = 1.0 / exit_distance(b, n_pairs, cons, site, px, py, from_site, ul, vl, t_cap) \
-            - 1.0 / exit_distance(a, n_pairs, cons, site, px, py, from_site, ul, vl, t_cap)
-        f_hi = 1.0 / exit_distance(b, n_pairs, cons, site, px, py, from_site, uh, vh, t_cap) \
-            - 1.0 / exit_distance(a, n_pairs, cons, site, px, py, from_site, uh, vh, t_cap)
-        if f_lo <= 0.0 and f_hi >= 0.0:
-            out[s] = vertex_angle(a, b, lo, f_lo, hi, f_hi, cons, n_pairs, site, px, py,
-                                  from_site, t_cap)
+def _apex_height(a, phi0, phi1, r0, r1, cons, n_pairs, site, px, py, from_site, t_cap):
+    """Height over the chord of the triangle that holds constraint a's boundary between the
+    points at phi0, phi1 (distances r0, r1 from the pole); inf when it cannot be bounded."""
+    w = phi1 - phi0
+    pa, pb = phi0 - w, phi1 + w
+    ta = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pa), math.sin(pa),
+                       t_cap)
+    tb = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pb), math.sin(pb),
+                       t_cap)
+    if ta >= t_cap or tb >= t_cap:
+        return _INF
+    x0, y0 = ta * math.cos(pa), ta * math.sin(pa)
+    x1, y1 = r0 * math.cos(phi0), r0 * math.sin(phi0)
+    x2, y2 = r1 * math.cos(phi1), r1 * math.sin(phi1)
+    x3, y3 = tb * math.cos(pb), tb * math.sin(pb)
+    dx0, dy0 = x1 - x0, y1 - y0
+    cx, cy = x2 - x1, y2 - y1
+    dx1, dy1 = x3 - x2, y3 - y2
+    l0, lc, l1 = math.hypot(dx0, dy0), math.hypot(cx, cy), math.hypot(dx1, dy1)
+    if lc == 0.0:
+        return 0.0
+    if l0 == 0.0 or l1 == 0.0:
+        return _INF
+    sa = max((dx0 * cy - dy0 * cx) / (l0 * lc), 0.0)
+    ca = (dx0 * cx + dy0 * cy) / (l0 * lc)
+    sb = max((cx * dy1 - cy * dx1) / (lc * l1), 0.0)
+    cb = (cx * dx1 + cy * dy1) / (lc * l1)
+    sab = sa * cb + ca * sb
+    if sab <= 1e-15:
+        return _INF if sa > 0.0 and sb > 0.0 else 0.0
+    return lc * sa * sb / sab
+
+
+@njit(cache=True)
+def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, which, tol):
+    """Points (m, CCW) on the exact boundary whose polygon is within ``tol`` of the cell.
+
+    Each curved arc is bisected until the apex-triangle height of every chord, a rigorous bound
+    of the distance between the chord and the convex boundary it spans, is at most ``tol``;
+    straight arcs need only their end vertices.
+    """
+    xs = [0.0]
+    ys = [0.0]
+    xs.pop()
+    ys.pop()
+    for arc in range(len(which)):
+        a = which[arc]
+        s0, e0 = starts[arc], ends[arc]
+        r_s = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(s0),
+                            math.sin(s0), t_cap)
+        xs.append(px + r_s * math.cos(s0))
+        ys.append(py + r_s * math.sin(s0))
+        if is_straight(a, n_pairs, cons, site):
+            continue
+        # Initial pieces of at most PIECE_MAX / 4, then depth-first bisection in angle order.
+        n0 = max(2, int(math.ceil(4.0 * (e0 - s0) / PIECE_MAX)))
+        st_a = [0.0]
+        st_b = [0.0]
+        st_ra = [0.0]
+        st_rb = [0.0]
+        for lst in (st_a, st_b, st_ra, st_rb):
+            lst.pop()
+        h = (e0 - s0) / n0
+        for q in range(n0 - 1, -1, -1):
+            pa, pb = s0 + q * h, s0 + (q + 1) * h
+            st_a.append(pa)
+            st_b.append(pb)
+            st_ra.append(exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pa),
+                                       math.sin(pa), t_cap))
+            st_rb.append(exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pb),
+                                       math.sin(pb), t_cap))
+        while len(st_a) > 0:
+            pa, pb, ra, rb = st_a.pop(), st_b.pop(), st_ra.pop(), st_rb.pop()
+            if pb - pa > 1e-9 and _apex_height(a, pa, pb, ra, rb, cons, n_pairs, site, px, py,
+                                               from_site, t_cap) > tol:
+                pm = 0.5 * (pa + pb)
+                rm = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pm),
+                                   math.sin(pm), t_cap)
+                st_a.append(pm)
+                st_b.append(pb)
+                st_ra.append(rm)
+                st_rb.append(rb)
+                st_a.append(pa)
+                st_b.append(pm)
+                st_ra.append(ra)
+                st_rb.append(rm)
+            elif pb < e0 - 1e-15:
+                xs.append(px + rb * math.cos(pb))
+                ys.append(py + rb * math.sin(pb))
+    out = np.empty((len(xs), 2))
+    for k in range(len(xs)):
+        out[k, 0] = xs[k]
+        out[k, 1] = ys[k]
     return out

@@ -1,0 +1,193 @@
+"""Deterministic in-process fleet simulation: every agent steps in lockstep at the control rate.
+
+Each control step k (t = k dt): the localisation model turns the true poses into measured ones;
+every agent publishes (P, r, w, delta, its cell's neighbour ids) from its current state; every
+agent then runs ``swarm.agent.Agent.step`` on that same snapshot (an ideal network: no loss, no
+delay); the commands drive the unicycle world, integrated exactly at the physics rate, for dt.
+The twist an agent measures is what its wheels executed over the last step (odometry).
+Same scenario and seed give the same run, bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm.agent import Agent, AgentParams, Neighbour
+from swarm.control import ControlParams
+from swarm.geometry import (GaussianMixture, RasterDensity, UniformDensity, Workspace,
+                            workspace_mass)
+from swarm.weights import WeightParams
+
+from .dynamics import World, offset_point
+from .localisation import LocalisationError
+from .scenario import Scenario
+
+#: Polygon tolerance (m) of the cells kept for replays.
+FRAME_TOL = 1e-3
+
+
+def workspace_of(sc: Scenario) -> Workspace:
+    """The scenario's workspace polygon."""
+    return Workspace(sc.polygon_array())
+
+
+def density_of(sc: Scenario):
+    """The scenario's density as a ``swarm.geometry`` density (None for uniform).
+
+    Scenario Gaussian weights are peak heights (phi = baseline + sum w exp(-d^2 / 2 s^2)); the
+    geometry's are masses of normalised Gaussians, hence the factor 2 pi s^2.
+    """
+    spec = sc.density
+    if spec.kind == "uniform":
+        return None
+    if spec.kind == "gaussian_mixture":
+        return GaussianMixture(spec.means, spec.sigmas,
+                               np.asarray(spec.weights) * 2.0 * np.pi * np.asarray(spec.sigmas) ** 2,
+                               spec.baseline)
+    if spec.kind == "raster":
+        return RasterDensity(spec.values, spec.bounds)
+    raise ValueError(f"density.kind: unknown kind {spec.kind!r}")
+
+
+def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
+                    ) -> AgentParams:
+    """Agent parameters from the scenario's [params] table (paper section 5 names)."""
+    pr = sc.params
+    kp = pr.kp if pr.kp[0] != pr.kp[1] else pr.kp[0]
+    control = ControlParams(kp=kp, l=pr.l, r_robot=pr.r_robot, v_max=pr.v_max,
+                            omega_max=pr.omega_max)
+    est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
+    return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
+                       estimator=estimator, estimator_params=est, period_s=sc.dt,
+                       neighbour_timeout_s=max(1.0, 5 * sc.dt))
+
+
+@dataclass
+class Recording:
+    """Time series of a run, one row per control step (index k, time t = k dt).
+
+    Arrays: t (T,); poses (T, n, 3) true; points (T, n, 2) measured generator points P;
+    targets (T, n, 2) cell centroids; k_hat (T, n, 2); weights, deltas, areas, masses,
+    position_error = |C - P| (T, n); cost (T,) eq. 7; commands (T, n, 2) (v, omega).
+    ``cells`` keeps every agent's final cell; ``frames`` (step index -> list of boundary point
+    arrays or None) the cells at the recorded frames, for replays.
+    """
+
+    scenario: Scenario
+    estimator: str
+    ids: np.ndarray
+    radii: np.ndarray
+    true_gain: np.ndarray  # (n, 2): K times Kp, what K_hat must converge to
+    workspace: Workspace
+    t: np.ndarray
+    poses: np.ndarray
+    points: np.ndarray
+    targets: np.ndarray
+    k_hat: np.ndarray
+    weights: np.ndarray
+    deltas: np.ndarray
+    areas: np.ndarray
+    masses: np.ndarray
+    position_error: np.ndarray
+    cost: np.ndarray
+    commands: np.ndarray
+    workspace_mass: float
+    wall_time_s: float = 0.0
+    cells: list = field(default_factory=list)
+    frames: dict = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
+
+
+def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
+                 weight_law: str = "paper", frame_every_s: float = 0.5,
+                 progress: Callable[[int, int], None] | None = None) -> Recording:
+    """Simulate the scenario for ``duration_s`` (default: the scenario's) and record it.
+
+    ``frame_every_s``: how often the cells' polygons are kept for replays (s; 0 for never).
+    ``progress(k, n_steps)`` is called after every step.
+    """
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    if not duration > 0:
+        raise ValueError(f"duration_s: must be > 0, got {duration_s!r}")
+    dt = sc.dt
+    n_steps = int(round(duration / dt))
+    ws = workspace_of(sc)
+    density = density_of(sc)
+    params = agent_params_of(sc, estimator, weight_law)
+    pr = sc.params
+    world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max, omega_max=pr.omega_max,
+                  physics_hz=pr.physics_hz)
+    loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
+                            spread=sc.localisation.spread,
+                            heading_bound=sc.localisation.heading_bound_rad)
+    ids = sc.ids()
+    n = len(ids)
+    radii = sc.radii()
+    agents = [Agent(int(ids[i]), params, ws, density) for i in range(n)]
+    states = [a.initial_state(0.0) for a in agents]
+    twist = np.zeros((n, 2))
+    rows = n_steps + 1
+    rec = Recording(
+        scenario=sc, estimator=estimator, ids=ids, radii=radii,
+        true_gain=sc.gains() * np.broadcast_to(np.asarray(pr.kp, dtype=float), (2,)),
+        workspace=ws, t=np.arange(rows) * dt, poses=np.empty((rows, n, 3)),
+        points=np.empty((rows, n, 2)), targets=np.empty((rows, n, 2)),
+        k_hat=np.empty((rows, n, 2)), weights=np.empty((rows, n)), deltas=np.empty((rows, n)),
+        areas=np.empty((rows, n)), masses=np.empty((rows, n)),
+        position_error=np.empty((rows, n)), cost=np.empty(rows), commands=np.empty((rows, n, 2)),
+        workspace_mass=ws.area if density is None else workspace_mass(ws, density))
+    frame_stride = max(1, int(round(frame_every_s / dt))) if frame_every_s > 0 else 0
+    counts = {"empty_cell": 0, "fallback": 0, "site_outside_cell": 0, "guarded": 0,
+              "saturated": 0}
+    start = time.perf_counter()
+    for k in range(rows):
+        t = k * dt
+        measured = loc.measure(world.poses)
+        points = offset_point(measured, pr.l)
+        table = [Neighbour(int(ids[j]), (float(points[j, 0]), float(points[j, 1])),
+                           float(radii[j]), states[j].weight.w, agents[j].delta(states[j]), t,
+                           states[j].cell_neighbours) for j in range(n)]
+        results = [agents[i].step(states[i], measured[i], twist[i], radii[i],
+                                  table[:i] + table[i + 1:], t) for i in range(n)]
+        cost = 0.0
+        for i, res in enumerate(results):
+            states[i] = res.state
+            rec.poses[k, i] = world.poses[i]
+            rec.points[k, i] = res.point
+            rec.targets[k, i] = res.target
+            rec.k_hat[k, i] = res.k_hat
+            rec.weights[k, i] = res.weight
+            rec.deltas[k, i] = res.delta
+            rec.commands[k, i] = (res.v, res.omega)
+            rec.position_error[k, i] = float(np.hypot(*(res.target - res.point)))
+            if res.cell is None:
+                rec.areas[k, i] = rec.masses[k, i] = 0.0
+            else:
+                m = res.cell.moments(density)
+                rec.areas[k, i] = res.cell.area
+                rec.masses[k, i] = m.mass
+                cost += m.second - res.cell.weight * m.mass
+            d = res.diagnostics
+            for key in ("empty_cell", "site_outside_cell", "guarded"):
+                counts[key] += bool(d[key])
+            counts["fallback"] += bool(d["fallback"])
+            counts["saturated"] += d["saturation"] < 1.0
+        rec.cost[k] = cost
+        if frame_stride and (k % frame_stride == 0 or k == rows - 1):
+            rec.frames[k] = [None if r.cell is None else r.cell.boundary_points(FRAME_TOL)
+                             for r in results]
+        if progress is not None:
+            progress(k, n_steps)
+        if k == n_steps:
+            rec.cells = [r.cell for r in results]
+            break
+        world.step(np.array([[r.v, r.omega] for r in results]), dt)
+        loc.advance(dt)
+        twist = world.executed.copy()
+    rec.wall_time_s = time.perf_counter() - start
+    rec.diagnostics = counts
+    return rec
