@@ -35,7 +35,7 @@ import numpy as np
 from .control import ControlParams, Command, unicycle_command
 from .estimation import Measurement, make_estimator
 from .geometry import Cell, Workspace, gpvd_cell
-from .weights import WeightParams, WeightState, performance, weight_step
+from .weights import WeightParams, WeightState, weight_step
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,7 @@ class AgentState:
     weight: WeightState
     command: tuple[float, float] = (0.0, 0.0)  # velocity of P commanded at the last step (m/s)
     heading: float = 0.0  # measured heading when that command was issued (rad)
+    k_hat: tuple[float, float] | None = None  # the estimator's gain output for ``estimator``
     cell_neighbours: tuple[int, ...] = ()  # ids bounding the last cell (the search hint)
 
 
@@ -126,12 +127,13 @@ class Agent:
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
-        return AgentState(time=None, estimator=self.estimator.initial_state(),
-                          weight=WeightState(w=float(weight)))
+        est = self.estimator.initial_state()
+        return AgentState(time=None, estimator=est, weight=WeightState(w=float(weight)),
+                          k_hat=tuple(float(v) for v in self.estimator.gain(est)))
 
     def delta(self, state: AgentState) -> float:
         """delta_i = w_i - f(K_hat_i) of eq. 30 (m^2): what the agent tells its neighbours."""
-        return state.weight.w - performance(self.estimator.gain(state.estimator))
+        return state.weight.w - math.hypot(*state.k_hat)
 
     def step(self, state: AgentState, pose, twist, radius: float, neighbours, t: float
              ) -> StepResult:
@@ -156,7 +158,7 @@ class Agent:
         # antisymmetric: sum_i w_i is conserved (eq. 38).
         fresh = [n for n in neighbours
                  if n.id != self.id and float(t) - n.stamp <= p.neighbour_timeout_s]
-        k_hat_pub = self.estimator.gain(state.estimator)
+        k_hat_pub = state.k_hat
         mine = set(state.cell_neighbours)
         deltas = [nb.delta for nb in fresh if nb.id in mine or self.id in nb.neighbours]
 
@@ -174,7 +176,8 @@ class Agent:
                     pdot=tuple(pdot[k] if live[k] else 0.0 for k in range(2)),
                     y=tuple(-state.command[k] / kp[k] if live[k] else 0.0 for k in range(2)))
                 est_state = self.estimator.step(est_state, sample, dt)
-        k_hat = self.estimator.gain(est_state)
+        k_hat = self.estimator.gain(est_state) if est_state is not state.estimator \
+            else np.asarray(state.k_hat)
 
         # 4. The cell of P among the fresh neighbours, with the published weights.
         n_all = len(fresh) + 1
@@ -201,8 +204,9 @@ class Agent:
                                radii=guard_r if len(others) else None)
         new_state = replace(state, time=float(t), estimator=est_state, weight=w_state,
                             command=cmd.point_velocity, heading=th,
+                            k_hat=(float(k_hat[0]), float(k_hat[1])),
                             cell_neighbours=tuple(sorted(bounding)))
-        delta = w_state.w - performance(k_hat)
+        delta = w_state.w - math.hypot(float(k_hat[0]), float(k_hat[1]))
         diag = {
             "empty_cell": cell.is_empty,
             "fallback": fallback,

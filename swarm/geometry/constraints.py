@@ -109,15 +109,22 @@ def site_interval(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
     of g_ij in the middle of each piece says which are inside.
     """
     z1, z2, z3 = _site_zeros(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy)
-    zeros = np.sort(np.array([z1, z2, z3]))  # NaN last
-    n = 0
-    for m in range(3):
-        if zeros[m] == zeros[m]:
-            n += 1
+    # Sort the (up to three) zeros, NaN meaning absent, without allocating.
+    z1 = _INF if z1 != z1 else z1
+    z2 = _INF if z2 != z2 else z2
+    z3 = _INF if z3 != z3 else z3
+    if z1 > z2:
+        z1, z2 = z2, z1
+    if z2 > z3:
+        z2, z3 = z3, z2
+    if z1 > z2:
+        z1, z2 = z2, z1
     a, b = _INF, -_INF
     start = 0.0
-    for m in range(n + 1):
-        end = zeros[m] if m < n else _INF
+    for m in range(4):
+        end = z1 if m == 0 else (z2 if m == 1 else (z3 if m == 2 else _INF))
+        if start == _INF:
+            break
         probe = 0.5 * (start + end) if end < _INF else 2.0 * start + 1.0
         if pair_value(xi + probe * ux, yi + probe * uy, xi, yi, ri, wi, xj, yj, rj, wj) <= 0.0:
             a = min(a, start)
