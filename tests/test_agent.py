@@ -1,0 +1,118 @@
+"""The agent step: inputs, neighbours, fallbacks, estimator pairing, weight exchange."""
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm.agent import Agent, AgentParams, Neighbour
+from swarm.geometry import Workspace
+
+WS = Workspace.rectangle(0, 0, 10, 10)
+
+
+def _agent(**kw):
+    return Agent(1, AgentParams(**kw), WS)
+
+
+def _nb(j, x, y, r=0.1, w=0.0, delta=0.0, stamp=0.0, nbs=()):
+    return Neighbour(j, (x, y), r, w, delta, stamp, tuple(nbs))
+
+
+def test_first_step_drives_toward_the_centroid():
+    a = _agent()
+    st = a.initial_state()
+    res = a.step(st, (2.0, 2.0, 0.0), (0.0, 0.0), 0.1, [_nb(2, 8.0, 8.0)], 0.0)
+    assert res.cell is not None and res.cell.area > 0
+    # Target is the centroid of the lower-left GV cell; P moves toward it.
+    assert np.allclose(res.target, res.cell.centroid)
+    u = np.array(res.command.point_velocity)
+    assert u @ (res.target - res.point) > 0
+    assert res.state.time == 0.0 and res.diagnostics["neighbours_used"] == 1
+
+
+def test_stale_and_own_entries_are_ignored():
+    a = _agent(neighbour_timeout_s=0.5)
+    st = a.initial_state()
+    res = a.step(st, (2.0, 2.0, 0.0), (0.0, 0.0), 0.1,
+                 [_nb(2, 8.0, 8.0, stamp=0.0), _nb(3, 2.5, 2.0, stamp=-1.0), _nb(1, 3, 3)], 0.2)
+    assert res.diagnostics["neighbours_used"] == 1
+    assert res.diagnostics["neighbours_dropped"] == 2
+
+
+def test_empty_cell_falls_back_and_never_gives_nan():
+    a = _agent()
+    st = a.initial_state(weight=0.0)
+    # A neighbour whose disk overlaps ours, with the same weight: both cells are empty.
+    res = a.step(st, (5.0, 5.0, 0.0), (0.0, 0.0), 0.3, [_nb(2, 5.3, 5.0, r=0.3)], 0.0)
+    assert res.cell is None and res.diagnostics["empty_cell"]
+    assert res.diagnostics["fallback"] in ("power-cell", "voronoi-cell")
+    assert np.all(np.isfinite(res.target)) and math.isfinite(res.v) and math.isfinite(res.omega)
+    # The fallback moves P away from the overlapping neighbour.
+    u = np.array(res.command.point_velocity)
+    assert u[0] < 0
+
+
+def test_site_outside_its_cell_moves_toward_the_cell():
+    a = _agent()
+    st = a.initial_state(weight=0.0)
+    # A much heavier neighbour next to us pushes our cell away from our site.
+    res = a.step(st, (5.0, 5.0, 0.0), (0.0, 0.0), 0.1, [_nb(2, 5.5, 5.0, w=1.5)], 0.0)
+    assert res.cell is not None and res.diagnostics["site_outside_cell"]
+    assert res.cell.polygon.distance(__import__("shapely").Point(res.point)) > 0
+    u = np.array(res.command.point_velocity)
+    assert u @ (res.target - res.point) > 0
+
+
+@pytest.mark.parametrize("pose, twist, radius, name", [
+    ((1.0, float("nan"), 0.0), (0.0, 0.0), 0.1, "pose"),
+    ((1.0, 1.0, 0.0), (float("inf"), 0.0), 0.1, "twist"),
+    ((1.0, 1.0, 0.0), (0.0, 0.0), -0.1, "radius"),
+    ((1.0, 1.0), (0.0, 0.0), 0.1, "pose"),
+])
+def test_bad_inputs_raise_named_errors(pose, twist, radius, name):
+    a = _agent()
+    with pytest.raises(ValueError, match=name):
+        a.step(a.initial_state(), pose, twist, radius, [], 0.0)
+
+
+def test_time_must_not_go_back():
+    a = _agent()
+    res = a.step(a.initial_state(), (1, 1, 0), (0, 0), 0.1, [], 1.0)
+    with pytest.raises(ValueError, match="t:"):
+        a.step(res.state, (1, 1, 0), (0, 0), 0.1, [], 0.5)
+
+
+def test_estimator_pairs_the_command_with_the_twist_it_produced():
+    """A robot whose wheels execute K times the command: K_hat converges to K exactly."""
+    a = _agent(period_s=0.05)
+    st = a.initial_state()
+    pose = np.array([1.0, 1.0, 0.3])
+    gain, l, dt = 0.7, 0.1, 0.05
+    others = [_nb(2, 9.0, 9.0)]
+    for k in range(200):
+        res = a.step(st, pose, tuple(gain * np.array(twist)) if k else (0.0, 0.0), 0.1, others,
+                     k * dt)
+        st = res.state
+        twist = (res.v, res.omega)
+        v, om = gain * res.v, gain * res.omega
+        # exact unicycle arc over dt
+        th = pose[2]
+        if abs(om) > 1e-12:
+            pose = pose + [v / om * (math.sin(th + om * dt) - math.sin(th)),
+                           -v / om * (math.cos(th + om * dt) - math.cos(th)), om * dt]
+        else:
+            pose = pose + [v * dt * math.cos(th), v * dt * math.sin(th), 0.0]
+    assert np.allclose(res.k_hat, gain, rtol=1e-6)
+
+
+def test_weight_exchange_uses_the_published_deltas():
+    a = _agent()
+    st = a.initial_state(weight=0.0)
+    # First step: no published neighbour list yet, so only neighbours listing us count.
+    res = a.step(st, (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, delta=-1.0, nbs=(1,))], 0.0)
+    st = res.state
+    res = a.step(st, (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, delta=-1.0, nbs=(1,))], 0.05)
+    # rate = -k_w (delta_1 - delta_2) with delta_1 = 0 - |K_hat|
+    d1 = -math.hypot(*st.k_hat)
+    assert res.weight == pytest.approx(-0.2 * (d1 + 1.0) * 0.05)
