@@ -1,18 +1,129 @@
-"""Command line entry point of `simworld`."""
+"""Command line entry point of ``simworld``: simulated runs and their outputs.
+
+``simworld run SCENARIO`` simulates one scenario and writes its outputs; ``simworld compare
+SCENARIO`` runs the hnn and base estimators on the same seed; ``simworld report SCENARIO ...
+--docs docs/results.md`` regenerates the results section of the docs. Bad input exits with
+status 2 and one line on stderr.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from swarm.estimation.registry import ESTIMATOR_NAMES
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line (no usage dump), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Parser of the `simworld` command; its subcommands are added as they are built."""
-    return argparse.ArgumentParser(prog="simworld", description="Simulated world: lockstep fleet simulation, a physics process for agent processes, and the fleet launcher. (No subcommands are available yet.)")
+    """Parser of the ``simworld`` command and its subcommands."""
+    parser = _Parser(prog="simworld", description="Simulated world: deterministic lockstep "
+                     "fleet simulation and its outputs (summary, time series, figures, MCAP).")
+    sub = parser.add_subparsers(dest="command")
+    run = sub.add_parser("run", help="simulate a scenario and write its outputs")
+    run.add_argument("scenario", help="bundled scenario name (e.g. paper-15) or a .toml path")
+    run.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES,
+                     help="gain estimator (default hnn)")
+    run.add_argument("--out", type=Path, default=None,
+                     help="output folder (default out/<scenario name>)")
+    _common(run)
+    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side")
+    cmp_.add_argument("scenario", help="bundled scenario name or a .toml path")
+    cmp_.add_argument("--out", type=Path, default=None,
+                      help="output folder (default out/compare-<scenario name>)")
+    _common(cmp_)
+    rep = sub.add_parser("report", help="compare hnn and base on scenarios and write the "
+                         "results section of docs/results.md")
+    rep.add_argument("scenarios", nargs="+", help="bundled scenario names or .toml paths")
+    rep.add_argument("--docs", type=Path, default=None,
+                     help="Markdown file whose generated section is replaced (default: print)")
+    rep.add_argument("--out", type=Path, default=None,
+                     help="output folder of the runs (default out/report)")
+    _common(rep)
+    return parser
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated time, s (default: the scenario's duration_s)")
+    p.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def _fmt(v: float | None) -> str:
+    return "not settled" if v is None else f"{v:.2f} s"
+
+
+def _print_run(result) -> None:
+    s = result.summary
+    st = s["settling_time_s"]
+    r1 = s["robot1_ratio_over_others"]
+    paper = "" if r1["paper"] is None else f" (paper {r1['paper']:.2f})"
+    value = "-" if r1["value"] is None else f"{r1['value']:.3f}"
+    print(f"{s['scenario']} ({s['estimator']}): {s['sim_time_s']:g} s simulated in "
+          f"{s['wall_time_s']:.1f} s")
+    print(f"settling: position {_fmt(st['position'])}, estimate {_fmt(st['estimate'])}, "
+          f"weights {_fmt(st['weights'])}")
+    print(f"final cost {s['final_cost']:.4g}, neutral region {s['neutral_region_ratio']:.4f}, "
+          f"agent {r1['agent_id']} / others {value}{paper}")
+    print(f"outputs: {result.out_dir}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Print the help: this command has no working subcommand yet."""
+    """Run the chosen subcommand; print the help when there is none."""
     parser = build_parser()
-    parser.parse_args(argv)
-    parser.print_help()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    from . import run as runs
+
+    progress = not args.quiet
+    prog = f"simworld {args.command}"
+    try:
+        if args.command == "run":
+            sc = runs.load(args.scenario)
+            _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
+                                mcap=not args.no_mcap))
+        elif args.command == "compare":
+            from .report.tables import settling_table
+
+            sc = runs.load(args.scenario)
+            results = runs.compare(sc, args.duration, args.out, progress=progress,
+                                   mcap=not args.no_mcap)
+            print(f"{sc.name}: hnn and base on seed {sc.seed}")
+            print(settling_table({k: r.summary for k, r in results.items()}))
+            print("outputs: " + ", ".join(str(r.out_dir) for r in results.values()))
+        else:
+            command = "simworld report " + " ".join(args.scenarios) + (
+                f" --docs {args.docs}" if args.docs else "") + (
+                f" --duration {args.duration:g}" if args.duration else "")
+            section = runs.report(args.scenarios, args.docs, args.duration, args.out,
+                                  command, progress, mcap=not args.no_mcap)
+            print(f"updated {args.docs}" if args.docs else section)
+    except runs.RunError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:
+        print(f"{prog}: error: {exc}; install foxglove-sdk (pip install -e .) or pass --no-mcap",
+              file=sys.stderr)
+        return 1
+    except OSError as exc:
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"{prog}: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
     return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,12 @@
+"""Outputs of a simulated run: summary, time series, figures, tables, settling times.
+
+Pure builders (``settling``, ``ratios``, ``summary``, ``timeseries``, ``tables``, ``docs``),
+figure drawing (``figures``, ``maps``) and the one module that writes a run folder (``files``).
+"""
+
+from .files import FIGURES, read_summary, write_run_outputs
+from .settling import Settling, settling_time, settling_times
+from .summary import build_summary
+
+__all__ = ["FIGURES", "Settling", "build_summary", "read_summary", "settling_time",
+           "settling_times", "write_run_outputs"]

@@ -1,0 +1,111 @@
+"""Runs of the lockstep simulation with their outputs: ``simworld run``, ``compare``, ``report``.
+
+Each run writes into its folder: summary.json, timeseries.npz, region_ratios.md, the figures
+fig4-fig9 and fig16 (PNG) and run.mcap (see docs/results.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from swarm.estimation.registry import ESTIMATOR_NAMES
+
+from .lockstep import Recording, run_lockstep
+from .report.docs import replace_section, results_section
+from .report.files import write_run_outputs
+from .report.progress import Progress
+from .scenario import Scenario, load_scenario
+
+DEFAULT_OUT = Path("out")
+
+
+class RunError(Exception):
+    """A bad request (scenario, estimator, duration, document): a one-line message for the user."""
+
+
+@dataclass
+class RunResult:
+    """One finished run: its summary, its folder and files, and the Recording."""
+
+    summary: dict[str, Any]
+    out_dir: Path
+    files: dict[str, Path]
+    recording: Recording
+
+
+def load(ref: str) -> Scenario:
+    """The scenario named ``ref`` (bundled) or at path ``ref``; RunError with the reason."""
+    try:
+        return load_scenario(ref)
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        raise RunError(str(exc)) from None
+
+
+def check_request(estimator: str, duration_s: float | None) -> None:
+    """RunError for an unknown estimator or a non-positive duration."""
+    if estimator not in ESTIMATOR_NAMES:
+        raise RunError(f"unknown estimator {estimator!r} (choose from {', '.join(ESTIMATOR_NAMES)})")
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise RunError(f"--duration must be a positive number of seconds, got {duration_s:g}")
+
+
+def run(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
+        out_dir: str | Path | None = None, progress: bool | TextIO = True,
+        mcap: bool = True, weight_law: str = "paper") -> RunResult:
+    """Simulate ``sc`` with ``estimator`` for ``duration_s`` s (default: the scenario's) and
+    write its outputs to ``out_dir`` (default out/<scenario name>).
+
+    ``progress``: True for a progress line on stderr, a stream for one there, False for none.
+    """
+    check_request(estimator, duration_s)
+    out = DEFAULT_OUT / sc.name if out_dir is None else Path(out_dir)
+    bar = None
+    if progress is not False:
+        bar = Progress(f"{sc.name} {estimator}", None if progress is True else progress)
+    rec = run_lockstep(sc, estimator=estimator, duration_s=duration_s, weight_law=weight_law,
+                       progress=bar)
+    if bar is not None:
+        bar.close(float(rec.t[-1]))
+    summary, files = write_run_outputs(rec, out, weight_law=weight_law, mcap=mcap)
+    return RunResult(summary, out, files, rec)
+
+
+def compare(sc: Scenario, duration_s: float | None = None, out_dir: str | Path | None = None,
+            estimators: tuple[str, ...] = ("hnn", "base"), progress: bool | TextIO = True,
+            mcap: bool = True) -> dict[str, RunResult]:
+    """The same scenario and seed with each estimator, into out_dir/<estimator>
+    (default out/compare-<scenario name>)."""
+    root = DEFAULT_OUT / f"compare-{sc.name}" if out_dir is None else Path(out_dir)
+    for est in estimators:
+        check_request(est, duration_s)
+    return {est: run(sc, est, duration_s, root / est, progress, mcap) for est in estimators}
+
+
+def report(refs: list[str], docs: str | Path | None, duration_s: float | None = None,
+           out_dir: str | Path | None = None, command: str = "",
+           progress: bool | TextIO = True, mcap: bool = True) -> str:
+    """Compare hnn and base on each scenario, write the runs under out_dir/<name>/ (default
+    out/report) and return the results section; with ``docs``, replace that section there."""
+    scenarios = [load(r) for r in refs]
+    root = DEFAULT_OUT / "report" if out_dir is None else Path(out_dir)
+    document = None
+    if docs is not None:
+        try:
+            document = Path(docs).read_text()
+        except OSError as exc:
+            raise RunError(f"cannot read {docs}: {exc.strerror or exc}") from None
+        try:
+            replace_section(document, "")
+        except ValueError as exc:
+            raise RunError(f"{docs}: {exc}") from None
+    results = {}
+    for sc in scenarios:
+        runs = compare(sc, duration_s, root / sc.name, progress=progress, mcap=mcap)
+        results[sc.name] = {est: r.summary for est, r in runs.items()}
+    section = results_section(results, command or "simworld report " + " ".join(refs))
+    if docs is not None:
+        Path(docs).write_text(replace_section(document, section))
+    return section
