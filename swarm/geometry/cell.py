@@ -215,7 +215,8 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
     """``gpvd_cell`` on arrays whose shapes were checked (numbers are checked by the kernel)."""
     hint = _NO_HINT if hint is None else np.asarray(hint, dtype=np.int64).ravel()
     (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, cx, cy, sec, err,
-     neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.diameter, N_RAYS, N_NEAREST,
+     neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter, N_RAYS,
+                                N_NEAREST,
                                 _ANGLE_OFFSET, QUAD_RTOL, hint)
     if status != tracing.OK:
         if status in _BAD_INPUT:

@@ -47,31 +47,117 @@ def check_config(p, r, w):
 
 
 @njit(cache=True)
-def choose_pole(cons, n_pairs, site, scale, offset):
-    """A point strictly inside the cell: p_i if it is, else a chord midpoint.
+def relaxation(cons, n_pairs, site, ws_vertices):
+    """Convex polygon (m, CCW) containing the cell: S cut by one half-plane per neighbour.
 
-    Returns (found, x, y, from_site). Rays from p_i are cut by every constraint in closed form
-    (``site_interval``); 64 then 1024 rays are tried. A cell that none of them meets (seen from
-    p_i under less than 2 pi / 1024 rad) is reported empty.
+    Outside disk j, g_ij = L(q) + 2 r_i d_i + 2 r_j d_j with L affine, and inside it g_ij is
+    larger; since d_i + d_j >= D, R_ij lies in the half-plane L(q) <= -2 min(r_i, r_j) D
+    (the power bisector, shifted). An empty polygon proves the cell empty.
+    """
+    xs = ws_vertices[:, 0].copy()
+    ys = ws_vertices[:, 1].copy()
+    xi, yi, ri, wi = site[0], site[1], site[2], site[3]
+    for k in range(n_pairs):
+        xj, yj, rj, wj = cons[k, 0], cons[k, 1], cons[k, 2], cons[k, 3]
+        ax, ay = 2.0 * (xj - xi), 2.0 * (yj - yi)
+        dd = math.sqrt((xj - xi) ** 2 + (yj - yi) ** 2)
+        bound = (xj * xj + yj * yj - xi * xi - yi * yi - ri * ri + rj * rj + wi - wj
+                 - 2.0 * min(ri, rj) * dd)
+        xs, ys = _clip(xs, ys, ax, ay, bound)
+        if len(xs) == 0:
+            break
+    return xs, ys
+
+
+@njit(cache=True)
+def _clip(xs, ys, ax, ay, bound):
+    """Sutherland-Hodgman: the convex polygon (xs, ys) cut to a x + a y <= bound."""
+    n = len(xs)
+    ox = []
+    oy = []
+    for k in range(n):
+        k2 = (k + 1) % n
+        f1 = ax * xs[k] + ay * ys[k] - bound
+        f2 = ax * xs[k2] + ay * ys[k2] - bound
+        if f1 <= 0.0:
+            ox.append(xs[k])
+            oy.append(ys[k])
+        if (f1 < 0.0 < f2) or (f2 < 0.0 < f1):
+            t = f1 / (f1 - f2)
+            ox.append(xs[k] + t * (xs[k2] - xs[k]))
+            oy.append(ys[k] + t * (ys[k2] - ys[k]))
+    out_x = np.empty(len(ox))
+    out_y = np.empty(len(oy))
+    for k in range(len(ox)):
+        out_x[k] = ox[k]
+        out_y[k] = oy[k]
+    return out_x, out_y
+
+
+@njit(cache=True)
+def _strictly_inside(x, y, cons, n_pairs, site, scale):
+    for k in range(n_pairs):
+        if pair_value(x, y, site[0], site[1], site[2], site[3], cons[k, 0], cons[k, 1],
+                      cons[k, 2], cons[k, 3]) >= -1e-9 * scale * scale:
+            return False
+    for e in range(n_pairs, cons.shape[0]):
+        if cons[e, 0] * x + cons[e, 1] * y - cons[e, 2] >= -1e-9 * scale:
+            return False
+    return True
+
+
+@njit(cache=True)
+def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
+    """A point strictly inside the cell: p_i if it is, else another; not found if empty.
+
+    Returns (found, x, y, from_site). In order: p_i itself; emptiness of the half-plane
+    ``relaxation`` (a proof); the relaxation's centroid; chord midpoints of rays from p_i, cut
+    by every constraint in closed form (``site_interval``), 64 then 1024 rays spread over the
+    angle under which p_i sees the relaxation. A cell that none of them meets (seen from p_i
+    under less than 1/1024 of that angle) is reported empty.
     """
     x0, y0 = site[0], site[1]
+    if _strictly_inside(x0, y0, cons, n_pairs, site, scale):
+        return True, x0, y0, True
+    rx, ry = relaxation(cons, n_pairs, site, ws_vertices)
+    nv = len(rx)
+    if nv < 3:
+        return False, 0.0, 0.0, False
+    area2 = 0.0
+    cx = cy = 0.0
+    for k in range(nv):
+        k2 = (k + 1) % nv
+        cr = rx[k] * ry[k2] - rx[k2] * ry[k]
+        area2 += cr
+        cx += (rx[k] + rx[k2]) * cr
+        cy += (ry[k] + ry[k2]) * cr
+    if not area2 > 1e-18 * scale * scale:
+        return False, 0.0, 0.0, False
+    cx /= 3.0 * area2
+    cy /= 3.0 * area2
+    if _strictly_inside(cx, cy, cons, n_pairs, site, scale):
+        return True, cx, cy, False
+    # The angular range of the relaxation seen from p_i (the whole circle if p_i is inside).
+    lo, span = offset, TWO_PI
     inside = True
-    for k in range(n_pairs):
-        if pair_value(x0, y0, x0, y0, site[2], site[3], cons[k, 0], cons[k, 1], cons[k, 2],
-                      cons[k, 3]) >= -1e-9 * scale * scale:
+    for k in range(nv):
+        k2 = (k + 1) % nv
+        if (rx[k2] - rx[k]) * (y0 - ry[k]) - (ry[k2] - ry[k]) * (x0 - rx[k]) < 0.0:
             inside = False
             break
-    if inside:
-        for e in range(n_pairs, cons.shape[0]):
-            if cons[e, 0] * x0 + cons[e, 1] * y0 - cons[e, 2] >= -1e-9 * scale:
-                inside = False
-                break
-    if inside:
-        return True, x0, y0, True
+    if not inside:
+        base = math.atan2(cy - y0, cx - x0)
+        amin, amax = 0.0, 0.0
+        for k in range(nv):
+            d = math.atan2(ry[k] - y0, rx[k] - x0) - base
+            d = (d + math.pi) % TWO_PI - math.pi
+            amin = min(amin, d)
+            amax = max(amax, d)
+        lo, span = base + amin, amax - amin
     for n_rays in (64, 1024):
         best, best_t, best_ux, best_uy = -_INF, 0.0, 0.0, 0.0
         for m in range(n_rays):
-            phi = offset + m * TWO_PI / n_rays
+            phi = lo + (m + 0.5) * span / n_rays
             ux, uy = math.cos(phi), math.sin(phi)
             a, b = 0.0, _INF
             for e in range(n_pairs, cons.shape[0]):
@@ -551,7 +637,7 @@ def assemble(i, chosen, others, p, r, w, edges):
 
 
 @njit(cache=True)
-def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol, hint):
+def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol, hint):
     """Trace cell i of the configuration (positions p, radii r, weights w; workspace ``edges``).
 
     Neighbours are pruned: the nearest ``n_nearest`` first (or the indices in ``hint`` when it is
@@ -596,7 +682,7 @@ def build(i, p, r, w, edges, scale, n_rays, n_nearest, offset, rtol, hint):
     phi = offset + np.arange(n_rays) * (TWO_PI / n_rays)
     while True:
         cons, js, n_pairs = assemble(i, chosen, others, p, r, w, edges)
-        found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset)
+        found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset, ws_vertices)
         if not found:
             return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0, i0, 0.0, 0.0, 0.0, 0.0,
                     0.0, i0)
