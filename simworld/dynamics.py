@@ -22,13 +22,18 @@ gain map at the current heading at every physics sub-step, then integrates each 
 ``(v_a, omega_a) = k (v_c, omega_c)``, so the result is the exact arc whatever the physics rate; for
 an anisotropic gain the physics rate sets how closely the piecewise-constant heading follows the
 continuous model above.
+
+The vectorised functions below are the reference formulas; :func:`step_poses` and :meth:`World.step`
+run the same arithmetic, in the same order, in one compiled kernel over robots and sub-steps.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
+from numba import njit
 
 TURTLEBOT2_V_MAX = 0.65
 """Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
@@ -142,6 +147,59 @@ def substep_count(dt: float, physics_hz: float) -> int:
     return max(1, math.ceil(dt * physics_hz - 1e-9))
 
 
+@njit(cache=True)
+def _step_kernel(poses, commands, gains, h, substeps, l, v_max, omega_max, out_poses, out_executed):
+    """Per robot, ``substeps`` times: :func:`actuate` then :func:`integrate_unicycle` over ``h`` s.
+
+    Same operations as the vectorised functions, scalar by scalar; ``out_*`` may alias the inputs.
+    """
+    two_pi = 2.0 * np.pi
+    for i in range(poses.shape[0]):
+        x, y, th = poses[i, 0], poses[i, 1], poses[i, 2]
+        v_c, w_c = commands[i, 0], commands[i, 1]
+        kx, ky = gains[i, 0], gains[i, 1]
+        v, w = 0.0, 0.0
+        for _ in range(substeps):
+            # apply_actuation_gain: offset_velocity, gain per world axis, eq. 14 back
+            cos, sin = math.cos(th), math.sin(th)
+            lw = l * w_c
+            ux = kx * (v_c * cos - lw * sin)
+            uy = ky * (v_c * sin + lw * cos)
+            v = cos * ux + sin * uy
+            w = (-sin * ux + cos * uy) / l
+            # saturate: one common factor
+            av, aw = abs(v), abs(w)
+            scale = 1.0
+            if av > v_max:
+                scale = v_max / av
+            if aw > omega_max:
+                s_w = omega_max / aw
+                if not scale <= s_w:  # np.minimum(scale, s_w)
+                    scale = s_w
+            v = v * scale
+            w = w * scale
+            # integrate_unicycle: the chord of the arc along the mid-step heading
+            half = 0.5 * w * h
+            if abs(half) < _SERIES_BELOW:
+                so = 1.0 - half * half / 6.0
+            else:
+                so = math.sin(half) / half
+            chord = v * h * so
+            mid = th + half
+            x = x + chord * math.cos(mid)
+            y = y + chord * math.sin(mid)
+            th = (th + w * h + np.pi) % two_pi - np.pi  # wrap_angle
+        out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
+        out_executed[i, 0], out_executed[i, 1] = v, w
+
+
+def _kernel_array(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape`` as a writable C-contiguous float array (one compiled layout)."""
+    if a.shape == shape and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(np.broadcast_to(a, shape), dtype=float, order="C")
+
+
 def step_poses(
     poses,
     commands,
@@ -160,11 +218,22 @@ def step_poses(
     """
     p = np.asarray(poses, dtype=float)
     h = dt / substeps
-    executed = np.zeros(p.shape[:-1] + (2,))
-    for _ in range(substeps):
-        executed = actuate(p, commands, gains, l, v_max, omega_max)
-        p = integrate_unicycle(p, executed, h)
-    return p, executed
+    substeps = operator.index(substeps)
+    if substeps <= 0:
+        return p, np.zeros(p.shape[:-1] + (2,))
+    c = np.asarray(commands, dtype=float)
+    g = np.asarray(gains, dtype=float)
+    if p.shape[-1:] != (3,) or c.shape[-1:] != (2,):
+        raise ValueError(f"poses, commands: expected shapes (..., 3) and (..., 2), got {p.shape} and {c.shape}")
+    lead = np.broadcast_shapes(p.shape[:-1], c.shape[:-1], g.shape[:-1])
+    n = math.prod(lead)
+    pk = _kernel_array(p, lead + (3,)).reshape(n, 3)
+    ck = _kernel_array(c, lead + (2,)).reshape(n, 2)
+    gk = _kernel_array(g, lead + (2,)).reshape(n, 2)
+    out = np.empty((n, 3))
+    executed = np.empty((n, 2))
+    _step_kernel(pk, ck, gk, float(h), substeps, float(l), float(v_max), float(omega_max), out, executed)
+    return out.reshape(lead + (3,)), executed.reshape(lead + (2,))
 
 
 def _positive(name: str, value: float) -> float:
@@ -191,7 +260,7 @@ class World:
         omega_max: float = TURTLEBOT2_OMEGA_MAX,
         physics_hz: float = DEFAULT_PHYSICS_HZ,
     ) -> None:
-        p = np.array(poses, dtype=float)
+        p = np.array(poses, dtype=float, order="C")  # C order: the layout the step kernel is compiled for
         if p.ndim != 2 or p.shape[1] != 3:
             raise ValueError(f"poses: expected shape (n, 3), got {p.shape}")
         if not np.all(np.isfinite(p)):
@@ -210,6 +279,7 @@ class World:
         self._poses = p
         self._gains = g
         self._gains.setflags(write=False)
+        self._kernel_gains = np.array(g, order="C")  # private writable copy: one compiled kernel layout
         self._executed = np.zeros((len(p), 2))
         self._time = 0.0
 
@@ -254,22 +324,18 @@ class World:
         c = np.asarray(commands, dtype=float)
         if c.shape != (self.n, 2):
             raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
-        if not np.all(np.isfinite(c)):
+        if not np.isfinite(c).all():
             raise ValueError("commands: contain NaN or infinite values")
         dt = float(dt)
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         if dt == 0.0:
             return self.poses
-        self._poses, self._executed = step_poses(
-            self._poses,
-            c,
-            self._gains,
-            dt,
-            l=self.l,
-            v_max=self.v_max,
-            omega_max=self.omega_max,
-            substeps=substep_count(dt, self.physics_hz),
-        )
+        substeps = substep_count(dt, self.physics_hz)
+        if not (c.flags.c_contiguous and c.flags.writeable):
+            c = np.array(c, order="C")
+        # step_poses, in place (the poses and the executed command are private, handed out as copies)
+        _step_kernel(self._poses, c, self._kernel_gains, dt / substeps, substeps, self.l, self.v_max,
+                     self.omega_max, self._poses, self._executed)
         self._time += dt
         return self.poses

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy.special import gammainc
 
 STREAM_TAG = 0x4C4F43
@@ -71,6 +72,31 @@ def squash_to_disk(z, radius) -> np.ndarray:
     return z * scale[..., None]
 
 
+@njit(cache=True)
+def _errors_kernel(s, radii, gain, heading_bound, pos_out, head_out):
+    """Per robot: the position error `squash_to_disk` of the latent z = gain s[:, :2, 1] and the
+    heading error heading_bound z_th / sqrt(1 + z_th^2), with the operations of the array code."""
+    for i in range(s.shape[0]):
+        z0, z1, zt = gain * s[i, 0, 1], gain * s[i, 1, 1], gain * s[i, 2, 1]
+        scale = radii[i] / math.sqrt(1.0 + (z0 * z0 + z1 * z1))
+        pos_out[i, 0] = z0 * scale
+        pos_out[i, 1] = z1 * scale
+        head_out[i] = heading_bound * zt / math.sqrt(1.0 + zt * zt)
+
+
+@njit(cache=True)
+def _measure_kernel(poses, s, radii, gain, heading_bound, out):
+    """`LocalisationError.measure` on a validated (n, 3) array: truth plus error, heading wrapped."""
+    pos = np.empty((s.shape[0], 2))
+    head = np.empty(s.shape[0])
+    _errors_kernel(s, radii, gain, heading_bound, pos, head)
+    two_pi = 2.0 * np.pi
+    for i in range(s.shape[0]):
+        out[i, 0] = poses[i, 0] + pos[i, 0]
+        out[i, 1] = poses[i, 1] + pos[i, 1]
+        out[i, 2] = (poses[i, 2] + head[i] + np.pi) % two_pi - np.pi
+
+
 class LocalisationError:
     """Seeded, deterministic, bounded localisation error for n robots (see the module docstring)."""
 
@@ -104,6 +130,7 @@ class LocalisationError:
         self.heading_bound = float(heading_bound)
         self._radii = r
         self._radii.setflags(write=False)
+        self._kernel_radii = np.array(r, order="C")  # private writable copy: one compiled kernel layout
         self._rngs = [np.random.default_rng(np.random.SeedSequence([int(seed), STREAM_TAG, i])) for i in ids]
         self._buffer = np.empty((len(r), _BLOCK, 3, 2))
         self._cursor = _BLOCK
@@ -153,22 +180,26 @@ class LocalisationError:
         self._s = self._s @ phi.T + self._draw() @ chol.T
         self._time += dt
 
+    def _errors(self) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.empty((self.n, 2))
+        head = np.empty(self.n)
+        _errors_kernel(self._s, self._kernel_radii, self.spread * math.sqrt(2.0), self.heading_bound, pos, head)
+        return pos, head
+
     @property
     def position_error(self) -> np.ndarray:
         """Current position errors ``(n, 2)`` (m); each has norm < r_i."""
-        return squash_to_disk(self._z[:, :2], self._radii)
+        return self._errors()[0]
 
     @property
     def heading_error(self) -> np.ndarray:
         """Current heading errors ``(n,)`` (rad); each has magnitude < heading_bound."""
-        zt = self._z[:, 2]
-        return self.heading_bound * zt / np.sqrt(1.0 + zt * zt)
+        return self._errors()[1]
 
     def measure(self, true_poses) -> np.ndarray:
         """The poses reported to the agents ``(n, 3)``: truth plus the current error (heading wrapped)."""
-        p = np.array(true_poses, dtype=float)
+        p = np.array(true_poses, dtype=float, order="C")
         if p.shape != (self.n, 3):
             raise ValueError(f"true_poses: expected shape ({self.n}, 3), got {p.shape}")
-        p[:, :2] += self.position_error
-        p[:, 2] = np.mod(p[:, 2] + self.heading_error + np.pi, 2.0 * np.pi) - np.pi
+        _measure_kernel(p, self._s, self._kernel_radii, self.spread * math.sqrt(2.0), self.heading_bound, p)
         return p

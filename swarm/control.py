@@ -9,6 +9,9 @@ command). A NaN target is refused with ValueError rather than turned into a comm
 Order of a command: coverage law -> collision guard on the velocity of P -> eq. 14 -> saturation.
 Saturation scales (v, omega) by one common factor <= 1, which scales the velocity of P by the same
 factor: its direction, and therefore the guard's constraints, are kept.
+
+Implementation: the public functions check their arguments and then call compiled, unchecked cores
+(numba, `_*_core`); `unicycle_command` checks once and runs the whole chain in one compiled call.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from .estimation.model import as_scalar, as_vector2
+from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 
@@ -56,6 +60,9 @@ class ControlParams:
         return self.l + self.r_robot
 
 
+_FLOAT_TYPES = (float, np.float64)
+
+
 def _pose(pose) -> np.ndarray:
     try:
         p = np.asarray(pose, dtype=float)
@@ -68,11 +75,178 @@ def _pose(pose) -> np.ndarray:
     return p
 
 
+def _pose3(pose) -> tuple[float, float, float]:
+    """`_pose` as three Python floats; a fast path for a tuple of three finite floats."""
+    if type(pose) is tuple and len(pose) == 3:
+        x, y, th = pose
+        if (type(x) in _FLOAT_TYPES and type(y) in _FLOAT_TYPES and type(th) in _FLOAT_TYPES
+                and math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+            return float(x), float(y), float(th)
+    x, y, th = _pose(pose).tolist()
+    return x, y, th
+
+
+def _gain_pair(name: str, kp) -> tuple[float, float]:
+    """kp (1/s) as a per-axis pair: a scalar > 0 or a pair of values > 0."""
+    if np.ndim(kp) == 0:
+        k = as_scalar(name, kp, positive=True)
+        return k, k
+    k = as_vector2(name, kp)
+    if np.any(k <= 0.0):
+        raise ValueError(f"{name}: must be > 0, got {k.tolist()}")
+    return float(k[0]), float(k[1])
+
+
+# --------------------------------------------------------------------------- compiled cores
+
+
+@njit(cache=True)
+def _offset_point_core(x, y, th, l):
+    return x + l * math.cos(th), y + l * math.sin(th)
+
+
+@njit(cache=True)
+def _coverage_core(px, py, cx, cy, kx, ky):
+    return kx * (cx - px), ky * (cy - py)
+
+
+@njit(cache=True)
+def _from_point_velocity_core(ux, uy, th, l):
+    c, s = math.cos(th), math.sin(th)
+    return c * ux + s * uy, (-s * ux + c * uy) / l
+
+
+@njit(cache=True)
+def _point_velocity_core(v, omega, th, l):
+    c, s = math.cos(th), math.sin(th)
+    return c * v - s * l * omega, s * v + c * l * omega
+
+
+@njit(cache=True)
+def _saturate_core(v, omega, v_max, omega_max):
+    scale = 1.0
+    if abs(v) > v_max:
+        scale = v_max / abs(v)
+    if abs(omega) * scale > omega_max:
+        scale = omega_max / abs(omega)
+    return v * scale, omega * scale, scale
+
+
+@njit(cache=True)
+def _bad_disks(q, r):
+    """0 if the disks are valid, 1 if a centre is not finite, 2 if a radius is not finite or < 0."""
+    for j in range(q.shape[0]):
+        if not (math.isfinite(q[j, 0]) and math.isfinite(q[j, 1])):
+            return 1
+    for j in range(r.shape[0]):
+        if not (math.isfinite(r[j]) and r[j] >= 0.0):
+            return 2
+    return 0
+
+
+@njit(cache=True)
+def _feasible(vx, vy, nx, ny, bounds, m, tol):
+    for j in range(m):
+        if not nx[j] * vx + ny[j] * vy <= bounds[j] + tol:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _project_core(ux, uy, nx, ny, bounds, m):
+    """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0).
+
+    u itself if feasible, else the nearest feasible of: the projections onto each constraint line
+    and the vertices of pairs of lines (solved by LU with partial pivoting), and 0.
+    """
+    speed = math.sqrt(ux * ux + uy * uy)
+    bmax = 0.0
+    for j in range(m):
+        if bounds[j] > bmax:
+            bmax = bounds[j]
+    tol = 1e-12 * max(1.0, speed, bmax)
+    if _feasible(ux, uy, nx, ny, bounds, m, tol):
+        return ux, uy
+    bx, by, best_d = 0.0, 0.0, speed
+    for j in range(m):
+        t = (nx[j] * ux + ny[j] * uy) - bounds[j]
+        vx = ux - t * nx[j]
+        vy = uy - t * ny[j]
+        ex, ey = vx - ux, vy - uy
+        d = math.sqrt(ex * ex + ey * ey)
+        if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
+            bx, by, best_d = vx, vy, d
+    for j in range(m):
+        for k in range(j + 1, m):
+            a00, a01, a10, a11 = nx[j], ny[j], nx[k], ny[k]
+            det = a00 * a11 - a01 * a10
+            if abs(det) < 1e-12:
+                continue
+            b0, b1 = bounds[j], bounds[k]
+            if abs(a10) > abs(a00):  # partial pivoting
+                a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
+            lf = a10 * (1.0 / a00)
+            u11 = a11 - lf * a01
+            vy = (b1 - lf * b0) / u11
+            vx = (b0 - a01 * vy) / a00
+            ex, ey = vx - ux, vy - uy
+            d = math.sqrt(ex * ex + ey * ey)
+            if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
+                bx, by, best_d = vx, vy, d
+    return bx, by
+
+
+@njit(cache=True)
+def _guard_core(px, py, ux, uy, q, r, rho, dt):
+    """Unchecked core of `collision_guard`: q (n, 2) and r (n,) valid, rho >= 0, dt > 0."""
+    n = q.shape[0]
+    if n == 0:
+        return ux, uy
+    dist = np.empty(n)
+    for j in range(n):
+        dx, dy = q[j, 0] - px, q[j, 1] - py
+        dist[j] = math.sqrt(dx * dx + dy * dy)
+    for j in range(n):
+        if dist[j] < _COINCIDENT:
+            return 0.0, 0.0
+    speed = math.sqrt(ux * ux + uy * uy)
+    nx = np.empty(n)
+    ny = np.empty(n)
+    bounds = np.empty(n)
+    m = 0
+    for j in range(n):
+        b = dist[j] - rho - r[j]
+        if b < 0.0:
+            b = 0.0
+        b = b / dt
+        if b < speed:  # a bound >= |u| cannot be active: the projection is no longer than u
+            nx[m] = (q[j, 0] - px) / dist[j]
+            ny[m] = (q[j, 1] - py) / dist[j]
+            bounds[m] = b
+            m += 1
+    return _project_core(ux, uy, nx, ny, bounds, m)
+
+
+@njit(cache=True)
+def _command_core(x, y, th, cx, cy, kx, ky, l, rho, dt, v_max, omega_max, q, r):
+    px, py = _offset_point_core(x, y, th, l)
+    ux, uy = _coverage_core(px, py, cx, cy, kx, ky)
+    gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
+    guarded = not (gx == ux and gy == uy)
+    v, omega = _from_point_velocity_core(gx, gy, th, l)
+    v, omega, scale = _saturate_core(v, omega, v_max, omega_max)
+    pvx, pvy = _point_velocity_core(v, omega, th, l)
+    return v, omega, pvx, pvy, scale, guarded
+
+
+# --------------------------------------------------------------------------- public, checked
+
+
 def offset_point(pose, l: float) -> np.ndarray:
     """P = (x + l cos th, y + l sin th) (m) for pose (x, y, th) in (m, m, rad)."""
-    x, y, th = _pose(pose)
+    x, y, th = _pose3(pose)
     l = as_scalar("l", l, positive=True)
-    return np.array([x + l * math.cos(th), y + l * math.sin(th)])
+    return np.array(_offset_point_core(x, y, th, l))
 
 
 def axle_centre(point, theta: float, l: float) -> np.ndarray:
@@ -85,24 +259,18 @@ def axle_centre(point, theta: float, l: float) -> np.ndarray:
 
 def coverage_velocity(point, target, kp) -> np.ndarray:
     """u = Kp (target - P) (eq. 9), in m/s; kp (1/s) scalar or per-axis pair."""
-    p = as_vector2("point", point)
-    c = as_vector2("target", target)
-    if np.ndim(kp) == 0:
-        k = as_scalar("kp", kp, positive=True)
-    else:
-        k = as_vector2("kp", kp)
-        if np.any(k <= 0.0):
-            raise ValueError(f"kp: must be > 0, got {k.tolist()}")
-    return k * (c - p)
+    px, py = as_pair("point", point)
+    cx, cy = as_pair("target", target)
+    kx, ky = _gain_pair("kp", kp)
+    return np.array(_coverage_core(px, py, cx, cy, kx, ky))
 
 
 def unicycle_from_point_velocity(u, theta: float, l: float) -> tuple[float, float]:
     """(v, omega) in (m/s, rad/s) that give P the velocity u (m/s) (eq. 14)."""
-    ux, uy = as_vector2("u", u)
+    ux, uy = as_pair("u", u)
     th = as_scalar("theta", theta)
     l = as_scalar("l", l, positive=True)
-    c, s = math.cos(th), math.sin(th)
-    return c * ux + s * uy, (-s * ux + c * uy) / l
+    return _from_point_velocity_core(ux, uy, th, l)
 
 
 def point_velocity(v: float, omega: float, theta: float, l: float) -> np.ndarray:
@@ -111,8 +279,7 @@ def point_velocity(v: float, omega: float, theta: float, l: float) -> np.ndarray
     omega = as_scalar("omega", omega)
     th = as_scalar("theta", theta)
     l = as_scalar("l", l, positive=True)
-    c, s = math.cos(th), math.sin(th)
-    return np.array([c * v - s * l * omega, s * v + c * l * omega])
+    return np.array(_point_velocity_core(v, omega, th, l))
 
 
 def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float, float]:
@@ -121,31 +288,35 @@ def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[fl
     omega = as_scalar("omega", omega)
     v_max = as_scalar("v_max", v_max, positive=True)
     omega_max = as_scalar("omega_max", omega_max, positive=True)
-    scale = 1.0
-    if abs(v) > v_max:
-        scale = v_max / abs(v)
-    if abs(omega) * scale > omega_max:
-        scale = omega_max / abs(omega)
-    return v * scale, omega * scale, scale
+    return _saturate_core(v, omega, v_max, omega_max)
+
+
+_NO_OTHERS = np.zeros((0, 2))
+_NO_RADII = np.zeros(0)
 
 
 def _others(others, radii) -> tuple[np.ndarray, np.ndarray]:
     if others is None and radii is None:
-        return np.zeros((0, 2)), np.zeros(0)
+        return _NO_OTHERS, _NO_RADII
     try:
         q = np.asarray(others if others is not None else [], dtype=float)
         r = np.asarray(radii if radii is not None else [], dtype=float)
     except (TypeError, ValueError):
         raise ValueError("others: expected (n, 2) positions and (n,) radii") from None
     if q.size == 0 and r.size == 0:
-        return np.zeros((0, 2)), np.zeros(0)
+        return _NO_OTHERS, _NO_RADII
     if q.ndim != 2 or q.shape[1] != 2:
         raise ValueError(f"others: expected shape (n, 2), got {q.shape}")
     if r.shape != (q.shape[0],):
         raise ValueError(f"radii: expected shape ({q.shape[0]},), got {r.shape}")
-    if not np.all(np.isfinite(q)):
+    if not (q.flags.c_contiguous and q.flags.writeable):  # one compiled layout for the cores
+        q = np.array(q, order="C")
+    if not (r.flags.c_contiguous and r.flags.writeable):
+        r = np.array(r, order="C")
+    bad = _bad_disks(q, r)
+    if bad == 1:
         raise ValueError("others: contain NaN or infinite values")
-    if not np.all(np.isfinite(r)) or np.any(r < 0.0):
+    if bad == 2:
         raise ValueError("radii: must be finite and >= 0")
     return q, r
 
@@ -168,51 +339,18 @@ def collision_guard(point, u, others, radii, rho: float, dt: float) -> np.ndarra
     A neighbour closer than 1e-9 m to P gives no direction: the result is then zero.
     Guarantee: for straight motion over dt and static neighbours, no disk enters another.
     """
-    p = as_vector2("point", point)
+    px, py = as_pair("point", point)
     u = as_vector2("u", u)
     rho = as_scalar("rho", rho, nonnegative=True)
     dt = as_scalar("dt", dt, positive=True)
     q, r = _others(others, radii)
     if q.shape[0] == 0:
         return u
-    diff = q - p
-    dist = np.linalg.norm(diff, axis=1)
-    if np.any(dist < _COINCIDENT):
-        return np.zeros(2)
-    normals = diff / dist[:, None]
-    bounds = np.maximum(dist - rho - r, 0.0) / dt
-    speed = float(np.linalg.norm(u))
-    keep = bounds < speed  # a bound >= |u| cannot be active: the projection is no longer than u
-    return _project_onto_polygon(u, normals[keep], bounds[keep])
-
-
-def _project_onto_polygon(u: np.ndarray, normals: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    """Euclidean projection of u onto {v : normals @ v <= bounds}, bounds >= 0 (contains 0)."""
-    tol = 1e-12 * max(1.0, float(np.linalg.norm(u)), float(bounds.max(initial=0.0)))
-
-    def feasible(v: np.ndarray) -> bool:
-        return bool(np.all(normals @ v <= bounds + tol))
-
-    if feasible(u):
+    ux, uy = float(u[0]), float(u[1])
+    gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
+    if gx == ux and gy == uy:
         return u
-    best, best_d = np.zeros(2), float(np.linalg.norm(u))
-    m = normals.shape[0]
-    for j in range(m):
-        v = u - (normals[j] @ u - bounds[j]) * normals[j]
-        d = float(np.linalg.norm(v - u))
-        if d < best_d and feasible(v):
-            best, best_d = v, d
-    for j in range(m):
-        for k in range(j + 1, m):
-            mat = np.stack([normals[j], normals[k]])
-            det = mat[0, 0] * mat[1, 1] - mat[0, 1] * mat[1, 0]
-            if abs(det) < 1e-12:
-                continue
-            v = np.linalg.solve(mat, np.array([bounds[j], bounds[k]]))
-            d = float(np.linalg.norm(v - u))
-            if d < best_d and feasible(v):
-                best, best_d = v, d
-    return best
+    return np.array([gx, gy])
 
 
 @dataclass(frozen=True)
@@ -247,14 +385,12 @@ def unicycle_command(
     """
     if not isinstance(params, ControlParams):
         raise ValueError(f"params: expected ControlParams, got {type(params).__name__}")
-    p_pose = _pose(pose)
-    th = float(p_pose[2])
-    p = offset_point(p_pose, params.l)
-    u = coverage_velocity(p, target, params.kp)
+    x, y, th = _pose3(pose)
+    cx, cy = as_pair("target", target)
+    kp = params.kp  # validated by ControlParams, as are l, rho, v_max and omega_max
+    kx, ky = (kp, kp) if type(kp) is float else kp
     dt = as_scalar("dt", dt, positive=True)
-    ug = collision_guard(p, u, others, radii, params.rho, dt)
-    guarded = not np.array_equal(ug, u)
-    v, omega = unicycle_from_point_velocity(ug, th, params.l)
-    v, omega, scale = saturate(v, omega, params.v_max, params.omega_max)
-    pv = point_velocity(v, omega, th, params.l)
-    return Command(v=v, omega=omega, point_velocity=(float(pv[0]), float(pv[1])), scale=scale, guarded=guarded)
+    q, r = _others(others, radii)
+    v, omega, pvx, pvy, scale, guarded = _command_core(
+        x, y, th, cx, cy, kx, ky, params.l, params.rho, dt, params.v_max, params.omega_max, q, r)
+    return new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale, guarded=guarded)

@@ -25,11 +25,12 @@ w_i - w_j = f(K_i) - f(K_j) (Corollary 1, eq. 41).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .estimation.model import as_scalar, as_vector2
+from .estimation.model import as_pair, as_scalar, new_frozen
 
 LAWS: tuple[str, ...] = ("paper", "pierson")
 
@@ -67,7 +68,12 @@ class WeightState:
 
 def performance(k_hat) -> float:
     """f(K_hat) = |K_hat|, Euclidean norm of the estimated gain pair (paper section 3.3)."""
-    return float(np.linalg.norm(as_vector2("k_hat", k_hat)))
+    k0, k1 = as_pair("k_hat", k_hat)
+    return _norm(k0, k1)
+
+
+def _norm(k0: float, k1: float) -> float:
+    return math.sqrt(k0 * k0 + k1 * k1)  # what np.linalg.norm computes for a 2-vector
 
 
 def weight_delta(w: float, k_hat) -> float:
@@ -75,7 +81,20 @@ def weight_delta(w: float, k_hat) -> float:
     return as_scalar("w", w) - performance(k_hat)
 
 
-def _neighbour_deltas(neighbour_deltas) -> np.ndarray:
+_FLOAT_TYPES = (float, np.float64)
+
+
+def _neighbour_deltas(neighbour_deltas) -> list[float]:
+    """The neighbours' deltas as a list of finite floats (fast path for a list or tuple of floats)."""
+    tv = type(neighbour_deltas)
+    if tv is list or tv is tuple:
+        ok = True
+        for v in neighbour_deltas:
+            if type(v) not in _FLOAT_TYPES or not math.isfinite(v):
+                ok = False
+                break
+        if ok:
+            return [float(v) for v in neighbour_deltas]
     try:
         d = np.asarray(neighbour_deltas, dtype=float)
     except (TypeError, ValueError):
@@ -84,7 +103,39 @@ def _neighbour_deltas(neighbour_deltas) -> np.ndarray:
         raise ValueError(f"neighbour_deltas: expected a 1-D sequence, got shape {d.shape}")
     if not np.all(np.isfinite(d)):
         raise ValueError("neighbour_deltas: contain NaN or infinite values")
-    return d.reshape(-1)
+    return d.reshape(-1).tolist()
+
+
+def _pairwise_sum(a: list[float], lo: int, n: int) -> float:
+    """Sum of a[lo:lo + n] in the order of numpy's pairwise summation (bit-identical to np.sum)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[lo:lo + 8]
+        i = 8
+        stop = n - n % 8
+        while i < stop:
+            j = lo + i
+            r0 += a[j]
+            r1 += a[j + 1]
+            r2 += a[j + 2]
+            r3 += a[j + 3]
+            r4 += a[j + 4]
+            r5 += a[j + 5]
+            r6 += a[j + 6]
+            r7 += a[j + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(a, lo, n2) + _pairwise_sum(a, lo + n2, n - n2)
 
 
 def _mass_gain(params: WeightParams, mass) -> float:
@@ -103,7 +154,13 @@ def weight_rate(delta_i: float, neighbour_deltas, params: WeightParams = WeightP
     """
     d_i = as_scalar("delta_i", delta_i)
     d = _neighbour_deltas(neighbour_deltas)
-    return -_mass_gain(params, mass) * float(np.sum(d_i - d))
+    return _rate(d_i, d, _mass_gain(params, mass))
+
+
+def _rate(d_i: float, d: list[float], gain: float) -> float:
+    """Unchecked core of `weight_rate`: -gain sum_j (d_i - d_j), summed in np.sum's order."""
+    diffs = [d_i - v for v in d]
+    return -gain * (0.0 + _pairwise_sum(diffs, 0, len(diffs)))  # 0.0 +: np.sum's start, -0.0 -> 0.0
 
 
 def weight_step(
@@ -122,9 +179,15 @@ def weight_step(
     if not isinstance(state, WeightState):
         raise ValueError(f"state: expected a WeightState, got {type(state).__name__}")
     dt = as_scalar("dt", dt, nonnegative=True)
-    rate = weight_rate(weight_delta(state.w, k_hat), neighbour_deltas, params, mass)
+    # weight_rate(weight_delta(state.w, k_hat), neighbour_deltas, params, mass), checks in its order
+    k0, k1 = as_pair("k_hat", k_hat)
+    delta = as_scalar("delta_i", state.w - _norm(k0, k1))
+    rate = _rate(delta, _neighbour_deltas(neighbour_deltas), _mass_gain(params, mass))
     previous = rate if state.rate is None else state.rate
-    return WeightState(w=state.w + 0.5 * dt * (rate + previous), rate=rate)
+    w = state.w + 0.5 * dt * (rate + previous)
+    if math.isfinite(w) and math.isfinite(rate):  # floats as WeightState stores them
+        return new_frozen(WeightState, w=w, rate=rate)
+    return WeightState(w=w, rate=rate)  # raises as before
 
 
 def fleet_weight_step(

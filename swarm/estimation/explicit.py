@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .hnn import HnnParams, check_dt, check_measurement
-from .model import Measurement, as_vector2, gain_from_theta
+from .model import Measurement, as_pair, gain_from_theta
 
 
 @dataclass(frozen=True)
@@ -43,10 +43,10 @@ class ExplicitHnnState:
     y_prev: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "x", tuple(float(v) for v in as_vector2("x", self.x)))
-        object.__setattr__(self, "xdot", tuple(float(v) for v in as_vector2("xdot", self.xdot)))
+        object.__setattr__(self, "x", as_pair("x", self.x))
+        object.__setattr__(self, "xdot", as_pair("xdot", self.xdot))
         if self.y_prev is not None:
-            object.__setattr__(self, "y_prev", tuple(float(v) for v in as_vector2("y_prev", self.y_prev)))
+            object.__setattr__(self, "y_prev", as_pair("y_prev", self.y_prev))
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .hnn import check_dt, check_measurement
-from .model import Measurement, as_scalar, as_vector2, gain_from_theta
+from .model import Measurement, as_pair, as_scalar, as_vector2, gain_from_theta
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class GradientState:
     theta: tuple[float, float]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "theta", tuple(float(v) for v in as_vector2("theta", self.theta)))
+        object.__setattr__(self, "theta", as_pair("theta", self.theta))
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import Measurement, as_scalar, as_vector2, gain_from_theta
-from .neuron import neuron_flow
+from .model import Measurement, as_pair, as_scalar, gain_pair, new_frozen
+from .neuron import neuron_flow_pair
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class HnnParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "alpha", as_scalar("alpha", self.alpha, positive=True))
         object.__setattr__(self, "beta", as_scalar("beta", self.beta, positive=True))
-        object.__setattr__(self, "x0", tuple(float(v) for v in as_vector2("x0", self.x0)))
+        object.__setattr__(self, "x0", as_pair("x0", self.x0))
         object.__setattr__(self, "theta_floor", as_scalar("theta_floor", self.theta_floor, positive=True))
 
     def output(self, x) -> np.ndarray:
@@ -50,7 +50,7 @@ class HnnState:
     x: tuple[float, float]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "x", tuple(float(v) for v in as_vector2("x", self.x)))
+        object.__setattr__(self, "x", as_pair("x", self.x))
 
 
 def check_dt(dt) -> float:
@@ -81,16 +81,26 @@ class HnnEstimator:
         m = check_measurement(measurement)
         dt = check_dt(dt)
         p = self.params
-        a = m.regressor
-        x = tuple(neuron_flow(state.x[k], a[k], m.y[k], dt, p.alpha, p.beta) for k in range(2))
-        if not all(math.isfinite(v) for v in x):  # cannot happen for finite inputs; keep the promise
+        pdot = m.pdot
+        a = (-pdot[0], -pdot[1])  # the regressor diag(A) = -pdot (eq. 23)
+        x = neuron_flow_pair(state.x, a, m.y, dt, p.alpha, p.beta)
+        if not (math.isfinite(x[0]) and math.isfinite(x[1])):  # cannot happen for finite inputs; keep the promise
             raise ValueError("measurement: produced a non-finite network state")
-        return HnnState(x=x)
+        return new_frozen(HnnState, x=x)  # two finite floats: what HnnState(x=x) would store
+
+    def _theta_pair(self, state: HnnState) -> tuple[float, float]:
+        """`HnnParams.output` of the state as two floats: the same operations, numpy's tanh
+        included (it may differ from math.tanh in the last bit), so results are unchanged."""
+        p = self.params
+        x0, x1 = state.x
+        t0, t1 = np.tanh(np.array((x0 / p.beta, x1 / p.beta))).tolist()
+        return p.alpha * t0, p.alpha * t1
 
     def theta(self, state: HnnState) -> np.ndarray:
         """theta_hat = s (eq. 28), estimate of 1 / (K Kp) per axis, in s."""
-        return self.params.output(state.x)
+        return np.array(self._theta_pair(state))
 
     def gain(self, state: HnnState) -> np.ndarray:
         """K_hat = 1 / theta_hat (eq. 29), in 1/s, bounded as in `gain_from_theta`."""
-        return gain_from_theta(self.theta(state), self.params.theta_floor)
+        t0, t1 = self._theta_pair(state)
+        return np.array(gain_pair(t0, t1, self.params.theta_floor))

@@ -32,6 +32,42 @@ def as_vector2(name: str, value) -> np.ndarray:
     return v
 
 
+_FLOAT_TYPES = (float, np.float64)
+_F64 = np.dtype(np.float64)
+
+
+def as_pair(name: str, value) -> tuple[float, float]:
+    """`value` as a pair of finite Python floats, with the checks and messages of `as_vector2`.
+
+    Fast path for what the hot loops pass (a tuple of two floats, or a float array of shape (2,));
+    anything else goes through `as_vector2`, so the accepted inputs and the errors are the same.
+    """
+    tv = type(value)
+    if tv is tuple and len(value) == 2:
+        a, b = value
+        ta, tb = type(a), type(b)
+        if ta is float and tb is float:
+            if math.isfinite(a) and math.isfinite(b):
+                return value  # already what is asked for (a tuple is immutable)
+        elif ta in _FLOAT_TYPES and tb in _FLOAT_TYPES and math.isfinite(a) and math.isfinite(b):
+            return float(a), float(b)
+    elif tv is np.ndarray and value.dtype is _F64 and value.shape == (2,):
+        a, b = value.tolist()
+        if math.isfinite(a) and math.isfinite(b):
+            return a, b
+    v = as_vector2(name, value)
+    return float(v[0]), float(v[1])
+
+
+def new_frozen(cls, **fields):
+    """``cls(**fields)`` for a frozen dataclass whose fields the caller has already validated and
+    normalised exactly as its ``__post_init__`` would: the same object, built without re-running
+    the per-field checks (used on the per-step hot paths)."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
+
+
 def as_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
     """`value` as a finite float, optionally required > 0 or >= 0, else ValueError naming `name`."""
     if isinstance(value, bool):
@@ -60,8 +96,11 @@ class Measurement:
     y: tuple[float, float]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "pdot", tuple(float(v) for v in as_vector2("pdot", self.pdot)))
-        object.__setattr__(self, "y", tuple(float(v) for v in as_vector2("y", self.y)))
+        pdot, y = as_pair("pdot", self.pdot), as_pair("y", self.y)
+        if pdot is not self.pdot:
+            object.__setattr__(self, "pdot", pdot)
+        if y is not self.y:
+            object.__setattr__(self, "y", y)
 
     @property
     def regressor(self) -> np.ndarray:
@@ -98,7 +137,18 @@ def gain_from_theta(theta, theta_floor: float) -> np.ndarray:
     inverting it there would give an unbounded gain and weights. Where |theta| < theta_floor the
     magnitude is clamped to theta_floor, keeping the sign (theta = 0 counts as positive).
     """
-    t = as_vector2("theta", theta)
+    t0, t1 = as_pair("theta", theta)
     floor = as_scalar("theta_floor", theta_floor, positive=True)
-    mag = np.maximum(np.abs(t), floor)
-    return np.where(t < 0.0, -1.0, 1.0) / mag
+    return np.array(gain_pair(t0, t1, floor))
+
+
+def gain_pair(t0: float, t1: float, theta_floor: float) -> tuple[float, float]:
+    """Unchecked core of `gain_from_theta` on two finite floats and a floor > 0."""
+    return _gain_axis(t0, theta_floor), _gain_axis(t1, theta_floor)
+
+
+def _gain_axis(t: float, floor: float) -> float:
+    mag = abs(t)
+    if mag < floor:
+        mag = floor
+    return (-1.0 if t < 0.0 else 1.0) / mag

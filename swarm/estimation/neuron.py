@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import math
 
+from numba import njit
+
 _LN2 = math.log(2.0)
 _MAX_ITER = 200
 _RK4_RATE_STEP = 0.05
@@ -46,6 +48,7 @@ def _check(name: str, value: float) -> float:
     return v
 
 
+@njit(cache=True)
 def _log_sinh_exp(z: float) -> float:
     """ln(sinh(e^z)) without overflow or loss of precision for small e^z."""
     if z < -20.0:
@@ -57,6 +60,7 @@ def _log_sinh_exp(z: float) -> float:
     return d - _LN2 + math.log1p(-math.exp(-2.0 * d))
 
 
+@njit(cache=True)
 def _dlog_sinh_exp(z: float) -> float:
     """Derivative of _log_sinh_exp: e^z coth(e^z)."""
     if z < -20.0:
@@ -66,6 +70,7 @@ def _dlog_sinh_exp(z: float) -> float:
     return d / math.tanh(d)
 
 
+@njit(cache=True)
 def _solve_log_distance(z0: float, kappa: float, target: float) -> float:
     """Solve phi(z) = target for z <= z0, phi(z) = ln sinh(e^z) + kappa e^z, |kappa| < 1.
 
@@ -74,7 +79,9 @@ def _solve_log_distance(z0: float, kappa: float, target: float) -> float:
     """
     hi = z0
     lo = target - 2.0 * math.exp(z0)
-    z = min(max(target, lo), hi)  # phi(z) ~ z for a small distance
+    z = lo if lo > target else target  # min(max(target, lo), hi) as Python evaluates it
+    if hi < z:
+        z = hi  # phi(z) ~ z for a small distance
     for _ in range(_MAX_ITER):
         f = _log_sinh_exp(z) + kappa * math.exp(z) - target
         if f == 0.0:
@@ -93,26 +100,64 @@ def _solve_log_distance(z0: float, kappa: float, target: float) -> float:
     return z
 
 
+@njit(cache=True)
 def _rk4_no_equilibrium(x0: float, w: float, i: float, dt: float, alpha: float, beta: float) -> float:
     # (|i| + w alpha) / beta bounds both the local rate w alpha / beta and the speed of x / beta.
     load = (abs(i) + w * alpha) / beta * dt
     n = _RK4_MAX_SUBSTEPS
     if math.isfinite(load):
-        n = int(min(_RK4_MAX_SUBSTEPS, max(1, math.ceil(load / _RK4_RATE_STEP))))
+        q = load / _RK4_RATE_STEP  # compared as a float: a huge load must not overflow an int
+        if q < _RK4_MAX_SUBSTEPS:
+            n = max(1, int(math.ceil(q)))
     h = dt / n
     wa = w * alpha
-
-    def g(x: float) -> float:
-        return -(wa * math.tanh(x / beta) + i)
-
     x = x0
-    for _ in range(n):
-        k1 = g(x)
-        k2 = g(x + 0.5 * h * k1)
-        k3 = g(x + 0.5 * h * k2)
-        k4 = g(x + h * k3)
+    for _ in range(n):  # g(x) = -(wa tanh(x / beta) + i)
+        k1 = -(wa * math.tanh(x / beta) + i)
+        k2 = -(wa * math.tanh((x + 0.5 * h * k1) / beta) + i)
+        k3 = -(wa * math.tanh((x + 0.5 * h * k2) / beta) + i)
+        k4 = -(wa * math.tanh((x + h * k3) / beta) + i)
         x += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
     return x
+
+
+@njit(cache=True)
+def _flow(x0: float, a: float, y: float, dt: float, alpha: float, beta: float) -> float:
+    """Unchecked core of `neuron_flow`: finite arguments, dt >= 0, alpha > 0, beta > 0, x0 / beta finite."""
+    u0 = x0 / beta
+    w = a * a
+    if dt == 0.0 or w == 0.0:
+        return x0
+    m = y / a
+    k = m / alpha
+    if not abs(k) < 1.0:
+        return _rk4_no_equilibrium(x0, w, -a * y, dt, alpha, beta)
+    u_star = math.atanh(k)
+    d0 = u0 - u_star
+    if d0 == 0.0:
+        return x0
+    sign = 1.0 if d0 > 0.0 else -1.0
+    kappa = sign * k
+    z0 = math.log(abs(d0))
+    decay = w * alpha * (1.0 - k) * (1.0 + k) / beta * dt  # c dt
+    target = _log_sinh_exp(z0) + kappa * abs(d0) - decay
+    if not target > _LOG_UNDERFLOW:
+        return beta * u_star
+    z1 = _solve_log_distance(z0, kappa, target)
+    e1, ad0 = math.exp(z1), abs(d0)
+    d1 = ad0 if ad0 < e1 else e1  # min(exp(z1), |d0|) as Python evaluates it
+    return beta * (u_star + sign * d1)
+
+
+@njit(cache=True)
+def _flow_pair(x0: float, x1: float, a0: float, a1: float, y0: float, y1: float, dt: float,
+               alpha: float, beta: float) -> tuple[float, float]:
+    return _flow(x0, a0, y0, dt, alpha, beta), _flow(x1, a1, y1, dt, alpha, beta)
+
+
+def _check_u0(x0: float, beta: float) -> None:
+    if not math.isfinite(x0 / beta):
+        raise ValueError(f"x0: x0 / beta overflows ({x0} / {beta})")
 
 
 def neuron_flow(x0: float, a: float, y: float, dt: float, alpha: float, beta: float) -> float:
@@ -138,27 +183,14 @@ def neuron_flow(x0: float, a: float, y: float, dt: float, alpha: float, beta: fl
         raise ValueError(f"alpha: must be > 0, got {alpha}")
     if beta <= 0.0:
         raise ValueError(f"beta: must be > 0, got {beta}")
-    u0 = x0 / beta
-    if not math.isfinite(u0):
-        raise ValueError(f"x0: x0 / beta overflows ({x0} / {beta})")
-    w = a * a
-    if dt == 0.0 or w == 0.0:
-        return x0
-    m = y / a
-    k = m / alpha
-    if not abs(k) < 1.0:
-        return _rk4_no_equilibrium(x0, w, -a * y, dt, alpha, beta)
-    u_star = math.atanh(k)
-    d0 = u0 - u_star
-    if d0 == 0.0:
-        return x0
-    sign = 1.0 if d0 > 0.0 else -1.0
-    kappa = sign * k
-    z0 = math.log(abs(d0))
-    decay = w * alpha * (1.0 - k) * (1.0 + k) / beta * dt  # c dt
-    target = _log_sinh_exp(z0) + kappa * abs(d0) - decay
-    if not target > _LOG_UNDERFLOW:
-        return beta * u_star
-    z1 = _solve_log_distance(z0, kappa, target)
-    d1 = min(math.exp(z1), abs(d0))
-    return beta * (u_star + sign * d1)
+    _check_u0(x0, beta)
+    return _flow(x0, a, y, dt, alpha, beta)
+
+
+def neuron_flow_pair(x: tuple[float, float], a: tuple[float, float], y: tuple[float, float],
+                     dt: float, alpha: float, beta: float) -> tuple[float, float]:
+    """Both axes of the diagonal network at once; the arguments must already be valid floats
+    (a `Measurement`, an estimator state and parameters), only the x0 / beta overflow is checked."""
+    _check_u0(x[0], beta)
+    _check_u0(x[1], beta)
+    return _flow_pair(x[0], x[1], a[0], a[1], y[0], y[1], dt, alpha, beta)
