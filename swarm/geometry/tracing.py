@@ -94,27 +94,58 @@ def _clip(xs, ys, ax, ay, bound):
     return out_x, out_y
 
 
+#: A pole closer than this fraction of the workspace diameter to a constraint boundary is
+#: moved inward: rays grazing a nearby edge would lose precision in the polar angle.
+POLE_MARGIN = 1e-4
+
+
 @njit(cache=True)
 def _strictly_inside(x, y, cons, n_pairs, site, scale):
+    """Whether (x, y) lies inside every constraint by at least POLE_MARGIN * scale (m).
+
+    For a pairwise constraint the margin is tested on g_ij against a bound of its gradient at
+    (x, y), so it is a distance too."""
+    margin = POLE_MARGIN * scale
+    xi, yi, ri, wi = site[0], site[1], site[2], site[3]
+    di = math.sqrt((x - xi) ** 2 + (y - yi) ** 2)
     for k in range(n_pairs):
-        if pair_value(x, y, site[0], site[1], site[2], site[3], cons[k, 0], cons[k, 1],
-                      cons[k, 2], cons[k, 3]) >= -1e-9 * scale * scale:
+        xj, yj, rj = cons[k, 0], cons[k, 1], cons[k, 2]
+        dj = math.sqrt((x - xj) ** 2 + (y - yj) ** 2)
+        grad = 2.0 * (di + ri) + 2.0 * max(dj - rj, 0.0)
+        if pair_value(x, y, xi, yi, ri, wi, xj, yj, rj, cons[k, 3]) >= -margin * grad:
             return False
     for e in range(n_pairs, cons.shape[0]):
-        if cons[e, 0] * x + cons[e, 1] * y - cons[e, 2] >= -1e-9 * scale:
+        if cons[e, 0] * x + cons[e, 1] * y - cons[e, 2] >= -margin:
             return False
     return True
+
+
+@njit(cache=True)
+def _centre(x, y, cons, n_pairs, site, t_cap):
+    """Move an inside point toward the middle of the cell: midpoints of the chords through it,
+    alternately along x and y (two rounds), so that no boundary is close to the pole."""
+    for rnd in range(4):
+        ux, uy = (1.0, 0.0) if rnd % 2 == 0 else (0.0, 1.0)
+        fwd, bwd = t_cap, t_cap
+        for k in range(cons.shape[0]):
+            fwd = min(fwd, exit_distance(k, n_pairs, cons, site, x, y, False, ux, uy, t_cap))
+            bwd = min(bwd, exit_distance(k, n_pairs, cons, site, x, y, False, -ux, -uy, t_cap))
+        shift = 0.5 * (fwd - bwd)
+        x, y = x + shift * ux, y + shift * uy
+    return x, y
 
 
 @njit(cache=True)
 def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
     """A point strictly inside the cell: p_i if it is, else another; not found if empty.
 
-    Returns (found, x, y, from_site). In order: p_i itself; emptiness of the half-plane
+    Returns (found, x, y, from_site). In order: p_i itself (if at least POLE_MARGIN inside);
+    emptiness of the half-plane
     ``relaxation`` (a proof); the relaxation's centroid; chord midpoints of rays from p_i, cut
     by every constraint in closed form (``site_interval``), 64 then 1024 rays spread over the
-    angle under which p_i sees the relaxation. A cell that none of them meets (seen from p_i
-    under less than 1/1024 of that angle) is reported empty.
+    angle under which p_i sees the relaxation. A point found other than p_i is centred
+    (``_centre``). A cell that none of the rays meets (seen from p_i under less than 1/1024 of
+    that angle) is reported empty.
     """
     x0, y0 = site[0], site[1]
     if _strictly_inside(x0, y0, cons, n_pairs, site, scale):
@@ -135,7 +166,9 @@ def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
         return False, 0.0, 0.0, False
     cx /= 3.0 * area2
     cy /= 3.0 * area2
+    t_cap = 4.0 * scale
     if _strictly_inside(cx, cy, cons, n_pairs, site, scale):
+        cx, cy = _centre(cx, cy, cons, n_pairs, site, t_cap)
         return True, cx, cy, False
     # The angular range of the relaxation seen from p_i (the whole circle if p_i is inside).
     lo, span = offset, TWO_PI
@@ -179,7 +212,9 @@ def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
             if b - a > best:
                 best, best_t, best_ux, best_uy = b - a, 0.5 * (a + b), ux, uy
         if best > 1e-9 * scale:
-            return True, x0 + best_t * best_ux, y0 + best_t * best_uy, False
+            qx, qy = _centre(x0 + best_t * best_ux, y0 + best_t * best_uy, cons, n_pairs, site,
+                             t_cap)
+            return True, qx, qy, False
     return False, 0.0, 0.0, False
 
 
@@ -234,24 +269,28 @@ def vertex_angle(a, b, lo, f_lo, hi, f_hi, cons, n_pairs, site, px, py, from_sit
 
     Illinois regula falsi on 1/T_b - 1/T_a (<= 0 at lo, >= 0 at hi): the reciprocal exit
     distance is smooth and bounded (a sinusoid for a straight edge), so it converges fast even
-    where T itself is huge. Runs to full double precision.
+    where T itself is huge; a bisection step whenever the bracket fails to halve over two
+    steps keeps the worst case linear. Runs until the bracket is one rounding unit wide.
     """
     side = 0
     x = lo
-    x_prev = _INF
-    for _ in range(100):
+    width_1 = width_2 = _INF  # bracket widths one and two steps ago
+    for _ in range(200):
+        width = hi - lo
+        if width <= 4e-16 * (1.0 + abs(lo)):
+            break
         if f_hi != f_lo:
             x = lo - f_lo * (hi - lo) / (f_hi - f_lo)
-        if not (x >= lo and x <= hi):
+        # Bisect when the regula falsi point is unusable or the bracket has not halved over two
+        # steps (a very steep or flat gap function, e.g. a pole almost on a workspace edge).
+        if not (x > lo and x < hi) or width > 0.5 * width_2:
             x = 0.5 * (lo + hi)
-        if abs(x - x_prev) <= 4e-16 * (1.0 + abs(x)):
-            break
-        x_prev = x
+        width_2, width_1 = width_1, width
         ux, uy = math.cos(x), math.sin(x)
         h = 1.0 / exit_distance(b, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap) \
             - 1.0 / exit_distance(a, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap)
         if h == 0.0:
-            break
+            return x
         if h < 0.0:
             lo, f_lo = x, h
             if side == -1:
@@ -262,7 +301,7 @@ def vertex_angle(a, b, lo, f_lo, hi, f_hi, cons, n_pairs, site, px, py, from_sit
             if side == 1:
                 f_lo *= 0.5
             side = 1
-    return x
+    return 0.5 * (lo + hi)
 
 
 @njit(cache=True)
