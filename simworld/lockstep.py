@@ -156,26 +156,25 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         cost = 0.0
         for i, res in enumerate(results):
             states[i] = res.state
-            rec.poses[k, i] = world.poses[i]
-            rec.points[k, i] = res.point
-            rec.targets[k, i] = res.target
-            rec.k_hat[k, i] = res.k_hat
-            rec.weights[k, i] = res.weight
-            rec.deltas[k, i] = res.delta
-            rec.commands[k, i] = (res.v, res.omega)
-            rec.position_error[k, i] = float(np.hypot(*(res.target - res.point)))
-            if res.cell is None:
-                rec.areas[k, i] = rec.masses[k, i] = 0.0
-            else:
+            if res.cell is not None:
                 m = res.cell.moments(density)
-                rec.areas[k, i] = res.cell.area
-                rec.masses[k, i] = m.mass
                 cost += m.second - res.cell.weight * m.mass
             d = res.diagnostics
             for key in ("empty_cell", "site_outside_cell", "guarded"):
                 counts[key] += bool(d[key])
             counts["fallback"] += bool(d["fallback"])
             counts["saturated"] += d["saturation"] < 1.0
+        rec.poses[k] = world.poses
+        rec.points[k] = [r.point for r in results]
+        rec.targets[k] = [r.target for r in results]
+        rec.k_hat[k] = [r.k_hat for r in results]
+        rec.weights[k] = [r.weight for r in results]
+        rec.deltas[k] = [r.delta for r in results]
+        rec.commands[k] = [(r.v, r.omega) for r in results]
+        rec.position_error[k] = np.hypot(*(rec.targets[k] - rec.points[k]).T)
+        rec.areas[k] = [0.0 if r.cell is None else r.cell.area for r in results]
+        rec.masses[k] = rec.areas[k] if density is None else \
+            [0.0 if r.cell is None else r.cell.mass(density) for r in results]
         rec.cost[k] = cost
         if frame_stride and (k % frame_stride == 0 or k == rows - 1):
             rec.frames[k] = [None if r.cell is None else r.cell.boundary_points(FRAME_TOL)

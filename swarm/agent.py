@@ -27,14 +27,14 @@ command. Per step, for robot i with measured pose (x, y, th) and measured twist 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .control import ControlParams, Command, unicycle_command
 from .estimation import Measurement, make_estimator
-from .geometry import Cell, Workspace, gpvd_cell
+from .geometry import Cell, Workspace, build_cell, gpvd_cell
 from .weights import WeightParams, WeightState, weight_step
 
 
@@ -180,16 +180,12 @@ class Agent:
             else np.asarray(state.k_hat)
 
         # 4. The cell of P among the fresh neighbours, with the published weights.
-        n_all = len(fresh) + 1
-        positions = np.empty((n_all, 2))
-        radii = np.empty(n_all)
-        weights = np.empty(n_all)
-        positions[0], radii[0], weights[0] = point, r_i, state.weight.w
-        for k, nb in enumerate(fresh, start=1):
-            positions[k], radii[k], weights[k] = nb.position, nb.radius, nb.weight
+        positions = np.array([(point[0], point[1])] + [nb.position for nb in fresh], dtype=float)
+        radii = np.array([r_i] + [nb.radius for nb in fresh], dtype=float)
+        weights = np.array([state.weight.w] + [nb.weight for nb in fresh], dtype=float)
         index = {nb.id: k for k, nb in enumerate(fresh, start=1)}
         hint = [index[j] for j in state.cell_neighbours if j in index]
-        cell = gpvd_cell(0, positions, radii, weights, self.ws, hint=hint)
+        cell = build_cell(0, positions, radii, weights, self.ws, hint)
         target, fallback = self._target(cell, positions, radii, weights)
         bounding = {fresh[k - 1].id for k in cell.neighbors}
         mass = cell.mass(self.density) if p.weights.law == "pierson" else None
@@ -202,10 +198,10 @@ class Agent:
         cmd = unicycle_command((x, y, th), target, p.period_s, cp,
                                others=others if len(others) else None,
                                radii=guard_r if len(others) else None)
-        new_state = replace(state, time=float(t), estimator=est_state, weight=w_state,
-                            command=cmd.point_velocity, heading=th,
-                            k_hat=(float(k_hat[0]), float(k_hat[1])),
-                            cell_neighbours=tuple(sorted(bounding)))
+        new_state = AgentState(time=float(t), estimator=est_state, weight=w_state,
+                               command=cmd.point_velocity, heading=th,
+                               k_hat=(float(k_hat[0]), float(k_hat[1])),
+                               cell_neighbours=tuple(sorted(bounding)))
         delta = w_state.w - math.hypot(float(k_hat[0]), float(k_hat[1]))
         diag = {
             "empty_cell": cell.is_empty,
@@ -223,8 +219,8 @@ class Agent:
     def _target(self, cell: Cell, positions, radii, weights) -> tuple[np.ndarray, str]:
         """Mass centroid of the cell; for an empty cell the power cell's, then Voronoi's."""
         if not cell.is_empty:
-            c = cell.mass_centroid(self.density)
-            if np.all(np.isfinite(c)):
+            c = cell.centroid if self.density is None else cell.mass_centroid(self.density)
+            if math.isfinite(c[0]) and math.isfinite(c[1]):
                 return c, ""
             return cell.centroid, "uniform-centroid"
         power = gpvd_cell(0, positions, np.zeros_like(radii), weights, self.ws)
@@ -243,7 +239,8 @@ def _contains(cell: Cell, point: np.ndarray) -> bool:
 
 def _finite3(name, value) -> tuple[float, float, float]:
     try:
-        a, b, c = (float(v) for v in value)
+        a, b, c = value
+        a, b, c = float(a), float(b), float(c)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected three numbers") from None
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
@@ -253,7 +250,8 @@ def _finite3(name, value) -> tuple[float, float, float]:
 
 def _finite2(name, value) -> tuple[float, float]:
     try:
-        a, b = (float(v) for v in value)
+        a, b = value
+        a, b = float(a), float(b)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected two numbers") from None
     if not (math.isfinite(a) and math.isfinite(b)):

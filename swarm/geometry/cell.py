@@ -6,7 +6,6 @@ The tracing itself (compiled) is in ``tracing``; docs/geometry.md states the met
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 import shapely
@@ -25,7 +24,7 @@ POLYGON_TOL = 1e-4
 _ANGLE_OFFSET = 0.123456789  # keeps the first rays off axis-aligned degeneracies
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True, eq=False)
 class Boundary:
     """The exact boundary of a non-empty cell: arcs [starts, ends] (rad, seen from ``pole``).
 
@@ -67,7 +66,7 @@ class Moments:
     second: float
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class Cell:
     """Cell V_i of robot ``index``: the points of S guaranteed closer to i in power distance.
 
@@ -85,7 +84,7 @@ class Cell:
     neighbors: np.ndarray
     boundary: Boundary | None
     quad_error: float = 0.0
-    _polygons: dict = field(default_factory=dict, repr=False)
+    _polygons: dict | None = field(default=None, repr=False)
 
     @property
     def is_empty(self) -> bool:
@@ -100,6 +99,8 @@ class Cell:
         """Inscribed polygon whose Hausdorff distance to the cell is at most ``tol`` (m)."""
         if not (tol > 0 and np.isfinite(tol)):
             raise ValueError(f"tol: must be a positive finite length, got {tol!r}")
+        if self._polygons is None:
+            self._polygons = {}
         if tol not in self._polygons:
             if self.boundary is None:
                 self._polygons[tol] = shapely.Polygon()
@@ -115,7 +116,7 @@ class Cell:
             return np.empty((0, 2))
         return boundary_points(self.boundary, tol)
 
-    @cached_property
+    @property
     def vertices(self) -> np.ndarray:
         """Corner points (m) of the cell boundary where the bounding constraint changes."""
         if self.boundary is None or len(self.boundary.which) < 2:
@@ -214,18 +215,15 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
                hint=None) -> Cell:
     """``gpvd_cell`` on arrays whose shapes were checked (numbers are checked by the kernel)."""
     hint = _NO_HINT if hint is None else np.asarray(hint, dtype=np.int64).ravel()
-    (status, js, cons, n_pairs, px, py, from_site, starts, ends, which, area, cx, cy, sec, err,
-     neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter, N_RAYS,
-                                N_NEAREST,
-                                _ANGLE_OFFSET, QUAD_RTOL, hint)
+    (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area, centroid, sec,
+     err, neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter,
+                                     N_RAYS, N_NEAREST, _ANGLE_OFFSET, QUAD_RTOL, hint)
     if status != tracing.OK:
         if status in _BAD_INPUT:
             raise ValueError(_BAD_INPUT[status])
-        return Cell(i, p[i].copy(), float(w[i]), 0.0, np.full(2, np.nan), 0.0, neighbors, None)
-    boundary = Boundary(cons, n_pairs, js, np.array([p[i, 0], p[i, 1], r[i], w[i]]),
-                        np.array([px, py]), from_site, ws.diameter, starts, ends, which)
-    return Cell(i, p[i].copy(), float(w[i]), area, np.array([cx, cy]), sec, neighbors, boundary,
-                err)
+        return Cell(i, site[:2], float(w[i]), 0.0, centroid, 0.0, neighbors, None)
+    boundary = Boundary(cons, n_pairs, js, site, pole, from_site, ws.diameter, starts, ends, which)
+    return Cell(i, site[:2], site[3], area, centroid, sec, neighbors, boundary, err)
 
 
 def boundary_points(b: Boundary, tol: float) -> np.ndarray:

@@ -683,16 +683,16 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     not empty); any other j whose region might not
     contain the disk of radius ``reach`` (a rigorous bound of the cell's extent) around p_i is
     added and the cell traced again. Input numbers are checked first (``check_config``).
-    Returns (status, js, cons, n_pairs, pole_x, pole_y, from_site, starts, ends, which, area,
-    centroid_x, centroid_y, second, err, neighbors).
+    Returns (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area,
+    centroid, second, err, neighbors); site = (x_i, y_i, r_i, w_i), pole and centroid (2,).
     """
     n = p.shape[0]
     e0 = np.empty(0)
     i0 = np.empty(0, dtype=np.int64)
     status = check_config(p, r, w)
     if status != OK:
-        return (status, i0, np.empty((0, 4)), 0, 0.0, 0.0, False, e0, e0, i0, 0.0, 0.0, 0.0,
-                0.0, 0.0, i0)
+        return (status, i0, np.empty((0, 4)), 0, np.zeros(4), np.zeros(2), False, e0, e0, i0,
+                0.0, np.full(2, np.nan), 0.0, 0.0, i0)
     site = np.array([p[i, 0], p[i, 1], r[i], w[i]])
     others = np.empty(n - 1, dtype=np.int64)
     dist = np.empty(n - 1)
@@ -723,8 +723,8 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
         cons, js, n_pairs = assemble(i, chosen, others, p, r, w, edges)
         found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset, ws_vertices)
         if not found:
-            return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0, i0, 0.0, 0.0, 0.0, 0.0,
-                    0.0, i0)
+            return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
+                    np.full(2, np.nan), 0.0, 0.0, i0)
         t = sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap)
         if chosen.all():
             break
@@ -746,15 +746,15 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     starts, ends, which, area, mx, my, sec, err = trace(cons, n_pairs, site, px, py, from_site,
                                                         phi, t, t_cap, tol, rtol, offset)
     if not area > 0.0:
-        return (EMPTY, js, cons, n_pairs, px, py, from_site, e0, e0, i0, 0.0, 0.0, 0.0, 0.0,
-                0.0, i0)
+        return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
+                np.full(2, np.nan), 0.0, 0.0, i0)
     bounding = np.zeros(len(js), dtype=np.bool_)
     for a in range(len(which)):
         if which[a] < n_pairs:
             bounding[which[a]] = True
     neighbors = np.sort(js[bounding])
-    return (OK, js, cons, n_pairs, px, py, from_site, starts, ends, which, area,
-            px + mx / area, py + my / area, sec, err, neighbors)
+    return (OK, js, cons, n_pairs, site, np.array([px, py]), from_site, starts, ends, which,
+            area, np.array([px + mx / area, py + my / area]), sec, err, neighbors)
 
 
 @njit(cache=True)
