@@ -253,6 +253,53 @@ def reach_bound(phi, rho):
 
 
 @njit(cache=True)
+def circumscribed(phi, rho, px, py):
+    """Points (m) whose convex hull contains a convex region: its exact boundary points along
+    the rays (pole (px, py), angles phi, distances rho) and the apexes of the triangles that
+    hold the boundary between consecutive rays. Empty when some triangle does not close."""
+    m = len(phi)
+    out = np.empty((2 * m, 2))
+    xs = rho * np.cos(phi)
+    ys = rho * np.sin(phi)
+    for k in range(m):
+        k0, k2, k3 = (k - 1) % m, (k + 1) % m, (k + 2) % m
+        ax, ay = xs[k] - xs[k0], ys[k] - ys[k0]
+        cx, cy = xs[k2] - xs[k], ys[k2] - ys[k]
+        bx, by = xs[k3] - xs[k2], ys[k3] - ys[k2]
+        la, lc, lb = math.hypot(ax, ay), math.hypot(cx, cy), math.hypot(bx, by)
+        out[2 * k, 0], out[2 * k, 1] = px + xs[k], py + ys[k]
+        if lc == 0.0 or la == 0.0 or lb == 0.0:
+            out[2 * k + 1] = out[2 * k]
+            continue
+        sa = max((ax * cy - ay * cx) / (la * lc), 0.0)
+        ca = (ax * cx + ay * cy) / (la * lc)
+        sb = max((cx * by - cy * bx) / (lc * lb), 0.0)
+        cb = (cx * bx + cy * by) / (lc * lb)
+        sab = sa * cb + ca * sb
+        if sab <= 1e-12:
+            if sa > 0.0 and sb > 0.0:
+                return np.empty((0, 2))
+            out[2 * k + 1] = out[2 * k]
+            continue
+        side = lc * sb / sab
+        out[2 * k + 1, 0] = px + xs[k] + side * ax / la
+        out[2 * k + 1, 1] = py + ys[k] + side * ay / la
+    return out
+
+
+@njit(cache=True)
+def _contains_all(points, site, xj, yj, rj, wj):
+    """Whether pairwise region R_ij contains every point (so, being convex, their hull)."""
+    if len(points) == 0:
+        return False
+    for k in range(len(points)):
+        if pair_value(points[k, 0], points[k, 1], site[0], site[1], site[2], site[3], xj, yj,
+                      rj, wj) > 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
 def sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap):
     """Exit distances (K, M) of every constraint along the rays at angles ``phi``."""
     t = np.empty((cons.shape[0], len(phi)))
@@ -680,9 +727,10 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     """Trace cell i of the configuration (positions p, radii r, weights w; workspace ``edges``).
 
     Neighbours are pruned: the nearest ``n_nearest`` first (or the indices in ``hint`` when it is
-    not empty); any other j whose region might not
-    contain the disk of radius ``reach`` (a rigorous bound of the cell's extent) around p_i is
-    added and the cell traced again. Input numbers are checked first (``check_config``).
+    not empty). Any other j is added, and the cell traced again, unless its region provably
+    contains the cell traced so far: it contains the disk of radius ``reach`` (a rigorous bound
+    of the cell's extent) around p_i, or the ``circumscribed`` hull of the cell. Input numbers
+    are checked first (``check_config``).
     Returns (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area,
     centroid, second, err, neighbors); site = (x_i, y_i, r_i, w_i), pole and centroid (2,).
     """
@@ -732,13 +780,15 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
         for m in range(n_rays):
             rho[m] = t[:, m].min()
         reach = math.hypot(px - p[i, 0], py - p[i, 1]) + reach_bound(phi, rho)
+        hull = circumscribed(phi, rho, px, py)
         added = False
         for qq in range(n - 1):
             if not chosen[qq]:
                 j = others[qq]
                 lhs = (reach + r[i]) ** 2 - w[i] + w[j]
                 gap = max(dist[qq] - reach - r[j], 0.0)
-                if lhs > gap * gap:
+                if lhs > gap * gap and not _contains_all(hull, site, p[j, 0], p[j, 1], r[j],
+                                                           w[j]):
                     chosen[qq] = True
                     added = True
         if not added:
