@@ -16,12 +16,21 @@ def build_parser() -> argparse.ArgumentParser:
         prog="swarm", description="Decentralised coverage agent: guaranteed power Voronoi cells, "
         "Hopfield-network gain estimation, point-offset control.")
     sub = parser.add_subparsers(dest="command")
-    demo = sub.add_parser("demo", help="compute and draw the GPVD cells of a random fleet")
-    demo.add_argument("--agents", type=int, default=15, help="number of robots (default 15)")
-    demo.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    demo.add_argument("--size", type=float, default=10.0, help="workspace side, m (default 10)")
+    demo = sub.add_parser("demo", help="simulate the paper's 15-robot fleet and write its "
+                          "summary, figures and replay")
+    demo.add_argument("--scenario", default="paper-15",
+                      help="bundled scenario name or TOML path (default paper-15)")
+    demo.add_argument("--estimator", default="hnn", help="hnn (default), base or explicit")
+    demo.add_argument("--duration", type=float, default=None,
+                      help="simulated seconds (default: the scenario's)")
     demo.add_argument("--out", type=Path, default=Path("out/demo"),
                       help="output folder (default out/demo)")
+    cells = sub.add_parser("cells", help="compute and draw the GPVD cells of a random fleet")
+    cells.add_argument("--agents", type=int, default=15, help="number of robots (default 15)")
+    cells.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    cells.add_argument("--size", type=float, default=10.0, help="workspace side, m (default 10)")
+    cells.add_argument("--out", type=Path, default=Path("out/cells"),
+                       help="output folder (default out/cells)")
     return parser
 
 
@@ -31,19 +40,31 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "demo":
         return _demo(args)
+    if args.command == "cells":
+        return _cells(args)
     parser.print_help()
     return 0
 
 
 def _demo(args) -> int:
+    """The main job: the lockstep simulation of a bundled scenario with all its outputs."""
+    from simworld.cli import main as simworld_main
+
+    argv = ["run", args.scenario, "--estimator", args.estimator, "--out", str(args.out)]
+    if args.duration is not None:
+        argv += ["--duration", str(args.duration)]
+    return simworld_main(argv)
+
+
+def _cells(args) -> int:
     from swarm.geometry import Workspace, gpvd_cells, neutral_region
     from swarm.viz.cells import plot_cells
 
     if args.agents < 1:
-        print("swarm demo: --agents must be >= 1", file=sys.stderr)
+        print("swarm cells: --agents must be >= 1", file=sys.stderr)
         return 2
     if not args.size > 0:
-        print("swarm demo: --size must be > 0", file=sys.stderr)
+        print("swarm cells: --size must be > 0", file=sys.stderr)
         return 2
     rng = np.random.default_rng(args.seed)
     n, side = args.agents, args.size

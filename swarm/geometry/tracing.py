@@ -23,6 +23,11 @@ from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 TWO_PI = 2.0 * math.pi
 #: Widest piece of a curved arc integrated by one Gauss-Kronrod rule (rad).
 PIECE_MAX = math.pi / 6.0
+#: Adaptive quadrature stops halving below this width (rad) or after this many pieces.
+MIN_PIECE = 1e-7
+MAX_PIECES = 4096
+#: Most points of a boundary polygon (a cap against pathological tolerances).
+MAX_POLYGON_POINTS = 200000
 _INF = math.inf
 
 # Outcome codes of ``build``.
@@ -653,15 +658,19 @@ def _integrate(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, rto
             stack_s.append(p_s[k])
             stack_e.append(p_e[k])
             stack_k.append(p_k[k])
+    pieces = 0
     while len(stack_s) > 0:
         s0, e0, a = stack_s.pop(), stack_e.pop(), stack_k.pop()
+        pieces += 1
         m0 = 0.5 * (s0 + e0)
         for half in range(2):
             s = s0 if half == 0 else m0
             e = m0 if half == 0 else e0
             ar, d, m_x, m_y, se = _gk_segment(s, e, a, cons, n_pairs, site, px, py, from_site,
                                               t_cap, ox, oy)
-            if d <= budget * (e - s) or e - s <= 1e-12:
+            # Pieces narrower than MIN_PIECE or beyond MAX_PIECES are accepted as they are; their
+            # estimates still add up in ``err``.
+            if d <= budget * (e - s) or e - s <= MIN_PIECE or pieces > MAX_PIECES:
                 area += ar
                 mx += m_x
                 my += m_y
@@ -891,7 +900,7 @@ def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
                                        math.sin(pb), t_cap))
         while len(st_a) > 0:
             pa, pb, ra, rb = st_a.pop(), st_b.pop(), st_ra.pop(), st_rb.pop()
-            if pb - pa > 1e-9 and _apex_height(a, pa, pb, ra, rb, cons, n_pairs, site, px, py,
+            if pb - pa > 1e-9 and len(xs) < MAX_POLYGON_POINTS and _apex_height(a, pa, pb, ra, rb, cons, n_pairs, site, px, py,
                                                from_site, t_cap) > tol:
                 pm = 0.5 * (pa + pb)
                 rm = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pm),
