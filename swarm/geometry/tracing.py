@@ -224,6 +224,35 @@ def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
 
 
 @njit(cache=True)
+def apex(x0, y0, x1, y1, x2, y2, x3, y3):
+    """Apex of the triangle on chord P1 P2 whose other sides extend the chords P0 P1 and P2 P3.
+
+    For a convex curve through P0, P1, P2, P3 in this order, its part between P1 and P2 lies in
+    that triangle. Returns (ok, x, y, height): ``height`` is the apex's distance from the chord
+    (m); ok is False when the triangle does not close or a neighbouring chord has no length.
+    """
+    ax, ay = x1 - x0, y1 - y0
+    cx, cy = x2 - x1, y2 - y1
+    bx, by = x3 - x2, y3 - y2
+    la, lc, lb = math.hypot(ax, ay), math.hypot(cx, cy), math.hypot(bx, by)
+    if lc == 0.0:
+        return True, x1, y1, 0.0
+    if la == 0.0 or lb == 0.0:
+        return False, x1, y1, _INF
+    sa = max((ax * cy - ay * cx) / (la * lc), 0.0)
+    ca = (ax * cx + ay * cy) / (la * lc)
+    sb = max((cx * by - cy * bx) / (lc * lb), 0.0)
+    cb = (cx * bx + cy * by) / (lc * lb)
+    sab = sa * cb + ca * sb
+    if sab <= 1e-12:
+        if sa > 0.0 and sb > 0.0:
+            return False, x1, y1, _INF
+        return True, x1, y1, 0.0
+    side = lc * sb / sab
+    return True, x1 + side * ax / la, y1 + side * ay / la, lc * sa * sb / sab
+
+
+@njit(cache=True)
 def reach_bound(phi, rho):
     """Upper bound (m) of the distance from the pole to any point of a convex region.
 
@@ -237,23 +266,11 @@ def reach_bound(phi, rho):
     ys = rho * np.sin(phi)
     best = 0.0
     for k in range(m):
-        k0, k1, k2, k3 = (k - 1) % m, k, (k + 1) % m, (k + 2) % m
-        px, py = xs[k1] - xs[k0], ys[k1] - ys[k0]  # previous chord
-        cx, cy = xs[k2] - xs[k1], ys[k2] - ys[k1]  # this chord
-        nx, ny = xs[k3] - xs[k2], ys[k3] - ys[k2]  # next chord
-        ta = max(math.atan2(px * cy - py * cx, px * cx + py * cy), 0.0)
-        tb = max(math.atan2(cx * ny - cy * nx, cx * nx + cy * ny), 0.0)
-        best = max(best, math.hypot(xs[k1], ys[k1]))
-        if ta + tb >= math.pi - 1e-9:
+        k0, k2, k3 = (k - 1) % m, (k + 1) % m, (k + 2) % m
+        ok, qx, qy, _ = apex(xs[k0], ys[k0], xs[k], ys[k], xs[k2], ys[k2], xs[k3], ys[k3])
+        if not ok:
             return _INF
-        if ta > 0.0 and tb > 0.0:
-            length = math.hypot(cx, cy)
-            side = length * math.sin(tb) / math.sin(ta + tb)
-            plen = math.hypot(px, py)
-            if plen > 0.0:
-                ax = xs[k1] + side * px / plen
-                ay = ys[k1] + side * py / plen
-                best = max(best, math.hypot(ax, ay))
+        best = max(best, math.hypot(xs[k], ys[k]), math.hypot(qx, qy))
     return best
 
 
@@ -268,27 +285,11 @@ def circumscribed(phi, rho, px, py):
     ys = rho * np.sin(phi)
     for k in range(m):
         k0, k2, k3 = (k - 1) % m, (k + 1) % m, (k + 2) % m
-        ax, ay = xs[k] - xs[k0], ys[k] - ys[k0]
-        cx, cy = xs[k2] - xs[k], ys[k2] - ys[k]
-        bx, by = xs[k3] - xs[k2], ys[k3] - ys[k2]
-        la, lc, lb = math.hypot(ax, ay), math.hypot(cx, cy), math.hypot(bx, by)
+        ok, qx, qy, _ = apex(xs[k0], ys[k0], xs[k], ys[k], xs[k2], ys[k2], xs[k3], ys[k3])
+        if not ok:
+            return np.empty((0, 2))
         out[2 * k, 0], out[2 * k, 1] = px + xs[k], py + ys[k]
-        if lc == 0.0 or la == 0.0 or lb == 0.0:
-            out[2 * k + 1] = out[2 * k]
-            continue
-        sa = max((ax * cy - ay * cx) / (la * lc), 0.0)
-        ca = (ax * cx + ay * cy) / (la * lc)
-        sb = max((cx * by - cy * bx) / (lc * lb), 0.0)
-        cb = (cx * bx + cy * by) / (lc * lb)
-        sab = sa * cb + ca * sb
-        if sab <= 1e-12:
-            if sa > 0.0 and sb > 0.0:
-                return np.empty((0, 2))
-            out[2 * k + 1] = out[2 * k]
-            continue
-        side = lc * sb / sab
-        out[2 * k + 1, 0] = px + xs[k] + side * ax / la
-        out[2 * k + 1, 1] = py + ys[k] + side * ay / la
+        out[2 * k + 1, 0], out[2 * k + 1, 1] = px + qx, py + qy
     return out
 
 
@@ -498,30 +499,15 @@ def _uncertified(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, t
         if t_prev >= t_cap or t_next >= t_cap:
             out.append(mid)
             continue
-        x0, y0 = t_prev * math.cos(p_prev), t_prev * math.sin(p_prev)
-        x1, y1 = rho[k] * math.cos(a0), rho[k] * math.sin(a0)
-        x2, y2 = rho[k1] * math.cos(a1), rho[k1] * math.sin(a1)
-        x3, y3 = t_next * math.cos(p_next), t_next * math.sin(p_next)
-        dx0, dy0 = x1 - x0, y1 - y0
-        cx, cy = x2 - x1, y2 - y1
-        dx1, dy1 = x3 - x2, y3 - y2
-        l0, lc, l1 = math.hypot(dx0, dy0), math.hypot(cx, cy), math.hypot(dx1, dy1)
-        if lc == 0.0:
-            continue
-        if l0 == 0.0 or l1 == 0.0:
+        ok, qx, qy, _ = apex(t_prev * math.cos(p_prev), t_prev * math.sin(p_prev),
+                             rho[k] * math.cos(a0), rho[k] * math.sin(a0),
+                             rho[k1] * math.cos(a1), rho[k1] * math.sin(a1),
+                             t_next * math.cos(p_next), t_next * math.sin(p_next))
+        if not ok:
             out.append(mid)
             continue
-        sa = max((dx0 * cy - dy0 * cx) / (l0 * lc), 0.0)
-        ca = (dx0 * cx + dy0 * cy) / (l0 * lc)
-        sb = max((cx * dy1 - cy * dx1) / (lc * l1), 0.0)
-        cb = (cx * dx1 + cy * dy1) / (lc * l1)
-        sab = sa * cb + ca * sb
-        if sab <= 1e-12:
-            out.append(mid)
-            continue
-        side = lc * sb / sab
-        qx = px + x1 + side * dx0 / l0
-        qy = py + y1 + side * dy0 / l0
+        qx += px
+        qy += py
         before, after = seg[k - 1], seg[k1]
         for q in range(cons.shape[0]):
             # The constraints meeting A at the segment's end vertices cross A there; the test
@@ -838,26 +824,10 @@ def _apex_height(a, phi0, phi1, r0, r1, cons, n_pairs, site, px, py, from_site, 
                        t_cap)
     if ta >= t_cap or tb >= t_cap:
         return _INF
-    x0, y0 = ta * math.cos(pa), ta * math.sin(pa)
-    x1, y1 = r0 * math.cos(phi0), r0 * math.sin(phi0)
-    x2, y2 = r1 * math.cos(phi1), r1 * math.sin(phi1)
-    x3, y3 = tb * math.cos(pb), tb * math.sin(pb)
-    dx0, dy0 = x1 - x0, y1 - y0
-    cx, cy = x2 - x1, y2 - y1
-    dx1, dy1 = x3 - x2, y3 - y2
-    l0, lc, l1 = math.hypot(dx0, dy0), math.hypot(cx, cy), math.hypot(dx1, dy1)
-    if lc == 0.0:
-        return 0.0
-    if l0 == 0.0 or l1 == 0.0:
-        return _INF
-    sa = max((dx0 * cy - dy0 * cx) / (l0 * lc), 0.0)
-    ca = (dx0 * cx + dy0 * cy) / (l0 * lc)
-    sb = max((cx * dy1 - cy * dx1) / (lc * l1), 0.0)
-    cb = (cx * dx1 + cy * dy1) / (lc * l1)
-    sab = sa * cb + ca * sb
-    if sab <= 1e-15:
-        return _INF if sa > 0.0 and sb > 0.0 else 0.0
-    return lc * sa * sb / sab
+    ok, _, _, height = apex(ta * math.cos(pa), ta * math.sin(pa), r0 * math.cos(phi0),
+                            r0 * math.sin(phi0), r1 * math.cos(phi1), r1 * math.sin(phi1),
+                            tb * math.cos(pb), tb * math.sin(pb))
+    return height if ok else _INF
 
 
 @njit(cache=True)
