@@ -762,13 +762,36 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     t_cap = 4.0 * scale
     tol = 1e-9 * scale
     phi = offset + np.arange(n_rays) * (TWO_PI / n_rays)
+    t = np.empty((0, n_rays))
+    js = i0
+    n_pairs = 0
+    px = py = 0.0
+    from_site = False
     while True:
+        prev_t, prev_js, prev_pairs = t, js, n_pairs
         cons, js, n_pairs = assemble(i, chosen, others, p, r, w, edges)
-        found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset, ws_vertices)
-        if not found:
-            return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
-                    np.full(2, np.nan), 0.0, 0.0, i0)
-        t = sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap)
+        if prev_t.shape[0] > 0 and _strictly_inside(px, py, cons, n_pairs, site, scale):
+            # The pole still lies inside the larger set of constraints: keep the exits already
+            # known and compute only the rows of the added neighbours (js stay sorted).
+            t = np.empty((cons.shape[0], n_rays))
+            q = 0
+            for row in range(n_pairs):
+                while q < len(prev_js) and prev_js[q] < js[row]:
+                    q += 1
+                if q < len(prev_js) and prev_js[q] == js[row]:
+                    t[row] = prev_t[q]
+                else:
+                    for m in range(n_rays):
+                        t[row, m] = exit_distance(row, n_pairs, cons, site, px, py, from_site,
+                                                  math.cos(phi[m]), math.sin(phi[m]), t_cap)
+            t[n_pairs:] = prev_t[prev_pairs:]
+        else:
+            found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset,
+                                                   ws_vertices)
+            if not found:
+                return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
+                        np.full(2, np.nan), 0.0, 0.0, i0)
+            t = sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap)
         if chosen.all():
             break
         rho = np.empty(n_rays)
