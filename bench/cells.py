@@ -121,15 +121,23 @@ def timing_instances(n: int, count: int, seed: int):
 # Measurements
 # ------------------------------------------------------------------------------------------
 
+EMPTY_AREA = 1e-12  # m^2: a cell below this (e.g. a single point) counts as empty
+
+
 def errors(area, centroid, m: ref.Moments):
-    """(area relative error, centroid error in m) of one result against the reference."""
-    if m.mass == 0.0:
-        if area == 0.0:
-            return 0.0, 0.0
-        return math.inf, math.inf
-    if area == 0.0:
-        return 1.0, math.inf
-    return abs(area - m.mass) / m.mass, float(np.linalg.norm(np.asarray(centroid) - m.centroid))
+    """(area relative error, centroid error in m, empty mismatch) of one result.
+
+    The errors are None when the reference cell is empty; an empty mismatch is a cell that one of
+    the two reports empty and the other does not.
+    """
+    ref_empty = m.mass <= EMPTY_AREA
+    got_empty = not area > EMPTY_AREA
+    if ref_empty:
+        return None, None, not got_empty
+    if got_empty:
+        return 1.0, math.inf, True
+    return (abs(area - m.mass) / m.mass,
+            float(np.linalg.norm(np.asarray(centroid) - m.centroid)), False)
 
 
 def time_calls(fn, calls, repeat=1):
@@ -171,6 +179,7 @@ def main(argv=None) -> int:
     # ---------------- accuracy -----------------
     rng = np.random.default_rng(args.seed + 1)
     acc = {"swarm.geometry": [], "raster": [], "sampled": []}
+    mismatch = {k: 0 for k in acc}
     worst = {"swarm.geometry": None}
     per_cat = {c: [0, 0.0, 0.0] for c in CATEGORIES}
     n_empty = n_outside = 0
@@ -182,14 +191,17 @@ def main(argv=None) -> int:
         for i in pick:
             m = ref.cell_moments(i, P, R, W, HP, **ref_kw)
             refs_checked.append((cat, n, i, P, R, W, m))
-            if m.mass == 0:
+            if m.mass <= EMPTY_AREA:
                 n_empty += 1
             elif not ref.predicate(P[i][None], i, P, R, W, HP)[0]:
                 n_outside += 1
             for name, fn in (("swarm.geometry", ours),
                              ("raster", lambda *a: raster_cell(*a, verts)),
                              ("sampled", lambda *a: sampled_cell(*a, verts))):
-                ea, ec = errors(*fn(i, P, R, W), m)
+                ea, ec, mis = errors(*fn(i, P, R, W), m)
+                mismatch[name] += int(mis)
+                if ea is None:
+                    continue
                 acc[name].append((ea, ec))
                 if name == "swarm.geometry":
                     pc = per_cat[cat]
@@ -245,16 +257,18 @@ def main(argv=None) -> int:
     print(f"GPVD cell benchmark ({'quick' if quick else 'full'}), {platform.processor() or platform.machine()}"
           f", python {platform.python_version()}, numpy {np.__version__}")
     print(f"accuracy: {len(refs_checked)} cells from {len(instances(quick, args.seed))} instances "
-          f"(n = 2..100; {n_empty} empty, {n_outside} with the site outside its cell), "
-          f"reference = adaptive quadtree (leaf {ref_kw['leaf_abs']:.0e} m, rel {ref_kw['leaf_rel']:.0e},"
-          f" {ref_kw['sub']}x{ref_kw['sub']} supersampled)")
+          f"(n = 2..100; {n_empty} empty, {n_outside} with the site outside its cell); errors over "
+          f"the non-empty ones")
+    print(f"reference: adaptive quadtree with interval bounds, boundary leaves of side <= "
+          f"min({ref_kw['leaf_abs']:.0e} m, {ref_kw['leaf_rel']:.0e} x extent) clipped by the "
+          f"tangent line, {ref_kw['sub']}x{ref_kw['sub']} samples near vertices")
     print(f"timing: median per cell over {timing[15][3]} calls (n=15) and {timing[100][3]} calls "
           f"(n=100); baselines over {timing[15][4]} / {timing[100][4]} cells")
     print()
     hdr = (f"{'method':<34}{'t/cell n=15':>14}{'t/cell n=100':>14}{'area rel err':>22}"
-           f"{'centroid err (m)':>22}{'speed-up':>18}")
+           f"{'centroid err (m)':>22}{'empty':>8}{'speed-up':>18}")
     sub_hdr = (f"{'':<34}{'median':>14}{'median':>14}{'median / max':>22}{'median / max':>22}"
-               f"{'n=15 / n=100':>18}")
+               f"{'wrong':>8}{'n=15 / n=100':>18}")
     print(hdr)
     print(sub_hdr)
     print("-" * len(hdr))
@@ -270,7 +284,7 @@ def main(argv=None) -> int:
             sp = f"{t15 / timing[15][0]:>8.0f}x /{t100 / timing[100][0]:>6.0f}x"
             sp = f"{sp:>18}"
         print(f"{label:<34}{fmt_t(t15):>14}{fmt_t(t100):>14}{ma:>10.1e} / {xa:<9.1e}"
-              f"{mc:>10.1e} / {xc:<9.1e}{sp}")
+              f"{mc:>10.1e} / {xc:<9.1e}{mismatch[name]:>8d}{sp}")
     print("-" * len(hdr))
     print("swarm.geometry max errors per category (area rel / centroid m, cells):  " + ", ".join(
         f"{c} {v[1]:.0e}/{v[2]:.0e} ({v[0]})" for c, v in per_cat.items()))
@@ -282,6 +296,8 @@ def main(argv=None) -> int:
 
     _, xa, _, xc = agg("swarm.geometry")
     checks = [
+        ("empty cells agree with the reference", mismatch["swarm.geometry"] == 0,
+         f"{mismatch['swarm.geometry']} mismatches"),
         ("area relative error <= 1e-3 (max)", xa <= TARGET_AREA_REL, f"{xa:.1e}"),
         ("centroid error <= 1 mm (max)", xc <= TARGET_CENTROID, f"{xc * 1e3:.2e} mm"),
         ("median time per cell at 15 agents <= 200 us", timing[15][0] <= TARGET_T15,
