@@ -34,6 +34,7 @@ import numpy as np
 
 from .control import ControlParams, Command, unicycle_command
 from .estimation import Measurement, make_estimator
+from .estimation.model import new_frozen
 from .geometry import Cell, Workspace, build_cell, gpvd_cell
 from .weights import WeightParams, WeightState, weight_step
 
@@ -124,6 +125,8 @@ class Agent:
         self.ws = ws
         self.density = density
         self.estimator = make_estimator(params.estimator, params.estimator_params)
+        kp = params.control.kp
+        self._kp = kp if isinstance(kp, tuple) else (kp, kp)
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
@@ -165,16 +168,19 @@ class Agent:
         # 3. Estimator: pdot over the last step against the command of that step.
         est_state = state.estimator
         if dt > 0:
-            kp = cp.kp if isinstance(cp.kp, tuple) else (cp.kp, cp.kp)
+            kp = self._kp
             live = [abs(u) >= p.min_excitation for u in state.command]
             if live[0] or live[1]:
                 # P's velocity at the instant the command was issued: the executed twist mapped
                 # with that instant's heading, the same rotation that produced the command.
                 c0, s0 = math.cos(state.heading), math.sin(state.heading)
                 pdot = (c0 * v_meas - s0 * cp.l * w_meas, s0 * v_meas + c0 * cp.l * w_meas)
-                sample = Measurement(
-                    pdot=tuple(pdot[k] if live[k] else 0.0 for k in range(2)),
-                    y=tuple(-state.command[k] / kp[k] if live[k] else 0.0 for k in range(2)))
+                # Finite floats by construction, so the sample skips its per-field checks.
+                sample = new_frozen(
+                    Measurement,
+                    pdot=(pdot[0] if live[0] else 0.0, pdot[1] if live[1] else 0.0),
+                    y=(-state.command[0] / kp[0] if live[0] else 0.0,
+                       -state.command[1] / kp[1] if live[1] else 0.0))
                 est_state = self.estimator.step(est_state, sample, dt)
         k_hat = self.estimator.gain(est_state) if est_state is not state.estimator \
             else np.asarray(state.k_hat)
