@@ -18,8 +18,7 @@ import numpy as np
 
 from swarm.agent import Agent, AgentParams, Neighbour
 from swarm.control import ControlParams
-from swarm.geometry import (GaussianMixture, RasterDensity, UniformDensity, Workspace,
-                            workspace_mass)
+from swarm.geometry import GaussianMixture, RasterDensity, Workspace, workspace_mass
 from swarm.weights import WeightParams
 
 from .dynamics import World, offset_point

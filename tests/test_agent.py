@@ -88,14 +88,14 @@ def test_estimator_pairs_the_command_with_the_twist_it_produced():
     a = _agent(period_s=0.05)
     st = a.initial_state()
     pose = np.array([1.0, 1.0, 0.3])
-    gain, l, dt = 0.7, 0.1, 0.05
+    gain, dt = 0.7, 0.05
     others = [_nb(2, 9.0, 9.0)]
+    executed = (0.0, 0.0)
     for k in range(200):
-        res = a.step(st, pose, tuple(gain * np.array(twist)) if k else (0.0, 0.0), 0.1, others,
-                     k * dt)
+        res = a.step(st, pose, executed, 0.1, others, k * dt)
         st = res.state
-        twist = (res.v, res.omega)
         v, om = gain * res.v, gain * res.omega
+        executed = (v, om)
         # exact unicycle arc over dt
         th = pose[2]
         if abs(om) > 1e-12:

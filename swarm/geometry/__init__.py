@@ -5,13 +5,13 @@ docs/geometry.md for the method and its error bounds.
 """
 
 from .cell import Boundary, Cell, Moments, build_cell, gpvd_cell, gpvd_cells
-from .coverage import (NeutralRegion, cells_of, coverage_cost, neutral_region, region_ratios,
+from .coverage import (NeutralRegion, coverage_cost, neutral_region, region_ratios,
                        workspace_mass)
 from .density import GaussianMixture, RasterDensity, UniformDensity
 from .workspace import Workspace
 
 __all__ = [
     "Boundary", "Cell", "GaussianMixture", "Moments", "NeutralRegion", "RasterDensity",
-    "UniformDensity", "Workspace", "build_cell", "cells_of", "coverage_cost", "gpvd_cell",
+    "UniformDensity", "Workspace", "build_cell", "coverage_cost", "gpvd_cell",
     "gpvd_cells", "neutral_region", "region_ratios", "workspace_mass",
 ]

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from .cell import Cell, _as_config, build_cell
+from .cell import Cell, build_cell, gpvd_cells
 from .workspace import Workspace
 
 
@@ -20,12 +20,6 @@ class NeutralRegion:
     polygon: shapely.Geometry  # S minus the cells' inscribed polygons
 
 
-def cells_of(positions, radii, weights, ws: Workspace) -> list[Cell]:
-    """All cells of a configuration, inputs validated once."""
-    p, r, w = _as_config(None, positions, radii, weights, ws)
-    return [build_cell(i, p, r, w, ws) for i in range(len(p))]
-
-
 def coverage_cost(positions, radii, weights, ws: Workspace, density=None,
                   cells: list[Cell] | None = None) -> float:
     """H of eq. 7 with l(d) = d^2: sum_i int_{V_i} (|q - p_i|^2 - w_i) phi(q) dq (m^4 phi).
@@ -34,7 +28,7 @@ def coverage_cost(positions, radii, weights, ws: Workspace, density=None,
     configuration.
     """
     if cells is None:
-        cells = cells_of(positions, radii, weights, ws)
+        cells = gpvd_cells(positions, radii, weights, ws)
     total = 0.0
     for c in cells:
         if c.is_empty:
@@ -54,7 +48,7 @@ def region_ratios(positions, radii, weights, ws: Workspace, density=None,
                   cells: list[Cell] | None = None) -> np.ndarray:
     """Mass of each V_i over the mass of S (area ratios when ``density`` is None)."""
     if cells is None:
-        cells = cells_of(positions, radii, weights, ws)
+        cells = gpvd_cells(positions, radii, weights, ws)
     total = ws.area if density is None else workspace_mass(ws, density)
     return np.array([c.mass(density) / total for c in cells])
 
@@ -63,7 +57,7 @@ def neutral_region(positions, radii, weights, ws: Workspace,
                    cells: list[Cell] | None = None) -> NeutralRegion:
     """The part of S outside every cell: its area, its share of S and a polygon of it."""
     if cells is None:
-        cells = cells_of(positions, radii, weights, ws)
+        cells = gpvd_cells(positions, radii, weights, ws)
     area = max(ws.area - sum(c.area for c in cells), 0.0)
     polys = [c.polygon for c in cells if not c.is_empty]
     rest = ws.polygon.difference(shapely.union_all(polys)) if polys else ws.polygon
