@@ -12,15 +12,19 @@ Main pieces
 - ``predicate``: the exact membership test for arrays of points.
 - ``classify_disks``: a rigorous interval test (inside / outside / undecided) for every point of
   a disk of given radius, used both by the quadtree and to pick points at a clear margin from a
-  cell boundary.
+  cell boundary. Each pairwise value f_j is bounded three ways and the tightest bound kept:
+  monotonicity in d_i and d_j, the Lipschitz constant 2 (D_ij + r_i + r_j), and a second-order
+  Taylor bound (needed for close sites and degenerate boundaries with D_ij = r_i + r_j).
 - ``cell_moments``: an adaptive quadtree integral of mass, first moment and second moment of a
   cell. Squares that the interval test proves inside are integrated in closed form for the
-  uniform density, a Gaussian mixture or a piecewise-constant raster; squares that straddle the
-  boundary are split down to a leaf size tied to the cell's size and then supersampled with the
-  exact predicate. Its error is orders of magnitude below the benchmark targets (checked by
-  halving the leaf, and against exact power-diagram polygons).
+  uniform density, a Gaussian mixture or a piecewise-constant raster. Boundary leaves (side tied
+  to the cell's size) are clipped by the tangent lines of the constraints that may cross them
+  when the curvature bound allows it (exact for straight edges), otherwise split further and
+  supersampled with the exact predicate. Its error is about 1e-11 relative on straight-edged
+  cells and 1e-8 on curved ones at the default leaf (checked by halving the leaf and against
+  exact power-diagram polygons), far below the benchmark targets.
 - ``power_cells`` / ``voronoi_cells_scipy``: exact polygons for r = 0 (half-plane clipping with
-  shapely) and for r = 0, w = 0 (scipy.spatial.Voronoi with mirrored sites).
+  shapely) and for r = 0, w = 0 (scipy.spatial.Voronoi with far frame points, clipped to S).
 - ``boundary_points``: points of the exact cell boundary by bisection along rays from an
   interior point (no closed form used).
 """
@@ -132,6 +136,37 @@ def _interval_f(c, hd, i, P, R, W, js):
     base = -W[i] + wj
     fmax = (di_hi + R[i]) ** 2 - np.maximum(dj_lo - rj, 0.0) ** 2 + base
     fmin = (di_lo + R[i]) ** 2 - np.maximum(dj_hi - rj, 0.0) ** 2 + base
+    # f_j is Lipschitz with constant 2 (D_ij + r_i + r_j): its gradient is
+    # 2 (p_j - p_i) + 2 r_i u_i + 2 r_j u_j outside disk j and 2 (d_i + r_i) u_i inside it. This
+    # bound is the tight one for close sites (the interval bound above treats d_i and d_j as
+    # independent and cannot separate two sites closer than the square).
+    D = np.hypot(P[js, 0] - P[i, 0], P[js, 1] - P[i, 1])[None, :]
+    lip = 2.0 * (D + R[i] + rj) * hd
+    fc = (di + R[i]) ** 2 - np.maximum(dj - rj, 0.0) ** 2 + base
+    fmax = np.minimum(fmax, fc + lip)
+    fmin = np.maximum(fmin, fc - lip)
+    # Second-order (Taylor) bound, tight where the gradient nearly vanishes (degenerate
+    # boundaries such as D_ij = r_i + r_j): f is C^1 and piecewise C^2 away from p_i, with
+    # |Hess f| <= 2 r_i / d_i + (2 r_j / d_j outside disk j, 2 inside it).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vi = c[:, None, :] - P[i][None, None, :]          # (N, 1, 2)
+        vj = c[:, None, :] - P[js][None, :, :]            # (N, m, 2)
+        ri_term = np.where(di > 0, R[i] / di, 0.0)[..., None]
+        mj = np.maximum(dj - rj, 0.0)
+        rj_term = np.where(dj > 0, mj / dj, 0.0)[..., None]
+        grad = 2 * (vi + ri_term * vi) - 2 * rj_term * vj
+        gn = np.hypot(grad[..., 0], grad[..., 1])
+        if R[i] > 0:
+            hi_ = np.where(di > hd, 2 * R[i] / (di - hd), np.inf)
+        else:
+            hi_ = np.zeros_like(di)
+        meets = dj - hd <= rj
+        hj = np.where(meets, 2.0, 2 * rj / np.where(meets, 1.0, dj - hd))
+        H = hi_ + hj
+        wid = gn * hd + 0.5 * H * hd * hd
+        okt = np.isfinite(wid)
+        fmax = np.where(okt, np.minimum(fmax, fc + wid), fmax)
+        fmin = np.where(okt, np.maximum(fmin, fc - wid), fmin)
     return fmin, fmax
 
 
@@ -360,95 +395,93 @@ def cell_moments(i, P, R, W, hp: HalfPlanes, integrator=None, *, leaf_abs=1e-3, 
             qq = q[ok]
             add(integ(qq[:, 0] - hs, qq[:, 0] + hs, qq[:, 1] - hs, qq[:, 1] + hs, pi))
 
-    def clip_linear(c, s, val, grad):
-        """Moments of square(c, s) ∩ {val + grad . (q - c) <= 0}, density at the piece centroid."""
-        h = s / 2
-        corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
-        v = val[:, None] + corners[None, :, 0] * grad[:, None, 0] + corners[None, :, 1] * grad[:, None, 1]
-        A = np.zeros(len(c))
-        Mx = np.zeros(len(c))
-        My = np.zeros(len(c))
-        Sxx = np.zeros(len(c))
-        Syy = np.zeros(len(c))
-        exit_pt = np.zeros((len(c), 2))
-        entry_pt = np.zeros((len(c), 2))
+    def clip_leaves(U, s):
+        """Integrate the leaves whose constraints are all well linearised; return the others.
 
-        def seg(a, b, w):
-            cr = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
-            cr = cr * w
-            return (cr / 2, (a[:, 0] + b[:, 0]) * cr / 6, (a[:, 1] + b[:, 1]) * cr / 6,
-                    (a[:, 0] ** 2 + a[:, 0] * b[:, 0] + b[:, 0] ** 2) * cr / 12,
-                    (a[:, 1] ** 2 + a[:, 1] * b[:, 1] + b[:, 1] ** 2) * cr / 12)
-
-        for k in range(4):
-            a = np.broadcast_to(corners[k], (len(c), 2))
-            b = np.broadcast_to(corners[(k + 1) % 4], (len(c), 2))
-            va, vb = v[:, k], v[:, (k + 1) % 4]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.clip(va / (va - vb), 0.0, 1.0)
-            t = np.where(np.isfinite(t), t, 0.0)
-            x = a + t[:, None] * (b - a)
-            a_in, b_in = va <= 0, vb <= 0
-            lo = np.where(a_in, a.T, x.T).T
-            hi = np.where(b_in, b.T, x.T).T
-            use = (a_in | b_in).astype(float)
-            for acc_k, val_k in zip((A, Mx, My, Sxx, Syy), seg(lo, hi, use)):
-                acc_k += val_k
-            ex = a_in & ~b_in
-            en = ~a_in & b_in
-            exit_pt[ex] = x[ex]
-            entry_pt[en] = x[en]
-        crossing = (v <= 0).any(axis=1) & (v > 0).any(axis=1)
-        for acc_k, val_k in zip((A, Mx, My, Sxx, Syy), seg(exit_pt, entry_pt, crossing.astype(float))):
-            acc_k += val_k
-        ok = A > 0
-        cen = np.where(ok[:, None], np.column_stack([Mx, My]) / np.where(ok, A, 1.0)[:, None], 0.0)
-        phi = dens(c + cen) if dens is not None else np.ones(len(c))
-        dx, dy = c[:, 0] - pi[0], c[:, 1] - pi[1]
-        second = Sxx + Syy + 2 * dx * Mx + 2 * dy * My + (dx * dx + dy * dy) * A
-        add((phi * A, phi * (c[:, 0] * A + Mx), phi * (c[:, 1] * A + My), phi * second))
-
-    def single_constraint_leaves(U, s):
-        """Split U into leaves clipped linearly (done here) and the rest (returned)."""
+        Each leaf square is clipped (Sutherland-Hodgman) by the tangent line, at the leaf centre,
+        of every constraint that may cross it: exact for workspace edges, and for a pair j
+        accurate when |grad f_j| >= 20 H hd, H bounding the Hessian of f_j on the leaf (then the
+        tangent line is within hd / 40 of the true curve). Leaves near a site or with a nearly
+        vanishing gradient (degenerate boundaries) are returned for refinement.
+        """
         h = s / 2
         hd = h * SQRT2
+        N = len(U)
         g = U @ hp.normals[ks].T - hp.offsets[ks]
         gs = h * (np.abs(hp.normals[ks, 0]) + np.abs(hp.normals[ks, 1]))
         und_k = (g + gs > 0) & (g - gs <= 0)
-        count = und_k.sum(axis=1)
+        ok = np.ones(N, bool)
+        lines = []  # (mask over leaves, value at centre, gradient)
+        for c_k in range(len(ks)):
+            if und_k[:, c_k].any():
+                lines.append((und_k[:, c_k], g[:, c_k],
+                              np.broadcast_to(hp.normals[ks[c_k]], (N, 2))))
         if len(js):
             fmin, fmax = _interval_f(U, hd, i, P, R, W, js)
             und_j = (fmax > 0) & (fmin <= 0)
-            count = count + und_j.sum(axis=1)
-        di = np.hypot(U[:, 0] - pi[0], U[:, 1] - pi[1])
-        single = (count == 1) & (di > 2 * hd)
-        if len(js):
-            dj = np.hypot(U[:, None, 0] - P[None, js, 0], U[:, None, 1] - P[None, js, 1])
-            single &= ~((dj < 2 * hd) & und_j).any(axis=1)
-        # edge leaves
-        e_rows = single & und_k.any(axis=1)
-        if e_rows.any():
-            k = und_k[e_rows].argmax(axis=1)
-            kk = ks[k]
-            add_clip(U[e_rows], s, g[e_rows, k], hp.normals[kk])
-        if len(js):
-            p_rows = single & und_j.any(axis=1)
-            if p_rows.any():
-                jj = js[und_j[p_rows].argmax(axis=1)]
-                c = U[p_rows]
-                ui = c - pi
-                dci = np.hypot(ui[:, 0], ui[:, 1])
-                uj = c - P[jj]
+            ui = U - pi
+            dci = np.hypot(ui[:, 0], ui[:, 1])
+            ok &= dci > 2 * hd
+            for c_j, j in enumerate(js):
+                m = und_j[:, c_j]
+                if not m.any():
+                    continue
+                uj = U - P[j]
                 dcj = np.hypot(uj[:, 0], uj[:, 1])
-                val = (dci + R[i]) ** 2 - W[i] - np.maximum(dcj - R[jj], 0) ** 2 + W[jj]
-                grad = (2 * (dci + R[i]) / dci)[:, None] * ui \
-                    - (2 * np.maximum(dcj - R[jj], 0) / dcj)[:, None] * uj
-                add_clip(c, s, val, grad)
-        return U[~single]
+                mj = np.maximum(dcj - R[j], 0.0)
+                val = (dci + R[i]) ** 2 - W[i] - mj**2 + W[j]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    grad = (2 * (dci + R[i]) / dci)[:, None] * ui - (2 * mj / dcj)[:, None] * uj
+                    # Hessian of f_j: 2 r_i (I - u_i u_i^T) / d_i + 2 r_j (I - u_j u_j^T) / d_j
+                    # outside disk j, 2 I + 2 r_i (I - u_i u_i^T) / d_i inside it
+                    hess = 2 * R[i] / np.maximum(dci - hd, 1e-300) \
+                        + 2 * R[j] / np.maximum(dcj - hd, 1e-300) \
+                        + np.where(dcj - hd > R[j], 0.0, 2.0)
+                gn = np.hypot(grad[:, 0], grad[:, 1])
+                good = (dcj > 2 * hd) & np.isfinite(gn) & (gn >= 20 * hess * hd)
+                ok &= ~m | good
+                lines.append((m, val, np.nan_to_num(grad)))
+        rows = np.flatnonzero(ok)
+        if len(rows) and lines:
+            Lm = np.stack([m[rows] for m, _, _ in lines], axis=1)
+            Lv = np.stack([v[rows] for _, v, _ in lines], axis=1)
+            Lg = np.stack([gr[rows] for _, _, gr in lines], axis=1)
+            # move each leaf's own lines to the front slots
+            order = np.argsort(~Lm, axis=1, kind="stable")
+            kmax = int(Lm.sum(axis=1).max())
+            Lm = np.take_along_axis(Lm, order, axis=1)[:, :kmax]
+            Lv = np.take_along_axis(Lv, order, axis=1)[:, :kmax]
+            Lg = np.take_along_axis(Lg, order[:, :, None], axis=1)[:, :kmax]
+            for a in range(0, len(rows), chunk):
+                sl = slice(a, a + chunk)
+                clip_integrate(U[rows[sl]], s, Lm[sl], Lv[sl], Lg[sl])
+        return U[~ok]
 
-    def add_clip(c, s, val, grad):
-        for a in range(0, len(c), chunk):
-            clip_linear(c[a:a + chunk], s, val[a:a + chunk], grad[a:a + chunk])
+    def clip_integrate(c, s, Lm, Lv, Lg):
+        n = len(c)
+        h = s / 2
+        V = np.zeros((n, 4, 2))
+        V[:] = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
+        cnt = np.full(n, 4)
+        for k in range(Lm.shape[1]):
+            V, cnt = clip_polygons(V, cnt, Lm[:, k], Lv[:, k], Lg[:, k])
+        k = np.arange(V.shape[1])
+        nxt = np.where(k[None, :] < cnt[:, None] - 1, k[None, :] + 1, 0)
+        Vn = np.take_along_axis(V, nxt[:, :, None], axis=1)
+        use = (k[None, :] < cnt[:, None]) & (cnt[:, None] >= 3)
+        x0, y0, x1, y1 = V[:, :, 0], V[:, :, 1], Vn[:, :, 0], Vn[:, :, 1]
+        cr = np.where(use, x0 * y1 - x1 * y0, 0.0)
+        A = cr.sum(1) / 2
+        Mx = ((x0 + x1) * cr).sum(1) / 6
+        My = ((y0 + y1) * cr).sum(1) / 6
+        Sxx = ((x0 * x0 + x0 * x1 + x1 * x1) * cr).sum(1) / 12
+        Syy = ((y0 * y0 + y0 * y1 + y1 * y1) * cr).sum(1) / 12
+        pos = A > 0
+        cen = np.where(pos[:, None], np.column_stack([Mx, My]) / np.where(pos, A, 1.0)[:, None], 0.0)
+        phi = dens(c + cen) if dens is not None else np.ones(n)
+        dx, dy = c[:, 0] - pi[0], c[:, 1] - pi[1]
+        second = Sxx + Syy + 2 * dx * Mx + 2 * dy * My + (dx * dx + dy * dy) * A
+        add((phi * A, phi * (c[:, 0] * A + Mx), phi * (c[:, 1] * A + My), phi * second))
 
     extra = 0
     for _level in range(max_levels):
@@ -497,7 +530,7 @@ def cell_moments(i, P, R, W, hp: HalfPlanes, integrator=None, *, leaf_abs=1e-3, 
             if extra >= vertex_levels:
                 supersample(U, side)
                 break
-            U = single_constraint_leaves(U, side)
+            U = clip_leaves(U, side)
             extra += 1
             if len(U) == 0:
                 break
@@ -505,6 +538,41 @@ def cell_moments(i, P, R, W, hp: HalfPlanes, integrator=None, *, leaf_abs=1e-3, 
         C = np.concatenate([U + [dx, dy] for dx in (-off, off) for dy in (-off, off)])
         side /= 2
     return Moments(float(acc[0]), acc[1:3].copy(), float(acc[3]), leaf or side, boundary_area)
+
+
+def clip_polygons(V, cnt, mask, val, grad):
+    """Sutherland-Hodgman step for many convex polygons (local coordinates, padded arrays).
+
+    Keeps {q : val + grad . q <= 0} in the rows where ``mask`` holds; other rows unchanged.
+    V (n, M, 2) vertices, cnt (n,) vertex counts. Returns (V', cnt') with M' = M + 1 slots.
+    """
+    n, M, _ = V.shape
+    k = np.arange(M)
+    valid = k[None, :] < cnt[:, None]
+    nxt = np.where(k[None, :] < cnt[:, None] - 1, k[None, :] + 1, 0)
+    Vn = np.take_along_axis(V, nxt[:, :, None], axis=1)
+    s0 = val[:, None] + V[:, :, 0] * grad[:, None, 0] + V[:, :, 1] * grad[:, None, 1]
+    s1 = val[:, None] + Vn[:, :, 0] * grad[:, None, 0] + Vn[:, :, 1] * grad[:, None, 1]
+    in0, in1 = s0 <= 0, s1 <= 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(s0 / (s0 - s1), 0.0, 1.0)
+    t = np.where(np.isfinite(t), t, 0.0)
+    X = V + t[:, :, None] * (Vn - V)
+    out = np.zeros((n, 2 * M, 2))
+    keep = np.zeros((n, 2 * M), bool)
+    out[:, 0::2] = V
+    out[:, 1::2] = X
+    keep[:, 0::2] = valid & in0
+    keep[:, 1::2] = valid & (in0 != in1)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    out = np.take_along_axis(out, order[:, :, None], axis=1)[:, :M + 1]
+    new_cnt = keep.sum(axis=1)
+    assert np.all(new_cnt <= M + 1)
+    res = np.zeros((n, M + 1, 2))
+    res[:, :M] = V
+    res[mask] = out[mask]
+    cnt2 = np.where(mask, new_cnt, cnt)
+    return res, cnt2
 
 
 def pairwise_values_sub(q, i, P, R, W, js):
@@ -578,25 +646,25 @@ def power_cells(P, W, hp: HalfPlanes):
 def voronoi_cells_scipy(P, hp: HalfPlanes):
     """Ordinary Voronoi cells clipped to the convex S, from scipy.spatial.Voronoi.
 
-    Every site is mirrored across every edge of S: for q and p_j on the same side of an edge,
-    the mirror of p_j is never closer to q than p_j, so inside S the diagram with mirrors equals
-    the clipped diagram, and every original region is bounded.
+    Sixteen frame points on a circle far outside S bound every region of the sites (a frame
+    point is never the nearest generator of a point of S), and the regions are then clipped to
+    S. Sites may lie on the boundary of S.
     """
     from scipy.spatial import Voronoi
 
     P = np.asarray(P, float)
-    pts = [P]
-    for nrm, off in zip(hp.normals, hp.offsets):
-        dist = P @ nrm - off
-        pts.append(P - 2 * dist[:, None] * nrm[None, :])
-    allp = np.concatenate(pts)
-    vor = Voronoi(allp)
+    xmin, ymin, xmax, ymax = hp.bounds
+    c = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
+    big = 1e3 * (1.0 + max(xmax - xmin, ymax - ymin))
+    ang = np.linspace(0, 2 * np.pi, 16, endpoint=False) + 0.1
+    frame = c + big * np.column_stack([np.cos(ang), np.sin(ang)])
+    vor = Voronoi(np.concatenate([P, frame]))
     S = hp.polygon
     cells = []
     for k in range(len(P)):
         reg = vor.regions[vor.point_region[k]]
         assert -1 not in reg and len(reg) >= 3
-        poly = shapely.Polygon(vor.vertices[reg]).convex_hull
+        poly = shapely.MultiPoint(vor.vertices[reg]).convex_hull
         cells.append(poly.intersection(S))
     return cells
 
