@@ -1,0 +1,135 @@
+"""Diff-drive odometry from the Kobuki's wheel encoders and gyro.
+
+Encoder and timestamp deltas use 16-bit wraparound; the first sample (and the first after
+``reinit``) only sets the baselines. Each step (ds, dtheta) is composed onto the pose as an exact
+arc (the chord taken at the mid heading), which reduces to kobuki_core's translate-then-rotate for
+straight runs and turns in place. Heading from the gyro (default, as the ROS drivers) accumulates
+wrapped integer deltas of the firmware angle, so it is exact to the gyro's 0.01 deg and continues
+across reconnects; with ``heading="encoders"`` dtheta = r (dR - dL) / b.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .feedback import BasicSensorData, Inertial
+from .kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M
+
+PACKET_PERIOD_MS = 20
+
+
+def wrap16(delta: int) -> int:
+    """Signed 16-bit difference: ``((delta + 0x8000) & 0xFFFF) - 0x8000``."""
+    return ((delta + 0x8000) & 0xFFFF) - 0x8000
+
+
+def angle_delta_cdeg(current: int, last: int) -> int:
+    """Change of the firmware heading (0.01 deg), whether it wraps at +-180 deg or at int16."""
+    d = wrap16(current - last)
+    if d > 18000:
+        d -= 36000
+    elif d < -18000:
+        d += 36000
+    return d
+
+
+def wrap_angle(theta: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (theta + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class OdometryStep:
+    """Result of one feedback sample: the motion since the last one and the measured twist."""
+
+    ds: float = 0.0          # m, signed, along the heading
+    dtheta: float = 0.0      # rad
+    dt: float = 0.0          # s, from the firmware timestamps (0 on the first sample)
+    v: float = 0.0           # m/s
+    omega: float = 0.0       # rad/s
+    missed_packets: int = 0  # firmware periods skipped since the last sample (stalls, drops)
+    initialised: bool = False  # True when this sample only set the baselines
+
+
+class DiffDriveOdometry:
+    """Pose (x, y m; theta rad) in the odometry frame, integrated from feedback samples."""
+
+    def __init__(self, heading: str = "gyro", wheel_radius_m: float = WHEEL_RADIUS_M,
+                 wheelbase_m: float = WHEELBASE_M, tick_to_rad: float = TICK_TO_RAD) -> None:
+        if heading not in ("gyro", "encoders"):
+            raise ValueError(f"heading source {heading!r}: use 'gyro' or 'encoders'")
+        self.heading = heading
+        self.r = wheel_radius_m
+        self.b = wheelbase_m
+        self.k = tick_to_rad
+        self.x = 0.0
+        self.y = 0.0
+        self.theta = 0.0
+        self.distance = 0.0   # m, total |ds| travelled
+        self.v = 0.0
+        self.omega = 0.0
+        self._theta0 = 0.0    # heading at the last reinit
+        self._gyro_acc = 0    # 0.01 deg accumulated since the last reinit
+        self._enc_rad = 0.0   # encoder-heading accumulated since the last reinit
+        self._last: tuple[int, int, int] | None = None
+        self._last_angle: int | None = None
+
+    def reinit(self) -> None:
+        """Forget the encoder, timestamp and gyro baselines (the pose is kept)."""
+        self._last = None
+        self._last_angle = None
+        self._theta0 = self.theta
+        self._gyro_acc = 0
+        self._enc_rad = 0.0
+        self.v = self.omega = 0.0
+
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """Move the pose (m, rad); keeps the baselines, so motion continues from here."""
+        self.x, self.y = float(x), float(y)
+        self.theta = wrap_angle(float(theta))
+        self._theta0 = self.theta
+        self._gyro_acc = 0
+        self._enc_rad = 0.0
+
+    def update(self, basic: BasicSensorData, inertial: Inertial | None = None) -> OdometryStep:
+        """Integrate one sample; ``inertial`` is needed when the heading comes from the gyro."""
+        cur = (basic.timestamp_ms, basic.left_encoder, basic.right_encoder)
+        need_gyro = self.heading == "gyro"
+        if self._last is None or (need_gyro and self._last_angle is None):
+            if need_gyro and inertial is None:
+                return OdometryStep(initialised=True)  # wait for a sample with the gyro
+            self._last = cur
+            self._last_angle = inertial.angle_cdeg if inertial is not None else None
+            return OdometryStep(initialised=True)
+        dt_ms = wrap16(cur[0] - self._last[0])
+        dl = wrap16(cur[1] - self._last[1]) * self.k
+        dr = wrap16(cur[2] - self._last[2]) * self.k
+        self._last = cur
+        ds = self.r * (dl + dr) / 2.0
+        d_enc = self.r * (dr - dl) / self.b
+        self._enc_rad += d_enc
+        if self.heading == "gyro":
+            if inertial is not None:  # a sample without its gyro: its turn shows up in the next
+                d_cdeg = angle_delta_cdeg(inertial.angle_cdeg, self._last_angle)
+                self._last_angle = inertial.angle_cdeg
+                self._gyro_acc += d_cdeg
+            new_theta = self._theta0 + math.radians(self._gyro_acc / 100.0)
+        else:
+            new_theta = self._theta0 + self._enc_rad
+        dtheta = wrap_angle(new_theta - self.theta)
+        mid = self.theta + dtheta / 2.0
+        half = dtheta / 2.0
+        chord = ds if abs(half) < 1e-9 else ds * math.sin(half) / half
+        self.x += chord * math.cos(mid)
+        self.y += chord * math.sin(mid)
+        self.theta = wrap_angle(new_theta)
+        self.distance += abs(ds)
+        step = OdometryStep(ds=ds, dtheta=dtheta)
+        if dt_ms > 0:
+            step.dt = dt_ms / 1000.0
+            self.v = ds / step.dt
+            self.omega = dtheta / step.dt
+            step.missed_packets = max(0, round(dt_ms / PACKET_PERIOD_MS) - 1)
+        step.v, step.omega = self.v, self.omega
+        return step
