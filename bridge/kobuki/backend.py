@@ -1,0 +1,208 @@
+"""The Kobuki serial backend: joins a DriveLink, the DriveCore and the SerialDriver.
+
+Threads: the driver's reader thread handles feedback (odometry, pose publishing, safety bits)
+and re-sends the current command after every feedback packet (~50 Hz), as kobuki_core does; a
+control thread waits on the link for agent commands and writes a new command at once (so agent
+command -> serial write takes well under 5 ms), and re-evaluates the watchdog at least every
+``tick_s`` and exactly at the command deadline. Every decision and write happens under one lock,
+so a stop can never be overtaken by a stale command. Link calls are guarded: a failing
+``agent_alive`` counts as "agent lost", a failing publish is logged and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ..config import BridgeConfig
+from ..core import DriveCore
+from ..link import DriveLink
+from .commands import encode_base_control, get_controller_gain_payload, request_extra_payload
+from .driver import SerialDriver
+from .feedback import decode_feedback
+from .framing import frame
+
+log = logging.getLogger("bridge.kobuki")
+INFO_TRIES = 10
+
+
+@dataclass
+class BackendStats:
+    """Counters of a KobukiBackend."""
+
+    sends: int = 0
+    link_errors: int = 0
+    publish_errors: int = 0
+
+
+class KobukiBackend:
+    """One robot's serial bridge: ``start()``, then ``stop()`` (sends the final stop)."""
+
+    def __init__(self, link: DriveLink, config: BridgeConfig | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config or BridgeConfig()
+        self.link = link
+        self.clock = clock
+        self.core = DriveCore(self.config.core)
+        self.driver = SerialDriver(self.config.device, self._on_packet, self._on_device,
+                                   stall_timeout_s=self.config.stall_timeout_s,
+                                   reconnect_interval_s=self.config.reconnect_interval_s,
+                                   clock=clock)
+        self.stats = BackendStats()
+        self.last_sent: tuple[int, int] | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._version_tries = 0
+        self._gain_tries = 0
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the serial reader and the control thread."""
+        self.driver.start()
+        self._thread = threading.Thread(target=self._control_loop, name="kobuki-control",
+                                        daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the robot (shutdown stop sent twice), then end both threads and close the port."""
+        with self._lock:
+            self.core.shutdown()
+            now = self.clock()
+            for _ in range(2):
+                self._send_locked(now)
+            events = self.core.drain_events()
+        self._publish_events(events)
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        self.driver.stop()
+
+    def run(self, stop_event: threading.Event) -> None:
+        """Start, block until ``stop_event`` is set, then stop."""
+        self.start()
+        try:
+            while not stop_event.wait(0.2):
+                pass
+        finally:
+            self.stop()
+
+    # -- writes -------------------------------------------------------------------------------
+    def _send_locked(self, now: float) -> bool:
+        speed, radius = self.core.wire_command(now)
+        ok = self.driver.write(encode_base_control(speed, radius))
+        if ok:
+            self.stats.sends += 1
+            self.last_sent = (speed, radius)
+        return ok
+
+    # -- reader thread callbacks ----------------------------------------------------------------
+    def _on_packet(self, payload: bytes, t: float) -> None:
+        fb = decode_feedback(payload)
+        with self._lock:
+            pose = self.core.on_feedback(fb, t)
+            if fb.udid is not None:
+                self._version_tries = 0
+            if fb.controller is not None:
+                self._gain_tries = 0
+            self._send_locked(t)
+            if self._version_tries > 0:
+                self._version_tries -= 1
+                self.driver.write(frame(request_extra_payload()))
+            if self._gain_tries > 0:
+                self._gain_tries -= 1
+                self.driver.write(frame(get_controller_gain_payload()))
+            events = self.core.drain_events()
+        if pose is not None:
+            try:
+                self.link.publish_pose(*pose)
+            except Exception:  # noqa: BLE001 - transport trouble must not stop the robot loop
+                self.stats.publish_errors += 1
+                log.exception("publish_pose failed")
+        self._publish_events(events)
+
+    def _on_device(self, state: str, detail: str, t: float) -> None:
+        with self._lock:
+            self.core.on_device(state, detail, t)
+            if state == "connected":
+                self._version_tries = INFO_TRIES
+                self._gain_tries = INFO_TRIES
+            if state in ("connected", "stall"):
+                self._send_locked(t)  # a stop: the core holds the robot until the base streams
+            events = self.core.drain_events()
+        level = logging.WARNING if state in ("stall", "error", "lost") else logging.INFO
+        log.log(level, "device %s: %s", state, detail)
+        self._publish_events(events)
+
+    # -- control thread -------------------------------------------------------------------------
+    def _control_loop(self) -> None:
+        tick = self.config.tick_s
+        while not self._stop.is_set():
+            left = self.core.command_deadline() - self.clock()
+            wait = left + 2e-4 if 0.0 <= left < tick else tick  # wake just after the deadline
+            try:
+                self.link.wait_for_command(wait)
+            except Exception:  # noqa: BLE001
+                self.stats.link_errors += 1
+                log.exception("wait_for_command failed")
+                self._stop.wait(tick)
+            if self._stop.is_set():
+                break
+            cmd, alive, fix = self._poll_link()
+            now = self.clock()
+            with self._lock:
+                if fix is not None:
+                    self.core.apply_fix(fix, now)
+                if self.core.set_agent(cmd, alive, now) and self.driver.connected:
+                    self._send_locked(now)
+                events = self.core.drain_events()
+            self._publish_events(events)
+
+    def _poll_link(self):
+        cmd = fix = None
+        alive = False
+        try:
+            cmd = self.link.latest_command()
+            alive = bool(self.link.agent_alive())
+            fix = self.link.take_fix()
+        except Exception:  # noqa: BLE001 - an unreadable agent is a lost agent
+            self.stats.link_errors += 1
+            log.exception("reading the agent link failed")
+        return cmd, alive, fix
+
+    def _publish_events(self, events: list[tuple[str, str]]) -> None:
+        for kind, detail in events:
+            log.info("event %s %s", kind, detail)
+            try:
+                self.link.publish_event(kind, detail)
+            except Exception:  # noqa: BLE001
+                self.stats.publish_errors += 1
+                log.exception("publish_event failed")
+
+
+def install_stop_signals(stop_event: threading.Event) -> None:
+    """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread)."""
+    def handler(signum, _frame):
+        stop_event.set()
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def run_backend(link: DriveLink, config: BridgeConfig) -> int:
+    """Run until SIGTERM/SIGINT; always sends the final stop and closes the link."""
+    stop_event = threading.Event()
+    install_stop_signals(stop_event)
+    backend = KobukiBackend(link, config)
+    try:
+        backend.run(stop_event)
+    finally:
+        try:
+            link.close()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the link failed")
+    return 0
+
