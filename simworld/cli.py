@@ -47,6 +47,37 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=None,
                      help="output folder of the runs (default out/report)")
     _common(rep)
+    srv = sub.add_parser("serve", help="the world's physics as a process on the fleet's Zenoh "
+                         "network (the simulated robots' drive layer)")
+    srv.add_argument("scenario", help="bundled scenario name or a .toml path")
+    srv.add_argument("--fleet", required=True, help="fleet name (key namespace)")
+    srv.add_argument("--listen", action="append", default=[], help="Zenoh listen endpoint "
+                     "(repeatable), e.g. tcp/127.0.0.1:7500")
+    srv.add_argument("--connect", action="append", default=[], help="Zenoh connect endpoint "
+                     "(repeatable)")
+    srv.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file instead")
+    srv.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease, ms (default 1000)")
+    srv.add_argument("--start-file", default=None, help="wait for this file to hold the "
+                     "wall-clock time of scenario time 0 (fleet launcher)")
+    srv.add_argument("--time-scale", type=float, default=1.0,
+                     help="scenario seconds per wall second (default 1)")
+    srv.add_argument("--duration", type=float, default=None,
+                     help="record and move the robots for this long, s (default: until stopped)")
+    srv.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES,
+                     help="the agents' estimator (for the recording's initial values)")
+    srv.add_argument("--out", type=Path, default=None,
+                     help="write summary, time series, figures and MCAP here when stopped")
+    srv.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    flt = sub.add_parser("fleet", help="run a scenario as one OS process per robot plus the "
+                         "world, over Zenoh on loopback, with its faults")
+    flt.add_argument("scenario", help="bundled scenario name or a .toml path")
+    flt.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES)
+    flt.add_argument("--out", type=Path, default=None,
+                     help="output folder (default out/fleet-<scenario name>)")
+    flt.add_argument("--time-scale", type=float, default=1.0,
+                     help="scenario seconds per wall second (default 1; below 1 for big fleets)")
+    flt.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease, ms (default 1000)")
+    _common(flt)
     return parser
 
 
@@ -76,6 +107,77 @@ def _print_run(result) -> None:
     print(f"outputs: {result.out_dir}")
 
 
+def _serve(args) -> int:
+    import logging
+
+    from swarm.transport import ZenohSettings
+
+    from . import run as runs
+    from .serve import ServeOptions, serve
+
+    logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    sc = runs.load(args.scenario)
+    if not (args.time_scale > 0):
+        raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
+    try:
+        z = ZenohSettings(listen=tuple(args.listen), connect=tuple(args.connect),
+                          config_file=args.zenoh_config, lease_ms=args.lease_ms)
+    except ValueError as exc:
+        raise runs.RunError(str(exc)) from None
+    runs.check_request(args.estimator, args.duration)
+    opts = ServeOptions(fleet=args.fleet, zenoh=z, start_file=args.start_file,
+                        time_scale=args.time_scale, duration_s=args.duration,
+                        out_dir=args.out, estimator=args.estimator, mcap=not args.no_mcap)
+    return serve(sc, opts)
+
+
+def _fleet(args, progress: bool) -> int:
+    from . import run as runs
+    from .fleet import Fleet, FleetError
+    from .report.progress import Progress
+
+    sc = runs.load(args.scenario)
+    runs.check_request(args.estimator, args.duration)
+    if not (args.time_scale > 0):
+        raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
+    out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
+    bar = Progress(f"fleet {sc.name}") if progress else None
+    step = 1.0 / sc.control_hz
+    fleet = Fleet(sc, args.scenario, out, estimator=args.estimator, duration_s=args.duration,
+                  time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
+                  progress=None if bar is None else
+                  (lambda t, total: bar(int(t / step), int(total / step))))
+    try:
+        s = fleet.run()
+    except FleetError as exc:
+        print(f"simworld fleet: error: {exc}", file=sys.stderr)
+        return 1
+    if bar is not None:
+        bar.close(float(s["sim_time_s"]))
+    print_fleet_summary(s, out)
+    return 0 if s["fleet"]["crashes"] == 0 else 1
+
+
+def print_fleet_summary(s: dict, out) -> None:
+    """The few lines a user reads after a fleet run."""
+    f = s["fleet"]
+    st = s["settling_time_s"]
+    lat = f["gossip_latency_ms"]
+    print(f"{s['scenario']}: {f['processes']} processes, {s['sim_time_s']:g} s simulated, "
+          f"start-up {f['startup_s']:.1f} s")
+    print(f"settling: position {_fmt(st['position'])}, estimate {_fmt(st['estimate'])}, "
+          f"weights {_fmt(st['weights'])}; final cost {s['final_cost']:.4g}")
+    p50 = "-" if lat["p50"] is None else f"{lat['p50']:.2f}"
+    p99 = "-" if lat["p99"] is None else f"{lat['p99']:.2f}"
+    print(f"gossip latency p50 {p50} ms, p99 {p99} ms; deadline misses {f['deadline_misses']}; "
+          f"dropped by impairment {f['messages_dropped_by_impairment']}; rejected "
+          f"{f['messages_rejected_by_validation']}; crashes {f['crashes']}")
+    for o in f.get("fault_outcomes", []):
+        parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "rejoin_s") if k in o]
+        print(f"fault {o['kind']} robot {o['robot']} at {o['at_s']:g} s: " + ", ".join(parts))
+    print(f"outputs: {out} (summary.json, figures, run.mcap, logs/)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the chosen subcommand; print the help when there is none."""
     parser = build_parser()
@@ -85,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from . import run as runs
 
-    progress = not args.quiet
+    progress = not getattr(args, "quiet", True)
     prog = f"simworld {args.command}"
     try:
         if args.command == "run":
@@ -101,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{sc.name}: hnn and base on seed {sc.seed}")
             print(settling_table({k: r.summary for k, r in results.items()}))
             print("outputs: " + ", ".join(str(r.out_dir) for r in results.values()))
+        elif args.command == "serve":
+            return _serve(args)
+        elif args.command == "fleet":
+            return _fleet(args, progress)
         else:
             command = "simworld report " + " ".join(args.scenarios) + (
                 f" --docs {args.docs}" if args.docs else "") + (

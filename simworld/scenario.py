@@ -25,6 +25,10 @@ Schema (units m, s, rad; keys not listed are rejected):
   180 deg/s) and ``physics_hz`` (default 200 Hz, must be >= ``control_hz``);
 - ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
   ``heading_bound_rad`` (default 0), see :mod:`simworld.localisation`;
+- ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default 50 Hz or the
+  control rate if higher) and ``command_timeout_s`` (default 0.5 s: a robot with no command for that long stops);
+- ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
+  fleet run, see :mod:`simworld.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
   workspace and bodies not overlapping, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
   :mod:`simworld.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
@@ -51,7 +55,9 @@ from typing import Any, ClassVar, NoReturn, Union
 import numpy as np
 
 from simworld.dynamics import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
+from simworld.faults import ProcessFault, parse_faults, parse_network
 from simworld.localisation import DEFAULT_TAU_S
+from swarm.impairment import NetworkSpec
 
 INSTALLED_SUBDIR = ("share", "swarm-gpvd", "scenarios")
 """Path below an environment's data prefix where an installed copy of the scenarios is looked for."""
@@ -161,6 +167,20 @@ class LocalisationSpec:
 
 
 @dataclass(frozen=True)
+class DriveSpec:
+    """The simulated drive layer of ``simworld serve``: pose rate sensor_hz (Hz; None: 50 Hz,
+    the Kobuki's feedback rate, or the control rate if higher) and the command watchdog timeout
+    command_timeout_s (s): a robot with no command for that long stops."""
+
+    def pose_hz(self, control_hz: float) -> float:
+        """The pose rate in force (Hz)."""
+        return self.sensor_hz if self.sensor_hz is not None else max(50.0, control_hz)
+
+    sensor_hz: float | None = None
+    command_timeout_s: float = 0.5
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """One robot: id, initial pose (m, m, rad), true gain (kx, ky) and uncertainty radius r_i (m)."""
 
@@ -184,6 +204,9 @@ class Scenario:
     robots: tuple[RobotSpec, ...]
     localisation: LocalisationSpec = field(default_factory=LocalisationSpec)
     description: str = ""
+    drive: DriveSpec = field(default_factory=lambda: DriveSpec())
+    network: NetworkSpec = field(default_factory=NetworkSpec, compare=False)
+    faults: tuple[ProcessFault, ...] = ()
 
     @property
     def n_robots(self) -> int:
@@ -500,7 +523,17 @@ def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec,
 
 
 _TOP_REQUIRED = ("name", "duration_s", "control_hz", "seed", "workspace", "params", "robots")
-_TOP_OPTIONAL = ("description", "density", "localisation")
+_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults")
+
+
+def _drive(value: Any, control_hz: float) -> DriveSpec:
+    table = _table(value, "drive")
+    _check_keys(table, "drive", (), ("sensor_hz", "command_timeout_s"))
+    sensor = None
+    if "sensor_hz" in table:
+        sensor = _number(table["sensor_hz"], "drive.sensor_hz", gt=0.0)
+    timeout = _number(table.get("command_timeout_s", 0.5), "drive.command_timeout_s", gt=0.0)
+    return DriveSpec(sensor, timeout)
 
 
 def parse_scenario(data: Mapping[str, Any]) -> Scenario:
@@ -520,6 +553,9 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
     params = _params(table["params"], control_hz)
     localisation = _localisation(table["localisation"]) if "localisation" in table else LocalisationSpec()
     robots = _robots(table["robots"], poly, params)
+    drive = _drive(table["drive"], control_hz) if "drive" in table else DriveSpec()
+    faults, network = parse_faults(table.get("faults"), [r.id for r in robots],
+                                   parse_network(table.get("network")))
     return Scenario(
         name=name,
         duration_s=duration_s,
@@ -531,6 +567,9 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         robots=robots,
         localisation=localisation,
         description=description,
+        drive=drive,
+        network=network,
+        faults=faults,
     )
 
 

@@ -25,6 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="simulated seconds (default: the scenario's)")
     demo.add_argument("--out", type=Path, default=Path("out/demo"),
                       help="output folder (default out/demo)")
+    agent = sub.add_parser("agent", help="run one robot's agent process over Zenoh "
+                           "(docs/protocol.md)")
+    agent.add_argument("--id", type=int, default=None, help="robot id (overrides the config's)")
+    agent.add_argument("--config", type=Path, required=True, help="agent config TOML")
+    agent.add_argument("--log-level", default="info",
+                       choices=("debug", "info", "warning", "error"))
     cells = sub.add_parser("cells", help="compute and draw the GPVD cells of a random fleet")
     cells.add_argument("--agents", type=int, default=15, help="number of robots (default 15)")
     cells.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
@@ -42,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         return _demo(args)
     if args.command == "cells":
         return _cells(args)
+    if args.command == "agent":
+        return _agent(args)
     parser.print_help()
     return 0
 
@@ -54,6 +62,26 @@ def _demo(args) -> int:
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
     return simworld_main(argv)
+
+
+def _agent(args) -> int:
+    """One agent process until SIGINT/SIGTERM; 2 for a broken configuration."""
+    import logging
+
+    from swarm.config import ConfigError, load_agent_config
+    from swarm.runtime import run_agent
+
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        cfg = load_agent_config(args.config, args.id)
+        return run_agent(cfg)
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a bad scenario or Zenoh setting named in the message
+        print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
 
 
 def _cells(args) -> int:

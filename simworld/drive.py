@@ -1,0 +1,140 @@
+"""The simulated drive layer of every robot, without I/O: commands in, physics, poses out.
+
+``WorldNode.tick(t, commands)`` takes the command messages that arrived (raw key, payload,
+delivery time), validates them, applies the command watchdog (a robot whose newest command is
+older than ``command_timeout_s`` is driven with (0, 0): "a robot that loses its commands must
+stop"), integrates the unicycles for one sensor period (``simworld.dynamics.World``) and returns
+each robot's measured pose (``simworld.localisation``), ready to publish. Same physics and error
+model as the lockstep world.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.ratelog import RejectionLog
+
+from .dynamics import World
+from .localisation import LocalisationError
+from .scenario import Scenario
+
+log = logging.getLogger("simworld.drive")
+
+
+@dataclass
+class DriveStats:
+    """Counters per robot of the simulated drive layer."""
+
+    commands: np.ndarray
+    watchdog_stops: np.ndarray  # ticks in which the robot was stopped by the watchdog
+    watchdog_events: np.ndarray  # times the watchdog fired (a running robot lost its commands)
+    moved_after_watchdog: np.ndarray  # ticks with a nonzero twist while the watchdog held
+    max_speed: np.ndarray  # highest executed |v| (m/s)
+    rejected: dict = field(default_factory=dict)
+
+
+class WorldNode:
+    """Every robot's simulated drive: ``tick`` once per sensor period ``dt`` (s)."""
+
+    def __init__(self, sc: Scenario, fleet: str, dt: float, epoch_ns: int, wall_clock) -> None:
+        pr = sc.params
+        self.sc = sc
+        self.fleet = keys.check_fleet(fleet)
+        self.dt = float(dt)
+        self.ids = [int(i) for i in sc.ids()]
+        self.index = {rid: k for k, rid in enumerate(self.ids)}
+        self.world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max,
+                           omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+        self.loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(),
+                                     tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
+                                     heading_bound=sc.localisation.heading_bound_rad)
+        self.radii = sc.radii()
+        self.timeout = sc.drive.command_timeout_s
+        n = len(self.ids)
+        self.commands = np.zeros((n, 2))
+        self.command_at = np.full(n, -math.inf)
+        self._holding = np.zeros(n, dtype=bool)
+        self.seq = wire.SequenceFilter()
+        self.rejections = RejectionLog(log)
+        self.stats = DriveStats(np.zeros(n, int), np.zeros(n, int), np.zeros(n, int),
+                                np.zeros(n, int), np.zeros(n))
+        self._headers = {rid: wire.Sequencer(rid, epoch_ns, wall_clock) for rid in self.ids}
+        self._pose_keys = {rid: keys.topic(fleet, rid, "pose") for rid in self.ids}
+        self.t = 0.0
+
+    def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
+        """Validate command messages and keep each robot's newest."""
+        for key, payload, at in items:
+            parsed = keys.parse(key)
+            if parsed is None or parsed[0] != self.fleet or parsed[2] != "cmd" \
+                    or parsed[1] not in self.index:
+                self.rejections.reject("bad_key", key[:80])
+                continue
+            try:
+                msg = wire.decode(payload, "cmd", parsed[1])
+            except wire.WireError as exc:
+                self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
+                continue
+            if not self.seq.accept(msg):
+                self.rejections.reject("replay", f"cmd of robot {msg.header.id}")
+                continue
+            k = self.index[msg.header.id]
+            self.commands[k] = (msg.v, msg.omega)
+            self.command_at[k] = at
+            self.stats.commands[k] += 1
+
+    def measured(self) -> np.ndarray:
+        """Measured poses now (n, 3): the truth with the localisation error."""
+        return self.loc.measure(self.world.poses)
+
+    def pose_messages(self, measured: np.ndarray) -> list[tuple[str, bytes]]:
+        """One Pose per robot: measured pose, executed twist, radius, stamp t."""
+        out = []
+        ex = self.world.executed
+        for k, rid in enumerate(self.ids):
+            x, y, th = (float(v) for v in measured[k])
+            msg = wire.Pose(self._headers[rid].next(), x, y, th, float(ex[k, 0]),
+                            float(ex[k, 1]), float(self.radii[k]), float(self.t))
+            out.append((self._pose_keys[rid], wire.encode(msg)))
+        return out
+
+    def tick(self, t: float, items: Iterable[tuple[str, bytes, float]] = ()) -> np.ndarray:
+        """Apply the commands valid at ``t`` for one period; returns the commands applied."""
+        self.ingest(items)
+        stale = (t - self.command_at) > self.timeout
+        fired = stale & ~self._holding & np.isfinite(self.command_at)
+        self.stats.watchdog_events += fired
+        self._holding = stale
+        applied = np.where(stale[:, None], 0.0, self.commands)
+        self.stats.watchdog_stops += stale
+        self.world.step(applied, self.dt)
+        self.loc.advance(self.dt)
+        ex = self.world.executed
+        self.stats.moved_after_watchdog += stale & (np.abs(ex).max(axis=1) > 0)
+        self.stats.max_speed = np.maximum(self.stats.max_speed, np.abs(ex[:, 0]))
+        self.t = t + self.dt
+        return applied
+
+    def status_values(self, k: int) -> dict[str, float | int]:
+        """Counters of robot index ``k``'s drive for its status message."""
+        s = self.stats
+        vals: dict[str, float | int] = {
+            "commands": int(s.commands[k]), "watchdog_stops": int(s.watchdog_stops[k]),
+            "watchdog_events": int(s.watchdog_events[k]),
+            "moved_after_watchdog": int(s.moved_after_watchdog[k]),
+            "max_speed": float(s.max_speed[k]), "rejected": self.rejections.total,
+            "t": float(self.t)}
+        return vals
+
+    def status_messages(self) -> list[tuple[str, bytes]]:
+        """Status (role "drive") of every robot's simulated drive."""
+        return [(keys.topic(self.fleet, rid, "status"),
+                 wire.encode(wire.Status(self._headers[rid].next(), "drive",
+                                         self.status_values(k))))
+                for k, rid in enumerate(self.ids)]

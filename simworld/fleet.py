@@ -1,0 +1,335 @@
+"""``simworld fleet``: a whole simulated fleet as separate OS processes on loopback.
+
+The launcher:
+
+1. writes one agent config per robot and picks free loopback ports;
+2. starts ``simworld serve`` and one ``swarm agent`` process per robot, each with its own log;
+3. waits until every process is up, shown by the agents' ``alive/agent`` and the world's
+   ``alive/drive`` tokens, seen through a Zenoh session of its own;
+4. fixes scenario time 0 a moment in the future, for all processes at once, by writing it to a
+   start file that they all wait for;
+5. runs the scenario's process faults (kill, freeze, restart) at their times;
+6. stops the agents and then the world by PID (SIGTERM, then SIGKILL after a grace period);
+7. returns the world's summary.json, extended with the network and loop statistics and the
+   fault outcomes (``simworld.fault_metrics``).
+
+Topology: the world listens on one port. Each agent listens on its own port and connects to the
+world and to the two agents started before it. Zenoh's gossip scouting completes the peer mesh;
+multicast is off.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarm import keys
+from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
+
+from .faults import ProcessFault
+from .scenario import Scenario, resolve_scenario
+
+log = logging.getLogger("simworld.fleet")
+
+#: Seconds between "everyone is up" and scenario time 0.
+START_MARGIN_S = 1.0
+#: Seconds a process gets to exit after SIGTERM before SIGKILL.
+GRACE_S = 10.0
+
+
+class FleetError(RuntimeError):
+    """The fleet could not be started or run; the message says which process and why."""
+
+
+@dataclass
+class Child:
+    """One started process: its role, robot id (None for the world), Popen and log file."""
+
+    role: str
+    robot: int | None
+    popen: subprocess.Popen
+    log_path: Path
+    argv: list[str]
+    faulted: bool = False  # killed on purpose by a kill or restart fault
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
+                      start_file: str, time_scale: float, listen: list[str],
+                      connect: list[str], lease_ms: int, neighbour_s: float,
+                      pose_s: float) -> str:
+    """The TOML of one agent's config (docs/protocol.md)."""
+    top = {"fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
+           "start_file": start_file, "time_scale": time_scale, "emulate_network": True}
+    lines = [f"{k} = {_toml_value(v)}" for k, v in top.items()]
+    lines += ["", "[timeouts]", f"neighbour_s = {neighbour_s!r}", f"pose_s = {pose_s!r}", "",
+              "[zenoh]", 'mode = "peer"', f"listen = {_toml_value(listen)}",
+              f"connect = {_toml_value(connect)}", "multicast = false",
+              f"lease_ms = {lease_ms}", ""]
+    return "\n".join(lines)
+
+
+class Fleet:
+    """A running loopback fleet (see the module docstring)."""
+
+    def __init__(self, sc: Scenario, scenario_ref: str, out_dir: Path, *,
+                 estimator: str = "hnn", duration_s: float | None = None,
+                 time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
+                 startup_timeout_s: float = 180.0, progress=None) -> None:
+        self.sc = sc
+        self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
+        self.out = Path(out_dir)
+        self.estimator = estimator
+        self.duration = sc.duration_s if duration_s is None else float(duration_s)
+        self.time_scale = float(time_scale)
+        self.lease_ms = int(lease_ms)
+        self.mcap = mcap
+        self.startup_timeout_s = float(startup_timeout_s)
+        self.progress = progress
+        self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
+        self.ids = [int(i) for i in sc.ids()]
+        self.children: list[Child] = []
+        self.fault_log: list[dict] = []
+        self.start_wall: float | None = None
+
+    # -- processes --------------------------------------------------------------------------
+
+    def _spawn(self, role: str, robot: int | None, argv: list[str]) -> Child:
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        name = "world" if robot is None else f"agent-{robot}"
+        suffix = sum(1 for c in self.children if c.role == role and c.robot == robot)
+        path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
+        f = open(path, "ab")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=env, start_new_session=True)
+        f.close()
+        child = Child(role, robot, popen, path, argv)
+        self.children.append(child)
+        return child
+
+    def _agent_argv(self, robot: int) -> list[str]:
+        cfg = self.out / "config" / f"agent-{robot}.toml"
+        return [sys.executable, "-m", "swarm.cli", "agent", "--id", str(robot),
+                "--config", str(cfg), "--log-level", "info"]
+
+    def _write_configs(self, ports: list[int]) -> None:
+        cfg_dir = self.out / "config"
+        cfg_dir.mkdir(parents=True, exist_ok=True)
+        world_ep = endpoints([ports[0]])
+        agent_eps = endpoints(ports[1:])
+        pose_hz = self.sc.drive.pose_hz(self.sc.control_hz)
+        for k, rid in enumerate(self.ids):
+            connect = world_ep + agent_eps[max(0, k - 2):k]
+            text = agent_config_text(
+                self.fleet, rid, self.scenario_path, self.estimator,
+                str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
+                neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
+                pose_s=max(0.5, 5.0 / pose_hz))
+            (cfg_dir / f"agent-{rid}.toml").write_text(text)
+
+    def _live_agents(self, live: Liveliness) -> set[int]:
+        out = set()
+        for key in live.alive():
+            parsed = keys.parse(key)
+            if parsed is not None:
+                out.add(parsed[1])
+        return out
+
+    def _check_alive(self) -> None:
+        for c in self.children:
+            if c.popen.poll() is not None and c.role == "world":
+                raise FleetError(f"the world process exited with {c.popen.returncode} "
+                                 f"(log: {c.log_path})")
+
+    # -- faults -----------------------------------------------------------------------------
+
+    def _agent_child(self, robot: int) -> Child | None:
+        for c in reversed(self.children):
+            if c.role == "agent" and c.robot == robot:
+                return c
+        return None
+
+    def _do_fault(self, f: ProcessFault, phase: str) -> None:
+        c = self._agent_child(f.robot)
+        entry = {"kind": f.kind, "robot": f.robot, "at_s": f.at_s, "phase": phase,
+                 "wall": time.time()}
+        if c is None:
+            entry["error"] = "no such agent process"
+        elif phase == "start":
+            if f.kind == "freeze":
+                os.kill(c.popen.pid, signal.SIGSTOP)
+            else:
+                c.faulted = True
+                os.kill(c.popen.pid, signal.SIGKILL)
+                c.popen.wait()
+        elif f.kind == "freeze":
+            os.kill(c.popen.pid, signal.SIGCONT)
+        elif f.kind == "restart":
+            self._spawn("agent", f.robot, self._agent_argv(f.robot))
+        self.fault_log.append(entry)
+
+    def _schedule(self) -> list[tuple[float, ProcessFault, str]]:
+        items = []
+        for f in self.sc.faults:
+            items.append((f.at_s, f, "start"))
+            if f.kind in ("freeze", "restart"):
+                items.append((f.at_s + f.duration_s, f, "end"))
+        return sorted(items, key=lambda x: x[0])
+
+    # -- the run ----------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        """Start, run and stop the fleet; returns the summary (also in out/summary.json)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        for stale in ("summary.json", "start_time"):
+            (self.out / stale).unlink(missing_ok=True)
+        if (self.out / "logs").exists():
+            shutil.rmtree(self.out / "logs")
+        self.start_file = self.out / "start_time"
+        ports = free_ports(1 + len(self.ids))
+        self._write_configs(ports)
+        world_ep = endpoints([ports[0]])
+        world_argv = [sys.executable, "-m", "simworld.cli", "serve", self.scenario_path,
+                      "--fleet", self.fleet, "--listen", world_ep[0],
+                      "--start-file", str(self.start_file), "--time-scale", str(self.time_scale),
+                      "--duration", str(self.duration), "--out", str(self.out),
+                      "--estimator", self.estimator, "--lease-ms", str(self.lease_ms)]
+        if not self.mcap:
+            world_argv.append("--no-mcap")
+        t_launch = time.monotonic()
+        bus = None
+        try:
+            self._spawn("world", None, world_argv)
+            for rid in self.ids:
+                self._spawn("agent", rid, self._agent_argv(rid))
+            bus = Bus.open(ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms))
+            agents, drives = Liveliness(), Liveliness()
+            bus.watch(keys.every_alive(self.fleet, "agent"), agents)
+            bus.watch(keys.every_alive(self.fleet, "drive"), drives)
+            want = set(self.ids)
+            while True:
+                self._check_alive()
+                up_a, up_d = self._live_agents(agents), self._live_agents(drives)
+                if want <= up_a and want <= up_d:
+                    break
+                dead = [c for c in self.children if c.popen.poll() is not None]
+                if dead:
+                    c = dead[0]
+                    raise FleetError(f"{c.role} {c.robot if c.robot is not None else ''} exited "
+                                     f"with {c.popen.returncode} during start-up "
+                                     f"(log: {c.log_path})")
+                if time.monotonic() - t_launch > self.startup_timeout_s:
+                    raise FleetError(f"start-up timed out after {self.startup_timeout_s:g} s: "
+                                     f"agents up {sorted(up_a)}, drives up {len(up_d)} "
+                                     f"(logs in {self.out / 'logs'})")
+                time.sleep(0.05)
+            startup_s = time.monotonic() - t_launch
+            self.start_wall = time.time() + START_MARGIN_S
+            tmp = self.start_file.with_suffix(".tmp")
+            tmp.write_text(repr(self.start_wall))
+            tmp.replace(self.start_file)
+            schedule = self._schedule()
+            end_wall = self.start_wall + self.duration / self.time_scale
+            while time.time() < end_wall:
+                self._check_alive()
+                now_s = (time.time() - self.start_wall) * self.time_scale
+                while schedule and schedule[0][0] <= now_s:
+                    _, f, phase = schedule.pop(0)
+                    self._do_fault(f, phase)
+                if self.progress is not None:
+                    self.progress(max(0.0, now_s), self.duration)
+                time.sleep(0.02)
+            for _, f, phase in schedule:  # faults scheduled after the end: undo freezes
+                if f.kind == "freeze" and phase == "end":
+                    self._do_fault(f, phase)
+        finally:
+            if bus is not None:
+                bus.close()
+            exits = self.stop_all()
+        summary_path = self.out / "summary.json"
+        if not summary_path.is_file():
+            raise FleetError(f"the world wrote no summary (log: {self.out / 'logs' / 'world.log'})")
+        summary = json.loads(summary_path.read_text())
+        summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
+        summary["wall_time_s"] = summary["fleet"]["run_wall_s"]
+        summary_path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        return summary
+
+    def stop_all(self) -> list[dict]:
+        """End every child by PID: agents first (they send stop commands and final status),
+        then the world (which writes the outputs). Returns one row per process: name, exit
+        code, whether a fault killed it, whether it had to be SIGKILLed at the end."""
+        exits: list[dict] = []
+        order = [c for c in self.children if c.role == "agent"] + \
+                [c for c in self.children if c.role == "world"]
+        for group in (order[:-1], order[-1:]):
+            for c in group:
+                if c.popen.poll() is None:
+                    try:
+                        os.kill(c.popen.pid, signal.SIGCONT)
+                        os.kill(c.popen.pid, signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+            deadline = time.monotonic() + (GRACE_S if group is not order[-1:] else 120.0)
+            for c in group:
+                hung = False
+                try:
+                    c.popen.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    hung = True
+                    os.killpg(c.popen.pid, signal.SIGKILL)
+                    c.popen.wait()
+                exits.append({"name": "world" if c.robot is None else f"agent-{c.robot}",
+                              "code": c.popen.returncode, "faulted": c.faulted, "hung": hung})
+        return exits
+
+    def _fleet_stats(self, summary: dict, exits: list[dict], startup_s: float) -> dict:
+        agents = summary["fleet"].get("agents", {})
+        p50 = [a["gossip_latency_p50_ms"] for a in agents.values() if "gossip_latency_p50_ms" in a]
+        p99 = [a["gossip_latency_p99_ms"] for a in agents.values() if "gossip_latency_p99_ms" in a]
+        world = summary["fleet"].get("world", {})
+        dropped = sum(int(a.get("impaired_drop", 0)) for a in agents.values())
+        dropped += int(world.get("impaired_cmd", {}).get("dropped", 0))
+        rejected = sum(int(a.get("rejected", 0)) for a in agents.values())
+        rejected += sum(int(v) for v in world.get("rejected", {}).values())
+        crashes = [e for e in exits if e["hung"] or (e["code"] != 0 and not e["faulted"])]
+        stats = {
+            "processes": len(self.children),
+            "startup_s": round(startup_s, 3),
+            "run_wall_s": round(self.duration / self.time_scale, 3),
+            "time_scale": self.time_scale,
+            "gossip_latency_ms": {"p50": float(np.median(p50)) if p50 else None,
+                                  "p99": float(np.max(p99)) if p99 else None},
+            "deadline_misses": int(sum(int(a.get("deadline_misses", 0)) for a in agents.values())),
+            "agent_steps": int(sum(int(a.get("steps", 0)) for a in agents.values())),
+            "messages_dropped_by_impairment": dropped,
+            "messages_rejected_by_validation": rejected,
+            "exits": exits,
+            "crashes": len(crashes),
+            "unexpected_exits": crashes,
+            "faults_done": self.fault_log,
+        }
+        return stats

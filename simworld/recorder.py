@@ -1,0 +1,150 @@
+"""Recording a fleet run from outside: the world's truth and what every agent gossips.
+
+The simworld process subscribes to every agent's state (``swarm/F/*/state``) like any peer,
+validates it, and once per control period stores the true poses and each robot's newest state
+(``FleetRecorder.sample``). ``recording()`` turns that into the same ``simworld.lockstep.Recording``
+the lockstep world produces, so summary.json, the figures and the MCAP replay are written by the
+same code. Rows before an agent's first state hold its initial values (point from the true pose,
+weight 0, K_hat the estimator's initial output); afterwards the newest state is carried forward,
+and ``age`` says how old it was (s), so a dead robot's frozen values are visible as such.
+The cells drawn for replays are the global GPVD of the live robots' newest gossip.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.agent import Agent
+from swarm.geometry import gpvd_cells, workspace_mass
+
+from .dynamics import offset_point
+from .lockstep import FRAME_TOL, Recording, agent_params_of, density_of, workspace_of
+from .scenario import Scenario
+
+
+class FleetRecorder:
+    """Newest validated state per robot, sampled into time series."""
+
+    def __init__(self, sc: Scenario, fleet: str, estimator: str = "hnn",
+                 live_timeout_s: float = 1.0, frame_every_s: float = 0.5) -> None:
+        self.sc = sc
+        self.fleet = fleet
+        self.estimator = estimator
+        self.ids = [int(i) for i in sc.ids()]
+        self.index = {rid: k for k, rid in enumerate(self.ids)}
+        self.live_timeout_s = float(live_timeout_s)
+        self.frame_every_s = float(frame_every_s)
+        self.ws = workspace_of(sc)
+        self.density = density_of(sc)
+        params = agent_params_of(sc, estimator)
+        probe = Agent(self.ids[0], params, self.ws, self.density)
+        self._k0 = np.asarray(probe.initial_state(0.0).k_hat, dtype=float)
+        self.seq = wire.SequenceFilter()
+        self.latest: dict[int, tuple[wire.State, float]] = {}
+        self.rejected = 0
+        self.rows: list[dict] = []
+        self.frames: dict[int, list] = {}
+        self._next_frame = 0.0
+        self.started = time.perf_counter()
+
+    def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
+        """Validate gossip and keep each robot's newest state with its arrival time (s)."""
+        for key, payload, at in items:
+            parsed = keys.parse(key)
+            if parsed is None or parsed[1] not in self.index or parsed[2] != "state":
+                self.rejected += 1
+                continue
+            try:
+                msg = wire.decode(payload, "state", parsed[1])
+            except wire.WireError:
+                self.rejected += 1
+                continue
+            if self.seq.accept(msg):
+                self.latest[msg.header.id] = (msg, at)
+
+    def sample(self, t: float, true_poses: np.ndarray, commands: np.ndarray) -> None:
+        """One row at scenario time ``t`` (s)."""
+        n = len(self.ids)
+        pts = offset_point(true_poses, self.sc.params.l)
+        row = {"t": float(t), "poses": np.array(true_poses, dtype=float),
+               "commands": np.array(commands, dtype=float), "points": pts.copy(),
+               "targets": pts.copy(), "k_hat": np.tile(self._k0, (n, 1)),
+               "weights": np.zeros(n), "deltas": np.full(n, -math.hypot(*self._k0)),
+               "areas": np.zeros(n), "masses": np.zeros(n), "cost": np.zeros(n),
+               "age": np.full(n, np.inf), "neighbours": [()] * n}
+        for rid, (s, at) in self.latest.items():
+            k = self.index[rid]
+            row["points"][k] = s.point
+            row["targets"][k] = s.target
+            row["k_hat"][k] = s.k_hat
+            row["weights"][k] = s.weight
+            row["deltas"][k] = s.delta
+            row["areas"][k] = s.area
+            row["masses"][k] = s.mass
+            row["cost"][k] = s.cost
+            row["age"][k] = t - at
+            row["neighbours"][k] = s.neighbours
+        self.rows.append(row)
+        if self.frame_every_s > 0 and t + 1e-9 >= self._next_frame:
+            self.frames[len(self.rows) - 1] = self._global_cells(row, boundary=True)
+            self._next_frame += self.frame_every_s
+
+    def live(self, row: dict) -> np.ndarray:
+        """Robots whose newest state in ``row`` is fresh."""
+        return row["age"] <= self.live_timeout_s
+
+    def _global_cells(self, row: dict, boundary: bool):
+        live = self.live(row)
+        out: list = [None] * len(self.ids)
+        idx = np.flatnonzero(live)
+        if len(idx) == 0:
+            return out
+        cells = gpvd_cells(row["points"][idx], np.asarray(self.sc.radii())[idx],
+                           row["weights"][idx], self.ws)
+        for k, c in zip(idx, cells):
+            if c.is_empty:
+                continue
+            out[k] = c.boundary_points(FRAME_TOL) if boundary else c
+        return out
+
+    def recording(self, wall_time_s: float | None = None) -> Recording:
+        """The run so far as a ``Recording`` (rows at the sampling times)."""
+        if not self.rows:
+            raise ValueError("nothing recorded: the run produced no rows")
+        rows = self.rows
+        stack = lambda name: np.array([r[name] for r in rows])  # noqa: E731
+        pts, tg = stack("points"), stack("targets")
+        sc = self.sc
+        rec = Recording(
+            scenario=sc, estimator=self.estimator, ids=sc.ids(), radii=sc.radii(),
+            true_gain=sc.gains() * np.broadcast_to(np.asarray(sc.params.kp, dtype=float), (2,)),
+            workspace=self.ws, t=stack("t"), poses=stack("poses"), points=pts, targets=tg,
+            k_hat=stack("k_hat"), weights=stack("weights"), deltas=stack("deltas"),
+            areas=stack("areas"), masses=stack("masses"),
+            position_error=np.hypot(*(tg - pts).transpose(2, 0, 1)),
+            cost=stack("cost").sum(axis=1), commands=stack("commands"),
+            workspace_mass=self.ws.area if self.density is None
+            else workspace_mass(self.ws, self.density),
+            wall_time_s=time.perf_counter() - self.started if wall_time_s is None
+            else wall_time_s)
+        rec.frames = dict(self.frames)
+        last = self._global_cells(rows[-1], boundary=False)
+        rec.cells = [c for c in last] if any(c is not None for c in last) else []
+        if rec.cells and any(c is None for c in rec.cells):
+            rec.cells = []  # the final-cells figure then draws the last frame's boundaries
+        rec.frames.setdefault(len(rows) - 1, self._global_cells(rows[-1], boundary=True))
+        rec.diagnostics = {"rejected_by_recorder": self.rejected}
+        return rec
+
+    def ages(self) -> np.ndarray:
+        """(T, n) age of each robot's newest state at each row (s; inf before the first)."""
+        return np.array([r["age"] for r in self.rows])
+
+    def neighbour_lists(self) -> list[list[tuple[int, ...]]]:
+        """Per row, per robot, the ids its newest state lists as bounding its cell."""
+        return [r["neighbours"] for r in self.rows]

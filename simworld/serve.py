@@ -1,0 +1,238 @@
+"""``simworld serve``: the lockstep world's physics as a process on the fleet's Zenoh network.
+
+It is the drive layer of every simulated robot. It subscribes to each robot's command, runs the
+unicycles at the physics rate in real (or scaled) time, and publishes each robot's measured pose
+at the sensor rate. It declares each robot's ``alive/drive`` token and applies the command
+watchdog. Emulated network impairment of the command link (``[network]``, ``[[faults]]``) is
+applied to the commands it receives. It also records the run (``simworld.recorder``) and writes
+the same outputs as ``simworld run`` when stopped: SIGTERM or SIGINT, or the end of
+``--duration`` followed by a stop signal.
+
+Timing: physics tick k happens at scenario time k / physics_hz. The process sleeps until the wall
+time of each tick. When it falls behind it does not sleep and counts the tick as late, and the
+world's time then lags the wall clock (reported as ``max_lag_ms``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.impairment import Impairment
+from swarm.runtime import ScenarioClock, await_start_file
+from swarm.transport import Bus, Inbox, ZenohSettings
+
+from .drive import WorldNode
+from .fault_metrics import fault_outcomes
+from .recorder import FleetRecorder
+from .scenario import Scenario
+
+log = logging.getLogger("simworld.serve")
+
+
+@dataclass
+class ServeOptions:
+    """How ``simworld serve`` runs (times in s, scenario time unless said otherwise)."""
+
+    fleet: str
+    zenoh: ZenohSettings
+    start_time: float | None = None  # wall clock of scenario time 0 (default: now)
+    start_file: str | None = None  # or wait for a file holding it (fleet launcher)
+    time_scale: float = 1.0
+    duration_s: float | None = None  # stop recording (and moving robots) after this
+    out_dir: Path | None = None
+    estimator: str = "hnn"
+    emulate_network: bool = True
+    mcap: bool = True
+    status_hz: float = 1.0
+    extra_summary: dict = field(default_factory=dict)
+
+
+class WorldServer:
+    """The simworld process: ``run(bus)`` until ``stop`` is set."""
+
+    def __init__(self, sc: Scenario, opts: ServeOptions) -> None:
+        self.sc = sc
+        self.opts = opts
+        pr = sc.params
+        self.dt = 1.0 / pr.physics_hz
+        self.pose_every = max(1, int(round(pr.physics_hz / sc.drive.pose_hz(sc.control_hz))))
+        self.record_every = max(1, int(round(pr.physics_hz / sc.control_hz)))
+        self.clock = ScenarioClock.started(opts.start_time, opts.time_scale)
+        self.node = WorldNode(sc, opts.fleet, self.dt, time.time_ns(), time.time)
+        self.recorder = FleetRecorder(sc, opts.fleet, opts.estimator)
+        self.stop = threading.Event()
+        imp = None
+        if opts.emulate_network and not sc.network.is_clean:
+            imp = Impairment(sc.network, sc.seed, -1)
+        self.impairment = imp
+
+        def cmd_delay(key: str, payload: bytes, now: float) -> list[float]:
+            parsed = keys.parse(key)
+            if parsed is None:
+                return [0.0]
+            return imp.deliveries("cmd", parsed[1], parsed[1], now)
+
+        now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
+        self.commands = Inbox(now, cmd_delay if imp else None)
+        self.states = Inbox(now)
+        self.statuses = Inbox(now)
+        self.latest_status: dict[str, dict] = {}
+        self.late_ticks = 0
+        self.max_lag = 0.0
+        self.ticks = 0
+
+    def _collect_status(self) -> None:
+        for key, payload, _ in self.statuses.take():
+            parsed = keys.parse(key)
+            if parsed is None or parsed[2] != "status":
+                continue
+            try:
+                msg = wire.decode(payload, "status", parsed[1])
+            except wire.WireError:
+                continue
+            if msg.role == "agent":
+                self.latest_status[str(parsed[1])] = dict(msg.values)
+
+    def run(self, bus: Bus) -> int:
+        """Serve until stopped; writes the outputs if ``out_dir`` is set. Returns 0."""
+        fleet = self.opts.fleet
+        bus.subscribe(keys.every(fleet, "cmd"), self.commands)
+        bus.subscribe(keys.every(fleet, "state"), self.states)
+        bus.subscribe(keys.every(fleet, "status"), self.statuses)
+        for rid in self.node.ids:
+            bus.token(keys.alive(fleet, rid, "drive"))
+        pubs = {}
+
+        def put(key: str, data: bytes) -> None:
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = bus.publisher(key)
+            pub.put(data)
+
+        status_every = max(1, int(round(1.0 / (self.opts.status_hz * self.dt))))
+        end = self.opts.duration_s
+        if self.opts.start_file is not None:
+            start = await_start_file(self.opts.start_file, self.stop)
+            if start is None:
+                return 0
+            self.clock = ScenarioClock.started(start, self.opts.time_scale)
+        # Wait for scenario time 0 (the launcher starts everyone a moment in the future).
+        while not self.stop.is_set() and self.clock.now() < 0:
+            self.stop.wait(min(0.05, -self.clock.now() / self.opts.time_scale))
+        self.recorder.started = time.perf_counter()
+        k = 0
+        moving = True
+        try:
+            while not self.stop.is_set():
+                t = k * self.dt
+                if moving and end is not None and t > end + 1e-9:
+                    moving = False  # hold the robots still; keep publishing until stopped
+                if k % self.pose_every == 0:
+                    for key, data in self.node.pose_messages(self.node.measured()):
+                        put(key, data)
+                cmds = self.commands.take()
+                applied = self.node.tick(t, cmds) if moving else self._hold(cmds, t)
+                if moving and k % self.record_every == 0:
+                    self.recorder.ingest(self.states.take())
+                    self.recorder.sample(t, self.node.world.poses, applied)
+                if k % status_every == 0:
+                    for key, data in self.node.status_messages():
+                        put(key, data)
+                    self._collect_status()
+                k += 1
+                self.ticks = k
+                wait = (k * self.dt - self.clock.now()) / self.opts.time_scale
+                if wait < 0:
+                    self.late_ticks += 1
+                    self.max_lag = max(self.max_lag, -wait)
+                self.stop.wait(max(0.0, wait))
+        finally:
+            self._collect_status()
+        if self.opts.out_dir is not None:
+            self.write_outputs(self.opts.out_dir)
+        return 0
+
+    def _hold(self, cmds, t: float) -> np.ndarray:
+        """After the run's duration: accept commands (counted) but leave the robots still."""
+        self.node.ingest(cmds)
+        return np.zeros((len(self.node.ids), 2))
+
+    def world_stats(self) -> dict:
+        """Drive-layer and timing figures of this process."""
+        s = self.node.stats
+        out = {
+            "ticks": self.ticks, "late_ticks": self.late_ticks,
+            "max_lag_ms": self.max_lag * 1e3,
+            "commands": dict(zip(map(str, self.node.ids), s.commands.tolist())),
+            "watchdog_events": dict(zip(map(str, self.node.ids), s.watchdog_events.tolist())),
+            "moved_after_watchdog": int(s.moved_after_watchdog.sum()),
+            "max_speed_m_s": float(s.max_speed.max()) if len(s.max_speed) else 0.0,
+            "rejected": dict(self.node.rejections.counts),
+            "rejected_by_recorder": self.recorder.rejected,
+            "command_inbox": vars(self.commands.stats).copy(),
+        }
+        if self.impairment is not None:
+            out["impaired_cmd"] = {"dropped": self.impairment.dropped,
+                                   "duplicated": self.impairment.duplicated,
+                                   "delayed": self.impairment.delayed}
+        return out
+
+    def write_outputs(self, out_dir: Path) -> dict:
+        """summary.json (with ``fleet``: world, per-agent status), time series, figures, MCAP."""
+        from .report.files import write_json, write_run_outputs
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        ages = self.recorder.ages() if self.recorder.rows else np.zeros((0, 0))
+        if not self.recorder.rows:
+            (out / "world.json").write_text(json.dumps(self.world_stats(), indent=2) + "\n")
+            return {}
+        rec = self.recorder.recording()
+        summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap)
+        r = self.recorder
+        outcomes = fault_outcomes(rec.t, rec.areas, r.ages(), r.neighbour_lists(), r.ids,
+                                  self.sc.faults, r.live_timeout_s)
+        summary["fleet"] = {"world": self.world_stats(), "agents": self.latest_status,
+                            "fault_outcomes": outcomes, **self.opts.extra_summary}
+        np.save(out / "state_age.npy", ages)
+        write_json(out / "summary.json", _finite(summary))
+        return summary
+
+
+def _finite(obj):
+    """JSON-safe copy: non-finite floats become None."""
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return _finite(obj.item())
+    return obj
+
+
+def serve(sc: Scenario, opts: ServeOptions) -> int:
+    """Open the session, serve until SIGINT/SIGTERM, close; the exit code."""
+    server = WorldServer(sc, opts)
+
+    def on_signal(signum, frame) -> None:
+        server.stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = Bus.open(opts.zenoh)
+    try:
+        return server.run(bus)
+    finally:
+        bus.close()
+        for s, h in old.items():
+            signal.signal(s, h)

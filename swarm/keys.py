@@ -1,0 +1,79 @@
+"""Zenoh key expressions of a fleet: everything of robot N lives under ``swarm/<fleet>/<N>/``.
+
+One prefix per robot keeps the access-control policy to one rule per robot (robot N may put only
+under ``swarm/<fleet>/N/**``) and lets a subscriber pick one topic of every robot with a single
+wildcard (``swarm/<fleet>/*/state``). Topics (docs/protocol.md):
+
+    state        agent gossip to the peers (wire.State), every control step
+    cmd          agent to its drive layer (wire.Cmd), every control step
+    pose         drive layer to its agent (wire.Pose), at the sensor rate
+    fix          external position fix to the drive layer (wire.Fix)
+    status       diagnostics of the agent or drive (wire.Status), about 1 Hz
+    event        drive-layer events (wire.Event): bumper, cliff, wheel drop, watchdog
+    alive/agent  liveliness token of the agent process
+    alive/drive  liveliness token of the drive process (bridge or simworld)
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "swarm"
+TOPICS = ("state", "cmd", "pose", "fix", "status", "event")
+ROLES = ("agent", "drive")
+_FLEET = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_fleet(fleet: str) -> str:
+    """``fleet`` if it is a valid fleet name (letters, digits, '_' and '-', 1-64 characters)."""
+    if not isinstance(fleet, str) or not _FLEET.match(fleet):
+        raise ValueError(f"fleet: {fleet!r} is not a valid name (letters, digits, '_', '-')")
+    return fleet
+
+
+def robot_prefix(fleet: str, robot: int) -> str:
+    """``swarm/<fleet>/<robot>``: everything robot ``robot`` publishes is below it."""
+    return f"{PREFIX}/{check_fleet(fleet)}/{int(robot)}"
+
+
+def topic(fleet: str, robot: int, name: str) -> str:
+    """Key of topic ``name`` of robot ``robot``."""
+    if name not in TOPICS:
+        raise ValueError(f"unknown topic {name!r} (one of {', '.join(TOPICS)})")
+    return f"{robot_prefix(fleet, robot)}/{name}"
+
+
+def every(fleet: str, name: str) -> str:
+    """Key expression matching topic ``name`` of every robot of the fleet."""
+    if name not in TOPICS:
+        raise ValueError(f"unknown topic {name!r} (one of {', '.join(TOPICS)})")
+    return f"{PREFIX}/{check_fleet(fleet)}/*/{name}"
+
+
+def alive(fleet: str, robot: int, role: str) -> str:
+    """Liveliness token key of process ``role`` ("agent" or "drive") of robot ``robot``."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
+    return f"{robot_prefix(fleet, robot)}/alive/{role}"
+
+
+def every_alive(fleet: str, role: str) -> str:
+    """Key expression matching the liveliness tokens of ``role`` of every robot."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
+    return f"{PREFIX}/{check_fleet(fleet)}/*/alive/{role}"
+
+
+def parse(key: str) -> tuple[str, int, str] | None:
+    """(fleet, robot, topic) of a key of this layout ("alive/agent" style topics included), or
+    None when ``key`` is not one (wrong prefix, robot not a decimal integer, unknown topic)."""
+    parts = str(key).split("/")
+    if len(parts) not in (4, 5) or parts[0] != PREFIX or not _FLEET.match(parts[1]):
+        return None
+    robot = parts[2]
+    if not robot.isdigit() or len(robot) > 10 or (len(robot) > 1 and robot[0] == "0"):
+        return None
+    rest = "/".join(parts[3:])
+    if rest not in TOPICS and rest not in tuple(f"alive/{r}" for r in ROLES):
+        return None
+    return parts[1], int(robot), rest

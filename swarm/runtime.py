@@ -1,0 +1,227 @@
+"""The agent process (``swarm agent``): one Zenoh peer session, a fixed-rate control loop.
+
+Per period: drain the gossip and pose inboxes, apply liveliness changes, run ``AgentNode.tick``
+(validation, neighbour table, ``Agent.step``), publish the command and the state, and now and then
+a status message. The loop measures its period and counts deadline misses (a step that ends after
+the next deadline; the loop then skips to the following one instead of bursting). SIGINT and
+SIGTERM end it cleanly: a stop command is sent, the liveliness token dropped, the session closed,
+and the process exits 0.
+
+Time: the agent's clock is scenario time, ``(wall - start_time) * time_scale``, anchored on the
+monotonic clock at start so that wall-clock steps do not disturb the loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import keys
+from .agent import Agent
+from .config import AgentConfig
+from .impairment import Impairment
+from .node import AgentNode
+from .transport import Bus, Inbox, Liveliness
+
+log = logging.getLogger("swarm.agent")
+
+
+@dataclass(frozen=True)
+class ScenarioClock:
+    """Scenario time (s) from the monotonic clock: t = (wall - start) * scale."""
+
+    start_wall: float
+    scale: float
+    mono0: float
+    wall0: float
+
+    @classmethod
+    def started(cls, start_wall: float | None, scale: float) -> "ScenarioClock":
+        wall0, mono0 = time.time(), time.monotonic()
+        return cls(wall0 if start_wall is None else float(start_wall), float(scale), mono0, wall0)
+
+    def now(self) -> float:
+        return ((self.wall0 - self.start_wall) + (time.monotonic() - self.mono0)) * self.scale
+
+    def wall_of(self, t: float) -> float:
+        """Wall-clock seconds of scenario time ``t``."""
+        return self.start_wall + t / self.scale
+
+
+def await_start_file(path: str, stop: threading.Event, poll_s: float = 0.02) -> float | None:
+    """Wait until ``path`` exists and holds the wall-clock start time (s); None if stopped.
+
+    Used by the loopback fleet launcher: every process is up (liveliness) before the launcher
+    fixes scenario time 0, a moment in the future, for all of them at once.
+    """
+    p = Path(path)
+    while not stop.is_set():
+        try:
+            text = p.read_text().strip()
+            if text:
+                value = float(text)
+                if math.isfinite(value):
+                    return value
+        except (FileNotFoundError, ValueError):
+            pass
+        stop.wait(poll_s)
+    return None
+
+
+def build_agent(cfg: AgentConfig):
+    """The Agent of ``cfg`` and its scenario (workspace, density, params)."""
+    from simworld.lockstep import agent_params_of, density_of, workspace_of
+    from simworld.scenario import load_scenario
+
+    sc = load_scenario(cfg.scenario_ref())
+    params = agent_params_of(sc, cfg.estimator, cfg.weight_law)
+    period = 1.0 / (cfg.control_hz or sc.control_hz)
+    from dataclasses import replace
+
+    params = replace(params, period_s=period, neighbour_timeout_s=cfg.neighbour_timeout_s)
+    return Agent(cfg.robot, params, workspace_of(sc), density_of(sc)), sc
+
+
+class AgentProcess:
+    """Everything one agent process holds; ``run()`` until ``stop`` is set."""
+
+    def __init__(self, cfg: AgentConfig) -> None:
+        self.cfg = cfg
+        self.agent, self.scenario = build_agent(cfg)
+        self.period = self.agent.params.period_s
+        self.clock = ScenarioClock.started(cfg.start_time, cfg.time_scale)
+        self.node = AgentNode(cfg.fleet, self.agent, neighbour_timeout_s=cfg.neighbour_timeout_s,
+                              pose_timeout_s=cfg.pose_timeout_s, epoch_ns=time.time_ns(),
+                              wall_clock=time.time, wall_of=self.clock.wall_of,
+                              initial_weight=cfg.initial_weight)
+        self.stop = threading.Event()
+        self.deadline_misses = 0
+        self.periods: list[float] = []
+        imp = None
+        if cfg.emulate_network and not self.scenario.network.is_clean:
+            imp = Impairment(self.scenario.network, self.scenario.seed, cfg.robot)
+        self.impairment = imp
+        me = cfg.robot
+
+        def gossip_delay(key: str, payload: bytes, now: float) -> list[float]:
+            parsed = keys.parse(key)
+            if parsed is None or parsed[1] == me:
+                return [0.0]
+            return imp.deliveries("gossip", parsed[1], me, now)
+
+        def pose_delay(key: str, payload: bytes, now: float) -> list[float]:
+            return imp.deliveries("pose", me, me, now)
+
+        now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
+        self.gossip = Inbox(now, gossip_delay if imp else None)
+        self.poses = Inbox(now, pose_delay if imp else None)
+        self.peers = Liveliness(now)
+        self._gone_seen: dict[str, float] = {}
+
+    def _apply_liveliness(self) -> None:
+        for j in self.node.table.ids():
+            key = keys.alive(self.cfg.fleet, j, "agent")
+            gone = self.peers.gone_since(key)
+            if gone is not None and self._gone_seen.get(key) != gone:
+                self._gone_seen[key] = gone
+                self.node.peer_gone(j, gone)
+
+    def _status_extra(self) -> dict[str, float | int]:
+        p = np.asarray(self.periods[-1000:]) if self.periods else np.zeros(1)
+        g, q = self.gossip.stats, self.poses.stats
+        extra: dict[str, float | int] = {
+            "deadline_misses": self.deadline_misses,
+            "period_mean_ms": float(p.mean() * 1e3), "period_max_ms": float(p.max() * 1e3),
+            "received": g.received + q.received, "superseded": g.superseded + q.superseded,
+            "inbox_limit": g.key_limit + g.queue_limit + q.key_limit + q.queue_limit,
+            "impaired_drop": g.impaired_drop + q.impaired_drop,
+            "t": float(self.clock.now()),
+        }
+        if self.impairment is not None:
+            extra["impaired_duplicated"] = self.impairment.duplicated
+        return extra
+
+    def run(self, bus: Bus) -> int:
+        """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
+        fleet, me = self.cfg.fleet, self.cfg.robot
+        pubs = {}
+
+        def put(key: str, data: bytes) -> None:
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = bus.publisher(key)
+            pub.put(data)
+
+        bus.subscribe(keys.every(fleet, "state"), self.gossip)
+        bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
+        bus.watch(keys.every_alive(fleet, "agent"), self.peers)
+        bus.token(keys.alive(fleet, me, "agent"))
+        if self.cfg.start_file is not None:
+            start = await_start_file(self.cfg.start_file, self.stop)
+            if start is None:
+                return 0
+            self.clock = ScenarioClock.started(start, self.cfg.time_scale)
+            self.node.rebase(self.clock.wall_of)
+        status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
+        wall_period = self.period / self.cfg.time_scale
+        log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)
+        next_tick = time.monotonic()
+        last_start = None
+        k = 0
+        try:
+            while not self.stop.is_set():
+                start = time.monotonic()
+                if last_start is not None:
+                    self.periods.append(start - last_start)
+                    if len(self.periods) > 10000:
+                        del self.periods[:5000]
+                last_start = start
+                self._apply_liveliness()
+                now = self.clock.now()
+                res = self.node.tick(now, self.gossip.take(), self.poses.take())
+                for key, data in res.publish:
+                    put(key, data)
+                if k % status_every == 0:
+                    put(*self.node.status_message(self._status_extra()))
+                if k % 1200 == 0:
+                    self.node.table.drop_stale(now)
+                k += 1
+                next_tick += wall_period
+                late = time.monotonic() - next_tick
+                if late > 0:
+                    self.deadline_misses += 1
+                    next_tick += wall_period * (int(late / wall_period) + 1)
+                self.stop.wait(max(0.0, next_tick - time.monotonic()))
+        finally:
+            try:
+                for _ in range(3):
+                    put(*self.node.stop_message())
+                put(*self.node.status_message(self._status_extra()))
+            except Exception as exc:  # the session may be gone already: closing anyway
+                log.warning("could not send the stop command: %s", exc)
+        return 0
+
+
+def run_agent(cfg: AgentConfig) -> int:
+    """Open the session, run until SIGINT/SIGTERM, close; the exit code."""
+    proc = AgentProcess(cfg)
+
+    def on_signal(signum, frame) -> None:
+        proc.stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = Bus.open(cfg.zenoh)
+    try:
+        return proc.run(bus)
+    finally:
+        bus.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+        log.info("agent %d stopped", cfg.robot)

@@ -1,0 +1,277 @@
+"""Zenoh transport of one process: opening the session, publishing, and receiving into an inbox.
+
+One clear way, as in zenoh-python's examples: ``Bus.open(settings)``, declare publishers,
+subscribers and liveliness tokens on it, and ``close()`` it in a ``finally`` (a process with a
+callback subscriber and an unclosed session hangs at exit). Subscriber callbacks never block and
+never call zenoh: they only put the sample into an ``Inbox``, which keeps the newest sample per
+key ("latest value", never a growing queue) or, when the network is emulated, holds samples in a
+bounded delay queue until their delivery time. The control loop drains the inbox once per step
+and decodes there, so a slow consumer can never stall the session.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: Distinct keys an inbox holds at most (a flood of random keys cannot grow memory).
+MAX_KEYS = 4096
+#: Samples the delay queue holds at most (the oldest are dropped, counted, beyond).
+MAX_DELAYED = 65536
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How a process joins the fleet's Zenoh network.
+
+    mode: "peer" (default) or "client"; listen / connect: endpoints such as "tcp/127.0.0.1:7447";
+    multicast: multicast scouting on or off (off by default: tests and many Wi-Fi networks need
+    static endpoints), multicast_interface: "auto" or an interface name; lease_ms: the transport
+    lease (a frozen or unplugged peer is declared gone after it, so it is short); config_file: a
+    Zenoh JSON5 file loaded first (the keys above, where given, override it); extra: more
+    Zenoh config keys (path -> JSON value).
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast: bool = False
+    multicast_interface: str = "auto"
+    lease_ms: int = 2000
+    config_file: str | None = None
+    extra: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh.mode: must be peer, client or router, got {self.mode!r}")
+        for name in ("listen", "connect"):
+            for ep in getattr(self, name):
+                if not isinstance(ep, str) or "/" not in ep:
+                    raise ValueError(f"zenoh.{name}: {ep!r} is not an endpoint like "
+                                     "'tcp/127.0.0.1:7447'")
+        if not (isinstance(self.lease_ms, int) and 100 <= self.lease_ms <= 600000):
+            raise ValueError(f"zenoh.lease_ms: must be an integer in [100, 600000], "
+                             f"got {self.lease_ms!r}")
+
+    def config(self):
+        """The ``zenoh.Config`` of these settings."""
+        import zenoh
+
+        if self.config_file is not None:
+            path = Path(self.config_file)
+            if not path.is_file():
+                raise ValueError(f"zenoh.config_file: {path} does not exist")
+            conf = zenoh.Config.from_file(str(path))
+        else:
+            conf = zenoh.Config()
+        entries: list[tuple[str, Any]] = [("mode", self.mode)]
+        if self.config_file is None or self.listen:
+            entries.append(("listen/endpoints", list(self.listen)))
+        if self.config_file is None or self.connect:
+            entries.append(("connect/endpoints", list(self.connect)))
+        if self.config_file is None:
+            entries += [("scouting/multicast/enabled", bool(self.multicast)),
+                        ("scouting/multicast/interface", self.multicast_interface),
+                        ("transport/link/tx/lease", int(self.lease_ms)),
+                        ("transport/link/tx/keep_alive", 4)]
+        entries += list(self.extra)
+        for key, value in entries:
+            conf.insert_json5(key, json.dumps(value))
+        return conf
+
+
+@dataclass
+class InboxStats:
+    """Counters of an inbox (all since it was made)."""
+
+    received: int = 0
+    superseded: int = 0  # replaced by a newer sample of the same key before being read
+    key_limit: int = 0  # dropped: too many distinct keys
+    queue_limit: int = 0  # dropped: delay queue full
+    impaired_drop: int = 0  # dropped by the emulated network
+
+
+class Inbox:
+    """Thread-safe store of received samples: the newest per key, optionally behind a delay.
+
+    ``put`` is called from zenoh's callback thread, ``take`` from the control loop. ``delay``
+    (optional) maps (key, payload, now) to the list of delivery delays of the emulated network
+    (s; [] drops the sample); it runs on the callback thread and must be cheap.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic,
+                 delay: Callable[[str, bytes, float], list[float]] | None = None) -> None:
+        self._clock = clock
+        self._delay = delay
+        self._lock = threading.Lock()
+        self._latest: dict[str, tuple[bytes, float]] = {}
+        self._heap: list[tuple[float, int, str, bytes]] = []
+        self._order = itertools.count()
+        self.stats = InboxStats()
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Store one received sample (callback thread)."""
+        now = self._clock()
+        delays = [0.0] if self._delay is None else self._delay(key, payload, now)
+        with self._lock:
+            self.stats.received += 1
+            if not delays:
+                self.stats.impaired_drop += 1
+                return
+            for d in delays:
+                if d <= 0:
+                    self._store(key, payload, now)
+                elif len(self._heap) >= MAX_DELAYED:
+                    self.stats.queue_limit += 1
+                else:
+                    heapq.heappush(self._heap, (now + d, next(self._order), key, payload))
+
+    def _store(self, key: str, payload: bytes, at: float) -> None:
+        if key in self._latest:
+            self.stats.superseded += 1
+        elif len(self._latest) >= MAX_KEYS:
+            self.stats.key_limit += 1
+            return
+        self._latest[key] = (payload, at)
+
+    def take(self) -> list[tuple[str, bytes, float]]:
+        """Everything delivered by now, as (key, payload, delivery time), oldest first; the
+        inbox is empty of them afterwards."""
+        now = self._clock()
+        with self._lock:
+            heap = self._heap
+            while heap and heap[0][0] <= now:
+                at, _, key, payload = heapq.heappop(heap)
+                self._store(key, payload, at)
+            items = sorted(((k, p, at) for k, (p, at) in self._latest.items()),
+                           key=lambda item: item[2])
+            self._latest = {}
+        return items
+
+
+class Liveliness:
+    """The set of live tokens under a key expression, kept by a liveliness subscriber."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._alive: dict[str, float] = {}
+        self._gone: dict[str, float] = {}
+
+    def changed(self, key: str, alive: bool) -> None:
+        """Record a token appearing (alive) or disappearing (callback thread)."""
+        now = self._clock()
+        with self._lock:
+            if alive:
+                self._alive[key] = now
+                self._gone.pop(key, None)
+            else:
+                self._alive.pop(key, None)
+                self._gone[key] = now
+
+    def alive(self) -> set[str]:
+        """Keys of the tokens alive now."""
+        with self._lock:
+            return set(self._alive)
+
+    def is_alive(self, key: str) -> bool:
+        with self._lock:
+            return key in self._alive
+
+    def gone_since(self, key: str) -> float | None:
+        """When the token ``key`` disappeared (clock time), or None if it did not."""
+        with self._lock:
+            return self._gone.get(key)
+
+
+@dataclass
+class Bus:
+    """One open Zenoh session and what was declared on it (closed together by ``close``)."""
+
+    session: Any
+    _declared: list = field(default_factory=list)
+
+    @classmethod
+    def open(cls, settings: ZenohSettings) -> "Bus":
+        """Open a session with ``settings``."""
+        import zenoh
+
+        zenoh.init_log_from_env_or("error")
+        return cls(zenoh.open(settings.config()))
+
+    def publisher(self, key: str, realtime: bool = True):
+        """A publisher on ``key`` that drops instead of blocking when the network is congested
+        (state and commands are superseded every step; a late one is worthless)."""
+        import zenoh
+
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
+            express=realtime)
+        self._declared.append(pub)
+        return pub
+
+    def subscribe(self, key_expr: str, inbox: Inbox) -> None:
+        """Feed every sample matching ``key_expr`` into ``inbox``."""
+        def on_sample(sample, put=inbox.put) -> None:
+            put(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def token(self, key: str) -> None:
+        """Declare a liveliness token (dropped at close, or by the peers after the lease)."""
+        self._declared.append(self.session.liveliness().declare_token(key))
+
+    def watch(self, key_expr: str, live: Liveliness) -> None:
+        """Keep ``live`` up to date with the tokens matching ``key_expr`` (history included)."""
+        import zenoh
+
+        def on_change(sample, changed=live.changed) -> None:
+            changed(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            key_expr, on_change, history=True))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        for obj in reversed(self._declared):
+            try:
+                obj.undeclare()
+            except Exception:  # already undeclared or session gone: closing anyway
+                pass
+        self._declared.clear()
+        if self.session is not None:
+            try:
+                self.session.close()
+            finally:
+                self.session = None
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct TCP ports free on ``host`` now (for loopback fleets and tests)."""
+    import socket
+
+    socks, ports = [], []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind((host, 0))
+            socks.append(s)
+            ports.append(s.getsockname()[1])
+    finally:
+        for s in socks:
+            s.close()
+    return ports
+
+
+def endpoints(ports: Iterable[int], host: str = "127.0.0.1") -> list[str]:
+    """TCP endpoints on ``host`` for ``ports``."""
+    return [f"tcp/{host}:{int(p)}" for p in ports]
+

@@ -1,0 +1,327 @@
+"""Wire format of every message the fleet exchanges: msgpack maps with a schema version.
+
+Every message is a msgpack map with the common header
+
+    schema schema version (int, ``SCHEMA_VERSION``)
+    kind   message kind (str: "state", "cmd", "pose", "fix", "status", "event")
+    id     sender's robot id (int, must equal the id in the key expression)
+    epoch  sender's boot stamp (int, ns since the Unix epoch at process start): a restarted sender
+           starts a new epoch, so its sequence numbers may start again from 0
+    seq    sequence number within the epoch (int >= 0, strictly increasing)
+    t      sender's wall-clock time of sending (float, s since the Unix epoch)
+
+and the fields of its kind (all floats finite, units m, rad, s, m^2). ``decode`` validates every
+field and raises ``WireError`` (with a short reason naming the field) for anything else: wrong
+version, unknown kind, missing or extra fields, wrong types, NaN or infinity, negative radius,
+oversized payloads. Replays are rejected by ``SequenceFilter``, which needs per-sender memory.
+The layout is documented in docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import msgpack
+
+SCHEMA_VERSION = 1
+#: Largest payload accepted (bytes): a state message with 64 neighbour ids is about 600 bytes.
+MAX_PAYLOAD = 4096
+#: Largest number of neighbour ids in a state message.
+MAX_NEIGHBOURS = 256
+#: Robot ids are small non-negative integers (key expressions hold them in decimal).
+MAX_ID = 2**31 - 1
+
+
+class WireError(ValueError):
+    """A message that does not decode or validate; ``reason`` is a short stable tag for counting."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class Header:
+    """Fields common to every message (see the module docstring)."""
+
+    id: int
+    epoch: int
+    seq: int
+    t: float
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """Gossip of agent ``id`` to its peers, once per control step.
+
+    point: generator point P = base + l (cos th, sin th) (m); radius: uncertainty radius r_i (m);
+    weight: w_i (m^2); delta: w_i - f(K_hat_i) of eq. 30 (m^2); neighbours: ids bounding i's last
+    cell (for the symmetric N_i of eq. 31). Diagnostics, used by recorders and not by the
+    algorithm: target (the centroid C_i, m), k_hat (estimated gain per axis, 1/s), area (m^2),
+    mass (under the density), cost (i's term of eq. 7).
+    """
+
+    KIND: ClassVar[str] = "state"
+    header: Header
+    point: tuple[float, float]
+    radius: float
+    weight: float
+    delta: float
+    neighbours: tuple[int, ...]
+    target: tuple[float, float]
+    k_hat: tuple[float, float]
+    area: float
+    mass: float
+    cost: float
+
+
+@dataclass(frozen=True, slots=True)
+class Cmd:
+    """Agent ``id`` to its drive layer: linear v (m/s) and angular omega (rad/s) velocity."""
+
+    KIND: ClassVar[str] = "cmd"
+    header: Header
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """Drive layer of robot ``id`` to its agent: measured base pose (x, y m, theta rad), the
+    twist executed since the last pose (v m/s, omega rad/s), the uncertainty radius r_i (m) and
+    the measurement's time on the drive's clock (s; scenario time in simulation)."""
+
+    KIND: ClassVar[str] = "pose"
+    header: Header
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    radius: float
+    stamp: float
+
+
+@dataclass(frozen=True, slots=True)
+class Fix:
+    """External position fix for robot ``id`` (a motion-capture or marker reading): resets the
+    drive's odometry to (x, y m, theta rad) with uncertainty radius (m)."""
+
+    KIND: ClassVar[str] = "fix"
+    header: Header
+    x: float
+    y: float
+    theta: float
+    radius: float
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """Diagnostics of a process (agent or drive) of robot ``id``: role ("agent", "drive",
+    "world") and named counters and figures (str -> int or finite float)."""
+
+    KIND: ClassVar[str] = "status"
+    header: Header
+    role: str
+    values: dict[str, float | int]
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something the drive layer of robot ``id`` saw: kind (e.g. "bumper", "cliff",
+    "wheel_drop", "watchdog", "serial_error") and a short detail string."""
+
+    KIND: ClassVar[str] = "event"
+    header: Header
+    event: str
+    detail: str
+
+
+Message = State | Cmd | Pose | Fix | Status | Event
+KINDS: dict[str, type] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
+_HEADER_KEYS = ("schema", "kind", "id", "epoch", "seq", "t")
+_BODY_KEYS = {c.KIND: tuple(f.name for f in fields(c) if f.name != "header") for c in KINDS.values()}
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack bytes of ``msg`` (validated first: the same checks as ``decode``)."""
+    data = to_dict(msg)
+    _validate(data)
+    return msgpack.packb(data, use_bin_type=True)
+
+
+def to_dict(msg: Message) -> dict[str, Any]:
+    """The plain map that ``encode`` packs."""
+    h = msg.header
+    data: dict[str, Any] = {"schema": SCHEMA_VERSION, "kind": msg.KIND, "id": h.id, "epoch": h.epoch,
+                            "seq": h.seq, "t": h.t}
+    for name in _BODY_KEYS[msg.KIND]:
+        value = getattr(msg, name)
+        data[name] = list(value) if isinstance(value, tuple) else value
+    return data
+
+
+def decode(payload: bytes | bytearray | memoryview, kind: str | None = None,
+           sender: int | None = None) -> Message:
+    """Parse and validate one message.
+
+    ``kind``: the kind the key expression promises (None: any); ``sender``: the robot id in the
+    key expression (None: not checked). Raises ``WireError`` with a stable ``reason``.
+    """
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise WireError("type", f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > MAX_PAYLOAD:
+        raise WireError("size", f"{len(payload)} bytes > {MAX_PAYLOAD}")
+    try:
+        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True,
+                               max_array_len=MAX_NEIGHBOURS, max_map_len=64, max_str_len=256,
+                               max_bin_len=0, max_ext_len=0)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise WireError("msgpack", type(exc).__name__) from None
+    if not isinstance(data, dict):
+        raise WireError("structure", "not a map")
+    msg = _validate(data)
+    if kind is not None and msg.KIND != kind:
+        raise WireError("kind", f"{msg.KIND!r} on a {kind!r} key")
+    if sender is not None and msg.header.id != sender:
+        raise WireError("id_mismatch", f"id {msg.header.id} on robot {sender}'s key")
+    return msg
+
+
+def _validate(data: dict[str, Any]) -> Message:
+    """The message of map ``data``, or WireError."""
+    v = data.get("schema")
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise WireError("version", f"schema version {v!r}, expected {SCHEMA_VERSION}")
+    kind = data.get("kind")
+    cls = KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise WireError("kind", f"unknown kind {kind!r}")
+    body = _BODY_KEYS[kind]
+    expected = set(_HEADER_KEYS) | set(body)
+    keys = set(data)
+    if keys != expected:
+        missing, extra = sorted(expected - keys), sorted(map(str, keys - expected))
+        raise WireError("fields", f"{kind}: missing {missing}, unexpected {extra}")
+    header = Header(id=_int(data, "id", 0, MAX_ID), epoch=_int(data, "epoch", 0, 2**63 - 1),
+                    seq=_int(data, "seq", 0, 2**63 - 1), t=_float(data, "t"))
+    values = [_CHECKS[(kind, name)](data, name) for name in body]
+    return cls(header, *values)
+
+
+def _int(data: dict, name: str, lo: int, hi: int) -> int:
+    value = data[name]
+    if type(value) is not int:
+        raise WireError("type", f"{name}: expected an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise WireError("range", f"{name}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def _float(data: dict, name: str) -> float:
+    value = data[name]
+    if type(value) not in (float, int):
+        raise WireError("type", f"{name}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise WireError("nonfinite", f"{name}: {value}")
+    return value
+
+
+def _nonneg(data: dict, name: str) -> float:
+    value = _float(data, name)
+    if value < 0:
+        raise WireError("range", f"{name}: {value} < 0")
+    return value
+
+
+def _pair(data: dict, name: str) -> tuple[float, float]:
+    value = data[name]
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise WireError("type", f"{name}: expected two numbers")
+    return (_float({name: value[0]}, name), _float({name: value[1]}, name))
+
+
+def _ids(data: dict, name: str) -> tuple[int, ...]:
+    value = data[name]
+    if not isinstance(value, (list, tuple)) or len(value) > MAX_NEIGHBOURS:
+        raise WireError("type", f"{name}: expected a list of at most {MAX_NEIGHBOURS} ids")
+    return tuple(_int({name: x}, name, 0, MAX_ID) for x in value)
+
+
+def _text(data: dict, name: str) -> str:
+    value = data[name]
+    if not isinstance(value, str) or len(value) > 200:
+        raise WireError("type", f"{name}: expected a string of at most 200 characters")
+    return value
+
+
+def _counters(data: dict, name: str) -> dict[str, float | int]:
+    value = data[name]
+    if not isinstance(value, dict) or len(value) > 48:
+        raise WireError("type", f"{name}: expected a map of at most 48 counters")
+    out: dict[str, float | int] = {}
+    for k, x in value.items():
+        if not isinstance(k, str) or len(k) > 64:
+            raise WireError("type", f"{name}: counter names must be short strings")
+        if type(x) is int:
+            out[k] = x
+        else:
+            out[k] = _float({f"{name}.{k}": x}, f"{name}.{k}")
+    return out
+
+
+_CHECKS = {
+    ("state", "point"): _pair, ("state", "radius"): _nonneg, ("state", "weight"): _float,
+    ("state", "delta"): _float, ("state", "neighbours"): _ids, ("state", "target"): _pair,
+    ("state", "k_hat"): _pair, ("state", "area"): _nonneg, ("state", "mass"): _nonneg,
+    ("state", "cost"): _float,
+    ("cmd", "v"): _float, ("cmd", "omega"): _float,
+    ("pose", "x"): _float, ("pose", "y"): _float, ("pose", "theta"): _float,
+    ("pose", "v"): _float, ("pose", "omega"): _float, ("pose", "radius"): _nonneg,
+    ("pose", "stamp"): _float,
+    ("fix", "x"): _float, ("fix", "y"): _float, ("fix", "theta"): _float,
+    ("fix", "radius"): _nonneg,
+    ("status", "role"): _text, ("status", "values"): _counters,
+    ("event", "event"): _text, ("event", "detail"): _text,
+}
+
+
+class SequenceFilter:
+    """Rejects replays and reordered duplicates per sender: a message is new when its
+    (epoch, seq) is greater than the last accepted one of the same sender and kind."""
+
+    def __init__(self) -> None:
+        self._last: dict[tuple[str, int], tuple[int, int]] = {}
+
+    def accept(self, msg: Message) -> bool:
+        """True (and remembered) when ``msg`` is newer than everything accepted from its sender."""
+        key = (msg.KIND, msg.header.id)
+        mark = (msg.header.epoch, msg.header.seq)
+        last = self._last.get(key)
+        if last is not None and mark <= last:
+            return False
+        self._last[key] = mark
+        return True
+
+    def forget(self, kind: str, sender: int) -> None:
+        """Drop the memory of a sender (for instance after its liveliness token went)."""
+        self._last.pop((kind, sender), None)
+
+
+class Sequencer:
+    """Headers for one sender: a fixed epoch (ns at creation) and increasing sequence numbers."""
+
+    def __init__(self, robot_id: int, epoch_ns: int, clock) -> None:
+        self.id = int(robot_id)
+        self.epoch = int(epoch_ns)
+        self._clock = clock
+        self._seq = 0
+
+    def next(self) -> Header:
+        """The header of the next message (clock(): wall time in s)."""
+        h = Header(self.id, self.epoch, self._seq, float(self._clock()))
+        self._seq += 1
+        return h
