@@ -134,7 +134,7 @@ class WorldNode:
 
     def status_messages(self) -> list[tuple[str, bytes]]:
         """Status (role "drive") of every robot's simulated drive."""
-        return [(keys.topic(self.fleet, rid, "status"),
+        return [(keys.topic(self.fleet, rid, "drive_status"),
                  wire.encode(wire.Status(self._headers[rid].next(), "drive",
                                          self.status_values(k))))
                 for k, rid in enumerate(self.ids)]

@@ -25,8 +25,8 @@ Schema (units m, s, rad; keys not listed are rejected):
   180 deg/s) and ``physics_hz`` (default 200 Hz, must be >= ``control_hz``);
 - ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
   ``heading_bound_rad`` (default 0), see :mod:`simworld.localisation`;
-- ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default 50 Hz or the
-  control rate if higher) and ``command_timeout_s`` (default 0.5 s: a robot with no command for that long stops);
+- ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
+  multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s: a robot with no command for that long stops);
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`simworld.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
@@ -168,13 +168,16 @@ class LocalisationSpec:
 
 @dataclass(frozen=True)
 class DriveSpec:
-    """The simulated drive layer of ``simworld serve``: pose rate sensor_hz (Hz; None: 50 Hz,
-    the Kobuki's feedback rate, or the control rate if higher) and the command watchdog timeout
-    command_timeout_s (s): a robot with no command for that long stops."""
+    """The simulated drive layer of ``simworld serve``: pose rate sensor_hz (Hz; None: the
+    smallest multiple of the control rate that is at least 50 Hz, the Kobuki's feedback rate)
+    and the command watchdog timeout command_timeout_s (s): a robot with no command for that
+    long stops."""
 
     def pose_hz(self, control_hz: float) -> float:
         """The pose rate in force (Hz)."""
-        return self.sensor_hz if self.sensor_hz is not None else max(50.0, control_hz)
+        if self.sensor_hz is not None:
+            return self.sensor_hz
+        return control_hz * max(1, math.ceil(50.0 / control_hz - 1e-9))
 
     sensor_hz: float | None = None
     command_timeout_s: float = 0.5

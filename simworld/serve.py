@@ -8,8 +8,10 @@ applied to the commands it receives. It also records the run (``simworld.recorde
 the same outputs as ``simworld run`` when stopped: SIGTERM or SIGINT, or the end of
 ``--duration`` followed by a stop signal.
 
-Timing: physics tick k happens at scenario time k / physics_hz. The process sleeps until the wall
-time of each tick. When it falls behind it does not sleep and counts the tick as late, and the
+Timing: tick k happens at scenario time k / pose_hz: publish every robot's pose, take the commands
+that arrived, integrate the world for one pose period (sub-stepped at physics_hz, so a command
+acts at most one pose period after it arrives). The process sleeps until the wall time of each
+tick. When it falls behind it does not sleep and counts the tick as late, and the
 world's time then lags the wall clock (reported as ``max_lag_ms``).
 """
 
@@ -63,9 +65,9 @@ class WorldServer:
         self.sc = sc
         self.opts = opts
         pr = sc.params
-        self.dt = 1.0 / pr.physics_hz
-        self.pose_every = max(1, int(round(pr.physics_hz / sc.drive.pose_hz(sc.control_hz))))
-        self.record_every = max(1, int(round(pr.physics_hz / sc.control_hz)))
+        pose_hz = sc.drive.pose_hz(sc.control_hz)
+        self.dt = 1.0 / pose_hz  # one tick per pose; the world sub-steps at physics_hz inside
+        self.record_every = max(1, int(round(pose_hz / sc.control_hz)))
         self.clock = ScenarioClock.started(opts.start_time, opts.time_scale)
         self.node = WorldNode(sc, opts.fleet, self.dt, time.time_ns(), time.time)
         self.recorder = FleetRecorder(sc, opts.fleet, opts.estimator)
@@ -136,9 +138,8 @@ class WorldServer:
                 t = k * self.dt
                 if moving and end is not None and t > end + 1e-9:
                     moving = False  # hold the robots still; keep publishing until stopped
-                if k % self.pose_every == 0:
-                    for key, data in self.node.pose_messages(self.node.measured()):
-                        put(key, data)
+                for key, data in self.node.pose_messages(self.node.measured()):
+                    put(key, data)
                 cmds = self.commands.take()
                 applied = self.node.tick(t, cmds) if moving else self._hold(cmds, t)
                 if moving and k % self.record_every == 0:

@@ -8,7 +8,8 @@ wildcard (``swarm/<fleet>/*/state``). Topics (docs/protocol.md):
     cmd          agent to its drive layer (wire.Cmd), every control step
     pose         drive layer to its agent (wire.Pose), at the sensor rate
     fix          external position fix to the drive layer (wire.Fix)
-    status       diagnostics of the agent or drive (wire.Status), about 1 Hz
+    status       diagnostics of the agent (wire.Status, role "agent"), about 1 Hz
+    drive_status diagnostics of the drive layer (wire.Status, role "drive"), about 1 Hz
     event        drive-layer events (wire.Event): bumper, cliff, wheel drop, watchdog
     alive/agent  liveliness token of the agent process
     alive/drive  liveliness token of the drive process (bridge or simworld)
@@ -19,7 +20,7 @@ from __future__ import annotations
 import re
 
 PREFIX = "swarm"
-TOPICS = ("state", "cmd", "pose", "fix", "status", "event")
+TOPICS = ("state", "cmd", "pose", "fix", "status", "drive_status", "event")
 ROLES = ("agent", "drive")
 _FLEET = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 

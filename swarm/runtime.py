@@ -75,6 +75,21 @@ def await_start_file(path: str, stop: threading.Event, poll_s: float = 0.02) -> 
     return None
 
 
+def warm_up(agent: Agent) -> None:
+    """One throw-away step with two made-up neighbours, so that the compiled kernels are loaded
+    (or compiled, on a cold cache) before the process says it is up."""
+    from .agent import Neighbour
+
+    xmin, ymin, xmax, ymax = agent.ws.bounds
+    c = agent.ws.centroid
+    d = 0.1 * min(xmax - xmin, ymax - ymin)
+    nbs = [Neighbour(-1, (float(c[0] + d), float(c[1])), 0.01, 0.0, 0.0, 0.0),
+           Neighbour(-2, (float(c[0]), float(c[1] + d)), 0.01, 0.0, 0.0, 0.0)]
+    st = agent.initial_state(0.0)
+    res = agent.step(st, (float(c[0]), float(c[1]), 0.0), (0.0, 0.0), 0.01, nbs, 0.0)
+    agent.step(res.state, (float(c[0]), float(c[1]), 0.0), (0.1, 0.1), 0.01, nbs, 0.05)
+
+
 def build_agent(cfg: AgentConfig):
     """The Agent of ``cfg`` and its scenario (workspace, density, params)."""
     from simworld.lockstep import agent_params_of, density_of, workspace_of
@@ -95,6 +110,7 @@ class AgentProcess:
     def __init__(self, cfg: AgentConfig) -> None:
         self.cfg = cfg
         self.agent, self.scenario = build_agent(cfg)
+        warm_up(self.agent)
         self.period = self.agent.params.period_s
         self.clock = ScenarioClock.started(cfg.start_time, cfg.time_scale)
         self.node = AgentNode(cfg.fleet, self.agent, neighbour_timeout_s=cfg.neighbour_timeout_s,
