@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.agent import Agent, AgentParams, Neighbour
+from swarm.agent import Agent, AgentParams, NeighbourTable
 from swarm.control import ControlParams
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace, workspace_mass
 from swarm.weights import WeightParams
@@ -126,6 +126,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     ids = sc.ids()
     n = len(ids)
     radii = sc.radii()
+    radii_k = radii.tolist()
     agents = [Agent(int(ids[i]), params, ws, density) for i in range(n)]
     states = [a.initial_state(0.0) for a in agents]
     twist = np.zeros((n, 2))
@@ -147,11 +148,13 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         t = k * dt
         measured = loc.measure(world.poses)
         points = offset_point(measured, pr.l)
-        table = [Neighbour(int(ids[j]), (float(points[j, 0]), float(points[j, 1])),
-                           float(radii[j]), states[j].weight.w, agents[j].delta(states[j]), t,
-                           states[j].cell_neighbours) for j in range(n)]
-        results = [agents[i].step(states[i], measured[i], twist[i], radii[i],
-                                  table[:i] + table[i + 1:], t) for i in range(n)]
+        # What every agent publishes, as one table for the whole fleet (each skips its own row).
+        table = NeighbourTable(ids, points, radii, [s.weight.w for s in states],
+                               [a.delta(s) for a, s in zip(agents, states)], np.full(n, t),
+                               [s.cell_neighbours for s in states])
+        poses_k, twists_k = measured.tolist(), twist.tolist()
+        results = [agents[i].step_table(states[i], poses_k[i], twists_k[i], radii_k[i], table, t)
+                   for i in range(n)]
         cost = 0.0
         for i, res in enumerate(results):
             states[i] = res.state

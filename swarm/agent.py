@@ -31,11 +31,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-from .control import ControlParams, Command, unicycle_command
+from .control import ControlParams, Command, _command_core
 from .estimation import Measurement, make_estimator
 from .estimation.model import new_frozen
-from .geometry import Cell, Workspace, build_cell, gpvd_cell
+from .geometry import Cell, Workspace
+from .geometry.cell import build_settings, unpack
+from .geometry.tracing import EMPTY, OK, build, pack
 from .weights import WeightParams, WeightState, weight_step
 
 
@@ -80,6 +83,52 @@ class Neighbour:
     delta: float
     stamp: float
     neighbours: tuple[int, ...] = ()
+
+
+class NeighbourTable:
+    """The neighbour table in columns: what ``Agent.step_table`` reads (row k is one ``Neighbour``).
+
+    ids (n,) int; positions (n, 2) m; radii (n,) m; weights (n,) m^2; deltas (n,) m^2;
+    stamps (n,) s; row k's published neighbour ids are ``reported[offsets[k]:offsets[k + 1]]``.
+    The lockstep world builds one per control step for the whole fleet (own rows are skipped by
+    each agent); ``from_neighbours`` converts a list of ``Neighbour``.
+    """
+
+    __slots__ = ("ids", "positions", "radii", "weights", "deltas", "stamps", "offsets",
+                 "reported")
+
+    def __init__(self, ids, positions, radii, weights, deltas, stamps, lists) -> None:
+        """Columns as above; ``lists`` is one sequence of neighbour ids per row."""
+        try:
+            self.ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+            n = len(self.ids)
+            self.positions = np.ascontiguousarray(positions, dtype=float).reshape(n, 2)
+            self.radii = np.ascontiguousarray(radii, dtype=float).reshape(n)
+            self.weights = np.ascontiguousarray(weights, dtype=float).reshape(n)
+            self.deltas = np.ascontiguousarray(deltas, dtype=float).reshape(n)
+            self.stamps = np.ascontiguousarray(stamps, dtype=float).reshape(n)
+            if len(lists) != n:
+                raise ValueError
+            offsets = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum([len(lst) for lst in lists], out=offsets[1:])
+            self.offsets = offsets
+            self.reported = np.fromiter((j for lst in lists for j in lst), dtype=np.int64,
+                                        count=int(offsets[-1]))
+        except (TypeError, ValueError):
+            raise ValueError("neighbours: expected rows of (id, (x, y), radius, weight, delta, "
+                             "stamp, neighbour ids) with numbers") from None
+
+    @classmethod
+    def from_neighbours(cls, neighbours) -> NeighbourTable:
+        """The table of a sequence of ``Neighbour`` (same order)."""
+        nbs = list(neighbours)
+        return cls([nb.id for nb in nbs], [nb.position for nb in nbs],
+                   [nb.radius for nb in nbs], [nb.weight for nb in nbs],
+                   [nb.delta for nb in nbs], [nb.stamp for nb in nbs],
+                   [nb.neighbours for nb in nbs])
+
+    def __len__(self) -> int:
+        return len(self.ids)
 
 
 @dataclass(frozen=True)
@@ -127,6 +176,8 @@ class Agent:
         self.estimator = make_estimator(params.estimator, params.estimator_params)
         kp = params.control.kp
         self._kp = kp if isinstance(kp, tuple) else (kp, kp)
+        self._period = float(params.period_s)
+        self._geometry = build_settings(ws)
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
@@ -141,7 +192,15 @@ class Agent:
     def step(self, state: AgentState, pose, twist, radius: float, neighbours, t: float
              ) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
-        (v, omega) over the last step, own uncertainty radius (m) and the neighbour table."""
+        (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
+        (a sequence of ``Neighbour``)."""
+        return self.step_table(state, pose, twist, radius,
+                               NeighbourTable.from_neighbours(neighbours), t)
+
+    def step_table(self, state: AgentState, pose, twist, radius: float, table: NeighbourTable,
+                   t: float) -> StepResult:
+        """``step`` with the neighbours as a ``NeighbourTable`` (the same algorithm, no
+        per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
         cp = p.control
         x, y, th = _finite3("pose", pose)
@@ -149,28 +208,22 @@ class Agent:
         r_i = float(radius)
         if not (math.isfinite(r_i) and r_i >= 0):
             raise ValueError(f"radius: must be finite and >= 0, got {radius!r}")
+        if not isinstance(table, NeighbourTable):
+            raise ValueError(f"table: expected a NeighbourTable, got {type(table).__name__}")
         c, s = math.cos(th), math.sin(th)
-        point = np.array([x + cp.l * c, y + cp.l * s])
-        dt = 0.0 if state.time is None else float(t) - state.time
+        px, py = x + cp.l * c, y + cp.l * s
+        t = float(t)
+        dt = 0.0 if state.time is None else t - state.time
         if dt < 0 or not math.isfinite(dt):
             raise ValueError(f"t: must not go back in time ({t!r} after {state.time!r})")
 
-        # 2. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
-        # delta from its weight and K_hat before this step's updates, the neighbours' deltas, and
-        # N_i from the published neighbour lists, so that N is symmetric and the exchange is
-        # antisymmetric: sum_i w_i is conserved (eq. 38).
-        fresh = [n for n in neighbours
-                 if n.id != self.id and float(t) - n.stamp <= p.neighbour_timeout_s]
-        k_hat_pub = state.k_hat
-        mine = set(state.cell_neighbours)
-        deltas = [nb.delta for nb in fresh if nb.id in mine or self.id in nb.neighbours]
-
-        # 3. Estimator: pdot over the last step against the command of that step.
+        # 1. Estimator: pdot over the last step against the command of that step.
         est_state = state.estimator
         if dt > 0:
             kp = self._kp
-            live = [abs(u) >= p.min_excitation for u in state.command]
-            if live[0] or live[1]:
+            ux, uy = state.command
+            live_x, live_y = abs(ux) >= p.min_excitation, abs(uy) >= p.min_excitation
+            if live_x or live_y:
                 # P's velocity at the instant the command was issued: the executed twist mapped
                 # with that instant's heading, the same rotation that produced the command.
                 c0, s0 = math.cos(state.heading), math.sin(state.heading)
@@ -178,69 +231,187 @@ class Agent:
                 # Finite floats by construction, so the sample skips its per-field checks.
                 sample = new_frozen(
                     Measurement,
-                    pdot=(pdot[0] if live[0] else 0.0, pdot[1] if live[1] else 0.0),
-                    y=(-state.command[0] / kp[0] if live[0] else 0.0,
-                       -state.command[1] / kp[1] if live[1] else 0.0))
+                    pdot=(pdot[0] if live_x else 0.0, pdot[1] if live_y else 0.0),
+                    y=(-ux / kp[0] if live_x else 0.0, -uy / kp[1] if live_y else 0.0))
                 est_state = self.estimator.step(est_state, sample, dt)
         k_hat = self.estimator.gain(est_state) if est_state is not state.estimator \
             else np.asarray(state.k_hat)
 
-        # 4. The cell of P among the fresh neighbours, with the published weights.
-        positions = np.array([(point[0], point[1])] + [nb.position for nb in fresh], dtype=float)
-        radii = np.array([r_i] + [nb.radius for nb in fresh], dtype=float)
-        weights = np.array([state.weight.w] + [nb.weight for nb in fresh], dtype=float)
-        index = {nb.id: k for k, nb in enumerate(fresh, start=1)}
-        hint = [index[j] for j in state.cell_neighbours if j in index]
-        cell = build_cell(0, positions, radii, weights, self.ws, hint)
-        target, fallback = self._target(cell, positions, radii, weights)
-        bounding = {fresh[k - 1].id for k in cell.neighbors}
-        mass = cell.mass(self.density) if p.weights.law == "pierson" else None
-        w_state = weight_step(state.weight, k_hat_pub, deltas, dt, p.weights, mass) if dt > 0 \
-            else state.weight
-
-        # 5. Control toward the target.
-        others = positions[1:]
-        guard_r = radii[1:] + cp.rho + r_i
-        cmd = unicycle_command((x, y, th), target, p.period_s, cp,
-                               others=others if len(others) else None,
-                               radii=guard_r if len(others) else None)
-        new_state = AgentState(time=float(t), estimator=est_state, weight=w_state,
-                               command=cmd.point_velocity, heading=th,
-                               k_hat=(float(k_hat[0]), float(k_hat[1])),
-                               cell_neighbours=tuple(sorted(bounding)))
-        delta = w_state.w - math.hypot(float(k_hat[0]), float(k_hat[1]))
-        diag = {
-            "empty_cell": cell.is_empty,
-            "fallback": fallback,
-            "site_outside_cell": (not cell.is_empty) and not _contains(cell, point),
-            "neighbours_used": len(fresh),
-            "neighbours_dropped": len(neighbours) - len(fresh),
-            "guarded": cmd.guarded,
-            "saturation": cmd.scale,
-        }
-        return StepResult(v=cmd.v, omega=cmd.omega, state=new_state, point=point,
-                          cell=None if cell.is_empty else cell, target=target, k_hat=k_hat,
-                          weight=w_state.w, delta=delta, command=cmd, diagnostics=diag)
-
-    def _target(self, cell: Cell, positions, radii, weights) -> tuple[np.ndarray, str]:
-        """Mass centroid of the cell; for an empty cell the power cell's, then Voronoi's."""
-        if not cell.is_empty:
-            c = cell.centroid if self.density is None else cell.mass_centroid(self.density)
+        # 2. One compiled call: the fresh neighbours (other ids, not older than the timeout),
+        # the cell of P among them with the published weights, its target (centroid, or the
+        # fallbacks of an empty cell), and for a uniform density the guarded command.
+        kx, ky = self._kp
+        uniform = self.density is None
+        (fl, it, deltas, bounding, n_used, code, tx, ty, v, omega, pvx, pvy, scale,
+         guarded) = _cell_and_command(
+            self.id, px, py, r_i, state.weight.w, t, p.neighbour_timeout_s,
+            np.array(state.cell_neighbours, dtype=np.int64), table.ids, table.positions,
+            table.radii, table.weights, table.deltas, table.stamps, table.offsets,
+            table.reported, *self._geometry, x, y, th, kx, ky, cp.l, cp.rho, self._period,
+            cp.v_max, cp.omega_max, uniform)
+        cell = unpack(0, state.weight.w, fl, it, self.ws)
+        fallback = _FALLBACKS[code]
+        target = np.array([tx, ty])
+        if not uniform and not cell.is_empty:
+            c = cell.mass_centroid(self.density)
             if math.isfinite(c[0]) and math.isfinite(c[1]):
-                return c, ""
-            return cell.centroid, "uniform-centroid"
-        power = gpvd_cell(0, positions, np.zeros_like(radii), weights, self.ws)
-        if not power.is_empty:
-            return power.centroid, "power-cell"
-        vor = gpvd_cell(0, positions, np.zeros_like(radii), np.zeros_like(weights), self.ws)
-        if not vor.is_empty:
-            return vor.centroid, "voronoi-cell"
-        return positions[0].copy(), "hold"
+                target = c
+            else:
+                fallback = "uniform-centroid"
+            tx, ty = float(target[0]), float(target[1])
+        if not (math.isfinite(tx) and math.isfinite(ty)):
+            raise ValueError(f"target: contains NaN or infinite values ({[tx, ty]})")
+        if not uniform:
+            v, omega, pvx, pvy, scale, guarded = _table_command(
+                self.id, t, p.neighbour_timeout_s, table.ids, table.positions, table.radii,
+                table.stamps, r_i, x, y, th, tx, ty, kx, ky, cp.l, cp.rho, self._period,
+                cp.v_max, cp.omega_max)
+
+        # 3. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
+        # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
+        # neighbours bounding our last cell, or whose published list names us), so that N is
+        # symmetric and the exchange is antisymmetric: sum_i w_i is conserved (eq. 38).
+        mass = cell.mass(self.density) if p.weights.law == "pierson" else None
+        w_state = weight_step(state.weight, state.k_hat, deltas.tolist(), dt, p.weights, mass) \
+            if dt > 0 else state.weight
+
+        cmd = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
+                         guarded=guarded)
+        k0, k1 = float(k_hat[0]), float(k_hat[1])
+        new_state = new_frozen(AgentState, time=t, estimator=est_state, weight=w_state,
+                               command=cmd.point_velocity, heading=th, k_hat=(k0, k1),
+                               cell_neighbours=tuple(bounding.tolist()))
+        empty = cell.is_empty
+        diag = {
+            "empty_cell": empty,
+            "fallback": fallback,
+            "site_outside_cell": (not empty) and not cell.boundary.from_site,
+            "neighbours_used": n_used,
+            "neighbours_dropped": len(table) - n_used,
+            "guarded": guarded,
+            "saturation": scale,
+        }
+        return new_frozen(StepResult, v=v, omega=omega, state=new_state,
+                          point=np.array([px, py]), cell=None if empty else cell,
+                          target=target, k_hat=k_hat, weight=w_state.w,
+                          delta=w_state.w - math.hypot(k0, k1), command=cmd, diagnostics=diag)
 
 
-def _contains(cell: Cell, point: np.ndarray) -> bool:
-    """Whether P satisfies eq. 1 of its own cell (the boundary's pole is P exactly then)."""
-    return cell.boundary is not None and cell.boundary.from_site
+#: Target of an empty cell, by the code ``_cell_and_command`` returns.
+_FALLBACKS = ("", "power-cell", "voronoi-cell", "hold")
+
+
+@njit(cache=True)
+def _fresh_rows(self_id, t, timeout, ids, stamps):
+    """Rows of the neighbour table with another id and t - stamp <= timeout (s)."""
+    rows = np.empty(len(ids), dtype=np.int64)
+    m = 0
+    for k in range(len(ids)):
+        if ids[k] != self_id and t - stamps[k] <= timeout:
+            rows[m] = k
+            m += 1
+    return rows[:m]
+
+
+@njit(cache=True)
+def _guard_disks(rows, positions, radii, rho, r_i):
+    """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m)."""
+    q = np.empty((len(rows), 2))
+    rg = np.empty(len(rows))
+    for a in range(len(rows)):
+        k = rows[a]
+        q[a, 0], q[a, 1] = positions[k, 0], positions[k, 1]
+        rg[a] = radii[k] + rho + r_i
+    return q, rg
+
+
+@njit(cache=True)
+def _cell_and_command(self_id, px, py, r_i, w_i, t, timeout, prev, ids, positions, radii,
+                      weights, deltas, stamps, offsets, reported, edges, ws_vertices, scale,
+                      n_rays, n_nearest, offset, rtol, x, y, th, kx, ky, l, rho, dt, v_max,
+                      omega_max, with_command):
+    """Steps 3-5 of the agent in one compiled call (the table layout of ``NeighbourTable``).
+
+    The cell of P = (px, py) (radius r_i m, weight w_i m^2) among the fresh rows, the search
+    starting from the ids in ``prev`` (the last cell's neighbours); its target: the centroid,
+    else the centroid of the power cell (r = 0), else of the Voronoi cell, else P (fallback
+    code 0-3); and, if ``with_command``, the command toward it from pose (x, y, th) (else NaN).
+    Returns (cell floats, cell ints) as ``tracing.pack``, the deltas of N_i (rows whose id is in
+    ``prev`` or whose list names ``self_id``, in table order), the sorted ids bounding the cell,
+    the number of fresh rows, the fallback code, the target (m) and
+    (v, omega, pdot_x, pdot_y, saturation, guarded) as ``control._command_core``.
+    """
+    rows = _fresh_rows(self_id, t, timeout, ids, stamps)
+    m = len(rows)
+    p = np.empty((m + 1, 2))
+    r = np.empty(m + 1)
+    w = np.empty(m + 1)
+    p[0, 0], p[0, 1], r[0], w[0] = px, py, r_i, w_i
+    d = np.empty(m)
+    n_d = 0
+    for a in range(m):
+        k = rows[a]
+        p[a + 1, 0], p[a + 1, 1] = positions[k, 0], positions[k, 1]
+        r[a + 1], w[a + 1] = radii[k], weights[k]
+        exchange = False
+        for j in prev:
+            if ids[k] == j:
+                exchange = True
+        for e in range(offsets[k], offsets[k + 1]):
+            if reported[e] == self_id:
+                exchange = True
+        if exchange:
+            d[n_d] = deltas[k]
+            n_d += 1
+    # The hint: where the last neighbours are in p (the last row of a repeated id).
+    hint = np.empty(len(prev), dtype=np.int64)
+    n_h = 0
+    for j in prev:
+        at = -1
+        for a in range(m):
+            if ids[rows[a]] == j:
+                at = a + 1
+        if at > 0:
+            hint[n_h] = at
+            n_h += 1
+    res = build(0, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol,
+                hint[:n_h])
+    status = res[0]
+    code = 0
+    target = res[11]
+    bounding = np.empty(0, dtype=np.int64)
+    if status == OK:
+        bounding = np.unique(ids[rows[res[14] - 1]])
+    elif status == EMPTY:
+        zeros = np.zeros(m + 1)
+        none = np.empty(0, dtype=np.int64)
+        code = 3
+        target = p[0].copy()
+        power = build(0, p, zeros, w, edges, ws_vertices, scale, n_rays, n_nearest, offset,
+                      rtol, none)
+        if power[0] == OK:
+            code, target = 1, power[11]
+        else:
+            vor = build(0, p, zeros, zeros, edges, ws_vertices, scale, n_rays, n_nearest,
+                        offset, rtol, none)
+            if vor[0] == OK:
+                code, target = 2, vor[11]
+    cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False)
+    if with_command and status <= OK:
+        q, rg = _guard_disks(rows, positions, radii, rho, r_i)
+        cmd = _command_core(x, y, th, target[0], target[1], kx, ky, l, rho, dt, v_max,
+                            omega_max, q, rg)
+    fl, it = pack(res)
+    return (fl, it, d[:n_d], bounding, m, code, target[0], target[1]) + cmd
+
+
+@njit(cache=True)
+def _table_command(self_id, t, timeout, ids, positions, radii, stamps, r_i, x, y, th, cx, cy,
+                   kx, ky, l, rho, dt, v_max, omega_max):
+    """The guarded command toward (cx, cy) (``control._command_core``) among the fresh rows."""
+    q, rg = _guard_disks(_fresh_rows(self_id, t, timeout, ids, stamps), positions, radii, rho,
+                         r_i)
+    return _command_core(x, y, th, cx, cy, kx, ky, l, rho, dt, v_max, omega_max, q, rg)
 
 
 def _finite3(name, value) -> tuple[float, float, float]:

@@ -24,24 +24,50 @@ POLYGON_TOL = 1e-4
 _ANGLE_OFFSET = 0.123456789  # keeps the first rays off axis-aligned degeneracies
 
 
-@dataclass(slots=True, eq=False)
 class Boundary:
     """The exact boundary of a non-empty cell: arcs [starts, ends] (rad, seen from ``pole``).
 
     ``cons``/``n_pairs``/``site`` are the constraint rows of ``constraints``; arc a lies on
-    constraint ``which[a]`` (a pairwise region if < n_pairs, else a workspace edge).
+    constraint ``which[a]`` (a pairwise region if < n_pairs, else a workspace edge); ``js``
+    the indices of the pairwise rows' agents; ``scale`` the workspace diameter (m). The arrays
+    are views of the ``tracing.pack``-ed kernel result ``fl``, ``it``, made when first read.
     """
 
-    cons: np.ndarray
-    n_pairs: int
-    js: np.ndarray
-    site: np.ndarray
-    pole: np.ndarray
-    from_site: bool
-    scale: float  # workspace diameter (m)
-    starts: np.ndarray
-    ends: np.ndarray
-    which: np.ndarray
+    __slots__ = ("_fl", "_it", "scale", "n_pairs", "from_site")
+
+    def __init__(self, fl: np.ndarray, it: np.ndarray, scale: float) -> None:
+        self._fl, self._it, self.scale = fl, it, scale
+        self.n_pairs, self.from_site = int(it[1]), bool(it[2])
+
+    @property
+    def cons(self) -> np.ndarray:
+        return self._fl[11 + 2 * self._it[4]:].reshape(-1, 4)
+
+    @property
+    def site(self) -> np.ndarray:
+        return self._fl[7:11]
+
+    @property
+    def pole(self) -> np.ndarray:
+        return self._fl[3:5]
+
+    @property
+    def starts(self) -> np.ndarray:
+        return self._fl[11:11 + self._it[4]]
+
+    @property
+    def ends(self) -> np.ndarray:
+        n_a = self._it[4]
+        return self._fl[11 + n_a:11 + 2 * n_a]
+
+    @property
+    def js(self) -> np.ndarray:
+        return self._it[7:7 + self._it[5]]
+
+    @property
+    def which(self) -> np.ndarray:
+        n_j = self._it[5]
+        return self._it[7 + n_j:7 + n_j + self._it[4]]
 
     @property
     def t_cap(self) -> float:
@@ -215,15 +241,30 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
                hint=None) -> Cell:
     """``gpvd_cell`` on arrays whose shapes were checked (numbers are checked by the kernel)."""
     hint = _NO_HINT if hint is None else np.asarray(hint, dtype=np.int64).ravel()
-    (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area, centroid, sec,
-     err, neighbors) = tracing.build(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter,
-                                     N_RAYS, N_NEAREST, _ANGLE_OFFSET, QUAD_RTOL, hint)
+    fl, it = tracing.build_packed(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter, N_RAYS,
+                                  N_NEAREST, _ANGLE_OFFSET, QUAD_RTOL, hint)
+    return unpack(i, float(w[i]), fl, it, ws)
+
+
+def build_settings(ws: Workspace) -> tuple:
+    """The arguments that follow (i, p, r, w) in ``tracing.build`` for workspace ``ws`` (minus
+    the hint): for compiled callers that trace cells themselves."""
+    return (ws.edge_rows, ws.vertices, ws.diameter, N_RAYS, N_NEAREST, _ANGLE_OFFSET,
+            QUAD_RTOL)
+
+
+def unpack(i: int, w_i: float, fl: np.ndarray, it: np.ndarray, ws: Workspace) -> Cell:
+    """The ``Cell`` of a ``tracing.pack``-ed result (cell i, weight w_i m^2); its arrays are
+    views of ``fl`` and ``it``. Bad input numbers raise ValueError naming the argument."""
+    status, n_a, n_j, n_n = int(it[0]), int(it[4]), int(it[5]), int(it[6])
+    a = 7 + n_j + n_a  # the neighbours follow js and which (one arc per start angle)
+    neighbors = it[a:a + n_n]
     if status != tracing.OK:
         if status in _BAD_INPUT:
             raise ValueError(_BAD_INPUT[status])
-        return Cell(i, site[:2], float(w[i]), 0.0, centroid, 0.0, neighbors, None)
-    boundary = Boundary(cons, n_pairs, js, site, pole, from_site, ws.diameter, starts, ends, which)
-    return Cell(i, site[:2], site[3], area, centroid, sec, neighbors, boundary, err)
+        return Cell(i, fl[7:9], w_i, 0.0, fl[5:7], 0.0, neighbors, None)
+    return Cell(i, fl[7:9], float(fl[10]), float(fl[0]), fl[5:7], float(fl[1]), neighbors,
+                Boundary(fl, it, ws.diameter), float(fl[2]))
 
 
 def boundary_points(b: Boundary, tol: float) -> np.ndarray:

@@ -914,3 +914,37 @@ def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
         out[k, 0] = xs[k]
         out[k, 1] = ys[k]
     return out
+
+
+@njit(cache=True)
+def pack(res):
+    """``build``'s result as two flat arrays, which cost less to hand to Python than its nine
+    arrays (``cell.unpack`` reads them back as views).
+
+    floats: area, second, err, pole (2), centroid (2), site (4), starts (A), ends (A), cons (4K);
+    ints: status, n_pairs, from_site, K, A, len(js), len(neighbors), js, which, neighbors.
+    """
+    (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area, centroid, sec,
+     err, neighbors) = res
+    n_k, n_a, n_j, n_n = cons.shape[0], len(starts), len(js), len(neighbors)
+    fl = np.empty(11 + 2 * n_a + 4 * n_k)
+    fl[0], fl[1], fl[2] = area, sec, err
+    fl[3:5] = pole
+    fl[5:7] = centroid
+    fl[7:11] = site
+    fl[11:11 + n_a] = starts
+    fl[11 + n_a:11 + 2 * n_a] = ends
+    fl[11 + 2 * n_a:] = cons.ravel()
+    it = np.empty(7 + n_j + len(which) + n_n, dtype=np.int64)
+    it[0], it[1], it[2], it[3], it[4], it[5], it[6] = status, n_pairs, from_site, n_k, n_a, n_j, n_n
+    it[7:7 + n_j] = js
+    it[7 + n_j:7 + n_j + len(which)] = which
+    it[7 + n_j + len(which):] = neighbors
+    return fl, it
+
+
+@njit(cache=True)
+def build_packed(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol, hint):
+    """``build`` with its result ``pack``-ed."""
+    return pack(build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol,
+                      hint))
