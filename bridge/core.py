@@ -13,8 +13,8 @@ stop reason holds:
   command was rejected (not finite);
 - ``device``: the base is not connected, not yet streaming, or stalled (no byte for 0.1 s);
 - ``firmware``: incompatible firmware major version; ``shutdown``: exit or SIGTERM;
-- ``awaiting_fresh_command``: one of agent_lost, bumper, cliff, wheel_drop, bad_command, device
-  cleared, and no command has been received since it cleared.
+- ``awaiting_fresh_command``: one of agent_lost, bumper, cliff, wheel_drop, device cleared, and
+  no command has been received since it cleared (a bad command is cleared by a good one).
 
 Pose contract: the pose is of the robot base in the bridge frame, which is the odometry frame
 starting at ``initial_pose`` and re-anchored by each position fix; the radius is
@@ -36,7 +36,6 @@ from .link import AgentCommand, Pose, PositionFix
 EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connected",
                "device_alive", "device_lost", "serial_error", "stall", "rejected_command",
                "position_fix", "rejected_fix", "firmware", "device_info", "packet_error")
-HOLD_REASONS = ("agent_lost", "bumper", "cliff", "wheel_drop", "bad_command", "device")
 
 
 @dataclass
@@ -80,6 +79,7 @@ class CoreStats:
     feedback_problems: int = 0
     unknown_ids: int = 0
     missed_packets: int = 0
+    implausible_samples: int = 0
     commands: int = 0
     rejected_commands: int = 0
     clamped_commands: int = 0
@@ -214,6 +214,9 @@ class DriveCore:
             self._safety_bits("wheel_drop", b.wheel_drop, self.config.stop_on_wheel_drop)
             step = self.odometry.update(b, fb.inertial)
             st.missed_packets += step.missed_packets
+            if step.rejected:
+                st.implausible_samples += 1
+                self._event("packet_error", "implausible encoder or timestamp jump ignored")
             pose = self.pose(now)
             self.last_pose = pose
         self._update_reasons(now)
@@ -288,7 +291,7 @@ class DriveCore:
             held.add("bad_command")
         if not (self._connected and self._streaming) or self._stalled:
             held.add("device")
-        if self._held - held:  # something cleared: wait for a command received after now
+        if self._held - held - {"bad_command"}:  # cleared: wait for a command received after now
             self._fresh_after = now
         self._held = held
         reasons = sorted(held)

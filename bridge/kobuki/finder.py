@@ -3,7 +3,12 @@
 A candidate starts at every ``AA 55``; it is accepted only when its LEN is in range, all its bytes
 have arrived, the checksum is right and (optionally) its sub-payloads tile the payload. A rejected
 candidate costs one byte: scanning restarts just after its ``AA``, so a real packet hidden behind a
-truncated one, or behind a false header inside a payload, is still found. The stream is never split
+truncated one, or behind a false header inside a payload, is still found. A valid-looking
+candidate that is not followed by a header and holds a plausible header whose packet would run
+past its end is taken for a truncated packet completed by the next one's bytes, and rejected;
+when the bytes after it have not arrived yet, the decision waits for them (in a clean stream only
+packets holding such a header wait, for one period). After a truncation the following packets may wait until the false candidate's LEN is covered (at most
+255 bytes, about three packets), but none is lost. The stream is never split
 on ``AA 55``: once in sync, whole packets are consumed, and ``AA 55`` inside them is payload.
 """
 
@@ -23,6 +28,7 @@ class FinderStats:
     bad_length: int = 0       # candidates rejected for LEN out of range
     malformed: int = 0        # checksum right but sub-payloads do not tile the payload
     skipped_bytes: int = 0    # bytes discarded while looking for a header
+    overlapped: int = 0       # valid-looking candidates overruled by a packet starting inside
 
 
 class PacketFinder:
@@ -83,6 +89,15 @@ class PacketFinder:
                 st.malformed += 1
                 i += 1
                 continue
+            after = bytes(buf[end:end + 2])
+            if after != HEADER and self._crossing(buf, i, end, n):
+                # A header inside this packet runs past its end and no header follows it: this
+                # is likely a truncated packet completed by the next one's bytes.
+                if after == HEADER[:len(after)]:
+                    break  # the next bytes decide: wait for them
+                st.overlapped += 1
+                i += 1
+                continue
             st.packets += 1
             out.append(payload)
             i = end
@@ -91,3 +106,16 @@ class PacketFinder:
             st.skipped_bytes += len(buf)
             buf.clear()
         return out
+
+    @staticmethod
+    def _crossing(buf: bytearray, start: int, end: int, n: int) -> bool:
+        """Is there a plausible header inside (start, end) whose packet would run past ``end``?"""
+        j = buf.find(HEADER, start + 1, end)
+        while j >= 0:
+            if j + 2 >= n:
+                return True
+            length = buf[j + 2]
+            if length >= MIN_PAYLOAD and j + 3 + length + 1 > end:
+                return True
+            j = buf.find(HEADER, j + 1, end)
+        return False

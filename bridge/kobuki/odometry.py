@@ -5,7 +5,9 @@ Encoder and timestamp deltas use 16-bit wraparound; the first sample (and the fi
 arc (the chord taken at the mid heading), which reduces to kobuki_core's translate-then-rotate for
 straight runs and turns in place. Heading from the gyro (default, as the ROS drivers) accumulates
 wrapped integer deltas of the firmware angle, so it is exact to the gyro's 0.01 deg and continues
-across reconnects; with ``heading="encoders"`` dtheta = r (dR - dL) / b.
+across reconnects; with ``heading="encoders"`` dtheta = r (dR - dL) / b. A sample whose encoders moved more than
+MAX_STEP_TICKS or whose timestamp went back is ignored and counted (a forged or corrupt packet);
+three in a row mean the counters really jumped, and the baselines are reset.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from .feedback import BasicSensorData, Inertial
 from .kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M
 
 PACKET_PERIOD_MS = 20
+MAX_STEP_TICKS = 3000   # ~26 cm of one wheel between two samples: more is a forged or corrupt one
 
 
 def wrap16(delta: int) -> int:
@@ -26,12 +29,10 @@ def wrap16(delta: int) -> int:
 
 def angle_delta_cdeg(current: int, last: int) -> int:
     """Change of the firmware heading (0.01 deg), whether it wraps at +-180 deg or at int16."""
-    d = wrap16(current - last)
-    if d > 18000:
-        d -= 36000
-    elif d < -18000:
-        d += 36000
-    return d
+    d = current - last
+    if -18000 <= d <= 18000:
+        return d
+    return min((d + 36000, d - 36000, d + 65536, d - 65536), key=abs)
 
 
 def wrap_angle(theta: float) -> float:
@@ -50,6 +51,7 @@ class OdometryStep:
     omega: float = 0.0       # rad/s
     missed_packets: int = 0  # firmware periods skipped since the last sample (stalls, drops)
     initialised: bool = False  # True when this sample only set the baselines
+    rejected: bool = False     # True when the sample was implausible and ignored
 
 
 class DiffDriveOdometry:
@@ -74,6 +76,8 @@ class DiffDriveOdometry:
         self._enc_rad = 0.0   # encoder-heading accumulated since the last reinit
         self._last: tuple[int, int, int] | None = None
         self._last_angle: int | None = None
+        self.rejected_samples = 0
+        self._rejected_run = 0
 
     def reinit(self) -> None:
         """Forget the encoder, timestamp and gyro baselines (the pose is kept)."""
@@ -103,8 +107,19 @@ class DiffDriveOdometry:
             self._last_angle = inertial.angle_cdeg if inertial is not None else None
             return OdometryStep(initialised=True)
         dt_ms = wrap16(cur[0] - self._last[0])
-        dl = wrap16(cur[1] - self._last[1]) * self.k
-        dr = wrap16(cur[2] - self._last[2]) * self.k
+        tl, tr = wrap16(cur[1] - self._last[1]), wrap16(cur[2] - self._last[2])
+        if max(abs(tl), abs(tr)) > MAX_STEP_TICKS or dt_ms < 0:
+            self.rejected_samples += 1
+            self._rejected_run += 1
+            if self._rejected_run >= 3:  # the counters really jumped (base reset): re-baseline
+                self._rejected_run = 0
+                self.reinit()
+                self._last = cur
+                self._last_angle = inertial.angle_cdeg if inertial is not None else None
+                return OdometryStep(initialised=True, rejected=True)
+            return OdometryStep(v=self.v, omega=self.omega, rejected=True)
+        self._rejected_run = 0
+        dl, dr = tl * self.k, tr * self.k
         self._last = cur
         ds = self.r * (dl + dr) / 2.0
         d_enc = self.r * (dr - dl) / self.b
