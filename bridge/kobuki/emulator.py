@@ -221,6 +221,9 @@ class KobukiEmulator:
             now = self.clock()
             with self._cond:
                 self._run_schedule(now)
+                if "loss" in self._until and self._master is not None:
+                    self.stats.losses += 1
+                    self._close_pty()
                 self._expire(now)
             if self._master is None:
                 self._stop.wait(max(0.0, min(self._next, self._until.get("loss", now)) - now))
@@ -234,7 +237,7 @@ class KobukiEmulator:
             except (OSError, ValueError):
                 continue
             with self._cond:
-                if readable:
+                if readable and self._master is not None:
                     self._read(self.clock())
                 if writable:
                     self._flush()
@@ -349,10 +352,7 @@ class KobukiEmulator:
         if f.name in PACKET_FAULTS:
             self._pending_packet.append(f.name)
         elif f.name == "loss":
-            self._until["loss"] = now + f.dur
-            if self._master is not None:
-                self.stats.losses += 1
-                self._close_pty()
+            self._until["loss"] = now + f.dur  # the emulator thread closes the pty (it owns it)
         elif f.name in EVENT_FAULTS:
             self._until[f.name] = now + f.dur
             if f.name != "stall":
