@@ -182,9 +182,11 @@ def router_config(inv: Inventory, router: Router, tls_dir: str) -> dict[str, Any
 
 def operator_config(inv: Inventory, ca: str, cert: str, key: str) -> dict[str, Any]:
     """A read-only session of the operator's machine (``deploy status --live``): connects to
-    every agent and router, listens nowhere, no scouting."""
+    every agent, bridge and router (peers do not forward for each other), listens nowhere, no
+    scouting."""
     z = inv.zenoh
-    connect = [agent_endpoint(inv, r) for r in inv.robots] if z.mode == "peer" else []
+    connect = [ep for r in inv.robots for ep in (agent_endpoint(inv, r), bridge_endpoint(inv, r))
+               ] if z.mode == "peer" else []
     connect += [router_endpoint(inv, r) for r in inv.routers]
     cfg: dict[str, Any] = {
         "mode": "peer",
