@@ -173,7 +173,7 @@ def print_fleet_summary(s: dict, out) -> None:
           f"dropped by impairment {f['messages_dropped_by_impairment']}; rejected "
           f"{f['messages_rejected_by_validation']}; crashes {f['crashes']}")
     for o in f.get("fault_outcomes", []):
-        parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "rejoin_s") if k in o]
+        parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "reconverged_s", "rejoin_s") if k in o]
         print(f"fault {o['kind']} robot {o['robot']} at {o['at_s']:g} s: " + ", ".join(parts))
     print(f"outputs: {out} (summary.json, figures, run.mcap, logs/)")
 

@@ -8,6 +8,8 @@ For each kill, freeze or restart of robot d at scenario time a (s):
 - ``absorbed_s`` (kill, and restart while down): time from a until the live robots' cells cover
   at least ``ABSORBED_FRACTION`` of the area all cells covered just before the fault (d's area
   re-partitioned among the others). None if never.
+- ``reconverged_s`` (kill): time from a until every live robot is within ``RECONVERGED_M`` of
+  the centroid of its cell (|C_i - P_i|): the survivors have spread over d's area.
 - ``rejoin_s`` (freeze, restart): time from the end of the fault window until some live robot
   lists d again. None if never.
 """
@@ -22,6 +24,8 @@ from .faults import ProcessFault
 
 #: Fraction of the pre-fault covered area the survivors must cover for "absorbed".
 ABSORBED_FRACTION = 0.98
+#: Distance to the centroid (m) under which a robot counts as re-converged after a kill.
+RECONVERGED_M = 0.1
 
 
 def _first(ts: np.ndarray, ok: np.ndarray, start: float) -> float | None:
@@ -31,9 +35,11 @@ def _first(ts: np.ndarray, ok: np.ndarray, start: float) -> float | None:
 
 def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
                    neighbours: Sequence[Sequence[Sequence[int]]], ids: Sequence[int],
-                   faults: Sequence[ProcessFault], live_timeout_s: float) -> list[dict]:
+                   faults: Sequence[ProcessFault], live_timeout_s: float,
+                   position_error: np.ndarray | None = None) -> list[dict]:
     """One dict per fault (see the module docstring). Arrays are rows of the recording:
-    t (T,), areas (T, n) m^2, ages (T, n) s, neighbours[T][n] id lists."""
+    t (T,), areas (T, n) m^2, ages (T, n) s, neighbours[T][n] id lists, position_error (T, n)
+    |C - P| in m."""
     t = np.asarray(t, dtype=float)
     areas = np.asarray(areas, dtype=float)
     live = np.asarray(ages, dtype=float) <= live_timeout_s
@@ -66,6 +72,10 @@ def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
             row["absorbed_s"] = None if hit is None else round(hit - f.at_s, 4)
             row["covered_before_m2"] = round(covered_before, 6)
             row["covered_final_m2"] = round(float((areas[-1] * live[-1]).sum()), 6)
+            if f.kind == "kill" and position_error is not None:
+                err = np.where(others, np.asarray(position_error, dtype=float), 0.0).max(axis=1)
+                near = _first(t, err <= RECONVERGED_M, f.at_s + 1e-9)
+                row["reconverged_s"] = None if near is None else round(near - f.at_s, 4)
         if f.kind in ("freeze", "restart"):
             end = f.at_s + f.duration_s
             back = _first(t, listed, end)

@@ -104,9 +104,26 @@ class WorldServer:
             if msg.role == "agent":
                 self.latest_status[str(parsed[1])] = dict(msg.values)
 
+    def warm_up(self) -> None:
+        """Load (or compile) every numeric kernel the loop uses before saying we are up: the
+        world's integrator, the error model and the global cells of the recorder's frames."""
+        from .dynamics import World
+
+        pr = self.sc.params
+        w = World(self.sc.poses(), self.sc.gains(), l=pr.l, v_max=pr.v_max,
+                  omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+        w.step(np.zeros((len(self.node.ids), 2)), self.dt)
+        self.node.measured()
+        probe = FleetRecorder(self.sc, self.opts.fleet, self.opts.estimator)
+        probe.sample(0.0, self.sc.poses(), np.zeros((len(self.node.ids), 2)))
+        row = dict(probe.rows[0], age=np.zeros(len(self.node.ids)))
+        probe._global_cells(row, boundary=True)
+        probe._global_cells(row, boundary=False)
+
     def run(self, bus: Bus) -> int:
         """Serve until stopped; writes the outputs if ``out_dir`` is set. Returns 0."""
         fleet = self.opts.fleet
+        self.warm_up()
         bus.subscribe(keys.every(fleet, "cmd"), self.commands)
         bus.subscribe(keys.every(fleet, "state"), self.states)
         bus.subscribe(keys.every(fleet, "status"), self.statuses)
@@ -201,7 +218,7 @@ class WorldServer:
         summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap)
         r = self.recorder
         outcomes = fault_outcomes(rec.t, rec.areas, r.ages(), r.neighbour_lists(), r.ids,
-                                  self.sc.faults, r.live_timeout_s)
+                                  self.sc.faults, r.live_timeout_s, rec.position_error)
         summary["fleet"] = {"world": self.world_stats(), "agents": self.latest_status,
                             "fault_outcomes": outcomes, **self.opts.extra_summary}
         np.save(out / "state_age.npy", ages)

@@ -1,0 +1,74 @@
+"""Agent config files and key expressions: valid ones load, broken ones name the key."""
+
+import pytest
+
+from swarm import keys
+from swarm.config import ConfigError, load_agent_config, parse_agent_config
+
+GOOD = {"fleet": "lab", "robot": 3, "scenario": "paper-15",
+        "timeouts": {"neighbour_s": 2.0, "pose_s": 0.3},
+        "zenoh": {"listen": ["tcp/127.0.0.1:7501"], "connect": ["tcp/127.0.0.1:7500"],
+                  "lease_ms": 1500}}
+
+
+def test_good_config_and_id_override():
+    cfg = parse_agent_config(GOOD)
+    assert (cfg.fleet, cfg.robot, cfg.neighbour_timeout_s, cfg.pose_timeout_s) == \
+        ("lab", 3, 2.0, 0.3)
+    assert cfg.zenoh.connect == ("tcp/127.0.0.1:7500",) and cfg.zenoh.lease_ms == 1500
+    assert parse_agent_config(GOOD, robot=7).robot == 7
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"fleet": "bad name"}, "fleet"),
+    ({"robot": -1}, "robot"),
+    ({"robot": "3"}, "robot"),
+    ({"scenario": ""}, "scenario"),
+    ({"estimator": "oracle"}, "estimator"),
+    ({"weight_law": "magic"}, "weight_law"),
+    ({"colour": "red"}, "colour"),
+    ({"time_scale": 0}, "time_scale"),
+    ({"control_hz": float("nan")}, "control_hz"),
+    ({"timeouts": {"pose_s": -1}}, "timeouts.pose_s"),
+    ({"timeouts": {"later": 1}}, "timeouts.later"),
+    ({"zenoh": {"mode": "satellite"}}, "zenoh.mode"),
+    ({"zenoh": {"listen": "tcp/127.0.0.1:1"}}, "zenoh.listen"),
+    ({"zenoh": {"lease_ms": 1.5}}, "zenoh.lease_ms"),
+    ({"zenoh": {"multicast": "yes"}}, "zenoh.multicast"),
+    ({"start_time": 5.0, "start_file": "x"}, "start_file"),
+])
+def test_bad_values_name_their_key(change, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        parse_agent_config({**GOOD, **change})
+
+
+def test_missing_scenario_and_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="scenario: missing"):
+        parse_agent_config({"fleet": "lab", "robot": 1})
+    with pytest.raises(ConfigError, match="no such config file"):
+        load_agent_config(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("fleet = [unclosed")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_agent_config(bad)
+
+
+def test_relative_paths_resolve_against_the_config_folder(tmp_path):
+    f = tmp_path / "agent.toml"
+    f.write_text('fleet = "lab"\nrobot = 1\nscenario = "mission.toml"\n'
+                 '[zenoh]\nconfig_file = "zenoh.json5"\n')
+    cfg = load_agent_config(f)
+    assert cfg.scenario_ref() == str(tmp_path / "mission.toml")
+    assert cfg.zenoh.config_file == str(tmp_path / "zenoh.json5")
+
+
+def test_key_layout_round_trips():
+    assert keys.topic("lab", 3, "state") == "swarm/lab/3/state"
+    assert keys.parse("swarm/lab/3/state") == ("lab", 3, "state")
+    assert keys.parse("swarm/lab/3/alive/agent") == ("lab", 3, "alive/agent")
+    assert keys.every("lab", "cmd") == "swarm/lab/*/cmd"
+    for bad in ("swarm/lab/03/state", "swarm/lab/x/state", "other/lab/3/state",
+                "swarm/lab/3/teleport", "swarm/la b/3/state", "swarm/lab/3"):
+        assert keys.parse(bad) is None
+    with pytest.raises(ValueError):
+        keys.topic("lab", 3, "teleport")

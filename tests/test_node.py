@@ -1,0 +1,134 @@
+"""AgentNode without a network: validation, neighbour table, liveliness, pose watchdog."""
+
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from simworld.lockstep import agent_params_of, workspace_of
+from simworld.scenario import load_scenario
+from swarm import keys, wire
+from swarm.agent import Agent
+from swarm.node import AgentNode
+
+FLEET = "t"
+
+
+def _node(robot, *, epoch=1, timeout=1.0, pose_timeout=0.5):
+    sc = load_scenario("paper-15")
+    agent = Agent(robot, agent_params_of(sc), workspace_of(sc))
+    return AgentNode(FLEET, agent, neighbour_timeout_s=timeout, pose_timeout_s=pose_timeout,
+                     epoch_ns=epoch, wall_clock=time.time, wall_of=lambda t: t)
+
+
+def _pose(robot, x, y, th=0.0, seq=0, epoch=5):
+    msg = wire.Pose(wire.Header(robot, epoch, seq, 0.0), x, y, th, 0.0, 0.0, 0.1, 0.0)
+    return keys.topic(FLEET, robot, "pose"), wire.encode(msg)
+
+
+def _published(res, topic):
+    return [wire.decode(d) for k, d in res.publish if k.endswith("/" + topic)]
+
+
+def test_two_nodes_exchange_state_and_see_each_other():
+    a, b = _node(1, epoch=11), _node(2, epoch=22)
+    ra = a.tick(0.0, poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    rb = b.tick(0.0, poses=[(*_pose(2, 6.0, 6.0), 0.0)])
+    assert ra.stepped and rb.stepped
+    gossip_a = [(k, d, 0.05) for k, d in ra.publish if k.endswith("/state")]
+    gossip_b = [(k, d, 0.05) for k, d in rb.publish if k.endswith("/state")]
+    ra = a.tick(0.1, gossip=gossip_b, poses=[(*_pose(1, 2.0, 2.0, seq=1), 0.1)])
+    rb = b.tick(0.1, gossip=gossip_a, poses=[(*_pose(2, 6.0, 6.0, seq=1), 0.1)])
+    assert ra.neighbours == 1 and rb.neighbours == 1
+    state = _published(ra, "state")[0]
+    assert state.neighbours == (2,)
+    # Robot 1's side of the bisector x + y = 8.1 of P1 = (2.1, 2) and P2 = (6.1, 6) has
+    # 8.1^2 / 2 = 32.8 m^2; the uncertainty radii (0.1 m) carve the neutral band out of it.
+    assert 30.0 < state.area < 32.8
+    cmd = _published(ra, "cmd")[0]
+    assert np.isfinite(cmd.v) and np.isfinite(cmd.omega)
+
+
+def test_stale_and_departed_neighbours_leave_and_rejoin():
+    a, b = _node(1), _node(2, epoch=22)
+    rb = b.tick(0.0, poses=[(*_pose(2, 6.0, 6.0), 0.0)])
+    g = [(k, d) for k, d in rb.publish if k.endswith("/state")][0]
+    a.tick(0.0, gossip=[(*g, 0.0)], poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    assert len(a.table.fresh(0.5)) == 1
+    assert a.table.fresh(1.5) == []  # older than the 1 s timeout
+    a.peer_gone(2, 0.2)  # its liveliness token went
+    assert a.table.fresh(0.3) == []
+    rb = b.tick(0.6, poses=[(*_pose(2, 6.0, 6.0, seq=1), 0.6)])
+    g = [(k, d) for k, d in rb.publish if k.endswith("/state")][0]
+    a.ingest_gossip([(*g, 0.6)])  # came back: rejoins with its next state
+    assert [n.id for n in a.table.fresh(0.7)] == [2]
+
+
+def test_no_pose_means_stop_and_no_state():
+    a = _node(1, pose_timeout=0.5)
+    res = a.tick(0.0)
+    assert not res.stepped
+    (cmd,) = _published(res, "cmd")
+    assert (cmd.v, cmd.omega) == (0.0, 0.0)
+    assert _published(res, "state") == []
+    a.tick(0.0, poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    res = a.tick(0.6)  # pose older than 0.5 s
+    assert not res.stepped and a.stats.no_pose == 2
+
+
+def test_malformed_and_hostile_input_is_counted_never_raised():
+    a = _node(1)
+    state_key = keys.topic(FLEET, 2, "state")
+    good = wire.State(wire.Header(2, 9, 5, 0.0), (6.0, 6.0), 0.1, 0.0, -1.0, (), (6.0, 6.0),
+                      (1.0, 1.0), 1.0, 1.0, 0.0)
+    bad_nan = wire.to_dict(good) | {"weight": float("nan")}
+    items = [
+        (state_key, b"\xff\xfe garbage", 0.0),
+        (state_key, msgpack.packb(bad_nan), 0.0),
+        (keys.topic(FLEET, 3, "state"), wire.encode(good), 0.0),  # id 2 on robot 3's key
+        ("swarm/t/notanid/state", wire.encode(good), 0.0),
+        (state_key, wire.encode(good), 0.0),
+        (state_key, wire.encode(good), 0.0),  # replay
+    ]
+    res = a.tick(0.0, gossip=items, poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    assert res.stepped
+    c = a.rejections.counts
+    assert c["msgpack"] == 1 and c["nonfinite"] == 1 and c["id_mismatch"] == 1
+    assert c["bad_key"] == 1 and c["replay"] == 1
+    assert [n.id for n in a.table.fresh(0.0)] == [2]
+    values = a.status_values()
+    assert values["rejected"] == 5 and values["rej_replay"] == 1
+
+
+def test_another_process_with_my_id_is_detected():
+    a = _node(1, epoch=100)
+    impostor = wire.State(wire.Header(1, 999, 0, 0.0), (6.0, 6.0), 0.1, 0.0, -1.0, (),
+                          (6.0, 6.0), (1.0, 1.0), 1.0, 1.0, 0.0)
+    a.ingest_gossip([(keys.topic(FLEET, 1, "state"), wire.encode(impostor), 0.0)])
+    assert a.stats.duplicate_id == 1
+    assert a.table.fresh(0.0) == []
+
+
+def test_a_failing_step_stops_the_robot_and_is_counted(monkeypatch):
+    a = _node(1)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("kernel failure")
+
+    monkeypatch.setattr(a.agent, "step", broken)
+    res = a.tick(0.0, poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    assert not res.stepped and a.stats.step_errors == 1
+    (cmd,) = _published(res, "cmd")
+    assert (cmd.v, cmd.omega) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("topic", ["cmd", "status"])
+def test_outgoing_messages_decode_on_their_keys(topic):
+    a = _node(4)
+    res = a.tick(0.0, poses=[(*_pose(4, 2.0, 2.0), 0.0)])
+    out = res.publish + [a.status_message()]
+    for key, data in out:
+        fleet, robot, name = keys.parse(key)
+        assert (fleet, robot) == (FLEET, 4)
+        assert wire.decode(data, name, robot).header.id == 4

@@ -1,0 +1,100 @@
+"""Inbox semantics, and real Zenoh sessions on loopback: pub/sub, liveliness, close."""
+
+import time
+
+import pytest
+
+from swarm import keys
+from swarm.transport import (MAX_KEYS, Bus, Inbox, Liveliness, ZenohSettings, endpoints,
+                             free_ports)
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_inbox_keeps_only_the_newest_sample_per_key():
+    clock = FakeClock()
+    box = Inbox(clock)
+    for k in range(100):
+        box.put("a", bytes([k]))
+    box.put("b", b"x")
+    items = box.take()
+    assert [(k, p) for k, p, _ in items] == [("a", bytes([99])), ("b", b"x")]
+    assert box.stats.received == 101 and box.stats.superseded == 99
+    assert box.take() == []
+
+
+def test_inbox_delays_and_drops_as_told():
+    clock = FakeClock()
+    plan = {"late": [0.5], "lost": [], "twice": [0.0, 0.2]}
+    box = Inbox(clock, delay=lambda key, payload, now: plan[key])
+    for key in plan:
+        box.put(key, b"1")
+    assert [k for k, _, _ in box.take()] == ["twice"]
+    clock.t = 0.3
+    assert [k for k, _, _ in box.take()] == ["twice"]  # the duplicate
+    clock.t = 0.6
+    items = box.take()
+    assert [k for k, _, _ in items] == ["late"] and items[0][2] == pytest.approx(0.5)
+    assert box.stats.impaired_drop == 1
+
+
+def test_inbox_bounds_the_number_of_keys():
+    box = Inbox(FakeClock())
+    for k in range(MAX_KEYS + 10):
+        box.put(f"k{k}", b"")
+    assert len(box.take()) == MAX_KEYS and box.stats.key_limit == 10
+
+
+def test_settings_reject_bad_values():
+    with pytest.raises(ValueError, match="zenoh.mode"):
+        ZenohSettings(mode="satellite")
+    with pytest.raises(ValueError, match="zenoh.listen"):
+        ZenohSettings(listen=("127.0.0.1:7447",))
+    with pytest.raises(ValueError, match="lease_ms"):
+        ZenohSettings(lease_ms=5)
+    with pytest.raises(ValueError, match="config_file"):
+        ZenohSettings(config_file="/nonexistent/zenoh.json5").config()
+
+
+def _wait(pred, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_two_peers_on_loopback_exchange_samples_and_see_liveliness():
+    (port,) = free_ports(1)
+    ep = endpoints([port])
+    a = Bus.open(ZenohSettings(listen=tuple(ep), lease_ms=1000))
+    b = Bus.open(ZenohSettings(connect=tuple(ep), lease_ms=1000))
+    try:
+        box, live = Inbox(), Liveliness()
+        b.subscribe(keys.every("t", "state"), box)
+        b.watch(keys.every_alive("t", "agent"), live)
+        a.token(keys.alive("t", 1, "agent"))
+        pub = a.publisher(keys.topic("t", 1, "state"))
+        got = []
+
+        def received():
+            pub.put(b"hello")
+            got.extend(box.take())
+            return bool(got)
+
+        assert _wait(received)
+        assert got[0][0] == "swarm/t/1/state" and got[0][1] == b"hello"
+        assert _wait(lambda: live.is_alive("swarm/t/1/alive/agent"))
+        a.close()
+        assert _wait(lambda: not live.is_alive("swarm/t/1/alive/agent"))
+        assert live.gone_since("swarm/t/1/alive/agent") is not None
+    finally:
+        a.close()
+        b.close()

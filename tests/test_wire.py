@@ -1,0 +1,147 @@
+"""Wire format: every kind round-trips; every kind of bad input is rejected with its reason."""
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from swarm import wire
+from swarm.wire import WireError
+
+H = wire.Header(id=3, epoch=1_700_000_000_000_000_000, seq=7, t=1765700000.25)
+SAMPLES = [
+    wire.State(H, (1.0, 2.0), 0.1, 0.5, -0.9, (1, 2, 4), (1.5, 2.5), (0.5, 0.5), 3.0, 3.1, 0.2),
+    wire.Cmd(H, 0.3, -0.7),
+    wire.Pose(H, 1.0, 2.0, 0.5, 0.2, 0.1, 0.12, 12.5),
+    wire.Fix(H, 1.0, 2.0, 0.5, 0.02),
+    wire.Status(H, "agent", {"steps": 10, "latency_ms": 1.5}),
+    wire.Event(H, "bumper", "left"),
+]
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.KIND)
+def test_round_trip(msg):
+    data = wire.encode(msg)
+    assert len(data) < wire.MAX_PAYLOAD
+    assert wire.decode(data, msg.KIND, 3) == msg
+
+
+def _raw(msg, **changes):
+    d = wire.to_dict(msg)
+    d.update(changes)
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def _without(msg, key):
+    d = wire.to_dict(msg)
+    del d[key]
+    return msgpack.packb(d, use_bin_type=True)
+
+
+STATE = SAMPLES[0]
+POSE = SAMPLES[2]
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\xc1", "msgpack"),
+    (b"", "msgpack"),
+    (msgpack.packb([1, 2, 3]), "structure"),
+    (b"\x00" * (wire.MAX_PAYLOAD + 1), "size"),
+    (_raw(STATE, schema=2), "version"),
+    (_raw(STATE, schema="1"), "version"),
+    (_raw(STATE, kind="teleport"), "kind"),
+    (_without(STATE, "weight"), "fields"),
+    (_raw(STATE, extra=1), "fields"),
+    (_raw(STATE, weight="0.5"), "type"),
+    (_raw(STATE, weight=True), "type"),
+    (_raw(STATE, weight=float("nan")), "nonfinite"),
+    (_raw(STATE, point=[float("inf"), 0.0]), "nonfinite"),
+    (_raw(STATE, point=[1.0]), "type"),
+    (_raw(STATE, radius=-0.1), "range"),
+    (_raw(STATE, id=-1), "range"),
+    (_raw(STATE, seq=1.5), "type"),
+    (_raw(STATE, neighbours=[1, "2"]), "type"),
+    (_raw(STATE, neighbours=list(range(300))), "msgpack"),
+    (_raw(POSE, radius=-1.0), "range"),
+    (_raw(SAMPLES[4], values={"x": float("nan")}), "nonfinite"),
+    (_raw(SAMPLES[4], values=[1]), "type"),
+])
+def test_bad_messages_are_rejected_with_their_reason(payload, reason):
+    with pytest.raises(WireError) as exc:
+        wire.decode(payload)
+    assert exc.value.reason == reason
+
+
+def test_kind_and_sender_must_match_the_key():
+    data = wire.encode(STATE)
+    with pytest.raises(WireError) as exc:
+        wire.decode(data, "cmd", 3)
+    assert exc.value.reason == "kind"
+    with pytest.raises(WireError) as exc:
+        wire.decode(data, "state", 4)
+    assert exc.value.reason == "id_mismatch"
+
+
+def test_encode_refuses_invalid_messages():
+    with pytest.raises(WireError):
+        wire.encode(wire.Cmd(H, math.nan, 0.0))
+
+
+def test_non_bytes_payload_is_a_type_error():
+    with pytest.raises(WireError) as exc:
+        wire.decode("not bytes")
+    assert exc.value.reason == "type"
+
+
+def test_sequence_filter_rejects_replays_and_accepts_a_new_epoch():
+    f = wire.SequenceFilter()
+    m = lambda epoch, seq: wire.Cmd(wire.Header(3, epoch, seq, 0.0), 0.0, 0.0)  # noqa: E731
+    assert f.accept(m(10, 0)) and f.accept(m(10, 1))
+    assert not f.accept(m(10, 1))  # duplicate
+    assert not f.accept(m(10, 0))  # replay / reordered
+    assert f.accept(m(11, 0))  # restarted sender: new epoch, seq from 0
+    assert not f.accept(m(10, 99))  # old epoch after the restart
+    f.forget("cmd", 3)
+    assert f.accept(m(10, 5))
+
+
+def test_sequencer_numbers_increase():
+    s = wire.Sequencer(5, 42, lambda: 1.0)
+    a, b = s.next(), s.next()
+    assert (a.id, a.epoch, a.seq, b.seq) == (5, 42, 0, 1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=600))
+def test_random_bytes_never_crash_the_decoder(data):
+    try:
+        wire.decode(data)
+    except WireError:
+        pass
+
+
+_values = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=8),
+                    st.lists(st.floats(), max_size=3), st.binary(max_size=4))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(SAMPLES), st.dictionaries(st.sampled_from(
+    ["schema", "kind", "id", "epoch", "seq", "t", "point", "radius", "weight", "v", "omega",
+     "values", "neighbours", "x", "stamp", "event"]), _values, max_size=4))
+def test_near_valid_messages_never_crash_the_decoder(msg, changes):
+    d = wire.to_dict(msg)
+    d.update(changes)
+    try:
+        payload = msgpack.packb(d, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return  # not representable in msgpack: cannot be on the wire
+    try:
+        out = wire.decode(payload)
+    except WireError:
+        return
+    # Accepted: every float field is finite.
+    for name in out.__slots__:
+        value = getattr(out, name)
+        if isinstance(value, float):
+            assert math.isfinite(value)
