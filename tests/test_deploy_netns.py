@@ -152,7 +152,7 @@ def lab():
     assert not left, f"processes left running: {left}"
 
 
-def _inventory(lab: Lab, folder: Path) -> Path:
+def _inventory(lab: Lab, folder: Path, router: bool = False) -> Path:
     """Robots 1-3 on hosts 1-3, robot 4 (whose certificate the intruder holds) on host 5."""
     robots = []
     for rid, host, pose in ((1, 1, [0.4, 0.5, 0.0]), (2, 2, [0.4, 1.5, 0.0]),
@@ -165,6 +165,10 @@ def _inventory(lab: Lab, folder: Path) -> Path:
            "zenoh": {"port": PORT, "bridge_port": BRIDGE_PORT, "multicast": False,
                      "lease_ms": 1000, "open_timeout_ms": 2000},
            "robots": robots}
+    if router:   # robots as clients of a router on host 6
+        inv["zenoh"]["mode"] = "client"
+        inv["routers"] = [{"name": "hq", "host": "admin@server.test", "address": lab.address(6),
+                           "port": PORT}]
     path = folder / "inventory.toml"
     path.write_text(tomlw.dumps(inv))
     return path
@@ -277,7 +281,8 @@ PEER = textwrap.dedent('''
     period = 0.02 if role == "drive" else 0.05
     while not stop.wait(period) and time.time() - t0 < seconds:
         seq += 1
-        peers = max(peers, len(list(session.info.peers_zid())))
+        peers = max(peers, len(list(session.info.peers_zid()))
+                    + len(list(session.info.routers_zid())))
         if role == "robot":
             session.put(keys.topic(fleet, me, "state"), b"legit %d %d" % (me, seq))
         elif role == "drive":
@@ -312,12 +317,12 @@ PEER = textwrap.dedent('''
 ''')
 
 
-def _render_lab(lab: Lab, tmp_path: Path) -> tuple[Path, Path, Path]:
-    inv_path = _inventory(lab, tmp_path)
+def _render_lab(lab: Lab, tmp_path: Path, router: bool = False) -> tuple[Path, Path, Path]:
+    inv_path = _inventory(lab, tmp_path, router)
     t0 = time.perf_counter()
     res = render(load_inventory(inv_path), tmp_path / "bundles", tmp_path / "certs", in_place=True)
     assert time.perf_counter() - t0 < 10
-    assert len(res.bundles) == 4
+    assert len(res.bundles) == 4 + router
     (tmp_path / "peer.py").write_text(PEER)
     return inv_path, tmp_path / "bundles", tmp_path / "certs"
 
@@ -440,3 +445,44 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
     print(f"agents up after {startup_s:.1f} s; |P - C| at the end: "
           + ", ".join(f"robot {r} {g:.3f} m" for r, g in gaps.items()))
     print(json.dumps({r: monitor["last_status"][f"agent-{r}"] for r in (1, 2, 3)}, indent=1))
+
+
+def test_router_forwards_the_fleet_and_keeps_the_acl(lab, tmp_path):
+    """Robots as clients of a rendered router (``deploy router``): they hear each other only
+    through it; robot 4's certificate still cannot write robots 1-3's keys; the foreign-CA
+    host reaches nothing."""
+    inv_path, bundles, certs = _render_lab(lab, tmp_path, router=True)
+    router = lab.spawn(6, [sys.executable, "-m", "deploy", "router", "--config",
+                           str(bundles / "router-hq" / "router.json5")], tmp_path / "router.log")
+    foreign = _foreign_config(lab, bundles, tmp_path)
+    cfg = json.loads(foreign.read_text())
+    # a peer (a client whose only router refuses it would just exit: that is rejection too)
+    cfg.update(mode="peer", listen={"endpoints": [f"tls/{lab.address(4)}:{PORT}"]},
+               connect={"endpoints": [f"tls/{lab.address(6)}:{PORT}"]})
+    foreign.write_text(json.dumps(cfg))
+    t0 = time.monotonic()
+    while "up with" not in (tmp_path / "router.log").read_text() and time.monotonic() - t0 < 20:
+        assert router.poll() is None, (tmp_path / "router.log").read_text()
+        time.sleep(0.1)
+    cfgs = lambda rid: str(bundles / f"robot-{rid}" / "zenoh-agent.json5")
+    try:
+        res = _run_peers(lab, tmp_path, [
+            (1, ["robot", cfgs(1), "1"]), (2, ["robot", cfgs(2), "2"]),
+            (3, ["robot", cfgs(3), "3"]),
+            (4, ["intruder", str(foreign), "-1", "1,2,3"]),
+            (5, ["intruder", cfgs(4), "4", "1,2,3"]),
+        ], seconds=4.0)
+    finally:
+        code = lab.stop(router)
+    assert code == 0, (tmp_path / "router.log").read_text()
+    for k in (1, 2, 3):
+        r = res[f"h{k}-robot"]
+        assert r["peers"] == 1                           # the router only
+        for j in (1, 2, 3):
+            if j != k:
+                assert r["legit"].get(f"swarm/{FLEET}/{j}/state", 0) > 10, (k, r["legit"])
+                assert f"swarm/{FLEET}/{j}/alive/agent" in r["ever_alive"]
+        assert r["intruded"] == {}, (k, r["intruded"])
+        assert r["legit"].get(f"swarm/{FLEET}/4/event", 0) > 10   # robot 4 on its own keys
+    assert res["h4-intruder"]["peers"] == 0
+    assert res["h5-intruder"]["peers"] == 1
