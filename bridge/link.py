@@ -8,7 +8,8 @@ A backend (``bridge kobuki``, later ``bridge ros2``) talks to its agent only thr
   cheap and non-blocking; the bridge polls it every 10 ms and on every feedback packet.
 - ``wait_for_command(timeout_s) -> bool``: block up to ``timeout_s`` until a command newer than
   the one last returned by ``latest_command`` arrives (True) or the timeout passes (False). This
-  is what keeps agent command -> serial write under 5 ms; wake early rather than late.
+  is what keeps agent command -> serial write under 5 ms; wake early rather than late (waking on
+  a liveliness change too makes that stop immediate; otherwise it waits for the 10 ms tick).
 - ``agent_alive() -> bool``: False once the agent's liveliness is gone (e.g. its Zenoh liveliness
   token was deleted). The bridge stops the robot while it is False.
 - ``take_fix() -> PositionFix | None``: an external position fix (x, y m; theta rad or NaN for
@@ -117,7 +118,9 @@ class LoopbackLink:
     def set_alive(self, alive: bool) -> None:
         """Set the agent's liveliness."""
         with self._cond:
-            self._alive = alive
+            if alive != self._alive:
+                self._alive = alive
+                self._seq += 1  # wakes wait_for_command: the bridge re-reads the link now
             self._cond.notify_all()
 
     def give_fix(self, x: float, y: float, theta: float = math.nan, radius: float = 0.0) -> None:
