@@ -134,28 +134,48 @@ def _serve(args) -> int:
 def _fleet(args, progress: bool) -> int:
     from . import run as runs
     from .fleet import Fleet, FleetError
-    from .report.progress import Progress
 
     sc = runs.load(args.scenario)
     runs.check_request(args.estimator, args.duration)
     if not (args.time_scale > 0):
         raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
     out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
-    bar = Progress(f"fleet {sc.name}") if progress else None
-    step = 1.0 / sc.control_hz
     fleet = Fleet(sc, args.scenario, out, estimator=args.estimator, duration_s=args.duration,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
-                  progress=None if bar is None else
-                  (lambda t, total: bar(int(t / step), int(total / step))))
+                  progress=FleetProgress(sc) if progress else None,
+                  say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True))
     try:
         s = fleet.run()
     except FleetError as exc:
         print(f"simworld fleet: error: {exc}", file=sys.stderr)
         return 1
-    if bar is not None:
-        bar.close(float(s["sim_time_s"]))
     print_fleet_summary(s, out)
     return 0 if s["fleet"]["crashes"] == 0 else 1
+
+
+class FleetProgress:
+    """A status line every ``every_s`` of scenario time: agents alive, the largest distance to
+    a centroid, and the gain estimate of the first robot (the paper's degraded one)."""
+
+    def __init__(self, sc, every_s: float = 5.0) -> None:
+        self.first = int(sc.ids()[0])
+        kp = sc.params.kp
+        self.true = (sc.robots[0].gain[0] * kp[0], sc.robots[0].gain[1] * kp[1])
+        self.every_s = every_s
+        self.next = 0.0
+
+    def __call__(self, t: float, total: float, view: dict) -> None:
+        if t + 1e-9 < self.next:
+            return
+        self.next += self.every_s
+        err = view["max_position_error_m"]
+        k = view["k_hat"].get(self.first)
+        parts = [f"t {t:5.1f}/{total:g} s", f"{view['alive']}/{view['robots']} agents alive",
+                 "max |C-P| -" if err is None else f"max |C-P| {err:.3f} m"]
+        if k is not None:
+            parts.append(f"robot {self.first} K_hat ({k[0]:.3f}, {k[1]:.3f}), true "
+                         f"({self.true[0]:g}, {self.true[1]:g})")
+        print("fleet: " + " | ".join(parts), file=sys.stderr, flush=True)
 
 
 def print_fleet_summary(s: dict, out) -> None:

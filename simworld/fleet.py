@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import keys
-from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
+from swarm import keys, wire
+from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 from .faults import ProcessFault
 from .scenario import Scenario, resolve_scenario
@@ -90,16 +90,33 @@ def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str
     return "\n".join(lines)
 
 
+def warm_caches(sc: Scenario, estimator: str) -> float:
+    """Compile (or load) the numeric kernels once in this process, so that the many processes
+    started next find them in the on-disk cache instead of compiling them all at once on a
+    fresh machine. Returns the seconds it took."""
+    from swarm.agent import Agent
+    from swarm.runtime import warm_up
+
+    from .lockstep import agent_params_of, density_of, workspace_of
+    from .serve import ServeOptions, WorldServer
+
+    t0 = time.monotonic()
+    warm_up(Agent(int(sc.ids()[0]), agent_params_of(sc, estimator), workspace_of(sc),
+                  density_of(sc)))
+    WorldServer(sc, ServeOptions(fleet="warmup", zenoh=ZenohSettings())).warm_up()
+    return time.monotonic() - t0
+
+
 class Fleet:
     """A running loopback fleet (see the module docstring)."""
 
     def __init__(self, sc: Scenario, scenario_ref: str, out_dir: Path, *,
                  estimator: str = "hnn", duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
-                 startup_timeout_s: float = 180.0, progress=None) -> None:
+                 startup_timeout_s: float = 180.0, progress=None, say=None) -> None:
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
-        self.out = Path(out_dir)
+        self.out = Path(out_dir).resolve()
         self.estimator = estimator
         self.duration = sc.duration_s if duration_s is None else float(duration_s)
         self.time_scale = float(time_scale)
@@ -107,11 +124,13 @@ class Fleet:
         self.mcap = mcap
         self.startup_timeout_s = float(startup_timeout_s)
         self.progress = progress
+        self.say = say or (lambda text: log.info("%s", text))
         self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
         self.ids = [int(i) for i in sc.ids()]
         self.children: list[Child] = []
         self.fault_log: list[dict] = []
         self.start_wall: float | None = None
+        self._latest: dict = {}
 
     # -- processes --------------------------------------------------------------------------
 
@@ -149,6 +168,24 @@ class Fleet:
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
                 pose_s=max(0.5, 5.0 / pose_hz))
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
+
+    def _live_view(self, states: Inbox, agents: Liveliness) -> dict:
+        """What the progress line shows: agents alive, the largest |C - P| (m) and K_hat of
+        every robot, from the newest gossip."""
+        for key, payload, _ in states.take():
+            parsed = keys.parse(key)
+            if parsed is None:
+                continue
+            try:
+                self._latest[parsed[1]] = wire.decode(payload, "state", parsed[1])
+            except wire.WireError:
+                continue
+        alive = self._live_agents(agents)
+        errs = [float(np.hypot(s.target[0] - s.point[0], s.target[1] - s.point[1]))
+                for rid, s in self._latest.items() if rid in alive]
+        return {"alive": len(alive), "robots": len(self.ids),
+                "max_position_error_m": max(errs) if errs else None,
+                "k_hat": {rid: s.k_hat for rid, s in self._latest.items()}}
 
     def _live_agents(self, live: Liveliness) -> set[int]:
         out = set()
@@ -219,6 +256,9 @@ class Fleet:
                       "--estimator", self.estimator, "--lease-ms", str(self.lease_ms)]
         if not self.mcap:
             world_argv.append("--no-mcap")
+        warm = warm_caches(self.sc, self.estimator)
+        self.say(f"numeric kernels ready in {warm:.1f} s; starting the world and "
+                 f"{len(self.ids)} agents (logs in {self.out / 'logs'})")
         t_launch = time.monotonic()
         bus = None
         try:
@@ -227,6 +267,8 @@ class Fleet:
                 self._spawn("agent", rid, self._agent_argv(rid))
             bus = Bus.open(ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms))
             agents, drives = Liveliness(), Liveliness()
+            states = Inbox()
+            bus.subscribe(keys.every(self.fleet, "state"), states)
             bus.watch(keys.every_alive(self.fleet, "agent"), agents)
             bus.watch(keys.every_alive(self.fleet, "drive"), drives)
             want = set(self.ids)
@@ -247,6 +289,8 @@ class Fleet:
                                      f"(logs in {self.out / 'logs'})")
                 time.sleep(0.05)
             startup_s = time.monotonic() - t_launch
+            self.say(f"{len(self.children)} processes up after {startup_s:.1f} s; running "
+                     f"{self.duration:g} s of scenario time")
             self.start_wall = time.time() + START_MARGIN_S
             tmp = self.start_file.with_suffix(".tmp")
             tmp.write_text(repr(self.start_wall))
@@ -259,8 +303,10 @@ class Fleet:
                 while schedule and schedule[0][0] <= now_s:
                     _, f, phase = schedule.pop(0)
                     self._do_fault(f, phase)
+                    self.say(f"fault {f.kind} ({phase}) on robot {f.robot} at {now_s:.2f} s")
                 if self.progress is not None:
-                    self.progress(max(0.0, now_s), self.duration)
+                    self.progress(max(0.0, now_s), self.duration,
+                                  self._live_view(states, agents))
                 time.sleep(0.02)
             for _, f, phase in schedule:  # faults scheduled after the end: undo freezes
                 if f.kind == "freeze" and phase == "end":
@@ -268,6 +314,7 @@ class Fleet:
         finally:
             if bus is not None:
                 bus.close()
+            self.say("stopping the agents, then the world (it writes the outputs)")
             exits = self.stop_all()
         summary_path = self.out / "summary.json"
         if not summary_path.is_file():

@@ -16,8 +16,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="swarm", description="Decentralised coverage agent: guaranteed power Voronoi cells, "
         "Hopfield-network gain estimation, point-offset control.")
     sub = parser.add_subparsers(dest="command")
-    demo = sub.add_parser("demo", help="simulate the paper's 15-robot fleet and write its "
-                          "summary, figures and replay")
+    demo = sub.add_parser("demo", help="run the paper's 15-robot fleet as one process per "
+                          "robot over Zenoh on loopback, and write its summary, figures and "
+                          "replay")
     demo.add_argument("--scenario", default="paper-15",
                       help="bundled scenario name or TOML path (default paper-15)")
     demo.add_argument("--estimator", default="hnn", help="hnn (default), base or explicit")
@@ -25,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="simulated seconds (default: the scenario's)")
     demo.add_argument("--out", type=Path, default=Path("out/demo"),
                       help="output folder (default out/demo)")
+    demo.add_argument("--lockstep", action="store_true",
+                      help="simulate in one process, deterministic and faster than real time, "
+                      "instead of the fleet of processes")
     agent = sub.add_parser("agent", help="run one robot's agent process over Zenoh "
                            "(docs/protocol.md)")
     agent.add_argument("--id", type=int, default=None, help="robot id (overrides the config's)")
@@ -55,10 +59,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _demo(args) -> int:
-    """The main job: the lockstep simulation of a bundled scenario with all its outputs."""
+    """The main job: a bundled scenario as a fleet of processes (or, with --lockstep, in the
+    deterministic lockstep world), with all its outputs."""
     from simworld.cli import main as simworld_main
 
-    argv = ["run", args.scenario, "--estimator", args.estimator, "--out", str(args.out)]
+    argv = ["run" if args.lockstep else "fleet", args.scenario, "--estimator", args.estimator,
+            "--out", str(args.out)]
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
     return simworld_main(argv)
