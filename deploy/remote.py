@@ -118,7 +118,9 @@ def push_commands(inv: Inventory, t: Target, bundles: Path, start: bool) -> list
     """The commands that copy and install one bundle."""
     stage = f"{inv.install.stage_dir.rstrip('/')}/{t.bundle}"
     src = str(Path(bundles) / t.bundle) + "/"
-    install = f"sudo -n sh {shlex.quote(stage)}/install.sh" + (" --start" if start else "")
+    # an absolute path for sudo (and for a sudoers rule to match): relative means the home
+    where = shlex.quote(stage) if stage.startswith("/") else f'"$HOME"/{shlex.quote(stage)}'
+    install = f"sudo -n sh {where}/install.sh" + (" --start" if start else "")
     return [
         ssh(t.host, f"mkdir -p {shlex.quote(stage)} && chmod 700 {shlex.quote(stage)}"),
         ["rsync", "-a", "--delete", "--chmod=Du=rwx,Dgo=,Fu=rw,Fgo=", "-e",

@@ -390,6 +390,12 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
     inv_path, bundles, certs = _render_lab(lab, tmp_path)
     foreign = _foreign_config(lab, bundles, tmp_path)
     operator = _operator_config(lab, inv_path, certs, tmp_path)
+    # Load (or, on a cold cache, compile and store) the compiled kernels once here, so that the
+    # three agents load them from the cache instead of compiling them side by side.
+    from swarm.config import load_agent_config
+    from swarm.runtime import build_agent, warm_up
+
+    warm_up(build_agent(load_agent_config(bundles / "robot-1" / "agent.toml"))[0])
     exe = Path(sys.executable).parent
     swarm_exe = shutil.which("swarm", path=str(exe)) or "swarm"
     seconds = 10.0
@@ -410,7 +416,8 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
         while not up() and time.monotonic() - t0 < 60 and all(p.poll() is None for p in daemons):
             time.sleep(0.2)
         startup_s = time.monotonic() - t0
-        assert up(), "the agents did not come up within 60 s"
+        assert up(), (f"the agents did not come up within {startup_s:.0f} s; exit codes "
+                      f"{[p.poll() for p in daemons]}")
         res = _run_peers(lab, tmp_path, [
             (4, ["intruder", str(foreign), "-1", "1,2,3"]),
             (5, ["intruder", str(bundles / "robot-4" / "zenoh-agent.json5"), "4", "1,2,3"]),

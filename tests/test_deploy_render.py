@@ -397,7 +397,7 @@ def test_push_dry_run_prints_every_command(example, capsys):
         "turtlebot@tb1.lab", "mkdir -p .swarm-bundle/robot-1 && chmod 700 .swarm-bundle/robot-1"]
     assert first[1][0] == "rsync" and first[1][-2:] == [
         str(tmp / "bundles" / "robot-1") + "/", "turtlebot@tb1.lab:.swarm-bundle/robot-1/"]
-    assert first[2][-1] == "sudo -n sh .swarm-bundle/robot-1/install.sh --start"
+    assert first[2][-1] == 'sudo -n sh "$HOME"/.swarm-bundle/robot-1/install.sh --start'
     assert "BatchMode=yes" in first[0]
     out = capsys.readouterr().out
     assert out.count("\n") == 15 and "ubuntu@tb5.lab" in out
