@@ -6,7 +6,7 @@ For each kill, freeze or restart of robot d at scenario time a (s):
   dropped it: liveliness DELETE after a kill, lease expiry after a freeze). None if that never
   happened; 0 if nobody listed d just before the fault.
 - ``absorbed_s`` (kill, and restart while down): time from a until the live robots' cells cover
-  at least ``ABSORBED_FRACTION`` of the area all cells covered just before the fault (d's area
+  at least ``ABSORBED_FRACTION`` of the area the live robots' cells covered just before the fault (d's area
   re-partitioned among the others). None if never.
 - ``reconverged_s`` (kill): time from a until every live robot is within ``RECONVERGED_M`` of
   the centroid of its cell (|C_i - P_i|): the survivors have spread over d's area.
@@ -16,7 +16,7 @@ For each kill, freeze or restart of robot d at scenario time a (s):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -36,10 +36,12 @@ def _first(ts: np.ndarray, ok: np.ndarray, start: float) -> float | None:
 def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
                    neighbours: Sequence[Sequence[Sequence[int]]], ids: Sequence[int],
                    faults: Sequence[ProcessFault], live_timeout_s: float,
-                   position_error: np.ndarray | None = None) -> list[dict]:
+                   position_error: np.ndarray | None = None,
+                   ideal_cover: Callable[[int, np.ndarray], float] | None = None) -> list[dict]:
     """One dict per fault (see the module docstring). Arrays are rows of the recording:
     t (T,), areas (T, n) m^2, ages (T, n) s, neighbours[T][n] id lists, position_error (T, n)
-    |C - P| in m."""
+    |C - P| in m. ``ideal_cover(row, live_mask)``: area (m^2) of the ideal partition among the
+    robots of the mask at that row (needed for ``absorbed_s``)."""
     t = np.asarray(t, dtype=float)
     areas = np.asarray(areas, dtype=float)
     live = np.asarray(ages, dtype=float) <= live_timeout_s
@@ -62,15 +64,18 @@ def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
         gone = _first(t, ~listed, f.at_s)
         row["detect_s"] = None if gone is None else round(gone - f.at_s, 4)
         if f.kind in ("kill", "restart"):
-            covered_before = float(areas[b].sum())
             others = live.copy()
             others[:, d] = False
             covered = (areas * others).sum(axis=1)
             end = f.at_s + (f.duration_s if f.kind == "restart" else np.inf)
-            ok = (covered >= ABSORBED_FRACTION * covered_before) & (t < end)
-            hit = _first(t, ok, f.at_s)
+            hit = None
+            if ideal_cover is not None:
+                for r in np.flatnonzero((t >= f.at_s) & (t < end)):
+                    if others[r].any() and covered[r] >= ABSORBED_FRACTION * \
+                            ideal_cover(int(r), others[r]):
+                        hit = float(t[r])
+                        break
             row["absorbed_s"] = None if hit is None else round(hit - f.at_s, 4)
-            row["covered_before_m2"] = round(covered_before, 6)
             row["covered_final_m2"] = round(float((areas[-1] * live[-1]).sum()), 6)
             if f.kind == "kill" and position_error is not None:
                 err = np.where(others, np.asarray(position_error, dtype=float), 0.0).max(axis=1)

@@ -141,6 +141,15 @@ class FleetRecorder:
         rec.diagnostics = {"rejected_by_recorder": self.rejected}
         return rec
 
+    def ideal_cover(self, row: int, mask: np.ndarray) -> float:
+        """Area (m^2) of the global GPVD of the robots in ``mask`` at row ``row``, from their
+        newest gossip (the partition they should converge to)."""
+        r = self.rows[row]
+        idx = np.flatnonzero(mask)
+        cells = gpvd_cells(r["points"][idx], np.asarray(self.sc.radii())[idx],
+                           r["weights"][idx], self.ws)
+        return float(sum(c.area for c in cells))
+
     def ages(self) -> np.ndarray:
         """(T, n) age of each robot's newest state at each row (s; inf before the first)."""
         return np.array([r["age"] for r in self.rows])

@@ -218,7 +218,8 @@ class WorldServer:
         summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap)
         r = self.recorder
         outcomes = fault_outcomes(rec.t, rec.areas, r.ages(), r.neighbour_lists(), r.ids,
-                                  self.sc.faults, r.live_timeout_s, rec.position_error)
+                                  self.sc.faults, r.live_timeout_s, rec.position_error,
+                                  r.ideal_cover)
         summary["fleet"] = {"world": self.world_stats(), "agents": self.latest_status,
                             "fault_outcomes": outcomes, **self.opts.extra_summary}
         np.save(out / "state_age.npy", ages)
