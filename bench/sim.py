@@ -1,8 +1,10 @@
 """Lockstep simulation speed: paper-15 at 20 Hz for 60 s, and the cost per robot as fleets grow.
 
-Usage: python bench/sim.py [--quick]
+Usage: python bench/sim.py [--quick] [--repeat N]
 
-Prints (1) the wall time of paper-15 for its full 60 s (target <= 3 s on one core), and (2) wall
+Prints (1) the wall time of paper-15 for its full 60 s (target <= 3 s on one core; the median of
+``--repeat`` runs, since the machine may be shared), beside the implementation before the
+columnar agent path (BASELINE_PAPER_S), and (2) wall
 time per simulated second for fleets of 15, 50, 100 and 200 robots spread on a grid at the same
 area per robot as scale-100 (9 m^2), with the cost per robot-second beside it: with neighbour
 pruning it must grow no faster than about linearly in the number of robots (target: the cost
@@ -16,13 +18,19 @@ import math
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from simworld.lockstep import run_lockstep
-from simworld.scenario import RobotSpec, load_scenario
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
+
+from simworld.lockstep import run_lockstep  # noqa: E402
+from simworld.scenario import RobotSpec, load_scenario  # noqa: E402
 
 TARGET_PAPER_S = 3.0
+#: paper-15, 60 s, before the columnar neighbour table and the fused agent kernel (commit
+#: b48e431), median of 3 runs on the 2-core development machine (s).
+BASELINE_PAPER_S = 3.90
 TARGET_GROWTH = 2.0
 AREA_PER_ROBOT = 9.0  # m^2, as in scale-100 (100 robots in 30 x 30 m)
 
@@ -55,14 +63,19 @@ def timed(sc, duration: float) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs (10 s of paper-15)")
+    ap.add_argument("--repeat", type=int, default=3, help="paper-15 runs; the median counts")
     args = ap.parse_args(argv)
     paper = load_scenario("paper-15")
     dur = 10.0 if args.quick else paper.duration_s
-    wall = timed(paper, dur)
+    walls = [timed(paper, dur) for _ in range(max(1, args.repeat))]
+    wall = float(np.median(walls))
     scaled = wall * paper.duration_s / dur
+    runs = ", ".join(f"{w:.2f}" for w in walls)
     print(f"paper-15, {paper.n_robots} robots, {paper.control_hz:g} Hz control, {dur:g} s "
-          f"simulated: {wall:.2f} s wall" + (f" (x{paper.duration_s / dur:g} = {scaled:.2f} s "
-                                             "for 60 s)" if args.quick else ""))
+          f"simulated: {wall:.2f} s wall, median of {len(walls)} ({runs})"
+          + (f" (x{paper.duration_s / dur:g} = {scaled:.2f} s for 60 s)" if args.quick else ""))
+    print(f"  target <= {TARGET_PAPER_S:g} s; before the columnar agent path "
+          f"{BASELINE_PAPER_S:.2f} s: {BASELINE_PAPER_S / scaled:.2f}x faster")
     print()
     print(f"{'robots':>6} {'workspace':>10} {'wall/sim s':>11} {'per robot-s':>12}")
     per_robot = {}

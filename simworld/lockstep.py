@@ -144,39 +144,56 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     counts = {"empty_cell": 0, "fallback": 0, "site_outside_cell": 0, "guarded": 0,
               "saturated": 0}
     start = time.perf_counter()
+    # What the agents publish: weight and delta (eq. 30) from their states, then from each
+    # step's results (the same values, as the new states hold them).
+    published_w = [s.weight.w for s in states]
+    published_d = [a.delta(s) for a, s in zip(agents, states)]
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
         points = offset_point(measured, pr.l)
-        # What every agent publishes, as one table for the whole fleet (each skips its own row).
-        table = NeighbourTable(ids, points, radii, [s.weight.w for s in states],
-                               [a.delta(s) for a, s in zip(agents, states)], np.full(n, t),
+        # One table for the whole fleet (each agent skips its own row).
+        table = NeighbourTable(ids, points, radii, published_w, published_d, np.full(n, t),
                                [s.cell_neighbours for s in states])
         poses_k, twists_k = measured.tolist(), twist.tolist()
         results = [agents[i].step_table(states[i], poses_k[i], twists_k[i], radii_k[i], table, t)
                    for i in range(n)]
         cost = 0.0
+        areas, masses = [], []
         for i, res in enumerate(results):
             states[i] = res.state
-            if res.cell is not None:
-                m = res.cell.moments(density)
-                cost += m.second - res.cell.weight * m.mass
+            cell = res.cell
+            if cell is None:
+                areas.append(0.0)
+                masses.append(0.0)
+            else:
+                if density is None:
+                    mass, second = cell.area, cell.second
+                else:
+                    m = cell.moments(density)
+                    mass, second = m.mass, m.second
+                cost += second - cell.weight * mass
+                areas.append(cell.area)
+                masses.append(mass)
             d = res.diagnostics
-            for key in ("empty_cell", "site_outside_cell", "guarded"):
-                counts[key] += bool(d[key])
+            counts["empty_cell"] += d["empty_cell"]
+            counts["site_outside_cell"] += d["site_outside_cell"]
+            counts["guarded"] += d["guarded"]
             counts["fallback"] += bool(d["fallback"])
             counts["saturated"] += d["saturation"] < 1.0
+        published_w = [r.weight for r in results]
+        published_d = [r.delta for r in results]
         rec.poses[k] = world.poses
         rec.points[k] = [r.point for r in results]
         rec.targets[k] = [r.target for r in results]
         rec.k_hat[k] = [r.k_hat for r in results]
-        rec.weights[k] = [r.weight for r in results]
-        rec.deltas[k] = [r.delta for r in results]
-        rec.commands[k] = [(r.v, r.omega) for r in results]
+        rec.weights[k] = published_w
+        rec.deltas[k] = published_d
+        commands = [(r.v, r.omega) for r in results]
+        rec.commands[k] = commands
         rec.position_error[k] = np.hypot(*(rec.targets[k] - rec.points[k]).T)
-        rec.areas[k] = [0.0 if r.cell is None else r.cell.area for r in results]
-        rec.masses[k] = rec.areas[k] if density is None else \
-            [0.0 if r.cell is None else r.cell.mass(density) for r in results]
+        rec.areas[k] = areas
+        rec.masses[k] = masses
         rec.cost[k] = cost
         if frame_stride and (k % frame_stride == 0 or k == rows - 1):
             rec.frames[k] = [None if r.cell is None else r.cell.boundary_points(FRAME_TOL)
@@ -186,7 +203,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         if k == n_steps:
             rec.cells = [r.cell for r in results]
             break
-        world.step(np.array([[r.v, r.omega] for r in results]), dt)
+        world.step(np.array(commands), dt)
         loc.advance(dt)
         twist = world.executed.copy()
     rec.wall_time_s = time.perf_counter() - start

@@ -39,7 +39,8 @@ from .estimation.model import new_frozen
 from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, build, pack
-from .weights import WeightParams, WeightState, weight_step
+from .weights import (WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance,
+                      weight_delta)
 
 
 @dataclass(frozen=True)
@@ -271,9 +272,12 @@ class Agent:
         # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
         # neighbours bounding our last cell, or whose published list names us), so that N is
         # symmetric and the exchange is antisymmetric: sum_i w_i is conserved (eq. 38).
-        mass = cell.mass(self.density) if p.weights.law == "pierson" else None
-        w_state = weight_step(state.weight, state.k_hat, deltas.tolist(), dt, p.weights, mass) \
-            if dt > 0 else state.weight
+        w_state = state.weight
+        if dt > 0:
+            mass = cell.mass(self.density) if p.weights.law == "pierson" else None
+            w_state = weight_advance(w_state, weight_delta(w_state.w, state.k_hat),
+                                     neighbour_deltas(deltas.tolist()), dt,
+                                     mass_gain(p.weights, mass))
 
         cmd = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
                          guarded=guarded)

@@ -182,12 +182,31 @@ def weight_step(
     # weight_rate(weight_delta(state.w, k_hat), neighbour_deltas, params, mass), checks in its order
     k0, k1 = as_pair("k_hat", k_hat)
     delta = as_scalar("delta_i", state.w - _norm(k0, k1))
-    rate = _rate(delta, _neighbour_deltas(neighbour_deltas), _mass_gain(params, mass))
+    return weight_advance(state, delta, _neighbour_deltas(neighbour_deltas), dt,
+                          _mass_gain(params, mass))
+
+
+def weight_advance(state: WeightState, delta: float, neighbour_deltas: list[float], dt: float,
+                   gain: float) -> WeightState:
+    """Unchecked core of `weight_step`: own delta (m^2), the neighbours' deltas (a list of
+    finite floats, m^2), dt >= 0 (s), gain k_w or k_w / M_i (1/s, `mass_gain`)."""
+    rate = _rate(delta, neighbour_deltas, gain)
     previous = rate if state.rate is None else state.rate
     w = state.w + 0.5 * dt * (rate + previous)
     if math.isfinite(w) and math.isfinite(rate):  # floats as WeightState stores them
         return new_frozen(WeightState, w=w, rate=rate)
     return WeightState(w=w, rate=rate)  # raises as before
+
+
+def neighbour_deltas(values) -> list[float]:
+    """The neighbours' deltas (m^2) as a list of finite floats, else ValueError."""
+    return _neighbour_deltas(values)
+
+
+def mass_gain(params: WeightParams, mass=None) -> float:
+    """The law's gain (1/s): k_w for "paper", k_w / max(M_i, mass_floor) for "pierson" (M_i
+    the cell mass, m^2)."""
+    return _mass_gain(params, mass)
 
 
 def fleet_weight_step(

@@ -116,3 +116,37 @@ def test_weight_exchange_uses_the_published_deltas():
     # rate = -k_w (delta_1 - delta_2) with delta_1 = 0 - |K_hat|
     d1 = -math.hypot(*st.k_hat)
     assert res.weight == pytest.approx(-0.2 * (d1 + 1.0) * 0.05)
+
+
+def test_table_path_equals_the_neighbour_list_path():
+    """step (a list of Neighbour) and step_table (columns, with the agent's own row) agree
+    exactly, step after step, including stale rows, the weight exchange and the hint."""
+    from swarm.agent import NeighbourTable
+
+    a = _agent(neighbour_timeout_s=0.5)
+    rng = np.random.default_rng(4)
+    st_list = st_table = a.initial_state(weight=0.1)
+    pose = np.array([3.0, 4.0, 0.5])
+    for k in range(12):
+        t = 0.05 * k
+        others = [_nb(j, *rng.uniform(0.5, 9.5, 2), r=0.1, w=float(rng.uniform(-0.2, 0.2)),
+                      delta=float(rng.normal()), stamp=t - (0.8 if j == 5 else 0.0),
+                      nbs=(1,) if j % 2 else ()) for j in range(2, 8)]
+        own = _nb(1, 0.0, 0.0)
+        res_l = a.step(st_list, tuple(pose), (0.1, 0.2), 0.1, others, t)
+        table = NeighbourTable.from_neighbours(others[:3] + [own] + others[3:])
+        res_t = a.step_table(st_table, tuple(pose), (0.1, 0.2), 0.1, table, t)
+        assert (res_l.v, res_l.omega, res_l.weight, res_l.delta) == \
+            (res_t.v, res_t.omega, res_t.weight, res_t.delta)
+        assert np.array_equal(res_l.target, res_t.target)
+        assert res_l.state.cell_neighbours == res_t.state.cell_neighbours
+        assert res_l.diagnostics["neighbours_used"] == res_t.diagnostics["neighbours_used"] == 5
+        st_list, st_table = res_l.state, res_t.state
+        pose = pose + [0.01, -0.01, 0.02]
+
+
+def test_nan_neighbour_delta_is_a_named_error():
+    a = _agent()
+    st = a.step(a.initial_state(), (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, nbs=(1,))], 0.0).state
+    with pytest.raises(ValueError, match="neighbour_deltas"):
+        a.step(st, (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, delta=float("nan"), nbs=(1,))], 0.05)

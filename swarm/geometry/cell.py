@@ -14,7 +14,7 @@ from . import tracing
 from .workspace import Workspace
 
 #: Rays cast on the first pass around the pole.
-N_RAYS = 24
+N_RAYS = 16
 #: Neighbours kept before pruning tests (nearest first); with fewer agents all are used.
 N_NEAREST = 12
 #: Relative tolerance of the Gauss-Kronrod error estimate of the area, per cell.

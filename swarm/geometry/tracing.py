@@ -22,7 +22,9 @@ from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 
 TWO_PI = 2.0 * math.pi
 #: Widest piece of a curved arc integrated by one Gauss-Kronrod rule (rad).
-PIECE_MAX = math.pi / 6.0
+PIECE_MAX = math.pi / 4.0
+#: Widest first piece of a curved arc in a boundary polygon, before bisection (rad).
+POLYGON_PIECE = math.pi / 24.0
 #: Adaptive quadrature stops halving below this width (rad) or after this many pieces.
 MIN_PIECE = 1e-7
 MAX_PIECES = 4096
@@ -253,15 +255,18 @@ def apex(x0, y0, x1, y1, x2, y2, x3, y3):
 
 
 @njit(cache=True)
-def reach_bound(phi, rho):
-    """Upper bound (m) of the distance from the pole to any point of a convex region.
+def reach_and_hull(phi, rho, px, py):
+    """Two bounds of a convex region from exact boundary distances ``rho`` along the increasing
+    angles ``phi`` around the pole (px, py) (m).
 
-    ``rho`` are exact boundary distances along the increasing angles ``phi``. The boundary
-    between consecutive rays lies in the triangle on their chord whose other sides extend the
-    neighbouring chords (convexity); the bound is the farthest triangle corner. inf when a
-    triangle does not close.
+    The boundary between consecutive rays lies in the triangle on their chord whose other sides
+    extend the neighbouring chords (convexity). Returns (reach, hull): the farthest triangle
+    corner from the pole (m), an upper bound of the distance to any point of the region, and
+    the points (m) whose convex hull contains the region (the boundary points and the apexes).
+    (inf, empty) when a triangle does not close.
     """
     m = len(phi)
+    hull = np.empty((2 * m, 2))
     xs = rho * np.cos(phi)
     ys = rho * np.sin(phi)
     best = 0.0
@@ -269,28 +274,11 @@ def reach_bound(phi, rho):
         k0, k2, k3 = (k - 1) % m, (k + 1) % m, (k + 2) % m
         ok, qx, qy, _ = apex(xs[k0], ys[k0], xs[k], ys[k], xs[k2], ys[k2], xs[k3], ys[k3])
         if not ok:
-            return _INF
+            return _INF, np.empty((0, 2))
         best = max(best, math.hypot(xs[k], ys[k]), math.hypot(qx, qy))
-    return best
-
-
-@njit(cache=True)
-def circumscribed(phi, rho, px, py):
-    """Points (m) whose convex hull contains a convex region: its exact boundary points along
-    the rays (pole (px, py), angles phi, distances rho) and the apexes of the triangles that
-    hold the boundary between consecutive rays. Empty when some triangle does not close."""
-    m = len(phi)
-    out = np.empty((2 * m, 2))
-    xs = rho * np.cos(phi)
-    ys = rho * np.sin(phi)
-    for k in range(m):
-        k0, k2, k3 = (k - 1) % m, (k + 1) % m, (k + 2) % m
-        ok, qx, qy, _ = apex(xs[k0], ys[k0], xs[k], ys[k], xs[k2], ys[k2], xs[k3], ys[k3])
-        if not ok:
-            return np.empty((0, 2))
-        out[2 * k, 0], out[2 * k, 1] = px + xs[k], py + ys[k]
-        out[2 * k + 1, 0], out[2 * k + 1, 1] = px + qx, py + qy
-    return out
+        hull[2 * k, 0], hull[2 * k, 1] = px + xs[k], py + ys[k]
+        hull[2 * k + 1, 0], hull[2 * k + 1, 1] = px + qx, py + qy
+    return best, hull
 
 
 @njit(cache=True)
@@ -724,8 +712,8 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     Neighbours are pruned: the nearest ``n_nearest`` first (or the indices in ``hint`` when it is
     not empty). Any other j is added, and the cell traced again, unless its region provably
     contains the cell traced so far: it contains the disk of radius ``reach`` (a rigorous bound
-    of the cell's extent) around p_i, or the ``circumscribed`` hull of the cell. Input numbers
-    are checked first (``check_config``).
+    of the cell's extent) around p_i, or the circumscribed hull of the cell
+    (``reach_and_hull``). Input numbers are checked first (``check_config``).
     Returns (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area,
     centroid, second, err, neighbors); site = (x_i, y_i, r_i, w_i), pole and centroid (2,).
     """
@@ -797,8 +785,8 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
         rho = np.empty(n_rays)
         for m in range(n_rays):
             rho[m] = t[:, m].min()
-        reach = math.hypot(px - p[i, 0], py - p[i, 1]) + reach_bound(phi, rho)
-        hull = circumscribed(phi, rho, px, py)
+        bound, hull = reach_and_hull(phi, rho, px, py)
+        reach = math.hypot(px - p[i, 0], py - p[i, 1]) + bound
         added = False
         for qq in range(n - 1):
             if not chosen[qq]:
@@ -874,8 +862,8 @@ def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
         ys.append(py + r_s * math.sin(s0))
         if is_straight(a, n_pairs, cons, site):
             continue
-        # Initial pieces of at most PIECE_MAX / 4, then depth-first bisection in angle order.
-        n0 = max(2, int(math.ceil(4.0 * (e0 - s0) / PIECE_MAX)))
+        # Initial pieces of at most POLYGON_PIECE, then depth-first bisection in angle order.
+        n0 = max(2, int(math.ceil((e0 - s0) / POLYGON_PIECE)))
         st_a = [0.0]
         st_b = [0.0]
         st_ra = [0.0]
