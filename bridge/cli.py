@@ -1,4 +1,5 @@
-"""Command line entry point of ``bridge``: the Kobuki serial backend and the Kobuki emulator."""
+"""Command line entry point of ``bridge``: the Kobuki serial backend, the ROS 2 backend, the
+Kobuki emulator and a stand-in ROS 2 base."""
 
 from __future__ import annotations
 
@@ -12,12 +13,14 @@ def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``bridge`` command and its subcommands."""
     parser = argparse.ArgumentParser(
         prog="bridge", description="Drive layer on the robot: connects an agent to a Kobuki base "
-        "over serial (ROS 2 backend to come).")
+        "over serial, or to a ROS 2 base driver (kobuki_ros) through rclpy.")
     sub = parser.add_subparsers(dest="command")
     k = sub.add_parser("kobuki", help="drive a Kobuki base over USB serial for robot N")
     k.add_argument("--robot", type=int, required=True, help="robot number N")
     k.add_argument("--device", default=None, help="serial device (default /dev/kobuki)")
-    k.add_argument("--config", default=None, help="TOML settings file (keys in docs/bridge.md)")
+    k.add_argument("--config", default=None, help="TOML settings file: fleet, robot, [zenoh], "
+                   "[kobuki] (docs/bridge.md)")
+    k.add_argument("--fleet", default=None, help="fleet name (overrides the config file's)")
     k.add_argument("--command-timeout", type=float, default=None, dest="command_timeout_s",
                    help="watchdog: stop when no agent command for this long, s (default 0.5)")
     k.add_argument("--accel-limit", action="store_true", default=None,
@@ -30,6 +33,33 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--heading", choices=("gyro", "encoders"), default=None,
                    help="heading source (default gyro)")
     k.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+
+    r = sub.add_parser("ros2", help="drive a base through ROS 2 topics (kobuki_ros) for robot N")
+    r.add_argument("--robot", type=int, required=True, help="robot number N")
+    r.add_argument("--config", default=None, help="TOML settings file: fleet, robot, [zenoh], "
+                   "[ros2] (docs/bridge.md)")
+    r.add_argument("--fleet", default=None, help="fleet name (overrides the config file's)")
+    r.add_argument("--namespace", default=None, help="ROS namespace of the base (e.g. tb5)")
+    r.add_argument("--command-topic", default=None, dest="command_topic",
+                   help="geometry_msgs/Twist topic (default commands/velocity)")
+    r.add_argument("--odom-topic", default=None, dest="odom_topic",
+                   help="nav_msgs/Odometry topic (default odom)")
+    r.add_argument("--command-timeout", type=float, default=None, dest="command_timeout_s",
+                   help="watchdog: stop when no agent command for this long, s (default 0.5)")
+    r.add_argument("--initial-pose", type=float, nargs=3, default=None,
+                   metavar=("X", "Y", "THETA"), help="start pose in the bridge frame (m, m, rad)")
+    r.add_argument("--domain-id", type=int, default=None,
+                   help="ROS domain id (default: ROS_DOMAIN_ID or 0)")
+    r.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+
+    f = sub.add_parser("ros2-fake-base", help="a unicycle standing in for kobuki_ros: "
+                       "Twist in, Odometry out")
+    f.add_argument("--namespace", default="", help="ROS namespace (e.g. tb5)")
+    f.add_argument("--odom-origin", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                   metavar=("X", "Y", "THETA"), help="start pose in the odometry frame")
+    f.add_argument("--rate", type=float, default=50.0, help="odometry rate, Hz (default 50)")
+    f.add_argument("--domain-id", type=int, default=None, help="ROS domain id")
+    f.add_argument("--duration", type=float, default=None, help="stop after S s (default never)")
 
     e = sub.add_parser("kobuki-emulator", help="a fake Kobuki on a pseudo-terminal")
     e.add_argument("--link", default=None,
@@ -51,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "kobuki":
         return _kobuki(args)
+    if args.command == "ros2":
+        return _ros2(args)
+    if args.command == "ros2-fake-base":
+        return _fake_base(args)
     if args.command == "kobuki-emulator":
         return _emulator(args)
     parser.print_help()
@@ -79,6 +113,61 @@ def _kobuki(args: argparse.Namespace) -> int:
         print(f"bridge kobuki: {exc}", file=sys.stderr)
         return 2
     return run_backend(link, config)
+
+
+def _ros2(args: argparse.Namespace) -> int:
+    from .config import load_ros2_config
+    from .link import LinkUnavailable, open_link
+    from .ros2 import rclpy_available
+
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    overrides = {"namespace": args.namespace, "command_topic": args.command_topic,
+                 "odom_topic": args.odom_topic, "command_timeout_s": args.command_timeout_s,
+                 "initial_pose": args.initial_pose}
+    try:
+        config = load_ros2_config(args.config, overrides)
+    except (OSError, ValueError) as exc:
+        print(f"bridge ros2: bad settings: {exc}", file=sys.stderr)
+        return 2
+    ok, why = rclpy_available()
+    if not ok:
+        print(f"bridge ros2: {why}", file=sys.stderr)
+        return 2
+    from .ros2.backend import run_ros2_backend
+
+    try:
+        link = open_link(args)
+    except LinkUnavailable as exc:
+        print(f"bridge ros2: {exc}", file=sys.stderr)
+        return 2
+    return run_ros2_backend(link, config, domain_id=args.domain_id)
+
+
+def _fake_base(args: argparse.Namespace) -> int:
+    from .kobuki.backend import install_stop_signals
+    from .ros2 import rclpy_available
+
+    ok, why = rclpy_available()
+    if not ok:
+        print(f"bridge ros2-fake-base: {why}", file=sys.stderr)
+        return 2
+    from .ros2.fake_base import FakeBase
+
+    stop = threading.Event()
+    install_stop_signals(stop)
+    base = FakeBase(args.namespace, rate_hz=args.rate, odom_origin=tuple(args.odom_origin),
+                    domain_id=args.domain_id).start()
+    try:
+        ns = "/" + base.namespace if base.namespace else ""
+        print(f"fake base: {ns}/commands/velocity -> {ns}/odom at {args.rate:g} Hz", flush=True)
+        stop.wait(args.duration)
+    finally:
+        base.stop()
+        x, y, th = base.truth()
+        print(f"fake base: stopped; {len(base.commands())} commands, {base.published} odometry "
+              f"messages; truth x={x:.4f} y={y:.4f} theta={th:.4f}", flush=True)
+    return 0
 
 
 def _emulator(args: argparse.Namespace) -> int:
@@ -110,3 +199,7 @@ def _emulator(args: argparse.Namespace) -> int:
               f"{emu.stats.commands} commands, {emu.stats.faults} faults; "
               f"truth x={x:.4f} y={y:.4f} theta={th:.4f}", flush=True)
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

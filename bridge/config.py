@@ -1,7 +1,16 @@
-"""Settings of ``bridge kobuki``: defaults, a TOML file (``--config``), command-line overrides.
+"""Settings of ``bridge``: defaults, a TOML file (``--config``), command-line overrides.
 
-The file holds flat keys, at top level or under a ``[kobuki]`` table, e.g.::
+The file (as ``deploy render`` writes it) holds the robot's identity and Zenoh settings at the
+top, and each backend's settings in its own table::
 
+    fleet = "lab"                # key namespace (docs/protocol.md)
+    robot = 1                    # optional; --robot overrides it
+    status_hz = 1.0              # drive_status rate (Hz)
+
+    [zenoh]                      # parsed exactly like the agent's [zenoh] (swarm/config.py)
+    config_file = "zenoh-bridge.json5"   # or listen / connect / mode / multicast / lease_ms
+
+    [kobuki]                     # bridge kobuki
     device = "/dev/kobuki"
     command_timeout_s = 0.5      # watchdog (s)
     max_v = 0.7                  # m/s
@@ -23,6 +32,14 @@ The file holds flat keys, at top level or under a ``[kobuki]`` table, e.g.::
     stall_timeout_s = 0.1
     reconnect_interval_s = 1.0
 
+    [ros2]                       # bridge ros2: the same drive keys (command_timeout_s, max_v,
+    namespace = "tb5"            # max_omega, accel_limit and its limits, r0, drift_per_m,
+    command_topic = "commands/velocity"  # r_max, initial_pose), and its own below
+    odom_topic = "odom"
+    resend_hz = 20.0             # the current twist is re-published at this rate
+    odom_timeout_s = 0.5         # no odometry for this long: device trouble, stop
+
+Flat drive keys at the top level (the older layout) are still read, under the backend's table.
 Unknown keys and wrong types are errors with the key named.
 """
 
@@ -33,8 +50,36 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from swarm.transport import ZenohSettings
+
 from .core import CoreConfig
 from .kobuki.limiter import LimiterConfig
+
+BACKENDS = ("kobuki", "ros2")
+_IDENTITY_KEYS = ("fleet", "robot", "status_hz", "zenoh")
+
+
+@dataclass(frozen=True)
+class Identity:
+    """Who the bridge is on the fleet's network: fleet, robot id, Zenoh settings, status rate."""
+
+    fleet: str
+    robot: int
+    zenoh: ZenohSettings
+    status_hz: float = 1.0
+
+
+@dataclass
+class Ros2Config:
+    """Everything ``bridge ros2`` needs besides the link."""
+
+    core: CoreConfig = field(default_factory=CoreConfig)
+    namespace: str = ""
+    command_topic: str = "commands/velocity"
+    odom_topic: str = "odom"
+    resend_hz: float = 20.0
+    odom_timeout_s: float = 0.5
+    tick_s: float = 0.01
 
 
 @dataclass
@@ -96,15 +141,65 @@ def apply_settings(cfg: BridgeConfig, values: dict) -> BridgeConfig:
     return cfg
 
 
+_ROS2_DRIVE_KEYS = {"command_timeout_s", "max_v", "max_omega", "accel_limit", "r0",
+                    "drift_per_m", "r_max", "initial_pose", *_LIMITER_KEYS}
+_ROS2_KEYS = {"namespace": str, "command_topic": str, "odom_topic": str, "resend_hz": float,
+              "odom_timeout_s": float, "tick_s": float}
+
+
+def apply_ros2_settings(cfg: Ros2Config, values: dict) -> Ros2Config:
+    """Apply flat ``key: value`` settings of ``bridge ros2`` to ``cfg`` (in place; returns it)."""
+    drive = {}
+    for key, value in values.items():
+        if value is None:
+            continue
+        if key in _ROS2_KEYS:
+            setattr(cfg, key, _typed(key, value, _ROS2_KEYS[key]))
+        elif key in _ROS2_DRIVE_KEYS:
+            drive[key] = value
+        else:
+            raise ValueError(f"unknown setting {key!r}")
+    probe = BridgeConfig(core=cfg.core)
+    apply_settings(probe, drive)
+    for name in ("command_topic", "odom_topic"):
+        if not getattr(cfg, name).strip("/"):
+            raise ValueError(f"{name} must be a topic name")
+    if not (cfg.resend_hz > 0 and cfg.odom_timeout_s > 0 and cfg.tick_s > 0):
+        raise ValueError("resend_hz, odom_timeout_s and tick_s must be > 0")
+    if math.isinf(cfg.odom_timeout_s) or math.isinf(cfg.resend_hz):
+        raise ValueError("resend_hz and odom_timeout_s must be finite")
+    return cfg
+
+
+def read_file(path: str | Path | None) -> dict:
+    """The TOML mapping at ``path`` ({} for None); OSError or ValueError naming the file."""
+    if path is None:
+        return {}
+    with open(path, "rb") as fh:
+        try:
+            return tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path}: invalid TOML: {exc}") from None
+
+
+def _backend_table(data: dict, backend: str, path) -> dict:
+    """The flat settings of ``backend``: top-level drive keys, then its own table over them."""
+    flat = {k: v for k, v in data.items() if k not in _IDENTITY_KEYS and k not in BACKENDS}
+    table = data.get(backend, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: [{backend}] must be a table")
+    for other in BACKENDS:
+        if other != backend and other in data and not isinstance(data[other], dict):
+            raise ValueError(f"{path}: [{other}] must be a table")
+    return {**flat, **table}
+
+
 def load_config(path: str | Path | None, overrides: dict | None = None) -> BridgeConfig:
-    """Defaults, then the TOML file at ``path`` (if any), then ``overrides`` (None = unset)."""
+    """``bridge kobuki``: defaults, then the file at ``path`` (if any; its ``[kobuki]`` table
+    and flat top-level keys), then ``overrides`` (None = unset)."""
     cfg = BridgeConfig(core=CoreConfig(limiter=LimiterConfig()))
     if path is not None:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-        if "kobuki" in data and isinstance(data["kobuki"], dict):
-            top = {k: v for k, v in data.items() if k != "kobuki"}
-            data = {**top, **data["kobuki"]}
+        data = _backend_table(read_file(path), "kobuki", path)
         try:
             apply_settings(cfg, data)
         except ValueError as exc:
@@ -112,3 +207,46 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Bridg
     if overrides:
         apply_settings(cfg, overrides)
     return cfg
+
+
+def load_ros2_config(path: str | Path | None, overrides: dict | None = None) -> Ros2Config:
+    """``bridge ros2``: defaults, then the file's ``[ros2]`` table (and flat top-level keys),
+    then ``overrides`` (None = unset)."""
+    cfg = Ros2Config(core=CoreConfig(limiter=LimiterConfig()))
+    if path is not None:
+        data = _backend_table(read_file(path), "ros2", path)
+        try:
+            apply_ros2_settings(cfg, data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    if overrides:
+        apply_ros2_settings(cfg, overrides)
+    return cfg
+
+
+def load_identity(path: str | Path | None, robot: int | None = None,
+                  fleet: str | None = None) -> Identity:
+    """Fleet, robot and Zenoh settings from the file at ``path`` (``robot`` and ``fleet``
+    override it). The ``[zenoh]`` table goes through the agent's own parser
+    (``swarm.config.parse_agent_config``), so both processes read it the same way, with a
+    relative ``config_file`` resolved against the file's folder."""
+    from swarm.config import ConfigError, parse_agent_config
+
+    data = read_file(path)
+    where = f"{path}: " if path is not None else ""
+    fleet = fleet if fleet is not None else data.get("fleet")
+    if fleet is None:
+        raise ValueError(f"{where}fleet: missing (in the config file or --fleet)")
+    status_hz = data.get("status_hz", 1.0)
+    if isinstance(status_hz, bool) or not isinstance(status_hz, (int, float)) \
+            or not (0 < status_hz <= 50):
+        raise ValueError(f"{where}status_hz: must be a number in (0, 50], got {status_hz!r}")
+    probe = {"fleet": fleet, "scenario": "-", "zenoh": data.get("zenoh", {})}
+    if "robot" in data:
+        probe["robot"] = data["robot"]
+    base = Path(path).parent if path is not None else Path(".")
+    try:
+        agent_like = parse_agent_config(probe, robot, base)
+    except ConfigError as exc:
+        raise ValueError(f"{where}{exc}") from None
+    return Identity(agent_like.fleet, agent_like.robot, agent_like.zenoh, float(status_hz))

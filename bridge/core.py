@@ -30,7 +30,7 @@ from .kobuki.feedback import (BUMPER_CENTRE, BUMPER_LEFT, BUMPER_RIGHT, CLIFF_CE
                               CLIFF_RIGHT, WHEEL_DROP_LEFT, WHEEL_DROP_RIGHT, Feedback)
 from .kobuki.kinematics import velocity_to_speed_radius
 from .kobuki.limiter import AccelerationLimiter, LimiterConfig
-from .kobuki.odometry import DiffDriveOdometry
+from .kobuki.odometry import DiffDriveOdometry, wrap_angle
 from .link import AgentCommand, Pose, PositionFix
 
 EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connected",
@@ -100,14 +100,80 @@ def _describe(kind: str, bits: int) -> str:
     return ("active: " + " ".join(names)) if names else "released"
 
 
+class ExternalOdometry:
+    """The bridge frame over a base's own odometry frame (the ROS 2 backend's ``odom`` topic).
+
+    The bridge pose is ``anchor (+) inverse(baseline) (+) odom``: the first sample after
+    ``reinit`` (a (re)connect) becomes the baseline, so the pose starts at the anchor
+    (``initial_pose``, then each fix) and never jumps when the base restarts its odometry.
+    ``distance`` sums the travelled path. A sample that moves more than ``max_jump_m`` from
+    the previous one is ignored; ``max_bad`` of them in a row re-baseline.
+    """
+
+    def __init__(self, max_jump_m: float = 0.5, max_bad: int = 3) -> None:
+        self.max_jump_m = float(max_jump_m)
+        self.max_bad = int(max_bad)
+        self.x = self.y = self.theta = 0.0
+        self.v = self.omega = 0.0
+        self.distance = 0.0
+        self._anchor = (0.0, 0.0, 0.0)
+        self._base: tuple[float, float, float] | None = None
+        self._last: tuple[float, float, float] | None = None
+        self._bad = 0
+
+    def reinit(self) -> None:
+        """Forget the odometry frame: the next sample becomes the baseline (pose kept)."""
+        self._anchor = (self.x, self.y, self.theta)
+        self._base = self._last = None
+        self._bad = 0
+        self.v = self.omega = 0.0
+
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """Put the robot at (x, y, theta) in the bridge frame now (start pose, a fix)."""
+        self.x, self.y, self.theta = float(x), float(y), wrap_angle(float(theta))
+        self._anchor = (self.x, self.y, self.theta)
+        self._base = self._last
+
+    def update(self, x: float, y: float, theta: float, v: float, omega: float) -> bool:
+        """Take one odometry sample (odom frame m, rad; twist m/s, rad/s); False if ignored."""
+        vals = (x, y, theta, v, omega)
+        if not all(isinstance(a, (int, float)) and math.isfinite(a) for a in vals):
+            return False
+        x, y, theta = float(x), float(y), float(theta)
+        if self._last is not None:
+            step = math.hypot(x - self._last[0], y - self._last[1])
+            if step > self.max_jump_m:
+                self._bad += 1
+                if self._bad < self.max_bad:
+                    return False
+                self.reinit()  # the base restarted its odometry: re-baseline
+            else:
+                self.distance += step
+        self._bad = 0
+        if self._base is None:
+            self._base = (x, y, theta)
+        bx, by, bth = self._base
+        dx, dy = x - bx, y - by
+        c, s = math.cos(-bth), math.sin(-bth)
+        rx, ry, rth = c * dx - s * dy, s * dx + c * dy, theta - bth  # odom relative to baseline
+        ax, ay, ath = self._anchor
+        c, s = math.cos(ath), math.sin(ath)
+        self.x, self.y = ax + c * rx - s * ry, ay + s * rx + c * ry
+        self.theta = wrap_angle(ath + rth)
+        self.v, self.omega = float(v), float(omega)
+        self._last = (x, y, theta)
+        return True
+
+
 class DriveCore:
     """Watchdog, command shaping and odometry of one robot (see the module docstring)."""
 
-    def __init__(self, config: CoreConfig | None = None) -> None:
+    def __init__(self, config: CoreConfig | None = None, odometry=None) -> None:
         self.config = config or CoreConfig()
         self.config.validate()
         self.stats = CoreStats()
-        self.odometry = DiffDriveOdometry(heading=self.config.heading)
+        # DiffDriveOdometry (Kobuki encoders and gyro) or ExternalOdometry (a ROS 2 odom topic)
+        self.odometry = odometry or DiffDriveOdometry(heading=self.config.heading)
         self.odometry.set_pose(*self.config.initial_pose)
         self.limiter = AccelerationLimiter(self.config.limiter)
         self._events: list[tuple[str, str]] = []
@@ -222,6 +288,25 @@ class DriveCore:
         self._update_reasons(now)
         return pose
 
+    def on_odometry(self, x: float, y: float, theta: float, v: float, omega: float,
+                    now: float) -> Pose | None:
+        """Take one odometry sample of a base that integrates its own (the ROS 2 backend):
+        pose in the base's odometry frame (m, rad) and its twist (m/s, rad/s). The core's
+        odometry must be an ``ExternalOdometry``. Returns the pose to publish, or None when the
+        sample was ignored (not finite, or an implausible jump)."""
+        self.stats.packets += 1
+        if not self._streaming:
+            self._streaming = True
+        if not self.odometry.update(x, y, theta, v, omega):
+            self.stats.implausible_samples += 1
+            self._event("packet_error", "odometry sample not finite or an implausible jump")
+            self._update_reasons(now)
+            return None
+        pose = self.pose(now)
+        self.last_pose = pose
+        self._update_reasons(now)
+        return pose
+
     def pose(self, stamp: float) -> Pose:
         """Current pose, twist and radius, stamped ``stamp`` (s)."""
         o = self.odometry
@@ -254,16 +339,21 @@ class DriveCore:
         self._update_reasons(now)
         return self._reasons or ()
 
-    def wire_command(self, now: float) -> tuple[int, int]:
-        """BaseControl (speed mm/s, radius mm) to send at ``now``."""
+    def twist_command(self, now: float) -> tuple[float, float]:
+        """The twist (v m/s, omega rad/s) to send at ``now``: (0, 0) while a stop reason holds,
+        else the newest command, clamped and (optionally) acceleration-limited."""
         self._update_reasons(now)
         if self._reasons:
             self.limiter.reset(0.0, 0.0, now)
-            return 0, 0
+            return 0.0, 0.0
         v, w = self._cmd.v, self._cmd.omega
         if self.config.accel_limit:
             v, w = self.limiter.limit(v, w, now)
-        return velocity_to_speed_radius(v, w)
+        return v, w
+
+    def wire_command(self, now: float) -> tuple[int, int]:
+        """BaseControl (speed mm/s, radius mm) to send at ``now``."""
+        return velocity_to_speed_radius(*self.twist_command(now))
 
     def drain_events(self) -> list[tuple[str, str]]:
         """Events since the last call, oldest first: (kind, detail)."""

@@ -1,6 +1,6 @@
 """The bridge's side of the agent link: a small interface, an in-memory implementation, a factory.
 
-A backend (``bridge kobuki``, later ``bridge ros2``) talks to its agent only through a
+A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
 ``DriveLink``. Contract, all times on this process's ``time.monotonic()`` clock (s):
 
 - ``latest_command() -> AgentCommand | None``: the newest velocity command (v m/s, omega rad/s,
@@ -22,8 +22,10 @@ A backend (``bridge kobuki``, later ``bridge ros2``) talks to its agent only thr
   ``bridge.core.EVENT_KINDS``). Same threading rule as publish_pose.
 - ``close()``: release the transport. Called once at shutdown, after the final stop was sent.
 
-Implementations: ``LoopbackLink`` (in memory, for tests and benchmarks) and, to come, the Zenoh
-link (``open_link``).
+Implementations: ``LoopbackLink`` (in memory, for tests and benchmarks) and the Zenoh link
+(``bridge.zenoh_link.ZenohLink``, built from the command line by ``open_link``). A link may also
+offer ``set_status_source(callable)``: the backend then hands it its counters for the drive's
+status messages.
 """
 
 from __future__ import annotations
@@ -181,8 +183,19 @@ class LoopbackLink:
 
 
 def open_link(args: argparse.Namespace) -> DriveLink:
-    """The agent link of ``bridge kobuki`` for robot ``args.robot`` (the Zenoh link, to come)."""
-    raise LinkUnavailable(
-        f"Zenoh link not available yet: the bridge for robot {getattr(args, 'robot', '?')} has no "
-        "agent link to run against (the Zenoh transport of swarm/wire.py is being written; "
-        "see issue 5). Use `bridge kobuki-emulator` with the tests or bench/kobuki.py meanwhile.")
+    """The Zenoh link of a ``bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
+    file ``args.config`` (``args.robot`` and ``args.fleet``, where given, override the file).
+    Raises LinkUnavailable with the reason when the settings are wrong or no session opens."""
+    from .config import load_identity
+    from .zenoh_link import ZenohLink
+
+    try:
+        ident = load_identity(getattr(args, "config", None), getattr(args, "robot", None),
+                              getattr(args, "fleet", None))
+    except (OSError, ValueError) as exc:
+        raise LinkUnavailable(f"bad link settings: {exc}") from None
+    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz)
+    try:
+        return link.open()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+        raise LinkUnavailable(f"cannot open the Zenoh session: {exc}") from None

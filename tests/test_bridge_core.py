@@ -184,10 +184,10 @@ def test_loopback_link_waits_for_new_commands():
     assert link.take_fix()[:2] == (1.0, 2.0) and link.take_fix() is None
 
 
-def test_open_link_says_zenoh_is_not_there_yet():
+def test_open_link_needs_a_fleet():
     class Args:
         robot = 4
-    with pytest.raises(LinkUnavailable, match="Zenoh link not available yet"):
+    with pytest.raises(LinkUnavailable, match="fleet: missing"):
         open_link(Args())
 
 

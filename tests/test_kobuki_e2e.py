@@ -224,7 +224,7 @@ def test_sigterm_stops_the_robot_and_exits():
                 proc.wait()
 
 
-def test_emulator_command_prints_its_device_and_kobuki_command_needs_the_link(tmp_path):
+def test_emulator_command_prints_its_device_and_kobuki_command_needs_a_fleet(tmp_path):
     dev = tmp_path / "kobuki"
     out = subprocess.run([sys.executable, "-c", "from bridge.cli import main; raise SystemExit("
                           f"main(['kobuki-emulator', '--link', {str(dev)!r}, '--duration', '0.3',"
@@ -235,4 +235,4 @@ def test_emulator_command_prints_its_device_and_kobuki_command_needs_the_link(tm
     out = subprocess.run([sys.executable, "-c", "from bridge.cli import main; raise SystemExit("
                           "main(['kobuki', '--robot', '2', '--device', '/nonexistent']))"],
                          capture_output=True, text=True, timeout=20)
-    assert out.returncode == 2 and "Zenoh link not available yet" in out.stderr
+    assert out.returncode == 2 and "fleet: missing" in out.stderr

@@ -91,6 +91,24 @@ class KobukiBackend:
         finally:
             self.stop()
 
+    def status_values(self) -> dict[str, float | int]:
+        """Counters of the backend, its core and its driver (for drive_status)."""
+        now = self.clock()
+        with self._lock:
+            reasons = self.core.stop_reasons(now)
+            vals: dict[str, float | int] = {f"core_{k}": v for k, v in vars(self.core.stats).items()}
+            pose = self.core.last_pose
+        vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
+        for k, v in vars(getattr(self.driver, "stats", object())).items():
+            if isinstance(v, (int, float)):
+                vals[f"serial_{k}"] = v
+        vals["stopped"] = int(bool(reasons))
+        vals["connected"] = int(bool(self.driver.connected))
+        if pose is not None:
+            vals["radius"] = float(pose.radius)
+            vals["distance"] = float(self.core.odometry.distance)
+        return vals
+
     # -- writes -------------------------------------------------------------------------------
     def _send_locked(self, now: float) -> bool:
         speed, radius = self.core.wire_command(now)
@@ -197,6 +215,8 @@ def run_backend(link: DriveLink, config: BridgeConfig) -> int:
     stop_event = threading.Event()
     install_stop_signals(stop_event)
     backend = KobukiBackend(link, config)
+    if hasattr(link, "set_status_source"):
+        link.set_status_source(backend.status_values)
     try:
         backend.run(stop_event)
     finally:
