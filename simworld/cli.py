@@ -78,6 +78,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scenario seconds per wall second (default 1; below 1 for big fleets)")
     flt.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease, ms (default 1000)")
     _common(flt)
+    inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
+                         "states or spoofed ids on a fleet's keys")
+    inj.add_argument("--fleet", required=True)
+    inj.add_argument("--connect", action="append", default=[], help="Zenoh endpoint (repeatable)")
+    inj.add_argument("--mode", required=True, choices=("flood", "nan", "spoof"))
+    inj.add_argument("--robots", required=True, help="the fleet's robot ids, comma separated")
+    inj.add_argument("--robot", type=int, default=None, help="target robot (default: random)")
+    inj.add_argument("--rate", type=float, default=10000.0, help="messages per second")
+    inj.add_argument("--duration", type=float, required=True, help="seconds (wall clock)")
+    inj.add_argument("--seed", type=int, default=0)
     return parser
 
 
@@ -129,6 +139,24 @@ def _serve(args) -> int:
                         time_scale=args.time_scale, duration_s=args.duration,
                         out_dir=args.out, estimator=args.estimator, mcap=not args.no_mcap)
     return serve(sc, opts)
+
+
+def _inject(args) -> int:
+    from swarm.transport import ZenohSettings
+
+    from . import run as runs
+    from .inject import run_injector
+
+    try:
+        robots = [int(x) for x in args.robots.split(",") if x]
+        z = ZenohSettings(connect=tuple(args.connect))
+        out = run_injector(args.fleet, robots, args.robot, args.mode, args.rate, args.duration,
+                           z, args.seed)
+    except ValueError as exc:
+        raise runs.RunError(str(exc)) from None
+    print(f"sent {out['sent']} {out['mode']} messages in {out['elapsed_s']:.2f} s "
+          f"({out['rate']:.0f} per second)")
+    return 0
 
 
 def _fleet(args, progress: bool) -> int:
@@ -227,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
             return _serve(args)
         elif args.command == "fleet":
             return _fleet(args, progress)
+        elif args.command == "inject":
+            return _inject(args)
         else:
             command = "simworld report " + " ".join(args.scenarios) + (
                 f" --docs {args.docs}" if args.docs else "") + (

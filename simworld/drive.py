@@ -60,28 +60,42 @@ class WorldNode:
         self.commands = np.zeros((n, 2))
         self.command_at = np.full(n, -math.inf)
         self._holding = np.zeros(n, dtype=bool)
-        self.seq = wire.SequenceFilter()
+        self.seq = wire.SequenceFilter(stale_s=self.timeout)
         self.rejections = RejectionLog(log)
         self.stats = DriveStats(np.zeros(n, int), np.zeros(n, int), np.zeros(n, int),
                                 np.zeros(n, int), np.zeros(n))
         self._headers = {rid: wire.Sequencer(rid, epoch_ns, wall_clock) for rid in self.ids}
+        self._wall_clock = wall_clock
         self._pose_keys = {rid: keys.topic(fleet, rid, "pose") for rid in self.ids}
         self.t = 0.0
+
+    def screen(self, key: str, payload) -> wire.Cmd | None:
+        """The validated command of a received sample, or None (rejection counted). Used as
+        the command inbox's screen, so garbage never supersedes a genuine command."""
+        if isinstance(payload, wire.Cmd):
+            return payload
+        parsed = keys.parse(key)
+        if parsed is None or parsed[0] != self.fleet or parsed[2] != "cmd" \
+                or parsed[1] not in self.index:
+            self.rejections.reject("bad_key", key[:80])
+            return None
+        try:
+            msg = wire.decode(payload, "cmd", parsed[1])
+        except wire.WireError as exc:
+            self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
+            return None
+        if not wire.epoch_plausible(msg.header, self._wall_clock()):
+            self.rejections.reject("epoch_future", f"robot {msg.header.id}")
+            return None
+        return msg
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate command messages and keep each robot's newest."""
         for key, payload, at in items:
-            parsed = keys.parse(key)
-            if parsed is None or parsed[0] != self.fleet or parsed[2] != "cmd" \
-                    or parsed[1] not in self.index:
-                self.rejections.reject("bad_key", key[:80])
+            msg = self.screen(key, payload)
+            if msg is None:
                 continue
-            try:
-                msg = wire.decode(payload, "cmd", parsed[1])
-            except wire.WireError as exc:
-                self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
-                continue
-            if not self.seq.accept(msg):
+            if not self.seq.accept(msg, at):
                 self.rejections.reject("replay", f"cmd of robot {msg.header.id}")
                 continue
             k = self.index[msg.header.id]

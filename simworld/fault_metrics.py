@@ -48,6 +48,10 @@ def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
     index = {int(r): k for k, r in enumerate(ids)}
     out = []
     for f in faults:
+        if f.kind not in ("kill", "freeze", "restart"):
+            out.append({"kind": f.kind, "robot": f.robot, "at_s": f.at_s,
+                        "duration_s": f.duration_s, "rate": f.rate})
+            continue
         d = index[f.robot]
         listed = np.array([any(f.robot in neighbours[r][k] for k in range(len(ids))
                                if k != d and live[r, k]) for r in range(len(t))], dtype=bool)

@@ -13,9 +13,17 @@ per link.
 - ``partition``: for ``duration_s``, robots in different ``groups`` (lists of ids; robots in no
   group form one more group) cannot hear each other's gossip;
 - ``network``: for ``duration_s``, the LinkSpec keys given replace the normal impairment of the
-  ``links`` listed (default all three) of the ``robots`` listed (default every robot).
+  ``links`` listed (default all three) of the ``robots`` listed (default every robot);
+- ``duplicate_id``: for ``duration_s``, a second agent process runs with robot ``robot``'s id;
+- ``flood``: for ``duration_s``, a separate process sends ``rate`` (default 10000) malformed and
+  near-valid messages per second to robot ``robot``'s keys (every robot's without ``robot``);
+- ``nan_state``: for ``duration_s``, states with NaN or infinite fields on robot ``robot``'s key
+  (``rate`` default 50 per second);
+- ``spoof``: for ``duration_s``, well-formed states on robot ``robot``'s key claiming another
+  robot's id, and claiming its own id from a foreign process (``rate`` default 50).
 
-Process faults are carried out by the fleet launcher, network faults by every receiver.
+Process faults (including the injectors) are carried out by the fleet launcher, network faults
+by every receiver.
 """
 
 from __future__ import annotations
@@ -29,8 +37,11 @@ from swarm.impairment import (LINKS, LinkSpec, NetworkSpec, Partition, Window, g
                               link_spec)
 
 PROCESS_KINDS = ("kill", "freeze", "restart")
+INJECTOR_KINDS = ("duplicate_id", "flood", "nan_state", "spoof")
 NETWORK_KINDS = ("partition", "network")
-FAULT_KINDS = PROCESS_KINDS + NETWORK_KINDS
+FAULT_KINDS = PROCESS_KINDS + INJECTOR_KINDS + NETWORK_KINDS
+#: Default message rates (per second) of the injectors.
+DEFAULT_RATE = {"flood": 10000.0, "nan_state": 50.0, "spoof": 50.0, "duplicate_id": 0.0}
 
 
 @dataclass(frozen=True)
@@ -39,8 +50,9 @@ class ProcessFault:
 
     kind: str
     at_s: float
-    robot: int
+    robot: int | None
     duration_s: float = 0.0
+    rate: float = 0.0  # messages per second (injectors)
 
 
 def _num(value: Any, path: str, *, ge: float = 0.0) -> float:
@@ -113,6 +125,20 @@ def parse_faults(items: Any, robot_ids: Sequence[int], network: NetworkSpec
             if kind == "freeze" and dur <= 0:
                 raise ValueError(f"{path}.duration_s: a freeze needs a duration > 0")
             procs.append(ProcessFault(kind, at, robot, dur))
+        elif kind in INJECTOR_KINDS:
+            _only(f, {"kind", "at_s", "robot", "duration_s", "rate"}, path)
+            robot = None
+            if "robot" in f:
+                robot = _ids([f["robot"]], f"{path}.robot", known)[0]
+            elif kind != "flood":
+                raise ValueError(f"{path}.robot: missing required key")
+            dur = _num(f.get("duration_s", 0.0), f"{path}.duration_s")
+            if dur <= 0:
+                raise ValueError(f"{path}.duration_s: {kind} needs a duration > 0")
+            rate = _num(f.get("rate", DEFAULT_RATE[kind]), f"{path}.rate")
+            if kind != "duplicate_id" and rate <= 0:
+                raise ValueError(f"{path}.rate: must be > 0")
+            procs.append(ProcessFault(kind, at, robot, dur, rate))
         elif kind == "partition":
             _only(f, {"kind", "at_s", "duration_s", "groups"}, path)
             dur = _num(f.get("duration_s", 1e9), f"{path}.duration_s")

@@ -137,7 +137,7 @@ class Fleet:
     def _spawn(self, role: str, robot: int | None, argv: list[str]) -> Child:
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        name = "world" if robot is None else f"agent-{robot}"
+        name = "world" if role == "world" else f"{role}-{robot if robot is not None else 'all'}"
         suffix = sum(1 for c in self.children if c.role == role and c.robot == robot)
         path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
         f = open(path, "ab")
@@ -149,8 +149,9 @@ class Fleet:
         self.children.append(child)
         return child
 
-    def _agent_argv(self, robot: int) -> list[str]:
-        cfg = self.out / "config" / f"agent-{robot}.toml"
+    def _agent_argv(self, robot: int, impostor: bool = False) -> list[str]:
+        name = f"impostor-{robot}" if impostor else f"agent-{robot}"
+        cfg = self.out / "config" / f"{name}.toml"
         return [sys.executable, "-m", "swarm.cli", "agent", "--id", str(robot),
                 "--config", str(cfg), "--log-level", "info"]
 
@@ -168,6 +169,14 @@ class Fleet:
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
                 pose_s=max(0.5, 5.0 / pose_hz))
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
+            if any(f.kind == "duplicate_id" and f.robot == rid for f in self.sc.faults):
+                # Same robot id, its own process: no listener of its own (the port is taken).
+                text = agent_config_text(
+                    self.fleet, rid, self.scenario_path, self.estimator,
+                    str(self.start_file), self.time_scale, [], world_ep + agent_eps[:2],
+                    self.lease_ms, neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
+                    pose_s=max(0.5, 5.0 / pose_hz))
+                (cfg_dir / f"impostor-{rid}.toml").write_text(text)
 
     def _live_view(self, states: Inbox, agents: Liveliness) -> dict:
         """What the progress line shows: agents alive, the largest |C - P| (m) and K_hat of
@@ -209,10 +218,36 @@ class Fleet:
                 return c
         return None
 
+    def _injector_argv(self, f: ProcessFault) -> list[str]:
+        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof"}[f.kind]
+        argv = [sys.executable, "-m", "simworld.cli", "inject", "--fleet", self.fleet,
+                "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
+                "--duration", str(f.duration_s / self.time_scale),
+                "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
+        if f.robot is not None:
+            argv += ["--robot", str(f.robot)]
+        return argv
+
     def _do_fault(self, f: ProcessFault, phase: str) -> None:
-        c = self._agent_child(f.robot)
         entry = {"kind": f.kind, "robot": f.robot, "at_s": f.at_s, "phase": phase,
                  "wall": time.time()}
+        if f.kind in ("flood", "nan_state", "spoof"):
+            if phase == "start":
+                self._spawn("injector", f.robot, self._injector_argv(f))
+            self.fault_log.append(entry)
+            return
+        if f.kind == "duplicate_id":
+            if phase == "start":
+                self._spawn("impostor", f.robot, self._agent_argv(f.robot, impostor=True))
+            else:
+                for c in self.children:
+                    if c.role == "impostor" and c.robot == f.robot and c.popen.poll() is None:
+                        c.faulted = True
+                        os.kill(c.popen.pid, signal.SIGKILL)
+                        c.popen.wait()
+            self.fault_log.append(entry)
+            return
+        c = self._agent_child(f.robot)
         if c is None:
             entry["error"] = "no such agent process"
         elif phase == "start":
@@ -232,7 +267,7 @@ class Fleet:
         items = []
         for f in self.sc.faults:
             items.append((f.at_s, f, "start"))
-            if f.kind in ("freeze", "restart"):
+            if f.kind in ("freeze", "restart", "duplicate_id"):
                 items.append((f.at_s + f.duration_s, f, "end"))
         return sorted(items, key=lambda x: x[0])
 
@@ -249,6 +284,7 @@ class Fleet:
         ports = free_ports(1 + len(self.ids))
         self._write_configs(ports)
         world_ep = endpoints([ports[0]])
+        self.world_endpoint = world_ep[0]
         world_argv = [sys.executable, "-m", "simworld.cli", "serve", self.scenario_path,
                       "--fleet", self.fleet, "--listen", world_ep[0],
                       "--start-file", str(self.start_file), "--time-scale", str(self.time_scale),
@@ -330,7 +366,7 @@ class Fleet:
         then the world (which writes the outputs). Returns one row per process: name, exit
         code, whether a fault killed it, whether it had to be SIGKILLed at the end."""
         exits: list[dict] = []
-        order = [c for c in self.children if c.role == "agent"] + \
+        order = [c for c in self.children if c.role != "world"] + \
                 [c for c in self.children if c.role == "world"]
         for group in (order[:-1], order[-1:]):
             for c in group:
@@ -349,7 +385,7 @@ class Fleet:
                     hung = True
                     os.killpg(c.popen.pid, signal.SIGKILL)
                     c.popen.wait()
-                exits.append({"name": "world" if c.robot is None else f"agent-{c.robot}",
+                exits.append({"name": c.log_path.stem,
                               "code": c.popen.returncode, "faulted": c.faulted, "hung": hung})
         return exits
 

@@ -44,7 +44,7 @@ class FleetRecorder:
         params = agent_params_of(sc, estimator)
         probe = Agent(self.ids[0], params, self.ws, self.density)
         self._k0 = np.asarray(probe.initial_state(0.0).k_hat, dtype=float)
-        self.seq = wire.SequenceFilter()
+        self.seq = wire.SequenceFilter(stale_s=live_timeout_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.rejected = 0
         self.rows: list[dict] = []
@@ -52,19 +52,32 @@ class FleetRecorder:
         self._next_frame = 0.0
         self.started = time.perf_counter()
 
+    def screen(self, key: str, payload) -> wire.State | None:
+        """The validated state of a received sample, or None (counted): the states inbox's
+        screen, so that a flood cannot supersede genuine gossip."""
+        if isinstance(payload, wire.State):
+            return payload
+        parsed = keys.parse(key)
+        if parsed is None or parsed[1] not in self.index or parsed[2] != "state":
+            self.rejected += 1
+            return None
+        try:
+            msg = wire.decode(payload, "state", parsed[1])
+        except wire.WireError:
+            self.rejected += 1
+            return None
+        if not wire.epoch_plausible(msg.header, time.time()):
+            self.rejected += 1
+            return None
+        return msg
+
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate gossip and keep each robot's newest state with its arrival time (s)."""
         for key, payload, at in items:
-            parsed = keys.parse(key)
-            if parsed is None or parsed[1] not in self.index or parsed[2] != "state":
-                self.rejected += 1
+            msg = self.screen(key, payload)
+            if msg is None:
                 continue
-            try:
-                msg = wire.decode(payload, "state", parsed[1])
-            except wire.WireError:
-                self.rejected += 1
-                continue
-            if self.seq.accept(msg):
+            if self.seq.accept(msg, at):
                 self.latest[msg.header.id] = (msg, at)
 
     def sample(self, t: float, true_poses: np.ndarray, commands: np.ndarray) -> None:

@@ -84,8 +84,8 @@ class WorldServer:
             return imp.deliveries("cmd", parsed[1], parsed[1], now)
 
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.commands = Inbox(now, cmd_delay if imp else None)
-        self.states = Inbox(now)
+        self.commands = Inbox(now, cmd_delay if imp else None, self.node.screen)
+        self.states = Inbox(now, screen=self.recorder.screen)
         self.statuses = Inbox(now)
         self.latest_status: dict[str, dict] = {}
         self.late_ticks = 0

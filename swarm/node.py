@@ -69,10 +69,11 @@ class AgentNode:
         self.table = NeighbourTable(agent.id, neighbour_timeout_s)
         self.pose_timeout_s = float(pose_timeout_s)
         self.state: AgentState = agent.initial_state(initial_weight)
-        self.seq = wire.SequenceFilter()
+        self.seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
         self.rejections = RejectionLog(log)
         self.stats = NodeStats()
         self._headers = wire.Sequencer(agent.id, epoch_ns, wall_clock)
+        self._wall_clock = wall_clock
         self._wall_of = wall_of
         self._pose: wire.Pose | None = None
         self._pose_at = -math.inf
@@ -87,7 +88,10 @@ class AgentNode:
 
     # -- incoming ---------------------------------------------------------------------------
 
-    def _decode(self, key: str, payload: bytes, topic: str) -> wire.Message | None:
+    def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
+        """The validated message of a received sample (already decoded when screened)."""
+        if isinstance(payload, wire.KINDS[topic]):
+            return payload
         parsed = keys.parse(key)
         if parsed is None or parsed[0] != self.fleet or parsed[2] != topic:
             self.rejections.reject("bad_key", key[:80])
@@ -97,7 +101,21 @@ class AgentNode:
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
             return None
+        if not wire.epoch_plausible(msg.header, self._wall_clock()):
+            self.rejections.reject("epoch_future", f"robot {msg.header.id}")
+            return None
         return msg
+
+    def screen_state(self, key: str, payload: bytes) -> wire.State | None:
+        """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""
+        return self._decode(key, payload, "state")
+
+    def screen_pose(self, key: str, payload: bytes) -> wire.Pose | None:
+        """Inbox screen for poses (zenoh's thread)."""
+        if key != self._pose_key:
+            self.rejections.reject("bad_key", key[:80])
+            return None
+        return self._decode(key, payload, "pose")
 
     def ingest_gossip(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate and store peers' states (own echoes are ignored; another process using this
@@ -113,7 +131,7 @@ class AgentNode:
                     self.rejections.reject("duplicate_id",
                                            f"another process publishes as robot {self.id}")
                 continue
-            if not self.seq.accept(msg):
+            if not self.seq.accept(msg, at):
                 self.rejections.reject("replay", f"from robot {h.id} seq {h.seq}")
                 continue
             if not self.table.update(msg, at):
@@ -125,13 +143,10 @@ class AgentNode:
     def ingest_poses(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate the drive layer's poses and keep the newest."""
         for key, payload, at in items:
-            if key != self._pose_key:
-                self.rejections.reject("bad_key", key[:80])
-                continue
-            msg = self._decode(key, payload, "pose")
+            msg = self.screen_pose(key, payload)
             if msg is None:
                 continue
-            if not self.seq.accept(msg):
+            if not self.seq.accept(msg, at):
                 self.rejections.reject("replay", f"pose seq {msg.header.seq}")
                 continue
             self.stats.accepted_pose += 1

@@ -136,8 +136,8 @@ class AgentProcess:
             return imp.deliveries("pose", me, me, now)
 
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.gossip = Inbox(now, gossip_delay if imp else None)
-        self.poses = Inbox(now, pose_delay if imp else None)
+        self.gossip = Inbox(now, gossip_delay if imp else None, self.node.screen_state)
+        self.poses = Inbox(now, pose_delay if imp else None, self.node.screen_pose)
         self.peers = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
 
@@ -233,7 +233,13 @@ def run_agent(cfg: AgentConfig) -> int:
         proc.stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    bus = Bus.open(cfg.zenoh)
+    try:
+        bus = Bus.open(cfg.zenoh)
+    except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS files)
+        log.error("cannot open the Zenoh session: %s", exc)
+        for s, h in old.items():
+            signal.signal(s, h)
+        return 1
     try:
         return proc.run(bus)
     finally:

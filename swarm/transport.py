@@ -96,6 +96,7 @@ class InboxStats:
     key_limit: int = 0  # dropped: too many distinct keys
     queue_limit: int = 0  # dropped: delay queue full
     impaired_drop: int = 0  # dropped by the emulated network
+    screened: int = 0  # rejected by the screen before storing
 
 
 class Inbox:
@@ -103,16 +104,22 @@ class Inbox:
 
     ``put`` is called from zenoh's callback thread, ``take`` from the control loop. ``delay``
     (optional) maps (key, payload, now) to the list of delivery delays of the emulated network
-    (s; [] drops the sample); it runs on the callback thread and must be cheap.
+    (s; [] drops the sample); it runs on the callback thread and must be cheap. ``screen``
+    (optional) validates a sample before it may replace the newest one of its key: it returns
+    what to store (typically the decoded message) or None to reject it (the screen counts its
+    own rejections). Without it, a flood of garbage on a key would supersede the genuine
+    samples before the loop reads them.
     """
 
     def __init__(self, clock: Callable[[], float] = time.monotonic,
-                 delay: Callable[[str, bytes, float], list[float]] | None = None) -> None:
+                 delay: Callable[[str, bytes, float], list[float]] | None = None,
+                 screen: Callable[[str, bytes], Any] | None = None) -> None:
         self._clock = clock
         self._delay = delay
+        self._screen = screen
         self._lock = threading.Lock()
-        self._latest: dict[str, tuple[bytes, float]] = {}
-        self._heap: list[tuple[float, int, str, bytes]] = []
+        self._latest: dict[str, tuple[Any, float]] = {}
+        self._heap: list[tuple[float, int, str, Any]] = []
         self._order = itertools.count()
         self.stats = InboxStats()
 
@@ -120,10 +127,15 @@ class Inbox:
         """Store one received sample (callback thread)."""
         now = self._clock()
         delays = [0.0] if self._delay is None else self._delay(key, payload, now)
+        if delays and self._screen is not None:
+            payload = self._screen(key, payload)
         with self._lock:
             self.stats.received += 1
             if not delays:
                 self.stats.impaired_drop += 1
+                return
+            if payload is None:
+                self.stats.screened += 1
                 return
             for d in delays:
                 if d <= 0:
@@ -133,7 +145,7 @@ class Inbox:
                 else:
                     heapq.heappush(self._heap, (now + d, next(self._order), key, payload))
 
-    def _store(self, key: str, payload: bytes, at: float) -> None:
+    def _store(self, key: str, payload: Any, at: float) -> None:
         if key in self._latest:
             self.stats.superseded += 1
         elif len(self._latest) >= MAX_KEYS:
@@ -141,7 +153,7 @@ class Inbox:
             return
         self._latest[key] = (payload, at)
 
-    def take(self) -> list[tuple[str, bytes, float]]:
+    def take(self) -> list[tuple[str, Any, float]]:
         """Everything delivered by now, as (key, payload, delivery time), oldest first; the
         inbox is empty of them afterwards."""
         now = self._clock()

@@ -289,21 +289,39 @@ _CHECKS = {
 }
 
 
+#: How far in the future (s) a sender's boot epoch may be before it is rejected: a far-future
+#: epoch would make every later genuine message look like a replay.
+EPOCH_FUTURE_S = 300.0
+
+
+def epoch_plausible(header: Header, wall_now_s: float) -> bool:
+    """False for a boot epoch later than the receiver's clock plus ``EPOCH_FUTURE_S``."""
+    return header.epoch <= (wall_now_s + EPOCH_FUTURE_S) * 1e9
+
+
 class SequenceFilter:
     """Rejects replays and reordered duplicates per sender: a message is new when its
-    (epoch, seq) is greater than the last accepted one of the same sender and kind."""
+    (epoch, seq) is greater than the last accepted one of the same sender and kind.
 
-    def __init__(self) -> None:
-        self._last: dict[tuple[str, int], tuple[int, int]] = {}
+    With ``stale_s``, a sender's memory also expires after ``stale_s`` s without an accepted
+    message: otherwise an impostor that sent one message with a newer epoch would lock the
+    genuine sender out for good (its messages would all look like replays).
+    """
 
-    def accept(self, msg: Message) -> bool:
-        """True (and remembered) when ``msg`` is newer than everything accepted from its sender."""
+    def __init__(self, stale_s: float | None = None) -> None:
+        self.stale_s = stale_s
+        self._last: dict[tuple[str, int], tuple[int, int, float]] = {}
+
+    def accept(self, msg: Message, now: float = 0.0) -> bool:
+        """True (and remembered) when ``msg`` is newer than everything accepted from its sender
+        (or when that memory expired); ``now``: receiver time (s), used with ``stale_s``."""
         key = (msg.KIND, msg.header.id)
         mark = (msg.header.epoch, msg.header.seq)
         last = self._last.get(key)
-        if last is not None and mark <= last:
-            return False
-        self._last[key] = mark
+        if last is not None and mark <= last[:2]:
+            if self.stale_s is None or now - last[2] <= self.stale_s:
+                return False
+        self._last[key] = (mark[0], mark[1], now)
         return True
 
     def forget(self, kind: str, sender: int) -> None:
