@@ -1,7 +1,12 @@
 """One control step of one robot: the whole algorithm of the paper, pure and clock-free.
 
 Lockstep simulation, agent processes and hardware all call ``Agent.step``; nothing else decides a
-command. Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega):
+command. ``Agent.step_table`` is the same step on the columnar ``NeighbourTable`` (what the
+lockstep world passes, one table per control step for the whole fleet); ``step`` converts its
+list of ``Neighbour`` to one. The geometric part (steps 3 and 5) runs as one compiled call,
+``_cell_and_command``.
+
+Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega):
 
 1. P = (x + l cos th, y + l sin th) is the generator point of the cell and the controlled point
    (eq. 14). The measured twist (v, omega) is what the wheels executed over the last step; mapped
