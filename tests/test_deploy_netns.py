@@ -10,14 +10,13 @@ Two tests: raw Zenoh sessions with the rendered configs (what mTLS + ACL let thr
 message) and the real processes (``swarm agent`` with ``simworld serve`` as each laptop's drive),
 which must discover each other, converge, and count nothing from the intruders. Every process is
 ended by PID and every namespace removed, also on failure; a process left behind fails the test.
+The namespace lab itself is ``tests/netns.py``.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
 import textwrap
@@ -31,6 +30,7 @@ from deploy import tomlw
 from deploy.certs import Identity, issue, make_ca, _write_cert, _write_key
 from deploy.inventory import load_inventory
 from deploy.render import render
+from netns import Lab, netns_usable
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="network namespaces need Linux")
 
@@ -38,117 +38,15 @@ FLEET = "nstest"
 PORT, BRIDGE_PORT = 17447, 17448
 
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=10)
-
-
-def _netns_usable() -> str | None:
-    """None when this machine lets the test make namespaces, else the reason it cannot."""
-    if shutil.which("ip") is None:
-        return "the ip command (iproute2) is not installed"
-    if os.geteuid() != 0:
-        return "making network namespaces needs root"
-    name = f"swdprobe{os.getpid()}"
-    try:
-        r = _ip("netns", "add", name, check=False)
-        if r.returncode != 0:
-            return f"ip netns add failed: {r.stderr.strip()}"
-    finally:
-        _ip("netns", "del", name, check=False)
-    return None
-
-
-class Lab:
-    """Namespaces ``h1..hN`` on one private subnet, and the processes started in them."""
-
-    def __init__(self, hosts: int) -> None:
-        self.tag = f"{os.getpid() % 100000}"
-        self.subnet = 10 + os.getpid() % 240           # 10.231.<subnet>.0/24
-        self.hub = f"swd{self.tag}hub"
-        self.names = [f"swd{self.tag}h{k}" for k in range(1, hosts + 1)]
-        self.ifaces = [f"swd{self.tag}e{k}" for k in range(1, hosts + 1)]
-        self.procs: list[tuple[str, subprocess.Popen]] = []
-        self.made: list[str] = []
-
-    def address(self, k: int) -> str:
-        return f"10.231.{self.subnet}.{k}"
-
-    def __enter__(self) -> "Lab":
-        try:
-            _ip("netns", "add", self.hub)
-            self.made.append(self.hub)
-            _ip("-n", self.hub, "link", "set", "lo", "up")
-            _ip("-n", self.hub, "link", "add", "br0", "type", "bridge")
-            _ip("-n", self.hub, "link", "set", "br0", "up")
-            for k, (ns, dev) in enumerate(zip(self.names, self.ifaces), start=1):
-                _ip("netns", "add", ns)
-                self.made.append(ns)
-                _ip("link", "add", dev, "netns", ns, "type", "veth", "peer", "name", f"p{k}",
-                    "netns", self.hub)
-                _ip("-n", self.hub, "link", "set", f"p{k}", "master", "br0")
-                _ip("-n", self.hub, "link", "set", f"p{k}", "up")
-                _ip("-n", ns, "link", "set", "lo", "up")
-                _ip("-n", ns, "addr", "add", f"{self.address(k)}/24", "dev", dev)
-                _ip("-n", ns, "link", "set", dev, "up")
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def spawn(self, k: int, argv: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
-        """Start ``argv`` in host ``k``'s namespace (``ip netns exec`` execs it: same PID)."""
-        fh = open(log, "w")
-        p = subprocess.Popen(["ip", "netns", "exec", self.names[k - 1], *argv], stdout=fh,
-                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             env={**os.environ, **(env or {})}, cwd=str(log.parent))
-        fh.close()
-        self.procs.append((log.name, p))
-        return p
-
-    def stop(self, p: subprocess.Popen, timeout: float = 8.0) -> int:
-        """SIGTERM, then SIGKILL; the exit code (negative: killed by a signal)."""
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
-        return p.returncode
-
-    def leftovers(self) -> list[str]:
-        """Processes started here that are still running (each is then killed by its PID)."""
-        left = []
-        for name, p in self.procs:
-            if p.poll() is None:
-                left.append(f"{name} (pid {p.pid})")
-                p.kill()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    pass
-        return left
-
-    def close(self) -> None:
-        self.leftovers()
-        for ns in reversed(self.made):
-            _ip("netns", "del", ns, check=False)
-        self.made.clear()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
 @pytest.fixture
 def lab():
-    reason = _netns_usable()
+    reason = netns_usable()
     if reason:
         pytest.skip(f"network namespaces unavailable: {reason}")
-    with Lab(6) as lab_:
+    with Lab(6, prefix="swd", net="10.231") as lab_:
         yield lab_
         left = lab_.leftovers()
-    remaining = _ip("netns", "list", check=False).stdout
-    assert not [n for n in lab_.names + [lab_.hub] if n in remaining.split()], remaining
+    assert not lab_.remaining(), lab_.remaining()
     assert not left, f"processes left running: {left}"
 
 
