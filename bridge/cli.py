@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per real second (default 1)")
     e.add_argument("--duration", type=float, default=None, help="stop after S s (default never)")
     e.add_argument("--seed", type=int, default=1, help="random seed of the faults (default 1)")
+    e.add_argument("--record", default=None, metavar="FILE",
+                   help="append every BaseControl received ('cmd T SPEED_MM_S RADIUS_MM') and "
+                   "the true pose every 20 ms ('truth T X Y THETA') to FILE; T is "
+                   "time.monotonic() (the same clock in every process of the machine)")
     return parser
 
 
@@ -170,6 +174,25 @@ def _fake_base(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(emu, path: str, stop: threading.Event) -> None:
+    """The emulator's received BaseControls and true pose, to a text file (``--record``)."""
+    import time
+
+    since = -1e300
+    with open(path, "a", buffering=1) as fh:
+        while True:
+            done = stop.wait(0.02)
+            new = [c for c in emu.base_controls(since) if c[0] > since]
+            if new:
+                since = new[-1][0]
+            lines = [f"cmd {t:.6f} {s} {r}" for t, s, r in new]
+            x, y, th = emu.truth()
+            lines.append(f"truth {time.monotonic():.6f} {x:.6f} {y:.6f} {th:.6f}")
+            fh.write("\n".join(lines) + "\n")
+            if done:
+                return
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from .kobuki.backend import install_stop_signals
     from .kobuki.emulator import KobukiEmulator
@@ -189,10 +212,17 @@ def _emulator(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"bridge kobuki-emulator: cannot create the device: {exc}", file=sys.stderr)
         return 1
+    recorder = None
+    if args.record:
+        recorder = threading.Thread(target=_record, args=(emu, args.record, stop), daemon=True)
+        recorder.start()
     try:
         print(f"kobuki emulator: device {emu.path} -> {emu.pty_name}", flush=True)
         stop.wait(args.duration)
     finally:
+        stop.set()
+        if recorder is not None:
+            recorder.join(1.0)
         emu.stop()
         x, y, th = emu.model.truth()
         print(f"kobuki emulator: stopped; {emu.stats.packets_sent} packets sent, "
