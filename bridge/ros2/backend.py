@@ -1,0 +1,297 @@
+"""The ROS 2 backend: joins a DriveLink, the DriveCore and an rclpy node.
+
+The node (``swarm_bridge`` in the configured namespace) publishes geometry_msgs/Twist on the
+command topic (default ``commands/velocity``, kobuki_ros's name; reliable, keep last 1) and
+subscribes nav_msgs/Odometry on the odometry topic (default ``odom``; best effort, so it matches
+a reliable or a best-effort publisher). It runs in its own rclpy context, without rclpy's signal
+handlers (the bridge installs its own), spun by one executor thread.
+
+Same contract as the serial backend (``bridge/core.py``):
+
+- watchdog: the twist is (0, 0) while any stop reason holds (no command yet, command timeout,
+  agent lost, bad command, device trouble, shutdown). "Device" here means the base's odometry:
+  none yet, or none for ``odom_timeout_s`` (event ``stall``). A new command or a change of the
+  stop reasons publishes at once from the control thread, which wakes on every command, on a
+  liveliness change, at the command deadline and at least every ``tick_s``; the current twist
+  is also re-published at ``resend_hz``, so a driver with its own command timeout keeps moving
+  and a lost stop is repeated.
+- pose: the odometry pose re-expressed in the bridge frame (``initial_pose``, re-anchored by
+  each fix; ``core.ExternalOdometry``), the odometry's twist, and the radius
+  ``min(r_max, max(r0, r_fix) + drift_per_m * distance)``, published after every odometry
+  message, stamped with its receive time on ``time.monotonic()``.
+- exit: the final stop is published twice and waited for (acknowledged by reliable
+  subscribers, up to 0.5 s) before the node goes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ..config import Ros2Config
+from ..core import DriveCore, ExternalOdometry
+from ..link import DriveLink
+
+log = logging.getLogger("bridge.ros2")
+
+
+def yaw_of(q) -> float:
+    """Heading (rad) of a geometry_msgs/Quaternion."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+@dataclass
+class Ros2Stats:
+    """Counters of a Ros2Backend."""
+
+    twists: int = 0
+    odometry: int = 0
+    link_errors: int = 0
+    publish_errors: int = 0
+
+
+class Ros2Backend:
+    """One robot's ROS 2 bridge: ``start()``, then ``stop()`` (publishes the final stop)."""
+
+    def __init__(self, link: DriveLink, config: Ros2Config | None = None,
+                 clock: Callable[[], float] = time.monotonic, node_name: str = "swarm_bridge",
+                 domain_id: int | None = None) -> None:
+        self.config = config or Ros2Config()
+        self.config.core.firmware_major = None  # no firmware to check behind a ROS driver
+        self.link = link
+        self.clock = clock
+        self.core = DriveCore(self.config.core, odometry=ExternalOdometry())
+        self.stats = Ros2Stats()
+        self.last_sent: tuple[float, float] | None = None
+        self.node_name = node_name
+        self.domain_id = domain_id
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last_odom = -math.inf
+        self._connected = False
+        self._stalled = False
+        self._last_send = -math.inf
+        self._ctx = self._node = self._pub = self._executor = None
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Create the rclpy node and start the executor and control threads."""
+        import rclpy
+        import rclpy.context
+        import rclpy.node
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+
+        self._Twist = Twist
+        ctx = rclpy.context.Context()
+        rclpy.init(context=ctx, domain_id=self.domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self._ctx = ctx
+        ns = self.config.namespace.strip("/")
+        self._node = rclpy.node.Node(self.node_name, context=ctx,
+                                     namespace=("/" + ns) if ns else None,
+                                     start_parameter_services=False)
+        cmd_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        odom_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                              reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._pub = self._node.create_publisher(Twist, self.config.command_topic, cmd_qos)
+        self._node.create_subscription(Odometry, self.config.odom_topic, self._on_odom, odom_qos)
+        self._executor = SingleThreadedExecutor(context=ctx)
+        self._executor.add_node(self._node)
+        log.info("ROS 2 node %s: commands on %s, odometry from %s", self._node.get_fully_qualified_name(),
+                 self._pub.topic_name, self._node.resolve_topic_name(self.config.odom_topic))
+        with self._lock:
+            self._send_locked(self.clock())  # a stop first
+        for target, name in ((self._spin, "ros2-executor"), (self._control_loop, "ros2-control")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        """Stop the robot (the shutdown stop, twice, waited for), then end the node."""
+        if self._pub is None:
+            return
+        with self._lock:
+            self.core.shutdown()
+            now = self.clock()
+            for _ in range(2):
+                self._send_locked(now)
+            events = self.core.drain_events()
+        self._publish_events(events)
+        try:
+            from rclpy.duration import Duration
+
+            self._pub.wait_for_all_acked(Duration(seconds=0.5))
+        except Exception:  # noqa: BLE001 - best effort: the stop was published
+            log.exception("waiting for the stop to be acknowledged failed")
+        self._stop.set()
+        for t in self._threads:
+            if t.name == "ros2-control":
+                t.join(2.0)
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001
+            log.exception("executor shutdown failed")
+        for t in self._threads:
+            t.join(2.0)
+        try:
+            self._node.destroy_node()
+            self._ctx.try_shutdown()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the ROS 2 node failed")
+        self._pub = None
+
+    def run(self, stop_event: threading.Event) -> None:
+        """Start, block until ``stop_event`` is set, then stop."""
+        self.start()
+        try:
+            while not stop_event.wait(0.2):
+                pass
+        finally:
+            self.stop()
+
+    def status_values(self) -> dict[str, float | int]:
+        """Counters of the backend and its core (for drive_status)."""
+        now = self.clock()
+        with self._lock:
+            reasons = self.core.stop_reasons(now)
+            vals: dict[str, float | int] = {f"core_{k}": v for k, v in vars(self.core.stats).items()}
+            pose = self.core.last_pose
+        vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
+        vals["stopped"] = int(bool(reasons))
+        vals["connected"] = int(self._connected and not self._stalled)
+        if pose is not None:
+            vals["radius"] = float(pose.radius)
+            vals["distance"] = float(self.core.odometry.distance)
+        return vals
+
+    # -- output -------------------------------------------------------------------------------
+    def _send_locked(self, now: float) -> bool:
+        v, w = self.core.twist_command(now)
+        msg = self._Twist()
+        msg.linear.x, msg.angular.z = float(v), float(w)
+        try:
+            self._pub.publish(msg)
+        except Exception:  # noqa: BLE001 - a closing context
+            self.stats.publish_errors += 1
+            log.exception("publishing the twist failed")
+            return False
+        self.stats.twists += 1
+        self.last_sent = (v, w)
+        self._last_send = now
+        return True
+
+    def _publish_events(self, events: list[tuple[str, str]]) -> None:
+        for kind, detail in events:
+            log.info("event %s %s", kind, detail)
+            try:
+                self.link.publish_event(kind, detail)
+            except Exception:  # noqa: BLE001
+                self.stats.publish_errors += 1
+                log.exception("publish_event failed")
+
+    # -- executor thread ------------------------------------------------------------------------
+    def _spin(self) -> None:
+        try:
+            while not self._stop.is_set() and self._ctx.ok():
+                self._executor.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - shutdown races end the spin
+            if not self._stop.is_set():
+                log.exception("the ROS 2 executor failed")
+
+    def _on_odom(self, msg) -> None:
+        t = self.clock()
+        p, tw = msg.pose.pose, msg.twist.twist
+        with self._lock:
+            self.stats.odometry += 1
+            self._last_odom = t
+            if not self._connected:
+                self._connected = True
+                self.core.on_device("connected", f"odometry on {self.config.odom_topic} "
+                                    f"(frame {msg.header.frame_id or '?'})", t)
+            elif self._stalled:
+                self._stalled = False
+                self.core.on_device("alive", "odometry again", t)
+            pose = self.core.on_odometry(p.position.x, p.position.y, yaw_of(p.orientation),
+                                         tw.linear.x, tw.angular.z, t)
+            events = self.core.drain_events()
+        if pose is not None:
+            try:
+                self.link.publish_pose(*pose)
+            except Exception:  # noqa: BLE001 - transport trouble must not stop the robot loop
+                self.stats.publish_errors += 1
+                log.exception("publish_pose failed")
+        self._publish_events(events)
+
+    # -- control thread -------------------------------------------------------------------------
+    def _control_loop(self) -> None:
+        tick = self.config.tick_s
+        resend = 1.0 / self.config.resend_hz
+        while not self._stop.is_set():
+            left = self.core.command_deadline() - self.clock()
+            wait = left + 2e-4 if 0.0 <= left < tick else tick  # wake just after the deadline
+            try:
+                self.link.wait_for_command(wait)
+            except Exception:  # noqa: BLE001
+                self.stats.link_errors += 1
+                log.exception("wait_for_command failed")
+                self._stop.wait(tick)
+            if self._stop.is_set():
+                break
+            cmd, alive, fix = self._poll_link()
+            now = self.clock()
+            with self._lock:
+                before = self.core.stop_reasons(now)
+                if self._connected and not self._stalled \
+                        and now - self._last_odom > self.config.odom_timeout_s:
+                    self._stalled = True
+                    self.core.on_device("stall", f"no odometry for "
+                                        f"{self.config.odom_timeout_s:.3g} s", now)
+                if fix is not None:
+                    self.core.apply_fix(fix, now)
+                due = self.core.set_agent(cmd, alive, now)
+                due = due or self.core.stop_reasons(now) != before
+                if due or now - self._last_send >= resend:
+                    self._send_locked(now)
+                events = self.core.drain_events()
+            self._publish_events(events)
+
+    def _poll_link(self):
+        cmd = fix = None
+        alive = False
+        try:
+            cmd = self.link.latest_command()
+            alive = bool(self.link.agent_alive())
+            fix = self.link.take_fix()
+        except Exception:  # noqa: BLE001 - an unreadable agent is a lost agent
+            self.stats.link_errors += 1
+            log.exception("reading the agent link failed")
+        return cmd, alive, fix
+
+
+def run_ros2_backend(link: DriveLink, config: Ros2Config, domain_id: int | None = None) -> int:
+    """Run until SIGTERM/SIGINT; always publishes the final stop and closes the link."""
+    from ..kobuki.backend import install_stop_signals
+
+    stop_event = threading.Event()
+    install_stop_signals(stop_event)
+    backend = Ros2Backend(link, config, domain_id=domain_id)
+    if hasattr(link, "set_status_source"):
+        link.set_status_source(backend.status_values)
+    try:
+        backend.run(stop_event)
+    finally:
+        try:
+            link.close()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the link failed")
+    return 0

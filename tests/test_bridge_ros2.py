@@ -1,0 +1,207 @@
+"""The ROS 2 backend against a real rclpy node standing in for kobuki_ros (``FakeBase``: Twist
+on ``commands/velocity`` in, Odometry on ``odom`` out), in process and as a ``bridge ros2``
+process over Zenoh.
+
+DDS discovery is kept on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: Fast DDS then
+sends to 127.0.0.1 only), in a domain of its own, and every test uses its own namespace.
+"""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bridge.ros2 import rclpy_available
+
+OK, WHY = rclpy_available()
+pytestmark = pytest.mark.skipif(not OK, reason=WHY)
+
+LIMIT = 0.1
+DOMAIN = 1 + os.getpid() % 100
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(DOMAIN))
+
+
+def _wait(pred, timeout, step=0.005):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def _moving(v, w):
+    return abs(v) + abs(w) > 0
+
+
+def _stopped(v, w):
+    return v == 0.0 and w == 0.0
+
+
+class Agent:
+    """Sends (v, omega) on a LoopbackLink every period while ``on``."""
+
+    def __init__(self, link, v=0.2, omega=0.4, period=0.05):
+        import threading
+
+        self.link, self.v, self.omega, self.period = link, v, omega, period
+        self.on = threading.Event()
+        self.on.set()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        while not self._stop.wait(self.period):
+            if self.on.is_set():
+                self.link.send_command(self.v, self.omega)
+
+    def close(self):
+        self._stop.set()
+        self._t.join(1.0)
+
+
+@pytest.fixture
+def rig(request):
+    from bridge.config import Ros2Config
+    from bridge.link import LoopbackLink
+    from bridge.ros2.backend import Ros2Backend
+    from bridge.ros2.fake_base import FakeBase
+
+    ns = f"r{os.getpid()}_{request.node.name[-12:].strip('_[]')}".replace("-", "_")
+    base = FakeBase(ns, odom_origin=(5.0, -3.0, 1.0), domain_id=DOMAIN).start()
+    link = LoopbackLink()
+    cfg = Ros2Config(namespace=ns, odom_timeout_s=0.2)
+    cfg.core.initial_pose = (0.4, 0.5, 0.0)
+    backend = Ros2Backend(link, cfg, domain_id=DOMAIN)
+    backend.start()
+    agent = Agent(link)
+    yield base, link, backend, agent
+    agent.close()
+    backend.stop()
+    base.stop()
+
+
+def _frame(base_truth, origin=(5.0, -3.0, 1.0), start=(0.4, 0.5, 0.0)):
+    """The fake base's odometry pose in the bridge frame (start pose = the first sample; the
+    base starts at its origin, so a sample taken right after is at the origin)."""
+    x, y, th = base_truth
+    ox, oy, oth = origin
+    dx, dy = x - ox, y - oy
+    c, s = math.cos(-oth), math.sin(-oth)
+    rx, ry = c * dx - s * dy, s * dx + c * dy
+    return start[0] + rx, start[1] + ry, math.remainder(start[2] + th - oth, 2 * math.pi)
+
+
+def test_drives_publishes_the_pose_in_the_bridge_frame_and_resends(rig):
+    base, link, backend, agent = rig
+    c = base.wait_command(_moving, 10.0)
+    assert c is not None, "the fake base never got a moving twist"
+    assert c[1:] == (0.2, 0.4)
+    time.sleep(1.0)
+    sends = base.commands(c[0])
+    assert len(sends) >= 15  # every agent command, and the current twist at least at 20 Hz
+    gaps = [b[0] - a[0] for a, b in zip(sends, sends[1:])]
+    assert max(gaps) < 0.1
+    pose = link.latest_pose()
+    x, y, th = _frame(base.truth())
+    assert math.hypot(pose.x - x, pose.y - y) < 0.01  # one 20 ms odometry period at 0.2 m/s
+    assert abs(math.remainder(pose.theta - th, 2 * math.pi)) < 0.02
+    assert pose.v == 0.2 and pose.omega == 0.4
+    assert pose.radius > 0.05 and pose.radius == pytest.approx(
+        0.05 + 0.02 * backend.core.odometry.distance)
+    # a fix re-anchors the pose and resets the radius
+    link.give_fix(1.0, 1.0, 0.0, 0.01)
+    assert _wait(lambda: link.latest_pose().radius < 0.052 and abs(link.latest_pose().x - 1.0)
+                 < 0.02, 1.0)
+
+
+def test_command_timeout_stops_within_limit(rig):
+    base, link, backend, agent = rig
+    assert base.wait_command(_moving, 10.0)
+    agent.on.clear()
+    time.sleep(0.06)
+    deadline = link.latest_command().received + backend.config.core.command_timeout_s
+    c = base.wait_command(_stopped, 2.0, since=deadline - 0.2)
+    assert c is not None and 0 <= c[0] - deadline <= LIMIT, c and c[0] - deadline
+    agent.on.set()
+    assert base.wait_command(_moving, 2.0, since=c[0])
+
+
+def test_liveliness_loss_and_odometry_stall_stop_within_limit(rig):
+    base, link, backend, agent = rig
+    assert base.wait_command(_moving, 10.0)
+    t0 = time.monotonic()
+    link.set_alive(False)
+    c = base.wait_command(_stopped, 1.0, since=t0)
+    assert c is not None and c[0] - t0 <= LIMIT
+    link.set_alive(True)
+    t1 = time.monotonic()
+    assert base.wait_command(_moving, 2.0, since=t1)
+    assert all(_stopped(v, w) for t, v, w in base.commands(c[0]) if t < t1)
+    # the driver hangs: no odometry for odom_timeout_s (0.2 s) is a stall
+    t2 = time.monotonic()
+    base.pause(0.6)
+    assert link.wait_event("stall", 2.0, after=t2) is not None
+    fired = link.wait_event("stall", 0.0, after=t2)[0]
+    c = base.wait_command(_stopped, 1.0, since=t2)
+    assert c is not None and c[0] - fired <= LIMIT
+    assert base.wait_command(_moving, 3.0, since=c[0]), "no drive after the odometry came back"
+
+
+def test_bridge_ros2_process_over_zenoh(tmp_path):
+    """``bridge ros2`` as a process: a Zenoh peer plays the agent, the FakeBase the robot."""
+    from bridge.ros2.fake_base import FakeBase
+    from swarm import keys, wire
+    from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
+
+    fleet, ns = "r2", f"p{os.getpid()}"
+    bport, aport = free_ports(2)
+    cfg = tmp_path / "bridge.toml"
+    cfg.write_text(f'fleet = "{fleet}"\nrobot = 2\n[zenoh]\nlisten = ["tcp/127.0.0.1:{bport}"]\n'
+                   f'lease_ms = 1000\n[ros2]\nnamespace = "{ns}"\ncommand_timeout_s = 0.3\n'
+                   'initial_pose = [1.0, 1.0, 0.0]\n')
+    agent = Bus.open(ZenohSettings(listen=tuple(endpoints([aport])),
+                                   connect=tuple(endpoints([bport])), lease_ms=1000))
+    poses, live = Inbox(), Liveliness()
+    agent.subscribe(keys.topic(fleet, 2, "pose"), poses)
+    agent.watch(keys.alive(fleet, 2, "drive"), live)
+    proc = None
+    with FakeBase(ns, domain_id=DOMAIN) as base:
+        try:
+            env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
+            proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "ros2", "--robot", "2",
+                                     "--config", str(cfg)], env=env, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE, text=True)
+            assert _wait(lambda: live.is_alive(keys.alive(fleet, 2, "drive")), 30), \
+                proc.poll() is not None and proc.stderr.read()
+            agent.token(keys.alive(fleet, 2, "agent"))
+            pub = agent.publisher(keys.topic(fleet, 2, "cmd"))
+            got = []
+            for seq in range(200):
+                pub.put(wire.encode(wire.Cmd(wire.Header(2, 1, seq, time.time()), 0.3, 0.0)))
+                got += [wire.decode(p, "pose", 2) for _, p, _ in poses.take()]
+                if base.wait_command(_moving, 0.05) and len(got) > 10:
+                    break
+            assert base.wait_command(_moving, 0.0), "no twist reached the fake base"
+            time.sleep(0.3)
+            got += [wire.decode(p, "pose", 2) for _, p, _ in poses.take()]
+            assert got[-1].x > 1.0 and got[-1].y == pytest.approx(1.0, abs=1e-6)
+            assert got[-1].v == pytest.approx(0.3)
+            t_sig = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(10) == 0, proc.stderr.read()
+            c = base.wait_command(_stopped, 1.0, since=t_sig)
+            assert c is not None and c[0] - t_sig <= LIMIT
+            assert base.commands(t_sig)[-1][1:] == (0.0, 0.0)
+        finally:
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+            agent.close()
+    assert proc.returncode == 0
