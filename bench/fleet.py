@@ -1,0 +1,247 @@
+"""A fleet of processes in real time: loop, network and memory figures against the targets.
+
+Usage: python bench/fleet.py [--duration S] [--kill-at S] [--stretch] [--skip-kill]
+
+1. paper-15 (15 agent processes + the world, 20 Hz) for ``--duration`` s of real time. Figures:
+   missed deadlines (target < 1% of the control periods), gossip latency p99 (<= 10 ms), RSS per
+   agent process (<= 80 MB, the largest sampled during the run), CPU per agent (reported; % of
+   one core over the run).
+2. The same scenario and duration in the lockstep world, as the baseline: final positions
+   within 5 cm, region ratios within 0.01.
+3. paper-15 with robot 8 killed at ``--kill-at``: every other agent drops it within 1 s and the
+   cost re-converges (every survivor within 0.1 m of its centroid again).
+4. ``--stretch``: 50 agents at 10 Hz on a 21 x 21 m square, figures of step 1.
+
+Prints one line per target with PASS or FAIL. Exit code 0 when every target is met.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
+
+from simworld.faults import ProcessFault  # noqa: E402
+from simworld.fleet import Fleet  # noqa: E402
+from simworld.lockstep import run_lockstep  # noqa: E402
+from simworld.scenario import RobotSpec, load_scenario, resolve_scenario  # noqa: E402
+
+PAGE = os.sysconf("SC_PAGE_SIZE")
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * PAGE / 2**20
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _private_anon_mb(pid: int) -> float | None:
+    """Private dirty memory (heap, compiled code) of a process, MB: what each agent costs
+    beyond the shared library pages that every process maps from the same files."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Private_Dirty:"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _cpu_s(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / TICKS
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class Sampler:
+    """Progress callback of the fleet that samples its children's RSS and CPU time."""
+
+    def __init__(self) -> None:
+        self.fleet: Fleet | None = None
+        self.rss: dict[str, float] = {}
+        self.anon: dict[str, float] = {}
+        self.cpu0: dict[str, float] = {}
+        self.cpu1: dict[str, float] = {}
+        self.t_first: float | None = None
+        self.t_last = 0.0
+        self._next = 0.0
+
+    def __call__(self, t: float, total: float, view: dict) -> None:
+        now = time.monotonic()
+        if now < self._next or self.fleet is None:
+            return
+        self._next = now + 0.5
+        for c in self.fleet.children:
+            if c.popen.poll() is not None:
+                continue
+            name = c.log_path.stem
+            rss, cpu = _rss_mb(c.popen.pid), _cpu_s(c.popen.pid)
+            anon = _private_anon_mb(c.popen.pid)
+            if rss is not None:
+                self.rss[name] = max(self.rss.get(name, 0.0), rss)
+            if anon is not None:
+                self.anon[name] = max(self.anon.get(name, 0.0), anon)
+            if cpu is not None:
+                self.cpu0.setdefault(name, cpu)
+                self.cpu1[name] = cpu
+        if self.t_first is None:
+            self.t_first = now
+        self.t_last = now
+
+
+def run_fleet(sc, ref: str, duration: float, out: Path) -> tuple[dict, Sampler]:
+    sampler = Sampler()
+    fleet = Fleet(sc, ref, out, duration_s=duration, mcap=False, progress=sampler,
+                  say=lambda text: print(f"  fleet: {text}", flush=True))
+    sampler.fleet = fleet
+    return fleet.run(), sampler
+
+
+def loop_figures(summary: dict, sampler: Sampler) -> dict:
+    agents = summary["fleet"]["agents"]
+    periods = sum(a.get("steps", 0) + a.get("no_pose", 0) for a in agents.values())
+    misses = summary["fleet"]["deadline_misses"]
+    span = max(1e-9, sampler.t_last - (sampler.t_first or sampler.t_last))
+    agent_rss = [v for k, v in sampler.rss.items() if k.startswith("agent-")]
+    cpu = {k: 100.0 * (sampler.cpu1[k] - sampler.cpu0[k]) / span for k in sampler.cpu1}
+    agent_cpu = [v for k, v in cpu.items() if k.startswith("agent-")]
+    return {
+        "miss_percent": 100.0 * misses / max(1, periods), "misses": misses, "periods": periods,
+        "p50_ms": summary["fleet"]["gossip_latency_ms"]["p50"],
+        "p99_ms": summary["fleet"]["gossip_latency_ms"]["p99"],
+        "rss_max_mb": max(agent_rss) if agent_rss else float("nan"),
+        "rss_median_mb": float(np.median(agent_rss)) if agent_rss else float("nan"),
+        "private_dirty_mb": float(np.median([v for k, v in sampler.anon.items()
+                                             if k.startswith("agent-")] or [float("nan")])),
+        "world_rss_mb": sampler.rss.get("world", float("nan")),
+        "cpu_agent_percent": float(np.mean(agent_cpu)) if agent_cpu else float("nan"),
+        "cpu_world_percent": cpu.get("world", float("nan")),
+        "world_late_ticks": summary["fleet"]["world"]["late_ticks"],
+        "world_max_lag_ms": summary["fleet"]["world"]["max_lag_ms"],
+        "crashes": summary["fleet"]["crashes"],
+    }
+
+
+def check(name: str, value: float, target: float, unit: str, lower_is_better=True) -> bool:
+    ok = value <= target if lower_is_better else value >= target
+    print(f"  {'PASS' if ok else 'FAIL'}  {name}: {value:.3g} {unit} (target "
+          f"{'<=' if lower_is_better else '>='} {target:g} {unit})")
+    return ok
+
+
+def stretch_scenario(n: int = 50, hz: float = 10.0):
+    base = load_scenario("paper-15")
+    side = 21.0
+    cols = int(np.ceil(np.sqrt(n)))
+    robots = []
+    for k in range(n):
+        x = 1.0 + (k % cols) * 0.7
+        y = 1.0 + (k // cols) * 0.7
+        robots.append(RobotSpec(k + 1, (x, y, (k * 2.399963) % 6.283 - 3.1416),
+                                (0.5, 0.5) if k == 0 else (1.0, 1.0), 0.1))
+    return replace(base, name="stretch-50", control_hz=hz, robots=tuple(robots),
+                   polygon=((0.0, 0.0), (side, 0.0), (side, side), (0.0, side)))
+
+
+def scenario_file(sc, tmp: Path, base_ref: str, extra: str = "", robots_toml: str = "") -> Path:
+    """A TOML file for ``sc``: the base scenario's file with overrides (the processes read it)."""
+    text = resolve_scenario(base_ref).read_text()
+    if robots_toml:
+        head, _, rest = text.partition("robots = [")
+        rest = rest.split("]\n", 1)[1] if "]\n" in rest else rest
+        text = head + robots_toml + rest
+    text = text.replace("control_hz = 20.0", f"control_hz = {sc.control_hz!r}")
+    text = text.replace("[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]",
+                        "[" + ", ".join(f"[{x!r}, {y!r}]" for x, y in sc.polygon) + "]")
+    path = tmp / f"{sc.name}.toml"
+    path.write_text(text.replace('name = "paper-15"', f'name = "{sc.name}"') + extra)
+    return path
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="real-time seconds (default 30)")
+    ap.add_argument("--kill-at", type=float, default=10.0, help="kill time, s (default 10)")
+    ap.add_argument("--skip-kill", action="store_true")
+    ap.add_argument("--stretch", action="store_true", help="also 50 agents at 10 Hz")
+    args = ap.parse_args()
+    ok = True
+    tmp = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
+    sc = load_scenario("paper-15")
+    print(f"1. paper-15, 15 agents + world, 20 Hz, {args.duration:g} s real time "
+          f"(CPU: {os.cpu_count()} cores)")
+    summary, sampler = run_fleet(sc, "paper-15", args.duration, tmp / "plain")
+    f = loop_figures(summary, sampler)
+    print(f"  periods {f['periods']}, misses {f['misses']}; gossip p50 {f['p50_ms']:.2f} ms; "
+          f"RSS per agent median {f['rss_median_mb']:.0f} MB (private dirty "
+          f"{f['private_dirty_mb']:.0f} MB), world {f['world_rss_mb']:.0f} MB; "
+          f"CPU per agent {f['cpu_agent_percent']:.1f}% of a core, world "
+          f"{f['cpu_world_percent']:.1f}%; world late ticks {f['world_late_ticks']}, max lag "
+          f"{f['world_max_lag_ms']:.0f} ms")
+    ok &= check("missed deadlines", f["miss_percent"], 1.0, "%")
+    ok &= check("gossip latency p99", f["p99_ms"], 10.0, "ms")
+    ok &= check("RSS per agent (max)", f["rss_max_mb"], 80.0, "MB")
+    ok &= check("crashes", f["crashes"], 0, "")
+
+    print(f"2. the same in the lockstep world ({args.duration:g} s simulated)")
+    rec = run_lockstep(sc, duration_s=args.duration)
+    fleet_pos = np.array([a["position"] for a in summary["agents"]])
+    lock_pos = rec.points[-1]
+    dpos = float(np.hypot(*(fleet_pos - lock_pos).T).max())
+    fleet_ratio = np.array([a["region_ratio"] for a in summary["agents"]])
+    lock_ratio = rec.areas[-1] / rec.workspace.area
+    dratio = float(np.abs(fleet_ratio - lock_ratio).max())
+    ok &= check("final positions, fleet vs lockstep (max)", dpos, 0.05, "m")
+    ok &= check("region ratios, fleet vs lockstep (max)", dratio, 0.01, "")
+
+    if not args.skip_kill:
+        at = args.kill_at
+        print(f"3. paper-15 with robot 8 killed at {at:g} s")
+        extra = f'\n[[faults]]\nkind = "kill"\nat_s = {at!r}\nrobot = 8\n'
+        path = scenario_file(sc, tmp, "paper-15", extra)
+        ksc = replace(sc, faults=(ProcessFault("kill", at, 8),))
+        summary_k, _ = run_fleet(ksc, str(path), args.duration, tmp / "kill")
+        (o,) = summary_k["fleet"]["fault_outcomes"]
+        print(f"  outcome: {o}")
+        ok &= check("every other agent drops the dead one", o["detect_s"] if o["detect_s"]
+                    is not None else float("inf"), 1.0, "s")
+        rc = o.get("reconverged_s")
+        ok &= check("cost re-converges (all survivors within 0.1 m of their centroid)",
+                    rc if rc is not None else float("inf"), args.duration - at, "s")
+
+    if args.stretch:
+        ssc = stretch_scenario()
+        robots = "robots = [\n" + "".join(
+            f"    {{ id = {r.id}, pose = [{r.pose[0]!r}, {r.pose[1]!r}, {r.pose[2]!r}], "
+            f"gain = [{r.gain[0]!r}, {r.gain[1]!r}], radius = {r.radius!r} }},\n"
+            for r in ssc.robots) + "]\n"
+        path = scenario_file(ssc, tmp, "paper-15", robots_toml=robots)
+        print(f"4. stretch: 50 agents at 10 Hz, {args.duration:g} s")
+        summary_s, sampler_s = run_fleet(load_scenario(path), str(path), args.duration,
+                                         tmp / "stretch")
+        g = loop_figures(summary_s, sampler_s)
+        print(f"  periods {g['periods']}, misses {g['misses']}; gossip p50 {g['p50_ms']:.2f} ms, "
+              f"p99 {g['p99_ms']:.2f} ms; RSS per agent {g['rss_median_mb']:.0f} MB; CPU per "
+              f"agent {g['cpu_agent_percent']:.1f}%")
+        check("stretch: missed deadlines", g["miss_percent"], 1.0, "%")
+    print(f"outputs in {tmp}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
