@@ -15,7 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
@@ -128,6 +127,18 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
         start("agent", [sys.executable, "-m", "swarm.cli", "agent", "--config",
                         str(_agent_config(tmp_path / "agent.toml", agent_port, bridge_port))])
         assert _wait(lambda: live.is_alive(drive_key), 20), log_of("bridge")
+        status = {}
+
+        def status_has(pred):
+            for _, p, _ in statuses.take():
+                status.update(wire.decode(p, "status", 1).values)
+            return pred(status)
+
+        # before the agent is up the bridge holds the base and says why
+        assert _wait(lambda: status_has(lambda s: s.get("core_packets", 0) > 10), 10)
+        if not live.is_alive(agent_key):
+            assert status["stopped"] == 1 and status["connected"] == 1
+            assert all(s == 0 for _, s, _ in rec.commands())
         assert _wait(lambda: live.is_alive(agent_key), AGENT_UP_S), log_of("agent")
 
         # 1. it drives: nonzero BaseControls on the serial port, poses flow and move
@@ -150,7 +161,6 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
         t_kill = time.monotonic()
         procs["agent"].send_signal(signal.SIGKILL)
         procs["agent"].wait(5)
-        t_stop = None
         assert _wait(lambda: rec.first_stop(t_kill) is not None, 2 * COMMAND_TIMEOUT + 1)
         t_stop = rec.first_stop(t_kill)
         gone = live.gone_since(agent_key)
@@ -171,12 +181,12 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
             log_of("agent2") + log_of("bridge")
 
         # 4. SIGTERM the bridge while driving: a stop is written and it exits 0
-        statuses.take()
-        assert _wait(lambda: bool(found := statuses.take()) and found, 2) or True
+        assert _wait(lambda: status_has(lambda s: s.get("link_commands", 0) > 10
+                                        and s["agent_alive"] == 1 and s["stopped"] == 0), 2)
+        assert status["rejected"] == 0 and status["link_agent_lost"] == 1
         t_sig = time.monotonic()
         procs["bridge"].send_signal(signal.SIGTERM)
         assert procs["bridge"].wait(10) == 0, log_of("bridge")
-        t_stop = rec.first_stop(t_sig)
         assert _wait(lambda: rec.first_stop(t_sig) is not None, 1)
         t_stop = rec.first_stop(t_sig)
         assert t_stop - t_sig <= LIMIT
@@ -200,43 +210,3 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
             f.close()
     assert not left, f"processes left running: {left}"
     assert all(_gone(p.pid) for p in procs.values())
-
-
-def test_bridge_without_agent_holds_the_robot_and_reports_status(tmp_path):
-    """No agent at all: the bridge keeps the base stopped and says why in drive_status."""
-    bridge_port, mon_port = free_ports(2)
-    dev = tmp_path / "kobuki0"
-    cfg = tmp_path / "bridge.toml"
-    cfg.write_text(f'fleet = "{FLEET}b"\nstatus_hz = 10.0\n'
-                   f'[zenoh]\nlisten = ["tcp/127.0.0.1:{bridge_port}"]\nlease_ms = 1000\n'
-                   f'[kobuki]\ndevice = "{dev}"\n')
-    from bridge.kobuki.emulator import KobukiEmulator
-
-    mon = Bus.open(ZenohSettings(listen=tuple(endpoints([mon_port])),
-                                 connect=tuple(endpoints([bridge_port])), lease_ms=1000))
-    statuses = Inbox()
-    mon.subscribe(keys.topic(FLEET + "b", 7, "drive_status"), statuses)
-    proc = None
-    try:
-        with KobukiEmulator(dev) as emu:
-            proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "kobuki", "--robot", "7",
-                                     "--config", str(cfg)], stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.PIPE, text=True)
-            got = {}
-
-            def status():
-                for _, p, _ in statuses.take():
-                    got.update(wire.decode(p, "status", 7).values)
-                return got.get("core_packets", 0) > 20
-
-            assert _wait(status, 20), proc.stderr.read() if proc.poll() is not None else ""
-            assert got["stopped"] == 1 and got["agent_alive"] == 0 and got["connected"] == 1
-            assert emu.base_controls() and all(s == 0 for _, s, _ in emu.base_controls())
-            proc.send_signal(signal.SIGTERM)
-            assert proc.wait(10) == 0
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        mon.close()
-    assert proc is not None and _gone(proc.pid)

@@ -96,7 +96,8 @@ class KobukiBackend:
         now = self.clock()
         with self._lock:
             reasons = self.core.stop_reasons(now)
-            vals: dict[str, float | int] = {f"core_{k}": v for k, v in vars(self.core.stats).items()}
+            vals: dict[str, float | int] = {f"core_{k}": v
+                                            for k, v in vars(self.core.stats).items()}
             pose = self.core.last_pose
         vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
         for k, v in vars(getattr(self.driver, "stats", object())).items():

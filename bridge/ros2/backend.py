@@ -107,8 +107,9 @@ class Ros2Backend:
         self._node.create_subscription(Odometry, self.config.odom_topic, self._on_odom, odom_qos)
         self._executor = SingleThreadedExecutor(context=ctx)
         self._executor.add_node(self._node)
-        log.info("ROS 2 node %s: commands on %s, odometry from %s", self._node.get_fully_qualified_name(),
-                 self._pub.topic_name, self._node.resolve_topic_name(self.config.odom_topic))
+        log.info("ROS 2 node %s: commands on %s, odometry from %s",
+                 self._node.get_fully_qualified_name(), self._pub.topic_name,
+                 self._node.resolve_topic_name(self.config.odom_topic))
         with self._lock:
             self._send_locked(self.clock())  # a stop first
         for target, name in ((self._spin, "ros2-executor"), (self._control_loop, "ros2-control")):
@@ -164,7 +165,8 @@ class Ros2Backend:
         now = self.clock()
         with self._lock:
             reasons = self.core.stop_reasons(now)
-            vals: dict[str, float | int] = {f"core_{k}": v for k, v in vars(self.core.stats).items()}
+            vals: dict[str, float | int] = {f"core_{k}": v
+                                            for k, v in vars(self.core.stats).items()}
             pose = self.core.last_pose
         vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
         vals["stopped"] = int(bool(reasons))

@@ -124,7 +124,8 @@ class FakeBase:
         next_t = last + period
         while not self._stop.is_set():
             try:
-                self._executor.spin_once(timeout_sec=max(0.0, min(period, next_t - time.monotonic())))
+                left = next_t - time.monotonic()
+                self._executor.spin_once(timeout_sec=max(0.0, min(period, left)))
             except Exception:  # noqa: BLE001 - shutdown race
                 if self._stop.is_set():
                     break
