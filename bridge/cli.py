@@ -61,6 +61,18 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--domain-id", type=int, default=None, help="ROS domain id")
     f.add_argument("--duration", type=float, default=None, help="stop after S s (default never)")
 
+    fl = sub.add_parser("fleet", help="a whole fleet on this machine: per robot an emulated "
+                        "Kobuki, a bridge kobuki and a swarm agent process")
+    fl.add_argument("scenario", nargs="?", default="turtlebot-2",
+                    help="bundled scenario name or TOML path (default turtlebot-2)")
+    fl.add_argument("--duration", type=float, default=None,
+                    help="stop after S s (default: until SIGINT/SIGTERM)")
+    fl.add_argument("--out", default="out/bridge-fleet", help="configs and logs (default "
+                    "out/bridge-fleet)")
+    fl.add_argument("--fleet", default="emu", help="fleet name (default emu)")
+    fl.add_argument("--status-every", type=float, default=2.0, dest="status_s",
+                    help="seconds between status lines (default 2)")
+
     e = sub.add_parser("kobuki-emulator", help="a fake Kobuki on a pseudo-terminal")
     e.add_argument("--link", default=None,
                    help="stable device path (a symlink to the pty; default in a temp folder)")
@@ -89,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         return _ros2(args)
     if args.command == "ros2-fake-base":
         return _fake_base(args)
+    if args.command == "fleet":
+        return _fleet(args)
     if args.command == "kobuki-emulator":
         return _emulator(args)
     parser.print_help()
@@ -172,6 +186,22 @@ def _fake_base(args: argparse.Namespace) -> int:
         print(f"fake base: stopped; {len(base.commands())} commands, {base.published} odometry "
               f"messages; truth x={x:.4f} y={y:.4f} theta={th:.4f}", flush=True)
     return 0
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .fleet import run_fleet
+    from .kobuki.backend import install_stop_signals
+
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        return run_fleet(args.scenario, Path(args.out), args.duration, args.status_s,
+                         args.fleet, stop, printer=lambda line: print(line, flush=True))
+    except (OSError, ValueError) as exc:
+        print(f"bridge fleet: {exc}", file=sys.stderr)
+        return 2
 
 
 def _record(emu, path: str, stop: threading.Event) -> None:

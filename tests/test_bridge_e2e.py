@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
@@ -210,3 +211,20 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
             f.close()
     assert not left, f"processes left running: {left}"
     assert all(_gone(p.pid) for p in procs.values())
+
+
+@pytest.mark.slow
+def test_bridge_fleet_command_drives_every_robot_and_stops_cleanly(tmp_path):
+    """``bridge fleet turtlebot-2``: two emulated Kobukis, two bridges, two agents (slow: the
+    four processes start in parallel; run with -m slow)."""
+    from bridge.fleet import run_fleet
+
+    lines = []
+    code = run_fleet("turtlebot-2", tmp_path / "fleet", duration_s=2.0, status_s=0.5,
+                     fleet="fl", printer=lines.append)
+    text = "\n".join(lines)
+    assert code == 0, text
+    assert "every robot drives" in text and "all exited 0" in text
+    finals = [ln for ln in lines if ln.startswith("robot ")]
+    assert len(finals) == 2 and all("last BaseControl speed 0 mm/s" in ln for ln in finals)
+    assert "x=0.400 y=0.500" not in finals[0], "robot 1 never moved"
