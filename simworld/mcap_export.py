@@ -88,36 +88,61 @@ def _timestamp(t: float):
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-class _Scene:
-    """Builds the SceneUpdate messages of one run (precomputed colours and circle shapes)."""
+class SceneBuilder:
+    """Builds the SceneUpdate messages of a fleet (colours and circle shapes precomputed).
 
-    def __init__(self, rec) -> None:
-        self.rec = rec
-        self.n = len(rec.ids)
+    Shared by the MCAP replay (``write_mcap``) and the live view (``simworld.live``). The robots
+    are fixed at construction (their ids, in the scenario's order, which sets the colours); every
+    method takes the time ``t`` (s) and arrays with one row per robot. ``present`` (optional, a
+    bool per robot) leaves out the robots not known at ``t`` and deletes their entities.
+    """
+
+    def __init__(self, ids, radii, r_robot: float, workspace_vertices) -> None:
+        self.ids = [int(i) for i in ids]
+        self.n = len(self.ids)
+        self.vertices = np.asarray(workspace_vertices, dtype=float)
         self.colours = [_colour(i, self.n) for i in range(self.n)]
         self.faint = [_colour(i, self.n, 0.35) for i in range(self.n)]
         phi = np.linspace(0.0, 2.0 * np.pi, CIRCLE_SEGMENTS, endpoint=False)
-        unit = np.column_stack([np.cos(phi), np.sin(phi)])
-        self.circles = [_points(unit * max(float(r), 1e-3)) for r in rec.radii]
-        self.r_robot = float(rec.scenario.params.r_robot)
+        self.unit = np.column_stack([np.cos(phi), np.sin(phi)])
+        self.radii = [float(r) for r in radii]
+        self.circles = [self._circle(r) for r in self.radii]
+        self.r_robot = float(r_robot)
+
+    @classmethod
+    def of_recording(cls, rec) -> "SceneBuilder":
+        return cls(rec.ids, rec.radii, rec.scenario.params.r_robot, rec.workspace.vertices)
+
+    def _circle(self, r: float) -> list:
+        return _points(self.unit * max(float(r), 1e-3))
 
     def _entity(self, t: float, name: str, i: int, **primitives):
         return SceneEntity(timestamp=_timestamp(t), frame_id=FRAME,
-                           id=f"{name}-{int(self.rec.ids[i])}", **primitives)
+                           id=f"{name}-{self.ids[i]}", **primitives)
 
-    def workspace(self):
-        v = np.asarray(self.rec.workspace.vertices)
-        line = _loop(v, Color(r=0.1, g=0.1, b=0.1, a=1.0), 0.03)
-        return SceneUpdate(entities=[SceneEntity(timestamp=_timestamp(0.0), frame_id=FRAME,
+    def _update(self, t: float, name: str, present, make) -> "SceneUpdate":
+        ents, gone = [], []
+        for i in range(self.n):
+            if present is None or present[i]:
+                ents.append(make(i))
+            else:
+                gone.append(SceneEntityDeletion(timestamp=_timestamp(t),
+                                                type=SceneEntityDeletionType.MatchingId,
+                                                id=f"{name}-{self.ids[i]}"))
+        return SceneUpdate(entities=ents, deletions=gone) if gone else SceneUpdate(entities=ents)
+
+    def workspace(self, t: float = 0.0):
+        line = _loop(self.vertices, Color(r=0.1, g=0.1, b=0.1, a=1.0), 0.03)
+        return SceneUpdate(entities=[SceneEntity(timestamp=_timestamp(t), frame_id=FRAME,
                                                  id="workspace", lines=[line])])
 
-    def robots(self, k: int):
-        t = float(self.rec.t[k])
+    def robots(self, t: float, poses, present=None):
+        """Body disk, heading arrow and id at each base pose (x, y, theta)."""
         d = 2.0 * max(self.r_robot, 0.02)
-        ents = []
-        for i in range(self.n):
-            x, y, th = (float(v) for v in self.rec.poses[k, i])
-            ents.append(self._entity(
+
+        def make(i):
+            x, y, th = (float(v) for v in poses[i])
+            return self._entity(
                 t, "robot", i,
                 cylinders=[CylinderPrimitive(pose=_pose(x, y, th, 0.03),
                                              size=Vector3(x=d, y=d, z=0.06), bottom_scale=1.0,
@@ -127,21 +152,23 @@ class _Scene:
                                        head_diameter=0.06, color=self.colours[i])],
                 texts=[TextPrimitive(pose=_pose(x, y, 0.0, 0.2), billboard=True, font_size=14,
                                      scale_invariant=True, color=self.colours[i],
-                                     text=str(int(self.rec.ids[i])))]))
-        return SceneUpdate(entities=ents)
+                                     text=str(self.ids[i]))])
+        return self._update(t, "robot", present, make)
 
-    def uncertainty(self, k: int):
-        t = float(self.rec.t[k])
-        ents = [self._entity(t, "uncertainty", i, lines=[_loop(
-            self.circles[i], self.colours[i], 0.015,
-            _pose(*self.rec.points[k, i]))]) for i in range(self.n)]
-        return SceneUpdate(entities=ents)
+    def uncertainty(self, t: float, points, present=None, radii=None):
+        """The uncertainty circle around each generator point; ``radii`` (optional) replaces
+        the radii given at construction."""
+        def make(i):
+            circle = self.circles[i] if radii is None or float(radii[i]) == self.radii[i] \
+                else self._circle(radii[i])
+            return self._entity(t, "uncertainty", i, lines=[_loop(
+                circle, self.colours[i], 0.015, _pose(*points[i]))])
+        return self._update(t, "uncertainty", present, make)
 
-    def centroids(self, k: int):
-        t = float(self.rec.t[k])
-        ents = []
-        for i in range(self.n):
-            (px, py), (cx, cy) = self.rec.points[k, i], self.rec.targets[k, i]
+    def centroids(self, t: float, points, targets, present=None):
+        """Each cell centroid C_i and the segment P_i -> C_i."""
+        def make(i):
+            (px, py), (cx, cy) = points[i], targets[i]
             if not (math.isfinite(cx) and math.isfinite(cy)):
                 cx, cy = px, py
             seg = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0.0, 0.0),
@@ -150,42 +177,52 @@ class _Scene:
                                         Point3(x=float(cx), y=float(cy))])
             dot = SpherePrimitive(pose=_pose(cx, cy), size=Vector3(x=0.06, y=0.06, z=0.06),
                                   color=self.colours[i])
-            ents.append(self._entity(t, "centroid", i, spheres=[dot], lines=[seg]))
-        return SceneUpdate(entities=ents)
+            return self._entity(t, "centroid", i, spheres=[dot], lines=[seg])
+        return self._update(t, "centroid", present, make)
 
-    def cells(self, k: int):
-        t = float(self.rec.t[k])
+    def cells(self, t: float, boundaries):
+        """Each cell's boundary (an (m, 2) array); None or fewer than 3 points deletes it."""
         ents, gone = [], []
-        for i, pts in enumerate(self.rec.frames[k]):
+        for i, pts in enumerate(boundaries):
             if pts is None or len(pts) < 3:
                 gone.append(SceneEntityDeletion(timestamp=_timestamp(t),
                                                 type=SceneEntityDeletionType.MatchingId,
-                                                id=f"cell-{int(self.rec.ids[i])}"))
+                                                id=f"cell-{self.ids[i]}"))
             else:
                 ents.append(self._entity(t, "cell", i, lines=[_loop(pts, self.colours[i])]))
         return SceneUpdate(entities=ents, deletions=gone)
 
 
-def metrics_message(rec, k: int) -> dict:
-    """The ``/metrics`` JSON message of step ``k`` (plain floats; NaN becomes None). Pure."""
+def metrics_fields(t: float, cost: float, ids, k_hat, k_err, weights, deltas, position_error,
+                   areas) -> dict:
+    """The ``/metrics`` JSON message (plain floats; NaN becomes None). ``k_err`` (K_hat - K per
+    robot) may be None when the true gains are unknown. Pure."""
     def num(x) -> float | None:
+        if x is None:
+            return None
         v = float(x)
         return v if math.isfinite(v) else None
 
-    err = rec.k_hat[k] - rec.true_gain
-    return {"t": num(rec.t[k]), "cost": num(rec.cost[k]), "agents": [
-        {"id": int(rec.ids[i]), "k_hat_x": num(rec.k_hat[k, i, 0]),
-         "k_hat_y": num(rec.k_hat[k, i, 1]), "k_err_x": num(err[i, 0]),
-         "k_err_y": num(err[i, 1]), "weight": num(rec.weights[k, i]),
-         "delta": num(rec.deltas[k, i]), "position_error": num(rec.position_error[k, i]),
-         "area": num(rec.areas[k, i])} for i in range(len(rec.ids))]}
+    return {"t": num(t), "cost": num(cost), "agents": [
+        {"id": int(ids[i]), "k_hat_x": num(k_hat[i][0]),
+         "k_hat_y": num(k_hat[i][1]), "k_err_x": None if k_err is None else num(k_err[i][0]),
+         "k_err_y": None if k_err is None else num(k_err[i][1]), "weight": num(weights[i]),
+         "delta": num(deltas[i]), "position_error": num(position_error[i]),
+         "area": num(areas[i])} for i in range(len(ids))]}
+
+
+def metrics_message(rec, k: int) -> dict:
+    """The ``/metrics`` JSON message of step ``k`` of a Recording. Pure."""
+    return metrics_fields(rec.t[k], rec.cost[k], rec.ids, rec.k_hat[k],
+                          rec.k_hat[k] - rec.true_gain, rec.weights[k], rec.deltas[k],
+                          rec.position_error[k], rec.areas[k])
 
 
 def write_mcap(rec, path: str | Path) -> dict[str, int]:
     """Write the Recording to ``path`` (overwritten) as MCAP; returns messages per topic."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    scene = _Scene(rec)
+    scene = SceneBuilder.of_recording(rec)
     ctx = foxglove.Context()
     counts = dict.fromkeys(TOPICS, 0)
     with foxglove.open_mcap(path, allow_overwrite=True, context=ctx):
@@ -199,10 +236,10 @@ def write_mcap(rec, path: str | Path) -> dict[str, int]:
         log("/workspace", scene.workspace(), 0.0)
         for k in range(len(rec.t)):
             t = float(rec.t[k])
-            log("/robots", scene.robots(k), t)
-            log("/uncertainty", scene.uncertainty(k), t)
-            log("/centroids", scene.centroids(k), t)
+            log("/robots", scene.robots(t, rec.poses[k]), t)
+            log("/uncertainty", scene.uncertainty(t, rec.points[k]), t)
+            log("/centroids", scene.centroids(t, rec.points[k], rec.targets[k]), t)
             if k in rec.frames:
-                log("/cells", scene.cells(k), t)
+                log("/cells", scene.cells(t, rec.frames[k]), t)
             log("/metrics", metrics_message(rec, k), t)
     return counts
