@@ -10,7 +10,10 @@ Prints, each against its target (issue 5):
   3. odometry error vs the emulator's ground truth after a 10 m square path (target < 1 mm),
      driven closed loop on the published pose, simulated --time-scale times faster (default 4);
   4. watchdog stop latency after the command timeout, liveliness loss, a bumper event and a
-     stall detection (target <= 100 ms each).
+     stall detection (target <= 100 ms each);
+  5. the same command -> serial write latency with the agent's commands coming over Zenoh
+     (a peer session on loopback publishing wire.Cmd to the bridge's ZenohLink), and the pose's
+     trip back (bridge publish -> the peer's callback); --zenoh-seconds (default 20).
 Exit code 0 when every target is met.
 """
 
@@ -88,6 +91,76 @@ def run_latency_and_rate(seconds: float):
             if i < len(log):
                 seq.append(log[i][0] - t)
     return lat_w, lat_r, len(sent), packets, emitted, missed, duration, backend.driver.finder.stats
+
+
+def run_zenoh_latency(seconds: float):
+    """Agent command over Zenoh (loopback) -> serial write, and pose publish -> peer receipt."""
+    from swarm import keys, wire
+    from swarm.transport import Bus, Inbox, ZenohSettings, endpoints, free_ports
+
+    from bridge.zenoh_link import ZenohLink
+
+    lport, pport = free_ports(2)
+    emu = KobukiEmulator().start()
+    link = ZenohLink("bench", 1, ZenohSettings(listen=tuple(endpoints([lport])))).open()
+    backend = KobukiBackend(link, BridgeConfig(device=emu.path, reconnect_interval_s=0.05))
+    peer = Bus.open(ZenohSettings(listen=tuple(endpoints([pport])),
+                                  connect=tuple(endpoints([lport]))))
+    arrivals: list[tuple[float, bytes]] = []
+
+    class Arrivals(Inbox):  # keeps every pose with its arrival time, decoded afterwards
+        def put(self, key, payload):
+            arrivals.append((time.monotonic(), payload))
+
+    peer.subscribe(keys.topic("bench", 1, "pose"), Arrivals())
+    peer.token(keys.alive("bench", 1, "agent"))
+    writes: list[tuple[float, int]] = []
+    backend.driver.write_tap = lambda data, t: (
+        writes.append((t, struct.unpack_from("<h", data, 5)[0])) if data[3] == 1 else None)
+    backend.start()
+    pub = peer.publisher(keys.topic("bench", 1, "cmd"))
+    seq = 0
+
+    def put(v):
+        nonlocal seq
+        seq += 1
+        t = time.monotonic()
+        pub.put(wire.encode(wire.Cmd(wire.Header(1, 1, seq, time.time()), v, 0.0)))
+        return t
+
+    try:
+        end = time.monotonic() + 10.0
+        while not any(s != 0 for _, s in writes) and time.monotonic() < end:
+            put(0.05)
+            time.sleep(0.02)
+        time.sleep(0.2)
+        sent: list[tuple[float, int]] = []
+        rng = random.Random(6)
+        k = 0
+        t_start = time.monotonic()
+        while time.monotonic() - t_start < seconds:
+            k += 1
+            speed = 50 + k % 150
+            sent.append((put(speed / 1000.0), speed))
+            time.sleep(rng.uniform(0.005, 0.045))
+        time.sleep(0.1)
+    finally:
+        backend.stop()
+        link.close()
+        peer.close()
+        emu.stop()
+    lat, j = [], 0
+    for t, speed in sent:
+        while j < len(writes) and writes[j][0] < t:
+            j += 1
+        i = j
+        while i < len(writes) and writes[i][1] != speed:
+            i += 1
+        if i < len(writes):
+            lat.append(writes[i][0] - t)
+    # the pose's stamp is its feedback packet's receive time, on the same monotonic clock
+    pose_lat = [t - wire.decode(p, "pose", 1).stamp for t, p in arrivals]
+    return lat, len(sent), pose_lat, dict(link.rejections.counts)
 
 
 def run_square(time_scale: float, side: float = 2.5, v: float = 0.3, w: float = 1.0):
@@ -178,6 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="emulator run (default 20 s)")
     ap.add_argument("--minutes", type=float, default=None, help="emulator run in minutes")
+    ap.add_argument("--zenoh-seconds", type=float, default=20.0,
+                    help="commands over Zenoh for this long (default 20 s)")
     ap.add_argument("--time-scale", type=float, default=4.0,
                     help="simulated speed-up of the square path (default 4)")
     args = ap.parse_args(argv)
@@ -211,6 +286,13 @@ def main(argv: list[str] | None = None) -> int:
         report(f"{name}: max / mean (ms)",
                f"{1e3 * max(lat):.1f} / {1e3 * statistics.mean(lat):.1f}", "<= 100",
                max(lat) <= 0.1 and min(lat) >= -0.005)
+    print(f"5. agent commands over Zenoh (loopback), {args.zenoh_seconds:.0f} s")
+    lat_z, nz, pose_z, rej = run_zenoh_latency(args.zenoh_seconds)
+    report("Zenoh command -> serial write p50 / p99 / max (ms)",
+           f"{1e3 * pct(lat_z, 50):.2f} / {1e3 * pct(lat_z, 99):.2f} / {1e3 * max(lat_z):.2f}",
+           "p99 <= 5", pct(lat_z, 99) <= 0.005 and len(lat_z) == nz and not rej)
+    report("feedback packet -> pose at the agent p50 / p99 (ms)",
+           f"{1e3 * pct(pose_z, 50):.2f} / {1e3 * pct(pose_z, 99):.2f}", "(info)", True)
     print("all targets met" if ok else "some targets MISSED")
     return 0 if ok else 1
 
