@@ -129,7 +129,11 @@ def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     assert f["crashes"] == 0, f["unexpected_exits"]
     assert summary["sim_time_s"] == pytest.approx(14.0, abs=0.2)
     assert f["messages_dropped_by_impairment"] > 0  # 5% gossip loss
-    assert f["messages_rejected_by_validation"] == 0
+    # Nothing malformed was sent; the only rejections allowed are replays, which the emulated
+    # jitter produces by reordering (an older state arriving after a newer one is dropped).
+    reasons = {k for a in f["agents"].values() for k, v in a.items()
+               if k.startswith("rej_") and v} | {k for k, v in f["world"]["rejected"].items() if v}
+    assert reasons <= {"rej_replay", "replay"}, (reasons, f["agents"], f["world"]["rejected"])
     assert f["gossip_latency_ms"]["p50"] is not None
     assert f["gossip_latency_ms"]["p50"] >= 5.0  # the emulated 5-15 ms latency is applied
     out = {o["kind"]: o for o in f["fault_outcomes"]}
