@@ -53,8 +53,31 @@ def pct(xs, q):
     return xs[min(len(xs) - 1, int(math.ceil(q / 100 * len(xs))) - 1)]
 
 
+class StallProbe:
+    """A thread that sleeps 2 ms at a time and records how late it wakes: delays of the whole
+    process by the machine (other load, CPU quota), which no bridge code can avoid."""
+
+    def __init__(self) -> None:
+        self.late: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t = time.monotonic()
+            time.sleep(0.002)
+            self.late.append(time.monotonic() - t - 0.002)
+
+    def close(self) -> list[float]:
+        self._stop.set()
+        self._t.join(1.0)
+        return self.late
+
+
 def run_latency_and_rate(seconds: float):
     """Commands at random 5-45 ms intervals for ``seconds``; latency per command, packet counts."""
+    probe = StallProbe()
     emu, link, backend = rig()
     writes: list[tuple[float, int]] = []
     backend.driver.write_tap = lambda data, t: (
@@ -79,6 +102,7 @@ def run_latency_and_rate(seconds: float):
     missed = backend.core.stats.missed_packets - m0
     recv = [(c.t, c.fields["speed_mm_s"]) for c in emu.commands if c.id == 1]
     close(emu, link, backend)
+    late = probe.close()
     lat_w, lat_r = [], []
     for seq, log in ((lat_w, writes), (lat_r, recv)):
         j = 0
@@ -90,7 +114,8 @@ def run_latency_and_rate(seconds: float):
                 i += 1
             if i < len(log):
                 seq.append(log[i][0] - t)
-    return lat_w, lat_r, len(sent), packets, emitted, missed, duration, backend.driver.finder.stats
+    return (lat_w, lat_r, len(sent), packets, emitted, missed, duration,
+            backend.driver.finder.stats, late)
 
 
 def run_zenoh_latency(seconds: float):
@@ -266,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<44} {value:>18}   target {target:<12} {'ok' if good else 'MISSED'}")
 
     print(f"1-2. commands at random 5-45 ms intervals, {seconds:.0f} s emulator run")
-    lat_w, lat_r, n, packets, emitted, missed, dur, fst = run_latency_and_rate(seconds)
+    lat_w, lat_r, n, packets, emitted, missed, dur, fst, late = run_latency_and_rate(seconds)
     report("command -> serial write p50 / p99 / max (ms)",
            f"{1e3 * pct(lat_w, 50):.2f} / {1e3 * pct(lat_w, 99):.2f} / {1e3 * max(lat_w):.2f}",
            "p99 <= 5", pct(lat_w, 99) <= 0.005 and len(lat_w) == n)
@@ -276,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     dropped = emitted - packets
     report("packets sent / parsed / dropped / gaps", f"{emitted}/{packets}/{dropped}/{missed}",
            "0 dropped", dropped <= 1 and missed == 0 and fst.bad_checksum == 0)
+    report("process stalls > 20 ms: count / longest (ms)",
+           f"{sum(x > 0.02 for x in late)} / {1e3 * max(late):.1f}", "(info)", True)
     print(f"3. 10 m square path (4 x 2.5 m), time scale {args.time_scale:g}")
     err, herr, dist = run_square(args.time_scale)
     report("odometry error vs ground truth (mm)", f"{1e3 * err:.3f}", "< 1", err < 1e-3)
