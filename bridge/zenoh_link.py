@@ -179,6 +179,8 @@ class ZenohLink:
         alive = self.agents.is_alive(self._agent_key)
         if self._was_alive and not alive:
             self.counts["agent_lost"] += 1
+            with self._lock:  # the next agent may start an older epoch (a clock set back)
+                self._seq.forget("cmd", self.robot)
         self._was_alive = alive
         return alive
 

@@ -78,6 +78,15 @@ def test_commands_are_validated_sequenced_and_wake_the_loop(pair):
     assert _wait(lambda: (link.latest_command() or True) and link.rejections.total >= 4, 2)
     assert {r: link.rejections.counts[r] for _, r in bad} == {r: 1 for _, r in bad}
     assert link.latest_command().v == 0.3
+    # after the agent's token went, a new agent may start an older epoch (its clock set back)
+    token = keys.alive(FLEET, 3, "agent")
+    peer.token(token)
+    assert _wait(link.agent_alive, 2)
+    peer._declared.pop().undeclare()
+    assert _wait(lambda: not link.agent_alive(), 2)
+    pub.put(_cmd(0, -0.2, 0.0, epoch=1))
+    assert _wait(lambda: link.latest_command().v == -0.2, 2)
+    assert link.rejections.counts["replay"] == 1
 
 
 def test_liveliness_fix_pose_event_and_status(pair):
