@@ -88,6 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
     inj.add_argument("--rate", type=float, default=10000.0, help="messages per second")
     inj.add_argument("--duration", type=float, required=True, help="seconds (wall clock)")
     inj.add_argument("--seed", type=int, default=0)
+    exp = sub.add_parser("experiments", help="run a fault-injection suite (smoke, full or a "
+                         "TOML path) and write results.json and report.md")
+    exp.add_argument("suite", help="bundled suite name (smoke, full) or a suite .toml path")
+    exp.add_argument("--out", type=Path, default=None,
+                     help="output folder (default out/experiments-<suite name>)")
+    exp.add_argument("--seeds", type=int, default=None,
+                     help="seeds per case (default: the suite's seeds)")
+    exp.add_argument("--jobs", type=int, default=1,
+                     help="runs at a time (default 1: sequential)")
+    exp.add_argument("--report-only", action="store_true",
+                     help="rewrite report.md from OUT/results.json without running")
+    exp.add_argument("--retry-errors", action="store_true",
+                     help="run again the runs of OUT/results.json that did not complete "
+                     "(e.g. a start-up timeout), then rewrite the report")
+    exp.add_argument("--docs", type=Path, default=None,
+                     help="also write the report (with the command) to this Markdown file")
     return parser
 
 
@@ -257,6 +273,10 @@ def main(argv: list[str] | None = None) -> int:
             return _fleet(args, progress)
         elif args.command == "inject":
             return _inject(args)
+        elif args.command == "experiments":
+            from .experiments.cli import experiments
+
+            return experiments(args)
         else:
             command = "simworld report " + " ".join(args.scenarios) + (
                 f" --docs {args.docs}" if args.docs else "") + (

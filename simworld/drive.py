@@ -74,20 +74,12 @@ class WorldNode:
         the command inbox's screen, so garbage never supersedes a genuine command."""
         if isinstance(payload, wire.Cmd):
             return payload
-        parsed = keys.parse(key)
-        if parsed is None or parsed[0] != self.fleet or parsed[2] != "cmd" \
-                or parsed[1] not in self.index:
-            self.rejections.reject("bad_key", key[:80])
-            return None
         try:
-            msg = wire.decode(payload, "cmd", parsed[1])
+            return wire.decode_sample(key, payload, self.fleet, "cmd", self._wall_clock(),
+                                      self.index)
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
             return None
-        if not wire.epoch_plausible(msg.header, self._wall_clock()):
-            self.rejections.reject("epoch_future", f"robot {msg.header.id}")
-            return None
-        return msg
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate command messages and keep each robot's newest."""

@@ -18,7 +18,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from swarm import keys, wire
+from swarm import wire
 from swarm.agent import Agent
 from swarm.geometry import gpvd_cells, workspace_mass
 
@@ -57,19 +57,11 @@ class FleetRecorder:
         screen, so that a flood cannot supersede genuine gossip."""
         if isinstance(payload, wire.State):
             return payload
-        parsed = keys.parse(key)
-        if parsed is None or parsed[1] not in self.index or parsed[2] != "state":
-            self.rejected += 1
-            return None
         try:
-            msg = wire.decode(payload, "state", parsed[1])
+            return wire.decode_sample(key, payload, self.fleet, "state", time.time(), self.index)
         except wire.WireError:
             self.rejected += 1
             return None
-        if not wire.epoch_plausible(msg.header, time.time()):
-            self.rejected += 1
-            return None
-        return msg
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate gossip and keep each robot's newest state with its arrival time (s)."""

@@ -64,7 +64,6 @@ class WorldServer:
     def __init__(self, sc: Scenario, opts: ServeOptions) -> None:
         self.sc = sc
         self.opts = opts
-        pr = sc.params
         pose_hz = sc.drive.pose_hz(sc.control_hz)
         self.dt = 1.0 / pose_hz  # one tick per pose; the world sub-steps at physics_hz inside
         self.record_every = max(1, int(round(pose_hz / sc.control_hz)))
@@ -129,13 +128,7 @@ class WorldServer:
         bus.subscribe(keys.every(fleet, "status"), self.statuses)
         for rid in self.node.ids:
             bus.token(keys.alive(fleet, rid, "drive"))
-        pubs = {}
-
-        def put(key: str, data: bytes) -> None:
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = bus.publisher(key)
-            pub.put(data)
+        put = bus.put
 
         status_every = max(1, int(round(1.0 / (self.opts.status_hz * self.dt))))
         end = self.opts.duration_s

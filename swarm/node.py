@@ -92,19 +92,11 @@ class AgentNode:
         """The validated message of a received sample (already decoded when screened)."""
         if isinstance(payload, wire.KINDS[topic]):
             return payload
-        parsed = keys.parse(key)
-        if parsed is None or parsed[0] != self.fleet or parsed[2] != topic:
-            self.rejections.reject("bad_key", key[:80])
-            return None
         try:
-            msg = wire.decode(payload, topic, parsed[1])
+            return wire.decode_sample(key, payload, self.fleet, topic, self._wall_clock())
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
             return None
-        if not wire.epoch_plausible(msg.header, self._wall_clock()):
-            self.rejections.reject("epoch_future", f"robot {msg.header.id}")
-            return None
-        return msg
 
     def screen_state(self, key: str, payload: bytes) -> wire.State | None:
         """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""

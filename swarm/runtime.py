@@ -167,13 +167,7 @@ class AgentProcess:
     def run(self, bus: Bus) -> int:
         """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
         fleet, me = self.cfg.fleet, self.cfg.robot
-        pubs = {}
-
-        def put(key: str, data: bytes) -> None:
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = bus.publisher(key)
-            pub.put(data)
+        put = bus.put
 
         bus.subscribe(keys.every(fleet, "state"), self.gossip)
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)

@@ -209,6 +209,7 @@ class Bus:
 
     session: Any
     _declared: list = field(default_factory=list)
+    _publishers: dict = field(default_factory=dict)
 
     @classmethod
     def open(cls, settings: ZenohSettings) -> "Bus":
@@ -229,6 +230,13 @@ class Bus:
             express=realtime)
         self._declared.append(pub)
         return pub
+
+    def put(self, key: str, data: bytes) -> None:
+        """Publish ``data`` on ``key`` with a real-time publisher declared on first use."""
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self.publisher(key)
+        pub.put(data)
 
     def subscribe(self, key_expr: str, inbox: Inbox) -> None:
         """Feed every sample matching ``key_expr`` into ``inbox``."""
@@ -259,6 +267,7 @@ class Bus:
             except Exception:  # already undeclared or session gone: closing anyway
                 pass
         self._declared.clear()
+        self._publishers.clear()
         if self.session is not None:
             try:
                 self.session.close()

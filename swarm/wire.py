@@ -299,6 +299,27 @@ def epoch_plausible(header: Header, wall_now_s: float) -> bool:
     return header.epoch <= (wall_now_s + EPOCH_FUTURE_S) * 1e9
 
 
+def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
+                  robots=None) -> Message:
+    """The validated message of a sample received on ``key``.
+
+    The key must be topic ``topic`` of a robot of ``fleet`` (one of ``robots`` when given), the
+    payload must decode to that kind with the key's robot id, and its boot epoch must be
+    plausible at ``wall_now_s``. Raises WireError with reason ``bad_key``, ``epoch_future`` or a
+    decoding reason. Every receiver (agent, world, recorder, viewer) screens samples with it.
+    """
+    from .keys import parse
+
+    parsed = parse(key)
+    if parsed is None or parsed[0] != fleet or parsed[2] != topic or \
+            (robots is not None and parsed[1] not in robots):
+        raise WireError("bad_key", str(key)[:80])
+    msg = decode(payload, topic, parsed[1])
+    if not epoch_plausible(msg.header, wall_now_s):
+        raise WireError("epoch_future", f"robot {msg.header.id}")
+    return msg
+
+
 class SequenceFilter:
     """Rejects replays and reordered duplicates per sender: a message is new when its
     (epoch, seq) is greater than the last accepted one of the same sender and kind.

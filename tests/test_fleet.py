@@ -1,7 +1,6 @@
 """Real processes on loopback: one agent process against a test drive, and a whole fleet with
 process faults and an impaired network (simworld fleet)."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -11,31 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from simworld.fleet import Fleet
+from procs import gone as _gone
+from procs import wait_for as _wait
+from simworld.fleet import Fleet, warm_caches
 from simworld.scenario import load_scenario, resolve_scenario
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    # A zombie of ours would still answer; reap check.
-    try:
-        return os.waitpid(pid, os.WNOHANG)[0] == pid
-    except ChildProcessError:
-        return True
-
-
-def _wait(pred, timeout):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_bad_agent_config_exits_2_with_the_key(tmp_path):
@@ -47,7 +27,14 @@ def test_bad_agent_config_exits_2_with_the_key(tmp_path):
     assert "timeouts.pose_s" in p.stderr
 
 
-def test_agent_process_drives_and_stops_cleanly_on_sigterm(tmp_path):
+@pytest.fixture(scope="module")
+def warm_kernels():
+    """Compile (or load) the kernels once here, so that the processes started next load them
+    from the on-disk cache instead of compiling on a cold machine within the test's wait."""
+    warm_caches(load_scenario("turtlebot-2"), "hnn")
+
+
+def test_agent_process_drives_and_stops_cleanly_on_sigterm(tmp_path, warm_kernels):
     agent_port, drive_port = free_ports(2)
     cfg = tmp_path / "agent.toml"
     cfg.write_text(f'fleet = "tp"\nrobot = 1\nscenario = "turtlebot-2"\n'

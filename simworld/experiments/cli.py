@@ -1,0 +1,78 @@
+"""``simworld experiments SUITE``: run a suite, write results.json and report.md."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from .suite import SuiteError, load_suite
+
+
+def command_line(args) -> str:
+    """The command as a user would type it (for the report)."""
+    parts = ["simworld experiments", str(args.suite)]
+    if args.out is not None:
+        parts += ["--out", str(args.out)]
+    if args.seeds is not None:
+        parts += ["--seeds", str(args.seeds)]
+    if args.jobs != 1:
+        parts += ["--jobs", str(args.jobs)]
+    if args.docs is not None:
+        parts += ["--docs", str(args.docs)]
+    if getattr(args, "retry_errors", False):
+        parts.append("--retry-errors")
+    if getattr(args, "report_only", False):
+        parts.append("--report-only")
+    return " ".join(parts)
+
+
+def experiments(args) -> int:
+    """The subcommand: exit 0 when every run passed, 1 when one failed, 2 on bad input."""
+    from simworld.run import DEFAULT_OUT, RunError
+
+    from .report import write_report
+    from .runner import refinish, retry_errors, run_suite, write_results
+
+    try:
+        suite = load_suite(args.suite)
+    except SuiteError as exc:
+        raise RunError(str(exc)) from None
+    if args.seeds is not None and args.seeds < 1:
+        raise RunError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.jobs < 1:
+        raise RunError(f"--jobs must be >= 1, got {args.jobs}")
+    out = Path(args.out or DEFAULT_OUT / f"experiments-{suite.name}").resolve()
+    results = out / "results.json"
+    if args.report_only or args.retry_errors:
+        flag = "--report-only" if args.report_only else "--retry-errors"
+        if not results.is_file():
+            raise RunError(f"{flag}: no {results}")
+        doc = json.loads(results.read_text())
+        if args.retry_errors:
+            t0 = time.monotonic()
+            n = retry_errors(doc, suite, out, args.jobs)
+            doc["wall_s"] = doc.get("wall_s", 0.0) + round(time.monotonic() - t0, 1)
+            if n:
+                doc["command"] += f"; then {command_line(args)}"
+        try:
+            refinish(doc, suite)
+        except (ValueError, KeyError, OSError) as exc:
+            raise RunError(f"--report-only: {exc}") from None
+        results.write_text(json.dumps(doc, indent=1) + "\n")
+    else:
+        t0 = time.monotonic()
+        rows = run_suite(suite, out, args.seeds, args.jobs)
+        write_results(rows, suite, out, command_line(args), time.monotonic() - t0)
+        doc = json.loads(results.read_text())
+    report = write_report(doc, out, docs=args.docs)
+    n_ok = sum(r["passed"] for r in doc["rows"])
+    print(f"{suite.name}: {n_ok}/{len(doc['rows'])} runs passed in {doc['wall_s']:.0f} s; "
+          f"{results}, {report}" + (f", {args.docs}" if args.docs else ""))
+    for r in doc["rows"]:
+        if not r["passed"]:
+            bad = [c for c in r["checks"] if not c["ok"]]
+            print(f"FAILED {r['run_id']}: " + "; ".join(f"{c['check']} (got {c['value']})"
+                                                      for c in bad), file=sys.stderr)
+    return 0 if doc["passed"] else 1

@@ -1,0 +1,121 @@
+"""Pass criteria per fault kind (pure): what a run must show to pass, and their wording for
+the report. Every fleet run must also have 0 crashes, no robot moved after its drive watchdog
+stopped it, and no robot faster than v_max."""
+
+from __future__ import annotations
+
+from .runner import COST_TOL
+from .suite import Run
+
+#: Loss probability and latency (s) up to which the final cost must be within COST_TOL; beyond,
+#: the cost is reported as a curve, not judged.
+LOSS_TARGET = 0.30
+LATENCY_TARGET_S = 0.20
+JITTER_TARGET_S = 0.20
+#: A frozen robot's peers must drop it within this long (lease 1 s plus a control period or so).
+FREEZE_DETECT_S = 2.0
+KILL_DETECT_S = 1.5
+#: Serial rig: device loss seen, and the base stopped after the watchdog fired, within this.
+SERIAL_LIMIT_MS = 100.0
+#: An injector must reach this fraction of its requested rate.
+RATE_FRACTION = 0.95
+
+_COST = f"final cost <= {1 + COST_TOL:.2f} x the fault-free run of the same seed"
+COMMON = ("0 crashes (no process exited non-zero unasked, none had to be SIGKILLed); "
+          "`moved_after_watchdog` = 0; maximum robot speed <= v_max")
+
+#: The criterion of each kind, as the report states it.
+TEXT = {
+    "none": "the fault-free reference of each seed: " + COMMON,
+    "loss": f"{_COST} for loss <= {LOSS_TARGET:.0%} (beyond: reported, not judged)",
+    "latency": f"{_COST} for latency <= {LATENCY_TARGET_S * 1e3:.0f} ms (beyond: reported)",
+    "jitter": f"{_COST} for jitter <= {JITTER_TARGET_S * 1e3:.0f} ms with reordering "
+              "(beyond: reported)",
+    "partition": f"{_COST}, measured after the partition healed",
+    "kill": f"the peers drop the robot within {KILL_DETECT_S:g} s, the survivors' cells absorb "
+            "its area (98%) and every survivor gets within 0.1 m of its centroid",
+    "freeze": f"the peers drop the frozen robot within {FREEZE_DETECT_S:g} s (lease expiry), "
+              f"take it back after SIGCONT, and {_COST}",
+    "restart": f"the peers drop the robot, take the new process back, and {_COST}",
+    "duplicate_id": f"the genuine agent sees the impostor (`duplicate_id` > 0) and {_COST}",
+    "spoof": f"the spoofed messages are rejected (> 0 rejections) or seen as a duplicate id, "
+             f"and {_COST}",
+    "nan_state": f"the NaN/inf states are rejected (> 0 rejections) and {_COST}",
+    "flood": f"the injector reaches {RATE_FRACTION:.0%} of its rate (>= 10,000 messages/s in the "
+             f"suites), its messages are rejected (> 0) and {_COST}",
+    "serial_loss": f"the bridge reports the device loss within {SERIAL_LIMIT_MS:.0f} ms, "
+                   "reconnects, sends a stop first after reconnecting, drives again, and stops "
+                   f"the base within {SERIAL_LIMIT_MS:.0f} ms of its command watchdog firing "
+                   "(agent frozen); bridge and agent exit 0",
+}
+
+
+def _check(name: str, ok: bool, value) -> dict:
+    return {"check": name, "ok": bool(ok), "value": value}
+
+
+def _cost(m: dict) -> dict:
+    r = m.get("cost_ratio")
+    return _check(f"cost_ratio <= {1 + COST_TOL:.2f}", r is not None and r <= 1 + COST_TOL, r)
+
+
+def _le(m: dict, key: str, limit: float) -> dict:
+    v = m.get(key)
+    return _check(f"{key} <= {limit:g}", v is not None and v <= limit, v)
+
+
+def _some(m: dict, key: str) -> dict:
+    v = m.get(key)
+    return _check(f"{key} measured", v is not None, v)
+
+
+def judge(run: Run, m: dict, error: str | None) -> list[dict]:
+    """The checks of one run (a list of {check, ok, value})."""
+    if error is not None:
+        return [_check("run completed", False, error)]
+    k, sev = run.kind, run.severity
+    if k == "serial_loss":
+        return [_le(m, "loss_detect_ms", SERIAL_LIMIT_MS),
+                _check("reconnected", bool(m.get("reconnected")), m.get("reconnected")),
+                _check("stop first after reconnect", bool(m.get("stop_first_after_reconnect")),
+                       m.get("stop_first_after_reconnect")),
+                _check("drives again", m.get("resumed_s") is not None, m.get("resumed_s")),
+                _le(m, "watchdog_stop_ms", SERIAL_LIMIT_MS),
+                _check("moved_after_watchdog = 0", m.get("moved_after_watchdog") == 0,
+                       m.get("moved_after_watchdog")),
+                _check("crashes = 0", m.get("crashes") == 0, m.get("crashes"))]
+    out = [_check("crashes = 0", m.get("crashes") == 0, m.get("crashes")),
+           _check("moved_after_watchdog = 0", m.get("moved_after_watchdog") == 0,
+                  m.get("moved_after_watchdog")),
+           _check("max_speed <= v_max", m.get("max_speed_m_s", 0.0) <=
+                  m.get("v_max_m_s", 0.0) * (1 + 1e-6), m.get("max_speed_m_s"))]
+    if k == "loss" and sev <= LOSS_TARGET + 1e-9:
+        out.append(_cost(m))
+    elif k == "latency" and sev <= LATENCY_TARGET_S + 1e-9:
+        out.append(_cost(m))
+    elif k == "jitter" and sev <= JITTER_TARGET_S + 1e-9:
+        out.append(_cost(m))
+    elif k == "partition":
+        out.append(_cost(m))
+    elif k == "kill":
+        out += [_le(m, "detect_s", KILL_DETECT_S), _some(m, "absorbed_s"),
+                _some(m, "reconverged_s")]
+    elif k == "freeze":
+        out += [_le(m, "detect_s", FREEZE_DETECT_S), _some(m, "rejoin_s"), _cost(m)]
+    elif k == "restart":
+        out += [_some(m, "detect_s"), _some(m, "rejoin_s"), _cost(m)]
+    elif k == "duplicate_id":
+        out += [_check("duplicate_id_seen > 0", m.get("duplicate_id_seen", 0) > 0,
+                       m.get("duplicate_id_seen")), _cost(m)]
+    elif k == "spoof":
+        seen = m.get("messages_rejected", 0) + m.get("duplicate_id_seen", 0)
+        out += [_check("rejected + duplicate_id_seen > 0", seen > 0, seen), _cost(m)]
+    elif k in ("nan_state", "flood"):
+        out.append(_check("messages_rejected > 0", m.get("messages_rejected", 0) > 0,
+                          m.get("messages_rejected")))
+        if k == "flood":
+            rate = m.get("injector_rate_per_s")
+            out.append(_check(f"injector rate >= {RATE_FRACTION:.0%} of {sev:g}/s",
+                              rate is not None and rate >= RATE_FRACTION * sev, rate))
+        out.append(_cost(m))
+    return out

@@ -1,0 +1,483 @@
+"""``report.md`` of a suite, with its figures, from ``results.json`` and the runs' time series.
+
+Figures (``OUT/figures/``): cost over time per case with the fault window shaded, final cost
+against loss and latency, region ratios before and after, detection and recovery times,
+message statistics. With ``docs=FILE`` the report also goes to FILE and the figures to the
+folder ``FILE`` without ``.md`` (e.g. docs/experiments/), linked relatively.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .criteria import (COMMON, JITTER_TARGET_S, LATENCY_TARGET_S, LOSS_TARGET, SERIAL_LIMIT_MS,
+                       TEXT)
+from .runner import COST_TOL, FINAL_WINDOW_S, coverage_series
+
+_ORDER = ("none", "loss", "latency", "jitter", "partition", "kill", "freeze", "restart",
+          "duplicate_id", "spoof", "nan_state", "flood", "serial_loss")
+
+
+def _f(v, fmt="{:.3g}", none="-") -> str:
+    if v is None:
+        return none
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return fmt.format(v)
+
+
+def _sev(r: dict) -> float | None:
+    return r["parameters"].get("severity")
+
+
+def _label(r: dict) -> str:
+    s = _sev(r)
+    k = r["fault"]
+    if s is None:
+        return k
+    if k == "loss":
+        return f"{k} {s:.0%}"
+    if k in ("latency", "jitter"):
+        return f"{k} {s * 1e3:.0f} ms"
+    if k in ("spoof", "nan_state", "flood"):
+        return f"{k} {s:g}/s"
+    return f"{k} {s:g} s"
+
+
+def _ts(r: dict):
+    p = Path(r["dir"]) / "timeseries.npz"
+    if not p.is_file():
+        return None
+    t, _, h0 = coverage_series(np.load(p))
+    return t, h0
+
+
+def _window(r: dict, end_s: float) -> tuple[float, float] | None:
+    p = r["parameters"]
+    if p.get("at_s") is None or r["fault"] in ("none", "serial_loss"):
+        return None
+    w = p.get("window_s")
+    return p["at_s"], (end_s if w is None or r["fault"] == "kill" else p["at_s"] + w)
+
+
+def _fig_cost(rows: list[dict], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        if r["fault"] not in ("none", "serial_loss") and r["seed_index"] == 0 and "metrics" in r:
+            cases[r["case"]].append(r)
+    base = next((r for r in rows if r["fault"] == "none" and r["seed_index"] == 0), None)
+    if not cases or base is None or _ts(base) is None:
+        return False
+    tb, cb = _ts(base)
+    n = len(cases)
+    cols = min(3, n)
+    nrows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.6 * cols, 3.0 * nrows), squeeze=False)
+    for ax, (name, rs) in zip(axes.flat, cases.items()):
+        ax.plot(tb, cb, color="0.4", lw=1.5, label="fault-free")
+        cmap = plt.get_cmap("viridis")
+        shaded = False
+        for k, r in enumerate(rs):
+            ts = _ts(r)
+            if ts is None:
+                continue
+            ax.plot(*ts, lw=1.1, color=cmap(0.15 + 0.7 * k / max(1, len(rs) - 1)),
+                    label=_label(r))
+            w = _window(r, float(ts[0][-1]))
+            if w is not None and not shaded or (w is not None and k == len(rs) - 1):
+                ax.axvspan(*w, color="tab:red", alpha=0.08 if shaded else 0.12, lw=0)
+                shaded = True
+        ax.set_title(name, fontsize=10)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("coverage cost H0")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle("Coverage cost over time (seed 0); fault window shaded", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def _fig_curves(rows: list[dict], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = [(k, t) for k, t in (("loss", LOSS_TARGET), ("latency", LATENCY_TARGET_S),
+                                 ("jitter", JITTER_TARGET_S))
+             if any(r["fault"] == k for r in rows)]
+    if not kinds:
+        return False
+    fig, axes = plt.subplots(1, len(kinds), figsize=(4.6 * len(kinds), 3.2), squeeze=False)
+    for ax, (k, target) in zip(axes.flat, kinds):
+        rs = [r for r in rows if r["fault"] == k and r.get("metrics", {}).get("cost_ratio")]
+        scale = 100 if k == "loss" else 1e3
+        xs = np.array([_sev(r) * scale for r in rs])
+        ys = np.array([r["metrics"]["cost_ratio"] for r in rs])
+        ax.scatter(xs, ys, s=18, color="tab:blue", label="runs (every seed)")
+        ux = np.unique(xs)
+        ax.plot(ux, [ys[xs == u].mean() for u in ux], color="tab:blue", lw=1)
+        ax.axhline(1 + COST_TOL, color="tab:red", ls="--", lw=1, label=f"+{COST_TOL:.0%}")
+        ax.axvspan(0, target * scale, color="tab:green", alpha=0.08, lw=0, label="target range")
+        if len(ys) and ys.max() > 2.0:
+            ax.set_yscale("log")
+        ax.set_xlabel("loss (%)" if k == "loss" else f"{k} (ms)")
+        ax.set_ylabel("final cost / fault-free")
+        ax.legend(fontsize=7)
+    fig.suptitle("Final cost relative to the fault-free run of the same seed", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def _pick(rows: list[dict]) -> list[dict]:
+    """Seed 0, the largest severity of each fleet case."""
+    best: dict[str, dict] = {}
+    for r in rows:
+        m = r.get("metrics", {})
+        if r["seed_index"] != 0 or r["fault"] in ("none", "serial_loss") or \
+                "region_ratio_before" not in m:
+            continue
+        if r["case"] not in best or (_sev(r) or 0) > (_sev(best[r["case"]]) or 0):
+            best[r["case"]] = r
+    return list(best.values())
+
+
+def _fig_regions(rows: list[dict], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rs = _pick(rows)
+    if not rs:
+        return False
+    n = len(rs[0]["metrics"]["region_ratio_final"])
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(rs) * n / 2), 3.4))
+    width = 0.8 / n
+    for j in range(n):
+        x = np.arange(len(rs)) + (j - (n - 1) / 2) * width
+        before = [r["metrics"]["region_ratio_before"][j] for r in rs]
+        after = [r["metrics"]["region_ratio_final"][j] for r in rs]
+        ax.bar(x, before, width * 0.9, color=f"C{j}", alpha=0.35)
+        ax.bar(x, after, width * 0.45, color=f"C{j}", label=f"robot {j + 1}")
+    ax.set_xticks(np.arange(len(rs)), [_label(r) for r in rs], rotation=30, ha="right",
+                  fontsize=8)
+    ax.set_ylabel("region ratio (cell area / S)")
+    ax.set_title("Region ratios just before the fault (wide, pale) and at the end (narrow)",
+                 fontsize=10)
+    ax.legend(fontsize=7, ncol=n)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def _fig_times(rows: list[dict], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ("detect_s", "absorbed_s", "rejoin_s", "reconverged_s", "reconverge_s")
+    rs = [r for r in rows if r["seed_index"] == 0 and r["fault"] not in ("none", "serial_loss")
+          and any(r.get("metrics", {}).get(k) is not None for k in keys)]
+    if not rs:
+        return False
+    fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(rs) * 2), 3.4))
+    width = 0.8 / len(keys)
+    for j, k in enumerate(keys):
+        x = np.arange(len(rs)) + (j - (len(keys) - 1) / 2) * width
+        v = [r["metrics"].get(k) for r in rs]
+        ax.bar(x, [0 if y is None else y for y in v], width, color=f"C{j}", label=k)
+    ax.set_xticks(np.arange(len(rs)), [_label(r) for r in rs], rotation=35, ha="right",
+                  fontsize=8)
+    ax.set_ylabel("s")
+    ax.set_title("Detection and recovery times (seed 0; missing bars: not applicable or never)",
+                 fontsize=10)
+    ax.legend(fontsize=7, ncol=len(keys))
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def _fig_messages(rows: list[dict], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rs = [r for r in rows if r["seed_index"] == 0 and r["fault"] != "serial_loss"
+          and "messages_rejected" in r.get("metrics", {})]
+    if not rs:
+        return False
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rs) * 2), 3.4))
+    x = np.arange(len(rs))
+    for j, (k, lab) in enumerate((("messages_rejected", "rejected by validation"),
+                                  ("messages_dropped", "dropped by the emulated network"),
+                                  ("duplicate_id_seen", "duplicate id seen"))):
+        ax.bar(x + (j - 1) * 0.27, [max(r["metrics"].get(k, 0), 0.5) for r in rs], 0.27,
+               color=f"C{j}", label=lab)
+    ax.set_yscale("log")
+    ax.set_xticks(x, [_label(r) for r in rs], rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("messages (log; 0 drawn at 0.5)")
+    ax.set_title("Message statistics (seed 0)", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
+    """(target, measured, verdict) rows."""
+    out = []
+    ok_rows = [r for r in rows if "metrics" in r]
+    crashes = defaultdict(int)
+    for r in ok_rows:
+        crashes[r["fault"]] += int(r["metrics"].get("crashes", 0) or 0)
+    errors = [r["run_id"] for r in rows if r.get("error")]
+    bad = {k: v for k, v in crashes.items() if v}
+    out.append(("every fault kind survived with 0 crashes",
+                f"{sum(crashes.values())} crashes over {len(ok_rows)} runs"
+                + (f" ({', '.join(f'{k}: {v}' for k, v in bad.items())})" if bad else "")
+                + (f"; runs that did not complete: {', '.join(errors)}" if errors else ""),
+                "met" if not bad and not errors else "**not met**"))
+    for kind, target, unit in (("loss", LOSS_TARGET, "loss"), ("latency", LATENCY_TARGET_S,
+                                                               "latency")):
+        rs = [r for r in ok_rows if r["fault"] == kind and r["metrics"].get("cost_ratio")
+              is not None and _sev(r) <= target + 1e-9]
+        if not rs:
+            continue
+        worst = max(rs, key=lambda r: r["metrics"]["cost_ratio"])
+        w = worst["metrics"]["cost_ratio"]
+        lim = (f"{target:.0%}" if kind == "loss" else f"{target * 1e3:.0f} ms")
+        verdict = "met" if w <= 1 + COST_TOL else \
+            f"**not met**, by {(w - 1 - COST_TOL) * 100:.1f} percentage points"
+        out.append((f"final cost within {COST_TOL:.0%} of fault-free, {unit} up to {lim}",
+                    f"worst {(w - 1) * 100:+.1f}% ({worst['run_id']}); "
+                    f"{len(rs)} runs", verdict))
+    ser = [r for r in ok_rows if r["fault"] == "serial_loss"]
+    if ser:
+        vals = [r["metrics"].get("watchdog_stop_ms") for r in ser]
+        worst = None if any(v is None for v in vals) else max(vals)
+        verdict = "met" if worst is not None and worst <= SERIAL_LIMIT_MS else (
+            "**not met**" + ("" if worst is None else f", by {worst - SERIAL_LIMIT_MS:.0f} ms"))
+        out.append((f"robot stopped <= {SERIAL_LIMIT_MS:.0f} ms after its watchdog fires "
+                    "(Kobuki emulator, bridge kobuki)",
+                    f"worst {_f(worst, '{:.1f}')} ms over {len(ser)} runs", verdict))
+    fleet = [r for r in ok_rows if r["fault"] != "serial_loss"]
+    if fleet:
+        moved = sum(int(r["metrics"].get("moved_after_watchdog", 0)) for r in fleet)
+        wd = sum(int(r["metrics"].get("watchdog_events", 0)) for r in fleet)
+        out.append(("simulated drives: no motion after the watchdog stopped a robot",
+                    f"`moved_after_watchdog` {moved} over {wd} watchdog stops in {len(fleet)} "
+                    "fleet runs", "met" if moved == 0 else "**not met**"))
+    fl = [r for r in ok_rows if r["fault"] == "flood"]
+    if fl:
+        rates = [r["metrics"].get("injector_rate_per_s") or 0.0 for r in fl]
+        best = max(rates)
+        out.append(("malformed-message flood of at least 10,000 messages/s from a separate "
+                    "process", f"achieved {min(rates):.0f} to {best:.0f} messages/s "
+                    f"(requested {', '.join(sorted({f'{_sev(r):g}' for r in fl}))})",
+                    "met" if best >= 10000 else
+                    f"**not met**, by {10000 - best:.0f} messages/s"))
+    return out
+
+
+def _runs_table(rows: list[dict]) -> list[str]:
+    lines = ["| run | fault | seed | passed | final cost / fault-free | detect (s) | "
+             "re-converge (s) | rejected | dropped | max speed (m/s) | moved after watchdog "
+             "| crashes | eq. 7 H / fault-free | wall (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        m = r.get("metrics", {})
+        if r["fault"] == "serial_loss":
+            continue
+        rk = "reconverged_s" if r["fault"] == "kill" else "reconverge_s"
+        rc = _f(m.get(rk), "{:.2f}", none="never" if rk in m else "-")
+        lines.append(
+            f"| {r['run_id']} | {_label(r)} | {r.get('seed', '-')} | "
+            f"{'yes' if r['passed'] else '**no**'} | {_f(m.get('cost_ratio'), '{:.3f}')} | "
+            f"{_f(m.get('detect_s'))} | {rc} | "
+            f"{_f(m.get('messages_rejected'))} | {_f(m.get('messages_dropped'))} | "
+            f"{_f(m.get('max_speed_m_s'), '{:.3f}')} | {_f(m.get('moved_after_watchdog'))} | "
+            f"{_f(m.get('crashes'))} | {_f(m.get('cost_ratio_eq7'), '{:.3f}')} | "
+            f"{_f(r.get('wall_s'), '{:.0f}')} |")
+    return lines
+
+
+def _serial_table(rows: list[dict]) -> list[str]:
+    ser = [r for r in rows if r["fault"] == "serial_loss"]
+    if not ser:
+        return []
+    lines = ["| run | device lost (s) | loss reported after (ms) | reconnected | reconnect "
+             "after the device returned (s) | first command a stop | drives again after (s) | "
+             "stop after the watchdog fired (ms) | moved after watchdog | exits | passed |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in ser:
+        m = r.get("metrics", {})
+        lines.append(
+            f"| {r['run_id']} | {_f(_sev(r), '{:g}')} | {_f(m.get('loss_detect_ms'), '{:.1f}')} | "
+            f"{_f(m.get('reconnected'))} | {_f(m.get('reconnect_after_return_s'), '{:.2f}')} | "
+            f"{_f(m.get('stop_first_after_reconnect'))} | {_f(m.get('resumed_s'), '{:.3f}')} | "
+            f"{_f(m.get('watchdog_stop_ms'), '{:.1f}')} | {_f(m.get('moved_after_watchdog'))} | "
+            f"{', '.join(f'{k} {v}' for k, v in m.get('exits', {}).items()) or '-'} | "
+            f"{'yes' if r['passed'] else '**no**'} |")
+    return lines
+
+
+def _reasons_table(rows: list[dict]) -> list[str]:
+    per: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for r in rows:
+        for k, v in r.get("metrics", {}).get("rejected_by_reason", {}).items():
+            per[_label(r)][k] += int(v)
+    if not per:
+        return []
+    lines = ["| run (all seeds) | rejections by reason (agents; `world_*`: the world) |",
+             "| --- | --- |"]
+    for lab, d in per.items():
+        lines.append(f"| {lab} | " + ", ".join(f"{k} {v}" for k, v in
+                                                 sorted(d.items(), key=lambda x: -x[1])) + " |")
+    return lines
+
+
+def render(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
+    """The Markdown of the report."""
+    rows = doc["rows"]
+    n_ok = sum(r["passed"] for r in rows)
+    seeds = sorted({r["seed"] for r in rows if "seed" in r})
+    lag = [r["metrics"].get("max_lag_ms", 0) for r in rows if "max_lag_ms" in r.get("metrics", {})]
+    lines = [f"<!-- generated by: {doc['command']} -->",
+             f"## Suite `{doc['suite']}`: {n_ok} of {len(rows)} runs passed",
+             "",
+             f"{doc.get('description', '')}. Base scenario `{doc['scenario']}`"
+             + (f", {doc['duration_s']:g} s of scenario time per fleet run" if doc.get('duration_s')
+                else "") + f", seeds {', '.join(map(str, seeds)) or '-'}; "
+             f"{len(rows)} runs in {doc['wall_s'] / 60:.1f} min of wall time.",
+             "",
+             "Generated by", "", "```sh", *doc["command"].split("; then "), "```", ""]
+    retried = [r for r in rows if r.get("retried_after")]
+    if retried:
+        lines += ["Runs that did not complete the first time and were run again "
+                  "(`--retry-errors`):", ""]
+        lines += [f"- `{r['run_id']}`: {r['retried_after']}" for r in retried] + [""]
+    if lag:
+        lines += [f"The world's largest lag behind the wall clock over the runs was "
+                  f"{max(lag):.0f} ms (median {np.median(lag):.0f} ms): the machine is shared, "
+                  "and the agents then see older poses.", ""]
+    lines += ["### Targets", "", "| target | measured | verdict |", "| --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in _targets(rows)]
+    lines += ["", "### Pass criteria", "",
+              f"Every fleet run: {COMMON}. Then, per kind:", "",
+              "| kind | criterion |", "| --- | --- |"]
+    kinds = [k for k in _ORDER if any(r["fault"] == k for r in rows)]
+    lines += [f"| `{k}` | {TEXT[k]} |" for k in kinds]
+    failed = [r for r in rows if not r["passed"]]
+    if failed:
+        lines += ["", "Failed runs:", ""]
+        for r in failed:
+            bad = [c for c in r["checks"] if not c["ok"]]
+            lines.append(f"- `{r['run_id']}`: " + "; ".join(
+                f"{c['check']} (got {_f(c['value'], '{:.4g}') if not isinstance(c['value'], str) else c['value']})"
+                for c in bad))
+    lines += ["", "### Fleet runs", ""] + _runs_table(rows)
+    ser = _serial_table(rows)
+    if ser:
+        lines += ["", "### Serial device loss (Kobuki emulator, `bridge kobuki`, one agent)", ""]
+        lines += ser
+    for key, title in (("curves", "Final cost against the severity"),
+                       ("cost", "Cost over time"), ("regions", "Region ratios before and after"),
+                       ("times", "Detection and recovery times"),
+                       ("messages", "Message statistics")):
+        if figs.get(key):
+            lines += ["", f"### {title}", "", f"![{title}]({fig_prefix}{key}.png)"]
+    reasons = _reasons_table(rows)
+    if reasons:
+        lines += ["", "Rejections by reason:", ""] + reasons
+    return "\n".join(lines) + "\n"
+
+
+def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
+    """Write OUT/report.md and OUT/figures/*.png (and the docs copy); returns report.md."""
+    out = Path(out)
+    fdir = out / "figures"
+    fdir.mkdir(parents=True, exist_ok=True)
+    rows = doc["rows"]
+    figs = {"cost": _fig_cost(rows, fdir / "cost.png"),
+            "curves": _fig_curves(rows, fdir / "curves.png"),
+            "regions": _fig_regions(rows, fdir / "regions.png"),
+            "times": _fig_times(rows, fdir / "times.png"),
+            "messages": _fig_messages(rows, fdir / "messages.png")}
+    path = out / "report.md"
+    path.write_text(f"# Fault-injection experiments: {doc['suite']}\n\n"
+                    + render(doc, "figures/", figs) + "\n" + METHOD)
+    if docs is not None:
+        docs = Path(docs)
+        dest = docs.with_suffix("")
+        dest.mkdir(parents=True, exist_ok=True)
+        for k, ok in figs.items():
+            if ok:
+                shutil.copyfile(fdir / f"{k}.png", dest / f"{k}.png")
+        section = render(doc, f"{dest.name}/", figs)
+        replace_section(docs, section)
+    return path
+
+
+BEGIN = "<!-- BEGIN GENERATED EXPERIMENTS -->"
+END = "<!-- END GENERATED EXPERIMENTS -->"
+
+
+def replace_section(docs: Path, section: str) -> None:
+    """Put ``section`` between the markers of ``docs`` (the file is created if missing)."""
+    text = docs.read_text() if docs.is_file() else f"# Fault-injection experiments\n\n{BEGIN}\n{END}\n"
+    if BEGIN not in text or END not in text:
+        text = text.rstrip("\n") + f"\n\n{BEGIN}\n{END}\n"
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    docs.write_text(f"{head}{BEGIN}\n{section}{END}{tail}")
+
+
+METHOD = f"""## How the figures are measured
+
+- Every case runs as a real fleet (`simworld fleet`: one agent process per robot and the world,
+  over Zenoh on loopback). The reference of each seed is a fault-free fleet run of the same
+  scenario and seed (`baseline-sK`), not the lockstep world: the fleet's timing and message
+  delays are part of what the comparison has to hold fixed.
+- The final cost is the mean coverage cost over the last {FINAL_WINDOW_S:g} s of the run, and
+  `final cost / fault-free` divides it by the baseline's of the same seed. The cost compared is
+  H0 = sum_i int_(V_i) |q - p_i|^2 phi(q) dq, which is eq. 7's H without its weight term:
+  H0 = H + sum_i w_i M_i. The reason is that a common offset of all the weights leaves every cell
+  unchanged, but it shifts H by -offset x mass(S). The paper's weight law conserves the total
+  weight only when the neighbour sets are symmetric. In the asynchronous fleet the total drifts
+  from run to run, even with no fault at all: two fault-free runs of the same seed differed by
+  up to 13% in H, and by 0.01% in H0 (runs `baseline-s0` and `loss-0-s0` of the full suite).
+  The ratio of H itself is still listed (`eq. 7 H / fault-free`), but it is not judged.
+- Re-converge: seconds from the end of the fault window (or from its start, for network faults
+  that last to the end of the run) until the cost is within {COST_TOL:.0%} of the baseline's at
+  the same scenario time and stays there. For a kill it is the fault metric `reconverged_s`
+  (every survivor within 0.1 m of its centroid), since three robots cannot match four.
+- Detect: the fleet's `detect_s`, the time until no live robot lists the faulted one as a
+  neighbour (kill, freeze, restart).
+- The base scenario's own `[network]` and `[[faults]]` are dropped: the network is perfect except
+  for the case's fault. Loss, latency and jitter apply to every link (gossip, pose, command).
+- Injector faults (flood, NaN states, spoof) start when the launcher spawns the injector at the
+  fault time; the process then needs a moment to start, so its window begins a little later.
+"""

@@ -1,0 +1,344 @@
+"""Running a suite: one fleet (or serial rig) per run, in a process pool, then the metrics.
+
+Each run gets its own folder ``OUT/runs/<run id>/`` with the scenario it ran (``scenario.toml``)
+and the fleet's outputs (summary.json, timeseries.npz, logs/). ``run_one`` measures what a single
+run can tell by itself (``raw``); ``finish`` then adds what needs the fault-free run of the same
+seed (final cost ratio, re-convergence) and judges the run (``criteria``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+import time
+import tomllib
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from .suite import Run, Suite, expand, fault_tables
+from .tomlw import dumps
+
+#: Relative final-cost tolerance against the fault-free run of the same seed.
+COST_TOL = 0.05
+#: The final cost is the mean of the recorded cost over this last stretch of the run (s).
+FINAL_WINDOW_S = 1.0
+
+
+def coverage_series(ts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, H, H0) of a run's time series: H is eq. 7 as recorded, sum_i int_{V_i}
+    (|q - p_i|^2 - w_i) phi; H0 = H + sum_i w_i M_i = sum_i int_{V_i} |q - p_i|^2 phi, the same
+    cost without the weights' constant term. A common offset of all weights leaves the cells,
+    hence H0, unchanged but shifts H by -offset x mass(S); the fleet's total weight drifts
+    from run to run (the paper's law conserves it only with symmetric neighbour sets), so the
+    comparisons between runs use H0."""
+    t = np.asarray(ts["t"], dtype=float)
+    h = np.asarray(ts["cost"], dtype=float)
+    h0 = h + (np.asarray(ts["weights"], dtype=float) * np.asarray(ts["masses"], dtype=float)
+              ).sum(axis=1)
+    return t, h, h0
+
+
+def final_value(t: np.ndarray, x: np.ndarray) -> float:
+    """Mean of ``x`` over the last FINAL_WINDOW_S of the run."""
+    return float(np.mean(x[t >= t[-1] - FINAL_WINDOW_S]))
+
+
+def scenario_table(suite: Suite, run: Run) -> dict:
+    """The scenario mapping of one run: the suite's base scenario with its own ``[network]`` and
+    ``[[faults]]`` removed (a perfect network unless the run's fault says otherwise), the seed
+    offset by the run's seed index, the suite's duration, and the run's fault."""
+    from simworld.scenario import resolve_scenario
+
+    path = resolve_scenario(suite.scenario)
+    data = tomllib.loads(path.read_text())
+    data.pop("network", None)
+    data.pop("faults", None)
+    data["name"] = f"{data['name']}-{run.run_id}"
+    data["seed"] = int(data["seed"]) + run.seed_index
+    if suite.duration_s is not None:
+        data["duration_s"] = suite.duration_s
+    dens = data.get("density")
+    if isinstance(dens, dict) and "file" in dens and not Path(dens["file"]).is_absolute():
+        dens["file"] = str((path.parent / dens["file"]).resolve())
+    faults, _ = fault_tables(run)
+    if faults:
+        data["faults"] = faults
+    return data
+
+
+def _injector_rate(logs: Path) -> float | None:
+    """Messages per second the injector process reported (its last line), if any."""
+    rates = []
+    for p in sorted(logs.glob("injector-*.log")):
+        m = re.findall(r"sent (\d+) \w+ messages in ([0-9.]+) s \(([0-9.]+) per second\)",
+                       p.read_text(errors="replace"))
+        if m:
+            rates.append(float(m[-1][2]))
+    return min(rates) if rates else None
+
+
+def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
+    """What one fleet run tells by itself (no baseline needed)."""
+    f = summary["fleet"]
+    agents = f.get("agents", {})
+    world = f.get("world", {})
+    reasons: dict[str, int] = {}
+    for a in agents.values():
+        for k, v in a.items():
+            if k.startswith("rej_"):
+                reasons[k[4:]] = reasons.get(k[4:], 0) + int(v)
+    for k, v in world.get("rejected", {}).items():
+        reasons[f"world_{k}"] = reasons.get(f"world_{k}", 0) + int(v)
+    t, cost, h0 = coverage_series(ts)
+    areas = np.asarray(ts["areas"], dtype=float)
+    ws_area = float(summary["workspace_area_m2"])
+    m = {
+        "crashes": int(f["crashes"]),
+        "unexpected_exits": f.get("unexpected_exits", []),
+        "messages_rejected": int(f["messages_rejected_by_validation"]),
+        "rejected_by_reason": reasons,
+        "messages_dropped": int(f["messages_dropped_by_impairment"]),
+        "duplicate_id_seen": int(sum(int(a.get("duplicate_id", 0)) for a in agents.values())),
+        "max_speed_m_s": float(world.get("max_speed_m_s", 0.0)),
+        "v_max_m_s": float(sc.params.v_max),
+        "moved_after_watchdog": int(world.get("moved_after_watchdog", 0)),
+        "watchdog_events": int(sum(int(v) for v in world.get("watchdog_events", {}).values())),
+        "deadline_misses": int(f.get("deadline_misses", 0)),
+        "late_ticks": int(world.get("late_ticks", 0)),
+        "max_lag_ms": float(world.get("max_lag_ms", 0.0)),
+        "gossip_latency_p50_ms": f["gossip_latency_ms"]["p50"],
+        "gossip_latency_p99_ms": f["gossip_latency_ms"]["p99"],
+        "startup_s": f.get("startup_s"),
+        "sim_time_s": summary["sim_time_s"],
+        "final_cost": final_value(t, h0),
+        "final_cost_eq7": final_value(t, cost),
+        "final_cost_last_row": summary["final_cost"],
+        "region_ratio_final": (areas[-1] / ws_area).round(5).tolist(),
+    }
+    if run.at_s is not None:
+        before = np.flatnonzero(t < run.at_s)
+        if len(before):
+            m["region_ratio_before"] = (areas[before[-1]] / ws_area).round(5).tolist()
+    outcome = next((o for o in f.get("fault_outcomes", []) if o.get("kind") in
+                    ("kill", "freeze", "restart")), None)
+    if outcome is not None:
+        for k in ("detect_s", "absorbed_s", "reconverged_s", "rejoin_s"):
+            if k in outcome:
+                m[k] = outcome[k]
+    if run.kind in ("flood", "spoof", "nan_state"):
+        m["injector_rate_per_s"] = _injector_rate(out / "logs")
+    return m
+
+
+def run_fleet(suite: Suite, run: Run, out: Path) -> dict:
+    """One fleet run in ``out``; returns its raw metrics."""
+    from simworld.fleet import Fleet
+    from simworld.scenario import load_scenario
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "scenario.toml"
+    path.write_text(dumps(scenario_table(suite, run)))
+    sc = load_scenario(path)
+    fleet = Fleet(sc, str(path), out, duration_s=sc.duration_s, lease_ms=suite.lease_ms,
+                  mcap=False, say=lambda text: None)
+    summary = fleet.run()
+    ts = dict(np.load(out / "timeseries.npz"))
+    return fleet_metrics(summary, ts, run, sc, out)
+
+
+def run_one(job: dict) -> dict:
+    """Pool entry point: one run (fleet or serial rig). Never raises: an exception becomes a
+    row with ``error`` (and counts as a failed run)."""
+    suite: Suite = job["suite"]
+    run: Run = job["run"]
+    out = Path(job["out"]) / "runs" / run.run_id
+    t0 = time.monotonic()
+    row = {"run_id": run.run_id, "case": run.case, "fault": run.kind,
+           "parameters": {"severity": run.severity, "at_s": run.at_s, "window_s": run.window_s,
+                          "robot": run.robot, **run.extra},
+           "seed_index": run.seed_index, "dir": str(out)}
+    try:
+        if run.kind == "serial_loss":
+            from .serial import run_serial
+
+            row["raw"] = run_serial(run, out, suite)
+        else:
+            row["raw"] = run_fleet(suite, run, out)
+            row["seed"] = int(tomllib.loads((out / "scenario.toml").read_text())["seed"])
+    except Exception as exc:  # noqa: BLE001 - reported in the row, the suite goes on
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        row["traceback"] = traceback.format_exc()
+        try:
+            (out / "error.txt").write_text(row["traceback"])
+        except OSError:
+            pass
+    row["wall_s"] = round(time.monotonic() - t0, 1)
+    return row
+
+
+# -- after all runs ---------------------------------------------------------------------------
+
+def reconverge_time(t: np.ndarray, cost: np.ndarray, t_base: np.ndarray, cost_base: np.ndarray,
+                    start: float, tol: float = COST_TOL) -> float | None:
+    """Seconds from ``start`` until the cost is within ``tol`` of the baseline's cost (at the
+    same scenario time) and stays there to the end; None if it never settles."""
+    ref = np.interp(t, t_base, cost_base)
+    ok = cost <= (1.0 + tol) * ref
+    idx = np.flatnonzero(t >= start)
+    if len(idx) == 0 or not ok[idx[-1]]:
+        return None
+    bad = idx[~ok[idx]]
+    first = idx[0] if len(bad) == 0 else bad[-1] + 1
+    return round(float(t[first] - start), 3)
+
+
+def finish(rows: list[dict], runs: dict[str, Run]) -> list[dict]:
+    """Add the baseline comparisons and the verdicts to every row (in place; returned)."""
+    from .criteria import judge
+
+    base = {r["seed_index"]: r for r in rows if r["fault"] == "none" and "raw" in r}
+    for row in rows:
+        run = runs[row["run_id"]]
+        metrics = dict(row.get("raw", {}))
+        b = base.get(row["seed_index"])
+        if "raw" in row and run.kind not in ("serial_loss",) and b is not None:
+            t, h, h0 = coverage_series(np.load(Path(row["dir"]) / "timeseries.npz"))
+            tb, hb, h0b = coverage_series(np.load(Path(b["dir"]) / "timeseries.npz"))
+            metrics["final_cost"] = final_value(t, h0)
+            metrics["final_cost_eq7"] = final_value(t, h)
+            metrics["baseline_final_cost"] = final_value(tb, h0b)
+            metrics["cost_ratio"] = round(metrics["final_cost"] / metrics["baseline_final_cost"],
+                                          5)
+            metrics["cost_ratio_eq7"] = round(metrics["final_cost_eq7"] / final_value(tb, hb), 5)
+            if run.kind not in ("none", "kill"):
+                start = run.fault_end_s if run.fault_end_s is not None else run.at_s
+                metrics["reconverge_s"] = reconverge_time(t, h0, tb, h0b, start)
+                metrics["reconverge_from"] = "fault end" if run.fault_end_s is not None \
+                    else "fault start"
+        row["metrics"] = metrics
+        row["checks"] = judge(run, metrics, row.get("error"))
+        row["passed"] = all(c["ok"] for c in row["checks"])
+    return rows
+
+
+def refinish(doc: dict, suite: Suite) -> dict:
+    """Recompute the baseline comparisons and verdicts of a results.json document with the
+    current code (``--report-only``): the runs' raw metrics and time series are kept."""
+    rows = doc["rows"]
+    seeds = 1 + max((r["seed_index"] for r in rows), default=0)
+    by_id = {r.run_id: r for r in expand(suite, seeds)}
+    for r in rows:
+        if "raw" not in r and "error" not in r:
+            r["raw"] = r.get("metrics", {})
+        if r["run_id"] not in by_id:
+            raise ValueError(f"results.json: run {r['run_id']} is not in suite {suite.name}")
+    finish(rows, by_id)
+    doc["passed"] = all(r["passed"] for r in rows)
+    return doc
+
+
+def run_suite(suite: Suite, out: Path, seeds: int | None = None, jobs: int = 1,
+              say=None) -> list[dict]:
+    """Every run of the suite (``jobs`` at a time); returns the finished rows."""
+    runs = expand(suite, seeds)
+    rows = run_runs(suite, runs, out, jobs, say)
+    finish(rows, {r.run_id: r for r in runs})
+    return rows
+
+
+def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None) -> list[dict]:
+    """The raw rows of ``runs`` (in their order), ``jobs`` at a time, with progress lines."""
+    say = say or (lambda text: print(text, file=sys.stderr, flush=True))
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    job_list = [{"suite": suite, "run": r, "out": str(out)} for r in runs]
+    rows: list[dict] = []
+    t0 = time.monotonic()
+    say(f"experiments {suite.name}: {len(runs)} runs, {jobs} at a time, outputs in {out}")
+    if jobs > 1:
+        _warm(suite)
+    if jobs <= 1:
+        for k, job in enumerate(job_list, 1):
+            rows.append(run_one(job))
+            say(_line(rows[-1], k, len(runs), t0))
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(run_one, job) for job in job_list]
+            for k, fut in enumerate(as_completed(futs), 1):
+                rows.append(fut.result())
+                say(_line(rows[-1], k, len(runs), t0))
+    order = {r.run_id: k for k, r in enumerate(runs)}
+    rows.sort(key=lambda r: order[r["run_id"]])
+    return rows
+
+
+def retry_errors(doc: dict, suite: Suite, out: Path, jobs: int = 1, say=None) -> int:
+    """Run again the runs of a results.json document that did not complete (an ``error``:
+    e.g. a start-up timeout on a busy machine; failed verdicts are kept), in place. The new row
+    keeps the first error under ``retried_after``. Returns how many were retried."""
+    seeds = 1 + max((r["seed_index"] for r in doc["rows"]), default=0)
+    by_id = {r.run_id: r for r in expand(suite, seeds)}
+    redo = [r for r in doc["rows"] if r.get("error")]
+    if not redo:
+        return 0
+    new = {r["run_id"]: r for r in run_runs(suite, [by_id[r["run_id"]] for r in redo], out,
+                                            jobs, say)}
+    for k, r in enumerate(doc["rows"]):
+        if r["run_id"] in new:
+            doc["rows"][k] = {**new[r["run_id"]], "retried_after": r["error"]}
+    return len(redo)
+
+
+def _warm(suite: Suite) -> None:
+    """Compile or load the numeric kernels once before the pool starts, so that parallel
+    workers do not all compile them at the same time on a fresh machine."""
+    from simworld.fleet import warm_caches
+    from simworld.scenario import load_scenario
+
+    warm_caches(load_scenario(suite.scenario), "hnn")
+
+
+def _line(row: dict, k: int, n: int, t0: float) -> str:
+    raw = row.get("raw", {})
+    what = f"error: {row['error']}" if "error" in row else (
+        f"crashes {raw.get('crashes', 0)}, final cost {raw['final_cost']:.4g}"
+        if "final_cost" in raw else
+        f"stop {_ms(raw.get('watchdog_stop_ms'))} after the watchdog, reconnect "
+        f"{'yes' if raw.get('reconnected') else 'no'}")
+    return (f"[{k}/{n}] {row['run_id']}: {what} ({row['wall_s']:.0f} s; "
+            f"{time.monotonic() - t0:.0f} s elapsed)")
+
+
+def _ms(v) -> str:
+    return "-" if v is None else f"{v:.0f} ms"
+
+
+def write_results(rows: list[dict], suite: Suite, out: Path, command: str,
+                  wall_s: float) -> Path:
+    """``OUT/results.json``: the suite, the command and one row per case and seed."""
+    doc = {"suite": suite.name, "description": suite.description, "scenario": suite.scenario,
+           "duration_s": suite.duration_s, "command": command, "wall_s": round(wall_s, 1),
+           "passed": all(r["passed"] for r in rows),
+           "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows]}
+    path = Path(out) / "results.json"
+    path.write_text(json.dumps(_clean(doc), indent=1) + "\n")
+    return path
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    return obj

@@ -1,0 +1,196 @@
+"""The serial-device-loss experiment: one real agent process and one ``bridge kobuki`` process
+against the Kobuki emulator (``bridge.kobuki.emulator.KobukiEmulator``, the class behind
+``bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
+commands can be read with the emulator's own API, as tests/test_kobuki_e2e.py does).
+
+Timeline (monotonic clock, shared by every process of the machine):
+
+1. the agent drives the robot (a lone robot in a 10 x 10 m square, far from its centroid);
+2. 1 s later the emulated device disappears for ``severity`` s: the bridge must report it
+   (``serial_error`` or ``device_lost`` event on ``swarm/F/1/event``, timed at its arrival here),
+   reconnect (``device_connected``), send a stop as its first BaseControl on the new device, and
+   drive again on the agent's next commands;
+3. 1 s after it drives again the agent is frozen (SIGSTOP): the bridge's command watchdog fires
+   ``command_timeout_s`` after the last command reached it (timed here, at the arrival of the
+   agent's last command on ``swarm/F/1/cmd``), and the first (0, *) BaseControl the emulator
+   receives after that is the stop; the latency between the two is the figure. No nonzero
+   BaseControl may follow until the agent is resumed (SIGCONT);
+4. agent and bridge get SIGTERM and must exit 0.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from swarm import keys, wire
+from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
+
+from .suite import Run, Suite
+from .tomlw import dumps
+
+COMMAND_TIMEOUT_S = 0.5
+RECONNECT_INTERVAL_S = 0.2
+START_POSE = (0.8, 0.8, 0.0)
+
+
+class _Log:
+    """Every sample of a key, with its arrival time (``Bus.subscribe`` needs ``put``)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[float, str, bytes]] = []
+        self.lock = threading.Lock()
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.items.append((time.monotonic(), key, payload))
+
+    def snapshot(self) -> list[tuple[float, str, bytes]]:
+        with self.lock:
+            return list(self.items)
+
+
+def _events(log: _Log, robot: int) -> list[tuple[float, str, str]]:
+    out = []
+    for t, _, p in log.snapshot():
+        try:
+            e = wire.decode(p, "event", robot)
+        except wire.WireError:
+            continue
+        out.append((t, e.event, e.detail))
+    return out
+
+
+def _wait(pred, timeout: float, step: float = 0.005):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    return None
+
+
+def _scenario(suite: Suite) -> dict:
+    from simworld.scenario import resolve_scenario
+    import tomllib
+
+    data = tomllib.loads(resolve_scenario(suite.scenario).read_text())
+    for k in ("network", "faults", "density"):
+        data.pop(k, None)
+    data["name"] = "serial-loss"
+    data["workspace"] = {"polygon": [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]}
+    data["robots"] = [{"id": 1, "pose": list(START_POSE), "gain": [1.0, 1.0], "radius": 0.05}]
+    return data
+
+
+def run_serial(run: Run, out: Path, suite: Suite) -> dict:
+    """One serial-device-loss run (see the module docstring); its metrics."""
+    from bridge.kobuki.emulator import KobukiEmulator
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    fleet = f"ser{os.getpid()}x{time.time_ns() % 100000}"
+    sc_path = out / "scenario.toml"
+    sc_path.write_text(dumps(_scenario(suite)))
+    p_agent, p_bridge = free_ports(2)
+    ep_agent, ep_bridge = endpoints([p_agent])[0], endpoints([p_bridge])[0]
+    emu = KobukiEmulator(out / "kobuki", seed=1 + run.seed_index).start()
+    (out / "bridge.toml").write_text(dumps({
+        "fleet": fleet, "robot": 1,
+        "zenoh": {"listen": [ep_bridge], "multicast": False, "lease_ms": suite.lease_ms},
+        "kobuki": {"device": emu.path, "command_timeout_s": COMMAND_TIMEOUT_S,
+                   "initial_pose": list(START_POSE),
+                   "reconnect_interval_s": RECONNECT_INTERVAL_S}}))
+    (out / "agent.toml").write_text(dumps({
+        "fleet": fleet, "robot": 1, "scenario": str(sc_path),
+        "zenoh": {"listen": [ep_agent], "connect": [ep_bridge], "multicast": False,
+                  "lease_ms": suite.lease_ms}}))
+    procs: dict[str, subprocess.Popen] = {}
+    m: dict = {"loss_s": run.severity, "command_timeout_s": COMMAND_TIMEOUT_S,
+               "reconnect_interval_s": RECONNECT_INTERVAL_S}
+    bus = None
+
+    def spawn(name: str, argv: list[str]) -> None:
+        with open(out / "logs" / f"{name}.log", "ab") as fh:
+            procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
+                                           stdin=subprocess.DEVNULL, start_new_session=True,
+                                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    try:
+        spawn("bridge", [sys.executable, "-m", "bridge.cli", "kobuki", "--robot", "1",
+                         "--config", str(out / "bridge.toml")])
+        spawn("agent", [sys.executable, "-m", "swarm.cli", "agent", "--id", "1",
+                        "--config", str(out / "agent.toml")])
+        bus = Bus.open(ZenohSettings(connect=(ep_bridge, ep_agent), lease_ms=suite.lease_ms))
+        cmds, events, live = _Log(), _Log(), Liveliness()
+        bus.subscribe(keys.topic(fleet, 1, "cmd"), cmds)
+        bus.subscribe(keys.topic(fleet, 1, "event"), events)
+        bus.watch(keys.every_alive(fleet, "agent"), live)
+        t_drive = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 180.0)
+        if t_drive is None:
+            raise RuntimeError("the robot never drove (logs: " + str(out / "logs") + ")")
+        time.sleep(1.0)
+        # -- device loss ------------------------------------------------------------------
+        t_loss = time.monotonic()
+        emu.inject("loss", dur=run.severity)
+        lost = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
+                                   e[1] in ("serial_error", "device_lost")), None), 5.0)
+        m["loss_detect_ms"] = None if lost is None else round((lost[0] - t_loss) * 1e3, 1)
+        up = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
+                                 e[1] == "device_connected"), None), 10.0 + run.severity)
+        m["reconnected"] = up is not None
+        if up is not None:
+            m["reconnect_after_return_s"] = round(up[0] - (t_loss + run.severity), 3)
+            first = emu.wait_command(lambda c: c.id == 1, 2.0, since=t_loss + run.severity)
+            m["stop_first_after_reconnect"] = (first is not None
+                                               and first.fields["speed_mm_s"] == 0)
+            again = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 5.0,
+                                     since=t_loss + run.severity)
+            m["resumed_s"] = None if again is None else round(again.t - up[0], 3)
+        # -- command watchdog ---------------------------------------------------------------
+        time.sleep(1.0)
+        os.kill(procs["agent"].pid, signal.SIGSTOP)
+        t_freeze = time.monotonic()
+        time.sleep(0.1)
+        sent = [t for t, _, _ in cmds.snapshot()]
+        t_last = max(t for t in sent if t <= t_freeze + 0.05)
+        fire = t_last + COMMAND_TIMEOUT_S
+        stop = emu.wait_stop(3.0, since=t_last)
+        m["watchdog_stop_ms"] = None if stop is None else round((stop - fire) * 1e3, 1)
+        time.sleep(1.2)  # past the lease: the agent's liveliness goes too
+        after = [s for t, s, _ in emu.base_controls(stop if stop is not None else fire)
+                 if s != 0]
+        m["moved_after_watchdog"] = len(after)
+        os.kill(procs["agent"].pid, signal.SIGCONT)
+        back = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 10.0,
+                                since=time.monotonic())
+        m["drives_after_resume"] = back is not None
+        m["base_commands"] = len(emu.base_controls())
+        m["emulator_losses"] = emu.stats.losses
+    finally:
+        if bus is not None:
+            bus.close()
+        exits = {}
+        for name in ("agent", "bridge"):
+            p = procs.get(name)
+            if p is None:
+                continue
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGCONT)
+                p.send_signal(signal.SIGTERM)
+            try:
+                exits[name] = p.wait(15.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+                exits[name] = "killed"
+        emu.stop()
+    m["exits"] = exits
+    m["crashes"] = sum(1 for v in exits.values() if v != 0)
+    return m

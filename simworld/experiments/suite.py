@@ -1,0 +1,350 @@
+"""Experiment suites: the TOML file, its validation, and its expansion into runs (pure).
+
+A suite file (``scenarios/suites/*.toml``, or any path) holds::
+
+    name = "smoke"                 # required
+    description = "..."            # optional
+    scenario = "faults-4"          # base scenario: bundled name, or a path relative to the file
+    duration_s = 20.0              # scenario time of every fleet run (default: the scenario's)
+    seeds = 1                      # seeds per case (--seeds overrides); seed k = scenario seed + k
+    fault_at_s = 6.0               # default start of every fault (scenario time, s)
+    lease_ms = 1000                # Zenoh lease of the fleet (default 1000)
+
+    [[cases]]
+    name = "loss"                  # required, unique
+    kind = "loss"                  # one of KINDS (below)
+    severity = [0.1, 0.3]          # a number or a list: one run per severity and seed
+    at_s = 6.0                     # optional: overrides fault_at_s
+    window_s = 5.0                 # optional: fault window (default per kind, below)
+    robot = 2                      # optional: target robot (default per kind)
+    groups = [[1, 2], [3, 4]]      # partition only
+    reorder = 0.2                  # jitter only: reorder probability
+    links = ["gossip"]             # network kinds only (default all three links)
+
+What ``severity`` means, per kind:
+
+| kind | severity | fault written into the scenario |
+| --- | --- | --- |
+| ``loss`` | loss probability | ``network`` window with ``loss`` on every link, from at_s to the end |
+| ``latency`` | one-way latency (s) | ``network`` window with ``latency_s``, from at_s to the end |
+| ``jitter`` | jitter (s) | ``network`` window with ``jitter_s``, ``reorder`` and ``reorder_s`` = severity |
+| ``partition`` | duration (s) | ``partition`` into ``groups`` for severity s, then heal |
+| ``kill`` | (none) | ``kill`` of ``robot`` |
+| ``freeze`` | duration (s) | ``freeze`` (SIGSTOP) of ``robot`` |
+| ``restart`` | down time (s) | ``restart`` of ``robot`` |
+| ``duplicate_id`` | duration (s) | ``duplicate_id`` of ``robot`` |
+| ``spoof``, ``nan_state``, ``flood`` | messages per second | the injector for ``window_s`` |
+| ``serial_loss`` | device-loss time (s) | one agent, ``bridge kobuki`` and the Kobuki emulator (serial.py) |
+
+A baseline (kind ``none``: the same scenario without faults) runs for every seed; the final
+costs are relative to it. Errors are ``SuiteError`` naming the key (``cases[2].severity: ...``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+KINDS = ("loss", "latency", "jitter", "partition", "kill", "freeze", "restart", "duplicate_id",
+         "spoof", "nan_state", "flood", "serial_loss")
+#: Kinds whose severity is a duration (s); they need one > 0.
+DURATION_KINDS = ("partition", "freeze", "restart", "duplicate_id", "serial_loss")
+RATE_KINDS = ("spoof", "nan_state", "flood")
+NETWORK_KINDS = ("loss", "latency", "jitter")
+DEFAULT_ROBOT = {"kill": 4, "freeze": 2, "restart": 3, "duplicate_id": 2, "spoof": 2,
+                 "nan_state": 2}
+DEFAULT_WINDOW_S = 5.0
+_TOP = {"name", "description", "scenario", "duration_s", "seeds", "fault_at_s", "lease_ms",
+        "cases"}
+_CASE = {"name", "kind", "severity", "at_s", "window_s", "robot", "groups", "reorder", "links"}
+
+
+class SuiteError(ValueError):
+    """A suite file that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One case of a suite: a fault kind and the severities it is run at."""
+
+    name: str
+    kind: str
+    severities: tuple[float | None, ...]
+    at_s: float
+    window_s: float | None = None
+    robot: int | None = None
+    groups: tuple[tuple[int, ...], ...] | None = None
+    reorder: float = 0.2
+    links: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A parsed suite file."""
+
+    name: str
+    description: str
+    scenario: str
+    duration_s: float | None
+    seeds: int
+    fault_at_s: float
+    lease_ms: int
+    cases: tuple[Case, ...]
+    path: Path | None = None
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run: a case at one severity on one seed offset (kind ``none`` = the baseline)."""
+
+    case: str
+    kind: str
+    severity: float | None
+    seed_index: int
+    at_s: float | None = None
+    window_s: float | None = None
+    robot: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def run_id(self) -> str:
+        sev = "" if self.severity is None else f"-{self.severity:g}"
+        return f"{self.case}{sev}-s{self.seed_index}"
+
+    @property
+    def fault_end_s(self) -> float | None:
+        """End of the fault window (scenario s); None for none, kill and open-ended windows."""
+        if self.at_s is None or self.kind in ("none", "kill") or self.window_s is None:
+            return None
+        return self.at_s + self.window_s
+
+
+def _num(value: Any, path: str, *, gt: float | None = None, ge: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SuiteError(f"{path}: expected a finite number, got {value!r}")
+    if gt is not None and not value > gt:
+        raise SuiteError(f"{path}: must be > {gt:g}, got {value!r}")
+    if ge is not None and not value >= ge:
+        raise SuiteError(f"{path}: must be >= {ge:g}, got {value!r}")
+    return float(value)
+
+
+def _int(value: Any, path: str, *, ge: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < ge:
+        raise SuiteError(f"{path}: expected an integer >= {ge}, got {value!r}")
+    return int(value)
+
+
+def _unknown(table: Mapping, allowed: set[str], path: str) -> None:
+    for key in table:
+        if key not in allowed:
+            where = f"{path}.{key}" if path else key
+            raise SuiteError(f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _case(c: Any, k: int, fault_at_s: float) -> Case:
+    path = f"cases[{k}]"
+    if not isinstance(c, Mapping):
+        raise SuiteError(f"{path}: must be a table ([[cases]])")
+    _unknown(c, _CASE, path)
+    for key in ("name", "kind"):
+        if key not in c:
+            raise SuiteError(f"{path}.{key}: missing required key")
+    name = c["name"]
+    if not isinstance(name, str) or not name or any(ch in name for ch in "/ \\"):
+        raise SuiteError(f"{path}.name: expected a non-empty string without spaces or slashes")
+    kind = c["kind"]
+    if kind not in KINDS:
+        raise SuiteError(f"{path}.kind: {kind!r} is not one of {', '.join(KINDS)}")
+    raw = c.get("severity")
+    if raw is None:
+        if kind != "kill":
+            raise SuiteError(f"{path}.severity: missing required key for kind {kind!r}")
+        sev: tuple[float | None, ...] = (None,)
+    else:
+        items = raw if isinstance(raw, list) else [raw]
+        if not items:
+            raise SuiteError(f"{path}.severity: empty list")
+        vals = []
+        for j, v in enumerate(items):
+            p = f"{path}.severity" + (f"[{j}]" if isinstance(raw, list) else "")
+            x = _num(v, p, ge=0.0)
+            if kind == "loss" and x > 1:
+                raise SuiteError(f"{p}: a loss probability must be <= 1, got {v!r}")
+            if kind in DURATION_KINDS + RATE_KINDS and x <= 0:
+                raise SuiteError(f"{p}: must be > 0 for kind {kind!r}, got {v!r}")
+            vals.append(x)
+        sev = tuple(vals)
+    at = _num(c.get("at_s", fault_at_s), f"{path}.at_s", ge=0.0)
+    window = None
+    if "window_s" in c:
+        window = _num(c["window_s"], f"{path}.window_s", gt=0.0)
+    robot = None
+    if "robot" in c:
+        robot = _int(c["robot"], f"{path}.robot", ge=0)
+    groups = None
+    if "groups" in c:
+        if kind != "partition":
+            raise SuiteError(f"{path}.groups: only for kind 'partition'")
+        g = c["groups"]
+        if not isinstance(g, list) or not g or not all(isinstance(x, list) for x in g):
+            raise SuiteError(f"{path}.groups: expected a list of lists of robot ids")
+        groups = tuple(tuple(_int(r, f"{path}.groups[{a}][{b}]", ge=0) for b, r in enumerate(x))
+                       for a, x in enumerate(g))
+    reorder = 0.2
+    if "reorder" in c:
+        if kind != "jitter":
+            raise SuiteError(f"{path}.reorder: only for kind 'jitter'")
+        reorder = _num(c["reorder"], f"{path}.reorder", ge=0.0)
+        if reorder > 1:
+            raise SuiteError(f"{path}.reorder: a probability must be <= 1, got {reorder!r}")
+    links = None
+    if "links" in c:
+        if kind not in NETWORK_KINDS:
+            raise SuiteError(f"{path}.links: only for kinds {', '.join(NETWORK_KINDS)}")
+        ls = c["links"]
+        if not isinstance(ls, list) or not ls or any(x not in ("gossip", "pose", "cmd") for x in ls):
+            raise SuiteError(f"{path}.links: expected a list from gossip, pose, cmd")
+        links = tuple(ls)
+    return Case(name, kind, sev, at, window, robot, groups, reorder, links)
+
+
+def parse_suite(data: Mapping[str, Any], path: Path | None = None) -> Suite:
+    """Validate a suite mapping (from ``tomllib``)."""
+    if not isinstance(data, Mapping):
+        raise SuiteError("suite: must be a table")
+    _unknown(data, _TOP, "")
+    for key in ("name", "cases"):
+        if key not in data:
+            raise SuiteError(f"{key}: missing required key")
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise SuiteError(f"name: expected a non-empty string, got {name!r}")
+    desc = data.get("description", "")
+    if not isinstance(desc, str):
+        raise SuiteError("description: expected a string")
+    scenario = data.get("scenario", "faults-4")
+    if not isinstance(scenario, str) or not scenario:
+        raise SuiteError(f"scenario: expected a scenario name or path, got {scenario!r}")
+    if path is not None and (scenario.endswith(".toml") or "/" in scenario):
+        p = Path(scenario)
+        scenario = str(p if p.is_absolute() else (path.parent / p).resolve())
+    duration = None
+    if "duration_s" in data:
+        duration = _num(data["duration_s"], "duration_s", gt=0.0)
+    seeds = _int(data.get("seeds", 1), "seeds", ge=1)
+    at = _num(data.get("fault_at_s", 6.0), "fault_at_s", ge=0.0)
+    lease = _int(data.get("lease_ms", 1000), "lease_ms", ge=100)
+    items = data["cases"]
+    if not isinstance(items, list) or not items:
+        raise SuiteError("cases: expected a non-empty array of tables ([[cases]])")
+    cases = tuple(_case(c, k, at) for k, c in enumerate(items))
+    seen: dict[str, int] = {}
+    for k, c in enumerate(cases):
+        if c.name in seen or c.name == "baseline":
+            raise SuiteError(f"cases[{k}].name: {c.name!r} is used twice (or reserved)"
+                             + (f" (also cases[{seen[c.name]}])" if c.name in seen else ""))
+        seen[c.name] = k
+    return Suite(name, desc, scenario, duration, seeds, at, lease, cases, path)
+
+
+def suite_dirs() -> tuple[Path, ...]:
+    """Folders searched for bundled suites: ``suites/`` in each scenario folder."""
+    from simworld.scenario import scenario_dirs
+
+    return tuple(d / "suites" for d in scenario_dirs() if (d / "suites").is_dir())
+
+
+def resolve_suite(ref: str) -> Path:
+    """A suite file by path, or a bundled suite by name (``smoke``, ``full``)."""
+    p = Path(ref)
+    if p.is_file():
+        return p
+    if p.suffix != ".toml" and len(p.parts) == 1:
+        for d in suite_dirs():
+            if (d / f"{ref}.toml").is_file():
+                return d / f"{ref}.toml"
+    names = sorted({q.stem for d in suite_dirs() for q in d.glob("*.toml")})
+    raise SuiteError(f"no suite file or bundled suite named {ref!r} "
+                     f"(bundled: {', '.join(names) or 'none'})")
+
+
+def load_suite(ref: str) -> Suite:
+    """Read and validate a suite; SuiteError('<file>: <key>: <reason>')."""
+    path = resolve_suite(ref)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{path}: invalid TOML: {exc}") from None
+    try:
+        return parse_suite(data, path)
+    except SuiteError as exc:
+        raise SuiteError(f"{path}: {exc}") from None
+
+
+def expand(suite: Suite, seeds: int | None = None) -> list[Run]:
+    """Every run of the suite: one baseline per seed, then each case x severity x seed."""
+    n = suite.seeds if seeds is None else int(seeds)
+    if n < 1:
+        raise SuiteError(f"seeds: must be >= 1, got {n}")
+    fleet_cases = [c for c in suite.cases if c.kind != "serial_loss"]
+    runs = [Run("baseline", "none", None, s) for s in range(n)] if fleet_cases else []
+    for c in suite.cases:
+        for sev in c.severities:
+            for s in range(n):
+                runs.append(_run_of(c, sev, s))
+    return runs
+
+
+def _run_of(c: Case, sev: float | None, s: int) -> Run:
+    window = c.window_s
+    extra: dict = {}
+    if c.kind in DURATION_KINDS:
+        window = sev
+    elif c.kind in RATE_KINDS:
+        window = window or DEFAULT_WINDOW_S
+    if c.kind == "partition":
+        extra["groups"] = [list(g) for g in (c.groups or ((1, 2), (3, 4)))]
+    if c.kind == "jitter":
+        extra["reorder"] = c.reorder
+    if c.links is not None:
+        extra["links"] = list(c.links)
+    robot = c.robot if c.robot is not None else DEFAULT_ROBOT.get(c.kind)
+    return Run(c.name, c.kind, sev, s, c.at_s, window, robot, extra)
+
+
+def fault_tables(run: Run) -> tuple[list[dict], dict | None]:
+    """The ``[[faults]]`` tables of a run (and None: the base ``[network]`` stays)."""
+    k, sev, at = run.kind, run.severity, run.at_s
+    if k == "none" or k == "serial_loss":
+        return [], None
+    f: dict[str, Any] = {"at_s": at}
+    if k in NETWORK_KINDS:
+        f["kind"] = "network"
+        if run.window_s is not None:
+            f["duration_s"] = run.window_s
+        if k == "loss":
+            f["loss"] = sev
+        elif k == "latency":
+            f["latency_s"] = sev
+        else:
+            f["jitter_s"] = sev
+            f["reorder"] = run.extra.get("reorder", 0.2)
+            f["reorder_s"] = sev
+        if "links" in run.extra:
+            f["links"] = run.extra["links"]
+    elif k == "partition":
+        f.update(kind="partition", duration_s=run.window_s, groups=run.extra["groups"])
+    elif k == "kill":
+        f.update(kind="kill", robot=run.robot)
+    elif k in ("freeze", "restart", "duplicate_id"):
+        f.update(kind=k, robot=run.robot, duration_s=run.window_s)
+    else:  # injectors
+        f.update(kind=k, duration_s=run.window_s, rate=sev)
+        if run.robot is not None:
+            f["robot"] = run.robot
+    return [f], None

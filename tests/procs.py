@@ -1,0 +1,28 @@
+"""Helpers for tests that start processes: waiting, and checking that a PID is gone."""
+
+from __future__ import annotations
+
+import os
+import time
+
+
+def gone(pid: int) -> bool:
+    """True when process ``pid`` no longer exists (or is a reaped zombie of ours)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:
+        return os.waitpid(pid, os.WNOHANG)[0] == pid
+    except ChildProcessError:
+        return True
+
+
+def wait_for(pred, timeout: float, poll_s: float = 0.02) -> bool:
+    """Poll ``pred()`` until it is true or ``timeout`` s passed; its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())

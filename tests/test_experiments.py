@@ -1,0 +1,245 @@
+"""The experiment runner's pure parts: suite files, case expansion, scenario tables, metrics,
+verdicts and the report (no processes)."""
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+
+from simworld.cli import main
+from simworld.experiments.criteria import judge
+from simworld.experiments.report import render, replace_section, write_report
+from simworld.experiments.runner import finish, reconverge_time, scenario_table
+from simworld.experiments.suite import (KINDS, Run, SuiteError, expand, fault_tables, load_suite,
+                                        parse_suite)
+from simworld.experiments.tomlw import dumps
+from simworld.scenario import parse_scenario
+
+
+def _suite(**over):
+    data = {"name": "t", "scenario": "faults-4", "duration_s": 10.0,
+            "cases": [{"name": "loss", "kind": "loss", "severity": [0.1, 0.3]}]}
+    data.update(over)
+    return parse_suite(data)
+
+
+@pytest.mark.parametrize("data, key", [
+    ({"cases": []}, "name"),
+    ({"name": "x"}, "cases"),
+    ({"name": "x", "cases": [], "bogus": 1}, "bogus"),
+    ({"name": "x", "cases": []}, "cases"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "meteor", "severity": 1}]}, "cases[0].kind"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "loss"}]}, "cases[0].severity"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "loss", "severity": [0.1, 1.5]}]},
+     "cases[0].severity[1]"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "freeze", "severity": 0}]},
+     "cases[0].severity"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "kill", "groups": [[1]]}]}, "cases[0].groups"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "kill", "colour": 1}]}, "cases[0].colour"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "kill"}, {"name": "a", "kind": "kill"}]},
+     "cases[1].name"),
+    ({"name": "x", "seeds": 0, "cases": [{"name": "a", "kind": "kill"}]}, "seeds"),
+    ({"name": "x", "duration_s": -1, "cases": [{"name": "a", "kind": "kill"}]}, "duration_s"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "loss", "severity": 0.1, "links": ["x"]}]},
+     "cases[0].links"),
+])
+def test_suite_errors_name_the_key(data, key):
+    with pytest.raises(SuiteError) as exc:
+        parse_suite(data)
+    assert str(exc.value).startswith(key + ":"), str(exc.value)
+
+
+def test_bundled_suites_parse_and_cover_every_kind():
+    full = load_suite("full")
+    assert {c.kind for c in full.cases} == set(KINDS)
+    smoke = load_suite("smoke")
+    assert smoke.cases and expand(smoke)[0].kind == "none"
+    with pytest.raises(SuiteError, match="bundled: .*full.*smoke"):
+        load_suite("no-such-suite")
+
+
+def test_expansion_is_baseline_per_seed_then_case_by_severity_by_seed():
+    runs = expand(_suite(seeds=2))
+    assert [r.run_id for r in runs] == ["baseline-s0", "baseline-s1", "loss-0.1-s0",
+                                        "loss-0.1-s1", "loss-0.3-s0", "loss-0.3-s1"]
+    assert len(expand(_suite(), seeds=3)) == 3 + 6
+    with pytest.raises(SuiteError):
+        expand(_suite(), seeds=0)
+
+
+@pytest.mark.parametrize("case, want", [
+    ({"kind": "loss", "severity": 0.3}, {"kind": "network", "loss": 0.3, "at_s": 6.0}),
+    ({"kind": "latency", "severity": 0.2, "links": ["gossip"]},
+     {"kind": "network", "latency_s": 0.2, "links": ["gossip"]}),
+    ({"kind": "jitter", "severity": 0.1, "reorder": 0.5},
+     {"kind": "network", "jitter_s": 0.1, "reorder": 0.5, "reorder_s": 0.1}),
+    ({"kind": "partition", "severity": 3.0},
+     {"kind": "partition", "duration_s": 3.0, "groups": [[1, 2], [3, 4]]}),
+    ({"kind": "kill"}, {"kind": "kill", "robot": 4}),
+    ({"kind": "freeze", "severity": 2.0, "robot": 1},
+     {"kind": "freeze", "robot": 1, "duration_s": 2.0}),
+    ({"kind": "flood", "severity": 10000.0}, {"kind": "flood", "rate": 10000.0,
+                                              "duration_s": 5.0}),
+    ({"kind": "nan_state", "severity": 50.0, "window_s": 2.0},
+     {"kind": "nan_state", "rate": 50.0, "duration_s": 2.0, "robot": 2}),
+])
+def test_fault_tables_are_valid_scenario_faults(case, want):
+    suite = _suite(cases=[{"name": "c", **case}])
+    run = expand(suite)[1]
+    faults, _ = fault_tables(run)
+    assert len(faults) == 1
+    for k, v in want.items():
+        assert faults[0][k] == v
+    data = scenario_table(suite, run)
+    text = dumps(data)
+    sc = parse_scenario(tomllib.loads(text))  # the written scenario loads
+    assert sc.duration_s == 10.0 and sc.seed == 4  # faults-4's seed, seed index 0
+    assert sc.name.endswith(run.run_id)
+    # the base scenario's own faults and network impairment are gone
+    assert len(sc.faults) == (1 if case["kind"] in ("kill", "freeze", "flood", "nan_state")
+                              else 0)
+
+
+def test_seed_index_offsets_the_scenario_seed():
+    suite = _suite(seeds=3)
+    run = [r for r in expand(suite) if r.seed_index == 2][0]
+    assert scenario_table(suite, run)["seed"] == 4 + 2
+
+
+def test_toml_writer_round_trips():
+    data = {"a": 1, "b": 0.25, "c": "x\"y", "d": [1.0, 2.5], "e": True,
+            "t": {"u": [[0.0, 1.0]], "sub": {"k": "v"}},
+            "arr": [{"id": 1, "p": [1, 2]}, {"id": 2, "p": [3, 4]}]}
+    assert tomllib.loads(dumps(data)) == data
+
+
+def test_reconverge_time():
+    t = np.arange(0, 10, 0.5)
+    base = np.full_like(t, 10.0)
+    cost = np.where(t < 6, 20.0, 10.2)
+    cost[t == 7] = 11.0  # one excursion after: settled only after it
+    assert reconverge_time(t, cost, t, base, 4.0) == pytest.approx(3.5)
+    assert reconverge_time(t, np.full_like(t, 12.0), t, base, 4.0) is None
+    assert reconverge_time(t, base, t, base, 4.0) == 0.0
+
+
+def _metrics(**over):
+    m = {"crashes": 0, "moved_after_watchdog": 0, "max_speed_m_s": 0.65, "v_max_m_s": 0.65,
+         "cost_ratio": 1.01, "messages_rejected": 0, "duplicate_id_seen": 0}
+    m.update(over)
+    return m
+
+
+def test_verdicts_per_kind():
+    ok = lambda run, m: all(c["ok"] for c in judge(run, m, None))  # noqa: E731
+    loss = lambda s: Run("l", "loss", s, 0, 6.0)  # noqa: E731
+    assert ok(loss(0.3), _metrics(cost_ratio=1.049))
+    assert not ok(loss(0.3), _metrics(cost_ratio=1.06))
+    assert ok(loss(0.5), _metrics(cost_ratio=1.6))  # beyond the target: reported only
+    assert not ok(loss(0.5), _metrics(crashes=1))
+    assert not ok(loss(0.1), _metrics(max_speed_m_s=0.7))
+    assert not ok(loss(0.1), _metrics(moved_after_watchdog=2))
+    kill = Run("k", "kill", None, 0, 6.0, robot=4)
+    assert ok(kill, _metrics(detect_s=0.2, absorbed_s=0.3, reconverged_s=2.0, cost_ratio=1.4))
+    assert not ok(kill, _metrics(detect_s=0.2, absorbed_s=None, reconverged_s=2.0))
+    flood = Run("f", "flood", 10000.0, 0, 6.0, 4.0)
+    assert ok(flood, _metrics(messages_rejected=5, injector_rate_per_s=9800.0))
+    assert not ok(flood, _metrics(messages_rejected=5, injector_rate_per_s=5000.0))
+    assert not ok(flood, _metrics(messages_rejected=0, injector_rate_per_s=10000.0))
+    ser = Run("s", "serial_loss", 0.5, 0)
+    good = {"loss_detect_ms": 20.0, "reconnected": True, "stop_first_after_reconnect": True,
+            "resumed_s": 0.1, "watchdog_stop_ms": 3.0, "moved_after_watchdog": 0, "crashes": 0}
+    assert ok(ser, good)
+    assert not ok(ser, {**good, "watchdog_stop_ms": 120.0})
+    assert not ok(ser, {**good, "reconnected": False})
+    assert judge(loss(0.1), {}, "RuntimeError: boom")[0]["ok"] is False
+
+
+def _fake_rows(tmp_path):
+    """A baseline and one loss run with time series on disk."""
+    rows, runs = [], {}
+    t = np.arange(0, 12, 0.1)
+    for run, final in ((Run("baseline", "none", None, 0), 10.0),  # weights 0: H0 = H
+                       (Run("loss", "loss", 0.3, 0, 6.0), 10.3),
+                       (Run("kill", "kill", None, 0, 6.0, robot=4), 14.0)):
+        d = tmp_path / run.run_id
+        d.mkdir()
+        cost = np.where(t < 3, 30.0, final)
+        np.savez(d / "timeseries.npz", t=t, cost=cost, weights=np.zeros((len(t), 4)),
+                 masses=np.full((len(t), 4), 4.0))
+        raw = {**_metrics(), "final_cost": final, "messages_dropped": 12,
+               "region_ratio_final": [0.25] * 4, "region_ratio_before": [0.2, 0.3, 0.25, 0.25],
+               "rejected_by_reason": {"msgpack": 3}, "max_lag_ms": 5.0}
+        raw.pop("cost_ratio")
+        if run.kind == "kill":
+            raw.update(detect_s=0.2, absorbed_s=0.2, reconverged_s=1.5)
+        runs[run.run_id] = run
+        rows.append({"run_id": run.run_id, "case": run.case, "fault": run.kind,
+                     "parameters": {"severity": run.severity, "at_s": run.at_s,
+                                    "window_s": run.window_s, "robot": run.robot},
+                     "seed_index": 0, "seed": 4, "dir": str(d), "raw": raw, "wall_s": 30.0})
+    return finish(rows, runs)
+
+
+def test_finish_compares_with_the_baseline_of_the_same_seed(tmp_path):
+    rows = _fake_rows(tmp_path)
+    by = {r["run_id"]: r for r in rows}
+    assert by["loss-0.3-s0"]["metrics"]["cost_ratio"] == pytest.approx(1.03)
+    assert by["loss-0.3-s0"]["metrics"]["reconverge_s"] == 0.0
+    assert by["loss-0.3-s0"]["passed"] and by["kill-s0"]["passed"]
+
+
+def test_report_states_targets_criteria_and_figures(tmp_path):
+    rows = _fake_rows(tmp_path)
+    doc = {"suite": "t", "description": "d", "scenario": "faults-4", "duration_s": 12.0,
+           "command": "simworld experiments t", "wall_s": 60.0, "passed": True, "rows": rows}
+    out = tmp_path / "out"
+    docs = tmp_path / "docs" / "experiments.md"
+    docs.parent.mkdir()
+    docs.write_text("# Experiments\n\nintro\n\n<!-- BEGIN GENERATED EXPERIMENTS -->\nold\n"
+                    "<!-- END GENERATED EXPERIMENTS -->\n\nafter\n")
+    path = write_report(json.loads(json.dumps(doc)), out, docs=docs)
+    text = path.read_text()
+    assert "final cost within 5% of fault-free, loss up to 30%" in text
+    assert "| met |" in text and "simworld experiments t" in text
+    for name in ("cost", "curves", "regions", "times", "messages"):
+        assert (out / "figures" / f"{name}.png").is_file()
+        assert (docs.parent / "experiments" / f"{name}.png").is_file()
+    d = docs.read_text()
+    assert d.startswith("# Experiments\n\nintro") and d.rstrip().endswith("after")
+    assert "\nold\n" not in d and "](experiments/cost.png)" in d
+    # a failed target is said, with by how much
+    rows[1]["metrics"]["cost_ratio"] = 1.08
+    assert "**not met**, by 3.0 percentage points" in render(doc, "", {})
+
+
+def test_replace_section_creates_the_file(tmp_path):
+    p = tmp_path / "x.md"
+    replace_section(p, "body\n")
+    assert "body" in p.read_text()
+
+
+def test_cli_errors_exit_2_with_the_key(tmp_path, capsys):
+    bad = tmp_path / "s.toml"
+    bad.write_text('name = "x"\n[[cases]]\nname = "a"\nkind = "loss"\nseverity = 2.0\n')
+    assert main(["experiments", str(bad)]) == 2
+    assert "cases[0].severity: a loss probability must be <= 1" in capsys.readouterr().err
+    assert main(["experiments", "smoke", "--jobs", "0"]) == 2
+    assert "--jobs must be >= 1" in capsys.readouterr().err
+    assert main(["experiments", "smoke", "--out", str(tmp_path / "none"),
+                 "--report-only"]) == 2
+
+
+def test_coverage_cost_removes_the_weight_offset():
+    from simworld.experiments.runner import coverage_series
+
+    t = np.arange(3.0)
+    w = np.array([[0.1, 0.2]] * 3)
+    m = np.array([[2.0, 3.0]] * 3)
+    h = np.array([5.0, 5.0, 5.0])
+    _, _, h0 = coverage_series({"t": t, "cost": h, "weights": w, "masses": m})
+    # the same cells with every weight raised by 0.5: H drops by 0.5 x 5, H0 stays
+    _, h2, h02 = coverage_series({"t": t, "cost": h - 0.5 * 5.0, "weights": w + 0.5,
+                                  "masses": m})
+    assert np.allclose(h0, 5.0 + 0.2 + 0.6) and np.allclose(h02, h0)
