@@ -1,0 +1,1 @@
+"""Fault-injection experiments: suites of fault cases run on real fleets (docs/experiments.md)."""
