@@ -368,7 +368,8 @@ class Fleet:
         exits: list[dict] = []
         order = [c for c in self.children if c.role != "world"] + \
                 [c for c in self.children if c.role == "world"]
-        for group in (order[:-1], order[-1:]):
+        last = order[-1:]  # the world: it gets longer, it writes the outputs
+        for group in (order[:-1], last):
             for c in group:
                 if c.popen.poll() is None:
                     try:
@@ -376,7 +377,7 @@ class Fleet:
                         os.kill(c.popen.pid, signal.SIGTERM)
                     except ProcessLookupError:
                         pass
-            deadline = time.monotonic() + (GRACE_S if group is not order[-1:] else 120.0)
+            deadline = time.monotonic() + (GRACE_S if group is not last else 120.0)
             for c in group:
                 hung = False
                 try:
