@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--time-scale", type=float, default=1.0,
                      help="scenario seconds per wall second (default 1; below 1 for big fleets)")
     flt.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease, ms (default 1000)")
+    flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                     help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
+                     "(default 8765)")
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
                          "states or spoofed ids on a fleet's keys")
@@ -187,7 +190,8 @@ def _fleet(args, progress: bool) -> int:
     fleet = Fleet(sc, args.scenario, out, estimator=args.estimator, duration_s=args.duration,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
                   progress=FleetProgress(sc) if progress else None,
-                  say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True))
+                  say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
+                  view_port=args.view)
     try:
         s = fleet.run()
     except FleetError as exc:

@@ -113,7 +113,8 @@ class Fleet:
     def __init__(self, sc: Scenario, scenario_ref: str, out_dir: Path, *,
                  estimator: str = "hnn", duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
-                 startup_timeout_s: float = 180.0, progress=None, say=None) -> None:
+                 startup_timeout_s: float = 180.0, progress=None, say=None,
+                 view_port: int | None = None) -> None:
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
         self.out = Path(out_dir).resolve()
@@ -125,6 +126,7 @@ class Fleet:
         self.startup_timeout_s = float(startup_timeout_s)
         self.progress = progress
         self.say = say or (lambda text: log.info("%s", text))
+        self.view_port = view_port  # a live viewer (swarm view) on this port, or None
         self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
         self.ids = [int(i) for i in sc.ids()]
         self.children: list[Child] = []
@@ -137,7 +139,8 @@ class Fleet:
     def _spawn(self, role: str, robot: int | None, argv: list[str]) -> Child:
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
-        name = "world" if role == "world" else f"{role}-{robot if robot is not None else 'all'}"
+        name = role if role in ("world", "viewer") else \
+            f"{role}-{robot if robot is not None else 'all'}"
         suffix = sum(1 for c in self.children if c.role == role and c.robot == robot)
         path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
         f = open(path, "ab")
@@ -154,6 +157,11 @@ class Fleet:
         cfg = self.out / "config" / f"{name}.toml"
         return [sys.executable, "-m", "swarm.cli", "agent", "--id", str(robot),
                 "--config", str(cfg), "--log-level", "info"]
+
+    def _viewer_argv(self) -> list[str]:
+        return [sys.executable, "-m", "swarm.cli", "view", "--fleet", self.fleet,
+                "--scenario", self.scenario_path, "--connect", self.world_endpoint,
+                "--port", str(self.view_port)]
 
     def _write_configs(self, ports: list[int]) -> None:
         cfg_dir = self.out / "config"
@@ -299,6 +307,10 @@ class Fleet:
         bus = None
         try:
             self._spawn("world", None, world_argv)
+            if self.view_port is not None:
+                self._spawn("viewer", None, self._viewer_argv())
+                self.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{self.view_port} "
+                         f"(fleet {self.fleet}, world at {self.world_endpoint})")
             for rid in self.ids:
                 self._spawn("agent", rid, self._agent_argv(rid))
             bus = Bus.open(ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms))

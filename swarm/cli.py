@@ -1,4 +1,4 @@
-"""Command line entry point of ``swarm``: the robot's agent and the demo."""
+"""Command line entry point of ``swarm``: the robot's agent, the demo and the live view."""
 
 from __future__ import annotations
 
@@ -35,6 +35,34 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--config", type=Path, required=True, help="agent config TOML")
     agent.add_argument("--log-level", default="info",
                        choices=("debug", "info", "warning", "error"))
+    view = sub.add_parser("view", help="watch a running fleet: a read-only Zenoh peer that "
+                          "serves a Foxglove WebSocket and can write PNG frames (docs/fleet.md)")
+    view.add_argument("--fleet", required=True, help="fleet name (key namespace)")
+    view.add_argument("--scenario", required=True,
+                      help="the fleet's scenario, bundled name or TOML path (for the workspace)")
+    view.add_argument("--connect", action="append", default=[],
+                      help="Zenoh endpoint of a fleet process (repeatable), e.g. "
+                      "tcp/127.0.0.1:7500")
+    view.add_argument("--listen", action="append", default=[],
+                      help="Zenoh listen endpoint (repeatable; default none)")
+    view.add_argument("--zenoh-config", default=None,
+                      help="Zenoh JSON5 config instead (e.g. the operator's, deploy/)")
+    view.add_argument("--host", default="127.0.0.1",
+                      help="address the WebSocket server binds (default 127.0.0.1)")
+    view.add_argument("--port", type=int, default=8765,
+                      help="Foxglove WebSocket port (default 8765; 0 picks a free one)")
+    view.add_argument("--no-server", action="store_true", help="no WebSocket server")
+    view.add_argument("--png-dir", type=Path, default=None,
+                      help="also write frame-NNNNNN.png here")
+    view.add_argument("--every", type=float, default=2.0,
+                      help="seconds between PNG frames (default 2; one takes about 0.4 s of "
+                      "CPU)")
+    view.add_argument("--hz", type=float, default=4.0,
+                      help="frames per second computed and served (default 4)")
+    view.add_argument("--duration", type=float, default=None,
+                      help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    view.add_argument("--log-level", default="info",
+                      choices=("debug", "info", "warning", "error"))
     cells = sub.add_parser("cells", help="compute and draw the GPVD cells of a random fleet")
     cells.add_argument("--agents", type=int, default=15, help="number of robots (default 15)")
     cells.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
@@ -54,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         return _cells(args)
     if args.command == "agent":
         return _agent(args)
+    if args.command == "view":
+        return _view(args)
     parser.print_help()
     return 0
 
@@ -87,6 +117,29 @@ def _agent(args) -> int:
         return 2
     except ValueError as exc:  # a bad scenario or Zenoh setting named in the message
         print(f"swarm agent: {exc}", file=sys.stderr)
+        return 2
+
+
+def _view(args) -> int:
+    """The live view until SIGINT/SIGTERM; 2 for bad arguments."""
+    import logging
+
+    from simworld.live import ViewOptions, run_view
+    from simworld.scenario import load_scenario
+    from swarm.transport import ZenohSettings
+
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        sc = load_scenario(args.scenario)
+        z = ZenohSettings(listen=tuple(args.listen), connect=tuple(args.connect),
+                          config_file=args.zenoh_config, lease_ms=1000)
+        opts = ViewOptions(fleet=args.fleet, zenoh=z, host=args.host,
+                           port=None if args.no_server else args.port, png_dir=args.png_dir,
+                           png_every_s=args.every, hz=args.hz, duration_s=args.duration)
+        return run_view(sc, opts)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"swarm view: {exc}", file=sys.stderr)
         return 2
 
 

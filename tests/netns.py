@@ -112,7 +112,8 @@ class Lab:
         ip("-n", self.hub, "link", "set", port, "master", "br0")
         ip("-n", self.hub, "link", "set", port, "up")
 
-    def spawn(self, k: int, argv: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
+    def spawn(self, k: int, argv: list[str], log: Path,
+              env: dict | None = None) -> subprocess.Popen:
         """Start ``argv`` in host ``k``'s namespace (``ip netns exec`` execs it: same PID)."""
         fh = open(log, "w")
         p = subprocess.Popen(["ip", "netns", "exec", self.names[k - 1], *argv], stdout=fh,

@@ -7,8 +7,12 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "") -> Path:
-    """Write a PNG of the cells (filled), the uncertainty disks and the centroids to ``path``."""
+def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "",
+               ids=None) -> Path:
+    """Write a PNG of the cells (filled), the uncertainty disks and the centroids to ``path``.
+
+    ``ids`` (optional): the robot id of each position, for the labels and the colours (default
+    1..n), so that a robot keeps its colour when others come and go."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -21,17 +25,18 @@ def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "") -
     ax.fill(wx, wy, color="0.92", zorder=0, label="neutral region")
     ax.plot(wx, wy, color="k", lw=1.2)
     cmap = plt.get_cmap("tab20")
+    keys = list(range(len(positions))) if ids is None else [int(i) - 1 for i in ids]
     for c in cells:
         if c.is_empty:
             continue
         xy = np.asarray(c.polygon.exterior.coords)
-        ax.fill(xy[:, 0], xy[:, 1], color=cmap(c.index % 20), alpha=0.55, lw=0)
-        ax.plot(xy[:, 0], xy[:, 1], color=cmap(c.index % 20), lw=1.0)
+        ax.fill(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), alpha=0.55, lw=0)
+        ax.plot(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), lw=1.0)
         ax.plot(*c.centroid, marker="x", color="k", ms=6)
     for k, (p, r) in enumerate(zip(positions, radii)):
         ax.add_patch(plt.Circle(p, max(r, 1e-3), fill=False, color="k", lw=0.8))
         ax.plot(*p, marker="o", color="k", ms=2.5)
-        ax.annotate(str(k + 1), p, xytext=(3, 3), textcoords="offset points", fontsize=7)
+        ax.annotate(str(keys[k] + 1), p, xytext=(3, 3), textcoords="offset points", fontsize=7)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

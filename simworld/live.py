@@ -1,0 +1,361 @@
+"""Live view of a running fleet (``swarm view``): a read-only Zenoh peer that serves a Foxglove
+WebSocket and can draw PNG frames.
+
+The viewer joins the fleet's Zenoh network like any monitor. It subscribes to every robot's
+``state`` (the gossip), ``pose`` (the drive layer's measured pose) and ``alive/agent`` tokens, and
+publishes nothing and declares no token. A few times a second it:
+
+1. drains the inboxes (newest sample per key), validates every message (``swarm.wire``) and drops
+   replays; a robot counts as present while its newest state is younger than ``stale_s`` and its
+   ``alive/agent`` token did not go after it;
+2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
+   as the world's recorder does for the replays (``simworld.recorder``);
+3. logs the same scene messages as the MCAP replay (``simworld.mcap_export.SceneBuilder``):
+   ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells`` and
+   ``/metrics``, to a Foxglove WebSocket server (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
+4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``).
+
+The workspace polygon is not on the wire, so the viewer takes the fleet's scenario. Log times are
+wall-clock times (ns since the Unix epoch).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarm import keys, wire
+from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
+
+from .scenario import Scenario
+
+log = logging.getLogger("simworld.live")
+
+TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
+
+
+@dataclass
+class Frame:
+    """What the viewer knows at wall time ``t`` (s), one row per scenario robot."""
+
+    t: float
+    present: np.ndarray  # bool: newest state fresh and token not gone
+    points: np.ndarray  # (n, 2) generator points P from the gossip
+    targets: np.ndarray  # (n, 2) centroids C
+    radii: np.ndarray
+    weights: np.ndarray
+    deltas: np.ndarray
+    k_hat: np.ndarray  # (n, 2)
+    areas: np.ndarray
+    costs: np.ndarray
+    poses: np.ndarray  # (n, 3) measured base poses
+    has_pose: np.ndarray  # bool
+    cells: list  # per robot its Cell (None: absent; the Cell may be empty)
+
+    @property
+    def position_error(self) -> np.ndarray:
+        return np.hypot(*(self.targets - self.points).T)
+
+    def boundaries(self, tol: float) -> list:
+        return [None if c is None or c.is_empty else c.boundary_points(tol) for c in self.cells]
+
+
+class LiveState:
+    """Newest validated state and pose per robot of a fleet; ``frame()`` computes the cells."""
+
+    def __init__(self, sc: Scenario, fleet: str, stale_s: float = 1.0,
+                 clock=time.monotonic) -> None:
+        from .lockstep import workspace_of
+
+        self.sc = sc
+        self.fleet = keys.check_fleet(fleet)
+        self.ids = [int(i) for i in sc.ids()]
+        self.index = {rid: k for k, rid in enumerate(self.ids)}
+        self.ws = workspace_of(sc)
+        self.stale_s = float(stale_s)
+        self.clock = clock
+        self.states = Inbox(clock)
+        self.poses = Inbox(clock)
+        self.agents = Liveliness(clock)
+        self.seq = wire.SequenceFilter(stale_s=stale_s)
+        self.latest: dict[int, tuple[wire.State, float]] = {}
+        self.latest_pose: dict[int, wire.Pose] = {}
+        self.rejected = 0
+        self.received = 0
+
+    def attach(self, bus: Bus) -> None:
+        """Subscribe on ``bus`` (read-only: nothing is published or declared)."""
+        bus.subscribe(keys.every(self.fleet, "state"), self.states)
+        bus.subscribe(keys.every(self.fleet, "pose"), self.poses)
+        bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
+
+    def _decode(self, key: str, payload: bytes, kind: str):
+        parsed = keys.parse(key)
+        if parsed is None or parsed[1] not in self.index or parsed[2] != kind:
+            self.rejected += 1
+            return None
+        try:
+            msg = wire.decode(payload, kind, parsed[1])
+        except wire.WireError:
+            self.rejected += 1
+            return None
+        if not wire.epoch_plausible(msg.header, time.time()):
+            self.rejected += 1
+            return None
+        return msg
+
+    def ingest(self) -> None:
+        """Drain the inboxes into the newest state and pose per robot."""
+        for key, payload, at in self.states.take():
+            msg = self._decode(key, payload, "state")
+            if msg is not None and self.seq.accept(msg, at):
+                self.latest[msg.header.id] = (msg, at)
+                self.received += 1
+        for key, payload, at in self.poses.take():
+            msg = self._decode(key, payload, "pose")
+            if msg is not None and self.seq.accept(msg, at):
+                self.latest_pose[msg.header.id] = msg
+
+    def warm_up(self) -> None:
+        """Load (or compile) the cell kernels once before serving: the scenario's start."""
+        from swarm.geometry import gpvd_cells
+
+        from .dynamics import offset_point
+
+        pts = offset_point(self.sc.poses(), self.sc.params.l)
+        gpvd_cells(pts, np.asarray(self.sc.radii(), dtype=float), np.zeros(len(self.ids)),
+                   self.ws)
+
+    def frame(self, wall_t: float) -> Frame:
+        """The present robots' newest values and their global cells, at wall time ``wall_t``."""
+        from swarm.geometry import gpvd_cells
+
+        self.ingest()
+        now = self.clock()
+        n = len(self.ids)
+        f = Frame(t=wall_t, present=np.zeros(n, bool), points=np.zeros((n, 2)),
+                  targets=np.zeros((n, 2)), radii=np.asarray(self.sc.radii(), dtype=float).copy(),
+                  weights=np.zeros(n), deltas=np.zeros(n), k_hat=np.zeros((n, 2)),
+                  areas=np.zeros(n), costs=np.zeros(n), poses=np.zeros((n, 3)),
+                  has_pose=np.zeros(n, bool), cells=[None] * n)
+        for rid, (s, at) in self.latest.items():
+            k = self.index[rid]
+            gone = self.agents.gone_since(keys.alive(self.fleet, rid, "agent"))
+            f.present[k] = now - at <= self.stale_s and (gone is None or gone < at)
+            f.points[k], f.targets[k], f.k_hat[k] = s.point, s.target, s.k_hat
+            f.radii[k], f.weights[k], f.deltas[k] = s.radius, s.weight, s.delta
+            f.areas[k], f.costs[k] = s.area, s.cost
+        for rid, p in self.latest_pose.items():
+            k = self.index[rid]
+            f.poses[k] = (p.x, p.y, p.theta)
+            f.has_pose[k] = True
+        idx = np.flatnonzero(f.present)
+        if len(idx):
+            cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
+            for k, c in zip(idx, cells):
+                f.cells[k] = c
+        return f
+
+
+class FoxgloveSink:
+    """A Foxglove WebSocket server on ``host:port`` (0: any free port) with the scene topics."""
+
+    def __init__(self, sc: Scenario, host: str = "127.0.0.1", port: int = 8765) -> None:
+        import foxglove
+        from foxglove.channels import SceneUpdateChannel
+
+        from .lockstep import workspace_of
+        from .mcap_export import METRICS_SCHEMA, SceneBuilder
+
+        self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
+                                  workspace_of(sc).vertices)
+        self.ids = self.scene.ids
+        self.ctx = foxglove.Context()
+        self.channels = {name: SceneUpdateChannel(name, context=self.ctx) for name in TOPICS[:-1]}
+        self.channels["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA,
+                                                     context=self.ctx)
+        self.server = foxglove.start_server(name=f"swarm {sc.name}", host=host, port=port,
+                                            context=self.ctx)
+        self.port = self.server.port
+        self.counts = dict.fromkeys(TOPICS, 0)
+
+    def publish(self, f: Frame) -> None:
+        from .lockstep import FRAME_TOL
+        from .mcap_export import metrics_fields
+
+        ns = int(f.t * 1e9)
+        t = f.t
+
+        def put(topic: str, msg) -> None:
+            self.channels[topic].log(msg, log_time=ns)
+            self.counts[topic] += 1
+
+        # The workspace every frame: a client that connects later sees it at once.
+        put("/workspace", self.scene.workspace(t))
+        put("/robots", self.scene.robots(t, f.poses, f.present & f.has_pose))
+        put("/uncertainty", self.scene.uncertainty(t, f.points, f.present, f.radii))
+        put("/centroids", self.scene.centroids(t, f.points, f.targets, f.present))
+        put("/cells", self.scene.cells(t, f.boundaries(FRAME_TOL)))
+        idx = np.flatnonzero(f.present)
+        put("/metrics", metrics_fields(
+            t, float(f.costs[idx].sum()), [self.ids[k] for k in idx], f.k_hat[idx], None,
+            f.weights[idx], f.deltas[idx], f.position_error[idx], f.areas[idx]))
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+class PngSink:
+    """``frame-NNNNNN.png`` in ``folder`` every ``every_s`` seconds (wall clock).
+
+    Drawing takes a good fraction of a second on a busy machine, so it runs on a thread of its
+    own with a one-frame mailbox: the WebSocket stream never waits for it, and a frame that
+    comes due while the previous one is still being drawn is skipped (counted in ``skipped``).
+    """
+
+    def __init__(self, sc: Scenario, folder: Path, every_s: float = 1.0) -> None:
+        from .lockstep import workspace_of
+
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.every_s = float(every_s)
+        self.ws = workspace_of(sc)
+        self.ids = [int(i) for i in sc.ids()]
+        self.name = sc.name
+        self.written = 0
+        self.skipped = 0
+        self.errors = 0
+        self._next = 0.0
+        self._mail: Frame | None = None
+        self._cv = threading.Condition()
+        self._closing = False
+        self._thread = threading.Thread(target=self._work, name="png-frames", daemon=True)
+        self._thread.start()
+
+    def publish(self, f: Frame) -> None:
+        if f.t < self._next:
+            return
+        self._next = f.t + self.every_s
+        with self._cv:
+            if self._mail is not None:
+                self.skipped += 1
+            self._mail = f
+            self._cv.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while self._mail is None and not self._closing:
+                    self._cv.wait()
+                if self._mail is None:
+                    return
+                f, self._mail = self._mail, None
+            try:
+                self.draw(f)
+            except Exception as exc:  # a bad frame must not end the view
+                self.errors += 1
+                log.warning("PNG frame failed: %s", exc)
+
+    def draw(self, f: Frame) -> Path:
+        from swarm.viz.cells import plot_cells
+
+        idx = np.flatnonzero(f.present)
+        cells = [f.cells[k] for k in idx]  # c.index: position among the present robots
+        stamp = time.strftime("%H:%M:%S", time.localtime(f.t))
+        err = f.position_error[idx]
+        title = (f"{self.name}: {len(idx)}/{len(self.ids)} robots at {stamp}, max |C-P| "
+                 + ("-" if len(idx) == 0 else f"{float(err.max()):.3f} m"))
+        path = self.folder / f"frame-{self.written + 1:06d}.png"
+        plot_cells(path, cells, f.points[idx], f.radii[idx], self.ws, title=title,
+                   ids=[self.ids[k] for k in idx])
+        self.written += 1
+        return path
+
+    def close(self) -> None:
+        """Draw the frame still waiting, then stop the thread."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._thread.join(30)
+
+
+@dataclass
+class ViewOptions:
+    fleet: str
+    zenoh: ZenohSettings
+    host: str = "127.0.0.1"
+    port: int | None = 8765  # None: no WebSocket server
+    png_dir: Path | None = None
+    png_every_s: float = 2.0
+    hz: float = 4.0
+    stale_s: float = 1.0
+    duration_s: float | None = None  # stop by itself after this long (wall clock)
+
+
+def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = None,
+             on_ready=None) -> int:
+    """Watch the fleet until SIGINT/SIGTERM (or ``stop``, or ``duration_s``); 0 on a clean stop.
+    ``on_ready(sinks)`` is called once the sinks are up."""
+    if not (opts.hz > 0 and math.isfinite(opts.hz)):
+        raise ValueError(f"--hz must be > 0, got {opts.hz!r}")
+    if not (opts.png_every_s > 0):
+        raise ValueError(f"--every must be > 0, got {opts.png_every_s!r}")
+    stop = stop or threading.Event()
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    live = LiveState(sc, opts.fleet, opts.stale_s)
+    live.warm_up()
+    sinks: list = []
+    bus = Bus.open(opts.zenoh)
+    try:
+        live.attach(bus)
+        if opts.port is not None:
+            fox = FoxgloveSink(sc, opts.host, opts.port)
+            sinks.append(fox)
+            log.info("live view of fleet %s: Foxglove WebSocket on ws://%s:%d", opts.fleet,
+                     opts.host, fox.port)
+        if opts.png_dir is not None:
+            sinks.append(PngSink(sc, opts.png_dir, opts.png_every_s))
+            log.info("PNG frames every %g s in %s", opts.png_every_s, opts.png_dir)
+        if on_ready is not None:
+            on_ready(sinks)
+        period = 1.0 / opts.hz
+        t_end = None if opts.duration_s is None else time.monotonic() + opts.duration_s
+        frames, busy = 0, 0.0
+        next_tick = time.monotonic()
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            t0 = time.perf_counter()
+            f = live.frame(time.time())
+            for s in sinks:
+                s.publish(f)
+            busy += time.perf_counter() - t0
+            frames += 1
+            if frames == 1 or frames % int(max(1, 30 * opts.hz)) == 0:
+                log.info("frame %d: %d/%d robots present, %d states accepted, %d rejected",
+                         frames, int(f.present.sum()), len(live.ids), live.received,
+                         live.rejected)
+            next_tick = max(next_tick + period, time.monotonic() - period)
+            stop.wait(max(0.0, next_tick - time.monotonic()))
+        log.info("stopped after %d frames (%.1f ms each on average)", frames,
+                 1e3 * busy / max(frames, 1))
+    finally:
+        for s in sinks:
+            try:
+                s.close()
+            except Exception as exc:  # closing anyway
+                log.warning("closing %s: %s", type(s).__name__, exc)
+            if isinstance(s, PngSink):
+                log.info("%d PNG frames written, %d skipped (drawing busy)", s.written,
+                         s.skipped)
+        bus.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
