@@ -141,6 +141,9 @@ def _view(args) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"swarm view: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # foxglove: the port is taken, for instance
+        print(f"swarm view: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
 
 
 def _cells(args) -> int:
