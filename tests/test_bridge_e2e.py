@@ -137,9 +137,11 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
 
         # before the agent is up the bridge holds the base and says why
         assert _wait(lambda: status_has(lambda s: s.get("core_packets", 0) > 10), 10)
+        held = []  # poses while the base is held: the initial pose (the agent may be up already)
         if not live.is_alive(agent_key):
             assert status["stopped"] == 1 and status["connected"] == 1
             assert all(s == 0 for _, s, _ in rec.commands())
+            held = [wire.decode(p, "pose", 1) for _, p, _ in poses.take()]
         assert _wait(lambda: live.is_alive(agent_key), AGENT_UP_S), log_of("agent")
 
         # 1. it drives: nonzero BaseControls on the serial port, poses flow and move
@@ -156,7 +158,8 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
         assert later[-1].radius >= 0.05
         x, y = rec.truth()[1:3]  # the emulator's frame starts at 0; the bridge's at (0.4, 0.5, 0)
         assert abs(later[-1].x - 0.4 - x) < 0.03 and abs(later[-1].y - 0.5 - y) < 0.03
-        assert abs(first[0].x - 0.4) < 0.05 and abs(first[0].y - 0.5) < 0.05
+        if held:  # the bridge's frame starts at the configured initial pose
+            assert abs(held[-1].x - 0.4) < 0.05 and abs(held[-1].y - 0.5) < 0.05
 
         # 2. SIGKILL the agent: stopped within LIMIT of the watchdog firing
         t_kill = time.monotonic()
