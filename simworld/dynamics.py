@@ -33,7 +33,8 @@ import math
 import operator
 
 import numpy as np
-from numba import njit
+
+from swarm.kernels import njit
 
 TURTLEBOT2_V_MAX = 0.65
 """Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""

@@ -91,9 +91,11 @@ def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str
 
 
 def warm_caches(sc: Scenario, estimator: str) -> float:
-    """Compile (or load) the numeric kernels once in this process, so that the many processes
-    started next find them in the on-disk cache instead of compiling them all at once on a
-    fresh machine. Returns the seconds it took."""
+    """Make the numeric kernels once, before the many processes start: the agents' ahead-of-time
+    build (``swarm.kernels``, in a subprocess, if missing) and, meanwhile, numba's on-disk cache
+    of the JIT kernels in this process (the world's, and the agents' for a JIT fallback), so that
+    no process compiles them all at once on a fresh machine. Returns the seconds it took."""
+    from swarm import kernels
     from swarm.agent import Agent
     from swarm.runtime import warm_up
 
@@ -101,9 +103,16 @@ def warm_caches(sc: Scenario, estimator: str) -> float:
     from .serve import ServeOptions, WorldServer
 
     t0 = time.monotonic()
-    warm_up(Agent(int(sc.ids()[0]), agent_params_of(sc, estimator), workspace_of(sc),
-                  density_of(sc)))
-    WorldServer(sc, ServeOptions(fleet="warmup", zenoh=ZenohSettings())).warm_up()
+    build = None
+    if os.environ.get("SWARM_KERNELS") != "jit" and not kernels.build_path().exists():
+        build = kernels.start_build()
+    try:
+        warm_up(Agent(int(sc.ids()[0]), agent_params_of(sc, estimator), workspace_of(sc),
+                      density_of(sc)))
+        WorldServer(sc, ServeOptions(fleet="warmup", zenoh=ZenohSettings())).warm_up()
+    finally:
+        if build is not None:
+            kernels.finish_build(build)  # logs why, if it failed: the agents then use the JIT
     return time.monotonic() - t0
 
 

@@ -28,8 +28,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
-from scipy.special import gammainc
+
+from swarm.kernels import njit
 
 STREAM_TAG = 0x4C4F43
 """Constant mixed into the seed so localisation draws a stream of its own ("LOC")."""
@@ -51,6 +51,9 @@ def smooth_ou_transition(dt: float, tau_s: float) -> tuple[np.ndarray, np.ndarra
     step's noise covariance ``[[P1, P2/2], [P2/2, P3/2]]`` with ``Pk = P(k, 2h)`` the regularised
     lower incomplete gamma function (accurate for small h, where P3 ~ (2h)^3 / 6).
     """
+    # Imported here: agent processes import this module (through the scenario), never this.
+    from scipy.special import gammainc
+
     h = dt / tau_s
     decay = math.exp(-h)
     phi = decay * np.array([[1.0, 0.0], [h, 1.0]])

@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from .control import ControlParams, Command, _command_core
 from .estimation import Measurement, make_estimator
@@ -44,6 +43,7 @@ from .estimation.model import new_frozen
 from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, build, pack
+from .kernels import njit
 from .weights import (WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance,
                       weight_delta)
 

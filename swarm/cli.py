@@ -104,11 +104,15 @@ def _agent(args) -> int:
     """One agent process until SIGINT/SIGTERM; 2 for a broken configuration."""
     import logging
 
-    from swarm.config import ConfigError, load_agent_config
-    from swarm.runtime import run_agent
+    from swarm import kernels
 
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    kernels.prepare_aot()  # before any kernel module: the ahead-of-time build, without numba
+
+    from swarm.config import ConfigError, load_agent_config
+    from swarm.runtime import run_agent
+
     try:
         cfg = load_agent_config(args.config, args.id)
         return run_agent(cfg)

@@ -20,9 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
+from .kernels import njit
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from ..kernels import njit
 
 _LN2 = math.log(2.0)
 _MAX_ITER = 200

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from ..kernels import njit
 
 _INF = math.inf
 

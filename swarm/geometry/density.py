@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from ..kernels import njit
 from .cell import Cell, Moments
 from .constraints import exit_distance
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K

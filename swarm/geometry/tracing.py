@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from ..kernels import njit
 from .constraints import exit_distance, pair_value, site_interval
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 
