@@ -102,9 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="runs at a time (default 1: sequential)")
     exp.add_argument("--report-only", action="store_true",
                      help="rewrite report.md from OUT/results.json without running")
-    exp.add_argument("--retry-errors", action="store_true",
-                     help="run again the runs of OUT/results.json that did not complete "
-                     "(e.g. a start-up timeout), then rewrite the report")
+    exp.add_argument("--resume", action="store_true",
+                     help="complete OUT/results.json: run the suite's runs that are missing or "
+                     "did not complete (e.g. a start-up timeout), then rewrite the report")
+    exp.add_argument("--rerun", action="append", default=[], metavar="GLOB",
+                     help="with --resume: also run again the runs whose id matches GLOB "
+                     "(repeatable; the replaced row is kept under 'previous')")
     exp.add_argument("--docs", type=Path, default=None,
                      help="also write the report (with the command) to this Markdown file")
     return parser

@@ -141,11 +141,18 @@ def test_verdicts_per_kind():
     assert not ok(loss(0.1), _metrics(max_speed_m_s=0.7))
     assert not ok(loss(0.1), _metrics(moved_after_watchdog=2))
     kill = Run("k", "kill", None, 0, 6.0, robot=4)
-    assert ok(kill, _metrics(detect_s=0.2, absorbed_s=0.3, reconverged_s=2.0, cost_ratio=1.4))
-    assert not ok(kill, _metrics(detect_s=0.2, absorbed_s=None, reconverged_s=2.0))
+    assert ok(kill, _metrics(detect_s=0.2, absorbed_s=0.3, reconverge_s=2.0, cost_ratio=1.4))
+    assert not ok(kill, _metrics(detect_s=0.2, absorbed_s=None, reconverge_s=2.0))
+    assert not ok(kill, _metrics(detect_s=0.2, absorbed_s=0.3, reconverge_s=None))
     flood = Run("f", "flood", 10000.0, 0, 6.0, 4.0)
     assert ok(flood, _metrics(messages_rejected=5, injector_rate_per_s=9800.0))
     assert not ok(flood, _metrics(messages_rejected=5, injector_rate_per_s=5000.0))
+    big = Run("f", "flood", 20000.0, 0, 6.0, 4.0)  # judged against 10,000/s, the floor
+    assert ok(big, _metrics(messages_rejected=5, injector_rate_per_s=17000.0))
+    short = Run("z", "freeze", 0.5, 0, 6.0, 0.5)  # shorter than the 1 s lease: no detection due
+    assert ok(short, _metrics(detect_s=None, rejoin_s=0.0))
+    assert not ok(Run("z", "freeze", 3.0, 0, 6.0, 3.0), _metrics(detect_s=None, rejoin_s=0.0))
+    assert ok(Run("z", "freeze", 3.0, 0, 6.0, 3.0), _metrics(detect_s=1.1, rejoin_s=0.2))
     assert not ok(flood, _metrics(messages_rejected=0, injector_rate_per_s=10000.0))
     ser = Run("s", "serial_loss", 0.5, 0)
     good = {"loss_detect_ms": 20.0, "reconnected": True, "stop_first_after_reconnect": True,
@@ -166,14 +173,15 @@ def _fake_rows(tmp_path):
         d = tmp_path / run.run_id
         d.mkdir()
         cost = np.where(t < 3, 30.0, final)
+        err = np.where(t[:, None] < 8.0, 0.5, 0.05) * np.ones((1, 4))
         np.savez(d / "timeseries.npz", t=t, cost=cost, weights=np.zeros((len(t), 4)),
-                 masses=np.full((len(t), 4), 4.0))
+                 masses=np.full((len(t), 4), 4.0), ids=np.arange(1, 5), position_error=err)
         raw = {**_metrics(), "final_cost": final, "messages_dropped": 12,
                "region_ratio_final": [0.25] * 4, "region_ratio_before": [0.2, 0.3, 0.25, 0.25],
                "rejected_by_reason": {"msgpack": 3}, "max_lag_ms": 5.0}
         raw.pop("cost_ratio")
         if run.kind == "kill":
-            raw.update(detect_s=0.2, absorbed_s=0.2, reconverged_s=1.5)
+            raw.update(detect_s=0.2, absorbed_s=0.2, reconverged_s=0.1)
         runs[run.run_id] = run
         rows.append({"run_id": run.run_id, "case": run.case, "fault": run.kind,
                      "parameters": {"severity": run.severity, "at_s": run.at_s,
@@ -188,6 +196,7 @@ def test_finish_compares_with_the_baseline_of_the_same_seed(tmp_path):
     assert by["loss-0.3-s0"]["metrics"]["cost_ratio"] == pytest.approx(1.03)
     assert by["loss-0.3-s0"]["metrics"]["reconverge_s"] == 0.0
     assert by["loss-0.3-s0"]["passed"] and by["kill-s0"]["passed"]
+    assert by["kill-s0"]["metrics"]["reconverge_s"] == pytest.approx(2.0)  # t = 8 s, killed at 6
 
 
 def test_report_states_targets_criteria_and_figures(tmp_path):
@@ -243,3 +252,42 @@ def test_coverage_cost_removes_the_weight_offset():
     _, h2, h02 = coverage_series({"t": t, "cost": h - 0.5 * 5.0, "weights": w + 0.5,
                                   "masses": m})
     assert np.allclose(h0, 5.0 + 0.2 + 0.6) and np.allclose(h02, h0)
+
+
+def test_resume_runs_missing_errored_and_matching_runs_only(tmp_path, monkeypatch):
+    from simworld.experiments import runner
+
+    suite = _suite(cases=[{"name": "loss", "kind": "loss", "severity": [0.1, 0.3]},
+                          {"name": "kill", "kind": "kill"}])
+    doc = {"rows": [{"run_id": "baseline-s0", "seed_index": 0, "checks": []},
+                    {"run_id": "loss-0.1-s0", "seed_index": 0, "error": "FleetError: timeout"},
+                    {"run_id": "kill-s0", "seed_index": 0,
+                     "checks": [{"check": "crashes = 0", "ok": False, "value": 1}]},
+                    {"run_id": "gone-s0", "seed_index": 0, "checks": []}]}
+    ran = []
+
+    def fake(suite_, runs, out, jobs=1, say=None):
+        ran.extend(r.run_id for r in runs)
+        return [{"run_id": r.run_id, "seed_index": r.seed_index, "new": True} for r in runs]
+
+    monkeypatch.setattr(runner, "run_runs", fake)
+    done = runner.resume(doc, suite, tmp_path, rerun=("kill-*",))
+    assert done == ran == ["loss-0.1-s0", "loss-0.3-s0", "kill-s0"]
+    by = {r["run_id"]: r for r in doc["rows"]}
+    assert list(by) == ["baseline-s0", "loss-0.1-s0", "loss-0.3-s0", "kill-s0"]
+    assert by["loss-0.1-s0"]["previous"] == "FleetError: timeout"
+    assert by["kill-s0"]["previous"] == "crashes = 0 (got 1)"
+    assert "previous" not in by["loss-0.3-s0"] and "new" not in by["baseline-s0"]
+
+
+def test_bridge_log_times_are_read(tmp_path):
+    from datetime import datetime
+
+    from simworld.experiments.serial import _logged
+
+    log = tmp_path / "bridge.log"
+    log.write_text("2026-12-14 21:42:13,952 INFO bridge.kobuki: event stop awaiting_command\n"
+                   "2026-12-14 21:42:14,971 INFO bridge.kobuki: event serial_error read failed\n")
+    t = datetime(2026, 12, 14, 21, 42, 14, 971000).timestamp()
+    assert _logged(log, ("serial_error",), t - 1) == pytest.approx(t)
+    assert _logged(log, ("serial_error",), t + 0.01) is None

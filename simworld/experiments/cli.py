@@ -21,8 +21,10 @@ def command_line(args) -> str:
         parts += ["--jobs", str(args.jobs)]
     if args.docs is not None:
         parts += ["--docs", str(args.docs)]
-    if getattr(args, "retry_errors", False):
-        parts.append("--retry-errors")
+    if getattr(args, "resume", False):
+        parts.append("--resume")
+    for g in getattr(args, "rerun", None) or ():
+        parts += ["--rerun", repr(g) if any(c in g for c in "*?[") else g]
     if getattr(args, "report_only", False):
         parts.append("--report-only")
     return " ".join(parts)
@@ -33,7 +35,7 @@ def experiments(args) -> int:
     from simworld.run import DEFAULT_OUT, RunError
 
     from .report import write_report
-    from .runner import refinish, retry_errors, run_suite, write_results
+    from .runner import refinish, resume, run_suite, write_results
 
     try:
         suite = load_suite(args.suite)
@@ -45,16 +47,16 @@ def experiments(args) -> int:
         raise RunError(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out or DEFAULT_OUT / f"experiments-{suite.name}").resolve()
     results = out / "results.json"
-    if args.report_only or args.retry_errors:
-        flag = "--report-only" if args.report_only else "--retry-errors"
+    if args.report_only or args.resume or args.rerun:
+        flag = "--report-only" if args.report_only else "--resume"
         if not results.is_file():
             raise RunError(f"{flag}: no {results}")
         doc = json.loads(results.read_text())
-        if args.retry_errors:
+        if not args.report_only:
             t0 = time.monotonic()
-            n = retry_errors(doc, suite, out, args.jobs)
+            done = resume(doc, suite, out, args.seeds, args.jobs, tuple(args.rerun))
             doc["wall_s"] = doc.get("wall_s", 0.0) + round(time.monotonic() - t0, 1)
-            if n:
+            if done:
                 doc["command"] += f"; then {command_line(args)}"
         try:
             refinish(doc, suite)

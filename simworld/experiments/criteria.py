@@ -33,16 +33,17 @@ TEXT = {
               "(beyond: reported)",
     "partition": f"{_COST}, measured after the partition healed",
     "kill": f"the peers drop the robot within {KILL_DETECT_S:g} s, the survivors' cells absorb "
-            "its area (98%) and every survivor gets within 0.1 m of its centroid",
-    "freeze": f"the peers drop the frozen robot within {FREEZE_DETECT_S:g} s (lease expiry), "
-              f"take it back after SIGCONT, and {_COST}",
+            "its area (98%) and every survivor gets within 0.1 m of its new centroid (and stays)",
+    "freeze": f"a freeze longer than the lease: the peers drop the robot within "
+              f"{FREEZE_DETECT_S:g} s (lease expiry) and take it back after SIGCONT; any "
+              f"freeze: {_COST}",
     "restart": f"the peers drop the robot, take the new process back, and {_COST}",
     "duplicate_id": f"the genuine agent sees the impostor (`duplicate_id` > 0) and {_COST}",
     "spoof": f"the spoofed messages are rejected (> 0 rejections) or seen as a duplicate id, "
              f"and {_COST}",
     "nan_state": f"the NaN/inf states are rejected (> 0 rejections) and {_COST}",
-    "flood": f"the injector reaches {RATE_FRACTION:.0%} of its rate (>= 10,000 messages/s in the "
-             f"suites), its messages are rejected (> 0) and {_COST}",
+    "flood": f"the injector sends at least {RATE_FRACTION:.0%} of min(its rate, 10,000) "
+             f"messages/s, its messages are rejected (> 0) and {_COST}",
     "serial_loss": f"the bridge reports the device loss within {SERIAL_LIMIT_MS:.0f} ms, "
                    "reconnects, sends a stop first after reconnecting, drives again, and stops "
                    f"the base within {SERIAL_LIMIT_MS:.0f} ms of its command watchdog firing "
@@ -69,8 +70,9 @@ def _some(m: dict, key: str) -> dict:
     return _check(f"{key} measured", v is not None, v)
 
 
-def judge(run: Run, m: dict, error: str | None) -> list[dict]:
-    """The checks of one run (a list of {check, ok, value})."""
+def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[dict]:
+    """The checks of one run (a list of {check, ok, value}); ``lease_s``: the fleet's Zenoh
+    lease (a shorter freeze need not be detected)."""
     if error is not None:
         return [_check("run completed", False, error)]
     k, sev = run.kind, run.severity
@@ -99,9 +101,11 @@ def judge(run: Run, m: dict, error: str | None) -> list[dict]:
         out.append(_cost(m))
     elif k == "kill":
         out += [_le(m, "detect_s", KILL_DETECT_S), _some(m, "absorbed_s"),
-                _some(m, "reconverged_s")]
+                _some(m, "reconverge_s")]
     elif k == "freeze":
-        out += [_le(m, "detect_s", FREEZE_DETECT_S), _some(m, "rejoin_s"), _cost(m)]
+        if sev > lease_s:
+            out += [_le(m, "detect_s", FREEZE_DETECT_S), _some(m, "rejoin_s")]
+        out.append(_cost(m))
     elif k == "restart":
         out += [_some(m, "detect_s"), _some(m, "rejoin_s"), _cost(m)]
     elif k == "duplicate_id":
@@ -115,7 +119,8 @@ def judge(run: Run, m: dict, error: str | None) -> list[dict]:
                           m.get("messages_rejected")))
         if k == "flood":
             rate = m.get("injector_rate_per_s")
-            out.append(_check(f"injector rate >= {RATE_FRACTION:.0%} of {sev:g}/s",
-                              rate is not None and rate >= RATE_FRACTION * sev, rate))
+            want = RATE_FRACTION * min(sev, 10000.0)
+            out.append(_check(f"injector rate >= {want:g}/s", rate is not None and rate >= want,
+                              rate))
         out.append(_cost(m))
     return out

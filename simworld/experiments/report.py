@@ -195,12 +195,12 @@ def _fig_times(rows: list[dict], path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ("detect_s", "absorbed_s", "rejoin_s", "reconverged_s", "reconverge_s")
+    keys = ("detect_s", "absorbed_s", "rejoin_s", "reconverge_s")
     rs = [r for r in rows if r["seed_index"] == 0 and r["fault"] not in ("none", "serial_loss")
-          and any(r.get("metrics", {}).get(k) is not None for k in keys)]
+          and any(r.get("metrics", {}).get(k) for k in keys)]
     if not rs:
         return False
-    fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(rs) * 2), 3.4))
+    fig, ax = plt.subplots(figsize=(min(13, max(6, 0.9 * len(rs))), 3.6))
     width = 0.8 / len(keys)
     for j, k in enumerate(keys):
         x = np.arange(len(rs)) + (j - (len(keys) - 1) / 2) * width
@@ -209,8 +209,8 @@ def _fig_times(rows: list[dict], path: Path) -> bool:
     ax.set_xticks(np.arange(len(rs)), [_label(r) for r in rs], rotation=35, ha="right",
                   fontsize=8)
     ax.set_ylabel("s")
-    ax.set_title("Detection and recovery times (seed 0; missing bars: not applicable or never)",
-                 fontsize=10)
+    ax.set_title("Detection and recovery times (seed 0; runs with one > 0; no bar: 0, not "
+                 "applicable or never)", fontsize=9)
     ax.legend(fontsize=7, ncol=len(keys))
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -228,7 +228,7 @@ def _fig_messages(rows: list[dict], path: Path) -> bool:
           and "messages_rejected" in r.get("metrics", {})]
     if not rs:
         return False
-    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rs) * 2), 3.4))
+    fig, ax = plt.subplots(figsize=(min(14, max(6, 0.6 * len(rs))), 3.8))
     x = np.arange(len(rs))
     for j, (k, lab) in enumerate((("messages_rejected", "rejected by validation"),
                                   ("messages_dropped", "dropped by the emulated network"),
@@ -274,6 +274,16 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
         out.append((f"final cost within {COST_TOL:.0%} of fault-free, {unit} up to {lim}",
                     f"worst {(w - 1) * 100:+.1f}% ({worst['run_id']}); "
                     f"{len(rs)} runs", verdict))
+        beyond = defaultdict(list)
+        for r in ok_rows:
+            if r["fault"] == kind and r["metrics"].get("cost_ratio") is not None \
+                    and _sev(r) > target + 1e-9:
+                beyond[_sev(r)].append(r["metrics"]["cost_ratio"])
+        if beyond:
+            out.append((f"{unit} beyond {lim} (the curve; not judged)",
+                        "; ".join(f"{_label({'fault': kind, 'parameters': {'severity': k}})}: "
+                                  + ", ".join(f"{(v - 1) * 100:+.1f}%" for v in vs)
+                                  for k, vs in sorted(beyond.items())), "reported"))
     ser = [r for r in ok_rows if r["fault"] == "serial_loss"]
     if ser:
         vals = [r["metrics"].get("watchdog_stop_ms") for r in ser]
@@ -311,8 +321,7 @@ def _runs_table(rows: list[dict]) -> list[str]:
         m = r.get("metrics", {})
         if r["fault"] == "serial_loss":
             continue
-        rk = "reconverged_s" if r["fault"] == "kill" else "reconverge_s"
-        rc = _f(m.get(rk), "{:.2f}", none="never" if rk in m else "-")
+        rc = _f(m.get("reconverge_s"), "{:.2f}", none="never" if "reconverge_s" in m else "-")
         lines.append(
             f"| {r['run_id']} | {_label(r)} | {r.get('seed', '-')} | "
             f"{'yes' if r['passed'] else '**no**'} | {_f(m.get('cost_ratio'), '{:.3f}')} | "
@@ -330,8 +339,9 @@ def _serial_table(rows: list[dict]) -> list[str]:
         return []
     lines = ["| run | device lost (s) | loss reported after (ms) | reconnected | reconnect "
              "after the device returned (s) | first command a stop | drives again after (s) | "
-             "stop after the watchdog fired (ms) | moved after watchdog | exits | passed |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "stop after the watchdog fired (ms) | moved after watchdog | exits | loss event "
+             "delivered (ms) | passed |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in ser:
         m = r.get("metrics", {})
         lines.append(
@@ -340,6 +350,7 @@ def _serial_table(rows: list[dict]) -> list[str]:
             f"{_f(m.get('stop_first_after_reconnect'))} | {_f(m.get('resumed_s'), '{:.3f}')} | "
             f"{_f(m.get('watchdog_stop_ms'), '{:.1f}')} | {_f(m.get('moved_after_watchdog'))} | "
             f"{', '.join(f'{k} {v}' for k, v in m.get('exits', {}).items()) or '-'} | "
+            f"{_f(m.get('loss_event_ms'), '{:.1f}', none='**no**')} | "
             f"{'yes' if r['passed'] else '**no**'} |")
     return lines
 
@@ -374,11 +385,10 @@ def render(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
              f"{len(rows)} runs in {doc['wall_s'] / 60:.1f} min of wall time.",
              "",
              "Generated by", "", "```sh", *doc["command"].split("; then "), "```", ""]
-    retried = [r for r in rows if r.get("retried_after")]
+    retried = [r for r in rows if r.get("previous")]
     if retried:
-        lines += ["Runs that did not complete the first time and were run again "
-                  "(`--retry-errors`):", ""]
-        lines += [f"- `{r['run_id']}`: {r['retried_after']}" for r in retried] + [""]
+        lines += ["Runs that were run again (`--resume`), with what their first run gave:", ""]
+        lines += [f"- `{r['run_id']}`: {r['previous']}" for r in retried] + [""]
     if lag:
         lines += [f"The world's largest lag behind the wall clock over the runs was "
                   f"{max(lag):.0f} ms (median {np.median(lag):.0f} ms): the machine is shared, "

@@ -197,7 +197,30 @@ def reconverge_time(t: np.ndarray, cost: np.ndarray, t_base: np.ndarray, cost_ba
     return round(float(t[first] - start), 3)
 
 
-def finish(rows: list[dict], runs: dict[str, Run]) -> list[dict]:
+#: A survivor of a kill counts as re-converged within this distance of its centroid (m).
+RECONVERGED_M = 0.1
+
+
+def kill_reconverge_time(ts, run: Run, detect_s: float | None) -> float | None:
+    """Seconds from the kill until every survivor is within RECONVERGED_M of its centroid and
+    stays so to the end, counted only after the peers dropped the robot (before that the old
+    cells still hold, and the survivors sit at their old centroids). None if never."""
+    if detect_s is None:
+        return None
+    t = np.asarray(ts["t"], dtype=float)
+    ids = [int(i) for i in np.asarray(ts["ids"])]
+    keep = [k for k, r in enumerate(ids) if r != run.robot]
+    err = np.asarray(ts["position_error"], dtype=float)[:, keep].max(axis=1)
+    start = run.at_s + detect_s
+    idx = np.flatnonzero(t > start)
+    if len(idx) == 0 or not err[idx[-1]] <= RECONVERGED_M:
+        return None
+    bad = idx[~(err[idx] <= RECONVERGED_M)]
+    first = idx[0] if len(bad) == 0 else bad[-1] + 1
+    return round(float(t[first] - run.at_s), 3)
+
+
+def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list[dict]:
     """Add the baseline comparisons and the verdicts to every row (in place; returned)."""
     from .criteria import judge
 
@@ -215,13 +238,18 @@ def finish(rows: list[dict], runs: dict[str, Run]) -> list[dict]:
             metrics["cost_ratio"] = round(metrics["final_cost"] / metrics["baseline_final_cost"],
                                           5)
             metrics["cost_ratio_eq7"] = round(metrics["final_cost_eq7"] / final_value(tb, hb), 5)
-            if run.kind not in ("none", "kill"):
+            if run.kind == "kill":
+                metrics["reconverge_s"] = kill_reconverge_time(
+                    np.load(Path(row["dir"]) / "timeseries.npz"), run,
+                    metrics.get("detect_s"))
+                metrics["reconverge_from"] = "fault start"
+            elif run.kind != "none":
                 start = run.fault_end_s if run.fault_end_s is not None else run.at_s
                 metrics["reconverge_s"] = reconverge_time(t, h0, tb, h0b, start)
                 metrics["reconverge_from"] = "fault end" if run.fault_end_s is not None \
                     else "fault start"
         row["metrics"] = metrics
-        row["checks"] = judge(run, metrics, row.get("error"))
+        row["checks"] = judge(run, metrics, row.get("error"), lease_s)
         row["passed"] = all(c["ok"] for c in row["checks"])
     return rows
 
@@ -237,7 +265,7 @@ def refinish(doc: dict, suite: Suite) -> dict:
             r["raw"] = r.get("metrics", {})
         if r["run_id"] not in by_id:
             raise ValueError(f"results.json: run {r['run_id']} is not in suite {suite.name}")
-    finish(rows, by_id)
+    finish(rows, by_id, suite.lease_ms / 1000.0)
     doc["passed"] = all(r["passed"] for r in rows)
     return doc
 
@@ -247,7 +275,7 @@ def run_suite(suite: Suite, out: Path, seeds: int | None = None, jobs: int = 1,
     """Every run of the suite (``jobs`` at a time); returns the finished rows."""
     runs = expand(suite, seeds)
     rows = run_runs(suite, runs, out, jobs, say)
-    finish(rows, {r.run_id: r for r in runs})
+    finish(rows, {r.run_id: r for r in runs}, suite.lease_ms / 1000.0)
     return rows
 
 
@@ -260,7 +288,7 @@ def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None) 
     rows: list[dict] = []
     t0 = time.monotonic()
     say(f"experiments {suite.name}: {len(runs)} runs, {jobs} at a time, outputs in {out}")
-    if jobs > 1:
+    if jobs > 1 and any(r.kind != "serial_loss" for r in runs):
         _warm(suite)
     if jobs <= 1:
         for k, job in enumerate(job_list, 1):
@@ -279,21 +307,32 @@ def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None) 
     return rows
 
 
-def retry_errors(doc: dict, suite: Suite, out: Path, jobs: int = 1, say=None) -> int:
-    """Run again the runs of a results.json document that did not complete (an ``error``:
-    e.g. a start-up timeout on a busy machine; failed verdicts are kept), in place. The new row
-    keeps the first error under ``retried_after``. Returns how many were retried."""
-    seeds = 1 + max((r["seed_index"] for r in doc["rows"]), default=0)
-    by_id = {r.run_id: r for r in expand(suite, seeds)}
-    redo = [r for r in doc["rows"] if r.get("error")]
-    if not redo:
-        return 0
-    new = {r["run_id"]: r for r in run_runs(suite, [by_id[r["run_id"]] for r in redo], out,
-                                            jobs, say)}
-    for k, r in enumerate(doc["rows"]):
-        if r["run_id"] in new:
-            doc["rows"][k] = {**new[r["run_id"]], "retried_after": r["error"]}
-    return len(redo)
+def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: int = 1,
+           rerun: tuple[str, ...] = (), say=None) -> list[str]:
+    """Bring a results.json document up to the suite, in place: run the suite's runs that are
+    missing or did not complete (an ``error``, e.g. a start-up timeout on a busy machine), and
+    the runs whose id matches a glob of ``rerun``; drop rows that are no longer in the suite.
+    A replaced row is kept under ``previous`` of the new one (its error, or its failed checks).
+    Returns the ids run."""
+    from fnmatch import fnmatch
+
+    n = seeds or 1 + max((r["seed_index"] for r in doc["rows"]), default=0)
+    runs = expand(suite, n)
+    old = {r["run_id"]: r for r in doc["rows"]}
+    todo = [r for r in runs if r.run_id not in old or old[r.run_id].get("error")
+            or any(fnmatch(r.run_id, g) for g in rerun)]
+    new = {r["run_id"]: r for r in run_runs(suite, todo, out, jobs, say)} if todo else {}
+    rows = []
+    for r in runs:
+        row = new.get(r.run_id, old.get(r.run_id))
+        prev = old.get(r.run_id)
+        if r.run_id in new and prev is not None:
+            row = {**row, "previous": prev.get("error") or "; ".join(
+                f"{c['check']} (got {c['value']})" for c in prev.get("checks", [])
+                if not c["ok"]) or "passed"}
+        rows.append(row)
+    doc["rows"] = rows
+    return [r.run_id for r in todo]
 
 
 def _warm(suite: Suite) -> None:

@@ -6,8 +6,10 @@ commands can be read with the emulator's own API, as tests/test_kobuki_e2e.py do
 Timeline (monotonic clock, shared by every process of the machine):
 
 1. the agent drives the robot (a lone robot in a 10 x 10 m square, far from its centroid);
-2. 1 s later the emulated device disappears for ``severity`` s: the bridge must report it
-   (``serial_error`` or ``device_lost`` event on ``swarm/F/1/event``, timed at its arrival here),
+2. 1 s later the emulated device disappears for ``severity`` s: the bridge must see it
+   (``loss_detect_ms``: its log's time stamp of the ``serial_error`` or ``device_lost`` event,
+   1 ms resolution; ``loss_event_ms``: the arrival here of that event on ``swarm/F/1/event``,
+   None when the message never came, ``loss_event_delivered``),
    reconnect (``device_connected``), send a stop as its first BaseControl on the new device, and
    drive again on the agent's next commands;
 3. 1 s after it drives again the agent is frozen (SIGSTOP): the bridge's command watchdog fires
@@ -137,11 +139,13 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
             raise RuntimeError("the robot never drove (logs: " + str(out / "logs") + ")")
         time.sleep(1.0)
         # -- device loss ------------------------------------------------------------------
-        t_loss = time.monotonic()
+        t_loss, t_loss_wall = time.monotonic(), time.time()
         emu.inject("loss", dur=run.severity)
         lost = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
                                    e[1] in ("serial_error", "device_lost")), None), 5.0)
-        m["loss_detect_ms"] = None if lost is None else round((lost[0] - t_loss) * 1e3, 1)
+        m["loss_event_ms"] = None if lost is None else round((lost[0] - t_loss) * 1e3, 1)
+        m["events_after_loss"] = [[round(t - t_loss, 3), k, d[:80]] for t, k, d in
+                                  _events(events, 1) if t >= t_loss - 0.5][:12]
         up = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
                                  e[1] == "device_connected"), None), 10.0 + run.severity)
         m["reconnected"] = up is not None
@@ -193,4 +197,31 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
         emu.stop()
     m["exits"] = exits
     m["crashes"] = sum(1 for v in exits.values() if v != 0)
+    if "loss_event_ms" in m:
+        seen = _logged(out / "logs" / "bridge.log", ("serial_error", "device_lost"),
+                       t_loss_wall - 0.005)
+        m["loss_detect_ms"] = None if seen is None else round((seen - t_loss_wall) * 1e3, 1)
+        m["loss_event_delivered"] = m["loss_event_ms"] is not None
     return m
+
+
+def _logged(path: Path, kinds: tuple[str, ...], since_wall: float) -> float | None:
+    """Wall time (s) of the bridge's first logged event of ``kinds`` after ``since_wall``: its
+    own record of when it saw the fault, independent of the delivery of its event message.
+    Log lines start with the local time to the millisecond ('2026-12-14 21:42:14,971')."""
+    from datetime import datetime
+
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        if not any(f"event {k} " in line for k in kinds):
+            continue
+        try:
+            t = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        except ValueError:
+            continue
+        if t >= since_wall:
+            return t
+    return None
