@@ -18,6 +18,11 @@ the discrete integrator dt/2 (z + 1)/(z - 1) also used in the authors' estimator
 step has no r_{k-1} and uses r_k. For the consensus mode with Laplacian eigenvalue lambda this is
 stable iff dt k_w lambda < 2 (dt k_w lambda / M_i for [22]); lambda <= 2 max degree, so for
 k_w = 0.2 /s and six neighbours any dt < 0.83 s is stable (divide by M_i for "pierson").
+A step much longer than the control period (a process that was descheduled, frozen or starved on
+a loaded machine: dt k_w |N_i| > ``STALL_STEP``) is integrated instead by the exact solution with
+the neighbours' deltas held, w <- w + (mean_j delta_j - delta_i) (1 - exp(-k_w |N_i| dt)), which
+is stable for any dt; the trapezoid there would overshoot, and repeated stalls would make the
+weights diverge. The lockstep world never takes that branch (dt k_w |N_i| is about 0.1).
 With symmetric neighbour sets the paper law conserves sum_i w_i exactly (eq. 38), and [22]'s law
 conserves sum_i M_i w_i for fixed masses; at steady state all deltas are equal, so
 w_i - w_j = f(K_i) - f(K_j) (Corollary 1, eq. 41).
@@ -33,6 +38,8 @@ import numpy as np
 from .estimation.model import as_pair, as_scalar, new_frozen
 
 LAWS: tuple[str, ...] = ("paper", "pierson")
+#: dt * gain * |N_i| above which a step counts as a stall and is integrated exactly.
+STALL_STEP = 0.5
 
 
 @dataclass(frozen=True)
@@ -191,8 +198,14 @@ def weight_advance(state: WeightState, delta: float, neighbour_deltas: list[floa
     """Unchecked core of `weight_step`: own delta (m^2), the neighbours' deltas (a list of
     finite floats, m^2), dt >= 0 (s), gain k_w or k_w / M_i (1/s, `mass_gain`)."""
     rate = _rate(delta, neighbour_deltas, gain)
-    previous = rate if state.rate is None else state.rate
-    w = state.w + 0.5 * dt * (rate + previous)
+    n = len(neighbour_deltas)
+    if n and dt * gain * n > STALL_STEP:
+        # A stall: exact solution of w' = -gain n (w - w*) with the neighbours' deltas held.
+        target = _pairwise_sum(neighbour_deltas, 0, n) / n - delta
+        w = state.w + target * -math.expm1(-gain * n * dt)
+    else:
+        previous = rate if state.rate is None else state.rate
+        w = state.w + 0.5 * dt * (rate + previous)
     if math.isfinite(w) and math.isfinite(rate):  # floats as WeightState stores them
         return new_frozen(WeightState, w=w, rate=rate)
     return WeightState(w=w, rate=rate)  # raises as before
@@ -254,4 +267,10 @@ def fleet_weight_step(
         previous = np.asarray(prev_rate, dtype=float)
         if previous.shape != (n,) or not np.all(np.isfinite(previous)):
             raise ValueError(f"prev_rate: expected {n} finite values or None")
-    return w + 0.5 * dt * (rate + previous), rate
+    w_new = w + 0.5 * dt * (rate + previous)
+    deg = adj.sum(axis=1)
+    stall = (deg > 0) & (dt * gains * deg > STALL_STEP)
+    if np.any(stall):  # the exact held-neighbour solution, as in `weight_advance`
+        held = (adj @ delta)[stall] / deg[stall] - delta[stall]
+        w_new[stall] = w[stall] + held * -np.expm1(-gains[stall] * deg[stall] * dt)
+    return w_new, rate

@@ -132,15 +132,16 @@ def test_corollary_1_deltas_agree_and_weight_gaps_match_performance_gaps(law, dt
     assert w[0] < w[1]  # the weak robot gets the smaller weight
 
 
-def test_trapezoid_is_stable_below_and_unstable_above_the_documented_bound():
-    # Two neighbours: Laplacian eigenvalue 2, so the bound is dt k_w 2 < 2, i.e. dt < 1 / k_w = 5 s.
+def test_long_steps_converge_where_the_plain_trapezoid_would_not():
+    # Two neighbours: Laplacian eigenvalue 2, so the trapezoid's bound is dt k_w 2 < 2, i.e.
+    # dt < 1 / k_w = 5 s. Steps that long are stalls (dt k_w |N| > STALL_STEP) and are
+    # integrated exactly, so both converge to Corollary 1's steady state.
     adj = np.array([[0.0, 1.0], [1.0, 0.0]])
     k_hat = np.array([[1.0, 1.0], [0.5, 0.5]])
-    stable = run_fleet([1.0, -1.0], k_hat, adj, dt=4.5, steps=400)
-    unstable = run_fleet([1.0, -1.0], k_hat, adj, dt=5.5, steps=400)
     f = np.linalg.norm(k_hat, axis=1)
-    assert np.ptp(stable - f) < 1e-6
-    assert np.ptp(unstable - f) > 1e3
+    for dt in (0.1, 4.5, 5.5):
+        w = run_fleet([1.0, -1.0], k_hat, adj, dt=dt, steps=4000 if dt < 1 else 400)
+        assert np.ptp(w - f) < 1e-6
 
 
 def test_pierson_with_an_empty_cell_uses_the_mass_floor():
@@ -179,3 +180,45 @@ def test_pierson_with_an_empty_cell_uses_the_mass_floor():
 def test_bad_input_raises_value_error_naming_the_argument(call, name):
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_stalled_steps_stay_bounded_where_the_trapezoid_would_diverge():
+    """A process descheduled for seconds at a time takes steps with dt k_w |N| > 2, where the
+    trapezoid is unstable; the exact held-neighbour branch keeps the weights bounded and moving
+    toward the neighbours' consensus."""
+    from swarm.weights import STALL_STEP, weight_advance
+
+    params = WeightParams(k_w=0.2)
+    deltas = [-1.0, -0.5, 0.0, 0.5, 1.0, 1.5]  # mean 0.25
+    state = WeightState(w=10.0)
+    f_i = 1.0  # |K_hat_i|
+    for dt in (3.0, 2.5, 3.0, 2.8, 3.0, 2.9, 3.0):  # dt k_w |N| = 3.0 .. 3.6
+        assert dt * params.k_w * len(deltas) > STALL_STEP
+        state = weight_advance(state, state.w - f_i, deltas, dt, params.k_w)
+        assert abs(state.w) < 11.0
+    # Held neighbours: w -> f_i + mean(deltas) = 1.25.
+    assert abs(state.w - 1.25) < 1e-3
+    # The trapezoid alone on the same steps grows without bound.
+    w, prev = 10.0, None
+    for dt in (3.0, 2.5, 3.0, 2.8, 3.0, 2.9, 3.0) * 3:
+        rate = -params.k_w * sum((w - f_i) - d for d in deltas)
+        w = w + 0.5 * dt * (rate + (rate if prev is None else prev))
+        prev = rate
+    assert abs(w) > 1e3
+
+
+def test_fleet_step_takes_the_same_stall_branch():
+    import numpy as np
+
+    from swarm.weights import weight_advance
+
+    w = np.array([3.0, -1.0, 0.5])
+    k_hat = np.array([[1.0, 0.0], [0.6, 0.8], [0.0, 0.5]])
+    adj = np.ones((3, 3))
+    dt = 5.0
+    wf, _ = fleet_weight_step(w, None, k_hat, adj, dt, WeightParams(k_w=0.2))
+    delta = w - np.linalg.norm(k_hat, axis=1)
+    for i in range(3):
+        others = [float(delta[j]) for j in range(3) if j != i]
+        one = weight_advance(WeightState(w=float(w[i])), float(delta[i]), others, dt, 0.2)
+        assert abs(one.w - wf[i]) < 1e-12
