@@ -191,28 +191,29 @@ def decode(payload: bytes | bytearray | memoryview, kind: str | None = None,
 
 
 def _validate(data: dict[str, Any]) -> Message:
-    """The message of map ``data``, or WireError."""
+    """The message of map ``data``, or WireError. (Hot: every receiver runs it on every
+    sample, so the checks are specialised per kind and per field type.)"""
     v = data.get("schema")
     if type(v) is not int or v != SCHEMA_VERSION:
         raise WireError("version", f"schema version {v!r}, expected {SCHEMA_VERSION}")
     kind = data.get("kind")
-    cls = KINDS.get(kind) if isinstance(kind, str) else None
-    if cls is None:
+    spec = _SPECS.get(kind) if type(kind) is str else None
+    if spec is None:
         raise WireError("kind", f"unknown kind {kind!r}")
-    body = _BODY_KEYS[kind]
-    expected = set(_HEADER_KEYS) | set(body)
-    keys = set(data)
-    if keys != expected:
+    cls, expected, checks = spec
+    if data.keys() != expected:
+        keys = set(data)
         missing, extra = sorted(expected - keys), sorted(map(str, keys - expected))
         raise WireError("fields", f"{kind}: missing {missing}, unexpected {extra}")
-    header = Header(id=_int(data, "id", 0, MAX_ID), epoch=_int(data, "epoch", 0, 2**63 - 1),
-                    seq=_int(data, "seq", 0, 2**63 - 1), t=_float(data, "t"))
-    values = [_CHECKS[(kind, name)](data, name) for name in body]
-    return cls(header, *values)
+    header = Header(_int(data["id"], "id", 0, MAX_ID), _int(data["epoch"], "epoch", 0, _I63),
+                    _int(data["seq"], "seq", 0, _I63), _float(data["t"], "t"))
+    return cls(header, *[check(data[name], name) for name, check in checks])
 
 
-def _int(data: dict, name: str, lo: int, hi: int) -> int:
-    value = data[name]
+_I63 = 2**63 - 1
+
+
+def _int(value, name: str, lo: int, hi: int) -> int:
     if type(value) is not int:
         raise WireError("type", f"{name}: expected an integer, got {type(value).__name__}")
     if not lo <= value <= hi:
@@ -220,56 +221,53 @@ def _int(data: dict, name: str, lo: int, hi: int) -> int:
     return value
 
 
-def _float(data: dict, name: str) -> float:
-    value = data[name]
-    if type(value) not in (float, int):
-        raise WireError("type", f"{name}: expected a number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
+def _float(value, name: str) -> float:
+    t = type(value)
+    if t is float:
+        if value - value == 0.0:  # false for NaN and infinities
+            return value
         raise WireError("nonfinite", f"{name}: {value}")
-    return value
+    if t is int:
+        return _float(float(value), name)
+    raise WireError("type", f"{name}: expected a number, got {t.__name__}")
 
 
-def _nonneg(data: dict, name: str) -> float:
-    value = _float(data, name)
+def _nonneg(value, name: str) -> float:
+    value = _float(value, name)
     if value < 0:
         raise WireError("range", f"{name}: {value} < 0")
     return value
 
 
-def _pair(data: dict, name: str) -> tuple[float, float]:
-    value = data[name]
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
+def _pair(value, name: str) -> tuple[float, float]:
+    if type(value) not in (list, tuple) or len(value) != 2:
         raise WireError("type", f"{name}: expected two numbers")
-    return (_float({name: value[0]}, name), _float({name: value[1]}, name))
+    return (_float(value[0], name), _float(value[1], name))
 
 
-def _ids(data: dict, name: str) -> tuple[int, ...]:
-    value = data[name]
-    if not isinstance(value, (list, tuple)) or len(value) > MAX_NEIGHBOURS:
+def _ids(value, name: str) -> tuple[int, ...]:
+    if type(value) not in (list, tuple) or len(value) > MAX_NEIGHBOURS:
         raise WireError("type", f"{name}: expected a list of at most {MAX_NEIGHBOURS} ids")
-    return tuple(_int({name: x}, name, 0, MAX_ID) for x in value)
+    for x in value:
+        if type(x) is not int or not 0 <= x <= MAX_ID:
+            _int(x, name, 0, MAX_ID)  # raises with the reason
+    return tuple(value)
 
 
-def _text(data: dict, name: str) -> str:
-    value = data[name]
+def _text(value, name: str) -> str:
     if not isinstance(value, str) or len(value) > 200:
         raise WireError("type", f"{name}: expected a string of at most 200 characters")
     return value
 
 
-def _counters(data: dict, name: str) -> dict[str, float | int]:
-    value = data[name]
+def _counters(value, name: str) -> dict[str, float | int]:
     if not isinstance(value, dict) or len(value) > 48:
         raise WireError("type", f"{name}: expected a map of at most 48 counters")
     out: dict[str, float | int] = {}
     for k, x in value.items():
         if not isinstance(k, str) or len(k) > 64:
             raise WireError("type", f"{name}: counter names must be short strings")
-        if type(x) is int:
-            out[k] = x
-        else:
-            out[k] = _float({f"{name}.{k}": x}, f"{name}.{k}")
+        out[k] = x if type(x) is int else _float(x, f"{name}.{k}")
     return out
 
 
@@ -287,6 +285,10 @@ _CHECKS = {
     ("status", "role"): _text, ("status", "values"): _counters,
     ("event", "event"): _text, ("event", "detail"): _text,
 }
+#: kind -> (class, the exact key set, ((field, check), ...) in field order).
+_SPECS = {kind: (cls, frozenset(_HEADER_KEYS) | frozenset(_BODY_KEYS[kind]),
+                 tuple((name, _CHECKS[(kind, name)]) for name in _BODY_KEYS[kind]))
+          for kind, cls in KINDS.items()}
 
 
 #: How far in the future (s) a sender's boot epoch may be before it is rejected: a far-future
