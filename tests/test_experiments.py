@@ -156,10 +156,12 @@ def test_verdicts_per_kind():
     assert not ok(flood, _metrics(messages_rejected=0, injector_rate_per_s=10000.0))
     ser = Run("s", "serial_loss", 0.5, 0)
     good = {"loss_detect_ms": 20.0, "reconnected": True, "stop_first_after_reconnect": True,
-            "resumed_s": 0.1, "watchdog_stop_ms": 3.0, "moved_after_watchdog": 0, "crashes": 0}
+            "resumed_s": 0.1, "watchdog_stop_ms": 3.0, "moved_after_watchdog": 0, "crashes": 0,
+            "driving_at_freeze": True}
     assert ok(ser, good)
     assert not ok(ser, {**good, "watchdog_stop_ms": 120.0})
     assert not ok(ser, {**good, "reconnected": False})
+    assert not ok(ser, {**good, "driving_at_freeze": False})
     assert judge(loss(0.1), {}, "RuntimeError: boom")[0]["ok"] is False
 
 
@@ -277,6 +279,9 @@ def test_resume_runs_missing_errored_and_matching_runs_only(tmp_path, monkeypatc
     assert list(by) == ["baseline-s0", "loss-0.1-s0", "loss-0.3-s0", "kill-s0"]
     assert by["loss-0.1-s0"]["previous"] == "FleetError: timeout"
     assert by["kill-s0"]["previous"] == "crashes = 0 (got 1)"
+    runner.resume(doc, suite, tmp_path, rerun=("kill-*",))  # the history is kept
+    assert [r for r in doc["rows"] if r["run_id"] == "kill-s0"][0]["previous"] == \
+        "crashes = 0 (got 1); then passed"
     assert "previous" not in by["loss-0.3-s0"] and "new" not in by["baseline-s0"]
 
 

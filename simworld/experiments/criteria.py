@@ -44,10 +44,11 @@ TEXT = {
     "nan_state": f"the NaN/inf states are rejected (> 0 rejections) and {_COST}",
     "flood": f"the injector sends at least {RATE_FRACTION:.0%} of min(its rate, 10,000) "
              f"messages/s, its messages are rejected (> 0) and {_COST}",
-    "serial_loss": f"the bridge reports the device loss within {SERIAL_LIMIT_MS:.0f} ms, "
-                   "reconnects, sends a stop first after reconnecting, drives again, and stops "
-                   f"the base within {SERIAL_LIMIT_MS:.0f} ms of its command watchdog firing "
-                   "(agent frozen); bridge and agent exit 0",
+    "serial_loss": f"the bridge sees the device loss within {SERIAL_LIMIT_MS:.0f} ms, "
+                   "reconnects, sends a stop first after reconnecting, drives again, and the "
+                   f"base receives a stop within {SERIAL_LIMIT_MS:.0f} ms of the bridge's "
+                   "command watchdog firing (agent frozen while driving), with no drive "
+                   "command after it; bridge and agent exit 0",
 }
 
 
@@ -82,6 +83,8 @@ def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[di
                 _check("stop first after reconnect", bool(m.get("stop_first_after_reconnect")),
                        m.get("stop_first_after_reconnect")),
                 _check("drives again", m.get("resumed_s") is not None, m.get("resumed_s")),
+                _check("driving when the agent froze", bool(m.get("driving_at_freeze")),
+                       m.get("driving_at_freeze")),
                 _le(m, "watchdog_stop_ms", SERIAL_LIMIT_MS),
                 _check("moved_after_watchdog = 0", m.get("moved_after_watchdog") == 0,
                        m.get("moved_after_watchdog")),

@@ -174,13 +174,14 @@ def _fig_regions(rows: list[dict], path: Path) -> bool:
     for j in range(n):
         x = np.arange(len(rs)) + (j - (n - 1) / 2) * width
         before = [r["metrics"]["region_ratio_before"][j] for r in rs]
-        after = [r["metrics"]["region_ratio_final"][j] for r in rs]
+        after = [r["metrics"]["region_ratio_final"][j] or 0.0 for r in rs]  # None: gone
         ax.bar(x, before, width * 0.9, color=f"C{j}", alpha=0.35)
         ax.bar(x, after, width * 0.45, color=f"C{j}", label=f"robot {j + 1}")
     ax.set_xticks(np.arange(len(rs)), [_label(r) for r in rs], rotation=30, ha="right",
                   fontsize=8)
     ax.set_ylabel("region ratio (cell area / S)")
-    ax.set_title("Region ratios just before the fault (wide, pale) and at the end (narrow)",
+    ax.set_title("Region ratios just before the fault (wide, pale) and at the end (narrow; none: "
+                 "the robot is gone)",
                  fontsize=10)
     ax.legend(fontsize=7, ncol=n)
     fig.tight_layout()
@@ -337,18 +338,19 @@ def _serial_table(rows: list[dict]) -> list[str]:
     ser = [r for r in rows if r["fault"] == "serial_loss"]
     if not ser:
         return []
-    lines = ["| run | device lost (s) | loss reported after (ms) | reconnected | reconnect "
+    lines = ["| run | device lost (s) | loss seen after (ms) | reconnected | reconnect "
              "after the device returned (s) | first command a stop | drives again after (s) | "
-             "stop after the watchdog fired (ms) | moved after watchdog | exits | loss event "
-             "delivered (ms) | passed |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "stop after the watchdog fired (ms) | watchdog late (ms) | moved after watchdog "
+             "| exits | loss event delivered (ms) | passed |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in ser:
         m = r.get("metrics", {})
         lines.append(
             f"| {r['run_id']} | {_f(_sev(r), '{:g}')} | {_f(m.get('loss_detect_ms'), '{:.1f}')} | "
             f"{_f(m.get('reconnected'))} | {_f(m.get('reconnect_after_return_s'), '{:.2f}')} | "
             f"{_f(m.get('stop_first_after_reconnect'))} | {_f(m.get('resumed_s'), '{:.3f}')} | "
-            f"{_f(m.get('watchdog_stop_ms'), '{:.1f}')} | {_f(m.get('moved_after_watchdog'))} | "
+            f"{_f(m.get('watchdog_stop_ms'), '{:.1f}')} | {_f(m.get('watchdog_late_ms'), '{:.1f}')} | "
+            f"{_f(m.get('moved_after_watchdog'))} | "
             f"{', '.join(f'{k} {v}' for k, v in m.get('exits', {}).items()) or '-'} | "
             f"{_f(m.get('loss_event_ms'), '{:.1f}', none='**no**')} | "
             f"{'yes' if r['passed'] else '**no**'} |")

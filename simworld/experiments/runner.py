@@ -197,6 +197,9 @@ def reconverge_time(t: np.ndarray, cost: np.ndarray, t_base: np.ndarray, cost_ba
     return round(float(t[first] - start), 3)
 
 
+#: A robot whose newest state is older than this (s) at the end is gone (the recorder's live
+#: timeout): its final region ratio is None.
+LIVE_TIMEOUT_S = 1.0
 #: A survivor of a kill counts as re-converged within this distance of its centroid (m).
 RECONVERGED_M = 0.1
 
@@ -238,6 +241,11 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
             metrics["cost_ratio"] = round(metrics["final_cost"] / metrics["baseline_final_cost"],
                                           5)
             metrics["cost_ratio_eq7"] = round(metrics["final_cost_eq7"] / final_value(tb, hb), 5)
+            ages = Path(row["dir"]) / "state_age.npy"
+            if ages.is_file() and metrics.get("region_ratio_final") is not None:
+                stale = np.load(ages)[-1] > LIVE_TIMEOUT_S  # gone robots keep their last state
+                metrics["region_ratio_final"] = [None if x else v for v, x in
+                                                 zip(metrics["region_ratio_final"], stale)]
             if run.kind == "kill":
                 metrics["reconverge_s"] = kill_reconverge_time(
                     np.load(Path(row["dir"]) / "timeseries.npz"), run,
@@ -327,9 +335,12 @@ def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: i
         row = new.get(r.run_id, old.get(r.run_id))
         prev = old.get(r.run_id)
         if r.run_id in new and prev is not None:
-            row = {**row, "previous": prev.get("error") or "; ".join(
+            what = prev.get("error") or "; ".join(
                 f"{c['check']} (got {c['value']})" for c in prev.get("checks", [])
-                if not c["ok"]) or "passed"}
+                if not c["ok"]) or "passed"
+            if prev.get("previous"):
+                what = f"{prev['previous']}; then {what}"
+            row = {**row, "previous": what}
         rows.append(row)
     doc["rows"] = rows
     return [r.run_id for r in todo]

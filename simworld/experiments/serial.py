@@ -3,21 +3,27 @@ against the Kobuki emulator (``bridge.kobuki.emulator.KobukiEmulator``, the clas
 ``bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
 commands can be read with the emulator's own API, as tests/test_kobuki_e2e.py does).
 
-Timeline (monotonic clock, shared by every process of the machine):
+Timeline. The emulator's side (commands received, monotonic clock) is read here; the bridge's
+side (what it saw and when) from its log, whose time stamps have 1 ms resolution. So no
+figure depends on the delivery of a Zenoh message to this process, which a loaded machine can
+delay or drop.
 
-1. the agent drives the robot (a lone robot in a 10 x 10 m square, far from its centroid);
-2. 1 s later the emulated device disappears for ``severity`` s: the bridge must see it
-   (``loss_detect_ms``: its log's time stamp of the ``serial_error`` or ``device_lost`` event,
-   1 ms resolution; ``loss_event_ms``: the arrival here of that event on ``swarm/F/1/event``,
-   None when the message never came, ``loss_event_delivered``),
-   reconnect (``device_connected``), send a stop as its first BaseControl on the new device, and
-   drive again on the agent's next commands;
-3. 1 s after it drives again the agent is frozen (SIGSTOP): the bridge's command watchdog fires
-   ``command_timeout_s`` after the last command reached it (timed here, at the arrival of the
-   agent's last command on ``swarm/F/1/cmd``), and the first (0, *) BaseControl the emulator
-   receives after that is the stop; the latency between the two is the figure. No nonzero
-   BaseControl may follow until the agent is resumed (SIGCONT);
-4. agent and bridge get SIGTERM and must exit 0.
+1. The agent drives the robot: a lone robot in a 10 x 10 m square, far from its centroid.
+2. 1 s later the emulated device disappears for ``severity`` s. The bridge must:
+   - see it: ``loss_detect_ms`` is its logged ``serial_error`` or ``device_lost`` event after
+     the loss. ``loss_event_ms`` is the arrival here of that event on ``swarm/F/1/event``
+     (None when the message never came: ``loss_event_delivered``);
+   - reconnect: ``reconnected``, and ``reconnect_after_return_s`` counted from when the device
+     came back;
+   - send a stop as its first BaseControl on the new device (``stop_first_after_reconnect``);
+   - drive again on the agent's next commands (``resumed_s``, after the reconnect).
+3. 1 s later the agent is frozen (SIGSTOP). The bridge logs its watchdog firing (``event stop
+   command_timeout``), and the figure ``watchdog_stop_ms`` runs from that to the first (0, *)
+   BaseControl the emulator receives. No nonzero BaseControl may follow until the agent is
+   resumed (SIGCONT): ``moved_after_watchdog``. ``watchdog_late_ms`` checks the watchdog's
+   own timing: when it fired, against ``command_timeout_s`` after the last command that this
+   process's subscriber saw. It is reported, not judged.
+4. Agent and bridge get SIGTERM and must exit 0.
 """
 
 from __future__ import annotations
@@ -137,44 +143,39 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
         t_drive = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 180.0)
         if t_drive is None:
             raise RuntimeError("the robot never drove (logs: " + str(out / "logs") + ")")
+        wall = time.time() - time.monotonic()  # monotonic -> wall clock offset (s)
         time.sleep(1.0)
-        # -- device loss ------------------------------------------------------------------
-        t_loss, t_loss_wall = time.monotonic(), time.time()
+        # -- device loss: the emulator's side is read here, the bridge's from its log ---------
+        t_loss = time.monotonic()
         emu.inject("loss", dur=run.severity)
-        lost = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
-                                   e[1] in ("serial_error", "device_lost")), None), 5.0)
-        m["loss_event_ms"] = None if lost is None else round((lost[0] - t_loss) * 1e3, 1)
-        m["events_after_loss"] = [[round(t - t_loss, 3), k, d[:80]] for t, k, d in
-                                  _events(events, 1) if t >= t_loss - 0.5][:12]
-        up = _wait(lambda: next((e for e in _events(events, 1) if e[0] >= t_loss and
-                                 e[1] == "device_connected"), None), 10.0 + run.severity)
-        m["reconnected"] = up is not None
-        if up is not None:
-            m["reconnect_after_return_s"] = round(up[0] - (t_loss + run.severity), 3)
-            first = emu.wait_command(lambda c: c.id == 1, 2.0, since=t_loss + run.severity)
-            m["stop_first_after_reconnect"] = (first is not None
-                                               and first.fields["speed_mm_s"] == 0)
-            again = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 5.0,
-                                     since=t_loss + run.severity)
-            m["resumed_s"] = None if again is None else round(again.t - up[0], 3)
+        back_at = t_loss + run.severity
+        first = emu.wait_command(lambda c: c.id == 1, 10.0 + run.severity, since=back_at)
+        again = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 10.0,
+                                 since=back_at)
+        m["stop_first_after_reconnect"] = first is not None and first.fields["speed_mm_s"] == 0
         # -- command watchdog ---------------------------------------------------------------
         time.sleep(1.0)
+        driving = emu.base_controls(time.monotonic() - 0.1)
+        m["driving_at_freeze"] = bool(driving) and driving[-1][1] != 0
         os.kill(procs["agent"].pid, signal.SIGSTOP)
         t_freeze = time.monotonic()
-        time.sleep(0.1)
-        sent = [t for t, _, _ in cmds.snapshot()]
-        t_last = max(t for t in sent if t <= t_freeze + 0.05)
-        fire = t_last + COMMAND_TIMEOUT_S
-        stop = emu.wait_stop(3.0, since=t_last)
-        m["watchdog_stop_ms"] = None if stop is None else round((stop - fire) * 1e3, 1)
+        stop = emu.wait_stop(3.0, since=t_freeze)
         time.sleep(1.2)  # past the lease: the agent's liveliness goes too
-        after = [s for t, s, _ in emu.base_controls(stop if stop is not None else fire)
-                 if s != 0]
+        after = [sp for t, sp, _ in emu.base_controls(stop if stop is not None else t_freeze)
+                 if sp != 0]
         m["moved_after_watchdog"] = len(after)
+        sent = [t for t, _, _ in cmds.snapshot() if t <= t_freeze + 0.05]
+        t_last = max(sent) if sent else None
         os.kill(procs["agent"].pid, signal.SIGCONT)
         back = emu.wait_command(lambda c: c.id == 1 and c.fields["speed_mm_s"] != 0, 10.0,
                                 since=time.monotonic())
         m["drives_after_resume"] = back is not None
+        ev = _events(events, 1)
+        lost = next((e for e in ev if e[0] >= t_loss and e[1] in ("serial_error",
+                                                                   "device_lost")), None)
+        m["loss_event_ms"] = None if lost is None else round((lost[0] - t_loss) * 1e3, 1)
+        m["events_after_loss"] = [[round(t - t_loss, 3), k, d[:80]] for t, k, d in ev
+                                  if t >= t_loss - 0.5][:12]
         m["base_commands"] = len(emu.base_controls())
         m["emulator_losses"] = emu.stats.losses
     finally:
@@ -198,14 +199,31 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
     m["exits"] = exits
     m["crashes"] = sum(1 for v in exits.values() if v != 0)
     if "loss_event_ms" in m:
-        seen = _logged(out / "logs" / "bridge.log", ("serial_error", "device_lost"),
-                       t_loss_wall - 0.005)
-        m["loss_detect_ms"] = None if seen is None else round((seen - t_loss_wall) * 1e3, 1)
+        log_path = out / "logs" / "bridge.log"
+        w_loss = t_loss + wall
+        seen = _logged(log_path, ("serial_error", "device_lost"), w_loss - 0.005)
+        m["loss_detect_ms"] = None if seen is None else round((seen - w_loss) * 1e3, 1)
         m["loss_event_delivered"] = m["loss_event_ms"] is not None
+        up = _logged(log_path, ("device_connected",), w_loss)
+        m["reconnected"] = up is not None
+        if up is not None:
+            m["reconnect_after_return_s"] = round(up - (back_at + wall), 3)
+            m["resumed_s"] = None if again is None else round(again.t + wall - up, 3)
+        fired = _logged(log_path, ("stop",), t_freeze + wall - 0.005, "command_timeout")
+        m["watchdog_fired_after_freeze_s"] = None if fired is None else \
+            round(fired - (t_freeze + wall), 3)
+        m["watchdog_stop_ms"] = None if fired is None or stop is None else \
+            round((stop + wall - fired) * 1e3, 1)
+        if fired is not None and t_last is not None:
+            # the watchdog's own timing: it should fire command_timeout_s after the last
+            # command (as seen by this process's subscriber, a little after the bridge)
+            m["watchdog_late_ms"] = round((fired - (t_last + wall + COMMAND_TIMEOUT_S)) * 1e3,
+                                          1)
     return m
 
 
-def _logged(path: Path, kinds: tuple[str, ...], since_wall: float) -> float | None:
+def _logged(path: Path, kinds: tuple[str, ...], since_wall: float,
+            detail: str | None = None) -> float | None:
     """Wall time (s) of the bridge's first logged event of ``kinds`` after ``since_wall``: its
     own record of when it saw the fault, independent of the delivery of its event message.
     Log lines start with the local time to the millisecond ('2026-12-14 21:42:14,971')."""
@@ -217,6 +235,8 @@ def _logged(path: Path, kinds: tuple[str, ...], since_wall: float) -> float | No
         return None
     for line in lines:
         if not any(f"event {k} " in line for k in kinds):
+            continue
+        if detail is not None and detail not in line.split(" event ", 1)[-1]:
             continue
         try:
             t = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
