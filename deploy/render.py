@@ -161,6 +161,8 @@ def bridge_data(inv: Inventory, robot: Robot) -> dict[str, Any]:
     backend["command_timeout_s"] = float(merged.get("watchdog_s", DEFAULT_WATCHDOG_S))
     if robot.pose is not None:
         backend["initial_pose"] = [float(x) for x in robot.pose]
+    if robot.radius is not None:
+        backend["r0"] = float(robot.radius)  # the floor of r_i the bridge reports to the agent
     if "namespace" in merged:
         backend["namespace"] = merged["namespace"]
     backend.update(merged.get("extra", {}))

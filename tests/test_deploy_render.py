@@ -189,8 +189,9 @@ def test_bridge_config(example):
     k = tomllib.loads((res.bundles[0].path / "bridge.toml").read_text())
     assert k["fleet"] == "lab" and k["robot"] == 1
     assert k["zenoh"] == {"config_file": "zenoh-bridge.json5"}
+    # r0: the robot's uncertainty radius r_i from the inventory reaches the bridge's radius floor.
     assert k["kobuki"] == {"device": "/dev/kobuki", "command_timeout_s": 0.5,
-                           "initial_pose": [0.5, 0.5, 0.0]}
+                           "initial_pose": [0.5, 0.5, 0.0], "r0": 0.1}
     r = tomllib.loads((res.bundles[4].path / "bridge.toml").read_text())
     assert r["ros2"]["namespace"] == "tb5" and r["ros2"]["command_timeout_s"] == 0.5
     from bridge.config import BridgeConfig, apply_settings
