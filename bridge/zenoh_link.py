@@ -127,8 +127,10 @@ class ZenohLink:
         bus.subscribe(self._keys["cmd"], self.commands)
         bus.subscribe(self._keys["fix"], self.fixes)
         bus.watch(self._agent_key, self.agents)
-        for name in ("pose", "event", "drive_status"):
+        for name in ("pose", "drive_status"):
             self._pubs[name] = bus.publisher(self._keys[name])
+        # Events (bumper, cliff, serial error...) are rare and must arrive: reliable, blocking.
+        self._pubs["event"] = bus.publisher(self._keys["event"], realtime=False)
         bus.token(keys.alive(self.fleet, self.robot, "drive"))
         self._status_thread = threading.Thread(target=self._status_loop, name="bridge-status",
                                                daemon=True)

@@ -132,7 +132,9 @@ class FleetRecorder:
             k_hat=stack("k_hat"), weights=stack("weights"), deltas=stack("deltas"),
             areas=stack("areas"), masses=stack("masses"),
             position_error=np.hypot(*(tg - pts).transpose(2, 0, 1)),
-            cost=stack("cost").sum(axis=1), commands=stack("commands"),
+            # Only the live robots' terms: a dead robot's last report is not coverage.
+            cost=(stack("cost") * (stack("age") <= self.live_timeout_s)).sum(axis=1),
+            commands=stack("commands"),
             workspace_mass=self.ws.area if self.density is None
             else workspace_mass(self.ws, self.density),
             wall_time_s=time.perf_counter() - self.started if wall_time_s is None

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -220,24 +221,36 @@ class AgentProcess:
 
 
 def run_agent(cfg: AgentConfig) -> int:
-    """Open the session, run until SIGINT/SIGTERM, close; the exit code."""
-    proc = AgentProcess(cfg)
+    """Build the agent, open the session, run until SIGINT/SIGTERM, close; the exit code.
+
+    The signal handlers are installed first: a stop asked for while the agent is still
+    starting (loading its kernels) ends it cleanly with 0 as soon as it can.
+    """
+    stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
-        proc.stop.set()
+        stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # Shorter GIL switch interval: zenoh's callback threads get the interpreter sooner while the
+    # loop computes, which shortens the tail of the gossip latency.
+    sys.setswitchinterval(0.001)
     try:
-        bus = Bus.open(cfg.zenoh)
-    except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS files)
-        log.error("cannot open the Zenoh session: %s", exc)
-        for s, h in old.items():
-            signal.signal(s, h)
-        return 1
-    try:
-        return proc.run(bus)
+        proc = AgentProcess(cfg)
+        proc.stop = stop
+        if stop.is_set():
+            log.info("agent %d stopped during start-up", cfg.robot)
+            return 0
+        try:
+            bus = Bus.open(cfg.zenoh)
+        except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS)
+            log.error("cannot open the Zenoh session: %s", exc)
+            return 1
+        try:
+            return proc.run(bus)
+        finally:
+            bus.close()
+            log.info("agent %d stopped", cfg.robot)
     finally:
-        bus.close()
         for s, h in old.items():
             signal.signal(s, h)
-        log.info("agent %d stopped", cfg.robot)

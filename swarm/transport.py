@@ -220,14 +220,21 @@ class Bus:
         return cls(zenoh.open(settings.config()))
 
     def publisher(self, key: str, realtime: bool = True):
-        """A publisher on ``key`` that drops instead of blocking when the network is congested
-        (state and commands are superseded every step; a late one is worthless)."""
+        """A publisher on ``key``. Real-time (default): drops instead of blocking when the
+        network is congested, since state, commands and poses are superseded every step and a
+        late one is worthless. ``realtime=False``: reliable delivery that waits for the
+        congestion to clear, for rare messages that must not be lost (events)."""
         import zenoh
 
-        pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.REAL_TIME if realtime else zenoh.Priority.DATA,
-            express=realtime)
+        if realtime:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME, express=True)
+        else:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                reliability=zenoh.Reliability.RELIABLE)
         self._declared.append(pub)
         return pub
 
