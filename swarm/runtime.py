@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import math
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -232,9 +231,6 @@ def run_agent(cfg: AgentConfig) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    # Shorter GIL switch interval: zenoh's callback threads get the interpreter sooner while the
-    # loop computes, which shortens the tail of the gossip latency.
-    sys.setswitchinterval(0.001)
     try:
         proc = AgentProcess(cfg)
         proc.stop = stop
