@@ -22,7 +22,9 @@ A step much longer than the control period (a process that was descheduled, froz
 a loaded machine: dt k_w |N_i| > ``STALL_STEP``) is integrated instead by the exact solution with
 the neighbours' deltas held, w <- w + (mean_j delta_j - delta_i) (1 - exp(-k_w |N_i| dt)), which
 is stable for any dt; the trapezoid there would overshoot, and repeated stalls would make the
-weights diverge. The lockstep world never takes that branch (dt k_w |N_i| is about 0.1).
+weights diverge. With the paper's law the lockstep world never takes that branch (dt k_w |N_i| is
+about 0.1 at 20 Hz); with [22]'s law a near-empty cell does (gain k_w / M_i with M_i below about
+0.1 m^2), where the trapezoid would ring.
 With symmetric neighbour sets the paper law conserves sum_i w_i exactly (eq. 38), and [22]'s law
 conserves sum_i M_i w_i for fixed masses; at steady state all deltas are equal, so
 w_i - w_j = f(K_i) - f(K_j) (Corollary 1, eq. 41).

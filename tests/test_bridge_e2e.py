@@ -149,7 +149,9 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
         assert _wait(lambda: any(s != 0 for _, s, _ in rec.commands()), 15), log_of("bridge")
         print(f"agent up {t_up - t_start:.1f} s after the start; driving "
               f"{time.monotonic() - t_up:.2f} s later")
-        first = [wire.decode(p, "pose", 1) for _, p, _ in poses.take()]
+        first = []  # the next pose (the inbox may have been drained a moment ago)
+        assert _wait(lambda: bool(first.extend(wire.decode(p, "pose", 1)
+                                               for _, p, _ in poses.take()) or first), 5)
         time.sleep(1.5)
         later = [wire.decode(p, "pose", 1) for _, p, _ in poses.take()]
         assert first and later, "no poses from the bridge"

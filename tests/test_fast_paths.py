@@ -17,7 +17,8 @@ from simworld.localisation import LocalisationError, squash_to_disk
 from swarm.control import ControlParams, collision_guard, unicycle_command
 from swarm.estimation import HnnEstimator, HnnParams, HnnState, Measurement, neuron_flow
 from swarm.estimation.model import as_pair, as_vector2
-from swarm.weights import WeightParams, WeightState, performance, weight_rate, weight_step
+from swarm.weights import (STALL_STEP, WeightParams, WeightState, performance, weight_rate,
+                           weight_step)
 
 TOL = 1e-12
 
@@ -333,7 +334,14 @@ def test_weight_step_and_performance_match_the_reference():
             gain = params.k_w if law == "paper" else params.k_w / max(mass, params.mass_floor)
             rate = -gain * float(np.sum((state.w - f) - np.asarray(deltas, dtype=float)))
             prev = rate if state.rate is None else state.rate
-            assert new == WeightState(w=state.w + 0.5 * 0.05 * (rate + prev), rate=rate)
+            n = len(deltas)
+            if n and 0.05 * gain * n > STALL_STEP:  # [22]'s law on a near-empty cell
+                held = float(np.sum(deltas)) / n - (state.w - f)
+                assert new.w == pytest.approx(state.w + held * -np.expm1(-gain * n * 0.05),
+                                              rel=1e-12, abs=1e-12)
+                assert new.rate == rate
+            else:
+                assert new == WeightState(w=state.w + 0.5 * 0.05 * (rate + prev), rate=rate)
             state = new
 
 
