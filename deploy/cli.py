@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
 def _check(args) -> int:
     from .inventory import load_inventory
     from .render import _check_scenario, scenario_data
-    from . import tomlw
+    from swarm import tomlw
 
     inv = load_inventory(args.inventory)
     scen, density = scenario_data(inv)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import tomlw
+from swarm import tomlw
 from .certs import CertSet, ensure_certs
 from .inventory import Inventory, InventoryError, Robot, Router
 from .zenohcfg import dumps_json5, robot_config, router_config

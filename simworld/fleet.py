@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import keys, wire
+from swarm.tomlw import dumps
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 from .faults import ProcessFault
@@ -63,31 +64,17 @@ class Child:
     faulted: bool = False  # killed on purpose by a kill or restart fault
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
 def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
                       start_file: str, time_scale: float, listen: list[str],
                       connect: list[str], lease_ms: int, neighbour_s: float,
                       pose_s: float) -> str:
     """The TOML of one agent's config (docs/protocol.md)."""
-    top = {"fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
-           "start_file": start_file, "time_scale": time_scale, "emulate_network": True}
-    lines = [f"{k} = {_toml_value(v)}" for k, v in top.items()]
-    lines += ["", "[timeouts]", f"neighbour_s = {neighbour_s!r}", f"pose_s = {pose_s!r}", "",
-              "[zenoh]", 'mode = "peer"', f"listen = {_toml_value(listen)}",
-              f"connect = {_toml_value(connect)}", "multicast = false",
-              f"lease_ms = {lease_ms}", ""]
-    return "\n".join(lines)
+    return dumps({
+        "fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
+        "start_file": start_file, "time_scale": time_scale, "emulate_network": True,
+        "timeouts": {"neighbour_s": neighbour_s, "pose_s": pose_s},
+        "zenoh": {"mode": "peer", "listen": listen, "connect": connect, "multicast": False,
+                  "lease_ms": lease_ms}})
 
 
 def warm_caches(sc: Scenario, estimator: str) -> float:

@@ -97,19 +97,11 @@ class LiveState:
         bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
 
     def _decode(self, key: str, payload: bytes, kind: str):
-        parsed = keys.parse(key)
-        if parsed is None or parsed[1] not in self.index or parsed[2] != kind:
-            self.rejected += 1
-            return None
         try:
-            msg = wire.decode(payload, kind, parsed[1])
+            return wire.decode_sample(key, payload, self.fleet, kind, time.time(), self.index)
         except wire.WireError:
             self.rejected += 1
             return None
-        if not wire.epoch_plausible(msg.header, time.time()):
-            self.rejected += 1
-            return None
-        return msg
 
     def ingest(self) -> None:
         """Drain the inboxes into the newest state and pose per robot."""

@@ -8,7 +8,6 @@ loss, or the command timeout); a new agent drives it again; SIGTERM of the bridg
 and exits 0. Every process is ended by its PID, and the test fails if one is left.
 """
 
-import os
 import signal
 import subprocess
 import sys
@@ -17,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from procs import gone as _gone
+from procs import wait_for as _wait
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
@@ -25,26 +26,6 @@ LIMIT = 0.1            # s: stopped at most this long after the watchdog fires
 COMMAND_TIMEOUT = 0.5  # s: the bridge's default
 #: An agent on a cold numba cache compiles its kernels first (about a minute).
 AGENT_UP_S = 180
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    try:
-        return os.waitpid(pid, os.WNOHANG)[0] == pid
-    except ChildProcessError:
-        return True
-
-
-def _wait(pred, timeout, step=0.01):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
 
 
 class Record:

@@ -156,7 +156,7 @@ def test_open_link_reads_the_config_and_reports_bad_settings(tmp_path):
 def test_bridge_file_as_deploy_renders_it(tmp_path):
     from deploy.inventory import load_inventory
     from deploy.render import bridge_data
-    from deploy.tomlw import dumps
+    from swarm.tomlw import dumps
 
     inv = load_inventory(Path(__file__).parent.parent / "deploy" / "examples" / "inventory.toml")
     kob = next(r for r in inv.robots if r.backend == "kobuki")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy import tomlw
+from swarm import tomlw
 from deploy.certs import Identity, issue, make_ca, _write_cert, _write_key
 from deploy.inventory import load_inventory
 from deploy.render import render

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy import tomlw
+from swarm import tomlw
 from deploy.certs import describe, ensure_certs
 from deploy.cli import main as deploy_main
 from deploy.inventory import InventoryError, load_inventory, parse_inventory

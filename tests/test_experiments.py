@@ -13,7 +13,7 @@ from simworld.experiments.report import render, replace_section, write_report
 from simworld.experiments.runner import finish, reconverge_time, scenario_table
 from simworld.experiments.suite import (KINDS, Run, SuiteError, expand, fault_tables, load_suite,
                                         parse_suite)
-from simworld.experiments.tomlw import dumps
+from swarm.tomlw import dumps
 from simworld.scenario import parse_scenario
 
 

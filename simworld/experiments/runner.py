@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .suite import Run, Suite, expand, fault_tables
-from .tomlw import dumps
+from swarm.tomlw import dumps
 
 #: Relative final-cost tolerance against the fault-free run of the same seed.
 COST_TOL = 0.05

@@ -40,7 +40,7 @@ from swarm import keys, wire
 from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
 from .suite import Run, Suite
-from .tomlw import dumps
+from swarm.tomlw import dumps
 
 COMMAND_TIMEOUT_S = 0.5
 RECONNECT_INTERVAL_S = 0.2

@@ -1,4 +1,5 @@
-"""A small TOML writer for the files ``deploy render`` produces (agent, bridge and scenario configs).
+"""A small TOML writer (the standard library only reads TOML): agent, bridge and scenario configs
+written by `deploy render`, the fleet launcher and the experiment runner.
 
 It covers what those files hold: strings, booleans, integers, finite floats, arrays (nested),
 tables and arrays of tables. Floats are written with ``repr`` so they read back bit for bit.
