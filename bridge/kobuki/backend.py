@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..backend import BackendBase
 from ..config import BridgeConfig
 from ..core import DriveCore
 from ..link import DriveLink
@@ -39,7 +40,7 @@ class BackendStats:
     publish_errors: int = 0
 
 
-class KobukiBackend:
+class KobukiBackend(BackendBase):
     """One robot's serial bridge: ``start()``, then ``stop()`` (sends the final stop)."""
 
     def __init__(self, link: DriveLink, config: BridgeConfig | None = None,
@@ -82,32 +83,13 @@ class KobukiBackend:
             self._thread.join(2.0)
         self.driver.stop()
 
-    def run(self, stop_event: threading.Event) -> None:
-        """Start, block until ``stop_event`` is set, then stop."""
-        self.start()
-        try:
-            while not stop_event.wait(0.2):
-                pass
-        finally:
-            self.stop()
-
     def status_values(self) -> dict[str, float | int]:
         """Counters of the backend, its core and its driver (for drive_status)."""
-        now = self.clock()
-        with self._lock:
-            reasons = self.core.stop_reasons(now)
-            vals: dict[str, float | int] = {f"core_{k}": v
-                                            for k, v in vars(self.core.stats).items()}
-            pose = self.core.last_pose
-        vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
+        vals = self.core_status()
         for k, v in vars(getattr(self.driver, "stats", object())).items():
             if isinstance(v, (int, float)):
                 vals[f"serial_{k}"] = v
-        vals["stopped"] = int(bool(reasons))
         vals["connected"] = int(bool(self.driver.connected))
-        if pose is not None:
-            vals["radius"] = float(pose.radius)
-            vals["distance"] = float(self.core.odometry.distance)
         return vals
 
     # -- writes -------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..backend import BackendBase
 from ..config import Ros2Config
 from ..core import DriveCore, ExternalOdometry
 from ..link import DriveLink
@@ -54,7 +55,7 @@ class Ros2Stats:
     publish_errors: int = 0
 
 
-class Ros2Backend:
+class Ros2Backend(BackendBase):
     """One robot's ROS 2 bridge: ``start()``, then ``stop()`` (publishes the final stop)."""
 
     def __init__(self, link: DriveLink, config: Ros2Config | None = None,
@@ -151,29 +152,10 @@ class Ros2Backend:
             log.exception("closing the ROS 2 node failed")
         self._pub = None
 
-    def run(self, stop_event: threading.Event) -> None:
-        """Start, block until ``stop_event`` is set, then stop."""
-        self.start()
-        try:
-            while not stop_event.wait(0.2):
-                pass
-        finally:
-            self.stop()
-
     def status_values(self) -> dict[str, float | int]:
         """Counters of the backend and its core (for drive_status)."""
-        now = self.clock()
-        with self._lock:
-            reasons = self.core.stop_reasons(now)
-            vals: dict[str, float | int] = {f"core_{k}": v
-                                            for k, v in vars(self.core.stats).items()}
-            pose = self.core.last_pose
-        vals.update({f"backend_{k}": v for k, v in vars(self.stats).items()})
-        vals["stopped"] = int(bool(reasons))
+        vals = self.core_status()
         vals["connected"] = int(self._connected and not self._stalled)
-        if pose is not None:
-            vals["radius"] = float(pose.radius)
-            vals["distance"] = float(self.core.odometry.distance)
         return vals
 
     # -- output -------------------------------------------------------------------------------
