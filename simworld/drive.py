@@ -59,6 +59,8 @@ class WorldNode:
         n = len(self.ids)
         self.commands = np.zeros((n, 2))
         self.command_at = np.full(n, -math.inf)
+        self.command_seq = np.full(n, -1, dtype=np.int64)  # seq of each robot's newest command
+        self.applied_seq = np.full(n, -1, dtype=np.int64)  # seq executed over the last tick
         self._holding = np.zeros(n, dtype=bool)
         self.seq = wire.SequenceFilter(stale_s=self.timeout)
         self.rejections = RejectionLog(log)
@@ -93,6 +95,7 @@ class WorldNode:
             k = self.index[msg.header.id]
             self.commands[k] = (msg.v, msg.omega)
             self.command_at[k] = at
+            self.command_seq[k] = msg.header.seq
             self.stats.commands[k] += 1
 
     def measured(self) -> np.ndarray:
@@ -106,7 +109,8 @@ class WorldNode:
         for k, rid in enumerate(self.ids):
             x, y, th = (float(v) for v in measured[k])
             msg = wire.Pose(self._headers[rid].next(), x, y, th, float(ex[k, 0]),
-                            float(ex[k, 1]), float(self.radii[k]), float(self.t))
+                            float(ex[k, 1]), float(self.radii[k]), float(self.t),
+                            int(self.applied_seq[k]))
             out.append((self._pose_keys[rid], wire.encode(msg)))
         return out
 
@@ -118,6 +122,7 @@ class WorldNode:
         self.stats.watchdog_events += fired
         self._holding = stale
         applied = np.where(stale[:, None], 0.0, self.commands)
+        self.applied_seq = np.where(stale, -2, self.command_seq)  # -2: held by the watchdog
         self.stats.watchdog_stops += stale
         self.world.step(applied, self.dt)
         self.loc.advance(self.dt)

@@ -195,16 +195,18 @@ class Agent:
         """delta_i = w_i - f(K_hat_i) of eq. 30 (m^2): what the agent tells its neighbours."""
         return state.weight.w - math.hypot(*state.k_hat)
 
-    def step(self, state: AgentState, pose, twist, radius: float, neighbours, t: float
-             ) -> StepResult:
+    def step(self, state: AgentState, pose, twist, radius: float, neighbours, t: float,
+             estimate: bool = True) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
-        (a sequence of ``Neighbour``)."""
+        (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
+        executed under an older command than the last one, so the pair would not belong to the
+        same instant; the estimator holds this step (everything else runs)."""
         return self.step_table(state, pose, twist, radius,
-                               NeighbourTable.from_neighbours(neighbours), t)
+                               NeighbourTable.from_neighbours(neighbours), t, estimate)
 
     def step_table(self, state: AgentState, pose, twist, radius: float, table: NeighbourTable,
-                   t: float) -> StepResult:
+                   t: float, estimate: bool = True) -> StepResult:
         """``step`` with the neighbours as a ``NeighbourTable`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
@@ -225,7 +227,7 @@ class Agent:
 
         # 1. Estimator: pdot over the last step against the command of that step.
         est_state = state.estimator
-        if dt > 0:
+        if dt > 0 and estimate:
             kp = self._kp
             ux, uy = state.command
             live_x, live_y = abs(ux) >= p.min_excitation, abs(uy) >= p.min_excitation

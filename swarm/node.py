@@ -36,6 +36,7 @@ class NodeStats:
     no_pose: int = 0
     step_errors: int = 0
     duplicate_id: int = 0
+    unpaired: int = 0  # steps whose twist belonged to an older command (estimator held)
     accepted_state: int = 0
     accepted_pose: int = 0
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
@@ -76,6 +77,7 @@ class AgentNode:
         self._wall_clock = wall_clock
         self._wall_of = wall_of
         self._pose: wire.Pose | None = None
+        self._last_cmd_seq = -1
         self._pose_at = -math.inf
         self._keys = {name: keys.topic(fleet, agent.id, name) for name in ("state", "cmd",
                                                                              "status")}
@@ -152,7 +154,9 @@ class AgentNode:
     # -- one step ---------------------------------------------------------------------------
 
     def _cmd(self, v: float, omega: float) -> tuple[str, bytes]:
-        return self._keys["cmd"], wire.encode(wire.Cmd(self._headers.next(), v, omega))
+        header = self._headers.next()
+        self._last_cmd_seq = header.seq
+        return self._keys["cmd"], wire.encode(wire.Cmd(header, v, omega))
 
     def stop_message(self) -> tuple[str, bytes]:
         """A (0, 0) command, sent on shutdown and whenever the agent cannot step."""
@@ -168,9 +172,16 @@ class AgentNode:
             self.stats.no_pose += 1
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
         neighbours = self.table.fresh(now)
+        # The drive names the command its twist was executed under: an older one than the last
+        # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
+        # of different instants (eq. 24). -1: the drive cannot tell; pair as before.
+        paired = pose.cmd_seq == -1 or pose.cmd_seq == self._last_cmd_seq
+        if not paired:
+            self.stats.unpaired += 1
         try:
             res = self.agent.step(self.state, (pose.x, pose.y, pose.theta),
-                                  (pose.v, pose.omega), pose.radius, neighbours, now)
+                                  (pose.v, pose.omega), pose.radius, neighbours, now,
+                                  estimate=paired)
         except Exception as exc:  # never let one bad step end the loop: stop and report
             self.stats.step_errors += 1
             self.rejections.reject("step_error", f"{type(exc).__name__}: {str(exc)[:200]}")
@@ -203,7 +214,8 @@ class AgentNode:
         s = self.stats
         vals: dict[str, float | int] = {
             "steps": s.steps, "no_pose": s.no_pose, "step_errors": s.step_errors,
-            "duplicate_id": s.duplicate_id, "accepted_state": s.accepted_state,
+            "duplicate_id": s.duplicate_id, "unpaired": s.unpaired,
+            "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,
             "weight": float(self.state.weight.w),
             "k_hat_x": float(self.state.k_hat[0]), "k_hat_y": float(self.state.k_hat[1]),

@@ -90,8 +90,11 @@ class Cmd:
 @dataclass(frozen=True, slots=True)
 class Pose:
     """Drive layer of robot ``id`` to its agent: measured base pose (x, y m, theta rad), the
-    twist executed since the last pose (v m/s, omega rad/s), the uncertainty radius r_i (m) and
-    the measurement's time on the drive's clock (s; scenario time in simulation)."""
+    twist executed since the last pose (v m/s, omega rad/s), the uncertainty radius r_i (m),
+    the measurement's time on the drive's clock (s; scenario time in simulation), and the
+    sequence number of the command that twist was executed under, so that the agent pairs its
+    estimator sample with the right command (-1: the drive does not know; -2: no command, the
+    drive held the robot, e.g. its watchdog fired)."""
 
     KIND: ClassVar[str] = "pose"
     header: Header
@@ -102,6 +105,7 @@ class Pose:
     omega: float
     radius: float
     stamp: float
+    cmd_seq: int = -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -254,6 +258,10 @@ def _ids(value, name: str) -> tuple[int, ...]:
     return tuple(value)
 
 
+def _cmd_seq(value, name: str) -> int:
+    return _int(value, name, -2, _I63)
+
+
 def _text(value, name: str) -> str:
     if not isinstance(value, str) or len(value) > 200:
         raise WireError("type", f"{name}: expected a string of at most 200 characters")
@@ -279,7 +287,7 @@ _CHECKS = {
     ("cmd", "v"): _float, ("cmd", "omega"): _float,
     ("pose", "x"): _float, ("pose", "y"): _float, ("pose", "theta"): _float,
     ("pose", "v"): _float, ("pose", "omega"): _float, ("pose", "radius"): _nonneg,
-    ("pose", "stamp"): _float,
+    ("pose", "stamp"): _float, ("pose", "cmd_seq"): _cmd_seq,
     ("fix", "x"): _float, ("fix", "y"): _float, ("fix", "theta"): _float,
     ("fix", "radius"): _nonneg,
     ("status", "role"): _text, ("status", "values"): _counters,

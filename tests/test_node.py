@@ -132,3 +132,40 @@ def test_outgoing_messages_decode_on_their_keys(topic):
         fleet, robot, name = keys.parse(key)
         assert (fleet, robot) == (FLEET, 4)
         assert wire.decode(data, name, robot).header.id == 4
+
+
+def _pose_cmd(robot, x, y, seq, cmd_seq, v=0.1):
+    msg = wire.Pose(wire.Header(robot, 5, seq, 0.0), x, y, 0.0, v, 0.0, 0.1, 0.0, cmd_seq)
+    return keys.topic(FLEET, robot, "pose"), wire.encode(msg)
+
+
+def test_estimator_takes_only_twists_of_the_last_command():
+    a = _node(1)
+    res = a.tick(0.0, poses=[(*_pose_cmd(1, 2.0, 2.0, 0, -1, v=0.0), 0.0)])
+    (cmd,) = _published(res, "cmd")
+    k0 = a.state.k_hat
+    # The twist was executed under an older command: the estimator holds, the rest runs.
+    res = a.tick(0.05, poses=[(*_pose_cmd(1, 2.0, 2.0, 1, cmd.header.seq - 1), 0.05)])
+    assert res.stepped and a.state.k_hat == k0 and a.stats.unpaired == 1
+    (cmd,) = _published(res, "cmd")
+    # Held by the drive (-2): also not a sample of the command.
+    a.tick(0.10, poses=[(*_pose_cmd(1, 2.0, 2.0, 2, -2), 0.10)])
+    assert a.state.k_hat == k0 and a.stats.unpaired == 2
+    (cmd,) = _published(a.tick(0.15, poses=[(*_pose_cmd(1, 2.0, 2.0, 3, -2), 0.15)]), "cmd")
+    # Its own last command: the estimator moves.
+    a.tick(0.20, poses=[(*_pose_cmd(1, 2.0, 2.0, 4, cmd.header.seq), 0.20)])
+    assert a.state.k_hat != k0 and a.stats.unpaired == 3
+
+
+def test_world_reports_the_command_its_twist_came_from():
+    import time as _time
+
+    from simworld.drive import WorldNode
+    from simworld.scenario import load_scenario as _load
+
+    node = WorldNode(_load("turtlebot-2"), FLEET, 1 / 60, 1, _time.time)
+    cmd = wire.Cmd(wire.Header(1, 9, 41, 0.0), 0.1, 0.0)
+    node.tick(0.0, [(keys.topic(FLEET, 1, "cmd"), wire.encode(cmd), 0.0)])
+    poses = {wire.decode(d).header.id: wire.decode(d) for _, d in node.pose_messages(
+        node.measured())}
+    assert poses[1].cmd_seq == 41 and poses[2].cmd_seq == -2  # robot 2 never had a command

@@ -13,7 +13,7 @@ H = wire.Header(id=3, epoch=1_700_000_000_000_000_000, seq=7, t=1765700000.25)
 SAMPLES = [
     wire.State(H, (1.0, 2.0), 0.1, 0.5, -0.9, (1, 2, 4), (1.5, 2.5), (0.5, 0.5), 3.0, 3.1, 0.2),
     wire.Cmd(H, 0.3, -0.7),
-    wire.Pose(H, 1.0, 2.0, 0.5, 0.2, 0.1, 0.12, 12.5),
+    wire.Pose(H, 1.0, 2.0, 0.5, 0.2, 0.1, 0.12, 12.5, 40),
     wire.Fix(H, 1.0, 2.0, 0.5, 0.02),
     wire.Status(H, "agent", {"steps": 10, "latency_ms": 1.5}),
     wire.Event(H, "bumper", "left"),
@@ -64,6 +64,8 @@ POSE = SAMPLES[2]
     (_raw(STATE, neighbours=[1, "2"]), "type"),
     (_raw(STATE, neighbours=list(range(300))), "msgpack"),
     (_raw(POSE, radius=-1.0), "range"),
+    (_raw(POSE, cmd_seq=-3), "range"),
+    (_raw(POSE, cmd_seq=1.0), "type"),
     (_raw(SAMPLES[4], values={"x": float("nan")}), "nonfinite"),
     (_raw(SAMPLES[4], values=[1]), "type"),
 ])
