@@ -19,7 +19,6 @@ The layout is documented in docs/protocol.md.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
