@@ -209,6 +209,19 @@ def main() -> int:
     ok &= check("final positions, fleet vs lockstep (max)", dpos, 0.05, "m")
     ok &= check("region ratios, fleet vs lockstep (max)", dratio, 0.01, "")
 
+    # paper-15 has many centroidal equilibria, and an asynchronous fleet may settle in another
+    # one than the lockstep world; turtlebot-2's equilibrium is unique.
+    tb = load_scenario("turtlebot-2")
+    print(f"2b. turtlebot-2 (2 robots, one equilibrium): fleet and lockstep, {tb.duration_s:g} s")
+    summary_t, _ = run_fleet(tb, "turtlebot-2", tb.duration_s, tmp / "turtlebot-2")
+    rec_t = run_lockstep(tb)
+    pos_t = np.array([a["position"] for a in summary_t["agents"]])
+    ratio_t = np.array([a["region_ratio"] for a in summary_t["agents"]])
+    ok &= check("turtlebot-2 final positions, fleet vs lockstep (max)",
+                float(np.hypot(*(pos_t - rec_t.points[-1]).T).max()), 0.05, "m")
+    ok &= check("turtlebot-2 region ratios, fleet vs lockstep (max)",
+                float(np.abs(ratio_t - rec_t.areas[-1] / rec_t.workspace.area).max()), 0.01, "")
+
     if not args.skip_kill:
         at = args.kill_at
         print(f"3. paper-15 with robot 8 killed at {at:g} s")
