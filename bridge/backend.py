@@ -1,14 +1,43 @@
-"""What the drive backends (Kobuki serial, ROS 2) share: the blocking run, and the counters of
-the drive core that every drive_status carries."""
+"""What the drive backends (Kobuki serial, ROS 2) share: the blocking run, reading the agent
+link, publishing the core's events, and the counters of the drive core that every drive_status
+carries."""
 
 from __future__ import annotations
 
+import logging
 import threading
+
+log = logging.getLogger("bridge")
 
 
 class BackendBase:
     """Mixin for a backend with ``start()``, ``stop()``, a ``core`` (bridge.core.DriveCore)
-    guarded by ``_lock``, a ``clock()`` (s) and a ``stats`` dataclass."""
+    guarded by ``_lock``, a ``link`` (bridge.link.DriveLink), a ``clock()`` (s) and a ``stats``
+    dataclass with ``link_errors`` and ``publish_errors``."""
+
+    def _poll_link(self):
+        """(newest command, agent alive, position fix) from the link; a link that cannot be
+        read counts as a lost agent (the core then stops the robot)."""
+        cmd = fix = None
+        alive = False
+        try:
+            cmd = self.link.latest_command()
+            alive = bool(self.link.agent_alive())
+            fix = self.link.take_fix()
+        except Exception:  # noqa: BLE001 - an unreadable agent is a lost agent
+            self.stats.link_errors += 1
+            log.exception("reading the agent link failed")
+        return cmd, alive, fix
+
+    def _publish_events(self, events: list[tuple[str, str]]) -> None:
+        """Log and publish the core's events (bumper, cliff, watchdog...); failures counted."""
+        for kind, detail in events:
+            log.info("event %s %s", kind, detail)
+            try:
+                self.link.publish_event(kind, detail)
+            except Exception:  # noqa: BLE001
+                self.stats.publish_errors += 1
+                log.exception("publish_event failed")
 
     def run(self, stop_event: threading.Event) -> None:
         """Start, block until ``stop_event`` is set, then stop."""

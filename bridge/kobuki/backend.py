@@ -163,27 +163,6 @@ class KobukiBackend(BackendBase):
                 events = self.core.drain_events()
             self._publish_events(events)
 
-    def _poll_link(self):
-        cmd = fix = None
-        alive = False
-        try:
-            cmd = self.link.latest_command()
-            alive = bool(self.link.agent_alive())
-            fix = self.link.take_fix()
-        except Exception:  # noqa: BLE001 - an unreadable agent is a lost agent
-            self.stats.link_errors += 1
-            log.exception("reading the agent link failed")
-        return cmd, alive, fix
-
-    def _publish_events(self, events: list[tuple[str, str]]) -> None:
-        for kind, detail in events:
-            log.info("event %s %s", kind, detail)
-            try:
-                self.link.publish_event(kind, detail)
-            except Exception:  # noqa: BLE001
-                self.stats.publish_errors += 1
-                log.exception("publish_event failed")
-
 
 def install_stop_signals(stop_event: threading.Event) -> None:
     """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread)."""
