@@ -14,11 +14,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .estimation.registry import ESTIMATOR_NAMES
 from .keys import check_fleet
 from .transport import ZenohSettings
 
 WEIGHT_LAWS = ("paper", "pierson")
+#: The estimators' names (``swarm.estimation.registry.ESTIMATOR_NAMES``; a test keeps them
+#: equal). Spelled out here so that reading a config does not import the numeric kernels: the
+#: bridge parses its Zenoh table with this module.
+ESTIMATOR_NAMES = ("hnn", "base", "explicit")
 
 
 class ConfigError(ValueError):

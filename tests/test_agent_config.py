@@ -72,3 +72,16 @@ def test_key_layout_round_trips():
         assert keys.parse(bad) is None
     with pytest.raises(ValueError):
         keys.topic("lab", 3, "teleport")
+
+
+def test_config_knows_every_estimator_without_importing_them():
+    import subprocess
+    import sys
+
+    from swarm.config import ESTIMATOR_NAMES as listed
+    from swarm.estimation.registry import ESTIMATOR_NAMES
+
+    assert set(listed) == set(ESTIMATOR_NAMES)
+    code = "import sys, swarm.config; print('numba' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
