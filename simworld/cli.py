@@ -246,7 +246,10 @@ def print_fleet_summary(s: dict, out) -> None:
     for o in f.get("fault_outcomes", []):
         parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "reconverged_s", "rejoin_s") if k in o]
         print(f"fault {o['kind']} robot {o['robot']} at {o['at_s']:g} s: " + ", ".join(parts))
-    print(f"outputs: {out} (summary.json, figures, run.mcap, logs/)")
+    print(f"outputs: {out} (summary.json, timeseries.npz, fig*.png, region_ratios.md, logs/)")
+    mcap = Path(out) / "run.mcap"
+    if mcap.is_file():
+        print(f"replay: {mcap} (open in Foxglove)")
 
 
 def main(argv: list[str] | None = None) -> int:
