@@ -208,6 +208,11 @@ def main() -> int:
     dratio = float(np.abs(fleet_ratio - lock_ratio).max())
     ok &= check("final positions, fleet vs lockstep (max)", dpos, 0.05, "m")
     ok &= check("region ratios, fleet vs lockstep (max)", dratio, 0.01, "")
+    # The same comparison, invariant to which centroidal equilibrium was reached: robot 1's
+    # share (the degraded one) and the sorted shares of the others.
+    sorted_gap = float(np.abs(np.sort(fleet_ratio[1:]) - np.sort(lock_ratio[1:])).max())
+    print(f"  (equilibrium-invariant: robot 1's ratio {fleet_ratio[0]:.4f} against "
+          f"{lock_ratio[0]:.4f}; the others' sorted ratios within {sorted_gap:.4f})")
 
     # paper-15 has many centroidal equilibria, and an asynchronous fleet may settle in another
     # one than the lockstep world; turtlebot-2's equilibrium is unique.
