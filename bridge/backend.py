@@ -12,8 +12,21 @@ log = logging.getLogger("bridge")
 
 class BackendBase:
     """Mixin for a backend with ``start()``, ``stop()``, a ``core`` (bridge.core.DriveCore)
-    guarded by ``_lock``, a ``link`` (bridge.link.DriveLink), a ``clock()`` (s) and a ``stats``
-    dataclass with ``link_errors`` and ``publish_errors``."""
+    guarded by ``_lock``, a ``link`` (bridge.link.DriveLink), a ``clock()`` (s), a ``_stop``
+    event and a ``stats`` dataclass with ``link_errors`` and ``publish_errors``."""
+
+    def _await_link(self, tick: float) -> bool:
+        """Sleep until a command arrives or just after the core's command deadline, at most
+        ``tick`` s; False when the backend is stopping. A failing link is counted, not fatal."""
+        left = self.core.command_deadline() - self.clock()
+        wait = left + 2e-4 if 0.0 <= left < tick else tick  # wake just after the deadline
+        try:
+            self.link.wait_for_command(wait)
+        except Exception:  # noqa: BLE001
+            self.stats.link_errors += 1
+            log.exception("wait_for_command failed")
+            self._stop.wait(tick)
+        return not self._stop.is_set()
 
     def _poll_link(self):
         """(newest command, agent alive, position fix) from the link; a link that cannot be

@@ -16,6 +16,7 @@ import time
 import pytest
 
 from bridge.ros2 import rclpy_available
+from loopback_agent import LoopbackAgent
 
 OK, WHY = rclpy_available()
 pytestmark = pytest.mark.skipif(not OK, reason=WHY)
@@ -43,27 +44,9 @@ def _stopped(v, w):
     return v == 0.0 and w == 0.0
 
 
-class Agent:
-    """Sends (v, omega) on a LoopbackLink every period while ``on``."""
-
-    def __init__(self, link, v=0.2, omega=0.4, period=0.05):
-        import threading
-
-        self.link, self.v, self.omega, self.period = link, v, omega, period
-        self.on = threading.Event()
-        self.on.set()
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self):
-        while not self._stop.wait(self.period):
-            if self.on.is_set():
-                self.link.send_command(self.v, self.omega)
-
-    def close(self):
-        self._stop.set()
-        self._t.join(1.0)
+def Agent(link, v=0.2, omega=0.4, period=0.05):
+    """The stand-in agent of these tests (tests/loopback_agent.py)."""
+    return LoopbackAgent(link, v, omega, period)
 
 
 @pytest.fixture

@@ -21,29 +21,9 @@ from bridge.kobuki.backend import KobukiBackend
 from bridge.kobuki.emulator import KobukiEmulator
 from bridge.kobuki.faults import parse_faults
 from bridge.link import LoopbackLink
+from loopback_agent import LoopbackAgent as Agent
 
 LIMIT = 0.1  # s: robot stopped at most this long after the fault fires
-
-
-class Agent:
-    """Plays the agent on a LoopbackLink: sends (v, omega) every period until stopped."""
-
-    def __init__(self, link, v=0.2, omega=0.3, period=0.05):
-        self.link, self.v, self.omega, self.period = link, v, omega, period
-        self.on = threading.Event()
-        self.on.set()
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self):
-        while not self._stop.wait(self.period):
-            if self.on.is_set():
-                self.last = self.link.send_command(self.v, self.omega)
-
-    def close(self):
-        self._stop.set()
-        self._t.join(1.0)
 
 
 @pytest.fixture

@@ -213,15 +213,7 @@ class Ros2Backend(BackendBase):
         tick = self.config.tick_s
         resend = 1.0 / self.config.resend_hz
         while not self._stop.is_set():
-            left = self.core.command_deadline() - self.clock()
-            wait = left + 2e-4 if 0.0 <= left < tick else tick  # wake just after the deadline
-            try:
-                self.link.wait_for_command(wait)
-            except Exception:  # noqa: BLE001
-                self.stats.link_errors += 1
-                log.exception("wait_for_command failed")
-                self._stop.wait(tick)
-            if self._stop.is_set():
+            if not self._await_link(tick):
                 break
             cmd, alive, fix = self._poll_link()
             now = self.clock()
