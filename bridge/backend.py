@@ -5,6 +5,7 @@ carries."""
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 
 log = logging.getLogger("bridge")
@@ -76,3 +77,28 @@ class BackendBase:
             vals["radius"] = float(pose.radius)
             vals["distance"] = float(self.core.odometry.distance)
         return vals
+
+
+def install_stop_signals(stop_event: threading.Event) -> None:
+    """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread)."""
+    def handler(signum, _frame):
+        stop_event.set()
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def run_until_signal(backend, link) -> int:
+    """Run ``backend`` until SIGTERM/SIGINT, its counters feeding the link's drive_status; the
+    backend always sends its final stop, and the link is closed. Exit code 0."""
+    stop_event = threading.Event()
+    install_stop_signals(stop_event)
+    if hasattr(link, "set_status_source"):
+        link.set_status_source(backend.status_values)
+    try:
+        backend.run(stop_event)
+    finally:
+        try:
+            link.close()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the link failed")
+    return 0

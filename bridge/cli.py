@@ -163,7 +163,7 @@ def _ros2(args: argparse.Namespace) -> int:
 
 
 def _fake_base(args: argparse.Namespace) -> int:
-    from .kobuki.backend import install_stop_signals
+    from .backend import install_stop_signals
     from .ros2 import rclpy_available
 
     ok, why = rclpy_available()
@@ -192,7 +192,7 @@ def _fleet(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .fleet import run_fleet
-    from .kobuki.backend import install_stop_signals
+    from .backend import install_stop_signals
 
     stop = threading.Event()
     install_stop_signals(stop)
@@ -224,7 +224,7 @@ def _record(emu, path: str, stop: threading.Event) -> None:
 
 
 def _emulator(args: argparse.Namespace) -> int:
-    from .kobuki.backend import install_stop_signals
+    from .backend import install_stop_signals
     from .kobuki.emulator import KobukiEmulator
     from .kobuki.faults import parse_faults
 

@@ -194,34 +194,31 @@ def _backend_table(data: dict, backend: str, path) -> dict:
     return {**flat, **table}
 
 
-def load_config(path: str | Path | None, overrides: dict | None = None) -> BridgeConfig:
-    """``bridge kobuki``: defaults, then the file at ``path`` (if any; its ``[kobuki]`` table
-    and flat top-level keys), then ``overrides`` (None = unset)."""
-    cfg = BridgeConfig(core=CoreConfig(limiter=LimiterConfig()))
+def _load(cfg, apply, table: str, path: str | Path | None, overrides: dict | None):
+    """``cfg`` with the file's ``[table]`` (and flat top-level keys), then ``overrides``."""
     if path is not None:
-        data = _backend_table(read_file(path), "kobuki", path)
+        data = _backend_table(read_file(path), table, path)
         try:
-            apply_settings(cfg, data)
+            apply(cfg, data)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
     if overrides:
-        apply_settings(cfg, overrides)
+        apply(cfg, overrides)
     return cfg
+
+
+def load_config(path: str | Path | None, overrides: dict | None = None) -> BridgeConfig:
+    """``bridge kobuki``: defaults, then the file at ``path`` (if any; its ``[kobuki]`` table
+    and flat top-level keys), then ``overrides`` (None = unset)."""
+    return _load(BridgeConfig(core=CoreConfig(limiter=LimiterConfig())), apply_settings,
+                 "kobuki", path, overrides)
 
 
 def load_ros2_config(path: str | Path | None, overrides: dict | None = None) -> Ros2Config:
     """``bridge ros2``: defaults, then the file's ``[ros2]`` table (and flat top-level keys),
     then ``overrides`` (None = unset)."""
-    cfg = Ros2Config(core=CoreConfig(limiter=LimiterConfig()))
-    if path is not None:
-        data = _backend_table(read_file(path), "ros2", path)
-        try:
-            apply_ros2_settings(cfg, data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
-    if overrides:
-        apply_ros2_settings(cfg, overrides)
-    return cfg
+    return _load(Ros2Config(core=CoreConfig(limiter=LimiterConfig())), apply_ros2_settings,
+                 "ros2", path, overrides)
 
 
 def load_identity(path: str | Path | None, robot: int | None = None,

@@ -12,13 +12,12 @@ so a stop can never be overtaken by a stale command. Link calls are guarded: a f
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ..backend import BackendBase
+from ..backend import BackendBase, run_until_signal
 from ..config import BridgeConfig
 from ..core import DriveCore
 from ..link import DriveLink
@@ -156,27 +155,6 @@ class KobukiBackend(BackendBase):
             self._publish_events(events)
 
 
-def install_stop_signals(stop_event: threading.Event) -> None:
-    """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread)."""
-    def handler(signum, _frame):
-        stop_event.set()
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
-
-
 def run_backend(link: DriveLink, config: BridgeConfig) -> int:
     """Run until SIGTERM/SIGINT; always sends the final stop and closes the link."""
-    stop_event = threading.Event()
-    install_stop_signals(stop_event)
-    backend = KobukiBackend(link, config)
-    if hasattr(link, "set_status_source"):
-        link.set_status_source(backend.status_values)
-    try:
-        backend.run(stop_event)
-    finally:
-        try:
-            link.close()
-        except Exception:  # noqa: BLE001
-            log.exception("closing the link failed")
-    return 0
-
+    return run_until_signal(KobukiBackend(link, config), link)

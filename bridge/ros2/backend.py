@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ..backend import BackendBase
+from ..backend import BackendBase, run_until_signal
 from ..config import Ros2Config
 from ..core import DriveCore, ExternalOdometry
 from ..link import DriveLink
@@ -236,18 +236,4 @@ class Ros2Backend(BackendBase):
 
 def run_ros2_backend(link: DriveLink, config: Ros2Config, domain_id: int | None = None) -> int:
     """Run until SIGTERM/SIGINT; always publishes the final stop and closes the link."""
-    from ..kobuki.backend import install_stop_signals
-
-    stop_event = threading.Event()
-    install_stop_signals(stop_event)
-    backend = Ros2Backend(link, config, domain_id=domain_id)
-    if hasattr(link, "set_status_source"):
-        link.set_status_source(backend.status_values)
-    try:
-        backend.run(stop_event)
-    finally:
-        try:
-            link.close()
-        except Exception:  # noqa: BLE001
-            log.exception("closing the link failed")
-    return 0
+    return run_until_signal(Ros2Backend(link, config, domain_id=domain_id), link)
