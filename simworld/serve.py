@@ -93,15 +93,14 @@ class WorldServer:
 
     def _collect_status(self) -> None:
         for key, payload, _ in self.statuses.take():
-            parsed = keys.parse(key)
-            if parsed is None or parsed[2] != "status":
-                continue
             try:
-                msg = wire.decode(payload, "status", parsed[1])
-            except wire.WireError:
+                msg = wire.decode_sample(key, payload, self.opts.fleet, "status", time.time(),
+                                         self.node.index)
+            except wire.WireError as exc:
+                self.node.rejections.reject(exc.reason, f"status on {key[:80]}")
                 continue
             if msg.role == "agent":
-                self.latest_status[str(parsed[1])] = dict(msg.values)
+                self.latest_status[str(msg.header.id)] = dict(msg.values)
 
     def warm_up(self) -> None:
         """Load (or compile) every numeric kernel the loop uses before saying we are up: the
