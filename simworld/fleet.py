@@ -67,11 +67,12 @@ class Child:
 def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
                       start_file: str, time_scale: float, listen: list[str],
                       connect: list[str], lease_ms: int, neighbour_s: float,
-                      pose_s: float) -> str:
+                      pose_s: float, tick_phase: float) -> str:
     """The TOML of one agent's config (docs/protocol.md)."""
     return dumps({
         "fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
-        "start_file": start_file, "time_scale": time_scale, "emulate_network": True,
+        "start_file": start_file, "time_scale": time_scale, "tick_phase": tick_phase,
+        "emulate_network": True,
         "timeouts": {"neighbour_s": neighbour_s, "pose_s": pose_s},
         "zenoh": {"mode": "peer", "listen": listen, "connect": connect, "multicast": False,
                   "lease_ms": lease_ms}})
@@ -171,7 +172,7 @@ class Fleet:
                 self.fleet, rid, self.scenario_path, self.estimator,
                 str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                pose_s=max(0.5, 5.0 / pose_hz))
+                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
             if any(f.kind == "duplicate_id" and f.robot == rid for f in self.sc.faults):
                 # Same robot id, its own process: no listener of its own (the port is taken).
@@ -179,7 +180,7 @@ class Fleet:
                     self.fleet, rid, self.scenario_path, self.estimator,
                     str(self.start_file), self.time_scale, [], world_ep + agent_eps[:2],
                     self.lease_ms, neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                    pose_s=max(0.5, 5.0 / pose_hz))
+                    pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
                 (cfg_dir / f"impostor-{rid}.toml").write_text(text)
 
     def _live_view(self, states: Inbox, agents: Liveliness) -> dict:

@@ -43,6 +43,7 @@ class AgentConfig:
     start_time: float | None = None
     start_file: str | None = None
     status_hz: float = 1.0
+    tick_phase: float | None = None
     neighbour_timeout_s: float = 1.0
     pose_timeout_s: float = 0.5
     emulate_network: bool = False
@@ -58,7 +59,8 @@ class AgentConfig:
 
 
 _TOP = {"fleet", "robot", "scenario", "estimator", "weight_law", "initial_weight", "control_hz",
-        "time_scale", "start_time", "start_file", "status_hz", "emulate_network", "timeouts", "zenoh"}
+        "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network",
+        "timeouts", "zenoh"}
 _TIMEOUTS = {"neighbour_s", "pose_s"}
 _ZENOH = {"mode", "listen", "connect", "multicast", "multicast_interface", "lease_ms",
           "config_file"}
@@ -163,9 +165,17 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
         time_scale=_num(data, "time_scale", "time_scale", 1.0, gt=0.0),
         start_time=_num(data, "start_time", "start_time", None, ge=0.0),
         status_hz=_num(data, "status_hz", "status_hz", 1.0, gt=0.0),
+        tick_phase=_phase(data),
         neighbour_timeout_s=_num(timeouts, "neighbour_s", "timeouts.neighbour_s", 1.0, gt=0.0),
         pose_timeout_s=_num(timeouts, "pose_s", "timeouts.pose_s", 0.5, gt=0.0),
         emulate_network=emulate, zenoh=z, base_dir=str(base_dir))
+
+
+def _phase(data: Mapping) -> float | None:
+    phase = _num(data, "tick_phase", "tick_phase", None, ge=0.0)
+    if phase is not None and phase >= 1.0:
+        raise ConfigError(f"tick_phase: a fraction of the control period in [0, 1), got {phase!r}")
+    return phase
 
 
 def load_agent_config(path: str | Path, robot: int | None = None) -> AgentConfig:

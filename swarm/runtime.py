@@ -54,6 +54,28 @@ class ScenarioClock:
         """Wall-clock seconds of scenario time ``t``."""
         return self.start_wall + t / self.scale
 
+    def mono_of(self, t: float) -> float:
+        """Monotonic-clock seconds of scenario time ``t``."""
+        return self.mono0 + t / self.scale - (self.wall0 - self.start_wall)
+
+
+#: Golden-ratio fraction: ``frac(id * GOLDEN)`` spreads any set of robot ids over a period.
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def tick_phase(robot: int, phase: float | None) -> float:
+    """The fraction of the control period (in [0, 1)) at which robot ``robot`` steps.
+
+    Robots that share a machine (a loopback fleet) and all stepped at the same instant would
+    wake, compute and publish in one burst: each message then waits for the CPU behind the
+    others' steps (gossip p50 5 ms, p99 7 ms with 16 idle processes on 2 cores, against
+    0.7 / 1.1 ms spread). ``phase`` given (the launcher spreads k / n) wins; otherwise the
+    golden-ratio sequence of the id spreads the ticks without knowing the fleet.
+    """
+    if phase is not None:
+        return float(phase) % 1.0
+    return (int(robot) * GOLDEN) % 1.0
+
 
 def await_start_file(path: str, stop: threading.Event, poll_s: float = 0.02) -> float | None:
     """Wait until ``path`` exists and holds the wall-clock start time (s); None if stopped.
@@ -182,7 +204,12 @@ class AgentProcess:
         status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
         wall_period = self.period / self.cfg.time_scale
         log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)
-        next_tick = time.monotonic()
+        # Tick k at scenario time (k + phase) * period: a phase of its own per robot, on the
+        # fleet's common time axis.
+        phase = tick_phase(me, self.cfg.tick_phase) * self.period
+        k_next = math.ceil((self.clock.now() - phase) / self.period)
+        next_tick = self.clock.mono_of(k_next * self.period + phase)
+        self.stop.wait(max(0.0, next_tick - time.monotonic()))
         last_start = None
         k = 0
         try:

@@ -36,6 +36,9 @@ def test_good_config_and_id_override():
     ({"zenoh": {"lease_ms": 1.5}}, "zenoh.lease_ms"),
     ({"zenoh": {"multicast": "yes"}}, "zenoh.multicast"),
     ({"start_time": 5.0, "start_file": "x"}, "start_file"),
+    ({"tick_phase": 1.0}, "tick_phase"),
+    ({"tick_phase": -0.1}, "tick_phase"),
+    ({"tick_phase": "half"}, "tick_phase"),
 ])
 def test_bad_values_name_their_key(change, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
@@ -85,3 +88,18 @@ def test_config_knows_every_estimator_without_importing_them():
     code = "import sys, swarm.config; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_tick_phases_spread_robots_over_the_period():
+    from swarm.runtime import ScenarioClock, tick_phase
+
+    assert parse_agent_config({**GOOD, "tick_phase": 0.25}).tick_phase == 0.25
+    assert parse_agent_config(GOOD).tick_phase is None
+    assert tick_phase(4, 0.25) == 0.25
+    phases = sorted(tick_phase(i, None) for i in range(1, 16))
+    assert all(0.0 <= p < 1.0 for p in phases)
+    gaps = [b - a for a, b in zip(phases, phases[1:])] + [1.0 + phases[0] - phases[-1]]
+    assert min(gaps) > 0.25 / 15  # no two of 15 robots within a quarter of an even share
+    clock = ScenarioClock(start_wall=1000.0, scale=2.0, mono0=50.0, wall0=1001.0)
+    for t in (0.0, 3.0, 7.5):  # mono_of inverts now(): scenario t, 2 s per wall second
+        assert clock.wall_of(t) - 1000.0 == pytest.approx(clock.mono_of(t) - 49.0)

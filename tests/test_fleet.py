@@ -37,7 +37,9 @@ def warm_kernels():
 def test_agent_process_drives_and_stops_cleanly_on_sigterm(tmp_path, warm_kernels):
     agent_port, drive_port = free_ports(2)
     cfg = tmp_path / "agent.toml"
+    start, phase, hz = time.time(), 0.3, load_scenario("turtlebot-2").control_hz
     cfg.write_text(f'fleet = "tp"\nrobot = 1\nscenario = "turtlebot-2"\n'
+                   f'start_time = {start!r}\ntick_phase = {phase}\n'
                    f'[zenoh]\nlisten = ["tcp/127.0.0.1:{agent_port}"]\nlease_ms = 1000\n')
     drive = Bus.open(ZenohSettings(listen=tuple(endpoints([drive_port])),
                                    connect=tuple(endpoints([agent_port])), lease_ms=1000))
@@ -62,6 +64,10 @@ def test_agent_process_drives_and_stops_cleanly_on_sigterm(tmp_path, warm_kernel
         moving = [c for c in seen_cmd if abs(c.v) + abs(c.omega) > 0]
         assert moving, "no nonzero command while poses arrived"
         assert seen_state and seen_state[-1].point == pytest.approx((0.5, 0.5))
+        # Every step starts at (k + phase) / hz of the fleet's time axis; the stamp follows
+        # within the step's own time (a few ms of the 50 ms period).
+        late = [((c.header.t - start) * hz - phase) % 1.0 for c in moving]
+        assert sorted(late)[len(late) // 2] < 0.1, late
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
         assert _wait(lambda: not live.is_alive(token), 5)

@@ -197,7 +197,7 @@ def test_agent_process_runs_without_numba(aot_build, tmp_path):
     cfg = tmp_path / "agent.toml"
     cfg.write_text(agent_config_text("aotrss", 1, str(resolve_scenario("paper-15").resolve()),
                                      "hnn", str(start), 1.0, endpoints(free_ports(1)), [],
-                                     1000, 1.0, 0.5))
+                                     1000, 1.0, 0.5, 0.0))
     log = tmp_path / "agent.log"
     with open(log, "w") as f:
         proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "agent", "--config",
