@@ -53,7 +53,8 @@ class WorldNode:
                            omega_max=pr.omega_max, physics_hz=pr.physics_hz)
         self.loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(),
                                      tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
-                                     heading_bound=sc.localisation.heading_bound_rad)
+                                     heading_bound=sc.localisation.heading_bound_rad,
+                                     grid_s=sc.dt)
         self.radii = sc.radii()
         self.timeout = sc.drive.command_timeout_s
         n = len(self.ids)

@@ -18,6 +18,13 @@ spurious velocity. Model, per robot i and per axis (units m, s, rad):
 - optionally a heading error: a third such latent process squashed the same way,
   ``e_th = b z_th / sqrt(1 + z_th^2)`` with ``b = heading_bound`` (rad, default 0: exact heading).
 
+Sampling grid (``grid_s``): the latent process is drawn at the times k * grid_s only and
+interpolated linearly in between (the squash keeps the result inside the disk). The error a robot
+sees at time t is then the same whoever samples it and at what rate: the lockstep world (one step
+per control period, grid_s = its period) and the world process (poses at three times that rate)
+see one realisation of the noise, so their runs can be compared robot by robot. Without a grid,
+every ``advance`` is one exact step of its own length.
+
 Randomness: robot i has its own ``numpy.random.Generator`` seeded by ``SeedSequence([seed, TAG,
 id_i])``, so its error sequence depends only on the seed, its id and its sequence of steps, not on
 the rest of the fleet, and no other subsystem shares its stream.
@@ -112,6 +119,7 @@ class LocalisationError:
         tau_s: float = DEFAULT_TAU_S,
         spread: float = 1.0,
         heading_bound: float = 0.0,
+        grid_s: float | None = None,
     ) -> None:
         r = np.array(radii, dtype=float).reshape(-1)
         if not np.all(np.isfinite(r)) or np.any(r < 0.0):
@@ -128,6 +136,8 @@ class LocalisationError:
                 raise ValueError(f"{name}: must be finite and > 0, got {value!r}")
         if not (math.isfinite(heading_bound) and 0.0 <= heading_bound <= math.pi):
             raise ValueError(f"heading_bound: must be in [0, pi], got {heading_bound!r}")
+        if grid_s is not None and not (math.isfinite(grid_s) and grid_s > 0.0):
+            raise ValueError(f"grid_s: must be finite and > 0, got {grid_s!r}")
         self.tau_s = float(tau_s)
         self.spread = float(spread)
         self.heading_bound = float(heading_bound)
@@ -141,6 +151,13 @@ class LocalisationError:
         self._s = self._draw() @ _STATIONARY_CHOL.T
         self._time = 0.0
         self._step_cache: tuple[float, np.ndarray, np.ndarray] = (math.nan, np.eye(2), np.zeros((2, 2)))
+        self.grid_s = None if grid_s is None else float(grid_s)
+        if self.grid_s is not None:
+            # Latent states at the grid points k and k + 1 around the current time; _s is the
+            # interpolated state at _time.
+            self._grid_k = 0
+            self._s_lo = self._s
+            self._s_hi = self._exact_step(self._s_lo, self.grid_s)
 
     def _draw(self) -> np.ndarray:
         """Next standard normals per robot ``(n, 3, 2)``: (x, y, heading) x (stage 1, stage 2)."""
@@ -172,16 +189,31 @@ class LocalisationError:
         """Time the error process has been advanced by (s)."""
         return self._time
 
-    def advance(self, dt: float) -> None:
-        """Evolve the error by ``dt`` seconds (exact step; one set of draws per robot per call)."""
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+    def _exact_step(self, s: np.ndarray, dt: float) -> np.ndarray:
+        """The latent state ``dt`` s after ``s`` (one set of draws per robot)."""
         if self._step_cache[0] != dt:
             self._step_cache = (dt, *smooth_ou_transition(dt, self.tau_s))
         _, phi, chol = self._step_cache
-        self._s = self._s @ phi.T + self._draw() @ chol.T
+        return s @ phi.T + self._draw() @ chol.T
+
+    def advance(self, dt: float) -> None:
+        """Evolve the error by ``dt`` seconds: one exact step of ``dt`` without a grid; with
+        one, the grid steps passed and the interpolation at the new time."""
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         self._time += dt
+        if self.grid_s is None:
+            self._s = self._exact_step(self._s, dt)
+            return
+        g = self.grid_s
+        tol = 1e-9 * g  # a time that sums steps of exactly grid_s lands on the grid point
+        while self._time >= (self._grid_k + 1) * g - tol:
+            self._grid_k += 1
+            self._s_lo = self._s_hi
+            self._s_hi = self._exact_step(self._s_lo, g)
+        w = (self._time - self._grid_k * g) / g
+        self._s = self._s_lo if w <= 1e-9 else self._s_lo + w * (self._s_hi - self._s_lo)
 
     def _errors(self) -> tuple[np.ndarray, np.ndarray]:
         pos = np.empty((self.n, 2))

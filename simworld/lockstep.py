@@ -122,7 +122,8 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
                   physics_hz=pr.physics_hz)
     loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
                             spread=sc.localisation.spread,
-                            heading_bound=sc.localisation.heading_bound_rad)
+                            heading_bound=sc.localisation.heading_bound_rad,
+                            grid_s=sc.dt)
     ids = sc.ids()
     n = len(ids)
     radii = sc.radii()

@@ -154,6 +154,8 @@ def test_transition_is_exact_and_keeps_the_stationary_law(dt):
         (dict(radii=[0.1], seed=1, tau_s=0.0), "tau_s"),
         (dict(radii=[0.1], seed=1, spread=-1.0), "spread"),
         (dict(radii=[0.1], seed=1, heading_bound=4.0), "heading_bound"),
+        (dict(radii=[0.1], seed=1, grid_s=0.0), "grid_s"),
+        (dict(radii=[0.1], seed=1, grid_s=math.inf), "grid_s"),
     ],
 )
 def test_bad_arguments_are_named(kwargs, match):
@@ -163,3 +165,38 @@ def test_bad_arguments_are_named(kwargs, match):
         return
     with pytest.raises(ValueError, match="dt"):
         LocalisationError([0.1], seed=1).advance(-1.0)
+
+
+def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
+    """The lockstep world samples at the control rate, the world process at three times it:
+    with the control period as the grid both see the same error at the same times."""
+    radii = np.array([0.1, 0.2, 0.05])
+    kw = dict(seed=11, ids=[1, 5, 9], heading_bound=0.1)
+    coarse = LocalisationError(radii, grid_s=0.05, **kw)
+    fine = LocalisationError(radii, grid_s=0.05, **kw)
+    plain = LocalisationError(radii, **kw)  # no grid, stepped at the grid's own period
+    for k in range(400):
+        for j in range(3):
+            fine.advance(0.05 / 3)
+            if j < 2:  # between grid points: interpolated, still inside the disk
+                assert np.all(np.linalg.norm(fine.position_error, axis=1) < radii)
+        coarse.advance(0.05)
+        plain.advance(0.05)
+        assert np.array_equal(coarse.position_error, plain.position_error)
+        assert np.allclose(fine.position_error, coarse.position_error, rtol=0, atol=1e-12)
+        assert np.allclose(fine.heading_error, coarse.heading_error, rtol=0, atol=1e-12)
+    # and between grid points the error moves smoothly from one to the next
+    a = LocalisationError(radii, grid_s=0.05, **kw)
+    a.advance(0.05)
+    e0 = a.position_error
+    a.advance(0.05)
+    e1 = a.position_error
+    b = LocalisationError(radii, grid_s=0.05, **kw)
+    b.advance(0.075)
+    mid = b.position_error
+    assert np.all(np.linalg.norm(mid - 0.5 * (e0 + e1), axis=1) < 1e-3 * radii)
+    # whereas without a grid the realisation depends on the step
+    other = LocalisationError(radii, **kw)
+    for _ in range(3):
+        other.advance(0.05 / 3)
+    assert not np.allclose(other.position_error, e0, atol=1e-6)
