@@ -114,7 +114,8 @@ def run_fleet(sc, ref: str, duration: float, out: Path) -> tuple[dict, Sampler]:
 
 def loop_figures(summary: dict, sampler: Sampler) -> dict:
     agents = summary["fleet"]["agents"]
-    periods = sum(a.get("steps", 0) + a.get("no_pose", 0) for a in agents.values())
+    periods = sum(a.get("steps", 0) + a.get("no_pose", 0) + a.get("before_start", 0)
+                  for a in agents.values())
     misses = summary["fleet"]["deadline_misses"]
     span = max(1e-9, sampler.t_last - (sampler.t_first or sampler.t_last))
     agent_rss = [v for k, v in sampler.rss.items() if k.startswith("agent-")]

@@ -136,9 +136,13 @@ class WorldServer:
             if start is None:
                 return 0
             self.clock = ScenarioClock.started(start, self.opts.time_scale)
-        # Wait for scenario time 0 (the launcher starts everyone a moment in the future).
+        # Until scenario time 0 (the launcher starts everyone a moment in the future) the
+        # robots are held and their poses published, so that the agents can tell each other
+        # where they start before the first step.
         while not self.stop.is_set() and self.clock.now() < 0:
-            self.stop.wait(min(0.05, -self.clock.now() / self.opts.time_scale))
+            for key, data in self.node.pose_messages(self.node.measured()):
+                put(key, data)
+            self.stop.wait(min(self.dt, -self.clock.now()) / self.opts.time_scale)
         self.recorder.started = time.perf_counter()
         k = 0
         moving = True

@@ -34,6 +34,7 @@ class NodeStats:
 
     steps: int = 0
     no_pose: int = 0
+    before_start: int = 0  # ticks before scenario time 0: state published, robot held
     step_errors: int = 0
     duplicate_id: int = 0
     unpaired: int = 0  # steps whose twist belonged to an older command (estimator held)
@@ -171,6 +172,8 @@ class AgentNode:
         if pose is None or now - self._pose_at > self.pose_timeout_s:
             self.stats.no_pose += 1
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
+        if now < 0.0:
+            return self._before_start(pose)
         neighbours = self.table.fresh(now)
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
@@ -207,13 +210,31 @@ class AgentNode:
         out = [self._cmd(float(res.v), float(res.omega)), (self._keys["state"], wire.encode(state))]
         return TickResult(out, True, float(res.v), float(res.omega), len(neighbours))
 
+    def _before_start(self, pose: wire.Pose) -> TickResult:
+        """Before scenario time 0 (a launcher's common start): hold the robot and tell the
+        neighbours where it is, without stepping. Every agent then knows every other's initial
+        point, weight and delta when the first step comes, as in the lockstep world's step 0."""
+        l = self.agent.params.control.l
+        px = pose.x + l * math.cos(pose.theta)
+        py = pose.y + l * math.sin(pose.theta)
+        st = self.state
+        self.stats.before_start += 1
+        state = wire.State(
+            self._headers.next(), point=(px, py), radius=float(pose.radius),
+            weight=float(st.weight.w), delta=float(self.agent.delta(st)), neighbours=(),
+            target=(px, py), k_hat=(float(st.k_hat[0]), float(st.k_hat[1])), area=0.0,
+            mass=0.0, cost=0.0)
+        return TickResult([self.stop_message(), (self._keys["state"], wire.encode(state))],
+                          False, 0.0, 0.0, 0)
+
     # -- diagnostics ------------------------------------------------------------------------
 
     def status_values(self, extra: dict[str, float | int] | None = None) -> dict[str, float | int]:
         """Counters and figures for a status message."""
         s = self.stats
         vals: dict[str, float | int] = {
-            "steps": s.steps, "no_pose": s.no_pose, "step_errors": s.step_errors,
+            "steps": s.steps, "no_pose": s.no_pose, "before_start": s.before_start,
+            "step_errors": s.step_errors,
             "duplicate_id": s.duplicate_id, "unpaired": s.unpaired,
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,

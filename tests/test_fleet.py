@@ -127,6 +127,9 @@ def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     reasons = {k for a in f["agents"].values() for k, v in a.items()
                if k.startswith("rej_") and v} | {k for k, v in f["world"]["rejected"].items() if v}
     assert reasons <= {"rej_replay", "replay"}, (reasons, f["agents"], f["world"]["rejected"])
+    # Before scenario time 0 the world held the robots and published their poses, and the
+    # agents told each other where they start (robot 3's second process began late).
+    assert f["agents"]["1"]["before_start"] > 0 and f["agents"]["2"]["before_start"] > 0
     assert f["gossip_latency_ms"]["p50"] is not None
     assert f["gossip_latency_ms"]["p50"] >= 5.0  # the emulated 5-15 ms latency is applied
     out = {o["kind"]: o for o in f["fault_outcomes"]}

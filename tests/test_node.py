@@ -169,3 +169,23 @@ def test_world_reports_the_command_its_twist_came_from():
     poses = {wire.decode(d).header.id: wire.decode(d) for _, d in node.pose_messages(
         node.measured())}
     assert poses[1].cmd_seq == 41 and poses[2].cmd_seq == -2  # robot 2 never had a command
+
+
+def test_before_time_zero_the_robot_is_held_and_its_start_told():
+    """Before a launcher's common start every agent publishes where it starts, so that the
+    first step sees the whole fleet, as the lockstep world's step 0 does."""
+    a, b = _node(1, epoch=11), _node(2, epoch=22)
+    rb = b.tick(-0.4, poses=[(*_pose(2, 6.0, 6.0, th=np.pi / 2), -0.4)])
+    assert not rb.stepped and b.stats.steps == 0 and b.stats.before_start == 1
+    cmd, = _published(rb, "cmd")
+    assert (cmd.v, cmd.omega) == (0.0, 0.0)
+    told, = _published(rb, "state")
+    l = b.agent.params.control.l
+    assert told.point == pytest.approx((6.0, 6.0 + l))  # P, l ahead of the wheels' axis
+    assert (told.weight, told.area) == (0.0, 0.0)
+    assert told.delta == pytest.approx(b.agent.delta(b.state))
+    assert b.state.time is None  # nothing was integrated
+    gossip = [(k, d, -0.3) for k, d in rb.publish if k.endswith("/state")]
+    ra = a.tick(0.0, gossip=gossip, poses=[(*_pose(1, 2.0, 2.0), -0.1)])
+    assert ra.stepped and ra.neighbours == 1
+    assert _published(ra, "state")[0].neighbours == (2,)
