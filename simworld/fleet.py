@@ -357,10 +357,12 @@ class Fleet:
                 if f.kind == "freeze" and phase == "end":
                     self._do_fault(f, phase)
         finally:
-            if bus is not None:
-                bus.close()
-            self.say("stopping the agents, then the world (it writes the outputs)")
-            exits = self.stop_all()
+            try:
+                if bus is not None:
+                    bus.close()
+            finally:  # the children are stopped whatever happened above
+                self.say("stopping the agents, then the world (it writes the outputs)")
+                exits = self.stop_all()
         summary_path = self.out / "summary.json"
         if not summary_path.is_file():
             raise FleetError(f"the world wrote no summary (log: {self.out / 'logs' / 'world.log'})")

@@ -14,12 +14,15 @@ from __future__ import annotations
 import heapq
 import itertools
 import json
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger("swarm.transport")
 
 #: Distinct keys an inbox holds at most (a flood of random keys cannot grow memory).
 MAX_KEYS = 4096
@@ -278,6 +281,8 @@ class Bus:
         if self.session is not None:
             try:
                 self.session.close()
+            except Exception as exc:  # zenoh's close can time out under load: we are leaving
+                log.warning("the Zenoh session did not close cleanly: %s", exc)
             finally:
                 self.session = None
 

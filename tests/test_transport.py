@@ -98,3 +98,23 @@ def test_two_peers_on_loopback_exchange_samples_and_see_liveliness():
     finally:
         a.close()
         b.close()
+
+
+def test_a_session_close_that_times_out_is_logged_not_raised(caplog):
+    class Stuck:
+        def close(self):
+            raise RuntimeError("close operation timed out!")
+
+    class Declared:
+        undeclared = False
+
+        def undeclare(self):
+            self.undeclared = True
+
+    d = Declared()
+    bus = Bus(Stuck(), [d])
+    with caplog.at_level("WARNING", logger="swarm.transport"):
+        bus.close()
+    assert d.undeclared and bus.session is None
+    assert "did not close cleanly" in caplog.text
+    bus.close()  # idempotent
