@@ -46,6 +46,13 @@ log = logging.getLogger("simworld.fleet")
 START_MARGIN_S = 1.0
 #: Seconds a process gets to exit after SIGTERM before SIGKILL.
 GRACE_S = 10.0
+#: Zenoh runtime of the children (``ZENOH_RUNTIME``, unless the caller set one): every runtime
+#: on one worker thread. With 16 processes on 2 cores, zenoh's default pools (rx, tx, net, acc,
+#: app threads in each process) only add threads that compete for the cores: measured on
+#: paper-15, gossip p99 8.8-9.6 ms with the defaults and 5.7 ms with this, and 8.7% of a core
+#: per agent instead of 9.6%.
+CHILD_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), "
+                       "acc: (handover: app), tx: (handover: app), net: (handover: app))")
 
 
 class FleetError(RuntimeError):
@@ -142,6 +149,7 @@ class Fleet:
         path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
         f = open(path, "ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.setdefault("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)
         popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  env=env, start_new_session=True)
         f.close()

@@ -1,6 +1,7 @@
 """Real processes on loopback: one agent process against a test drive, and a whole fleet with
 process faults and an impaired network (simworld fleet)."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -113,8 +114,21 @@ robot = 4
 def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     path = _short_faults_scenario(tmp_path)
     sc = load_scenario(path)
-    fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=False)
+    runtimes = {}
+
+    def progress(t, total, view):  # each child's Zenoh runtime, read once while it runs
+        for c in fleet.children:
+            if c.log_path.stem not in runtimes and c.popen.poll() is None:
+                env = Path(f"/proc/{c.popen.pid}/environ").read_bytes().split(b"\0")
+                runtimes[c.log_path.stem] = [e for e in env if e.startswith(b"ZENOH_RUNTIME=")]
+
+    fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=False,
+                  progress=progress)
     summary = fleet.run()
+    from simworld.fleet import CHILD_ZENOH_RUNTIME
+    want = os.environ.get("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)  # a caller's own one wins
+    assert runtimes and all(v == [b"ZENOH_RUNTIME=" + want.encode()]
+                            for v in runtimes.values()), runtimes
     pids = [c.popen.pid for c in fleet.children]
     assert len(pids) == 1 + 4 + 1  # world, four agents, robot 3 restarted once
     assert all(_gone(p) for p in pids), "a process was left behind"
