@@ -29,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
+from simworld.experiments.runner import coverage_series, final_value  # noqa: E402
 from simworld.faults import ProcessFault  # noqa: E402
 from simworld.fleet import Fleet  # noqa: E402
 from simworld.lockstep import run_lockstep  # noqa: E402
@@ -138,6 +139,23 @@ def loop_figures(summary: dict, sampler: Sampler) -> dict:
     }
 
 
+def final_h0(ts) -> float:
+    """Final coverage cost H0 (weights' constant term removed, docs/experiments.md) of a run's
+    time series (a timeseries.npz or a lockstep Recording)."""
+    get = ts.__getitem__ if hasattr(ts, "files") else lambda k: getattr(ts, k)
+    t, _, h0 = coverage_series({k: get(k) for k in ("t", "cost", "weights", "masses")})
+    return final_value(t, h0)
+
+
+def nudged(sc, eps: float, seed: int):
+    """``sc`` with every robot's start moved by a seeded Gaussian of ``eps`` m per axis."""
+    rng = np.random.default_rng(seed)
+    robots = tuple(replace(r, pose=(r.pose[0] + eps * rng.standard_normal(),
+                                    r.pose[1] + eps * rng.standard_normal(), r.pose[2]))
+                   for r in sc.robots)
+    return replace(sc, robots=robots)
+
+
 def check(name: str, value: float, target: float, unit: str, lower_is_better=True) -> bool:
     ok = value <= target if lower_is_better else value >= target
     print(f"  {'PASS' if ok else 'FAIL'}  {name}: {value:.3g} {unit} (target "
@@ -210,10 +228,20 @@ def main() -> int:
     ok &= check("final positions, fleet vs lockstep (max)", dpos, 0.05, "m")
     ok &= check("region ratios, fleet vs lockstep (max)", dratio, 0.01, "")
     # The same comparison, invariant to which centroidal equilibrium was reached: robot 1's
-    # share (the degraded one) and the sorted shares of the others.
+    # share (the degraded one), the sorted shares of the others, and the coverage cost H0.
     sorted_gap = float(np.abs(np.sort(fleet_ratio[1:]) - np.sort(lock_ratio[1:])).max())
+    h0_fleet = final_h0(np.load(tmp / "plain" / "timeseries.npz"))
+    h0_lock = final_h0(rec)
     print(f"  (equilibrium-invariant: robot 1's ratio {fleet_ratio[0]:.4f} against "
-          f"{lock_ratio[0]:.4f}; the others' sorted ratios within {sorted_gap:.4f})")
+          f"{lock_ratio[0]:.4f}; the others' sorted ratios within {sorted_gap:.4f}; final "
+          f"cost H0 {h0_fleet:.4f} against {h0_lock:.4f}, {100 * (h0_fleet / h0_lock - 1):+.2f}%)")
+    # Baseline: the lockstep world against itself with every start moved by about 1 cm, less
+    # than the fleet's own timing moves the robots (a control period at 0.65 m/s is 3 cm).
+    moved = nudged(sc, 0.01, seed=0)
+    rec_m = run_lockstep(moved, duration_s=args.duration)
+    print(f"  baseline, lockstep against lockstep with the starts moved 1 cm: positions "
+          f"{float(np.hypot(*(rec_m.points[-1] - lock_pos).T).max()):.3g} m, ratios "
+          f"{float(np.abs(rec_m.areas[-1] - rec.areas[-1]).max() / rec.workspace.area):.3g}")
 
     # paper-15 has many centroidal equilibria, and an asynchronous fleet may settle in another
     # one than the lockstep world; turtlebot-2's equilibrium is unique.
@@ -256,7 +284,8 @@ def main() -> int:
         g = loop_figures(summary_s, sampler_s)
         print(f"  periods {g['periods']}, misses {g['misses']}; gossip p50 {g['p50_ms']:.2f} ms, "
               f"p99 {g['p99_ms']:.2f} ms; RSS per agent {g['rss_median_mb']:.0f} MB; CPU per "
-              f"agent {g['cpu_agent_percent']:.1f}%")
+              f"agent {g['cpu_agent_percent']:.1f}%, world {g['cpu_world_percent']:.1f}%; world "
+              f"late ticks {g['world_late_ticks']}, max lag {g['world_max_lag_ms']:.0f} ms")
         check("stretch: missed deadlines", g["miss_percent"], 1.0, "%")
     print(f"outputs in {tmp}")
     return 0 if ok else 1
