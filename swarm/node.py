@@ -19,6 +19,7 @@ import numpy as np
 
 from . import keys, wire
 from .agent import Agent, AgentState
+from .control import offset_point
 from .neighbours import NeighbourTable
 from .ratelog import RejectionLog
 
@@ -214,9 +215,8 @@ class AgentNode:
         """Before scenario time 0 (a launcher's common start): hold the robot and tell the
         neighbours where it is, without stepping. Every agent then knows every other's initial
         point, weight and delta when the first step comes, as in the lockstep world's step 0."""
-        l = self.agent.params.control.l
-        px = pose.x + l * math.cos(pose.theta)
-        py = pose.y + l * math.sin(pose.theta)
+        px, py = (float(v) for v in offset_point((pose.x, pose.y, pose.theta),
+                                                  self.agent.params.control.l))
         st = self.state
         self.stats.before_start += 1
         state = wire.State(
