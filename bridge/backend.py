@@ -43,6 +43,17 @@ class BackendBase:
             log.exception("reading the agent link failed")
         return cmd, alive, fix
 
+    def _publish_feedback(self, pose, events: list[tuple[str, str]]) -> None:
+        """Publish a new odometry pose (the core's tuple, or None) and then the core's events;
+        transport trouble is counted and logged, never raised into the robot loop."""
+        if pose is not None:
+            try:
+                self.link.publish_pose(*pose)
+            except Exception:  # noqa: BLE001 - transport trouble must not stop the robot loop
+                self.stats.publish_errors += 1
+                log.exception("publish_pose failed")
+        self._publish_events(events)
+
     def _publish_events(self, events: list[tuple[str, str]]) -> None:
         """Log and publish the core's events (bumper, cliff, watchdog...); failures counted."""
         for kind, detail in events:

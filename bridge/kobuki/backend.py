@@ -117,13 +117,7 @@ class KobukiBackend(BackendBase):
                 self._gain_tries -= 1
                 self.driver.write(frame(get_controller_gain_payload()))
             events = self.core.drain_events()
-        if pose is not None:
-            try:
-                self.link.publish_pose(*pose)
-            except Exception:  # noqa: BLE001 - transport trouble must not stop the robot loop
-                self.stats.publish_errors += 1
-                log.exception("publish_pose failed")
-        self._publish_events(events)
+        self._publish_feedback(pose, events)
 
     def _on_device(self, state: str, detail: str, t: float) -> None:
         with self._lock:

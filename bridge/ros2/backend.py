@@ -200,13 +200,7 @@ class Ros2Backend(BackendBase):
             pose = self.core.on_odometry(p.position.x, p.position.y, yaw_of(p.orientation),
                                          tw.linear.x, tw.angular.z, t)
             events = self.core.drain_events()
-        if pose is not None:
-            try:
-                self.link.publish_pose(*pose)
-            except Exception:  # noqa: BLE001 - transport trouble must not stop the robot loop
-                self.stats.publish_errors += 1
-                log.exception("publish_pose failed")
-        self._publish_events(events)
+        self._publish_feedback(pose, events)
 
     # -- control thread -------------------------------------------------------------------------
     def _control_loop(self) -> None:
