@@ -32,6 +32,11 @@ def check_fleet(fleet: str) -> str:
     return fleet
 
 
+def _known(what: str, name: str, allowed: tuple[str, ...]) -> None:
+    if name not in allowed:
+        raise ValueError(f"unknown {what} {name!r} (one of {', '.join(allowed)})")
+
+
 def robot_prefix(fleet: str, robot: int) -> str:
     """``swarm/<fleet>/<robot>``: everything robot ``robot`` publishes is below it."""
     return f"{PREFIX}/{check_fleet(fleet)}/{int(robot)}"
@@ -39,29 +44,25 @@ def robot_prefix(fleet: str, robot: int) -> str:
 
 def topic(fleet: str, robot: int, name: str) -> str:
     """Key of topic ``name`` of robot ``robot``."""
-    if name not in TOPICS:
-        raise ValueError(f"unknown topic {name!r} (one of {', '.join(TOPICS)})")
+    _known("topic", name, TOPICS)
     return f"{robot_prefix(fleet, robot)}/{name}"
 
 
 def every(fleet: str, name: str) -> str:
     """Key expression matching topic ``name`` of every robot of the fleet."""
-    if name not in TOPICS:
-        raise ValueError(f"unknown topic {name!r} (one of {', '.join(TOPICS)})")
+    _known("topic", name, TOPICS)
     return f"{PREFIX}/{check_fleet(fleet)}/*/{name}"
 
 
 def alive(fleet: str, robot: int, role: str) -> str:
     """Liveliness token key of process ``role`` ("agent" or "drive") of robot ``robot``."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
+    _known("role", role, ROLES)
     return f"{robot_prefix(fleet, robot)}/alive/{role}"
 
 
 def every_alive(fleet: str, role: str) -> str:
     """Key expression matching the liveliness tokens of ``role`` of every robot."""
-    if role not in ROLES:
-        raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
+    _known("role", role, ROLES)
     return f"{PREFIX}/{check_fleet(fleet)}/*/alive/{role}"
 
 
