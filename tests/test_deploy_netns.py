@@ -336,7 +336,7 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
         assert st is not None, (monitor["last_status"].keys(), logs)
         assert st["steps"] > 20, (rid, st)
         assert st["accepted_state"] > 20, (rid, st)   # it hears its two neighbours
-        assert st["neighbours"] >= 1, (rid, st)
+        assert st["neighbours"] >= 1, (rid, st, monitor["last_state"], logs)
         assert st["duplicate_id"] == 0, (rid, st)     # nobody else spoke on its state key
         assert st["rejected"] == 0, (rid, st)         # nothing malformed reached it either
         assert f"swarm/{FLEET}/{rid}/alive/agent" in monitor["alive"]
