@@ -14,7 +14,18 @@ log = logging.getLogger("bridge")
 class BackendBase:
     """Mixin for a backend with ``start()``, ``stop()``, a ``core`` (bridge.core.DriveCore)
     guarded by ``_lock``, a ``link`` (bridge.link.DriveLink), a ``clock()`` (s), a ``_stop``
-    event and a ``stats`` dataclass with ``link_errors`` and ``publish_errors``."""
+    event, a ``stats`` dataclass with ``link_errors`` and ``publish_errors``, and
+    ``_send_locked(t)`` that sends the core's current command to the robot."""
+
+    def _send_shutdown_stop(self) -> None:
+        """The first half of ``stop()``: the core's shutdown stop, sent twice, and its events."""
+        with self._lock:
+            self.core.shutdown()
+            now = self.clock()
+            for _ in range(2):
+                self._send_locked(now)
+            events = self.core.drain_events()
+        self._publish_events(events)
 
     def _await_link(self, tick: float) -> bool:
         """Sleep until a command arrives or just after the core's command deadline, at most

@@ -70,13 +70,7 @@ class KobukiBackend(BackendBase):
 
     def stop(self) -> None:
         """Stop the robot (shutdown stop sent twice), then end both threads and close the port."""
-        with self._lock:
-            self.core.shutdown()
-            now = self.clock()
-            for _ in range(2):
-                self._send_locked(now)
-            events = self.core.drain_events()
-        self._publish_events(events)
+        self._send_shutdown_stop()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)

@@ -122,13 +122,7 @@ class Ros2Backend(BackendBase):
         """Stop the robot (the shutdown stop, twice, waited for), then end the node."""
         if self._pub is None:
             return
-        with self._lock:
-            self.core.shutdown()
-            now = self.clock()
-            for _ in range(2):
-                self._send_locked(now)
-            events = self.core.drain_events()
-        self._publish_events(events)
+        self._send_shutdown_stop()
         try:
             from rclpy.duration import Duration
 
