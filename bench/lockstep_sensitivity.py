@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
 from simworld.lockstep import run_lockstep  # noqa: E402
-from simworld.scenario import load_scenario  # noqa: E402
+from swarm.mission.scenario import load_scenario  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fleet import nudged  # noqa: E402

@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
 from simworld.lockstep import run_lockstep  # noqa: E402
-from simworld.scenario import RobotSpec, load_scenario  # noqa: E402
+from swarm.mission.scenario import RobotSpec, load_scenario  # noqa: E402
 
 TARGET_PAPER_S = 3.0
 #: paper-15, 60 s, before the columnar neighbour table and the fused agent kernel (commit

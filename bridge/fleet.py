@@ -56,7 +56,7 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
               printer=print) -> int:
     """Run the fleet until ``stop`` is set or ``duration_s`` passed; 0 when every process
     ended cleanly (exit 0)."""
-    from simworld.scenario import load_scenario
+    from swarm.mission.scenario import load_scenario
     from swarm.transport import free_ports
 
     from .kobuki.emulator import KobukiEmulator

@@ -9,7 +9,7 @@ Schema (keys not listed are rejected):
 - ``fleet`` (letters, digits, ``_``, ``-``; the Zenoh key namespace), ``description`` (optional);
 - the scenario, exactly one of: ``scenario = "NAME-or-PATH"`` (a bundled scenario or a TOML path
   relative to the inventory) or a ``[scenario]`` table with the scenario keys of
-  ``simworld/scenario.py`` except ``[[robots]]`` (the robots come from this inventory);
+  ``swarm/mission/scenario.py`` except ``[[robots]]`` (the robots come from this inventory);
 - ``[agent]`` (optional): fleet-wide agent settings of docs/protocol.md (``estimator``,
   ``weight_law``, ``initial_weight``, ``control_hz``, ``status_hz``, ``[agent.timeouts]``);
 - ``[bridge]`` (optional): fleet-wide drive settings (``watchdog_s``, default 0.5);

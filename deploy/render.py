@@ -73,7 +73,7 @@ def scenario_data(inv: Inventory) -> tuple[dict[str, Any], Path | None]:
     """The scenario mapping for the fleet (robots = the inventory's) and the density file it
     needs copied (or None)."""
     if inv.scenario_ref is not None:
-        from simworld.scenario import resolve_scenario
+        from swarm.mission.scenario import resolve_scenario
 
         try:
             path = resolve_scenario(inv.scenario_ref)
@@ -110,7 +110,7 @@ def scenario_data(inv: Inventory) -> tuple[dict[str, Any], Path | None]:
 
 
 def _check_scenario(text: str, density_file: Path | None) -> None:
-    from simworld.scenario import load_scenario
+    from swarm.mission.scenario import load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "scenario.toml"

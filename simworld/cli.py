@@ -144,8 +144,8 @@ def _serve(args) -> int:
 
     from swarm.transport import ZenohSettings
 
-    from . import run as runs
-    from .serve import ServeOptions, serve
+    from simworld import run as runs
+    from simworld.process.server import ServeOptions, serve
 
     logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
     sc = runs.load(args.scenario)
@@ -166,8 +166,8 @@ def _serve(args) -> int:
 def _inject(args) -> int:
     from swarm.transport import ZenohSettings
 
-    from . import run as runs
-    from .inject import run_injector
+    from simworld import run as runs
+    from simworld.fleet.inject import run_injector
 
     try:
         robots = [int(x) for x in args.robots.split(",") if x]
@@ -182,8 +182,8 @@ def _inject(args) -> int:
 
 
 def _fleet(args, progress: bool) -> int:
-    from . import run as runs
-    from .fleet import Fleet, FleetError
+    from simworld import run as runs
+    from simworld.fleet.launcher import Fleet, FleetError
 
     sc = runs.load(args.scenario)
     runs.check_request(args.estimator, args.duration)
@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    from . import run as runs
+    from simworld import run as runs
 
     progress = not getattr(args, "quiet", True)
     prog = f"simworld {args.command}"
@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
                                 mcap=not args.no_mcap))
         elif args.command == "compare":
-            from .report.tables import settling_table
+            from simworld.outputs.report.tables import settling_table
 
             sc = runs.load(args.scenario)
             results = runs.compare(sc, args.duration, args.out, progress=progress,
@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "inject":
             return _inject(args)
         elif args.command == "experiments":
-            from .experiments.cli import experiments
+            from simworld.experiments.cli import experiments
 
             return experiments(args)
         else:

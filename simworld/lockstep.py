@@ -16,53 +16,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.agent import Agent, AgentParams, NeighbourTable
-from swarm.control import ControlParams
-from swarm.geometry import GaussianMixture, RasterDensity, Workspace, workspace_mass
-from swarm.weights import WeightParams
+from swarm.agent import Agent, NeighbourTable
+from swarm.geometry import Workspace, workspace_mass
+from swarm.mission.build import agent_params_of, density_of, workspace_of
 
-from .dynamics import World, offset_point
-from .localisation import LocalisationError
-from .scenario import Scenario
+from simworld.world.dynamics import World, offset_point
+from simworld.world.localisation import LocalisationError
+from swarm.mission.scenario import Scenario
 
 #: Polygon tolerance (m) of the cells kept for replays.
 FRAME_TOL = 1e-3
-
-
-def workspace_of(sc: Scenario) -> Workspace:
-    """The scenario's workspace polygon."""
-    return Workspace(sc.polygon_array())
-
-
-def density_of(sc: Scenario):
-    """The scenario's density as a ``swarm.geometry`` density (None for uniform).
-
-    Scenario Gaussian weights are peak heights (phi = baseline + sum w exp(-d^2 / 2 s^2)); the
-    geometry's are masses of normalised Gaussians, hence the factor 2 pi s^2.
-    """
-    spec = sc.density
-    if spec.kind == "uniform":
-        return None
-    if spec.kind == "gaussian_mixture":
-        return GaussianMixture(spec.means, spec.sigmas,
-                               np.asarray(spec.weights) * 2.0 * np.pi * np.asarray(spec.sigmas) ** 2,
-                               spec.baseline)
-    if spec.kind == "raster":
-        return RasterDensity(spec.values, spec.bounds)
-    raise ValueError(f"density.kind: unknown kind {spec.kind!r}")
-
-
-def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
-                    ) -> AgentParams:
-    """Agent parameters from the scenario's [params] table (paper section 5 names)."""
-    pr = sc.params
-    kp = pr.kp if pr.kp[0] != pr.kp[1] else pr.kp[0]
-    control = ControlParams(kp=kp, l=pr.l, r_robot=pr.r_robot, v_max=pr.v_max,
-                            omega_max=pr.omega_max)
-    est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
-    return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
-                       estimator=estimator, estimator_params=est, period_s=sc.dt,
-                       neighbour_timeout_s=max(1.0, 5 * sc.dt))
 
 
 @dataclass

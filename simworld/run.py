@@ -13,11 +13,11 @@ from typing import Any, TextIO
 
 from swarm.estimation.registry import ESTIMATOR_NAMES
 
-from .lockstep import Recording, run_lockstep
-from .report.docs import replace_section, results_section
-from .report.files import write_run_outputs
-from .report.progress import Progress
-from .scenario import Scenario, load_scenario
+from simworld.lockstep import Recording, run_lockstep
+from simworld.outputs.report.docs import replace_section, results_section
+from simworld.outputs.report.files import write_run_outputs
+from simworld.outputs.report.progress import Progress
+from swarm.mission.scenario import Scenario, load_scenario
 
 DEFAULT_OUT = Path("out")
 

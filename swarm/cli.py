@@ -128,8 +128,8 @@ def _view(args) -> int:
     """The live view until SIGINT/SIGTERM; 2 for bad arguments."""
     import logging
 
-    from simworld.live import ViewOptions, run_view
-    from simworld.scenario import load_scenario
+    from simworld.outputs.live import ViewOptions, run_view
+    from swarm.mission.scenario import load_scenario
     from swarm.transport import ZenohSettings
 
     logging.basicConfig(level=args.log_level.upper(),

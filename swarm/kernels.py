@@ -20,7 +20,7 @@ agent never loads numba even on its first start. It writes
 file), numba's, llvmlite's, numpy's and Python's versions and the CPU: an edit to any callee
 gives a new build, never a stale one. It needs a C compiler (gcc) and Python's headers, and takes
 about a minute. A lock file makes concurrent builders wait for one build. The fleet launcher
-builds it before starting the agents (``simworld.fleet.warm_caches``); an agent that finds none
+builds it before starting the agents (``simworld.fleet.launcher.warm_caches``); an agent that finds none
 starts the build itself, and its kernels wait for it on their first call (the warm-up step). If
 the build cannot be made or loaded, the agent logs why and numba compiles its kernels (same
 results, more memory).
@@ -239,11 +239,22 @@ def _decorate(f, kwargs):
     return k
 
 
+def numba_cache_dir() -> Path:
+    """Where numba's JIT keeps its compiled kernels: ``numba/`` in :func:`cache_dir`. Never next
+    to the sources, which for a regular install is site-packages: files written there outlive an
+    uninstall and turn ``site-packages/swarm`` into a namespace package that shadows a later
+    editable install. ``NUMBA_CACHE_DIR`` in the environment still wins."""
+    return cache_dir() / "numba"
+
+
 def _jit(**kwargs):
     global _numba_njit
     if _numba_njit is None:
+        import numba
         from numba import njit as numba_njit
 
+        if not numba.config.CACHE_DIR:
+            numba.config.CACHE_DIR = str(numba_cache_dir())
         _numba_njit = numba_njit
     return _numba_njit(**(kwargs or {"cache": True}))
 

@@ -114,8 +114,8 @@ def warm_up(agent: Agent) -> None:
 
 def build_agent(cfg: AgentConfig):
     """The Agent of ``cfg`` and its scenario (workspace, density, params)."""
-    from simworld.lockstep import agent_params_of, density_of, workspace_of
-    from simworld.scenario import load_scenario
+    from swarm.mission.build import agent_params_of, density_of, workspace_of
+    from swarm.mission.scenario import load_scenario
 
     sc = load_scenario(cfg.scenario_ref())
     params = agent_params_of(sc, cfg.estimator, cfg.weight_law)

@@ -138,7 +138,7 @@ def lockstep_cases() -> dict[str, np.ndarray]:
     """Short lockstep runs (the world's kernels stay on the JIT; the agents' come from the build
     in ``aot`` mode): every recorded series."""
     from simworld.lockstep import run_lockstep
-    from simworld.scenario import load_scenario
+    from swarm.mission.scenario import load_scenario
 
     out: dict[str, np.ndarray] = {}
     for name, est, dur in (("paper-15", "hnn", 4.0), ("hotspot-15", "base", 1.0)):

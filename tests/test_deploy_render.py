@@ -170,7 +170,7 @@ def test_every_rendered_zenoh_config_loads(example):
 
 def test_agent_config_is_what_swarm_agent_reads(example):
     from swarm.config import load_agent_config
-    from simworld.scenario import load_scenario
+    from swarm.mission.scenario import load_scenario
 
     inv, res, _ = example
     b = res.bundles[3]                              # robot 4, with an agent override

@@ -4,8 +4,8 @@ import time
 
 import numpy as np
 
-from simworld.drive import WorldNode
-from simworld.scenario import load_scenario
+from simworld.process.drive import WorldNode
+from swarm.mission.scenario import load_scenario
 from swarm import keys, wire
 
 FLEET = "t"

@@ -1,4 +1,4 @@
-"""Tests of simworld.dynamics: exact unicycle integration, eq. 14, the actuation gain, limits."""
+"""Tests of simworld.world.dynamics: exact unicycle integration, eq. 14, the actuation gain, limits."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from simworld.dynamics import (
+from simworld.world.dynamics import (
     World,
     actuate,
     apply_actuation_gain,

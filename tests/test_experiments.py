@@ -14,7 +14,7 @@ from simworld.experiments.runner import finish, reconverge_time, scenario_table
 from simworld.experiments.suite import (KINDS, Run, SuiteError, expand, fault_tables, load_suite,
                                         parse_suite)
 from swarm.tomlw import dumps
-from simworld.scenario import parse_scenario
+from swarm.mission.scenario import parse_scenario
 
 
 def _suite(**over):

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from simworld.dynamics import World, actuate, integrate_unicycle, step_poses, substep_count
-from simworld.localisation import LocalisationError, squash_to_disk
+from simworld.world.dynamics import World, actuate, integrate_unicycle, step_poses, substep_count
+from simworld.world.localisation import LocalisationError, squash_to_disk
 from swarm.control import ControlParams, collision_guard, unicycle_command
 from swarm.estimation import HnnEstimator, HnnParams, HnnState, Measurement, neuron_flow
 from swarm.estimation.model import as_pair, as_vector2
@@ -329,8 +329,10 @@ def test_weight_step_and_performance_match_the_reference():
             deltas = rng.normal(size=int(rng.integers(0, 8))).tolist()
             mass = float(rng.uniform(0.0, 3.0))
             new = weight_step(state, tuple(k_hat), deltas, 0.05, params, mass)
-            f = float(np.linalg.norm(k_hat))
-            assert performance(k_hat) == f
+            f = performance(k_hat)
+            # numpy's norm is another formula, whose last bit depends on the machine's BLAS
+            # kernel: equal within 2 ulp (relative 4.5e-16).
+            assert f == pytest.approx(float(np.linalg.norm(k_hat)), rel=4.5e-16, abs=0.0)
             gain = params.k_w if law == "paper" else params.k_w / max(mass, params.mass_floor)
             rate = -gain * float(np.sum((state.w - f) - np.asarray(deltas, dtype=float)))
             prev = rate if state.rate is None else state.rate

@@ -13,8 +13,8 @@ import pytest
 
 from procs import gone as _gone
 from procs import wait_for as _wait
-from simworld.fleet import Fleet, warm_caches
-from simworld.scenario import load_scenario, resolve_scenario
+from simworld.fleet.launcher import Fleet, warm_caches
+from swarm.mission.scenario import load_scenario, resolve_scenario
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
@@ -125,7 +125,7 @@ def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=False,
                   progress=progress)
     summary = fleet.run()
-    from simworld.fleet import CHILD_ZENOH_RUNTIME
+    from simworld.fleet.launcher import CHILD_ZENOH_RUNTIME
     want = os.environ.get("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)  # a caller's own one wins
     assert runtimes and all(v == [b"ZENOH_RUNTIME=" + want.encode()]
                             for v in runtimes.values()), runtimes

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from simworld.faults import parse_faults, parse_network
+from swarm.mission.faults import parse_faults, parse_network
 from swarm.impairment import Impairment, LinkSpec, NetworkSpec, Partition, Window
 
 

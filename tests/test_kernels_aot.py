@@ -67,7 +67,7 @@ def test_lockstep_runs_are_identical_bit_for_bit(aot_build, tmp_path):
     aot, meta, err = _run_aot(tmp_path, "lockstep")
     assert meta["bindings"]["swarm.agent._cell_and_command"] == "aot"
     # the world's kernels are not in the build: numba compiles them on their first call
-    assert "simworld.dynamics._step_kernel is not in the ahead-of-time build" in err
+    assert "simworld.world.dynamics._step_kernel is not in the ahead-of-time build" in err
     _compare(aot, aot_cases.lockstep_cases())
 
 
@@ -189,8 +189,8 @@ def test_a_failed_build_leaves_the_kernels_to_the_jit(tmp_path):
 def test_agent_process_runs_without_numba(aot_build, tmp_path):
     """A real ``swarm agent`` process: the build is loaded, numba and llvmlite are not mapped,
     and its RSS is reported (the target, 80 MB, is checked by bench/fleet.py)."""
-    from simworld.fleet import agent_config_text
-    from simworld.scenario import resolve_scenario
+    from simworld.fleet.launcher import agent_config_text
+    from swarm.mission.scenario import resolve_scenario
     from swarm.transport import endpoints, free_ports
 
     start = tmp_path / "start"

@@ -1,4 +1,4 @@
-"""The live view (``swarm view``, ``simworld.live``) as a process: against a test publisher
+"""The live view (``swarm view``, ``simworld.outputs.live``) as a process: against a test publisher
 (gossip and poses of turtlebot-2's two robots), and as the ``--view`` child of a short fleet.
 
 A small Foxglove WebSocket client (the ws-protocol's handshake, ``subscribe`` and binary

@@ -1,4 +1,4 @@
-"""Tests of simworld.localisation: bounded, seeded, time-correlated localisation error."""
+"""Tests of simworld.world.localisation: bounded, seeded, time-correlated localisation error."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from simworld.localisation import LocalisationError, smooth_ou_transition, squash_to_disk
+from simworld.world.localisation import LocalisationError, smooth_ou_transition, squash_to_disk
 
 
 def _run(model: LocalisationError, steps: int, dt: float) -> np.ndarray:

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from simworld.lockstep import density_of, run_lockstep
-from simworld.scenario import load_scenario
+from simworld.lockstep import run_lockstep
+from swarm.mission.build import density_of
+from swarm.mission.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

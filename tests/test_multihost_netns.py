@@ -14,7 +14,7 @@ Two variants of discovery:
 
 Both must discover each other (every agent's state lists the two others as neighbours, and each
 agent accepts the others' states) and converge (|C - P| of every robot below 0.1 m for 1 s; it
-starts 0.7-0.9 m away). The processes are started like the fleet launcher does (``simworld.fleet``):
+starts 0.7-0.9 m away). The processes are started like the fleet launcher does (``simworld.fleet.launcher``):
 agents wait for a start file, written once every ``alive/agent`` and ``alive/drive`` token is
 seen. Every process is
 ended by PID; one that is left running, or a namespace or veth left behind, fails the test.
@@ -142,8 +142,8 @@ def _gap(s: wire.State) -> float:
 
 @pytest.mark.parametrize("discovery", ["multicast", "static"])
 def test_agents_on_three_hosts_discover_each_other_and_converge(lab, tmp_path, discovery):
-    from simworld.fleet import warm_caches
-    from simworld.scenario import load_scenario
+    from simworld.fleet.launcher import warm_caches
+    from swarm.mission.scenario import load_scenario
 
     multicast = discovery == "multicast"
     fleet = f"mh{lab.tag}"

@@ -6,8 +6,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from simworld.lockstep import agent_params_of, workspace_of
-from simworld.scenario import load_scenario
+from swarm.mission.build import agent_params_of, workspace_of
+from swarm.mission.scenario import load_scenario
 from swarm import keys, wire
 from swarm.agent import Agent
 from swarm.node import AgentNode
@@ -160,8 +160,8 @@ def test_estimator_takes_only_twists_of_the_last_command():
 def test_world_reports_the_command_its_twist_came_from():
     import time as _time
 
-    from simworld.drive import WorldNode
-    from simworld.scenario import load_scenario as _load
+    from simworld.process.drive import WorldNode
+    from swarm.mission.scenario import load_scenario as _load
 
     node = WorldNode(_load("turtlebot-2"), FLEET, 1 / 60, 1, _time.time)
     cmd = wire.Cmd(wire.Header(1, 9, 41, 0.0), 0.1, 0.0)

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from simworld.cli import main
-from simworld.report.docs import BEGIN, END, replace_section
-from simworld.report.progress import Progress, progress_text
-from simworld.report.ratios import (first_over_others, neutral_ratio, paper_first_over_others,
+from simworld.outputs.report.docs import BEGIN, END, replace_section
+from simworld.outputs.report.progress import Progress, progress_text
+from simworld.outputs.report.ratios import (first_over_others, neutral_ratio, paper_first_over_others,
                                     region_ratios)
-from simworld.report.settling import (ESTIMATE_BAND, delta_disagreement, estimate_error,
+from simworld.outputs.report.settling import (ESTIMATE_BAND, delta_disagreement, estimate_error,
                                       position_band, settling_time, settling_times, weights_band)
-from simworld.report.tables import region_ratio_table, settling_table
-from simworld.report.timeseries import frame_cells, frames_flat
+from simworld.outputs.report.tables import region_ratio_table, settling_table
+from simworld.outputs.report.timeseries import frame_cells, frames_flat
 from simworld.run import load, run
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -1,4 +1,4 @@
-"""Tests of simworld.scenario: bundled scenarios, the schema, and named errors for bad input."""
+"""Tests of swarm.mission.scenario: bundled scenarios, the schema, and named errors for bad input."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simworld.scenario import (
+from swarm.mission.scenario import (
     GaussianMixtureSpec,
     RasterDensitySpec,
     UniformDensitySpec,

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .suite import SuiteError, load_suite
+from simworld.experiments.suite import SuiteError, load_suite
 
 
 def command_line(args) -> str:
@@ -34,8 +34,8 @@ def experiments(args) -> int:
     """The subcommand: exit 0 when every run passed, 1 when one failed, 2 on bad input."""
     from simworld.run import DEFAULT_OUT, RunError
 
-    from .report import write_report
-    from .runner import refinish, resume, run_suite, write_results
+    from simworld.experiments.report import write_report
+    from simworld.experiments.runner import refinish, resume, run_suite, write_results
 
     try:
         suite = load_suite(args.suite)

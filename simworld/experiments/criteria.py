@@ -4,8 +4,8 @@ stopped it, and no robot faster than v_max."""
 
 from __future__ import annotations
 
-from .runner import COST_TOL
-from .suite import Run
+from simworld.experiments.runner import COST_TOL
+from simworld.experiments.suite import Run
 
 #: Loss probability and latency (s) up to which the final cost must be within COST_TOL; beyond,
 #: the cost is reported as a curve, not judged.

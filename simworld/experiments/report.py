@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .criteria import (COMMON, JITTER_TARGET_S, LATENCY_TARGET_S, LOSS_TARGET, SERIAL_LIMIT_MS,
+from simworld.experiments.criteria import (COMMON, JITTER_TARGET_S, LATENCY_TARGET_S, LOSS_TARGET, SERIAL_LIMIT_MS,
                        TEXT)
-from .runner import COST_TOL, FINAL_WINDOW_S, coverage_series
+from simworld.experiments.runner import COST_TOL, FINAL_WINDOW_S, coverage_series
 
 _ORDER = ("none", "loss", "latency", "jitter", "partition", "kill", "freeze", "restart",
           "duplicate_id", "spoof", "nan_state", "flood", "serial_loss")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .suite import Run, Suite, expand, fault_tables
+from simworld.experiments.suite import Run, Suite, expand, fault_tables
 from swarm.tomlw import dumps
 
 #: Relative final-cost tolerance against the fault-free run of the same seed.
@@ -52,7 +52,7 @@ def scenario_table(suite: Suite, run: Run) -> dict:
     """The scenario mapping of one run: the suite's base scenario with its own ``[network]`` and
     ``[[faults]]`` removed (a perfect network unless the run's fault says otherwise), the seed
     offset by the run's seed index, the suite's duration, and the run's fault."""
-    from simworld.scenario import resolve_scenario
+    from swarm.mission.scenario import resolve_scenario
 
     path = resolve_scenario(suite.scenario)
     data = tomllib.loads(path.read_text())
@@ -137,8 +137,8 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
 
 def run_fleet(suite: Suite, run: Run, out: Path) -> dict:
     """One fleet run in ``out``; returns its raw metrics."""
-    from simworld.fleet import Fleet
-    from simworld.scenario import load_scenario
+    from simworld.fleet.launcher import Fleet
+    from swarm.mission.scenario import load_scenario
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scenario.toml"
@@ -164,7 +164,7 @@ def run_one(job: dict) -> dict:
            "seed_index": run.seed_index, "dir": str(out)}
     try:
         if run.kind == "serial_loss":
-            from .serial import run_serial
+            from simworld.experiments.serial import run_serial
 
             row["raw"] = run_serial(run, out, suite)
         else:
@@ -225,7 +225,7 @@ def kill_reconverge_time(ts, run: Run, detect_s: float | None) -> float | None:
 
 def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list[dict]:
     """Add the baseline comparisons and the verdicts to every row (in place; returned)."""
-    from .criteria import judge
+    from simworld.experiments.criteria import judge
 
     base = {r["seed_index"]: r for r in rows if r["fault"] == "none" and "raw" in r}
     for row in rows:
@@ -349,8 +349,8 @@ def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: i
 def _warm(suite: Suite) -> None:
     """Compile or load the numeric kernels once before the pool starts, so that parallel
     workers do not all compile them at the same time on a fresh machine."""
-    from simworld.fleet import warm_caches
-    from simworld.scenario import load_scenario
+    from simworld.fleet.launcher import warm_caches
+    from swarm.mission.scenario import load_scenario
 
     warm_caches(load_scenario(suite.scenario), "hnn")
 

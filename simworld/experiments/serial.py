@@ -39,7 +39,7 @@ from pathlib import Path
 from swarm import keys, wire
 from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
-from .suite import Run, Suite
+from simworld.experiments.suite import Run, Suite
 from swarm.tomlw import dumps
 
 COMMAND_TIMEOUT_S = 0.5
@@ -85,7 +85,7 @@ def _wait(pred, timeout: float, step: float = 0.005):
 
 
 def _scenario(suite: Suite) -> dict:
-    from simworld.scenario import resolve_scenario
+    from swarm.mission.scenario import resolve_scenario
     import tomllib
 
     data = tomllib.loads(resolve_scenario(suite.scenario).read_text())

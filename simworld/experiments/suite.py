@@ -254,7 +254,7 @@ def parse_suite(data: Mapping[str, Any], path: Path | None = None) -> Suite:
 
 def suite_dirs() -> tuple[Path, ...]:
     """Folders searched for bundled suites: ``suites/`` in each scenario folder."""
-    from simworld.scenario import scenario_dirs
+    from swarm.mission.scenario import scenario_dirs
 
     return tuple(d / "suites" for d in scenario_dirs() if (d / "suites").is_dir())
 

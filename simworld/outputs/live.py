@@ -9,8 +9,8 @@ publishes nothing and declares no token. A few times a second it:
    replays; a robot counts as present while its newest state is younger than ``stale_s`` and its
    ``alive/agent`` token did not go after it;
 2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
-   as the world's recorder does for the replays (``simworld.recorder``);
-3. logs the same scene messages as the MCAP replay (``simworld.mcap_export.SceneBuilder``):
+   as the world's recorder does for the replays (``simworld.process.recorder``);
+3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
    ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells`` and
    ``/metrics``, to a Foxglove WebSocket server (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
 4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``).
@@ -34,9 +34,9 @@ import numpy as np
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
-from .scenario import Scenario
+from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.live")
+log = logging.getLogger("simworld.outputs.live")
 
 TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
 
@@ -72,7 +72,7 @@ class LiveState:
 
     def __init__(self, sc: Scenario, fleet: str, stale_s: float = 1.0,
                  clock=time.monotonic) -> None:
-        from .lockstep import workspace_of
+        from swarm.mission.build import workspace_of
 
         self.sc = sc
         self.fleet = keys.check_fleet(fleet)
@@ -119,7 +119,7 @@ class LiveState:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
         from swarm.geometry import gpvd_cells
 
-        from .dynamics import offset_point
+        from simworld.world.dynamics import offset_point
 
         pts = offset_point(self.sc.poses(), self.sc.params.l)
         gpvd_cells(pts, np.asarray(self.sc.radii(), dtype=float), np.zeros(len(self.ids)),
@@ -163,8 +163,8 @@ class FoxgloveSink:
         import foxglove
         from foxglove.channels import SceneUpdateChannel
 
-        from .lockstep import workspace_of
-        from .mcap_export import METRICS_SCHEMA, SceneBuilder
+        from swarm.mission.build import workspace_of
+        from simworld.outputs.mcap import METRICS_SCHEMA, SceneBuilder
 
         self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
                                   workspace_of(sc).vertices)
@@ -179,8 +179,8 @@ class FoxgloveSink:
         self.counts = dict.fromkeys(TOPICS, 0)
 
     def publish(self, f: Frame) -> None:
-        from .lockstep import FRAME_TOL
-        from .mcap_export import metrics_fields
+        from simworld.lockstep import FRAME_TOL
+        from simworld.outputs.mcap import metrics_fields
 
         ns = int(f.t * 1e9)
         t = f.t
@@ -213,7 +213,7 @@ class PngSink:
     """
 
     def __init__(self, sc: Scenario, folder: Path, every_s: float = 1.0) -> None:
-        from .lockstep import workspace_of
+        from swarm.mission.build import workspace_of
 
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)

@@ -37,12 +37,10 @@ import math
 import numpy as np
 
 from swarm.kernels import njit
+from swarm.mission.scenario import DEFAULT_TAU_S
 
 STREAM_TAG = 0x4C4F43
 """Constant mixed into the seed so localisation draws a stream of its own ("LOC")."""
-
-DEFAULT_TAU_S = 5.0
-"""Default time constant of each of the two low-pass stages of the error, s."""
 
 _BLOCK = 256  # steps of normal draws buffered per robot at a time (3 axes x 2 stages per step)
 

@@ -4,9 +4,9 @@ Pure builders (``settling``, ``ratios``, ``summary``, ``timeseries``, ``tables``
 figure drawing (``figures``, ``maps``) and the one module that writes a run folder (``files``).
 """
 
-from .files import FIGURES, read_summary, write_run_outputs
-from .settling import Settling, settling_time, settling_times
-from .summary import build_summary
+from simworld.outputs.report.files import FIGURES, read_summary, write_run_outputs
+from simworld.outputs.report.settling import Settling, settling_time, settling_times
+from simworld.outputs.report.summary import build_summary
 
 __all__ = ["FIGURES", "Settling", "build_summary", "read_summary", "settling_time",
            "settling_times", "write_run_outputs"]

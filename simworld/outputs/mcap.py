@@ -31,7 +31,7 @@ from foxglove.messages import (ArrowPrimitive, Color, CylinderPrimitive, LinePri
                                SpherePrimitive, TextPrimitive, Timestamp, Vector3)
 from matplotlib.colors import to_rgba
 
-from .report.plotting import agent_colour
+from simworld.outputs.report.plotting import agent_colour
 
 TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
 FRAME = "world"
@@ -63,7 +63,7 @@ def _ns(t: float) -> int:
 
 
 def _colour(i: int, n: int, alpha: float = 1.0):
-    """The agent's colour in the figures (simworld.report.plotting), as a foxglove Color."""
+    """The agent's colour in the figures (simworld.outputs.report.plotting), as a foxglove Color."""
     r, g, b, _ = to_rgba(agent_colour(i, n))
     return Color(r=r, g=g, b=b, a=alpha)
 
@@ -91,7 +91,7 @@ def _timestamp(t: float):
 class SceneBuilder:
     """Builds the SceneUpdate messages of a fleet (colours and circle shapes precomputed).
 
-    Shared by the MCAP replay (``write_mcap``) and the live view (``simworld.live``). The robots
+    Shared by the MCAP replay (``write_mcap``) and the live view (``simworld.outputs.live``). The robots
     are fixed at construction (their ids, in the scenario's order, which sets the colours); every
     method takes the time ``t`` (s) and arrays with one row per robot. ``present`` (optional, a
     bool per robot) leaves out the robots not known at ``t`` and deletes their entities.

@@ -3,8 +3,8 @@
 ``WorldNode.tick(t, commands)`` takes the command messages that arrived (raw key, payload,
 delivery time), validates them, applies the command watchdog (a robot whose newest command is
 older than ``command_timeout_s`` is driven with (0, 0): "a robot that loses its commands must
-stop"), integrates the unicycles for one sensor period (``simworld.dynamics.World``) and returns
-each robot's measured pose (``simworld.localisation``), ready to publish. Same physics and error
+stop"), integrates the unicycles for one sensor period (``simworld.world.dynamics.World``) and returns
+each robot's measured pose (``simworld.world.localisation``), ready to publish. Same physics and error
 model as the lockstep world.
 """
 
@@ -20,11 +20,11 @@ import numpy as np
 from swarm import keys, wire
 from swarm.ratelog import RejectionLog
 
-from .dynamics import World
-from .localisation import LocalisationError
-from .scenario import Scenario
+from simworld.world.dynamics import World
+from simworld.world.localisation import LocalisationError
+from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.drive")
+log = logging.getLogger("simworld.process.drive")
 
 
 @dataclass

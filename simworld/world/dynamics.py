@@ -35,15 +35,7 @@ import operator
 import numpy as np
 
 from swarm.kernels import njit
-
-TURTLEBOT2_V_MAX = 0.65
-"""Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
-
-TURTLEBOT2_OMEGA_MAX = math.pi
-"""Kobuki angular speed limit, 180 deg/s, rad/s."""
-
-DEFAULT_PHYSICS_HZ = 200.0
-"""Default physics rate, Hz: 10 sub-steps per period at the paper's 20 Hz control rate."""
+from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
 
 _SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error < a^4/120 < 1e-17)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .tables import region_ratio_table, robot1_line, settling_table
+from simworld.outputs.report.tables import region_ratio_table, robot1_line, settling_table
 
 BEGIN = "<!-- BEGIN GENERATED RESULTS (simworld report) -->"
 END = "<!-- END GENERATED RESULTS -->"

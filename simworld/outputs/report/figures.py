@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plotting import agent_colour, agent_legend, pyplot, save
+from simworld.outputs.report.plotting import agent_colour, agent_legend, pyplot, save
 
 
 def _per_agent(path: Path, t: np.ndarray, values: np.ndarray, ids: np.ndarray, title: str,

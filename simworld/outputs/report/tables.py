@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .paper import paper_table
+from simworld.outputs.report.paper import paper_table
 
 
 def _f(x: float | None, fmt: str = ".4f") -> str:

@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .faults import ProcessFault
+from swarm.mission.faults import ProcessFault
 
 #: Fraction of the pre-fault covered area the survivors must cover for "absorbed".
 ABSORBED_FRACTION = 0.98

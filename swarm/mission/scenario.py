@@ -24,14 +24,14 @@ Schema (units m, s, rad; keys not listed are rejected):
   ``v_max`` (default 0.65 m/s, the paper's Turtlebot 2), ``omega_max`` (default pi rad/s, Kobuki's
   180 deg/s) and ``physics_hz`` (default 200 Hz, must be >= ``control_hz``);
 - ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
-  ``heading_bound_rad`` (default 0), see :mod:`simworld.localisation`;
+  ``heading_bound_rad`` (default 0), see :mod:`simworld.world.localisation`;
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
   multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s: a robot with no command for that long stops);
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
-  fleet run, see :mod:`simworld.faults`;
+  fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
   workspace and bodies not overlapping, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
-  :mod:`simworld.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
+  :mod:`simworld.world.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
 
 Where bundled scenarios live: the files are kept in the top-level ``scenarios/`` folder of the
 repository, found relative to this package, which covers a source checkout and the editable install
@@ -54,10 +54,20 @@ from typing import Any, ClassVar, NoReturn, Union
 
 import numpy as np
 
-from simworld.dynamics import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
-from simworld.faults import ProcessFault, parse_faults, parse_network
-from simworld.localisation import DEFAULT_TAU_S
+from swarm.mission.faults import ProcessFault, parse_faults, parse_network
 from swarm.impairment import NetworkSpec
+
+TURTLEBOT2_V_MAX = 0.65
+"""Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
+
+TURTLEBOT2_OMEGA_MAX = math.pi
+"""Kobuki angular speed limit, 180 deg/s, rad/s."""
+
+DEFAULT_PHYSICS_HZ = 200.0
+"""Default physics rate, Hz: 10 sub-steps per period at the paper's 20 Hz control rate."""
+
+DEFAULT_TAU_S = 5.0
+"""Default time constant of each of the two low-pass stages of the localisation error, s."""
 
 INSTALLED_SUBDIR = ("share", "swarm-gpvd", "scenarios")
 """Path below an environment's data prefix where an installed copy of the scenarios is looked for."""
@@ -159,7 +169,7 @@ class Params:
 
 @dataclass(frozen=True)
 class LocalisationSpec:
-    """Parameters of the bounded localisation error (:class:`simworld.localisation.LocalisationError`)."""
+    """Parameters of the bounded localisation error (:class:`simworld.world.localisation.LocalisationError`)."""
 
     tau_s: float = DEFAULT_TAU_S
     spread: float = 1.0
@@ -583,7 +593,7 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
 
 def scenario_dirs() -> tuple[Path, ...]:
     """Existing folders searched for bundled scenarios, in search order (see the module docstring)."""
-    candidates = [Path(__file__).resolve().parent.parent / "scenarios"]
+    candidates = [Path(__file__).resolve().parents[2] / "scenarios"]
     for prefix in (sysconfig.get_path("data"), sys.prefix):
         if prefix:
             candidates.append(Path(prefix).joinpath(*INSTALLED_SUBDIR))

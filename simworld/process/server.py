@@ -4,7 +4,7 @@ It is the drive layer of every simulated robot. It subscribes to each robot's co
 unicycles at the physics rate in real (or scaled) time, and publishes each robot's measured pose
 at the sensor rate. It declares each robot's ``alive/drive`` token and applies the command
 watchdog. Emulated network impairment of the command link (``[network]``, ``[[faults]]``) is
-applied to the commands it receives. It also records the run (``simworld.recorder``) and writes
+applied to the commands it receives. It also records the run (``simworld.process.recorder``) and writes
 the same outputs as ``simworld run`` when stopped: SIGTERM or SIGINT, or the end of
 ``--duration`` followed by a stop signal.
 
@@ -32,12 +32,12 @@ from swarm.impairment import Impairment
 from swarm.runtime import ScenarioClock, await_start_file
 from swarm.transport import Bus, Inbox, ZenohSettings
 
-from .drive import WorldNode
-from .fault_metrics import fault_outcomes
-from .recorder import FleetRecorder
-from .scenario import Scenario
+from simworld.process.drive import WorldNode
+from simworld.fleet.fault_metrics import fault_outcomes
+from simworld.process.recorder import FleetRecorder
+from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.serve")
+log = logging.getLogger("simworld.process.server")
 
 
 @dataclass
@@ -105,7 +105,7 @@ class WorldServer:
     def warm_up(self) -> None:
         """Load (or compile) every numeric kernel the loop uses before saying we are up: the
         world's integrator, the error model and the global cells of the recorder's frames."""
-        from .dynamics import World
+        from simworld.world.dynamics import World
 
         pr = self.sc.params
         w = World(self.sc.poses(), self.sc.gains(), l=pr.l, v_max=pr.v_max,
@@ -202,7 +202,7 @@ class WorldServer:
 
     def write_outputs(self, out_dir: Path) -> dict:
         """summary.json (with ``fleet``: world, per-agent status), time series, figures, MCAP."""
-        from .report.files import write_json, write_run_outputs
+        from simworld.outputs.report.files import write_json, write_run_outputs
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

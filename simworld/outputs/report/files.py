@@ -1,4 +1,4 @@
-"""Writing the outputs of one run into a folder (the only file access of simworld.report)."""
+"""Writing the outputs of one run into a folder (the only file access of simworld.outputs.report)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from . import figures, maps
-from .summary import build_summary
-from .tables import region_ratio_document
-from .timeseries import timeseries_arrays
+from simworld.outputs.report import figures, maps
+from simworld.outputs.report.summary import build_summary
+from simworld.outputs.report.tables import region_ratio_document
+from simworld.outputs.report.timeseries import timeseries_arrays
 
 FIGURES = {
     "fig4_position_error.png": figures.fig_position_error,
@@ -53,7 +53,7 @@ def write_run_outputs(rec, out_dir: str | Path, weight_law: str = "paper",
     for name, draw in FIGURES.items():
         files[name] = draw(rec, out / name)
     if mcap:
-        from ..mcap_export import write_mcap
+        from simworld.outputs.mcap import write_mcap
 
         write_mcap(rec, out / "run.mcap")
         files["run.mcap"] = out / "run.mcap"

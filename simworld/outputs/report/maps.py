@@ -9,7 +9,7 @@ import numpy as np
 
 from swarm.viz.cells import plot_cells
 
-from .plotting import agent_colour, pyplot, save
+from simworld.outputs.report.plotting import agent_colour, pyplot, save
 
 
 def fig_trajectories(rec, path: Path) -> Path:

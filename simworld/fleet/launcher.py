@@ -11,7 +11,7 @@ The launcher:
 5. runs the scenario's process faults (kill, freeze, restart) at their times;
 6. stops the agents and then the world by PID (SIGTERM, then SIGKILL after a grace period);
 7. returns the world's summary.json, extended with the network and loop statistics and the
-   fault outcomes (``simworld.fault_metrics``).
+   fault outcomes (``simworld.fleet.fault_metrics``).
 
 Topology: the world listens on one port. Each agent listens on its own port and connects to the
 world and to the two agents started before it. Zenoh's gossip scouting completes the peer mesh;
@@ -37,10 +37,10 @@ from swarm import keys, wire
 from swarm.tomlw import dumps
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
-from .faults import ProcessFault
-from .scenario import Scenario, resolve_scenario
+from swarm.mission.faults import ProcessFault
+from swarm.mission.scenario import Scenario, resolve_scenario
 
-log = logging.getLogger("simworld.fleet")
+log = logging.getLogger("simworld.fleet.launcher")
 
 #: Seconds between "everyone is up" and scenario time 0.
 START_MARGIN_S = 1.0
@@ -94,8 +94,8 @@ def warm_caches(sc: Scenario, estimator: str) -> float:
     from swarm.agent import Agent
     from swarm.runtime import warm_up
 
-    from .lockstep import agent_params_of, density_of, workspace_of
-    from .serve import ServeOptions, WorldServer
+    from swarm.mission.build import agent_params_of, density_of, workspace_of
+    from simworld.process.server import ServeOptions, WorldServer
 
     t0 = time.monotonic()
     build = None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .paper import paper_table
+from simworld.outputs.report.paper import paper_table
 
 
 def region_ratios(areas: np.ndarray, workspace_area: float) -> np.ndarray:

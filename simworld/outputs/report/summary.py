@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from .ratios import first_over_others, neutral_ratio, paper_first_over_others, region_ratios
-from .settling import settling_times
+from simworld.outputs.report.ratios import first_over_others, neutral_ratio, paper_first_over_others, region_ratios
+from simworld.outputs.report.settling import settling_times
 
 SUMMARY_VERSION = 1
 """Bumped when a key of the summary changes meaning or disappears."""

@@ -1,0 +1,1 @@
+"""What runs leave behind: run reports and figures, MCAP replays and the live view."""

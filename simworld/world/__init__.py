@@ -1,0 +1,1 @@
+"""The simulated world, pure: unicycle dynamics with actuation gains and the localisation error model."""

@@ -1,0 +1,51 @@
+"""The objects a scenario describes: its workspace, its density and the agents' parameters (pure).
+
+The lockstep world, the world process and every robot's agent build them here, so all three run
+the same mission from the same file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.agent import AgentParams
+from swarm.control import ControlParams
+from swarm.geometry import GaussianMixture, RasterDensity, Workspace
+from swarm.mission.scenario import Scenario
+from swarm.weights import WeightParams
+
+
+def workspace_of(sc: Scenario) -> Workspace:
+    """The scenario's workspace polygon."""
+    return Workspace(sc.polygon_array())
+
+
+def density_of(sc: Scenario):
+    """The scenario's density as a ``swarm.geometry`` density (None for uniform).
+
+    Scenario Gaussian weights are peak heights (phi = baseline + sum w exp(-d^2 / 2 s^2)); the
+    geometry's are masses of normalised Gaussians, hence the factor 2 pi s^2.
+    """
+    spec = sc.density
+    if spec.kind == "uniform":
+        return None
+    if spec.kind == "gaussian_mixture":
+        return GaussianMixture(spec.means, spec.sigmas,
+                               np.asarray(spec.weights) * 2.0 * np.pi * np.asarray(spec.sigmas) ** 2,
+                               spec.baseline)
+    if spec.kind == "raster":
+        return RasterDensity(spec.values, spec.bounds)
+    raise ValueError(f"density.kind: unknown kind {spec.kind!r}")
+
+
+def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
+                    ) -> AgentParams:
+    """Agent parameters from the scenario's [params] table (paper section 5 names)."""
+    pr = sc.params
+    kp = pr.kp if pr.kp[0] != pr.kp[1] else pr.kp[0]
+    control = ControlParams(kp=kp, l=pr.l, r_robot=pr.r_robot, v_max=pr.v_max,
+                            omega_max=pr.omega_max)
+    est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
+    return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
+                       estimator=estimator, estimator_params=est, period_s=sc.dt,
+                       neighbour_timeout_s=max(1.0, 5 * sc.dt))
