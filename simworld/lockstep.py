@@ -21,7 +21,7 @@ from swarm.geometry import Workspace, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 
 from simworld.world.dynamics import World, offset_point
-from simworld.world.localisation import LocalisationError
+from simworld.world.localisation import LocalisationNoise
 from swarm.mission.scenario import Scenario
 
 #: Polygon tolerance (m) of the cells kept for replays.
@@ -83,7 +83,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     pr = sc.params
     world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max, omega_max=pr.omega_max,
                   physics_hz=pr.physics_hz)
-    loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
+    loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
                             spread=sc.localisation.spread,
                             heading_bound=sc.localisation.heading_bound_rad,
                             grid_s=sc.dt)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from simworld.world.dynamics import World, actuate, integrate_unicycle, step_poses, substep_count
-from simworld.world.localisation import LocalisationError, squash_to_disk
+from simworld.world.localisation import LocalisationNoise, squash_to_disk
 from swarm.control import ControlParams, collision_guard, unicycle_command
 from swarm.estimation import HnnEstimator, HnnParams, HnnState, Measurement, neuron_flow
 from swarm.estimation.model import as_pair, as_vector2
@@ -396,7 +396,7 @@ def test_step_poses_broadcasts_like_the_reference():
 def test_localisation_measure_matches_the_array_formulas():
     radii = np.array([0.1, 0.0, 0.3, 0.05, 0.2])
     for heading_bound in (0.0, 0.05, math.pi):
-        loc = LocalisationError(radii, seed=3, spread=2.0, heading_bound=heading_bound)
+        loc = LocalisationNoise(radii, seed=3, spread=2.0, heading_bound=heading_bound)
         truth = np.column_stack([np.linspace(0, 4, 5), np.linspace(1, -1, 5), np.linspace(-3.1, 3.1, 5)])
         for _ in range(300):
             loc.advance(0.05)

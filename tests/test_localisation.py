@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from simworld.world.localisation import LocalisationError, smooth_ou_transition, squash_to_disk
+from simworld.world.localisation import LocalisationNoise, smooth_ou_transition, squash_to_disk
 
 
-def _run(model: LocalisationError, steps: int, dt: float) -> np.ndarray:
+def _run(model: LocalisationNoise, steps: int, dt: float) -> np.ndarray:
     out = np.empty((steps, model.n, 2))
     for k in range(steps):
         model.advance(dt)
@@ -21,7 +21,7 @@ def _run(model: LocalisationError, steps: int, dt: float) -> np.ndarray:
 @pytest.mark.parametrize("dt, spread", [(0.05, 1.0), (10.0, 1.0), (0.05, 30.0), (3.0, 1000.0)])
 def test_error_always_inside_the_uncertainty_radius(dt, spread):
     radii = np.array([0.1, 0.1, 0.05, 0.3, 0.0, 1e-3, 0.1, 0.2])
-    model = LocalisationError(radii, seed=4, spread=spread, tau_s=2.0)
+    model = LocalisationNoise(radii, seed=4, spread=spread, tau_s=2.0)
     errors = _run(model, 6000, dt)
     norms = np.linalg.norm(errors, axis=2)
     assert np.all(norms[:, radii > 0] < radii[radii > 0])
@@ -34,7 +34,7 @@ def test_measured_pose_is_within_radius_of_truth():
     rng = np.random.default_rng(0)
     n = 12
     radii = rng.uniform(0.02, 0.2, n)
-    model = LocalisationError(radii, seed=9, heading_bound=0.05)
+    model = LocalisationNoise(radii, seed=9, heading_bound=0.05)
     truth = np.column_stack([rng.uniform(0, 10, n), rng.uniform(0, 10, n), rng.uniform(-math.pi, math.pi, n)])
     for _ in range(2000):
         model.advance(0.05)
@@ -49,7 +49,7 @@ def test_measured_pose_is_within_radius_of_truth():
 
 
 def test_heading_is_exact_by_default():
-    model = LocalisationError([0.1, 0.1], seed=1)
+    model = LocalisationNoise([0.1, 0.1], seed=1)
     truth = np.array([[1.0, 2.0, 0.5], [3.0, 4.0, -1.0]])
     for _ in range(50):
         model.advance(0.1)
@@ -58,24 +58,24 @@ def test_heading_is_exact_by_default():
 
 def test_same_seed_same_errors_other_seed_other_errors():
     radii = [0.1, 0.1, 0.1]
-    a = _run(LocalisationError(radii, seed=123), 300, 0.05)
-    b = _run(LocalisationError(radii, seed=123), 300, 0.05)
-    c = _run(LocalisationError(radii, seed=124), 300, 0.05)
+    a = _run(LocalisationNoise(radii, seed=123), 300, 0.05)
+    b = _run(LocalisationNoise(radii, seed=123), 300, 0.05)
+    c = _run(LocalisationNoise(radii, seed=124), 300, 0.05)
     assert np.array_equal(a, b)
     assert np.min(np.abs(a - c).max(axis=0)) > 1e-3  # every robot differs under the other seed
 
 
 def test_robot_stream_depends_on_its_id_not_on_the_fleet():
-    pair = _run(LocalisationError([0.1, 0.2], seed=5, ids=[3, 7]), 700, 0.05)
-    alone = _run(LocalisationError([0.2], seed=5, ids=[7]), 700, 0.05)
+    pair = _run(LocalisationNoise([0.1, 0.2], seed=5, ids=[3, 7]), 700, 0.05)
+    alone = _run(LocalisationNoise([0.2], seed=5, ids=[7]), 700, 0.05)
     assert np.array_equal(pair[:, 1], alone[:, 0])
-    swapped = _run(LocalisationError([0.2, 0.1], seed=5, ids=[7, 3]), 700, 0.05)
+    swapped = _run(LocalisationNoise([0.2, 0.1], seed=5, ids=[7, 3]), 700, 0.05)
     assert np.array_equal(swapped[:, 0], pair[:, 1]) and np.array_equal(swapped[:, 1], pair[:, 0])
 
 
 def test_error_is_smooth_in_time_and_centred():
     radii = np.full(20, 0.1)
-    model = LocalisationError(radii, seed=77, tau_s=5.0)
+    model = LocalisationNoise(radii, seed=77, tau_s=5.0)
     dt = 0.05
     errors = _run(model, 20000, dt)  # 1000 s = 200 time constants
     first = np.linalg.norm(np.diff(errors, axis=0), axis=2)
@@ -95,8 +95,8 @@ def test_error_is_smooth_in_time_and_centred():
 
 def test_statistics_do_not_depend_on_the_step_size():
     radii = np.full(40, 0.1)
-    fine = _run(LocalisationError(radii, seed=2, tau_s=1.0), 8000, 0.05)  # 400 s
-    coarse = _run(LocalisationError(radii, seed=3, tau_s=1.0), 800, 0.5)  # 400 s
+    fine = _run(LocalisationNoise(radii, seed=2, tau_s=1.0), 8000, 0.05)  # 400 s
+    coarse = _run(LocalisationNoise(radii, seed=3, tau_s=1.0), 800, 0.5)  # 400 s
     rms_fine = np.sqrt(np.mean(np.sum(fine**2, axis=2)))
     rms_coarse = np.sqrt(np.mean(np.sum(coarse**2, axis=2)))
     assert rms_fine == pytest.approx(rms_coarse, rel=0.1)
@@ -104,7 +104,7 @@ def test_statistics_do_not_depend_on_the_step_size():
 
 
 def test_zero_step_keeps_the_error():
-    model = LocalisationError([0.1, 0.05], seed=8)
+    model = LocalisationNoise([0.1, 0.05], seed=8)
     before = model.position_error
     model.advance(0.0)
     assert np.array_equal(model.position_error, before)
@@ -160,11 +160,11 @@ def test_transition_is_exact_and_keeps_the_stationary_law(dt):
 )
 def test_bad_arguments_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        LocalisationError(**kwargs)
+        LocalisationNoise(**kwargs)
     if match == "radii":
         return
     with pytest.raises(ValueError, match="dt"):
-        LocalisationError([0.1], seed=1).advance(-1.0)
+        LocalisationNoise([0.1], seed=1).advance(-1.0)
 
 
 def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
@@ -172,9 +172,9 @@ def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
     with the control period as the grid both see the same error at the same times."""
     radii = np.array([0.1, 0.2, 0.05])
     kw = dict(seed=11, ids=[1, 5, 9], heading_bound=0.1)
-    coarse = LocalisationError(radii, grid_s=0.05, **kw)
-    fine = LocalisationError(radii, grid_s=0.05, **kw)
-    plain = LocalisationError(radii, **kw)  # no grid, stepped at the grid's own period
+    coarse = LocalisationNoise(radii, grid_s=0.05, **kw)
+    fine = LocalisationNoise(radii, grid_s=0.05, **kw)
+    plain = LocalisationNoise(radii, **kw)  # no grid, stepped at the grid's own period
     for k in range(400):
         for j in range(3):
             fine.advance(0.05 / 3)
@@ -186,17 +186,17 @@ def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
         assert np.allclose(fine.position_error, coarse.position_error, rtol=0, atol=1e-12)
         assert np.allclose(fine.heading_error, coarse.heading_error, rtol=0, atol=1e-12)
     # and between grid points the error moves smoothly from one to the next
-    a = LocalisationError(radii, grid_s=0.05, **kw)
+    a = LocalisationNoise(radii, grid_s=0.05, **kw)
     a.advance(0.05)
     e0 = a.position_error
     a.advance(0.05)
     e1 = a.position_error
-    b = LocalisationError(radii, grid_s=0.05, **kw)
+    b = LocalisationNoise(radii, grid_s=0.05, **kw)
     b.advance(0.075)
     mid = b.position_error
     assert np.all(np.linalg.norm(mid - 0.5 * (e0 + e1), axis=1) < 1e-3 * radii)
     # whereas without a grid the realisation depends on the step
-    other = LocalisationError(radii, **kw)
+    other = LocalisationNoise(radii, **kw)
     for _ in range(3):
         other.advance(0.05 / 3)
     assert not np.allclose(other.position_error, e0, atol=1e-6)

@@ -21,7 +21,7 @@ from swarm import keys, wire
 from swarm.ratelog import RejectionLog
 
 from simworld.world.dynamics import World
-from simworld.world.localisation import LocalisationError
+from simworld.world.localisation import LocalisationNoise
 from swarm.mission.scenario import Scenario
 
 log = logging.getLogger("simworld.process.drive")
@@ -51,7 +51,7 @@ class WorldNode:
         self.index = {rid: k for k, rid in enumerate(self.ids)}
         self.world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max,
                            omega_max=pr.omega_max, physics_hz=pr.physics_hz)
-        self.loc = LocalisationError(sc.radii(), sc.seed, ids=sc.ids(),
+        self.loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(),
                                      tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                      heading_bound=sc.localisation.heading_bound_rad,
                                      grid_s=sc.dt)

@@ -94,7 +94,7 @@ def _errors_kernel(s, radii, gain, heading_bound, pos_out, head_out):
 
 @njit(cache=True)
 def _measure_kernel(poses, s, radii, gain, heading_bound, out):
-    """`LocalisationError.measure` on a validated (n, 3) array: truth plus error, heading wrapped."""
+    """`LocalisationNoise.measure` on a validated (n, 3) array: truth plus error, heading wrapped."""
     pos = np.empty((s.shape[0], 2))
     head = np.empty(s.shape[0])
     _errors_kernel(s, radii, gain, heading_bound, pos, head)
@@ -105,8 +105,9 @@ def _measure_kernel(poses, s, radii, gain, heading_bound, out):
         out[i, 2] = (poses[i, 2] + head[i] + np.pi) % two_pi - np.pi
 
 
-class LocalisationError:
-    """Seeded, deterministic, bounded localisation error for n robots (see the module docstring)."""
+class LocalisationNoise:
+    """The noise model of the bounded localisation error of n robots: seeded, deterministic (see the
+    module docstring)."""
 
     def __init__(
         self,

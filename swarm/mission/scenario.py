@@ -169,7 +169,7 @@ class Params:
 
 @dataclass(frozen=True)
 class LocalisationSpec:
-    """Parameters of the bounded localisation error (:class:`simworld.world.localisation.LocalisationError`)."""
+    """Parameters of the bounded localisation error (:class:`simworld.world.localisation.LocalisationNoise`)."""
 
     tau_s: float = DEFAULT_TAU_S
     spread: float = 1.0
