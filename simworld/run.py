@@ -14,7 +14,7 @@ from typing import Any, TextIO
 from swarm.estimation.registry import ESTIMATOR_NAMES
 
 from simworld.lockstep import Recording, run_lockstep
-from simworld.outputs.report.docs import replace_section, results_section
+from simworld.outputs.report.docs import results_section, splice_results_section
 from simworld.outputs.report.files import write_run_outputs
 from simworld.outputs.report.progress import Progress
 from swarm.mission.scenario import Scenario, load_scenario
@@ -98,7 +98,7 @@ def report(refs: list[str], docs: str | Path | None, duration_s: float | None = 
         except OSError as exc:
             raise RunError(f"cannot read {docs}: {exc.strerror or exc}") from None
         try:
-            replace_section(document, "")
+            splice_results_section(document, "")
         except ValueError as exc:
             raise RunError(f"{docs}: {exc}") from None
     results = {}
@@ -107,5 +107,5 @@ def report(refs: list[str], docs: str | Path | None, duration_s: float | None = 
         results[sc.name] = {est: r.summary for est, r in runs.items()}
     section = results_section(results, command or "simworld report " + " ".join(refs))
     if docs is not None:
-        Path(docs).write_text(replace_section(document, section))
+        Path(docs).write_text(splice_results_section(document, section))
     return section

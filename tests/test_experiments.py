@@ -9,7 +9,7 @@ import pytest
 
 from simworld.cli import main
 from simworld.experiments.criteria import judge
-from simworld.experiments.report import render, replace_section, write_report
+from simworld.experiments.report import render_markdown, write_experiments_section, write_report
 from simworld.experiments.runner import finish, reconverge_time, scenario_table
 from simworld.experiments.suite import (KINDS, Run, SuiteError, expand, fault_tables, load_suite,
                                         parse_suite)
@@ -222,12 +222,12 @@ def test_report_states_targets_criteria_and_figures(tmp_path):
     assert "\nold\n" not in d and "](experiments/cost.png)" in d
     # a failed target is said, with by how much
     rows[1]["metrics"]["cost_ratio"] = 1.08
-    assert "**not met**, by 3.0 percentage points" in render(doc, "", {})
+    assert "**not met**, by 3.0 percentage points" in render_markdown(doc, "", {})
 
 
-def test_replace_section_creates_the_file(tmp_path):
+def test_write_experiments_section_creates_the_file(tmp_path):
     p = tmp_path / "x.md"
-    replace_section(p, "body\n")
+    write_experiments_section(p, "body\n")
     assert "body" in p.read_text()
 
 

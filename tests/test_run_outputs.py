@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from simworld.cli import main
-from simworld.outputs.report.docs import BEGIN, END, replace_section
+from simworld.outputs.report.docs import RESULTS_BEGIN, RESULTS_END, splice_results_section
 from simworld.outputs.report.progress import Progress, progress_text
 from simworld.outputs.report.ratios import (first_over_others, neutral_ratio, paper_first_over_others,
                                     region_ratios)
@@ -121,10 +121,10 @@ def test_tables_and_the_docs_section():
                 "robot1_ratio_over_others": {"value": 0.5}} for k, e in (("hnn", 0.3), ("base", None))}
     text = settling_table(runs)
     assert "| estimate | 0.30 | not settled |" in text and "| weights | not settled |" in text
-    doc = f"head\n{BEGIN}\nold\n{END}\ntail\n"
-    assert replace_section(doc, "NEW") == "head\nNEW\ntail\n"
+    doc = f"head\n{RESULTS_BEGIN}\nold\n{RESULTS_END}\ntail\n"
+    assert splice_results_section(doc, "NEW") == "head\nNEW\ntail\n"
     with pytest.raises(ValueError):
-        replace_section("no markers", "NEW")
+        splice_results_section("no markers", "NEW")
 
 
 def test_progress_prints_only_a_final_line_off_a_terminal():
@@ -278,11 +278,11 @@ def test_cli_compare_prints_both(tmp_path, capsys):
 
 def test_cli_report_replaces_only_the_marked_section(tmp_path, capsys):
     doc = tmp_path / "results.md"
-    doc.write_text(f"# Title\n\nkept text\n\n{BEGIN}\nplaceholder\n{END}\n\nafter\n")
+    doc.write_text(f"# Title\n\nkept text\n\n{RESULTS_BEGIN}\nplaceholder\n{RESULTS_END}\n\nafter\n")
     assert main(["report", "turtlebot-2", "--docs", str(doc), "--duration", "2",
                  "--out", str(tmp_path / "rep"), "--quiet", "--no-mcap"]) == 0
     text = doc.read_text()
-    assert text.startswith("# Title\n\nkept text\n\n" + BEGIN) and text.endswith(END + "\n\nafter\n")
+    assert text.startswith("# Title\n\nkept text\n\n" + RESULTS_BEGIN) and text.endswith(RESULTS_END + "\n\nafter\n")
     assert "placeholder" not in text and "### turtlebot-2" in text
     assert "| settling time (s) | hnn | base |" in text and "0.6484" in text
     assert "simworld report turtlebot-2 --docs" in text

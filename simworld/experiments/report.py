@@ -372,7 +372,7 @@ def _reasons_table(rows: list[dict]) -> list[str]:
     return lines
 
 
-def render(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
+def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
     """The Markdown of the report."""
     rows = doc["rows"]
     n_ok = sum(r["passed"] for r in rows)
@@ -440,7 +440,7 @@ def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
             "messages": _fig_messages(rows, fdir / "messages.png")}
     path = out / "report.md"
     path.write_text(f"# Fault-injection experiments: {doc['suite']}\n\n"
-                    + render(doc, "figures/", figs) + "\n" + METHOD)
+                    + render_markdown(doc, "figures/", figs) + "\n" + METHOD)
     if docs is not None:
         docs = Path(docs)
         dest = docs.with_suffix("")
@@ -448,23 +448,24 @@ def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
         for k, ok in figs.items():
             if ok:
                 shutil.copyfile(fdir / f"{k}.png", dest / f"{k}.png")
-        section = render(doc, f"{dest.name}/", figs)
-        replace_section(docs, section)
+        section = render_markdown(doc, f"{dest.name}/", figs)
+        write_experiments_section(docs, section)
     return path
 
 
-BEGIN = "<!-- BEGIN GENERATED EXPERIMENTS -->"
-END = "<!-- END GENERATED EXPERIMENTS -->"
+EXPERIMENTS_BEGIN = "<!-- BEGIN GENERATED EXPERIMENTS -->"
+EXPERIMENTS_END = "<!-- END GENERATED EXPERIMENTS -->"
 
 
-def replace_section(docs: Path, section: str) -> None:
+def write_experiments_section(docs: Path, section: str) -> None:
     """Put ``section`` between the markers of ``docs`` (the file is created if missing)."""
-    text = docs.read_text() if docs.is_file() else f"# Fault-injection experiments\n\n{BEGIN}\n{END}\n"
-    if BEGIN not in text or END not in text:
-        text = text.rstrip("\n") + f"\n\n{BEGIN}\n{END}\n"
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    docs.write_text(f"{head}{BEGIN}\n{section}{END}{tail}")
+    empty = f"# Fault-injection experiments\n\n{EXPERIMENTS_BEGIN}\n{EXPERIMENTS_END}\n"
+    text = docs.read_text() if docs.is_file() else empty
+    if EXPERIMENTS_BEGIN not in text or EXPERIMENTS_END not in text:
+        text = text.rstrip("\n") + f"\n\n{EXPERIMENTS_BEGIN}\n{EXPERIMENTS_END}\n"
+    head, rest = text.split(EXPERIMENTS_BEGIN, 1)
+    _, tail = rest.split(EXPERIMENTS_END, 1)
+    docs.write_text(f"{head}{EXPERIMENTS_BEGIN}\n{section}{EXPERIMENTS_END}{tail}")
 
 
 METHOD = f"""## How the figures are measured
