@@ -13,7 +13,7 @@ from simworld.cli import main
 from simworld.outputs.report.docs import RESULTS_BEGIN, RESULTS_END, splice_results_section
 from simworld.outputs.report.progress import Progress, progress_text
 from simworld.outputs.report.ratios import (first_over_others, neutral_ratio, paper_first_over_others,
-                                    region_ratios)
+                                    region_ratios_from_areas)
 from simworld.outputs.report.settling import (ESTIMATE_BAND, delta_disagreement, estimate_error,
                                       position_band, settling_time, settling_times, weights_band)
 from simworld.outputs.report.tables import region_ratio_table, settling_table
@@ -82,7 +82,7 @@ def test_settling_times_of_a_synthetic_run():
 
 
 def test_ratios_and_the_paper_values():
-    r = region_ratios(np.array([1.0, 2.0, 4.0]), 10.0)
+    r = region_ratios_from_areas(np.array([1.0, 2.0, 4.0]), 10.0)
     assert np.allclose(r, [0.1, 0.2, 0.4])
     assert neutral_ratio(np.array([1.0, 2.0, 4.0]), 10.0) == pytest.approx(0.3)
     assert neutral_ratio(np.array([6.0, 6.0]), 10.0) == 0.0
@@ -92,7 +92,7 @@ def test_ratios_and_the_paper_values():
     assert paper_first_over_others("turtlebot-2") == pytest.approx(0.195 / 0.6484)
     assert paper_first_over_others("hotspot-15") is None
     with pytest.raises(ValueError):
-        region_ratios(np.ones(2), 0.0)
+        region_ratios_from_areas(np.ones(2), 0.0)
 
 
 def test_frames_round_trip_through_the_flat_arrays():

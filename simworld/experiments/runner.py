@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from simworld.experiments.suite import Run, Suite, expand, fault_tables
+from simworld.fleet.fault_metrics import RECONVERGED_M
 from swarm.tomlw import dumps
 
 #: Relative final-cost tolerance against the fault-free run of the same seed.
@@ -135,7 +136,7 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
     return m
 
 
-def run_fleet(suite: Suite, run: Run, out: Path) -> dict:
+def run_fleet_case(suite: Suite, run: Run, out: Path) -> dict:
     """One fleet run in ``out``; returns its raw metrics."""
     from simworld.fleet.launcher import Fleet
     from swarm.mission.scenario import load_scenario
@@ -168,7 +169,7 @@ def run_one(job: dict) -> dict:
 
             row["raw"] = run_serial(run, out, suite)
         else:
-            row["raw"] = run_fleet(suite, run, out)
+            row["raw"] = run_fleet_case(suite, run, out)
             row["seed"] = int(tomllib.loads((out / "scenario.toml").read_text())["seed"])
     except Exception as exc:  # noqa: BLE001 - reported in the row, the suite goes on
         row["error"] = f"{type(exc).__name__}: {exc}"
@@ -200,8 +201,6 @@ def reconverge_time(t: np.ndarray, cost: np.ndarray, t_base: np.ndarray, cost_ba
 #: A robot whose newest state is older than this (s) at the end is gone (the recorder's live
 #: timeout): its final region ratio is None.
 LIVE_TIMEOUT_S = 1.0
-#: A survivor of a kill counts as re-converged within this distance of its centroid (m).
-RECONVERGED_M = 0.1
 
 
 def kill_reconverge_time(ts, run: Run, detect_s: float | None) -> float | None:

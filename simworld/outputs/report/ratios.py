@@ -7,7 +7,7 @@ import numpy as np
 from simworld.outputs.report.paper import paper_table
 
 
-def region_ratios(areas: np.ndarray, workspace_area: float) -> np.ndarray:
+def region_ratios_from_areas(areas: np.ndarray, workspace_area: float) -> np.ndarray:
     """Area of each cell over the area of S (n,), from the cell areas (n,) in m^2."""
     if not workspace_area > 0:
         raise ValueError(f"workspace_area: must be > 0, got {workspace_area!r}")
@@ -16,7 +16,7 @@ def region_ratios(areas: np.ndarray, workspace_area: float) -> np.ndarray:
 
 def neutral_ratio(areas: np.ndarray, workspace_area: float) -> float:
     """Share of S claimed by no cell: 1 - sum(areas) / area(S), clipped at 0."""
-    return max(0.0, 1.0 - float(np.sum(region_ratios(areas, workspace_area))))
+    return max(0.0, 1.0 - float(np.sum(region_ratios_from_areas(areas, workspace_area))))
 
 
 def first_over_others(ratios: np.ndarray) -> float:

@@ -7,7 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from simworld.outputs.report.ratios import first_over_others, neutral_ratio, paper_first_over_others, region_ratios
+from simworld.outputs.report.ratios import (
+    first_over_others,
+    neutral_ratio,
+    paper_first_over_others,
+    region_ratios_from_areas,
+)
 from simworld.outputs.report.settling import settling_times
 
 SUMMARY_VERSION = 1
@@ -32,7 +37,7 @@ def agent_rows(rec) -> list[dict[str, Any]]:
     position_error: final |C - P| (m); true_gain: the K that K_hat must converge to (1/s).
     """
     ws_area = float(rec.workspace.area)
-    ratios = region_ratios(rec.areas[-1], ws_area)
+    ratios = region_ratios_from_areas(rec.areas[-1], ws_area)
     mass_ratios = np.asarray(rec.masses[-1], dtype=float) / float(rec.workspace_mass)
     rows = []
     for i, agent_id in enumerate(np.asarray(rec.ids)):
@@ -61,7 +66,7 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
     ws_area = float(rec.workspace.area)
     st = settling_times(rec.t, rec.position_error, rec.radii, rec.k_hat, rec.true_gain,
                         rec.deltas)
-    ratios = region_ratios(rec.areas[-1], ws_area)
+    ratios = region_ratios_from_areas(rec.areas[-1], ws_area)
     sim_time = float(rec.t[-1])
     wall = float(rec.wall_time_s)
     return {
