@@ -43,13 +43,13 @@ def router_cn(name: str) -> str:
 
 
 @dataclass(frozen=True)
-class Identity:
-    """Subject of one leaf certificate."""
+class CertificateSubject:
+    """Subject of one leaf certificate: its common name and subject alternative names."""
 
     stem: str                      # file stem in the certificate folder
-    cn: str
-    dns: tuple[str, ...] = ()
-    ips: tuple[str, ...] = ()
+    cn: str                        # common name: the robot id, router-R or operator
+    dns: tuple[str, ...] = ()      # SAN host names
+    ips: tuple[str, ...] = ()      # SAN IP addresses
 
 
 @dataclass
@@ -81,16 +81,16 @@ def _names(host: str, address: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return tuple(dns), tuple(ips)
 
 
-def identities(inv: Inventory) -> list[Identity]:
+def certificate_subjects(inv: Inventory) -> list[CertificateSubject]:
     """Every leaf certificate the fleet needs."""
     out = []
     for r in inv.robots:
         dns, ips = _names(r.hostname, r.address)
-        out.append(Identity(f"robot-{r.id}", str(r.id), dns, ips))
+        out.append(CertificateSubject(f"robot-{r.id}", str(r.id), dns, ips))
     for r in inv.routers:
         dns, ips = _names(r.hostname, r.address)
-        out.append(Identity(f"router-{r.name}", router_cn(r.name), dns, ips))
-    out.append(Identity("operator", OPERATOR_CN))
+        out.append(CertificateSubject(f"router-{r.name}", router_cn(r.name), dns, ips))
+    out.append(CertificateSubject("operator", OPERATOR_CN))
     return out
 
 
@@ -132,12 +132,12 @@ def make_ca(common_name: str, days: int = CA_DAYS):
     return key, cert
 
 
-def issue(ca_key, ca_cert: x509.Certificate, ident: Identity, days: int = LEAF_DAYS):
-    """A leaf certificate for ``ident`` signed by the CA, usable as TLS server and client."""
+def issue(ca_key, ca_cert: x509.Certificate, subject: CertificateSubject, days: int = LEAF_DAYS):
+    """A leaf certificate for ``subject`` signed by the CA, usable as TLS server and client."""
     key = ec.generate_private_key(ec.SECP256R1())
     now = _now()
     b = (x509.CertificateBuilder()
-         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ident.cn)]))
+         .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject.cn)]))
          .issuer_name(ca_cert.subject).public_key(key.public_key())
          .serial_number(x509.random_serial_number())
          .not_valid_before(now - dt.timedelta(minutes=5))
@@ -151,8 +151,8 @@ def issue(ca_key, ca_cert: x509.Certificate, ident: Identity, days: int = LEAF_D
                                                ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
          .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
                         critical=False))
-    san = [x509.DNSName(d) for d in ident.dns] + \
-          [x509.IPAddress(ipaddress.ip_address(i)) for i in ident.ips]
+    san = [x509.DNSName(d) for d in subject.dns] + \
+          [x509.IPAddress(ipaddress.ip_address(i)) for i in subject.ips]
     if san:
         b = b.add_extension(x509.SubjectAlternativeName(san), critical=False)
     return key, b.sign(ca_key, hashes.SHA256())
@@ -177,7 +177,7 @@ def describe(cert: x509.Certificate) -> tuple[str, tuple[str, ...], tuple[str, .
     return (cn[0].value if cn else ""), dns, ips
 
 
-def _current(path: Path, ca_cert: x509.Certificate, ident: Identity) -> bool:
+def _current(path: Path, ca_cert: x509.Certificate, subject: CertificateSubject) -> bool:
     cert = _load_cert(path)
     if cert is None or not path.with_suffix(".key").is_file():
         return False
@@ -186,7 +186,7 @@ def _current(path: Path, ca_cert: x509.Certificate, ident: Identity) -> bool:
     except (ValueError, TypeError, Exception):  # another CA or a broken signature
         return False
     cn, dns, ips = describe(cert)
-    if (cn, set(dns), set(ips)) != (ident.cn, set(ident.dns), set(ident.ips)):
+    if (cn, set(dns), set(ips)) != (subject.cn, set(subject.dns), set(subject.ips)):
         return False
     return cert.not_valid_after_utc - _now() > dt.timedelta(days=RENEW_DAYS)
 
@@ -211,12 +211,12 @@ def ensure_certs(inv: Inventory, folder: str | Path, days: int = LEAF_DAYS) -> C
     else:
         ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), password=None)
         out.kept.append("ca")
-    for ident in identities(inv):
-        if _current(out.cert(ident.stem), ca_cert, ident):
-            out.kept.append(ident.stem)
+    for subject in certificate_subjects(inv):
+        if _current(out.cert(subject.stem), ca_cert, subject):
+            out.kept.append(subject.stem)
             continue
-        key, cert = issue(ca_key, ca_cert, ident, days)
-        _write_key(out.key(ident.stem), key)
-        _write_cert(out.cert(ident.stem), cert)
-        out.issued.append(ident.stem)
+        key, cert = issue(ca_key, ca_cert, subject, days)
+        _write_key(out.key(subject.stem), key)
+        _write_cert(out.cert(subject.stem), cert)
+        out.issued.append(subject.stem)
     return out

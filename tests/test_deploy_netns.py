@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from swarm import tomlw
-from deploy.certs import Identity, issue, make_ca, _write_cert, _write_key
+from deploy.certs import CertificateSubject, issue, make_ca, _write_cert, _write_key
 from deploy.inventory import load_inventory
 from deploy.render import render
 from netns import Lab, netns_usable
@@ -75,7 +75,7 @@ def _inventory(lab: Lab, folder: Path, router: bool = False) -> Path:
 def _foreign_config(lab: Lab, bundles: Path, folder: Path) -> Path:
     """Robot 1's agent config on host 4 with a certificate of another CA claiming CN "1"."""
     ca_key, ca_cert = make_ca("not the fleet CA")
-    key, cert = issue(ca_key, ca_cert, Identity("intruder", "1", (), (lab.address(4),)))
+    key, cert = issue(ca_key, ca_cert, CertificateSubject("intruder", "1", (), (lab.address(4),)))
     tls = folder / "foreign"
     tls.mkdir()
     _write_cert(tls / "ca.crt", ca_cert)
