@@ -23,7 +23,7 @@ from .control import offset_point
 from .neighbours import NeighbourTable
 from .ratelog import RejectionLog
 
-log = logging.getLogger("swarm.agent")
+log = logging.getLogger(__name__)
 
 #: Gossip latencies kept for the percentiles of the status message.
 LATENCY_WINDOW = 2048

@@ -30,7 +30,7 @@ from .impairment import Impairment
 from .node import AgentNode
 from .transport import Bus, Inbox, Liveliness
 
-log = logging.getLogger("swarm.agent")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-log = logging.getLogger("swarm.transport")
+log = logging.getLogger(__name__)
 
 #: Distinct keys an inbox holds at most (a flood of random keys cannot grow memory).
 MAX_KEYS = 4096

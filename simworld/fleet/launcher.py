@@ -40,7 +40,7 @@ from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, fr
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
 
-log = logging.getLogger("simworld.fleet.launcher")
+log = logging.getLogger(__name__)
 
 #: Seconds between "everyone is up" and scenario time 0.
 START_MARGIN_S = 1.0

@@ -36,7 +36,7 @@ from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.outputs.live")
+log = logging.getLogger(__name__)
 
 TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
 

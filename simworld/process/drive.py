@@ -24,7 +24,7 @@ from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationNoise
 from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.process.drive")
+log = logging.getLogger(__name__)
 
 
 @dataclass

@@ -37,7 +37,7 @@ from simworld.fleet.fault_metrics import fault_outcomes
 from simworld.process.recorder import FleetRecorder
 from swarm.mission.scenario import Scenario
 
-log = logging.getLogger("simworld.process.server")
+log = logging.getLogger(__name__)
 
 
 @dataclass
