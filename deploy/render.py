@@ -40,7 +40,7 @@ BRIDGE_UNIT = "swarm-bridge.service"
 ROUTER_UNIT = "swarm-router.service"
 UDEV_RULE = "60-kobuki.rules"
 DEFAULT_WATCHDOG_S = 0.5
-HEADER = "Rendered by `deploy render` from {src}; edit the inventory and render again."
+RENDERED_BY = "Rendered by `deploy render` from {src}; edit the inventory and render again."
 
 
 @dataclass
@@ -199,7 +199,7 @@ def device_unit(device: str) -> str:
 
 
 def agent_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, user: str) -> str:
-    return f"""# swarm agent of robot {robot.id}, fleet {inv.fleet}. {HEADER.format(src='the inventory')}
+    return f"""# swarm agent of robot {robot.id}, fleet {inv.fleet}. {RENDERED_BY.format(src='the inventory')}
 [Unit]
 Description=swarm agent, robot {robot.id} of fleet {inv.fleet}
 Wants=network-online.target {BRIDGE_UNIT}
@@ -240,7 +240,7 @@ def bridge_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, use
                f"--config {config_dir}/bridge.toml\n")
         why = "ROS 2 backend"
     return f"""# swarm drive bridge of robot {robot.id}, fleet {inv.fleet} ({why}).
-# {HEADER.format(src='the inventory')}
+# {RENDERED_BY.format(src='the inventory')}
 [Unit]
 Description=swarm bridge ({robot.backend}), robot {robot.id} of fleet {inv.fleet}
 Wants=network-online.target
@@ -264,7 +264,7 @@ WantedBy=multi-user.target
 
 
 def router_unit(inv: Inventory, router: Router, config_dir: str, bin_dir: str, user: str) -> str:
-    return f"""# Zenoh router {router.name} of fleet {inv.fleet}. {HEADER.format(src='the inventory')}
+    return f"""# Zenoh router {router.name} of fleet {inv.fleet}. {RENDERED_BY.format(src='the inventory')}
 [Unit]
 Description=swarm Zenoh router {router.name} of fleet {inv.fleet}
 Wants=network-online.target
@@ -302,7 +302,7 @@ def _install_script(title: str, config_dir: str, user: str, bin_dir: str,
 # Install {title} on this machine: run as root from the bundle folder.
 #   sh install.sh            install and enable the services (they start at boot)
 #   sh install.sh --start    ... and (re)start them now
-# {HEADER.format(src='the inventory')}
+# {RENDERED_BY.format(src='the inventory')}
 set -eu
 HERE=$(cd "$(dirname "$0")" && pwd)
 CONFIG_DIR={config_dir}
@@ -385,7 +385,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         (certs.folder / ".gitignore").write_text("# the fleet's keys: never commit them\n*\n")
     scen, density_file = scenario_data(inv)
     scen_text = tomlw.dumps(scen, header=f"Scenario of fleet {inv.fleet}. "
-                                         + HEADER.format(src=inv.source or "the inventory"))
+                                         + RENDERED_BY.format(src=inv.source or "the inventory"))
     _check_scenario(scen_text, density_file)
     src = inv.source or "the inventory"
     bundles: list[Bundle] = []
@@ -398,17 +398,17 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         b = Bundle("robot", str(robot.id), robot.host, final)
         agent = agent_data(inv, robot)
         _write(tmp, "agent.toml", tomlw.dumps(agent, header=f"swarm agent, robot {robot.id} of "
-                                              f"fleet {inv.fleet}. " + HEADER.format(src=src)), b.files)
+                                              f"fleet {inv.fleet}. " + RENDERED_BY.format(src=src)), b.files)
         bridge = bridge_data(inv, robot)
         _check_bridge(bridge, robot)
         _write(tmp, "bridge.toml", tomlw.dumps(bridge, header=(
             f"drive bridge ({robot.backend}), robot {robot.id} of fleet {inv.fleet}. "
-            + HEADER.format(src=src))), b.files)
+            + RENDERED_BY.format(src=src))), b.files)
         for role in ("agent", "bridge"):
             _write(tmp, f"zenoh-{role}.json5", dumps_json5(
                 robot_config(inv, robot, role, tls_dir),
                 f"Zenoh config of the {role} of robot {robot.id}, fleet {inv.fleet}.\n"
-                + HEADER.format(src=src)), b.files)
+                + RENDERED_BY.format(src=src)), b.files)
         _write(tmp, "scenario.toml", scen_text, b.files)
         if density_file is not None:
             _copy(tmp, "density" + density_file.suffix, density_file, b.files)
@@ -444,7 +444,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         b = Bundle("router", router.name, router.host, final)
         _write(tmp, "router.json5", dumps_json5(
             router_config(inv, router, f"{config_dir}/tls"),
-            f"Zenoh router {router.name} of fleet {inv.fleet}.\n" + HEADER.format(src=src)), b.files)
+            f"Zenoh router {router.name} of fleet {inv.fleet}.\n" + RENDERED_BY.format(src=src)), b.files)
         configs = list(b.files)
         tls_pub, tls_priv = [], []
         if certs is not None:

@@ -1,4 +1,4 @@
-"""The neighbour table of one agent: the newest accepted state of every peer, with staleness.
+"""The peer table of one agent: the newest accepted state of every peer, with staleness.
 
 Pure (times are given by the caller, in the agent's clock, s). A peer takes part in the cell
 computation while (1) its newest state is at most ``timeout_s`` old and (2) its liveliness token
@@ -23,7 +23,7 @@ class Entry:
     received: float
 
 
-class NeighbourTable:
+class PeerTable:
     """Newest state per peer id for agent ``me``."""
 
     def __init__(self, me: int, timeout_s: float, max_peers: int = 1024) -> None:

@@ -2,7 +2,7 @@
 
 ``AgentNode.tick(now, gossip, poses)`` takes what arrived since the last step (raw key and payload
 pairs with their delivery times, s on the agent's clock), validates and sequence-checks every
-message, keeps the neighbour table, runs the algorithm on the newest pose, and returns the
+message, keeps the peer table, runs the algorithm on the newest pose, and returns the
 messages to publish (key, bytes). The process around it (``swarm.runtime``) only moves bytes and
 keeps time, so this is tested without a network and runs the same in every setting.
 """
@@ -20,7 +20,7 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent, AgentState
 from .control import offset_point
-from .neighbours import NeighbourTable
+from .neighbours import PeerTable
 from .ratelog import RejectionLog
 
 log = logging.getLogger(__name__)
@@ -69,7 +69,7 @@ class AgentNode:
         self.fleet = keys.check_fleet(fleet)
         self.agent = agent
         self.id = agent.id
-        self.table = NeighbourTable(agent.id, neighbour_timeout_s)
+        self.peers = PeerTable(agent.id, neighbour_timeout_s)
         self.pose_timeout_s = float(pose_timeout_s)
         self.state: AgentState = agent.initial_state(initial_weight)
         self.seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
@@ -94,7 +94,7 @@ class AgentNode:
 
     def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
         """The validated message of a received sample (already decoded when screened)."""
-        if isinstance(payload, wire.KINDS[topic]):
+        if isinstance(payload, wire.MESSAGE_CLASSES[topic]):
             return payload
         try:
             return wire.decode_sample(key, payload, self.fleet, topic, self._wall_clock())
@@ -130,7 +130,7 @@ class AgentNode:
             if not self.seq.accept(msg, at):
                 self.rejections.reject("replay", f"from robot {h.id} seq {h.seq}")
                 continue
-            if not self.table.update(msg, at):
+            if not self.peers.update(msg, at):
                 self.rejections.reject("table_full", f"robot {h.id}")
                 continue
             self.stats.accepted_state += 1
@@ -150,7 +150,7 @@ class AgentNode:
 
     def peer_gone(self, robot: int, at: float) -> None:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
-        self.table.token_gone(robot, at)
+        self.peers.token_gone(robot, at)
         self.seq.forget("state", robot)
 
     # -- one step ---------------------------------------------------------------------------
@@ -175,7 +175,7 @@ class AgentNode:
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
         if now < 0.0:
             return self._before_start(pose)
-        neighbours = self.table.fresh(now)
+        neighbours = self.peers.fresh(now)
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.

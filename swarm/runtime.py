@@ -1,7 +1,7 @@
 """The agent process (``swarm agent``): one Zenoh peer session, a fixed-rate control loop.
 
 Per period: drain the gossip and pose inboxes, apply liveliness changes, run ``AgentNode.tick``
-(validation, neighbour table, ``Agent.step``), publish the command and the state, and now and then
+(validation, peer table, ``Agent.step``), publish the command and the state, and now and then
 a status message. The loop measures its period and counts deadline misses (a step that ends after
 the next deadline; the loop then skips to the following one instead of bursting). SIGINT and
 SIGTERM end it cleanly: a stop command is sent, the liveliness token dropped, the session closed,
@@ -164,7 +164,7 @@ class AgentProcess:
         self._gone_seen: dict[str, float] = {}
 
     def _apply_liveliness(self) -> None:
-        for j in self.node.table.ids():
+        for j in self.node.peers.ids():
             key = keys.alive(self.cfg.fleet, j, "agent")
             gone = self.peers.gone_since(key)
             if gone is not None and self._gone_seen.get(key) != gone:
@@ -228,7 +228,7 @@ class AgentProcess:
                 if k % status_every == 0:
                     put(*self.node.status_message(self._status_extra()))
                 if k % 1200 == 0:
-                    self.node.table.drop_stale(now)
+                    self.node.peers.drop_stale(now)
                 k += 1
                 next_tick += wall_period
                 late = time.monotonic() - next_tick

@@ -26,7 +26,7 @@ import msgpack
 
 SCHEMA_VERSION = 1
 #: Largest payload accepted (bytes): a state message with 64 neighbour ids is about 600 bytes.
-MAX_PAYLOAD = 4096
+MAX_MESSAGE_BYTES = 4096
 #: Largest number of neighbour ids in a state message.
 MAX_NEIGHBOURS = 256
 #: Robot ids are small non-negative integers (key expressions hold them in decimal).
@@ -143,9 +143,10 @@ class Event:
 
 
 Message = State | Cmd | Pose | Fix | Status | Event
-KINDS: dict[str, type] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
+#: Message class by kind (the header's ``kind``).
+MESSAGE_CLASSES: dict[str, type] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
 _HEADER_KEYS = ("schema", "kind", "id", "epoch", "seq", "t")
-_BODY_KEYS = {c.KIND: tuple(f.name for f in fields(c) if f.name != "header") for c in KINDS.values()}
+_BODY_KEYS = {c.KIND: tuple(f.name for f in fields(c) if f.name != "header") for c in MESSAGE_CLASSES.values()}
 
 
 def encode(msg: Message) -> bytes:
@@ -175,8 +176,8 @@ def decode(payload: bytes | bytearray | memoryview, kind: str | None = None,
     """
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("type", f"payload must be bytes, got {type(payload).__name__}")
-    if len(payload) > MAX_PAYLOAD:
-        raise WireError("size", f"{len(payload)} bytes > {MAX_PAYLOAD}")
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise WireError("size", f"{len(payload)} bytes > {MAX_MESSAGE_BYTES}")
     try:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True,
                                max_array_len=MAX_NEIGHBOURS, max_map_len=64, max_str_len=256,
@@ -295,7 +296,7 @@ _CHECKS = {
 #: kind -> (class, the exact key set, ((field, check), ...) in field order).
 _SPECS = {kind: (cls, frozenset(_HEADER_KEYS) | frozenset(_BODY_KEYS[kind]),
                  tuple((name, _CHECKS[(kind, name)]) for name in _BODY_KEYS[kind]))
-          for kind, cls in KINDS.items()}
+          for kind, cls in MESSAGE_CLASSES.items()}
 
 
 #: How far in the future (s) a sender's boot epoch may be before it is rejected: a far-future

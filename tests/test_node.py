@@ -55,14 +55,14 @@ def test_stale_and_departed_neighbours_leave_and_rejoin():
     rb = b.tick(0.0, poses=[(*_pose(2, 6.0, 6.0), 0.0)])
     g = [(k, d) for k, d in rb.publish if k.endswith("/state")][0]
     a.tick(0.0, gossip=[(*g, 0.0)], poses=[(*_pose(1, 2.0, 2.0), 0.0)])
-    assert len(a.table.fresh(0.5)) == 1
-    assert a.table.fresh(1.5) == []  # older than the 1 s timeout
+    assert len(a.peers.fresh(0.5)) == 1
+    assert a.peers.fresh(1.5) == []  # older than the 1 s timeout
     a.peer_gone(2, 0.2)  # its liveliness token went
-    assert a.table.fresh(0.3) == []
+    assert a.peers.fresh(0.3) == []
     rb = b.tick(0.6, poses=[(*_pose(2, 6.0, 6.0, seq=1), 0.6)])
     g = [(k, d) for k, d in rb.publish if k.endswith("/state")][0]
     a.ingest_gossip([(*g, 0.6)])  # came back: rejoins with its next state
-    assert [n.id for n in a.table.fresh(0.7)] == [2]
+    assert [n.id for n in a.peers.fresh(0.7)] == [2]
 
 
 def test_no_pose_means_stop_and_no_state():
@@ -96,7 +96,7 @@ def test_malformed_and_hostile_input_is_counted_never_raised():
     c = a.rejections.counts
     assert c["msgpack"] == 1 and c["nonfinite"] == 1 and c["id_mismatch"] == 1
     assert c["bad_key"] == 1 and c["replay"] == 1
-    assert [n.id for n in a.table.fresh(0.0)] == [2]
+    assert [n.id for n in a.peers.fresh(0.0)] == [2]
     values = a.status_values()
     assert values["rejected"] == 5 and values["rej_replay"] == 1
 
@@ -107,7 +107,7 @@ def test_another_process_with_my_id_is_detected():
                           (6.0, 6.0), (1.0, 1.0), 1.0, 1.0, 0.0)
     a.ingest_gossip([(keys.topic(FLEET, 1, "state"), wire.encode(impostor), 0.0)])
     assert a.stats.duplicate_id == 1
-    assert a.table.fresh(0.0) == []
+    assert a.peers.fresh(0.0) == []
 
 
 def test_a_failing_step_stops_the_robot_and_is_counted(monkeypatch):

@@ -23,7 +23,7 @@ SAMPLES = [
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.KIND)
 def test_round_trip(msg):
     data = wire.encode(msg)
-    assert len(data) < wire.MAX_PAYLOAD
+    assert len(data) < wire.MAX_MESSAGE_BYTES
     assert wire.decode(data, msg.KIND, 3) == msg
 
 
@@ -47,7 +47,7 @@ POSE = SAMPLES[2]
     (b"\xc1", "msgpack"),
     (b"", "msgpack"),
     (msgpack.packb([1, 2, 3]), "structure"),
-    (b"\x00" * (wire.MAX_PAYLOAD + 1), "size"),
+    (b"\x00" * (wire.MAX_MESSAGE_BYTES + 1), "size"),
     (_raw(STATE, schema=2), "version"),
     (_raw(STATE, schema="1"), "version"),
     (_raw(STATE, kind="teleport"), "kind"),

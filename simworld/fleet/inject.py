@@ -31,7 +31,7 @@ import numpy as np
 from swarm import keys, wire
 from swarm.transport import Bus, ZenohSettings
 
-MODES = ("flood", "nan", "spoof")
+INJECTOR_MODES = ("flood", "nan", "spoof")
 
 
 def _state(robot: int, epoch: int, seq: int, point=(1.0, 1.0)) -> wire.State:
@@ -43,8 +43,8 @@ def _state(robot: int, epoch: int, seq: int, point=(1.0, 1.0)) -> wire.State:
 def hostile_messages(mode: str, fleet: str, robots: list[int], target: int | None,
                      seed: int) -> Iterator[tuple[str, bytes]]:
     """Endless (key, payload) pairs of ``mode`` (see the module docstring)."""
-    if mode not in MODES:
-        raise ValueError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+    if mode not in INJECTOR_MODES:
+        raise ValueError(f"mode: {mode!r} is not one of {', '.join(INJECTOR_MODES)}")
     rng = np.random.default_rng(seed)
     # A boot epoch of now: newer than the genuine senders', so the replay filter alone cannot
     # tell the impostor from a restarted robot (a far-future epoch is rejected outright).
@@ -105,7 +105,7 @@ def hostile_messages(mode: str, fleet: str, robots: list[int], target: int | Non
             elif kind == 5:
                 payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq)) | {"radius": "big"})
             else:
-                payload = b"\x00" * (wire.MAX_PAYLOAD + 1)
+                payload = b"\x00" * (wire.MAX_MESSAGE_BYTES + 1)
             yield key, payload
 
 

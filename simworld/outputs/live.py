@@ -38,8 +38,6 @@ from swarm.mission.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
-
 
 @dataclass
 class Frame:
@@ -164,19 +162,19 @@ class FoxgloveSink:
         from foxglove.channels import SceneUpdateChannel
 
         from swarm.mission.build import workspace_of
-        from simworld.outputs.mcap import METRICS_SCHEMA, SceneBuilder
+        from simworld.outputs.mcap import METRICS_SCHEMA, SCENE_TOPICS, SceneBuilder
 
         self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
                                   workspace_of(sc).vertices)
         self.ids = self.scene.ids
         self.ctx = foxglove.Context()
-        self.channels = {name: SceneUpdateChannel(name, context=self.ctx) for name in TOPICS[:-1]}
+        self.channels = {name: SceneUpdateChannel(name, context=self.ctx) for name in SCENE_TOPICS[:-1]}
         self.channels["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA,
                                                      context=self.ctx)
         self.server = foxglove.start_server(name=f"swarm {sc.name}", host=host, port=port,
                                             context=self.ctx)
         self.port = self.server.port
-        self.counts = dict.fromkeys(TOPICS, 0)
+        self.counts = dict.fromkeys(SCENE_TOPICS, 0)
 
     def publish(self, f: Frame) -> None:
         from simworld.lockstep import FRAME_TOL

@@ -33,7 +33,8 @@ from matplotlib.colors import to_rgba
 
 from simworld.outputs.report.plotting import agent_colour
 
-TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
+#: The Foxglove topics of a replay (and of the live view), ``/metrics`` last.
+SCENE_TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
 FRAME = "world"
 CIRCLE_SEGMENTS = 48
 
@@ -224,9 +225,9 @@ def write_mcap(rec, path: str | Path) -> dict[str, int]:
     path.parent.mkdir(parents=True, exist_ok=True)
     scene = SceneBuilder.of_recording(rec)
     ctx = foxglove.Context()
-    counts = dict.fromkeys(TOPICS, 0)
+    counts = dict.fromkeys(SCENE_TOPICS, 0)
     with foxglove.open_mcap(path, allow_overwrite=True, context=ctx):
-        ch = {name: SceneUpdateChannel(name, context=ctx) for name in TOPICS[:-1]}
+        ch = {name: SceneUpdateChannel(name, context=ctx) for name in SCENE_TOPICS[:-1]}
         metrics = foxglove.Channel("/metrics", schema=METRICS_SCHEMA, context=ctx)
 
         def log(topic: str, msg, t: float) -> None:
