@@ -1,1 +1,4 @@
-"""What runs leave behind: run reports and figures, MCAP replays and the live view."""
+"""What runs leave behind: run reports and figures (``report``), MCAP replays (``mcap``) and the
+live view of a running fleet (``live``)."""
+
+__all__ = ["live", "mcap", "report"]

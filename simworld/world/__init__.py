@@ -1,1 +1,4 @@
-"""The simulated world, pure: unicycle dynamics with actuation gains and the localisation error model."""
+"""The simulated world, pure physics and localisation: unicycle dynamics with actuation gains
+(``dynamics``) and the bounded localisation noise model (``localisation``)."""
+
+__all__ = ["dynamics", "localisation"]

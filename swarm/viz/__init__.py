@@ -1,1 +1,3 @@
-"""Figures of cells and fleets (matplotlib, Agg backend; files only)."""
+"""Figures of cells and fleets (matplotlib, Agg backend; files only): ``cells``."""
+
+__all__ = ["cells"]

@@ -1,7 +1,9 @@
 """Outputs of a simulated run: summary, time series, figures, tables, settling times.
 
-Pure builders (``settling``, ``ratios``, ``summary``, ``timeseries``, ``tables``, ``docs``),
-figure drawing (``figures``, ``maps``) and the one module that writes a run folder (``files``).
+Pure builders (``settling``, ``ratios``, ``summary``, ``timeseries``, ``tables``, ``docs``) with
+the paper's reference values (``paper``), figure drawing (``figures``, ``maps``, on the shared
+setup of ``plotting``), the one module that writes a run folder (``files``) and the progress line
+of long runs (``progress``).
 """
 
 from simworld.outputs.report.files import FIGURES, read_summary, write_run_outputs
