@@ -95,7 +95,7 @@ def certificate_subjects(inv: Inventory) -> list[CertificateSubject]:
 
 
 def _now() -> dt.datetime:
-    return dt.datetime.now(dt.timezone.utc)
+    return dt.datetime.now(dt.UTC)
 
 
 def _write_key(path: Path, key) -> None:

@@ -23,7 +23,7 @@ def _ids(text: str | None) -> list[int] | None:
     try:
         return [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--robots: {text!r} is not a list of ids like 1,2,5")
+        raise argparse.ArgumentTypeError(f"--robots: {text!r} is not a list of ids like 1,2,5") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _check(args) -> int:
+    from swarm import tomlw
+
     from .inventory import load_inventory
     from .render import _check_scenario, scenario_data
-    from swarm import tomlw
 
     inv = load_inventory(args.inventory)
     scen, density = scenario_data(inv)

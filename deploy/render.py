@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm import tomlw
+
 from .certs import CertSet, ensure_certs
 from .inventory import Inventory, InventoryError, Robot, Router
 from .zenohcfg import dumps_json5, robot_config, router_config
@@ -298,6 +299,7 @@ def _install_script(title: str, config_dir: str, user: str, bin_dir: str,
                     configs: list[str], tls_public: list[str], tls_private: list[str],
                     units: list[str], udev: list[str], executables: list[str]) -> str:
     q = " ".join
+    install_first = "install the swarm-gpvd package there first (docs/deploy.md)"
     return f"""#!/bin/sh
 # Install {title} on this machine: run as root from the bundle folder.
 #   sh install.sh            install and enable the services (they start at boot)
@@ -318,7 +320,7 @@ done
 id -u "$SERVICE_USER" >/dev/null 2>&1 || {{ echo "install.sh: no user $SERVICE_USER" >&2; exit 1; }}
 GROUP=$(id -gn "$SERVICE_USER")
 for exe in {q(executables)}; do
-  [ -x "{bin_dir}/$exe" ] || {{ echo "install.sh: {bin_dir}/$exe is missing: install the swarm-gpvd package there first (docs/deploy.md)" >&2; exit 1; }}
+  [ -x "{bin_dir}/$exe" ] || {{ echo "install.sh: {bin_dir}/$exe is missing: {install_first}" >&2; exit 1; }}
 done
 cd "$HERE"
 install -d -m 0755 "$CONFIG_DIR"

@@ -142,10 +142,9 @@ def _print_run(result) -> None:
 def _serve(args) -> int:
     import logging
 
-    from swarm.transport import ZenohSettings
-
     from simworld import run as runs
     from simworld.process.server import ServeOptions, serve
+    from swarm.transport import ZenohSettings
 
     logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(levelname)s %(message)s")
     sc = runs.load(args.scenario)
@@ -164,10 +163,9 @@ def _serve(args) -> int:
 
 
 def _inject(args) -> int:
-    from swarm.transport import ZenohSettings
-
     from simworld import run as runs
     from simworld.fleet.inject import run_injector
+    from swarm.transport import ZenohSettings
 
     try:
         robots = [int(x) for x in args.robots.split(",") if x]

@@ -16,12 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from simworld.world.dynamics import World, offset_point
+from simworld.world.localisation import LocalisationNoise
 from swarm.agent import Agent, NeighbourTable
 from swarm.geometry import Workspace, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
-
-from simworld.world.dynamics import World, offset_point
-from simworld.world.localisation import LocalisationNoise
 from swarm.mission.scenario import Scenario
 
 #: Polygon tolerance (m) of the cells kept for replays.

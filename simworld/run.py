@@ -11,12 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from swarm.estimation.registry import ESTIMATOR_NAMES
-
 from simworld.lockstep import Recording, run_lockstep
 from simworld.outputs.report.docs import results_section, splice_results_section
 from simworld.outputs.report.files import write_run_outputs
 from simworld.outputs.report.progress import Progress
+from swarm.estimation.registry import ESTIMATOR_NAMES
 from swarm.mission.scenario import Scenario, load_scenario
 
 DEFAULT_OUT = Path("out")

@@ -43,7 +43,7 @@ class ScenarioClock:
     wall0: float
 
     @classmethod
-    def started(cls, start_wall: float | None, scale: float) -> "ScenarioClock":
+    def started(cls, start_wall: float | None, scale: float) -> ScenarioClock:
         wall0, mono0 = time.time(), time.monotonic()
         return cls(wall0 if start_wall is None else float(start_wall), float(scale), mono0, wall0)
 

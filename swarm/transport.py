@@ -215,7 +215,7 @@ class Bus:
     _publishers: dict = field(default_factory=dict)
 
     @classmethod
-    def open(cls, settings: ZenohSettings) -> "Bus":
+    def open(cls, settings: ZenohSettings) -> Bus:
         """Open a session with ``settings``."""
         import zenoh
 

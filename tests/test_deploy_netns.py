@@ -25,12 +25,12 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from netns import Lab, netns_usable
 
-from swarm import tomlw
-from deploy.certs import CertificateSubject, issue, make_ca, _write_cert, _write_key
+from deploy.certs import CertificateSubject, _write_cert, _write_key, issue, make_ca
 from deploy.inventory import load_inventory
 from deploy.render import render
-from netns import Lab, netns_usable
+from swarm import tomlw
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="network namespaces need Linux")
 
@@ -250,7 +250,8 @@ def test_mtls_and_acl_with_rendered_configs(lab, tmp_path):
     inv_path, bundles, certs = _render_lab(lab, tmp_path)
     foreign = _foreign_config(lab, bundles, tmp_path)
     operator = _operator_config(lab, inv_path, certs, tmp_path)
-    cfg = lambda rid: str(bundles / f"robot-{rid}" / "zenoh-agent.json5")
+    def cfg(rid):
+        return str(bundles / f"robot-{rid}" / "zenoh-agent.json5")
     res = _run_peers(lab, tmp_path, [
         (1, ["robot", cfg(1), "1"]), (2, ["robot", cfg(2), "2"]), (3, ["robot", cfg(3), "3"]),
         (4, ["intruder", str(foreign), "-1", "1,2,3"]),
@@ -310,7 +311,8 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
                                        str(b / "agent.toml")], tmp_path / f"agent-{rid}.log"))
     try:
         t0 = time.monotonic()
-        up = lambda: all(" up: " in (tmp_path / f"agent-{r}.log").read_text() for r in (1, 2, 3))
+        def up():
+            return all(" up: " in (tmp_path / f"agent-{r}.log").read_text() for r in (1, 2, 3))
         while not up() and time.monotonic() - t0 < 60 and all(p.poll() is None for p in daemons):
             time.sleep(0.2)
         startup_s = time.monotonic() - t0
@@ -369,7 +371,8 @@ def test_router_forwards_the_fleet_and_keeps_the_acl(lab, tmp_path):
     while "up with" not in (tmp_path / "router.log").read_text() and time.monotonic() - t0 < 20:
         assert router.poll() is None, (tmp_path / "router.log").read_text()
         time.sleep(0.1)
-    cfgs = lambda rid: str(bundles / f"robot-{rid}" / "zenoh-agent.json5")
+    def cfgs(rid):
+        return str(bundles / f"robot-{rid}" / "zenoh-agent.json5")
     try:
         res = _run_peers(lab, tmp_path, [
             (1, ["robot", cfgs(1), "1"]), (2, ["robot", cfgs(2), "2"]),

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from swarm import tomlw
 from deploy.certs import describe, ensure_certs
 from deploy.cli import main as deploy_main
 from deploy.inventory import InventoryError, load_inventory, parse_inventory
 from deploy.remote import DryRun, parse_show, push, status, stop
 from deploy.render import render
 from deploy.zenohcfg import acl_policy
+from swarm import tomlw
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "deploy" / "examples" / "inventory.toml"

@@ -5,8 +5,8 @@ import time
 import numpy as np
 
 from simworld.process.drive import WorldNode
-from swarm.mission.scenario import load_scenario
 from swarm import keys, wire
+from swarm.mission.scenario import load_scenario
 
 FLEET = "t"
 

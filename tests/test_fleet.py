@@ -10,12 +10,12 @@ import tomllib
 from pathlib import Path
 
 import pytest
-
 from procs import gone as _gone
 from procs import wait_for as _wait
+
 from simworld.fleet.launcher import Fleet, warm_caches
-from swarm.mission.scenario import load_scenario, resolve_scenario
 from swarm import keys, wire
+from swarm.mission.scenario import load_scenario, resolve_scenario
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 

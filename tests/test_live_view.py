@@ -110,7 +110,7 @@ class FoxgloveClient:
         while time.monotonic() < end:
             try:
                 op, data = self.frame()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             if op == 0x1:
                 msg = json.loads(data)

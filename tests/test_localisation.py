@@ -175,7 +175,7 @@ def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
     coarse = LocalisationNoise(radii, grid_s=0.05, **kw)
     fine = LocalisationNoise(radii, grid_s=0.05, **kw)
     plain = LocalisationNoise(radii, **kw)  # no grid, stepped at the grid's own period
-    for k in range(400):
+    for _k in range(400):
         for j in range(3):
             fine.advance(0.05 / 3)
             if j < 2:  # between grid points: interpolated, still inside the disk

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import pytest
-
 from netns import Lab, netns_usable
+
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 

@@ -6,10 +6,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from swarm.mission.build import agent_params_of, workspace_of
-from swarm.mission.scenario import load_scenario
 from swarm import keys, wire
 from swarm.agent import Agent
+from swarm.mission.build import agent_params_of, workspace_of
+from swarm.mission.scenario import load_scenario
 from swarm.node import AgentNode
 
 FLEET = "t"

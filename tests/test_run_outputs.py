@@ -12,10 +12,21 @@ import pytest
 from simworld.cli import main
 from simworld.outputs.report.docs import RESULTS_BEGIN, RESULTS_END, splice_results_section
 from simworld.outputs.report.progress import Progress, progress_text
-from simworld.outputs.report.ratios import (first_over_others, neutral_ratio, paper_first_over_others,
-                                    region_ratios_from_areas)
-from simworld.outputs.report.settling import (ESTIMATE_BAND, delta_disagreement, estimate_error,
-                                      position_band, settling_time, settling_times, weights_band)
+from simworld.outputs.report.ratios import (
+    first_over_others,
+    neutral_ratio,
+    paper_first_over_others,
+    region_ratios_from_areas,
+)
+from simworld.outputs.report.settling import (
+    ESTIMATE_BAND,
+    delta_disagreement,
+    estimate_error,
+    position_band,
+    settling_time,
+    settling_times,
+    weights_band,
+)
 from simworld.outputs.report.tables import region_ratio_table, settling_table
 from simworld.outputs.report.timeseries import frame_cells, frames_flat
 from simworld.run import load, run

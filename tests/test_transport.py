@@ -5,8 +5,7 @@ import time
 import pytest
 
 from swarm import keys
-from swarm.transport import (MAX_KEYS, Bus, Inbox, Liveliness, ZenohSettings, endpoints,
-                             free_ports)
+from swarm.transport import MAX_KEYS, Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 
 class FakeClock:

@@ -32,10 +32,9 @@ def command_line(args) -> str:
 
 def experiments(args) -> int:
     """The subcommand: exit 0 when every run passed, 1 when one failed, 2 on bad input."""
-    from simworld.run import DEFAULT_OUT, RunError
-
     from simworld.experiments.report import write_report
     from simworld.experiments.runner import refinish, resume, run_suite, write_results
+    from simworld.run import DEFAULT_OUT, RunError
 
     try:
         suite = load_suite(args.suite)

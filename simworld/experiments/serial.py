@@ -36,11 +36,10 @@ import threading
 import time
 from pathlib import Path
 
-from swarm import keys, wire
-from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
-
 from simworld.experiments.suite import Run, Suite
+from swarm import keys, wire
 from swarm.tomlw import dumps
+from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
 COMMAND_TIMEOUT_S = 0.5
 RECONNECT_INTERVAL_S = 0.2
@@ -85,8 +84,9 @@ def _wait(pred, timeout: float, step: float = 0.005):
 
 
 def _scenario(suite: Suite) -> dict:
-    from swarm.mission.scenario import resolve_scenario
     import tomllib
+
+    from swarm.mission.scenario import resolve_scenario
 
     data = tomllib.loads(resolve_scenario(suite.scenario).read_text())
     for k in ("network", "faults", "density"):

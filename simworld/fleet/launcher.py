@@ -34,11 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from swarm import keys, wire
-from swarm.tomlw import dumps
-from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
-
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
+from swarm.tomlw import dumps
+from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 log = logging.getLogger(__name__)
 
@@ -90,12 +89,11 @@ def warm_caches(sc: Scenario, estimator: str) -> float:
     build (``swarm.kernels``, in a subprocess, if missing) and, meanwhile, numba's on-disk cache
     of the JIT kernels in this process (the world's, and the agents' for a JIT fallback), so that
     no process compiles them all at once on a fresh machine. Returns the seconds it took."""
+    from simworld.process.server import ServeOptions, WorldServer
     from swarm import kernels
     from swarm.agent import Agent
-    from swarm.runtime import warm_up
-
     from swarm.mission.build import agent_params_of, density_of, workspace_of
-    from simworld.process.server import ServeOptions, WorldServer
+    from swarm.runtime import warm_up
 
     t0 = time.monotonic()
     build = None

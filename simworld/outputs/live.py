@@ -32,9 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from swarm import keys, wire
-from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
-
 from swarm.mission.scenario import Scenario
+from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
 
@@ -115,9 +114,8 @@ class LiveState:
 
     def warm_up(self) -> None:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
-        from swarm.geometry import gpvd_cells
-
         from simworld.world.dynamics import offset_point
+        from swarm.geometry import gpvd_cells
 
         pts = offset_point(self.sc.poses(), self.sc.params.l)
         gpvd_cells(pts, np.asarray(self.sc.radii(), dtype=float), np.zeros(len(self.ids)),
@@ -161,8 +159,8 @@ class FoxgloveSink:
         import foxglove
         from foxglove.channels import SceneUpdateChannel
 
-        from swarm.mission.build import workspace_of
         from simworld.outputs.mcap import METRICS_SCHEMA, SCENE_TOPICS, SceneBuilder
+        from swarm.mission.build import workspace_of
 
         self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
                                   workspace_of(sc).vertices)

@@ -25,10 +25,24 @@ from pathlib import Path
 import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
-from foxglove.messages import (ArrowPrimitive, Color, CylinderPrimitive, LinePrimitive,
-                               LinePrimitiveLineType, Point3, Pose, Quaternion, SceneEntity,
-                               SceneEntityDeletion, SceneEntityDeletionType, SceneUpdate,
-                               SpherePrimitive, TextPrimitive, Timestamp, Vector3)
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CylinderPrimitive,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
 from matplotlib.colors import to_rgba
 
 from simworld.outputs.report.plotting import agent_colour
@@ -111,7 +125,7 @@ class SceneBuilder:
         self.r_robot = float(r_robot)
 
     @classmethod
-    def of_recording(cls, rec) -> "SceneBuilder":
+    def of_recording(cls, rec) -> SceneBuilder:
         return cls(rec.ids, rec.radii, rec.scenario.params.r_robot, rec.workspace.vertices)
 
     def _circle(self, r: float) -> list:
@@ -121,7 +135,7 @@ class SceneBuilder:
         return SceneEntity(timestamp=_timestamp(t), frame_id=FRAME,
                            id=f"{name}-{self.ids[i]}", **primitives)
 
-    def _update(self, t: float, name: str, present, make) -> "SceneUpdate":
+    def _update(self, t: float, name: str, present, make) -> SceneUpdate:
         ents, gone = [], []
         for i in range(self.n):
             if present is None or present[i]:

@@ -17,12 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import keys, wire
-from swarm.ratelog import RejectionLog
-
 from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationNoise
+from swarm import keys, wire
 from swarm.mission.scenario import Scenario
+from swarm.ratelog import RejectionLog
 
 log = logging.getLogger(__name__)
 

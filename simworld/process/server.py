@@ -27,15 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
+from simworld.fleet.fault_metrics import fault_outcomes
+from simworld.process.drive import WorldNode
+from simworld.process.recorder import FleetRecorder
 from swarm import keys, wire
 from swarm.impairment import Impairment
+from swarm.mission.scenario import Scenario
 from swarm.runtime import ScenarioClock, await_start_file
 from swarm.transport import Bus, Inbox, ZenohSettings
-
-from simworld.process.drive import WorldNode
-from simworld.fleet.fault_metrics import fault_outcomes
-from simworld.process.recorder import FleetRecorder
-from swarm.mission.scenario import Scenario
 
 log = logging.getLogger(__name__)
 

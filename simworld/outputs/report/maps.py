@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.viz.cells import plot_cells
-
 from simworld.outputs.report.plotting import agent_colour, pyplot, save
+from swarm.viz.cells import plot_cells
 
 
 def fig_trajectories(rec, path: Path) -> Path:
