@@ -87,9 +87,9 @@ def certificate_subjects(inv: Inventory) -> list[CertificateSubject]:
     for r in inv.robots:
         dns, ips = _names(r.hostname, r.address)
         out.append(CertificateSubject(f"robot-{r.id}", str(r.id), dns, ips))
-    for r in inv.routers:
-        dns, ips = _names(r.hostname, r.address)
-        out.append(CertificateSubject(f"router-{r.name}", router_cn(r.name), dns, ips))
+    for router in inv.routers:
+        dns, ips = _names(router.hostname, router.address)
+        out.append(CertificateSubject(f"router-{router.name}", router_cn(router.name), dns, ips))
     out.append(CertificateSubject("operator", OPERATOR_CN))
     return out
 
@@ -174,7 +174,9 @@ def describe(cert: x509.Certificate) -> tuple[str, tuple[str, ...], tuple[str, .
         ips = tuple(str(i) for i in san.get_values_for_type(x509.IPAddress))
     except x509.ExtensionNotFound:
         dns, ips = (), ()
-    return (cn[0].value if cn else ""), dns, ips
+    value = cn[0].value if cn else ""
+    # cryptography types attribute values as str | bytes; only X500UniqueIdentifier holds bytes
+    return (value.decode() if isinstance(value, bytes) else value), dns, ips
 
 
 def _current(path: Path, ca_cert: x509.Certificate, subject: CertificateSubject) -> bool:

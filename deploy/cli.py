@@ -113,8 +113,8 @@ def _check(args) -> int:
           f"security {inv.zenoh.security}, mode {inv.zenoh.mode}")
     for r in inv.robots:
         print(f"  robot {r.id}: {r.host} ({r.address}, {r.interface}), {r.backend}")
-    for r in inv.routers:
-        print(f"  router {r.name}: {r.host} ({r.address}:{r.port})")
+    for router in inv.routers:
+        print(f"  router {router.name}: {router.host} ({router.address}:{router.port})")
     return 0
 
 

@@ -83,6 +83,7 @@ def scenario_data(inv: Inventory) -> tuple[dict[str, Any], Path | None]:
         data = tomllib.loads(path.read_text())
         base = path.parent
     else:
+        assert inv.scenario_table is not None  # the inventory has a scenario name or a table
         data = {"name": inv.fleet, "duration_s": 3600.0, "control_hz": 10.0, "seed": 0,
                 **inv.scenario_table}
         base = Path(inv.base_dir)

@@ -105,6 +105,6 @@ def report(refs: list[str], docs: str | Path | None, duration_s: float | None = 
         runs = compare(sc, duration_s, root / sc.name, progress=progress, mcap=mcap)
         results[sc.name] = {est: r.summary for est, r in runs.items()}
     section = results_section(results, command or "simworld report " + " ".join(refs))
-    if docs is not None:
+    if docs is not None and document is not None:  # read above whenever docs is given
         Path(docs).write_text(splice_results_section(document, section))
     return section

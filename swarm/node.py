@@ -14,11 +14,12 @@ import math
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Literal, overload
 
 import numpy as np
 
 from . import keys, wire
-from .agent import Agent, AgentState
+from .agent import Agent, AgentState, StepResult
 from .control import offset_point
 from .neighbours import PeerTable
 from .ratelog import RejectionLog
@@ -84,7 +85,7 @@ class AgentNode:
         self._keys = {name: keys.topic(fleet, agent.id, name) for name in ("state", "cmd",
                                                                              "status")}
         self._pose_key = keys.topic(fleet, agent.id, "pose")
-        self.last_result = None
+        self.last_result: StepResult | None = None
 
     def rebase(self, wall_of) -> None:
         """Use a new clock mapping (the fleet's start time became known)."""
@@ -92,6 +93,10 @@ class AgentNode:
 
     # -- incoming ---------------------------------------------------------------------------
 
+    @overload
+    def _decode(self, key: str, payload, topic: Literal["state"]) -> wire.State | None: ...
+    @overload
+    def _decode(self, key: str, payload, topic: Literal["pose"]) -> wire.Pose | None: ...
     def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
         """The validated message of a received sample (already decoded when screened)."""
         if isinstance(payload, wire.MESSAGE_CLASSES[topic]):
@@ -218,6 +223,7 @@ class AgentNode:
         px, py = (float(v) for v in offset_point((pose.x, pose.y, pose.theta),
                                                   self.agent.params.control.l))
         st = self.state
+        assert st.k_hat is not None  # Agent.initial_state and every step set it
         self.stats.before_start += 1
         state = wire.State(
             self._headers.next(), point=(px, py), radius=float(pose.radius),
@@ -232,6 +238,8 @@ class AgentNode:
     def status_values(self, extra: dict[str, float | int] | None = None) -> dict[str, float | int]:
         """Counters and figures for a status message."""
         s = self.stats
+        k_hat = self.state.k_hat
+        assert k_hat is not None  # Agent.initial_state and every step set it
         vals: dict[str, float | int] = {
             "steps": s.steps, "no_pose": s.no_pose, "before_start": s.before_start,
             "step_errors": s.step_errors,
@@ -239,7 +247,7 @@ class AgentNode:
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,
             "weight": float(self.state.weight.w),
-            "k_hat_x": float(self.state.k_hat[0]), "k_hat_y": float(self.state.k_hat[1]),
+            "k_hat_x": float(k_hat[0]), "k_hat_y": float(k_hat[1]),
             "neighbours": len(self.state.cell_neighbours),
         }
         if s.latencies:

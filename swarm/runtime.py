@@ -18,6 +18,7 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,6 +127,25 @@ def build_agent(cfg: AgentConfig):
     return Agent(cfg.robot, params, workspace_of(sc), density_of(sc)), sc
 
 
+#: Delivery delays (s) of one received sample on the emulated network: (key, payload, now) -> delays.
+Delay = Callable[[str, bytes, float], list[float]]
+
+
+def network_delays(imp: Impairment, me: int) -> tuple[Delay, Delay]:
+    """The delays of the gossip and of the poses agent ``me`` receives under ``imp``."""
+
+    def gossip_delay(key: str, payload: bytes, now: float) -> list[float]:
+        parsed = keys.parse(key)
+        if parsed is None or parsed[1] == me:
+            return [0.0]
+        return imp.deliveries("gossip", parsed[1], me, now)
+
+    def pose_delay(key: str, payload: bytes, now: float) -> list[float]:
+        return imp.deliveries("pose", me, me, now)
+
+    return gossip_delay, pose_delay
+
+
 class AgentProcess:
     """Everything one agent process holds; ``run()`` until ``stop`` is set."""
 
@@ -146,27 +166,17 @@ class AgentProcess:
         if cfg.emulate_network and not self.scenario.network.is_clean:
             imp = Impairment(self.scenario.network, self.scenario.seed, cfg.robot)
         self.impairment = imp
-        me = cfg.robot
-
-        def gossip_delay(key: str, payload: bytes, now: float) -> list[float]:
-            parsed = keys.parse(key)
-            if parsed is None or parsed[1] == me:
-                return [0.0]
-            return imp.deliveries("gossip", parsed[1], me, now)
-
-        def pose_delay(key: str, payload: bytes, now: float) -> list[float]:
-            return imp.deliveries("pose", me, me, now)
-
+        gossip_delay, pose_delay = (None, None) if imp is None else network_delays(imp, cfg.robot)
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.gossip = Inbox(now, gossip_delay if imp else None, self.node.screen_state)
-        self.poses = Inbox(now, pose_delay if imp else None, self.node.screen_pose)
-        self.peers = Liveliness(now)
+        self.gossip = Inbox(now, gossip_delay, self.node.screen_state)
+        self.poses = Inbox(now, pose_delay, self.node.screen_pose)
+        self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
 
     def _apply_liveliness(self) -> None:
         for j in self.node.peers.ids():
             key = keys.alive(self.cfg.fleet, j, "agent")
-            gone = self.peers.gone_since(key)
+            gone = self.liveliness.gone_since(key)
             if gone is not None and self._gone_seen.get(key) != gone:
                 self._gone_seen[key] = gone
                 self.node.peer_gone(j, gone)
@@ -193,7 +203,7 @@ class AgentProcess:
 
         bus.subscribe(keys.every(fleet, "state"), self.gossip)
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
-        bus.watch(keys.every_alive(fleet, "agent"), self.peers)
+        bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
         if self.cfg.start_file is not None:
             start = await_start_file(self.cfg.start_file, self.stop)

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,12 @@ class ZenohSettings:
         for key, value in entries:
             conf.insert_json5(key, json.dumps(value))
         return conf
+
+
+class SampleSink(Protocol):
+    """What ``Bus.subscribe`` feeds: an ``Inbox``, or anything with its ``put``."""
+
+    def put(self, key: str, payload: bytes) -> None: ...
 
 
 @dataclass
@@ -248,7 +254,7 @@ class Bus:
             pub = self._publishers[key] = self.publisher(key)
         pub.put(data)
 
-    def subscribe(self, key_expr: str, inbox: Inbox) -> None:
+    def subscribe(self, key_expr: str, inbox: SampleSink) -> None:
         """Feed every sample matching ``key_expr`` into ``inbox``."""
         def on_sample(sample, put=inbox.put) -> None:
             put(str(sample.key_expr), sample.payload.to_bytes())

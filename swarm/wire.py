@@ -19,8 +19,9 @@ The layout is documented in docs/protocol.md.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, overload
 
 import msgpack
 
@@ -144,7 +145,7 @@ class Event:
 
 Message = State | Cmd | Pose | Fix | Status | Event
 #: Message class by kind (the header's ``kind``).
-MESSAGE_CLASSES: dict[str, type] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
+MESSAGE_CLASSES: dict[str, type[Message]] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
 _HEADER_KEYS = ("schema", "kind", "id", "epoch", "seq", "t")
 _BODY_KEYS = {c.KIND: tuple(f.name for f in fields(c) if f.name != "header") for c in MESSAGE_CLASSES.values()}
 
@@ -167,8 +168,25 @@ def to_dict(msg: Message) -> dict[str, Any]:
     return data
 
 
-def decode(payload: bytes | bytearray | memoryview, kind: str | None = None,
-           sender: int | None = None) -> Message:
+Payload = bytes | bytearray | memoryview
+
+
+# The kind a key promises fixes the class decode and decode_sample return.
+@overload
+def decode(payload: Payload, kind: Literal["state"], sender: int | None = None) -> State: ...
+@overload
+def decode(payload: Payload, kind: Literal["cmd"], sender: int | None = None) -> Cmd: ...
+@overload
+def decode(payload: Payload, kind: Literal["pose"], sender: int | None = None) -> Pose: ...
+@overload
+def decode(payload: Payload, kind: Literal["fix"], sender: int | None = None) -> Fix: ...
+@overload
+def decode(payload: Payload, kind: Literal["status"], sender: int | None = None) -> Status: ...
+@overload
+def decode(payload: Payload, kind: Literal["event"], sender: int | None = None) -> Event: ...
+@overload
+def decode(payload: Payload, kind: str | None = None, sender: int | None = None) -> Message: ...
+def decode(payload: Payload, kind: str | None = None, sender: int | None = None) -> Message:
     """Parse and validate one message.
 
     ``kind``: the kind the key expression promises (None: any); ``sender``: the robot id in the
@@ -279,7 +297,8 @@ def _counters(value, name: str) -> dict[str, float | int]:
     return out
 
 
-_CHECKS = {
+#: (kind, field) -> the check that validates and converts the field's value (WireError if bad).
+_CHECKS: dict[tuple[str, str], Callable[[Any, str], Any]] = {
     ("state", "point"): _pair, ("state", "radius"): _nonneg, ("state", "weight"): _float,
     ("state", "delta"): _float, ("state", "neighbours"): _ids, ("state", "target"): _pair,
     ("state", "k_hat"): _pair, ("state", "area"): _nonneg, ("state", "mass"): _nonneg,
@@ -294,6 +313,8 @@ _CHECKS = {
     ("event", "event"): _text, ("event", "detail"): _text,
 }
 #: kind -> (class, the exact key set, ((field, check), ...) in field order).
+_SPECS: dict[str, tuple[Callable[..., Message], frozenset[str],
+                        tuple[tuple[str, Callable[[Any, str], Any]], ...]]]
 _SPECS = {kind: (cls, frozenset(_HEADER_KEYS) | frozenset(_BODY_KEYS[kind]),
                  tuple((name, _CHECKS[(kind, name)]) for name in _BODY_KEYS[kind]))
           for kind, cls in MESSAGE_CLASSES.items()}
@@ -309,6 +330,27 @@ def epoch_plausible(header: Header, wall_now_s: float) -> bool:
     return header.epoch <= (wall_now_s + EPOCH_FUTURE_S) * 1e9
 
 
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["state"], wall_now_s: float,
+                  robots=None) -> State: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["cmd"], wall_now_s: float,
+                  robots=None) -> Cmd: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["pose"], wall_now_s: float,
+                  robots=None) -> Pose: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["fix"], wall_now_s: float,
+                  robots=None) -> Fix: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["status"], wall_now_s: float,
+                  robots=None) -> Status: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["event"], wall_now_s: float,
+                  robots=None) -> Event: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
+                  robots=None) -> Message: ...
 def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
                   robots=None) -> Message:
     """The validated message of a sample received on ``key``.

@@ -4,6 +4,8 @@ stopped it, and no robot faster than v_max."""
 
 from __future__ import annotations
 
+import math
+
 from simworld.experiments.runner import COST_TOL
 from simworld.experiments.suite import Run
 
@@ -76,7 +78,9 @@ def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[di
     lease (a shorter freeze need not be detected)."""
     if error is not None:
         return [_check("run completed", False, error)]
-    k, sev = run.kind, run.severity
+    k = run.kind
+    # Every kind but kill (and the baseline) has a severity; NaN compares false for those two.
+    sev = math.nan if run.severity is None else run.severity
     if k == "serial_loss":
         return [_le(m, "loss_detect_ms", SERIAL_LIMIT_MS),
                 _check("reconnected", bool(m.get("reconnected")), m.get("reconnected")),

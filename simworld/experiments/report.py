@@ -35,6 +35,11 @@ def _sev(r: dict) -> float | None:
     return r["parameters"].get("severity")
 
 
+def _severity(r: dict) -> float:
+    """The severity of a row of a kind that always has one (loss, latency, jitter)."""
+    return float(r["parameters"]["severity"])
+
+
 def _label(r: dict) -> str:
     s = _sev(r)
     k = r["fault"]
@@ -126,7 +131,7 @@ def _fig_curves(rows: list[dict], path: Path) -> bool:
     for ax, (k, target) in zip(axes.flat, kinds):
         rs = [r for r in rows if r["fault"] == k and r.get("metrics", {}).get("cost_ratio")]
         scale = 100 if k == "loss" else 1e3
-        xs = np.array([_sev(r) * scale for r in rs])
+        xs = np.array([_severity(r) * scale for r in rs])
         ys = np.array([r["metrics"]["cost_ratio"] for r in rs])
         ax.scatter(xs, ys, s=18, color="tab:blue", label="runs (every seed)")
         ux = np.unique(xs)
@@ -250,7 +255,7 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
     """(target, measured, verdict) rows."""
     out = []
     ok_rows = [r for r in rows if "metrics" in r]
-    crashes = defaultdict(int)
+    crashes: defaultdict[str, int] = defaultdict(int)
     for r in ok_rows:
         crashes[r["fault"]] += int(r["metrics"].get("crashes", 0) or 0)
     errors = [r["run_id"] for r in rows if r.get("error")]
@@ -263,7 +268,7 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
     for kind, target, unit in (("loss", LOSS_TARGET, "loss"), ("latency", LATENCY_TARGET_S,
                                                                "latency")):
         rs = [r for r in ok_rows if r["fault"] == kind and r["metrics"].get("cost_ratio")
-              is not None and _sev(r) <= target + 1e-9]
+              is not None and _severity(r) <= target + 1e-9]
         if not rs:
             continue
         worst = max(rs, key=lambda r: r["metrics"]["cost_ratio"])
@@ -277,8 +282,8 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
         beyond = defaultdict(list)
         for r in ok_rows:
             if r["fault"] == kind and r["metrics"].get("cost_ratio") is not None \
-                    and _sev(r) > target + 1e-9:
-                beyond[_sev(r)].append(r["metrics"]["cost_ratio"])
+                    and _severity(r) > target + 1e-9:
+                beyond[_severity(r)].append(r["metrics"]["cost_ratio"])
         if beyond:
             out.append((f"{unit} beyond {lim} (the curve; not judged)",
                         "; ".join(f"{_label({'fault': kind, 'parameters': {'severity': k}})}: "
@@ -287,12 +292,12 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
     ser = [r for r in ok_rows if r["fault"] == "serial_loss"]
     if ser:
         vals = [r["metrics"].get("watchdog_stop_ms") for r in ser]
-        worst = None if any(v is None for v in vals) else max(vals)
-        verdict = "met" if worst is not None and worst <= SERIAL_LIMIT_MS else (
-            "**not met**" + ("" if worst is None else f", by {worst - SERIAL_LIMIT_MS:.0f} ms"))
+        worst_ms = None if any(v is None for v in vals) else max(vals)
+        verdict = "met" if worst_ms is not None and worst_ms <= SERIAL_LIMIT_MS else (
+            "**not met**" + ("" if worst_ms is None else f", by {worst_ms - SERIAL_LIMIT_MS:.0f} ms"))
         out.append((f"robot stopped <= {SERIAL_LIMIT_MS:.0f} ms after its watchdog fires "
                     "(Kobuki emulator, bridge kobuki)",
-                    f"worst {_f(worst, '{:.1f}')} ms over {len(ser)} runs", verdict))
+                    f"worst {_f(worst_ms, '{:.1f}')} ms over {len(ser)} runs", verdict))
     fleet = [r for r in ok_rows if r["fault"] != "serial_loss"]
     if fleet:
         moved = sum(int(r["metrics"].get("moved_after_watchdog", 0)) for r in fleet)

@@ -17,6 +17,7 @@ import tomllib
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -159,7 +160,7 @@ def run_one(job: dict) -> dict:
     run: Run = job["run"]
     out = Path(job["out"]) / "runs" / run.run_id
     t0 = time.monotonic()
-    row = {"run_id": run.run_id, "case": run.case, "fault": run.kind,
+    row: dict[str, Any] = {"run_id": run.run_id, "case": run.case, "fault": run.kind,
            "parameters": {"severity": run.severity, "at_s": run.at_s, "window_s": run.window_s,
                           "robot": run.robot, **run.extra},
            "seed_index": run.seed_index, "dir": str(out)}
@@ -209,6 +210,7 @@ def kill_reconverge_time(ts, run: Run, detect_s: float | None) -> float | None:
     cells still hold, and the survivors sit at their old centroids). None if never."""
     if detect_s is None:
         return None
+    assert run.at_s is not None  # only the baseline runs have no fault time
     t = np.asarray(ts["t"], dtype=float)
     ids = [int(i) for i in np.asarray(ts["ids"])]
     keep = [k for k, r in enumerate(ids) if r != run.robot]
@@ -251,6 +253,7 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
                     metrics.get("detect_s"))
                 metrics["reconverge_from"] = "fault start"
             elif run.kind != "none":
+                assert run.at_s is not None  # only the baseline runs have no fault time
                 start = run.fault_end_s if run.fault_end_s is not None else run.at_s
                 metrics["reconverge_s"] = reconverge_time(t, h0, tb, h0b, start)
                 metrics["reconverge_from"] = "fault end" if run.fault_end_s is not None \
@@ -339,7 +342,7 @@ def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: i
                 if not c["ok"]) or "passed"
             if prev.get("previous"):
                 what = f"{prev['previous']}; then {what}"
-            row = {**row, "previous": what}
+            row = {**new[r.run_id], "previous": what}
         rows.append(row)
     doc["rows"] = rows
     return [r.run_id for r in todo]

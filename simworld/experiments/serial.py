@@ -101,6 +101,7 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
     """One serial-device-loss run (see the module docstring); its metrics."""
     from bridge.kobuki.emulator import KobukiEmulator
 
+    assert run.severity is not None  # a serial_loss case's severity is the loss duration (s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     fleet = f"ser{os.getpid()}x{time.time_ns() % 100000}"
@@ -181,7 +182,7 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
     finally:
         if bus is not None:
             bus.close()
-        exits = {}
+        exits: dict[str, int | str] = {}
         for name in ("agent", "bridge"):
             p = procs.get(name)
             if p is None:

@@ -52,6 +52,7 @@ def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
             out.append({"kind": f.kind, "robot": f.robot, "at_s": f.at_s,
                         "duration_s": f.duration_s, "rate": f.rate})
             continue
+        assert f.robot is not None  # swarm.mission.faults requires it of kill, freeze, restart
         d = index[f.robot]
         listed = np.array([any(f.robot in neighbours[r][k] for k in range(len(ids))
                                if k != d and live[r, k]) for r in range(len(t))], dtype=bool)

@@ -24,12 +24,16 @@ import signal
 import threading
 import time
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import msgpack
 import numpy as np
 
 from swarm import keys, wire
 from swarm.transport import Bus, ZenohSettings
+
+if TYPE_CHECKING:
+    import zenoh
 
 INJECTOR_MODES = ("flood", "nan", "spoof")
 
@@ -119,7 +123,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = Bus.open(settings)
     sent = 0
-    pubs: dict[str, object] = {}
+    pubs: dict[str, zenoh.Publisher] = {}
     try:
         # Built ahead (the flood's rate is then bounded by zenoh's put, not by msgpack).
         gen = hostile_messages(mode, fleet, robots, target, seed)

@@ -247,18 +247,20 @@ class Fleet:
                 self._spawn("injector", f.robot, self._injector_argv(f))
             self.fault_log.append(entry)
             return
+        robot = f.robot
+        assert robot is not None  # swarm.mission.faults: only a flood may name no robot
         if f.kind == "duplicate_id":
             if phase == "start":
-                self._spawn("impostor", f.robot, self._agent_argv(f.robot, impostor=True))
+                self._spawn("impostor", robot, self._agent_argv(robot, impostor=True))
             else:
-                for c in self.children:
-                    if c.role == "impostor" and c.robot == f.robot and c.popen.poll() is None:
-                        c.faulted = True
-                        os.kill(c.popen.pid, signal.SIGKILL)
-                        c.popen.wait()
+                for child in self.children:
+                    if child.role == "impostor" and child.robot == robot and child.popen.poll() is None:
+                        child.faulted = True
+                        os.kill(child.popen.pid, signal.SIGKILL)
+                        child.popen.wait()
             self.fault_log.append(entry)
             return
-        c = self._agent_child(f.robot)
+        c = self._agent_child(robot)
         if c is None:
             entry["error"] = "no such agent process"
         elif phase == "start":
@@ -271,7 +273,7 @@ class Fleet:
         elif f.kind == "freeze":
             os.kill(c.popen.pid, signal.SIGCONT)
         elif f.kind == "restart":
-            self._spawn("agent", f.robot, self._agent_argv(f.robot))
+            self._spawn("agent", robot, self._agent_argv(robot))
         self.fault_log.append(entry)
 
     def _schedule(self) -> list[tuple[float, ProcessFault, str]]:

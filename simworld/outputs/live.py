@@ -147,8 +147,8 @@ class LiveState:
         idx = np.flatnonzero(f.present)
         if len(idx):
             cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
-            for k, c in zip(idx, cells):
-                f.cells[k] = c
+            for j, c in zip(idx, cells):
+                f.cells[j] = c
         return f
 
 
@@ -166,7 +166,8 @@ class FoxgloveSink:
                                   workspace_of(sc).vertices)
         self.ids = self.scene.ids
         self.ctx = foxglove.Context()
-        self.channels = {name: SceneUpdateChannel(name, context=self.ctx) for name in SCENE_TOPICS[:-1]}
+        self.channels: dict[str, SceneUpdateChannel | foxglove.Channel] = {
+            name: SceneUpdateChannel(name, context=self.ctx) for name in SCENE_TOPICS[:-1]}
         self.channels["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA,
                                                      context=self.ctx)
         self.server = foxglove.start_server(name=f"swarm {sc.name}", host=host, port=port,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -76,7 +77,7 @@ class FleetRecorder:
         """One row at scenario time ``t`` (s)."""
         n = len(self.ids)
         pts = offset_point(true_poses, self.sc.params.l)
-        row = {"t": float(t), "poses": np.array(true_poses, dtype=float),
+        row: dict[str, Any] = {"t": float(t), "poses": np.array(true_poses, dtype=float),
                "commands": np.array(commands, dtype=float), "points": pts.copy(),
                "targets": pts.copy(), "k_hat": np.tile(self._k0, (n, 1)),
                "weights": np.zeros(n), "deltas": np.full(n, -math.hypot(*self._k0)),

@@ -33,7 +33,7 @@ from simworld.process.recorder import FleetRecorder
 from swarm import keys, wire
 from swarm.impairment import Impairment
 from swarm.mission.scenario import Scenario
-from swarm.runtime import ScenarioClock, await_start_file
+from swarm.runtime import Delay, ScenarioClock, await_start_file
 from swarm.transport import Bus, Inbox, ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -57,6 +57,18 @@ class ServeOptions:
     extra_summary: dict = field(default_factory=dict)
 
 
+def command_delay(imp: Impairment) -> Delay:
+    """The delays (s) under ``imp`` of a command the world receives: (key, payload, now) -> delays."""
+
+    def cmd_delay(key: str, payload: bytes, now: float) -> list[float]:
+        parsed = keys.parse(key)
+        if parsed is None:
+            return [0.0]
+        return imp.deliveries("cmd", parsed[1], parsed[1], now)
+
+    return cmd_delay
+
+
 class WorldServer:
     """The simworld process: ``run(bus)`` until ``stop`` is set."""
 
@@ -74,15 +86,8 @@ class WorldServer:
         if opts.emulate_network and not sc.network.is_clean:
             imp = Impairment(sc.network, sc.seed, -1)
         self.impairment = imp
-
-        def cmd_delay(key: str, payload: bytes, now: float) -> list[float]:
-            parsed = keys.parse(key)
-            if parsed is None:
-                return [0.0]
-            return imp.deliveries("cmd", parsed[1], parsed[1], now)
-
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.commands = Inbox(now, cmd_delay if imp else None, self.node.screen)
+        self.commands = Inbox(now, None if imp is None else command_delay(imp), self.node.screen)
         self.states = Inbox(now, screen=self.recorder.screen)
         self.statuses = Inbox(now)
         self.latest_status: dict[str, dict] = {}

@@ -11,7 +11,7 @@ import numpy as np
 from swarm.agent import AgentParams
 from swarm.control import ControlParams
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
-from swarm.mission.scenario import Scenario
+from swarm.mission.scenario import GaussianMixtureSpec, RasterDensitySpec, Scenario, UniformDensitySpec
 from swarm.weights import WeightParams
 
 
@@ -20,20 +20,20 @@ def workspace_of(sc: Scenario) -> Workspace:
     return Workspace(sc.polygon_array())
 
 
-def density_of(sc: Scenario):
+def density_of(sc: Scenario) -> GaussianMixture | RasterDensity | None:
     """The scenario's density as a ``swarm.geometry`` density (None for uniform).
 
     Scenario Gaussian weights are peak heights (phi = baseline + sum w exp(-d^2 / 2 s^2)); the
     geometry's are masses of normalised Gaussians, hence the factor 2 pi s^2.
     """
     spec = sc.density
-    if spec.kind == "uniform":
+    if isinstance(spec, UniformDensitySpec):
         return None
-    if spec.kind == "gaussian_mixture":
+    if isinstance(spec, GaussianMixtureSpec):
         return GaussianMixture(spec.means, spec.sigmas,
                                np.asarray(spec.weights) * 2.0 * np.pi * np.asarray(spec.sigmas) ** 2,
                                spec.baseline)
-    if spec.kind == "raster":
+    if isinstance(spec, RasterDensitySpec):
         return RasterDensity(spec.values, spec.bounds)
     raise ValueError(f"density.kind: unknown kind {spec.kind!r}")
 

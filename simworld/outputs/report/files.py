@@ -46,7 +46,8 @@ def write_run_outputs(rec, out_dir: str | Path, weight_law: str = "paper",
     out.mkdir(parents=True, exist_ok=True)
     summary = build_summary(rec, weight_law)
     files = {"summary.json": write_json(out / "summary.json", summary)}
-    np.savez_compressed(out / "timeseries.npz", **timeseries_arrays(rec))
+    # mypy matches **arrays against allow_pickle (bool) too, although no array has that name
+    np.savez_compressed(out / "timeseries.npz", **timeseries_arrays(rec))  # type: ignore[arg-type]
     files["timeseries.npz"] = out / "timeseries.npz"
     files["region_ratios.md"] = out / "region_ratios.md"
     files["region_ratios.md"].write_text(region_ratio_document(summary))

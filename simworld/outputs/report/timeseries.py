@@ -45,9 +45,10 @@ def frame_cells(arrays: dict, f: int) -> list[np.ndarray]:
     return [pts[off[i]:off[i + 1]] for i in range(len(off) - 1)]
 
 
-def timeseries_arrays(rec) -> dict[str, np.ndarray]:
-    """Every array of the Recording, plus its constants and flattened cell frames."""
-    out = {name: np.asarray(getattr(rec, name)) for name in SERIES}
+def timeseries_arrays(rec) -> dict[str, np.ndarray | np.float64]:
+    """Every array of the Recording, plus its constants (float64 scalars) and flattened cell
+    frames."""
+    out: dict[str, np.ndarray | np.float64] = {name: np.asarray(getattr(rec, name)) for name in SERIES}
     out.update(ids=np.asarray(rec.ids), radii=np.asarray(rec.radii),
                true_gain=np.asarray(rec.true_gain),
                workspace=np.asarray(rec.workspace.vertices, dtype=float),
