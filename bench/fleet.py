@@ -30,9 +30,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
 from simworld.experiments.runner import coverage_series, final_value  # noqa: E402
-from swarm.mission.faults import ProcessFault  # noqa: E402
 from simworld.fleet.launcher import Fleet  # noqa: E402
 from simworld.lockstep import run_lockstep  # noqa: E402
+from swarm.mission.faults import ProcessFault  # noqa: E402
 from swarm.mission.scenario import RobotSpec, load_scenario, resolve_scenario  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")

@@ -134,10 +134,9 @@ def run_latency_and_rate(seconds: float):
 
 def run_zenoh_latency(seconds: float):
     """Agent command over Zenoh (loopback) -> serial write, and pose publish -> peer receipt."""
+    from bridge.zenoh_link import ZenohLink
     from swarm import keys, wire
     from swarm.transport import Bus, Inbox, ZenohSettings, endpoints, free_ports
-
-    from bridge.zenoh_link import ZenohLink
 
     lport, pport = free_ports(2)
     probe = StallProbe()
