@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import FloatArray
 from .hnn import HnnParams, check_dt, check_measurement
 from .model import Measurement, as_pair, gain_from_theta
 
@@ -74,10 +75,10 @@ class ExplicitHnnEstimator:
         x = np.asarray(state.x) + dt * 0.5 * (xdot + np.asarray(state.xdot))
         return ExplicitHnnState(x=tuple(x), xdot=tuple(xdot), y_prev=tuple(y_now))
 
-    def theta(self, state: ExplicitHnnState) -> np.ndarray:
+    def theta(self, state: ExplicitHnnState) -> FloatArray:
         """theta_hat = s (eq. 28), in s."""
         return self.params.output(state.x)
 
-    def gain(self, state: ExplicitHnnState) -> np.ndarray:
+    def gain(self, state: ExplicitHnnState) -> FloatArray:
         """K_hat = 1 / theta_hat (eq. 29), in 1/s."""
         return gain_from_theta(self.theta(state), self.params.theta_floor)

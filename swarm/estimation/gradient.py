@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import FloatArray
 from .hnn import check_dt, check_measurement
 from .model import Measurement, as_pair, as_scalar, as_vector2, gain_from_theta
 
@@ -85,12 +86,12 @@ class GradientEstimator:
                 # theta + (m - theta)(1 - exp(-gamma w dt)), written to stay accurate for tiny a
                 theta = theta - math.expm1(-p.gamma * w * dt) * (m.y[k] / a[k] - theta)
             out.append(max(theta, p.theta_min))
-        return GradientState(theta=tuple(out))
+        return GradientState(theta=(out[0], out[1]))
 
-    def theta(self, state: GradientState) -> np.ndarray:
+    def theta(self, state: GradientState) -> FloatArray:
         """Estimate of 1 / (K Kp) per axis, in s."""
         return np.asarray(state.theta, dtype=float)
 
-    def gain(self, state: GradientState) -> np.ndarray:
+    def gain(self, state: GradientState) -> FloatArray:
         """K_hat = 1 / theta (1/s); theta >= theta_min > 0 keeps it bounded."""
         return gain_from_theta(self.theta(state), self.params.theta_min)

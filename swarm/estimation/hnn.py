@@ -13,7 +13,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..arrays import FloatArray
 from .model import Measurement, as_pair, as_scalar, gain_pair, new_frozen
 from .neuron import neuron_flow_pair
 
@@ -38,7 +40,7 @@ class HnnParams:
         object.__setattr__(self, "x0", as_pair("x0", self.x0))
         object.__setattr__(self, "theta_floor", as_scalar("theta_floor", self.theta_floor, positive=True))
 
-    def output(self, x) -> np.ndarray:
+    def output(self, x: ArrayLike) -> FloatArray:
         """Neuron outputs s = alpha tanh(x / beta) (eq. 13), i.e. theta_hat (eq. 28), in s."""
         return self.alpha * np.tanh(np.asarray(x, dtype=float) / self.beta)
 
@@ -53,12 +55,12 @@ class HnnState:
         object.__setattr__(self, "x", as_pair("x", self.x))
 
 
-def check_dt(dt) -> float:
+def check_dt(dt: float) -> float:
     """dt (s) as a finite float >= 0, else ValueError."""
     return as_scalar("dt", dt, nonnegative=True)
 
 
-def check_measurement(measurement) -> Measurement:
+def check_measurement(measurement: object) -> Measurement:
     if not isinstance(measurement, Measurement):
         raise ValueError(f"measurement: expected a Measurement, got {type(measurement).__name__}")
     return measurement
@@ -96,11 +98,11 @@ class HnnEstimator:
         t0, t1 = np.tanh(np.array((x0 / p.beta, x1 / p.beta))).tolist()
         return p.alpha * t0, p.alpha * t1
 
-    def theta(self, state: HnnState) -> np.ndarray:
+    def theta(self, state: HnnState) -> FloatArray:
         """theta_hat = s (eq. 28), estimate of 1 / (K Kp) per axis, in s."""
         return np.array(self._theta_pair(state))
 
-    def gain(self, state: HnnState) -> np.ndarray:
+    def gain(self, state: HnnState) -> FloatArray:
         """K_hat = 1 / theta_hat (eq. 29), in 1/s, bounded as in `gain_from_theta`."""
         t0, t1 = self._theta_pair(state)
         return np.array(gain_pair(t0, t1, self.params.theta_floor))

@@ -15,11 +15,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import SupportsFloat, TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from ..arrays import FloatArray
+
+_T = TypeVar("_T")
 
 
-def as_vector2(name: str, value) -> np.ndarray:
+def as_vector2(name: str, value: ArrayLike) -> FloatArray:
     """`value` as a finite float array of shape (2,), else ValueError naming `name`."""
     try:
         v = np.asarray(value, dtype=float)
@@ -36,30 +42,30 @@ _FLOAT_TYPES = (float, np.float64)
 _F64 = np.dtype(np.float64)
 
 
-def as_pair(name: str, value) -> tuple[float, float]:
+def as_pair(name: str, value: ArrayLike) -> tuple[float, float]:
     """`value` as a pair of finite Python floats, with the checks and messages of `as_vector2`.
 
     Fast path for what the hot loops pass (a tuple of two floats, or a float array of shape (2,));
     anything else goes through `as_vector2`, so the accepted inputs and the errors are the same.
     """
-    tv = type(value)
-    if tv is tuple and len(value) == 2:
-        a, b = value
+    obj: object = value  # seen as an object, the type() tests below narrow it for mypy
+    if type(obj) is tuple and len(obj) == 2:
+        a, b = obj
         ta, tb = type(a), type(b)
         if ta is float and tb is float:
             if math.isfinite(a) and math.isfinite(b):
-                return value  # already what is asked for (a tuple is immutable)
+                return obj  # already what is asked for (a tuple is immutable)
         elif ta in _FLOAT_TYPES and tb in _FLOAT_TYPES and math.isfinite(a) and math.isfinite(b):
             return float(a), float(b)
-    elif tv is np.ndarray and value.dtype is _F64 and value.shape == (2,):
-        a, b = value.tolist()
+    elif type(obj) is np.ndarray and obj.dtype is _F64 and obj.shape == (2,):
+        a, b = obj.tolist()
         if math.isfinite(a) and math.isfinite(b):
             return a, b
     v = as_vector2(name, value)
     return float(v[0]), float(v[1])
 
 
-def new_frozen(cls, **fields):
+def new_frozen(cls: type[_T], **fields: object) -> _T:
     """``cls(**fields)`` for a frozen dataclass whose fields the caller has already validated and
     normalised exactly as its ``__post_init__`` would: the same object, built without re-running
     the per-field checks (used on the per-step hot paths)."""
@@ -68,7 +74,7 @@ def new_frozen(cls, **fields):
     return obj
 
 
-def as_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
+def as_scalar(name: str, value: SupportsFloat, *, positive: bool = False, nonnegative: bool = False) -> float:
     """`value` as a finite float, optionally required > 0 or >= 0, else ValueError naming `name`."""
     if isinstance(value, bool):
         raise ValueError(f"{name}: must be a number, got {value!r}")
@@ -103,21 +109,22 @@ class Measurement:
             object.__setattr__(self, "y", y)
 
     @property
-    def regressor(self) -> np.ndarray:
+    def regressor(self) -> FloatArray:
         """Diagonal of A = diag(-pdot_x, -pdot_y) (eq. 23), m/s."""
         return -np.asarray(self.pdot)
 
 
-def measurement_from_centroid(p, c, pdot) -> Measurement:
+def measurement_from_centroid(p: ArrayLike, c: ArrayLike, pdot: ArrayLike) -> Measurement:
     """Sample with y = P - C (eq. 24): offset point P (m), target C (m), velocity of P (m/s).
 
     Exact only while the command really was u = Kp (C - P): once saturation or the collision guard
     shortens the command, use `measurement_from_command`.
     """
-    return Measurement(pdot=as_vector2("pdot", pdot), y=as_vector2("p", p) - as_vector2("c", c))
+    return Measurement(pdot=as_pair("pdot", as_vector2("pdot", pdot)),
+                       y=as_pair("y", as_vector2("p", p) - as_vector2("c", c)))
 
 
-def measurement_from_command(u, pdot, kp=1.0) -> Measurement:
+def measurement_from_command(u: ArrayLike, pdot: ArrayLike, kp: ArrayLike = 1.0) -> Measurement:
     """Sample with y = -u / Kp, u the velocity command of P actually sent (m/s), Kp in 1/s.
 
     Equal to eq. 24 when u = Kp (C - P), and still consistent with pdot = K u when u was saturated
@@ -127,10 +134,10 @@ def measurement_from_command(u, pdot, kp=1.0) -> Measurement:
     k = np.broadcast_to(np.asarray(kp, dtype=float), (2,)) if np.ndim(kp) == 0 else as_vector2("kp", kp)
     if not np.all(np.isfinite(k)) or np.any(k <= 0.0):
         raise ValueError(f"kp: must be finite and > 0, got {kp!r}")
-    return Measurement(pdot=as_vector2("pdot", pdot), y=-u / k)
+    return Measurement(pdot=as_pair("pdot", as_vector2("pdot", pdot)), y=as_pair("y", -u / k))
 
 
-def gain_from_theta(theta, theta_floor: float) -> np.ndarray:
+def gain_from_theta(theta: ArrayLike, theta_floor: float) -> FloatArray:
     """K_hat = 1 / theta_hat per axis (eq. 29), in 1/s, bounded by 1 / theta_floor.
 
     theta_hat is a network output and may pass through 0 (or turn negative) on inconsistent data;

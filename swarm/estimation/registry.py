@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
-from typing import Any, Protocol
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, TypeAlias
 
-import numpy as np
-
+from ..arrays import FloatArray
 from .explicit import ExplicitHnnEstimator, ExplicitHnnParams
 from .gradient import GradientEstimator, GradientParams
 from .hnn import HnnEstimator, HnnParams
@@ -17,18 +16,22 @@ from .model import Measurement
 class Estimator(Protocol):
     """What every estimator offers: pure steps over an immutable state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...  # read-only: the estimators are frozen dataclasses
 
     def initial_state(self) -> Any: ...
 
     def step(self, state: Any, measurement: Measurement, dt: float) -> Any: ...
 
-    def theta(self, state: Any) -> np.ndarray: ...
+    def theta(self, state: Any) -> FloatArray: ...
 
-    def gain(self, state: Any) -> np.ndarray: ...
+    def gain(self, state: Any) -> FloatArray: ...
 
 
-_REGISTRY: dict[str, tuple[type, type]] = {
+#: The parameters of one estimator (ExplicitHnnParams is an HnnParams).
+EstimatorParams: TypeAlias = HnnParams | GradientParams
+
+_REGISTRY: dict[str, tuple[Callable[[Any], Estimator], type[EstimatorParams]]] = {
     "hnn": (HnnEstimator, HnnParams),
     "base": (GradientEstimator, GradientParams),
     "explicit": (ExplicitHnnEstimator, ExplicitHnnParams),
@@ -37,7 +40,7 @@ _REGISTRY: dict[str, tuple[type, type]] = {
 ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
 
-def make_estimator(name: str, params: Any = None) -> Estimator:
+def make_estimator(name: str, params: EstimatorParams | Mapping[str, Any] | None = None) -> Estimator:
     """Estimator called `name` ("hnn", "base" or "explicit") with `params`.
 
     params: None for the defaults, an instance of the matching parameter class (HnnParams,
