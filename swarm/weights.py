@@ -36,7 +36,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .arrays import FloatArray
 from .estimation.model import as_pair, as_scalar, new_frozen
 
 LAWS: tuple[str, ...] = ("paper", "pierson")
@@ -75,7 +77,7 @@ class WeightState:
             object.__setattr__(self, "rate", as_scalar("rate", self.rate))
 
 
-def performance(k_hat) -> float:
+def performance(k_hat: ArrayLike) -> float:
     """f(K_hat) = |K_hat|, Euclidean norm of the estimated gain pair (paper section 3.3)."""
     k0, k1 = as_pair("k_hat", k_hat)
     return _norm(k0, k1)
@@ -85,7 +87,7 @@ def _norm(k0: float, k1: float) -> float:
     return math.sqrt(k0 * k0 + k1 * k1)  # what np.linalg.norm computes for a 2-vector
 
 
-def weight_delta(w: float, k_hat) -> float:
+def weight_delta(w: float, k_hat: ArrayLike) -> float:
     """delta = w - f(K_hat) (eq. 30), in m^2."""
     return as_scalar("w", w) - performance(k_hat)
 
@@ -93,17 +95,17 @@ def weight_delta(w: float, k_hat) -> float:
 _FLOAT_TYPES = (float, np.float64)
 
 
-def _neighbour_deltas(neighbour_deltas) -> list[float]:
+def _neighbour_deltas(neighbour_deltas: ArrayLike) -> list[float]:
     """The neighbours' deltas as a list of finite floats (fast path for a list or tuple of floats)."""
-    tv = type(neighbour_deltas)
-    if tv is list or tv is tuple:
+    obj: object = neighbour_deltas  # seen as an object, the type() tests below narrow it for mypy
+    if type(obj) is list or type(obj) is tuple:
         ok = True
-        for v in neighbour_deltas:
+        for v in obj:
             if type(v) not in _FLOAT_TYPES or not math.isfinite(v):
                 ok = False
                 break
         if ok:
-            return [float(v) for v in neighbour_deltas]
+            return [float(v) for v in obj]
     try:
         d = np.asarray(neighbour_deltas, dtype=float)
     except (TypeError, ValueError):
@@ -112,7 +114,8 @@ def _neighbour_deltas(neighbour_deltas) -> list[float]:
         raise ValueError(f"neighbour_deltas: expected a 1-D sequence, got shape {d.shape}")
     if not np.all(np.isfinite(d)):
         raise ValueError("neighbour_deltas: contain NaN or infinite values")
-    return d.reshape(-1).tolist()
+    out: list[float] = d.reshape(-1).tolist()
+    return out
 
 
 def _pairwise_sum(a: list[float], lo: int, n: int) -> float:
@@ -147,7 +150,7 @@ def _pairwise_sum(a: list[float], lo: int, n: int) -> float:
     return _pairwise_sum(a, lo, n2) + _pairwise_sum(a, lo + n2, n - n2)
 
 
-def _mass_gain(params: WeightParams, mass) -> float:
+def _mass_gain(params: WeightParams, mass: float | None) -> float:
     if params.law == "paper":
         return params.k_w
     if mass is None:
@@ -156,7 +159,8 @@ def _mass_gain(params: WeightParams, mass) -> float:
     return params.k_w / max(m, params.mass_floor)
 
 
-def weight_rate(delta_i: float, neighbour_deltas, params: WeightParams = WeightParams(), mass: float | None = None) -> float:
+def weight_rate(delta_i: float, neighbour_deltas: ArrayLike, params: WeightParams = WeightParams(),
+                mass: float | None = None) -> float:
     """w_i' (m^2/s) from eq. 31, or [22]'s form with the cell mass M_i (m^2) for law "pierson".
 
     No neighbours give a zero rate.
@@ -174,8 +178,8 @@ def _rate(d_i: float, d: list[float], gain: float) -> float:
 
 def weight_step(
     state: WeightState,
-    k_hat,
-    neighbour_deltas,
+    k_hat: ArrayLike,
+    neighbour_deltas: ArrayLike,
     dt: float,
     params: WeightParams = WeightParams(),
     mass: float | None = None,
@@ -213,26 +217,26 @@ def weight_advance(state: WeightState, delta: float, neighbour_deltas: list[floa
     return WeightState(w=w, rate=rate)  # raises as before
 
 
-def neighbour_deltas(values) -> list[float]:
+def neighbour_deltas(values: ArrayLike) -> list[float]:
     """The neighbours' deltas (m^2) as a list of finite floats, else ValueError."""
     return _neighbour_deltas(values)
 
 
-def mass_gain(params: WeightParams, mass=None) -> float:
+def mass_gain(params: WeightParams, mass: float | None = None) -> float:
     """The law's gain (1/s): k_w for "paper", k_w / max(M_i, mass_floor) for "pierson" (M_i
     the cell mass, m^2)."""
     return _mass_gain(params, mass)
 
 
 def fleet_weight_step(
-    w,
-    prev_rate,
-    k_hat,
-    adjacency,
+    w: ArrayLike,
+    prev_rate: ArrayLike | None,
+    k_hat: ArrayLike,
+    adjacency: ArrayLike,
     dt: float,
     params: WeightParams = WeightParams(),
-    masses=None,
-) -> tuple[np.ndarray, np.ndarray]:
+    masses: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
     """`weight_step` for a whole fleet at once: returns (new weights (n,), current rates (n,)).
 
     w: (n,) weights (m^2); prev_rate: (n,) previous rates or None; k_hat: (n, 2) gains (1/s);
