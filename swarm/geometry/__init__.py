@@ -4,14 +4,13 @@ Pure computation (numpy, numba kernels, shapely for output polygons), no I/O. Se
 docs/geometry.md for the method and its error bounds.
 """
 
-from .cell import Boundary, Cell, Moments, build_cell, gpvd_cell, gpvd_cells
-from .coverage import (NeutralRegion, coverage_cost, neutral_region, region_ratios,
-                       workspace_mass)
+from .cell import Boundary, Cell, Density, Moments, build_cell, gpvd_cell, gpvd_cells
+from .coverage import NeutralRegion, coverage_cost, neutral_region, region_ratios, workspace_mass
 from .density import GaussianMixture, RasterDensity, UniformDensity
 from .workspace import Workspace
 
 __all__ = [
-    "Boundary", "Cell", "GaussianMixture", "Moments", "NeutralRegion", "RasterDensity",
+    "Boundary", "Cell", "Density", "GaussianMixture", "Moments", "NeutralRegion", "RasterDensity",
     "UniformDensity", "Workspace", "build_cell", "coverage_cost", "gpvd_cell",
     "gpvd_cells", "neutral_region", "region_ratios", "workspace_mass",
 ]

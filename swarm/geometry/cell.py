@@ -6,12 +6,25 @@ The tracing itself (compiled) is in ``tracing``; docs/geometry.md states the met
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 
+from ..arrays import FloatArray, IntArray
 from . import tracing
 from .workspace import Workspace
+
+if TYPE_CHECKING:
+    from typing_extensions import TypeIs
+
+    from .density import GaussianMixture, RasterDensity, UniformDensity
+
+#: A density phi under which cell moments are taken (``swarm.geometry.density``); None in the
+#: functions that take one means phi = 1. For annotations only: ``density`` imports this module,
+#: so the alias is spelt as a string here.
+Density: TypeAlias = "UniformDensity | GaussianMixture | RasterDensity"
 
 #: Rays cast on the first pass around the pole.
 N_RAYS = 16
@@ -35,37 +48,37 @@ class Boundary:
 
     __slots__ = ("_fl", "_it", "scale", "n_pairs", "from_site")
 
-    def __init__(self, fl: np.ndarray, it: np.ndarray, scale: float) -> None:
+    def __init__(self, fl: FloatArray, it: IntArray, scale: float) -> None:
         self._fl, self._it, self.scale = fl, it, scale
         self.n_pairs, self.from_site = int(it[1]), bool(it[2])
 
     @property
-    def cons(self) -> np.ndarray:
+    def cons(self) -> FloatArray:
         return self._fl[11 + 2 * self._it[4]:].reshape(-1, 4)
 
     @property
-    def site(self) -> np.ndarray:
+    def site(self) -> FloatArray:
         return self._fl[7:11]
 
     @property
-    def pole(self) -> np.ndarray:
+    def pole(self) -> FloatArray:
         return self._fl[3:5]
 
     @property
-    def starts(self) -> np.ndarray:
+    def starts(self) -> FloatArray:
         return self._fl[11:11 + self._it[4]]
 
     @property
-    def ends(self) -> np.ndarray:
+    def ends(self) -> FloatArray:
         n_a = self._it[4]
         return self._fl[11 + n_a:11 + 2 * n_a]
 
     @property
-    def js(self) -> np.ndarray:
+    def js(self) -> IntArray:
         return self._it[7:7 + self._it[5]]
 
     @property
-    def which(self) -> np.ndarray:
+    def which(self) -> IntArray:
         n_j = self._it[5]
         return self._it[7 + n_j:7 + n_j + self._it[4]]
 
@@ -74,7 +87,7 @@ class Boundary:
         """Cap on exit distances used by the kernels (m): beyond any point of the workspace."""
         return 4.0 * self.scale
 
-    def radius(self, phi: np.ndarray, which: np.ndarray) -> np.ndarray:
+    def radius(self, phi: ArrayLike, which: ArrayLike) -> FloatArray:
         """rho (m) at angles ``phi`` on the arcs of constraints ``which`` (same shape)."""
         phi = np.asarray(phi, dtype=float)
         flat = tracing.radii_on(self.cons, self.n_pairs, self.site, self.pole[0], self.pole[1],
@@ -88,7 +101,7 @@ class Moments:
     """Mass (m^2 times density), centroid (m) and second moment about p_i of a cell region."""
 
     mass: float
-    centroid: np.ndarray
+    centroid: FloatArray
     second: float
 
 
@@ -102,15 +115,15 @@ class Cell:
     """
 
     index: int
-    site: np.ndarray
+    site: FloatArray
     weight: float
     area: float
-    centroid: np.ndarray
+    centroid: FloatArray
     second: float
-    neighbors: np.ndarray
+    neighbors: IntArray
     boundary: Boundary | None
     quad_error: float = 0.0
-    _polygons: dict | None = field(default=None, repr=False)
+    _polygons: dict[float, shapely.Polygon] | None = field(default=None, repr=False)
 
     @property
     def is_empty(self) -> bool:
@@ -134,7 +147,7 @@ class Cell:
                 self._polygons[tol] = shapely.Polygon(self.boundary_points(tol))
         return self._polygons[tol]
 
-    def boundary_points(self, tol: float) -> np.ndarray:
+    def boundary_points(self, tol: float) -> FloatArray:
         """Points (m, CCW) on the exact boundary whose polygon is within ``tol`` m of the cell."""
         if not (tol > 0 and np.isfinite(tol)):
             raise ValueError(f"tol: must be a positive finite length, got {tol!r}")
@@ -143,38 +156,45 @@ class Cell:
         return boundary_points(self.boundary, tol)
 
     @property
-    def vertices(self) -> np.ndarray:
+    def vertices(self) -> FloatArray:
         """Corner points (m) of the cell boundary where the bounding constraint changes."""
         if self.boundary is None or len(self.boundary.which) < 2:
             return np.empty((0, 2))
         b = self.boundary
         phi = b.ends
         rho = b.radius(phi, b.which)
-        return b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
+        corners: FloatArray = b.pole + rho[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
+        return corners
 
-    def moments(self, density=None) -> Moments:
+    def moments(self, density: Density | None = None) -> Moments:
         """Mass, mass centroid and second moment about p_i under ``density`` (None: uniform)."""
-        if density is None or getattr(density, "is_uniform", False):
+        if density is None or _is_uniform(density):
             scale = 1.0 if density is None else density.level
             return Moments(scale * self.area, self.centroid.copy(), scale * self.second)
         if self.boundary is None:
             return Moments(0.0, np.full(2, np.nan), 0.0)
         return density.cell_moments(self)
 
-    def mass(self, density=None) -> float:
+    def mass(self, density: Density | None = None) -> float:
         """Mass M_V of eq. 6 under ``density`` (None: uniform, the area)."""
         return self.moments(density).mass
 
-    def mass_centroid(self, density=None) -> np.ndarray:
+    def mass_centroid(self, density: Density | None = None) -> FloatArray:
         """Centroid C_V of eq. 5 under ``density`` (m); NaN when the mass is zero."""
         return self.moments(density).centroid
+
+
+def _is_uniform(density: Density) -> TypeIs[UniformDensity]:
+    """Whether ``density`` is constant (``is_uniform``): its moments come with the cell."""
+    return bool(getattr(density, "is_uniform", False))
 
 
 # ----------------------------------------------------------------------------------------------
 # Input checking
 
 
-def _as_config(i, positions, radii, weights, ws):
+def _as_config(i: int | None, positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
+               ws: Workspace) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Arrays of a configuration with their shapes checked; numbers are checked in the kernel."""
     if not isinstance(ws, Workspace):
         raise ValueError(f"ws: expected a Workspace, got {type(ws).__name__}")
@@ -196,7 +216,7 @@ def _as_config(i, positions, radii, weights, ws):
     return p, r, w
 
 
-def _array(name, values):
+def _array(name: str, values: ArrayLike) -> FloatArray:
     if type(values) is np.ndarray and values.dtype == np.float64:
         return values
     try:
@@ -216,7 +236,8 @@ _BAD_INPUT = {
 # Construction
 
 
-def gpvd_cell(i: int, positions, radii, weights, ws: Workspace, *, hint=None) -> Cell:
+def gpvd_cell(i: int, positions: ArrayLike, radii: ArrayLike, weights: ArrayLike, ws: Workspace, *,
+              hint: ArrayLike | None = None) -> Cell:
     """Guaranteed power Voronoi cell of robot ``i`` (paper eq. 1, guaranteed distance).
 
     positions (n, 2) m, radii (n,) m >= 0 (uncertainty radii r_j), weights (n,) m^2. ``hint``:
@@ -228,7 +249,7 @@ def gpvd_cell(i: int, positions, radii, weights, ws: Workspace, *, hint=None) ->
     return build_cell(int(i), p, r, w, ws, hint)
 
 
-def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
+def gpvd_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike, ws: Workspace) -> list[Cell]:
     """All n cells of a configuration (see ``gpvd_cell``)."""
     p, r, w = _as_config(None, positions, radii, weights, ws)
     return [build_cell(i, p, r, w, ws) for i in range(len(p))]
@@ -237,8 +258,8 @@ def gpvd_cells(positions, radii, weights, ws: Workspace) -> list[Cell]:
 _NO_HINT = np.empty(0, dtype=np.int64)
 
 
-def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspace,
-               hint=None) -> Cell:
+def build_cell(i: int, p: FloatArray, r: FloatArray, w: FloatArray, ws: Workspace,
+               hint: ArrayLike | None = None) -> Cell:
     """``gpvd_cell`` on arrays whose shapes were checked (numbers are checked by the kernel)."""
     hint = _NO_HINT if hint is None else np.asarray(hint, dtype=np.int64).ravel()
     fl, it = tracing.build_packed(i, p, r, w, ws.edge_rows, ws.vertices, ws.diameter, N_RAYS,
@@ -246,14 +267,14 @@ def build_cell(i: int, p: np.ndarray, r: np.ndarray, w: np.ndarray, ws: Workspac
     return unpack(i, float(w[i]), fl, it, ws)
 
 
-def build_settings(ws: Workspace) -> tuple:
+def build_settings(ws: Workspace) -> tuple[FloatArray, FloatArray, float, int, int, float, float]:
     """The arguments that follow (i, p, r, w) in ``tracing.build`` for workspace ``ws`` (minus
     the hint): for compiled callers that trace cells themselves."""
     return (ws.edge_rows, ws.vertices, ws.diameter, N_RAYS, N_NEAREST, _ANGLE_OFFSET,
             QUAD_RTOL)
 
 
-def unpack(i: int, w_i: float, fl: np.ndarray, it: np.ndarray, ws: Workspace) -> Cell:
+def unpack(i: int, w_i: float, fl: FloatArray, it: IntArray, ws: Workspace) -> Cell:
     """The ``Cell`` of a ``tracing.pack``-ed result (cell i, weight w_i m^2); its arrays are
     views of ``fl`` and ``it``. Bad input numbers raise ValueError naming the argument."""
     status, n_a, n_j, n_n = int(it[0]), int(it[4]), int(it[5]), int(it[6])
@@ -267,7 +288,7 @@ def unpack(i: int, w_i: float, fl: np.ndarray, it: np.ndarray, ws: Workspace) ->
                 Boundary(fl, it, ws.diameter), float(fl[2]))
 
 
-def boundary_points(b: Boundary, tol: float) -> np.ndarray:
+def boundary_points(b: Boundary, tol: float) -> FloatArray:
     """Points (m) on the exact boundary, CCW, whose polygon is within ``tol`` of the cell
     (``tracing.polygon_points``: a rigorous apex-triangle bound per chord)."""
     return tracing.polygon_points(b.cons, b.n_pairs, b.site, b.pole[0], b.pole[1], b.from_site,

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import math
 
+from ..arrays import FloatArray
 from ..kernels import njit
 
 _INF = math.inf
 
 
 @njit(cache=True)
-def pair_value(qx, qy, xi, yi, ri, wi, xj, yj, rj, wj):
+def pair_value(qx: float, qy: float, xi: float, yi: float, ri: float, wi: float, xj: float, yj: float,
+               rj: float, wj: float) -> float:
     """g_ij(q) of eq. 1 (guaranteed form): <= 0 where q is in the pairwise region (m^2)."""
     ax, ay, bx, by = qx - xi, qy - yi, qx - xj, qy - yj
     di = math.sqrt(ax * ax + ay * ay)
@@ -35,7 +37,8 @@ def pair_value(qx, qy, xi, yi, ri, wi, xj, yj, rj, wj):
 
 
 @njit(cache=True)
-def _site_zeros(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
+def _site_zeros(xi: float, yi: float, ri: float, wi: float, xj: float, yj: float, rj: float, wj: float,
+                ux: float, uy: float) -> tuple[float, float, float]:
     """Zeros of g_ij along the ray p_i + t u (t >= 0): up to three, NaN where absent.
 
     Outside disk j the zeros solve 2 r_j d_j = K - 2 s t (notes: "ray closed form"); the squared
@@ -71,7 +74,7 @@ def _site_zeros(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
 
 
 @njit(cache=True)
-def _outside_zero(t, kk, s, b, d2, rj2, tol):
+def _outside_zero(t: float, kk: float, s: float, b: float, d2: float, rj2: float, tol: float) -> float:
     """t if it solves 2 r_j d_j = K - 2 s t unsquared, outside disk j, with t >= 0; else NaN."""
     if not (t >= 0.0 and t < _INF):
         return math.nan
@@ -83,7 +86,8 @@ def _outside_zero(t, kk, s, b, d2, rj2, tol):
 
 
 @njit(cache=True)
-def site_exit(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
+def site_exit(xi: float, yi: float, ri: float, wi: float, xj: float, yj: float, rj: float, wj: float,
+              ux: float, uy: float) -> float:
     """Distance (m) at which the ray p_i + t u leaves pairwise region R_ij; inf if never.
 
     Requires p_i inside R_ij: then g_ij <= 0 exactly on [0, T] along the ray, every zero lies in
@@ -101,7 +105,8 @@ def site_exit(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
 
 
 @njit(cache=True)
-def site_interval(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
+def site_interval(xi: float, yi: float, ri: float, wi: float, xj: float, yj: float, rj: float, wj: float,
+                  ux: float, uy: float) -> tuple[float, float]:
     """The segment [a, b] of the ray p_i + t u (t >= 0) inside R_ij (a > b when empty).
 
     Convexity makes it one segment; the closed-form zeros cut the ray into pieces and the sign
@@ -133,7 +138,7 @@ def site_interval(xi, yi, ri, wi, xj, yj, rj, wj, ux, uy):
 
 
 @njit(cache=True)
-def edge_exit(nx, ny, off, px, py, ux, uy):
+def edge_exit(nx: float, ny: float, off: float, px: float, py: float, ux: float, uy: float) -> float:
     """Distance (m) at which the ray (px, py) + t u crosses the edge line; inf if never."""
     nu = nx * ux + ny * uy
     if nu <= 0.0:
@@ -142,7 +147,8 @@ def edge_exit(nx, ny, off, px, py, ux, uy):
 
 
 @njit(cache=True)
-def general_exit(xi, yi, ri, wi, xj, yj, rj, wj, px, py, ux, uy, t_max):
+def general_exit(xi: float, yi: float, ri: float, wi: float, xj: float, yj: float, rj: float, wj: float,
+                 px: float, py: float, ux: float, uy: float, t_max: float) -> float:
     """Exit distance (m) from R_ij along (px, py) + t u for a pole inside R_ij; inf if >= t_max.
 
     Bracketed Newton iteration on g_ij (C^1 along the ray) that falls back to bisection whenever
@@ -182,7 +188,8 @@ def general_exit(xi, yi, ri, wi, xj, yj, rj, wj, px, py, ux, uy, t_max):
 
 
 @njit(cache=True)
-def exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap):
+def exit_distance(k: int, n_pairs: int, cons: FloatArray, site: FloatArray, px: float, py: float,
+                  from_site: bool, ux: float, uy: float, t_cap: float) -> float:
     """Exit distance (m) of the ray (px, py) + t u from constraint k, capped at ``t_cap``."""
     if k >= n_pairs:
         return min(edge_exit(cons[k, 0], cons[k, 1], cons[k, 2], px, py, ux, uy), t_cap)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 
-from .cell import Cell, build_cell, gpvd_cells
+from ..arrays import FloatArray
+from .cell import Cell, Density, build_cell, gpvd_cells
 from .workspace import Workspace
 
 
@@ -20,8 +23,8 @@ class NeutralRegion:
     polygon: shapely.Geometry  # S minus the cells' inscribed polygons
 
 
-def coverage_cost(positions, radii, weights, ws: Workspace, density=None,
-                  cells: list[Cell] | None = None) -> float:
+def coverage_cost(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike, ws: Workspace,
+                  density: Density | None = None, cells: Sequence[Cell] | None = None) -> float:
     """H of eq. 7 with l(d) = d^2: sum_i int_{V_i} (|q - p_i|^2 - w_i) phi(q) dq (m^4 phi).
 
     ``density`` None means phi = 1. Pass ``cells`` to reuse cells already computed for the same
@@ -38,14 +41,14 @@ def coverage_cost(positions, radii, weights, ws: Workspace, density=None,
     return float(total)
 
 
-def workspace_mass(ws: Workspace, density=None) -> float:
+def workspace_mass(ws: Workspace, density: Density | None = None) -> float:
     """Mass of S under ``density`` (its area when None)."""
     whole = build_cell(0, ws.centroid[None, :].copy(), np.zeros(1), np.zeros(1), ws)
     return whole.mass(density)
 
 
-def region_ratios(positions, radii, weights, ws: Workspace, density=None,
-                  cells: list[Cell] | None = None) -> np.ndarray:
+def region_ratios(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike, ws: Workspace,
+                  density: Density | None = None, cells: Sequence[Cell] | None = None) -> FloatArray:
     """Mass of each V_i over the mass of S (area ratios when ``density`` is None)."""
     if cells is None:
         cells = gpvd_cells(positions, radii, weights, ws)
@@ -53,8 +56,8 @@ def region_ratios(positions, radii, weights, ws: Workspace, density=None,
     return np.array([c.mass(density) / total for c in cells])
 
 
-def neutral_region(positions, radii, weights, ws: Workspace,
-                   cells: list[Cell] | None = None) -> NeutralRegion:
+def neutral_region(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike, ws: Workspace,
+                   cells: Sequence[Cell] | None = None) -> NeutralRegion:
     """The part of S outside every cell: its area, its share of S and a polygon of it."""
     if cells is None:
         cells = gpvd_cells(positions, radii, weights, ws)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import FloatArray
+
 _XK_HALF = np.array([
     0.991455371120812639206854697526329, 0.949107912342758524526189684047851,
     0.864864423359769072789712788640926, 0.741531185599394439863864773280788,
@@ -33,7 +35,7 @@ WEIGHTS_K = np.concatenate([_WK_HALF[:-1], _WK_HALF[::-1]])
 WEIGHTS_G = np.concatenate([_WG_ON_K[:-1], _WG_ON_K[::-1]])
 
 
-def nodes_on(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def nodes_on(starts: FloatArray, ends: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Kronrod nodes mapped to each interval [starts[a], ends[a]] and half-widths (A,)."""
     half = 0.5 * (ends - starts)
     mid = 0.5 * (ends + starts)

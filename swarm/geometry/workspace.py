@@ -6,6 +6,9 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
+
+from ..arrays import BoolArray, FloatArray
 
 _EPS_AREA = 1e-12
 
@@ -18,7 +21,7 @@ class Workspace:
     is what the cell computation uses.
     """
 
-    def __init__(self, vertices) -> None:
+    def __init__(self, vertices: ArrayLike) -> None:
         try:
             v = np.asarray(vertices, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -49,12 +52,12 @@ class Workspace:
         if np.any(collinear):
             v = v[np.roll(~collinear, 1)]
             edges = np.roll(v, -1, axis=0) - v
-        self.vertices: np.ndarray = v
+        self.vertices: FloatArray = v
         lengths = np.linalg.norm(edges, axis=1)
-        self.normals: np.ndarray = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
-        self.offsets: np.ndarray = np.einsum("ij,ij->i", self.normals, v)
+        self.normals: FloatArray = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
+        self.offsets: FloatArray = np.einsum("ij,ij->i", self.normals, v)
         #: Edge rows (n_x, n_y, offset, 0) in the layout of ``constraints``.
-        self.edge_rows: np.ndarray = np.column_stack([self.normals, self.offsets,
+        self.edge_rows: FloatArray = np.column_stack([self.normals, self.offsets,
                                                       np.zeros(len(self.offsets))])
         self.edge_rows.setflags(write=False)
         self.vertices.setflags(write=False)
@@ -62,7 +65,7 @@ class Workspace:
         self.offsets.setflags(write=False)
 
     @classmethod
-    def rectangle(cls, xmin: float, ymin: float, xmax: float, ymax: float) -> "Workspace":
+    def rectangle(cls, xmin: float, ymin: float, xmax: float, ymax: float) -> Workspace:
         """Axis-aligned rectangle [xmin, xmax] x [ymin, ymax] (m)."""
         vals = {"xmin": xmin, "ymin": ymin, "xmax": xmax, "ymax": ymax}
         for name, val in vals.items():
@@ -80,11 +83,12 @@ class Workspace:
         return 0.5 * _signed_area2(self.vertices)
 
     @cached_property
-    def centroid(self) -> np.ndarray:
+    def centroid(self) -> FloatArray:
         """Centroid of S under uniform density (m)."""
         v, w = self.vertices, np.roll(self.vertices, -1, axis=0)
         cross = v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]
-        return ((v + w) * cross[:, None]).sum(axis=0) / (6.0 * self.area)
+        c: FloatArray = ((v + w) * cross[:, None]).sum(axis=0) / (6.0 * self.area)
+        return c
 
     @cached_property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -103,19 +107,23 @@ class Workspace:
         """S as a shapely polygon."""
         return shapely.Polygon(self.vertices)
 
-    def signed_distance(self, points) -> np.ndarray:
-        """Largest edge violation ``normals . q - offsets`` per point: <= 0 inside S (m)."""
-        q = np.asarray(points, dtype=float)
-        return (q @ self.normals.T - self.offsets).max(axis=-1)
+    def signed_distance(self, points: ArrayLike) -> FloatArray | np.float64:
+        """Largest edge violation ``normals . q - offsets`` per point: <= 0 inside S (m).
 
-    def contains(self, points) -> np.ndarray:
-        """Boolean mask of the points that lie in S (boundary included)."""
+        points (..., 2) m give shape (...): a scalar for one point (2,)."""
+        q = np.asarray(points, dtype=float)
+        d: FloatArray | np.float64 = (q @ self.normals.T - self.offsets).max(axis=-1)
+        return d
+
+    def contains(self, points: ArrayLike) -> BoolArray | np.bool_:
+        """Boolean mask of the points (..., 2) that lie in S (boundary included); a scalar for
+        one point."""
         return self.signed_distance(points) <= 1e-12 * max(1.0, self.diameter)
 
     def __repr__(self) -> str:
         return f"Workspace({self.vertices.tolist()!r})"
 
 
-def _signed_area2(v: np.ndarray) -> float:
+def _signed_area2(v: FloatArray) -> float:
     w = np.roll(v, -1, axis=0)
     return float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))
