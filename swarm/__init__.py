@@ -1,1 +1,11 @@
-"""The robot's agent: geometry of guaranteed power Voronoi cells, estimation, control, runtime."""
+"""The robot's agent: geometry of guaranteed power Voronoi cells, estimation, control, runtime.
+
+Importing the package imports none of its parts; ``__all__`` names them all (subpackages and
+modules, tests/test_package_faces.py keeps the list whole).
+"""
+
+__all__ = [
+    "agent", "arrays", "cli", "config", "control", "estimation", "geometry", "impairment",
+    "kernels", "keys", "mission", "neighbours", "node", "ratelog", "runtime", "tomlw",
+    "transport", "viz", "weights", "wire",
+]
