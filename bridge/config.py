@@ -53,7 +53,7 @@ from pathlib import Path
 from swarm.transport import ZenohSettings
 
 from .core import CoreConfig
-from .kobuki.limiter import LimiterConfig
+from .acceleration_limiter import LimiterConfig
 
 BACKENDS = ("kobuki", "ros2")
 _IDENTITY_KEYS = ("fleet", "robot", "status_hz", "zenoh")

@@ -1,18 +1,23 @@
 """Backend-independent drive core: the safety watchdog, command shaping, pose and radius.
 
 Pure logic: no threads, no I/O, every method takes ``now`` (monotonic s). A backend feeds it the
-agent's state (``set_agent``), the base's feedback (``on_feedback``) and device events
-(``on_device``), and asks ``wire_command(now)`` what to send.
+agent's state (``set_agent``), what the base reported, in neutral terms (``on_report`` with a
+``BaseReport``: safety sensors as active sides, whether the odometry took a sample, problems,
+the backend's verdict on the firmware), and device events (``on_device``), and asks
+``twist_command(now)`` what to send: (v m/s, omega rad/s). The base's own terms stay in its
+backend: ``bridge.kobuki.drive_core`` turns Kobuki feedback into reports and the twist into
+BaseControl; the ROS 2 backend feeds an ``ExternalOdometry`` and publishes the twist.
 
-Watchdog contract: the wire command is a stop (0, 0, bypassing the acceleration limiter) while any
-stop reason holds:
+Watchdog contract: the twist command is a stop (0, 0, bypassing the acceleration limiter) while
+any stop reason holds:
 
 - ``awaiting_command``: no command yet; ``command_timeout``: the newest command is older than
   ``command_timeout_s`` (default 0.5 s); ``agent_lost``: the agent's liveliness is gone;
 - ``bumper`` / ``cliff`` / ``wheel_drop``: the sensor is active; ``bad_command``: the newest
   command was rejected (not finite);
-- ``device``: the base is not connected, not yet streaming, or stalled (no byte for 0.1 s);
-- ``firmware``: incompatible firmware major version; ``shutdown``: exit or SIGTERM;
+- ``device``: the base is not connected, not yet streaming, or stalled (the backend's stall:
+  no byte for 0.1 s from a Kobuki, no odometry for ``odom_timeout_s`` over ROS 2);
+- ``firmware``: incompatible firmware (the Kobuki's major version); ``shutdown``: exit or SIGTERM;
 - ``awaiting_fresh_command``: one of agent_lost, bumper, cliff, wheel_drop, device cleared, and
   no command has been received since it cleared (a bad command is cleared by a good one).
 
@@ -25,13 +30,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Generic, Protocol, TypeVar
 
-from .kobuki.feedback import (BUMPER_CENTRE, BUMPER_LEFT, BUMPER_RIGHT, CLIFF_CENTRE, CLIFF_LEFT,
-                              CLIFF_RIGHT, WHEEL_DROP_LEFT, WHEEL_DROP_RIGHT, Feedback)
-from .kobuki.kinematics import velocity_to_speed_radius
-from .kobuki.limiter import AccelerationLimiter, LimiterConfig
-from .kobuki.odometry import DiffDriveOdometry, wrap_angle
-from .link import AgentCommand, Pose, PositionFix
+from .acceleration_limiter import AccelerationLimiter, LimiterConfig
+from .link import AgentCommand, BasePose, PositionFix
 
 EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connected",
                "device_alive", "device_lost", "serial_error", "stall", "rejected_command",
@@ -51,11 +53,11 @@ class CoreConfig:
     drift_per_m: float = 0.02
     r_max: float = math.inf
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    heading: str = "gyro"
+    heading: str = "gyro"               # Kobuki only: heading source, "gyro" or "encoders"
     stop_on_bumper: bool = True
     stop_on_cliff: bool = True
     stop_on_wheel_drop: bool = True
-    firmware_major: int | None = 1
+    firmware_major: int | None = 1      # Kobuki only: required major version, None = any
 
     def validate(self) -> None:
         """Raise ValueError on a setting that cannot work."""
@@ -73,13 +75,13 @@ class CoreConfig:
 
 @dataclass
 class CoreStats:
-    """Counters of a DriveCore."""
+    """Counters of a DriveCore (the drive_status counters ``core_*``)."""
 
-    packets: int = 0
-    feedback_problems: int = 0
-    unknown_ids: int = 0
-    missed_packets: int = 0
-    implausible_samples: int = 0
+    packets: int = 0              # reports (feedback packets, odometry messages)
+    feedback_problems: int = 0    # problems reported with them
+    unknown_ids: int = 0          # parts of them the backend did not know (Kobuki sub-payloads)
+    missed_packets: int = 0       # reports the base skipped (firmware periods)
+    implausible_samples: int = 0  # samples the odometry ignored
     commands: int = 0
     rejected_commands: int = 0
     clamped_commands: int = 0
@@ -88,92 +90,97 @@ class CoreStats:
     stops: int = 0
 
 
-_BITS = {
-    "bumper": ((BUMPER_RIGHT, "right"), (BUMPER_CENTRE, "centre"), (BUMPER_LEFT, "left")),
-    "cliff": ((CLIFF_RIGHT, "right"), (CLIFF_CENTRE, "centre"), (CLIFF_LEFT, "left")),
-    "wheel_drop": ((WHEEL_DROP_RIGHT, "right"), (WHEEL_DROP_LEFT, "left")),
-}
+@dataclass(frozen=True)
+class SensorSides:
+    """Which sides of one safety sensor (bumper, cliff or wheel drop) are active.
 
-
-def _describe(kind: str, bits: int) -> str:
-    names = [name for bit, name in _BITS[kind] if bits & bit]
-    return ("active: " + " ".join(names)) if names else "released"
-
-
-class ExternalOdometry:
-    """The bridge frame over a base's own odometry frame (the ROS 2 backend's ``odom`` topic).
-
-    The bridge pose is ``anchor (+) inverse(baseline) (+) odom``: the first sample after
-    ``reinit`` (a (re)connect) becomes the baseline, so the pose starts at the anchor
-    (``initial_pose``, then each fix) and never jumps when the base restarts its odometry.
-    ``distance`` sums the travelled path. A sample that moves more than ``max_jump_m`` from
-    the previous one is ignored; ``max_bad`` of them in a row re-baseline.
+    ``other``: an active signal the backend cannot place on a side; it holds the robot like the
+    others but is not named in the event detail.
     """
 
-    def __init__(self, max_jump_m: float = 0.5, max_bad: int = 3) -> None:
-        self.max_jump_m = float(max_jump_m)
-        self.max_bad = int(max_bad)
-        self.x = self.y = self.theta = 0.0
-        self.v = self.omega = 0.0
-        self.distance = 0.0
-        self._anchor = (0.0, 0.0, 0.0)
-        self._base: tuple[float, float, float] | None = None
-        self._last: tuple[float, float, float] | None = None
-        self._bad = 0
+    right: bool = False
+    centre: bool = False
+    left: bool = False
+    other: bool = False
 
-    def reinit(self) -> None:
-        """Forget the odometry frame: the next sample becomes the baseline (pose kept)."""
-        self._anchor = (self.x, self.y, self.theta)
-        self._base = self._last = None
-        self._bad = 0
-        self.v = self.omega = 0.0
+    @property
+    def active(self) -> bool:
+        """True when any side (or ``other``) is active."""
+        return self.right or self.centre or self.left or self.other
+
+    def describe(self) -> str:
+        """Event detail: ``active: `` and the active sides (right, centre, left), or ``released``."""
+        names = [name for name, on in (("right", self.right), ("centre", self.centre),
+                                       ("left", self.left)) if on]
+        return ("active: " + " ".join(names)) if names else "released"
+
+
+@dataclass(frozen=True)
+class SafetySensors:
+    """The base's safety sensors in one report."""
+
+    bumper: SensorSides = SensorSides()
+    cliff: SensorSides = SensorSides()
+    wheel_drop: SensorSides = SensorSides()
+
+
+@dataclass(frozen=True)
+class BaseReport:
+    """One report of the base (a feedback packet, an odometry message), in neutral terms.
+
+    - ``problems``: what was wrong with it (event ``packet_error``, counted);
+      ``unknown_ids``: how many of its parts the backend skipped as unknown;
+    - ``device_events``: (kind, detail) events the backend raised on it (``firmware``,
+      ``device_info``), published before the safety events;
+    - ``firmware_ok``: the backend's verdict on the base's firmware (None: no news);
+    - ``safety``: the safety sensors, None when the report has none;
+    - ``new_pose``: the odometry took the report's sample, so the core returns the pose to
+      publish; ``missed_packets``: reports the base skipped before this one;
+      ``implausible``: why the odometry ignored the sample ("" when it did not).
+    """
+
+    problems: tuple[str, ...] = ()
+    unknown_ids: int = 0
+    device_events: tuple[tuple[str, str], ...] = ()
+    firmware_ok: bool | None = None
+    safety: SafetySensors | None = None
+    new_pose: bool = False
+    missed_packets: int = 0
+    implausible: str = ""
+
+
+class BaseOdometry(Protocol):
+    """What the core reads and moves of a base's odometry: the pose x, y (m), theta (rad) in the
+    bridge frame, the measured twist v (m/s), omega (rad/s) and the distance travelled (m).
+    The backend updates it from the base's samples (``bridge.kobuki.odometry.DiffDriveOdometry``,
+    ``bridge.external_odometry.ExternalOdometry``)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    distance: float
 
     def set_pose(self, x: float, y: float, theta: float) -> None:
-        """Put the robot at (x, y, theta) in the bridge frame now (start pose, a fix)."""
-        self.x, self.y, self.theta = float(x), float(y), wrap_angle(float(theta))
-        self._anchor = (self.x, self.y, self.theta)
-        self._base = self._last
+        """Put the robot at (x, y m, theta rad) now; motion continues from there."""
 
-    def update(self, x: float, y: float, theta: float, v: float, omega: float) -> bool:
-        """Take one odometry sample (odom frame m, rad; twist m/s, rad/s); False if ignored."""
-        vals = (x, y, theta, v, omega)
-        if not all(isinstance(a, (int, float)) and math.isfinite(a) for a in vals):
-            return False
-        x, y, theta = float(x), float(y), float(theta)
-        if self._last is not None:
-            step = math.hypot(x - self._last[0], y - self._last[1])
-            if step > self.max_jump_m:
-                self._bad += 1
-                if self._bad < self.max_bad:
-                    return False
-                self.reinit()  # the base restarted its odometry: re-baseline
-            else:
-                self.distance += step
-        self._bad = 0
-        if self._base is None:
-            self._base = (x, y, theta)
-        bx, by, bth = self._base
-        dx, dy = x - bx, y - by
-        c, s = math.cos(-bth), math.sin(-bth)
-        rx, ry, rth = c * dx - s * dy, s * dx + c * dy, theta - bth  # odom relative to baseline
-        ax, ay, ath = self._anchor
-        c, s = math.cos(ath), math.sin(ath)
-        self.x, self.y = ax + c * rx - s * ry, ay + s * rx + c * ry
-        self.theta = wrap_angle(ath + rth)
-        self.v, self.omega = float(v), float(omega)
-        self._last = (x, y, theta)
-        return True
+    def reinit(self) -> None:
+        """Forget the base's baselines after a (re)connect; the pose is kept."""
 
 
-class DriveCore:
-    """Watchdog, command shaping and odometry of one robot (see the module docstring)."""
+OdometryT = TypeVar("OdometryT", bound=BaseOdometry)
 
-    def __init__(self, config: CoreConfig | None = None, odometry=None) -> None:
+
+class DriveCore(Generic[OdometryT]):
+    """Watchdog, command shaping, pose and radius of one robot (see the module docstring), over
+    the base's ``odometry``, which its backend updates."""
+
+    def __init__(self, config: CoreConfig | None, odometry: OdometryT) -> None:
         self.config = config or CoreConfig()
         self.config.validate()
         self.stats = CoreStats()
-        # DiffDriveOdometry (Kobuki encoders and gyro) or ExternalOdometry (a ROS 2 odom topic)
-        self.odometry = odometry or DiffDriveOdometry(heading=self.config.heading)
+        self.odometry = odometry
         self.odometry.set_pose(*self.config.initial_pose)
         self.limiter = AccelerationLimiter(self.config.limiter)
         self._events: list[tuple[str, str]] = []
@@ -181,7 +188,8 @@ class DriveCore:
         self._cmd_stamp: float | None = None
         self._alive = True
         self._bad_command = False
-        self._safety = {"bumper": 0, "cliff": 0, "wheel_drop": 0}
+        self._safety = {"bumper": SensorSides(), "cliff": SensorSides(),
+                        "wheel_drop": SensorSides()}
         self._connected = False
         self._streaming = False
         self._stalled = False
@@ -192,15 +200,15 @@ class DriveCore:
         self._reasons: tuple[str, ...] | None = None
         self._r_anchor = self.config.r0
         self._dist_anchor = 0.0
-        self._info_sent = False
-        self.last_pose: Pose | None = None
+        self.last_pose: BasePose | None = None
 
     # -- agent side ---------------------------------------------------------------------------
     def set_agent(self, cmd: AgentCommand | None, alive: bool, now: float) -> bool:
         """Take the agent's newest command and liveliness; True when a send is due now."""
         self._alive = bool(alive)
-        new = cmd is not None and cmd.received != self._cmd_stamp
-        if new:
+        new = False
+        if cmd is not None and cmd.received != self._cmd_stamp:
+            new = True
             self._cmd_stamp = cmd.received
             v, w = cmd.v, cmd.omega
             if not (isinstance(v, (int, float)) and isinstance(w, (int, float))
@@ -250,69 +258,43 @@ class DriveCore:
         self._shutdown = True
 
     # -- base side ----------------------------------------------------------------------------
-    def on_feedback(self, fb: Feedback, now: float) -> Pose | None:
-        """Take one decoded feedback packet; returns the pose to publish (None without odometry)."""
+    def on_report(self, report: BaseReport, now: float) -> BasePose | None:
+        """Take one report of the base; returns the pose to publish (None when the odometry
+        took no sample)."""
         st = self.stats
         st.packets += 1
-        if fb.problems:
-            st.feedback_problems += len(fb.problems)
-            self._event("packet_error", "; ".join(fb.problems))
-        st.unknown_ids += len(fb.unknown_ids)
+        if report.problems:
+            st.feedback_problems += len(report.problems)
+            self._event("packet_error", "; ".join(report.problems))
+        st.unknown_ids += report.unknown_ids
         if not self._streaming:
             self._streaming = True
-        if fb.firmware is not None:
-            major = self.config.firmware_major
-            ok = major is None or fb.firmware.major == major
-            if ok != self._firmware_ok or not self._info_sent:
-                self._event("firmware", f"firmware {fb.firmware}" + ("" if ok else
-                            f": incompatible, major version {major} required"))
-            self._firmware_ok = ok
-        if fb.udid is not None and not self._info_sent:
-            self._info_sent = True
-            hw = fb.hardware or "?"
-            self._event("device_info", f"hardware {hw} firmware {fb.firmware or '?'} "
-                        f"udid {fb.udid.udid0:08x}-{fb.udid.udid1:08x}-{fb.udid.udid2:08x}")
+        for kind, detail in report.device_events:
+            self._event(kind, detail)
+        if report.firmware_ok is not None:
+            self._firmware_ok = report.firmware_ok
+        if report.safety is not None:
+            c = self.config
+            self._safety_sides("bumper", report.safety.bumper, c.stop_on_bumper)
+            self._safety_sides("cliff", report.safety.cliff, c.stop_on_cliff)
+            self._safety_sides("wheel_drop", report.safety.wheel_drop, c.stop_on_wheel_drop)
+        st.missed_packets += report.missed_packets
+        if report.implausible:
+            st.implausible_samples += 1
+            self._event("packet_error", report.implausible)
         pose = None
-        b = fb.basic
-        if b is not None:
-            self._safety_bits("bumper", b.bumper, self.config.stop_on_bumper)
-            self._safety_bits("cliff", b.cliff, self.config.stop_on_cliff)
-            self._safety_bits("wheel_drop", b.wheel_drop, self.config.stop_on_wheel_drop)
-            step = self.odometry.update(b, fb.inertial)
-            st.missed_packets += step.missed_packets
-            if step.rejected:
-                st.implausible_samples += 1
-                self._event("packet_error", "implausible encoder or timestamp jump ignored")
+        if report.new_pose:
             pose = self.pose(now)
             self.last_pose = pose
         self._update_reasons(now)
         return pose
 
-    def on_odometry(self, x: float, y: float, theta: float, v: float, omega: float,
-                    now: float) -> Pose | None:
-        """Take one odometry sample of a base that integrates its own (the ROS 2 backend):
-        pose in the base's odometry frame (m, rad) and its twist (m/s, rad/s). The core's
-        odometry must be an ``ExternalOdometry``. Returns the pose to publish, or None when the
-        sample was ignored (not finite, or an implausible jump)."""
-        self.stats.packets += 1
-        if not self._streaming:
-            self._streaming = True
-        if not self.odometry.update(x, y, theta, v, omega):
-            self.stats.implausible_samples += 1
-            self._event("packet_error", "odometry sample not finite or an implausible jump")
-            self._update_reasons(now)
-            return None
-        pose = self.pose(now)
-        self.last_pose = pose
-        self._update_reasons(now)
-        return pose
-
-    def pose(self, stamp: float) -> Pose:
+    def pose(self, stamp: float) -> BasePose:
         """Current pose, twist and radius, stamped ``stamp`` (s)."""
         o = self.odometry
         c = self.config
         r = min(c.r_max, self._r_anchor + c.drift_per_m * (o.distance - self._dist_anchor))
-        return Pose(o.x, o.y, o.theta, o.v, o.omega, r, stamp)
+        return BasePose(o.x, o.y, o.theta, o.v, o.omega, r, stamp)
 
     def on_device(self, state: str, detail: str, now: float) -> None:
         """Device events: 'connected', 'alive' (bytes again after a stall), 'stall', 'lost', 'error'."""
@@ -343,17 +325,13 @@ class DriveCore:
         """The twist (v m/s, omega rad/s) to send at ``now``: (0, 0) while a stop reason holds,
         else the newest command, clamped and (optionally) acceleration-limited."""
         self._update_reasons(now)
-        if self._reasons:
+        if self._reasons or self._cmd is None:  # no command is a reason: awaiting_command
             self.limiter.reset(0.0, 0.0, now)
             return 0.0, 0.0
         v, w = self._cmd.v, self._cmd.omega
         if self.config.accel_limit:
             v, w = self.limiter.limit(v, w, now)
         return v, w
-
-    def wire_command(self, now: float) -> tuple[int, int]:
-        """BaseControl (speed mm/s, radius mm) to send at ``now``."""
-        return velocity_to_speed_radius(*self.twist_command(now))
 
     def drain_events(self) -> list[tuple[str, str]]:
         """Events since the last call, oldest first: (kind, detail)."""
@@ -364,18 +342,18 @@ class DriveCore:
     def _event(self, kind: str, detail: str) -> None:
         self._events.append((kind, detail))
 
-    def _safety_bits(self, kind: str, bits: int, enabled: bool) -> None:
-        if bits != self._safety[kind]:
-            self._event(kind, _describe(kind, bits))
-        self._safety[kind] = bits if enabled else 0
+    def _safety_sides(self, kind: str, sides: SensorSides, enabled: bool) -> None:
+        if sides != self._safety[kind]:
+            self._event(kind, sides.describe())
+        self._safety[kind] = sides if enabled else SensorSides()
 
     def _update_reasons(self, now: float) -> bool:
         """Recompute the stop reasons; emit stop/resume on change; True if they changed."""
         held: set[str] = set()
         if not self._alive:
             held.add("agent_lost")
-        for kind, bits in self._safety.items():
-            if bits:
+        for kind, sides in self._safety.items():
+            if sides.active:
                 held.add(kind)
         if self._bad_command:
             held.add("bad_command")

@@ -55,8 +55,9 @@ class PositionFix(NamedTuple):
     radius: float
 
 
-class Pose(NamedTuple):
-    """A published pose: x, y (m), theta (rad), v (m/s), omega (rad/s), radius (m), stamp (s)."""
+class BasePose(NamedTuple):
+    """The base's pose as published: x, y (m), theta (rad) in the bridge frame, the measured
+    v (m/s) and omega (rad/s), the uncertainty radius (m) and the stamp (monotonic s)."""
 
     x: float
     y: float
@@ -103,7 +104,7 @@ class LoopbackLink:
         self._seen = 0
         self._alive = alive
         self._fix: PositionFix | None = None
-        self.poses: deque[Pose] = deque(maxlen=keep_poses)
+        self.poses: deque[BasePose] = deque(maxlen=keep_poses)
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10_000)
         self.closed = False
 
@@ -130,7 +131,7 @@ class LoopbackLink:
         with self._cond:
             self._fix = PositionFix(x, y, theta, radius)
 
-    def latest_pose(self) -> Pose | None:
+    def latest_pose(self) -> BasePose | None:
         """The newest published pose, if any."""
         return self.poses[-1] if self.poses else None
 
@@ -171,7 +172,7 @@ class LoopbackLink:
 
     def publish_pose(self, x: float, y: float, theta: float, v: float, omega: float,
                      radius: float, stamp: float) -> None:
-        self.poses.append(Pose(x, y, theta, v, omega, radius, stamp))
+        self.poses.append(BasePose(x, y, theta, v, omega, radius, stamp))
 
     def publish_event(self, kind: str, detail: str) -> None:
         with self._cond:

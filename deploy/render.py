@@ -177,7 +177,7 @@ def _check_bridge(data: dict[str, Any], robot: Robot) -> None:
     try:
         from bridge.config import BridgeConfig, apply_settings
         from bridge.core import CoreConfig
-        from bridge.kobuki.limiter import LimiterConfig
+        from bridge.acceleration_limiter import LimiterConfig
     except ImportError:
         return
     try:

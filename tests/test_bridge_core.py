@@ -5,7 +5,8 @@ import math
 import pytest
 
 from bridge.config import load_config
-from bridge.core import CoreConfig, DriveCore
+from bridge.core import CoreConfig
+from bridge.kobuki.drive_core import KobukiDriveCore
 from bridge.kobuki.feedback import BasicSensorData, Feedback, FirmwareVersion, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M
 from bridge.link import AgentCommand, LoopbackLink, PositionFix, open_link, LinkUnavailable
@@ -17,7 +18,7 @@ def fb(t_ms=0, left=0, right=0, angle=0, **bits):
 
 
 def ready_core(**cfg):
-    core = DriveCore(CoreConfig(**cfg))
+    core = KobukiDriveCore(CoreConfig(**cfg))
     core.on_device("connected", "test", 0.0)
     core.on_feedback(fb(), 0.01)
     return core

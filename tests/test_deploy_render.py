@@ -196,7 +196,7 @@ def test_bridge_config(example):
     assert r["ros2"]["namespace"] == "tb5" and r["ros2"]["command_timeout_s"] == 0.5
     from bridge.config import BridgeConfig, apply_settings
     from bridge.core import CoreConfig
-    from bridge.kobuki.limiter import LimiterConfig
+    from bridge.acceleration_limiter import LimiterConfig
 
     cfg = apply_settings(BridgeConfig(core=CoreConfig(limiter=LimiterConfig())), k["kobuki"])
     assert cfg.device == "/dev/kobuki" and cfg.core.command_timeout_s == 0.5

@@ -1,4 +1,4 @@
-"""The Kobuki serial backend: joins a DriveLink, the DriveCore and the SerialDriver.
+"""The Kobuki serial backend: joins a DriveLink, the KobukiDriveCore and the SerialDriver.
 
 Threads: the driver's reader thread handles feedback (odometry, pose publishing, safety bits)
 and re-sends the current command after every feedback packet (~50 Hz), as kobuki_core does; a
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 from ..backend import BackendBase, run_until_signal
 from ..config import BridgeConfig
-from ..core import DriveCore
 from ..link import DriveLink
 from .commands import encode_base_control, get_controller_gain_payload, request_extra_payload
+from .drive_core import KobukiDriveCore
 from .driver import SerialDriver
 from .feedback import decode_feedback
 from .framing import frame
@@ -47,7 +47,7 @@ class KobukiBackend(BackendBase):
         self.config = config or BridgeConfig()
         self.link = link
         self.clock = clock
-        self.core = DriveCore(self.config.core)
+        self.core = KobukiDriveCore(self.config.core)
         self.driver = SerialDriver(self.config.device, self._on_packet, self._on_device,
                                    stall_timeout_s=self.config.stall_timeout_s,
                                    reconnect_interval_s=self.config.reconnect_interval_s,

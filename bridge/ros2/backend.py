@@ -16,7 +16,7 @@ Same contract as the serial backend (``bridge/core.py``):
   is also re-published at ``resend_hz``, so a driver with its own command timeout keeps moving
   and a lost stop is repeated.
 - pose: the odometry pose re-expressed in the bridge frame (``initial_pose``, re-anchored by
-  each fix; ``core.ExternalOdometry``), the odometry's twist, and the radius
+  each fix; ``bridge.external_odometry.ExternalOdometry``), the odometry's twist, and the radius
   ``min(r_max, max(r0, r_fix) + drift_per_m * distance)``, published after every odometry
   message, stamped with its receive time on ``time.monotonic()``.
 - exit: the final stop is published twice and waited for (acknowledged by reliable
@@ -34,10 +34,14 @@ from dataclasses import dataclass
 
 from ..backend import BackendBase, run_until_signal
 from ..config import Ros2Config
-from ..core import DriveCore, ExternalOdometry
+from ..core import BaseReport, DriveCore
+from ..external_odometry import ExternalOdometry
 from ..link import DriveLink
 
 log = logging.getLogger("bridge.ros2")
+
+
+_IMPLAUSIBLE_ODOMETRY = "odometry sample not finite or an implausible jump"
 
 
 def yaw_of(q) -> float:
@@ -62,7 +66,6 @@ class Ros2Backend(BackendBase):
                  clock: Callable[[], float] = time.monotonic, node_name: str = "swarm_bridge",
                  domain_id: int | None = None) -> None:
         self.config = config or Ros2Config()
-        self.config.core.firmware_major = None  # no firmware to check behind a ROS driver
         self.link = link
         self.clock = clock
         self.core = DriveCore(self.config.core, odometry=ExternalOdometry())
@@ -191,8 +194,10 @@ class Ros2Backend(BackendBase):
             elif self._stalled:
                 self._stalled = False
                 self.core.on_device("alive", "odometry again", t)
-            pose = self.core.on_odometry(p.position.x, p.position.y, yaw_of(p.orientation),
-                                         tw.linear.x, tw.angular.z, t)
+            ok = self.core.odometry.update(p.position.x, p.position.y, yaw_of(p.orientation),
+                                           tw.linear.x, tw.angular.z)
+            pose = self.core.on_report(BaseReport(new_pose=ok, implausible="" if ok else
+                                                  _IMPLAUSIBLE_ODOMETRY), t)
             events = self.core.drain_events()
         self._publish_feedback(pose, events)
 

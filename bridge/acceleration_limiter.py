@@ -1,4 +1,5 @@
-"""Optional acceleration limiter, as kobuki_core's AccelerationLimiter (per axis, per send).
+"""Optional acceleration limiter on (v, omega), as kobuki_core's AccelerationLimiter (per axis,
+per send); the drive core applies it for every backend.
 
 Each axis moves toward its target by at most ``accel * dt`` upward and ``decel * dt`` downward
 (signed rates, as kobuki_core: increases of v or omega are bounded by the acceleration, decreases
