@@ -121,20 +121,20 @@ def get_controller_gain_payload() -> bytes:
 
 
 @dataclass(frozen=True)
-class Command:
+class CommandSubPayload:
     """One decoded command sub-payload: its id and its fields by name."""
 
     id: int
     fields: dict
 
 
-def decode_commands(payload: bytes) -> tuple[list[Command], list[str]]:
+def decode_commands(payload: bytes) -> tuple[list[CommandSubPayload], list[str]]:
     """Decode every command sub-payload of a packet payload.
 
     Returns ``(commands, problems)``: unknown ids are skipped by length and reported, a known id
     with the wrong length is reported and skipped, a truncated tail ends the decoding.
     """
-    out: list[Command] = []
+    out: list[CommandSubPayload] = []
     problems: list[str] = []
     try:
         for sub_id, data in split_sub_payloads(payload):
@@ -145,7 +145,7 @@ def decode_commands(payload: bytes) -> tuple[list[Command], list[str]]:
             if len(data) != want:
                 problems.append(f"command id {sub_id} with {len(data)} bytes, expected {want}")
                 continue
-            out.append(Command(sub_id, _command_fields(sub_id, data)))
+            out.append(CommandSubPayload(sub_id, _command_fields(sub_id, data)))
     except ValueError as exc:
         problems.append(f"malformed command payload: {exc}")
     return out, problems
