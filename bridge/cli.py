@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
 def _kobuki(args: argparse.Namespace) -> int:
     from .config import load_config
     from .kobuki.backend import run_backend
-    from .link import LinkUnavailable, open_link
+    from .zenoh_link import LinkUnavailable, open_link
 
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -135,7 +135,7 @@ def _kobuki(args: argparse.Namespace) -> int:
 
 def _ros2(args: argparse.Namespace) -> int:
     from .config import load_ros2_config
-    from .link import LinkUnavailable, open_link
+    from .zenoh_link import LinkUnavailable, open_link
     from .ros2 import rclpy_available
 
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),

@@ -1,4 +1,4 @@
-"""The bridge's side of the agent link: a small interface, an in-memory implementation, a factory.
+"""The bridge's side of the agent link: a small interface and an in-memory implementation.
 
 A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
 ``DriveLink``. Contract, all times on this process's ``time.monotonic()`` clock (s):
@@ -23,14 +23,13 @@ A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
 - ``close()``: release the transport. Called once at shutdown, after the final stop was sent.
 
 Implementations: ``LoopbackLink`` (in memory, for tests and benchmarks) and the Zenoh link
-(``bridge.zenoh_link.ZenohLink``, built from the command line by ``open_link``). A link may also
-offer ``set_status_source(callable)``: the backend then hands it its counters for the drive's
-status messages.
+(``bridge.zenoh_link.ZenohLink``, built from the config file by ``bridge.zenoh_link.open_link``).
+A link may also offer ``set_status_source(callable)``: the backend then hands it its counters
+for the drive's status messages.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import threading
 import time
@@ -86,10 +85,6 @@ class DriveLink(Protocol):
     def publish_event(self, kind: str, detail: str) -> None: ...
 
     def close(self) -> None: ...
-
-
-class LinkUnavailable(RuntimeError):
-    """The requested agent link cannot be built (yet)."""
 
 
 class LoopbackLink:
@@ -181,22 +176,3 @@ class LoopbackLink:
 
     def close(self) -> None:
         self.closed = True
-
-
-def open_link(args: argparse.Namespace) -> DriveLink:
-    """The Zenoh link of a ``bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
-    file ``args.config`` (``args.robot`` and ``args.fleet``, where given, override the file).
-    Raises LinkUnavailable with the reason when the settings are wrong or no session opens."""
-    from .config import load_identity
-    from .zenoh_link import ZenohLink
-
-    try:
-        ident = load_identity(getattr(args, "config", None), getattr(args, "robot", None),
-                              getattr(args, "fleet", None))
-    except (OSError, ValueError) as exc:
-        raise LinkUnavailable(f"bad link settings: {exc}") from None
-    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz)
-    try:
-        return link.open()
-    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
-        raise LinkUnavailable(f"cannot open the Zenoh session: {exc}") from None

@@ -20,10 +20,14 @@ Threads: zenoh's callback thread (``put`` into inboxes, liveliness changes), the
 control thread (``wait_for_command``, ``latest_command``, ``agent_alive``, ``take_fix``), its
 feedback thread (``publish_pose``, ``publish_event``) and the link's own status thread. Every
 publisher drops instead of blocking when the network is congested.
+
+``open_link(args)`` builds and opens the link of a ``bridge`` process from its config file
+(``bridge.config.load_identity``); ``LinkUnavailable`` says why it cannot.
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
 import threading
@@ -34,6 +38,7 @@ from swarm import keys, wire
 from swarm.ratelog import RejectionLog
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
+from .config import load_identity
 from .link import AgentCommand, PositionFix
 
 log = logging.getLogger("bridge.link")
@@ -268,7 +273,21 @@ class ZenohLink:
             self.publish_status()
 
 
-def open_zenoh_link(fleet: str, robot: int, settings: ZenohSettings,
-                    status_hz: float = 1.0) -> ZenohLink:
-    """An open ZenohLink (the session is closed by its ``close()``)."""
-    return ZenohLink(fleet, robot, settings, status_hz=status_hz).open()
+class LinkUnavailable(RuntimeError):
+    """The requested agent link cannot be built (yet)."""
+
+
+def open_link(args: argparse.Namespace) -> ZenohLink:
+    """The Zenoh link of a ``bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
+    file ``args.config`` (``args.robot`` and ``args.fleet``, where given, override the file).
+    Raises LinkUnavailable with the reason when the settings are wrong or no session opens."""
+    try:
+        ident = load_identity(getattr(args, "config", None), getattr(args, "robot", None),
+                              getattr(args, "fleet", None))
+    except (OSError, ValueError) as exc:
+        raise LinkUnavailable(f"bad link settings: {exc}") from None
+    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz)
+    try:
+        return link.open()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+        raise LinkUnavailable(f"cannot open the Zenoh session: {exc}") from None

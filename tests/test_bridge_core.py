@@ -9,7 +9,8 @@ from bridge.core import CoreConfig
 from bridge.kobuki.drive_core import KobukiDriveCore
 from bridge.kobuki.feedback import BasicSensorData, Feedback, FirmwareVersion, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M
-from bridge.link import AgentCommand, LoopbackLink, PositionFix, open_link, LinkUnavailable
+from bridge.link import AgentCommand, LoopbackLink, PositionFix
+from bridge.zenoh_link import LinkUnavailable, open_link
 
 
 def fb(t_ms=0, left=0, right=0, angle=0, **bits):

@@ -8,8 +8,7 @@ from pathlib import Path
 import pytest
 
 from bridge.config import load_config, load_identity, load_ros2_config
-from bridge.link import LinkUnavailable, open_link
-from bridge.zenoh_link import ZenohLink
+from bridge.zenoh_link import LinkUnavailable, ZenohLink, open_link
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
