@@ -8,7 +8,7 @@ import logging
 import signal
 import threading
 
-log = logging.getLogger("bridge")
+log = logging.getLogger(__name__)
 
 
 class BackendBase:

@@ -41,7 +41,7 @@ from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 from .config import load_identity
 from .link import AgentCommand, PositionFix
 
-log = logging.getLogger("bridge.link")
+log = logging.getLogger(__name__)
 
 #: Counters a drive_status message holds at most (wire.Status allows 48).
 MAX_COUNTERS = 48

@@ -26,7 +26,7 @@ from .driver import SerialDriver
 from .feedback import decode_feedback
 from .framing import frame
 
-log = logging.getLogger("bridge.kobuki")
+log = logging.getLogger(__name__)
 INFO_TRIES = 10
 
 

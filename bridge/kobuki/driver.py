@@ -26,7 +26,7 @@ import serial
 from .finder import PacketFinder
 
 BAUDRATE = 115200
-log = logging.getLogger("bridge.kobuki.driver")
+log = logging.getLogger(__name__)
 
 
 @dataclass

@@ -38,7 +38,7 @@ from ..core import BaseReport, DriveCore
 from ..external_odometry import ExternalOdometry
 from ..link import DriveLink
 
-log = logging.getLogger("bridge.ros2")
+log = logging.getLogger(__name__)
 
 
 _IMPLAUSIBLE_ODOMETRY = "odometry sample not finite or an implausible jump"
