@@ -9,6 +9,10 @@ imports here.
 
 from __future__ import annotations
 
+__all__ = ["rclpy_available",
+           # modules
+           "backend", "fake_base"]
+
 
 def rclpy_available() -> tuple[bool, str]:
     """(True, "") when rclpy and the two message packages import, else (False, why)."""
