@@ -7,15 +7,47 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from .core import DriveCore
+from .link import DriveLink
 
 log = logging.getLogger(__name__)
 
 
-class BackendBase:
-    """Mixin for a backend with ``start()``, ``stop()``, a ``core`` (bridge.core.DriveCore)
+class BackendCounters(Protocol):
+    """The counters every backend's ``stats`` dataclass has."""
+
+    link_errors: int
+    publish_errors: int
+
+
+class BackendBase(ABC):
+    """Base of a backend with ``start()``, ``stop()``, a ``core`` (bridge.core.DriveCore)
     guarded by ``_lock``, a ``link`` (bridge.link.DriveLink), a ``clock()`` (s), a ``_stop``
     event, a ``stats`` dataclass with ``link_errors`` and ``publish_errors``, and
     ``_send_locked(t)`` that sends the core's current command to the robot."""
+
+    core: DriveCore[Any]
+    link: DriveLink
+    clock: Callable[[], float]
+    stats: BackendCounters
+    _lock: threading.Lock
+    _stop: threading.Event
+
+    @abstractmethod
+    def start(self) -> None:
+        """Start the backend's threads."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Send the final stop, end the threads and release the base."""
+
+    @abstractmethod
+    def _send_locked(self, now: float) -> bool:
+        """Send the core's current command at ``now`` (s), holding ``_lock``; False on failure."""
 
     def _send_shutdown_stop(self) -> None:
         """The first half of ``stop()``: the core's shutdown stop, sent twice, and its events."""

@@ -135,8 +135,8 @@ def _kobuki(args: argparse.Namespace) -> int:
 
 def _ros2(args: argparse.Namespace) -> int:
     from .config import load_ros2_config
-    from .zenoh_link import LinkUnavailable, open_link
     from .ros2 import rclpy_available
+    from .zenoh_link import LinkUnavailable, open_link
 
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -191,8 +191,8 @@ def _fake_base(args: argparse.Namespace) -> int:
 def _fleet(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .fleet import run_fleet
     from .backend import install_stop_signals
+    from .fleet import run_fleet
 
     stop = threading.Event()
     install_stop_signals(stop)

@@ -52,8 +52,8 @@ from pathlib import Path
 
 from swarm.transport import ZenohSettings
 
-from .core import CoreConfig
 from .acceleration_limiter import LimiterConfig
+from .core import CoreConfig
 
 BACKENDS = ("kobuki", "ros2")
 _IDENTITY_KEYS = ("fleet", "robot", "status_hz", "zenoh")

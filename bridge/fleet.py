@@ -26,6 +26,10 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .kobuki.emulator import KobukiEmulator
 
 
 #: With --duration: the longest wait for every robot to drive (agents on a cold numba cache
@@ -39,7 +43,7 @@ class Member:
 
     rid: int
     pose: tuple[float, float, float]
-    emulator: object
+    emulator: KobukiEmulator
     bridge: subprocess.Popen | None = None
     agent: subprocess.Popen | None = None
 
@@ -65,7 +69,7 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     ids = [int(r) for r in sc.ids()]
-    poses = [tuple(float(v) for v in p) for p in sc.poses()]
+    poses = [(float(x), float(y), float(th)) for x, y, th in sc.poses()]
     ports = free_ports(2 * len(ids))
     agent_port = dict(zip(ids, ports[:len(ids)]))
     bridge_port = dict(zip(ids, ports[len(ids):]))
@@ -118,7 +122,7 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
                 sent = m.emulator.base_controls()
                 moving = bool(sent) and sent[-1][1] != 0
                 dead = [n for n, p in (("bridge", m.bridge), ("agent", m.agent))
-                        if p.poll() is not None]
+                        if p is not None and p.poll() is not None]
                 printer(f"  t={now - t0:6.1f} s robot {m.rid}: x={x:.3f} y={y:.3f} "
                         f"theta={th:+.3f} {'moving' if moving else 'stopped'}, "
                         f"{len(sent)} commands" + (f"; exited: {', '.join(dead)}" if dead else ""))

@@ -33,6 +33,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import cast
 
 from swarm import keys, wire
 from swarm.ratelog import RejectionLog
@@ -117,7 +118,7 @@ class ZenohLink:
             self._declare(bus)
 
     # -- lifecycle ----------------------------------------------------------------------------
-    def open(self) -> "ZenohLink":
+    def open(self) -> ZenohLink:
         """Open the session and declare subscribers, publishers and the drive token."""
         if self.bus is None:
             if not self.settings.connect and not self.settings.listen \
@@ -163,7 +164,7 @@ class ZenohLink:
         with self._lock:
             for key, payload, at in self.commands.take():
                 try:
-                    msg = wire.decode(payload, "cmd", self.robot)
+                    msg = cast(wire.Cmd, wire.decode(payload, "cmd", self.robot))
                 except wire.WireError as exc:
                     self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
                     continue
@@ -196,7 +197,7 @@ class ZenohLink:
         with self._lock:
             for key, payload, _ in self.fixes.take():
                 try:
-                    msg = wire.decode(payload, "fix", self.robot)
+                    msg = cast(wire.Fix, wire.decode(payload, "fix", self.robot))
                 except wire.WireError as exc:
                     self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
                     continue

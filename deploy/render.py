@@ -175,9 +175,9 @@ def _check_bridge(data: dict[str, Any], robot: Robot) -> None:
     if robot.backend != "kobuki":
         return
     try:
+        from bridge.acceleration_limiter import LimiterConfig
         from bridge.config import BridgeConfig, apply_settings
         from bridge.core import CoreConfig
-        from bridge.acceleration_limiter import LimiterConfig
     except ImportError:
         return
     try:

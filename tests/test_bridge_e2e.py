@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-
 from procs import gone as _gone
 from procs import wait_for as _wait
+
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 

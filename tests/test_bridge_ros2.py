@@ -14,9 +14,9 @@ import sys
 import time
 
 import pytest
+from loopback_agent import LoopbackAgent
 
 from bridge.ros2 import rclpy_available
-from loopback_agent import LoopbackAgent
 
 OK, WHY = rclpy_available()
 pytestmark = pytest.mark.skipif(not OK, reason=WHY)

@@ -194,9 +194,9 @@ def test_bridge_config(example):
                            "initial_pose": [0.5, 0.5, 0.0], "r0": 0.1}
     r = tomllib.loads((res.bundles[4].path / "bridge.toml").read_text())
     assert r["ros2"]["namespace"] == "tb5" and r["ros2"]["command_timeout_s"] == 0.5
+    from bridge.acceleration_limiter import LimiterConfig
     from bridge.config import BridgeConfig, apply_settings
     from bridge.core import CoreConfig
-    from bridge.acceleration_limiter import LimiterConfig
 
     cfg = apply_settings(BridgeConfig(core=CoreConfig(limiter=LimiterConfig())), k["kobuki"])
     assert cfg.device == "/dev/kobuki" and cfg.core.command_timeout_s == 0.5

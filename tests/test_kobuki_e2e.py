@@ -14,13 +14,13 @@ import sys
 import time
 
 import pytest
+from loopback_agent import LoopbackAgent as Agent
 
 from bridge.config import BridgeConfig
 from bridge.kobuki.backend import KobukiBackend
 from bridge.kobuki.emulator import KobukiEmulator
 from bridge.kobuki.faults import parse_faults
 from bridge.link import LoopbackLink
-from loopback_agent import LoopbackAgent as Agent
 
 LIMIT = 0.1  # s: robot stopped at most this long after the fault fires
 

@@ -4,10 +4,10 @@ import math
 
 import pytest
 
+from bridge.acceleration_limiter import AccelerationLimiter, LimiterConfig
 from bridge.kobuki.emulator import wrap_config
 from bridge.kobuki.feedback import BasicSensorData, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M, velocity_to_speed_radius
-from bridge.acceleration_limiter import AccelerationLimiter, LimiterConfig
 from bridge.kobuki.model import KobukiModel, ModelConfig
 from bridge.kobuki.odometry import DiffDriveOdometry, angle_delta_cdeg, wrap16
 

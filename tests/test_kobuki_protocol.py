@@ -5,14 +5,32 @@ import struct
 import pytest
 
 from bridge.kobuki import encode_base_control, velocity_to_speed_radius
-from bridge.kobuki.commands import (CommandId, decode_commands, get_controller_gain_payload,
-                                    gp_output_payload, request_extra_payload,
-                                    set_controller_gain_payload, sound_payload,
-                                    sound_sequence_payload)
-from bridge.kobuki.feedback import (UDID, BasicSensorData, CliffADC, ControllerInfo, Current,
-                                    DockingIR, FirmwareVersion, GPInput, GyroSample,
-                                    HardwareVersion, Inertial, RawGyro, decode_feedback,
-                                    encode_sub_payload)
+from bridge.kobuki.commands import (
+    CommandId,
+    decode_commands,
+    get_controller_gain_payload,
+    gp_output_payload,
+    request_extra_payload,
+    set_controller_gain_payload,
+    sound_payload,
+    sound_sequence_payload,
+)
+from bridge.kobuki.feedback import (
+    UDID,
+    BasicSensorData,
+    CliffADC,
+    ControllerInfo,
+    Current,
+    DockingIR,
+    FirmwareVersion,
+    GPInput,
+    GyroSample,
+    HardwareVersion,
+    Inertial,
+    RawGyro,
+    decode_feedback,
+    encode_sub_payload,
+)
 from bridge.kobuki.framing import checksum, frame, split_sub_payloads
 from bridge.kobuki.kinematics import speed_radius_to_velocity
 from bridge.kobuki.model import KobukiModel, payload_of

@@ -42,6 +42,9 @@ class BackendStats:
 class KobukiBackend(BackendBase):
     """One robot's serial bridge: ``start()``, then ``stop()`` (sends the final stop)."""
 
+    core: KobukiDriveCore
+    stats: BackendStats
+
     def __init__(self, link: DriveLink, config: BridgeConfig | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config or BridgeConfig()

@@ -11,8 +11,18 @@ from __future__ import annotations
 
 from ..core import BaseReport, CoreConfig, DriveCore, SafetySensors, SensorSides
 from ..link import BasePose
-from .feedback import (BUMPER_CENTRE, BUMPER_LEFT, BUMPER_RIGHT, CLIFF_CENTRE, CLIFF_LEFT,
-                       CLIFF_RIGHT, WHEEL_DROP_LEFT, WHEEL_DROP_RIGHT, BasicSensorData, Feedback)
+from .feedback import (
+    BUMPER_CENTRE,
+    BUMPER_LEFT,
+    BUMPER_RIGHT,
+    CLIFF_CENTRE,
+    CLIFF_LEFT,
+    CLIFF_RIGHT,
+    WHEEL_DROP_LEFT,
+    WHEEL_DROP_RIGHT,
+    BasicSensorData,
+    Feedback,
+)
 from .kinematics import velocity_to_speed_radius
 from .odometry import DiffDriveOdometry
 

@@ -244,6 +244,8 @@ class KobukiEmulator:
                 self._packet_due(self.clock())
 
     def _read(self, now: float) -> None:
+        if self._master is None:
+            return
         try:
             data = os.read(self._master, 4096)
         except OSError as exc:

@@ -67,7 +67,8 @@ def parse_faults(text: str) -> list[FaultSpec]:
                 spec.bits = int(num)
             else:
                 setattr(spec, key, num)
-        if name in PACKET_FAULTS and "every" in given and "at" not in given:
+        if name in PACKET_FAULTS and "every" in given and "at" not in given \
+                and spec.every is not None:
             spec.at = spec.every
         out.append(spec)
     return out

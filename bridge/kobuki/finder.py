@@ -7,9 +7,10 @@ truncated one, or behind a false header inside a payload, is still found. A vali
 candidate that is not followed by a header and holds a plausible header whose packet would run
 past its end is taken for a truncated packet completed by the next one's bytes, and rejected;
 when the bytes after it have not arrived yet, the decision waits for them (in a clean stream only
-packets holding such a header wait, for one period). After a truncation the following packets may wait until the false candidate's LEN is covered (at most
-255 bytes, about three packets), but none is lost. The stream is never split
-on ``AA 55``: once in sync, whole packets are consumed, and ``AA 55`` inside them is payload.
+packets holding such a header wait, for one period). After a truncation the following packets
+may wait until the false candidate's LEN is covered (at most 255 bytes, about three packets),
+but none is lost. The stream is never split on ``AA 55``: once in sync, whole packets are
+consumed, and ``AA 55`` inside them is payload.
 """
 
 from __future__ import annotations

@@ -11,9 +11,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .feedback import (BasicSensorData, CliffADC, ControllerInfo, Current, DockingIR,
-                       FirmwareVersion, GPInput, GyroSample, GYRO_DEG_S_PER_DIGIT,
-                       HardwareVersion, Inertial, RawGyro, UDID, encode_sub_payload)
+from .feedback import (
+    GYRO_DEG_S_PER_DIGIT,
+    UDID,
+    BasicSensorData,
+    CliffADC,
+    ControllerInfo,
+    Current,
+    DockingIR,
+    FirmwareVersion,
+    GPInput,
+    GyroSample,
+    HardwareVersion,
+    Inertial,
+    RawGyro,
+    encode_sub_payload,
+)
 from .kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M, speed_radius_to_velocity
 
 

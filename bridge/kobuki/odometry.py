@@ -125,7 +125,9 @@ class DiffDriveOdometry:
         d_enc = self.r * (dr - dl) / self.b
         self._enc_rad += d_enc
         if self.heading == "gyro":
-            if inertial is not None:  # a sample without its gyro: its turn shows up in the next
+            # a sample without its gyro: its turn shows up in the next. (_last_angle is always
+            # set when the heading is the gyro's; its test is for the type checker.)
+            if inertial is not None and self._last_angle is not None:
                 d_cdeg = angle_delta_cdeg(inertial.angle_cdeg, self._last_angle)
                 self._last_angle = inertial.angle_cdeg
                 self._gyro_acc += d_cdeg

@@ -31,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from ..backend import BackendBase, run_until_signal
 from ..config import Ros2Config
@@ -62,6 +63,9 @@ class Ros2Stats:
 class Ros2Backend(BackendBase):
     """One robot's ROS 2 bridge: ``start()``, then ``stop()`` (publishes the final stop)."""
 
+    core: DriveCore[ExternalOdometry]
+    stats: Ros2Stats
+
     def __init__(self, link: DriveLink, config: Ros2Config | None = None,
                  clock: Callable[[], float] = time.monotonic, node_name: str = "swarm_bridge",
                  domain_id: int | None = None) -> None:
@@ -80,7 +84,10 @@ class Ros2Backend(BackendBase):
         self._connected = False
         self._stalled = False
         self._last_send = -math.inf
-        self._ctx = self._node = self._pub = self._executor = None
+        self._ctx: Any = None  # rclpy's Context, Node, Publisher and Executor once started
+        self._node: Any = None
+        self._pub: Any = None
+        self._executor: Any = None
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:

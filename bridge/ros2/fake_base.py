@@ -38,13 +38,13 @@ class FakeBase:
         self._thread: threading.Thread | None = None
         self.published = 0
 
-    def __enter__(self) -> "FakeBase":
+    def __enter__(self) -> FakeBase:
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def start(self) -> "FakeBase":
+    def start(self) -> FakeBase:
         import rclpy
         import rclpy.context
         import rclpy.node
