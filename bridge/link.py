@@ -1,4 +1,4 @@
-"""The bridge's side of the agent link: a small interface, an in-memory implementation, a factory.
+"""The bridge's side of the agent link: a small interface and an in-memory implementation.
 
 A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
 ``DriveLink``. Contract, all times on this process's ``time.monotonic()`` clock (s):
@@ -23,14 +23,13 @@ A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
 - ``close()``: release the transport. Called once at shutdown, after the final stop was sent.
 
 Implementations: ``LoopbackLink`` (in memory, for tests and benchmarks) and the Zenoh link
-(``bridge.zenoh_link.ZenohLink``, built from the command line by ``open_link``). A link may also
-offer ``set_status_source(callable)``: the backend then hands it its counters for the drive's
-status messages.
+(``bridge.zenoh_link.ZenohLink``, built from the config file by ``bridge.zenoh_link.open_link``).
+A link may also offer ``set_status_source(callable)``: the backend then hands it its counters
+for the drive's status messages.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import threading
 import time
@@ -55,8 +54,9 @@ class PositionFix(NamedTuple):
     radius: float
 
 
-class Pose(NamedTuple):
-    """A published pose: x, y (m), theta (rad), v (m/s), omega (rad/s), radius (m), stamp (s)."""
+class BasePose(NamedTuple):
+    """The base's pose as published: x, y (m), theta (rad) in the bridge frame, the measured
+    v (m/s) and omega (rad/s), the uncertainty radius (m) and the stamp (monotonic s)."""
 
     x: float
     y: float
@@ -87,10 +87,6 @@ class DriveLink(Protocol):
     def close(self) -> None: ...
 
 
-class LinkUnavailable(RuntimeError):
-    """The requested agent link cannot be built (yet)."""
-
-
 class LoopbackLink:
     """In-memory DriveLink: the test or benchmark plays the agent through its extra methods."""
 
@@ -103,7 +99,7 @@ class LoopbackLink:
         self._seen = 0
         self._alive = alive
         self._fix: PositionFix | None = None
-        self.poses: deque[Pose] = deque(maxlen=keep_poses)
+        self.poses: deque[BasePose] = deque(maxlen=keep_poses)
         self.events: deque[tuple[float, str, str]] = deque(maxlen=10_000)
         self.closed = False
 
@@ -130,7 +126,7 @@ class LoopbackLink:
         with self._cond:
             self._fix = PositionFix(x, y, theta, radius)
 
-    def latest_pose(self) -> Pose | None:
+    def latest_pose(self) -> BasePose | None:
         """The newest published pose, if any."""
         return self.poses[-1] if self.poses else None
 
@@ -171,7 +167,7 @@ class LoopbackLink:
 
     def publish_pose(self, x: float, y: float, theta: float, v: float, omega: float,
                      radius: float, stamp: float) -> None:
-        self.poses.append(Pose(x, y, theta, v, omega, radius, stamp))
+        self.poses.append(BasePose(x, y, theta, v, omega, radius, stamp))
 
     def publish_event(self, kind: str, detail: str) -> None:
         with self._cond:
@@ -180,22 +176,3 @@ class LoopbackLink:
 
     def close(self) -> None:
         self.closed = True
-
-
-def open_link(args: argparse.Namespace) -> DriveLink:
-    """The Zenoh link of a ``bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
-    file ``args.config`` (``args.robot`` and ``args.fleet``, where given, override the file).
-    Raises LinkUnavailable with the reason when the settings are wrong or no session opens."""
-    from .config import load_identity
-    from .zenoh_link import ZenohLink
-
-    try:
-        ident = load_identity(getattr(args, "config", None), getattr(args, "robot", None),
-                              getattr(args, "fleet", None))
-    except (OSError, ValueError) as exc:
-        raise LinkUnavailable(f"bad link settings: {exc}") from None
-    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz)
-    try:
-        return link.open()
-    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
-        raise LinkUnavailable(f"cannot open the Zenoh session: {exc}") from None

@@ -16,7 +16,7 @@ Same contract as the serial backend (``bridge/core.py``):
   is also re-published at ``resend_hz``, so a driver with its own command timeout keeps moving
   and a lost stop is repeated.
 - pose: the odometry pose re-expressed in the bridge frame (``initial_pose``, re-anchored by
-  each fix; ``core.ExternalOdometry``), the odometry's twist, and the radius
+  each fix; ``bridge.external_odometry.ExternalOdometry``), the odometry's twist, and the radius
   ``min(r_max, max(r0, r_fix) + drift_per_m * distance)``, published after every odometry
   message, stamped with its receive time on ``time.monotonic()``.
 - exit: the final stop is published twice and waited for (acknowledged by reliable
@@ -31,13 +31,18 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from ..backend import BackendBase, run_until_signal
 from ..config import Ros2Config
-from ..core import DriveCore, ExternalOdometry
+from ..core import BaseReport, DriveCore
+from ..external_odometry import ExternalOdometry
 from ..link import DriveLink
 
-log = logging.getLogger("bridge.ros2")
+log = logging.getLogger(__name__)
+
+
+_IMPLAUSIBLE_ODOMETRY = "odometry sample not finite or an implausible jump"
 
 
 def yaw_of(q) -> float:
@@ -58,11 +63,13 @@ class Ros2Stats:
 class Ros2Backend(BackendBase):
     """One robot's ROS 2 bridge: ``start()``, then ``stop()`` (publishes the final stop)."""
 
+    core: DriveCore[ExternalOdometry]
+    stats: Ros2Stats
+
     def __init__(self, link: DriveLink, config: Ros2Config | None = None,
                  clock: Callable[[], float] = time.monotonic, node_name: str = "swarm_bridge",
                  domain_id: int | None = None) -> None:
         self.config = config or Ros2Config()
-        self.config.core.firmware_major = None  # no firmware to check behind a ROS driver
         self.link = link
         self.clock = clock
         self.core = DriveCore(self.config.core, odometry=ExternalOdometry())
@@ -77,7 +84,10 @@ class Ros2Backend(BackendBase):
         self._connected = False
         self._stalled = False
         self._last_send = -math.inf
-        self._ctx = self._node = self._pub = self._executor = None
+        self._ctx: Any = None  # rclpy's Context, Node, Publisher and Executor once started
+        self._node: Any = None
+        self._pub: Any = None
+        self._executor: Any = None
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -191,8 +201,10 @@ class Ros2Backend(BackendBase):
             elif self._stalled:
                 self._stalled = False
                 self.core.on_device("alive", "odometry again", t)
-            pose = self.core.on_odometry(p.position.x, p.position.y, yaw_of(p.orientation),
-                                         tw.linear.x, tw.angular.z, t)
+            ok = self.core.odometry.update(p.position.x, p.position.y, yaw_of(p.orientation),
+                                           tw.linear.x, tw.angular.z)
+            pose = self.core.on_report(BaseReport(new_pose=ok, implausible="" if ok else
+                                                  _IMPLAUSIBLE_ODOMETRY), t)
             events = self.core.drain_events()
         self._publish_feedback(pose, events)
 
