@@ -18,8 +18,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
+
+from swarm.validation import ScenarioError, check_keys, errors_as, join, number
 
 LINKS = ("gossip", "pose", "cmd")
 
@@ -163,22 +166,19 @@ class Impairment:
         return out
 
 
+#: The readers of a LinkSpec's keys in a TOML table: probabilities in [0, 1], delays >= 0 s.
+_PROBABILITY: dict[str, Any] = {"ge": 0.0, "le": 1.0}
+_DELAY: dict[str, Any] = {"ge": 0.0}
+_LINK_KEYS = {"loss": _PROBABILITY, "duplicate": _PROBABILITY, "reorder": _PROBABILITY,
+              "latency_s": _DELAY, "jitter_s": _DELAY, "reorder_s": _DELAY}
+
+
+@errors_as(ScenarioError)
 def link_spec(table: Mapping, path: str = "network") -> LinkSpec:
-    """A LinkSpec from a TOML table (keys of LinkSpec); unknown keys are errors naming the key."""
-    known = {f for f in LinkSpec.__dataclass_fields__}
-    for key in table:
-        if key not in known:
-            raise ValueError(f"{path}.{key}: unknown key (known: {', '.join(sorted(known))})")
-    try:
-        return LinkSpec(**{k: _number(v, f"{path}.{k}") for k, v in table.items()})
-    except ValueError as exc:
-        raise ValueError(f"{path}.{exc}") from None
-
-
-def _number(value, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{path}: expected a number, got {value!r}")
-    return float(value)
+    """A LinkSpec from a TOML table (keys of LinkSpec) at key path ``path``; a ScenarioError names
+    the key of an unknown key or a bad value."""
+    check_keys(table, path, optional=_LINK_KEYS)
+    return LinkSpec(**{k: number(v, join(path, k), **_LINK_KEYS[k]) for k, v in table.items()})
 
 
 def with_window(spec: NetworkSpec, window: Window) -> NetworkSpec:

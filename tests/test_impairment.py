@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from swarm.mission.faults import parse_faults, parse_network
 from swarm.impairment import Impairment, LinkSpec, NetworkSpec, Partition, Window
+from swarm.mission.faults import parse_faults, parse_network
 
 
 def test_clean_network_delivers_everything_at_once():
@@ -91,3 +91,23 @@ def test_bad_network_keys_are_errors():
         parse_network({"lossy": 0.1})
     with pytest.raises(ValueError, match="latency_s"):
         parse_network({"latency_s": -1})
+
+
+def test_link_spec_reads_with_the_bounds_of_link_spec_itself():
+    from swarm.impairment import link_spec
+
+    assert set(LinkSpec.__dataclass_fields__) == {"loss", "latency_s", "jitter_s", "duplicate", "reorder",
+                                                  "reorder_s"}
+    for key in LinkSpec.__dataclass_fields__:
+        for value in (-1.0, -1e-9, 0.0, 0.5, 1.0, 1.5, 10.0):
+            try:
+                direct = LinkSpec(**{key: value})
+            except ValueError:
+                direct = None
+            try:
+                read = link_spec({key: value}, "network")
+            except ValueError:
+                read = None
+            assert read == direct, (key, value)
+    with pytest.raises(ValueError, match=r"^network\.loss: must be a finite number, got nan$"):
+        link_spec({"loss": float("nan")})

@@ -35,7 +35,8 @@ def _base() -> dict:
         "seed": 1,
         "workspace": {"polygon": [[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]]},
         "params": {"k_w": 0.2, "kp": [1.0, 1.0], "r_robot": 0.11, "l": 0.1, "alpha": 3000.0, "beta": 1.0},
-        "robots": [{"id": k + 1, "pose": [0.5 + 0.7 * k, 0.5, 0.0], "gain": [1.0, 1.0], "radius": 0.1} for k in range(4)],
+        "robots": [{"id": k + 1, "pose": [0.5 + 0.7 * k, 0.5, 0.0], "gain": [1.0, 1.0], "radius": 0.1}
+                   for k in range(4)],
     }
 
 
@@ -212,14 +213,16 @@ BAD = [
     (_set(("robots", 0, "gain"), [1.0, 0.0]), r"^robots\[0\]\.gain\[1\]: must be > 0"),
     (_set(("robots", 0, "gain"), 1.0), r"^robots\[0\]\.gain: must be an array"),
     (_set(("workspace",), [1, 2]), r"^workspace: must be a table"),
-    (_set(("workspace", "polygon"), [[0, 0], [4, 0], [1, 1], [0, 4]]), r"^workspace\.polygon: must be a convex polygon"),
+    (_set(("workspace", "polygon"), [[0, 0], [4, 0], [1, 1], [0, 4]]),
+     r"^workspace\.polygon: must be a convex polygon"),
     (
         _set(("workspace", "polygon"), [[np.cos(a), np.sin(a)] for a in np.arange(5) * 4 * np.pi / 5]),
         r"^workspace\.polygon: must be a convex polygon",  # a pentagram turns left everywhere
     ),
     (_set(("workspace", "polygon"), [[0, 0], [4, 0]]), r"^workspace\.polygon: needs at least 3"),
     (_set(("workspace", "polygon"), [[0, 0], [2, 2], [4, 4]]), r"^workspace\.polygon: degenerate polygon"),
-    (_set(("workspace", "polygon"), [[0, 0], [4, 0], [4, 0], [0, 4]]), r"^workspace\.polygon: vertices 1 and 2 coincide"),
+    (_set(("workspace", "polygon"), [[0, 0], [4, 0], [4, 0], [0, 4]]),
+     r"^workspace\.polygon: vertices 1 and 2 coincide"),
     (_set(("workspace", "polygon"), [[0, 0], [4, 0], [4, "a"]]), r"^workspace\.polygon\[2\]\[1\]: must be a number"),
     (_set(("density",), {"kind": "fractal"}), r"^density\.kind: must be one of uniform, gaussian_mixture, raster"),
     (_set(("density",), {}), r"^density\.kind: missing required key"),
@@ -268,7 +271,8 @@ BAD = [
         _set(("density",), {"kind": "raster", "file": "d.npy", "bounds": [0, 0, 4, 4]}),
         r"^density\.file: files are read by load_scenario",
     ),
-    (_set(("localisation",), {"heading_bound_rad": 4.0}), r"^localisation\.heading_bound_rad: must be <= 3\.14"),
+    (_set(("localisation",), {"heading_bound_rad": 4.0}),
+     r"^localisation\.heading_bound_rad: must be in \[0, 3\.14159\], got 4\.0"),
     (_set(("localisation",), {"tau_s": 0}), r"^localisation\.tau_s: must be > 0"),
     (_set(("localisation",), {"sigma": 1}), r"^localisation\.sigma: unknown key"),
 ]

@@ -23,18 +23,31 @@ per link.
   robot's id, and claiming its own id from a foreign process (``rate`` default 50).
 
 Process faults (including the injectors) are carried out by the fleet launcher, network faults
-by every receiver.
+by every receiver. Errors are :class:`~swarm.validation.ScenarioError` naming the key path
+(``faults[2].duration_s: ...``).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from swarm.impairment import (LINKS, LinkSpec, NetworkSpec, Partition, Window, groups_of,
-                              link_spec)
+from swarm.impairment import LINKS, LinkSpec, NetworkSpec, Partition, Window, groups_of, link_spec
+from swarm.validation import (
+    ScenarioError,
+    array,
+    as_config_error,
+    check_keys,
+    choice,
+    errors_as,
+    fail,
+    get,
+    item,
+    join,
+    number,
+    table,
+)
 
 PROCESS_KINDS = ("kill", "freeze", "restart")
 INJECTOR_KINDS = ("duplicate_id", "flood", "nan_state", "spoof")
@@ -55,123 +68,93 @@ class ProcessFault:
     rate: float = 0.0  # messages per second (injectors)
 
 
-def _num(value: Any, path: str, *, ge: float = 0.0) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{path}: expected a finite number, got {value!r}")
-    if value < ge:
-        raise ValueError(f"{path}: must be >= {ge:g}, got {value!r}")
-    return float(value)
+def _robot_ids(value: Any, key: str, known: set[int]) -> list[int]:
+    """An array of robot ids of the scenario."""
+    return [_robot_id(v, item(key, k), known) for k, v in enumerate(array(value, key))]
 
 
-def _ids(value: Any, path: str, known: set[int]) -> list[int]:
-    if not isinstance(value, Sequence) or isinstance(value, str):
-        raise ValueError(f"{path}: expected a list of robot ids")
-    out = []
-    for k, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, int) or v not in known:
-            raise ValueError(f"{path}[{k}]: {v!r} is not a robot id of the scenario")
-        out.append(v)
-    return out
+def _robot_id(value: Any, key: str, known: set[int]) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value not in known:
+        fail(key, f"{value!r} is not a robot id of the scenario")
+    return value
 
 
-def parse_network(table: Mapping[str, Any] | None) -> NetworkSpec:
+@errors_as(ScenarioError)
+def parse_network(network: Mapping[str, Any] | None) -> NetworkSpec:
     """The normal impairment of ``[network]`` (None: a perfect network)."""
-    if table is None:
+    if network is None:
         return NetworkSpec()
-    if not isinstance(table, Mapping):
-        raise ValueError("network: must be a table")
-    common = {k: v for k, v in table.items() if k not in LINKS}
+    t = table(network, "network")
+    common = {k: v for k, v in t.items() if k not in LINKS}
     base = link_spec(common, "network")
     links = {}
     for name in LINKS:
-        if name in table:
-            sub = table[name]
-            if not isinstance(sub, Mapping):
-                raise ValueError(f"network.{name}: must be a table")
-            links[name] = link_spec({**common, **sub}, f"network.{name}")
+        if name in t:
+            sub = table(t[name], join("network", name))
+            links[name] = link_spec({**common, **sub}, join("network", name))
         else:
             links[name] = base
     return NetworkSpec(links=links)
 
 
+@errors_as(ScenarioError)
 def parse_faults(items: Any, robot_ids: Sequence[int], network: NetworkSpec
                  ) -> tuple[tuple[ProcessFault, ...], NetworkSpec]:
     """Process faults, and ``network`` with the windows and partitions of the network faults."""
     if items is None:
         return (), network
-    if not isinstance(items, Sequence) or isinstance(items, str):
-        raise ValueError("faults: must be an array of tables ([[faults]])")
+    entries = array(items, "faults", form="an array of tables ([[faults]])")
     known = {int(i) for i in robot_ids}
     procs: list[ProcessFault] = []
     windows: list[Window] = []
     parts: list[Partition] = []
-    for k, f in enumerate(items):
-        path = f"faults[{k}]"
-        if not isinstance(f, Mapping):
-            raise ValueError(f"{path}: must be a table")
-        kind = f.get("kind")
-        if kind not in FAULT_KINDS:
-            raise ValueError(f"{path}.kind: {kind!r} is not one of {', '.join(FAULT_KINDS)}")
-        if "at_s" not in f:
-            raise ValueError(f"{path}.at_s: missing required key")
-        at = _num(f["at_s"], f"{path}.at_s")
+    for k, entry in enumerate(entries):
+        path = item("faults", k)
+        f = table(entry, path)
+        kind = get(f, "kind", choice, parent=path, choices=FAULT_KINDS)
+        at = get(f, "at_s", number, parent=path, ge=0.0)
+        context = f"for kind {kind!r}"
         if kind in PROCESS_KINDS:
-            allowed = {"kind", "at_s", "robot", "duration_s"}
-            _only(f, allowed, path)
-            if "robot" not in f:
-                raise ValueError(f"{path}.robot: missing required key")
-            robot = _ids([f["robot"]], f"{path}.robot", known)[0]
-            dur = _num(f.get("duration_s", 0.0), f"{path}.duration_s")
+            check_keys(f, path, ("kind", "at_s", "robot"), ("duration_s",), context=context)
+            robot = _robot_id(f["robot"], join(path, "robot"), known)
+            dur = get(f, "duration_s", number, 0.0, parent=path, ge=0.0)
             if kind == "freeze" and dur <= 0:
-                raise ValueError(f"{path}.duration_s: a freeze needs a duration > 0")
+                fail(join(path, "duration_s"), "a freeze needs a duration > 0")
             procs.append(ProcessFault(kind, at, robot, dur))
         elif kind in INJECTOR_KINDS:
-            _only(f, {"kind", "at_s", "robot", "duration_s", "rate"}, path)
-            robot = None
-            if "robot" in f:
-                robot = _ids([f["robot"]], f"{path}.robot", known)[0]
-            elif kind != "flood":
-                raise ValueError(f"{path}.robot: missing required key")
-            dur = _num(f.get("duration_s", 0.0), f"{path}.duration_s")
+            check_keys(f, path, ("kind", "at_s") + (() if kind == "flood" else ("robot",)),
+                       ("robot", "duration_s", "rate"), context=context)
+            target = _robot_id(f["robot"], join(path, "robot"), known) if "robot" in f else None
+            dur = get(f, "duration_s", number, 0.0, parent=path, ge=0.0)
             if dur <= 0:
-                raise ValueError(f"{path}.duration_s: {kind} needs a duration > 0")
-            rate = _num(f.get("rate", DEFAULT_RATE[kind]), f"{path}.rate")
-            if kind != "duplicate_id" and rate <= 0:
-                raise ValueError(f"{path}.rate: must be > 0")
-            procs.append(ProcessFault(kind, at, robot, dur, rate))
+                fail(join(path, "duration_s"), f"{kind} needs a duration > 0")
+            bound = {"ge": 0.0} if kind == "duplicate_id" else {"gt": 0.0}
+            rate = get(f, "rate", number, DEFAULT_RATE[kind], parent=path, **bound)
+            procs.append(ProcessFault(kind, at, target, dur, rate))
         elif kind == "partition":
-            _only(f, {"kind", "at_s", "duration_s", "groups"}, path)
-            dur = _num(f.get("duration_s", 1e9), f"{path}.duration_s")
-            groups = f.get("groups")
-            if not isinstance(groups, Sequence) or isinstance(groups, str) or not groups:
-                raise ValueError(f"{path}.groups: expected a list of lists of robot ids")
-            for g, members in enumerate(groups):
-                _ids(members, f"{path}.groups[{g}]", known)
+            check_keys(f, path, ("kind", "at_s"), ("duration_s", "groups"), context=context)
+            dur = get(f, "duration_s", number, 1e9, parent=path, ge=0.0)
+            key = join(path, "groups")
+            groups = array(f.get("groups"), key, form="a list of lists of robot ids")
+            if not groups:
+                fail(key, "must be a non-empty list of lists of robot ids")
+            members = [_robot_ids(g, item(key, j), known) for j, g in enumerate(groups)]
             try:
-                parts.append(Partition(at, dur, groups_of(groups)))
+                parts.append(Partition(at, dur, groups_of(members)))
             except ValueError as exc:
-                raise ValueError(f"{path}.{exc}") from None
+                raise as_config_error(exc, path) from None
         else:
             spec_keys = set(LinkSpec.__dataclass_fields__)
-            _only(f, {"kind", "at_s", "duration_s", "robots", "links"} | spec_keys, path)
-            dur = _num(f.get("duration_s", 1e9), f"{path}.duration_s")
-            links = f.get("links", list(LINKS))
-            if (not isinstance(links, Sequence) or isinstance(links, str)
-                    or any(x not in LINKS for x in links)):
-                raise ValueError(f"{path}.links: expected a list from {', '.join(LINKS)}")
+            check_keys(f, path, ("kind", "at_s"), {"duration_s", "robots", "links"} | spec_keys, context=context)
+            dur = get(f, "duration_s", number, 1e9, parent=path, ge=0.0)
+            links = tuple(choice(x, item(join(path, "links"), j), LINKS)
+                          for j, x in enumerate(get(f, "links", array, list(LINKS), parent=path)))
             robots = None
             if "robots" in f:
-                robots = frozenset(_ids(f["robots"], f"{path}.robots", known))
+                robots = frozenset(_robot_ids(f["robots"], join(path, "robots"), known))
             spec = link_spec({key: v for key, v in f.items() if key in spec_keys}, path)
-            windows.append(Window(at, dur, spec, tuple(links), robots))
+            windows.append(Window(at, dur, spec, links, robots))
     net = NetworkSpec(links=network.links, overrides=network.overrides,
                       windows=tuple(network.windows) + tuple(windows),
                       partitions=tuple(network.partitions) + tuple(parts))
     return tuple(sorted(procs, key=lambda p: p.at_s)), net
-
-
-def _only(table: Mapping, allowed: set[str], path: str) -> None:
-    for key in table:
-        if key not in allowed:
-            raise ValueError(f"{path}.{key}: unknown key for kind {table.get('kind')!r} "
-                             f"(allowed: {', '.join(sorted(allowed))})")

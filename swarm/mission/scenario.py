@@ -2,8 +2,9 @@
 
 :func:`parse_scenario` turns an already-read mapping into a validated, frozen :class:`Scenario`
 and is pure; :func:`load_scenario` is the only function here that touches files. Every rejected
-value raises ``ValueError`` naming its key path, e.g. ``robots[3].radius: must be >= 0, got -0.1``
-(array indices count from 0, as positions in the TOML array).
+value raises :class:`~swarm.validation.ScenarioError` (a ``ValueError``) naming its key path, e.g.
+``robots[3].radius: must be >= 0, got -0.1`` (array indices count from 0, as positions in the TOML
+array); the readers are :mod:`swarm.validation`'s.
 
 Schema (units m, s, rad; keys not listed are rejected):
 
@@ -26,7 +27,8 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
   ``heading_bound_rad`` (default 0), see :mod:`simworld.world.localisation`;
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
-  multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s: a robot with no command for that long stops);
+  multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s:
+  a robot with no command for that long stops);
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
@@ -45,17 +47,35 @@ from __future__ import annotations
 import math
 import sys
 import sysconfig
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
-from typing import Any, ClassVar, NoReturn, Union
+from typing import Any, ClassVar
 
 import numpy as np
 
-from swarm.mission.faults import ProcessFault, parse_faults, parse_network
 from swarm.impairment import NetworkSpec
+from swarm.mission.faults import ProcessFault, parse_faults, parse_network
+from swarm.validation import (
+    ScenarioError,
+    array,
+    check_keys,
+    choice,
+    errors_as,
+    fail,
+    get,
+    grid,
+    integer,
+    is_number,
+    item,
+    number,
+    numbers,
+    read_toml,
+    string,
+    table,
+    vector,
+)
 
 TURTLEBOT2_V_MAX = 0.65
 """Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
@@ -144,7 +164,7 @@ class RasterDensitySpec:
         return hash((self.values.shape, self.values.tobytes(), self.bounds))
 
 
-DensitySpec = Union[UniformDensitySpec, GaussianMixtureSpec, RasterDensitySpec]
+DensitySpec = UniformDensitySpec | GaussianMixtureSpec | RasterDensitySpec
 
 
 @dataclass(frozen=True)
@@ -258,149 +278,36 @@ class Scenario:
 
 
 # ---------------------------------------------------------------------------------------------
-# Validation helpers (pure)
-# ---------------------------------------------------------------------------------------------
-
-
-def _fail(path: str, message: str) -> NoReturn:
-    raise ValueError(f"{path}: {message}")
-
-
-def _join(parent: str, key: str) -> str:
-    return f"{parent}.{key}" if parent else key
-
-
-def _table(value: Any, path: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        _fail(path, f"must be a table, got {type(value).__name__}")
-    return value
-
-
-def _check_keys(
-    table: Mapping[str, Any], parent: str, required: tuple[str, ...], optional: tuple[str, ...] = ()
-) -> None:
-    allowed = required + optional
-    for key in table:
-        if key not in allowed:
-            _fail(_join(parent, str(key)), f"unknown key (allowed: {', '.join(allowed)})")
-    for key in required:
-        if key not in table:
-            _fail(_join(parent, key), "missing required key")
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _number(
-    value: Any, path: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None
-) -> float:
-    if not _is_number(value):
-        _fail(path, f"must be a number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        _fail(path, f"must be a finite number, got {x!r}")
-    if gt is not None and not x > gt:
-        _fail(path, f"must be > {gt:g}, got {x!r}")
-    if ge is not None and not x >= ge:
-        _fail(path, f"must be >= {ge:g}, got {x!r}")
-    if le is not None and not x <= le:
-        _fail(path, f"must be <= {le:g}, got {x!r}")
-    return x
-
-
-def _integer(value: Any, path: str, *, ge: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        _fail(path, f"must be an integer, got {value!r}")
-    if ge is not None and value < ge:
-        _fail(path, f"must be >= {ge}, got {value!r}")
-    return int(value)
-
-
-def _string(value: Any, path: str, *, nonempty: bool = True) -> str:
-    if not isinstance(value, str):
-        _fail(path, f"must be a string, got {value!r}")
-    if nonempty and not value.strip():
-        _fail(path, "must not be empty")
-    return value
-
-
-def _list(value: Any, path: str) -> list[Any]:
-    if not isinstance(value, (list, tuple)):
-        _fail(path, f"must be an array, got {value!r}")
-    return list(value)
-
-
-def _vector(value: Any, path: str, length: int, **bounds: float) -> tuple[float, ...]:
-    items = _list(value, path)
-    if len(items) != length:
-        _fail(path, f"must have {length} elements, got {len(items)}")
-    return tuple(_number(x, f"{path}[{k}]", **bounds) for k, x in enumerate(items))
-
-
-def _numbers(value: Any, path: str, **bounds: float) -> np.ndarray:
-    """A non-empty 1-D array of numbers."""
-    items = _list(value, path)
-    if not items:
-        _fail(path, "must not be empty")
-    return np.array([_number(x, f"{path}[{k}]", **bounds) for k, x in enumerate(items)])
-
-
-def _grid(value: Any, path: str, *, columns: int | None = None) -> np.ndarray:
-    """A non-empty rectangular 2-D array of finite numbers (a nested list or a numeric ndarray)."""
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind not in "iuf" or value.ndim != 2 or value.size == 0:
-            _fail(path, f"must be a non-empty 2-D numeric array, got dtype {value.dtype} shape {value.shape}")
-        a = value.astype(float)
-        bad = np.argwhere(~np.isfinite(a))
-        if len(bad):
-            j, i = bad[0]
-            _fail(f"{path}[{j}][{i}]", f"must be a finite number, got {a[j, i]!r}")
-    else:
-        items = _list(value, path)
-        if not items:
-            _fail(path, "must not be empty")
-        rows = [_numbers(row, f"{path}[{j}]") for j, row in enumerate(items)]
-        widths = sorted({len(row) for row in rows})
-        if len(widths) != 1:
-            _fail(path, f"rows must all have the same length, got lengths {widths}")
-        a = np.vstack(rows)
-    if columns is not None and a.shape[1] != columns:
-        _fail(path, f"each row must have {columns} elements, got {a.shape[1]}")
-    return a
-
-
-# ---------------------------------------------------------------------------------------------
 # Sections
 # ---------------------------------------------------------------------------------------------
 
 
 def _polygon(value: Any, path: str) -> tuple[tuple[float, float], ...]:
     """Validated convex polygon (either orientation, closing vertex dropped)."""
-    items = _list(value, path)
-    v = np.array([_vector(p, f"{path}[{k}]", 2) for k, p in enumerate(items)]).reshape(-1, 2)
+    items = array(value, path)
+    v = np.array([vector(p, item(path, k), 2) for k, p in enumerate(items)]).reshape(-1, 2)
     if len(v) > 1 and np.array_equal(v[0], v[-1]):
         v = v[:-1]
     if len(v) < 3:
-        _fail(path, f"needs at least 3 distinct vertices, got {len(v)}")
+        fail(path, f"needs at least 3 distinct vertices, got {len(v)}")
     size = max(1.0, float(np.ptp(v, axis=0).max()))
     edges = np.roll(v, -1, axis=0) - v
     lengths = np.linalg.norm(edges, axis=1)
     short = np.flatnonzero(lengths <= 1e-12 * size)
     if len(short):
         k = int(short[0])
-        _fail(path, f"vertices {k} and {(k + 1) % len(v)} coincide")
+        fail(path, f"vertices {k} and {(k + 1) % len(v)} coincide")
     w = np.roll(v, -1, axis=0)
     area2 = float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))
     if abs(area2) <= 1e-12 * size**2:
-        _fail(path, "degenerate polygon (zero area)")
+        fail(path, "degenerate polygon (zero area)")
     nxt = np.roll(edges, -1, axis=0)
     cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
     scale = lengths * np.roll(lengths, -1)
     sign = 1.0 if area2 > 0 else -1.0
     turning = np.arctan2(cross, np.einsum("ij,ij->i", edges, nxt))
     if np.any(sign * cross < -1e-12 * scale) or abs(abs(turning.sum()) - 2.0 * math.pi) > 1e-6:
-        _fail(path, "must be a convex polygon")
+        fail(path, "must be a convex polygon")
     return tuple((float(x), float(y)) for x, y in v)
 
 
@@ -415,122 +322,114 @@ def _inside_convex(polygon: np.ndarray, point: np.ndarray) -> bool:
 
 
 def _density(value: Any, polygon: np.ndarray) -> DensitySpec:
-    table = _table(value, "density")
-    if "kind" not in table:
-        _fail("density.kind", "missing required key")
-    kind = _string(table["kind"], "density.kind")
-    if kind not in DENSITY_KINDS:
-        _fail("density.kind", f"must be one of {', '.join(DENSITY_KINDS)}, got {kind!r}")
+    t = table(value, "density")
+    kind = get(t, "kind", choice, parent="density", choices=DENSITY_KINDS)
     if kind == "uniform":
-        _check_keys(table, "density", ("kind",))
+        check_keys(t, "density", ("kind",))
         return UniformDensitySpec()
     if kind == "gaussian_mixture":
-        _check_keys(table, "density", ("kind", "means", "sigmas"), ("weights", "baseline"))
-        means = _grid(table["means"], "density.means", columns=2)
+        check_keys(t, "density", ("kind", "means", "sigmas"), ("weights", "baseline"))
+        means = grid(t["means"], "density.means", columns=2)
         m = len(means)
-        sigmas = _numbers(table["sigmas"], "density.sigmas", gt=0.0)
+        sigmas = numbers(t["sigmas"], "density.sigmas", gt=0.0)
         if len(sigmas) != m:
-            _fail("density.sigmas", f"must have one entry per mean ({m}), got {len(sigmas)}")
-        if "weights" in table:
-            weights = _numbers(table["weights"], "density.weights", ge=0.0)
+            fail("density.sigmas", f"must have one entry per mean ({m}), got {len(sigmas)}")
+        if "weights" in t:
+            weights = numbers(t["weights"], "density.weights", ge=0.0)
             if len(weights) != m:
-                _fail("density.weights", f"must have one entry per mean ({m}), got {len(weights)}")
+                fail("density.weights", f"must have one entry per mean ({m}), got {len(weights)}")
         else:
             weights = np.ones(m)
-        baseline = _number(table.get("baseline", 0.0), "density.baseline", ge=0.0)
+        baseline = number(t.get("baseline", 0.0), "density.baseline", ge=0.0)
         if not (weights.sum() > 0.0 or baseline > 0.0):
-            _fail("density.weights", "all weights and the baseline are zero: the density vanishes")
+            fail("density.weights", "all weights and the baseline are zero: the density vanishes")
         return GaussianMixtureSpec(means, sigmas, weights, baseline)
     # raster
-    if "file" in table:
-        _fail("density.file", "files are read by load_scenario; parse_scenario needs inline values")
-    _check_keys(table, "density", ("kind", "values", "bounds"))
-    values = _grid(table["values"], "density.values")
+    if "file" in t:
+        fail("density.file", "files are read by load_scenario; parse_scenario needs inline values")
+    check_keys(t, "density", ("kind", "values", "bounds"))
+    values = grid(t["values"], "density.values")
     negative = np.argwhere(values < 0.0)
     if len(negative):
         j, i = negative[0]
-        _fail(f"density.values[{j}][{i}]", f"must be >= 0, got {values[j, i]!r}")
+        fail(item(item("density.values", int(j)), int(i)), f"must be >= 0, got {float(values[j, i])!r}")
     if not values.sum() > 0.0:
-        _fail("density.values", "all values are zero: the density vanishes")
-    bounds = _vector(table["bounds"], "density.bounds", 4)
-    xmin, ymin, xmax, ymax = bounds
+        fail("density.values", "all values are zero: the density vanishes")
+    xmin, ymin, xmax, ymax = bounds = vector(t["bounds"], "density.bounds", 4)
     if not xmax > xmin:
-        _fail("density.bounds", f"xmax must exceed xmin, got {bounds!r}")
+        fail("density.bounds", f"xmax must exceed xmin, got {bounds!r}")
     if not ymax > ymin:
-        _fail("density.bounds", f"ymax must exceed ymin, got {bounds!r}")
+        fail("density.bounds", f"ymax must exceed ymin, got {bounds!r}")
     lo, hi = polygon.min(axis=0), polygon.max(axis=0)
     tol = 1e-9 * max(1.0, float(np.ptp(polygon, axis=0).max()))
     if xmin > lo[0] + tol or ymin > lo[1] + tol or xmax < hi[0] - tol or ymax < hi[1] - tol:
-        _fail(
+        fail(
             "density.bounds",
             f"must cover the workspace [{lo[0]:g}, {lo[1]:g}, {hi[0]:g}, {hi[1]:g}], got {list(bounds)}",
         )
-    return RasterDensitySpec(values, bounds)
+    return RasterDensitySpec(values, (xmin, ymin, xmax, ymax))
 
 
 def _params(value: Any, control_hz: float) -> Params:
-    table = _table(value, "params")
+    t = table(value, "params")
     required = ("k_w", "kp", "r_robot", "l", "alpha", "beta")
-    _check_keys(table, "params", required, ("v_max", "omega_max", "physics_hz"))
-    kp_raw = table["kp"]
-    if _is_number(kp_raw):
-        kp = (_number(kp_raw, "params.kp", gt=0.0),) * 2
-    else:
-        kp = _vector(kp_raw, "params.kp", 2, gt=0.0)
-    physics_hz = _number(table.get("physics_hz", DEFAULT_PHYSICS_HZ), "params.physics_hz", gt=0.0)
+    check_keys(t, "params", required, ("v_max", "omega_max", "physics_hz"))
+    kp_raw = t["kp"]
+    kp = (number(kp_raw, "params.kp", gt=0.0),) * 2 if is_number(kp_raw) else vector(kp_raw, "params.kp", 2, gt=0.0)
+    physics_hz = number(t.get("physics_hz", DEFAULT_PHYSICS_HZ), "params.physics_hz", gt=0.0)
     if physics_hz < control_hz:
-        _fail("params.physics_hz", f"must be >= control_hz ({control_hz:g}), got {physics_hz!r}")
+        fail("params.physics_hz", f"must be >= control_hz ({control_hz:g}), got {physics_hz!r}")
     return Params(
-        k_w=_number(table["k_w"], "params.k_w", gt=0.0),
+        k_w=number(t["k_w"], "params.k_w", gt=0.0),
         kp=(kp[0], kp[1]),
-        r_robot=_number(table["r_robot"], "params.r_robot", ge=0.0),
-        l=_number(table["l"], "params.l", gt=0.0),
-        alpha=_number(table["alpha"], "params.alpha", gt=0.0),
-        beta=_number(table["beta"], "params.beta", gt=0.0),
-        v_max=_number(table.get("v_max", TURTLEBOT2_V_MAX), "params.v_max", gt=0.0),
-        omega_max=_number(table.get("omega_max", TURTLEBOT2_OMEGA_MAX), "params.omega_max", gt=0.0),
+        r_robot=number(t["r_robot"], "params.r_robot", ge=0.0),
+        l=number(t["l"], "params.l", gt=0.0),
+        alpha=number(t["alpha"], "params.alpha", gt=0.0),
+        beta=number(t["beta"], "params.beta", gt=0.0),
+        v_max=number(t.get("v_max", TURTLEBOT2_V_MAX), "params.v_max", gt=0.0),
+        omega_max=number(t.get("omega_max", TURTLEBOT2_OMEGA_MAX), "params.omega_max", gt=0.0),
         physics_hz=physics_hz,
     )
 
 
 def _localisation(value: Any) -> LocalisationSpec:
-    table = _table(value, "localisation")
-    _check_keys(table, "localisation", (), ("tau_s", "spread", "heading_bound_rad"))
+    t = table(value, "localisation")
+    check_keys(t, "localisation", (), ("tau_s", "spread", "heading_bound_rad"))
     return LocalisationSpec(
-        tau_s=_number(table.get("tau_s", DEFAULT_TAU_S), "localisation.tau_s", gt=0.0),
-        spread=_number(table.get("spread", 1.0), "localisation.spread", gt=0.0),
-        heading_bound_rad=_number(
-            table.get("heading_bound_rad", 0.0), "localisation.heading_bound_rad", ge=0.0, le=math.pi
+        tau_s=number(t.get("tau_s", DEFAULT_TAU_S), "localisation.tau_s", gt=0.0),
+        spread=number(t.get("spread", 1.0), "localisation.spread", gt=0.0),
+        heading_bound_rad=number(
+            t.get("heading_bound_rad", 0.0), "localisation.heading_bound_rad", ge=0.0, le=math.pi
         ),
     )
 
 
 def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec, ...]:
-    items = _list(value, "robots")
+    items = array(value, "robots")
     if not items:
-        _fail("robots", "at least one robot is needed")
+        fail("robots", "at least one robot is needed")
     robots: list[RobotSpec] = []
     seen: dict[int, int] = {}
-    for k, item in enumerate(items):
-        path = f"robots[{k}]"
-        table = _table(item, path)
-        _check_keys(table, path, ("id", "pose", "gain", "radius"))
-        rid = _integer(table["id"], f"{path}.id", ge=0)
+    for k, entry in enumerate(items):
+        path = item("robots", k)
+        t = table(entry, path)
+        check_keys(t, path, ("id", "pose", "gain", "radius"))
+        rid = integer(t["id"], f"{path}.id", ge=0)
         if rid in seen:
-            _fail(f"{path}.id", f"duplicate id {rid} (also robots[{seen[rid]}].id)")
+            fail(f"{path}.id", f"duplicate id {rid} (also robots[{seen[rid]}].id)")
         seen[rid] = k
-        pose = _vector(table["pose"], f"{path}.pose", 3)
+        pose = vector(t["pose"], f"{path}.pose", 3)
         if not _inside_convex(polygon, np.array(pose[:2])):
-            _fail(f"{path}.pose", f"(x, y) = ({pose[0]:g}, {pose[1]:g}) lies outside the workspace polygon")
+            fail(f"{path}.pose", f"(x, y) = ({pose[0]:g}, {pose[1]:g}) lies outside the workspace polygon")
         for j, other in enumerate(robots):
             d = math.hypot(pose[0] - other.pose[0], pose[1] - other.pose[1])
             if d < 2.0 * params.r_robot:
-                _fail(
+                fail(
                     f"{path}.pose",
                     f"body overlaps robots[{j}] (centre distance {d:g} m < 2 r_robot = {2 * params.r_robot:g} m)",
                 )
-        gain = _vector(table["gain"], f"{path}.gain", 2, gt=0.0)
-        radius = _number(table["radius"], f"{path}.radius", ge=0.0)
+        gain = vector(t["gain"], f"{path}.gain", 2, gt=0.0)
+        radius = number(t["radius"], f"{path}.radius", ge=0.0)
         robots.append(RobotSpec(id=rid, pose=(pose[0], pose[1], pose[2]), gain=(gain[0], gain[1]), radius=radius))
     return tuple(robots)
 
@@ -540,35 +439,37 @@ _TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "
 
 
 def _drive(value: Any, control_hz: float) -> DriveSpec:
-    table = _table(value, "drive")
-    _check_keys(table, "drive", (), ("sensor_hz", "command_timeout_s"))
+    t = table(value, "drive")
+    check_keys(t, "drive", (), ("sensor_hz", "command_timeout_s"))
     sensor = None
-    if "sensor_hz" in table:
-        sensor = _number(table["sensor_hz"], "drive.sensor_hz", gt=0.0)
-    timeout = _number(table.get("command_timeout_s", 0.5), "drive.command_timeout_s", gt=0.0)
+    if "sensor_hz" in t:
+        sensor = number(t["sensor_hz"], "drive.sensor_hz", gt=0.0)
+    timeout = number(t.get("command_timeout_s", 0.5), "drive.command_timeout_s", gt=0.0)
     return DriveSpec(sensor, timeout)
 
 
+@errors_as(ScenarioError)
 def parse_scenario(data: Mapping[str, Any]) -> Scenario:
-    """Validate a scenario mapping (as produced by ``tomllib``) into a :class:`Scenario`. Pure."""
-    table = _table(data, "scenario")
-    _check_keys(table, "", _TOP_REQUIRED, _TOP_OPTIONAL)
-    name = _string(table["name"], "name")
-    description = _string(table.get("description", ""), "description", nonempty=False)
-    duration_s = _number(table["duration_s"], "duration_s", gt=0.0)
-    control_hz = _number(table["control_hz"], "control_hz", gt=0.0)
-    seed = _integer(table["seed"], "seed", ge=0)
-    workspace = _table(table["workspace"], "workspace")
-    _check_keys(workspace, "workspace", ("polygon",))
+    """Validate a scenario mapping (as produced by ``tomllib``) into a :class:`Scenario`. Pure;
+    a ScenarioError names the key path."""
+    t = table(data, "scenario")
+    check_keys(t, "", _TOP_REQUIRED, _TOP_OPTIONAL)
+    name = string(t["name"], "name", nonblank=True)
+    description = string(t.get("description", ""), "description", nonempty=False)
+    duration_s = number(t["duration_s"], "duration_s", gt=0.0)
+    control_hz = number(t["control_hz"], "control_hz", gt=0.0)
+    seed = integer(t["seed"], "seed", ge=0)
+    workspace = table(t["workspace"], "workspace")
+    check_keys(workspace, "workspace", ("polygon",))
     polygon = _polygon(workspace["polygon"], "workspace.polygon")
     poly = np.array(polygon)
-    density = _density(table["density"], poly) if "density" in table else UniformDensitySpec()
-    params = _params(table["params"], control_hz)
-    localisation = _localisation(table["localisation"]) if "localisation" in table else LocalisationSpec()
-    robots = _robots(table["robots"], poly, params)
-    drive = _drive(table["drive"], control_hz) if "drive" in table else DriveSpec()
-    faults, network = parse_faults(table.get("faults"), [r.id for r in robots],
-                                   parse_network(table.get("network")))
+    density = _density(t["density"], poly) if "density" in t else UniformDensitySpec()
+    params = _params(t["params"], control_hz)
+    localisation = _localisation(t["localisation"]) if "localisation" in t else LocalisationSpec()
+    robots = _robots(t["robots"], poly, params)
+    drive = _drive(t["drive"], control_hz) if "drive" in t else DriveSpec()
+    faults, network = parse_faults(t.get("faults"), [r.id for r in robots],
+                                   parse_network(t.get("network")))
     return Scenario(
         name=name,
         duration_s=duration_s,
@@ -626,7 +527,7 @@ def resolve_scenario(ref: str | PathLike[str]) -> Path:
 
 
 def _read_raster(file_value: Any, base_dir: Path) -> np.ndarray:
-    name = _string(file_value, "density.file")
+    name = string(file_value, "density.file", nonblank=True)
     path = Path(name) if Path(name).is_absolute() else base_dir / name
     try:
         if path.suffix == ".npy":
@@ -634,29 +535,24 @@ def _read_raster(file_value: Any, base_dir: Path) -> np.ndarray:
         if path.suffix in (".csv", ".txt"):
             return np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None, ndmin=2)
     except (OSError, ValueError) as exc:
-        _fail("density.file", f"cannot read {path}: {exc}")
-    _fail("density.file", f"unsupported file type {path.suffix!r} (use .npy, .csv or .txt)")
+        fail("density.file", f"cannot read {path}: {exc}")
+    fail("density.file", f"unsupported file type {path.suffix!r} (use .npy, .csv or .txt)")
 
 
 def load_scenario(ref: str | PathLike[str]) -> Scenario:
     """Read and validate a scenario given by bundled name or by path.
 
-    Errors in the content are ``ValueError("<file>: <key path>: <reason>")``; a missing file is
-    ``FileNotFoundError``.
+    Errors in the content are ``ScenarioError`` (a ValueError) reading ``<file>: <key path>:
+    <reason>``; a missing file is ``FileNotFoundError``.
     """
     path = resolve_scenario(ref)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
+    data = read_toml(path, ScenarioError, "scenario")
+    with errors_as(ScenarioError, path):
         density = data.get("density")
         if isinstance(density, dict) and density.get("kind") == "raster" and "file" in density:
             if "values" in density:
-                _fail("density", "give either values or file, not both")
+                fail("density", "give either values or file, not both")
             density = dict(density)
             density["values"] = _read_raster(density.pop("file"), path.parent)
             data = {**data, "density": density}
         return parse_scenario(data)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML: {exc}") from None
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
