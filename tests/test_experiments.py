@@ -11,10 +11,9 @@ from simworld.cli import main
 from simworld.experiments.criteria import judge
 from simworld.experiments.report import render, replace_section, write_report
 from simworld.experiments.runner import finish, reconverge_time, scenario_table
-from simworld.experiments.suite import (KINDS, Run, SuiteError, expand, fault_tables, load_suite,
-                                        parse_suite)
-from swarm.tomlw import dumps
+from simworld.experiments.suite import KINDS, Run, SuiteError, expand, fault_tables, load_suite, parse_suite
 from swarm.mission.scenario import parse_scenario
+from swarm.tomlw import dumps
 
 
 def _suite(**over):

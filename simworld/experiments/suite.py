@@ -37,17 +37,33 @@ What ``severity`` means, per kind:
 | ``serial_loss`` | device-loss time (s) | one agent, ``bridge kobuki`` and the Kobuki emulator (serial.py) |
 
 A baseline (kind ``none``: the same scenario without faults) runs for every seed; the final
-costs are relative to it. Errors are ``SuiteError`` naming the key (``cases[2].severity: ...``).
+costs are relative to it. Errors are ``SuiteError`` (:mod:`swarm.validation`) naming the key
+(``cases[2].severity: ...``).
 """
 
 from __future__ import annotations
 
-import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from swarm.validation import (
+    SuiteError,
+    array,
+    check_keys,
+    choice,
+    errors_as,
+    fail,
+    get,
+    integer,
+    item,
+    join,
+    number,
+    read_toml,
+    string,
+    table,
+)
 
 KINDS = ("loss", "latency", "jitter", "partition", "kill", "freeze", "restart", "duplicate_id",
          "spoof", "nan_state", "flood", "serial_loss")
@@ -61,10 +77,6 @@ DEFAULT_WINDOW_S = 5.0
 _TOP = {"name", "description", "scenario", "duration_s", "seeds", "fault_at_s", "lease_ms",
         "cases"}
 _CASE = {"name", "kind", "severity", "at_s", "window_s", "robot", "groups", "reorder", "links"}
-
-
-class SuiteError(ValueError):
-    """A suite file that cannot be used; the message names the file and the key."""
 
 
 @dataclass(frozen=True)
@@ -123,131 +135,88 @@ class Run:
         return self.at_s + self.window_s
 
 
-def _num(value: Any, path: str, *, gt: float | None = None, ge: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise SuiteError(f"{path}: expected a finite number, got {value!r}")
-    if gt is not None and not value > gt:
-        raise SuiteError(f"{path}: must be > {gt:g}, got {value!r}")
-    if ge is not None and not value >= ge:
-        raise SuiteError(f"{path}: must be >= {ge:g}, got {value!r}")
-    return float(value)
-
-
-def _int(value: Any, path: str, *, ge: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < ge:
-        raise SuiteError(f"{path}: expected an integer >= {ge}, got {value!r}")
-    return int(value)
-
-
-def _unknown(table: Mapping, allowed: set[str], path: str) -> None:
-    for key in table:
-        if key not in allowed:
-            where = f"{path}.{key}" if path else key
-            raise SuiteError(f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
 def _case(c: Any, k: int, fault_at_s: float) -> Case:
-    path = f"cases[{k}]"
-    if not isinstance(c, Mapping):
-        raise SuiteError(f"{path}: must be a table ([[cases]])")
-    _unknown(c, _CASE, path)
-    for key in ("name", "kind"):
-        if key not in c:
-            raise SuiteError(f"{path}.{key}: missing required key")
-    name = c["name"]
-    if not isinstance(name, str) or not name or any(ch in name for ch in "/ \\"):
-        raise SuiteError(f"{path}.name: expected a non-empty string without spaces or slashes")
-    kind = c["kind"]
-    if kind not in KINDS:
-        raise SuiteError(f"{path}.kind: {kind!r} is not one of {', '.join(KINDS)}")
-    raw = c.get("severity")
+    path = item("cases", k)
+    t = table(c, path, form="a table ([[cases]])")
+    check_keys(t, path, ("name", "kind"), _CASE)
+    name = string(t["name"], join(path, "name"))
+    if any(ch in name for ch in "/ \\"):
+        fail(join(path, "name"), f"must have no spaces or slashes, got {name!r}")
+    kind = choice(t["kind"], join(path, "kind"), KINDS)
+    raw = t.get("severity")
     if raw is None:
         if kind != "kill":
-            raise SuiteError(f"{path}.severity: missing required key for kind {kind!r}")
+            fail(join(path, "severity"), f"missing required key for kind {kind!r}")
         sev: tuple[float | None, ...] = (None,)
     else:
-        items = raw if isinstance(raw, list) else [raw]
+        key = join(path, "severity")
+        items = [(key, raw)] if not isinstance(raw, list) else [(item(key, j), v) for j, v in enumerate(raw)]
         if not items:
-            raise SuiteError(f"{path}.severity: empty list")
+            fail(key, "must not be empty")
         vals = []
-        for j, v in enumerate(items):
-            p = f"{path}.severity" + (f"[{j}]" if isinstance(raw, list) else "")
-            x = _num(v, p, ge=0.0)
+        for p, v in items:
+            x = number(v, p, ge=0.0)
             if kind == "loss" and x > 1:
-                raise SuiteError(f"{p}: a loss probability must be <= 1, got {v!r}")
+                fail(p, f"a loss probability must be <= 1, got {v!r}")
             if kind in DURATION_KINDS + RATE_KINDS and x <= 0:
-                raise SuiteError(f"{p}: must be > 0 for kind {kind!r}, got {v!r}")
+                fail(p, f"must be > 0 for kind {kind!r}, got {v!r}")
             vals.append(x)
         sev = tuple(vals)
-    at = _num(c.get("at_s", fault_at_s), f"{path}.at_s", ge=0.0)
-    window = None
-    if "window_s" in c:
-        window = _num(c["window_s"], f"{path}.window_s", gt=0.0)
-    robot = None
-    if "robot" in c:
-        robot = _int(c["robot"], f"{path}.robot", ge=0)
+    at = number(t.get("at_s", fault_at_s), join(path, "at_s"), ge=0.0)
+    window = get(t, "window_s", number, None, parent=path, gt=0.0)
+    robot = get(t, "robot", integer, None, parent=path, ge=0)
     groups = None
-    if "groups" in c:
+    if "groups" in t:
+        key = join(path, "groups")
         if kind != "partition":
-            raise SuiteError(f"{path}.groups: only for kind 'partition'")
-        g = c["groups"]
-        if not isinstance(g, list) or not g or not all(isinstance(x, list) for x in g):
-            raise SuiteError(f"{path}.groups: expected a list of lists of robot ids")
-        groups = tuple(tuple(_int(r, f"{path}.groups[{a}][{b}]", ge=0) for b, r in enumerate(x))
+            fail(key, "only for kind 'partition'")
+        g = array(t["groups"], key, form="a list of lists of robot ids")
+        if not g:
+            fail(key, "must be a non-empty list of lists of robot ids")
+        groups = tuple(tuple(integer(r, item(item(key, a), b), ge=0)
+                             for b, r in enumerate(array(x, item(key, a), form="a list of robot ids")))
                        for a, x in enumerate(g))
     reorder = 0.2
-    if "reorder" in c:
+    if "reorder" in t:
         if kind != "jitter":
-            raise SuiteError(f"{path}.reorder: only for kind 'jitter'")
-        reorder = _num(c["reorder"], f"{path}.reorder", ge=0.0)
-        if reorder > 1:
-            raise SuiteError(f"{path}.reorder: a probability must be <= 1, got {reorder!r}")
+            fail(join(path, "reorder"), "only for kind 'jitter'")
+        reorder = number(t["reorder"], join(path, "reorder"), ge=0.0, le=1.0)
     links = None
-    if "links" in c:
+    if "links" in t:
+        key = join(path, "links")
         if kind not in NETWORK_KINDS:
-            raise SuiteError(f"{path}.links: only for kinds {', '.join(NETWORK_KINDS)}")
-        ls = c["links"]
-        if not isinstance(ls, list) or not ls or any(x not in ("gossip", "pose", "cmd") for x in ls):
-            raise SuiteError(f"{path}.links: expected a list from gossip, pose, cmd")
+            fail(key, f"only for kinds {', '.join(NETWORK_KINDS)}")
+        ls = array(t["links"], key, form="a non-empty list from gossip, pose, cmd")
+        if not ls or any(x not in ("gossip", "pose", "cmd") for x in ls):
+            fail(key, f"must be a non-empty list from gossip, pose, cmd, got {ls!r}")
         links = tuple(ls)
     return Case(name, kind, sev, at, window, robot, groups, reorder, links)
 
 
+@errors_as(SuiteError)
 def parse_suite(data: Mapping[str, Any], path: Path | None = None) -> Suite:
-    """Validate a suite mapping (from ``tomllib``)."""
-    if not isinstance(data, Mapping):
-        raise SuiteError("suite: must be a table")
-    _unknown(data, _TOP, "")
-    for key in ("name", "cases"):
-        if key not in data:
-            raise SuiteError(f"{key}: missing required key")
-    name = data["name"]
-    if not isinstance(name, str) or not name:
-        raise SuiteError(f"name: expected a non-empty string, got {name!r}")
-    desc = data.get("description", "")
-    if not isinstance(desc, str):
-        raise SuiteError("description: expected a string")
-    scenario = data.get("scenario", "faults-4")
-    if not isinstance(scenario, str) or not scenario:
-        raise SuiteError(f"scenario: expected a scenario name or path, got {scenario!r}")
+    """Validate a suite mapping (from ``tomllib``); a SuiteError names the key."""
+    table(data, "suite")
+    check_keys(data, "", ("name", "cases"), _TOP)
+    name = string(data["name"], "name")
+    desc = get(data, "description", string, "", nonempty=False)
+    scenario = get(data, "scenario", string, "faults-4")
     if path is not None and (scenario.endswith(".toml") or "/" in scenario):
         p = Path(scenario)
         scenario = str(p if p.is_absolute() else (path.parent / p).resolve())
-    duration = None
-    if "duration_s" in data:
-        duration = _num(data["duration_s"], "duration_s", gt=0.0)
-    seeds = _int(data.get("seeds", 1), "seeds", ge=1)
-    at = _num(data.get("fault_at_s", 6.0), "fault_at_s", ge=0.0)
-    lease = _int(data.get("lease_ms", 1000), "lease_ms", ge=100)
-    items = data["cases"]
-    if not isinstance(items, list) or not items:
-        raise SuiteError("cases: expected a non-empty array of tables ([[cases]])")
+    duration = get(data, "duration_s", number, None, gt=0.0)
+    seeds = get(data, "seeds", integer, 1, ge=1)
+    at = get(data, "fault_at_s", number, 6.0, ge=0.0)
+    lease = get(data, "lease_ms", integer, 1000, ge=100)
+    items = array(data["cases"], "cases", form="an array of tables ([[cases]])")
+    if not items:
+        fail("cases", "must be a non-empty array of tables ([[cases]])")
     cases = tuple(_case(c, k, at) for k, c in enumerate(items))
     seen: dict[str, int] = {}
     for k, c in enumerate(cases):
         if c.name in seen or c.name == "baseline":
-            raise SuiteError(f"cases[{k}].name: {c.name!r} is used twice (or reserved)"
-                             + (f" (also cases[{seen[c.name]}])" if c.name in seen else ""))
+            fail(join(item("cases", k), "name"), f"{c.name!r} is used twice (or reserved)"
+                 + (f" (also cases[{seen[c.name]}])" if c.name in seen else ""))
         seen[c.name] = k
     return Suite(name, desc, scenario, duration, seeds, at, lease, cases, path)
 
@@ -276,21 +245,16 @@ def resolve_suite(ref: str) -> Path:
 def load_suite(ref: str) -> Suite:
     """Read and validate a suite; SuiteError('<file>: <key>: <reason>')."""
     path = resolve_suite(ref)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SuiteError(f"{path}: invalid TOML: {exc}") from None
-    try:
+    data = read_toml(path, SuiteError, "suite")
+    with errors_as(SuiteError, path):
         return parse_suite(data, path)
-    except SuiteError as exc:
-        raise SuiteError(f"{path}: {exc}") from None
 
 
 def expand(suite: Suite, seeds: int | None = None) -> list[Run]:
     """Every run of the suite: one baseline per seed, then each case x severity x seed."""
     n = suite.seeds if seeds is None else int(seeds)
     if n < 1:
-        raise SuiteError(f"seeds: must be >= 1, got {n}")
+        raise SuiteError(f"must be >= 1, got {n}", "seeds")
     fleet_cases = [c for c in suite.cases if c.kind != "serial_loss"]
     runs = [Run("baseline", "none", None, s) for s in range(n)] if fleet_cases else []
     for c in suite.cases:
