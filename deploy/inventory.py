@@ -1,7 +1,7 @@
 """Fleet inventory: one TOML file describing a fleet, its robots and laptops (docs/deploy.md).
 
 :func:`parse_inventory` validates an already-read mapping and is pure; :func:`load_inventory`
-reads the file. Every error is an :class:`InventoryError` naming the key path, e.g.
+reads the file. Every error is an :class:`~swarm.validation.InventoryError` naming the key path, e.g.
 ``robots[2].id: 3 is used twice (robots[0] and robots[2])``; array indices count from 0.
 
 Schema (keys not listed are rejected):
@@ -36,13 +36,30 @@ Schema (keys not listed are rejected):
 from __future__ import annotations
 
 import ipaddress
-import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from swarm.validation import (
+    InventoryError,
+    array,
+    boolean,
+    check_keys,
+    choice,
+    errors_as,
+    fail,
+    get,
+    integer,
+    item,
+    join,
+    number,
+    read_toml,
+    string,
+    table,
+    vector,
+)
 
 BACKENDS = ("kobuki", "ros2")
 SECURITY = ("mtls", "none")
@@ -56,14 +73,6 @@ _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,62}$")
 _LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
 _USER = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]{0,31}$")
 _IFACE = re.compile(r"^[A-Za-z0-9_.:-]{1,15}$")
-
-
-class InventoryError(ValueError):
-    """A broken inventory; the message names the key path."""
-
-
-def _fail(path: str, message: str):
-    raise InventoryError(f"{path}: {message}" if path else message)
 
 
 @dataclass(frozen=True)
@@ -164,64 +173,9 @@ class Inventory:
 # ------------------------------------------------------------------------------------------
 
 
-def _table(value: Any, path: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        _fail(path, f"must be a table, got {type(value).__name__}")
-    return value
-
-
-def _keys(table: Mapping[str, Any], path: str, required: tuple[str, ...],
-          optional: tuple[str, ...] = ()) -> None:
-    allowed = set(required) | set(optional)
-    for k in table:
-        if k not in allowed:
-            where = f"{path}.{k}" if path else str(k)
-            _fail(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
-    for k in required:
-        if k not in table:
-            where = f"{path}.{k}" if path else k
-            _fail(where, "missing required key")
-
-
-def _int(value: Any, path: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        _fail(path, f"must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        _fail(path, f"must be in [{lo}, {hi}], got {value}")
-    return value
-
-
-def _num(value: Any, path: str, *, gt: float | None = None, ge: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        _fail(path, f"must be a finite number, got {value!r}")
-    if gt is not None and not value > gt:
-        _fail(path, f"must be > {gt:g}, got {value!r}")
-    if ge is not None and not value >= ge:
-        _fail(path, f"must be >= {ge:g}, got {value!r}")
-    return float(value)
-
-
-def _str(value: Any, path: str) -> str:
-    if not isinstance(value, str) or not value:
-        _fail(path, f"must be a non-empty string, got {value!r}")
-    return value
-
-
-def _bool(value: Any, path: str) -> bool:
-    if not isinstance(value, bool):
-        _fail(path, f"must be true or false, got {value!r}")
-    return value
-
-
-def _choice(value: Any, path: str, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        _fail(path, f"unknown value {value!r} (one of {', '.join(choices)})")
-    return value
-
-
 def check_address(value: Any, path: str) -> str:
     """An IP address literal or a DNS host name (what an endpoint may point at)."""
-    s = _str(value, path)
+    s = string(value, path)
     try:
         ipaddress.ip_address(s)
         return s
@@ -229,24 +183,24 @@ def check_address(value: Any, path: str) -> str:
         pass
     if len(s) > 253 or not all(_LABEL.match(part) for part in s.rstrip(".").split(".")) \
             or s.replace(".", "").isdigit():
-        _fail(path, f"{s!r} is not an IP address or a host name")
+        fail(path, f"{s!r} is not an IP address or a host name")
     return s
 
 
 def _host(value: Any, path: str) -> str:
-    s = _str(value, path)
+    s = string(value, path)
     user, at, name = s.rpartition("@")
     if at and not _USER.match(user):
-        _fail(path, f"{s!r}: bad ssh user {user!r}")
+        fail(path, f"{s!r}: bad ssh user {user!r}")
     if name.startswith("-"):
-        _fail(path, f"{s!r} is not a host name")
+        fail(path, f"{s!r} is not a host name")
     check_address(name, path)
     return s
 
 
 def check_multicast(value: Any, path: str) -> str:
     """A multicast group ``ip:port``."""
-    s = _str(value, path)
+    s = string(value, path)
     ip, sep, port = s.rpartition(":")
     try:
         addr = ipaddress.ip_address(ip.strip("[]"))
@@ -254,21 +208,21 @@ def check_multicast(value: Any, path: str) -> str:
     except ValueError:
         ok = False
     if not ok:
-        _fail(path, f"{s!r} is not a multicast group like '224.0.0.224:7446'")
+        fail(path, f"{s!r} is not a multicast group like '224.0.0.224:7446'")
     return s
 
 
 def _absolute(value: Any, path: str) -> str:
-    s = _str(value, path)
+    s = string(value, path)
     if not s.startswith("/") or any(c in s for c in " \t\n'\"$`\\"):
-        _fail(path, f"must be an absolute path without spaces or quotes, got {s!r}")
+        fail(path, f"must be an absolute path without spaces or quotes, got {s!r}")
     return s
 
 
 def _path(value: Any, path: str) -> str:
-    s = _str(value, path)
+    s = string(value, path)
     if any(c in s for c in " \t\n'\"$`\\~") or s.startswith("-") or ".." in s.split("/"):
-        _fail(path, f"must be a plain path without spaces, quotes, '~' or '..', got {s!r}")
+        fail(path, f"must be a plain path without spaces, quotes, '~' or '..', got {s!r}")
     return s
 
 
@@ -278,69 +232,69 @@ def _path(value: Any, path: str) -> str:
 
 
 def _agent_table(value: Any, path: str) -> dict[str, Any]:
-    t = dict(_table(value, path))
-    _keys(t, path, (), AGENT_KEYS)
+    t = dict(table(value, path))
+    check_keys(t, path, (), AGENT_KEYS)
     if "timeouts" in t:
-        tt = _table(t["timeouts"], f"{path}.timeouts")
-        _keys(tt, f"{path}.timeouts", (), AGENT_TIMEOUT_KEYS)
+        tt = table(t["timeouts"], f"{path}.timeouts")
+        check_keys(tt, f"{path}.timeouts", (), AGENT_TIMEOUT_KEYS)
         for k, v in tt.items():
-            _num(v, f"{path}.timeouts.{k}", gt=0.0)
+            number(v, f"{path}.timeouts.{k}", gt=0.0)
         t["timeouts"] = dict(tt)
     for k in ("initial_weight",):
         if k in t:
-            _num(t[k], f"{path}.{k}")
+            number(t[k], f"{path}.{k}")
     for k in ("control_hz", "status_hz"):
         if k in t:
-            _num(t[k], f"{path}.{k}", gt=0.0)
+            number(t[k], f"{path}.{k}", gt=0.0)
     for k in ("estimator", "weight_law"):
         if k in t:
-            _str(t[k], f"{path}.{k}")
+            string(t[k], f"{path}.{k}")
     return t
 
 
 def _bridge_table(value: Any, path: str) -> dict[str, Any]:
-    t = dict(_table(value, path))
-    _keys(t, path, (), BRIDGE_KEYS)
+    t = dict(table(value, path))
+    check_keys(t, path, (), BRIDGE_KEYS)
     if "watchdog_s" in t:
-        w = _num(t["watchdog_s"], f"{path}.watchdog_s", gt=0.0)
+        w = number(t["watchdog_s"], f"{path}.watchdog_s", gt=0.0)
         if w > 5.0:
-            _fail(f"{path}.watchdog_s", f"must be <= 5 s (a robot must stop soon), got {w:g}")
+            fail(f"{path}.watchdog_s", f"must be <= 5 s (a robot must stop soon), got {w:g}")
     if "namespace" in t:
-        _str(t["namespace"], f"{path}.namespace")
+        string(t["namespace"], f"{path}.namespace")
     if "extra" in t:
-        t["extra"] = dict(_table(t["extra"], f"{path}.extra"))
+        t["extra"] = dict(table(t["extra"], f"{path}.extra"))
     return t
 
 
 def _zenoh(value: Any) -> ZenohOptions:
-    t = _table(value, "zenoh")
-    _keys(t, "zenoh", (), ("security", "mode", "port", "bridge_port", "multicast",
-                           "multicast_address", "lease_ms", "open_timeout_ms"))
+    t = table(value, "zenoh")
+    check_keys(t, "zenoh", (), ("security", "mode", "port", "bridge_port", "multicast",
+                                "multicast_address", "lease_ms", "open_timeout_ms"))
     d = ZenohOptions()
     z = ZenohOptions(
-        security=_choice(t.get("security", d.security), "zenoh.security", SECURITY),
-        mode=_choice(t.get("mode", d.mode), "zenoh.mode", MODES),
-        port=_int(t.get("port", d.port), "zenoh.port", 1, 65535),
-        bridge_port=_int(t.get("bridge_port", d.bridge_port), "zenoh.bridge_port", 1, 65535),
-        multicast=_bool(t.get("multicast", d.multicast), "zenoh.multicast"),
+        security=choice(t.get("security", d.security), "zenoh.security", SECURITY),
+        mode=choice(t.get("mode", d.mode), "zenoh.mode", MODES),
+        port=integer(t.get("port", d.port), "zenoh.port", ge=1, le=65535),
+        bridge_port=integer(t.get("bridge_port", d.bridge_port), "zenoh.bridge_port", ge=1, le=65535),
+        multicast=boolean(t.get("multicast", d.multicast), "zenoh.multicast"),
         multicast_address=check_multicast(t.get("multicast_address", d.multicast_address),
                                           "zenoh.multicast_address"),
-        lease_ms=_int(t.get("lease_ms", d.lease_ms), "zenoh.lease_ms", 200, 60000),
-        open_timeout_ms=_int(t.get("open_timeout_ms", d.open_timeout_ms),
-                             "zenoh.open_timeout_ms", 100, 60000),
+        lease_ms=integer(t.get("lease_ms", d.lease_ms), "zenoh.lease_ms", ge=200, le=60000),
+        open_timeout_ms=integer(t.get("open_timeout_ms", d.open_timeout_ms),
+                                "zenoh.open_timeout_ms", ge=100, le=60000),
     )
     if z.port == z.bridge_port:
-        _fail("zenoh.bridge_port", f"must differ from zenoh.port ({z.port})")
+        fail("zenoh.bridge_port", f"must differ from zenoh.port ({z.port})")
     return z
 
 
 def _install(value: Any) -> InstallOptions:
-    t = _table(value, "install")
-    _keys(t, "install", (), ("user", "config_dir", "bin_dir", "stage_dir"))
+    t = table(value, "install")
+    check_keys(t, "install", (), ("user", "config_dir", "bin_dir", "stage_dir"))
     d = InstallOptions()
-    user = _str(t.get("user", d.user), "install.user")
+    user = string(t.get("user", d.user), "install.user")
     if not _USER.match(user):
-        _fail("install.user", f"{user!r} is not a user name")
+        fail("install.user", f"{user!r} is not a user name")
     return InstallOptions(user=user,
                           config_dir=_absolute(t.get("config_dir", d.config_dir), "install.config_dir"),
                           bin_dir=_absolute(t.get("bin_dir", d.bin_dir), "install.bin_dir"),
@@ -348,52 +302,47 @@ def _install(value: Any) -> InstallOptions:
 
 
 def _routers(value: Any) -> tuple[Router, ...]:
-    if not isinstance(value, list):
-        _fail("routers", "must be an array of tables ([[routers]])")
+    entries = array(value, "routers", form="an array of tables ([[routers]])")
     out: list[Router] = []
-    for i, item in enumerate(value):
-        p = f"routers[{i}]"
-        t = _table(item, p)
-        _keys(t, p, ("name", "host"), ("address", "port"))
-        name = _str(t["name"], f"{p}.name")
+    for i, entry in enumerate(entries):
+        p = item("routers", i)
+        t = table(entry, p)
+        check_keys(t, p, ("name", "host"), ("address", "port"))
+        name = string(t["name"], f"{p}.name")
         if not _NAME.match(name):
-            _fail(f"{p}.name", f"{name!r}: use a letter, then letters, digits, '_' or '-'")
+            fail(f"{p}.name", f"{name!r}: use a letter, then letters, digits, '_' or '-'")
         host = _host(t["host"], f"{p}.host")
         address = check_address(t.get("address", host.rpartition("@")[2]), f"{p}.address")
         out.append(Router(name=name, host=host, address=address,
-                          port=_int(t.get("port", 7447), f"{p}.port", 1, 65535)))
+                          port=integer(t.get("port", 7447), f"{p}.port", ge=1, le=65535)))
     _unique([r.name for r in out], "routers", "name")
     return tuple(out)
 
 
-def _robot(item: Any, p: str) -> Robot:
-    t = _table(item, p)
-    _keys(t, p, ("id", "host", "interface", "backend"),
-          ("address", "device", "pose", "radius", "gain", "agent", "bridge"))
-    rid = _int(t["id"], f"{p}.id", 0, 2**31 - 1)
+def _robot(entry: Any, p: str) -> Robot:
+    t = table(entry, p)
+    check_keys(t, p, ("id", "host", "interface", "backend"),
+               ("address", "device", "pose", "radius", "gain", "agent", "bridge"))
+    rid = integer(t["id"], f"{p}.id", ge=0, le=2**31 - 1)
     host = _host(t["host"], f"{p}.host")
     address = check_address(t.get("address", host.rpartition("@")[2]), f"{p}.address")
-    iface = _str(t["interface"], f"{p}.interface")
+    iface = string(t["interface"], f"{p}.interface")
     if not _IFACE.match(iface):
-        _fail(f"{p}.interface", f"{iface!r} is not a network interface name")
-    backend = _choice(t["backend"], f"{p}.backend", BACKENDS)
+        fail(f"{p}.interface", f"{iface!r} is not a network interface name")
+    backend = choice(t["backend"], f"{p}.backend", BACKENDS)
     device = t.get("device", "/dev/kobuki")
     if "device" in t and backend != "kobuki":
-        _fail(f"{p}.device", f"only the kobuki backend has a serial device (backend is {backend!r})")
+        fail(f"{p}.device", f"only the kobuki backend has a serial device (backend is {backend!r})")
     device = _absolute(device, f"{p}.device")
     pose = None
     if "pose" in t:
-        v = t["pose"]
-        if not isinstance(v, list) or len(v) != 3:
-            _fail(f"{p}.pose", f"must be [x, y, theta], got {v!r}")
-        pose = tuple(_num(x, f"{p}.pose[{j}]") for j, x in enumerate(v))
-    radius = _num(t["radius"], f"{p}.radius", ge=0.0) if "radius" in t else None
+        x, y, theta = vector(t["pose"], join(p, "pose"), 3, form="[x, y, theta]")
+        pose = (x, y, theta)
+    radius = number(t["radius"], f"{p}.radius", ge=0.0) if "radius" in t else None
     gain = None
     if "gain" in t:
-        v = t["gain"]
-        if not isinstance(v, list) or len(v) != 2:
-            _fail(f"{p}.gain", f"must be [kx, ky], got {v!r}")
-        gain = tuple(_num(x, f"{p}.gain[{j}]", gt=0.0) for j, x in enumerate(v))
+        kx, ky = vector(t["gain"], join(p, "gain"), 2, form="[kx, ky]", gt=0.0)
+        gain = (kx, ky)
     agent = _agent_table(t.get("agent", {}), f"{p}.agent")
     bridge = _bridge_table(t.get("bridge", {}), f"{p}.bridge")
     return Robot(id=rid, host=host, address=address, interface=iface, backend=backend,
@@ -404,47 +353,46 @@ def _unique(values: list, path: str, what: str) -> None:
     seen: dict[Any, int] = {}
     for i, v in enumerate(values):
         if v in seen:
-            _fail(f"{path}[{i}].{what}",
-                  f"{v!r} is used twice ({path}[{seen[v]}] and {path}[{i}])")
+            fail(f"{path}[{i}].{what}",
+                 f"{v!r} is used twice ({path}[{seen[v]}] and {path}[{i}])")
         seen[v] = i
 
 
+@errors_as(InventoryError)
 def parse_inventory(data: Mapping[str, Any], base_dir: str | Path = ".", source: str = "") -> Inventory:
     """Validate an inventory mapping (as read by ``tomllib``). Pure."""
-    t = _table(data, "inventory")
-    _keys(t, "", ("fleet", "robots"),
-          ("description", "scenario", "agent", "bridge", "zenoh", "install", "routers"))
-    fleet = _str(t["fleet"], "fleet")
+    t = table(data, "inventory")
+    check_keys(t, "", ("fleet", "robots"),
+               ("description", "scenario", "agent", "bridge", "zenoh", "install", "routers"))
+    fleet = string(t["fleet"], "fleet")
     if not _FLEET.match(fleet):
-        _fail("fleet", f"{fleet!r} is not a valid name (1-64 letters, digits, '_', '-')")
-    description = t.get("description", "")
-    if not isinstance(description, str):
-        _fail("description", "must be a string")
+        fail("fleet", f"{fleet!r} is not a valid name (1-64 letters, digits, '_', '-')")
+    description = get(t, "description", string, "", nonempty=False)
     if "scenario" not in t:
-        _fail("scenario", "missing: give a bundled name or path, or a [scenario] table")
-    ref, table = None, None
+        fail("scenario", "missing: give a bundled name or path, or a [scenario] table")
+    ref, scenario_table = None, None
     sc = t["scenario"]
     if isinstance(sc, str):
-        ref = _str(sc, "scenario")
+        ref = string(sc, "scenario")
         p = Path(ref)
         if p.suffix == ".toml" or len(p.parts) > 1:
             p = p if p.is_absolute() else Path(base_dir) / p
             if not p.is_file():
-                _fail("scenario", f"file not found: {p}")
+                fail("scenario", f"file not found: {p}")
             ref = str(p.resolve())
     elif isinstance(sc, Mapping):
-        table = dict(sc)
-        if "robots" in table:
-            _fail("scenario.robots", "not allowed: the robots come from [[robots]]")
+        scenario_table = dict(sc)
+        if "robots" in scenario_table:
+            fail("scenario.robots", "not allowed: the robots come from [[robots]]")
         for k in ("workspace", "params"):
-            if k not in table:
-                _fail(f"scenario.{k}", "missing required key")
+            if k not in scenario_table:
+                fail(f"scenario.{k}", "missing required key")
     else:
-        _fail("scenario", "must be a scenario name or path, or a table")
-    robots_raw = t["robots"]
-    if not isinstance(robots_raw, list) or not robots_raw:
-        _fail("robots", "must be a non-empty array of tables ([[robots]])")
-    robots = tuple(_robot(item, f"robots[{i}]") for i, item in enumerate(robots_raw))
+        fail("scenario", "must be a scenario name or path, or a table")
+    robots_raw = array(t["robots"], "robots", form="a non-empty array of tables ([[robots]])")
+    if not robots_raw:
+        fail("robots", "must be a non-empty array of tables ([[robots]])")
+    robots = tuple(_robot(entry, item("robots", i)) for i, entry in enumerate(robots_raw))
     _unique([r.id for r in robots], "robots", "id")
     _unique([r.hostname.lower() for r in robots], "robots", "host")
     _unique([r.address.lower() for r in robots], "robots", "address")
@@ -453,12 +401,12 @@ def parse_inventory(data: Mapping[str, Any], base_dir: str | Path = ".", source:
     taken = {r.address.lower(): f"robots[{i}]" for i, r in enumerate(robots)}
     for i, r in enumerate(routers):
         if r.address.lower() in taken and r.port in (zenoh.port, zenoh.bridge_port):
-            _fail(f"routers[{i}].address",
-                  f"{r.address}:{r.port} is also the endpoint of {taken[r.address.lower()]}")
+            fail(f"routers[{i}].address",
+                 f"{r.address}:{r.port} is also the endpoint of {taken[r.address.lower()]}")
     if zenoh.mode == "client" and not routers:
-        _fail("zenoh.mode", "client mode needs at least one [[routers]] entry")
+        fail("zenoh.mode", "client mode needs at least one [[routers]] entry")
     return Inventory(
-        fleet=fleet, robots=robots, scenario_ref=ref, scenario_table=table,
+        fleet=fleet, robots=robots, scenario_ref=ref, scenario_table=scenario_table,
         description=description,
         agent=_agent_table(t.get("agent", {}), "agent"),
         bridge=_bridge_table(t.get("bridge", {}), "bridge"),
@@ -469,15 +417,6 @@ def parse_inventory(data: Mapping[str, Any], base_dir: str | Path = ".", source:
 def load_inventory(path: str | Path) -> Inventory:
     """Read and validate the inventory at ``path``; errors are prefixed with the file name."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InventoryError(f"{p}: no such inventory file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InventoryError(f"{p}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InventoryError(f"{p}: invalid TOML: {exc}") from None
-    try:
+    data = read_toml(p, InventoryError, "inventory")
+    with errors_as(InventoryError, p):
         return parse_inventory(data, p.parent, str(p))
-    except InventoryError as exc:
-        raise InventoryError(f"{p}: {exc}") from None
