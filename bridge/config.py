@@ -40,17 +40,33 @@ top, and each backend's settings in its own table::
     odom_timeout_s = 0.5         # no odometry for this long: device trouble, stop
 
 Flat drive keys at the top level (the older layout) are still read, under the backend's table.
-Unknown keys and wrong types are errors with the key named.
+Unknown keys and wrong types are ``BridgeConfigError`` (:mod:`swarm.validation`, a ValueError)
+naming the key and the file.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from swarm.transport import ZenohSettings
+from swarm.validation import (
+    BridgeConfigError,
+    as_config_error,
+    boolean,
+    check_keys,
+    errors_as,
+    fail,
+    get,
+    number,
+    read_toml,
+    string,
+    table,
+    vector,
+)
 
 from .core import CoreConfig
 from .kobuki.limiter import LimiterConfig
@@ -93,115 +109,115 @@ class BridgeConfig:
     tick_s: float = 0.01
 
 
-_CORE_KEYS = {"command_timeout_s": float, "max_v": float, "max_omega": float,
-              "accel_limit": bool, "r0": float, "drift_per_m": float, "r_max": float,
-              "heading": str, "stop_on_bumper": bool, "stop_on_cliff": bool,
-              "stop_on_wheel_drop": bool}
-_LIMITER_KEYS = {"linear_accel": float, "angular_accel": float, "linear_decel": float,
-                 "angular_decel": float}
-_TOP_KEYS = {"device": str, "stall_timeout_s": float, "reconnect_interval_s": float,
-             "tick_s": float}
+#: The drive settings below that take infinity (``max_v = inf``: no limit) say so; NaN is
+#: refused everywhere (swarm.validation's policy).
+_UNBOUNDED: dict[str, Any] = {"allow_inf": True}
+_TEXT: dict[str, Any] = {"nonempty": False}
+
+#: Each flat setting: its reader and the reader's options.
+_CORE_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
+    "command_timeout_s": (number, {"gt": 0.0, **_UNBOUNDED}), "max_v": (number, {"gt": 0.0, **_UNBOUNDED}),
+    "max_omega": (number, {"gt": 0.0, **_UNBOUNDED}), "accel_limit": (boolean, {}),
+    "r0": (number, {"ge": 0.0, **_UNBOUNDED}), "drift_per_m": (number, {"ge": 0.0, **_UNBOUNDED}),
+    "r_max": (number, _UNBOUNDED), "heading": (string, _TEXT),
+    "stop_on_bumper": (boolean, {}), "stop_on_cliff": (boolean, {}), "stop_on_wheel_drop": (boolean, {})}
+_LIMITER_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
+    "linear_accel": (number, _UNBOUNDED), "angular_accel": (number, _UNBOUNDED),
+    "linear_decel": (number, _UNBOUNDED), "angular_decel": (number, _UNBOUNDED)}
+_TOP_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
+    "device": (string, _TEXT), "stall_timeout_s": (number, {"gt": 0.0}),
+    "reconnect_interval_s": (number, {"gt": 0.0, **_UNBOUNDED}), "tick_s": (number, {"gt": 0.0, **_UNBOUNDED})}
+_KOBUKI_KEYS = {*_TOP_KEYS, *_CORE_KEYS, *_LIMITER_KEYS, "initial_pose", "firmware_major"}
 
 
-def _typed(key: str, value, kind):
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{key} must be a number, got {value!r}")
-        return float(value)
-    if not isinstance(value, kind):
-        raise ValueError(f"{key} must be a {kind.__name__}, got {value!r}")
-    return value
+def _read(key: str, value: Any, spec: tuple[Callable[..., Any], dict[str, Any]]) -> Any:
+    read, options = spec
+    return read(value, key, **options)
 
 
+def _validate_core(cfg: CoreConfig) -> None:
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise as_config_error(exc) from None
+
+
+@errors_as(BridgeConfigError)
 def apply_settings(cfg: BridgeConfig, values: dict) -> BridgeConfig:
-    """Apply flat ``key: value`` settings to ``cfg`` (in place; returns it)."""
+    """Apply flat ``key: value`` settings to ``cfg`` (in place; returns it); a BridgeConfigError
+    names the key."""
+    values = {k: v for k, v in values.items() if v is not None}
+    check_keys(values, "", optional=_KOBUKI_KEYS)
     for key, value in values.items():
-        if value is None:
-            continue
         if key in _TOP_KEYS:
-            setattr(cfg, key, _typed(key, value, _TOP_KEYS[key]))
+            setattr(cfg, key, _read(key, value, _TOP_KEYS[key]))
         elif key in _CORE_KEYS:
-            setattr(cfg.core, key, _typed(key, value, _CORE_KEYS[key]))
+            setattr(cfg.core, key, _read(key, value, _CORE_KEYS[key]))
         elif key in _LIMITER_KEYS:
-            setattr(cfg.core.limiter, key, _typed(key, value, _LIMITER_KEYS[key]))
+            setattr(cfg.core.limiter, key, _read(key, value, _LIMITER_KEYS[key]))
         elif key == "initial_pose":
-            if not isinstance(value, (list, tuple)) or len(value) != 3:
-                raise ValueError(f"initial_pose must be [x, y, theta], got {value!r}")
-            cfg.core.initial_pose = tuple(_typed(key, v, float) for v in value)
-        elif key == "firmware_major":
-            v = _typed(key, value, float)
+            x, y, theta = vector(value, key, 3, form="[x, y, theta]")
+            cfg.core.initial_pose = (x, y, theta)
+        else:  # firmware_major: < 0 accepts any firmware
+            v = number(value, key, allow_inf=True)
+            if v >= 0 and math.isinf(v):
+                fail(key, f"must be a finite number or < 0, got {value!r}")
             cfg.core.firmware_major = None if v < 0 else int(v)
-        else:
-            raise ValueError(f"unknown setting {key!r}")
-    cfg.core.validate()
-    if not (cfg.stall_timeout_s > 0 and cfg.reconnect_interval_s > 0 and cfg.tick_s > 0):
-        raise ValueError("stall_timeout_s, reconnect_interval_s and tick_s must be > 0")
-    if math.isinf(cfg.stall_timeout_s):
-        raise ValueError("stall_timeout_s must be finite")
+    _validate_core(cfg.core)  # what involves two settings (r_max >= r0), and the heading
     return cfg
 
 
 _ROS2_DRIVE_KEYS = {"command_timeout_s", "max_v", "max_omega", "accel_limit", "r0",
                     "drift_per_m", "r_max", "initial_pose", *_LIMITER_KEYS}
-_ROS2_KEYS = {"namespace": str, "command_topic": str, "odom_topic": str, "resend_hz": float,
-              "odom_timeout_s": float, "tick_s": float}
+_ROS2_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
+    "namespace": (string, _TEXT), "command_topic": (string, _TEXT), "odom_topic": (string, _TEXT),
+    "resend_hz": (number, {"gt": 0.0}), "odom_timeout_s": (number, {"gt": 0.0}),
+    "tick_s": (number, {"gt": 0.0, **_UNBOUNDED})}
 
 
+@errors_as(BridgeConfigError)
 def apply_ros2_settings(cfg: Ros2Config, values: dict) -> Ros2Config:
-    """Apply flat ``key: value`` settings of ``bridge ros2`` to ``cfg`` (in place; returns it)."""
+    """Apply flat ``key: value`` settings of ``bridge ros2`` to ``cfg`` (in place; returns it); a
+    BridgeConfigError names the key."""
+    values = {k: v for k, v in values.items() if v is not None}
+    check_keys(values, "", optional={*_ROS2_KEYS, *_ROS2_DRIVE_KEYS})
     drive = {}
     for key, value in values.items():
-        if value is None:
-            continue
         if key in _ROS2_KEYS:
-            setattr(cfg, key, _typed(key, value, _ROS2_KEYS[key]))
-        elif key in _ROS2_DRIVE_KEYS:
-            drive[key] = value
+            setattr(cfg, key, _read(key, value, _ROS2_KEYS[key]))
         else:
-            raise ValueError(f"unknown setting {key!r}")
+            drive[key] = value
     probe = BridgeConfig(core=cfg.core)
     apply_settings(probe, drive)
     for name in ("command_topic", "odom_topic"):
         if not getattr(cfg, name).strip("/"):
-            raise ValueError(f"{name} must be a topic name")
-    if not (cfg.resend_hz > 0 and cfg.odom_timeout_s > 0 and cfg.tick_s > 0):
-        raise ValueError("resend_hz, odom_timeout_s and tick_s must be > 0")
-    if math.isinf(cfg.odom_timeout_s) or math.isinf(cfg.resend_hz):
-        raise ValueError("resend_hz and odom_timeout_s must be finite")
+            fail(name, "must be a topic name")
     return cfg
 
 
 def read_file(path: str | Path | None) -> dict:
-    """The TOML mapping at ``path`` ({} for None); OSError or ValueError naming the file."""
+    """The TOML mapping at ``path`` ({} for None); a BridgeConfigError naming the file."""
     if path is None:
         return {}
-    with open(path, "rb") as fh:
-        try:
-            return tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    return read_toml(path, BridgeConfigError)
 
 
-def _backend_table(data: dict, backend: str, path) -> dict:
+def _backend_table(data: dict, backend: str) -> dict:
     """The flat settings of ``backend``: top-level drive keys, then its own table over them."""
     flat = {k: v for k, v in data.items() if k not in _IDENTITY_KEYS and k not in BACKENDS}
-    table = data.get(backend, {})
-    if not isinstance(table, dict):
-        raise ValueError(f"{path}: [{backend}] must be a table")
+    own = get(data, backend, table, {})
     for other in BACKENDS:
-        if other != backend and other in data and not isinstance(data[other], dict):
-            raise ValueError(f"{path}: [{other}] must be a table")
-    return {**flat, **table}
+        if other != backend and other in data:
+            table(data[other], other)
+    return {**flat, **own}
 
 
-def _load(cfg, apply, table: str, path: str | Path | None, overrides: dict | None):
-    """``cfg`` with the file's ``[table]`` (and flat top-level keys), then ``overrides``."""
+def _load(cfg, apply, backend: str, path: str | Path | None, overrides: dict | None):
+    """``cfg`` with the file's ``[backend]`` table (and flat top-level keys), then ``overrides``."""
     if path is not None:
-        data = _backend_table(read_file(path), table, path)
-        try:
-            apply(cfg, data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        data = read_file(path)
+        with errors_as(BridgeConfigError, path):
+            apply(cfg, _backend_table(data, backend))
     if overrides:
         apply(cfg, overrides)
     return cfg
@@ -227,23 +243,17 @@ def load_identity(path: str | Path | None, robot: int | None = None,
     override it). The ``[zenoh]`` table goes through the agent's own parser
     (``swarm.config.parse_agent_config``), so both processes read it the same way, with a
     relative ``config_file`` resolved against the file's folder."""
-    from swarm.config import ConfigError, parse_agent_config
+    from swarm.config import parse_agent_config
 
     data = read_file(path)
-    where = f"{path}: " if path is not None else ""
-    fleet = fleet if fleet is not None else data.get("fleet")
-    if fleet is None:
-        raise ValueError(f"{where}fleet: missing (in the config file or --fleet)")
-    status_hz = data.get("status_hz", 1.0)
-    if isinstance(status_hz, bool) or not isinstance(status_hz, (int, float)) \
-            or not (0 < status_hz <= 50):
-        raise ValueError(f"{where}status_hz: must be a number in (0, 50], got {status_hz!r}")
-    probe = {"fleet": fleet, "scenario": "-", "zenoh": data.get("zenoh", {})}
-    if "robot" in data:
-        probe["robot"] = data["robot"]
-    base = Path(path).parent if path is not None else Path(".")
-    try:
+    with errors_as(BridgeConfigError, path):
+        fleet = fleet if fleet is not None else data.get("fleet")
+        if fleet is None:
+            fail("fleet", "missing (in the config file or --fleet)")
+        status_hz = get(data, "status_hz", number, 1.0, gt=0.0, le=50.0)
+        probe = {"fleet": fleet, "scenario": "-", "zenoh": data.get("zenoh", {})}
+        if "robot" in data:
+            probe["robot"] = data["robot"]
+        base = Path(path).parent if path is not None else Path(".")
         agent_like = parse_agent_config(probe, robot, base)
-    except ConfigError as exc:
-        raise ValueError(f"{where}{exc}") from None
     return Identity(agent_like.fleet, agent_like.robot, agent_like.zenoh, float(status_hz))
