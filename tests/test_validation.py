@@ -253,3 +253,180 @@ def test_read_toml_names_the_file(tmp_path):
     bad.write_bytes(b'a = "\xff"\n')
     with pytest.raises(AgentConfigError, match=r"bad\.toml: cannot read"):
         read_toml(bad, AgentConfigError)
+
+
+# --- every loader raises its own kind, naming the file ---------------------------------------
+
+SCENARIO = """name = "t"
+duration_s = 5.0
+control_hz = 20.0
+seed = 3
+[workspace]
+polygon = [[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]]
+[params]
+k_w = 0.2
+kp = 1.0
+r_robot = 0.11
+l = 0.1
+alpha = 3000.0
+beta = 1.0
+[[robots]]
+id = 0
+pose = [1.0, 1.0, 0.0]
+gain = [1.0, 1.0]
+radius = 0.1
+"""
+
+
+def _load_scenario(p):
+    from swarm.mission.scenario import load_scenario
+    return load_scenario(p)
+
+
+def _load_agent(p):
+    from swarm.config import load_agent_config
+    return load_agent_config(p)
+
+
+def _load_suite(p):
+    from simworld.experiments.suite import load_suite
+    return load_suite(str(p))
+
+
+def _load_inventory(p):
+    from deploy.inventory import load_inventory
+    return load_inventory(p)
+
+
+def _load_bridge(p):
+    from bridge.config import load_config
+    return load_config(p)
+
+
+def _load_ros2(p):
+    from bridge.config import load_ros2_config
+    return load_ros2_config(p)
+
+
+def _load_identity(p):
+    from bridge.config import load_identity
+    return load_identity(p)
+
+
+INVENTORY = """fleet = "lab"
+scenario = "turtlebot-2"
+[[robots]]
+id = 1
+host = "tb@tb1.lab"
+interface = "wlan0"
+backend = "kobuki"
+"""
+
+# (loader, its error, a good file, (old, new) turning it bad, the key named)
+LOADERS = [
+    (_load_scenario, ScenarioError, SCENARIO, ("radius = 0.1", "radius = -0.5"), "robots[0].radius"),
+    (_load_scenario, ScenarioError, SCENARIO + "[network]\nloss = 0.1\n", ("loss = 0.1", "loss = 2.0"), "network.loss"),
+    (_load_scenario, ScenarioError, SCENARIO + '[[faults]]\nkind = "kill"\nat_s = 1.0\nrobot = 0\n',
+     ("at_s = 1.0", "at_s = -1.0"), "faults[0].at_s"),
+    (_load_agent, AgentConfigError, 'fleet = "lab"\nrobot = 1\nscenario = "paper-15"\n',
+     ("robot = 1", "robot = 1\ncolour = 2"),
+     "colour"),
+    (_load_suite, SuiteError, 'name = "s"\n[[cases]]\nname = "k"\nkind = "kill"\n',
+     ('kind = "kill"', 'kind = "meteor"'),
+     "cases[0].kind"),
+    (_load_inventory, InventoryError, INVENTORY, ('backend = "kobuki"', 'backend = "roomba"'), "robots[0].backend"),
+    (_load_bridge, BridgeConfigError, "[kobuki]\nmax_v = 0.5\n", ("max_v = 0.5", "max_v = -1.0"), "max_v"),
+    (_load_bridge, BridgeConfigError, "[kobuki]\nr0 = 0.05\n", ("r0 = 0.05", "r0 = 0.5\nr_max = 0.2"), ""),
+    (_load_bridge, BridgeConfigError, "[kobuki]\nmax_v = 0.5\n", ("max_v = 0.5", "max_speed = 1.0"), "max_speed"),
+    (_load_ros2, BridgeConfigError, "[ros2]\nresend_hz = 10.0\n", ("resend_hz = 10.0", "resend_hz = 0.0"), "resend_hz"),
+    (_load_identity, BridgeConfigError, 'fleet = "lab"\nrobot = 1\n', ("robot = 1", "robot = 1\nstatus_hz = 100.0"),
+     "status_hz"),
+    (_load_identity, BridgeConfigError, 'fleet = "lab"\nrobot = 1\n', ("robot = 1", 'robot = 1\n[zenoh]\nmode = "x"'),
+     "zenoh.mode"),
+]
+
+
+@pytest.mark.parametrize("load, kind, text, change, key", LOADERS)
+def test_every_loader_raises_its_kind_naming_the_file_and_the_key(tmp_path, load, kind, text, change, key):
+    p = tmp_path / "f.toml"
+    p.write_text(text)
+    load(p)  # the good file loads
+    p.write_text(text.replace(*change))
+    with pytest.raises(kind) as err:
+        load(p)
+    e = err.value
+    assert type(e) is kind and e.file == str(p) and e.key == key and str(e).startswith(f"{p}: ")
+    p.write_text("x = = 1\n")
+    with pytest.raises(kind, match="invalid TOML"):
+        load(p)
+
+
+@pytest.mark.parametrize("load, kind, text, change, key", [
+    (_load_scenario, ScenarioError, SCENARIO, ("radius = 0.1", "radius = nan"), "robots[0].radius"),
+    (_load_scenario, ScenarioError, SCENARIO + "[network]\nloss = 0.1\n", ("loss = 0.1", "loss = nan"), "network.loss"),
+    (_load_agent, AgentConfigError, 'fleet = "lab"\nrobot = 1\nscenario = "x"\n',
+     ("robot = 1", "robot = 1\nstatus_hz = nan"),
+     "status_hz"),
+    (_load_suite, SuiteError, 'name = "s"\n[[cases]]\nname = "k"\nkind = "loss"\nseverity = 0.1\n', ("0.1", "nan"),
+     "cases[0].severity"),
+    (_load_inventory, InventoryError, INVENTORY + "radius = 0.1\n",
+     ("radius = 0.1", "radius = nan"), "robots[0].radius"),
+    # the one deliberate change: the bridge took NaN for these drive settings before
+    (_load_bridge, BridgeConfigError, "[kobuki]\ndrift_per_m = 0.02\n", ("0.02", "nan"), "drift_per_m"),
+    (_load_bridge, BridgeConfigError, "[kobuki]\nlinear_accel = 0.5\n", ("0.5", "nan"), "linear_accel"),
+    (_load_ros2, BridgeConfigError, "[ros2]\nangular_decel = 4.2\n", ("4.2", "nan"), "angular_decel"),
+    (_load_identity, BridgeConfigError, 'fleet = "lab"\nrobot = 1\nstatus_hz = 1.0\n', ("1.0", "nan"), "status_hz"),
+])
+def test_nan_is_rejected_by_every_loader(tmp_path, load, kind, text, change, key):
+    p = tmp_path / "f.toml"
+    p.write_text(text.replace(*change))
+    with pytest.raises(kind, match=r"must be a finite number, got nan") as err:
+        load(p)
+    assert err.value.key == key
+
+
+def test_the_bridge_keeps_accepting_infinity_where_it_always_did(tmp_path):
+    from bridge.config import load_config
+
+    p = tmp_path / "b.toml"
+    p.write_text("[kobuki]\nmax_v = inf\nreconnect_interval_s = inf\nfirmware_major = -inf\n")
+    cfg = load_config(p)
+    assert cfg.core.max_v == INF and cfg.reconnect_interval_s == INF and cfg.core.firmware_major is None
+    for bad, key in (("stall_timeout_s = inf", "stall_timeout_s"), ("firmware_major = inf", "firmware_major"),
+                     ("max_v = -inf", "max_v")):
+        p.write_text(f"[kobuki]\n{bad}\n")
+        with pytest.raises(BridgeConfigError) as err:
+            load_config(p)
+        assert err.value.key == key, str(err.value)
+
+
+def test_the_pure_parsers_raise_their_kind_too():
+    from bridge.config import BridgeConfig, Ros2Config, apply_ros2_settings, apply_settings
+    from deploy.inventory import parse_inventory
+    from simworld.experiments.suite import parse_suite
+    from swarm.config import parse_agent_config
+    from swarm.impairment import NetworkSpec, link_spec
+    from swarm.mission.faults import parse_faults, parse_network
+    from swarm.mission.scenario import parse_scenario
+
+    cases = [
+        (lambda: parse_scenario({"name": "x"}), ScenarioError, "duration_s"),
+        (lambda: parse_network({"lossy": 0.1}), ScenarioError, "network.lossy"),
+        (lambda: parse_faults([{"kind": "kill", "at_s": 1, "robot": 9}], [1], NetworkSpec()), ScenarioError,
+         "faults[0].robot"),
+        (lambda: parse_faults([{"kind": "partition", "at_s": 1, "groups": [[1], [1]]}], [1], NetworkSpec()),
+         ScenarioError, "faults[0].groups"),
+        (lambda: link_spec({"jitter_s": -1.0}, "faults[2]"), ScenarioError, "faults[2].jitter_s"),
+        (lambda: parse_agent_config({"fleet": "lab", "robot": 1, "scenario": "x", "status_hz": 0}), AgentConfigError,
+         "status_hz"),
+        (lambda: parse_agent_config({"fleet": "l a b", "robot": 1, "scenario": "x"}), AgentConfigError, "fleet"),
+        (lambda: parse_suite({"name": "s", "cases": [], "seeds": 1}), SuiteError, "cases"),
+        (lambda: parse_inventory({"fleet": "lab", "scenario": "turtlebot-2", "robots": []}), InventoryError, "robots"),
+        (lambda: apply_settings(BridgeConfig(), {"r0": "big"}), BridgeConfigError, "r0"),
+        (lambda: apply_settings(BridgeConfig(), {"r0": 2.0, "r_max": 1.0}), BridgeConfigError, ""),
+        (lambda: apply_ros2_settings(Ros2Config(), {"odom_topic": "/"}), BridgeConfigError, "odom_topic"),
+    ]
+    for call, kind, key in cases:
+        with pytest.raises(kind) as err:
+            call()
+        assert type(err.value) is kind and err.value.key == key and err.value.file is None, str(err.value)
