@@ -18,8 +18,8 @@ from simworld.world.dynamics import (
     step_poses,
     substep_count,
     unicycle_command,
-    wrap_angle,
 )
+from swarm.angles import wrap_angle
 
 L = 0.1
 
@@ -254,3 +254,21 @@ def test_world_is_deterministic_and_guards_its_inputs():
         World(poses[:, :2], [1.0, 1.0], l=L)
     with pytest.raises(ValueError, match="l: must be > 0"):
         World(poses, [1.0, 1.0], l=0.0)
+
+
+def test_wrap_angle_is_one_function_for_floats_arrays_and_the_world_kernel():
+    """The same results, bit for bit (sign of zero included), for a float, for an array element
+    and in the world's compiled kernel, and the same as np.mod's wrap."""
+    from simworld.world.dynamics import _wrap_angle
+
+    rng = np.random.default_rng(12)
+    x = np.concatenate([rng.uniform(-50.0, 50.0, 2000), [0.0, -0.0, math.pi, -math.pi, 3 * math.pi,
+                                                         np.nextafter(math.pi, 0.0), 1e-300]])
+    arr = wrap_angle(x)
+    assert np.array_equal(arr.view(np.int64),
+                          (np.mod(x + np.pi, 2.0 * np.pi) - np.pi).view(np.int64))
+    for k, v in enumerate(x.tolist()):
+        f = wrap_angle(v)
+        assert type(f) is float
+        assert np.float64(f).view(np.int64) == arr[k].view(np.int64)
+        assert np.float64(_wrap_angle(v)).view(np.int64) == arr[k].view(np.int64)

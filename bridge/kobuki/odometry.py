@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from swarm.angles import wrap_angle
+
 from .feedback import BasicSensorData, Inertial
 from .kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M
 
@@ -33,11 +35,6 @@ def angle_delta_cdeg(current: int, last: int) -> int:
     if -18000 <= d <= 18000:
         return d
     return min((d + 36000, d - 36000, d + 65536, d - 65536), key=abs)
-
-
-def wrap_angle(theta: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (theta + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass

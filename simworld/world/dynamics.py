@@ -34,15 +34,14 @@ import operator
 
 import numpy as np
 
+from swarm.angles import wrap_angle
 from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
 
 _SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error < a^4/120 < 1e-17)
 
-
-def wrap_angle(theta) -> np.ndarray:
-    """Angle(s) wrapped into [-pi, pi) (rad)."""
-    return np.mod(np.asarray(theta, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+#: ``wrap_angle`` compiled for the world's kernel (the same function).
+_wrap_angle = njit(cache=True)(wrap_angle)
 
 
 def _sin_over(a: np.ndarray) -> np.ndarray:
@@ -146,7 +145,6 @@ def _step_kernel(poses, commands, gains, h, substeps, l, v_max, omega_max, out_p
 
     Same operations as the vectorised functions, scalar by scalar; ``out_*`` may alias the inputs.
     """
-    two_pi = 2.0 * np.pi
     for i in range(poses.shape[0]):
         x, y, th = poses[i, 0], poses[i, 1], poses[i, 2]
         v_c, w_c = commands[i, 0], commands[i, 1]
@@ -181,7 +179,7 @@ def _step_kernel(poses, commands, gains, h, substeps, l, v_max, omega_max, out_p
             mid = th + half
             x = x + chord * math.cos(mid)
             y = y + chord * math.sin(mid)
-            th = (th + w * h + np.pi) % two_pi - np.pi  # wrap_angle
+            th = _wrap_angle(th + w * h)
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
         out_executed[i, 0], out_executed[i, 1] = v, w
 
