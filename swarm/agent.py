@@ -2,9 +2,11 @@
 
 Lockstep simulation, agent processes and hardware all call ``Agent.step``; nothing else decides a
 command. ``Agent.step_table`` is the same step on the columnar ``NeighbourTable`` (what the
-lockstep world passes, one table per control step for the whole fleet); ``step`` converts its
-list of ``Neighbour`` to one. The geometric part (steps 3 and 5) runs as one compiled call,
-``_cell_and_command``.
+lockstep world passes, one per control step for the whole fleet); ``step`` converts its list of
+``Neighbour`` to one. The geometric part (steps 3 and 5) runs as one compiled call,
+``_cell_and_command``, whose arguments come in groups (``Site``, ``NeighbourColumns``,
+``Freshness``, ``tracing.TraceSettings``, ``control.Pose``, ``control.CommandConstants``) and whose
+result is a ``CellAndCommand``.
 
 Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega):
 
@@ -32,20 +34,30 @@ Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeAlias, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from .control import ControlParams, Command, _command_core
+from .control import (
+    Command,
+    CommandConstants,
+    CommandValues,
+    ControlParams,
+    Point,
+    Pose,
+    _command_core,
+    command_constants,
+)
 from .estimation import Measurement, make_estimator
 from .estimation.model import new_frozen
 from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
-from .geometry.tracing import EMPTY, OK, build, pack
-from .kernels import njit
-from .weights import (WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance,
-                      weight_delta)
+from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
+from .kernels import FloatMatrix, FloatVector, IntVector, njit
+from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 
 @dataclass(frozen=True)
@@ -91,19 +103,29 @@ class Neighbour:
     neighbours: tuple[int, ...] = ()
 
 
+#: The neighbours' columns as the compiled step takes them (``NeighbourTable.columns``):
+#: (ids, positions (n, 2) m, radii m, weights m^2, deltas m^2, stamps s, offsets, reported).
+NeighbourColumns: TypeAlias = tuple[IntVector, FloatMatrix, FloatVector, FloatVector, FloatVector,
+                                    FloatVector, IntVector, IntVector]
+
+
 class NeighbourTable:
-    """The neighbour table in columns: what ``Agent.step_table`` reads (row k is one ``Neighbour``).
+    """What robot i knows of its neighbours, in arrays: what ``Agent.step_table`` reads (row k is
+    one ``Neighbour``).
 
     ids (n,) int; positions (n, 2) m; radii (n,) m; weights (n,) m^2; deltas (n,) m^2;
-    stamps (n,) s; row k's published neighbour ids are ``reported[offsets[k]:offsets[k + 1]]``.
+    stamps (n,) s; row k's published neighbour ids are ``reported[offsets[k]:offsets[k + 1]]``;
+    ``columns`` all of them as one tuple, in the compiled step's order (``NeighbourColumns``).
     The lockstep world builds one per control step for the whole fleet (own rows are skipped by
     each agent); ``from_neighbours`` converts a list of ``Neighbour``.
     """
 
     __slots__ = ("ids", "positions", "radii", "weights", "deltas", "stamps", "offsets",
-                 "reported")
+                 "reported", "columns")
 
-    def __init__(self, ids, positions, radii, weights, deltas, stamps, lists) -> None:
+    def __init__(self, ids: ArrayLike, positions: ArrayLike, radii: ArrayLike,
+                 weights: ArrayLike, deltas: ArrayLike, stamps: ArrayLike,
+                 lists: Sequence[Sequence[int]]) -> None:
         """Columns as above; ``lists`` is one sequence of neighbour ids per row."""
         try:
             self.ids = np.asarray(ids, dtype=np.int64).reshape(-1)
@@ -123,9 +145,11 @@ class NeighbourTable:
         except (TypeError, ValueError):
             raise ValueError("neighbours: expected rows of (id, (x, y), radius, weight, delta, "
                              "stamp, neighbour ids) with numbers") from None
+        self.columns: NeighbourColumns = (self.ids, self.positions, self.radii, self.weights,
+                                          self.deltas, self.stamps, self.offsets, self.reported)
 
     @classmethod
-    def from_neighbours(cls, neighbours) -> NeighbourTable:
+    def from_neighbours(cls, neighbours: Iterable[Neighbour]) -> NeighbourTable:
         """The table of a sequence of ``Neighbour`` (same order)."""
         nbs = list(neighbours)
         return cls([nb.id for nb in nbs], [nb.position for nb in nbs],
@@ -142,7 +166,7 @@ class AgentState:
     """Internal state carried from one step to the next."""
 
     time: float | None
-    estimator: Any
+    estimator: Any  # the estimator's own state
     weight: WeightState
     command: tuple[float, float] = (0.0, 0.0)  # velocity of P commanded at the last step (m/s)
     heading: float = 0.0  # measured heading when that command was issued (rad)
@@ -157,20 +181,20 @@ class StepResult:
     v: float
     omega: float
     state: AgentState
-    point: np.ndarray  # P, the generator point (m)
+    point: NDArray[np.float64]  # P, the generator point (m)
     cell: Cell | None  # None when the cell is empty
-    target: np.ndarray  # where P is driven (m)
-    k_hat: np.ndarray  # estimated gain per axis (1/s)
+    target: NDArray[np.float64]  # where P is driven (m)
+    k_hat: NDArray[np.float64]  # estimated gain per axis (1/s)
     weight: float  # m^2
     delta: float  # m^2
     command: Command
-    diagnostics: dict = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
 class Agent:
     """The algorithm of one robot ``id`` in workspace ``ws`` under ``density`` (None: uniform)."""
 
-    def __init__(self, id: int, params: AgentParams, ws: Workspace, density=None) -> None:
+    def __init__(self, id: int, params: AgentParams, ws: Workspace, density: Any = None) -> None:
         if not isinstance(params, AgentParams):
             raise ValueError(f"params: expected AgentParams, got {type(params).__name__}")
         if not isinstance(ws, Workspace):
@@ -180,23 +204,24 @@ class Agent:
         self.ws = ws
         self.density = density
         self.estimator = make_estimator(params.estimator, params.estimator_params)
-        kp = params.control.kp
-        self._kp = kp if isinstance(kp, tuple) else (kp, kp)
         self._period = float(params.period_s)
-        self._geometry = build_settings(ws)
+        self._command: CommandConstants = command_constants(params.control, self._period)
+        self._kp = self._command[0], self._command[1]
+        self._geometry: TraceSettings = build_settings(ws)
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
         est = self.estimator.initial_state()
+        k0, k1 = (float(v) for v in self.estimator.gain(est))
         return AgentState(time=None, estimator=est, weight=WeightState(w=float(weight)),
-                          k_hat=tuple(float(v) for v in self.estimator.gain(est)))
+                          k_hat=(k0, k1))
 
     def delta(self, state: AgentState) -> float:
         """delta_i = w_i - f(K_hat_i) of eq. 30 (m^2): what the agent tells its neighbours."""
-        return state.weight.w - math.hypot(*state.k_hat)
+        return state.weight.w - math.hypot(*_k_hat(state))
 
-    def step(self, state: AgentState, pose, twist, radius: float, neighbours, t: float,
-             estimate: bool = True) -> StepResult:
+    def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
+             neighbours: Iterable[Neighbour], t: float, estimate: bool = True) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
@@ -205,9 +230,9 @@ class Agent:
         return self.step_table(state, pose, twist, radius,
                                NeighbourTable.from_neighbours(neighbours), t, estimate)
 
-    def step_table(self, state: AgentState, pose, twist, radius: float, table: NeighbourTable,
-                   t: float, estimate: bool = True) -> StepResult:
-        """``step`` with the neighbours as a ``NeighbourTable`` (the same algorithm, no
+    def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
+                   table: NeighbourTable, t: float, estimate: bool = True) -> StepResult:
+        """``step`` with the neighbours as ``NeighbourTable`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
         cp = p.control
@@ -243,27 +268,25 @@ class Agent:
                     y=(-ux / kp[0] if live_x else 0.0, -uy / kp[1] if live_y else 0.0))
                 est_state = self.estimator.step(est_state, sample, dt)
         k_hat = self.estimator.gain(est_state) if est_state is not state.estimator \
-            else np.asarray(state.k_hat)
+            else np.asarray(_k_hat(state))
 
         # 2. One compiled call: the fresh neighbours (other ids, not older than the timeout),
         # the cell of P among them with the published weights, its target (centroid, or the
         # fallbacks of an empty cell), and for a uniform density the guarded command.
-        kx, ky = self._kp
         uniform = self.density is None
-        (fl, it, deltas, bounding, n_used, code, tx, ty, v, omega, pvx, pvy, scale,
-         guarded) = _cell_and_command(
-            self.id, px, py, r_i, state.weight.w, t, p.neighbour_timeout_s,
-            np.array(state.cell_neighbours, dtype=np.int64), table.ids, table.positions,
-            table.radii, table.weights, table.deltas, table.stamps, table.offsets,
-            table.reported, *self._geometry, x, y, th, kx, ky, cp.l, cp.rho, self._period,
-            cp.v_max, cp.omega_max, uniform)
+        fresh = (t, p.neighbour_timeout_s)
+        (fl, it), deltas, bounding, n_used, code, (tx, ty), \
+            (v, omega, pvx, pvy, scale, guarded) = _cell_and_command(
+                self.id, (px, py, r_i, state.weight.w),
+                np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
+                self._geometry, (x, y, th), self._command, uniform)
         cell = unpack(0, state.weight.w, fl, it, self.ws)
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
         if not uniform and not cell.is_empty:
-            c = cell.mass_centroid(self.density)
-            if math.isfinite(c[0]) and math.isfinite(c[1]):
-                target = c
+            mc = cell.mass_centroid(self.density)
+            if math.isfinite(mc[0]) and math.isfinite(mc[1]):
+                target = mc
             else:
                 fallback = "uniform-centroid"
             tx, ty = float(target[0]), float(target[1])
@@ -271,9 +294,7 @@ class Agent:
             raise ValueError(f"target: contains NaN or infinite values ({[tx, ty]})")
         if not uniform:
             v, omega, pvx, pvy, scale, guarded = _table_command(
-                self.id, t, p.neighbour_timeout_s, table.ids, table.positions, table.radii,
-                table.stamps, r_i, x, y, th, tx, ty, kx, ky, cp.l, cp.rho, self._period,
-                cp.v_max, cp.omega_max)
+                self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command)
 
         # 3. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
         # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
@@ -282,7 +303,7 @@ class Agent:
         w_state = state.weight
         if dt > 0:
             mass = cell.mass(self.density) if p.weights.law == "pierson" else None
-            w_state = weight_advance(w_state, weight_delta(w_state.w, state.k_hat),
+            w_state = weight_advance(w_state, weight_delta(w_state.w, _k_hat(state)),
                                      neighbour_deltas(deltas.tolist()), dt,
                                      mass_gain(p.weights, mass))
 
@@ -296,25 +317,37 @@ class Agent:
         diag = {
             "empty_cell": empty,
             "fallback": fallback,
-            "site_outside_cell": (not empty) and not cell.boundary.from_site,
+            "site_outside_cell": cell.boundary is not None and not cell.boundary.from_site,
             "neighbours_used": n_used,
             "neighbours_dropped": len(table) - n_used,
             "guarded": guarded,
             "saturation": scale,
         }
-        return new_frozen(StepResult, v=v, omega=omega, state=new_state,
-                          point=np.array([px, py]), cell=None if empty else cell,
-                          target=target, k_hat=k_hat, weight=w_state.w,
-                          delta=w_state.w - math.hypot(k0, k1), command=cmd, diagnostics=diag)
+        result: StepResult = new_frozen(
+            StepResult, v=v, omega=omega, state=new_state, point=np.array([px, py]),
+            cell=None if empty else cell, target=target, k_hat=k_hat, weight=w_state.w,
+            delta=w_state.w - math.hypot(k0, k1), command=cmd, diagnostics=diag)
+        return result
 
 
 #: Target of an empty cell, by the code ``_cell_and_command`` returns.
 _FALLBACKS = ("", "power-cell", "voronoi-cell", "hold")
 
+#: The agent itself in the compiled step: (P x m, P y m, uncertainty radius r_i m, weight w_i m^2).
+Site: TypeAlias = tuple[float, float, float, float]
+#: Which neighbour rows are fresh: (t s, timeout s); a row is when t - stamp <= timeout.
+Freshness: TypeAlias = tuple[float, float]
+#: What ``_cell_and_command`` returns: (the cell, ``tracing.pack``-ed; the deltas of N_i m^2;
+#: the sorted ids bounding the cell; the number of fresh rows; the fallback code (``_FALLBACKS``);
+#: the target (m); the command, ``control.CommandValues``, NaN without one).
+CellAndCommand: TypeAlias = tuple[PackedCell, FloatVector, IntVector, int, int, Point,
+                                  CommandValues]
+
 
 @njit(cache=True)
-def _fresh_rows(self_id, t, timeout, ids, stamps):
+def _fresh_rows(self_id: int, fresh: Freshness, ids: IntVector, stamps: FloatVector) -> IntVector:
     """Rows of the neighbour table with another id and t - stamp <= timeout (s)."""
+    t, timeout = fresh
     rows = np.empty(len(ids), dtype=np.int64)
     m = 0
     for k in range(len(ids)):
@@ -325,7 +358,8 @@ def _fresh_rows(self_id, t, timeout, ids, stamps):
 
 
 @njit(cache=True)
-def _guard_disks(rows, positions, radii, rho, r_i):
+def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rho: float,
+                 r_i: float) -> tuple[FloatMatrix, FloatVector]:
     """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m)."""
     q = np.empty((len(rows), 2))
     rg = np.empty(len(rows))
@@ -336,23 +370,21 @@ def _guard_disks(rows, positions, radii, rho, r_i):
     return q, rg
 
 
-@njit(cache=True)
-def _cell_and_command(self_id, px, py, r_i, w_i, t, timeout, prev, ids, positions, radii,
-                      weights, deltas, stamps, offsets, reported, edges, ws_vertices, scale,
-                      n_rays, n_nearest, offset, rtol, x, y, th, kx, ky, l, rho, dt, v_max,
-                      omega_max, with_command):
-    """Steps 3-5 of the agent in one compiled call (the table layout of ``NeighbourTable``).
+@njit(cache=True, export=True)
+def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: NeighbourColumns,
+                      fresh: Freshness, settings: TraceSettings, pose: Pose,
+                      constants: CommandConstants, with_command: bool) -> CellAndCommand:
+    """Steps 3-5 of the agent in one compiled call, on ``NeighbourTable.columns``.
 
-    The cell of P = (px, py) (radius r_i m, weight w_i m^2) among the fresh rows, the search
-    starting from the ids in ``prev`` (the last cell's neighbours); its target: the centroid,
-    else the centroid of the power cell (r = 0), else of the Voronoi cell, else P (fallback
-    code 0-3); and, if ``with_command``, the command toward it from pose (x, y, th) (else NaN).
-    Returns (cell floats, cell ints) as ``tracing.pack``, the deltas of N_i (rows whose id is in
-    ``prev`` or whose list names ``self_id``, in table order), the sorted ids bounding the cell,
-    the number of fresh rows, the fallback code, the target (m) and
-    (v, omega, pdot_x, pdot_y, saturation, guarded) as ``control._command_core``.
+    The cell of P (``site``) among the fresh rows, the search starting from the ids in ``prev``
+    (the last cell's neighbours); its target: the centroid, else the centroid of the power cell
+    (r = 0), else of the Voronoi cell, else P (fallback code 0-3); and, if ``with_command``, the
+    command toward it from ``pose`` (else NaN). N_i: the rows whose id is in ``prev`` or whose
+    list names ``self_id`` (their deltas in table order). Returns a ``CellAndCommand``.
     """
-    rows = _fresh_rows(self_id, t, timeout, ids, stamps)
+    ids, positions, radii, weights, deltas, stamps, offsets, reported = table
+    px, py, r_i, w_i = site
+    rows = _fresh_rows(self_id, fresh, ids, stamps)
     m = len(rows)
     p = np.empty((m + 1, 2))
     r = np.empty(m + 1)
@@ -385,47 +417,52 @@ def _cell_and_command(self_id, px, py, r_i, w_i, t, timeout, prev, ids, position
         if at > 0:
             hint[n_h] = at
             n_h += 1
+    edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol = settings
     res = build(0, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol,
                 hint[:n_h])
-    status = res[0]
     code = 0
-    target = res[11]
+    target = res.centroid
     bounding = np.empty(0, dtype=np.int64)
-    if status == OK:
-        bounding = np.unique(ids[rows[res[14] - 1]])
-    elif status == EMPTY:
+    if res.status == OK:
+        bounding = np.unique(ids[rows[res.neighbors - 1]])
+    elif res.status == EMPTY:
         zeros = np.zeros(m + 1)
         none = np.empty(0, dtype=np.int64)
         code = 3
         target = p[0].copy()
         power = build(0, p, zeros, w, edges, ws_vertices, scale, n_rays, n_nearest, offset,
                       rtol, none)
-        if power[0] == OK:
-            code, target = 1, power[11]
+        if power.status == OK:
+            code, target = 1, power.centroid
         else:
             vor = build(0, p, zeros, zeros, edges, ws_vertices, scale, n_rays, n_nearest,
                         offset, rtol, none)
-            if vor[0] == OK:
-                code, target = 2, vor[11]
+            if vor.status == OK:
+                code, target = 2, vor.centroid
     cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False)
-    if with_command and status <= OK:
-        q, rg = _guard_disks(rows, positions, radii, rho, r_i)
-        cmd = _command_core(x, y, th, target[0], target[1], kx, ky, l, rho, dt, v_max,
-                            omega_max, q, rg)
-    fl, it = pack(res)
-    return (fl, it, d[:n_d], bounding, m, code, target[0], target[1]) + cmd
+    if with_command and res.status <= OK:
+        q, rg = _guard_disks(rows, positions, radii, constants[3], r_i)
+        cmd = _command_core(pose, (target[0], target[1]), constants, q, rg)
+    return pack(res), d[:n_d], bounding, m, code, (target[0], target[1]), cmd
 
 
-@njit(cache=True)
-def _table_command(self_id, t, timeout, ids, positions, radii, stamps, r_i, x, y, th, cx, cy,
-                   kx, ky, l, rho, dt, v_max, omega_max):
-    """The guarded command toward (cx, cy) (``control._command_core``) among the fresh rows."""
-    q, rg = _guard_disks(_fresh_rows(self_id, t, timeout, ids, stamps), positions, radii, rho,
-                         r_i)
-    return _command_core(x, y, th, cx, cy, kx, ky, l, rho, dt, v_max, omega_max, q, rg)
+@njit(cache=True, export=True)
+def _table_command(self_id: int, r_i: float, table: NeighbourColumns, fresh: Freshness,
+                   pose: Pose, target: Point, constants: CommandConstants) -> CommandValues:
+    """The guarded command from ``pose`` toward ``target`` (m) (``control._command_core``) among
+    the fresh rows, the agent's own uncertainty radius being r_i (m)."""
+    ids, positions, radii, _, _, stamps, _, _ = table
+    q, rg = _guard_disks(_fresh_rows(self_id, fresh, ids, stamps), positions, radii,
+                         constants[3], r_i)
+    return _command_core(pose, target, constants, q, rg)
 
 
-def _finite3(name, value) -> tuple[float, float, float]:
+def _k_hat(state: AgentState) -> tuple[float, float]:
+    """The state's K_hat (1/s per axis), set by ``initial_state`` and every step."""
+    return cast(tuple[float, float], state.k_hat)
+
+
+def _finite3(name: str, value: Any) -> tuple[float, float, float]:
     try:
         a, b, c = value
         a, b, c = float(a), float(b), float(c)
@@ -436,7 +473,7 @@ def _finite3(name, value) -> tuple[float, float, float]:
     return a, b, c
 
 
-def _finite2(name, value) -> tuple[float, float]:
+def _finite2(name: str, value: Any) -> tuple[float, float]:
     try:
         a, b = value
         a, b = float(a), float(b)

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
-from .kernels import njit
+from .kernels import FloatMatrix, FloatVector, njit
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 
@@ -60,10 +62,28 @@ class ControlParams:
         return self.l + self.r_robot
 
 
+#: A pose (x m, y m, theta rad), as the compiled cores take it.
+Pose: TypeAlias = tuple[float, float, float]
+#: A point (m) or a velocity (m/s) in the plane, as the compiled cores take it.
+Point: TypeAlias = tuple[float, float]
+#: What turns a target into a command, besides the pose and the others' disks:
+#: (kx 1/s, ky 1/s, l m, rho m, dt s, v_max m/s, omega_max rad/s); see `command_constants`.
+CommandConstants: TypeAlias = tuple[float, float, float, float, float, float, float]
+#: A command as `_command_core` returns it: (v m/s, omega rad/s, the velocity of P after guard
+#: and saturation x, y m/s, the saturation factor, whether the guard changed the velocity).
+CommandValues: TypeAlias = tuple[float, float, float, float, float, bool]
+
 _FLOAT_TYPES = (float, np.float64)
 
 
-def _pose(pose) -> np.ndarray:
+def command_constants(params: ControlParams, dt: float) -> CommandConstants:
+    """The `CommandConstants` of validated params over a control step dt (s)."""
+    kp = params.kp
+    kx, ky = (kp, kp) if isinstance(kp, float) else kp
+    return (kx, ky, params.l, params.rho, dt, params.v_max, params.omega_max)
+
+
+def _pose(pose: ArrayLike) -> NDArray[np.float64]:
     try:
         p = np.asarray(pose, dtype=float)
     except (TypeError, ValueError):
@@ -75,7 +95,7 @@ def _pose(pose) -> np.ndarray:
     return p
 
 
-def _pose3(pose) -> tuple[float, float, float]:
+def _pose3(pose: Any) -> Pose:
     """`_pose` as three Python floats; a fast path for a tuple of three finite floats."""
     if type(pose) is tuple and len(pose) == 3:
         x, y, th = pose
@@ -86,44 +106,45 @@ def _pose3(pose) -> tuple[float, float, float]:
     return x, y, th
 
 
-def _gain_pair(name: str, kp) -> tuple[float, float]:
+def _gain_pair(name: str, kp: Any) -> Point:
     """kp (1/s) as a per-axis pair: a scalar > 0 or a pair of values > 0."""
     if np.ndim(kp) == 0:
         k = as_scalar(name, kp, positive=True)
         return k, k
-    k = as_vector2(name, kp)
-    if np.any(k <= 0.0):
-        raise ValueError(f"{name}: must be > 0, got {k.tolist()}")
-    return float(k[0]), float(k[1])
+    kv = as_vector2(name, kp)
+    if np.any(kv <= 0.0):
+        raise ValueError(f"{name}: must be > 0, got {kv.tolist()}")
+    return float(kv[0]), float(kv[1])
 
 
 # --------------------------------------------------------------------------- compiled cores
 
 
-@njit(cache=True)
-def _offset_point_core(x, y, th, l):
+@njit(cache=True, export=True)
+def _offset_point_core(x: float, y: float, th: float, l: float) -> Point:
     return x + l * math.cos(th), y + l * math.sin(th)
 
 
-@njit(cache=True)
-def _coverage_core(px, py, cx, cy, kx, ky):
+@njit(cache=True, export=True)
+def _coverage_core(px: float, py: float, cx: float, cy: float, kx: float, ky: float) -> Point:
     return kx * (cx - px), ky * (cy - py)
 
 
-@njit(cache=True)
-def _from_point_velocity_core(ux, uy, th, l):
+@njit(cache=True, export=True)
+def _from_point_velocity_core(ux: float, uy: float, th: float, l: float) -> Point:
     c, s = math.cos(th), math.sin(th)
     return c * ux + s * uy, (-s * ux + c * uy) / l
 
 
-@njit(cache=True)
-def _point_velocity_core(v, omega, th, l):
+@njit(cache=True, export=True)
+def _point_velocity_core(v: float, omega: float, th: float, l: float) -> Point:
     c, s = math.cos(th), math.sin(th)
     return c * v - s * l * omega, s * v + c * l * omega
 
 
-@njit(cache=True)
-def _saturate_core(v, omega, v_max, omega_max):
+@njit(cache=True, export=True)
+def _saturate_core(v: float, omega: float, v_max: float,
+                   omega_max: float) -> tuple[float, float, float]:
     scale = 1.0
     if abs(v) > v_max:
         scale = v_max / abs(v)
@@ -132,8 +153,8 @@ def _saturate_core(v, omega, v_max, omega_max):
     return v * scale, omega * scale, scale
 
 
-@njit(cache=True)
-def _bad_disks(q, r):
+@njit(cache=True, export=True)
+def _bad_disks(q: FloatMatrix, r: FloatVector) -> int:
     """0 if the disks are valid, 1 if a centre is not finite, 2 if a radius is not finite or < 0."""
     for j in range(q.shape[0]):
         if not (math.isfinite(q[j, 0]) and math.isfinite(q[j, 1])):
@@ -145,7 +166,8 @@ def _bad_disks(q, r):
 
 
 @njit(cache=True)
-def _feasible(vx, vy, nx, ny, bounds, m, tol):
+def _feasible(vx: float, vy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector, m: int,
+              tol: float) -> bool:
     for j in range(m):
         if not nx[j] * vx + ny[j] * vy <= bounds[j] + tol:
             return False
@@ -153,7 +175,8 @@ def _feasible(vx, vy, nx, ny, bounds, m, tol):
 
 
 @njit(cache=True)
-def _project_core(ux, uy, nx, ny, bounds, m):
+def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
+                  m: int) -> Point:
     """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0).
 
     u itself if feasible, else the nearest feasible of: the projections onto each constraint line
@@ -196,8 +219,9 @@ def _project_core(ux, uy, nx, ny, bounds, m):
     return bx, by
 
 
-@njit(cache=True)
-def _guard_core(px, py, ux, uy, q, r, rho, dt):
+@njit(cache=True, export=True)
+def _guard_core(px: float, py: float, ux: float, uy: float, q: FloatMatrix, r: FloatVector,
+                rho: float, dt: float) -> Point:
     """Unchecked core of `collision_guard`: q (n, 2) and r (n,) valid, rho >= 0, dt > 0."""
     n = q.shape[0]
     if n == 0:
@@ -227,8 +251,14 @@ def _guard_core(px, py, ux, uy, q, r, rho, dt):
     return _project_core(ux, uy, nx, ny, bounds, m)
 
 
-@njit(cache=True)
-def _command_core(x, y, th, cx, cy, kx, ky, l, rho, dt, v_max, omega_max, q, r):
+@njit(cache=True, export=True)
+def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: FloatMatrix,
+                  r: FloatVector) -> CommandValues:
+    """The command from ``pose`` toward ``target`` (m) among the disks (q, r): coverage law,
+    guard, eq. 14, saturation (see the module docstring)."""
+    x, y, th = pose
+    cx, cy = target
+    kx, ky, l, rho, dt, v_max, omega_max = constants
     px, py = _offset_point_core(x, y, th, l)
     ux, uy = _coverage_core(px, py, cx, cy, kx, ky)
     gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
@@ -242,22 +272,23 @@ def _command_core(x, y, th, cx, cy, kx, ky, l, rho, dt, v_max, omega_max, q, r):
 # --------------------------------------------------------------------------- public, checked
 
 
-def offset_point(pose, l: float) -> np.ndarray:
+def offset_point(pose: ArrayLike, l: float) -> NDArray[np.float64]:
     """P = (x + l cos th, y + l sin th) (m) for pose (x, y, th) in (m, m, rad)."""
     x, y, th = _pose3(pose)
     l = as_scalar("l", l, positive=True)
     return np.array(_offset_point_core(x, y, th, l))
 
 
-def axle_centre(point, theta: float, l: float) -> np.ndarray:
+def axle_centre(point: ArrayLike, theta: float, l: float) -> NDArray[np.float64]:
     """Inverse of `offset_point`: the axle centre (m) of a robot with offset point P and heading."""
     p = as_vector2("point", point)
     th = as_scalar("theta", theta)
     l = as_scalar("l", l, positive=True)
-    return p - l * np.array([math.cos(th), math.sin(th)])
+    out: NDArray[np.float64] = p - l * np.array([math.cos(th), math.sin(th)])
+    return out
 
 
-def coverage_velocity(point, target, kp) -> np.ndarray:
+def coverage_velocity(point: ArrayLike, target: ArrayLike, kp: Any) -> NDArray[np.float64]:
     """u = Kp (target - P) (eq. 9), in m/s; kp (1/s) scalar or per-axis pair."""
     px, py = as_pair("point", point)
     cx, cy = as_pair("target", target)
@@ -265,7 +296,7 @@ def coverage_velocity(point, target, kp) -> np.ndarray:
     return np.array(_coverage_core(px, py, cx, cy, kx, ky))
 
 
-def unicycle_from_point_velocity(u, theta: float, l: float) -> tuple[float, float]:
+def unicycle_from_point_velocity(u: ArrayLike, theta: float, l: float) -> Point:
     """(v, omega) in (m/s, rad/s) that give P the velocity u (m/s) (eq. 14)."""
     ux, uy = as_pair("u", u)
     th = as_scalar("theta", theta)
@@ -273,7 +304,7 @@ def unicycle_from_point_velocity(u, theta: float, l: float) -> tuple[float, floa
     return _from_point_velocity_core(ux, uy, th, l)
 
 
-def point_velocity(v: float, omega: float, theta: float, l: float) -> np.ndarray:
+def point_velocity(v: float, omega: float, theta: float, l: float) -> NDArray[np.float64]:
     """Velocity of P (m/s) for a unicycle moving with (v, omega): R(th) [v; l omega], inverse of eq. 14."""
     v = as_scalar("v", v)
     omega = as_scalar("omega", omega)
@@ -295,7 +326,8 @@ _NO_OTHERS = np.zeros((0, 2))
 _NO_RADII = np.zeros(0)
 
 
-def _others(others, radii) -> tuple[np.ndarray, np.ndarray]:
+def _others(others: ArrayLike | None,
+            radii: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     if others is None and radii is None:
         return _NO_OTHERS, _NO_RADII
     try:
@@ -321,7 +353,8 @@ def _others(others, radii) -> tuple[np.ndarray, np.ndarray]:
     return q, r
 
 
-def collision_guard(point, u, others, radii, rho: float, dt: float) -> np.ndarray:
+def collision_guard(point: ArrayLike, u: ArrayLike, others: ArrayLike | None,
+                    radii: ArrayLike | None, rho: float, dt: float) -> NDArray[np.float64]:
     """Velocity of P (m/s) closest to u that cannot close any gap to another disk within dt (s).
 
     P carries the disk of radius rho = l + r_robot (m), which contains the robot for any heading.
@@ -340,16 +373,16 @@ def collision_guard(point, u, others, radii, rho: float, dt: float) -> np.ndarra
     Guarantee: for straight motion over dt and static neighbours, no disk enters another.
     """
     px, py = as_pair("point", point)
-    u = as_vector2("u", u)
+    uv = as_vector2("u", u)
     rho = as_scalar("rho", rho, nonnegative=True)
     dt = as_scalar("dt", dt, positive=True)
     q, r = _others(others, radii)
     if q.shape[0] == 0:
-        return u
-    ux, uy = float(u[0]), float(u[1])
+        return uv
+    ux, uy = float(uv[0]), float(uv[1])
     gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
     if gx == ux and gy == uy:
-        return u
+        return uv
     return np.array([gx, gy])
 
 
@@ -370,12 +403,12 @@ class Command:
 
 
 def unicycle_command(
-    pose,
-    target,
+    pose: ArrayLike,
+    target: ArrayLike,
     dt: float,
     params: ControlParams = ControlParams(),
-    others=None,
-    radii=None,
+    others: ArrayLike | None = None,
+    radii: ArrayLike | None = None,
 ) -> Command:
     """Command for pose (x, y, th) toward target (m) over a control step dt (s) (eqs. 9, 14-15).
 
@@ -385,12 +418,13 @@ def unicycle_command(
     """
     if not isinstance(params, ControlParams):
         raise ValueError(f"params: expected ControlParams, got {type(params).__name__}")
-    x, y, th = _pose3(pose)
-    cx, cy = as_pair("target", target)
-    kp = params.kp  # validated by ControlParams, as are l, rho, v_max and omega_max
-    kx, ky = (kp, kp) if type(kp) is float else kp
+    xyt = _pose3(pose)
+    target_xy = as_pair("target", target)
     dt = as_scalar("dt", dt, positive=True)
     q, r = _others(others, radii)
-    v, omega, pvx, pvy, scale, guarded = _command_core(
-        x, y, th, cx, cy, kx, ky, params.l, params.rho, dt, params.v_max, params.omega_max, q, r)
-    return new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale, guarded=guarded)
+    # kp, l, rho, v_max and omega_max were validated by ControlParams
+    v, omega, pvx, pvy, scale, guarded = _command_core(xyt, target_xy,
+                                                       command_constants(params, dt), q, r)
+    cmd: Command = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
+                              guarded=guarded)
+    return cmd

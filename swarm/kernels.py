@@ -6,24 +6,32 @@ first kernel module imported:
 
 * ``jit`` (the default: the lockstep world, the tests, the tools): ``numba.njit(cache=True)``,
   exactly as before.
-* ``aot`` (the agent process, ``swarm agent``): the kernels that Python calls (``EXPORTS``) come
-  from a native extension module compiled ahead of time by ``numba.pycc`` from the same
-  functions. Loading it imports neither numba nor llvmlite, which are most of a JIT process's
-  memory (an agent: 189 MB RSS under the JIT, 56 MB with the build). A kernel that is not in the
-  build (simworld's, say) is compiled by numba on its first call, with a warning in the log.
+* ``aot`` (the agent process, ``swarm agent``): the kernels that Python calls come from a native
+  extension module compiled ahead of time by ``numba.pycc`` from the same functions. Loading it
+  imports neither numba nor llvmlite, which are most of a JIT process's memory (an agent: 189 MB
+  RSS under the JIT, 56 MB with the build). A kernel that is not in the build (simworld's, say)
+  is compiled by numba on its first call, with a warning in the log.
+
+What the build exports is declared where each kernel is defined: ``@njit(cache=True,
+export=True)`` marks a kernel that Python code calls, and its argument types for the build are
+read from its annotations, the same ones mypy checks: ``float`` (float64), ``int`` (int64),
+``bool``, the C-contiguous array aliases of this module (``FloatVector``, ``FloatMatrix``,
+``IntVector``) and tuples of these (grouped arguments). ``exports()`` collects them; every other
+kernel is compiled into the exported ones as a callee. An exported kernel returns plain tuples,
+never a named tuple: boxing one would import numba into the agent.
 
 The build is a subprocess (``python -m swarm.kernels build``) that runs under the JIT, so the
 agent never loads numba even on its first start. It writes
 ``<cache>/swarm_kernels_<key>.<ext>``, where the cache is ``$SWARM_KERNEL_CACHE`` or
 ``~/.cache/swarm-gpvd/kernels`` and the key hashes the kernels' source files (all of
 ``swarm/geometry`` and ``swarm/estimation``, ``agent.py``, ``control.py``, ``weights.py`` and this
-file), numba's, llvmlite's, numpy's and Python's versions and the CPU: an edit to any callee
-gives a new build, never a stale one. It needs a C compiler (gcc) and Python's headers, and takes
-about a minute. A lock file makes concurrent builders wait for one build. The fleet launcher
-builds it before starting the agents (``simworld.fleet.launcher.warm_caches``); an agent that finds none
-starts the build itself, and its kernels wait for it on their first call (the warm-up step). If
-the build cannot be made or loaded, the agent logs why and numba compiles its kernels (same
-results, more memory).
+file, so the declared exports too), numba's, llvmlite's, numpy's and Python's versions and the
+CPU: an edit to any callee gives a new build, never a stale one. It needs a C compiler (gcc) and
+Python's headers, and takes about a minute. A lock file makes concurrent builders wait for one
+build. The fleet launcher builds it before starting the agents
+(``simworld.fleet.launcher.warm_caches``); an agent that finds none starts the build itself, and
+its kernels wait for it on their first call (the warm-up step). If the build cannot be made or
+loaded, the agent logs why and numba compiles its kernels (same results, more memory).
 
 ``SWARM_KERNELS=jit`` or ``aot`` in the environment forces the mode (``aot`` in any process
 loads the build if it exists, without building). ``python -m swarm.kernels status`` prints the
@@ -35,6 +43,7 @@ from __future__ import annotations
 
 import atexit
 import hashlib
+import importlib
 import importlib.machinery
 import importlib.util
 import logging
@@ -45,67 +54,155 @@ import subprocess
 import sys
 import sysconfig
 import time
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any, ParamSpec, TypeAlias, TypeVar, overload
 
 import numpy as np
+from numpy.typing import NDArray
 
 log = logging.getLogger("swarm.kernels")
 
-#: The kernels that Python code calls, with their argument types: the ahead-of-time build
-#: exports exactly these. Types: f8 float64, i8 int64, b1 bool; ``[:]`` and ``[:,:]`` C-contiguous
-#: arrays of one and two dimensions. Every other kernel is compiled into them as a callee.
-EXPORTS: dict[str, str] = {
-    "swarm.agent._cell_and_command":
-        "i8 f8 f8 f8 f8 f8 f8 i8[:] i8[:] f8[:,:] f8[:] f8[:] f8[:] f8[:] i8[:] i8[:] f8[:,:] "
-        "f8[:,:] f8 i8 i8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 b1",
-    "swarm.agent._table_command":
-        "i8 f8 f8 i8[:] f8[:,:] f8[:] f8[:] f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8",
-    "swarm.estimation.neuron._flow": "f8 f8 f8 f8 f8 f8",
-    "swarm.estimation.neuron._flow_pair": "f8 f8 f8 f8 f8 f8 f8 f8 f8",
-    "swarm.geometry.tracing.build_packed":
-        "i8 f8[:,:] f8[:] f8[:] f8[:,:] f8[:,:] f8 i8 i8 f8 f8 i8[:]",
-    "swarm.geometry.tracing.radii_on": "f8[:,:] i8 f8[:] f8 f8 b1 f8 f8[:] i8[:]",
-    "swarm.geometry.tracing.polygon_points":
-        "f8[:,:] i8 f8[:] f8 f8 b1 f8 f8[:] f8[:] i8[:] f8",
-    "swarm.geometry.density._gauss_moments":
-        "f8[:,:] i8 f8[:] f8 f8 b1 f8 f8[:] f8[:] i8[:] f8[:,:] f8[:] f8[:] f8 f8",
-    "swarm.control._offset_point_core": "f8 f8 f8 f8",
-    "swarm.control._coverage_core": "f8 f8 f8 f8 f8 f8",
-    "swarm.control._from_point_velocity_core": "f8 f8 f8 f8",
-    "swarm.control._point_velocity_core": "f8 f8 f8 f8",
-    "swarm.control._saturate_core": "f8 f8 f8 f8",
-    "swarm.control._bad_disks": "f8[:,:] f8[:]",
-    "swarm.control._guard_core": "f8 f8 f8 f8 f8[:,:] f8[:] f8 f8",
-    "swarm.control._command_core": "f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8 f8[:,:] f8[:]",
-}
+# ----------------------------------------------------------------------------------------------
+# Declared argument types
 
-#: Source files whose contents key the build (relative to the ``swarm`` package).
+
+@dataclass(frozen=True)
+class ArrayType:
+    """Annotation metadata of an exported kernel's array argument: C-contiguous, element type
+    ``code`` ("f8" float64, "i8" int64, "b1" bool), ``ndim`` dimensions."""
+
+    code: str
+    ndim: int
+
+
+#: Array arguments of the kernels (C-contiguous): float64 of one and two dimensions, int64 of one.
+FloatVector: TypeAlias = Annotated[NDArray[np.float64], ArrayType("f8", 1)]
+FloatMatrix: TypeAlias = Annotated[NDArray[np.float64], ArrayType("f8", 2)]
+IntVector: TypeAlias = Annotated[NDArray[np.int64], ArrayType("i8", 1)]
+
+#: An argument type for the build: a scalar code ("f8", "i8", "b1"), an array, or a tuple of these.
+ArgType: TypeAlias = "str | ArrayType | tuple[ArgType, ...]"
+
+_SCALARS: dict[object, str] = {float: "f8", int: "i8", bool: "b1"}
+_DTYPES = {"f8": np.dtype(np.float64), "i8": np.dtype(np.int64), "b1": np.dtype(np.bool_)}
+
+
+@dataclass(frozen=True)
+class Export:
+    """A kernel the build exports: ``name`` (module.function), its Python function and the
+    argument types read from its annotations."""
+
+    name: str
+    py_func: Callable[..., Any]
+    args: tuple[ArgType, ...]
+
+
+def argument_types(func: Callable[..., Any]) -> tuple[ArgType, ...]:
+    """The build's argument types of kernel ``func``, from its annotations; TypeError for an
+    argument without one or with one the build cannot express."""
+    code = func.__code__
+    names = code.co_varnames[:code.co_argcount]
+    where = f"{func.__module__}.{func.__qualname__}"
+    if code.co_kwonlyargcount or code.co_flags & 0x0C or func.__defaults__:  # *args, **kwargs
+        raise TypeError(f"{where}: an exported kernel takes positional arguments only, "
+                        "without defaults")
+    hints = typing.get_type_hints(func, include_extras=True)
+    out = []
+    for n in names:
+        if n not in hints:
+            raise TypeError(f"{where}: argument {n!r} of an exported kernel has no annotation")
+        out.append(_arg_type(hints[n], f"{where}: argument {n!r}"))
+    return tuple(out)
+
+
+def _arg_type(hint: object, where: str) -> ArgType:
+    if hint in _SCALARS:
+        return _SCALARS[hint]
+    origin = typing.get_origin(hint)
+    if origin is Annotated:
+        for meta in getattr(hint, "__metadata__", ()):
+            if isinstance(meta, ArrayType):
+                return meta
+    elif origin is tuple:
+        items = typing.get_args(hint)
+        if items and Ellipsis not in items:
+            return tuple(_arg_type(t, where) for t in items)
+    raise TypeError(f"{where}: annotated {hint!r}; an exported kernel's arguments are float, "
+                    "int, bool, FloatVector, FloatMatrix, IntVector or tuples of these")
+
+
+def _array_paths(args: tuple[ArgType, ...]) -> tuple[tuple[tuple[int, ...], np.dtype[Any], int],
+                                                     ...]:
+    """(where, dtype, ndim) of every array among the arguments; ``where`` indexes the argument,
+    then the items of the tuples holding it."""
+    out: list[tuple[tuple[int, ...], np.dtype[Any], int]] = []
+
+    def walk(t: ArgType, path: tuple[int, ...]) -> None:
+        if isinstance(t, ArrayType):
+            out.append((path, _DTYPES[t.code], t.ndim))
+        elif isinstance(t, tuple):
+            for j, item in enumerate(t):
+                walk(item, path + (j,))
+
+    for i, t in enumerate(args):
+        walk(t, (i,))
+    return tuple(out)
+
+
+def numba_type(t: ArgType) -> Any:
+    """The numba type of an argument type (imports numba)."""
+    types: Any = importlib.import_module("numba").types  # numba is untyped
+
+    if isinstance(t, ArrayType):
+        return types.Array(numba_type(t.code), t.ndim, "C")
+    if isinstance(t, tuple):
+        return types.BaseTuple.from_types([numba_type(item) for item in t])
+    return {"f8": types.float64, "i8": types.int64, "b1": types.boolean}[t]
+
+
+#: Source files whose contents key the build (relative to the ``swarm`` package); exported
+#: kernels must live in them.
 _SOURCES = ("geometry", "estimation", "agent.py", "control.py", "weights.py", "kernels.py")
 _PACKAGE = Path(__file__).resolve().parent
-_DTYPES = {"f8": np.dtype(np.float64), "i8": np.dtype(np.int64), "b1": np.dtype(np.bool_)}
 _BUILD_TIMEOUT_S = 900.0
 _KEEP_BUILDS = 4
 
 _mode: str | None = None  # "jit" or "aot", fixed by the first kernel module imported
-_aot = None  # the loaded extension module
+_aot: Any = None  # the loaded extension module
 _registry: list[_Kernel] = []
-_pending_build: subprocess.Popen | None = None  # a build started by ``prepare_aot``
-_numba_njit = None
+_exports: dict[str, Export] = {}  # filled as the kernel modules are imported
+_pending_build: subprocess.Popen[bytes] | None = None  # a build started by ``prepare_aot``
+_numba_njit: Any = None
+
+
+def source_modules() -> list[str]:
+    """The modules of the build's source files (whose exported kernels the build holds)."""
+    out = []
+    for f in source_files():
+        parts = f.relative_to(_PACKAGE.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out.append(".".join(parts))
+    return [m for m in out if m != __name__ and m != "swarm.kernels"]
+
+
+def _in_sources(module: str) -> bool:
+    rel = module.split(".")[1:] if module.startswith("swarm.") else []
+    return bool(rel) and (rel[0] in _SOURCES or f"{rel[0]}.py" in _SOURCES)
+
+
+def exports() -> dict[str, Export]:
+    """Every kernel the build exports, by name; the source modules are imported first."""
+    for m in source_modules():
+        importlib.import_module(m)
+    return dict(sorted(_exports.items()))
 
 
 # ----------------------------------------------------------------------------------------------
-# Types and keys
-
-
-def parse_signature(text: str) -> list[tuple[str, int]]:
-    """``EXPORTS`` notation as (type code, number of dimensions) per argument (0: a scalar)."""
-    out = []
-    for tok in text.split():
-        code, _, dims = tok.partition("[")
-        if code not in _DTYPES:
-            raise ValueError(f"unknown type {tok!r}")
-        out.append((code, 0 if not dims else dims.count(":")))
-    return out
+# Keys
 
 
 def cache_dir() -> Path:
@@ -156,8 +253,7 @@ def build_key() -> str:
     for f in source_files():
         h.update(os.path.relpath(f, _PACKAGE).encode() + b"\0" + f.read_bytes() + b"\0")
     for part in (_version("numba"), _version("llvmlite"), np.__version__, sys.version,
-                 sysconfig.get_config_var("EXT_SUFFIX") or "", platform.machine(), _cpu(),
-                 repr(sorted(EXPORTS.items()))):
+                 sysconfig.get_config_var("EXT_SUFFIX") or "", platform.machine(), _cpu()):
         h.update(part.encode() + b"\0")
     return h.hexdigest()[:24]
 
@@ -175,31 +271,42 @@ def build_path(key: str | None = None) -> Path:
 # ----------------------------------------------------------------------------------------------
 # The decorator and the two modes
 
+P = ParamSpec("P")
+R = TypeVar("R")
+
 
 class _Kernel:
     """A kernel in ``aot`` mode: the build's function (arrays made C-contiguous of the declared
     type first, as the JIT would have compiled for them); while the build is being made, a
     placeholder that waits for it on its first call; for a kernel the build lacks, numba."""
 
-    __slots__ = ("__wrapped__", "_arrays", "_dispatcher", "_impl", "name", "py_func")
+    __slots__ = ("__wrapped__", "_args", "_arrays", "_dispatcher", "_impl", "name", "py_func")
 
-    def __init__(self, name: str, py_func, impl, arrays) -> None:
-        self.name, self.py_func, self._impl, self._arrays = name, py_func, impl, arrays
-        self._dispatcher = None
+    def __init__(self, name: str, py_func: Callable[..., Any], impl: Any,
+                 args: tuple[ArgType, ...] | None) -> None:
+        self.name, self.py_func, self._impl, self._args = name, py_func, impl, args
+        self._arrays = _array_paths(args) if args is not None else ()
+        self._dispatcher: Any = None
         self.__wrapped__ = py_func
 
-    def __call__(self, *args):
+    def __call__(self, *args: Any) -> Any:
         impl = self._impl
         if impl is None:
             _bind(self)
             impl = self._impl
-        for i, dt, nd in self._arrays:
-            a = args[i]
+        for path, dt, nd in self._arrays:
+            a = args[path[0]]
+            for j in path[1:]:
+                a = a[j]
             if type(a) is not np.ndarray or a.dtype != dt or a.ndim != nd \
                     or not a.flags.c_contiguous:
-                args = _conform(args, self._arrays)
+                args = _conform(args, self._args or ())
                 break
         return impl(*args)
+
+    @property
+    def exported(self) -> bool:
+        return self._args is not None
 
     def __repr__(self) -> str:
         how = "unbound" if self._impl is None else "jit" if self._dispatcher is not None \
@@ -207,36 +314,64 @@ class _Kernel:
         return f"<kernel {self.name} ({how})>"
 
 
-def _conform(args, arrays) -> tuple:
-    out = list(args)
-    for i, dt, nd in arrays:
-        a = np.ascontiguousarray(out[i], dtype=dt)
-        if a.ndim != nd:
-            raise TypeError(f"argument {i}: expected {nd} dimensions, got {a.ndim}")
-        out[i] = a
-    return tuple(out)
+def _conform(args: tuple[Any, ...], types: tuple[ArgType, ...]) -> tuple[Any, ...]:
+    return tuple(_conform_value(a, t, str(i)) for i, (a, t) in enumerate(zip(args, types)))
 
 
-def njit(*args, **kwargs):
-    """``numba.njit`` for this project's kernels (used as ``@njit(cache=True)``)."""
-    if args and callable(args[0]):
-        return _decorate(args[0], kwargs)
-    return lambda f: _decorate(f, kwargs)
+def _conform_value(value: Any, t: ArgType, where: str) -> Any:
+    if isinstance(t, ArrayType):
+        a = np.ascontiguousarray(value, dtype=_DTYPES[t.code])
+        if a.ndim != t.ndim:
+            raise TypeError(f"argument {where}: expected {t.ndim} dimensions, got {a.ndim}")
+        return a
+    if isinstance(t, tuple):
+        return tuple(_conform_value(v, item, f"{where}[{j}]")
+                     for j, (v, item) in enumerate(zip(value, t)))
+    return value
 
 
-def _decorate(f, kwargs):
-    name = f"{f.__module__}.{f.__name__}"
+@overload
+def njit(func: Callable[P, R], /) -> Callable[P, R]: ...
+
+
+@overload
+def njit(*, cache: bool = True, export: bool = False) -> Callable[[Callable[P, R]],
+                                                                  Callable[P, R]]: ...
+
+
+def njit(func: Callable[P, R] | None = None, /, *, cache: bool = True,
+         export: bool = False) -> Any:
+    """``numba.njit`` for this project's kernels (used as ``@njit(cache=True)``); ``export``:
+    Python code calls this kernel, so the ahead-of-time build exports it, with the argument types
+    of its annotations. The decorated kernel keeps the function's type."""
+    if func is not None:
+        return _decorate(func, cache, export)
+
+    def decorate(f: Callable[P, R]) -> Callable[P, R]:
+        return _decorate(f, cache, export)
+
+    return decorate
+
+
+def _decorate(f: Callable[P, R], cache: bool, export: bool) -> Callable[P, R]:
+    name = f"{f.__module__}.{f.__qualname__}"
+    args = None
+    if export:
+        if not _in_sources(f.__module__):
+            raise ValueError(f"{name}: an exported kernel must live in the build's sources "
+                             f"(swarm/ {', '.join(_SOURCES)})")
+        args = argument_types(f)
+        _exports[name] = Export(name, f, args)
     if _decide_mode() == "jit":
-        return _jit(**kwargs)(f)
-    sig = EXPORTS.get(name)
-    arrays = ()
-    if sig is not None:
-        arrays = tuple((i, _DTYPES[c], nd) for i, (c, nd) in enumerate(parse_signature(sig))
-                       if nd)
-    impl = getattr(_aot, _symbol(name), None) if sig is not None and _aot is not None else None
-    k = _Kernel(name, f, impl, arrays)
+        return typing.cast(Callable[P, R], _jit(cache=cache)(f))
+    impl = None
+    if args is not None and _aot is not None:
+        impl = getattr(_aot, _symbol(name), None)
+        if impl is None:
+            log.warning("the ahead-of-time kernels lack %s", name)
+    k = _Kernel(name, f, impl, args)
     _registry.append(k)
-    return k
+    return typing.cast(Callable[P, R], k)
 
 
 def numba_cache_dir() -> Path:
@@ -247,16 +382,17 @@ def numba_cache_dir() -> Path:
     return cache_dir() / "numba"
 
 
-def _jit(**kwargs):
+def _jit(cache: bool = True) -> Any:
     global _numba_njit
     if _numba_njit is None:
         import numba
         from numba import njit as numba_njit
 
-        if not numba.config.CACHE_DIR:
-            numba.config.CACHE_DIR = str(numba_cache_dir())
+        config: Any = numba.config  # its settings are made at run time
+        if not config.CACHE_DIR:
+            config.CACHE_DIR = str(numba_cache_dir())
         _numba_njit = numba_njit
-    return _numba_njit(**(kwargs or {"cache": True}))
+    return _numba_njit(cache=cache)
 
 
 def _symbol(name: str) -> str:
@@ -289,9 +425,11 @@ def _load(path: Path) -> bool:
     try:
         loader = importlib.machinery.ExtensionFileLoader(path.name.split(".")[0], str(path))
         spec = importlib.util.spec_from_file_location(loader.name, path, loader=loader)
+        if spec is None:
+            raise ImportError("not a module")
         mod = importlib.util.module_from_spec(spec)
         loader.exec_module(mod)
-        missing = [n for n in EXPORTS if not hasattr(mod, _symbol(n))]
+        missing = [k.name for k in _registry if k.exported and not hasattr(mod, _symbol(k.name))]
         if missing:
             raise ImportError(f"the build lacks {missing}")
     except Exception as exc:  # a broken or foreign file: the JIT instead
@@ -299,8 +437,8 @@ def _load(path: Path) -> bool:
         return False
     _aot = mod
     for k in _registry:
-        if k._impl is None and k.name in EXPORTS:
-            k._impl = getattr(mod, _symbol(k.name))
+        if k._impl is None and k.exported:
+            k._impl = getattr(mod, _symbol(k.name), None)
     return True
 
 
@@ -401,7 +539,7 @@ def ensure_built(timeout_s: float = _BUILD_TIMEOUT_S) -> Path | None:
     return finish_build(start_build(), timeout_s)
 
 
-def start_build() -> subprocess.Popen:
+def start_build() -> subprocess.Popen[bytes]:
     """Start ``python -m swarm.kernels build`` (see ``finish_build``); its output goes to
     ``build-<key>-<pid>.log`` in the cache, kept if the build fails."""
     log.info("building the ahead-of-time kernels into %s (first use of these sources: about "
@@ -414,7 +552,7 @@ def start_build() -> subprocess.Popen:
                                 cwd=str(_PACKAGE.parent))
 
 
-def finish_build(proc: subprocess.Popen, timeout_s: float = _BUILD_TIMEOUT_S) -> Path | None:
+def finish_build(proc: subprocess.Popen[bytes], timeout_s: float = _BUILD_TIMEOUT_S) -> Path | None:
     """Wait for a build started by ``start_build``; its path, or None (logged) if it failed."""
     try:
         proc.wait(timeout_s)
@@ -462,14 +600,11 @@ def build(force: bool = False) -> Path:
 
 
 def _compile(key: str, path: Path) -> None:
-    import importlib
     import tempfile
     import warnings
 
-    from numba import types
-    from numba.pycc import CC
+    CC: Any = importlib.import_module("numba.pycc").CC  # numba is untyped
 
-    codes = {"f8": types.float64, "i8": types.int64, "b1": types.boolean}
     name = module_name(key)
     with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
         with warnings.catch_warnings():
@@ -477,12 +612,9 @@ def _compile(key: str, path: Path) -> None:
             cc = CC(name, source_module=__name__)
         cc.output_dir = tmp
         cc.target_cpu = "host"
-        for full, sig in EXPORTS.items():
-            mod_name, _, fn = full.rpartition(".")
-            kernel = getattr(importlib.import_module(mod_name), fn)
-            argtypes = tuple(codes[c] if nd == 0 else types.Array(codes[c], nd, "C")
-                             for c, nd in parse_signature(sig))
-            cc.export(_symbol(full), argtypes)(kernel.py_func)
+        for export in exports().values():
+            argtypes = tuple(numba_type(t) for t in export.args)
+            cc.export(_symbol(export.name), argtypes)(export.py_func)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cc.compile()

@@ -134,15 +134,15 @@ def api_cases() -> dict[str, np.ndarray]:
     return out
 
 
-def lockstep_cases() -> dict[str, np.ndarray]:
+def lockstep_cases(duration_s: float | None = None) -> dict[str, np.ndarray]:
     """Short lockstep runs (the world's kernels stay on the JIT; the agents' come from the build
-    in ``aot`` mode): every recorded series."""
+    in ``aot`` mode): every recorded series. ``duration_s`` shortens them (s)."""
     from simworld.lockstep import run_lockstep
     from swarm.mission.scenario import load_scenario
 
     out: dict[str, np.ndarray] = {}
     for name, est, dur in (("paper-15", "hnn", 4.0), ("hotspot-15", "base", 1.0)):
-        rec = run_lockstep(load_scenario(name), est, duration_s=dur)
+        rec = run_lockstep(load_scenario(name), est, duration_s=min(dur, duration_s or dur))
         for field in ("poses", "points", "targets", "k_hat", "weights", "deltas", "areas",
                       "masses", "position_error", "cost", "commands"):
             out[f"{name}-{est}-{field}"] = np.asarray(getattr(rec, field))
@@ -156,11 +156,11 @@ def bindings() -> dict[str, str]:
     from swarm import kernels
 
     out = {}
-    for full in kernels.EXPORTS:
+    for full in kernels.exports():
         mod, _, fn = full.rpartition(".")
         obj = getattr(importlib.import_module(mod), fn)
         if isinstance(obj, kernels._Kernel):
-            out[full] = "aot" if obj._impl is not None and obj._arrays is not None \
+            out[full] = "aot" if obj._impl is not None \
                 and type(obj._impl).__name__ == "builtin_function_or_method" else "pending"
         else:
             out[full] = "jit"

@@ -17,8 +17,7 @@ from simworld.world.localisation import LocalisationError, squash_to_disk
 from swarm.control import ControlParams, collision_guard, unicycle_command
 from swarm.estimation import HnnEstimator, HnnParams, HnnState, Measurement, neuron_flow
 from swarm.estimation.model import as_pair, as_vector2
-from swarm.weights import (STALL_STEP, WeightParams, WeightState, performance, weight_rate,
-                           weight_step)
+from swarm.weights import STALL_STEP, WeightParams, WeightState, performance, weight_rate, weight_step
 
 TOL = 1e-12
 
@@ -357,7 +356,7 @@ def test_weight_step_still_refuses_an_overflowing_weight():
 
 def test_world_step_matches_the_vectorised_reference():
     rng = np.random.default_rng(26)
-    for trial in range(20):
+    for _trial in range(20):
         n = int(rng.integers(1, 20))
         poses = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-4, 4, n)])
         gains = rng.uniform(0.3, 2.0, size=(n, 2))

@@ -12,10 +12,10 @@ import sys
 import time
 from pathlib import Path
 
+import aot_cases
 import numpy as np
 import pytest
 
-import aot_cases
 from swarm import kernels
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,28 +71,68 @@ def test_lockstep_runs_are_identical_bit_for_bit(aot_build, tmp_path):
     _compare(aot, aot_cases.lockstep_cases())
 
 
+def _writable(t):
+    """A numba type with its arrays, also those in tuples, writable."""
+    from numba import types
+
+    if isinstance(t, types.Array):
+        return t.copy(readonly=False)
+    if isinstance(t, types.BaseTuple):
+        return types.BaseTuple.from_types([_writable(item) for item in t])
+    return t
+
+
 def test_declared_signatures_are_what_the_jit_compiles():
     """Every type the JIT compiled an exported kernel for (after the workloads above, in this
     process) is the declared one, up to read-only flags: the build covers the same calls."""
     import importlib
 
-    from numba import types
-
     aot_cases.agent_cases(n_cases=12, steps=2)
     aot_cases.api_cases()
-    codes = {"f8": types.float64, "i8": types.int64, "b1": types.boolean}
-    seen = 0
-    for full, sig in kernels.EXPORTS.items():
+    aot_cases.lockstep_cases(duration_s=0.5)
+    seen = set()
+    for full, export in kernels.exports().items():
         mod, _, fn = full.rpartition(".")
         disp = getattr(importlib.import_module(mod), fn)
-        want = tuple(codes[c] if nd == 0 else types.Array(codes[c], nd, "C")
-                     for c, nd in kernels.parse_signature(sig))
+        want = tuple(kernels.numba_type(t) for t in export.args)
         for got in disp.signatures:
-            got = tuple(t.copy(readonly=False) if isinstance(t, types.Array) else t
-                        for t in got)
-            assert got == want, (full, got)
-            seen += 1
-    assert seen >= 10
+            assert tuple(_writable(t) for t in got) == want, (full, got)
+            seen.add(full)
+    # grouped arguments among them: the neighbour columns, the control constants, pairs
+    assert {"swarm.agent._cell_and_command", "swarm.agent._table_command",
+            "swarm.control._command_core", "swarm.estimation.neuron._flow_pair",
+            "swarm.geometry.density._gauss_moments"} <= seen
+    assert len(seen) >= 12
+
+
+def test_exports_are_declared_where_the_kernels_are_defined():
+    """The build's list comes from ``@njit(export=True)`` and the kernels' annotations: a kernel
+    without annotations, or with one the build cannot express, is refused when it is defined."""
+    ex = kernels.exports()
+    assert ex["swarm.estimation.neuron._flow"].args == ("f8",) * 6
+    assert ex["swarm.control._command_core"].args == (
+        ("f8",) * 3, ("f8",) * 2, ("f8",) * 7, kernels.ArrayType("f8", 2),
+        kernels.ArrayType("f8", 1))
+    assert "swarm.geometry.tracing.build" not in ex  # a callee, compiled into its callers
+
+    def untyped(x):
+        return x
+
+    def listed(x: list[float]) -> float:
+        return x[0]
+
+    for f in (untyped, listed):
+        f.__module__ = "swarm.control"
+        with pytest.raises(TypeError, match="exported kernel"):
+            kernels.argument_types(f)
+        with pytest.raises(TypeError, match="swarm.control"):
+            kernels.njit(cache=True, export=True)(f)
+    def elsewhere(x: float) -> float:
+        return x
+
+    elsewhere.__module__ = "simworld.world.dynamics"  # not in the build's sources
+    with pytest.raises(ValueError, match="build's sources"):
+        kernels.njit(cache=True, export=True)(elsewhere)
 
 
 def _kernels_of(tree):
@@ -111,7 +151,7 @@ def test_exports_cover_every_kernel_that_python_code_calls():
         for k in _kernels_of(t):
             names.setdefault(k, []).append(f"{mod}.{k}")
     called = set()
-    for f, t in trees.items():
+    for t in trees.values():
         for fn in ast.walk(t):
             if not isinstance(fn, ast.FunctionDef) or \
                     any("njit" in ast.unparse(d) for d in fn.decorator_list):
@@ -122,7 +162,7 @@ def test_exports_cover_every_kernel_that_python_code_calls():
                         getattr(c.func, "id", None)
                     called.update(names.get(nm, ()))
     assert called, "no kernel calls found"
-    assert called <= set(kernels.EXPORTS), sorted(called - set(kernels.EXPORTS))
+    assert called <= set(kernels.exports()), sorted(called - set(kernels.exports()))
 
 
 def test_the_key_follows_the_sources(tmp_path, monkeypatch):

@@ -121,7 +121,7 @@ def _rk4_no_equilibrium(x0: float, w: float, i: float, dt: float, alpha: float, 
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _flow(x0: float, a: float, y: float, dt: float, alpha: float, beta: float) -> float:
     """Unchecked core of `neuron_flow`: finite arguments, dt >= 0, alpha > 0, beta > 0, x0 / beta finite."""
     u0 = x0 / beta
@@ -149,10 +149,11 @@ def _flow(x0: float, a: float, y: float, dt: float, alpha: float, beta: float) -
     return beta * (u_star + sign * d1)
 
 
-@njit(cache=True)
-def _flow_pair(x0: float, x1: float, a0: float, a1: float, y0: float, y1: float, dt: float,
+@njit(cache=True, export=True)
+def _flow_pair(x: tuple[float, float], a: tuple[float, float], y: tuple[float, float], dt: float,
                alpha: float, beta: float) -> tuple[float, float]:
-    return _flow(x0, a0, y0, dt, alpha, beta), _flow(x1, a1, y1, dt, alpha, beta)
+    """`_flow` of both axes: x, a, y are (x axis, y axis) pairs."""
+    return _flow(x[0], a[0], y[0], dt, alpha, beta), _flow(x[1], a[1], y[1], dt, alpha, beta)
 
 
 def _check_u0(x0: float, beta: float) -> None:
@@ -193,4 +194,4 @@ def neuron_flow_pair(x: tuple[float, float], a: tuple[float, float], y: tuple[fl
     (a `Measurement`, an estimator state and parameters), only the x0 / beta overflow is checked."""
     _check_u0(x[0], beta)
     _check_u0(x[1], beta)
-    return _flow_pair(x[0], x[1], a[0], a[1], y[0], y[1], dt, alpha, beta)
+    return _flow_pair(x, a, y, dt, alpha, beta)

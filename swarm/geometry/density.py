@@ -12,13 +12,23 @@
 from __future__ import annotations
 
 import math
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from ..kernels import njit
+from ..kernels import FloatMatrix, FloatVector, IntVector, njit
 from .cell import Cell, Moments
 from .constraints import exit_distance
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
+
+#: What exit distances along rays from a cell's pole need (``constraints.exit_distance``):
+#: (cons (K, 4), n_pairs, site (x_i, y_i, r_i, w_i), pole x m, pole y m, from_site, t_cap m).
+RayFrame: TypeAlias = tuple[FloatMatrix, int, FloatVector, float, float, bool, float]
+#: The arcs of a cell's boundary: (starts rad, ends rad, constraint of each arc).
+Arcs: TypeAlias = tuple[FloatVector, FloatVector, IntVector]
+#: A Gaussian mixture: (means (k, 2) m, sigmas (k,) m, weights (k,), baseline per m^2).
+Mixture: TypeAlias = tuple[FloatMatrix, FloatVector, FloatVector, float]
 
 #: Relative tolerance of the angular quadrature of Gaussian-mixture moments.
 GAUSS_RTOL = 1e-9
@@ -39,7 +49,7 @@ class UniformDensity:
             raise ValueError(f"level: must be a positive finite number, got {level!r}")
         self.level = float(level)
 
-    def __call__(self, points) -> np.ndarray:
+    def __call__(self, points: ArrayLike) -> NDArray[np.float64]:
         q = np.asarray(points, dtype=float)
         return np.full(q.shape[:-1], self.level)
 
@@ -56,7 +66,8 @@ class GaussianMixture:
 
     is_uniform = False
 
-    def __init__(self, means, sigmas, weights, baseline: float = 0.0) -> None:
+    def __init__(self, means: ArrayLike, sigmas: ArrayLike, weights: ArrayLike,
+                 baseline: float = 0.0) -> None:
         mu = _finite("means", means)
         if mu.ndim != 2 or mu.shape[1] != 2 or len(mu) == 0:
             raise ValueError(f"means: expected shape (k, 2) with k >= 1, got {mu.shape}")
@@ -76,18 +87,23 @@ class GaussianMixture:
             raise ValueError("weights: all zero and baseline 0 give a density that is zero")
         self.means, self.sigmas, self.weights, self.baseline = mu, sg, wt, float(baseline)
 
-    def __call__(self, points) -> np.ndarray:
+    def __call__(self, points: ArrayLike) -> NDArray[np.float64]:
         q = np.asarray(points, dtype=float)
         d2 = ((q[..., None, :] - self.means) ** 2).sum(axis=-1)
         amp = self.weights / (2.0 * np.pi * self.sigmas**2)
-        return self.baseline + (amp * np.exp(-0.5 * d2 / self.sigmas**2)).sum(axis=-1)
+        out: NDArray[np.float64] = self.baseline + (amp * np.exp(-0.5 * d2 / self.sigmas**2)).sum(
+            axis=-1)
+        return out
 
     def cell_moments(self, cell: Cell) -> Moments:
         """Mass, centroid and second moment about p_i of the cell under this density."""
         b = cell.boundary
+        if b is None:
+            return Moments(0.0, np.full(2, np.nan), 0.0)
         mass, mx, my, sec = _gauss_moments(
-            b.cons, b.n_pairs, b.site, b.pole[0], b.pole[1], b.from_site, b.t_cap, b.starts,
-            b.ends, b.which, self.means, self.sigmas, self.weights, self.baseline, GAUSS_RTOL)
+            (b.cons, b.n_pairs, b.site, float(b.pole[0]), float(b.pole[1]), b.from_site, b.t_cap),
+            (b.starts, b.ends, b.which), (self.means, self.sigmas, self.weights, self.baseline),
+            GAUSS_RTOL)
         return _moments(mass, b.pole, mx, my, sec)
 
     def __repr__(self) -> str:
@@ -104,7 +120,7 @@ class RasterDensity:
 
     is_uniform = False
 
-    def __init__(self, values, bounds) -> None:
+    def __init__(self, values: ArrayLike, bounds: ArrayLike) -> None:
         v = _finite("values", values)
         if v.ndim != 2 or v.shape[0] < 1 or v.shape[1] < 1:
             raise ValueError(f"values: expected a 2-D array (ny, nx), got shape {v.shape}")
@@ -134,7 +150,7 @@ class RasterDensity:
             c[:, 1:] = np.cumsum(np.concatenate([np.zeros((ny, 1)), seg], axis=1), axis=1)
             self._cum.append(c)
 
-    def __call__(self, points) -> np.ndarray:
+    def __call__(self, points: ArrayLike) -> NDArray[np.float64]:
         q = np.asarray(points, dtype=float)
         xmin, ymin, xmax, ymax = self.bounds
         col = np.floor((q[..., 0] - xmin) / self.dx).astype(int)
@@ -148,13 +164,16 @@ class RasterDensity:
     def cell_moments(self, cell: Cell) -> Moments:
         """Moments over the cell's inscribed polygon, exact for the piecewise-constant map."""
         b = cell.boundary
+        if b is None:
+            return Moments(0.0, np.full(2, np.nan), 0.0)
         pts = cell.boundary_points(RASTER_POLYGON_TOL * b.scale)
         mass, fx, fy, sec = self.polygon_moments(pts, cell.site)
         if not mass > 0:
             return Moments(0.0, np.full(2, np.nan), 0.0)
         return Moments(mass, np.array([fx, fy]) / mass, sec)
 
-    def polygon_moments(self, pts: np.ndarray, site: np.ndarray):
+    def polygon_moments(self, pts: NDArray[np.float64],
+                        site: NDArray[np.float64]) -> tuple[float, float, float, float]:
         """(mass, first moment x, first moment y, second moment about ``site``) over a CCW
         polygon, by Green's theorem split at every pixel edge (Simpson is exact on each piece)."""
         a = pts
@@ -203,7 +222,7 @@ class RasterDensity:
         c0, c1, c2 = (c[row, pcol] * in_rows for c in self._cum)
         sx, sy = float(site[0]), float(site[1])
 
-        def integrands(p):
+        def integrands(p: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
             x, y = p[:, 0], p[:, 1]
             f0 = c0 + fv * (x - left)
             f1 = c1 + fv * (x * x - left * left) / 2.0
@@ -220,13 +239,13 @@ class RasterDensity:
         return f"RasterDensity(shape={self.values.shape}, bounds={self.bounds})"
 
 
-def _moments(mass, pole, mx, my, sec) -> Moments:
+def _moments(mass: float, pole: NDArray[np.float64], mx: float, my: float, sec: float) -> Moments:
     if not mass > 0:
         return Moments(0.0, np.full(2, np.nan), 0.0)
     return Moments(float(mass), pole + np.array([mx, my]) / mass, float(sec))
 
 
-def _finite(name, values) -> np.ndarray:
+def _finite(name: str, values: ArrayLike) -> NDArray[np.float64]:
     try:
         v = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
@@ -241,7 +260,7 @@ def _finite(name, values) -> np.ndarray:
 
 
 @njit(cache=True)
-def _erf_diff(a, b):
+def _erf_diff(a: float, b: float) -> float:
     """erf(a) - erf(b) without cancellation in the tails."""
     if a > 3.0 and b > 3.0:
         return math.erfc(b) - math.erfc(a)
@@ -251,13 +270,15 @@ def _erf_diff(a, b):
 
 
 @njit(cache=True)
-def _radial(cx, cy, ux, uy, rho, means, sigmas, weights, baseline):
+def _radial(cx: float, cy: float, ux: float, uy: float, rho: float,
+            mixture: Mixture) -> tuple[float, float, float]:
     """Integrals over t in [0, rho] of phi(c + t u) t^n, n = 1, 2, 3 (closed form, erf).
 
     For one component |q - mu|^2 = (t - m)^2 + h^2 with m = -u.(c - mu), so each term is a
     1-D Gaussian in t; J_n = int t^n e dt obey J_{n+1} = m J_n + s^2 (n J_{n-1} - rho^n e(rho)
     + [n = 0] e(0)).
     """
+    means, sigmas, weights, baseline = mixture
     r2 = rho * rho
     i1 = baseline * r2 / 2.0
     i2 = baseline * r2 * rho / 3.0
@@ -285,8 +306,11 @@ def _radial(cx, cy, ux, uy, rho, means, sigmas, weights, baseline):
 
 
 @njit(cache=True)
-def _gauss_piece(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, means, sigmas, weights,
-                 baseline):
+def _gauss_piece(s: float, e: float, k: int, frame: RayFrame,
+                 mixture: Mixture) -> tuple[float, float, float, float, float]:
+    """Gauss-Kronrod (7, 15) of the moments between angles s and e, on constraint k: (mass,
+    |K15 - G7| of the mass, first moment about the pole x, y, second moment about p_i)."""
+    cons, n_pairs, site, px, py, from_site, t_cap = frame
     half = 0.5 * (e - s)
     mid = 0.5 * (e + s)
     ox, oy = px - site[0], py - site[1]
@@ -296,7 +320,7 @@ def _gauss_piece(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, means, 
         x = mid + half * NODES[j]
         ux, uy = math.cos(x), math.sin(x)
         rho = exit_distance(k, n_pairs, cons, site, px, py, from_site, ux, uy, t_cap)
-        i1, i2, i3 = _radial(px, py, ux, uy, rho, means, sigmas, weights, baseline)
+        i1, i2, i3 = _radial(px, py, ux, uy, rho, mixture)
         wk = WEIGHTS_K[j]
         mk += wk * i1
         mg += WEIGHTS_G[j] * i1
@@ -306,11 +330,12 @@ def _gauss_piece(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, means, 
     return half * mk, abs(half * (mk - mg)), half * mx, half * my, half * sec
 
 
-@njit(cache=True)
-def _gauss_moments(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, which, means,
-                   sigmas, weights, baseline, rtol):
+@njit(cache=True, export=True)
+def _gauss_moments(frame: RayFrame, arcs: Arcs, mixture: Mixture,
+                   rtol: float) -> tuple[float, float, float, float]:
     """(mass, first moment about the pole x, y, second moment about p_i) of a cell, with every
     piece halved until |K15 - G7| of its mass meets rtol times the cell's mass."""
+    starts, ends, which = arcs
     ps = [0.0]
     pe = [0.0]
     pk = [0]
@@ -326,16 +351,14 @@ def _gauss_moments(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
             pk.append(which[a])
     total = 0.0
     for q in range(len(ps)):
-        total += _gauss_piece(ps[q], pe[q], pk[q], cons, n_pairs, site, px, py, from_site, t_cap,
-                              means, sigmas, weights, baseline)[0]
+        total += _gauss_piece(ps[q], pe[q], pk[q], frame, mixture)[0]
     budget = rtol * max(total, 1e-300) / (2.0 * math.pi)
     mass = mx = my = sec = 0.0
     for _ in range(100000):
         if len(ps) == 0:
             break
         s, e, k = ps.pop(), pe.pop(), pk.pop()
-        m0, err, m_x, m_y, se = _gauss_piece(s, e, k, cons, n_pairs, site, px, py, from_site,
-                                              t_cap, means, sigmas, weights, baseline)
+        m0, err, m_x, m_y, se = _gauss_piece(s, e, k, frame, mixture)
         if err <= budget * (e - s) or e - s <= 1e-10:
             mass += m0
             mx += m_x

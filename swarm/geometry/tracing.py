@@ -7,16 +7,18 @@ between vertices where the minimising constraint changes. ``build`` finds them: 
 pole, neighbour pruning with a rigorous reach bound, vertices by Illinois regula falsi between
 rays, a check that no third constraint cuts a vertex or the inside of an arc, and Gauss-Kronrod
 (7, 15) integration of the polar moments, subdivided until the error estimate meets the tolerance.
-See docs/geometry.md.
+See docs/geometry.md. ``build`` returns a ``Trace``; ``pack`` flattens it for Python.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..kernels import njit
+from ..kernels import FloatMatrix, FloatVector, IntVector, njit
 from .constraints import exit_distance, pair_value, site_interval
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 
@@ -39,9 +41,44 @@ BAD_POSITIONS = 2  # NaN or infinite positions
 BAD_RADII = 3  # NaN, infinite or negative radii
 BAD_WEIGHTS = 4  # NaN or infinite weights
 
+#: What ``build`` takes after (i, p, r, w) and before the hint, as ``cell.build_settings`` gives
+#: it: (workspace edge rows, workspace vertices (m), scale = workspace diameter (m), rays of the
+#: first pass, neighbours kept before pruning, angle offset of the rays (rad), quadrature rtol).
+TraceSettings: TypeAlias = tuple[FloatMatrix, FloatMatrix, float, int, int, float, float]
+#: ``pack``'s flat result: (floats, ints).
+PackedCell: TypeAlias = tuple[FloatVector, IntVector]
+
+
+class Trace(NamedTuple):
+    """What ``build`` returns (inside the compiled kernels; ``pack`` flattens it for Python).
+
+    status: ``OK``, ``EMPTY`` or a ``BAD_*`` code; js: the agents of the pairwise constraint
+    rows; cons (K, 4), n_pairs: the constraint rows (``constraints``); site: (x_i, y_i, r_i, w_i);
+    pole (2,) m and from_site: the pole of the rays and whether it is p_i; starts, ends (rad) and
+    which: the arcs of the boundary and their constraints; area (m^2), centroid (2,) m (uniform
+    density, NaN when empty), second (m^4, about p_i), err: the quadrature error estimate (m^2);
+    neighbors: the sorted agents whose constraints bound the cell.
+    """
+
+    status: int
+    js: IntVector
+    cons: FloatMatrix
+    n_pairs: int
+    site: FloatVector
+    pole: FloatVector
+    from_site: bool
+    starts: FloatVector
+    ends: FloatVector
+    which: IntVector
+    area: float
+    centroid: FloatVector
+    second: float
+    err: float
+    neighbors: IntVector
+
 
 @njit(cache=True)
-def check_config(p, r, w):
+def check_config(p: FloatMatrix, r: FloatVector, w: FloatVector) -> int:
     """Status code of a configuration: OK, or which argument holds a bad number."""
     for j in range(p.shape[0]):
         if not (math.isfinite(p[j, 0]) and math.isfinite(p[j, 1])):
@@ -54,7 +91,8 @@ def check_config(p, r, w):
 
 
 @njit(cache=True)
-def relaxation(cons, n_pairs, site, ws_vertices):
+def relaxation(cons: FloatMatrix, n_pairs: int, site: FloatVector,
+               ws_vertices: FloatMatrix) -> tuple[FloatVector, FloatVector]:
     """Convex polygon (m, CCW) containing the cell: S cut by one half-plane per neighbour.
 
     Outside disk j, g_ij = L(q) + 2 r_i d_i + 2 r_j d_j with L affine, and inside it g_ij is
@@ -77,7 +115,8 @@ def relaxation(cons, n_pairs, site, ws_vertices):
 
 
 @njit(cache=True)
-def _clip(xs, ys, ax, ay, bound):
+def _clip(xs: FloatVector, ys: FloatVector, ax: float, ay: float,
+          bound: float) -> tuple[FloatVector, FloatVector]:
     """Sutherland-Hodgman: the convex polygon (xs, ys) cut to a x + a y <= bound."""
     n = len(xs)
     ox = []
@@ -107,7 +146,8 @@ POLE_MARGIN = 1e-4
 
 
 @njit(cache=True)
-def _strictly_inside(x, y, cons, n_pairs, site, scale):
+def _strictly_inside(x: float, y: float, cons: FloatMatrix, n_pairs: int, site: FloatVector,
+                     scale: float) -> bool:
     """Whether (x, y) lies inside every constraint by at least POLE_MARGIN * scale (m).
 
     For a pairwise constraint the margin is tested on g_ij against a bound of its gradient at
@@ -128,7 +168,8 @@ def _strictly_inside(x, y, cons, n_pairs, site, scale):
 
 
 @njit(cache=True)
-def _centre(x, y, cons, n_pairs, site, t_cap):
+def _centre(x: float, y: float, cons: FloatMatrix, n_pairs: int, site: FloatVector,
+            t_cap: float) -> tuple[float, float]:
     """Move an inside point toward the middle of the cell: midpoints of the chords through it,
     alternately along x and y (two rounds), so that no boundary is close to the pole."""
     for rnd in range(4):
@@ -143,7 +184,8 @@ def _centre(x, y, cons, n_pairs, site, t_cap):
 
 
 @njit(cache=True)
-def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
+def choose_pole(cons: FloatMatrix, n_pairs: int, site: FloatVector, scale: float, offset: float,
+                ws_vertices: FloatMatrix) -> tuple[bool, float, float, bool]:
     """A point strictly inside the cell: p_i if it is, else another; not found if empty.
 
     Returns (found, x, y, from_site). In order: p_i itself (if at least POLE_MARGIN inside);
@@ -226,7 +268,8 @@ def choose_pole(cons, n_pairs, site, scale, offset, ws_vertices):
 
 
 @njit(cache=True)
-def apex(x0, y0, x1, y1, x2, y2, x3, y3):
+def apex(x0: float, y0: float, x1: float, y1: float, x2: float, y2: float, x3: float,
+         y3: float) -> tuple[bool, float, float, float]:
     """Apex of the triangle on chord P1 P2 whose other sides extend the chords P0 P1 and P2 P3.
 
     For a convex curve through P0, P1, P2, P3 in this order, its part between P1 and P2 lies in
@@ -255,7 +298,8 @@ def apex(x0, y0, x1, y1, x2, y2, x3, y3):
 
 
 @njit(cache=True)
-def reach_and_hull(phi, rho, px, py):
+def reach_and_hull(phi: FloatVector, rho: FloatVector, px: float,
+                   py: float) -> tuple[float, FloatMatrix]:
     """Two bounds of a convex region from exact boundary distances ``rho`` along the increasing
     angles ``phi`` around the pole (px, py) (m).
 
@@ -282,7 +326,8 @@ def reach_and_hull(phi, rho, px, py):
 
 
 @njit(cache=True)
-def _contains_all(points, site, xj, yj, rj, wj):
+def _contains_all(points: FloatMatrix, site: FloatVector, xj: float, yj: float, rj: float,
+                  wj: float) -> bool:
     """Whether pairwise region R_ij contains every point (so, being convex, their hull)."""
     if len(points) == 0:
         return False
@@ -294,7 +339,8 @@ def _contains_all(points, site, xj, yj, rj, wj):
 
 
 @njit(cache=True)
-def sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap):
+def sample_rays(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+                from_site: bool, phi: FloatVector, t_cap: float) -> FloatMatrix:
     """Exit distances (K, M) of every constraint along the rays at angles ``phi``."""
     t = np.empty((cons.shape[0], len(phi)))
     for m in range(len(phi)):
@@ -305,7 +351,9 @@ def sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap):
 
 
 @njit(cache=True)
-def vertex_angle(a, b, lo, f_lo, hi, f_hi, cons, n_pairs, site, px, py, from_site, t_cap):
+def vertex_angle(a: int, b: int, lo: float, f_lo: float, hi: float, f_hi: float,
+                 cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+                 from_site: bool, t_cap: float) -> float:
     """Angle in [lo, hi] where constraint a stops and b starts bounding the cell (rad).
 
     Illinois regula falsi on 1/T_b - 1/T_a (<= 0 at lo, >= 0 at hi): the reciprocal exit
@@ -346,7 +394,8 @@ def vertex_angle(a, b, lo, f_lo, hi, f_hi, cons, n_pairs, site, px, py, from_sit
 
 
 @njit(cache=True)
-def _insert(phi, t, new_phi, new_t, offset):
+def _insert(phi: FloatVector, t: FloatMatrix, new_phi: FloatVector, new_t: FloatMatrix,
+            offset: float) -> tuple[FloatVector, FloatMatrix]:
     """Add rays (angles normalised to [offset, offset + 2 pi)) to the sample set, sorted."""
     m, n = len(phi), len(new_phi)
     allphi = np.empty(m + n)
@@ -365,7 +414,10 @@ def _insert(phi, t, new_phi, new_t, offset):
 
 
 @njit(cache=True)
-def _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol):
+def _arcs(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+          from_site: bool, phi: FloatVector, t: FloatMatrix, t_cap: float,
+          tol: float) -> tuple[FloatVector, FloatVector, IntVector, IntVector, IntVector,
+                               FloatVector, FloatVector]:
     """Arcs between the vertices found between consecutive rays.
 
     Returns (starts, ends, which, act, sw, rv, cut): ``act`` the bounding constraint on each
@@ -387,7 +439,7 @@ def _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol):
         if act[k] != act[(k + 1) % m]:
             sw[q] = k
             q += 1
-    cut = []
+    cut: list[float] = []
     if n_sw == 0:
         starts = np.array([phi[0]])
         ends = np.array([phi[0] + TWO_PI])
@@ -425,14 +477,15 @@ def _arcs(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol):
 
 
 @njit(cache=True)
-def is_straight(k, n_pairs, cons, site):
+def is_straight(k: int, n_pairs: int, cons: FloatMatrix, site: FloatVector) -> bool:
     """Whether constraint k's boundary is a line: a workspace edge, or a pair with r_i = r_j = 0
     (the power-diagram bisector)."""
     return k >= n_pairs or (site[2] == 0.0 and cons[k, 2] == 0.0)
 
 
 @njit(cache=True)
-def _merge(phi, t, act, sw, xv, rv, bk):
+def _merge(phi: FloatVector, t: FloatMatrix, act: IntVector, sw: IntVector, xv: FloatVector,
+           rv: FloatVector, bk: IntVector) -> tuple[FloatVector, FloatVector, IntVector]:
     """Boundary points in angular order: every ray's exit point and the vertices between rays.
 
     Returns (ang, rho, seg): ``seg[k]`` is the constraint bounding the cell from point k to
@@ -456,7 +509,9 @@ def _merge(phi, t, act, sw, xv, rv, bk):
 
 
 @njit(cache=True)
-def _uncertified(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, tol_g):
+def _uncertified(ang: FloatVector, rho: FloatVector, seg: IntVector, cons: FloatMatrix,
+                 n_pairs: int, site: FloatVector, px: float, py: float, from_site: bool,
+                 t_cap: float, tol_g: float) -> FloatVector:
     """Midpoint angles of the curved segments that no constraint provably leaves alone.
 
     The boundary of convex R_A between two of its points lies in the triangle on their chord
@@ -517,7 +572,9 @@ def _uncertified(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, t
 
 
 @njit(cache=True)
-def _gk_segment(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, ox, oy):
+def _gk_segment(s: float, e: float, k: int, cons: FloatMatrix, n_pairs: int, site: FloatVector,
+                px: float, py: float, from_site: bool, t_cap: float, ox: float,
+                oy: float) -> tuple[float, float, float, float, float]:
     """Gauss-Kronrod (7, 15) polar moments of the cell between angles s and e, on constraint k.
 
     Returns (area, area_error, m1x, m1y, second). The error estimate is QUADPACK's for QK15:
@@ -555,7 +612,8 @@ def _gk_segment(s, e, k, cons, n_pairs, site, px, py, from_site, t_cap, ox, oy):
 
 
 @njit(cache=True)
-def _triangle(x1, y1, x2, y2, ox, oy):
+def _triangle(x1: float, y1: float, x2: float, y2: float, ox: float,
+              oy: float) -> tuple[float, float, float, float]:
     """Area, first moment about the pole and second moment about p_i of the triangle
     (pole, pole + P1, pole + P2), P relative to the pole; ``o`` = pole - p_i. Signed (CCW > 0)."""
     area = 0.5 * (x1 * y2 - x2 * y1)
@@ -567,7 +625,9 @@ def _triangle(x1, y1, x2, y2, ox, oy):
 
 
 @njit(cache=True)
-def _integrate(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, rtol):
+def _integrate(ang: FloatVector, rho: FloatVector, seg: IntVector, cons: FloatMatrix,
+               n_pairs: int, site: FloatVector, px: float, py: float, from_site: bool,
+               t_cap: float, rtol: float) -> tuple[float, float, float, float, float]:
     """Polar moments of the cell, segment by segment between consecutive boundary points.
 
     Straight segments are exact triangles; curved ones use Gauss-Kronrod, halved until the
@@ -658,7 +718,10 @@ def _integrate(ang, rho, seg, cons, n_pairs, site, px, py, from_site, t_cap, rto
 
 
 @njit(cache=True)
-def trace(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol, rtol, offset):
+def trace(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+          from_site: bool, phi: FloatVector, t: FloatMatrix, t_cap: float, tol: float, rtol: float,
+          offset: float) -> tuple[FloatVector, FloatVector, IntVector, float, float, float, float,
+                                  float]:
     """Arcs and polar moments of the cell from the first rays (see module docstring).
 
     Rays are added wherever a vertex or a segment is not certified, until none is left.
@@ -686,7 +749,8 @@ def trace(cons, n_pairs, site, px, py, from_site, phi, t, t_cap, tol, rtol, offs
 
 
 @njit(cache=True)
-def assemble(i, chosen, others, p, r, w, edges):
+def assemble(i: int, chosen: NDArray[np.bool_], others: IntVector, p: FloatMatrix, r: FloatVector,
+             w: FloatVector, edges: FloatMatrix) -> tuple[FloatMatrix, IntVector, int]:
     """Constraint rows (see ``constraints``) of the chosen neighbours plus the workspace edges."""
     n_pairs = 0
     for q in range(len(chosen)):
@@ -706,24 +770,25 @@ def assemble(i, chosen, others, p, r, w, edges):
 
 
 @njit(cache=True)
-def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol, hint):
+def build(i: int, p: FloatMatrix, r: FloatVector, w: FloatVector, edges: FloatMatrix,
+          ws_vertices: FloatMatrix, scale: float, n_rays: int, n_nearest: int, offset: float,
+          rtol: float, hint: IntVector) -> Trace:
     """Trace cell i of the configuration (positions p, radii r, weights w; workspace ``edges``).
 
     Neighbours are pruned: the nearest ``n_nearest`` first (or the indices in ``hint`` when it is
     not empty). Any other j is added, and the cell traced again, unless its region provably
     contains the cell traced so far: it contains the disk of radius ``reach`` (a rigorous bound
     of the cell's extent) around p_i, or the circumscribed hull of the cell
-    (``reach_and_hull``). Input numbers are checked first (``check_config``).
-    Returns (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area,
-    centroid, second, err, neighbors); site = (x_i, y_i, r_i, w_i), pole and centroid (2,).
+    (``reach_and_hull``). Input numbers are checked first (``check_config``). Returns the
+    ``Trace`` of the cell.
     """
     n = p.shape[0]
     e0 = np.empty(0)
     i0 = np.empty(0, dtype=np.int64)
     status = check_config(p, r, w)
     if status != OK:
-        return (status, i0, np.empty((0, 4)), 0, np.zeros(4), np.zeros(2), False, e0, e0, i0,
-                0.0, np.full(2, np.nan), 0.0, 0.0, i0)
+        return Trace(status, i0, np.empty((0, 4)), 0, np.zeros(4), np.zeros(2), False, e0, e0,
+                     i0, 0.0, np.full(2, np.nan), 0.0, 0.0, i0)
     site = np.array([p[i, 0], p[i, 1], r[i], w[i]])
     others = np.empty(n - 1, dtype=np.int64)
     dist = np.empty(n - 1)
@@ -749,7 +814,7 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
         chosen[:] = True
     t_cap = 4.0 * scale
     tol = 1e-9 * scale
-    phi = offset + np.arange(n_rays) * (TWO_PI / n_rays)
+    phi = offset + np.arange(n_rays, dtype=np.float64) * (TWO_PI / n_rays)
     t = np.empty((0, n_rays))
     js = i0
     n_pairs = 0
@@ -777,8 +842,8 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
             found, px, py, from_site = choose_pole(cons, n_pairs, site, scale, offset,
                                                    ws_vertices)
             if not found:
-                return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
-                        np.full(2, np.nan), 0.0, 0.0, i0)
+                return Trace(EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0,
+                             0.0, np.full(2, np.nan), 0.0, 0.0, i0)
             t = sample_rays(cons, n_pairs, site, px, py, from_site, phi, t_cap)
         if chosen.all():
             break
@@ -802,19 +867,20 @@ def build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol
     starts, ends, which, area, mx, my, sec, err = trace(cons, n_pairs, site, px, py, from_site,
                                                         phi, t, t_cap, tol, rtol, offset)
     if not area > 0.0:
-        return (EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
-                np.full(2, np.nan), 0.0, 0.0, i0)
+        return Trace(EMPTY, js, cons, n_pairs, site, np.zeros(2), from_site, e0, e0, i0, 0.0,
+                     np.full(2, np.nan), 0.0, 0.0, i0)
     bounding = np.zeros(len(js), dtype=np.bool_)
     for a in range(len(which)):
         if which[a] < n_pairs:
             bounding[which[a]] = True
     neighbors = np.sort(js[bounding])
-    return (OK, js, cons, n_pairs, site, np.array([px, py]), from_site, starts, ends, which,
-            area, np.array([px + mx / area, py + my / area]), sec, err, neighbors)
+    return Trace(OK, js, cons, n_pairs, site, np.array([px, py]), from_site, starts, ends, which,
+                 area, np.array([px + mx / area, py + my / area]), sec, err, neighbors)
 
 
-@njit(cache=True)
-def radii_on(cons, n_pairs, site, px, py, from_site, t_cap, phi, which):
+@njit(cache=True, export=True)
+def radii_on(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+             from_site: bool, t_cap: float, phi: FloatVector, which: IntVector) -> FloatVector:
     """rho (m) at the angles ``phi``, each on the arc of constraint ``which`` (same length)."""
     out = np.empty(len(phi))
     for m in range(len(phi)):
@@ -824,7 +890,9 @@ def radii_on(cons, n_pairs, site, px, py, from_site, t_cap, phi, which):
 
 
 @njit(cache=True)
-def _apex_height(a, phi0, phi1, r0, r1, cons, n_pairs, site, px, py, from_site, t_cap):
+def _apex_height(a: int, phi0: float, phi1: float, r0: float, r1: float, cons: FloatMatrix,
+                 n_pairs: int, site: FloatVector, px: float, py: float, from_site: bool,
+                 t_cap: float) -> float:
     """Height over the chord of the triangle that holds constraint a's boundary between the
     points at phi0, phi1 (distances r0, r1 from the pole); inf when it cannot be bounded."""
     w = phi1 - phi0
@@ -841,8 +909,10 @@ def _apex_height(a, phi0, phi1, r0, r1, cons, n_pairs, site, px, py, from_site, 
     return height if ok else _INF
 
 
-@njit(cache=True)
-def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, which, tol):
+@njit(cache=True, export=True)
+def polygon_points(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+                   from_site: bool, t_cap: float, starts: FloatVector, ends: FloatVector,
+                   which: IntVector, tol: float) -> FloatMatrix:
     """Points (m, CCW) on the exact boundary whose polygon is within ``tol`` of the cell.
 
     Each curved arc is bisected until the apex-triangle height of every chord, a rigorous bound
@@ -881,8 +951,8 @@ def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
                                        math.sin(pb), t_cap))
         while len(st_a) > 0:
             pa, pb, ra, rb = st_a.pop(), st_b.pop(), st_ra.pop(), st_rb.pop()
-            if pb - pa > 1e-9 and len(xs) < MAX_POLYGON_POINTS and _apex_height(a, pa, pb, ra, rb, cons, n_pairs, site, px, py,
-                                               from_site, t_cap) > tol:
+            if pb - pa > 1e-9 and len(xs) < MAX_POLYGON_POINTS and _apex_height(
+                    a, pa, pb, ra, rb, cons, n_pairs, site, px, py, from_site, t_cap) > tol:
                 pm = 0.5 * (pa + pb)
                 rm = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pm),
                                    math.sin(pm), t_cap)
@@ -905,15 +975,15 @@ def polygon_points(cons, n_pairs, site, px, py, from_site, t_cap, starts, ends, 
 
 
 @njit(cache=True)
-def pack(res):
-    """``build``'s result as two flat arrays, which cost less to hand to Python than its nine
-    arrays (``cell.unpack`` reads them back as views).
+def pack(res: Trace) -> PackedCell:
+    """A ``Trace`` as two flat arrays, which cost less to hand to Python than its nine arrays
+    (``cell.unpack`` reads them back as views).
 
     floats: area, second, err, pole (2), centroid (2), site (4), starts (A), ends (A), cons (4K);
     ints: status, n_pairs, from_site, K, A, len(js), len(neighbors), js, which, neighbors.
     """
     (status, js, cons, n_pairs, site, pole, from_site, starts, ends, which, area, centroid, sec,
-     err, neighbors) = res
+     err, neighbors) = res  # in the order of the Trace fields
     n_k, n_a, n_j, n_n = cons.shape[0], len(starts), len(js), len(neighbors)
     fl = np.empty(11 + 2 * n_a + 4 * n_k)
     fl[0], fl[1], fl[2] = area, sec, err
@@ -931,8 +1001,10 @@ def pack(res):
     return fl, it
 
 
-@njit(cache=True)
-def build_packed(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol, hint):
+@njit(cache=True, export=True)
+def build_packed(i: int, p: FloatMatrix, r: FloatVector, w: FloatVector, edges: FloatMatrix,
+                 ws_vertices: FloatMatrix, scale: float, n_rays: int, n_nearest: int,
+                 offset: float, rtol: float, hint: IntVector) -> PackedCell:
     """``build`` with its result ``pack``-ed."""
     return pack(build(i, p, r, w, edges, ws_vertices, scale, n_rays, n_nearest, offset, rtol,
                       hint))
