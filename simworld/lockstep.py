@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.agent import Agent, NeighbourTable
+from swarm.agent import Agent, NeighbourArrays
 from swarm.geometry import Workspace, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 
@@ -117,8 +117,8 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         measured = loc.measure(world.poses)
         points = offset_point(measured, pr.l)
         # One table for the whole fleet (each agent skips its own row).
-        table = NeighbourTable(ids, points, radii, published_w, published_d, np.full(n, t),
-                               [s.cell_neighbours for s in states])
+        table = NeighbourArrays(ids, points, radii, published_w, published_d, np.full(n, t),
+                                [s.cell_neighbours for s in states])
         poses_k, twists_k = measured.tolist(), twist.tolist()
         results = [agents[i].step_table(states[i], poses_k[i], twists_k[i], radii_k[i], table, t)
                    for i in range(n)]

@@ -1,7 +1,7 @@
 """One control step of one robot: the whole algorithm of the paper, pure and clock-free.
 
 Lockstep simulation, agent processes and hardware all call ``Agent.step``; nothing else decides a
-command. ``Agent.step_table`` is the same step on the columnar ``NeighbourTable`` (what the
+command. ``Agent.step_table`` is the same step on the columnar ``NeighbourArrays`` (what the
 lockstep world passes, one per control step for the whole fleet); ``step`` converts its list of
 ``Neighbour`` to one. The geometric part (steps 3 and 5) runs as one compiled call,
 ``_cell_and_command``, whose arguments come in groups (``Site``, ``NeighbourColumns``,
@@ -103,13 +103,13 @@ class Neighbour:
     neighbours: tuple[int, ...] = ()
 
 
-#: The neighbours' columns as the compiled step takes them (``NeighbourTable.columns``):
+#: The neighbours' columns as the compiled step takes them (``NeighbourArrays.columns``):
 #: (ids, positions (n, 2) m, radii m, weights m^2, deltas m^2, stamps s, offsets, reported).
 NeighbourColumns: TypeAlias = tuple[IntVector, FloatMatrix, FloatVector, FloatVector, FloatVector,
                                     FloatVector, IntVector, IntVector]
 
 
-class NeighbourTable:
+class NeighbourArrays:
     """What robot i knows of its neighbours, in arrays: what ``Agent.step_table`` reads (row k is
     one ``Neighbour``).
 
@@ -149,7 +149,7 @@ class NeighbourTable:
                                           self.deltas, self.stamps, self.offsets, self.reported)
 
     @classmethod
-    def from_neighbours(cls, neighbours: Iterable[Neighbour]) -> NeighbourTable:
+    def from_neighbours(cls, neighbours: Iterable[Neighbour]) -> NeighbourArrays:
         """The table of a sequence of ``Neighbour`` (same order)."""
         nbs = list(neighbours)
         return cls([nb.id for nb in nbs], [nb.position for nb in nbs],
@@ -228,11 +228,11 @@ class Agent:
         executed under an older command than the last one, so the pair would not belong to the
         same instant; the estimator holds this step (everything else runs)."""
         return self.step_table(state, pose, twist, radius,
-                               NeighbourTable.from_neighbours(neighbours), t, estimate)
+                               NeighbourArrays.from_neighbours(neighbours), t, estimate)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
-                   table: NeighbourTable, t: float, estimate: bool = True) -> StepResult:
-        """``step`` with the neighbours as ``NeighbourTable`` (the same algorithm, no
+                   table: NeighbourArrays, t: float, estimate: bool = True) -> StepResult:
+        """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
         cp = p.control
@@ -241,8 +241,8 @@ class Agent:
         r_i = float(radius)
         if not (math.isfinite(r_i) and r_i >= 0):
             raise ValueError(f"radius: must be finite and >= 0, got {radius!r}")
-        if not isinstance(table, NeighbourTable):
-            raise ValueError(f"table: expected a NeighbourTable, got {type(table).__name__}")
+        if not isinstance(table, NeighbourArrays):
+            raise ValueError(f"table: expected NeighbourArrays, got {type(table).__name__}")
         c, s = math.cos(th), math.sin(th)
         px, py = x + cp.l * c, y + cp.l * s
         t = float(t)
@@ -374,7 +374,7 @@ def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rh
 def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: NeighbourColumns,
                       fresh: Freshness, settings: TraceSettings, pose: Pose,
                       constants: CommandConstants, with_command: bool) -> CellAndCommand:
-    """Steps 3-5 of the agent in one compiled call, on ``NeighbourTable.columns``.
+    """Steps 3-5 of the agent in one compiled call, on ``NeighbourArrays.columns``.
 
     The cell of P (``site``) among the fresh rows, the search starting from the ids in ``prev``
     (the last cell's neighbours); its target: the centroid, else the centroid of the power cell

@@ -121,7 +121,7 @@ def test_weight_exchange_uses_the_published_deltas():
 def test_table_path_equals_the_neighbour_list_path():
     """step (a list of Neighbour) and step_table (columns, with the agent's own row) agree
     exactly, step after step, including stale rows, the weight exchange and the hint."""
-    from swarm.agent import NeighbourTable
+    from swarm.agent import NeighbourArrays
 
     a = _agent(neighbour_timeout_s=0.5)
     rng = np.random.default_rng(4)
@@ -134,7 +134,7 @@ def test_table_path_equals_the_neighbour_list_path():
                       nbs=(1,) if j % 2 else ()) for j in range(2, 8)]
         own = _nb(1, 0.0, 0.0)
         res_l = a.step(st_list, tuple(pose), (0.1, 0.2), 0.1, others, t)
-        table = NeighbourTable.from_neighbours(others[:3] + [own] + others[3:])
+        table = NeighbourArrays.from_neighbours(others[:3] + [own] + others[3:])
         res_t = a.step_table(st_table, tuple(pose), (0.1, 0.2), 0.1, table, t)
         assert (res_l.v, res_l.omega, res_l.weight, res_l.delta) == \
             (res_t.v, res_t.omega, res_t.weight, res_t.delta)
