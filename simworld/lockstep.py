@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.agent import Agent, NeighbourArrays
+from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 
-from simworld.world.dynamics import World, offset_point
+from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationError
 from swarm.mission.scenario import Scenario
 

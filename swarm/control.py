@@ -12,13 +12,16 @@ factor: its direction, and therefore the guard's constraints, are kept.
 
 Implementation: the public functions check their arguments and then call compiled, unchecked cores
 (numba, `_*_core`); `unicycle_command` checks once and runs the whole chain in one compiled call.
+Each kinematic map is written once, as its scalar core: `offset_point`, `unicycle_from_point_velocity`
+and `saturate` also take arrays (one row per robot, what the simulator passes), and run the same
+core on every row; the simulator's world kernel calls the cores too.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, TypeAlias
+from typing import Any, TypeAlias, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -106,6 +109,22 @@ def _pose3(pose: Any) -> Pose:
     return x, y, th
 
 
+def _finite_array(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    """`value` as a float array with finite values, else ValueError naming `name`."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected an array of numbers, got {value!r}") from None
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return a
+
+
+def _rows(a: NDArray[np.float64], shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``a`` broadcast to ``shape`` and flattened, C-contiguous (the layout of the row kernels)."""
+    return np.ascontiguousarray(np.broadcast_to(a, shape).reshape(-1))
+
+
 def _gain_pair(name: str, kp: Any) -> Point:
     """kp (1/s) as a per-axis pair: a scalar > 0 or a pair of values > 0."""
     if np.ndim(kp) == 0:
@@ -126,6 +145,15 @@ def _offset_point_core(x: float, y: float, th: float, l: float) -> Point:
 
 
 @njit(cache=True, export=True)
+def _offset_points(poses: FloatMatrix, l: float) -> FloatMatrix:
+    """`_offset_point_core` of every row (x, y, th) of ``poses`` (n, 3): P (n, 2) (m)."""
+    out = np.empty((poses.shape[0], 2))
+    for i in range(poses.shape[0]):
+        out[i, 0], out[i, 1] = _offset_point_core(poses[i, 0], poses[i, 1], poses[i, 2], l)
+    return out
+
+
+@njit(cache=True, export=True)
 def _coverage_core(px: float, py: float, cx: float, cy: float, kx: float, ky: float) -> Point:
     return kx * (cx - px), ky * (cy - py)
 
@@ -134,6 +162,17 @@ def _coverage_core(px: float, py: float, cx: float, cy: float, kx: float, ky: fl
 def _from_point_velocity_core(ux: float, uy: float, th: float, l: float) -> Point:
     c, s = math.cos(th), math.sin(th)
     return c * ux + s * uy, (-s * ux + c * uy) / l
+
+
+@njit(cache=True, export=True)
+def _from_point_velocities(ux: FloatVector, uy: FloatVector, th: FloatVector,
+                           l: float) -> tuple[FloatVector, FloatVector]:
+    """`_from_point_velocity_core` element by element: (v, omega) arrays."""
+    v = np.empty(len(ux))
+    omega = np.empty(len(ux))
+    for i in range(len(ux)):
+        v[i], omega[i] = _from_point_velocity_core(ux[i], uy[i], th[i], l)
+    return v, omega
 
 
 @njit(cache=True, export=True)
@@ -151,6 +190,18 @@ def _saturate_core(v: float, omega: float, v_max: float,
     if abs(omega) * scale > omega_max:
         scale = omega_max / abs(omega)
     return v * scale, omega * scale, scale
+
+
+@njit(cache=True, export=True)
+def _saturate_all(v: FloatVector, omega: FloatVector, v_max: float,
+                  omega_max: float) -> tuple[FloatVector, FloatVector, FloatVector]:
+    """`_saturate_core` element by element: (v, omega, scale) arrays."""
+    vs = np.empty(len(v))
+    ws = np.empty(len(v))
+    scale = np.empty(len(v))
+    for i in range(len(v)):
+        vs[i], ws[i], scale[i] = _saturate_core(v[i], omega[i], v_max, omega_max)
+    return vs, ws, scale
 
 
 @njit(cache=True, export=True)
@@ -273,10 +324,17 @@ def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: Flo
 
 
 def offset_point(pose: ArrayLike, l: float) -> NDArray[np.float64]:
-    """P = (x + l cos th, y + l sin th) (m) for pose (x, y, th) in (m, m, rad)."""
-    x, y, th = _pose3(pose)
+    """P = (x + l cos th, y + l sin th) (m) for pose (x, y, th) in (m, m, rad): shape (2,); or
+    for poses (..., 3), one per robot, the points (..., 2)."""
+    if np.ndim(pose) < 2:
+        x, y, th = _pose3(pose)
+        l = as_scalar("l", l, positive=True)
+        return np.array(_offset_point_core(x, y, th, l))
+    p = _finite_array("pose", pose)
+    if p.shape[-1] != 3:
+        raise ValueError(f"pose: expected shape (3,) or (..., 3), got {p.shape}")
     l = as_scalar("l", l, positive=True)
-    return np.array(_offset_point_core(x, y, th, l))
+    return _offset_points(np.ascontiguousarray(p.reshape(-1, 3)), l).reshape(p.shape[:-1] + (2,))
 
 
 def axle_centre(point: ArrayLike, theta: float, l: float) -> NDArray[np.float64]:
@@ -296,12 +354,35 @@ def coverage_velocity(point: ArrayLike, target: ArrayLike, kp: Any) -> NDArray[n
     return np.array(_coverage_core(px, py, cx, cy, kx, ky))
 
 
-def unicycle_from_point_velocity(u: ArrayLike, theta: float, l: float) -> Point:
-    """(v, omega) in (m/s, rad/s) that give P the velocity u (m/s) (eq. 14)."""
-    ux, uy = as_pair("u", u)
-    th = as_scalar("theta", theta)
+@overload
+def unicycle_from_point_velocity(u: ArrayLike, theta: float, l: float) -> Point: ...
+
+
+@overload
+def unicycle_from_point_velocity(u: ArrayLike, theta: NDArray[np.float64],
+                                 l: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+
+def unicycle_from_point_velocity(u: ArrayLike, theta: Any, l: float) -> Any:
+    """(v, omega) in (m/s, rad/s) that give P the velocity u (m/s) at heading theta (eq. 14).
+
+    For one robot u is a pair and theta a number; for many, u is (..., 2) and theta (...),
+    broadcast together, and (v, omega) are two arrays of their common shape.
+    """
+    if np.ndim(u) < 2 and np.ndim(theta) == 0:
+        ux, uy = as_pair("u", u)
+        th = as_scalar("theta", theta)
+        l = as_scalar("l", l, positive=True)
+        return _from_point_velocity_core(ux, uy, th, l)
+    uu = _finite_array("u", u)
+    if uu.ndim == 0 or uu.shape[-1] != 2:
+        raise ValueError(f"u: expected shape (..., 2), got {uu.shape}")
+    th_a = _finite_array("theta", theta)
     l = as_scalar("l", l, positive=True)
-    return _from_point_velocity_core(ux, uy, th, l)
+    shape = np.broadcast_shapes(uu.shape[:-1], th_a.shape)
+    v, omega = _from_point_velocities(_rows(uu[..., 0], shape), _rows(uu[..., 1], shape),
+                                      _rows(th_a, shape), l)
+    return v.reshape(shape), omega.reshape(shape)
 
 
 def point_velocity(v: float, omega: float, theta: float, l: float) -> NDArray[np.float64]:
@@ -313,13 +394,37 @@ def point_velocity(v: float, omega: float, theta: float, l: float) -> NDArray[np
     return np.array(_point_velocity_core(v, omega, th, l))
 
 
-def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float, float]:
-    """(v, omega, scale): both scaled by one factor scale in (0, 1] so |v| <= v_max, |omega| <= omega_max."""
-    v = as_scalar("v", v)
-    omega = as_scalar("omega", omega)
+@overload
+def saturate(v: float, omega: float, v_max: float,
+             omega_max: float) -> tuple[float, float, float]: ...
+
+
+@overload
+def saturate(v: NDArray[np.float64], omega: NDArray[np.float64], v_max: float,
+             omega_max: float) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                        NDArray[np.float64]]: ...
+
+
+def saturate(v: Any, omega: Any, v_max: float, omega_max: float) -> Any:
+    """(v, omega, scale): both scaled by one factor scale in (0, 1] so |v| <= v_max, |omega| <= omega_max.
+
+    The common factor keeps the ratio v : omega, hence the direction of P's velocity (eq. 14 is
+    linear): a saturated robot still heads for its goal, only slower. For many robots v and omega
+    are arrays (broadcast together) and so are the results.
+    """
+    if np.ndim(v) == 0 and np.ndim(omega) == 0:
+        v = as_scalar("v", v)
+        omega = as_scalar("omega", omega)
+        v_max = as_scalar("v_max", v_max, positive=True)
+        omega_max = as_scalar("omega_max", omega_max, positive=True)
+        return _saturate_core(v, omega, v_max, omega_max)
+    va = _finite_array("v", v)
+    wa = _finite_array("omega", omega)
     v_max = as_scalar("v_max", v_max, positive=True)
     omega_max = as_scalar("omega_max", omega_max, positive=True)
-    return _saturate_core(v, omega, v_max, omega_max)
+    shape = np.broadcast_shapes(va.shape, wa.shape)
+    vs, ws, scale = _saturate_all(_rows(va, shape), _rows(wa, shape), v_max, omega_max)
+    return vs.reshape(shape), ws.reshape(shape), scale.reshape(shape)
 
 
 _NO_OTHERS = np.zeros((0, 2))

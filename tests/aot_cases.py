@@ -131,6 +131,13 @@ def api_cases() -> dict[str, np.ndarray]:
                                  *control.saturate(0.3 * c, 1.0 - 0.2 * c, 0.5, 1.0)])
         out[f"n{c}"] = np.array([neuron_flow(float(rng.normal()), float(rng.normal()),
                                              float(rng.normal()), 0.05, 3000.0, 1.0)])
+        # the array forms of the kinematic maps (one row per robot, as the simulator calls them)
+        poses = rng.uniform(-7, 7, (n, 3))
+        out[f"k{c}p"] = control.offset_point(poses, 0.1)
+        out[f"k{c}u"] = np.stack(control.unicycle_from_point_velocity(rng.normal(size=(n, 2)),
+                                                                      poses[:, 2], 0.1))
+        out[f"k{c}s"] = np.stack(control.saturate(rng.normal(scale=2, size=n),
+                                                  rng.normal(scale=5, size=n), 0.65, 3.0))
     return out
 
 

@@ -232,8 +232,37 @@ def test_command_feeds_a_consistent_measurement_to_the_estimator():
         (lambda: saturate(1.0, math.nan, 0.65, 3.0), "omega"),
         (lambda: unicycle_from_point_velocity((1.0, 0.0), 0.0, -0.1), "l"),
         (lambda: point_velocity(1.0, 0.0, math.nan, 0.1), "theta"),
+        (lambda: offset_point(np.zeros((4, 2)), 0.1), "pose"),
+        (lambda: offset_point([[0.0, 0.0, 0.0], [0.0, math.inf, 0.0]], 0.1), "pose"),
+        (lambda: offset_point(np.zeros((4, 3)), 0.0), "l"),
+        (lambda: saturate(np.ones(3), np.array([1.0, math.nan, 0.0]), 0.65, 3.0), "omega"),
+        (lambda: saturate(np.ones(3), np.ones(3), 0.0, 3.0), "v_max"),
+        (lambda: unicycle_from_point_velocity(np.ones((3, 1)), np.zeros(3), 0.1), "u"),
+        (lambda: unicycle_from_point_velocity(np.ones((3, 2)), np.full(3, math.nan), 0.1), "theta"),
     ],
 )
 def test_bad_input_raises_value_error_naming_the_argument(call, name):
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_the_array_forms_run_the_one_robot_maps_on_every_row():
+    """offset_point, unicycle_from_point_velocity and saturate over many robots (the simulator's
+    calls) give, bit for bit, what they give for each robot alone; shapes broadcast."""
+    rng = np.random.default_rng(5)
+    poses = rng.uniform(-8.0, 8.0, (4, 5, 3))
+    pts = offset_point(poses, 0.13)
+    assert pts.shape == (4, 5, 2)
+    for idx in np.ndindex(4, 5):
+        assert np.array_equal(pts[idx], offset_point(tuple(poses[idx].tolist()), 0.13))
+    u, th = rng.normal(size=(7, 2)), rng.uniform(-4.0, 4.0, 7)
+    v, omega = unicycle_from_point_velocity(u, th, 0.2)
+    assert [(a, b) for a, b in zip(v.tolist(), omega.tolist())] == \
+        [unicycle_from_point_velocity(u[k], th[k], 0.2) for k in range(7)]
+    v1, omega1 = unicycle_from_point_velocity(u[2], th, 0.2)  # one velocity, many headings
+    assert v1.shape == (7,) and v1[2] == v[2] and omega1[2] == omega[2]
+    vs, ws = rng.normal(scale=2.0, size=50), rng.normal(scale=6.0, size=50)
+    out = saturate(vs, ws, 0.65, 3.0)
+    assert [tuple(col) for col in np.column_stack(out).tolist()] == \
+        [saturate(a, b, 0.65, 3.0) for a, b in zip(vs.tolist(), ws.tolist())]
+    assert np.all((out[2] > 0.0) & (out[2] <= 1.0)) and np.sum(out[2] < 1.0) > 25  # most saturate

@@ -1,4 +1,6 @@
-"""Tests of simworld.world.dynamics: exact unicycle integration, eq. 14, the actuation gain, limits."""
+"""Tests of simworld.world.dynamics: exact unicycle integration, eq. 14, the actuation gain, limits
+(the kinematic maps it shares with the robot, over arrays of robots: swarm.control's, and
+swarm.angles.wrap_angle)."""
 
 from __future__ import annotations
 
@@ -12,16 +14,25 @@ from simworld.world.dynamics import (
     actuate,
     apply_actuation_gain,
     integrate_unicycle,
-    offset_point,
     offset_velocity,
-    saturate,
     step_poses,
     substep_count,
-    unicycle_command,
 )
 from swarm.angles import wrap_angle
+from swarm.control import _saturate_core, offset_point, saturate, unicycle_from_point_velocity
 
 L = 0.1
+
+
+def unicycle_command(poses, u, l):
+    """Eq. 14 for every robot: (v, omega) rows from the velocities u of P."""
+    return np.stack(unicycle_from_point_velocity(u, np.asarray(poses)[..., 2], l), axis=-1)
+
+
+def saturate_rows(commands, v_max, omega_max):
+    """``saturate`` of (v, omega) rows."""
+    v, omega, _ = saturate(commands[..., 0], commands[..., 1], v_max, omega_max)
+    return np.stack([v, omega], axis=-1)
 
 
 def _angle_diff(a, b):
@@ -125,13 +136,14 @@ def test_offset_point_and_eq14_are_inverse(random_case):
     # eq. 14 written out for one robot
     th = poses[5, 2]
     m = np.array([[math.cos(th), math.sin(th)], [-math.sin(th) / L, math.cos(th) / L]])
-    assert np.allclose(unicycle_command(poses[5], u[5], L), m @ u[5])
+    assert np.allclose(unicycle_from_point_velocity(u[5], poses[5, 2], L), m @ u[5])
 
 
 def test_offset_velocity_is_derivative_of_offset_point(random_case):
     poses, commands = random_case
     h = 1e-6
-    fd = (offset_point(integrate_unicycle(poses, commands, h), L) - offset_point(integrate_unicycle(poses, commands, -h), L)) / (2 * h)
+    fd = (offset_point(integrate_unicycle(poses, commands, h), L)
+          - offset_point(integrate_unicycle(poses, commands, -h), L)) / (2 * h)
     assert np.allclose(fd, offset_velocity(poses, commands, L), atol=1e-8)
 
 
@@ -164,7 +176,7 @@ def test_world_p_velocity_is_k_times_commanded_over_a_short_step():
 
 def test_isotropic_gain_is_exact_whatever_the_physics_rate(random_case):
     poses, commands = random_case
-    commands = saturate(commands, 0.5, 2.0)  # stay inside the limits for a clean comparison
+    commands = saturate_rows(commands, 0.5, 2.0)  # stay inside the limits for a clean comparison
     gains = np.full((len(poses), 2), 0.7)
     coarse = World(poses, gains, l=L, physics_hz=1.0)
     fine = World(poses, gains, l=L, physics_hz=1000.0)
@@ -201,7 +213,7 @@ def test_saturate_respects_limits_and_keeps_p_direction(random_case):
     commands = sign * np.column_stack([rng.uniform(0.0, 3.0, n), rng.uniform(0.0, 12.0, n)])
     commands[::2, 0] = sign[::2, 0] * rng.uniform(0.7, 3.0, len(commands[::2]))  # v over its limit
     commands[1::2, 1] = sign[1::2, 1] * rng.uniform(3.2, 12.0, len(commands[1::2]))  # omega over
-    out = saturate(commands, 0.65, math.pi)
+    out = saturate_rows(commands, 0.65, math.pi)
     assert np.all(np.abs(out[:, 0]) <= 0.65 + 1e-15) and np.all(np.abs(out[:, 1]) <= math.pi + 1e-15)
     # every one of these commands exceeds a limit, so one limit is active after saturation
     assert np.all((np.isclose(np.abs(out[:, 0]), 0.65)) | np.isclose(np.abs(out[:, 1]), math.pi))
@@ -210,8 +222,9 @@ def test_saturate_respects_limits_and_keeps_p_direction(random_case):
     cross = u_in[:, 0] * u_out[:, 1] - u_in[:, 1] * u_out[:, 0]
     assert np.allclose(cross, 0.0, atol=1e-12) and np.all(np.einsum("ij,ij->i", u_in, u_out) > 0)
     small = np.array([[0.3, -1.0], [-0.65, math.pi], [0.0, 0.0]])
-    assert np.array_equal(saturate(small, 0.65, math.pi), small)
-    assert np.array_equal(saturate(commands, math.inf, math.inf), commands)
+    assert np.array_equal(saturate_rows(small, 0.65, math.pi), small)
+    # no limits (as the world allows them)
+    assert all(_saturate_core(v, w, math.inf, math.inf) == (v, w, 1.0) for v, w in commands.tolist())
 
 
 def test_world_executes_within_limits_after_the_gain():

@@ -101,7 +101,7 @@ def test_declared_signatures_are_what_the_jit_compiles():
     # grouped arguments among them: the neighbour columns, the control constants, pairs
     assert {"swarm.agent._cell_and_command", "swarm.agent._table_command",
             "swarm.control._command_core", "swarm.estimation.neuron._flow_pair",
-            "swarm.geometry.density._gauss_moments"} <= seen
+            "swarm.geometry.density._gauss_moments", "swarm.control._offset_points"} <= seen
     assert len(seen) >= 12
 
 

@@ -119,7 +119,7 @@ class LiveState:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
         from swarm.geometry import gpvd_cells
 
-        from simworld.world.dynamics import offset_point
+        from swarm.control import offset_point
 
         pts = offset_point(self.sc.poses(), self.sc.params.l)
         gpvd_cells(pts, np.asarray(self.sc.radii(), dtype=float), np.zeros(len(self.ids)),

@@ -22,7 +22,7 @@ from swarm import wire
 from swarm.agent import Agent
 from swarm.geometry import gpvd_cells, workspace_mass
 
-from simworld.world.dynamics import offset_point
+from swarm.control import offset_point
 from simworld.lockstep import FRAME_TOL, Recording
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario

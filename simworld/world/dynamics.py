@@ -9,8 +9,8 @@ omega_c)``, which by eq. 14 corresponds to the commanded velocity of the offset 
 ``u = R(theta) [v_c, l omega_c]`` (the inverse of eq. 14). The robot's actuation scales that velocity
 per WORLD axis by its true gain ``K = diag(kx, ky)``, so P actually moves with ``K u``; eq. 14 maps
 ``K u`` back to the wheel-level ``(v_a, omega_a)`` the robot executes, which is finally saturated to
-the robot's physical limits (:func:`saturate`, a common factor on ``v`` and ``omega`` so that P keeps
-its direction and only slows down). Without saturation, at every instant
+the robot's physical limits (``swarm.control.saturate``, a common factor on ``v`` and ``omega`` so
+that P keeps its direction and only slows down). Without saturation, at every instant
 
     pdot_P = K R(theta) [v_c, l omega_c],
 
@@ -24,7 +24,10 @@ an anisotropic gain the physics rate sets how closely the piecewise-constant hea
 continuous model above.
 
 The vectorised functions below are the reference formulas; :func:`step_poses` and :meth:`World.step`
-run the same arithmetic, in the same order, in one compiled kernel over robots and sub-steps.
+run the same arithmetic, in the same order, in one compiled kernel over robots and sub-steps. The
+kinematic maps the robot side has too are not written again here: the offset point, eq. 14 and the
+saturation are ``swarm.control``'s (its compiled cores in the kernel), the wrap of headings is
+``swarm.angles.wrap_angle``.
 """
 
 from __future__ import annotations
@@ -33,9 +36,17 @@ import math
 import operator
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from swarm.angles import wrap_angle
-from swarm.kernels import njit
+from swarm.control import (
+    _from_point_velocity_core,
+    _saturate_core,
+    offset_point,
+    saturate,
+    unicycle_from_point_velocity,
+)
+from swarm.kernels import FloatMatrix, njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
 
 _SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error < a^4/120 < 1e-17)
@@ -44,14 +55,14 @@ _SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error
 _wrap_angle = njit(cache=True)(wrap_angle)
 
 
-def _sin_over(a: np.ndarray) -> np.ndarray:
+def _sin_over(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """sin(a) / a, equal to 1 at a = 0 and free of 0/0 near it."""
     small = np.abs(a) < _SERIES_BELOW
     safe = np.where(small, 1.0, a)
     return np.where(small, 1.0 - a * a / 6.0, np.sin(safe) / safe)
 
 
-def integrate_unicycle(poses, commands, dt: float) -> np.ndarray:
+def integrate_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
     """Poses after holding ``(v, omega)`` constant for ``dt`` seconds, integrated exactly.
 
     Solves x' = v cos th, y' = v sin th, th' = omega in closed form: the robot moves along the
@@ -73,14 +84,7 @@ def integrate_unicycle(poses, commands, dt: float) -> np.ndarray:
     return out
 
 
-def offset_point(poses, l: float) -> np.ndarray:
-    """The offset point P = (x + l cos th, y + l sin th), ``l`` metres ahead of the axle (m)."""
-    p = np.asarray(poses, dtype=float)
-    th = p[..., 2]
-    return np.stack([p[..., 0] + l * np.cos(th), p[..., 1] + l * np.sin(th)], axis=-1)
-
-
-def offset_velocity(poses, commands, l: float) -> np.ndarray:
+def offset_velocity(poses: ArrayLike, commands: ArrayLike, l: float) -> NDArray[np.float64]:
     """World-frame velocity of P produced by ``(v, omega)`` (m/s): the inverse of eq. 14.
 
     ``pdot = R(th) [v, l omega]``, i.e. ``(v cos th - l omega sin th, v sin th + l omega cos th)``.
@@ -93,45 +97,25 @@ def offset_velocity(poses, commands, l: float) -> np.ndarray:
     return np.stack([v * cos - lw * sin, v * sin + lw * cos], axis=-1)
 
 
-def unicycle_command(poses, p_velocity, l: float) -> np.ndarray:
-    """Wheel-level ``(v, omega)`` that gives P the world-frame velocity ``p_velocity`` (eq. 14)."""
-    p = np.asarray(poses, dtype=float)
-    u = np.asarray(p_velocity, dtype=float)
-    th = p[..., 2]
-    cos, sin = np.cos(th), np.sin(th)
-    ux, uy = u[..., 0], u[..., 1]
-    return np.stack([cos * ux + sin * uy, (-sin * ux + cos * uy) / l], axis=-1)
-
-
-def apply_actuation_gain(poses, commands, gains, l: float) -> np.ndarray:
+def apply_actuation_gain(poses: ArrayLike, commands: ArrayLike, gains: ArrayLike, l: float) -> NDArray[np.float64]:
     """Wheel-level ``(v, omega)`` actually executed for the command, before saturation.
 
     The command's P velocity (inverse of eq. 14) is scaled per world axis by ``gains = (kx, ky)``
     and mapped back by eq. 14, so the executed motion gives P the velocity ``K u`` (eqs. 16-21).
     """
     u = offset_velocity(poses, commands, l)
-    return unicycle_command(poses, np.asarray(gains, dtype=float) * u, l)
+    theta = np.asarray(poses, dtype=float)[..., 2]
+    v, omega = unicycle_from_point_velocity(np.asarray(gains, dtype=float) * u, theta, l)
+    return np.stack([v, omega], axis=-1)
 
 
-def saturate(commands, v_max: float, omega_max: float) -> np.ndarray:
-    """Commands scaled by one factor per robot so that |v| <= v_max and |omega| <= omega_max.
-
-    A common factor keeps the ratio v : omega, hence the direction of P's velocity (eq. 14 is
-    linear): a saturated robot still heads for its goal, only slower. Limits may be ``inf``.
-    """
-    c = np.asarray(commands, dtype=float)
-    av, aw = np.abs(c[..., 0]), np.abs(c[..., 1])
-    scale = np.ones_like(av)
-    over_v = av > v_max
-    over_w = aw > omega_max
-    scale = np.where(over_v, v_max / np.where(over_v, av, 1.0), scale)
-    scale = np.minimum(scale, np.where(over_w, omega_max / np.where(over_w, aw, 1.0), 1.0))
-    return c * scale[..., None]
-
-
-def actuate(poses, commands, gains, l: float, v_max: float, omega_max: float) -> np.ndarray:
+def actuate(
+    poses: ArrayLike, commands: ArrayLike, gains: ArrayLike, l: float, v_max: float, omega_max: float
+) -> NDArray[np.float64]:
     """Executed ``(v, omega)``: the true gain applied to the command, then the physical limits."""
-    return saturate(apply_actuation_gain(poses, commands, gains, l), v_max, omega_max)
+    executed = apply_actuation_gain(poses, commands, gains, l)
+    v, omega, _ = saturate(executed[..., 0], executed[..., 1], v_max, omega_max)
+    return np.stack([v, omega], axis=-1)
 
 
 def substep_count(dt: float, physics_hz: float) -> int:
@@ -140,7 +124,18 @@ def substep_count(dt: float, physics_hz: float) -> int:
 
 
 @njit(cache=True)
-def _step_kernel(poses, commands, gains, h, substeps, l, v_max, omega_max, out_poses, out_executed):
+def _step_kernel(
+    poses: FloatMatrix,
+    commands: FloatMatrix,
+    gains: FloatMatrix,
+    h: float,
+    substeps: int,
+    l: float,
+    v_max: float,
+    omega_max: float,
+    out_poses: FloatMatrix,
+    out_executed: FloatMatrix,
+) -> None:
     """Per robot, ``substeps`` times: :func:`actuate` then :func:`integrate_unicycle` over ``h`` s.
 
     Same operations as the vectorised functions, scalar by scalar; ``out_*`` may alias the inputs.
@@ -156,19 +151,9 @@ def _step_kernel(poses, commands, gains, h, substeps, l, v_max, omega_max, out_p
             lw = l * w_c
             ux = kx * (v_c * cos - lw * sin)
             uy = ky * (v_c * sin + lw * cos)
-            v = cos * ux + sin * uy
-            w = (-sin * ux + cos * uy) / l
+            v, w = _from_point_velocity_core(ux, uy, th, l)
             # saturate: one common factor
-            av, aw = abs(v), abs(w)
-            scale = 1.0
-            if av > v_max:
-                scale = v_max / av
-            if aw > omega_max:
-                s_w = omega_max / aw
-                if not scale <= s_w:  # np.minimum(scale, s_w)
-                    scale = s_w
-            v = v * scale
-            w = w * scale
+            v, w, _ = _saturate_core(v, w, v_max, omega_max)
             # integrate_unicycle: the chord of the arc along the mid-step heading
             half = 0.5 * w * h
             if abs(half) < _SERIES_BELOW:
@@ -192,16 +177,16 @@ def _kernel_array(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def step_poses(
-    poses,
-    commands,
-    gains,
+    poses: ArrayLike,
+    commands: ArrayLike,
+    gains: ArrayLike,
     dt: float,
     *,
     l: float,
     v_max: float = TURTLEBOT2_V_MAX,
     omega_max: float = TURTLEBOT2_OMEGA_MAX,
     substeps: int = 1,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Poses after holding ``commands`` for ``dt`` s, and the (v, omega) executed in the last sub-step.
 
     The period is cut into ``substeps`` equal parts; in each, :func:`actuate` maps the held command
@@ -243,8 +228,8 @@ class World:
 
     def __init__(
         self,
-        poses,
-        gains,
+        poses: ArrayLike,
+        gains: ArrayLike,
         *,
         l: float,
         v_max: float = TURTLEBOT2_V_MAX,
@@ -307,7 +292,7 @@ class World:
         """True velocities of P during the last physics sub-step, at the current heading (m/s)."""
         return offset_velocity(self._poses, self._executed, self.l)
 
-    def step(self, commands, dt: float) -> np.ndarray:
+    def step(self, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Hold ``commands`` ``(n, 2)`` of (v, omega) for ``dt`` s; return the new true poses.
 
         The period runs as :func:`substep_count` sub-steps at about ``physics_hz``.
