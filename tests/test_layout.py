@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -99,7 +100,16 @@ def test_a_regular_install_then_an_editable_one_imports_the_project(tmp_path):
     env.pop("PYTHONPATH", None)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    subprocess.run(pip + [str(ROOT)], check=True, env=env, cwd=elsewhere, timeout=600)
+    # The regular install builds from a copy of the tracked files: a build in the clone would
+    # leave build/ behind in it.
+    source = tmp_path / "source"
+    tracked = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True,
+                             check=True).stdout.decode().split("\0")
+    for rel in filter(None, tracked):
+        if (ROOT / rel).is_file():
+            (source / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, source / rel)
+    subprocess.run(pip + [str(source)], check=True, env=env, cwd=elsewhere, timeout=600)
     site = _site_packages_of(venv)
     run = [py, "-c", "import numpy as np; from swarm.geometry import gpvd_cell, Workspace;"
            "c = gpvd_cell(0, np.array([[2.0, 2.0], [7.0, 3.0]]), np.array([0.1, 0.1]),"

@@ -114,7 +114,7 @@ class LiveState:
 
     def warm_up(self) -> None:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
-        from simworld.world.dynamics import offset_point
+        from swarm.control import offset_point
         from swarm.geometry import gpvd_cells
 
         pts = offset_point(self.sc.poses(), self.sc.params.l)

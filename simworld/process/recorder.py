@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 
 from simworld.lockstep import FRAME_TOL, Recording
-from simworld.world.dynamics import offset_point
 from swarm import wire
 from swarm.agent import Agent
+from swarm.control import offset_point
 from swarm.geometry import gpvd_cells, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
