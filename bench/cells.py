@@ -215,14 +215,14 @@ def main(argv=None) -> int:
 
     # reference self-check: halve the leaf on a few cells; exact polygons for r = 0
     self_diff_a = self_diff_c = 0.0
-    for cat, n, i, P, R, W, m in refs_checked[:: max(1, len(refs_checked) // (6 if quick else 16))]:
+    for _cat, _n, i, P, R, W, m in refs_checked[:: max(1, len(refs_checked) // (6 if quick else 16))]:
         m2 = ref.cell_moments(i, P, R, W, HP, leaf_abs=ref_kw["leaf_abs"] / 2,
                               leaf_rel=ref_kw["leaf_rel"] / 2, sub=4)
         if m.mass > 0:
             self_diff_a = max(self_diff_a, abs(m2.mass - m.mass) / m.mass)
             self_diff_c = max(self_diff_c, float(np.linalg.norm(m2.centroid - m.centroid)))
     exact_a = exact_c = 0.0
-    for cat, n, i, P, R, W, m in refs_checked:
+    for cat, _n, i, P, _R, W, m in refs_checked:
         if cat in ("power", "voronoi") and m.mass > 0:
             poly = ref.power_cells(P, W, HP)[i]
             exact_a = max(exact_a, abs(poly.area - m.mass) / poly.area)

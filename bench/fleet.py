@@ -105,7 +105,7 @@ class Sampler:
         self.t_last = now
 
 
-def run_fleet(sc, ref: str, duration: float, out: Path) -> tuple[dict, Sampler]:
+def run_sampled_fleet(sc, ref: str, duration: float, out: Path) -> tuple[dict, Sampler]:
     sampler = Sampler()
     fleet = Fleet(sc, ref, out, duration_s=duration, mcap=False, progress=sampler,
                   say=lambda text: print(f"  fleet: {text}", flush=True))
@@ -204,7 +204,7 @@ def main() -> int:
     sc = load_scenario("paper-15")
     print(f"1. paper-15, 15 agents + world, 20 Hz, {args.duration:g} s real time "
           f"(CPU: {os.cpu_count()} cores)")
-    summary, sampler = run_fleet(sc, "paper-15", args.duration, tmp / "plain")
+    summary, sampler = run_sampled_fleet(sc, "paper-15", args.duration, tmp / "plain")
     f = loop_figures(summary, sampler)
     print(f"  periods {f['periods']}, misses {f['misses']}; gossip p50 {f['p50_ms']:.2f} ms; "
           f"RSS per agent median {f['rss_median_mb']:.0f} MB (private dirty "
@@ -247,7 +247,7 @@ def main() -> int:
     # one than the lockstep world; turtlebot-2's equilibrium is unique.
     tb = load_scenario("turtlebot-2")
     print(f"2b. turtlebot-2 (2 robots, one equilibrium): fleet and lockstep, {tb.duration_s:g} s")
-    summary_t, _ = run_fleet(tb, "turtlebot-2", tb.duration_s, tmp / "turtlebot-2")
+    summary_t, _ = run_sampled_fleet(tb, "turtlebot-2", tb.duration_s, tmp / "turtlebot-2")
     rec_t = run_lockstep(tb)
     pos_t = np.array([a["position"] for a in summary_t["agents"]])
     ratio_t = np.array([a["region_ratio"] for a in summary_t["agents"]])
@@ -262,7 +262,7 @@ def main() -> int:
         extra = f'\n[[faults]]\nkind = "kill"\nat_s = {at!r}\nrobot = 8\n'
         path = scenario_file(sc, tmp, "paper-15", extra)
         ksc = replace(sc, faults=(ProcessFault("kill", at, 8),))
-        summary_k, _ = run_fleet(ksc, str(path), args.duration, tmp / "kill")
+        summary_k, _ = run_sampled_fleet(ksc, str(path), args.duration, tmp / "kill")
         (o,) = summary_k["fleet"]["fault_outcomes"]
         print(f"  outcome: {o}")
         ok &= check("every other agent drops the dead one", o["detect_s"] if o["detect_s"]
@@ -279,7 +279,7 @@ def main() -> int:
             for r in ssc.robots) + "]\n"
         path = scenario_file(ssc, tmp, "paper-15", robots_toml=robots)
         print(f"4. stretch: 50 agents at 10 Hz, {args.duration:g} s")
-        summary_s, sampler_s = run_fleet(load_scenario(path), str(path), args.duration,
+        summary_s, sampler_s = run_sampled_fleet(load_scenario(path), str(path), args.duration,
                                          tmp / "stretch")
         g = loop_figures(summary_s, sampler_s)
         print(f"  periods {g['periods']}, misses {g['misses']}; gossip p50 {g['p50_ms']:.2f} ms, "

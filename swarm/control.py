@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, TypeAlias, overload
+from typing import Any, SupportsFloat, TypeAlias, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,7 +48,9 @@ class ControlParams:
 
     def __post_init__(self) -> None:
         if np.ndim(self.kp) == 0:
-            object.__setattr__(self, "kp", as_scalar("kp", self.kp, positive=True))
+            # np.ndim() == 0 does not narrow the union for mypy; as_scalar checks the value.
+            object.__setattr__(self, "kp", as_scalar("kp", cast("SupportsFloat", self.kp),
+                                                     positive=True))
         else:
             k = as_vector2("kp", self.kp)
             if np.any(k <= 0.0):

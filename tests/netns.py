@@ -79,7 +79,7 @@ class Lab:
     def root_address(self) -> str | None:
         return None if self.root_host is None else self.address(self.root_host)
 
-    def __enter__(self) -> "Lab":
+    def __enter__(self) -> Lab:
         try:
             ip("netns", "add", self.hub)
             self.made.append(self.hub)

@@ -22,13 +22,12 @@ import math
 import os
 import zlib
 
+import geometry_reference as ref
 import numpy as np
 import pytest
 import shapely
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-
-import geometry_reference as ref
 
 geo = pytest.importorskip("swarm.geometry")
 Workspace = geo.Workspace

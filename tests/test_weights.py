@@ -32,7 +32,8 @@ def ring_with_chords(n: int) -> np.ndarray:
     return adj
 
 
-def run_fleet(w0, k_hat, adj, dt, steps, params=WeightParams(), masses=None):
+def simulate_weights(w0, k_hat, adj, dt, steps, params=None, masses=None):
+    params = WeightParams() if params is None else params
     w, rate = np.asarray(w0, dtype=float), None
     for _ in range(steps):
         w, rate = fleet_weight_step(w, rate, k_hat, adj, dt, params, masses)
@@ -122,7 +123,7 @@ def test_corollary_1_deltas_agree_and_weight_gaps_match_performance_gaps(law, dt
     k_hat[3] = [1.2, 1.0]
     w0 = rng.normal(scale=0.3, size=n)
     masses = rng.uniform(0.8, 2.0, size=n)
-    w = run_fleet(w0, k_hat, adj, dt, steps=int(round(150 / dt)), params=WeightParams(law=law), masses=masses)
+    w = simulate_weights(w0, k_hat, adj, dt, steps=int(round(150 / dt)), params=WeightParams(law=law), masses=masses)
     f = np.linalg.norm(k_hat, axis=1)
     delta = w - f
     assert np.ptp(delta) < 1e-6  # all deltas equal
@@ -140,7 +141,7 @@ def test_long_steps_converge_where_the_plain_trapezoid_would_not():
     k_hat = np.array([[1.0, 1.0], [0.5, 0.5]])
     f = np.linalg.norm(k_hat, axis=1)
     for dt in (0.1, 4.5, 5.5):
-        w = run_fleet([1.0, -1.0], k_hat, adj, dt=dt, steps=4000 if dt < 1 else 400)
+        w = simulate_weights([1.0, -1.0], k_hat, adj, dt=dt, steps=4000 if dt < 1 else 400)
         assert np.ptp(w - f) < 1e-6
 
 
@@ -171,7 +172,8 @@ def test_pierson_with_an_empty_cell_uses_the_mass_floor():
         (lambda: fleet_weight_step([0.0, 0.0], None, np.ones((2, 2)), np.zeros((2, 2)), math.nan), "dt"),
         (lambda: fleet_weight_step([0.0, math.nan], None, np.ones((2, 2)), np.zeros((2, 2)), 0.1), "w"),
         (
-            lambda: fleet_weight_step([0.0, 0.0], None, np.ones((2, 2)), np.zeros((2, 2)), 0.1, WeightParams(law="pierson")),
+            lambda: fleet_weight_step([0.0, 0.0], None, np.ones((2, 2)), np.zeros((2, 2)), 0.1,
+                                      WeightParams(law="pierson")),
             "masses",
         ),
         (lambda: fleet_weight_step([0.0, 0.0], [0.0], np.ones((2, 2)), np.zeros((2, 2)), 0.1), "prev_rate"),

@@ -6,7 +6,6 @@ objects of a scenario come from :mod:`swarm.mission.build`, which imports the nu
 this package's face does not, so that reading a scenario stays cheap.
 """
 
-from swarm.mission.scenario import (Scenario, bundled_scenarios, load_scenario, parse_scenario,
-                                    resolve_scenario)
+from swarm.mission.scenario import Scenario, bundled_scenarios, load_scenario, parse_scenario, resolve_scenario
 
 __all__ = ["Scenario", "bundled_scenarios", "load_scenario", "parse_scenario", "resolve_scenario"]
