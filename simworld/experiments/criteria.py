@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import math
 
-from simworld.experiments.runner import COST_TOL
 from simworld.experiments.suite import Run
 
+#: Relative final-cost tolerance against the fault-free run of the same seed.
+COST_TOL = 0.05
 #: Loss probability and latency (s) up to which the final cost must be within COST_TOL; beyond,
 #: the cost is reported as a curve, not judged.
 LOSS_TARGET = 0.30

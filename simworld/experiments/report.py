@@ -14,8 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-from simworld.experiments.criteria import COMMON, JITTER_TARGET_S, LATENCY_TARGET_S, LOSS_TARGET, SERIAL_LIMIT_MS, TEXT
-from simworld.experiments.runner import COST_TOL, FINAL_WINDOW_S, coverage_series
+from simworld.experiments.criteria import (
+    COMMON,
+    COST_TOL,
+    JITTER_TARGET_S,
+    LATENCY_TARGET_S,
+    LOSS_TARGET,
+    SERIAL_LIMIT_MS,
+    TEXT,
+)
+from simworld.experiments.runner import FINAL_WINDOW_S, coverage_series
 
 _ORDER = ("none", "loss", "latency", "jitter", "partition", "kill", "freeze", "restart",
           "duplicate_id", "spoof", "nan_state", "flood", "serial_loss")

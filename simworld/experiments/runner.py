@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from simworld.experiments.criteria import COST_TOL, judge
 from simworld.experiments.suite import Run, Suite, expand, fault_tables
 from simworld.fleet.fault_metrics import RECONVERGED_M
 from swarm.tomlw import dumps
 
-#: Relative final-cost tolerance against the fault-free run of the same seed.
-COST_TOL = 0.05
 #: The final cost is the mean of the recorded cost over this last stretch of the run (s).
 FINAL_WINDOW_S = 1.0
 
@@ -226,7 +225,6 @@ def kill_reconverge_time(ts, run: Run, detect_s: float | None) -> float | None:
 
 def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list[dict]:
     """Add the baseline comparisons and the verdicts to every row (in place; returned)."""
-    from simworld.experiments.criteria import judge
 
     base = {r["seed_index"]: r for r in rows if r["fault"] == "none" and "raw" in r}
     for row in rows:
