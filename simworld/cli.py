@@ -2,8 +2,9 @@
 
 ``simworld run SCENARIO`` simulates one scenario and writes its outputs; ``simworld compare
 SCENARIO`` runs the hnn and base estimators on the same seed; ``simworld report SCENARIO ...
---docs docs/results.md`` regenerates the results section of the docs. Bad input exits with
-status 2 and one line on stderr.
+--docs docs/results.md`` regenerates the results section of the docs; ``simworld summary OUT``
+prints the summary of a run folder and says when that run was cut short (exit 1). Bad input
+exits with status 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=None,
                      help="output folder of the runs (default out/report)")
     _common(rep)
+    smy = sub.add_parser("summary", help="print the summary of a run folder (simworld run or "
+                         "fleet); exit 1 when the run was cut short or wrote no summary")
+    smy.add_argument("out", type=Path, help="the run's output folder (or its summary.json)")
     srv = sub.add_parser("serve", help="the world's physics as a process on the fleet's Zenoh "
                          "network (the simulated robots' drive layer)")
     srv.add_argument("scenario", help="bundled scenario name or a .toml path")
@@ -124,19 +128,53 @@ def _fmt(v: float | None) -> str:
     return "not settled" if v is None else f"{v:.2f} s"
 
 
+def _num(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
 def _print_run(result) -> None:
-    s = result.summary
+    print_run_summary(result.summary, result.out_dir)
+
+
+def print_run_summary(s: dict, out) -> None:
+    """The few lines a user reads after a lockstep run."""
     st = s["settling_time_s"]
     r1 = s["robot1_ratio_over_others"]
     paper = "" if r1["paper"] is None else f" (paper {r1['paper']:.2f})"
-    value = "-" if r1["value"] is None else f"{r1['value']:.3f}"
     print(f"{s['scenario']} ({s['estimator']}): {s['sim_time_s']:g} s simulated in "
-          f"{s['wall_time_s']:.1f} s")
+          f"{_num(s['wall_time_s'], '.1f')} s")
     print(f"settling: position {_fmt(st['position'])}, estimate {_fmt(st['estimate'])}, "
           f"weights {_fmt(st['weights'])}")
-    print(f"final cost {s['final_cost']:.4g}, neutral region {s['neutral_region_ratio']:.4f}, "
-          f"agent {r1['agent_id']} / others {value}{paper}")
-    print(f"outputs: {result.out_dir}")
+    print(f"final cost {_num(s['final_cost'], '.4g')}, neutral region "
+          f"{_num(s['neutral_region_ratio'], '.4f')}, agent {r1['agent_id']} / others "
+          f"{_num(r1['value'], '.3f')}{paper}")
+    print(f"outputs: {out}")
+
+
+def _summary(args) -> int:
+    """``simworld summary OUT``: print a run folder's summary; 1 when the run was cut short."""
+    from simworld.outputs.report.files import IncompleteRunError, read_summary
+    from simworld.outputs.report.summary import summary_gaps
+
+    try:
+        s = read_summary(args.out)
+    except IncompleteRunError as exc:
+        print(f"simworld summary: {exc}", file=sys.stderr)
+        return 1
+    folder = args.out.parent if args.out.is_file() else args.out
+    gaps = summary_gaps(s)
+    try:
+        if isinstance(s.get("fleet"), dict):
+            print_fleet_summary(s, folder)
+        else:
+            print_run_summary(s, folder)
+    except (KeyError, TypeError, ValueError):  # a summary too incomplete to print
+        pass
+    if gaps:
+        print(f"simworld summary: {folder}: the run was cut short: " + "; ".join(gaps),
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def _serve(args) -> int:
@@ -182,6 +220,7 @@ def _inject(args) -> int:
 def _fleet(args, progress: bool) -> int:
     from simworld import run as runs
     from simworld.fleet.launcher import Fleet, FleetError
+    from simworld.outputs.report.summary import summary_gaps
 
     sc = runs.load(args.scenario)
     runs.check_request(args.estimator, args.duration)
@@ -199,7 +238,10 @@ def _fleet(args, progress: bool) -> int:
         print(f"simworld fleet: error: {exc}", file=sys.stderr)
         return 1
     print_fleet_summary(s, out)
-    return 0 if s["fleet"]["crashes"] == 0 else 1
+    gaps = summary_gaps(s)
+    if gaps:
+        print(f"simworld fleet: the run was cut short: {'; '.join(gaps)}", file=sys.stderr)
+    return 0 if s["fleet"]["crashes"] == 0 and not gaps else 1
 
 
 class FleetProgress:
@@ -228,19 +270,19 @@ class FleetProgress:
 
 
 def print_fleet_summary(s: dict, out) -> None:
-    """The few lines a user reads after a fleet run."""
+    """The few lines a user reads after a fleet run; a summary without the launcher's part
+    (the launcher died) shows "-" for what it lacks."""
     f = s["fleet"]
     st = s["settling_time_s"]
-    lat = f["gossip_latency_ms"]
-    print(f"{s['scenario']}: {f['processes']} processes, {s['sim_time_s']:g} s simulated, "
-          f"start-up {f['startup_s']:.1f} s")
+    lat = f.get("gossip_latency_ms", {})
+    print(f"{s['scenario']}: {f.get('processes', '-')} processes, {s['sim_time_s']:g} s "
+          f"simulated, start-up {_num(f.get('startup_s'), '.1f')} s")
     print(f"settling: position {_fmt(st['position'])}, estimate {_fmt(st['estimate'])}, "
-          f"weights {_fmt(st['weights'])}; final cost {s['final_cost']:.4g}")
-    p50 = "-" if lat["p50"] is None else f"{lat['p50']:.2f}"
-    p99 = "-" if lat["p99"] is None else f"{lat['p99']:.2f}"
-    print(f"gossip latency p50 {p50} ms, p99 {p99} ms; deadline misses {f['deadline_misses']}; "
-          f"dropped by impairment {f['messages_dropped_by_impairment']}; rejected "
-          f"{f['messages_rejected_by_validation']}; crashes {f['crashes']}")
+          f"weights {_fmt(st['weights'])}; final cost {_num(s['final_cost'], '.4g')}")
+    print(f"gossip latency p50 {_num(lat.get('p50'), '.2f')} ms, p99 "
+          f"{_num(lat.get('p99'), '.2f')} ms; deadline misses {f.get('deadline_misses', '-')}; "
+          f"dropped by impairment {f.get('messages_dropped_by_impairment', '-')}; rejected "
+          f"{f.get('messages_rejected_by_validation', '-')}; crashes {f.get('crashes', '-')}")
     for o in f.get("fault_outcomes", []):
         parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "reconverged_s", "rejoin_s") if k in o]
         print(f"fault {o['kind']} robot {o['robot']} at {o['at_s']:g} s: " + ", ".join(parts))
@@ -275,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{sc.name}: hnn and base on seed {sc.seed}")
             print(settling_table({k: r.summary for k, r in results.items()}))
             print("outputs: " + ", ".join(str(r.out_dir) for r in results.values()))
+        elif args.command == "summary":
+            return _summary(args)
         elif args.command == "serve":
             return _serve(args)
         elif args.command == "fleet":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -32,6 +33,7 @@ from simworld.outputs.report.timeseries import frame_cells, frames_flat
 from simworld.run import load, run
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"  # the last chunk of a complete PNG
 FIGURES = ("fig4_position_error.png", "fig5_cost.png", "fig6_estimation_error.png",
            "fig7_delta.png", "fig8_weights.png", "fig9_trajectories.png",
            "fig16_final_cells.png")
@@ -326,3 +328,105 @@ def test_cli_rejects_a_bad_scenario_file_and_a_document_without_markers(tmp_path
     assert _status(["report", "turtlebot-2", "--docs", str(doc), "--quiet"]) == 2
     assert "no <!-- BEGIN GENERATED RESULTS" in capsys.readouterr().err
     assert doc.read_text() == "no markers here\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# Killed writers (issue 18): every file is written whole or not at all, summary.json last
+
+_DIE_WHILE_WRITING = """
+import os, pickle, sys
+from pathlib import Path
+from simworld.outputs.report import files
+
+rec = pickle.loads(Path(sys.argv[1]).read_bytes())
+target = sys.argv[3]
+real = os.replace
+
+def replace(src, dst):  # the writer of ``target`` dies with its file half written
+    if Path(dst).name == target:
+        data = Path(src).read_bytes()
+        Path(src).write_bytes(data[: len(data) // 2])
+        os._exit(9)
+    real(src, dst)
+
+os.replace = replace
+files.write_run_outputs(rec, sys.argv[2], mcap=True)
+"""
+
+
+@pytest.mark.parametrize("dies_in", ["timeseries.npz", "fig7_delta.png", "run.mcap",
+                                     "summary.json"])
+def test_a_writer_killed_mid_write_leaves_complete_files_or_none(turtlebot_run, tmp_path,
+                                                                   dies_in):
+    import pickle
+    import subprocess
+    import sys
+
+    from simworld.outputs.report.files import (
+        OUTPUT_FILES,
+        PARTIAL_MARK,
+        IncompleteRunError,
+        read_summary,
+    )
+
+    rec_file = tmp_path / "rec.pickle"
+    rec_file.write_bytes(pickle.dumps(turtlebot_run.recording))
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-c", _DIE_WHILE_WRITING, str(rec_file), str(out),
+                        dies_in], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 9, p.stderr
+    written = {name for name in OUTPUT_FILES if (out / name).exists()}
+    assert dies_in not in written and "summary.json" not in written
+    stem, suffix = dies_in.rsplit(".", 1)
+    (partial,) = out.glob(f".*{PARTIAL_MARK}*")  # the dead writer's file, hidden, half written
+    assert re.fullmatch(rf"\.{stem}{PARTIAL_MARK}\d+\.{suffix}", partial.name), partial.name
+    # What is there is whole: the arrays load, every figure is a complete PNG.
+    if "timeseries.npz" in written:
+        with np.load(out / "timeseries.npz") as z:
+            assert np.array_equal(z["t"], turtlebot_run.recording.t)
+    for name in written & set(FIGURES):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and data.endswith(PNG_END), name
+    with pytest.raises(IncompleteRunError, match="no summary.json"):
+        read_summary(out)
+    assert _status(["summary", str(out)]) == 1
+    # The next run in the folder removes the partial file and the previous outputs first.
+    from simworld.outputs.report.files import write_run_outputs
+
+    write_run_outputs(turtlebot_run.recording, out, mcap=False)
+    assert not list(out.glob(f".*{PARTIAL_MARK}*")) and not (out / "run.mcap").exists()
+    assert read_summary(out, require_complete=True)["complete"] is True
+
+
+def test_the_summary_reader_names_what_is_missing(turtlebot_run, tmp_path, capsys):
+    from simworld.outputs.report.files import IncompleteRunError, read_summary
+    from simworld.outputs.report.summary import SUMMARY_KEYS, completeness, summary_gaps
+
+    full = json.loads((turtlebot_run.out_dir / "summary.json").read_text())
+    assert tuple(full) == SUMMARY_KEYS and summary_gaps(full) == [] and full["complete"]
+    assert _status(["summary", str(turtlebot_run.out_dir)]) == 0
+    assert "turtlebot-2 (hnn)" in capsys.readouterr().out
+    d = tmp_path / "cut"
+    d.mkdir()
+    # A summary without some sections (as the world used to leave one), and no marks.
+    partial = {k: v for k, v in full.items() if k not in ("agents", "final_cost", "complete",
+                                                          "cut_short", "missing")}
+    (d / "summary.json").write_text(json.dumps(partial))
+    with pytest.raises(IncompleteRunError, match="the summary has no final_cost, agents"):
+        read_summary(d, require_complete=True)
+    assert read_summary(d)["scenario"] == "turtlebot-2"  # readable when not asked for more
+    assert _status(["summary", str(d)]) == 1
+    assert "the run was cut short: the summary has no final_cost, agents" in \
+        capsys.readouterr().err
+    # A run marked as cut short says why and what it did not write.
+    marked = dict(full, **completeness("stopped at scenario time 2.00 s of 5 s", ["figures"]))
+    (d / "summary.json").write_text(json.dumps(marked))
+    assert summary_gaps(marked) == ["stopped at scenario time 2.00 s of 5 s",
+                                    "not written: figures"]
+    with pytest.raises(IncompleteRunError, match="stopped at scenario time 2.00 s of 5 s; "
+                                                 "not written: figures"):
+        read_summary(d / "summary.json", require_complete=True)
+    # A truncated file (a writer without the atomic rename) is not a KeyError either.
+    (d / "summary.json").write_text(json.dumps(full)[:100])
+    with pytest.raises(IncompleteRunError, match="not a readable summary"):
+        read_summary(d)

@@ -6,9 +6,14 @@ setup of ``plotting``), the one module that writes a run folder (``files``) and 
 of long runs (``progress``).
 """
 
-from simworld.outputs.report.files import FIGURES, read_summary, write_run_outputs
+from simworld.outputs.report.files import (
+    FIGURES,
+    IncompleteRunError,
+    read_summary,
+    write_run_outputs,
+)
 from simworld.outputs.report.settling import Settling, settling_time, settling_times
-from simworld.outputs.report.summary import build_summary
+from simworld.outputs.report.summary import build_summary, summary_gaps
 
-__all__ = ["FIGURES", "Settling", "build_summary", "read_summary", "settling_time",
-           "settling_times", "write_run_outputs"]
+__all__ = ["FIGURES", "IncompleteRunError", "Settling", "build_summary", "read_summary",
+           "settling_time", "settling_times", "summary_gaps", "write_run_outputs"]

@@ -18,6 +18,14 @@ from simworld.outputs.report.settling import settling_times
 SUMMARY_VERSION = 1
 """Bumped when a key of the summary changes meaning or disappears."""
 
+SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weight_law", "seed",
+                "n_agents", "control_dt_s", "n_steps", "sim_time_s", "wall_time_s",
+                "real_time_factor", "settling_time_s", "settling_bands", "initial_cost",
+                "final_cost", "workspace_area_m2", "neutral_region_ratio",
+                "robot1_ratio_over_others", "diagnostics", "agents", "complete", "cut_short",
+                "missing")
+"""Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
+
 
 def _num(x: Any) -> float | None:
     """A JSON-safe float: NaN and infinities become None."""
@@ -96,4 +104,32 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
         },
         "diagnostics": {k: int(v) for k, v in rec.diagnostics.items()},
         "agents": agent_rows(rec),
+        **completeness(None, ()),
     }
+
+
+def completeness(cut_short: str | None, missing: tuple[str, ...] | list[str]) -> dict[str, Any]:
+    """The summary's completeness keys: ``complete`` (the run reached its end and wrote every
+    output and section), ``cut_short`` (why it ended early, None if it did not) and ``missing``
+    (the outputs or sections it did not write)."""
+    return {"complete": cut_short is None and not missing, "cut_short": cut_short,
+            "missing": list(missing)}
+
+
+def summary_gaps(summary: dict[str, Any]) -> list[str]:
+    """What a summary says, or shows, is missing from its run: absent keys, the reason the run
+    was cut short, outputs or sections not written. Empty for a complete run (also for a
+    summary older than the completeness keys that has every other key)."""
+    gaps = []
+    absent = [k for k in SUMMARY_KEYS if k not in summary
+              and k not in ("complete", "cut_short", "missing")]
+    if absent:
+        gaps.append("the summary has no " + ", ".join(absent))
+    if summary.get("cut_short"):
+        gaps.append(str(summary["cut_short"]))
+    missing = summary.get("missing") or []
+    if missing:
+        gaps.append("not written: " + ", ".join(map(str, missing)))
+    if summary.get("complete") is False and not gaps:
+        gaps.append("marked incomplete")
+    return gaps
