@@ -2,6 +2,7 @@
 process faults and an impaired network (simworld fleet)."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -159,3 +160,280 @@ def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     assert f["world"]["moved_after_watchdog"] == 0
     for name in ("summary.json", "timeseries.npz", "fig4_position_error.png", "logs/world.log"):
         assert (tmp_path / "out" / name).is_file()
+    # The launcher added its part: the run is complete, every output whole.
+    from simworld.outputs.report.files import PARTIAL_MARK, read_summary
+
+    assert summary["complete"] is True and summary["missing"] == [] and not summary["cut_short"]
+    assert read_summary(tmp_path / "out", require_complete=True)["fleet"]["processes"] == 6
+    assert not list((tmp_path / "out").glob(f".*{PARTIAL_MARK}*"))
+
+
+# -- killed runs (issue 18): children die with their launcher, outputs say what is missing ------
+
+def _state(pid: int) -> str | None:
+    """The process state letter of ``pid`` (R, S, T, Z...), None when it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    return _state(pid) not in (None, "Z", "X")
+
+
+def _children_of(pid: int) -> dict[int, list[str]]:
+    """The live children of ``pid``: PID -> command line."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid and _alive(int(d.name)):
+            out[int(d.name)] = cmd
+    return out
+
+
+def _deaths_after_kill(parent: subprocess.Popen, pids, limit_s: float) -> dict[int, float]:
+    """SIGKILL ``parent``, then poll ``pids`` for ``limit_s``: PID -> seconds until it was gone
+    (absent: still alive at the limit; the caller kills it)."""
+    os.kill(parent.pid, signal.SIGKILL)
+    t_kill = time.monotonic()
+    parent.wait()
+    died: dict[int, float] = {}
+    while time.monotonic() - t_kill < limit_s and len(died) < len(pids):
+        for p in pids:
+            if p not in died and not _alive(p):
+                died[p] = time.monotonic() - t_kill
+        time.sleep(0.005)
+    return died
+
+
+_SLEEPER = """
+import signal, sys, time
+from pathlib import Path
+from simworld.fleet import lifeline
+mark = Path(sys.argv[1])
+def on_term(signum, frame):
+    mark.write_text(f"term orphan={lifeline.parent_gone()}")
+    sys.exit(0)
+signal.signal(signal.SIGTERM, on_term)
+mark.write_text("ready")
+time.sleep(60)
+"""
+
+_PARENT = """
+import os, subprocess, sys, threading, time
+from simworld.fleet import lifeline
+role, mark = sys.argv[1], sys.argv[2]
+env = dict(os.environ, **lifeline.parent_env())
+for _ in range(4):  # a multi-threaded parent, like the launcher (its threads die one by one)
+    threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+p = subprocess.Popen(lifeline.child_argv(role, "sleeper", [mark]), env=env)
+print(p.pid, flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("role, frozen", [("world", False), ("agent", False), ("agent", True)])
+def test_a_lifeline_child_dies_with_its_sigkilled_parent(tmp_path, role, frozen):
+    """The world's way (SIGHUP, noted, turned into SIGTERM: its handler runs and knows it is an
+    orphan) and the others' (SIGKILL, which also ends a SIGSTOPped agent)."""
+    (tmp_path / "sleeper.py").write_text(_SLEEPER)
+    mark = tmp_path / "mark"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get(
+        "PYTHONPATH", str(Path(__file__).resolve().parents[1]))]))
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT, role, str(mark)], env=env,
+                              stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    try:
+        assert _wait(lambda: mark.exists() and mark.read_text() == "ready", 30)
+        if frozen:
+            os.kill(child, signal.SIGSTOP)
+            assert _wait(lambda: _state(child) == "T", 5)
+        died = _deaths_after_kill(parent, [child], 3.0)
+        assert child in died, f"the {role} child outlived its parent by 3 s"
+        assert died[child] < 1.0
+        if role == "world":
+            assert mark.read_text() == "term orphan=True"
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+
+
+def test_a_lifeline_child_whose_launcher_is_already_gone_ends_at_once(tmp_path):
+    (tmp_path / "sleeper.py").write_text(_SLEEPER)
+    from simworld.fleet import lifeline
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get(
+        "PYTHONPATH", str(Path(__file__).resolve().parents[1]))]))
+    env[lifeline.PARENT_ENV] = "1" if os.getpid() != 1 else "2"  # not our parent: gone
+    p = subprocess.run(lifeline.child_argv("agent", "sleeper", [str(tmp_path / "mark")]),
+                       env=env, timeout=30)
+    assert p.returncode == -signal.SIGKILL
+
+
+def test_every_child_of_a_fleet_comes_from_one_thread(tmp_path):
+    """The parent-death signal follows the forking thread: a second thread may not spawn."""
+    import threading
+
+    from simworld.fleet.launcher import FleetError
+
+    fleet = Fleet(load_scenario("turtlebot-2"), "turtlebot-2", tmp_path)
+    first = fleet._spawn("injector", None, ["timeit", "-n", "1", "pass"])
+    errors = []
+
+    def other():
+        try:
+            fleet._spawn("injector", None, ["timeit", "-n", "1", "pass"])
+        except FleetError as exc:
+            errors.append(str(exc))
+
+    t = threading.Thread(target=other)
+    t.start()
+    t.join()
+    assert first.popen.wait(60) == 0
+    assert len(errors) == 1 and "thread" in errors[0]
+    assert len(fleet.children) == 1
+
+
+def _hostile_faults_scenario(tmp_path: Path) -> Path:
+    """faults-4 for 60 s, with from 1 s on: robot 2 frozen, an impostor of robot 3 and a NaN
+    injector, so that every role is running when the launcher is killed."""
+    text = resolve_scenario("faults-4").read_text().replace("duration_s = 30.0",
+                                                           "duration_s = 60.0")
+    body = text.split("[[faults]]")[0] + """
+[[faults]]
+kind = "freeze"
+at_s = 1.0
+robot = 2
+duration_s = 50.0
+
+[[faults]]
+kind = "duplicate_id"
+at_s = 1.0
+robot = 3
+duration_s = 50.0
+
+[[faults]]
+kind = "nan_state"
+at_s = 1.0
+robot = 1
+duration_s = 50.0
+rate = 20.0
+"""
+    path = tmp_path / "faults-killed.toml"
+    path.write_text(body)
+    return path
+
+
+def test_a_sigkilled_launcher_leaves_no_process_alive_after_3_s(tmp_path):
+    """``simworld fleet`` with a world, four agents (one frozen), an impostor, an injector and
+    the live viewer; SIGKILL the launcher while it runs. Within 3 s every child must be gone,
+    and the world must have left a summary that says the run was cut short, with loadable
+    data and no partial file."""
+    import numpy as np
+
+    from simworld.outputs.report.files import PARTIAL_MARK, IncompleteRunError, read_summary
+
+    path = _hostile_faults_scenario(tmp_path)
+    out = tmp_path / "out"
+    view_port = free_ports(1)[0]
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "simworld.cli", "fleet", str(path), "--out", str(out),
+         "--quiet", "--no-mcap", "--view", str(view_port)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    kids: dict[int, list[str]] = {}
+    try:
+        start = out / "start_time"
+        assert _wait(lambda: start.exists() and start.read_text().strip(), 400), \
+            launcher.poll() is not None and launcher.stderr.read()
+        t0 = float(start.read_text())
+        # Scenario time 3 s: the faults of 1 s are on (the frozen agent is stopped).
+        time.sleep(max(0.0, t0 + 3.0 - time.time()))
+        assert _wait(lambda: len(_children_of(launcher.pid)) == 8, 30), _children_of(launcher.pid)
+        kids = _children_of(launcher.pid)
+        roles = sorted(cmd[3] for cmd in kids.values())  # python -m simworld.fleet.lifeline ROLE
+        assert roles == ["agent"] * 4 + ["impostor", "injector", "viewer", "world"], roles
+        assert sum(_state(p) == "T" for p in kids) == 1  # robot 2's agent, frozen
+        died = _deaths_after_kill(launcher, list(kids), 3.0)
+        left = {p: kids[p] for p in kids if p not in died}
+        print("seconds until each child was gone:",
+              {kids[p][3] + ("" if kids[p][3] != "agent" else f"-{kids[p][kids[p].index('--id') + 1]}"):
+               round(s, 3) for p, s in died.items()})
+        assert not left, f"still alive 3 s after the launcher's SIGKILL: {left}"
+    finally:
+        for p in kids:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert not list(out.glob(f".*{PARTIAL_MARK}*"))
+    summary = read_summary(out)
+    assert summary["complete"] is False and "launcher died" in summary["cut_short"]
+    assert "figures" in summary["missing"]
+    with pytest.raises(IncompleteRunError, match="cut short: the launcher died"):
+        read_summary(out, require_complete=True)
+    with np.load(out / "timeseries.npz") as z:
+        assert z["t"][-1] == pytest.approx(summary["sim_time_s"])
+    assert np.load(out / "state_age.npy").shape == (summary["n_steps"] + 1, 4)
+    p = subprocess.run([sys.executable, "-m", "simworld.cli", "summary", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1 and "the run was cut short: the launcher died" in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("case", ["complete", "stopped_early", "launcher_died"])
+def test_the_world_says_in_its_summary_whether_the_run_is_complete(tmp_path, monkeypatch, case):
+    """In process: the world's recorder with 2 s of rows, written as at its stop. A stop before
+    ``duration_s`` is cut short; after the launcher's death only the data is written."""
+    import threading
+
+    import numpy as np
+
+    from simworld.fleet import lifeline
+    from simworld.fleet.launcher import LAUNCHER_SECTION
+    from simworld.outputs.report.files import FIGURES, IncompleteRunError, read_summary
+    from simworld.process.server import ServeOptions, WorldServer
+    from swarm.runtime import ScenarioClock
+
+    sc = load_scenario("turtlebot-2")
+    duration = 2.0 if case == "complete" else 5.0
+    world = WorldServer(sc, ServeOptions(fleet="w", zenoh=ZenohSettings(), duration_s=duration,
+                                         mcap=False))
+    n = len(sc.ids())
+    for k in range(int(round(2.0 / sc.dt)) + 1):
+        world.recorder.sample(k * sc.dt, sc.poses(), np.zeros((n, 2)))
+    world.clock = ScenarioClock.started(time.time() - 2.0, 1.0)  # stopped at 2 s
+    if case == "launcher_died":
+        monkeypatch.setenv(lifeline.PARENT_ENV, str(os.getppid()))
+        orphaned = threading.Event()
+        orphaned.set()
+        monkeypatch.setattr(lifeline, "_orphaned", orphaned)
+    summary = world.write_outputs(tmp_path)
+    on_disk = read_summary(tmp_path)
+    assert on_disk["complete"] is summary["complete"] is (case == "complete")
+    with np.load(tmp_path / "timeseries.npz") as z:
+        assert len(z["t"]) == len(np.load(tmp_path / "state_age.npy")) == round(2.0 / sc.dt) + 1
+    drawn = all((tmp_path / name).is_file() for name in FIGURES)
+    if case == "complete":
+        assert drawn and on_disk["cut_short"] is None and on_disk["missing"] == []
+        return
+    with pytest.raises(IncompleteRunError) as err:
+        read_summary(tmp_path, require_complete=True)
+    if case == "stopped_early":
+        assert drawn and re.fullmatch(r"stopped at scenario time 2\.\d\d s of 5 s",
+                                      on_disk["cut_short"]), on_disk["cut_short"]
+        assert on_disk["cut_short"] in str(err.value)
+    else:
+        assert not any((tmp_path / name).exists() for name in FIGURES)
+        assert re.fullmatch(r"the launcher died; the world stopped at scenario time 2\.\d\d s "
+                            r"of 5 s", on_disk["cut_short"]), on_disk["cut_short"]
+        assert on_disk["missing"] == ["figures", LAUNCHER_SECTION]
+        assert "not written: figures, the launcher's statistics" in str(err.value)

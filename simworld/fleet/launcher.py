@@ -13,6 +13,9 @@ The launcher:
 7. returns the world's summary.json, extended with the network and loop statistics and the
    fault outcomes (``simworld.fleet.fault_metrics``).
 
+Every child runs through ``simworld.fleet.lifeline``, so that it dies with the launcher, even
+a SIGKILLed one: the world then writes its outputs marked cut short, the others end at once.
+
 Topology: the world listens on one port. Each agent listens on its own port and connects to the
 world and to the two agents started before it. Zenoh's gossip scouting completes the peer mesh;
 multicast is off.
@@ -20,19 +23,21 @@ multicast is off.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
 import signal
 import subprocess
-import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from simworld.fleet import lifeline
+from simworld.outputs.report.files import clear_outputs, read_summary, write_json, write_text
+from simworld.outputs.report.summary import summary_gaps
 from swarm import keys, wire
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
@@ -54,6 +59,10 @@ CHILD_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), "
                        "acc: (handover: app), tx: (handover: app), net: (handover: app))")
 
 
+#: What the world's summary lists under ``missing`` until the launcher has added its part.
+LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
+
+
 class FleetError(RuntimeError):
     """The fleet could not be started or run; the message says which process and why."""
 
@@ -66,7 +75,7 @@ class Child:
     robot: int | None
     popen: subprocess.Popen
     log_path: Path
-    argv: list[str]
+    argv: list[str]  # the command line after ``python -m``: module and arguments
     faulted: bool = False  # killed on purpose by a kill or restart fault
 
 
@@ -135,10 +144,20 @@ class Fleet:
         self.fault_log: list[dict] = []
         self.start_wall: float | None = None
         self._latest: dict = {}
+        self._spawner: int | None = None  # the thread that starts every child
 
     # -- processes --------------------------------------------------------------------------
 
     def _spawn(self, role: str, robot: int | None, argv: list[str]) -> Child:
+        """Start ``python -m argv...`` through ``lifeline`` (it dies with this process), with
+        its own log. Every child comes from the same thread: the kernel's parent-death signal
+        follows the thread that forked, and this one outlives every child (``run``)."""
+        me = threading.get_ident()
+        if self._spawner is None:
+            self._spawner = me
+        elif self._spawner != me:
+            raise FleetError("every child of a fleet must be started from the thread that "
+                             "runs it (the parent-death signal follows that thread)")
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         name = role if role in ("world", "viewer") else \
@@ -146,10 +165,11 @@ class Fleet:
         suffix = sum(1 for c in self.children if c.role == role and c.robot == robot)
         path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
         f = open(path, "ab")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **lifeline.parent_env())
         env.setdefault("ZENOH_RUNTIME", CHILD_ZENOH_RUNTIME)
-        popen = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=env, start_new_session=True)
+        popen = subprocess.Popen(lifeline.child_argv(role, argv[0], argv[1:]), stdout=f,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                 start_new_session=True)
         f.close()
         child = Child(role, robot, popen, path, argv)
         self.children.append(child)
@@ -158,11 +178,11 @@ class Fleet:
     def _agent_argv(self, robot: int, impostor: bool = False) -> list[str]:
         name = f"impostor-{robot}" if impostor else f"agent-{robot}"
         cfg = self.out / "config" / f"{name}.toml"
-        return [sys.executable, "-m", "swarm.cli", "agent", "--id", str(robot),
-                "--config", str(cfg), "--log-level", "info"]
+        return ["swarm.cli", "agent", "--id", str(robot), "--config", str(cfg),
+                "--log-level", "info"]
 
     def _viewer_argv(self) -> list[str]:
-        return [sys.executable, "-m", "swarm.cli", "view", "--fleet", self.fleet,
+        return ["swarm.cli", "view", "--fleet", self.fleet,
                 "--scenario", self.scenario_path, "--connect", self.world_endpoint,
                 "--port", str(self.view_port)]
 
@@ -231,7 +251,7 @@ class Fleet:
 
     def _injector_argv(self, f: ProcessFault) -> list[str]:
         mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof"}[f.kind]
-        argv = [sys.executable, "-m", "simworld.cli", "inject", "--fleet", self.fleet,
+        argv = ["simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
                 "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
@@ -289,8 +309,8 @@ class Fleet:
     def run(self) -> dict:
         """Start, run and stop the fleet; returns the summary (also in out/summary.json)."""
         self.out.mkdir(parents=True, exist_ok=True)
-        for stale in ("summary.json", "start_time"):
-            (self.out / stale).unlink(missing_ok=True)
+        clear_outputs(self.out)  # a run cut short leaves only files of its own
+        (self.out / "start_time").unlink(missing_ok=True)
         if (self.out / "logs").exists():
             shutil.rmtree(self.out / "logs")
         self.start_file = self.out / "start_time"
@@ -298,7 +318,7 @@ class Fleet:
         self._write_configs(ports)
         world_ep = endpoints([ports[0]])
         self.world_endpoint = world_ep[0]
-        world_argv = [sys.executable, "-m", "simworld.cli", "serve", self.scenario_path,
+        world_argv = ["simworld.cli", "serve", self.scenario_path,
                       "--fleet", self.fleet, "--listen", world_ep[0],
                       "--start-file", str(self.start_file), "--time-scale", str(self.time_scale),
                       "--duration", str(self.duration), "--out", str(self.out),
@@ -345,9 +365,7 @@ class Fleet:
             self.say(f"{len(self.children)} processes up after {startup_s:.1f} s; running "
                      f"{self.duration:g} s of scenario time")
             self.start_wall = time.time() + START_MARGIN_S
-            tmp = self.start_file.with_suffix(".tmp")
-            tmp.write_text(repr(self.start_wall))
-            tmp.replace(self.start_file)
+            write_text(self.start_file, repr(self.start_wall))
             schedule = self._schedule()
             end_wall = self.start_wall + self.duration / self.time_scale
             while time.time() < end_wall:
@@ -371,13 +389,27 @@ class Fleet:
             finally:  # the children are stopped whatever happened above
                 self.say("stopping the agents, then the world (it writes the outputs)")
                 exits = self.stop_all()
-        summary_path = self.out / "summary.json"
-        if not summary_path.is_file():
-            raise FleetError(f"the world wrote no summary (log: {self.out / 'logs' / 'world.log'})")
-        summary = json.loads(summary_path.read_text())
+        return self._finish_summary(exits, startup_s)
+
+    def _finish_summary(self, exits: list[dict], startup_s: float) -> dict:
+        """The world's summary with the launcher's statistics added, written back (atomically);
+        ``complete`` when nothing else is missing. FleetError when the world wrote none."""
+        world_log = self.out / "logs" / "world.log"
+        try:
+            summary = read_summary(self.out)
+        except ValueError as exc:
+            raise FleetError(f"the world wrote no usable summary: {exc} (log: {world_log})") \
+                from None
+        if not isinstance(summary.get("fleet"), dict):
+            raise FleetError(f"the world's summary has no fleet section: "
+                             f"{'; '.join(summary_gaps(summary)) or 'no fleet key'} "
+                             f"(log: {world_log})")
         summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
         summary["wall_time_s"] = summary["fleet"]["run_wall_s"]
-        summary_path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        missing = [m for m in summary.get("missing", []) if m != LAUNCHER_SECTION]
+        summary["missing"] = missing
+        summary["complete"] = not missing and not summary.get("cut_short")
+        write_json(self.out / "summary.json", summary)
         return summary
 
     def stop_all(self) -> list[dict]:

@@ -17,7 +17,6 @@ world's time then lags the wall clock (reported as ``max_lag_ms``).
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import threading
@@ -205,25 +204,49 @@ class WorldServer:
         return out
 
     def write_outputs(self, out_dir: Path) -> dict:
-        """summary.json (with ``fleet``: world, per-agent status), time series, figures, MCAP."""
-        from simworld.outputs.report.files import write_json, write_run_outputs
+        """summary.json (with ``fleet``: world, per-agent status), time series, figures, MCAP.
+
+        Every file is written atomically and summary.json last (``write_run_outputs``). The
+        summary says whether the run is complete: a stop before ``duration_s`` (on the scenario
+        clock) or a dead launcher is ``cut_short``; after a launcher's death only the data is written (no figures,
+        no MCAP: the process must end within ``lifeline.GRACE_S``), and under a launcher its
+        statistics stay ``missing`` until it adds them."""
+        from simworld.fleet import lifeline
+        from simworld.fleet.launcher import LAUNCHER_SECTION
+        from simworld.outputs.report.files import clear_outputs, write_json, write_run_outputs
+        from simworld.outputs.report.summary import build_summary, completeness
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        ages = self.recorder.ages() if self.recorder.rows else np.zeros((0, 0))
+        clear_outputs(out)
         if not self.recorder.rows:
-            (out / "world.json").write_text(json.dumps(self.world_stats(), indent=2) + "\n")
+            write_json(out / "world.json", _finite(self.world_stats()))
             return {}
+        orphan = lifeline.parent_gone()
         rec = self.recorder.recording()
-        summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap)
         r = self.recorder
         outcomes = fault_outcomes(rec.t, rec.areas, r.ages(), r.neighbour_lists(), r.ids,
                                   self.sc.faults, r.live_timeout_s, rec.position_error,
                                   r.ideal_cover)
+        summary = build_summary(rec)
         summary["fleet"] = {"world": self.world_stats(), "agents": self.latest_status,
                             "fault_outcomes": outcomes, **self.opts.extra_summary}
-        np.save(out / "state_age.npy", ages)
-        write_json(out / "summary.json", _finite(summary))
+        # When the stop came, on the scenario clock (a world that lagged behind the wall clock
+        # recorded less, but was not cut short: that is max_lag_ms).
+        t_stop, end = self.clock.now(), self.opts.duration_s
+        of = "" if end is None else f" of {end:g} s"
+        cut = None
+        if orphan:
+            cut = f"the launcher died; the world stopped at scenario time {t_stop:.2f} s{of}"
+        elif end is not None and t_stop < end:
+            cut = f"stopped at scenario time {t_stop:.2f} s{of}"
+        missing = (["figures", "run.mcap"] if self.opts.mcap else ["figures"]) if orphan else []
+        if lifeline.launcher_pid() is not None:
+            missing.append(LAUNCHER_SECTION)
+        summary.update(completeness(cut, missing))
+        summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap and not orphan,
+                                       summary=_finite(summary), draw=not orphan,
+                                       arrays={"state_age.npy": r.ages()})
         return summary
 
 
