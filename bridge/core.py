@@ -18,8 +18,17 @@ any stop reason holds:
 - ``device``: the base is not connected, not yet streaming, or stalled (the backend's stall:
   no byte for 0.1 s from a Kobuki, no odometry for ``odom_timeout_s`` over ROS 2);
 - ``firmware``: incompatible firmware (the Kobuki's major version); ``shutdown``: exit or SIGTERM;
-- ``awaiting_fresh_command``: one of agent_lost, bumper, cliff, wheel_drop, device cleared, and
-  no command has been received since it cleared (a bad command is cleared by a good one).
+- ``control``: the backend's control loop failed and is being restarted (``set_control``);
+- ``awaiting_fresh_command``: one of agent_lost, bumper, cliff, wheel_drop, device, control
+  cleared, and no command has been received since it cleared (a bad command is cleared by a
+  good one).
+
+Command age is measured on the core's own clock, the ``now`` its callers give it: a command
+counts from ``min(now, received)``, where ``now`` is the call of ``set_agent`` that first saw it
+and ``received`` is the link's stamp. The stamp can only make a command older (queueing in the
+link counts against the watchdog), never newer: a command stamped in the future, or on another
+clock such as the wall clock, still goes stale ``command_timeout_s`` after the core took it,
+and one stamped more than ``command_timeout_s`` in the past is stale at once.
 
 Pose contract: the pose is of the robot base in the bridge frame, which is the odometry frame
 starting at ``initial_pose`` and re-anchored by each position fix; the radius is
@@ -37,7 +46,8 @@ from .link import AgentCommand, BasePose, PositionFix
 
 EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connected",
                "device_alive", "device_lost", "serial_error", "stall", "rejected_command",
-               "position_fix", "rejected_fix", "firmware", "device_info", "packet_error")
+               "position_fix", "rejected_fix", "firmware", "device_info", "packet_error",
+               "control_failure")
 
 
 @dataclass
@@ -194,6 +204,7 @@ class DriveCore(Generic[OdometryT]):
         self._streaming = False
         self._stalled = False
         self._firmware_ok = True
+        self._control_ok = True
         self._shutdown = False
         self._fresh_after = -math.inf
         self._held: set[str] = set()
@@ -224,12 +235,14 @@ class DriveCore(Generic[OdometryT]):
                     self.stats.clamped_commands += 1
                 self._bad_command = False
                 self.stats.commands += 1
-                self._cmd = AgentCommand(vc, wc, float(cmd.received))
+                # Its age on our clock: the stamp may make it older, never newer.
+                self._cmd = AgentCommand(vc, wc, min(float(now), float(cmd.received)))
         changed = self._update_reasons(now)
         return new or changed
 
     def command_deadline(self) -> float:
-        """Monotonic time (s) at which the newest command goes stale (inf before any)."""
+        """Time (s, the clock of ``now``) at which the newest command goes stale (inf before
+        any): ``command_timeout_s`` after ``min(now, received)`` of its ``set_agent``."""
         if self._cmd is None:
             return math.inf
         return self._cmd.received + self.config.command_timeout_s
@@ -256,6 +269,14 @@ class DriveCore(Generic[OdometryT]):
     def shutdown(self) -> None:
         """Stop for good (exit, SIGTERM)."""
         self._shutdown = True
+
+    def set_control(self, ok: bool, detail: str, now: float) -> None:
+        """The backend's control loop failed (``ok`` False: stop reason ``control``, event
+        ``control_failure`` with ``detail``) or runs again (True: then a fresh command)."""
+        if not ok:
+            self._event("control_failure", detail)
+        self._control_ok = bool(ok)
+        self._update_reasons(now)
 
     # -- base side ----------------------------------------------------------------------------
     def on_report(self, report: BaseReport, now: float) -> BasePose | None:
@@ -359,6 +380,8 @@ class DriveCore(Generic[OdometryT]):
             held.add("bad_command")
         if not (self._connected and self._streaming) or self._stalled:
             held.add("device")
+        if not self._control_ok:
+            held.add("control")
         if self._held - held - {"bad_command"}:  # cleared: wait for a command received after now
             self._fresh_after = now
         self._held = held

@@ -208,3 +208,48 @@ def test_config_file_and_overrides(tmp_path):
     p.write_text('r0 = "big"\n')
     with pytest.raises(ValueError, match="r0"):
         load_config(p)
+
+
+# -- command age on the core's own clock (issue 18) -------------------------------------------
+
+@pytest.mark.parametrize("stamp", [1.7e9, 1e300, 100.3, -1e9, 90.0],
+                         ids=["wall-clock", "far-future", "future", "far-past", "past"])
+def test_a_command_cannot_drive_past_the_timeout_whatever_its_stamp(stamp):
+    """The core counts a command's age from when it took it (``now``) or from its stamp if that
+    is earlier: a stamp in the future, or on another clock, buys no extra time."""
+    core = ready_core(command_timeout_s=0.5)
+    now = 100.0
+    core.set_agent(AgentCommand(0.2, 0.0, stamp), True, now)
+    assert core.command_deadline() <= now + 0.5
+    for t in (now, now + 0.2, now + 0.45):  # the link keeps returning the same command
+        core.set_agent(AgentCommand(0.2, 0.0, stamp), True, t)
+    assert core.wire_command(now + 0.5001) == (0, 0)
+    assert "command_timeout" in core.stop_reasons(now + 0.5001)
+    assert core.wire_command(now + 3600.0) == (0, 0)
+    if stamp >= now:  # in the future: it drove for the whole timeout, no longer
+        assert core.wire_command(now + 0.5) == (200, 0)
+    elif stamp < now - 0.5:  # older than the timeout when it came: never drove
+        assert core.wire_command(now) == (0, 0)
+
+
+def test_queueing_in_the_link_still_counts_against_the_watchdog():
+    core = ready_core(command_timeout_s=0.5)
+    core.set_agent(AgentCommand(0.2, 0.0, 99.8), True, 100.0)  # received 0.2 s before we saw it
+    assert core.command_deadline() == pytest.approx(100.3)
+    assert core.wire_command(100.29) == (200, 0)
+    assert core.wire_command(100.31) == (0, 0)
+
+
+def test_a_failed_control_loop_holds_the_robot_until_a_fresh_command():
+    core = ready_core()
+    core.set_agent(AgentCommand(0.2, 0.0, 1.0), True, 1.0)
+    core.drain_events()
+    core.set_control(False, "RuntimeError: boom", 1.1)
+    assert core.wire_command(1.1) == (0, 0)
+    assert core.stop_reasons(1.1) == ("control",)
+    assert ("control_failure", "RuntimeError: boom") in core.drain_events()
+    core.set_control(True, "", 1.2)
+    core.set_agent(AgentCommand(0.2, 0.0, 1.0), True, 1.2)  # the old command: not enough
+    assert core.stop_reasons(1.2) == ("awaiting_fresh_command",)
+    core.set_agent(AgentCommand(0.2, 0.0, 1.25), True, 1.25)
+    assert core.wire_command(1.25) == (200, 0)

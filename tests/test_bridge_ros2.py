@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -135,6 +136,76 @@ def test_liveliness_loss_and_odometry_stall_stop_within_limit(rig):
     c = base.wait_command(_stopped, 1.0, since=t2)
     assert c is not None and c[0] - fired <= LIMIT
     assert base.wait_command(_moving, 3.0, since=c[0]), "no drive after the odometry came back"
+
+
+def test_a_failing_control_loop_stops_the_robot_and_restarts(rig):
+    """The control thread is the only sender of the twist: when its loop raises, a zero Twist
+    goes out at once, the failure is counted and published, and the loop runs again (driving
+    again on a fresh command)."""
+    from bridge.backend import CONTROL_RESTART_S
+
+    base, link, backend, agent = rig
+    assert base.wait_command(_moving, 10.0)
+    real, armed = backend._poll_link, threading.Event()
+
+    def poll():
+        if armed.is_set():
+            armed.clear()
+            raise RuntimeError("injected control failure")
+        return real()
+
+    backend._poll_link = poll
+    t0 = time.monotonic()
+    armed.set()
+    c = base.wait_command(_stopped, 1.0, since=t0)
+    assert c is not None and c[0] - t0 <= LIMIT, c and c[0] - t0
+    assert backend.stats.control_failures == 1
+    ev = link.wait_event("control_failure", 1.0, after=t0)
+    assert ev is not None and "injected control failure" in ev[2]
+    m = base.wait_command(_moving, 2.0, since=c[0])
+    assert m is not None, "no drive after the control loop was restarted"
+    assert m[0] - c[0] >= CONTROL_RESTART_S - 0.01
+    assert all(_stopped(v, w) for t, v, w in base.commands(c[0]) if t < m[0])
+    assert backend._control_thread.is_alive() and backend.failure is None
+    assert backend.status_values()["backend_control_failures"] == 1
+
+
+@pytest.mark.parametrize("how", ["keeps_raising", "thread_dies"])
+def test_a_control_loop_that_cannot_run_ends_the_bridge_with_exit_code_3(request, how):
+    """Repeated failures (CONTROL_MAX_FAILURES in the window) or a control thread that is gone
+    end ``run`` with CONTROL_FAILED_EXIT, and the robot is never driven."""
+    from bridge.backend import CONTROL_FAILED_EXIT, CONTROL_MAX_FAILURES
+    from bridge.config import Ros2Config
+    from bridge.link import LoopbackLink
+    from bridge.ros2.backend import Ros2Backend
+    from bridge.ros2.fake_base import FakeBase
+
+    ns = f"r{os.getpid()}_{how}"
+    with FakeBase(ns, domain_id=DOMAIN) as base:
+        link = LoopbackLink()
+        backend = Ros2Backend(link, Ros2Config(namespace=ns), domain_id=DOMAIN)
+        if how == "keeps_raising":
+            def poll():
+                raise RuntimeError("injected control failure")
+            backend._poll_link = poll
+        else:
+            backend._control_loop = lambda: None  # the loop ends at once: a dead thread
+        agent = Agent(link)
+        result = {}
+        t = threading.Thread(target=lambda: result.update(code=backend.run(threading.Event())))
+        t.start()
+        t.join(20.0)
+        agent.close()
+        assert not t.is_alive(), "run() did not end"
+        assert result["code"] == CONTROL_FAILED_EXIT
+        assert backend.failure is not None
+        if how == "keeps_raising":
+            assert backend.stats.control_failures == CONTROL_MAX_FAILURES
+        else:
+            assert "died" in backend.failure and backend.stats.control_failures == 1
+        assert backend.last_sent == (0.0, 0.0)
+        time.sleep(0.2)  # whatever reached the base (discovery may not have finished) is a stop
+        assert all(_stopped(v, w) for _, v, w in base.commands())
 
 
 def test_bridge_ros2_process_over_zenoh(tmp_path):

@@ -6,7 +6,10 @@ control thread waits on the link for agent commands and writes a new command at 
 command -> serial write takes well under 5 ms), and re-evaluates the watchdog at least every
 ``tick_s`` and exactly at the command deadline. Every decision and write happens under one lock,
 so a stop can never be overtaken by a stale command. Link calls are guarded: a failing
-``agent_alive`` counts as "agent lost", a failing publish is logged and counted.
+``agent_alive`` counts as "agent lost", a failing publish is logged and counted. The control
+thread runs under ``BackendBase._supervise`` (``bridge.backend``): a loop that raises stops the
+robot, is counted (``control_failures``) and restarted; repeated failures end the process with
+exit code 3.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class BackendStats:
     sends: int = 0
     link_errors: int = 0
     publish_errors: int = 0
+    control_failures: int = 0  # the control loop raised (stopped, restarted; bridge.backend)
 
 
 class KobukiBackend(BackendBase):
@@ -67,9 +71,7 @@ class KobukiBackend(BackendBase):
     def start(self) -> None:
         """Start the serial reader and the control thread."""
         self.driver.start()
-        self._thread = threading.Thread(target=self._control_loop, name="kobuki-control",
-                                        daemon=True)
-        self._thread.start()
+        self._thread = self._start_control(self._control_loop, "kobuki-control")
 
     def stop(self) -> None:
         """Stop the robot (shutdown stop sent twice), then end both threads and close the port."""
@@ -95,6 +97,13 @@ class KobukiBackend(BackendBase):
         if ok:
             self.stats.sends += 1
             self.last_sent = (speed, radius)
+        return ok
+
+    def _send_stop_direct(self) -> bool:
+        ok = self.driver.write(encode_base_control(0, 0))
+        if ok:
+            self.stats.sends += 1
+            self.last_sent = (0, 0)
         return ok
 
     # -- reader thread callbacks ----------------------------------------------------------------

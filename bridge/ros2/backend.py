@@ -21,6 +21,11 @@ Same contract as the serial backend (``bridge/core.py``):
   message, stamped with its receive time on ``time.monotonic()``.
 - exit: the final stop is published twice and waited for (acknowledged by reliable
   subscribers, up to 0.5 s) before the node goes.
+- supervision: the control thread is the only one that publishes the twist, so it runs under
+  ``BackendBase._supervise``: if its loop raises, a zero Twist is published at once, the
+  failure is logged, counted (``control_failures``) and published, and the loop restarts;
+  repeated failures (or a dead thread) end ``bridge ros2`` with exit code 3
+  (``bridge.backend``).
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ class Ros2Stats:
     odometry: int = 0
     link_errors: int = 0
     publish_errors: int = 0
+    control_failures: int = 0  # the control loop raised (stopped, restarted; bridge.backend)
 
 
 class Ros2Backend(BackendBase):
@@ -123,10 +129,10 @@ class Ros2Backend(BackendBase):
                  self._node.resolve_topic_name(self.config.odom_topic))
         with self._lock:
             self._send_locked(self.clock())  # a stop first
-        for target, name in ((self._spin, "ros2-executor"), (self._control_loop, "ros2-control")):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
+        t = threading.Thread(target=self._spin, name="ros2-executor", daemon=True)
+        t.start()
+        self._threads.append(t)
+        self._threads.append(self._start_control(self._control_loop, "ros2-control"))
 
     def stop(self) -> None:
         """Stop the robot (the shutdown stop, twice, waited for), then end the node."""
@@ -178,6 +184,17 @@ class Ros2Backend(BackendBase):
         self._last_send = now
         return True
 
+    def _send_stop_direct(self) -> bool:
+        msg = self._Twist()  # zeros
+        try:
+            self._pub.publish(msg)
+        except Exception:  # noqa: BLE001 - a closing context
+            self.stats.publish_errors += 1
+            log.exception("publishing the stop failed")
+            return False
+        self.stats.twists += 1
+        self.last_sent = (0.0, 0.0)
+        return True
 
     # -- executor thread ------------------------------------------------------------------------
     def _spin(self) -> None:
