@@ -5,7 +5,7 @@ modules, tests/test_package_faces.py keeps the list whole).
 """
 
 __all__ = [
-    "agent", "arrays", "cli", "config", "control", "estimation", "geometry", "impairment",
+    "agent", "angles", "arrays", "cli", "config", "control", "estimation", "geometry", "impairment",
     "kernels", "keys", "mission", "neighbours", "node", "ratelog", "runtime", "tomlw",
     "transport", "validation", "viz", "weights", "wire",
 ]

@@ -41,6 +41,7 @@ from typing import Any, TypeAlias, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .arrays import FloatMatrix, FloatVector, IntVector
 from .control import (
     Command,
     CommandConstants,
@@ -56,7 +57,7 @@ from .estimation.model import new_frozen
 from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
-from .kernels import FloatMatrix, FloatVector, IntVector, njit
+from .kernels import njit
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 

@@ -26,8 +26,9 @@ from typing import Any, SupportsFloat, TypeAlias, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .arrays import FloatMatrix, FloatVector
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
-from .kernels import FloatMatrix, FloatVector, njit
+from .kernels import njit
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 

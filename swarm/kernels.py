@@ -15,7 +15,7 @@ first kernel module imported:
 What the build exports is declared where each kernel is defined: ``@njit(cache=True,
 export=True)`` marks a kernel that Python code calls, and its argument types for the build are
 read from its annotations, the same ones mypy checks: ``float`` (float64), ``int`` (int64),
-``bool``, the C-contiguous array aliases of this module (``FloatVector``, ``FloatMatrix``,
+``bool``, the C-contiguous array aliases of ``swarm.arrays`` (``FloatVector``, ``FloatMatrix``,
 ``IntVector``) and tuples of these (grouped arguments). ``exports()`` collects them; every other
 kernel is compiled into the exported ones as a callee. An exported kernel returns plain tuples,
 never a named tuple: boxing one would import numba into the agent.
@@ -61,27 +61,14 @@ from pathlib import Path
 from typing import Annotated, Any, ParamSpec, TypeAlias, TypeVar, overload
 
 import numpy as np
-from numpy.typing import NDArray
+
+from swarm.arrays import ArrayType
 
 log = logging.getLogger("swarm.kernels")
 
 # ----------------------------------------------------------------------------------------------
 # Declared argument types
 
-
-@dataclass(frozen=True)
-class ArrayType:
-    """Annotation metadata of an exported kernel's array argument: C-contiguous, element type
-    ``code`` ("f8" float64, "i8" int64, "b1" bool), ``ndim`` dimensions."""
-
-    code: str
-    ndim: int
-
-
-#: Array arguments of the kernels (C-contiguous): float64 of one and two dimensions, int64 of one.
-FloatVector: TypeAlias = Annotated[NDArray[np.float64], ArrayType("f8", 1)]
-FloatMatrix: TypeAlias = Annotated[NDArray[np.float64], ArrayType("f8", 2)]
-IntVector: TypeAlias = Annotated[NDArray[np.int64], ArrayType("i8", 1)]
 
 #: An argument type for the build: a scalar code ("f8", "i8", "b1"), an array, or a tuple of these.
 ArgType: TypeAlias = "str | ArrayType | tuple[ArgType, ...]"
@@ -165,7 +152,8 @@ def numba_type(t: ArgType) -> Any:
 
 #: Source files whose contents key the build (relative to the ``swarm`` package); exported
 #: kernels must live in them.
-_SOURCES = ("geometry", "estimation", "agent.py", "control.py", "weights.py", "kernels.py")
+_SOURCES = ("geometry", "estimation", "agent.py", "control.py", "weights.py", "kernels.py",
+            "arrays.py")
 _PACKAGE = Path(__file__).resolve().parent
 _BUILD_TIMEOUT_S = 900.0
 _KEEP_BUILDS = 4

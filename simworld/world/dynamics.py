@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from swarm.angles import wrap_angle
+from swarm.arrays import FloatMatrix
 from swarm.control import (
     _from_point_velocity_core,
     _saturate_core,
@@ -46,7 +47,7 @@ from swarm.control import (
     saturate,
     unicycle_from_point_velocity,
 )
-from swarm.kernels import FloatMatrix, njit
+from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX
 
 _SERIES_BELOW = 1e-4  # |a| below which sin(a)/a is taken from its series (error < a^4/120 < 1e-17)

@@ -17,7 +17,8 @@ from typing import TypeAlias
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..kernels import FloatMatrix, FloatVector, IntVector, njit
+from ..arrays import FloatMatrix, FloatVector, IntVector
+from ..kernels import njit
 from .cell import Cell, Moments
 from .constraints import exit_distance
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K

@@ -18,7 +18,8 @@ from typing import NamedTuple, TypeAlias
 import numpy as np
 from numpy.typing import NDArray
 
-from ..kernels import FloatMatrix, FloatVector, IntVector, njit
+from ..arrays import FloatMatrix, FloatVector, IntVector
+from ..kernels import njit
 from .constraints import exit_distance, pair_value, site_interval
 from .quadrature import NODES, WEIGHTS_G, WEIGHTS_K
 
