@@ -22,12 +22,15 @@ import re
 PREFIX = "swarm"
 TOPICS = ("state", "cmd", "pose", "fix", "status", "drive_status", "event")
 ROLES = ("agent", "drive")
-_FLEET = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_FLEET = re.compile(r"[A-Za-z0-9_-]{1,64}")  # used with fullmatch: "$" would take a final "\n"
+#: A robot id in a key: ASCII decimal digits, no leading zero (``str.isdigit`` also takes "³" and
+#: "٣", which ``int`` refuses or reads as 3).
+_ROBOT = re.compile(r"0|[1-9][0-9]{0,9}")
 
 
 def check_fleet(fleet: str) -> str:
     """``fleet`` if it is a valid fleet name (letters, digits, '_' and '-', 1-64 characters)."""
-    if not isinstance(fleet, str) or not _FLEET.match(fleet):
+    if not isinstance(fleet, str) or not _FLEET.fullmatch(fleet):
         raise ValueError(f"fleet: {fleet!r} is not a valid name (letters, digits, '_', '-')")
     return fleet
 
@@ -68,12 +71,13 @@ def every_alive(fleet: str, role: str) -> str:
 
 def parse(key: str) -> tuple[str, int, str] | None:
     """(fleet, robot, topic) of a key of this layout ("alive/agent" style topics included), or
-    None when ``key`` is not one (wrong prefix, robot not a decimal integer, unknown topic)."""
+    None when ``key`` is not one (wrong prefix, robot not an ASCII decimal integer without a
+    leading zero, unknown topic). Never raises: subscriber callbacks call it on any key."""
     parts = str(key).split("/")
-    if len(parts) not in (4, 5) or parts[0] != PREFIX or not _FLEET.match(parts[1]):
+    if len(parts) not in (4, 5) or parts[0] != PREFIX or not _FLEET.fullmatch(parts[1]):
         return None
     robot = parts[2]
-    if not robot.isdigit() or len(robot) > 10 or (len(robot) > 1 and robot[0] == "0"):
+    if not _ROBOT.fullmatch(robot):
         return None
     rest = "/".join(parts[3:])
     if rest not in TOPICS and rest not in tuple(f"alive/{r}" for r in ROLES):

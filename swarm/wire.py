@@ -323,11 +323,20 @@ _SPECS = {kind: (cls, frozenset(_HEADER_KEYS) | frozenset(_BODY_KEYS[kind]),
 #: How far in the future (s) a sender's boot epoch may be before it is rejected: a far-future
 #: epoch would make every later genuine message look like a replay.
 EPOCH_FUTURE_S = 300.0
+#: How far (s) a sender's send time ``t`` may be from the receiver's clock, either way. The
+#: same window as the boot epoch's: a sender whose clock is off by more is rejected either way,
+#: and a ``t`` of -1.7e308 (finite, so it decodes) must not reach the latency statistics.
+CLOCK_SKEW_S = EPOCH_FUTURE_S
 
 
 def epoch_plausible(header: Header, wall_now_s: float) -> bool:
     """False for a boot epoch later than the receiver's clock plus ``EPOCH_FUTURE_S``."""
     return header.epoch <= (wall_now_s + EPOCH_FUTURE_S) * 1e9
+
+
+def time_plausible(header: Header, wall_now_s: float) -> bool:
+    """False for a send time more than ``CLOCK_SKEW_S`` from the receiver's clock (s)."""
+    return abs(header.t - wall_now_s) <= CLOCK_SKEW_S
 
 
 @overload
@@ -355,20 +364,26 @@ def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
                   robots=None) -> Message:
     """The validated message of a sample received on ``key``.
 
-    The key must be topic ``topic`` of a robot of ``fleet`` (one of ``robots`` when given), the
-    payload must decode to that kind with the key's robot id, and its boot epoch must be
-    plausible at ``wall_now_s``. Raises WireError with reason ``bad_key``, ``epoch_future`` or a
-    decoding reason. Every receiver (agent, world, recorder, viewer) screens samples with it.
+    The key must be topic ``topic`` of a robot of ``fleet`` (one of ``robots``, the fleet's
+    roster, when given), the payload must decode to that kind with the key's robot id, and its
+    boot epoch and send time must be plausible at ``wall_now_s`` (s since the Unix epoch).
+    Raises WireError with reason ``bad_key``, ``unknown_id`` (a robot not in ``robots``),
+    ``epoch_future``, ``time_skew`` or a decoding reason. Every receiver (agent, world,
+    recorder, viewer) screens samples with it.
     """
     from .keys import parse
 
     parsed = parse(key)
-    if parsed is None or parsed[0] != fleet or parsed[2] != topic or \
-            (robots is not None and parsed[1] not in robots):
+    if parsed is None or parsed[0] != fleet or parsed[2] != topic:
         raise WireError("bad_key", str(key)[:80])
+    if robots is not None and parsed[1] not in robots:
+        raise WireError("unknown_id", f"robot {parsed[1]} is not in the fleet's roster")
     msg = decode(payload, topic, parsed[1])
     if not epoch_plausible(msg.header, wall_now_s):
         raise WireError("epoch_future", f"robot {msg.header.id}")
+    if not time_plausible(msg.header, wall_now_s):
+        raise WireError("time_skew", f"robot {msg.header.id}: t {msg.header.t!r} at "
+                                     f"{wall_now_s!r}")
     return msg
 
 

@@ -13,7 +13,7 @@ FLEET = "t"
 
 def _cmd(robot, v, omega, seq, epoch=1):
     return (keys.topic(FLEET, robot, "cmd"),
-            wire.encode(wire.Cmd(wire.Header(robot, epoch, seq, 0.0), v, omega)))
+            wire.encode(wire.Cmd(wire.Header(robot, epoch, seq, time.time()), v, omega)))
 
 
 def test_commands_move_and_the_watchdog_stops_within_its_timeout():
@@ -54,7 +54,7 @@ def test_bad_commands_are_rejected_and_counted():
     ]
     node.tick(0.0, items)
     c = node.rejections.counts
-    assert (c["msgpack"], c["bad_key"], c["id_mismatch"], c["replay"]) == (1, 1, 1, 1)
+    assert (c["msgpack"], c["unknown_id"], c["id_mismatch"], c["replay"]) == (1, 1, 1, 1)
     assert tuple(node.commands[0]) == (0.1, 0.0)
 
 

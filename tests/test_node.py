@@ -1,5 +1,6 @@
 """AgentNode without a network: validation, neighbour table, liveliness, pose watchdog."""
 
+import math
 import time
 
 import msgpack
@@ -23,7 +24,7 @@ def _node(robot, *, epoch=1, timeout=1.0, pose_timeout=0.5):
 
 
 def _pose(robot, x, y, th=0.0, seq=0, epoch=5):
-    msg = wire.Pose(wire.Header(robot, epoch, seq, 0.0), x, y, th, 0.0, 0.0, 0.1, 0.0)
+    msg = wire.Pose(wire.Header(robot, epoch, seq, time.time()), x, y, th, 0.0, 0.0, 0.1, 0.0)
     return keys.topic(FLEET, robot, "pose"), wire.encode(msg)
 
 
@@ -80,8 +81,8 @@ def test_no_pose_means_stop_and_no_state():
 def test_malformed_and_hostile_input_is_counted_never_raised():
     a = _node(1)
     state_key = keys.topic(FLEET, 2, "state")
-    good = wire.State(wire.Header(2, 9, 5, 0.0), (6.0, 6.0), 0.1, 0.0, -1.0, (), (6.0, 6.0),
-                      (1.0, 1.0), 1.0, 1.0, 0.0)
+    good = wire.State(wire.Header(2, 9, 5, time.time()), (6.0, 6.0), 0.1, 0.0, -math.sqrt(2.0), (),
+                      (6.0, 6.0), (1.0, 1.0), 1.0, 1.0, 0.0)
     bad_nan = wire.to_dict(good) | {"weight": float("nan")}
     items = [
         (state_key, b"\xff\xfe garbage", 0.0),
@@ -103,7 +104,7 @@ def test_malformed_and_hostile_input_is_counted_never_raised():
 
 def test_another_process_with_my_id_is_detected():
     a = _node(1, epoch=100)
-    impostor = wire.State(wire.Header(1, 999, 0, 0.0), (6.0, 6.0), 0.1, 0.0, -1.0, (),
+    impostor = wire.State(wire.Header(1, 999, 0, time.time()), (6.0, 6.0), 0.1, 0.0, -math.sqrt(2.0), (),
                           (6.0, 6.0), (1.0, 1.0), 1.0, 1.0, 0.0)
     a.ingest_gossip([(keys.topic(FLEET, 1, "state"), wire.encode(impostor), 0.0)])
     assert a.stats.duplicate_id == 1
@@ -135,7 +136,7 @@ def test_outgoing_messages_decode_on_their_keys(topic):
 
 
 def _pose_cmd(robot, x, y, seq, cmd_seq, v=0.1):
-    msg = wire.Pose(wire.Header(robot, 5, seq, 0.0), x, y, 0.0, v, 0.0, 0.1, 0.0, cmd_seq)
+    msg = wire.Pose(wire.Header(robot, 5, seq, time.time()), x, y, 0.0, v, 0.0, 0.1, 0.0, cmd_seq)
     return keys.topic(FLEET, robot, "pose"), wire.encode(msg)
 
 
@@ -164,7 +165,7 @@ def test_world_reports_the_command_its_twist_came_from():
     from swarm.mission.scenario import load_scenario as _load
 
     node = WorldNode(_load("turtlebot-2"), FLEET, 1 / 60, 1, _time.time)
-    cmd = wire.Cmd(wire.Header(1, 9, 41, 0.0), 0.1, 0.0)
+    cmd = wire.Cmd(wire.Header(1, 9, 41, time.time()), 0.1, 0.0)
     node.tick(0.0, [(keys.topic(FLEET, 1, "cmd"), wire.encode(cmd), 0.0)])
     poses = {wire.decode(d).header.id: wire.decode(d) for _, d in node.pose_messages(
         node.measured())}

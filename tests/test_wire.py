@@ -1,13 +1,16 @@
-"""Wire format: every kind round-trips; every kind of bad input is rejected with its reason."""
+"""Wire format: every kind round-trips; every kind of bad input is rejected with its reason;
+keys, send times, rosters and the plausibility bounds on what a well-formed state says."""
 
+import dataclasses
 import math
+import time
 
 import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import wire
+from swarm import keys, wire
 from swarm.wire import WireError
 
 H = wire.Header(id=3, epoch=1_700_000_000_000_000_000, seq=7, t=1765700000.25)
@@ -148,3 +151,77 @@ def test_near_valid_messages_never_crash_the_decoder(msg, changes):
         value = getattr(out, name)
         if isinstance(value, float):
             assert math.isfinite(value)
+
+
+# -- semantic cases: keys, clocks, rosters, plausibility ------------------------------------
+
+@pytest.mark.parametrize("key", [
+    "swarm/lab/³/state",  # str.isdigit() is true, int() refuses it
+    "swarm/lab/٣/state",  # Arabic-Indic three: int() would read 3
+    "swarm/lab/３/state",  # fullwidth three
+    "swarm/lab/03/state", "swarm/lab/-3/state", "swarm/lab/+3/state", "swarm/lab/ 3/state",
+    "swarm/lab/3 /state", "swarm/lab\n/3/state", "swarm/lab/3\n/state", "swarm/lab/3/state\n",
+    "swarm/lab/12345678901/state", "swarm/läb/3/state", "",
+])
+def test_keys_take_ascii_decimal_ids_only(key):
+    assert keys.parse(key) is None
+
+
+def test_keys_parse_plain_ids():
+    assert keys.parse("swarm/lab/3/state") == ("lab", 3, "state")
+    assert keys.parse("swarm/lab/0/alive/agent") == ("lab", 0, "alive/agent")
+    with pytest.raises(ValueError):
+        keys.check_fleet("lab\n")
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(st.text(max_size=12), min_size=1, max_size=6))
+def test_keys_parse_never_raises(parts):
+    out = keys.parse("/".join(["swarm", *parts]))
+    if out is not None:
+        fleet, robot, topic = out
+        assert str(robot) == parts[1] and fleet == parts[0]
+
+
+def _sample(msg):
+    return keys.topic("lab", msg.header.id, msg.KIND), wire.encode(msg)
+
+
+def _with_time(t):
+    """STATE (robot 3) sent at ``t`` (s)."""
+    return dataclasses.replace(STATE, header=wire.Header(3, 1, 0, t))
+
+
+@pytest.mark.parametrize("skew, ok", [(0.0, True), (wire.CLOCK_SKEW_S - 1e-3, True),
+                                      (-wire.CLOCK_SKEW_S + 1e-3, True),
+                                      (wire.CLOCK_SKEW_S + 1e-3, False),
+                                      (-wire.CLOCK_SKEW_S - 1e-3, False)])
+def test_send_time_must_be_within_the_skew_window(skew, ok):
+    now = 1_765_700_000.0
+    key, data = _sample(_with_time(now + skew))
+    if ok:
+        assert wire.decode_sample(key, data, "lab", "state", now).header.t == now + skew
+    else:
+        with pytest.raises(WireError) as exc:
+            wire.decode_sample(key, data, "lab", "state", now)
+        assert exc.value.reason == "time_skew"
+
+
+@pytest.mark.parametrize("t", [-1.7e308, 1.7e308, -1e300, 0.0, 5e-324])
+def test_extreme_send_times_are_time_skew(t):
+    key, data = _sample(_with_time(t))
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample(key, data, "lab", "state", 1_765_700_000.0)
+    assert exc.value.reason == "time_skew"
+
+
+def test_a_robot_outside_the_roster_is_unknown_id_and_a_bad_key_stays_bad_key():
+    now = time.time()
+    key, data = _sample(_with_time(now))
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample(key, data, "lab", "state", now, robots={1, 2})
+    assert exc.value.reason == "unknown_id"
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample("swarm/lab/٣/state", data, "lab", "state", now, robots={3})
+    assert exc.value.reason == "bad_key"
+    assert wire.decode_sample(key, data, "lab", "state", now, robots={3}).header.id == 3
