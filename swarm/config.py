@@ -59,6 +59,7 @@ class AgentConfig:
     start_file: str | None = None
     status_hz: float = 1.0
     tick_phase: float | None = None
+    r_max: float | None = None  # m: largest uncertainty radius a member may report (None: the scenario's)
     neighbour_timeout_s: float = 1.0
     pose_timeout_s: float = 0.5
     emulate_network: bool = False
@@ -74,7 +75,7 @@ class AgentConfig:
 
 
 _TOP = {"fleet", "robot", "scenario", "estimator", "weight_law", "initial_weight", "control_hz",
-        "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network",
+        "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network", "r_max",
         "timeouts", "zenoh"}
 _TIMEOUTS = {"neighbour_s", "pose_s"}
 _ZENOH = {"mode", "listen", "connect", "multicast", "multicast_interface", "lease_ms",
@@ -132,6 +133,7 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
         start_time=get(data, "start_time", number, None, ge=0.0),
         status_hz=get(data, "status_hz", number, 1.0, gt=0.0),
         tick_phase=get(data, "tick_phase", number, None, ge=0.0, lt=1.0),
+        r_max=get(data, "r_max", number, None, ge=0.0),
         neighbour_timeout_s=get(timeouts, "neighbour_s", number, 1.0, parent="timeouts", gt=0.0),
         pose_timeout_s=get(timeouts, "pose_s", number, 0.5, parent="timeouts", gt=0.0),
         emulate_network=emulate, zenoh=z, base_dir=str(base_dir))

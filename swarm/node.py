@@ -1,10 +1,12 @@
 """One agent's per-step logic between the wire and ``Agent.step``, with no I/O and no clock.
 
 ``AgentNode.tick(now, gossip, poses)`` takes what arrived since the last step (raw key and payload
-pairs with their delivery times, s on the agent's clock), validates and sequence-checks every
-message, keeps the peer table, runs the algorithm on the newest pose, and returns the
-messages to publish (key, bytes). The process around it (``swarm.runtime``) only moves bytes and
-keeps time, so this is tested without a network and runs the same in every setting.
+pairs with their delivery times, s on the agent's clock), validates, bounds
+(``swarm.plausibility``) and sequence-checks every message, keeps the peer table, runs the
+algorithm on the newest pose with the neighbours' weights and deltas bounded
+(``ExchangeLimiter``), and returns the messages to publish (key, bytes). The process around it
+(``swarm.runtime``) only moves bytes and keeps time, so this is tested without a network and runs
+the same in every setting. Nothing a peer sends raises out of ``tick`` or ``status_message``.
 """
 
 from __future__ import annotations
@@ -19,15 +21,22 @@ from typing import Literal, overload
 import numpy as np
 
 from . import keys, wire
-from .agent import Agent, AgentState, StepResult
+from .agent import Agent, AgentState, Neighbour, StepResult
 from .control import offset_point
 from .neighbours import PeerTable
+from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
 from .ratelog import RejectionLog
+from .weights import weight_delta
 
 log = logging.getLogger(__name__)
 
 #: Gossip latencies kept for the percentiles of the status message.
 LATENCY_WINDOW = 2048
+#: A gossip latency (s) further from 0 than this is a clock offset between hosts, not a
+#: delivery time: it is counted (``latency_outliers``) and left out of the percentiles.
+LATENCY_PLAUSIBLE_S = 10.0
+#: Most named values a status message carries (``wire``'s limit).
+MAX_STATUS_VALUES = 48
 
 
 @dataclass
@@ -42,6 +51,9 @@ class NodeStats:
     unpaired: int = 0  # steps whose twist belonged to an older command (estimator held)
     accepted_state: int = 0
     accepted_pose: int = 0
+    latency_outliers: int = 0  # states whose latency was not plausible (not in the percentiles)
+    encode_errors: int = 0  # own messages that did not encode (the robot was stopped instead)
+    status_dropped: int = 0  # status values left out so far (not finite, or past the limit)
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
 
 
@@ -61,12 +73,14 @@ class AgentNode:
 
     ``wall_of(t)`` maps a time of the agent's clock to wall-clock seconds (for gossip latency,
     against the senders' ``t``); ``epoch_ns`` is this process's boot stamp; ``wall_clock()`` the
-    wall time stamped into outgoing headers.
+    wall time stamped into outgoing headers. ``bounds``: what a peer's state may say, from the
+    mission (``PeerBounds.for_scenario``); by default those of the agent's workspace and
+    parameters alone (no roster, no bound on the radius).
     """
 
     def __init__(self, fleet: str, agent: Agent, *, neighbour_timeout_s: float,
                  pose_timeout_s: float, epoch_ns: int, wall_clock, wall_of,
-                 initial_weight: float = 0.0) -> None:
+                 initial_weight: float = 0.0, bounds: PeerBounds | None = None) -> None:
         self.fleet = keys.check_fleet(fleet)
         self.agent = agent
         self.id = agent.id
@@ -76,6 +90,10 @@ class AgentNode:
         self.seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
         self.rejections = RejectionLog(log)
         self.stats = NodeStats()
+        self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
+            agent, initial_weight=initial_weight)
+        self.limiter = ExchangeLimiter(self.bounds.exchange, self.bounds.exchange_step,
+                                       agent.params.period_s)
         self._headers = wire.Sequencer(agent.id, epoch_ns, wall_clock)
         self._wall_clock = wall_clock
         self._wall_of = wall_of
@@ -98,14 +116,36 @@ class AgentNode:
     @overload
     def _decode(self, key: str, payload, topic: Literal["pose"]) -> wire.Pose | None: ...
     def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
-        """The validated message of a received sample (already decoded when screened)."""
+        """The validated (and, for a peer's state, plausible) message of a received sample
+        (already decoded when screened), or None with the rejection counted."""
         if isinstance(payload, wire.MESSAGE_CLASSES[topic]):
             return payload
         try:
-            return wire.decode_sample(key, payload, self.fleet, topic, self._wall_clock())
+            msg = wire.decode_sample(key, payload, self.fleet, topic, self._wall_clock(),
+                                     self.bounds.roster if topic == "state" else None)
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
             return None
+        except Exception as exc:  # a bug, never a peer's doing: counted, not raised
+            self.rejections.reject("internal", f"on {key[:80]}: {type(exc).__name__}: {exc}")
+            return None
+        if isinstance(msg, wire.State) and msg.header.id != self.id:
+            reason = self.implausible(msg)
+            if reason is not None:
+                self.rejections.reject(reason, f"from robot {msg.header.id}")
+                return None
+        return msg
+
+    def implausible(self, msg: wire.State) -> str | None:
+        """The bound a peer's state breaks (``swarm.plausibility``), its weight and delta taken
+        around this robot's own, or None."""
+        return state_rejection(msg, self.bounds, self.state.weight.w, self._own_delta())
+
+    def _own_delta(self) -> float:
+        """delta_i of eq. 30 as ``Agent.step`` computes it this step (m^2)."""
+        k_hat = self.state.k_hat
+        assert k_hat is not None  # Agent.initial_state and every step set it
+        return weight_delta(self.state.weight.w, k_hat)
 
     def screen_state(self, key: str, payload: bytes) -> wire.State | None:
         """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""
@@ -138,8 +178,13 @@ class AgentNode:
             if not self.peers.update(msg, at):
                 self.rejections.reject("table_full", f"robot {h.id}")
                 continue
+            self.limiter.update(h.id, msg.weight, msg.delta, at)
             self.stats.accepted_state += 1
-            self.stats.latencies.append(self._wall_of(at) - h.t)
+            latency = self._wall_of(at) - h.t
+            if abs(latency) <= LATENCY_PLAUSIBLE_S:
+                self.stats.latencies.append(latency)
+            else:
+                self.stats.latency_outliers += 1
 
     def ingest_poses(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate the drive layer's poses and keep the newest."""
@@ -157,6 +202,27 @@ class AgentNode:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
         self.peers.token_gone(robot, at)
         self.seq.forget("state", robot)
+
+    def drop_stale(self, now: float) -> int:
+        """Forget peers silent for a minute (memory bound); returns how many."""
+        n = self.peers.drop_stale(now)
+        known = set(self.peers.ids())
+        for j in self.limiter.held():
+            if j not in known:
+                self.limiter.forget(j)
+        return n
+
+    def bounded_neighbours(self, neighbours: list[Neighbour]) -> list[Neighbour]:
+        """``neighbours`` with the weight and delta each may bring into this step
+        (``ExchangeLimiter``: unchanged for honest ones)."""
+        w, d = self.state.weight.w, self._own_delta()
+        out = []
+        for nb in neighbours:
+            bw, bd = self.limiter.bounded(nb.id, nb.weight, nb.delta, w, d)
+            if bw != nb.weight or bd != nb.delta:
+                nb = Neighbour(nb.id, nb.position, nb.radius, bw, bd, nb.stamp, nb.neighbours)
+            out.append(nb)
+        return out
 
     # -- one step ---------------------------------------------------------------------------
 
@@ -180,7 +246,7 @@ class AgentNode:
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
         if now < 0.0:
             return self._before_start(pose)
-        neighbours = self.peers.fresh(now)
+        neighbours = self.bounded_neighbours(self.peers.fresh(now))
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.
@@ -200,21 +266,29 @@ class AgentNode:
         self.state = res.state
         self.stats.steps += 1
         self.last_result = res
+        try:
+            told = self._keys["state"], wire.encode(self._state_of(res, pose))
+            out = [self._cmd(float(res.v), float(res.omega)), told]
+        except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
+            self.stats.encode_errors += 1
+            self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")
+            return TickResult([self.stop_message()], False, 0.0, 0.0, len(neighbours))
+        return TickResult(out, True, float(res.v), float(res.omega), len(neighbours))
+
+    def _state_of(self, res: StepResult, pose: wire.Pose) -> wire.State:
+        """The gossip of a step: P, r_i, w_i, delta_i, the cell's neighbours and diagnostics."""
         cell = res.cell
         area = 0.0 if cell is None else float(cell.area)
-        density = self.agent.density
         mass, cost = area, 0.0
         if cell is not None:
-            m = cell.moments(density)
+            m = cell.moments(self.agent.density)
             mass, cost = float(m.mass), float(m.second - cell.weight * m.mass)
-        state = wire.State(
+        return wire.State(
             self._headers.next(), point=(float(res.point[0]), float(res.point[1])),
             radius=float(pose.radius), weight=float(res.weight), delta=float(res.delta),
             neighbours=res.state.cell_neighbours,
             target=(float(res.target[0]), float(res.target[1])),
             k_hat=(float(res.k_hat[0]), float(res.k_hat[1])), area=area, mass=mass, cost=cost)
-        out = [self._cmd(float(res.v), float(res.omega)), (self._keys["state"], wire.encode(state))]
-        return TickResult(out, True, float(res.v), float(res.omega), len(neighbours))
 
     def _before_start(self, pose: wire.Pose) -> TickResult:
         """Before scenario time 0 (a launcher's common start): hold the robot and tell the
@@ -225,27 +299,37 @@ class AgentNode:
         st = self.state
         assert st.k_hat is not None  # Agent.initial_state and every step set it
         self.stats.before_start += 1
-        state = wire.State(
-            self._headers.next(), point=(px, py), radius=float(pose.radius),
-            weight=float(st.weight.w), delta=float(self.agent.delta(st)), neighbours=(),
-            target=(px, py), k_hat=(float(st.k_hat[0]), float(st.k_hat[1])), area=0.0,
-            mass=0.0, cost=0.0)
-        return TickResult([self.stop_message(), (self._keys["state"], wire.encode(state))],
-                          False, 0.0, 0.0, 0)
+        try:
+            state = wire.State(
+                self._headers.next(), point=(px, py), radius=float(pose.radius),
+                weight=float(st.weight.w), delta=float(self.agent.delta(st)), neighbours=(),
+                target=(px, py), k_hat=(float(st.k_hat[0]), float(st.k_hat[1])), area=0.0,
+                mass=0.0, cost=0.0)
+            gossip = [(self._keys["state"], wire.encode(state))]
+        except Exception as exc:  # as in tick: count, and hold the robot without gossip
+            self.stats.encode_errors += 1
+            self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")
+            gossip = []
+        return TickResult([self.stop_message(), *gossip], False, 0.0, 0.0, 0)
 
     # -- diagnostics ------------------------------------------------------------------------
 
     def status_values(self, extra: dict[str, float | int] | None = None) -> dict[str, float | int]:
-        """Counters and figures for a status message."""
+        """Counters and figures for a status message: only finite numbers, at most
+        ``MAX_STATUS_VALUES`` (the rejection counts ``rej_<reason>`` fill what is left, by
+        name); what is left out is counted in ``status_dropped``."""
         s = self.stats
         k_hat = self.state.k_hat
         assert k_hat is not None  # Agent.initial_state and every step set it
         vals: dict[str, float | int] = {
             "steps": s.steps, "no_pose": s.no_pose, "before_start": s.before_start,
-            "step_errors": s.step_errors,
+            "step_errors": s.step_errors, "encode_errors": s.encode_errors,
             "duplicate_id": s.duplicate_id, "unpaired": s.unpaired,
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,
+            "latency_outliers": s.latency_outliers,
+            "exchange_rate_limited": self.limiter.rate_limited,
+            "exchange_clamped": self.limiter.clamped,
             "weight": float(self.state.weight.w),
             "k_hat_x": float(k_hat[0]), "k_hat_y": float(k_hat[1]),
             "neighbours": len(self.state.cell_neighbours),
@@ -254,13 +338,44 @@ class AgentNode:
             lat = np.asarray(s.latencies)
             vals["gossip_latency_p50_ms"] = float(np.percentile(lat, 50) * 1e3)
             vals["gossip_latency_p99_ms"] = float(np.percentile(lat, 99) * 1e3)
-        for reason, n in sorted(self.rejections.counts.items())[:16]:
-            vals[f"rej_{reason}"] = n
         if extra:
             vals.update(extra)
+        given = len(vals)
+        vals = finite_values(vals)
+        dropped = given - len(vals)
+        while len(vals) >= MAX_STATUS_VALUES:  # extras alone too many: keep room for the count
+            vals.popitem()
+            dropped += 1
+        vals["status_dropped"] = 0
+        for reason, n in sorted(self.rejections.counts.items()):
+            if len(vals) >= MAX_STATUS_VALUES:
+                dropped += 1
+            else:
+                vals[f"rej_{reason}"] = n
+        vals["status_dropped"] = dropped
+        s.status_dropped += dropped
         return vals
 
     def status_message(self, extra: dict[str, float | int] | None = None) -> tuple[str, bytes]:
         """The status message (role "agent") to publish."""
         msg = wire.Status(self._headers.next(), "agent", self.status_values(extra))
         return self._keys["status"], wire.encode(msg)
+
+
+#: The int range msgpack and the status decoder carry.
+_INT_RANGE = (-(2**63), 2**64 - 1)
+
+
+def finite_values(values: dict[str, float | int]) -> dict[str, float | int]:
+    """The entries of ``values`` a status message can carry: ints in msgpack's range and finite
+    floats (numpy scalars converted); names of at most 64 characters. Others are left out."""
+    out: dict[str, float | int] = {}
+    for name, v in values.items():
+        if not isinstance(name, str) or len(name) > 64 or isinstance(v, bool):
+            continue
+        if isinstance(v, (int, np.integer)):
+            if _INT_RANGE[0] <= int(v) <= _INT_RANGE[1]:
+                out[name] = int(v)
+        elif isinstance(v, (float, np.floating)) and math.isfinite(v):
+            out[name] = float(v)
+    return out

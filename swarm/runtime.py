@@ -1,11 +1,13 @@
 """The agent process (``swarm agent``): one Zenoh peer session, a fixed-rate control loop.
 
 Per period: drain the gossip and pose inboxes, apply liveliness changes, run ``AgentNode.tick``
-(validation, peer table, ``Agent.step``), publish the command and the state, and now and then
-a status message. The loop measures its period and counts deadline misses (a step that ends after
-the next deadline; the loop then skips to the following one instead of bursting). SIGINT and
-SIGTERM end it cleanly: a stop command is sent, the liveliness token dropped, the session closed,
-and the process exits 0.
+(validation, plausibility bounds of the scenario's fleet, peer table, ``Agent.step``), publish the
+command and the state, and now and then a status message. No exception of a tick or a publish
+ends the loop: each is counted (``loop_errors``, ``publish_errors`` in the status), logged at
+most once per 5 s, and a failed tick sends a stop command instead. The loop measures its period
+and counts deadline misses (a step that ends after the next deadline; the loop then skips to the
+following one instead of bursting). SIGINT and SIGTERM end it cleanly: a stop command is sent,
+the liveliness token dropped, the session closed, and the process exits 0.
 
 Time: the agent's clock is scenario time, ``(wall - start_time) * time_scale``, anchored on the
 monotonic clock at start so that wall-clock steps do not disturb the loop.
@@ -29,6 +31,8 @@ from .agent import Agent
 from .config import AgentConfig
 from .impairment import Impairment
 from .node import AgentNode
+from .plausibility import PeerBounds
+from .ratelog import RejectionLog
 from .transport import Bus, Inbox, Liveliness
 
 log = logging.getLogger(__name__)
@@ -155,12 +159,17 @@ class AgentProcess:
         warm_up(self.agent)
         self.period = self.agent.params.period_s
         self.clock = ScenarioClock.started(cfg.start_time, cfg.time_scale)
+        bounds = PeerBounds.for_scenario(self.scenario, self.agent, r_max=cfg.r_max,
+                                         initial_weight=cfg.initial_weight)
         self.node = AgentNode(cfg.fleet, self.agent, neighbour_timeout_s=cfg.neighbour_timeout_s,
                               pose_timeout_s=cfg.pose_timeout_s, epoch_ns=time.time_ns(),
                               wall_clock=time.time, wall_of=self.clock.wall_of,
-                              initial_weight=cfg.initial_weight)
+                              initial_weight=cfg.initial_weight, bounds=bounds)
         self.stop = threading.Event()
         self.deadline_misses = 0
+        self.loop_errors = 0  # ticks or status messages that raised (the robot was stopped)
+        self.publish_errors = 0  # puts that raised
+        self._errors = RejectionLog(log)
         self.periods: list[float] = []
         imp = None
         if cfg.emulate_network and not self.scenario.network.is_clean:
@@ -190,11 +199,41 @@ class AgentProcess:
             "received": g.received + q.received, "superseded": g.superseded + q.superseded,
             "inbox_limit": g.key_limit + g.queue_limit + q.key_limit + q.queue_limit,
             "impaired_drop": g.impaired_drop + q.impaired_drop,
+            "loop_errors": self.loop_errors, "publish_errors": self.publish_errors,
             "t": float(self.clock.now()),
         }
         if self.impairment is not None:
             extra["impaired_duplicated"] = self.impairment.duplicated
         return extra
+
+    def _put(self, bus: Bus, key: str, data: bytes) -> None:
+        """Publish, counting (never raising) a failed put."""
+        try:
+            bus.put(key, data)
+        except Exception as exc:  # zenoh errors: the loop goes on, the next period tries again
+            self.publish_errors += 1
+            self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")
+
+    def step_once(self, bus: Bus, now: float, with_status: bool) -> None:
+        """One period's work after the inboxes were read: tick, publish, maybe the status.
+        An exception of the tick or of the status is counted and logged, never raised; a
+        failed tick publishes a stop command instead of its messages."""
+        try:
+            publish = self.node.tick(now, self.gossip.take(), self.poses.take()).publish
+        except Exception as exc:  # a bug: the robot stops, the loop goes on
+            self.loop_errors += 1
+            self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
+            publish = [self.node.stop_message()]
+        for key, data in publish:
+            self._put(bus, key, data)
+        if with_status:
+            try:
+                status = self.node.status_message(self._status_extra())
+            except Exception as exc:  # the status is diagnostics: skip it, keep driving
+                self.loop_errors += 1
+                self._errors.reject("loop_error", f"status: {type(exc).__name__}: {exc}")
+            else:
+                self._put(bus, *status)
 
     def run(self, bus: Bus) -> int:
         """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
@@ -232,13 +271,9 @@ class AgentProcess:
                 last_start = start
                 self._apply_liveliness()
                 now = self.clock.now()
-                res = self.node.tick(now, self.gossip.take(), self.poses.take())
-                for key, data in res.publish:
-                    put(key, data)
-                if k % status_every == 0:
-                    put(*self.node.status_message(self._status_extra()))
+                self.step_once(bus, now, k % status_every == 0)
                 if k % 1200 == 0:
-                    self.node.peers.drop_stale(now)
+                    self.node.drop_stale(now)
                 k += 1
                 next_tick += wall_period
                 late = time.monotonic() - next_tick

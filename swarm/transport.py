@@ -106,6 +106,7 @@ class InboxStats:
     queue_limit: int = 0  # dropped: delay queue full
     impaired_drop: int = 0  # dropped by the emulated network
     screened: int = 0  # rejected by the screen before storing
+    errors: int = 0  # dropped because the delay or the screen raised (a bug: never silent)
 
 
 class Inbox:
@@ -133,11 +134,23 @@ class Inbox:
         self.stats = InboxStats()
 
     def put(self, key: str, payload: bytes) -> None:
-        """Store one received sample (callback thread)."""
+        """Store one received sample (callback thread). Never raises: a delay or screen that
+        does is counted in ``stats.errors`` and the sample dropped (an exception would only
+        reach zenoh's callback thread, one traceback per sample and nothing counted)."""
         now = self._clock()
-        delays = [0.0] if self._delay is None else self._delay(key, payload, now)
-        if delays and self._screen is not None:
-            payload = self._screen(key, payload)
+        try:
+            delays = [0.0] if self._delay is None else self._delay(key, payload, now)
+            if delays and self._screen is not None:
+                payload = self._screen(key, payload)
+        except Exception as exc:
+            with self._lock:
+                self.stats.received += 1
+                self.stats.errors += 1
+                first = self.stats.errors == 1
+            if first:
+                log.error("inbox: dropping a sample on %r: %s: %s", str(key)[:80],
+                          type(exc).__name__, exc)
+            return
         with self._lock:
             self.stats.received += 1
             if not delays:

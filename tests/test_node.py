@@ -190,3 +190,49 @@ def test_before_time_zero_the_robot_is_held_and_its_start_told():
     ra = a.tick(0.0, gossip=gossip, poses=[(*_pose(1, 2.0, 2.0), -0.1)])
     assert ra.stepped and ra.neighbours == 1
     assert _published(ra, "state")[0].neighbours == (2,)
+
+
+def test_the_agent_loop_survives_failing_puts_ticks_and_statuses(monkeypatch):
+    """The status put used to be unguarded in swarm.runtime: one exception ended the loop."""
+    from swarm.config import AgentConfig
+    from swarm.runtime import AgentProcess
+
+    proc = AgentProcess(AgentConfig(fleet=FLEET, robot=1, scenario="turtlebot-2"))
+    assert proc.node.bounds.roster == frozenset({1, 2})
+    assert proc.node.bounds.r_max == pytest.approx(max(r.radius for r in proc.scenario.robots))
+
+    class FailingBus:
+        def __init__(self):
+            self.sent = []
+
+        def put(self, key, data):
+            if key.endswith("/status"):
+                raise RuntimeError("session gone")
+            self.sent.append(key)
+
+    bus = FailingBus()
+    proc.step_once(bus, 0.0, with_status=True)  # no pose yet: a stop command; the status fails
+    assert proc.publish_errors == 1 and bus.sent == [keys.topic(FLEET, 1, "cmd")]
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("bug")
+
+    monkeypatch.setattr(proc.node, "tick", broken)
+    monkeypatch.setattr(proc.node, "status_message", broken)
+    proc.step_once(bus, 0.05, with_status=True)
+    assert proc.loop_errors == 2 and bus.sent[-1] == keys.topic(FLEET, 1, "cmd")
+    monkeypatch.undo()
+    extra = proc._status_extra()
+    assert extra["loop_errors"] == 2 and extra["publish_errors"] == 1
+
+
+def test_a_hostile_state_that_used_to_end_the_loop_is_rejected_and_the_status_encodes():
+    """Issue 18: a state with header t = -1.7e308 through the node, then the status encode."""
+    a = _node(1)
+    bad = wire.State(wire.Header(2, 9, 5, -1.7e308), (6.0, 6.0), 0.1, 0.0, -math.sqrt(2.0), (),
+                     (6.0, 6.0), (1.0, 1.0), 1.0, 1.0, 0.0)
+    res = a.tick(0.0, gossip=[(keys.topic(FLEET, 2, "state"), wire.encode(bad), 0.0)],
+                 poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    assert res.stepped and a.rejections.counts["time_skew"] == 1
+    _, data = a.status_message()
+    assert wire.decode(data, "status", 1).values["rej_time_skew"] == 1

@@ -117,3 +117,27 @@ def test_a_session_close_that_times_out_is_logged_not_raised(caplog):
     assert d.undeclared and bus.session is None
     assert "did not close cleanly" in caplog.text
     bus.close()  # idempotent
+
+
+def test_inbox_counts_a_raising_screen_and_never_raises():
+    def screen(key, payload):
+        if payload == b"bad":
+            raise ValueError("bug in a screen")
+        return payload
+
+    box = Inbox(FakeClock(), screen=screen)
+    box.put("a", b"bad")
+    box.put("b", b"good")
+    assert [(k, p) for k, p, _ in box.take()] == [("b", b"good")]
+    assert box.stats.errors == 1 and box.stats.received == 2
+
+
+def test_network_delays_take_any_key():
+    from swarm.impairment import Impairment
+    from swarm.mission.faults import parse_network
+    from swarm.runtime import network_delays
+
+    gossip_delay, _ = network_delays(Impairment(parse_network({"gossip": {"loss": 0.0}}), 1, 2),
+                                     2)
+    for key in ("swarm/t/³/state", "swarm/t/٣/state", "garbage", "swarm/t/1/state"):
+        assert isinstance(gossip_delay(key, b"", 0.0), list)

@@ -225,3 +225,48 @@ def test_a_robot_outside_the_roster_is_unknown_id_and_a_bad_key_stays_bad_key():
         wire.decode_sample("swarm/lab/٣/state", data, "lab", "state", now, robots={3})
     assert exc.value.reason == "bad_key"
     assert wire.decode_sample(key, data, "lab", "state", now, robots={3}).header.id == 3
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=400, deadline=None)
+@given(point=st.tuples(_finite, _finite), radius=st.floats(0, 1e308), weight=_finite,
+       delta=_finite, k_hat=st.tuples(_finite, _finite), t_off=_finite,
+       neighbours=st.lists(st.integers(0, wire.MAX_ID), max_size=40),
+       rid=st.integers(0, 40), area=st.floats(0, 1e308), cost=_finite)
+def test_hostile_but_well_formed_states_never_crash_the_screen(point, radius, weight, delta,
+                                                               k_hat, t_off, neighbours, rid,
+                                                               area, cost):
+    """What every receiver runs on a state (decode_sample, then the plausibility bounds) only
+    ever accepts or names a reason, and what it accepts is within the bounds."""
+    from swarm.agent import Agent
+    from swarm.mission.build import agent_params_of, workspace_of
+    from swarm.mission.scenario import load_scenario
+    from swarm.plausibility import PeerBounds, state_rejection
+
+    global _BOUNDS
+    if _BOUNDS is None:
+        sc = load_scenario("paper-15")
+        _BOUNDS = PeerBounds.for_scenario(sc, Agent(1, agent_params_of(sc), workspace_of(sc)))
+    b = _BOUNDS
+    now = 1_765_700_000.0
+    msg = wire.State(wire.Header(rid, 1, 0, now + t_off), point, radius, weight, delta,
+                     tuple(neighbours), point, k_hat, area, area, cost)
+    key, data = _sample(msg)
+    try:
+        got = wire.decode_sample(key, data, "lab", "state", now, robots=b.roster)
+        reason = state_rejection(got, b)
+    except WireError as exc:
+        reason = exc.reason
+    if reason is None:
+        assert abs(got.header.t - now) <= wire.CLOCK_SKEW_S and got.header.id in b.roster
+        assert got.radius <= b.r_max and b.outside(got.point) <= b.tolerance
+        assert abs(got.weight) <= b.weight_span and abs(got.delta) <= b.delta_span
+        assert max(map(abs, got.k_hat)) <= b.gain_max and got.area <= 1.01 * b.area_max
+        assert len(got.neighbours) <= 14 and rid not in got.neighbours
+    else:
+        assert isinstance(reason, str) and reason
+
+
+_BOUNDS = None
