@@ -62,7 +62,9 @@ class PeerBounds:
     weight_span, delta_span (m^2): around the reference weight and delta; area_max (m^2) and
     mass_max: of S; exchange, exchange_step (m^2): the bounds of ``ExchangeLimiter`` (around
     this robot's own values, and per control period); roster: the fleet's ids (None: unknown);
-    initial_weight (m^2): w0, the reference without a receiver's own state.
+    initial_weight (m^2): w0, the reference without a receiver's own state; eq30: whether
+    delta must equal w - |K_hat| (every agent publishes exactly that; a monitor that only draws
+    the values may do without).
     """
 
     edges: tuple[tuple[float, float, float], ...]
@@ -78,6 +80,7 @@ class PeerBounds:
     exchange_step: float
     roster: frozenset[int] | None = None
     initial_weight: float = 0.0
+    eq30: bool = True
     max_list: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -92,11 +95,11 @@ class PeerBounds:
     @classmethod
     def for_agent(cls, agent, *, ids: Iterable[int] | None = None,
                   radii: Iterable[float] | None = None, r_max: float | None = None,
-                  initial_weight: float = 0.0) -> PeerBounds:
+                  initial_weight: float = 0.0, eq30: bool = True) -> PeerBounds:
         """The bounds for ``agent`` (a ``swarm.agent.Agent``: workspace, density, parameters,
         estimator): ``ids`` the roster and ``radii`` the robots' uncertainty radii (m) where
         known; ``r_max`` (m) a configured bound on the radius (the larger of it and the radii
-        wins; neither given: no bound); ``initial_weight`` w0 (m^2)."""
+        wins; neither given: no bound); ``initial_weight`` w0 (m^2); ``eq30``: see the class."""
         from .geometry import workspace_mass
 
         ws = agent.ws
@@ -124,15 +127,15 @@ class PeerBounds:
                    weight_span=reach * reach + perf_max,
                    delta_span=reach * reach + 2.0 * perf_max, area_max=area, mass_max=mass,
                    exchange=exchange, exchange_step=step, roster=roster,
-                   initial_weight=float(initial_weight))
+                   initial_weight=float(initial_weight), eq30=eq30)
 
     @classmethod
     def for_scenario(cls, sc, agent, *, r_max: float | None = None,
-                     initial_weight: float = 0.0) -> PeerBounds:
+                     initial_weight: float = 0.0, eq30: bool = True) -> PeerBounds:
         """The bounds of scenario ``sc``'s fleet for ``agent`` (built from ``sc``): its robots'
         ids are the roster, their radii give r_max (or the configured ``r_max`` if larger)."""
         return cls.for_agent(agent, ids=sc.ids().tolist(), radii=sc.radii().tolist(),
-                             r_max=r_max, initial_weight=initial_weight)
+                             r_max=r_max, initial_weight=initial_weight, eq30=eq30)
 
 
 def _gain_max(estimator) -> float:
@@ -150,7 +153,7 @@ def state_rejection(state: State, bounds: PeerBounds, weight_ref: float | None =
     peer's must lie (weights matter only through differences); without them, w0. Reasons:
     ``unknown_id``, ``radius``, ``outside_workspace``, ``gain_bound``, ``delta_mismatch`` (eq.
     30 does not hold), ``weight_bound``, ``delta_bound``, ``diagnostics`` (target, area, mass or
-    cost impossible in S), ``neighbour_list``.
+    cost impossible in S), ``neighbour_list``. (``delta_mismatch`` only with ``bounds.eq30``.)
     """
     b = bounds
     me = state.header.id
@@ -164,7 +167,7 @@ def state_rejection(state: State, bounds: PeerBounds, weight_ref: float | None =
     if abs(kx) > b.gain_max or abs(ky) > b.gain_max:
         return "gain_bound"
     w, perf = state.weight, math.hypot(kx, ky)
-    if abs(state.delta - (w - perf)) > _EQ30_SLACK * (1.0 + abs(w) + perf):
+    if b.eq30 and abs(state.delta - (w - perf)) > _EQ30_SLACK * (1.0 + abs(w) + perf):
         return "delta_mismatch"
     w0 = b.initial_weight
     if abs(w - (w0 if weight_ref is None else weight_ref)) > b.weight_span:

@@ -68,3 +68,75 @@ def test_pose_messages_carry_the_contract():
         assert key == keys.topic(FLEET, r.id, "pose")
         assert p.radius == r.radius
         assert np.hypot(p.x - r.pose[0], p.y - r.pose[1]) <= r.radius + 1e-12
+
+
+def test_hostile_commands_are_counted_and_never_raise():
+    sc = load_scenario("turtlebot-2")
+    node = WorldNode(sc, FLEET, 1 / 60, 1, time.time)
+    skewed = wire.encode(wire.Cmd(wire.Header(1, 1, 0, -1.7e308), 0.1, 0.0))
+    items = [("swarm/t/³/cmd", _cmd(1, 0.1, 0.0, 0)[1], 0.0),
+             ("swarm/t/٣/cmd", _cmd(1, 0.1, 0.0, 0)[1], 0.0),
+             (keys.topic(FLEET, 1, "cmd"), skewed, 0.0),
+             (*_cmd(1, 1e300, -1e300, 1), 0.0)]  # finite: the drive saturates it
+    for key, payload, _at in items:  # as the inbox's screen does, on zenoh's thread
+        node.screen(key, payload)
+    node.tick(0.0, items)
+    c = node.rejections.counts
+    assert c["bad_key"] == 4 and c["time_skew"] == 2
+    node.tick(1 / 60)
+    assert np.all(np.isfinite(node.world.poses))
+    assert node.stats.max_speed[0] <= sc.params.v_max + 1e-12
+
+
+def _gossip(robot, seq, **changes):
+    from math import hypot
+
+    fields = dict(point=(1.0, 1.0), radius=0.05, weight=0.0, k_hat=(1.0, 1.0), neighbours=(),
+                  target=(1.0, 1.0), area=1.0, mass=1.0, cost=0.0)
+    fields.update(changes)
+    fields["delta"] = fields["weight"] - hypot(*fields["k_hat"])
+    msg = wire.State(wire.Header(robot, 3, seq, time.time()), fields["point"], fields["radius"],
+                     fields["weight"], fields["delta"], tuple(fields["neighbours"]),
+                     fields["target"], fields["k_hat"], fields["area"], fields["mass"],
+                     fields["cost"])
+    return keys.topic(FLEET, robot, "state"), wire.encode(msg)
+
+
+def test_the_recorder_keeps_only_plausible_states_and_counts_the_rest():
+    from simworld.process.recorder import FleetRecorder
+
+    sc = load_scenario("turtlebot-2")
+    rec = FleetRecorder(sc, FLEET)
+    r = float(max(sc.radii()))
+    items = [(*_gossip(1, 0), 0.0),
+             (*_gossip(2, 0, radius=1e4), 0.0),
+             (*_gossip(2, 1, weight=1e6), 0.0),
+             (*_gossip(2, 2, point=(-50.0, 1.0)), 0.0),
+             (*_gossip(2, 3, neighbours=(1, 7)), 0.0),
+             (*_gossip(2, 4, radius=r), 0.0)]
+    rec.ingest(items)
+    assert set(rec.latest) == {1, 2} and rec.latest[2][0].header.seq == 4
+    assert rec.rejected == 4 and dict(rec.rejections) == {
+        "radius": 1, "weight_bound": 1, "outside_workspace": 1, "neighbour_list": 1}
+    rec.sample(0.0, sc.poses(), np.zeros((2, 2)))
+    assert rec.frame_errors == 0 and rec.rows[0]["weights"].tolist() == [0.0, 0.0]
+
+
+def test_the_live_view_drops_implausible_states_and_survives_bad_frames(monkeypatch):
+    from simworld.outputs import live as live_mod
+
+    sc = load_scenario("turtlebot-2")
+    view = live_mod.LiveState(sc, FLEET)
+    for key, payload in (_gossip(1, 0), _gossip(2, 0, weight=1e6), _gossip(2, 1, radius=50.0),
+                         ("swarm/t/٣/state", _gossip(2, 2)[1])):
+        view.states.put(key, payload)
+        view.ingest()  # one at a time: the inbox keeps only the newest sample of a key
+    assert set(view.latest) == {1, 2}  # no bound on the radius in the view (it grows on robots)
+    assert view.rejections == {"weight_bound": 1, "bad_key": 1}
+
+    def broken(*args, **kwargs):
+        raise ValueError("degenerate")
+
+    monkeypatch.setattr("swarm.geometry.gpvd_cells", broken)
+    f = view.frame(time.time())
+    assert view.frame_errors == 1 and all(c is None for c in f.cells)

@@ -344,3 +344,12 @@ def test_the_agent_config_takes_a_radius_bound():
     assert parse_agent_config({**base, "r_max": 0.5}).r_max == 0.5
     with pytest.raises(AgentConfigError, match="r_max"):
         parse_agent_config({**base, "r_max": -0.1})
+
+
+def test_a_monitor_may_do_without_eq_30():
+    import dataclasses
+
+    loose = dataclasses.replace(BOUNDS, eq30=False)
+    assert state_rejection(_state(delta=5.0), BOUNDS) == "delta_mismatch"
+    assert state_rejection(_state(delta=5.0), loose) is None
+    assert loose.max_list == BOUNDS.max_list

@@ -5,8 +5,10 @@ The viewer joins the fleet's Zenoh network like any monitor. It subscribes to ev
 ``state`` (the gossip), ``pose`` (the drive layer's measured pose) and ``alive/agent`` tokens, and
 publishes nothing and declares no token. A few times a second it:
 
-1. drains the inboxes (newest sample per key), validates every message (``swarm.wire``) and drops
-   replays; a robot counts as present while its newest state is younger than ``stale_s`` and its
+1. drains the inboxes (newest sample per key), validates every message (``swarm.wire``), drops
+   implausible states (``swarm.plausibility``: the scenario's roster, workspace and weights; no
+   bound on the radius, which grows on hardware, and no check of eq. 30) and replays; a robot
+   counts as present while its newest state is younger than ``stale_s`` and its
    ``alive/agent`` token did not go after it;
 2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
    as the world's recorder does for the replays (``simworld.process.recorder``);
@@ -16,7 +18,9 @@ publishes nothing and declares no token. A few times a second it:
 4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``).
 
 The workspace polygon is not on the wire, so the viewer takes the fleet's scenario. Log times are
-wall-clock times (ns since the Unix epoch).
+wall-clock times (ns since the Unix epoch). Nothing received ends the view: rejections are
+counted (``rejected``, by reason in ``rejections``), and a frame that cannot be computed or
+published is counted (``frame_errors``) and logged at most once per 5 s.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import math
 import signal
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +38,8 @@ import numpy as np
 
 from swarm import keys, wire
 from swarm.mission.scenario import Scenario
+from swarm.plausibility import PeerBounds, state_rejection
+from swarm.ratelog import RejectionLog
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -69,7 +76,8 @@ class LiveState:
 
     def __init__(self, sc: Scenario, fleet: str, stale_s: float = 1.0,
                  clock=time.monotonic) -> None:
-        from swarm.mission.build import workspace_of
+        from swarm.agent import Agent
+        from swarm.mission.build import agent_params_of, density_of, workspace_of
 
         self.sc = sc
         self.fleet = keys.check_fleet(fleet)
@@ -85,7 +93,12 @@ class LiveState:
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.latest_pose: dict[int, wire.Pose] = {}
         self.rejected = 0
+        self.rejections: Counter[str] = Counter()  # by reason (their sum is ``rejected``)
+        self.frame_errors = 0
+        self.errors = RejectionLog(log)
         self.received = 0
+        probe = Agent(self.ids[0], agent_params_of(sc), self.ws, density_of(sc))
+        self.bounds = PeerBounds.for_scenario(sc, probe, r_max=math.inf, eq30=False)
 
     def attach(self, bus: Bus) -> None:
         """Subscribe on ``bus`` (read-only: nothing is published or declared)."""
@@ -94,11 +107,20 @@ class LiveState:
         bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
 
     def _decode(self, key: str, payload: bytes, kind: str):
+        """The validated (for a state, plausible) message of a sample, or None (counted)."""
         try:
-            return wire.decode_sample(key, payload, self.fleet, kind, time.time(), self.index)
-        except wire.WireError:
-            self.rejected += 1
-            return None
+            msg = wire.decode_sample(key, payload, self.fleet, kind, time.time(), self.index)
+            reason = state_rejection(msg, self.bounds) if isinstance(msg, wire.State) else None
+        except wire.WireError as exc:
+            reason = exc.reason
+        except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+            reason = "internal"
+            self.errors.reject(reason, f"on {key[:80]}: {type(exc).__name__}: {exc}")
+        if reason is None:
+            return msg
+        self.rejected += 1
+        self.rejections[reason] += 1
+        return None
 
     def ingest(self) -> None:
         """Drain the inboxes into the newest state and pose per robot."""
@@ -146,7 +168,12 @@ class LiveState:
             f.has_pose[k] = True
         idx = np.flatnonzero(f.present)
         if len(idx):
-            cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
+            try:
+                cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
+            except Exception as exc:  # the view goes on: this frame shows no cells
+                self.frame_errors += 1
+                self.errors.reject("frame_error", f"{type(exc).__name__}: {exc}")
+                cells = []
             for j, c in zip(idx, cells):
                 f.cells[j] = c
         return f
@@ -322,9 +349,15 @@ def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = Non
         next_tick = time.monotonic()
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             t0 = time.perf_counter()
-            f = live.frame(time.time())
-            for s in sinks:
-                s.publish(f)
+            try:
+                f = live.frame(time.time())
+                for s in sinks:
+                    s.publish(f)
+            except Exception as exc:  # one bad frame must not end the view
+                live.frame_errors += 1
+                live.errors.reject("frame_error", f"{type(exc).__name__}: {exc}")
+                stop.wait(period)
+                continue
             busy += time.perf_counter() - t0
             frames += 1
             if frames == 1 or frames % int(max(1, 30 * opts.hz)) == 0:

@@ -82,6 +82,9 @@ class WorldNode:
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
             return None
+        except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+            self.rejections.reject("internal", f"on {key[:80]}: {type(exc).__name__}: {exc}")
+            return None
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate command messages and keep each robot's newest."""

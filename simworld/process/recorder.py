@@ -8,12 +8,16 @@ same code. Rows before an agent's first state hold its initial values (point fro
 weight 0, K_hat the estimator's initial output); afterwards the newest state is carried forward,
 and ``age`` says how old it was (s), so a dead robot's frozen values are visible as such.
 The cells drawn for replays are the global GPVD of the live robots' newest gossip.
+A state must also be plausible for the scenario's fleet (``swarm.plausibility``, weights and
+deltas around the initial weight 0) to be recorded; rejections are counted by reason.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Iterable
 from typing import Any
 
@@ -26,6 +30,10 @@ from swarm.agent import Agent
 from swarm.geometry import gpvd_cells, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
+from swarm.plausibility import PeerBounds, state_rejection
+from swarm.ratelog import RejectionLog
+
+log = logging.getLogger(__name__)
 
 
 class FleetRecorder:
@@ -45,9 +53,13 @@ class FleetRecorder:
         params = agent_params_of(sc, estimator)
         probe = Agent(self.ids[0], params, self.ws, self.density)
         self._k0 = np.asarray(probe.initial_state(0.0).k_hat, dtype=float)
+        self.bounds = PeerBounds.for_scenario(sc, probe)
         self.seq = wire.SequenceFilter(stale_s=live_timeout_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.rejected = 0
+        self.rejections: Counter[str] = Counter()  # by reason (their sum is ``rejected``)
+        self.frame_errors = 0  # global cells that could not be computed (drawn as absent)
+        self._errors = RejectionLog(log)
         self.rows: list[dict] = []
         self.frames: dict[int, list] = {}
         self._next_frame = 0.0
@@ -59,10 +71,18 @@ class FleetRecorder:
         if isinstance(payload, wire.State):
             return payload
         try:
-            return wire.decode_sample(key, payload, self.fleet, "state", time.time(), self.index)
-        except wire.WireError:
-            self.rejected += 1
-            return None
+            msg = wire.decode_sample(key, payload, self.fleet, "state", time.time(), self.index)
+            reason = state_rejection(msg, self.bounds)
+        except wire.WireError as exc:
+            reason = exc.reason
+        except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+            reason = "internal"
+            self._errors.reject(reason, f"on {key[:80]}: {type(exc).__name__}: {exc}")
+        if reason is None:
+            return msg
+        self.rejected += 1
+        self.rejections[reason] += 1
+        return None
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate gossip and keep each robot's newest state with its arrival time (s)."""
@@ -105,13 +125,20 @@ class FleetRecorder:
         return row["age"] <= self.live_timeout_s
 
     def _global_cells(self, row: dict, boundary: bool):
+        """The live robots' global cells (their boundaries with ``boundary``); all absent, and
+        counted in ``frame_errors``, if they cannot be computed."""
         live = self.live(row)
         out: list = [None] * len(self.ids)
         idx = np.flatnonzero(live)
         if len(idx) == 0:
             return out
-        cells = gpvd_cells(row["points"][idx], np.asarray(self.sc.radii())[idx],
-                           row["weights"][idx], self.ws)
+        try:
+            cells = gpvd_cells(row["points"][idx], np.asarray(self.sc.radii())[idx],
+                               row["weights"][idx], self.ws)
+        except Exception as exc:  # the world's loop must go on: this frame shows no cells
+            self.frame_errors += 1
+            self._errors.reject("frame_error", f"{type(exc).__name__}: {exc}")
+            return out
         for k, c in zip(idx, cells):
             if c.is_empty:
                 continue

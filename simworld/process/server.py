@@ -13,6 +13,10 @@ that arrived, integrate the world for one pose period (sub-stepped at physics_hz
 acts at most one pose period after it arrives). The process sleeps until the wall time of each
 tick. When it falls behind it does not sleep and counts the tick as late, and the
 world's time then lags the wall clock (reported as ``max_lag_ms``).
+
+Nothing received ends the loop: commands, states and statuses are screened and counted by
+reason (``swarm.wire``, ``swarm.plausibility``), and a put that raises is counted
+(``publish_errors``) and logged at most once per 5 s.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from simworld.process.recorder import FleetRecorder
 from swarm import keys, wire
 from swarm.impairment import Impairment
 from swarm.mission.scenario import Scenario
+from swarm.ratelog import RejectionLog
 from swarm.runtime import Delay, ScenarioClock, await_start_file
 from swarm.transport import Bus, Inbox, ZenohSettings
 
@@ -94,6 +99,8 @@ class WorldServer:
         self.late_ticks = 0
         self.max_lag = 0.0
         self.ticks = 0
+        self.publish_errors = 0
+        self._errors = RejectionLog(log)
 
     def _collect_status(self) -> None:
         for key, payload, _ in self.statuses.take():
@@ -102,6 +109,9 @@ class WorldServer:
                                          self.node.index)
             except wire.WireError as exc:
                 self.node.rejections.reject(exc.reason, f"status on {key[:80]}")
+                continue
+            except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+                self.node.rejections.reject("internal", f"status on {key[:80]}: {exc}")
                 continue
             if msg.role == "agent":
                 self.latest_status[str(msg.header.id)] = dict(msg.values)
@@ -131,7 +141,13 @@ class WorldServer:
         bus.subscribe(keys.every(fleet, "status"), self.statuses)
         for rid in self.node.ids:
             bus.token(keys.alive(fleet, rid, "drive"))
-        put = bus.put
+
+        def put(key: str, data: bytes) -> None:
+            try:
+                bus.put(key, data)
+            except Exception as exc:  # zenoh errors: the world goes on, the next tick retries
+                self.publish_errors += 1
+                self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")
 
         status_every = max(1, int(round(1.0 / (self.opts.status_hz * self.dt))))
         end = self.opts.duration_s
@@ -196,6 +212,9 @@ class WorldServer:
             "max_speed_m_s": float(s.max_speed.max()) if len(s.max_speed) else 0.0,
             "rejected": dict(self.node.rejections.counts),
             "rejected_by_recorder": self.recorder.rejected,
+            "recorder_rejections": dict(self.recorder.rejections),
+            "recorder_frame_errors": self.recorder.frame_errors,
+            "publish_errors": self.publish_errors,
             "command_inbox": vars(self.commands.stats).copy(),
         }
         if self.impairment is not None:
