@@ -6,6 +6,6 @@ modules, tests/test_package_faces.py keeps the list whole).
 
 __all__ = [
     "agent", "arrays", "cli", "config", "control", "estimation", "geometry", "impairment",
-    "kernels", "keys", "mission", "neighbours", "node", "ratelog", "runtime", "tomlw",
+    "kernels", "keys", "mission", "neighbours", "node", "plausibility", "ratelog", "runtime", "tomlw",
     "transport", "viz", "weights", "wire",
 ]
