@@ -1,13 +1,16 @@
-"""Wire format: every kind round-trips; every kind of bad input is rejected with its reason."""
+"""Wire format: every kind round-trips; every kind of bad input is rejected with its reason;
+keys, send times, rosters and the plausibility bounds on what a well-formed state says."""
 
+import dataclasses
 import math
+import time
 
 import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import wire
+from swarm import keys, wire
 from swarm.wire import WireError
 
 H = wire.Header(id=3, epoch=1_700_000_000_000_000_000, seq=7, t=1765700000.25)
@@ -148,3 +151,122 @@ def test_near_valid_messages_never_crash_the_decoder(msg, changes):
         value = getattr(out, name)
         if isinstance(value, float):
             assert math.isfinite(value)
+
+
+# -- semantic cases: keys, clocks, rosters, plausibility ------------------------------------
+
+@pytest.mark.parametrize("key", [
+    "swarm/lab/³/state",  # str.isdigit() is true, int() refuses it
+    "swarm/lab/٣/state",  # Arabic-Indic three: int() would read 3
+    "swarm/lab/３/state",  # fullwidth three
+    "swarm/lab/03/state", "swarm/lab/-3/state", "swarm/lab/+3/state", "swarm/lab/ 3/state",
+    "swarm/lab/3 /state", "swarm/lab\n/3/state", "swarm/lab/3\n/state", "swarm/lab/3/state\n",
+    "swarm/lab/12345678901/state", "swarm/läb/3/state", "",
+])
+def test_keys_take_ascii_decimal_ids_only(key):
+    assert keys.parse(key) is None
+
+
+def test_keys_parse_plain_ids():
+    assert keys.parse("swarm/lab/3/state") == ("lab", 3, "state")
+    assert keys.parse("swarm/lab/0/alive/agent") == ("lab", 0, "alive/agent")
+    with pytest.raises(ValueError):
+        keys.check_fleet("lab\n")
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(st.text(max_size=12), min_size=1, max_size=6))
+def test_keys_parse_never_raises(parts):
+    out = keys.parse("/".join(["swarm", *parts]))
+    if out is not None:
+        fleet, robot, topic = out
+        assert str(robot) == parts[1] and fleet == parts[0]
+
+
+def _sample(msg):
+    return keys.topic("lab", msg.header.id, msg.KIND), wire.encode(msg)
+
+
+def _with_time(t):
+    """STATE (robot 3) sent at ``t`` (s)."""
+    return dataclasses.replace(STATE, header=wire.Header(3, 1, 0, t))
+
+
+@pytest.mark.parametrize("skew, ok", [(0.0, True), (wire.CLOCK_SKEW_S - 1e-3, True),
+                                      (-wire.CLOCK_SKEW_S + 1e-3, True),
+                                      (wire.CLOCK_SKEW_S + 1e-3, False),
+                                      (-wire.CLOCK_SKEW_S - 1e-3, False)])
+def test_send_time_must_be_within_the_skew_window(skew, ok):
+    now = 1_765_700_000.0
+    key, data = _sample(_with_time(now + skew))
+    if ok:
+        assert wire.decode_sample(key, data, "lab", "state", now).header.t == now + skew
+    else:
+        with pytest.raises(WireError) as exc:
+            wire.decode_sample(key, data, "lab", "state", now)
+        assert exc.value.reason == "time_skew"
+
+
+@pytest.mark.parametrize("t", [-1.7e308, 1.7e308, -1e300, 0.0, 5e-324])
+def test_extreme_send_times_are_time_skew(t):
+    key, data = _sample(_with_time(t))
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample(key, data, "lab", "state", 1_765_700_000.0)
+    assert exc.value.reason == "time_skew"
+
+
+def test_a_robot_outside_the_roster_is_unknown_id_and_a_bad_key_stays_bad_key():
+    now = time.time()
+    key, data = _sample(_with_time(now))
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample(key, data, "lab", "state", now, robots={1, 2})
+    assert exc.value.reason == "unknown_id"
+    with pytest.raises(WireError) as exc:
+        wire.decode_sample("swarm/lab/٣/state", data, "lab", "state", now, robots={3})
+    assert exc.value.reason == "bad_key"
+    assert wire.decode_sample(key, data, "lab", "state", now, robots={3}).header.id == 3
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=400, deadline=None)
+@given(point=st.tuples(_finite, _finite), radius=st.floats(0, 1e308), weight=_finite,
+       delta=_finite, k_hat=st.tuples(_finite, _finite), t_off=_finite,
+       neighbours=st.lists(st.integers(0, wire.MAX_ID), max_size=40),
+       rid=st.integers(0, 40), area=st.floats(0, 1e308), cost=_finite)
+def test_hostile_but_well_formed_states_never_crash_the_screen(point, radius, weight, delta,
+                                                               k_hat, t_off, neighbours, rid,
+                                                               area, cost):
+    """What every receiver runs on a state (decode_sample, then the plausibility bounds) only
+    ever accepts or names a reason, and what it accepts is within the bounds."""
+    from swarm.agent import Agent
+    from swarm.mission.build import agent_params_of, workspace_of
+    from swarm.mission.scenario import load_scenario
+    from swarm.plausibility import PeerBounds, state_rejection
+
+    global _BOUNDS
+    if _BOUNDS is None:
+        sc = load_scenario("paper-15")
+        _BOUNDS = PeerBounds.for_scenario(sc, Agent(1, agent_params_of(sc), workspace_of(sc)))
+    b = _BOUNDS
+    now = 1_765_700_000.0
+    msg = wire.State(wire.Header(rid, 1, 0, now + t_off), point, radius, weight, delta,
+                     tuple(neighbours), point, k_hat, area, area, cost)
+    key, data = _sample(msg)
+    try:
+        got = wire.decode_sample(key, data, "lab", "state", now, robots=b.roster)
+        reason = state_rejection(got, b)
+    except WireError as exc:
+        reason = exc.reason
+    if reason is None:
+        assert abs(got.header.t - now) <= wire.CLOCK_SKEW_S and got.header.id in b.roster
+        assert got.radius <= b.r_max and b.outside(got.point) <= b.tolerance
+        assert abs(got.weight) <= b.weight_span and abs(got.delta) <= b.delta_span
+        assert max(map(abs, got.k_hat)) <= b.gain_max and got.area <= 1.01 * b.area_max
+        assert len(got.neighbours) <= 14 and rid not in got.neighbours
+    else:
+        assert isinstance(reason, str) and reason
+
+
+_BOUNDS = None
