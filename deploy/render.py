@@ -41,6 +41,10 @@ BRIDGE_UNIT = "swarm-bridge.service"
 ROUTER_UNIT = "swarm-router.service"
 UDEV_RULE = "60-kobuki.rules"
 DEFAULT_WATCHDOG_S = 0.5
+#: Largest uncertainty radius (m) a deployed bridge reports unless the inventory's bridge
+#: settings (``extra.r_max``) say otherwise: without a cap the radius grows with every metre of
+#: odometry drift, and every peer would reject it as implausible (docs/protocol.md).
+DEFAULT_R_MAX_M = 1.0
 RENDERED_BY = "Rendered by `deploy render` from {src}; edit the inventory and render again."
 
 
@@ -138,6 +142,8 @@ def agent_data(inv: Inventory, robot: Robot) -> dict[str, Any]:
     merged.pop("timeouts", None)
     data.update(merged)
     data["timeouts"] = {"neighbour_s": 1.0, "pose_s": 0.5, **timeouts}
+    # The peers' radius bound: the largest radius any bridge of the fleet may report.
+    data.setdefault("r_max", max(bridge_r_max(inv, rb) for rb in inv.robots))
     data["zenoh"] = {"config_file": "zenoh-agent.json5"}
     return data
 
@@ -151,6 +157,12 @@ def _check_agent(data: dict[str, Any], folder: Path, robot: Robot) -> None:
         parse_agent_config(data, robot.id, folder)
     except ConfigError as exc:
         raise InventoryError(f"robot {robot.id}: agent config: {exc}") from None
+
+
+def bridge_r_max(inv: Inventory, robot: Robot) -> float:
+    """The cap (m) of the uncertainty radius ``robot``'s bridge reports."""
+    merged = {**inv.bridge, **robot.bridge}  # as bridge_data merges them
+    return float(merged.get("extra", {}).get("r_max", DEFAULT_R_MAX_M))
 
 
 def bridge_data(inv: Inventory, robot: Robot) -> dict[str, Any]:
@@ -167,6 +179,7 @@ def bridge_data(inv: Inventory, robot: Robot) -> dict[str, Any]:
         backend["r0"] = float(robot.radius)  # the floor of r_i the bridge reports to the agent
     if "namespace" in merged:
         backend["namespace"] = merged["namespace"]
+    backend["r_max"] = DEFAULT_R_MAX_M
     backend.update(merged.get("extra", {}))
     return {"fleet": inv.fleet, "robot": robot.id,
             "zenoh": {"config_file": "zenoh-bridge.json5"}, robot.backend: backend}

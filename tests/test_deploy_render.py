@@ -190,8 +190,11 @@ def test_bridge_config(example):
     assert k["fleet"] == "lab" and k["robot"] == 1
     assert k["zenoh"] == {"config_file": "zenoh-bridge.json5"}
     # r0: the robot's uncertainty radius r_i from the inventory reaches the bridge's radius floor.
+    # r_max: the radius is capped, so that it stays within the peers' bound (the agents' r_max).
     assert k["kobuki"] == {"device": "/dev/kobuki", "command_timeout_s": 0.5,
-                           "initial_pose": [0.5, 0.5, 0.0], "r0": 0.1}
+                           "initial_pose": [0.5, 0.5, 0.0], "r0": 0.1, "r_max": 1.0}
+    agent = tomllib.loads((res.bundles[0].path / "agent.toml").read_text())
+    assert agent["r_max"] == 1.0
     r = tomllib.loads((res.bundles[4].path / "bridge.toml").read_text())
     assert r["ros2"]["namespace"] == "tb5" and r["ros2"]["command_timeout_s"] == 0.5
     from bridge.acceleration_limiter import LimiterConfig
@@ -200,6 +203,18 @@ def test_bridge_config(example):
 
     cfg = apply_settings(BridgeConfig(core=CoreConfig(limiter=LimiterConfig())), k["kobuki"])
     assert cfg.device == "/dev/kobuki" and cfg.core.command_timeout_s == 0.5
+
+
+def test_the_agents_radius_bound_is_the_fleets_largest_bridge_cap(tmp_path):
+    data = tomllib.loads((ROOT / "deploy/examples/inventory.toml").read_text())
+    data["robots"][2].setdefault("bridge", {})["extra"] = {"r_max": 2.5}
+    res = render(parse_inventory(data, ROOT / "deploy/examples"), tmp_path / "out",
+                 tmp_path / "certs")
+    caps = [tomllib.loads((b.path / "bridge.toml").read_text()) for b in res.bundles]
+    assert sorted({c[next(k for k in ("kobuki", "ros2") if k in c)]["r_max"] for c in caps}) \
+        == [1.0, 2.5]
+    for b in res.bundles:
+        assert tomllib.loads((b.path / "agent.toml").read_text())["r_max"] == 2.5
 
 
 def _json5(path: Path) -> dict:
