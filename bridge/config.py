@@ -39,7 +39,10 @@ top, and each backend's settings in its own table::
     resend_hz = 20.0             # the current twist is re-published at this rate
     odom_timeout_s = 0.5         # no odometry for this long: device trouble, stop
 
-Flat drive keys at the top level (the older layout) are still read, under the backend's table.
+The drive keys fill the backend-independent ``CoreConfig`` (``bridge.core``); the Kobuki-only
+``heading`` and ``firmware_major`` fill ``KobukiSettings`` (``bridge.kobuki.settings``), which
+only ``bridge kobuki`` has. Flat drive keys at the top level (the older layout) are still read,
+under the backend's table.
 Unknown keys and wrong types are ``BridgeConfigError`` (:mod:`swarm.validation`, a ValueError)
 naming the key and the file.
 """
@@ -58,6 +61,7 @@ from swarm.validation import (
     as_config_error,
     boolean,
     check_keys,
+    choice,
     errors_as,
     fail,
     get,
@@ -70,6 +74,7 @@ from swarm.validation import (
 
 from .acceleration_limiter import LimiterConfig
 from .core import CoreConfig
+from .kobuki.settings import HEADING_SOURCES, KobukiSettings
 
 BACKENDS = ("kobuki", "ros2")
 _IDENTITY_KEYS = ("fleet", "robot", "status_hz", "zenoh")
@@ -104,6 +109,7 @@ class BridgeConfig:
 
     device: str = "/dev/kobuki"
     core: CoreConfig = field(default_factory=CoreConfig)
+    kobuki: KobukiSettings = field(default_factory=KobukiSettings)
     stall_timeout_s: float = 0.1
     reconnect_interval_s: float = 1.0
     tick_s: float = 0.01
@@ -119,7 +125,7 @@ _CORE_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
     "command_timeout_s": (number, {"gt": 0.0, **_UNBOUNDED}), "max_v": (number, {"gt": 0.0, **_UNBOUNDED}),
     "max_omega": (number, {"gt": 0.0, **_UNBOUNDED}), "accel_limit": (boolean, {}),
     "r0": (number, {"ge": 0.0, **_UNBOUNDED}), "drift_per_m": (number, {"ge": 0.0, **_UNBOUNDED}),
-    "r_max": (number, _UNBOUNDED), "heading": (string, _TEXT),
+    "r_max": (number, _UNBOUNDED),
     "stop_on_bumper": (boolean, {}), "stop_on_cliff": (boolean, {}), "stop_on_wheel_drop": (boolean, {})}
 _LIMITER_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
     "linear_accel": (number, _UNBOUNDED), "angular_accel": (number, _UNBOUNDED),
@@ -127,12 +133,37 @@ _LIMITER_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
 _TOP_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
     "device": (string, _TEXT), "stall_timeout_s": (number, {"gt": 0.0}),
     "reconnect_interval_s": (number, {"gt": 0.0, **_UNBOUNDED}), "tick_s": (number, {"gt": 0.0, **_UNBOUNDED})}
-_KOBUKI_KEYS = {*_TOP_KEYS, *_CORE_KEYS, *_LIMITER_KEYS, "initial_pose", "firmware_major"}
+
+
+def _firmware_major(value: Any, key: str) -> int | None:
+    """A required firmware major version; a number < 0 (even -inf) accepts any (None)."""
+    v = number(value, key, allow_inf=True)
+    if v >= 0 and math.isinf(v):
+        fail(key, f"must be a finite number or < 0, got {value!r}")
+    return None if v < 0 else int(v)
+
+
+#: The Kobuki-only settings (KobukiSettings).
+_KOBUKI_SETTINGS_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
+    "heading": (choice, {"choices": HEADING_SOURCES}), "firmware_major": (_firmware_major, {})}
+_KOBUKI_KEYS = {*_TOP_KEYS, *_CORE_KEYS, *_LIMITER_KEYS, "initial_pose", *_KOBUKI_SETTINGS_KEYS}
 
 
 def _read(key: str, value: Any, spec: tuple[Callable[..., Any], dict[str, Any]]) -> Any:
     read, options = spec
     return read(value, key, **options)
+
+
+def _set_drive(core: CoreConfig, key: str, value: Any) -> None:
+    """One drive-core setting of either backend (a key of ``_CORE_KEYS`` or ``_LIMITER_KEYS``,
+    or ``initial_pose``) into ``core``."""
+    if key in _CORE_KEYS:
+        setattr(core, key, _read(key, value, _CORE_KEYS[key]))
+    elif key in _LIMITER_KEYS:
+        setattr(core.limiter, key, _read(key, value, _LIMITER_KEYS[key]))
+    else:  # initial_pose
+        x, y, theta = vector(value, key, 3, form="[x, y, theta]")
+        core.initial_pose = (x, y, theta)
 
 
 def _validate_core(cfg: CoreConfig) -> None:
@@ -151,19 +182,11 @@ def apply_settings(cfg: BridgeConfig, values: dict) -> BridgeConfig:
     for key, value in values.items():
         if key in _TOP_KEYS:
             setattr(cfg, key, _read(key, value, _TOP_KEYS[key]))
-        elif key in _CORE_KEYS:
-            setattr(cfg.core, key, _read(key, value, _CORE_KEYS[key]))
-        elif key in _LIMITER_KEYS:
-            setattr(cfg.core.limiter, key, _read(key, value, _LIMITER_KEYS[key]))
-        elif key == "initial_pose":
-            x, y, theta = vector(value, key, 3, form="[x, y, theta]")
-            cfg.core.initial_pose = (x, y, theta)
-        else:  # firmware_major: < 0 accepts any firmware
-            v = number(value, key, allow_inf=True)
-            if v >= 0 and math.isinf(v):
-                fail(key, f"must be a finite number or < 0, got {value!r}")
-            cfg.core.firmware_major = None if v < 0 else int(v)
-    _validate_core(cfg.core)  # what involves two settings (r_max >= r0), and the heading
+        elif key in _KOBUKI_SETTINGS_KEYS:
+            setattr(cfg.kobuki, key, _read(key, value, _KOBUKI_SETTINGS_KEYS[key]))
+        else:
+            _set_drive(cfg.core, key, value)
+    _validate_core(cfg.core)  # what involves two settings (r_max >= r0)
     return cfg
 
 
@@ -187,8 +210,9 @@ def apply_ros2_settings(cfg: Ros2Config, values: dict) -> Ros2Config:
             setattr(cfg, key, _read(key, value, _ROS2_KEYS[key]))
         else:
             drive[key] = value
-    probe = BridgeConfig(core=cfg.core)
-    apply_settings(probe, drive)
+    for key, value in drive.items():
+        _set_drive(cfg.core, key, value)
+    _validate_core(cfg.core)
     for name in ("command_topic", "odom_topic"):
         if not getattr(cfg, name).strip("/"):
             fail(name, "must be a topic name")

@@ -52,7 +52,8 @@ EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connec
 
 @dataclass
 class CoreConfig:
-    """Drive core settings (SI units: m, s, rad)."""
+    """Drive core settings (SI units: m, s, rad), the same for every backend; a base's own
+    settings stay with its backend (``bridge.kobuki.settings.KobukiSettings``)."""
 
     command_timeout_s: float = 0.5
     max_v: float = 0.7
@@ -63,11 +64,9 @@ class CoreConfig:
     drift_per_m: float = 0.02
     r_max: float = math.inf
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    heading: str = "gyro"               # Kobuki only: heading source, "gyro" or "encoders"
     stop_on_bumper: bool = True
     stop_on_cliff: bool = True
     stop_on_wheel_drop: bool = True
-    firmware_major: int | None = 1      # Kobuki only: required major version, None = any
 
     def validate(self) -> None:
         """Raise ValueError on a setting that cannot work."""
@@ -77,8 +76,6 @@ class CoreConfig:
             raise ValueError("max_v and max_omega must be > 0")
         if self.r0 < 0 or self.drift_per_m < 0 or not self.r_max >= self.r0:
             raise ValueError("need r0 >= 0, drift_per_m >= 0 and r_max >= r0")
-        if self.heading not in ("gyro", "encoders"):
-            raise ValueError("heading must be 'gyro' or 'encoders'")
         if len(self.initial_pose) != 3 or not all(math.isfinite(v) for v in self.initial_pose):
             raise ValueError("initial_pose must be three finite numbers (x m, y m, theta rad)")
 

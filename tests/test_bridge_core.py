@@ -4,13 +4,15 @@ import math
 
 import pytest
 
-from bridge.config import load_config
+from bridge.config import load_config, load_ros2_config
 from bridge.core import CoreConfig
 from bridge.kobuki.drive_core import KobukiDriveCore
 from bridge.kobuki.feedback import BasicSensorData, Feedback, FirmwareVersion, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M
+from bridge.kobuki.settings import KobukiSettings
 from bridge.link import AgentCommand, LoopbackLink, PositionFix
 from bridge.zenoh_link import LinkUnavailable, open_link
+from swarm.validation import BridgeConfigError
 
 
 def fb(t_ms=0, left=0, right=0, angle=0, **bits):
@@ -138,6 +140,19 @@ def test_firmware_major_version_must_match():
     assert "firmware" in core.stop_reasons(1.01)
 
 
+def test_the_kobuki_settings_choose_the_firmware_and_the_heading_source():
+    core = KobukiDriveCore(CoreConfig(), KobukiSettings(heading="encoders", firmware_major=None))
+    assert core.odometry.heading == "encoders"
+    core.on_device("connected", "test", 0.0)
+    core.on_feedback(fb(), 0.01)
+    core.set_agent(AgentCommand(0.2, 0.0, 1.0), True, 1.0)
+    core.on_feedback(Feedback(firmware=FirmwareVersion(0, 0, 2)), 1.01)  # any major: None
+    assert core.stop_reasons(1.01) == ()
+    assert KobukiDriveCore().odometry.heading == "gyro"
+    with pytest.raises(ValueError, match="heading source"):
+        KobukiDriveCore(CoreConfig(), KobukiSettings(heading="compass"))
+
+
 def test_radius_grows_with_distance_and_a_fix_resets_it():
     core = ready_core(r0=0.05, drift_per_m=0.02, r_max=0.2)
     ticks = round(TICKS_PER_M)                              # 1 m in 10 samples
@@ -200,14 +215,33 @@ def test_config_file_and_overrides(tmp_path):
     cfg = load_config(p, {"r0": 0.1, "heading": None})
     assert cfg.device == "/dev/ttyUSB1" and cfg.core.command_timeout_s == 0.3
     assert cfg.core.accel_limit and cfg.core.limiter.linear_accel == 0.4
-    assert cfg.core.initial_pose == (1.0, 2.0, 0.5) and cfg.core.firmware_major is None
-    assert cfg.core.r0 == 0.1 and cfg.core.heading == "gyro"
+    assert cfg.core.initial_pose == (1.0, 2.0, 0.5) and cfg.kobuki.firmware_major is None
+    assert cfg.core.r0 == 0.1 and cfg.kobuki.heading == "gyro"
     p.write_text("max_speed = 3\n")
     with pytest.raises(ValueError, match="max_speed"):
         load_config(p)
     p.write_text('r0 = "big"\n')
     with pytest.raises(ValueError, match="r0"):
         load_config(p)
+
+
+def test_the_kobuki_only_settings_are_read_into_kobuki_settings(tmp_path):
+    p = tmp_path / "b.toml"
+    p.write_text('[kobuki]\nheading = "encoders"\nfirmware_major = 2\n')
+    cfg = load_config(p)
+    assert cfg.kobuki == KobukiSettings(heading="encoders", firmware_major=2)
+    assert load_config(p, {"heading": "gyro"}).kobuki.heading == "gyro"  # bridge kobuki --heading
+    assert not hasattr(cfg.core, "heading") and not hasattr(cfg.core, "firmware_major")
+    for bad, key in (('heading = "compass"', "heading"), ("heading = 1", "heading"),
+                     ('firmware_major = "1"', "firmware_major")):
+        p.write_text(f"[kobuki]\n{bad}\n")
+        with pytest.raises(BridgeConfigError) as err:
+            load_config(p)
+        assert err.value.key == key and err.value.file == str(p), str(err.value)
+    p.write_text('fleet = "x"\n[ros2]\nfirmware_major = 1\n')
+    with pytest.raises(BridgeConfigError, match="firmware_major"):
+        load_ros2_config(p)
+    assert not hasattr(load_ros2_config(None), "kobuki")
 
 
 # -- command age on the core's own clock (issue 18) -------------------------------------------

@@ -202,6 +202,21 @@ def test_bridge_config(example):
     assert cfg.device == "/dev/kobuki" and cfg.core.command_timeout_s == 0.5
 
 
+def test_the_kobuki_only_settings_reach_the_bridge_from_the_inventory(tmp_path):
+    from bridge.config import load_config
+    from bridge.kobuki.settings import KobukiSettings
+
+    extra = {"heading": "encoders", "firmware_major": -1}
+    res = render(parse_inventory(_robot(0, bridge={"extra": extra}), tmp_path), tmp_path / "out",
+                 tmp_path / "certs")
+    assert tomllib.loads((res.bundles[0].path / "bridge.toml").read_text())["kobuki"]["heading"] == "encoders"
+    cfg = load_config(res.bundles[0].path / "bridge.toml")
+    assert cfg.kobuki == KobukiSettings(heading="encoders", firmware_major=None)
+    bad = _robot(0, bridge={"extra": {"heading": "compass"}})
+    with pytest.raises(InventoryError, match="robot 1: bridge config: heading: must be one of gyro, encoders"):
+        render(parse_inventory(bad, tmp_path), tmp_path / "out2", tmp_path / "certs")
+
+
 def _json5(path: Path) -> dict:
     text = path.read_text()
     return json.loads(text[text.index("{"):])

@@ -391,7 +391,7 @@ def test_the_bridge_keeps_accepting_infinity_where_it_always_did(tmp_path):
     p = tmp_path / "b.toml"
     p.write_text("[kobuki]\nmax_v = inf\nreconnect_interval_s = inf\nfirmware_major = -inf\n")
     cfg = load_config(p)
-    assert cfg.core.max_v == INF and cfg.reconnect_interval_s == INF and cfg.core.firmware_major is None
+    assert cfg.core.max_v == INF and cfg.reconnect_interval_s == INF and cfg.kobuki.firmware_major is None
     for bad, key in (("stall_timeout_s = inf", "stall_timeout_s"), ("firmware_major = inf", "firmware_major"),
                      ("max_v = -inf", "max_v")):
         p.write_text(f"[kobuki]\n{bad}\n")

@@ -54,7 +54,7 @@ class KobukiBackend(BackendBase):
         self.config = config or BridgeConfig()
         self.link = link
         self.clock = clock
-        self.core = KobukiDriveCore(self.config.core)
+        self.core = KobukiDriveCore(self.config.core, self.config.kobuki)
         self.driver = SerialDriver(self.config.device, self._on_packet, self._on_device,
                                    stall_timeout_s=self.config.stall_timeout_s,
                                    reconnect_interval_s=self.config.reconnect_interval_s,

@@ -4,7 +4,8 @@
 encoder and gyro odometry (``DiffDriveOdometry``). It turns each decoded feedback packet into a
 neutral ``BaseReport`` (the safety bit masks as sides, the odometry step, the firmware check
 against ``firmware_major``, the device information once) and the core's twist into BaseControl
-(speed mm/s, radius mm) with kobuki_core's conversion.
+(speed mm/s, radius mm) with kobuki_core's conversion. Beside the core's ``CoreConfig`` it takes
+the Kobuki's own ``KobukiSettings`` (heading source, required firmware major version).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from .feedback import (
 )
 from .kinematics import velocity_to_speed_radius
 from .odometry import DiffDriveOdometry
+from .settings import KobukiSettings
 
 
 def _sides(bits: int, right: int, centre: int, left: int) -> SensorSides:
@@ -43,12 +45,15 @@ def safety_sensors(basic: BasicSensorData) -> SafetySensors:
 
 
 class KobukiDriveCore(DriveCore[DiffDriveOdometry]):
-    """A DriveCore fed with Kobuki feedback and answering in BaseControl."""
+    """A DriveCore fed with Kobuki feedback and answering in BaseControl; ``kobuki`` holds the
+    Kobuki's own settings (the odometry's heading source, the firmware it accepts)."""
 
-    def __init__(self, config: CoreConfig | None = None) -> None:
+    def __init__(self, config: CoreConfig | None = None,
+                 kobuki: KobukiSettings | None = None) -> None:
         config = config or CoreConfig()
-        config.validate()  # before the odometry, so a bad heading is reported as a setting
-        super().__init__(config, DiffDriveOdometry(heading=config.heading))
+        config.validate()  # before the odometry, whose constructor checks the heading source
+        self.kobuki = kobuki or KobukiSettings()
+        super().__init__(config, DiffDriveOdometry(heading=self.kobuki.heading))
         self._firmware_verdict = True  # the last firmware check, to report its changes
         self._info_sent = False        # device_info (hardware, firmware, UDID) reported once
 
@@ -58,7 +63,7 @@ class KobukiDriveCore(DriveCore[DiffDriveOdometry]):
         events: list[tuple[str, str]] = []
         firmware_ok = None
         if fb.firmware is not None:
-            major = self.config.firmware_major
+            major = self.kobuki.firmware_major
             firmware_ok = major is None or fb.firmware.major == major
             if firmware_ok != self._firmware_verdict or not self._info_sent:
                 events.append(("firmware", f"firmware {fb.firmware}" + (

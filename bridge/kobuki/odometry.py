@@ -19,6 +19,7 @@ from swarm.angles import wrap_angle
 
 from .feedback import BasicSensorData, Inertial
 from .kinematics import TICK_TO_RAD, WHEEL_RADIUS_M, WHEELBASE_M
+from .settings import HEADING_SOURCES
 
 PACKET_PERIOD_MS = 20
 MAX_STEP_TICKS = 3000   # ~26 cm of one wheel between two samples: more is a forged or corrupt one
@@ -56,7 +57,7 @@ class DiffDriveOdometry:
 
     def __init__(self, heading: str = "gyro", wheel_radius_m: float = WHEEL_RADIUS_M,
                  wheelbase_m: float = WHEELBASE_M, tick_to_rad: float = TICK_TO_RAD) -> None:
-        if heading not in ("gyro", "encoders"):
+        if heading not in HEADING_SOURCES:
             raise ValueError(f"heading source {heading!r}: use 'gyro' or 'encoders'")
         self.heading = heading
         self.r = wheel_radius_m
