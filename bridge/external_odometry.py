@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import math
 
-# wrap_angle is a plain angle function that lives in the Kobuki odometry for now; it is to be
-# imported from the shared definition once that exists (one definition, no copy here).
-from .kobuki.odometry import wrap_angle
+from swarm.angles import wrap_angle
 
 
 class ExternalOdometry:
