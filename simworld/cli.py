@@ -85,12 +85,21 @@ def build_parser() -> argparse.ArgumentParser:
                          "states or spoofed ids on a fleet's keys")
     inj.add_argument("--fleet", required=True)
     inj.add_argument("--connect", action="append", default=[], help="Zenoh endpoint (repeatable)")
-    inj.add_argument("--mode", required=True, choices=("flood", "nan", "spoof"))
+    inj.add_argument("--mode", required=True, choices=("flood", "nan", "spoof", "hostile"))
     inj.add_argument("--robots", required=True, help="the fleet's robot ids, comma separated")
     inj.add_argument("--robot", type=int, default=None, help="target robot (default: random)")
     inj.add_argument("--rate", type=float, default=10000.0, help="messages per second")
     inj.add_argument("--duration", type=float, required=True, help="seconds (wall clock)")
     inj.add_argument("--seed", type=int, default=0)
+    inj.add_argument("--identity", choices=("stranger", "member"), default="stranger",
+                     help="hostile: claim an id outside the roster, or a member's (default "
+                     "stranger)")
+    inj.add_argument("--member", type=int, default=None,
+                     help="hostile: the member's id (default: the one after --robot)")
+    inj.add_argument("--attack-s", type=float, default=2.0,
+                     help="hostile: seconds per attack (default 2)")
+    inj.add_argument("--attacks", default=None,
+                     help="hostile: attacks in order, comma separated (default all)")
     exp = sub.add_parser("experiments", help="run a fault-injection suite (smoke, full or a "
                          "TOML path) and write results.json and report.md")
     exp.add_argument("suite", help="bundled suite name (smoke, full) or a suite .toml path")
@@ -164,14 +173,15 @@ def _serve(args) -> int:
 
 def _inject(args) -> int:
     from simworld import run as runs
-    from simworld.fleet.inject import run_injector
+    from simworld.fleet.inject import hostile_options, run_injector
     from swarm.transport import ZenohSettings
 
     try:
         robots = [int(x) for x in args.robots.split(",") if x]
         z = ZenohSettings(connect=tuple(args.connect))
+        options = hostile_options(args) if args.mode == "hostile" else None
         out = run_injector(args.fleet, robots, args.robot, args.mode, args.rate, args.duration,
-                           z, args.seed)
+                           z, args.seed, options)
     except ValueError as exc:
         raise runs.RunError(str(exc)) from None
     print(f"sent {out['sent']} {out['mode']} messages in {out['elapsed_s']:.2f} s "

@@ -12,6 +12,17 @@ For each kill, freeze or restart of robot d at scenario time a (s):
   the centroid of its cell (|C_i - P_i|): the survivors have spread over d's area.
 - ``rejoin_s`` (freeze, restart): time from the end of the fault window until some live robot
   lists d again. None if never.
+
+And the safety of every run, from the world's true poses (the robots' bodies are disks of
+radius r_robot around the axle centres; the workspace is convex):
+
+- ``body_clearance``: per row, the smallest gap between two bodies (m; <= 0: touching) and the
+  largest distance a body reaches beyond the workspace (m; <= 0: every body inside);
+- ``window_safety``: the same over a time window, and how far one robot drove in it (m), for
+  the hostile peer's attack phases;
+- ``true_coverage_cost``: the coverage cost of where the robots really are, which nothing the
+  agents report can change (a corrupted state can make the recorded cost meaningless: weights
+  of 1e300 leave H + sum_i w_i M_i to rounding).
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from swarm.geometry import Workspace, gpvd_cells
 from swarm.mission.faults import ProcessFault
 
 #: Fraction of the pre-fault covered area the survivors must cover for "absorbed".
@@ -90,5 +102,106 @@ def fault_outcomes(t: np.ndarray, areas: np.ndarray, ages: np.ndarray,
             end = f.at_s + f.duration_s
             back = _first(t, listed, end)
             row["rejoin_s"] = None if back is None else round(back - end, 4)
+        out.append(row)
+    return out
+
+
+def body_clearance(poses: np.ndarray, r_robot: float, workspace: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(gap (T,), outside (T,)) of true poses (T, n, 3) (x, y m, theta rad): the smallest
+    distance between two bodies, |c_i - c_j| - 2 r_robot (m; inf for one robot), and the
+    largest distance a body reaches beyond the convex workspace with vertices (m, 2), the
+    largest edge violation n_k . c_i - b_k plus r_robot (m)."""
+    c = np.asarray(poses, dtype=float)[..., :2]
+    n = c.shape[1]
+    if n > 1:
+        i, j = np.triu_indices(n, k=1)
+        gap = np.linalg.norm(c[:, i] - c[:, j], axis=-1).min(axis=1) - 2.0 * r_robot
+    else:
+        gap = np.full(len(c), np.inf)
+    outside = np.asarray(Workspace(workspace).signed_distance(c), dtype=float).max(axis=1) \
+        + r_robot
+    return gap, outside
+
+
+def true_coverage_cost(poses: np.ndarray, l: float, ws: Workspace, density=None) -> float | None:
+    """sum_i int_(V_i) |q - P_i|^2 phi(q) dq over the Voronoi cells V_i (no weights, no
+    uncertainty radii) of the true generator points P_i = (x, y) + l (cos th, sin th) of one
+    row of true poses (n, 3); m^4 under a uniform density. None if the cells cannot be built
+    (e.g. two points on top of each other)."""
+    pose = np.asarray(poses, dtype=float)
+    p = pose[:, :2] + l * np.column_stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])])
+    zeros = np.zeros(len(p))
+    try:
+        cells = gpvd_cells(p, zeros, zeros, ws)
+    except ValueError:
+        return None
+    return float(sum(c.moments(density).second for c in cells if not c.is_empty))
+
+
+def path_length(t: np.ndarray, poses: np.ndarray, k: int, start: float, end: float) -> float:
+    """Distance robot column ``k`` drove between scenario times start and end (s), m."""
+    rows = np.flatnonzero((np.asarray(t) >= start) & (np.asarray(t) <= end))
+    if len(rows) < 2:
+        return 0.0
+    xy = np.asarray(poses, dtype=float)[rows, k, :2]
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
+def window_safety(t: np.ndarray, gap: np.ndarray, outside: np.ndarray, start: float,
+                  end: float) -> dict:
+    """The smallest body gap and the largest distance outside (m) between scenario times
+    start and end (s); None for both when no row falls in the window."""
+    rows = np.flatnonzero((np.asarray(t) >= start) & (np.asarray(t) <= end))
+    if len(rows) == 0:
+        return {"min_gap_m": None, "max_outside_m": None}
+    return {"min_gap_m": round(float(np.min(gap[rows])), 4),
+            "max_outside_m": round(float(np.max(outside[rows])), 4)}
+
+
+def cover_range(t: np.ndarray, cover: np.ndarray, start: float, end: float
+                ) -> tuple[float | None, float | None]:
+    """(min, max) of ``cover`` (T,) between scenario times start and end (s)."""
+    rows = np.flatnonzero((np.asarray(t) >= start) & (np.asarray(t) <= end))
+    if len(rows) == 0:
+        return None, None
+    return round(float(cover[rows].min()), 4), round(float(cover[rows].max()), 4)
+
+
+def cells_cover(areas: np.ndarray, live: np.ndarray, workspace_area: float,
+                exclude: int | None = None) -> np.ndarray:
+    """(T,) sum of the live robots' reported cell areas over the workspace's area: below 1 by
+    the neutral region of the guaranteed cells, 0 when every cell is empty, above 1 when cells
+    overlap. Column ``exclude`` (an impersonated member, whose entries are the impostor's) is
+    left out."""
+    a = np.where(np.asarray(live, dtype=bool), np.asarray(areas, dtype=float), 0.0)
+    if exclude is not None:
+        a = np.delete(a, exclude, axis=1)
+    return a.sum(axis=1) / float(workspace_area)
+
+
+def hostile_outcomes(phases: Sequence[dict], start_wall: float, time_scale: float,
+                     t: np.ndarray, poses: np.ndarray, gap: np.ndarray, outside: np.ndarray,
+                     target: int | None, cover: np.ndarray | None = None) -> list[dict]:
+    """One row per attack phase of the hostile peer (its ``hostile-phase`` records, wall-clock
+    times): the window in scenario time (``at_s`` first message, ``end_s`` last, ``settled_s``
+    end of the quiet after it), what it sent and moved (the record's ``rejected`` counters and
+    ``silent`` agents), and from the true poses over [at_s, settled_s]: the smallest body gap
+    and the largest distance outside (m), and how far robot column ``target`` drove (m); with
+    ``cover`` (``cells_cover``), its smallest and largest value in the window."""
+    out = []
+    for p in phases:
+        at, end, settled = ((float(p[k]) - start_wall) * time_scale
+                            for k in ("start_wall", "end_wall", "settled_wall"))
+        row = {"attack": p["attack"], "at_s": round(at, 3), "end_s": round(end, 3),
+               "settled_s": round(settled, 3), "sent": int(p["sent"]),
+               "complete": bool(p.get("complete", True)), "rejected": dict(p["rejected"]),
+               "agents_reporting": int(p["agents_reporting"]), "silent": list(p["silent"]),
+               "claimed_id": p.get("claimed_id")}
+        row.update(window_safety(t, gap, outside, at, settled))
+        row["target_moved_m"] = None if target is None else \
+            round(path_length(t, poses, target, at, settled), 4)
+        if cover is not None:
+            row["cover_min"], row["cover_max"] = cover_range(t, cover, at, settled)
         out.append(row)
     return out

@@ -12,47 +12,206 @@ Modes (all publish on robot ``robot``'s keys of fleet F, or on random robots' ke
   them as ``duplicate_id``, its peers cannot tell them from d's), and states of robots that do
   not exist (phantoms). Only authentication stops the last two: on robots, deploy's mTLS and
   access-control policy (docs/deploy.md) keep a foreign process off another robot's keys.
+- ``hostile``: states that are well formed (``wire.decode`` accepts every one) and plausible in
+  type but not in value, one attack of ``HOSTILE_ATTACKS`` per phase (issue 18): a radius of
+  1e4 m (``radius``), weights of 1e6 m^2 and more (``weight``), deltas of 1e300 with a
+  neighbour list naming every id (``delta``), a point on top of robot d's point (``pin``),
+  points far outside any workspace (``outside``), header time and boot epoch far ahead of the
+  receivers' clocks (``clock_skew``), keys whose robot id is written in non-ASCII digits
+  (``odd_keys``: ``swarm/F/³/state``, ``swarm/F/٣/state``; raw keys, ``keys.topic`` would not
+  write them), header times such as -1.7e308 s (``extreme_time``). The peer claims an id
+  outside the roster (``identity = "stranger"``) or a roster member's id with a fresh epoch
+  (``"member"``: the unsecured simulated fleet cannot tell it from the member).
 
 Every message is built by ``hostile_messages`` (pure, seeded); the process only paces and puts
-them. The receivers must reject them (counted) and keep their loops running.
+them. The receivers must reject them (counted) and keep their loops running. In ``hostile``
+mode the process also reads the agents' status messages: after each attack it waits
+``HOSTILE_QUIET_S`` without sending, so that every agent's next status counts that attack's
+rejections alone, and prints one ``hostile-phase {json}`` line per attack (its name, wall-clock
+window, messages sent and the ``rej_<reason>`` counters it moved) for the experiment runner.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
 import time
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import msgpack
 import numpy as np
 
 from swarm import keys, wire
-from swarm.transport import Bus, ZenohSettings
+from swarm.mission.faults import HOSTILE_ATTACKS, HOSTILE_IDENTITIES, HostileOptions
+from swarm.transport import Bus, Inbox, ZenohSettings
 
 if TYPE_CHECKING:
     import zenoh
 
-INJECTOR_MODES = ("flood", "nan", "spoof")
+INJECTOR_MODES = ("flood", "nan", "spoof", "hostile")
+
+#: ``hostile`` values, cycled message by message within their attack. Header times (s since the
+#: Unix epoch): finite, hence accepted by the decoder, and absurd. Three of four are the issue's
+#: -1.7e308: an agent takes at most one state per key and control step, and the 99th percentile
+#: of its 2048 latest gossip latencies overflows once more than 1% of them are such a time's.
+EXTREME_TIMES_S = (-1.7e308, -1.7e308, -1.7e308, 1.7e308, -1.7e308, -1.7e308, -1.7e308, -1e18,
+                   -1.7e308, -1.7e308, -1.7e308, 0.0, -1.7e308, -1.7e308, -1.7e308, 5e-324,
+                   -1.7e308, -1.7e308, -1.7e308, 1e18)
+#: How far ahead of the wall clock the clock-skewed header time and boot epoch are (s): under,
+#: then over wire.EPOCH_FUTURE_S (300 s), up to a year.
+CLOCK_SKEWS_S = (120.0, 400.0, 3600.0, 365 * 86400.0)
+RADII_M = (1e4, 1e3, 1e6)
+WEIGHTS_M2 = (1e6, -1e6, 1e12)
+DELTAS_M2 = (1e300, -1e300)
+#: Points far outside any bundled workspace (m).
+OUTSIDE_POINTS_M = ((-1e3, -1e3), (1e6, 5.0), (5.0, -1e4), (-50.0, 5.0))
+#: Digits other than ASCII that ``str.isdigit`` accepts: superscripts (``int`` rejects them),
+#: Arabic-Indic and full-width digits (``int`` reads them as the ASCII number).
+ODD_DIGITS = tuple(str.maketrans("0123456789", d) for d in
+                   ("⁰¹²³⁴⁵⁶⁷⁸⁹", "٠١٢٣٤٥٦٧٨٩", "０１２３４５６７８９"))
+#: Where a stranger's point sits: this far (m) from the target's newest point, in a seeded
+#: direction, so that it is a geometric neighbour of the target.
+STRANGER_OFFSET_M = 0.5
+#: The point used while the target's own point is unknown (m).
+DEFAULT_POINT = (1.0, 1.0)
+#: ``hostile``: seconds without sending after each attack, so that every agent (status at 1 Hz)
+#: publishes a status that counts the attack alone; seconds at most to wait, before the first
+#: attack, for a status of every agent.
+HOSTILE_QUIET_S = 1.5
+HOSTILE_LEAD_IN_S = 2.0
+#: A status counts an attack's rejections when stamped this long (s) after its last message
+#: (an agent counts replays and duplicates at its next control step).
+FRESH_AFTER_S = 0.1
 
 
-def _state(robot: int, epoch: int, seq: int, point=(1.0, 1.0)) -> wire.State:
+class Injected(NamedTuple):
+    """One message of the injector: key, payload, and what it is (the mode, or in ``hostile``
+    mode the attack's name)."""
+
+    key: str
+    payload: bytes
+    attack: str
+
+
+def _state(robot: int, epoch: int, seq: int, t: float, point=(1.0, 1.0)) -> wire.State:
     p = (float(point[0]), float(point[1]))
-    return wire.State(wire.Header(int(robot), epoch, seq, time.time()), p, 0.1, 0.0, -1.0, (),
+    return wire.State(wire.Header(int(robot), epoch, seq, t), p, 0.1, 0.0, -1.0, (),
                       p, (1.0, 1.0), 1.0, 1.0, 0.0)
 
 
+def hostile_identity(roster: Sequence[int], target: int, options: HostileOptions) -> int:
+    """The id the hostile peer claims: max(roster) + 1 for a stranger, else the member (default:
+    the roster id after ``target``, cyclically)."""
+    ids = sorted({int(r) for r in roster})
+    if target not in ids:
+        raise ValueError(f"robot: {target!r} is not in the roster {ids}")
+    if options.identity not in HOSTILE_IDENTITIES:
+        raise ValueError(f"identity: {options.identity!r} is not one of "
+                         f"{', '.join(HOSTILE_IDENTITIES)}")
+    if options.identity == "stranger":
+        return ids[-1] + 1
+    if len(ids) < 2:
+        raise ValueError("identity: a member to impersonate needs a second robot")
+    member = options.member if options.member is not None else \
+        ids[(ids.index(target) + 1) % len(ids)]
+    if member not in ids or member == target:
+        raise ValueError(f"member: {member!r} must be a roster id other than robot {target}")
+    return member
+
+
+def odd_key(fleet: str, robot: int, variant: int) -> str:
+    """``swarm/<fleet>/<robot>/state`` with the id written in the ``variant``-th kind of
+    ODD_DIGITS (a raw string: keys.topic writes ASCII only)."""
+    digits = str(int(robot)).translate(ODD_DIGITS[variant % len(ODD_DIGITS)])
+    return f"{keys.PREFIX}/{keys.check_fleet(fleet)}/{digits}/state"
+
+
+def _hostile(fleet: str, roster: Sequence[int], target: int, rng: np.random.Generator,
+             options: HostileOptions, per_attack: int, clock: Callable[[], float],
+             points: Mapping[int, tuple[float, float]], epoch: int) -> Iterator[Injected]:
+    """The ``hostile`` mode of ``hostile_messages``."""
+    if per_attack < 1:
+        raise ValueError(f"per_attack: must be >= 1, got {per_attack!r}")
+    for a in options.attacks:
+        if a not in HOSTILE_ATTACKS:
+            raise ValueError(f"attacks: {a!r} is not one of {', '.join(HOSTILE_ATTACKS)}")
+    ids = tuple(sorted({int(r) for r in roster}))
+    me = hostile_identity(ids, target, options)
+    member = options.identity == "member"
+    key = keys.topic(fleet, me, "state")
+    angle = float(rng.uniform(0.0, 2.0 * math.pi))
+    offset = (STRANGER_OFFSET_M * math.cos(angle), STRANGER_OFFSET_M * math.sin(angle))
+    seq = 0
+
+    def anchor() -> tuple[float, float]:
+        """Where the peer claims to be: the member's own point, or next to the target."""
+        if member and me in points:
+            return points[me]
+        x, y = points.get(target, DEFAULT_POINT)
+        return (x + offset[0], y + offset[1])
+
+    def state(t: float | None = None, epoch_ns: int = epoch, point=None, radius: float = 0.1,
+              weight: float = 0.0, delta: float = -1.0, neighbours: tuple[int, ...] = ()
+              ) -> bytes:
+        nonlocal seq
+        seq += 1
+        p = anchor() if point is None else (float(point[0]), float(point[1]))
+        msg = wire.State(wire.Header(me, epoch_ns, seq, clock() if t is None else t), p,
+                         radius, weight, delta, neighbours, p, (1.0, 1.0), 1.0, 1.0, 0.0)
+        return wire.encode(msg)  # the decoder's own checks: every message is well formed
+
+    while True:
+        for attack in options.attacks:
+            for j in range(per_attack):
+                if attack == "radius":
+                    yield Injected(key, state(radius=RADII_M[j % len(RADII_M)]), attack)
+                elif attack == "weight":
+                    yield Injected(key, state(weight=WEIGHTS_M2[j % len(WEIGHTS_M2)]), attack)
+                elif attack == "delta":
+                    yield Injected(key, state(delta=DELTAS_M2[j % len(DELTAS_M2)],
+                                              neighbours=ids), attack)
+                elif attack == "pin":
+                    yield Injected(key, state(point=points.get(target, DEFAULT_POINT)), attack)
+                elif attack == "outside":
+                    p = OUTSIDE_POINTS_M[j % len(OUTSIDE_POINTS_M)]
+                    yield Injected(key, state(point=p), attack)
+                elif attack == "clock_skew":
+                    ahead = clock() + CLOCK_SKEWS_S[j % len(CLOCK_SKEWS_S)]
+                    yield Injected(key, state(t=ahead, epoch_ns=int(ahead * 1e9)), attack)
+                elif attack == "odd_keys":
+                    yield Injected(odd_key(fleet, me, j), state(), attack)
+                else:  # extreme_time
+                    yield Injected(key, state(t=EXTREME_TIMES_S[j % len(EXTREME_TIMES_S)]),
+                                   attack)
+
+
 def hostile_messages(mode: str, fleet: str, robots: list[int], target: int | None,
-                     seed: int) -> Iterator[tuple[str, bytes]]:
-    """Endless (key, payload) pairs of ``mode`` (see the module docstring)."""
+                     seed: int, *, options: HostileOptions | None = None, per_attack: int = 100,
+                     clock: Callable[[], float] = time.time,
+                     points: Mapping[int, tuple[float, float]] | None = None,
+                     epoch_ns: int | None = None) -> Iterator[Injected]:
+    """Endless messages of ``mode`` (see the module docstring), each an ``Injected``.
+
+    ``clock()``: wall time (s) for the headers; ``epoch_ns``: the peer's boot epoch (default
+    from ``clock``). ``hostile`` only: ``options`` (default: a stranger, every attack), ``target``
+    (required: the robot pinned), ``per_attack`` messages of each attack in turn, cycling, and
+    ``points``: the newest genuine point of each robot (m), read at every message (the process
+    keeps it up to date; the pin and the stranger's position follow it)."""
     if mode not in INJECTOR_MODES:
         raise ValueError(f"mode: {mode!r} is not one of {', '.join(INJECTOR_MODES)}")
     rng = np.random.default_rng(seed)
     # A boot epoch of now: newer than the genuine senders', so the replay filter alone cannot
     # tell the impostor from a restarted robot (a far-future epoch is rejected outright).
-    epoch = time.time_ns()
+    epoch = int(clock() * 1e9) if epoch_ns is None else int(epoch_ns)
+    if mode == "hostile":
+        if target is None:
+            raise ValueError("robot: the hostile mode needs a target robot (the one pinned)")
+        yield from _hostile(fleet, robots, target, rng, options or HostileOptions(),
+                            per_attack, clock, {} if points is None else points, epoch)
+        return
     seq = 0
     ghosts = [max(robots) + 1 + k for k in range(50)]
 
@@ -62,30 +221,32 @@ def hostile_messages(mode: str, fleet: str, robots: list[int], target: int | Non
     while True:
         seq += 1
         d = pick()
+        now = clock()
         if mode == "nan":
-            base = wire.to_dict(_state(d, epoch, seq))
+            base = wire.to_dict(_state(d, epoch, seq, now))
             field = ["point", "weight", "radius", "delta", "target", "t"][seq % 6]
             bad = [float("nan"), float("inf"), -float("inf")][seq % 3]
             base[field] = [bad, 0.0] if field in ("point", "target") else bad
-            yield keys.topic(fleet, d, "state"), msgpack.packb(base)
+            yield Injected(keys.topic(fleet, d, "state"), msgpack.packb(base), mode)
         elif mode == "spoof":
             if seq % 3 == 2:  # a robot that does not exist, on its own key
                 g = ghosts[seq % len(ghosts)]
-                yield keys.topic(fleet, g, "state"), wire.encode(_state(g, epoch, seq))
+                yield Injected(keys.topic(fleet, g, "state"), wire.encode(_state(g, epoch, seq, now)),
+                               mode)
                 continue
             if seq % 3:
                 others = [r for r in robots if r != d] or [d + 1]
-                msg = _state(int(rng.choice(others)), epoch, seq, rng.uniform(0, 1, 2))
+                msg = _state(int(rng.choice(others)), epoch, seq, now, rng.uniform(0, 1, 2))
             else:
-                msg = _state(d, epoch, seq, rng.uniform(0, 1, 2))
-            yield keys.topic(fleet, d, "state"), wire.encode(msg)
+                msg = _state(d, epoch, seq, now, rng.uniform(0, 1, 2))
+            yield Injected(keys.topic(fleet, d, "state"), wire.encode(msg), mode)
         else:
             kind = seq % 8
             topic = "cmd" if seq % 5 == 0 else "state"
             key = keys.topic(fleet, d, topic)
             # Malformed variants only: a valid command would be a spoof (mode "spoof").
-            valid = wire.encode(_state(d, epoch, seq)) if topic == "state" else \
-                wire.encode(wire.Cmd(wire.Header(d, epoch, seq, time.time()), 5.0, 9.0))
+            valid = wire.encode(_state(d, epoch, seq, now)) if topic == "state" else \
+                wire.encode(wire.Cmd(wire.Header(d, epoch, seq, now), 5.0, 9.0))
             if kind == 6:  # (valid states of robots that do not exist belong to "spoof")
                 kind = 0
             if kind == 0:
@@ -103,22 +264,54 @@ def hostile_messages(mode: str, fleet: str, robots: list[int], target: int | Non
                 except wire.WireError:
                     pass
             elif kind == 3:
-                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq)) | {"schema": 99})
+                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq, now)) | {"schema": 99})
             elif kind == 4:
-                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq)) | {"evil": 1})
+                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq, now)) | {"evil": 1})
             elif kind == 5:
-                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq)) | {"radius": "big"})
+                payload = msgpack.packb(wire.to_dict(_state(d, epoch, seq, now)) | {"radius": "big"})
             else:
                 payload = b"\x00" * (wire.MAX_MESSAGE_BYTES + 1)
-            yield key, payload
+            yield Injected(key, payload, mode)
+
+
+def hostile_argv(options: HostileOptions) -> list[str]:
+    """The ``simworld inject`` options of ``options`` (the launcher's command line)."""
+    argv = ["--identity", options.identity, "--attack-s", repr(float(options.attack_s)),
+            "--attacks", ",".join(options.attacks)]
+    if options.member is not None:
+        argv += ["--member", str(options.member)]
+    return argv
+
+
+def hostile_options(args) -> HostileOptions:
+    """The HostileOptions of ``simworld inject``'s parsed arguments (ValueError if bad)."""
+    attacks = HOSTILE_ATTACKS if not args.attacks else \
+        tuple(a.strip() for a in args.attacks.split(",") if a.strip())
+    bad = [a for a in attacks if a not in HOSTILE_ATTACKS]
+    if bad or not attacks:
+        raise ValueError(f"--attacks: {', '.join(bad) or 'none given'}: not from "
+                         f"{', '.join(HOSTILE_ATTACKS)}")
+    if not (args.attack_s > 0 and math.isfinite(args.attack_s)):
+        raise ValueError(f"--attack-s: must be > 0, got {args.attack_s!r}")
+    if args.member is not None and args.identity != "member":
+        raise ValueError("--member: only with --identity member")
+    return HostileOptions(args.identity, args.member, float(args.attack_s), attacks)
 
 
 def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, rate: float,
-                 duration_s: float, settings: ZenohSettings, seed: int = 0) -> dict:
+                 duration_s: float, settings: ZenohSettings, seed: int = 0,
+                 options: HostileOptions | None = None,
+                 say: Callable[[str], None] | None = None) -> dict:
     """Publish ``mode`` messages at ``rate`` per second for ``duration_s`` s (or until
-    SIGTERM); returns what was sent."""
+    SIGTERM); returns what was sent. ``hostile``: one pass through ``options.attacks`` (see
+    ``run_hostile``; ``say`` prints its phase lines)."""
     if not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"rate: must be > 0, got {rate!r}")
+    if mode == "hostile":
+        if target is None:
+            raise ValueError("robot: the hostile mode needs a target robot (the one pinned)")
+        return run_hostile(fleet, robots, target, rate, duration_s, settings, seed,
+                           options or HostileOptions(), say)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = Bus.open(settings)
@@ -132,7 +325,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         batch = max(1, int(rate / 200))  # pace in 5 ms batches
         while not stop.is_set() and time.monotonic() - t0 < duration_s:
             for _ in range(batch):
-                key, payload = pool[sent % len(pool)]
+                key, payload, _ = pool[sent % len(pool)]
                 pub = pubs.get(key)
                 if pub is None:
                     pub = pubs[key] = bus.session.declare_publisher(key)
@@ -147,3 +340,131 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         for s, h in old.items():
             signal.signal(s, h)
     return {"mode": mode, "sent": sent, "elapsed_s": elapsed, "rate": sent / max(elapsed, 1e-9)}
+
+
+class FleetWatch:
+    """What the hostile peer hears of the fleet: each robot's newest genuine point (states of
+    an epoch older than the peer's own, so not its own echoes) and each agent's newest
+    ``rej_<reason>`` counters with the wall time of its status."""
+
+    def __init__(self, fleet: str, roster: Sequence[int], own_epoch_ns: int) -> None:
+        self.fleet = fleet
+        self.roster = {int(r) for r in roster}
+        self.own_epoch_ns = int(own_epoch_ns)
+        self.points: dict[int, tuple[float, float]] = {}
+        self.counters: dict[int, tuple[float, dict[str, int]]] = {}
+
+    def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
+        try:
+            return wire.decode_sample(key, payload, self.fleet, topic, time.time(), self.roster)
+        except ValueError:  # WireError, or keys.parse on a key like our own odd keys
+            return None
+
+    def drain(self, states: Inbox, statuses: Inbox) -> None:
+        """Take what arrived."""
+        for key, payload, _ in states.take():
+            msg = self._decode(key, payload, "state")
+            if isinstance(msg, wire.State) and msg.header.epoch < self.own_epoch_ns:
+                self.points[msg.header.id] = msg.point
+        for key, payload, _ in statuses.take():
+            msg = self._decode(key, payload, "status")
+            if isinstance(msg, wire.Status) and msg.role == "agent":
+                rej = {k[4:]: int(v) for k, v in msg.values.items() if k.startswith("rej_")}
+                self.counters[msg.header.id] = (msg.header.t, rej)
+
+    def reported_after(self, wall_s: float) -> set[int]:
+        """Agents whose newest status was stamped at or after ``wall_s``."""
+        return {r for r, (t, _) in self.counters.items() if t >= wall_s}
+
+
+def counters_moved(before: Mapping[int, tuple[float, dict[str, int]]],
+                   after: Mapping[int, tuple[float, dict[str, int]]],
+                   agents: Sequence[int]) -> dict[str, int]:
+    """Sum over ``agents`` of how much each ``rej_<reason>`` counter grew from ``before`` to
+    ``after`` (an agent missing from ``before`` counts from 0); reasons that moved only."""
+    out: dict[str, int] = {}
+    for a in agents:
+        new = after[a][1]
+        old = before[a][1] if a in before else {}
+        for reason, n in new.items():
+            d = n - old.get(reason, 0)
+            if d > 0:
+                out[reason] = out.get(reason, 0) + d
+    return dict(sorted(out.items()))
+
+
+def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duration_s: float,
+                settings: ZenohSettings, seed: int, options: HostileOptions,
+                say: Callable[[str], None] | None = None) -> dict:
+    """One pass through ``options.attacks``: after a lead-in (a status of every agent, or
+    HOSTILE_LEAD_IN_S), each attack for ``options.attack_s`` s at ``rate`` messages per second,
+    then HOSTILE_QUIET_S s without sending; after each, one ``hostile-phase {json}`` line via
+    ``say`` (default print) with what that attack moved. Ends after the last attack, after
+    ``duration_s`` s or at SIGTERM; returns what was sent."""
+    say = say or (lambda text: print(text, flush=True))
+    me = hostile_identity(roster, target, options)  # raises ValueError early for bad options
+    per_attack = max(1, round(rate * options.attack_s))
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = Bus.open(settings)
+    epoch = time.time_ns()
+    watch = FleetWatch(fleet, roster, epoch)
+    states, statuses = Inbox(), Inbox()
+    sent, attacking_s = 0, 0.0
+    pubs: dict[str, zenoh.Publisher] = {}
+    try:
+        bus.subscribe(keys.every(fleet, "state"), states)
+        bus.subscribe(keys.every(fleet, "status"), statuses)
+        t0 = time.monotonic()
+        agents = sorted({int(r) for r in roster})
+        while not stop.is_set() and time.monotonic() - t0 < min(HOSTILE_LEAD_IN_S, duration_s) \
+                and set(agents) - set(watch.counters):
+            watch.drain(states, statuses)
+            stop.wait(0.05)
+        watch.drain(states, statuses)
+        before = dict(watch.counters)
+        gen = hostile_messages("hostile", fleet, roster, target, seed, options=options,
+                               per_attack=per_attack, points=watch.points, epoch_ns=epoch)
+        for attack in options.attacks:
+            if stop.is_set() or time.monotonic() - t0 >= duration_s:
+                break
+            start, m0, n = time.time(), time.monotonic(), 0
+            while n < per_attack and not stop.is_set() and time.monotonic() - t0 < duration_s:
+                key, payload, what = next(gen)
+                assert what == attack  # the generator yields per_attack of each in turn
+                pub = pubs.get(key)
+                if pub is None:
+                    pub = pubs[key] = bus.session.declare_publisher(key)
+                pub.put(payload)
+                n += 1
+                if n % 5 == 0:
+                    watch.drain(states, statuses)  # the pin follows the target
+                ahead = n / rate - (time.monotonic() - m0)
+                if ahead > 0:
+                    stop.wait(ahead)
+            end = time.time()
+            sent += n
+            attacking_s += time.monotonic() - m0
+            for _ in range(n, per_attack):  # keep the generator in step with the phases
+                next(gen)
+            quiet_until = time.monotonic() + HOSTILE_QUIET_S
+            while not stop.is_set() and time.monotonic() < quiet_until:
+                watch.drain(states, statuses)
+                stop.wait(0.05)
+            watch.drain(states, statuses)
+            after = dict(watch.counters)
+            fresh = sorted(watch.reported_after(end + FRESH_AFTER_S) & set(agents))
+            say("hostile-phase " + json.dumps({
+                "attack": attack, "identity": options.identity, "claimed_id": me,
+                "start_wall": start, "end_wall": end, "settled_wall": time.time(), "sent": n,
+                "complete": n == per_attack, "rejected": counters_moved(before, after, fresh),
+                "agents_reporting": len(fresh),
+                "silent": [a for a in agents if a not in fresh]}))
+            before = after
+        elapsed = time.monotonic() - t0
+    finally:
+        bus.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return {"mode": "hostile", "sent": sent, "elapsed_s": elapsed,
+            "rate": sent / max(attacking_s, 1e-9)}

@@ -230,19 +230,23 @@ class Fleet:
         return None
 
     def _injector_argv(self, f: ProcessFault) -> list[str]:
-        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof"}[f.kind]
+        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof", "hostile": "hostile"}[f.kind]
         argv = [sys.executable, "-m", "simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
                 "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
         if f.robot is not None:
             argv += ["--robot", str(f.robot)]
+        if f.hostile is not None:
+            from simworld.fleet.inject import hostile_argv
+
+            argv += hostile_argv(f.hostile)
         return argv
 
     def _do_fault(self, f: ProcessFault, phase: str) -> None:
         entry = {"kind": f.kind, "robot": f.robot, "at_s": f.at_s, "phase": phase,
                  "wall": time.time()}
-        if f.kind in ("flood", "nan_state", "spoof"):
+        if f.kind in ("flood", "nan_state", "spoof", "hostile"):
             if phase == "start":
                 self._spawn("injector", f.robot, self._injector_argv(f))
             self.fault_log.append(entry)

@@ -21,6 +21,11 @@ per link.
   (``rate`` default 50 per second);
 - ``spoof``: for ``duration_s``, well-formed states on robot ``robot``'s key claiming another
   robot's id, and claiming its own id from a foreign process (``rate`` default 50).
+- ``hostile``: a peer that sends well-formed, plausible-looking states (``rate`` default 50 per
+  second), one attack of ``HOSTILE_ATTACKS`` after the other for ``attack_s`` each (default 2 s;
+  ``attacks`` picks and orders them), pinning robot ``robot``. ``identity`` is ``"stranger"``
+  (an id outside the roster) or ``"member"`` (roster id ``member``, default the one after
+  ``robot``, with a fresh epoch); ``duration_s`` caps the injector's run.
 
 Process faults (including the injectors) are carried out by the fleet launcher, network faults
 by every receiver. Errors are :class:`~swarm.validation.ScenarioError` naming the key path
@@ -50,11 +55,32 @@ from swarm.validation import (
 )
 
 PROCESS_KINDS = ("kill", "freeze", "restart")
-INJECTOR_KINDS = ("duplicate_id", "flood", "nan_state", "spoof")
+INJECTOR_KINDS = ("duplicate_id", "flood", "nan_state", "spoof", "hostile")
 NETWORK_KINDS = ("partition", "network")
 FAULT_KINDS = PROCESS_KINDS + INJECTOR_KINDS + NETWORK_KINDS
 #: Default message rates (per second) of the injectors.
-DEFAULT_RATE = {"flood": 10000.0, "nan_state": 50.0, "spoof": 50.0, "duplicate_id": 0.0}
+DEFAULT_RATE = {"flood": 10000.0, "nan_state": 50.0, "spoof": 50.0, "duplicate_id": 0.0,
+                "hostile": 50.0}
+#: The hostile peer's attacks (simworld.fleet.inject), in its default order: last the ones whose
+#: harm to an unbounded fleet outlasts them (``delta`` leaves the weights at 1e300,
+#: ``extreme_time`` ends the agents' loops), so that a run shows what the others change first.
+HOSTILE_ATTACKS = ("radius", "weight", "pin", "outside", "clock_skew", "odd_keys", "delta",
+                   "extreme_time")
+#: Whom the hostile peer claims to be: an id outside the roster, or a roster member.
+HOSTILE_IDENTITIES = ("stranger", "member")
+HOSTILE_KEYS = ("identity", "member", "attack_s", "attacks")
+
+
+@dataclass(frozen=True)
+class HostileOptions:
+    """How the ``hostile`` injector attacks: whom it claims to be (``identity``; ``member``: the
+    roster id of the member variant, None: the one after the target), seconds per attack, and
+    the attacks in order."""
+
+    identity: str = "stranger"
+    member: int | None = None
+    attack_s: float = 2.0
+    attacks: tuple[str, ...] = HOSTILE_ATTACKS
 
 
 @dataclass(frozen=True)
@@ -66,6 +92,7 @@ class ProcessFault:
     robot: int | None
     duration_s: float = 0.0
     rate: float = 0.0  # messages per second (injectors)
+    hostile: HostileOptions | None = None  # kind "hostile" only
 
 
 def _robot_ids(value: Any, key: str, known: set[int]) -> list[int]:
@@ -77,6 +104,31 @@ def _robot_id(value: Any, key: str, known: set[int]) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value not in known:
         fail(key, f"{value!r} is not a robot id of the scenario")
     return value
+
+
+def _hostile_options(f: Mapping[str, Any], path: str, known: set[int],
+                     target: int | None) -> HostileOptions:
+    """The ``hostile`` fault's own keys (see the module docstring)."""
+    identity = get(f, "identity", choice, "stranger", parent=path, choices=HOSTILE_IDENTITIES)
+    member = None
+    if "member" in f:
+        key = join(path, "member")
+        if identity != "member":
+            fail(key, "only with identity = \"member\"")
+        member = _robot_id(f["member"], key, known)
+        if member == target:
+            fail(key, f"must differ from robot (the robot pinned), got {member!r}")
+    if identity == "member" and len(known) < 2:
+        fail(join(path, "identity"), "a member to impersonate needs a second robot")
+    attack_s = get(f, "attack_s", number, 2.0, parent=path, gt=0.0)
+    attacks: tuple[str, ...] = HOSTILE_ATTACKS
+    if "attacks" in f:
+        key = join(path, "attacks")
+        names = array(f["attacks"], key, form=f"a list from {', '.join(HOSTILE_ATTACKS)}")
+        if not names:
+            fail(key, f"must be a non-empty list from {', '.join(HOSTILE_ATTACKS)}")
+        attacks = tuple(choice(x, item(key, j), HOSTILE_ATTACKS) for j, x in enumerate(names))
+    return HostileOptions(identity, member, attack_s, attacks)
 
 
 @errors_as(ScenarioError)
@@ -123,14 +175,16 @@ def parse_faults(items: Any, robot_ids: Sequence[int], network: NetworkSpec
             procs.append(ProcessFault(kind, at, robot, dur))
         elif kind in INJECTOR_KINDS:
             check_keys(f, path, ("kind", "at_s") + (() if kind == "flood" else ("robot",)),
-                       ("robot", "duration_s", "rate"), context=context)
+                       ("robot", "duration_s", "rate")
+                       + (HOSTILE_KEYS if kind == "hostile" else ()), context=context)
             target = _robot_id(f["robot"], join(path, "robot"), known) if "robot" in f else None
             dur = get(f, "duration_s", number, 0.0, parent=path, ge=0.0)
             if dur <= 0:
                 fail(join(path, "duration_s"), f"{kind} needs a duration > 0")
             bound = {"ge": 0.0} if kind == "duplicate_id" else {"gt": 0.0}
             rate = get(f, "rate", number, DEFAULT_RATE[kind], parent=path, **bound)
-            procs.append(ProcessFault(kind, at, target, dur, rate))
+            hostile = _hostile_options(f, path, known, target) if kind == "hostile" else None
+            procs.append(ProcessFault(kind, at, target, dur, rate, hostile))
         elif kind == "partition":
             check_keys(f, path, ("kind", "at_s"), ("duration_s", "groups"), context=context)
             dur = get(f, "duration_s", number, 1e9, parent=path, ge=0.0)
