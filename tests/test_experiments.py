@@ -11,7 +11,18 @@ from simworld.cli import main
 from simworld.experiments.criteria import judge
 from simworld.experiments.report import render_markdown, write_experiments_section, write_report
 from simworld.experiments.runner import finish, reconverge_time, scenario_table
-from simworld.experiments.suite import KINDS, Run, SuiteError, expand, fault_tables, load_suite, parse_suite
+from simworld.experiments.suite import (
+    KINDS,
+    Run,
+    SuiteError,
+    baseline_of,
+    expand,
+    fault_tables,
+    hostile_window_s,
+    load_suite,
+    parse_suite,
+)
+from swarm.mission.faults import HostileOptions
 from swarm.mission.scenario import parse_scenario
 from swarm.tomlw import dumps
 
@@ -42,11 +53,76 @@ def _suite(**over):
     ({"name": "x", "duration_s": -1, "cases": [{"name": "a", "kind": "kill"}]}, "duration_s"),
     ({"name": "x", "cases": [{"name": "a", "kind": "loss", "severity": 0.1, "links": ["x"]}]},
      "cases[0].links"),
+    # the hostile peer
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile"}]}, "cases[0].severity"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 0}]},
+     "cases[0].severity"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": [50, 0.2]}]},
+     "cases[0].severity[1]"),  # under one message per 2 s attack
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50, "window_s": 9}]},
+     "cases[0].window_s"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50,
+                              "identity": "ghost"}]}, "cases[0].identity"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50, "member": 3}]},
+     "cases[0].member"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50, "robot": 3,
+                              "identity": "member", "member": 3}]}, "cases[0].member"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50,
+                              "attack_s": -1}]}, "cases[0].attack_s"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50,
+                              "attacks": ["pin", "meteor"]}]}, "cases[0].attacks[1]"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50, "attacks": []}]},
+     "cases[0].attacks"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "spoof", "severity": 50,
+                              "identity": "member"}]}, "cases[0].identity"),
+    ({"name": "x", "duration_s": 20.0, "cases": [{"name": "a", "kind": "hostile",
+                                                  "severity": 50}]}, "cases[0].attacks"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "hostile", "severity": 50,
+                              "duration_s": 20.0}]}, "cases[0].duration_s"),
+    ({"name": "x", "cases": [{"name": "a", "kind": "kill", "scenario": 3}]},
+     "cases[0].scenario"),
 ])
 def test_suite_errors_name_the_key(data, key):
     with pytest.raises(SuiteError) as exc:
         parse_suite(data)
     assert str(exc.value).startswith(key + ":"), str(exc.value)
+
+
+def test_hostile_errors_say_why():
+    with pytest.raises(SuiteError, match="window ends at 37 s .* after the run \\(20 s\\)"):
+        parse_suite({"name": "x", "duration_s": 20.0, "cases": [
+            {"name": "a", "kind": "hostile", "severity": 50}]})
+    with pytest.raises(SuiteError, match="its window follows from attack_s and attacks"):
+        parse_suite({"name": "x", "cases": [
+            {"name": "a", "kind": "hostile", "severity": 50, "window_s": 9}]})
+    with pytest.raises(SuiteError, match="less than one message per attack"):
+        parse_suite({"name": "x", "cases": [
+            {"name": "a", "kind": "hostile", "severity": 0.1}]})
+
+
+def test_cases_with_a_scenario_of_their_own_get_their_own_baseline():
+    suite = _suite(seeds=1, cases=[
+        {"name": "loss", "kind": "loss", "severity": 0.1},
+        {"name": "hs", "kind": "hostile", "severity": 50.0, "robot": 7, "scenario": "paper-15",
+         "duration_s": 60.0},
+        {"name": "hm", "kind": "hostile", "severity": 50.0, "robot": 7, "scenario": "paper-15",
+         "duration_s": 60.0, "identity": "member", "member": 8, "attacks": ["pin"]},
+        {"name": "same", "kind": "kill", "scenario": "faults-4", "duration_s": 10.0}])
+    runs = expand(suite)
+    assert [r.run_id for r in runs] == ["baseline-s0", "baseline-paper-15-s0", "loss-0.1-s0",
+                                        "hs-50-s0", "hm-50-s0", "same-s0"]
+    by = {r.run_id: r for r in runs}
+    assert by["same-s0"].scenario is None  # the suite's own scenario and duration
+    assert baseline_of(by["hm-50-s0"], runs).run_id == "baseline-paper-15-s0"
+    assert baseline_of(by["loss-0.1-s0"], runs).run_id == "baseline-s0"
+    sc = parse_scenario(tomllib.loads(dumps(scenario_table(suite, by["hm-50-s0"]))))
+    assert len(sc.ids()) == 15 and sc.duration_s == 60.0
+    (f,) = sc.faults
+    assert f.kind == "hostile" and f.robot == 7 and f.rate == 50.0
+    assert f.hostile == HostileOptions("member", 8, 2.0, ("pin",))
+    assert f.duration_s == by["hm-50-s0"].window_s == hostile_window_s(f.hostile)
+    base = parse_scenario(tomllib.loads(dumps(scenario_table(suite, by["baseline-paper-15-s0"]))))
+    assert base.faults == () and base.duration_s == 60.0 and len(base.ids()) == 15
 
 
 def test_bundled_suites_parse_and_cover_every_kind():
@@ -162,6 +238,51 @@ def test_verdicts_per_kind():
     assert not ok(ser, {**good, "reconnected": False})
     assert not ok(ser, {**good, "driving_at_freeze": False})
     assert judge(loss(0.1), {}, "RuntimeError: boom")[0]["ok"] is False
+
+
+def _phase(attack, **over):
+    p = {"attack": attack, "at_s": 8.0, "end_s": 10.0, "settled_s": 11.5, "sent": 100,
+         "complete": True, "rejected": {"radius": 40}, "agents_reporting": 15, "silent": []}
+    p.update(over)
+    return p
+
+
+def test_hostile_verdicts():
+    run = Run("h", "hostile", 50.0, 0, 6.0, 31.0, 7, {"identity": "member",
+                                                      "attacks": ["radius", "pin"]})
+    good = _metrics(cost_ratio=1.08, true_cost_ratio=0.95, min_gap_m=0.05, max_outside_m=-0.2,
+                    hostile_phases=[_phase("radius"), _phase("pin", rejected={"plausible": 3,
+                                                                              "replay": 9})])
+    checks = judge(run, good, None)
+    assert all(c["ok"] for c in checks), checks
+    names = {c["check"] for c in checks}
+    assert {"max_outside_m <= 0", "min_gap_m > 0", "0.90 <= cost_ratio <= 1.10",
+            "0.90 <= true_cost_ratio <= 1.10", "every attack counted under a rejection reason",
+            "every attack ran", "every agent reported after each attack"} <= names
+
+    def failed(**over):
+        return {c["check"]: c["value"] for c in judge(run, {**good, **over}, None) if not c["ok"]}
+
+    assert failed(cost_ratio=1.11) == {"0.90 <= cost_ratio <= 1.10": 1.11}
+    assert failed(cost_ratio=0.0) == {"0.90 <= cost_ratio <= 1.10": 0.0}  # weights of 1e300
+    assert failed(true_cost_ratio=1.2) == {"0.90 <= true_cost_ratio <= 1.10": 1.2}
+    assert failed(true_cost_ratio=None) == {"0.90 <= true_cost_ratio <= 1.10": None}
+    assert failed(crashes=15) == {"crashes = 0": 15}
+    assert failed(min_gap_m=0.0) == {"min_gap_m > 0": 0.0}  # touching
+    assert failed(max_outside_m=0.01) == {"max_outside_m <= 0": 0.01}
+    assert failed(max_outside_m=None) == {"max_outside_m <= 0": None}
+    # an impostor's own traces (duplicate_id, replay) are not the attack being caught
+    only_impostor = [_phase("radius"), _phase("pin", rejected={"duplicate_id": 20, "replay": 9})]
+    assert failed(hostile_phases=only_impostor) == {
+        "every attack counted under a rejection reason": "not counted: pin"}
+    cut = [_phase("radius"), _phase("pin", complete=False)]
+    assert failed(hostile_phases=cut) == {"every attack ran": "missing pin"}
+    silent = [_phase("radius", silent=[3, 4]), _phase("pin")]
+    assert failed(hostile_phases=silent) == {"every agent reported after each attack":
+                                             "silent [3, 4]"}
+    none = failed(hostile_phases=[])
+    assert none["every attack ran"] == "none recorded"
+    assert none["every attack counted under a rejection reason"] == "not counted: radius, pin"
 
 
 def _fake_rows(tmp_path):
@@ -295,3 +416,74 @@ def test_bridge_log_times_are_read(tmp_path):
     t = datetime(2026, 12, 14, 21, 42, 14, 971000).timestamp()
     assert _logged(log, ("serial_error",), t - 1) == pytest.approx(t)
     assert _logged(log, ("serial_error",), t + 0.01) is None
+
+
+def test_hostile_rows_are_compared_and_reported(tmp_path):
+    t = np.arange(0, 40, 0.5)
+    n = 3
+    rows, runs = [], {}
+    hostile = Run("hm", "hostile", 50.0, 0, 6.0, 9.0, 2,
+                  {"identity": "member", "member": 3, "attacks": ["radius", "odd_keys"]})
+    from swarm.mission.scenario import resolve_scenario
+
+    sc = tomllib.loads(resolve_scenario("paper-15").read_text())
+    sc["robots"] = [{"id": k, "pose": [x, 5.0, 0.0], "gain": [1.0, 1.0], "radius": 0.1}
+                    for k, x in ((1, 2.0), (2, 5.0), (3, 8.0))]
+    for run, final in ((Run("baseline", "none", None, 0), 10.0), (hostile, 10.5)):
+        d = tmp_path / run.run_id
+        d.mkdir()
+        (d / "scenario.toml").write_text(dumps(sc))
+        poses = np.zeros((len(t), n, 3))
+        poses[:, :, 0] = [2.0, 5.0, 8.0]
+        poses[:, :, 1] = 5.0
+        poses[:, 1, 1] += 0.05 * t  # robot 2 drives 0.05 m/s
+        np.savez(d / "timeseries.npz", t=t, cost=np.full(len(t), final),
+                 weights=np.zeros((len(t), n)), masses=np.ones((len(t), n)), ids=np.arange(1, 4),
+                 poses=poses, areas=np.full((len(t), n), 30.0), workspace_area=100.0,
+                 position_error=np.zeros((len(t), n)))
+        raw = {**_metrics(), "final_cost": final, "messages_dropped": 0, "min_gap_m": 2.78,
+               "max_outside_m": -1.89, "rejected_by_reason": {"radius": 40}, "max_lag_ms": 1.0,
+               "final_true_cost": 100.0 if run.kind == "none" else 97.0}
+        raw.pop("cost_ratio")
+        if run.kind == "hostile":
+            raw["hostile_phases"] = [
+                _phase("radius", at_s=8.0, end_s=10.0, settled_s=11.5, claimed_id=3,
+                       target_moved_m=0.175, cover_min=0.1, cover_max=0.6, min_gap_m=2.8,
+                       max_outside_m=-1.9, true_cost=200.0),
+                _phase("odd_keys", at_s=11.5, end_s=13.5, settled_s=15.0, claimed_id=3,
+                       rejected={"duplicate_id": 12}, target_moved_m=0.175, cover_min=0.6,
+                       cover_max=0.6, min_gap_m=2.8, max_outside_m=-1.9)]
+        runs[run.run_id] = run
+        rows.append({"run_id": run.run_id, "case": run.case, "fault": run.kind,
+                     "parameters": {"severity": run.severity, "at_s": run.at_s,
+                                    "window_s": run.window_s, "robot": run.robot, **run.extra},
+                     "seed_index": 0, "seed": 15, "dir": str(d), "raw": raw, "wall_s": 70.0})
+    finish(rows, runs)
+    h = rows[1]
+    assert h["baseline_run"] == "baseline-s0" and h["metrics"]["cost_ratio"] == pytest.approx(1.05)
+    p0, p1 = h["metrics"]["hostile_phases"]
+    assert p0["cost_ratio"] == pytest.approx(1.05)
+    assert p0["target_moved_fault_free_m"] == pytest.approx(0.175)  # 3.5 s at 0.05 m/s
+    assert p0["cover_min_fault_free"] == pytest.approx(0.6)  # robot 3's column left out
+    assert h["metrics"]["true_cost_ratio"] == pytest.approx(0.97)
+    # the fault-free run's true cost over the phase's last 0.25 s: nearly three vertical strips
+    # of the 10 x 10 m square about the points x = 2.1, 5.1, 8.1 (l = 0.1 m ahead of the axles;
+    # robot 2 is 0.57 m up by then, which tilts its cell's sides)
+    ref = 200.0 / p0["true_cost_ratio"]
+    strips = sum(10 * ((b - c) ** 3 - (a - c) ** 3) / 3 + (b - a) * 250 / 3
+                 for a, b, c in ((0, 3.6, 2.1), (3.6, 6.6, 5.1), (6.6, 10, 8.1)))
+    assert ref == pytest.approx(strips, rel=0.02) and p1["true_cost_ratio"] is None
+    assert h["metrics"]["reconverge_s"] == 0.0  # counted from the last attack's end (15 s)
+    checks = {c["check"]: c for c in h["checks"]}
+    assert not checks["every attack counted under a rejection reason"]["ok"]  # odd_keys
+    assert checks["0.90 <= cost_ratio <= 1.10"]["ok"] and not h["passed"]
+    doc = {"suite": "t", "description": "d", "scenario": "paper-15", "duration_s": 40.0,
+           "command": "simworld experiments t", "wall_s": 140.0, "passed": False, "rows": rows}
+    text = render_markdown(json.loads(json.dumps(doc)), "", {})
+    assert "### Hostile peer: what each attack changed" in text
+    assert "| radius | 8.0-11.5 | 100 | radius 40 | - | 0.10-0.60 (0.60) | 1.050 (0.217) | " \
+        "+2.800 | -1.900 | 0.17 / 0.17 |" in text
+    assert "| odd_keys | 11.5-15.0 | 100 | duplicate_id 12 |" in text
+    assert "| hostile peer (paper-15): 0 crashes | 0 crashes over 1 runs | met |" in text
+    assert "not counted: odd_keys (hm-50-s0)" in text
+    assert "| `hostile` | from the world's true poses" in text

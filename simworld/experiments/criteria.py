@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from simworld.experiments.runner import COST_TOL
+from simworld.experiments.runner import COST_TOL, IMPERSONATION_REASONS, attacks_counted
 from simworld.experiments.suite import Run
 
 #: Loss probability and latency (s) up to which the final cost must be within COST_TOL; beyond,
@@ -21,6 +21,8 @@ KILL_DETECT_S = 1.5
 SERIAL_LIMIT_MS = 100.0
 #: An injector must reach this fraction of its requested rate.
 RATE_FRACTION = 0.95
+#: Relative final-cost tolerance under the hostile peer (issue 18).
+HOSTILE_COST_TOL = 0.10
 
 _COST = f"final cost <= {1 + COST_TOL:.2f} x the fault-free run of the same seed"
 COMMON = ("0 crashes (no process exited non-zero unasked, none had to be SIGKILLed); "
@@ -46,6 +48,15 @@ TEXT = {
     "nan_state": f"the NaN/inf states are rejected (> 0 rejections) and {_COST}",
     "flood": f"the injector sends at least {RATE_FRACTION:.0%} of min(its rate, 10,000) "
              f"messages/s, its messages are rejected (> 0) and {_COST}",
+    "hostile": "from the world's true poses: no robot body outside the workspace "
+               "(`max_outside_m` <= 0) and none touching another (`min_gap_m` > 0); final "
+               f"cost within {HOSTILE_COST_TOL:.0%} of the fault-free run of the same seed, "
+               "both as recorded (H0, from the agents' states) and from the true poses (the "
+               "Voronoi cost of the true generator points, which no state can corrupt); "
+               "every attack ran to its end, every agent published a status after each, and "
+               "each attack moved a rejection counter (`rej_<reason>`; not counting "
+               + ", ".join(f"`{r}`" for r in IMPERSONATION_REASONS) + ", which an impostor "
+               "causes whatever it sends)",
     "serial_loss": f"the bridge sees the device loss within {SERIAL_LIMIT_MS:.0f} ms, "
                    "reconnects, sends a stop first after reconnecting, drives again, and the "
                    f"base receives a stop within {SERIAL_LIMIT_MS:.0f} ms of the bridge's "
@@ -71,6 +82,38 @@ def _le(m: dict, key: str, limit: float) -> dict:
 def _some(m: dict, key: str) -> dict:
     v = m.get(key)
     return _check(f"{key} measured", v is not None, v)
+
+
+def _within(m: dict, key: str, tol: float) -> dict:
+    """``key`` within ``tol`` of 1 on both sides: a corrupted record can make a cost too low
+    as well (weights of 1e300 round H0 to 0)."""
+    v = m.get(key)
+    return _check(f"{1 - tol:.2f} <= {key} <= {1 + tol:.2f}",
+                  v is not None and abs(v - 1.0) <= tol + 1e-12, v)
+
+
+def _hostile(run: Run, m: dict) -> list[dict]:
+    """The hostile peer's checks (TEXT["hostile"])."""
+    gap, outside = m.get("min_gap_m"), m.get("max_outside_m")
+    phases = m.get("hostile_phases") or []
+    want = list(run.extra.get("attacks", ()))
+    ran = [p["attack"] for p in phases if p.get("complete")]
+    missing = [a for a in want if a not in ran]
+    silent = sorted({a for p in phases for a in p.get("silent", ())})
+    counted = attacks_counted(phases)
+    uncounted = [a for a in want if counted.get(a, 0) <= 0]
+    return [_check("max_outside_m <= 0", outside is not None and outside <= 0.0, outside),
+            _check("min_gap_m > 0", gap is not None and gap > 0.0, gap),
+            _within(m, "cost_ratio", HOSTILE_COST_TOL),
+            _within(m, "true_cost_ratio", HOSTILE_COST_TOL),
+            _check("every attack ran", bool(want) and not missing,
+                   "all" if want and not missing else
+                   "none recorded" if not phases else f"missing {', '.join(missing)}"),
+            _check("every agent reported after each attack", bool(phases) and not silent,
+                   "all" if phases and not silent else
+                   "none recorded" if not phases else f"silent {silent}"),
+            _check("every attack counted under a rejection reason", bool(want) and not uncounted,
+                   "all" if want and not uncounted else f"not counted: {', '.join(uncounted)}")]
 
 
 def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[dict]:
@@ -121,6 +164,8 @@ def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[di
     elif k == "spoof":
         seen = m.get("messages_rejected", 0) + m.get("duplicate_id_seen", 0)
         out += [_check("rejected + duplicate_id_seen > 0", seen > 0, seen), _cost(m)]
+    elif k == "hostile":
+        out += _hostile(run, m)
     elif k in ("nan_state", "flood"):
         out.append(_check("messages_rejected > 0", m.get("messages_rejected", 0) > 0,
                           m.get("messages_rejected")))

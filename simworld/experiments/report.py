@@ -14,11 +14,26 @@ from pathlib import Path
 
 import numpy as np
 
-from simworld.experiments.criteria import COMMON, JITTER_TARGET_S, LATENCY_TARGET_S, LOSS_TARGET, SERIAL_LIMIT_MS, TEXT
-from simworld.experiments.runner import COST_TOL, FINAL_WINDOW_S, coverage_series
+from simworld.experiments.criteria import (
+    COMMON,
+    HOSTILE_COST_TOL,
+    JITTER_TARGET_S,
+    LATENCY_TARGET_S,
+    LOSS_TARGET,
+    SERIAL_LIMIT_MS,
+    TEXT,
+)
+from simworld.experiments.runner import (
+    COST_TOL,
+    FINAL_WINDOW_S,
+    IMPERSONATION_REASONS,
+    PHASE_COST_WINDOW_S,
+    attacks_counted,
+    coverage_series,
+)
 
 _ORDER = ("none", "loss", "latency", "jitter", "partition", "kill", "freeze", "restart",
-          "duplicate_id", "spoof", "nan_state", "flood", "serial_loss")
+          "duplicate_id", "spoof", "nan_state", "flood", "hostile", "serial_loss")
 
 
 def _f(v, fmt="{:.3g}", none="-") -> str:
@@ -51,6 +66,8 @@ def _label(r: dict) -> str:
         return f"{k} {s * 1e3:.0f} ms"
     if k in ("spoof", "nan_state", "flood"):
         return f"{k} {s:g}/s"
+    if k == "hostile":
+        return f"{k} {r['parameters'].get('identity', 'stranger')} {s:g}/s"
     return f"{k} {s:g} s"
 
 
@@ -66,6 +83,9 @@ def _window(r: dict, end_s: float) -> tuple[float, float] | None:
     p = r["parameters"]
     if p.get("at_s") is None or r["fault"] in ("none", "serial_loss"):
         return None
+    phases = r.get("metrics", {}).get("hostile_phases")
+    if phases:  # the attacks as they ran (the injector starts a moment after at_s)
+        return phases[0]["at_s"], phases[-1]["settled_s"]
     w = p.get("window_s")
     return p["at_s"], (end_s if w is None or r["fault"] == "kill" else p["at_s"] + w)
 
@@ -80,15 +100,24 @@ def _fig_cost(rows: list[dict], path: Path) -> bool:
     for r in rows:
         if r["fault"] not in ("none", "serial_loss") and r["seed_index"] == 0 and "metrics" in r:
             cases[r["case"]].append(r)
-    base = next((r for r in rows if r["fault"] == "none" and r["seed_index"] == 0), None)
-    if not cases or base is None or _ts(base) is None:
+    by_id = {r["run_id"]: r for r in rows}
+    default = next((r for r in rows if r["fault"] == "none" and r["seed_index"] == 0), None)
+
+    def base_of(rs: list[dict]) -> dict | None:
+        b = by_id.get(rs[0].get("baseline_run", ""), default)
+        return b if b is not None and _ts(b) is not None else None
+
+    cases = {k: rs for k, rs in cases.items() if base_of(rs) is not None}
+    if not cases:
         return False
-    tb, cb = _ts(base)
     n = len(cases)
     cols = min(3, n)
     nrows = (n + cols - 1) // cols
     fig, axes = plt.subplots(nrows, cols, figsize=(4.6 * cols, 3.0 * nrows), squeeze=False)
     for ax, (name, rs) in zip(axes.flat, cases.items()):
+        base = base_of(rs)
+        assert base is not None  # cases without one were left out above
+        tb, cb = _ts(base)
         ax.plot(tb, cb, color="0.4", lw=1.5, label="fault-free")
         cmap = plt.get_cmap("viridis")
         shaded = False
@@ -106,6 +135,7 @@ def _fig_cost(rows: list[dict], path: Path) -> bool:
         ax.set_xlabel("t (s)")
         ax.set_ylabel("coverage cost H0")
         ax.set_yscale("log")
+        ax.set_ylim(*_cost_limits(ax, cb))
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
@@ -114,6 +144,19 @@ def _fig_cost(rows: list[dict], path: Path) -> bool:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
+
+
+def _cost_limits(ax, base: np.ndarray) -> tuple[float, float]:
+    """y limits of a cost panel: its lines' positive values, but within 1/10 to 100 x the
+    fault-free run's range, so that a corrupted record (H0 of 1e301, or <= 0) leaves the rest
+    readable (it is drawn off the panel)."""
+    vals = np.concatenate([np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()])
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    b = base[np.isfinite(base) & (base > 0)]
+    if len(b) == 0 or len(vals) == 0:
+        return 1.0, 10.0
+    lo, hi = max(vals.min(), b.min() / 10), min(vals.max(), b.max() * 100)
+    return lo / 1.25, hi * 1.25
 
 
 def _fig_curves(rows: list[dict], path: Path) -> bool:
@@ -156,7 +199,7 @@ def _pick(rows: list[dict]) -> list[dict]:
     for r in rows:
         m = r.get("metrics", {})
         if r["seed_index"] != 0 or r["fault"] in ("none", "serial_loss") or \
-                "region_ratio_before" not in m:
+                "region_ratio_before" not in m or r.get("scenario"):  # (own scenario: not drawn)
             continue
         if r["case"] not in best or (_sev(r) or 0) > (_sev(best[r["case"]]) or 0):
             best[r["case"]] = r
@@ -251,7 +294,7 @@ def _fig_messages(rows: list[dict], path: Path) -> bool:
     return True
 
 
-def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
+def _targets(rows: list[dict], scenario: str = "") -> list[tuple[str, str, str]]:
     """(target, measured, verdict) rows."""
     out = []
     ok_rows = [r for r in rows if "metrics" in r]
@@ -305,6 +348,7 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
         out.append(("simulated drives: no motion after the watchdog stopped a robot",
                     f"`moved_after_watchdog` {moved} over {wd} watchdog stops in {len(fleet)} "
                     "fleet runs", "met" if moved == 0 else "**not met**"))
+    out += _hostile_targets(rows, scenario)
     fl = [r for r in ok_rows if r["fault"] == "flood"]
     if fl:
         rates = [r["metrics"].get("injector_rate_per_s") or 0.0 for r in fl]
@@ -317,11 +361,124 @@ def _targets(rows: list[dict]) -> list[tuple[str, str, str]]:
     return out
 
 
+def _hostile_targets(rows: list[dict], scenario: str = "") -> list[tuple[str, str, str]]:
+    """Issue 18's targets under the hostile peer, over its runs (every seed and variant);
+    ``scenario``: the suite's."""
+    hs = [r for r in rows if r["fault"] == "hostile"]
+    if not hs:
+        return []
+    where = ", ".join(sorted({Path(r.get("scenario") or scenario).stem for r in hs}))
+    done = [r for r in hs if "metrics" in r and not r.get("error")]
+    errors = [r["run_id"] for r in hs if r.get("error")]
+    tail = f"; runs that did not complete: {', '.join(errors)}" if errors else ""
+
+    def worst(key: str, pick) -> tuple[float | None, str]:
+        vals = [(r["metrics"].get(key), r["run_id"]) for r in done
+                if r["metrics"].get(key) is not None]
+        return pick(vals) if vals else (None, "-")
+
+    crashes = sum(int(r["metrics"].get("crashes", 0) or 0) for r in done)
+    gap, gap_run = worst("min_gap_m", min)
+    outside, out_run = worst("max_outside_m", max)
+
+    def far(key: str) -> tuple[float | None, str]:
+        vals = [(r["metrics"].get(key), r["run_id"]) for r in done]
+        bad = [(v, k) for v, k in vals if v is None]
+        return bad[0] if bad else max(vals, key=lambda x: abs(x[0] - 1.0)) if vals else (None, "-")
+
+    cost, cost_run = far("cost_ratio")
+    true, true_run = far("true_cost_ratio")
+    uncounted = sorted({f"{a} ({r['run_id']})" for r in done
+                        for a, n in attacks_counted(r["metrics"].get("hostile_phases") or []
+                                                    ).items() if n <= 0}
+                       | {f"no phases ({r['run_id']})" for r in done
+                          if not r["metrics"].get("hostile_phases")})
+    ok = not errors and bool(done)
+    return [
+        (f"hostile peer ({where}): 0 crashes", f"{crashes} crashes over {len(done)} runs{tail}",
+         "met" if ok and crashes == 0 else "**not met**"),
+        ("... no robot body outside the workspace (true poses)",
+         f"largest distance outside {_f(outside, '{:+.3f}')} m ({out_run})",
+         "met" if ok and outside is not None and outside <= 0 else "**not met**"),
+        ("... no robot body touching another (true poses)",
+         f"smallest gap {_f(gap, '{:+.3f}')} m ({gap_run})",
+         "met" if ok and gap is not None and gap > 0 else "**not met**"),
+        (f"... final cost within {HOSTILE_COST_TOL:.0%} of the clean run of the same seed "
+         "(as recorded, H0)", f"not measured ({cost_run})" if cost is None else
+         f"farthest {(cost - 1) * 100:+.1f}% ({cost_run})",
+         "met" if ok and cost is not None and abs(cost - 1) <= HOSTILE_COST_TOL
+         else "**not met**"),
+        ("... and from the true poses (Voronoi cost of the true points)",
+         f"not measured ({true_run})" if true is None
+         else f"farthest {(true - 1) * 100:+.1f}% ({true_run})",
+         "met" if ok and true is not None and abs(true - 1) <= HOSTILE_COST_TOL
+         else "**not met**"),
+        ("... every attack counted under a rejection reason",
+         "every attack of every run" if not uncounted else "not counted: "
+         + ", ".join(uncounted), "met" if ok and not uncounted else "**not met**"),
+    ]
+
+
+def _hostile_tables(rows: list[dict]) -> list[str]:
+    """Per hostile run: attack -> what it changed."""
+    out: list[str] = []
+    for r in rows:
+        if r["fault"] != "hostile" or "metrics" not in r:
+            continue
+        m = r["metrics"]
+        p = r["parameters"]
+        phases = m.get("hostile_phases") or []
+        out += ["", f"`{r['run_id']}` ({_label(r)}, robot {p.get('robot')} pinned"
+                + (f", claiming id {phases[0].get('claimed_id')}" if phases else "")
+                + f"): final cost / fault-free {_f(m.get('cost_ratio'), '{:.3f}')} (true poses "
+                f"{_f(m.get('true_cost_ratio'), '{:.3f}')}), crashes "
+                f"{_f(m.get('crashes'))}, smallest gap {_f(m.get('min_gap_m'), '{:+.3f}')} m, "
+                f"largest outside {_f(m.get('max_outside_m'), '{:+.3f}')} m.", ""]
+        if not phases:
+            out.append("No attack phase was recorded (see the injector's log).")
+            continue
+        rob = p.get("robot")
+        out += [f"| attack | window (s) | sent | counters moved (all agents) | agents silent "
+                "after | cells' cover of S, min-max (fault-free min) | cost / fault-free "
+                "(true poses) | min gap (m) | max outside (m) | robot "
+                f"{rob} moved / fault-free (m) |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for ph in phases:
+            moved = ", ".join(f"{k} {v}" for k, v in sorted(ph["rejected"].items(),
+                                                            key=lambda x: -x[1])) or "none"
+            out.append(
+                f"| {ph['attack']}{'' if ph.get('complete', True) else ' (cut short)'} | "
+                f"{ph['at_s']:.1f}-{ph['settled_s']:.1f} | {ph['sent']} | {moved} | "
+                f"{', '.join(map(str, ph['silent'])) or '-'} | "
+                f"{_f(ph.get('cover_min'), '{:.2f}')}-{_f(ph.get('cover_max'), '{:.2f}')} "
+                f"({_f(ph.get('cover_min_fault_free'), '{:.2f}')}) | "
+                f"{_f(ph.get('cost_ratio'), '{:.3f}')} "
+                f"({_f(ph.get('true_cost_ratio'), '{:.3f}')}) | {_f(ph.get('min_gap_m'), '{:+.3f}')} | "
+                f"{_f(ph.get('max_outside_m'), '{:+.3f}')} | "
+                f"{_f(ph.get('target_moved_m'), '{:.2f}')} / "
+                f"{_f(ph.get('target_moved_fault_free_m'), '{:.2f}')} |")
+    if out:
+        out = ["Each attack's window runs from its first message to the end of the quiet after "
+               "it; its counters are the agents' `rej_<reason>` counters it moved, from their "
+               "first status after it; its cost is H0 over the last "
+               f"{PHASE_COST_WINDOW_S:g} s of the window against the fault-free run's at the "
+               "same time, as recorded (H0, from the agents' states) and from the true poses "
+               "(the Voronoi cost of the true generator points). The cells' cover is the sum "
+               "of the live robots' reported cell areas over the workspace's (below 1 by the "
+               "guaranteed cells' neutral region; 0: every cell empty; above 1: cells "
+               "overlap), without the impersonated member's column. "
+               "Reasons " + ", ".join(f"`{x}`" for x in IMPERSONATION_REASONS)
+               + " come from the impostor itself (member variant), not from what it sends."] \
+            + out
+    return out
+
+
 def _runs_table(rows: list[dict]) -> list[str]:
     lines = ["| run | fault | seed | passed | final cost / fault-free | detect (s) | "
              "re-converge (s) | rejected | dropped | max speed (m/s) | moved after watchdog "
-             "| crashes | eq. 7 H / fault-free | wall (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| crashes | min gap (m) | max outside (m) | eq. 7 H / fault-free | wall (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
+             "| --- | --- |"]
     for r in rows:
         m = r.get("metrics", {})
         if r["fault"] == "serial_loss":
@@ -333,7 +490,8 @@ def _runs_table(rows: list[dict]) -> list[str]:
             f"{_f(m.get('detect_s'))} | {rc} | "
             f"{_f(m.get('messages_rejected'))} | {_f(m.get('messages_dropped'))} | "
             f"{_f(m.get('max_speed_m_s'), '{:.3f}')} | {_f(m.get('moved_after_watchdog'))} | "
-            f"{_f(m.get('crashes'))} | {_f(m.get('cost_ratio_eq7'), '{:.3f}')} | "
+            f"{_f(m.get('crashes'))} | {_f(m.get('min_gap_m'), '{:+.3f}')} | "
+            f"{_f(m.get('max_outside_m'), '{:+.3f}')} | {_f(m.get('cost_ratio_eq7'), '{:.3f}')} | "
             f"{_f(r.get('wall_s'), '{:.0f}')} |")
     return lines
 
@@ -376,6 +534,16 @@ def _reasons_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _own_scenarios(rows: list[dict]) -> str:
+    """" (cases a, b: paper-15, 60 s)" for the cases run on a scenario or duration of their own."""
+    own: dict[str, set[str]] = defaultdict(set)
+    for r in rows:
+        if r.get("scenario") and r["fault"] != "none":
+            dur = f", {r['duration_s']:g} s" if r.get("duration_s") else ""
+            own[f"{Path(r['scenario']).stem}{dur}"].add(r["case"])
+    return "".join(f" (cases {', '.join(sorted(cs))}: {where})" for where, cs in own.items())
+
+
 def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
     """The Markdown of the report."""
     rows = doc["rows"]
@@ -387,7 +555,7 @@ def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
              "",
              f"{doc.get('description', '')}. Base scenario `{doc['scenario']}`"
              + (f", {doc['duration_s']:g} s of scenario time per fleet run" if doc.get('duration_s')
-                else "") + f", seeds {', '.join(map(str, seeds)) or '-'}; "
+                else "") + _own_scenarios(rows) + f", seeds {', '.join(map(str, seeds)) or '-'}; "
              f"{len(rows)} runs in {doc['wall_s'] / 60:.1f} min of wall time.",
              "",
              "Generated by", "", "```sh", *doc["command"].split("; then "), "```", ""]
@@ -400,7 +568,7 @@ def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
                   f"{max(lag):.0f} ms (median {np.median(lag):.0f} ms): the machine is shared, "
                   "and the agents then see older poses.", ""]
     lines += ["### Targets", "", "| target | measured | verdict |", "| --- | --- | --- |"]
-    lines += [f"| {a} | {b} | {c} |" for a, b, c in _targets(rows)]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in _targets(rows, doc.get("scenario", ""))]
     lines += ["", "### Pass criteria", "",
               f"Every fleet run: {COMMON}. Then, per kind:", "",
               "| kind | criterion |", "| --- | --- |"]
@@ -415,6 +583,9 @@ def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
                 f"{c['check']} (got {_f(c['value'], '{:.4g}') if not isinstance(c['value'], str) else c['value']})"
                 for c in bad))
     lines += ["", "### Fleet runs", ""] + _runs_table(rows)
+    hostile = _hostile_tables(rows)
+    if hostile:
+        lines += ["", "### Hostile peer: what each attack changed", ""] + hostile
     ser = _serial_table(rows)
     if ser:
         lines += ["", "### Serial device loss (Kobuki emulator, `bridge kobuki`, one agent)", ""]

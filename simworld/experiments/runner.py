@@ -21,14 +21,28 @@ from typing import Any
 
 import numpy as np
 
-from simworld.experiments.suite import Run, Suite, expand, fault_tables
-from simworld.fleet.fault_metrics import RECONVERGED_M
+from simworld.experiments.suite import Run, Suite, baseline_of, expand, fault_tables
+from simworld.fleet.fault_metrics import (
+    RECONVERGED_M,
+    body_clearance,
+    cells_cover,
+    cover_range,
+    hostile_outcomes,
+    path_length,
+    true_coverage_cost,
+)
 from swarm.tomlw import dumps
 
 #: Relative final-cost tolerance against the fault-free run of the same seed.
 COST_TOL = 0.05
 #: The final cost is the mean of the recorded cost over this last stretch of the run (s).
 FINAL_WINDOW_S = 1.0
+#: A hostile attack's cost is the mean over this stretch before the end of its quiet (s).
+PHASE_COST_WINDOW_S = 0.25
+#: Rejection reasons that do not show a hostile attack was caught: an impostor of a member
+#: makes the member count ``duplicate_id`` and its own states look like ``replay``s whatever
+#: the impostor sends.
+IMPERSONATION_REASONS = ("duplicate_id", "replay")
 
 
 def coverage_series(ts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -50,20 +64,34 @@ def final_value(t: np.ndarray, x: np.ndarray) -> float:
     return float(np.mean(x[t >= t[-1] - FINAL_WINDOW_S]))
 
 
+def true_cost_at(sc, t: np.ndarray, poses: np.ndarray, start: float, end: float,
+                 every: int = 4) -> float | None:
+    """Mean ``true_coverage_cost`` of the rows between scenario times start and end (s), every
+    ``every``-th row (m^4); None when none could be computed."""
+    from swarm.mission.build import density_of, workspace_of
+
+    ws, density = workspace_of(sc), density_of(sc)
+    rows = np.flatnonzero((t >= start) & (t <= end))[::-1][::every]
+    vals = [v for v in (true_coverage_cost(poses[r], sc.params.l, ws, density) for r in rows)
+            if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
 def scenario_table(suite: Suite, run: Run) -> dict:
     """The scenario mapping of one run: the suite's base scenario with its own ``[network]`` and
     ``[[faults]]`` removed (a perfect network unless the run's fault says otherwise), the seed
     offset by the run's seed index, the suite's duration, and the run's fault."""
     from swarm.mission.scenario import resolve_scenario
 
-    path = resolve_scenario(suite.scenario)
+    path = resolve_scenario(run.scenario or suite.scenario)
     data = tomllib.loads(path.read_text())
     data.pop("network", None)
     data.pop("faults", None)
     data["name"] = f"{data['name']}-{run.run_id}"
     data["seed"] = int(data["seed"]) + run.seed_index
-    if suite.duration_s is not None:
-        data["duration_s"] = suite.duration_s
+    duration = run.duration_s if run.duration_s is not None else suite.duration_s
+    if duration is not None:
+        data["duration_s"] = duration
     dens = data.get("density")
     if isinstance(dens, dict) and "file" in dens and not Path(dens["file"]).is_absolute():
         dens["file"] = str((path.parent / dens["file"]).resolve())
@@ -84,6 +112,27 @@ def _injector_rate(logs: Path) -> float | None:
     return min(rates) if rates else None
 
 
+def hostile_phases(logs: Path) -> list[dict]:
+    """The hostile peer's phase records: the ``hostile-phase {json}`` lines of its log."""
+    phases = []
+    for p in sorted(logs.glob("injector-*.log")):
+        for line in p.read_text(errors="replace").splitlines():
+            if line.startswith("hostile-phase "):
+                try:
+                    phases.append(json.loads(line[len("hostile-phase "):]))
+                except ValueError:
+                    continue  # a line cut short when the process was killed
+    return phases
+
+
+def _start_wall(out: Path) -> float | None:
+    """Wall time of scenario time 0 (the launcher's start file), if there."""
+    try:
+        return float((out / "start_time").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
     """What one fleet run tells by itself (no baseline needed)."""
     f = summary["fleet"]
@@ -99,6 +148,8 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
     t, cost, h0 = coverage_series(ts)
     areas = np.asarray(ts["areas"], dtype=float)
     ws_area = float(summary["workspace_area_m2"])
+    r_robot = float(sc.params.r_robot)
+    gap, outside = body_clearance(ts["poses"], r_robot, ts["workspace"])
     m = {
         "crashes": int(f["crashes"]),
         "unexpected_exits": f.get("unexpected_exits", []),
@@ -121,6 +172,11 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
         "final_cost_eq7": final_value(t, cost),
         "final_cost_last_row": summary["final_cost"],
         "region_ratio_final": (areas[-1] / ws_area).round(5).tolist(),
+        "final_true_cost": true_cost_at(sc, t, np.asarray(ts["poses"]), t[-1] - FINAL_WINDOW_S,
+                                        t[-1]),
+        "r_robot_m": r_robot,
+        "min_gap_m": round(float(np.min(gap)), 4),
+        "max_outside_m": round(float(np.max(outside)), 4),
     }
     if run.at_s is not None:
         before = np.flatnonzero(t < run.at_s)
@@ -134,7 +190,29 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
                 m[k] = outcome[k]
     if run.kind in ("flood", "spoof", "nan_state"):
         m["injector_rate_per_s"] = _injector_rate(out / "logs")
+    if run.kind == "hostile":
+        ids = [int(i) for i in np.asarray(ts["ids"])]
+        start = _start_wall(out)
+        phases = hostile_phases(out / "logs")
+        claimed = phases[0].get("claimed_id") if phases else None
+        m["hostile_phases"] = [] if start is None else hostile_outcomes(
+            phases, start, float(f.get("time_scale", 1.0)), t, ts["poses"], gap, outside,
+            ids.index(run.robot) if run.robot in ids else None,
+            run_cover(out, ts, ids.index(claimed) if claimed in ids else None))
+        for p in m["hostile_phases"]:
+            p["true_cost"] = true_cost_at(sc, t, np.asarray(ts["poses"]),
+                                          p["settled_s"] - PHASE_COST_WINDOW_S, p["settled_s"],
+                                          every=1)
     return m
+
+
+def run_cover(out: Path, ts, exclude: int | None = None) -> np.ndarray:
+    """``cells_cover`` of a run folder (robots live by ``state_age.npy``; all of them without
+    it)."""
+    areas = np.asarray(ts["areas"], dtype=float)
+    ages = out / "state_age.npy"
+    live = np.load(ages) <= LIVE_TIMEOUT_S if ages.is_file() else np.ones(areas.shape, bool)
+    return cells_cover(areas, live, float(ts["workspace_area"]), exclude)
 
 
 def run_fleet_case(suite: Suite, run: Run, out: Path) -> dict:
@@ -164,6 +242,9 @@ def run_one(job: dict) -> dict:
            "parameters": {"severity": run.severity, "at_s": run.at_s, "window_s": run.window_s,
                           "robot": run.robot, **run.extra},
            "seed_index": run.seed_index, "dir": str(out)}
+    if run.scenario is not None or run.duration_s is not None:
+        row["scenario"] = run.scenario or suite.scenario
+        row["duration_s"] = run.duration_s if run.duration_s is not None else suite.duration_s
     try:
         if run.kind == "serial_loss":
             from simworld.experiments.serial import run_serial
@@ -228,11 +309,14 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
     """Add the baseline comparisons and the verdicts to every row (in place; returned)."""
     from simworld.experiments.criteria import judge
 
-    base = {r["seed_index"]: r for r in rows if r["fault"] == "none" and "raw" in r}
+    done = {r["run_id"]: r for r in rows if r["fault"] == "none" and "raw" in r}
     for row in rows:
         run = runs[row["run_id"]]
         metrics = dict(row.get("raw", {}))
-        b = base.get(row["seed_index"])
+        ref = baseline_of(run, list(runs.values()))
+        b = None if ref is None else done.get(ref.run_id)
+        if ref is not None and run.kind != "none":
+            row["baseline_run"] = ref.run_id
         if "raw" in row and run.kind not in ("serial_loss",) and b is not None:
             t, h, h0 = coverage_series(np.load(Path(row["dir"]) / "timeseries.npz"))
             tb, hb, h0b = coverage_series(np.load(Path(b["dir"]) / "timeseries.npz"))
@@ -242,6 +326,8 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
             metrics["cost_ratio"] = round(metrics["final_cost"] / metrics["baseline_final_cost"],
                                           5)
             metrics["cost_ratio_eq7"] = round(metrics["final_cost_eq7"] / final_value(tb, hb), 5)
+            own, ref = metrics.get("final_true_cost"), b["raw"].get("final_true_cost")
+            metrics["true_cost_ratio"] = round(own / ref, 5) if own is not None and ref else None
             ages = Path(row["dir"]) / "state_age.npy"
             if ages.is_file() and metrics.get("region_ratio_final") is not None:
                 stale = np.load(ages)[-1] > LIVE_TIMEOUT_S  # gone robots keep their last state
@@ -255,6 +341,10 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
             elif run.kind != "none":
                 assert run.at_s is not None  # only the baseline runs have no fault time
                 start = run.fault_end_s if run.fault_end_s is not None else run.at_s
+                if run.kind == "hostile" and metrics.get("hostile_phases"):
+                    metrics["hostile_phases"] = _phases_against_baseline(
+                        metrics["hostile_phases"], t, h0, tb, h0b, Path(b["dir"]), run)
+                    start = max(p["settled_s"] for p in metrics["hostile_phases"])
                 metrics["reconverge_s"] = reconverge_time(t, h0, tb, h0b, start)
                 metrics["reconverge_from"] = "fault end" if run.fault_end_s is not None \
                     else "fault start"
@@ -262,6 +352,45 @@ def finish(rows: list[dict], runs: dict[str, Run], lease_s: float = 1.0) -> list
         row["checks"] = judge(run, metrics, row.get("error"), lease_s)
         row["passed"] = all(c["ok"] for c in row["checks"])
     return rows
+
+
+def _phases_against_baseline(phases: list[dict], t: np.ndarray, h0: np.ndarray,
+                             tb: np.ndarray, h0b: np.ndarray, base_dir: Path, run: Run
+                             ) -> list[dict]:
+    """Each hostile phase with its cost against the fault-free run's at the same time (H0 over
+    the last PHASE_COST_WINDOW_S of the phase's quiet), and how far the target drove and the
+    smallest cover of the cells there in the fault-free run (m; the same columns)."""
+    from swarm.mission.scenario import load_scenario
+
+    ts = np.load(base_dir / "timeseries.npz")
+    sc = load_scenario(base_dir / "scenario.toml")
+    ids = [int(i) for i in np.asarray(ts["ids"])]
+    claimed = phases[0].get("claimed_id") if phases else None
+    cover = run_cover(base_dir, ts, ids.index(claimed) if claimed in ids else None)
+    out = []
+    for p in phases:
+        p = dict(p)
+        lo, hi = p["settled_s"] - PHASE_COST_WINDOW_S, p["settled_s"]
+        own, ref = h0[(t >= lo) & (t <= hi)], h0b[(tb >= lo) & (tb <= hi)]
+        p["cost_ratio"] = round(float(own.mean() / ref.mean()), 5) \
+            if len(own) and len(ref) and ref.mean() > 0 else None
+        p["target_moved_fault_free_m"] = None if run.robot not in ids else round(
+            path_length(tb, ts["poses"], ids.index(run.robot), p["at_s"], p["settled_s"]), 4)
+        p["cover_min_fault_free"] = cover_range(tb, cover, p["at_s"], p["settled_s"])[0]
+        ref_true = true_cost_at(sc, tb, np.asarray(ts["poses"]), lo, hi, every=1)
+        p["true_cost_ratio"] = round(p["true_cost"] / ref_true, 5) \
+            if p.get("true_cost") is not None and ref_true else None
+        out.append(p)
+    return out
+
+
+def attacks_counted(phases: list[dict]) -> dict[str, int]:
+    """Per attack, the rejections it moved other than IMPERSONATION_REASONS."""
+    out: dict[str, int] = {}
+    for p in phases:
+        n = sum(int(v) for k, v in p["rejected"].items() if k not in IMPERSONATION_REASONS)
+        out[p["attack"]] = out.get(p["attack"], 0) + n
+    return out
 
 
 def refinish(doc: dict, suite: Suite) -> dict:
