@@ -440,6 +440,7 @@ def test_hostile_rows_are_compared_and_reported(tmp_path):
         np.savez(d / "timeseries.npz", t=t, cost=np.full(len(t), final),
                  weights=np.zeros((len(t), n)), masses=np.ones((len(t), n)), ids=np.arange(1, 4),
                  poses=poses, areas=np.full((len(t), n), 30.0), workspace_area=100.0,
+                 workspace=np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]),
                  position_error=np.zeros((len(t), n)))
         raw = {**_metrics(), "final_cost": final, "messages_dropped": 0, "min_gap_m": 2.78,
                "max_outside_m": -1.89, "rejected_by_reason": {"radius": 40}, "max_lag_ms": 1.0,
@@ -481,8 +482,10 @@ def test_hostile_rows_are_compared_and_reported(tmp_path):
            "command": "simworld experiments t", "wall_s": 140.0, "passed": False, "rows": rows}
     text = render_markdown(json.loads(json.dumps(doc)), "", {})
     assert "### Hostile peer: what each attack changed" in text
+    assert p0["max_outside_m_fault_free"] == pytest.approx(-1.89)  # 2 m from x = 0, r 0.11 m
+    assert p0["min_gap_m_fault_free"] == pytest.approx(np.hypot(3.0, 0.4) - 0.22, abs=1e-4)
     assert "| radius | 8.0-11.5 | 100 | radius 40 | - | 0.10-0.60 (0.60) | 1.050 (0.217) | " \
-        "+2.800 | -1.900 | 0.17 / 0.17 |" in text
+        "+2.800 (+2.807) | -1.900 (-1.890) | 0.17 / 0.17 |" in text
     assert "| odd_keys | 11.5-15.0 | 100 | duplicate_id 12 |" in text
     assert "| hostile peer (paper-15): 0 crashes | 0 crashes over 1 runs | met |" in text
     assert "not counted: odd_keys (hm-50-s0)" in text

@@ -380,6 +380,13 @@ def _hostile_targets(rows: list[dict], scenario: str = "") -> list[tuple[str, st
     crashes = sum(int(r["metrics"].get("crashes", 0) or 0) for r in done)
     gap, gap_run = worst("min_gap_m", min)
     outside, out_run = worst("max_outside_m", max)
+    by_id = {r["run_id"]: r for r in rows}
+    clean = [by_id[b] for b in sorted({r.get("baseline_run", "") for r in hs}) if b in by_id
+             and "metrics" in by_id[b]]
+
+    def in_clean(key: str, pick) -> str:
+        vals = [r["metrics"].get(key) for r in clean if r["metrics"].get(key) is not None]
+        return f"; the clean runs: {pick(vals):+.3f} m" if vals else ""
 
     def far(key: str) -> tuple[float | None, str]:
         vals = [(r["metrics"].get(key), r["run_id"]) for r in done]
@@ -398,10 +405,11 @@ def _hostile_targets(rows: list[dict], scenario: str = "") -> list[tuple[str, st
         (f"hostile peer ({where}): 0 crashes", f"{crashes} crashes over {len(done)} runs{tail}",
          "met" if ok and crashes == 0 else "**not met**"),
         ("... no robot body outside the workspace (true poses)",
-         f"largest distance outside {_f(outside, '{:+.3f}')} m ({out_run})",
+         f"largest distance outside {_f(outside, '{:+.3f}')} m ({out_run})"
+         + in_clean("max_outside_m", max),
          "met" if ok and outside is not None and outside <= 0 else "**not met**"),
         ("... no robot body touching another (true poses)",
-         f"smallest gap {_f(gap, '{:+.3f}')} m ({gap_run})",
+         f"smallest gap {_f(gap, '{:+.3f}')} m ({gap_run})" + in_clean("min_gap_m", min),
          "met" if ok and gap is not None and gap > 0 else "**not met**"),
         (f"... final cost within {HOSTILE_COST_TOL:.0%} of the clean run of the same seed "
          "(as recorded, H0)", f"not measured ({cost_run})" if cost is None else
@@ -440,7 +448,7 @@ def _hostile_tables(rows: list[dict]) -> list[str]:
         rob = p.get("robot")
         out += [f"| attack | window (s) | sent | counters moved (all agents) | agents silent "
                 "after | cells' cover of S, min-max (fault-free min) | cost / fault-free "
-                "(true poses) | min gap (m) | max outside (m) | robot "
+                "(true poses) | min gap (fault-free), m | max outside (fault-free), m | robot "
                 f"{rob} moved / fault-free (m) |",
                 "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for ph in phases:
@@ -453,8 +461,10 @@ def _hostile_tables(rows: list[dict]) -> list[str]:
                 f"{_f(ph.get('cover_min'), '{:.2f}')}-{_f(ph.get('cover_max'), '{:.2f}')} "
                 f"({_f(ph.get('cover_min_fault_free'), '{:.2f}')}) | "
                 f"{_f(ph.get('cost_ratio'), '{:.3f}')} "
-                f"({_f(ph.get('true_cost_ratio'), '{:.3f}')}) | {_f(ph.get('min_gap_m'), '{:+.3f}')} | "
-                f"{_f(ph.get('max_outside_m'), '{:+.3f}')} | "
+                f"({_f(ph.get('true_cost_ratio'), '{:.3f}')}) | {_f(ph.get('min_gap_m'), '{:+.3f}')} "
+                f"({_f(ph.get('min_gap_m_fault_free'), '{:+.3f}')}) | "
+                f"{_f(ph.get('max_outside_m'), '{:+.3f}')} "
+                f"({_f(ph.get('max_outside_m_fault_free'), '{:+.3f}')}) | "
                 f"{_f(ph.get('target_moved_m'), '{:.2f}')} / "
                 f"{_f(ph.get('target_moved_fault_free_m'), '{:.2f}')} |")
     if out:

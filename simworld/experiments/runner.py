@@ -30,6 +30,7 @@ from simworld.fleet.fault_metrics import (
     hostile_outcomes,
     path_length,
     true_coverage_cost,
+    window_safety,
 )
 from swarm.tomlw import dumps
 
@@ -358,8 +359,9 @@ def _phases_against_baseline(phases: list[dict], t: np.ndarray, h0: np.ndarray,
                              tb: np.ndarray, h0b: np.ndarray, base_dir: Path, run: Run
                              ) -> list[dict]:
     """Each hostile phase with its cost against the fault-free run's at the same time (H0 over
-    the last PHASE_COST_WINDOW_S of the phase's quiet), and how far the target drove and the
-    smallest cover of the cells there in the fault-free run (m; the same columns)."""
+    the last PHASE_COST_WINDOW_S of the phase's quiet), and how far the target drove, the
+    smallest cover of the cells (the same columns), the smallest body gap and the largest
+    distance outside there in the fault-free run (m)."""
     from swarm.mission.scenario import load_scenario
 
     ts = np.load(base_dir / "timeseries.npz")
@@ -367,6 +369,7 @@ def _phases_against_baseline(phases: list[dict], t: np.ndarray, h0: np.ndarray,
     ids = [int(i) for i in np.asarray(ts["ids"])]
     claimed = phases[0].get("claimed_id") if phases else None
     cover = run_cover(base_dir, ts, ids.index(claimed) if claimed in ids else None)
+    gap, outside = body_clearance(ts["poses"], float(sc.params.r_robot), ts["workspace"])
     out = []
     for p in phases:
         p = dict(p)
@@ -377,6 +380,8 @@ def _phases_against_baseline(phases: list[dict], t: np.ndarray, h0: np.ndarray,
         p["target_moved_fault_free_m"] = None if run.robot not in ids else round(
             path_length(tb, ts["poses"], ids.index(run.robot), p["at_s"], p["settled_s"]), 4)
         p["cover_min_fault_free"] = cover_range(tb, cover, p["at_s"], p["settled_s"])[0]
+        p.update({f"{k}_fault_free": v for k, v in
+                  window_safety(tb, gap, outside, p["at_s"], p["settled_s"]).items()})
         ref_true = true_cost_at(sc, tb, np.asarray(ts["poses"]), lo, hi, every=1)
         p["true_cost_ratio"] = round(p["true_cost"] / ref_true, 5) \
             if p.get("true_cost") is not None and ref_true else None
