@@ -59,8 +59,6 @@ CHILD_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), "
                        "acc: (handover: app), tx: (handover: app), net: (handover: app))")
 
 
-#: What the world's summary lists under ``missing`` until the launcher has added its part.
-LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
 
 
 class FleetError(RuntimeError):
@@ -250,19 +248,23 @@ class Fleet:
         return None
 
     def _injector_argv(self, f: ProcessFault) -> list[str]:
-        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof"}[f.kind]
+        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof", "hostile": "hostile"}[f.kind]
         argv = ["simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
                 "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
         if f.robot is not None:
             argv += ["--robot", str(f.robot)]
+        if f.hostile is not None:
+            from simworld.fleet.inject import hostile_argv
+
+            argv += hostile_argv(f.hostile)
         return argv
 
     def _do_fault(self, f: ProcessFault, phase: str) -> None:
         entry = {"kind": f.kind, "robot": f.robot, "at_s": f.at_s, "phase": phase,
                  "wall": time.time()}
-        if f.kind in ("flood", "nan_state", "spoof"):
+        if f.kind in ("flood", "nan_state", "spoof", "hostile"):
             if phase == "start":
                 self._spawn("injector", f.robot, self._injector_argv(f))
             self.fault_log.append(entry)
@@ -406,7 +408,7 @@ class Fleet:
                              f"(log: {world_log})")
         summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
         summary["wall_time_s"] = summary["fleet"]["run_wall_s"]
-        missing = [m for m in summary.get("missing", []) if m != LAUNCHER_SECTION]
+        missing = [m for m in summary.get("missing", []) if m != lifeline.LAUNCHER_SECTION]
         summary["missing"] = missing
         summary["complete"] = not missing and not summary.get("cut_short")
         write_json(self.out / "summary.json", summary)

@@ -50,6 +50,9 @@ DEATH_SIGNALS = {"world": signal.SIGHUP}
 _PR_SET_PDEATHSIG = 1
 _orphaned = threading.Event()
 
+#: What the world's summary lists under ``missing`` until the launcher has added its part.
+LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
+
 
 def child_argv(role: str, module: str, args: list[str]) -> list[str]:
     """The command line that runs ``python -m module args`` as a child of role ``role`` that

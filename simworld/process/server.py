@@ -231,7 +231,7 @@ class WorldServer:
         no MCAP: the process must end within ``lifeline.GRACE_S``), and under a launcher its
         statistics stay ``missing`` until it adds them."""
         from simworld.fleet import lifeline
-        from simworld.fleet.launcher import LAUNCHER_SECTION
+        from simworld.fleet.lifeline import LAUNCHER_SECTION
         from simworld.outputs.report.files import clear_outputs, write_json, write_run_outputs
         from simworld.outputs.report.summary import build_summary, completeness
 
