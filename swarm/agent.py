@@ -25,7 +25,9 @@ Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega
    neighbours' deltas): N_i = the neighbours whose constraint bounded i's last cell, plus those
    that report i among theirs, so that N is symmetric and sum_i w_i is conserved (eq. 38).
 5. Control (eqs. 9, 14-15): u = Kp (C - P) toward the mass centroid C (eq. 5), collision guard with
-   rho = l + r_robot against the others' disks, saturation keeping the direction of P's motion.
+   rho = l + r_robot against the others' disks (their radii bounded by ``AgentParams.r_max``)
+   and the workspace's edges (moved in by the own r_i), saturation keeping the direction of P's
+   motion.
    An empty cell falls back to the centroid of the robot's power cell (r = 0), then of its
    ordinary Voronoi cell, which always exists and contains P: overlapping robots move apart and
    their guaranteed cells reappear. A site outside its own cell simply moves toward the centroid.
@@ -48,8 +50,10 @@ from .control import (
     ControlParams,
     Point,
     Pose,
+    Walls,
     _command_core,
     command_constants,
+    walls_of,
 )
 from .estimation import Measurement, make_estimator
 from .estimation.model import new_frozen
@@ -68,7 +72,11 @@ class AgentParams:
     overrides ``estimator_params`` (a dict or a params object). min_excitation (m/s): commanded
     speed of P below which an axis of the estimator is not updated. neighbour_timeout_s (s):
     neighbour information older than this is dropped. period_s (s): the control period, the
-    horizon over which a command holds (the collision guard's look-ahead).
+    horizon over which a command holds (the collision guard's look-ahead). r_max (m): the largest
+    uncertainty radius of a neighbour the collision guard believes; a larger (or non-finite)
+    radius counts as r_max, a negative one as 0. Default 1 m, the bridge's default bound on the
+    radius it publishes; set it to the fleet's bound (the node rejects larger radii, the guard
+    must be safe without that).
     """
 
     control: ControlParams = ControlParams()
@@ -78,6 +86,7 @@ class AgentParams:
     min_excitation: float = 1e-3
     neighbour_timeout_s: float = 1.0
     period_s: float = 0.05
+    r_max: float = 1.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period_s) and self.period_s > 0):
@@ -86,6 +95,8 @@ class AgentParams:
             raise ValueError(f"min_excitation: must be >= 0, got {self.min_excitation!r}")
         if not (math.isfinite(self.neighbour_timeout_s) and self.neighbour_timeout_s > 0):
             raise ValueError(f"neighbour_timeout_s: must be > 0, got {self.neighbour_timeout_s!r}")
+        if not self.r_max >= 0:  # inf allowed: no bound beyond the guard's own
+            raise ValueError(f"r_max: must be >= 0, got {self.r_max!r}")
 
 
 @dataclass(frozen=True)
@@ -208,6 +219,7 @@ class Agent:
         self._command: CommandConstants = command_constants(params.control, self._period)
         self._kp = self._command[0], self._command[1]
         self._geometry: TraceSettings = build_settings(ws)
+        self._walls: Walls = walls_of(ws)
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
@@ -279,7 +291,7 @@ class Agent:
             (v, omega, pvx, pvy, scale, guarded) = _cell_and_command(
                 self.id, (px, py, r_i, state.weight.w),
                 np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
-                self._geometry, (x, y, th), self._command, uniform)
+                self._geometry, (x, y, th), self._command, p.r_max, uniform)
         cell = unpack(0, state.weight.w, fl, it, self.ws)
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
@@ -294,7 +306,8 @@ class Agent:
             raise ValueError(f"target: contains NaN or infinite values ({[tx, ty]})")
         if not uniform:
             v, omega, pvx, pvy, scale, guarded = _table_command(
-                self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command)
+                self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
+                p.r_max, self._walls)
 
         # 3. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
         # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
@@ -359,28 +372,54 @@ def _fresh_rows(self_id: int, fresh: Freshness, ids: IntVector, stamps: FloatVec
 
 @njit(cache=True)
 def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rho: float,
-                 r_i: float) -> tuple[FloatMatrix, FloatVector]:
-    """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m)."""
+                 r_i: float, r_max: float) -> tuple[FloatMatrix, FloatVector]:
+    """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m),
+    r_j bounded to [0, r_max] (a non-finite r_j counts as r_max); a row whose position is not
+    finite gives no disk (nothing is known of where that robot is)."""
     q = np.empty((len(rows), 2))
     rg = np.empty(len(rows))
+    m = 0
     for a in range(len(rows)):
         k = rows[a]
-        q[a, 0], q[a, 1] = positions[k, 0], positions[k, 1]
-        rg[a] = radii[k] + rho + r_i
+        if not (math.isfinite(positions[k, 0]) and math.isfinite(positions[k, 1])):
+            continue
+        r_j = radii[k]
+        if not r_j <= r_max:
+            r_j = r_max
+        if r_j < 0.0:
+            r_j = 0.0
+        q[m, 0], q[m, 1] = positions[k, 0], positions[k, 1]
+        rg[m] = r_j + rho + r_i
+        m += 1
+    if m < len(rows):
+        return q[:m].copy(), rg[:m].copy()
     return q, rg
+
+
+@njit(cache=True)
+def _guard_walls(edges: FloatMatrix, vertices: FloatMatrix, r_i: float) -> Walls:
+    """The workspace's ``Walls`` for a robot whose P is known within r_i (m): every edge moved
+    in by r_i, so that the true P's disk stays inside S."""
+    moved = edges.copy()
+    for k in range(moved.shape[0]):
+        moved[k, 2] = edges[k, 2] - r_i
+    return moved, vertices
 
 
 @njit(cache=True, export=True)
 def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: NeighbourColumns,
                       fresh: Freshness, settings: TraceSettings, pose: Pose,
-                      constants: CommandConstants, with_command: bool) -> CellAndCommand:
+                      constants: CommandConstants, r_max: float,
+                      with_command: bool) -> CellAndCommand:
     """Steps 3-5 of the agent in one compiled call, on ``NeighbourArrays.columns``.
 
     The cell of P (``site``) among the fresh rows, the search starting from the ids in ``prev``
     (the last cell's neighbours); its target: the centroid, else the centroid of the power cell
     (r = 0), else of the Voronoi cell, else P (fallback code 0-3); and, if ``with_command``, the
-    command toward it from ``pose`` (else NaN). N_i: the rows whose id is in ``prev`` or whose
-    list names ``self_id`` (their deltas in table order). Returns a ``CellAndCommand``.
+    command toward it from ``pose`` (else NaN), guarded against the fresh rows' disks (radii
+    bounded by r_max, m) and the workspace's edges (``_guard_disks``, ``_guard_walls``). N_i:
+    the rows whose id is in ``prev`` or whose list names ``self_id`` (their deltas in table
+    order). Returns a ``CellAndCommand``.
     """
     ids, positions, radii, weights, deltas, stamps, offsets, reported = table
     px, py, r_i, w_i = site
@@ -441,20 +480,23 @@ def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: Neighbou
                 code, target = 2, vor.centroid
     cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False)
     if with_command and res.status <= OK:
-        q, rg = _guard_disks(rows, positions, radii, constants[3], r_i)
-        cmd = _command_core(pose, (target[0], target[1]), constants, q, rg)
+        q, rg = _guard_disks(rows, positions, radii, constants[3], r_i, r_max)
+        cmd = _command_core(pose, (target[0], target[1]), constants, q, rg,
+                            _guard_walls(edges, ws_vertices, r_i))
     return pack(res), d[:n_d], bounding, m, code, (target[0], target[1]), cmd
 
 
 @njit(cache=True, export=True)
 def _table_command(self_id: int, r_i: float, table: NeighbourColumns, fresh: Freshness,
-                   pose: Pose, target: Point, constants: CommandConstants) -> CommandValues:
+                   pose: Pose, target: Point, constants: CommandConstants, r_max: float,
+                   walls: Walls) -> CommandValues:
     """The guarded command from ``pose`` toward ``target`` (m) (``control._command_core``) among
-    the fresh rows, the agent's own uncertainty radius being r_i (m)."""
+    the fresh rows (radii bounded by r_max, m) inside the workspace's ``walls``, the agent's own
+    uncertainty radius being r_i (m)."""
     ids, positions, radii, _, _, stamps, _, _ = table
     q, rg = _guard_disks(_fresh_rows(self_id, fresh, ids, stamps), positions, radii,
-                         constants[3], r_i)
-    return _command_core(pose, target, constants, q, rg)
+                         constants[3], r_i, r_max)
+    return _command_core(pose, target, constants, q, rg, _guard_walls(walls[0], walls[1], r_i))
 
 
 def _k_hat(state: AgentState) -> tuple[float, float]:

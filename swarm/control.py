@@ -6,9 +6,11 @@ the unicycle's (v, omega). The caller chooses the target: the centroid of the ro
 when the cell is empty or its centroid undefined, the nearest point of the cell or P itself (zero
 command). A NaN target is refused with ValueError rather than turned into a command.
 
-Order of a command: coverage law -> collision guard on the velocity of P -> eq. 14 -> saturation.
-Saturation scales (v, omega) by one common factor <= 1, which scales the velocity of P by the same
-factor: its direction, and therefore the guard's constraints, are kept.
+Order of a command: coverage law -> collision guard on the velocity of P (the other robots' disks
+and the workspace's edges, `collision_guard`) -> eq. 14 -> saturation. Saturation scales
+(v, omega) by one common factor <= 1, which scales the velocity of P by the same factor: its
+direction is kept, so an approach limit stays met and a required separation or return into S
+keeps its sign (at the scaled speed).
 
 Implementation: the public functions check their arguments and then call compiled, unchecked cores
 (numba, `_*_core`); `unicycle_command` checks once and runs the whole chain in one compiled call.
@@ -27,17 +29,22 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
+from .geometry.workspace import Workspace
 from .kernels import FloatMatrix, FloatVector, njit
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
+_CONTACT = 1e-9  # m: an overlap shallower than this is contact (the rounding of a gap)
+V_ESCAPE = 0.1  # m/s: the default largest speed at which the guard makes P leave an overlap
 
 
 @dataclass(frozen=True)
 class ControlParams:
-    """kp (1/s, eq. 9), offset l (m), robot radius r_robot (m), limits v_max (m/s), omega_max (rad/s).
+    """kp (1/s, eq. 9), offset l (m), robot radius r_robot (m), limits v_max (m/s), omega_max
+    (rad/s), and v_escape (m/s), the collision guard's largest speed for leaving an overlap.
 
     Defaults: the paper's Kp = 1, l = 0.1, r_robot = 0.11 (section 5) and the Turtlebot 2's
-    0.65 m/s and 3.0 rad/s. kp may be a scalar or a per-axis pair (diagonal Kp).
+    0.65 m/s and 3.0 rad/s; v_escape = 0.1 m/s (`V_ESCAPE`). kp may be a scalar or a per-axis
+    pair (diagonal Kp).
     """
 
     kp: float | tuple[float, float] = 1.0
@@ -45,6 +52,7 @@ class ControlParams:
     r_robot: float = 0.11
     v_max: float = 0.65
     omega_max: float = 3.0
+    v_escape: float = V_ESCAPE
 
     def __post_init__(self) -> None:
         if np.ndim(self.kp) == 0:
@@ -60,6 +68,7 @@ class ControlParams:
         object.__setattr__(self, "r_robot", as_scalar("r_robot", self.r_robot, nonnegative=True))
         object.__setattr__(self, "v_max", as_scalar("v_max", self.v_max, positive=True))
         object.__setattr__(self, "omega_max", as_scalar("omega_max", self.omega_max, positive=True))
+        object.__setattr__(self, "v_escape", as_scalar("v_escape", self.v_escape, positive=True))
 
     @property
     def rho(self) -> float:
@@ -71,9 +80,16 @@ class ControlParams:
 Pose: TypeAlias = tuple[float, float, float]
 #: A point (m) or a velocity (m/s) in the plane, as the compiled cores take it.
 Point: TypeAlias = tuple[float, float]
-#: What turns a target into a command, besides the pose and the others' disks:
-#: (kx 1/s, ky 1/s, l m, rho m, dt s, v_max m/s, omega_max rad/s); see `command_constants`.
-CommandConstants: TypeAlias = tuple[float, float, float, float, float, float, float]
+#: What turns a target into a command, besides the pose, the others' disks and the walls:
+#: (kx 1/s, ky 1/s, l m, rho m, dt s, v_max m/s, omega_max rad/s, v_escape m/s); see
+#: `command_constants`.
+CommandConstants: TypeAlias = tuple[float, float, float, float, float, float, float, float]
+#: The workspace S as the guard takes it: its edges as rows (n_x, n_y, offset, unused) of
+#: half-planes n . q <= offset, outward unit normals (``Workspace.edge_rows``; the disk of
+#: radius rho around P is kept inside them), and S's vertices (m). No rows: no walls.
+Walls: TypeAlias = tuple[FloatMatrix, FloatMatrix]
+#: A boolean mask of rows (inside the compiled guard).
+BoolVector: TypeAlias = NDArray[np.bool_]
 #: A command as `_command_core` returns it: (v m/s, omega rad/s, the velocity of P after guard
 #: and saturation x, y m/s, the saturation factor, whether the guard changed the velocity).
 CommandValues: TypeAlias = tuple[float, float, float, float, float, bool]
@@ -85,7 +101,7 @@ def command_constants(params: ControlParams, dt: float) -> CommandConstants:
     """The `CommandConstants` of validated params over a control step dt (s)."""
     kp = params.kp
     kx, ky = (kp, kp) if isinstance(kp, float) else kp
-    return (kx, ky, params.l, params.rho, dt, params.v_max, params.omega_max)
+    return (kx, ky, params.l, params.rho, dt, params.v_max, params.omega_max, params.v_escape)
 
 
 def _pose(pose: ArrayLike) -> NDArray[np.float64]:
@@ -228,22 +244,26 @@ def _feasible(vx: float, vy: float, nx: FloatVector, ny: FloatVector, bounds: Fl
 
 
 @njit(cache=True)
-def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
-                  m: int) -> Point:
-    """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0).
+def _nearest_feasible(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
+                      m: int, origin: bool) -> tuple[bool, float, float]:
+    """(found, v): the Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}.
 
-    u itself if feasible, else the nearest feasible of: the projections onto each constraint line
-    and the vertices of pairs of lines (solved by LU with partial pivoting), and 0.
+    Candidates: u itself if feasible, else the nearest feasible of the projections onto each
+    constraint line and the vertices of pairs of lines (solved by LU with partial pivoting); in
+    2-D the projection onto a non-empty polygon is one of them. ``origin``: 0 is known to be
+    feasible (every bound >= 0) and is the candidate to beat. found is False if no candidate is
+    feasible, i.e. the set is empty (up to the tolerance, 1e-12 relative).
     """
     speed = math.sqrt(ux * ux + uy * uy)
     bmax = 0.0
     for j in range(m):
-        if bounds[j] > bmax:
-            bmax = bounds[j]
+        if abs(bounds[j]) > bmax:
+            bmax = abs(bounds[j])
     tol = 1e-12 * max(1.0, speed, bmax)
     if _feasible(ux, uy, nx, ny, bounds, m, tol):
-        return ux, uy
-    bx, by, best_d = 0.0, 0.0, speed
+        return True, ux, uy
+    found = origin
+    bx, by, best_d = 0.0, 0.0, speed if origin else math.inf
     for j in range(m):
         t = (nx[j] * ux + ny[j] * uy) - bounds[j]
         vx = ux - t * nx[j]
@@ -251,7 +271,7 @@ def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds
         ex, ey = vx - ux, vy - uy
         d = math.sqrt(ex * ex + ey * ey)
         if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
-            bx, by, best_d = vx, vy, d
+            found, bx, by, best_d = True, vx, vy, d
     for j in range(m):
         for k in range(j + 1, m):
             a00, a01, a10, a11 = nx[j], ny[j], nx[k], ny[k]
@@ -268,53 +288,222 @@ def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds
             ex, ey = vx - ux, vy - uy
             d = math.sqrt(ex * ex + ey * ey)
             if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
-                bx, by, best_d = vx, vy, d
-    return bx, by
+                found, bx, by, best_d = True, vx, vy, d
+    return found, bx, by
+
+
+@njit(cache=True)
+def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
+                  m: int) -> Point:
+    """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0):
+    `_nearest_feasible` with 0 as the fallback."""
+    _, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, True)
+    return vx, vy
+
+
+@njit(cache=True)
+def _least_violation(nx: FloatVector, ny: FloatVector, bounds: FloatVector, soft: BoolVector,
+                     m: int, box: float) -> tuple[bool, float, float, float]:
+    """(found, t, v): the smallest t >= 0 for which {v : n_j . v <= bounds_j + t soft_j, j < m}
+    within |v_x|, |v_y| <= box is not empty, and a point v of it.
+
+    A linear programme in (v_x, v_y, t): its optimum is a vertex where three of the rows (the m
+    constraints and the four sides of the box) are active, so every triple is solved (Cramer's
+    rule) and the feasible vertex of least t kept. The box bounds the programme; it is chosen by
+    the caller far larger than any velocity in question. O(m^4), for the few rows of an
+    infeasible guard.
+    """
+    n_rows = m + 4
+    a0 = np.empty(n_rows)
+    a1 = np.empty(n_rows)
+    a2 = np.empty(n_rows)
+    b = np.empty(n_rows)
+    for j in range(m):
+        a0[j], a1[j], a2[j], b[j] = nx[j], ny[j], -1.0 if soft[j] else 0.0, bounds[j]
+    for s in range(4):  # the box: v_x <= box, -v_x <= box, v_y <= box, -v_y <= box
+        a0[m + s] = 1.0 if s == 0 else (-1.0 if s == 1 else 0.0)
+        a1[m + s] = 1.0 if s == 2 else (-1.0 if s == 3 else 0.0)
+        a2[m + s] = 0.0
+        b[m + s] = box
+    tol = 1e-12 * box
+    found, best_t, bx, by = False, math.inf, 0.0, 0.0
+    for i in range(n_rows):
+        for j in range(i + 1, n_rows):
+            for k in range(j + 1, n_rows):
+                # Cramer's rule on rows i, j, k; the entries are of magnitude <= 1.
+                c0 = a1[j] * a2[k] - a2[j] * a1[k]
+                c1 = a2[j] * a0[k] - a0[j] * a2[k]
+                c2 = a0[j] * a1[k] - a1[j] * a0[k]
+                det = a0[i] * c0 + a1[i] * c1 + a2[i] * c2
+                if abs(det) < 1e-12:
+                    continue
+                vx = (b[i] * c0 + a1[i] * (a2[j] * b[k] - b[j] * a2[k])
+                      + a2[i] * (b[j] * a1[k] - a1[j] * b[k])) / det
+                vy = (a0[i] * (b[j] * a2[k] - a2[j] * b[k]) + b[i] * c1
+                      + a2[i] * (a0[j] * b[k] - b[j] * a0[k])) / det
+                t = (a0[i] * (a1[j] * b[k] - b[j] * a1[k]) + a1[i] * (b[j] * a0[k] - a0[j] * b[k])
+                     + b[i] * c2) / det
+                if not t < best_t:
+                    continue
+                ok = True
+                for r in range(n_rows):
+                    if not a0[r] * vx + a1[r] * vy + a2[r] * t <= b[r] + tol:
+                        ok = False
+                        break
+                if ok:
+                    found, best_t, bx, by = True, t, vx, vy
+    return found, max(best_t, 0.0), bx, by
+
+
+@njit(cache=True)
+def _solve_rows(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
+                hard: BoolVector, m: int) -> tuple[float, float, float]:
+    """(v, t): the velocity closest to u in {v : n_j . v <= bounds_j}, or, if that set is empty,
+    in the least-violating relaxation {v : n_j . v <= bounds_j + t} of the soft rows (the hard
+    rows, the workspace's, kept exactly while they alone can be met); t (m/s) is that relaxation,
+    0 when the set is not empty. Bounds may be negative (a separation or a return is required)."""
+    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, False)
+    if found:
+        return vx, vy, 0.0
+    soft = np.empty(m, dtype=np.bool_)
+    for j in range(m):
+        soft[j] = not hard[j]
+    hard_ok, hx, hy = _nearest_feasible(ux, uy, nx[hard[:m]], ny[hard[:m]], bounds[hard[:m]],
+                                        int(np.sum(hard[:m])), False)
+    if not hard_ok:  # the walls alone cannot be met (a workspace narrower than the robot)
+        for j in range(m):
+            soft[j] = True
+    scale = max(1.0, math.sqrt(ux * ux + uy * uy), math.sqrt(hx * hx + hy * hy))
+    for j in range(m):
+        scale = max(scale, abs(bounds[j]))
+    ok, t, lx, ly = _least_violation(nx, ny, bounds, soft, m, 4.0 * scale)
+    if not ok:  # not reached for finite rows; the hard rows' projection, else stop
+        return (hx, hy, 0.0) if hard_ok else (0.0, 0.0, 0.0)
+    t = t + 1e-9 * max(1.0, t)  # a sliver of room: the relaxed set at exactly t is degenerate
+    relaxed = np.empty(m)
+    for j in range(m):
+        relaxed[j] = bounds[j] + t if soft[j] else bounds[j]
+    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, relaxed, m, False)
+    if found:
+        return vx, vy, t
+    return lx, ly, t
+
+
+@njit(cache=True)
+def _covers(qx: float, qy: float, radius: float, vertices: FloatMatrix) -> bool:
+    """Whether the disk (q, radius) contains every vertex of S, hence S (convex); False without
+    vertices."""
+    if vertices.shape[0] == 0:
+        return False
+    r2 = radius * radius
+    for k in range(vertices.shape[0]):
+        dx, dy = vertices[k, 0] - qx, vertices[k, 1] - qy
+        if not dx * dx + dy * dy <= r2:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _escape_direction(ux: float, uy: float, px: float, py: float, edges: FloatMatrix) -> Point:
+    """Unit direction to leave a neighbour that sits on P: along u (toward the target), else
+    away from the nearest workspace edge, else +x."""
+    s = math.hypot(ux, uy)
+    if s > 0.0:
+        return ux / s, uy / s
+    best, ex, ey = math.inf, 1.0, 0.0
+    for k in range(edges.shape[0]):
+        room = edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py)
+        if room < best:
+            best, ex, ey = room, -edges[k, 0], -edges[k, 1]
+    return ex, ey
+
+
+@njit(cache=True)
+def _separation_bound(gap: float, dt: float, v_escape: float) -> float:
+    """The most P may move toward an obstacle in one step dt (s), as a speed (m/s): the gap (m)
+    over dt while the gap is open; once it is negative (an overlap, a wall crossed), minus the
+    speed that restores it within dt, at most v_escape. An overlap shallower than 1e-9 m, the
+    rounding of the gap, counts as contact (0)."""
+    if gap >= 0.0:
+        return gap / dt
+    if gap > -_CONTACT:
+        return 0.0
+    return max(gap / dt, -v_escape)
 
 
 @njit(cache=True, export=True)
 def _guard_core(px: float, py: float, ux: float, uy: float, q: FloatMatrix, r: FloatVector,
-                rho: float, dt: float) -> Point:
-    """Unchecked core of `collision_guard`: q (n, 2) and r (n,) valid, rho >= 0, dt > 0."""
+                walls: Walls, rho: float, dt: float, v_escape: float) -> Point:
+    """Unchecked core of `collision_guard`: q (n, 2) and r (n,) valid, ``walls`` a `Walls`,
+    rho >= 0, dt > 0, v_escape > 0."""
+    edges, vertices = walls
     n = q.shape[0]
-    if n == 0:
+    n_w = edges.shape[0]
+    if n == 0 and n_w == 0:
         return ux, uy
-    dist = np.empty(n)
-    for j in range(n):
-        dx, dy = q[j, 0] - px, q[j, 1] - py
-        dist[j] = math.sqrt(dx * dx + dy * dy)
-    for j in range(n):
-        if dist[j] < _COINCIDENT:
-            return 0.0, 0.0
     speed = math.sqrt(ux * ux + uy * uy)
-    nx = np.empty(n)
-    ny = np.empty(n)
-    bounds = np.empty(n)
+    n_all = n + n_w
+    nx = np.empty(n_all)
+    ny = np.empty(n_all)
+    bounds = np.empty(n_all)
+    hard = np.zeros(n_all, dtype=np.bool_)
     m = 0
     for j in range(n):
-        b = dist[j] - rho - r[j]
-        if b < 0.0:
-            b = 0.0
-        b = b / dt
-        if b < speed:  # a bound >= |u| cannot be active: the projection is no longer than u
-            nx[m] = (q[j, 0] - px) / dist[j]
-            ny[m] = (q[j, 1] - py) / dist[j]
-            bounds[m] = b
-            m += 1
-    return _project_core(ux, uy, nx, ny, bounds, m)
+        if _covers(q[j, 0], q[j, 1], rho + r[j], vertices):
+            continue  # no point of S is clear of this disk: it carries no information
+        dx, dy = q[j, 0] - px, q[j, 1] - py
+        dist = math.sqrt(dx * dx + dy * dy)
+        if dist < _COINCIDENT:  # no direction to it: treat it as lying behind the escape
+            ex, ey = _escape_direction(ux, uy, px, py, edges)
+            nx[m], ny[m] = -ex, -ey
+        else:
+            nx[m], ny[m] = dx / dist, dy / dist
+        bounds[m] = _separation_bound(dist - rho - r[j], dt, v_escape)
+        m += 1
+    for k in range(n_w):
+        nx[m], ny[m] = edges[k, 0], edges[k, 1]
+        bounds[m] = _separation_bound(edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py) - rho,
+                                      dt, v_escape)
+        hard[m] = True
+        m += 1
+    # Rows whose bound is >= |u| cannot be active while 0 is feasible (the projection is then no
+    # longer than u); otherwise they are checked after the solve and added if violated.
+    use = np.empty(m, dtype=np.bool_)
+    k_use = 0
+    origin = True
+    for j in range(m):
+        use[j] = bounds[j] < speed
+        origin = origin and bounds[j] >= 0.0
+    if origin:  # every gap open: the projection onto a set containing 0
+        for j in range(m):
+            if use[j]:
+                nx[k_use], ny[k_use], bounds[k_use] = nx[j], ny[j], bounds[j]
+                k_use += 1
+        return _project_core(ux, uy, nx, ny, bounds, k_use)
+    while True:
+        sel = np.nonzero(use)[0]
+        vx, vy, t = _solve_rows(ux, uy, nx[sel], ny[sel], bounds[sel], hard[sel], len(sel))
+        tol = 1e-12 * max(1.0, speed, math.sqrt(vx * vx + vy * vy))
+        added = False
+        for j in range(m):
+            if not use[j] and nx[j] * vx + ny[j] * vy > bounds[j] + (0.0 if hard[j] else t) + tol:
+                use[j] = True
+                added = True
+        if not added:
+            return vx, vy
 
 
 @njit(cache=True, export=True)
 def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: FloatMatrix,
-                  r: FloatVector) -> CommandValues:
-    """The command from ``pose`` toward ``target`` (m) among the disks (q, r): coverage law,
-    guard, eq. 14, saturation (see the module docstring)."""
+                  r: FloatVector, walls: Walls) -> CommandValues:
+    """The command from ``pose`` toward ``target`` (m) among the disks (q, r) inside ``walls``:
+    coverage law, guard, eq. 14, saturation (see the module docstring)."""
     x, y, th = pose
     cx, cy = target
-    kx, ky, l, rho, dt, v_max, omega_max = constants
+    kx, ky, l, rho, dt, v_max, omega_max, v_escape = constants
     px, py = _offset_point_core(x, y, th, l)
     ux, uy = _coverage_core(px, py, cx, cy, kx, ky)
-    gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
+    gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
     guarded = not (gx == ux and gy == uy)
     v, omega = _from_point_velocity_core(gx, gy, th, l)
     v, omega, scale = _saturate_core(v, omega, v_max, omega_max)
@@ -460,34 +649,64 @@ def _others(others: ArrayLike | None,
     return q, r
 
 
+def _no_rows(cols: int) -> NDArray[np.float64]:
+    a = np.zeros((0, cols))
+    a.setflags(write=False)  # the layout of Workspace's arrays: one compiled type for the cores
+    return a
+
+
+#: No workspace: the guard without walls.
+NO_WALLS: Walls = (_no_rows(4), _no_rows(2))
+
+
+def walls_of(workspace: Workspace | None) -> Walls:
+    """The `Walls` of a workspace (None: `NO_WALLS`)."""
+    if workspace is None:
+        return NO_WALLS
+    if not isinstance(workspace, Workspace):
+        raise ValueError(f"workspace: expected a Workspace, got {type(workspace).__name__}")
+    return workspace.edge_rows, workspace.vertices
+
+
 def collision_guard(point: ArrayLike, u: ArrayLike, others: ArrayLike | None,
-                    radii: ArrayLike | None, rho: float, dt: float) -> NDArray[np.float64]:
-    """Velocity of P (m/s) closest to u that cannot close any gap to another disk within dt (s).
+                    radii: ArrayLike | None, rho: float, dt: float,
+                    workspace: Workspace | None = None,
+                    v_escape: float = V_ESCAPE) -> NDArray[np.float64]:
+    """Velocity of P (m/s) closest to u that keeps the disks apart and the robot inside S.
 
     P carries the disk of radius rho = l + r_robot (m), which contains the robot for any heading.
     Robot j is the disk (others[j], radii[j]) (m); for robot j known to lie in its uncertainty disk
-    of radius r_j, pass r_j + its rho_j (or r_j + r_robot for its axle centre). With the unit
-    vector n_j from P to others[j] and the gap g_j = |P - others[j]| - rho - radii[j], the result
-    is the Euclidean projection of u onto
+    of radius r_j, pass r_j + its rho_j (or r_j + r_robot for its axle centre). Each obstacle
+    gives a half-plane of velocities n . u' <= c, over the control step dt (s):
 
-        { u' : n_j . u' <= max(g_j, 0) / dt  for every j },
+    * robot j: n the unit vector from P to others[j], gap g = |P - others[j]| - rho - radii[j];
+    * edge k of ``workspace`` (if given): n its outward normal, g = offset_k - n . P - rho;
+    * c = g / dt while g >= 0 (P may close the gap in one step, not more); for g < 0 (an
+      overlap, a wall crossed) c = max(g / dt, -v_escape) < 0: P must move away, restoring the
+      gap within the step at a speed of at most v_escape (m/s), instead of stopping.
 
-    so the approach speed toward j is limited to what closes the gap in one step, and once disks
-    touch or overlap (g_j <= 0) the velocity component toward j is removed while moving apart or
-    sideways stays free. The set contains 0 and is convex, so the projection exists, is unique
-    and is computed exactly (2-D: u itself, a projection onto one constraint line, or a vertex).
-    A neighbour closer than 1e-9 m to P gives no direction: the result is then zero.
-    Guarantee: for straight motion over dt and static neighbours, no disk enters another.
+    The result is the Euclidean projection of u onto the intersection of the half-planes. If
+    that is empty (an overlap from opposite sides, or against a wall), the soft rows (the
+    robots') are relaxed by the least common amount t that makes it non-empty, the walls kept
+    exactly (all relaxed only if S is too narrow for the robot), and u is projected onto that.
+    A robot closer than 1e-9 m to P gives no direction: it counts as lying behind the escape
+    direction, u itself (toward the target), or if u = 0 away from the nearest edge, else +x.
+    A disk that contains all of S excludes no position and is ignored (it carries no
+    information). Guarantee: for straight motion over dt and static neighbours, no open gap
+    closes and P's disk does not leave S; an overlap or a crossing shrinks by min(|g|, v_escape
+    dt) per step while the constraints can be met together.
     """
     px, py = as_pair("point", point)
     uv = as_vector2("u", u)
     rho = as_scalar("rho", rho, nonnegative=True)
     dt = as_scalar("dt", dt, positive=True)
+    v_escape = as_scalar("v_escape", v_escape, positive=True)
+    walls = walls_of(workspace)
     q, r = _others(others, radii)
-    if q.shape[0] == 0:
+    if q.shape[0] == 0 and walls[0].shape[0] == 0:
         return uv
     ux, uy = float(uv[0]), float(uv[1])
-    gx, gy = _guard_core(px, py, ux, uy, q, r, rho, dt)
+    gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
     if gx == ux and gy == uy:
         return uv
     return np.array([gx, gy])
@@ -516,12 +735,13 @@ def unicycle_command(
     params: ControlParams = ControlParams(),
     others: ArrayLike | None = None,
     radii: ArrayLike | None = None,
+    workspace: Workspace | None = None,
 ) -> Command:
     """Command for pose (x, y, th) toward target (m) over a control step dt (s) (eqs. 9, 14-15).
 
     target: the cell centroid, or for an empty cell / undefined centroid the nearest point of the
     cell or the current P (giving a zero command); NaN raises ValueError. others, radii: disks of
-    the other robots for `collision_guard` (omit both for no guard).
+    the other robots for `collision_guard`, workspace: its walls (omit all for no guard).
     """
     if not isinstance(params, ControlParams):
         raise ValueError(f"params: expected ControlParams, got {type(params).__name__}")
@@ -529,9 +749,10 @@ def unicycle_command(
     target_xy = as_pair("target", target)
     dt = as_scalar("dt", dt, positive=True)
     q, r = _others(others, radii)
-    # kp, l, rho, v_max and omega_max were validated by ControlParams
+    walls = walls_of(workspace)
+    # kp, l, rho, v_max, omega_max and v_escape were validated by ControlParams
     v, omega, pvx, pvy, scale, guarded = _command_core(xyt, target_xy,
-                                                       command_constants(params, dt), q, r)
+                                                       command_constants(params, dt), q, r, walls)
     cmd: Command = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
                               guarded=guarded)
     return cmd

@@ -150,3 +150,96 @@ def test_nan_neighbour_delta_is_a_named_error():
     st = a.step(a.initial_state(), (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, nbs=(1,))], 0.0).state
     with pytest.raises(ValueError, match="neighbour_deltas"):
         a.step(st, (2, 2, 0), (0, 0), 0.1, [_nb(2, 6, 2, delta=float("nan"), nbs=(1,))], 0.05)
+
+
+# --------------------------------------------------------------------------- the collision guard
+
+
+def _drive(agent, pose, others, seconds, dt=0.05):
+    """Step ``agent`` for ``seconds`` from ``pose`` with the neighbours ``others(t, P)`` (a list
+    of ``Neighbour``), integrating its commands exactly; returns the final pose, the smallest
+    clearance (m) of the body (r_robot around the axle centre) to the walls of WS, and the
+    diagnostics of every step."""
+    st, twist, pose = agent.initial_state(), (0.0, 0.0), np.asarray(pose, dtype=float)
+    clearance, diags = math.inf, []
+    for k in range(int(round(seconds / dt))):
+        t = k * dt
+        point = pose[:2] + 0.1 * np.array([math.cos(pose[2]), math.sin(pose[2])])
+        res = agent.step(st, pose, twist, 0.1, others(t, point), t)
+        st, diags = res.state, diags + [res.diagnostics]
+        v, om, th = res.v, res.omega, pose[2]
+        if abs(om) > 1e-12:
+            pose = pose + [v / om * (math.sin(th + om * dt) - math.sin(th)),
+                           -v / om * (math.cos(th + om * dt) - math.cos(th)), om * dt]
+        else:
+            pose = pose + [v * dt * math.cos(th), v * dt * math.sin(th), 0.0]
+        twist = (v, om)
+        clearance = min(clearance, float(np.min(WS.offsets - WS.normals @ pose[:2] - 0.11)))
+    return pose, clearance, diags
+
+
+def _point(pose):
+    return np.asarray(pose[:2]) + 0.1 * np.array([math.cos(pose[2]), math.sin(pose[2])])
+
+
+def test_a_peer_publishing_on_the_robots_point_does_not_pin_it():
+    # The issue's pinning: a peer publishes a point on top of robot 7's; the guard returned
+    # (0, 0) for it and robot 7 moved 0.058 m in 40 s. Now it leaves toward its cell's centroid.
+    a = Agent(7, AgentParams(period_s=0.05), WS)
+    start_pose = (3.0, 3.0, 0.4)
+    fake = tuple(_point(start_pose))
+
+    def others(t, point):
+        return [_nb(2, 8.0, 8.0, stamp=t), _nb(9, *fake, stamp=t, nbs=(7,))]
+
+    pose, clearance, _ = _drive(a, start_pose, others, 40.0)
+    assert np.linalg.norm(_point(pose) - fake) > 3.0  # moved 4.6 m, out of the overlap
+    assert clearance > 0.0
+
+
+def test_a_huge_radius_clamped_to_r_max_never_pushes_the_body_out_of_the_workspace():
+    # Robot 6 of the issue: a peer near it claims a radius of 1e4 m. The guard believes at most
+    # r_max (1 m): the disk still overlaps robot 6 and pushes it toward the wall, which holds.
+    a = Agent(6, AgentParams(period_s=0.05), WS)
+
+    def others(t, point):
+        return [_nb(2, 8.0, 8.0, stamp=t), _nb(3, 8.0, 2.0, stamp=t),
+                _nb(9, 1.2, 5.0, r=1e4, stamp=t, nbs=(6,))]
+
+    pose, clearance, diags = _drive(a, (0.6, 5.0, 0.0), others, 40.0)
+    assert any(d["guarded"] for d in diags)
+    assert clearance >= 0.1 - 1e-9  # P's disk, widened by the own r_i = 0.1 m, stays in S
+    assert _point(pose)[0] == pytest.approx(0.21 + 0.1, abs=1e-6)  # at the margin rho + r_i
+
+
+def test_a_disk_covering_the_whole_workspace_is_ignored_by_the_guard():
+    # With no bound (r_max = inf) the 1e4 m disk contains S: it says nothing of where the robot
+    # is, so the guard leaves the command alone instead of freezing or scattering the robot.
+    a = Agent(6, AgentParams(period_s=0.05, r_max=math.inf), WS)
+
+    def others(t, point):
+        return [_nb(2, 8.0, 8.0, stamp=t), _nb(9, 1.2, 5.0, r=1e4, stamp=t, nbs=(6,))]
+
+    _, clearance, diags = _drive(a, (3.0, 5.0, 0.0), others, 5.0)
+    assert not any(d["guarded"] for d in diags) and clearance > 0.0
+
+
+def test_guard_disks_bound_the_radius_and_drop_unknown_positions():
+    from swarm.agent import _guard_disks
+
+    positions = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [4.0, 4.0], [math.nan, 5.0],
+                          [6.0, math.inf], [7.0, 7.0]])
+    radii = np.array([0.1, 1e4, math.nan, -0.5, 0.1, 0.1, math.inf])
+    q, rg = _guard_disks(np.arange(7, dtype=np.int64), positions, radii, 0.21, 0.05, 1.0)
+    assert q.tolist() == [[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [4.0, 4.0], [7.0, 7.0]]
+    assert rg.tolist() == [0.1 + 0.21 + 0.05, 1.0 + 0.21 + 0.05, 1.0 + 0.21 + 0.05,
+                           0.0 + 0.21 + 0.05, 1.0 + 0.21 + 0.05]
+    q, rg = _guard_disks(np.array([0, 1], dtype=np.int64), positions, radii, 0.21, 0.05,
+                         math.inf)
+    assert rg.tolist() == [0.1 + 0.21 + 0.05, 1e4 + 0.21 + 0.05]
+
+
+def test_r_max_must_be_a_bound():
+    for bad in (-0.1, math.nan):
+        with pytest.raises(ValueError, match="r_max"):
+            AgentParams(r_max=bad)

@@ -190,6 +190,13 @@ def random_disks(rng, n):
     return q, r
 
 
+def clear_of(p, q, r, rho):
+    """The disks that do not overlap P's (the reference predates the guard's escape from
+    overlaps, which tests/test_control.py checks against a linear programme)."""
+    keep = np.linalg.norm(q - p, axis=1) - rho - r >= 0.0
+    return q[keep], r[keep]
+
+
 def test_guard_matches_reference_on_random_crowds():
     rng = np.random.default_rng(20)
     active = 0
@@ -198,6 +205,7 @@ def test_guard_matches_reference_on_random_crowds():
         q, r = random_disks(rng, n)
         u = rng.uniform(-3.0, 3.0, size=2)
         rho, dt = float(rng.uniform(0.0, 0.3)), float(rng.choice([0.05, 0.1, 0.5]))
+        q, r = clear_of(np.zeros(2), q, r, rho)
         got = collision_guard(np.zeros(2), u, q, r, rho, dt)
         ref = ref_guard(np.zeros(2), u, q, r, rho, dt)
         assert close(got, ref), (q, r, u, rho, dt, got, ref)
@@ -228,6 +236,8 @@ def test_unicycle_command_matches_reference():
         n = int(rng.integers(0, 6))
         q, r = random_disks(rng, n)
         q += pose[:2]
+        q, r = clear_of(np.array(pose[:2]) + params.l * np.array([math.cos(pose[2]), math.sin(pose[2])]),
+                        q, r, params.rho)
         cmd = unicycle_command(pose, target, 0.05, params, others=q if n else None, radii=r if n else None)
         v, omega, pv, scale, guarded = ref_command(pose, target, 0.05, params, q, r)
         assert close([cmd.v, cmd.omega, *cmd.point_velocity, cmd.scale], [v, omega, *pv, scale])
