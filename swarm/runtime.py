@@ -127,7 +127,11 @@ def build_agent(cfg: AgentConfig):
     period = 1.0 / (cfg.control_hz or sc.control_hz)
     from dataclasses import replace
 
-    params = replace(params, period_s=period, neighbour_timeout_s=cfg.neighbour_timeout_s)
+    # The guard's bound on a neighbour's radius is never below what the node accepts from a
+    # peer (the configured r_max, else the scenario robots' largest radius).
+    accepted = max([cfg.r_max or 0.0, *(float(r.radius) for r in sc.robots)])
+    params = replace(params, period_s=period, neighbour_timeout_s=cfg.neighbour_timeout_s,
+                     r_max=max(params.r_max, accepted))
     return Agent(cfg.robot, params, workspace_of(sc), density_of(sc)), sc
 
 

@@ -103,3 +103,12 @@ def test_tick_phases_spread_robots_over_the_period():
     clock = ScenarioClock(start_wall=1000.0, scale=2.0, mono0=50.0, wall0=1001.0)
     for t in (0.0, 3.0, 7.5):  # mono_of inverts now(): scenario t, 2 s per wall second
         assert clock.wall_of(t) - 1000.0 == pytest.approx(clock.mono_of(t) - 49.0)
+
+
+def test_the_guards_radius_bound_is_never_below_what_the_node_accepts():
+    from swarm.runtime import build_agent
+
+    small, _ = build_agent(parse_agent_config({"robot": 3, "fleet": "lab", "scenario": "paper-15"}))
+    large, _ = build_agent(parse_agent_config({"robot": 3, "fleet": "lab", "scenario": "paper-15",
+                                               "r_max": 2.5}))
+    assert small.params.r_max == 1.0 and large.params.r_max == 2.5
