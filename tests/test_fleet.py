@@ -398,7 +398,7 @@ def test_the_world_says_in_its_summary_whether_the_run_is_complete(tmp_path, mon
     import numpy as np
 
     from simworld.fleet import lifeline
-    from simworld.fleet.launcher import LAUNCHER_SECTION
+    from simworld.fleet.lifeline import LAUNCHER_SECTION
     from simworld.outputs.report.files import FIGURES, IncompleteRunError, read_summary
     from simworld.process.server import ServeOptions, WorldServer
     from swarm.runtime import ScenarioClock
