@@ -46,6 +46,8 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from . import wire
+from .ratelog import RejectionLog
 from .wire import MAX_NEIGHBOURS, State
 
 #: Relative slack on the diagnostics' bounds (quadrature of the cell moments), and on eq. 30.
@@ -273,3 +275,20 @@ class ExchangeLimiter:
     def forget(self, robot: int) -> None:
         """Drop what is held of ``robot`` (it left the peer table)."""
         self._held.pop(robot, None)
+
+
+def screen_sample(key: str, payload: bytes, fleet: str, kind: str, wall_now_s: float,
+                  robots: object, bounds: PeerBounds, errors: RejectionLog
+                  ) -> tuple[wire.Message | None, str | None]:
+    """A received sample as (message, None) when it decodes and, for a state, is plausible;
+    else (None, the rejection reason). An exception other than a ``WireError`` is a bug, never
+    the sender's doing: reason ``internal``, logged on ``errors``, never raised."""
+    try:
+        msg = wire.decode_sample(key, payload, fleet, kind, wall_now_s, robots)
+        reason = state_rejection(msg, bounds) if isinstance(msg, State) else None
+    except wire.WireError as exc:
+        return None, exc.reason
+    except Exception as exc:
+        errors.reject("internal", f"on {key[:80]}: {type(exc).__name__}: {exc}")
+        return None, "internal"
+    return (msg, None) if reason is None else (None, reason)

@@ -38,7 +38,7 @@ import numpy as np
 
 from swarm import keys, wire
 from swarm.mission.scenario import Scenario
-from swarm.plausibility import PeerBounds, state_rejection
+from swarm.plausibility import PeerBounds, screen_sample
 from swarm.ratelog import RejectionLog
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
@@ -108,14 +108,8 @@ class LiveState:
 
     def _decode(self, key: str, payload: bytes, kind: str):
         """The validated (for a state, plausible) message of a sample, or None (counted)."""
-        try:
-            msg = wire.decode_sample(key, payload, self.fleet, kind, time.time(), self.index)
-            reason = state_rejection(msg, self.bounds) if isinstance(msg, wire.State) else None
-        except wire.WireError as exc:
-            reason = exc.reason
-        except Exception as exc:  # a bug, never a sender's doing: counted, not raised
-            reason = "internal"
-            self.errors.reject(reason, f"on {key[:80]}: {type(exc).__name__}: {exc}")
+        msg, reason = screen_sample(key, payload, self.fleet, kind, time.time(), self.index,
+                                    self.bounds, self.errors)
         if reason is None:
             return msg
         self.rejected += 1

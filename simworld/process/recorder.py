@@ -30,7 +30,7 @@ from swarm.control import offset_point
 from swarm.geometry import gpvd_cells, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
-from swarm.plausibility import PeerBounds, state_rejection
+from swarm.plausibility import PeerBounds, screen_sample
 from swarm.ratelog import RejectionLog
 
 log = logging.getLogger(__name__)
@@ -70,18 +70,12 @@ class FleetRecorder:
         screen, so that a flood cannot supersede genuine gossip."""
         if isinstance(payload, wire.State):
             return payload
-        try:
-            msg = wire.decode_sample(key, payload, self.fleet, "state", time.time(), self.index)
-            reason = state_rejection(msg, self.bounds)
-        except wire.WireError as exc:
-            reason = exc.reason
-        except Exception as exc:  # a bug, never a sender's doing: counted, not raised
-            reason = "internal"
-            self._errors.reject(reason, f"on {key[:80]}: {type(exc).__name__}: {exc}")
-        if reason is None:
+        msg, reason = screen_sample(key, payload, self.fleet, "state", time.time(), self.index,
+                                    self.bounds, self._errors)
+        if isinstance(msg, wire.State):  # a "state" key decodes to a State or is rejected
             return msg
         self.rejected += 1
-        self.rejections[reason] += 1
+        self.rejections[reason or "internal"] += 1
         return None
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
