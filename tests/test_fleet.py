@@ -218,6 +218,9 @@ import signal, sys, time
 from pathlib import Path
 from simworld.fleet import lifeline
 mark = Path(sys.argv[1])
+if sys.argv[2:] == ["no-pdeathsig"]:  # as where prctl is missing: only the watchdog acts
+    import ctypes
+    ctypes.CDLL(None).prctl(1, 0, 0, 0, 0)
 def on_term(signum, frame):
     mark.write_text(f"term orphan={lifeline.parent_gone()}")
     sys.exit(0)
@@ -229,25 +232,29 @@ time.sleep(60)
 _PARENT = """
 import os, subprocess, sys, threading, time
 from simworld.fleet import lifeline
-role, mark = sys.argv[1], sys.argv[2]
+role, mark, extra = sys.argv[1], sys.argv[2], sys.argv[3:]
 env = dict(os.environ, **lifeline.parent_env())
 for _ in range(4):  # a multi-threaded parent, like the launcher (its threads die one by one)
     threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
-p = subprocess.Popen(lifeline.child_argv(role, "sleeper", [mark]), env=env)
+p = subprocess.Popen(lifeline.child_argv(role, "sleeper", [mark, *extra]), env=env)
 print(p.pid, flush=True)
 time.sleep(60)
 """
 
 
-@pytest.mark.parametrize("role, frozen", [("world", False), ("agent", False), ("agent", True)])
-def test_a_lifeline_child_dies_with_its_sigkilled_parent(tmp_path, role, frozen):
+@pytest.mark.parametrize("role, frozen, kernel", [
+    ("world", False, True), ("agent", False, True), ("agent", True, True),
+    ("world", False, False), ("agent", False, False)])
+def test_a_lifeline_child_dies_with_its_sigkilled_parent(tmp_path, role, frozen, kernel):
     """The world's way (SIGHUP, noted, turned into SIGTERM: its handler runs and knows it is an
-    orphan) and the others' (SIGKILL, which also ends a SIGSTOPped agent)."""
+    orphan) and the others' (SIGKILL, which also ends a SIGSTOPped agent); with the kernel's
+    parent-death signal, and without it (the watchdog's signal to the main thread alone)."""
     (tmp_path / "sleeper.py").write_text(_SLEEPER)
     mark = tmp_path / "mark"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get(
         "PYTHONPATH", str(Path(__file__).resolve().parents[1]))]))
-    parent = subprocess.Popen([sys.executable, "-c", _PARENT, role, str(mark)], env=env,
+    extra = [] if kernel else ["no-pdeathsig"]
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT, role, str(mark), *extra], env=env,
                               stdout=subprocess.PIPE, text=True)
     child = int(parent.stdout.readline())
     try:

@@ -14,8 +14,9 @@ same interpreter, it ties the process to the launcher whose PID is in ``SIMWORLD
   agent the launcher had frozen with SIGSTOP, which no catchable signal would.
 - If the launcher is already gone when this runs (it died between fork and prctl), the process
   sends itself that signal at once.
-- A watchdog thread polls ``os.getppid()`` every ``POLL_S``. Where there is no prctl (not Linux)
-  it sends the signal itself; everywhere it then gives the process ``GRACE_S`` to end and ends
+- A watchdog thread polls ``os.getppid()`` every ``POLL_S``. When the launcher is gone it sends
+  the signal to the main thread itself unless the handler already ran (where there is no prctl,
+  or where the kernel's signal landed on another thread); it then gives the process ``GRACE_S`` to end and ends
   it with ``os._exit(ORPHAN_EXIT)`` if it has not, so that a slow write cannot keep an orphan
   alive.
 
@@ -49,6 +50,7 @@ ORPHAN_EXIT = 3
 DEATH_SIGNALS = {"world": signal.SIGHUP}
 _PR_SET_PDEATHSIG = 1
 _orphaned = threading.Event()
+_handled = threading.Event()
 
 #: What the world's summary lists under ``missing`` until the launcher has added its part.
 LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
@@ -79,9 +81,13 @@ def parent_gone() -> bool:
 
 
 def _on_parent_death(signum, frame) -> None:
-    """SIGHUP handler (main thread): note the orphaning, then ask for the ordinary stop."""
+    """SIGHUP handler (main thread): note the orphaning, then ask for the ordinary stop, once
+    (the kernel's signal and the watchdog's may both arrive)."""
     _orphaned.set()
-    os.kill(os.getpid(), signal.SIGTERM)
+    if _handled.is_set():
+        return
+    _handled.set()
+    signal.raise_signal(signal.SIGTERM)  # to this (the main) thread, whose handler stops the loop
 
 
 def _set_pdeathsig(sig: int) -> bool:
@@ -95,16 +101,21 @@ def _set_pdeathsig(sig: int) -> bool:
         return False
 
 
-def _watch(parent: int, sig: int, signalled: bool) -> None:
-    """Watchdog thread: when the parent is gone, signal (unless the kernel did), then end the
-    process after ``GRACE_S``."""
+def _watch(parent: int, sig: int, main_thread: int) -> None:
+    """Watchdog thread: when the parent is gone, signal the main thread (unless its handler
+    already ran), then end the process after ``GRACE_S``.
+
+    The signal goes to the main thread by ``pthread_kill``, not to the process: a signal sent to
+    the process may be delivered to any thread (to this one, when the kernel has no prctl or
+    picks it), and then Python's handler waits until the main thread next runs bytecode, which
+    a main thread blocked in a sleep or a join does not."""
     while os.getppid() == parent:
         time.sleep(POLL_S)
     _orphaned.set()
     print(f"lifeline: launcher {parent} gone; ending (signal {signal.Signals(sig).name})",
           file=sys.stderr, flush=True)
-    if not signalled:
-        os.kill(os.getpid(), sig)
+    if not _handled.is_set():
+        signal.pthread_kill(main_thread, sig)
     time.sleep(GRACE_S)
     print(f"lifeline: still running {GRACE_S:g} s after the launcher died; exiting here:",
           file=sys.stderr, flush=True)
@@ -117,10 +128,10 @@ def hold(role: str, parent: int) -> None:
     sig = DEATH_SIGNALS.get(role, signal.SIGKILL)
     if sig == signal.SIGHUP:
         signal.signal(signal.SIGHUP, _on_parent_death)
-    signalled = _set_pdeathsig(sig)
+    _set_pdeathsig(sig)  # where it is missing, the watchdog's signal is the only one
     if os.getppid() != parent:  # the launcher died before prctl took effect
-        os.kill(os.getpid(), sig)
-    threading.Thread(target=_watch, args=(parent, sig, signalled), name="lifeline",
+        signal.raise_signal(sig)
+    threading.Thread(target=_watch, args=(parent, sig, threading.get_ident()), name="lifeline",
                      daemon=True).start()
 
 
