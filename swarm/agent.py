@@ -20,7 +20,9 @@ Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega
    ``min_excitation`` is not updated (A = 0 carries no information, and measurement noise alone
    would drive theta to 0).
 3. Neighbours older than ``neighbour_timeout_s`` leave the computation; the GPVD cell of P among
-   the others' generator points, uncertainty radii and weights (eq. 1).
+   the others' generator points, uncertainty radii and weights (eq. 1). A row of weight
+   ``OBSTACLE_WEIGHT`` (a robot known only as an obstacle) is no generator: only the guard of
+   step 5 sees it.
 4. Weight (eqs. 30-31) from what was published this step (own delta before the updates, the
    neighbours' deltas): N_i = the neighbours whose constraint bounded i's last cell, plus those
    that report i among theirs, so that N is symmetric and sum_i w_i is conserved (eq. 38).
@@ -114,6 +116,11 @@ class Neighbour:
     stamp: float
     neighbours: tuple[int, ...] = ()
 
+
+#: The weight of a neighbour known only as an obstacle: the collision guard keeps clear of its
+#: disk, but it is no generator of the cell and takes no part in the weight exchange (a robot
+#: whose messages are rejected for their clock alone, ``swarm.node.OffClock``).
+OBSTACLE_WEIGHT = math.nan
 
 #: The neighbours' columns as the compiled step takes them (``NeighbourArrays.columns``):
 #: (ids, positions (n, 2) m, radii m, weights m^2, deltas m^2, stamps s, offsets, reported).
@@ -372,6 +379,21 @@ def _fresh_rows(self_id: int, fresh: Freshness, ids: IntVector, stamps: FloatVec
 
 
 @njit(cache=True)
+def _generator_rows(rows: IntVector, weights: FloatVector) -> IntVector:
+    """The rows of ``rows`` that are generators of the cell: those with a finite weight (a row
+    of weight ``OBSTACLE_WEIGHT`` is a robot known only as an obstacle)."""
+    out = np.empty(len(rows), dtype=np.int64)
+    m = 0
+    for a in range(len(rows)):
+        if math.isfinite(weights[rows[a]]):
+            out[m] = rows[a]
+            m += 1
+    if m == len(rows):
+        return rows
+    return out[:m]
+
+
+@njit(cache=True)
 def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rho: float,
                  r_i: float, r_max: float) -> tuple[FloatMatrix, FloatVector]:
     """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m),
@@ -425,6 +447,8 @@ def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: Neighbou
     ids, positions, radii, weights, deltas, stamps, offsets, reported = table
     px, py, r_i, w_i = site
     rows = _fresh_rows(self_id, fresh, ids, stamps)
+    guard_rows = rows
+    rows = _generator_rows(rows, weights)
     m = len(rows)
     p = np.empty((m + 1, 2))
     r = np.empty(m + 1)
@@ -481,7 +505,7 @@ def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: Neighbou
                 code, target = 2, vor.centroid
     cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False)
     if with_command and res.status <= OK:
-        q, rg = _guard_disks(rows, positions, radii, constants[3], r_i, r_max)
+        q, rg = _guard_disks(guard_rows, positions, radii, constants[3], r_i, r_max)
         cmd = _command_core(pose, (target[0], target[1]), constants, q, rg,
                             _guard_walls(edges, ws_vertices, r_i))
     return pack(res), d[:n_d], bounding, m, code, (target[0], target[1]), cmd

@@ -49,6 +49,10 @@ class PeerTable:
         """Robot ``robot``'s liveliness token disappeared at time ``at``."""
         self._gone[int(robot)] = float(at)
 
+    def gone_at(self, robot: int) -> float | None:
+        """When robot ``robot``'s liveliness token last disappeared, or None."""
+        return self._gone.get(int(robot))
+
     def ids(self) -> list[int]:
         """Every peer id ever stored (fresh or not)."""
         return sorted(self._entries)

@@ -21,7 +21,7 @@ from typing import Literal, overload
 import numpy as np
 
 from . import keys, wire
-from .agent import Agent, AgentState, Neighbour, StepResult
+from .agent import OBSTACLE_WEIGHT, Agent, AgentState, Neighbour, StepResult
 from .control import offset_point
 from .neighbours import PeerTable
 from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
@@ -53,8 +53,19 @@ class NodeStats:
     accepted_pose: int = 0
     latency_outliers: int = 0  # states whose latency was not plausible (not in the percentiles)
     encode_errors: int = 0  # own messages that did not encode (the robot was stopped instead)
+    off_clock_state: int = 0  # states rejected for their clock alone, kept as obstacles
     status_dropped: int = 0  # status values left out so far (not finite, or past the limit)
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
+
+
+@dataclass(frozen=True, slots=True)
+class OffClock:
+    """A peer's state rejected for its sender's clock alone (``wire.CLOCK_REASONS``): its point
+    and radius passed every other bound. A robot whose clock is off still drives, so the node
+    keeps its newest such state as an obstacle of the collision guard (never a generator of the
+    cell, never in the weight exchange) until it falls silent like any peer."""
+
+    state: wire.State
 
 
 @dataclass(frozen=True)
@@ -88,6 +99,10 @@ class AgentNode:
         self.pose_timeout_s = float(pose_timeout_s)
         self.state: AgentState = agent.initial_state(initial_weight)
         self.seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
+        # Peers known only as obstacles (``OffClock``): their newest state and its arrival,
+        # with a sequence filter of their own so that a far-future epoch locks nothing out.
+        self.off_clock: dict[int, tuple[wire.State, float]] = {}
+        self._off_clock_seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
         self.rejections = RejectionLog(log)
         self.stats = NodeStats()
         self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
@@ -112,19 +127,25 @@ class AgentNode:
     # -- incoming ---------------------------------------------------------------------------
 
     @overload
-    def _decode(self, key: str, payload, topic: Literal["state"]) -> wire.State | None: ...
+    def _decode(self, key: str, payload, topic: Literal["state"]
+                ) -> wire.State | OffClock | None: ...
     @overload
     def _decode(self, key: str, payload, topic: Literal["pose"]) -> wire.Pose | None: ...
-    def _decode(self, key: str, payload, topic: str) -> wire.Message | None:
+    def _decode(self, key: str, payload, topic: str) -> wire.Message | OffClock | None:
         """The validated (and, for a peer's state, plausible) message of a received sample
-        (already decoded when screened), or None with the rejection counted."""
-        if isinstance(payload, wire.MESSAGE_CLASSES[topic]):
+        (already decoded when screened), or None with the rejection counted; a peer's state
+        rejected for its clock alone (counted too) comes back as ``OffClock``."""
+        if isinstance(payload, (wire.MESSAGE_CLASSES[topic], OffClock)):
             return payload
         try:
             msg = wire.decode_sample(key, payload, self.fleet, topic, self._wall_clock(),
                                      self.bounds.roster if topic == "state" else None)
         except wire.WireError as exc:
             self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
+            late = exc.decoded
+            if (exc.reason in wire.CLOCK_REASONS and isinstance(late, wire.State)
+                    and late.header.id != self.id and self.implausible(late) is None):
+                return OffClock(late)
             return None
         except Exception as exc:  # a bug, never a peer's doing: counted, not raised
             self.rejections.reject("internal", f"on {key[:80]}: {type(exc).__name__}: {exc}")
@@ -147,7 +168,7 @@ class AgentNode:
         assert k_hat is not None  # Agent.initial_state and every step set it
         return weight_delta(self.state.weight.w, k_hat)
 
-    def screen_state(self, key: str, payload: bytes) -> wire.State | None:
+    def screen_state(self, key: str, payload: bytes) -> wire.State | OffClock | None:
         """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""
         return self._decode(key, payload, "state")
 
@@ -164,6 +185,9 @@ class AgentNode:
         for key, payload, at in items:
             msg = self._decode(key, payload, "state")
             if msg is None:
+                continue
+            if isinstance(msg, OffClock):
+                self._keep_obstacle(msg.state, at)
                 continue
             h = msg.header
             if h.id == self.id:
@@ -186,6 +210,31 @@ class AgentNode:
             else:
                 self.stats.latency_outliers += 1
 
+    def _keep_obstacle(self, state: wire.State, at: float) -> None:
+        """Keep a peer's off-clock state (``OffClock``) as its obstacle, if it is new."""
+        j = state.header.id
+        if not self._off_clock_seq.accept(state, at):
+            return
+        if j not in self.off_clock and len(self.off_clock) >= self.peers.max_peers:
+            self.rejections.reject("table_full", f"robot {j} (off clock)")
+            return
+        self.off_clock[j] = (state, at)
+        self.stats.off_clock_state += 1
+
+    def obstacles(self, now: float, heard: set[int]) -> list[Neighbour]:
+        """The peers known only as obstacles at ``now`` (``OBSTACLE_WEIGHT`` rows): off-clock
+        states not older than the neighbour timeout, of robots not in ``heard`` (the ids with a
+        fresh accepted state) and whose liveliness token has not gone since."""
+        out = []
+        for j, (s, at) in sorted(self.off_clock.items()):
+            if j == self.id or j in heard or now - at > self.peers.timeout_s:
+                continue
+            gone = self.peers.gone_at(j)
+            if gone is not None and gone >= at:
+                continue
+            out.append(Neighbour(j, s.point, s.radius, OBSTACLE_WEIGHT, 0.0, at, ()))
+        return out
+
     def ingest_poses(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate the drive layer's poses and keep the newest."""
         for key, payload, at in items:
@@ -202,10 +251,13 @@ class AgentNode:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
         self.peers.token_gone(robot, at)
         self.seq.forget("state", robot)
+        self._off_clock_seq.forget("state", robot)
 
     def drop_stale(self, now: float) -> int:
         """Forget peers silent for a minute (memory bound); returns how many."""
         n = self.peers.drop_stale(now)
+        for j in [j for j, (_, at) in self.off_clock.items() if now - at > self.peers.timeout_s]:
+            del self.off_clock[j]
         known = set(self.peers.ids())
         for j in self.limiter.held():
             if j not in known:
@@ -247,6 +299,7 @@ class AgentNode:
         if now < 0.0:
             return self._before_start(pose)
         neighbours = self.bounded_neighbours(self.peers.fresh(now))
+        neighbours += self.obstacles(now, {nb.id for nb in neighbours})
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.
@@ -324,6 +377,7 @@ class AgentNode:
         vals: dict[str, float | int] = {
             "steps": s.steps, "no_pose": s.no_pose, "before_start": s.before_start,
             "step_errors": s.step_errors, "encode_errors": s.encode_errors,
+            "off_clock_state": s.off_clock_state,
             "duplicate_id": s.duplicate_id, "unpaired": s.unpaired,
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,

@@ -37,9 +37,12 @@ MAX_ID = 2**31 - 1
 class WireError(ValueError):
     """A message that does not decode or validate; ``reason`` is a short stable tag for counting."""
 
-    def __init__(self, reason: str, detail: str = "") -> None:
+    def __init__(self, reason: str, detail: str = "", decoded: Message | None = None) -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
+        #: For the clock reasons (``CLOCK_REASONS``): the message, which decoded and validated
+        #: in every other respect; None otherwise.
+        self.decoded = decoded
 
 
 @dataclass(frozen=True, slots=True)
@@ -329,6 +332,11 @@ EPOCH_FUTURE_S = 300.0
 CLOCK_SKEW_S = EPOCH_FUTURE_S
 
 
+#: The rejections of a message that is valid but for its sender's clock (``WireError.decoded``
+#: holds it): a robot whose clock is off still drives, and receivers keep it as an obstacle.
+CLOCK_REASONS = frozenset({"epoch_future", "time_skew"})
+
+
 def epoch_plausible(header: Header, wall_now_s: float) -> bool:
     """False for a boot epoch later than the receiver's clock plus ``EPOCH_FUTURE_S``."""
     return header.epoch <= (wall_now_s + EPOCH_FUTURE_S) * 1e9
@@ -368,7 +376,8 @@ def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
     roster, when given), the payload must decode to that kind with the key's robot id, and its
     boot epoch and send time must be plausible at ``wall_now_s`` (s since the Unix epoch).
     Raises WireError with reason ``bad_key``, ``unknown_id`` (a robot not in ``robots``),
-    ``epoch_future``, ``time_skew`` or a decoding reason. Every receiver (agent, world,
+    ``epoch_future``, ``time_skew`` (both with the message in ``WireError.decoded``) or a
+    decoding reason. Every receiver (agent, world,
     recorder, viewer) screens samples with it.
     """
     from .keys import parse
@@ -380,10 +389,10 @@ def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
         raise WireError("unknown_id", f"robot {parsed[1]} is not in the fleet's roster")
     msg = decode(payload, topic, parsed[1])
     if not epoch_plausible(msg.header, wall_now_s):
-        raise WireError("epoch_future", f"robot {msg.header.id}")
+        raise WireError("epoch_future", f"robot {msg.header.id}", msg)
     if not time_plausible(msg.header, wall_now_s):
         raise WireError("time_skew", f"robot {msg.header.id}: t {msg.header.t!r} at "
-                                     f"{wall_now_s!r}")
+                                     f"{wall_now_s!r}", msg)
     return msg
 
 

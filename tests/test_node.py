@@ -236,3 +236,42 @@ def test_a_hostile_state_that_used_to_end_the_loop_is_rejected_and_the_status_en
     assert res.stepped and a.rejections.counts["time_skew"] == 1
     _, data = a.status_message()
     assert wire.decode(data, "status", 1).values["rej_time_skew"] == 1
+
+
+def _skewed_state(robot, point, ahead_s, seq=0):
+    """A plausible state of ``robot`` whose sender's clock runs ``ahead_s`` s ahead."""
+    t = time.time() + ahead_s
+    return keys.topic(FLEET, robot, "state"), wire.encode(wire.State(
+        wire.Header(robot, int(t * 1e9), seq, t), point, 0.1, 0.0, -math.sqrt(2.0), (), point,
+        (1.0, 1.0), 1.0, 1.0, 0.0))
+
+
+@pytest.mark.parametrize("ahead_s", [400.0, 3600.0, -400.0])
+def test_a_robot_rejected_for_its_clock_is_still_an_obstacle(ahead_s):
+    """Issue 18: its state is rejected (counted under its clock reason) and is no generator of
+    the cell, but the guard keeps clear of it until it falls silent."""
+    alone, a = _node(1), _node(1)
+    alone.tick(0.0, poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    p = alone.last_result.point
+    toward = (alone.last_result.target - p) / np.linalg.norm(alone.last_result.target - p)
+    in_the_way = tuple(float(v) for v in p + 0.45 * toward)
+    res = a.tick(0.0, gossip=[(*_skewed_state(2, in_the_way, ahead_s), 0.0)],
+                 poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    reason = "time_skew" if ahead_s < 0 else "epoch_future"
+    assert res.stepped and a.rejections.counts[reason] == 1
+    assert a.peers.ids() == [] and a.stats.off_clock_state == 1
+    assert a.last_result.cell.area == pytest.approx(alone.last_result.cell.area, rel=1e-12)
+    assert a.last_result.diagnostics["guarded"] and not alone.last_result.diagnostics["guarded"]
+    assert np.hypot(*a.last_result.command.point_velocity) < \
+        np.hypot(*alone.last_result.command.point_velocity)
+    # Silent for longer than the neighbour timeout (1 s): no longer an obstacle.
+    a.tick(1.5, poses=[(*_pose(1, 2.0, 2.0, seq=1), 1.5)])
+    assert not a.last_result.diagnostics["guarded"]
+    assert a.status_values()["off_clock_state"] == 1
+
+
+def test_an_off_clock_state_outside_the_bounds_is_no_obstacle():
+    a = _node(1)
+    a.tick(0.0, gossip=[(*_skewed_state(2, (50.0, 2.0), 400.0), 0.0)],
+           poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    assert a.stats.off_clock_state == 0 and a.off_clock == {}
