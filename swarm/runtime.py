@@ -15,8 +15,10 @@ monotonic clock at start so that wall-clock steps do not disturb the loop.
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -33,7 +35,7 @@ from .impairment import Impairment
 from .node import AgentNode
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
-from .transport import Bus, Inbox, Liveliness
+from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness
 
 log = logging.getLogger(__name__)
 
@@ -318,11 +320,21 @@ def run_agent(cfg: AgentConfig) -> int:
         except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS)
             log.error("cannot open the Zenoh session: %s", exc)
             return 1
+        code = 1
         try:
-            return proc.run(bus)
+            code = proc.run(bus)
+            return code
         finally:
-            bus.close()
+            # The robot was told to stop already (``AgentProcess.run``); a session that does
+            # not close in time is left to the exit. The C-level watchdog also ends the
+            # process (code 1, the stacks in the log) should the close hold the interpreter.
+            faulthandler.dump_traceback_later(CLOSE_TIMEOUT_S + 3.0, exit=True)
+            closed = bus.close()
+            faulthandler.cancel_dump_traceback_later()
             log.info("agent %d stopped", cfg.robot)
+            if not closed:
+                logging.shutdown()
+                os._exit(code)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -11,12 +11,15 @@ and decodes there, so a slow consumer can never stall the session.
 
 from __future__ import annotations
 
+import faulthandler
 import heapq
 import itertools
 import json
 import logging
+import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +31,9 @@ log = logging.getLogger(__name__)
 MAX_KEYS = 4096
 #: Samples the delay queue holds at most (the oldest are dropped, counted, beyond).
 MAX_DELAYED = 65536
+#: Seconds ``Bus.close`` waits for zenoh's undeclares and close (within the fleet launcher's
+#: 10 s grace after SIGTERM).
+CLOSE_TIMEOUT_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -288,22 +294,53 @@ class Bus:
         self._declared.append(self.session.liveliness().declare_subscriber(
             key_expr, on_change, history=True))
 
-    def close(self) -> None:
-        """Undeclare everything and close the session (idempotent)."""
-        for obj in reversed(self._declared):
-            try:
-                obj.undeclare()
-            except Exception:  # already undeclared or session gone: closing anyway
-                pass
-        self._declared.clear()
+    def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+        """Undeclare everything and close the session (idempotent), waiting at most
+        ``timeout_s``; False when that did not finish in time.
+
+        The undeclares and the close run on a thread of their own: a callback subscriber's
+        undeclare can deadlock inside zenoh (eclipse-zenoh/zenoh-python#434), and a close can
+        hang under load, and a process that is leaving must not hang with them. On a timeout
+        the stacks of every thread are written to stderr (the process's log) for diagnosis,
+        and the caller ends the process without waiting for zenoh (``swarm.runtime``).
+        """
+        declared, self._declared = list(reversed(self._declared)), []
         self._publishers.clear()
-        if self.session is not None:
+        session, self.session = self.session, None
+        if session is None and not declared:
+            return True
+        done = threading.Event()
+
+        def close_all() -> None:
+            for obj in declared:
+                try:
+                    obj.undeclare()
+                except Exception:  # already undeclared or session gone: closing anyway
+                    pass
             try:
-                self.session.close()
+                if session is not None:
+                    session.close()
             except Exception as exc:  # zenoh's close can time out under load: we are leaving
                 log.warning("the Zenoh session did not close cleanly: %s", exc)
             finally:
-                self.session = None
+                done.set()
+
+        threading.Thread(target=close_all, name="zenoh-close", daemon=True).start()
+        if done.wait(timeout_s):
+            return True
+        log.warning("the Zenoh session did not close within %.1f s; the stacks:", timeout_s)
+        write_stacks()
+        return False
+
+
+def write_stacks() -> None:
+    """The stacks of every thread, to stderr (faulthandler's form where stderr is a file)."""
+    try:
+        faulthandler.dump_traceback(sys.stderr, all_threads=True)
+    except (AttributeError, ValueError, OSError):  # no file descriptor (a captured stderr)
+        for ident, frame in sys._current_frames().items():
+            print(f"Thread {ident:#x}:\n{''.join(traceback.format_stack(frame))}",
+                  file=sys.stderr)
 
 
 def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:

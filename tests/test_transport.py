@@ -119,6 +119,28 @@ def test_a_session_close_that_times_out_is_logged_not_raised(caplog):
     bus.close()  # idempotent
 
 
+def test_a_close_that_hangs_is_abandoned_after_its_timeout_with_the_stacks(caplog, capsys):
+    """A callback subscriber's undeclare can deadlock in zenoh (zenoh-python#434): the process
+    that is leaving waits at most the timeout and writes every thread's stack."""
+    import threading
+
+    release = threading.Event()
+
+    class Hangs:
+        def undeclare(self):
+            release.wait(30)
+
+    bus = Bus(None, [Hangs()])
+    t0 = time.monotonic()
+    with caplog.at_level("WARNING", logger="swarm.transport"):
+        assert bus.close(timeout_s=0.3) is False
+    assert 0.3 <= time.monotonic() - t0 < 2.0
+    assert "did not close within 0.3 s" in caplog.text
+    assert "undeclare" in capsys.readouterr().err  # the stuck thread's stack names where
+    release.set()
+    assert bus.close() is True  # nothing left to close
+
+
 def test_inbox_counts_a_raising_screen_and_never_raises():
     def screen(key, payload):
         if payload == b"bad":

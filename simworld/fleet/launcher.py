@@ -50,6 +50,8 @@ log = logging.getLogger(__name__)
 START_MARGIN_S = 1.0
 #: Seconds a process gets to exit after SIGTERM before SIGKILL.
 GRACE_S = 10.0
+#: Seconds a hung child gets to write its stacks (``lifeline.STACKS_SIGNAL``) before SIGKILL.
+STACKS_WAIT_S = 0.5
 #: Zenoh runtime of the children (``ZENOH_RUNTIME``, unless the caller set one): every runtime
 #: on one worker thread. With 16 processes on 2 cores, zenoh's default pools (rx, tx, net, acc,
 #: app threads in each process) only add threads that compete for the cores: measured on
@@ -114,6 +116,15 @@ def warm_caches(sc: Scenario, estimator: str) -> float:
         if build is not None:
             kernels.finish_build(build)  # logs why, if it failed: the agents then use the JIT
     return time.monotonic() - t0
+
+
+def _dump_stacks(popen: subprocess.Popen) -> None:
+    """Ask a hung child for the stacks of its threads (into its log) before it is killed."""
+    try:
+        os.kill(popen.pid, lifeline.STACKS_SIGNAL)
+        popen.wait(STACKS_WAIT_S)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        pass
 
 
 class Fleet:
@@ -437,6 +448,7 @@ class Fleet:
                     c.popen.wait(max(0.1, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     hung = True
+                    _dump_stacks(c.popen)
                     os.killpg(c.popen.pid, signal.SIGKILL)
                     c.popen.wait()
                 exits.append({"name": c.log_path.stem,

@@ -52,6 +52,10 @@ _PR_SET_PDEATHSIG = 1
 _orphaned = threading.Event()
 _handled = threading.Event()
 
+#: The signal on which a child writes the stacks of all its threads to its log (stderr): the
+#: launcher sends it to a child that did not end within its grace, before the SIGKILL.
+STACKS_SIGNAL = signal.SIGUSR1
+
 #: What the world's summary lists under ``missing`` until the launcher has added its part.
 LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
 
@@ -126,6 +130,7 @@ def _watch(parent: int, sig: int, main_thread: int) -> None:
 def hold(role: str, parent: int) -> None:
     """Tie this process to ``parent``: the parent-death signal of ``role`` and the watchdog."""
     sig = DEATH_SIGNALS.get(role, signal.SIGKILL)
+    faulthandler.register(STACKS_SIGNAL, file=sys.stderr, all_threads=True)
     if sig == signal.SIGHUP:
         signal.signal(signal.SIGHUP, _on_parent_death)
     _set_pdeathsig(sig)  # where it is missing, the watchdog's signal is the only one
