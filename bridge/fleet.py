@@ -11,22 +11,25 @@ are not emulated).
 one line per robot every ``status_s``: the emulator's true pose in the workspace, the
 number of BaseControls received and whether the base is moving. SIGINT or SIGTERM (or the end of
 ``--duration``) stops the agents first (each sends a stop), then the bridges (each writes a stop
-to its base), then the emulators; every process is ended by its PID. The configs and the logs
-of every process are in ``--out``.
+to its base), then the emulators; every process is ended by its PID. Every process runs through
+``swarm.lifeline`` and dies with this one, even when this one is SIGKILLed (then the bases'
+own watchdogs stop the robots). The configs and the logs of every process are in ``--out``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from swarm import lifeline
 
 if TYPE_CHECKING:
     from .kobuki.emulator import KobukiEmulator
@@ -77,11 +80,15 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
     members: list[Member] = []
     logs = []
 
-    def popen(argv, name):
+    env = dict(os.environ, **lifeline.parent_env())
+
+    def popen(role, module, args, name):
+        """Start ``python -m module args`` through ``swarm.lifeline``: it dies with this
+        process, even when this one is SIGKILLed."""
         fh = open(out / f"{name}.log", "w")
         logs.append(fh)
-        return subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
+        return subprocess.Popen(lifeline.child_argv(role, module, args), stdout=fh,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
 
     sc_ref = scenario if not str(scenario).endswith(".toml") else str(Path(scenario).resolve())
     try:
@@ -102,11 +109,13 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
                 f'lease_ms = 1000\n[kobuki]\ndevice = {json.dumps(emu.path)}\n'
                 f'initial_pose = [{pose[0]!r}, {pose[1]!r}, {pose[2]!r}]\n'
                 'reconnect_interval_s = 0.2\n')
-            m.bridge = popen([sys.executable, "-m", "bridge.cli", "kobuki", "--robot", str(rid),
-                              "--config", str(out / f"bridge-{rid}.toml")], f"bridge-{rid}")
+            m.bridge = popen("bridge", "bridge.cli", ["kobuki", "--robot", str(rid), "--config",
+                                                       str(out / f"bridge-{rid}.toml")],
+                             f"bridge-{rid}")
         for m in members:
-            m.agent = popen([sys.executable, "-m", "swarm.cli", "agent", "--config",
-                             str(out / f"agent-{m.rid}.toml")], f"agent-{m.rid}")
+            m.agent = popen("agent", "swarm.cli", ["agent", "--config",
+                                                   str(out / f"agent-{m.rid}.toml")],
+                            f"agent-{m.rid}")
         printer(f"bridge fleet: {len(members)} robots of {sc.name} on emulated Kobukis, "
                 f"fleet {fleet!r}; logs and configs in {out}")
         t0 = time.monotonic()

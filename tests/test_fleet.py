@@ -216,7 +216,7 @@ def _deaths_after_kill(parent: subprocess.Popen, pids, limit_s: float) -> dict[i
 _SLEEPER = """
 import signal, sys, time
 from pathlib import Path
-from simworld.fleet import lifeline
+from swarm import lifeline
 mark = Path(sys.argv[1])
 if sys.argv[2:] == ["no-pdeathsig"]:  # as where prctl is missing: only the watchdog acts
     import ctypes
@@ -231,7 +231,7 @@ time.sleep(60)
 
 _PARENT = """
 import os, subprocess, sys, threading, time
-from simworld.fleet import lifeline
+from swarm import lifeline
 role, mark, extra = sys.argv[1], sys.argv[2], sys.argv[3:]
 env = dict(os.environ, **lifeline.parent_env())
 for _ in range(4):  # a multi-threaded parent, like the launcher (its threads die one by one)
@@ -276,7 +276,7 @@ def test_a_lifeline_child_dies_with_its_sigkilled_parent(tmp_path, role, frozen,
 
 def test_a_lifeline_child_whose_launcher_is_already_gone_ends_at_once(tmp_path):
     (tmp_path / "sleeper.py").write_text(_SLEEPER)
-    from simworld.fleet import lifeline
+    from swarm import lifeline
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get(
         "PYTHONPATH", str(Path(__file__).resolve().parents[1]))]))
@@ -366,7 +366,7 @@ def test_a_sigkilled_launcher_leaves_no_process_alive_after_3_s(tmp_path):
         time.sleep(max(0.0, t0 + 3.0 - time.time()))
         assert _wait(lambda: len(_children_of(launcher.pid)) == 8, 30), _children_of(launcher.pid)
         kids = _children_of(launcher.pid)
-        roles = sorted(cmd[3] for cmd in kids.values())  # python -m simworld.fleet.lifeline ROLE
+        roles = sorted(cmd[3] for cmd in kids.values())  # python -m swarm.lifeline ROLE
         assert roles == ["agent"] * 4 + ["impostor", "injector", "viewer", "world"], roles
         assert sum(_state(p) == "T" for p in kids) == 1  # robot 2's agent, frozen
         died = _deaths_after_kill(launcher, list(kids), 3.0)
@@ -404,10 +404,10 @@ def test_the_world_says_in_its_summary_whether_the_run_is_complete(tmp_path, mon
 
     import numpy as np
 
-    from simworld.fleet import lifeline
-    from simworld.fleet.lifeline import LAUNCHER_SECTION
     from simworld.outputs.report.files import FIGURES, IncompleteRunError, read_summary
     from simworld.process.server import ServeOptions, WorldServer
+    from swarm import lifeline
+    from swarm.lifeline import LAUNCHER_SECTION
     from swarm.runtime import ScenarioClock
 
     sc = load_scenario("turtlebot-2")
@@ -444,3 +444,25 @@ def test_the_world_says_in_its_summary_whether_the_run_is_complete(tmp_path, mon
                             r"of 5 s", on_disk["cut_short"]), on_disk["cut_short"]
         assert on_disk["missing"] == ["figures", LAUNCHER_SECTION]
         assert "not written: figures, the launcher's statistics" in str(err.value)
+
+
+def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
+    """``bridge fleet turtlebot-2`` (two bridges on emulated Kobukis, two agents) starts its
+    children through the lifeline: SIGKILL it, and within 3 s they are gone."""
+    parent = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fleet", "turtlebot-2",
+                               "--out", str(tmp_path / "fleet"), "--fleet", f"k{os.getpid()}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    kids: dict[int, list[str]] = {}
+    try:
+        assert _wait(lambda: len(_children_of(parent.pid)) == 4, 60), _children_of(parent.pid)
+        kids = _children_of(parent.pid)
+        assert sorted(cmd[3] for cmd in kids.values()) == ["agent", "agent", "bridge", "bridge"]
+        died = _deaths_after_kill(parent, list(kids), 3.0)
+        assert not [p for p in kids if p not in died], kids
+    finally:
+        for p in kids:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()

@@ -31,13 +31,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 from simworld.experiments.suite import Run, Suite
-from swarm import keys, wire
+from swarm import keys, lifeline, wire
 from swarm.tomlw import dumps
 from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
@@ -125,17 +124,19 @@ def run_serial(run: Run, out: Path, suite: Suite) -> dict:
                "reconnect_interval_s": RECONNECT_INTERVAL_S}
     bus = None
 
-    def spawn(name: str, argv: list[str]) -> None:
+    def spawn(name: str, module: str, args: list[str]) -> None:
+        """``python -m module args`` through ``swarm.lifeline``: it dies with this process."""
         with open(out / "logs" / f"{name}.log", "ab") as fh:
-            procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL, start_new_session=True,
-                                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            procs[name] = subprocess.Popen(
+                lifeline.child_argv(name, module, args), stdout=fh, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, start_new_session=True,
+                env=dict(os.environ, PYTHONUNBUFFERED="1", **lifeline.parent_env()))
 
     try:
-        spawn("bridge", [sys.executable, "-m", "bridge.cli", "kobuki", "--robot", "1",
-                         "--config", str(out / "bridge.toml")])
-        spawn("agent", [sys.executable, "-m", "swarm.cli", "agent", "--id", "1",
-                        "--config", str(out / "agent.toml")])
+        spawn("bridge", "bridge.cli", ["kobuki", "--robot", "1", "--config",
+                                       str(out / "bridge.toml")])
+        spawn("agent", "swarm.cli", ["agent", "--id", "1", "--config",
+                                     str(out / "agent.toml")])
         bus = Bus.open(ZenohSettings(connect=(ep_bridge, ep_agent), lease_ms=suite.lease_ms))
         cmds, events, live = _Log(), _Log(), Liveliness()
         bus.subscribe(keys.topic(fleet, 1, "cmd"), cmds)

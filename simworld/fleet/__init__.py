@@ -1,5 +1,5 @@
-"""A simulated fleet as OS processes: the launcher (``launcher``), the children's tie to it
-(``lifeline``: they die with it), the hostile-peer injector (``inject``) and the outcomes of
+"""A simulated fleet as OS processes: the launcher (``launcher``; its children die with it
+through ``swarm.lifeline``), the hostile-peer injector (``inject``) and the outcomes of
 process faults (``fault_metrics``)."""
 
-__all__ = ["fault_metrics", "inject", "launcher", "lifeline"]
+__all__ = ["fault_metrics", "inject", "launcher"]

@@ -13,7 +13,7 @@ The launcher:
 7. returns the world's summary.json, extended with the network and loop statistics and the
    fault outcomes (``simworld.fleet.fault_metrics``).
 
-Every child runs through ``simworld.fleet.lifeline``, so that it dies with the launcher, even
+Every child runs through ``swarm.lifeline``, so that it dies with the launcher, even
 a SIGKILLed one: the world then writes its outputs marked cut short, the others end at once.
 
 Topology: the world listens on one port. Each agent listens on its own port and connects to the
@@ -35,10 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from simworld.fleet import lifeline
 from simworld.outputs.report.files import clear_outputs, read_summary, write_json, write_text
 from simworld.outputs.report.summary import summary_gaps
-from swarm import keys, wire
+from swarm import keys, lifeline, wire
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
 from swarm.tomlw import dumps

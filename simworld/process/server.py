@@ -230,10 +230,10 @@ class WorldServer:
         clock) or a dead launcher is ``cut_short``; after a launcher's death only the data is written (no figures,
         no MCAP: the process must end within ``lifeline.GRACE_S``), and under a launcher its
         statistics stay ``missing`` until it adds them."""
-        from simworld.fleet import lifeline
-        from simworld.fleet.lifeline import LAUNCHER_SECTION
         from simworld.outputs.report.files import clear_outputs, write_json, write_run_outputs
         from simworld.outputs.report.summary import build_summary, completeness
+        from swarm import lifeline
+        from swarm.lifeline import LAUNCHER_SECTION
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,7 @@
-"""Children that die with their launcher: every process ``simworld fleet`` starts runs through
-this module, ``python -m simworld.fleet.lifeline ROLE MODULE ARGS...``.
+"""Children that die with their launcher: every process that ``simworld fleet``, ``bridge
+fleet`` and the serial fault rig start runs through this module,
+``python -m swarm.lifeline ROLE MODULE ARGS...``. (It lives on the robot side, next to the
+agent, so that the bridge's rehearsal fleet can use it without the simulator.)
 
 Before it runs ``MODULE`` (``swarm.cli``, ``simworld.cli``) as ``__main__`` with ``ARGS``, in the
 same interpreter, it ties the process to the launcher whose PID is in ``SIMWORLD_LAUNCHER_PID``:
@@ -63,7 +65,7 @@ LAUNCHER_SECTION = "the launcher's statistics (fleet.processes, crashes, exits)"
 def child_argv(role: str, module: str, args: list[str]) -> list[str]:
     """The command line that runs ``python -m module args`` as a child of role ``role`` that
     dies with this process (the environment must carry ``parent_env()``)."""
-    return [sys.executable, "-m", "simworld.fleet.lifeline", role, module, *args]
+    return [sys.executable, "-m", "swarm.lifeline", role, module, *args]
 
 
 def parent_env() -> dict[str, str]:
@@ -144,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     """``ROLE MODULE ARGS...``: hold, then run MODULE as ``__main__`` with ARGS."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) < 2:
-        sys.exit("usage: python -m simworld.fleet.lifeline ROLE MODULE [ARGS...]")
+        sys.exit("usage: python -m swarm.lifeline ROLE MODULE [ARGS...]")
     role, module, rest = args[0], args[1], args[2:]
     parent = launcher_pid()
     if parent is not None:
@@ -155,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     # The imported module's main, not this __main__ copy's: the flag that the handler sets must
-    # be the one that ``simworld.fleet.lifeline.parent_gone`` reads in the child.
-    from simworld.fleet import lifeline as _module
+    # be the one that ``swarm.lifeline.parent_gone`` reads in the child.
+    from swarm import lifeline as _module
 
     _module.main()
