@@ -213,6 +213,16 @@ def _deaths_after_kill(parent: subprocess.Popen, pids, limit_s: float) -> dict[i
     return died
 
 
+def _end(parent: subprocess.Popen, kids) -> None:
+    """SIGKILL whatever of ``kids`` (PIDs) and ``parent`` is still alive (a test's cleanup)."""
+    for p in kids:
+        if _alive(p):
+            os.kill(p, signal.SIGKILL)
+    if parent.poll() is None:
+        parent.kill()
+        parent.wait()
+
+
 _SLEEPER = """
 import signal, sys, time
 from pathlib import Path
@@ -376,12 +386,7 @@ def test_a_sigkilled_launcher_leaves_no_process_alive_after_3_s(tmp_path):
                round(s, 3) for p, s in died.items()})
         assert not left, f"still alive 3 s after the launcher's SIGKILL: {left}"
     finally:
-        for p in kids:
-            if _alive(p):
-                os.kill(p, signal.SIGKILL)
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
+        _end(launcher, kids)
     assert not list(out.glob(f".*{PARTIAL_MARK}*"))
     summary = read_summary(out)
     assert summary["complete"] is False and "launcher died" in summary["cut_short"]
@@ -460,9 +465,4 @@ def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
         died = _deaths_after_kill(parent, list(kids), 3.0)
         assert not [p for p in kids if p not in died], kids
     finally:
-        for p in kids:
-            if _alive(p):
-                os.kill(p, signal.SIGKILL)
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait()
+        _end(parent, kids)
