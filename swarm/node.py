@@ -99,10 +99,12 @@ class AgentNode:
         self.pose_timeout_s = float(pose_timeout_s)
         self.state: AgentState = agent.initial_state(initial_weight)
         self.seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
-        # Peers known only as obstacles (``OffClock``): their newest state and its arrival,
-        # with a sequence filter of their own so that a far-future epoch locks nothing out.
-        self.off_clock: dict[int, tuple[wire.State, float]] = {}
-        self._off_clock_seq = wire.SequenceFilter(stale_s=min(neighbour_timeout_s, 1.0))
+        # Claims known only as obstacles, per (robot id, boot epoch): a state rejected for its
+        # clock alone (``OffClock``) or for an epoch that conflicts with the live one of its id
+        # (``epoch_conflict``); the newest state of each and its arrival.
+        self.obstacle_claims: dict[tuple[int, int], tuple[wire.State, float]] = {}
+        # The epoch of each peer's accepted states and when the last one arrived.
+        self._epochs: dict[int, tuple[int, float]] = {}
         self.rejections = RejectionLog(log)
         self.stats = NodeStats()
         self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
@@ -187,6 +189,7 @@ class AgentNode:
             if msg is None:
                 continue
             if isinstance(msg, OffClock):
+                self.stats.off_clock_state += 1
                 self._keep_obstacle(msg.state, at)
                 continue
             h = msg.header
@@ -196,9 +199,18 @@ class AgentNode:
                     self.rejections.reject("duplicate_id",
                                            f"another process publishes as robot {self.id}")
                 continue
+            live = self._epochs.get(h.id)
+            if live is not None and live[0] != h.epoch and at - live[1] <= self.seq.stale_s:
+                # Two processes claim one id: the one already live keeps it; the other is
+                # kept clear of (a second robot with a wrong id is real), never believed.
+                self.rejections.reject("epoch_conflict", f"robot {h.id}: epoch {h.epoch} "
+                                                         f"while epoch {live[0]} is live")
+                self._keep_obstacle(msg, at)
+                continue
             if not self.seq.accept(msg, at):
                 self.rejections.reject("replay", f"from robot {h.id} seq {h.seq}")
                 continue
+            self._epochs[h.id] = (h.epoch, at)
             if not self.peers.update(msg, at):
                 self.rejections.reject("table_full", f"robot {h.id}")
                 continue
@@ -211,23 +223,27 @@ class AgentNode:
                 self.stats.latency_outliers += 1
 
     def _keep_obstacle(self, state: wire.State, at: float) -> None:
-        """Keep a peer's off-clock state (``OffClock``) as its obstacle, if it is new."""
-        j = state.header.id
-        if not self._off_clock_seq.accept(state, at):
+        """Keep a claim known only as an obstacle, if newer than the one held for its id and
+        epoch (a replayed older state is ignored)."""
+        h = state.header
+        claim = (h.id, h.epoch)
+        held = self.obstacle_claims.get(claim)
+        if held is not None and held[0].header.seq >= h.seq:
             return
-        if j not in self.off_clock and len(self.off_clock) >= self.peers.max_peers:
-            self.rejections.reject("table_full", f"robot {j} (off clock)")
+        if held is None and len(self.obstacle_claims) >= self.peers.max_peers:
+            self.rejections.reject("table_full", f"robot {h.id} (an obstacle claim)")
             return
-        self.off_clock[j] = (state, at)
-        self.stats.off_clock_state += 1
+        self.obstacle_claims[claim] = (state, at)
 
-    def obstacles(self, now: float, heard: set[int]) -> list[Neighbour]:
-        """The peers known only as obstacles at ``now`` (``OBSTACLE_WEIGHT`` rows): off-clock
-        states not older than the neighbour timeout, of robots not in ``heard`` (the ids with a
-        fresh accepted state) and whose liveliness token has not gone since."""
+    def obstacles(self, now: float, neighbours: list[Neighbour]) -> list[Neighbour]:
+        """The claims known only as obstacles at ``now`` (``OBSTACLE_WEIGHT`` rows), other than
+        those of the ``neighbours`` in use (a peer whose accepted states come from the same
+        epoch): not older than the neighbour timeout, and not from before their id's
+        liveliness token went."""
+        used = {(nb.id, self._epochs[nb.id][0]) for nb in neighbours if nb.id in self._epochs}
         out = []
-        for j, (s, at) in sorted(self.off_clock.items()):
-            if j == self.id or j in heard or now - at > self.peers.timeout_s:
+        for (j, epoch), (s, at) in sorted(self.obstacle_claims.items()):
+            if j == self.id or (j, epoch) in used or now - at > self.peers.timeout_s:
                 continue
             gone = self.peers.gone_at(j)
             if gone is not None and gone >= at:
@@ -251,13 +267,16 @@ class AgentNode:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
         self.peers.token_gone(robot, at)
         self.seq.forget("state", robot)
-        self._off_clock_seq.forget("state", robot)
+        self._epochs.pop(robot, None)
 
     def drop_stale(self, now: float) -> int:
         """Forget peers silent for a minute (memory bound); returns how many."""
         n = self.peers.drop_stale(now)
-        for j in [j for j, (_, at) in self.off_clock.items() if now - at > self.peers.timeout_s]:
-            del self.off_clock[j]
+        for c in [c for c, (_, at) in self.obstacle_claims.items()
+                  if now - at > self.peers.timeout_s]:
+            del self.obstacle_claims[c]
+        for j in [j for j, (_, at) in self._epochs.items() if now - at > self.peers.timeout_s]:
+            del self._epochs[j]
         known = set(self.peers.ids())
         for j in self.limiter.held():
             if j not in known:
@@ -299,7 +318,7 @@ class AgentNode:
         if now < 0.0:
             return self._before_start(pose)
         neighbours = self.bounded_neighbours(self.peers.fresh(now))
-        neighbours += self.obstacles(now, {nb.id for nb in neighbours})
+        neighbours += self.obstacles(now, neighbours)
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.

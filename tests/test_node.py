@@ -274,4 +274,36 @@ def test_an_off_clock_state_outside_the_bounds_is_no_obstacle():
     a = _node(1)
     a.tick(0.0, gossip=[(*_skewed_state(2, (50.0, 2.0), 400.0), 0.0)],
            poses=[(*_pose(1, 2.0, 2.0), 0.0)])
-    assert a.stats.off_clock_state == 0 and a.off_clock == {}
+    assert a.stats.off_clock_state == 0 and a.obstacle_claims == {}
+
+
+def _state_of(robot, epoch, seq, point, weight=0.0):
+    return keys.topic(FLEET, robot, "state"), wire.encode(wire.State(
+        wire.Header(robot, epoch, seq, time.time()), point, 0.1, weight,
+        weight - math.sqrt(2.0), (), point, (1.0, 1.0), 1.0, 1.0, 0.0))
+
+
+def test_a_second_epoch_for_a_live_id_is_never_believed_but_kept_clear_of():
+    """Issue 18: an impostor of robot 2 (a fresh epoch, newer than the genuine one) while robot
+    2 is live: its states are rejected (``epoch_conflict``), robot 2's own stay in use, and the
+    impostor's point is an obstacle (two robots configured with one id are both real)."""
+    a = _node(1)
+    genuine, impostor = (5.0, 5.0), (2.6, 2.0)
+    a.tick(0.0, gossip=[(*_state_of(2, 100, 0, genuine), 0.0)],
+           poses=[(*_pose(1, 2.0, 2.0), 0.0)])
+    for k in range(1, 6):
+        t = 0.05 * k
+        a.tick(t, gossip=[(*_state_of(2, 999, k, impostor, weight=3.0), t - 0.01),
+                          (*_state_of(2, 100, k, genuine), t)],
+               poses=[(*_pose(1, 2.0, 2.0, seq=k), t)])
+    assert a.rejections.counts["epoch_conflict"] == 5
+    assert "replay" not in a.rejections.counts  # the genuine states were all accepted
+    [nb] = a.peers.fresh(0.25)
+    assert nb.position == genuine and nb.weight == 0.0
+    [obstacle] = a.obstacles(0.25, a.peers.fresh(0.25))
+    assert obstacle.position == impostor and math.isnan(obstacle.weight)
+    # Robot 2 restarts: its old token goes, and the new epoch is believed at once.
+    a.peer_gone(2, 0.3)
+    a.ingest_gossip([(*_state_of(2, 200, 0, (6.0, 6.0)), 0.31)])
+    assert [n.position for n in a.peers.fresh(0.32)] == [(6.0, 6.0)]
+    assert a.obstacles(0.32, a.peers.fresh(0.32)) == []  # the claims are older than the token

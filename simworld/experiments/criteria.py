@@ -11,9 +11,9 @@ from simworld.experiments.suite import Run
 #: Relative final-cost tolerance against the fault-free run of the same seed.
 COST_TOL = 0.05
 #: Rejection reasons that do not show a hostile attack was caught: an impostor of a member
-#: makes the member count ``duplicate_id`` and its own states look like ``replay``s whatever
-#: the impostor sends.
-IMPERSONATION_REASONS = ("duplicate_id", "replay")
+#: makes the member count ``duplicate_id``, and the others count its states that pass every
+#: bound as ``epoch_conflict`` (or ``replay``), whatever the impostor sends.
+IMPERSONATION_REASONS = ("duplicate_id", "epoch_conflict", "replay")
 #: Loss probability and latency (s) up to which the final cost must be within COST_TOL; beyond,
 #: the cost is reported as a curve, not judged.
 LOSS_TARGET = 0.30

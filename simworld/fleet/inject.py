@@ -81,6 +81,8 @@ DEFAULT_POINT = (1.0, 1.0)
 #: publishes a status that counts the attack alone; seconds at most to wait, before the first
 #: attack, for a status of every agent.
 HOSTILE_QUIET_S = 1.5
+#: The longest quiet (s) after an attack while waiting for every agent's next status.
+HOSTILE_REPORT_WAIT_S = 5.0
 HOSTILE_LEAD_IN_S = 2.0
 #: A status counts an attack's rejections when stamped this long (s) after its last message
 #: (an agent counts replays and duplicates at its next control step).
@@ -447,8 +449,15 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
             attacking_s += time.monotonic() - m0
             for _ in range(n, per_attack):  # keep the generator in step with the phases
                 next(gen)
-            quiet_until = time.monotonic() + HOSTILE_QUIET_S
-            while not stop.is_set() and time.monotonic() < quiet_until:
+            # The quiet after an attack: at least HOSTILE_QUIET_S, and until every agent has
+            # reported after it (at most HOSTILE_REPORT_WAIT_S), so that a loaded machine's
+            # late statuses are waited for rather than taken for silence.
+            quiet_from = time.monotonic()
+            while not stop.is_set():
+                waited = time.monotonic() - quiet_from
+                heard = watch.reported_after(end + FRESH_AFTER_S) >= set(agents)
+                if waited >= HOSTILE_REPORT_WAIT_S or (waited >= HOSTILE_QUIET_S and heard):
+                    break
                 watch.drain(states, statuses)
                 stop.wait(0.05)
             watch.drain(states, statuses)
