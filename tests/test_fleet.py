@@ -120,7 +120,13 @@ def test_fleet_survives_freeze_restart_and_kill(tmp_path):
     def progress(t, total, view):  # each child's Zenoh runtime, read once while it runs
         for c in fleet.children:
             if c.log_path.stem not in runtimes and c.popen.poll() is None:
-                env = Path(f"/proc/{c.popen.pid}/environ").read_bytes().split(b"\0")
+                proc = Path(f"/proc/{c.popen.pid}")
+                try:
+                    if b"swarm.lifeline" not in (proc / "cmdline").read_bytes():
+                        continue  # forked, not yet exec'ed: /proc shows the launcher's environ
+                    env = (proc / "environ").read_bytes().split(b"\0")
+                except OSError:
+                    continue
                 runtimes[c.log_path.stem] = [e for e in env if e.startswith(b"ZENOH_RUNTIME=")]
 
     fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=False,
