@@ -1,6 +1,8 @@
 """Command line entry point of ``deploy`` (docs/deploy.md).
 
-    deploy check INVENTORY                     validate, print the fleet
+    deploy check INVENTORY [--laptops]         validate, print the fleet; --laptops: check each
+                                               laptop's prerequisites over ssh
+    deploy check --laptop [--device DEV]       this laptop's prerequisites (compiler, headers, serial)
     deploy certs INVENTORY [--out DIR]         fleet CA and certificates (kept when still valid)
     deploy render INVENTORY --out DIR          one bundle per robot and router
     deploy push INVENTORY --bundles DIR        copy and install over ssh (--dry-run prints)
@@ -32,8 +34,19 @@ def build_parser() -> argparse.ArgumentParser:
                                 "inventory, per-robot bundles, certificates, push, status, stop.")
     sub = p.add_subparsers(dest="command")
 
-    c = sub.add_parser("check", help="validate an inventory and print the fleet")
-    c.add_argument("inventory", type=Path)
+    c = sub.add_parser("check", help="validate an inventory and print the fleet, or check a "
+                       "laptop's prerequisites (C compiler, Python headers, serial access)")
+    c.add_argument("inventory", type=Path, nargs="?")
+    c.add_argument("--laptops", action="store_true", help="also run `deploy check --laptop` on "
+                   "every robot laptop over ssh")
+    c.add_argument("--robots", type=_ids, default=None, help="with --laptops: only these ids")
+    c.add_argument("--laptop", action="store_true", help="check this machine as a robot laptop "
+                   "(no inventory)")
+    c.add_argument("--device", default=None, help="with --laptop: the Kobuki's serial device "
+                   "(omit for a ROS 2 robot)")
+    c.add_argument("--user", default=None, help="with --laptop: the service user (default: "
+                   "the current user)")
+    c.add_argument("--dry-run", action="store_true", help="with --laptops: print the commands")
 
     c = sub.add_parser("certs", help="make the fleet CA and one certificate per robot, router "
                        "and the operator (valid ones are kept)")
@@ -101,21 +114,46 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _check(args) -> int:
-    from swarm import tomlw
+    import tomli_w
 
     from .inventory import load_inventory
     from .render import _check_scenario, scenario_data
 
+    if args.laptop:
+        return _check_laptop(args)
+    if args.inventory is None:
+        print("deploy check: give an INVENTORY, or --laptop to check this machine", file=sys.stderr)
+        return 2
     inv = load_inventory(args.inventory)
     scen, density = scenario_data(inv)
-    _check_scenario(tomlw.dumps(scen), density)
+    _check_scenario(tomli_w.dumps(scen), density)
     print(f"fleet {inv.fleet}: {len(inv.robots)} robots, {len(inv.routers)} routers, "
           f"security {inv.zenoh.security}, mode {inv.zenoh.mode}")
     for r in inv.robots:
         print(f"  robot {r.id}: {r.host} ({r.address}, {r.interface}), {r.backend}")
     for router in inv.routers:
         print(f"  router {router.name}: {router.host} ({router.address}:{router.port})")
-    return 0
+    if not args.laptops:
+        return 0
+    from .remote import DryRun, Runner, check_laptops
+
+    runner = DryRun() if args.dry_run else Runner(timeout_s=30)
+    results = check_laptops(inv, runner, robots=args.robots)
+    return 0 if args.dry_run else _report(results, "prerequisites met")
+
+
+def _check_laptop(args) -> int:
+    import getpass
+
+    from .prereqs import laptop_checks
+
+    user = args.user or getpass.getuser()
+    checks = laptop_checks(args.device, user)
+    for c in checks:
+        print(c.line())
+    failed = [c.name for c in checks if not c.ok]
+    print("laptop prerequisites: " + ("all met" if not failed else "missing " + ", ".join(failed)))
+    return 1 if failed else 0
 
 
 def _certs(args) -> int:

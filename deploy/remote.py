@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .inventory import Inventory
+from .inventory import Inventory, Robot
 from .render import AGENT_UNIT, BRIDGE_UNIT, ROUTER_UNIT
 
 SSH_OPTIONS = ("-o", "BatchMode=yes", "-o", "ConnectTimeout=5", "-o", "ServerAliveInterval=5",
@@ -154,6 +154,29 @@ def push(inv: Inventory, bundles: str | Path, runner: Runner, start: bool = Fals
 # ------------------------------------------------------------------------------------------
 # status and stop
 # ------------------------------------------------------------------------------------------
+
+
+def check_command(inv: Inventory, robot: Robot) -> list[str]:
+    """``deploy check --laptop`` on a robot's laptop, as its service user would need (the serial
+    device only for the kobuki backend)."""
+    argv = [f"{inv.install.bin_dir}/deploy", "check", "--laptop", "--user", inv.install.user]
+    if robot.backend == "kobuki":
+        argv += ["--device", robot.device]
+    return ssh(robot.host, shlex.join(argv))
+
+
+def check_laptops(inv: Inventory, runner: Runner, robots: list[int] | None = None,
+                  jobs: int = 16) -> list[Result]:
+    """The prerequisites of every robot laptop (deploy/prereqs.py), one result per laptop."""
+    chosen = {t.name for t in targets(inv, robots, routers=False)}
+    by_id = [r for r in inv.robots if str(r.id) in chosen]
+
+    def one(r: Robot) -> Result:
+        t = Target("robot", str(r.id), r.host, ())
+        rc, out = runner.run(check_command(inv, r))
+        return Result(t, rc == 0, out)
+
+    return [one(r) for r in by_id] if runner.dry else _parallel(one, by_id, jobs)
 
 
 def status_command(t: Target) -> list[str]:

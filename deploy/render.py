@@ -22,6 +22,7 @@ can run where it was rendered (a trial on one machine, and the tests).
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import tempfile
 import time
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm import tomlw
+import tomli_w
 
 from .certs import CertSet, ensure_certs
 from .inventory import Inventory, InventoryError, Robot, Router
@@ -46,6 +47,17 @@ DEFAULT_WATCHDOG_S = 0.5
 #: odometry drift, and every peer would reject it as implausible (docs/protocol.md).
 DEFAULT_R_MAX_M = 1.0
 RENDERED_BY = "Rendered by `deploy render` from {src}; edit the inventory and render again."
+
+
+_COMMENT_UNSAFE = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+
+
+def _toml(data: dict[str, Any], header: str) -> str:
+    """The TOML document of ``data`` (tomli-w) under ``header`` as leading comment lines; control
+    characters, which a TOML comment may not hold, are written as ``\\xNN``."""
+    lines = [_COMMENT_UNSAFE.sub(lambda m: f"\\x{ord(m.group()):02x}", f"# {line}".rstrip())
+             for line in header.splitlines()]
+    return "\n".join(lines) + "\n\n" + tomli_w.dumps(data)
 
 
 @dataclass
@@ -400,7 +412,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
     if certs is not None and not (certs.folder / ".gitignore").exists():
         (certs.folder / ".gitignore").write_text("# the fleet's keys: never commit them\n*\n")
     scen, density_file = scenario_data(inv)
-    scen_text = tomlw.dumps(scen, header=f"Scenario of fleet {inv.fleet}. "
+    scen_text = _toml(scen, header=f"Scenario of fleet {inv.fleet}. "
                                          + RENDERED_BY.format(src=inv.source or "the inventory"))
     _check_scenario(scen_text, density_file)
     src = inv.source or "the inventory"
@@ -413,11 +425,11 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         tls_dir = f"{config_dir}/tls"
         b = Bundle("robot", str(robot.id), robot.host, final)
         agent = agent_data(inv, robot)
-        _write(tmp, "agent.toml", tomlw.dumps(agent, header=f"swarm agent, robot {robot.id} of "
+        _write(tmp, "agent.toml", _toml(agent, header=f"swarm agent, robot {robot.id} of "
                                               f"fleet {inv.fleet}. " + RENDERED_BY.format(src=src)), b.files)
         bridge = bridge_data(inv, robot)
         _check_bridge(bridge, robot)
-        _write(tmp, "bridge.toml", tomlw.dumps(bridge, header=(
+        _write(tmp, "bridge.toml", _toml(bridge, header=(
             f"drive bridge ({robot.backend}), robot {robot.id} of fleet {inv.fleet}. "
             + RENDERED_BY.format(src=src))), b.files)
         for role in ("agent", "bridge"):

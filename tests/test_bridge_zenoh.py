@@ -153,9 +153,10 @@ def test_open_link_reads_the_config_and_reports_bad_settings(tmp_path):
 
 
 def test_bridge_file_as_deploy_renders_it(tmp_path):
+    from tomli_w import dumps
+
     from deploy.inventory import load_inventory
     from deploy.render import bridge_data
-    from swarm.tomlw import dumps
 
     inv = load_inventory(Path(__file__).parent.parent / "deploy" / "examples" / "inventory.toml")
     kob = next(r for r in inv.robots if r.backend == "kobuki")

@@ -25,12 +25,12 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 from netns import Lab, netns_usable
 
 from deploy.certs import CertificateSubject, _write_cert, _write_key, issue, make_ca
 from deploy.inventory import load_inventory
 from deploy.render import render
-from swarm import tomlw
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="network namespaces need Linux")
 
@@ -68,7 +68,7 @@ def _inventory(lab: Lab, folder: Path, router: bool = False) -> Path:
         inv["routers"] = [{"name": "hq", "host": "admin@server.test", "address": lab.address(6),
                            "port": PORT}]
     path = folder / "inventory.toml"
-    path.write_text(tomlw.dumps(inv))
+    path.write_text(tomli_w.dumps(inv))
     return path
 
 

@@ -11,6 +11,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from deploy.certs import describe, ensure_certs
 from deploy.cli import main as deploy_main
@@ -18,7 +19,6 @@ from deploy.inventory import InventoryError, load_inventory, parse_inventory
 from deploy.remote import DryRun, parse_show, push, status, stop
 from deploy.render import render
 from deploy.zenohcfg import acl_policy
-from swarm import tomlw
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "deploy" / "examples" / "inventory.toml"
@@ -377,7 +377,7 @@ def test_embedded_scenario_and_in_place_paths(tmp_path):
 
 def test_insecure_mode_has_no_tls_and_says_so(tmp_path, capsys):
     p = tmp_path / "inv.toml"
-    p.write_text(tomlw.dumps(_inv(zenoh={"security": "none", "multicast": False})))
+    p.write_text(tomli_w.dumps(_inv(zenoh={"security": "none", "multicast": False})))
     assert deploy_main(["render", str(p), "--out", str(tmp_path / "out")]) == 0
     assert "WARNING" in capsys.readouterr().out
     cfg = _json5(tmp_path / "out" / "robot-1" / "zenoh-agent.json5")
@@ -496,7 +496,7 @@ def test_cli(tmp_path, capsys):
     assert deploy_main(["stop", str(EXAMPLE), "--dry-run"]) == 0
     assert capsys.readouterr().out.count("systemctl stop swarm-bridge.service") == 5
     bad = tmp_path / "bad.toml"
-    bad.write_text(tomlw.dumps(_robot(1, id=1)))
+    bad.write_text(tomli_w.dumps(_robot(1, id=1)))
     assert deploy_main(["check", str(bad)]) == 2
     assert "robots[1].id: 1 is used twice" in capsys.readouterr().err
 
@@ -512,8 +512,12 @@ def test_kobuki_stop_writes_a_zero_command(tmp_path):
     assert dev.read_bytes() == frame * 2
 
 
-def test_toml_writer_round_trips():
+def test_rendered_toml_round_trips_under_its_header():
+    from deploy.render import _toml
+
     data = {"a": 1, "b": 0.1, "c": "x\"y\\z", "d": [[1.0, 2.0], [3.0, 4.5]], "e": True,
             "t": {"k": "v", "sub": {"z": -1}}, "rows": [{"id": 1}, {"id": 2, "p": [0.1, 0.2]}],
             "inline": [{"x": 1}], "key with space": 2}
-    assert tomllib.loads(tomlw.dumps(data, header="h\nline 2")) == data
+    text = _toml(data, header="h\nline 2 from /tmp/in\x01v\x7f.toml")
+    assert text.startswith("# h\n# line 2 from /tmp/in\\x01v\\x7f.toml\n")
+    assert tomllib.loads(text) == data

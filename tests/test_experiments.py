@@ -6,6 +6,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from tomli_w import dumps
 
 from simworld.cli import main
 from simworld.experiments.criteria import judge
@@ -24,7 +25,6 @@ from simworld.experiments.suite import (
 )
 from swarm.mission.faults import HostileOptions
 from swarm.mission.scenario import parse_scenario
-from swarm.tomlw import dumps
 
 
 def _suite(**over):
@@ -180,13 +180,6 @@ def test_seed_index_offsets_the_scenario_seed():
     suite = _suite(seeds=3)
     run = [r for r in expand(suite) if r.seed_index == 2][0]
     assert scenario_table(suite, run)["seed"] == 4 + 2
-
-
-def test_toml_writer_round_trips():
-    data = {"a": 1, "b": 0.25, "c": "x\"y", "d": [1.0, 2.5], "e": True,
-            "t": {"u": [[0.0, 1.0]], "sub": {"k": "v"}},
-            "arr": [{"id": 1, "p": [1, 2]}, {"id": 2, "p": [3, 4]}]}
-    assert tomllib.loads(dumps(data)) == data
 
 
 def test_reconverge_time():

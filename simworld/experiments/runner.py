@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tomli_w import dumps
 
 from simworld.experiments.criteria import COST_TOL, judge
 from simworld.experiments.suite import Run, Suite, baseline_of, expand, fault_tables
@@ -33,7 +34,6 @@ from simworld.fleet.fault_metrics import (
     true_coverage_cost,
     window_safety,
 )
-from swarm.tomlw import dumps
 
 #: The final cost is the mean of the recorded cost over this last stretch of the run (s).
 FINAL_WINDOW_S = 1.0

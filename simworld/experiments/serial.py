@@ -36,9 +36,10 @@ import threading
 import time
 from pathlib import Path
 
+from tomli_w import dumps
+
 from simworld.experiments.suite import Run, Suite
 from swarm import keys, wire
-from swarm.tomlw import dumps
 from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
 COMMAND_TIMEOUT_S = 0.5

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tomli_w import dumps
 
 from simworld.fleet import lifeline
 from simworld.outputs.report.files import clear_outputs, read_summary, write_json, write_text
@@ -41,7 +42,6 @@ from simworld.outputs.report.summary import summary_gaps
 from swarm import keys, wire
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
-from swarm.tomlw import dumps
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
 log = logging.getLogger(__name__)
