@@ -1,4 +1,5 @@
-"""Command line entry point of ``bridge``: the Kobuki serial backend, the ROS 2 backend, the
+"""Command line entry point of ``swarm-bridge`` (also ``python -m bridge``; not ``bridge``, which
+iproute2 installs in /usr/sbin): the Kobuki serial backend, the ROS 2 backend, the
 Kobuki emulator and a stand-in ROS 2 base."""
 
 from __future__ import annotations
@@ -8,12 +9,24 @@ import logging
 import sys
 import threading
 
+EXAMPLES = """examples:
+  swarm-bridge kobuki --robot 3 --config bridge.toml   # a Kobuki base on /dev/kobuki
+  swarm-bridge ros2 --robot 3 --config bridge.toml     # through kobuki_ros (pip install .[ros2])
+  swarm-bridge kobuki-emulator --link /tmp/kobuki0     # a fake Kobuki on a pty, to try it out
+  swarm-bridge fleet turtlebot-2 --duration 30         # a scenario's fleet on emulated Kobukis
+
+(The command is swarm-bridge, or python -m bridge: `bridge` is iproute2's.) docs/bridge.md."""
+
 
 def build_parser() -> argparse.ArgumentParser:
-    """Parser of the ``bridge`` command and its subcommands."""
+    """Parser of the ``swarm-bridge`` command and its subcommands."""
+    from swarm.version import version_text
+
     parser = argparse.ArgumentParser(
-        prog="bridge", description="Drive layer on the robot: connects an agent to a Kobuki base "
-        "over serial, or to a ROS 2 base driver (kobuki_ros) through rclpy.")
+        prog="swarm-bridge", description="Drive layer on the robot: connects an agent to a Kobuki base "
+        "over serial, or to a ROS 2 base driver (kobuki_ros) through rclpy.",
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
+    parser.add_argument("--version", action="version", version=version_text("swarm-bridge"))
     sub = parser.add_subparsers(dest="command")
     k = sub.add_parser("kobuki", help="drive a Kobuki base over USB serial for robot N")
     k.add_argument("--robot", type=int, required=True, help="robot number N")
@@ -62,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--duration", type=float, default=None, help="stop after S s (default never)")
 
     fl = sub.add_parser("fleet", help="a whole fleet on this machine: per robot an emulated "
-                        "Kobuki, a bridge kobuki and a swarm agent process")
+                        "Kobuki, a swarm-bridge kobuki and a swarm agent process")
     fl.add_argument("scenario", nargs="?", default="turtlebot-2",
                     help="bundled scenario name or TOML path (default turtlebot-2)")
     fl.add_argument("--duration", type=float, default=None,
@@ -123,12 +136,12 @@ def _kobuki(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config, overrides)
     except (OSError, ValueError) as exc:
-        print(f"bridge kobuki: bad settings: {exc}", file=sys.stderr)
+        print(f"swarm-bridge kobuki: bad settings: {exc}", file=sys.stderr)
         return 2
     try:
         link = open_link(args)
     except LinkUnavailable as exc:
-        print(f"bridge kobuki: {exc}", file=sys.stderr)
+        print(f"swarm-bridge kobuki: {exc}", file=sys.stderr)
         return 2
     return run_backend(link, config)
 
@@ -146,18 +159,18 @@ def _ros2(args: argparse.Namespace) -> int:
     try:
         config = load_ros2_config(args.config, overrides)
     except (OSError, ValueError) as exc:
-        print(f"bridge ros2: bad settings: {exc}", file=sys.stderr)
+        print(f"swarm-bridge ros2: bad settings: {exc}", file=sys.stderr)
         return 2
     ok, why = rclpy_available()
     if not ok:
-        print(f"bridge ros2: {why}", file=sys.stderr)
+        print(f"swarm-bridge ros2: {why}", file=sys.stderr)
         return 2
     from .ros2.backend import run_ros2_backend
 
     try:
         link = open_link(args)
     except LinkUnavailable as exc:
-        print(f"bridge ros2: {exc}", file=sys.stderr)
+        print(f"swarm-bridge ros2: {exc}", file=sys.stderr)
         return 2
     return run_ros2_backend(link, config, domain_id=args.domain_id)
 
@@ -168,7 +181,7 @@ def _fake_base(args: argparse.Namespace) -> int:
 
     ok, why = rclpy_available()
     if not ok:
-        print(f"bridge ros2-fake-base: {why}", file=sys.stderr)
+        print(f"swarm-bridge ros2-fake-base: {why}", file=sys.stderr)
         return 2
     from .ros2.fake_base import FakeBase
 
@@ -200,7 +213,7 @@ def _fleet(args: argparse.Namespace) -> int:
         return run_fleet(args.scenario, Path(args.out), args.duration, args.status_s,
                          args.fleet, stop, printer=lambda line: print(line, flush=True))
     except (OSError, ValueError) as exc:
-        print(f"bridge fleet: {exc}", file=sys.stderr)
+        print(f"swarm-bridge fleet: {exc}", file=sys.stderr)
         return 2
 
 
@@ -233,14 +246,14 @@ def _emulator(args: argparse.Namespace) -> int:
         emu = KobukiEmulator(args.link, faults=faults, time_scale=args.time_scale,
                              seed=args.seed)
     except ValueError as exc:
-        print(f"bridge kobuki-emulator: {exc}", file=sys.stderr)
+        print(f"swarm-bridge kobuki-emulator: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
     install_stop_signals(stop)
     try:
         emu.start()
     except OSError as exc:
-        print(f"bridge kobuki-emulator: cannot create the device: {exc}", file=sys.stderr)
+        print(f"swarm-bridge kobuki-emulator: cannot create the device: {exc}", file=sys.stderr)
         return 1
     recorder = None
     if args.record:

@@ -1,4 +1,4 @@
-"""Settings of ``bridge``: defaults, a TOML file (``--config``), command-line overrides.
+"""Settings of ``swarm-bridge``: defaults, a TOML file (``--config``), command-line overrides.
 
 The file (as ``deploy render`` writes it) holds the robot's identity and Zenoh settings at the
 top, and each backend's settings in its own table::
@@ -10,7 +10,7 @@ top, and each backend's settings in its own table::
     [zenoh]                      # parsed exactly like the agent's [zenoh] (swarm/config.py)
     config_file = "zenoh-bridge.json5"   # or listen / connect / mode / multicast / lease_ms
 
-    [kobuki]                     # bridge kobuki
+    [kobuki]                     # swarm-bridge kobuki
     device = "/dev/kobuki"
     command_timeout_s = 0.5      # watchdog (s)
     max_v = 0.7                  # m/s
@@ -32,7 +32,7 @@ top, and each backend's settings in its own table::
     stall_timeout_s = 0.1
     reconnect_interval_s = 1.0
 
-    [ros2]                       # bridge ros2: the same drive keys (command_timeout_s, max_v,
+    [ros2]                       # swarm-bridge ros2: the same drive keys (command_timeout_s, max_v,
     namespace = "tb5"            # max_omega, accel_limit and its limits, r0, drift_per_m,
     command_topic = "commands/velocity"  # r_max, initial_pose), and its own below
     odom_topic = "odom"
@@ -41,7 +41,7 @@ top, and each backend's settings in its own table::
 
 The drive keys fill the backend-independent ``CoreConfig`` (``bridge.core``); the Kobuki-only
 ``heading`` and ``firmware_major`` fill ``KobukiSettings`` (``bridge.kobuki.settings``), which
-only ``bridge kobuki`` has. Flat drive keys at the top level (the older layout) are still read,
+only ``swarm-bridge kobuki`` has. Flat drive keys at the top level (the older layout) are still read,
 under the backend's table.
 Unknown keys and wrong types are ``BridgeConfigError`` (:mod:`swarm.validation`, a ValueError)
 naming the key and the file.
@@ -92,7 +92,7 @@ class Identity:
 
 @dataclass
 class Ros2Config:
-    """Everything ``bridge ros2`` needs besides the link."""
+    """Everything ``swarm-bridge ros2`` needs besides the link."""
 
     core: CoreConfig = field(default_factory=CoreConfig)
     namespace: str = ""
@@ -105,7 +105,7 @@ class Ros2Config:
 
 @dataclass
 class BridgeConfig:
-    """Everything ``bridge kobuki`` needs besides the link."""
+    """Everything ``swarm-bridge kobuki`` needs besides the link."""
 
     device: str = "/dev/kobuki"
     core: CoreConfig = field(default_factory=CoreConfig)
@@ -200,7 +200,7 @@ _ROS2_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
 
 @errors_as(BridgeConfigError)
 def apply_ros2_settings(cfg: Ros2Config, values: dict) -> Ros2Config:
-    """Apply flat ``key: value`` settings of ``bridge ros2`` to ``cfg`` (in place; returns it); a
+    """Apply flat ``key: value`` settings of ``swarm-bridge ros2`` to ``cfg`` (in place; returns it); a
     BridgeConfigError names the key."""
     values = {k: v for k, v in values.items() if v is not None}
     check_keys(values, "", optional={*_ROS2_KEYS, *_ROS2_DRIVE_KEYS})
@@ -248,14 +248,14 @@ def _load(cfg, apply, backend: str, path: str | Path | None, overrides: dict | N
 
 
 def load_config(path: str | Path | None, overrides: dict | None = None) -> BridgeConfig:
-    """``bridge kobuki``: defaults, then the file at ``path`` (if any; its ``[kobuki]`` table
+    """``swarm-bridge kobuki``: defaults, then the file at ``path`` (if any; its ``[kobuki]`` table
     and flat top-level keys), then ``overrides`` (None = unset)."""
     return _load(BridgeConfig(core=CoreConfig(limiter=LimiterConfig())), apply_settings,
                  "kobuki", path, overrides)
 
 
 def load_ros2_config(path: str | Path | None, overrides: dict | None = None) -> Ros2Config:
-    """``bridge ros2``: defaults, then the file's ``[ros2]`` table (and flat top-level keys),
+    """``swarm-bridge ros2``: defaults, then the file's ``[ros2]`` table (and flat top-level keys),
     then ``overrides`` (None = unset)."""
     return _load(Ros2Config(core=CoreConfig(limiter=LimiterConfig())), apply_ros2_settings,
                  "ros2", path, overrides)

@@ -1,7 +1,7 @@
-"""``bridge fleet``: a whole fleet on one machine, with bridges on emulated Kobukis, not simworld.
+"""``swarm-bridge fleet``: a whole fleet on one machine, with bridges on emulated Kobukis, not simworld.
 
 For every robot of the scenario: a ``KobukiEmulator`` on a pty (in this process), a
-``bridge kobuki`` process on it and a ``swarm agent`` process, all peers on loopback with
+``swarm-bridge kobuki`` process on it and a ``swarm agent`` process, all peers on loopback with
 multicast off. The agents form a full mesh; each bridge connects to its own agent. The bridge
 frame of each robot starts at the scenario's initial pose, so the agents see their workspace
 poses. The emulated bases execute the commands exactly (gain 1: the scenario's actuation gains
@@ -107,7 +107,7 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
         for m in members:
             m.agent = popen([sys.executable, "-m", "swarm.cli", "agent", "--config",
                              str(out / f"agent-{m.rid}.toml")], f"agent-{m.rid}")
-        printer(f"bridge fleet: {len(members)} robots of {sc.name} on emulated Kobukis, "
+        printer(f"swarm-bridge fleet: {len(members)} robots of {sc.name} on emulated Kobukis, "
                 f"fleet {fleet!r}; logs and configs in {out}")
         t0 = time.monotonic()
         t_up = None  # when every base drove for the first time: --duration counts from then
@@ -129,7 +129,7 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
             if duration_s is not None and (now - (t_up if t_up is not None else t0)
                                            >= (duration_s if t_up is not None else STARTUP_S)):
                 if t_up is None:
-                    printer(f"bridge fleet: not every robot drove within {STARTUP_S:.0f} s")
+                    printer(f"swarm-bridge fleet: not every robot drove within {STARTUP_S:.0f} s")
                 break
     finally:
         codes = {}
@@ -157,5 +157,5 @@ def run_fleet(scenario: str, out: Path, duration_s: float | None = None, status_
         last = m.emulator.base_controls()
         printer(f"robot {m.rid}: final x={x:.3f} y={y:.3f} theta={th:+.3f}; last BaseControl "
                 f"speed {last[-1][1] if last else '-'} mm/s")
-    printer("bridge fleet: stopped" + (f"; non-zero exits: {bad}" if bad else ", all exited 0"))
+    printer("swarm-bridge fleet: stopped" + (f"; non-zero exits: {bad}" if bad else ", all exited 0"))
     return 0 if not bad else 1

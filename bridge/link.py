@@ -1,6 +1,6 @@
 """The bridge's side of the agent link: a small interface and an in-memory implementation.
 
-A backend (``bridge kobuki``, ``bridge ros2``) talks to its agent only through a
+A backend (``swarm-bridge kobuki``, ``swarm-bridge ros2``) talks to its agent only through a
 ``DriveLink``. Contract, all times on this process's ``time.monotonic()`` clock (s):
 
 - ``latest_command() -> AgentCommand | None``: the newest velocity command (v m/s, omega rad/s,

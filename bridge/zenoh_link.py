@@ -21,7 +21,7 @@ control thread (``wait_for_command``, ``latest_command``, ``agent_alive``, ``tak
 feedback thread (``publish_pose``, ``publish_event``) and the link's own status thread. Every
 publisher drops instead of blocking when the network is congested.
 
-``open_link(args)`` builds and opens the link of a ``bridge`` process from its config file
+``open_link(args)`` builds and opens the link of a ``swarm-bridge`` process from its config file
 (``bridge.config.load_identity``); ``LinkUnavailable`` says why it cannot.
 """
 
@@ -279,7 +279,7 @@ class LinkUnavailable(RuntimeError):
 
 
 def open_link(args: argparse.Namespace) -> ZenohLink:
-    """The Zenoh link of a ``bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
+    """The Zenoh link of a ``swarm-bridge`` process, opened: fleet, robot and ``[zenoh]`` from the
     file ``args.config`` (``args.robot`` and ``args.fleet``, where given, override the file).
     Raises LinkUnavailable with the reason when the settings are wrong or no session opens."""
     try:

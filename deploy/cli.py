@@ -27,11 +27,25 @@ def _ids(text: str | None) -> list[int] | None:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--robots: {text!r} is not a list of ids like 1,2,5") from None
 
+EXAMPLES = """examples:
+  deploy check deploy/examples/inventory.toml               # validate a fleet inventory
+  deploy check --laptop --device /dev/kobuki                # this laptop's prerequisites
+  deploy render deploy/examples/inventory.toml --out out/bundles
+  deploy push deploy/examples/inventory.toml --bundles out/bundles --dry-run
+  deploy stop deploy/examples/inventory.toml                # every robot stops now
+
+docs/deploy.md walks through it."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``deploy`` command and its subcommands."""
+    from swarm.version import version_text
+
     p = argparse.ArgumentParser(prog="deploy", description="Deployment to robot laptops: "
-                                "inventory, per-robot bundles, certificates, push, status, stop.")
+                                "inventory, per-robot bundles, certificates, push, status, stop.",
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=EXAMPLES)
+    p.add_argument("--version", action="version", version=version_text("deploy"))
     sub = p.add_subparsers(dest="command")
 
     c = sub.add_parser("check", help="validate an inventory and print the fleet, or check a "

@@ -18,7 +18,7 @@ Schema (keys not listed are rejected):
   ``bridge_port`` (7448), ``multicast`` (true), ``multicast_address`` ("224.0.0.224:7446"),
   ``lease_ms`` (2000), ``open_timeout_ms`` (3000);
 - ``[install]`` (optional): ``user`` (service user, "turtlebot"), ``config_dir``
-  ("/etc/swarm"), ``bin_dir`` (where ``swarm`` and ``bridge`` are installed,
+  ("/etc/swarm"), ``bin_dir`` (where ``swarm`` and ``swarm-bridge`` are installed,
   "/opt/swarm/venv/bin"), ``stage_dir`` (where push copies a bundle before installing it;
   ".swarm-bundle", relative to the ssh user's home);
 - ``[[routers]]`` (optional): ``name``, ``host`` (ssh target), ``address`` (what the robots

@@ -255,7 +255,7 @@ def bridge_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, use
     if robot.backend == "kobuki":
         dev = device_unit(robot.device)
         deps = f"BindsTo={dev}\nAfter=network-online.target {dev}\n"
-        run = (f"ExecStart={bin_dir}/bridge kobuki --robot {robot.id} --device {robot.device} "
+        run = (f"ExecStart={bin_dir}/swarm-bridge kobuki --robot {robot.id} --device {robot.device} "
                f"--config {config_dir}/bridge.toml\n"
                "# However the bridge ended (clean stop, crash, kill), command the base to stop.\n"
                f"ExecStopPost=-{bin_dir}/deploy kobuki-stop --device {robot.device}\n"
@@ -263,7 +263,7 @@ def bridge_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, use
         why = "the base's serial device going away (BindsTo) stops the bridge"
     else:
         deps = "After=network-online.target\n"
-        run = (f"ExecStart={bin_dir}/bridge ros2 --robot {robot.id} "
+        run = (f"ExecStart={bin_dir}/swarm-bridge ros2 --robot {robot.id} "
                f"--config {config_dir}/bridge.toml\n")
         why = "ROS 2 backend"
     return f"""# swarm drive bridge of robot {robot.id}, fleet {inv.fleet} ({why}).
@@ -457,7 +457,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         _write(tmp, "install.sh", _install_script(
             f"the swarm bundle of robot {robot.id} (fleet {inv.fleet})", config_dir, user, bin_dir,
             configs, tls_pub, tls_priv, [BRIDGE_UNIT, AGENT_UNIT], udev,
-            ["swarm", "bridge", "deploy"]), b.files, 0o755)
+            ["swarm", "swarm-bridge", "deploy"]), b.files, 0o755)
         _check_agent(agent, tmp, robot)
         _write(tmp, "bundle.json", json.dumps({
             "kind": "robot", "fleet": inv.fleet, "robot": robot.id, "host": robot.host,

@@ -13,8 +13,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from swarm.estimation.registry import ESTIMATOR_NAMES
-
 
 class _Parser(argparse.ArgumentParser):
     """ArgumentParser whose errors are one line (no usage dump), exit status 2."""
@@ -23,20 +21,42 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+EXAMPLES = """examples:
+  simworld run paper-15                     # the paper's 15 robots, lockstep (outputs in out/)
+  simworld run turtlebot-2 --duration 10    # a short run of another bundled scenario
+  simworld compare paper-15                 # hnn and base estimators on the same seed
+  simworld fleet paper-15 --duration 30     # one OS process per robot over Zenoh
+  simworld summary out/paper-15             # print a run's summary
+
+bundled scenarios: {bundled}
+The first run compiles the numeric kernels (a minute or more, once; a progress line says so)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``simworld`` command and its subcommands."""
+    from swarm.estimation.registry import ESTIMATOR_NAMES  # imports numba: after announce_cold
+    from swarm.mission.scenario import bundled_scenarios
+    from swarm.version import version_text
+
+    bundled = ", ".join(bundled_scenarios())
+    raw = argparse.RawDescriptionHelpFormatter
     parser = _Parser(prog="simworld", description="Simulated world: deterministic lockstep "
-                     "fleet simulation and its outputs (summary, time series, figures, MCAP).")
+                     "fleet simulation and its outputs (summary, time series, figures, MCAP).",
+                     formatter_class=raw, epilog=EXAMPLES.format(bundled=bundled))
+    parser.add_argument("--version", action="version", version=version_text("simworld"))
     sub = parser.add_subparsers(dest="command")
-    run = sub.add_parser("run", help="simulate a scenario and write its outputs")
-    run.add_argument("scenario", help="bundled scenario name (e.g. paper-15) or a .toml path")
+    run = sub.add_parser("run", help="simulate a scenario and write its outputs",
+                         formatter_class=raw, epilog="example: simworld run paper-15 "
+                         "--duration 20   # 20 s simulated, outputs in out/paper-15")
+    run.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
     run.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES,
                      help="gain estimator (default hnn)")
     run.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/<scenario name>)")
     _common(run)
-    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side")
-    cmp_.add_argument("scenario", help="bundled scenario name or a .toml path")
+    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side",
+                          formatter_class=raw, epilog="example: simworld compare paper-15")
+    cmp_.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
     cmp_.add_argument("--out", type=Path, default=None,
                       help="output folder (default out/compare-<scenario name>)")
     _common(cmp_)
@@ -73,8 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write summary, time series, figures and MCAP here when stopped")
     srv.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
     flt = sub.add_parser("fleet", help="run a scenario as one OS process per robot plus the "
-                         "world, over Zenoh on loopback, with its faults")
-    flt.add_argument("scenario", help="bundled scenario name or a .toml path")
+                         "world, over Zenoh on loopback, with its faults", formatter_class=raw,
+                         epilog="example: simworld fleet paper-15 --duration 30 --view")
+    flt.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
     flt.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES)
     flt.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/fleet-<scenario name>)")
@@ -302,8 +323,23 @@ def print_fleet_summary(s: dict, out) -> None:
         print(f"replay: {mcap} (open in Foxglove)")
 
 
+_COMPILING = ("run", "compare", "report", "fleet")  # the subcommands that compile kernels
+
+
+def announce_cold(words: list[str]) -> bool:
+    """Before the kernels are imported (seconds on a loaded machine): on a first run, say that
+    they compile now. True if it said so."""
+    if not words or words[0] not in _COMPILING or {"--quiet", "-h", "--help"} & set(words):
+        return False
+    from swarm.compile_progress import announce_if_cold
+    from swarm.kernels import numba_cache_dir
+
+    return announce_if_cold(f"simworld {words[0]}", numba_cache_dir())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the chosen subcommand; print the help when there is none."""
+    announced = announce_cold(sys.argv[1:] if argv is None else list(argv))
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -313,6 +349,12 @@ def main(argv: list[str] | None = None) -> int:
 
     progress = not getattr(args, "quiet", True)
     prog = f"simworld {args.command}"
+    compiling = None
+    if progress and args.command in _COMPILING:
+        from swarm.compile_progress import start_progress
+        from swarm.kernels import numba_cache_dir
+
+        compiling = start_progress(prog, numba_cache_dir(), announce=not announced)
     try:
         if args.command == "run":
             sc = runs.load(args.scenario)
@@ -360,6 +402,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if compiling is not None:
+            compiling.stop()
     return 0
 
 

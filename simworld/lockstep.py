@@ -19,6 +19,7 @@ import numpy as np
 from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationNoise
 from swarm.agent import Agent, NeighbourArrays
+from swarm.compile_progress import compile_seconds
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
@@ -58,7 +59,8 @@ class Recording:
     cost: np.ndarray
     commands: np.ndarray
     workspace_mass: float
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # the run's wall-clock time without compile_time_s (s)
+    compile_time_s: float = 0.0  # numba compiling kernels during the run (s; 0 when cached)
     cells: list = field(default_factory=list)
     frames: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
@@ -107,7 +109,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     frame_stride = max(1, int(round(frame_every_s / dt))) if frame_every_s > 0 else 0
     counts = {"empty_cell": 0, "fallback": 0, "site_outside_cell": 0, "guarded": 0,
               "saturated": 0}
-    start = time.perf_counter()
+    start, compiled0 = time.perf_counter(), compile_seconds()
     # What the agents publish: weight and delta (eq. 30) from their states, then from each
     # step's results (the same values, as the new states hold them).
     published_w = [s.weight.w for s in states]
@@ -170,6 +172,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         world.step(np.array(commands), dt)
         loc.advance(dt)
         twist = world.executed.copy()
-    rec.wall_time_s = time.perf_counter() - start
+    rec.compile_time_s = compile_seconds() - compiled0
+    rec.wall_time_s = max(0.0, time.perf_counter() - start - rec.compile_time_s)
     rec.diagnostics = counts
     return rec

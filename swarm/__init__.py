@@ -5,7 +5,7 @@ modules, tests/test_package_faces.py keeps the list whole).
 """
 
 __all__ = [
-    "agent", "angles", "arrays", "cli", "config", "control", "estimation", "geometry",
+    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation", "geometry",
     "impairment", "kernels", "keys", "mission", "neighbours", "node", "plausibility", "ratelog",
-    "runtime", "transport", "validation", "viz", "weights", "wire",
+    "runtime", "transport", "validation", "version", "viz", "weights", "wire",
 ]

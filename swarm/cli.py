@@ -9,18 +9,35 @@ from pathlib import Path
 
 import numpy as np
 
+EXAMPLES = """examples:
+  swarm demo                          # paper-15 as 15 agent processes over Zenoh (about 2 min)
+  swarm demo --lockstep               # the same in one deterministic process, faster
+  swarm demo --scenario turtlebot-2 --duration 20
+  swarm cells --agents 15             # draw the GPVD cells of a random fleet
+  swarm agent --config agent.toml     # one robot's agent (docs/protocol.md)
+
+bundled scenarios: {bundled}
+The first run compiles the numeric kernels (a minute or more, once; a progress line says so)."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``swarm`` command and its subcommands."""
+    from swarm.mission.scenario import bundled_scenarios
+    from swarm.version import version_text
+
+    bundled = ", ".join(bundled_scenarios())
     parser = argparse.ArgumentParser(
         prog="swarm", description="Decentralised coverage agent: guaranteed power Voronoi cells, "
-        "Hopfield-network gain estimation, point-offset control.")
+        "Hopfield-network gain estimation, point-offset control.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EXAMPLES.format(bundled=bundled))
+    parser.add_argument("--version", action="version", version=version_text("swarm"))
     sub = parser.add_subparsers(dest="command")
     demo = sub.add_parser("demo", help="run the paper's 15-robot fleet as one process per "
                           "robot over Zenoh on loopback, and write its summary, figures and "
                           "replay")
     demo.add_argument("--scenario", default="paper-15",
-                      help="bundled scenario name or TOML path (default paper-15)")
+                      help=f"bundled scenario name ({bundled}) or TOML path (default paper-15)")
     demo.add_argument("--estimator", default="hnn", help="hnn (default), base or explicit")
     demo.add_argument("--duration", type=float, default=None,
                       help="simulated seconds (default: the scenario's)")
@@ -39,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "serves a Foxglove WebSocket and can write PNG frames (docs/fleet.md)")
     view.add_argument("--fleet", required=True, help="fleet name (key namespace)")
     view.add_argument("--scenario", required=True,
-                      help="the fleet's scenario, bundled name or TOML path (for the workspace)")
+                      help=f"the fleet's scenario, bundled name ({bundled}) or TOML path (for the "
+                      "workspace)")
     view.add_argument("--connect", action="append", default=[],
                       help="Zenoh endpoint of a fleet process (repeatable), e.g. "
                       "tcp/127.0.0.1:7500")
@@ -79,7 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "demo":
         return _demo(args)
     if args.command == "cells":
-        return _cells(args)
+        from swarm.compile_progress import start_progress
+        from swarm.kernels import numba_cache_dir
+
+        compiling = start_progress("swarm cells", numba_cache_dir())
+        try:
+            return _cells(args)
+        finally:
+            compiling.stop()
     if args.command == "agent":
         return _agent(args)
     if args.command == "view":

@@ -376,9 +376,12 @@ def _jit(cache: bool = True) -> Any:
         import numba
         from numba import njit as numba_njit
 
+        from swarm import compile_progress
+
         config: Any = numba.config  # its settings are made at run time
         if not config.CACHE_DIR:
             config.CACHE_DIR = str(numba_cache_dir())
+        compile_progress.install()  # counts compile seconds, feeds the commands' progress line
         _numba_njit = numba_njit
     return _numba_njit(cache=cache)
 
@@ -542,8 +545,11 @@ def start_build() -> subprocess.Popen[bytes]:
 
 def finish_build(proc: subprocess.Popen[bytes], timeout_s: float = _BUILD_TIMEOUT_S) -> Path | None:
     """Wait for a build started by ``start_build``; its path, or None (logged) if it failed."""
+    from swarm.compile_progress import activity
+
     try:
-        proc.wait(timeout_s)
+        with activity("building the ahead-of-time kernels with the C compiler (about a minute)"):
+            proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
@@ -638,8 +644,14 @@ def main(argv: list[str] | None = None) -> int:
         path = build_path()
         print(f"key {build_key()}\npath {path}\nbuilt {path.exists()}")
         return 0
+    from swarm.compile_progress import activity, start_progress
+
+    line = start_progress("swarm.kernels")
     try:
-        print(build(force=args.force))
+        with activity(f"building the ahead-of-time kernels into {cache_dir()}"):
+            path = build(force=args.force)
+        line.stop()
+        print(path)
     except Exception as exc:
         log.error("ahead-of-time kernel build failed: %s: %s", type(exc).__name__, exc)
         return 1

@@ -77,7 +77,7 @@ class InventoryError(ConfigError):
 
 
 class BridgeConfigError(ConfigError):
-    """Broken bridge settings (``bridge --config``, ``bridge.config``)."""
+    """Broken bridge settings (``swarm-bridge --config``, ``bridge.config``)."""
 
 
 def fail(key: str, reason: str) -> NoReturn:

@@ -230,7 +230,7 @@ def test_the_kobuki_only_settings_are_read_into_kobuki_settings(tmp_path):
     p.write_text('[kobuki]\nheading = "encoders"\nfirmware_major = 2\n')
     cfg = load_config(p)
     assert cfg.kobuki == KobukiSettings(heading="encoders", firmware_major=2)
-    assert load_config(p, {"heading": "gyro"}).kobuki.heading == "gyro"  # bridge kobuki --heading
+    assert load_config(p, {"heading": "gyro"}).kobuki.heading == "gyro"  # swarm-bridge kobuki --heading
     assert not hasattr(cfg.core, "heading") and not hasattr(cfg.core, "firmware_major")
     for bad, key in (('heading = "compass"', "heading"), ("heading = 1", "heading"),
                      ('firmware_major = "1"', "firmware_major")):

@@ -1,5 +1,5 @@
-"""End to end with real processes on loopback: ``bridge kobuki-emulator`` on a pty,
-``bridge kobuki --device <pty>`` and a real ``swarm agent`` (scenario turtlebot-2, robot 1),
+"""End to end with real processes on loopback: ``swarm-bridge kobuki-emulator`` on a pty,
+``swarm-bridge kobuki --device <pty>`` and a real ``swarm agent`` (scenario turtlebot-2, robot 1),
 plus a monitor session in the test.
 
 The robot drives in the emulator (the agent's commands reach the serial port, poses flow back);
@@ -201,7 +201,7 @@ def test_agent_bridge_and_emulator_processes(tmp_path):
 
 @pytest.mark.slow
 def test_bridge_fleet_command_drives_every_robot_and_stops_cleanly(tmp_path):
-    """``bridge fleet turtlebot-2``: two emulated Kobukis, two bridges, two agents (slow: the
+    """``swarm-bridge fleet turtlebot-2``: two emulated Kobukis, two bridges, two agents (slow: the
     four processes start in parallel; run with -m slow)."""
     from bridge.fleet import run_fleet
 

@@ -1,5 +1,5 @@
 """The ROS 2 backend against a real rclpy node standing in for kobuki_ros (``FakeBase``: Twist
-on ``commands/velocity`` in, Odometry on ``odom`` out), in process and as a ``bridge ros2``
+on ``commands/velocity`` in, Odometry on ``odom`` out), in process and as a ``swarm-bridge ros2``
 process over Zenoh.
 
 DDS discovery is kept on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: Fast DDS then
@@ -209,7 +209,7 @@ def test_a_control_loop_that_cannot_run_ends_the_bridge_with_exit_code_3(request
 
 
 def test_bridge_ros2_process_over_zenoh(tmp_path):
-    """``bridge ros2`` as a process: a Zenoh peer plays the agent, the FakeBase the robot."""
+    """``swarm-bridge ros2`` as a process: a Zenoh peer plays the agent, the FakeBase the robot."""
     from bridge.ros2.fake_base import FakeBase
     from swarm import keys, wire
     from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports

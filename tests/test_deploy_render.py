@@ -318,12 +318,12 @@ def test_units_and_install_script(example):
     assert "After=network-online.target swarm-bridge.service" in agent
     assert "Restart=on-failure" in agent and "User=turtlebot" in agent
     bridge = (res.bundles[0].path / "systemd" / "swarm-bridge.service").read_text()
-    assert ("ExecStart=/opt/swarm/venv/bin/bridge kobuki --robot 1 --device /dev/kobuki "
+    assert ("ExecStart=/opt/swarm/venv/bin/swarm-bridge kobuki --robot 1 --device /dev/kobuki "
             "--config /etc/swarm/bridge.toml") in bridge
     assert "ExecStopPost=-/opt/swarm/venv/bin/deploy kobuki-stop --device /dev/kobuki" in bridge
     assert "BindsTo=dev-kobuki.device" in bridge
     ros = (res.bundles[4].path / "systemd" / "swarm-bridge.service").read_text()
-    assert "bridge ros2 --robot 5 --config /etc/swarm/bridge.toml" in ros
+    assert "swarm-bridge ros2 --robot 5 --config /etc/swarm/bridge.toml" in ros
     assert "BindsTo" not in ros and "udev" not in (res.bundles[4].path / "install.sh").read_text()
     rule = (res.bundles[0].path / "udev" / "60-kobuki.rules").read_text()
     assert 'SYMLINK+="kobuki"' in rule and 'ATTR{device/latency_timer}="1"' in rule
@@ -337,9 +337,15 @@ def test_units_and_install_script(example):
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
 def test_units_pass_systemd_analyze(tmp_path):
-    """The units verify with systemd's own checker (binaries pointed at this environment)."""
-    data = _inv(install={"bin_dir": str(Path(sys.executable).parent), "user": "root",
-                         "config_dir": str(tmp_path)})
+    """The units verify with systemd's own checker (binaries pointed at this environment's: an
+    install of the package made before the console script's rename has ``bridge``, not
+    ``swarm-bridge``)."""
+    env_bin, bin_dir = Path(sys.executable).parent, tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, fallback in (("swarm", "swarm"), ("deploy", "deploy"), ("swarm-bridge", "bridge")):
+        target = env_bin / name if (env_bin / name).exists() else env_bin / fallback
+        (bin_dir / name).symlink_to(target)
+    data = _inv(install={"bin_dir": str(bin_dir), "user": "root", "config_dir": str(tmp_path)})
     data["robots"][0]["device"] = "/dev/null"
     res = render(parse_inventory(data, tmp_path), tmp_path / "out", tmp_path / "certs")
     units = [str(b.path / "systemd" / u) for b in res.bundles

@@ -5,7 +5,7 @@ major version), ``framing`` (packets and checksum), ``finder`` (resynchronising 
 ``commands`` and ``feedback`` (every sub-payload), ``kinematics`` ((v, omega) to (speed,
 radius)), ``odometry`` (diff drive with 16-bit wraparound and gyro heading), ``drive_core`` (the
 backend-independent ``bridge.core`` fed with feedback, answering in BaseControl), ``driver``
-(pyserial link with reconnect), ``backend`` (the ``bridge kobuki`` process), ``model``,
+(pyserial link with reconnect), ``backend`` (the ``swarm-bridge kobuki`` process), ``model``,
 ``faults`` and ``emulator`` (the fake base on a pty).
 """
 

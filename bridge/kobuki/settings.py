@@ -2,7 +2,7 @@
 
 ``KobukiDriveCore`` takes them beside the backend-independent ``bridge.core.CoreConfig``;
 ``bridge.config`` fills them from the ``heading`` and ``firmware_major`` keys of the
-``[kobuki]`` table (and ``bridge kobuki --heading``). The ROS 2 backend has neither.
+``[kobuki]`` table (and ``swarm-bridge kobuki --heading``). The ROS 2 backend has neither.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""The ROS 2 backend (``bridge ros2``): an existing base driver (kobuki_ros) through rclpy.
+"""The ROS 2 backend (``swarm-bridge ros2``): an existing base driver (kobuki_ros) through rclpy.
 
 ``backend.Ros2Backend`` publishes geometry_msgs/Twist on the command topic (default
 ``commands/velocity``) and consumes nav_msgs/Odometry (default ``odom``); ``fake_base.FakeBase``
-is a unicycle node standing in for kobuki_ros (``bridge ros2-fake-base``). rclpy comes from the
+is a unicycle node standing in for kobuki_ros (``swarm-bridge ros2-fake-base``). rclpy comes from the
 optional extra ``ros2`` (``pip install -e '.[ros2]'``); ``rclpy_available()`` says whether it
 imports here.
 """

@@ -24,7 +24,7 @@ Same contract as the serial backend (``bridge/core.py``):
 - supervision: the control thread is the only one that publishes the twist, so it runs under
   ``BackendBase._supervise``: if its loop raises, a zero Twist is published at once, the
   failure is logged, counted (``control_failures``) and published, and the loop restarts;
-  repeated failures (or a dead thread) end ``bridge ros2`` with exit code 3
+  repeated failures (or a dead thread) end ``swarm-bridge ros2`` with exit code 3
   (``bridge.backend``).
 """
 

@@ -1,5 +1,5 @@
 """A stand-in for kobuki_ros: an rclpy node that drives a unicycle from geometry_msgs/Twist and
-publishes nav_msgs/Odometry, for tests and for trying ``bridge ros2`` without a robot.
+publishes nav_msgs/Odometry, for tests and for trying ``swarm-bridge ros2`` without a robot.
 
 Like a base that keeps its last command, it executes the newest Twist until another arrives (no
 timeout of its own: the bridge's watchdog must do the stopping). It subscribes

@@ -335,7 +335,7 @@ def _targets(rows: list[dict], scenario: str = "") -> list[tuple[str, str, str]]
         verdict = "met" if worst_ms is not None and worst_ms <= SERIAL_LIMIT_MS else (
             "**not met**" + ("" if worst_ms is None else f", by {worst_ms - SERIAL_LIMIT_MS:.0f} ms"))
         out.append((f"robot stopped <= {SERIAL_LIMIT_MS:.0f} ms after its watchdog fires "
-                    "(Kobuki emulator, bridge kobuki)",
+                    "(Kobuki emulator, swarm-bridge kobuki)",
                     f"worst {_f(worst_ms, '{:.1f}')} ms over {len(ser)} runs", verdict))
     fleet = [r for r in ok_rows if r["fault"] != "serial_loss"]
     if fleet:
@@ -594,7 +594,7 @@ def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
         lines += ["", "### Hostile peer: what each attack changed", ""] + hostile
     ser = _serial_table(rows)
     if ser:
-        lines += ["", "### Serial device loss (Kobuki emulator, `bridge kobuki`, one agent)", ""]
+        lines += ["", "### Serial device loss (Kobuki emulator, `swarm-bridge kobuki`, one agent)", ""]
         lines += ser
     for key, title in (("curves", "Final cost against the severity"),
                        ("cost", "Cost over time"), ("regions", "Region ratios before and after"),

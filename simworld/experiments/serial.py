@@ -1,6 +1,6 @@
-"""The serial-device-loss experiment: one real agent process and one ``bridge kobuki`` process
+"""The serial-device-loss experiment: one real agent process and one ``swarm-bridge kobuki`` process
 against the Kobuki emulator (``bridge.kobuki.emulator.KobukiEmulator``, the class behind
-``bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
+``swarm-bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
 commands can be read with the emulator's own API, as tests/test_kobuki_e2e.py does).
 
 Timeline. The emulator's side (commands received, monotonic clock) is read here; the bridge's

@@ -51,7 +51,7 @@ What ``severity`` means, per kind:
 | ``duplicate_id`` | duration (s) | ``duplicate_id`` of ``robot`` |
 | ``spoof``, ``nan_state``, ``flood`` | messages per second | the injector for ``window_s`` |
 | ``hostile`` | messages per second | the hostile peer, one attack after the other |
-| ``serial_loss`` | device-loss time (s) | one agent, ``bridge kobuki`` and the Kobuki emulator (serial.py) |
+| ``serial_loss`` | device-loss time (s) | one agent, ``swarm-bridge kobuki`` and the Kobuki emulator (serial.py) |
 
 A baseline (kind ``none``: the same scenario without faults) runs for every seed; the final
 costs are relative to it. Errors are ``SuiteError`` (:mod:`swarm.validation`) naming the key

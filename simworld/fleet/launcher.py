@@ -136,6 +136,7 @@ class Fleet:
         self.progress = progress
         self.say = say or (lambda text: log.info("%s", text))
         self.view_port = view_port  # a live viewer (swarm view) on this port, or None
+        self.warm_s = 0.0  # seconds the numeric kernels took to make before the launch
         self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
         self.ids = [int(i) for i in sc.ids()]
         self.children: list[Child] = []
@@ -327,7 +328,7 @@ class Fleet:
                       "--estimator", self.estimator, "--lease-ms", str(self.lease_ms)]
         if not self.mcap:
             world_argv.append("--no-mcap")
-        warm = warm_caches(self.sc, self.estimator)
+        warm = self.warm_s = warm_caches(self.sc, self.estimator)
         self.say(f"numeric kernels ready in {warm:.1f} s; starting the world and "
                  f"{len(self.ids)} agents (logs in {self.out / 'logs'})")
         t_launch = time.monotonic()
@@ -408,6 +409,7 @@ class Fleet:
                              f"(log: {world_log})")
         summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
         summary["wall_time_s"] = summary["fleet"]["run_wall_s"]
+        summary["compile_time_s"] = round(self.warm_s, 3)  # making both kernel caches, s
         missing = [m for m in summary.get("missing", []) if m != lifeline.LAUNCHER_SECTION]
         summary["missing"] = missing
         summary["complete"] = not missing and not summary.get("cut_short")

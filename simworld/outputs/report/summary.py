@@ -15,13 +15,14 @@ from simworld.outputs.report.ratios import (
 )
 from simworld.outputs.report.settling import settling_times
 
-SUMMARY_VERSION = 1
-"""Bumped when a key of the summary changes meaning or disappears."""
+SUMMARY_VERSION = 2
+"""Bumped when a key of the summary changes meaning or disappears (2: ``wall_time_s`` without the
+kernels' compilation, which ``compile_time_s`` reports)."""
 
 SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weight_law", "seed",
                 "n_agents", "control_dt_s", "n_steps", "sim_time_s", "wall_time_s",
-                "real_time_factor", "settling_time_s", "settling_bands", "initial_cost",
-                "final_cost", "workspace_area_m2", "neutral_region_ratio",
+                "compile_time_s", "real_time_factor", "settling_time_s", "settling_bands",
+                "initial_cost", "final_cost", "workspace_area_m2", "neutral_region_ratio",
                 "robot1_ratio_over_others", "diagnostics", "agents", "complete", "cut_short",
                 "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
@@ -89,6 +90,7 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
         "n_steps": int(len(rec.t) - 1),
         "sim_time_s": sim_time,
         "wall_time_s": wall,
+        "compile_time_s": float(getattr(rec, "compile_time_s", 0.0)),
         "real_time_factor": _num(sim_time / wall) if wall > 0 else None,
         "settling_time_s": {k: (None if v is None else round(float(v), 9))
                             for k, v in st.times().items()},
