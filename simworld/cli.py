@@ -326,20 +326,30 @@ def print_fleet_summary(s: dict, out) -> None:
 _COMPILING = ("run", "compare", "report", "fleet")  # the subcommands that compile kernels
 
 
-def announce_cold(words: list[str]) -> bool:
-    """Before the kernels are imported (seconds on a loaded machine): on a first run, say that
-    they compile now. True if it said so."""
+def start_compile_progress(words: list[str]):
+    """The progress line of the kernels' compilation (swarm/compile_progress.py) for a
+    subcommand that compiles them (not with --quiet), started before anything imports numpy or
+    numba (seconds on a loaded machine), so that a first run says at once what it is doing; None
+    for the other subcommands."""
     if not words or words[0] not in _COMPILING or {"--quiet", "-h", "--help"} & set(words):
-        return False
-    from swarm.compile_progress import announce_if_cold
-    from swarm.kernels import numba_cache_dir
+        return None
+    from swarm.compile_progress import start_progress
+    from swarm.kernel_cache import numba_cache_dir
 
-    return announce_if_cold(f"simworld {words[0]}", numba_cache_dir())
+    return start_progress(f"simworld {words[0]}", numba_cache_dir())
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the chosen subcommand; print the help when there is none."""
-    announced = announce_cold(sys.argv[1:] if argv is None else list(argv))
+    compiling = start_compile_progress(sys.argv[1:] if argv is None else list(argv))
+    try:
+        return _main(argv, compiling)
+    finally:
+        if compiling is not None:
+            compiling.stop()
+
+
+def _main(argv: list[str] | None, compiling) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -349,12 +359,8 @@ def main(argv: list[str] | None = None) -> int:
 
     progress = not getattr(args, "quiet", True)
     prog = f"simworld {args.command}"
-    compiling = None
-    if progress and args.command in _COMPILING:
-        from swarm.compile_progress import start_progress
-        from swarm.kernels import numba_cache_dir
-
-        compiling = start_progress(prog, numba_cache_dir(), announce=not announced)
+    if compiling is not None:
+        compiling.loaded()
     try:
         if args.command == "run":
             sc = runs.load(args.scenario)
@@ -402,9 +408,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
-    finally:
-        if compiling is not None:
-            compiling.stop()
     return 0
 
 

@@ -5,7 +5,8 @@ modules, tests/test_package_faces.py keeps the list whole).
 """
 
 __all__ = [
-    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation", "geometry",
-    "impairment", "kernels", "keys", "mission", "neighbours", "node", "plausibility", "ratelog",
-    "runtime", "transport", "validation", "version", "viz", "weights", "wire",
+    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation",
+    "geometry", "impairment", "kernel_cache", "kernels", "keys", "mission", "neighbours", "node",
+    "plausibility", "ratelog", "runtime", "transport", "validation", "version", "viz", "weights",
+    "wire",
 ]

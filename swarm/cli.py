@@ -7,8 +7,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 EXAMPLES = """examples:
   swarm demo                          # paper-15 as 15 agent processes over Zenoh (about 2 min)
   swarm demo --lockstep               # the same in one deterministic process, faster
@@ -92,15 +90,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the chosen subcommand; print the help when there is none."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    if words[:1] == ["demo"] and not {"-h", "--help"} & set(words):
+        from simworld.cli import start_compile_progress  # before the heavy imports
+
+        start_compile_progress(["run" if "--lockstep" in words else "fleet"])  # simworld stops it
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "demo":
         return _demo(args)
     if args.command == "cells":
         from swarm.compile_progress import start_progress
-        from swarm.kernels import numba_cache_dir
+        from swarm.kernel_cache import numba_cache_dir
 
         compiling = start_progress("swarm cells", numba_cache_dir())
+        compiling.loaded()
         try:
             return _cells(args)
         finally:
@@ -176,6 +180,8 @@ def _view(args) -> int:
 
 
 def _cells(args) -> int:
+    import numpy as np
+
     from swarm.geometry import Workspace, gpvd_cells, neutral_region
     from swarm.viz.cells import plot_cells
 

@@ -88,10 +88,12 @@ class _Watch:
             self._activities[key] = (label, time.monotonic())
             return key
 
-    def end_activity(self, key: int) -> None:
+    def end_activity(self, key: int, built: bool = True) -> None:
+        """``built``: the activity made something (it counts as done; loading modules does not)."""
         with self._lock:
             if self._activities.pop(key, None) is not None:
                 self._last_end = time.monotonic()
+                self._done += built
 
     def snapshot(self) -> Snapshot:
         now = time.monotonic()
@@ -171,7 +173,8 @@ def cold_cache(cache: Path) -> bool:
 class ProgressLine:
     """A daemon thread that prints on ``stream`` what is being compiled: a line as soon as a
     compilation starts (polled every ``poll_s``), one every ``every_s`` while it lasts, and one
-    when nothing has compiled for ``settle_s``. ``stop()`` ends it."""
+    when, after at least one kernel, nothing has compiled for ``settle_s``. ``stop()`` ends
+    it."""
 
     def __init__(self, prog: str, stream: TextIO | None = None, every_s: float = 5.0,
                  poll_s: float = 0.2, settle_s: float = 1.5, cache: Path | None = None) -> None:
@@ -182,12 +185,24 @@ class ProgressLine:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="compile-progress", daemon=True)
         self.lines = 0
+        self.loading: int | None = None  # the activity of a first run's imports
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
 
     def start(self) -> ProgressLine:
         self._thread.start()
         return self
 
+    def loaded(self) -> None:
+        """The command has imported what it needs: the loading activity (if any) is over."""
+        key, self.loading = self.loading, None
+        if key is not None:
+            _WATCH.end_activity(key, built=False)
+
     def stop(self) -> None:
+        self.loaded()
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(2.0)
@@ -213,24 +228,30 @@ class ProgressLine:
                 self.say(f"compiling the numeric kernels (once per install{where}): "
                          f"{s.current}, {now - burst:.0f} s")
                 next_at = now + self.every_s
-            elif burst is not None and not s.busy and (
+            elif burst is not None and not s.busy and s.done > done0 and (
                     s.last_end is None or now - s.last_end >= self.settle_s):
                 end = s.last_end if s.last_end is not None else now
                 self.say(f"numeric kernels compiled: {s.done - done0} in {end - burst:.1f} s "
                          f"({s.seconds - seconds0:.1f} s compiling); later runs skip this")
                 burst = None
             elif burst is not None and now >= next_at:  # also between two kernels of a burst
-                self.say(f"compiling the numeric kernels: {s.current or 'between kernels'} "
+                what = s.current or ("between two" if s.done > done0 else "preparing")
+                self.say(f"compiling the numeric kernels: {what} "
                          f"({s.done - done0} done, {now - burst:.0f} s)")
                 next_at = now + self.every_s
+
+
+_announced = False  # said once per process (``swarm demo`` runs ``simworld fleet`` inside)
 
 
 def announce_if_cold(prog: str, cache: Path, stream: TextIO | None = None) -> bool:
     """When numba's kernel cache ``cache`` is empty, say at once that this first run compiles
     (a command calls it first thing, before it imports the kernels, which takes seconds on a
-    loaded machine); True if it said so."""
-    if not cold_cache(cache):
-        return False
+    loaded machine); True if it said so (now or earlier in this process)."""
+    global _announced
+    if _announced or not cold_cache(cache):
+        return _announced
+    _announced = True
     try:
         print(f"{prog}: first run with the kernel cache {cache}: the numeric kernels compile now "
               "(a minute or more, once); progress follows", file=stream or sys.stderr, flush=True)
@@ -239,10 +260,20 @@ def announce_if_cold(prog: str, cache: Path, stream: TextIO | None = None) -> bo
     return True
 
 
+_running: ProgressLine | None = None  # the process's line (``swarm demo`` runs simworld's)
+
+
 def start_progress(prog: str, cache: Path | None = None, stream: TextIO | None = None,
-                   every_s: float = 5.0, announce: bool = True) -> ProgressLine:
-    """Start the progress line of a command (``prog``: its name), naming numba's kernel cache
-    ``cache``; with ``announce``, first ``announce_if_cold``."""
-    if announce and cache is not None:
-        announce_if_cold(prog, cache, stream)
-    return ProgressLine(prog, stream, every_s=every_s, cache=cache).start()
+                   every_s: float = 5.0) -> ProgressLine:
+    """Start the progress line of a command (``prog``: its name; one per process: a line already
+    running is returned), naming numba's kernel cache ``cache``. Call it first thing: when
+    ``cache`` is empty it says at once that this first run compiles, and reports the loading of
+    numba and the kernel modules as an activity until ``loaded()``."""
+    global _running
+    if _running is not None and not _running.stopped:
+        return _running
+    line = ProgressLine(prog, stream, every_s=every_s, cache=cache)
+    if cache is not None and announce_if_cold(prog, cache, stream):
+        line.loading = _WATCH.begin_activity("loading numba and the kernel modules")
+    _running = line.start()
+    return line

@@ -63,6 +63,7 @@ from typing import Annotated, Any, ParamSpec, TypeAlias, TypeVar, overload
 import numpy as np
 
 from swarm.arrays import ArrayType
+from swarm.kernel_cache import cache_dir, numba_cache_dir
 
 log = logging.getLogger("swarm.kernels")
 
@@ -191,16 +192,6 @@ def exports() -> dict[str, Export]:
 
 # ----------------------------------------------------------------------------------------------
 # Keys
-
-
-def cache_dir() -> Path:
-    """Where the builds live: ``$SWARM_KERNEL_CACHE``, else ``$XDG_CACHE_HOME`` or ``~/.cache``
-    under ``swarm-gpvd/kernels``."""
-    env = os.environ.get("SWARM_KERNEL_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "swarm-gpvd" / "kernels"
 
 
 def _version(dist: str) -> str:
@@ -360,14 +351,6 @@ def _decorate(f: Callable[P, R], cache: bool, export: bool) -> Callable[P, R]:
     k = _Kernel(name, f, impl, args)
     _registry.append(k)
     return typing.cast(Callable[P, R], k)
-
-
-def numba_cache_dir() -> Path:
-    """Where numba's JIT keeps its compiled kernels: ``numba/`` in :func:`cache_dir`. Never next
-    to the sources, which for a regular install is site-packages: files written there outlive an
-    uninstall and turn ``site-packages/swarm`` into a namespace package that shadows a later
-    editable install. ``NUMBA_CACHE_DIR`` in the environment still wins."""
-    return cache_dir() / "numba"
 
 
 def _jit(cache: bool = True) -> Any:

@@ -92,6 +92,36 @@ def test_cold_cache(tmp_path):
     assert not cp.cold_cache(tmp_path)
 
 
+def test_a_cold_cache_is_announced_once_per_process(tmp_path, monkeypatch):
+    monkeypatch.setattr(cp, "_announced", False)
+    out = io.StringIO()
+    (tmp_path / "warm").mkdir()
+    (tmp_path / "warm" / "k.nbi").write_bytes(b"")
+    assert not cp.announce_if_cold("prog", tmp_path / "warm", out) and out.getvalue() == ""
+    assert cp.announce_if_cold("prog", tmp_path / "cold", out)
+    assert cp.announce_if_cold("prog", tmp_path / "cold", out)  # swarm demo, then simworld fleet
+    assert out.getvalue().count("first run") == 1
+
+
+def test_a_first_run_reports_its_imports_and_one_line_serves_the_process(tmp_path, monkeypatch):
+    monkeypatch.setattr(cp, "_announced", False)
+    monkeypatch.setattr(cp, "_running", None)
+    out = io.StringIO()
+    line = cp.start_progress("prog", tmp_path / "empty", out, every_s=0.2)
+    try:
+        assert cp.start_progress("other", tmp_path / "empty", out) is line
+        assert _wait_for(lambda: "loading numba and the kernel modules" in out.getvalue())
+        line.loaded()
+        time.sleep(0.4)  # nothing compiled yet: no "compiled" line, the burst goes on
+        assert "compiled:" not in out.getvalue()
+        cp._WATCH.started("swarm.first_kernel")
+        cp._WATCH.ended()
+        assert _wait_for(lambda: "compiled: 1 in" in out.getvalue(), 5.0)
+    finally:
+        line.stop()
+    assert out.getvalue().splitlines()[0].startswith("prog: first run with the kernel cache")
+
+
 def test_lockstep_keeps_compilation_apart_from_wall_time(monkeypatch):
     import simworld.lockstep as lockstep
     from simworld.outputs.report.summary import build_summary
