@@ -22,6 +22,7 @@ can run where it was rendered (a trial on one machine, and the tests).
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import tempfile
 import time
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm import tomlw
+import tomli_w
 
 from .certs import CertSet, ensure_certs
 from .inventory import Inventory, InventoryError, Robot, Router
@@ -46,6 +47,17 @@ DEFAULT_WATCHDOG_S = 0.5
 #: odometry drift, and every peer would reject it as implausible (docs/protocol.md).
 DEFAULT_R_MAX_M = 1.0
 RENDERED_BY = "Rendered by `deploy render` from {src}; edit the inventory and render again."
+
+
+_COMMENT_UNSAFE = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+
+
+def _toml(data: dict[str, Any], header: str) -> str:
+    """The TOML document of ``data`` (tomli-w) under ``header`` as leading comment lines; control
+    characters, which a TOML comment may not hold, are written as ``\\xNN``."""
+    lines = [_COMMENT_UNSAFE.sub(lambda m: f"\\x{ord(m.group()):02x}", f"# {line}".rstrip())
+             for line in header.splitlines()]
+    return "\n".join(lines) + "\n\n" + tomli_w.dumps(data)
 
 
 @dataclass
@@ -243,7 +255,7 @@ def bridge_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, use
     if robot.backend == "kobuki":
         dev = device_unit(robot.device)
         deps = f"BindsTo={dev}\nAfter=network-online.target {dev}\n"
-        run = (f"ExecStart={bin_dir}/bridge kobuki --robot {robot.id} --device {robot.device} "
+        run = (f"ExecStart={bin_dir}/swarm-bridge kobuki --robot {robot.id} --device {robot.device} "
                f"--config {config_dir}/bridge.toml\n"
                "# However the bridge ended (clean stop, crash, kill), command the base to stop.\n"
                f"ExecStopPost=-{bin_dir}/deploy kobuki-stop --device {robot.device}\n"
@@ -251,7 +263,7 @@ def bridge_unit(inv: Inventory, robot: Robot, config_dir: str, bin_dir: str, use
         why = "the base's serial device going away (BindsTo) stops the bridge"
     else:
         deps = "After=network-online.target\n"
-        run = (f"ExecStart={bin_dir}/bridge ros2 --robot {robot.id} "
+        run = (f"ExecStart={bin_dir}/swarm-bridge ros2 --robot {robot.id} "
                f"--config {config_dir}/bridge.toml\n")
         why = "ROS 2 backend"
     return f"""# swarm drive bridge of robot {robot.id}, fleet {inv.fleet} ({why}).
@@ -400,7 +412,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
     if certs is not None and not (certs.folder / ".gitignore").exists():
         (certs.folder / ".gitignore").write_text("# the fleet's keys: never commit them\n*\n")
     scen, density_file = scenario_data(inv)
-    scen_text = tomlw.dumps(scen, header=f"Scenario of fleet {inv.fleet}. "
+    scen_text = _toml(scen, header=f"Scenario of fleet {inv.fleet}. "
                                          + RENDERED_BY.format(src=inv.source or "the inventory"))
     _check_scenario(scen_text, density_file)
     src = inv.source or "the inventory"
@@ -413,11 +425,11 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         tls_dir = f"{config_dir}/tls"
         b = Bundle("robot", str(robot.id), robot.host, final)
         agent = agent_data(inv, robot)
-        _write(tmp, "agent.toml", tomlw.dumps(agent, header=f"swarm agent, robot {robot.id} of "
+        _write(tmp, "agent.toml", _toml(agent, header=f"swarm agent, robot {robot.id} of "
                                               f"fleet {inv.fleet}. " + RENDERED_BY.format(src=src)), b.files)
         bridge = bridge_data(inv, robot)
         _check_bridge(bridge, robot)
-        _write(tmp, "bridge.toml", tomlw.dumps(bridge, header=(
+        _write(tmp, "bridge.toml", _toml(bridge, header=(
             f"drive bridge ({robot.backend}), robot {robot.id} of fleet {inv.fleet}. "
             + RENDERED_BY.format(src=src))), b.files)
         for role in ("agent", "bridge"):
@@ -445,7 +457,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         _write(tmp, "install.sh", _install_script(
             f"the swarm bundle of robot {robot.id} (fleet {inv.fleet})", config_dir, user, bin_dir,
             configs, tls_pub, tls_priv, [BRIDGE_UNIT, AGENT_UNIT], udev,
-            ["swarm", "bridge", "deploy"]), b.files, 0o755)
+            ["swarm", "swarm-bridge", "deploy"]), b.files, 0o755)
         _check_agent(agent, tmp, robot)
         _write(tmp, "bundle.json", json.dumps({
             "kind": "robot", "fleet": inv.fleet, "robot": robot.id, "host": robot.host,

@@ -5,8 +5,9 @@ modules, tests/test_package_faces.py keeps the list whole).
 """
 
 __all__ = [
-    "agent", "angles", "arrays", "cli", "config", "control", "estimation", "geometry",
-    "impairment", "kernels", "keys", "lifeline", "mission", "neighbours", "node",
-    "plausibility", "ratelog", "runtime", "tomlw", "transport", "validation", "viz", "weights",
+    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation",
+    "geometry", "impairment", "kernel_cache", "kernels", "keys", "lifeline", "mission",
+    "neighbours", "node", "plausibility", "ratelog", "runtime", "transport", "validation",
+    "version", "viz", "weights",
     "wire",
 ]

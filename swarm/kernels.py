@@ -63,6 +63,7 @@ from typing import Annotated, Any, ParamSpec, TypeAlias, TypeVar, overload
 import numpy as np
 
 from swarm.arrays import ArrayType
+from swarm.kernel_cache import cache_dir, numba_cache_dir
 
 log = logging.getLogger("swarm.kernels")
 
@@ -191,16 +192,6 @@ def exports() -> dict[str, Export]:
 
 # ----------------------------------------------------------------------------------------------
 # Keys
-
-
-def cache_dir() -> Path:
-    """Where the builds live: ``$SWARM_KERNEL_CACHE``, else ``$XDG_CACHE_HOME`` or ``~/.cache``
-    under ``swarm-gpvd/kernels``."""
-    env = os.environ.get("SWARM_KERNEL_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "swarm-gpvd" / "kernels"
 
 
 def _version(dist: str) -> str:
@@ -362,23 +353,18 @@ def _decorate(f: Callable[P, R], cache: bool, export: bool) -> Callable[P, R]:
     return typing.cast(Callable[P, R], k)
 
 
-def numba_cache_dir() -> Path:
-    """Where numba's JIT keeps its compiled kernels: ``numba/`` in :func:`cache_dir`. Never next
-    to the sources, which for a regular install is site-packages: files written there outlive an
-    uninstall and turn ``site-packages/swarm`` into a namespace package that shadows a later
-    editable install. ``NUMBA_CACHE_DIR`` in the environment still wins."""
-    return cache_dir() / "numba"
-
-
 def _jit(cache: bool = True) -> Any:
     global _numba_njit
     if _numba_njit is None:
         import numba
         from numba import njit as numba_njit
 
+        from swarm import compile_progress
+
         config: Any = numba.config  # its settings are made at run time
         if not config.CACHE_DIR:
             config.CACHE_DIR = str(numba_cache_dir())
+        compile_progress.install()  # counts compile seconds, feeds the commands' progress line
         _numba_njit = numba_njit
     return _numba_njit(cache=cache)
 
@@ -542,8 +528,11 @@ def start_build() -> subprocess.Popen[bytes]:
 
 def finish_build(proc: subprocess.Popen[bytes], timeout_s: float = _BUILD_TIMEOUT_S) -> Path | None:
     """Wait for a build started by ``start_build``; its path, or None (logged) if it failed."""
+    from swarm.compile_progress import activity
+
     try:
-        proc.wait(timeout_s)
+        with activity("building the ahead-of-time kernels with the C compiler (about a minute)"):
+            proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
@@ -638,8 +627,14 @@ def main(argv: list[str] | None = None) -> int:
         path = build_path()
         print(f"key {build_key()}\npath {path}\nbuilt {path.exists()}")
         return 0
+    from swarm.compile_progress import activity, start_progress
+
+    line = start_progress("swarm.kernels")
     try:
-        print(build(force=args.force))
+        with activity(f"building the ahead-of-time kernels into {cache_dir()}"):
+            path = build(force=args.force)
+        line.stop()
+        print(path)
     except Exception as exc:
         log.error("ahead-of-time kernel build failed: %s: %s", type(exc).__name__, exc)
         return 1

@@ -458,7 +458,7 @@ def test_the_world_says_in_its_summary_whether_the_run_is_complete(tmp_path, mon
 
 
 def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
-    """``bridge fleet turtlebot-2`` (two bridges on emulated Kobukis, two agents) starts its
+    """``swarm-bridge fleet turtlebot-2`` (two bridges on emulated Kobukis, two agents) starts its
     children through the lifeline: SIGKILL it, and within 3 s they are gone."""
     parent = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fleet", "turtlebot-2",
                                "--out", str(tmp_path / "fleet"), "--fleet", f"k{os.getpid()}"],

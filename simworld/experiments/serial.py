@@ -1,6 +1,6 @@
-"""The serial-device-loss experiment: one real agent process and one ``bridge kobuki`` process
+"""The serial-device-loss experiment: one real agent process and one ``swarm-bridge kobuki`` process
 against the Kobuki emulator (``bridge.kobuki.emulator.KobukiEmulator``, the class behind
-``bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
+``swarm-bridge kobuki-emulator``, run here on a thread of the experiment process so that its received
 commands can be read with the emulator's own API, as tests/test_kobuki_e2e.py does).
 
 Timeline. The emulator's side (commands received, monotonic clock) is read here; the bridge's
@@ -35,9 +35,10 @@ import threading
 import time
 from pathlib import Path
 
+from tomli_w import dumps
+
 from simworld.experiments.suite import Run, Suite
 from swarm import keys, lifeline, wire
-from swarm.tomlw import dumps
 from swarm.transport import Bus, Liveliness, ZenohSettings, endpoints, free_ports
 
 COMMAND_TIMEOUT_S = 0.5
