@@ -1,4 +1,4 @@
-"""Children that die with their launcher: every process that ``simworld fleet``, ``bridge
+"""Children that die with their launcher: every process that ``simworld fleet``, ``swarm-bridge
 fleet`` and the serial fault rig start runs through this module,
 ``python -m swarm.lifeline ROLE MODULE ARGS...``. (It lives on the robot side, next to the
 agent, so that the bridge's rehearsal fleet can use it without the simulator.)
