@@ -6,6 +6,7 @@ top, and each backend's settings in its own table::
     fleet = "lab"                # key namespace (docs/protocol.md)
     robot = 1                    # optional; --robot overrides it
     status_hz = 1.0              # drive_status rate (Hz)
+    fix_max_age_s = 1.0          # fixes on swarm/F/N/fix older (by their send time) are rejected
 
     [zenoh]                      # parsed exactly like the agent's [zenoh] (swarm/config.py)
     config_file = "zenoh-bridge.json5"   # or listen / connect / mode / multicast / lease_ms
@@ -38,6 +39,17 @@ top, and each backend's settings in its own table::
     odom_topic = "odom"
     resend_hz = 20.0             # the current twist is re-published at this rate
     odom_timeout_s = 0.5         # no odometry for this long: device trouble, stop
+    diagnostics_topic = "/diagnostics"   # kobuki_ros's bumper/cliff/wheel-drop state ("" = off)
+    diagnostics_node = "kobuki_ros_node" # the name prefix of its statuses
+    safety_events = true         # also events/bumper, cliff, wheel_drop (kobuki_ros_interfaces)
+    stop_on_bumper = true        # and stop_on_cliff, stop_on_wheel_drop
+    fix_topic = "amcl_pose"      # position fixes ("" = none; bridge.ros2.fixes)
+    fix_type = "pose_with_covariance"    # or "pose" (geometry_msgs/PoseStamped)
+    fix_frame = "map"            # the header.frame_id required ("" = any)
+    fix_k_sigma = 3.0            # radius = k * sqrt(largest eigenvalue of the xy covariance)
+    fix_radius = 0.0             # m, the radius's floor (the radius of a PoseStamped fix)
+    fix_max_age_s = 0.5          # older fixes (by header.stamp) are rejected
+    fix_origin = [0.0, 0.0, 0.0] # the fix frame's pose in the workspace frame
 
 The drive keys fill the backend-independent ``CoreConfig`` (``bridge.core``); the Kobuki-only
 ``heading`` and ``firmware_major`` fill ``KobukiSettings`` (``bridge.kobuki.settings``), which
@@ -77,7 +89,7 @@ from .core import CoreConfig
 from .kobuki.settings import HEADING_SOURCES, KobukiSettings
 
 BACKENDS = ("kobuki", "ros2")
-_IDENTITY_KEYS = ("fleet", "robot", "status_hz", "zenoh")
+_IDENTITY_KEYS = ("fleet", "robot", "status_hz", "fix_max_age_s", "zenoh")
 
 
 @dataclass(frozen=True)
@@ -88,6 +100,7 @@ class Identity:
     robot: int
     zenoh: ZenohSettings
     status_hz: float = 1.0
+    fix_max_age_s: float = 1.0  # fixes on swarm/F/N/fix sent longer ago (or ahead) are rejected
 
 
 @dataclass
@@ -101,6 +114,25 @@ class Ros2Config:
     resend_hz: float = 20.0
     odom_timeout_s: float = 0.5
     tick_s: float = 0.01
+    # safety sensors (bridge.ros2.safety): kobuki_ros's diagnostics ("" = not read), the name
+    # prefix of its statuses (its node name), and its event topics when their messages import
+    diagnostics_topic: str = "/diagnostics"
+    diagnostics_node: str = "kobuki_ros_node"
+    safety_events: bool = True
+    # position fixes from ROS (bridge.ros2.fixes): topic ("" = none), message type, required
+    # frame ("" = any), k of the k-sigma radius, radius floor (m), maximum age (s), and the pose
+    # of the fix frame in the workspace frame (x m, y m, theta rad)
+    fix_topic: str = ""
+    fix_type: str = "pose_with_covariance"
+    fix_frame: str = "map"
+    fix_k_sigma: float = 3.0
+    fix_radius: float = 0.0
+    fix_max_age_s: float = 0.5
+    fix_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+#: Message types of ``Ros2Config.fix_type``.
+FIX_TYPES = ("pose_with_covariance", "pose")
 
 
 @dataclass
@@ -191,11 +223,18 @@ def apply_settings(cfg: BridgeConfig, values: dict) -> BridgeConfig:
 
 
 _ROS2_DRIVE_KEYS = {"command_timeout_s", "max_v", "max_omega", "accel_limit", "r0",
-                    "drift_per_m", "r_max", "initial_pose", *_LIMITER_KEYS}
+                    "drift_per_m", "r_max", "initial_pose", "stop_on_bumper", "stop_on_cliff",
+                    "stop_on_wheel_drop", *_LIMITER_KEYS}
 _ROS2_KEYS: dict[str, tuple[Callable[..., Any], dict[str, Any]]] = {
     "namespace": (string, _TEXT), "command_topic": (string, _TEXT), "odom_topic": (string, _TEXT),
     "resend_hz": (number, {"gt": 0.0}), "odom_timeout_s": (number, {"gt": 0.0}),
-    "tick_s": (number, {"gt": 0.0, **_UNBOUNDED})}
+    "tick_s": (number, {"gt": 0.0, **_UNBOUNDED}),
+    "diagnostics_topic": (string, _TEXT), "diagnostics_node": (string, _TEXT),
+    "safety_events": (boolean, {}),
+    "fix_topic": (string, _TEXT), "fix_type": (choice, {"choices": FIX_TYPES}),
+    "fix_frame": (string, _TEXT), "fix_k_sigma": (number, {"gt": 0.0}),
+    "fix_radius": (number, {"ge": 0.0}), "fix_max_age_s": (number, {"gt": 0.0}),
+    "fix_origin": (lambda v, key: vector(v, key, 3, form="[x, y, theta]"), {})}
 
 
 @errors_as(BridgeConfigError)
@@ -275,9 +314,11 @@ def load_identity(path: str | Path | None, robot: int | None = None,
         if fleet is None:
             fail("fleet", "missing (in the config file or --fleet)")
         status_hz = get(data, "status_hz", number, 1.0, gt=0.0, le=50.0)
+        fix_max_age_s = get(data, "fix_max_age_s", number, 1.0, gt=0.0)
         probe = {"fleet": fleet, "scenario": "-", "zenoh": data.get("zenoh", {})}
         if "robot" in data:
             probe["robot"] = data["robot"]
         base = Path(path).parent if path is not None else Path(".")
         agent_like = parse_agent_config(probe, robot, base)
-    return Identity(agent_like.fleet, agent_like.robot, agent_like.zenoh, float(status_hz))
+    return Identity(agent_like.fleet, agent_like.robot, agent_like.zenoh, float(status_hz),
+                    float(fix_max_age_s))

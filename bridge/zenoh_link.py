@@ -3,7 +3,9 @@
 Keys of robot N of fleet F (docs/protocol.md, ``swarm.keys``):
 
 - subscribes ``swarm/F/N/cmd`` (wire.Cmd from the agent) and ``swarm/F/N/fix`` (wire.Fix from an
-  external localisation), each into a ``swarm.transport.Inbox`` (latest value per key; the
+  external localisation; one sent, by its header's wall-clock ``t``, more than
+  ``fix_max_age_s`` ago or ahead is rejected as ``stale_fix`` / ``future_fix``), each into a
+  ``swarm.transport.Inbox`` (latest value per key; the
   callback only stores the sample and wakes the control thread, it never decodes nor blocks);
 - watches ``swarm/F/N/alive/agent`` (``agent_alive()``) and declares ``swarm/F/N/alive/drive``;
 - publishes ``swarm/F/N/pose`` (wire.Pose, after every odometry sample), ``swarm/F/N/event``
@@ -82,11 +84,13 @@ class ZenohLink:
 
     def __init__(self, fleet: str, robot: int, settings: ZenohSettings | None = None, *,
                  status_hz: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time, bus: Bus | None = None) -> None:
+                 wall_clock: Callable[[], float] = time.time, bus: Bus | None = None,
+                 fix_max_age_s: float = 1.0) -> None:
         self.fleet = keys.check_fleet(fleet)
         self.robot = int(robot)
         self.settings = settings or ZenohSettings()
         self.status_hz = float(status_hz)
+        self.fix_max_age_s = float(fix_max_age_s)
         self._clock = clock
         self._wall = wall_clock
         self._wake = threading.Event()
@@ -201,6 +205,12 @@ class ZenohLink:
                 except wire.WireError as exc:
                     self.rejections.reject(exc.reason, f"on {key[:80]}: {exc}")
                     continue
+                age = self._wall() - msg.header.t  # the sender's send time, wall clocks
+                if abs(age) > self.fix_max_age_s:
+                    reason = "stale_fix" if age > 0 else "future_fix"
+                    self.rejections.reject(reason, f"fix sent {age:+.3f} s ago, limit "
+                                                   f"{self.fix_max_age_s:g} s")
+                    continue
                 if not self._seq.accept(msg):
                     self.rejections.reject("replay", f"fix seq {msg.header.seq}")
                     continue
@@ -287,7 +297,8 @@ def open_link(args: argparse.Namespace) -> ZenohLink:
                               getattr(args, "fleet", None))
     except (OSError, ValueError) as exc:
         raise LinkUnavailable(f"bad link settings: {exc}") from None
-    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz)
+    link = ZenohLink(ident.fleet, ident.robot, ident.zenoh, status_hz=ident.status_hz,
+                     fix_max_age_s=ident.fix_max_age_s)
     try:
         return link.open()
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types

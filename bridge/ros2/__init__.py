@@ -11,13 +11,15 @@ from __future__ import annotations
 
 __all__ = ["rclpy_available",
            # modules
-           "backend", "fake_base"]
+           "backend", "fake_base", "fixes", "safety"]
 
 
 def rclpy_available() -> tuple[bool, str]:
-    """(True, "") when rclpy and the two message packages import, else (False, why)."""
+    """(True, "") when rclpy and the message packages of the backend (geometry_msgs, nav_msgs,
+    diagnostic_msgs) import, else (False, why)."""
     try:
         import rclpy  # noqa: F401
+        from diagnostic_msgs.msg import DiagnosticArray  # noqa: F401
         from geometry_msgs.msg import Twist  # noqa: F401
         from nav_msgs.msg import Odometry  # noqa: F401
     except Exception as exc:  # noqa: BLE001 - ImportError, or a missing shared library

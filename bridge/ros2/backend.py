@@ -19,6 +19,14 @@ Same contract as the serial backend (``bridge/core.py``):
   each fix; ``bridge.external_odometry.ExternalOdometry``), the odometry's twist, and the radius
   ``min(r_max, max(r0, r_fix) + drift_per_m * distance)``, published after every odometry
   message, stamped with its receive time on ``time.monotonic()``.
+- safety: kobuki_ros's bumper, cliff and wheel-drop state, from its ``/diagnostics`` (about
+  10 Hz) and, when kobuki_ros_interfaces imports, its ``events/*`` topics
+  (``bridge.ros2.safety``), goes into the core as the serial backend's bit masks do (stop
+  reasons ``bumper``, ``cliff``, ``wheel_drop``; ``stop_on_*``); a change of the stop reasons
+  publishes the twist at once from the executor thread.
+- fixes: ``fix_topic`` (PoseWithCovarianceStamped such as ``amcl_pose``, or PoseStamped) is
+  screened by ``bridge.ros2.fixes.FixReader`` (frame, age, k-sigma radius) and re-anchors the
+  pose like a fix from the link; rejections are counted by reason and published.
 - exit: the final stop is published twice and waited for (acknowledged by reliable
   subscribers, up to 0.5 s) before the node goes.
 - supervision: the control thread is the only one that publishes the twist, so it runs under
@@ -43,6 +51,8 @@ from ..config import Ros2Config
 from ..core import BaseReport, DriveCore
 from ..external_odometry import ExternalOdometry
 from ..link import DriveLink
+from .fixes import FixReader
+from .safety import EVENT_TOPICS, KobukiSafety
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +74,15 @@ class Ros2Stats:
     link_errors: int = 0
     publish_errors: int = 0
     control_failures: int = 0  # the control loop raised (stopped, restarted; bridge.backend)
+    diagnostics: int = 0       # DiagnosticArrays holding kobuki_ros's safety statuses
+    safety_events: int = 0     # kobuki_ros bumper / cliff / wheel-drop event messages
+    bad_safety_events: int = 0  # event messages with an unknown side or state
+    ros_fixes: int = 0         # fixes taken from the fix topic
+    fix_rej_frame: int = 0     # fixes rejected, by reason (bridge.ros2.fixes)
+    fix_rej_stale: int = 0
+    fix_rej_future: int = 0
+    fix_rej_unstamped: int = 0
+    fix_rej_malformed: int = 0
 
 
 class Ros2Backend(BackendBase):
@@ -94,6 +113,13 @@ class Ros2Backend(BackendBase):
         self._node: Any = None
         self._pub: Any = None
         self._executor: Any = None
+        self.safety = KobukiSafety(self.config.diagnostics_node)
+        c = self.config
+        self.fix_reader = FixReader(with_covariance=c.fix_type == "pose_with_covariance",
+                                    frame=c.fix_frame, k_sigma=c.fix_k_sigma,
+                                    radius_floor=c.fix_radius, max_age_s=c.fix_max_age_s,
+                                    origin=c.fix_origin)
+        self.safety_topics: list[str] = []  # the topics the safety state is read from
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -122,11 +148,14 @@ class Ros2Backend(BackendBase):
                               reliability=ReliabilityPolicy.BEST_EFFORT)
         self._pub = self._node.create_publisher(Twist, self.config.command_topic, cmd_qos)
         self._node.create_subscription(Odometry, self.config.odom_topic, self._on_odom, odom_qos)
+        self._subscribe_safety(odom_qos)
+        self._subscribe_fixes(odom_qos)
         self._executor = SingleThreadedExecutor(context=ctx)
         self._executor.add_node(self._node)
-        log.info("ROS 2 node %s: commands on %s, odometry from %s",
+        log.info("ROS 2 node %s: commands on %s, odometry from %s, safety from %s",
                  self._node.get_fully_qualified_name(), self._pub.topic_name,
-                 self._node.resolve_topic_name(self.config.odom_topic))
+                 self._node.resolve_topic_name(self.config.odom_topic),
+                 ", ".join(self.safety_topics) or "nothing")
         with self._lock:
             self._send_locked(self.clock())  # a stop first
         t = threading.Thread(target=self._spin, name="ros2-executor", daemon=True)
@@ -224,6 +253,92 @@ class Ros2Backend(BackendBase):
                                                   _IMPLAUSIBLE_ODOMETRY), t)
             events = self.core.drain_events()
         self._publish_feedback(pose, events)
+
+    def _subscribe_safety(self, qos) -> None:
+        """kobuki_ros's diagnostics (best effort: matches its reliable publisher) and, when
+        kobuki_ros_interfaces imports, its event topics (reliable, as it publishes them)."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        c = self.config
+        if c.diagnostics_topic.strip("/"):
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            sub = self._node.create_subscription(DiagnosticArray, c.diagnostics_topic,
+                                                 self._on_diagnostics, qos)
+            self.safety_topics.append(sub.topic_name)
+        if not c.safety_events:
+            return
+        try:
+            from kobuki_ros_interfaces.msg import BumperEvent, CliffEvent, WheelDropEvent
+        except ImportError:
+            log.info("kobuki_ros_interfaces does not import here: safety from %s only",
+                     c.diagnostics_topic or "nothing")
+            return
+        ev_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                            reliability=ReliabilityPolicy.RELIABLE)
+        for sensor, mtype, field in (("bumper", BumperEvent, "bumper"),
+                                     ("cliff", CliffEvent, "sensor"),
+                                     ("wheel_drop", WheelDropEvent, "wheel")):
+            def on_event(msg, sensor=sensor, field=field):
+                self._on_safety_event(sensor, getattr(msg, field), msg.state)
+            sub = self._node.create_subscription(mtype, EVENT_TOPICS[sensor], on_event, ev_qos)
+            self.safety_topics.append(sub.topic_name)
+
+    def _subscribe_fixes(self, qos) -> None:
+        c = self.config
+        if not c.fix_topic.strip("/"):
+            return
+        if c.fix_type == "pose_with_covariance":
+            from geometry_msgs.msg import PoseWithCovarianceStamped as FixMsg
+        else:
+            from geometry_msgs.msg import PoseStamped as FixMsg
+        sub = self._node.create_subscription(FixMsg, c.fix_topic, self._on_fix, qos)
+        log.info("position fixes from %s (%s, frame %r)", sub.topic_name, c.fix_type,
+                 c.fix_frame or "any")
+
+    def _take_safety(self, now: float) -> list[tuple[str, str]]:
+        """The safety state into the core (lock held); the twist at once when the stop reasons
+        changed, as the serial backend does on the feedback packet that carries the bit."""
+        before = self.core.stop_reasons(now)
+        self.core.on_report(BaseReport(safety=self.safety.sensors()), now)
+        if self.core.stop_reasons(now) != before and self._pub is not None:
+            self._send_locked(now)
+        return self.core.drain_events()
+
+    def _on_diagnostics(self, msg) -> None:
+        t = self.clock()
+        with self._lock:
+            if not self.safety.on_diagnostics(msg):
+                return
+            self.stats.diagnostics += 1
+            events = self._take_safety(t)
+        self._publish_events(events)
+
+    def _on_safety_event(self, sensor: str, index: int, state: int) -> None:
+        t = self.clock()
+        with self._lock:
+            if not self.safety.on_event(sensor, index, state):
+                self.stats.bad_safety_events += 1
+                return
+            self.stats.safety_events += 1
+            events = self._take_safety(t)
+        self._publish_events(events)
+
+    def _on_fix(self, msg) -> None:
+        t = self.clock()
+        ros_now = self._node.get_clock().now().nanoseconds * 1e-9
+        with self._lock:
+            fix, why = self.fix_reader.read(msg, ros_now, self.core.odometry.v)
+            if fix is None:
+                name = f"fix_rej_{why}"
+                setattr(self.stats, name, getattr(self.stats, name) + 1)
+                events = [("rejected_fix", f"{why}: from {self.config.fix_topic} frame "
+                                           f"{msg.header.frame_id!r}"[:200])]
+            else:
+                self.stats.ros_fixes += 1
+                self.core.apply_fix(fix, t)
+                events = self.core.drain_events()
+        self._publish_events(events)
 
     # -- control thread -------------------------------------------------------------------------
     def _control_loop(self) -> None:

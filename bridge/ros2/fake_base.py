@@ -8,6 +8,14 @@ namespace; its odometry frame starts at ``odom_origin`` (x, y, theta), so the br
 change is exercised. ``commands()`` lists every Twist received as (monotonic s, v, omega);
 ``truth()`` is the unicycle's pose in the odometry frame; ``pause(s)`` stops publishing odometry
 (the driver hangs) while the unicycle goes on.
+
+Like kobuki_ros, it publishes diagnostic_msgs/DiagnosticArray on ``diagnostics_topic``
+(``/diagnostics``) at ``diagnostics_hz`` (10 Hz, kobuki_ros's update timer), with the statuses
+kobuki_ros's diagnostic_updater gives the safety sensors (``<node name>: Wall Sensor``,
+``Cliff Sensor``, ``Wheel Drop``; hardware id ``Kobuki``; the same levels, messages, keys and
+values) and its ``Watchdog`` and ``Battery``. ``set_safety(sensor, bits)`` sets a sensor's bit
+mask as the base reports it (bumper and cliff 1 right, 2 centre, 4 left; wheel drop 1 right,
+2 left); the next diagnostics carry it. Its node is named ``kobuki_ros_node``, as kobuki_ros's.
 """
 
 from __future__ import annotations
@@ -23,7 +31,8 @@ class FakeBase:
     def __init__(self, namespace: str = "", command_topic: str = "commands/velocity",
                  odom_topic: str = "odom", rate_hz: float = 50.0,
                  odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 domain_id: int | None = None, node_name: str = "fake_kobuki") -> None:
+                 domain_id: int | None = None, node_name: str = "kobuki_ros_node",
+                 diagnostics_topic: str = "/diagnostics", diagnostics_hz: float = 10.0) -> None:
         self.namespace = namespace.strip("/")
         self.command_topic, self.odom_topic = command_topic, odom_topic
         self.rate_hz = float(rate_hz)
@@ -37,6 +46,10 @@ class FakeBase:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.published = 0
+        self.diagnostics_topic = diagnostics_topic
+        self.diagnostics_hz = float(diagnostics_hz)
+        self._safety = {"bumper": 0, "cliff": 0, "wheel_drop": 0}
+        self.diagnostics_published = 0
 
     def __enter__(self) -> FakeBase:
         return self.start()
@@ -66,6 +79,13 @@ class FakeBase:
                          reliability=ReliabilityPolicy.RELIABLE)
         self._node.create_subscription(Twist, self.command_topic, self._on_twist, qos)
         self._pub = self._node.create_publisher(Odometry, self.odom_topic, qos)
+        self._diag_pub = None
+        if self.diagnostics_topic:
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            self._DiagnosticArray = DiagnosticArray
+            self._diag_pub = self._node.create_publisher(DiagnosticArray,
+                                                         self.diagnostics_topic, 1)
         self._executor = SingleThreadedExecutor(context=ctx)
         self._executor.add_node(self._node)
         self._thread = threading.Thread(target=self._run, name="fake-base", daemon=True)
@@ -98,6 +118,51 @@ class FakeBase:
         with self._lock:
             self._pause_until = time.monotonic() + float(seconds)
 
+    def set_safety(self, sensor: str, bits: int) -> None:
+        """The bit mask of ``sensor`` ("bumper", "cliff", "wheel_drop") as the base reports it."""
+        if sensor not in self._safety:
+            raise ValueError(f"unknown safety sensor {sensor!r}")
+        with self._lock:
+            self._safety[sensor] = int(bits)
+
+    def diagnostics(self):
+        """The DiagnosticArray kobuki_ros would publish now (its statuses for this state)."""
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+        with self._lock:
+            bumper, cliff, wheel = (self._safety[k] for k in ("bumper", "cliff", "wheel_drop"))
+
+        def status(task, level, message, values):
+            st = DiagnosticStatus()
+            st.level = bytes([level])
+            st.name = f"{self.node_name}: {task}"
+            st.message = message
+            st.hardware_id = "Kobuki"
+            st.values = [KeyValue(key=k, value=v) for k, v in values]
+            return st
+
+        def yes(bits, bit):
+            return "YES" if bits & bit else "NO"
+
+        ok, warn = DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0]
+        msg = self._DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [
+            status("Battery", ok, "Healthy", [("Voltage (V)", "16.2"), ("Percent", "92.5")]),
+            status("Watchdog", ok, "Alive", []),
+            status("Wall Sensor", warn if bumper else ok, "Wall Hit!" if bumper else "All right",
+                   [("Left", yes(bumper, 4)), ("Center", yes(bumper, 2)),
+                    ("Right", yes(bumper, 1))]),
+            status("Cliff Sensor", warn if cliff else ok,
+                   "Cliff Detected!" if cliff else "All right",
+                   [(side, f"Reading: {2300 if cliff & bit else 40}  Cliff: {yes(cliff, bit)}")
+                    for side, bit in (("Left", 4), ("Center", 2), ("Right", 1))]),
+            status("Wheel Drop", warn if wheel else ok, "Wheel Drop!" if wheel else "All right",
+                   [("Left", yes(wheel, 2)), ("Right", yes(wheel, 1))]),
+            status("Motor State", ok, "Motors Enabled", [("State", "1")]),
+        ]
+        return msg
+
     def wait_command(self, pred, timeout_s: float, since: float = -math.inf):
         """The first received (t, v, omega) after ``since`` with ``pred(v, omega)``, or None."""
         end = time.monotonic() + timeout_s
@@ -122,9 +187,15 @@ class FakeBase:
         period = 1.0 / self.rate_hz
         last = time.monotonic()
         next_t = last + period
+        diag_period = 1.0 / self.diagnostics_hz if self.diagnostics_hz > 0 else math.inf
+        next_diag = last
         while not self._stop.is_set():
+            if self._diag_pub is not None and time.monotonic() >= next_diag:
+                next_diag = max(next_diag + diag_period, time.monotonic())
+                self._diag_pub.publish(self.diagnostics())
+                self.diagnostics_published += 1
             try:
-                left = next_t - time.monotonic()
+                left = min(next_t, next_diag) - time.monotonic()
                 self._executor.spin_once(timeout_sec=max(0.0, min(period, left)))
             except Exception:  # noqa: BLE001 - shutdown race
                 if self._stop.is_set():
