@@ -61,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
                       help="frames per second computed and served (default 4)")
     view.add_argument("--duration", type=float, default=None,
                       help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    view.add_argument("--ros2", action="store_true",
+                      help="also publish RViz markers (<prefix>/markers) and a PoseStamped per "
+                      "robot (<prefix>/r<id>/pose) over ROS 2 (the ros2 extra; docs/bridge.md)")
+    view.add_argument("--ros2-frame", default="map", help="their frame (default map)")
+    view.add_argument("--ros2-prefix", default="swarm", help="topic prefix (default swarm)")
+    view.add_argument("--ros2-domain-id", type=int, default=None,
+                      help="ROS domain id (default: ROS_DOMAIN_ID)")
     view.add_argument("--log-level", default="info",
                       choices=("debug", "info", "warning", "error"))
     cells = sub.add_parser("cells", help="compute and draw the GPVD cells of a random fleet")
@@ -140,7 +147,16 @@ def _view(args) -> int:
                           config_file=args.zenoh_config, lease_ms=1000)
         opts = ViewOptions(fleet=args.fleet, zenoh=z, host=args.host,
                            port=None if args.no_server else args.port, png_dir=args.png_dir,
-                           png_every_s=args.every, hz=args.hz, duration_s=args.duration)
+                           png_every_s=args.every, hz=args.hz, duration_s=args.duration,
+                           ros2=args.ros2, ros2_frame=args.ros2_frame,
+                           ros2_prefix=args.ros2_prefix, ros2_domain_id=args.ros2_domain_id)
+        if args.ros2:
+            from simworld.outputs.ros2_view import ros2_view_available
+
+            ok, why = ros2_view_available()
+            if not ok:
+                print(f"swarm view: --ros2: {why}", file=sys.stderr)
+                return 2
         return run_view(sc, opts)
     except (FileNotFoundError, ValueError) as exc:
         print(f"swarm view: {exc}", file=sys.stderr)

@@ -15,7 +15,9 @@ publishes nothing and declares no token. A few times a second it:
 3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
    ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells`` and
    ``/metrics``, to a Foxglove WebSocket server (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
-4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``).
+4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``);
+5. with ``ros2``, publishes the same frame as RViz markers and a PoseStamped per robot
+   (``simworld.outputs.ros2_view``).
 
 The workspace polygon is not on the wire, so the viewer takes the fleet's scenario. Log times are
 wall-clock times (ns since the Unix epoch). Nothing received ends the view: rejections are
@@ -307,6 +309,10 @@ class ViewOptions:
     hz: float = 4.0
     stale_s: float = 1.0
     duration_s: float | None = None  # stop by itself after this long (wall clock)
+    ros2: bool = False  # also publish markers and poses to ROS 2 (simworld.outputs.ros2_view)
+    ros2_frame: str = "map"
+    ros2_prefix: str = "swarm"
+    ros2_domain_id: int | None = None
 
 
 def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = None,
@@ -332,6 +338,14 @@ def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = Non
             sinks.append(fox)
             log.info("live view of fleet %s: Foxglove WebSocket on ws://%s:%d", opts.fleet,
                      opts.host, fox.port)
+        if opts.ros2:
+            from simworld.outputs.ros2_view import RosViewSink
+
+            ros = RosViewSink.for_scenario(sc, frame=opts.ros2_frame, prefix=opts.ros2_prefix,
+                                           domain_id=opts.ros2_domain_id)
+            sinks.append(ros)
+            log.info("ROS 2: markers on %s/markers, poses on %s/r<id>/pose, frame %s",
+                     ros.prefix, ros.prefix, opts.ros2_frame)
         if opts.png_dir is not None:
             sinks.append(PngSink(sc, opts.png_dir, opts.png_every_s))
             log.info("PNG frames every %g s in %s", opts.png_every_s, opts.png_dir)

@@ -1,0 +1,242 @@
+"""The live view in ROS 2 tools (``swarm view --ros2``): markers for RViz, a pose per robot.
+
+``RosViewSink`` is a sink of the live view (``simworld.outputs.live``, like its Foxglove and PNG
+sinks). For every frame it publishes, in the frame ``frame`` (default ``map``; the workspace
+frame, m):
+
+- ``<prefix>/markers`` (visualization_msgs/MarkerArray; prefix default ``/swarm``), one marker
+  per robot and kind, each kind its own namespace (RViz can toggle them):
+  ``workspace`` (LINE_STRIP, the boundary of S), ``cells`` (LINE_STRIP, the robot's GPVD cell,
+  eq. 1), ``points`` (SPHERE, the generator point P_i), ``centroids`` (SPHERE, C_i),
+  ``to_centroid`` (LINE_LIST, P_i -> C_i), ``uncertainty`` (CYLINDER of diameter 2 r_i, a flat
+  translucent disk around P_i) and ``weights`` (TEXT_VIEW_FACING: the id and w_i, m^2). Marker
+  ids are the robot ids; a robot that is not present, or a cell that is empty, gets a DELETE.
+  Colours are the figures' (``simworld.outputs.report.plotting.agent_colour``).
+- ``<prefix>/r<id>/pose`` (geometry_msgs/PoseStamped): the robot's base pose as the drive layer
+  measured it (``swarm/F/N/pose``), for each robot with one.
+
+The node (``swarm_view``) runs in its own rclpy context without signal handlers and needs no
+executor: it only publishes. rclpy is imported when the sink is built, so this module imports
+without it. ``bench/ros2.py`` measures the CPU cost of a 15-robot fleet at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+#: The marker namespaces, in the order they are published.
+NAMESPACES = ("workspace", "cells", "points", "centroids", "to_centroid", "uncertainty",
+              "weights")
+
+
+def ros2_view_available() -> tuple[bool, str]:
+    """(True, "") when rclpy and the message packages of the view import, else (False, why)."""
+    try:
+        import rclpy  # noqa: F401
+        from geometry_msgs.msg import PoseStamped  # noqa: F401
+        from visualization_msgs.msg import MarkerArray  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - ImportError, or a missing shared library
+        return False, (f"rclpy is not usable here ({type(exc).__name__}: {exc}); install the "
+                       "extra: pip install -e '.[ros2]'")
+    return True, ""
+
+
+def _rgba(i: int, n: int, alpha: float) -> tuple[float, float, float, float]:
+    from matplotlib.colors import to_rgba
+
+    from simworld.outputs.report.plotting import agent_colour
+
+    r, g, b, _ = to_rgba(agent_colour(i, n))
+    return (r, g, b, alpha)
+
+
+class MarkerBuilder:
+    """The MarkerArray and the PoseStamped messages of a live-view frame (module docstring)."""
+
+    def __init__(self, ids, workspace_vertices, frame: str = "map") -> None:
+        from geometry_msgs.msg import Point, PoseStamped
+        from std_msgs.msg import ColorRGBA
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        self.Marker, self.MarkerArray, self.Point = Marker, MarkerArray, Point
+        self.PoseStamped = PoseStamped
+        self.ids = [int(i) for i in ids]
+        self.n = len(self.ids)
+        self.frame = frame
+        self.vertices = np.asarray(workspace_vertices, dtype=float)
+
+        def colour(rgba):
+            return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+        self.colours = [colour(_rgba(i, self.n, 1.0)) for i in range(self.n)]
+        self.faint = [colour(_rgba(i, self.n, 0.25)) for i in range(self.n)]
+        self.black = ColorRGBA(r=0.1, g=0.1, b=0.1, a=1.0)
+
+        M = Marker
+        # The messages are built once and updated in place every frame (a Marker's
+        # constructor builds some twenty sub-messages): per robot its markers, and its
+        # DELETEs for when it is absent.
+        self._workspace = self._marker("workspace", 0, M.LINE_STRIP, self.black)
+        self._workspace.scale.x = 0.03
+        self._workspace.points = self._points(np.vstack([self.vertices, self.vertices[:1]]))
+        self._live = []
+        self._gone = []
+        for i, rid in enumerate(self.ids):
+            c = self.colours[i]
+            m = {"cells": self._marker("cells", rid, M.LINE_STRIP, c),
+                 "points": self._marker("points", rid, M.SPHERE, c),
+                 "centroids": self._marker("centroids", rid, M.SPHERE, c),
+                 "to_centroid": self._marker("to_centroid", rid, M.LINE_LIST, c),
+                 "uncertainty": self._marker("uncertainty", rid, M.CYLINDER, self.faint[i]),
+                 "weights": self._marker("weights", rid, M.TEXT_VIEW_FACING, c)}
+            m["cells"].scale.x = 0.02
+            for ns, d in (("points", 0.08), ("centroids", 0.06)):
+                m[ns].scale.x = m[ns].scale.y = m[ns].scale.z = d
+            m["to_centroid"].scale.x = 0.01
+            m["to_centroid"].points = [Point(), Point()]
+            m["uncertainty"].scale.z = 0.005
+            m["weights"].pose.position.z = 0.25
+            m["weights"].scale.z = 0.15
+            self._live.append(m)
+            self._gone.append({ns: self._marker(ns, rid, M.SPHERE, action=M.DELETE)
+                               for ns in NAMESPACES[1:]})
+
+        self._pools: list[list] = [[] for _ in self.ids]  # each cell's Points
+        self._poses = [PoseStamped() for _ in self.ids]
+        for p in self._poses:
+            p.header.frame_id = self.frame
+
+    def _marker(self, ns: str, mid: int, mtype: int, colour=None, action=None):
+        m = self.Marker()
+        m.header.frame_id = self.frame
+        m.ns, m.id, m.type = ns, mid, mtype
+        m.action = self.Marker.ADD if action is None else action
+        m.pose.orientation.w = 1.0
+        if colour is not None:
+            m.color = colour
+        return m
+
+    def _points(self, xy) -> list:
+        P = self.Point
+        return [P(x=x, y=y, z=0.0) for x, y in np.asarray(xy, dtype=float).tolist()]
+
+    def _fill(self, pool: list, xy) -> list:
+        """The closed polyline ``xy`` as Points of ``pool`` (grown as needed, reused: a Point's
+        constructor costs several times its two setters)."""
+        rows = np.asarray(xy, dtype=float).tolist()
+        rows.append(rows[0])
+        P = self.Point
+        while len(pool) < len(rows):
+            pool.append(P())
+        for p, (x, y) in zip(pool, rows):
+            p.x = x
+            p.y = y
+        return pool[:len(rows)]
+
+    def markers(self, f, stamp, boundaries) -> Any:
+        """The MarkerArray of frame ``f`` (a ``simworld.outputs.live.Frame``) with the cells'
+        ``boundaries`` (per robot an (m, 2) array or None), stamped ``stamp``
+        (builtin_interfaces/Time). The messages are the builder's own, updated in place:
+        publish (or copy) them before the next call."""
+        out = [self._workspace]
+        for i in range(self.n):
+            gone = self._gone[i]
+            if not f.present[i]:
+                out.extend(gone.values())
+                continue
+            m = self._live[i]
+            px, py = (float(v) for v in f.points[i])
+            cx, cy = (float(v) for v in f.targets[i])
+            if not (math.isfinite(cx) and math.isfinite(cy)):
+                cx, cy = px, py
+            b = boundaries[i]
+            if b is None or len(b) < 3:
+                out.append(gone["cells"])
+            else:
+                m["cells"].points = self._fill(self._pools[i], b)
+                out.append(m["cells"])
+            pos = m["points"].pose.position
+            pos.x, pos.y = px, py
+            pos = m["centroids"].pose.position
+            pos.x, pos.y = cx, cy
+            a, z = m["to_centroid"].points
+            a.x, a.y, z.x, z.y = px, py, cx, cy
+            disk = m["uncertainty"]
+            disk.pose.position.x, disk.pose.position.y = px, py
+            disk.scale.x = disk.scale.y = 2.0 * max(float(f.radii[i]), 1e-3)
+            txt = m["weights"]
+            txt.pose.position.x, txt.pose.position.y = px, py
+            txt.text = f"{self.ids[i]} w={float(f.weights[i]):.3f}"
+            out.extend((m["points"], m["centroids"], m["to_centroid"], disk, txt))
+        for mk in out:
+            mk.header.stamp = stamp
+        return self.MarkerArray(markers=out)
+
+    def pose(self, f, i: int, stamp) -> Any:
+        """The PoseStamped of robot ``i`` (its index) in frame ``f``: the drive layer's pose (the
+        builder's own message, updated in place)."""
+        x, y, th = (float(v) for v in f.poses[i])
+        p = self._poses[i]
+        p.header.stamp = stamp
+        p.pose.position.x, p.pose.position.y = x, y
+        p.pose.orientation.z, p.pose.orientation.w = math.sin(th / 2), math.cos(th / 2)
+        return p
+
+
+def topic_prefix(prefix: str) -> str:
+    """``prefix`` as an absolute ROS name without a trailing slash (``swarm`` -> ``/swarm``)."""
+    p = "/" + prefix.strip("/")
+    return "" if p == "/" else p
+
+
+class RosViewSink:
+    """Publishes each frame of the live view to ROS 2 (module docstring); ``close()`` ends it."""
+
+    def __init__(self, ids, workspace_vertices, frame: str = "map", prefix: str = "swarm",
+                 domain_id: int | None = None, node_name: str = "swarm_view") -> None:
+        import rclpy
+        import rclpy.context
+        import rclpy.node
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from visualization_msgs.msg import MarkerArray
+
+        self.builder = MarkerBuilder(ids, workspace_vertices, frame)
+        self.prefix = topic_prefix(prefix)
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.node.Node(node_name, context=self.ctx, start_parameter_services=False)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.markers_pub = self.node.create_publisher(MarkerArray, f"{self.prefix}/markers", qos)
+        self.pose_pubs = [self.node.create_publisher(PoseStamped, f"{self.prefix}/r{rid}/pose",
+                                                     qos) for rid in self.builder.ids]
+        self.counts = {"markers": 0, "poses": 0}
+
+    @classmethod
+    def for_scenario(cls, sc, **kwargs) -> RosViewSink:
+        """The sink of a scenario's fleet (its ids and workspace)."""
+        from swarm.mission.build import workspace_of
+
+        return cls(sc.ids(), workspace_of(sc).vertices, **kwargs)
+
+    def publish(self, f) -> None:
+        """One live-view frame: the markers, then each robot's pose."""
+        from simworld.lockstep import FRAME_TOL
+
+        stamp = self.node.get_clock().now().to_msg()
+        self.markers_pub.publish(self.builder.markers(f, stamp, f.boundaries(FRAME_TOL)))
+        self.counts["markers"] += 1
+        for i in np.flatnonzero(f.has_pose):
+            self.pose_pubs[i].publish(self.builder.pose(f, int(i), stamp))
+            self.counts["poses"] += 1
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
