@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--ros2-prefix", default="swarm", help="topic prefix (default swarm)")
     view.add_argument("--ros2-domain-id", type=int, default=None,
                       help="ROS domain id (default: ROS_DOMAIN_ID)")
+    view.add_argument("--ros2-rviz", type=Path, default=None,
+                      help="write an RViz 2 config for this fleet, frame and prefix here")
     view.add_argument("--log-level", default="info",
                       choices=("debug", "info", "warning", "error"))
     cells = sub.add_parser("cells", help="compute and draw the GPVD cells of a random fleet")
@@ -150,6 +152,15 @@ def _view(args) -> int:
                            png_every_s=args.every, hz=args.hz, duration_s=args.duration,
                            ros2=args.ros2, ros2_frame=args.ros2_frame,
                            ros2_prefix=args.ros2_prefix, ros2_domain_id=args.ros2_domain_id)
+        if args.ros2_rviz is not None:
+            from simworld.outputs.ros2_view import rviz_config
+            from swarm.mission.build import workspace_of
+
+            v = workspace_of(sc).vertices
+            centre = (float(v[:, 0].mean()), float(v[:, 1].mean()))
+            args.ros2_rviz.write_text(rviz_config(sc.ids(), args.ros2_frame, args.ros2_prefix,
+                                                  centre))
+            print(f"swarm view: RViz config in {args.ros2_rviz}", file=sys.stderr)
         if args.ros2:
             from simworld.outputs.ros2_view import ros2_view_available
 

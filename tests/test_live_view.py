@@ -250,10 +250,12 @@ def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
     out = (tmp_path / "view.log").read_text()
     assert code == 0, out
     assert set(client.messages) == {"/workspace", "/robots", "/uncertainty", "/centroids",
-                                    "/cells", "/metrics"}, (client.channels, out)
+                                    "/cells", "/metrics", "/tf", "/log"}, (client.channels, out)
+    logs = b"".join(client.messages["/log"])
+    assert b"robot 2 lost" in logs and b"joined" in logs
     topics = {ch["topic"]: ch for ch in client.channels.values()}
     assert topics["/cells"]["schemaName"] == "foxglove.SceneUpdate"
-    assert all(n >= 5 for n in both.values()), both    # 5 frames per second: 15 in 3 s
+    assert all(n >= 5 for t, n in both.items() if t != "/log"), both  # 5 a second: 15 in 3 s
     assert [a["id"] for a in metrics_both["agents"]] == [1, 2]
     a1 = metrics_both["agents"][0]
     assert a1["weight"] == pytest.approx(0.2) and a1["k_hat_x"] == pytest.approx(0.9)

@@ -237,7 +237,10 @@ def test_mcap_reads_back_with_the_expected_topics(turtlebot_run):
             "/centroids": ("foxglove.SceneUpdate", steps),
             "/cells": ("foxglove.SceneUpdate", len(rec.frames)),
             "/metrics": ("simworld.Metrics", steps),
+            "/tf": ("foxglove.FrameTransforms", steps),
+            "/log": ("foxglove.Log", by_topic["/log"][1]),
         }
+        assert by_topic["/log"][1] >= 2  # the run's start and end
         metrics = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/metrics"])]
     assert [m["t"] for m in metrics] == pytest.approx(rec.t.tolist())
     assert metrics[-1]["agents"][1]["weight"] == pytest.approx(rec.weights[-1, 1])

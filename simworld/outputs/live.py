@@ -13,8 +13,10 @@ publishes nothing and declares no token. A few times a second it:
 2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
    as the world's recorder does for the replays (``simworld.process.recorder``);
 3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
-   ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells`` and
-   ``/metrics``, to a Foxglove WebSocket server (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
+   ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells``,
+   ``/metrics`` and ``/tf`` (a ``robot_<id>`` frame per robot), and on ``/log`` the robots that
+   joined or were lost and the messages rejected by reason, to a Foxglove WebSocket server
+   (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
 4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``);
 5. with ``ros2``, publishes the same frame as RViz markers and a PoseStamped per robot
    (``simworld.outputs.ros2_view``).
@@ -33,8 +35,9 @@ import signal
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -64,6 +67,7 @@ class Frame:
     poses: np.ndarray  # (n, 3) measured base poses
     has_pose: np.ndarray  # bool
     cells: list  # per robot its Cell (None: absent; the Cell may be empty)
+    rejections: dict = field(default_factory=dict)  # messages rejected so far, by reason
 
     @property
     def position_error(self) -> np.ndarray:
@@ -162,6 +166,7 @@ class LiveState:
             k = self.index[rid]
             f.poses[k] = (p.x, p.y, p.theta)
             f.has_pose[k] = True
+        f.rejections = dict(self.rejections)
         idx = np.flatnonzero(f.present)
         if len(idx):
             try:
@@ -180,27 +185,53 @@ class FoxgloveSink:
 
     def __init__(self, sc: Scenario, host: str = "127.0.0.1", port: int = 8765) -> None:
         import foxglove
-        from foxglove.channels import SceneUpdateChannel
+        from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
-        from simworld.outputs.mcap import METRICS_SCHEMA, SCENE_TOPICS, SceneBuilder
+        from simworld.outputs.mcap import (
+            LOG_TOPIC,
+            METRICS_SCHEMA,
+            SCENE_TOPICS,
+            TF_TOPIC,
+            SceneBuilder,
+        )
         from swarm.mission.build import workspace_of
 
         self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
                                   workspace_of(sc).vertices)
         self.ids = self.scene.ids
         self.ctx = foxglove.Context()
-        self.channels: dict[str, SceneUpdateChannel | foxglove.Channel] = {
+        self.channels: dict[str, Any] = {
             name: SceneUpdateChannel(name, context=self.ctx) for name in SCENE_TOPICS[:-1]}
         self.channels["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA,
                                                      context=self.ctx)
+        self.channels[TF_TOPIC] = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
+        self.channels[LOG_TOPIC] = LogChannel(LOG_TOPIC, context=self.ctx)
+        self._was_present = np.zeros(len(self.ids), bool)
+        self._rejected: Counter[str] = Counter()
         self.server = foxglove.start_server(name=f"swarm {sc.name}", host=host, port=port,
                                             context=self.ctx)
         self.port = self.server.port
-        self.counts = dict.fromkeys(SCENE_TOPICS, 0)
+        self.counts = dict.fromkeys((*SCENE_TOPICS, TF_TOPIC, LOG_TOPIC), 0)
+
+    def log_entries(self, f: Frame) -> list:
+        """``/log`` lines for what changed since the last frame: robots that joined or were lost
+        (no fresh state, or their agent's token went), messages rejected by reason."""
+        out = []
+        for k in np.flatnonzero(f.present != self._was_present):
+            out.append((f.t, "info", "fleet", f"robot {self.ids[k]} joined") if f.present[k]
+                       else (f.t, "warning", "fleet", f"robot {self.ids[k]} lost (no fresh "
+                             "state, or its agent's token went)"))
+        self._was_present = f.present.copy()
+        for reason, n in sorted(f.rejections.items()):
+            if n > self._rejected[reason]:
+                out.append((f.t, "warning", "rejected", f"{n - self._rejected[reason]} more "
+                            f"message(s) rejected: {reason} ({n} in all)"))
+                self._rejected[reason] = n
+        return out
 
     def publish(self, f: Frame) -> None:
         from simworld.lockstep import FRAME_TOL
-        from simworld.outputs.mcap import metrics_fields
+        from simworld.outputs.mcap import frame_transforms, log_message, metrics_fields
 
         ns = int(f.t * 1e9)
         t = f.t
@@ -215,6 +246,9 @@ class FoxgloveSink:
         put("/uncertainty", self.scene.uncertainty(t, f.points, f.present, f.radii))
         put("/centroids", self.scene.centroids(t, f.points, f.targets, f.present))
         put("/cells", self.scene.cells(t, f.boundaries(FRAME_TOL)))
+        put("/tf", frame_transforms(t, self.ids, f.poses, f.present & f.has_pose))
+        for entry in self.log_entries(f):
+            put("/log", log_message(entry))
         idx = np.flatnonzero(f.present)
         put("/metrics", metrics_fields(
             t, float(f.costs[idx].sum()), [self.ids[k] for k in idx], f.k_hat[idx], None,

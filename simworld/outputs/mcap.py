@@ -12,7 +12,16 @@ the frame ``world`` (m, the workspace frame). Topics:
 - ``/cells`` (SceneUpdate, at every recorded frame): the cell boundaries; an empty cell deletes
   its entity;
 - ``/metrics`` (JSON, every step): t, cost and per agent K_hat, K_hat - K, w, delta, |C - P|,
-  area, for the Plot panel (e.g. ``/metrics.agents[0].weight``).
+  area, for the Plot panel (e.g. ``/metrics.agents[0].weight``);
+- ``/tf`` (foxglove.FrameTransforms, every step): a frame ``robot_<id>`` per robot at its true
+  base pose in ``world``, so a panel can follow a robot;
+- ``/log`` (foxglove.Log, for the Log panel): the run's start and end, the faults the run went
+  through (``fault_log``: each start and end, for a fleet run whose world enacts them; the
+  lockstep world does not), the diagnostics counted over the run (empty cells, fallbacks,
+  saturations) and, given by the caller, the messages rejected by reason.
+
+``layouts/swarm.foxglove-layout.json`` next to this module is a Foxglove layout for these
+topics (3D scene, cost and weight plots, Log panel).
 
 Log times are simulation times (t = 0 at the epoch), so the file is the same for the same run.
 """
@@ -24,13 +33,17 @@ from pathlib import Path
 
 import foxglove
 import numpy as np
-from foxglove.channels import SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 from foxglove.messages import (
     ArrowPrimitive,
     Color,
     CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
     LinePrimitive,
     LinePrimitiveLineType,
+    Log,
+    LogLevel,
     Point3,
     Pose,
     Quaternion,
@@ -50,6 +63,11 @@ from simworld.outputs.report.plotting import agent_colour
 #: The Foxglove topics of a replay (and of the live view), ``/metrics`` last.
 SCENE_TOPICS = ("/workspace", "/robots", "/uncertainty", "/centroids", "/cells", "/metrics")
 FRAME = "world"
+#: The transforms and log topics of a replay (and of the live view).
+TF_TOPIC, LOG_TOPIC = "/tf", "/log"
+#: One line of ``/log``: (time s, level "info" / "warning" / "error", name, message).
+LogEntry = tuple[float, str, str, str]
+_LEVELS = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error}
 CIRCLE_SEGMENTS = 48
 
 METRICS_SCHEMA = {
@@ -208,6 +226,66 @@ class SceneBuilder:
         return SceneUpdate(entities=ents, deletions=gone)
 
 
+def frame_transforms(t: float, ids, poses, present=None) -> FrameTransforms:
+    """A ``robot_<id>`` frame in ``world`` at each base pose (x, y m, theta rad)."""
+    ts = _timestamp(t)
+    out = []
+    for i, rid in enumerate(ids):
+        if present is not None and not present[i]:
+            continue
+        x, y, th = (float(v) for v in poses[i])
+        out.append(FrameTransform(timestamp=ts, parent_frame_id=FRAME,
+                                  child_frame_id=f"robot_{int(rid)}",
+                                  translation=Vector3(x=x, y=y, z=0.0),
+                                  rotation=Quaternion(x=0.0, y=0.0, z=math.sin(th / 2),
+                                                      w=math.cos(th / 2))))
+    return FrameTransforms(transforms=out)
+
+
+def log_message(entry: LogEntry) -> Log:
+    """The foxglove.Log of one entry."""
+    t, level, name, message = entry
+    return Log(timestamp=_timestamp(t), level=_LEVELS.get(level, LogLevel.Info),
+               message=str(message), name=str(name), file="", line=0)
+
+
+def fault_log(faults) -> list[LogEntry]:
+    """The scenario's faults (``swarm.mission.faults``) as log entries: a warning at each start
+    (kind, robot, duration), an info at each end. Pure."""
+    out: list[LogEntry] = []
+    for f in faults:
+        kind = getattr(f, "kind", type(f).__name__)
+        at = float(getattr(f, "at_s", 0.0))
+        robot = getattr(f, "robot", None)
+        dur = float(getattr(f, "duration_s", 0.0) or 0.0)
+        who = "the fleet" if robot is None else f"robot {robot}"
+        out.append((at, "warning", "fault", f"{kind} of {who} starts"
+                    + (f" for {dur:g} s" if dur > 0 else "")))
+        if dur > 0:
+            out.append((at + dur, "info", "fault", f"{kind} of {who} ends"))
+    return out
+
+
+def rejection_log(t: float, rejections) -> list[LogEntry]:
+    """Messages rejected by reason (a mapping reason -> count) as warnings at ``t``. Pure."""
+    return [(t, "warning", "rejected", f"{n} message(s) rejected: {reason}")
+            for reason, n in sorted(dict(rejections).items()) if n]
+
+
+def run_log(rec) -> list[LogEntry]:
+    """The run's own log entries: its start, the diagnostics counted over it, its end. Pure."""
+    t0, t1 = float(rec.t[0]), float(rec.t[-1])
+    sc = rec.scenario
+    out: list[LogEntry] = [(t0, "info", "run", f"{sc.name} with {rec.estimator}: "
+                                               f"{len(rec.ids)} robots")]
+    for key, n in sorted(rec.diagnostics.items()):
+        if isinstance(n, (int, float)) and not isinstance(n, bool) and n:
+            out.append((t1, "warning", "diagnostics", f"{key}: {n:g} over the run"))
+    out.append((t1, "info", "run", f"end at {t1:g} s: cost {float(rec.cost[-1]):.4g} "
+                                   f"(start {float(rec.cost[0]):.4g})"))
+    return out
+
+
 def metrics_fields(t: float, cost: float, ids, k_hat, k_err, weights, deltas, position_error,
                    areas) -> dict:
     """The ``/metrics`` JSON message (plain floats; NaN becomes None). ``k_err`` (K_hat - K per
@@ -233,20 +311,28 @@ def metrics_message(rec, k: int) -> dict:
                           rec.position_error[k], rec.areas[k])
 
 
-def write_mcap(rec, path: str | Path) -> dict[str, int]:
-    """Write the Recording to ``path`` (overwritten) as MCAP; returns messages per topic."""
+def write_mcap(rec, path: str | Path, log_entries: list[LogEntry] | None = None
+               ) -> dict[str, int]:
+    """Write the Recording to ``path`` (overwritten) as MCAP; returns messages per topic.
+    ``log_entries``: lines for ``/log`` beside the run's own (``run_log``), such as
+    ``fault_log`` and ``rejection_log``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     scene = SceneBuilder.of_recording(rec)
     ctx = foxglove.Context()
-    counts = dict.fromkeys(SCENE_TOPICS, 0)
+    counts = dict.fromkeys((*SCENE_TOPICS, TF_TOPIC, LOG_TOPIC), 0)
     with foxglove.open_mcap(path, allow_overwrite=True, context=ctx):
-        ch = {name: SceneUpdateChannel(name, context=ctx) for name in SCENE_TOPICS[:-1]}
-        metrics = foxglove.Channel("/metrics", schema=METRICS_SCHEMA, context=ctx)
+        ch: dict = {name: SceneUpdateChannel(name, context=ctx) for name in SCENE_TOPICS[:-1]}
+        ch["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA, context=ctx)
+        ch[TF_TOPIC] = FrameTransformsChannel(TF_TOPIC, context=ctx)
+        ch[LOG_TOPIC] = LogChannel(LOG_TOPIC, context=ctx)
 
         def log(topic: str, msg, t: float) -> None:
-            (metrics if topic == "/metrics" else ch[topic]).log(msg, log_time=_ns(t))
+            ch[topic].log(msg, log_time=_ns(t))
             counts[topic] += 1
+
+        for entry in sorted([*run_log(rec), *(log_entries or [])], key=lambda e: e[0]):
+            log(LOG_TOPIC, log_message(entry), entry[0])
 
         log("/workspace", scene.workspace(), 0.0)
         for k in range(len(rec.t)):
@@ -257,4 +343,5 @@ def write_mcap(rec, path: str | Path) -> dict[str, int]:
             if k in rec.frames:
                 log("/cells", scene.cells(t, rec.frames[k]), t)
             log("/metrics", metrics_message(rec, k), t)
+            log(TF_TOPIC, frame_transforms(t, rec.ids, rec.poses[k]), t)
     return counts

@@ -186,6 +186,52 @@ class MarkerBuilder:
         return p
 
 
+#: The shipped RViz config (paper-15's robots, the default frame and prefix) and Foxglove layout.
+LAYOUTS = __import__("pathlib").Path(__file__).with_name("layouts")
+RVIZ_CONFIG = LAYOUTS / "swarm.rviz"
+
+
+def rviz_config(ids, frame: str = "map", prefix: str = "swarm",
+                centre: tuple[float, float] = (5.0, 5.0), scale: float = 60.0) -> str:
+    """An RViz 2 config (YAML) for the view: a grid, the MarkerArray, a Pose display per robot
+    (their topics ``<prefix>/r<id>/pose``), fixed frame ``frame``, a top-down orthographic view
+    centred on ``centre`` (m) at ``scale`` pixels per metre. ``swarm view --write-rviz`` writes
+    it for a scenario; ``RVIZ_CONFIG`` is paper-15's."""
+    p = topic_prefix(prefix)
+    qos = ("        Depth: 1\n        Durability Policy: Volatile\n"
+           "        History Policy: Keep Last\n        Reliability Policy: Reliable\n")
+    poses = "".join(
+        f"    - Class: rviz_default_plugins/Pose\n      Enabled: true\n"
+        f"      Name: robot {int(i)}\n      Shape: Arrow\n      Color: 25; 25; 25\n"
+        f"      Alpha: 1\n      Shaft Length: 0.25\n      Shaft Radius: 0.02\n"
+        f"      Head Length: 0.08\n      Head Radius: 0.05\n      Topic:\n"
+        f"{qos}        Value: {p}/r{int(i)}/pose\n      Value: true\n" for i in ids)
+    return (
+        "# RViz 2 config for `swarm view --ros2` (simworld.outputs.ros2_view.rviz_config)\n"
+        "Panels:\n  - Class: rviz_common/Displays\n    Name: Displays\n"
+        "  - Class: rviz_common/Views\n    Name: Views\n"
+        "Visualization Manager:\n  Class: \"\"\n  Displays:\n"
+        "    - Class: rviz_default_plugins/Grid\n      Enabled: true\n      Name: Grid\n"
+        "      Cell Size: 1\n      Plane: XY\n      Plane Cell Count: 20\n"
+        "      Reference Frame: <Fixed Frame>\n      Value: true\n"
+        "    - Class: rviz_default_plugins/MarkerArray\n      Enabled: true\n"
+        "      Name: swarm\n      Namespaces:\n"
+        + "".join(f"        {ns}: true\n" for ns in NAMESPACES)
+        + f"      Topic:\n{qos}        Value: {p}/markers\n      Value: true\n"
+        + poses
+        + "  Enabled: true\n  Global Options:\n    Background Color: 255; 255; 255\n"
+        f"    Fixed Frame: {frame}\n    Frame Rate: 30\n  Name: root\n"
+        "  Tools:\n    - Class: rviz_default_plugins/Interact\n"
+        "    - Class: rviz_default_plugins/MoveCamera\n    - Class: rviz_default_plugins/Measure\n"
+        "  Value: true\n  Views:\n    Current:\n"
+        "      Class: rviz_default_plugins/TopDownOrtho\n      Name: Current View\n"
+        "      Near Clip Distance: 0.01\n      Angle: 0\n"
+        f"      Scale: {scale:g}\n      X: {centre[0]:g}\n      Y: {centre[1]:g}\n"
+        "      Target Frame: <Fixed Frame>\n      Value: TopDownOrtho (rviz_default_plugins)\n"
+        "    Saved: ~\n"
+        "Window Geometry:\n  Height: 900\n  Width: 1400\n  Displays:\n    collapsed: false\n")
+
+
 def topic_prefix(prefix: str) -> str:
     """``prefix`` as an absolute ROS name without a trailing slash (``swarm`` -> ``/swarm``)."""
     p = "/" + prefix.strip("/")

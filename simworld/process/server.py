@@ -263,9 +263,12 @@ class WorldServer:
         if lifeline.launcher_pid() is not None:
             missing.append(LAUNCHER_SECTION)
         summary.update(completeness(cut, missing))
+        from simworld.outputs.mcap import fault_log, rejection_log
+
+        mcap_log = fault_log(self.sc.faults) + rejection_log(float(rec.t[-1]), r.rejections)
         summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap and not orphan,
                                        summary=_finite(summary), draw=not orphan,
-                                       arrays={"state_age.npy": r.ages()})
+                                       arrays={"state_age.npy": r.ages()}, mcap_log=mcap_log)
         return summary
 
 

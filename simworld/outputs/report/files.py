@@ -128,12 +128,14 @@ def read_summary(path: str | Path, require_complete: bool = False) -> dict[str, 
 
 def write_run_outputs(rec, out_dir: str | Path, weight_law: str = "paper", mcap: bool = True,
                       summary: dict[str, Any] | None = None, draw: bool = True,
-                      arrays: Mapping[str, np.ndarray] | None = None
+                      arrays: Mapping[str, np.ndarray] | None = None,
+                      mcap_log: list | None = None
                       ) -> tuple[dict[str, Any], dict[str, Path]]:
     """Write timeseries.npz, region_ratios.md, the figures, run.mcap and then summary.json.
 
     ``summary``: the summary to write (default: ``build_summary`` of ``rec``); ``draw=False``
-    skips the figures and ``mcap=False`` the MCAP file; ``arrays``: more ``.npy`` files by name.
+    skips the figures and ``mcap=False`` the MCAP file; ``arrays``: more ``.npy`` files by name;
+    ``mcap_log``: more ``/log`` lines for the MCAP (``simworld.outputs.mcap.LogEntry``).
     The previous run's outputs are removed first (``clear_outputs``). Returns the summary and
     the written files by name.
     """
@@ -160,7 +162,7 @@ def write_run_outputs(rec, out_dir: str | Path, weight_law: str = "paper", mcap:
         from simworld.outputs.mcap import write_mcap
 
         with atomic_path(out / "run.mcap") as tmp:
-            write_mcap(rec, tmp)
+            write_mcap(rec, tmp, log_entries=mcap_log)
         files["run.mcap"] = out / "run.mcap"
     files["summary.json"] = write_json(out / "summary.json", summary)
     return summary, files
