@@ -384,3 +384,22 @@ def test_the_ros2_table_reads_the_safety_and_fix_keys(tmp_path):
         p.write_text(f"fleet = \"lab\"\n[ros2]\n{bad}\n")
         with pytest.raises(BridgeConfigError, match=key):
             load_ros2_config(p)
+
+
+def test_the_jazzy_extra_mirrors_the_kilted_one():
+    """Every ROS package of the ``ros2`` extra (Kilted) has its ``ros-jazzy-*`` counterpart in
+    ``ros2-jazzy``, so the backend and the view import on either distribution."""
+    import re
+    import tomllib
+    from pathlib import Path
+
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())[
+        "project"]["optional-dependencies"]
+
+    def names(reqs):
+        return {re.match(r"[A-Za-z0-9_.-]+", r).group(0) for r in reqs}
+
+    kilted, jazzy = names(extras["ros2"]), names(extras["ros2-jazzy"])
+    assert all(n.startswith("ros-") and not n.startswith("ros-jazzy-") for n in kilted)
+    assert {n.replace("ros-", "ros-jazzy-", 1) for n in kilted} == jazzy
+    assert names(extras["test"]) >= kilted
