@@ -205,7 +205,7 @@ def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
     client = None
     try:
         pubs = {(r, t): bus.publisher(keys.topic(fleet, r, t)) for r in (1, 2)
-                for t in ("state", "pose")}
+                for t in ("state", "pose", "event")}
         epoch, seq = time.time_ns(), 0
         points = {1: (0.6, 0.6), 2: (1.4, 1.4)}
 
@@ -229,6 +229,8 @@ def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
             send((1, 2))
             client.collect(0.05)
         assert n_agents() == 2, (tmp_path / "view.log").read_text()
+        pubs[(1, "event")].put(wire.encode(wire.Event(wire.Header(1, epoch, 1, time.time()),
+                                                      "bumper", "active: left")))
         before = {t: len(m) for t, m in client.messages.items()}
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
@@ -252,7 +254,7 @@ def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
     assert set(client.messages) == {"/workspace", "/robots", "/uncertainty", "/centroids",
                                     "/cells", "/metrics", "/tf", "/log"}, (client.channels, out)
     logs = b"".join(client.messages["/log"])
-    assert b"robot 2 lost" in logs and b"joined" in logs
+    assert b"robot 2 lost" in logs and b"joined" in logs and b"bumper active: left" in logs
     topics = {ch["topic"]: ch for ch in client.channels.values()}
     assert topics["/cells"]["schemaName"] == "foxglove.SceneUpdate"
     assert all(n >= 5 for t, n in both.items() if t != "/log"), both  # 5 a second: 15 in 3 s

@@ -2,7 +2,8 @@
 WebSocket and can draw PNG frames.
 
 The viewer joins the fleet's Zenoh network like any monitor. It subscribes to every robot's
-``state`` (the gossip), ``pose`` (the drive layer's measured pose) and ``alive/agent`` tokens, and
+``state`` (the gossip), ``pose`` (the drive layer's measured pose), ``event`` (the drive layer's
+events) and ``alive/agent`` tokens, and
 publishes nothing and declares no token. A few times a second it:
 
 1. drains the inboxes (newest sample per key), validates every message (``swarm.wire``), drops
@@ -15,7 +16,8 @@ publishes nothing and declares no token. A few times a second it:
 3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
    ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells``,
    ``/metrics`` and ``/tf`` (a ``robot_<id>`` frame per robot), and on ``/log`` the robots that
-   joined or were lost and the messages rejected by reason, to a Foxglove WebSocket server
+   joined or were lost, the messages rejected by reason and the drive layers' events
+   (``swarm/F/N/event``: bumper, cliff, stops, fixes), to a Foxglove WebSocket server
    (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
 4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``);
 5. with ``ros2``, publishes the same frame as RViz markers and a PoseStamped per robot
@@ -34,7 +36,7 @@ import math
 import signal
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +50,34 @@ from swarm.ratelog import RejectionLog
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
+
+
+#: Drive events (``swarm/F/N/event``, ``bridge.core.EVENT_KINDS``) logged as info on ``/log``;
+#: every other kind (bumper, cliff, wheel_drop, stop, stall, ...) is a warning.
+INFO_EVENTS = ("resume", "position_fix", "device_connected", "device_alive", "device_info")
+
+
+class EventQueue:
+    """Every received sample in arrival order, at most ``limit`` (the oldest dropped and
+    counted): events are rare and each matters, unlike states, of which the newest suffices."""
+
+    def __init__(self, clock=time.monotonic, limit: int = 1000) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._items: deque[tuple[str, bytes, float]] = deque(maxlen=limit)
+        self.dropped = 0
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
+            self._items.append((key, payload, self._clock()))
+
+    def take(self) -> list[tuple[str, bytes, float]]:
+        with self._lock:
+            out = list(self._items)
+            self._items.clear()
+        return out
 
 
 @dataclass
@@ -68,6 +98,8 @@ class Frame:
     has_pose: np.ndarray  # bool
     cells: list  # per robot its Cell (None: absent; the Cell may be empty)
     rejections: dict = field(default_factory=dict)  # messages rejected so far, by reason
+    events: list = field(default_factory=list)  # drive events since the last frame: (t, id,
+    #                                             kind, detail), t the sender's wall time (s)
 
     @property
     def position_error(self) -> np.ndarray:
@@ -95,6 +127,8 @@ class LiveState:
         self.states = Inbox(clock)
         self.poses = Inbox(clock)
         self.agents = Liveliness(clock)
+        self.event_queue = EventQueue(clock)
+        self.pending_events: list[tuple[float, int, str, str]] = []
         self.seq = wire.SequenceFilter(stale_s=stale_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.latest_pose: dict[int, wire.Pose] = {}
@@ -111,6 +145,7 @@ class LiveState:
         bus.subscribe(keys.every(self.fleet, "state"), self.states)
         bus.subscribe(keys.every(self.fleet, "pose"), self.poses)
         bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
+        bus.subscribe(keys.every(self.fleet, "event"), self.event_queue)
 
     def _decode(self, key: str, payload: bytes, kind: str):
         """The validated (for a state, plausible) message of a sample, or None (counted)."""
@@ -133,6 +168,10 @@ class LiveState:
             msg = self._decode(key, payload, "pose")
             if msg is not None and self.seq.accept(msg, at):
                 self.latest_pose[msg.header.id] = msg
+        for key, payload, at in self.event_queue.take():
+            msg = self._decode(key, payload, "event")
+            if msg is not None and self.seq.accept(msg, at):
+                self.pending_events.append((msg.header.t, msg.header.id, msg.event, msg.detail))
 
     def warm_up(self) -> None:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
@@ -167,6 +206,7 @@ class LiveState:
             f.poses[k] = (p.x, p.y, p.theta)
             f.has_pose[k] = True
         f.rejections = dict(self.rejections)
+        f.events, self.pending_events = self.pending_events, []
         idx = np.flatnonzero(f.present)
         if len(idx):
             try:
@@ -215,7 +255,8 @@ class FoxgloveSink:
 
     def log_entries(self, f: Frame) -> list:
         """``/log`` lines for what changed since the last frame: robots that joined or were lost
-        (no fresh state, or their agent's token went), messages rejected by reason."""
+        (no fresh state, or their agent's token went), messages rejected by reason, and the
+        drive layers' events (bumper, cliff, stops, fixes, ...)."""
         out = []
         for k in np.flatnonzero(f.present != self._was_present):
             out.append((f.t, "info", "fleet", f"robot {self.ids[k]} joined") if f.present[k]
@@ -227,6 +268,9 @@ class FoxgloveSink:
                 out.append((f.t, "warning", "rejected", f"{n - self._rejected[reason]} more "
                             f"message(s) rejected: {reason} ({n} in all)"))
                 self._rejected[reason] = n
+        for t, rid, kind, detail in f.events:
+            out.append((t, "info" if kind in INFO_EVENTS else "warning", f"robot {rid}",
+                        f"{kind} {detail}".strip()))
         return out
 
     def publish(self, f: Frame) -> None:
