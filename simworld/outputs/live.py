@@ -2,7 +2,8 @@
 WebSocket and can draw PNG frames.
 
 The viewer joins the fleet's Zenoh network like any monitor. It subscribes to every robot's
-``state`` (the gossip), ``pose`` (the drive layer's measured pose) and ``alive/agent`` tokens, and
+``state`` (the gossip), ``pose`` (the drive layer's measured pose), ``event`` (the drive layer's
+events) and ``alive/agent`` tokens, and
 publishes nothing and declares no token. A few times a second it:
 
 1. drains the inboxes (newest sample per key), validates every message (``swarm.wire``), drops
@@ -13,9 +14,14 @@ publishes nothing and declares no token. A few times a second it:
 2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
    as the world's recorder does for the replays (``simworld.process.recorder``);
 3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
-   ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells`` and
-   ``/metrics``, to a Foxglove WebSocket server (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
-4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``).
+   ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells``,
+   ``/metrics`` and ``/tf`` (a ``robot_<id>`` frame per robot), and on ``/log`` the robots that
+   joined or were lost, the messages rejected by reason and the drive layers' events
+   (``swarm/F/N/event``: bumper, cliff, stops, fixes), to a Foxglove WebSocket server
+   (foxglove-sdk; open ``ws://HOST:PORT`` in Foxglove);
+4. every ``png_every_s`` writes ``frame-NNNNNN.png`` (``swarm.viz.cells.plot_cells``);
+5. with ``ros2``, publishes the same frame as RViz markers and a PoseStamped per robot
+   (``simworld.outputs.ros2_view``).
 
 The workspace polygon is not on the wire, so the viewer takes the fleet's scenario. Log times are
 wall-clock times (ns since the Unix epoch). Nothing received ends the view: rejections are
@@ -30,9 +36,10 @@ import math
 import signal
 import threading
 import time
-from collections import Counter
-from dataclasses import dataclass
+from collections import Counter, deque
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +50,34 @@ from swarm.ratelog import RejectionLog
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
+
+
+#: Drive events (``swarm/F/N/event``, ``bridge.core.EVENT_KINDS``) logged as info on ``/log``;
+#: every other kind (bumper, cliff, wheel_drop, stop, stall, ...) is a warning.
+INFO_EVENTS = ("resume", "position_fix", "device_connected", "device_alive", "device_info")
+
+
+class EventQueue:
+    """Every received sample in arrival order, at most ``limit`` (the oldest dropped and
+    counted): events are rare and each matters, unlike states, of which the newest suffices."""
+
+    def __init__(self, clock=time.monotonic, limit: int = 1000) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._items: deque[tuple[str, bytes, float]] = deque(maxlen=limit)
+        self.dropped = 0
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
+            self._items.append((key, payload, self._clock()))
+
+    def take(self) -> list[tuple[str, bytes, float]]:
+        with self._lock:
+            out = list(self._items)
+            self._items.clear()
+        return out
 
 
 @dataclass
@@ -62,6 +97,9 @@ class Frame:
     poses: np.ndarray  # (n, 3) measured base poses
     has_pose: np.ndarray  # bool
     cells: list  # per robot its Cell (None: absent; the Cell may be empty)
+    rejections: dict = field(default_factory=dict)  # messages rejected so far, by reason
+    events: list = field(default_factory=list)  # drive events since the last frame: (t, id,
+    #                                             kind, detail), t the sender's wall time (s)
 
     @property
     def position_error(self) -> np.ndarray:
@@ -89,6 +127,8 @@ class LiveState:
         self.states = Inbox(clock)
         self.poses = Inbox(clock)
         self.agents = Liveliness(clock)
+        self.event_queue = EventQueue(clock)
+        self.pending_events: list[tuple[float, int, str, str]] = []
         self.seq = wire.SequenceFilter(stale_s=stale_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.latest_pose: dict[int, wire.Pose] = {}
@@ -105,6 +145,7 @@ class LiveState:
         bus.subscribe(keys.every(self.fleet, "state"), self.states)
         bus.subscribe(keys.every(self.fleet, "pose"), self.poses)
         bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
+        bus.subscribe(keys.every(self.fleet, "event"), self.event_queue)
 
     def _decode(self, key: str, payload: bytes, kind: str):
         """The validated (for a state, plausible) message of a sample, or None (counted)."""
@@ -127,6 +168,10 @@ class LiveState:
             msg = self._decode(key, payload, "pose")
             if msg is not None and self.seq.accept(msg, at):
                 self.latest_pose[msg.header.id] = msg
+        for key, payload, at in self.event_queue.take():
+            msg = self._decode(key, payload, "event")
+            if msg is not None and self.seq.accept(msg, at):
+                self.pending_events.append((msg.header.t, msg.header.id, msg.event, msg.detail))
 
     def warm_up(self) -> None:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
@@ -160,6 +205,8 @@ class LiveState:
             k = self.index[rid]
             f.poses[k] = (p.x, p.y, p.theta)
             f.has_pose[k] = True
+        f.rejections = dict(self.rejections)
+        f.events, self.pending_events = self.pending_events, []
         idx = np.flatnonzero(f.present)
         if len(idx):
             try:
@@ -178,27 +225,57 @@ class FoxgloveSink:
 
     def __init__(self, sc: Scenario, host: str = "127.0.0.1", port: int = 8765) -> None:
         import foxglove
-        from foxglove.channels import SceneUpdateChannel
+        from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
-        from simworld.outputs.mcap import METRICS_SCHEMA, SCENE_TOPICS, SceneBuilder
+        from simworld.outputs.mcap import (
+            LOG_TOPIC,
+            METRICS_SCHEMA,
+            SCENE_TOPICS,
+            TF_TOPIC,
+            SceneBuilder,
+        )
         from swarm.mission.build import workspace_of
 
         self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
                                   workspace_of(sc).vertices)
         self.ids = self.scene.ids
         self.ctx = foxglove.Context()
-        self.channels: dict[str, SceneUpdateChannel | foxglove.Channel] = {
+        self.channels: dict[str, Any] = {
             name: SceneUpdateChannel(name, context=self.ctx) for name in SCENE_TOPICS[:-1]}
         self.channels["/metrics"] = foxglove.Channel("/metrics", schema=METRICS_SCHEMA,
                                                      context=self.ctx)
+        self.channels[TF_TOPIC] = FrameTransformsChannel(TF_TOPIC, context=self.ctx)
+        self.channels[LOG_TOPIC] = LogChannel(LOG_TOPIC, context=self.ctx)
+        self._was_present = np.zeros(len(self.ids), bool)
+        self._rejected: Counter[str] = Counter()
         self.server = foxglove.start_server(name=f"swarm {sc.name}", host=host, port=port,
                                             context=self.ctx)
         self.port = self.server.port
-        self.counts = dict.fromkeys(SCENE_TOPICS, 0)
+        self.counts = dict.fromkeys((*SCENE_TOPICS, TF_TOPIC, LOG_TOPIC), 0)
+
+    def log_entries(self, f: Frame) -> list:
+        """``/log`` lines for what changed since the last frame: robots that joined or were lost
+        (no fresh state, or their agent's token went), messages rejected by reason, and the
+        drive layers' events (bumper, cliff, stops, fixes, ...)."""
+        out = []
+        for k in np.flatnonzero(f.present != self._was_present):
+            out.append((f.t, "info", "fleet", f"robot {self.ids[k]} joined") if f.present[k]
+                       else (f.t, "warning", "fleet", f"robot {self.ids[k]} lost (no fresh "
+                             "state, or its agent's token went)"))
+        self._was_present = f.present.copy()
+        for reason, n in sorted(f.rejections.items()):
+            if n > self._rejected[reason]:
+                out.append((f.t, "warning", "rejected", f"{n - self._rejected[reason]} more "
+                            f"message(s) rejected: {reason} ({n} in all)"))
+                self._rejected[reason] = n
+        for t, rid, kind, detail in f.events:
+            out.append((t, "info" if kind in INFO_EVENTS else "warning", f"robot {rid}",
+                        f"{kind} {detail}".strip()))
+        return out
 
     def publish(self, f: Frame) -> None:
         from simworld.lockstep import FRAME_TOL
-        from simworld.outputs.mcap import metrics_fields
+        from simworld.outputs.mcap import frame_transforms, log_message, metrics_fields
 
         ns = int(f.t * 1e9)
         t = f.t
@@ -213,6 +290,9 @@ class FoxgloveSink:
         put("/uncertainty", self.scene.uncertainty(t, f.points, f.present, f.radii))
         put("/centroids", self.scene.centroids(t, f.points, f.targets, f.present))
         put("/cells", self.scene.cells(t, f.boundaries(FRAME_TOL)))
+        put("/tf", frame_transforms(t, self.ids, f.poses, f.present & f.has_pose))
+        for entry in self.log_entries(f):
+            put("/log", log_message(entry))
         idx = np.flatnonzero(f.present)
         put("/metrics", metrics_fields(
             t, float(f.costs[idx].sum()), [self.ids[k] for k in idx], f.k_hat[idx], None,
@@ -307,6 +387,10 @@ class ViewOptions:
     hz: float = 4.0
     stale_s: float = 1.0
     duration_s: float | None = None  # stop by itself after this long (wall clock)
+    ros2: bool = False  # also publish markers and poses to ROS 2 (simworld.outputs.ros2_view)
+    ros2_frame: str = "map"
+    ros2_prefix: str = "swarm"
+    ros2_domain_id: int | None = None
 
 
 def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = None,
@@ -332,6 +416,14 @@ def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = Non
             sinks.append(fox)
             log.info("live view of fleet %s: Foxglove WebSocket on ws://%s:%d", opts.fleet,
                      opts.host, fox.port)
+        if opts.ros2:
+            from simworld.outputs.ros2_view import RosViewSink
+
+            ros = RosViewSink.for_scenario(sc, frame=opts.ros2_frame, prefix=opts.ros2_prefix,
+                                           domain_id=opts.ros2_domain_id)
+            sinks.append(ros)
+            log.info("ROS 2: markers on %s/markers, poses on %s/r<id>/pose, frame %s",
+                     ros.prefix, ros.prefix, opts.ros2_frame)
         if opts.png_dir is not None:
             sinks.append(PngSink(sc, opts.png_dir, opts.png_every_s))
             log.info("PNG frames every %g s in %s", opts.png_every_s, opts.png_dir)
