@@ -103,8 +103,10 @@ class AgentNode:
         # clock alone (``OffClock``) or for an epoch that conflicts with the live one of its id
         # (``epoch_conflict``); the newest state of each and its arrival.
         self.obstacle_claims: dict[tuple[int, int], tuple[wire.State, float]] = {}
-        # The epoch of each peer's accepted states and when the last one arrived.
+        # The epoch of each peer's accepted states and when the last one arrived; an epoch is
+        # live for as long as the sender memory lasts.
         self._epochs: dict[int, tuple[int, float]] = {}
+        self._epoch_live_s = min(neighbour_timeout_s, 1.0)
         self.rejections = RejectionLog(log)
         self.stats = NodeStats()
         self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
@@ -200,7 +202,7 @@ class AgentNode:
                                            f"another process publishes as robot {self.id}")
                 continue
             live = self._epochs.get(h.id)
-            if live is not None and live[0] != h.epoch and at - live[1] <= self.seq.stale_s:
+            if live is not None and live[0] != h.epoch and at - live[1] <= self._epoch_live_s:
                 # Two processes claim one id: the one already live keeps it; the other is
                 # kept clear of (a second robot with a wrong id is real), never believed.
                 self.rejections.reject("epoch_conflict", f"robot {h.id}: epoch {h.epoch} "
