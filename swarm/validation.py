@@ -18,7 +18,8 @@ Errors: :class:`ConfigError` (a ``ValueError``, so ``except ValueError`` still c
 the key path (``key``), the reason and the file; its text is ``"<file>: <key>: <reason>"``
 without the parts that are not known. Each kind of file has its subclass: :class:`ScenarioError`
 (the scenario, its ``[network]`` and ``[[faults]]`` included), :class:`AgentConfigError`,
-:class:`SuiteError`, :class:`InventoryError`, :class:`BridgeConfigError`. Readers raise the base
+:class:`SuiteError`, :class:`InventoryError`, :class:`BridgeConfigError`, :class:`MapError`.
+Readers raise the base
 class; a loader turns what is raised inside it into its own kind with :func:`errors_as`, which
 also names the file.
 """
@@ -78,6 +79,10 @@ class InventoryError(ConfigError):
 
 class BridgeConfigError(ConfigError):
     """Broken bridge settings (``bridge --config``, ``bridge.config``)."""
+
+
+class MapError(ConfigError):
+    """A broken ROS map_server map (its YAML file or image, ``swarm.mission.occupancy``)."""
 
 
 def fail(key: str, reason: str) -> NoReturn:

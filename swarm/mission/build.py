@@ -16,8 +16,11 @@ from swarm.weights import WeightParams
 
 
 def workspace_of(sc: Scenario) -> Workspace:
-    """The scenario's workspace polygon."""
-    return Workspace(sc.polygon_array())
+    """The scenario's workspace polygon, with its obstacles (``[[workspace.obstacles]]`` and the
+    map's) as holes."""
+    if not sc.obstacles and sc.map is None:
+        return Workspace(sc.polygon_array())
+    return Workspace(sc.polygon_array(), sc.obstacle_polygons())
 
 
 def density_of(sc: Scenario) -> GaussianMixture | RasterDensity | None:

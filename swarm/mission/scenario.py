@@ -11,7 +11,12 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``name`` (string), ``description`` (string, optional), ``duration_s`` (> 0), ``control_hz``
   (> 0), ``seed`` (integer >= 0, the root of every random stream of the run);
 - ``[workspace] polygon = [[x, y], ...]``: a convex polygon S, at least 3 vertices, either
-  orientation, the closing vertex may be repeated;
+  orientation, the closing vertex may be repeated; optional ``[[workspace.obstacles]]`` tables,
+  each ``polygon = [[x, y], ...]`` (a simple polygon, any shape, meeting S: tables, pillars,
+  walls); or, instead of ``polygon``, ``map = "maps/lab.yaml"``: a ROS map_server map (relative
+  to the scenario file, read by :func:`load_scenario`, see :mod:`swarm.mission.occupancy`) whose
+  rectangle is S and whose occupied and unknown pixels are obstacles (more may be added with
+  ``[[workspace.obstacles]]``);
 - ``[density]`` (optional, default uniform): ``kind = "uniform"``; or ``kind =
   "gaussian_mixture"`` with ``means = [[x, y], ...]``, ``sigmas = [s, ...]`` (isotropic standard
   deviations, m, > 0), optional ``weights`` (>= 0, default 1 each) and ``baseline`` (>= 0,
@@ -32,7 +37,8 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
-  workspace and bodies not overlapping, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
+  workspace, bodies (radius ``r_robot``) not overlapping each other or an obstacle,
+  ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
   :mod:`simworld.world.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
 
 Where bundled scenarios live: the files are kept in the top-level ``scenarios/`` folder of the
@@ -51,7 +57,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -76,6 +82,11 @@ from swarm.validation import (
     table,
     vector,
 )
+
+if TYPE_CHECKING:
+    import shapely
+
+    from swarm.mission.occupancy import OccupancyMap
 
 TURTLEBOT2_V_MAX = 0.65
 """Turtlebot 2 linear speed limit used by the paper (section 6), m/s."""
@@ -240,6 +251,14 @@ class Scenario:
     drive: DriveSpec = field(default_factory=lambda: DriveSpec())
     network: NetworkSpec = field(default_factory=NetworkSpec, compare=False)
     faults: tuple[ProcessFault, ...] = ()
+    #: ``[[workspace.obstacles]]`` polygons (m), as written; the map's come from ``map``.
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    #: The ``workspace.map`` occupancy grid (None without a map); ``polygon`` is its rectangle.
+    map: OccupancyMap | None = None
+
+    def obstacle_polygons(self) -> tuple[shapely.Polygon, ...]:
+        """Every obstacle (m): the ``[[workspace.obstacles]]`` polygons, then the map's."""
+        return _obstacle_polygons(self.obstacles, self.map)
 
     @property
     def n_robots(self) -> int:
@@ -404,6 +423,59 @@ def _localisation(value: Any) -> LocalisationSpec:
     )
 
 
+def _obstacle_polygons(obstacles: tuple[tuple[tuple[float, float], ...], ...],
+                       occupancy: OccupancyMap | None) -> tuple[shapely.Polygon, ...]:
+    import shapely
+
+    polys = tuple(shapely.Polygon(o) for o in obstacles)
+    return polys if occupancy is None else polys + occupancy.obstacles()
+
+
+def _obstacles(value: Any, polygon: np.ndarray) -> tuple[tuple[tuple[float, float], ...], ...]:
+    """``[[workspace.obstacles]]``: simple polygons (at least 3 vertices) that meet S."""
+    import shapely
+
+    items = array(value, "workspace.obstacles")
+    outer = shapely.Polygon(polygon)
+    out = []
+    for k, entry in enumerate(items):
+        path = item("workspace.obstacles", k)
+        t = table(entry, path)
+        check_keys(t, path, ("polygon",))
+        key = f"{path}.polygon"
+        vertices = array(t["polygon"], key)
+        v = np.array([vector(p, item(key, m), 2) for m, p in enumerate(vertices)]).reshape(-1, 2)
+        if len(v) > 1 and np.array_equal(v[0], v[-1]):
+            v = v[:-1]
+        if len(v) < 3:
+            fail(key, f"needs at least 3 distinct vertices, got {len(v)}")
+        poly = shapely.Polygon(v)
+        if not poly.is_valid:
+            fail(key, f"must be a simple polygon ({shapely.is_valid_reason(poly)})")
+        if not poly.area > 1e-12 * max(1.0, float(np.ptp(v, axis=0).max())) ** 2:
+            fail(key, "degenerate polygon (zero area)")
+        if not poly.intersection(outer).area > 0.0:
+            fail(key, "lies outside the workspace polygon")
+        out.append(tuple((float(x), float(y)) for x, y in v))
+    return tuple(out)
+
+
+def _check_clear_of_obstacles(robots: tuple[RobotSpec, ...], obstacles: tuple[shapely.Polygon, ...],
+                              r_robot: float) -> None:
+    """Every robot body (radius r_robot, m) clear of every obstacle."""
+    import shapely
+
+    if not obstacles:
+        return
+    blocked = shapely.union_all(obstacles)
+    for k, r in enumerate(robots):
+        gap = float(shapely.distance(blocked, shapely.Point(r.pose[0], r.pose[1])))
+        if gap < r_robot or shapely.intersects_xy(blocked, r.pose[0], r.pose[1]):
+            fail(f"{item('robots', k)}.pose",
+                 f"body overlaps an obstacle at ({r.pose[0]:g}, {r.pose[1]:g}): distance {gap:g} m "
+                 f"< r_robot = {r_robot:g} m")
+
+
 def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec, ...]:
     items = array(value, "robots")
     if not items:
@@ -460,13 +532,22 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
     control_hz = number(t["control_hz"], "control_hz", gt=0.0)
     seed = integer(t["seed"], "seed", ge=0)
     workspace = table(t["workspace"], "workspace")
-    check_keys(workspace, "workspace", ("polygon",))
-    polygon = _polygon(workspace["polygon"], "workspace.polygon")
+    occupancy = None
+    if "map" in workspace:
+        occupancy = _occupancy(workspace["map"])
+        check_keys(workspace, "workspace", ("map",), ("obstacles",))
+        polygon = occupancy.extent()
+    else:
+        check_keys(workspace, "workspace", ("polygon",), ("obstacles",))
+        polygon = _polygon(workspace["polygon"], "workspace.polygon")
     poly = np.array(polygon)
+    obstacles = _obstacles(workspace["obstacles"], poly) if "obstacles" in workspace else ()
     density = _density(t["density"], poly) if "density" in t else UniformDensitySpec()
     params = _params(t["params"], control_hz)
     localisation = _localisation(t["localisation"]) if "localisation" in t else LocalisationSpec()
     robots = _robots(t["robots"], poly, params)
+    if obstacles or occupancy is not None:
+        _check_clear_of_obstacles(robots, _obstacle_polygons(obstacles, occupancy), params.r_robot)
     drive = _drive(t["drive"], control_hz) if "drive" in t else DriveSpec()
     faults, network = parse_faults(t.get("faults"), [r.id for r in robots],
                                    parse_network(t.get("network")))
@@ -484,7 +565,20 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         drive=drive,
         network=network,
         faults=faults,
+        obstacles=obstacles,
+        map=occupancy,
     )
+
+
+def _occupancy(value: Any) -> OccupancyMap:
+    """The already-read ``workspace.map`` (``load_scenario`` reads the file)."""
+    from swarm.mission.occupancy import OccupancyMap
+
+    if isinstance(value, OccupancyMap):
+        return value
+    if isinstance(value, str):
+        fail("workspace.map", "map files are read by load_scenario; parse_scenario needs an OccupancyMap")
+    fail("workspace.map", f"must be a string (the map's YAML file), got {type(value).__name__}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,4 +649,18 @@ def load_scenario(ref: str | PathLike[str]) -> Scenario:
             density = dict(density)
             density["values"] = _read_raster(density.pop("file"), path.parent)
             data = {**data, "density": density}
+        workspace = data.get("workspace")
+        if isinstance(workspace, dict) and isinstance(workspace.get("map"), str):
+            data = {**data, "workspace": {**workspace, "map": _read_map(workspace["map"], path.parent)}}
         return parse_scenario(data)
+
+
+def _read_map(value: str, base_dir: Path) -> OccupancyMap:
+    from swarm.mission.occupancy import load_map
+    from swarm.validation import MapError
+
+    name = string(value, "workspace.map", nonblank=True)
+    try:
+        return load_map(Path(name) if Path(name).is_absolute() else base_dir / name)
+    except MapError as exc:
+        fail("workspace.map", str(exc))
