@@ -1,0 +1,449 @@
+"""Guaranteed power Voronoi cells (eq. 1) in the geodesic metric of a polygonal free space.
+
+In a room with obstacles the distance that matters is the length of the shortest path through
+the free space F, not |q - p|. Cell i is then
+
+    V_i = { q in F : (g_i(q) + r_i)^2 - w_i <= max(g_j(q) - r_j, 0)^2 - w_j  for all j != i }
+
+with g_j(q) the geodesic distance from p_j to q. Distances are exact: a shortest path bends only
+at reflex vertices of F, so g_j(q) = min over the vertices u visible from q (and p_j itself) of
+G_j(u) + |q - u|, with G_j(u) from the visibility graph (``FreeSpaceGraph``; scipy's Dijkstra for
+the graph part). The cell is resolved by an adaptive quadtree with a certificate: in a square
+lying in F, every g_j moves by at most the half-diagonal rho from its value at the centre (a
+segment in the square is a path in F), which bounds both sides of every pairwise inequality.
+Squares proved inside one cell or outside all of them stop; the others are halved down to the
+leaf size. Leaves that stay undecided are given by their centre, and their area is the certified
+bound ``area_bound``: the true cell lies between the decided squares and the decided squares plus
+those leaves. Leaves that straddle F's boundary are clipped to F exactly (shapely). See
+docs/geometry.md ("Geodesic cells") for the method and the measured errors.
+
+Pure computation (numpy, shapely, scipy, one numba kernel), no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike
+from scipy.sparse.csgraph import shortest_path
+
+from ..arrays import BoolArray, FloatArray, FloatMatrix, FloatVector, IntArray
+from ..kernels import njit
+from .workspace import Workspace
+
+#: Leaf side (m) relative to the larger side of F's bounding box.
+LEAF_FRACTION = 1.0 / 1024
+#: Largest side (m), relative to the same, of a square whose moments are taken at its centre
+#: (squares decided inside a cell are still split to this size for the second moment).
+MOMENT_FRACTION = 1.0 / 64
+#: Squares per side of the first level.
+ROOT_SQUARES = 16
+
+
+@njit(cache=True)
+def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: FloatVector,
+             bx: FloatVector, by: FloatVector) -> bool:
+    """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed)."""
+    dx, dy = tx - qx, ty - qy
+    for e in range(ax.shape[0]):
+        ex, ey = bx[e] - ax[e], by[e] - ay[e]
+        o1 = dx * (ay[e] - qy) - dy * (ax[e] - qx)
+        o2 = dx * (by[e] - qy) - dy * (bx[e] - qx)
+        if (o1 > 0.0 and o2 > 0.0) or (o1 < 0.0 and o2 < 0.0) or o1 == 0.0 or o2 == 0.0:
+            continue
+        o3 = ex * (qy - ay[e]) - ey * (qx - ax[e])
+        o4 = ex * (ty - ay[e]) - ey * (tx - ax[e])
+        if (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
+              ay: FloatVector, bx: FloatVector, by: FloatVector) -> FloatMatrix:
+    """g[m, j] = min over targets t visible from q[m] of roots[j, t] + |q[m] - t| (inf if none).
+
+    ``roots[j, t]``: geodesic distance from source j to target t (inf when unreachable)."""
+    m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
+    g = np.full((m_count, n), np.inf)
+    for m in range(m_count):
+        qx, qy = q[m, 0], q[m, 1]
+        for t in range(t_count):
+            tx, ty = targets[t, 0], targets[t, 1]
+            d = math.hypot(tx - qx, ty - qy)
+            useful = False
+            for j in range(n):
+                if roots[j, t] + d < g[m, j]:
+                    useful = True
+                    break
+            if not useful or not _visible(qx, qy, tx, ty, ax, ay, bx, by):
+                continue
+            for j in range(n):
+                v = roots[j, t] + d
+                if v < g[m, j]:
+                    g[m, j] = v
+    return g
+
+
+@njit(cache=True)
+def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+                       by: FloatVector) -> tuple[FloatVector, FloatVector]:
+    """Distance (m) from each point to the nearest edge of F, and 1.0 where the point is inside
+    F (even-odd crossings over every ring), else 0.0."""
+    m_count = c.shape[0]
+    dist = np.empty(m_count)
+    inside = np.zeros(m_count)
+    for m in range(m_count):
+        qx, qy = c[m, 0], c[m, 1]
+        best = np.inf
+        odd = False
+        for e in range(ax.shape[0]):
+            x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
+            ex, ey = x1 - x0, y1 - y0
+            ll = ex * ex + ey * ey
+            t = ((qx - x0) * ex + (qy - y0) * ey) / ll if ll > 0.0 else 0.0
+            t = min(1.0, max(0.0, t))
+            d = math.hypot(qx - x0 - t * ex, qy - y0 - t * ey)
+            if d < best:
+                best = d
+            if (y0 > qy) != (y1 > qy):
+                xc = x0 + (qy - y0) * ex / ey
+                if xc > qx:
+                    odd = not odd
+        dist[m] = best
+        inside[m] = 1.0 if odd else 0.0
+    return dist, inside
+
+
+@njit(cache=True)
+def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
+                     ) -> tuple[FloatVector, FloatVector, FloatMatrix]:
+    """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n)."""
+    m_count, n = g.shape
+    owner = np.full(m_count, -1.0)
+    decided = np.zeros(m_count)
+    possible = np.zeros((m_count, n))
+    for m in range(m_count):
+        # the two smallest of each guard value, with the index of the smallest
+        lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
+        ilo = ihi = ic = -1
+        best_power = np.inf
+        ibest = -1
+        for j in range(n):
+            gj = g[m, j]
+            if not np.isfinite(gj):
+                continue
+            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+            q_hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+            q_c = max(gj - r[j], 0.0) ** 2 - w[j]
+            if q_lo < lo1:
+                lo2, lo1, ilo = lo1, q_lo, j
+            elif q_lo < lo2:
+                lo2 = q_lo
+            if q_hi < hi1:
+                hi2, hi1, ihi = hi1, q_hi, j
+            elif q_hi < hi2:
+                hi2 = q_hi
+            if q_c < c1:
+                c2, c1, ic = c1, q_c, j
+            elif q_c < c2:
+                c2 = q_c
+            power = (gj + r[j]) ** 2 - w[j]
+            if power < best_power:
+                best_power, ibest = power, j
+        count = 0
+        certain_best = False
+        for i in range(n):
+            gi = g[m, i]
+            if not np.isfinite(gi):
+                continue
+            rest_lo = lo2 if i == ilo else lo1
+            rest_hi = hi2 if i == ihi else hi1
+            p_lo = max(gi + r[i] - rho, 0.0) ** 2 - w[i]
+            p_hi = (gi + r[i] + rho) ** 2 - w[i]
+            if p_lo <= rest_hi:
+                possible[m, i] = 1.0
+                count += 1
+            if i == ibest and p_hi <= rest_lo:
+                certain_best = True
+        if ibest >= 0:
+            rest_c = c2 if ibest == ic else c1
+            if best_power <= rest_c:
+                owner[m] = ibest
+        if count == 0 or (count == 1 and certain_best and owner[m] >= 0):
+            decided[m] = 1.0
+    return owner, decided, possible
+
+
+class FreeSpaceGraph:
+    """The visibility graph of a polygonal free space F (m): its reflex vertices, its edges, and
+    the shortest-path distances between the vertices (the static part of every geodesic)."""
+
+    def __init__(self, free: shapely.Geometry) -> None:
+        if free.is_empty or free.area <= 0.0:
+            raise ValueError("free: the free space is empty")
+        self.free = free
+        shapely.prepare(free)
+        rings: list[FloatArray] = []
+        for poly in shapely.get_parts(free):
+            for k, ring in enumerate([poly.exterior, *poly.interiors]):
+                xy = np.asarray(ring.coords)[:-1]
+                if (_area2(xy) > 0) != (k == 0):  # exterior CCW, holes CW: F on the left
+                    xy = xy[::-1]
+                rings.append(xy)
+        a = np.concatenate(rings)
+        b = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+        self.ax, self.ay = np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1])
+        self.bx, self.by = np.ascontiguousarray(b[:, 0]), np.ascontiguousarray(b[:, 1])
+        reflex = []
+        for r in rings:
+            e_in = r - np.roll(r, 1, axis=0)
+            e_out = np.roll(r, -1, axis=0) - r
+            cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
+            reflex.append(r[cross < 0.0])
+        #: Reflex vertices of F (m), where shortest paths may bend.
+        self.vertices: FloatArray = np.ascontiguousarray(np.concatenate(reflex)) if reflex else \
+            np.empty((0, 2))
+        v = self.vertices
+        k = len(v)
+        direct = np.full((k, k), np.inf)
+        for s in range(k):
+            for t in range(s + 1, k):
+                if self._sees(v[s], v[t]):
+                    direct[s, t] = direct[t, s] = float(np.hypot(*(v[s] - v[t])))
+        np.fill_diagonal(direct, 0.0)
+        #: Shortest-path lengths between reflex vertices (m; inf across components).
+        self.between: FloatArray = shortest_path(np.where(np.isinf(direct), 0.0, direct),
+                                                 method="D", directed=False) if k else direct
+        self.size = float(max(np.ptp(a, axis=0)))
+
+    def _sees(self, s: FloatArray, t: FloatArray) -> bool:
+        """Two boundary points see each other: no proper crossing and the midpoint in F."""
+        if not _visible(float(s[0]), float(s[1]), float(t[0]), float(t[1]), self.ax, self.ay,
+                        self.bx, self.by):
+            return False
+        mid = 0.5 * (s + t)
+        return bool(shapely.intersects_xy(self.free, mid[0], mid[1]))
+
+    def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Targets (the sources, then the reflex vertices) and each source's geodesic distance to
+        every target (n, n + k), m."""
+        n, k = len(sources), len(self.vertices)
+        first = np.full((n, k), np.inf)
+        for j in range(n):
+            for s in range(k):
+                if _visible(float(sources[j, 0]), float(sources[j, 1]), float(self.vertices[s, 0]),
+                            float(self.vertices[s, 1]), self.ax, self.ay, self.bx, self.by):
+                    first[j, s] = float(np.hypot(*(sources[j] - self.vertices[s])))
+        to_vertex = (first[:, :, None] + self.between[None, :, :]).min(axis=1) if k else first
+        targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
+        to_source = np.full((n, n), np.inf)
+        np.fill_diagonal(to_source, 0.0)
+        roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
+        # one more pass gives the source-to-source distances (through the vertices or direct)
+        g = self.distances(sources, (targets, roots))
+        roots[:, :n] = g.T
+        return targets, roots
+
+    def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray]) -> FloatArray:
+        """Geodesic distance (m) from every source of ``rooted`` (``roots``'s result) to each of
+        ``points`` (m, 2): shape (m, n), inf where unreachable. The points must lie in F."""
+        q = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
+        targets, roots = rooted
+        out: FloatArray = _geodesic(q, targets, roots, self.ax, self.ay, self.bx, self.by)
+        return out
+
+
+@dataclass(frozen=True)
+class GeodesicCell:
+    """Cell of robot ``index`` in the geodesic metric: ``area`` (m^2), ``centroid`` (m, NaN when
+    empty), ``second`` (integral of g_i(q)^2 over the cell, m^4); ``mass``, ``mass_centroid``
+    under the density it was computed with (the area and centroid for uniform); ``area_bound``
+    (m^2) bounds |true area - area| (undecided leaves). ``squares`` are the cell's leaves
+    (cx, cy, half side), for drawing."""
+
+    index: int
+    site: FloatArray
+    weight: float
+    area: float
+    centroid: FloatArray
+    second: float
+    mass: float
+    mass_centroid: FloatArray
+    area_bound: float
+    squares: FloatArray
+
+    @property
+    def is_empty(self) -> bool:
+        return self.area <= 0.0
+
+
+def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
+                   free: Workspace | shapely.Geometry | FreeSpaceGraph, *,
+                   density: Callable[[FloatArray], ArrayLike] | None = None, leaf: float | None = None
+                   ) -> list[GeodesicCell]:
+    """All n guaranteed power cells (eq. 1 with geodesic distances) of a configuration.
+
+    positions (n, 2) m (in F), radii (n,) m >= 0, weights (n,) m^2; ``free``: a Workspace (its
+    ``free_polygon``), a polygonal free space, or a ``FreeSpaceGraph`` built once for many calls.
+    ``density``: a callable phi(points) (``swarm.geometry`` densities), midpoint rule on leaves
+    of at most ``MOMENT_FRACTION`` of F's size; None for phi = 1. ``leaf``: leaf side (m),
+    default ``LEAF_FRACTION`` of F's size.
+    """
+    graph = free if isinstance(free, FreeSpaceGraph) else FreeSpaceGraph(
+        free.free_polygon if isinstance(free, Workspace) else free)
+    p = np.ascontiguousarray(np.asarray(positions, dtype=float).reshape(-1, 2))
+    r = np.ascontiguousarray(np.asarray(radii, dtype=float).reshape(-1))
+    w = np.ascontiguousarray(np.asarray(weights, dtype=float).reshape(-1))
+    n = len(p)
+    if n == 0 or r.shape != (n,) or w.shape != (n,):
+        raise ValueError(f"positions, radii, weights: expected (n, 2), (n,), (n,) with n >= 1, "
+                         f"got {p.shape}, {r.shape}, {w.shape}")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(w)) and np.all(np.isfinite(r))
+            and np.all(r >= 0)):
+        raise ValueError("positions, radii, weights: must be finite, radii >= 0")
+    if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
+        raise ValueError("positions: every site must lie in the free space")
+    rooted = graph.roots(p)
+    xmin, ymin, xmax, ymax = graph.free.bounds
+    size = max(xmax - xmin, ymax - ymin)
+    leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
+    moment_side = size * MOMENT_FRACTION
+    half = size / ROOT_SQUARES / 2
+    k = np.arange(ROOT_SQUARES) * 2 * half + half
+    cx, cy = np.meshgrid(xmin + k, ymin + k)
+    centres = np.column_stack([cx.ravel(), cy.ravel()])
+    acc = _Accumulator(n, p, density)
+    while len(centres):
+        final = 2 * half <= leaf_side * (1 + 1e-9)
+        diag = half * math.sqrt(2.0)
+        dist, inside_f = _boundary_distance(np.ascontiguousarray(centres), graph.ax, graph.ay,
+                                            graph.bx, graph.by)
+        whole = (inside_f > 0.5) & (dist >= diag)
+        mixed = dist < diag
+        split: list[FloatArray] = []
+        # squares inside F: certified by the Lipschitz bound of the distances
+        if np.any(whole):
+            c = centres[whole]
+            g = graph.distances(c, rooted)
+            owner, decided, possible = _classify(g, r, w, diag)
+            big = 2 * half > moment_side * (1 + 1e-9)
+            done = decided & ~(big & (owner >= 0))
+            if final:
+                acc.add(c, half, owner, g, possible & ~decided[:, None])
+            else:
+                acc.add(c[done], half, owner[done], g[done], None)
+                split.append(c[~done])
+        # squares across F's boundary: halved down to the leaves, then clipped to F
+        if np.any(mixed):
+            c = centres[mixed]
+            if final:
+                acc.add_clipped(graph, c, half, rooted, r, w)
+            else:
+                split.append(c)
+        if final:
+            break
+        todo = np.concatenate(split) if split else np.empty((0, 2))
+        half /= 2
+        offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
+        centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+    return acc.cells(w)
+
+
+def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
+              ) -> tuple[IntArray, BoolArray, BoolArray]:
+    """Owner (-1: none) at the centres, whether the square is decided over its whole extent
+    (|q - c| <= rho moves every g by at most rho), and which cells it may meet (m, n)."""
+    owner, decided, possible = _classify_kernel(np.ascontiguousarray(g), r, w, float(rho))
+    return owner.astype(np.int64), decided > 0.5, possible > 0.5
+
+
+class _Accumulator:
+    """Sums of the leaves per cell: mass, first moment, second moment of g_i, bound."""
+
+    def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None) -> None:
+        self.n, self.p, self.density = n, p, density
+        self.area = np.zeros(n)
+        self.first = np.zeros((n, 2))
+        self.mass = np.zeros(n)
+        self.mfirst = np.zeros((n, 2))
+        self.second = np.zeros(n)
+        self.bound = np.zeros(n)
+        self.squares: list[list[FloatArray]] = [[] for _ in range(n)]
+
+    def _phi(self, c: FloatArray) -> FloatArray:
+        if self.density is None:
+            return np.ones(len(c))
+        phi: FloatArray = np.asarray(self.density(c), dtype=np.float64)
+        return phi
+
+    def add(self, c: FloatArray, half: float, owner: IntArray, g: FloatArray,
+            undecided: BoolArray | None) -> None:
+        a = 4.0 * half * half
+        if undecided is not None:
+            # an undecided leaf may belong to any cell it could meet: it bounds each of them
+            self.bound += a * undecided.sum(axis=0)
+        keep = owner >= 0
+        if not np.any(keep):
+            return
+        c, o = c[keep], owner[keep]
+        gi = g[keep][np.arange(len(o)), o]
+        self._sum(c, np.full(len(o), a), o, gi, half)
+
+    def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
+                    rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray) -> None:
+        boxes = shapely.box(c[:, 0] - half, c[:, 1] - half, c[:, 0] + half, c[:, 1] + half)
+        pieces = shapely.intersection(boxes, graph.free)
+        area = shapely.area(pieces)
+        ok = area > 0.0
+        if not np.any(ok):
+            return
+        pieces, area = pieces[ok], area[ok]
+        at = shapely.get_coordinates(shapely.point_on_surface(pieces))
+        cen = shapely.get_coordinates(shapely.centroid(pieces))
+        g = graph.distances(at, rooted)
+        owner, _, _ = _classify(g, r, w, 0.0)
+        keep = owner >= 0
+        # these leaves straddle F's boundary: count them in the bound of their owner
+        np.add.at(self.bound, owner[keep], area[keep])
+        if np.any(keep):
+            o = owner[keep]
+            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half)
+
+    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float) -> None:
+        phi = self._phi(c)
+        np.add.at(self.area, o, a)
+        np.add.at(self.first, o, c * a[:, None])
+        m = phi * a
+        np.add.at(self.mass, o, m)
+        np.add.at(self.mfirst, o, c * m[:, None])
+        # g_i(q)^2 over a square about its centre: g^2 + 2 h^2 / 3 (exact where g is Euclidean)
+        np.add.at(self.second, o, m * (gi ** 2 + 2.0 * half * half / 3.0))
+        for k in np.unique(o):
+            sel = o == k
+            self.squares[k].append(np.column_stack([c[sel], np.full(int(sel.sum()), half)]))
+
+    def cells(self, w: FloatArray) -> list[GeodesicCell]:
+        out = []
+        for i in range(self.n):
+            a, m = float(self.area[i]), float(self.mass[i])
+            cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
+            mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
+            sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
+            out.append(GeodesicCell(i, self.p[i].copy(), float(w[i]), a, cen, float(self.second[i]),
+                                    m, mcen, float(self.bound[i]), sq))
+        return out
+
+
+def geodesic_cost(cells: list[GeodesicCell]) -> float:
+    """H of eq. 7 in the geodesic metric: sum_i int_{V_i} (g_i(q)^2 - w_i) phi(q) dq."""
+    return float(sum(c.second - c.weight * c.mass for c in cells if not c.is_empty))
+
+
+def _area2(v: FloatArray) -> float:
+    w = np.roll(v, -1, axis=0)
+    return float(np.sum(v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]))

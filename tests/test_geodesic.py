@@ -1,0 +1,143 @@
+"""Tests of swarm.geometry.geodesic: geodesic distances and guaranteed power cells in a room with
+obstacles, against the independent references of tests/geodesic_reference.py."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from geodesic_reference import exact_distances, fmm_distances, reference_cells
+
+from swarm.geometry import GaussianMixture, Workspace, gpvd_cells
+from swarm.geometry.geodesic import FreeSpaceGraph, geodesic_cells, geodesic_cost
+
+
+def room_instance(seed: int, size: float = 3.0) -> tuple[Workspace, np.ndarray, np.ndarray, np.ndarray]:
+    """A square room with 1-3 rectangular obstacles and 3-5 robots at random (m)."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(rng.integers(1, 4)):
+        c = rng.uniform(0.17, 0.83, 2) * size
+        half = rng.uniform(0.035, 0.15, 2) * size
+        obstacles.append(shapely.box(*(c - half), *(c + half)))
+    ws = Workspace([(0, 0), (size, 0), (size, size), (0, size)], obstacles)
+    inner = ws.free_polygon.buffer(-0.02 * size)
+    n = int(rng.integers(3, 6))
+    sites: list[np.ndarray] = []
+    while len(sites) < n:
+        q = rng.uniform(0.03, 0.97, 2) * size
+        if inner.contains(shapely.Point(q)) and all(np.hypot(*(q - s)) > 0.1 * size for s in sites):
+            sites.append(q)
+    return ws, np.array(sites), rng.uniform(0, 0.05, n) * size, rng.uniform(-0.02, 0.02, n) * size**2
+
+
+def _compare(seed: int, h: float) -> tuple[float, float]:
+    ws, p, r, w = room_instance(seed)
+    cells = geodesic_cells(p, r, w, ws)
+    areas, cents = reference_cells(ws.free_polygon, p, r, w, h)
+    worst_a = worst_c = 0.0
+    for c, a, cc in zip(cells, areas, cents):
+        if a == 0.0:
+            assert c.area <= c.area_bound + 4 * h * h
+            continue
+        worst_a = max(worst_a, abs(c.area - a) / a)
+        worst_c = max(worst_c, float(np.hypot(*(c.centroid - cc))) / np.sqrt(a))
+        # the certified bound holds, up to the reference's own pixels along the boundary
+        perimeter = 4.0 * np.sqrt(a) * 3
+        assert abs(c.area - a) <= c.area_bound + h * perimeter
+    return worst_a, worst_c
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_cells_match_the_fine_grid_reference(seed):
+    area, centroid = _compare(seed, 0.01)
+    assert area <= 1e-3 and centroid <= 1e-3
+
+
+@pytest.mark.slow
+def test_cells_match_the_fine_grid_reference_on_50_instances():
+    errors = np.array([_compare(seed, 0.006) for seed in range(100, 150)])
+    assert errors[:, 0].max() <= 1e-3 and errors[:, 1].max() <= 1e-3
+
+
+def test_distances_are_exact_and_fast_marching_converges_to_them():
+    ws, p, _, _ = room_instance(7)
+    graph = FreeSpaceGraph(ws.free_polygon)
+    rooted = graph.roots(p)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0, 3, (4000, 2))
+    q = q[shapely.contains_xy(ws.free_polygon, q[:, 0], q[:, 1])]
+    ours = graph.distances(q, rooted).T
+    theirs = exact_distances(ws.free_polygon, p, q)
+    assert np.allclose(ours, theirs, rtol=0, atol=1e-9)
+    # fast marching (an unrelated method) agrees, and better on a finer grid
+    errs = []
+    for h in (0.02, 0.01):
+        pts, d = fmm_distances(ws.free_polygon, p, h)
+        exact = graph.distances(pts, rooted).T
+        errs.append(float(np.median(np.abs(d - exact))))
+    assert errs[1] < errs[0] < 0.02
+
+
+def test_without_obstacles_the_cells_are_the_convex_cells():
+    ws = Workspace.rectangle(0, 0, 10, 10)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(1, 9, (8, 2))
+    r = rng.uniform(0, 0.2, 8)
+    w = rng.uniform(-0.3, 0.3, 8)
+    ours = geodesic_cells(p, r, w, ws)
+    exact = gpvd_cells(p, r, w, ws)
+    for c, e in zip(ours, exact):
+        if e.area < 1e-9:
+            assert c.area <= c.area_bound
+            continue
+        assert abs(c.area - e.area) <= 1e-3 * e.area
+        assert abs(c.area - e.area) <= c.area_bound
+        assert np.hypot(*(c.centroid - e.centroid)) <= 1e-3 * np.sqrt(e.area)
+        assert abs(c.second - e.second) <= 2e-3 * e.second
+
+
+def test_a_wall_keeps_a_cell_in_its_room():
+    # two rooms joined by a door at the top: the left robot's geodesic cell stays left of the
+    # wall up to the door, the Euclidean cell reaches through the wall
+    wall = shapely.box(4.9, 0.0, 5.1, 4.0)
+    ws = Workspace([(0, 0), (10, 0), (10, 5), (0, 5)], [wall])
+    p = np.array([[4.0, 1.0], [9.0, 4.5]])
+    r = np.zeros(2)
+    w = np.zeros(2)
+    geo = geodesic_cells(p, r, w, ws)
+    right_room = shapely.box(5.1, 0.0, 10.0, 2.0)  # farther from the door than from robot 1
+    squares = geo[0].squares
+    in_right = shapely.contains_xy(right_room, squares[:, 0], squares[:, 1])
+    assert not np.any(in_right)
+    euclid = gpvd_cells(p, r, w, Workspace([(0, 0), (10, 0), (10, 5), (0, 5)]))[0]
+    assert euclid.polygon.intersection(right_room).area > 1.0
+
+
+def test_densities_and_the_cost():
+    ws, p, r, w = room_instance(11)
+    phi = GaussianMixture([[1.0, 1.0]], [0.6], [2.0], 0.1)
+    cells = geodesic_cells(p, r, w, ws, density=phi)
+    q, area, cent = __import__("geodesic_reference").grid(ws.free_polygon, 0.01)
+    g = exact_distances(ws.free_polygon, p, q)
+    power = (g + r[:, None]) ** 2 - w[:, None]
+    guard = np.maximum(g - r[:, None], 0.0) ** 2 - w[:, None]
+    cost = 0.0
+    for i, c in enumerate(cells):
+        member = power[i] <= np.delete(guard, i, axis=0).min(axis=0)
+        mass = float((phi(cent[member]) * area[member]).sum())
+        assert c.mass == pytest.approx(mass, rel=2e-3)
+        cost += float(((g[i, member] ** 2 - w[i]) * phi(cent[member]) * area[member]).sum())
+    assert geodesic_cost(cells) == pytest.approx(cost, rel=2e-3)
+
+
+def test_bad_input_is_named():
+    ws, p, r, w = room_instance(1)
+    with pytest.raises(ValueError, match="positions: every site must lie in the free space"):
+        geodesic_cells(np.array([[1e3, 1e3]]), [0.0], [0.0], ws)
+    with pytest.raises(ValueError, match="positions, radii, weights"):
+        geodesic_cells(p, r[:-1], w, ws)
+    with pytest.raises(ValueError, match="radii >= 0"):
+        geodesic_cells(p, -np.ones(len(p)), w, ws)
+    with pytest.raises(ValueError, match="the free space is empty"):
+        FreeSpaceGraph(shapely.Polygon())
