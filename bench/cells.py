@@ -3,6 +3,7 @@ swarm.geometry.gpvd_cell against an independent adaptive-quadtree reference and 
 
     python bench/cells.py            # full run
     python bench/cells.py --quick    # short run
+    python bench/cells.py --geodesic [--quick]   # geodesic cells in rooms (geodesic_bench)
 
 Instances: 2 to 100 agents in a 10 m x 10 m workspace, in the categories listed in CATEGORIES
 (overlapping disks, empty cells, a site outside its own cell, sites on the workspace boundary,
@@ -155,8 +156,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short run (fewer instances and cells)")
     ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--geodesic", action="store_true",
+                    help="benchmark the geodesic cells in rooms with obstacles instead")
     args = ap.parse_args(argv)
     quick = args.quick
+    if args.geodesic:
+        from geodesic_bench import run as run_geodesic
+
+        return run_geodesic(quick)
 
     try:
         import swarm.geometry as geo

@@ -211,6 +211,10 @@ class Agent:
             raise ValueError(f"params: expected AgentParams, got {type(params).__name__}")
         if not isinstance(ws, Workspace):
             raise ValueError(f"ws: expected a Workspace, got {type(ws).__name__}")
+        if ws.has_obstacles:
+            # the agent's cells are the convex ones of S: they would send robots into obstacles
+            raise ValueError("ws: has obstacles; the agent has no obstacle-aware motion yet "
+                             "(geodesic cells: swarm.geometry.geodesic, docs/geometry.md)")
         self.id = int(id)
         self.params = params
         self.ws = ws

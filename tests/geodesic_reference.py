@@ -145,3 +145,25 @@ def fmm_distances(free: shapely.Geometry, sources: np.ndarray, h: float
         d = skfmm.distance(phi, dx=h, order=2)
         out.append(np.ma.filled(d, np.inf)[inside] + r0)
     return np.column_stack([xx[inside], yy[inside]]), np.array(out)
+
+
+def room_instance(seed: int, size: float = 3.0
+                  ) -> tuple[shapely.Polygon, list[shapely.Polygon], np.ndarray, np.ndarray, np.ndarray]:
+    """A square room (its polygon), 1-3 rectangular obstacles and 3-5 robots (sites, radii,
+    weights) at random (m)."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(rng.integers(1, 4)):
+        c = rng.uniform(0.17, 0.83, 2) * size
+        half = rng.uniform(0.035, 0.15, 2) * size
+        obstacles.append(shapely.box(*(c - half), *(c + half)))
+    room = shapely.box(0, 0, size, size)
+    inner = room.difference(shapely.union_all(obstacles)).buffer(-0.02 * size)
+    n = int(rng.integers(3, 6))
+    sites: list[np.ndarray] = []
+    while len(sites) < n:
+        q = rng.uniform(0.03, 0.97, 2) * size
+        if inner.contains(shapely.Point(q)) and all(np.hypot(*(q - s)) > 0.1 * size for s in sites):
+            sites.append(q)
+    radii = rng.uniform(0, 0.05, n) * size
+    return room, obstacles, np.array(sites), radii, rng.uniform(-0.02, 0.02, n) * size**2

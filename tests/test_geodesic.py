@@ -6,33 +6,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
-from geodesic_reference import exact_distances, fmm_distances, reference_cells
+from geodesic_reference import exact_distances, fmm_distances, reference_cells, room_instance
 
 from swarm.geometry import GaussianMixture, Workspace, gpvd_cells
 from swarm.geometry.geodesic import FreeSpaceGraph, geodesic_cells, geodesic_cost
 
 
-def room_instance(seed: int, size: float = 3.0) -> tuple[Workspace, np.ndarray, np.ndarray, np.ndarray]:
-    """A square room with 1-3 rectangular obstacles and 3-5 robots at random (m)."""
-    rng = np.random.default_rng(seed)
-    obstacles = []
-    for _ in range(rng.integers(1, 4)):
-        c = rng.uniform(0.17, 0.83, 2) * size
-        half = rng.uniform(0.035, 0.15, 2) * size
-        obstacles.append(shapely.box(*(c - half), *(c + half)))
-    ws = Workspace([(0, 0), (size, 0), (size, size), (0, size)], obstacles)
-    inner = ws.free_polygon.buffer(-0.02 * size)
-    n = int(rng.integers(3, 6))
-    sites: list[np.ndarray] = []
-    while len(sites) < n:
-        q = rng.uniform(0.03, 0.97, 2) * size
-        if inner.contains(shapely.Point(q)) and all(np.hypot(*(q - s)) > 0.1 * size for s in sites):
-            sites.append(q)
-    return ws, np.array(sites), rng.uniform(0, 0.05, n) * size, rng.uniform(-0.02, 0.02, n) * size**2
+def _room(seed: int) -> tuple[Workspace, np.ndarray, np.ndarray, np.ndarray]:
+    room, obstacles, p, r, w = room_instance(seed)
+    return Workspace(shapely.get_coordinates(room.exterior)[:-1], obstacles), p, r, w
 
 
 def _compare(seed: int, h: float) -> tuple[float, float]:
-    ws, p, r, w = room_instance(seed)
+    ws, p, r, w = _room(seed)
     cells = geodesic_cells(p, r, w, ws)
     areas, cents = reference_cells(ws.free_polygon, p, r, w, h)
     worst_a = worst_c = 0.0
@@ -61,7 +47,7 @@ def test_cells_match_the_fine_grid_reference_on_50_instances():
 
 
 def test_distances_are_exact_and_fast_marching_converges_to_them():
-    ws, p, _, _ = room_instance(7)
+    ws, p, _, _ = _room(7)
     graph = FreeSpaceGraph(ws.free_polygon)
     rooted = graph.roots(p)
     rng = np.random.default_rng(0)
@@ -115,7 +101,7 @@ def test_a_wall_keeps_a_cell_in_its_room():
 
 
 def test_densities_and_the_cost():
-    ws, p, r, w = room_instance(11)
+    ws, p, r, w = _room(11)
     phi = GaussianMixture([[1.0, 1.0]], [0.6], [2.0], 0.1)
     cells = geodesic_cells(p, r, w, ws, density=phi)
     q, area, cent = __import__("geodesic_reference").grid(ws.free_polygon, 0.01)
@@ -132,7 +118,7 @@ def test_densities_and_the_cost():
 
 
 def test_bad_input_is_named():
-    ws, p, r, w = room_instance(1)
+    ws, p, r, w = _room(1)
     with pytest.raises(ValueError, match="positions: every site must lie in the free space"):
         geodesic_cells(np.array([[1e3, 1e3]]), [0.0], [0.0], ws)
     with pytest.raises(ValueError, match="positions, radii, weights"):
