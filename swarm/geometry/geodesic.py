@@ -64,8 +64,10 @@ def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: Fl
 
 @njit(cache=True)
 def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
-              ay: FloatVector, bx: FloatVector, by: FloatVector) -> FloatMatrix:
-    """g[m, j] = min over targets t visible from q[m] of roots[j, t] + |q[m] - t| (inf if none).
+              ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix
+              ) -> FloatMatrix:
+    """g[m, j] = min over targets t visible from q[m] of roots[j, t] + |q[m] - t| (inf if none),
+    for the sources j with ``active[m, j]`` > 0 (the others are left at inf).
 
     ``roots[j, t]``: geodesic distance from source j to target t (inf when unreachable)."""
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
@@ -77,14 +79,14 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
             d = math.hypot(tx - qx, ty - qy)
             useful = False
             for j in range(n):
-                if roots[j, t] + d < g[m, j]:
+                if active[m, j] > 0.0 and roots[j, t] + d < g[m, j]:
                     useful = True
                     break
             if not useful or not _visible(qx, qy, tx, ty, ax, ay, bx, by):
                 continue
             for j in range(n):
                 v = roots[j, t] + d
-                if v < g[m, j]:
+                if active[m, j] > 0.0 and v < g[m, j]:
                     g[m, j] = v
     return g
 
@@ -121,12 +123,16 @@ def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: Flo
 
 @njit(cache=True)
 def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
-                     ) -> tuple[FloatVector, FloatVector, FloatMatrix]:
-    """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n)."""
+                     ) -> tuple[FloatVector, FloatVector, FloatMatrix, FloatMatrix]:
+    """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n),
+    and the sources that can matter anywhere in the square (m, n): a possible owner, or a guard
+    value Q_j that is not above two others' everywhere (otherwise it never is the least of the
+    others, whichever cell is asked about)."""
     m_count, n = g.shape
     owner = np.full(m_count, -1.0)
     decided = np.zeros(m_count)
     possible = np.zeros((m_count, n))
+    matter = np.zeros((m_count, n))
     for m in range(m_count):
         # the two smallest of each guard value, with the index of the smallest
         lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
@@ -176,7 +182,14 @@ def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
                 owner[m] = ibest
         if count == 0 or (count == 1 and certain_best and owner[m] >= 0):
             decided[m] = 1.0
-    return owner, decided, possible
+        for j in range(n):
+            gj = g[m, j]
+            if not np.isfinite(gj):
+                continue
+            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+            if possible[m, j] > 0.0 or not q_lo > hi2:
+                matter[m, j] = 1.0
+    return owner, decided, possible, matter
 
 
 class FreeSpaceGraph:
@@ -249,12 +262,17 @@ class FreeSpaceGraph:
         roots[:, :n] = g.T
         return targets, roots
 
-    def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray]) -> FloatArray:
+    def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
+                  active: FloatArray | None = None) -> FloatArray:
         """Geodesic distance (m) from every source of ``rooted`` (``roots``'s result) to each of
-        ``points`` (m, 2): shape (m, n), inf where unreachable. The points must lie in F."""
+        ``points`` (m, 2): shape (m, n), inf where unreachable. The points must lie in F.
+        ``active`` (m, n), > 0 for the distances wanted (default all); the others are inf."""
         q = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
         targets, roots = rooted
-        out: FloatArray = _geodesic(q, targets, roots, self.ax, self.ay, self.bx, self.by)
+        if active is None:
+            active = np.ones((len(q), roots.shape[0]))
+        out: FloatArray = _geodesic(q, targets, roots, self.ax, self.ay, self.bx, self.by,
+                                    np.ascontiguousarray(active, dtype=np.float64))
         return out
 
 
@@ -317,6 +335,7 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     k = np.arange(ROOT_SQUARES) * 2 * half + half
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
+    active = np.ones((len(centres), n))  # the sources that can matter in each square
     acc = _Accumulator(n, p, density)
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
@@ -326,11 +345,12 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         whole = (inside_f > 0.5) & (dist >= diag)
         mixed = dist < diag
         split: list[FloatArray] = []
+        split_active: list[FloatArray] = []
         # squares inside F: certified by the Lipschitz bound of the distances
         if np.any(whole):
             c = centres[whole]
-            g = graph.distances(c, rooted)
-            owner, decided, possible = _classify(g, r, w, diag)
+            g = graph.distances(c, rooted, active[whole])
+            owner, decided, possible, matter = _classify(g, r, w, diag)
             big = 2 * half > moment_side * (1 + 1e-9)
             done = decided & ~(big & (owner >= 0))
             if final:
@@ -338,6 +358,7 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
             else:
                 acc.add(c[done], half, owner[done], g[done], None)
                 split.append(c[~done])
+                split_active.append(matter[~done])
         # squares across F's boundary: halved down to the leaves, then clipped to F
         if np.any(mixed):
             c = centres[mixed]
@@ -345,21 +366,24 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
                 acc.add_clipped(graph, c, half, rooted, r, w)
             else:
                 split.append(c)
+                split_active.append(np.ones((len(c), n)))
         if final:
             break
         todo = np.concatenate(split) if split else np.empty((0, 2))
         half /= 2
         offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
         centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+        active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
     return acc.cells(w)
 
 
 def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
-              ) -> tuple[IntArray, BoolArray, BoolArray]:
+              ) -> tuple[IntArray, BoolArray, BoolArray, FloatArray]:
     """Owner (-1: none) at the centres, whether the square is decided over its whole extent
-    (|q - c| <= rho moves every g by at most rho), and which cells it may meet (m, n)."""
-    owner, decided, possible = _classify_kernel(np.ascontiguousarray(g), r, w, float(rho))
-    return owner.astype(np.int64), decided > 0.5, possible > 0.5
+    (|q - c| <= rho moves every g by at most rho), which cells it may meet (m, n), and which
+    sources can matter in it (m, n; 1.0 or 0.0)."""
+    owner, decided, possible, matter = _classify_kernel(np.ascontiguousarray(g), r, w, float(rho))
+    return owner.astype(np.int64), decided > 0.5, possible > 0.5, matter
 
 
 class _Accumulator:
@@ -406,7 +430,7 @@ class _Accumulator:
         at = shapely.get_coordinates(shapely.point_on_surface(pieces))
         cen = shapely.get_coordinates(shapely.centroid(pieces))
         g = graph.distances(at, rooted)
-        owner, _, _ = _classify(g, r, w, 0.0)
+        owner = _classify(g, r, w, 0.0)[0]
         keep = owner >= 0
         # these leaves straddle F's boundary: count them in the bound of their owner
         np.add.at(self.bound, owner[keep], area[keep])
