@@ -65,6 +65,20 @@ def test_distances_are_exact_and_fast_marching_converges_to_them():
     assert errs[1] < errs[0] < 0.02
 
 
+def test_merged_obstacles_with_collinear_edges_block_paths_along_them():
+    # two boxes merged into one obstacle: the line y = 1 runs along both bottom edges and
+    # through the obstacle between them, touching edges only at their ends
+    obstacles = [shapely.box(1.0, 0.5, 3.0, 1.0), shapely.box(1.5, 1.0, 2.0, 2.0)]
+    ws = Workspace([(0, 0), (4, 0), (4, 3), (0, 3)], obstacles)
+    p = np.array([[0.5, 0.75], [3.5, 1.0], [1.0, 1.0]])
+    graph = FreeSpaceGraph(ws.free_polygon)
+    rng = np.random.default_rng(2)
+    q = rng.uniform(0, [4, 3], (2000, 2))
+    q = q[shapely.contains_xy(ws.free_polygon, q[:, 0], q[:, 1])]
+    ours = graph.distances(q, graph.roots(p)).T
+    assert np.allclose(ours, exact_distances(ws.free_polygon, p, q), rtol=0, atol=1e-9)
+
+
 def test_without_obstacles_the_cells_are_the_convex_cells():
     ws = Workspace.rectangle(0, 0, 10, 10)
     rng = np.random.default_rng(3)

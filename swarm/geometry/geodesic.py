@@ -221,6 +221,8 @@ class FreeSpaceGraph:
         #: Reflex vertices of F (m), where shortest paths may bend.
         self.vertices: FloatArray = np.ascontiguousarray(np.concatenate(reflex)) if reflex else \
             np.empty((0, 2))
+        self._closed = free.buffer(1e-9 * float(max(np.ptp(a, axis=0))))
+        shapely.prepare(self._closed)
         v = self.vertices
         k = len(v)
         direct = np.full((k, k), np.inf)
@@ -235,12 +237,15 @@ class FreeSpaceGraph:
         self.size = float(max(np.ptp(a, axis=0)))
 
     def _sees(self, s: FloatArray, t: FloatArray) -> bool:
-        """Two boundary points see each other: no proper crossing and the midpoint in F."""
+        """Two points of F see each other: the segment between them lies in F (closed).
+
+        The crossing test alone is not enough between vertices: a segment can run along a
+        boundary edge and on through an obstacle where two obstacles' edges merged (collinear
+        vertices), touching edges only at their ends; shapely's ``covers`` settles it."""
         if not _visible(float(s[0]), float(s[1]), float(t[0]), float(t[1]), self.ax, self.ay,
                         self.bx, self.by):
             return False
-        mid = 0.5 * (s + t)
-        return bool(shapely.intersects_xy(self.free, mid[0], mid[1]))
+        return bool(self._closed.covers(shapely.LineString([s, t])))
 
     def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Targets (the sources, then the reflex vertices) and each source's geodesic distance to
@@ -249,17 +254,19 @@ class FreeSpaceGraph:
         first = np.full((n, k), np.inf)
         for j in range(n):
             for s in range(k):
-                if _visible(float(sources[j, 0]), float(sources[j, 1]), float(self.vertices[s, 0]),
-                            float(self.vertices[s, 1]), self.ax, self.ay, self.bx, self.by):
+                if self._sees(sources[j], self.vertices[s]):
                     first[j, s] = float(np.hypot(*(sources[j] - self.vertices[s])))
         to_vertex = (first[:, :, None] + self.between[None, :, :]).min(axis=1) if k else first
         targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
-        to_source = np.full((n, n), np.inf)
-        np.fill_diagonal(to_source, 0.0)
+        to_source = np.zeros((n, n))
+        for j in range(n):
+            for m in range(j + 1, n):
+                d = float(np.hypot(*(sources[j] - sources[m]))) \
+                    if self._sees(sources[j], sources[m]) else np.inf
+                if k:
+                    d = min(d, float((to_vertex[j] + first[m]).min()))
+                to_source[j, m] = to_source[m, j] = d
         roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
-        # one more pass gives the source-to-source distances (through the vertices or direct)
-        g = self.distances(sources, (targets, roots))
-        roots[:, :n] = g.T
         return targets, roots
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
