@@ -34,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="gain estimator (default hnn)")
     run.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/<scenario name>)")
+    run.add_argument("--gossip", default="all", choices=("all", "local"),
+                     help="what each agent hears: the whole fleet, or the robots its locality "
+                     "certificate selects (default all; docs/fleet.md, Local gossip)")
     _common(run)
     cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side")
     cmp_.add_argument("scenario", help="bundled scenario name or a .toml path")
@@ -157,6 +160,8 @@ def print_run_summary(s: dict, out) -> None:
     print(f"final cost {_num(s['final_cost'], '.4g')}, neutral region "
           f"{_num(s['neutral_region_ratio'], '.4f')}, agent {r1['agent_id']} / others "
           f"{_num(r1['value'], '.3f')}{paper}")
+    if s.get("gossip", "all") != "all":
+        print(f"gossip {s['gossip']}: {s.get('uncertified_steps')} uncertified steps")
     print(f"outputs: {out}")
 
 
@@ -317,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             sc = runs.load(args.scenario)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
-                                mcap=not args.no_mcap))
+                                mcap=not args.no_mcap, gossip=args.gossip))
         elif args.command == "compare":
             from simworld.outputs.report.tables import settling_table
 

@@ -6,6 +6,10 @@ agent then runs ``swarm.agent.Agent.step`` on that same snapshot (an ideal netwo
 delay); the commands drive the unicycle world, integrated exactly at the physics rate, for dt.
 The twist an agent measures is what its wheels executed over the last step (odometry).
 Same scenario and seed give the same run, bit for bit.
+
+Gossip: with ``gossip="all"`` every agent gets the whole fleet's rows; with ``"local"`` each gets
+only the robots its locality certificate selects (``swarm.locality``; docs/fleet.md, "Local
+gossip"), and a step that cannot be certified from them is counted and recomputed wider.
 """
 
 from __future__ import annotations
@@ -18,9 +22,10 @@ import numpy as np
 
 from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationNoise
-from swarm.agent import Agent, NeighbourArrays
+from swarm.agent import Agent, AgentState, NeighbourArrays, StepResult
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
+from swarm.locality import certify, fleet_bounds
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 
@@ -62,19 +67,30 @@ class Recording:
     cells: list = field(default_factory=list)
     frames: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)
+    gossip: str = "all"
+    uncertified_steps: int = 0
+    deliveries: int | None = None  # neighbour rows handed to agents, over agents and steps
+
+
+#: Gossip modes of ``run_lockstep``: every robot hears all, or what its certificate selects.
+GOSSIP_MODES = ("all", "local")
 
 
 def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
                  weight_law: str = "paper", frame_every_s: float = 0.5,
-                 progress: Callable[[int, int], None] | None = None) -> Recording:
+                 progress: Callable[[int, int], None] | None = None,
+                 gossip: str = "all") -> Recording:
     """Simulate the scenario for ``duration_s`` (default: the scenario's) and record it.
 
     ``frame_every_s``: how often the cells' polygons are kept for replays (s; 0 for never).
-    ``progress(k, n_steps)`` is called after every step.
+    ``progress(k, n_steps)`` is called after every step. ``gossip``: "all" or "local"
+    (``LocalGossip``).
     """
     duration = sc.duration_s if duration_s is None else float(duration_s)
     if not duration > 0:
         raise ValueError(f"duration_s: must be > 0, got {duration_s!r}")
+    if gossip not in GOSSIP_MODES:
+        raise ValueError(f"gossip: expected one of {', '.join(GOSSIP_MODES)}, got {gossip!r}")
     dt = sc.dt
     n_steps = int(round(duration / dt))
     ws = workspace_of(sc)
@@ -112,6 +128,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     # step's results (the same values, as the new states hold them).
     published_w = [s.weight.w for s in states]
     published_d = [a.delta(s) for a, s in zip(agents, states)]
+    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt) if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -120,8 +137,11 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         table = NeighbourArrays(ids, points, radii, published_w, published_d, np.full(n, t),
                                 [s.cell_neighbours for s in states])
         poses_k, twists_k = measured.tolist(), twist.tolist()
-        results = [agents[i].step_table(states[i], poses_k[i], twists_k[i], radii_k[i], table, t)
-                   for i in range(n)]
+        if local is None:
+            results = [agents[i].step_table(states[i], poses_k[i], twists_k[i], radii_k[i], table,
+                                            t) for i in range(n)]
+        else:
+            results = local.step(table, states, poses_k, twists_k, radii_k, t)
         cost = 0.0
         areas, masses = [], []
         for i, res in enumerate(results):
@@ -172,4 +192,75 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         twist = world.executed.copy()
     rec.wall_time_s = time.perf_counter() - start
     rec.diagnostics = counts
+    rec.gossip = gossip
+    if local is None:
+        rec.deliveries = n * (n - 1) * rows
+    else:
+        rec.uncertified_steps, rec.deliveries = local.uncertified, local.deliveries
     return rec
+
+
+#: The heard radius over the radius the last certificate needed (``LocalGossip``).
+HEARD_FACTOR = 1.25
+
+
+class LocalGossip:
+    """Local gossip in the lockstep world: each agent gets the rows of the robots within its
+    heard radius, of its last cell's neighbours and of those that name it (their weight
+    exchange), plus the fleet-wide radius and weight bounds a beacon gives.
+
+    The heard radius of a step is what the last step's certificate needed, times ``factor``
+    (room for a cell that grows, or an empty cell whose fallback is wider), plus ``margin`` (m:
+    how far two robots can close in one step); the first step hears everyone.
+    A step whose certificate needs more than was heard is counted in ``uncertified`` and
+    recomputed with the rows it needed, so the run stays what the whole fleet heard would give.
+    ``deliveries`` counts the rows (other robots) handed to agents.
+    """
+
+    def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float) -> None:
+        self.agents = agents
+        self.radii = np.asarray(radii, dtype=float)
+        self.margin = float(margin)
+        self.factor = HEARD_FACTOR
+        self.heard = np.full(len(agents), np.inf)
+        self.uncertified = 0
+        self.deliveries = 0
+
+    def step(self, table: NeighbourArrays, states: list[AgentState], poses: list, twists: list,
+             radii: list[float], t: float) -> list[StepResult]:
+        """Every agent's step at time t (s) on its part of the fleet's ``table``."""
+        n = len(self.agents)
+        bounds = fleet_bounds(self.radii, table.weights)
+        row_of = {int(j): a for a, j in enumerate(table.ids.tolist())}
+        lists = [s.cell_neighbours for s in states]
+        exchange: list[set[int]] = [set() for _ in range(n)]
+        for a, named in enumerate(lists):
+            for j in named:
+                b = row_of.get(int(j))
+                if b is not None:
+                    exchange[b].add(a)  # a names b: b needs a's delta
+                    exchange[a].add(b)  # and a keeps hearing its last neighbour b
+        pts = table.positions
+        out = []
+        for i, agent in enumerate(self.agents):
+            heard = float(self.heard[i])
+            d = np.hypot(pts[:, 0] - pts[i, 0], pts[:, 1] - pts[i, 1])
+            while True:
+                mask = d <= heard
+                mask[list(exchange[i])] = True
+                mask[i] = True
+                rows = np.flatnonzero(mask)
+                sub = table if len(rows) == n else table.take(rows)
+                res = agent.step_table(states[i], poses[i], twists[i], radii[i], sub, t)
+                # Rows of the whole fleet: nothing else exists to be heard.
+                cert = certify(agent, states[i], res, sub, radii[i], t, bounds,
+                               np.inf if len(rows) == n else heard)
+                if cert.certified:
+                    break
+                if heard == float(self.heard[i]):
+                    self.uncertified += 1
+                heard = cert.needed * self.factor + self.margin if len(rows) < n else np.inf
+            self.deliveries += len(rows) - 1
+            self.heard[i] = cert.needed * self.factor + self.margin
+            out.append(res)
+        return out

@@ -53,9 +53,10 @@ def check_request(estimator: str, duration_s: float | None) -> None:
 
 def run(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
         out_dir: str | Path | None = None, progress: bool | TextIO = True,
-        mcap: bool = True, weight_law: str = "paper") -> RunResult:
+        mcap: bool = True, weight_law: str = "paper", gossip: str = "all") -> RunResult:
     """Simulate ``sc`` with ``estimator`` for ``duration_s`` s (default: the scenario's) and
-    write its outputs to ``out_dir`` (default out/<scenario name>).
+    write its outputs to ``out_dir`` (default out/<scenario name>). ``gossip``: "all" or
+    "local" (``simworld.lockstep.run_lockstep``).
 
     ``progress``: True for a progress line on stderr, a stream for one there, False for none.
     """
@@ -65,7 +66,7 @@ def run(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
     if progress is not False:
         bar = Progress(f"{sc.name} {estimator}", None if progress is True else progress)
     rec = run_lockstep(sc, estimator=estimator, duration_s=duration_s, weight_law=weight_law,
-                       progress=bar)
+                       progress=bar, gossip=gossip)
     if bar is not None:
         bar.close(float(rec.t[-1]))
     summary, files = write_run_outputs(rec, out, weight_law=weight_law, mcap=mcap)

@@ -6,6 +6,7 @@ modules, tests/test_package_faces.py keeps the list whole).
 
 __all__ = [
     "agent", "angles", "arrays", "cli", "config", "control", "estimation", "geometry",
-    "impairment", "kernels", "keys", "mission", "neighbours", "node", "plausibility", "ratelog",
-    "runtime", "tomlw", "transport", "validation", "viz", "weights", "wire",
+    "impairment", "kernels", "keys", "locality", "mission", "neighbours", "node",
+    "plausibility", "ratelog", "runtime", "tomlw", "transport", "validation", "viz", "weights",
+    "wire",
 ]

@@ -169,6 +169,24 @@ class NeighbourArrays:
                    [nb.delta for nb in nbs], [nb.stamp for nb in nbs],
                    [nb.neighbours for nb in nbs])
 
+    def take(self, rows: IntVector) -> NeighbourArrays:
+        """The table of rows ``rows`` (indices, in that order) of this one, without rebuilding
+        the neighbour lists: what one robot of the fleet hears (local gossip)."""
+        out: NeighbourArrays = object.__new__(NeighbourArrays)
+        out.ids, out.positions = self.ids[rows], self.positions[rows]
+        out.radii, out.weights = self.radii[rows], self.weights[rows]
+        out.deltas, out.stamps = self.deltas[rows], self.stamps[rows]
+        first = self.offsets[rows]
+        lengths = self.offsets[rows + 1] - first
+        offsets = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        out.offsets = offsets
+        out.reported = self.reported[np.repeat(first - offsets[:-1], lengths)
+                                     + np.arange(offsets[-1], dtype=np.int64)]
+        out.columns = (out.ids, out.positions, out.radii, out.weights, out.deltas, out.stamps,
+                       out.offsets, out.reported)
+        return out
+
     def __len__(self) -> int:
         return len(self.ids)
 

@@ -152,7 +152,7 @@ def test_reach_bounds_the_curved_cell():
             continue
         fine = cell.boundary_points(1e-6)
         exact = float(np.max(np.hypot(*(fine - p[0]).T)))
-        assert exact <= cell_reach(cell) <= exact + 2e-2
+        assert exact <= cell_reach(cell) <= exact + 5e-2
 
 
 @pytest.mark.parametrize("args, name", [

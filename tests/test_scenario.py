@@ -23,7 +23,8 @@ from swarm.mission.scenario import (
 )
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-BUNDLED = ("paper-15", "paper-15-5x5", "turtlebot-2", "hotspot-15", "scale-100")
+BUNDLED = ("paper-15", "paper-15-5x5", "turtlebot-2", "hotspot-15", "scale-100", "scale-50",
+           "scale-200", "scale-1000")
 PAPER_PARAMS = dict(k_w=0.2, kp=(1.0, 1.0), r_robot=0.11, l=0.1, alpha=3000.0, beta=1.0)
 
 
@@ -93,6 +94,11 @@ def test_turtlebot_hotspot_and_scale_scenarios():
     big = load_scenario("scale-100")
     assert big.n_robots == 100 and np.allclose(np.ptp(big.polygon_array(), axis=0), [30.0, 30.0])
     assert len(set(big.ids().tolist())) == 100
+    for n in (50, 200, 1000):  # at paper-15's density, 15 robots per 100 m^2
+        scn = load_scenario(f"scale-{n}")
+        side = np.ptp(scn.polygon_array(), axis=0)
+        assert scn.n_robots == n and len(set(scn.ids().tolist())) == n
+        assert n / (side[0] * side[1]) == pytest.approx(0.15, rel=1e-3)
 
 
 def test_load_by_name_and_by_path_agree_and_results_are_frozen(tmp_path):

@@ -19,13 +19,16 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
+from ..arrays import FloatMatrix, FloatVector, IntVector
+from ..kernels import njit
 from .cell import Cell
+from .constraints import exit_distance
+from .tracing import apex, is_straight
 
-#: Hausdorff tolerance (m) of the polygon from which a cell's reach is bounded: the bound
-#: exceeds the exact farthest distance by at most this much.
-REACH_TOL = 1e-2
+#: Largest angle (rad, seen from the pole) of one piece of a curved arc in ``arc_reach``.
+REACH_PIECE = math.pi / 16.0
+#: Widths of the outer chords tried per piece (each a quarter of the last) before giving up.
+REACH_TRIES = 6
 
 
 def locality_radius(reach: float, r_i: float, w_i: float, r_max: float, w_max: float) -> float:
@@ -44,24 +47,79 @@ def locality_radius(reach: float, r_i: float, w_i: float, r_max: float, w_max: f
     return reach + r_max + math.sqrt(max(0.0, (reach + r_i) ** 2 - w_i + w_max))
 
 
-def cell_reach(cell: Cell, tol: float = REACH_TOL) -> float:
-    """An upper bound (m) of |q - p_i| over the cell, curved arcs included; 0 when empty.
+def cell_reach(cell: Cell) -> float:
+    """An upper bound (m) of |q - p_i| over the cell, curved arcs included; 0 when empty
+    (``arc_reach`` on the cell's exact boundary)."""
+    b = cell.boundary
+    if b is None:
+        return 0.0
+    return arc_reach(b.cons, b.n_pairs, b.site, float(b.pole[0]), float(b.pole[1]), b.from_site,
+                     b.t_cap, b.starts, b.ends, b.which)
 
-    The farthest vertex of the inscribed polygon within ``tol`` m of the exact boundary
-    (``Cell.boundary_points``, a rigorous Hausdorff bound), plus ``tol``: every cell point is
-    within ``tol`` of the polygon, whose farthest point from p_i is a vertex.
+
+@njit(cache=True, export=True)
+def arc_reach(cons: FloatMatrix, n_pairs: int, site: FloatVector, px: float, py: float,
+              from_site: bool, t_cap: float, starts: FloatVector, ends: FloatVector,
+              which: IntVector) -> float:
+    """Upper bound (m) of the distance from p_i = site[:2] to the cell whose boundary arcs are
+    [starts, ends] on constraints ``which`` (rad around the pole (px, py); ``cell.Boundary``).
+
+    Straight arcs: their end points. Curved arcs, cut into pieces of at most ``REACH_PIECE``:
+    the piece lies in the triangle on its chord whose other sides extend the chords to the same
+    constraint's boundary one piece-width before and after (``tracing.apex``; convexity), and
+    the distance to p_i, being convex, is largest at a corner of it. inf when a triangle does
+    not close (the bound then says nothing).
     """
-    if cell.is_empty:
-        return 0.0
-    pts = cell.boundary_points(tol)
-    return float(np.max(np.hypot(pts[:, 0] - cell.site[0], pts[:, 1] - cell.site[1]))) + tol
+    xi, yi = site[0], site[1]
+    best = 0.0
+    for arc in range(len(which)):
+        a = which[arc]
+        s0, e0 = starts[arc], ends[arc]
+        n_p = 1 if is_straight(a, n_pairs, cons, site) else max(
+            1, int(math.ceil((e0 - s0) / REACH_PIECE)))
+        h = (e0 - s0) / n_p
+        for q in range(n_p):
+            pa, pb = s0 + q * h, s0 + (q + 1) * h
+            ra = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pa),
+                               math.sin(pa), t_cap)
+            rb = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(pb),
+                               math.sin(pb), t_cap)
+            x1, y1 = px + ra * math.cos(pa), py + ra * math.sin(pa)
+            x2, y2 = px + rb * math.cos(pb), py + rb * math.sin(pb)
+            best = max(best, math.hypot(x1 - xi, y1 - yi), math.hypot(x2 - xi, y2 - yi))
+            if n_p == 1 and is_straight(a, n_pairs, cons, site):
+                continue
+            # The outer chords may be any width: narrower ones where the constraint's own
+            # region is unbounded one piece-width away, or the triangle does not close.
+            closed = False
+            w = h
+            for _ in range(REACH_TRIES):
+                p0, p3 = pa - w, pb + w
+                t0 = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(p0),
+                                   math.sin(p0), t_cap)
+                t3 = exit_distance(a, n_pairs, cons, site, px, py, from_site, math.cos(p3),
+                                   math.sin(p3), t_cap)
+                if t0 < t_cap and t3 < t_cap:
+                    ok, ax, ay, _ = apex(px + t0 * math.cos(p0), py + t0 * math.sin(p0), x1, y1,
+                                         x2, y2, px + t3 * math.cos(p3), py + t3 * math.sin(p3))
+                    if ok:
+                        best = max(best, math.hypot(ax - xi, ay - yi))
+                        closed = True
+                        break
+                w *= 0.25
+            if not closed:
+                return math.inf
+    return best
 
 
-def cell_locality_radius(cell: Cell, r_i: float, r_max: float, w_max: float,
-                         tol: float = REACH_TOL) -> float:
+def cell_locality_radius(cell: Cell, r_i: float, r_max: float, w_max: float) -> float:
     """D_i (m) of a computed cell (``locality_radius`` of its ``cell_reach``): generators
-    farther than this from p_i cannot bound it. r_i (m) is the radius the cell was computed
-    with; 0 for an empty cell, which no generator can make non-empty."""
+    farther than this from p_i cannot bound it (inf if its reach has no bound). r_i (m) is the
+    radius the cell was computed with; 0 for an empty cell, which no generator can make
+    non-empty."""
+    reach = cell_reach(cell)
     if cell.is_empty:
         return 0.0
-    return locality_radius(cell_reach(cell, tol), r_i, cell.weight, r_max, w_max)
+    if not math.isfinite(reach):  # no bound on the cell: every generator may matter
+        return math.inf
+    return locality_radius(reach, r_i, cell.weight, r_max, w_max)

@@ -22,8 +22,8 @@ SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weig
                 "n_agents", "control_dt_s", "n_steps", "sim_time_s", "wall_time_s",
                 "real_time_factor", "settling_time_s", "settling_bands", "initial_cost",
                 "final_cost", "workspace_area_m2", "neutral_region_ratio",
-                "robot1_ratio_over_others", "diagnostics", "agents", "complete", "cut_short",
-                "missing")
+                "robot1_ratio_over_others", "diagnostics", "gossip", "uncertified_steps",
+                "deliveries_per_agent_s", "agents", "complete", "cut_short", "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
 
 
@@ -103,8 +103,24 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
             "paper": paper_first_over_others(sc.name),
         },
         "diagnostics": {k: int(v) for k, v in rec.diagnostics.items()},
+        **gossip_keys(rec),
         "agents": agent_rows(rec),
         **completeness(None, ()),
+    }
+
+
+def gossip_keys(rec) -> dict[str, Any]:
+    """``gossip`` ("all" or "local"), ``uncertified_steps`` (agent steps whose locality
+    certificate failed on what was heard) and ``deliveries_per_agent_s`` (neighbour rows handed
+    to one agent per simulated second) of a run; a recording without them heard everyone."""
+    n = len(rec.ids)
+    sim = float(rec.t[-1])
+    deliveries = getattr(rec, "deliveries", None)
+    return {
+        "gossip": getattr(rec, "gossip", "all"),
+        "uncertified_steps": int(getattr(rec, "uncertified_steps", 0)),
+        "deliveries_per_agent_s": (_num(deliveries / n / sim)
+                                   if deliveries is not None and n and sim > 0 else None),
     }
 
 
@@ -122,7 +138,8 @@ def summary_gaps(summary: dict[str, Any]) -> list[str]:
     summary older than the completeness keys that has every other key)."""
     gaps = []
     absent = [k for k in SUMMARY_KEYS if k not in summary
-              and k not in ("complete", "cut_short", "missing")]
+              and k not in ("complete", "cut_short", "missing", "gossip", "uncertified_steps",
+                            "deliveries_per_agent_s")]
     if absent:
         gaps.append("the summary has no " + ", ".join(absent))
     if summary.get("cut_short"):

@@ -1,0 +1,95 @@
+"""Local gossip in the lockstep world: cost per robot-second and deliveries per agent, local vs all.
+
+Usage: python bench/locality.py [--duration S] [--sizes 50,200] [--skip-1000]
+
+Everything at 10 Hz control, in one run:
+
+1. Cost per robot-second (wall s per robot per simulated s) of paper-15 with all-to-all and with
+   local gossip, and of scale-1000 with local gossip, ``--duration`` s each (default 60). Target:
+   scale-1000 at most 1.5x paper-15 with local gossip (and all-to-all printed beside it).
+2. Deliveries per agent per simulated second (neighbour rows each agent was handed) with local
+   and all-to-all gossip, from the same runs plus scale-50 and scale-200 at paper-15's density.
+   Target: local at N = 200 at most 1.5x the figure at N = 15 (paper-15).
+3. Uncertified steps of every local run. Target: 0.
+
+The all-to-all run of scale-1000 is not made (its deliveries are N - 1 per agent per step, and
+its cost grows with N). Exit code 0 when every target is met. Timings on a shared machine are
+noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
+
+from simworld.lockstep import run_lockstep  # noqa: E402
+from swarm.mission.scenario import load_scenario  # noqa: E402
+
+CONTROL_HZ = 10.0
+TARGET_COST = 1.5  # scale-1000 local over paper-15 local, cost per robot-second
+TARGET_DELIVERIES = 1.5  # local deliveries per agent-second, N = 200 over N = 15
+
+
+def run(name: str, gossip: str, duration: float) -> dict[str, float]:
+    """One lockstep run at 10 Hz: its cost per robot-second, deliveries and uncertified steps."""
+    sc = replace(load_scenario(name), control_hz=CONTROL_HZ)
+    run_lockstep(sc, duration_s=sc.dt, frame_every_s=0, gossip=gossip)  # warm the kernels
+    t0 = time.perf_counter()
+    rec = run_lockstep(sc, duration_s=duration, frame_every_s=0, gossip=gossip)
+    wall = time.perf_counter() - t0
+    n = len(rec.ids)
+    sim = float(rec.t[-1])
+    out = {"n": n, "wall": wall, "cost": wall / n / sim,
+           "deliveries": float(rec.deliveries or 0) / n / sim,
+           "uncertified": rec.uncertified_steps}
+    print(f"  {name:11s} {gossip:5s} N = {n:4d}: {wall:7.1f} s wall for {sim:g} s, "
+          f"{out['cost'] * 1e3:6.2f} ms per robot-second, {out['deliveries']:7.1f} deliveries "
+          f"per agent-second, {rec.uncertified_steps} uncertified steps", flush=True)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="simulated s per run")
+    ap.add_argument("--sizes", default="50,200", help="scale-N scenarios for the deliveries")
+    ap.add_argument("--skip-1000", action="store_true", help="no scale-1000 run (quick look)")
+    args = ap.parse_args()
+    print(f"lockstep at {CONTROL_HZ:g} Hz, {args.duration:g} s per run")
+    runs = {("paper-15", g): run("paper-15", g, args.duration) for g in ("all", "local")}
+    for n in (int(s) for s in args.sizes.split(",") if s):
+        for g in ("all", "local"):
+            runs[(f"scale-{n}", g)] = run(f"scale-{n}", g, args.duration)
+    if not args.skip_1000:
+        runs[("scale-1000", "local")] = run("scale-1000", "local", args.duration)
+    ok = True
+    print("\ntarget | measured | met")
+    base = runs[("paper-15", "local")]
+    if ("scale-1000", "local") in runs:
+        ratio = runs[("scale-1000", "local")]["cost"] / base["cost"]
+        met = ratio <= TARGET_COST
+        ok &= met
+        print(f"scale-1000 local cost per robot-second <= {TARGET_COST}x paper-15 local | "
+              f"{ratio:.2f}x (paper-15 all: "
+              f"{runs[('paper-15', 'all')]['cost'] / base['cost']:.2f}x) | {'yes' if met else 'NO'}")
+    if ("scale-200", "local") in runs:
+        ratio = runs[("scale-200", "local")]["deliveries"] / base["deliveries"]
+        met = ratio <= TARGET_DELIVERIES
+        ok &= met
+        print(f"local deliveries per agent-second, N = 200 <= {TARGET_DELIVERIES}x N = 15 | "
+              f"{ratio:.2f}x ({runs[('scale-200', 'local')]['deliveries']:.1f} vs "
+              f"{base['deliveries']:.1f}; all-to-all "
+              f"{runs[('scale-200', 'all')]['deliveries']:.1f} vs "
+              f"{runs[('paper-15', 'all')]['deliveries']:.1f}) | {'yes' if met else 'NO'}")
+    unc = sum(int(r["uncertified"]) for (_, g), r in runs.items() if g == "local")
+    ok &= unc == 0
+    print(f"uncertified steps in the local runs = 0 | {unc} | {'yes' if unc == 0 else 'NO'}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

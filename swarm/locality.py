@@ -1,0 +1,123 @@
+"""The agent's locality certificate: was everything that could shape this step heard?
+
+Pure. After ``Agent.step_table`` on the rows it heard (every robot within ``heard`` m of its point
+P, plus any other rows), an agent certifies the step: the radius around P within which every
+robot must have been heard for the step to be what it would have been with the whole fleet
+heard. It is the largest of
+
+- the cell's locality bound D_i (``swarm.geometry.locality``; for an empty cell the bound of the
+  fallback whose centroid was taken: the power cell, then the Voronoi cell; 0 for holding), with
+  the fleet-wide bounds on the others' radii and weights that a beacon gives (``FleetBounds``);
+- the collision guard's reach: a robot's disk enters the guard only if its gap allows less than
+  the commanded speed over one period, so none beyond ``2 rho + r_i + r_j + dt |u|`` can
+  (``guard_reach``).
+
+The step is certified when that radius is at most ``heard``. docs/fleet.md ("Local gossip")
+says how the lockstep world and the agents use it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .agent import Agent, AgentState, NeighbourArrays, StepResult
+from .geometry import build_cell, cell_locality_radius, cell_reach, locality_radius
+
+
+@dataclass(frozen=True)
+class FleetBounds:
+    """Bounds on every robot's uncertainty radius (m) and weight (m^2), fleet-wide: what a
+    beacon of every robot's radius and weight gives."""
+
+    r_max: float
+    w_max: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.r_max) and self.r_max >= 0):
+            raise ValueError(f"r_max: must be finite and >= 0, got {self.r_max!r}")
+        if not math.isfinite(self.w_max):
+            raise ValueError(f"w_max: must be finite, got {self.w_max!r}")
+
+
+def fleet_bounds(radii: ArrayLike, weights: ArrayLike) -> FleetBounds:
+    """The ``FleetBounds`` of the fleet's radii (m) and weights (m^2), one per robot."""
+    r = np.asarray(radii, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    if r.size == 0 or w.size == 0:
+        raise ValueError("radii, weights: need at least one robot")
+    return FleetBounds(float(np.max(r)), float(np.max(w)))
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """``needed`` (m): every robot within this distance of P must have been heard; ``heard``
+    (m): the radius within which every robot was; ``certified``: needed <= heard."""
+
+    needed: float
+    heard: float
+
+    @property
+    def certified(self) -> bool:
+        return self.needed <= self.heard
+
+
+def guard_reach(agent: Agent, result: StepResult, r_i: float, bounds: FleetBounds) -> float:
+    """Distance (m) from P beyond which no robot's disk can change the guarded command: its
+    gap allows more than the larger of the nominal and the guarded speed over one period."""
+    cp = agent.params.control
+    kx, ky = (cp.kp, cp.kp) if isinstance(cp.kp, float) else cp.kp
+    px, py = float(result.point[0]), float(result.point[1])
+    tx, ty = float(result.target[0]), float(result.target[1])
+    speed = math.hypot(kx * (tx - px), ky * (ty - py))
+    cmd = result.command
+    guarded = math.hypot(*cmd.point_velocity)
+    if guarded > 0.0:
+        if not cmd.scale > 0.0:
+            return math.inf
+        guarded /= cmd.scale  # the guard's output before saturation scaled it
+    r_j = min(bounds.r_max, agent.params.r_max)
+    reach = 2.0 * cp.rho + r_i + r_j + agent.params.period_s * max(speed, guarded)
+    return reach * (1.0 + 1e-9) + 1e-9
+
+
+def _fresh(agent: Agent, table: NeighbourArrays, t: float) -> np.ndarray:
+    """Rows of the table the step used: another id, not older than the timeout."""
+    mask = (table.ids != agent.id) & (t - table.stamps <= agent.params.neighbour_timeout_s)
+    return np.flatnonzero(mask)
+
+
+def cell_radius(agent: Agent, state: AgentState, result: StepResult, table: NeighbourArrays,
+                r_i: float, t: float, bounds: FleetBounds) -> float:
+    """The locality bound (m) of the cell whose centroid the step took: the cell's D_i, or for
+    an empty cell that of its fallback (recomputed from the same rows), 0 when holding."""
+    w_i = state.weight.w
+    if result.cell is not None:
+        return cell_locality_radius(result.cell, r_i, bounds.r_max, max(bounds.w_max, w_i))
+    fallback = result.diagnostics.get("fallback", "")
+    if fallback not in ("power-cell", "voronoi-cell"):
+        return 0.0
+    rows = _fresh(agent, table, t)
+    p = np.vstack([result.point[None, :], table.positions[rows]])
+    zeros = np.zeros(len(p))
+    w = zeros if fallback == "voronoi-cell" else np.concatenate([[w_i], table.weights[rows]])
+    cell = build_cell(0, p, zeros, w, agent.ws)
+    if cell.is_empty:  # cannot happen for the cell the step used; then trust nothing heard
+        return math.inf
+    reach = cell_reach(cell)
+    if fallback == "voronoi-cell":
+        return locality_radius(reach, 0.0, 0.0, 0.0, 0.0)
+    return locality_radius(reach, 0.0, w_i, 0.0, max(bounds.w_max, w_i))
+
+
+def certify(agent: Agent, state: AgentState, result: StepResult, table: NeighbourArrays,
+            r_i: float, t: float, bounds: FleetBounds, heard: float) -> Certificate:
+    """The ``Certificate`` of a step ``result`` that ``agent`` computed from ``state`` and
+    ``table`` at time t (s) with own radius r_i (m), every robot within ``heard`` m of P being
+    in the table (inf: the whole fleet)."""
+    needed = max(cell_radius(agent, state, result, table, r_i, t, bounds),
+                 guard_reach(agent, result, r_i, bounds))
+    return Certificate(needed, float(heard))
