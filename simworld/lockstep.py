@@ -14,11 +14,13 @@ gossip"), and a step that cannot be certified from them is counted and recompute
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from simworld.world.dynamics import World
 from simworld.world.localisation import LocalisationNoise
@@ -241,15 +243,20 @@ class LocalGossip:
                     exchange[b].add(a)  # a names b: b needs a's delta
                     exchange[a].add(b)  # and a keeps hearing its last neighbour b
         pts = table.positions
+        tree = cKDTree(pts)
+        everyone = np.arange(n)
         out = []
         for i, agent in enumerate(self.agents):
             heard = float(self.heard[i])
-            d = np.hypot(pts[:, 0] - pts[i, 0], pts[:, 1] - pts[i, 1])
             while True:
-                mask = d <= heard
-                mask[list(exchange[i])] = True
-                mask[i] = True
-                rows = np.flatnonzero(mask)
+                if math.isfinite(heard):
+                    # A hair wider than the heard radius: the tree's rounding drops nobody.
+                    near = set(tree.query_ball_point(pts[i], heard * (1.0 + 1e-12) + 1e-12))
+                    near.update(exchange[i])
+                    near.add(i)
+                    rows = np.array(sorted(near), dtype=np.int64)
+                else:
+                    rows = everyone
                 sub = table if len(rows) == n else table.take(rows)
                 res = agent.step_table(states[i], poses[i], twists[i], radii[i], sub, t)
                 # Rows of the whole fleet: nothing else exists to be heard.
