@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from swarm.estimation.registry import ESTIMATOR_NAMES
+from swarm.mission.sensing import SENSING_PRESETS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="gain estimator (default hnn)")
     run.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/<scenario name>)")
+    _sensing_flag(run)
     _common(run)
     cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side")
     cmp_.add_argument("scenario", help="bundled scenario name or a .toml path")
@@ -84,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
+    _sensing_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
                          "states or spoofed ids on a fleet's keys")
@@ -124,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--docs", type=Path, default=None,
                      help="also write the report (with the command) to this Markdown file")
     return parser
+
+
+def _sensing_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sensing", default=None, choices=SENSING_PRESETS,
+                   help="drive and sensor model, overriding the scenario's [sensing] table")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -237,7 +245,11 @@ def _fleet(args, progress: bool) -> int:
     if not (args.time_scale > 0):
         raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
     out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
-    fleet = Fleet(sc, args.scenario, out, estimator=args.estimator, duration_s=args.duration,
+    ref = args.scenario
+    if args.sensing is not None:  # every process reads the scenario copy with that table
+        sc = runs.with_sensing(sc, args.sensing)
+        ref = str(runs.scenario_with_sensing(args.scenario, args.sensing, out / "config"))
+    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
                   progress=FleetProgress(sc) if progress else None,
                   say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
@@ -315,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     prog = f"simworld {args.command}"
     try:
         if args.command == "run":
-            sc = runs.load(args.scenario)
+            sc = runs.with_sensing(runs.load(args.scenario), args.sensing)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
                                 mcap=not args.no_mcap))
         elif args.command == "compare":

@@ -4,7 +4,9 @@ Each control step k (t = k dt): the localisation model turns the true poses into
 every agent publishes (P, r, w, delta, its cell's neighbour ids) from its current state; every
 agent then runs ``swarm.agent.Agent.step`` on that same snapshot (an ideal network: no loss, no
 delay); the commands drive the unicycle world, integrated exactly at the physics rate, for dt.
-The twist an agent measures is what its wheels executed over the last step (odometry).
+The twist an agent measures is what its wheels executed over the last step (ideal sensing) or
+what the bridge's odometry computes from the Kobuki's encoders and gyro (``[sensing]``, see
+``simworld.world.kobuki``).
 Same scenario and seed give the same run, bit for bit.
 """
 
@@ -16,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simworld.world.dynamics import World
+from simworld.world.kobuki import make_world
 from simworld.world.localisation import LocalisationNoise
 from swarm.agent import Agent, NeighbourArrays
 from swarm.control import offset_point
@@ -81,8 +83,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     density = density_of(sc)
     params = agent_params_of(sc, estimator, weight_law)
     pr = sc.params
-    world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max, omega_max=pr.omega_max,
-                  physics_hz=pr.physics_hz)
+    world = make_world(sc)  # the [sensing] table's drive and sensors
     loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
                             spread=sc.localisation.spread,
                             heading_bound=sc.localisation.heading_bound_rad,
@@ -169,7 +170,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
             break
         world.step(np.array(commands), dt)
         loc.advance(dt)
-        twist = world.executed.copy()
+        twist = world.measured_twist
     rec.wall_time_s = time.perf_counter() - start
     rec.diagnostics = counts
     return rec

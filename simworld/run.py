@@ -6,6 +6,7 @@ fig4-fig9 and fig16 (PNG) and run.mcap (see docs/results.md).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ from simworld.outputs.report.files import write_run_outputs
 from simworld.outputs.report.progress import Progress
 from swarm.estimation.registry import ESTIMATOR_NAMES
 from swarm.mission.scenario import Scenario, load_scenario
+from swarm.mission.sensing import sensing_preset
 
 DEFAULT_OUT = Path("out")
 
@@ -41,6 +43,39 @@ def load(ref: str) -> Scenario:
         return load_scenario(ref)
     except (FileNotFoundError, ValueError, OSError) as exc:
         raise RunError(str(exc)) from None
+
+
+def with_sensing(sc: Scenario, preset: str | None) -> Scenario:
+    """``sc`` with the ``[sensing]`` table replaced by ``preset`` (None: unchanged)."""
+    if preset is None:
+        return sc
+    try:
+        return dataclasses.replace(sc, sensing=sensing_preset(preset))
+    except ValueError as exc:
+        raise RunError(str(exc)) from None
+
+
+def scenario_with_sensing(ref: str, preset: str, folder: str | Path) -> Path:
+    """Write the scenario file of ``ref`` with ``[sensing] preset = PRESET`` into ``folder``
+    (as ``scenario.toml``) for the processes of a fleet, which each read the file; a raster
+    density's relative ``file`` is made absolute. Returns the new file's path."""
+    from swarm import tomlw
+    from swarm.mission.scenario import resolve_scenario
+    from swarm.validation import ScenarioError, read_toml
+
+    try:
+        src = resolve_scenario(ref)
+        data = read_toml(src, ScenarioError, "scenario")
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        raise RunError(str(exc)) from None
+    density = data.get("density")
+    if isinstance(density, dict) and isinstance(density.get("file"), str):
+        data["density"] = {**density, "file": str((src.parent / density["file"]).resolve())}
+    data["sensing"] = {"preset": sensing_preset(preset).preset}
+    out = Path(folder) / "scenario.toml"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(tomlw.dumps(data, f"{src.name} with [sensing] preset = {preset!r}"))
+    return out
 
 
 def check_request(estimator: str, duration_s: float | None) -> None:

@@ -40,7 +40,7 @@ WEIGHT_LAWS = ("paper", "pierson")
 #: The estimators' names (``swarm.estimation.registry.ESTIMATOR_NAMES``; a test keeps them
 #: equal). Spelled out here so that reading a config does not import the numeric kernels: the
 #: bridge parses its Zenoh table with this module.
-ESTIMATOR_NAMES = ("hnn", "base", "explicit")
+ESTIMATOR_NAMES = ("hnn", "base", "explicit", "wls")
 
 
 @dataclass(frozen=True)

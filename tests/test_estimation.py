@@ -310,7 +310,7 @@ def test_every_estimator_validates_step_arguments(name):
 
 
 def test_registry_builds_each_named_estimator_with_overrides():
-    assert set(ESTIMATOR_NAMES) == {"hnn", "base", "explicit"}
+    assert set(ESTIMATOR_NAMES) == {"hnn", "base", "explicit", "wls"}
     assert make_estimator("hnn", {"alpha": 6000.0}).params.alpha == 6000.0
     assert make_estimator("base", GradientParams(gamma=5.0)).params.gamma == 5.0
     for name in ESTIMATOR_NAMES:

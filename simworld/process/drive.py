@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simworld.world.dynamics import World
+from simworld.world.kobuki import make_world
 from simworld.world.localisation import LocalisationNoise
 from swarm import keys, wire
 from swarm.mission.scenario import Scenario
@@ -42,14 +42,12 @@ class WorldNode:
     """Every robot's simulated drive: ``tick`` once per sensor period ``dt`` (s)."""
 
     def __init__(self, sc: Scenario, fleet: str, dt: float, epoch_ns: int, wall_clock) -> None:
-        pr = sc.params
         self.sc = sc
         self.fleet = keys.check_fleet(fleet)
         self.dt = float(dt)
         self.ids = [int(i) for i in sc.ids()]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
-        self.world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max,
-                           omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+        self.world = make_world(sc)  # the [sensing] table's drive and sensors
         self.loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(),
                                      tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                      heading_bound=sc.localisation.heading_bound_rad,
@@ -106,9 +104,10 @@ class WorldNode:
         return self.loc.measure(self.world.poses)
 
     def pose_messages(self, measured: np.ndarray) -> list[tuple[str, bytes]]:
-        """One Pose per robot: measured pose, executed twist, radius, stamp t."""
+        """One Pose per robot: measured pose, measured twist (the executed one with ideal
+        sensing, the odometry's with a Kobuki model), radius, stamp t."""
         out = []
-        ex = self.world.executed
+        ex = self.world.measured_twist
         for k, rid in enumerate(self.ids):
             x, y, th = (float(v) for v in measured[k])
             msg = wire.Pose(self._headers[rid].next(), x, y, th, float(ex[k, 0]),

@@ -285,6 +285,11 @@ class World:
         """Copy of the (v, omega) executed during the last physics sub-step ``(n, 2)`` (m/s, rad/s)."""
         return self._executed.copy()
 
+    @property
+    def measured_twist(self) -> np.ndarray:
+        """The twist the agent measures ``(n, 2)``: with ideal sensing, the executed one."""
+        return self._executed.copy()
+
     def offset_points(self) -> np.ndarray:
         """True positions of the offset points P ``(n, 2)`` (m)."""
         return offset_point(self._poses, self.l)

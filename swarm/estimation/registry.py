@@ -1,4 +1,4 @@
-"""Estimators by name, for configuration and command-line flags (`--estimator hnn|base|explicit`)."""
+"""Estimators by name, for configuration and command-line flags (`--estimator hnn|base|explicit|wls`)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from .explicit import ExplicitHnnEstimator, ExplicitHnnParams
 from .gradient import GradientEstimator, GradientParams
 from .hnn import HnnEstimator, HnnParams
 from .model import Measurement
+from .windowed import WindowedEstimator, WindowedParams
 
 
 class Estimator(Protocol):
@@ -29,22 +30,23 @@ class Estimator(Protocol):
 
 
 #: The parameters of one estimator (ExplicitHnnParams is an HnnParams).
-EstimatorParams: TypeAlias = HnnParams | GradientParams
+EstimatorParams: TypeAlias = HnnParams | GradientParams | WindowedParams
 
 _REGISTRY: dict[str, tuple[Callable[[Any], Estimator], type[EstimatorParams]]] = {
     "hnn": (HnnEstimator, HnnParams),
     "base": (GradientEstimator, GradientParams),
     "explicit": (ExplicitHnnEstimator, ExplicitHnnParams),
+    "wls": (WindowedEstimator, WindowedParams),
 }
 
 ESTIMATOR_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
 
 def make_estimator(name: str, params: EstimatorParams | Mapping[str, Any] | None = None) -> Estimator:
-    """Estimator called `name` ("hnn", "base" or "explicit") with `params`.
+    """Estimator called `name` ("hnn", "base", "explicit" or "wls") with `params`.
 
     params: None for the defaults, an instance of the matching parameter class (HnnParams,
-    GradientParams, ExplicitHnnParams), or a mapping of field overrides such as {"alpha": 6000}.
+    GradientParams, ExplicitHnnParams, WindowedParams), or a mapping of field overrides such as {"alpha": 6000}.
     """
     if name not in _REGISTRY:
         raise ValueError(f"name: unknown estimator {name!r}; choose one of {', '.join(ESTIMATOR_NAMES)}")

@@ -12,6 +12,7 @@ from swarm.agent import AgentParams
 from swarm.control import ControlParams
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
 from swarm.mission.scenario import GaussianMixtureSpec, RasterDensitySpec, Scenario, UniformDensitySpec
+from swarm.mission.sensing import SensingSpec
 from swarm.weights import WeightParams
 
 
@@ -38,6 +39,16 @@ def density_of(sc: Scenario) -> GaussianMixture | RasterDensity | None:
     raise ValueError(f"density.kind: unknown kind {spec.kind!r}")
 
 
+def drive_lag_s(sensing: SensingSpec) -> float:
+    """The lag (s) between a command and the twist the robot measures, as the "wls" estimator
+    models it: the motor's time constant plus the mean age of the latest feedback packet's
+    window (half a packet period for the window's centre, half for the packet's phase against
+    the control clock); 0 for ideal sensing."""
+    if sensing.is_ideal:
+        return 0.0
+    return sensing.motor_tau_s + sensing.feedback_period_s
+
+
 def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
                     ) -> AgentParams:
     """Agent parameters from the scenario's [params] table (paper section 5 names)."""
@@ -46,6 +57,8 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
     control = ControlParams(kp=kp, l=pr.l, r_robot=pr.r_robot, v_max=pr.v_max,
                             omega_max=pr.omega_max)
     est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
+    if estimator == "wls":
+        est = {"lag_s": drive_lag_s(sc.sensing)}
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
                        neighbour_timeout_s=max(1.0, 5 * sc.dt))

@@ -29,6 +29,8 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
   multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s:
   a robot with no command for that long stops);
+- ``[sensing]`` (optional, default ``preset = "ideal"``): the drive and sensor model,
+  ``preset = "ideal" | "kobuki" | "kobuki-harsh"`` and overrides, see :mod:`swarm.mission.sensing`;
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
@@ -57,6 +59,7 @@ import numpy as np
 
 from swarm.impairment import NetworkSpec
 from swarm.mission.faults import ProcessFault, parse_faults, parse_network
+from swarm.mission.sensing import SensingSpec, parse_sensing
 from swarm.validation import (
     ScenarioError,
     array,
@@ -240,6 +243,7 @@ class Scenario:
     drive: DriveSpec = field(default_factory=lambda: DriveSpec())
     network: NetworkSpec = field(default_factory=NetworkSpec, compare=False)
     faults: tuple[ProcessFault, ...] = ()
+    sensing: SensingSpec = field(default_factory=SensingSpec)
 
     @property
     def n_robots(self) -> int:
@@ -435,7 +439,7 @@ def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec,
 
 
 _TOP_REQUIRED = ("name", "duration_s", "control_hz", "seed", "workspace", "params", "robots")
-_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults")
+_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults", "sensing")
 
 
 def _drive(value: Any, control_hz: float) -> DriveSpec:
@@ -484,6 +488,7 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         drive=drive,
         network=network,
         faults=faults,
+        sensing=parse_sensing(t["sensing"]) if "sensing" in t else SensingSpec(),
     )
 
 

@@ -22,8 +22,8 @@ SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weig
                 "n_agents", "control_dt_s", "n_steps", "sim_time_s", "wall_time_s",
                 "real_time_factor", "settling_time_s", "settling_bands", "initial_cost",
                 "final_cost", "workspace_area_m2", "neutral_region_ratio",
-                "robot1_ratio_over_others", "diagnostics", "agents", "complete", "cut_short",
-                "missing")
+                "robot1_ratio_over_others", "diagnostics", "agents", "sensing", "complete",
+                "cut_short", "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
 
 
@@ -104,6 +104,7 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
         },
         "diagnostics": {k: int(v) for k, v in rec.diagnostics.items()},
         "agents": agent_rows(rec),
+        "sensing": sc.sensing.as_dict(),
         **completeness(None, ()),
     }
 

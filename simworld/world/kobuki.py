@@ -1,0 +1,246 @@
+"""Kobuki drive and sensors: motor lag, wheel encoders, gyro and the bridge's odometry.
+
+:class:`KobukiWorld` is :class:`simworld.world.dynamics.World` with a Kobuki base under every
+robot (parameters: :class:`swarm.mission.sensing.SensingSpec`); :func:`make_world` builds the one
+a scenario's ``[sensing]`` table asks for, for the lockstep world and the world process alike.
+Units m, s, rad unless stated.
+
+Per physics sub-step of h seconds, for every robot:
+
+1. the wheel-level twist the command asks for, ``target = actuate(pose, command, K)`` (the true
+   gain and the speed limits, exactly as the ideal world);
+2. the base's response: each wheel's speed follows its target through a first-order lag of time
+   constant tau (exact over h), and the change of (v, omega) over h is bounded by the
+   acceleration and deceleration limits (kobuki_core's AccelerationLimiter convention: increases
+   of a signed velocity by ``accel h``, decreases by ``decel h``);
+3. the pose integrated exactly along the arc of the new (v, omega) (``integrate_unicycle``);
+4. what the sensors see of that motion: each wheel's encoder travel is its ground travel times
+   ``1 + slip`` (slip: a first-order Gauss-Markov process per wheel, standard deviation
+   ``slip_std``, correlation time ``slip_tau_s``, sampled exactly); the gyro's heading is the true
+   heading plus a constant bias per robot and an angle random walk of density ``gyro_noise``.
+
+Feedback packets: every ``1 / feedback_hz`` s on each robot's own clock (a phase drawn once per
+robot, whole milliseconds, so the packets are not aligned with the control period), the encoder
+counters (``floor(travel * 11724.41658)`` from a random 16-bit start, wrapped to 16 bits), the
+firmware angle (0.01 deg, wrapped to +-180 deg) and the timestamp (ms, 16 bits) go into
+``bridge.kobuki.feedback`` records and through the bridge's ``DiffDriveOdometry``, the code a real
+robot runs. Travel and heading at a packet instant inside a sub-step are interpolated linearly
+(exact: the twist is constant over the sub-step). The agent's measured twist
+(:attr:`KobukiWorld.measured_twist`) is the odometry's (v, omega) of the latest packet, as the
+bridge publishes it; the measured pose stays the localisation model's (an external fix bounded by
+r_i), since raw odometry drifts without bound and would break the guarantee of eq. 1.
+
+Randomness: robot i draws from ``SeedSequence([seed, TAG, id_i])``, a stream of its own.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from bridge.kobuki.feedback import BasicSensorData, Inertial
+from bridge.kobuki.kinematics import TICKS_PER_M, WHEELBASE_M
+from bridge.kobuki.odometry import DiffDriveOdometry
+from simworld.world.dynamics import World, actuate, integrate_unicycle, substep_count
+from swarm.control import offset_point
+from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX, Scenario
+from swarm.mission.sensing import SensingSpec
+
+STREAM_TAG = 0x4B4F42
+"""Constant mixed into the seed so the drive and sensors draw a stream of their own ("KOB")."""
+
+_BLOCK = 512  # sub-steps of normal draws buffered per robot (2 wheels slip + 1 gyro each)
+
+
+def encoder_ticks(start: ArrayLike, travel_m: ArrayLike) -> NDArray[np.int64]:
+    """16-bit encoder counters after ``travel_m`` of wheel travel (m) from ``start`` ticks."""
+    t = np.floor(np.asarray(travel_m, dtype=float) * TICKS_PER_M).astype(np.int64)
+    return (np.asarray(start, dtype=np.int64) + t) & 0xFFFF
+
+
+def firmware_angle_cdeg(heading_rad: float) -> int:
+    """The gyro's heading (0.01 deg) as the firmware reports it, wrapped to [-18000, 18000)."""
+    return int(round(math.degrees(heading_rad) * 100.0) + 18000) % 36000 - 18000
+
+
+def rate_limited_lag(v: NDArray[np.float64], target: NDArray[np.float64], h: float, tau: float,
+                     accel: float, decel: float) -> NDArray[np.float64]:
+    """``v`` after h s of a first-order lag (time constant tau) toward ``target``, the change
+    bounded by ``accel h`` when the signed value rises and ``decel h`` when it falls."""
+    lagged = target if tau <= 0.0 else target + (v - target) * math.exp(-h / tau)
+    return np.clip(lagged, v - decel * h, v + accel * h)
+
+
+class KobukiWorld:
+    """n unicycles on Kobuki bases (see the module docstring): the ideal :class:`World`'s
+    interface, plus the odometry's :attr:`measured_twist`."""
+
+    def __init__(self, poses: ArrayLike, gains: ArrayLike, spec: SensingSpec, *, l: float,
+                 seed: int, ids: ArrayLike | None = None, v_max: float = TURTLEBOT2_V_MAX,
+                 omega_max: float = TURTLEBOT2_OMEGA_MAX,
+                 physics_hz: float = DEFAULT_PHYSICS_HZ) -> None:
+        if spec.is_ideal:
+            raise ValueError("spec: the ideal preset is the plain World")
+        # The ideal world validates the poses, gains and limits and holds the gain map.
+        self._truth = World(poses, gains, l=l, v_max=v_max, omega_max=omega_max,
+                            physics_hz=physics_hz)
+        n = self._truth.n
+        self.spec = spec
+        self.l, self.v_max, self.omega_max = self._truth.l, self._truth.v_max, self._truth.omega_max
+        self.physics_hz = self._truth.physics_hz
+        self._poses = self._truth.poses
+        self._gains = self._truth.gains
+        self._vw = np.zeros((n, 2))          # executed (v, omega) now
+        id_list = list(range(n)) if ids is None else [int(i) for i in np.asarray(ids).reshape(-1)]
+        if len(id_list) != n:
+            raise ValueError(f"ids: expected {n} ids, got {len(id_list)}")
+        self._rngs = [np.random.default_rng(np.random.SeedSequence([int(seed), STREAM_TAG, i]))
+                      for i in id_list]
+        setup = np.array([rng.random(5) for rng in self._rngs]).reshape(n, 5)
+        period_ms = 1000.0 / spec.feedback_hz
+        self._phase_s = np.floor(setup[:, 0] * period_ms) / 1000.0
+        self._enc_start = np.floor(setup[:, 1:3] * 65536.0).astype(np.int64)
+        self._gyro_bias = math.radians(spec.gyro_bias_std) * _normal_from_uniform(setup[:, 3])
+        self._angle0 = (setup[:, 4] * 2.0 - 1.0) * math.pi   # firmware angle at power on (rad)
+        self._travel = np.zeros((n, 2))      # encoder travel of the left, right wheel (m)
+        self._gyro = np.zeros(n)             # gyro heading change since the start (rad)
+        self._slip = spec.slip_std * np.array([rng.standard_normal(2) for rng in self._rngs])
+        self._buffer = np.empty((n, _BLOCK, 3))
+        self._cursor = _BLOCK
+        self._odometry = [DiffDriveOdometry(heading="gyro") for _ in range(n)]
+        self._twist = np.zeros((n, 2))       # odometry's (v, omega) of the latest packet
+        self._next_sample = self._phase_s.copy()
+        self._time = 0.0
+        self.packets = 0
+
+    # -- the World interface --------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return len(self._poses)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since construction (s)."""
+        return self._time
+
+    @property
+    def poses(self) -> np.ndarray:
+        """Copy of the true poses ``(n, 3)`` (m, m, rad)."""
+        return self._poses.copy()
+
+    @property
+    def gains(self) -> np.ndarray:
+        """The true per-axis actuation gains ``(n, 2)`` (read-only)."""
+        return self._gains
+
+    @property
+    def executed(self) -> np.ndarray:
+        """Copy of the (v, omega) the base executes now ``(n, 2)`` (m/s, rad/s), the truth."""
+        return self._vw.copy()
+
+    @property
+    def measured_twist(self) -> np.ndarray:
+        """The twist the agent measures ``(n, 2)``: the odometry's (v, omega) of the latest
+        feedback packet (0 before the second packet)."""
+        return self._twist.copy()
+
+    def offset_points(self) -> np.ndarray:
+        """True positions of the offset points P ``(n, 2)`` (m)."""
+        return offset_point(self._poses, self.l)
+
+    def odometry_poses(self) -> np.ndarray:
+        """The bridges' odometry poses ``(n, 3)`` in their own frames (m, m, rad)."""
+        return np.array([(o.x, o.y, o.theta) for o in self._odometry])
+
+    # -- physics --------------------------------------------------------------------------------
+    def _draw(self) -> np.ndarray:
+        if self._cursor == _BLOCK:
+            for k, rng in enumerate(self._rngs):
+                self._buffer[k] = rng.standard_normal((_BLOCK, 3))
+            self._cursor = 0
+        out = self._buffer[:, self._cursor]
+        self._cursor += 1
+        return out
+
+    def step(self, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
+        """Hold ``commands`` ``(n, 2)`` of (v, omega) for ``dt`` s; return the new true poses."""
+        c = np.asarray(commands, dtype=float)
+        if c.shape != (self.n, 2):
+            raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
+        if not np.isfinite(c).all():
+            raise ValueError("commands: contain NaN or infinite values")
+        dt = float(dt)
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        if dt == 0.0:
+            return self.poses
+        substeps = substep_count(dt, self.physics_hz)
+        h = dt / substeps
+        sp = self.spec
+        slip_decay = math.exp(-h / sp.slip_tau_s)
+        slip_kick = sp.slip_std * math.sqrt(max(0.0, 1.0 - slip_decay * slip_decay))
+        walk = math.radians(sp.gyro_noise) * math.sqrt(h)
+        half_b = 0.5 * WHEELBASE_M
+        for _ in range(substeps):
+            target = actuate(self._poses, c, self._gains, self.l, self.v_max, self.omega_max)
+            vw = np.empty_like(self._vw)
+            vw[:, 0] = rate_limited_lag(self._vw[:, 0], target[:, 0], h, sp.motor_tau_s,
+                                        sp.linear_accel, sp.linear_decel)
+            vw[:, 1] = rate_limited_lag(self._vw[:, 1], target[:, 1], h, sp.motor_tau_s,
+                                        sp.angular_accel, sp.angular_decel)
+            self._vw = vw
+            noise = self._draw()
+            wheels = np.stack([vw[:, 0] - half_b * vw[:, 1], vw[:, 0] + half_b * vw[:, 1]], axis=1)
+            d_travel = wheels * h * (1.0 + self._slip)
+            d_gyro = vw[:, 1] * h + self._gyro_bias * h + walk * noise[:, 2]
+            self._sample(self._time, h, d_travel, d_gyro)
+            self._travel += d_travel
+            self._gyro += d_gyro
+            self._slip = self._slip * slip_decay + slip_kick * noise[:, :2]
+            self._poses = integrate_unicycle(self._poses, vw, h)
+            self._time += h
+        self._time = float(np.float64(self._time))
+        return self.poses
+
+    def _sample(self, t0: float, h: float, d_travel: np.ndarray, d_gyro: np.ndarray) -> None:
+        """The feedback packets of the robots whose sample instant falls in (t0, t0 + h]."""
+        end = t0 + h + 1e-9
+        period = self.spec.feedback_period_s
+        while True:
+            due = np.nonzero(self._next_sample <= end)[0]
+            if len(due) == 0:
+                return
+            for k in due.tolist():
+                ts = float(self._next_sample[k])
+                f = min(1.0, max(0.0, (ts - t0) / h))
+                travel = self._travel[k] + f * d_travel[k]
+                left, right = encoder_ticks(self._enc_start[k], travel).tolist()
+                angle = firmware_angle_cdeg(self._angle0[k] + self._gyro[k] + f * d_gyro[k])
+                stamp = int(round(ts * 1000.0)) & 0xFFFF
+                basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)
+                step = self._odometry[k].update(basic, Inertial(angle, 0))
+                if not step.initialised:
+                    self._twist[k] = (step.v, step.omega)
+                self._next_sample[k] = ts + period
+                self.packets += 1
+
+
+def _normal_from_uniform(u: np.ndarray) -> np.ndarray:
+    """Standard normal quantiles of uniforms in (0, 1) (bias draws from the setup uniforms)."""
+    from scipy.special import ndtri
+
+    return np.asarray(ndtri(np.clip(u, 1e-12, 1.0 - 1e-12)), dtype=float)
+
+
+def make_world(sc: Scenario) -> World | KobukiWorld:
+    """The world a scenario asks for: the ideal :class:`World` for ``sensing.preset = "ideal"``,
+    else a :class:`KobukiWorld` with the scenario's sensing parameters."""
+    pr = sc.params
+    if sc.sensing.is_ideal:
+        return World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max, omega_max=pr.omega_max,
+                     physics_hz=pr.physics_hz)
+    return KobukiWorld(sc.poses(), sc.gains(), sc.sensing, l=pr.l, seed=sc.seed, ids=sc.ids(),
+                       v_max=pr.v_max, omega_max=pr.omega_max, physics_hz=pr.physics_hz)

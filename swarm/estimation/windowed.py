@@ -1,0 +1,147 @@
+"""Our gain estimator for measured (noisy, lagged) twists: windowed least squares in Hopfield form.
+
+The paper's network (eqs. 10-13, 23-29) fits y = a theta with the regressor a = -pdot, the
+MEASURED velocity of P, and at alpha = 3000 s it follows every sample: quantised encoders, slip and
+the motor's lag enter through the regressor and through each sample's own y / a. This estimator
+("wls") keeps the model of eqs. 16-25, pdot = g r with g = K Kp = 1 / theta (1/s) and r = -y the
+command of P divided by Kp (m), but turns it around so that the noise sits where least squares
+tolerates it, and adds the drive's known dynamics. Derivation: docs/estimation-and-control.md
+("Our estimator under realistic sensing").
+
+Per axis and control step k (r_k = -y_k, pdot_k the measured velocity, dt the step):
+
+1. pairing with the lag: the drive answers a command through a first-order lag of time
+   constant ``lag_s`` (the motor's, plus the age of the latest feedback packet), so the velocity
+   the twist shows is g times the lagged command ``q_k = q_{k-1} + (r_k - q_{k-1}) (1 -
+   exp(-dt / lag_s))`` (``q_k = r_k`` when ``lag_s = 0``, the ideal world);
+2. gating: a sample is used only if ``|q_k| >= min_reference`` (excitation: a nearly stopped
+   robot's quantised twist says nothing) and the measured velocity of P (both axes) changed by at
+   most ``max_accel dt`` since the last step, and no gated sample is younger than ``hold_s`` (the
+   drive's acceleration limits are binding, or the robot is turning hard: the lag model is off);
+3. memory: ``W_k = lam W_{k-1} + q_k^2``, ``I_k = lam I_{k-1} + q_k pdot_k`` with ``lam =
+   exp(-dt / memory_s)`` on used samples only (information is forgotten only when new
+   information replaces it, so a robot at rest keeps its estimate);
+4. the estimate is the equilibrium of the Hopfield neuron with energy E(g) = W g^2 / 2 - I g
+   (eqs. 10-11 with a linear activation), ``g = I / W``, and theta = 1 / g.
+
+Before an axis's first used sample its estimate is the prior 1 / theta0, where the other
+estimators start (K_hat about 3.3 /s); the first used sample replaces it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..arrays import FloatArray
+from .hnn import check_dt, check_measurement
+from .model import Measurement, as_pair, as_scalar, new_frozen
+
+
+@dataclass(frozen=True)
+class WindowedParams:
+    """lag_s (s), memory_s (s), min_reference (m), max_accel (m/s^2), hold_s (s),
+    prior_weight (m^2), theta0 (s) per axis, theta_floor (s).
+
+    The defaults suit the ideal world (no lag); a scenario's ``[sensing]`` table sets ``lag_s``
+    for its drive (``swarm.mission.build.agent_params_of``).
+    """
+
+    lag_s: float = 0.0
+    memory_s: float = 20.0
+    min_reference: float = 0.02
+    max_accel: float = 0.25
+    hold_s: float = 0.5
+    prior_weight: float = 1.0
+    theta0: tuple[float, float] = (0.3, 0.3)
+    theta_floor: float = 1e-3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lag_s", as_scalar("lag_s", self.lag_s, nonnegative=True))
+        object.__setattr__(self, "memory_s", as_scalar("memory_s", self.memory_s, positive=True))
+        object.__setattr__(self, "min_reference",
+                           as_scalar("min_reference", self.min_reference, nonnegative=True))
+        object.__setattr__(self, "max_accel", as_scalar("max_accel", self.max_accel, positive=True))
+        object.__setattr__(self, "hold_s", as_scalar("hold_s", self.hold_s, nonnegative=True))
+        object.__setattr__(self, "prior_weight",
+                           as_scalar("prior_weight", self.prior_weight, positive=True))
+        t0 = as_pair("theta0", self.theta0)
+        if t0[0] <= 0.0 or t0[1] <= 0.0:
+            raise ValueError(f"theta0: must be > 0, got {list(t0)}")
+        object.__setattr__(self, "theta0", t0)
+        object.__setattr__(self, "theta_floor",
+                           as_scalar("theta_floor", self.theta_floor, positive=True))
+
+
+@dataclass(frozen=True)
+class WindowedState:
+    """Per axis: memory W (m^2), I (m^2/s), lagged command q (m); the last measured velocity of P
+    (m/s, None before the first step), the time since the last gated sample (s) and the number of
+    samples used per axis."""
+
+    w: tuple[float, float]
+    i: tuple[float, float]
+    q: tuple[float, float] = (0.0, 0.0)
+    pdot_prev: tuple[float, float] | None = None
+    since_gate_s: float = math.inf
+    used: tuple[int, int] = (0, 0)
+
+
+@dataclass(frozen=True)
+class WindowedEstimator:
+    """Windowed least squares on the lagged command ("wls"). Pure: `step` returns a new state."""
+
+    params: WindowedParams = WindowedParams()
+    name: str = "wls"
+
+    def initial_state(self) -> WindowedState:
+        p = self.params
+        return WindowedState(w=(p.prior_weight, p.prior_weight),
+                             i=(p.prior_weight / p.theta0[0], p.prior_weight / p.theta0[1]))
+
+    def step(self, state: WindowedState, measurement: Measurement, dt: float) -> WindowedState:
+        """One control step over dt (s) with the measured pdot and the command's y."""
+        if not isinstance(state, WindowedState):
+            raise ValueError(f"state: expected a WindowedState, got {type(state).__name__}")
+        m = check_measurement(measurement)
+        dt = check_dt(dt)
+        if dt == 0.0:
+            return state
+        p = self.params
+        follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
+        q = (state.q[0] + (-m.y[0] - state.q[0]) * follow,
+             state.q[1] + (-m.y[1] - state.q[1]) * follow)
+        pd = m.pdot
+        since = state.since_gate_s + dt
+        if state.pdot_prev is not None:
+            jump = math.hypot(pd[0] - state.pdot_prev[0], pd[1] - state.pdot_prev[1])
+            if jump > p.max_accel * dt:
+                since = 0.0
+        w, i, used = list(state.w), list(state.i), list(state.used)
+        if since >= p.hold_s:
+            lam = math.exp(-dt / p.memory_s)
+            for k in range(2):
+                if abs(q[k]) >= p.min_reference and q[k] != 0.0:
+                    if used[k] == 0:  # the first used sample replaces the prior
+                        w[k] = i[k] = 0.0
+                    w[k] = lam * w[k] + q[k] * q[k]
+                    i[k] = lam * i[k] + q[k] * pd[k]
+                    used[k] += 1
+        return new_frozen(WindowedState, w=(w[0], w[1]), i=(i[0], i[1]), q=q, pdot_prev=pd,
+                          since_gate_s=since, used=(used[0], used[1]))
+
+    def theta(self, state: WindowedState) -> FloatArray:
+        """Estimate of 1 / (K Kp) per axis, in s: 1 / K_hat."""
+        return 1.0 / self.gain(state)
+
+    def gain(self, state: WindowedState) -> FloatArray:
+        """K_hat = I / W per axis (1/s), its magnitude bounded by 1 / theta_floor as in
+        `gain_from_theta` (I = 0 counts as positive)."""
+        cap = 1.0 / self.params.theta_floor
+        out = []
+        for k in range(2):
+            g = state.i[k] / state.w[k]
+            out.append(max(-cap, min(cap, g)) if g != 0.0 else cap)
+        return np.array(out)

@@ -1,0 +1,264 @@
+"""The Kobuki drive and sensor model, the [sensing] table and the windowed estimator."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from bridge.kobuki.kinematics import TICKS_PER_M
+from bridge.kobuki.odometry import wrap16
+from simworld.world.dynamics import World
+from simworld.world.kobuki import (
+    KobukiWorld,
+    encoder_ticks,
+    firmware_angle_cdeg,
+    make_world,
+    rate_limited_lag,
+)
+from swarm.estimation import HnnEstimator, Measurement, WindowedEstimator, WindowedParams
+from swarm.mission import load_scenario
+from swarm.mission.build import agent_params_of, drive_lag_s
+from swarm.mission.scenario import parse_scenario
+from swarm.mission.sensing import SENSING_PRESETS, SensingSpec, parse_sensing, sensing_preset
+from swarm.validation import ScenarioError
+
+
+# -- encoders and gyro ---------------------------------------------------------------------------
+def test_encoder_ticks_by_hand():
+    # 0.1 m = 1172.441658 ticks -> 1172; from 65000 that passes 0xFFFF: 66172 - 65536 = 636
+    assert encoder_ticks(65000, 0.1) == 636
+    assert encoder_ticks(0, 1.0) == 11724
+    # backwards 1 mm = -11.72 ticks -> floor -12; from 5: -7 wraps to 65529
+    assert encoder_ticks(5, -0.001) == 65529
+    assert TICKS_PER_M == 11724.41658
+
+
+def test_wraparound_is_undone_by_the_odometry_delta():
+    assert wrap16(int(encoder_ticks(65000, 0.1)) - 65000) == 1172
+    assert wrap16(int(encoder_ticks(5, -0.001)) - 5) == -12
+
+
+def test_firmware_angle_wraps_at_180_degrees():
+    assert firmware_angle_cdeg(math.radians(179.995)) == -18000 + 0  # rounds to 18000 -> -18000
+    assert firmware_angle_cdeg(math.radians(-90.0)) == -9000
+    assert firmware_angle_cdeg(math.radians(190.0)) == -17000
+
+
+def test_rate_limited_lag():
+    v = np.array([0.0, 0.0])
+    # a lag of 0.05 s over 5 ms moves 1 - exp(-0.1) = 9.5 % of the way, unless the limit binds
+    out = rate_limited_lag(v, np.array([0.01, 1.0]), 0.005, 0.05, 0.5, 0.6)
+    assert out[0] == pytest.approx(0.01 * (1 - math.exp(-0.1)))
+    assert out[1] == pytest.approx(0.5 * 0.005)  # 0.095 m/s wanted, 2.5 mm/s allowed
+    down = rate_limited_lag(np.array([1.0]), np.array([0.0]), 0.005, 0.0, 0.5, 0.6)
+    assert down[0] == pytest.approx(1.0 - 0.6 * 0.005)
+
+
+# -- the world ------------------------------------------------------------------------------------
+def _quiet() -> SensingSpec:
+    """A Kobuki model with no noise and no lag: only quantisation and sampling remain."""
+    return dataclasses.replace(sensing_preset("kobuki"), motor_tau_s=0.0, linear_accel=100.0,
+                               linear_decel=100.0, angular_accel=100.0, angular_decel=100.0,
+                               slip_std=0.0, gyro_noise=0.0, gyro_bias_std=0.0)
+
+
+def _odometry_in_world(w: KobukiWorld, start: np.ndarray) -> np.ndarray:
+    """The odometry poses moved from their own frames into the world's (start pose)."""
+    odo = w.odometry_poses()
+    c, s = np.cos(start[:, 2]), np.sin(start[:, 2])
+    x = start[:, 0] + c * odo[:, 0] - s * odo[:, 1]
+    y = start[:, 1] + s * odo[:, 0] + c * odo[:, 1]
+    return np.stack([x, y, odo[:, 2] + start[:, 2]], axis=1)
+
+
+def test_odometry_round_trip_within_quantisation():
+    start = np.array([[1.0, 2.0, 0.3], [4.0, 4.0, -2.0]])
+    w = KobukiWorld(start, [[1.0, 1.0], [0.7, 0.7]], _quiet(), l=0.1, seed=3)
+    w.step([[0.0, 0.0], [0.0, 0.0]], 0.1)  # the odometry's first packet at rest sets its origin
+    for k in range(100):  # 5 s of arcs, reversing and turning on the spot
+        cmd = [[0.3, 0.4 * math.sin(k / 10)], [-0.1 if k < 50 else 0.0, 1.0]]
+        w.step(cmd, 0.05)
+    w.step([[0.0, 0.0], [0.0, 0.0]], 0.1)  # stopped: the latest packets saw the whole motion
+    est = _odometry_in_world(w, start)
+    truth = w.poses
+    # the counters are absolute, so quantisation does not accumulate: position errors stay
+    # a few ticks (85 um each) plus the 0.01 deg heading steps times the distance travelled
+    assert np.hypot(*(est[:, :2] - truth[:, :2]).T).max() < 2e-3
+    dth = (est[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dth).max() < math.radians(0.02)
+    assert w.packets >= 2 * 5 * 50 - 2
+
+
+def test_measured_twist_is_the_odometry_of_the_latest_packet():
+    w = KobukiWorld([[0.0, 0.0, 0.0]], [[1.0, 1.0]], _quiet(), l=0.1, seed=1)
+    for _ in range(20):
+        w.step([[0.2, 0.0]], 0.05)
+    v, omega = w.measured_twist[0]
+    # one 20 ms packet sees 0.2 * 0.02 m = 46.9 ticks, i.e. 46 or 47: v within one tick / 20 ms
+    assert abs(v - 0.2) <= 1.0 / TICKS_PER_M / 0.02 + 1e-12
+    assert omega == 0.0
+
+
+def test_motor_lag_and_limits_slow_the_start():
+    spec = sensing_preset("kobuki")
+    w = KobukiWorld([[0.0, 0.0, 0.0]], [[1.0, 1.0]], spec, l=0.1, seed=1)
+    w.step([[0.6, 0.0]], 0.5)
+    assert w.executed[0, 0] == pytest.approx(0.25, abs=1e-9)  # 0.5 m/s^2 for 0.5 s
+    ideal = World([[0.0, 0.0, 0.0]], [[1.0, 1.0]], l=0.1)
+    ideal.step([[0.6, 0.0]], 0.5)
+    assert w.poses[0, 0] < 0.5 * ideal.poses[0, 0]
+
+
+def test_same_seed_same_run_and_streams_per_robot():
+    spec = sensing_preset("kobuki-harsh")
+
+    def run(seed, ids):
+        w = KobukiWorld([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [[1.0, 1.0]] * 2, spec, l=0.1,
+                        seed=seed, ids=ids)
+        out = []
+        for _ in range(30):
+            w.step([[0.3, 0.2], [0.2, -0.3]], 0.05)
+            out.append(w.measured_twist)
+        return np.array(out)
+
+    a, b = run(7, [1, 2]), run(7, [1, 2])
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, run(8, [1, 2]))
+    c = run(7, [1, 9])  # robot 1 keeps its stream whoever else is in the fleet
+    assert np.array_equal(a[:, 0], c[:, 0]) and not np.array_equal(a[:, 1], c[:, 1])
+
+
+def test_make_world_ideal_is_the_plain_world():
+    sc = load_scenario("turtlebot-2")
+    assert type(make_world(sc)) is World
+    kob = make_world(dataclasses.replace(sc, sensing=sensing_preset("kobuki")))
+    assert isinstance(kob, KobukiWorld)
+    w = make_world(sc)
+    w.step(np.array([[0.2, 0.1], [0.1, -0.2]]), 0.05)
+    assert np.array_equal(w.measured_twist, w.executed)
+
+
+# -- the [sensing] table --------------------------------------------------------------------------
+def _scenario_data(sensing=None) -> dict:
+    data = {
+        "name": "t", "duration_s": 1.0, "control_hz": 20.0, "seed": 1,
+        "workspace": {"polygon": [[0, 0], [4, 0], [4, 4], [0, 4]]},
+        "params": {"k_w": 0.2, "kp": 1.0, "r_robot": 0.11, "l": 0.1, "alpha": 3000.0, "beta": 1.0},
+        "robots": [{"id": 1, "pose": [1, 1, 0], "gain": [1, 1], "radius": 0.1}],
+    }
+    if sensing is not None:
+        data["sensing"] = sensing
+    return data
+
+
+@pytest.mark.parametrize("preset", SENSING_PRESETS)
+def test_every_preset_parses(preset):
+    sc = parse_scenario(_scenario_data({"preset": preset}))
+    assert sc.sensing == sensing_preset(preset)
+    assert sc.sensing.as_dict()["preset"] == preset
+
+
+def test_default_is_ideal_and_overrides_apply():
+    assert parse_scenario(_scenario_data()).sensing.is_ideal
+    spec = parse_sensing({"preset": "kobuki", "slip_std": 0.02, "motor_tau_s": 0})
+    assert spec.slip_std == 0.02 and spec.motor_tau_s == 0.0 and spec.preset == "kobuki"
+    harsh = sensing_preset("kobuki-harsh")
+    kob = sensing_preset("kobuki")
+    assert harsh.slip_std == 3 * kob.slip_std and harsh.gyro_noise == pytest.approx(3 * kob.gyro_noise)
+
+
+@pytest.mark.parametrize("table, path", [
+    ({"preset": "kobuki", "slip_std": -0.1}, "sensing.slip_std"),
+    ({"preset": "kobuki", "feedback_hz": 0}, "sensing.feedback_hz"),
+    ({"preset": "kobuki", "gyro_noise": "loud"}, "sensing.gyro_noise"),
+    ({"preset": "kobuki", "wheel": 1}, "sensing.wheel"),
+    ({"preset": "roomba"}, "sensing.preset"),
+    ({"slip_std": 0.1}, "sensing.preset"),
+    ({"preset": "ideal", "slip_std": 0.1}, "sensing.slip_std"),
+    ("kobuki", "sensing"),
+])
+def test_broken_sensing_table_is_rejected_with_its_key_path(table, path):
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(_scenario_data(table))
+    assert str(exc.value).startswith(path + ":")
+
+
+def test_wls_takes_its_lag_from_the_sensing_table():
+    sc = load_scenario("turtlebot-2")
+    assert agent_params_of(sc, "wls").estimator_params == {"lag_s": 0.0}
+    kob = dataclasses.replace(sc, sensing=sensing_preset("kobuki"))
+    assert drive_lag_s(kob.sensing) == pytest.approx(0.05 + 0.02)
+    assert agent_params_of(kob, "wls").estimator_params == {"lag_s": drive_lag_s(kob.sensing)}
+
+
+# -- the windowed estimator -----------------------------------------------------------------------
+def _synthetic(seed: int, gain: float, lag_s: float, steps: int = 600, dt: float = 0.05):
+    """Samples of a robot closing in on its target: command r = -y of P decaying from 0.6 m
+    with the closed loop's rate, the measured velocity gain times the lagged command plus
+    encoder-like noise (quantised to 4.3 mm/s, plus 1 % slip)."""
+    rng = np.random.default_rng(seed)
+    direction = np.array([0.8, -0.6])
+    q = np.zeros(2)
+    out = []
+    for k in range(steps):
+        r = 0.6 * math.exp(-gain * k * dt / 4.0) * direction * (1 + 0.2 * math.sin(k / 7))
+        q = q + (r - q) * (1.0 if lag_s == 0 else -math.expm1(-dt / lag_s))
+        v = gain * q * (1 + 0.01 * rng.standard_normal(2))
+        step = 1.0 / TICKS_PER_M / 0.02
+        v = np.round(v / step + rng.uniform(-0.5, 0.5, 2)) * step
+        out.append(Measurement(pdot=(float(v[0]), float(v[1])), y=(float(-r[0]), float(-r[1]))))
+    return out
+
+
+def _run(est, samples, dt=0.05):
+    s = est.initial_state()
+    for m in samples:
+        s = est.step(s, m, dt)
+    return est.gain(s)
+
+
+def test_wls_converges_on_a_noisy_signal_where_the_hnn_does_not():
+    gain = 0.8
+    samples = _synthetic(5, gain, 0.07)
+    wls = _run(WindowedEstimator(WindowedParams(lag_s=0.07)), samples)
+    hnn = _run(HnnEstimator(), samples)
+    assert np.abs(wls / gain - 1).max() < 0.01
+    assert np.abs(hnn / gain - 1).max() > 0.05  # it follows the last, slow and coarse samples
+
+
+def test_wls_pairing_removes_the_lag_bias():
+    gain = 1.0
+    samples = _synthetic(2, gain, 0.07)
+    paired = _run(WindowedEstimator(WindowedParams(lag_s=0.07)), samples)
+    unpaired = _run(WindowedEstimator(WindowedParams(lag_s=0.0)), samples)
+    assert np.abs(paired - gain).max() < np.abs(unpaired - gain).max()
+
+
+def test_wls_is_exact_on_ideal_samples_and_holds_at_rest():
+    est = WindowedEstimator()
+    s = est.initial_state()
+    assert est.gain(s) == pytest.approx([1 / 0.3, 1 / 0.3])
+    for k in range(10):
+        r = 0.3 - 0.01 * k
+        s = est.step(s, Measurement(pdot=(0.5 * r, -0.5 * r), y=(-r, r)), 0.05)
+    assert est.gain(s) == pytest.approx([0.5, 0.5], rel=1e-12)
+    held = est.step(s, Measurement(pdot=(0.0, 0.0), y=(0.0, 0.0)), 0.05)
+    assert est.gain(held) == pytest.approx([0.5, 0.5], rel=1e-12)
+    with pytest.raises(ValueError, match="lag_s"):
+        WindowedParams(lag_s=-1.0)
+
+
+# -- the command line -----------------------------------------------------------------------------
+def test_run_with_sensing_flag_records_the_preset(tmp_path):
+    from simworld.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "turtlebot-2", "--sensing", "kobuki", "--estimator", "wls",
+                 "--duration", "1", "--no-mcap", "--quiet", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sensing"]["preset"] == "kobuki" and s["sensing"]["slip_std"] == 0.01
+    assert s["estimator"] == "wls"
