@@ -37,10 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output folder (default out/<scenario name>)")
     _sensing_flag(run)
     _common(run)
-    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side")
+    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by "
+                          "side; with --seeds, every estimator on N seeds per sensing preset")
     cmp_.add_argument("scenario", help="bundled scenario name or a .toml path")
     cmp_.add_argument("--out", type=Path, default=None,
                       help="output folder (default out/compare-<scenario name>)")
+    cmp_.add_argument("--seeds", type=int, default=None,
+                      help="statistics over this many seeds (seed, seed + 1, ...) per preset")
+    cmp_.add_argument("--sensing", action="append", default=None, choices=SENSING_PRESETS,
+                      help="with --seeds: a sensing preset (repeatable; default all; ideal is "
+                      "always run, as the reference)")
+    cmp_.add_argument("--estimators", default="hnn,base,wls",
+                      help="with --seeds: estimators, comma separated (default hnn,base,wls)")
+    cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
     _common(cmp_)
     rep = sub.add_parser("report", help="compare hnn and base on scenarios and write the "
                          "results section of docs/results.md")
@@ -235,6 +244,37 @@ def _inject(args) -> int:
     return 0
 
 
+def _compare_seeds(args, progress: bool) -> int:
+    """``simworld compare SCENARIO --seeds N``: the table of ``simworld.sensing_compare``."""
+    from simworld import run as runs
+    from simworld import sensing_compare as sc_cmp
+
+    sc = runs.load(args.scenario)
+    estimators = tuple(e for e in args.estimators.split(",") if e)
+    for est in estimators:
+        runs.check_request(est, args.duration)
+    if args.seeds < 1 or args.jobs < 1:
+        raise runs.RunError("--seeds and --jobs must be >= 1")
+    presets = tuple(args.sensing or sc_cmp.DEFAULT_PRESETS)
+    command = (f"simworld compare {args.scenario} --seeds {args.seeds}"
+               + "".join(f" --sensing {p}" for p in presets)
+               + f" --estimators {','.join(estimators)}"
+               + (f" --duration {args.duration:g}" if args.duration else ""))
+
+    def say(k: int, total: int, row: dict) -> None:
+        if progress:
+            print(f"[{k}/{total}] {row['preset']} {row['estimator']} seed {row['seed']}: "
+                  f"{row['wall_s']:.1f} s", file=sys.stderr, flush=True)
+
+    rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
+                          estimators, args.duration, args.jobs, say)
+    out = args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds"
+    files = sc_cmp.write(rows, out, sc.name, command)
+    print(sc_cmp.table(sc_cmp.summarise(rows)))
+    print("outputs: " + ", ".join(str(p) for p in files.values()))
+    return 0
+
+
 def _fleet(args, progress: bool) -> int:
     from simworld import run as runs
     from simworld.fleet.launcher import Fleet, FleetError
@@ -330,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
             sc = runs.with_sensing(runs.load(args.scenario), args.sensing)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
                                 mcap=not args.no_mcap))
+        elif args.command == "compare" and args.seeds is not None:
+            return _compare_seeds(args, progress)
         elif args.command == "compare":
             from simworld.outputs.report.tables import settling_table
 

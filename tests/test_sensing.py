@@ -189,10 +189,11 @@ def test_broken_sensing_table_is_rejected_with_its_key_path(table, path):
 
 def test_wls_takes_its_lag_from_the_sensing_table():
     sc = load_scenario("turtlebot-2")
-    assert agent_params_of(sc, "wls").estimator_params == {"lag_s": 0.0}
+    assert agent_params_of(sc, "wls").estimator_params is None  # the defaults: no drive model
     kob = dataclasses.replace(sc, sensing=sensing_preset("kobuki"))
     assert drive_lag_s(kob.sensing) == pytest.approx(0.05 + 0.02)
-    assert agent_params_of(kob, "wls").estimator_params == {"lag_s": drive_lag_s(kob.sensing)}
+    assert agent_params_of(kob, "wls").estimator_params == {"lag_s": drive_lag_s(kob.sensing),
+                                                            "hold_s": 0.5}
 
 
 # -- the windowed estimator -----------------------------------------------------------------------
@@ -224,7 +225,7 @@ def _run(est, samples, dt=0.05):
 def test_wls_converges_on_a_noisy_signal_where_the_hnn_does_not():
     gain = 0.8
     samples = _synthetic(5, gain, 0.07)
-    wls = _run(WindowedEstimator(WindowedParams(lag_s=0.07)), samples)
+    wls = _run(WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.5)), samples)
     hnn = _run(HnnEstimator(), samples)
     assert np.abs(wls / gain - 1).max() < 0.01
     assert np.abs(hnn / gain - 1).max() > 0.05  # it follows the last, slow and coarse samples

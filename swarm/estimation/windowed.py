@@ -17,12 +17,16 @@ Per axis and control step k (r_k = -y_k, pdot_k the measured velocity, dt the st
 2. gating: a sample is used only if ``|q_k| >= min_reference`` (excitation: a nearly stopped
    robot's quantised twist says nothing) and the measured velocity of P (both axes) changed by at
    most ``max_accel dt`` since the last step, and no gated sample is younger than ``hold_s`` (the
-   drive's acceleration limits are binding, or the robot is turning hard: the lag model is off);
+   drive's acceleration limits are binding, or the robot is turning hard: the lag model is off;
+   the first step, a start from rest, counts as gated);
 3. memory: ``W_k = lam W_{k-1} + q_k^2``, ``I_k = lam I_{k-1} + q_k pdot_k`` with ``lam =
    exp(-dt / memory_s)`` on used samples only (information is forgotten only when new
    information replaces it, so a robot at rest keeps its estimate);
 4. the estimate is the equilibrium of the Hopfield neuron with energy E(g) = W g^2 / 2 - I g
-   (eqs. 10-11 with a linear activation), ``g = I / W``, and theta = 1 / g.
+   + c (g - g_o)^2 / 2 (eqs. 10-11 with a linear activation), ``g = (I + c g_o) / (W + c)``,
+   and theta = 1 / g. g_o = I_o / W_o is the other axis's fit and c = ``axis_coupling`` a
+   small weight (equal to one sample of 0.1 m): an axis along which the robot hardly moves
+   borrows the other's estimate, while a well-excited axis keeps its own.
 
 Before an axis's first used sample its estimate is the prior 1 / theta0, where the other
 estimators start (K_hat about 3.3 /s); the first used sample replaces it.
@@ -39,22 +43,27 @@ from ..arrays import FloatArray
 from .hnn import check_dt, check_measurement
 from .model import Measurement, as_pair, as_scalar, new_frozen
 
+DRIVE_HOLD_S = 0.5
+"""hold_s (s) for a drive with dynamics: a little more than the time the acceleration limits
+take to bring a Kobuki to a typical coverage speed."""
+
 
 @dataclass(frozen=True)
 class WindowedParams:
     """lag_s (s), memory_s (s), min_reference (m), max_accel (m/s^2), hold_s (s),
-    prior_weight (m^2), theta0 (s) per axis, theta_floor (s).
+    axis_coupling (m^2), theta0 (s) per axis, theta_floor (s).
 
-    The defaults suit the ideal world (no lag); a scenario's ``[sensing]`` table sets ``lag_s``
-    for its drive (``swarm.mission.build.agent_params_of``).
+    The defaults suit the ideal world (no drive dynamics: no lag, no hold); for a Kobuki model
+    ``swarm.mission.build.agent_params_of`` sets ``lag_s`` from the ``[sensing]`` table and
+    ``hold_s`` = ``DRIVE_HOLD_S``.
     """
 
     lag_s: float = 0.0
     memory_s: float = 20.0
-    min_reference: float = 0.02
+    min_reference: float = 0.01
     max_accel: float = 0.25
-    hold_s: float = 0.5
-    prior_weight: float = 1.0
+    hold_s: float = 0.0
+    axis_coupling: float = 0.01
     theta0: tuple[float, float] = (0.3, 0.3)
     theta_floor: float = 1e-3
 
@@ -65,8 +74,8 @@ class WindowedParams:
                            as_scalar("min_reference", self.min_reference, nonnegative=True))
         object.__setattr__(self, "max_accel", as_scalar("max_accel", self.max_accel, positive=True))
         object.__setattr__(self, "hold_s", as_scalar("hold_s", self.hold_s, nonnegative=True))
-        object.__setattr__(self, "prior_weight",
-                           as_scalar("prior_weight", self.prior_weight, positive=True))
+        object.__setattr__(self, "axis_coupling",
+                           as_scalar("axis_coupling", self.axis_coupling, nonnegative=True))
         t0 = as_pair("theta0", self.theta0)
         if t0[0] <= 0.0 or t0[1] <= 0.0:
             raise ValueError(f"theta0: must be > 0, got {list(t0)}")
@@ -85,7 +94,7 @@ class WindowedState:
     i: tuple[float, float]
     q: tuple[float, float] = (0.0, 0.0)
     pdot_prev: tuple[float, float] | None = None
-    since_gate_s: float = math.inf
+    since_gate_s: float = 0.0
     used: tuple[int, int] = (0, 0)
 
 
@@ -97,9 +106,7 @@ class WindowedEstimator:
     name: str = "wls"
 
     def initial_state(self) -> WindowedState:
-        p = self.params
-        return WindowedState(w=(p.prior_weight, p.prior_weight),
-                             i=(p.prior_weight / p.theta0[0], p.prior_weight / p.theta0[1]))
+        return WindowedState(w=(0.0, 0.0), i=(0.0, 0.0))
 
     def step(self, state: WindowedState, measurement: Measurement, dt: float) -> WindowedState:
         """One control step over dt (s) with the measured pdot and the command's y."""
@@ -115,17 +122,14 @@ class WindowedEstimator:
              state.q[1] + (-m.y[1] - state.q[1]) * follow)
         pd = m.pdot
         since = state.since_gate_s + dt
-        if state.pdot_prev is not None:
-            jump = math.hypot(pd[0] - state.pdot_prev[0], pd[1] - state.pdot_prev[1])
-            if jump > p.max_accel * dt:
-                since = 0.0
+        prev = state.pdot_prev
+        if prev is None or math.hypot(pd[0] - prev[0], pd[1] - prev[1]) > p.max_accel * dt:
+            since = 0.0  # the start from rest counts as a gated sample
         w, i, used = list(state.w), list(state.i), list(state.used)
         if since >= p.hold_s:
             lam = math.exp(-dt / p.memory_s)
             for k in range(2):
                 if abs(q[k]) >= p.min_reference and q[k] != 0.0:
-                    if used[k] == 0:  # the first used sample replaces the prior
-                        w[k] = i[k] = 0.0
                     w[k] = lam * w[k] + q[k] * q[k]
                     i[k] = lam * i[k] + q[k] * pd[k]
                     used[k] += 1
@@ -137,11 +141,20 @@ class WindowedEstimator:
         return 1.0 / self.gain(state)
 
     def gain(self, state: WindowedState) -> FloatArray:
-        """K_hat = I / W per axis (1/s), its magnitude bounded by 1 / theta_floor as in
-        `gain_from_theta` (I = 0 counts as positive)."""
-        cap = 1.0 / self.params.theta_floor
+        """K_hat per axis (1/s): I / W, shrunk toward the other axis's I / W with the weight
+        ``axis_coupling`` (an axis the robot hardly moves along borrows the other's estimate);
+        the prior 1 / theta0 before any used sample; magnitude bounded by 1 / theta_floor."""
+        p = self.params
+        cap = 1.0 / p.theta_floor
+        raw = [state.i[k] / state.w[k] if state.used[k] else math.nan for k in range(2)]
         out = []
         for k in range(2):
-            g = state.i[k] / state.w[k]
+            other = raw[1 - k]
+            if state.used[k] == 0 and state.used[1 - k] == 0:
+                g = 1.0 / p.theta0[k]
+            elif state.used[1 - k] == 0:
+                g = raw[k]
+            else:
+                g = (state.i[k] + p.axis_coupling * other) / (state.w[k] + p.axis_coupling)
             out.append(max(-cap, min(cap, g)) if g != 0.0 else cap)
         return np.array(out)

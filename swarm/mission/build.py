@@ -10,6 +10,7 @@ import numpy as np
 
 from swarm.agent import AgentParams
 from swarm.control import ControlParams
+from swarm.estimation.windowed import DRIVE_HOLD_S
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
 from swarm.mission.scenario import GaussianMixtureSpec, RasterDensitySpec, Scenario, UniformDensitySpec
 from swarm.mission.sensing import SensingSpec
@@ -57,8 +58,8 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
     control = ControlParams(kp=kp, l=pr.l, r_robot=pr.r_robot, v_max=pr.v_max,
                             omega_max=pr.omega_max)
     est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
-    if estimator == "wls":
-        est = {"lag_s": drive_lag_s(sc.sensing)}
+    if estimator == "wls" and not sc.sensing.is_ideal:
+        est = {"lag_s": drive_lag_s(sc.sensing), "hold_s": DRIVE_HOLD_S}
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
                        neighbour_timeout_s=max(1.0, 5 * sc.dt))
