@@ -30,6 +30,11 @@ robot runs. Travel and heading at a packet instant inside a sub-step are interpo
 bridge publishes it; the measured pose stays the localisation model's (an external fix bounded by
 r_i), since raw odometry drifts without bound and would break the guarantee of eq. 1.
 
+The physics of a control period runs as one compiled kernel over robots and sub-steps
+(``_period_kernel``, the same arithmetic as ``actuate``, :func:`rate_limited_lag` and
+``integrate_unicycle``); it returns the packet instants with their travel and heading, and each
+packet then goes through the robot's ``DiffDriveOdometry`` in Python.
+
 Randomness: robot i draws from ``SeedSequence([seed, TAG, id_i])``, a stream of its own.
 """
 
@@ -43,8 +48,9 @@ from numpy.typing import ArrayLike, NDArray
 from bridge.kobuki.feedback import BasicSensorData, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M, WHEELBASE_M
 from bridge.kobuki.odometry import DiffDriveOdometry
-from simworld.world.dynamics import World, actuate, integrate_unicycle, substep_count
-from swarm.control import offset_point
+from simworld.world.dynamics import World, _wrap_angle, substep_count
+from swarm.control import _from_point_velocity_core, _saturate_core, offset_point
+from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX, Scenario
 from swarm.mission.sensing import SensingSpec
 
@@ -73,6 +79,75 @@ def rate_limited_lag(v: NDArray[np.float64], target: NDArray[np.float64], h: flo
     return np.clip(lagged, v - decel * h, v + accel * h)
 
 
+@njit(cache=True)
+def _period_kernel(poses, vw, commands, gains, travel, gyro, slip, noise, next_sample, bias,
+                   h, substeps, l, v_max, omega_max, tau, accel_v, decel_v, accel_w, decel_w,
+                   slip_decay, slip_kick, walk, half_b, period, t0, ev_robot, ev_time,
+                   ev_travel, ev_gyro):
+    """One held command over ``substeps`` sub-steps of h s for every robot (the module
+    docstring's steps 1-4, in place), recording each feedback instant that falls inside: robot,
+    time, encoder travel (left, right) and gyro heading there. Returns the number of events."""
+    n_ev = 0
+    follow = 1.0 if tau <= 0.0 else 1.0 - math.exp(-h / tau)
+    for i in range(poses.shape[0]):
+        x, y, th = poses[i, 0], poses[i, 1], poses[i, 2]
+        v, w = vw[i, 0], vw[i, 1]
+        v_c, w_c = commands[i, 0], commands[i, 1]
+        kx, ky = gains[i, 0], gains[i, 1]
+        t = t0
+        for k in range(substeps):
+            # 1. the target twist: the gain per world axis on the command's P velocity, eq. 14
+            # back, the speed limits (actuate)
+            cos, sin = math.cos(th), math.sin(th)
+            lw = l * w_c
+            ux = kx * (v_c * cos - lw * sin)
+            uy = ky * (v_c * sin + lw * cos)
+            tv, tw = _from_point_velocity_core(ux, uy, th, l)
+            tv, tw, _ = _saturate_core(tv, tw, v_max, omega_max)
+            # 2. lag, then the rate limits (rate_limited_lag)
+            nv = v + (tv - v) * follow
+            nw = w + (tw - w) * follow
+            nv = min(max(nv, v - decel_v * h), v + accel_v * h)
+            nw = min(max(nw, w - decel_w * h), w + accel_w * h)
+            v, w = nv, nw
+            # 4. the sensors over the sub-step
+            dl = (v - half_b * w) * h * (1.0 + slip[i, 0])
+            dr = (v + half_b * w) * h * (1.0 + slip[i, 1])
+            dg = w * h + bias[i] * h + walk * noise[i, k, 2]
+            end = t + h + 1e-9
+            while next_sample[i] <= end:
+                ts = next_sample[i]
+                f = (ts - t) / h
+                f = min(1.0, max(0.0, f))
+                ev_robot[n_ev] = i
+                ev_time[n_ev] = ts
+                ev_travel[n_ev, 0] = travel[i, 0] + f * dl
+                ev_travel[n_ev, 1] = travel[i, 1] + f * dr
+                ev_gyro[n_ev] = gyro[i] + f * dg
+                n_ev += 1
+                next_sample[i] = ts + period
+            travel[i, 0] += dl
+            travel[i, 1] += dr
+            gyro[i] += dg
+            slip[i, 0] = slip[i, 0] * slip_decay + slip_kick * noise[i, k, 0]
+            slip[i, 1] = slip[i, 1] * slip_decay + slip_kick * noise[i, k, 1]
+            # 3. the exact arc (integrate_unicycle)
+            half = 0.5 * w * h
+            if abs(half) < 1e-4:
+                so = 1.0 - half * half / 6.0
+            else:
+                so = math.sin(half) / half
+            chord = v * h * so
+            mid = th + half
+            x = x + chord * math.cos(mid)
+            y = y + chord * math.sin(mid)
+            th = _wrap_angle(th + w * h)
+            t = t + h
+        poses[i, 0], poses[i, 1], poses[i, 2] = x, y, th
+        vw[i, 0], vw[i, 1] = v, w
+    return n_ev
+
+
 class KobukiWorld:
     """n unicycles on Kobuki bases (see the module docstring): the ideal :class:`World`'s
     interface, plus the odometry's :attr:`measured_twist`."""
@@ -92,6 +167,7 @@ class KobukiWorld:
         self.physics_hz = self._truth.physics_hz
         self._poses = self._truth.poses
         self._gains = self._truth.gains
+        self._kernel_gains = np.array(self._gains, order="C")
         self._vw = np.zeros((n, 2))          # executed (v, omega) now
         id_list = list(range(n)) if ids is None else [int(i) for i in np.asarray(ids).reshape(-1)]
         if len(id_list) != n:
@@ -167,7 +243,7 @@ class KobukiWorld:
 
     def step(self, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Hold ``commands`` ``(n, 2)`` of (v, omega) for ``dt`` s; return the new true poses."""
-        c = np.asarray(commands, dtype=float)
+        c = np.array(commands, dtype=float, order="C")
         if c.shape != (self.n, 2):
             raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
         if not np.isfinite(c).all():
@@ -183,49 +259,37 @@ class KobukiWorld:
         slip_decay = math.exp(-h / sp.slip_tau_s)
         slip_kick = sp.slip_std * math.sqrt(max(0.0, 1.0 - slip_decay * slip_decay))
         walk = math.radians(sp.gyro_noise) * math.sqrt(h)
-        half_b = 0.5 * WHEELBASE_M
-        for _ in range(substeps):
-            target = actuate(self._poses, c, self._gains, self.l, self.v_max, self.omega_max)
-            vw = np.empty_like(self._vw)
-            vw[:, 0] = rate_limited_lag(self._vw[:, 0], target[:, 0], h, sp.motor_tau_s,
-                                        sp.linear_accel, sp.linear_decel)
-            vw[:, 1] = rate_limited_lag(self._vw[:, 1], target[:, 1], h, sp.motor_tau_s,
-                                        sp.angular_accel, sp.angular_decel)
-            self._vw = vw
-            noise = self._draw()
-            wheels = np.stack([vw[:, 0] - half_b * vw[:, 1], vw[:, 0] + half_b * vw[:, 1]], axis=1)
-            d_travel = wheels * h * (1.0 + self._slip)
-            d_gyro = vw[:, 1] * h + self._gyro_bias * h + walk * noise[:, 2]
-            self._sample(self._time, h, d_travel, d_gyro)
-            self._travel += d_travel
-            self._gyro += d_gyro
-            self._slip = self._slip * slip_decay + slip_kick * noise[:, :2]
-            self._poses = integrate_unicycle(self._poses, vw, h)
-            self._time += h
-        self._time = float(np.float64(self._time))
+        noise = np.empty((self.n, substeps, 3))
+        for k in range(substeps):
+            noise[:, k] = self._draw()
+        cap = self.n * (int(dt * sp.feedback_hz) + 2)
+        ev_robot = np.empty(cap, dtype=np.int64)
+        ev_time = np.empty(cap)
+        ev_travel = np.empty((cap, 2))
+        ev_gyro = np.empty(cap)
+        n_ev = _period_kernel(self._poses, self._vw, c, self._kernel_gains, self._travel,
+                              self._gyro, self._slip, noise, self._next_sample, self._gyro_bias,
+                              h, substeps, self.l, self.v_max, self.omega_max, sp.motor_tau_s,
+                              sp.linear_accel, sp.linear_decel, sp.angular_accel,
+                              sp.angular_decel, slip_decay, slip_kick, walk, 0.5 * WHEELBASE_M,
+                              sp.feedback_period_s, self._time, ev_robot, ev_time, ev_travel,
+                              ev_gyro)
+        order = np.argsort(ev_time[:n_ev], kind="stable")
+        for e in order.tolist():
+            self._packet(int(ev_robot[e]), float(ev_time[e]), ev_travel[e], float(ev_gyro[e]))
+        self._time = self._time + substeps * h
         return self.poses
 
-    def _sample(self, t0: float, h: float, d_travel: np.ndarray, d_gyro: np.ndarray) -> None:
-        """The feedback packets of the robots whose sample instant falls in (t0, t0 + h]."""
-        end = t0 + h + 1e-9
-        period = self.spec.feedback_period_s
-        while True:
-            due = np.nonzero(self._next_sample <= end)[0]
-            if len(due) == 0:
-                return
-            for k in due.tolist():
-                ts = float(self._next_sample[k])
-                f = min(1.0, max(0.0, (ts - t0) / h))
-                travel = self._travel[k] + f * d_travel[k]
-                left, right = encoder_ticks(self._enc_start[k], travel).tolist()
-                angle = firmware_angle_cdeg(self._angle0[k] + self._gyro[k] + f * d_gyro[k])
-                stamp = int(round(ts * 1000.0)) & 0xFFFF
-                basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)
-                step = self._odometry[k].update(basic, Inertial(angle, 0))
-                if not step.initialised:
-                    self._twist[k] = (step.v, step.omega)
-                self._next_sample[k] = ts + period
-                self.packets += 1
+    def _packet(self, k: int, ts: float, travel: np.ndarray, gyro: float) -> None:
+        """Robot k's feedback packet at time ts (s) through its odometry."""
+        left, right = encoder_ticks(self._enc_start[k], travel).tolist()
+        angle = firmware_angle_cdeg(self._angle0[k] + gyro)
+        stamp = int(round(ts * 1000.0)) & 0xFFFF
+        basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)
+        step = self._odometry[k].update(basic, Inertial(angle, 0))
+        if not step.initialised:
+            self._twist[k] = (step.v, step.omega)
+        self.packets += 1
 
 
 def _normal_from_uniform(u: np.ndarray) -> np.ndarray:
