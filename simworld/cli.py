@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--estimators", default="hnn,base,wls",
                       help="with --seeds: estimators, comma separated (default hnn,base,wls)")
     cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
+    cmp_.add_argument("--docs", type=Path, default=None,
+                      help="with --seeds: replace this scenario's generated part of the "
+                      "'Under realistic sensing' section of this Markdown file (its plot is "
+                      "copied to docs/figures/)")
     _common(cmp_)
     rep = sub.add_parser("report", help="compare hnn and base on scenarios and write the "
                          "results section of docs/results.md")
@@ -270,8 +274,22 @@ def _compare_seeds(args, progress: bool) -> int:
                           estimators, args.duration, args.jobs, say)
     out = args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds"
     files = sc_cmp.write(rows, out, sc.name, command)
-    print(sc_cmp.table(sc_cmp.summarise(rows)))
+    lines = sc_cmp.summarise(rows)
+    print(sc_cmp.table(lines))
+    for what, value, ok in sc_cmp.verdicts(lines):
+        print(f"{what}: {value} ({'met' if ok else 'not met'})")
     print("outputs: " + ", ".join(str(p) for p in files.values()))
+    if args.docs is not None:
+        import shutil
+
+        figures = args.docs.parent / "figures"
+        figures.mkdir(parents=True, exist_ok=True)
+        plot = figures / f"sensing-errors-{sc.name}.png"
+        shutil.copyfile(files["plot"], plot)
+        section = sc_cmp.doc_section(sc.name, command + f" --docs {args.docs}", lines,
+                                     f"figures/{plot.name}")
+        args.docs.write_text(sc_cmp.splice(args.docs.read_text(), sc.name, section))
+        print(f"updated {args.docs}")
     return 0
 
 

@@ -183,3 +183,68 @@ def write(rows: list[dict[str, Any]], out_dir: Path, name: str, command: str) ->
     files["table"].write_text(f"{name}: `{command}`\n\n{table(lines)}\n")
     error_plot(rows, files["plot"], f"{name}: final gain error per sensing and estimator")
     return files
+
+
+TARGETS = {"settling_median_s": 2.0, "error_median": 0.005, "error_p95": 0.015,
+           "harsh_error_median": 0.015, "weak_ratio_vs_ideal": 0.02}
+"""The issue's targets for our estimator (wls) with kobuki sensing (harsh: error median)."""
+
+
+def verdicts(lines: list[dict[str, Any]], estimator: str = "wls") -> list[tuple[str, str, bool | None]]:
+    """(what, measured, met) for each target of ``TARGETS`` on ``estimator``'s lines."""
+    by = {(s["preset"], s["estimator"]): s for s in lines}
+    out: list[tuple[str, str, bool | None]] = []
+    k = by.get(("kobuki", estimator))
+    if k is not None:
+        st = k["settling_median_s"]
+        out.append(("kobuki: estimate settling median <= 2 s", _f(st, ".2f") + " s",
+                    None if st is None else st <= TARGETS["settling_median_s"]))
+        out.append(("kobuki: error median <= 0.5 %", _f(_mul(k["error_median"]), ".2f") + " %",
+                    k["error_median"] is not None and k["error_median"] <= TARGETS["error_median"]))
+        out.append(("kobuki: error p95 <= 1.5 %", _f(_mul(k["error_p95"]), ".2f") + " %",
+                    k["error_p95"] is not None and k["error_p95"] <= TARGETS["error_p95"]))
+        worst = k["weak_ratio_vs_ideal_worst"]
+        out.append(("kobuki: weak robot's ratio within 2 % of ideal (worst seed)",
+                    _f(_mul(worst), ".1f") + " %",
+                    worst is not None and worst <= TARGETS["weak_ratio_vs_ideal"]))
+    h = by.get(("kobuki-harsh", estimator))
+    if h is not None:
+        out.append(("kobuki-harsh: error median <= 1.5 %", _f(_mul(h["error_median"]), ".2f") + " %",
+                    h["error_median"] is not None and h["error_median"] <= TARGETS["harsh_error_median"]))
+    return out
+
+
+def _begin(name: str) -> str:
+    return f"<!-- BEGIN SENSING RESULTS {name} (simworld compare --seeds) -->"
+
+
+def _end(name: str) -> str:
+    return f"<!-- END SENSING RESULTS {name} -->"
+
+
+def doc_section(name: str, command: str, lines: list[dict[str, Any]], plot: str) -> str:
+    """The generated part of docs/results.md for one scenario: command, table, verdicts, plot."""
+    rows = "\n".join(f"| {what} | {value} | {'met' if ok else ('-' if ok is None else 'not met')} |"
+                     for what, value, ok in verdicts(lines))
+    return "\n".join([
+        _begin(name), "", f"#### {name}", "", f"`{command}`", "", table(lines), "",
+        "| target (wls) | measured | |", "| --- | --- | --- |", rows, "",
+        f"![final gain error per sensing and estimator, {name}]({plot})", "", _end(name)])
+
+
+ANCHOR = "<!-- SENSING RESULTS: generated parts above this line -->"
+"""Where a scenario's first generated part goes in the document (else at its end)."""
+
+
+def splice(document: str, name: str, section: str) -> str:
+    """``document`` with scenario ``name``'s generated section replaced; a new one goes before
+    ``ANCHOR`` (or at the end of a document without it)."""
+    b, e = _begin(name), _end(name)
+    if b in document and e in document:
+        head, rest = document.split(b, 1)
+        _, tail = rest.split(e, 1)
+        return head + section + tail
+    if ANCHOR in document:
+        head, tail = document.split(ANCHOR, 1)
+        return head + section + "\n\n" + ANCHOR + tail
+    return document.rstrip("\n") + "\n\n" + section + "\n"

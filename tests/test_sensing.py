@@ -263,3 +263,32 @@ def test_run_with_sensing_flag_records_the_preset(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["sensing"]["preset"] == "kobuki" and s["sensing"]["slip_std"] == 0.01
     assert s["estimator"] == "wls"
+
+
+# -- the statistics of simworld compare --seeds ------------------------------------------------
+def _row(preset, est, seed, errors, settle, ratio):
+    return {"preset": preset, "estimator": est, "seed": seed, "settling_s": settle,
+            "final_error": errors, "weak_ratio": ratio, "position_error_m": 0.01, "cost": 1.0,
+            "wall_s": 1.0}
+
+
+def test_compare_summary_pools_seeds_and_checks_the_targets():
+    from simworld import sensing_compare as sc_cmp
+
+    rows = [_row("ideal", "wls", s, [0.0] * 4, [0.1, 0.1], 0.10) for s in (1, 2)]
+    rows += [_row("kobuki", "wls", 1, [0.001, 0.002, 0.003, 0.004], [1.0, 3.0], 0.101),
+             _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097)]
+    lines = sc_cmp.summarise(rows)
+    k = next(s for s in lines if s["preset"] == "kobuki")
+    assert k["settling_median_s"] == 2.0 and k["not_settled"] == 1
+    assert k["error_median"] == pytest.approx(0.0025)
+    assert k["weak_ratio_vs_ideal_worst"] == pytest.approx(0.03)
+    verdict = dict((w, ok) for w, _, ok in sc_cmp.verdicts(lines))
+    assert verdict["kobuki: estimate settling median <= 2 s"] is True
+    assert verdict["kobuki: error median <= 0.5 %"] is True
+    assert verdict["kobuki: error p95 <= 1.5 %"] is False  # the 3 % sample
+    assert verdict["kobuki: weak robot's ratio within 2 % of ideal (worst seed)"] is False
+    section = sc_cmp.doc_section("x", "cmd", lines, "figures/p.png")
+    doc = sc_cmp.splice("# R\n\ntext\n", "x", section)
+    again = sc_cmp.splice(doc.replace("| 2 |", "| 3 |"), "x", section)
+    assert again == doc and doc.count("BEGIN SENSING RESULTS x") == 1
