@@ -292,3 +292,21 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
     doc = sc_cmp.splice("# R\n\ntext\n", "x", section)
     again = sc_cmp.splice(doc.replace("| 2 |", "| 3 |"), "x", section)
     assert again == doc and doc.count("BEGIN SENSING RESULTS x") == 1
+
+
+def test_world_process_publishes_the_odometry_twist_with_kobuki_sensing():
+    import time
+
+    from simworld.process.drive import WorldNode
+    from swarm import keys, wire
+
+    sc = dataclasses.replace(load_scenario("turtlebot-2"), sensing=sensing_preset("kobuki"))
+    node = WorldNode(sc, "t", 1 / 60, 1, time.time)
+    assert isinstance(node.world, KobukiWorld)
+    for k in range(60):
+        cmd = wire.encode(wire.Cmd(wire.Header(1, 1, k, time.time()), 0.2, 0.0))
+        node.tick(k / 60, [(keys.topic("t", 1, "cmd"), cmd, k / 60)])
+    msgs = node.pose_messages(node.measured())
+    pose = wire.decode_sample(msgs[0][0], msgs[0][1], "t", "pose", time.time(), node.index)
+    assert (pose.v, pose.omega) == tuple(node.world.measured_twist[0])
+    assert pose.v != node.world.executed[0, 0] and abs(pose.v - 0.9 * 0.2) < 0.02
