@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``simworld`` command and its subcommands."""
     from swarm.estimation.registry import ESTIMATOR_NAMES  # imports numba: after announce_cold
     from swarm.mission.scenario import bundled_scenarios
+    from swarm.mission.sensing import SENSING_PRESETS
     from swarm.version import version_text
 
     bundled = ", ".join(bundled_scenarios())
@@ -56,12 +57,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gossip", default="all", choices=("all", "local"),
                      help="what each agent hears: the whole fleet, or the robots its locality "
                      "certificate selects (default all; docs/fleet.md, Local gossip)")
+    _sensing_flag(run)
     _common(run)
-    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by side",
-                          formatter_class=raw, epilog="example: simworld compare paper-15")
+    cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by "
+                          "side; with --seeds, every estimator on N seeds per sensing preset",
+                          formatter_class=raw, epilog="examples:\n  simworld compare paper-15\n"
+                          "  simworld compare paper-15 --seeds 20 --sensing kobuki --jobs 2")
     cmp_.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
     cmp_.add_argument("--out", type=Path, default=None,
                       help="output folder (default out/compare-<scenario name>)")
+    cmp_.add_argument("--seeds", type=int, default=None,
+                      help="statistics over this many seeds (seed, seed + 1, ...) per preset")
+    cmp_.add_argument("--sensing", action="append", default=None, choices=SENSING_PRESETS,
+                      help="with --seeds: a sensing preset (repeatable; default all; ideal is "
+                      "always run, as the reference)")
+    cmp_.add_argument("--estimators", default="hnn,base,wls",
+                      help="with --seeds: estimators, comma separated (default hnn,base,wls)")
+    cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
+    cmp_.add_argument("--docs", type=Path, default=None,
+                      help="with --seeds: replace this scenario's generated part of the "
+                      "'Under realistic sensing' section of this Markdown file (its plot is "
+                      "copied to docs/figures/)")
     _common(cmp_)
     rep = sub.add_parser("report", help="compare hnn and base on scenarios and write the "
                          "results section of docs/results.md")
@@ -108,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
+    _sensing_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
                          "states or spoofed ids on a fleet's keys")
@@ -148,6 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--docs", type=Path, default=None,
                      help="also write the report (with the command) to this Markdown file")
     return parser
+
+
+def _sensing_flag(p: argparse.ArgumentParser) -> None:
+    from swarm.mission.sensing import SENSING_PRESETS
+
+    p.add_argument("--sensing", default=None, choices=SENSING_PRESETS,
+                   help="drive and sensor model, overriding the scenario's [sensing] table")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -253,6 +277,51 @@ def _inject(args) -> int:
     return 0
 
 
+def _compare_seeds(args, progress: bool) -> int:
+    """``simworld compare SCENARIO --seeds N``: the table of ``simworld.sensing_compare``."""
+    from simworld import run as runs
+    from simworld import sensing_compare as sc_cmp
+
+    sc = runs.load(args.scenario)
+    estimators = tuple(e for e in args.estimators.split(",") if e)
+    for est in estimators:
+        runs.check_request(est, args.duration)
+    if args.seeds < 1 or args.jobs < 1:
+        raise runs.RunError("--seeds and --jobs must be >= 1")
+    presets = tuple(args.sensing or sc_cmp.DEFAULT_PRESETS)
+    command = (f"simworld compare {args.scenario} --seeds {args.seeds}"
+               + "".join(f" --sensing {p}" for p in presets)
+               + f" --estimators {','.join(estimators)}"
+               + (f" --duration {args.duration:g}" if args.duration else ""))
+
+    def say(k: int, total: int, row: dict) -> None:
+        if progress:
+            print(f"[{k}/{total}] {row['preset']} {row['estimator']} seed {row['seed']}: "
+                  f"{row['wall_s']:.1f} s", file=sys.stderr, flush=True)
+
+    rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
+                          estimators, args.duration, args.jobs, say)
+    out = args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds"
+    files = sc_cmp.write(rows, out, sc.name, command)
+    lines = sc_cmp.summarise(rows)
+    print(sc_cmp.table(lines))
+    for what, value, ok in sc_cmp.verdicts(lines):
+        print(f"{what}: {value} ({'met' if ok else 'not met'})")
+    print("outputs: " + ", ".join(str(p) for p in files.values()))
+    if args.docs is not None:
+        import shutil
+
+        figures = args.docs.parent / "figures"
+        figures.mkdir(parents=True, exist_ok=True)
+        plot = figures / f"sensing-errors-{sc.name}.png"
+        shutil.copyfile(files["plot"], plot)
+        section = sc_cmp.doc_section(sc.name, command + f" --docs {args.docs}", lines,
+                                     f"figures/{plot.name}")
+        args.docs.write_text(sc_cmp.splice(args.docs.read_text(), sc.name, section))
+        print(f"updated {args.docs}")
+    return 0
+
+
 def _fleet(args, progress: bool) -> int:
     from simworld import run as runs
     from simworld.fleet.launcher import Fleet, FleetError
@@ -263,7 +332,11 @@ def _fleet(args, progress: bool) -> int:
     if not (args.time_scale > 0):
         raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
     out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
-    fleet = Fleet(sc, args.scenario, out, estimator=args.estimator, duration_s=args.duration,
+    ref = args.scenario
+    if args.sensing is not None:  # every process reads the scenario copy with that table
+        sc = runs.with_sensing(sc, args.sensing)
+        ref = str(runs.scenario_with_sensing(args.scenario, args.sensing, out / "config"))
+    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
                   progress=FleetProgress(sc) if progress else None,
                   say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
@@ -368,9 +441,11 @@ def _main(argv: list[str] | None, compiling) -> int:
         compiling.loaded()
     try:
         if args.command == "run":
-            sc = runs.load(args.scenario)
+            sc = runs.with_sensing(runs.load(args.scenario), args.sensing)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
                                 mcap=not args.no_mcap, gossip=args.gossip))
+        elif args.command == "compare" and args.seeds is not None:
+            return _compare_seeds(args, progress)
         elif args.command == "compare":
             from simworld.outputs.report.tables import settling_table
 

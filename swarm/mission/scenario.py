@@ -34,6 +34,8 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
   multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s:
   a robot with no command for that long stops);
+- ``[sensing]`` (optional, default ``preset = "ideal"``): the drive and sensor model,
+  ``preset = "ideal" | "kobuki" | "kobuki-harsh"`` and overrides, see :mod:`swarm.mission.sensing`;
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
@@ -63,6 +65,7 @@ import numpy as np
 
 from swarm.impairment import NetworkSpec
 from swarm.mission.faults import ProcessFault, parse_faults, parse_network
+from swarm.mission.sensing import SensingSpec, parse_sensing
 from swarm.validation import (
     ScenarioError,
     array,
@@ -251,6 +254,7 @@ class Scenario:
     drive: DriveSpec = field(default_factory=lambda: DriveSpec())
     network: NetworkSpec = field(default_factory=NetworkSpec, compare=False)
     faults: tuple[ProcessFault, ...] = ()
+    sensing: SensingSpec = field(default_factory=SensingSpec)
     #: ``[[workspace.obstacles]]`` polygons (m), as written; the map's come from ``map``.
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
     #: The ``workspace.map`` occupancy grid (None without a map); ``polygon`` is its rectangle.
@@ -507,7 +511,7 @@ def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec,
 
 
 _TOP_REQUIRED = ("name", "duration_s", "control_hz", "seed", "workspace", "params", "robots")
-_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults")
+_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults", "sensing")
 
 
 def _drive(value: Any, control_hz: float) -> DriveSpec:
@@ -567,6 +571,7 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         faults=faults,
         obstacles=obstacles,
         map=occupancy,
+        sensing=parse_sensing(t["sensing"]) if "sensing" in t else SensingSpec(),
     )
 
 

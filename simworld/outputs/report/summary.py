@@ -24,7 +24,7 @@ SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weig
                 "compile_time_s", "real_time_factor", "settling_time_s", "settling_bands",
                 "initial_cost", "final_cost", "workspace_area_m2", "neutral_region_ratio",
                 "robot1_ratio_over_others", "diagnostics", "gossip", "uncertified_steps",
-                "deliveries_per_agent_s", "agents", "complete", "cut_short", "missing")
+                "deliveries_per_agent_s", "agents", "sensing", "complete", "cut_short", "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
 
 
@@ -107,6 +107,7 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
         "diagnostics": {k: int(v) for k, v in rec.diagnostics.items()},
         **gossip_keys(rec),
         "agents": agent_rows(rec),
+        "sensing": sc.sensing.as_dict(),
         **completeness(None, ()),
     }
 
