@@ -91,7 +91,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     n = len(ids)
     radii = sc.radii()
     radii_k = radii.tolist()
-    agents = [Agent(int(ids[i]), params, ws, density) for i in range(n)]
+    agents = [Agent(int(ids[i]), params, ws, density, sc.robots[i].goal) for i in range(n)]
     states = [a.initial_state(0.0) for a in agents]
     twist = np.zeros((n, 2))
     rows = n_steps + 1
@@ -106,7 +106,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         workspace_mass=ws.area if density is None else workspace_mass(ws, density))
     frame_stride = max(1, int(round(frame_every_s / dt))) if frame_every_s > 0 else 0
     counts = {"empty_cell": 0, "fallback": 0, "site_outside_cell": 0, "guarded": 0,
-              "saturated": 0}
+              "braked": 0, "saturated": 0}
     start = time.perf_counter()
     # What the agents publish: weight and delta (eq. 30) from their states, then from each
     # step's results (the same values, as the new states hold them).
@@ -143,6 +143,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
             counts["empty_cell"] += d["empty_cell"]
             counts["site_outside_cell"] += d["site_outside_cell"]
             counts["guarded"] += d["guarded"]
+            counts["braked"] += d["braked"]
             counts["fallback"] += bool(d["fallback"])
             counts["saturated"] += d["saturation"] < 1.0
         published_w = [r.weight for r in results]

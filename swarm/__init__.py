@@ -7,5 +7,5 @@ modules, tests/test_package_faces.py keeps the list whole).
 __all__ = [
     "agent", "angles", "arrays", "cli", "config", "control", "estimation", "geometry",
     "impairment", "kernels", "keys", "mission", "neighbours", "node", "plausibility", "ratelog",
-    "runtime", "tomlw", "transport", "validation", "viz", "weights", "wire",
+    "runtime", "safety", "tomlw", "transport", "validation", "viz", "weights", "wire",
 ]

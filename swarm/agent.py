@@ -62,6 +62,7 @@ from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
 from .kernels import njit
+from .safety import SafetyConstants, SafetyParams, safety_constants
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 
@@ -77,7 +78,8 @@ class AgentParams:
     uncertainty radius of a neighbour the collision guard believes; a larger (or non-finite)
     radius counts as r_max, a negative one as 0. Default 1 m, the bridge's default bound on the
     radius it publishes; set it to the fleet's bound (the node rejects larger radii, the guard
-    must be safe without that).
+    must be safe without that). safety: the barrier filter's ``[safety]`` settings
+    (``swarm.safety``); a gain above 1 / period_s acts as 1 / period_s (the guarantee's bound).
     """
 
     control: ControlParams = ControlParams()
@@ -88,6 +90,7 @@ class AgentParams:
     neighbour_timeout_s: float = 1.0
     period_s: float = 0.05
     r_max: float = 1.0
+    safety: SafetyParams = SafetyParams()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period_s) and self.period_s > 0):
@@ -98,6 +101,8 @@ class AgentParams:
             raise ValueError(f"neighbour_timeout_s: must be > 0, got {self.neighbour_timeout_s!r}")
         if not self.r_max >= 0:  # inf allowed: no bound beyond the guard's own
             raise ValueError(f"r_max: must be >= 0, got {self.r_max!r}")
+        if not isinstance(self.safety, SafetyParams):
+            raise ValueError(f"safety: expected SafetyParams, got {type(self.safety).__name__}")
 
 
 @dataclass(frozen=True)
@@ -184,6 +189,8 @@ class AgentState:
     heading: float = 0.0  # measured heading when that command was issued (rad)
     k_hat: tuple[float, float] | None = None  # the estimator's gain output for ``estimator``
     cell_neighbours: tuple[int, ...] = ()  # ids bounding the last cell (the search hint)
+    blocked: int = 0  # goal mode: consecutive steps held up by the safety filter
+    detour: int = 0  # goal mode: steps left of the keep-right detour (deadlock rule)
 
 
 @dataclass(frozen=True)
@@ -203,10 +210,34 @@ class StepResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
-class Agent:
-    """The algorithm of one robot ``id`` in workspace ``ws`` under ``density`` (None: uniform)."""
+#: Goal mode's deadlock rule (``Agent``): a step is blocked when the safety layer changed the
+#: command and P's commanded speed is below BLOCKED_SPEED_RATIO of the nominal one, more than
+#: GOAL_TOLERANCE_M (m) from the goal. After DEADLOCK_STEPS blocked steps in a row the robot is
+#: deadlocked: its nominal velocity turns DETOUR_ANGLE_RAD to its right (clockwise, the same
+#: for every robot: they circle round each other) for DETOUR_STEPS + DETOUR_SPREAD * (id % 4)
+#: steps (detours of different lengths break the symmetry of a ring of robots), then the rule
+#: starts again.
+GOAL_TOLERANCE_M = 0.02
+BLOCKED_SPEED_RATIO = 0.25
+DEADLOCK_STEPS = 10
+DETOUR_STEPS = 30
+DETOUR_SPREAD = 7
+DETOUR_ANGLE_RAD = math.pi / 2
 
-    def __init__(self, id: int, params: AgentParams, ws: Workspace, density: Any = None) -> None:
+
+class Agent:
+    """The algorithm of one robot ``id`` in workspace ``ws`` under ``density`` (None: uniform).
+
+    ``goal`` (m): goal mode. P is driven to that point (u = Kp (goal - P), eq. 9 with the goal
+    for the centroid) through the same safety layer, instead of to its cell's centroid; the
+    cell, estimator and weights still run. Symmetric meetings (a swap through one point) can
+    hold every robot still in front of another: the deadlock rule above makes each one that
+    stays blocked keep right for a while (all the same way, so that they circle round each
+    other).
+    """
+
+    def __init__(self, id: int, params: AgentParams, ws: Workspace, density: Any = None,
+                 goal: tuple[float, float] | None = None) -> None:
         if not isinstance(params, AgentParams):
             raise ValueError(f"params: expected AgentParams, got {type(params).__name__}")
         if not isinstance(ws, Workspace):
@@ -215,12 +246,19 @@ class Agent:
         self.params = params
         self.ws = ws
         self.density = density
+        self.goal: tuple[float, float] | None = None
+        if goal is not None:
+            gx, gy = _finite2("goal", goal)
+            self.goal = (gx, gy)
         self.estimator = make_estimator(params.estimator, params.estimator_params)
         self._period = float(params.period_s)
         self._command: CommandConstants = command_constants(params.control, self._period)
         self._kp = self._command[0], self._command[1]
         self._geometry: TraceSettings = build_settings(ws)
         self._walls: Walls = walls_of(ws)
+        cp = params.control
+        self._safety: SafetyConstants = safety_constants(params.safety, cp.v_max, cp.omega_max,
+                                                         cp.l, self._period)
 
     def initial_state(self, weight: float = 0.0) -> AgentState:
         """State before the first step, with initial weight w_i(0) (m^2)."""
@@ -287,12 +325,14 @@ class Agent:
         # the cell of P among them with the published weights, its target (centroid, or the
         # fallbacks of an empty cell), and for a uniform density the guarded command.
         uniform = self.density is None
+        goal = self.goal
         fresh = (t, p.neighbour_timeout_s)
         (fl, it), deltas, bounding, n_used, code, (tx, ty), \
-            (v, omega, pvx, pvy, scale, guarded) = _cell_and_command(
+            (v, omega, pvx, pvy, scale, guarded, braked) = _cell_and_command(
                 self.id, (px, py, r_i, state.weight.w),
                 np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
-                self._geometry, (x, y, th), self._command, p.r_max, uniform)
+                self._geometry, (x, y, th), self._command, p.r_max, uniform and goal is None,
+                self._safety)
         cell = unpack(0, state.weight.w, fl, it, self.ws)
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
@@ -303,12 +343,33 @@ class Agent:
             else:
                 fallback = "uniform-centroid"
             tx, ty = float(target[0]), float(target[1])
-        if not (math.isfinite(tx) and math.isfinite(ty)):
+        if goal is None and not (math.isfinite(tx) and math.isfinite(ty)):
             raise ValueError(f"target: contains NaN or infinite values ({[tx, ty]})")
-        if not uniform:
-            v, omega, pvx, pvy, scale, guarded = _table_command(
+        blocked, detour = state.blocked, state.detour
+        dist = 0.0
+        if goal is not None:
+            target = np.array(goal)
+            tx, ty = goal
+            dist = math.hypot(tx - px, ty - py)
+            if detour > 0 and dist > GOAL_TOLERANCE_M:
+                # keep right: the same speed toward a point turned clockwise about P
+                a = -DETOUR_ANGLE_RAD
+                ca, sa = math.cos(a), math.sin(a)
+                tx, ty = px + ca * (goal[0] - px) - sa * (goal[1] - py), \
+                    py + sa * (goal[0] - px) + ca * (goal[1] - py)
+                detour -= 1
+            else:
+                detour = 0
+        if not uniform or goal is not None:
+            v, omega, pvx, pvy, scale, guarded, braked = _table_command(
                 self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
-                p.r_max, self._walls)
+                p.r_max, self._walls, self._safety)
+        if goal is not None:
+            nominal = math.hypot(self._kp[0] * (tx - px), self._kp[1] * (ty - py))
+            slow = math.hypot(pvx, pvy) < BLOCKED_SPEED_RATIO * min(nominal, cp.v_max)
+            blocked = blocked + 1 if guarded and slow and dist > GOAL_TOLERANCE_M else 0
+            if blocked >= DEADLOCK_STEPS:
+                blocked, detour = 0, DETOUR_STEPS + DETOUR_SPREAD * (self.id % 4)
 
         # 3. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
         # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
@@ -322,11 +383,12 @@ class Agent:
                                      mass_gain(p.weights, mass))
 
         cmd = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
-                         guarded=guarded)
+                         guarded=guarded, braked=braked)
         k0, k1 = float(k_hat[0]), float(k_hat[1])
         new_state = new_frozen(AgentState, time=t, estimator=est_state, weight=w_state,
                                command=cmd.point_velocity, heading=th, k_hat=(k0, k1),
-                               cell_neighbours=tuple(bounding.tolist()))
+                               cell_neighbours=tuple(bounding.tolist()), blocked=blocked,
+                               detour=detour)
         empty = cell.is_empty
         diag = {
             "empty_cell": empty,
@@ -335,6 +397,7 @@ class Agent:
             "neighbours_used": n_used,
             "neighbours_dropped": len(table) - n_used,
             "guarded": guarded,
+            "braked": braked,
             "saturation": scale,
         }
         result: StepResult = new_frozen(
@@ -398,6 +461,28 @@ def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rh
 
 
 @njit(cache=True)
+def _safety_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector,
+                  stamps: FloatVector, t: float, rho: float, r_i: float, r_max: float,
+                  safety: SafetyConstants) -> tuple[FloatMatrix, FloatVector]:
+    """What the safety layer takes of the fresh rows: ``_guard_disks``, and with the barrier
+    filter (``safety[0]``) each radius grown by the row's age (t - stamp, s, >= 0) times P's top
+    speed ``safety[3]`` (m/s): how far that robot may have moved since (the filter's sigma_j =
+    r_i + r_j + age v_top is the radius less rho)."""
+    q, rg = _guard_disks(rows, positions, radii, rho, r_i, r_max)
+    if not safety[0]:
+        return q, rg
+    v_top = safety[3]
+    m = 0
+    for a in range(len(rows)):
+        k = rows[a]
+        if not (math.isfinite(positions[k, 0]) and math.isfinite(positions[k, 1])):
+            continue  # dropped by _guard_disks
+        rg[m] += v_top * max(0.0, t - stamps[k])
+        m += 1
+    return q, rg
+
+
+@njit(cache=True)
 def _guard_walls(edges: FloatMatrix, vertices: FloatMatrix, r_i: float) -> Walls:
     """The workspace's ``Walls`` for a robot whose P is known within r_i (m): every edge moved
     in by r_i, so that the true P's disk stays inside S."""
@@ -411,7 +496,7 @@ def _guard_walls(edges: FloatMatrix, vertices: FloatMatrix, r_i: float) -> Walls
 def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: NeighbourColumns,
                       fresh: Freshness, settings: TraceSettings, pose: Pose,
                       constants: CommandConstants, r_max: float,
-                      with_command: bool) -> CellAndCommand:
+                      with_command: bool, safety: SafetyConstants) -> CellAndCommand:
     """Steps 3-5 of the agent in one compiled call, on ``NeighbourArrays.columns``.
 
     The cell of P (``site``) among the fresh rows, the search starting from the ids in ``prev``
@@ -479,25 +564,27 @@ def _cell_and_command(self_id: int, site: Site, prev: IntVector, table: Neighbou
                         offset, rtol, none)
             if vor.status == OK:
                 code, target = 2, vor.centroid
-    cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False)
+    cmd = (math.nan, math.nan, math.nan, math.nan, math.nan, False, False)
     if with_command and res.status <= OK:
-        q, rg = _guard_disks(rows, positions, radii, constants[3], r_i, r_max)
+        q, rg = _safety_disks(rows, positions, radii, stamps, fresh[0], constants[3], r_i, r_max,
+                              safety)
         cmd = _command_core(pose, (target[0], target[1]), constants, q, rg,
-                            _guard_walls(edges, ws_vertices, r_i))
+                            _guard_walls(edges, ws_vertices, r_i), safety)
     return pack(res), d[:n_d], bounding, m, code, (target[0], target[1]), cmd
 
 
 @njit(cache=True, export=True)
 def _table_command(self_id: int, r_i: float, table: NeighbourColumns, fresh: Freshness,
                    pose: Pose, target: Point, constants: CommandConstants, r_max: float,
-                   walls: Walls) -> CommandValues:
+                   walls: Walls, safety: SafetyConstants) -> CommandValues:
     """The guarded command from ``pose`` toward ``target`` (m) (``control._command_core``) among
     the fresh rows (radii bounded by r_max, m) inside the workspace's ``walls``, the agent's own
     uncertainty radius being r_i (m)."""
     ids, positions, radii, _, _, stamps, _, _ = table
-    q, rg = _guard_disks(_fresh_rows(self_id, fresh, ids, stamps), positions, radii,
-                         constants[3], r_i, r_max)
-    return _command_core(pose, target, constants, q, rg, _guard_walls(walls[0], walls[1], r_i))
+    q, rg = _safety_disks(_fresh_rows(self_id, fresh, ids, stamps), positions, radii, stamps,
+                          fresh[0], constants[3], r_i, r_max, safety)
+    return _command_core(pose, target, constants, q, rg, _guard_walls(walls[0], walls[1], r_i),
+                         safety)
 
 
 def _k_hat(state: AgentState) -> tuple[float, float]:

@@ -65,6 +65,9 @@ class AgentConfig:
     emulate_network: bool = False
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     base_dir: str = "."
+    #: The config's ``[safety]`` table, validated (``swarm.mission.scenario.parse_safety``): its
+    #: keys override the scenario's ``[safety]``; None: the scenario's.
+    safety: Mapping[str, Any] | None = None
 
     def scenario_ref(self) -> str:
         """The scenario as a bundled name or a path resolved against the config's folder."""
@@ -76,7 +79,7 @@ class AgentConfig:
 
 _TOP = {"fleet", "robot", "scenario", "estimator", "weight_law", "initial_weight", "control_hz",
         "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network", "r_max",
-        "timeouts", "zenoh"}
+        "timeouts", "zenoh", "safety"}
 _TIMEOUTS = {"neighbour_s", "pose_s"}
 _ZENOH = {"mode", "listen", "connect", "multicast", "multicast_interface", "lease_ms",
           "config_file"}
@@ -122,6 +125,12 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
                           config_file=_path(get(zt, "config_file", string, None, parent="zenoh"), base_dir))
     except ValueError as exc:  # ZenohSettings' own checks ("zenoh.mode: ...")
         raise as_config_error(exc) from None
+    safety = None
+    if "safety" in data:
+        from .mission.scenario import parse_safety
+
+        parse_safety(data["safety"])  # key-path errors now, not at the agent's start
+        safety = dict(data["safety"])
     start_file = _path(get(data, "start_file", string, None), base_dir)
     if start_file is not None and "start_time" in data:
         fail("start_file", "give either start_time or start_file, not both")
@@ -136,7 +145,7 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
         r_max=get(data, "r_max", number, None, ge=0.0),
         neighbour_timeout_s=get(timeouts, "neighbour_s", number, 1.0, parent="timeouts", gt=0.0),
         pose_timeout_s=get(timeouts, "pose_s", number, 0.5, parent="timeouts", gt=0.0),
-        emulate_network=emulate, zenoh=z, base_dir=str(base_dir))
+        emulate_network=emulate, zenoh=z, base_dir=str(base_dir), safety=safety)
 
 
 def load_agent_config(path: str | Path, robot: int | None = None) -> AgentConfig:

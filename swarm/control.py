@@ -32,6 +32,17 @@ from .arrays import FloatMatrix, FloatVector
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
 from .geometry.workspace import Workspace
 from .kernels import njit
+from .safety import (
+    BRAKED,
+    FREE,
+    SafetyConstants,
+    SafetyParams,
+    _barrier_core,
+    _covers,
+    _escape_direction,
+    _nearest_feasible,
+    safety_constants,
+)
 
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 _CONTACT = 1e-9  # m: an overlap shallower than this is contact (the rounding of a gap)
@@ -91,9 +102,13 @@ CommandConstants: TypeAlias = tuple[float, float, float, float, float, float, fl
 Walls: TypeAlias = tuple[FloatMatrix, FloatMatrix]
 #: A boolean mask of rows (inside the compiled guard).
 BoolVector: TypeAlias = NDArray[np.bool_]
-#: A command as `_command_core` returns it: (v m/s, omega rad/s, the velocity of P after guard
-#: and saturation x, y m/s, the saturation factor, whether the guard changed the velocity).
-CommandValues: TypeAlias = tuple[float, float, float, float, float, bool]
+#: A command as `_command_core` returns it: (v m/s, omega rad/s, the velocity of P after the
+#: safety layer and saturation x, y m/s, the saturation factor, whether the safety layer changed
+#: the velocity, whether the barrier filter found no safe velocity and braked).
+CommandValues: TypeAlias = tuple[float, float, float, float, float, bool, bool]
+
+#: The safety layer off: the plain collision guard (``collision_guard``).
+GUARD_ONLY: SafetyConstants = (False, 1.0, 0.0, 0.0, 0.0)
 
 _FLOAT_TYPES = (float, np.float64)
 
@@ -236,64 +251,6 @@ def _bad_disks(q: FloatMatrix, r: FloatVector) -> int:
 
 
 @njit(cache=True)
-def _feasible(vx: float, vy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector, m: int,
-              tol: float) -> bool:
-    for j in range(m):
-        if not nx[j] * vx + ny[j] * vy <= bounds[j] + tol:
-            return False
-    return True
-
-
-@njit(cache=True)
-def _nearest_feasible(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
-                      m: int, origin: bool) -> tuple[bool, float, float]:
-    """(found, v): the Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}.
-
-    Candidates: u itself if feasible, else the nearest feasible of the projections onto each
-    constraint line and the vertices of pairs of lines (solved by LU with partial pivoting); in
-    2-D the projection onto a non-empty polygon is one of them. ``origin``: 0 is known to be
-    feasible (every bound >= 0) and is the candidate to beat. found is False if no candidate is
-    feasible, i.e. the set is empty (up to the tolerance, 1e-12 relative).
-    """
-    speed = math.sqrt(ux * ux + uy * uy)
-    bmax = 0.0
-    for j in range(m):
-        if abs(bounds[j]) > bmax:
-            bmax = abs(bounds[j])
-    tol = 1e-12 * max(1.0, speed, bmax)
-    if _feasible(ux, uy, nx, ny, bounds, m, tol):
-        return True, ux, uy
-    found = origin
-    bx, by, best_d = 0.0, 0.0, speed if origin else math.inf
-    for j in range(m):
-        t = (nx[j] * ux + ny[j] * uy) - bounds[j]
-        vx = ux - t * nx[j]
-        vy = uy - t * ny[j]
-        ex, ey = vx - ux, vy - uy
-        d = math.sqrt(ex * ex + ey * ey)
-        if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
-            found, bx, by, best_d = True, vx, vy, d
-    for j in range(m):
-        for k in range(j + 1, m):
-            a00, a01, a10, a11 = nx[j], ny[j], nx[k], ny[k]
-            det = a00 * a11 - a01 * a10
-            if abs(det) < 1e-12:
-                continue
-            b0, b1 = bounds[j], bounds[k]
-            if abs(a10) > abs(a00):  # partial pivoting
-                a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
-            lf = a10 * (1.0 / a00)
-            u11 = a11 - lf * a01
-            vy = (b1 - lf * b0) / u11
-            vx = (b0 - a01 * vy) / a00
-            ex, ey = vx - ux, vy - uy
-            d = math.sqrt(ex * ex + ey * ey)
-            if d < best_d and _feasible(vx, vy, nx, ny, bounds, m, tol):
-                found, bx, by, best_d = True, vx, vy, d
-    return found, bx, by
-
-
-@njit(cache=True)
 def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
                   m: int) -> Point:
     """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0):
@@ -391,35 +348,6 @@ def _solve_rows(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: 
 
 
 @njit(cache=True)
-def _covers(qx: float, qy: float, radius: float, vertices: FloatMatrix) -> bool:
-    """Whether the disk (q, radius) contains every vertex of S, hence S (convex); False without
-    vertices."""
-    if vertices.shape[0] == 0:
-        return False
-    r2 = radius * radius
-    for k in range(vertices.shape[0]):
-        dx, dy = vertices[k, 0] - qx, vertices[k, 1] - qy
-        if not dx * dx + dy * dy <= r2:
-            return False
-    return True
-
-
-@njit(cache=True)
-def _escape_direction(ux: float, uy: float, px: float, py: float, edges: FloatMatrix) -> Point:
-    """Unit direction to leave a neighbour that sits on P: along u (toward the target), else
-    away from the nearest workspace edge, else +x."""
-    s = math.hypot(ux, uy)
-    if s > 0.0:
-        return ux / s, uy / s
-    best, ex, ey = math.inf, 1.0, 0.0
-    for k in range(edges.shape[0]):
-        room = edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py)
-        if room < best:
-            best, ex, ey = room, -edges[k, 0], -edges[k, 1]
-    return ex, ey
-
-
-@njit(cache=True)
 def _separation_bound(gap: float, dt: float, v_escape: float) -> float:
     """The most P may move toward an obstacle in one step dt (s), as a speed (m/s): the gap (m)
     over dt while the gap is open; once it is negative (an overlap, a wall crossed), minus the
@@ -496,20 +424,37 @@ def _guard_core(px: float, py: float, ux: float, uy: float, q: FloatMatrix, r: F
 
 @njit(cache=True, export=True)
 def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: FloatMatrix,
-                  r: FloatVector, walls: Walls) -> CommandValues:
+                  r: FloatVector, walls: Walls, safety: SafetyConstants) -> CommandValues:
     """The command from ``pose`` toward ``target`` (m) among the disks (q, r) inside ``walls``:
-    coverage law, guard, eq. 14, saturation (see the module docstring)."""
+    coverage law, safety layer, eq. 14, saturation (see the module docstring).
+
+    With the barrier filter (``safety[0]``), r_j is rho plus how far robot j's P may be from
+    q_j (both uncertainty radii, its age times P's top speed): the filter's spread sigma_j =
+    r_j - rho; the nominal velocity is saturated first, so that where no barrier binds the
+    command is exactly the unfiltered one. Without it, the collision guard on the disks."""
     x, y, th = pose
     cx, cy = target
     kx, ky, l, rho, dt, v_max, omega_max, v_escape = constants
     px, py = _offset_point_core(x, y, th, l)
     ux, uy = _coverage_core(px, py, cx, cy, kx, ky)
-    gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
-    guarded = not (gx == ux and gy == uy)
+    braked = False
+    pre = 1.0
+    if safety[0]:
+        v0, w0 = _from_point_velocity_core(ux, uy, th, l)
+        _, _, pre = _saturate_core(v0, w0, v_max, omega_max)
+        ux, uy = ux * pre, uy * pre
+        edges, vertices = walls
+        gx, gy, status = _barrier_core(px, py, th, ux, uy, q, r - rho, edges, vertices, rho, l,
+                                       dt, v_max, omega_max, v_escape, safety)
+        guarded = status != FREE
+        braked = status == BRAKED
+    else:
+        gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
+        guarded = not (gx == ux and gy == uy)
     v, omega = _from_point_velocity_core(gx, gy, th, l)
     v, omega, scale = _saturate_core(v, omega, v_max, omega_max)
     pvx, pvy = _point_velocity_core(v, omega, th, l)
-    return v, omega, pvx, pvy, scale, guarded
+    return v, omega, pvx, pvy, pre * scale, guarded, braked
 
 
 # --------------------------------------------------------------------------- public, checked
@@ -719,7 +664,8 @@ class Command:
 
     v (m/s), omega (rad/s); point_velocity: the commanded velocity of P after guard and saturation
     (m/s), i.e. what `measurement_from_command` needs; scale: the saturation factor in (0, 1];
-    guarded: whether the collision guard changed the velocity of P.
+    guarded: whether the safety layer (barrier filter or collision guard) changed the velocity
+    of P; braked: whether the barrier filter found no velocity meeting its rows and stopped P.
     """
 
     v: float
@@ -727,6 +673,7 @@ class Command:
     point_velocity: tuple[float, float]
     scale: float
     guarded: bool
+    braked: bool = False
 
 
 def unicycle_command(
@@ -737,12 +684,16 @@ def unicycle_command(
     others: ArrayLike | None = None,
     radii: ArrayLike | None = None,
     workspace: Workspace | None = None,
+    safety: SafetyParams | None = None,
 ) -> Command:
     """Command for pose (x, y, th) toward target (m) over a control step dt (s) (eqs. 9, 14-15).
 
     target: the cell centroid, or for an empty cell / undefined centroid the nearest point of the
     cell or the current P (giving a zero command); NaN raises ValueError. others, radii: disks of
     the other robots for `collision_guard`, workspace: its walls (omit all for no guard).
+    safety: the barrier filter's settings (``swarm.safety``; None: the collision guard); others
+    are then the neighbours' believed points and radii[j] rho + how far robot j's P may be from
+    them (m).
     """
     if not isinstance(params, ControlParams):
         raise ValueError(f"params: expected ControlParams, got {type(params).__name__}")
@@ -751,9 +702,17 @@ def unicycle_command(
     dt = as_scalar("dt", dt, positive=True)
     q, r = _others(others, radii)
     walls = walls_of(workspace)
+    if safety is None:
+        sc = GUARD_ONLY
+    elif isinstance(safety, SafetyParams):
+        sc = safety_constants(safety, params.v_max, params.omega_max, params.l, dt)
+        if np.any(r < params.rho):
+            raise ValueError(f"radii: must be >= rho = {params.rho:g} m with the barrier filter")
+    else:
+        raise ValueError(f"safety: expected SafetyParams or None, got {type(safety).__name__}")
     # kp, l, rho, v_max, omega_max and v_escape were validated by ControlParams
-    v, omega, pvx, pvy, scale, guarded = _command_core(xyt, target_xy,
-                                                       command_constants(params, dt), q, r, walls)
+    v, omega, pvx, pvy, scale, guarded, braked = _command_core(
+        xyt, target_xy, command_constants(params, dt), q, r, walls, sc)
     cmd: Command = new_frozen(Command, v=v, omega=omega, point_velocity=(pvx, pvy), scale=scale,
-                              guarded=guarded)
+                              guarded=guarded, braked=braked)
     return cmd

@@ -24,7 +24,7 @@ The build is a subprocess (``python -m swarm.kernels build``) that runs under th
 agent never loads numba even on its first start. It writes
 ``<cache>/swarm_kernels_<key>.<ext>``, where the cache is ``$SWARM_KERNEL_CACHE`` or
 ``~/.cache/swarm-gpvd/kernels`` and the key hashes the kernels' source files (all of
-``swarm/geometry`` and ``swarm/estimation``, ``agent.py``, ``control.py``, ``weights.py`` and this
+``swarm/geometry`` and ``swarm/estimation``, ``agent.py``, ``control.py``, ``safety.py``, ``weights.py`` and this
 file, so the declared exports too), numba's, llvmlite's, numpy's and Python's versions and the
 CPU: an edit to any callee gives a new build, never a stale one. It needs a C compiler (gcc) and
 Python's headers, and takes about a minute. A lock file makes concurrent builders wait for one
@@ -152,8 +152,8 @@ def numba_type(t: ArgType) -> Any:
 
 #: Source files whose contents key the build (relative to the ``swarm`` package); exported
 #: kernels must live in them.
-_SOURCES = ("geometry", "estimation", "agent.py", "control.py", "weights.py", "kernels.py",
-            "arrays.py")
+_SOURCES = ("geometry", "estimation", "agent.py", "control.py", "safety.py", "weights.py",
+            "kernels.py", "arrays.py")
 _PACKAGE = Path(__file__).resolve().parent
 _BUILD_TIMEOUT_S = 900.0
 _KEEP_BUILDS = 4

@@ -52,6 +52,8 @@ class NodeStats:
     accepted_state: int = 0
     accepted_pose: int = 0
     latency_outliers: int = 0  # states whose latency was not plausible (not in the percentiles)
+    filtered: int = 0  # steps whose command the safety layer changed
+    braked: int = 0  # steps at which the barrier filter found no safe velocity and stopped
     encode_errors: int = 0  # own messages that did not encode (the robot was stopped instead)
     status_dropped: int = 0  # status values left out so far (not finite, or past the limit)
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
@@ -265,6 +267,8 @@ class AgentNode:
             return TickResult([self.stop_message()], False, 0.0, 0.0, len(neighbours))
         self.state = res.state
         self.stats.steps += 1
+        self.stats.filtered += bool(res.diagnostics["guarded"])
+        self.stats.braked += bool(res.diagnostics["braked"])
         self.last_result = res
         try:
             told = self._keys["state"], wire.encode(self._state_of(res, pose))
@@ -328,6 +332,7 @@ class AgentNode:
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,
             "latency_outliers": s.latency_outliers,
+            "filtered": s.filtered, "braked": s.braked,
             "exchange_rate_limited": self.limiter.rate_limited,
             "exchange_clamped": self.limiter.clamped,
             "weight": float(self.state.weight.w),

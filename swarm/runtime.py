@@ -119,8 +119,8 @@ def warm_up(agent: Agent) -> None:
 
 def build_agent(cfg: AgentConfig):
     """The Agent of ``cfg`` and its scenario (workspace, density, params)."""
-    from swarm.mission.build import agent_params_of, density_of, workspace_of
-    from swarm.mission.scenario import load_scenario
+    from swarm.mission.build import agent_params_of, density_of, safety_params_of, workspace_of
+    from swarm.mission.scenario import load_scenario, parse_safety
 
     sc = load_scenario(cfg.scenario_ref())
     params = agent_params_of(sc, cfg.estimator, cfg.weight_law)
@@ -132,7 +132,11 @@ def build_agent(cfg: AgentConfig):
     accepted = max([cfg.r_max or 0.0, *(float(r.radius) for r in sc.robots)])
     params = replace(params, period_s=period, neighbour_timeout_s=cfg.neighbour_timeout_s,
                      r_max=max(params.r_max, accepted))
-    return Agent(cfg.robot, params, workspace_of(sc), density_of(sc)), sc
+    if cfg.safety is not None:  # the config's [safety] keys over the scenario's
+        params = replace(params, safety=safety_params_of(parse_safety(cfg.safety,
+                                                                      default=sc.safety)))
+    goal = next((rb.goal for rb in sc.robots if rb.id == cfg.robot), None)
+    return Agent(cfg.robot, params, workspace_of(sc), density_of(sc), goal), sc
 
 
 #: Delivery delays (s) of one received sample on the emulated network: (key, payload, now) -> delays.

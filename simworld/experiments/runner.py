@@ -172,6 +172,8 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
                                         t[-1]),
         "r_robot_m": r_robot,
         "min_gap_m": round(float(np.min(gap)), 4),
+        "contacts": (summary.get("safety") or {}).get("contacts"),
+        "min_true_distance_m": (summary.get("safety") or {}).get("min_true_distance_m"),
         "max_outside_m": round(float(np.max(outside)), 4),
     }
     if run.at_s is not None:

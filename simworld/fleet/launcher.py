@@ -407,6 +407,10 @@ class Fleet:
                              f"{'; '.join(summary_gaps(summary)) or 'no fleet key'} "
                              f"(log: {world_log})")
         summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
+        if isinstance(summary.get("safety"), dict):  # the agents' counts, from their status
+            agents = summary["fleet"].get("agents", {}).values()
+            summary["safety"]["filtered_steps"] = sum(int(a.get("filtered", 0)) for a in agents)
+            summary["safety"]["braked_steps"] = sum(int(a.get("braked", 0)) for a in agents)
         summary["wall_time_s"] = summary["fleet"]["run_wall_s"]
         missing = [m for m in summary.get("missing", []) if m != lifeline.LAUNCHER_SECTION]
         summary["missing"] = missing

@@ -11,7 +11,14 @@ import numpy as np
 from swarm.agent import AgentParams
 from swarm.control import ControlParams
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
-from swarm.mission.scenario import GaussianMixtureSpec, RasterDensitySpec, Scenario, UniformDensitySpec
+from swarm.mission.scenario import (
+    GaussianMixtureSpec,
+    RasterDensitySpec,
+    SafetySpec,
+    Scenario,
+    UniformDensitySpec,
+)
+from swarm.safety import SafetyParams
 from swarm.weights import WeightParams
 
 
@@ -48,4 +55,10 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
     est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
-                       neighbour_timeout_s=max(1.0, 5 * sc.dt))
+                       neighbour_timeout_s=max(1.0, 5 * sc.dt),
+                       safety=safety_params_of(sc.safety))
+
+
+def safety_params_of(spec: SafetySpec) -> SafetyParams:
+    """The agent's barrier-filter settings of a ``[safety]`` table."""
+    return SafetyParams(enabled=spec.enabled, gain=spec.gain, margin=spec.margin)

@@ -29,11 +29,16 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
   multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s:
   a robot with no command for that long stops);
+- ``[safety]`` (optional): the barrier filter on P's velocity, ``enabled`` (default true),
+  ``gain`` (1/s, default 10) and ``margin`` (m, default 0.01), see :func:`parse_safety` and
+  :mod:`swarm.safety`;
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
   workspace and bodies not overlapping, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
-  :mod:`simworld.world.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0).
+  :mod:`simworld.world.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0),
+  optional ``goal = [x, y]`` inside the workspace (goal mode: P is driven to it through the safety
+  filter instead of to its cell's centroid, see ``swarm.agent.Agent``).
 
 Where bundled scenarios live: the files are kept in the top-level ``scenarios/`` folder of the
 repository, found relative to this package, which covers a source checkout and the editable install
@@ -60,6 +65,7 @@ from swarm.mission.faults import ProcessFault, parse_faults, parse_network
 from swarm.validation import (
     ScenarioError,
     array,
+    boolean,
     check_keys,
     choice,
     errors_as,
@@ -214,13 +220,26 @@ class DriveSpec:
 
 
 @dataclass(frozen=True)
+class SafetySpec:
+    """The ``[safety]`` table: the barrier filter on P's velocity (``swarm.safety``) enabled, its
+    gain (1/s) and margin (m); ``swarm.mission.build.safety_params_of`` makes the agent's
+    ``SafetyParams`` of it."""
+
+    enabled: bool = True
+    gain: float = 10.0
+    margin: float = 0.01
+
+
+@dataclass(frozen=True)
 class RobotSpec:
-    """One robot: id, initial pose (m, m, rad), true gain (kx, ky) and uncertainty radius r_i (m)."""
+    """One robot: id, initial pose (m, m, rad), true gain (kx, ky), uncertainty radius r_i (m)
+    and, for goal mode, the goal of its P (m; None: coverage)."""
 
     id: int
     pose: tuple[float, float, float]
     gain: tuple[float, float]
     radius: float
+    goal: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -240,6 +259,7 @@ class Scenario:
     drive: DriveSpec = field(default_factory=lambda: DriveSpec())
     network: NetworkSpec = field(default_factory=NetworkSpec, compare=False)
     faults: tuple[ProcessFault, ...] = ()
+    safety: SafetySpec = field(default_factory=lambda: SafetySpec())
 
     @property
     def n_robots(self) -> int:
@@ -413,7 +433,7 @@ def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec,
     for k, entry in enumerate(items):
         path = item("robots", k)
         t = table(entry, path)
-        check_keys(t, path, ("id", "pose", "gain", "radius"))
+        check_keys(t, path, ("id", "pose", "gain", "radius"), ("goal",))
         rid = integer(t["id"], f"{path}.id", ge=0)
         if rid in seen:
             fail(f"{path}.id", f"duplicate id {rid} (also robots[{seen[rid]}].id)")
@@ -430,12 +450,34 @@ def _robots(value: Any, polygon: np.ndarray, params: Params) -> tuple[RobotSpec,
                 )
         gain = vector(t["gain"], f"{path}.gain", 2, gt=0.0)
         radius = number(t["radius"], f"{path}.radius", ge=0.0)
-        robots.append(RobotSpec(id=rid, pose=(pose[0], pose[1], pose[2]), gain=(gain[0], gain[1]), radius=radius))
+        goal = None
+        if "goal" in t:
+            gx, gy = vector(t["goal"], f"{path}.goal", 2)
+            if not _inside_convex(polygon, np.array([gx, gy])):
+                fail(f"{path}.goal", f"({gx:g}, {gy:g}) lies outside the workspace polygon")
+            goal = (gx, gy)
+        robots.append(RobotSpec(id=rid, pose=(pose[0], pose[1], pose[2]), gain=(gain[0], gain[1]), radius=radius,
+                                goal=goal))
     return tuple(robots)
 
 
 _TOP_REQUIRED = ("name", "duration_s", "control_hz", "seed", "workspace", "params", "robots")
-_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults")
+_TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "faults", "safety")
+
+
+def parse_safety(value: Any, path: str = "safety",
+                 default: SafetySpec | None = None) -> SafetySpec:
+    """The ``[safety]`` table (``swarm.safety``): ``enabled`` (default true: the barrier filter;
+    false: the plain collision guard), ``gain`` (1/s, > 0, default 10) and ``margin`` (m, >= 0,
+    default 0.01); keys it does not give keep ``default`` (None: the defaults). The scenario
+    and the agent config share it."""
+    base = default if default is not None else SafetySpec()
+    t = table(value, path)
+    check_keys(t, path, (), ("enabled", "gain", "margin"))
+    return SafetySpec(
+        enabled=get(t, "enabled", boolean, base.enabled, parent=path),
+        gain=get(t, "gain", number, base.gain, parent=path, gt=0.0),
+        margin=get(t, "margin", number, base.margin, parent=path, ge=0.0))
 
 
 def _drive(value: Any, control_hz: float) -> DriveSpec:
@@ -470,6 +512,7 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
     drive = _drive(t["drive"], control_hz) if "drive" in t else DriveSpec()
     faults, network = parse_faults(t.get("faults"), [r.id for r in robots],
                                    parse_network(t.get("network")))
+    safety = parse_safety(t["safety"]) if "safety" in t else SafetySpec()
     return Scenario(
         name=name,
         duration_s=duration_s,
@@ -484,6 +527,7 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         drive=drive,
         network=network,
         faults=faults,
+        safety=safety,
     )
 
 

@@ -18,12 +18,15 @@ from simworld.outputs.report.settling import settling_times
 SUMMARY_VERSION = 1
 """Bumped when a key of the summary changes meaning or disappears."""
 
+GOAL_REACHED_M = 0.05
+"""A robot in goal mode has reached its goal when its true P ends within this (m)."""
+
 SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weight_law", "seed",
                 "n_agents", "control_dt_s", "n_steps", "sim_time_s", "wall_time_s",
                 "real_time_factor", "settling_time_s", "settling_bands", "initial_cost",
                 "final_cost", "workspace_area_m2", "neutral_region_ratio",
-                "robot1_ratio_over_others", "diagnostics", "agents", "complete", "cut_short",
-                "missing")
+                "robot1_ratio_over_others", "diagnostics", "safety", "agents", "complete",
+                "cut_short", "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
 
 
@@ -65,6 +68,46 @@ def agent_rows(rec) -> list[dict[str, Any]]:
     return rows
 
 
+def true_clearance(poses: np.ndarray) -> np.ndarray:
+    """The smallest true distance between two robots' centres (axle centres, m) at each row of
+    ``poses`` (T, n, 3) (m, m, rad): (T,), inf for fewer than two robots."""
+    p = np.asarray(poses, dtype=float)[..., :2]
+    if p.shape[1] < 2:
+        return np.full(p.shape[0], math.inf)
+    i, j = np.triu_indices(p.shape[1], 1)
+    return np.min(np.linalg.norm(p[:, i] - p[:, j], axis=-1), axis=1)
+
+
+def safety_section(rec) -> dict[str, Any]:
+    """What the world saw of safety: ``min_true_distance_m`` (the smallest true centre distance
+    over the run, m; None for one robot), ``contacts`` (steps at which two bodies touched: a true
+    centre distance below 2 r_robot), ``contact_distance_m`` (that 2 r_robot), and the agent
+    steps whose command the safety layer changed (``filtered_steps``) or, finding no safe
+    velocity, stopped (``braked_steps``; None where the run does not report them). With goals
+    (goal mode): ``goals`` (robots with one), ``goals_reached`` (their true P within
+    GOAL_REACHED_M of it at the end) and ``max_goal_error_m``."""
+    clearance = true_clearance(rec.poses)
+    sc = rec.scenario
+    contact = 2.0 * float(sc.params.r_robot)
+    diag = rec.diagnostics
+    out: dict[str, Any] = {
+        "min_true_distance_m": _num(np.min(clearance)) if len(clearance) else None,
+        "contacts": int(np.sum(clearance < contact)),
+        "contact_distance_m": contact,
+        "filtered_steps": int(diag["guarded"]) if "guarded" in diag else None,
+        "braked_steps": int(diag["braked"]) if "braked" in diag else None,
+    }
+    goals = [(i, r.goal) for i, r in enumerate(sc.robots) if getattr(r, "goal", None) is not None]
+    if goals and len(rec.poses):
+        final = np.asarray(rec.poses[-1], dtype=float)
+        l = float(sc.params.l)
+        err = [math.hypot(final[i, 0] + l * math.cos(final[i, 2]) - g[0],
+                          final[i, 1] + l * math.sin(final[i, 2]) - g[1]) for i, g in goals]
+        out.update(goals=len(goals), goals_reached=int(sum(e <= GOAL_REACHED_M for e in err)),
+                   max_goal_error_m=_num(max(err)))
+    return out
+
+
 def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
     """The summary of a run: settling times, final cost and ratios, per-agent values.
 
@@ -103,6 +146,7 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
             "paper": paper_first_over_others(sc.name),
         },
         "diagnostics": {k: int(v) for k, v in rec.diagnostics.items()},
+        "safety": safety_section(rec),
         "agents": agent_rows(rec),
         **completeness(None, ()),
     }
@@ -122,7 +166,7 @@ def summary_gaps(summary: dict[str, Any]) -> list[str]:
     summary older than the completeness keys that has every other key)."""
     gaps = []
     absent = [k for k in SUMMARY_KEYS if k not in summary
-              and k not in ("complete", "cut_short", "missing")]
+              and k not in ("complete", "cut_short", "missing", "safety")]
     if absent:
         gaps.append("the summary has no " + ", ".join(absent))
     if summary.get("cut_short"):
