@@ -114,7 +114,7 @@ def _feasible(vx: float, vy: float, nx: FloatVector, ny: FloatVector, bounds: Fl
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _nearest_feasible(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
                       m: int, origin: bool) -> tuple[bool, float, float]:
     """(found, v): the Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}.
@@ -204,7 +204,7 @@ def _pair_distance(sigma: float, dist: float, rho: float, margin: float, bend: f
     return 2.0 * rho + sigma + margin + 2.0 * bend + 2.0 * kappa
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _barrier_rows(px: float, py: float, th: float, ux: float, uy: float, q: FloatMatrix,
                   sigma: FloatVector, edges: FloatMatrix, vertices: FloatMatrix, rho: float,
                   l: float, dt: float, v_max: float, omega_max: float, v_escape: float,
