@@ -7,7 +7,6 @@ modules, tests/test_package_faces.py keeps the list whole).
 __all__ = [
     "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation",
     "geometry", "impairment", "kernel_cache", "kernels", "keys", "lifeline", "locality",
-    "mission", "neighbours", "node", "plausibility", "ratelog", "runtime", "transport",
-    "validation", "version", "viz", "weights",
-    "wire",
+    "mission", "neighbours", "node", "plausibility", "ratelog", "runtime", "safety",
+    "transport", "validation", "version", "viz", "weights", "wire",
 ]

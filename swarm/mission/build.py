@@ -12,8 +12,15 @@ from swarm.agent import AgentParams
 from swarm.control import ControlParams
 from swarm.estimation.windowed import DRIVE_HOLD_S
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
-from swarm.mission.scenario import GaussianMixtureSpec, RasterDensitySpec, Scenario, UniformDensitySpec
+from swarm.mission.scenario import (
+    GaussianMixtureSpec,
+    RasterDensitySpec,
+    SafetySpec,
+    Scenario,
+    UniformDensitySpec,
+)
 from swarm.mission.sensing import SensingSpec
+from swarm.safety import SafetyParams
 from swarm.weights import WeightParams
 
 
@@ -65,4 +72,10 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
         est = {"lag_s": drive_lag_s(sc.sensing), "hold_s": DRIVE_HOLD_S}
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
-                       neighbour_timeout_s=max(1.0, 5 * sc.dt))
+                       neighbour_timeout_s=max(1.0, 5 * sc.dt),
+                       safety=safety_params_of(sc.safety))
+
+
+def safety_params_of(spec: SafetySpec) -> SafetyParams:
+    """The agent's barrier-filter settings of a ``[safety]`` table."""
+    return SafetyParams(enabled=spec.enabled, gain=spec.gain, margin=spec.margin)
