@@ -42,8 +42,9 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
-  workspace, bodies (radius ``r_robot``) not overlapping each other or an obstacle, ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see
-  :mod:`simworld.world.dynamics`; the robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0),
+  workspace, bodies (radius ``r_robot``) not overlapping each other or an obstacle,
+  ``gain = [kx, ky]`` (> 0, the TRUE actuation gain, see :mod:`simworld.world.dynamics`; the
+  robot's estimator must learn it), ``radius`` (r_i of eq. 1, >= 0),
   optional ``goal = [x, y]`` inside the workspace (goal mode: P is driven to it through the safety
   filter instead of to its cell's centroid, see ``swarm.agent.Agent``).
 
