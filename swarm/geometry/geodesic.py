@@ -44,7 +44,7 @@ MOMENT_FRACTION = 1.0 / 64
 ROOT_SQUARES = 16
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: FloatVector,
              bx: FloatVector, by: FloatVector) -> bool:
     """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed)."""
@@ -62,7 +62,7 @@ def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: Fl
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
               ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix
               ) -> FloatMatrix:
@@ -91,7 +91,7 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: FloatVector,
                        by: FloatVector) -> tuple[FloatVector, FloatVector]:
     """Distance (m) from each point to the nearest edge of F, and 1.0 where the point is inside
@@ -121,7 +121,7 @@ def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: Flo
     return dist, inside
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
                      ) -> tuple[FloatVector, FloatVector, FloatMatrix, FloatMatrix]:
     """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n),
