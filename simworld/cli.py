@@ -113,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seeds per case (default: the suite's seeds)")
     exp.add_argument("--jobs", type=int, default=1,
                      help="runs at a time (default 1: sequential)")
+    exp.add_argument("--cluster", default=None, metavar="ADDRESS",
+                     help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786; "
+                     "needs the [cluster] extra) instead of the local pool")
     exp.add_argument("--report-only", action="store_true",
                      help="rewrite report.md from OUT/results.json without running")
     exp.add_argument("--resume", action="store_true",

@@ -388,7 +388,7 @@ def test_resume_runs_missing_errored_and_matching_runs_only(tmp_path, monkeypatc
                     {"run_id": "gone-s0", "seed_index": 0, "checks": []}]}
     ran = []
 
-    def fake(suite_, runs, out, jobs=1, say=None):
+    def fake(suite_, runs, out, jobs=1, say=None, **kw):
         ran.extend(r.run_id for r in runs)
         return [{"run_id": r.run_id, "seed_index": r.seed_index, "new": True} for r in runs]
 

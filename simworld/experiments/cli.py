@@ -19,6 +19,8 @@ def command_line(args) -> str:
         parts += ["--seeds", str(args.seeds)]
     if args.jobs != 1:
         parts += ["--jobs", str(args.jobs)]
+    if getattr(args, "cluster", None):
+        parts += ["--cluster", args.cluster]
     if args.docs is not None:
         parts += ["--docs", str(args.docs)]
     if getattr(args, "resume", False):
@@ -32,8 +34,10 @@ def command_line(args) -> str:
 
 def experiments(args) -> int:
     """The subcommand: exit 0 when every run passed, 1 when one failed, 2 on bad input."""
+    from simworld.experiments.executor import ClusterError, write_json_atomic
     from simworld.experiments.report import write_report
     from simworld.experiments.runner import refinish, resume, run_suite, write_results
+    from simworld.experiments.table import write_table
     from simworld.run import DEFAULT_OUT, RunError
 
     try:
@@ -46,27 +50,37 @@ def experiments(args) -> int:
         raise RunError(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out or DEFAULT_OUT / f"experiments-{suite.name}").resolve()
     results = out / "results.json"
-    if args.report_only or args.resume or args.rerun:
-        flag = "--report-only" if args.report_only else "--resume"
-        if not results.is_file():
-            raise RunError(f"{flag}: no {results}")
-        doc = json.loads(results.read_text())
-        if not args.report_only:
+    cluster = getattr(args, "cluster", None)
+    # A campaign whose driver died before results.json: --resume takes its runs' result files.
+    from_runs = args.resume and not args.rerun and not results.is_file() \
+        and (out / "runs").is_dir()
+    try:
+        if (args.report_only or args.resume or args.rerun) and not from_runs:
+            flag = "--report-only" if args.report_only else "--resume"
+            if not results.is_file():
+                raise RunError(f"{flag}: no {results}")
+            doc = json.loads(results.read_text())
+            if not args.report_only:
+                t0 = time.monotonic()
+                done = resume(doc, suite, out, args.seeds, args.jobs, tuple(args.rerun),
+                              cluster=cluster)
+                doc["wall_s"] = doc.get("wall_s", 0.0) + round(time.monotonic() - t0, 1)
+                if done:
+                    doc["command"] += f"; then {command_line(args)}"
+            try:
+                refinish(doc, suite)
+            except (ValueError, KeyError, OSError) as exc:
+                raise RunError(f"--report-only: {exc}") from None
+            write_json_atomic(results, doc)
+            write_table(doc["rows"], out)
+        else:
             t0 = time.monotonic()
-            done = resume(doc, suite, out, args.seeds, args.jobs, tuple(args.rerun))
-            doc["wall_s"] = doc.get("wall_s", 0.0) + round(time.monotonic() - t0, 1)
-            if done:
-                doc["command"] += f"; then {command_line(args)}"
-        try:
-            refinish(doc, suite)
-        except (ValueError, KeyError, OSError) as exc:
-            raise RunError(f"--report-only: {exc}") from None
-        results.write_text(json.dumps(doc, indent=1) + "\n")
-    else:
-        t0 = time.monotonic()
-        rows = run_suite(suite, out, args.seeds, args.jobs)
-        write_results(rows, suite, out, command_line(args), time.monotonic() - t0)
-        doc = json.loads(results.read_text())
+            rows = run_suite(suite, out, args.seeds, args.jobs, cluster=cluster,
+                             reuse=from_runs)
+            write_results(rows, suite, out, command_line(args), time.monotonic() - t0)
+            doc = json.loads(results.read_text())
+    except ClusterError as exc:
+        raise RunError(str(exc)) from None
     report = write_report(doc, out, docs=args.docs)
     n_ok = sum(r["passed"] for r in doc["rows"])
     print(f"{suite.name}: {n_ok}/{len(doc['rows'])} runs passed in {doc['wall_s']:.0f} s; "

@@ -27,6 +27,7 @@ from simworld.experiments.criteria import (
     attacks_counted,
 )
 from simworld.experiments.runner import FINAL_WINDOW_S, PHASE_COST_WINDOW_S, coverage_series
+from simworld.experiments.table import TABLE_FILE, flat_row, read_table
 
 _ORDER = ("none", "loss", "latency", "jitter", "partition", "kill", "freeze", "restart",
           "duplicate_id", "spoof", "nan_state", "flood", "hostile", "serial_loss")
@@ -43,7 +44,8 @@ def _f(v, fmt="{:.3g}", none="-") -> str:
 
 
 def _sev(r: dict) -> float | None:
-    return r["parameters"].get("severity")
+    """A row's severity: from results.json's ``parameters``, or a results.csv column."""
+    return r["parameters"].get("severity") if "parameters" in r else r.get("severity")
 
 
 def _severity(r: dict) -> float:
@@ -63,7 +65,8 @@ def _label(r: dict) -> str:
     if k in ("spoof", "nan_state", "flood"):
         return f"{k} {s:g}/s"
     if k == "hostile":
-        return f"{k} {r['parameters'].get('identity', 'stranger')} {s:g}/s"
+        ident = (r["parameters"] if "parameters" in r else r).get("identity") or "stranger"
+        return f"{k} {ident} {s:g}/s"
     return f"{k} {s:g} s"
 
 
@@ -479,26 +482,27 @@ def _hostile_tables(rows: list[dict]) -> list[str]:
     return out
 
 
-def _runs_table(rows: list[dict]) -> list[str]:
+def _runs_table(table: list[dict]) -> list[str]:
+    """The fleet runs' table of the report, from the rows of results.csv."""
     lines = ["| run | fault | seed | passed | final cost / fault-free | detect (s) | "
              "re-converge (s) | rejected | dropped | max speed (m/s) | moved after watchdog "
              "| crashes | min gap (m) | max outside (m) | eq. 7 H / fault-free | wall (s) |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
              "| --- | --- |"]
-    for r in rows:
-        m = r.get("metrics", {})
-        if r["fault"] == "serial_loss":
+    for m in table:
+        if m["fault"] == "serial_loss":
             continue
-        rc = _f(m.get("reconverge_s"), "{:.2f}", none="never" if "reconverge_s" in m else "-")
+        never = m.get("reconverge_from") is not None  # measured, and None: it never settled
+        rc = _f(m.get("reconverge_s"), "{:.2f}", none="never" if never else "-")
         lines.append(
-            f"| {r['run_id']} | {_label(r)} | {r.get('seed', '-')} | "
-            f"{'yes' if r['passed'] else '**no**'} | {_f(m.get('cost_ratio'), '{:.3f}')} | "
+            f"| {m['run_id']} | {_label(m)} | {_f(m.get('seed'))} | "
+            f"{'yes' if m['passed'] else '**no**'} | {_f(m.get('cost_ratio'), '{:.3f}')} | "
             f"{_f(m.get('detect_s'))} | {rc} | "
             f"{_f(m.get('messages_rejected'))} | {_f(m.get('messages_dropped'))} | "
             f"{_f(m.get('max_speed_m_s'), '{:.3f}')} | {_f(m.get('moved_after_watchdog'))} | "
             f"{_f(m.get('crashes'))} | {_f(m.get('min_gap_m'), '{:+.3f}')} | "
             f"{_f(m.get('max_outside_m'), '{:+.3f}')} | {_f(m.get('cost_ratio_eq7'), '{:.3f}')} | "
-            f"{_f(r.get('wall_s'), '{:.0f}')} |")
+            f"{_f(m.get('wall_s'), '{:.0f}')} |")
     return lines
 
 
@@ -550,9 +554,13 @@ def _own_scenarios(rows: list[dict]) -> str:
     return "".join(f" (cases {', '.join(sorted(cs))}: {where})" for where, cs in own.items())
 
 
-def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
-    """The Markdown of the report."""
+def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool],
+                    table: list[dict] | None = None) -> str:
+    """The Markdown of the report; its runs' table from ``table`` (the rows of results.csv;
+    default: made from ``doc``'s rows)."""
     rows = doc["rows"]
+    if table is None:
+        table = [flat_row(r) for r in rows]
     n_ok = sum(r["passed"] for r in rows)
     seeds = sorted({r["seed"] for r in rows if "seed" in r})
     lag = [r["metrics"].get("max_lag_ms", 0) for r in rows if "max_lag_ms" in r.get("metrics", {})]
@@ -588,7 +596,7 @@ def render_markdown(doc: dict, fig_prefix: str, figs: dict[str, bool]) -> str:
             lines.append(f"- `{r['run_id']}`: " + "; ".join(
                 f"{c['check']} (got {_f(c['value'], '{:.4g}') if not isinstance(c['value'], str) else c['value']})"
                 for c in bad))
-    lines += ["", "### Fleet runs", ""] + _runs_table(rows)
+    lines += ["", "### Fleet runs", ""] + _runs_table(table)
     hostile = _hostile_tables(rows)
     if hostile:
         lines += ["", "### Hostile peer: what each attack changed", ""] + hostile
@@ -614,6 +622,8 @@ def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
     fdir = out / "figures"
     fdir.mkdir(parents=True, exist_ok=True)
     rows = doc["rows"]
+    csv_path = out / TABLE_FILE
+    table = read_table(csv_path) if csv_path.is_file() else None
     figs = {"cost": _fig_cost(rows, fdir / "cost.png"),
             "curves": _fig_curves(rows, fdir / "curves.png"),
             "regions": _fig_regions(rows, fdir / "regions.png"),
@@ -621,7 +631,7 @@ def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
             "messages": _fig_messages(rows, fdir / "messages.png")}
     path = out / "report.md"
     path.write_text(f"# Fault-injection experiments: {doc['suite']}\n\n"
-                    + render_markdown(doc, "figures/", figs) + "\n" + METHOD)
+                    + render_markdown(doc, "figures/", figs, table) + "\n" + METHOD)
     if docs is not None:
         docs = Path(docs)
         dest = docs.with_suffix("")
@@ -629,7 +639,7 @@ def write_report(doc: dict, out: Path, docs: Path | None = None) -> Path:
         for k, ok in figs.items():
             if ok:
                 shutil.copyfile(fdir / f"{k}.png", dest / f"{k}.png")
-        section = render_markdown(doc, f"{dest.name}/", figs)
+        section = render_markdown(doc, f"{dest.name}/", figs, table)
         write_experiments_section(docs, section)
     return path
 

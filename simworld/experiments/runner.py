@@ -15,14 +15,15 @@ import sys
 import time
 import tomllib
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from simworld.experiments.criteria import COST_TOL, judge
+from simworld.experiments.executor import Task, execute, write_json_atomic
 from simworld.experiments.suite import Run, Suite, baseline_of, expand, fault_tables
+from simworld.experiments.table import write_table
 from simworld.fleet.fault_metrics import (
     RECONVERGED_M,
     body_clearance,
@@ -400,49 +401,44 @@ def refinish(doc: dict, suite: Suite) -> dict:
 
 
 def run_suite(suite: Suite, out: Path, seeds: int | None = None, jobs: int = 1,
-              say=None) -> list[dict]:
-    """Every run of the suite (``jobs`` at a time); returns the finished rows."""
+              say=None, cluster: str | None = None, reuse: bool = False) -> list[dict]:
+    """Every run of the suite (``jobs`` at a time, or on the Dask scheduler at ``cluster``);
+    returns the finished rows. ``reuse``: keep the runs whose ``runs/<id>/result.json`` is
+    already there (a campaign whose driver was killed)."""
     runs = expand(suite, seeds)
-    rows = run_runs(suite, runs, out, jobs, say)
+    rows = run_runs(suite, runs, out, jobs, say, cluster=cluster, reuse=reuse)
     finish(rows, {r.run_id: r for r in runs}, suite.lease_ms / 1000.0)
     return rows
 
 
-def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None) -> list[dict]:
-    """The raw rows of ``runs`` (in their order), ``jobs`` at a time, with progress lines."""
+def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None,
+             cluster: str | None = None, reuse: bool = False,
+             fresh: tuple[str, ...] = ()) -> list[dict]:
+    """The raw rows of ``runs`` (in their order), ``jobs`` at a time or on the Dask scheduler
+    at ``cluster``, with progress lines; each row is also ``runs/<id>/result.json``
+    (``executor.execute``; ``reuse`` and ``fresh`` as there)."""
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    job_list = [{"suite": suite, "run": r, "out": str(out)} for r in runs]
-    rows: list[dict] = []
+    tasks = [Task(r.run_id, run_one, {"suite": suite, "run": r, "out": str(out)}) for r in runs]
     t0 = time.monotonic()
-    say(f"experiments {suite.name}: {len(runs)} runs, {jobs} at a time, outputs in {out}")
-    if jobs > 1 and any(r.kind != "serial_loss" for r in runs):
+    where = f"on the cluster at {cluster}" if cluster else f"{jobs} at a time"
+    say(f"experiments {suite.name}: {len(runs)} runs, {where}, outputs in {out}")
+    if cluster is None and jobs > 1 and any(r.kind != "serial_loss" for r in runs):
         _warm(suite)
-    if jobs <= 1:
-        for k, job in enumerate(job_list, 1):
-            rows.append(run_one(job))
-            say(_line(rows[-1], k, len(runs), t0))
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(run_one, job) for job in job_list]
-            for k, fut in enumerate(as_completed(futs), 1):
-                rows.append(fut.result())
-                say(_line(rows[-1], k, len(runs), t0))
-    order = {r.run_id: k for k, r in enumerate(runs)}
-    rows.sort(key=lambda r: order[r["run_id"]])
-    return rows
+    return execute(tasks, out, jobs, cluster, reuse, say, fresh=fresh,
+                   on_result=lambda task, row, k: say(_line(row, k, len(runs), t0)))
 
 
 def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: int = 1,
-           rerun: tuple[str, ...] = (), say=None) -> list[str]:
+           rerun: tuple[str, ...] = (), say=None, cluster: str | None = None) -> list[str]:
     """Bring a results.json document up to the suite, in place: run the suite's runs that are
     missing or did not complete (an ``error``, e.g. a start-up timeout on a busy machine), and
     the runs whose id matches a glob of ``rerun``; drop rows that are no longer in the suite.
     A replaced row is kept under ``previous`` of the new one (its error, or its failed checks).
-    Returns the ids run."""
+    A run to do whose ``runs/<id>/result.json`` completed after results.json was written (an
+    earlier ``--resume`` killed mid-way) is taken from that file, except for ``rerun``'s.
+    Returns the ids to do."""
     from fnmatch import fnmatch
 
     n = seeds or 1 + max((r["seed_index"] for r in doc["rows"]), default=0)
@@ -450,7 +446,9 @@ def resume(doc: dict, suite: Suite, out: Path, seeds: int | None = None, jobs: i
     old = {r["run_id"]: r for r in doc["rows"]}
     todo = [r for r in runs if r.run_id not in old or old[r.run_id].get("error")
             or any(fnmatch(r.run_id, g) for g in rerun)]
-    new = {r["run_id"]: r for r in run_runs(suite, todo, out, jobs, say)} if todo else {}
+    again = tuple(r.run_id for r in todo if any(fnmatch(r.run_id, g) for g in rerun))
+    new = {r["run_id"]: r for r in run_runs(suite, todo, out, jobs, say, cluster=cluster,
+                                            reuse=True, fresh=again)} if todo else {}
     rows = []
     for r in runs:
         row = new.get(r.run_id, old.get(r.run_id))
@@ -493,13 +491,15 @@ def _ms(v) -> str:
 
 def write_results(rows: list[dict], suite: Suite, out: Path, command: str,
                   wall_s: float) -> Path:
-    """``OUT/results.json``: the suite, the command and one row per case and seed."""
+    """``OUT/results.json``: the suite, the command and one row per case and seed; and the same
+    rows as the table ``OUT/results.csv`` (``table.write_table``). Both written atomically."""
+    kept = [{k: v for k, v in r.items() if k != "traceback"} for r in rows]
     doc = {"suite": suite.name, "description": suite.description, "scenario": suite.scenario,
            "duration_s": suite.duration_s, "command": command, "wall_s": round(wall_s, 1),
-           "passed": all(r["passed"] for r in rows),
-           "rows": [{k: v for k, v in r.items() if k != "traceback"} for r in rows]}
+           "passed": all(r["passed"] for r in rows), "rows": kept}
     path = Path(out) / "results.json"
-    path.write_text(json.dumps(_clean(doc), indent=1) + "\n")
+    write_json_atomic(path, _clean(doc))
+    write_table(kept, Path(out))
     return path
 
 
