@@ -251,3 +251,25 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path):
     with pytest.raises(ClusterError, match="cannot reach the scheduler"):
         execute([Task("a", _double, 1)], tmp_path, cluster="tcp://127.0.0.1:9",
                 say=lambda s: None)
+
+
+def test_suite_runs_are_stored_per_run_and_taken_back_on_resume(tmp_path, monkeypatch):
+    from simworld.experiments import runner
+    from simworld.experiments.suite import expand, parse_suite
+
+    suite = parse_suite({"name": "t", "scenario": "faults-4", "duration_s": 5.0,
+                         "cases": [{"name": "loss", "kind": "loss", "severity": [0.1, 0.3]}]})
+    runs = expand(suite, 1)
+    ran = []
+
+    def fake(job):
+        ran.append(job["run"].run_id)
+        return {"run_id": job["run"].run_id, "seed_index": job["run"].seed_index, "raw": {}}
+
+    monkeypatch.setattr(runner, "run_one", fake)
+    rows = runner.run_runs(suite, runs[:2], tmp_path, say=lambda s: None)
+    assert ran == ["baseline-s0", "loss-0.1-s0"] and read_result(tmp_path, "loss-0.1-s0") == \
+        rows[1]
+    ran.clear()
+    rows = runner.run_runs(suite, runs, tmp_path, say=lambda s: None, reuse=True)
+    assert ran == ["loss-0.3-s0"] and [r["run_id"] for r in rows] == [r.run_id for r in runs]
