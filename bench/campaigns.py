@@ -1,13 +1,16 @@
 """The cluster engine's overhead against the local pool on the same campaign of lockstep runs.
 
 Usage: python bench/campaigns.py [--runs N] [--scenario NAME] [--duration S] [--workers W]
+                                [--repeat R]
 
-Runs the campaign (N seeds of the scenario, S s of scenario time each) twice, in fresh
-folders: on the local process pool (``--jobs W``, the baseline) and on a Dask LocalCluster of W
-worker processes started here (``--cluster``). Both pay for starting their workers. Prints each
-wall time, the cluster's start-up (apart), the overhead of the engine against the pool as a
-share of the pool's wall time (target < 10 %), and whether both gave the same results.csv
-(wall times left out). Needs the ``[cluster]`` extra.
+Runs the campaign (N seeds of the scenario, S s of scenario time each) R times on each
+executor, alternating, in fresh folders: on the local process pool (``--jobs W``, the baseline;
+it starts its workers on every pass, as every ``simworld experiments`` call does) and on a Dask
+LocalCluster of W worker processes started here once (``--cluster``; a cluster outlives its
+campaigns). Prints each wall time, the cluster's start-up, the engine's overhead against the
+pool as a share of the pool's wall time (best pass against best pass; target < 10 %), the
+first pass with the start-up counted, and whether both gave the same results.csv (wall times
+left out). Needs the ``[cluster]`` extra. The machine's load moves these figures: run it alone.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ def main() -> int:
     ap.add_argument("--scenario", default="paper-15")
     ap.add_argument("--duration", type=float, default=4.0, help="scenario time per run (s)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=2, help="passes of each executor")
     a = ap.parse_args()
     try:
         from distributed import LocalCluster
@@ -45,35 +49,38 @@ def main() -> int:
         return 2
     runs = [LockstepRun(a.scenario, seed, a.duration) for seed in range(a.runs)]
     quiet = lambda text: None  # noqa: E731
+    pool_s, cluster_s, same = [], [], True
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        local = execute(lockstep_tasks(runs), Path(tmp) / "pool", jobs=a.workers, say=quiet)
-        pool_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         cluster = LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         start_s = time.perf_counter() - t0
         try:
-            t0 = time.perf_counter()
-            remote = execute(lockstep_tasks(runs), Path(tmp) / "cluster",
-                             cluster=cluster.scheduler_address, say=quiet)
-            cluster_s = time.perf_counter() - t0
+            for k in range(a.repeat):  # alternating, so that a load change hits both
+                t0 = time.perf_counter()
+                local = execute(lockstep_tasks(runs), Path(tmp) / f"pool{k}", jobs=a.workers,
+                                say=quiet)
+                pool_s.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                remote = execute(lockstep_tasks(runs), Path(tmp) / f"cluster{k}",
+                                 cluster=cluster.scheduler_address, say=quiet)
+                cluster_s.append(time.perf_counter() - t0)
+                same = same and _table(local) == _table(remote)
         finally:
             cluster.close()
-    same = _table(local) == _table(remote)
-    over = (cluster_s - pool_s) / pool_s
-    over_all = (cluster_s + start_s - pool_s) / pool_s
     print(f"campaign: {a.runs} lockstep runs of {a.scenario}, {a.duration:g} s each, "
-          f"{a.workers} workers")
-    print(f"local pool (--jobs {a.workers}, baseline): {pool_s:.1f} s")
-    print(f"Dask cluster (--cluster):  {cluster_s:.1f} s, plus {start_s:.1f} s to start the "
-          "cluster (once per cluster, not per campaign)")
-    print(f"engine overhead: {over:+.1%} of the pool's wall time "
-          f"({over_all:+.1%} with the cluster's start-up); target < {TARGET:.0%}: "
-          f"{'met' if over < TARGET else 'NOT met'}")
+          f"{a.workers} workers, {a.repeat} passes each (alternating)")
+    print("local pool (--jobs, baseline; starts its workers each pass): "
+          + ", ".join(f"{x:.1f} s" for x in pool_s))
+    print("Dask cluster (--cluster):  " + ", ".join(f"{x:.1f} s" for x in cluster_s)
+          + f"; the cluster took {start_s:.1f} s to start (once, before the first pass)")
+    over = (min(cluster_s) - min(pool_s)) / min(pool_s)
+    first = (cluster_s[0] + start_s - pool_s[0]) / pool_s[0]
+    print(f"engine overhead (best pass against best pass): {over:+.1%} of the pool's wall time;"
+          f" target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
+    print(f"first pass with the cluster's start-up counted: {first:+.1%}")
     print(f"same results.csv (wall times aside): {'yes' if same else 'NO'}")
     return 0 if same else 1
-
 
 if __name__ == "__main__":
     sys.exit(main())

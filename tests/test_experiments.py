@@ -345,6 +345,20 @@ def test_report_states_targets_criteria_and_figures(tmp_path):
     assert "**not met**, by 3.0 percentage points" in render_markdown(doc, "", {})
 
 
+def test_report_runs_table_is_the_same_from_results_csv(tmp_path):
+    from simworld.experiments.table import read_table, write_table
+
+    rows = _fake_rows(tmp_path)
+    doc = {"suite": "t", "description": "d", "scenario": "faults-4", "duration_s": 12.0,
+           "command": "simworld experiments t", "wall_s": 60.0, "passed": True, "rows": rows}
+    doc = json.loads(json.dumps(doc))
+    table = read_table(write_table(doc["rows"], tmp_path))
+    text = render_markdown(doc, "", {}, table)
+    assert text == render_markdown(doc, "", {})
+    table[0]["cost_ratio"] = 9.876  # the runs' table is read from the table given
+    assert "| 9.876 |" in render_markdown(doc, "", {}, table)
+
+
 def test_write_experiments_section_creates_the_file(tmp_path):
     p = tmp_path / "x.md"
     write_experiments_section(p, "body\n")
