@@ -273,3 +273,13 @@ def test_suite_runs_are_stored_per_run_and_taken_back_on_resume(tmp_path, monkey
     ran.clear()
     rows = runner.run_runs(suite, runs, tmp_path, say=lambda s: None, reuse=True)
     assert ran == ["loss-0.3-s0"] and [r["run_id"] for r in rows] == [r.run_id for r in runs]
+
+
+def test_experiments_cluster_option_fails_clearly_without_a_scheduler(tmp_path, capsys):
+    from simworld.cli import main
+
+    assert main(["experiments", "smoke", "--out", str(tmp_path / "o"),
+                 "--cluster", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the scheduler" in err or "needs Dask distributed" in err
+    assert not list((tmp_path / "o").rglob("result.json"))
