@@ -8,9 +8,10 @@ executor, alternating, in fresh folders: on the local process pool (``--jobs W``
 it starts its workers on every pass, as every ``simworld experiments`` call does) and on a Dask
 LocalCluster of W worker processes started here once (``--cluster``; a cluster outlives its
 campaigns). Prints each wall time, the cluster's start-up, the engine's overhead against the
-pool as a share of the pool's wall time (best pass against best pass; target < 10 %), the
-first pass with the start-up counted, and whether both gave the same results.csv (wall times
-left out). Needs the ``[cluster]`` extra. The machine's load moves these figures: run it alone.
+pool as a share of the pool's wall time with both cold (the first passes, the cluster's
+start-up counted; target < 10 %), best pass against best pass (the cluster's workers then warm),
+and whether both gave the same results.csv (wall times left out). Needs the ``[cluster]``
+extra. The machine's load moves these figures: run it alone.
 """
 
 from __future__ import annotations
@@ -74,11 +75,14 @@ def main() -> int:
           + ", ".join(f"{x:.1f} s" for x in pool_s))
     print("Dask cluster (--cluster):  " + ", ".join(f"{x:.1f} s" for x in cluster_s)
           + f"; the cluster took {start_s:.1f} s to start (once, before the first pass)")
-    over = (min(cluster_s) - min(pool_s)) / min(pool_s)
+    # Like for like: both cold (the pool's first pass starts its workers, the cluster's first
+    # pass is counted with the cluster's start-up); later cluster passes have warm workers.
     first = (cluster_s[0] + start_s - pool_s[0]) / pool_s[0]
-    print(f"engine overhead (best pass against best pass): {over:+.1%} of the pool's wall time;"
-          f" target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
-    print(f"first pass with the cluster's start-up counted: {first:+.1%}")
+    warm = (min(cluster_s) - min(pool_s)) / min(pool_s)
+    print(f"engine overhead, both cold (first pass, the cluster's start-up counted): "
+          f"{first:+.1%} of the pool's wall time; target < {TARGET:.0%}: "
+          f"{'met' if first < TARGET else 'NOT met'}")
+    print(f"best pass against best pass (the cluster's workers warm): {warm:+.1%}")
     print(f"same results.csv (wall times aside): {'yes' if same else 'NO'}")
     return 0 if same else 1
 
