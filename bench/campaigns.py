@@ -1,0 +1,90 @@
+"""The cluster engine's overhead against the local pool on the same campaign of lockstep runs.
+
+Usage: python bench/campaigns.py [--runs N] [--scenario NAME] [--duration S] [--workers W]
+                                [--repeat R]
+
+Runs the campaign (N seeds of the scenario, S s of scenario time each) R times on each
+executor, alternating, in fresh folders: on the local process pool (``--jobs W``, the baseline;
+it starts its workers on every pass, as every ``simworld experiments`` call does) and on a Dask
+LocalCluster of W worker processes started here once (``--cluster``; a cluster outlives its
+campaigns). Prints each wall time, the cluster's start-up, the engine's overhead against the
+pool as a share of the pool's wall time with both cold (the first passes, the cluster's
+start-up counted; target < 10 %), best pass against best pass (the cluster's workers then warm),
+and whether both gave the same results.csv (wall times left out). Needs the ``[cluster]``
+extra. The machine's load moves these figures: run it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
+
+from simworld.experiments.executor import execute  # noqa: E402
+from simworld.experiments.lockstep_task import LockstepRun, lockstep_tasks  # noqa: E402
+from simworld.experiments.table import table_text  # noqa: E402
+
+TARGET = 0.10
+
+
+def _table(rows: list[dict]) -> str:
+    return table_text([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--scenario", default="paper-15")
+    ap.add_argument("--duration", type=float, default=4.0, help="scenario time per run (s)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=2, help="passes of each executor")
+    a = ap.parse_args()
+    try:
+        from distributed import LocalCluster
+    except ImportError:
+        print("needs Dask distributed: pip install '.[cluster]'", file=sys.stderr)
+        return 2
+    runs = [LockstepRun(a.scenario, seed, a.duration) for seed in range(a.runs)]
+    quiet = lambda text: None  # noqa: E731
+    pool_s, cluster_s, same = [], [], True
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        cluster = LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        start_s = time.perf_counter() - t0
+        try:
+            for k in range(a.repeat):  # alternating, so that a load change hits both
+                t0 = time.perf_counter()
+                local = execute(lockstep_tasks(runs), Path(tmp) / f"pool{k}", jobs=a.workers,
+                                say=quiet)
+                pool_s.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                remote = execute(lockstep_tasks(runs), Path(tmp) / f"cluster{k}",
+                                 cluster=cluster.scheduler_address, say=quiet)
+                cluster_s.append(time.perf_counter() - t0)
+                same = same and _table(local) == _table(remote)
+        finally:
+            cluster.close()
+    print(f"campaign: {a.runs} lockstep runs of {a.scenario}, {a.duration:g} s each, "
+          f"{a.workers} workers, {a.repeat} passes each (alternating)")
+    print("local pool (--jobs, baseline; starts its workers each pass): "
+          + ", ".join(f"{x:.1f} s" for x in pool_s))
+    print("Dask cluster (--cluster):  " + ", ".join(f"{x:.1f} s" for x in cluster_s)
+          + f"; the cluster took {start_s:.1f} s to start (once, before the first pass)")
+    # Like for like: both cold (the pool's first pass starts its workers, the cluster's first
+    # pass is counted with the cluster's start-up); later cluster passes have warm workers.
+    first = (cluster_s[0] + start_s - pool_s[0]) / pool_s[0]
+    warm = (min(cluster_s) - min(pool_s)) / min(pool_s)
+    print(f"engine overhead, both cold (first pass, the cluster's start-up counted): "
+          f"{first:+.1%} of the pool's wall time; target < {TARGET:.0%}: "
+          f"{'met' if first < TARGET else 'NOT met'}")
+    print(f"best pass against best pass (the cluster's workers warm): {warm:+.1%}")
+    print(f"same results.csv (wall times aside): {'yes' if same else 'NO'}")
+    return 0 if same else 1
+
+if __name__ == "__main__":
+    sys.exit(main())
