@@ -220,7 +220,36 @@ def _positive(name: str, value: float) -> float:
     return value
 
 
-class World:
+class TrueState:
+    """What every simulated world tells of its robots' truth, from its ``_poses`` (n, 3),
+    ``_gains`` (n, 2) and ``_time`` (s): the ideal ``World`` and ``kobuki.KobukiWorld``."""
+
+    _poses: np.ndarray
+    _gains: np.ndarray
+    _time: float
+
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return len(self._poses)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since construction (s)."""
+        return self._time
+
+    @property
+    def poses(self) -> np.ndarray:
+        """Copy of the true poses ``(n, 3)`` (m, m, rad)."""
+        return self._poses.copy()
+
+    @property
+    def gains(self) -> np.ndarray:
+        """The true per-axis actuation gains ``(n, 2)`` (read-only)."""
+        return self._gains
+
+
+class World(TrueState):
     """The true state of n unicycle robots, advanced one control period at a time.
 
     This is the simulator's ground truth: agents never read it directly (they see poses through the
@@ -259,26 +288,6 @@ class World:
         self._kernel_gains = np.array(g, order="C")  # private writable copy: one compiled kernel layout
         self._executed = np.zeros((len(p), 2))
         self._time = 0.0
-
-    @property
-    def n(self) -> int:
-        """Number of robots."""
-        return len(self._poses)
-
-    @property
-    def time(self) -> float:
-        """Simulated time since construction (s)."""
-        return self._time
-
-    @property
-    def poses(self) -> np.ndarray:
-        """Copy of the true poses ``(n, 3)`` (m, m, rad)."""
-        return self._poses.copy()
-
-    @property
-    def gains(self) -> np.ndarray:
-        """The true per-axis actuation gains ``(n, 2)`` (read-only)."""
-        return self._gains
 
     @property
     def executed(self) -> np.ndarray:

@@ -48,7 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from bridge.kobuki.feedback import BasicSensorData, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M, WHEELBASE_M
 from bridge.kobuki.odometry import DiffDriveOdometry
-from simworld.world.dynamics import World, _wrap_angle, substep_count
+from simworld.world.dynamics import TrueState, World, _wrap_angle, substep_count
 from swarm.control import _from_point_velocity_core, _saturate_core, offset_point
 from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX, Scenario
@@ -148,7 +148,7 @@ def _period_kernel(poses, vw, commands, gains, travel, gyro, slip, noise, next_s
     return n_ev
 
 
-class KobukiWorld:
+class KobukiWorld(TrueState):
     """n unicycles on Kobuki bases (see the module docstring): the ideal :class:`World`'s
     interface, plus the odometry's :attr:`measured_twist`."""
 
@@ -191,27 +191,7 @@ class KobukiWorld:
         self._time = 0.0
         self.packets = 0
 
-    # -- the World interface --------------------------------------------------------------------
-    @property
-    def n(self) -> int:
-        """Number of robots."""
-        return len(self._poses)
-
-    @property
-    def time(self) -> float:
-        """Simulated time since construction (s)."""
-        return self._time
-
-    @property
-    def poses(self) -> np.ndarray:
-        """Copy of the true poses ``(n, 3)`` (m, m, rad)."""
-        return self._poses.copy()
-
-    @property
-    def gains(self) -> np.ndarray:
-        """The true per-axis actuation gains ``(n, 2)`` (read-only)."""
-        return self._gains
-
+    # -- the World interface (n, time, poses, gains: ``TrueState``) -----------------------------
     @property
     def executed(self) -> np.ndarray:
         """Copy of the (v, omega) the base executes now ``(n, 2)`` (m/s, rad/s), the truth."""
