@@ -198,9 +198,9 @@ def _run_dask(todo: list[Task], address: str) -> Iterator[tuple[Task, dict]]:
     runs the task again on another worker, until ``distributed.scheduler.allowed-failures``
     workers (Dask's default 3) died with it; then it raises KilledWorker, which becomes a
     ``lost_worker`` error result."""
+    client = connect(address)  # first: it says clearly when distributed is not installed
     from distributed import as_completed
 
-    client = connect(address)
     token = uuid.uuid4().hex[:12]  # keys unique to this call on a shared scheduler
     try:
         futs = {client.submit(_call, t, key=f"{t.task_id}-{token}", pure=False): t for t in todo}
