@@ -255,9 +255,7 @@ def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds
                   m: int) -> Point:
     """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0):
     `_nearest_feasible` with 0 as the fallback."""
-    # ``m >= 0`` (always true) rather than the constant: numba would compile the exported
-    # kernel for a literal True, another signature than the declared ``bool`` of the build.
-    _, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, m >= 0)
+    _, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, True)
     return vx, vy
 
 
@@ -322,14 +320,14 @@ def _solve_rows(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: 
     in the least-violating relaxation {v : n_j . v <= bounds_j + t} of the soft rows (the hard
     rows, the workspace's, kept exactly while they alone can be met); t (m/s) is that relaxation,
     0 when the set is not empty. Bounds may be negative (a separation or a return is required)."""
-    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, m < 0)  # False, not a literal
+    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, False)
     if found:
         return vx, vy, 0.0
     soft = np.empty(m, dtype=np.bool_)
     for j in range(m):
         soft[j] = not hard[j]
     hard_ok, hx, hy = _nearest_feasible(ux, uy, nx[hard[:m]], ny[hard[:m]], bounds[hard[:m]],
-                                        int(np.sum(hard[:m])), m < 0)  # False, not a literal
+                                        int(np.sum(hard[:m])), False)
     if not hard_ok:  # the walls alone cannot be met (a workspace narrower than the robot)
         for j in range(m):
             soft[j] = True
@@ -343,7 +341,7 @@ def _solve_rows(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: 
     relaxed = np.empty(m)
     for j in range(m):
         relaxed[j] = bounds[j] + t if soft[j] else bounds[j]
-    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, relaxed, m, m < 0)  # False, not a literal
+    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, relaxed, m, False)
     if found:
         return vx, vy, t
     return lx, ly, t

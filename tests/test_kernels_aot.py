@@ -72,9 +72,13 @@ def test_lockstep_runs_are_identical_bit_for_bit(aot_build, tmp_path):
 
 
 def _writable(t):
-    """A numba type with its arrays, also those in tuples, writable."""
+    """A numba type with its arrays, also those in tuples, writable, and without a literal value:
+    a jitted caller that passes a constant (``True``) makes numba compile a specialisation for
+    ``Literal[bool](True)``, which the build's ``bool`` signature covers (order-dependent: seen
+    on a cold cache only)."""
     from numba import types
 
+    t = types.unliteral(t)
     if isinstance(t, types.Array):
         return t.copy(readonly=False)
     if isinstance(t, types.BaseTuple):
