@@ -26,3 +26,13 @@ def wait_for(pred, timeout: float, poll_s: float = 0.02) -> bool:
             return True
         time.sleep(poll_s)
     return bool(pred())
+
+
+def twist_moving(v: float, omega: float) -> bool:
+    """A base command (m/s, rad/s) that drives."""
+    return abs(v) + abs(omega) > 0
+
+
+def twist_stopped(v: float, omega: float) -> bool:
+    """A base command (m/s, rad/s) that stops."""
+    return v == 0.0 and omega == 0.0

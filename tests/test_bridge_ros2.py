@@ -28,21 +28,9 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(DOMAIN))
 
 
-def _wait(pred, timeout, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
-
-
-def _moving(v, w):
-    return abs(v) + abs(w) > 0
-
-
-def _stopped(v, w):
-    return v == 0.0 and w == 0.0
+from procs import twist_moving as _moving  # noqa: E402
+from procs import twist_stopped as _stopped  # noqa: E402
+from procs import wait_for as _wait  # noqa: E402
 
 
 def Agent(link, v=0.2, omega=0.4, period=0.05):

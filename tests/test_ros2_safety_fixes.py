@@ -121,21 +121,9 @@ def test_zero_quaternion_is_malformed_and_any_length_gives_the_heading():
 
 
 # -- end to end, real rclpy nodes ----------------------------------------------------------------
-def _wait(pred, timeout, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return False
-
-
-def _moving(v, w):
-    return abs(v) + abs(w) > 0
-
-
-def _stopped(v, w):
-    return v == 0.0 and w == 0.0
+from procs import twist_moving as _moving  # noqa: E402
+from procs import twist_stopped as _stopped  # noqa: E402
+from procs import wait_for as _wait  # noqa: E402
 
 
 @pytest.fixture
