@@ -44,7 +44,7 @@ def _frame(present=(True, True)):
               poses=np.array([[0.5, 0.6, 0.3], [1.3, 1.4, -1.0]]),
               has_pose=np.array([True, False]), cells=[None] * n)
     idx = np.flatnonzero(present)
-    for j, c in zip(idx, gpvd_cells(pts[idx], f.radii[idx], f.weights[idx], ws)):
+    for j, c in [] if not len(idx) else zip(idx, gpvd_cells(pts[idx], f.radii[idx], f.weights[idx], ws)):
         f.cells[j] = c
     return sc, ws, f
 
@@ -53,7 +53,7 @@ def test_markers_of_a_frame():
     from builtin_interfaces.msg import Time
     from visualization_msgs.msg import Marker
 
-    from simworld.outputs.ros2_view import MarkerBuilder
+    from simworld.outputs.ros2_view import LIST_NAMESPACES, ROBOT_NAMESPACES, MarkerBuilder
 
     sc, ws, f = _frame()
     b = MarkerBuilder(sc.ids(), ws.vertices, frame="world")
@@ -65,21 +65,40 @@ def test_markers_of_a_frame():
     cell = by[("cells", ids[0])]
     assert cell.type == Marker.LINE_STRIP and len(cell.points) >= 4
     assert (cell.points[0].x, cell.points[0].y) == (cell.points[-1].x, cell.points[-1].y)
+    assert cell.color == b.colours[0]
     disk = by[("uncertainty", ids[1])]
     assert disk.type == Marker.CYLINDER and disk.scale.x == pytest.approx(0.4)
     assert (disk.pose.position.x, disk.pose.position.y) == (1.4, 1.4)
-    assert by[("centroids", ids[0])].pose.position.x == pytest.approx(0.65)
-    seg = by[("to_centroid", ids[1])]
-    assert [(p.x, p.y) for p in seg.points] == [(1.4, 1.4), (1.4, pytest.approx(1.35))]
+    # the lists: one marker for the fleet, a point (and its colour) per robot in id order
+    pts = by[("points", 0)]
+    assert pts.type == Marker.SPHERE_LIST and [(p.x, p.y) for p in pts.points] == [
+        (0.6, 0.6), (1.4, 1.4)] and list(pts.colors) == b.colours
+    cen = by[("centroids", 0)]
+    assert cen.type == Marker.SPHERE_LIST and cen.points[0].x == pytest.approx(0.65)
+    seg = by[("to_centroid", 0)]
+    assert seg.type == Marker.LINE_LIST and len(seg.points) == 4 == len(seg.colors)
+    assert [(p.x, p.y) for p in seg.points[2:]] == [(1.4, 1.4), (1.4, pytest.approx(1.35))]
+    assert seg.colors[2] == seg.colors[3] == b.colours[1]
     assert by[("weights", ids[1])].text == f"{ids[1]} w=-0.020"
     ws_line = by[("workspace", 0)]
     assert len(ws_line.points) == len(ws.vertices) + 1
-    # a robot that is not present: a DELETE in every per-robot namespace
+    # the points of one frame's markers are distinct objects (the builder reuses a pool)
+    every = [p for m in arr.markers for p in m.points]
+    assert len({id(p) for p in every}) == len(every)
+    # a robot that is not present: a DELETE in each of its own namespaces, and not in the lists
     _, _, f = _frame(present=(True, False))
     arr = b.markers(f, Time(sec=6), f.boundaries(1e-3))
     gone = [m for m in arr.markers if m.id == ids[1]]
-    assert {m.ns for m in gone} == set(NAMESPACES[1:]) and all(
+    assert {m.ns for m in gone} == set(ROBOT_NAMESPACES) and all(
         m.action == Marker.DELETE for m in gone)
+    by = {(m.ns, m.id): m for m in arr.markers}
+    assert all(len(by[(ns, 0)].points) == (2 if ns == "to_centroid" else 1)
+               for ns in LIST_NAMESPACES)
+    # nobody present: the lists are deleted, not sent empty
+    _, _, f = _frame(present=(False, False))
+    arr = b.markers(f, Time(sec=7), f.boundaries(1e-3))
+    lists = [m for m in arr.markers if m.ns in LIST_NAMESPACES]
+    assert len(lists) == 3 and all(m.action == Marker.DELETE for m in lists)
     p = b.pose(f, 0, Time(sec=6))
     assert p.header.frame_id == "world" and (p.pose.position.x, p.pose.position.y) == (0.5, 0.6)
     assert 2 * math.atan2(p.pose.orientation.z, p.pose.orientation.w) == pytest.approx(0.3)

@@ -4,14 +4,19 @@
 sinks). For every frame it publishes, in the frame ``frame`` (default ``map``; the workspace
 frame, m):
 
-- ``<prefix>/markers`` (visualization_msgs/MarkerArray; prefix default ``/swarm``), one marker
-  per robot and kind, each kind its own namespace (RViz can toggle them):
-  ``workspace`` (LINE_STRIP, the boundary of S), ``cells`` (LINE_STRIP, the robot's GPVD cell,
-  eq. 1), ``points`` (SPHERE, the generator point P_i), ``centroids`` (SPHERE, C_i),
-  ``to_centroid`` (LINE_LIST, P_i -> C_i), ``uncertainty`` (CYLINDER of diameter 2 r_i, a flat
-  translucent disk around P_i) and ``weights`` (TEXT_VIEW_FACING: the id and w_i, m^2). Marker
-  ids are the robot ids; a robot that is not present, or a cell that is empty, gets a DELETE.
-  Colours are the figures' (``simworld.outputs.report.plotting.agent_colour``).
+- ``<prefix>/markers`` (visualization_msgs/MarkerArray; prefix default ``/swarm``), each kind
+  its own namespace (RViz can toggle them). The kinds that are one point or segment per robot
+  are one marker each for the whole fleet (id 0, a colour per point): ``points`` (SPHERE_LIST,
+  the generator points P_i), ``centroids`` (SPHERE_LIST, C_i) and ``to_centroid`` (LINE_LIST,
+  P_i -> C_i). The others are a marker per robot (id = the robot id): ``cells`` (LINE_STRIP, the
+  robot's GPVD cell, eq. 1), ``uncertainty`` (CYLINDER of diameter 2 r_i, a flat translucent disk
+  around P_i) and ``weights`` (TEXT_VIEW_FACING: the id and w_i, m^2); and ``workspace``
+  (LINE_STRIP, the boundary of S). A frame of 15 robots is then 49 markers rather than 91: what
+  a publish costs is the conversion of every field of every marker and point, and lists carry
+  no per-marker header, pose and scale. A robot that is not present is left out of the lists and
+  gets a DELETE of its own markers, an empty cell a DELETE of its cell, and a list with nothing
+  in it a DELETE. Colours are the figures'
+  (``simworld.outputs.report.plotting.agent_colour``).
 - ``<prefix>/r<id>/pose`` (geometry_msgs/PoseStamped): the robot's base pose as the drive layer
   measured it (``swarm/F/N/pose``), for each robot with one.
 
@@ -30,6 +35,10 @@ import numpy as np
 #: The marker namespaces, in the order they are published.
 NAMESPACES = ("workspace", "cells", "points", "centroids", "to_centroid", "uncertainty",
               "weights")
+#: The namespaces drawn as one marker for the whole fleet (id 0, a colour per point).
+LIST_NAMESPACES = ("points", "centroids", "to_centroid")
+#: The namespaces with a marker per robot (id = the robot id).
+ROBOT_NAMESPACES = ("cells", "uncertainty", "weights")
 
 
 def ros2_view_available() -> tuple[bool, str]:
@@ -77,34 +86,37 @@ class MarkerBuilder:
 
         M = Marker
         # The messages are built once and updated in place every frame (a Marker's
-        # constructor builds some twenty sub-messages): per robot its markers, and its
-        # DELETEs for when it is absent.
+        # constructor builds some twenty sub-messages): the workspace, one list marker per
+        # kind drawn alike for every robot, and per robot its own markers and their DELETEs.
         self._workspace = self._marker("workspace", 0, M.LINE_STRIP, self.black)
         self._workspace.scale.x = 0.03
         self._workspace.points = self._points(np.vstack([self.vertices, self.vertices[:1]]))
+        self._lists = {"points": self._marker("points", 0, M.SPHERE_LIST),
+                       "centroids": self._marker("centroids", 0, M.SPHERE_LIST),
+                       "to_centroid": self._marker("to_centroid", 0, M.LINE_LIST)}
+        for ns, d in (("points", 0.08), ("centroids", 0.06)):
+            self._lists[ns].scale.x = self._lists[ns].scale.y = self._lists[ns].scale.z = d
+        self._lists["to_centroid"].scale.x = 0.01
+        for m in self._lists.values():
+            m.color = self.black  # RViz uses the per-point colours when they are given
+        self._list_gone = {ns: self._marker(ns, 0, M.SPHERE, action=M.DELETE)
+                           for ns in LIST_NAMESPACES}
         self._live = []
         self._gone = []
         for i, rid in enumerate(self.ids):
-            c = self.colours[i]
-            m = {"cells": self._marker("cells", rid, M.LINE_STRIP, c),
-                 "points": self._marker("points", rid, M.SPHERE, c),
-                 "centroids": self._marker("centroids", rid, M.SPHERE, c),
-                 "to_centroid": self._marker("to_centroid", rid, M.LINE_LIST, c),
+            m = {"cells": self._marker("cells", rid, M.LINE_STRIP, self.colours[i]),
                  "uncertainty": self._marker("uncertainty", rid, M.CYLINDER, self.faint[i]),
-                 "weights": self._marker("weights", rid, M.TEXT_VIEW_FACING, c)}
+                 "weights": self._marker("weights", rid, M.TEXT_VIEW_FACING, self.colours[i])}
             m["cells"].scale.x = 0.02
-            for ns, d in (("points", 0.08), ("centroids", 0.06)):
-                m[ns].scale.x = m[ns].scale.y = m[ns].scale.z = d
-            m["to_centroid"].scale.x = 0.01
-            m["to_centroid"].points = [Point(), Point()]
             m["uncertainty"].scale.z = 0.005
             m["weights"].pose.position.z = 0.25
             m["weights"].scale.z = 0.15
             self._live.append(m)
             self._gone.append({ns: self._marker(ns, rid, M.SPHERE, action=M.DELETE)
-                               for ns in NAMESPACES[1:]})
+                               for ns in ROBOT_NAMESPACES})
 
-        self._pools: list[list] = [[] for _ in self.ids]  # each cell's Points
+        self._pool: list = []  # the Points of the lists, reused frame to frame
+        self._taken = 0
         self._poses = [PoseStamped() for _ in self.ids]
         for p in self._poses:
             p.header.frame_id = self.frame
@@ -123,54 +135,69 @@ class MarkerBuilder:
         P = self.Point
         return [P(x=x, y=y, z=0.0) for x, y in np.asarray(xy, dtype=float).tolist()]
 
-    def _fill(self, pool: list, xy) -> list:
-        """The closed polyline ``xy`` as Points of ``pool`` (grown as needed, reused: a Point's
-        constructor costs several times its two setters)."""
-        rows = np.asarray(xy, dtype=float).tolist()
-        rows.append(rows[0])
-        P = self.Point
-        while len(pool) < len(rows):
+    def _take(self, rows: list) -> list:
+        """Points for ``rows`` ((x, y) pairs) from the builder's pool, which grows as needed (a
+        Point's constructor costs several times its two setters); the pool's Points are handed
+        out in order across the lists of one frame."""
+        P, pool, k = self.Point, self._pool, self._taken
+        while len(pool) < k + len(rows):
             pool.append(P())
-        for p, (x, y) in zip(pool, rows):
+        out = pool[k:k + len(rows)]
+        for p, (x, y) in zip(out, rows):
             p.x = x
             p.y = y
-        return pool[:len(rows)]
+        self._taken = k + len(rows)
+        return out
 
     def markers(self, f, stamp, boundaries) -> Any:
         """The MarkerArray of frame ``f`` (a ``simworld.outputs.live.Frame``) with the cells'
         ``boundaries`` (per robot an (m, 2) array or None), stamped ``stamp``
         (builtin_interfaces/Time). The messages are the builder's own, updated in place:
         publish (or copy) them before the next call."""
+        self._taken = 0
+        rows: dict[str, list] = {ns: [] for ns in LIST_NAMESPACES}
+        colours: dict[str, list] = {ns: [] for ns in LIST_NAMESPACES}
         out = [self._workspace]
+        own: list = []
         for i in range(self.n):
-            gone = self._gone[i]
             if not f.present[i]:
-                out.extend(gone.values())
+                own.extend(self._gone[i].values())
                 continue
-            m = self._live[i]
+            c = self.colours[i]
             px, py = (float(v) for v in f.points[i])
             cx, cy = (float(v) for v in f.targets[i])
             if not (math.isfinite(cx) and math.isfinite(cy)):
                 cx, cy = px, py
+            rows["points"].append((px, py))
+            rows["centroids"].append((cx, cy))
+            rows["to_centroid"].extend(((px, py), (cx, cy)))
+            for ns, k in (("points", 1), ("centroids", 1), ("to_centroid", 2)):
+                colours[ns].extend([c] * k)
+            m = self._live[i]
             b = boundaries[i]
             if b is None or len(b) < 3:
-                out.append(gone["cells"])
+                own.append(self._gone[i]["cells"])
             else:
-                m["cells"].points = self._fill(self._pools[i], b)
-                out.append(m["cells"])
-            pos = m["points"].pose.position
-            pos.x, pos.y = px, py
-            pos = m["centroids"].pose.position
-            pos.x, pos.y = cx, cy
-            a, z = m["to_centroid"].points
-            a.x, a.y, z.x, z.y = px, py, cx, cy
+                ring = np.asarray(b, dtype=float).tolist()
+                ring.append(ring[0])
+                m["cells"].points = self._take(ring)
+                own.append(m["cells"])
             disk = m["uncertainty"]
             disk.pose.position.x, disk.pose.position.y = px, py
             disk.scale.x = disk.scale.y = 2.0 * max(float(f.radii[i]), 1e-3)
             txt = m["weights"]
             txt.pose.position.x, txt.pose.position.y = px, py
             txt.text = f"{self.ids[i]} w={float(f.weights[i]):.3f}"
-            out.extend((m["points"], m["centroids"], m["to_centroid"], disk, txt))
+            own.extend((disk, txt))
+        for ns in LIST_NAMESPACES:
+            if rows[ns]:
+                m = self._lists[ns]
+                m.points = self._take(rows[ns])
+                m.colors = colours[ns]
+                out.append(m)
+            else:
+                out.append(self._list_gone[ns])
+        out.extend(own)
         for mk in out:
             mk.header.stamp = stamp
         return self.MarkerArray(markers=out)
