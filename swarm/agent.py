@@ -345,7 +345,8 @@ class Agent:
                 sample = new_frozen(
                     Measurement,
                     pdot=(pdot[0] if live_x else 0.0, pdot[1] if live_y else 0.0),
-                    y=(-ux / kp[0] if live_x else 0.0, -uy / kp[1] if live_y else 0.0))
+                    y=(-ux / kp[0] if live_x else 0.0, -uy / kp[1] if live_y else 0.0),
+                    heading=state.heading)
                 est_state = self.estimator.step(est_state, sample, dt)
         k_hat = self.estimator.gain(est_state) if est_state is not state.estimator \
             else np.asarray(_k_hat(state))

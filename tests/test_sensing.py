@@ -193,7 +193,7 @@ def test_wls_takes_its_lag_from_the_sensing_table():
     kob = dataclasses.replace(sc, sensing=sensing_preset("kobuki"))
     assert drive_lag_s(kob.sensing) == pytest.approx(0.05 + 0.02)
     assert agent_params_of(kob, "wls").estimator_params == {"lag_s": drive_lag_s(kob.sensing),
-                                                            "hold_s": 0.5}
+                                                            "hold_s": 3 * 0.07}
 
 
 # -- the windowed estimator -----------------------------------------------------------------------
@@ -237,6 +237,41 @@ def test_wls_pairing_removes_the_lag_bias():
     paired = _run(WindowedEstimator(WindowedParams(lag_s=0.07)), samples)
     unpaired = _run(WindowedEstimator(WindowedParams(lag_s=0.0)), samples)
     assert np.abs(paired - gain).max() < np.abs(unpaired - gain).max()
+
+
+def _turning(gain: float, lag_s: float, omega: float, steps: int = 200, dt: float = 0.05,
+             speed: float = 0.3):
+    """Samples of a robot that commands P at a constant speed along a circle (its heading turns
+    at omega rad/s) through a drive that lags in the robot's frame: the body-frame lagged
+    command, mapped with the heading at which each command was issued, times the gain."""
+    q_body = np.zeros(2)
+    follow = -math.expm1(-dt / lag_s)
+    out = []
+    for k in range(steps):
+        th = omega * k * dt
+        r = speed * np.array([math.cos(th), math.sin(th)])  # the command of P, world frame
+        c, s = math.cos(th), math.sin(th)
+        q_body = q_body + (np.array([c * r[0] + s * r[1], -s * r[0] + c * r[1]]) - q_body) * follow
+        v = gain * np.array([c * q_body[0] - s * q_body[1], s * q_body[0] + c * q_body[1]])
+        out.append((v, r, th))
+    return out
+
+
+def test_wls_lag_turns_with_the_robot():
+    """The drive lags in the robot's frame: with the heading of each command the lag state turns
+    with the robot and the fit is exact; without it (heading None) a lag of 0.07 s on a robot
+    turning at 2.5 rad/s for 2 s leaves a bias of over 1 % (2.6 % on one axis)."""
+    gain = 0.8
+    est = WindowedEstimator(WindowedParams(lag_s=0.07))
+    with_heading = without = est.initial_state()
+    for v, r, th in _turning(gain, 0.07, 2.5, steps=40):
+        pd, y = (float(v[0]), float(v[1])), (float(-r[0]), float(-r[1]))
+        with_heading = est.step(with_heading, Measurement(pdot=pd, y=y, heading=th), 0.05)
+        without = est.step(without, Measurement(pdot=pd, y=y), 0.05)
+    assert est.gain(with_heading) == pytest.approx([gain, gain], rel=1e-9)
+    assert np.abs(est.gain(without) / gain - 1).max() > 0.01
+    with pytest.raises(ValueError, match="heading"):
+        Measurement(pdot=(0.0, 0.0), y=(0.0, 0.0), heading=math.nan)
 
 
 def test_wls_is_exact_on_ideal_samples_and_holds_at_rest():

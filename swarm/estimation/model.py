@@ -96,10 +96,14 @@ class Measurement:
     """One sample of the model y = A theta (eqs. 23-25) for the offset point P.
 
     pdot: measured velocity of P (m/s); y: P - C at the same instant (m). Stored as tuples.
+    heading: the robot's heading when the paired command was issued (rad), or None when unknown;
+    an estimator that models the drive's lag in the robot's frame uses its change from sample to
+    sample (the paper's network does not use it).
     """
 
     pdot: tuple[float, float]
     y: tuple[float, float]
+    heading: float | None = None
 
     def __post_init__(self) -> None:
         pdot, y = as_pair("pdot", self.pdot), as_pair("y", self.y)
@@ -107,6 +111,8 @@ class Measurement:
             object.__setattr__(self, "pdot", pdot)
         if y is not self.y:
             object.__setattr__(self, "y", y)
+        if self.heading is not None:
+            object.__setattr__(self, "heading", as_scalar("heading", self.heading))
 
     @property
     def regressor(self) -> FloatArray:

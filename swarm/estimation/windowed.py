@@ -13,7 +13,10 @@ Per axis and control step k (r_k = -y_k, pdot_k the measured velocity, dt the st
 1. pairing with the lag: the drive answers a command through a first-order lag of time
    constant ``lag_s`` (the motor's, plus the age of the latest feedback packet), so the velocity
    the twist shows is g times the lagged command ``q_k = q_{k-1} + (r_k - q_{k-1}) (1 -
-   exp(-dt / lag_s))`` (``q_k = r_k`` when ``lag_s = 0``, the ideal world);
+   exp(-dt / lag_s))`` (``q_k = r_k`` when ``lag_s = 0``, the ideal world). The wheels lag in
+   the robot's frame, so when the samples carry the heading of their command
+   (``Measurement.heading``) the previous q_{k-1} is first turned by the heading change: the
+   world-frame form of the body-frame lag;
 2. gating: a sample is used only if ``|q_k| >= min_reference`` (excitation: a nearly stopped
    robot's quantised twist says nothing) and the measured velocity of P (both axes) changed by at
    most ``max_accel dt`` since the last step, and no gated sample is younger than ``hold_s`` (the
@@ -43,9 +46,10 @@ from ..arrays import FloatArray
 from .hnn import check_dt, check_measurement
 from .model import Measurement, as_pair, as_scalar, new_frozen
 
-DRIVE_HOLD_S = 0.5
-"""hold_s (s) for a drive with dynamics: a little more than the time the acceleration limits
-take to bring a Kobuki to a typical coverage speed."""
+HOLD_LAGS = 3.0
+"""hold_s for a drive with dynamics, in lags (``lag_s``): once the drive's limits stop binding,
+its velocity joins the lag model's as exp(-t / lag_s), so after three lags 5 % of the gap is
+left (0.21 s for the ``kobuki`` preset)."""
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,7 @@ class WindowedParams:
 
     The defaults suit the ideal world (no drive dynamics: no lag, no hold); for a Kobuki model
     ``swarm.mission.build.agent_params_of`` sets ``lag_s`` from the ``[sensing]`` table and
-    ``hold_s`` = ``DRIVE_HOLD_S``.
+    ``hold_s`` = ``HOLD_LAGS`` x ``lag_s``.
     """
 
     lag_s: float = 0.0
@@ -96,6 +100,7 @@ class WindowedState:
     pdot_prev: tuple[float, float] | None = None
     since_gate_s: float = 0.0
     used: tuple[int, int] = (0, 0)
+    heading: float | None = None
 
 
 @dataclass(frozen=True)
@@ -118,8 +123,12 @@ class WindowedEstimator:
             return state
         p = self.params
         follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
-        q = (state.q[0] + (-m.y[0] - state.q[0]) * follow,
-             state.q[1] + (-m.y[1] - state.q[1]) * follow)
+        q0 = state.q
+        if m.heading is not None and state.heading is not None and follow < 1.0:
+            # the drive lags in the robot's frame: the lagged command turns with the robot
+            c, s = math.cos(m.heading - state.heading), math.sin(m.heading - state.heading)
+            q0 = (c * q0[0] - s * q0[1], s * q0[0] + c * q0[1])
+        q = (q0[0] + (-m.y[0] - q0[0]) * follow, q0[1] + (-m.y[1] - q0[1]) * follow)
         pd = m.pdot
         since = state.since_gate_s + dt
         prev = state.pdot_prev
@@ -134,7 +143,7 @@ class WindowedEstimator:
                     i[k] = lam * i[k] + q[k] * pd[k]
                     used[k] += 1
         return new_frozen(WindowedState, w=(w[0], w[1]), i=(i[0], i[1]), q=q, pdot_prev=pd,
-                          since_gate_s=since, used=(used[0], used[1]))
+                          since_gate_s=since, used=(used[0], used[1]), heading=m.heading)
 
     def theta(self, state: WindowedState) -> FloatArray:
         """Estimate of 1 / (K Kp) per axis, in s: 1 / K_hat."""

@@ -10,7 +10,7 @@ import numpy as np
 
 from swarm.agent import AgentParams
 from swarm.control import ControlParams
-from swarm.estimation.windowed import DRIVE_HOLD_S
+from swarm.estimation.windowed import HOLD_LAGS
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
 from swarm.mission.scenario import (
     GaussianMixtureSpec,
@@ -69,7 +69,8 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
                             omega_max=pr.omega_max)
     est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
     if estimator == "wls" and not sc.sensing.is_ideal:
-        est = {"lag_s": drive_lag_s(sc.sensing), "hold_s": DRIVE_HOLD_S}
+        lag = drive_lag_s(sc.sensing)
+        est = {"lag_s": lag, "hold_s": HOLD_LAGS * lag}
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
                        neighbour_timeout_s=max(1.0, 5 * sc.dt),
