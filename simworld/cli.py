@@ -121,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--time-scale", type=float, default=1.0,
                      help="scenario seconds per wall second (default 1; below 1 for big fleets)")
     flt.add_argument("--lease-ms", type=int, default=1000, help="Zenoh lease, ms (default 1000)")
+    flt.add_argument("--gossip", default="all", choices=("all", "local"),
+                     help="what each agent hears: every robot's state, or only the tiles its "
+                     "locality certificate needs plus a 1 Hz beacon (default all; docs/fleet.md, "
+                     "Local gossip)")
+    flt.add_argument("--tile-m", type=float, default=1.0,
+                     help="with --gossip local: the side of a spatial tile, m (default 1)")
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
@@ -341,6 +347,7 @@ def _fleet(args, progress: bool) -> int:
         ref = str(runs.scenario_with_sensing(args.scenario, args.sensing, out / "config"))
     fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
+                  gossip=args.gossip, tile_m=args.tile_m,
                   progress=FleetProgress(sc) if progress else None,
                   say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
                   view_port=args.view)
@@ -395,6 +402,9 @@ def print_fleet_summary(s: dict, out) -> None:
           f"{_num(lat.get('p99'), '.2f')} ms; deadline misses {f.get('deadline_misses', '-')}; "
           f"dropped by impairment {f.get('messages_dropped_by_impairment', '-')}; rejected "
           f"{f.get('messages_rejected_by_validation', '-')}; crashes {f.get('crashes', '-')}")
+    if "deliveries_per_agent_s" in f:
+        print(f"gossip {s.get('gossip', 'all')}: {_num(f.get('deliveries_per_agent_s'), '.1f')} "
+              f"deliveries per agent-second, {s.get('uncertified_steps', '-')} uncertified steps")
     for o in f.get("fault_outcomes", []):
         parts = [f"{k} {o[k]}" for k in ("detect_s", "absorbed_s", "reconverged_s", "rejoin_s") if k in o]
         print(f"fault {o['kind']} robot {o['robot']} at {o['at_s']:g} s: " + ", ".join(parts))

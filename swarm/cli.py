@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "(docs/protocol.md)")
     agent.add_argument("--id", type=int, default=None, help="robot id (overrides the config's)")
     agent.add_argument("--config", type=Path, required=True, help="agent config TOML")
+    agent.add_argument("--gossip", default=None, choices=("all", "local"),
+                       help="what the agent hears (overrides the config's gossip; docs/fleet.md, "
+                       "Local gossip)")
     agent.add_argument("--log-level", default="info",
                        choices=("debug", "info", "warning", "error"))
     view = sub.add_parser("view", help="watch a running fleet: a read-only Zenoh peer that "
@@ -153,6 +156,10 @@ def _agent(args) -> int:
 
     try:
         cfg = load_agent_config(args.config, args.id)
+        if args.gossip is not None:
+            from dataclasses import replace
+
+            cfg = replace(cfg, gossip=args.gossip)
         return run_agent(cfg)
     except (ConfigError, FileNotFoundError) as exc:
         print(f"swarm agent: {exc}", file=sys.stderr)

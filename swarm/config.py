@@ -68,6 +68,10 @@ class AgentConfig:
     #: The config's ``[safety]`` table, validated (``swarm.mission.scenario.parse_safety``): its
     #: keys override the scenario's ``[safety]``; None: the scenario's.
     safety: Mapping[str, Any] | None = None
+    #: "all": hear every robot's state; "local": only the tiles the locality certificate needs
+    #: (docs/fleet.md, "Local gossip"), with tiles of ``tile_m`` m (the same for the fleet).
+    gossip: str = "all"
+    tile_m: float = 1.0
 
     def scenario_ref(self) -> str:
         """The scenario as a bundled name or a path resolved against the config's folder."""
@@ -79,7 +83,9 @@ class AgentConfig:
 
 _TOP = {"fleet", "robot", "scenario", "estimator", "weight_law", "initial_weight", "control_hz",
         "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network", "r_max",
-        "timeouts", "zenoh", "safety"}
+        "timeouts", "zenoh", "safety", "gossip", "tile_m"}
+#: ``gossip`` in the config and ``--gossip`` on the command lines.
+GOSSIP_MODES = ("all", "local")
 _TIMEOUTS = {"neighbour_s", "pose_s"}
 _ZENOH = {"mode", "listen", "connect", "multicast", "multicast_interface", "lease_ms",
           "config_file"}
@@ -145,7 +151,9 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
         r_max=get(data, "r_max", number, None, ge=0.0),
         neighbour_timeout_s=get(timeouts, "neighbour_s", number, 1.0, parent="timeouts", gt=0.0),
         pose_timeout_s=get(timeouts, "pose_s", number, 0.5, parent="timeouts", gt=0.0),
-        emulate_network=emulate, zenoh=z, base_dir=str(base_dir), safety=safety)
+        emulate_network=emulate, zenoh=z, base_dir=str(base_dir), safety=safety,
+        gossip=get(data, "gossip", choice, "all", choices=GOSSIP_MODES),
+        tile_m=get(data, "tile_m", number, 1.0, gt=0.0))
 
 
 def load_agent_config(path: str | Path, robot: int | None = None) -> AgentConfig:

@@ -11,8 +11,14 @@ wildcard (``swarm/<fleet>/*/state``). Topics (docs/protocol.md):
     status       diagnostics of the agent (wire.Status, role "agent"), about 1 Hz
     drive_status diagnostics of the drive layer (wire.Status, role "drive"), about 1 Hz
     event        drive-layer events (wire.Event): bumper, cliff, wheel drop, watchdog
+    beacon       agent's fleet-wide beacon (wire.Beacon: P, r_i, w_i), about 1 Hz
     alive/agent  liveliness token of the agent process
     alive/drive  liveliness token of the drive process (bridge or simworld)
+
+With local gossip (docs/fleet.md, "Local gossip") the state carries the spatial tile of its
+point P as one more chunk, ``swarm/<fleet>/<N>/state/<ix>_<iy>`` (``state_key``): a subscriber
+selects a tile of every robot with ``swarm/<fleet>/*/state/<ix>_<iy>`` (``tile_states``), and
+``every(fleet, "state")`` (``swarm/<fleet>/*/state/**``) still matches both forms.
 """
 
 from __future__ import annotations
@@ -20,12 +26,17 @@ from __future__ import annotations
 import re
 
 PREFIX = "swarm"
-TOPICS = ("state", "cmd", "pose", "fix", "status", "drive_status", "event")
+TOPICS = ("state", "cmd", "pose", "fix", "status", "drive_status", "event", "beacon")
 ROLES = ("agent", "drive")
 _FLEET = re.compile(r"[A-Za-z0-9_-]{1,64}")  # used with fullmatch: "$" would take a final "\n"
 #: A robot id in a key: ASCII decimal digits, no leading zero (``str.isdigit`` also takes "³" and
 #: "٣", which ``int`` refuses or reads as 3).
 _ROBOT = re.compile(r"0|[1-9][0-9]{0,9}")
+#: A tile chunk ``<ix>_<iy>``: two decimal integers, optionally negative, no leading zero, no
+#: "-0", at most 7 digits each (``MAX_TILE``).
+_TILE = re.compile(r"(0|-?[1-9][0-9]{0,6})_(0|-?[1-9][0-9]{0,6})")
+#: Largest |tile index| a key may carry.
+MAX_TILE = 9_999_999
 
 
 def check_fleet(fleet: str) -> str:
@@ -52,9 +63,46 @@ def topic(fleet: str, robot: int, name: str) -> str:
 
 
 def every(fleet: str, name: str) -> str:
-    """Key expression matching topic ``name`` of every robot of the fleet."""
+    """Key expression matching topic ``name`` of every robot of the fleet (for "state", tiled
+    keys included: ``swarm/<fleet>/*/state/**``)."""
     _known("topic", name, TOPICS)
-    return f"{PREFIX}/{check_fleet(fleet)}/*/{name}"
+    tail = "/**" if name == "state" else ""
+    return f"{PREFIX}/{check_fleet(fleet)}/*/{name}{tail}"
+
+
+def tile_chunk(tile: tuple[int, int]) -> str:
+    """The key chunk ``<ix>_<iy>`` of tile ``tile`` (ValueError beyond ``MAX_TILE``)."""
+    ix, iy = (int(v) for v in tile)
+    if abs(ix) > MAX_TILE or abs(iy) > MAX_TILE:
+        raise ValueError(f"tile: {tile!r} beyond +-{MAX_TILE}")
+    return f"{ix}_{iy}"
+
+
+def parse_tile(chunk: str) -> tuple[int, int] | None:
+    """The tile of a key chunk ``<ix>_<iy>``, or None when it is not one. Never raises."""
+    m = _TILE.fullmatch(str(chunk))
+    if m is None:
+        return None
+    return int(m.group(1)), int(m.group(2))
+
+
+def state_key(fleet: str, robot: int, tile: tuple[int, int] | None) -> str:
+    """Key of robot ``robot``'s state: tiled (local gossip) or plain (``tile`` None)."""
+    key = topic(fleet, robot, "state")
+    return key if tile is None else f"{key}/{tile_chunk(tile)}"
+
+
+def tile_states(fleet: str, tile: tuple[int, int]) -> str:
+    """Key expression matching the state of every robot published in tile ``tile``."""
+    return f"{PREFIX}/{check_fleet(fleet)}/*/state/{tile_chunk(tile)}"
+
+
+def state_tile(key: str) -> tuple[int, int] | None:
+    """The tile chunk of a tiled state key, or None (a plain key or not a state key)."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[3] != "state":
+        return None
+    return parse_tile(parts[4])
 
 
 def alive(fleet: str, robot: int, role: str) -> str:
@@ -70,15 +118,18 @@ def every_alive(fleet: str, role: str) -> str:
 
 
 def parse(key: str) -> tuple[str, int, str] | None:
-    """(fleet, robot, topic) of a key of this layout ("alive/agent" style topics included), or
-    None when ``key`` is not one (wrong prefix, robot not an ASCII decimal integer without a
-    leading zero, unknown topic). Never raises: subscriber callbacks call it on any key."""
+    """(fleet, robot, topic) of a key of this layout ("alive/agent" style topics and tiled
+    states, ``state/<ix>_<iy>``, included), or None when ``key`` is not one (wrong prefix, robot
+    not an ASCII decimal integer without a leading zero, unknown topic, bad tile chunk). Never
+    raises: subscriber callbacks call it on any key."""
     parts = str(key).split("/")
     if len(parts) not in (4, 5) or parts[0] != PREFIX or not _FLEET.fullmatch(parts[1]):
         return None
     robot = parts[2]
     if not _ROBOT.fullmatch(robot):
         return None
+    if len(parts) == 5 and parts[3] == "state":
+        return (parts[1], int(robot), "state") if parse_tile(parts[4]) is not None else None
     rest = "/".join(parts[3:])
     if rest not in TOPICS and rest not in tuple(f"alive/{r}" for r in ROLES):
         return None

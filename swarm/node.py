@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Literal, overload
 
@@ -125,6 +125,11 @@ class AgentNode:
                                                                              "status")}
         self._pose_key = keys.topic(fleet, agent.id, "pose")
         self.last_result: StepResult | None = None
+        #: The key of this robot's state at point P (m): the plain key, or with local gossip
+        #: the tiled one (``swarm.gossip.TileGossip.state_key``).
+        self.state_key: Callable[[tuple[float, float]], str] = lambda point: self._keys["state"]
+        #: The neighbours the last step used (obstacle claims included), for its certificate.
+        self.last_neighbours: list[Neighbour] = []
 
     def rebase(self, wall_of) -> None:
         """Use a new clock mapping (the fleet's start time became known)."""
@@ -340,12 +345,14 @@ class AgentNode:
                 log.exception("first failed step (the robot is stopped while steps fail)")
             return TickResult([self.stop_message()], False, 0.0, 0.0, len(neighbours))
         self.state = res.state
+        self.last_neighbours = neighbours
         self.stats.steps += 1
         self.stats.filtered += bool(res.diagnostics["guarded"])
         self.stats.braked += bool(res.diagnostics["braked"])
         self.last_result = res
         try:
-            told = self._keys["state"], wire.encode(self._state_of(res, pose))
+            told = (self.state_key((float(res.point[0]), float(res.point[1]))),
+                    wire.encode(self._state_of(res, pose)))
             out = [self._cmd(float(res.v), float(res.omega)), told]
         except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
             self.stats.encode_errors += 1
@@ -383,7 +390,7 @@ class AgentNode:
                 weight=float(st.weight.w), delta=float(self.agent.delta(st)), neighbours=(),
                 target=(px, py), k_hat=(float(st.k_hat[0]), float(st.k_hat[1])), area=0.0,
                 mass=0.0, cost=0.0)
-            gossip = [(self._keys["state"], wire.encode(state))]
+            gossip = [(self.state_key((px, py)), wire.encode(state))]
         except Exception as exc:  # as in tick: count, and hold the robot without gossip
             self.stats.encode_errors += 1
             self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")

@@ -28,9 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import keys
+from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
+from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
 from .node import AgentNode
 from .plausibility import PeerBounds
@@ -187,18 +188,48 @@ class AgentProcess:
         self.impairment = imp
         gossip_delay, pose_delay = (None, None) if imp is None else network_delays(imp, cfg.robot)
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.gossip = Inbox(now, gossip_delay, self.node.screen_state)
+        self.tiles: TileGossip | None = None
+        screen = self.node.screen_state
+        if cfg.gossip == "local":
+            tiles = self.tiles = TileGossip(cfg.fleet, self.agent, bounds, self.node.rejections,
+                                            GossipParams(tile_m=cfg.tile_m))
+            self.node.state_key = tiles.state_key
+
+            def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
+                return check.check_tile(key, inner(key, payload))
+
+            self.beacons = Inbox(now, gossip_delay,
+                                 lambda key, payload: tiles.screen_beacon(key, payload,
+                                                                          time.time()))
+        self.gossip = Inbox(now, gossip_delay, screen)
         self.poses = Inbox(now, pose_delay, self.node.screen_pose)
         self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
+        self._subs: dict = {}  # local gossip: subscription (tile or ALL) -> zenoh subscriber
+        self._beacon_due = -math.inf  # agent clock (s) of the next beacon
+        self._told: tuple[float, float, float, float] | None = None  # P x, y, r_i, w_i last told
 
     def _apply_liveliness(self) -> None:
-        for j in self.node.peers.ids():
+        known = set(self.node.peers.ids())
+        if self.tiles is not None:
+            known |= set(self.tiles.beacons)
+        for j in sorted(known):
             key = keys.alive(self.cfg.fleet, j, "agent")
             gone = self.liveliness.gone_since(key)
             if gone is not None and self._gone_seen.get(key) != gone:
                 self._gone_seen[key] = gone
                 self.node.peer_gone(j, gone)
+                if self.tiles is not None:
+                    self.tiles.robot_gone(j)
+
+    def _alive_ids(self) -> set[int]:
+        """Robots whose agent liveliness token is up."""
+        out = set()
+        for key in self.liveliness.alive():
+            parsed = keys.parse(key)
+            if parsed is not None and parsed[0] == self.cfg.fleet:
+                out.add(parsed[1])
+        return out
 
     def _status_extra(self) -> dict[str, float | int]:
         p = np.asarray(self.periods[-1000:]) if self.periods else np.zeros(1)
@@ -214,6 +245,10 @@ class AgentProcess:
         }
         if self.impairment is not None:
             extra["impaired_duplicated"] = self.impairment.duplicated
+        extra["gossip_received"] = g.received
+        if self.tiles is not None:
+            extra["beacons_received"] = self.beacons.stats.received
+            extra.update(self.tiles.status_values())
         return extra
 
     def _put(self, bus: Bus, key: str, data: bytes) -> None:
@@ -228,8 +263,12 @@ class AgentProcess:
         """One period's work after the inboxes were read: tick, publish, maybe the status.
         An exception of the tick or of the status is counted and logged, never raised; a
         failed tick publishes a stop command instead of its messages."""
+        before = self.node.state
         try:
-            publish = self.node.tick(now, self.gossip.take(), self.poses.take()).publish
+            tick = self.node.tick(now, self.gossip.take(), self.poses.take())
+            publish = tick.publish
+            if self.tiles is not None:
+                publish = self._local_gossip(bus, now, before, tick.stepped, publish)
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1
             self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
@@ -245,12 +284,56 @@ class AgentProcess:
             else:
                 self._put(bus, *status)
 
+    def _local_gossip(self, bus: Bus, now: float, before, stepped: bool,
+                      publish: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+        """Local gossip after a tick: beacons in, the step's certificate (an uncertified step's
+        command becomes a stop), the subscriptions moved with P, the beacon out when due."""
+        tiles = self.tiles
+        assert tiles is not None
+        tiles.ingest_beacons(self.beacons.take())
+        state_prefix = keys.topic(self.cfg.fleet, self.cfg.robot, "state")
+        for key, data in publish:
+            if key.startswith(state_prefix):
+                s = wire.decode(data, "state")
+                self._told = (s.point[0], s.point[1], s.radius, s.weight)
+        res = self.node.last_result
+        if stepped and res is not None and self._told is not None:
+            cert = tiles.certify_step(before, res, self.node.last_neighbours, self._told[2], now,
+                                      self._alive_ids())
+            if not cert.certified:  # hold the robot this step; the subscription widens now
+                cmd_key = keys.topic(self.cfg.fleet, self.cfg.robot, "cmd")
+                publish = [m for m in publish if m[0] != cmd_key] + [self.node.stop_message()]
+        if self._told is not None:
+            self._move_subscriptions(bus, now, self._told[:2])
+            if now >= self._beacon_due:
+                self._beacon_due = now + BEACON_PERIOD_S
+                x, y, r, w = self._told
+                publish = publish + [tiles.beacon_message(self._beacon_headers.next(), (x, y),
+                                                          r, w)]
+        return publish
+
+    def _move_subscriptions(self, bus: Bus, now: float, point) -> None:
+        """Declare and undeclare the tiles local gossip asks for at P."""
+        tiles = self.tiles
+        assert tiles is not None
+        add, remove = tiles.subscriptions(now, point)
+        for sub in add:
+            self._subs[sub] = bus.subscribe(tiles.subscription_key(sub), self.gossip)
+        for sub in remove:
+            handle = self._subs.pop(sub, None)
+            if handle is not None:
+                bus.unsubscribe(handle)
+
     def run(self, bus: Bus) -> int:
         """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
         fleet, me = self.cfg.fleet, self.cfg.robot
         put = bus.put
 
-        bus.subscribe(keys.every(fleet, "state"), self.gossip)
+        if self.tiles is None:
+            bus.subscribe(keys.every(fleet, "state"), self.gossip)
+        else:
+            self._beacon_headers = wire.Sequencer(me, time.time_ns(), time.time)
+            bus.subscribe(keys.every(fleet, "beacon"), self.beacons)
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
@@ -260,6 +343,9 @@ class AgentProcess:
                 return 0
             self.clock = ScenarioClock.started(start, self.cfg.time_scale)
             self.node.rebase(self.clock.wall_of)
+        if self.tiles is not None:  # the whole fleet until a step says which tiles are enough
+            self.beacons.take()  # stamped on the clock before the start's: heard again in 1 s
+            self._move_subscriptions(bus, self.clock.now(), (0.0, 0.0))
         status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
         wall_period = self.period / self.cfg.time_scale
         log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)

@@ -273,12 +273,24 @@ class Bus:
             pub = self._publishers[key] = self.publisher(key)
         pub.put(data)
 
-    def subscribe(self, key_expr: str, inbox: SampleSink) -> None:
-        """Feed every sample matching ``key_expr`` into ``inbox``."""
+    def subscribe(self, key_expr: str, inbox: SampleSink):
+        """Feed every sample matching ``key_expr`` into ``inbox``; returns the subscriber (for
+        ``unsubscribe``)."""
         def on_sample(sample, put=inbox.put) -> None:
             put(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+        sub = self.session.declare_subscriber(key_expr, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    def unsubscribe(self, sub) -> None:
+        """Undeclare a subscriber of ``subscribe`` (local gossip's tiles follow the robot).
+        Since zenoh 1.8 the undeclare waits for a callback under way; ours never blocks."""
+        try:
+            self._declared.remove(sub)
+        except ValueError:
+            return
+        sub.undeclare()
 
     def token(self, key: str) -> None:
         """Declare a liveliness token (dropped at close, or by the peers after the lease)."""

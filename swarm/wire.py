@@ -3,7 +3,7 @@
 Every message is a msgpack map with the common header
 
     schema schema version (int, ``SCHEMA_VERSION``)
-    kind   message kind (str: "state", "cmd", "pose", "fix", "status", "event")
+    kind   message kind (str: "state", "cmd", "pose", "fix", "status", "event", "beacon")
     id     sender's robot id (int, must equal the id in the key expression)
     epoch  sender's boot stamp (int, ns since the Unix epoch at process start): a restarted sender
            starts a new epoch, so its sequence numbers may start again from 0
@@ -146,9 +146,24 @@ class Event:
     detail: str
 
 
-Message = State | Cmd | Pose | Fix | Status | Event
+@dataclass(frozen=True, slots=True)
+class Beacon:
+    """Agent ``id``'s slow fleet-wide beacon (about 1 Hz, local gossip): its generator point P
+    (m), uncertainty radius r_i (m) and weight w_i (m^2). Every agent hears every beacon: they
+    give the fleet-wide bounds of the locality certificate and a bound on where every robot
+    can be (docs/fleet.md, "Local gossip")."""
+
+    KIND: ClassVar[str] = "beacon"
+    header: Header
+    point: tuple[float, float]
+    radius: float
+    weight: float
+
+
+Message = State | Cmd | Pose | Fix | Status | Event | Beacon
 #: Message class by kind (the header's ``kind``).
-MESSAGE_CLASSES: dict[str, type[Message]] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status, Event)}
+MESSAGE_CLASSES: dict[str, type[Message]] = {c.KIND: c for c in (State, Cmd, Pose, Fix, Status,
+                                                                   Event, Beacon)}
 _HEADER_KEYS = ("schema", "kind", "id", "epoch", "seq", "t")
 _BODY_KEYS = {c.KIND: tuple(f.name for f in fields(c) if f.name != "header") for c in MESSAGE_CLASSES.values()}
 
@@ -187,6 +202,8 @@ def decode(payload: Payload, kind: Literal["fix"], sender: int | None = None) ->
 def decode(payload: Payload, kind: Literal["status"], sender: int | None = None) -> Status: ...
 @overload
 def decode(payload: Payload, kind: Literal["event"], sender: int | None = None) -> Event: ...
+@overload
+def decode(payload: Payload, kind: Literal["beacon"], sender: int | None = None) -> Beacon: ...
 @overload
 def decode(payload: Payload, kind: str | None = None, sender: int | None = None) -> Message: ...
 def decode(payload: Payload, kind: str | None = None, sender: int | None = None) -> Message:
@@ -314,6 +331,7 @@ _CHECKS: dict[tuple[str, str], Callable[[Any, str], Any]] = {
     ("fix", "radius"): _nonneg,
     ("status", "role"): _text, ("status", "values"): _counters,
     ("event", "event"): _text, ("event", "detail"): _text,
+    ("beacon", "point"): _pair, ("beacon", "radius"): _nonneg, ("beacon", "weight"): _float,
 }
 #: kind -> (class, the exact key set, ((field, check), ...) in field order).
 _SPECS: dict[str, tuple[Callable[..., Message], frozenset[str],
@@ -365,6 +383,9 @@ def decode_sample(key: str, payload, fleet: str, topic: Literal["status"], wall_
 @overload
 def decode_sample(key: str, payload, fleet: str, topic: Literal["event"], wall_now_s: float,
                   robots=None) -> Event: ...
+@overload
+def decode_sample(key: str, payload, fleet: str, topic: Literal["beacon"], wall_now_s: float,
+                  robots=None) -> Beacon: ...
 @overload
 def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
                   robots=None) -> Message: ...

@@ -81,12 +81,13 @@ class Child:
 def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
                       start_file: str, time_scale: float, listen: list[str],
                       connect: list[str], lease_ms: int, neighbour_s: float,
-                      pose_s: float, tick_phase: float) -> str:
+                      pose_s: float, tick_phase: float, gossip: str = "all",
+                      tile_m: float = 1.0) -> str:
     """The TOML of one agent's config (docs/protocol.md)."""
     return dumps({
         "fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
         "start_file": start_file, "time_scale": time_scale, "tick_phase": tick_phase,
-        "emulate_network": True,
+        "emulate_network": True, "gossip": gossip, "tile_m": tile_m,
         "timeouts": {"neighbour_s": neighbour_s, "pose_s": pose_s},
         "zenoh": {"mode": "peer", "listen": listen, "connect": connect, "multicast": False,
                   "lease_ms": lease_ms}})
@@ -133,7 +134,8 @@ class Fleet:
                  estimator: str = "hnn", duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
                  startup_timeout_s: float = 180.0, progress=None, say=None,
-                 view_port: int | None = None) -> None:
+                 view_port: int | None = None, gossip: str = "all",
+                 tile_m: float = 1.0) -> None:
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
         self.out = Path(out_dir).resolve()
@@ -146,6 +148,9 @@ class Fleet:
         self.progress = progress
         self.say = say or (lambda text: log.info("%s", text))
         self.view_port = view_port  # a live viewer (swarm view) on this port, or None
+        if gossip not in ("all", "local"):
+            raise FleetError(f"gossip: must be all or local, got {gossip!r}")
+        self.gossip, self.tile_m = gossip, float(tile_m)
         self.warm_s = 0.0  # seconds the numeric kernels took to make before the launch
         self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
         self.ids = [int(i) for i in sc.ids()]
@@ -207,7 +212,8 @@ class Fleet:
                 self.fleet, rid, self.scenario_path, self.estimator,
                 str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
+                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids),
+                gossip=self.gossip, tile_m=self.tile_m)
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
             if any(f.kind == "duplicate_id" and f.robot == rid for f in self.sc.faults):
                 # Same robot id, its own process: no listener of its own (the port is taken).
@@ -215,7 +221,8 @@ class Fleet:
                     self.fleet, rid, self.scenario_path, self.estimator,
                     str(self.start_file), self.time_scale, [], world_ep + agent_eps[:2],
                     self.lease_ms, neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                    pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
+                    pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids),
+                    gossip=self.gossip, tile_m=self.tile_m)
                 (cfg_dir / f"impostor-{rid}.toml").write_text(text)
 
     def _live_view(self, states: Inbox, agents: Liveliness) -> dict:
@@ -418,6 +425,10 @@ class Fleet:
                              f"{'; '.join(summary_gaps(summary)) or 'no fleet key'} "
                              f"(log: {world_log})")
         summary["fleet"].update(self._fleet_stats(summary, exits, startup_s))
+        agents = summary["fleet"].get("agents", {}).values()
+        summary["gossip"] = self.gossip
+        summary["uncertified_steps"] = sum(int(a.get("uncertified_steps", 0)) for a in agents)
+        summary["deliveries_per_agent_s"] = summary["fleet"]["deliveries_per_agent_s"]
         if isinstance(summary.get("safety"), dict):  # the agents' counts, from their status
             agents = summary["fleet"].get("agents", {}).values()
             summary["safety"]["filtered_steps"] = sum(int(a.get("filtered", 0)) for a in agents)
@@ -470,6 +481,10 @@ class Fleet:
         rejected = sum(int(a.get("rejected", 0)) for a in agents.values())
         rejected += sum(int(v) for v in world.get("rejected", {}).values())
         crashes = [e for e in exits if e["hung"] or (e["code"] != 0 and not e["faulted"])]
+        # Peer messages delivered to the agents (states, and beacons with local gossip), per
+        # agent and second of scenario time.
+        delivered = sum(int(a.get("gossip_received", 0)) + int(a.get("beacons_received", 0))
+                        for a in agents.values())
         stats = {
             "processes": len(self.children),
             "startup_s": round(startup_s, 3),
@@ -479,6 +494,11 @@ class Fleet:
                                   "p99": float(np.max(p99)) if p99 else None},
             "deadline_misses": int(sum(int(a.get("deadline_misses", 0)) for a in agents.values())),
             "agent_steps": int(sum(int(a.get("steps", 0)) for a in agents.values())),
+            "deliveries_per_agent_s": round(delivered / max(1, len(agents)) / self.duration, 2),
+            "beacons_per_agent_s": round(sum(int(a.get("beacons_received", 0))
+                                             for a in agents.values())
+                                         / max(1, len(agents)) / self.duration, 2),
+            "tile_declares": int(sum(int(a.get("tile_declares", 0)) for a in agents.values())),
             "messages_dropped_by_impairment": dropped,
             "messages_rejected_by_validation": rejected,
             "exits": exits,

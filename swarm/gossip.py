@@ -1,0 +1,276 @@
+"""Local gossip of one agent process: tiled state keys, the 1 Hz beacon, the certificate.
+
+Pure (no Zenoh, no clock: times are the agent's clock, s, given by the caller; ``swarm.runtime``
+declares what this module asks for). docs/fleet.md ("Local gossip") describes the scheme:
+
+- the agent publishes its state under the tile of its point P (``state_key``) and a beacon
+  (``wire.Beacon``: P, r_i, w_i) about once a second (``beacon_message``) on a key every agent
+  subscribes to;
+- it subscribes to the tiles meeting the disk of radius ``needed * factor + margin`` around P
+  (``TileSubscriptions``, with hysteresis), where ``needed`` is the radius the last step's
+  certificate needed (``swarm.locality.certify``) and the margin is how far two robots close
+  within the staleness window, ``2 v_P window_s``; the whole fleet (``tiles.ALL``) at the start
+  and whenever nothing bounds the cell;
+- after every step (``certify_step``) it checks that every live robot it did not hear is
+  farther than ``needed``: a robot not heard is beyond the settled tiles' radius (its state
+  would have arrived), and beyond its beacon's distance less what it can have moved since
+  (``v_P`` times the beacon's age plus the window). A step that fails is counted
+  (``stats.uncertified_steps``); the runtime then holds the robot for that step and the
+  subscription widens at once.
+
+Rejections (counted in the node's ``RejectionLog``, as ``rej_<reason>`` in the status): a state
+whose key's tile is not the tile of its point (``bad_tile``); a beacon on a bad key or that
+does not decode (``beacon_<reason>``), or that is implausible (``beacon_radius``,
+``beacon_outside_workspace``, ``beacon_weight_bound``, ``beacon_unknown_id``), or a replay
+(``beacon_replay``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from . import keys, wire
+from .agent import Agent, AgentState, Neighbour, NeighbourArrays, StepResult
+from .locality import Certificate, FleetBounds, certify
+from .plausibility import PeerBounds
+from .ratelog import RejectionLog
+from .tiles import ALL, TileGrid, TileSubscriptions
+
+#: The subscribed radius over the radius the last certificate needed (as the lockstep world's
+#: ``simworld.lockstep.HEARD_FACTOR``).
+HEARD_FACTOR = 1.25
+#: Default tile side (m).
+TILE_M = 1.0
+#: Seconds between two beacons of one agent.
+BEACON_PERIOD_S = 1.0
+#: A beacon older than this (s) is forgotten (its robot is then bounded by the tiles alone).
+BEACON_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class GossipParams:
+    """tile_m (m): tile side, the same for the whole fleet; factor: subscribed over needed
+    radius; window_s (s): staleness window (a declaration's and a delivery's delay), giving the
+    motion margin; linger_s (s): how long a tile stays declared beyond the hysteresis radius;
+    hysteresis_m (m; None: half a tile)."""
+
+    tile_m: float = TILE_M
+    factor: float = HEARD_FACTOR
+    window_s: float = 0.25
+    linger_s: float = 1.0
+    hysteresis_m: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("tile_m", "factor", "window_s", "linger_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"gossip.{name}: must be a finite number >= 0, got {v!r}")
+        if not self.tile_m > 0 or self.factor < 1.0:
+            raise ValueError(f"gossip: tile_m must be > 0 and factor >= 1, got {self.tile_m!r}, "
+                             f"{self.factor!r}")
+
+
+@dataclass
+class GossipStats:
+    """Counters of local gossip (reported in the agent's status)."""
+
+    uncertified_steps: int = 0
+    certified_steps: int = 0
+    beacons_accepted: int = 0
+    states_in_tiles: int = 0  # tiled states whose tile matched their point
+    needed_max: float = 0.0  # the largest finite radius a certificate needed (m)
+
+
+@dataclass(frozen=True, slots=True)
+class HeardBeacon:
+    """A peer's newest accepted beacon and when it arrived (agent clock, s)."""
+
+    beacon: wire.Beacon
+    received: float
+
+
+@dataclass
+class TileGossip:
+    """Local gossip of agent ``agent`` in fleet ``fleet`` (see the module docstring)."""
+
+    fleet: str
+    agent: Agent
+    bounds: PeerBounds
+    rejections: RejectionLog
+    params: GossipParams = field(default_factory=GossipParams)
+    stats: GossipStats = field(default_factory=GossipStats)
+
+    def __post_init__(self) -> None:
+        keys.check_fleet(self.fleet)
+        self.id = self.agent.id
+        xmin, ymin, xmax, ymax = self.agent.ws.bounds
+        tol = float(self.bounds.tolerance)
+        self.grid = TileGrid(float(self.params.tile_m), (xmin - tol, ymin - tol,
+                                                         xmax + tol, ymax + tol))
+        cp = self.agent.params.control
+        #: Fastest the point P moves (m/s): |P'| <= sqrt(v^2 + (l omega)^2).
+        self.v_point = math.hypot(cp.v_max, cp.l * cp.omega_max)
+        period = self.agent.params.period_s
+        hyst = self.params.hysteresis_m
+        self.subs = TileSubscriptions(
+            self.grid, 0.5 * self.params.tile_m if hyst is None else float(hyst),
+            self.params.linger_s, settle_s=2.0 * period + 0.02)
+        self.margin = 2.0 * self.v_point * self.params.window_s
+        self.beacons: dict[int, HeardBeacon] = {}
+        self._seq = wire.SequenceFilter(stale_s=BEACON_TIMEOUT_S)
+        self.radius = math.inf  # the subscribed radius (m): the whole fleet until a step
+
+    # -- keys -------------------------------------------------------------------------------
+
+    def state_key(self, point) -> str:
+        """Key of this agent's state at point P: the tile of P (the plain key off the grid)."""
+        tile = self.grid.tile_of(point)
+        try:
+            return keys.state_key(self.fleet, self.id, tile)
+        except ValueError:  # a point this far out: nobody's tiles; the plain key still routes
+            return keys.topic(self.fleet, self.id, "state")
+
+    def subscription_key(self, sub) -> str:
+        """The key expression of a subscription (a tile or ``ALL``)."""
+        return keys.every(self.fleet, "state") if sub == ALL else keys.tile_states(self.fleet, sub)
+
+    # -- incoming ---------------------------------------------------------------------------
+
+    def check_tile(self, key: str, msg):
+        """``msg`` (a screened state) if the tile of ``key`` is that of its point, else None
+        with ``bad_tile`` counted (a plain key passes: the all-to-all form). Other messages pass."""
+        if not isinstance(msg, wire.State):
+            return msg
+        tile = keys.state_tile(key)
+        if tile is None:
+            return msg
+        if tile != self.grid.tile_of(msg.point):
+            self.rejections.reject("bad_tile", f"robot {msg.header.id}: point {msg.point} "
+                                               f"on tile {tile}")
+            return None
+        self.stats.states_in_tiles += 1
+        return msg
+
+    def screen_beacon(self, key: str, payload, wall_now: float) -> wire.Beacon | None:
+        """A received beacon, validated and bounded, or None with the rejection counted."""
+        try:
+            msg = wire.decode_sample(key, payload, self.fleet, "beacon", wall_now,
+                                     self.bounds.roster)
+        except wire.WireError as exc:
+            self.rejections.reject(f"beacon_{exc.reason}", f"on {str(key)[:80]}")
+            return None
+        reason = self.implausible(msg)
+        if reason is not None:
+            self.rejections.reject(f"beacon_{reason}", f"from robot {msg.header.id}")
+            return None
+        return msg
+
+    def implausible(self, msg: wire.Beacon) -> str | None:
+        """The bound a beacon breaks (those of a state's point, radius and weight), or None."""
+        b = self.bounds
+        if b.roster is not None and msg.header.id not in b.roster:
+            return "unknown_id"
+        if msg.radius > b.r_max:
+            return "radius"
+        if b.outside(msg.point) > b.tolerance:
+            return "outside_workspace"
+        if abs(msg.weight - b.initial_weight) > b.weight_span:
+            return "weight_bound"
+        return None
+
+    def ingest_beacons(self, items) -> None:
+        """Store screened beacons ((key, Beacon or None, arrival time)), newest per robot."""
+        for _key, msg, at in items:
+            if not isinstance(msg, wire.Beacon) or msg.header.id == self.id:
+                continue
+            if not self._seq.accept(msg, at):
+                self.rejections.reject("beacon_replay", f"robot {msg.header.id}")
+                continue
+            self.beacons[msg.header.id] = HeardBeacon(msg, float(at))
+            self.stats.beacons_accepted += 1
+
+    def robot_gone(self, robot: int) -> None:
+        """Robot ``robot``'s liveliness token went: forget its beacon."""
+        self.beacons.pop(int(robot), None)
+        self._seq.forget("beacon", int(robot))
+
+    # -- outgoing ---------------------------------------------------------------------------
+
+    def beacon_message(self, header: wire.Header, point, radius: float,
+                       weight: float) -> tuple[str, bytes]:
+        """The beacon to publish: P (m), r_i (m), w_i (m^2)."""
+        msg = wire.Beacon(header, (float(point[0]), float(point[1])), float(radius),
+                          float(weight))
+        return keys.topic(self.fleet, self.id, "beacon"), wire.encode(msg)
+
+    # -- every step -------------------------------------------------------------------------
+
+    def fleet_bounds(self, now: float, table: NeighbourArrays, r_i: float,
+                     w_i: float) -> FleetBounds:
+        """r_max, w_max over the robots heard, the fresh beacons and this one; r_max is the
+        acceptance bound of a radius where that is finite."""
+        radii = [r_i, *table.radii.tolist()]
+        weights = [w_i, *table.weights.tolist()]
+        for hb in self.beacons.values():
+            if now - hb.received <= BEACON_TIMEOUT_S:
+                radii.append(hb.beacon.radius)
+                weights.append(hb.beacon.weight)
+        r_max = float(self.bounds.r_max) if math.isfinite(self.bounds.r_max) else max(radii)
+        return FleetBounds(max(r_max, max(radii)), max(weights))
+
+    def unheard_bound(self, now: float, point, heard: set[int], alive: set[int]) -> float:
+        """The distance (m) from ``point`` within which no live robot can be that was not
+        heard: for each robot alive (token) or with a fresh beacon, not in ``heard``, the
+        larger of the settled tiles' radius and its beacon's distance less its possible motion;
+        inf when there is none."""
+        tiles = self.subs.heard_radius(now, point)
+        px, py = float(point[0]), float(point[1])
+        candidates = set(alive) | {j for j, hb in self.beacons.items()
+                                   if now - hb.received <= BEACON_TIMEOUT_S}
+        best = math.inf
+        for j in candidates:
+            if j == self.id or j in heard:
+                continue
+            lb = tiles
+            hb = self.beacons.get(j)
+            if hb is not None:
+                age = max(0.0, now - hb.received) + self.params.window_s
+                d = math.hypot(hb.beacon.point[0] - px, hb.beacon.point[1] - py)
+                lb = max(lb, d - self.v_point * age)
+            best = min(best, lb)
+        return best
+
+    def certify_step(self, before: AgentState, result: StepResult, neighbours: list[Neighbour],
+                     r_i: float, now: float, alive: set[int]) -> Certificate:
+        """Certify a step of this agent at ``now`` from state ``before``, on ``neighbours``
+        (what it used; obstacle rows are skipped), own radius r_i (m), ``alive``: the robots
+        whose liveliness token is up. Counts an uncertified step and sets the next
+        subscribed radius."""
+        used = [nb for nb in neighbours if not math.isnan(nb.weight)]
+        table = NeighbourArrays.from_neighbours(used)
+        bounds = self.fleet_bounds(now, table, r_i, float(before.weight.w))
+        heard = self.unheard_bound(now, result.point, {nb.id for nb in used}, alive)
+        cert = certify(self.agent, before, result, table, r_i, now, bounds, heard)
+        if cert.certified:
+            self.stats.certified_steps += 1
+        else:
+            self.stats.uncertified_steps += 1
+        if math.isfinite(cert.needed):
+            self.stats.needed_max = max(self.stats.needed_max, cert.needed)
+        self.radius = cert.needed * self.params.factor + self.margin
+        return cert
+
+    def subscriptions(self, now: float, point) -> tuple[list, list]:
+        """(to declare, to undeclare) for P at ``now`` and the radius the last step set."""
+        return self.subs.update(now, point, self.radius)
+
+    def status_values(self) -> dict[str, float | int]:
+        """Local gossip's figures for the status message."""
+        s = self.stats
+        return {"uncertified_steps": s.uncertified_steps, "beacons_accepted": s.beacons_accepted,
+                "tiles": len(self.subs.declared), "tile_declares": self.subs.declares,
+                "tile_undeclares": self.subs.undeclares,
+                "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0,
+                "needed_max_m": s.needed_max}
+

@@ -1,0 +1,170 @@
+"""Spatial tiles of local gossip: which tiles a disk needs, and a subscription set with hysteresis.
+
+Pure (times given by the caller, agent clock, s; distances m). The plane is cut into squares of
+side ``size`` m, tile (ix, iy) = [ix s, (ix + 1) s) x [iy s, (iy + 1) s); a state is published
+under the tile of its point P (``swarm.keys.state_key``). A ``TileGrid`` knows the tiles a robot's
+point can lie in (those meeting the workspace's bounding box grown by the plausibility
+tolerance: a state outside it is rejected anyway), so that "every robot within r of P is heard"
+is a finite check.
+
+``TileSubscriptions`` is the set of tiles one agent subscribes to. ``update(now, point, radius)``
+wants every tile meeting the disk of ``radius`` around ``point``; tiles are declared at once
+(widening is never delayed) and undeclared only when they have stayed beyond ``radius +
+hysteresis`` for ``linger_s``: a robot on a tile border, or a radius that jitters, declares
+nothing twice. ``ALL`` (the whole fleet's states, one wildcard) stands for an unbounded radius and
+the start. A tile counts as heard only ``settle_s`` after its declaration (a publisher's next
+state must have had time to arrive); ``heard_radius`` is the radius around a point within which
+every robot's newest state is therefore on a settled subscription.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: The wildcard subscription: every robot's state (start, or an unbounded radius).
+ALL = "all"
+
+Tile = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class TileGrid:
+    """Tiles of side ``size`` (m) over the box ``bounds`` = (xmin, ymin, xmax, ymax) (m) where
+    a robot's point can lie."""
+
+    size: float
+    bounds: tuple[float, float, float, float]
+    _ix: np.ndarray = field(init=False, repr=False, compare=False)
+    _iy: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.size, (int, float)) and math.isfinite(self.size)
+                and self.size > 0):
+            raise ValueError(f"tile size: must be a finite number > 0 (m), got {self.size!r}")
+        xmin, ymin, xmax, ymax = (float(v) for v in self.bounds)
+        if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)) or xmin > xmax \
+                or ymin > ymax:
+            raise ValueError(f"tile bounds: not a box: {self.bounds!r}")
+        (x0, y0), (x1, y1) = self.tile_of((xmin, ymin)), self.tile_of((xmax, ymax))
+        if (x1 - x0 + 1) * (y1 - y0 + 1) > 4_000_000:
+            raise ValueError(f"tile size {self.size} m: too many tiles over {self.bounds!r}")
+        ix, iy = np.meshgrid(np.arange(x0, x1 + 1), np.arange(y0, y1 + 1), indexing="ij")
+        object.__setattr__(self, "_ix", ix.ravel())
+        object.__setattr__(self, "_iy", iy.ravel())
+
+    @property
+    def count(self) -> int:
+        """Number of tiles in the grid."""
+        return int(self._ix.size)
+
+    def tile_of(self, point) -> Tile:
+        """The tile holding ``point`` (x, y m)."""
+        return (int(math.floor(float(point[0]) / self.size)),
+                int(math.floor(float(point[1]) / self.size)))
+
+    def contains(self, tile: Tile) -> bool:
+        """Whether ``tile`` is one of the grid's (a point of the box can lie in it)."""
+        return (int(self._ix[0]) <= tile[0] <= int(self._ix[-1])
+                and int(self._iy[0]) <= tile[1] <= int(self._iy[-1]))
+
+    def _distances(self, point) -> np.ndarray:
+        """Distance (m) from ``point`` to every tile of the grid (0 inside it)."""
+        px, py, s = float(point[0]), float(point[1]), self.size
+        dx = np.maximum(np.maximum(self._ix * s - px, px - (self._ix + 1) * s), 0.0)
+        dy = np.maximum(np.maximum(self._iy * s - py, py - (self._iy + 1) * s), 0.0)
+        return np.hypot(dx, dy)
+
+    def tiles_near(self, point, radius: float) -> set[Tile]:
+        """The grid's tiles that meet the closed disk of ``radius`` (m) around ``point``."""
+        d = self._distances(point)
+        sel = np.flatnonzero(d <= float(radius))
+        return set(zip(self._ix[sel].tolist(), self._iy[sel].tolist()))
+
+    def covered_radius(self, point, tiles: set[Tile]) -> float:
+        """The largest r such that every grid tile meeting the open disk of radius r around
+        ``point`` is in ``tiles`` (m): the distance to the nearest tile not in it; inf when
+        every tile is."""
+        have = np.zeros(self.count, dtype=bool)
+        x0, y0, ny = int(self._ix[0]), int(self._iy[0]), int(self._iy[-1]) - int(self._iy[0]) + 1
+        for t in tiles:
+            if isinstance(t, tuple) and self.contains(t):
+                have[(t[0] - x0) * ny + (t[1] - y0)] = True
+        if have.all():
+            return math.inf
+        return float(np.min(self._distances(point)[~have]))
+
+
+@dataclass
+class TileSubscriptions:
+    """The tiles one agent subscribes to, with hysteresis (see the module docstring).
+
+    hysteresis_m (m): how far beyond the wanted radius a declared tile may lie and stay;
+    linger_s (s): how long a tile must be beyond that before it is undeclared; settle_s (s): how
+    long after its declaration a tile counts as heard. ``declared`` maps each subscription
+    (a tile or ``ALL``) to its declaration time; ``declares`` and ``undeclares`` count changes.
+    """
+
+    grid: TileGrid
+    hysteresis_m: float
+    linger_s: float
+    settle_s: float
+    declared: dict = field(default_factory=dict)
+    declares: int = 0
+    undeclares: int = 0
+    _kept_at: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("hysteresis_m", "linger_s", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {v!r}")
+
+    def settled(self, now: float) -> set:
+        """Subscriptions declared at least ``settle_s`` before ``now``."""
+        return {k for k, at in self.declared.items() if now - at >= self.settle_s}
+
+    def heard_radius(self, now: float, point) -> float:
+        """Radius (m) around ``point`` within which every grid tile is on a settled
+        subscription (inf with a settled ``ALL``)."""
+        settled = self.settled(now)
+        if ALL in settled:
+            return math.inf
+        return self.grid.covered_radius(point, settled)
+
+    def update(self, now: float, point, radius: float) -> tuple[list, list]:
+        """Want every tile within ``radius`` (m; inf: ``ALL``) of ``point`` at ``now``;
+        returns (to declare, to undeclare). ``ALL`` is undeclared only once every wanted tile
+        has settled, so that nothing heard is ever lost in the switch."""
+        if not math.isfinite(radius):
+            want: set = {ALL}
+            keep: set = {ALL}
+        else:
+            want = self.grid.tiles_near(point, radius)
+            if len(want) == self.grid.count:
+                want = {ALL}
+                keep = {ALL}
+            else:
+                keep = self.grid.tiles_near(point, radius + self.hysteresis_m)
+        add = sorted((k for k in want if k not in self.declared), key=str)
+        for k in add:
+            self.declared[k] = now
+            self.declares += 1
+        for k in self.declared:
+            if k in keep or k in want:
+                self._kept_at[k] = now
+        settled = self.settled(now)
+        remove = []
+        for k in list(self.declared):
+            if k in keep or now - self._kept_at.get(k, now) < self.linger_s:
+                continue
+            if k == ALL and not all(t in settled for t in want):
+                continue
+            remove.append(k)
+        for k in remove:
+            del self.declared[k]
+            self._kept_at.pop(k, None)
+            self.undeclares += 1
+        return add, remove
