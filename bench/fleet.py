@@ -1,6 +1,7 @@
 """A fleet of processes in real time: loop, network and memory figures against the targets.
 
 Usage: python bench/fleet.py [--duration S] [--kill-at S] [--stretch] [--skip-kill]
+       python bench/fleet.py --gossip-deliveries [--duration S] [--time-scale X] [--sizes A,B]
 
 1. paper-15 (15 agent processes + the world, 20 Hz) for ``--duration`` s of real time. Figures:
    missed deadlines (target < 1% of the control periods), gossip latency p99 (<= 10 ms), RSS per
@@ -13,6 +14,13 @@ Usage: python bench/fleet.py [--duration S] [--kill-at S] [--stretch] [--skip-ki
 4. ``--stretch``: 50 agents at 10 Hz on a 21 x 21 m square, figures of step 1.
 
 Prints one line per target with PASS or FAIL. Exit code 0 when every target is met.
+
+``--gossip-deliveries``: instead, each scenario of ``--sizes`` (default paper-15 and scale-50,
+the same robot density) as a fleet with ``--gossip all`` and with ``--gossip local``, for
+``--duration`` s of scenario time at ``--time-scale``; prints the deliveries per agent-second
+(peer states and beacons received, echoes not counted) and per agent-step, the uncertified
+steps (target 0), local against all in the same run, and local's figure at the largest N over
+the smallest's (per agent-step: the scenarios' control rates differ).
 """
 
 from __future__ import annotations
@@ -192,15 +200,57 @@ def scenario_file(sc, tmp: Path, base_ref: str, extra: str = "", robots_toml: st
     return path
 
 
+def gossip_deliveries(sizes: list[str], duration: float, time_scale: float, tmp: Path) -> bool:
+    """Local against all-to-all gossip in the process fleet (``--gossip-deliveries``)."""
+    ok = True
+    local_per_step: dict[str, float] = {}
+    print("scenario   N  gossip  deliveries/agent-s  per agent-step  beacons/agent-s  "
+          "uncertified  missed %  tile declares")
+    for name in sizes:
+        sc = load_scenario(name)
+        rows = {}
+        for gossip in ("all", "local"):
+            fleet = Fleet(sc, name, tmp / f"{name}-{gossip}", duration_s=duration,
+                          time_scale=time_scale, mcap=False, gossip=gossip)
+            s = fleet.run()
+            f = s["fleet"]
+            periods = max(1, int(f.get("agent_steps", 0)) + int(f.get("deadline_misses", 0)))
+            rows[gossip] = d = f["deliveries_per_agent_s"]
+            per_step = d / sc.control_hz
+            if gossip == "local":
+                local_per_step[name] = per_step
+                ok &= s["uncertified_steps"] == 0
+            print(f"{name:10s} {len(sc.robots):3d} {gossip:6s} {d:19.1f} {per_step:15.2f} "
+                  f"{f.get('beacons_per_agent_s', 0.0):16.2f} {s['uncertified_steps']:12d} "
+                  f"{100.0 * f['deadline_misses'] / periods:9.2f} {f.get('tile_declares', 0):14d}")
+        print(f"  {name}: local / all = {rows['local'] / rows['all']:.3f}")
+        ok &= rows["local"] < rows["all"]
+    if len(local_per_step) > 1:
+        lo, hi = sizes[0], sizes[-1]
+        print(f"local deliveries per agent-step, {hi} over {lo}: "
+              f"{local_per_step[hi] / local_per_step[lo]:.2f}x (target <= 1.5x)")
+    print(f"outputs in {tmp}")
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0, help="real-time seconds (default 30)")
     ap.add_argument("--kill-at", type=float, default=10.0, help="kill time, s (default 10)")
     ap.add_argument("--skip-kill", action="store_true")
     ap.add_argument("--stretch", action="store_true", help="also 50 agents at 10 Hz")
+    ap.add_argument("--gossip-deliveries", action="store_true",
+                    help="only: local against all-to-all gossip, deliveries per agent-second")
+    ap.add_argument("--time-scale", type=float, default=1.0,
+                    help="with --gossip-deliveries: scenario seconds per wall second")
+    ap.add_argument("--sizes", default="paper-15,scale-50",
+                    help="with --gossip-deliveries: scenarios, comma separated")
     args = ap.parse_args()
     ok = True
     tmp = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
+    if args.gossip_deliveries:
+        sizes = [x for x in args.sizes.split(",") if x]
+        return 0 if gossip_deliveries(sizes, args.duration, args.time_scale, tmp) else 1
     sc = load_scenario("paper-15")
     print(f"1. paper-15, 15 agents + world, 20 Hz, {args.duration:g} s real time "
           f"(CPU: {os.cpu_count()} cores)")

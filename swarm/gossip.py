@@ -27,6 +27,7 @@ does not decode (``beacon_<reason>``), or that is implausible (``beacon_radius``
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -36,6 +37,8 @@ from .locality import Certificate, FleetBounds, certify
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
 from .tiles import ALL, TileGrid, TileSubscriptions
+
+log = logging.getLogger(__name__)
 
 #: The subscribed radius over the radius the last certificate needed (as the lockstep world's
 #: ``simworld.lockstep.HEARD_FACTOR``).
@@ -206,12 +209,12 @@ class TileGossip:
 
     # -- every step -------------------------------------------------------------------------
 
-    def fleet_bounds(self, now: float, table: NeighbourArrays, r_i: float,
+    def fleet_bounds(self, now: float, heard: list[Neighbour], r_i: float,
                      w_i: float) -> FleetBounds:
         """r_max, w_max over the robots heard, the fresh beacons and this one; r_max is the
         acceptance bound of a radius where that is finite."""
-        radii = [r_i, *table.radii.tolist()]
-        weights = [w_i, *table.weights.tolist()]
+        radii = [r_i, *(nb.radius for nb in heard)]
+        weights = [w_i, *(nb.weight for nb in heard)]
         for hb in self.beacons.values():
             if now - hb.received <= BEACON_TIMEOUT_S:
                 radii.append(hb.beacon.radius)
@@ -248,14 +251,19 @@ class TileGossip:
         whose liveliness token is up. Counts an uncertified step and sets the next
         subscribed radius."""
         used = [nb for nb in neighbours if not math.isnan(nb.weight)]
-        table = NeighbourArrays.from_neighbours(used)
-        bounds = self.fleet_bounds(now, table, r_i, float(before.weight.w))
+        # The rows matter only to an empty cell's fallback (``locality.cell_radius``).
+        table = NeighbourArrays.from_neighbours(used if result.cell is None else [])
+        bounds = self.fleet_bounds(now, used, r_i, float(before.weight.w))
         heard = self.unheard_bound(now, result.point, {nb.id for nb in used}, alive)
         cert = certify(self.agent, before, result, table, r_i, now, bounds, heard)
         if cert.certified:
             self.stats.certified_steps += 1
         else:
             self.stats.uncertified_steps += 1
+            if self.stats.uncertified_steps <= 5:
+                log.info("uncertified step at t %.2f s: needed %.3f m, heard %.3f m (tiles "
+                         "%.3f m, subscribed %.3f m)", now, cert.needed, heard,
+                         self.subs.heard_radius(now, result.point), self.radius)
         if math.isfinite(cert.needed):
             self.stats.needed_max = max(self.stats.needed_max, cert.needed)
         self.radius = cert.needed * self.params.factor + self.margin
@@ -268,9 +276,7 @@ class TileGossip:
     def status_values(self) -> dict[str, float | int]:
         """Local gossip's figures for the status message."""
         s = self.stats
-        return {"uncertified_steps": s.uncertified_steps, "beacons_accepted": s.beacons_accepted,
-                "tiles": len(self.subs.declared), "tile_declares": self.subs.declares,
-                "tile_undeclares": self.subs.undeclares,
-                "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0,
-                "needed_max_m": s.needed_max}
+        return {"uncertified_steps": s.uncertified_steps, "tiles": len(self.subs.declared),
+                "tile_declares": self.subs.declares,
+                "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0}
 

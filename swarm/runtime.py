@@ -161,6 +161,60 @@ def network_delays(imp: Impairment, me: int) -> tuple[Delay, Delay]:
     return gossip_delay, pose_delay
 
 
+class Declarer:
+    """Declares and undeclares subscribers on a thread of its own, for local gossip's tiles:
+    under load a declaration can take long (zenoh routes it to every peer), and the control
+    loop must never wait for one. ``done()`` gives (subscription, agent-clock time) of the
+    declarations finished since the last call; ``slowest_s`` is the longest one (s)."""
+
+    def __init__(self, bus: Bus, inbox: Inbox, clock: Callable[[], float]) -> None:
+        import queue
+
+        self._bus, self._inbox, self._clock = bus, inbox, clock
+        self._todo: queue.SimpleQueue = queue.SimpleQueue()
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._handles: dict = {}
+        self.slowest_s = 0.0
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name="tile-declarer", daemon=True)
+        self._thread.start()
+
+    def request(self, sub, key: str | None) -> None:
+        """Declare ``sub`` on ``key``, or (``key`` None) undeclare it."""
+        self._todo.put((sub, key))
+
+    def done(self) -> list:
+        out = []
+        while not self._done.empty():
+            out.append(self._done.get())
+        return out
+
+    def _run(self) -> None:
+        while True:
+            item = self._todo.get()
+            if item is None:
+                return
+            sub, key = item
+            t0 = time.monotonic()
+            try:
+                if key is not None:
+                    self._handles[sub] = self._bus.subscribe(key, self._inbox)
+                    self._done.put((sub, self._clock()))
+                else:
+                    handle = self._handles.pop(sub, None)
+                    if handle is not None:
+                        self._bus.unsubscribe(handle)
+            except Exception as exc:  # the session closing, or a zenoh error: counted
+                self.errors += 1
+                log.warning("tile subscription %s: %s: %s", sub, type(exc).__name__, exc)
+            self.slowest_s = max(self.slowest_s, time.monotonic() - t0)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the thread (what it declared is closed with the bus)."""
+        self._todo.put(None)
+        self._thread.join(timeout_s)
+
+
 class AgentProcess:
     """Everything one agent process holds; ``run()`` until ``stop`` is set."""
 
@@ -189,6 +243,7 @@ class AgentProcess:
         gossip_delay, pose_delay = (None, None) if imp is None else network_delays(imp, cfg.robot)
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
         self.tiles: TileGossip | None = None
+        self.peer_beacons = 0  # beacons received from other robots
         screen = self.node.screen_state
         if cfg.gossip == "local":
             tiles = self.tiles = TileGossip(cfg.fleet, self.agent, bounds, self.node.rejections,
@@ -198,14 +253,28 @@ class AgentProcess:
             def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
                 return check.check_tile(key, inner(key, payload))
 
-            self.beacons = Inbox(now, gossip_delay,
-                                 lambda key, payload: tiles.screen_beacon(key, payload,
-                                                                          time.time()))
-        self.gossip = Inbox(now, gossip_delay, screen)
+            mine = keys.topic(cfg.fleet, cfg.robot, "beacon")
+
+            def beacon_screen(key: str, payload: bytes) -> object:
+                if key != mine:
+                    self.peer_beacons += 1
+                return tiles.screen_beacon(key, payload, time.time())
+
+            self.beacons = Inbox(now, gossip_delay, beacon_screen)
+        own = keys.topic(cfg.fleet, cfg.robot, "state")
+        self.peer_states = 0  # states received from other robots (deliveries; echoes not)
+
+        def counted(key: str, payload: bytes, inner=screen) -> object:
+            if not key.startswith(own):
+                self.peer_states += 1
+            return inner(key, payload)
+
+        self.gossip = Inbox(now, gossip_delay, counted)
         self.poses = Inbox(now, pose_delay, self.node.screen_pose)
         self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
-        self._subs: dict = {}  # local gossip: subscription (tile or ALL) -> zenoh subscriber
+        self._declarer: Declarer | None = None  # local gossip's subscriptions
+        self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
         self._told: tuple[float, float, float, float] | None = None  # P x, y, r_i, w_i last told
 
@@ -245,16 +314,23 @@ class AgentProcess:
         }
         if self.impairment is not None:
             extra["impaired_duplicated"] = self.impairment.duplicated
-        extra["gossip_received"] = g.received
+        extra["gossip_received"] = self.peer_states
         if self.tiles is not None:
-            extra["beacons_received"] = self.beacons.stats.received
+            extra["beacons_received"] = self.peer_beacons
             extra.update(self.tiles.status_values())
+            total, count = self._gossip_s
+            extra["gossip_cpu_ms_mean"] = 1e3 * total / max(1, count)
+            if self._declarer is not None:
+                extra["declare_ms_max"] = 1e3 * self._declarer.slowest_s
+                if self._declarer.errors:
+                    extra["declare_errors"] = self._declarer.errors
         return extra
 
     def _put(self, bus: Bus, key: str, data: bytes) -> None:
-        """Publish, counting (never raising) a failed put."""
+        """Publish, counting (never raising) a failed put. A tiled state changes key with its
+        tile: put without declaring a publisher (no declaration in the control loop)."""
         try:
-            bus.put(key, data)
+            bus.put(key, data, declare=self.tiles is None or keys.state_tile(key) is None)
         except Exception as exc:  # zenoh errors: the loop goes on, the next period tries again
             self.publish_errors += 1
             self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")
@@ -268,7 +344,10 @@ class AgentProcess:
             tick = self.node.tick(now, self.gossip.take(), self.poses.take())
             publish = tick.publish
             if self.tiles is not None:
+                t0 = time.thread_time()  # CPU time: not the waits for the GIL
                 publish = self._local_gossip(bus, now, before, tick.stepped, publish)
+                spent = time.thread_time() - t0
+                self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1
             self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
@@ -313,16 +392,20 @@ class AgentProcess:
         return publish
 
     def _move_subscriptions(self, bus: Bus, now: float, point) -> None:
-        """Declare and undeclare the tiles local gossip asks for at P."""
+        """Ask for the tiles local gossip wants at P (``Declarer``); a tile counts as heard
+        from its confirmed declaration on."""
         tiles = self.tiles
         assert tiles is not None
+        if self._declarer is None:
+            self._declarer = Declarer(bus, self.gossip, self.clock.now)
+        for sub, at in self._declarer.done():
+            tiles.subs.confirm(sub, at)
         add, remove = tiles.subscriptions(now, point)
         for sub in add:
-            self._subs[sub] = bus.subscribe(tiles.subscription_key(sub), self.gossip)
+            tiles.subs.pending(sub)
+            self._declarer.request(sub, tiles.subscription_key(sub))
         for sub in remove:
-            handle = self._subs.pop(sub, None)
-            if handle is not None:
-                bus.unsubscribe(handle)
+            self._declarer.request(sub, None)
 
     def run(self, bus: Bus) -> int:
         """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
@@ -334,6 +417,7 @@ class AgentProcess:
         else:
             self._beacon_headers = wire.Sequencer(me, time.time_ns(), time.time)
             bus.subscribe(keys.every(fleet, "beacon"), self.beacons)
+            bus.prepare(keys.topic(fleet, me, "beacon"))  # not in the control loop
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
@@ -378,6 +462,8 @@ class AgentProcess:
                     next_tick += wall_period * (int(late / wall_period) + 1)
                 self.stop.wait(max(0.0, next_tick - time.monotonic()))
         finally:
+            if self._declarer is not None:
+                self._declarer.close()
             try:
                 for _ in range(3):
                     put(*self.node.stop_message())

@@ -20,6 +20,7 @@ every robot's newest state is therefore on a settled subscription.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,9 @@ import numpy as np
 ALL = "all"
 
 Tile = tuple[int, int]
+#: How far (m) a point may move before ``TileSubscriptions.heard_radius`` passes over the grid
+#: again (it subtracts the distance moved meanwhile).
+REUSE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,7 @@ class TileGrid:
         sel = np.flatnonzero(d <= float(radius))
         return set(zip(self._ix[sel].tolist(), self._iy[sel].tolist()))
 
-    def covered_radius(self, point, tiles: set[Tile]) -> float:
+    def covered_radius(self, point, tiles: Iterable) -> float:
         """The largest r such that every grid tile meeting the open disk of radius r around
         ``point`` is in ``tiles`` (m): the distance to the nearest tile not in it; inf when
         every tile is."""
@@ -115,6 +119,9 @@ class TileSubscriptions:
     declares: int = 0
     undeclares: int = 0
     _kept_at: dict = field(default_factory=dict)
+    _done: tuple | None = None  # (x, y, radius covered, time) of the last wanted set
+    _below_all_at: float | None = None  # since when the radius is below ALL's, under ALL
+    _heard: tuple | None = None  # (settled set, x, y, radius) of the last heard_radius
 
     def __post_init__(self) -> None:
         for name in ("hysteresis_m", "linger_s", "settle_s"):
@@ -122,32 +129,71 @@ class TileSubscriptions:
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v!r}")
 
+    def pending(self, sub) -> None:
+        """Subscription ``sub`` (just returned by ``update``) is being declared: not heard
+        until ``confirm``."""
+        if sub in self.declared:
+            self.declared[sub] = math.inf
+
+    def confirm(self, sub, at: float) -> None:
+        """Subscription ``sub`` was declared at ``at`` (s), if it is still wanted."""
+        if sub in self.declared:
+            self.declared[sub] = float(at)
+
     def settled(self, now: float) -> set:
         """Subscriptions declared at least ``settle_s`` before ``now``."""
         return {k for k, at in self.declared.items() if now - at >= self.settle_s}
 
     def heard_radius(self, now: float, point) -> float:
         """Radius (m) around ``point`` within which every grid tile is on a settled
-        subscription (inf with a settled ``ALL``)."""
-        settled = self.settled(now)
+        subscription (inf with a settled ``ALL``). For the same settled set and a point within
+        ``REUSE_M`` of the last one computed, that one less the distance moved (a lower bound:
+        what the certificate needs), without another pass over the grid."""
+        settled = frozenset(self.settled(now))
         if ALL in settled:
             return math.inf
-        return self.grid.covered_radius(point, settled)
+        px, py = float(point[0]), float(point[1])
+        held = self._heard
+        if held is not None and held[0] == settled:
+            moved = math.hypot(px - held[1], py - held[2])
+            if moved <= REUSE_M:
+                return held[3] - moved
+        r = self.grid.covered_radius((px, py), settled)
+        self._heard = (settled, px, py, r)
+        return r
 
     def update(self, now: float, point, radius: float) -> tuple[list, list]:
         """Want every tile within ``radius`` (m; inf: ``ALL``) of ``point`` at ``now``;
-        returns (to declare, to undeclare). ``ALL`` is undeclared only once every wanted tile
-        has settled, so that nothing heard is ever lost in the switch."""
+        returns (to declare, to undeclare).
+
+        The wanted set is computed for ``radius`` plus a quarter of the hysteresis and kept
+        while the disk asked for stays inside that one (no pass over the grid for most steps).
+        ``ALL`` is taken at once when the wanted tiles are the whole grid, and left only after
+        the radius has stayed below that for ``linger_s`` and every wanted tile has settled,
+        so that nothing heard is lost in the switch and a radius about the grid's size does
+        not swap ALL and every tile back and forth."""
+        px, py = float(point[0]), float(point[1])
+        done = self._done
+        if (done is not None and math.isfinite(radius) and now - done[3] < 0.5 * self.linger_s
+                and radius + math.hypot(px - done[0], py - done[1]) <= done[2]):
+            return [], []
+        slack = 0.25 * self.hysteresis_m
         if not math.isfinite(radius):
             want: set = {ALL}
             keep: set = {ALL}
         else:
-            want = self.grid.tiles_near(point, radius)
-            if len(want) == self.grid.count:
+            want = self.grid.tiles_near((px, py), radius + slack)
+            keep = self.grid.tiles_near((px, py), radius + self.hysteresis_m)
+        if ALL in want or len(want) == self.grid.count:
+            want, keep = {ALL}, {ALL}
+            self._below_all_at = None
+        elif ALL in self.declared:
+            if self._below_all_at is None:
+                self._below_all_at = now
+            if now - self._below_all_at < self.linger_s:  # not yet: stay on ALL
+                keep = keep | {ALL}
                 want = {ALL}
-                keep = {ALL}
-            else:
-                keep = self.grid.tiles_near(point, radius + self.hysteresis_m)
+        self._done = (px, py, radius + slack if math.isfinite(radius) else math.inf, now)
         add = sorted((k for k in want if k not in self.declared), key=str)
         for k in add:
             self.declared[k] = now

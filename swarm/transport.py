@@ -266,12 +266,25 @@ class Bus:
         self._declared.append(pub)
         return pub
 
-    def put(self, key: str, data: bytes) -> None:
-        """Publish ``data`` on ``key`` with a real-time publisher declared on first use."""
+    def put(self, key: str, data: bytes, declare: bool = True) -> None:
+        """Publish ``data`` on ``key`` with a real-time publisher declared on first use, or
+        (``declare=False``: keys that change, such as a tiled state's) with the session's own
+        put and the same QoS, declaring nothing."""
+        if not declare:
+            import zenoh
+
+            self.session.put(key, data, congestion_control=zenoh.CongestionControl.DROP,
+                             priority=zenoh.Priority.REAL_TIME, express=True)
+            return
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self.publisher(key)
         pub.put(data)
+
+    def prepare(self, key: str) -> None:
+        """Declare the real-time publisher of ``key`` now rather than at its first put."""
+        if key not in self._publishers:
+            self._publishers[key] = self.publisher(key)
 
     def subscribe(self, key_expr: str, inbox: SampleSink):
         """Feed every sample matching ``key_expr`` into ``inbox``; returns the subscriber (for
