@@ -330,7 +330,10 @@ class AgentProcess:
         """Publish, counting (never raising) a failed put. A tiled state changes key with its
         tile: put without declaring a publisher (no declaration in the control loop)."""
         try:
-            bus.put(key, data, declare=self.tiles is None or keys.state_tile(key) is None)
+            if self.tiles is not None and keys.state_tile(key) is not None:
+                bus.put(key, data, declare=False)
+            else:
+                bus.put(key, data)
         except Exception as exc:  # zenoh errors: the loop goes on, the next period tries again
             self.publish_errors += 1
             self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")

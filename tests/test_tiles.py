@@ -294,3 +294,42 @@ def test_zenoh_routes_by_tile_and_a_dead_publisher_is_seen_gone():
     finally:
         pub_bus.close()
         sub_bus.close()
+
+
+# -- configuration and a fleet -------------------------------------------------------------------
+
+def test_the_agent_config_takes_gossip_and_tile_m():
+    from swarm.config import AgentConfigError, parse_agent_config
+
+    base = {"fleet": "lab", "robot": 1, "scenario": "paper-15"}
+    assert parse_agent_config(base).gossip == "all"
+    cfg = parse_agent_config({**base, "gossip": "local", "tile_m": 2.0})
+    assert (cfg.gossip, cfg.tile_m) == ("local", 2.0)
+    with pytest.raises(AgentConfigError, match="gossip"):
+        parse_agent_config({**base, "gossip": "some"})
+    with pytest.raises(AgentConfigError, match="tile_m"):
+        parse_agent_config({**base, "tile_m": 0.0})
+
+
+def test_a_short_fleet_with_local_gossip_is_certified_and_hears_less(tmp_path):
+    """paper-15 as 15 agent processes for 12 s, local against all-to-all gossip: no step
+    uncertified, fewer deliveries per agent-second, every process ended."""
+    from simworld.fleet.launcher import Fleet
+    from swarm.mission import load_scenario
+
+    sc = load_scenario("paper-15")
+    out = {}
+    for gossip in ("all", "local"):
+        fleet = Fleet(sc, "paper-15", tmp_path / gossip, duration_s=12.0, mcap=False,
+                      gossip=gossip)
+        out[gossip] = fleet.run()
+        assert all(c.popen.poll() is not None for c in fleet.children)
+        assert out[gossip]["fleet"]["crashes"] == 0
+    local, every = out["local"], out["all"]
+    assert local["gossip"] == "local" and every["gossip"] == "all"
+    assert local["uncertified_steps"] == 0
+    assert local["fleet"]["deliveries_per_agent_s"] < every["fleet"]["deliveries_per_agent_s"]
+    assert local["fleet"]["beacons_per_agent_s"] > 5.0  # 14 peers at about 1 Hz
+    agents = local["fleet"]["agents"].values()
+    assert all(a.get("rej_bad_tile", 0) == 0 for a in agents)
+    assert sum(int(a["tile_declares"]) for a in agents) > 15
