@@ -61,7 +61,7 @@ class GossipParams:
     tile_m: float = TILE_M
     factor: float = HEARD_FACTOR
     window_s: float = 0.25
-    linger_s: float = 1.0
+    linger_s: float = 2.0
     hysteresis_m: float | None = None
 
     def __post_init__(self) -> None:

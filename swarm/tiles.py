@@ -115,6 +115,13 @@ class TileSubscriptions:
     hysteresis_m: float
     linger_s: float
     settle_s: float
+    #: Kept also within this fraction of the radius beyond it (a radius that breathes by up
+    #: to that much with the cell keeps its tiles).
+    hysteresis_rel: float = 0.2
+    #: A widening that needs more new tiles than this declares ``ALL`` too, at once (one
+    #: declaration, heard at once) and leaves it as from a whole-grid radius: the tiles'
+    #: declarations take a while on a loaded machine (measured: up to 0.3 s each).
+    burst: int = 16
     declared: dict = field(default_factory=dict)
     declares: int = 0
     undeclares: int = 0
@@ -183,7 +190,8 @@ class TileSubscriptions:
             keep: set = {ALL}
         else:
             want = self.grid.tiles_near((px, py), radius + slack)
-            keep = self.grid.tiles_near((px, py), radius + self.hysteresis_m)
+            keep = self.grid.tiles_near(
+                (px, py), radius * (1.0 + self.hysteresis_rel) + self.hysteresis_m)
         if ALL in want or len(want) == self.grid.count:
             want, keep = {ALL}, {ALL}
             self._below_all_at = None
@@ -195,6 +203,10 @@ class TileSubscriptions:
                 want = {ALL}
         self._done = (px, py, radius + slack if math.isfinite(radius) else math.inf, now)
         add = sorted((k for k in want if k not in self.declared), key=str)
+        if len(add) > self.burst and ALL not in self.declared:
+            add.insert(0, ALL)
+            keep = keep | {ALL}
+            self._below_all_at = now
         for k in add:
             self.declared[k] = now
             self.declares += 1

@@ -88,7 +88,7 @@ def _jitter(subs: TileSubscriptions, steps: int = 400) -> tuple[int, int]:
 
 def test_a_robot_on_a_tile_border_does_not_churn_its_subscriptions():
     g = TileGrid(1.0, (0.0, 0.0, 20.0, 20.0))
-    subs = TileSubscriptions(g, hysteresis_m=0.5, linger_s=1.0, settle_s=0.12)
+    subs = TileSubscriptions(g, hysteresis_m=0.5, linger_s=1.0, settle_s=0.12, burst=10**6)
     subs.update(0.0, (5.0, 5.0), 3.0)
     first = subs.declares
     declares, undeclares = _jitter(subs)
@@ -96,14 +96,40 @@ def test_a_robot_on_a_tile_border_does_not_churn_its_subscriptions():
     assert undeclares == 0
     assert declares - first <= 8
     # Without hysteresis the same motion churns: the test can tell.
-    bare = TileSubscriptions(g, hysteresis_m=0.0, linger_s=0.0, settle_s=0.12)
+    bare = TileSubscriptions(g, hysteresis_m=0.0, linger_s=0.0, settle_s=0.12,
+                             hysteresis_rel=0.0, burst=10**6)
     declares0, undeclares0 = _jitter(bare)
     assert undeclares0 > 50 and declares0 > 50
 
 
+def test_a_wide_widening_takes_the_wildcard_at_once_and_leaves_it_when_the_tiles_are_heard():
+    g = TileGrid(1.0, (0.0, 0.0, 20.0, 20.0))
+    subs = TileSubscriptions(g, hysteresis_m=0.5, linger_s=1.0, settle_s=0.12, burst=16)
+    subs.update(0.0, (10.0, 10.0), 1.0)
+    assert ALL not in subs.declared
+    add, _ = subs.update(0.05, (10.0, 10.0), 4.0)  # the cell grew: 40-odd new tiles
+    assert add[0] == ALL and len(add) > 17
+    for sub in add:  # declarations under way
+        subs.pending(sub)
+    assert subs.heard_radius(0.3, (10.0, 10.0)) < 4.0
+    subs.confirm(ALL, 0.1)  # the wildcard first: everything heard once it settles
+    assert subs.heard_radius(0.3, (10.0, 10.0)) == math.inf
+    t = 0.3
+    while t < 1.2:
+        t += 0.05
+        subs.update(t, (10.0, 10.0), 4.0)
+    assert ALL in subs.declared  # the tiles are not confirmed yet: the wildcard stays
+    for sub in add[1:]:
+        subs.confirm(sub, 1.2)
+    for k in range(10):
+        subs.update(1.4 + k * 0.3, (10.0, 10.0), 4.0)
+    assert ALL not in subs.declared
+    assert subs.heard_radius(4.5, (10.0, 10.0)) >= 4.0
+
+
 def test_subscriptions_follow_a_moving_robot_and_release_what_it_left():
     g = TileGrid(1.0, (0.0, 0.0, 20.0, 20.0))
-    subs = TileSubscriptions(g, hysteresis_m=0.5, linger_s=1.0, settle_s=0.12)
+    subs = TileSubscriptions(g, hysteresis_m=0.5, linger_s=1.0, settle_s=0.12, burst=10**6)
     subs.update(0.0, (2.0, 2.0), math.inf)
     assert set(subs.declared) == {ALL}
     for k in range(1, 401):  # 0.05 m per 0.05 s: 1 m/s along x, 20 s
@@ -135,6 +161,7 @@ def _cross(factor: float, window_s: float, tile_m: float = 1.0,
     tg = _gossip(node, factor=factor, window_s=window_s, tile_m=tile_m)
     if settle_s is not None:  # declarations slower than the network the margin assumes
         tg.subs.settle_s = settle_s
+    tg.subs.burst = 10**6  # the tiles alone (the wildcard of a burst would hear robot 2 anyway)
     period, needed = 0.05, 3.0
     v = tg.v_point
     heard_at = -math.inf
@@ -145,7 +172,8 @@ def _cross(factor: float, window_s: float, tile_m: float = 1.0,
         t = k * period
         p1 = (SIDE - 0.3 - v * t, 10.0)
         p2 = (0.3 + v * t, 10.2)
-        if tg.grid.tile_of(p2) in tg.subs.settled(t):  # delivered: robot 2's tile is heard
+        settled = tg.subs.settled(t)
+        if tg.grid.tile_of(p2) in settled or ALL in settled:  # delivered: its tile is heard
             heard_at = t
         if k % 20 == 0:  # the 1 Hz beacon, heard by everyone
             b = wire.Beacon(wire.Header(2, 1, k, time.time()), p2, 0.1, 0.0)
