@@ -103,6 +103,9 @@ class TileGossip:
     rejections: RejectionLog
     params: GossipParams = field(default_factory=GossipParams)
     stats: GossipStats = field(default_factory=GossipStats)
+    #: A known radio range (m; the emulated ``[network] range_m``): no robot farther is heard,
+    #: whatever the tiles (None: unlimited).
+    range_m: float | None = None
 
     def __post_init__(self) -> None:
         keys.check_fleet(self.fleet)
@@ -225,9 +228,11 @@ class TileGossip:
     def unheard_bound(self, now: float, point, heard: set[int], alive: set[int]) -> float:
         """The distance (m) from ``point`` within which no live robot can be that was not
         heard: for each robot alive (token) or with a fresh beacon, not in ``heard``, the
-        larger of the settled tiles' radius and its beacon's distance less its possible motion;
-        inf when there is none."""
+        larger of the settled tiles' radius (at most the radio range) and its beacon's
+        distance less its possible motion; inf when there is none."""
         tiles = self.subs.heard_radius(now, point)
+        if self.range_m is not None:
+            tiles = min(tiles, float(self.range_m))
         px, py = float(point[0]), float(point[1])
         candidates = set(alive) | {j for j, hb in self.beacons.items()
                                    if now - hb.received <= BEACON_TIMEOUT_S}

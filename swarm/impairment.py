@@ -1,4 +1,5 @@
-"""Emulated network impairment: loss, latency, jitter, reordering, duplication and partitions.
+"""Emulated network impairment: loss, latency, jitter, reordering, duplication, partitions and
+a range-limited radio.
 
 The kernel's netem is not available on the machines this project runs on, so the fleet emulates
 the network itself, at the receiving end of every link: a process that receives a message asks
@@ -107,12 +108,20 @@ class NetworkSpec:
     overrides: Mapping[tuple[str, int, int], LinkSpec] = field(default_factory=dict)
     windows: tuple[Window, ...] = ()
     partitions: tuple[Partition, ...] = ()
+    #: Range-limited radio (m): a robot's gossip (states, beacons) reaches only the robots whose
+    #: point P is within this distance of the sender's (None: no limit).
+    range_m: float | None = None
+
+    def __post_init__(self) -> None:
+        r = self.range_m
+        if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+            raise ValueError(f"range_m: must be a finite distance > 0 m, got {r!r}")
 
     @property
     def is_clean(self) -> bool:
         """True when nothing is ever impaired (the delay queue can be bypassed)."""
         return (all(s.is_clean for s in self.links.values()) and not self.overrides
-                and not self.windows and not self.partitions)
+                and not self.windows and not self.partitions and self.range_m is None)
 
     def spec_at(self, t: float, link: str, src: int, dst: int) -> LinkSpec:
         """The spec in force for one message (the last window that covers it wins)."""
@@ -133,6 +142,21 @@ class Impairment:
         self.dropped = 0  # messages lost (loss or partition)
         self.duplicated = 0
         self.delayed = 0
+        self.out_of_range = 0  # gossip dropped by the range-limited radio (also in dropped)
+
+    def in_range(self, sender, receiver) -> bool:
+        """Whether gossip sent at point ``sender`` (x, y m) reaches a robot at ``receiver``
+        under the range-limited radio (always, without one, or with a point unknown: None).
+        An out-of-range message is counted."""
+        r = self.spec.range_m
+        if r is None or sender is None or receiver is None:
+            return True
+        if math.hypot(float(sender[0]) - float(receiver[0]),
+                      float(sender[1]) - float(receiver[1])) <= r:
+            return True
+        self.out_of_range += 1
+        self.dropped += 1
+        return False
 
     @property
     def is_clean(self) -> bool:

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 from . import keys, wire
@@ -146,13 +147,29 @@ def build_agent(cfg: AgentConfig):
 Delay = Callable[[str, bytes, float], list[float]]
 
 
-def network_delays(imp: Impairment, me: int) -> tuple[Delay, Delay]:
-    """The delays of the gossip and of the poses agent ``me`` receives under ``imp``."""
+def sender_point(payload: bytes) -> tuple[float, float] | None:
+    """The ``point`` (m) of a state or beacon payload, or None when it has none (the screen
+    rejects such a payload after)."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, max_array_len=wire.MAX_NEIGHBOURS)
+        x, y = data["point"]
+        return float(x), float(y)
+    except Exception:  # garbage of any kind: no point, left to the screen
+        return None
+
+
+def network_delays(imp: Impairment, me: int,
+                   where: Callable[[], tuple[float, float] | None] = lambda: None
+                   ) -> tuple[Delay, Delay]:
+    """The delays of the gossip and of the poses agent ``me`` receives under ``imp``; with a
+    range-limited radio, ``where()`` is this robot's point P (m; None: not known yet)."""
 
     def gossip_delay(key: str, payload: bytes, now: float) -> list[float]:
         parsed = keys.parse(key)
         if parsed is None or parsed[1] == me:
             return [0.0]
+        if imp.spec.range_m is not None and not imp.in_range(sender_point(payload), where()):
+            return []
         return imp.deliveries("gossip", parsed[1], me, now)
 
     def pose_delay(key: str, payload: bytes, now: float) -> list[float]:
@@ -240,14 +257,17 @@ class AgentProcess:
         if cfg.emulate_network and not self.scenario.network.is_clean:
             imp = Impairment(self.scenario.network, self.scenario.seed, cfg.robot)
         self.impairment = imp
-        gossip_delay, pose_delay = (None, None) if imp is None else network_delays(imp, cfg.robot)
+        gossip_delay, pose_delay = (None, None) if imp is None else network_delays(
+            imp, cfg.robot, lambda: None if self._told is None else self._told[:2])
+        self._told: tuple[float, float, float, float] | None = None  # P x, y, r_i, w_i told
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
         self.tiles: TileGossip | None = None
         self.peer_beacons = 0  # beacons received from other robots
         screen = self.node.screen_state
         if cfg.gossip == "local":
             tiles = self.tiles = TileGossip(cfg.fleet, self.agent, bounds, self.node.rejections,
-                                            GossipParams(tile_m=cfg.tile_m))
+                                            GossipParams(tile_m=cfg.tile_m),
+                                            range_m=None if imp is None else imp.spec.range_m)
             self.node.state_key = tiles.state_key
 
             def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
@@ -276,7 +296,6 @@ class AgentProcess:
         self._declarer: Declarer | None = None  # local gossip's subscriptions
         self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
-        self._told: tuple[float, float, float, float] | None = None  # P x, y, r_i, w_i last told
 
     def _apply_liveliness(self) -> None:
         known = set(self.node.peers.ids())
@@ -314,6 +333,8 @@ class AgentProcess:
         }
         if self.impairment is not None:
             extra["impaired_duplicated"] = self.impairment.duplicated
+            if self.impairment.spec.range_m is not None:
+                extra["out_of_range"] = self.impairment.out_of_range
         extra["gossip_received"] = self.peer_states
         if self.tiles is not None:
             extra["beacons_received"] = self.peer_beacons
@@ -346,6 +367,9 @@ class AgentProcess:
         try:
             tick = self.node.tick(now, self.gossip.take(), self.poses.take())
             publish = tick.publish
+            if self.tiles is None and self.impairment is not None \
+                    and self.impairment.spec.range_m is not None:
+                self._note_told(publish)  # the range-limited radio needs where this robot is
             if self.tiles is not None:
                 t0 = time.thread_time()  # CPU time: not the waits for the GIL
                 publish = self._local_gossip(bus, now, before, tick.stepped, publish)
@@ -366,6 +390,14 @@ class AgentProcess:
             else:
                 self._put(bus, *status)
 
+    def _note_told(self, publish: list[tuple[str, bytes]]) -> None:
+        """Keep P, r_i and w_i of the state among ``publish`` (what this robot told)."""
+        state_prefix = keys.topic(self.cfg.fleet, self.cfg.robot, "state")
+        for key, data in publish:
+            if key.startswith(state_prefix):
+                s = wire.decode(data, "state")
+                self._told = (s.point[0], s.point[1], s.radius, s.weight)
+
     def _local_gossip(self, bus: Bus, now: float, before, stepped: bool,
                       publish: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
         """Local gossip after a tick: beacons in, the step's certificate (an uncertified step's
@@ -373,11 +405,7 @@ class AgentProcess:
         tiles = self.tiles
         assert tiles is not None
         tiles.ingest_beacons(self.beacons.take())
-        state_prefix = keys.topic(self.cfg.fleet, self.cfg.robot, "state")
-        for key, data in publish:
-            if key.startswith(state_prefix):
-                s = wire.decode(data, "state")
-                self._told = (s.point[0], s.point[1], s.radius, s.weight)
+        self._note_told(publish)
         res = self.node.last_result
         if stepped and res is not None and self._told is not None:
             cert = tiles.certify_step(before, res, self.node.last_neighbours, self._told[2], now,

@@ -361,3 +361,32 @@ def test_a_short_fleet_with_local_gossip_is_certified_and_hears_less(tmp_path):
     agents = local["fleet"]["agents"].values()
     assert all(a.get("rej_bad_tile", 0) == 0 for a in agents)
     assert sum(int(a["tile_declares"]) for a in agents) > 15
+
+
+# -- the range-limited radio ---------------------------------------------------------------------
+
+def test_a_range_limited_radio_drops_gossip_from_beyond_its_range_and_caps_the_certificate():
+    from swarm.impairment import Impairment, NetworkSpec
+    from swarm.mission.faults import parse_network
+    from swarm.runtime import network_delays
+    from swarm.validation import ScenarioError
+
+    assert parse_network({"range_m": 3.0}).range_m == 3.0
+    with pytest.raises(ScenarioError, match="network.range_m"):
+        parse_network({"range_m": -1.0})
+    imp = Impairment(NetworkSpec(range_m=3.0), seed=1, receiver=1)
+    assert not imp.spec.is_clean
+    gossip, _ = network_delays(imp, 1, lambda: (0.0, 0.0))
+    near, far = _state(2, (2.0, 2.0)), _state(2, (3.0, 1.0))
+    assert gossip(keys.state_key(FLEET, 2, (2, 2)), wire.encode(near), 0.0) == [0.0]
+    assert gossip(keys.state_key(FLEET, 2, (3, 1)), wire.encode(far), 0.0) == []
+    beacon = wire.Beacon(wire.Header(2, 7, 0, time.time()), (0.0, 3.5), 0.1, 0.0)
+    assert gossip(keys.topic(FLEET, 2, "beacon"), wire.encode(beacon), 0.0) == []
+    assert gossip(keys.state_key(FLEET, 2, (0, 0)), b"garbage", 0.0) == [0.0]  # the screen's
+    assert imp.out_of_range == 2 and imp.dropped == 2
+    # With the range known, a robot not heard may be just beyond it whatever the tiles.
+    node = _node(1)
+    tg = TileGossip(FLEET, node.agent, node.bounds, node.rejections, GossipParams(), range_m=3.0)
+    tg.subscriptions(-10.0, (10.0, 10.0))  # ALL, settled
+    assert tg.unheard_bound(0.0, (10.0, 10.0), set(), {2}) == 3.0
+    assert tg.unheard_bound(0.0, (10.0, 10.0), {2}, {2}) == math.inf

@@ -137,7 +137,8 @@ def parse_network(network: Mapping[str, Any] | None) -> NetworkSpec:
     if network is None:
         return NetworkSpec()
     t = table(network, "network")
-    common = {k: v for k, v in t.items() if k not in LINKS}
+    common = {k: v for k, v in t.items() if k not in LINKS and k != "range_m"}
+    range_m = get(t, "range_m", number, None, parent="network", gt=0.0)
     base = link_spec(common, "network")
     links = {}
     for name in LINKS:
@@ -146,7 +147,7 @@ def parse_network(network: Mapping[str, Any] | None) -> NetworkSpec:
             links[name] = link_spec({**common, **sub}, join("network", name))
         else:
             links[name] = base
-    return NetworkSpec(links=links)
+    return NetworkSpec(links=links, range_m=range_m)
 
 
 @errors_as(ScenarioError)
@@ -210,5 +211,6 @@ def parse_faults(items: Any, robot_ids: Sequence[int], network: NetworkSpec
             windows.append(Window(at, dur, spec, links, robots))
     net = NetworkSpec(links=network.links, overrides=network.overrides,
                       windows=tuple(network.windows) + tuple(windows),
-                      partitions=tuple(network.partitions) + tuple(parts))
+                      partitions=tuple(network.partitions) + tuple(parts),
+                      range_m=network.range_m)
     return tuple(sorted(procs, key=lambda p: p.at_s)), net
