@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from procs import wait_for
 
 from swarm import keys, wire
 from swarm.agent import Agent, AgentParams, Neighbour
@@ -279,15 +280,6 @@ def test_the_certificate_of_a_step_counts_an_unheard_neighbour():
 
 # -- Zenoh ---------------------------------------------------------------------------------------
 
-def _wait(pred, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
-
-
 def test_zenoh_routes_by_tile_and_a_dead_publisher_is_seen_gone():
     (port,) = free_ports(1)
     listen = ZenohSettings(listen=tuple(endpoints([port])))
@@ -298,7 +290,7 @@ def test_zenoh_routes_by_tile_and_a_dead_publisher_is_seen_gone():
         sub = sub_bus.subscribe(keys.tile_states(FLEET, (1, 1)), inbox)
         sub_bus.watch(keys.every_alive(FLEET, "agent"), live)
         pub_bus.token(keys.alive(FLEET, 2, "agent"))
-        assert _wait(lambda: live.is_alive(keys.alive(FLEET, 2, "agent")))
+        assert wait_for(lambda: live.is_alive(keys.alive(FLEET, 2, "agent")), 5.0)
         got: set[str] = set()
 
         def publish_until_heard() -> bool:
@@ -307,7 +299,7 @@ def test_zenoh_routes_by_tile_and_a_dead_publisher_is_seen_gone():
             got.update(k for k, _, _ in inbox.take())
             return keys.state_key(FLEET, 2, (1, 1)) in got
 
-        assert _wait(publish_until_heard)
+        assert wait_for(publish_until_heard, 5.0)
         assert got == {keys.state_key(FLEET, 2, (1, 1))}  # the far tile is not routed here
         sub_bus.unsubscribe(sub)
         time.sleep(0.2)
@@ -318,7 +310,7 @@ def test_zenoh_routes_by_tile_and_a_dead_publisher_is_seen_gone():
         time.sleep(0.2)
         assert inbox.take() == []
         pub_bus.close()  # the robot dies: its token goes
-        assert _wait(lambda: live.gone_since(keys.alive(FLEET, 2, "agent")) is not None)
+        assert wait_for(lambda: live.gone_since(keys.alive(FLEET, 2, "agent")) is not None, 5.0)
     finally:
         pub_bus.close()
         sub_bus.close()
