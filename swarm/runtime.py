@@ -37,6 +37,7 @@ from .impairment import Impairment
 from .node import AgentNode
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
+from .tiles import ALL
 from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness
 
 log = logging.getLogger(__name__)
@@ -195,6 +196,10 @@ class Declarer:
         self.errors = 0
         self._thread = threading.Thread(target=self._run, name="tile-declarer", daemon=True)
         self._thread.start()
+
+    def adopt(self, sub, handle) -> None:
+        """A subscriber ``sub`` declared by the caller, to be undeclared here later."""
+        self._handles[sub] = handle
 
     def request(self, sub, key: str | None) -> None:
         """Declare ``sub`` on ``key``, or (``key`` None) undeclare it."""
@@ -428,7 +433,7 @@ class AgentProcess:
         tiles = self.tiles
         assert tiles is not None
         if self._declarer is None:
-            self._declarer = Declarer(bus, self.gossip, self.clock.now)
+            self._declarer = Declarer(bus, self.gossip, lambda: self.clock.now())
         for sub, at in self._declarer.done():
             tiles.subs.confirm(sub, at)
         add, remove = tiles.subscriptions(now, point)
@@ -449,6 +454,10 @@ class AgentProcess:
             self._beacon_headers = wire.Sequencer(me, time.time_ns(), time.time)
             bus.subscribe(keys.every(fleet, "beacon"), self.beacons)
             bus.prepare(keys.topic(fleet, me, "beacon"))  # not in the control loop
+            # The whole fleet until a step says which tiles are enough: declared here, before
+            # the token says the agent is up (a launcher then waits a margin before time 0).
+            self._declarer = Declarer(bus, self.gossip, lambda: self.clock.now())
+            self._declarer.adopt(ALL, bus.subscribe(keys.every(fleet, "state"), self.gossip))
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
@@ -458,9 +467,10 @@ class AgentProcess:
                 return 0
             self.clock = ScenarioClock.started(start, self.cfg.time_scale)
             self.node.rebase(self.clock.wall_of)
-        if self.tiles is not None:  # the whole fleet until a step says which tiles are enough
+        if self.tiles is not None:
             self.beacons.take()  # stamped on the clock before the start's: heard again in 1 s
-            self._move_subscriptions(bus, self.clock.now(), (0.0, 0.0))
+            # The wildcard was declared before this clock began (and before the token).
+            self.tiles.subs.adopt(ALL, -math.inf)
         status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
         wall_period = self.period / self.cfg.time_scale
         log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)

@@ -136,6 +136,14 @@ class TileSubscriptions:
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {v!r}")
 
+    def adopt(self, sub, at: float) -> None:
+        """Subscription ``sub`` was declared at ``at`` (s) by the caller itself (the wildcard
+        of the start, declared before the clock of ``now`` began: ``at`` may be -inf)."""
+        if sub not in self.declared:
+            self.declares += 1
+        self.declared[sub] = float(at)
+        self._kept_at[sub] = float(at)
+
     def pending(self, sub) -> None:
         """Subscription ``sub`` (just returned by ``update``) is being declared: not heard
         until ``confirm``."""
