@@ -7,8 +7,8 @@ declares what this module asks for). docs/fleet.md ("Local gossip") describes th
   (``wire.Beacon``: P, r_i, w_i) about once a second (``beacon_message``) on a key every agent
   subscribes to;
 - it subscribes to the tiles meeting the disk of radius ``needed * factor + margin`` around P
-  (``TileSubscriptions``, with hysteresis), where ``needed`` is the radius the last step's
-  certificate needed (``swarm.locality.certify``) and the margin is how far two robots close
+  (``TileSubscriptions``, with hysteresis), where ``needed`` is the largest radius the steps'
+  certificates needed over the last second (``swarm.locality.certify``) and the margin is how far two robots close
   within the staleness window, ``2 v_P window_s``; the whole fleet (``tiles.ALL``) at the start
   and whenever nothing bounds the cell;
 - after every step (``certify_step``) it checks that every live robot it did not hear is
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from . import keys, wire
@@ -45,6 +46,8 @@ log = logging.getLogger(__name__)
 HEARD_FACTOR = 1.25
 #: Default tile side (m).
 TILE_M = 1.0
+#: Seconds over which the largest radius a certificate needed sets the subscription.
+NEEDED_MEMORY_S = 1.0
 #: Seconds between two beacons of one agent.
 BEACON_PERIOD_S = 1.0
 #: A beacon older than this (s) is forgotten (its robot is then bounded by the tiles alone).
@@ -126,6 +129,7 @@ class TileGossip:
         self.beacons: dict[int, HeardBeacon] = {}
         self._seq = wire.SequenceFilter(stale_s=BEACON_TIMEOUT_S)
         self.radius = math.inf  # the subscribed radius (m): the whole fleet until a step
+        self._needed: deque[tuple[float, float]] = deque()  # (time, radius needed) of steps
 
     # -- keys -------------------------------------------------------------------------------
 
@@ -271,7 +275,13 @@ class TileGossip:
                          self.subs.heard_radius(now, result.point), self.radius)
         if math.isfinite(cert.needed):
             self.stats.needed_max = max(self.stats.needed_max, cert.needed)
-        self.radius = cert.needed * self.params.factor + self.margin
+        # The largest radius needed over the last second, not the last step's alone: a cell
+        # that breathes (a neighbour coming and going) keeps its tiles.
+        self._needed.append((now, cert.needed))
+        while self._needed and now - self._needed[0][0] > NEEDED_MEMORY_S:
+            self._needed.popleft()
+        needed = max(n for _, n in self._needed)
+        self.radius = needed * self.params.factor + self.margin
         return cert
 
     def subscriptions(self, now: float, point) -> tuple[list, list]:

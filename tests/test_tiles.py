@@ -332,16 +332,18 @@ def test_the_agent_config_takes_gossip_and_tile_m():
 
 
 def test_a_short_fleet_with_local_gossip_is_certified_and_hears_less(tmp_path):
-    """paper-15 as 15 agent processes for 12 s, local against all-to-all gossip: no step
-    uncertified, fewer deliveries per agent-second, every process ended."""
+    """paper-15 as 15 agent processes for 10 s of scenario time, local against all-to-all
+    gossip: no step uncertified, fewer deliveries per agent-second, every process ended. At a
+    quarter of real time: on this shared 2-core machine the world is starved at full speed,
+    neighbours go stale and cells jump (what the certificate then holds, correctly)."""
     from simworld.fleet.launcher import Fleet
     from swarm.mission import load_scenario
 
     sc = load_scenario("paper-15")
     out = {}
     for gossip in ("all", "local"):
-        fleet = Fleet(sc, "paper-15", tmp_path / gossip, duration_s=12.0, mcap=False,
-                      gossip=gossip)
+        fleet = Fleet(sc, "paper-15", tmp_path / gossip, duration_s=10.0, time_scale=0.25,
+                      mcap=False, gossip=gossip)
         out[gossip] = fleet.run()
         assert all(c.popen.poll() is not None for c in fleet.children)
         assert out[gossip]["fleet"]["crashes"] == 0
