@@ -135,11 +135,10 @@ class TileGossip:
 
     def state_key(self, point) -> str:
         """Key of this agent's state at point P: the tile of P (the plain key off the grid)."""
-        tile = self.grid.tile_of(point)
         try:
-            return keys.state_key(self.fleet, self.id, tile)
-        except ValueError:  # a point this far out: nobody's tiles; the plain key still routes
-            return keys.topic(self.fleet, self.id, "state")
+            return keys.state_key(self.fleet, self.id, self.grid.tile_of(point))
+        except (ValueError, OverflowError):  # a point this far out (or not finite): nobody's
+            return keys.topic(self.fleet, self.id, "state")  # tiles; the plain key routes
 
     def subscription_key(self, sub) -> str:
         """The key expression of a subscription (a tile or ``ALL``)."""
