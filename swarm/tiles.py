@@ -224,9 +224,12 @@ class TileSubscriptions:
         settled = self.settled(now)
         remove = []
         for k in list(self.declared):
-            if k in keep or now - self._kept_at.get(k, now) < self.linger_s:
+            if k in keep:
                 continue
-            if k == ALL and not all(t in settled for t in want):
+            if k == ALL:  # its linger was the stay below (``_below_all_at``): only the tiles
+                if not all(t in settled for t in want):  # must be heard first
+                    continue
+            elif now - self._kept_at.get(k, now) < self.linger_s:
                 continue
             remove.append(k)
         for k in remove:
