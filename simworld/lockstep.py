@@ -30,6 +30,7 @@ from swarm.agent import Agent, AgentState, NeighbourArrays, StepResult
 from swarm.compile_progress import compile_seconds
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
+from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
 from swarm.locality import certify, fleet_bounds
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
@@ -207,8 +208,6 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     return rec
 
 
-#: The heard radius over the radius the last certificate needed (``LocalGossip``).
-HEARD_FACTOR = 1.25
 
 
 class LocalGossip:

@@ -41,8 +41,8 @@ from .tiles import ALL, TileGrid, TileSubscriptions
 
 log = logging.getLogger(__name__)
 
-#: The subscribed radius over the radius the last certificate needed (as the lockstep world's
-#: ``simworld.lockstep.HEARD_FACTOR``).
+#: The subscribed (heard) radius over the radius the certificates needed; the lockstep world's
+#: ``LocalGossip`` uses it too.
 HEARD_FACTOR = 1.25
 #: Default tile side (m).
 TILE_M = 1.0
