@@ -69,6 +69,8 @@ class ScenarioClock:
         return self.mono0 + t / self.scale - (self.wall0 - self.start_wall)
 
 
+#: Seconds within which the same sample on the same key is a second subscription's copy.
+OVERLAP_S = 0.05
 #: Golden-ratio fraction: ``frac(id * GOLDEN)`` spreads any set of robot ids over a period.
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
@@ -288,8 +290,24 @@ class AgentProcess:
             self.beacons = Inbox(now, gossip_delay, beacon_screen)
         own = keys.topic(cfg.fleet, cfg.robot, "state")
         self.peer_states = 0  # states received from other robots (deliveries; echoes not)
+        self.overlap_copies = 0  # the same sample again, through a second subscription
+        last: dict[str, tuple[bytes, float]] = {}
+        overlapping = cfg.gossip == "local"
 
         def counted(key: str, payload: bytes, inner=screen) -> object:
+            # Local gossip's wildcard and tiles overlap while one replaces the other: zenoh
+            # then hands each sample to both subscribers, one right after the other. The
+            # second copy (the same bytes on the same key within OVERLAP_S) is neither screened
+            # nor counted as a delivery; a replay, later, still is (``replay``).
+            if overlapping:
+                t = time.monotonic()
+                seen = last.get(key)
+                if seen is not None and seen[0] == payload and t - seen[1] <= OVERLAP_S:
+                    self.overlap_copies += 1
+                    return None
+                if len(last) >= 4096:
+                    last.clear()
+                last[key] = (payload, t)
             if not key.startswith(own):
                 self.peer_states += 1
             return inner(key, payload)
@@ -341,6 +359,8 @@ class AgentProcess:
             if self.impairment.spec.range_m is not None:
                 extra["out_of_range"] = self.impairment.out_of_range
         extra["gossip_received"] = self.peer_states
+        if self.overlap_copies:
+            extra["overlap_copies"] = self.overlap_copies
         if self.tiles is not None:
             extra["beacons_received"] = self.peer_beacons
             extra.update(self.tiles.status_values())
