@@ -26,15 +26,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
-from . import keys
+from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
+from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
 from .node import AgentNode
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
+from .tiles import ALL
 from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness
 
 log = logging.getLogger(__name__)
@@ -66,6 +69,8 @@ class ScenarioClock:
         return self.mono0 + t / self.scale - (self.wall0 - self.start_wall)
 
 
+#: Seconds within which the same sample on the same key is a second subscription's copy.
+OVERLAP_S = 0.05
 #: Golden-ratio fraction: ``frac(id * GOLDEN)`` spreads any set of robot ids over a period.
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
@@ -145,19 +150,93 @@ def build_agent(cfg: AgentConfig):
 Delay = Callable[[str, bytes, float], list[float]]
 
 
-def network_delays(imp: Impairment, me: int) -> tuple[Delay, Delay]:
-    """The delays of the gossip and of the poses agent ``me`` receives under ``imp``."""
+def sender_point(payload: bytes) -> tuple[float, float] | None:
+    """The ``point`` (m) of a state or beacon payload, or None when it has none (the screen
+    rejects such a payload after)."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, max_array_len=wire.MAX_NEIGHBOURS)
+        x, y = data["point"]
+        return float(x), float(y)
+    except Exception:  # garbage of any kind: no point, left to the screen
+        return None
+
+
+def network_delays(imp: Impairment, me: int,
+                   where: Callable[[], tuple[float, float] | None] = lambda: None
+                   ) -> tuple[Delay, Delay]:
+    """The delays of the gossip and of the poses agent ``me`` receives under ``imp``; with a
+    range-limited radio, ``where()`` is this robot's point P (m; None: not known yet)."""
 
     def gossip_delay(key: str, payload: bytes, now: float) -> list[float]:
         parsed = keys.parse(key)
         if parsed is None or parsed[1] == me:
             return [0.0]
+        if imp.spec.range_m is not None and not imp.in_range(sender_point(payload), where()):
+            return []
         return imp.deliveries("gossip", parsed[1], me, now)
 
     def pose_delay(key: str, payload: bytes, now: float) -> list[float]:
         return imp.deliveries("pose", me, me, now)
 
     return gossip_delay, pose_delay
+
+
+class Declarer:
+    """Declares and undeclares subscribers on a thread of its own, for local gossip's tiles:
+    under load a declaration can take long (zenoh routes it to every peer), and the control
+    loop must never wait for one. ``done()`` gives (subscription, agent-clock time) of the
+    declarations finished since the last call; ``slowest_s`` is the longest one (s)."""
+
+    def __init__(self, bus: Bus, inbox: Inbox, clock: Callable[[], float]) -> None:
+        import queue
+
+        self._bus, self._inbox, self._clock = bus, inbox, clock
+        self._todo: queue.SimpleQueue = queue.SimpleQueue()
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._handles: dict = {}
+        self.slowest_s = 0.0
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name="tile-declarer", daemon=True)
+        self._thread.start()
+
+    def adopt(self, sub, handle) -> None:
+        """A subscriber ``sub`` declared by the caller, to be undeclared here later."""
+        self._handles[sub] = handle
+
+    def request(self, sub, key: str | None) -> None:
+        """Declare ``sub`` on ``key``, or (``key`` None) undeclare it."""
+        self._todo.put((sub, key))
+
+    def done(self) -> list:
+        out = []
+        while not self._done.empty():
+            out.append(self._done.get())
+        return out
+
+    def _run(self) -> None:
+        while True:
+            item = self._todo.get()
+            if item is None:
+                return
+            sub, key = item
+            t0 = time.monotonic()
+            try:
+                if key is not None:
+                    self._handles[sub] = self._bus.subscribe(key, self._inbox)
+                    self._done.put((sub, self._clock()))
+                else:
+                    handle = self._handles.pop(sub, None)
+                    if handle is not None:
+                        self._bus.unsubscribe(handle)
+            except Exception as exc:  # the session closing, or a zenoh error: counted
+                self.errors += 1
+                log.warning("tile subscription %s: %s: %s", sub, type(exc).__name__, exc)
+            self.slowest_s = max(self.slowest_s, time.monotonic() - t0)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the thread (what it declared is closed with the bus)."""
+        self._todo.put(None)
+        self._thread.join(timeout_s)
 
 
 class AgentProcess:
@@ -185,20 +264,83 @@ class AgentProcess:
         if cfg.emulate_network and not self.scenario.network.is_clean:
             imp = Impairment(self.scenario.network, self.scenario.seed, cfg.robot)
         self.impairment = imp
-        gossip_delay, pose_delay = (None, None) if imp is None else network_delays(imp, cfg.robot)
+        gossip_delay, pose_delay = (None, None) if imp is None else network_delays(
+            imp, cfg.robot, lambda: None if self._told is None else self._told[:2])
+        self._told: tuple[float, float, float, float] | None = None  # P x, y, r_i, w_i told
         now = lambda: self.clock.now()  # noqa: E731 (the clock is replaced at the start)
-        self.gossip = Inbox(now, gossip_delay, self.node.screen_state)
+        self.tiles: TileGossip | None = None
+        self.peer_beacons = 0  # beacons received from other robots
+        screen = self.node.screen_state
+        if cfg.gossip == "local":
+            tiles = self.tiles = TileGossip(cfg.fleet, self.agent, bounds, self.node.rejections,
+                                            GossipParams(tile_m=cfg.tile_m),
+                                            range_m=None if imp is None else imp.spec.range_m)
+            self.node.state_key = tiles.state_key
+
+            def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
+                return check.check_tile(key, inner(key, payload))
+
+            mine = keys.topic(cfg.fleet, cfg.robot, "beacon")
+
+            def beacon_screen(key: str, payload: bytes) -> object:
+                if key != mine:
+                    self.peer_beacons += 1
+                return tiles.screen_beacon(key, payload, time.time())
+
+            self.beacons = Inbox(now, gossip_delay, beacon_screen)
+        own = keys.topic(cfg.fleet, cfg.robot, "state")
+        self.peer_states = 0  # states received from other robots (deliveries; echoes not)
+        self.overlap_copies = 0  # the same sample again, through a second subscription
+        last: dict[str, tuple[bytes, float]] = {}
+        overlapping = cfg.gossip == "local"
+
+        def counted(key: str, payload: bytes, inner=screen) -> object:
+            # Local gossip's wildcard and tiles overlap while one replaces the other: zenoh
+            # then hands each sample to both subscribers, one right after the other. The
+            # second copy (the same bytes on the same key within OVERLAP_S) is neither screened
+            # nor counted as a delivery; a replay, later, still is (``replay``).
+            if overlapping:
+                t = time.monotonic()
+                seen = last.get(key)
+                if seen is not None and seen[0] == payload and t - seen[1] <= OVERLAP_S:
+                    self.overlap_copies += 1
+                    return None
+                if len(last) >= 4096:
+                    last.clear()
+                last[key] = (payload, t)
+            if not key.startswith(own):
+                self.peer_states += 1
+            return inner(key, payload)
+
+        self.gossip = Inbox(now, gossip_delay, counted)
         self.poses = Inbox(now, pose_delay, self.node.screen_pose)
         self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
+        self._declarer: Declarer | None = None  # local gossip's subscriptions
+        self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
+        self._beacon_due = -math.inf  # agent clock (s) of the next beacon
 
     def _apply_liveliness(self) -> None:
-        for j in self.node.peers.ids():
+        known = set(self.node.peers.ids())
+        if self.tiles is not None:
+            known |= set(self.tiles.beacons)
+        for j in sorted(known):
             key = keys.alive(self.cfg.fleet, j, "agent")
             gone = self.liveliness.gone_since(key)
             if gone is not None and self._gone_seen.get(key) != gone:
                 self._gone_seen[key] = gone
                 self.node.peer_gone(j, gone)
+                if self.tiles is not None:
+                    self.tiles.robot_gone(j)
+
+    def _alive_ids(self) -> set[int]:
+        """Robots whose agent liveliness token is up."""
+        out = set()
+        for key in self.liveliness.alive():
+            parsed = keys.parse(key)
+            if parsed is not None and parsed[0] == self.cfg.fleet:
+                out.add(parsed[1])
+        return out
 
     def _status_extra(self) -> dict[str, float | int]:
         p = np.asarray(self.periods[-1000:]) if self.periods else np.zeros(1)
@@ -214,12 +356,30 @@ class AgentProcess:
         }
         if self.impairment is not None:
             extra["impaired_duplicated"] = self.impairment.duplicated
+            if self.impairment.spec.range_m is not None:
+                extra["out_of_range"] = self.impairment.out_of_range
+        extra["gossip_received"] = self.peer_states
+        if self.overlap_copies:
+            extra["overlap_copies"] = self.overlap_copies
+        if self.tiles is not None:
+            extra["beacons_received"] = self.peer_beacons
+            extra.update(self.tiles.status_values())
+            total, count = self._gossip_s
+            extra["gossip_cpu_ms_mean"] = 1e3 * total / max(1, count)
+            if self._declarer is not None:
+                extra["declare_ms_max"] = 1e3 * self._declarer.slowest_s
+                if self._declarer.errors:
+                    extra["declare_errors"] = self._declarer.errors
         return extra
 
     def _put(self, bus: Bus, key: str, data: bytes) -> None:
-        """Publish, counting (never raising) a failed put."""
+        """Publish, counting (never raising) a failed put. A tiled state changes key with its
+        tile: put without declaring a publisher (no declaration in the control loop)."""
         try:
-            bus.put(key, data)
+            if self.tiles is not None and keys.state_tile(key) is not None:
+                bus.put(key, data, declare=False)
+            else:
+                bus.put(key, data)
         except Exception as exc:  # zenoh errors: the loop goes on, the next period tries again
             self.publish_errors += 1
             self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")
@@ -228,8 +388,18 @@ class AgentProcess:
         """One period's work after the inboxes were read: tick, publish, maybe the status.
         An exception of the tick or of the status is counted and logged, never raised; a
         failed tick publishes a stop command instead of its messages."""
+        before = self.node.state
         try:
-            publish = self.node.tick(now, self.gossip.take(), self.poses.take()).publish
+            tick = self.node.tick(now, self.gossip.take(), self.poses.take())
+            publish = tick.publish
+            if self.tiles is None and self.impairment is not None \
+                    and self.impairment.spec.range_m is not None:
+                self._note_told(publish)  # the range-limited radio needs where this robot is
+            if self.tiles is not None:
+                t0 = time.thread_time()  # CPU time: not the waits for the GIL
+                publish = self._local_gossip(bus, now, before, tick.stepped, publish)
+                spent = time.thread_time() - t0
+                self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1
             self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
@@ -245,12 +415,69 @@ class AgentProcess:
             else:
                 self._put(bus, *status)
 
+    def _note_told(self, publish: list[tuple[str, bytes]]) -> None:
+        """Keep P, r_i and w_i of the state among ``publish`` (what this robot told)."""
+        state_prefix = keys.topic(self.cfg.fleet, self.cfg.robot, "state")
+        for key, data in publish:
+            if key.startswith(state_prefix):
+                s = wire.decode(data, "state")
+                self._told = (s.point[0], s.point[1], s.radius, s.weight)
+
+    def _local_gossip(self, bus: Bus, now: float, before, stepped: bool,
+                      publish: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+        """Local gossip after a tick: beacons in, the step's certificate (an uncertified step's
+        command becomes a stop), the subscriptions moved with P, the beacon out when due."""
+        tiles = self.tiles
+        assert tiles is not None
+        tiles.ingest_beacons(self.beacons.take())
+        self._note_told(publish)
+        res = self.node.last_result
+        if stepped and res is not None and self._told is not None:
+            cert = tiles.certify_step(before, res, self.node.last_neighbours, self._told[2], now,
+                                      self._alive_ids())
+            if not cert.certified:  # hold the robot this step; the subscription widens now
+                cmd_key = keys.topic(self.cfg.fleet, self.cfg.robot, "cmd")
+                publish = [m for m in publish if m[0] != cmd_key] + [self.node.stop_message()]
+        if self._told is not None:
+            self._move_subscriptions(bus, now, self._told[:2])
+            if now >= self._beacon_due:
+                self._beacon_due = now + BEACON_PERIOD_S
+                x, y, r, w = self._told
+                publish = publish + [tiles.beacon_message(self._beacon_headers.next(), (x, y),
+                                                          r, w)]
+        return publish
+
+    def _move_subscriptions(self, bus: Bus, now: float, point) -> None:
+        """Ask for the tiles local gossip wants at P (``Declarer``); a tile counts as heard
+        from its confirmed declaration on."""
+        tiles = self.tiles
+        assert tiles is not None
+        if self._declarer is None:
+            self._declarer = Declarer(bus, self.gossip, lambda: self.clock.now())
+        for sub, at in self._declarer.done():
+            tiles.subs.confirm(sub, at)
+        add, remove = tiles.subscriptions(now, point)
+        for sub in add:
+            tiles.subs.pending(sub)
+            self._declarer.request(sub, tiles.subscription_key(sub))
+        for sub in remove:
+            self._declarer.request(sub, None)
+
     def run(self, bus: Bus) -> int:
         """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
         fleet, me = self.cfg.fleet, self.cfg.robot
         put = bus.put
 
-        bus.subscribe(keys.every(fleet, "state"), self.gossip)
+        if self.tiles is None:
+            bus.subscribe(keys.every(fleet, "state"), self.gossip)
+        else:
+            self._beacon_headers = wire.Sequencer(me, time.time_ns(), time.time)
+            bus.subscribe(keys.every(fleet, "beacon"), self.beacons)
+            bus.prepare(keys.topic(fleet, me, "beacon"))  # not in the control loop
+            # The whole fleet until a step says which tiles are enough: declared here, before
+            # the token says the agent is up (a launcher then waits a margin before time 0).
+            self._declarer = Declarer(bus, self.gossip, lambda: self.clock.now())
+            self._declarer.adopt(ALL, bus.subscribe(keys.every(fleet, "state"), self.gossip))
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
@@ -260,6 +487,10 @@ class AgentProcess:
                 return 0
             self.clock = ScenarioClock.started(start, self.cfg.time_scale)
             self.node.rebase(self.clock.wall_of)
+        if self.tiles is not None:
+            self.beacons.take()  # stamped on the clock before the start's: heard again in 1 s
+            # The wildcard was declared before this clock began (and before the token).
+            self.tiles.subs.adopt(ALL, -math.inf)
         status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
         wall_period = self.period / self.cfg.time_scale
         log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)
@@ -292,6 +523,8 @@ class AgentProcess:
                     next_tick += wall_period * (int(late / wall_period) + 1)
                 self.stop.wait(max(0.0, next_tick - time.monotonic()))
         finally:
+            if self._declarer is not None:
+                self._declarer.close()
             try:
                 for _ in range(3):
                     put(*self.node.stop_message())
