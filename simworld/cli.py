@@ -111,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--out", type=Path, default=None,
                      help="write summary, time series, figures and MCAP here when stopped")
     srv.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    srv.add_argument("--drive", default="sim", choices=("sim", "kobuki"),
+                     help="sim: the world is every robot's drive layer (default); kobuki: "
+                     "every robot's swarm-bridge kobuki drives an emulated Kobuki on a pty of "
+                     "this process (a rehearsal; needs --kobuki-dir and a Kobuki sensing preset)")
+    srv.add_argument("--kobuki-dir", type=Path, default=None,
+                     help="with --drive kobuki: the folder of the ptys' symlinks (kobuki-<id>)")
     flt = sub.add_parser("fleet", help="run a scenario as one OS process per robot plus the "
                          "world, over Zenoh on loopback, with its faults", formatter_class=raw,
                          epilog="example: simworld fleet paper-15 --duration 30 --view")
@@ -124,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
+    flt.add_argument("--drive", default="sim", choices=("sim", "kobuki"),
+                     help="sim: the world is every robot's drive layer (default); kobuki: a "
+                     "rehearsal, every robot's real swarm-bridge kobuki on an emulated Kobuki "
+                     "whose wheels the world moves (docs/bridge.md, Rehearse a deployment)")
     _sensing_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
@@ -258,7 +268,11 @@ def _serve(args) -> int:
     runs.check_request(args.estimator, args.duration)
     opts = ServeOptions(fleet=args.fleet, zenoh=z, start_file=args.start_file,
                         time_scale=args.time_scale, duration_s=args.duration,
-                        out_dir=args.out, estimator=args.estimator, mcap=not args.no_mcap)
+                        out_dir=args.out, estimator=args.estimator, mcap=not args.no_mcap,
+                        drive=args.drive, kobuki_dir=args.kobuki_dir)
+    if args.drive == "kobuki" and (args.kobuki_dir is None or sc.sensing.is_ideal):
+        raise runs.RunError("--drive kobuki needs --kobuki-dir and a scenario with a Kobuki "
+                            "[sensing] preset (kobuki or kobuki-harsh)")
     return serve(sc, opts)
 
 
@@ -336,10 +350,19 @@ def _fleet(args, progress: bool) -> int:
         raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
     out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
     ref = args.scenario
-    if args.sensing is not None:  # every process reads the scenario copy with that table
-        sc = runs.with_sensing(sc, args.sensing)
-        ref = str(runs.scenario_with_sensing(args.scenario, args.sensing, out / "config"))
-    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
+    sensing = args.sensing
+    if args.drive == "kobuki":
+        if sensing == "ideal":
+            raise runs.RunError("--drive kobuki: the emulated bases are Kobukis; use --sensing "
+                                "kobuki or kobuki-harsh")
+        if sensing is None and sc.sensing.is_ideal:
+            sensing = "kobuki"  # the base under a real bridge has encoders and a gyro
+            print("fleet: --drive kobuki: the scenario's sensing is ideal; using the kobuki "
+                  "preset", file=sys.stderr, flush=True)
+    if sensing is not None:  # every process reads the scenario copy with that table
+        sc = runs.with_sensing(sc, sensing)
+        ref = str(runs.scenario_with_sensing(args.scenario, sensing, out / "config"))
+    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration, drive=args.drive,
                   time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
                   progress=FleetProgress(sc) if progress else None,
                   say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),

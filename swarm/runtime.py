@@ -90,17 +90,24 @@ def await_start_file(path: str, stop: threading.Event, poll_s: float = 0.02) -> 
     Used by the loopback fleet launcher: every process is up (liveliness) before the launcher
     fixes scenario time 0, a moment in the future, for all of them at once.
     """
-    p = Path(path)
     while not stop.is_set():
-        try:
-            text = p.read_text().strip()
-            if text:
-                value = float(text)
-                if math.isfinite(value):
-                    return value
-        except (FileNotFoundError, ValueError):
-            pass
+        value = read_start_file(path)
+        if value is not None:
+            return value
         stop.wait(poll_s)
+    return None
+
+
+def read_start_file(path: str) -> float | None:
+    """The wall-clock start time (s) in ``path``, or None while it is missing or incomplete."""
+    try:
+        text = Path(path).read_text().strip()
+        if text:
+            value = float(text)
+            if math.isfinite(value):
+                return value
+    except (FileNotFoundError, ValueError):
+        pass
     return None
 
 

@@ -9,6 +9,11 @@ demand (``inject``). Commands are parsed with the same resynchronising finder as
 On device loss the pty is closed and the symlink removed; when it comes back a new pty is made
 and the symlink points at it. While the device is lost or stalled the base keeps executing its
 last command, as the real one may.
+
+Driven by its owner instead of its thread (``simworld``'s world process, whose physics moves the
+wheels): ``open()`` the pty, then ``poll()`` to take the commands waiting on it and
+``send_feedback()`` to stream one packet of the model's state, with a ``model`` object of the
+``KobukiModel`` interface that the owner keeps up to date.
 """
 
 from __future__ import annotations
@@ -69,13 +74,14 @@ class KobukiEmulator:
     def __init__(self, link_path: str | os.PathLike | None = None, *,
                  faults: list[FaultSpec] | None = None, model: ModelConfig | None = None,
                  time_scale: float = 1.0, seed: int = 1,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 base: KobukiModel | None = None) -> None:
         if not time_scale > 0:
             raise ValueError("time_scale must be > 0")
         faults = list(faults or [])
         if model is None and any(f.name == "wrap" for f in faults):
             model = wrap_config()
-        self.model = KobukiModel(model)
+        self.model = base if base is not None else KobukiModel(model)
         self.time_scale = time_scale
         self.clock = clock
         self.rng = random.Random(seed)
@@ -115,6 +121,43 @@ class KobukiEmulator:
         self._thread = threading.Thread(target=self._run, name="kobuki-emulator", daemon=True)
         self._thread.start()
         return self
+
+    def open(self) -> KobukiEmulator:
+        """Open the pty without the streaming thread: the owner calls ``poll`` and
+        ``send_feedback`` (faults are then only those injected with ``inject``)."""
+        self._open_pty()
+        self._t0 = self.clock()
+        self._schedule = []
+        return self
+
+    def poll(self) -> int:
+        """Driven mode: execute every command waiting on the pty now, end the injected faults
+        that are over; returns the number of commands taken."""
+        with self._cond:
+            now = self.clock()
+            self._expire(now)
+            before = self.stats.commands
+            while self._master is not None:
+                try:
+                    data = os.read(self._master, 4096)
+                except OSError:  # EAGAIN: nothing waiting; EIO: the other side closed
+                    break
+                if not data:
+                    break
+                self._take(data, now)
+            return self.stats.commands - before
+
+    def send_feedback(self) -> bool:
+        """Driven mode: one feedback packet of the model's state now (False while a stall or a
+        loss holds it back)."""
+        with self._cond:
+            if self._master is None or "stall" in self._until:
+                self.stats.packets_stalled += 1
+                self._pending_packet.clear()
+                return False
+            self._send_packet()
+            self._flush()
+            return True
 
     def stop(self) -> None:
         """Stop streaming, close the pty, remove the symlink (and its temporary folder)."""
@@ -252,6 +295,9 @@ class KobukiEmulator:
             if exc.errno in (errno.EAGAIN, errno.EIO):
                 return
             raise
+        self._take(data, now)
+
+    def _take(self, data: bytes, now: float) -> None:
         for payload in self.finder.feed(data):
             cmds, problems = decode_commands(payload)
             self.stats.command_problems += len(problems)

@@ -13,6 +13,16 @@ The launcher:
 7. returns the world's summary.json, extended with the network and loop statistics and the
    fault outcomes (``simworld.fleet.fault_metrics``).
 
+With ``drive="kobuki"`` (``simworld fleet --drive kobuki``, a rehearsal of a deployment) every
+robot also gets the real ``swarm-bridge kobuki`` process, on an emulated Kobuki that the world
+process serves on a pty and moves with its physics (``simworld.process.kobuki_ports``): the
+world starts first and opens the ptys (symlinks ``out/dev/kobuki-<id>``), the bridges start once
+they exist, each with a config like the one ``deploy render`` writes (its initial pose, r0 = the
+robot's radius; its watchdog and stall timeouts are wall-clock times, divided by the time
+scale). A bridge listens on a port of its own and connects to its agent and to the world; the
+``alive/drive`` tokens the launcher waits for are then the bridges'. At the end the agents stop
+first, then the bridges (each writes a stop to its base), then the world.
+
 Every child runs through ``swarm.lifeline``, so that it dies with the launcher, even
 a SIGKILLed one: the world then writes its outputs marked cut short, the others end at once.
 
@@ -38,6 +48,7 @@ from tomli_w import dumps
 
 from simworld.outputs.report.files import clear_outputs, read_summary, write_json, write_text
 from simworld.outputs.report.summary import summary_gaps
+from simworld.process.kobuki_ports import R_MAX_M
 from swarm import keys, lifeline, wire
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
@@ -81,15 +92,37 @@ class Child:
 def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
                       start_file: str, time_scale: float, listen: list[str],
                       connect: list[str], lease_ms: int, neighbour_s: float,
-                      pose_s: float, tick_phase: float) -> str:
-    """The TOML of one agent's config (docs/protocol.md)."""
-    return dumps({
+                      pose_s: float, tick_phase: float, r_max: float | None = None) -> str:
+    """The TOML of one agent's config (docs/protocol.md); ``r_max`` (m), when given, the
+    largest radius a peer may report."""
+    extra = {} if r_max is None else {"r_max": r_max}
+    return dumps({**extra,
         "fleet": fleet, "robot": robot, "scenario": scenario_path, "estimator": estimator,
         "start_file": start_file, "time_scale": time_scale, "tick_phase": tick_phase,
         "emulate_network": True,
         "timeouts": {"neighbour_s": neighbour_s, "pose_s": pose_s},
         "zenoh": {"mode": "peer", "listen": listen, "connect": connect, "multicast": False,
                   "lease_ms": lease_ms}})
+
+
+#: Seconds the world gets to open the ptys of a rehearsal before the launch fails.
+PTY_WAIT_S = 60.0
+#: The drive layers a fleet can run on (see the module docstring).
+DRIVES = ("sim", "kobuki")
+
+
+def bridge_config_text(fleet: str, robot: int, device: str, pose: tuple[float, float, float],
+                       radius: float, listen: list[str], connect: list[str], lease_ms: int,
+                       command_timeout_s: float, stall_timeout_s: float) -> str:
+    """The TOML of one rehearsal bridge's config (docs/bridge.md, "The config file"): the keys
+    ``deploy render`` sets (initial pose, r0 = the robot's radius, the watchdog) and the pty."""
+    return dumps({
+        "fleet": fleet, "robot": robot, "status_hz": 1.0,
+        "zenoh": {"mode": "peer", "listen": listen, "connect": connect, "multicast": False,
+                  "lease_ms": lease_ms},
+        "kobuki": {"device": device, "initial_pose": [float(v) for v in pose],
+                   "r0": float(radius), "r_max": R_MAX_M, "command_timeout_s": command_timeout_s,
+                   "stall_timeout_s": stall_timeout_s, "reconnect_interval_s": 0.2}})
 
 
 def warm_caches(sc: Scenario, estimator: str) -> float:
@@ -133,7 +166,12 @@ class Fleet:
                  estimator: str = "hnn", duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
                  startup_timeout_s: float = 180.0, progress=None, say=None,
-                 view_port: int | None = None) -> None:
+                 view_port: int | None = None, drive: str = "sim") -> None:
+        if drive not in DRIVES:
+            raise FleetError(f"drive: {drive!r} is not one of {', '.join(DRIVES)}")
+        if drive == "kobuki" and sc.sensing.is_ideal:
+            raise FleetError("drive kobuki: the scenario needs a Kobuki [sensing] preset")
+        self.drive = drive
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
         self.out = Path(out_dir).resolve()
@@ -190,6 +228,11 @@ class Fleet:
         return ["swarm.cli", "agent", "--id", str(robot), "--config", str(cfg),
                 "--log-level", "info"]
 
+    def _bridge_argv(self, robot: int) -> list[str]:
+        cfg = self.out / "config" / f"bridge-{robot}.toml"
+        return ["bridge.cli", "kobuki", "--robot", str(robot), "--config", str(cfg),
+                "--log-level", "INFO"]
+
     def _viewer_argv(self) -> list[str]:
         return ["swarm.cli", "view", "--fleet", self.fleet,
                 "--scenario", self.scenario_path, "--connect", self.world_endpoint,
@@ -199,7 +242,8 @@ class Fleet:
         cfg_dir = self.out / "config"
         cfg_dir.mkdir(parents=True, exist_ok=True)
         world_ep = endpoints([ports[0]])
-        agent_eps = endpoints(ports[1:])
+        agent_eps = endpoints(ports[1:1 + len(self.ids)])
+        bridge_eps = endpoints(ports[1 + len(self.ids):])
         pose_hz = self.sc.drive.pose_hz(self.sc.control_hz)
         for k, rid in enumerate(self.ids):
             connect = world_ep + agent_eps[max(0, k - 2):k]
@@ -207,8 +251,18 @@ class Fleet:
                 self.fleet, rid, self.scenario_path, self.estimator,
                 str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
+                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids),
+                r_max=R_MAX_M if self.drive == "kobuki" else None)
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
+            if self.drive == "kobuki":
+                scale = self.time_scale
+                text = bridge_config_text(
+                    self.fleet, rid, str(self.kobuki_dir / f"kobuki-{rid}"),
+                    tuple(self.sc.poses()[k]), float(self.sc.radii()[k]), [bridge_eps[k]],
+                    [agent_eps[k]] + world_ep, self.lease_ms,
+                    command_timeout_s=self.sc.drive.command_timeout_s / scale,
+                    stall_timeout_s=max(0.1, 0.1 / scale))
+                (cfg_dir / f"bridge-{rid}.toml").write_text(text)
             if any(f.kind == "duplicate_id" and f.robot == rid for f in self.sc.faults):
                 # Same robot id, its own process: no listener of its own (the port is taken).
                 text = agent_config_text(
@@ -327,7 +381,9 @@ class Fleet:
         if (self.out / "logs").exists():
             shutil.rmtree(self.out / "logs")
         self.start_file = self.out / "start_time"
-        ports = free_ports(1 + len(self.ids))
+        self.kobuki_dir = self.out / "dev"
+        bridges = len(self.ids) if self.drive == "kobuki" else 0
+        ports = free_ports(1 + len(self.ids) + bridges)
         self._write_configs(ports)
         world_ep = endpoints([ports[0]])
         self.world_endpoint = world_ep[0]
@@ -338,6 +394,8 @@ class Fleet:
                       "--estimator", self.estimator, "--lease-ms", str(self.lease_ms)]
         if not self.mcap:
             world_argv.append("--no-mcap")
+        if self.drive == "kobuki":
+            world_argv += ["--drive", "kobuki", "--kobuki-dir", str(self.kobuki_dir)]
         warm = self.warm_s = warm_caches(self.sc, self.estimator)
         self.say(f"numeric kernels ready in {warm:.1f} s; starting the world and "
                  f"{len(self.ids)} agents (logs in {self.out / 'logs'})")
@@ -351,6 +409,10 @@ class Fleet:
                          f"(fleet {self.fleet}, world at {self.world_endpoint})")
             for rid in self.ids:
                 self._spawn("agent", rid, self._agent_argv(rid))
+            if self.drive == "kobuki":
+                self._await_ptys(t_launch)
+                for rid in self.ids:
+                    self._spawn("bridge", rid, self._bridge_argv(rid))
             bus = Bus.open(ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms))
             agents, drives = Liveliness(), Liveliness()
             states = Inbox()
@@ -404,6 +466,16 @@ class Fleet:
                 exits = self.stop_all()
         return self._finish_summary(exits, startup_s)
 
+    def _await_ptys(self, t_launch: float) -> None:
+        """Wait until the world has opened every robot's pty (its symlink exists)."""
+        paths = [self.kobuki_dir / f"kobuki-{rid}" for rid in self.ids]
+        while not all(p.exists() for p in paths):
+            self._check_alive()
+            if time.monotonic() - t_launch > PTY_WAIT_S:
+                raise FleetError(f"the world opened no Kobuki ptys in {PTY_WAIT_S:g} s "
+                                 f"(log: {self.out / 'logs' / 'world.log'})")
+            time.sleep(0.05)
+
     def _finish_summary(self, exits: list[dict], startup_s: float) -> dict:
         """The world's summary with the launcher's statistics added, written back (atomically);
         ``complete`` when nothing else is missing. FleetError when the world wrote none."""
@@ -432,13 +504,14 @@ class Fleet:
 
     def stop_all(self) -> list[dict]:
         """End every child by PID: agents first (they send stop commands and final status),
-        then the world (which writes the outputs). Returns one row per process: name, exit
+        then the bridges of a rehearsal (each writes a stop to its base), then the world
+        (which writes the outputs). Returns one row per process: name, exit
         code, whether a fault killed it, whether it had to be SIGKILLed at the end."""
         exits: list[dict] = []
-        order = [c for c in self.children if c.role != "world"] + \
-                [c for c in self.children if c.role == "world"]
-        last = order[-1:]  # the world: it gets longer, it writes the outputs
-        for group in (order[:-1], last):
+        first = [c for c in self.children if c.role not in ("world", "bridge")]
+        bridges = [c for c in self.children if c.role == "bridge"]  # after their agents' stops
+        last = [c for c in self.children if c.role == "world"]  # it writes the outputs
+        for group in (first, bridges, last):
             for c in group:
                 if c.popen.poll() is None:
                     try:
@@ -472,6 +545,7 @@ class Fleet:
         crashes = [e for e in exits if e["hung"] or (e["code"] != 0 and not e["faulted"])]
         stats = {
             "processes": len(self.children),
+            "drive": self.drive,
             "startup_s": round(startup_s, 3),
             "run_wall_s": round(self.duration / self.time_scale, 3),
             "time_scale": self.time_scale,

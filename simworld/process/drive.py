@@ -41,13 +41,15 @@ class DriveStats:
 class WorldNode:
     """Every robot's simulated drive: ``tick`` once per sensor period ``dt`` (s)."""
 
-    def __init__(self, sc: Scenario, fleet: str, dt: float, epoch_ns: int, wall_clock) -> None:
+    def __init__(self, sc: Scenario, fleet: str, dt: float, epoch_ns: int, wall_clock,
+                 keep_feedback: bool = False) -> None:
         self.sc = sc
         self.fleet = keys.check_fleet(fleet)
         self.dt = float(dt)
         self.ids = [int(i) for i in sc.ids()]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
-        self.world = make_world(sc)  # the [sensing] table's drive and sensors
+        # the [sensing] table's drive and sensors (keep_feedback: the packets go to real bridges)
+        self.world = make_world(sc, keep_feedback)
         self.loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(),
                                      tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                      heading_bound=sc.localisation.heading_bound_rad,
@@ -116,6 +118,16 @@ class WorldNode:
             out.append((self._pose_keys[rid], wire.encode(msg)))
         return out
 
+    def fix_messages(self, measured: np.ndarray) -> list[tuple[str, bytes]]:
+        """One position Fix per robot (a rehearsal's bridges take them, as from motion
+        capture): the measured pose (m, m, rad) and the robot's radius r_i (m)."""
+        out = []
+        for k, rid in enumerate(self.ids):
+            x, y, th = (float(v) for v in measured[k])
+            msg = wire.Fix(self._headers[rid].next(), x, y, th, float(self.radii[k]))
+            out.append((keys.topic(self.fleet, rid, "fix"), wire.encode(msg)))
+        return out
+
     def tick(self, t: float, items: Iterable[tuple[str, bytes, float]] = ()) -> np.ndarray:
         """Apply the commands valid at ``t`` for one period; returns the commands applied."""
         self.ingest(items)
@@ -133,6 +145,15 @@ class WorldNode:
         self.stats.max_speed = np.maximum(self.stats.max_speed, np.abs(ex[:, 0]))
         self.t = t + self.dt
         return applied
+
+    def drive(self, t: float, commands: np.ndarray) -> None:
+        """The period from ``t`` (s) of the bases executing ``commands`` ``(n, 2)`` (v m/s, omega rad/s) as
+        given, with no watchdog here: the real bridges of a rehearsal hold it."""
+        self.world.step(commands, self.dt)
+        self.loc.advance(self.dt)
+        ex = self.world.executed
+        self.stats.max_speed = np.maximum(self.stats.max_speed, np.abs(ex[:, 0]))
+        self.t = t + self.dt
 
     def status_values(self, k: int) -> dict[str, float | int]:
         """Counters of robot index ``k``'s drive for its status message."""

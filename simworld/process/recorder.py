@@ -40,7 +40,8 @@ class FleetRecorder:
     """Newest validated state per robot, sampled into time series."""
 
     def __init__(self, sc: Scenario, fleet: str, estimator: str = "hnn",
-                 live_timeout_s: float = 1.0, frame_every_s: float = 0.5) -> None:
+                 live_timeout_s: float = 1.0, frame_every_s: float = 0.5,
+                 r_max: float | None = None) -> None:
         self.sc = sc
         self.fleet = fleet
         self.estimator = estimator
@@ -53,7 +54,8 @@ class FleetRecorder:
         params = agent_params_of(sc, estimator)
         probe = Agent(self.ids[0], params, self.ws, self.density)
         self._k0 = np.asarray(probe.initial_state(0.0).k_hat, dtype=float)
-        self.bounds = PeerBounds.for_scenario(sc, probe)
+        self.bounds = PeerBounds.for_scenario(sc, probe, r_max=r_max)  # r_max: as the agents'
+
         self.seq = wire.SequenceFilter(stale_s=live_timeout_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
         self.rejected = 0

@@ -14,6 +14,16 @@ acts at most one pose period after it arrives). The process sleeps until the wal
 tick. When it falls behind it does not sleep and counts the tick as late, and the
 world's time then lags the wall clock (reported as ``max_lag_ms``).
 
+With ``--drive kobuki`` (a rehearsal, ``simworld fleet --drive kobuki``) the robots' drive layer
+is the real one: every robot's ``swarm-bridge kobuki`` process drives an emulated Kobuki on a pty
+of this process (``simworld.process.kobuki_ports``), whose wheels the world's ``KobukiWorld``
+moves. The world then takes its commands from the ptys, not from Zenoh, publishes no poses, no
+drive status and no ``alive/drive`` tokens (the bridges do), and holds no watchdog (the bridges
+do). It streams feedback from the moment the ptys are open, the bases standing still until
+scenario time 0, and publishes each robot's position fix (``fix``: the localisation model's
+pose and radius, as a motion-capture system would) at the control rate, which re-anchors the
+bridge's odometry. It records the bridges' drive_status under ``fleet.bridges``.
+
 Nothing received ends the loop: commands, states and statuses are screened and counted by
 reason (``swarm.wire``, ``swarm.plausibility``), and a put that raises is counted
 (``publish_errors``) and logged at most once per 5 s.
@@ -32,12 +42,14 @@ import numpy as np
 
 from simworld.fleet.fault_metrics import fault_outcomes
 from simworld.process.drive import WorldNode
+from simworld.process.kobuki_ports import R_MAX_M, KobukiPorts
 from simworld.process.recorder import FleetRecorder
+from simworld.world.kobuki import KobukiWorld
 from swarm import keys, wire
 from swarm.impairment import Impairment
 from swarm.mission.scenario import Scenario
 from swarm.ratelog import RejectionLog
-from swarm.runtime import Delay, ScenarioClock, await_start_file
+from swarm.runtime import Delay, ScenarioClock, await_start_file, read_start_file
 from swarm.transport import Bus, Inbox, ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -59,6 +71,11 @@ class ServeOptions:
     mcap: bool = True
     status_hz: float = 1.0
     extra_summary: dict = field(default_factory=dict)
+    drive: str = "sim"  # "sim": the world's drive layer; "kobuki": bridges on ptys (rehearsal)
+    kobuki_dir: Path | None = None  # with drive "kobuki": where the ptys' symlinks go
+
+DRIVES = ("sim", "kobuki")
+"""The drive layers ``simworld serve`` can run under (``ServeOptions.drive``)."""
 
 
 def command_delay(imp: Impairment) -> Delay:
@@ -83,8 +100,19 @@ class WorldServer:
         self.dt = 1.0 / pose_hz  # one tick per pose; the world sub-steps at physics_hz inside
         self.record_every = max(1, int(round(pose_hz / sc.control_hz)))
         self.clock = ScenarioClock.started(opts.start_time, opts.time_scale)
-        self.node = WorldNode(sc, opts.fleet, self.dt, time.time_ns(), time.time)
-        self.recorder = FleetRecorder(sc, opts.fleet, opts.estimator)
+        if opts.drive not in DRIVES:
+            raise ValueError(f"drive: {opts.drive!r} is not one of {', '.join(DRIVES)}")
+        self.kobuki = opts.drive == "kobuki"
+        if self.kobuki and (opts.kobuki_dir is None or sc.sensing.is_ideal):
+            raise ValueError("drive kobuki: needs kobuki_dir and a Kobuki sensing preset")
+        self.node = WorldNode(sc, opts.fleet, self.dt, time.time_ns(), time.time,
+                              keep_feedback=self.kobuki)
+        self.ports: KobukiPorts | None = None
+        self.bridge_status: dict[str, dict] = {}
+        self.drive_statuses = Inbox()
+        self.fixes_sent = 0
+        self.recorder = FleetRecorder(sc, opts.fleet, opts.estimator,
+                                      r_max=R_MAX_M if self.kobuki else None)
         self.stop = threading.Event()
         imp = None
         if opts.emulate_network and not sc.network.is_clean:
@@ -114,15 +142,25 @@ class WorldServer:
                 continue
             if msg.role == "agent":
                 self.latest_status[str(msg.header.id)] = dict(msg.values)
+        for key, payload, _ in self.drive_statuses.take():
+            parsed = keys.parse(key)
+            try:
+                if parsed is None or parsed[0] != self.opts.fleet or parsed[1] not in \
+                        self.node.index or parsed[2] != "drive_status":
+                    raise wire.WireError("bad_key", key[:80])
+                msg = wire.decode(payload, "status", parsed[1])
+            except wire.WireError as exc:
+                self.node.rejections.reject(exc.reason, f"drive_status on {key[:80]}")
+                continue
+            if msg.role == "drive":
+                self.bridge_status[str(msg.header.id)] = dict(msg.values)
 
     def warm_up(self) -> None:
         """Load (or compile) every numeric kernel the loop uses before saying we are up: the
         world's integrator, the error model and the global cells of the recorder's frames."""
-        from simworld.world.dynamics import World
+        from simworld.world.kobuki import make_world
 
-        pr = self.sc.params
-        w = World(self.sc.poses(), self.sc.gains(), l=pr.l, v_max=pr.v_max,
-                  omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+        w = make_world(self.sc)  # the scenario's drive model (a Kobuki's kernel is its own)
         w.step(np.zeros((len(self.node.ids), 2)), self.dt)
         self.node.measured()
         probe = FleetRecorder(self.sc, self.opts.fleet, self.opts.estimator)
@@ -135,11 +173,8 @@ class WorldServer:
         """Serve until stopped; writes the outputs if ``out_dir`` is set. Returns 0."""
         fleet = self.opts.fleet
         self.warm_up()
-        bus.subscribe(keys.every(fleet, "cmd"), self.commands)
         bus.subscribe(keys.every(fleet, "state"), self.states)
         bus.subscribe(keys.every(fleet, "status"), self.statuses)
-        for rid in self.node.ids:
-            bus.token(keys.alive(fleet, rid, "drive"))
 
         def put(key: str, data: bytes) -> None:
             try:
@@ -148,6 +183,23 @@ class WorldServer:
                 self.publish_errors += 1
                 self._errors.reject("publish_error", f"on {key}: {type(exc).__name__}: {exc}")
 
+        if self.kobuki:
+            bus.subscribe(keys.every(fleet, "drive_status"), self.drive_statuses)
+            assert self.opts.kobuki_dir is not None  # checked in __init__
+            world = self.node.world
+            assert isinstance(world, KobukiWorld)  # make_world with keep_feedback
+            self.ports = KobukiPorts(world, self.node.ids, self.opts.kobuki_dir).open()
+            try:
+                self._run_kobuki(put)
+            finally:
+                self._collect_status()
+                self.ports.close()
+            if self.opts.out_dir is not None:
+                self.write_outputs(self.opts.out_dir)
+            return 0
+        bus.subscribe(keys.every(fleet, "cmd"), self.commands)
+        for rid in self.node.ids:
+            bus.token(keys.alive(fleet, rid, "drive"))
         status_every = max(1, int(round(1.0 / (self.opts.status_hz * self.dt))))
         end = self.opts.duration_s
         if self.opts.start_file is not None:
@@ -194,6 +246,69 @@ class WorldServer:
             self.write_outputs(self.opts.out_dir)
         return 0
 
+    def _run_kobuki(self, put) -> None:
+        """The rehearsal's loop (see the module docstring): until scenario time 0 the bases
+        stand still and stream; then tick k at k dt: the packets of the last step out, the
+        BaseControls in, one physics step, the fixes at the control rate."""
+        ports, node = self.ports, self.node
+        assert ports is not None
+        world = node.world
+        assert isinstance(world, KobukiWorld)
+        wall_dt = self.dt / self.opts.time_scale
+        known = self.opts.start_file is None  # else scenario time 0 is in the start file
+        next_wall = time.monotonic()
+        k = 0
+        while not self.stop.is_set():
+            if not known:
+                assert self.opts.start_file is not None
+                start = read_start_file(self.opts.start_file)
+                if start is not None:
+                    self.clock = ScenarioClock.started(start, self.opts.time_scale)
+                    known = True
+            if known and self.clock.now() >= 0:
+                break
+            world.hold(self.dt)
+            ports.exchange()
+            if known and k % self.record_every == 0:
+                self._send_fixes(put)
+            k += 1
+            next_wall += wall_dt
+            self.stop.wait(max(0.0, next_wall - time.monotonic()))
+        self.recorder.started = time.perf_counter()
+        status_every = max(1, int(round(1.0 / (self.opts.status_hz * self.dt))))
+        end = self.opts.duration_s
+        k = 0
+        moving = True
+        while not self.stop.is_set():
+            t = k * self.dt
+            if moving and end is not None and t > end + 1e-9:
+                moving = False  # hold the robots still; keep streaming until stopped
+            applied = ports.exchange()
+            if moving:
+                node.drive(t, applied)
+            else:
+                world.hold(self.dt)
+            if k % self.record_every == 0:
+                self._send_fixes(put)
+                if moving:
+                    self.recorder.ingest(self.states.take())
+                    self.recorder.sample(t, world.poses, applied)
+            if k % status_every == 0:
+                self._collect_status()
+            k += 1
+            self.ticks = k
+            wait = (k * self.dt - self.clock.now()) / self.opts.time_scale
+            if wait < 0:
+                self.late_ticks += 1
+                self.max_lag = max(self.max_lag, -wait)
+            self.stop.wait(max(0.0, wait))
+
+    def _send_fixes(self, put) -> None:
+        """Every robot's position fix: the localisation model's pose and radius (m, rad)."""
+        for key, data in self.node.fix_messages(self.node.measured()):
+            put(key, data)
+        self.fixes_sent += len(self.node.ids)
+
     def _hold(self, cmds, t: float) -> np.ndarray:
         """After the run's duration: accept commands (counted) but leave the robots still."""
         self.node.ingest(cmds)
@@ -216,6 +331,10 @@ class WorldServer:
             "publish_errors": self.publish_errors,
             "command_inbox": vars(self.commands.stats).copy(),
         }
+        if self.ports is not None:
+            out["drive"] = "kobuki"
+            out["kobuki_ports"] = self.ports.stats()
+            out["fixes_sent"] = self.fixes_sent
         if self.impairment is not None:
             out["impaired_cmd"] = {"dropped": self.impairment.dropped,
                                    "duplicated": self.impairment.duplicated,
@@ -249,6 +368,7 @@ class WorldServer:
                                   r.ideal_cover)
         summary = build_summary(rec)
         summary["fleet"] = {"world": self.world_stats(), "agents": self.latest_status,
+                            **({"bridges": self.bridge_status} if self.kobuki else {}),
                             "fault_outcomes": outcomes, **self.opts.extra_summary}
         # When the stop came, on the scenario clock (a world that lagged behind the wall clock
         # recorded less, but was not cut short: that is max_lag_ms).

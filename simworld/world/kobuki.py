@@ -35,6 +35,10 @@ The physics of a control period runs as one compiled kernel over robots and sub-
 ``integrate_unicycle``); it returns the packet instants with their travel and heading, and each
 packet then goes through the robot's ``DiffDriveOdometry`` in Python.
 
+A world process that hands the feedback to real bridges over ptys (``simworld fleet --drive
+kobuki``) keeps the packets (``keep_feedback``; :meth:`KobukiWorld.take_feedback`) and, before
+the run starts, streams a base standing still (:meth:`KobukiWorld.hold`).
+
 Randomness: robot i draws from ``SeedSequence([seed, TAG, id_i])``, a stream of its own.
 """
 
@@ -155,7 +159,7 @@ class KobukiWorld(TrueState):
     def __init__(self, poses: ArrayLike, gains: ArrayLike, spec: SensingSpec, *, l: float,
                  seed: int, ids: ArrayLike | None = None, v_max: float = TURTLEBOT2_V_MAX,
                  omega_max: float = TURTLEBOT2_OMEGA_MAX,
-                 physics_hz: float = DEFAULT_PHYSICS_HZ) -> None:
+                 physics_hz: float = DEFAULT_PHYSICS_HZ, keep_feedback: bool = False) -> None:
         if spec.is_ideal:
             raise ValueError("spec: the ideal preset is the plain World")
         # The ideal world validates the poses, gains and limits and holds the gain map.
@@ -190,6 +194,8 @@ class KobukiWorld(TrueState):
         self._next_sample = self._phase_s.copy()
         self._time = 0.0
         self.packets = 0
+        self.keep_feedback = keep_feedback
+        self._feedback: list[tuple[int, BasicSensorData, Inertial]] = []
 
     # -- the World interface (n, time, poses, gains: ``TrueState``) -----------------------------
     @property
@@ -210,6 +216,24 @@ class KobukiWorld(TrueState):
     def odometry_poses(self) -> np.ndarray:
         """The bridges' odometry poses ``(n, 3)`` in their own frames (m, m, rad)."""
         return np.array([(o.x, o.y, o.theta) for o in self._odometry])
+
+    def take_feedback(self) -> list[tuple[int, BasicSensorData, Inertial]]:
+        """The feedback packets made since the last call, in time order: (robot index, Basic
+        Sensor Data, Inertial with the executed angle rate); only with ``keep_feedback``."""
+        out, self._feedback = self._feedback, []
+        return out
+
+    def hold(self, dt: float) -> None:
+        """``dt`` s of the bases standing still before the run (no physics, no noise drawn): the
+        clock and the feedback instants move on, the counters do not."""
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        end = self._time + dt
+        for k in range(self.n):
+            while self._next_sample[k] <= end + 1e-9:
+                self._packet(k, float(self._next_sample[k]), self._travel[k], float(self._gyro[k]))
+                self._next_sample[k] += self.spec.feedback_period_s
+        self._time = end
 
     # -- physics --------------------------------------------------------------------------------
     def _draw(self) -> np.ndarray:
@@ -266,10 +290,14 @@ class KobukiWorld(TrueState):
         angle = firmware_angle_cdeg(self._angle0[k] + gyro)
         stamp = int(round(ts * 1000.0)) & 0xFFFF
         basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)
-        step = self._odometry[k].update(basic, Inertial(angle, 0))
+        inertial = Inertial(angle, 0)
+        step = self._odometry[k].update(basic, inertial)
         if not step.initialised:
             self._twist[k] = (step.v, step.omega)
         self.packets += 1
+        if self.keep_feedback:
+            rate = int(round(math.degrees(self._vw[k, 1]) * 100.0))
+            self._feedback.append((k, basic, Inertial(angle, max(-0x8000, min(0x7FFF, rate)))))
 
 
 def _normal_from_uniform(u: np.ndarray) -> np.ndarray:
@@ -279,12 +307,16 @@ def _normal_from_uniform(u: np.ndarray) -> np.ndarray:
     return np.asarray(ndtri(np.clip(u, 1e-12, 1.0 - 1e-12)), dtype=float)
 
 
-def make_world(sc: Scenario) -> World | KobukiWorld:
+def make_world(sc: Scenario, keep_feedback: bool = False) -> World | KobukiWorld:
     """The world a scenario asks for: the ideal :class:`World` for ``sensing.preset = "ideal"``,
-    else a :class:`KobukiWorld` with the scenario's sensing parameters."""
+    else a :class:`KobukiWorld` with the scenario's sensing parameters (``keep_feedback``: see
+    :class:`KobukiWorld`; it needs a Kobuki preset)."""
     pr = sc.params
     if sc.sensing.is_ideal:
+        if keep_feedback:
+            raise ValueError("keep_feedback: the ideal preset has no encoders; use a Kobuki one")
         return World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max, omega_max=pr.omega_max,
                      physics_hz=pr.physics_hz)
     return KobukiWorld(sc.poses(), sc.gains(), sc.sensing, l=pr.l, seed=sc.seed, ids=sc.ids(),
-                       v_max=pr.v_max, omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+                       v_max=pr.v_max, omega_max=pr.omega_max, physics_hz=pr.physics_hz,
+                       keep_feedback=keep_feedback)
