@@ -234,12 +234,7 @@ class WorldServer:
                         put(key, data)
                     self._collect_status()
                 k += 1
-                self.ticks = k
-                wait = (k * self.dt - self.clock.now()) / self.opts.time_scale
-                if wait < 0:
-                    self.late_ticks += 1
-                    self.max_lag = max(self.max_lag, -wait)
-                self.stop.wait(max(0.0, wait))
+                self._pace(k)
         finally:
             self._collect_status()
         if self.opts.out_dir is not None:
@@ -296,12 +291,17 @@ class WorldServer:
             if k % status_every == 0:
                 self._collect_status()
             k += 1
-            self.ticks = k
-            wait = (k * self.dt - self.clock.now()) / self.opts.time_scale
-            if wait < 0:
-                self.late_ticks += 1
-                self.max_lag = max(self.max_lag, -wait)
-            self.stop.wait(max(0.0, wait))
+            self._pace(k)
+
+    def _pace(self, k: int) -> None:
+        """After tick k - 1: sleep until tick k is due, or count it late (and the lag) when it
+        is due already."""
+        self.ticks = k
+        wait = (k * self.dt - self.clock.now()) / self.opts.time_scale
+        if wait < 0:
+            self.late_ticks += 1
+            self.max_lag = max(self.max_lag, -wait)
+        self.stop.wait(max(0.0, wait))
 
     def _send_fixes(self, put) -> None:
         """Every robot's position fix: the localisation model's pose and radius (m, rad)."""
