@@ -47,26 +47,60 @@ def scenario_copy(ref: str, seed: int, folder: Path) -> Path:
     return path
 
 
-class LoadSampler:
-    """The 1-minute load average, sampled by the fleet's progress callback."""
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system) of process ``pid`` so far, or None when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+class Sampler:
+    """Sampled by the fleet's progress callback during the scenario: the 1-minute load
+    average, and the CPU seconds each child used over the run (first to last sample)."""
 
     def __init__(self) -> None:
+        self.fleet: Fleet | None = None
         self.samples: list[float] = []
-        self._last = 0.0
+        self.first: dict[int, tuple[str, float, float]] = {}
+        self.last: dict[int, tuple[float, float]] = {}
+        self._at = 0.0
 
     def __call__(self, t: float, total: float, view: dict) -> None:
         now = time.monotonic()
-        if now - self._last >= 1.0:
-            self._last = now
-            self.samples.append(os.getloadavg()[0])
+        if now - self._at < 1.0 or self.fleet is None:
+            return
+        self._at = now
+        self.samples.append(os.getloadavg()[0])
+        for c in self.fleet.children:
+            cpu = cpu_s(c.popen.pid)
+            if cpu is None:
+                continue
+            self.first.setdefault(c.popen.pid, (c.role, now, cpu))
+            self.last[c.popen.pid] = (now, cpu)
+
+    def cpu_share(self) -> dict[str, float]:
+        """Per role, the mean share of one core a process of that role used (%)."""
+        shares: dict[str, list[float]] = {}
+        for pid, (role, t0, c0) in self.first.items():
+            t1, c1 = self.last[pid]
+            if t1 > t0:
+                shares.setdefault(role, []).append(100.0 * (c1 - c0) / (t1 - t0))
+        return {r: sum(v) / len(v) for r, v in shares.items()}
 
 
 def rehearse(path: Path, duration: float, scale: float, out: Path) -> dict:
     """One rehearsal; its figures."""
     sc = load_scenario(path)
-    load = LoadSampler()
-    summary = Fleet(sc, str(path), out, duration_s=duration, time_scale=scale, mcap=False,
-                    drive="kobuki", progress=load).run()
+    load = Sampler()
+    fleet = Fleet(sc, str(path), out, duration_s=duration, time_scale=scale, mcap=False,
+                  drive="kobuki", progress=load)
+    load.fleet = fleet
+    summary = fleet.run()
     f, w = summary["fleet"], summary["fleet"]["world"]
     bridges = f.get("bridges", {}).values()
     return {
@@ -76,7 +110,7 @@ def rehearse(path: Path, duration: float, scale: float, out: Path) -> dict:
         "stalls": sum(int(b.get("serial_stalls", 0)) for b in bridges),
         "load": sum(load.samples) / max(1, len(load.samples)),
         "cost": summary["final_cost"], "sim_time_s": summary["sim_time_s"],
-        "crashes": f["crashes"], "processes": f["processes"]}
+        "crashes": f["crashes"], "processes": f["processes"], "cpu": load.cpu_share()}
 
 
 def main() -> int:
@@ -113,7 +147,8 @@ def main() -> int:
                   f"{r['stalls']}, load average {r['load']:.1f}, {r['processes']} processes, "
                   f"crashes {r['crashes']}; final cost {r['cost']:.2f} vs lockstep "
                   f"{lock_cost:.2f} ({100 * (r['cost'] / lock_cost - 1):+.1f} %), simulated "
-                  f"{r['sim_time_s']:.1f} s", flush=True)
+                  f"{r['sim_time_s']:.1f} s; CPU per process (% of a core): "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu"].items())), flush=True)
         best = max(held) if held else None
         held_all &= best is not None
         print(f"seed {seed}: largest time scale with < 1 % missed: "
