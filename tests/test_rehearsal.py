@@ -218,3 +218,13 @@ def test_a_rehearsal_fleet_drives_real_bridges_and_ends_every_process(tmp_path):
     cost, err = ts["cost"], ts["position_error"]
     assert cost[-1] < 0.8 * cost[1:5].max()
     assert (err[-1] < 0.5 * err[1:5].max(axis=0)).all()
+
+
+def test_the_command_line_refuses_a_rehearsal_on_ideal_bases(tmp_path, capsys):
+    from simworld.cli import main
+
+    assert main(["fleet", "turtlebot-2", "--drive", "kobuki", "--sensing", "ideal",
+                 "--out", str(tmp_path)]) == 2
+    assert "--sensing kobuki" in capsys.readouterr().err
+    assert main(["serve", "turtlebot-2", "--fleet", "t", "--drive", "kobuki"]) == 2
+    assert "--kobuki-dir" in capsys.readouterr().err
