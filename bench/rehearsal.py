@@ -27,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
+import numpy as np  # noqa: E402
 import tomli_w  # noqa: E402
 
 from simworld.fleet.launcher import Fleet  # noqa: E402
@@ -133,12 +134,15 @@ def main() -> int:
         t0 = time.monotonic()
         base = run_lockstep(load_scenario(path), duration_s=args.duration)
         lock_cost = float(base.cost[-1])
+        t_lock = np.asarray(base.t, dtype=float)
         print(f"seed {seed}: lockstep --sensing kobuki, {args.duration:g} s: final cost "
               f"{lock_cost:.2f} ({time.monotonic() - t0:.1f} s)", flush=True)
         held = []
         for scale in scales:
             r = rehearse(path, args.duration, scale, out / f"seed{seed}-x{scale:g}")
             ok = r["missed"] < TARGET_MISSED and r["crashes"] == 0
+            # A world that fell behind simulated less: its cost against lockstep's then.
+            at = float(np.interp(r["sim_time_s"], t_lock, base.cost))
             if ok:
                 held.append(scale)
             print(f"seed {seed} --time-scale {scale:g}: missed deadlines {100 * r['missed']:.2f} % "
@@ -147,7 +151,8 @@ def main() -> int:
                   f"{r['stalls']}, load average {r['load']:.1f}, {r['processes']} processes, "
                   f"crashes {r['crashes']}; final cost {r['cost']:.2f} vs lockstep "
                   f"{lock_cost:.2f} ({100 * (r['cost'] / lock_cost - 1):+.1f} %), simulated "
-                  f"{r['sim_time_s']:.1f} s; CPU per process (% of a core): "
+                  f"{r['sim_time_s']:.1f} s (lockstep's cost then {at:.2f}, "
+                  f"{100 * (r['cost'] / at - 1):+.1f} %); CPU per process (% of a core): "
                   + ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu"].items())), flush=True)
         best = max(held) if held else None
         held_all &= best is not None

@@ -152,6 +152,9 @@ class WorldServer:
             except wire.WireError as exc:
                 self.node.rejections.reject(exc.reason, f"drive_status on {key[:80]}")
                 continue
+            except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+                self.node.rejections.reject("internal", f"drive_status on {key[:80]}: {exc}")
+                continue
             if msg.role == "drive":
                 self.bridge_status[str(msg.header.id)] = dict(msg.values)
 
