@@ -130,33 +130,32 @@ class WorldServer:
         self._errors = RejectionLog(log)
 
     def _collect_status(self) -> None:
-        for key, payload, _ in self.statuses.take():
-            try:
-                msg = wire.decode_sample(key, payload, self.opts.fleet, "status", time.time(),
-                                         self.node.index)
-            except wire.WireError as exc:
-                self.node.rejections.reject(exc.reason, f"status on {key[:80]}")
-                continue
-            except Exception as exc:  # a bug, never a sender's doing: counted, not raised
-                self.node.rejections.reject("internal", f"status on {key[:80]}: {exc}")
-                continue
-            if msg.role == "agent":
-                self.latest_status[str(msg.header.id)] = dict(msg.values)
-        for key, payload, _ in self.drive_statuses.take():
-            parsed = keys.parse(key)
-            try:
-                if parsed is None or parsed[0] != self.opts.fleet or parsed[1] not in \
-                        self.node.index or parsed[2] != "drive_status":
-                    raise wire.WireError("bad_key", key[:80])
-                msg = wire.decode(payload, "status", parsed[1])
-            except wire.WireError as exc:
-                self.node.rejections.reject(exc.reason, f"drive_status on {key[:80]}")
-                continue
-            except Exception as exc:  # a bug, never a sender's doing: counted, not raised
-                self.node.rejections.reject("internal", f"drive_status on {key[:80]}: {exc}")
-                continue
-            if msg.role == "drive":
-                self.bridge_status[str(msg.header.id)] = dict(msg.values)
+        """Keep the newest status of every agent and, in a rehearsal, every bridge."""
+        for inbox, topic, role, into in (
+                (self.statuses, "status", "agent", self.latest_status),
+                (self.drive_statuses, "drive_status", "drive", self.bridge_status)):
+            for key, payload, _ in inbox.take():
+                try:
+                    msg = self._status_of(key, payload, topic)
+                except wire.WireError as exc:
+                    self.node.rejections.reject(exc.reason, f"{topic} on {key[:80]}")
+                    continue
+                except Exception as exc:  # a bug, never a sender's doing: counted, not raised
+                    self.node.rejections.reject("internal", f"{topic} on {key[:80]}: {exc}")
+                    continue
+                if msg.role == role:
+                    into[str(msg.header.id)] = dict(msg.values)
+
+    def _status_of(self, key: str, payload, topic: str) -> wire.Status:
+        """The validated Status of a sample on ``topic`` ("status" or "drive_status")."""
+        if topic == "status":
+            return wire.decode_sample(key, payload, self.opts.fleet, "status", time.time(),
+                                      self.node.index)
+        parsed = keys.parse(key)  # a bridge's drive_status: a Status under a topic of its own
+        if parsed is None or parsed[0] != self.opts.fleet or parsed[1] not in self.node.index \
+                or parsed[2] != topic:
+            raise wire.WireError("bad_key", key[:80])
+        return wire.decode(payload, "status", parsed[1])
 
     def warm_up(self) -> None:
         """Load (or compile) every numeric kernel the loop uses before saying we are up: the
