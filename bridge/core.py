@@ -32,7 +32,10 @@ and one stamped more than ``command_timeout_s`` in the past is stale at once.
 
 Pose contract: the pose is of the robot base in the bridge frame, which is the odometry frame
 starting at ``initial_pose`` and re-anchored by each position fix; the radius is
-``min(r_max, max(r0, r_fix) + drift_per_m * distance since the fix)``.
+``min(r_max, max(r0, r_fix) + drift_per_m * distance since the fix)``. Each pose names the
+agent's command the base was driving under (``cmd_seq``, the sequence number of the newest
+command ``twist_command`` sent, or ``HELD_SEQ`` while the robot is held), so that the agent pairs
+a twist only with the command it answers.
 """
 
 from __future__ import annotations
@@ -43,6 +46,10 @@ from typing import Generic, Protocol, TypeVar
 
 from .acceleration_limiter import AccelerationLimiter, LimiterConfig
 from .link import AgentCommand, BasePose, PositionFix
+
+HELD_SEQ = -2
+"""``BasePose.cmd_seq`` while the bridge holds the robot stopped (a stop reason, or no command
+yet): the twist then answers no command of the agent's, which must not pair it (eq. 24)."""
 
 EVENT_KINDS = ("stop", "resume", "bumper", "cliff", "wheel_drop", "device_connected",
                "device_alive", "device_lost", "serial_error", "stall", "rejected_command",
@@ -193,6 +200,7 @@ class DriveCore(Generic[OdometryT]):
         self._events: list[tuple[str, str]] = []
         self._cmd: AgentCommand | None = None
         self._cmd_stamp: float | None = None
+        self._driving_seq = HELD_SEQ  # what the base drives under (twist_command)
         self._alive = True
         self._bad_command = False
         self._safety = {"bumper": SensorSides(), "cliff": SensorSides(),
@@ -233,7 +241,8 @@ class DriveCore(Generic[OdometryT]):
                 self._bad_command = False
                 self.stats.commands += 1
                 # Its age on our clock: the stamp may make it older, never newer.
-                self._cmd = AgentCommand(vc, wc, min(float(now), float(cmd.received)))
+                self._cmd = AgentCommand(vc, wc, min(float(now), float(cmd.received)),
+                                         int(cmd.seq) if isinstance(cmd.seq, int) else -1)
         changed = self._update_reasons(now)
         return new or changed
 
@@ -312,7 +321,7 @@ class DriveCore(Generic[OdometryT]):
         o = self.odometry
         c = self.config
         r = min(c.r_max, self._r_anchor + c.drift_per_m * (o.distance - self._dist_anchor))
-        return BasePose(o.x, o.y, o.theta, o.v, o.omega, r, stamp)
+        return BasePose(o.x, o.y, o.theta, o.v, o.omega, r, stamp, self._driving_seq)
 
     def on_device(self, state: str, detail: str, now: float) -> None:
         """Device events: 'connected', 'alive' (bytes again after a stall), 'stall', 'lost', 'error'."""
@@ -345,7 +354,12 @@ class DriveCore(Generic[OdometryT]):
         self._update_reasons(now)
         if self._reasons or self._cmd is None:  # no command is a reason: awaiting_command
             self.limiter.reset(0.0, 0.0, now)
+            self._driving_seq = HELD_SEQ
             return 0.0, 0.0
+        # The agent pairs a twist with its command only when the pose names the command it
+        # was driven under (eq. 24); the acceleration limiter shapes the command, it does not
+        # replace it.
+        self._driving_seq = self._cmd.seq
         v, w = self._cmd.v, self._cmd.omega
         if self.config.accel_limit:
             v, w = self.limiter.limit(v, w, now)

@@ -38,11 +38,13 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 
 class AgentCommand(NamedTuple):
-    """A velocity command: v (m/s), omega (rad/s), received_monotonic_s (s)."""
+    """A velocity command: v (m/s), omega (rad/s), received_monotonic_s (s), and the agent's
+    sequence number of it (``wire.Cmd``'s header; -1 when the link has none)."""
 
     v: float
     omega: float
     received: float
+    seq: int = -1
 
 
 class PositionFix(NamedTuple):
@@ -56,7 +58,9 @@ class PositionFix(NamedTuple):
 
 class BasePose(NamedTuple):
     """The base's pose as published: x, y (m), theta (rad) in the bridge frame, the measured
-    v (m/s) and omega (rad/s), the uncertainty radius (m) and the stamp (monotonic s)."""
+    v (m/s) and omega (rad/s), the uncertainty radius (m) and the stamp (monotonic s); cmd_seq:
+    the sequence number of the agent's command the base was driving under when the twist was
+    measured, -2 when the bridge held the robot stopped (``wire.Pose.cmd_seq``)."""
 
     x: float
     y: float
@@ -65,6 +69,7 @@ class BasePose(NamedTuple):
     omega: float
     radius: float
     stamp: float
+    cmd_seq: int = -1
 
 
 @runtime_checkable
@@ -80,7 +85,7 @@ class DriveLink(Protocol):
     def take_fix(self) -> PositionFix | None: ...
 
     def publish_pose(self, x: float, y: float, theta: float, v: float, omega: float,
-                     radius: float, stamp: float) -> None: ...
+                     radius: float, stamp: float, cmd_seq: int = -1) -> None: ...
 
     def publish_event(self, kind: str, detail: str) -> None: ...
 
@@ -166,8 +171,8 @@ class LoopbackLink:
             return fix
 
     def publish_pose(self, x: float, y: float, theta: float, v: float, omega: float,
-                     radius: float, stamp: float) -> None:
-        self.poses.append(BasePose(x, y, theta, v, omega, radius, stamp))
+                     radius: float, stamp: float, cmd_seq: int = -1) -> None:
+        self.poses.append(BasePose(x, y, theta, v, omega, radius, stamp, cmd_seq))
 
     def publish_event(self, kind: str, detail: str) -> None:
         with self._cond:

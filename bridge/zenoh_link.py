@@ -176,7 +176,7 @@ class ZenohLink:
                     self.rejections.reject("replay", f"cmd seq {msg.header.seq}")
                     continue
                 self.counts["commands"] += 1
-                self._cmd = AgentCommand(msg.v, msg.omega, float(at))
+                self._cmd = AgentCommand(msg.v, msg.omega, float(at), msg.header.seq)
             return self._cmd
 
     def wait_for_command(self, timeout_s: float) -> bool:
@@ -236,10 +236,10 @@ class ZenohLink:
             return False
 
     def publish_pose(self, x: float, y: float, theta: float, v: float, omega: float,
-                     radius: float, stamp: float) -> None:
+                     radius: float, stamp: float, cmd_seq: int = -1) -> None:
         if self._put("pose", "pose", lambda h: wire.Pose(
                 h, float(x), float(y), float(theta), float(v), float(omega), float(radius),
-                float(stamp))):
+                float(stamp), int(cmd_seq))):
             self.counts["poses"] += 1
 
     def publish_event(self, kind: str, detail: str) -> None:

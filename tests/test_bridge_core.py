@@ -287,3 +287,23 @@ def test_a_failed_control_loop_holds_the_robot_until_a_fresh_command():
     assert core.stop_reasons(1.2) == ("awaiting_fresh_command",)
     core.set_agent(AgentCommand(0.2, 0.0, 1.25), True, 1.25)
     assert core.wire_command(1.25) == (200, 0)
+
+
+def test_poses_name_the_command_the_base_drives_under():
+    """cmd_seq of a pose is the agent's sequence number of the command sent last, and HELD_SEQ
+    before any command and while a stop reason holds the robot (the agent then skips the
+    estimator's sample instead of pairing the twist with a command it does not answer)."""
+    from bridge.core import HELD_SEQ
+
+    core = ready_core()
+    assert core.pose(0.0).cmd_seq == HELD_SEQ
+    core.set_agent(AgentCommand(0.2, 0.0, 0.05, 41), True, 0.05)
+    core.wire_command(0.05)
+    assert core.pose(0.06).cmd_seq == 41
+    core.set_agent(AgentCommand(0.1, 0.0, 0.10, 42), True, 0.10)
+    assert core.pose(0.10).cmd_seq == 41  # not sent yet: the base still drives under 41
+    core.wire_command(0.10)
+    assert core.pose(0.11).cmd_seq == 42
+    core.set_agent(AgentCommand(0.1, 0.0, 0.10, 42), False, 0.2)  # the agent is gone: held
+    assert core.wire_command(0.2) == (0, 0)
+    assert core.pose(0.21).cmd_seq == HELD_SEQ

@@ -65,7 +65,8 @@ def test_commands_are_validated_sequenced_and_wake_the_loop(pair):
     pub.put(_cmd(1000, 0.3, 0.0))
     assert link.wait_for_command(1.0)
     assert time.monotonic() - t0 < 0.05
-    assert link.latest_command().v == 0.3
+    newest = link.latest_command()
+    assert newest.v == 0.3 and newest.seq == 1000  # the agent's sequence number travels along
     # every rejection is counted by reason; the newest good command stays
     bad = [(b"\xc1garbage", "msgpack"), (_cmd(5, 0.9, 0.0), "replay"),
            (_cmd(2000, 0.9, 0.0, rid=4), "id_mismatch"),
@@ -109,13 +110,13 @@ def test_liveliness_fix_pose_event_and_status(pair):
     assert fix == (1.0, 2.0, 0.5, 0.02) and link.take_fix() is None
     msgs = []
     for k in range(100):
-        link.publish_pose(0.1 * k, 0.2, 0.3, 0.4, 0.5, 0.06, 123.0 + k)
+        link.publish_pose(0.1 * k, 0.2, 0.3, 0.4, 0.5, 0.06, 123.0 + k, 1000)
         link.publish_event("bumper", "active: left" + "x" * 300)  # detail cut to 200 chars
         time.sleep(0.005)
         msgs += [wire.decode(p, "pose", 3) for _, p, _ in poses.take()]
         if msgs:
             break
-    assert msgs and msgs[-1].radius == 0.06 and msgs[-1].y == 0.2
+    assert msgs and msgs[-1].radius == 0.06 and msgs[-1].y == 0.2 and msgs[-1].cmd_seq == 1000
     link.publish_event("stop", "agent_lost")
     assert _wait(lambda: any(wire.decode(p, "event", 3).event == "stop"
                              for _, p, _ in events.take()), 2)
