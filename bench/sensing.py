@@ -2,8 +2,9 @@
 
 Usage: python bench/sensing.py [--runs DIR ...] [--seeds N] [--duration S] [--jobs J] [--repeat R]
 
-Prints (1) for each compare output (``runs.json`` written by ``simworld compare SCENARIO --seeds
-N``; with no ``--runs``, paper-15 and turtlebot-2 are run here over ``--seeds`` seeds) the targets
+Prints (1) for each compare output (the ``results.csv`` and ``table.md`` written by ``simworld
+compare SCENARIO --seeds N``; with no ``--runs``, paper-15 and turtlebot-2 are run here over
+``--seeds`` seeds) the targets
 of our estimator "wls" with kobuki sensing (estimate settling median <= 2 s, steady-state error
 median <= 0.5 % and 95th percentile <= 1.5 %, the weak robot's region ratio within 2 % of its
 ideal-sensing value; kobuki-harsh error median <= 1.5 %), beside the paper's HNN and the gradient
@@ -17,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
 from simworld import sensing_compare as sc_cmp  # noqa: E402
+from simworld.experiments.table import read_table  # noqa: E402
 from simworld.lockstep import run_lockstep  # noqa: E402
 from swarm.mission.scenario import load_scenario  # noqa: E402
 from swarm.mission.sensing import sensing_preset  # noqa: E402
@@ -76,9 +77,9 @@ def main() -> int:
     ok = True
     if args.runs:
         for folder in args.runs:
-            data = json.loads((folder / "runs.json").read_text())
-            ok = estimator_targets(f"{data['scenario']} ({data['command']})",
-                                   sc_cmp.summarise(data["runs"])) and ok
+            title = (folder / "table.md").read_text().split("\n", 1)[0]  # name: `command`
+            ok = estimator_targets(title, sc_cmp.summarise(read_table(folder / "results.csv"))) \
+                and ok
     else:
         for name in ("paper-15", "turtlebot-2"):
             seed = load_scenario(name).seed

@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--estimators", default="hnn,base,wls",
                       help="with --seeds: estimators, comma separated (default hnn,base,wls)")
     cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
+    cmp_.add_argument("--cluster", default=None, metavar="ADDRESS",
+                      help="with --seeds: run on the Dask scheduler at ADDRESS (e.g. "
+                      "tcp://head:8786) instead of a local pool (docs/experiments.md)")
+    cmp_.add_argument("--resume", action="store_true",
+                      help="with --seeds: keep the runs already finished in --out "
+                      "(OUT/runs/<id>/result.json), run the others")
     cmp_.add_argument("--docs", type=Path, default=None,
                       help="with --seeds: replace this scenario's generated part of the "
                       "'Under realistic sensing' section of this Markdown file (its plot is "
@@ -281,9 +287,12 @@ def _inject(args) -> int:
 
 
 def _compare_seeds(args, progress: bool) -> int:
-    """``simworld compare SCENARIO --seeds N``: the table of ``simworld.sensing_compare``."""
+    """``simworld compare SCENARIO --seeds N``: the campaign of ``simworld.sensing_compare`` on
+    the executor; the printed table, table.md, the plot and the docs section are made from its
+    results.csv. Exit 1 when a run failed."""
     from simworld import run as runs
     from simworld import sensing_compare as sc_cmp
+    from simworld.experiments.executor import ClusterError
 
     sc = runs.load(args.scenario)
     estimators = tuple(e for e in args.estimators.split(",") if e)
@@ -297,21 +306,29 @@ def _compare_seeds(args, progress: bool) -> int:
                + f" --estimators {','.join(estimators)}"
                + (f" --duration {args.duration:g}" if args.duration else ""))
 
-    def say(k: int, total: int, row: dict) -> None:
+    def say(k: int, total: int, run, res: dict) -> None:
         if progress:
-            print(f"[{k}/{total}] {row['preset']} {row['estimator']} seed {row['seed']}: "
-                  f"{row['wall_s']:.1f} s", file=sys.stderr, flush=True)
+            what = f"error: {res['error']}" if res.get("error") else f"{res['wall_s']:.1f} s"
+            print(f"[{k}/{total}] {run.preset} {run.estimator} seed {run.seed}: {what}",
+                  file=sys.stderr, flush=True)
 
-    rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
-                          estimators, args.duration, args.jobs, say)
-    out = args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds"
+    out = Path(args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds").resolve()
+    try:
+        rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
+                              estimators, args.duration, args.jobs, say, out=out,
+                              cluster=args.cluster, resume=args.resume)
+    except ClusterError as exc:
+        raise runs.RunError(str(exc)) from None
     files = sc_cmp.write(rows, out, sc.name, command)
     lines = sc_cmp.summarise(rows)
     print(sc_cmp.table(lines))
     for what, value, ok in sc_cmp.verdicts(lines):
         print(f"{what}: {value} ({'met' if ok else 'not met'})")
     print("outputs: " + ", ".join(str(p) for p in files.values()))
-    if args.docs is not None:
+    bad = sc_cmp.failed(rows)
+    for r in bad:
+        print(f"FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+    if args.docs is not None and not bad:
         import shutil
 
         figures = args.docs.parent / "figures"
@@ -322,7 +339,10 @@ def _compare_seeds(args, progress: bool) -> int:
                                      f"figures/{plot.name}")
         args.docs.write_text(sc_cmp.splice(args.docs.read_text(), sc.name, section))
         print(f"updated {args.docs}")
-    return 0
+    elif args.docs is not None:
+        print(f"{args.docs} left as it was: {len(bad)} runs failed (--resume runs them again)",
+              file=sys.stderr)
+    return 1 if bad else 0
 
 
 def _fleet(args, progress: bool) -> int:

@@ -1,8 +1,10 @@
 """Estimators under each sensing preset over many seeds: ``simworld compare SCENARIO --seeds N``.
 
 Every (preset, estimator, seed) is one lockstep run (the scenario with its ``seed`` replaced and
-its ``[sensing]`` table set to the preset); runs go in parallel over ``jobs`` processes. Per run
-(:func:`run_metrics`, pure on the Recording):
+its ``[sensing]`` table set to the preset), described as data (:class:`CompareRun`) and run by
+the campaign executor (``simworld.experiments.executor``: a local pool of ``jobs`` processes or
+a Dask cluster; one ``OUT/runs/<run_id>/result.json`` per run, so ``--resume`` keeps the finished
+ones). Per run (:func:`run_metrics`, pure on the Recording):
 
 - settling: per robot, the earliest time after which |K_hat - K| / K stays within 2 % on both
   axes (``ESTIMATE_BAND``), None if the run ends outside;
@@ -12,97 +14,157 @@ its ``[sensing]`` table set to the preset); runs go in parallel over ``jobs`` pr
 - final position error max_i |C_i - P_i| (m) and final coverage cost (eq. 7, m^4);
 - wall time of the run (s; noisy on a shared machine).
 
-The table (:func:`table`) pools robots, axes and seeds per (preset, estimator): settling median
-and IQR (and how many robots never settled), error median and 95th percentile, the weak robot's
-ratio over its ideal value (median and worst deviation), median position error, cost and wall
-time. :func:`write` saves ``runs.json``, ``table.md`` and a box plot of the error distributions.
+The campaign's table is ``OUT/results.csv`` (``simworld.experiments.table``), a row per run with
+its parameters (scenario, preset, estimator, seed, duration_s) and these figures as columns
+(``settling_s.<i>`` and ``final_error.<i><axis>`` per robot index i). Everything after the runs
+is made from that table only: :func:`summarise` pools robots, axes and seeds per (preset,
+estimator): settling median and IQR (and how many robots never settled), error median and 95th
+percentile, the weak robot's ratio over its ideal value (median and worst deviation), median
+position error, cost and wall time; :func:`write` saves ``table.md`` and a box plot of the error
+distributions, :func:`doc_section` the generated part of docs/results.md.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
+import tempfile
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from simworld.experiments.executor import Task, execute
+from simworld.experiments.table import read_table, write_table
 from simworld.outputs.report.ratios import region_ratios_from_areas
 from simworld.outputs.report.settling import ESTIMATE_BAND, settling_time
 
 DEFAULT_ESTIMATORS = ("hnn", "base", "wls")
 DEFAULT_PRESETS = ("ideal", "kobuki", "kobuki-harsh")
+#: Column prefixes of the per-robot figures in results.csv.
+SETTLING, ERROR = "settling_s.", "final_error."
+
+Row = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class CompareRun:
+    """One run of the comparison: scenario (bundled name or path), sensing preset, estimator,
+    the seed it runs with (replacing the scenario's) and its scenario time (s; None: the
+    scenario's)."""
+
+    scenario: str
+    preset: str
+    estimator: str
+    seed: int
+    duration_s: float | None = None
+
+    @property
+    def run_id(self) -> str:
+        """A folder name: ``<preset>-<estimator>-seed<seed>``."""
+        return f"{self.preset}-{self.estimator}-seed{self.seed}"
 
 
 def run_metrics(rec) -> dict[str, Any]:
-    """The per-run figures of the module docstring from a lockstep Recording."""
+    """The per-run figures of the module docstring from a lockstep Recording, as scalars and
+    tables of scalars (so that each is a column of results.csv)."""
     err = np.abs(rec.k_hat - rec.true_gain) / rec.true_gain  # (T, n, 2)
     settle = [settling_time(rec.t, err[:, i, :], ESTIMATE_BAND) for i in range(err.shape[1])]
     ratios = region_ratios_from_areas(rec.areas[-1], float(rec.workspace.area))
     return {
-        "settling_s": settle,
-        "final_error": err[-1].ravel().tolist(),
+        "settling_s": {str(i): s for i, s in enumerate(settle)},
+        "final_error": {f"{i}{'xy'[a]}": float(err[-1, i, a])
+                        for i in range(err.shape[1]) for a in range(2)},
         "weak_ratio": float(ratios[0]),
         "position_error_m": float(np.max(rec.position_error[-1])),
         "cost": float(rec.cost[-1]),
-        "wall_s": float(rec.wall_time_s),
     }
 
 
-def _one(job: tuple[str, str, str, int, float | None]) -> dict[str, Any]:
-    """One run in a worker: (scenario ref, preset, estimator, seed, duration)."""
+def compare_result(run: CompareRun) -> dict[str, Any]:
+    """Run ``run`` in the lockstep world (a worker of the executor) and return its parameters
+    and figures; a run that fails returns its ``error`` instead."""
     from simworld.lockstep import run_lockstep
     from swarm.mission.scenario import load_scenario
     from swarm.mission.sensing import sensing_preset
 
-    ref, preset, estimator, seed, duration = job
-    sc = dataclasses.replace(load_scenario(ref), seed=seed, sensing=sensing_preset(preset))
-    rec = run_lockstep(sc, estimator, duration_s=duration, frame_every_s=0)
-    return {"preset": preset, "estimator": estimator, "seed": seed, **run_metrics(rec)}
+    head = {"run_id": run.run_id, "parameters": asdict(run)}
+    try:
+        sc = replace(load_scenario(run.scenario), seed=int(run.seed),
+                     sensing=sensing_preset(run.preset))
+        rec = run_lockstep(sc, run.estimator, duration_s=run.duration_s, frame_every_s=0)
+    except Exception as exc:  # noqa: BLE001 - one bad run is reported, the campaign goes on
+        return {**head, "error": f"{type(exc).__name__}: {exc}"}
+    return {**head, "wall_s": float(rec.wall_time_s), "raw": run_metrics(rec)}
+
+
+def compare_runs(ref: str, seeds: Sequence[int], presets: Sequence[str] = DEFAULT_PRESETS,
+                 estimators: Sequence[str] = DEFAULT_ESTIMATORS,
+                 duration_s: float | None = None) -> list[CompareRun]:
+    """Every (seed, preset, estimator) run of scenario ``ref``; ``ideal`` is always included
+    (the weak robot's ratio is measured against it)."""
+    presets = list(dict.fromkeys(["ideal", *presets]))
+    return [CompareRun(ref, p, e, int(s), duration_s)
+            for s in seeds for p in presets for e in estimators]
 
 
 def run_all(ref: str, seeds: Sequence[int], presets: Sequence[str] = DEFAULT_PRESETS,
             estimators: Sequence[str] = DEFAULT_ESTIMATORS, duration_s: float | None = None,
-            jobs: int = 1, progress: Callable[[int, int, dict], None] | None = None
-            ) -> list[dict[str, Any]]:
-    """Every (preset, estimator, seed) run of scenario ``ref``; ``ideal`` is always included
-    (the weak robot's ratio is measured against it)."""
-    presets = list(dict.fromkeys(["ideal", *presets]))
-    work = [(ref, p, e, int(s), duration_s) for s in seeds for p in presets for e in estimators]
-    rows: list[dict[str, Any]] = []
-    if jobs <= 1:
-        for job in work:
-            rows.append(_one(job))
-            if progress is not None:
-                progress(len(rows), len(work), rows[-1])
-        return rows
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for row in pool.map(_one, work):
-            rows.append(row)
-            if progress is not None:
-                progress(len(rows), len(work), row)
-    return rows
+            jobs: int = 1, progress: Callable[[int, int, CompareRun, dict], None] | None = None,
+            out: Path | None = None, cluster: str | None = None, resume: bool = False
+            ) -> list[Row]:
+    """Run the campaign of :func:`compare_runs` through the executor (``jobs`` local processes,
+    or the Dask scheduler at ``cluster``), each result in ``out/runs/<run_id>/result.json``
+    (``resume``: the finished ones are kept), the table in ``out/results.csv``; returns the
+    table's rows as read back from that file. ``out`` None: a temporary folder."""
+    runs = compare_runs(ref, seeds, presets, estimators, duration_s)
+    by_id = {r.run_id: r for r in runs}
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="compare-") as tmp:
+            return run_all(ref, seeds, presets, estimators, duration_s, jobs, progress,
+                           Path(tmp), cluster, resume)
+
+    def done(task: Task, res: dict, k: int) -> None:
+        if progress is not None:
+            progress(k, len(runs), by_id[task.task_id], res)
+
+    tasks = [Task(r.run_id, compare_result, r) for r in runs]
+    results = execute(tasks, out, jobs, cluster, reuse=resume, say=lambda _text: None,
+                      on_result=done)
+    for run, res in zip(runs, results):  # a lost worker's row still names its run
+        res.setdefault("run_id", run.run_id)
+        res.setdefault("parameters", asdict(run))
+    return read_table(write_table(results, out))
 
 
-def _pct(values: Iterable[float], q: float) -> float | None:
+def failed(rows: list[Row]) -> list[Row]:
+    """The rows of runs that gave an error instead of figures."""
+    return [r for r in rows if r.get("error")]
+
+
+def _per_robot(row: Row, prefix: str) -> list[float | None]:
+    return [v for k, v in row.items() if k.startswith(prefix)]
+
+
+def _pct(values: Iterable[float | None], q: float) -> float | None:
     v = [x for x in values if x is not None and math.isfinite(x)]
     return float(np.percentile(v, q)) if v else None
 
 
-def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One line per (preset, estimator): the pooled statistics of the module docstring."""
+def summarise(rows: list[Row]) -> list[dict[str, Any]]:
+    """One line per (preset, estimator) from the rows of results.csv (runs with an error left
+    out): the pooled statistics of the module docstring."""
+    rows = [r for r in rows if not r.get("error")]
     ideal_ratio = {(r["estimator"], r["seed"]): r["weak_ratio"] for r in rows
                    if r["preset"] == "ideal"}
     keys = list(dict.fromkeys((r["preset"], r["estimator"]) for r in rows))
     out = []
     for preset, est in keys:
         group = [r for r in rows if r["preset"] == preset and r["estimator"] == est]
-        settle = [s for r in group for s in r["settling_s"]]
+        settle = [s for r in group for s in _per_robot(r, SETTLING)]
         settled = [s for s in settle if s is not None]
-        errors = [e for r in group for e in r["final_error"]]
+        errors = [e for r in group for e in _per_robot(r, ERROR)]
         rel = [r["weak_ratio"] / ideal_ratio[(est, r["seed"])] for r in group
                if ideal_ratio.get((est, r["seed"]))]
         out.append({
@@ -148,16 +210,18 @@ def _mul(v: float | None) -> float | None:
     return None if v is None else 100.0 * v
 
 
-def error_plot(rows: list[dict[str, Any]], path: Path, title: str) -> Path:
-    """Box plot of the final |K_hat - K| / K per (preset, estimator), log scale (PNG)."""
+def error_plot(rows: list[Row], path: Path, title: str) -> Path:
+    """Box plot of the final |K_hat - K| / K per (preset, estimator) of the rows of
+    results.csv, log scale (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows = [r for r in rows if not r.get("error")]
     keys = list(dict.fromkeys((r["preset"], r["estimator"]) for r in rows))
     data = [[max(e, 1e-6) * 100 for r in rows if (r["preset"], r["estimator"]) == k
-             for e in r["final_error"]] for k in keys]
+             for e in _per_robot(r, ERROR) if e is not None] for k in keys]
     fig, ax = plt.subplots(figsize=(max(6.0, 0.8 * len(keys)), 4.0))
     ax.boxplot(data, whis=(5, 95), showfliers=True)
     ax.set_xticks(range(1, len(keys) + 1), [f"{p}\n{e}" for p, e in keys], fontsize=8)
@@ -172,15 +236,12 @@ def error_plot(rows: list[dict[str, Any]], path: Path, title: str) -> Path:
     return path
 
 
-def write(rows: list[dict[str, Any]], out_dir: Path, name: str, command: str) -> dict[str, Path]:
-    """runs.json, table.md and errors.png in ``out_dir``."""
+def write(rows: list[Row], out_dir: Path, name: str, command: str) -> dict[str, Path]:
+    """table.md and errors.png in ``out_dir``, from the rows of its results.csv."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = summarise(rows)
-    files = {"runs": out_dir / "runs.json", "table": out_dir / "table.md",
-             "plot": out_dir / "errors.png"}
-    files["runs"].write_text(json.dumps({"scenario": name, "command": command, "runs": rows,
-                                         "summary": lines}, indent=1))
-    files["table"].write_text(f"{name}: `{command}`\n\n{table(lines)}\n")
+    files = {"table": out_dir / "table.md", "plot": out_dir / "errors.png",
+             "results": out_dir / "results.csv"}
+    files["table"].write_text(f"{name}: `{command}`\n\n{table(summarise(rows))}\n")
     error_plot(rows, files["plot"], f"{name}: final gain error per sensing and estimator")
     return files
 

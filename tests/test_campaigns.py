@@ -283,3 +283,47 @@ def test_experiments_cluster_option_fails_clearly_without_a_scheduler(tmp_path, 
     err = capsys.readouterr().err
     assert "cannot reach the scheduler" in err or "needs Dask distributed" in err
     assert not list((tmp_path / "o").rglob("result.json"))
+
+
+# -- simworld compare --seeds on the executor ---------------------------------------------------
+
+def _compare(out: Path, *extra: str) -> int:
+    from simworld.cli import main
+
+    return main(["compare", "turtlebot-2", "--seeds", "2", "--sensing", "kobuki",
+                 "--estimators", "wls", "--duration", str(RUN_S), "--quiet", "--out", str(out),
+                 *extra])
+
+
+def test_compare_seeds_writes_result_files_and_results_csv_and_resumes(tmp_path, capsys):
+    from simworld import sensing_compare as sc_cmp
+
+    out = tmp_path / "cmp"
+    assert _compare(out) == 0
+    printed = capsys.readouterr().out
+    ids = ["ideal-wls-seed2", "kobuki-wls-seed2", "ideal-wls-seed3", "kobuki-wls-seed3"]
+    rows = read_table(out / "results.csv")
+    assert [r["run_id"] for r in rows] == ids
+    assert {(r["preset"], r["seed"], r["scenario"]) for r in rows} == {
+        (p, s, "turtlebot-2") for p in ("ideal", "kobuki") for s in (2, 3)}
+    # The printed table is the one of the table read back from results.csv.
+    assert sc_cmp.table(sc_cmp.summarise(rows)) in printed
+    kept = result_path(out, ids[1]).read_bytes()
+    result_path(out, ids[2]).unlink()  # as if the driver had died before this run's end
+    assert _compare(out, "--resume") == 0
+    assert result_path(out, ids[1]).read_bytes() == kept  # not run again
+    again = read_table(out / "results.csv")
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in again] == \
+        [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # the same seeds, again
+
+
+def test_compare_seeds_on_a_two_worker_cluster_gives_the_local_table(tmp_path, dask_cluster,
+                                                                     capsys):
+    assert _compare(tmp_path / "local", "--jobs", "2") == 0
+    assert _compare(tmp_path / "cluster", "--cluster", dask_cluster.scheduler_address) == 0
+
+    def table(folder):
+        return [{k: v for k, v in r.items() if k != "wall_s"}
+                for r in read_table(tmp_path / folder / "results.csv")]
+
+    assert table("cluster") == table("local") and len(table("local")) == 4

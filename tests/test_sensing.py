@@ -267,9 +267,15 @@ def test_run_with_sensing_flag_records_the_preset(tmp_path):
 
 # -- the statistics of simworld compare --seeds ------------------------------------------------
 def _row(preset, est, seed, errors, settle, ratio):
-    return {"preset": preset, "estimator": est, "seed": seed, "settling_s": settle,
-            "final_error": errors, "weak_ratio": ratio, "position_error_m": 0.01, "cost": 1.0,
-            "wall_s": 1.0}
+    """One row of results.csv as the executor's result of that run would give it."""
+    from simworld.experiments.table import flat_row
+
+    return flat_row({"run_id": f"{preset}-{est}-seed{seed}", "wall_s": 1.0,
+                     "parameters": {"scenario": "x", "preset": preset, "estimator": est,
+                                    "seed": seed, "duration_s": None},
+                     "raw": {"settling_s": {str(i): v for i, v in enumerate(settle)},
+                             "final_error": {str(i): v for i, v in enumerate(errors)},
+                             "weak_ratio": ratio, "position_error_m": 0.01, "cost": 1.0}})
 
 
 def test_compare_summary_pools_seeds_and_checks_the_targets():
@@ -278,8 +284,12 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
     rows = [_row("ideal", "wls", s, [0.0] * 4, [0.1, 0.1], 0.10) for s in (1, 2)]
     rows += [_row("kobuki", "wls", 1, [0.001, 0.002, 0.003, 0.004], [1.0, 3.0], 0.101),
              _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097)]
+    rows.append({"run_id": "kobuki-wls-seed3", "error": "lost_worker: x", "preset": "kobuki",
+                 "estimator": "wls", "seed": 3})  # a failed run: reported, not pooled
+    assert [r["run_id"] for r in sc_cmp.failed(rows)] == ["kobuki-wls-seed3"]
     lines = sc_cmp.summarise(rows)
     k = next(s for s in lines if s["preset"] == "kobuki")
+    assert k["seeds"] == 2 and k["robots"] == 4
     assert k["settling_median_s"] == 2.0 and k["not_settled"] == 1
     assert k["error_median"] == pytest.approx(0.0025)
     assert k["weak_ratio_vs_ideal_worst"] == pytest.approx(0.03)
