@@ -130,6 +130,19 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
+    host = flt.add_argument_group(
+        "one fleet on several hosts (docs/fleet.md): run one launcher per host, all with the "
+        "same --fleet, scenario and options")
+    host.add_argument("--fleet", default=None, help="fleet name (key namespace; default a "
+                      "fresh one; needed on every host of a spread fleet)")
+    host.add_argument("--robots", default=None, metavar="LIST",
+                      help="only the agents of these robots here, e.g. 1-8 or 1,3,5")
+    host.add_argument("--address", default=None, metavar="IP",
+                      help="this host's address, on which its processes listen")
+    host.add_argument("--world-port", type=int, default=None, metavar="PORT",
+                      help="run the world here, listening on IP:PORT (the head host)")
+    host.add_argument("--join", default=None, metavar="ENDPOINT",
+                      help="no world here: join the world at ENDPOINT, e.g. tcp/10.0.0.1:7500")
     _sensing_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
@@ -359,21 +372,57 @@ def _fleet(args, progress: bool) -> int:
     if args.sensing is not None:  # every process reads the scenario copy with that table
         sc = runs.with_sensing(sc, args.sensing)
         ref = str(runs.scenario_with_sensing(args.scenario, args.sensing, out / "config"))
-    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
-                  time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
-                  progress=FleetProgress(sc) if progress else None,
-                  say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
-                  view_port=args.view)
+    part = _host_part(args, sc)
     try:
+        fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
+                      time_scale=args.time_scale, lease_ms=args.lease_ms,
+                      mcap=not args.no_mcap, progress=FleetProgress(sc) if progress else None,
+                      say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
+                      view_port=args.view, part=part, fleet_name=args.fleet)
         s = fleet.run()
     except FleetError as exc:
         print(f"simworld fleet: error: {exc}", file=sys.stderr)
         return 1
+    if not fleet.runs_world:
+        print(f"{sc.name}: robots {','.join(map(str, s['robots']))} on {s['address']} (the world "
+              f"at {s['world']}): {s['processes']} processes, crashes {s['crashes']}; "
+              f"{out / 'part.json'}")
+        return 0 if s["crashes"] == 0 else 1
     print_fleet_summary(s, out)
     gaps = summary_gaps(s)
     if gaps:
         print(f"simworld fleet: the run was cut short: {'; '.join(gaps)}", file=sys.stderr)
     return 0 if s["fleet"]["crashes"] == 0 and not gaps else 1
+
+
+def _host_part(args, sc):
+    """The ``HostPart`` of ``simworld fleet``'s host options, or None for a one-host fleet."""
+    from simworld import run as runs
+    from simworld.fleet.launcher import HostPart, parse_robots
+    from swarm.keys import check_fleet
+
+    if args.fleet is not None:
+        try:
+            check_fleet(args.fleet)
+        except ValueError as exc:
+            raise runs.RunError(f"--{exc}") from None
+    given = [f for f, v in (("--robots", args.robots), ("--address", args.address),
+                            ("--world-port", args.world_port), ("--join", args.join)) if v]
+    if not given:
+        return None
+    if args.fleet is None or args.address is None:
+        raise runs.RunError(f"{given[0]}: a fleet on several hosts needs --fleet NAME and "
+                            "--address IP on every host")
+    if (args.world_port is None) == (args.join is None):
+        raise runs.RunError("give --world-port PORT on the world's host, or --join ENDPOINT on "
+                            "the others (one of them)")
+    if args.world_port is not None and not 0 < args.world_port < 65536:
+        raise runs.RunError(f"--world-port: {args.world_port} is not a port")
+    try:
+        robots = parse_robots(args.robots) if args.robots else tuple(int(i) for i in sc.ids())
+        return HostPart(robots, args.address, args.world_port, args.join)
+    except ValueError as exc:
+        raise runs.RunError(str(exc)) from None
 
 
 class FleetProgress:

@@ -3,7 +3,8 @@ test_multihost_netns).
 
 A ``Lab`` is N "hosts": network namespaces ``<prefix><tag>h1..hN``, each with one veth
 (``<prefix><tag>e<k>``) whose peer sits on a Linux bridge in a hub namespace, all on one private
-/24. Optionally the root namespace joins the bridge through one more veth (``root_address``), so
+/24; or (``direct=True``, two hosts) the two namespaces joined by one veth pair, no hub.
+Optionally the root namespace joins the bridge through one more veth (``root_address``), so
 that the test process itself can open a session on the lab's network. The namespaces have no
 default route: nothing they send leaves the lab. Every process is started with ``spawn`` (``ip
 netns exec`` execs it, so the PID is the program's), ended by PID with ``stop`` and checked with
@@ -59,7 +60,10 @@ class Lab:
     """
 
     def __init__(self, hosts: int, prefix: str = "swd", net: str = "10.231",
-                 root_host: int | None = None) -> None:
+                 root_host: int | None = None, direct: bool = False) -> None:
+        if direct and (hosts != 2 or root_host is not None):
+            raise ValueError("a direct veth pair joins exactly two hosts, without the root")
+        self.direct = direct
         serial = next(_serial)
         self.tag = f"{os.getpid() % 100000}" + (f"n{serial}" if serial else "")
         self.net = net
@@ -80,6 +84,8 @@ class Lab:
         return None if self.root_host is None else self.address(self.root_host)
 
     def __enter__(self) -> Lab:
+        if self.direct:
+            return self._pair()
         try:
             ip("netns", "add", self.hub)
             self.made.append(self.hub)
@@ -103,6 +109,23 @@ class Lab:
                 self._on_bridge("proot")
                 ip("addr", "add", f"{self.root_address}/24", "dev", self.root_iface)
                 ip("link", "set", self.root_iface, "up")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _pair(self) -> Lab:
+        """The two namespaces and the veth pair between them (``direct``)."""
+        try:
+            for ns in self.names:
+                ip("netns", "add", ns)
+                self.made.append(ns)
+            ip("link", "add", self.ifaces[0], "netns", self.names[0], "type", "veth", "peer",
+               "name", self.ifaces[1], "netns", self.names[1])
+            for k, (ns, dev) in enumerate(zip(self.names, self.ifaces), start=1):
+                ip("-n", ns, "link", "set", "lo", "up")
+                ip("-n", ns, "addr", "add", f"{self.address(k)}/24", "dev", dev)
+                ip("-n", ns, "link", "set", dev, "up")
         except BaseException:
             self.close()
             raise
@@ -157,7 +180,7 @@ class Lab:
 
     def remaining(self) -> list[str]:
         """Namespaces and interfaces of this lab that still exist (after ``close``: none)."""
-        left = sorted(namespaces() & set(self.names + [self.hub]))
+        left = sorted(namespaces() & set(self.names + ([] if self.direct else [self.hub])))
         if self.root_iface is not None and ip("link", "show", self.root_iface,
                                               check=False).returncode == 0:
             left.append(self.root_iface)

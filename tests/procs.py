@@ -36,3 +36,22 @@ def twist_moving(v: float, omega: float) -> bool:
 def twist_stopped(v: float, omega: float) -> bool:
     """A base command (m/s, rad/s) that stops."""
     return v == 0.0 and omega == 0.0
+
+
+def processes_mentioning(marker: str) -> list[int]:
+    """PIDs of the processes now running (not zombies) whose command line contains ``marker``
+    (e.g. a test's temporary folder, which every process it started has in its arguments)."""
+    me, found = os.getpid(), []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == me:
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{entry}/stat") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if marker in cmd and state != "Z":
+            found.append(int(entry))
+    return found

@@ -19,10 +19,22 @@ a SIGKILLed one: the world then writes its outputs marked cut short, the others 
 Topology: the world listens on one port. Each agent listens on its own port and connects to the
 world and to the two agents started before it. Zenoh's gossip scouting completes the peer mesh;
 multicast is off.
+
+Across hosts (``HostPart``; docs/fleet.md, "One fleet on several hosts"): one launcher per host,
+all with the same fleet name and scenario, each starting the agents of its share of the robots,
+listening on that host's address. The head host's launcher also runs the world on a fixed port;
+the others join it there (their agents connect to the world's endpoint, gossip scouting meshes
+them with the agents of every host). The head waits until every robot of the scenario, on any
+host, is up, fixes scenario time 0 and publishes it (with the end) on ``LAUNCH_KEY``, about
+``LAUNCH_EVERY_S``; the other launchers write it to their own start file when it arrives. The
+hosts' clocks must agree (NTP) to well within a control period. The head writes the fleet's
+summary (it holds every agent's status, heard over Zenoh); another host writes ``part.json``
+(its processes and their exits).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -62,8 +74,61 @@ CHILD_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), "
 
 
 
+#: The key on which the head host's launcher publishes scenario time 0 and the end (JSON, wall
+#: clock seconds) for the launchers of the other hosts; outside every robot's prefix
+#: (``keys.parse`` gives None for it), so no agent or world subscriber sees it.
+LAUNCH_KEY = "swarm/{fleet}/launch"
+#: Seconds between two publications of the start on ``LAUNCH_KEY`` (a late launcher gets it).
+LAUNCH_EVERY_S = 0.25
+#: Seconds between "everyone is up" and scenario time 0 when the fleet spans hosts (the start
+#: must reach the other launchers before it).
+SPREAD_START_MARGIN_S = 2.0
+#: Process faults that a launcher runs itself on one of its robots' agents; the others (the
+#: injectors) run on the world's host.
+AGENT_FAULTS = ("kill", "freeze", "restart", "duplicate_id")
+
+
 class FleetError(RuntimeError):
     """The fleet could not be started or run; the message says which process and why."""
+
+
+@dataclass(frozen=True)
+class HostPart:
+    """This host's share of a fleet spread over several hosts (see the module docstring).
+
+    robots: the robots whose agents run here; address: this host's address, on which its
+    processes listen (an IP literal the other hosts can reach); world_port: the world's port
+    when the world runs here (the head host; fixed, so the others can be told it); join: the
+    world's endpoint (``tcp/HEAD:PORT``) when it runs on another host. Exactly one of
+    ``world_port`` and ``join``."""
+
+    robots: tuple[int, ...]
+    address: str
+    world_port: int | None = None
+    join: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.world_port is None) == (self.join is None):
+            raise ValueError("a host part either runs the world (world_port) or joins it "
+                             "(join), not both or neither")
+        if not self.robots:
+            raise ValueError("a host part needs at least one robot")
+
+
+def parse_robots(text: str) -> tuple[int, ...]:
+    """Robot ids from ``"1-7"``, ``"1,3,5"`` or ``"1-3,9"`` (ValueError on anything else)."""
+    ids: list[int] = []
+    for item in (x.strip() for x in text.split(",")):
+        lo, sep, hi = item.partition("-")
+        if not lo.isdecimal() or (sep and not hi.isdecimal()):
+            raise ValueError(f"robots: {text!r} is not a list like 1-7 or 1,3,5")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"robots: {item!r} is an empty range")
+        ids.extend(range(a, b + 1))
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"robots: {text!r} names a robot twice")
+    return tuple(ids)
 
 
 @dataclass
@@ -133,7 +198,8 @@ class Fleet:
                  estimator: str = "hnn", duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
                  startup_timeout_s: float = 180.0, progress=None, say=None,
-                 view_port: int | None = None) -> None:
+                 view_port: int | None = None, part: HostPart | None = None,
+                 fleet_name: str | None = None) -> None:
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
         self.out = Path(out_dir).resolve()
@@ -147,8 +213,19 @@ class Fleet:
         self.say = say or (lambda text: log.info("%s", text))
         self.view_port = view_port  # a live viewer (swarm view) on this port, or None
         self.warm_s = 0.0  # seconds the numeric kernels took to make before the launch
-        self.fleet = f"sim{os.getpid()}x{time.time_ns() % 100000}"
+        self.fleet = keys.check_fleet(fleet_name) if fleet_name is not None else \
+            f"sim{os.getpid()}x{time.time_ns() % 100000}"
         self.ids = [int(i) for i in sc.ids()]
+        self.part = part
+        if part is not None:
+            unknown = sorted(set(part.robots) - set(self.ids))
+            if unknown:
+                raise FleetError(f"robots {unknown} are not in scenario {sc.name} "
+                                 f"(its robots: {self.ids[0]}..{self.ids[-1]})")
+        self.local_ids = self.ids if part is None else \
+            [i for i in self.ids if i in set(part.robots)]
+        self.runs_world = part is None or part.join is None
+        self.address = "127.0.0.1" if part is None else part.address
         self.children: list[Child] = []
         self.fault_log: list[dict] = []
         self.start_wall: float | None = None
@@ -195,19 +272,19 @@ class Fleet:
                 "--scenario", self.scenario_path, "--connect", self.world_endpoint,
                 "--port", str(self.view_port)]
 
-    def _write_configs(self, ports: list[int]) -> None:
+    def _write_configs(self, world_ep: list[str], ports: list[int]) -> None:
+        """One config per agent of this host (``ports``: theirs, in ``local_ids`` order)."""
         cfg_dir = self.out / "config"
         cfg_dir.mkdir(parents=True, exist_ok=True)
-        world_ep = endpoints([ports[0]])
-        agent_eps = endpoints(ports[1:])
+        agent_eps = endpoints(ports, self.address)
         pose_hz = self.sc.drive.pose_hz(self.sc.control_hz)
-        for k, rid in enumerate(self.ids):
+        for k, rid in enumerate(self.local_ids):
             connect = world_ep + agent_eps[max(0, k - 2):k]
             text = agent_config_text(
                 self.fleet, rid, self.scenario_path, self.estimator,
                 str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
+                pose_s=max(0.5, 5.0 / pose_hz), tick_phase=self.ids.index(rid) / len(self.ids))
             (cfg_dir / f"agent-{rid}.toml").write_text(text)
             if any(f.kind == "duplicate_id" and f.robot == rid for f in self.sc.faults):
                 # Same robot id, its own process: no listener of its own (the port is taken).
@@ -215,12 +292,12 @@ class Fleet:
                     self.fleet, rid, self.scenario_path, self.estimator,
                     str(self.start_file), self.time_scale, [], world_ep + agent_eps[:2],
                     self.lease_ms, neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
-                    pose_s=max(0.5, 5.0 / pose_hz), tick_phase=k / len(self.ids))
+                    pose_s=max(0.5, 5.0 / pose_hz),
+                    tick_phase=self.ids.index(rid) / len(self.ids))
                 (cfg_dir / f"impostor-{rid}.toml").write_text(text)
 
-    def _live_view(self, states: Inbox, agents: Liveliness) -> dict:
-        """What the progress line shows: agents alive, the largest |C - P| (m) and K_hat of
-        every robot, from the newest gossip."""
+    def _drain(self, states: Inbox) -> None:
+        """Keep the newest gossip state of every robot (``_latest``)."""
         for key, payload, _ in states.take():
             parsed = keys.parse(key)
             if parsed is None:
@@ -229,6 +306,16 @@ class Fleet:
                 self._latest[parsed[1]] = wire.decode(payload, "state", parsed[1])
             except wire.WireError:
                 continue
+
+    def cell_neighbours(self) -> dict[str, list[int]]:
+        """Per robot, the robots its newest gossip state lists as bounding its cell."""
+        return {str(rid): sorted(int(j) for j in s.neighbours)
+                for rid, s in sorted(self._latest.items())}
+
+    def _live_view(self, states: Inbox, agents: Liveliness) -> dict:
+        """What the progress line shows: agents alive, the largest |C - P| (m) and K_hat of
+        every robot, from the newest gossip."""
+        self._drain(states)
         alive = self._live_agents(agents)
         errs = [float(np.hypot(s.target[0] - s.point[0], s.target[1] - s.point[1]))
                 for rid, s in self._latest.items() if rid in alive]
@@ -309,9 +396,18 @@ class Fleet:
             self._spawn("agent", robot, self._agent_argv(robot))
         self.fault_log.append(entry)
 
+    def _mine(self, f: ProcessFault) -> bool:
+        """Whether this launcher runs fault ``f``: an agent's fault on the host of that agent,
+        an injector on the world's host."""
+        if f.kind in AGENT_FAULTS:
+            return f.robot in self.local_ids
+        return self.runs_world
+
     def _schedule(self) -> list[tuple[float, ProcessFault, str]]:
         items = []
         for f in self.sc.faults:
+            if not self._mine(f):
+                continue
             items.append((f.at_s, f, "start"))
             if f.kind in ("freeze", "restart", "duplicate_id"):
                 items.append((f.at_s + f.duration_s, f, "end"))
@@ -320,16 +416,26 @@ class Fleet:
     # -- the run ----------------------------------------------------------------------------
 
     def run(self) -> dict:
-        """Start, run and stop the fleet; returns the summary (also in out/summary.json)."""
+        """Start, run and stop the fleet (this host's part of it); returns the summary (also in
+        out/summary.json), or on a host without the world its part (out/part.json)."""
         self.out.mkdir(parents=True, exist_ok=True)
         clear_outputs(self.out)  # a run cut short leaves only files of its own
         (self.out / "start_time").unlink(missing_ok=True)
+        (self.out / "part.json").unlink(missing_ok=True)
         if (self.out / "logs").exists():
             shutil.rmtree(self.out / "logs")
         self.start_file = self.out / "start_time"
-        ports = free_ports(1 + len(self.ids))
-        self._write_configs(ports)
-        world_ep = endpoints([ports[0]])
+        if self.runs_world:
+            world_port = self.part.world_port if self.part is not None else None
+            ports = free_ports(len(self.local_ids) + (world_port is None), self.address)
+            if world_port is None:
+                world_port = ports.pop(0)
+            world_ep = endpoints([world_port], self.address)
+        else:
+            assert self.part is not None and self.part.join is not None
+            ports = free_ports(len(self.local_ids), self.address)
+            world_ep = [self.part.join]
+        self._write_configs(world_ep, ports)
         self.world_endpoint = world_ep[0]
         world_argv = ["simworld.cli", "serve", self.scenario_path,
                       "--fleet", self.fleet, "--listen", world_ep[0],
@@ -339,30 +445,40 @@ class Fleet:
         if not self.mcap:
             world_argv.append("--no-mcap")
         warm = self.warm_s = warm_caches(self.sc, self.estimator)
-        self.say(f"numeric kernels ready in {warm:.1f} s; starting the world and "
-                 f"{len(self.ids)} agents (logs in {self.out / 'logs'})")
+        here = "the world and " if self.runs_world else ""
+        self.say(f"numeric kernels ready in {warm:.1f} s; starting {here}"
+                 f"{len(self.local_ids)} agents (logs in {self.out / 'logs'})")
         t_launch = time.monotonic()
         bus = None
         try:
-            self._spawn("world", None, world_argv)
+            if self.runs_world:
+                self._spawn("world", None, world_argv)
             if self.view_port is not None:
                 self._spawn("viewer", None, self._viewer_argv())
                 self.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{self.view_port} "
                          f"(fleet {self.fleet}, world at {self.world_endpoint})")
-            for rid in self.ids:
+            for rid in self.local_ids:
                 self._spawn("agent", rid, self._agent_argv(rid))
-            bus = Bus.open(ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms))
+            bus = Bus.open(self._bus_settings(world_ep, ports))
             agents, drives = Liveliness(), Liveliness()
-            states = Inbox()
+            states, launch = Inbox(), Inbox()
             bus.subscribe(keys.every(self.fleet, "state"), states)
             bus.watch(keys.every_alive(self.fleet, "agent"), agents)
             bus.watch(keys.every_alive(self.fleet, "drive"), drives)
+            if not self.runs_world:
+                bus.subscribe(LAUNCH_KEY.format(fleet=self.fleet), launch)
             want = set(self.ids)
+            end_wall = None
             while True:
                 self._check_alive()
                 up_a, up_d = self._live_agents(agents), self._live_agents(drives)
-                if want <= up_a and want <= up_d:
+                if self.runs_world and want <= up_a and want <= up_d:
                     break
+                if not self.runs_world:
+                    got = _launch_times(launch)
+                    if got is not None:
+                        self.start_wall, end_wall = got
+                        break
                 dead = [c for c in self.children if c.popen.poll() is not None]
                 if dead:
                     c = dead[0]
@@ -370,19 +486,29 @@ class Fleet:
                                      f"with {c.popen.returncode} during start-up "
                                      f"(log: {c.log_path})")
                 if time.monotonic() - t_launch > self.startup_timeout_s:
+                    waiting = "" if self.runs_world else \
+                        f"; no start from the world's host at {self.world_endpoint}"
                     raise FleetError(f"start-up timed out after {self.startup_timeout_s:g} s: "
-                                     f"agents up {sorted(up_a)}, drives up {len(up_d)} "
+                                     f"agents up {sorted(up_a)}, drives up {len(up_d)}{waiting} "
                                      f"(logs in {self.out / 'logs'})")
                 time.sleep(0.05)
             startup_s = time.monotonic() - t_launch
+            if self.runs_world:
+                margin = START_MARGIN_S if self.part is None else SPREAD_START_MARGIN_S
+                self.start_wall = time.time() + margin
+                end_wall = self.start_wall + self.duration / self.time_scale
+            assert self.start_wall is not None and end_wall is not None
             self.say(f"{len(self.children)} processes up after {startup_s:.1f} s; running "
                      f"{self.duration:g} s of scenario time")
-            self.start_wall = time.time() + START_MARGIN_S
             write_text(self.start_file, repr(self.start_wall))
+            launch_msg = json.dumps({"start_wall": self.start_wall, "end_wall": end_wall})
+            next_launch = 0.0
             schedule = self._schedule()
-            end_wall = self.start_wall + self.duration / self.time_scale
             while time.time() < end_wall:
                 self._check_alive()
+                if self.runs_world and self.part is not None and time.time() >= next_launch:
+                    bus.put(LAUNCH_KEY.format(fleet=self.fleet), launch_msg.encode())
+                    next_launch = time.time() + LAUNCH_EVERY_S
                 now_s = (time.time() - self.start_wall) * self.time_scale
                 while schedule and schedule[0][0] <= now_s:
                     _, f, phase = schedule.pop(0)
@@ -391,6 +517,8 @@ class Fleet:
                 if self.progress is not None:
                     self.progress(max(0.0, now_s), self.duration,
                                   self._live_view(states, agents))
+                else:
+                    self._drain(states)
                 time.sleep(0.02)
             for _, f, phase in schedule:  # faults scheduled after the end: undo freezes
                 if f.kind == "freeze" and phase == "end":
@@ -400,9 +528,35 @@ class Fleet:
                 if bus is not None:
                     bus.close()
             finally:  # the children are stopped whatever happened above
-                self.say("stopping the agents, then the world (it writes the outputs)")
+                self.say("stopping the agents, then the world (it writes the outputs)"
+                         if self.runs_world else "stopping the agents")
                 exits = self.stop_all()
+        if not self.runs_world:
+            return self._finish_part(exits, startup_s)
         return self._finish_summary(exits, startup_s)
+
+    def _bus_settings(self, world_ep: list[str], agent_ports: list[int]) -> ZenohSettings:
+        """This launcher's own session: connected to the world. Across hosts it also listens on
+        this host's address and connects to its own agents, so that the launchers reach each
+        other (Zenoh peers do not forward for others: the start on ``LAUNCH_KEY`` needs a link
+        from the head's launcher to every other one, which gossip scouting makes)."""
+        if self.part is None:
+            return ZenohSettings(connect=tuple(world_ep), lease_ms=self.lease_ms)
+        listen = endpoints(free_ports(1, self.address), self.address)
+        return ZenohSettings(listen=tuple(listen), lease_ms=self.lease_ms,
+                             connect=tuple(world_ep + endpoints(agent_ports, self.address)))
+
+    def _finish_part(self, exits: list[dict], startup_s: float) -> dict:
+        """What a host without the world keeps of its run: its robots, processes and their
+        exits, the start it was given and what its robots heard (out/part.json)."""
+        crashes = [e for e in exits if e["hung"] or (e["code"] != 0 and not e["faulted"])]
+        part = {"fleet": self.fleet, "robots": self.local_ids, "address": self.address,
+                "world": self.world_endpoint, "processes": len(self.children),
+                "startup_s": round(startup_s, 3), "start_wall": self.start_wall,
+                "exits": exits, "crashes": len(crashes), "unexpected_exits": crashes,
+                "cell_neighbours": self.cell_neighbours(), "faults_done": self.fault_log}
+        write_json(self.out / "part.json", part)
+        return part
 
     def _finish_summary(self, exits: list[dict], startup_s: float) -> dict:
         """The world's summary with the launcher's statistics added, written back (atomically);
@@ -485,5 +639,25 @@ class Fleet:
             "crashes": len(crashes),
             "unexpected_exits": crashes,
             "faults_done": self.fault_log,
+            "cell_neighbours": self.cell_neighbours(),
         }
+        if self.part is not None:
+            stats["host_part"] = {"robots": self.local_ids, "address": self.address,
+                                  "world": self.world_endpoint}
         return stats
+
+
+def _launch_times(inbox: Inbox) -> tuple[float, float] | None:
+    """(start, end) wall-clock seconds from the newest message on ``LAUNCH_KEY``, or None when
+    none arrived yet; a message that does not parse is skipped."""
+    got = None
+    for _key, payload, _ in inbox.take():
+        try:
+            doc = json.loads(payload)
+            start, end = float(doc["start_wall"]), float(doc["end_wall"])
+        except (ValueError, KeyError, TypeError):
+            log.warning("ignored a start message that does not parse: %r", payload[:80])
+            continue
+        if np.isfinite(start) and np.isfinite(end) and end > start:
+            got = (start, end)
+    return got

@@ -1,0 +1,241 @@
+"""One fleet on two hosts: ``simworld fleet`` launchers in two network namespaces joined by a
+veth pair, the world and half of the robots in one, the other half in the other.
+
+The namespaces (``tests/netns.py``, ``Lab(2, direct=True)``) are made and removed here, on a
+private 10.233.x.0/24 with no route out. Host 1 runs ``simworld fleet SCENARIO --fleet F
+--robots 1-k --address A --world-port P`` (the world and its agents), host 2 ``simworld fleet
+SCENARIO --fleet F --robots k+1-n --address B --join tcp/A:P`` (docs/fleet.md, "One fleet on
+several hosts"). The test checks that the fleet behaves like a one-host run:
+
+- both launchers exit 0, no process crashed, and the world's summary holds the status of every
+  agent of both hosts;
+- every agent heard its peers across the hosts: its accepted peer states are at least ``HEARD``
+  x (n - 1) per step (a peer's state is accepted once per step at most; on this loaded 2-core
+  machine states come in bunches, and one of two superseded, so the healthy rate is 0.8 to 1 of
+  n - 1, not exactly n - 1), some robot of each host has a cell bounded by one of the other
+  host's (it heard it: its cell is made of what it heard), and with 15 robots each robot's cell
+  is bounded by the same robots as in the one-host run;
+- the cells are those of a one-host run on the same seed: every robot's final cell area within
+  ``AREA_TOL`` of the workspace's area of the reference's, and its generator within
+  ``POINT_TOL_M``; the reference is the deterministic lockstep run (4 robots) or a one-host
+  fleet run (15 robots). The coverage cost (eq. 7) is printed beside the reference's and, for
+  two fleet runs, must be within ``COST_TOL``: it also carries the weights' common offset, which
+  drifts with each run's timing (the power cells do not depend on it), so it is not compared
+  with the lockstep run;
+- no process is left running (every process has the test's folder in its arguments) and no
+  namespace is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from netns import Lab, netns_usable
+from procs import processes_mentioning
+
+pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="network namespaces need Linux")
+
+WORLD_PORT = 17600
+#: Accepted peer states per step, as a share of n - 1, that counts as hearing the peers.
+HEARD = 0.5
+#: Largest difference of a final cell area from the reference's, as a share of the workspace.
+AREA_TOL = 0.01
+#: Largest distance of a final generator from the reference's (m).
+POINT_TOL_M = 0.05
+#: Largest relative difference of the final coverage cost between two fleet runs.
+COST_TOL = 0.15
+
+FOUR = """\
+name = "hosts-4"
+description = "Four robots in 3x3 m for the two-host test"
+duration_s = 60.0
+control_hz = 10.0
+seed = 7
+
+[workspace]
+polygon = [[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]
+
+[density]
+kind = "uniform"
+
+[params]
+k_w = 0.2
+kp = [1.0, 1.0]
+r_robot = 0.11
+l = 0.1
+alpha = 3000.0
+beta = 1.0
+v_max = 0.65
+omega_max = 3.141592653589793
+physics_hz = 200.0
+
+[localisation]
+tau_s = 5.0
+spread = 1.0
+heading_bound_rad = 0.0
+""" + "".join(f"""
+[[robots]]
+id = {i + 1}
+pose = [{x}, {y}, 0.0]
+gain = [{g}, {g}]
+radius = 0.08
+""" for i, (x, y, g) in enumerate([(0.4, 0.4, 0.9), (1.0, 0.4, 1.0), (0.4, 1.0, 1.0),
+                                   (1.0, 1.0, 1.0)]))
+
+
+@pytest.fixture
+def pair():
+    reason = netns_usable()
+    if reason:
+        pytest.skip(f"network namespaces unavailable: {reason}")
+    with Lab(2, prefix="swf", net="10.233", direct=True) as lab:
+        yield lab
+        left = lab.leftovers()
+    assert not lab.remaining(), f"left behind: {lab.remaining()}"
+    assert not left, f"processes left running: {left}"
+
+
+def _launcher(scenario: str, out: Path, duration: float, *host: str) -> list[str]:
+    return [sys.executable, "-m", "simworld.cli", "fleet", scenario, "--duration", str(duration),
+            "--no-mcap", "--quiet", "--out", str(out), *host]
+
+
+def _no_process_left(marker: str) -> None:
+    left = processes_mentioning(marker)
+    for pid in left:  # ended by PID, and the test fails
+        subprocess.run(["kill", "-9", str(pid)], check=False)
+    assert not left, f"processes left running: {left}"
+
+
+def _two_hosts(lab: Lab, tmp: Path, scenario: str, n: int, duration: float) -> tuple[dict, dict]:
+    """Run the fleet over the two hosts; the head's summary and the other host's part."""
+    from simworld.fleet.launcher import warm_caches
+    from swarm.mission.scenario import load_scenario
+
+    warm_caches(load_scenario(scenario), "hnn")  # once here, not in both launchers at once
+    half = n // 2
+    fleet = f"hosts{lab.tag}"
+    head = lab.spawn(1, _launcher(scenario, tmp / "head", duration, "--fleet", fleet,
+                                  "--robots", f"1-{half}", "--address", lab.address(1),
+                                  "--world-port", str(WORLD_PORT)), tmp / "head.log")
+    other = lab.spawn(2, _launcher(scenario, tmp / "other", duration, "--fleet", fleet,
+                                   "--robots", f"{half + 1}-{n}", "--address", lab.address(2),
+                                   "--join", f"tcp/{lab.address(1)}:{WORLD_PORT}"),
+                      tmp / "other.log")
+    limit = 240 + 2 * duration
+    try:
+        codes = [head.wait(limit), other.wait(limit)]
+    finally:
+        for p in (head, other):
+            lab.stop(p)
+    logs = "\n".join(f"--- {f.name}\n{f.read_text()[-3000:]}" for f in sorted(tmp.glob("*.log")))
+    assert codes == [0, 0], f"launchers exited with {codes}\n{logs}"
+    _no_process_left(str(tmp))
+    summary = json.loads((tmp / "head" / "summary.json").read_text())
+    part = json.loads((tmp / "other" / "part.json").read_text())
+    return summary, part
+
+
+def _check_heard(summary: dict, part: dict, n: int) -> None:
+    f = summary["fleet"]
+    assert f["crashes"] == 0 and part["crashes"] == 0, (f["unexpected_exits"], part)
+    assert sorted(map(int, f["agents"])) == list(range(1, n + 1)), sorted(f["agents"])
+    assert part["robots"] == list(range(n // 2 + 1, n + 1))
+    for rid, st in f["agents"].items():
+        per_step = st["accepted_state"] / max(1, st["steps"] + st["before_start"])
+        assert per_step >= HEARD * (n - 1), (
+            f"robot {rid} accepted {per_step:.2f} peer states per step, not "
+            f"{HEARD} x {n - 1}: {st}")
+    # The cells bound each other across the hosts: some robot of host 1 lists one of host 2.
+    cross = {(int(i) <= n // 2) for i, js in f["cell_neighbours"].items() for j in js
+             if (int(i) <= n // 2) != (j <= n // 2)}
+    assert cross == {True, False}, f["cell_neighbours"]
+
+
+def _final_cells(folder: Path) -> tuple[np.ndarray, np.ndarray, float]:
+    z = np.load(folder / "timeseries.npz")
+    return z["areas"][-1], z["points"][-1], float(z["cost"][-1])
+
+
+def _check_cells(areas, points, ref_areas, ref_points, workspace_area: float) -> tuple[float, float]:
+    da = float(np.max(np.abs(areas - ref_areas))) / workspace_area
+    dp = float(np.max(np.linalg.norm(points - ref_points, axis=1)))
+    assert da <= AREA_TOL and dp <= POINT_TOL_M, (da, dp, areas, ref_areas, points, ref_points)
+    return da, dp
+
+
+def test_four_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
+    from simworld.lockstep import run_lockstep
+    from swarm.mission.scenario import load_scenario
+
+    scenario = tmp_path / "hosts-4.toml"
+    scenario.write_text(FOUR)
+    duration = 15.0
+    summary, part = _two_hosts(pair, tmp_path, str(scenario), 4, duration)
+    _check_heard(summary, part, 4)
+    areas, points, cost = _final_cells(tmp_path / "head")
+    rec = run_lockstep(load_scenario(scenario), "hnn", duration, frame_every_s=0.0)
+    da, dp = _check_cells(areas, points, rec.areas[-1], rec.points[-1], 9.0)
+    print(f"4 robots on 2 hosts: cells within {da:.2%} of the area and {dp * 1000:.1f} mm of "
+          f"the lockstep run's; cost {cost:.3f} (lockstep {rec.cost[-1]:.3f})")
+
+
+@pytest.mark.slow
+def test_fifteen_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
+    duration = 20.0
+    summary, part = _two_hosts(pair, tmp_path, "paper-15", 15, duration)
+    _check_heard(summary, part, 15)
+    areas, points, cost = _final_cells(tmp_path / "head")
+    # The reference: the same scenario and seed as one fleet on one host (host 1's loopback).
+    one = pair.spawn(1, _launcher("paper-15", tmp_path / "one", duration), tmp_path / "one.log")
+    try:
+        code = one.wait(240 + 2 * duration)
+    finally:
+        pair.stop(one)
+    assert code == 0, (tmp_path / "one.log").read_text()[-3000:]
+    _no_process_left(str(tmp_path))
+    ref_areas, ref_points, ref_cost = _final_cells(tmp_path / "one")
+    ref = json.loads((tmp_path / "one" / "summary.json").read_text())["fleet"]
+    assert summary["fleet"]["cell_neighbours"] == ref["cell_neighbours"]
+    area = float(np.load(tmp_path / "one" / "timeseries.npz")["workspace_area"])
+    da, dp = _check_cells(areas, points, ref_areas, ref_points, area)
+    assert abs(cost - ref_cost) <= COST_TOL * abs(ref_cost), (cost, ref_cost)
+    print(f"15 robots on 2 hosts: cells within {da:.2%} of the area and {dp * 1000:.1f} mm of "
+          f"the one-host run's; cost {cost:.3f} (one host {ref_cost:.3f})")
+
+
+# -- the options, without namespaces ------------------------------------------------------------
+
+def test_robot_lists_parse_and_bad_ones_are_clear_errors():
+    from simworld.fleet.launcher import HostPart, parse_robots
+
+    assert parse_robots("1-3,7") == (1, 2, 3, 7) and parse_robots("5") == (5,)
+    for bad, why in (("3-1", "empty range"), ("1,1", "twice"), ("a", "list like"),
+                     ("1-", "list like"), ("", "list like")):
+        with pytest.raises(ValueError, match=why):
+            parse_robots(bad)
+    with pytest.raises(ValueError, match="not both or neither"):
+        HostPart((1,), "10.0.0.1", 7500, "tcp/10.0.0.2:7500")
+
+
+@pytest.mark.parametrize("argv, code, message", [
+    (["--robots", "1"], 2, "needs --fleet NAME and --address IP"),
+    (["--fleet", "f", "--address", "127.0.0.1", "--robots", "1"], 2, "--world-port PORT"),
+    (["--fleet", "f", "--address", "127.0.0.1", "--world-port", "0"], 2, "is not a port"),
+    (["--fleet", "bad/name", "--address", "127.0.0.1", "--world-port", "7500"], 2,
+     "not a valid name"),
+    (["--fleet", "f", "--address", "127.0.0.1", "--world-port", "7500", "--robots", "3-4"], 1,
+     "robots [3, 4] are not in scenario turtlebot-2"),
+])
+def test_fleet_host_options_are_checked_before_anything_starts(tmp_path, capsys, argv, code,
+                                                               message):
+    from simworld.cli import main
+
+    assert main(["fleet", "turtlebot-2", "--quiet", "--out", str(tmp_path / "o"), *argv]) == code
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o" / "logs").exists()  # nothing was started
