@@ -2,6 +2,7 @@
 
 Usage: python bench/campaigns.py [--runs N] [--scenario NAME] [--duration S] [--workers W]
                                 [--repeat R]
+       python bench/campaigns.py --suite NAME [--seeds N] [--workers W]
 
 Runs the campaign (N seeds of the scenario, S s of scenario time each) R times on each
 executor, alternating, in fresh folders: on the local process pool (``--jobs W``, the baseline;
@@ -12,6 +13,13 @@ pool as a share of the pool's wall time with both cold (the first passes, the cl
 start-up counted; target < 10 %), best pass against best pass (the cluster's workers then warm),
 and whether both gave the same results.csv (wall times left out). Needs the ``[cluster]``
 extra. The machine's load moves these figures: run it alone.
+
+With ``--suite``, the campaign is a fault suite (``simworld experiments NAME``), run once on
+each executor (a suite takes minutes): the pool first, then the cluster. Fleet runs are real
+time, so their metrics differ from one run to the next on any executor; what must be identical
+is the table's runs and parameters (run ids, cases, seeds, severities, ...) and every run's
+verdict. It prints those, the columns whose values differed, and the overhead as above (the
+cluster's start-up counted).
 """
 
 from __future__ import annotations
@@ -35,6 +43,62 @@ def _table(rows: list[dict]) -> str:
     return table_text([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])
 
 
+#: Columns of a suite's table that are the runs' data, not their (real-time) measurements.
+SUITE_KEYS = ("run_id", "case", "fault", "seed_index", "seed", "severity", "at_s", "window_s",
+              "robot", "baseline_run")
+
+
+def suite_bench(name: str, seeds: int | None, workers: int) -> int:
+    """The fault suite ``name`` on the pool and on a Dask LocalCluster (module docstring)."""
+    from distributed import LocalCluster
+
+    from simworld.experiments.runner import run_suite
+    from simworld.experiments.suite import load_suite
+    from simworld.experiments.table import flat_row
+
+    suite = load_suite(name)
+    quiet = lambda text: None  # noqa: E731
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        local = run_suite(suite, Path(tmp) / "pool", seeds, jobs=workers, say=quiet)
+        pool_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        start_s = time.perf_counter() - t0
+        try:
+            t0 = time.perf_counter()
+            remote = run_suite(suite, Path(tmp) / "cluster", seeds, cluster=cluster.scheduler_address,
+                               say=quiet)
+            cluster_s = time.perf_counter() - t0
+        finally:
+            cluster.close()
+    a, b = [flat_row(r) for r in local], [flat_row(r) for r in remote]
+    keys = lambda rows: [{k: r.get(k) for k in SUITE_KEYS} for r in rows]  # noqa: E731
+    same_runs = keys(a) == keys(b)
+    verdicts = [(x["run_id"], x.get("passed"), y.get("passed")) for x, y in zip(a, b)]
+    same_verdicts = same_runs and all(p == q for _, p, q in verdicts)
+    differ = sorted({k for x, y in zip(a, b) for k in set(x) | set(y)
+                     if k != "wall_s" and x.get(k) != y.get(k)})
+    print(f"suite {suite.name}: {len(a)} runs, {workers} workers, once on each executor")
+    print(f"local pool (--jobs {workers}, baseline): {pool_s:.1f} s, "
+          f"{sum(bool(x.get('passed')) for x in a)}/{len(a)} passed")
+    print(f"Dask cluster (--cluster): {cluster_s:.1f} s + {start_s:.1f} s start-up, "
+          f"{sum(bool(y.get('passed')) for y in b)}/{len(b)} passed")
+    over = (cluster_s + start_s - pool_s) / pool_s
+    print(f"engine overhead (the cluster's start-up counted): {over:+.1%} of the pool's wall "
+          f"time; target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
+    print(f"same runs and parameters: {'yes' if same_runs else 'NO'}; same verdict for every "
+          f"run: {'yes' if same_verdicts else 'NO'}")
+    for rid, p, q in verdicts:
+        if p != q:
+            print(f"  verdict differs: {rid}: pool {p}, cluster {q}")
+    print(f"columns whose values differ (real-time measurements): {len(differ)} of "
+          f"{len({k for x in a for k in x})}: {', '.join(differ[:12])}"
+          + (" ..." if len(differ) > 12 else ""))
+    return 0 if same_verdicts else 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=12)
@@ -42,12 +106,16 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=4.0, help="scenario time per run (s)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=2, help="passes of each executor")
+    ap.add_argument("--suite", default=None, help="a fault suite instead (e.g. full, smoke)")
+    ap.add_argument("--seeds", type=int, default=None, help="with --suite: seeds per case")
     a = ap.parse_args()
     try:
         from distributed import LocalCluster
     except ImportError:
         print("needs Dask distributed: pip install '.[cluster]'", file=sys.stderr)
         return 2
+    if a.suite is not None:
+        return suite_bench(a.suite, a.seeds, a.workers)
     runs = [LockstepRun(a.scenario, seed, a.duration) for seed in range(a.runs)]
     quiet = lambda text: None  # noqa: E731
     pool_s, cluster_s, same = [], [], True

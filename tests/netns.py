@@ -19,6 +19,8 @@ import os
 import shutil
 import signal
 import subprocess
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 _serial = itertools.count()
@@ -188,3 +190,62 @@ class Lab:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def square_scenario(name: str, description: str, side_m: float, seed: int,
+                    robots: list[tuple[float, float, float, float]]) -> str:
+    """The TOML of a small test scenario: a side_m x side_m square (m), uniform density, 10 Hz,
+    the paper's parameters, and one robot per (x m, y m, heading rad, gain) of ``robots``
+    (ids 1..n, uncertainty radius 0.08 m)."""
+    head = f"""\
+name = "{name}"
+description = "{description}"
+duration_s = 60.0
+control_hz = 10.0
+seed = {seed}
+
+[workspace]
+polygon = [[0.0, 0.0], [{side_m}, 0.0], [{side_m}, {side_m}], [0.0, {side_m}]]
+
+[density]
+kind = "uniform"
+
+[params]
+k_w = 0.2
+kp = [1.0, 1.0]
+r_robot = 0.11
+l = 0.1
+alpha = 3000.0
+beta = 1.0
+v_max = 0.65
+omega_max = 3.141592653589793
+physics_hz = 200.0
+
+[localisation]
+tau_s = 5.0
+spread = 1.0
+heading_bound_rad = 0.0
+"""
+    return head + "".join(f"""
+[[robots]]
+id = {i}
+pose = [{x}, {y}, {h}]
+gain = [{g}, {g}]
+radius = 0.08
+""" for i, (x, y, h, g) in enumerate(robots, start=1))
+
+
+@contextmanager
+def checked_lab(hosts: int, **options) -> Iterator[Lab]:
+    """A ``Lab(hosts, **options)`` for a test fixture: the test is skipped where namespaces
+    cannot be made; after it, a process still running or a namespace left behind fails it."""
+    import pytest
+
+    reason = netns_usable()
+    if reason:
+        pytest.skip(f"network namespaces unavailable: {reason}")
+    with Lab(hosts, **options) as lab:
+        yield lab
+        left = lab.leftovers()
+    assert not lab.remaining(), f"left behind: {lab.remaining()}"
+    assert not left, f"processes left running: {left}"

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from netns import Lab, netns_usable
+from netns import Lab, checked_lab, square_scenario
 from procs import processes_mentioning
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="network namespaces need Linux")
@@ -50,59 +50,20 @@ POINT_TOL_M = 0.05
 #: Largest relative difference of the final coverage cost between two fleet runs.
 COST_TOL = 0.15
 
-FOUR = """\
-name = "hosts-4"
-description = "Four robots in 3x3 m for the two-host test"
-duration_s = 60.0
-control_hz = 10.0
-seed = 7
-
-[workspace]
-polygon = [[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]
-
-[density]
-kind = "uniform"
-
-[params]
-k_w = 0.2
-kp = [1.0, 1.0]
-r_robot = 0.11
-l = 0.1
-alpha = 3000.0
-beta = 1.0
-v_max = 0.65
-omega_max = 3.141592653589793
-physics_hz = 200.0
-
-[localisation]
-tau_s = 5.0
-spread = 1.0
-heading_bound_rad = 0.0
-""" + "".join(f"""
-[[robots]]
-id = {i + 1}
-pose = [{x}, {y}, 0.0]
-gain = [{g}, {g}]
-radius = 0.08
-""" for i, (x, y, g) in enumerate([(0.4, 0.4, 0.9), (1.0, 0.4, 1.0), (0.4, 1.0, 1.0),
-                                   (1.0, 1.0, 1.0)]))
+FOUR = square_scenario("hosts-4", "Four robots in 3x3 m for the two-host test", 3.0, 7,
+                       [(0.4, 0.4, 0.0, 0.9), (1.0, 0.4, 0.0, 1.0), (0.4, 1.0, 0.0, 1.0),
+                        (1.0, 1.0, 0.0, 1.0)])
 
 
 @pytest.fixture
 def pair():
-    reason = netns_usable()
-    if reason:
-        pytest.skip(f"network namespaces unavailable: {reason}")
-    with Lab(2, prefix="swf", net="10.233", direct=True) as lab:
+    with checked_lab(2, prefix="swf", net="10.233", direct=True) as lab:
         yield lab
-        left = lab.leftovers()
-    assert not lab.remaining(), f"left behind: {lab.remaining()}"
-    assert not left, f"processes left running: {left}"
 
 
-def _launcher(scenario: str, out: Path, duration: float, *host: str) -> list[str]:
+def _launcher(scenario: str, out: Path, duration: float, scale: float, *host: str) -> list[str]:
     return [sys.executable, "-m", "simworld.cli", "fleet", scenario, "--duration", str(duration),
-            "--no-mcap", "--quiet", "--out", str(out), *host]
+            "--time-scale", str(scale), "--no-mcap", "--quiet", "--out", str(out), *host]
 
 
 def _no_process_left(marker: str) -> None:
@@ -112,7 +73,8 @@ def _no_process_left(marker: str) -> None:
     assert not left, f"processes left running: {left}"
 
 
-def _two_hosts(lab: Lab, tmp: Path, scenario: str, n: int, duration: float) -> tuple[dict, dict]:
+def _two_hosts(lab: Lab, tmp: Path, scenario: str, n: int, duration: float,
+               scale: float = 1.0) -> tuple[dict, dict]:
     """Run the fleet over the two hosts; the head's summary and the other host's part."""
     from simworld.fleet.launcher import warm_caches
     from swarm.mission.scenario import load_scenario
@@ -120,14 +82,14 @@ def _two_hosts(lab: Lab, tmp: Path, scenario: str, n: int, duration: float) -> t
     warm_caches(load_scenario(scenario), "hnn")  # once here, not in both launchers at once
     half = n // 2
     fleet = f"hosts{lab.tag}"
-    head = lab.spawn(1, _launcher(scenario, tmp / "head", duration, "--fleet", fleet,
+    head = lab.spawn(1, _launcher(scenario, tmp / "head", duration, scale, "--fleet", fleet,
                                   "--robots", f"1-{half}", "--address", lab.address(1),
                                   "--world-port", str(WORLD_PORT)), tmp / "head.log")
-    other = lab.spawn(2, _launcher(scenario, tmp / "other", duration, "--fleet", fleet,
+    other = lab.spawn(2, _launcher(scenario, tmp / "other", duration, scale, "--fleet", fleet,
                                    "--robots", f"{half + 1}-{n}", "--address", lab.address(2),
                                    "--join", f"tcp/{lab.address(1)}:{WORLD_PORT}"),
                       tmp / "other.log")
-    limit = 240 + 2 * duration
+    limit = 240 + 2 * duration / scale
     try:
         codes = [head.wait(limit), other.wait(limit)]
     finally:
@@ -187,14 +149,18 @@ def test_four_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
 
 @pytest.mark.slow
 def test_fifteen_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
-    duration = 20.0
-    summary, part = _two_hosts(pair, tmp_path, "paper-15", 15, duration)
+    # 16 processes of paper-15 at 20 Hz on 2 shared cores: at half speed, so that the agents
+    # keep their control rate (at full speed and a load average of 40 to 90 from other jobs,
+    # 1,432 deadlines were missed and the one-host fleet was far from converged after 20 s).
+    duration, scale = 30.0, 0.5
+    summary, part = _two_hosts(pair, tmp_path, "paper-15", 15, duration, scale)
     _check_heard(summary, part, 15)
     areas, points, cost = _final_cells(tmp_path / "head")
     # The reference: the same scenario and seed as one fleet on one host (host 1's loopback).
-    one = pair.spawn(1, _launcher("paper-15", tmp_path / "one", duration), tmp_path / "one.log")
+    one = pair.spawn(1, _launcher("paper-15", tmp_path / "one", duration, scale),
+                     tmp_path / "one.log")
     try:
-        code = one.wait(240 + 2 * duration)
+        code = one.wait(240 + 2 * duration / scale)
     finally:
         pair.stop(one)
     assert code == 0, (tmp_path / "one.log").read_text()[-3000:]
@@ -206,7 +172,8 @@ def test_fifteen_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
     da, dp = _check_cells(areas, points, ref_areas, ref_points, area)
     assert abs(cost - ref_cost) <= COST_TOL * abs(ref_cost), (cost, ref_cost)
     print(f"15 robots on 2 hosts: cells within {da:.2%} of the area and {dp * 1000:.1f} mm of "
-          f"the one-host run's; cost {cost:.3f} (one host {ref_cost:.3f})")
+          f"the one-host run's; cost {cost:.3f} (one host {ref_cost:.3f}); deadline misses "
+          f"{summary['fleet']['deadline_misses']} (one host {ref['deadline_misses']})")
 
 
 # -- the options, without namespaces ------------------------------------------------------------

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 import pytest
-from netns import Lab, netns_usable
+from netns import Lab, checked_lab, square_scenario
 
 from swarm import keys, wire
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
@@ -46,65 +46,15 @@ HOLD_S = 1.0
 #: Seconds of scenario time the fleet gets to converge after the start.
 RUN_S = 20.0
 
-SCENARIO = """\
-name = "netns-3"
-description = "Three robots in 2x2 m for the multi-host namespace test"
-duration_s = 60.0
-control_hz = 10.0
-seed = 3
-
-[workspace]
-polygon = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]
-
-[density]
-kind = "uniform"
-
-[params]
-k_w = 0.2
-kp = [1.0, 1.0]
-r_robot = 0.11
-l = 0.1
-alpha = 3000.0
-beta = 1.0
-v_max = 0.65
-omega_max = 3.141592653589793
-physics_hz = 200.0
-
-[localisation]
-tau_s = 5.0
-spread = 1.0
-heading_bound_rad = 0.0
-
-[[robots]]
-id = 1
-pose = [0.3, 0.3, 0.0]
-gain = [0.9, 0.9]
-radius = 0.08
-
-[[robots]]
-id = 2
-pose = [0.8, 0.3, 1.57]
-gain = [1.0, 1.0]
-radius = 0.08
-
-[[robots]]
-id = 3
-pose = [0.3, 0.8, 0.0]
-gain = [1.0, 1.0]
-radius = 0.08
-"""
+SCENARIO = square_scenario("netns-3", "Three robots in 2x2 m for the multi-host namespace test",
+                           2.0, 3, [(0.3, 0.3, 0.0, 0.9), (0.8, 0.3, 1.57, 1.0),
+                                    (0.3, 0.8, 0.0, 1.0)])
 
 
 @pytest.fixture
 def lab():
-    reason = netns_usable()
-    if reason:
-        pytest.skip(f"network namespaces unavailable: {reason}")
-    with Lab(4, prefix="swm", net="10.232", root_host=ROOT_HOST) as lab_:
+    with checked_lab(4, prefix="swm", net="10.232", root_host=ROOT_HOST) as lab_:
         yield lab_
-        left = lab_.leftovers()
-    assert not lab_.remaining(), f"left behind: {lab_.remaining()}"
-    assert not left, f"processes left running: {left}"
 
 
 def _endpoint(lab: Lab, host: int) -> str:
