@@ -15,8 +15,9 @@ several hosts"). The test checks that the fleet behaves like a one-host run:
   n - 1, not exactly n - 1), some robot of each host has a cell bounded by one of the other
   host's (it heard it: its cell is made of what it heard);
 - it ends where a one-host run on the same seed ends, the deterministic lockstep run, both
-  taken ``BEFORE_END_S`` before the end: with 4 robots every robot's cell area within ``AREA_TOL`` of the workspace's area of the
-  lockstep run's and its generator within ``POINT_TOL_M`` (the coverage cost is printed: it also
+  taken ``BEFORE_END_S`` before the end: with 4 robots every robot's cell area within
+  ``AREA_TOL`` of the workspace's area of the lockstep run's and its generator within
+  ``POINT_TOL_M`` (the coverage cost is printed: it also
   carries the weights' common offset, which drifts with each run's timing while the power cells
   do not depend on it); with 15 robots, which settle in another local optimum of the cost on
   another timing, the final coverage cost (eq. 7) within ``COST_TOL`` of the lockstep run's,
