@@ -76,8 +76,9 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
     a, b = [flat_row(r) for r in local], [flat_row(r) for r in remote]
     keys = lambda rows: [{k: r.get(k) for k in SUITE_KEYS} for r in rows]  # noqa: E731
     same_runs = keys(a) == keys(b)
-    verdicts = [(x["run_id"], x.get("passed"), y.get("passed")) for x, y in zip(a, b)]
-    same_verdicts = same_runs and all(p == q for _, p, q in verdicts)
+    verdicts = [(x["run_id"], x.get("passed"), y.get("passed"), x.get("failed_checks"),
+                 y.get("failed_checks")) for x, y in zip(a, b)]
+    same_verdicts = same_runs and all(p == q for _, p, q, _, _ in verdicts)
     differ = sorted({k for x, y in zip(a, b) for k in set(x) | set(y)
                      if k != "wall_s" and x.get(k) != y.get(k)})
     print(f"suite {suite.name}: {len(a)} runs, {workers} workers, once on each executor")
@@ -90,9 +91,10 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
           f"time; target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
     print(f"same runs and parameters: {'yes' if same_runs else 'NO'}; same verdict for every "
           f"run: {'yes' if same_verdicts else 'NO'}")
-    for rid, p, q in verdicts:
+    for rid, p, q, fp, fq in verdicts:
         if p != q:
-            print(f"  verdict differs: {rid}: pool {p}, cluster {q}")
+            print(f"  verdict differs: {rid}: pool {p} ({fp or 'no failed check'}), cluster {q} "
+                  f"({fq or 'no failed check'})")
     print(f"columns whose values differ (real-time measurements): {len(differ)} of "
           f"{len({k for x in a for k in x})}: {', '.join(differ[:12])}"
           + (" ..." if len(differ) > 12 else ""))
