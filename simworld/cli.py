@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--estimators", default="hnn,base,wls",
                       help="with --seeds: estimators, comma separated (default hnn,base,wls)")
     cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
+    cmp_.add_argument("--cluster", default=None, metavar="ADDRESS",
+                      help="with --seeds: run on the Dask scheduler at ADDRESS (e.g. "
+                      "tcp://head:8786) instead of a local pool (docs/experiments.md)")
+    cmp_.add_argument("--resume", action="store_true",
+                      help="with --seeds: keep the runs already finished in --out "
+                      "(OUT/runs/<id>/result.json), run the others")
     cmp_.add_argument("--docs", type=Path, default=None,
                       help="with --seeds: replace this scenario's generated part of the "
                       "'Under realistic sensing' section of this Markdown file (its plot is "
@@ -140,6 +146,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sim: the world is every robot's drive layer (default); kobuki: a "
                      "rehearsal, every robot's real swarm-bridge kobuki on an emulated Kobuki "
                      "whose wheels the world moves (docs/bridge.md, Rehearse a deployment)")
+    host = flt.add_argument_group(
+        "one fleet on several hosts (docs/fleet.md): run one launcher per host, all with the "
+        "same --fleet, scenario and options")
+    host.add_argument("--fleet", default=None, help="fleet name (key namespace; default a "
+                      "fresh one; needed on every host of a spread fleet)")
+    host.add_argument("--robots", default=None, metavar="LIST",
+                      help="only the agents of these robots here, e.g. 1-8 or 1,3,5")
+    host.add_argument("--address", default=None, metavar="IP",
+                      help="this host's address, on which its processes listen")
+    host.add_argument("--world-port", type=int, default=None, metavar="PORT",
+                      help="run the world here, listening on IP:PORT (the head host)")
+    host.add_argument("--join", default=None, metavar="ENDPOINT",
+                      help="no world here: join the world at ENDPOINT, e.g. tcp/10.0.0.1:7500")
     _sensing_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
@@ -301,9 +320,12 @@ def _inject(args) -> int:
 
 
 def _compare_seeds(args, progress: bool) -> int:
-    """``simworld compare SCENARIO --seeds N``: the table of ``simworld.sensing_compare``."""
+    """``simworld compare SCENARIO --seeds N``: the campaign of ``simworld.sensing_compare`` on
+    the executor; the printed table, table.md, the plot and the docs section are made from its
+    results.csv. Exit 1 when a run failed."""
     from simworld import run as runs
     from simworld import sensing_compare as sc_cmp
+    from simworld.experiments.executor import ClusterError
 
     sc = runs.load(args.scenario)
     estimators = tuple(e for e in args.estimators.split(",") if e)
@@ -317,21 +339,29 @@ def _compare_seeds(args, progress: bool) -> int:
                + f" --estimators {','.join(estimators)}"
                + (f" --duration {args.duration:g}" if args.duration else ""))
 
-    def say(k: int, total: int, row: dict) -> None:
+    def say(k: int, total: int, run, res: dict) -> None:
         if progress:
-            print(f"[{k}/{total}] {row['preset']} {row['estimator']} seed {row['seed']}: "
-                  f"{row['wall_s']:.1f} s", file=sys.stderr, flush=True)
+            what = f"error: {res['error']}" if res.get("error") else f"{res['wall_s']:.1f} s"
+            print(f"[{k}/{total}] {run.preset} {run.estimator} seed {run.seed}: {what}",
+                  file=sys.stderr, flush=True)
 
-    rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
-                          estimators, args.duration, args.jobs, say)
-    out = args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds"
+    out = Path(args.out or runs.DEFAULT_OUT / f"compare-{sc.name}-seeds").resolve()
+    try:
+        rows = sc_cmp.run_all(args.scenario, range(sc.seed, sc.seed + args.seeds), presets,
+                              estimators, args.duration, args.jobs, say, out=out,
+                              cluster=args.cluster, resume=args.resume)
+    except ClusterError as exc:
+        raise runs.RunError(str(exc)) from None
     files = sc_cmp.write(rows, out, sc.name, command)
     lines = sc_cmp.summarise(rows)
     print(sc_cmp.table(lines))
     for what, value, ok in sc_cmp.verdicts(lines):
         print(f"{what}: {value} ({'met' if ok else 'not met'})")
     print("outputs: " + ", ".join(str(p) for p in files.values()))
-    if args.docs is not None:
+    bad = sc_cmp.failed(rows)
+    for r in bad:
+        print(f"FAILED {r['run_id']}: {r['error']}", file=sys.stderr)
+    if args.docs is not None and not bad:
         import shutil
 
         figures = args.docs.parent / "figures"
@@ -342,7 +372,10 @@ def _compare_seeds(args, progress: bool) -> int:
                                      f"figures/{plot.name}")
         args.docs.write_text(sc_cmp.splice(args.docs.read_text(), sc.name, section))
         print(f"updated {args.docs}")
-    return 0
+    elif args.docs is not None:
+        print(f"{args.docs} left as it was: {len(bad)} runs failed (--resume runs them again)",
+              file=sys.stderr)
+    return 1 if bad else 0
 
 
 def _fleet(args, progress: bool) -> int:
@@ -368,22 +401,58 @@ def _fleet(args, progress: bool) -> int:
     if sensing is not None:  # every process reads the scenario copy with that table
         sc = runs.with_sensing(sc, sensing)
         ref = str(runs.scenario_with_sensing(args.scenario, sensing, out / "config"))
-    fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration, drive=args.drive,
-                  time_scale=args.time_scale, lease_ms=args.lease_ms, mcap=not args.no_mcap,
-                  gossip=args.gossip, tile_m=args.tile_m,
-                  progress=FleetProgress(sc) if progress else None,
-                  say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
-                  view_port=args.view)
+    part = _host_part(args, sc)
     try:
+        fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
+                      time_scale=args.time_scale, lease_ms=args.lease_ms,
+                      mcap=not args.no_mcap, progress=FleetProgress(sc) if progress else None,
+                      say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
+                      view_port=args.view, part=part, fleet_name=args.fleet,
+                      drive=args.drive, gossip=args.gossip, tile_m=args.tile_m)
         s = fleet.run()
     except FleetError as exc:
         print(f"simworld fleet: error: {exc}", file=sys.stderr)
         return 1
+    if not fleet.runs_world:
+        print(f"{sc.name}: robots {','.join(map(str, s['robots']))} on {s['address']} (the world "
+              f"at {s['world']}): {s['processes']} processes, crashes {s['crashes']}; "
+              f"{out / 'part.json'}")
+        return 0 if s["crashes"] == 0 else 1
     print_fleet_summary(s, out)
     gaps = summary_gaps(s)
     if gaps:
         print(f"simworld fleet: the run was cut short: {'; '.join(gaps)}", file=sys.stderr)
     return 0 if s["fleet"]["crashes"] == 0 and not gaps else 1
+
+
+def _host_part(args, sc):
+    """The ``HostPart`` of ``simworld fleet``'s host options, or None for a one-host fleet."""
+    from simworld import run as runs
+    from simworld.fleet.launcher import HostPart, parse_robots
+    from swarm.keys import check_fleet
+
+    if args.fleet is not None:
+        try:
+            check_fleet(args.fleet)
+        except ValueError as exc:
+            raise runs.RunError(f"--{exc}") from None
+    given = [f for f, v in (("--robots", args.robots), ("--address", args.address),
+                            ("--world-port", args.world_port), ("--join", args.join)) if v]
+    if not given:
+        return None
+    if args.fleet is None or args.address is None:
+        raise runs.RunError(f"{given[0]}: a fleet on several hosts needs --fleet NAME and "
+                            "--address IP on every host")
+    if (args.world_port is None) == (args.join is None):
+        raise runs.RunError("give --world-port PORT on the world's host, or --join ENDPOINT on "
+                            "the others (one of them)")
+    if args.world_port is not None and not 0 < args.world_port < 65536:
+        raise runs.RunError(f"--world-port: {args.world_port} is not a port")
+    try:
+        robots = parse_robots(args.robots) if args.robots else tuple(int(i) for i in sc.ids())
+        return HostPart(robots, args.address, args.world_port, args.join)
+    except ValueError as exc:
+        raise runs.RunError(str(exc)) from None
 
 
 class FleetProgress:
