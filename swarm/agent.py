@@ -64,7 +64,7 @@ from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
 from .kernels import njit
-from .safety import SafetyConstants, SafetyParams, safety_constants
+from .safety import SafetyConstants, SafetyParams, safety_constants, with_delays
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 
@@ -301,20 +301,25 @@ class Agent:
         return state.weight.w - math.hypot(*_k_hat(state))
 
     def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
-             neighbours: Iterable[Neighbour], t: float, estimate: bool = True) -> StepResult:
+             neighbours: Iterable[Neighbour], t: float, estimate: bool = True,
+             delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
         executed under an older command than the last one, so the pair would not belong to the
-        same instant; the estimator holds this step (everything else runs)."""
+        same instant; the estimator holds this step (everything else runs). ``delays``: the
+        step's own (spread m, delay s) for the safety filter (``swarm.safety.OwnDelay``; 0 when
+        pose and command are delivered at once)."""
         return self.step_table(state, pose, twist, radius,
-                               NeighbourArrays.from_neighbours(neighbours), t, estimate)
+                               NeighbourArrays.from_neighbours(neighbours), t, estimate, delays)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
-                   table: NeighbourArrays, t: float, estimate: bool = True) -> StepResult:
+                   table: NeighbourArrays, t: float, estimate: bool = True,
+                   delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
         """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
+        safety = self._safety if delays == (0.0, 0.0) else with_delays(self._safety, *delays)
         cp = p.control
         x, y, th = _finite3("pose", pose)
         v_meas, w_meas = _finite2("twist", twist)
@@ -361,7 +366,7 @@ class Agent:
                 self.id, (px, py, r_i, state.weight.w),
                 np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
                 self._geometry, (x, y, th), self._command, p.r_max, uniform and goal is None,
-                self._safety)
+                safety)
         cell = unpack(0, state.weight.w, fl, it, self.ws)
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
@@ -392,7 +397,7 @@ class Agent:
         if not uniform or goal is not None:
             v, omega, pvx, pvy, scale, guarded, braked = _table_command(
                 self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
-                p.r_max, self._walls, self._safety)
+                p.r_max, self._walls, safety)
         if goal is not None:
             nominal = math.hypot(self._kp[0] * (tx - px), self._kp[1] * (ty - py))
             slow = math.hypot(pvx, pvy) < BLOCKED_SPEED_RATIO * min(nominal, cp.v_max)

@@ -108,7 +108,7 @@ BoolVector: TypeAlias = NDArray[np.bool_]
 CommandValues: TypeAlias = tuple[float, float, float, float, float, bool, bool]
 
 #: The safety layer off: the plain collision guard (``collision_guard``).
-GUARD_ONLY: SafetyConstants = (False, 1.0, 0.0, 0.0, 0.0)
+GUARD_ONLY: SafetyConstants = (False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 _FLOAT_TYPES = (float, np.float64)
 

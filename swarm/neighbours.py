@@ -76,6 +76,12 @@ class PeerTable:
                                  self._entries[j].received, s.neighbours))
         return out
 
+    def silent(self, now: float) -> list[tuple[int, Entry]]:
+        """The peers kept but not taking part at ``now`` (silent past the timeout, or their
+        token went), with their newest entry, by id: robots that may still stand there."""
+        return [(j, e) for j, e in sorted(self._entries.items())
+                if j != self.me and not self.is_fresh(j, now)]
+
     def drop_stale(self, now: float, keep_s: float = 60.0) -> int:
         """Forget peers silent for more than ``keep_s`` (memory bound); returns how many."""
         old = [j for j, e in self._entries.items() if now - e.received > keep_s]

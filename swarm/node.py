@@ -26,6 +26,7 @@ from .control import offset_point
 from .neighbours import PeerTable
 from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
 from .ratelog import RejectionLog
+from .safety import OwnDelay
 from .weights import weight_delta
 
 log = logging.getLogger(__name__)
@@ -125,6 +126,12 @@ class AgentNode:
                                                                              "status")}
         self._pose_key = keys.topic(fleet, agent.id, "pose")
         self.last_result: StepResult | None = None
+        # The safety filter's delays: when each peer's newest accepted state was sent, and when
+        # the newest pose was measured (agent clock, s, from the latency seen), and the own
+        # command delays (``swarm.safety.OwnDelay``).
+        self._sent_at: dict[int, float] = {}
+        self._pose_measured = -math.inf
+        self.own_delay = OwnDelay(agent.params.period_s, neighbour_timeout_s)
 
     def rebase(self, wall_of) -> None:
         """Use a new clock mapping (the fleet's start time became known)."""
@@ -225,6 +232,26 @@ class AgentNode:
                 self.stats.latencies.append(latency)
             else:
                 self.stats.latency_outliers += 1
+            self._sent_at[h.id] = at - self._agent_seconds(latency, self.peers.timeout_s)
+
+    def _agent_seconds(self, latency: float, cap: float) -> float:
+        """A latency seen (wall s) in agent-clock seconds, bounded to [0, cap]; 0 if it is not
+        plausible (a clock offset between hosts, ``LATENCY_PLAUSIBLE_S``)."""
+        if not abs(latency) <= LATENCY_PLAUSIBLE_S:
+            return 0.0
+        per_wall = self._wall_of(1.0) - self._wall_of(0.0)
+        return min(max(0.0, latency / per_wall), cap) if per_wall > 0 else 0.0
+
+    def _aged(self, nb: Neighbour, now: float, weight: float | None = None) -> Neighbour:
+        """``nb`` stamped when it was sent (its age includes the latency seen), the age at most
+        the neighbour timeout (a silent robot has stopped by then: its drive's watchdog), with
+        ``weight`` if given (``OBSTACLE_WEIGHT`` for a silent one)."""
+        cap = self.agent.params.neighbour_timeout_s
+        stamp = now - min(now - self._sent_at.get(nb.id, nb.stamp), cap)
+        while now - stamp > cap:  # rounding: the row must stay fresh for the agent
+            stamp = math.nextafter(stamp, math.inf)
+        return Neighbour(nb.id, nb.position, nb.radius, nb.weight if weight is None else weight,
+                         nb.delta if weight is None else 0.0, stamp, nb.neighbours)
 
     def _keep_obstacle(self, state: wire.State, at: float) -> None:
         """Keep a claim known only as an obstacle, if newer than the one held for its id and
@@ -245,7 +272,7 @@ class AgentNode:
         epoch): not older than the neighbour timeout, and not from before their id's
         liveliness token went."""
         used = {(nb.id, self._epochs[nb.id][0]) for nb in neighbours if nb.id in self._epochs}
-        out = []
+        out = self.silent_peers(now, neighbours)
         for (j, epoch), (s, at) in sorted(self.obstacle_claims.items()):
             if j == self.id or (j, epoch) in used or now - at > self.peers.timeout_s:
                 continue
@@ -254,6 +281,17 @@ class AgentNode:
                 continue
             out.append(Neighbour(j, s.point, s.radius, OBSTACLE_WEIGHT, 0.0, at, ()))
         return out
+
+    def silent_peers(self, now: float, neighbours: list[Neighbour]) -> list[Neighbour]:
+        """Peers that fell silent (older than the neighbour timeout, or their token went), as
+        ``OBSTACLE_WEIGHT`` rows at their last point: a frozen or dead robot still stands
+        somewhere near there. Its age (so the filter's disk, grown by v_top per second) stops
+        at the neighbour timeout, by which its drive's watchdog has stopped it. Kept while the
+        peer table keeps it (``drop_stale``), unless its id is among ``neighbours`` again."""
+        live = {nb.id for nb in neighbours}
+        return [self._aged(Neighbour(j, e.state.point, e.state.radius, OBSTACLE_WEIGHT, 0.0,
+                                     e.received), now, OBSTACLE_WEIGHT)
+                for j, e in self.peers.silent(now) if j not in live]
 
     def ingest_poses(self, items: Iterable[tuple[str, bytes, float]]) -> None:
         """Validate the drive layer's poses and keep the newest."""
@@ -266,6 +304,9 @@ class AgentNode:
                 continue
             self.stats.accepted_pose += 1
             self._pose, self._pose_at = msg, at
+            self._pose_measured = at - self._agent_seconds(self._wall_of(at) - msg.header.t,
+                                                           self.pose_timeout_s)
+            self.own_delay.applied(msg.cmd_seq, self._pose_measured)
 
     def peer_gone(self, robot: int, at: float) -> None:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
@@ -282,6 +323,8 @@ class AgentNode:
         for j in [j for j, (_, at) in self._epochs.items() if now - at > self.peers.timeout_s]:
             del self._epochs[j]
         known = set(self.peers.ids())
+        for j in [j for j in self._sent_at if j not in known]:
+            del self._sent_at[j]
         for j in self.limiter.held():
             if j not in known:
                 self.limiter.forget(j)
@@ -321,7 +364,8 @@ class AgentNode:
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
         if now < 0.0:
             return self._before_start(pose)
-        neighbours = self.bounded_neighbours(self.peers.fresh(now))
+        neighbours = [self._aged(nb, now)
+                      for nb in self.bounded_neighbours(self.peers.fresh(now))]
         neighbours += self.obstacles(now, neighbours)
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
@@ -332,7 +376,8 @@ class AgentNode:
         try:
             res = self.agent.step(self.state, (pose.x, pose.y, pose.theta),
                                   (pose.v, pose.omega), pose.radius, neighbours, now,
-                                  estimate=paired)
+                                  estimate=paired,
+                                  delays=self.own_delay.delays(now, self._pose_measured))
         except Exception as exc:  # never let one bad step end the loop: stop and report
             self.stats.step_errors += 1
             self.rejections.reject("step_error", f"{type(exc).__name__}: {str(exc)[:200]}")
@@ -347,6 +392,7 @@ class AgentNode:
         try:
             told = self._keys["state"], wire.encode(self._state_of(res, pose))
             out = [self._cmd(float(res.v), float(res.omega)), told]
+            self.own_delay.sent(self._last_cmd_seq, now, math.hypot(*res.command.point_velocity))
         except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
             self.stats.encode_errors += 1
             self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")

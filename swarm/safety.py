@@ -35,6 +35,7 @@ An empty feasible set brakes (u = 0) and is reported (``BRAKED``).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, TypeAlias
 
@@ -56,8 +57,11 @@ FREE, FILTERED, BRAKED = 0, 1, 2
 _COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
 
 #: The filter's constants (``safety_constants``): (enabled, gain 1/s, margin m, v_top m/s (the
-#: top speed of P), bend m (the most P's path bends from a straight line in one period)).
-SafetyConstants: TypeAlias = tuple[bool, float, float, float, float]
+#: top speed of P), bend m (the most P's path bends from a straight line in one period), and the
+#: step's own delays (``with_delays``): spread m (how far the robot's own P may have moved since
+#: its pose was measured, until this step's command applies) and delay s (how long after the
+#: step that command applies)). Both delays are 0 in the lockstep world.
+SafetyConstants: TypeAlias = tuple[bool, float, float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -99,7 +103,78 @@ def safety_constants(params: SafetyParams, v_max: float, omega_max: float, l: fl
     (rad/s) and offset l (m) at control period dt (s). A gain above 1 / dt acts as 1 / dt: the
     guarantee over one period needs gain dt <= 1."""
     return (params.enabled, min(params.gain, 1.0 / dt), params.margin,
-            top_speed(v_max, omega_max, l), path_bend(v_max, omega_max, l, dt))
+            top_speed(v_max, omega_max, l), path_bend(v_max, omega_max, l, dt), 0.0, 0.0)
+
+
+def with_delays(constants: SafetyConstants, spread: float, delay: float) -> SafetyConstants:
+    """``constants`` for a step whose own P may lie up to ``spread`` (m) from the measured one
+    when its command applies, ``delay`` (s) after the step (`OwnDelay`): every neighbour's
+    sigma grows by 2 spread + v_top delay, every wall's slack shrinks by spread (the
+    derivation in docs/estimation-and-control.md, "Delays")."""
+    if not (math.isfinite(spread) and spread >= 0.0 and math.isfinite(delay) and delay >= 0.0):
+        raise ValueError(f"delays: must be finite and >= 0, got {(spread, delay)!r}")
+    enabled, gain, margin, v_top, bend = constants[:5]
+    return (enabled, gain, margin, v_top, bend, float(spread), float(delay))
+
+
+#: Command delays kept by `OwnDelay` (the largest of them is the delay used): 2 s at 20 Hz.
+DELAY_WINDOW = 40
+
+
+class OwnDelay:
+    """A robot's own pose and command delays, from what its node saw (pure; agent clock, s).
+
+    The node tells it every command it sends (``sent``: sequence number, time, P's commanded
+    speed, m/s) and, for every pose, the command the drive executed it under and when the pose
+    was measured (``applied``). A pose measured at t_p under command s, sent at t_s, bounds that
+    command's delay by t_p - t_s: the drive had it by then. ``delays(now, t_p)`` gives, for a step
+    at ``now`` on a pose measured at t_p:
+
+    * delay (s): the largest command delay seen over the last `DELAY_WINDOW` poses, at most
+      ``cap_s`` (0 before any is seen, or with a drive that names no command): how long after
+      the step its command applies, while the previous ones keep running (a lost command makes
+      the next one's delay longer);
+    * spread (m): how far P may move from the measured point until then, speed (a + delay),
+      a = now - t_p (at most ``cap_s``), speed the fastest command that can run in that time
+      (those sent since t_p - delay - 2 periods): the drive never goes faster than commanded.
+
+    Both are 0 when pose and command are delivered at once (the lockstep world).
+    """
+
+    def __init__(self, period_s: float, cap_s: float, history: int = 64) -> None:
+        if not (math.isfinite(period_s) and period_s > 0 and math.isfinite(cap_s) and cap_s > 0):
+            raise ValueError(f"period_s, cap_s: must be finite and > 0, got {period_s!r}, "
+                             f"{cap_s!r}")
+        self.period_s = float(period_s)
+        self.cap_s = float(cap_s)
+        self._sent: deque[tuple[int, float, float]] = deque(maxlen=int(history))
+        self._delays: deque[float] = deque(maxlen=DELAY_WINDOW)
+
+    def sent(self, seq: int, t: float, speed: float) -> None:
+        """Command ``seq`` sent at ``t`` (s), P's commanded speed ``speed`` (m/s)."""
+        if math.isfinite(t) and math.isfinite(speed):
+            self._sent.append((int(seq), float(t), abs(float(speed))))
+
+    def applied(self, seq: int, measured_at: float) -> None:
+        """A pose measured at ``measured_at`` (s) was executed under command ``seq`` (-1: the
+        drive does not say, -2: no command, held): a delay seen for a command of ours."""
+        if seq < 0 or not math.isfinite(measured_at):
+            return
+        for s, t, _ in reversed(self._sent):
+            if s == seq:
+                self._delays.append(min(max(0.0, measured_at - t), self.cap_s))
+                return
+
+    def delays(self, now: float, measured_at: float) -> tuple[float, float]:
+        """(spread m, delay s) of a step at ``now`` on the pose measured at ``measured_at``."""
+        delay = max(self._delays) if self._delays else 0.0
+        age = min(max(0.0, now - measured_at), self.cap_s) if math.isfinite(measured_at) \
+            else self.cap_s
+        since = now - age - delay - 2.0 * self.period_s
+        speed = max((v for _, t, v in self._sent if t >= since), default=0.0)
+        if self._sent:  # the newest command runs until the next one applies
+            speed = max(speed, self._sent[-1][2])
+        return speed * (age + delay), delay
 
 
 # --------------------------------------------------------------------------- compiled cores
@@ -212,7 +287,8 @@ def _barrier_rows(px: float, py: float, th: float, ux: float, uy: float, q: Floa
     """The rows (n_x, n_y, bound) of the filter at P (m), heading th (rad), toward u (m/s) (the
     module docstring), and their number: neighbours (q (n, 2) their believed P, sigma (n,) how
     far from it they may be, m), then ``edges`` (already moved in by r_i), then the 4 limits."""
-    _, gain, margin, v_top, bend = safety
+    _, gain, margin, v_top, bend, spread, delay = safety
+    extra = 2.0 * spread + v_top * delay  # the step's own delays (``with_delays``)
     n = q.shape[0]
     n_w = edges.shape[0]
     size = n + n_w + 4
@@ -224,7 +300,7 @@ def _barrier_rows(px: float, py: float, th: float, ux: float, uy: float, q: Floa
     for j in range(n):
         dx, dy = q[j, 0] - px, q[j, 1] - py
         dist = math.sqrt(dx * dx + dy * dy)
-        d_ij = _pair_distance(sigma[j], dist, rho, margin, bend, step)
+        d_ij = _pair_distance(sigma[j] + extra, dist, rho, margin, bend, step)
         if _covers(q[j, 0], q[j, 1], d_ij - rho, vertices):
             continue  # no point of S is clear of this neighbour: it carries no information
         if dist < _COINCIDENT:  # no bearing: it counts as lying behind the escape direction
@@ -236,7 +312,7 @@ def _barrier_rows(px: float, py: float, th: float, ux: float, uy: float, q: Floa
             bounds[m] = max(gain * h / (4.0 * dist), -v_escape)
         m += 1
     for k in range(n_w):
-        h = edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py) - rho - margin - bend
+        h = edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py) - rho - margin - bend - spread
         nx[m], ny[m] = edges[k, 0], edges[k, 1]
         bounds[m] = max(gain * h, -v_escape)
         m += 1
