@@ -4,7 +4,7 @@ Usage: python bench/safety.py [--quick] [--seeds N] [--scenarios A,B,...]
 
 Prints
 (1) the filter's cost per agent step at 15 robots: ``Agent.step_table`` on paper-15 snapshots
-    with the filter on against the same step with it off (the collision guard), the exact
+    with the filter on against the same step with it off (no safety layer), the exact
     filter core alone, and quadprog (through qpsolvers) on the same problems, if installed
     (target: the filter <= 100 us per agent step, measured against the step in the same run);
 (2) paper-15 with the filter on vs off over seeds: final coverage cost (target: within 0.5 %)
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{c['exact_vs_quadprog_m_s']:.1e} m/s")
 
     seeds = list(range(1, 1 + (1 if args.quick else args.seeds)))
-    print(f"(2) paper-15, filter on vs off (the collision guard), seeds {seeds}")
+    print(f"(2) paper-15, filter on vs off (no safety layer), seeds {seeds}")
     for s, on, off in coverage(sc, seeds, 20.0 if args.quick else None):
         dc = (on["final_cost"] - off["final_cost"]) / abs(off["final_cost"])
         t_on, t_off = on["settling_time_s"]["position"], off["settling_time_s"]["position"]

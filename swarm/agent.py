@@ -15,21 +15,22 @@ Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega
    with the heading at which that step's command was issued, pdot = R(th) (v, l omega) is P's
    velocity at the same instant as the command.
 2. Estimator (eqs. 10-13, 23-29): the sample pairs that pdot with y = -u / Kp, u the velocity of P
-   commanded over the same step (equal to P - C of eq. 24 when no limit or guard shortened it), so
+   commanded over the same step (equal to P - C of eq. 24 when no limit or filter shortened it), so
    y and pdot belong to the same instant and point. An axis whose commanded speed is below
    ``min_excitation`` is not updated (A = 0 carries no information, and measurement noise alone
    would drive theta to 0).
 3. Neighbours older than ``neighbour_timeout_s`` leave the computation; the GPVD cell of P among
    the others' generator points, uncertainty radii and weights (eq. 1). A row of weight
-   ``OBSTACLE_WEIGHT`` (a robot known only as an obstacle) is no generator: only the guard of
-   step 5 sees it.
+   ``OBSTACLE_WEIGHT`` (a robot known only as an obstacle) is no generator: only the safety
+   filter of step 5 sees it.
 4. Weight (eqs. 30-31) from what was published this step (own delta before the updates, the
    neighbours' deltas): N_i = the neighbours whose constraint bounded i's last cell, plus those
    that report i among theirs, so that N is symmetric and sum_i w_i is conserved (eq. 38).
-5. Control (eqs. 9, 14-15): u = Kp (C - P) toward the mass centroid C (eq. 5), collision guard with
-   rho = l + r_robot against the others' disks (their radii bounded by ``AgentParams.r_max``)
-   and the workspace's edges (moved in by the own r_i), saturation keeping the direction of P's
-   motion.
+5. Control (eqs. 9, 14-15): u = Kp (C - P) toward the mass centroid C (eq. 5), the safety filter
+   (``swarm.safety``, unless ``[safety] enabled = false``) with rho = l + r_robot against the
+   others' disks (their radii bounded by ``AgentParams.r_max``, grown by their age times P's top
+   speed) and the workspace's edges (moved in by the own r_i), saturation keeping the direction
+   of P's motion.
    An empty cell falls back to the centroid of the robot's power cell (r = 0), then of its
    ordinary Voronoi cell, which always exists and contains P: overlapping robots move apart and
    their guaranteed cells reappear. A site outside its own cell simply moves toward the centroid.
@@ -76,10 +77,10 @@ class AgentParams:
     overrides ``estimator_params`` (a dict or a params object). min_excitation (m/s): commanded
     speed of P below which an axis of the estimator is not updated. neighbour_timeout_s (s):
     neighbour information older than this is dropped. period_s (s): the control period, the
-    horizon over which a command holds (the collision guard's look-ahead). r_max (m): the largest
-    uncertainty radius of a neighbour the collision guard believes; a larger (or non-finite)
+    horizon over which a command holds (the safety filter's look-ahead). r_max (m): the largest
+    uncertainty radius of a neighbour the safety filter believes; a larger (or non-finite)
     radius counts as r_max, a negative one as 0. Default 1 m, the bridge's default bound on the
-    radius it publishes; set it to the fleet's bound (the node rejects larger radii, the guard
+    radius it publishes; set it to the fleet's bound (the node rejects larger radii, the filter
     must be safe without that). safety: the barrier filter's ``[safety]`` settings
     (``swarm.safety``); a gain above 1 / period_s acts as 1 / period_s (the guarantee's bound).
     """
@@ -122,9 +123,10 @@ class Neighbour:
     neighbours: tuple[int, ...] = ()
 
 
-#: The weight of a neighbour known only as an obstacle: the collision guard keeps clear of its
+#: The weight of a neighbour known only as an obstacle: the safety filter keeps clear of its
 #: disk, but it is no generator of the cell and takes no part in the weight exchange (a robot
-#: whose messages are rejected for their clock alone, ``swarm.node.OffClock``).
+#: whose messages are rejected for their clock alone, ``swarm.node.OffClock``, or one that fell
+#: silent, ``swarm.node.AgentNode.silent_peers``).
 OBSTACLE_WEIGHT = math.nan
 
 #: The neighbours' columns as the compiled step takes them (``NeighbourArrays.columns``):
@@ -486,7 +488,7 @@ def _generator_rows(rows: IntVector, weights: FloatVector) -> IntVector:
 @njit(cache=True)
 def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rho: float,
                  r_i: float, r_max: float) -> tuple[FloatMatrix, FloatVector]:
-    """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m),
+    """The others' disks for the safety filter: centres (m, 2) and radii r_j + rho + r_i (m),
     r_j bounded to [0, r_max] (a non-finite r_j counts as r_max); a row whose position is not
     finite gives no disk (nothing is known of where that robot is)."""
     q = np.empty((len(rows), 2))

@@ -1,4 +1,4 @@
-"""Point-offset coverage control of a unicycle (eqs. 8-9, 14-15), limits and a collision guard.
+"""Point-offset coverage control of a unicycle (eqs. 8-9, 14-15), limits, and the safety layer.
 
 The controlled point is P = (x + l cos th, y + l sin th), l ahead of the wheel axle centre. The
 coverage law drives P, u = Kp (target - P) (eq. 9), and eq. 14 maps the velocity of P exactly to
@@ -6,11 +6,11 @@ the unicycle's (v, omega). The caller chooses the target: the centroid of the ro
 when the cell is empty or its centroid undefined, the nearest point of the cell or P itself (zero
 command). A NaN target is refused with ValueError rather than turned into a command.
 
-Order of a command: coverage law -> collision guard on the velocity of P (the other robots' disks
-and the workspace's edges, `collision_guard`) -> eq. 14 -> saturation. Saturation scales
+Order of a command: coverage law -> safety filter on the velocity of P (the barrier filter of
+``swarm.safety`` against the other robots' disks and the workspace's edges; with ``[safety]
+enabled = false`` there is no safety layer) -> eq. 14 -> saturation. Saturation scales
 (v, omega) by one common factor <= 1, which scales the velocity of P by the same factor: its
-direction is kept, so an approach limit stays met and a required separation or return into S
-keeps its sign (at the scaled speed).
+direction is kept, so a row the filter met stays met (at the scaled speed).
 
 Implementation: the public functions check their arguments and then call compiled, unchecked cores
 (numba, `_*_core`); `unicycle_command` checks once and runs the whole chain in one compiled call.
@@ -32,27 +32,15 @@ from .arrays import FloatMatrix, FloatVector
 from .estimation.model import as_pair, as_scalar, as_vector2, new_frozen
 from .geometry.workspace import Workspace
 from .kernels import njit
-from .safety import (
-    BRAKED,
-    FREE,
-    SafetyConstants,
-    SafetyParams,
-    _barrier_core,
-    _covers,
-    _escape_direction,
-    _nearest_feasible,
-    safety_constants,
-)
+from .safety import BRAKED, FREE, SafetyConstants, SafetyParams, _barrier_core, safety_constants
 
-_COINCIDENT = 1e-9  # m: closer than this the direction to a neighbour is undefined
-_CONTACT = 1e-9  # m: an overlap shallower than this is contact (the rounding of a gap)
-V_ESCAPE = 0.1  # m/s: the default largest speed at which the guard makes P leave an overlap
+V_ESCAPE = 0.1  # m/s: the default largest speed at which the filter makes P leave an overlap
 
 
 @dataclass(frozen=True)
 class ControlParams:
     """kp (1/s, eq. 9), offset l (m), robot radius r_robot (m), limits v_max (m/s), omega_max
-    (rad/s), and v_escape (m/s), the collision guard's largest speed for leaving an overlap.
+    (rad/s), and v_escape (m/s), the safety filter's largest speed for leaving an overlap.
 
     Defaults: the paper's Kp = 1, l = 0.1, r_robot = 0.11 (section 5) and the Turtlebot 2's
     0.65 m/s and 3.0 rad/s; v_escape = 0.1 m/s (`V_ESCAPE`). kp may be a scalar or a per-axis
@@ -96,19 +84,17 @@ Point: TypeAlias = tuple[float, float]
 #: (kx 1/s, ky 1/s, l m, rho m, dt s, v_max m/s, omega_max rad/s, v_escape m/s); see
 #: `command_constants`.
 CommandConstants: TypeAlias = tuple[float, float, float, float, float, float, float, float]
-#: The workspace S as the guard takes it: its edges as rows (n_x, n_y, offset, unused) of
+#: The workspace S as the safety filter takes it: its edges as rows (n_x, n_y, offset, unused) of
 #: half-planes n . q <= offset, outward unit normals (``Workspace.edge_rows``; the disk of
 #: radius rho around P is kept inside them), and S's vertices (m). No rows: no walls.
 Walls: TypeAlias = tuple[FloatMatrix, FloatMatrix]
-#: A boolean mask of rows (inside the compiled guard).
-BoolVector: TypeAlias = NDArray[np.bool_]
 #: A command as `_command_core` returns it: (v m/s, omega rad/s, the velocity of P after the
 #: safety layer and saturation x, y m/s, the saturation factor, whether the safety layer changed
 #: the velocity, whether the barrier filter found no safe velocity and braked).
 CommandValues: TypeAlias = tuple[float, float, float, float, float, bool, bool]
 
-#: The safety layer off: the plain collision guard (``collision_guard``).
-GUARD_ONLY: SafetyConstants = (False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: No safety layer (``[safety] enabled = false``): the coverage law, eq. 14 and saturation.
+NO_SAFETY: SafetyConstants = (False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 _FLOAT_TYPES = (float, np.float64)
 
@@ -250,178 +236,6 @@ def _bad_disks(q: FloatMatrix, r: FloatVector) -> int:
     return 0
 
 
-@njit(cache=True)
-def _project_core(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
-                  m: int) -> Point:
-    """Euclidean projection of u onto {v : n_j . v <= bounds_j, j < m}, bounds >= 0 (contains 0):
-    `_nearest_feasible` with 0 as the fallback."""
-    _, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, True)
-    return vx, vy
-
-
-@njit(cache=True)
-def _least_violation(nx: FloatVector, ny: FloatVector, bounds: FloatVector, soft: BoolVector,
-                     m: int, box: float) -> tuple[bool, float, float, float]:
-    """(found, t, v): the smallest t >= 0 for which {v : n_j . v <= bounds_j + t soft_j, j < m}
-    within |v_x|, |v_y| <= box is not empty, and a point v of it.
-
-    A linear programme in (v_x, v_y, t): its optimum is a vertex where three of the rows (the m
-    constraints and the four sides of the box) are active, so every triple is solved (Cramer's
-    rule) and the feasible vertex of least t kept. The box bounds the programme; it is chosen by
-    the caller far larger than any velocity in question. O(m^4), for the few rows of an
-    infeasible guard.
-    """
-    n_rows = m + 4
-    a0 = np.empty(n_rows)
-    a1 = np.empty(n_rows)
-    a2 = np.empty(n_rows)
-    b = np.empty(n_rows)
-    for j in range(m):
-        a0[j], a1[j], a2[j], b[j] = nx[j], ny[j], -1.0 if soft[j] else 0.0, bounds[j]
-    for s in range(4):  # the box: v_x <= box, -v_x <= box, v_y <= box, -v_y <= box
-        a0[m + s] = 1.0 if s == 0 else (-1.0 if s == 1 else 0.0)
-        a1[m + s] = 1.0 if s == 2 else (-1.0 if s == 3 else 0.0)
-        a2[m + s] = 0.0
-        b[m + s] = box
-    tol = 1e-12 * box
-    found, best_t, bx, by = False, math.inf, 0.0, 0.0
-    for i in range(n_rows):
-        for j in range(i + 1, n_rows):
-            for k in range(j + 1, n_rows):
-                # Cramer's rule on rows i, j, k; the entries are of magnitude <= 1.
-                c0 = a1[j] * a2[k] - a2[j] * a1[k]
-                c1 = a2[j] * a0[k] - a0[j] * a2[k]
-                c2 = a0[j] * a1[k] - a1[j] * a0[k]
-                det = a0[i] * c0 + a1[i] * c1 + a2[i] * c2
-                if abs(det) < 1e-12:
-                    continue
-                vx = (b[i] * c0 + a1[i] * (a2[j] * b[k] - b[j] * a2[k])
-                      + a2[i] * (b[j] * a1[k] - a1[j] * b[k])) / det
-                vy = (a0[i] * (b[j] * a2[k] - a2[j] * b[k]) + b[i] * c1
-                      + a2[i] * (a0[j] * b[k] - b[j] * a0[k])) / det
-                t = (a0[i] * (a1[j] * b[k] - b[j] * a1[k]) + a1[i] * (b[j] * a0[k] - a0[j] * b[k])
-                     + b[i] * c2) / det
-                if not t < best_t:
-                    continue
-                ok = True
-                for r in range(n_rows):
-                    if not a0[r] * vx + a1[r] * vy + a2[r] * t <= b[r] + tol:
-                        ok = False
-                        break
-                if ok:
-                    found, best_t, bx, by = True, t, vx, vy
-    return found, max(best_t, 0.0), bx, by
-
-
-@njit(cache=True)
-def _solve_rows(ux: float, uy: float, nx: FloatVector, ny: FloatVector, bounds: FloatVector,
-                hard: BoolVector, m: int) -> tuple[float, float, float]:
-    """(v, t): the velocity closest to u in {v : n_j . v <= bounds_j}, or, if that set is empty,
-    in the least-violating relaxation {v : n_j . v <= bounds_j + t} of the soft rows (the hard
-    rows, the workspace's, kept exactly while they alone can be met); t (m/s) is that relaxation,
-    0 when the set is not empty. Bounds may be negative (a separation or a return is required)."""
-    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, bounds, m, False)
-    if found:
-        return vx, vy, 0.0
-    soft = np.empty(m, dtype=np.bool_)
-    for j in range(m):
-        soft[j] = not hard[j]
-    hard_ok, hx, hy = _nearest_feasible(ux, uy, nx[hard[:m]], ny[hard[:m]], bounds[hard[:m]],
-                                        int(np.sum(hard[:m])), False)
-    if not hard_ok:  # the walls alone cannot be met (a workspace narrower than the robot)
-        for j in range(m):
-            soft[j] = True
-    scale = max(1.0, math.sqrt(ux * ux + uy * uy), math.sqrt(hx * hx + hy * hy))
-    for j in range(m):
-        scale = max(scale, abs(bounds[j]))
-    ok, t, lx, ly = _least_violation(nx, ny, bounds, soft, m, 4.0 * scale)
-    if not ok:  # not reached for finite rows; the hard rows' projection, else stop
-        return (hx, hy, 0.0) if hard_ok else (0.0, 0.0, 0.0)
-    t = t + 1e-9 * max(1.0, t)  # a sliver of room: the relaxed set at exactly t is degenerate
-    relaxed = np.empty(m)
-    for j in range(m):
-        relaxed[j] = bounds[j] + t if soft[j] else bounds[j]
-    found, vx, vy = _nearest_feasible(ux, uy, nx, ny, relaxed, m, False)
-    if found:
-        return vx, vy, t
-    return lx, ly, t
-
-
-@njit(cache=True)
-def _separation_bound(gap: float, dt: float, v_escape: float) -> float:
-    """The most P may move toward an obstacle in one step dt (s), as a speed (m/s): the gap (m)
-    over dt while the gap is open; once it is negative (an overlap, a wall crossed), minus the
-    speed that restores it within dt, at most v_escape. An overlap shallower than 1e-9 m, the
-    rounding of the gap, counts as contact (0)."""
-    if gap >= 0.0:
-        return gap / dt
-    if gap > -_CONTACT:
-        return 0.0
-    return max(gap / dt, -v_escape)
-
-
-@njit(cache=True, export=True)
-def _guard_core(px: float, py: float, ux: float, uy: float, q: FloatMatrix, r: FloatVector,
-                walls: Walls, rho: float, dt: float, v_escape: float) -> Point:
-    """Unchecked core of `collision_guard`: q (n, 2) and r (n,) valid, ``walls`` a `Walls`,
-    rho >= 0, dt > 0, v_escape > 0."""
-    edges, vertices = walls
-    n = q.shape[0]
-    n_w = edges.shape[0]
-    if n == 0 and n_w == 0:
-        return ux, uy
-    speed = math.sqrt(ux * ux + uy * uy)
-    n_all = n + n_w
-    nx = np.empty(n_all)
-    ny = np.empty(n_all)
-    bounds = np.empty(n_all)
-    hard = np.zeros(n_all, dtype=np.bool_)
-    m = 0
-    for j in range(n):
-        if _covers(q[j, 0], q[j, 1], rho + r[j], vertices):
-            continue  # no point of S is clear of this disk: it carries no information
-        dx, dy = q[j, 0] - px, q[j, 1] - py
-        dist = math.sqrt(dx * dx + dy * dy)
-        if dist < _COINCIDENT:  # no direction to it: treat it as lying behind the escape
-            ex, ey = _escape_direction(ux, uy, px, py, edges)
-            nx[m], ny[m] = -ex, -ey
-        else:
-            nx[m], ny[m] = dx / dist, dy / dist
-        bounds[m] = _separation_bound(dist - rho - r[j], dt, v_escape)
-        m += 1
-    for k in range(n_w):
-        nx[m], ny[m] = edges[k, 0], edges[k, 1]
-        bounds[m] = _separation_bound(edges[k, 2] - (edges[k, 0] * px + edges[k, 1] * py) - rho,
-                                      dt, v_escape)
-        hard[m] = True
-        m += 1
-    # Rows whose bound is >= |u| cannot be active while 0 is feasible (the projection is then no
-    # longer than u); otherwise they are checked after the solve and added if violated.
-    use = np.empty(m, dtype=np.bool_)
-    k_use = 0
-    origin = True
-    for j in range(m):
-        use[j] = bounds[j] < speed
-        origin = origin and bounds[j] >= 0.0
-    if origin:  # every gap open: the projection onto a set containing 0
-        for j in range(m):
-            if use[j]:
-                nx[k_use], ny[k_use], bounds[k_use] = nx[j], ny[j], bounds[j]
-                k_use += 1
-        return _project_core(ux, uy, nx, ny, bounds, k_use)
-    while True:
-        sel = np.nonzero(use)[0]
-        vx, vy, t = _solve_rows(ux, uy, nx[sel], ny[sel], bounds[sel], hard[sel], len(sel))
-        tol = 1e-12 * max(1.0, speed, math.sqrt(vx * vx + vy * vy))
-        added = False
-        for j in range(m):
-            if not use[j] and nx[j] * vx + ny[j] * vy > bounds[j] + (0.0 if hard[j] else t) + tol:
-                use[j] = True
-                added = True
-        if not added:
-            return vx, vy
-
-
 @njit(cache=True, export=True)
 def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: FloatMatrix,
                   r: FloatVector, walls: Walls, safety: SafetyConstants) -> CommandValues:
@@ -431,7 +245,8 @@ def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: Flo
     With the barrier filter (``safety[0]``), r_j is rho plus how far robot j's P may be from
     q_j (both uncertainty radii, its age times P's top speed): the filter's spread sigma_j =
     r_j - rho; the nominal velocity is saturated first, so that where no barrier binds the
-    command is exactly the unfiltered one. Without it, the collision guard on the disks."""
+    command is exactly the unfiltered one. Without it (``NO_SAFETY``) the disks and walls are
+    not looked at."""
     x, y, th = pose
     cx, cy = target
     kx, ky, l, rho, dt, v_max, omega_max, v_escape = constants
@@ -449,8 +264,7 @@ def _command_core(pose: Pose, target: Point, constants: CommandConstants, q: Flo
         guarded = status != FREE
         braked = status == BRAKED
     else:
-        gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
-        guarded = not (gx == ux and gy == uy)
+        gx, gy, guarded = ux, uy, False
     v, omega = _from_point_velocity_core(gx, gy, th, l)
     v, omega, scale = _saturate_core(v, omega, v_max, omega_max)
     pvx, pvy = _point_velocity_core(v, omega, th, l)
@@ -601,7 +415,7 @@ def _no_rows(cols: int) -> NDArray[np.float64]:
     return a
 
 
-#: No workspace: the guard without walls.
+#: No workspace: the safety filter without walls.
 NO_WALLS: Walls = (_no_rows(4), _no_rows(2))
 
 
@@ -614,58 +428,14 @@ def walls_of(workspace: Workspace | None) -> Walls:
     return workspace.edge_rows, workspace.vertices
 
 
-def collision_guard(point: ArrayLike, u: ArrayLike, others: ArrayLike | None,
-                    radii: ArrayLike | None, rho: float, dt: float,
-                    workspace: Workspace | None = None,
-                    v_escape: float = V_ESCAPE) -> NDArray[np.float64]:
-    """Velocity of P (m/s) closest to u that keeps the disks apart and the robot inside S.
-
-    P carries the disk of radius rho = l + r_robot (m), which contains the robot for any heading.
-    Robot j is the disk (others[j], radii[j]) (m); for robot j known to lie in its uncertainty disk
-    of radius r_j, pass r_j + its rho_j (or r_j + r_robot for its axle centre). Each obstacle
-    gives a half-plane of velocities n . u' <= c, over the control step dt (s):
-
-    * robot j: n the unit vector from P to others[j], gap g = |P - others[j]| - rho - radii[j];
-    * edge k of ``workspace`` (if given): n its outward normal, g = offset_k - n . P - rho;
-    * c = g / dt while g >= 0 (P may close the gap in one step, not more); for g < 0 (an
-      overlap, a wall crossed) c = max(g / dt, -v_escape) < 0: P must move away, restoring the
-      gap within the step at a speed of at most v_escape (m/s), instead of stopping.
-
-    The result is the Euclidean projection of u onto the intersection of the half-planes. If
-    that is empty (an overlap from opposite sides, or against a wall), the soft rows (the
-    robots') are relaxed by the least common amount t that makes it non-empty, the walls kept
-    exactly (all relaxed only if S is too narrow for the robot), and u is projected onto that.
-    A robot closer than 1e-9 m to P gives no direction: it counts as lying behind the escape
-    direction, u itself (toward the target), or if u = 0 away from the nearest edge, else +x.
-    A disk that contains all of S excludes no position and is ignored (it carries no
-    information). Guarantee: for straight motion over dt and static neighbours, no open gap
-    closes and P's disk does not leave S; an overlap or a crossing shrinks by min(|g|, v_escape
-    dt) per step while the constraints can be met together.
-    """
-    px, py = as_pair("point", point)
-    uv = as_vector2("u", u)
-    rho = as_scalar("rho", rho, nonnegative=True)
-    dt = as_scalar("dt", dt, positive=True)
-    v_escape = as_scalar("v_escape", v_escape, positive=True)
-    walls = walls_of(workspace)
-    q, r = _others(others, radii)
-    if q.shape[0] == 0 and walls[0].shape[0] == 0:
-        return uv
-    ux, uy = float(uv[0]), float(uv[1])
-    gx, gy = _guard_core(px, py, ux, uy, q, r, walls, rho, dt, v_escape)
-    if gx == ux and gy == uy:
-        return uv
-    return np.array([gx, gy])
-
-
 @dataclass(frozen=True)
 class Command:
     """A unicycle command and what it does to P.
 
-    v (m/s), omega (rad/s); point_velocity: the commanded velocity of P after guard and saturation
-    (m/s), i.e. what `measurement_from_command` needs; scale: the saturation factor in (0, 1];
-    guarded: whether the safety layer (barrier filter or collision guard) changed the velocity
-    of P; braked: whether the barrier filter found no velocity meeting its rows and stopped P.
+    v (m/s), omega (rad/s); point_velocity: the commanded velocity of P after the safety filter and
+    saturation (m/s), i.e. what `measurement_from_command` needs; scale: the saturation factor in
+    (0, 1]; guarded: whether the safety filter changed the velocity of P; braked: whether it
+    found no velocity meeting its rows and stopped P.
     """
 
     v: float
@@ -676,6 +446,10 @@ class Command:
     braked: bool = False
 
 
+#: The default of `unicycle_command`: the barrier filter with the ``[safety]`` defaults.
+FILTER_ON = SafetyParams()
+
+
 def unicycle_command(
     pose: ArrayLike,
     target: ArrayLike,
@@ -684,16 +458,15 @@ def unicycle_command(
     others: ArrayLike | None = None,
     radii: ArrayLike | None = None,
     workspace: Workspace | None = None,
-    safety: SafetyParams | None = None,
+    safety: SafetyParams | None = FILTER_ON,
 ) -> Command:
     """Command for pose (x, y, th) toward target (m) over a control step dt (s) (eqs. 9, 14-15).
 
     target: the cell centroid, or for an empty cell / undefined centroid the nearest point of the
-    cell or the current P (giving a zero command); NaN raises ValueError. others, radii: disks of
-    the other robots for `collision_guard`, workspace: its walls (omit all for no guard).
-    safety: the barrier filter's settings (``swarm.safety``; None: the collision guard); others
-    are then the neighbours' believed points and radii[j] rho + how far robot j's P may be from
-    them (m).
+    cell or the current P (giving a zero command); NaN raises ValueError. safety: the barrier
+    filter's settings (``swarm.safety``; None or ``enabled = false``: no safety layer, others,
+    radii and workspace are not looked at). others: the neighbours' believed points (m);
+    radii[j]: rho + how far robot j's P may be from others[j] (m, >= rho); workspace: its walls.
     """
     if not isinstance(params, ControlParams):
         raise ValueError(f"params: expected ControlParams, got {type(params).__name__}")
@@ -703,10 +476,10 @@ def unicycle_command(
     q, r = _others(others, radii)
     walls = walls_of(workspace)
     if safety is None:
-        sc = GUARD_ONLY
+        sc = NO_SAFETY
     elif isinstance(safety, SafetyParams):
         sc = safety_constants(safety, params.v_max, params.omega_max, params.l, dt)
-        if np.any(r < params.rho):
+        if safety.enabled and np.any(r < params.rho):
             raise ValueError(f"radii: must be >= rho = {params.rho:g} m with the barrier filter")
     else:
         raise ValueError(f"safety: expected SafetyParams or None, got {type(safety).__name__}")

@@ -66,8 +66,8 @@ SafetyConstants: TypeAlias = tuple[bool, float, float, float, float, float, floa
 
 @dataclass(frozen=True)
 class SafetyParams:
-    """The ``[safety]`` settings: enabled (the barrier filter, else the plain collision guard of
-    ``swarm.control``), gain (1/s, > 0) and margin (m, >= 0)."""
+    """The ``[safety]`` settings: enabled (the barrier filter; false: no safety layer at all),
+    gain (1/s, > 0) and margin (m, >= 0)."""
 
     enabled: bool = True
     gain: float = DEFAULT_GAIN
@@ -273,9 +273,10 @@ def _pair_distance(sigma: float, dist: float, rho: float, margin: float, bend: f
                    step: float) -> float:
     """D_ij (m) for a neighbour whose P lies within sigma (m) of where i believes it (both radii
     and age v_top), believed at distance dist (m): 2 rho + sigma + margin + 2 bend + 2 kappa, with
-    kappa = 2 sigma step / dist the most a move of length step (v_top dt, m) gains along the true
-    bearing over the believed one (|n - n_hat| <= 2 sigma / dist)."""
-    kappa = 2.0 * sigma * step / max(dist, _COINCIDENT)
+    kappa = min(2 sigma / dist, 2) step, the most a move of length step (v_top dt, m) gains along
+    the true bearing over the believed one (|n - n_hat| <= 2 sigma / dist, and <= 2 for unit
+    vectors: a neighbour believed on P keeps a finite D and its row)."""
+    kappa = min(2.0 * sigma * step / max(dist, _COINCIDENT), 2.0 * step)
     return 2.0 * rho + sigma + margin + 2.0 * bend + 2.0 * kappa
 
 

@@ -122,10 +122,11 @@ def api_cases() -> dict[str, np.ndarray]:
             out[f"g{c}_{i}"] = np.array([cell.area, *cell.centroid, cell.second])
             if not cell.is_empty:
                 out[f"g{c}_{i}p"] = cell.boundary_points(1e-4)
-        q, r = rng.uniform(0, 10, (5, 2)), rng.uniform(0, 0.3, 5)
+        q, r = rng.uniform(0, 10, (5, 2)), control.ControlParams().rho + rng.uniform(0, 0.3, 5)
         cmd = control.unicycle_command((5.0, 5.0, 0.3 * c), rng.uniform(0, 10, 2), 0.05,
                                        others=q, radii=r)
-        g = control.collision_guard(rng.uniform(0, 10, 2), rng.normal(size=2), q, r, 0.2, 0.05)
+        g = control.unicycle_command((5.0, 5.0, 0.3 * c), rng.uniform(0, 10, 2), 0.05,
+                                     safety=None).point_velocity
         out[f"u{c}"] = np.array([cmd.v, cmd.omega, *cmd.point_velocity, cmd.scale,
                                  float(cmd.guarded), *g,
                                  *control.saturate(0.3 * c, 1.0 - 0.2 * c, 0.5, 1.0)])

@@ -213,11 +213,11 @@ def test_a_huge_radius_clamped_to_r_max_never_pushes_the_body_out_of_the_workspa
     # pinned between the wall and the disk: held short of the margin rho + r_i (barrier filter:
     # plus its margin and one period's bend of the path, then braked), never beyond it
     assert 0.21 + 0.1 <= _point(pose)[0] <= 0.21 + 0.1 + 0.03
-    # the collision guard alone (safety off) slides it exactly to the margin
+    # with the filter off there is no safety layer: nothing is filtered, P drives into the disk
     g = Agent(6, AgentParams(period_s=0.05, safety=SafetyParams(enabled=False)), WS)
     pose, clearance, diags = _drive(g, (0.6, 5.0, 0.0), others, 40.0)
-    assert clearance >= 0.1 - 1e-9
-    assert _point(pose)[0] == pytest.approx(0.21 + 0.1, abs=1e-6)
+    assert not any(d["guarded"] or d["braked"] for d in diags)
+    assert _point(pose)[0] > 1.0
 
 
 def test_a_disk_covering_the_whole_workspace_is_ignored_by_the_guard():

@@ -1,4 +1,4 @@
-"""Point-offset control (eqs. 8-9, 14-15): kinematics, saturation, collision guard, no NaN."""
+"""Point-offset control (eqs. 8-9, 14-15): kinematics, saturation, the safety layer, no NaN."""
 
 from __future__ import annotations
 
@@ -6,14 +6,13 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.control import (
     Command,
     ControlParams,
     axle_centre,
-    collision_guard,
     coverage_velocity,
     offset_point,
     point_velocity,
@@ -123,172 +122,19 @@ def test_target_at_p_gives_zero_command_and_nan_target_raises():
 # --------------------------------------------------------------------------- collision guard
 
 
-def test_guard_in_contact_removes_the_approach_component_and_lets_sideways_motion_pass():
-    rho, dt = 0.25, 0.1
-    p = np.zeros(2)
-    other, r = np.array([[0.5, 0.0]]), np.array([0.25])  # gap = 0.5 - 0.25 - 0.25 = 0 exactly
-    u = collision_guard(p, [0.5, 0.4], other, r, rho, dt)
-    assert u.tolist() == [0.0, 0.4]
-    u = collision_guard(p, [-0.5, 0.4], other, r, rho, dt)  # moving away: untouched
-    assert u.tolist() == [-0.5, 0.4]
-
-
-def test_guard_in_an_overlap_moves_apart_at_a_bounded_speed():
-    rho, dt = 0.21, 0.1
-    p = np.zeros(2)
-    # overlap 0.01 m: restored within one step, 0.1 m/s away from the neighbour, sideways free
-    other, r = np.array([[0.3, 0.0]]), np.array([0.1])
-    assert collision_guard(p, [0.5, 0.4], other, r, rho, dt) == pytest.approx([-0.1, 0.4])
-    # overlap 1 mm: 0.01 m/s suffice, and that is all the guard asks for
-    other = np.array([[0.309, 0.0]])
-    assert collision_guard(p, [0.5, 0.0], other, r, rho, dt) == pytest.approx([-0.01, 0.0])
-    # a deep overlap is left at v_escape, not faster; a robot at rest starts moving
-    other = np.array([[0.1, 0.0]])
-    assert collision_guard(p, [0.0, 0.0], other, r, rho, dt) == pytest.approx([-0.1, 0.0])
-    assert collision_guard(p, [0.0, 0.0], other, r, rho, dt, v_escape=0.25) == \
-        pytest.approx([-0.25, 0.0])
-    assert collision_guard(p, [-0.5, 0.4], other, r, rho, dt) == pytest.approx([-0.5, 0.4])
-
-
-def test_guard_between_two_overlapping_neighbours_backs_out_of_the_wedge():
-    rho, dt = 0.21, 0.1
-    others = np.array([[0.25, 0.1], [0.25, -0.1]])
-    r = np.array([0.1, 0.1])  # both overlap P's disk by 0.04 m
-    u = collision_guard(np.zeros(2), [1.0, 0.0], others, r, rho, dt)
-    n = others / np.linalg.norm(others, axis=1)[:, None]
-    assert n @ u == pytest.approx([-0.1, -0.1])  # both gaps reopen at 0.1 m/s
-    assert u[0] < 0 and abs(u[1]) < 1e-12
-
-
-def test_guard_between_opposite_overlaps_takes_the_least_violating_velocity():
-    # Overlapped from the left and the right: no velocity leaves both. The least common
-    # relaxation (0.1 m/s) leaves u_x = 0, and the sideways part of u passes.
-    others, r = np.array([[0.3, 0.0], [-0.3, 0.0]]), np.array([0.1, 0.1])
-    u = collision_guard(np.zeros(2), [0.5, 0.4], others, r, 0.21, 0.1)
-    assert u == pytest.approx([0.0, 0.4], abs=1e-9)
-
-
-def test_guard_with_a_neighbour_on_p_escapes_along_the_command_never_freezes():
-    # A neighbour on P gives no direction: it counts as lying behind the escape direction, the
-    # command itself (toward the target). A command faster than v_escape passes unchanged.
-    p = [1.0, 1.0]
-    assert collision_guard(p, [0.3, 0.2], [[1.0, 1.0]], [0.1], 0.21, 0.1).tolist() == [0.3, 0.2]
-    assert collision_guard(p, [0.03, 0.04], [[1.0, 1.0]], [0.1], 0.21, 0.1) == \
-        pytest.approx([0.06, 0.08])  # stretched to 0.1 m/s
-    # At rest: away from the nearest edge of S (here the bottom one, y = 0.5 from P), else +x.
-    ws = Workspace.rectangle(0.0, 0.5, 10.0, 10.0)
-    assert collision_guard(p, [0.0, 0.0], [[1.0, 1.0]], [0.1], 0.21, 0.1, ws) == \
-        pytest.approx([0.0, 0.1])
-    assert collision_guard(p, [0.0, 0.0], [[1.0, 1.0]], [0.1], 0.21, 0.1) == \
-        pytest.approx([0.1, 0.0])
-
-
-def test_guard_keeps_p_inside_the_workspace_and_brings_it_back():
-    ws, rho, dt = Workspace.rectangle(0.0, 0.0, 10.0, 10.0), 0.21, 0.1
-    # 0.09 m from the margin: at most 0.9 m/s toward the wall, along it free
-    assert collision_guard([0.3, 5.0], [-2.0, 0.5], None, None, rho, dt, ws) == \
-        pytest.approx([-0.9, 0.5])
-    # across the margin by 0.05 m (localisation jump): back in at 0.1 m/s
-    assert collision_guard([0.16, 5.0], [-2.0, 0.5], None, None, rho, dt, ws) == \
-        pytest.approx([0.1, 0.5])
-    # a corner: both walls
-    assert collision_guard([0.2, 0.2], [-1.0, -1.0], None, None, rho, dt, ws) == \
-        pytest.approx([0.1, 0.1])
-    # without a workspace the same commands pass
-    assert collision_guard([0.3, 5.0], [-2.0, 0.5], None, None, rho, dt).tolist() == [-2.0, 0.5]
-
-
-def test_an_overlap_never_pushes_p_through_a_wall():
-    # A disk overlapping from inside pushes P toward the wall, which P's disk already touches:
-    # the wall is kept exactly, the overlap's demand is relaxed; sliding along the wall is free.
-    ws = Workspace.rectangle(0.0, 0.0, 10.0, 10.0)
-    u = collision_guard([0.21, 5.0], [0.0, 0.3], [[0.5, 5.0]], [0.3], 0.21, 0.1, ws)
-    assert u[0] == pytest.approx(0.0, abs=1e-9) and u[1] == pytest.approx(0.3)
-    u = collision_guard([0.21, 5.0], [-1.0, 0.0], [[0.5, 5.1]], [0.3], 0.21, 0.1, ws)
-    assert u[0] >= -1e-9  # not outward
-
-
-def test_a_disk_that_covers_the_whole_workspace_is_ignored():
-    # It excludes no position of S: obeying it could only freeze or scatter the robot.
-    ws = Workspace.rectangle(0.0, 0.0, 10.0, 10.0)
-    u = collision_guard([2.0, 2.0], [0.3, 0.2], [[5.0, 5.0]], [1e4], 0.21, 0.1, ws)
-    assert u.tolist() == [0.3, 0.2]
-    # without the workspace the guard cannot tell, and leaves the disk (bounded speed)
-    u = collision_guard([2.0, 2.0], [0.3, 0.2], [[5.0, 5.0]], [1e4], 0.21, 0.1)
-    assert np.linalg.norm(u) < 1.0 and u @ np.array([3.0, 3.0]) < 0
-
-
-def _guard_rows(p, q, r, rho, dt, ws, v_escape=0.1):
-    """The guard's half-planes n . u <= c (numpy reference) and which are walls."""
-    d = q - p
-    dist = np.linalg.norm(d, axis=1)
-    normals, gaps = d / dist[:, None], dist - rho - r
-    hard = np.zeros(len(q), dtype=bool)
-    if ws is not None:
-        normals = np.vstack([normals, ws.normals])
-        gaps = np.concatenate([gaps, ws.offsets - ws.normals @ p - rho])
-        hard = np.concatenate([hard, np.ones(len(ws.offsets), dtype=bool)])
-    c = np.where(gaps >= 0, gaps / dt, np.maximum(gaps / dt, -v_escape))
-    return normals, c, hard
-
-
-def _least_relaxation(normals, c, soft):
-    """min t with {u : normals u <= c + t soft} not empty (scipy's LP), or None if unbounded."""
-    from scipy.optimize import linprog
-
-    a = np.column_stack([normals, -soft.astype(float)])
-    res = linprog([0.0, 0.0, 1.0], A_ub=a, b_ub=c, bounds=[(None, None)] * 3, method="highs")
-    return float(res.x[2]) if res.status == 0 else None
-
-
-@settings(max_examples=150, deadline=None)
-@given(
-    seed=st.integers(0, 2**31 - 1),
-    n=st.integers(1, 5),
-    ux=speed,
-    uy=speed,
-    walls=st.booleans(),
-)
-def test_guard_result_is_the_nearest_velocity_of_the_set_or_of_its_least_relaxation(
-        seed, n, ux, uy, walls):
-    rng = np.random.default_rng(seed)
-    rho, dt = 0.21, 0.1
-    ws = Workspace.rectangle(-0.5, -0.5, 3.0, 3.0) if walls else None
-    p = np.zeros(2)
-    others = rng.uniform(-0.6, 0.6, size=(n, 2))
-    assume(np.all(np.linalg.norm(others, axis=1) > 1e-3))
-    r = rng.uniform(0.0, 0.2, size=n)
-    u = np.array([ux, uy])
-    g = collision_guard(p, u, others, r, rho, dt, ws)
-    normals, c, hard = _guard_rows(p, others, r, rho, dt, ws)
-    t = _least_relaxation(normals, c, ~hard)  # the walls alone can be met here
-    if t is None or t <= 1e-9:
-        t = 0.0  # the set is not empty: g must lie in it
-    bound = c + np.where(hard, 0.0, t)
-    assert np.all(normals @ g <= bound + 1e-7)
-    assert np.all(normals[hard] @ g <= c[hard] + 1e-9)  # the walls hold exactly
-    # No velocity of the (relaxed) set among many samples is closer to u.
-    samples = rng.uniform(-3.5, 3.5, size=(4000, 2))
-    samples = np.vstack([samples, g + rng.normal(scale=1e-3, size=(500, 2))])
-    ok = np.all(samples @ normals.T <= bound, axis=1)
-    if ok.any():
-        assert np.linalg.norm(g - u) <= np.min(np.linalg.norm(samples[ok] - u, axis=1)) + 1e-7
-    if t == 0.0 and np.all(c >= 0):
-        assert np.linalg.norm(g) <= np.linalg.norm(u) + 1e-12  # 0 is feasible: never longer
-
-
-def test_guarded_command_keeps_the_constraint_after_saturation_and_no_disk_overlap_forms():
-    # Drive straight at a parked neighbour: the gap shrinks but never closes.
+def test_filtered_command_keeps_the_constraint_after_saturation_and_no_disk_overlap_forms():
+    # Drive straight at a parked robot known exactly (radius rho): the gap shrinks but never
+    # closes.
     p = ControlParams()
     dt, pose = 0.1, np.array([0.0, 0.0, 0.0])
-    other, r = np.array([[1.0, 0.0]]), np.array([0.1])
+    other, r = np.array([[1.0, 0.0]]), np.array([p.rho])
     for _ in range(100):
         cmd = unicycle_command(pose, (2.0, 0.0), dt, p, other, r)
         assert isinstance(cmd, Command)
         pose = unicycle_exact(pose, cmd.v, cmd.omega, dt)
         gap = np.linalg.norm(offset_point(pose, p.l) - other[0]) - p.rho - r[0]
         assert gap >= -1e-9
-    assert gap < 0.01  # it did get close
+    assert gap < 0.05  # it did get close (the filter keeps margin and bend: 0.03 m)
 
 
 def _body_clearance(pose, ws, r_robot):
@@ -391,11 +237,12 @@ def test_command_feeds_a_consistent_measurement_to_the_estimator():
         (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, 1.0]], radii=[0.1, 0.2]), "radii"),
         (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, math.nan]], radii=[0.1]), "others"),
         (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1.0, 1.0]], radii=[-0.1]), "radii"),
-        (lambda: collision_guard([0, 0], [1, 0], [[1, 0]], [0.1], 0.2, math.inf), "dt"),
-        (lambda: collision_guard([0, 0], [1, 0], [[1, 0]], [0.1], 0.2, 0.1, v_escape=0.0),
-         "v_escape"),
-        (lambda: collision_guard([0, 0], [1, 0], [[1, 0]], [0.1], 0.2, 0.1, [[0, 0], [1, 1]]),
-         "workspace"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), math.inf, others=[[1, 0]], radii=[0.3]),
+         "dt"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, others=[[1, 0]], radii=[0.3],
+                                  workspace=[[0, 0], [1, 1]]), "workspace"),
+        (lambda: unicycle_command((0, 0, 0), (1, 1), 0.1, safety="on"), "safety"),
+        (lambda: ControlParams(v_escape=0.0), "v_escape"),
         (lambda: ControlParams(v_escape=-0.1), "v_escape"),
         (lambda: saturate(1.0, math.nan, 0.65, 3.0), "omega"),
         (lambda: unicycle_from_point_velocity((1.0, 0.0), 0.0, -0.1), "l"),

@@ -14,7 +14,7 @@ import pytest
 
 from simworld.world.dynamics import World, actuate, integrate_unicycle, step_poses, substep_count
 from simworld.world.localisation import LocalisationNoise, squash_to_disk
-from swarm.control import ControlParams, collision_guard, unicycle_command
+from swarm.control import ControlParams, unicycle_command
 from swarm.estimation import HnnEstimator, HnnParams, HnnState, Measurement, neuron_flow
 from swarm.estimation.model import as_pair, as_vector2
 from swarm.weights import STALL_STEP, WeightParams, WeightState, performance, weight_rate, weight_step
@@ -30,55 +30,14 @@ def close(a, b, tol=TOL) -> bool:
 # --------------------------------------------------------------------------- references
 
 
-def ref_project(u, normals, bounds):
-    tol = 1e-12 * max(1.0, float(np.linalg.norm(u)), float(bounds.max(initial=0.0)))
-
-    def feasible(v):
-        return bool(np.all(normals @ v <= bounds + tol))
-
-    if feasible(u):
-        return u
-    best, best_d = np.zeros(2), float(np.linalg.norm(u))
-    m = normals.shape[0]
-    for j in range(m):
-        v = u - (normals[j] @ u - bounds[j]) * normals[j]
-        d = float(np.linalg.norm(v - u))
-        if d < best_d and feasible(v):
-            best, best_d = v, d
-    for j in range(m):
-        for k in range(j + 1, m):
-            mat = np.stack([normals[j], normals[k]])
-            det = mat[0, 0] * mat[1, 1] - mat[0, 1] * mat[1, 0]
-            if abs(det) < 1e-12:
-                continue
-            v = np.linalg.solve(mat, np.array([bounds[j], bounds[k]]))
-            d = float(np.linalg.norm(v - u))
-            if d < best_d and feasible(v):
-                best, best_d = v, d
-    return best
-
-
-def ref_guard(p, u, q, r, rho, dt):
-    p, u = np.asarray(p, dtype=float), np.asarray(u, dtype=float)
-    if q.shape[0] == 0:
-        return u
-    diff = q - p
-    dist = np.linalg.norm(diff, axis=1)
-    if np.any(dist < 1e-9):
-        return np.zeros(2)
-    normals = diff / dist[:, None]
-    bounds = np.maximum(dist - rho - r, 0.0) / dt
-    keep = bounds < float(np.linalg.norm(u))
-    return ref_project(u, normals[keep], bounds[keep])
-
-
-def ref_command(pose, target, dt, params, q, r):
+def ref_command(pose, target, dt, params):
+    """The command without a safety layer: eqs. 9, 14, saturation."""
     x, y, th = (float(v) for v in pose)
     l = params.l
     p = np.array([x + l * math.cos(th), y + l * math.sin(th)])
     k = np.asarray(params.kp, dtype=float)
     u = k * (np.asarray(target, dtype=float) - p)
-    ug = ref_guard(p, u, q, r, params.rho, dt)
+    ug = u
     c, s = math.cos(th), math.sin(th)
     v, omega = c * ug[0] + s * ug[1], (-s * ug[0] + c * ug[1]) / l
     scale = 1.0
@@ -184,48 +143,6 @@ def ref_step_poses(poses, commands, gains, dt, l, v_max, omega_max, substeps):
 # --------------------------------------------------------------------------- control
 
 
-def random_disks(rng, n):
-    q = rng.uniform(-0.8, 0.8, size=(n, 2))
-    r = rng.uniform(0.0, 0.5, size=n)
-    return q, r
-
-
-def clear_of(p, q, r, rho):
-    """The disks that do not overlap P's (the reference predates the guard's escape from
-    overlaps, which tests/test_control.py checks against a linear programme)."""
-    keep = np.linalg.norm(q - p, axis=1) - rho - r >= 0.0
-    return q[keep], r[keep]
-
-
-def test_guard_matches_reference_on_random_crowds():
-    rng = np.random.default_rng(20)
-    active = 0
-    for _ in range(3000):
-        n = int(rng.integers(1, 9))
-        q, r = random_disks(rng, n)
-        u = rng.uniform(-3.0, 3.0, size=2)
-        rho, dt = float(rng.uniform(0.0, 0.3)), float(rng.choice([0.05, 0.1, 0.5]))
-        q, r = clear_of(np.zeros(2), q, r, rho)
-        got = collision_guard(np.zeros(2), u, q, r, rho, dt)
-        ref = ref_guard(np.zeros(2), u, q, r, rho, dt)
-        assert close(got, ref), (q, r, u, rho, dt, got, ref)
-        active += not np.array_equal(ref, u)
-    assert active > 500  # the projection, not only the pass-through, was exercised
-
-
-def test_guard_matches_reference_on_wedges_and_exact_contacts():
-    # Vertices of two nearly parallel or opposite constraints, bounds exactly 0.
-    rng = np.random.default_rng(21)
-    for _ in range(1000):
-        a = rng.uniform(-math.pi, math.pi)
-        da = rng.choice([1e-7, 1e-3, 0.5, math.pi - 1e-6, math.pi])
-        q = 0.3 * np.array([[math.cos(a), math.sin(a)], [math.cos(a + da), math.sin(a + da)]])
-        r = np.array([0.09, 0.09])
-        u = rng.uniform(-1.0, 1.0, size=2)
-        got = collision_guard(np.zeros(2), u, q, r, 0.21, 0.1)
-        assert close(got, ref_guard(np.zeros(2), u, q, r, 0.21, 0.1))
-
-
 def test_unicycle_command_matches_reference():
     rng = np.random.default_rng(22)
     for trial in range(2000):
@@ -233,13 +150,8 @@ def test_unicycle_command_matches_reference():
                                l=float(rng.uniform(0.05, 0.3)))
         pose = (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)), float(rng.uniform(-7, 7)))
         target = rng.uniform(-2.5, 2.5, size=2)
-        n = int(rng.integers(0, 6))
-        q, r = random_disks(rng, n)
-        q += pose[:2]
-        q, r = clear_of(np.array(pose[:2]) + params.l * np.array([math.cos(pose[2]), math.sin(pose[2])]),
-                        q, r, params.rho)
-        cmd = unicycle_command(pose, target, 0.05, params, others=q if n else None, radii=r if n else None)
-        v, omega, pv, scale, guarded = ref_command(pose, target, 0.05, params, q, r)
+        cmd = unicycle_command(pose, target, 0.05, params, safety=None)
+        v, omega, pv, scale, guarded = ref_command(pose, target, 0.05, params)
         assert close([cmd.v, cmd.omega, *cmd.point_velocity, cmd.scale], [v, omega, *pv, scale])
         assert cmd.guarded == guarded
         assert type(cmd.v) is float and type(cmd.point_velocity[0]) is float
