@@ -117,7 +117,7 @@ def test_exports_are_declared_where_the_kernels_are_defined():
     assert ex["swarm.control._command_core"].args == (
         ("f8",) * 3, ("f8",) * 2, ("f8",) * 8, kernels.ArrayType("f8", 2),
         kernels.ArrayType("f8", 1), (kernels.ArrayType("f8", 2), kernels.ArrayType("f8", 2)),
-        ("b1",) + ("f8",) * 4)
+        ("b1",) + ("f8",) * 6)  # SafetyConstants, with the step's own delays
     assert "swarm.geometry.tracing.build" not in ex  # a callee, compiled into its callers
 
     def untyped(x):
