@@ -14,7 +14,8 @@ kept), and the rows are
   unit vector from P_i to P_j. D_ij covers both bodies (2 rho, rho = l + r_robot), both
   uncertainty radii, the distance j may have moved since its state was stamped (age v_top, v_top
   the top speed of P), the bend of a unicycle's P path over one period and the direction error
-  of a measured bearing (`pair_distance`), plus the configured margin;
+  of a measured bearing (`pair_distance`), plus the configured margin, and in a fleet the step's
+  own pose and command delays (`OwnDelay`, `with_delays`);
 * one per workspace edge k (outward normal n_k, offset c_k, moved in by the own radius r_i):
   n_k . u <= gain h_k, h_k = c_k - n_k . P - rho - margin - bend;
 * four velocity limits, |v| <= v_max and |omega| <= omega_max of eq. 14 at the current heading:
