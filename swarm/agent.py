@@ -15,21 +15,22 @@ Per step, for robot i with measured pose (x, y, th) and measured twist (v, omega
    with the heading at which that step's command was issued, pdot = R(th) (v, l omega) is P's
    velocity at the same instant as the command.
 2. Estimator (eqs. 10-13, 23-29): the sample pairs that pdot with y = -u / Kp, u the velocity of P
-   commanded over the same step (equal to P - C of eq. 24 when no limit or guard shortened it), so
+   commanded over the same step (equal to P - C of eq. 24 when no limit or filter shortened it), so
    y and pdot belong to the same instant and point. An axis whose commanded speed is below
    ``min_excitation`` is not updated (A = 0 carries no information, and measurement noise alone
    would drive theta to 0).
 3. Neighbours older than ``neighbour_timeout_s`` leave the computation; the GPVD cell of P among
    the others' generator points, uncertainty radii and weights (eq. 1). A row of weight
-   ``OBSTACLE_WEIGHT`` (a robot known only as an obstacle) is no generator: only the guard of
-   step 5 sees it.
+   ``OBSTACLE_WEIGHT`` (a robot known only as an obstacle) is no generator: only the safety
+   filter of step 5 sees it.
 4. Weight (eqs. 30-31) from what was published this step (own delta before the updates, the
    neighbours' deltas): N_i = the neighbours whose constraint bounded i's last cell, plus those
    that report i among theirs, so that N is symmetric and sum_i w_i is conserved (eq. 38).
-5. Control (eqs. 9, 14-15): u = Kp (C - P) toward the mass centroid C (eq. 5), collision guard with
-   rho = l + r_robot against the others' disks (their radii bounded by ``AgentParams.r_max``)
-   and the workspace's edges (moved in by the own r_i), saturation keeping the direction of P's
-   motion.
+5. Control (eqs. 9, 14-15): u = Kp (C - P) toward the mass centroid C (eq. 5), the safety filter
+   (``swarm.safety``, unless ``[safety] enabled = false``) with rho = l + r_robot against the
+   others' disks (their radii bounded by ``AgentParams.r_max``, grown by their age times P's top
+   speed) and the workspace's edges (moved in by the own r_i), saturation keeping the direction
+   of P's motion.
    An empty cell falls back to the centroid of the robot's power cell (r = 0), then of its
    ordinary Voronoi cell, which always exists and contains P: overlapping robots move apart and
    their guaranteed cells reappear. A site outside its own cell simply moves toward the centroid.
@@ -64,7 +65,7 @@ from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
 from .kernels import njit
-from .safety import SafetyConstants, SafetyParams, safety_constants
+from .safety import SafetyConstants, SafetyParams, safety_constants, with_delays
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 
@@ -76,10 +77,10 @@ class AgentParams:
     overrides ``estimator_params`` (a dict or a params object). min_excitation (m/s): commanded
     speed of P below which an axis of the estimator is not updated. neighbour_timeout_s (s):
     neighbour information older than this is dropped. period_s (s): the control period, the
-    horizon over which a command holds (the collision guard's look-ahead). r_max (m): the largest
-    uncertainty radius of a neighbour the collision guard believes; a larger (or non-finite)
+    horizon over which a command holds (the safety filter's look-ahead). r_max (m): the largest
+    uncertainty radius of a neighbour the safety filter believes; a larger (or non-finite)
     radius counts as r_max, a negative one as 0. Default 1 m, the bridge's default bound on the
-    radius it publishes; set it to the fleet's bound (the node rejects larger radii, the guard
+    radius it publishes; set it to the fleet's bound (the node rejects larger radii, the filter
     must be safe without that). safety: the barrier filter's ``[safety]`` settings
     (``swarm.safety``); a gain above 1 / period_s acts as 1 / period_s (the guarantee's bound).
     """
@@ -122,9 +123,10 @@ class Neighbour:
     neighbours: tuple[int, ...] = ()
 
 
-#: The weight of a neighbour known only as an obstacle: the collision guard keeps clear of its
+#: The weight of a neighbour known only as an obstacle: the safety filter keeps clear of its
 #: disk, but it is no generator of the cell and takes no part in the weight exchange (a robot
-#: whose messages are rejected for their clock alone, ``swarm.node.OffClock``).
+#: whose messages are rejected for their clock alone, ``swarm.node.OffClock``, or one that fell
+#: silent, ``swarm.node.AgentNode.silent_peers``).
 OBSTACLE_WEIGHT = math.nan
 
 #: The neighbours' columns as the compiled step takes them (``NeighbourArrays.columns``):
@@ -301,20 +303,25 @@ class Agent:
         return state.weight.w - math.hypot(*_k_hat(state))
 
     def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
-             neighbours: Iterable[Neighbour], t: float, estimate: bool = True) -> StepResult:
+             neighbours: Iterable[Neighbour], t: float, estimate: bool = True,
+             delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
         executed under an older command than the last one, so the pair would not belong to the
-        same instant; the estimator holds this step (everything else runs)."""
+        same instant; the estimator holds this step (everything else runs). ``delays``: the
+        step's own (spread m, delay s) for the safety filter (``swarm.safety.OwnDelay``; 0 when
+        pose and command are delivered at once)."""
         return self.step_table(state, pose, twist, radius,
-                               NeighbourArrays.from_neighbours(neighbours), t, estimate)
+                               NeighbourArrays.from_neighbours(neighbours), t, estimate, delays)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
-                   table: NeighbourArrays, t: float, estimate: bool = True) -> StepResult:
+                   table: NeighbourArrays, t: float, estimate: bool = True,
+                   delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
         """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
+        safety = self._safety if delays == (0.0, 0.0) else with_delays(self._safety, *delays)
         cp = p.control
         x, y, th = _finite3("pose", pose)
         v_meas, w_meas = _finite2("twist", twist)
@@ -362,7 +369,7 @@ class Agent:
                 self.id, (px, py, r_i, state.weight.w),
                 np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
                 self._geometry, (x, y, th), self._command, p.r_max, uniform and goal is None,
-                self._safety)
+                safety)
         cell = unpack(0, state.weight.w, fl, it, self.ws)
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
@@ -393,7 +400,7 @@ class Agent:
         if not uniform or goal is not None:
             v, omega, pvx, pvy, scale, guarded, braked = _table_command(
                 self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
-                p.r_max, self._walls, self._safety)
+                p.r_max, self._walls, safety)
         if goal is not None:
             nominal = math.hypot(self._kp[0] * (tx - px), self._kp[1] * (ty - py))
             slow = math.hypot(pvx, pvy) < BLOCKED_SPEED_RATIO * min(nominal, cp.v_max)
@@ -482,7 +489,7 @@ def _generator_rows(rows: IntVector, weights: FloatVector) -> IntVector:
 @njit(cache=True)
 def _guard_disks(rows: IntVector, positions: FloatMatrix, radii: FloatVector, rho: float,
                  r_i: float, r_max: float) -> tuple[FloatMatrix, FloatVector]:
-    """The others' disks for the collision guard: centres (m, 2) and radii r_j + rho + r_i (m),
+    """The others' disks for the safety filter: centres (m, 2) and radii r_j + rho + r_i (m),
     r_j bounded to [0, r_max] (a non-finite r_j counts as r_max); a row whose position is not
     finite gives no disk (nothing is known of where that robot is)."""
     q = np.empty((len(rows), 2))
