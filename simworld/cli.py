@@ -58,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="what each agent hears: the whole fleet, or the robots its locality "
                      "certificate selects (default all; docs/fleet.md, Local gossip)")
     _sensing_flag(run)
+    run.add_argument("--cells", default=None, choices=("geodesic", "clipped"),
+                     help="with obstacles: the agents' cells, geodesic (default) or the "
+                          "Euclidean cells clipped to the free space (the baseline); overrides "
+                          "the scenario's workspace.cells")
     _common(run)
     cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by "
                           "side; with --seeds, every estimator on N seeds per sensing preset",
@@ -444,7 +448,8 @@ def _main(argv: list[str] | None, compiling) -> int:
         compiling.loaded()
     try:
         if args.command == "run":
-            sc = runs.with_sensing(runs.load(args.scenario), args.sensing)
+            sc = runs.with_cells(runs.with_sensing(runs.load(args.scenario), args.sensing),
+                                 args.cells)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
                                 mcap=not args.no_mcap, gossip=args.gossip))
         elif args.command == "compare" and args.seeds is not None:

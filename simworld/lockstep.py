@@ -191,7 +191,8 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         if progress is not None:
             progress(k, n_steps)
         if k == n_steps:
-            rec.cells = [r.cell for r in results]
+            # a room's cells (swarm.rooms) are drawn from the frames' outlines
+            rec.cells = [] if ws.has_obstacles else [r.cell for r in results]
             break
         world.step(np.array(commands), dt)
         loc.advance(dt)

@@ -45,6 +45,15 @@ def load(ref: str) -> Scenario:
         raise RunError(str(exc)) from None
 
 
+def with_cells(sc: Scenario, cells: str | None) -> Scenario:
+    """``sc`` with ``workspace.cells`` replaced by ``cells`` (None: unchanged); the name gains
+    ``-clipped`` for the baseline, so that its default output folder is its own."""
+    if cells is None or cells == sc.cells:
+        return sc
+    name = f"{sc.name}-{cells}" if cells == "clipped" else sc.name
+    return dataclasses.replace(sc, cells=cells, name=name)
+
+
 def with_sensing(sc: Scenario, preset: str | None) -> Scenario:
     """``sc`` with the ``[sensing]`` table replaced by ``preset`` (None: unchanged)."""
     if preset is None:

@@ -64,7 +64,16 @@ from .geometry import Cell, Workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
 from .kernels import njit
-from .safety import SafetyConstants, SafetyParams, safety_constants
+from .rooms import (
+    CELL_KINDS,
+    RoomCell,
+    clipped_room_cell,
+    geodesic_room_cell,
+    room_cells,
+    room_geometry,
+    target_of,
+)
+from .safety import SafetyConstants, SafetyParams, _obstacle_rows, safety_constants
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
 
@@ -93,8 +102,13 @@ class AgentParams:
     period_s: float = 0.05
     r_max: float = 1.0
     safety: SafetyParams = SafetyParams()
+    #: In a workspace with obstacles: "geodesic" cells and the geodesic gradient law, or the
+    #: "clipped" Euclidean cells (the baseline), ``swarm.rooms``; unused without obstacles.
+    cells: str = "geodesic"
 
     def __post_init__(self) -> None:
+        if self.cells not in CELL_KINDS:
+            raise ValueError(f"cells: expected one of {', '.join(CELL_KINDS)}, got {self.cells!r}")
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"period_s: must be > 0, got {self.period_s!r}")
         if not (math.isfinite(self.min_excitation) and self.min_excitation >= 0):
@@ -226,7 +240,7 @@ class StepResult:
     omega: float
     state: AgentState
     point: NDArray[np.float64]  # P, the generator point (m)
-    cell: Cell | None  # None when the cell is empty
+    cell: Cell | RoomCell | None  # None when the cell is empty
     target: NDArray[np.float64]  # where P is driven (m)
     k_hat: NDArray[np.float64]  # estimated gain per axis (1/s)
     weight: float  # m^2
@@ -267,10 +281,10 @@ class Agent:
             raise ValueError(f"params: expected AgentParams, got {type(params).__name__}")
         if not isinstance(ws, Workspace):
             raise ValueError(f"ws: expected a Workspace, got {type(ws).__name__}")
-        if ws.has_obstacles:
-            # the agent's cells are the convex ones of S: they would send robots into obstacles
-            raise ValueError("ws: has obstacles; the agent has no obstacle-aware motion yet "
-                             "(geodesic cells: swarm.geometry.geodesic, docs/geometry.md)")
+        self._room = room_geometry(ws) if ws.has_obstacles else None
+        if self._room is not None and params.cells == "clipped" and density is not None:
+            raise ValueError("density: clipped cells (the baseline) support a uniform density "
+                             "only; use cells = \"geodesic\"")
         self.id = int(id)
         self.params = params
         self.ws = ws
@@ -295,6 +309,65 @@ class Agent:
         k0, k1 = (float(v) for v in self.estimator.gain(est))
         return AgentState(time=None, estimator=est, weight=WeightState(w=float(weight)),
                           k_hat=(k0, k1))
+
+    def _geodesic_cell(self, site: Site, prev: tuple[int, ...], table: NeighbourArrays,
+                       fresh: Freshness) -> tuple[RoomCell, FloatVector, IntVector, int, int,
+                                                  Point]:
+        """Steps 3 and 5's target in a room (``swarm.rooms``): the geodesic guaranteed power
+        cell of P among the fresh generator rows (in id order, so that every robot of a fleet
+        poses the same problem), the deltas of N_i (table order), the ids bounding the cell, the
+        number of rows used, the fallback code and the target T = P + G of the geodesic
+        gradient law; an empty cell falls back to the geodesic power cell (r = 0), then the
+        geodesic Voronoi cell, then P (code 1-3, as ``_cell_and_command``)."""
+        room = self._room
+        assert room is not None
+        px, py, r_i, w_i = site
+        ids, positions, radii, weights, deltas, stamps, offsets, reported = table.columns
+        rows = _generator_rows(_fresh_rows(self.id, fresh, ids, stamps), weights)
+        ok = np.isfinite(positions[rows]).all(axis=1) & np.isfinite(radii[rows])
+        rows = rows[ok]
+        every = np.concatenate([[self.id], ids[rows]])
+        order = np.argsort(every, kind="stable")
+        pts = room.into_free(np.vstack([[px, py], positions[rows]])[order])
+        r = np.concatenate([[r_i], np.maximum(radii[rows], 0.0)])[order]
+        w = np.concatenate([[w_i], weights[rows]])[order]
+        me = int(np.nonzero(order == 0)[0][0])
+        prev_set = set(prev)
+        d = [deltas[k] for k in rows.tolist() if int(ids[k]) in prev_set
+             or self.id in reported[offsets[k]:offsets[k + 1]].tolist()]
+        zeros = np.zeros(len(r))
+        own = None
+        code = 3
+        for c, rr, ww in ((0, r, w), (1, zeros, w), (2, zeros, zeros)):
+            cells = room_cells(room, np.ascontiguousarray(pts), rr, np.ascontiguousarray(ww),
+                               self.density)
+            tgt = target_of(cells[me])
+            if not cells[me].is_empty and math.isfinite(tgt[0]) and math.isfinite(tgt[1]):
+                own, code = cells[me], c
+                break
+        if own is None:
+            tgt = (px, py)
+        if code == 0 and own is not None:
+            sorted_ids = every[order]
+            bounding = np.unique(sorted_ids[list(own.neighbours)]).astype(np.int64) \
+                if own.neighbours else np.empty(0, dtype=np.int64)
+            cell = geodesic_room_cell(own, 0)
+        else:
+            bounding = np.empty(0, dtype=np.int64)
+            cell = _empty_room_cell(px, py, w_i, "geodesic")
+        return cell, np.array(d, dtype=float), bounding, len(rows), code, tgt
+
+    def _room_walls(self, px: float, py: float, r_i: float) -> Walls:
+        """S's edge rows and, as more wall rows, the obstacle edges near P (``_obstacle_rows``),
+        within the reach beyond which the velocity limits imply their rows."""
+        room = self._room
+        assert room is not None
+        _, gain, margin, v_top, bend = self._safety
+        reach = self.params.control.rho + r_i + margin + bend + v_top / gain + 0.05
+        rows = _obstacle_rows(px, py, room.ax, room.ay, room.bx, room.by, reach)
+        if len(rows) == 0:
+            return self._walls
+        return np.ascontiguousarray(np.vstack([self.ws.edge_rows, rows])), self.ws.vertices
 
     def delta(self, state: AgentState) -> float:
         """delta_i = w_i - f(K_hat_i) of eq. 30 (m^2): what the agent tells its neighbours."""
@@ -356,16 +429,30 @@ class Agent:
         uniform = self.density is None
         goal = self.goal
         fresh = (t, p.neighbour_timeout_s)
-        (fl, it), deltas, bounding, n_used, code, (tx, ty), \
-            (v, omega, pvx, pvy, scale, guarded, braked) = _cell_and_command(
-                self.id, (px, py, r_i, state.weight.w),
-                np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
-                self._geometry, (x, y, th), self._command, p.r_max, uniform and goal is None,
-                self._safety)
-        cell = unpack(0, state.weight.w, fl, it, self.ws)
+        room = self._room
+        cell: Cell | RoomCell
+        if room is not None and p.cells == "geodesic":
+            cell, deltas, bounding, n_used, code, (tx, ty) = self._geodesic_cell(
+                (px, py, r_i, state.weight.w), state.cell_neighbours, table, fresh)
+            v = omega = pvx = pvy = scale = math.nan
+            guarded = braked = False
+        else:
+            (fl, it), deltas, bounding, n_used, code, (tx, ty), \
+                (v, omega, pvx, pvy, scale, guarded, braked) = _cell_and_command(
+                    self.id, (px, py, r_i, state.weight.w),
+                    np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
+                    self._geometry, (x, y, th), self._command, p.r_max,
+                    uniform and goal is None and room is None, self._safety)
+            cell = unpack(0, state.weight.w, fl, it, self.ws)
+            if room is not None:  # the baseline: the Euclidean cell clipped to F
+                cell = clipped_room_cell(cell.polygon, np.array([px, py]), state.weight.w,
+                                         room) if not cell.is_empty else _empty_room_cell(
+                                             px, py, state.weight.w, "clipped")
+                if not cell.is_empty:
+                    tx, ty = float(cell.centroid[0]), float(cell.centroid[1])
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
-        if not uniform and not cell.is_empty:
+        if room is None and not uniform and not cell.is_empty:
             mc = cell.mass_centroid(self.density)
             if math.isfinite(mc[0]) and math.isfinite(mc[1]):
                 target = mc
@@ -389,10 +476,11 @@ class Agent:
                 detour -= 1
             else:
                 detour = 0
-        if not uniform or goal is not None:
+        if room is not None or not uniform or goal is not None:
+            walls = self._walls if room is None else self._room_walls(px, py, r_i)
             v, omega, pvx, pvy, scale, guarded, braked = _table_command(
                 self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
-                p.r_max, self._walls, self._safety)
+                p.r_max, walls, self._safety)
         if goal is not None:
             nominal = math.hypot(self._kp[0] * (tx - px), self._kp[1] * (ty - py))
             slow = math.hypot(pvx, pvy) < BLOCKED_SPEED_RATIO * min(nominal, cp.v_max)
@@ -434,6 +522,12 @@ class Agent:
             cell=None if empty else cell, target=target, k_hat=k_hat, weight=w_state.w,
             delta=w_state.w - math.hypot(k0, k1), command=cmd, diagnostics=diag)
         return result
+
+
+def _empty_room_cell(px: float, py: float, w: float, kind: str) -> RoomCell:
+    """An empty ``RoomCell`` at P (m) of weight w (m^2)."""
+    return RoomCell(0, np.array([px, py]), w, 0.0, 0.0, 0.0, np.full(2, np.nan),
+                    np.empty((0, 3)), kind)
 
 
 #: Target of an empty cell, by the code ``_cell_and_command`` returns.

@@ -268,6 +268,72 @@ def _barrier_core(px: float, py: float, th: float, ux: float, uy: float, q: Floa
     return vx, vy, FREE if (vx == ux and vy == uy) else FILTERED
 
 
+@njit(cache=True)
+def _in_rings(qx: float, qy: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+              by: FloatVector) -> bool:
+    """Even-odd test of q against the closed rings whose edges are (a, b): inside an obstacle."""
+    odd = False
+    for e in range(ax.shape[0]):
+        if (ay[e] > qy) != (by[e] > qy):
+            if ax[e] + (qy - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > qx:
+                odd = not odd
+    return odd
+
+
+@njit(cache=True, export=True)
+def _obstacle_rows(px: float, py: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+                   by: FloatVector, reach: float) -> FloatMatrix:
+    """Obstacle edges as wall rows (n_x, n_y, offset, 0), the layout of ``Workspace.edge_rows``
+    that ``_barrier_rows`` (and the collision guard) take: for each edge (a, b) of the obstacles'
+    rings within ``reach`` (m) of P, the half-plane through its nearest point c to P with normal
+    n = (c - P) / |c - P|, so that the row's slack is h = |c - P| - (rho + margin + bend + r_i).
+
+    The distance to a segment is convex in P, so d(P + delta) >= d(P) - n . delta for every
+    delta: the row bounds the true distance after the step exactly, as for a wall of S (no
+    second-order term). Edges farther than ``reach`` give rows that the velocity limits already
+    imply (take reach >= rho + r_i + margin + bend + v_top / gain). A P inside an obstacle (a
+    measurement jump) gets one row only, from its nearest edge, with the normal reversed: P is
+    then asked out toward that edge (h < 0: at up to v_escape)."""
+    n_e = ax.shape[0]
+    rows = np.zeros((n_e, 4))
+    inside = _in_rings(px, py, ax, ay, bx, by)
+    m = 0
+    best, k_best = math.inf, -1
+    for e in range(n_e):
+        ex, ey = bx[e] - ax[e], by[e] - ay[e]
+        ll = ex * ex + ey * ey
+        t = ((px - ax[e]) * ex + (py - ay[e]) * ey) / ll if ll > 0.0 else 0.0
+        t = min(1.0, max(0.0, t))
+        cx, cy = ax[e] + t * ex, ay[e] + t * ey
+        dx, dy = cx - px, cy - py
+        d = math.sqrt(dx * dx + dy * dy)
+        if d < best:
+            best, k_best = d, e
+        if inside or d >= reach:
+            continue
+        if d > _COINCIDENT:
+            nx, ny = dx / d, dy / d
+        else:  # P on the edge: the normal into the obstacle
+            ln = math.sqrt(ll) if ll > 0.0 else 1.0
+            nx, ny = ey / ln, -ex / ln
+            if not _in_rings(px + 1e-6 * nx, py + 1e-6 * ny, ax, ay, bx, by):
+                nx, ny = -nx, -ny
+        rows[m, 0], rows[m, 1], rows[m, 2] = nx, ny, nx * cx + ny * cy
+        m += 1
+    if inside and k_best >= 0:
+        e = k_best
+        ex, ey = bx[e] - ax[e], by[e] - ay[e]
+        ll = ex * ex + ey * ey
+        t = ((px - ax[e]) * ex + (py - ay[e]) * ey) / ll if ll > 0.0 else 0.0
+        t = min(1.0, max(0.0, t))
+        cx, cy = ax[e] + t * ex, ay[e] + t * ey
+        d = max(best, _COINCIDENT)
+        nx, ny = (px - cx) / d, (py - cy) / d
+        rows[0, 0], rows[0, 1], rows[0, 2] = nx, ny, nx * cx + ny * cy
+        m = 1
+    return rows[:m].copy()
+
+
 # --------------------------------------------------------------------------- public, checked
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -89,6 +89,35 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
                 if active[m, j] > 0.0 and v < g[m, j]:
                     g[m, j] = v
     return g
+
+
+@njit(cache=True, export=True)
+def _legs(q: FloatMatrix, at: FloatMatrix, site: FloatVector, n: int, targets: FloatMatrix,
+          roots: FloatVector, lead: FloatMatrix, ax: FloatVector, ay: FloatVector,
+          bx: FloatVector, by: FloatVector) -> FloatMatrix:
+    """g_i(q) e_i(q) (m) at each point q[m] of cell i (site p_i): e_i(q) is the unit vector in
+    which a shortest path from p_i to q leaves p_i, so that -2 g_i e_i is the gradient of
+    g_i(q)^2 in p_i. Where q sees p_i it is at[m] - p_i (``at``: the point whose first moment is
+    wanted, a clipped leaf's centroid); otherwise g_i(q) times ``lead[t]``, the unit vector from
+    p_i toward the first reflex vertex of its shortest path to the vertex t through which q is
+    reached. ``roots``: p_i's row of ``FreeSpaceGraph.roots``, its first ``n`` entries the
+    sources (skipped: paths bend at vertices only)."""
+    m_count = q.shape[0]
+    px, py = site[0], site[1]
+    out = np.zeros((m_count, 2))
+    for m in range(m_count):
+        qx, qy = q[m, 0], q[m, 1]
+        if _visible(qx, qy, px, py, ax, ay, bx, by):
+            out[m, 0], out[m, 1] = at[m, 0] - px, at[m, 1] - py
+            continue
+        best, tbest = np.inf, -1
+        for t in range(n, targets.shape[0]):
+            v = roots[t] + math.hypot(targets[t, 0] - qx, targets[t, 1] - qy)
+            if v < best and _visible(qx, qy, targets[t, 0], targets[t, 1], ax, ay, bx, by):
+                best, tbest = v, t
+        if tbest >= 0:
+            out[m, 0], out[m, 1] = best * lead[tbest - n, 0], best * lead[tbest - n, 1]
+    return out
 
 
 @njit(cache=True, export=True)
@@ -250,13 +279,23 @@ class FreeSpaceGraph:
     def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Targets (the sources, then the reflex vertices) and each source's geodesic distance to
         every target (n, n + k), m."""
+        targets, roots, _ = self.roots_and_hops(sources)
+        return targets, roots
+
+    def roots_and_hops(self, sources: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
+        """``roots``, and ``hops`` (n, k): the index of the first reflex vertex on a shortest
+        path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
+        unreachable)."""
         n, k = len(sources), len(self.vertices)
         first = np.full((n, k), np.inf)
         for j in range(n):
             for s in range(k):
                 if self._sees(sources[j], self.vertices[s]):
                     first[j, s] = float(np.hypot(*(sources[j] - self.vertices[s])))
-        to_vertex = (first[:, :, None] + self.between[None, :, :]).min(axis=1) if k else first
+        via = first[:, :, None] + self.between[None, :, :]
+        to_vertex = via.min(axis=1) if k else first
+        hops = np.where(np.isfinite(to_vertex), via.argmin(axis=1), -1) if k else \
+            np.zeros((n, 0), dtype=np.int64)
         targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
         to_source = np.zeros((n, n))
         for j in range(n):
@@ -267,7 +306,7 @@ class FreeSpaceGraph:
                     d = min(d, float((to_vertex[j] + first[m]).min()))
                 to_source[j, m] = to_source[m, j] = d
         roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
-        return targets, roots
+        return targets, roots, np.ascontiguousarray(hops, dtype=np.int64)
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
                   active: FloatArray | None = None) -> FloatArray:
@@ -301,6 +340,12 @@ class GeodesicCell:
     mass_centroid: FloatArray
     area_bound: float
     squares: FloatArray
+    #: G_i = (1 / mass) integral of g_i(q) e_i(q) phi(q) dq (m), e_i(q) the unit vector in which
+    #: the shortest path from the site to q leaves it: the cost's gradient in the site is
+    #: -2 mass G_i (eq. 7 in the geodesic metric). Without obstacles the centroid minus the site.
+    gradient: FloatArray = field(default_factory=lambda: np.full(2, np.nan))
+    #: Indices of the cells whose constraint is the tightest somewhere on this cell's boundary.
+    neighbours: tuple[int, ...] = ()
 
     @property
     def is_empty(self) -> bool:
@@ -333,7 +378,8 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         raise ValueError("positions, radii, weights: must be finite, radii >= 0")
     if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
         raise ValueError("positions: every site must lie in the free space")
-    rooted = graph.roots(p)
+    targets, roots, hops = graph.roots_and_hops(p)
+    rooted = (targets, roots)
     xmin, ymin, xmax, ymax = graph.free.bounds
     size = max(xmax - xmin, ymax - ymin)
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
@@ -343,7 +389,7 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
     active = np.ones((len(centres), n))  # the sources that can matter in each square
-    acc = _Accumulator(n, p, density)
+    acc = _Accumulator(n, p, density, graph, roots, hops, r, w)
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
         diag = half * math.sqrt(2.0)
@@ -396,8 +442,20 @@ def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
 class _Accumulator:
     """Sums of the leaves per cell: mass, first moment, second moment of g_i, bound."""
 
-    def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None) -> None:
+    def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None,
+                 graph: FreeSpaceGraph, roots: FloatArray, hops: IntArray, r: FloatArray,
+                 w: FloatArray) -> None:
         self.n, self.p, self.density = n, p, density
+        self.graph, self.roots, self.r, self.w = graph, roots, r, w
+        self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
+        # unit vectors from each site toward the first vertex of its path to each vertex
+        lead = graph.vertices[np.maximum(hops, 0)] - p[:, None, :] if hops.size else \
+            np.zeros((n, 0, 2))
+        norm = np.linalg.norm(lead, axis=-1, keepdims=True)
+        self.lead = np.where((hops[..., None] >= 0) & (norm > 0), lead / np.where(norm > 0, norm, 1.0),
+                             0.0)
+        self.grad = np.zeros((n, 2))
+        self.bounding: list[set[int]] = [set() for _ in range(n)]
         self.area = np.zeros(n)
         self.first = np.zeros((n, 2))
         self.mass = np.zeros(n)
@@ -418,12 +476,13 @@ class _Accumulator:
         if undecided is not None:
             # an undecided leaf may belong to any cell it could meet: it bounds each of them
             self.bound += a * undecided.sum(axis=0)
+            self._bounding(g, undecided)
         keep = owner >= 0
         if not np.any(keep):
             return
         c, o = c[keep], owner[keep]
         gi = g[keep][np.arange(len(o)), o]
-        self._sum(c, np.full(len(o), a), o, gi, half)
+        self._sum(c, np.full(len(o), a), o, gi, half, c)
 
     def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
                     rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray) -> None:
@@ -443,9 +502,28 @@ class _Accumulator:
         np.add.at(self.bound, owner[keep], area[keep])
         if np.any(keep):
             o = owner[keep]
-            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half)
+            mine = np.zeros((len(o), self.n), dtype=bool)
+            mine[np.arange(len(o)), o] = True
+            self._bounding(g[keep], mine)
+            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half, at[keep])
 
-    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float) -> None:
+    def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
+        """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
+        cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one."""
+        if self.n < 2 or not np.any(cells):
+            return
+        q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
+        order = np.argsort(q, axis=1)[:, :2]
+        rows, cols = np.nonzero(cells)
+        other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
+        ok = np.isfinite(q[rows, other])
+        for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
+            self.bounding[i].add(j)
+
+    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float,
+             probe: FloatArray) -> None:
+        """Add leaves of centres (or centroids) c, areas a, owners o, owner distances gi, half
+        side ``half``; ``probe``: points of the leaves inside F (visibility is tested there)."""
         phi = self._phi(c)
         np.add.at(self.area, o, a)
         np.add.at(self.first, o, c * a[:, None])
@@ -454,9 +532,14 @@ class _Accumulator:
         np.add.at(self.mfirst, o, c * m[:, None])
         # g_i(q)^2 over a square about its centre: g^2 + 2 h^2 / 3 (exact where g is Euclidean)
         np.add.at(self.second, o, m * (gi ** 2 + 2.0 * half * half / 3.0))
+        g = self.graph
         for k in np.unique(o):
             sel = o == k
             self.squares[k].append(np.column_stack([c[sel], np.full(int(sel.sum()), half)]))
+            legs = _legs(np.ascontiguousarray(probe[sel]), np.ascontiguousarray(c[sel]),
+                         self.p[k], self.n, self.targets, np.ascontiguousarray(self.roots[k]),
+                         np.ascontiguousarray(self.lead[k]), g.ax, g.ay, g.bx, g.by)
+            self.grad[k] += (m[sel, None] * legs).sum(axis=0)
 
     def cells(self, w: FloatArray) -> list[GeodesicCell]:
         out = []
@@ -465,8 +548,10 @@ class _Accumulator:
             cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
             mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
             sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
+            grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
             out.append(GeodesicCell(i, self.p[i].copy(), float(w[i]), a, cen, float(self.second[i]),
-                                    m, mcen, float(self.bound[i]), sq))
+                                    m, mcen, float(self.bound[i]), sq, grad,
+                                    tuple(sorted(self.bounding[i]))))
         return out
 
 

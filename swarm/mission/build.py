@@ -73,7 +73,7 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
                        neighbour_timeout_s=max(1.0, 5 * sc.dt),
-                       safety=safety_params_of(sc.safety))
+                       safety=safety_params_of(sc.safety), cells=sc.cells)
 
 
 def safety_params_of(spec: SafetySpec) -> SafetyParams:

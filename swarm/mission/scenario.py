@@ -16,7 +16,9 @@ Schema (units m, s, rad; keys not listed are rejected):
   walls); or, instead of ``polygon``, ``map = "maps/lab.yaml"``: a ROS map_server map (relative
   to the scenario file, read by :func:`load_scenario`, see :mod:`swarm.mission.occupancy`) whose
   rectangle is S and whose occupied and unknown pixels are obstacles (more may be added with
-  ``[[workspace.obstacles]]``);
+  ``[[workspace.obstacles]]``); optional ``cells = "geodesic" | "clipped"`` (with obstacles: the
+  agents' geodesic cells, the default, or the Euclidean cells clipped to the free space, the
+  baseline; see :mod:`swarm.rooms`);
 - ``[density]`` (optional, default uniform): ``kind = "uniform"``; or ``kind =
   "gaussian_mixture"`` with ``means = [[x, y], ...]``, ``sigmas = [s, ...]`` (isotropic standard
   deviations, m, > 0), optional ``weights`` (>= 0, default 1 each) and ``baseline`` (>= 0,
@@ -278,6 +280,9 @@ class Scenario:
     obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
     #: The ``workspace.map`` occupancy grid (None without a map); ``polygon`` is its rectangle.
     map: OccupancyMap | None = None
+    #: ``workspace.cells``: the agents' cells with obstacles, "geodesic" or "clipped" (the
+    #: Euclidean baseline), ``swarm.rooms``.
+    cells: str = "geodesic"
 
     def obstacle_polygons(self) -> tuple[shapely.Polygon, ...]:
         """Every obstacle (m): the ``[[workspace.obstacles]]`` polygons, then the map's."""
@@ -582,10 +587,10 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
     occupancy = None
     if "map" in workspace:
         occupancy = _occupancy(workspace["map"])
-        check_keys(workspace, "workspace", ("map",), ("obstacles",))
+        check_keys(workspace, "workspace", ("map",), ("obstacles", "cells"))
         polygon = occupancy.extent()
     else:
-        check_keys(workspace, "workspace", ("polygon",), ("obstacles",))
+        check_keys(workspace, "workspace", ("polygon",), ("obstacles", "cells"))
         polygon = _polygon(workspace["polygon"], "workspace.polygon")
     poly = np.array(polygon)
     obstacles = _obstacles(workspace["obstacles"], poly) if "obstacles" in workspace else ()
@@ -615,9 +620,20 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         faults=faults,
         obstacles=obstacles,
         map=occupancy,
+        cells=_cells(workspace.get("cells", "geodesic")),
         sensing=parse_sensing(t["sensing"]) if "sensing" in t else SensingSpec(),
         safety=safety,
     )
+
+
+def _cells(value: Any) -> str:
+    """``workspace.cells``: "geodesic" or "clipped"."""
+    from swarm.rooms import CELL_KINDS
+
+    kind = string(value, "workspace.cells", nonblank=True)
+    if kind not in CELL_KINDS:
+        fail("workspace.cells", f"expected one of {', '.join(CELL_KINDS)}, got {kind!r}")
+    return kind
 
 
 def _occupancy(value: Any) -> OccupancyMap:

@@ -79,6 +79,14 @@ def true_clearance(poses: np.ndarray) -> np.ndarray:
     return np.min(np.linalg.norm(p[:, i] - p[:, j], axis=-1), axis=1)
 
 
+def min_obstacle_clearance(ws, poses: np.ndarray, r_robot: float) -> float:
+    """The smallest true distance (m) of a robot body (a disk of radius r_robot about the axle
+    centre) to an obstacle or the outer wall over ``poses`` (T, n, 3): the exact clearance of
+    the centres (``Workspace.clearance``) minus r_robot; negative for a body in an obstacle."""
+    p = np.asarray(poses, dtype=float)[..., :2].reshape(-1, 2)
+    return float(np.min(ws.clearance(p))) - r_robot
+
+
 def safety_section(rec) -> dict[str, Any]:
     """What the world saw of safety: ``min_true_distance_m`` (the smallest true centre distance
     over the run, m; None for one robot), ``contacts`` (steps at which two bodies touched: a true
@@ -86,7 +94,9 @@ def safety_section(rec) -> dict[str, Any]:
     steps whose command the safety layer changed (``filtered_steps``) or, finding no safe
     velocity, stopped (``braked_steps``; None where the run does not report them). With goals
     (goal mode): ``goals`` (robots with one), ``goals_reached`` (their true P within
-    GOAL_REACHED_M of it at the end) and ``max_goal_error_m``."""
+    GOAL_REACHED_M of it at the end) and ``max_goal_error_m``. In a workspace with obstacles:
+    ``min_obstacle_clearance_m`` (``min_obstacle_clearance``) and ``cells``, the agents' cell
+    kind."""
     clearance = true_clearance(rec.poses)
     sc = rec.scenario
     contact = 2.0 * float(sc.params.r_robot)
@@ -98,6 +108,11 @@ def safety_section(rec) -> dict[str, Any]:
         "filtered_steps": int(diag["guarded"]) if "guarded" in diag else None,
         "braked_steps": int(diag["braked"]) if "braked" in diag else None,
     }
+    ws = getattr(rec, "workspace", None)
+    if ws is not None and ws.has_obstacles and len(rec.poses):
+        out["min_obstacle_clearance_m"] = _num(min_obstacle_clearance(
+            ws, rec.poses, float(sc.params.r_robot)))
+        out["cells"] = sc.cells
     goals = [(i, r.goal) for i, r in enumerate(sc.robots) if getattr(r, "goal", None) is not None]
     if goals and len(rec.poses):
         final = np.asarray(rec.poses[-1], dtype=float)
