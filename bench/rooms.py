@@ -2,6 +2,7 @@
 agents' geodesic cells and with the clipped-Euclidean baseline, on several seeds.
 
     python bench/rooms.py office-15 two-room-10 --seeds 3 --duration 60 [--jobs 2]
+    python bench/rooms.py office-15 two-room-10 --duration 60 --zero-radii
 
 Per run it prints and writes (``--out``, default out/rooms, one JSON per run and rooms.json):
 whether a true robot centre was ever in the eroded obstacle set (``ws.free_space(r_robot)``'s
@@ -25,8 +26,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def one(name: str, cells: str, seed: int, duration: float) -> dict:
-    """One lockstep run and its measures."""
+def one(name: str, cells: str, seed: int, duration: float, zero_radii: bool = False) -> dict:
+    """One lockstep run and its measures; ``zero_radii``: every r_i = 0 (no localisation error,
+    power cells: the setting of the cost guarantee)."""
     from simworld.lockstep import run_lockstep
     from simworld.outputs.report.summary import build_summary
     from swarm.geometry.geodesic import geodesic_cells, geodesic_cost
@@ -34,6 +36,9 @@ def one(name: str, cells: str, seed: int, duration: float) -> dict:
 
     sc = load_scenario(name)
     sc = dataclasses.replace(sc, seed=seed, cells=cells)
+    if zero_radii:
+        sc = dataclasses.replace(sc, robots=tuple(dataclasses.replace(r, radius=0.0)
+                                                  for r in sc.robots))
     rec = run_lockstep(sc, duration_s=duration, frame_every_s=0)
     s = build_summary(rec)
     ws = rec.workspace
@@ -46,6 +51,7 @@ def one(name: str, cells: str, seed: int, duration: float) -> dict:
     final = geodesic_cells(rec.points[-1], rec.radii, rec.weights[-1], ws)
     return {
         "scenario": name, "cells": cells, "seed": seed, "duration_s": duration,
+        "zero_radii": zero_radii,
         "centre_in_eroded_obstacles": int(np.sum(clearance < r_robot)),
         "min_obstacle_clearance_m": s["safety"]["min_obstacle_clearance_m"],
         "contacts": s["safety"]["contacts"],
@@ -68,8 +74,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("out/rooms"))
+    ap.add_argument("--zero-radii", action="store_true",
+                    help="every r_i = 0, geodesic cells only, one run per scenario (without "
+                         "localisation error the seeds give the same run): the cost guarantee's "
+                         "setting")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.zero_radii:
+        for n in a.scenarios:
+            row = one(n, "geodesic", 1, a.duration, True)
+            (a.out / f"{n}-geodesic-r0.json").write_text(json.dumps(row, indent=1))
+            print(json.dumps(row), flush=True)
+        return 0
     jobs = [(n, c, s, a.duration) for n in a.scenarios for s in range(1, a.seeds + 1)
             for c in ("geodesic", "clipped")]
     rows = []

@@ -452,7 +452,7 @@ class Agent:
                     tx, ty = float(cell.centroid[0]), float(cell.centroid[1])
         fallback = _FALLBACKS[code]
         target = np.array([tx, ty])
-        if room is None and not uniform and not cell.is_empty:
+        if not uniform and isinstance(cell, Cell) and not cell.is_empty:
             mc = cell.mass_centroid(self.density)
             if math.isfinite(mc[0]) and math.isfinite(mc[1]):
                 target = mc

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .agent import Agent, AgentState, NeighbourArrays, StepResult
-from .geometry import build_cell, cell_locality_radius, cell_reach, locality_radius
+from .geometry import Cell, build_cell, cell_locality_radius, cell_reach, locality_radius
 
 
 @dataclass(frozen=True)
@@ -93,9 +93,12 @@ def _fresh(agent: Agent, table: NeighbourArrays, t: float) -> np.ndarray:
 def cell_radius(agent: Agent, state: AgentState, result: StepResult, table: NeighbourArrays,
                 r_i: float, t: float, bounds: FleetBounds) -> float:
     """The locality bound (m) of the cell whose centroid the step took: the cell's D_i, or for
-    an empty cell that of its fallback (recomputed from the same rows), 0 when holding."""
+    an empty cell that of its fallback (recomputed from the same rows), 0 when holding. In a
+    room with obstacles: inf (the bound is derived for Euclidean cells; every robot is heard)."""
     w_i = state.weight.w
-    if result.cell is not None:
+    if agent.ws.has_obstacles:
+        return math.inf
+    if isinstance(result.cell, Cell):
         return cell_locality_radius(result.cell, r_i, bounds.r_max, max(bounds.w_max, w_i))
     fallback = result.diagnostics.get("fallback", "")
     if fallback not in ("power-cell", "voronoi-cell"):

@@ -349,21 +349,14 @@ def test_scenario_with_a_map_file(tmp_path):
         load_scenario(path)
 
 
-def test_bundled_rooms_load_and_agents_refuse_obstacles_until_they_can_avoid_them():
-    from simworld.lockstep import run_lockstep
-    from swarm.agent import Agent
-    from swarm.mission.build import agent_params_of
-
+def test_bundled_rooms_load():
     office = load_scenario("office-15")
     ws = workspace_of(office)
     assert office.n_robots == 15 and len(ws.obstacles) == 6
     assert ws.free_polygon.area == pytest.approx(100 - 9.0 * 0.1 - 4 * 1.2 * 0.8)
+    assert office.cells == "geodesic"
     lab = load_scenario("lab-map")
     assert lab.map is not None and lab.map.source.endswith("lab.yaml")
     lab_ws = workspace_of(lab)
     poses = lab.poses()[:, :2]
     assert np.all(np.asarray(lab_ws.clearance(poses)) >= lab.params.r_robot)
-    with pytest.raises(ValueError, match="ws: has obstacles"):
-        Agent(1, agent_params_of(office), ws)
-    with pytest.raises(ValueError, match="ws: has obstacles"):
-        run_lockstep(office, duration_s=0.1)
