@@ -169,3 +169,13 @@ def test_scenario_cells_key_is_checked():
     data["workspace"]["cells"] = "voronoi"
     with pytest.raises(ScenarioError, match="workspace.cells: expected one of"):
         parse_scenario(data)
+
+
+def test_cells_override_names_the_baseline_run():
+    from simworld.run import with_cells
+    from swarm.mission.scenario import load_scenario
+
+    sc = load_scenario("two-room-10")
+    assert with_cells(sc, None) is sc and with_cells(sc, "geodesic") is sc
+    base = with_cells(sc, "clipped")
+    assert base.cells == "clipped" and base.name == "two-room-10-clipped"
