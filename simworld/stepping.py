@@ -27,6 +27,7 @@ from swarm.control import offset_point, point_velocity, saturate, unicycle_from_
 from swarm.geometry import Cell, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
+from swarm.rooms import RoomCell
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class StepView:
     weights: np.ndarray
     areas: np.ndarray
     masses: np.ndarray
-    cells: tuple[Cell | None, ...]
+    cells: tuple[Cell | RoomCell | None, ...]
     cost: float
 
 
