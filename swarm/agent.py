@@ -558,7 +558,7 @@ CellAndCommand: TypeAlias = tuple[PackedCell, FloatVector, IntVector, int, int, 
                                   CommandValues]
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _fresh_rows(self_id: int, fresh: Freshness, ids: IntVector, stamps: FloatVector) -> IntVector:
     """Rows of the neighbour table with another id and t - stamp <= timeout (s)."""
     t, timeout = fresh
@@ -571,7 +571,7 @@ def _fresh_rows(self_id: int, fresh: Freshness, ids: IntVector, stamps: FloatVec
     return rows[:m]
 
 
-@njit(cache=True)
+@njit(cache=True, export=True)
 def _generator_rows(rows: IntVector, weights: FloatVector) -> IntVector:
     """The rows of ``rows`` that are generators of the cell: those with a finite weight (a row
     of weight ``OBSTACLE_WEIGHT`` is a robot known only as an obstacle)."""

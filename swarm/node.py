@@ -38,6 +38,10 @@ LATENCY_WINDOW = 2048
 LATENCY_PLAUSIBLE_S = 10.0
 #: Most named values a status message carries (``wire``'s limit).
 MAX_STATUS_VALUES = 48
+#: How long (s) a robot that fell silent may still drive after the last state it sent: its
+#: drive's command watchdog (``[drive] command_timeout_s`` and the bridges' default, 0.5 s)
+#: stops it that long after its last command, which it sent with that state.
+SILENT_MOTION_S = 0.5
 
 
 @dataclass
@@ -249,9 +253,12 @@ class AgentNode:
 
     def _aged(self, nb: Neighbour, now: float, weight: float | None = None) -> Neighbour:
         """``nb`` stamped when it was sent (its age includes the latency seen), the age at most
-        the neighbour timeout (a silent robot has stopped by then: its drive's watchdog), with
-        ``weight`` if given (``OBSTACLE_WEIGHT`` for a silent one)."""
+        the neighbour timeout, with ``weight`` if given (``OBSTACLE_WEIGHT`` for a silent one:
+        then its age stops at ``SILENT_MOTION_S``, by which its drive's watchdog has stopped
+        it)."""
         cap = self.agent.params.neighbour_timeout_s
+        if weight is not None:
+            cap = min(cap, SILENT_MOTION_S)
         stamp = now - min(now - self._sent_at.get(nb.id, nb.stamp), cap)
         while now - stamp > cap:  # rounding: the row must stay fresh for the agent
             stamp = math.nextafter(stamp, math.inf)
@@ -291,7 +298,7 @@ class AgentNode:
         """Peers that fell silent (older than the neighbour timeout, or their token went), as
         ``OBSTACLE_WEIGHT`` rows at their last point: a frozen or dead robot still stands
         somewhere near there. Its age (so the filter's disk, grown by v_top per second) stops
-        at the neighbour timeout, by which its drive's watchdog has stopped it. Kept while the
+        at ``SILENT_MOTION_S``, by which its drive's watchdog has stopped it. Kept while the
         peer table keeps it (``drop_stale``), unless its id is among ``neighbours`` again."""
         live = {nb.id for nb in neighbours}
         return [self._aged(Neighbour(j, e.state.point, e.state.radius, OBSTACLE_WEIGHT, 0.0,

@@ -13,7 +13,7 @@ from swarm import keys, wire
 from swarm.agent import Agent, Neighbour
 from swarm.mission.build import agent_params_of, workspace_of
 from swarm.mission.scenario import load_scenario
-from swarm.node import AgentNode
+from swarm.node import SILENT_MOTION_S, AgentNode
 from swarm.safety import OwnDelay, SafetyParams, filter_problem, top_speed, with_delays
 
 FLEET = "t"
@@ -177,7 +177,7 @@ def test_the_latency_seen_ages_a_neighbour_and_a_silent_peer_stays_an_obstacle()
     # Silent for 3 s (the neighbour timeout is 1 s): an obstacle, no generator.
     a.tick(3.0, poses=[(*_pose(1, 2.0, 2.0, 1, wall0 + 3.0), 3.0)])
     [ob] = a.obstacles(3.0, [])
-    assert ob.id == 2 and math.isnan(ob.weight) and ob.stamp == pytest.approx(2.0)
+    assert ob.id == 2 and math.isnan(ob.weight) and ob.stamp == pytest.approx(3.0 - SILENT_MOTION_S)
     assert a.last_result.diagnostics["neighbours_used"] == 0
     assert a.last_result.cell.area > area_with
     assert a.last_result.diagnostics["guarded"]  # robot 1 heads for its centroid, past robot 2
