@@ -122,7 +122,7 @@ def test_random_faults_never_lose_clean_packets_far_from_damage(plan, chunk):
     expected = []
     prev_damaged = False
     for (kind, r), p in zip(plan, base):
-        if prev_damaged and kind != "junk":
+        if prev_damaged:  # junk after damage is damage in two packets in a row too
             kind = "ok"
         pkt = bytearray(frame(p))
         if kind == "bad_cs":
