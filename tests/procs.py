@@ -55,3 +55,19 @@ def processes_mentioning(marker: str) -> list[int]:
         if marker in cmd and state != "Z":
             found.append(int(entry))
     return found
+
+
+def stop(p) -> int | None:
+    """End a subprocess.Popen the test started: SIGTERM, then SIGKILL after 15 s; its return
+    code."""
+    import signal
+    import subprocess
+
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+    return p.returncode

@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import json
 import os
-import signal
 import socket
 import struct
 import subprocess
@@ -21,6 +20,7 @@ import time
 
 import numpy as np
 import pytest
+from procs import stop
 
 from swarm import keys, wire
 from swarm.transport import Bus, ZenohSettings, endpoints, free_ports
@@ -178,17 +178,6 @@ def _scene_ids(msg: bytes) -> tuple[list[str], list[str]]:
     return ents, gone
 
 
-def _stop(p: subprocess.Popen) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
-    return p.returncode
-
-
 def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
     """Two robots gossip (robot 2 stops after a while); the viewer serves the scene and the
     metrics over its WebSocket, recomputes two cells, drops the silent robot, writes PNGs."""
@@ -247,7 +236,7 @@ def test_view_serves_foxglove_and_writes_png_frames(tmp_path):
     finally:
         if client is not None:
             client.close()
-        code = _stop(view)
+        code = stop(view)
         bus.close()
     out = (tmp_path / "view.log").read_text()
     assert code == 0, out

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from procs import stop
 
 from simworld.outputs.ros2_view import NAMESPACES, ros2_view_available, topic_prefix
 
@@ -235,13 +235,7 @@ def test_swarm_view_ros2_publishes_markers_and_poses(tmp_path):
         assert all(m.action == 2 for m in last.markers if m.id == ids[1] and m.ns != "workspace")
         assert view.poll() is None, (tmp_path / "view.log").read_text()
     finally:
-        if view.poll() is None:
-            view.send_signal(signal.SIGTERM)
-            try:
-                view.wait(15)
-            except subprocess.TimeoutExpired:
-                view.kill()
-                view.wait(5)
+        stop(view)
         listener.close()
         bus.close()
     assert view.returncode == 0, (tmp_path / "view.log").read_text()

@@ -249,6 +249,20 @@ class TrueState:
         return self._gains
 
 
+def checked_period(commands: ArrayLike, n: int, dt: float) -> tuple[NDArray[np.float64], float]:
+    """``commands`` as an ``(n, 2)`` float array of (v, omega) and ``dt`` (s) as a float, both
+    checked (finite, the shape, dt >= 0): what every world's ``step`` takes; ValueError otherwise."""
+    c = np.asarray(commands, dtype=float)
+    if c.shape != (n, 2):
+        raise ValueError(f"commands: expected shape ({n}, 2), got {c.shape}")
+    if not np.isfinite(c).all():
+        raise ValueError("commands: contain NaN or infinite values")
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+    return c, dt
+
+
 class World(TrueState):
     """The true state of n unicycle robots, advanced one control period at a time.
 
@@ -312,14 +326,7 @@ class World(TrueState):
 
         The period runs as :func:`substep_count` sub-steps at about ``physics_hz``.
         """
-        c = np.asarray(commands, dtype=float)
-        if c.shape != (self.n, 2):
-            raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
-        if not np.isfinite(c).all():
-            raise ValueError("commands: contain NaN or infinite values")
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        c, dt = checked_period(commands, self.n, dt)
         if dt == 0.0:
             return self.poses
         substeps = substep_count(dt, self.physics_hz)

@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 from bridge.kobuki.feedback import BasicSensorData, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M, WHEELBASE_M
 from bridge.kobuki.odometry import DiffDriveOdometry
-from simworld.world.dynamics import TrueState, World, _wrap_angle, substep_count
+from simworld.world.dynamics import TrueState, World, _wrap_angle, checked_period, substep_count
 from swarm.control import _from_point_velocity_core, _saturate_core, offset_point
 from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX, Scenario
@@ -247,14 +247,8 @@ class KobukiWorld(TrueState):
 
     def step(self, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Hold ``commands`` ``(n, 2)`` of (v, omega) for ``dt`` s; return the new true poses."""
-        c = np.array(commands, dtype=float, order="C")
-        if c.shape != (self.n, 2):
-            raise ValueError(f"commands: expected shape ({self.n}, 2), got {c.shape}")
-        if not np.isfinite(c).all():
-            raise ValueError("commands: contain NaN or infinite values")
-        dt = float(dt)
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
+        c, dt = checked_period(commands, self.n, dt)
+        c = np.array(c, order="C")
         if dt == 0.0:
             return self.poses
         substeps = substep_count(dt, self.physics_hz)
