@@ -125,6 +125,21 @@ def substep_count(dt: float, physics_hz: float) -> int:
 
 
 @njit(cache=True)
+def _actuated_twist(th: float, v_c: float, w_c: float, kx: float, ky: float, l: float,
+                    v_max: float, omega_max: float) -> tuple[float, float]:
+    """The twist (m/s, rad/s) the wheels execute for the command (v_c, w_c) at heading th (rad):
+    the command's P velocity (eq. 14) times the gain per world axis, mapped back (eq. 15) and
+    saturated with one common factor, as :func:`actuate` does; for the worlds' kernels."""
+    cos, sin = math.cos(th), math.sin(th)
+    lw = l * w_c
+    ux = kx * (v_c * cos - lw * sin)
+    uy = ky * (v_c * sin + lw * cos)
+    v, w = _from_point_velocity_core(ux, uy, th, l)
+    v, w, _ = _saturate_core(v, w, v_max, omega_max)
+    return v, w
+
+
+@njit(cache=True)
 def _step_kernel(
     poses: FloatMatrix,
     commands: FloatMatrix,
@@ -147,14 +162,7 @@ def _step_kernel(
         kx, ky = gains[i, 0], gains[i, 1]
         v, w = 0.0, 0.0
         for _ in range(substeps):
-            # apply_actuation_gain: offset_velocity, gain per world axis, eq. 14 back
-            cos, sin = math.cos(th), math.sin(th)
-            lw = l * w_c
-            ux = kx * (v_c * cos - lw * sin)
-            uy = ky * (v_c * sin + lw * cos)
-            v, w = _from_point_velocity_core(ux, uy, th, l)
-            # saturate: one common factor
-            v, w, _ = _saturate_core(v, w, v_max, omega_max)
+            v, w = _actuated_twist(th, v_c, w_c, kx, ky, l, v_max, omega_max)
             # integrate_unicycle: the chord of the arc along the mid-step heading
             half = 0.5 * w * h
             if abs(half) < _SERIES_BELOW:

@@ -52,8 +52,15 @@ from numpy.typing import ArrayLike, NDArray
 from bridge.kobuki.feedback import BasicSensorData, Inertial
 from bridge.kobuki.kinematics import TICKS_PER_M, WHEELBASE_M
 from bridge.kobuki.odometry import DiffDriveOdometry
-from simworld.world.dynamics import TrueState, World, _wrap_angle, checked_period, substep_count
-from swarm.control import _from_point_velocity_core, _saturate_core, offset_point
+from simworld.world.dynamics import (
+    TrueState,
+    World,
+    _actuated_twist,
+    _wrap_angle,
+    checked_period,
+    substep_count,
+)
+from swarm.control import offset_point
 from swarm.kernels import njit
 from swarm.mission.scenario import DEFAULT_PHYSICS_HZ, TURTLEBOT2_OMEGA_MAX, TURTLEBOT2_V_MAX, Scenario
 from swarm.mission.sensing import SensingSpec
@@ -102,12 +109,7 @@ def _period_kernel(poses, vw, commands, gains, travel, gyro, slip, noise, next_s
         for k in range(substeps):
             # 1. the target twist: the gain per world axis on the command's P velocity, eq. 14
             # back, the speed limits (actuate)
-            cos, sin = math.cos(th), math.sin(th)
-            lw = l * w_c
-            ux = kx * (v_c * cos - lw * sin)
-            uy = ky * (v_c * sin + lw * cos)
-            tv, tw = _from_point_velocity_core(ux, uy, th, l)
-            tv, tw, _ = _saturate_core(tv, tw, v_max, omega_max)
+            tv, tw = _actuated_twist(th, v_c, w_c, kx, ky, l, v_max, omega_max)
             # 2. lag, then the rate limits (rate_limited_lag)
             nv = v + (tv - v) * follow
             nw = w + (tw - w) * follow
