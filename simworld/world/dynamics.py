@@ -125,6 +125,21 @@ def substep_count(dt: float, physics_hz: float) -> int:
 
 
 @njit(cache=True)
+def _arc(x: float, y: float, th: float, v: float, w: float, h: float
+         ) -> tuple[float, float, float]:
+    """The pose (m, m, rad) after h s along the exact arc of (v, omega), as
+    :func:`integrate_unicycle`: the chord along the mid-step heading; for the worlds' kernels."""
+    half = 0.5 * w * h
+    if abs(half) < _SERIES_BELOW:
+        so = 1.0 - half * half / 6.0
+    else:
+        so = math.sin(half) / half
+    chord = v * h * so
+    mid = th + half
+    return x + chord * math.cos(mid), y + chord * math.sin(mid), _wrap_angle(th + w * h)
+
+
+@njit(cache=True)
 def _actuated_twist(th: float, v_c: float, w_c: float, kx: float, ky: float, l: float,
                     v_max: float, omega_max: float) -> tuple[float, float]:
     """The twist (m/s, rad/s) the wheels execute for the command (v_c, w_c) at heading th (rad):
@@ -163,17 +178,7 @@ def _step_kernel(
         v, w = 0.0, 0.0
         for _ in range(substeps):
             v, w = _actuated_twist(th, v_c, w_c, kx, ky, l, v_max, omega_max)
-            # integrate_unicycle: the chord of the arc along the mid-step heading
-            half = 0.5 * w * h
-            if abs(half) < _SERIES_BELOW:
-                so = 1.0 - half * half / 6.0
-            else:
-                so = math.sin(half) / half
-            chord = v * h * so
-            mid = th + half
-            x = x + chord * math.cos(mid)
-            y = y + chord * math.sin(mid)
-            th = _wrap_angle(th + w * h)
+            x, y, th = _arc(x, y, th, v, w, h)
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
         out_executed[i, 0], out_executed[i, 1] = v, w
 

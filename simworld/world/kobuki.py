@@ -56,7 +56,7 @@ from simworld.world.dynamics import (
     TrueState,
     World,
     _actuated_twist,
-    _wrap_angle,
+    _arc,
     checked_period,
     substep_count,
 )
@@ -138,16 +138,7 @@ def _period_kernel(poses, vw, commands, gains, travel, gyro, slip, noise, next_s
             slip[i, 0] = slip[i, 0] * slip_decay + slip_kick * noise[i, k, 0]
             slip[i, 1] = slip[i, 1] * slip_decay + slip_kick * noise[i, k, 1]
             # 3. the exact arc (integrate_unicycle)
-            half = 0.5 * w * h
-            if abs(half) < 1e-4:
-                so = 1.0 - half * half / 6.0
-            else:
-                so = math.sin(half) / half
-            chord = v * h * so
-            mid = th + half
-            x = x + chord * math.cos(mid)
-            y = y + chord * math.sin(mid)
-            th = _wrap_angle(th + w * h)
+            x, y, th = _arc(x, y, th, v, w, h)
             t = t + h
         poses[i, 0], poses[i, 1], poses[i, 2] = x, y, th
         vw[i, 0], vw[i, 1] = v, w
