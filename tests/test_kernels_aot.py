@@ -204,8 +204,18 @@ print("mode", kernels.mode(), "numba", "numba" in sys.modules, "v", repr(r.v))
 """
 
 
+def _fallback_env(tmp_path):
+    """An empty kernel cache for the ahead-of-time build, but numba's usual (warm) cache for the
+    JIT fallback: what is tested is that the fallback happens and steps alike, not numba's cold
+    compile of every kernel (a minute each time on 2 cores)."""
+    from swarm.kernel_cache import numba_cache_dir
+
+    return {"SWARM_KERNEL_CACHE": str(tmp_path), "SWARM_KERNELS": "",
+            "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(numba_cache_dir()))}
+
+
 def test_a_broken_build_falls_back_to_the_jit(tmp_path):
-    env = {"SWARM_KERNEL_CACHE": str(tmp_path), "SWARM_KERNELS": ""}
+    env = _fallback_env(tmp_path)
     key = _python("from swarm import kernels; print(kernels.build_path())", env).stdout.strip()
     Path(key).write_bytes(b"not an extension module")
     p = _python(STEP.format(build=True), env)
@@ -217,7 +227,7 @@ def test_a_broken_build_falls_back_to_the_jit(tmp_path):
 def test_a_failed_build_leaves_the_kernels_to_the_jit(tmp_path):
     """No build on disk and a build that fails (here: a Python that cannot run it): the first
     kernel call waits for it, logs why, and numba compiles the kernels; same step result."""
-    env = {"SWARM_KERNEL_CACHE": str(tmp_path), "SWARM_KERNELS": ""}
+    env = _fallback_env(tmp_path)
     code = STEP.format(build=True).replace(
         "from swarm import kernels\n",
         "from swarm import kernels\nimport subprocess\n"

@@ -331,6 +331,7 @@ def test_the_agent_config_takes_gossip_and_tile_m():
         parse_agent_config({**base, "tile_m": 0.0})
 
 
+@pytest.mark.slow  # two 15-process fleets, about 100 s on 2 cores
 def test_a_short_fleet_with_local_gossip_is_certified_and_hears_less(tmp_path):
     """paper-15 as 15 agent processes for 10 s of scenario time, local against all-to-all
     gossip: no step uncertified, fewer deliveries per agent-second, every process ended. At a
