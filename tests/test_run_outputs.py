@@ -357,8 +357,9 @@ files.write_run_outputs(rec, sys.argv[2], mcap=True)
 """
 
 
-@pytest.mark.parametrize("dies_in", ["timeseries.npz", "fig7_delta.png", "run.mcap",
-                                     "summary.json"])
+@pytest.mark.parametrize("dies_in", [
+    "timeseries.npz", pytest.param("fig7_delta.png", marks=pytest.mark.slow),  # as the others
+    "run.mcap", "summary.json"])
 def test_a_writer_killed_mid_write_leaves_complete_files_or_none(turtlebot_run, tmp_path,
                                                                    dies_in):
     import pickle
