@@ -16,7 +16,11 @@ The derivations (units m, m^2, s):
 - ``tolerance`` = min(r_max, D) + rho, rho = l + r_robot, D the diameter of S: a point P lies l
   ahead of the axle centre, the body reaches r_robot past it, and the measured point is within
   r_i of the true one. A radius beyond D says nothing more (the robot is in S anyway).
-- ``reach`` = D + 2 tolerance: the farthest apart two plausible points can be.
+- ``reach`` = D + 2 tolerance: the farthest apart two plausible points can be. In a workspace
+  with obstacles D is the geodesic one (``swarm.rooms.geodesic_diameter``), which the cells'
+  distances and costs use.
+- ``target_reach`` (obstacles only, else 0): a geodesic cell's target T = P + G (``swarm.rooms``)
+  lies within |G| <= D_geodesic of P, so up to that beyond ``tolerance`` outside S.
 - ``gain_max`` = 1 / theta_floor: no estimator outputs more per axis (``gain_from_theta``), so
   f(K_hat) = |K_hat| <= sqrt(2) gain_max =: F.
 - ``weight_span`` = reach^2 + F: weights enter the cells only through differences, and a
@@ -83,6 +87,8 @@ class PeerBounds:
     roster: frozenset[int] | None = None
     initial_weight: float = 0.0
     eq30: bool = True
+    #: How much farther outside S than ``tolerance`` a target may lie (m; a room's T = P + G).
+    target_reach: float = 0.0
     max_list: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -113,6 +119,12 @@ class PeerBounds:
         diameter = float(ws.diameter)
         tolerance = min(bound, diameter) + float(agent.params.control.rho)
         reach = diameter + 2.0 * tolerance
+        target_reach = 0.0
+        if ws.has_obstacles:
+            from .rooms import geodesic_diameter
+
+            target_reach = geodesic_diameter(ws)
+            reach = target_reach + 2.0 * tolerance
         gain_max = _gain_max(agent.estimator)
         perf_max = math.hypot(gain_max, gain_max)
         k0 = agent.estimator.gain(agent.estimator.initial_state())
@@ -129,7 +141,7 @@ class PeerBounds:
                    weight_span=reach * reach + perf_max,
                    delta_span=reach * reach + 2.0 * perf_max, area_max=area, mass_max=mass,
                    exchange=exchange, exchange_step=step, roster=roster,
-                   initial_weight=float(initial_weight), eq30=eq30)
+                   initial_weight=float(initial_weight), eq30=eq30, target_reach=target_reach)
 
     @classmethod
     def for_scenario(cls, sc, agent, *, r_max: float | None = None,
@@ -186,9 +198,9 @@ def state_rejection(state: State, bounds: PeerBounds, weight_ref: float | None =
 
 
 def _diagnostics_plausible(state: State, b: PeerBounds) -> bool:
-    """Target within the tolerance of S, area and mass at most S's, and cost (the sender's term
+    """Target within the tolerance (plus ``target_reach``) of S, area and mass at most S's, and cost (the sender's term
     of eq. 7, second moment minus w times mass) within [-|w| M, M (reach^2 + |w|)]."""
-    if b.outside(state.target) > b.tolerance:
+    if b.outside(state.target) > b.tolerance + b.target_reach:
         return False
     if state.area > b.area_max * (1.0 + _SLACK) or state.mass > b.mass_max * (1.0 + _SLACK):
         return False

@@ -87,6 +87,16 @@ def room_geometry(ws: Workspace) -> RoomGeometry:
     return geo
 
 
+def geodesic_diameter(ws: Workspace) -> float:
+    """An upper bound (m) on the geodesic distance between two points of ws's free space F:
+    2 D + max B, D the diameter of S and B the finite shortest-path lengths between F's reflex
+    vertices (``FreeSpaceGraph.between``). A shortest path is straight (at most D) or bends at
+    reflex vertices a, b only, its legs p-a and b-q straight (each at most D)."""
+    between = room_geometry(ws).graph.between
+    finite = between[np.isfinite(between)]
+    return float(2.0 * ws.diameter + (finite.max() if finite.size else 0.0))
+
+
 _memo: OrderedDict[tuple[Any, ...], tuple[FreeSpaceGraph, list[GeodesicCell]]] = OrderedDict()
 
 

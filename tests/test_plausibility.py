@@ -353,3 +353,29 @@ def test_a_monitor_may_do_without_eq_30():
     assert state_rejection(_state(delta=5.0), BOUNDS) == "delta_mismatch"
     assert state_rejection(_state(delta=5.0), loose) is None
     assert loose.max_list == BOUNDS.max_list
+
+
+def test_a_room_s_honest_states_are_plausible():
+    """In a room (two-room-10) a geodesic cell's target T = P + G may lie outside S (robot 5's
+    at y = -0.81 m after 1.85 s): the bounds take the geodesic diameter, so no honest state of
+    the lockstep run is rejected, while a target farther than that still is."""
+    from simworld.lockstep import run_lockstep
+    from swarm.rooms import geodesic_diameter
+
+    sc = load_scenario("two-room-10")
+    agent = Agent(1, agent_params_of(sc), workspace_of(sc))
+    bounds = PeerBounds.for_scenario(sc, agent)
+    rec = run_lockstep(sc, duration_s=2.5, frame_every_s=0.0)
+    assert rec.targets[..., 1].min() < -0.5  # the case: T outside S by more than tolerance
+    reasons = set()
+    for k in range(len(rec.t)):
+        for i, rid in enumerate(sc.ids()):
+            s = _state(int(rid), point=tuple(rec.points[k, i]), target=tuple(rec.targets[k, i]),
+                       weight=float(rec.weights[k, i]), delta=float(rec.deltas[k, i]),
+                       k_hat=tuple(rec.k_hat[k, i]), area=float(rec.areas[k, i]),
+                       mass=float(rec.masses[k, i]))
+            reasons.add(state_rejection(s, bounds))
+    assert reasons == {None}
+    far = bounds.tolerance + geodesic_diameter(workspace_of(sc)) + 0.01
+    assert state_rejection(_state(point=(5.0, 1.0), target=(5.0, -far)), bounds) == "diagnostics"
+    assert state_rejection(_state(point=(5.0, 1.0), target=(5.0, -far + 0.02)), bounds) is None
