@@ -72,6 +72,10 @@ class AgentConfig:
     #: (docs/fleet.md, "Local gossip"), with tiles of ``tile_m`` m (the same for the fleet).
     gossip: str = "all"
     tile_m: float = 1.0
+    #: The config's ``[workspace]`` table, checked (``check_workspace_override``), its ``map``
+    #: resolved against the config's folder: its keys replace the scenario's ``[workspace]``
+    #: ones (the robot's room: obstacles, a map_server map); None: the scenario's.
+    workspace: Mapping[str, Any] | None = None
 
     def scenario_ref(self) -> str:
         """The scenario as a bundled name or a path resolved against the config's folder."""
@@ -83,7 +87,7 @@ class AgentConfig:
 
 _TOP = {"fleet", "robot", "scenario", "estimator", "weight_law", "initial_weight", "control_hz",
         "time_scale", "start_time", "start_file", "status_hz", "tick_phase", "emulate_network", "r_max",
-        "timeouts", "zenoh", "safety", "gossip", "tile_m"}
+        "timeouts", "zenoh", "safety", "gossip", "tile_m", "workspace"}
 #: ``gossip`` in the config and ``--gossip`` on the command lines.
 GOSSIP_MODES = ("all", "local")
 _TIMEOUTS = {"neighbour_s", "pose_s"}
@@ -137,6 +141,13 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
 
         parse_safety(data["safety"])  # key-path errors now, not at the agent's start
         safety = dict(data["safety"])
+    workspace = None
+    if "workspace" in data:
+        from .mission.scenario import check_workspace_override
+
+        workspace = check_workspace_override(data["workspace"])
+        if "map" in workspace:
+            workspace["map"] = _path(workspace["map"], base_dir)
     start_file = _path(get(data, "start_file", string, None), base_dir)
     if start_file is not None and "start_time" in data:
         fail("start_file", "give either start_time or start_file, not both")
@@ -153,7 +164,7 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
         pose_timeout_s=get(timeouts, "pose_s", number, 0.5, parent="timeouts", gt=0.0),
         emulate_network=emulate, zenoh=z, base_dir=str(base_dir), safety=safety,
         gossip=get(data, "gossip", choice, "all", choices=GOSSIP_MODES),
-        tile_m=get(data, "tile_m", number, 1.0, gt=0.0))
+        tile_m=get(data, "tile_m", number, 1.0, gt=0.0), workspace=workspace)
 
 
 def load_agent_config(path: str | Path, robot: int | None = None) -> AgentConfig:
@@ -161,4 +172,19 @@ def load_agent_config(path: str | Path, robot: int | None = None) -> AgentConfig
     p = Path(path)
     data = read_toml(p, AgentConfigError)
     with errors_as(AgentConfigError, p):
-        return parse_agent_config(data, robot, p.parent)
+        cfg = parse_agent_config(data, robot, p.parent)
+        if cfg.workspace is not None and "map" in cfg.workspace:
+            _check_map(cfg.workspace["map"])
+        return cfg
+
+
+def _check_map(path: str) -> None:
+    """The config's ``workspace.map`` read once, so that a bad map fails when the config is
+    loaded, naming the key and the map's file."""
+    from .mission.occupancy import load_map
+    from .validation import MapError
+
+    try:
+        load_map(path)
+    except MapError as exc:
+        fail("workspace.map", str(exc))

@@ -132,11 +132,12 @@ def warm_up(agent: Agent) -> None:
 
 
 def build_agent(cfg: AgentConfig):
-    """The Agent of ``cfg`` and its scenario (workspace, density, params)."""
+    """The Agent of ``cfg`` and its scenario (workspace, density, params; the config's
+    ``[workspace]`` keys over the scenario's)."""
     from swarm.mission.build import agent_params_of, density_of, safety_params_of, workspace_of
     from swarm.mission.scenario import load_scenario, parse_safety
 
-    sc = load_scenario(cfg.scenario_ref())
+    sc = load_scenario(cfg.scenario_ref(), workspace=cfg.workspace)
     params = agent_params_of(sc, cfg.estimator, cfg.weight_law)
     period = 1.0 / (cfg.control_hz or sc.control_hz)
     from dataclasses import replace

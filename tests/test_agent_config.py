@@ -112,3 +112,77 @@ def test_the_guards_radius_bound_is_never_below_what_the_node_accepts():
     large, _ = build_agent(parse_agent_config({"robot": 3, "fleet": "lab", "scenario": "paper-15",
                                                "r_max": 2.5}))
     assert small.params.r_max == 1.0 and large.params.r_max == 2.5
+
+
+# The robot's room in its agent config: [workspace] over the scenario's (issue 16, item 6).
+TABLE = [[1.0, 4.0], [3.0, 4.0], [3.0, 6.0], [1.0, 6.0]]
+
+
+@pytest.mark.parametrize("workspace, key", [
+    ({"walls": []}, "workspace.walls"),
+    ({"polygon": [[0, 0], [1, 0]]}, "workspace.polygon"),
+    ({"polygon": [[0, 0], [1, 0], [1, 1]], "map": "m.yaml"}, "workspace.map"),
+    ({"map": ""}, "workspace.map"),
+    ({"map": 3}, "workspace.map"),
+    ({"obstacles": [{"polygon": [[0, 0], [1, 0]]}]}, r"workspace.obstacles\[0\].polygon"),
+    ({"obstacles": [{"polygon": TABLE}, {"polygon": [[0, 0], [1, 1], [1, 0], [0, 1]]}]},
+     r"workspace.obstacles\[1\].polygon"),
+    ({"obstacles": [{"polygon": [[0, 0], [1, float("nan")], [1, 1]]}]},
+     r"workspace.obstacles\[0\].polygon\[1\]"),
+    ({"obstacles": [{"shape": TABLE}]}, r"workspace.obstacles\[0\].shape"),
+    ({"cells": "voronoi"}, "workspace.cells"),
+])
+def test_bad_workspace_values_name_their_key(workspace, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.") if "\\" not in key else key):
+        parse_agent_config({**GOOD, "workspace": workspace})
+
+
+def test_config_obstacles_and_map_replace_the_scenarios(tmp_path):
+    from swarm.geometry import Workspace
+    from swarm.mission.occupancy import load_map
+    from swarm.mission.scenario import resolve_scenario
+    from swarm.runtime import build_agent
+
+    f = tmp_path / "agent.toml"
+    f.write_text('fleet = "lab"\nrobot = 3\nscenario = "paper-15"\n'
+                 f'[[workspace.obstacles]]\npolygon = {TABLE}\n')
+    agent, sc = build_agent(load_agent_config(f))
+    ws = agent.ws
+    assert isinstance(ws, Workspace) and ws.has_obstacles and len(ws.obstacles) == 1
+    assert ws.obstacles[0].area == pytest.approx(4.0)
+    assert not ws.contains([2.0, 5.0]) and ws.contains([5.0, 5.0])
+    assert sc.cells == "geodesic" and agent._room is not None
+
+    # A map relative to the config file: S becomes the map's rectangle, its walls obstacles.
+    lab = resolve_scenario("lab-map").parent / "maps"
+    (tmp_path / "maps").mkdir()
+    for name in ("lab.yaml", "lab.pgm"):
+        (tmp_path / "maps" / name).write_bytes((lab / name).read_bytes())
+    g = tmp_path / "robot.toml"
+    g.write_text('fleet = "lab"\nrobot = 1\nscenario = "lab-map"\n'
+                 '[workspace]\nmap = "maps/lab.yaml"\ncells = "clipped"\n')
+    cfg = load_agent_config(g)
+    assert cfg.workspace is not None and cfg.workspace["map"] == str(tmp_path / "maps/lab.yaml")
+    agent, sc = build_agent(cfg)
+    expect = load_map(lab / "lab.yaml")
+    assert sc.cells == "clipped" and sc.map is not None
+    assert sc.map.blocked.tolist() == expect.blocked.tolist()
+    assert agent.ws.free_polygon.area == pytest.approx(
+        Workspace(expect.extent(), expect.obstacles()).free_polygon.area)
+
+    # A broken map fails when the config loads, naming the key and the map's file.
+    (tmp_path / "maps" / "lab.pgm").unlink()
+    with pytest.raises(ConfigError, match=r"robot\.toml: workspace\.map: .*lab\.yaml: image: "
+                                          r"image file not found"):
+        load_agent_config(g)
+
+
+def test_config_obstacle_over_a_robots_start_is_refused_at_build(tmp_path):
+    from swarm.runtime import build_agent
+
+    # paper-15's robot 1 starts near (0.5, 0.5): a table there cannot be.
+    f = tmp_path / "agent.toml"
+    f.write_text('fleet = "lab"\nrobot = 3\nscenario = "paper-15"\n'
+                 '[[workspace.obstacles]]\npolygon = [[0, 0], [1, 0], [1, 1], [0, 1]]\n')
+    with pytest.raises(ValueError, match=r"robots\[0\]\.pose: body overlaps an obstacle"):
+        build_agent(load_agent_config(f))

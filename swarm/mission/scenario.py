@@ -74,6 +74,7 @@ from swarm.impairment import NetworkSpec
 from swarm.mission.faults import ProcessFault, parse_faults, parse_network
 from swarm.mission.sensing import SensingSpec, parse_sensing
 from swarm.validation import (
+    ConfigError,
     ScenarioError,
     array,
     boolean,
@@ -699,14 +700,65 @@ def _read_raster(file_value: Any, base_dir: Path) -> np.ndarray:
     fail("density.file", f"unsupported file type {path.suffix!r} (use .npy, .csv or .txt)")
 
 
-def load_scenario(ref: str | PathLike[str]) -> Scenario:
+#: The keys of a ``[workspace]`` table (a scenario's, or an agent config's override).
+WORKSPACE_KEYS = ("polygon", "map", "obstacles", "cells")
+#: A square far larger than any room (m): the stand-in S against which an override's obstacles
+#: are checked before they meet the scenario's S.
+_ANYWHERE = np.array([[-1e9, -1e9], [1e9, -1e9], [1e9, 1e9], [-1e9, 1e9]])
+
+
+def check_workspace_override(value: Any, path: str = "workspace") -> dict[str, Any]:
+    """An agent config's ``[workspace]`` table (docs/protocol.md), checked on its own: the keys
+    of a scenario's (``polygon`` or ``map``, ``obstacles``, ``cells``), every value as the
+    scenario reads it; ``map`` is only checked to be a file name here (``load_scenario`` reads
+    it). Pure; a ConfigError names the key path. Returns a copy of the table."""
+    t = table(value, path)
+    check_keys(t, path, (), WORKSPACE_KEYS)
+    if "polygon" in t and "map" in t:
+        fail(f"{path}.map", "give either polygon or map, not both")
+    poly = np.array(_polygon(t["polygon"], f"{path}.polygon")) if "polygon" in t else _ANYWHERE
+    if "map" in t:
+        string(t["map"], f"{path}.map", nonblank=True)
+    if "obstacles" in t:
+        try:
+            _obstacles(t["obstacles"], poly)
+        except ConfigError as exc:  # the scenario's key path, under this table's
+            fail(path + exc.key.removeprefix("workspace"), exc.reason)
+    if "cells" in t:
+        try:
+            _cells(t["cells"])
+        except ConfigError as exc:
+            fail(f"{path}.cells", exc.reason)
+    return dict(t)
+
+
+def merge_workspace(scenario_ws: Any, override: Mapping[str, Any]) -> dict[str, Any]:
+    """A scenario's ``[workspace]`` table with an override's keys in place of its own; ``map``
+    and ``polygon`` exclude each other, so an override giving one drops the other."""
+    base = dict(scenario_ws) if isinstance(scenario_ws, Mapping) else {}
+    if "map" in override:
+        base.pop("polygon", None)
+    if "polygon" in override:
+        base.pop("map", None)
+    return {**base, **override}
+
+
+def load_scenario(ref: str | PathLike[str], workspace: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario given by bundled name or by path.
 
+    ``workspace``: an agent config's ``[workspace]`` override (``check_workspace_override``;
+    its ``map`` an absolute path or one relative to the working folder), merged over the file's
+    ``[workspace]`` by ``merge_workspace`` before the scenario is checked.
     Errors in the content are ``ScenarioError`` (a ValueError) reading ``<file>: <key path>:
     <reason>``; a missing file is ``FileNotFoundError``.
     """
     path = resolve_scenario(ref)
     data = read_toml(path, ScenarioError, "scenario")
+    if workspace is not None:
+        override = dict(workspace)
+        if isinstance(override.get("map"), str):
+            override["map"] = str(Path(override["map"]).absolute())
+        data = {**data, "workspace": merge_workspace(data.get("workspace"), override)}
     with errors_as(ScenarioError, path):
         density = data.get("density")
         if isinstance(density, dict) and density.get("kind") == "raster" and "file" in density:
