@@ -51,10 +51,7 @@ class RoomGeometry:
             raise ValueError("ws: has no obstacles (the convex cells of S apply)")
         self.ws = ws
         self.graph = FreeSpaceGraph(ws.free_polygon)
-        rings: list[FloatArray] = []
-        for poly in shapely.get_parts(shapely.union_all(ws.obstacles)):
-            for ring in [poly.exterior, *poly.interiors]:
-                rings.append(np.asarray(ring.coords))
+        rings = ws.obstacle_rings
         a = np.concatenate([r[:-1] for r in rings])
         b = np.concatenate([r[1:] for r in rings])
         self.ax, self.ay = np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1])
@@ -219,3 +216,31 @@ def target_of(cell: GeodesicCell) -> tuple[float, float]:
     if not (math.isfinite(g[0]) and math.isfinite(g[1])):
         return math.nan, math.nan
     return float(cell.site[0] + g[0]), float(cell.site[1] + g[1])
+
+
+def room_partition(ws: Workspace, points: FloatArray, radii: FloatArray, weights: FloatArray,
+                   kind: str = "geodesic",
+                   density: Callable[[FloatArray], Any] | None = None) -> list[RoomCell]:
+    """Every robot's cell of one configuration in a room, as an observer draws it: ``kind``
+    "geodesic" (``room_cells``, the points moved into F first, as the agents do) or "clipped"
+    (the Euclidean guaranteed power cells of S clipped to F, uniform density). points (n, 2) m,
+    radii (n,) m, weights (n,) m^2; cell k is robot k's (index k)."""
+    from .geometry import gpvd_cells
+
+    if kind not in CELL_KINDS:
+        raise ValueError(f"kind: expected one of {', '.join(CELL_KINDS)}, got {kind!r}")
+    geo = room_geometry(ws)
+    p = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
+    r = np.ascontiguousarray(np.maximum(np.asarray(radii, dtype=float), 0.0))
+    w = np.ascontiguousarray(np.asarray(weights, dtype=float))
+    if kind == "geodesic":
+        cells = room_cells(geo, np.ascontiguousarray(geo.into_free(p)), r, w, density)
+        return [geodesic_room_cell(c, k) for k, c in enumerate(cells)]
+    out = []
+    for k, c in enumerate(gpvd_cells(p, r, w, ws)):
+        if c.is_empty:
+            out.append(RoomCell(k, p[k], float(w[k]), 0.0, 0.0, 0.0, np.full(2, np.nan),
+                                shapely.Polygon(), "clipped"))
+        else:
+            out.append(clipped_room_cell(c.polygon, p[k], float(w[k]), geo, k))
+    return out

@@ -7,7 +7,10 @@ the lockstep world produces, so summary.json, the figures and the MCAP replay ar
 same code. Rows before an agent's first state hold its initial values (point from the true pose,
 weight 0, K_hat the estimator's initial output); afterwards the newest state is carried forward,
 and ``age`` says how old it was (s), so a dead robot's frozen values are visible as such.
-The cells drawn for replays are the global GPVD of the live robots' newest gossip.
+The cells drawn for replays are the global GPVD of the live robots' newest gossip; in a room
+(a workspace with obstacles) the room's cells of the scenario's kind (``swarm.rooms.room_partition``:
+geodesic, or Euclidean clipped to the free space), computed when the recording is made rather than
+in the world's loop (a geodesic diagram of 15 robots takes some 0.2 s, its outlines 0.3 s).
 A state must also be plausible for the scenario's fleet (``swarm.plausibility``, weights and
 deltas around the initial weight 0) to be recorded; rejections are counted by reason.
 """
@@ -32,6 +35,7 @@ from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 from swarm.plausibility import PeerBounds, screen_sample
 from swarm.ratelog import RejectionLog
+from swarm.rooms import room_partition
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +67,7 @@ class FleetRecorder:
         self.frame_errors = 0  # global cells that could not be computed (drawn as absent)
         self._errors = RejectionLog(log)
         self.rows: list[dict] = []
-        self.frames: dict[int, list] = {}
+        self.frames: dict[int, list | None] = {}  # None: a room's frame not yet computed
         self._next_frame = 0.0
         self.started = time.perf_counter()
 
@@ -113,7 +117,8 @@ class FleetRecorder:
             row["neighbours"][k] = s.neighbours
         self.rows.append(row)
         if self.frame_every_s > 0 and t + 1e-9 >= self._next_frame:
-            self.frames[len(self.rows) - 1] = self._global_cells(row, boundary=True)
+            self.frames[len(self.rows) - 1] = None if self.ws.has_obstacles \
+                else self._global_cells(row, boundary=True)
             self._next_frame += self.frame_every_s
 
     def live(self, row: dict) -> np.ndarray:
@@ -129,8 +134,8 @@ class FleetRecorder:
         if len(idx) == 0:
             return out
         try:
-            cells = gpvd_cells(row["points"][idx], np.asarray(self.sc.radii())[idx],
-                               row["weights"][idx], self.ws)
+            cells = self._cells(row["points"][idx], np.asarray(self.sc.radii())[idx],
+                                row["weights"][idx])
         except Exception as exc:  # the world's loop must go on: this frame shows no cells
             self.frame_errors += 1
             self._errors.reject("frame_error", f"{type(exc).__name__}: {exc}")
@@ -140,6 +145,13 @@ class FleetRecorder:
                 continue
             out[k] = c.boundary_points(FRAME_TOL) if boundary else c
         return out
+
+    def _cells(self, points: np.ndarray, radii: np.ndarray, weights: np.ndarray) -> list:
+        """The global cells of one configuration: the GPVD, or a room's cells."""
+        if self.ws.has_obstacles:
+            return room_partition(self.ws, points, radii, weights, self.sc.cells,
+                                  self.density if self.sc.cells == "geodesic" else None)
+        return gpvd_cells(points, radii, weights, self.ws)
 
     def recording(self, wall_time_s: float | None = None) -> Recording:
         """The run so far as a ``Recording`` (rows at the sampling times)."""
@@ -163,11 +175,17 @@ class FleetRecorder:
             else workspace_mass(self.ws, self.density),
             wall_time_s=time.perf_counter() - self.started if wall_time_s is None
             else wall_time_s)
+        for k, frame in self.frames.items():
+            if frame is None:  # a room's, computed once
+                self.frames[k] = self._global_cells(rows[k], boundary=True)
         rec.frames = dict(self.frames)
-        last = self._global_cells(rows[-1], boundary=False)
-        rec.cells = [c for c in last] if any(c is not None for c in last) else []
-        if rec.cells and any(c is None for c in rec.cells):
-            rec.cells = []  # the final-cells figure then draws the last frame's boundaries
+        if self.ws.has_obstacles:
+            rec.cells = []  # as the lockstep world: a room's cells are drawn from the frames
+        else:
+            last = self._global_cells(rows[-1], boundary=False)
+            rec.cells = [c for c in last] if any(c is not None for c in last) else []
+            if rec.cells and any(c is None for c in rec.cells):
+                rec.cells = []  # the final-cells figure then draws the last frame's boundaries
         rec.frames.setdefault(len(rows) - 1, self._global_cells(rows[-1], boundary=True))
         rec.diagnostics = {"rejected_by_recorder": self.rejected}
         return rec
@@ -177,8 +195,8 @@ class FleetRecorder:
         newest gossip (the partition they should converge to)."""
         r = self.rows[row]
         idx = np.flatnonzero(mask)
-        cells = gpvd_cells(r["points"][idx], np.asarray(self.sc.radii())[idx],
-                           r["weights"][idx], self.ws)
+        cells = self._cells(r["points"][idx], np.asarray(self.sc.radii())[idx],
+                            r["weights"][idx])
         return float(sum(c.area for c in cells))
 
     def ages(self) -> np.ndarray:

@@ -88,6 +88,20 @@ class Workspace:
             return self.polygon
         return shapely.normalize(self.polygon.difference(shapely.union_all(self.obstacles)))
 
+    @cached_property
+    def obstacle_rings(self) -> tuple[FloatArray, ...]:
+        """The rings (exteriors, then any holes) of the union of the obstacles, each (k, 2) m
+        closed (last vertex = first): the lines that figures and scenes draw, and the edges the
+        safety layer keeps clear of. Empty without obstacles."""
+        rings: list[FloatArray] = []
+        if self.obstacles:
+            for poly in shapely.get_parts(shapely.union_all(self.obstacles)):
+                for ring in [poly.exterior, *poly.interiors]:
+                    xy = np.asarray(ring.coords, dtype=float)
+                    xy.setflags(write=False)
+                    rings.append(xy)
+        return tuple(rings)
+
     def free_space(self, body_radius: float) -> shapely.Geometry:
         """Where the centre of a round body of radius ``body_radius`` (m) may be: S shrunk by it
         and every obstacle grown by it, with mitred corners.
