@@ -12,7 +12,9 @@ publishes nothing and declares no token. A few times a second it:
    counts as present while its newest state is younger than ``stale_s`` and its
    ``alive/agent`` token did not go after it;
 2. recomputes the global GPVD of the present robots from their gossip (points, radii, weights),
-   as the world's recorder does for the replays (``simworld.process.recorder``);
+   as the world's recorder does for the replays (``simworld.process.recorder``); in a room (a
+   scenario with obstacles) the room's cells of the scenario's kind
+   (``swarm.rooms.room_partition``), some 0.5 s a frame for 15 robots, so the view's rate drops;
 3. logs the same scene messages as the MCAP replay (``simworld.outputs.mcap.SceneBuilder``):
    ``/workspace``, ``/robots`` (from the poses), ``/uncertainty``, ``/centroids``, ``/cells``,
    ``/metrics`` and ``/tf`` (a ``robot_<id>`` frame per robot), and on ``/log`` the robots that
@@ -23,7 +25,8 @@ publishes nothing and declares no token. A few times a second it:
 5. with ``ros2``, publishes the same frame as RViz markers and a PoseStamped per robot
    (``simworld.outputs.ros2_view``).
 
-The workspace polygon is not on the wire, so the viewer takes the fleet's scenario. Log times are
+The workspace polygon and its obstacles are not on the wire, so the viewer takes the fleet's
+scenario (``/workspace`` draws the obstacles). Log times are
 wall-clock times (ns since the Unix epoch). Nothing received ends the view: rejections are
 counted (``rejected``, by reason in ``rejections``), and a frame that cannot be computed or
 published is counted (``frame_errors``) and logged at most once per 5 s.
@@ -122,6 +125,7 @@ class LiveState:
         self.ids = [int(i) for i in sc.ids()]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
         self.ws = workspace_of(sc)
+        self.density = density_of(sc) if sc.cells == "geodesic" else None
         self.stale_s = float(stale_s)
         self.clock = clock
         self.states = Inbox(clock)
@@ -210,7 +214,14 @@ class LiveState:
         idx = np.flatnonzero(f.present)
         if len(idx):
             try:
-                cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
+                cells: list[Any]
+                if self.ws.has_obstacles:  # a room's cells, as the agents compute them
+                    from swarm.rooms import room_partition
+
+                    cells = room_partition(self.ws, f.points[idx], f.radii[idx], f.weights[idx],
+                                           self.sc.cells, self.density)
+                else:
+                    cells = gpvd_cells(f.points[idx], f.radii[idx], f.weights[idx], self.ws)
             except Exception as exc:  # the view goes on: this frame shows no cells
                 self.frame_errors += 1
                 self.errors.reject("frame_error", f"{type(exc).__name__}: {exc}")
@@ -236,8 +247,9 @@ class FoxgloveSink:
         )
         from swarm.mission.build import workspace_of
 
-        self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot,
-                                  workspace_of(sc).vertices)
+        ws = workspace_of(sc)
+        self.scene = SceneBuilder(sc.ids(), sc.radii(), sc.params.r_robot, ws.vertices,
+                                  ws.obstacles)
         self.ids = self.scene.ids
         self.ctx = foxglove.Context()
         self.channels: dict[str, Any] = {

@@ -3,7 +3,8 @@
 Uses the foxglove-sdk package (import ``foxglove``) and its well-known schemas; everything is in
 the frame ``world`` (m, the workspace frame). Topics:
 
-- ``/workspace`` (foxglove.SceneUpdate, once at t = 0): the boundary of S;
+- ``/workspace`` (foxglove.SceneUpdate, once at t = 0): the boundary of S and, in a room, the
+  obstacles (entity ``obstacles``: their union's rings as lines, filled by a triangle list);
 - ``/robots`` (SceneUpdate, every control step): per robot a body disk of radius r_robot at the
   true axle centre, a heading arrow and its id;
 - ``/uncertainty`` (SceneUpdate, every step): the uncertainty circle of radius r_i around the
@@ -54,6 +55,7 @@ from foxglove.messages import (
     SpherePrimitive,
     TextPrimitive,
     Timestamp,
+    TriangleListPrimitive,
     Vector3,
 )
 from matplotlib.colors import to_rgba
@@ -116,6 +118,34 @@ def _loop(points: np.ndarray | list, colour, thickness: float = 0.02, pose=None)
                          thickness=thickness, color=colour, points=pts)
 
 
+def obstacle_triangles(obstacles) -> np.ndarray:
+    """Triangles (m, 3, 2) that tile the union of the obstacles (shapely Polygons, m) exactly:
+    its constrained Delaunay triangulation. Pure."""
+    import shapely
+
+    if not len(obstacles):
+        return np.empty((0, 3, 2))
+    tri = shapely.get_parts(shapely.constrained_delaunay_triangles(
+        shapely.union_all(list(obstacles))))
+    return np.array([np.asarray(t.exterior.coords)[:3] for t in tri]).reshape(-1, 3, 2)
+
+
+def _obstacle_entity(obstacles) -> tuple[list, list] | None:
+    """The lines (every ring of the obstacles' union) and the fill (one triangle list,
+    ``obstacle_triangles``) of the obstacles (shapely Polygons, m); None for none."""
+    import shapely
+
+    if not len(obstacles):
+        return None
+    union = shapely.union_all(list(obstacles))
+    edge, fill = Color(r=0.1, g=0.1, b=0.1, a=1.0), Color(r=0.35, g=0.35, b=0.35, a=0.8)
+    lines = [_loop(np.asarray(ring.coords)[:-1], edge, 0.02)
+             for poly in shapely.get_parts(union) for ring in [poly.exterior, *poly.interiors]]
+    corners = obstacle_triangles(obstacles).reshape(-1, 2)
+    return lines, [TriangleListPrimitive(pose=_pose(0.0, 0.0), points=_points(corners),
+                                         color=fill)]
+
+
 def _timestamp(t: float):
     ns = _ns(t)
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
@@ -130,8 +160,9 @@ class SceneBuilder:
     bool per robot) leaves out the robots not known at ``t`` and deletes their entities.
     """
 
-    def __init__(self, ids, radii, r_robot: float, workspace_vertices) -> None:
+    def __init__(self, ids, radii, r_robot: float, workspace_vertices, obstacles=()) -> None:
         self.ids = [int(i) for i in ids]
+        self.obstacles = _obstacle_entity(obstacles)
         self.n = len(self.ids)
         self.vertices = np.asarray(workspace_vertices, dtype=float)
         self.colours = [_colour(i, self.n) for i in range(self.n)]
@@ -144,7 +175,8 @@ class SceneBuilder:
 
     @classmethod
     def of_recording(cls, rec) -> SceneBuilder:
-        return cls(rec.ids, rec.radii, rec.scenario.params.r_robot, rec.workspace.vertices)
+        return cls(rec.ids, rec.radii, rec.scenario.params.r_robot, rec.workspace.vertices,
+                   rec.workspace.obstacles)
 
     def _circle(self, r: float) -> list:
         return _points(self.unit * max(float(r), 1e-3))
@@ -166,8 +198,13 @@ class SceneBuilder:
 
     def workspace(self, t: float = 0.0):
         line = _loop(self.vertices, Color(r=0.1, g=0.1, b=0.1, a=1.0), 0.03)
-        return SceneUpdate(entities=[SceneEntity(timestamp=_timestamp(t), frame_id=FRAME,
-                                                 id="workspace", lines=[line])])
+        ents = [SceneEntity(timestamp=_timestamp(t), frame_id=FRAME, id="workspace",
+                            lines=[line])]
+        if self.obstacles is not None:
+            lines, triangles = self.obstacles
+            ents.append(SceneEntity(timestamp=_timestamp(t), frame_id=FRAME, id="obstacles",
+                                    lines=lines, triangles=triangles))
+        return SceneUpdate(entities=ents)
 
     def robots(self, t: float, poses, present=None):
         """Body disk, heading arrow and id at each base pose (x, y, theta)."""

@@ -11,7 +11,8 @@ frame, m):
   P_i -> C_i). The others are a marker per robot (id = the robot id): ``cells`` (LINE_STRIP, the
   robot's GPVD cell, eq. 1), ``uncertainty`` (CYLINDER of diameter 2 r_i, a flat translucent disk
   around P_i) and ``weights`` (TEXT_VIEW_FACING: the id and w_i, m^2); and ``workspace``
-  (LINE_STRIP, the boundary of S). A frame of 15 robots is then 49 markers rather than 91: what
+  (LINE_STRIP, the boundary of S); in a room, ``obstacles`` (LINE_LIST, every edge of the
+  obstacles' union, as ``Workspace.obstacle_rings``). A frame of 15 robots is then 49 markers rather than 91: what
   a publish costs is the conversion of every field of every marker and point, and lists carry
   no per-marker header, pose and scale. A robot that is not present is left out of the lists and
   gets a DELETE of its own markers, an empty cell a DELETE of its cell, and a list with nothing
@@ -35,6 +36,8 @@ import numpy as np
 #: The marker namespaces, in the order they are published.
 NAMESPACES = ("workspace", "cells", "points", "centroids", "to_centroid", "uncertainty",
               "weights")
+#: The namespace of the obstacles' edges, published after ``workspace`` in a room only.
+OBSTACLE_NAMESPACE = "obstacles"
 #: The namespaces drawn as one marker for the whole fleet (id 0, a colour per point).
 LIST_NAMESPACES = ("points", "centroids", "to_centroid")
 #: The namespaces with a marker per robot (id = the robot id).
@@ -65,7 +68,7 @@ def _rgba(i: int, n: int, alpha: float) -> tuple[float, float, float, float]:
 class MarkerBuilder:
     """The MarkerArray and the PoseStamped messages of a live-view frame (module docstring)."""
 
-    def __init__(self, ids, workspace_vertices, frame: str = "map") -> None:
+    def __init__(self, ids, workspace_vertices, frame: str = "map", obstacle_rings=()) -> None:
         from geometry_msgs.msg import Point, PoseStamped
         from std_msgs.msg import ColorRGBA
         from visualization_msgs.msg import Marker, MarkerArray
@@ -91,6 +94,12 @@ class MarkerBuilder:
         self._workspace = self._marker("workspace", 0, M.LINE_STRIP, self.black)
         self._workspace.scale.x = 0.03
         self._workspace.points = self._points(np.vstack([self.vertices, self.vertices[:1]]))
+        self._obstacles = None
+        if len(obstacle_rings):  # closed rings (k, 2): every edge a segment of the list
+            self._obstacles = self._marker(OBSTACLE_NAMESPACE, 0, M.LINE_LIST, self.black)
+            self._obstacles.scale.x = 0.02
+            self._obstacles.points = self._points(np.concatenate(
+                [np.repeat(np.asarray(r, dtype=float), 2, axis=0)[1:-1] for r in obstacle_rings]))
         self._lists = {"points": self._marker("points", 0, M.SPHERE_LIST),
                        "centroids": self._marker("centroids", 0, M.SPHERE_LIST),
                        "to_centroid": self._marker("to_centroid", 0, M.LINE_LIST)}
@@ -157,7 +166,7 @@ class MarkerBuilder:
         self._taken = 0
         rows: dict[str, list] = {ns: [] for ns in LIST_NAMESPACES}
         colours: dict[str, list] = {ns: [] for ns in LIST_NAMESPACES}
-        out = [self._workspace]
+        out = [self._workspace] if self._obstacles is None else [self._workspace, self._obstacles]
         own: list = []
         for i in range(self.n):
             if not f.present[i]:
@@ -269,7 +278,8 @@ class RosViewSink:
     """Publishes each frame of the live view to ROS 2 (module docstring); ``close()`` ends it."""
 
     def __init__(self, ids, workspace_vertices, frame: str = "map", prefix: str = "swarm",
-                 domain_id: int | None = None, node_name: str = "swarm_view") -> None:
+                 domain_id: int | None = None, node_name: str = "swarm_view",
+                 obstacle_rings=()) -> None:
         import rclpy
         import rclpy.context
         import rclpy.node
@@ -278,7 +288,7 @@ class RosViewSink:
         from rclpy.signals import SignalHandlerOptions
         from visualization_msgs.msg import MarkerArray
 
-        self.builder = MarkerBuilder(ids, workspace_vertices, frame)
+        self.builder = MarkerBuilder(ids, workspace_vertices, frame, obstacle_rings)
         self.prefix = topic_prefix(prefix)
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id,
@@ -297,7 +307,8 @@ class RosViewSink:
         """The sink of a scenario's fleet (its ids and workspace)."""
         from swarm.mission.build import workspace_of
 
-        return cls(sc.ids(), workspace_of(sc).vertices, **kwargs)
+        ws = workspace_of(sc)
+        return cls(sc.ids(), ws.vertices, obstacle_rings=ws.obstacle_rings, **kwargs)
 
     def publish(self, f) -> None:
         """One live-view frame: the markers, then each robot's pose."""

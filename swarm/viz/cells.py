@@ -7,9 +7,34 @@ from pathlib import Path
 import numpy as np
 
 
+def draw_obstacles(ax, ws) -> None:
+    """Fill the obstacles of ``ws`` (a Workspace) dark grey with black edges on ``ax``: the
+    union's rings (``Workspace.obstacle_rings``), holes left open (a map's walls around a
+    room). Nothing without obstacles."""
+    import shapely
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    if not getattr(ws, "has_obstacles", False):
+        return
+    for poly in shapely.get_parts(shapely.union_all(ws.obstacles)):
+        rings = [np.asarray(r.coords, dtype=float) for r in [poly.exterior, *poly.interiors]]
+        codes = np.concatenate([[MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2)
+                                + [MplPath.CLOSEPOLY] for r in rings])
+        ax.add_patch(PathPatch(MplPath(np.concatenate(rings), codes), facecolor="0.35",
+                               edgecolor="k", lw=0.8, zorder=2))
+
+
+def _outline(cell):
+    """A cell's polygon: a convex cell's, or a room cell's outline (``swarm.rooms.RoomCell``)."""
+    return cell.outline() if hasattr(cell, "outline") else cell.polygon
+
+
 def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "",
                ids=None) -> Path:
-    """Write a PNG of the cells (filled), the uncertainty disks and the centroids to ``path``.
+    """Write a PNG of the cells (filled), the uncertainty disks, the centroids and the
+    workspace's obstacles to ``path``. A cell is a convex one (``polygon``) or a room's
+    (``outline()``, ``swarm.rooms.RoomCell``).
 
     ``ids`` (optional): the robot id of each position, for the labels and the colours (default
     1..n), so that a robot keeps its colour when others come and go."""
@@ -29,10 +54,16 @@ def plot_cells(path: str | Path, cells, positions, radii, ws, title: str = "",
     for c in cells:
         if c.is_empty:
             continue
-        xy = np.asarray(c.polygon.exterior.coords)
-        ax.fill(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), alpha=0.55, lw=0)
-        ax.plot(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), lw=1.0)
+        import shapely
+
+        for part in shapely.get_parts(_outline(c)):
+            if not isinstance(part, shapely.Polygon) or part.is_empty:
+                continue
+            xy = np.asarray(part.exterior.coords)
+            ax.fill(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), alpha=0.55, lw=0)
+            ax.plot(xy[:, 0], xy[:, 1], color=cmap(keys[c.index] % 20), lw=1.0)
         ax.plot(*c.centroid, marker="x", color="k", ms=6)
+    draw_obstacles(ax, ws)
     for k, (p, r) in enumerate(zip(positions, radii)):
         ax.add_patch(plt.Circle(p, max(r, 1e-3), fill=False, color="k", lw=0.8))
         ax.plot(*p, marker="o", color="k", ms=2.5)

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from simworld.outputs.report.plotting import agent_colour, pyplot, save
-from swarm.viz.cells import plot_cells
+from swarm.rooms import RoomCell
+from swarm.viz.cells import draw_obstacles, plot_cells
 
 
 def fig_trajectories(rec, path: Path) -> Path:
@@ -20,6 +21,7 @@ def fig_trajectories(rec, path: Path) -> Path:
     v = np.asarray(rec.workspace.vertices)
     ax.plot(np.append(v[:, 0], v[0, 0]), np.append(v[:, 1], v[0, 1]), color="k", lw=1.2,
             zorder=3)
+    draw_obstacles(ax, rec.workspace)
     last = max(rec.frames) if rec.frames else None
     for i in range(n):
         colour = agent_colour(i, n)
@@ -51,7 +53,30 @@ def fig_final_cells(rec, path: Path) -> Path:
     # by index, so give every cell its agent's position in the fleet.
     cells = [replace(c, index=i) for i, c in enumerate(rec.cells or [])
              if c is not None and not c.is_empty]
+    if not cells and rec.frames:  # a room's run: the last frame's outlines
+        cells = _frame_cells(rec)
     return plot_cells(path, cells, rec.points[-1], rec.radii, rec.workspace,
                       title=f"Final guaranteed power Voronoi cells, {rec.scenario.name} "
                             f"(t = {rec.t[-1]:g} s, Fig. 16)")
 
+
+
+def _frame_cells(rec) -> list[RoomCell]:
+    """The last recorded frame's cell outlines as cells to draw (index: the robot's position in
+    the fleet; centroid: the outline's)."""
+    import shapely
+
+    last = rec.frames[max(rec.frames)]
+    out = []
+    for i, xy in enumerate(last):
+        if xy is None or len(xy) < 3:
+            continue
+        poly = shapely.Polygon(xy)
+        if not poly.is_valid:
+            poly = shapely.make_valid(poly)
+        if poly.is_empty or poly.area <= 0.0:
+            continue
+        c = shapely.get_coordinates(poly.centroid)[0]
+        out.append(RoomCell(i, np.asarray(rec.points[-1, i]), float(rec.weights[-1, i]),
+                            float(poly.area), 0.0, float(poly.area), c, poly, "outline"))
+    return out
