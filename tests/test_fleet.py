@@ -472,3 +472,78 @@ def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
         assert not [p for p in kids if p not in died], kids
     finally:
         _end(parent, kids)
+
+
+# -- rooms (issue 16, item 6): obstacles in a fleet run --------------------------------------
+
+DOOR_4 = """# door-4: two 3 m x 3 m rooms joined by a 1 m door (a wall at x = 3 m, 10 cm thick, the
+# door at y in [1, 2]); four robots start in the left room.
+name = "door-4"
+duration_s = 5.0
+control_hz = 20.0
+seed = 4
+robots = [
+    { id = 1, pose = [0.6, 0.6, 0.0], gain = [1.0, 1.0], radius = 0.1 },
+    { id = 2, pose = [1.4, 0.6, 1.0], gain = [1.0, 1.0], radius = 0.1 },
+    { id = 3, pose = [0.6, 1.4, 2.0], gain = [1.0, 1.0], radius = 0.1 },
+    { id = 4, pose = [1.4, 1.4, -1.0], gain = [1.0, 1.0], radius = 0.1 },
+]
+
+[workspace]
+polygon = [[0.0, 0.0], [6.0, 0.0], [6.0, 3.0], [0.0, 3.0]]
+
+[[workspace.obstacles]]
+polygon = [[2.95, 0.0], [3.05, 0.0], [3.05, 1.0], [2.95, 1.0]]
+
+[[workspace.obstacles]]
+polygon = [[2.95, 2.0], [3.05, 2.0], [3.05, 3.0], [2.95, 3.0]]
+
+[params]
+k_w = 0.2
+kp = [1.0, 1.0]
+r_robot = 0.11
+l = 0.1
+alpha = 3000.0
+beta = 1.0
+"""
+
+
+def test_a_fleet_in_a_room_keeps_every_body_out_of_the_obstacles(tmp_path, warm_kernels):
+    """Four agent processes and the world in two rooms joined by a door, 5 s: the agents read
+    the obstacles from the scenario, compute geodesic cells (one reaches the right room), no
+    robot centre enters the obstacles grown by the body radius, no honest state is rejected
+    (a geodesic target may lie outside S), and the outputs draw the obstacles."""
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from swarm.mission.build import workspace_of
+
+    path = tmp_path / "door-4.toml"
+    path.write_text(DOOR_4)
+    sc = load_scenario(path)
+    fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=True)
+    t0 = time.monotonic()
+    summary = fleet.run()
+    wall = time.monotonic() - t0
+    pids = [c.popen.pid for c in fleet.children]
+    assert all(_gone(p) for p in pids), "a process was left behind"
+    f = summary["fleet"]
+    assert f["crashes"] == 0, f["unexpected_exits"]
+    reasons = {k for a in f["agents"].values() for k, v in a.items()
+               if k.startswith("rej_") and v} | {k for k, v in f["world"]["rejected"].items() if v}
+    assert reasons <= {"rej_replay", "replay"}, (reasons, f["agents"], f["world"]["rejected"])
+    safety = summary["safety"]
+    assert safety["cells"] == "geodesic" and safety["contacts"] == 0
+    assert safety["min_obstacle_clearance_m"] > 0.0
+    ws = workspace_of(sc)
+    z = np.load(tmp_path / "out" / "timeseries.npz")
+    centres = z["poses"][..., :2].reshape(-1, 2)
+    assert len(centres) >= 5 * 20 * 4
+    # the exact clearance (not the mitred free space): no centre within r_robot of an obstacle
+    assert float(np.min(ws.clearance(centres))) >= sc.params.r_robot
+    assert z["poses"][-1, :, 0].max() > 3.05  # a robot went through the door (after 3 s)
+    with open(tmp_path / "out" / "run.mcap", "rb") as fh:
+        scene = [m.data for _, _, m in make_reader(fh).iter_messages(topics=["/workspace"])]
+    assert len(scene) == 1 and b"obstacles" in scene[0]
+    assert (tmp_path / "out" / "fig16_final_cells.png").is_file()
+    print(f"door-4 fleet: {wall:.1f} s wall, min clearance {safety['min_obstacle_clearance_m']:.3f} m")
