@@ -139,8 +139,8 @@ def _check(args) -> int:
         print("deploy check: give an INVENTORY, or --laptop to check this machine", file=sys.stderr)
         return 2
     inv = load_inventory(args.inventory)
-    scen, density = scenario_data(inv)
-    _check_scenario(tomli_w.dumps(scen), density)
+    scen, extras = scenario_data(inv)
+    _check_scenario(tomli_w.dumps(scen), extras)
     print(f"fleet {inv.fleet}: {len(inv.robots)} robots, {len(inv.routers)} routers, "
           f"security {inv.zenoh.security}, mode {inv.zenoh.mode}")
     for r in inv.robots:

@@ -11,7 +11,9 @@ Schema (keys not listed are rejected):
   relative to the inventory) or a ``[scenario]`` table with the scenario keys of
   ``swarm/mission/scenario.py`` except ``[[robots]]`` (the robots come from this inventory);
 - ``[agent]`` (optional): fleet-wide agent settings of docs/protocol.md (``estimator``,
-  ``weight_law``, ``initial_weight``, ``control_hz``, ``status_hz``, ``[agent.timeouts]``);
+  ``weight_law``, ``initial_weight``, ``control_hz``, ``status_hz``, ``[agent.timeouts]``,
+  ``[agent.workspace]``: the robots' room over the scenario's, its ``map`` relative to the
+  inventory; ``deploy render`` copies the map into the bundles);
 - ``[bridge]`` (optional): fleet-wide drive settings (``watchdog_s``, default 0.5);
 - ``[zenoh]`` (optional): ``security`` ("mtls" default, or "none" for a closed bench network),
   ``mode`` ("peer" default, or "client" through the routers), ``port`` (agent listener, 7447),
@@ -64,7 +66,8 @@ from swarm.validation import (
 BACKENDS = ("kobuki", "ros2")
 SECURITY = ("mtls", "none")
 MODES = ("peer", "client")
-AGENT_KEYS = ("estimator", "weight_law", "initial_weight", "control_hz", "status_hz", "timeouts")
+AGENT_KEYS = ("estimator", "weight_law", "initial_weight", "control_hz", "status_hz", "timeouts",
+              "workspace")
 AGENT_TIMEOUT_KEYS = ("neighbour_s", "pose_s")
 BRIDGE_KEYS = ("watchdog_s", "namespace", "extra")
 
@@ -249,6 +252,10 @@ def _agent_table(value: Any, path: str) -> dict[str, Any]:
     for k in ("estimator", "weight_law"):
         if k in t:
             string(t[k], f"{path}.{k}")
+    if "workspace" in t:  # checked in full as the agent's config (``render._check_agent``)
+        t["workspace"] = dict(table(t["workspace"], f"{path}.workspace"))
+        if "map" in t["workspace"]:
+            string(t["workspace"]["map"], f"{path}.workspace.map", nonblank=True)
     return t
 
 

@@ -8,6 +8,8 @@ installed in ``install.config_dir`` (``/etc/swarm`` by default):
     zenoh-agent.json5     full Zenoh config of the agent (peer, TLS + mTLS, ACL, static endpoints)
     zenoh-bridge.json5    the same for the bridge
     scenario.toml         workspace, density and params, robots = the inventory's robots
+    maps/                 the map_server maps (YAML + image) the scenario or the agent config
+                          name (``workspace.map``), which point at them relative to the bundle
     tls/                  ca.crt, robot.crt, robot.key (the robot's certificate, CN = its id)
     systemd/              swarm-agent.service, swarm-bridge.service
     udev/60-kobuki.rules  /dev/kobuki symlink and 1 ms FTDI latency (kobuki backend)
@@ -86,9 +88,60 @@ def default_certs_dir(inv: Inventory) -> Path:
 # ------------------------------------------------------------------------------------------
 
 
-def scenario_data(inv: Inventory) -> tuple[dict[str, Any], Path | None]:
-    """The scenario mapping for the fleet (robots = the inventory's) and the density file it
-    needs copied (or None)."""
+#: A file a bundle carries besides its configs: (path in the bundle, source file to copy or
+#: the text to write).
+Extra = tuple[str, Path | str]
+
+
+def bundle_map(src: Path, key: str) -> tuple[str, list[Extra]]:
+    """A map_server map (``src``, its YAML) as bundle files: ``maps/<yaml name>`` (the YAML,
+    its ``image`` the image's name) and ``maps/<image name>`` (copied). Returns the YAML's
+    path in the bundle and the files. InventoryError naming ``key`` for a map that does not
+    load (``swarm.mission.occupancy.load_map``)."""
+    import yaml
+
+    try:
+        from swarm.mission.occupancy import load_map
+        from swarm.validation import MapError
+    except ImportError:  # no swarm here: the map is copied unchecked
+        pass
+    else:
+        try:
+            load_map(src)
+        except MapError as exc:
+            raise InventoryError(f"{key}: {exc}") from None
+    try:
+        data = yaml.safe_load(src.read_text(encoding="utf-8"))
+        image = Path(str(data["image"]))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError) as exc:
+        raise InventoryError(f"{key}: {src}: cannot read the map ({exc})") from None
+    image = image if image.is_absolute() else src.parent / image
+    data["image"] = image.name
+    rel = f"maps/{src.name}"
+    text = f"# {src.name}, copied by deploy render from {src}\n" + yaml.safe_dump(
+        data, sort_keys=False)
+    return rel, [(rel, text), (f"maps/{image.name}", image)]
+
+
+def _with_map(workspace: Any, base: Path, key: str, extras: list[Extra]) -> Any:
+    """A ``[workspace]`` table with its ``map`` (relative to ``base``) moved into the bundle
+    (``bundle_map``, the files added to ``extras``); other values as they are."""
+    if not isinstance(workspace, dict) or not isinstance(workspace.get("map"), str):
+        return workspace
+    src = Path(workspace["map"])
+    rel, files = bundle_map(src if src.is_absolute() else base / src, f"{key}.map")
+    for name, value in files:
+        held = dict(extras).get(name)
+        if held is not None and (held != value):
+            raise InventoryError(f"{key}.map: two different maps would be bundled as {name}")
+        if held is None:
+            extras.append((name, value))
+    return {**workspace, "map": rel}
+
+
+def scenario_data(inv: Inventory) -> tuple[dict[str, Any], list[Extra]]:
+    """The scenario mapping for the fleet (robots = the inventory's) and the files it needs in
+    the bundle: its density file, its map (``bundle_map``)."""
     if inv.scenario_ref is not None:
         from swarm.mission.scenario import resolve_scenario
 
@@ -118,23 +171,35 @@ def scenario_data(inv: Inventory) -> tuple[dict[str, Any], Path | None]:
                        "radius": float(r.radius if r.radius is not None else ref.get("radius", 0.1))})
     out = {k: v for k, v in data.items() if k not in ("robots", "network", "faults")}
     out["robots"] = robots
-    density_file = None
+    extras: list[Extra] = []
     density = out.get("density")
     if isinstance(density, dict) and "file" in density:
         src = Path(density["file"])
         density_file = src if src.is_absolute() else base / src
         out["density"] = {**density, "file": "density" + density_file.suffix}
-    return out, density_file
+        extras.append(("density" + density_file.suffix, density_file))
+    if "workspace" in out:
+        out["workspace"] = _with_map(out["workspace"], base, "scenario.workspace", extras)
+    return out, extras
 
 
-def _check_scenario(text: str, density_file: Path | None) -> None:
+def _put_extras(folder: Path, extras: list[Extra], files: list[str] | None = None) -> None:
+    """Write or copy the ``extras`` into ``folder`` (listed in ``files`` when given)."""
+    listed: list[str] = [] if files is None else files
+    for rel, value in extras:
+        if isinstance(value, Path):
+            _copy(folder, rel, value, listed)
+        else:
+            _write(folder, rel, value, listed)
+
+
+def _check_scenario(text: str, extras: list[Extra]) -> None:
     from swarm.mission.scenario import load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "scenario.toml"
         p.write_text(text)
-        if density_file is not None:
-            shutil.copyfile(density_file, Path(tmp) / ("density" + density_file.suffix))
+        _put_extras(Path(tmp), extras)
         try:
             load_scenario(p)
         except (ValueError, FileNotFoundError) as exc:
@@ -146,10 +211,16 @@ def _check_scenario(text: str, density_file: Path | None) -> None:
 # ------------------------------------------------------------------------------------------
 
 
-def agent_data(inv: Inventory, robot: Robot) -> dict[str, Any]:
-    """The agent config mapping of ``robot`` (docs/protocol.md format)."""
+def agent_data(inv: Inventory, robot: Robot, extras: list[Extra] | None = None
+               ) -> dict[str, Any]:
+    """The agent config mapping of ``robot`` (docs/protocol.md format). Its ``workspace.map``
+    (relative to the inventory) is moved into the bundle, the files added to ``extras``."""
     data: dict[str, Any] = {"fleet": inv.fleet, "robot": robot.id, "scenario": "scenario.toml"}
     merged = {**inv.agent, **robot.agent}
+    if "workspace" in merged:
+        key = "robots.agent.workspace" if "workspace" in robot.agent else "agent.workspace"
+        merged["workspace"] = _with_map(merged["workspace"], Path(inv.base_dir), key,
+                                        [] if extras is None else extras)
     timeouts = {**inv.agent.get("timeouts", {}), **robot.agent.get("timeouts", {})}
     merged.pop("timeouts", None)
     data.update(merged)
@@ -351,7 +422,7 @@ done
 cd "$HERE"
 install -d -m 0755 "$CONFIG_DIR"
 for f in {q(configs)}; do
-  [ "$HERE" = "$CONFIG_DIR" ] || install -m 0644 "$f" "$CONFIG_DIR/$f"
+  [ "$HERE" = "$CONFIG_DIR" ] || install -D -m 0644 "$f" "$CONFIG_DIR/$f"
 done
 """ + (f"""install -d -m 0750 -o root -g "$GROUP" "$CONFIG_DIR/tls"
 for f in {q(tls_public)}; do install -m 0644 "tls/$f" "$CONFIG_DIR/tls/$f"; done
@@ -411,10 +482,10 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
     certs = ensure_certs(inv, certs_dir or default_certs_dir(inv)) if secure else None
     if certs is not None and not (certs.folder / ".gitignore").exists():
         (certs.folder / ".gitignore").write_text("# the fleet's keys: never commit them\n*\n")
-    scen, density_file = scenario_data(inv)
+    scen, scen_extras = scenario_data(inv)
     scen_text = _toml(scen, header=f"Scenario of fleet {inv.fleet}. "
                                          + RENDERED_BY.format(src=inv.source or "the inventory"))
-    _check_scenario(scen_text, density_file)
+    _check_scenario(scen_text, scen_extras)
     src = inv.source or "the inventory"
     bundles: list[Bundle] = []
     user, bin_dir = inv.install.user, inv.install.bin_dir
@@ -424,7 +495,8 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
         config_dir = str(final) if in_place else inv.install.config_dir
         tls_dir = f"{config_dir}/tls"
         b = Bundle("robot", str(robot.id), robot.host, final)
-        agent = agent_data(inv, robot)
+        extras = list(scen_extras)
+        agent = agent_data(inv, robot, extras)
         _write(tmp, "agent.toml", _toml(agent, header=f"swarm agent, robot {robot.id} of "
                                               f"fleet {inv.fleet}. " + RENDERED_BY.format(src=src)), b.files)
         bridge = bridge_data(inv, robot)
@@ -438,8 +510,7 @@ def render(inv: Inventory, out: str | Path, certs_dir: str | Path | None = None,
                 f"Zenoh config of the {role} of robot {robot.id}, fleet {inv.fleet}.\n"
                 + RENDERED_BY.format(src=src)), b.files)
         _write(tmp, "scenario.toml", scen_text, b.files)
-        if density_file is not None:
-            _copy(tmp, "density" + density_file.suffix, density_file, b.files)
+        _put_extras(tmp, extras, b.files)
         configs = list(b.files)
         tls_pub, tls_priv = [], []
         if certs is not None:

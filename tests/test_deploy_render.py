@@ -527,3 +527,70 @@ def test_rendered_toml_round_trips_under_its_header():
     text = _toml(data, header="h\nline 2 from /tmp/in\x01v\x7f.toml")
     assert text.startswith("# h\n# line 2 from /tmp/in\\x01v\\x7f.toml\n")
     assert tomllib.loads(text) == data
+
+
+# ------------------------------------------------------------------------------------------
+# Maps travel with the bundle (issue 16, item 6)
+# ------------------------------------------------------------------------------------------
+
+
+def _lab_map_obstacle_area():
+    from swarm.geometry import Workspace
+    from swarm.mission.occupancy import load_map
+    from swarm.mission.scenario import resolve_scenario
+
+    m = load_map(resolve_scenario("lab-map").parent / "maps" / "lab.yaml")
+    return Workspace(m.extent(), m.obstacles()).free_polygon.area
+
+
+def test_a_scenarios_map_is_copied_into_the_bundle_and_loads_from_it(tmp_path):
+    from swarm.config import load_agent_config
+    from swarm.runtime import build_agent
+
+    data = _inv(scenario="lab-map", zenoh={"security": "none"})
+    res = render(parse_inventory(data, tmp_path), tmp_path / "out")
+    b = res.bundles[0]
+    assert {"maps/lab.yaml", "maps/lab.pgm"} <= set(json.loads(
+        (b.path / "bundle.json").read_text())["files"])
+    scen = tomllib.loads((b.path / "scenario.toml").read_text())
+    assert scen["workspace"] == {"map": "maps/lab.yaml"}
+    assert "install -D -m 0644" in (b.path / "install.sh").read_text()  # makes maps/
+    # the bundle moved elsewhere (as install.sh copies it): its paths are its own
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(b.path, moved)
+    shutil.rmtree(tmp_path / "out")
+    agent, sc = build_agent(load_agent_config(moved / "agent.toml"))
+    assert sc.map is not None and sc.map.source == str(moved / "maps" / "lab.yaml")
+    assert agent.ws.has_obstacles
+    assert agent.ws.free_polygon.area == pytest.approx(_lab_map_obstacle_area())
+
+
+def test_an_agent_tables_map_travels_and_a_broken_one_names_its_key(tmp_path):
+    from swarm.config import load_agent_config
+    from swarm.mission.scenario import resolve_scenario
+    from swarm.runtime import build_agent
+
+    room = tmp_path / "room"
+    room.mkdir()
+    src = resolve_scenario("lab-map").parent / "maps"
+    (room / "lab.yaml").write_text((src / "lab.yaml").read_text().replace(
+        "image: lab.pgm", "image: ../images/lab.pgm"))
+    (tmp_path / "images").mkdir()
+    shutil.copyfile(src / "lab.pgm", tmp_path / "images" / "lab.pgm")
+    data = _inv(zenoh={"security": "none"},
+                agent={"workspace": {"map": "room/lab.yaml", "cells": "clipped"}})
+    res = render(parse_inventory(data, tmp_path), tmp_path / "out")
+    for b in res.bundles:
+        agent_toml = tomllib.loads((b.path / "agent.toml").read_text())
+        assert agent_toml["workspace"] == {"map": "maps/lab.yaml", "cells": "clipped"}
+        assert "image: lab.pgm" in (b.path / "maps" / "lab.yaml").read_text()
+        agent, sc = build_agent(load_agent_config(b.path / "agent.toml"))
+        assert sc.cells == "clipped" and agent.ws.has_obstacles
+        assert agent.ws.free_polygon.area == pytest.approx(_lab_map_obstacle_area())
+    (tmp_path / "images" / "lab.pgm").unlink()
+    with pytest.raises(InventoryError, match=r"agent\.workspace\.map: .*lab\.yaml: image: "
+                                             r"image file not found"):
+        render(parse_inventory(data, tmp_path), tmp_path / "out")
+    bad = _inv(zenoh={"security": "none"}, agent={"workspace": {"map": ""}})
+    with pytest.raises(InventoryError, match=r"agent\.workspace\.map"):
+        parse_inventory(bad, tmp_path)
