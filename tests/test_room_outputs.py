@@ -116,3 +116,31 @@ def test_an_observers_room_cells_go_round_the_wall():
     assert sum(c.area for c in clipped) <= free * (1 + 1e-9)
     with pytest.raises(ValueError, match="kind"):
         room_partition(WS2, p, TWO.radii(), np.zeros(len(p)), kind="voronoi")
+
+
+def test_the_live_view_draws_a_rooms_cells_from_the_gossip():
+    """The live view (``swarm view``) in two-room-10: every robot's state received over the
+    inbox, a geodesic target below S among them, gives a frame of room cells (geodesic, as the
+    scenario's) with outlines to draw, none rejected."""
+    import math
+    import time
+
+    from simworld.outputs.live import LiveState
+    from swarm import keys, wire
+    from swarm.control import offset_point
+    from swarm.rooms import RoomCell
+
+    live = LiveState(TWO, "t")
+    p = offset_point(TWO.poses(), TWO.params.l)
+    now = time.time()
+    for k, rid in enumerate(TWO.ids()):
+        pt = (float(p[k, 0]), float(p[k, 1]))
+        target = (6.58, -0.81) if k == 4 else pt
+        s = wire.State(wire.Header(int(rid), 1, 0, now), pt, 0.1, 0.0,
+                       -math.hypot(1.0, 1.0), (), target, (1.0, 1.0), 1.0, 1.0, 0.0)
+        live.states.put(keys.topic("t", int(rid), "state"), wire.encode(s))
+    f = live.frame(now)
+    assert live.rejected == 0 and f.present.all()
+    assert all(isinstance(c, RoomCell) and c.kind == "geodesic" for c in f.cells)
+    outlines = f.boundaries(1e-3)
+    assert all(o is not None and len(o) >= 4 for o in outlines)
