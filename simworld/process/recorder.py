@@ -10,7 +10,9 @@ and ``age`` says how old it was (s), so a dead robot's frozen values are visible
 The cells drawn for replays are the global GPVD of the live robots' newest gossip; in a room
 (a workspace with obstacles) the room's cells of the scenario's kind (``swarm.rooms.room_partition``:
 geodesic, or Euclidean clipped to the free space), computed when the recording is made rather than
-in the world's loop (a geodesic diagram of 15 robots takes some 0.2 s, its outlines 0.3 s).
+in the world's loop (a geodesic diagram of 15 robots takes some 0.2 s, its outlines 0.3 s, on an
+idle machine), and kept every ``ROOM_FRAME_EVERY_S`` at most, so that the world writes its outputs
+within the launcher's grace period.
 A state must also be plausible for the scenario's fleet (``swarm.plausibility``, weights and
 deltas around the initial weight 0) to be recorded; rejections are counted by reason.
 """
@@ -39,6 +41,9 @@ from swarm.rooms import room_partition
 
 log = logging.getLogger(__name__)
 
+#: The shortest interval (s of scenario time) between two recorded frames in a room.
+ROOM_FRAME_EVERY_S = 2.0
+
 
 class FleetRecorder:
     """Newest validated state per robot, sampled into time series."""
@@ -52,8 +57,10 @@ class FleetRecorder:
         self.ids = [int(i) for i in sc.ids()]
         self.index = {rid: k for k, rid in enumerate(self.ids)}
         self.live_timeout_s = float(live_timeout_s)
-        self.frame_every_s = float(frame_every_s)
         self.ws = workspace_of(sc)
+        self.frame_every_s = float(frame_every_s)
+        if self.ws.has_obstacles and self.frame_every_s > 0:
+            self.frame_every_s = max(self.frame_every_s, ROOM_FRAME_EVERY_S)
         self.density = density_of(sc)
         params = agent_params_of(sc, estimator)
         probe = Agent(self.ids[0], params, self.ws, self.density)
