@@ -58,10 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="what each agent hears: the whole fleet, or the robots its locality "
                      "certificate selects (default all; docs/fleet.md, Local gossip)")
     _sensing_flag(run)
-    run.add_argument("--cells", default=None, choices=("geodesic", "clipped"),
-                     help="with obstacles: the agents' cells, geodesic (default) or the "
-                          "Euclidean cells clipped to the free space (the baseline); overrides "
-                          "the scenario's workspace.cells")
+    _cells_flag(run)
     _common(run)
     cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by "
                           "side; with --seeds, every estimator on N seeds per sensing preset",
@@ -164,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     host.add_argument("--join", default=None, metavar="ENDPOINT",
                       help="no world here: join the world at ENDPOINT, e.g. tcp/10.0.0.1:7500")
     _sensing_flag(flt)
+    _cells_flag(flt)
     _common(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
                          "states or spoofed ids on a fleet's keys")
@@ -207,6 +205,13 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--docs", type=Path, default=None,
                      help="also write the report (with the command) to this Markdown file")
     return parser
+
+
+def _cells_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cells", default=None, choices=("geodesic", "clipped"),
+                   help="with obstacles: the agents' cells, geodesic (default) or the "
+                        "Euclidean cells clipped to the free space (the baseline); overrides "
+                        "the scenario's workspace.cells")
 
 
 def _sensing_flag(p: argparse.ArgumentParser) -> None:
@@ -391,7 +396,8 @@ def _fleet(args, progress: bool) -> int:
     runs.check_request(args.estimator, args.duration)
     if not (args.time_scale > 0):
         raise runs.RunError(f"--time-scale must be > 0, got {args.time_scale:g}")
-    out = args.out or runs.DEFAULT_OUT / f"fleet-{sc.name}"
+    cells = args.cells if args.cells != sc.cells else None
+    out = args.out or runs.DEFAULT_OUT / f"fleet-{runs.with_cells(sc, cells).name}"
     ref = args.scenario
     sensing = args.sensing
     if args.drive == "kobuki":
@@ -402,9 +408,9 @@ def _fleet(args, progress: bool) -> int:
             sensing = "kobuki"  # the base under a real bridge has encoders and a gyro
             print("fleet: --drive kobuki: the scenario's sensing is ideal; using the kobuki "
                   "preset", file=sys.stderr, flush=True)
-    if sensing is not None:  # every process reads the scenario copy with that table
-        sc = runs.with_sensing(sc, sensing)
-        ref = str(runs.scenario_with_sensing(args.scenario, sensing, out / "config"))
+    if sensing is not None or cells is not None:  # every process reads the scenario copy
+        sc = runs.with_cells(runs.with_sensing(sc, sensing), cells)
+        ref = str(runs.scenario_with_sensing(args.scenario, sensing, out / "config", cells))
     part = _host_part(args, sc)
     try:
         fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,

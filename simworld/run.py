@@ -64,10 +64,13 @@ def with_sensing(sc: Scenario, preset: str | None) -> Scenario:
         raise RunError(str(exc)) from None
 
 
-def scenario_with_sensing(ref: str, preset: str, folder: str | Path) -> Path:
-    """Write the scenario file of ``ref`` with ``[sensing] preset = PRESET`` into ``folder``
-    (as ``scenario.toml``) for the processes of a fleet, which each read the file; a raster
-    density's relative ``file`` is made absolute. Returns the new file's path."""
+def scenario_with_sensing(ref: str, preset: str | None, folder: str | Path,
+                          cells: str | None = None) -> Path:
+    """Write the scenario file of ``ref`` with ``[sensing] preset = PRESET`` (None: as it is)
+    and ``[workspace] cells = CELLS`` (None: as it is) into ``folder`` (as ``scenario.toml``)
+    for the processes of a fleet, which each read the file; a raster density's relative
+    ``file`` and the workspace's relative ``map`` are made absolute. Returns the new file's
+    path."""
     import tomli_w
 
     from swarm.mission.scenario import resolve_scenario
@@ -81,10 +84,23 @@ def scenario_with_sensing(ref: str, preset: str, folder: str | Path) -> Path:
     density = data.get("density")
     if isinstance(density, dict) and isinstance(density.get("file"), str):
         data["density"] = {**density, "file": str((src.parent / density["file"]).resolve())}
-    data["sensing"] = {"preset": sensing_preset(preset).preset}
+    workspace = data.get("workspace")
+    if isinstance(workspace, dict):
+        if isinstance(workspace.get("map"), str):
+            workspace = {**workspace, "map": str((src.parent / workspace["map"]).resolve())}
+        if cells is not None:
+            workspace = {**workspace, "cells": cells}
+        data["workspace"] = workspace
+    changes = []
+    if preset is not None:
+        data["sensing"] = {"preset": sensing_preset(preset).preset}
+        changes.append(f"[sensing] preset = {preset!r}")
+    if cells is not None:
+        changes.append(f"[workspace] cells = {cells!r}")
     out = Path(folder) / "scenario.toml"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(f"# {src.name} with [sensing] preset = {preset!r}\n\n" + tomli_w.dumps(data))
+    out.write_text(f"# {src.name} with {', '.join(changes) or 'no change'}\n\n"
+                   + tomli_w.dumps(data))
     return out
 
 

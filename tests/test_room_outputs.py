@@ -144,3 +144,19 @@ def test_the_live_view_draws_a_rooms_cells_from_the_gossip():
     assert all(isinstance(c, RoomCell) and c.kind == "geodesic" for c in f.cells)
     outlines = f.boundaries(1e-3)
     assert all(o is not None and len(o) >= 4 for o in outlines)
+
+
+def test_a_fleets_scenario_copy_keeps_its_map_and_takes_the_cell_kind(tmp_path):
+    """``simworld fleet lab-map --sensing kobuki --cells clipped`` hands its processes a copy of
+    the scenario in OUT/config: its map (relative to the bundled file) still loads there."""
+    from simworld.run import scenario_with_sensing
+
+    ref = scenario_with_sensing("lab-map", "kobuki", tmp_path / "config", cells="clipped")
+    sc = load_scenario(ref)
+    lab = load_scenario("lab-map")
+    assert sc.map is not None and sc.map.blocked.tolist() == lab.map.blocked.tolist()
+    assert sc.cells == "clipped" and sc.sensing.preset == "kobuki"
+    only_cells = load_scenario(scenario_with_sensing("office-15", None, tmp_path / "c2",
+                                                     cells="clipped"))
+    assert only_cells.cells == "clipped" and only_cells.sensing.is_ideal
+    assert only_cells.obstacles == OFFICE.obstacles
