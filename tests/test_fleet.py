@@ -476,36 +476,23 @@ def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
 
 # -- rooms (issue 16, item 6): obstacles in a fleet run --------------------------------------
 
-DOOR_4 = """# door-4: two 3 m x 3 m rooms joined by a 1 m door (a wall at x = 3 m, 10 cm thick, the
-# door at y in [1, 2]); four robots start in the left room.
-name = "door-4"
-duration_s = 5.0
-control_hz = 20.0
-seed = 4
-robots = [
-    { id = 1, pose = [0.6, 0.6, 0.0], gain = [1.0, 1.0], radius = 0.1 },
-    { id = 2, pose = [1.4, 0.6, 1.0], gain = [1.0, 1.0], radius = 0.1 },
-    { id = 3, pose = [0.6, 1.4, 2.0], gain = [1.0, 1.0], radius = 0.1 },
-    { id = 4, pose = [1.4, 1.4, -1.0], gain = [1.0, 1.0], radius = 0.1 },
-]
+def _door_4(tmp_path: Path) -> Path:
+    """door-4: two 3 m x 3 m rooms joined by a 1 m door (a wall at x = 3 m, 10 cm thick, the
+    door at y in [1, 2]); four robots start in the left room. two-room-10's parameters, 5 s."""
+    import tomli_w
 
-[workspace]
-polygon = [[0.0, 0.0], [6.0, 0.0], [6.0, 3.0], [0.0, 3.0]]
-
-[[workspace.obstacles]]
-polygon = [[2.95, 0.0], [3.05, 0.0], [3.05, 1.0], [2.95, 1.0]]
-
-[[workspace.obstacles]]
-polygon = [[2.95, 2.0], [3.05, 2.0], [3.05, 3.0], [2.95, 3.0]]
-
-[params]
-k_w = 0.2
-kp = [1.0, 1.0]
-r_robot = 0.11
-l = 0.1
-alpha = 3000.0
-beta = 1.0
-"""
+    data = tomllib.loads(resolve_scenario("two-room-10").read_text())
+    data.update(name="door-4", description="two 3 m rooms, a 1 m door", duration_s=5.0, seed=4)
+    data["robots"] = [{"id": i + 1, "pose": [x, y, th], "gain": [1.0, 1.0], "radius": 0.1}
+                      for i, (x, y, th) in enumerate([(0.6, 0.6, 0.0), (1.4, 0.6, 1.0),
+                                                      (0.6, 1.4, 2.0), (1.4, 1.4, -1.0)])]
+    data["workspace"] = {
+        "polygon": [[0.0, 0.0], [6.0, 0.0], [6.0, 3.0], [0.0, 3.0]],
+        "obstacles": [{"polygon": [[2.95, 0.0], [3.05, 0.0], [3.05, 1.0], [2.95, 1.0]]},
+                      {"polygon": [[2.95, 2.0], [3.05, 2.0], [3.05, 3.0], [2.95, 3.0]]}]}
+    path = tmp_path / "door-4.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
 
 
 def test_a_fleet_in_a_room_keeps_every_body_out_of_the_obstacles(tmp_path, warm_kernels):
@@ -518,8 +505,7 @@ def test_a_fleet_in_a_room_keeps_every_body_out_of_the_obstacles(tmp_path, warm_
 
     from swarm.mission.build import workspace_of
 
-    path = tmp_path / "door-4.toml"
-    path.write_text(DOOR_4)
+    path = _door_4(tmp_path)
     sc = load_scenario(path)
     fleet = Fleet(sc, str(path), tmp_path / "out", lease_ms=1000, mcap=True)
     t0 = time.monotonic()
