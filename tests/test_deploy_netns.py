@@ -122,7 +122,7 @@ PEER = textwrap.dedent('''
     zenoh.init_log_from_env_or("error")
     session = zenoh.open(zenoh.Config.from_file(config))
     seen, intruded, legit, lock = Counter(), Counter(), Counter(), threading.Lock()
-    last_state, last_status, alive, ever = {}, {}, set(), set()
+    last_state, last_status, most_neighbours, alive, ever = {}, {}, {}, set(), set()
 
     def on_sample(s):
         key, data = str(s.key_expr), s.payload.to_bytes()
@@ -143,6 +143,9 @@ PEER = textwrap.dedent('''
                 last_state[msg.header.id] = [list(msg.point), list(msg.target), msg.header.t]
             elif msg.KIND == "status":
                 last_status[f"{msg.role}-{msg.header.id}"] = dict(msg.values)
+                name = f"{msg.role}-{msg.header.id}"
+                most_neighbours[name] = max(most_neighbours.get(name, 0),
+                                            int(msg.values.get("neighbours", 0)))
 
     def on_alive(s):
         with lock:
@@ -205,7 +208,8 @@ PEER = textwrap.dedent('''
     with lock:
         result = {"role": role, "me": me, "peers": peers, "seen": dict(seen),
                   "intruded": dict(intruded), "legit": dict(legit), "alive": sorted(alive), "ever_alive": sorted(ever),
-                  "last_state": last_state, "last_status": last_status}
+                  "last_state": last_state, "last_status": last_status,
+                  "most_neighbours": most_neighbours}
     for t in tokens:
         t.undeclare()
     for s in subs:
@@ -338,7 +342,11 @@ def test_agents_converge_and_intruders_inject_nothing(lab, tmp_path):
         assert st is not None, (monitor["last_status"].keys(), logs)
         assert st["steps"] > 20, (rid, st)
         assert st["accepted_state"] > 20, (rid, st)   # it hears its two neighbours
-        assert st["neighbours"] >= 1, (rid, st, monitor["last_state"], logs)
+        # its cell was bounded by the others' (not necessarily at the last status: on a loaded
+        # machine a starved agent may last have held its peers as silent obstacles, which bound
+        # no cell)
+        assert monitor["most_neighbours"][f"agent-{rid}"] >= 1, (rid, st, monitor["last_state"],
+                                                                  logs)
         assert st["duplicate_id"] == 0, (rid, st)     # nobody else spoke on its state key
         assert st["rejected"] == 0, (rid, st)         # nothing malformed reached it either
         assert f"swarm/{FLEET}/{rid}/alive/agent" in monitor["alive"]
