@@ -11,6 +11,11 @@ ones). Per run (:func:`run_metrics`, pure on the Recording):
 - steady-state error: the final |K_hat - K| / K of every robot and axis;
 - the weak robot's final region ratio (robot index 0, the degraded one of the paper's runs) and,
   in the table, its ratio against the same estimator and seed under ``ideal`` sensing;
+- the weak robot's final weight offset w_0 - mean(w) (m^2) and, in the table, its relative
+  deviation from the same estimator and seed under ``ideal`` sensing. Unlike the region ratio it
+  does not depend on which centroidal configuration the fleet reached: the weight law (eqs.
+  30-31) drives every delta_i = w_i - f(K_hat_i) to one value and conserves sum w, so the
+  offsets are set by the estimates alone;
 - final position error max_i |C_i - P_i| (m) and final coverage cost (eq. 7, m^4);
 - wall time of the run (s; noisy on a shared machine).
 
@@ -77,6 +82,7 @@ def run_metrics(rec) -> dict[str, Any]:
         "final_error": {f"{i}{'xy'[a]}": float(err[-1, i, a])
                         for i in range(err.shape[1]) for a in range(2)},
         "weak_ratio": float(ratios[0]),
+        "weak_weight": float(rec.weights[-1, 0] - np.mean(rec.weights[-1])),
         "position_error_m": float(np.max(rec.position_error[-1])),
         "cost": float(rec.cost[-1]),
     }
@@ -158,6 +164,8 @@ def summarise(rows: list[Row]) -> list[dict[str, Any]]:
     rows = [r for r in rows if not r.get("error")]
     ideal_ratio = {(r["estimator"], r["seed"]): r["weak_ratio"] for r in rows
                    if r["preset"] == "ideal"}
+    ideal_weight = {(r["estimator"], r["seed"]): r["weak_weight"] for r in rows
+                    if r["preset"] == "ideal" and r.get("weak_weight") is not None}
     keys = list(dict.fromkeys((r["preset"], r["estimator"]) for r in rows))
     out = []
     for preset, est in keys:
@@ -167,6 +175,8 @@ def summarise(rows: list[Row]) -> list[dict[str, Any]]:
         errors = [e for r in group for e in _per_robot(r, ERROR)]
         rel = [r["weak_ratio"] / ideal_ratio[(est, r["seed"])] for r in group
                if ideal_ratio.get((est, r["seed"]))]
+        dev = [abs(r["weak_weight"] / ideal_weight[(est, r["seed"])] - 1.0) for r in group
+               if ideal_weight.get((est, r["seed"])) and r.get("weak_weight") is not None]
         out.append({
             "preset": preset, "estimator": est, "seeds": len(group),
             "settling_median_s": _pct(settled, 50) if len(settled) * 2 > len(settle) else None,
@@ -175,6 +185,8 @@ def summarise(rows: list[Row]) -> list[dict[str, Any]]:
             "error_median": _pct(errors, 50), "error_p95": _pct(errors, 95),
             "weak_ratio_vs_ideal_median": _pct(rel, 50),
             "weak_ratio_vs_ideal_worst": max((abs(x - 1.0) for x in rel), default=None),
+            "weak_weight_vs_ideal_median": _pct(dev, 50),
+            "weak_weight_vs_ideal_worst": max(dev, default=None),
             "position_error_median_m": _pct([r["position_error_m"] for r in group], 50),
             "cost_median": _pct([r["cost"] for r in group], 50),
             "wall_median_s": _pct([r["wall_s"] for r in group], 50),
@@ -189,9 +201,9 @@ def _f(v: float | None, spec: str) -> str:
 def table(lines: list[dict[str, Any]]) -> str:
     """The Markdown table of :func:`summarise`'s lines."""
     head = ("| sensing | estimator | seeds | settling median (IQR) s | not settled | "
-            "error median | error p95 | weak ratio / ideal (worst) | position error m | "
-            "cost | wall s |")
-    out = [head, "|" + " --- |" * 11]
+            "error median | error p95 | weak ratio / ideal (worst) | "
+            "weak weight offset vs ideal (worst) | position error m | cost | wall s |")
+    out = [head, "|" + " --- |" * 12]
     for s in lines:
         lo, hi = s["settling_iqr_s"]
         out.append(
@@ -201,6 +213,8 @@ def table(lines: list[dict[str, Any]]) -> str:
             f"{_f(_mul(s['error_p95']), '.2f')} % | "
             f"{_f(s['weak_ratio_vs_ideal_median'], '.3f')} "
             f"({_f(_mul(s['weak_ratio_vs_ideal_worst']), '.1f')} %) | "
+            f"{_f(_mul(s['weak_weight_vs_ideal_median']), '.2f')} % "
+            f"({_f(_mul(s['weak_weight_vs_ideal_worst']), '.2f')} %) | "
             f"{_f(s['position_error_median_m'], '.3f')} | {_f(s['cost_median'], '.1f')} | "
             f"{_f(s['wall_median_s'], '.1f')} |")
     return "\n".join(out)
@@ -268,6 +282,10 @@ def verdicts(lines: list[dict[str, Any]], estimator: str = "wls") -> list[tuple[
         out.append(("kobuki: weak robot's ratio within 2 % of ideal (worst seed)",
                     _f(_mul(worst), ".1f") + " %",
                     worst is not None and worst <= TARGETS["weak_ratio_vs_ideal"]))
+        ww = k["weak_weight_vs_ideal_worst"]
+        out.append(("kobuki: (equilibrium-free) weak robot's weight offset within 2 % of ideal "
+                    "(worst seed)", _f(_mul(ww), ".2f") + " %",
+                    None if ww is None else ww <= TARGETS["weak_ratio_vs_ideal"]))
     h = by.get(("kobuki-harsh", estimator))
     if h is not None:
         out.append(("kobuki-harsh: error median <= 1.5 %", _f(_mul(h["error_median"]), ".2f") + " %",

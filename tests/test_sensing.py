@@ -301,7 +301,7 @@ def test_run_with_sensing_flag_records_the_preset(tmp_path):
 
 
 # -- the statistics of simworld compare --seeds ------------------------------------------------
-def _row(preset, est, seed, errors, settle, ratio):
+def _row(preset, est, seed, errors, settle, ratio, weight=-0.5):
     """One row of results.csv as the executor's result of that run would give it."""
     from simworld.experiments.table import flat_row
 
@@ -310,7 +310,8 @@ def _row(preset, est, seed, errors, settle, ratio):
                                     "seed": seed, "duration_s": None},
                      "raw": {"settling_s": {str(i): v for i, v in enumerate(settle)},
                              "final_error": {str(i): v for i, v in enumerate(errors)},
-                             "weak_ratio": ratio, "position_error_m": 0.01, "cost": 1.0}})
+                             "weak_ratio": ratio, "weak_weight": weight,
+                             "position_error_m": 0.01, "cost": 1.0}})
 
 
 def test_compare_summary_pools_seeds_and_checks_the_targets():
@@ -318,7 +319,7 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
 
     rows = [_row("ideal", "wls", s, [0.0] * 4, [0.1, 0.1], 0.10) for s in (1, 2)]
     rows += [_row("kobuki", "wls", 1, [0.001, 0.002, 0.003, 0.004], [1.0, 3.0], 0.101),
-             _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097)]
+             _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097, -0.505)]
     rows.append({"run_id": "kobuki-wls-seed3", "error": "lost_worker: x", "preset": "kobuki",
                  "estimator": "wls", "seed": 3})  # a failed run: reported, not pooled
     assert [r["run_id"] for r in sc_cmp.failed(rows)] == ["kobuki-wls-seed3"]
@@ -328,11 +329,15 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
     assert k["settling_median_s"] == 2.0 and k["not_settled"] == 1
     assert k["error_median"] == pytest.approx(0.0025)
     assert k["weak_ratio_vs_ideal_worst"] == pytest.approx(0.03)
+    assert k["weak_weight_vs_ideal_worst"] == pytest.approx(0.01)   # -0.505 against -0.5
+    assert k["weak_weight_vs_ideal_median"] == pytest.approx(0.005)
     verdict = dict((w, ok) for w, _, ok in sc_cmp.verdicts(lines))
     assert verdict["kobuki: estimate settling median <= 2 s"] is True
     assert verdict["kobuki: error median <= 0.5 %"] is True
     assert verdict["kobuki: error p95 <= 1.5 %"] is False  # the 3 % sample
     assert verdict["kobuki: weak robot's ratio within 2 % of ideal (worst seed)"] is False
+    assert verdict["kobuki: (equilibrium-free) weak robot's weight offset within 2 % of ideal "
+                   "(worst seed)"] is True
     section = sc_cmp.doc_section("x", "cmd", lines, "figures/p.png")
     doc = sc_cmp.splice("# R\n\ntext\n", "x", section)
     again = sc_cmp.splice(doc.replace("| 2 |", "| 3 |"), "x", section)
