@@ -238,6 +238,8 @@ class AgentState:
     cell_neighbours: tuple[int, ...] = ()  # ids bounding the last cell (the search hint)
     blocked: int = 0  # goal mode: consecutive steps held up by the safety filter
     detour: int = 0  # goal mode: steps left of the keep-right detour (deadlock rule)
+    closest: float = math.inf  # goal mode: P's closest distance to the goal (m) since the stall
+    stalled: int = 0  # count started: filtered steps since P last got STALL_PROGRESS_M closer
 
 
 @dataclass(frozen=True)
@@ -263,13 +265,17 @@ class StepResult:
 #: deadlocked: its nominal velocity turns DETOUR_ANGLE_RAD to its right (clockwise, the same
 #: for every robot: they circle round each other) for DETOUR_STEPS + DETOUR_SPREAD * (id % 4)
 #: steps (detours of different lengths break the symmetry of a ring of robots), then the rule
-#: starts again.
+#: starts again. A robot also detours when it stalls: STALL_STEPS filtered steps without getting
+#: STALL_PROGRESS_M (m) closer to its goal (under delays the filter's speed swings between
+#: braking and free steps, so that the blocked steps are rarely consecutive).
 GOAL_TOLERANCE_M = 0.02
 BLOCKED_SPEED_RATIO = 0.25
 DEADLOCK_STEPS = 10
 DETOUR_STEPS = 30
 DETOUR_SPREAD = 7
 DETOUR_ANGLE_RAD = math.pi / 2
+STALL_STEPS = 40
+STALL_PROGRESS_M = 0.05
 
 
 class Agent:
@@ -383,20 +389,26 @@ class Agent:
 
     def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
              neighbours: Iterable[Neighbour], t: float, estimate: bool = True,
-             delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
+             delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf
+             ) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
         executed under an older command than the last one, so the pair would not belong to the
         same instant; the estimator holds this step (everything else runs). ``delays``: the
         step's own (spread m, delay s) for the safety filter (``swarm.safety.OwnDelay``; 0 when
-        pose and command are delivered at once)."""
+        pose and command are delivered at once). ``speed_cap`` (m/s): the fastest P may be
+        commanded, to keep the speed promises of the robot's states
+        (``swarm.safety.SpeedCommitment``; inf: none, the lockstep world); a faster command is
+        scaled down, direction kept (``diagnostics["capped"]``)."""
         return self.step_table(state, pose, twist, radius,
-                               NeighbourArrays.from_neighbours(neighbours), t, estimate, delays)
+                               NeighbourArrays.from_neighbours(neighbours), t, estimate, delays,
+                               speed_cap)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
                    table: NeighbourArrays, t: float, estimate: bool = True,
-                   delays: tuple[float, float] = (0.0, 0.0)) -> StepResult:
+                   delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf
+                   ) -> StepResult:
         """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped."""
         p = self.params
@@ -407,6 +419,8 @@ class Agent:
         r_i = float(radius)
         if not (math.isfinite(r_i) and r_i >= 0):
             raise ValueError(f"radius: must be finite and >= 0, got {radius!r}")
+        if not float(speed_cap) >= 0:
+            raise ValueError(f"speed_cap: must be >= 0 (inf: none), got {speed_cap!r}")
         if not isinstance(table, NeighbourArrays):
             raise ValueError(f"table: expected NeighbourArrays, got {type(table).__name__}")
         c, s = math.cos(th), math.sin(th)
@@ -476,6 +490,7 @@ class Agent:
         if goal is None and not (math.isfinite(tx) and math.isfinite(ty)):
             raise ValueError(f"target: contains NaN or infinite values ({[tx, ty]})")
         blocked, detour = state.blocked, state.detour
+        closest, stalled = state.closest, state.stalled
         dist = 0.0
         if goal is not None:
             target = np.array(goal)
@@ -499,8 +514,22 @@ class Agent:
             nominal = math.hypot(self._kp[0] * (tx - px), self._kp[1] * (ty - py))
             slow = math.hypot(pvx, pvy) < BLOCKED_SPEED_RATIO * min(nominal, cp.v_max)
             blocked = blocked + 1 if guarded and slow and dist > GOAL_TOLERANCE_M else 0
-            if blocked >= DEADLOCK_STEPS:
+            if state.detour > 0:  # the stall count starts again after a detour
+                closest, stalled = math.inf, 0
+            elif dist < closest - STALL_PROGRESS_M:
+                closest, stalled = dist, 0
+            elif guarded and dist > GOAL_TOLERANCE_M:
+                stalled += 1
+            if blocked >= DEADLOCK_STEPS or stalled >= STALL_STEPS:
                 blocked, detour = 0, DETOUR_STEPS + DETOUR_SPREAD * (self.id % 4)
+                closest, stalled = math.inf, 0
+        speed = math.hypot(pvx, pvy)
+        capped = speed > speed_cap
+        if capped:
+            # Scaling (v, omega) scales P's velocity (eq. 14 is linear): its rows with a
+            # non-negative bound stay met; the promises made to the others come first.
+            f = speed_cap / speed
+            v, omega, pvx, pvy = v * f, omega * f, pvx * f, pvy * f
 
         # 3. Weight law (eqs. 30-31) on exactly what was published at this step: the agent's
         # delta from its weight and K_hat before this step's updates, the deltas of N_i (the
@@ -519,7 +548,7 @@ class Agent:
         new_state = new_frozen(AgentState, time=t, estimator=est_state, weight=w_state,
                                command=cmd.point_velocity, heading=th, k_hat=(k0, k1),
                                cell_neighbours=tuple(bounding.tolist()), blocked=blocked,
-                               detour=detour)
+                               detour=detour, closest=closest, stalled=stalled)
         empty = cell.is_empty
         diag = {
             "empty_cell": empty,
@@ -529,6 +558,7 @@ class Agent:
             "neighbours_dropped": len(table) - n_used,
             "guarded": guarded,
             "braked": braked,
+            "capped": capped,
             "saturation": scale,
         }
         result: StepResult = new_frozen(

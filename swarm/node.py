@@ -26,7 +26,7 @@ from .control import offset_point
 from .neighbours import PeerTable
 from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
 from .ratelog import RejectionLog
-from .safety import OwnDelay
+from .safety import OwnDelay, SpeedCommitment, committed_travel, delay_pace, top_speed
 from .weights import weight_delta
 
 log = logging.getLogger(__name__)
@@ -141,6 +141,13 @@ class AgentNode:
         self._sent_at: dict[int, float] = {}
         self._pose_measured = -math.inf
         self.own_delay = OwnDelay(agent.params.period_s, neighbour_timeout_s)
+        # Speed commitments (``swarm.safety.SpeedCommitment``): the promises this robot makes in
+        # its states and the cap that keeps them; each peer's newest promise (speed m/s,
+        # accel m/s^2), from its newest accepted state.
+        cp = agent.params.control
+        self.v_top = top_speed(cp.v_max, cp.omega_max, cp.l)
+        self.commitment = SpeedCommitment(agent.params.safety.accel, self.v_top)
+        self._promised: dict[int, tuple[float, float]] = {}
 
     def rebase(self, wall_of) -> None:
         """Use a new clock mapping (the fleet's start time became known)."""
@@ -242,6 +249,7 @@ class AgentNode:
             else:
                 self.stats.latency_outliers += 1
             self._sent_at[h.id] = at - self._agent_seconds(latency, self.peers.timeout_s)
+            self._promised[h.id] = (msg.speed_bound, msg.accel_bound)
 
     def _agent_seconds(self, latency: float, cap: float) -> float:
         """A latency seen (wall s) in agent-clock seconds, bounded to [0, cap]; 0 if it is not
@@ -265,6 +273,64 @@ class AgentNode:
         return Neighbour(nb.id, nb.position, nb.radius, nb.weight if weight is None else weight,
                          nb.delta if weight is None else 0.0, stamp, nb.neighbours)
 
+    def _travelled(self, nb: Neighbour, now: float, delay: float,
+                   promise: tuple[float, float] | None,
+                   limit: float | None = None) -> tuple[Neighbour, float]:
+        """``nb`` (stamped when it was sent, `_aged`) as the filter takes it: restamped so that
+        its age times v_top is how far that robot may have moved from its state's point until
+        this step's command applies, ``delay`` (s) after ``now``: `committed_travel` over its
+        age plus ``delay`` (at most ``limit`` s, a silent robot's `SILENT_MOTION_S`) under
+        ``promise`` (speed m/s, accel m/s^2: its newest), or at v_top without one (an obstacle
+        claim's promise is never believed). That age stops at the neighbour timeout (the row must stay fresh);
+        what is left over (s at v_top, 0 but for ages near the timeout) is returned, for the
+        step's own delay term (``swarm.safety.with_delays``)."""
+        tau = max(0.0, now - nb.stamp) + delay
+        if limit is not None:
+            tau = min(tau, limit)
+        travel = self.v_top * tau if promise is None else \
+            committed_travel(tau, promise[0], promise[1], self.v_top)
+        age = travel / self.v_top
+        cap = self.agent.params.neighbour_timeout_s
+        stamp = now - min(age, cap)
+        while now - stamp > cap:  # rounding: the row must stay fresh for the agent
+            stamp = math.nextafter(stamp, math.inf)
+        return (Neighbour(nb.id, nb.position, nb.radius, nb.weight, nb.delta, stamp,
+                          nb.neighbours), max(0.0, age - cap))
+
+    def filter_rows(self, now: float, delay: float) -> tuple[list[Neighbour], list[Neighbour],
+                                                             float]:
+        """The neighbours of a step at ``now`` (fresh peers, then silent peers and obstacle
+        claims, each stamped when it was sent: `_aged`), the same rows restamped for the
+        filter with the command ``delay`` (s) folded in (`_travelled`), and the delay (s) left
+        for the step's own term (``swarm.safety.with_delays``)."""
+        fresh = [self._aged(nb, now)
+                 for nb in self.bounded_neighbours(self.peers.fresh(now))]
+        silent = self.silent_peers(now, fresh)
+        claims = self._claims(now, fresh)
+        promised = self._promised.get
+        rows = [self._travelled(nb, now, delay, promised(nb.id)) for nb in fresh]
+        rows += [self._travelled(nb, now, delay, promised(nb.id), SILENT_MOTION_S)
+                 for nb in silent]
+        rows += [self._travelled(nb, now, delay, None) for nb in claims]
+        return fresh + silent + claims, [r for r, _ in rows], max((x for _, x in rows),
+                                                                  default=0.0)
+
+    def _pace(self, now: float, pose: wire.Pose, rows: list[Neighbour], delay: float) -> float:
+        """`swarm.safety.delay_pace` of this step: P from ``pose``, the filter's ``rows``
+        (radii bounded by r_max, grown by their travel), over the pose age plus ``delay``."""
+        if not rows:
+            return math.inf
+        p = self.agent.params
+        cp = p.control
+        age = min(max(0.0, now - self._pose_measured), self.own_delay.cap_s) \
+            if math.isfinite(self._pose_measured) else self.own_delay.cap_s
+        r_i = float(pose.radius)
+        others = np.array([nb.position for nb in rows], dtype=float)
+        sigma = np.array([r_i + min(max(0.0, nb.radius), p.r_max)
+                          + self.v_top * (now - nb.stamp) for nb in rows])
+        px, py = (float(v) for v in offset_point((pose.x, pose.y, pose.theta), cp.l))
+        return delay_pace((px, py), others, sigma, cp.rho, p.safety.margin, age + delay)
+
     def _keep_obstacle(self, state: wire.State, at: float) -> None:
         """Keep a claim known only as an obstacle, if newer than the one held for its id and
         epoch (a replayed older state is ignored)."""
@@ -283,8 +349,12 @@ class AgentNode:
         those of the ``neighbours`` in use (a peer whose accepted states come from the same
         epoch): not older than the neighbour timeout, and not from before their id's
         liveliness token went."""
+        return self.silent_peers(now, neighbours) + self._claims(now, neighbours)
+
+    def _claims(self, now: float, neighbours: list[Neighbour]) -> list[Neighbour]:
+        """The obstacle claims of `obstacles` (stamped at their arrival)."""
         used = {(nb.id, self._epochs[nb.id][0]) for nb in neighbours if nb.id in self._epochs}
-        out = self.silent_peers(now, neighbours)
+        out = []
         for (j, epoch), (s, at) in sorted(self.obstacle_claims.items()):
             if j == self.id or (j, epoch) in used or now - at > self.peers.timeout_s:
                 continue
@@ -337,6 +407,8 @@ class AgentNode:
         known = set(self.peers.ids())
         for j in [j for j in self._sent_at if j not in known]:
             del self._sent_at[j]
+        for j in [j for j in self._promised if j not in known]:
+            del self._promised[j]
         for j in self.limiter.held():
             if j not in known:
                 self.limiter.forget(j)
@@ -375,10 +447,9 @@ class AgentNode:
             self.stats.no_pose += 1
             return TickResult([self.stop_message()], False, 0.0, 0.0, 0)
         if now < 0.0:
-            return self._before_start(pose)
-        neighbours = [self._aged(nb, now)
-                      for nb in self.bounded_neighbours(self.peers.fresh(now))]
-        neighbours += self.obstacles(now, neighbours)
+            return self._before_start(pose, now)
+        spread, delay = self.own_delay.delays(now, self._pose_measured)
+        neighbours, rows, left = self.filter_rows(now, delay)
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.
@@ -387,9 +458,10 @@ class AgentNode:
             self.stats.unpaired += 1
         try:
             res = self.agent.step(self.state, (pose.x, pose.y, pose.theta),
-                                  (pose.v, pose.omega), pose.radius, neighbours, now,
-                                  estimate=paired,
-                                  delays=self.own_delay.delays(now, self._pose_measured))
+                                  (pose.v, pose.omega), pose.radius, rows, now,
+                                  estimate=paired, delays=(spread, left),
+                                  speed_cap=min(self.commitment.cap(now),
+                                                self._pace(now, pose, rows, delay)))
         except Exception as exc:  # never let one bad step end the loop: stop and report
             self.stats.step_errors += 1
             self.rejections.reject("step_error", f"{type(exc).__name__}: {str(exc)[:200]}")
@@ -403,18 +475,22 @@ class AgentNode:
         self.stats.braked += bool(res.diagnostics["braked"])
         self.last_result = res
         try:
-            told = (self.state_key((float(res.point[0]), float(res.point[1]))),
-                    wire.encode(self._state_of(res, pose)))
-            out = [self._cmd(float(res.v), float(res.omega)), told]
+            cmd = self._cmd(float(res.v), float(res.omega))
             self.own_delay.sent(self._last_cmd_seq, now, math.hypot(*res.command.point_velocity))
+            promise = self.commitment.commit(now, self.own_delay.running_speed(now))
+            told = (self.state_key((float(res.point[0]), float(res.point[1]))),
+                    wire.encode(self._state_of(res, pose, promise)))
+            out = [cmd, told]
         except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
             self.stats.encode_errors += 1
             self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")
             return TickResult([self.stop_message()], False, 0.0, 0.0, len(neighbours))
         return TickResult(out, True, float(res.v), float(res.omega), len(neighbours))
 
-    def _state_of(self, res: StepResult, pose: wire.Pose) -> wire.State:
-        """The gossip of a step: P, r_i, w_i, delta_i, the cell's neighbours and diagnostics."""
+    def _state_of(self, res: StepResult, pose: wire.Pose,
+                  promise: tuple[float, float]) -> wire.State:
+        """The gossip of a step: P, r_i, w_i, delta_i, the cell's neighbours, diagnostics and
+        the speed ``promise`` (`SpeedCommitment.commit`)."""
         cell = res.cell
         area = 0.0 if cell is None else float(cell.area)
         mass, cost = area, 0.0
@@ -426,9 +502,10 @@ class AgentNode:
             radius=float(pose.radius), weight=float(res.weight), delta=float(res.delta),
             neighbours=res.state.cell_neighbours,
             target=(float(res.target[0]), float(res.target[1])),
-            k_hat=(float(res.k_hat[0]), float(res.k_hat[1])), area=area, mass=mass, cost=cost)
+            k_hat=(float(res.k_hat[0]), float(res.k_hat[1])), area=area, mass=mass, cost=cost,
+            speed_bound=promise[0], accel_bound=promise[1])
 
-    def _before_start(self, pose: wire.Pose) -> TickResult:
+    def _before_start(self, pose: wire.Pose, now: float) -> TickResult:
         """Before scenario time 0 (a launcher's common start): hold the robot and tell the
         neighbours where it is, without stepping. Every agent then knows every other's initial
         point, weight and delta when the first step comes, as in the lockstep world's step 0."""
@@ -438,11 +515,12 @@ class AgentNode:
         assert st.k_hat is not None  # Agent.initial_state and every step set it
         self.stats.before_start += 1
         try:
+            promise = self.commitment.commit(now, self.own_delay.running_speed(now))
             state = wire.State(
                 self._headers.next(), point=(px, py), radius=float(pose.radius),
                 weight=float(st.weight.w), delta=float(self.agent.delta(st)), neighbours=(),
                 target=(px, py), k_hat=(float(st.k_hat[0]), float(st.k_hat[1])), area=0.0,
-                mass=0.0, cost=0.0)
+                mass=0.0, cost=0.0, speed_bound=promise[0], accel_bound=promise[1])
             gossip = [(self.state_key((px, py)), wire.encode(state))]
         except Exception as exc:  # as in tick: count, and hold the robot without gossip
             self.stats.encode_errors += 1

@@ -45,12 +45,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from .arrays import FloatMatrix, FloatVector
 from .kernels import njit
+from .wire import MAX_ACCEL_BOUND, MAX_SPEED_BOUND
 
 #: The default barrier gain (1/s): h may shrink at most at rate gain * h. The guarantee needs
 #: gain * period <= 1 (20 /s at the paper's 20 Hz); half of that leaves the coverage law room.
 DEFAULT_GAIN = 10.0
 #: The default extra clearance (m) kept between bodies and between a body and a wall.
 DEFAULT_MARGIN = 0.01
+#: The default acceleration (m/s^2) a robot commits to in its states (`SpeedCommitment`): its P's
+#: commanded speed rises at most this fast after each state it publishes.
+DEFAULT_ACCEL = 0.3
 
 #: Filter outcomes (the status `_barrier_core` returns).
 FREE, FILTERED, BRAKED = 0, 1, 2
@@ -68,11 +72,15 @@ SafetyConstants: TypeAlias = tuple[bool, float, float, float, float, float, floa
 @dataclass(frozen=True)
 class SafetyParams:
     """The ``[safety]`` settings: enabled (the barrier filter; false: no safety layer at all),
-    gain (1/s, > 0) and margin (m, >= 0)."""
+    gain (1/s, > 0), margin (m, >= 0) and accel (m/s^2, > 0, at most ``MAX_ACCEL_BOUND``: the
+    acceleration of P's commanded speed a fleet agent commits to in its states,
+    `SpeedCommitment`; the lockstep world, where every state is of the same instant, makes no
+    commitment)."""
 
     enabled: bool = True
     gain: float = DEFAULT_GAIN
     margin: float = DEFAULT_MARGIN
+    accel: float = DEFAULT_ACCEL
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -83,8 +91,12 @@ class SafetyParams:
         if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin)
                 and self.margin >= 0):
             raise ValueError(f"margin: must be >= 0, got {self.margin!r}")
+        if not (isinstance(self.accel, (int, float)) and math.isfinite(self.accel)
+                and 0 < self.accel <= MAX_ACCEL_BOUND):
+            raise ValueError(f"accel: must be > 0 and <= {MAX_ACCEL_BOUND}, got {self.accel!r}")
         object.__setattr__(self, "gain", float(self.gain))
         object.__setattr__(self, "margin", float(self.margin))
+        object.__setattr__(self, "accel", float(self.accel))
 
 
 def top_speed(v_max: float, omega_max: float, l: float) -> float:
@@ -166,16 +178,103 @@ class OwnDelay:
                 self._delays.append(min(max(0.0, measured_at - t), self.cap_s))
                 return
 
+    def delay(self) -> float:
+        """The command delay (s): the largest seen over the last `DELAY_WINDOW` poses."""
+        return max(self._delays) if self._delays else 0.0
+
+    def _fastest_since(self, since: float) -> float:
+        """P's fastest commanded speed (m/s) of the commands sent since ``since`` (s) and of the
+        newest one, which runs until the next one applies; 0 before any."""
+        speed = max((v for _, t, v in self._sent if t >= since), default=0.0)
+        if self._sent:
+            speed = max(speed, self._sent[-1][2])
+        return speed
+
     def delays(self, now: float, measured_at: float) -> tuple[float, float]:
         """(spread m, delay s) of a step at ``now`` on the pose measured at ``measured_at``."""
-        delay = max(self._delays) if self._delays else 0.0
+        delay = self.delay()
         age = min(max(0.0, now - measured_at), self.cap_s) if math.isfinite(measured_at) \
             else self.cap_s
-        since = now - age - delay - 2.0 * self.period_s
-        speed = max((v for _, t, v in self._sent if t >= since), default=0.0)
-        if self._sent:  # the newest command runs until the next one applies
-            speed = max(speed, self._sent[-1][2])
+        speed = self._fastest_since(now - age - delay - 2.0 * self.period_s)
         return speed * (age + delay), delay
+
+    def running_speed(self, now: float) -> float:
+        """The fastest speed of P (m/s) among the commands that can still run at or after
+        ``now``: those sent since now - delay - 2 periods, and the newest (`SpeedCommitment`)."""
+        return self._fastest_since(now - self.delay() - 2.0 * self.period_s)
+
+
+def committed_travel(tau: float, speed: float, accel: float, v_top: float) -> float:
+    """The farthest P travels (m) in ``tau`` s (>= 0) at a speed that starts at most ``speed``
+    (m/s), rises at most at ``accel`` (m/s^2) and never exceeds ``v_top`` (m/s): the integral of
+    min(v_top, speed + accel t) over [0, tau]. With speed >= v_top it is v_top tau."""
+    tau = max(0.0, tau)
+    s = min(speed, v_top)
+    ramp = (v_top - s) / accel if accel > 0.0 else math.inf  # s until the top speed
+    if tau <= ramp:
+        return s * tau + 0.5 * accel * tau * tau
+    return s * ramp + 0.5 * accel * ramp * ramp + v_top * (tau - ramp)
+
+
+#: The slowest `delay_pace` asks for (m/s): a robot is never paced to a standstill.
+PACE_FLOOR = 0.1
+#: The share of its smallest gap a robot's own spread may take at the `delay_pace`.
+PACE_SHARE = 0.5
+
+
+def delay_pace(point: tuple[float, float], others: FloatMatrix, sigma: FloatVector, rho: float,
+               margin: float, horizon: float) -> float:
+    """The speed of P (m/s) at which the robot's own spread still fits its smallest gap: its
+    spread s_i = w horizon (``horizon`` s: the pose age plus the command delay, `OwnDelay`)
+    counts twice in every D_ij (`with_delays`), so at speed w the gap |P_j - P| - (2 rho +
+    sigma_j + margin) (``others`` (n, 2) m, ``sigma`` (n,) m without the own spread) must hold
+    2 w horizon. inf without delays or neighbours; never below `PACE_FLOOR`. A liveness rule,
+    not part of the guarantee: a robot that outruns it widens its own D_ij and the filter holds
+    it off; one that keeps to it can close in on the others, and the jam of a swap under
+    latency clears."""
+    if not horizon > 0 or len(others) == 0:
+        return math.inf
+    gap = np.hypot(others[:, 0] - point[0], others[:, 1] - point[1]) - (2 * rho + sigma + margin)
+    return max(PACE_FLOOR, PACE_SHARE * float(gap.min()) / (2.0 * horizon))
+
+
+class SpeedCommitment:
+    """What a robot promises in its states, and the speed cap that keeps the promises (pure;
+    agent clock, s).
+
+    A state published at t_k carries (s_k, a): the robot's P moves at no more than
+    s_k + a (t - t_k) at any t >= t_k. s_k is the fastest command that can still run then
+    (`OwnDelay.running_speed`, this step's included); every later command is capped by
+    ``cap(t)``, the smallest s_k + a (t - t_k) over the promises made, so a robot can always
+    slow down at once and speeds up at most at a. A receiver then grows its disk of that robot
+    by `committed_travel` instead of by the top speed (docs/estimation-and-control.md, "Speed
+    commitments"). A promise stops binding once s_k + a (t - t_k) reaches v_top.
+    """
+
+    def __init__(self, accel: float, v_top: float) -> None:
+        if not (math.isfinite(accel) and 0 < accel <= MAX_ACCEL_BOUND
+                and math.isfinite(v_top) and v_top > 0):
+            raise ValueError(f"accel, v_top: must be finite and > 0 (accel <= "
+                             f"{MAX_ACCEL_BOUND}), got {accel!r}, {v_top!r}")
+        self.accel = float(accel)
+        self.v_top = float(v_top)
+        self._made: deque[tuple[float, float]] = deque()
+
+    def cap(self, now: float) -> float:
+        """The fastest P may be commanded at ``now`` (m/s; inf before any promise)."""
+        while self._made and self._made[0][1] + self.accel * (now - self._made[0][0]) \
+                >= self.v_top:
+            self._made.popleft()  # promises only loosen with time: one that stopped binding goes
+        return min((s + self.accel * (now - t) for t, s in self._made), default=math.inf)
+
+    def commit(self, now: float, speed: float) -> tuple[float, float]:
+        """The promise (speed m/s, accel m/s^2) of a state published at ``now`` whose fastest
+        running command is ``speed`` (m/s)."""
+        s = min(max(0.0, float(speed)), MAX_SPEED_BOUND) if math.isfinite(speed) \
+            else MAX_SPEED_BOUND
+        if s < self.v_top:
+            self._made.append((float(now), s))
+        return s, self.accel
 
 
 # --------------------------------------------------------------------------- compiled cores

@@ -32,6 +32,9 @@ MAX_MESSAGE_BYTES = 4096
 MAX_NEIGHBOURS = 256
 #: Robot ids are small non-negative integers (key expressions hold them in decimal).
 MAX_ID = 2**31 - 1
+#: The largest speed (m/s) and acceleration (m/s^2) bound a state may carry (``State``).
+MAX_SPEED_BOUND = 10.0
+MAX_ACCEL_BOUND = 100.0
 
 
 class WireError(ValueError):
@@ -63,7 +66,11 @@ class State:
     weight: w_i (m^2); delta: w_i - f(K_hat_i) of eq. 30 (m^2); neighbours: ids bounding i's last
     cell (for the symmetric N_i of eq. 31). Diagnostics, used by recorders and not by the
     algorithm: target (the centroid C_i, m), k_hat (estimated gain per axis, 1/s), area (m^2),
-    mass (under the density), cost (i's term of eq. 7).
+    mass (under the density), cost (i's term of eq. 7). The sender's speed commitment
+    (``swarm.safety.SpeedCommitment``): from the send time on, its P moves at no more than
+    speed_bound + accel_bound (t - t_send) (m/s, m/s^2, each finite, >= 0 and at most
+    ``MAX_SPEED_BOUND`` / ``MAX_ACCEL_BOUND``; those maxima, the defaults, promise nothing
+    below the top speed).
     """
 
     KIND: ClassVar[str] = "state"
@@ -78,6 +85,8 @@ class State:
     area: float
     mass: float
     cost: float
+    speed_bound: float = MAX_SPEED_BOUND
+    accel_bound: float = MAX_ACCEL_BOUND
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,6 +305,21 @@ def _ids(value, name: str) -> tuple[int, ...]:
     return tuple(value)
 
 
+def _bounded(hi: float) -> Callable[[Any, str], float]:
+    """The check of a commitment bound: a finite number in [0, hi], else reason ``commitment``
+    (NaN, infinite, negative or huge: a receiver would otherwise believe a robot pinned)."""
+    def check(value, name: str) -> float:
+        t = type(value)
+        if t is int:
+            value = float(value)
+        elif t is not float:
+            raise WireError("commitment", f"{name}: expected a number, got {t.__name__}")
+        if not 0.0 <= value <= hi:  # false for NaN too
+            raise WireError("commitment", f"{name}: {value} outside [0, {hi}]")
+        return value
+    return check
+
+
 def _cmd_seq(value, name: str) -> int:
     return _int(value, name, -2, _I63)
 
@@ -322,7 +346,8 @@ _CHECKS: dict[tuple[str, str], Callable[[Any, str], Any]] = {
     ("state", "point"): _pair, ("state", "radius"): _nonneg, ("state", "weight"): _float,
     ("state", "delta"): _float, ("state", "neighbours"): _ids, ("state", "target"): _pair,
     ("state", "k_hat"): _pair, ("state", "area"): _nonneg, ("state", "mass"): _nonneg,
-    ("state", "cost"): _float,
+    ("state", "cost"): _float, ("state", "speed_bound"): _bounded(MAX_SPEED_BOUND),
+    ("state", "accel_bound"): _bounded(MAX_ACCEL_BOUND),
     ("cmd", "v"): _float, ("cmd", "omega"): _float,
     ("pose", "x"): _float, ("pose", "y"): _float, ("pose", "theta"): _float,
     ("pose", "v"): _float, ("pose", "omega"): _float, ("pose", "radius"): _nonneg,

@@ -79,4 +79,5 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
 
 def safety_params_of(spec: SafetySpec) -> SafetyParams:
     """The agent's barrier-filter settings of a ``[safety]`` table."""
-    return SafetyParams(enabled=spec.enabled, gain=spec.gain, margin=spec.margin)
+    return SafetyParams(enabled=spec.enabled, gain=spec.gain, margin=spec.margin,
+                        accel=spec.accel)

@@ -39,8 +39,8 @@ Schema (units m, s, rad; keys not listed are rejected):
 - ``[sensing]`` (optional, default ``preset = "ideal"``): the drive and sensor model,
   ``preset = "ideal" | "kobuki" | "kobuki-harsh"`` and overrides, see :mod:`swarm.mission.sensing`;
 - ``[safety]`` (optional): the barrier filter on P's velocity, ``enabled`` (default true),
-  ``gain`` (1/s, default 10) and ``margin`` (m, default 0.01), see :func:`parse_safety` and
-  :mod:`swarm.safety`;
+  ``gain`` (1/s, default 10), ``margin`` (m, default 0.01) and ``accel`` (m/s^2, default 0.3),
+  see :func:`parse_safety` and :mod:`swarm.safety`;
 - ``[network]`` and ``[[faults]]`` (optional): the emulated network and the fault schedule of a
   fleet run, see :mod:`swarm.mission.faults`;
 - ``[[robots]]``: ``id`` (distinct integers >= 0), ``pose = [x, y, theta]`` with (x, y) inside the
@@ -93,6 +93,7 @@ from swarm.validation import (
     table,
     vector,
 )
+from swarm.wire import MAX_ACCEL_BOUND
 
 if TYPE_CHECKING:
     import shapely
@@ -238,12 +239,14 @@ class DriveSpec:
 @dataclass(frozen=True)
 class SafetySpec:
     """The ``[safety]`` table: the barrier filter on P's velocity (``swarm.safety``) enabled, its
-    gain (1/s) and margin (m); ``swarm.mission.build.safety_params_of`` makes the agent's
-    ``SafetyParams`` of it."""
+    gain (1/s), margin (m) and the acceleration a fleet agent commits to (accel, m/s^2,
+    ``swarm.safety.SpeedCommitment``); ``swarm.mission.build.safety_params_of`` makes the
+    agent's ``SafetyParams`` of it."""
 
     enabled: bool = True
     gain: float = 10.0
     margin: float = 0.01
+    accel: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -550,16 +553,18 @@ _TOP_OPTIONAL = ("description", "density", "localisation", "drive", "network", "
 def parse_safety(value: Any, path: str = "safety",
                  default: SafetySpec | None = None) -> SafetySpec:
     """The ``[safety]`` table (``swarm.safety``): ``enabled`` (default true: the barrier filter;
-    false: the plain collision guard), ``gain`` (1/s, > 0, default 10) and ``margin`` (m, >= 0,
-    default 0.01); keys it does not give keep ``default`` (None: the defaults). The scenario
-    and the agent config share it."""
+    false: no safety layer), ``gain`` (1/s, > 0, default 10), ``margin`` (m, >= 0, default
+    0.01) and ``accel`` (m/s^2, in (0, 100], default 0.3: the speed commitment's acceleration);
+    keys it does not give keep ``default`` (None: the defaults). The scenario and the agent
+    config share it."""
     base = default if default is not None else SafetySpec()
     t = table(value, path)
-    check_keys(t, path, (), ("enabled", "gain", "margin"))
+    check_keys(t, path, (), ("enabled", "gain", "margin", "accel"))
     return SafetySpec(
         enabled=get(t, "enabled", boolean, base.enabled, parent=path),
         gain=get(t, "gain", number, base.gain, parent=path, gt=0.0),
-        margin=get(t, "margin", number, base.margin, parent=path, ge=0.0))
+        margin=get(t, "margin", number, base.margin, parent=path, ge=0.0),
+        accel=get(t, "accel", number, base.accel, parent=path, gt=0.0, le=MAX_ACCEL_BOUND))
 
 
 def _drive(value: Any, control_hz: float) -> DriveSpec:
