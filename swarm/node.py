@@ -475,12 +475,13 @@ class AgentNode:
         self.stats.braked += bool(res.diagnostics["braked"])
         self.last_result = res
         try:
-            cmd = self._cmd(float(res.v), float(res.omega))
-            self.own_delay.sent(self._last_cmd_seq, now, math.hypot(*res.command.point_velocity))
-            promise = self.commitment.commit(now, self.own_delay.running_speed(now))
+            speed = math.hypot(*res.command.point_velocity)
+            # The promise covers this step's command and those that may still run before it.
+            promise = self.commitment.commit(now, max(self.own_delay.running_speed(now), speed))
             told = (self.state_key((float(res.point[0]), float(res.point[1]))),
                     wire.encode(self._state_of(res, pose, promise)))
-            out = [cmd, told]
+            out = [self._cmd(float(res.v), float(res.omega)), told]
+            self.own_delay.sent(self._last_cmd_seq, now, speed)
         except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
             self.stats.encode_errors += 1
             self.rejections.reject("encode_error", f"{type(exc).__name__}: {str(exc)[:200]}")

@@ -79,8 +79,9 @@ def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9) -
         if step % (per // 2) == 0:  # poses at 40 Hz
             for k, r in enumerate(robots):
                 v, w, seq, _ = drive[k]
-                pose = wire.Pose(wire.Header(r.id, 7, pose_seq[k], wall0 + t), *map(float, true[k]),
-                                 v, w, r.radius, t, seq)
+                x, y, th = (float(c) for c in true[k])
+                pose = wire.Pose(wire.Header(r.id, 7, pose_seq[k], wall0 + t), x, y, th, v, w,
+                                 r.radius, t, seq)
                 pose_seq[k] += 1
                 heapq.heappush(queue, (t + lat, order, k, keys.topic(FLEET, r.id, "pose"),
                                        wire.encode(pose)))
