@@ -40,8 +40,10 @@ class FleetRun:
     nodes: list[AgentNode]
 
 
-def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9) -> FleetRun:
-    """``sc`` (goal mode) with every link delayed by ``lat`` (s) for ``duration`` (s)."""
+def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9,
+              lat_from: float = 0.0) -> FleetRun:
+    """``sc`` (goal mode) with every link delayed by ``lat`` (s) from ``lat_from`` (s, as the
+    fault suite's ``at_s``) for ``duration`` (s)."""
     params, ws = agent_params_of(sc), workspace_of(sc)
     clock = [0.0]
     robots = list(sc.robots)
@@ -66,6 +68,7 @@ def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9) -
     for step in range(int(round(duration / h)) + 1):
         t = step * h
         clock[0] = t
+        delay = lat if t >= lat_from else 0.0
         while queue and queue[0][0] <= t + 1e-9:
             _, _, dest, key, payload = heapq.heappop(queue)
             if dest < 0:  # a command for drive -dest - 1
@@ -83,7 +86,7 @@ def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9) -
                 pose = wire.Pose(wire.Header(r.id, 7, pose_seq[k], wall0 + t), x, y, th, v, w,
                                  r.radius, t, seq)
                 pose_seq[k] += 1
-                heapq.heappush(queue, (t + lat, order, k, keys.topic(FLEET, r.id, "pose"),
+                heapq.heappush(queue, (t + delay, order, k, keys.topic(FLEET, r.id, "pose"),
                                        wire.encode(pose)))
                 order += 1
         for k, node in enumerate(nodes):
@@ -94,12 +97,12 @@ def run_fleet(sc: Scenario, lat: float, duration: float, wall0: float = 1.0e9) -
                             poses=[g for g in got if g[0].endswith("/pose")])
             for key, payload in res.publish:
                 if key.endswith("/cmd"):
-                    heapq.heappush(queue, (t + lat, order, -k - 1, key, payload))
+                    heapq.heappush(queue, (t + delay, order, -k - 1, key, payload))
                     order += 1
                 elif "/state" in key:
                     for d in range(n):
                         if d != k:
-                            heapq.heappush(queue, (t + lat, order, d, key, payload))
+                            heapq.heappush(queue, (t + delay, order, d, key, payload))
                             order += 1
         for k in range(n):
             v, w, seq, at = drive[k]

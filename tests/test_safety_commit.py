@@ -28,7 +28,7 @@ from swarm.safety import (
     delay_pace,
     top_speed,
 )
-from swarm.validation import ScenarioError
+from swarm.validation import ConfigError
 
 FLEET = "t"
 V_TOP = top_speed(0.65, math.pi, 0.1)
@@ -131,7 +131,7 @@ def test_the_pace_leaves_half_the_gap_to_the_own_spread():
 def test_accel_is_a_safety_setting_checked_like_the_others():
     assert parse_safety({"accel": 0.5}) == SafetySpec(accel=0.5)
     for bad in (0.0, -1.0, 101.0, float("nan"), "1"):
-        with pytest.raises(ScenarioError, match="safety.accel"):
+        with pytest.raises(ConfigError, match="safety.accel"):
             parse_safety({"accel": bad})
         with pytest.raises(ValueError):
             SafetyParams(accel=bad)  # type: ignore[arg-type]
@@ -214,13 +214,13 @@ def test_a_node_keeps_the_promises_of_its_states(monkeypatch):
     assert capped > 0  # the robots did speed up after some promises
 
 
-@pytest.mark.parametrize("lat", [0.2])
-def test_a_swap_with_every_link_delayed_completes_without_contact(lat):
-    """swap-8 with 200 ms on every link (the fault suite's latency case) in the in-process
-    fleet (tests/node_fleet.py): every P within 5 cm of its goal within the scenario's 60 s,
-    and no two bodies ever closer than 2 r_robot."""
+@pytest.mark.parametrize("lat_from", [0.0, 3.0])
+def test_a_swap_with_every_link_delayed_completes_without_contact(lat_from):
+    """swap-8 with 200 ms on every link in the in-process fleet (tests/node_fleet.py), from
+    the start or from 3 s (the safety suite's latency case): every P within 5 cm of its goal
+    within the scenario's 60 s, and no two bodies ever closer than 2 r_robot."""
     sc = load_scenario("swap-8")
-    run = run_fleet(sc, lat, sc.duration_s)
+    run = run_fleet(sc, 0.2, sc.duration_s, lat_from=lat_from)
     assert run.contacts == 0 and run.min_distance >= 2 * 0.11
     print(f"completed at {run.completed_at} s, min distance {run.min_distance:.3f} m")
     assert run.completed_at < sc.duration_s, run.goal_errors
