@@ -59,6 +59,7 @@ class NodeStats:
     latency_outliers: int = 0  # states whose latency was not plausible (not in the percentiles)
     filtered: int = 0  # steps whose command the safety layer changed
     braked: int = 0  # steps at which the barrier filter found no safe velocity and stopped
+    capped: int = 0  # steps whose command was slowed to keep the speed promises or the pace
     encode_errors: int = 0  # own messages that did not encode (the robot was stopped instead)
     off_clock_state: int = 0  # states rejected for their clock alone, kept as obstacles
     status_dropped: int = 0  # status values left out so far (not finite, or past the limit)
@@ -473,6 +474,7 @@ class AgentNode:
         self.stats.steps += 1
         self.stats.filtered += bool(res.diagnostics["guarded"])
         self.stats.braked += bool(res.diagnostics["braked"])
+        self.stats.capped += bool(res.diagnostics["capped"])
         self.last_result = res
         try:
             speed = math.hypot(*res.command.point_velocity)
@@ -546,7 +548,7 @@ class AgentNode:
             "accepted_state": s.accepted_state,
             "accepted_pose": s.accepted_pose, "rejected": self.rejections.total,
             "latency_outliers": s.latency_outliers,
-            "filtered": s.filtered, "braked": s.braked,
+            "filtered": s.filtered, "braked": s.braked, "capped": s.capped,
             "exchange_rate_limited": self.limiter.rate_limited,
             "exchange_clamped": self.limiter.clamped,
             "weight": float(self.state.weight.w),

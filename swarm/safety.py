@@ -265,7 +265,8 @@ class SpeedCommitment:
         while self._made and self._made[0][1] + self.accel * (now - self._made[0][0]) \
                 >= self.v_top:
             self._made.popleft()  # promises only loosen with time: one that stopped binding goes
-        return min((s + self.accel * (now - t) for t, s in self._made), default=math.inf)
+        return max(0.0, min((s + self.accel * (now - t) for t, s in self._made),
+                            default=math.inf))
 
     def commit(self, now: float, speed: float) -> tuple[float, float]:
         """The promise (speed m/s, accel m/s^2) of a state published at ``now`` whose fastest
