@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "Local gossip)")
     flt.add_argument("--tile-m", type=float, default=1.0,
                      help="with --gossip local: the side of a spatial tile, m (default 1)")
+    flt.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                     help="run the agents K to a process on one Zenoh session each (swarm "
+                     "host), for big simulated fleets (default 1, what robots run; docs/fleet.md, "
+                     "Many agents per process)")
     flt.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                      help="also run the live view (swarm view): a Foxglove WebSocket on PORT "
                      "(default 8765)")
@@ -412,7 +416,8 @@ def _fleet(args, progress: bool) -> int:
                       mcap=not args.no_mcap, progress=FleetProgress(sc) if progress else None,
                       say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
                       view_port=args.view, part=part, fleet_name=args.fleet,
-                      drive=args.drive, gossip=args.gossip, tile_m=args.tile_m)
+                      drive=args.drive, gossip=args.gossip, tile_m=args.tile_m,
+                      agents_per_process=args.agents_per_process)
         s = fleet.run()
     except FleetError as exc:
         print(f"simworld fleet: error: {exc}", file=sys.stderr)

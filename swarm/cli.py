@@ -13,6 +13,7 @@ EXAMPLES = """examples:
   swarm demo --scenario turtlebot-2 --duration 20
   swarm cells --agents 15             # draw the GPVD cells of a random fleet
   swarm agent --config agent.toml     # one robot's agent (docs/protocol.md)
+  swarm host --config a.toml --config b.toml   # several simulated agents, one process
 
 bundled scenarios: {bundled}
 The first run compiles the numeric kernels (a minute or more, once; a progress line says so)."""
@@ -53,6 +54,16 @@ def build_parser() -> argparse.ArgumentParser:
                        "Local gossip)")
     agent.add_argument("--log-level", default="info",
                        choices=("debug", "info", "warning", "error"))
+    host = sub.add_parser("host", help="run several robots' agents in one process on one "
+                          "Zenoh session, for big simulated fleets (docs/fleet.md, Many agents "
+                          "per process); robots run swarm agent")
+    host.add_argument("--config", type=Path, action="append", required=True,
+                      help="one agent's config TOML (repeatable: one per agent; the same "
+                      "fleet, [zenoh], start and time scale)")
+    host.add_argument("--gossip", default=None, choices=("all", "local"),
+                      help="what the agents hear (overrides the configs' gossip)")
+    host.add_argument("--log-level", default="info",
+                      choices=("debug", "info", "warning", "error"))
     view = sub.add_parser("view", help="watch a running fleet: a read-only Zenoh peer that "
                           "serves a Foxglove WebSocket and can write PNG frames (docs/fleet.md)")
     view.add_argument("--fleet", required=True, help="fleet name (key namespace)")
@@ -123,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
             compiling.stop()
     if args.command == "agent":
         return _agent(args)
+    if args.command == "host":
+        return _agent(args)
     if args.command == "view":
         return _view(args)
     parser.print_help()
@@ -142,7 +155,8 @@ def _demo(args) -> int:
 
 
 def _agent(args) -> int:
-    """One agent process until SIGINT/SIGTERM; 2 for a broken configuration."""
+    """One agent process (``swarm agent``), or several agents in one (``swarm host``), until
+    SIGINT/SIGTERM; 2 for a broken configuration."""
     import logging
 
     from swarm import kernels
@@ -151,21 +165,28 @@ def _agent(args) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     kernels.prepare_aot()  # before any kernel module: the ahead-of-time build, without numba
 
+    from dataclasses import replace
+
     from swarm.config import ConfigError, load_agent_config
-    from swarm.runtime import run_agent
 
+    hosted = args.command == "host"
     try:
-        cfg = load_agent_config(args.config, args.id)
+        paths = args.config if hosted else [args.config]
+        cfgs = [load_agent_config(p, None if hosted else args.id) for p in paths]
         if args.gossip is not None:
-            from dataclasses import replace
+            cfgs = [replace(c, gossip=args.gossip) for c in cfgs]
+        if hosted:
+            from swarm.host import run_host
 
-            cfg = replace(cfg, gossip=args.gossip)
-        return run_agent(cfg)
+            return run_host(cfgs)
+        from swarm.runtime import run_agent
+
+        return run_agent(cfgs[0])
     except (ConfigError, FileNotFoundError) as exc:
-        print(f"swarm agent: {exc}", file=sys.stderr)
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # a bad scenario or Zenoh setting named in the message
-        print(f"swarm agent: {exc}", file=sys.stderr)
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return 2
 
 

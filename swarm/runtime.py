@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import msgpack
 import numpy as np
@@ -38,7 +39,7 @@ from .node import AgentNode
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
 from .tiles import ALL
-from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness
+from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
 
@@ -326,6 +327,16 @@ class AgentProcess:
         self._declarer: Declarer | None = None  # local gossip's subscriptions
         self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
+        # The schedule of the loop (``begin``, ``iterate``): the next tick (monotonic s), the
+        # ticks done, when the last one began, and the status and wall periods.
+        self.next_tick = 0.0
+        self._k = 0
+        self._last_start: float | None = None
+        self._status_every = 1
+        self._wall_period = self.period / cfg.time_scale
+        #: Periods whose work raised out of ``iterate`` itself, caught by the host of several
+        #: agents (``swarm.host``): the robot was stopped, the other agents went on.
+        self.host_crashes = 0
 
     def _apply_liveliness(self) -> None:
         known = set(self.node.peers.ids())
@@ -366,6 +377,8 @@ class AgentProcess:
             if self.impairment.spec.range_m is not None:
                 extra["out_of_range"] = self.impairment.out_of_range
         extra["gossip_received"] = self.peer_states
+        if self.host_crashes:
+            extra["host_crashes"] = self.host_crashes
         if self.overlap_copies:
             extra["overlap_copies"] = self.overlap_copies
         if self.tiles is not None:
@@ -470,11 +483,10 @@ class AgentProcess:
         for sub in remove:
             self._declarer.request(sub, None)
 
-    def run(self, bus: Bus) -> int:
-        """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
+    def declare(self, bus: Bus) -> None:
+        """Declare this agent's subscribers, publishers and liveliness token on ``bus`` (its own
+        session, or one it shares with the other agents of a host, ``swarm.host``)."""
         fleet, me = self.cfg.fleet, self.cfg.robot
-        put = bus.put
-
         if self.tiles is None:
             bus.subscribe(keys.every(fleet, "state"), self.gossip)
         else:
@@ -488,63 +500,122 @@ class AgentProcess:
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
-        if self.cfg.start_file is not None:
-            start = await_start_file(self.cfg.start_file, self.stop)
-            if start is None:
-                return 0
-            self.clock = ScenarioClock.started(start, self.cfg.time_scale)
+
+    def begin(self, start_wall: float | None) -> None:
+        """Anchor the clock on the fleet's scenario time 0 (``start_wall``, wall-clock s; None:
+        keep the config's) and schedule the first tick (``next_tick``, monotonic s) at this
+        robot's phase of the period: tick k at scenario time (k + phase) * period, on the
+        fleet's common time axis."""
+        if start_wall is not None:
+            self.clock = ScenarioClock.started(start_wall, self.cfg.time_scale)
             self.node.rebase(self.clock.wall_of)
         if self.tiles is not None:
             self.beacons.take()  # stamped on the clock before the start's: heard again in 1 s
             # The wildcard was declared before this clock began (and before the token).
             self.tiles.subs.adopt(ALL, -math.inf)
-        status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
-        wall_period = self.period / self.cfg.time_scale
-        log.info("agent %d of fleet %s up: %.1f Hz", me, fleet, 1.0 / self.period)
-        # Tick k at scenario time (k + phase) * period: a phase of its own per robot, on the
-        # fleet's common time axis.
-        phase = tick_phase(me, self.cfg.tick_phase) * self.period
+        self._status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
+        self._wall_period = self.period / self.cfg.time_scale
+        log.info("agent %d of fleet %s up: %.1f Hz", self.cfg.robot, self.cfg.fleet,
+                 1.0 / self.period)
+        phase = tick_phase(self.cfg.robot, self.cfg.tick_phase) * self.period
         k_next = math.ceil((self.clock.now() - phase) / self.period)
-        next_tick = self.clock.mono_of(k_next * self.period + phase)
-        self.stop.wait(max(0.0, next_tick - time.monotonic()))
-        last_start = None
-        k = 0
+        self.next_tick = self.clock.mono_of(k_next * self.period + phase)
+        self._k = 0
+        self._last_start = None
+
+    def iterate(self, bus: Bus) -> None:
+        """One control period, run at (or after) ``next_tick``: liveliness, tick, publish,
+        maybe the status; then ``next_tick`` moves on by a period, and a step that ended after
+        it counts as a deadline miss (the schedule then skips to the following one instead of
+        bursting)."""
+        start = time.monotonic()
+        if self._last_start is not None:
+            self.periods.append(start - self._last_start)
+            if len(self.periods) > 10000:
+                del self.periods[:5000]
+        self._last_start = start
+        self._apply_liveliness()
+        now = self.clock.now()
+        self.step_once(bus, now, self._k % self._status_every == 0)
+        if self._k % 1200 == 0:
+            self.node.drop_stale(now)
+        self._k += 1
+        self.next_tick += self._wall_period
+        self.skip_missed()
+
+    def skip_missed(self) -> None:
+        """If ``next_tick`` has passed, count a deadline miss and move it to the next tick
+        still ahead."""
+        late = time.monotonic() - self.next_tick
+        if late > 0:
+            self.deadline_misses += 1
+            self.next_tick += self._wall_period * (int(late / self._wall_period) + 1)
+
+    def crashed(self, bus: Bus, exc: Exception) -> None:
+        """This agent's period raised out of ``iterate`` (caught by its host of several
+        agents, ``swarm.host``): counted (``host_crashes``), the robot told to stop, and the
+        schedule moved to the next tick still ahead (not a deadline miss)."""
+        self.host_crashes += 1
+        self._errors.reject("host_crash", f"period: {type(exc).__name__}: {exc}")
+        try:
+            self._put(bus, *self.node.stop_message())
+        except Exception as again:  # even the stop failed: counted, the others go on
+            self.loop_errors += 1
+            self._errors.reject("loop_error", f"stop: {type(again).__name__}: {again}")
+        behind = time.monotonic() - self.next_tick
+        if behind >= 0:
+            self.next_tick += self._wall_period * (int(behind / self._wall_period) + 1)
+
+    def finish(self, bus: Bus) -> None:
+        """Stop the tile declarations and tell the robot to stop (3 times) with a last status;
+        a session already gone is logged, not raised."""
+        if self._declarer is not None:
+            self._declarer.close()
+        try:
+            for _ in range(3):
+                bus.put(*self.node.stop_message())
+            bus.put(*self.node.status_message(self._status_extra()))
+        except Exception as exc:  # the session may be gone already: closing anyway
+            log.warning("could not send the stop command: %s", exc)
+
+    def run(self, bus: Bus) -> int:
+        """Control loop on an open ``bus``; returns the exit code (0 after a clean stop)."""
+        self.declare(bus)
+        start = None
+        if self.cfg.start_file is not None:
+            start = await_start_file(self.cfg.start_file, self.stop)
+            if start is None:
+                return 0
+        self.begin(start)
+        self.stop.wait(max(0.0, self.next_tick - time.monotonic()))
         try:
             while not self.stop.is_set():
-                start = time.monotonic()
-                if last_start is not None:
-                    self.periods.append(start - last_start)
-                    if len(self.periods) > 10000:
-                        del self.periods[:5000]
-                last_start = start
-                self._apply_liveliness()
-                now = self.clock.now()
-                self.step_once(bus, now, k % status_every == 0)
-                if k % 1200 == 0:
-                    self.node.drop_stale(now)
-                k += 1
-                next_tick += wall_period
-                late = time.monotonic() - next_tick
-                if late > 0:
-                    self.deadline_misses += 1
-                    next_tick += wall_period * (int(late / wall_period) + 1)
-                self.stop.wait(max(0.0, next_tick - time.monotonic()))
+                self.iterate(bus)
+                self.stop.wait(max(0.0, self.next_tick - time.monotonic()))
         finally:
-            if self._declarer is not None:
-                self._declarer.close()
-            try:
-                for _ in range(3):
-                    put(*self.node.stop_message())
-                put(*self.node.status_message(self._status_extra()))
-            except Exception as exc:  # the session may be gone already: closing anyway
-                log.warning("could not send the stop command: %s", exc)
+            self.finish(bus)
         return 0
 
 
 def run_agent(cfg: AgentConfig) -> int:
-    """Build the agent, open the session, run until SIGINT/SIGTERM, close; the exit code.
+    """Build the agent, open the session, run until SIGINT/SIGTERM, close; the exit code."""
+    return run_session(lambda: AgentProcess(cfg), cfg.zenoh, f"agent {cfg.robot}")
 
-    The signal handlers are installed first: a stop asked for while the agent is still
+
+class Loop(Protocol):
+    """What ``run_session`` runs: an agent (``AgentProcess``) or a host of several
+    (``swarm.host.AgentHost``), stopped by setting ``stop``."""
+
+    stop: threading.Event
+
+    def run(self, bus: Bus) -> int: ...
+
+
+def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str) -> int:
+    """Build the loop (``make``), open its one Zenoh session, run it until SIGINT/SIGTERM,
+    close; the exit code.
+
+    The signal handlers are installed first: a stop asked for while the loop is still
     starting (loading its kernels) ends it cleanly with 0 as soon as it can.
     """
     stop = threading.Event()
@@ -554,13 +625,13 @@ def run_agent(cfg: AgentConfig) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        proc = AgentProcess(cfg)
+        proc = make()
         proc.stop = stop
         if stop.is_set():
-            log.info("agent %d stopped during start-up", cfg.robot)
+            log.info("%s stopped during start-up", name)
             return 0
         try:
-            bus = Bus.open(cfg.zenoh)
+            bus = Bus.open(zenoh)
         except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS)
             log.error("cannot open the Zenoh session: %s", exc)
             return 1
@@ -569,13 +640,13 @@ def run_agent(cfg: AgentConfig) -> int:
             code = proc.run(bus)
             return code
         finally:
-            # The robot was told to stop already (``AgentProcess.run``); a session that does
-            # not close in time is left to the exit. The C-level watchdog also ends the
+            # The robots were told to stop already (``AgentProcess.finish``); a session that
+            # does not close in time is left to the exit. The C-level watchdog also ends the
             # process (code 1, the stacks in the log) should the close hold the interpreter.
             faulthandler.dump_traceback_later(CLOSE_TIMEOUT_S + 3.0, exit=True)
             closed = bus.close()
             faulthandler.cancel_dump_traceback_later()
-            log.info("agent %d stopped", cfg.robot)
+            log.info("%s stopped", name)
             if not closed:
                 logging.shutdown()
                 os._exit(code)

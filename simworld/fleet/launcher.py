@@ -152,6 +152,7 @@ class Child:
     log_path: Path
     argv: list[str]  # the command line after ``python -m``: module and arguments
     faulted: bool = False  # killed on purpose by a kill or restart fault
+    robots: tuple[int, ...] = ()  # a host's agents (``--agents-per-process`` > 1)
 
 
 def agent_config_text(fleet: str, robot: int, scenario_path: str, estimator: str,
@@ -234,7 +235,7 @@ class Fleet:
                  startup_timeout_s: float = 180.0, progress=None, say=None,
                  view_port: int | None = None, part: HostPart | None = None,
                  fleet_name: str | None = None, gossip: str = "all", tile_m: float = 1.0,
-                 drive: str = "sim") -> None:
+                 drive: str = "sim", agents_per_process: int = 1) -> None:
         if drive not in DRIVES:
             raise FleetError(f"drive: {drive!r} is not one of {', '.join(DRIVES)}")
         if drive == "kobuki" and sc.sensing.is_ideal:
@@ -242,6 +243,7 @@ class Fleet:
         if drive == "kobuki" and part is not None:
             raise FleetError("drive kobuki: a rehearsal runs on one host (the bridges need "
                              "the world's ptys)")
+        self.per_process = _per_process(agents_per_process, sc, drive, part)
         self.drive = drive
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
@@ -271,6 +273,9 @@ class Fleet:
         self.local_ids = self.ids if part is None else \
             [i for i in self.ids if i in set(part.robots)]
         self.runs_world = part is None or part.join is None
+        #: The robots of each agent process: one each, or ``agents_per_process`` per host.
+        k = self.per_process
+        self.groups = [tuple(self.local_ids[i:i + k]) for i in range(0, len(self.local_ids), k)]
         self.address = "127.0.0.1" if part is None else part.address
         self.children: list[Child] = []
         self.fault_log: list[dict] = []
@@ -280,7 +285,8 @@ class Fleet:
 
     # -- processes --------------------------------------------------------------------------
 
-    def _spawn(self, role: str, robot: int | None, argv: list[str]) -> Child:
+    def _spawn(self, role: str, robot: int | None, argv: list[str],
+               robots: tuple[int, ...] = ()) -> Child:
         """Start ``python -m argv...`` through ``lifeline`` (it dies with this process), with
         its own log. Every child comes from the same thread: the kernel's parent-death signal
         follows the thread that forked, and this one outlives every child (``run``)."""
@@ -293,8 +299,10 @@ class Fleet:
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         name = role if role in ("world", "viewer") else \
+            f"{role}-{robots[0]}-{robots[-1]}" if robots else \
             f"{role}-{robot if robot is not None else 'all'}"
-        suffix = sum(1 for c in self.children if c.role == role and c.robot == robot)
+        suffix = sum(1 for c in self.children
+                     if c.role == role and c.robot == robot and c.robots == robots)
         path = logs / (f"{name}.log" if suffix == 0 else f"{name}.{suffix}.log")
         f = open(path, "ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1", **lifeline.parent_env())
@@ -303,7 +311,7 @@ class Fleet:
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                  start_new_session=True)
         f.close()
-        child = Child(role, robot, popen, path, argv)
+        child = Child(role, robot, popen, path, argv, robots=robots)
         self.children.append(child)
         return child
 
@@ -312,6 +320,13 @@ class Fleet:
         cfg = self.out / "config" / f"{name}.toml"
         return ["swarm.cli", "agent", "--id", str(robot), "--config", str(cfg),
                 "--log-level", "info"]
+
+    def _host_argv(self, robots: tuple[int, ...]) -> list[str]:
+        """``swarm host`` with the configs of ``robots`` (one process, one session)."""
+        argv = ["swarm.cli", "host", "--log-level", "info"]
+        for rid in robots:
+            argv += ["--config", str(self.out / "config" / f"agent-{rid}.toml")]
+        return argv
 
     def _bridge_argv(self, robot: int) -> list[str]:
         cfg = self.out / "config" / f"bridge-{robot}.toml"
@@ -325,18 +340,20 @@ class Fleet:
 
     def _write_configs(self, world_ep: list[str], ports: list[int],
                        bridge_ports: list[int]) -> None:
-        """One config per agent of this host (``ports``: theirs, in ``local_ids`` order), and
-        with ``--drive kobuki`` one per bridge (``bridge_ports``, same order)."""
+        """One config per agent of this host, and with ``--drive kobuki`` one per bridge
+        (``bridge_ports``, in ``local_ids`` order). ``ports``: one per agent process, in
+        ``groups`` order; the agents of one process share its ``[zenoh]`` table."""
         cfg_dir = self.out / "config"
         cfg_dir.mkdir(parents=True, exist_ok=True)
         agent_eps = endpoints(ports, self.address)
         bridge_eps = endpoints(bridge_ports, self.address)
         pose_hz = self.sc.drive.pose_hz(self.sc.control_hz)
         for k, rid in enumerate(self.local_ids):
-            connect = world_ep + agent_eps[max(0, k - 2):k]
+            g = k // self.per_process  # its process
+            connect = world_ep + agent_eps[max(0, g - 2):g]
             text = agent_config_text(
                 self.fleet, rid, self.scenario_path, self.estimator,
-                str(self.start_file), self.time_scale, [agent_eps[k]], connect, self.lease_ms,
+                str(self.start_file), self.time_scale, [agent_eps[g]], connect, self.lease_ms,
                 neighbour_s=max(1.0, 5.0 / self.sc.control_hz),
                 pose_s=max(0.5, 5.0 / pose_hz), tick_phase=self.ids.index(rid) / len(self.ids),
                 gossip=self.gossip, tile_m=self.tile_m,
@@ -496,17 +513,17 @@ class Fleet:
         bridges = len(self.local_ids) if self.drive == "kobuki" else 0
         if self.runs_world:
             world_port = self.part.world_port if self.part is not None else None
-            ports = free_ports(len(self.local_ids) + bridges + (world_port is None),
+            ports = free_ports(len(self.groups) + bridges + (world_port is None),
                                self.address)
             if world_port is None:
                 world_port = ports.pop(0)
             world_ep = endpoints([world_port], self.address)
         else:
             assert self.part is not None and self.part.join is not None
-            ports = free_ports(len(self.local_ids) + bridges, self.address)
+            ports = free_ports(len(self.groups) + bridges, self.address)
             world_ep = [self.part.join]
-        bridge_ports = ports[len(self.local_ids):]
-        ports = ports[:len(self.local_ids)]
+        bridge_ports = ports[len(self.groups):]
+        ports = ports[:len(self.groups)]
         self._write_configs(world_ep, ports, bridge_ports)
         self.world_endpoint = world_ep[0]
         world_argv = ["simworld.cli", "serve", self.scenario_path,
@@ -531,8 +548,11 @@ class Fleet:
                 self._spawn("viewer", None, self._viewer_argv())
                 self.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{self.view_port} "
                          f"(fleet {self.fleet}, world at {self.world_endpoint})")
-            for rid in self.local_ids:
-                self._spawn("agent", rid, self._agent_argv(rid))
+            for group in self.groups:
+                if len(group) == 1 and self.per_process == 1:
+                    self._spawn("agent", group[0], self._agent_argv(group[0]))
+                else:
+                    self._spawn("host", None, self._host_argv(group), robots=group)
             if self.drive == "kobuki":  # one host (see __init__): local_ids are all the ids
                 self._await_ptys(t_launch)
                 for rid in self.local_ids:
@@ -723,6 +743,7 @@ class Fleet:
                         for a in agents.values())
         stats = {
             "processes": len(self.children),
+            "agents_per_process": self.per_process,
             "drive": self.drive,
             "startup_s": round(startup_s, 3),
             "run_wall_s": round(self.duration / self.time_scale, 3),
@@ -748,6 +769,27 @@ class Fleet:
             stats["host_part"] = {"robots": self.local_ids, "address": self.address,
                                   "world": self.world_endpoint}
         return stats
+
+
+def _per_process(k: int, sc: Scenario, drive: str, part: HostPart | None) -> int:
+    """``agents_per_process``, checked: an int >= 1; above 1, only for a simulated fleet on
+    one host without process faults on agents (a kill or freeze hits a process, so every agent
+    of a host at once)."""
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise FleetError(f"agents per process: must be an integer >= 1, got {k!r}")
+    if k == 1:
+        return k
+    if drive != "sim":
+        raise FleetError("agents per process: a rehearsal (--drive kobuki) runs one agent per "
+                         "process, as the robots do")
+    if part is not None:
+        raise FleetError("agents per process: a fleet across hosts runs one agent per process")
+    faults = sorted({f.kind for f in sc.faults if f.kind in AGENT_FAULTS})
+    if faults:
+        raise FleetError(f"agents per process: scenario {sc.name} has process faults on agents "
+                         f"({', '.join(faults)}), which act on one agent's process; run it with "
+                         f"one agent per process")
+    return k
 
 
 def _launch_times(inbox: Inbox) -> tuple[float, float] | None:

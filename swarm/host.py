@@ -1,0 +1,117 @@
+"""Several agents in one process on one Zenoh session (``swarm host``), for big simulated fleets.
+
+Each agent is a whole ``swarm.runtime.AgentProcess``, the same code one robot runs: its own
+subscribers, publishers, liveliness token, peer table, state and clock phase; they share only the
+session (one set of links to the world and the other processes, and zenoh delivers a sample once
+per session and then to each matching subscriber in it) and one thread that runs their periods.
+That thread keeps a heap of the agents' next ticks (monotonic s) and runs whichever is due, each
+agent's period through ``AgentProcess.iterate``, so every agent keeps its own phase and counts its
+own deadline misses. An exception out of one agent's period is counted on that agent
+(``host_crashes`` in its status), the agent is told to stop its robot and its schedule moves on;
+the other agents are not touched. SIGINT or SIGTERM ends every agent (each sends its stop
+commands and last status), then the session; a killed process takes every token with it, so the
+peers drop all of its agents (liveliness).
+
+One agent per process (``swarm agent``) stays what robots run; this is for simulation only.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import threading
+import time
+from collections.abc import Sequence
+
+from .config import AgentConfig
+from .runtime import AgentProcess, await_start_file, run_session
+from .transport import Bus
+
+log = logging.getLogger(__name__)
+
+
+class HostError(ValueError):
+    """The agents' configs cannot share one process (the message names the key)."""
+
+
+def check_host_configs(cfgs: Sequence[AgentConfig]) -> None:
+    """The configs of one host's agents: at least one, distinct robots, and the same fleet,
+    Zenoh session, start (file or time) and time scale (one session, one clock axis);
+    HostError otherwise."""
+    if not cfgs:
+        raise HostError("a host needs at least one agent config")
+    robots = [c.robot for c in cfgs]
+    twice = sorted({r for r in robots if robots.count(r) > 1})
+    if twice:
+        raise HostError(f"robot: {twice} named by more than one config")
+    first = cfgs[0]
+    for c in cfgs[1:]:
+        for name in ("fleet", "zenoh", "start_file", "start_time", "time_scale"):
+            if getattr(c, name) != getattr(first, name):
+                raise HostError(f"{name}: robot {c.robot} has {getattr(c, name)!r}, robot "
+                                f"{first.robot} {getattr(first, name)!r} (one host, one "
+                                f"session and clock)")
+
+
+class AgentHost:
+    """The agents of ``cfgs`` on one session; ``run(bus)`` until ``stop`` is set."""
+
+    def __init__(self, cfgs: Sequence[AgentConfig]) -> None:
+        check_host_configs(cfgs)
+        self.cfgs = list(cfgs)
+        self.agents = [AgentProcess(c) for c in self.cfgs]
+        self._stop = threading.Event()
+        self.stop = self._stop
+
+    @property
+    def stop(self) -> threading.Event:
+        """Set to end every agent (``run_session`` installs its signal's event here)."""
+        return self._stop
+
+    @stop.setter
+    def stop(self, event: threading.Event) -> None:
+        self._stop = event
+        for a in self.agents:
+            a.stop = event
+
+    def run(self, bus: Bus) -> int:
+        """Declare every agent on ``bus``, wait for the fleet's start, run their periods in
+        tick order until ``stop``; then each agent's stop commands and last status. 0."""
+        for a in self.agents:
+            a.declare(bus)
+        start = None
+        first = self.cfgs[0]
+        if first.start_file is not None:
+            start = await_start_file(first.start_file, self.stop)
+            if start is None:
+                return 0
+        for a in self.agents:
+            a.begin(start)
+        log.info("host of %d agents (robots %s) up", len(self.agents),
+                 ",".join(str(c.robot) for c in self.cfgs))
+        due = [(a.next_tick, k) for k, a in enumerate(self.agents)]
+        heapq.heapify(due)
+        try:
+            while not self.stop.is_set():
+                at, k = due[0]
+                if self.stop.wait(max(0.0, at - time.monotonic())):
+                    break
+                heapq.heappop(due)
+                a = self.agents[k]
+                try:
+                    a.iterate(bus)
+                except Exception as exc:  # one agent's fault: the others go on
+                    a.crashed(bus, exc)
+                heapq.heappush(due, (a.next_tick, k))
+        finally:
+            for a in self.agents:
+                a.finish(bus)
+        return 0
+
+
+def run_host(cfgs: Sequence[AgentConfig]) -> int:
+    """Build the agents of ``cfgs``, open their one session (the configs' ``[zenoh]``), run
+    until SIGINT/SIGTERM, close; the exit code."""
+    check_host_configs(cfgs)
+    robots = ",".join(str(c.robot) for c in cfgs)
+    return run_session(lambda: AgentHost(cfgs), cfgs[0].zenoh, f"host of robots {robots}")
