@@ -1,6 +1,8 @@
 """A fleet of processes in real time: loop, network and memory figures against the targets.
 
 Usage: python bench/fleet.py [--duration S] [--kill-at S] [--stretch] [--skip-kill]
+       python bench/fleet.py --hosted [--agents-per-process K] [--sizes A,B,C] [--duration S]
+                             [--time-scale X] [--scales X1,X2] [--final]
        python bench/fleet.py --gossip-deliveries [--duration S] [--time-scale X] [--sizes A,B]
 
 1. paper-15 (15 agent processes + the world, 20 Hz) for ``--duration`` s of real time. Figures:
@@ -14,6 +16,15 @@ Usage: python bench/fleet.py [--duration S] [--kill-at S] [--stretch] [--skip-ki
 4. ``--stretch``: 50 agents at 10 Hz on a 21 x 21 m square, figures of step 1.
 
 Prints one line per target with PASS or FAIL. Exit code 0 when every target is met.
+
+``--hosted``: instead, each scenario of ``--sizes`` (e.g. paper-15,scale-50,scale-200, the same
+robot density) as a fleet with local gossip and ``--agents-per-process`` agents per process
+(``swarm host``), ``--duration`` s of scenario time at ``--time-scale``: deliveries per
+agent-second (target: the largest N at most 1.5x the smallest) and per agent-step, missed
+deadlines, uncertified steps (target 0), gossip p99, the load average beside each row. With
+``--scales A,B,..`` the largest size again at each time scale until one holds < 1 % missed
+deadlines; with ``--final`` its whole scenario at that scale, final coverage cost H0 against the
+lockstep world's (target within 1 %) and the sorted area shares.
 
 ``--gossip-deliveries``: instead, each scenario of ``--sizes`` (default paper-15 and scale-50,
 the same robot density) as a fleet with ``--gossip all`` and with ``--gossip local``, for
@@ -233,6 +244,86 @@ def gossip_deliveries(sizes: list[str], duration: float, time_scale: float, tmp:
     return ok
 
 
+def _uptime() -> str:
+    """The load averages (1, 5, 15 min): other engineers share the cores."""
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _hosted_run(name: str, k: int, duration: float, scale: float, tmp: Path,
+                gossip: str = "local") -> tuple[dict, dict]:
+    """One fleet of scenario ``name`` with ``k`` agents per process; (summary, figures)."""
+    sc = load_scenario(name)
+    out = tmp / f"{name}-k{k}-x{scale:g}-{duration:g}s"
+    fleet = Fleet(sc, name, out, duration_s=duration, time_scale=scale, mcap=False,
+                  gossip=gossip, agents_per_process=k)
+    t0 = time.monotonic()
+    s = fleet.run()
+    f = s["fleet"]
+    periods = max(1, int(f.get("agent_steps", 0)) + int(f.get("deadline_misses", 0)))
+    fig = {"n": len(sc.robots), "hz": sc.control_hz, "processes": f["processes"],
+           "deliveries": f["deliveries_per_agent_s"],
+           "per_step": f["deliveries_per_agent_s"] / sc.control_hz,
+           "missed": 100.0 * f["deadline_misses"] / periods,
+           "uncertified": s["uncertified_steps"], "p99": f["gossip_latency_ms"]["p99"],
+           "crashes": f["crashes"], "wall": time.monotonic() - t0, "out": out}
+    print(f"{name:10s} {fig['n']:4d} {k:3d} {fig['processes']:5d} {scale:6g} "
+          f"{fig['deliveries']:12.1f} {fig['per_step']:9.2f} {fig['missed']:8.2f} "
+          f"{fig['uncertified']:6d} {fig['p99'] if fig['p99'] is not None else float('nan'):8.1f} "
+          f"{fig['crashes']:4d} {fig['wall']:7.0f}   ({_uptime()})", flush=True)
+    return s, fig
+
+
+def hosted(sizes: list[str], k: int, duration: float, scale: float, scales: list[float],
+           final: bool, tmp: Path) -> bool:
+    """``--hosted``: fleets with ``k`` agents per process and local gossip (see the docstring
+    of the module); True when every target printed is met."""
+    ok = True
+    print(f"{os.cpu_count()} cores; {_uptime()}")
+    head = ("scenario      N   K procs  scale  deliv/ag-s  per-step  missed%  uncert  p99 ms "
+            "crash  wall s")
+    print(head)
+    figs = {name: _hosted_run(name, k, duration, scale, tmp)[1] for name in sizes}
+    lo, hi = figs[sizes[0]], figs[sizes[-1]]
+    r_s, r_step = hi["deliveries"] / lo["deliveries"], hi["per_step"] / lo["per_step"]
+    print(f"deliveries per agent-second, {sizes[-1]} over {sizes[0]}: {r_s:.2f}x; per agent-step "
+          f"(the control rates differ: {hi['hz']:g} and {lo['hz']:g} Hz): {r_step:.2f}x "
+          f"(target <= 1.5x)")
+    ok &= check("deliveries per agent-second, largest N over smallest", r_s, 1.5, "x")
+    ok &= all(f["uncertified"] == 0 for f in figs.values())
+    big = sizes[-1]
+    held = None
+    if scales:
+        print(f"{big}: time scales {', '.join(f'{x:g}' for x in scales)}, {duration:g} s each")
+        print(head)
+        for x in scales:
+            _, f = _hosted_run(big, k, duration, x, tmp)
+            if f["missed"] < 1.0:
+                held = x
+                break
+        print(f"{big}: the largest time scale tried with < 1 % missed deadlines: "
+              f"{held if held is not None else 'none'}")
+        ok &= held is not None
+    if final:
+        x = held if held is not None else (scales[-1] if scales else scale)
+        sc = load_scenario(big)
+        print(f"{big}: the whole scenario ({sc.duration_s:g} s) at time scale {x:g}, against "
+              f"the lockstep world")
+        print(head)
+        s, f = _hosted_run(big, k, sc.duration_s, x, tmp)
+        rec = run_lockstep(sc)
+        h_fleet = final_h0(np.load(f["out"] / "timeseries.npz"))
+        h_lock = final_h0(rec)
+        share_fleet = np.sort([a["region_ratio"] for a in s["agents"]])
+        share_lock = np.sort(rec.areas[-1] / rec.workspace.area)
+        gap = float(np.abs(share_fleet - share_lock).max())
+        print(f"  final cost H0 {h_fleet:.4f} fleet against {h_lock:.4f} lockstep "
+              f"({100 * (h_fleet / h_lock - 1):+.2f} %); sorted area shares within {gap:.5f} "
+              f"(mean share {1 / len(share_lock):.5f})")
+        ok &= check("final cost against lockstep", 100 * abs(h_fleet / h_lock - 1), 1.0, "%")
+    print(f"outputs in {tmp}")
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0, help="real-time seconds (default 30)")
@@ -245,9 +336,23 @@ def main() -> int:
                     help="with --gossip-deliveries: scenario seconds per wall second")
     ap.add_argument("--sizes", default="paper-15,scale-50",
                     help="with --gossip-deliveries: scenarios, comma separated")
+    ap.add_argument("--hosted", action="store_true",
+                    help="only: fleets of --sizes with --agents-per-process and local gossip")
+    ap.add_argument("--agents-per-process", type=int, default=25,
+                    help="with --hosted: agents per process (default 25)")
+    ap.add_argument("--scales", default="",
+                    help="with --hosted: time scales to try on the largest size, largest first "
+                    "(e.g. 1,0.5,0.25), until one holds < 1 %% missed deadlines")
+    ap.add_argument("--final", action="store_true",
+                    help="with --hosted: the largest size's whole scenario against lockstep")
     args = ap.parse_args()
     ok = True
     tmp = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
+    if args.hosted:
+        sizes = [x for x in args.sizes.split(",") if x]
+        scales = [float(x) for x in args.scales.split(",") if x]
+        return 0 if hosted(sizes, args.agents_per_process, args.duration, args.time_scale,
+                           scales, args.final, tmp) else 1
     if args.gossip_deliveries:
         sizes = [x for x in args.sizes.split(",") if x]
         return 0 if gossip_deliveries(sizes, args.duration, args.time_scale, tmp) else 1

@@ -1,12 +1,16 @@
 """Several agents in one process on one Zenoh session (``swarm host``), for big simulated fleets.
 
 Each agent is a whole ``swarm.runtime.AgentProcess``, the same code one robot runs: its own
-subscribers, publishers, liveliness token, peer table, state and clock phase; they share only the
-session (one set of links to the world and the other processes, and zenoh delivers a sample once
-per session and then to each matching subscriber in it) and one thread that runs their periods.
-That thread keeps a heap of the agents' next ticks (monotonic s) and runs whichever is due, each
-agent's period through ``AgentProcess.iterate``, so every agent keeps its own phase and counts its
-own deadline misses. An exception out of one agent's period is counted on that agent
+subscriptions, publishers, liveliness token, peer table, state and clock phase. They share the
+session (one set of links to the world and the other processes; zenoh delivers a sample once
+per session) and one thread that runs their periods. The session is a
+``swarm.transport.SharedBus``: one zenoh subscriber per key expression for all the agents that
+want it (every state, beacon and token, the tiles neighbours share), since zenoh-python gives
+each callback subscriber a thread of its own.
+
+The thread keeps a heap of the agents' next ticks (monotonic s) and runs whichever is due, each
+agent's period through ``AgentProcess.iterate``, so every agent keeps its own phase and counts
+its own deadline misses. An exception out of one agent's period is counted on that agent
 (``host_crashes`` in its status), the agent is told to stop its robot and its schedule moves on;
 the other agents are not touched. SIGINT or SIGTERM ends every agent (each sends its stop
 commands and last status), then the session; a killed process takes every token with it, so the
@@ -24,10 +28,14 @@ import time
 from collections.abc import Sequence
 
 from .config import AgentConfig
-from .runtime import AgentProcess, await_start_file, run_session
-from .transport import Bus
+from .runtime import AgentProcess, read_start_file, run_session
+from .transport import SharedBus
 
 log = logging.getLogger(__name__)
+
+
+#: Seconds between two looks at the start file (the samples are handed on meanwhile).
+START_POLL_S = 0.02
 
 
 class HostError(ValueError):
@@ -74,16 +82,19 @@ class AgentHost:
         for a in self.agents:
             a.stop = event
 
-    def run(self, bus: Bus) -> int:
-        """Declare every agent on ``bus``, wait for the fleet's start, run their periods in
-        tick order until ``stop``; then each agent's stop commands and last status. 0."""
+    def run(self, bus: SharedBus) -> int:
+        """Declare every agent on ``bus`` (one subscriber per key for all of them), wait for
+        the fleet's start, run their periods in tick order until ``stop``, each after handing
+        the agents what arrived (``SharedBus.pump``); then each agent's stop commands and last
+        status. 0."""
         for a in self.agents:
             a.declare(bus)
         start = None
         first = self.cfgs[0]
-        if first.start_file is not None:
-            start = await_start_file(first.start_file, self.stop)
-            if start is None:
+        while first.start_file is not None and start is None:
+            bus.pump()  # the tokens and states heard meanwhile
+            start = read_start_file(first.start_file)
+            if start is None and self.stop.wait(START_POLL_S):
                 return 0
         for a in self.agents:
             a.begin(start)
@@ -99,6 +110,7 @@ class AgentHost:
                 heapq.heappop(due)
                 a = self.agents[k]
                 try:
+                    bus.pump()
                     a.iterate(bus)
                 except Exception as exc:  # one agent's fault: the others go on
                     a.crashed(bus, exc)
@@ -114,4 +126,5 @@ def run_host(cfgs: Sequence[AgentConfig]) -> int:
     until SIGINT/SIGTERM, close; the exit code."""
     check_host_configs(cfgs)
     robots = ",".join(str(c.robot) for c in cfgs)
-    return run_session(lambda: AgentHost(cfgs), cfgs[0].zenoh, f"host of robots {robots}")
+    return run_session(lambda: AgentHost(cfgs), cfgs[0].zenoh, f"host of robots {robots}",
+                       SharedBus)

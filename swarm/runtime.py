@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import msgpack
 import numpy as np
@@ -608,12 +608,13 @@ class Loop(Protocol):
 
     stop: threading.Event
 
-    def run(self, bus: Bus) -> int: ...
+    def run(self, bus: Any) -> int: ...  # the ``Bus`` (or subclass) of ``run_session``
 
 
-def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str) -> int:
-    """Build the loop (``make``), open its one Zenoh session, run it until SIGINT/SIGTERM,
-    close; the exit code.
+def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str,
+                bus_type: type[Bus] = Bus) -> int:
+    """Build the loop (``make``), open its one Zenoh session (a ``bus_type``), run it until
+    SIGINT/SIGTERM, close; the exit code.
 
     The signal handlers are installed first: a stop asked for while the loop is still
     starting (loading its kernels) ends it cleanly with 0 as soon as it can.
@@ -631,7 +632,7 @@ def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str) -> in
             log.info("%s stopped during start-up", name)
             return 0
         try:
-            bus = Bus.open(zenoh)
+            bus = bus_type.open(zenoh)
         except Exception as exc:  # zenoh raises ZError (a bad endpoint, a port in use, TLS)
             log.error("cannot open the Zenoh session: %s", exc)
             return 1

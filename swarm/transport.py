@@ -358,6 +358,135 @@ class Bus:
         return False
 
 
+#: Samples a shared subscriber keeps between two ``SharedBus.pump`` calls (the oldest go first
+#: beyond it: states and poses are superseded every period anyway).
+SHARED_RING = 4096
+#: Token changes a shared liveliness subscriber keeps between two pumps (none is dropped: a
+#: full channel holds zenoh back instead; the host pumps every few ms).
+SHARED_LIVELINESS_FIFO = 65536
+
+
+class _Fanout:
+    """The sinks of one shared subscriber: each sample goes to every one, in turn."""
+
+    def __init__(self) -> None:
+        self.sinks: tuple[SampleSink, ...] = ()  # replaced whole, never changed in place
+
+    def put(self, key: str, payload: bytes) -> None:
+        for sink in self.sinks:
+            sink.put(key, payload)
+
+
+class SharedBus(Bus):
+    """A ``Bus`` for several agents on one session (``swarm.host``): one zenoh subscriber per
+    key expression, whoever asks for it, its samples handed to every inbox that asked, on the
+    caller's thread (``pump``).
+
+    zenoh-python runs each callback subscriber on a Python thread of its own, so K agents with
+    their own subscribers (every state, beacon and token, each agent's pose and tiles) would
+    start hundreds of threads per process, all contending for the interpreter with the control
+    loop. Here a subscriber is a channel (``RingChannel``; a ``FifoChannel`` for liveliness,
+    which must lose nothing) that ``pump`` drains: no thread, and the samples are screened by
+    the thread that then runs the agents' steps. A subscription stays declared while one inbox
+    still wants it. ``watch`` on a key expression already watched passes its live tokens to the
+    new watcher first (history, as zenoh gives it). Subscriptions may come and go from other
+    threads (the agents' ``Declarer``).
+    """
+
+    def __init__(self, session: Any) -> None:
+        super().__init__(session)
+        self._fans: dict[str, tuple[Any, _Fanout]] = {}
+        self._lives: dict[str, tuple[Any, Liveliness, list[Liveliness]]] = {}
+        self._lock = threading.Lock()
+        self._drained: tuple[tuple[Any, _Fanout], ...] = ()
+        self.pump_errors = 0  # drains of a subscriber that raised (undeclared meanwhile)
+
+    @property
+    def shared_keys(self) -> int:
+        """Sample subscribers declared on the session now (each a key expression)."""
+        return len(self._fans)
+
+    def subscribe(self, key_expr: str, inbox: SampleSink):
+        """Feed every sample of ``key_expr`` into ``inbox`` too (at each ``pump``); the handle
+        for ``unsubscribe``."""
+        import zenoh
+
+        with self._lock:
+            entry = self._fans.get(key_expr)
+            if entry is None:
+                sub = self.session.declare_subscriber(key_expr,
+                                                      zenoh.handlers.RingChannel(SHARED_RING))
+                self._declared.append(sub)
+                entry = self._fans[key_expr] = (sub, _Fanout())
+                self._drained = (*self._drained, entry)
+            fan = entry[1]
+            fan.sinks = (*fan.sinks, inbox)
+        return (key_expr, inbox)
+
+    def unsubscribe(self, sub) -> None:
+        """Stop feeding ``sub``'s inbox; undeclare the subscriber when no inbox is left."""
+        key_expr, inbox = sub
+        with self._lock:
+            entry = self._fans.get(key_expr)
+            if entry is None:
+                return
+            sinks = list(entry[1].sinks)
+            if inbox in sinks:
+                sinks.remove(inbox)
+            entry[1].sinks = tuple(sinks)
+            if sinks:
+                return
+            del self._fans[key_expr]
+            self._drained = tuple(e for e in self._drained if e is not entry)
+        super().unsubscribe(entry[0])
+
+    def watch(self, key_expr: str, live: Liveliness) -> None:
+        """Keep ``live`` up to date with the tokens of ``key_expr`` (at each ``pump``; the live
+        ones known now first)."""
+        import zenoh
+
+        with self._lock:
+            entry = self._lives.get(key_expr)
+            if entry is None:
+                sub = self.session.liveliness().declare_subscriber(
+                    key_expr, zenoh.handlers.FifoChannel(SHARED_LIVELINESS_FIFO), history=True)
+                self._declared.append(sub)
+                entry = self._lives[key_expr] = (sub, Liveliness(), [])
+            for key in sorted(entry[1].alive()):
+                live.changed(key, True)
+            entry[2].append(live)
+
+    def pump(self) -> int:
+        """Hand every sample and token change received since the last call to the inboxes and
+        watchers that want it (this thread runs their screens); how many samples."""
+        import zenoh
+
+        n = 0
+        with self._lock:
+            lives = [(sub, master, list(watchers)) for sub, master, watchers
+                     in self._lives.values()]
+        for sub, master, watchers in lives:
+            for change in self._drain(sub):
+                key, alive = str(change.key_expr), change.kind == zenoh.SampleKind.PUT
+                master.changed(key, alive)
+                for w in watchers:
+                    w.changed(key, alive)
+        for sub, fan in self._drained:
+            for sample in self._drain(sub):
+                fan.put(str(sample.key_expr), sample.payload.to_bytes())
+                n += 1
+        return n
+
+    def _drain(self, sub) -> list:
+        out = []
+        try:
+            while (sample := sub.try_recv()) is not None:
+                out.append(sample)
+        except Exception:  # undeclared meanwhile (a tile left): what it had is dropped
+            self.pump_errors += 1
+        return out
+
+
 def write_stacks() -> None:
     """The stacks of every thread, to stderr (faulthandler's form where stderr is a file)."""
     try:
