@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Sequence
 
+from . import wire
 from .config import AgentConfig
 from .runtime import AgentProcess, read_start_file, run_session
 from .transport import SharedBus
@@ -87,6 +88,7 @@ class AgentHost:
         the fleet's start, run their periods in tick order until ``stop``, each after handing
         the agents what arrived (``SharedBus.pump``); then each agent's stop commands and last
         status. 0."""
+        wire.enable_decode_memo()  # the agents screen the same samples: decode each once
         for a in self.agents:
             a.declare(bus)
         start = None

@@ -397,6 +397,7 @@ class SharedBus(Bus):
         super().__init__(session)
         self._fans: dict[str, tuple[Any, _Fanout]] = {}
         self._lives: dict[str, tuple[Any, Liveliness, list[Liveliness]]] = {}
+        self._lives_drained: tuple[tuple[Any, Liveliness, list[Liveliness]], ...] = ()
         self._lock = threading.Lock()
         self._drained: tuple[tuple[Any, _Fanout], ...] = ()
         self.pump_errors = 0  # drains of a subscriber that raised (undeclared meanwhile)
@@ -413,14 +414,22 @@ class SharedBus(Bus):
 
         with self._lock:
             entry = self._fans.get(key_expr)
+            if entry is not None:
+                entry[1].sinks = (*entry[1].sinks, inbox)
+                return (key_expr, inbox)
+        # Declared outside the lock: a declaration can take long under load (zenoh routes it to
+        # every peer), and ``pump`` or the other declarers must not wait for it.
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(SHARED_RING))
+        with self._lock:
+            entry = self._fans.get(key_expr)
+            spare = entry is not None  # another thread declared the same key meanwhile
             if entry is None:
-                sub = self.session.declare_subscriber(key_expr,
-                                                      zenoh.handlers.RingChannel(SHARED_RING))
                 self._declared.append(sub)
                 entry = self._fans[key_expr] = (sub, _Fanout())
                 self._drained = (*self._drained, entry)
-            fan = entry[1]
-            fan.sinks = (*fan.sinks, inbox)
+            entry[1].sinks = (*entry[1].sinks, inbox)
+        if spare:
+            sub.undeclare()
         return (key_expr, inbox)
 
     def unsubscribe(self, sub) -> None:
@@ -442,7 +451,7 @@ class SharedBus(Bus):
 
     def watch(self, key_expr: str, live: Liveliness) -> None:
         """Keep ``live`` up to date with the tokens of ``key_expr`` (at each ``pump``; the live
-        ones known now first)."""
+        ones known now first). Called from the thread that pumps (the agents' ``declare``)."""
         import zenoh
 
         with self._lock:
@@ -452,6 +461,7 @@ class SharedBus(Bus):
                     key_expr, zenoh.handlers.FifoChannel(SHARED_LIVELINESS_FIFO), history=True)
                 self._declared.append(sub)
                 entry = self._lives[key_expr] = (sub, Liveliness(), [])
+                self._lives_drained = (*self._lives_drained, entry)
             for key in sorted(entry[1].alive()):
                 live.changed(key, True)
             entry[2].append(live)
@@ -462,10 +472,7 @@ class SharedBus(Bus):
         import zenoh
 
         n = 0
-        with self._lock:
-            lives = [(sub, master, list(watchers)) for sub, master, watchers
-                     in self._lives.values()]
-        for sub, master, watchers in lives:
+        for sub, master, watchers in self._lives_drained:  # read whole: no lock to wait for
             for change in self._drain(sub):
                 key, alive = str(change.key_expr), change.kind == zenoh.SampleKind.PUT
                 master.changed(key, alive)

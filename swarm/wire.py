@@ -212,6 +212,29 @@ def decode(payload: Payload, kind: str | None = None, sender: int | None = None)
     ``kind``: the kind the key expression promises (None: any); ``sender``: the robot id in the
     key expression (None: not checked). Raises ``WireError`` with a stable ``reason``.
     """
+    if _memo is not None and kind in MEMO_KINDS and type(payload) is bytes:
+        return _memo(payload, kind, sender)
+    return _decode(payload, kind, sender)
+
+
+#: The kinds whose decoded messages ``enable_decode_memo`` shares (immutable ones, that many
+#: receivers of one process decode alike).
+MEMO_KINDS = ("state", "beacon")
+_memo: Callable[[bytes, str, int | None], Message] | None = None
+
+
+def enable_decode_memo(size: int = 8192) -> None:
+    """Decode each distinct state or beacon payload once per process, for the ``size`` newest:
+    the agents of one host (``swarm.host``) each screen the same samples, and a message is a
+    frozen value. A payload that does not decode is not remembered (each receiver counts its
+    rejection)."""
+    import functools
+
+    global _memo
+    _memo = functools.lru_cache(maxsize=size)(_decode)
+
+
+def _decode(payload: Payload, kind: str | None, sender: int | None) -> Message:
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("type", f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > MAX_MESSAGE_BYTES:
