@@ -288,7 +288,13 @@ def hosted(sizes: list[str], k: int, duration: float, scale: float, scales: list
     print(f"deliveries per agent-second, {sizes[-1]} over {sizes[0]}: {r_s:.2f}x; per agent-step "
           f"(the control rates differ: {hi['hz']:g} and {lo['hz']:g} Hz): {r_step:.2f}x "
           f"(target <= 1.5x)")
-    ok &= check("deliveries per agent-second, largest N over smallest", r_s, 1.5, "x")
+    if max(lo["missed"], hi["missed"]) < 1.0:
+        ok &= check("deliveries per agent-second, largest N over smallest", r_s, 1.5, "x")
+    else:  # a starved fleet steps (and publishes) less: its deliveries say nothing of locality
+        ok = False
+        print(f"  FAIL  deliveries per agent-second, largest N over smallest: not measured "
+              f"(missed deadlines {lo['missed']:.1f} % and {hi['missed']:.1f} %: the agents "
+              f"did not keep up)")
     ok &= all(f["uncertified"] == 0 for f in figs.values())
     big = sizes[-1]
     held = None

@@ -6,7 +6,7 @@ modules, tests/test_package_faces.py keeps the list whole).
 
 __all__ = [
     "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation",
-    "geometry", "gossip", "impairment", "kernel_cache", "kernels", "keys", "lifeline",
+    "geometry", "gossip", "host", "impairment", "kernel_cache", "kernels", "keys", "lifeline",
     "locality", "mission", "neighbours", "node", "plausibility", "ratelog", "rooms", "runtime",
     "safety", "tiles", "transport", "validation", "version", "viz", "weights", "wire",
 ]
