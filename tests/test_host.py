@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from netns import square_scenario
 from procs import gone, wait_for
 
 from simworld.fleet.launcher import Fleet, FleetError
@@ -31,37 +32,19 @@ from swarm.transport import (
     free_ports,
 )
 
-SIX = """name = "six-host"
-description = "Six robots in 5 x 5 m"
-duration_s = {duration}
-control_hz = 10.0
-seed = 6
-
-robots = [
-    {{ id = 1, pose = [0.6, 0.6, 2.4], gain = [0.5, 0.5], radius = 0.05 }},
-    {{ id = 2, pose = [1.4, 0.6, -1.48], gain = [1.0, 1.0], radius = 0.05 }},
-    {{ id = 3, pose = [2.2, 0.6, 0.92], gain = [1.0, 1.0], radius = 0.05 }},
-    {{ id = 4, pose = [0.6, 1.4, -2.97], gain = [1.0, 1.0], radius = 0.05 }},
-    {{ id = 5, pose = [1.4, 1.4, -0.57], gain = [1.0, 1.0], radius = 0.05 }},
-    {{ id = 6, pose = [2.2, 1.4, 1.83], gain = [1.0, 1.0], radius = 0.05 }},
-]
-
-[workspace]
-polygon = [[0.0, 0.0], [5.0, 0.0], [5.0, 5.0], [0.0, 5.0]]
-
-[params]
-k_w = 0.2
-kp = [1.0, 1.0]
-r_robot = 0.11
-l = 0.1
-alpha = 3000.0
-beta = 1.0
-"""
+#: Six robots in 5 x 5 m (two rows of three), robot 1 at half gain, uncertainty radius 0.05 m
+#: and exact localisation: the fleet and the lockstep world differ by their timing alone.
+SIX = square_scenario("six-host", "Six robots in 5 x 5 m", 5.0, 6,
+                      [(0.6, 0.6, 2.4, 0.5), (1.4, 0.6, -1.48, 1.0), (2.2, 0.6, 0.92, 1.0),
+                       (0.6, 1.4, -2.97, 1.0), (1.4, 1.4, -0.57, 1.0), (2.2, 1.4, 1.83, 1.0)])
+SIX = SIX.replace("\n[localisation]\ntau_s = 5.0\nspread = 1.0\nheading_bound_rad = 0.0\n",
+                  "").replace("radius = 0.08", "radius = 0.05")
+assert "[localisation]" not in SIX and "0.08" not in SIX
 
 
-def _six(tmp_path: Path, duration: float = 15.0) -> Path:
+def _six(tmp_path: Path) -> Path:
     path = tmp_path / "six-host.toml"
-    path.write_text(SIX.format(duration=duration))
+    path.write_text(SIX)
     return path
 
 
@@ -82,12 +65,13 @@ def test_a_fleet_three_agents_to_a_process_converges_as_one_to_a_process_and_loc
 
     path = _six(tmp_path)
     sc = load_scenario(path)
-    rec = run_lockstep(sc)
+    rec = run_lockstep(sc, duration_s=15.0)
     h_lock = _final_h0(rec)
     share_lock = np.sort(rec.areas[-1] / rec.workspace.area)
     for k in (3, 1):
         out = tmp_path / f"k{k}"
-        fleet = Fleet(sc, str(path), out, mcap=False, agents_per_process=k, gossip="local")
+        fleet = Fleet(sc, str(path), out, duration_s=15.0, mcap=False, agents_per_process=k,
+                      gossip="local")
         s = fleet.run()
         f = s["fleet"]
         assert f["crashes"] == 0, f["unexpected_exits"]
@@ -109,7 +93,7 @@ def test_killing_a_host_process_drops_all_of_its_agents(tmp_path):
     """SIGKILL on the host of robots 1-3 mid-run: their three liveliness tokens go at once
     (the launcher's own session sees 3 of 6 agents alive within a second), and the survivors'
     cells stop listing them."""
-    path = _six(tmp_path, duration=10.0)
+    path = _six(tmp_path)
     sc = load_scenario(path)
     seen: dict = {}
 
@@ -122,8 +106,8 @@ def test_killing_a_host_process_drops_all_of_its_agents(tmp_path):
         elif "killed_at" in seen and "dropped_s" not in seen and view["alive"] == 3:
             seen["dropped_s"] = time.monotonic() - seen["killed_at"]
 
-    fleet = Fleet(sc, str(path), tmp_path / "out", mcap=False, agents_per_process=3,
-                  progress=progress)
+    fleet = Fleet(sc, str(path), tmp_path / "out", duration_s=10.0, mcap=False,
+                  agents_per_process=3, progress=progress)
     s = fleet.run()
     assert "killed_at" in seen, "the run ended before the kill"
     assert seen.get("dropped_s") is not None and seen["dropped_s"] <= 1.5, seen
