@@ -31,7 +31,7 @@ import shapely
 from numpy.typing import ArrayLike
 from scipy.sparse.csgraph import shortest_path
 
-from ..arrays import BoolArray, FloatArray, FloatMatrix, FloatVector, IntArray
+from ..arrays import BoolArray, FloatArray, FloatMatrix, FloatVector, IntArray, IntVector
 from ..kernels import njit
 from .workspace import Workspace
 
@@ -42,6 +42,10 @@ LEAF_FRACTION = 1.0 / 1024
 MOMENT_FRACTION = 1.0 / 64
 #: Squares per side of the first level.
 ROOT_SQUARES = 16
+#: Coarser levels tested before the first when one cell is resolved (``_first_squares``).
+PRE_LEVELS = 2
+#: Clipped boundary squares a ``FreeSpaceGraph`` keeps (``pieces``; cleared when full).
+PIECES_KEPT = 200_000
 
 
 @njit(cache=True, export=True)
@@ -62,32 +66,218 @@ def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: Fl
     return True
 
 
+@njit(cache=True)
+def _segment_gap(px: float, py: float, qx: float, qy: float, ux: float, uy: float, vx: float,
+                 vy: float) -> float:
+    """Euclidean distance (m) between the segments p-q and u-v (0 where they meet)."""
+    d1x, d1y, d2x, d2y = qx - px, qy - py, vx - ux, vy - uy
+    o1 = d1x * (uy - py) - d1y * (ux - px)
+    o2 = d1x * (vy - py) - d1y * (vx - px)
+    o3 = d2x * (py - uy) - d2y * (px - ux)
+    o4 = d2x * (qy - uy) - d2y * (qx - ux)
+    if ((o1 > 0.0) != (o2 > 0.0)) and ((o3 > 0.0) != (o4 > 0.0)) and o1 != 0.0 and o2 != 0.0 \
+            and o3 != 0.0 and o4 != 0.0:
+        return 0.0
+    return min(_point_gap(px, py, ux, uy, vx, vy), _point_gap(qx, qy, ux, uy, vx, vy),
+               _point_gap(ux, uy, px, py, qx, qy), _point_gap(vx, vy, px, py, qx, qy))
+
+
+@njit(cache=True)
+def _point_gap(qx: float, qy: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    """Distance (m) from the point q to the segment (x0, y0)-(x1, y1)."""
+    ex, ey = x1 - x0, y1 - y0
+    ll = ex * ex + ey * ey
+    t = ((qx - x0) * ex + (qy - y0) * ey) / ll if ll > 0.0 else 0.0
+    t = min(1.0, max(0.0, t))
+    return math.hypot(qx - x0 - t * ex, qy - y0 - t * ey)
+
+
+@njit(cache=True, export=True)
+def _sight(s: FloatMatrix, t: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+           by: FloatVector, cx: FloatVector, cy: FloatVector, dx: FloatVector, dy: FloatVector,
+           eps: float) -> FloatMatrix:
+    """Whether each point s[a] (in F, at least ``eps`` from its boundary) sees each t[b] (a point
+    of F or a vertex of F): 0.0 blocked (an edge crosses the segment properly), 1.0 seen, 0.5
+    undecided here (the segment passes within ``eps`` m of an edge that does not end at t[b],
+    or s[a] lies within eps of an edge), for the exact test of ``FreeSpaceGraph._sees``.
+    (a, b): F's edges; (c, d): those that can block a line of sight.
+
+    Seen is exact: were the segment to leave F, its first exit point would lie on an edge not
+    ending at t (flagged), or on one of t's own edges, which then runs along the segment and
+    either ends at a vertex inside it (whose other edge is flagged) or contains s (flagged)."""
+    out = np.zeros((s.shape[0], t.shape[0]))
+    for a in range(s.shape[0]):
+        sx, sy = s[a, 0], s[a, 1]
+        near = False
+        for e in range(ax.shape[0]):
+            if _point_gap(sx, sy, ax[e], ay[e], bx[e], by[e]) <= eps:
+                near = True
+                break
+        for b in range(t.shape[0]):
+            tx, ty = t[b, 0], t[b, 1]
+            if not _visible(sx, sy, tx, ty, cx, cy, dx, dy):
+                continue
+            flag = near
+            if not flag:
+                lox, hix = min(sx, tx) - eps, max(sx, tx) + eps
+                loy, hiy = min(sy, ty) - eps, max(sy, ty) + eps
+                for e in range(ax.shape[0]):
+                    if (ax[e] == tx and ay[e] == ty) or (bx[e] == tx and by[e] == ty):
+                        continue
+                    if max(ax[e], bx[e]) < lox or min(ax[e], bx[e]) > hix or \
+                            max(ay[e], by[e]) < loy or min(ay[e], by[e]) > hiy:
+                        continue
+                    if _segment_gap(sx, sy, tx, ty, ax[e], ay[e], bx[e], by[e]) <= eps:
+                        flag = True
+                        break
+            out[a, b] = 0.5 if flag else 1.0
+    return out
+
+
+@njit(cache=True, export=True)
+def _anchors(c: FloatMatrix, half: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+             by: FloatVector, prev: IntVector, reflex: IntVector
+             ) -> tuple[FloatMatrix, FloatVector, IntVector]:
+    """For squares (centres c, half side ``half``, m) that meet F's boundary: a point a of F that
+    sees all of F within the square, so that every geodesic distance moves by at most the
+    square's diagonal from its value at a. Returns a (m, 2), a code per square (1.0: a found;
+    0.0: the square lies outside F; -1.0: no such point known) and the reflex vertex index of a
+    (-1 when a is not a vertex). Known cases: the square meets no edge (a: its centre, if in F);
+    one edge and no vertex (F in the square is convex; a: the corner farthest on F's side); one
+    reflex vertex v and only v's two edges (F in the square is the square minus a convex wedge
+    with apex v; a = v). ``prev[e]``: the edge ending where edge e starts; ``reflex[e]``: the
+    index in ``FreeSpaceGraph.vertices`` of edge e's start, -1 if it is not reflex."""
+    m_count, n_e = c.shape[0], ax.shape[0]
+    at = np.zeros((m_count, 2))
+    code = np.full(m_count, -1.0)
+    vid = np.full(m_count, -1, dtype=np.int64)
+    for m in range(m_count):
+        x0, y0, x1, y1 = c[m, 0] - half, c[m, 1] - half, c[m, 0] + half, c[m, 1] + half
+        nv, ev, ne, e1, e2 = 0, -1, 0, -1, -1
+        for e in range(n_e):
+            if x0 <= ax[e] <= x1 and y0 <= ay[e] <= y1:
+                nv += 1
+                ev = e
+            if _box_meets(x0, y0, x1, y1, ax[e], ay[e], bx[e], by[e]):
+                ne += 1
+                if e1 < 0:
+                    e1 = e
+                else:
+                    e2 = e
+        if nv == 0 and ne == 0:
+            odd = False
+            qx, qy = c[m, 0], c[m, 1]
+            for e in range(n_e):
+                if (ay[e] > qy) != (by[e] > qy):
+                    if ax[e] + (qy - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > qx:
+                        odd = not odd
+            if odd:
+                at[m, 0], at[m, 1], code[m] = qx, qy, 1.0
+            else:
+                code[m] = 0.0
+        elif nv == 0 and ne == 1:
+            ex, ey = bx[e1] - ax[e1], by[e1] - ay[e1]
+            best = 0.0
+            for k in range(4):
+                qx = x0 if k % 2 == 0 else x1
+                qy = y0 if k < 2 else y1
+                side = ex * (qy - ay[e1]) - ey * (qx - ax[e1])
+                if side > best:
+                    best = side
+                    at[m, 0], at[m, 1] = qx, qy
+            if best > 0.0:
+                code[m] = 1.0
+        elif nv == 1 and ne == 2 and reflex[ev] >= 0 and \
+                ((e1 == ev and e2 == prev[ev]) or (e2 == ev and e1 == prev[ev])):
+            at[m, 0], at[m, 1], code[m], vid[m] = ax[ev], ay[ev], 1.0, reflex[ev]
+    return at, code, vid
+
+
+@njit(cache=True)
+def _box_meets(x0: float, y0: float, x1: float, y1: float, px: float, py: float, qx: float,
+               qy: float) -> bool:
+    """Whether the segment p-q meets the closed box [x0, x1] x [y0, y1] (Liang-Barsky)."""
+    t0, t1 = 0.0, 1.0
+    dx, dy = qx - px, qy - py
+    for k in range(4):
+        if k == 0:
+            pk, qk = -dx, px - x0
+        elif k == 1:
+            pk, qk = dx, x1 - px
+        elif k == 2:
+            pk, qk = -dy, py - y0
+        else:
+            pk, qk = dy, y1 - py
+        if pk == 0.0:
+            if qk < 0.0:
+                return False
+        else:
+            u = qk / pk
+            if pk < 0.0:
+                t0 = max(t0, u)
+            else:
+                t1 = min(t1, u)
+            if t0 > t1:
+                return False
+    return True
+
+
+@njit(cache=True)
+def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d: FloatVector,
+         seen: FloatVector, ax: FloatVector, ay: FloatVector, bx: FloatVector, by: FloatVector
+         ) -> tuple[float, int]:
+    """min over the reflex vertices t visible from q of row[n + t] + |q - t| (m) and its t (the
+    lowest index among ties; inf and -1 if none): vertices are tried in increasing order of
+    that sum, so that usually one visibility test settles it. ``d[t]`` = |q - t|; ``seen[t]``:
+    1.0 visible, -1.0 hidden, 0.0 not tested yet (updated, shared between sources)."""
+    k = d.shape[0]
+    while True:
+        best, tb = np.inf, -1
+        for t in range(k):
+            if seen[t] < 0.0:
+                continue
+            v = row[n + t] + d[t]
+            if v < best:
+                best, tb = v, t
+        if tb < 0:
+            return np.inf, -1
+        if seen[tb] == 0.0:
+            seen[tb] = 1.0 if _visible(qx, qy, targets[n + tb, 0], targets[n + tb, 1], ax, ay,
+                                       bx, by) else -1.0
+        if seen[tb] > 0.0:
+            return best, tb
+
+
 @njit(cache=True, export=True)
 def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
               ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix
               ) -> FloatMatrix:
-    """g[m, j] = min over targets t visible from q[m] of roots[j, t] + |q[m] - t| (inf if none),
-    for the sources j with ``active[m, j]`` > 0 (the others are left at inf).
+    """g[m, j] = |q[m] - p_j| if q[m] sees p_j, else min over the reflex vertices t visible
+    from q[m] of roots[j, t] + |q[m] - t| (inf if none): a shortest path bends only at reflex
+    vertices. Only for the sources j with ``active[m, j]`` > 0 (the others are left at inf).
 
-    ``roots[j, t]``: geodesic distance from source j to target t (inf when unreachable)."""
+    ``targets``: the n sources, then the reflex vertices; ``roots[j, t]``: geodesic distance
+    from source j to target t (inf when unreachable)."""
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
+    k = t_count - n
     g = np.full((m_count, n), np.inf)
+    d = np.empty(k)
+    seen = np.zeros(k)
     for m in range(m_count):
         qx, qy = q[m, 0], q[m, 1]
-        for t in range(t_count):
-            tx, ty = targets[t, 0], targets[t, 1]
-            d = math.hypot(tx - qx, ty - qy)
-            useful = False
-            for j in range(n):
-                if active[m, j] > 0.0 and roots[j, t] + d < g[m, j]:
-                    useful = True
-                    break
-            if not useful or not _visible(qx, qy, tx, ty, ax, ay, bx, by):
+        ready = False
+        for j in range(n):
+            if active[m, j] <= 0.0:
                 continue
-            for j in range(n):
-                v = roots[j, t] + d
-                if active[m, j] > 0.0 and v < g[m, j]:
-                    g[m, j] = v
+            if _visible(qx, qy, targets[j, 0], targets[j, 1], ax, ay, bx, by):
+                g[m, j] = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+                continue
+            if not ready:
+                for t in range(k):
+                    d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
+                    seen[t] = 0.0
+                ready = True
+            g[m, j] = _via(qx, qy, roots[j], n, targets, d, seen, ax, ay, bx, by)[0]
     return g
 
 
@@ -102,21 +292,22 @@ def _legs(q: FloatMatrix, at: FloatMatrix, site: FloatVector, n: int, targets: F
     p_i toward the first reflex vertex of its shortest path to the vertex t through which q is
     reached. ``roots``: p_i's row of ``FreeSpaceGraph.roots``, its first ``n`` entries the
     sources (skipped: paths bend at vertices only)."""
-    m_count = q.shape[0]
+    m_count, k = q.shape[0], targets.shape[0] - n
     px, py = site[0], site[1]
     out = np.zeros((m_count, 2))
+    d = np.empty(k)
+    seen = np.zeros(k)
     for m in range(m_count):
         qx, qy = q[m, 0], q[m, 1]
         if _visible(qx, qy, px, py, ax, ay, bx, by):
             out[m, 0], out[m, 1] = at[m, 0] - px, at[m, 1] - py
             continue
-        best, tbest = np.inf, -1
-        for t in range(n, targets.shape[0]):
-            v = roots[t] + math.hypot(targets[t, 0] - qx, targets[t, 1] - qy)
-            if v < best and _visible(qx, qy, targets[t, 0], targets[t, 1], ax, ay, bx, by):
-                best, tbest = v, t
+        for t in range(k):
+            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
+            seen[t] = 0.0
+        best, tbest = _via(qx, qy, roots, n, targets, d, seen, ax, ay, bx, by)
         if tbest >= 0:
-            out[m, 0], out[m, 1] = best * lead[tbest - n, 0], best * lead[tbest - n, 1]
+            out[m, 0], out[m, 1] = best * lead[tbest, 0], best * lead[tbest, 1]
     return out
 
 
@@ -242,11 +433,31 @@ class FreeSpaceGraph:
         self.ax, self.ay = np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1])
         self.bx, self.by = np.ascontiguousarray(b[:, 0]), np.ascontiguousarray(b[:, 1])
         reflex = []
+        prev: list[IntArray] = []
+        is_reflex: list[BoolArray] = []
+        start = 0
         for r in rings:
             e_in = r - np.roll(r, 1, axis=0)
             e_out = np.roll(r, -1, axis=0) - r
             cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
             reflex.append(r[cross < 0.0])
+            is_reflex.append(cross < 0.0)
+            prev.append(start + np.roll(np.arange(len(r)), 1))
+            start += len(r)
+        flags = np.concatenate(is_reflex)
+        # edges with all of F on their left (closed) cannot cross a segment between two points
+        # of F properly: the crossing tests skip them (the outer walls of a convex room)
+        ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+        side = ex[:, None] * (a[None, :, 1] - a[:, None, 1]) - ey[:, None] * (a[None, :, 0] - a[:, None, 0])
+        cut = side.min(axis=1) < 0.0
+        #: The edges that can block a line of sight (m): those with part of F on their right.
+        self.cx, self.cy = np.ascontiguousarray(a[cut, 0]), np.ascontiguousarray(a[cut, 1])
+        self.dx, self.dy = np.ascontiguousarray(b[cut, 0]), np.ascontiguousarray(b[cut, 1])
+        #: Per edge e (from (ax, ay)[e] to (bx, by)[e]): the edge ending where e starts, and the
+        #: index in ``vertices`` of e's start (-1 if it is not a reflex vertex).
+        self.prev: IntArray = np.ascontiguousarray(np.concatenate(prev), dtype=np.int64)
+        self.reflex_of: IntArray = np.ascontiguousarray(
+            np.where(flags, np.cumsum(flags) - 1, -1), dtype=np.int64)
         #: Reflex vertices of F (m), where shortest paths may bend.
         self.vertices: FloatArray = np.ascontiguousarray(np.concatenate(reflex)) if reflex else \
             np.empty((0, 2))
@@ -264,6 +475,7 @@ class FreeSpaceGraph:
         self.between: FloatArray = shortest_path(np.where(np.isinf(direct), 0.0, direct),
                                                  method="D", directed=False) if k else direct
         self.size = float(max(np.ptp(a, axis=0)))
+        self._pieces: dict[tuple[float, int, int], tuple[float, float, float, float, float]] = {}
 
     def _sees(self, s: FloatArray, t: FloatArray) -> bool:
         """Two points of F see each other: the segment between them lies in F (closed).
@@ -276,6 +488,47 @@ class FreeSpaceGraph:
             return False
         return bool(self._closed.covers(shapely.LineString([s, t])))
 
+    def pieces(self, c: FloatArray, half: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The squares of centres c (m, 2) and half side ``half`` (m) clipped to F: area (m^2),
+        a point of each piece (shapely's point on surface) and its centroid (m). They depend
+        on the room only: each square is clipped once (shapely) and kept, by its place in the
+        quadtree's grid, for every later call."""
+        xmin, ymin = self.free.bounds[:2]
+        ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
+        iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
+        keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
+        new = [k for k, key in enumerate(keys) if key not in self._pieces]
+        if new:
+            if len(self._pieces) + len(new) > PIECES_KEPT:
+                self._pieces.clear()
+            cn = c[new]
+            boxes = shapely.box(cn[:, 0] - half, cn[:, 1] - half, cn[:, 0] + half, cn[:, 1] + half)
+            clipped = shapely.intersection(boxes, self.free)
+            area = shapely.area(clipped)
+            at = np.full((len(new), 2), np.nan)
+            cen = np.full((len(new), 2), np.nan)
+            ok = area > 0.0
+            if np.any(ok):
+                at[ok] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
+                cen[ok] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
+            for k, a, p, q in zip(new, area.tolist(), at.tolist(), cen.tolist()):
+                self._pieces[keys[k]] = (a, p[0], p[1], q[0], q[1])
+        rows = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
+        return rows[:, 0], rows[:, 1:3], rows[:, 3:5]
+
+    def _sight(self, s: FloatArray, t: FloatArray) -> BoolArray:
+        """``_sees`` for every pair of points s[a] (in F) and t[b] (in F or vertices of F), (a, b):
+        the crossing kernel ``_sight`` decides all but the pairs that come within 1e-7 of F's
+        size of an edge, which ``_sees`` settles."""
+        s = np.ascontiguousarray(s, dtype=np.float64).reshape(-1, 2)
+        t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1, 2)
+        out = _sight(s, t, self.ax, self.ay, self.bx, self.by, self.cx, self.cy, self.dx,
+                     self.dy, 1e-7 * self.size)
+        seen: BoolArray = out > 0.75
+        for a, b in zip(*np.nonzero((out > 0.25) & (out < 0.75))):
+            seen[a, b] = self._sees(s[a], t[b])
+        return seen
+
     def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Targets (the sources, then the reflex vertices) and each source's geodesic distance to
         every target (n, n + k), m."""
@@ -287,24 +540,22 @@ class FreeSpaceGraph:
         path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
         unreachable)."""
         n, k = len(sources), len(self.vertices)
-        first = np.full((n, k), np.inf)
-        for j in range(n):
-            for s in range(k):
-                if self._sees(sources[j], self.vertices[s]):
-                    first[j, s] = float(np.hypot(*(sources[j] - self.vertices[s])))
+        sight = self._sight(sources, self.vertices)
+        first = np.where(sight, np.hypot(sources[:, None, 0] - self.vertices[None, :, 0],
+                                         sources[:, None, 1] - self.vertices[None, :, 1]), np.inf)
+        sees_source = self._sight(sources, sources)
         via = first[:, :, None] + self.between[None, :, :]
         to_vertex = via.min(axis=1) if k else first
         hops = np.where(np.isfinite(to_vertex), via.argmin(axis=1), -1) if k else \
             np.zeros((n, 0), dtype=np.int64)
         targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
-        to_source = np.zeros((n, n))
-        for j in range(n):
-            for m in range(j + 1, n):
-                d = float(np.hypot(*(sources[j] - sources[m]))) \
-                    if self._sees(sources[j], sources[m]) else np.inf
-                if k:
-                    d = min(d, float((to_vertex[j] + first[m]).min()))
-                to_source[j, m] = to_source[m, j] = d
+        direct = np.hypot(sources[:, None, 0] - sources[None, :, 0],
+                          sources[:, None, 1] - sources[None, :, 1])
+        to_source = np.where(sees_source, direct, np.inf)
+        if k:
+            to_source = np.minimum(to_source, (to_vertex[:, None, :] + first[None, :, :]).min(axis=2))
+        upper = np.triu(to_source, 1)  # pair (j, m), j < m, as seen from j; symmetric
+        to_source = upper + upper.T
         roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
         return targets, roots, np.ascontiguousarray(hops, dtype=np.int64)
 
@@ -317,7 +568,7 @@ class FreeSpaceGraph:
         targets, roots = rooted
         if active is None:
             active = np.ones((len(q), roots.shape[0]))
-        out: FloatArray = _geodesic(q, targets, roots, self.ax, self.ay, self.bx, self.by,
+        out: FloatArray = _geodesic(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
                                     np.ascontiguousarray(active, dtype=np.float64))
         return out
 
@@ -364,6 +615,29 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     of at most ``MOMENT_FRACTION`` of F's size; None for phi = 1. ``leaf``: leaf side (m),
     default ``LEAF_FRACTION`` of F's size.
     """
+    acc = _resolve(positions, radii, weights, free, density, leaf, None)
+    return [acc.cell(i) for i in range(acc.n)]
+
+
+def geodesic_cell(i: int, positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
+                  free: Workspace | shapely.Geometry | FreeSpaceGraph, *,
+                  density: Callable[[FloatArray], ArrayLike] | None = None, leaf: float | None = None
+                  ) -> GeodesicCell:
+    """Cell i alone, as ``geodesic_cells(...)[i]`` gives it (the same leaves, the same sums):
+    the quadtree drops every square proved to miss cell i, including squares across F's
+    boundary where a point sees the whole of F in the square (``_anchors``)."""
+    n = len(np.asarray(positions, dtype=float).reshape(-1, 2))
+    if not (isinstance(i, (int, np.integer)) and 0 <= int(i) < n):
+        raise ValueError(f"i: expected an index in [0, {n}), got {i!r}")
+    return _resolve(positions, radii, weights, free, density, leaf, int(i)).cell(int(i))
+
+
+def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
+             free: Workspace | shapely.Geometry | FreeSpaceGraph,
+             density: Callable[[FloatArray], ArrayLike] | None, leaf: float | None,
+             only: int | None) -> _Accumulator:
+    """The quadtree of ``geodesic_cells``; with ``only`` = i, the squares proved to miss cell i
+    are dropped (their leaves would add nothing to cell i's sums)."""
     graph = free if isinstance(free, FreeSpaceGraph) else FreeSpaceGraph(
         free.free_polygon if isinstance(free, Workspace) else free)
     p = np.ascontiguousarray(np.asarray(positions, dtype=float).reshape(-1, 2))
@@ -388,8 +662,10 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     k = np.arange(ROOT_SQUARES) * 2 * half + half
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
+    if only is not None:
+        centres = centres[_first_squares(graph, rooted, r, w, only, half)]
     active = np.ones((len(centres), n))  # the sources that can matter in each square
-    acc = _Accumulator(n, p, density, graph, roots, hops, r, w)
+    acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
         diag = half * math.sqrt(2.0)
@@ -401,9 +677,13 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         split_active: list[FloatArray] = []
         # squares inside F: certified by the Lipschitz bound of the distances
         if np.any(whole):
-            c = centres[whole]
-            g = graph.distances(c, rooted, active[whole])
+            c, act = centres[whole], active[whole]
+            g = graph.distances(c, rooted, act)
             owner, decided, possible, matter = _classify(g, r, w, diag)
+            if only is not None:  # squares where cell i cannot be add nothing to it
+                mine = possible[:, only]
+                c, g, owner, decided, possible, matter = (
+                    c[mine], g[mine], owner[mine], decided[mine], possible[mine], matter[mine])
             big = 2 * half > moment_side * (1 + 1e-9)
             done = decided & ~(big & (owner >= 0))
             if final:
@@ -414,12 +694,14 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
                 split_active.append(matter[~done])
         # squares across F's boundary: halved down to the leaves, then clipped to F
         if np.any(mixed):
-            c = centres[mixed]
+            keep, matter = _may_meet(graph, centres[mixed], half, rooted, r, w, only,
+                                     active[mixed])
+            c = centres[mixed][keep]
             if final:
                 acc.add_clipped(graph, c, half, rooted, r, w)
             else:
                 split.append(c)
-                split_active.append(np.ones((len(c), n)))
+                split_active.append(matter[keep])
         if final:
             break
         todo = np.concatenate(split) if split else np.empty((0, 2))
@@ -427,7 +709,69 @@ def geodesic_cells(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
         centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
         active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
-    return acc.cells(w)
+    return acc
+
+
+def _first_squares(graph: FreeSpaceGraph, rooted: tuple[FloatArray, FloatArray], r: FloatArray,
+                   w: FloatArray, i: int, half: float) -> IntArray:
+    """Which of the first level's squares (half side ``half``, m; in ``_resolve``'s order) may
+    meet cell i: the coarser squares of ``PRE_LEVELS`` levels above are tested first (the bound
+    of ``_classify``, ``_may_meet`` across F's boundary) and only those not proved to miss cell
+    i are split; the indices returned are in the first level's order."""
+    xmin, ymin = graph.free.bounds[:2]
+    h = half * 2 ** PRE_LEVELS
+    k = np.arange(ROOT_SQUARES >> PRE_LEVELS) * 2 * h + h
+    cx, cy = np.meshgrid(xmin + k, ymin + k)
+    c = np.column_stack([cx.ravel(), cy.ravel()])
+    for _ in range(PRE_LEVELS):
+        diag = h * math.sqrt(2.0)
+        dist, inside_f = _boundary_distance(np.ascontiguousarray(c), graph.ax, graph.ay,
+                                            graph.bx, graph.by)
+        whole = (inside_f > 0.5) & (dist >= diag)
+        keep = np.zeros(len(c), dtype=bool)
+        if np.any(whole):
+            keep[whole] = _classify(graph.distances(c[whole], rooted), r, w, diag)[2][:, i]
+        mixed = dist < diag
+        if np.any(mixed):
+            keep[mixed] = _may_meet(graph, c[mixed], h, rooted, r, w, i,
+                                    np.ones((int(mixed.sum()), len(r))))[0]
+        h /= 2
+        offsets = np.array([[-h, -h], [h, -h], [-h, h], [h, h]])
+        c = (c[keep][:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+    ix = np.rint((c[:, 0] - xmin - half) / (2 * half)).astype(np.int64)
+    iy = np.rint((c[:, 1] - ymin - half) / (2 * half)).astype(np.int64)
+    index: IntArray = np.sort(iy * ROOT_SQUARES + ix)
+    return index
+
+
+def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
+              rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
+              i: int | None, active: FloatArray) -> tuple[BoolArray, FloatArray]:
+    """Squares across F's boundary (centres c, half side ``half``, m): which may meet cell i
+    (any cell if i is None), and the sources that can matter in each (m, n; 1.0 or 0.0, a
+    subset of ``active``). Where ``_anchors`` gives a point a seeing all of F in the square,
+    every g_j lies within the square's diagonal of g_j(a) there, and ``_classify``'s bound
+    decides both; a square outside F meets no cell; the others keep ``active``."""
+    at, code, vid = _anchors(np.ascontiguousarray(c), float(half), graph.ax, graph.ay, graph.bx,
+                             graph.by, graph.prev, graph.reflex_of)
+    keep: BoolArray = code != 0.0
+    matter = active.copy()
+    known = code > 0.5
+    if not np.any(known):
+        return keep, matter
+    targets, roots = rooted
+    n = roots.shape[0]
+    act = active[known]
+    g = np.empty((int(known.sum()), n))
+    on_vertex = vid[known] >= 0
+    if np.any(on_vertex):  # a is a reflex vertex: its distances are the graph's, exact
+        g[on_vertex] = np.where(act[on_vertex] > 0.0, roots[:, n + vid[known][on_vertex]].T,
+                                np.inf)
+    if np.any(~on_vertex):
+        g[~on_vertex] = graph.distances(at[known][~on_vertex], rooted, act[~on_vertex])
+    _, _, possible, matter[known] = _classify(g, r, w, 2.0 * math.sqrt(2.0) * half)
+    keep[known] = possible.any(axis=1) if i is None else possible[:, i]
+    return keep, matter
 
 
 def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
@@ -444,8 +788,8 @@ class _Accumulator:
 
     def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None,
                  graph: FreeSpaceGraph, roots: FloatArray, hops: IntArray, r: FloatArray,
-                 w: FloatArray) -> None:
-        self.n, self.p, self.density = n, p, density
+                 w: FloatArray, only: int | None = None) -> None:
+        self.n, self.p, self.density, self.only = n, p, density, only
         self.graph, self.roots, self.r, self.w = graph, roots, r, w
         self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
         # unit vectors from each site toward the first vertex of its path to each vertex
@@ -476,8 +820,8 @@ class _Accumulator:
         if undecided is not None:
             # an undecided leaf may belong to any cell it could meet: it bounds each of them
             self.bound += a * undecided.sum(axis=0)
-            self._bounding(g, undecided)
-        keep = owner >= 0
+            self._bounding(g, self._mine(undecided))
+        keep = self._kept(owner)
         if not np.any(keep):
             return
         c, o = c[keep], owner[keep]
@@ -486,18 +830,14 @@ class _Accumulator:
 
     def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
                     rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray) -> None:
-        boxes = shapely.box(c[:, 0] - half, c[:, 1] - half, c[:, 0] + half, c[:, 1] + half)
-        pieces = shapely.intersection(boxes, graph.free)
-        area = shapely.area(pieces)
+        area, at, cen = graph.pieces(c, half)
         ok = area > 0.0
         if not np.any(ok):
             return
-        pieces, area = pieces[ok], area[ok]
-        at = shapely.get_coordinates(shapely.point_on_surface(pieces))
-        cen = shapely.get_coordinates(shapely.centroid(pieces))
+        area, at, cen = area[ok], at[ok], cen[ok]
         g = graph.distances(at, rooted)
         owner = _classify(g, r, w, 0.0)[0]
-        keep = owner >= 0
+        keep = self._kept(owner)
         # these leaves straddle F's boundary: count them in the bound of their owner
         np.add.at(self.bound, owner[keep], area[keep])
         if np.any(keep):
@@ -507,18 +847,34 @@ class _Accumulator:
             self._bounding(g[keep], mine)
             self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half, at[keep])
 
+    def _kept(self, owner: IntArray) -> BoolArray:
+        """The leaves to add: owned by a cell (by cell ``only`` when one cell is resolved)."""
+        keep: BoolArray = owner >= 0 if self.only is None else owner == self.only
+        return keep
+
+    def _mine(self, cells: BoolArray) -> BoolArray:
+        """``cells`` (m, n) restricted to cell ``only`` when one cell is resolved."""
+        if self.only is None:
+            return cells
+        out = np.zeros_like(cells)
+        out[:, self.only] = cells[:, self.only]
+        return out
+
     def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
         cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one."""
         if self.n < 2 or not np.any(cells):
             return
+        some = cells.any(axis=1)
+        g, cells = g[some], cells[some]
         q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
         order = np.argsort(q, axis=1)[:, :2]
         rows, cols = np.nonzero(cells)
         other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
         ok = np.isfinite(q[rows, other])
-        for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
-            self.bounding[i].add(j)
+        cols, other = cols[ok], other[ok]
+        for i in np.unique(cols).tolist():
+            self.bounding[i].update(np.unique(other[cols == i]).tolist())
 
     def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float,
              probe: FloatArray) -> None:
@@ -538,21 +894,19 @@ class _Accumulator:
             self.squares[k].append(np.column_stack([c[sel], np.full(int(sel.sum()), half)]))
             legs = _legs(np.ascontiguousarray(probe[sel]), np.ascontiguousarray(c[sel]),
                          self.p[k], self.n, self.targets, np.ascontiguousarray(self.roots[k]),
-                         np.ascontiguousarray(self.lead[k]), g.ax, g.ay, g.bx, g.by)
+                         np.ascontiguousarray(self.lead[k]), g.cx, g.cy, g.dx, g.dy)
             self.grad[k] += (m[sel, None] * legs).sum(axis=0)
 
-    def cells(self, w: FloatArray) -> list[GeodesicCell]:
-        out = []
-        for i in range(self.n):
-            a, m = float(self.area[i]), float(self.mass[i])
-            cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
-            mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
-            sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
-            grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
-            out.append(GeodesicCell(i, self.p[i].copy(), float(w[i]), a, cen, float(self.second[i]),
-                                    m, mcen, float(self.bound[i]), sq, grad,
-                                    tuple(sorted(self.bounding[i]))))
-        return out
+    def cell(self, i: int) -> GeodesicCell:
+        """Cell i from the sums."""
+        a, m = float(self.area[i]), float(self.mass[i])
+        cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
+        mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
+        sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
+        grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
+        return GeodesicCell(i, self.p[i].copy(), float(self.w[i]), a, cen, float(self.second[i]),
+                            m, mcen, float(self.bound[i]), sq, grad,
+                            tuple(sorted(self.bounding[i])))
 
 
 def geodesic_cost(cells: list[GeodesicCell]) -> float:
