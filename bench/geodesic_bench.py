@@ -4,11 +4,15 @@ office-15 against that reference in the same run. Run by ``python bench/cells.py
 
 Targets: area and centroid within 1e-3 relative (centroid error over sqrt(area)) of the
 reference on 50 random rooms (10 with --quick); median time per cell <= 2 ms at 15 robots in
-office-15. Exit code 0 when every target is met, 1 otherwise.
+office-15: one robot's own cell (``geodesic_cell``) at the agent's leaf, what an agent computes
+every step, timed cell by cell (wall clock; the CPU time beside it, as the machine is shared),
+with the fine leaf, the whole diagram and the fine-grid reference in the same run for
+comparison. Exit code 0 when every target is met, 1 otherwise.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -16,9 +20,10 @@ import shapely
 from geodesic_reference import reference_cells, room_instance
 
 from swarm.geometry import Workspace
-from swarm.geometry.geodesic import FreeSpaceGraph, geodesic_cells
+from swarm.geometry.geodesic import LEAF_FRACTION, FreeSpaceGraph, geodesic_cell, geodesic_cells
 from swarm.mission import load_scenario
 from swarm.mission.build import workspace_of
+from swarm.rooms import AGENT_LEAF_FRACTION
 
 TARGET_REL = 1e-3
 TARGET_PER_CELL_S = 2e-3
@@ -65,28 +70,52 @@ def run(quick: bool) -> int:
     n_cfg = 4 if quick else 12
     ws, configs = office_configurations(n_cfg)
     graph = FreeSpaceGraph(ws.free_polygon)  # once per room, as a robot keeps it
+    agent_leaf = graph.size * AGENT_LEAF_FRACTION
     r = np.full(15, 0.1)
     w = np.zeros(15)
-    geodesic_cells(configs[0], r, w, graph)  # compile
-    ours = []
+    for p in configs:  # compile, and clip the room's boundary squares once (kept per room)
+        geodesic_cells(p, r, w, graph, leaf=agent_leaf)
+    geodesic_cell(0, configs[0], r, w, graph)
+    load = os.getloadavg()
+    own = {"agent": ([], []), "fine": ([], [])}
+    for name, leaf in (("agent", agent_leaf), ("fine", None)):
+        for p in configs if name == "agent" else configs[:2]:
+            for i in range(15):
+                wall, cpu = time.perf_counter(), time.thread_time()
+                geodesic_cell(i, p, r, w, graph, leaf=leaf)
+                own[name][1].append(time.thread_time() - cpu)
+                own[name][0].append(time.perf_counter() - wall)
+    diagram = []
     for p in configs:
         start = time.perf_counter()
-        geodesic_cells(p, r, w, graph)
-        ours.append((time.perf_counter() - start) / 15)
+        geodesic_cells(p, r, w, graph, leaf=agent_leaf)
+        diagram.append((time.perf_counter() - start) / 15)
     refs = []
     for p in configs[:2]:
         start = time.perf_counter()
         reference_cells(ws.free_polygon, p, r, w, 0.02)
         refs.append((time.perf_counter() - start) / 15)
-    t_ours, t_ref = float(np.median(ours)), float(np.median(refs))
-    print(f"office-15, 15 robots, {n_cfg} configurations: median per cell {t_ours * 1e3:.1f} ms "
-          f"(all 15 cells of a configuration at once, free-space graph kept); fine-grid reference "
-          f"at 2 cm: {t_ref * 1e3:.0f} ms per cell, {t_ref / t_ours:.1f}x slower")
+    load = tuple(max(a, b) for a, b in zip(load, os.getloadavg()))
+    t_ours = float(np.median(own["agent"][0]))
+    t_ref = float(np.median(refs))
+    print(f"office-15, 15 robots, {n_cfg} configurations, one cell at a time (geodesic_cell, "
+          f"what an agent computes each step; free-space graph kept); load average "
+          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (2 cores, shared):")
+    for name, label in (("agent", f"agent's leaf {agent_leaf * 100:.1f} cm"),
+                        ("fine", f"fine leaf {graph.size * LEAF_FRACTION * 100:.1f} cm")):
+        wall_t, cpu_t = np.array(own[name][0]), np.array(own[name][1])
+        print(f"  {label:<22} per cell: median {np.median(wall_t) * 1e3:6.2f} ms wall "
+              f"({np.median(cpu_t) * 1e3:.2f} ms CPU), 90th percentile "
+              f"{np.percentile(wall_t, 90) * 1e3:.2f} ms, {len(wall_t)} cells")
+    print(f"  whole diagram at the agent's leaf, per cell:    median "
+          f"{np.median(diagram) * 1e3:6.2f} ms wall")
+    print(f"  fine-grid reference at 2 cm, per cell:          median {t_ref * 1e3:6.0f} ms wall "
+          f"({t_ref / t_ours:.0f}x the agent's cell)")
     checks = [
         ("area within 1e-3 relative (max)", worst_a <= TARGET_REL, f"{worst_a:.1e}"),
         ("centroid within 1e-3 relative (max)", worst_c <= TARGET_REL, f"{worst_c:.1e}"),
-        ("median per cell <= 2 ms at 15 robots in office-15", t_ours <= TARGET_PER_CELL_S,
-         f"{t_ours * 1e3:.1f} ms"),
+        ("median per cell <= 2 ms at 15 robots in office-15 (agent's leaf, wall)",
+         t_ours <= TARGET_PER_CELL_S, f"{t_ours * 1e3:.2f} ms"),
     ]
     ok = True
     for label, passed, val in checks:

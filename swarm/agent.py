@@ -70,7 +70,7 @@ from .rooms import (
     RoomCell,
     clipped_room_cell,
     geodesic_room_cell,
-    room_cells,
+    room_cell,
     room_geometry,
     target_of,
 )
@@ -347,11 +347,11 @@ class Agent:
         own = None
         code = 3
         for c, rr, ww in ((0, r, w), (1, zeros, w), (2, zeros, zeros)):
-            cells = room_cells(room, np.ascontiguousarray(pts), rr, np.ascontiguousarray(ww),
-                               self.density)
-            tgt = target_of(cells[me])
-            if not cells[me].is_empty and math.isfinite(tgt[0]) and math.isfinite(tgt[1]):
-                own, code = cells[me], c
+            mine = room_cell(room, me, np.ascontiguousarray(pts), rr, np.ascontiguousarray(ww),
+                             self.density)
+            tgt = target_of(mine)
+            if not mine.is_empty and math.isfinite(tgt[0]) and math.isfinite(tgt[1]):
+                own, code = mine, c
                 break
         if own is None:
             tgt = (px, py)

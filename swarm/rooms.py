@@ -13,8 +13,10 @@ Two cell kinds, chosen by ``AgentParams.cells``:
 
 Either way the safety layer keeps the body out of the obstacles: their edges are wall rows
 (``swarm.safety._obstacle_rows``) next to S's. ``RoomGeometry`` holds what a room needs once
-(the visibility graph, the obstacle edges); ``room_cells`` memoises the last diagrams, so that
-robots computing the same configuration (the lockstep world's fleet) compute it once.
+(the visibility graph, the obstacle edges, the clipped boundary squares); ``room_cell``
+computes a robot's own cell alone (``geodesic_cell``: the same numbers as the whole diagram's)
+and memoises the last ones, so that robots computing the same configuration (the lockstep
+world's fleet) compute it once.
 """
 
 from __future__ import annotations
@@ -31,14 +33,14 @@ import shapely
 
 from .arrays import FloatArray
 from .geometry import Workspace
-from .geometry.geodesic import FreeSpaceGraph, GeodesicCell, geodesic_cells
+from .geometry.geodesic import FreeSpaceGraph, GeodesicCell, geodesic_cell, geodesic_cells
 
 #: The cell kinds of a room (``AgentParams.cells``).
 CELL_KINDS = ("geodesic", "clipped")
 #: The agent's quadtree leaf, relative to the larger side of F's bounding box (8 cm in a 10 m
 #: room): the motion needs the gradient moment, not the 1e-3 area of the reference tests.
 AGENT_LEAF_FRACTION = 1.0 / 128
-#: Diagrams kept by ``room_cells`` (a step's guaranteed, power and Voronoi fallbacks).
+#: Cells kept by ``room_cell`` (a step's guaranteed, power and Voronoi fallbacks).
 MEMO_SIZE = 6
 
 
@@ -87,23 +89,31 @@ def room_geometry(ws: Workspace) -> RoomGeometry:
     return geo
 
 
-_memo: OrderedDict[tuple[Any, ...], tuple[FreeSpaceGraph, list[GeodesicCell]]] = OrderedDict()
+_memo: OrderedDict[tuple[Any, ...], tuple[FreeSpaceGraph, dict[int, GeodesicCell]]] = \
+    OrderedDict()
 
 
-def room_cells(geo: RoomGeometry, p: FloatArray, r: FloatArray, w: FloatArray,
-               density: Callable[[FloatArray], Any] | None) -> list[GeodesicCell]:
-    """``geodesic_cells`` at the agent's leaf, memoised on the exact input (a pure function:
-    the same arguments give the same cells, whoever asks)."""
+def room_cell(geo: RoomGeometry, i: int, p: FloatArray, r: FloatArray, w: FloatArray,
+              density: Callable[[FloatArray], Any] | None) -> GeodesicCell:
+    """Cell i of ``geodesic_cells`` at the agent's leaf, memoised on the exact input (a pure
+    function: the same arguments give the same cell). A robot asks for its own cell only, which
+    is computed alone (``geodesic_cell``); when a second cell of the same configuration is asked
+    for (the lockstep world's fleet), the whole diagram is computed once for the others. Both
+    give the same numbers, bit for bit (tests/test_geodesic.py)."""
     key = (id(geo.graph), id(density), p.tobytes(), r.tobytes(), w.tobytes())
     hit = _memo.get(key)
     if hit is not None and hit[0] is geo.graph:
         _memo.move_to_end(key)
-        return hit[1]
-    cells = geodesic_cells(p, r, w, geo.graph, density=density, leaf=geo.leaf)
-    _memo[key] = (geo.graph, cells)
+        known = hit[1]
+        if i not in known:
+            known.update(enumerate(geodesic_cells(p, r, w, geo.graph, density=density,
+                                                  leaf=geo.leaf)))
+        return known[i]
+    cell = geodesic_cell(i, p, r, w, geo.graph, density=density, leaf=geo.leaf)
+    _memo[key] = (geo.graph, {i: cell})
     while len(_memo) > MEMO_SIZE:
         _memo.popitem(last=False)
-    return cells
+    return cell
 
 
 @dataclass(frozen=True)

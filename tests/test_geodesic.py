@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from geodesic_reference import exact_distances, fmm_distances, reference_cells, room_instance
 
 from swarm.geometry import GaussianMixture, Workspace, gpvd_cells
-from swarm.geometry.geodesic import FreeSpaceGraph, geodesic_cells, geodesic_cost
+from swarm.geometry.geodesic import FreeSpaceGraph, geodesic_cell, geodesic_cells, geodesic_cost
 
 
 def _room(seed: int) -> tuple[Workspace, np.ndarray, np.ndarray, np.ndarray]:
@@ -141,3 +142,70 @@ def test_bad_input_is_named():
         geodesic_cells(p, -np.ones(len(p)), w, ws)
     with pytest.raises(ValueError, match="the free space is empty"):
         FreeSpaceGraph(shapely.Polygon())
+
+
+def _tilted_room(seed: int) -> tuple[Workspace, np.ndarray, np.ndarray, np.ndarray]:
+    """A 3 m room whose obstacles are turned by random angles, one of them a wall from the
+    outer boundary (so that F's outer ring is not convex), and 6 robots (m, m^2)."""
+    rng = np.random.default_rng(seed)
+    outer = shapely.Polygon([(0, 0), (3, 0), (3.4, 1.6), (2.0, 3.0), (0, 2.6)])
+    obstacles = [shapely.box(1.3, 0.0, 1.42, 1.3)]  # a wall from the bottom edge
+    for _ in range(rng.integers(1, 3)):
+        c = rng.uniform(0.6, 2.2, 2)
+        box = shapely.box(*(c - rng.uniform(0.1, 0.3, 2)), *(c + rng.uniform(0.1, 0.3, 2)))
+        obstacles.append(shapely.affinity.rotate(box, float(rng.uniform(0, 90))))
+    ws = Workspace(shapely.get_coordinates(outer.exterior)[:-1],
+                   [shapely.get_coordinates(o.exterior)[:-1] for o in obstacles])
+    inner = ws.free_polygon.buffer(-0.05)
+    sites: list[np.ndarray] = []
+    while len(sites) < 6:
+        q = rng.uniform(0.05, 3.3, 2)
+        if inner.contains(shapely.Point(q)) and all(np.hypot(*(q - s)) > 0.25 for s in sites):
+            sites.append(q)
+    return ws, np.array(sites), rng.uniform(0, 0.1, 6), rng.uniform(-0.05, 0.05, 6)
+
+
+def _same_cell(a, b) -> list[str]:
+    """The fields in which two GeodesicCells differ (exactly)."""
+    out = []
+    for f in ("area", "centroid", "second", "mass", "mass_centroid", "gradient", "area_bound",
+              "neighbours", "squares"):
+        x, y = getattr(a, f), getattr(b, f)
+        same = np.array_equal(x, y, equal_nan=True) if isinstance(x, np.ndarray) else x == y
+        if not same:
+            out.append(f)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_cell_alone_is_the_diagrams_cell(seed):
+    """geodesic_cell(i) drops only squares proved to miss cell i: the same leaves and sums as
+    geodesic_cells(...)[i], exactly, with axis-aligned and turned obstacles, at two leaves."""
+    ws, p, r, w = _room(seed) if seed % 2 else _tilted_room(seed)
+    graph = FreeSpaceGraph(ws.free_polygon)
+    for leaf in (graph.size / 128, graph.size / 512):
+        cells = geodesic_cells(p, r, w, graph, leaf=leaf)
+        for i in range(len(p)):
+            alone = geodesic_cell(i, p, r, w, graph, leaf=leaf)
+            assert _same_cell(alone, cells[i]) == [], (leaf, i)
+    with pytest.raises(ValueError, match="i: expected an index"):
+        geodesic_cell(len(p), p, r, w, graph)
+
+
+def test_fast_lines_of_sight_agree_with_shapely():
+    """FreeSpaceGraph._sight (the crossing kernel, shapely only near edges) against shapely's
+    covers for every pair, on random points, points on edges and the reflex vertices."""
+    for seed in range(4):
+        ws, p, _, _ = _tilted_room(seed)
+        graph = FreeSpaceGraph(ws.free_polygon)
+        rng = np.random.default_rng(seed)
+        pts = rng.uniform(0, 3.4, (400, 2))
+        pts = pts[shapely.contains_xy(ws.free_polygon, pts[:, 0], pts[:, 1])][:60]
+        edge = ws.free_polygon.boundary
+        on_edges = shapely.get_coordinates(
+            [edge.interpolate(t, normalized=True) for t in rng.uniform(0, 1, 10)])
+        sources = np.vstack([p, pts, on_edges])
+        for targets in (graph.vertices, sources):
+            fast = graph._sight(sources, targets)
+            slow = np.array([[graph._sees(s, t) for t in targets] for s in sources])
+            assert np.array_equal(fast, slow)

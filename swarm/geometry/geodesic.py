@@ -508,7 +508,7 @@ class FreeSpaceGraph:
             at = np.full((len(new), 2), np.nan)
             cen = np.full((len(new), 2), np.nan)
             ok = area > 0.0
-            if np.any(ok):
+            if ok.any():
                 at[ok] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
                 cen[ok] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
             for k, a, p, q in zip(new, area.tolist(), at.tolist(), cen.tolist()):
@@ -662,9 +662,10 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     k = np.arange(ROOT_SQUARES) * 2 * half + half
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
-    if only is not None:
-        centres = centres[_first_squares(graph, rooted, r, w, only, half)]
     active = np.ones((len(centres), n))  # the sources that can matter in each square
+    if only is not None:
+        first, active = _first_squares(graph, rooted, r, w, only, half)
+        centres = centres[first]
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
@@ -676,7 +677,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         split: list[FloatArray] = []
         split_active: list[FloatArray] = []
         # squares inside F: certified by the Lipschitz bound of the distances
-        if np.any(whole):
+        if whole.any():
             c, act = centres[whole], active[whole]
             g = graph.distances(c, rooted, act)
             owner, decided, possible, matter = _classify(g, r, w, diag)
@@ -685,20 +686,25 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
                 c, g, owner, decided, possible, matter = (
                     c[mine], g[mine], owner[mine], decided[mine], possible[mine], matter[mine])
             big = 2 * half > moment_side * (1 + 1e-9)
-            done = decided & ~(big & (owner >= 0))
+            moment = decided & big & (owner >= 0)
+            done = decided & ~moment
             if final:
                 acc.add(c, half, owner, g, possible & ~decided[:, None])
             else:
                 acc.add(c[done], half, owner[done], g[done], None)
+                # a square decided in one cell is split for its moments only: its owner alone
+                # matters in it (its halves are decided in the same cell by the same bound)
+                matter[moment] = 0.0
+                matter[moment, owner[moment]] = 1.0
                 split.append(c[~done])
                 split_active.append(matter[~done])
         # squares across F's boundary: halved down to the leaves, then clipped to F
-        if np.any(mixed):
+        if mixed.any():
             keep, matter = _may_meet(graph, centres[mixed], half, rooted, r, w, only,
                                      active[mixed])
             c = centres[mixed][keep]
             if final:
-                acc.add_clipped(graph, c, half, rooted, r, w)
+                acc.add_clipped(graph, c, half, rooted, r, w, matter[keep])
             else:
                 split.append(c)
                 split_active.append(matter[keep])
@@ -713,35 +719,42 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
 
 
 def _first_squares(graph: FreeSpaceGraph, rooted: tuple[FloatArray, FloatArray], r: FloatArray,
-                   w: FloatArray, i: int, half: float) -> IntArray:
+                   w: FloatArray, i: int, half: float) -> tuple[IntArray, FloatArray]:
     """Which of the first level's squares (half side ``half``, m; in ``_resolve``'s order) may
-    meet cell i: the coarser squares of ``PRE_LEVELS`` levels above are tested first (the bound
-    of ``_classify``, ``_may_meet`` across F's boundary) and only those not proved to miss cell
-    i are split; the indices returned are in the first level's order."""
+    meet cell i, and the sources that can matter in each: the coarser squares of
+    ``PRE_LEVELS`` levels above are tested first (the bound of ``_classify``, ``_may_meet``
+    across F's boundary) and only those not proved to miss cell i are split. Returns the
+    indices in the first level's order and the sources (k, n)."""
     xmin, ymin = graph.free.bounds[:2]
+    n = len(r)
     h = half * 2 ** PRE_LEVELS
     k = np.arange(ROOT_SQUARES >> PRE_LEVELS) * 2 * h + h
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     c = np.column_stack([cx.ravel(), cy.ravel()])
+    active = np.ones((len(c), n))
     for _ in range(PRE_LEVELS):
         diag = h * math.sqrt(2.0)
         dist, inside_f = _boundary_distance(np.ascontiguousarray(c), graph.ax, graph.ay,
                                             graph.bx, graph.by)
         whole = (inside_f > 0.5) & (dist >= diag)
         keep = np.zeros(len(c), dtype=bool)
-        if np.any(whole):
-            keep[whole] = _classify(graph.distances(c[whole], rooted), r, w, diag)[2][:, i]
+        if whole.any():
+            _, _, possible, active[whole] = _classify(
+                graph.distances(c[whole], rooted, active[whole]), r, w, diag)
+            keep[whole] = possible[:, i]
         mixed = dist < diag
-        if np.any(mixed):
-            keep[mixed] = _may_meet(graph, c[mixed], h, rooted, r, w, i,
-                                    np.ones((int(mixed.sum()), len(r))))[0]
+        if mixed.any():
+            keep[mixed], active[mixed] = _may_meet(graph, c[mixed], h, rooted, r, w, i,
+                                                   active[mixed])
         h /= 2
         offsets = np.array([[-h, -h], [h, -h], [-h, h], [h, h]])
         c = (c[keep][:, None, :] + offsets[None, :, :]).reshape(-1, 2)
+        active = np.repeat(active[keep], 4, axis=0)
     ix = np.rint((c[:, 0] - xmin - half) / (2 * half)).astype(np.int64)
     iy = np.rint((c[:, 1] - ymin - half) / (2 * half)).astype(np.int64)
-    index: IntArray = np.sort(iy * ROOT_SQUARES + ix)
-    return index
+    index = iy * ROOT_SQUARES + ix
+    order = np.argsort(index)
+    return index[order], active[order]
 
 
 def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
@@ -757,17 +770,17 @@ def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
     keep: BoolArray = code != 0.0
     matter = active.copy()
     known = code > 0.5
-    if not np.any(known):
+    if not known.any():
         return keep, matter
     targets, roots = rooted
     n = roots.shape[0]
     act = active[known]
     g = np.empty((int(known.sum()), n))
     on_vertex = vid[known] >= 0
-    if np.any(on_vertex):  # a is a reflex vertex: its distances are the graph's, exact
+    if on_vertex.any():  # a is a reflex vertex: its distances are the graph's, exact
         g[on_vertex] = np.where(act[on_vertex] > 0.0, roots[:, n + vid[known][on_vertex]].T,
                                 np.inf)
-    if np.any(~on_vertex):
+    if (~on_vertex).any():
         g[~on_vertex] = graph.distances(at[known][~on_vertex], rooted, act[~on_vertex])
     _, _, possible, matter[known] = _classify(g, r, w, 2.0 * math.sqrt(2.0) * half)
     keep[known] = possible.any(axis=1) if i is None else possible[:, i]
@@ -822,25 +835,28 @@ class _Accumulator:
             self.bound += a * undecided.sum(axis=0)
             self._bounding(g, self._mine(undecided))
         keep = self._kept(owner)
-        if not np.any(keep):
+        if not keep.any():
             return
         c, o = c[keep], owner[keep]
         gi = g[keep][np.arange(len(o)), o]
         self._sum(c, np.full(len(o), a), o, gi, half, c)
 
     def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
-                    rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray) -> None:
+                    rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
+                    active: FloatArray) -> None:
+        """Leaves across F's boundary, clipped to F, each given to the owner of a point of its
+        piece; ``active``: the sources that can matter in each (the others change no owner)."""
         area, at, cen = graph.pieces(c, half)
         ok = area > 0.0
-        if not np.any(ok):
+        if not ok.any():
             return
         area, at, cen = area[ok], at[ok], cen[ok]
-        g = graph.distances(at, rooted)
+        g = graph.distances(at, rooted, active[ok])
         owner = _classify(g, r, w, 0.0)[0]
         keep = self._kept(owner)
         # these leaves straddle F's boundary: count them in the bound of their owner
         np.add.at(self.bound, owner[keep], area[keep])
-        if np.any(keep):
+        if keep.any():
             o = owner[keep]
             mine = np.zeros((len(o), self.n), dtype=bool)
             mine[np.arange(len(o)), o] = True
@@ -863,7 +879,7 @@ class _Accumulator:
     def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
         cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one."""
-        if self.n < 2 or not np.any(cells):
+        if self.n < 2 or not cells.any():
             return
         some = cells.any(axis=1)
         g, cells = g[some], cells[some]
