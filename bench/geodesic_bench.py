@@ -85,11 +85,12 @@ def run(quick: bool) -> int:
                 geodesic_cell(i, p, r, w, graph, leaf=leaf)
                 own[name][1].append(time.thread_time() - cpu)
                 own[name][0].append(time.perf_counter() - wall)
-    diagram = []
+    diagram: tuple[list[float], list[float]] = ([], [])
     for p in configs:
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.thread_time()
         geodesic_cells(p, r, w, graph, leaf=agent_leaf)
-        diagram.append((time.perf_counter() - start) / 15)
+        diagram[1].append((time.thread_time() - cpu) / 15)
+        diagram[0].append((time.perf_counter() - wall) / 15)
     refs = []
     for p in configs[:2]:
         start = time.perf_counter()
@@ -108,7 +109,8 @@ def run(quick: bool) -> int:
               f"({np.median(cpu_t) * 1e3:.2f} ms CPU), 90th percentile "
               f"{np.percentile(wall_t, 90) * 1e3:.2f} ms, {len(wall_t)} cells")
     print(f"  whole diagram at the agent's leaf, per cell:    median "
-          f"{np.median(diagram) * 1e3:6.2f} ms wall")
+          f"{np.median(diagram[0]) * 1e3:6.2f} ms wall ({np.median(diagram[1]) * 1e3:.2f} ms CPU; "
+          f"the lockstep world's fleet, not one agent's step)")
     print(f"  fine-grid reference at 2 cm, per cell:          median {t_ref * 1e3:6.0f} ms wall "
           f"({t_ref / t_ours:.0f}x the agent's cell)")
     checks = [

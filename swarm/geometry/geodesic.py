@@ -42,8 +42,6 @@ LEAF_FRACTION = 1.0 / 1024
 MOMENT_FRACTION = 1.0 / 64
 #: Squares per side of the first level.
 ROOT_SQUARES = 16
-#: Coarser levels tested before the first when one cell is resolved (``_first_squares``).
-PRE_LEVELS = 2
 #: Clipped boundary squares a ``FreeSpaceGraph`` keeps (``pieces``; cleared when full).
 PIECES_KEPT = 200_000
 
@@ -663,9 +661,6 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
     active = np.ones((len(centres), n))  # the sources that can matter in each square
-    if only is not None:
-        first, active = _first_squares(graph, rooted, r, w, only, half)
-        centres = centres[first]
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
@@ -716,45 +711,6 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
         active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
     return acc
-
-
-def _first_squares(graph: FreeSpaceGraph, rooted: tuple[FloatArray, FloatArray], r: FloatArray,
-                   w: FloatArray, i: int, half: float) -> tuple[IntArray, FloatArray]:
-    """Which of the first level's squares (half side ``half``, m; in ``_resolve``'s order) may
-    meet cell i, and the sources that can matter in each: the coarser squares of
-    ``PRE_LEVELS`` levels above are tested first (the bound of ``_classify``, ``_may_meet``
-    across F's boundary) and only those not proved to miss cell i are split. Returns the
-    indices in the first level's order and the sources (k, n)."""
-    xmin, ymin = graph.free.bounds[:2]
-    n = len(r)
-    h = half * 2 ** PRE_LEVELS
-    k = np.arange(ROOT_SQUARES >> PRE_LEVELS) * 2 * h + h
-    cx, cy = np.meshgrid(xmin + k, ymin + k)
-    c = np.column_stack([cx.ravel(), cy.ravel()])
-    active = np.ones((len(c), n))
-    for _ in range(PRE_LEVELS):
-        diag = h * math.sqrt(2.0)
-        dist, inside_f = _boundary_distance(np.ascontiguousarray(c), graph.ax, graph.ay,
-                                            graph.bx, graph.by)
-        whole = (inside_f > 0.5) & (dist >= diag)
-        keep = np.zeros(len(c), dtype=bool)
-        if whole.any():
-            _, _, possible, active[whole] = _classify(
-                graph.distances(c[whole], rooted, active[whole]), r, w, diag)
-            keep[whole] = possible[:, i]
-        mixed = dist < diag
-        if mixed.any():
-            keep[mixed], active[mixed] = _may_meet(graph, c[mixed], h, rooted, r, w, i,
-                                                   active[mixed])
-        h /= 2
-        offsets = np.array([[-h, -h], [h, -h], [-h, h], [h, h]])
-        c = (c[keep][:, None, :] + offsets[None, :, :]).reshape(-1, 2)
-        active = np.repeat(active[keep], 4, axis=0)
-    ix = np.rint((c[:, 0] - xmin - half) / (2 * half)).astype(np.int64)
-    iy = np.rint((c[:, 1] - ymin - half) / (2 * half)).astype(np.int64)
-    index = iy * ROOT_SQUARES + ix
-    order = np.argsort(index)
-    return index[order], active[order]
 
 
 def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
