@@ -246,6 +246,22 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
             return best, tb
 
 
+@njit(cache=True)
+def _one(qx: float, qy: float, j: int, targets: FloatMatrix, roots: FloatMatrix, d: FloatVector,
+         seen: FloatVector, ready: bool, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+         by: FloatVector) -> tuple[float, bool]:
+    """g_j(q) (m): |q - p_j| if q sees p_j, else through the reflex vertices (``_via``); ``d``
+    and ``seen`` are filled on the first call that needs them (``ready`` then True)."""
+    n, k = roots.shape[0], d.shape[0]
+    if _visible(qx, qy, targets[j, 0], targets[j, 1], ax, ay, bx, by):
+        return math.hypot(targets[j, 0] - qx, targets[j, 1] - qy), ready
+    if not ready:
+        for t in range(k):
+            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
+            seen[t] = 0.0
+    return _via(qx, qy, roots[j], n, targets, d, seen, ax, ay, bx, by)[0], True
+
+
 @njit(cache=True, export=True)
 def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
               ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix
@@ -257,25 +273,58 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     ``targets``: the n sources, then the reflex vertices; ``roots[j, t]``: geodesic distance
     from source j to target t (inf when unreachable)."""
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
-    k = t_count - n
     g = np.full((m_count, n), np.inf)
-    d = np.empty(k)
-    seen = np.zeros(k)
+    d = np.empty(t_count - n)
+    seen = np.zeros(t_count - n)
     for m in range(m_count):
-        qx, qy = q[m, 0], q[m, 1]
         ready = False
         for j in range(n):
-            if active[m, j] <= 0.0:
-                continue
-            if _visible(qx, qy, targets[j, 0], targets[j, 1], ax, ay, bx, by):
-                g[m, j] = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
-                continue
-            if not ready:
-                for t in range(k):
-                    d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-                    seen[t] = 0.0
-                ready = True
-            g[m, j] = _via(qx, qy, roots[j], n, targets, d, seen, ax, ay, bx, by)[0]
+            if active[m, j] > 0.0:
+                g[m, j], ready = _one(q[m, 0], q[m, 1], j, targets, roots, d, seen, ready, ax, ay,
+                                      bx, by)
+    return g
+
+
+@njit(cache=True, export=True)
+def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
+            ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix,
+            r: FloatVector, w: FloatVector, rho: float) -> FloatMatrix:
+    """``_geodesic``'s g for the sources that can matter in the square of half-diagonal rho
+    about each q[m], inf for the others. Sources are taken in increasing order of the lower
+    bound max(|q - p_j| - r_j - rho, 0)^2 - w_j of their guard value (g_j >= |q - p_j|); once
+    that bound exceeds the second least upper bound max(g_k - r_k + rho, 0)^2 - w_k of those
+    computed, no further source is a possible owner or among the two least guard values (its
+    power and guard exceed them), so ``_classify_kernel`` decides the same with them at inf."""
+    m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
+    g = np.full((m_count, n), np.inf)
+    d = np.empty(t_count - n)
+    seen = np.zeros(t_count - n)
+    low = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    for m in range(m_count):
+        qx, qy = q[m, 0], q[m, 1]
+        for j in range(n):  # insertion sort of the sources by their lower bound
+            e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j] if active[m, j] > 0.0 else np.inf
+            k = j
+            while k > 0 and low[order[k - 1]] > low[j]:
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = j
+        hi1 = hi2 = np.inf
+        ready = False
+        for jj in range(n):
+            j = order[jj]
+            if not (low[j] < np.inf and low[j] <= hi2):
+                break
+            gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
+            g[m, j] = gj
+            if np.isfinite(gj):
+                hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+                if hi < hi1:
+                    hi1, hi2 = hi, hi1
+                elif hi < hi2:
+                    hi2 = hi
     return g
 
 
@@ -571,6 +620,18 @@ class FreeSpaceGraph:
         return out
 
 
+    def needed(self, points: FloatArray, rooted: tuple[FloatArray, FloatArray],
+               active: FloatArray, r: FloatArray, w: FloatArray, rho: float) -> FloatArray:
+        """``distances`` for the sources that can matter in the squares of half-diagonal rho
+        (m) about the points, inf for the others (``_needed``): what ``_classify`` needs."""
+        q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        targets, roots = rooted
+        out: FloatArray = _needed(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
+                                  np.ascontiguousarray(active, dtype=np.float64), r, w,
+                                  float(rho))
+        return out
+
+
 @dataclass(frozen=True)
 class GeodesicCell:
     """Cell of robot ``index`` in the geodesic metric: ``area`` (m^2), ``centroid`` (m, NaN when
@@ -674,7 +735,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         # squares inside F: certified by the Lipschitz bound of the distances
         if whole.any():
             c, act = centres[whole], active[whole]
-            g = graph.distances(c, rooted, act)
+            g = graph.needed(c, rooted, act, r, w, diag)
             owner, decided, possible, matter = _classify(g, r, w, diag)
             if only is not None:  # squares where cell i cannot be add nothing to it
                 mine = possible[:, only]
@@ -737,7 +798,8 @@ def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
         g[on_vertex] = np.where(act[on_vertex] > 0.0, roots[:, n + vid[known][on_vertex]].T,
                                 np.inf)
     if (~on_vertex).any():
-        g[~on_vertex] = graph.distances(at[known][~on_vertex], rooted, act[~on_vertex])
+        g[~on_vertex] = graph.needed(at[known][~on_vertex], rooted, act[~on_vertex], r, w,
+                                     2.0 * math.sqrt(2.0) * half)
     _, _, possible, matter[known] = _classify(g, r, w, 2.0 * math.sqrt(2.0) * half)
     keep[known] = possible.any(axis=1) if i is None else possible[:, i]
     return keep, matter
@@ -807,7 +869,7 @@ class _Accumulator:
         if not ok.any():
             return
         area, at, cen = area[ok], at[ok], cen[ok]
-        g = graph.distances(at, rooted, active[ok])
+        g = graph.needed(at, rooted, active[ok], r, w, 0.0)
         owner = _classify(g, r, w, 0.0)[0]
         keep = self._kept(owner)
         # these leaves straddle F's boundary: count them in the bound of their owner
