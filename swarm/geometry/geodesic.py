@@ -17,7 +17,12 @@ bound ``area_bound``: the true cell lies between the decided squares and the dec
 those leaves. Leaves that straddle F's boundary are clipped to F exactly (shapely). See
 docs/geometry.md ("Geodesic cells") for the method and the measured errors.
 
-Pure computation (numpy, shapely, scipy, one numba kernel), no I/O.
+``geodesic_cell`` resolves one cell alone (what an agent needs each step): the same quadtree,
+dropping every square proved to miss that cell, so that its leaves and sums are the diagram's.
+What depends on the room only (the visibility graph, the clipped boundary leaves, the edges that
+can block a line of sight) is kept in the ``FreeSpaceGraph``.
+
+Pure computation (numpy, shapely, scipy, numba kernels), no I/O.
 """
 
 from __future__ import annotations
@@ -372,15 +377,11 @@ def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: Flo
         odd = False
         for e in range(ax.shape[0]):
             x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
-            ex, ey = x1 - x0, y1 - y0
-            ll = ex * ex + ey * ey
-            t = ((qx - x0) * ex + (qy - y0) * ey) / ll if ll > 0.0 else 0.0
-            t = min(1.0, max(0.0, t))
-            d = math.hypot(qx - x0 - t * ex, qy - y0 - t * ey)
+            d = _point_gap(qx, qy, x0, y0, x1, y1)
             if d < best:
                 best = d
             if (y0 > qy) != (y1 > qy):
-                xc = x0 + (qy - y0) * ex / ey
+                xc = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
                 if xc > qx:
                     odd = not odd
         dist[m] = best
