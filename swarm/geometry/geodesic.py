@@ -724,15 +724,19 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     centres = np.column_stack([cx.ravel(), cy.ravel()])
     active = np.ones((len(centres), n))  # the sources that can matter in each square
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
+    within = np.zeros(len(centres), dtype=bool)  # halves of a square inside F are inside F
     while len(centres):
         final = 2 * half <= leaf_side * (1 + 1e-9)
         diag = half * math.sqrt(2.0)
-        dist, inside_f = _boundary_distance(np.ascontiguousarray(centres), graph.ax, graph.ay,
-                                            graph.bx, graph.by)
-        whole = (inside_f > 0.5) & (dist >= diag)
-        mixed = dist < diag
+        whole, mixed = within.copy(), np.zeros(len(centres), dtype=bool)
+        if not within.all():
+            dist, inside_f = _boundary_distance(np.ascontiguousarray(centres[~within]), graph.ax,
+                                                graph.ay, graph.bx, graph.by)
+            whole[~within] = (inside_f > 0.5) & (dist >= diag)
+            mixed[~within] = dist < diag
         split: list[FloatArray] = []
         split_active: list[FloatArray] = []
+        split_within: list[BoolArray] = []
         # squares inside F: certified by the Lipschitz bound of the distances
         if whole.any():
             c, act = centres[whole], active[whole]
@@ -755,6 +759,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
                 matter[moment, owner[moment]] = 1.0
                 split.append(c[~done])
                 split_active.append(matter[~done])
+                split_within.append(np.ones(int((~done).sum()), dtype=bool))
         # squares across F's boundary: halved down to the leaves, then clipped to F
         if mixed.any():
             keep, matter = _may_meet(graph, centres[mixed], half, rooted, r, w, only,
@@ -765,6 +770,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
             else:
                 split.append(c)
                 split_active.append(matter[keep])
+                split_within.append(np.zeros(len(c), dtype=bool))
         if final:
             break
         todo = np.concatenate(split) if split else np.empty((0, 2))
@@ -772,6 +778,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
         centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
         active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
+        within = np.repeat(np.concatenate(split_within), 4) if split else np.zeros(0, dtype=bool)
     return acc
 
 
