@@ -13,8 +13,10 @@ Two cell kinds, chosen by ``AgentParams.cells``:
 
 Either way the safety layer keeps the body out of the obstacles: their edges are wall rows
 (``swarm.safety._obstacle_rows``) next to S's. ``RoomGeometry`` holds what a room needs once
-(the visibility graph, the obstacle edges); ``room_cells`` memoises the last diagrams, so that
-robots computing the same configuration (the lockstep world's fleet) compute it once.
+(the visibility graph, the obstacle edges, the clipped boundary squares); ``room_cell``
+computes a robot's own cell alone (``geodesic_cell``: the same numbers as the whole diagram's)
+and memoises the last ones, so that robots computing the same configuration (the lockstep
+world's fleet) compute it once.
 """
 
 from __future__ import annotations
@@ -31,14 +33,14 @@ import shapely
 
 from .arrays import FloatArray
 from .geometry import Workspace
-from .geometry.geodesic import FreeSpaceGraph, GeodesicCell, geodesic_cells
+from .geometry.geodesic import FreeSpaceGraph, GeodesicCell, geodesic_cell, geodesic_cells
 
 #: The cell kinds of a room (``AgentParams.cells``).
 CELL_KINDS = ("geodesic", "clipped")
 #: The agent's quadtree leaf, relative to the larger side of F's bounding box (8 cm in a 10 m
 #: room): the motion needs the gradient moment, not the 1e-3 area of the reference tests.
 AGENT_LEAF_FRACTION = 1.0 / 128
-#: Diagrams kept by ``room_cells`` (a step's guaranteed, power and Voronoi fallbacks).
+#: Cells kept by ``room_cell`` (a step's guaranteed, power and Voronoi fallbacks).
 MEMO_SIZE = 6
 
 
@@ -94,23 +96,31 @@ def geodesic_diameter(ws: Workspace) -> float:
     return float(2.0 * ws.diameter + (finite.max() if finite.size else 0.0))
 
 
-_memo: OrderedDict[tuple[Any, ...], tuple[FreeSpaceGraph, list[GeodesicCell]]] = OrderedDict()
+_memo: OrderedDict[tuple[Any, ...], tuple[FreeSpaceGraph, dict[int, GeodesicCell]]] = \
+    OrderedDict()
 
 
-def room_cells(geo: RoomGeometry, p: FloatArray, r: FloatArray, w: FloatArray,
-               density: Callable[[FloatArray], Any] | None) -> list[GeodesicCell]:
-    """``geodesic_cells`` at the agent's leaf, memoised on the exact input (a pure function:
-    the same arguments give the same cells, whoever asks)."""
+def room_cell(geo: RoomGeometry, i: int, p: FloatArray, r: FloatArray, w: FloatArray,
+              density: Callable[[FloatArray], Any] | None) -> GeodesicCell:
+    """Cell i of ``geodesic_cells`` at the agent's leaf, memoised on the exact input (a pure
+    function: the same arguments give the same cell). A robot asks for its own cell only, which
+    is computed alone (``geodesic_cell``); when a second cell of the same configuration is asked
+    for (the lockstep world's fleet), the whole diagram is computed once for the others. Both
+    give the same numbers, bit for bit (tests/test_geodesic.py)."""
     key = (id(geo.graph), id(density), p.tobytes(), r.tobytes(), w.tobytes())
     hit = _memo.get(key)
     if hit is not None and hit[0] is geo.graph:
         _memo.move_to_end(key)
-        return hit[1]
-    cells = geodesic_cells(p, r, w, geo.graph, density=density, leaf=geo.leaf)
-    _memo[key] = (geo.graph, cells)
+        known = hit[1]
+        if i not in known:
+            known.update(enumerate(geodesic_cells(p, r, w, geo.graph, density=density,
+                                                  leaf=geo.leaf)))
+        return known[i]
+    cell = geodesic_cell(i, p, r, w, geo.graph, density=density, leaf=geo.leaf)
+    _memo[key] = (geo.graph, {i: cell})
     while len(_memo) > MEMO_SIZE:
         _memo.popitem(last=False)
-    return cells
+    return cell
 
 
 @dataclass(frozen=True)
@@ -222,7 +232,7 @@ def room_partition(ws: Workspace, points: FloatArray, radii: FloatArray, weights
                    kind: str = "geodesic",
                    density: Callable[[FloatArray], Any] | None = None) -> list[RoomCell]:
     """Every robot's cell of one configuration in a room, as an observer draws it: ``kind``
-    "geodesic" (``room_cells``, the points moved into F first, as the agents do) or "clipped"
+    "geodesic" (``room_cell``, the points moved into F first, as the agents do) or "clipped"
     (the Euclidean guaranteed power cells of S clipped to F, uniform density). points (n, 2) m,
     radii (n,) m, weights (n,) m^2; cell k is robot k's (index k)."""
     from .geometry import gpvd_cells
@@ -234,8 +244,9 @@ def room_partition(ws: Workspace, points: FloatArray, radii: FloatArray, weights
     r = np.ascontiguousarray(np.maximum(np.asarray(radii, dtype=float), 0.0))
     w = np.ascontiguousarray(np.asarray(weights, dtype=float))
     if kind == "geodesic":
-        cells = room_cells(geo, np.ascontiguousarray(geo.into_free(p)), r, w, density)
-        return [geodesic_room_cell(c, k) for k, c in enumerate(cells)]
+        inside = np.ascontiguousarray(geo.into_free(p))
+        return [geodesic_room_cell(room_cell(geo, k, inside, r, w, density), k)
+                for k in range(len(p))]
     out = []
     for k, c in enumerate(gpvd_cells(p, r, w, ws)):
         if c.is_empty:
