@@ -15,6 +15,11 @@ wildcard (``swarm/<fleet>/*/state``). Topics (docs/protocol.md):
     alive/agent  liveliness token of the agent process
     alive/drive  liveliness token of the drive process (bridge or simworld)
 
+The simulated world (``simworld serve``), which is no robot, publishes its own status (wire.Status,
+role "world", header id ``WORLD_ID``) on ``swarm/<fleet>/world/world_status`` (``world_status``):
+outside every robot's prefix, so no robot may put it under the fleet's access-control policy, and
+not matched by ``every(fleet, "status")`` (its last chunk is not ``status``).
+
 With local gossip (docs/fleet.md, "Local gossip") the state carries the spatial tile of its
 point P as one more chunk, ``swarm/<fleet>/<N>/state/<ix>_<iy>`` (``state_key``): a subscriber
 selects a tile of every robot with ``swarm/<fleet>/*/state/<ix>_<iy>`` (``tile_states``), and
@@ -103,6 +108,15 @@ def state_tile(key: str) -> tuple[int, int] | None:
     if len(parts) != 5 or parts[3] != "state":
         return None
     return parse_tile(parts[4])
+
+
+#: The header id of the world's status (it is no robot; its key has no robot id).
+WORLD_ID = 0
+
+
+def world_status(fleet: str) -> str:
+    """Key of the simulated world's own status: ``swarm/<fleet>/world/world_status``."""
+    return f"{PREFIX}/{check_fleet(fleet)}/world/world_status"
 
 
 def alive(fleet: str, robot: int, role: str) -> str:

@@ -442,6 +442,26 @@ def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
     return msg
 
 
+def decode_world_status(key: str, payload, fleet: str, wall_now_s: float) -> Status:
+    """The validated status of the simulated world received on ``key``: the key must be
+    ``keys.world_status(fleet)``, the payload a Status of header id ``keys.WORLD_ID`` and role
+    "world", with a plausible epoch and send time at ``wall_now_s`` (s since the Unix epoch).
+    Raises WireError: ``bad_key``, ``role``, ``epoch_future``, ``time_skew`` or a decoding
+    reason."""
+    from .keys import WORLD_ID, world_status
+
+    if key != world_status(fleet):
+        raise WireError("bad_key", str(key)[:80])
+    msg = decode(payload, "status", WORLD_ID)
+    if msg.role != "world":
+        raise WireError("role", f"world status with role {msg.role!r}")
+    if not epoch_plausible(msg.header, wall_now_s):
+        raise WireError("epoch_future", "world", msg)
+    if not time_plausible(msg.header, wall_now_s):
+        raise WireError("time_skew", f"world: t {msg.header.t!r} at {wall_now_s!r}", msg)
+    return msg
+
+
 class SequenceFilter:
     """Rejects replays and reordered duplicates per sender: a message is new when its
     (epoch, seq) is greater than the last accepted one of the same sender and kind.

@@ -103,6 +103,21 @@ class Frame:
     rejections: dict = field(default_factory=dict)  # messages rejected so far, by reason
     events: list = field(default_factory=list)  # drive events since the last frame: (t, id,
     #                                             kind, detail), t the sender's wall time (s)
+    safety: dict = field(default_factory=dict)  # LiveState.safety_figures: the world's and
+    #                                             the agents' safety figures (m, counts)
+
+    def safety_line(self) -> str:
+        """The safety figures as one line (the PNG frames' title): min true distance (m),
+        contacts, filtered and braked steps over the agents, obstacle clearance (m, rooms)."""
+        s = self.safety
+        d = s.get("min_true_distance_m")
+        parts = ["min distance " + ("-" if d is None else f"{d:.3f} m"),
+                 f"contacts {s.get('contacts', '-')}",
+                 f"filtered {s.get('filtered_steps', '-')}",
+                 f"braked {s.get('braked_steps', '-')}"]
+        if "min_obstacle_clearance_m" in s:
+            parts.append(f"obstacle clearance {s['min_obstacle_clearance_m']:.3f} m")
+        return ", ".join(parts)
 
     @property
     def position_error(self) -> np.ndarray:
@@ -132,6 +147,11 @@ class LiveState:
         self.poses = Inbox(clock)
         self.agents = Liveliness(clock)
         self.event_queue = EventQueue(clock)
+        self.statuses = Inbox(clock)  # the agents' statuses (their filtered / braked counters)
+        self.world_statuses = Inbox(clock)  # the world's status (keys.world_status)
+        self.world_seq = wire.SequenceFilter(stale_s=stale_s)  # its id is no robot's
+        self.world: dict[str, float | int] = {}  # the newest accepted world status's values
+        self.agent_counts: dict[int, tuple[int, int]] = {}  # id -> (filtered, braked)
         self.pending_events: list[tuple[float, int, str, str]] = []
         self.seq = wire.SequenceFilter(stale_s=stale_s)
         self.latest: dict[int, tuple[wire.State, float]] = {}
@@ -150,6 +170,60 @@ class LiveState:
         bus.subscribe(keys.every(self.fleet, "pose"), self.poses)
         bus.watch(keys.every_alive(self.fleet, "agent"), self.agents)
         bus.subscribe(keys.every(self.fleet, "event"), self.event_queue)
+        bus.subscribe(keys.every(self.fleet, "status"), self.statuses)
+        bus.subscribe(keys.world_status(self.fleet), self.world_statuses)
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected += 1
+        self.rejections[reason] += 1
+        self.errors.reject(reason, detail)
+
+    def _ingest_statuses(self) -> None:
+        """The agents' ``filtered`` / ``braked`` counters and the world's figures, validated:
+        anything else is a counted rejection (``status_role``, ``status_values``, ``world_<wire
+        reason>``, ``world_values``)."""
+        from simworld.process.safety_figures import world_values_problem
+
+        for key, payload, at in self.statuses.take():
+            msg = self._decode(key, payload, "status")
+            if msg is None or not self.seq.accept(msg, at):
+                continue
+            if msg.role != "agent":
+                self._reject("status_role", f"role {msg.role!r} on {key[:80]}")
+                continue
+            counts = [msg.values.get(name, 0) for name in ("filtered", "braked")]
+            if not all(isinstance(c, int) and c >= 0 for c in counts):
+                self._reject("status_values", f"filtered/braked {counts!r} on {key[:80]}")
+                continue
+            self.agent_counts[msg.header.id] = (counts[0], counts[1])
+        for key, payload, at in self.world_statuses.take():
+            try:
+                world = wire.decode_world_status(key, payload, self.fleet, time.time())
+            except wire.WireError as exc:
+                self._reject(f"world_{exc.reason}", str(exc)[:120])
+                continue
+            problem = world_values_problem(world.values)
+            if problem is not None:
+                self._reject("world_values", problem)
+            elif self.world_seq.accept(world, at):
+                self.world = dict(world.values)
+
+    def safety_figures(self) -> dict:
+        """What the view shows of safety: the world's figures (``min_true_distance_m``,
+        ``contacts``, ``contact_distance_m``, in a room ``min_obstacle_clearance_m``, and
+        ``world_t``, the scenario time of its last sample, s), once a world status came, and
+        ``filtered_steps`` / ``braked_steps`` summed over the ``agents_reporting`` agents."""
+        w = self.world
+        out: dict[str, Any] = {k: w[k] for k in ("min_true_distance_m", "contacts",
+                                                  "contact_distance_m",
+                                                  "min_obstacle_clearance_m") if k in w}
+        if "t" in w:
+            out["world_t"] = w["t"]
+        if self.agent_counts:
+            out["filtered_steps"] = sum(c[0] for c in self.agent_counts.values())
+            out["braked_steps"] = sum(c[1] for c in self.agent_counts.values())
+        out["agents_reporting"] = len(self.agent_counts)
+        return out
 
     def _decode(self, key: str, payload: bytes, kind: str):
         """The validated (for a state, plausible) message of a sample, or None (counted)."""
@@ -176,6 +250,7 @@ class LiveState:
             msg = self._decode(key, payload, "event")
             if msg is not None and self.seq.accept(msg, at):
                 self.pending_events.append((msg.header.t, msg.header.id, msg.event, msg.detail))
+        self._ingest_statuses()
 
     def warm_up(self) -> None:
         """Load (or compile) the cell kernels once before serving: the scenario's start."""
@@ -210,6 +285,7 @@ class LiveState:
             f.poses[k] = (p.x, p.y, p.theta)
             f.has_pose[k] = True
         f.rejections = dict(self.rejections)
+        f.safety = self.safety_figures()
         f.events, self.pending_events = self.pending_events, []
         idx = np.flatnonzero(f.present)
         if len(idx):
@@ -306,9 +382,11 @@ class FoxgloveSink:
         for entry in self.log_entries(f):
             put("/log", log_message(entry))
         idx = np.flatnonzero(f.present)
-        put("/metrics", metrics_fields(
+        metrics = metrics_fields(
             t, float(f.costs[idx].sum()), [self.ids[k] for k in idx], f.k_hat[idx], None,
-            f.weights[idx], f.deltas[idx], f.position_error[idx], f.areas[idx]))
+            f.weights[idx], f.deltas[idx], f.position_error[idx], f.areas[idx])
+        metrics["safety"] = f.safety
+        put("/metrics", metrics)
 
     def close(self) -> None:
         self.server.stop()
@@ -373,7 +451,8 @@ class PngSink:
         stamp = time.strftime("%H:%M:%S", time.localtime(f.t))
         err = f.position_error[idx]
         title = (f"{self.name}: {len(idx)}/{len(self.ids)} robots at {stamp}, max |C-P| "
-                 + ("-" if len(idx) == 0 else f"{float(err.max()):.3f} m"))
+                 + ("-" if len(idx) == 0 else f"{float(err.max()):.3f} m")
+                 + "\n" + f.safety_line())
         path = self.folder / f"frame-{self.written + 1:06d}.png"
         plot_cells(path, cells, f.points[idx], f.radii[idx], self.ws, title=title,
                    ids=[self.ids[k] for k in idx])

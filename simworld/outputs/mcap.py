@@ -89,6 +89,20 @@ METRICS_SCHEMA = {
                 },
             },
         },
+        # The live view only (simworld.outputs.live.LiveState.safety_figures).
+        "safety": {
+            "type": "object",
+            "properties": {
+                "min_true_distance_m": {"type": "number", "description": "world, so far, m"},
+                "contacts": {"type": "integer", "description": "world samples with a contact"},
+                "contact_distance_m": {"type": "number", "description": "2 r_robot, m"},
+                "min_obstacle_clearance_m": {"type": "number", "description": "rooms, m"},
+                "world_t": {"type": "number", "description": "world's last sample, s"},
+                "filtered_steps": {"type": "integer", "description": "summed over agents"},
+                "braked_steps": {"type": "integer", "description": "summed over agents"},
+                "agents_reporting": {"type": "integer"},
+            },
+        },
     },
 }
 

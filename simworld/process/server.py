@@ -4,9 +4,12 @@ It is the drive layer of every simulated robot. It subscribes to each robot's co
 unicycles at the physics rate in real (or scaled) time, and publishes each robot's measured pose
 at the sensor rate. It declares each robot's ``alive/drive`` token and applies the command
 watchdog. Emulated network impairment of the command link (``[network]``, ``[[faults]]``) is
-applied to the commands it receives. It also records the run (``simworld.process.recorder``) and writes
-the same outputs as ``simworld run`` when stopped: SIGTERM or SIGINT, or the end of
-``--duration`` followed by a stop signal.
+applied to the commands it receives. About once a second (``status_hz``) it publishes its own
+status (``keys.world_status``, role "world"): the running safety figures of the true poses
+(``simworld.process.safety_figures``: smallest true centre distance, contacts, in a room the
+obstacle clearance, so far), which the live view shows. It also records the run
+(``simworld.process.recorder``) and writes the same outputs as ``simworld run`` when stopped:
+SIGTERM or SIGINT, or the end of ``--duration`` followed by a stop signal.
 
 Timing: tick k happens at scenario time k / pose_hz: publish every robot's pose, take the commands
 that arrived, integrate the world for one pose period (sub-stepped at physics_hz, so a command
@@ -44,6 +47,7 @@ from simworld.fleet.fault_metrics import fault_outcomes
 from simworld.process.drive import WorldNode
 from simworld.process.kobuki_ports import R_MAX_M, KobukiPorts
 from simworld.process.recorder import FleetRecorder
+from simworld.process.safety_figures import RunningSafety
 from simworld.world.kobuki import KobukiWorld
 from swarm import keys, wire
 from swarm.impairment import Impairment
@@ -113,6 +117,9 @@ class WorldServer:
         self.fixes_sent = 0
         self.recorder = FleetRecorder(sc, opts.fleet, opts.estimator,
                                       r_max=R_MAX_M if self.kobuki else None)
+        # The safety figures so far, on the recorder's samples (the summary's at the end).
+        self.safety = RunningSafety(sc.params.r_robot, self.recorder.ws)
+        self._world_header = wire.Sequencer(keys.WORLD_ID, time.time_ns(), time.time)
         self.stop = threading.Event()
         imp = None
         if opts.emulate_network and not sc.network.is_clean:
@@ -231,9 +238,11 @@ class WorldServer:
                 if moving and k % self.record_every == 0:
                     self.recorder.ingest(self.states.take())
                     self.recorder.sample(t, self.node.world.poses, applied)
+                    self.safety.update(t, self.node.world.poses)
                 if k % status_every == 0:
                     for key, data in self.node.status_messages():
                         put(key, data)
+                    put(*self.world_status())
                     self._collect_status()
                 k += 1
                 self._pace(k)
@@ -290,10 +299,18 @@ class WorldServer:
                 if moving:
                     self.recorder.ingest(self.states.take())
                     self.recorder.sample(t, world.poses, applied)
+                    self.safety.update(t, world.poses)
             if k % status_every == 0:
+                put(*self.world_status())
                 self._collect_status()
             k += 1
             self._pace(k)
+
+    def world_status(self) -> tuple[str, bytes]:
+        """The world's own status (role "world", ``keys.world_status``): the running safety
+        figures (``RunningSafety.values``), about once a second."""
+        msg = wire.Status(self._world_header.next(), "world", self.safety.values())
+        return keys.world_status(self.opts.fleet), wire.encode(msg)
 
     def _pace(self, k: int) -> None:
         """After tick k - 1: sleep until tick k is due, or count it late (and the lag) when it
