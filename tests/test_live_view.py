@@ -290,8 +290,10 @@ def test_fleet_with_view_serves_the_running_fleet(tmp_path):
                     break
                 seen.update(c.messages)
                 metrics = c.messages.get("/metrics", [])
-                if metrics and len(json.loads(metrics[-1])["agents"]) == 2:
-                    break
+                last = json.loads(metrics[-1]) if metrics else {}
+                if len(last.get("agents", ())) == 2 and "contacts" in last["safety"] \
+                        and last["safety"]["agents_reporting"] == 2:
+                    break  # both robots, the world's figures and both agents' counters
         finally:
             c.close()
 
@@ -308,5 +310,13 @@ def test_fleet_with_view_serves_the_running_fleet(tmp_path):
     last = json.loads(seen["/metrics"][-1])
     assert [a["id"] for a in last["agents"]] == [1, 2], last
     assert np.isfinite([a["position_error"] for a in last["agents"]]).all()
+    # the world's running safety figures, as far as the run had gone: the summary's minimum
+    # distance is at most the view's, its contacts at least the view's
+    shown, final = last["safety"], summary["safety"]
+    assert shown["agents_reporting"] == 2 and shown["braked_steps"] >= 0, shown
+    assert 0.0 <= shown["world_t"] <= 6.0 + 1e-9, shown
+    assert final["min_true_distance_m"] <= shown["min_true_distance_m"], (shown, final)
+    assert shown["contacts"] <= final["contacts"], (shown, final)
+    assert shown["contact_distance_m"] == final["contact_distance_m"]
     log = (out / "logs" / "viewer.log").read_text()
     assert "Foxglove WebSocket" in log, log

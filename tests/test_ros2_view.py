@@ -239,3 +239,22 @@ def test_swarm_view_ros2_publishes_markers_and_poses(tmp_path):
         listener.close()
         bus.close()
     assert view.returncode == 0, (tmp_path / "view.log").read_text()
+
+
+def test_the_safety_figures_are_a_text_marker_once_known():
+    from builtin_interfaces.msg import Time
+    from visualization_msgs.msg import Marker
+
+    from simworld.outputs.ros2_view import SAFETY_NAMESPACE, MarkerBuilder
+
+    sc, ws, f = _frame()
+    b = MarkerBuilder(sc.ids(), ws.vertices)
+    f.safety = {"agents_reporting": 0}  # nothing known yet: no text
+    assert SAFETY_NAMESPACE not in {m.ns for m in b.markers(f, Time(sec=1), [None, None]).markers}
+    f.safety = {"min_true_distance_m": 0.25, "contacts": 2, "filtered_steps": 9,
+                "braked_steps": 1, "agents_reporting": 2}
+    text = [m for m in b.markers(f, Time(sec=2), [None, None]).markers
+            if m.ns == SAFETY_NAMESPACE]
+    assert len(text) == 1 and text[0].type == Marker.TEXT_VIEW_FACING
+    assert text[0].text == "min dist 0.250 m, contacts 2, filtered 9, braked 1"
+    assert text[0].pose.position.y > ws.vertices[:, 1].max()

@@ -111,12 +111,12 @@ class Frame:
         contacts, filtered and braked steps over the agents, obstacle clearance (m, rooms)."""
         s = self.safety
         d = s.get("min_true_distance_m")
-        parts = ["min distance " + ("-" if d is None else f"{d:.3f} m"),
+        parts = ["min dist " + ("-" if d is None else f"{d:.3f} m"),
                  f"contacts {s.get('contacts', '-')}",
                  f"filtered {s.get('filtered_steps', '-')}",
                  f"braked {s.get('braked_steps', '-')}"]
         if "min_obstacle_clearance_m" in s:
-            parts.append(f"obstacle clearance {s['min_obstacle_clearance_m']:.3f} m")
+            parts.append(f"clearance {s['min_obstacle_clearance_m']:.3f} m")
         return ", ".join(parts)
 
     @property

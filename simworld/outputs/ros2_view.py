@@ -12,11 +12,13 @@ frame, m):
   robot's GPVD cell, eq. 1), ``uncertainty`` (CYLINDER of diameter 2 r_i, a flat translucent disk
   around P_i) and ``weights`` (TEXT_VIEW_FACING: the id and w_i, m^2); and ``workspace``
   (LINE_STRIP, the boundary of S); in a room, ``obstacles`` (LINE_LIST, every edge of the
-  obstacles' union, as ``Workspace.obstacle_rings``). A frame of 15 robots is then 49 markers rather than 91: what
-  a publish costs is the conversion of every field of every marker and point, and lists carry
-  no per-marker header, pose and scale. A robot that is not present is left out of the lists and
-  gets a DELETE of its own markers, an empty cell a DELETE of its cell, and a list with nothing
-  in it a DELETE. Colours are the figures'
+  obstacles' union, as ``Workspace.obstacle_rings``); once the view has the world's or the agents'
+  safety figures, ``safety`` (TEXT_VIEW_FACING above the workspace's top-left corner: min true
+  distance, contacts, filtered and braked steps, in a room the obstacle clearance). A frame of
+  15 robots is then 49 markers rather than 91: what a publish costs is the conversion of every
+  field of every marker and point, and lists carry no per-marker header, pose and scale. A robot
+  that is not present is left out of the lists and gets a DELETE of its own markers, an empty
+  cell a DELETE of its cell, and a list with nothing in it a DELETE. Colours are the figures'
   (``simworld.outputs.report.plotting.agent_colour``).
 - ``<prefix>/r<id>/pose`` (geometry_msgs/PoseStamped): the robot's base pose as the drive layer
   measured it (``swarm/F/N/pose``), for each robot with one.
@@ -38,6 +40,9 @@ NAMESPACES = ("workspace", "cells", "points", "centroids", "to_centroid", "uncer
               "weights")
 #: The namespace of the obstacles' edges, published after ``workspace`` in a room only.
 OBSTACLE_NAMESPACE = "obstacles"
+#: The namespace of the safety figures' text (``Frame.safety_line``), published once the view has
+#: the world's or the agents' figures.
+SAFETY_NAMESPACE = "safety"
 #: The namespaces drawn as one marker for the whole fleet (id 0, a colour per point).
 LIST_NAMESPACES = ("points", "centroids", "to_centroid")
 #: The namespaces with a marker per robot (id = the robot id).
@@ -108,6 +113,10 @@ class MarkerBuilder:
         self._lists["to_centroid"].scale.x = 0.01
         for m in self._lists.values():
             m.color = self.black  # RViz uses the per-point colours when they are given
+        self._safety = self._marker(SAFETY_NAMESPACE, 0, M.TEXT_VIEW_FACING, self.black)
+        self._safety.pose.position.x = float(self.vertices[:, 0].min())
+        self._safety.pose.position.y = float(self.vertices[:, 1].max()) + 0.3
+        self._safety.scale.z = 0.2
         self._list_gone = {ns: self._marker(ns, 0, M.SPHERE, action=M.DELETE)
                            for ns in LIST_NAMESPACES}
         self._live = []
@@ -207,6 +216,10 @@ class MarkerBuilder:
             else:
                 out.append(self._list_gone[ns])
         out.extend(own)
+        safety = getattr(f, "safety", {})
+        if "contacts" in safety or "filtered_steps" in safety:
+            self._safety.text = f.safety_line()
+            out.append(self._safety)
         for mk in out:
             mk.header.stamp = stamp
         return self.MarkerArray(markers=out)
