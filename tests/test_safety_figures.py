@@ -49,6 +49,34 @@ def test_running_figures_equal_the_summary_on_a_recorded_room_run():
     assert run.samples == len(rec.t) and run.t == float(rec.t[-1])
 
 
+def test_the_world_servers_samples_give_the_summarys_figures():
+    """The world process samples the recorder and its running figures together
+    (``WorldServer.sample``): its status values equal build_summary's safety section of its own
+    recording (room poses with a contact and a robot at the wall)."""
+    from simworld.outputs.report.summary import build_summary
+    from simworld.process.server import ServeOptions, WorldServer
+    from swarm.mission.scenario import load_scenario
+    from swarm.transport import ZenohSettings
+
+    sc = load_scenario("two-room-10")
+    server = WorldServer(sc, ServeOptions("wsf", ZenohSettings()))
+    rng = np.random.default_rng(3)
+    poses = sc.poses()
+    n = len(poses)
+    for k in range(30):
+        poses = poses + np.concatenate([rng.normal(0, 0.02, (n, 2)), np.zeros((n, 1))], axis=1)
+        p = poses.copy()
+        if k in (10, 11):
+            p[1, :2] = p[0, :2] + (0.15, 0.0)  # a contact at two samples
+        server.sample(k * 0.1, p, np.zeros((n, 2)))
+    s = build_summary(server.recorder.recording())["safety"]
+    assert s["contacts"] == 2
+    _assert_same(server.safety, s)
+    key, payload = server.world_status()
+    msg = wire.decode_world_status(key, payload, "wsf", time.time())
+    assert msg.values == server.safety.values()
+
+
 def test_running_figures_count_contacts_like_the_summary():
     """Poses with contacts, in a room and in an open workspace: the same counts and minima."""
     from swarm.mission.build import workspace_of

@@ -237,12 +237,11 @@ class WorldServer:
                 applied = self.node.tick(t, cmds) if moving else self._hold(cmds, t)
                 if moving and k % self.record_every == 0:
                     self.recorder.ingest(self.states.take())
-                    self.recorder.sample(t, self.node.world.poses, applied)
-                    self.safety.update(t, self.node.world.poses)
+                    self.sample(t, self.node.world.poses, applied)
                 if k % status_every == 0:
                     for key, data in self.node.status_messages():
                         put(key, data)
-                    put(*self.world_status())
+                    self._put_world_status(put)
                     self._collect_status()
                 k += 1
                 self._pace(k)
@@ -298,13 +297,28 @@ class WorldServer:
                 self._send_fixes(put)
                 if moving:
                     self.recorder.ingest(self.states.take())
-                    self.recorder.sample(t, world.poses, applied)
-                    self.safety.update(t, world.poses)
+                    self.sample(t, world.poses, applied)
             if k % status_every == 0:
-                put(*self.world_status())
+                self._put_world_status(put)
                 self._collect_status()
             k += 1
             self._pace(k)
+
+    def sample(self, t: float, poses: np.ndarray, applied: np.ndarray) -> None:
+        """One recorded sample at scenario time ``t`` (s): the recorder's row and the running
+        safety figures of the same true poses (n, 3), so that the figures the world publishes
+        end equal to summary.json's."""
+        self.recorder.sample(t, poses, applied)
+        self.safety.update(t, poses)
+
+    def _put_world_status(self, put) -> None:
+        try:
+            key, data = self.world_status()
+        except Exception as exc:  # a bug, never a sender's doing: counted, the world goes on
+            self.publish_errors += 1
+            self._errors.reject("world_status_error", f"{type(exc).__name__}: {exc}")
+            return
+        put(key, data)
 
     def world_status(self) -> tuple[str, bytes]:
         """The world's own status (role "world", ``keys.world_status``): the running safety
