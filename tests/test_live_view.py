@@ -291,9 +291,9 @@ def test_fleet_with_view_serves_the_running_fleet(tmp_path):
                 seen.update(c.messages)
                 metrics = c.messages.get("/metrics", [])
                 last = json.loads(metrics[-1]) if metrics else {}
-                if len(last.get("agents", ())) == 2 and "contacts" in last["safety"] \
+                if len(last.get("agents", ())) == 2 and last["safety"].get("world_t", 0) >= 3 \
                         and last["safety"]["agents_reporting"] == 2:
-                    break  # both robots, the world's figures and both agents' counters
+                    break  # both robots, the world's figures 3 s in and both agents' counters
         finally:
             c.close()
 
@@ -314,9 +314,10 @@ def test_fleet_with_view_serves_the_running_fleet(tmp_path):
     # distance is at most the view's, its contacts at least the view's
     shown, final = last["safety"], summary["safety"]
     assert shown["agents_reporting"] == 2 and shown["braked_steps"] >= 0, shown
-    assert 0.0 <= shown["world_t"] <= 6.0 + 1e-9, shown
+    assert 3.0 <= shown["world_t"] <= 6.0 + 1e-9, shown
     assert final["min_true_distance_m"] <= shown["min_true_distance_m"], (shown, final)
     assert shown["contacts"] <= final["contacts"], (shown, final)
     assert shown["contact_distance_m"] == final["contact_distance_m"]
+    print(f"view at world t {shown['world_t']:.2f} s: {shown}; summary: {final}")
     log = (out / "logs" / "viewer.log").read_text()
     assert "Foxglove WebSocket" in log, log
