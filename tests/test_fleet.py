@@ -478,11 +478,11 @@ def test_a_sigkilled_bridge_fleet_leaves_no_process_alive_after_3_s(tmp_path):
 
 def _door_4(tmp_path: Path) -> Path:
     """door-4: two 3 m x 3 m rooms joined by a 1 m door (a wall at x = 3 m, 10 cm thick, the
-    door at y in [1, 2]); four robots start in the left room. two-room-10's parameters, 5 s."""
+    door at y in [1, 2]); four robots start in the left room. two-room-10's parameters, 6 s."""
     import tomli_w
 
     data = tomllib.loads(resolve_scenario("two-room-10").read_text())
-    data.update(name="door-4", description="two 3 m rooms, a 1 m door", duration_s=5.0, seed=4)
+    data.update(name="door-4", description="two 3 m rooms, a 1 m door", duration_s=6.0, seed=4)
     data["robots"] = [{"id": i + 1, "pose": [x, y, th], "gain": [1.0, 1.0], "radius": 0.1}
                       for i, (x, y, th) in enumerate([(0.6, 0.6, 0.0), (1.4, 0.6, 1.0),
                                                       (0.6, 1.4, 2.0), (1.4, 1.4, -1.0)])]
@@ -496,8 +496,9 @@ def _door_4(tmp_path: Path) -> Path:
 
 
 def test_a_fleet_in_a_room_keeps_every_body_out_of_the_obstacles(tmp_path, warm_kernels):
-    """Four agent processes and the world in two rooms joined by a door, 5 s: the agents read
-    the obstacles from the scenario, compute geodesic cells (one reaches the right room), no
+    """Four agent processes and the world in two rooms joined by a door, 6 s: the agents read
+    the obstacles from the scenario, compute geodesic cells (one reaches the right room: at
+    3.42 m by 5 s on an idle machine, 2.65-2.83 m at load 15-30, hence 6 s), no
     robot centre enters the obstacles grown by the body radius, no honest state is rejected
     (a geodesic target may lie outside S), and the outputs draw the obstacles."""
     import numpy as np
