@@ -515,7 +515,6 @@ class AgentProcess:
             # The wildcard was declared before this clock began (and before the token).
             self.tiles.subs.adopt(ALL, -math.inf)
         self._status_every = max(1, int(round(1.0 / (self.cfg.status_hz * self.period))))
-        self._wall_period = self.period / self.cfg.time_scale
         log.info("agent %d of fleet %s up: %.1f Hz", self.cfg.robot, self.cfg.fleet,
                  1.0 / self.period)
         phase = tick_phase(self.cfg.robot, self.cfg.tick_phase) * self.period
