@@ -66,6 +66,14 @@ def test_the_shipped_foxglove_layout_names_the_recorded_topics():
     assert panels["RosOut!log"]["topicToRender"] == LOG_TOPIC
     plotted = [p["value"] for k, v in panels.items() if k.startswith("Plot!") for p in v["paths"]]
     assert "/metrics.cost" in plotted and "/metrics.agents[:].weight" in plotted
+    # the live view's safety figures: every plotted field is one /metrics carries
+    from simworld.outputs.mcap import METRICS_SCHEMA
+
+    safety_fields = set(METRICS_SCHEMA["properties"]["safety"]["properties"])
+    plotted_safety = {v.removeprefix("/metrics.safety.") for v in plotted
+                      if v.startswith("/metrics.safety.")}
+    assert {"min_true_distance_m", "contacts", "min_obstacle_clearance_m",
+            "braked_steps"} <= plotted_safety <= safety_fields
 
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
