@@ -3,6 +3,7 @@
 Usage: python bench/campaigns.py [--runs N] [--scenario NAME] [--duration S] [--workers W]
                                 [--repeat R]
        python bench/campaigns.py --suite NAME [--seeds N] [--workers W]
+       python bench/campaigns.py --compare SCENARIO [--seeds N] [--duration S] [--workers W]
 
 Runs the campaign (N seeds of the scenario, S s of scenario time each) R times on each
 executor, alternating, in fresh folders: on the local process pool (``--jobs W``, the baseline;
@@ -20,6 +21,11 @@ time, so their metrics differ from one run to the next on any executor; what mus
 is the table's runs and parameters (run ids, cases, seeds, severities, ...) and every run's
 verdict. It prints those, the columns whose values differed, and the overhead as above (the
 cluster's start-up counted).
+
+With ``--compare``, the campaign is issue 13's comparison (``simworld compare SCENARIO --seeds
+N``: every estimator x sensing preset x seed, lockstep), run once on each executor, the pool
+first. Lockstep runs are deterministic per seed, so both results.csv must be identical, wall
+times aside.
 """
 
 from __future__ import annotations
@@ -101,6 +107,51 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
     return 0 if same_verdicts else 1
 
 
+def compare_bench(scenario: str, seeds: int, duration: float | None, workers: int) -> int:
+    """Issue 13's comparison of ``scenario`` on the pool and on a Dask LocalCluster (module
+    docstring): same table, and the engine's overhead."""
+    from distributed import LocalCluster
+
+    from simworld.sensing_compare import run_all
+    from swarm.mission.scenario import load_scenario
+
+    first = load_scenario(scenario).seed
+    seed_range = range(first, first + seeds)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        local = run_all(scenario, seed_range, duration_s=duration, jobs=workers,
+                        out=Path(tmp) / "pool")
+        pool_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        start_s = time.perf_counter() - t0
+        try:
+            t0 = time.perf_counter()
+            remote = run_all(scenario, seed_range, duration_s=duration,
+                             out=Path(tmp) / "cluster", cluster=cluster.scheduler_address)
+            cluster_s = time.perf_counter() - t0
+        finally:
+            cluster.close()
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    same = strip(local) == strip(remote)
+    errors = sum(bool(r.get("error")) for r in local + remote)
+    print(f"compare {scenario}: {len(local)} runs ({seeds} seeds x presets x estimators), "
+          f"{workers} workers, once on each executor; runs with an error: {errors}")
+    print(f"local pool (--jobs {workers}, baseline): {pool_s:.1f} s")
+    print(f"Dask cluster (--cluster): {cluster_s:.1f} s + {start_s:.1f} s start-up")
+    over = (cluster_s + start_s - pool_s) / pool_s
+    print(f"engine overhead (the cluster's start-up counted): {over:+.1%} of the pool's wall "
+          f"time; target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
+    print(f"same results.csv, wall times aside: {'yes' if same else 'NO'}")
+    if not same:
+        for x, y in zip(strip(local), strip(remote)):
+            diff = sorted(k for k in set(x) | set(y) if x.get(k) != y.get(k))
+            if diff:
+                print(f"  {x.get('run_id')}: {', '.join(diff[:8])}")
+    return 0 if same and not errors else 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=12)
@@ -109,7 +160,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=2, help="passes of each executor")
     ap.add_argument("--suite", default=None, help="a fault suite instead (e.g. full, smoke)")
-    ap.add_argument("--seeds", type=int, default=None, help="with --suite: seeds per case")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="with --suite: seeds per case; with --compare: seeds (default 20)")
+    ap.add_argument("--compare", default=None, metavar="SCENARIO",
+                    help="issue 13's comparison of SCENARIO instead")
     a = ap.parse_args()
     try:
         from distributed import LocalCluster
@@ -118,6 +172,9 @@ def main() -> int:
         return 2
     if a.suite is not None:
         return suite_bench(a.suite, a.seeds, a.workers)
+    if a.compare is not None:
+        duration = a.duration if "--duration" in sys.argv else None  # the scenario's own
+        return compare_bench(a.compare, a.seeds or 20, duration, a.workers)
     runs = [LockstepRun(a.scenario, seed, a.duration) for seed in range(a.runs)]
     quiet = lambda text: None  # noqa: E731
     pool_s, cluster_s, same = [], [], True
