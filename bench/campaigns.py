@@ -54,7 +54,7 @@ SUITE_KEYS = ("run_id", "case", "fault", "seed_index", "seed", "severity", "at_s
               "robot", "baseline_run")
 
 
-def suite_bench(name: str, seeds: int | None, workers: int) -> int:
+def suite_bench(name: str, seeds: int | None, workers: int, keep: Path | None = None) -> int:
     """The fault suite ``name`` on the pool and on a Dask LocalCluster (module docstring)."""
     from distributed import LocalCluster
 
@@ -64,7 +64,8 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
 
     suite = load_suite(name)
     quiet = lambda text: None  # noqa: E731
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = keep if keep is not None else Path(scratch)  # --keep: the runs' outputs stay
         t0 = time.perf_counter()
         local = run_suite(suite, Path(tmp) / "pool", seeds, jobs=workers, say=quiet)
         pool_s = time.perf_counter() - t0
@@ -95,6 +96,21 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
     over = (cluster_s + start_s - pool_s) / pool_s
     print(f"engine overhead (the cluster's start-up counted): {over:+.1%} of the pool's wall "
           f"time; target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
+    # The load moves every run's own wall time (a fleet's start-up, a slow shutdown): the
+    # workers' idle share, time a worker held no run, is the executor's own cost.
+    own: dict[str, float] = {}
+    for what, rows, wall in (("pool", a, pool_s), ("cluster", b, cluster_s + start_s)):
+        busy = sum(float(r.get("wall_s") or 0.0) for r in rows)
+        own[what] = wall - busy / workers
+        print(f"{what}: the runs' own wall time {busy:.1f} s (mean {busy / max(1, len(rows)):.1f} s "
+              f"a run); the executor's own time {own[what]:.1f} s (wall less the runs' time "
+              f"over {workers} workers)")
+    engine = (own["cluster"] - own["pool"]) / pool_s
+    print(f"the engine's overhead from the executors' own times (start-up counted): "
+          f"{engine:+.1%} of the pool's wall time; target < {TARGET:.0%}: "
+          f"{'met' if engine < TARGET else 'NOT met'}")
+    if keep is not None:
+        print(f"outputs kept in {keep}")
     print(f"same runs and parameters: {'yes' if same_runs else 'NO'}; same verdict for every "
           f"run: {'yes' if same_verdicts else 'NO'}")
     for rid, p, q, fp, fq in verdicts:
@@ -107,9 +123,12 @@ def suite_bench(name: str, seeds: int | None, workers: int) -> int:
     return 0 if same_verdicts else 1
 
 
-def compare_bench(scenario: str, seeds: int, duration: float | None, workers: int) -> int:
+def compare_bench(scenario: str, seeds: int, duration: float | None, workers: int,
+                  repeat: int) -> int:
     """Issue 13's comparison of ``scenario`` on the pool and on a Dask LocalCluster (module
-    docstring): same table, and the engine's overhead."""
+    docstring), ``repeat`` passes of each, alternating: same table, and the engine's overhead.
+    Beside each pass's wall time it prints the runs' own wall time: when that grew too, the
+    machine's load moved, not the engine."""
     from distributed import LocalCluster
 
     from simworld.sensing_compare import run_all
@@ -117,38 +136,52 @@ def compare_bench(scenario: str, seeds: int, duration: float | None, workers: in
 
     first = load_scenario(scenario).seed
     seed_range = range(first, first + seeds)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    own = lambda rows: sum(float(r.get("wall_s") or 0.0) for r in rows)  # noqa: E731
+    pool_s: list[float] = []
+    cluster_s: list[float] = []
+    same, errors, reference = True, 0, None
+    idle: dict[str, list[float]] = {"pool": [], "cluster": []}
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        local = run_all(scenario, seed_range, duration_s=duration, jobs=workers,
-                        out=Path(tmp) / "pool")
-        pool_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         start_s = time.perf_counter() - t0
         try:
-            t0 = time.perf_counter()
-            remote = run_all(scenario, seed_range, duration_s=duration,
-                             out=Path(tmp) / "cluster", cluster=cluster.scheduler_address)
-            cluster_s = time.perf_counter() - t0
+            for k in range(repeat):
+                for what, walls in (("pool", pool_s), ("cluster", cluster_s)):
+                    t0 = time.perf_counter()
+                    rows = run_all(scenario, seed_range, duration_s=duration, jobs=workers,
+                                   out=Path(tmp) / f"{what}{k}",
+                                   cluster=cluster.scheduler_address if what == "cluster"
+                                   else None)
+                    walls.append(time.perf_counter() - t0)
+                    reference = reference if reference is not None else strip(rows)
+                    same = same and strip(rows) == reference
+                    errors += sum(bool(r.get("error")) for r in rows)
+                    idle[what].append(walls[-1] - own(rows) / workers)
+                    print(f"pass {k + 1} {what}: {walls[-1]:.1f} s, the runs' own wall time "
+                          f"{own(rows):.1f} s over {len(rows)} runs, the executor's own "
+                          f"{idle[what][-1]:.1f} s", flush=True)
         finally:
             cluster.close()
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
-    same = strip(local) == strip(remote)
-    errors = sum(bool(r.get("error")) for r in local + remote)
-    print(f"compare {scenario}: {len(local)} runs ({seeds} seeds x presets x estimators), "
-          f"{workers} workers, once on each executor; runs with an error: {errors}")
-    print(f"local pool (--jobs {workers}, baseline): {pool_s:.1f} s")
-    print(f"Dask cluster (--cluster): {cluster_s:.1f} s + {start_s:.1f} s start-up")
-    over = (cluster_s + start_s - pool_s) / pool_s
-    print(f"engine overhead (the cluster's start-up counted): {over:+.1%} of the pool's wall "
-          f"time; target < {TARGET:.0%}: {'met' if over < TARGET else 'NOT met'}")
-    print(f"same results.csv, wall times aside: {'yes' if same else 'NO'}")
-    if not same:
-        for x, y in zip(strip(local), strip(remote)):
-            diff = sorted(k for k in set(x) | set(y) if x.get(k) != y.get(k))
-            if diff:
-                print(f"  {x.get('run_id')}: {', '.join(diff[:8])}")
+    print(f"compare {scenario}: {len(reference or [])} runs ({seeds} seeds x presets x "
+          f"estimators), {workers} workers, {repeat} passes of each executor, alternating; "
+          f"runs with an error: {errors}; cluster start-up {start_s:.1f} s")
+    cold = (cluster_s[0] + start_s - pool_s[0]) / pool_s[0]
+    best = (min(cluster_s) - min(pool_s)) / min(pool_s)
+    print(f"engine overhead, first passes (the cluster's start-up counted): {cold:+.1%} of the "
+          f"pool's wall time; best pass against best pass: {best:+.1%}; target < {TARGET:.0%}: "
+          f"{'met' if cold < TARGET else 'NOT met'} (on the first passes)")
+    # The executor's own time (wall time less the runs' own wall time spread over the
+    # workers: start-up, hand-out, results, idle workers at the end) does not grow with the
+    # machine's load the way the runs do.
+    engine = (idle["cluster"][0] + start_s - idle["pool"][0]) / pool_s[0]
+    print(f"the executor's own time, first passes: pool {idle['pool'][0]:.1f} s, cluster "
+          f"{idle['cluster'][0]:.1f} s + {start_s:.1f} s start-up: the engine's overhead "
+          f"{engine:+.1%} of the pool's wall time (target < {TARGET:.0%}: "
+          f"{'met' if engine < TARGET else 'NOT met'})")
+    print(f"same results.csv on every pass, wall times aside: {'yes' if same else 'NO'}")
     return 0 if same and not errors else 1
 
 
@@ -162,6 +195,8 @@ def main() -> int:
     ap.add_argument("--suite", default=None, help="a fault suite instead (e.g. full, smoke)")
     ap.add_argument("--seeds", type=int, default=None,
                     help="with --suite: seeds per case; with --compare: seeds (default 20)")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                    help="with --suite: keep the runs' outputs in DIR (pool/, cluster/)")
     ap.add_argument("--compare", default=None, metavar="SCENARIO",
                     help="issue 13's comparison of SCENARIO instead")
     a = ap.parse_args()
@@ -171,10 +206,10 @@ def main() -> int:
         print("needs Dask distributed: pip install '.[cluster]'", file=sys.stderr)
         return 2
     if a.suite is not None:
-        return suite_bench(a.suite, a.seeds, a.workers)
+        return suite_bench(a.suite, a.seeds, a.workers, a.keep)
     if a.compare is not None:
         duration = a.duration if "--duration" in sys.argv else None  # the scenario's own
-        return compare_bench(a.compare, a.seeds or 20, duration, a.workers)
+        return compare_bench(a.compare, a.seeds or 20, duration, a.workers, a.repeat)
     runs = [LockstepRun(a.scenario, seed, a.duration) for seed in range(a.runs)]
     quiet = lambda text: None  # noqa: E731
     pool_s, cluster_s, same = [], [], True
