@@ -16,6 +16,12 @@ ones). Per run (:func:`run_metrics`, pure on the Recording):
   does not depend on which centroidal configuration the fleet reached: the weight law (eqs.
   30-31) drives every delta_i = w_i - f(K_hat_i) to one value and conserves sum w, so the
   offsets are set by the estimates alone;
+- the weak robot's held-configuration area ratio: at the run's final generator points and
+  radii, robot 0's cell area with the run's final weights over its area with the true-gain
+  weights w*_i = f(K_i) - mean_j f(K_j) + mean_j w_j (what the weights converge to with exact
+  estimates, eqs. 30-31 and 38, sum w kept): the configuration is held fixed, so the figure
+  measures the weights (estimates and consensus), not which centroidal configuration the fleet
+  reached (:func:`held_area_ratio`; None for a workspace with obstacles);
 - final position error max_i |C_i - P_i| (m) and final coverage cost (eq. 7, m^4);
 - wall time of the run (s; noisy on a shared machine).
 
@@ -71,6 +77,29 @@ class CompareRun:
         return f"{self.preset}-{self.estimator}-seed{self.seed}"
 
 
+def true_gain_weights(weights: np.ndarray, true_gain: np.ndarray) -> np.ndarray:
+    """The weights (m^2) the weight law converges to with exact estimates, with the same sum as
+    ``weights``: w*_i = f(K_i) - mean f(K) + mean w, f(K) = |K| (eq. 30); true_gain (n, 2)."""
+    f = np.hypot(true_gain[:, 0], true_gain[:, 1])
+    return f - np.mean(f) + float(np.mean(weights))
+
+
+def held_area_ratio(rec, robot: int = 0) -> float | None:
+    """Robot ``robot``'s final cell area with the run's final weights over its area with the
+    true-gain weights (:func:`true_gain_weights`), both at the final generator points and radii
+    (eq. 1); None when the workspace has obstacles or the true-gain cell is empty."""
+    from swarm.geometry import gpvd_cells
+
+    ws = rec.workspace
+    if ws.has_obstacles:
+        return None
+    points, w = np.asarray(rec.points[-1]), np.asarray(rec.weights[-1])
+    own = gpvd_cells(points, rec.radii, w, ws)[robot].area
+    ref = gpvd_cells(points, rec.radii, true_gain_weights(w, np.asarray(rec.true_gain)), ws)
+    area = ref[robot].area
+    return float(own / area) if area > 0 else None
+
+
 def run_metrics(rec) -> dict[str, Any]:
     """The per-run figures of the module docstring from a lockstep Recording, as scalars and
     tables of scalars (so that each is a column of results.csv)."""
@@ -83,6 +112,7 @@ def run_metrics(rec) -> dict[str, Any]:
                         for i in range(err.shape[1]) for a in range(2)},
         "weak_ratio": float(ratios[0]),
         "weak_weight": float(rec.weights[-1, 0] - np.mean(rec.weights[-1])),
+        "weak_held": held_area_ratio(rec),
         "position_error_m": float(np.max(rec.position_error[-1])),
         "cost": float(rec.cost[-1]),
     }
@@ -177,6 +207,7 @@ def summarise(rows: list[Row]) -> list[dict[str, Any]]:
                if ideal_ratio.get((est, r["seed"]))]
         dev = [abs(r["weak_weight"] / ideal_weight[(est, r["seed"])] - 1.0) for r in group
                if ideal_weight.get((est, r["seed"])) and r.get("weak_weight") is not None]
+        held = [r["weak_held"] for r in group if r.get("weak_held") is not None]
         out.append({
             "preset": preset, "estimator": est, "seeds": len(group),
             "settling_median_s": _pct(settled, 50) if len(settled) * 2 > len(settle) else None,
@@ -187,6 +218,8 @@ def summarise(rows: list[Row]) -> list[dict[str, Any]]:
             "weak_ratio_vs_ideal_worst": max((abs(x - 1.0) for x in rel), default=None),
             "weak_weight_vs_ideal_median": _pct(dev, 50),
             "weak_weight_vs_ideal_worst": max(dev, default=None),
+            "weak_held_median": _pct(held, 50),
+            "weak_held_worst": max((abs(x - 1.0) for x in held), default=None),
             "position_error_median_m": _pct([r["position_error_m"] for r in group], 50),
             "cost_median": _pct([r["cost"] for r in group], 50),
             "wall_median_s": _pct([r["wall_s"] for r in group], 50),
@@ -202,8 +235,9 @@ def table(lines: list[dict[str, Any]]) -> str:
     """The Markdown table of :func:`summarise`'s lines."""
     head = ("| sensing | estimator | seeds | settling median (IQR) s | not settled | "
             "error median | error p95 | weak ratio / ideal (worst) | "
-            "weak weight offset vs ideal (worst) | position error m | cost | wall s |")
-    out = [head, "|" + " --- |" * 12]
+            "weak weight offset vs ideal (worst) | weak area, own / true-gain weights (worst) | "
+            "position error m | cost | wall s |")
+    out = [head, "|" + " --- |" * 13]
     for s in lines:
         lo, hi = s["settling_iqr_s"]
         out.append(
@@ -215,6 +249,8 @@ def table(lines: list[dict[str, Any]]) -> str:
             f"({_f(_mul(s['weak_ratio_vs_ideal_worst']), '.1f')} %) | "
             f"{_f(_mul(s['weak_weight_vs_ideal_median']), '.2f')} % "
             f"({_f(_mul(s['weak_weight_vs_ideal_worst']), '.2f')} %) | "
+            f"{_f(s.get('weak_held_median'), '.4f')} "
+            f"({_f(_mul(s.get('weak_held_worst')), '.2f')} %) | "
             f"{_f(s['position_error_median_m'], '.3f')} | {_f(s['cost_median'], '.1f')} | "
             f"{_f(s['wall_median_s'], '.1f')} |")
     return "\n".join(out)
@@ -261,7 +297,7 @@ def write(rows: list[Row], out_dir: Path, name: str, command: str) -> dict[str, 
 
 
 TARGETS = {"settling_median_s": 2.0, "error_median": 0.005, "error_p95": 0.015,
-           "harsh_error_median": 0.015, "weak_ratio_vs_ideal": 0.02}
+           "harsh_error_median": 0.015, "weak_ratio_vs_ideal": 0.02, "weak_held": 0.02}
 """The issue's targets for our estimator (wls) with kobuki sensing (harsh: error median)."""
 
 
@@ -286,6 +322,10 @@ def verdicts(lines: list[dict[str, Any]], estimator: str = "wls") -> list[tuple[
         out.append(("kobuki: (equilibrium-free) weak robot's weight offset within 2 % of ideal "
                     "(worst seed)", _f(_mul(ww), ".2f") + " %",
                     None if ww is None else ww <= TARGETS["weak_ratio_vs_ideal"]))
+        held = k.get("weak_held_worst")
+        out.append(("kobuki: (held configuration) weak robot's area, own / true-gain weights, "
+                    "within 2 % (worst seed)", _f(_mul(held), ".2f") + " %",
+                    None if held is None else held <= TARGETS["weak_held"]))
     h = by.get(("kobuki-harsh", estimator))
     if h is not None:
         out.append(("kobuki-harsh: error median <= 1.5 %", _f(_mul(h["error_median"]), ".2f") + " %",

@@ -301,7 +301,7 @@ def test_run_with_sensing_flag_records_the_preset(tmp_path):
 
 
 # -- the statistics of simworld compare --seeds ------------------------------------------------
-def _row(preset, est, seed, errors, settle, ratio, weight=-0.5):
+def _row(preset, est, seed, errors, settle, ratio, weight=-0.5, held=1.0):
     """One row of results.csv as the executor's result of that run would give it."""
     from simworld.experiments.table import flat_row
 
@@ -310,7 +310,7 @@ def _row(preset, est, seed, errors, settle, ratio, weight=-0.5):
                                     "seed": seed, "duration_s": None},
                      "raw": {"settling_s": {str(i): v for i, v in enumerate(settle)},
                              "final_error": {str(i): v for i, v in enumerate(errors)},
-                             "weak_ratio": ratio, "weak_weight": weight,
+                             "weak_ratio": ratio, "weak_weight": weight, "weak_held": held,
                              "position_error_m": 0.01, "cost": 1.0}})
 
 
@@ -319,7 +319,8 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
 
     rows = [_row("ideal", "wls", s, [0.0] * 4, [0.1, 0.1], 0.10) for s in (1, 2)]
     rows += [_row("kobuki", "wls", 1, [0.001, 0.002, 0.003, 0.004], [1.0, 3.0], 0.101),
-             _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097, -0.505)]
+             _row("kobuki", "wls", 2, [0.001, 0.002, 0.003, 0.030], [2.0, None], 0.097, -0.505,
+                  0.975)]
     rows.append({"run_id": "kobuki-wls-seed3", "error": "lost_worker: x", "preset": "kobuki",
                  "estimator": "wls", "seed": 3})  # a failed run: reported, not pooled
     assert [r["run_id"] for r in sc_cmp.failed(rows)] == ["kobuki-wls-seed3"]
@@ -331,6 +332,7 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
     assert k["weak_ratio_vs_ideal_worst"] == pytest.approx(0.03)
     assert k["weak_weight_vs_ideal_worst"] == pytest.approx(0.01)   # -0.505 against -0.5
     assert k["weak_weight_vs_ideal_median"] == pytest.approx(0.005)
+    assert k["weak_held_worst"] == pytest.approx(0.025)   # the 0.975 seed
     verdict = dict((w, ok) for w, _, ok in sc_cmp.verdicts(lines))
     assert verdict["kobuki: estimate settling median <= 2 s"] is True
     assert verdict["kobuki: error median <= 0.5 %"] is True
@@ -338,6 +340,8 @@ def test_compare_summary_pools_seeds_and_checks_the_targets():
     assert verdict["kobuki: weak robot's ratio within 2 % of ideal (worst seed)"] is False
     assert verdict["kobuki: (equilibrium-free) weak robot's weight offset within 2 % of ideal "
                    "(worst seed)"] is True
+    assert verdict["kobuki: (held configuration) weak robot's area, own / true-gain weights, "
+                   "within 2 % (worst seed)"] is False
     section = sc_cmp.doc_section("x", "cmd", lines, "figures/p.png")
     doc = sc_cmp.splice("# R\n\ntext\n", "x", section)
     again = sc_cmp.splice(doc.replace("| 2 |", "| 3 |"), "x", section)
@@ -360,3 +364,27 @@ def test_world_process_publishes_the_odometry_twist_with_kobuki_sensing():
     pose = wire.decode_sample(msgs[0][0], msgs[0][1], "t", "pose", time.time(), node.index)
     assert (pose.v, pose.omega) == tuple(node.world.measured_twist[0])
     assert pose.v != node.world.executed[0, 0] and abs(pose.v - 0.9 * 0.2) < 0.02
+
+
+def test_held_area_ratio_compares_the_weights_at_one_configuration():
+    """The weak robot's area at fixed points: 1 with the true-gain weights, above 1 when its
+    weight is too high; the true-gain weights keep the sum of the weights (eq. 38)."""
+    from types import SimpleNamespace
+
+    from simworld import sensing_compare as sc_cmp
+    from swarm.geometry import Workspace
+
+    gains = np.array([[0.9, 0.9], [1.0, 1.0]])
+    w_star = sc_cmp.true_gain_weights(np.array([0.3, -0.3]), gains)
+    assert w_star.sum() == pytest.approx(0.0, abs=1e-15)
+    assert w_star[1] - w_star[0] == pytest.approx(math.hypot(1, 1) - math.hypot(0.9, 0.9))
+    ws = Workspace([[0, 0], [2, 0], [2, 2], [0, 2]])
+
+    def rec(weights):
+        return SimpleNamespace(workspace=ws, points=np.array([[[1.0, 0.5], [1.0, 1.5]]]),
+                               radii=np.array([0.1, 0.1]), weights=np.array([weights]),
+                               true_gain=gains)
+
+    assert sc_cmp.held_area_ratio(rec(w_star)) == pytest.approx(1.0, rel=1e-12)
+    assert sc_cmp.held_area_ratio(rec(w_star + [0.02, -0.02])) > 1.01
+    assert sc_cmp.held_area_ratio(rec(w_star + [-0.02, 0.02])) < 0.99
