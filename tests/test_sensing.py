@@ -192,8 +192,9 @@ def test_wls_takes_its_lag_from_the_sensing_table():
     assert agent_params_of(sc, "wls").estimator_params is None  # the defaults: no drive model
     kob = dataclasses.replace(sc, sensing=sensing_preset("kobuki"))
     assert drive_lag_s(kob.sensing) == pytest.approx(0.05 + 0.02)
-    assert agent_params_of(kob, "wls").estimator_params == {"lag_s": drive_lag_s(kob.sensing),
-                                                            "hold_s": 3 * 0.07}
+    assert agent_params_of(kob, "wls").estimator_params == pytest.approx(
+        {"lag_s": drive_lag_s(kob.sensing), "hold_s": 3 * 0.07, "lag_spread_s": 0.02,
+         "velocity_noise": 1 / (TICKS_PER_M * 0.02 * math.sqrt(12))})
 
 
 # -- the windowed estimator -----------------------------------------------------------------------
@@ -237,6 +238,66 @@ def test_wls_pairing_removes_the_lag_bias():
     paired = _run(WindowedEstimator(WindowedParams(lag_s=0.07)), samples)
     unpaired = _run(WindowedEstimator(WindowedParams(lag_s=0.0)), samples)
     assert np.abs(paired - gain).max() < np.abs(unpaired - gain).max()
+
+
+def _approaches(seed: int, gain: float, lag_s: float, moves: int = 12, dt: float = 0.1):
+    """Samples of a robot making ``moves`` closed-loop approaches (the command of P decaying
+    from 0.3 m at the loop's rate, with a 2 cm wander of its target), through a drive of true
+    lag ``lag_s``, with encoder-like noise (4.3 mm/s quantisation, 1 % slip), at 10 Hz."""
+    rng = np.random.default_rng(seed)
+    q = np.zeros(2)
+    tick = 1.0 / TICKS_PER_M / 0.02
+    out = []
+    for _ in range(moves):
+        a = rng.uniform(0.0, 2.0 * math.pi)
+        r0 = 0.3 * np.array([math.cos(a), math.sin(a)])
+        phase = rng.uniform(0.0, 2.0 * math.pi, 2)
+        for k in range(40):
+            t = k * dt
+            r = r0 * math.exp(-gain * t) + 0.02 * np.sin(2.0 * math.pi * t / 1.5 + phase)
+            q = q + (r - q) * -math.expm1(-dt / lag_s)
+            v = gain * q * (1 + 0.01 * rng.standard_normal(2))
+            v = np.round(v / tick + rng.uniform(-0.5, 0.5, 2)) * tick
+            out.append(Measurement(pdot=(float(v[0]), float(v[1])), y=(float(-r[0]), float(-r[1]))))
+    return out
+
+
+@pytest.mark.parametrize("true_lag", [0.05, 0.09])
+def test_wls_lag_fit_removes_the_bias_of_a_wrong_lag(true_lag):
+    """A drive whose lag is 20 ms off the modelled 0.07 s biases the plain fit by 0.7-1.9 %,
+    with the sign of the lag error, on every seed; the lag fit (lag_spread_s = 0.02 s) keeps
+    every axis of every seed within 0.5 %."""
+    gain = 0.9
+    plain = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21))
+    fitted = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21, lag_spread_s=0.02,
+                                              velocity_noise=1.23e-3))
+    sign = math.copysign(1.0, true_lag - 0.07)
+    for seed in range(4):
+        samples = _approaches(seed, gain, true_lag)
+        old = _run(plain, samples, 0.1) / gain - 1.0
+        new = _run(fitted, samples, 0.1) / gain - 1.0
+        assert np.abs(old).max() > 0.005 and np.all(np.sign(old) == sign)
+        assert np.abs(new).max() < 0.005
+
+
+def test_wls_lag_fit_is_exact_on_a_matching_drive_and_needs_a_lag():
+    est = WindowedEstimator(WindowedParams(lag_s=0.07, lag_spread_s=0.02))
+    s = est.initial_state()
+    q = np.zeros(2)
+    for k in range(60):
+        r = 0.3 * math.exp(-0.1 * k) * np.array([1.0, -0.5]) + 0.01 * math.sin(k / 3.0)
+        q = q + (r - q) * -math.expm1(-0.1 / 0.07)
+        s = est.step(s, Measurement(pdot=tuple(0.8 * q), y=tuple(-r)), 0.1)
+    assert est.gain(s) == pytest.approx([0.8, 0.8], rel=1e-9)
+    assert abs(est.lag_fit(s)[2]) < 1e-9  # no lag error to fit
+    with pytest.raises(ValueError, match="lag_spread_s"):
+        WindowedParams(lag_s=0.0, lag_spread_s=0.02)
+
+
+def test_encoder_resolution_is_the_bridges():
+    from swarm.mission.build import ENCODER_TICKS_PER_M
+
+    assert ENCODER_TICKS_PER_M == TICKS_PER_M
 
 
 def _turning(gain: float, lag_s: float, omega: float, steps: int = 200, dt: float = 0.05,

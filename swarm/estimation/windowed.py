@@ -31,6 +31,16 @@ Per axis and control step k (r_k = -y_k, pdot_k the measured velocity, dt the st
    small weight (equal to one sample of 0.1 m): an axis along which the robot hardly moves
    borrows the other's estimate, while a well-excited axis keeps its own.
 
+5. lag fit (``lag_spread_s`` > 0, set for a drive with dynamics): the drive's real lag is not
+   known exactly (the motor's time constant is assumed, the feedback packet's phase against the
+   control clock differs per robot), and a lag error eps biases every sample of a decaying
+   command by about eps times its decay rate, the same sign for a whole approach. The velocity is
+   modelled to first order in eps as ``pdot = g q + b s`` with ``s = dq / d lag_s`` (propagated
+   with q) and ``b = g eps``; g_x, g_y and the common b are the equilibrium of a three-neuron
+   Hopfield network (energy E = sum (pdot - g q - b s)^2 / 2 + c (g_x - g_y)^2 / 2 + rho b^2 / 2,
+   rho = (``velocity_noise`` / ``lag_spread_s``)^2, the prior that |eps| is of the order of
+   ``lag_spread_s``), one linear solve.
+
 Before an axis's first used sample its estimate is the prior 1 / theta0, where the other
 estimators start (K_hat about 3.3 /s); the first used sample replaces it.
 """
@@ -55,7 +65,8 @@ left (0.21 s for the ``kobuki`` preset)."""
 @dataclass(frozen=True)
 class WindowedParams:
     """lag_s (s), memory_s (s), min_reference (m), max_accel (m/s^2), hold_s (s),
-    axis_coupling (m^2), theta0 (s) per axis, theta_floor (s).
+    axis_coupling (m^2), theta0 (s) per axis, theta_floor (s); lag_spread_s (s, 0: no lag fit)
+    and velocity_noise (m/s, the per-sample noise of the measured velocity of P) of the lag fit.
 
     The defaults suit the ideal world (no drive dynamics: no lag, no hold); for a Kobuki model
     ``swarm.mission.build.agent_params_of`` sets ``lag_s`` from the ``[sensing]`` table and
@@ -70,6 +81,8 @@ class WindowedParams:
     axis_coupling: float = 0.01
     theta0: tuple[float, float] = (0.3, 0.3)
     theta_floor: float = 1e-3
+    lag_spread_s: float = 0.0
+    velocity_noise: float = 1e-3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lag_s", as_scalar("lag_s", self.lag_s, nonnegative=True))
@@ -86,13 +99,25 @@ class WindowedParams:
         object.__setattr__(self, "theta0", t0)
         object.__setattr__(self, "theta_floor",
                            as_scalar("theta_floor", self.theta_floor, positive=True))
+        object.__setattr__(self, "lag_spread_s",
+                           as_scalar("lag_spread_s", self.lag_spread_s, nonnegative=True))
+        object.__setattr__(self, "velocity_noise",
+                           as_scalar("velocity_noise", self.velocity_noise, positive=True))
+        if self.lag_spread_s > 0.0 and self.lag_s == 0.0:
+            raise ValueError("lag_spread_s: a lag fit needs a drive lag (lag_s > 0)")
+
+    @property
+    def lag_ridge(self) -> float:
+        """rho = (velocity_noise / lag_spread_s)^2 (m^2/s^2): the prior weight on b = g eps."""
+        return (self.velocity_noise / self.lag_spread_s) ** 2
 
 
 @dataclass(frozen=True)
 class WindowedState:
     """Per axis: memory W (m^2), I (m^2/s), lagged command q (m); the last measured velocity of P
     (m/s, None before the first step), the time since the last gated sample (s) and the number of
-    samples used per axis."""
+    samples used per axis. With the lag fit, per axis also: s = dq / d lag_s (m/s) and the
+    memories sum q s (m^2/s), sum s^2 (m^2/s^2), sum s pdot (m^2/s^2)."""
 
     w: tuple[float, float]
     i: tuple[float, float]
@@ -101,6 +126,10 @@ class WindowedState:
     since_gate_s: float = 0.0
     used: tuple[int, int] = (0, 0)
     heading: float | None = None
+    s: tuple[float, float] = (0.0, 0.0)
+    qs: tuple[float, float] = (0.0, 0.0)
+    ss: tuple[float, float] = (0.0, 0.0)
+    sp: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -123,11 +152,21 @@ class WindowedEstimator:
             return state
         p = self.params
         follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
-        q0 = state.q
+        fit = p.lag_spread_s > 0.0
+        q0, s0 = state.q, state.s
         if m.heading is not None and state.heading is not None and follow < 1.0:
             # the drive lags in the robot's frame: the lagged command turns with the robot
             c, s = math.cos(m.heading - state.heading), math.sin(m.heading - state.heading)
             q0 = (c * q0[0] - s * q0[1], s * q0[0] + c * q0[1])
+            if fit:
+                s0 = (c * s0[0] - s * s0[1], s * s0[0] + c * s0[1])
+        if fit:
+            # d/d lag of q_k = q_{k-1} + (r_k - q_{k-1}) f(lag), f = 1 - exp(-dt / lag)
+            df = -(1.0 - follow) * dt / (p.lag_s * p.lag_s)
+            sn = (s0[0] * (1.0 - follow) + (-m.y[0] - q0[0]) * df,
+                  s0[1] * (1.0 - follow) + (-m.y[1] - q0[1]) * df)
+        else:
+            sn = s0
         q = (q0[0] + (-m.y[0] - q0[0]) * follow, q0[1] + (-m.y[1] - q0[1]) * follow)
         pd = m.pdot
         since = state.since_gate_s + dt
@@ -135,15 +174,21 @@ class WindowedEstimator:
         if prev is None or math.hypot(pd[0] - prev[0], pd[1] - prev[1]) > p.max_accel * dt:
             since = 0.0  # the start from rest counts as a gated sample
         w, i, used = list(state.w), list(state.i), list(state.used)
+        qs, ss, sp = list(state.qs), list(state.ss), list(state.sp)
         if since >= p.hold_s:
             lam = math.exp(-dt / p.memory_s)
             for k in range(2):
                 if abs(q[k]) >= p.min_reference and q[k] != 0.0:
                     w[k] = lam * w[k] + q[k] * q[k]
                     i[k] = lam * i[k] + q[k] * pd[k]
+                    if fit:
+                        qs[k] = lam * qs[k] + q[k] * sn[k]
+                        ss[k] = lam * ss[k] + sn[k] * sn[k]
+                        sp[k] = lam * sp[k] + sn[k] * pd[k]
                     used[k] += 1
         return new_frozen(WindowedState, w=(w[0], w[1]), i=(i[0], i[1]), q=q, pdot_prev=pd,
-                          since_gate_s=since, used=(used[0], used[1]), heading=m.heading)
+                          since_gate_s=since, used=(used[0], used[1]), heading=m.heading,
+                          s=sn, qs=(qs[0], qs[1]), ss=(ss[0], ss[1]), sp=(sp[0], sp[1]))
 
     def theta(self, state: WindowedState) -> FloatArray:
         """Estimate of 1 / (K Kp) per axis, in s: 1 / K_hat."""
@@ -155,6 +200,9 @@ class WindowedEstimator:
         the prior 1 / theta0 before any used sample; magnitude bounded by 1 / theta_floor."""
         p = self.params
         cap = 1.0 / p.theta_floor
+        if p.lag_spread_s > 0.0 and (state.used[0] or state.used[1]):
+            return np.array([max(-cap, min(cap, g)) if g != 0.0 else cap
+                             for g in self.lag_fit(state)[:2]])
         raw = [state.i[k] / state.w[k] if state.used[k] else math.nan for k in range(2)]
         out = []
         for k in range(2):
@@ -167,3 +215,23 @@ class WindowedEstimator:
                 g = (state.i[k] + p.axis_coupling * other) / (state.w[k] + p.axis_coupling)
             out.append(max(-cap, min(cap, g)) if g != 0.0 else cap)
         return np.array(out)
+
+    def lag_fit(self, state: WindowedState) -> FloatArray:
+        """(g_x, g_y, b) of the lag fit (module docstring, step 5): the equilibrium of the
+        three-neuron Hopfield network with connection matrix M and bias v, M (g_x, g_y, b) = v
+        (1/s, 1/s, dimensionless; b / g is the lag error eps in s). An axis without a used sample
+        takes the other's gain through the coupling (or the prior 1 / theta0 without one)."""
+        p = self.params
+        c = p.axis_coupling
+        m = np.zeros((3, 3))
+        v = np.zeros(3)
+        for k in range(2):
+            m[k, k] = state.w[k] + c
+            m[k, 1 - k] = -c
+            m[k, 2] = m[2, k] = state.qs[k]
+            v[k] = state.i[k]
+            v[2] += state.sp[k]
+            if state.used[k] == 0 and c == 0.0:
+                m[k, k], m[k, 2], m[2, k], v[k] = 1.0, 0.0, 0.0, 1.0 / p.theta0[k]
+        m[2, 2] = state.ss[0] + state.ss[1] + p.lag_ridge
+        return np.asarray(np.linalg.solve(m, v), dtype=float)

@@ -6,6 +6,8 @@ the same mission from the same file.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from swarm.agent import AgentParams
@@ -60,6 +62,18 @@ def drive_lag_s(sensing: SensingSpec) -> float:
     return sensing.motor_tau_s + sensing.feedback_period_s
 
 
+ENCODER_TICKS_PER_M = 11724.41658
+"""The Kobuki's encoder resolution (ticks/m; bridge.kobuki.kinematics.TICKS_PER_M, not imported:
+the swarm side does not depend on the bridge)."""
+
+
+def velocity_noise(sensing: SensingSpec) -> float:
+    """Standard deviation (m/s) of the measured forward speed from encoder quantisation: each
+    wheel's count over one feedback period is a difference of two floors (triangular error, std
+    1 / sqrt(6) tick), v the mean of two wheels: 1 / (ticks_per_m x period x sqrt(12))."""
+    return 1.0 / (ENCODER_TICKS_PER_M * sensing.feedback_period_s * math.sqrt(12.0))
+
+
 def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
                     ) -> AgentParams:
     """Agent parameters from the scenario's [params] table (paper section 5 names)."""
@@ -70,7 +84,11 @@ def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "pap
     est = {"alpha": pr.alpha, "beta": pr.beta} if estimator in ("hnn", "explicit") else None
     if estimator == "wls" and not sc.sensing.is_ideal:
         lag = drive_lag_s(sc.sensing)
-        est = {"lag_s": lag, "hold_s": HOLD_LAGS * lag}
+        # the lag fit: the lag is known to within about one feedback period (the packet's phase
+        # against the control clock; the motor's time constant is assumed)
+        est = {"lag_s": lag, "hold_s": HOLD_LAGS * lag,
+               "lag_spread_s": sc.sensing.feedback_period_s,
+               "velocity_noise": velocity_noise(sc.sensing)}
     return AgentParams(control=control, weights=WeightParams(k_w=pr.k_w, law=weight_law),
                        estimator=estimator, estimator_params=est, period_s=sc.dt,
                        neighbour_timeout_s=max(1.0, 5 * sc.dt),
