@@ -6,12 +6,13 @@ Usage: python bench/wls_diagnosis.py [--scenario turtlebot-2] [--seeds N] [--dur
 Runs the scenario in the lockstep world with the ``wls`` estimator over seeds 1..N for each
 case, a ``kobuki`` model with one source of error switched off (``--case``): ``kobuki`` (all),
 ``no-slip`` (slip_std = 0), ``no-gyro`` (no gyro noise or bias), ``no-lag`` (motor_tau_s = 0),
-``no-accel`` (acceleration limits 100x), ``quantisation`` (slip, gyro, lag off: only the encoders
-and the packet timing). Per case it prints the final |K_hat - K| / K (median and 95th percentile
-over robots, axes and seeds), the signed error's median and how many of the samples are positive
-(a bias shows one sign), and the median |error| at 10, 20, 30, 45 and 60 s (a variance that a
-longer memory removes falls with time; a bias does not). ``--est`` overrides the estimator's
-parameters (``WindowedParams`` fields) on top of what the scenario's ``[sensing]`` table sets.
+``no-accel`` (acceleration limits 100x), ``quantisation`` (slip, gyro, lag off: only the
+encoders and the packet timing). Per case it prints the final |K_hat - K| / K (median and 95th
+percentile over robots, axes and seeds), the signed error's median and how many of the samples
+are positive (a bias shows one sign), the same along x (turtlebot-2's direction of approach),
+and the median |error| at 10, 20, 30, 45 and 60 s (a variance that a longer memory removes falls
+with time; a bias does not). ``--est`` overrides the estimator's parameters (``WindowedParams``
+fields) on top of what the scenario's ``[sensing]`` table sets.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ CASES = {
 TIMES_S = (10.0, 20.0, 30.0, 45.0, 60.0)
 
 
-def one(job: tuple[str, str, int, float | None, dict, str]) -> np.ndarray:
+def one(job: tuple[str, str, int, float | None, dict, str]) -> tuple[np.ndarray, np.ndarray]:
     """Signed relative error (K_hat - K) / K of every robot and axis, (T, n, 2), of one run."""
     scenario, case, seed, duration, est, preset = job
     sc = load_scenario(scenario)
@@ -89,7 +90,9 @@ def main() -> int:
         print(f"{a.scenario} {a.preset} case={case} est={est or '-'}: final |err| median "
               f"{100 * np.median(np.abs(final)):.3f} %, p95 {100 * np.percentile(np.abs(final), 95):.3f} %;"
               f" signed median {100 * np.median(final):+.3f} %, positive {int(np.sum(final > 0))}/"
-              f"{final.size}; median |err| at {', '.join(at)} %", flush=True)
+              f"{final.size}; x axis signed median {100 * np.median(err[:, -1, :, 0]):+.3f} %, "
+              f"positive {int(np.sum(err[:, -1, :, 0] > 0))}/{err[:, -1, :, 0].size}; "
+              f"median |err| at {', '.join(at)} %", flush=True)
         if a.per_robot:
             for s, o in enumerate(out, start=1):
                 e = o[0][-1]
