@@ -22,6 +22,7 @@ import dataclasses
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from swarm.mission.build import agent_params_of  # noqa: E402
 from swarm.mission.scenario import load_scenario  # noqa: E402
 from swarm.mission.sensing import sensing_preset  # noqa: E402
 
-CASES = {
+CASES: dict[str, dict[str, Any]] = {
     "kobuki": {},
     "no-slip": {"slip_std": 0.0},
     "no-gyro": {"gyro_noise": 0.0, "gyro_bias_std": 0.0},
