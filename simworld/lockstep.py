@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,7 +31,7 @@ from swarm.compile_progress import compile_seconds
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
-from swarm.locality import certify, fleet_bounds
+from swarm.locality import RANGE_LAWS, fleet_bounds, range_step
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 
@@ -76,6 +76,7 @@ class Recording:
     diagnostics: dict = field(default_factory=dict)
     gossip: str = "all"
     uncertified_steps: int = 0
+    range_cut_steps: int = 0  # steps of the limited-range law (a cell cut at the radio's range)
     deliveries: int | None = None  # neighbour rows handed to agents, over agents and steps
 
 
@@ -86,12 +87,14 @@ GOSSIP_MODES = ("all", "local")
 def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
                  weight_law: str = "paper", frame_every_s: float = 0.5,
                  progress: Callable[[int, int], None] | None = None,
-                 gossip: str = "all") -> Recording:
+                 gossip: str = "all", range_m: float | None = None,
+                 range_law: str = "cut") -> Recording:
     """Simulate the scenario for ``duration_s`` (default: the scenario's) and record it.
 
     ``frame_every_s``: how often the cells' polygons are kept for replays (s; 0 for never).
     ``progress(k, n_steps)`` is called after every step. ``gossip``: "all" or "local"
-    (``LocalGossip``).
+    (``LocalGossip``); with "local", ``range_m`` (m) emulates a radio of that range and
+    ``range_law`` says what a cell that needs more does ("cut" or "hold", ``LocalGossip``).
     """
     duration = sc.duration_s if duration_s is None else float(duration_s)
     if not duration > 0:
@@ -134,7 +137,10 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     # step's results (the same values, as the new states hold them).
     published_w = [s.weight.w for s in states]
     published_d = [a.delta(s) for a, s in zip(agents, states)]
-    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt) if gossip == "local" else None
+    if range_m is not None and gossip != "local":
+        raise ValueError("range_m: the range-limited radio needs gossip = \"local\"")
+    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law) \
+        if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -206,6 +212,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
         rec.deliveries = n * (n - 1) * rows
     else:
         rec.uncertified_steps, rec.deliveries = local.uncertified, local.deliveries
+        rec.range_cut_steps = local.range_cut
     return rec
 
 
@@ -222,15 +229,29 @@ class LocalGossip:
     A step whose certificate needs more than was heard is counted in ``uncertified`` and
     recomputed with the rows it needed, so the run stays what the whole fleet heard would give.
     ``deliveries`` counts the rows (other robots) handed to agents.
+
+    With a radio of range ``range_m`` (m; None: unlimited) an agent hears only the robots within
+    it (the exchange partners too), and a step whose cell needs more follows ``range_law``:
+    "cut", the limited-range law (``swarm.locality.range_step``; counted in ``range_cut``), or
+    "hold" (counted in ``uncertified``, the robot held for the step).
     """
 
-    def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float) -> None:
+    def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float,
+                 range_m: float | None = None, range_law: str = "cut") -> None:
+        if range_m is not None and not (math.isfinite(range_m) and range_m > 0):
+            raise ValueError(f"range_m: must be a finite distance > 0 m, got {range_m!r}")
+        if range_law not in RANGE_LAWS:
+            raise ValueError(f"range_law: expected one of {', '.join(RANGE_LAWS)}, "
+                             f"got {range_law!r}")
         self.agents = agents
         self.radii = np.asarray(radii, dtype=float)
         self.margin = float(margin)
         self.factor = HEARD_FACTOR
+        self.range_m = None if range_m is None else float(range_m)
+        self.range_law = range_law
         self.heard = np.full(len(agents), np.inf)
         self.uncertified = 0
+        self.range_cut = 0
         self.deliveries = 0
 
     def step(self, table: NeighbourArrays, states: list[AgentState], poses: list, twists: list,
@@ -250,29 +271,49 @@ class LocalGossip:
         pts = table.positions
         tree = cKDTree(pts)
         everyone = np.arange(n)
+        limit = math.inf if self.range_m is None else self.range_m
+        law_limit = self.range_m if self.range_law == "cut" else None
         out = []
         for i, agent in enumerate(self.agents):
-            heard = float(self.heard[i])
+            heard = min(float(self.heard[i]), limit)
+            first = heard
             while True:
                 if math.isfinite(heard):
                     # A hair wider than the heard radius: the tree's rounding drops nobody.
                     near = set(tree.query_ball_point(pts[i], heard * (1.0 + 1e-12) + 1e-12))
-                    near.update(exchange[i])
+                    if self.range_m is None:
+                        near.update(exchange[i])
+                    else:  # the radio reaches no partner beyond its range
+                        near.update(b for b in exchange[i] if math.dist(pts[i], pts[b]) <= limit)
                     near.add(i)
                     rows = np.array(sorted(near), dtype=np.int64)
                 else:
                     rows = everyone
                 sub = table if len(rows) == n else table.take(rows)
-                res = agent.step_table(states[i], poses[i], twists[i], radii[i], sub, t)
+
+                def step(cut: float | None, agent: Agent = agent, i: int = i,
+                         sub: NeighbourArrays = sub) -> StepResult:
+                    return agent.step_table(states[i], poses[i], twists[i], radii[i], sub, t,
+                                            cut_m=cut)
+
+                def rows_of(_res: StepResult, sub: NeighbourArrays = sub) -> NeighbourArrays:
+                    return sub
+
                 # Rows of the whole fleet: nothing else exists to be heard.
-                cert = certify(agent, states[i], res, sub, radii[i], t, bounds,
-                               np.inf if len(rows) == n else heard)
+                rs = range_step(agent, states[i], step, rows_of, radii[i], t, bounds,
+                                np.inf if len(rows) == n else heard, law_limit)
+                res, cert = rs.result, rs.certificate
                 if cert.certified:
+                    self.range_cut += rs.cut_m is not None
                     break
-                if heard == float(self.heard[i]):
+                if heard == first:
                     self.uncertified += 1
-                heard = cert.needed * self.factor + self.margin if len(rows) < n else np.inf
+                if len(rows) == n or heard >= limit:  # nothing more can be heard: hold
+                    res = replace(res, v=0.0, omega=0.0,
+                                  state=replace(res.state, command=(0.0, 0.0)))
+                    break
+                heard = min(cert.needed * self.factor + self.margin, limit)
             self.deliveries += len(rows) - 1
-            self.heard[i] = cert.needed * self.factor + self.margin
+            self.heard[i] = rs.wanted * self.factor + self.margin
             out.append(res)
         return out

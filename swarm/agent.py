@@ -61,7 +61,7 @@ from .control import (
 )
 from .estimation import Measurement, make_estimator
 from .estimation.model import new_frozen
-from .geometry import Cell, Workspace
+from .geometry import Cell, Workspace, cut_workspace
 from .geometry.cell import build_settings, unpack
 from .geometry.tracing import EMPTY, OK, PackedCell, TraceSettings, build, pack
 from .kernels import njit
@@ -389,8 +389,8 @@ class Agent:
 
     def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
              neighbours: Iterable[Neighbour], t: float, estimate: bool = True,
-             delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf
-             ) -> StepResult:
+             delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf,
+             cut_m: float | None = None) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
@@ -400,17 +400,23 @@ class Agent:
         pose and command are delivered at once). ``speed_cap`` (m/s): the fastest P may be
         commanded, to keep the speed promises of the robot's states
         (``swarm.safety.SpeedCommitment``; inf: none, the lockstep world); a faster command is
-        scaled down, direction kept (``diagnostics["capped"]``)."""
+        scaled down, direction kept (``diagnostics["capped"]``). ``cut_m``: see
+        ``step_table``."""
         return self.step_table(state, pose, twist, radius,
                                NeighbourArrays.from_neighbours(neighbours), t, estimate, delays,
-                               speed_cap)
+                               speed_cap, cut_m)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
                    table: NeighbourArrays, t: float, estimate: bool = True,
-                   delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf
-                   ) -> StepResult:
+                   delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf,
+                   cut_m: float | None = None) -> StepResult:
         """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
-        per-neighbour objects); rows with the agent's own id are skipped."""
+        per-neighbour objects); rows with the agent's own id are skipped.
+
+        ``cut_m`` (m): the limited-range law (``swarm.locality.range_step``): the cell, and the
+        fallbacks of an empty one, are computed in S cut to the disk of that radius about P
+        (``geometry.cut_workspace``; ``diagnostics["cut_workspace"]``), the command still
+        against S's walls. None: the paper's cell. Not with obstacles (ValueError)."""
         p = self.params
         safety = self._safety if delays == (0.0, 0.0) else with_delays(self._safety, *delays)
         cp = p.control
@@ -459,6 +465,14 @@ class Agent:
         fresh = (t, p.neighbour_timeout_s)
         room = self._room
         cell: Cell | RoomCell
+        cut_ws = None
+        if cut_m is not None:
+            if room is not None:
+                raise ValueError("cut_m: the limited-range cut is for workspaces without "
+                                 "obstacles")
+            cut_ws = cut_workspace(self.ws, (px, py), float(cut_m))
+        cell_ws = self.ws if cut_ws is None else cut_ws
+        geometry = self._geometry if cut_ws is None else build_settings(cut_ws)
         if room is not None and p.cells == "geodesic":
             cell, deltas, bounding, n_used, code, (tx, ty) = self._geodesic_cell(
                 (px, py, r_i, state.weight.w), state.cell_neighbours, table, fresh)
@@ -469,9 +483,9 @@ class Agent:
                 (v, omega, pvx, pvy, scale, guarded, braked) = _cell_and_command(
                     self.id, (px, py, r_i, state.weight.w),
                     np.array(state.cell_neighbours, dtype=np.int64), table.columns, fresh,
-                    self._geometry, (x, y, th), self._command, p.r_max,
-                    uniform and goal is None and room is None, safety)
-            cell = unpack(0, state.weight.w, fl, it, self.ws)
+                    geometry, (x, y, th), self._command, p.r_max,
+                    uniform and goal is None and room is None and cut_ws is None, safety)
+            cell = unpack(0, state.weight.w, fl, it, cell_ws)
             if room is not None:  # the baseline: the Euclidean cell clipped to F
                 cell = clipped_room_cell(cell.polygon, np.array([px, py]), state.weight.w,
                                          room) if not cell.is_empty else _empty_room_cell(
@@ -505,7 +519,7 @@ class Agent:
                 detour -= 1
             else:
                 detour = 0
-        if room is not None or not uniform or goal is not None:
+        if room is not None or not uniform or goal is not None or cut_ws is not None:
             walls = self._walls if room is None else self._room_walls(px, py, r_i)
             v, omega, pvx, pvy, scale, guarded, braked = _table_command(
                 self.id, r_i, table.columns, fresh, (x, y, th), (tx, ty), self._command,
@@ -561,6 +575,9 @@ class Agent:
             "capped": capped,
             "saturation": scale,
         }
+        if cut_m is not None:  # the limited-range law's cut (None: S was not cut after all)
+            diag["cut_workspace"] = cut_ws
+            diag["range_cut_m"] = float(cut_m)
         result: StepResult = new_frozen(
             StepResult, v=v, omega=omega, state=new_state, point=np.array([px, py]),
             cell=None if empty else cell, target=target, k_hat=k_hat, weight=w_state.w,

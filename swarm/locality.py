@@ -14,18 +14,38 @@ heard. It is the largest of
 
 The step is certified when that radius is at most ``heard``. docs/fleet.md ("Local gossip")
 says how the lockstep world and the agents use it.
+
+With a radio of limited range (``range_step``), a step whose cell needs more than the radio can
+reach is recomputed under the limited-range law of Cortes, Martinez and Bullo (2005): the cell
+cut to the disk about P whose locality bound is the radius heard (``geometry.cut_radius``,
+``geometry.cut_workspace``), which is then certified from the robots heard alone
+(docs/geometry.md, "The limited-range cut").
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .agent import Agent, AgentState, NeighbourArrays, StepResult
-from .geometry import Cell, build_cell, cell_locality_radius, cell_reach, locality_radius
+from .geometry import (
+    Cell,
+    Workspace,
+    build_cell,
+    cell_locality_radius,
+    cell_reach,
+    cut_radius,
+    locality_radius,
+    workspace_reach,
+)
+
+#: What a step that needs more than the radio's range does: "cut" (the limited-range law,
+#: ``range_step``) or "hold" (uncertified, counted, and the robot held for the step).
+RANGE_LAWS = ("cut", "hold")
 
 
 @dataclass(frozen=True)
@@ -94,12 +114,22 @@ def cell_radius(agent: Agent, state: AgentState, result: StepResult, table: Neig
                 r_i: float, t: float, bounds: FleetBounds) -> float:
     """The locality bound (m) of the cell whose centroid the step took: the cell's D_i, or for
     an empty cell that of its fallback (recomputed from the same rows), 0 when holding. In a
-    room with obstacles: inf (the bound is derived for Euclidean cells; every robot is heard)."""
+    room with obstacles: inf (the bound is derived for Euclidean cells; every robot is heard).
+    A step of the limited-range law (``diagnostics["cut_workspace"]``): the cells of the cut
+    workspace, whose reach is at most that workspace's from P."""
     w_i = state.weight.w
     if agent.ws.has_obstacles:
         return math.inf
+    cut: Workspace | None = result.diagnostics.get("cut_workspace")
+    ws = agent.ws if cut is None else cut
+    cap = math.inf if cut is None else workspace_reach(cut, result.point)
     if isinstance(result.cell, Cell):
-        return cell_locality_radius(result.cell, r_i, bounds.r_max, max(bounds.w_max, w_i))
+        if cut is None:
+            return cell_locality_radius(result.cell, r_i, bounds.r_max, max(bounds.w_max, w_i))
+        if result.cell.is_empty:
+            return 0.0
+        return locality_radius(min(cell_reach(result.cell), cap), r_i, result.cell.weight,
+                               bounds.r_max, max(bounds.w_max, w_i))
     fallback = result.diagnostics.get("fallback", "")
     if fallback not in ("power-cell", "voronoi-cell"):
         return 0.0
@@ -107,10 +137,10 @@ def cell_radius(agent: Agent, state: AgentState, result: StepResult, table: Neig
     p = np.vstack([result.point[None, :], table.positions[rows]])
     zeros = np.zeros(len(p))
     w = zeros if fallback == "voronoi-cell" else np.concatenate([[w_i], table.weights[rows]])
-    cell = build_cell(0, p, zeros, w, agent.ws)
+    cell = build_cell(0, p, zeros, w, ws)
     if cell.is_empty:  # cannot happen for the cell the step used; then trust nothing heard
         return math.inf
-    reach = cell_reach(cell)
+    reach = min(cell_reach(cell), cap)
     if fallback == "voronoi-cell":
         return locality_radius(reach, 0.0, 0.0, 0.0, 0.0)
     return locality_radius(reach, 0.0, w_i, 0.0, max(bounds.w_max, w_i))
@@ -124,3 +154,43 @@ def certify(agent: Agent, state: AgentState, result: StepResult, table: Neighbou
     needed = max(cell_radius(agent, state, result, table, r_i, t, bounds),
                  guard_reach(agent, result, r_i, bounds))
     return Certificate(needed, float(heard))
+
+
+@dataclass(frozen=True)
+class RangeStep:
+    """A step under a radio of limited range: the ``result`` taken and its ``certificate``;
+    ``wanted`` (m): the radius the paper's (uncut) cell needed, what to subscribe to;
+    ``cut_m`` (m): the cut radius of the limited-range law, None when the step was not cut."""
+
+    result: StepResult
+    certificate: Certificate
+    wanted: float
+    cut_m: float | None = None
+
+
+def range_step(agent: Agent, state: AgentState, step: Callable[[float | None], StepResult],
+               table: Callable[[StepResult], NeighbourArrays], r_i: float, t: float,
+               bounds: FleetBounds, heard: float, limit: float | None) -> RangeStep:
+    """One step of ``agent`` from ``state`` at t (s), own radius r_i (m), every robot within
+    ``heard`` m of P heard, under a radio that never delivers beyond ``limit`` m (None: no
+    limit). ``step(cut_m)`` computes the step (``Agent.step_table`` with that ``cut_m``);
+    ``table(result)`` gives the rows it used, for ``certify``.
+
+    The paper's step is taken when it is certified, or when it needs no more than ``limit``
+    (hearing wider would certify it: not the radio's doing). Otherwise the limited-range law:
+    the step again with the cell cut at rho = ``geometry.cut_radius(min(heard, limit), ...)``,
+    certified from the same rows (it is, unless the collision guard reaches farther than
+    ``heard``: then the certificate says so and the caller holds the robot)."""
+    res = step(None)
+    cert = certify(agent, state, res, table(res), r_i, t, bounds, heard)
+    if cert.certified or limit is None or cert.needed <= limit or agent.ws.has_obstacles:
+        return RangeStep(res, cert, cert.needed)
+    w_i = float(state.weight.w)
+    rho = cut_radius(min(heard, limit), r_i, w_i, bounds.r_max, max(bounds.w_max, w_i))
+    if not (rho > 0.0 and math.isfinite(rho)):
+        return RangeStep(res, cert, cert.needed)
+    cut = step(rho)
+    if cut.diagnostics.get("cut_workspace") is None:  # P too far outside S to cut at rho
+        return RangeStep(res, cert, cert.needed)
+    return RangeStep(cut, certify(agent, state, cut, table(cut), r_i, t, bounds, heard),
+                     cert.needed, rho)

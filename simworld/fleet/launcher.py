@@ -683,6 +683,7 @@ class Fleet:
         agents = summary["fleet"].get("agents", {}).values()
         summary["gossip"] = self.gossip
         summary["uncertified_steps"] = sum(int(a.get("uncertified_steps", 0)) for a in agents)
+        summary["range_cut_steps"] = sum(int(a.get("range_cut_steps", 0)) for a in agents)
         summary["deliveries_per_agent_s"] = summary["fleet"]["deliveries_per_agent_s"]
         if isinstance(summary.get("safety"), dict):  # the agents' counts, from their status
             agents = summary["fleet"].get("agents", {}).values()

@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike
+
 from ..arrays import FloatMatrix, FloatVector, IntVector
 from ..kernels import njit
 from .cell import Cell
 from .constraints import exit_distance
 from .tracing import apex, is_straight
+from .workspace import Workspace
 
 #: Largest angle (rad, seen from the pole) of one piece of a curved arc in ``arc_reach``.
 REACH_PIECE = math.pi / 16.0
@@ -123,3 +128,64 @@ def cell_locality_radius(cell: Cell, r_i: float, r_max: float, w_max: float) -> 
     if not math.isfinite(reach):  # no bound on the cell: every generator may matter
         return math.inf
     return locality_radius(reach, r_i, cell.weight, r_max, w_max)
+
+
+#: Sides of the regular polygon inscribed in the disk of the limited-range cut
+#: (``cut_workspace``): its inradius is cos(pi / CUT_SIDES) = 99.88 % of the disk's radius.
+CUT_SIDES = 64
+
+
+def cut_radius(heard: float, r_i: float, w_i: float, r_max: float, w_max: float) -> float:
+    """The largest rho (m) with ``locality_radius(rho, r_i, w_i, r_max, w_max) <= heard``: a
+    cell cut to the disk of radius rho about p_i is bounded by no generator farther than
+    ``heard`` m (docs/geometry.md, "The limited-range cut"); 0 when no rho > 0 is.
+
+    With r = w = 0 this is heard / 2, the r-limited cell of Cortes, Martinez and Bullo (2005).
+    Closed form: with H' = heard - r_max and c = w_max - w_i, the condition is rho <= H' and
+    (rho + r_i)^2 + c <= (H' - rho)^2, i.e. rho <= (H'^2 - r_i^2 - c) / (2 (H' + r_i))."""
+    for name, value in (("heard", heard), ("r_i", r_i), ("r_max", r_max)):
+        if not (value >= 0.0 and not math.isnan(value)):
+            raise ValueError(f"{name}: must be >= 0, got {value!r}")
+    for name, value in (("w_i", w_i), ("w_max", w_max)):
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: must be finite, got {value!r}")
+    if not math.isfinite(heard):
+        return math.inf
+    h = heard - r_max
+    if h <= 0.0:
+        return 0.0
+    rho = min(h, (h * h - r_i * r_i - (w_max - w_i)) / (2.0 * (h + r_i)))
+    if rho <= 0.0:
+        return 0.0
+    # Rounding: shrink by a hair so that the bound of the cut cell stays at most ``heard``.
+    return rho * (1.0 - 1e-9)
+
+
+def cut_workspace(ws: Workspace, point: ArrayLike, rho: float) -> Workspace | None:
+    """S cut to the regular ``CUT_SIDES``-gon inscribed in the disk of radius rho (m) about
+    ``point`` (m): a convex workspace inside that disk, whose cells are the limited-range cells
+    of docs/geometry.md; None when the cut is empty or degenerate (P farther than rho from S).
+    Workspaces with obstacles are refused (ValueError): the cut is derived for Euclidean cells."""
+    if ws.has_obstacles:
+        raise ValueError("cut_workspace: a workspace with obstacles has no limited-range cut")
+    if not (math.isfinite(rho) and rho > 0.0):
+        raise ValueError(f"rho: must be finite and > 0, got {rho!r}")
+    px, py = (float(v) for v in np.asarray(point, dtype=float).reshape(2))
+    if not (math.isfinite(px) and math.isfinite(py)):
+        raise ValueError(f"point: must be finite, got {point!r}")
+    a = np.arange(CUT_SIDES) * (2.0 * math.pi / CUT_SIDES)
+    disk = shapely.Polygon(np.column_stack([px + rho * np.cos(a), py + rho * np.sin(a)]))
+    cut = shapely.Polygon(ws.vertices).intersection(disk)
+    if not isinstance(cut, shapely.Polygon) or cut.is_empty or cut.area <= 1e-12 * rho * rho:
+        return None
+    try:
+        return Workspace(np.asarray(cut.exterior.coords)[:-1])
+    except ValueError:  # a sliver shapely rounded to a non-convex or flat polygon
+        return None
+
+
+def workspace_reach(ws: Workspace, point: ArrayLike) -> float:
+    """The largest distance (m) from ``point`` to ``ws`` (a convex polygon: at a vertex); an
+    upper bound of the reach of any cell computed in ``ws``."""
+    v, p = ws.vertices, np.asarray(point, dtype=float).reshape(2)
+    return float(np.max(np.hypot(v[:, 0] - p[0], v[:, 1] - p[1])))

@@ -27,7 +27,7 @@ SUMMARY_KEYS = ("summary_version", "scenario", "description", "estimator", "weig
                 "compile_time_s", "real_time_factor", "settling_time_s", "settling_bands",
                 "initial_cost", "final_cost", "workspace_area_m2", "neutral_region_ratio",
                 "robot1_ratio_over_others", "diagnostics", "safety", "gossip", "uncertified_steps",
-                "deliveries_per_agent_s", "agents", "sensing", "complete", "cut_short", "missing")
+                "range_cut_steps", "deliveries_per_agent_s", "agents", "sensing", "complete", "cut_short", "missing")
 """Every top-level key of a summary that ``build_summary`` writes (the fleet adds ``fleet``)."""
 
 
@@ -173,7 +173,8 @@ def build_summary(rec, weight_law: str = "paper") -> dict[str, Any]:
 
 def gossip_keys(rec) -> dict[str, Any]:
     """``gossip`` ("all" or "local"), ``uncertified_steps`` (agent steps whose locality
-    certificate failed on what was heard) and ``deliveries_per_agent_s`` (neighbour rows handed
+    certificate failed on what was heard), ``range_cut_steps`` (steps of the limited-range law:
+    a cell cut at the radio's range, docs/fleet.md) and ``deliveries_per_agent_s`` (neighbour rows handed
     to one agent per simulated second) of a run; a recording without them heard everyone."""
     n = len(rec.ids)
     sim = float(rec.t[-1])
@@ -181,6 +182,7 @@ def gossip_keys(rec) -> dict[str, Any]:
     return {
         "gossip": getattr(rec, "gossip", "all"),
         "uncertified_steps": int(getattr(rec, "uncertified_steps", 0)),
+        "range_cut_steps": int(getattr(rec, "range_cut_steps", 0)),
         "deliveries_per_agent_s": (_num(deliveries / n / sim)
                                    if deliveries is not None and n and sim > 0 else None),
     }
@@ -201,7 +203,7 @@ def summary_gaps(summary: dict[str, Any]) -> list[str]:
     gaps = []
     absent = [k for k in SUMMARY_KEYS if k not in summary
               and k not in ("complete", "cut_short", "missing", "gossip", "uncertified_steps",
-                            "deliveries_per_agent_s", "safety")]
+                            "range_cut_steps", "deliveries_per_agent_s", "safety")]
     if absent:
         gaps.append("the summary has no " + ", ".join(absent))
     if summary.get("cut_short"):
