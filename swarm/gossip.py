@@ -17,6 +17,11 @@ declares what this module asks for). docs/fleet.md ("Local gossip") describes th
   (``v_P`` times the beacon's age plus the window). A step that fails is counted
   (``stats.uncertified_steps``); the runtime then holds the robot for that step and the
   subscription widens at once.
+- with a radio of known range R (``range_m``), a step whose cell needs more than the radio can
+  reach (R less the motion margin) follows the limited-range law instead (``step_law``,
+  ``swarm.locality.range_step``): the cell cut at the radius whose bound is what was heard,
+  certified from the robots heard, counted in ``stats.range_cut_steps``; ``range_law = "hold"``
+  keeps the former rule (uncertified and held).
 
 Rejections (counted in the node's ``RejectionLog``, as ``rej_<reason>`` in the status): a state
 whose key's tile is not the tile of its point (``bad_tile``); a beacon on a bad key or that
@@ -30,11 +35,12 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from . import keys, wire
 from .agent import Agent, AgentState, Neighbour, NeighbourArrays, StepResult
-from .locality import Certificate, FleetBounds, certify
+from .locality import RANGE_LAWS, Certificate, FleetBounds, RangeStep, certify, range_step
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
 from .tiles import ALL, TileGrid, TileSubscriptions
@@ -83,6 +89,7 @@ class GossipStats:
 
     uncertified_steps: int = 0
     certified_steps: int = 0
+    range_cut_steps: int = 0  # certified steps of the limited-range law (the cell cut)
     beacons_accepted: int = 0
     states_in_tiles: int = 0  # tiled states whose tile matched their point
     needed_max: float = 0.0  # the largest finite radius a certificate needed (m)
@@ -109,9 +116,14 @@ class TileGossip:
     #: A known radio range (m; the emulated ``[network] range_m``): no robot farther is heard,
     #: whatever the tiles (None: unlimited).
     range_m: float | None = None
+    #: What a step that needs more than the range does: "cut" or "hold" (``locality.RANGE_LAWS``).
+    range_law: str = "cut"
 
     def __post_init__(self) -> None:
         keys.check_fleet(self.fleet)
+        if self.range_law not in RANGE_LAWS:
+            raise ValueError(f"range_law: expected one of {', '.join(RANGE_LAWS)}, "
+                             f"got {self.range_law!r}")
         self.id = self.agent.id
         xmin, ymin, xmax, ymax = self.agent.ws.bounds
         tol = float(self.bounds.tolerance)
@@ -126,6 +138,11 @@ class TileGossip:
             self.grid, 0.5 * self.params.tile_m if hyst is None else float(hyst),
             self.params.linger_s, settle_s=2.0 * period + 0.02)
         self.margin = 2.0 * self.v_point * self.params.window_s
+        #: The farthest (m) a radio of range R guarantees to have heard every robot: R less
+        #: how far two robots close within the staleness window (None: no range).
+        self.limit = None if self.range_m is None else max(0.0, float(self.range_m)
+                                                           - self.margin)
+        self._ranged: RangeStep | None = None  # the last ``step_law`` step
         self.beacons: dict[int, HeardBeacon] = {}
         self._seq = wire.SequenceFilter(stale_s=BEACON_TIMEOUT_S)
         self.radius = math.inf  # the subscribed radius (m): the whole fleet until a step
@@ -234,8 +251,8 @@ class TileGossip:
         larger of the settled tiles' radius (at most the radio range) and its beacon's
         distance less its possible motion; inf when there is none."""
         tiles = self.subs.heard_radius(now, point)
-        if self.range_m is not None:
-            tiles = min(tiles, float(self.range_m))
+        if self.limit is not None:
+            tiles = min(tiles, self.limit)
         px, py = float(point[0]), float(point[1])
         candidates = set(alive) | {j for j, hb in self.beacons.items()
                                    if now - hb.received <= BEACON_TIMEOUT_S}
@@ -258,12 +275,16 @@ class TileGossip:
         (what it used; obstacle rows are skipped), own radius r_i (m), ``alive``: the robots
         whose liveliness token is up. Counts an uncertified step and sets the next
         subscribed radius."""
-        used = [nb for nb in neighbours if not math.isnan(nb.weight)]
-        # The rows matter only to an empty cell's fallback (``locality.cell_radius``).
-        table = NeighbourArrays.from_neighbours(used if result.cell is None else [])
-        bounds = self.fleet_bounds(now, used, r_i, float(before.weight.w))
-        heard = self.unheard_bound(now, result.point, {nb.id for nb in used}, alive)
-        cert = certify(self.agent, before, result, table, r_i, now, bounds, heard)
+        ranged, self._ranged = self._ranged, None
+        if ranged is not None and ranged.result is result:  # certified by ``step_law``
+            cert, wanted = ranged.certificate, ranged.wanted
+            if cert.certified and ranged.cut_m is not None:
+                self.stats.range_cut_steps += 1
+        else:
+            used, bounds, heard = self._heard(now, neighbours, r_i, before, result.point, alive)
+            cert = certify(self.agent, before, result, self._rows(used, result), r_i, now,
+                           bounds, heard)
+            wanted = cert.needed
         if cert.certified:
             self.stats.certified_steps += 1
         else:
@@ -276,12 +297,45 @@ class TileGossip:
             self.stats.needed_max = max(self.stats.needed_max, cert.needed)
         # The largest radius needed over the last second, not the last step's alone: a cell
         # that breathes (a neighbour coming and going) keeps its tiles.
-        self._needed.append((now, cert.needed))
+        # With a range, no wider than the radio reaches (a cut cell needed more than that).
+        if self.range_m is not None:
+            wanted = min(wanted, float(self.range_m))
+        self._needed.append((now, wanted))
         while self._needed and now - self._needed[0][0] > NEEDED_MEMORY_S:
             self._needed.popleft()
         needed = max(n for _, n in self._needed)
         self.radius = needed * self.params.factor + self.margin
         return cert
+
+    @staticmethod
+    def _rows(used: list[Neighbour], result: StepResult) -> NeighbourArrays:
+        """The rows the certificate needs: only an empty cell's fallback reads them
+        (``locality.cell_radius``)."""
+        return NeighbourArrays.from_neighbours(used if result.cell is None else [])
+
+    def _heard(self, now: float, neighbours: list[Neighbour], r_i: float, before: AgentState,
+               point, alive: set[int]) -> tuple[list[Neighbour], FleetBounds, float]:
+        """The generator rows among ``neighbours`` (obstacle rows skipped), the fleet bounds
+        and the radius (m) around ``point`` within which every robot was heard."""
+        used = [nb for nb in neighbours if not math.isnan(nb.weight)]
+        bounds = self.fleet_bounds(now, used, r_i, float(before.weight.w))
+        return used, bounds, self.unheard_bound(now, point, {nb.id for nb in used}, alive)
+
+    def step_law(self, step: Callable[[float | None], StepResult], before: AgentState,
+                 neighbours: list[Neighbour], r_i: float, now: float,
+                 alive: Callable[[], set[int]]) -> StepResult:
+        """The step to take (``AgentNode.step_law``): the paper's, or with a known range the
+        limited-range law's (``locality.range_step``); ``certify_step`` then takes its
+        certificate. ``alive()``: the robots whose liveliness token is up."""
+        first = step(None)
+        if self.range_m is None or self.range_law != "cut":
+            return first
+        used, bounds, heard = self._heard(now, neighbours, r_i, before, first.point, alive())
+        ranged = range_step(self.agent, before, lambda cut: first if cut is None else step(cut),
+                            lambda res: self._rows(used, res), r_i, now, bounds, heard,
+                            self.limit)
+        self._ranged = ranged
+        return ranged.result
 
     def subscriptions(self, now: float, point) -> tuple[list, list]:
         """(to declare, to undeclare) for P at ``now`` and the radius the last step set."""
@@ -290,7 +344,8 @@ class TileGossip:
     def status_values(self) -> dict[str, float | int]:
         """Local gossip's figures for the status message."""
         s = self.stats
-        return {"uncertified_steps": s.uncertified_steps, "tiles": len(self.subs.declared),
+        return {"uncertified_steps": s.uncertified_steps, "range_cut_steps": s.range_cut_steps,
+                "tiles": len(self.subs.declared),
                 "tile_declares": self.subs.declares,
                 "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0}
 

@@ -136,6 +136,10 @@ class AgentNode:
         self.state_key: Callable[[tuple[float, float]], str] = lambda point: self._keys["state"]
         #: The neighbours the last step used (obstacle claims included), for its certificate.
         self.last_neighbours: list[Neighbour] = []
+        #: The limited-range law of local gossip (``swarm.gossip.TileGossip.step_law``):
+        #: (the step as a function of its cut radius m or None, the state before, the
+        #: neighbours, r_i m, now s) -> the step to take. None: the paper's step.
+        self.step_law: Callable[..., StepResult] | None = None
         # The safety filter's delays: when each peer's newest accepted state was sent, and when
         # the newest pose was measured (agent clock, s, from the latency seen), and the own
         # command delays (``swarm.safety.OwnDelay``).
@@ -458,11 +462,16 @@ class AgentNode:
         if not paired:
             self.stats.unpaired += 1
         try:
-            res = self.agent.step(self.state, (pose.x, pose.y, pose.theta),
-                                  (pose.v, pose.omega), pose.radius, rows, now,
-                                  estimate=paired, delays=(spread, left),
-                                  speed_cap=min(self.commitment.cap(now),
-                                                self._pace(now, pose, rows, delay)))
+            cap = min(self.commitment.cap(now), self._pace(now, pose, rows, delay))
+
+            def run(cut_m: float | None) -> StepResult:
+                return self.agent.step(self.state, (pose.x, pose.y, pose.theta),
+                                       (pose.v, pose.omega), pose.radius, rows, now,
+                                       estimate=paired, delays=(spread, left), speed_cap=cap,
+                                       cut_m=cut_m)
+
+            res = run(None) if self.step_law is None else \
+                self.step_law(run, self.state, neighbours, float(pose.radius), now)
         except Exception as exc:  # never let one bad step end the loop: stop and report
             self.stats.step_errors += 1
             self.rejections.reject("step_error", f"{type(exc).__name__}: {str(exc)[:200]}")

@@ -285,6 +285,9 @@ class AgentProcess:
                                             GossipParams(tile_m=cfg.tile_m),
                                             range_m=None if imp is None else imp.spec.range_m)
             self.node.state_key = tiles.state_key
+            if tiles.range_m is not None:  # the limited-range law, inside the node's step
+                self.node.step_law = lambda step, before, nbs, r_i, now, law=tiles.step_law: \
+                    law(step, before, nbs, r_i, now, self._alive_ids)
 
             def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
                 return check.check_tile(key, inner(key, payload))

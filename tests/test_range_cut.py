@@ -142,3 +142,45 @@ def test_a_range_beyond_every_d_i_changes_nothing():
 def test_range_needs_local_gossip():
     with pytest.raises(ValueError, match="local"):
         run_lockstep(load_scenario("faults-4"), duration_s=0.2, gossip="all", range_m=2.0)
+
+
+def test_an_agent_process_step_beyond_the_range_is_cut_and_certified():
+    """The agents' side (``TileGossip.step_law``, what ``AgentNode.tick`` calls with a range):
+    robots on a ring 6 m away, alive and out of a 3 m range, are not heard; the paper's cell
+    then needs the whole square, the cut one only the robots within the range."""
+    from swarm.agent import Agent, AgentParams
+    from swarm.gossip import GossipParams, TileGossip
+    from swarm.node import AgentNode
+    from swarm.plausibility import PeerBounds
+
+    ws = Workspace([[0, 0], [20, 0], [20, 20], [0, 20]])
+
+    def agent() -> Agent:
+        return Agent(1, AgentParams(period_s=0.05), ws)
+
+    node = AgentNode("rc", agent(), neighbour_timeout_s=1.0, pose_timeout_s=0.5, epoch_ns=1,
+                     wall_clock=lambda: 0.0, wall_of=lambda t: t,
+                     bounds=PeerBounds.for_agent(agent(), ids=range(1, 8), radii=[0.1] * 7))
+    a, st = node.agent, node.agent.initial_state(0.0)
+    counts = {}
+    for law in ("cut", "hold"):
+        tg = TileGossip("rc", a, node.bounds, node.rejections, GossipParams(), range_m=3.0,
+                        range_law=law)
+        tg.subscriptions(-10.0, (10.0, 10.0))  # ALL, settled: only the radio limits
+        alive = set(range(2, 8))
+
+        def step(cut):
+            return a.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, [], 1.0, cut_m=cut)
+
+        res = tg.step_law(step, st, [], 0.1, 1.0, lambda: alive)
+        cert = tg.certify_step(st, res, [], 0.1, 1.0, alive)
+        counts[law] = (cert.certified, tg.stats.range_cut_steps, tg.stats.uncertified_steps,
+                       res.diagnostics.get("range_cut_m"))
+        if law == "cut":
+            assert cert.needed <= tg.limit < 3.0
+            assert res.cell is not None and res.cell.area < math.pi * 1.5 ** 2
+            assert tg.status_values()["range_cut_steps"] == 1
+            # the subscription follows what the radio can reach, not the whole square
+            assert tg.radius <= 3.0 * tg.params.factor + tg.margin + 1e-9
+    assert counts["cut"][:3] == (True, 1, 0) and 0.5 < counts["cut"][3] < 1.5
+    assert counts["hold"] == (False, 0, 1, None)

@@ -383,5 +383,7 @@ def test_a_range_limited_radio_drops_gossip_from_beyond_its_range_and_caps_the_c
     node = _node(1)
     tg = TileGossip(FLEET, node.agent, node.bounds, node.rejections, GossipParams(), range_m=3.0)
     tg.subscriptions(-10.0, (10.0, 10.0))  # ALL, settled
-    assert tg.unheard_bound(0.0, (10.0, 10.0), set(), {2}) == 3.0
+    # (less how far two robots close within the staleness window)
+    assert tg.unheard_bound(0.0, (10.0, 10.0), set(), {2}) == pytest.approx(3.0 - tg.margin)
+    assert 0.0 < tg.margin < 1.0
     assert tg.unheard_bound(0.0, (10.0, 10.0), {2}, {2}) == math.inf
