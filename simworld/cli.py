@@ -186,6 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="hostile: seconds per attack (default 2)")
     inj.add_argument("--attacks", default=None,
                      help="hostile: attacks in order, comma separated (default all)")
+    inj.add_argument("--gossip", default="all", choices=("all", "local"),
+                     help="the fleet's gossip: with local, publish on the tile and beacon keys "
+                     "local agents listen to (default all: the plain state keys)")
+    inj.add_argument("--tile-m", type=float, default=1.0,
+                     help="with --gossip local: the fleet's tile side, m (default 1)")
     exp = sub.add_parser("experiments", help="run a fault-injection suite (smoke, full or a "
                          "TOML path) and write results.json and report.md")
     exp.add_argument("suite", help="bundled suite name (smoke, full) or a suite .toml path")
@@ -193,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output folder (default out/experiments-<suite name>)")
     exp.add_argument("--seeds", type=int, default=None,
                      help="seeds per case (default: the suite's seeds)")
+    exp.add_argument("--gossip", default=None, choices=("all", "local"),
+                     help="the fleets' gossip, over the suite's `gossip` (default: the suite's, "
+                     "else all)")
     exp.add_argument("--jobs", type=int, default=1,
                      help="runs at a time (default 1: sequential)")
     exp.add_argument("--cluster", default=None, metavar="ADDRESS",
@@ -324,7 +332,7 @@ def _inject(args) -> int:
         z = ZenohSettings(connect=tuple(args.connect))
         options = hostile_options(args) if args.mode == "hostile" else None
         out = run_injector(args.fleet, robots, args.robot, args.mode, args.rate, args.duration,
-                           z, args.seed, options)
+                           z, args.seed, options, gossip=args.gossip, tile_m=args.tile_m)
     except ValueError as exc:
         raise runs.RunError(str(exc)) from None
     print(f"sent {out['sent']} {out['mode']} messages in {out['elapsed_s']:.2f} s "

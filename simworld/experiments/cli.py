@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from simworld.experiments.suite import SuiteError, load_suite
@@ -17,6 +18,8 @@ def command_line(args) -> str:
         parts += ["--out", str(args.out)]
     if args.seeds is not None:
         parts += ["--seeds", str(args.seeds)]
+    if getattr(args, "gossip", None):
+        parts += ["--gossip", args.gossip]
     if args.jobs != 1:
         parts += ["--jobs", str(args.jobs)]
     if getattr(args, "cluster", None):
@@ -44,6 +47,8 @@ def experiments(args) -> int:
         suite = load_suite(args.suite)
     except SuiteError as exc:
         raise RunError(str(exc)) from None
+    if getattr(args, "gossip", None):  # the command line's over the suite file's
+        suite = replace(suite, gossip=args.gossip)
     if args.seeds is not None and args.seeds < 1:
         raise RunError(f"--seeds must be >= 1, got {args.seeds}")
     if args.jobs < 1:

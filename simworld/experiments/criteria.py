@@ -180,6 +180,12 @@ def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[di
             out.append(_check(f"injector rate >= {want:g}/s", rate is not None and rate >= want,
                               rate))
         out.append(_cost(m))
+    if m.get("gossip") == "local":  # the certificate held, and the injected messages arrived
+        out.append(_check("uncertified_steps = 0", m.get("uncertified_steps") == 0,
+                          m.get("uncertified_steps")))
+        if k in ("spoof", "flood", "nan_state", "hostile"):
+            out.append(_check("agent_rejections > 0", m.get("agent_rejections", 0) > 0,
+                              m.get("agent_rejections")))
     return out
 
 

@@ -176,6 +176,11 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
         "contacts": (summary.get("safety") or {}).get("contacts"),
         "min_true_distance_m": (summary.get("safety") or {}).get("min_true_distance_m"),
         "max_outside_m": round(float(np.max(outside)), 4),
+        "gossip": summary.get("gossip", "all"),
+        "uncertified_steps": int(summary.get("uncertified_steps", 0)),
+        # what the agents themselves rejected (the world's rejections left out)
+        "agent_rejections": int(sum(n for k, n in reasons.items()
+                                    if not k.startswith("world_"))),
     }
     if run.at_s is not None:
         before = np.flatnonzero(t < run.at_s)
@@ -224,7 +229,7 @@ def run_fleet_case(suite: Suite, run: Run, out: Path) -> dict:
     path.write_text(dumps(scenario_table(suite, run)))
     sc = load_scenario(path)
     fleet = Fleet(sc, str(path), out, duration_s=sc.duration_s, lease_ms=suite.lease_ms,
-                  mcap=False, say=lambda text: None)
+                  mcap=False, say=lambda text: None, gossip=suite.gossip)
     summary = fleet.run()
     ts = dict(np.load(out / "timeseries.npz"))
     return fleet_metrics(summary, ts, run, sc, out)
@@ -497,7 +502,7 @@ def write_results(rows: list[dict], suite: Suite, out: Path, command: str,
     rows as the table ``OUT/results.csv`` (``table.write_table``). Both written atomically."""
     kept = [{k: v for k, v in r.items() if k != "traceback"} for r in rows]
     doc = {"suite": suite.name, "description": suite.description, "scenario": suite.scenario,
-           "duration_s": suite.duration_s, "command": command, "wall_s": round(wall_s, 1),
+           "duration_s": suite.duration_s, "gossip": suite.gossip, "command": command, "wall_s": round(wall_s, 1),
            "passed": all(r["passed"] for r in rows), "rows": kept}
     path = Path(out) / "results.json"
     write_json_atomic(path, _clean(doc))

@@ -9,6 +9,8 @@ A suite file (``scenarios/suites/*.toml``, or any path) holds::
     seeds = 1                      # seeds per case (--seeds overrides); seed k = scenario seed + k
     fault_at_s = 6.0               # default start of every fault (scenario time, s)
     lease_ms = 1000                # Zenoh lease of the fleet (default 1000)
+    gossip = "local"               # the fleets' gossip: "all" (default) or "local" (docs/fleet.md);
+                                   # ``simworld experiments SUITE --gossip`` overrides it
 
     [[cases]]
     name = "loss"                  # required, unique
@@ -97,7 +99,9 @@ DEFAULT_WINDOW_S = 5.0
 #: read).
 HOSTILE_MARGIN_S = 1.0
 _TOP = {"name", "description", "scenario", "duration_s", "seeds", "fault_at_s", "lease_ms",
-        "cases"}
+        "gossip", "cases"}
+#: The fleets' gossip modes (``simworld fleet --gossip``).
+GOSSIP_MODES = ("all", "local")
 _HOSTILE = ("identity", "member", "attack_s", "attacks")
 _CASE = {"name", "kind", "severity", "at_s", "window_s", "robot", "groups", "reorder", "links",
          "scenario", "duration_s", *_HOSTILE}
@@ -141,6 +145,7 @@ class Suite:
     lease_ms: int
     cases: tuple[Case, ...]
     path: Path | None = None
+    gossip: str = "all"
 
 
 @dataclass(frozen=True)
@@ -304,6 +309,7 @@ def parse_suite(data: Mapping[str, Any], path: Path | None = None) -> Suite:
     seeds = get(data, "seeds", integer, 1, ge=1)
     at = get(data, "fault_at_s", number, 6.0, ge=0.0)
     lease = get(data, "lease_ms", integer, 1000, ge=100)
+    gossip = get(data, "gossip", choice, "all", choices=GOSSIP_MODES)
     items = array(data["cases"], "cases", form="an array of tables ([[cases]])")
     if not items:
         fail("cases", "must be a non-empty array of tables ([[cases]])")
@@ -315,7 +321,7 @@ def parse_suite(data: Mapping[str, Any], path: Path | None = None) -> Suite:
             fail(join(item("cases", k), "name"), f"{c.name!r} is used twice (or reserved)"
                  + (f" (also cases[{seen[c.name]}])" if c.name in seen else ""))
         seen[c.name] = k
-    return Suite(name, desc, scenario, duration, seeds, at, lease, cases, path)
+    return Suite(name, desc, scenario, duration, seeds, at, lease, cases, path, gossip)
 
 
 def suite_dirs() -> tuple[Path, ...]:

@@ -24,7 +24,12 @@ Modes (all publish on robot ``robot``'s keys of fleet F, or on random robots' ke
   (``"member"``: the unsecured simulated fleet cannot tell it from the member).
 
 Every message is built by ``hostile_messages`` (pure, seeded); the process only paces and puts
-them. The receivers must reject them (counted) and keep their loops running. In ``hostile``
+them. With local gossip (``gossip = "local"``, ``LocalRoutes``) the agents hear no plain state
+key, so every message meant for a state key goes where local agents listen instead: on the tile
+key of the point it claims and on the tile key of the robot it names (its newest genuine point,
+which the process follows), and as a beacon twin (the same header, point, radius and weight, or
+the same bytes when it is garbage) on that robot's beacon key, which every agent hears.
+The receivers must reject them (counted) and keep their loops running. In ``hostile``
 mode the process also reads the agents' status messages: after each attack it waits
 ``HOSTILE_QUIET_S`` without sending, so that every agent's next status counts that attack's
 rejections alone, and prints one ``hostile-phase {json}`` line per attack (its name, wall-clock
@@ -39,6 +44,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, NamedTuple
 
 import msgpack
@@ -52,6 +58,9 @@ if TYPE_CHECKING:
     import zenoh
 
 INJECTOR_MODES = ("flood", "nan", "spoof", "hostile")
+#: Where the injector publishes: the plain state keys ("all") or where local agents listen
+#: ("local": tile keys and beacon keys, ``LocalRoutes``).
+INJECTOR_GOSSIP = ("all", "local")
 
 #: ``hostile`` values, cycled message by message within their attack. Header times (s since the
 #: Unix epoch): finite, hence accepted by the decoder, and absurd. Three of four are the issue's
@@ -102,6 +111,124 @@ def _state(robot: int, epoch: int, seq: int, t: float, point=(1.0, 1.0)) -> wire
     p = (float(point[0]), float(point[1]))
     return wire.State(wire.Header(int(robot), epoch, seq, t), p, 0.1, 0.0, -1.0, (),
                       p, (1.0, 1.0), 1.0, 1.0, 0.0)
+
+
+#: State fields that a beacon does not carry (``wire.Beacon``): dropped from a beacon twin.
+_STATE_ONLY = frozenset(f.name for f in fields(wire.State)) - frozenset(
+    f.name for f in fields(wire.Beacon))
+
+
+def beacon_twin(payload: bytes) -> bytes:
+    """The beacon of a state payload: its map with kind "beacon" and only a beacon's fields
+    (unknown keys and bad values kept, a non-finite value of a field the beacon has not moved
+    into its point or weight, so that it breaks the beacon's screen as the state breaks the
+    state's); any other payload (garbage, a truncated map) as it is."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception:  # garbage of any kind: sent as it is
+        return payload
+    if not isinstance(data, dict) or data.get("kind") != "state":
+        return payload
+    twin = {k: v for k, v in data.items() if k not in _STATE_ONLY}
+    twin["kind"] = "beacon"
+    # A non-finite value in a field the beacon has not (delta, target): into one it has.
+    bad = [v for k, v in data.items() if k in _STATE_ONLY and _non_finite(v)]
+    if bad:
+        twin["point" if isinstance(bad[0], list) else "weight"] = bad[0]
+    return msgpack.packb(twin, use_bin_type=True)
+
+
+def _non_finite(value: object) -> bool:
+    """A float, or a list holding one, that is NaN or infinite."""
+    items = value if isinstance(value, list) else [value]
+    return any(isinstance(v, float) and not math.isfinite(v) for v in items)
+
+
+def claimed_point(payload: bytes) -> tuple[float, float] | None:
+    """The finite ``point`` (m) a payload claims, or None."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        x, y = (float(v) for v in data["point"])
+    except Exception:  # garbage, no point, not numbers
+        return None
+    return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+
+class Route(NamedTuple):
+    """A message prepared for ``LocalRoutes.keys``: the state key's head (``swarm/F/<id>``, the
+    id chunk as the message wrote it), the robot it names (None when its id chunk is not a
+    number), the tile of the point it claims (None: none), its payload and beacon twin; or, for
+    a message on another key (``head`` None), the message as it is."""
+
+    head: str | None
+    robot: int | None
+    claimed: tuple[int, int] | None
+    payload: bytes
+    beacon: bytes
+    message: Injected
+
+
+@dataclass(frozen=True)
+class LocalRoutes:
+    """Where the injector's messages go in a fleet with local gossip (pure): a message on robot
+    j's plain state key ``swarm/F/j/state`` goes to the tile key of the point it claims, to the
+    tile key of robot j's newest genuine point (``points``; of ``DEFAULT_POINT`` while none is
+    known, when it claims none), and as a beacon twin to ``swarm/F/j/beacon``. Other keys (the
+    flood's commands) are kept. ``tile_m`` (m): the fleet's tile side."""
+
+    fleet: str
+    tile_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        keys.check_fleet(self.fleet)
+        if not (math.isfinite(self.tile_m) and self.tile_m > 0):
+            raise ValueError(f"tile_m: must be a finite length > 0 m, got {self.tile_m!r}")
+
+    def tile(self, point: tuple[float, float]) -> tuple[int, int] | None:
+        """The tile of ``point`` (m), None if it has no tile key (too far out)."""
+        t = (int(math.floor(point[0] / self.tile_m)), int(math.floor(point[1] / self.tile_m)))
+        try:
+            keys.tile_chunk(t)
+        except ValueError:
+            return None
+        return t
+
+    def prepare(self, msg: Injected) -> Route:
+        """The ``Route`` of one message (its parsing done once)."""
+        parts = msg.key.split("/")
+        if len(parts) != 4 or parts[0] != keys.PREFIX or parts[3] != "state":
+            return Route(None, None, None, msg.payload, msg.payload, msg)
+        try:
+            robot: int | None = int(parts[2])
+        except ValueError:  # superscript digits: no number, the key itself is the attack
+            robot = None
+        point = claimed_point(msg.payload)
+        return Route("/".join(parts[:3]), robot, None if point is None else self.tile(point),
+                     msg.payload, beacon_twin(msg.payload), msg)
+
+    def keys(self, route: Route, points: Mapping[int, tuple[float, float]],
+             target: int | None = None) -> list[Injected]:
+        """The messages to put for ``route``: its claimed tile's, the named robot's tile's (the
+        ``target``'s when the named robot's point is unknown: a stranger, a key without a
+        number) and the beacon twin."""
+        if route.head is None:
+            return [route.message]
+        where = points.get(route.robot) if route.robot is not None else None
+        if where is None and target is not None:  # a stranger or an odd key: the target's
+            where = points.get(target)
+        tiles = []
+        if route.claimed is not None:
+            tiles.append(route.claimed)
+        own = self.tile(where) if where is not None else None
+        if own is None and route.claimed is None:
+            own = self.tile(DEFAULT_POINT)
+        if own is not None and own not in tiles:
+            tiles.append(own)
+        attack = route.message.attack
+        out = [Injected(f"{route.head}/state/{keys.tile_chunk(t)}", route.payload, attack)
+               for t in tiles]
+        out.append(Injected(f"{route.head}/beacon", route.beacon, attack))
+        return out
 
 
 def hostile_identity(roster: Sequence[int], target: int, options: HostileOptions) -> int:
@@ -300,39 +427,59 @@ def hostile_options(args) -> HostileOptions:
     return HostileOptions(args.identity, args.member, float(args.attack_s), attacks)
 
 
+
 def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, rate: float,
                  duration_s: float, settings: ZenohSettings, seed: int = 0,
                  options: HostileOptions | None = None,
-                 say: Callable[[str], None] | None = None) -> dict:
+                 say: Callable[[str], None] | None = None, gossip: str = "all",
+                 tile_m: float = 1.0) -> dict:
     """Publish ``mode`` messages at ``rate`` per second for ``duration_s`` s (or until
     SIGTERM); returns what was sent. ``hostile``: one pass through ``options.attacks`` (see
-    ``run_hostile``; ``say`` prints its phase lines)."""
+    ``run_hostile``; ``say`` prints its phase lines). ``gossip = "local"``: where local agents
+    listen (``LocalRoutes`` with tiles of ``tile_m`` m; each put counts as a message)."""
     if not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"rate: must be > 0, got {rate!r}")
+    if gossip not in INJECTOR_GOSSIP:
+        raise ValueError(f"gossip: expected one of {', '.join(INJECTOR_GOSSIP)}, got {gossip!r}")
+    routes = LocalRoutes(fleet, tile_m) if gossip == "local" else None
     if mode == "hostile":
         if target is None:
             raise ValueError("robot: the hostile mode needs a target robot (the one pinned)")
         return run_hostile(fleet, robots, target, rate, duration_s, settings, seed,
-                           options or HostileOptions(), say)
+                           options or HostileOptions(), say, routes)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = Bus.open(settings)
     sent = 0
     pubs: dict[str, zenoh.Publisher] = {}
+    epoch = time.time_ns()
+    watch = FleetWatch(fleet, robots, epoch)
+    states, statuses = Inbox(), Inbox()
     try:
+        if routes is not None:  # where the robots are: the tiles of the robots named
+            bus.subscribe(keys.every(fleet, "state"), states)
         # Built ahead (the flood's rate is then bounded by zenoh's put, not by msgpack).
-        gen = hostile_messages(mode, fleet, robots, target, seed)
+        gen = hostile_messages(mode, fleet, robots, target, seed, epoch_ns=epoch)
         pool = [next(gen) for _ in range(min(4096, max(64, int(rate * duration_s))))]
+        prepared = [routes.prepare(m) for m in pool] if routes is not None else []
         t0 = time.monotonic()
         batch = max(1, int(rate / 200))  # pace in 5 ms batches
+        k = 0
         while not stop.is_set() and time.monotonic() - t0 < duration_s:
+            if routes is not None:
+                watch.drain(states, statuses)
             for _ in range(batch):
-                key, payload, _ = pool[sent % len(pool)]
-                pub = pubs.get(key)
-                if pub is None:
-                    pub = pubs[key] = bus.session.declare_publisher(key)
-                pub.put(payload)
-                sent += 1
+                if routes is None:
+                    out: list[Injected] = [pool[k % len(pool)]]
+                else:
+                    out = routes.keys(prepared[k % len(prepared)], watch.points, target)
+                k += 1
+                for key, payload, _ in out:
+                    pub = pubs.get(key)
+                    if pub is None:
+                        pub = pubs[key] = bus.session.declare_publisher(key)
+                    pub.put(payload)
+                    sent += 1
             ahead = sent / rate - (time.monotonic() - t0)
             if ahead > 0:
                 stop.wait(ahead)
@@ -341,7 +488,8 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         bus.close()
         for s, h in old.items():
             signal.signal(s, h)
-    return {"mode": mode, "sent": sent, "elapsed_s": elapsed, "rate": sent / max(elapsed, 1e-9)}
+    return {"mode": mode, "sent": sent, "elapsed_s": elapsed, "rate": sent / max(elapsed, 1e-9),
+            "gossip": gossip}
 
 
 class FleetWatch:
@@ -397,12 +545,14 @@ def counters_moved(before: Mapping[int, tuple[float, dict[str, int]]],
 
 def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duration_s: float,
                 settings: ZenohSettings, seed: int, options: HostileOptions,
-                say: Callable[[str], None] | None = None) -> dict:
+                say: Callable[[str], None] | None = None,
+                routes: LocalRoutes | None = None) -> dict:
     """One pass through ``options.attacks``: after a lead-in (a status of every agent, or
     HOSTILE_LEAD_IN_S), each attack for ``options.attack_s`` s at ``rate`` messages per second,
     then HOSTILE_QUIET_S s without sending; after each, one ``hostile-phase {json}`` line via
     ``say`` (default print) with what that attack moved. Ends after the last attack, after
-    ``duration_s`` s or at SIGTERM; returns what was sent."""
+    ``duration_s`` s or at SIGTERM; returns what was sent. ``routes``: local gossip's keys
+    (every put counts as a message)."""
     say = say or (lambda text: print(text, flush=True))
     me = hostile_identity(roster, target, options)  # raises ValueError early for bad options
     per_attack = max(1, round(rate * options.attack_s))
@@ -432,12 +582,15 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
                 break
             start, m0, n = time.time(), time.monotonic(), 0
             while n < per_attack and not stop.is_set() and time.monotonic() - t0 < duration_s:
-                key, payload, what = next(gen)
-                assert what == attack  # the generator yields per_attack of each in turn
-                pub = pubs.get(key)
-                if pub is None:
-                    pub = pubs[key] = bus.session.declare_publisher(key)
-                pub.put(payload)
+                msg = next(gen)
+                assert msg.attack == attack  # the generator yields per_attack of each in turn
+                outs = [msg] if routes is None else \
+                    routes.keys(routes.prepare(msg), watch.points, target)
+                for key, payload, _ in outs:
+                    pub = pubs.get(key)
+                    if pub is None:
+                        pub = pubs[key] = bus.session.declare_publisher(key)
+                    pub.put(payload)
                 n += 1
                 if n % 5 == 0:
                     watch.drain(states, statuses)  # the pin follows the target

@@ -434,7 +434,8 @@ class Fleet:
         argv = ["simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
-                "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
+                "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed),
+                "--gossip", self.gossip, "--tile-m", repr(self.tile_m)]
         if f.robot is not None:
             argv += ["--robot", str(f.robot)]
         if f.hostile is not None:
