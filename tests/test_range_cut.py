@@ -163,11 +163,11 @@ def test_an_agent_process_step_beyond_the_range_is_cut_and_certified():
                      bounds=PeerBounds.for_agent(agent(), ids=range(1, 8), radii=[0.1] * 7))
     a, st = node.agent, node.agent.initial_state(0.0)
     counts = {}
+    alive = set(range(2, 8))
     for law in ("cut", "hold"):
         tg = TileGossip("rc", a, node.bounds, node.rejections, GossipParams(), range_m=3.0,
                         range_law=law)
         tg.subscriptions(-10.0, (10.0, 10.0))  # ALL, settled: only the radio limits
-        alive = set(range(2, 8))
 
         def step(cut):
             return a.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, [], 1.0, cut_m=cut)
