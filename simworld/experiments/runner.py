@@ -178,9 +178,9 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
         "max_outside_m": round(float(np.max(outside)), 4),
         "gossip": summary.get("gossip", "all"),
         "uncertified_steps": int(summary.get("uncertified_steps", 0)),
-        # what the agents themselves rejected (the world's rejections left out)
-        "agent_rejections": int(sum(n for k, n in reasons.items()
-                                    if not k.startswith("world_"))),
+        # what the agents themselves rejected (their totals: the status lists only the first
+        # reasons by name; the world's rejections left out)
+        "agent_rejections": int(sum(int(a.get("rejected", 0)) for a in agents.values())),
     }
     if run.at_s is not None:
         before = np.flatnonzero(t < run.at_s)

@@ -206,20 +206,29 @@ class LocalRoutes:
         return Route("/".join(parts[:3]), robot, None if point is None else self.tile(point),
                      msg.payload, beacon_twin(msg.payload), msg)
 
+    def named_tile(self, route: Route, points: Mapping[int, tuple[float, float]],
+                   target: int | None = None) -> tuple[int, int] | None:
+        """The tile of the robot ``route`` names (its newest point in ``points``; the
+        ``target``'s when that one is unknown: a stranger, a key without a number), None when
+        neither is known."""
+        where = points.get(route.robot) if route.robot is not None else None
+        if where is None and target is not None:
+            where = points.get(target)
+        return None if where is None else self.tile(where)
+
     def keys(self, route: Route, points: Mapping[int, tuple[float, float]],
              target: int | None = None) -> list[Injected]:
-        """The messages to put for ``route``: its claimed tile's, the named robot's tile's (the
-        ``target``'s when the named robot's point is unknown: a stranger, a key without a
-        number) and the beacon twin."""
+        """The messages to put for ``route``: its claimed tile's, the named robot's tile's
+        (``named_tile``) and the beacon twin."""
+        return self.keys_at(route, self.named_tile(route, points, target))
+
+    def keys_at(self, route: Route, own: tuple[int, int] | None) -> list[Injected]:
+        """``keys`` with the named robot's tile ``own`` given."""
         if route.head is None:
             return [route.message]
-        where = points.get(route.robot) if route.robot is not None else None
-        if where is None and target is not None:  # a stranger or an odd key: the target's
-            where = points.get(target)
         tiles = []
         if route.claimed is not None:
             tiles.append(route.claimed)
-        own = self.tile(where) if where is not None else None
         if own is None and route.claimed is None:
             own = self.tile(DEFAULT_POINT)
         if own is not None and own not in tiles:
@@ -465,6 +474,9 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         t0 = time.monotonic()
         batch = max(1, int(rate / 200))  # pace in 5 ms batches
         k = 0
+        # Local gossip: each message's puts for the tile its robot is on (robots rarely change
+        # tiles: the flood's rate stays that of zenoh's put).
+        cache: dict[tuple[int, tuple[int, int] | None], list[Injected]] = {}
         while not stop.is_set() and time.monotonic() - t0 < duration_s:
             if routes is not None:
                 watch.drain(states, statuses)
@@ -472,7 +484,11 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
                 if routes is None:
                     out: list[Injected] = [pool[k % len(pool)]]
                 else:
-                    out = routes.keys(prepared[k % len(prepared)], watch.points, target)
+                    route = prepared[k % len(prepared)]
+                    at = (k % len(prepared), routes.named_tile(route, watch.points, target))
+                    got = cache.get(at)
+                    out = got if got is not None else cache.setdefault(
+                        at, routes.keys_at(route, at[1]))
                 k += 1
                 for key, payload, _ in out:
                     pub = pubs.get(key)
