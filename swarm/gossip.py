@@ -38,8 +38,11 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from . import keys, wire
 from .agent import Agent, AgentState, Neighbour, NeighbourArrays, StepResult
+from .geometry import Cell, build_cell, cell_locality_radius
 from .locality import RANGE_LAWS, Certificate, FleetBounds, RangeStep, certify, range_step
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
@@ -58,6 +61,9 @@ NEEDED_MEMORY_S = 1.0
 BEACON_PERIOD_S = 1.0
 #: A beacon older than this (s) is forgotten (its robot is then bounded by the tiles alone).
 BEACON_TIMEOUT_S = 5.0
+#: A neighbour bounding the cell without a state for this fraction of the neighbour timeout is
+#: silent: the subscription widens ahead to what the cell will need once it times out.
+SILENT_AHEAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -297,6 +303,8 @@ class TileGossip:
             self.stats.needed_max = max(self.stats.needed_max, cert.needed)
         # The largest radius needed over the last second, not the last step's alone: a cell
         # that breathes (a neighbour coming and going) keeps its tiles.
+        # Ahead of a silent neighbour's timeout: what the cell will need without it.
+        wanted = max(wanted, self._ahead(now, neighbours, result, r_i, before))
         # With a range, no wider than the radio reaches (a cut cell needed more than that).
         if self.range_m is not None:
             wanted = min(wanted, float(self.range_m))
@@ -306,6 +314,34 @@ class TileGossip:
         needed = max(n for _, n in self._needed)
         self.radius = needed * self.params.factor + self.margin
         return cert
+
+    def _ahead(self, now: float, neighbours: list[Neighbour], result: StepResult, r_i: float,
+               before: AgentState) -> float:
+        """The radius (m) the cell will need once its silent bounding neighbours (no state for
+        more than ``SILENT_AHEAD`` of the neighbour timeout: partitioned, frozen, or lost) time
+        out, so that the subscription is wide before the cell grows (a declaration takes a
+        few periods to settle); 0 when none is silent. A cell without them that is empty or
+        unbounded asks for everyone (inf)."""
+        cell = result.cell
+        if not isinstance(cell, Cell) or not neighbours:
+            return 0.0
+        timeout = self.agent.params.neighbour_timeout_s
+        bounding = set(result.state.cell_neighbours)
+        silent = {nb.id for nb in neighbours if nb.id in bounding and not math.isnan(nb.weight)
+                  and now - nb.stamp > SILENT_AHEAD * timeout}
+        if not silent:
+            return 0.0
+        kept = [nb for nb in neighbours if nb.id not in silent and not math.isnan(nb.weight)
+                and now - nb.stamp <= timeout]
+        p = np.array([result.point, *(nb.position for nb in kept)], dtype=float)
+        r = np.array([r_i, *(nb.radius for nb in kept)], dtype=float)
+        w = np.array([float(before.weight.w), *(nb.weight for nb in kept)], dtype=float)
+        without = build_cell(0, p, r, w, self.agent.ws)
+        if without.is_empty:
+            return math.inf
+        bounds = self.fleet_bounds(now, kept, r_i, float(before.weight.w))
+        return cell_locality_radius(without, r_i, bounds.r_max,
+                                    max(bounds.w_max, float(before.weight.w)))
 
     @staticmethod
     def _rows(used: list[Neighbour], result: StepResult) -> NeighbourArrays:

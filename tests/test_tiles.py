@@ -387,3 +387,33 @@ def test_a_range_limited_radio_drops_gossip_from_beyond_its_range_and_caps_the_c
     assert tg.unheard_bound(0.0, (10.0, 10.0), set(), {2}) == pytest.approx(3.0 - tg.margin)
     assert 0.0 < tg.margin < 1.0
     assert tg.unheard_bound(0.0, (10.0, 10.0), {2}, {2}) == math.inf
+
+
+def test_a_silent_bounding_neighbour_widens_the_subscription_before_it_times_out():
+    """A partitioned (or frozen) neighbour stops sending but stays alive; when it times out the
+    cell grows at once, and a subscription that widened only then would leave steps
+    uncertified while its tiles settle. Past half the timeout the radius already covers what
+    the cell will need without it."""
+    node = _node(1)
+    agent = node.agent
+    st = agent.initial_state(0.0)
+    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
+            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
+    res = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+    assert set(res.state.cell_neighbours) == set(range(2, 8))
+    fresh_tg, silent_tg = _gossip(node), _gossip(node)
+    for tg in (fresh_tg, silent_tg):
+        tg.subscriptions(-10.0, (10.0, 10.0))
+    fresh_tg.certify_step(st, res, ring, 0.1, 0.1, alive=set(range(2, 8)))
+    # robots 2 and 3 silent for 0.6 s of the 1 s timeout; the others fresh
+    aged = [Neighbour(nb.id, nb.position, nb.radius, nb.weight, nb.delta,
+                      0.0 if nb.id in (2, 3) else 0.55, ()) for nb in ring]
+    silent_tg.certify_step(st, res, aged, 0.1, 0.6, alive=set(range(2, 8)))
+    assert silent_tg.radius > fresh_tg.radius + 1.0
+    # what it covers is what the cell without 2 and 3 needs
+    without = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1,
+                         [nb for nb in ring if nb.id not in (2, 3)], 0.0)
+    bounds = silent_tg.fleet_bounds(0.6, ring, 0.1, 0.0)
+    from swarm.geometry import cell_locality_radius
+    need = cell_locality_radius(without.cell, 0.1, bounds.r_max, bounds.w_max)
+    assert silent_tg.radius >= need * silent_tg.params.factor
