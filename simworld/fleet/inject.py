@@ -437,6 +437,16 @@ def hostile_options(args) -> HostileOptions:
 
 
 
+def _put_all(bus: Bus, pubs: dict[str, zenoh.Publisher], msgs: list[Injected]) -> int:
+    """Put every message (a publisher declared once per key, kept in ``pubs``); how many."""
+    for key, payload, _ in msgs:
+        pub = pubs.get(key)
+        if pub is None:
+            pub = pubs[key] = bus.session.declare_publisher(key)
+        pub.put(payload)
+    return len(msgs)
+
+
 def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, rate: float,
                  duration_s: float, settings: ZenohSettings, seed: int = 0,
                  options: HostileOptions | None = None,
@@ -490,12 +500,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
                     out = got if got is not None else cache.setdefault(
                         at, routes.keys_at(route, at[1]))
                 k += 1
-                for key, payload, _ in out:
-                    pub = pubs.get(key)
-                    if pub is None:
-                        pub = pubs[key] = bus.session.declare_publisher(key)
-                    pub.put(payload)
-                    sent += 1
+                sent += _put_all(bus, pubs, out)
             ahead = sent / rate - (time.monotonic() - t0)
             if ahead > 0:
                 stop.wait(ahead)
@@ -602,11 +607,7 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
                 assert msg.attack == attack  # the generator yields per_attack of each in turn
                 outs = [msg] if routes is None else \
                     routes.keys(routes.prepare(msg), watch.points, target)
-                for key, payload, _ in outs:
-                    pub = pubs.get(key)
-                    if pub is None:
-                        pub = pubs[key] = bus.session.declare_publisher(key)
-                    pub.put(payload)
+                _put_all(bus, pubs, outs)
                 n += 1
                 if n % 5 == 0:
                     watch.drain(states, statuses)  # the pin follows the target
