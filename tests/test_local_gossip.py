@@ -92,8 +92,8 @@ def test_a_heard_radius_too_small_is_counted_and_widened(monkeypatch):
     sc = load_scenario("paper-15-5x5")
     orig = lockstep.LocalGossip.__init__
 
-    def tight(self, agents, radii, margin):
-        orig(self, agents, radii, 0.0)
+    def tight(self, agents, radii, margin, *rest):
+        orig(self, agents, radii, 0.0, *rest)
     monkeypatch.setattr(lockstep.LocalGossip, "__init__", tight)
     a = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="all")
     b = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="local")
