@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gossip", default="all", choices=("all", "local"),
                      help="what each agent hears: the whole fleet, or the robots its locality "
                      "certificate selects (default all; docs/fleet.md, Local gossip)")
+    run.add_argument("--range-m", type=float, default=None, metavar="R",
+                     help="with --gossip local: a radio of range R m, under the limited-range "
+                     "law (docs/fleet.md, Emulated network)")
     _sensing_flag(run)
     _cells_flag(run)
     _common(run)
@@ -265,7 +268,9 @@ def print_run_summary(s: dict, out) -> None:
           f"{_num(s['neutral_region_ratio'], '.4f')}, agent {r1['agent_id']} / others "
           f"{_num(r1['value'], '.3f')}{paper}")
     if s.get("gossip", "all") != "all":
-        print(f"gossip {s['gossip']}: {s.get('uncertified_steps')} uncertified steps")
+        print(f"gossip {s['gossip']}: {s.get('uncertified_steps')} uncertified steps"
+              + (f", {s['range_cut_steps']} cut at the radio's range"
+                 if s.get("range_cut_steps") else ""))
     print(f"outputs: {out}")
 
 
@@ -572,7 +577,8 @@ def _main(argv: list[str] | None, compiling) -> int:
             sc = runs.with_cells(runs.with_sensing(runs.load(args.scenario), args.sensing),
                                  args.cells)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
-                                mcap=not args.no_mcap, gossip=args.gossip))
+                                mcap=not args.no_mcap, gossip=args.gossip,
+                                range_m=args.range_m))
         elif args.command == "compare" and args.seeds is not None:
             return _compare_seeds(args, progress)
         elif args.command == "compare":

@@ -114,20 +114,26 @@ def check_request(estimator: str, duration_s: float | None) -> None:
 
 def run(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
         out_dir: str | Path | None = None, progress: bool | TextIO = True,
-        mcap: bool = True, weight_law: str = "paper", gossip: str = "all") -> RunResult:
+        mcap: bool = True, weight_law: str = "paper", gossip: str = "all",
+        range_m: float | None = None) -> RunResult:
     """Simulate ``sc`` with ``estimator`` for ``duration_s`` s (default: the scenario's) and
     write its outputs to ``out_dir`` (default out/<scenario name>). ``gossip``: "all" or
-    "local" (``simworld.lockstep.run_lockstep``).
+    "local", ``range_m`` (m, local only): a radio of that range, under the limited-range law
+    (``simworld.lockstep.run_lockstep``).
 
     ``progress``: True for a progress line on stderr, a stream for one there, False for none.
     """
     check_request(estimator, duration_s)
+    if range_m is not None and not (gossip == "local" and math.isfinite(range_m)
+                                    and range_m > 0):
+        raise RunError(f"--range-m: a finite range > 0 m, with --gossip local (got {range_m:g} "
+                       f"m with --gossip {gossip})")
     out = DEFAULT_OUT / sc.name if out_dir is None else Path(out_dir)
     bar = None
     if progress is not False:
         bar = Progress(f"{sc.name} {estimator}", None if progress is True else progress)
     rec = run_lockstep(sc, estimator=estimator, duration_s=duration_s, weight_law=weight_law,
-                       progress=bar, gossip=gossip)
+                       progress=bar, gossip=gossip, range_m=range_m)
     if bar is not None:
         bar.close(float(rec.t[-1]))
     summary, files = write_run_outputs(rec, out, weight_law=weight_law, mcap=mcap)

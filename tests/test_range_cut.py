@@ -184,3 +184,20 @@ def test_an_agent_process_step_beyond_the_range_is_cut_and_certified():
             assert tg.radius <= 3.0 * tg.params.factor + tg.margin + 1e-9
     assert counts["cut"][:3] == (True, 1, 0) and 0.5 < counts["cut"][3] < 1.5
     assert counts["hold"] == (False, 0, 1, None)
+
+
+def test_cli_run_with_a_range_reports_the_cut_steps(tmp_path, capsys):
+    import json
+
+    from simworld.cli import main
+
+    out = tmp_path / "f4"
+    assert main(["run", "faults-4", "--gossip", "local", "--range-m", "1.5", "--duration", "1",
+                 "--no-mcap", "--quiet", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["uncertified_steps"] == 0 and s["range_cut_steps"] > 0
+    assert f"{s['range_cut_steps']} cut at the radio's range" in capsys.readouterr().out
+    # a range without local gossip is refused, with the reason
+    assert main(["run", "faults-4", "--range-m", "1.5", "--duration", "1", "--no-mcap",
+                 "--quiet", "--out", str(out)]) == 2
+    assert "--gossip local" in capsys.readouterr().err
