@@ -206,21 +206,26 @@ class LocalRoutes:
         return Route("/".join(parts[:3]), robot, None if point is None else self.tile(point),
                      msg.payload, beacon_twin(msg.payload), msg)
 
-    def named_tile(self, route: Route, points: Mapping[int, tuple[float, float]],
+    def tiles_of(self, points: Mapping[int, tuple[float, float]]
+                 ) -> dict[int, tuple[int, int] | None]:
+        """The tile of each robot's point (m)."""
+        return {j: self.tile(p) for j, p in points.items()}
+
+    def named_tile(self, route: Route, tiles: Mapping[int, tuple[int, int] | None],
                    target: int | None = None) -> tuple[int, int] | None:
-        """The tile of the robot ``route`` names (its newest point in ``points``; the
-        ``target``'s when that one is unknown: a stranger, a key without a number), None when
-        neither is known."""
-        where = points.get(route.robot) if route.robot is not None else None
-        if where is None and target is not None:
-            where = points.get(target)
-        return None if where is None else self.tile(where)
+        """The tile of the robot ``route`` names (``tiles``: ``tiles_of`` the robots' newest
+        points; the ``target``'s when that robot's is unknown: a stranger, a key without a
+        number), None when neither is known."""
+        own = tiles.get(route.robot) if route.robot is not None else None
+        if own is None and target is not None:
+            own = tiles.get(target)
+        return own
 
     def keys(self, route: Route, points: Mapping[int, tuple[float, float]],
              target: int | None = None) -> list[Injected]:
         """The messages to put for ``route``: its claimed tile's, the named robot's tile's
         (``named_tile``) and the beacon twin."""
-        return self.keys_at(route, self.named_tile(route, points, target))
+        return self.keys_at(route, self.named_tile(route, self.tiles_of(points), target))
 
     def keys_at(self, route: Route, own: tuple[int, int] | None) -> list[Injected]:
         """``keys`` with the named robot's tile ``own`` given."""
@@ -487,15 +492,17 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         # Local gossip: each message's puts for the tile its robot is on (robots rarely change
         # tiles: the flood's rate stays that of zenoh's put).
         cache: dict[tuple[int, tuple[int, int] | None], list[Injected]] = {}
+        tiles: dict[int, tuple[int, int] | None] = {}
         while not stop.is_set() and time.monotonic() - t0 < duration_s:
             if routes is not None:
                 watch.drain(states, statuses)
+                tiles = routes.tiles_of(watch.points)
             for _ in range(batch):
                 if routes is None:
                     out: list[Injected] = [pool[k % len(pool)]]
                 else:
                     route = prepared[k % len(prepared)]
-                    at = (k % len(prepared), routes.named_tile(route, watch.points, target))
+                    at = (k % len(prepared), routes.named_tile(route, tiles, target))
                     got = cache.get(at)
                     out = got if got is not None else cache.setdefault(
                         at, routes.keys_at(route, at[1]))
