@@ -489,23 +489,26 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         t0 = time.monotonic()
         batch = max(1, int(rate / 200))  # pace in 5 ms batches
         k = 0
-        # Local gossip: each message's puts for the tile its robot is on (robots rarely change
-        # tiles: the flood's rate stays that of zenoh's put).
-        cache: dict[tuple[int, tuple[int, int] | None], list[Injected]] = {}
+        # Local gossip: each message's puts for the tile its robot is on, kept per message and
+        # tile (robots rarely change tiles: the flood's rate stays that of zenoh's put); the
+        # robots' tiles follow their states ten times a second.
+        cache: list[dict[tuple[int, int] | None, list[Injected]]] = [{} for _ in prepared]
         tiles: dict[int, tuple[int, int] | None] = {}
+        drained = -math.inf
         while not stop.is_set() and time.monotonic() - t0 < duration_s:
-            if routes is not None:
+            if routes is not None and time.monotonic() - drained >= 0.1:
+                drained = time.monotonic()
                 watch.drain(states, statuses)
                 tiles = routes.tiles_of(watch.points)
             for _ in range(batch):
                 if routes is None:
                     out: list[Injected] = [pool[k % len(pool)]]
                 else:
-                    route = prepared[k % len(prepared)]
-                    at = (k % len(prepared), routes.named_tile(route, tiles, target))
-                    got = cache.get(at)
-                    out = got if got is not None else cache.setdefault(
-                        at, routes.keys_at(route, at[1]))
+                    i = k % len(prepared)
+                    own = routes.named_tile(prepared[i], tiles, target)
+                    got = cache[i].get(own)
+                    out = got if got is not None else cache[i].setdefault(
+                        own, routes.keys_at(prepared[i], own))
                 k += 1
                 sent += _put_all(bus, pubs, out)
             ahead = sent / rate - (time.monotonic() - t0)
