@@ -442,6 +442,17 @@ def hostile_options(args) -> HostileOptions:
 
 
 
+def _watch_remote(bus: Bus, key_expr: str, inbox: Inbox) -> None:
+    """Feed the samples of ``key_expr`` that other sessions put into ``inbox``: not the
+    flood's own puts on the same keys, whose decoding would cost the injector its rate."""
+    import zenoh
+
+    def on_sample(sample, put=inbox.put) -> None:
+        put(str(sample.key_expr), sample.payload.to_bytes())
+
+    bus.session.declare_subscriber(key_expr, on_sample, allowed_origin=zenoh.Locality.REMOTE)
+
+
 def _put_all(bus: Bus, pubs: dict[str, zenoh.Publisher], msgs: list[Injected]) -> int:
     """Put every message (a publisher declared once per key, kept in ``pubs``); how many."""
     for key, payload, _ in msgs:
@@ -481,7 +492,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
     states, statuses = Inbox(), Inbox()
     try:
         if routes is not None:  # where the robots are: the tiles of the robots named
-            bus.subscribe(keys.every(fleet, "state"), states)
+            _watch_remote(bus, keys.every(fleet, "state"), states)
         # Built ahead (the flood's rate is then bounded by zenoh's put, not by msgpack).
         gen = hostile_messages(mode, fleet, robots, target, seed, epoch_ns=epoch)
         pool = [next(gen) for _ in range(min(4096, max(64, int(rate * duration_s))))]
