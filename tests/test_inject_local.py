@@ -132,3 +132,30 @@ def test_local_runs_are_judged_on_the_certificate_and_on_what_agents_rejected():
     # all-to-all runs are judged as before
     assert "uncertified_steps = 0" not in {c["check"] for c in judge(run, {**m, "gossip": "all"},
                                                                        None)}
+
+
+def test_the_injector_follows_other_sessions_states_not_its_own_puts():
+    from procs import wait_for
+
+    from simworld.fleet.inject import _watch_remote
+    from swarm.transport import Bus, Inbox, ZenohSettings, endpoints, free_ports
+
+    (port,) = free_ports(1)
+    mine = Bus.open(ZenohSettings(listen=tuple(endpoints([port]))))
+    robot = Bus.open(ZenohSettings(connect=tuple(endpoints([port]))))
+    try:
+        inbox = Inbox()
+        _watch_remote(mine, keys.every(FLEET, "state"), inbox)
+        key = keys.state_key(FLEET, 2, (3, 1))
+        got: list[bytes] = []
+
+        def heard() -> bool:
+            robot.put(key, b"genuine")
+            mine.put(key, b"own")
+            got.extend(p for _, p, _ in inbox.take())
+            return b"genuine" in got
+        assert wait_for(heard, 5.0)
+        assert b"own" not in got
+    finally:
+        robot.close()
+        mine.close()
