@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gossip", default="all", choices=("all", "local"),
                      help="what each agent hears: the whole fleet, or the robots its locality "
                      "certificate selects (default all; docs/fleet.md, Local gossip)")
+    run.add_argument("--range-m", type=float, default=None, metavar="R",
+                     help="with --gossip local: a radio of range R m, under the limited-range "
+                     "law (docs/fleet.md, Emulated network)")
     _sensing_flag(run)
     _cells_flag(run)
     _common(run)
@@ -186,6 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="hostile: seconds per attack (default 2)")
     inj.add_argument("--attacks", default=None,
                      help="hostile: attacks in order, comma separated (default all)")
+    inj.add_argument("--gossip", default="all", choices=("all", "local"),
+                     help="the fleet's gossip: with local, publish on the tile and beacon keys "
+                     "local agents listen to (default all: the plain state keys)")
+    inj.add_argument("--tile-m", type=float, default=1.0,
+                     help="with --gossip local: the fleet's tile side, m (default 1)")
     exp = sub.add_parser("experiments", help="run a fault-injection suite (smoke, full or a "
                          "TOML path) and write results.json and report.md")
     exp.add_argument("suite", help="bundled suite name (smoke, full) or a suite .toml path")
@@ -193,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output folder (default out/experiments-<suite name>)")
     exp.add_argument("--seeds", type=int, default=None,
                      help="seeds per case (default: the suite's seeds)")
+    exp.add_argument("--gossip", default=None, choices=("all", "local"),
+                     help="the fleets' gossip, over the suite's `gossip` (default: the suite's, "
+                     "else all)")
     exp.add_argument("--jobs", type=int, default=1,
                      help="runs at a time (default 1: sequential)")
     exp.add_argument("--cluster", default=None, metavar="ADDRESS",
@@ -257,7 +268,9 @@ def print_run_summary(s: dict, out) -> None:
           f"{_num(s['neutral_region_ratio'], '.4f')}, agent {r1['agent_id']} / others "
           f"{_num(r1['value'], '.3f')}{paper}")
     if s.get("gossip", "all") != "all":
-        print(f"gossip {s['gossip']}: {s.get('uncertified_steps')} uncertified steps")
+        print(f"gossip {s['gossip']}: {s.get('uncertified_steps')} uncertified steps"
+              + (f", {s['range_cut_steps']} cut at the radio's range"
+                 if s.get("range_cut_steps") else ""))
     print(f"outputs: {out}")
 
 
@@ -324,7 +337,7 @@ def _inject(args) -> int:
         z = ZenohSettings(connect=tuple(args.connect))
         options = hostile_options(args) if args.mode == "hostile" else None
         out = run_injector(args.fleet, robots, args.robot, args.mode, args.rate, args.duration,
-                           z, args.seed, options)
+                           z, args.seed, options, gossip=args.gossip, tile_m=args.tile_m)
     except ValueError as exc:
         raise runs.RunError(str(exc)) from None
     print(f"sent {out['sent']} {out['mode']} messages in {out['elapsed_s']:.2f} s "
@@ -564,7 +577,8 @@ def _main(argv: list[str] | None, compiling) -> int:
             sc = runs.with_cells(runs.with_sensing(runs.load(args.scenario), args.sensing),
                                  args.cells)
             _print_run(runs.run(sc, args.estimator, args.duration, args.out, progress,
-                                mcap=not args.no_mcap, gossip=args.gossip))
+                                mcap=not args.no_mcap, gossip=args.gossip,
+                                range_m=args.range_m))
         elif args.command == "compare" and args.seeds is not None:
             return _compare_seeds(args, progress)
         elif args.command == "compare":

@@ -434,7 +434,8 @@ class Fleet:
         argv = ["simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
-                "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed)]
+                "--robots", ",".join(map(str, self.ids)), "--seed", str(self.sc.seed),
+                "--gossip", self.gossip, "--tile-m", repr(self.tile_m)]
         if f.robot is not None:
             argv += ["--robot", str(f.robot)]
         if f.hostile is not None:
@@ -683,6 +684,7 @@ class Fleet:
         agents = summary["fleet"].get("agents", {}).values()
         summary["gossip"] = self.gossip
         summary["uncertified_steps"] = sum(int(a.get("uncertified_steps", 0)) for a in agents)
+        summary["range_cut_steps"] = sum(int(a.get("range_cut_steps", 0)) for a in agents)
         summary["deliveries_per_agent_s"] = summary["fleet"]["deliveries_per_agent_s"]
         if isinstance(summary.get("safety"), dict):  # the agents' counts, from their status
             agents = summary["fleet"].get("agents", {}).values()
