@@ -62,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
                       "fleet, [zenoh], start and time scale)")
     host.add_argument("--gossip", default=None, choices=("all", "local"),
                       help="what the agents hear (overrides the configs' gossip)")
+    host.add_argument("--cpu-report", type=Path, default=None,
+                      help="write the host thread's CPU per agent-step by phase to this JSON "
+                      "file at the end (docs/fleet.md, Many agents per process, measured)")
+    host.add_argument("--profile", type=Path, default=None,
+                      help="dump a cProfile of the host's periods to this file at the end "
+                      "(a tool: it slows the host down)")
     host.add_argument("--log-level", default="info",
                       choices=("debug", "info", "warning", "error"))
     view = sub.add_parser("view", help="watch a running fleet: a read-only Zenoh peer that "
@@ -178,7 +184,7 @@ def _agent(args) -> int:
         if hosted:
             from swarm.host import run_host
 
-            return run_host(cfgs)
+            return run_host(cfgs, args.cpu_report, args.profile)
         from swarm.runtime import run_agent
 
         return run_agent(cfgs[0])

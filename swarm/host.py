@@ -26,9 +26,12 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from . import wire
 from .config import AgentConfig
+from .cpu import PhaseCpu, write_report
+from .plausibility import StaticMemo
 from .runtime import AgentProcess, read_start_file, run_session
 from .transport import SharedBus
 
@@ -65,10 +68,22 @@ def check_host_configs(cfgs: Sequence[AgentConfig]) -> None:
 class AgentHost:
     """The agents of ``cfgs`` on one session; ``run(bus)`` until ``stop`` is set."""
 
-    def __init__(self, cfgs: Sequence[AgentConfig]) -> None:
+    def __init__(self, cfgs: Sequence[AgentConfig], cpu_report: Path | None = None,
+                 profile: Path | None = None) -> None:
         check_host_configs(cfgs)
         self.cfgs = list(cfgs)
         self.agents = [AgentProcess(c) for c in self.cfgs]
+        #: CPU time of the periods by phase (``swarm.cpu``), written to ``cpu_report`` at the
+        #: end when given.
+        self.cpu = PhaseCpu()
+        self.cpu_report = cpu_report
+        self.profile = profile  # where to dump a cProfile of the periods (a tool), or None
+        #: The receiver-independent bounds of each peer state, computed once for all the
+        #: agents (``swarm.plausibility.StaticMemo``; with ``wire``'s decode memo).
+        self.screen_memo = StaticMemo()
+        for a in self.agents:
+            a.cpu = self.cpu
+            a.node.share_screen(self.screen_memo)
         self._stop = threading.Event()
         self.stop = self._stop
 
@@ -104,6 +119,14 @@ class AgentHost:
                  ",".join(str(c.robot) for c in self.cfgs))
         due = [(a.next_tick, k) for k, a in enumerate(self.agents)]
         heapq.heapify(due)
+        cpu = self.cpu
+        cpu.restart()
+        prof = None
+        if self.profile is not None:
+            import cProfile
+
+            prof = cProfile.Profile()
+            prof.enable()
         try:
             while not self.stop.is_set():
                 at, k = due[0]
@@ -111,22 +134,48 @@ class AgentHost:
                     break
                 heapq.heappop(due)
                 a = self.agents[k]
+                cpu.start()
                 try:
                     bus.pump()
+                    cpu.lap("receive")
                     a.iterate(bus)
                 except Exception as exc:  # one agent's fault: the others go on
                     a.crashed(bus, exc)
                 heapq.heappush(due, (a.next_tick, k))
         finally:
+            if prof is not None:
+                prof.disable()
+                try:
+                    prof.dump_stats(str(self.profile))
+                except OSError as exc:
+                    log.warning("could not write the profile %s: %s", self.profile, exc)
+            self._report()
             for a in self.agents:
                 a.finish(bus)
         return 0
 
+    def _report(self) -> None:
+        """Log the CPU per agent-step by phase, and write it to ``cpu_report`` if given (a
+        failed write is logged: the agents still stop)."""
+        report = self.cpu.report()
+        per = report["ms_per_agent_step"]
+        log.info("host CPU per agent-step (ms, %d steps): %s", report["agent_steps"],
+                 ", ".join(f"{k} {v:.3f}" for k, v in per.items()))
+        if self.cpu_report is not None:
+            try:
+                write_report(self.cpu_report, {**report, "robots": [c.robot for c in self.cfgs]})
+            except OSError as exc:
+                log.warning("could not write the CPU report %s: %s", self.cpu_report, exc)
 
-def run_host(cfgs: Sequence[AgentConfig]) -> int:
+
+def run_host(cfgs: Sequence[AgentConfig], cpu_report: Path | None = None,
+             profile: Path | None = None) -> int:
     """Build the agents of ``cfgs``, open their one session (the configs' ``[zenoh]``), run
-    until SIGINT/SIGTERM, close; the exit code."""
+    until SIGINT/SIGTERM, close; the exit code. ``cpu_report``: where to write the CPU per
+    agent-step by phase (``swarm.cpu``); ``profile``: where to dump a cProfile of the host's
+    thread (the periods and the pump; a tool, it slows the host down)."""
     check_host_configs(cfgs)
     robots = ",".join(str(c.robot) for c in cfgs)
-    return run_session(lambda: AgentHost(cfgs), cfgs[0].zenoh, f"host of robots {robots}",
-                       SharedBus)
+
+    return run_session(lambda: AgentHost(cfgs, cpu_report, profile), cfgs[0].zenoh,
+                       f"host of robots {robots}", SharedBus)

@@ -33,6 +33,7 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
+from .cpu import NO_CPU, NoCpu
 from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
 from .node import AgentNode
@@ -335,6 +336,9 @@ class AgentProcess:
         self._last_start: float | None = None
         self._status_every = 1
         self._wall_period = self.period / cfg.time_scale
+        #: Where this agent's periods charge their CPU time (``swarm.cpu``; a host of several
+        #: agents sets its ``PhaseCpu``, a single agent times nothing).
+        self.cpu: NoCpu = NO_CPU
         #: Periods whose work raised out of ``iterate`` itself, caught by the host of several
         #: agents (``swarm.host``): the robot was stopped, the other agents went on.
         self.host_crashes = 0
@@ -410,8 +414,13 @@ class AgentProcess:
         An exception of the tick or of the status is counted and logged, never raised; a
         failed tick publishes a stop command instead of its messages."""
         before = self.node.state
+        cpu = self.cpu
         try:
-            tick = self.node.tick(now, self.gossip.take(), self.poses.take())
+            self.node.ingest_gossip(self.gossip.take())  # what ``tick`` does first
+            cpu.lap("ingest")
+            tick = self.node.tick(now, (), self.poses.take())
+            cpu.count(tick.stepped)
+            cpu.lap("step")
             publish = tick.publish
             if self.tiles is None and self.impairment is not None \
                     and self.impairment.spec.range_m is not None:
@@ -421,12 +430,14 @@ class AgentProcess:
                 publish = self._local_gossip(bus, now, before, tick.stepped, publish)
                 spent = time.thread_time() - t0
                 self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
+                cpu.lap("gossip")
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1
             self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
             publish = [self.node.stop_message()]
         for key, data in publish:
             self._put(bus, key, data)
+        cpu.lap("publish")
         if with_status:
             try:
                 status = self.node.status_message(self._status_extra())
@@ -435,6 +446,7 @@ class AgentProcess:
                 self._errors.reject("loop_error", f"status: {type(exc).__name__}: {exc}")
             else:
                 self._put(bus, *status)
+            cpu.lap("status")
 
     def _note_told(self, publish: list[tuple[str, bytes]]) -> None:
         """Keep P, r_i and w_i of the state among ``publish`` (what this robot told)."""
@@ -535,6 +547,7 @@ class AgentProcess:
                 del self.periods[:5000]
         self._last_start = start
         self._apply_liveliness()
+        self.cpu.lap("liveliness")
         now = self.clock.now()
         self.step_once(bus, now, self._k % self._status_every == 0)
         if self._k % 1200 == 0:

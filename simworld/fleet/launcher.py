@@ -62,6 +62,7 @@ from simworld.outputs.report.files import clear_outputs, read_summary, write_jso
 from simworld.outputs.report.summary import summary_gaps
 from simworld.process.kobuki_ports import R_MAX_M
 from swarm import keys, lifeline, wire
+from swarm.cpu import merge_reports
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
@@ -235,7 +236,8 @@ class Fleet:
                  startup_timeout_s: float = 180.0, progress=None, say=None,
                  view_port: int | None = None, part: HostPart | None = None,
                  fleet_name: str | None = None, gossip: str = "all", tile_m: float = 1.0,
-                 drive: str = "sim", agents_per_process: int = 1) -> None:
+                 drive: str = "sim", agents_per_process: int = 1,
+                 host_profile: bool = False) -> None:
         if drive not in DRIVES:
             raise FleetError(f"drive: {drive!r} is not one of {', '.join(DRIVES)}")
         if drive == "kobuki" and sc.sensing.is_ideal:
@@ -244,6 +246,8 @@ class Fleet:
             raise FleetError("drive kobuki: a rehearsal runs on one host (the bridges need "
                              "the world's ptys)")
         self.per_process = _per_process(agents_per_process, sc, drive, part)
+        #: Each host of several agents dumps a cProfile of its periods (``logs/host-A-B.prof``).
+        self.host_profile = bool(host_profile)
         self.drive = drive
         self.sc = sc
         self.scenario_path = str(resolve_scenario(scenario_ref).resolve())
@@ -323,7 +327,11 @@ class Fleet:
 
     def _host_argv(self, robots: tuple[int, ...]) -> list[str]:
         """``swarm host`` with the configs of ``robots`` (one process, one session)."""
-        argv = ["swarm.cli", "host", "--log-level", "info"]
+        name = f"host-{robots[0]}-{robots[-1]}"
+        argv = ["swarm.cli", "host", "--log-level", "info",
+                "--cpu-report", str(self.out / "logs" / f"{name}.cpu.json")]
+        if self.host_profile:
+            argv += ["--profile", str(self.out / "logs" / f"{name}.prof")]
         for rid in robots:
             argv += ["--config", str(self.out / "config" / f"agent-{rid}.toml")]
         return argv
@@ -765,10 +773,34 @@ class Fleet:
             "faults_done": self.fault_log,
             "cell_neighbours": self.cell_neighbours(),
         }
+        cpu = self._host_cpu()
+        if cpu is not None:
+            stats["host_cpu"] = cpu
         if self.part is not None:
             stats["host_part"] = {"robots": self.local_ids, "address": self.address,
                                   "world": self.world_endpoint}
         return stats
+
+    def _host_cpu(self) -> dict | None:
+        """The hosts' CPU per agent-step by phase (``swarm.cpu``: each ``swarm host`` writes
+        ``logs/host-A-B.cpu.json`` at its end), merged; None without hosts. A host that wrote
+        none (killed) or an unreadable one is left out and counted in ``missing``."""
+        groups = [g for g in self.groups if self.per_process > 1]
+        if not groups:
+            return None
+        reports, missing = [], 0
+        for g in groups:
+            path = self.out / "logs" / f"host-{g[0]}-{g[-1]}.cpu.json"
+            try:
+                doc = json.loads(path.read_text())
+                if not isinstance(doc, dict):
+                    raise ValueError("not a map")
+                reports.append(doc)
+            except (OSError, ValueError):
+                missing += 1
+        merged = merge_reports(reports) or {"hosts": 0}
+        merged["missing"] = missing
+        return merged
 
 
 def _per_process(k: int, sc: Scenario, drive: str, part: HostPart | None) -> int:
