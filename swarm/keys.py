@@ -28,6 +28,7 @@ selects a tile of every robot with ``swarm/<fleet>/*/state/<ix>_<iy>`` (``tile_s
 
 from __future__ import annotations
 
+import functools
 import re
 
 PREFIX = "swarm"
@@ -103,8 +104,22 @@ def tile_states(fleet: str, tile: tuple[int, int]) -> str:
 
 
 def state_tile(key: str) -> tuple[int, int] | None:
-    """The tile chunk of a tiled state key, or None (a plain key or not a state key)."""
-    parts = str(key).split("/")
+    """The tile chunk of a tiled state key, or None (a plain key or not a state key). Memoised
+    per key string (``_state_tile``): every receiver parses the same keys every period."""
+    key = str(key)
+    return _state_tile(key) if len(key) <= MEMO_KEY_CHARS else _state_tile.__wrapped__(key)
+
+
+#: Key strings whose parse is remembered (the newest; a flood of other keys only evicts).
+PARSE_MEMO = 8192
+#: Keys longer than this are parsed without being remembered (no key of this layout is: a
+#: flood of long keys must not hold memory).
+MEMO_KEY_CHARS = 160
+
+
+@functools.lru_cache(maxsize=PARSE_MEMO)
+def _state_tile(key: str) -> tuple[int, int] | None:
+    parts = key.split("/")
     if len(parts) != 5 or parts[3] != "state":
         return None
     return parse_tile(parts[4])
@@ -135,8 +150,14 @@ def parse(key: str) -> tuple[str, int, str] | None:
     """(fleet, robot, topic) of a key of this layout ("alive/agent" style topics and tiled
     states, ``state/<ix>_<iy>``, included), or None when ``key`` is not one (wrong prefix, robot
     not an ASCII decimal integer without a leading zero, unknown topic, bad tile chunk). Never
-    raises: subscriber callbacks call it on any key."""
-    parts = str(key).split("/")
+    raises: subscriber callbacks call it on any key. Memoised per key string (``_parse``)."""
+    key = str(key)
+    return _parse(key) if len(key) <= MEMO_KEY_CHARS else _parse.__wrapped__(key)
+
+
+@functools.lru_cache(maxsize=PARSE_MEMO)
+def _parse(key: str) -> tuple[str, int, str] | None:
+    parts = key.split("/")
     if len(parts) not in (4, 5) or parts[0] != PREFIX or not _FLEET.fullmatch(parts[1]):
         return None
     robot = parts[2]

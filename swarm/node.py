@@ -24,7 +24,13 @@ from . import keys, wire
 from .agent import OBSTACLE_WEIGHT, Agent, AgentState, Neighbour, StepResult
 from .control import offset_point
 from .neighbours import PeerTable
-from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
+from .plausibility import (
+    ExchangeLimiter,
+    PeerBounds,
+    StaticMemo,
+    exchange_rejection,
+    state_rejection,
+)
 from .ratelog import RejectionLog
 from .safety import OwnDelay, SpeedCommitment, committed_travel, delay_pace, top_speed
 from .weights import weight_delta
@@ -119,6 +125,8 @@ class AgentNode:
         self.stats = NodeStats()
         self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
             agent, initial_weight=initial_weight)
+        self._static: StaticMemo | None = None  # ``share_screen``
+        self._delta_of: tuple[AgentState, float] | None = None  # ``_own_delta`` of a state
         self.limiter = ExchangeLimiter(self.bounds.exchange, self.bounds.exchange_step,
                                        agent.params.period_s)
         self._headers = wire.Sequencer(agent.id, epoch_ns, wall_clock)
@@ -189,14 +197,36 @@ class AgentNode:
 
     def implausible(self, msg: wire.State) -> str | None:
         """The bound a peer's state breaks (``swarm.plausibility``), its weight and delta taken
-        around this robot's own, or None."""
-        return state_rejection(msg, self.bounds, self.state.weight.w, self._own_delta())
+        around this robot's own, or None. With a shared memo (``share_screen``) the bounds
+        that do not depend on this robot come from it; its own weight and delta never do."""
+        memo = self._static
+        if memo is None:
+            return state_rejection(msg, self.bounds, self.state.weight.w, self._own_delta())
+        before, after = memo.get(msg, self.bounds)
+        if before is not None:
+            return before
+        return exchange_rejection(msg, self.bounds, self.state.weight.w,
+                                  self._own_delta()) or after
+
+    def share_screen(self, memo: StaticMemo) -> None:
+        """Screen peers' states with ``memo``, shared by the agents of one process
+        (``swarm.host``): the receiver-independent bounds of each state are computed once
+        there, for equal bounds (this node's become the memo's equal ones)."""
+        self.bounds = memo.canonical(self.bounds)
+        self._static = memo
 
     def _own_delta(self) -> float:
-        """delta_i of eq. 30 as ``Agent.step`` computes it this step (m^2)."""
-        k_hat = self.state.k_hat
+        """delta_i of eq. 30 as ``Agent.step`` computes it this step (m^2); computed once per
+        state (every received sample is screened around it)."""
+        st = self.state
+        held = self._delta_of
+        if held is not None and held[0] is st:
+            return held[1]
+        k_hat = st.k_hat
         assert k_hat is not None  # Agent.initial_state and every step set it
-        return weight_delta(self.state.weight.w, k_hat)
+        delta = weight_delta(st.weight.w, k_hat)
+        self._delta_of = (st, delta)
+        return delta
 
     def screen_state(self, key: str, payload: bytes) -> wire.State | OffClock | None:
         """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""

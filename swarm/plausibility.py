@@ -169,32 +169,92 @@ def state_rejection(state: State, bounds: PeerBounds, weight_ref: float | None =
     30 does not hold), ``weight_bound``, ``delta_bound``, ``diagnostics`` (target, area, mass or
     cost impossible in S), ``neighbour_list``. (``delta_mismatch`` only with ``bounds.eq30``.)
     """
+    before, after = static_rejections(state, bounds)
+    return before or exchange_rejection(state, bounds, weight_ref, delta_ref) or after
+
+
+def static_rejections(state: State, bounds: PeerBounds) -> tuple[str | None, str | None]:
+    """The bounds of ``state_rejection`` that do not depend on the receiver's own weight and
+    delta: (the first broken among those checked before the weight and delta bounds, the first
+    among those after), each None if none is. The same for every receiver with the same
+    ``bounds``, so the agents of one process can share it (``StaticMemo``)."""
     b = bounds
     me = state.header.id
     if b.roster is not None and me not in b.roster:
-        return "unknown_id"
+        return "unknown_id", None
     if state.radius > b.r_max:
-        return "radius"
+        return "radius", None
     if b.outside(state.point) > b.tolerance:
-        return "outside_workspace"
+        return "outside_workspace", None
     kx, ky = state.k_hat
     if abs(kx) > b.gain_max or abs(ky) > b.gain_max:
-        return "gain_bound"
+        return "gain_bound", None
     w, perf = state.weight, math.hypot(kx, ky)
     if b.eq30 and abs(state.delta - (w - perf)) > _EQ30_SLACK * (1.0 + abs(w) + perf):
-        return "delta_mismatch"
-    w0 = b.initial_weight
-    if abs(w - (w0 if weight_ref is None else weight_ref)) > b.weight_span:
-        return "weight_bound"
-    if abs(state.delta - (w0 if delta_ref is None else delta_ref)) > b.delta_span:
-        return "delta_bound"
+        return "delta_mismatch", None
     if not _diagnostics_plausible(state, b):
-        return "diagnostics"
+        return None, "diagnostics"
     nbs = state.neighbours
     if len(nbs) > b.max_list or me in nbs or len(set(nbs)) != len(nbs) or \
             (b.roster is not None and not b.roster.issuperset(nbs)):
-        return "neighbour_list"
+        return None, "neighbour_list"
+    return None, None
+
+
+def exchange_rejection(state: State, bounds: PeerBounds, weight_ref: float | None = None,
+                       delta_ref: float | None = None) -> str | None:
+    """``weight_bound`` or ``delta_bound`` when ``state``'s weight or delta (m^2) lies further
+    than the spans from the receiver's own (``weight_ref``, ``delta_ref``; None: w0), else
+    None. Per receiver: it is what one agent's own values make of a peer's."""
+    b = bounds
+    w0 = b.initial_weight
+    if abs(state.weight - (w0 if weight_ref is None else weight_ref)) > b.weight_span:
+        return "weight_bound"
+    if abs(state.delta - (w0 if delta_ref is None else delta_ref)) > b.delta_span:
+        return "delta_bound"
     return None
+
+
+#: Entries a ``StaticMemo`` keeps (the oldest go first beyond it).
+STATIC_MEMO = 8192
+
+
+class StaticMemo:
+    """``static_rejections`` of each (state, bounds), computed once per process: the agents of
+    one host (``swarm.host``) screen the very same decoded ``State`` objects (``wire``'s decode
+    memo hands every receiver of a payload one object), most of them against equal bounds.
+
+    Keyed by the identity of the state and of the bounds, each entry holding both (so neither
+    id can be reused while the entry lives), at most ``size`` entries. What depends on the
+    receiver (its own weight and delta, its clock) is never in it.
+    """
+
+    def __init__(self, size: int = STATIC_MEMO) -> None:
+        self.size = int(size)
+        self._entries: dict[tuple[int, int], tuple[State, PeerBounds,
+                                                   tuple[str | None, str | None]]] = {}
+        self.hits = 0
+        self.misses = 0
+        self._bounds: dict[PeerBounds, PeerBounds] = {}
+
+    def canonical(self, bounds: PeerBounds) -> PeerBounds:
+        """The first ``PeerBounds`` equal to ``bounds`` this memo was given (``bounds`` itself
+        the first time): agents whose bounds are equal then share their entries."""
+        return self._bounds.setdefault(bounds, bounds)
+
+    def get(self, state: State, bounds: PeerBounds) -> tuple[str | None, str | None]:
+        """``static_rejections(state, bounds)``, from the memo when it holds it."""
+        key = (id(state), id(bounds))
+        entry = self._entries.get(key)
+        if entry is not None and entry[0] is state and entry[1] is bounds:
+            self.hits += 1
+            return entry[2]
+        self.misses += 1
+        found = static_rejections(state, bounds)
+        if len(self._entries) >= self.size:
+            del self._entries[next(iter(self._entries))]
+        self._entries[key] = (state, bounds, found)
+        return found
 
 
 def _diagnostics_plausible(state: State, b: PeerBounds) -> bool:
