@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 
 from . import keys, wire
@@ -228,7 +229,8 @@ class TileGossip:
         r_max = float(self.bounds.r_max) if math.isfinite(self.bounds.r_max) else max(radii)
         return FleetBounds(max(r_max, max(radii)), max(weights))
 
-    def unheard_bound(self, now: float, point, heard: set[int], alive: set[int]) -> float:
+    def unheard_bound(self, now: float, point, heard: set[int],
+                      alive: AbstractSet[int]) -> float:
         """The distance (m) from ``point`` within which no live robot can be that was not
         heard: for each robot alive (token) or with a fresh beacon, not in ``heard``, the
         larger of the settled tiles' radius (at most the radio range) and its beacon's
@@ -253,7 +255,7 @@ class TileGossip:
         return best
 
     def certify_step(self, before: AgentState, result: StepResult, neighbours: list[Neighbour],
-                     r_i: float, now: float, alive: set[int]) -> Certificate:
+                     r_i: float, now: float, alive: AbstractSet[int]) -> Certificate:
         """Certify a step of this agent at ``now`` from state ``before``, on ``neighbours``
         (what it used; obstacle rows are skipped), own radius r_i (m), ``alive``: the robots
         whose liveliness token is up. Counts an uncertified step and sets the next

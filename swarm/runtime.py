@@ -326,6 +326,8 @@ class AgentProcess:
         self.poses = Inbox(now, pose_delay, self.node.screen_pose)
         self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
+        self._alive_keys: dict[int, str] = {}  # robot id -> its agent token's key
+        self._alive_held: tuple[int, frozenset[int]] | None = None  # (version, ids) read
         self._declarer: Declarer | None = None  # local gossip's subscriptions
         self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
@@ -344,26 +346,40 @@ class AgentProcess:
         self.host_crashes = 0
 
     def _apply_liveliness(self) -> None:
+        """Tell the node (and local gossip) of every known robot whose token went since the
+        last look (one read of the tokens; nothing to do while none went)."""
+        went = self.liveliness.gone()
+        if not went:
+            return
         known = set(self.node.peers.ids())
         if self.tiles is not None:
             known |= set(self.tiles.beacons)
+        names = self._alive_keys
         for j in sorted(known):
-            key = keys.alive(self.cfg.fleet, j, "agent")
-            gone = self.liveliness.gone_since(key)
+            key = names.get(j)
+            if key is None:
+                key = names[j] = keys.alive(self.cfg.fleet, j, "agent")
+            gone = went.get(key)
             if gone is not None and self._gone_seen.get(key) != gone:
                 self._gone_seen[key] = gone
                 self.node.peer_gone(j, gone)
                 if self.tiles is not None:
                     self.tiles.robot_gone(j)
 
-    def _alive_ids(self) -> set[int]:
-        """Robots whose agent liveliness token is up."""
+    def _alive_ids(self) -> frozenset[int]:
+        """Robots whose agent liveliness token is up (read again only after a change)."""
+        version = self.liveliness.version
+        held = self._alive_held
+        if held is not None and held[0] == version:
+            return held[1]
         out = set()
         for key in self.liveliness.alive():
             parsed = keys.parse(key)
             if parsed is not None and parsed[0] == self.cfg.fleet:
                 out.add(parsed[1])
-        return out
+        ids = frozenset(out)
+        self._alive_held = (version, ids)
+        return ids
 
     def _status_extra(self) -> dict[str, float | int]:
         p = np.asarray(self.periods[-1000:]) if self.periods else np.zeros(1)

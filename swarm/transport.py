@@ -204,6 +204,8 @@ class Liveliness:
         self._lock = threading.Lock()
         self._alive: dict[str, float] = {}
         self._gone: dict[str, float] = {}
+        #: Changes recorded so far: what was read of the tokens holds while it is unchanged.
+        self.version = 0
 
     def changed(self, key: str, alive: bool) -> None:
         """Record a token appearing (alive) or disappearing (callback thread)."""
@@ -215,6 +217,7 @@ class Liveliness:
             else:
                 self._alive.pop(key, None)
                 self._gone[key] = now
+            self.version += 1
 
     def alive(self) -> set[str]:
         """Keys of the tokens alive now."""
@@ -229,6 +232,11 @@ class Liveliness:
         """When the token ``key`` disappeared (clock time), or None if it did not."""
         with self._lock:
             return self._gone.get(key)
+
+    def gone(self) -> dict[str, float]:
+        """When each token that disappeared (and did not come back) did (clock time), now."""
+        with self._lock:
+            return dict(self._gone)
 
 
 @dataclass
