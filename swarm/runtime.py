@@ -33,7 +33,7 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
-from .cpu import NO_CPU, NoCpu
+from .cpu import NO_CPU, SAMPLE_EVERY, NoCpu
 from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
 from .node import AgentNode
@@ -442,10 +442,14 @@ class AgentProcess:
                     and self.impairment.spec.range_m is not None:
                 self._note_told(publish)  # the range-limited radio needs where this robot is
             if self.tiles is not None:
-                t0 = time.thread_time()  # CPU time: not the waits for the GIL
+                # CPU time, not the waits for the GIL; in a host one step in SAMPLE_EVERY (the
+                # clock is a system call, and the host's phases time it already).
+                timed = cpu is NO_CPU or self._k % SAMPLE_EVERY == 0
+                t0 = time.thread_time() if timed else 0.0
                 publish = self._local_gossip(bus, now, before, tick.stepped, publish)
-                spent = time.thread_time() - t0
-                self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
+                if timed:
+                    spent = time.thread_time() - t0
+                    self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
                 cpu.lap("gossip")
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1

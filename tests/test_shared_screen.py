@@ -171,8 +171,8 @@ def test_key_parses_are_memoised_but_long_keys_are_not_kept():
 
 
 def test_the_cpu_accounting_splits_by_phase_and_merges_hosts():
-    cpu = PhaseCpu()
-    cpu.restart()
+    cpu = PhaseCpu(every=1)
+    cpu.start()
     t_end = time.thread_time() + 0.02
     while time.thread_time() < t_end:  # work charged to "step"
         pass
@@ -187,6 +187,12 @@ def test_the_cpu_accounting_splits_by_phase_and_merges_hosts():
     assert r["cpu_s"]["step"] >= 0.015 and r["cpu_s"]["publish"] < 0.01
     per = r["ms_per_agent_step"]
     assert per["total"] == pytest.approx(sum(per[p] for p in PHASES), abs=1e-3)
+    sampled = PhaseCpu(every=4)  # one period in four is timed; every one is counted
+    for k in range(8):
+        sampled.start()
+        sampled.lap("step")
+        sampled.count(True)
+    assert (sampled.steps, sampled.timed_steps) == (8, 2)
     m = merge_reports([r, r])
     assert m["hosts"] == 2 and m["agent_steps"] == 2
     assert m["ms_per_agent_step"]["step"] == pytest.approx(per["step"], rel=1e-3)
