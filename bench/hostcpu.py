@@ -105,7 +105,7 @@ def run_tree(tree: Path, name: str, args, out: Path) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--one", name, "--tree", str(tree),
            "--agents-per-process", str(args.agents_per_process), "--duration",
            str(args.duration), "--time-scale", str(args.time_scale), "--out", str(out)]
-    if args.profile and tree == HERE:
+    if args.profile and tree == args.this_tree.resolve():
         cmd.append("--profile")
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(tree))
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
@@ -135,6 +135,9 @@ def main() -> int:
     ap.add_argument("--time-scale", type=float, default=0.05)
     ap.add_argument("--baseline-tree", type=Path, default=None,
                     help="a checkout of the baseline sources (run first, same settings)")
+    ap.add_argument("--this-tree", type=Path, default=HERE,
+                    help="the sources to measure as 'this' (default this checkout; a snapshot, "
+                    "e.g. git archive HEAD, lets the checkout change meanwhile)")
     ap.add_argument("--profile", action="store_true", help="cProfile the hosts (this tree)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tree", type=Path, default=HERE, help=argparse.SUPPRESS)
@@ -150,12 +153,12 @@ def main() -> int:
     print("tree     scenario      N  scale  proc ms thread ms proc(rep)  receive  liveln ingest "
           "  step gossip publsh status  missed% heard/s uncrt  wall s")
     trees = ([("baseline", args.baseline_tree.resolve())] if args.baseline_tree else []) + \
-        [("this", HERE)]
+        [("this", args.this_tree.resolve())]
     for name in [x for x in args.sizes.split(",") if x]:
         for label, tree in trees:
             r = run_tree(tree, name, args, tmp / f"{label}-{name}")
             print(_row(label, r), flush=True)
-            if args.profile and tree == HERE:
+            if args.profile and tree == args.this_tree.resolve():
                 profs = sorted((tmp / f"{label}-{name}" / "logs").glob("host-*.prof"))
                 if profs:
                     import pstats

@@ -246,6 +246,9 @@ class Bus:
     session: Any
     _declared: list = field(default_factory=list)
     _publishers: dict = field(default_factory=dict)
+    #: Real-time messages are sent at once, each on its own (zenoh's ``express``): what one
+    #: robot's agent wants. A host of many agents batches them (``SharedBus``).
+    EXPRESS = True
 
     @classmethod
     def open(cls, settings: ZenohSettings) -> Bus:
@@ -265,7 +268,7 @@ class Bus:
         if realtime:
             pub = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.DROP,
-                priority=zenoh.Priority.REAL_TIME, express=True)
+                priority=zenoh.Priority.REAL_TIME, express=self.EXPRESS)
         else:
             pub = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -282,7 +285,7 @@ class Bus:
             import zenoh
 
             self.session.put(key, data, congestion_control=zenoh.CongestionControl.DROP,
-                             priority=zenoh.Priority.REAL_TIME, express=True)
+                             priority=zenoh.Priority.REAL_TIME, express=self.EXPRESS)
             return
         pub = self._publishers.get(key)
         if pub is None:
@@ -399,7 +402,14 @@ class SharedBus(Bus):
     still wants it. ``watch`` on a key expression already watched passes its live tokens to the
     new watcher first (history, as zenoh gives it). Subscriptions may come and go from other
     threads (the agents' ``Declarer``).
+
+    Its real-time messages are not ``express``: zenoh batches what the agents put in one
+    period's burst into few link writes (sent by its own threads), where an express put makes
+    the caller write to every link at once. Measured on loopback with 3 peers: 3-5 us of the
+    caller's CPU per put against 21-26 us (docs/fleet.md, "What the agents of a host share").
     """
+
+    EXPRESS = False
 
     def __init__(self, session: Any) -> None:
         super().__init__(session)

@@ -25,6 +25,8 @@ from typing import Any, ClassVar, Literal, overload
 
 import msgpack
 
+from .keys import parse as _parse_key  # at import: every receiver calls decode_sample per sample
+
 SCHEMA_VERSION = 1
 #: Largest payload accepted (bytes): a state message with 64 neighbour ids is about 600 bytes.
 MAX_MESSAGE_BYTES = 4096
@@ -449,9 +451,7 @@ def decode_sample(key: str, payload, fleet: str, topic: str, wall_now_s: float,
     decoding reason. Every receiver (agent, world,
     recorder, viewer) screens samples with it.
     """
-    from .keys import parse
-
-    parsed = parse(key)
+    parsed = _parse_key(key)
     if parsed is None or parsed[0] != fleet or parsed[2] != topic:
         raise WireError("bad_key", str(key)[:80])
     if robots is not None and parsed[1] not in robots:
