@@ -334,17 +334,51 @@ class AgentNode:
         claims, each stamped when it was sent: `_aged`), the same rows restamped for the
         filter with the command ``delay`` (s) folded in (`_travelled`), and the delay (s) left
         for the step's own term (``swarm.safety.with_delays``)."""
-        fresh = [self._aged(nb, now)
-                 for nb in self.bounded_neighbours(self.peers.fresh(now))]
+        fresh, fresh_rows, left = self._fresh_rows(now, delay)
         silent = self.silent_peers(now, fresh)
         claims = self._claims(now, fresh)
         promised = self._promised.get
-        rows = [self._travelled(nb, now, delay, promised(nb.id)) for nb in fresh]
-        rows += [self._travelled(nb, now, delay, promised(nb.id), SILENT_MOTION_S)
-                 for nb in silent]
+        rows = [self._travelled(nb, now, delay, promised(nb.id), SILENT_MOTION_S)
+                for nb in silent]
         rows += [self._travelled(nb, now, delay, None) for nb in claims]
-        return fresh + silent + claims, [r for r, _ in rows], max((x for _, x in rows),
-                                                                  default=0.0)
+        left += [x for _, x in rows]
+        return fresh + silent + claims, fresh_rows + [r for r, _ in rows], max(left,
+                                                                               default=0.0)
+
+    def _fresh_rows(self, now: float, delay: float) -> tuple[list[Neighbour], list[Neighbour],
+                                                              list[float]]:
+        """`filter_rows` of the fresh peers in one pass: each with its bounded weight and delta
+        (`bounded_neighbours`) stamped when it was sent (`_aged`), the same restamped for the
+        filter (`_travelled` under its promise), and what each leaves over (s). The very
+        arithmetic of those three, without their intermediate rows: it runs for every peer
+        heard, every step."""
+        cap = self.agent.params.neighbour_timeout_s
+        v_top = self.v_top
+        own_w, own_d = self.state.weight.w, self._own_delta()
+        bounded, sent_at, promised = self.limiter.bounded, self._sent_at.get, self._promised.get
+        fresh: list[Neighbour] = []
+        rows: list[Neighbour] = []
+        left: list[float] = []
+        for nb in self.peers.fresh(now):
+            j = nb.id
+            w, d = bounded(j, nb.weight, nb.delta, own_w, own_d)
+            if w == nb.weight and d == nb.delta:  # unchanged: the published values, as is
+                w, d = nb.weight, nb.delta
+            stamp = now - min(now - sent_at(j, nb.stamp), cap)
+            while now - stamp > cap:  # rounding: the row must stay fresh for the agent
+                stamp = math.nextafter(stamp, math.inf)
+            fresh.append(Neighbour(j, nb.position, nb.radius, w, d, stamp, nb.neighbours))
+            tau = max(0.0, now - stamp) + delay
+            promise = promised(j)
+            travel = v_top * tau if promise is None else \
+                committed_travel(tau, promise[0], promise[1], v_top)
+            age = travel / v_top
+            restamp = now - min(age, cap)
+            while now - restamp > cap:
+                restamp = math.nextafter(restamp, math.inf)
+            rows.append(Neighbour(j, nb.position, nb.radius, w, d, restamp, nb.neighbours))
+            left.append(max(0.0, age - cap))
+        return fresh, rows, left
 
     def _pace(self, now: float, pose: wire.Pose, rows: list[Neighbour], delay: float) -> float:
         """`swarm.safety.delay_pace` of this step: P from ``pose``, the filter's ``rows``

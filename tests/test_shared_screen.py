@@ -215,3 +215,40 @@ def test_a_state_breaking_two_bounds_is_rejected_for_the_first_in_order(fields, 
     assert node.implausible(_state(**fields)) == reason  # computed alone
     _host(node)
     assert node.implausible(_state(**fields)) == reason  # through the memo
+
+
+def test_the_rows_of_a_step_are_those_of_its_parts_bit_for_bit():
+    """``filter_rows`` makes each fresh peer's rows in one pass (``_fresh_rows``): the same
+    values, to the bit, as ``bounded_neighbours`` then ``_aged`` then ``_travelled`` give, for
+    peers with and without speed promises, clamped and rate-limited exchanges and latencies."""
+    rng = np.random.default_rng(7)
+    node = _node(1)
+    now = 0.0
+    for step in range(30):
+        now = 0.05 * step
+        items = []
+        for j in range(2, 16):
+            w = float(rng.normal(0, 2)) if j % 4 else 50.0 * (step % 3)  # some far: clamped
+            k = (float(rng.uniform(0.5, 5)), float(rng.uniform(0.5, 5)))
+            s = wire.State(wire.Header(j, 9, step, time.time() - float(rng.uniform(0, 0.3))),
+                           (float(rng.uniform(0, 10)), float(rng.uniform(0, 10))), 0.1, w,
+                           w - math.hypot(*k), (1,), (5.0, 5.0), k, 1.0, 1.0, 0.0,
+                           speed_bound=float(rng.uniform(0, 1)), accel_bound=0.3)
+            if rng.random() < 0.8:
+                items.append((keys.topic(FLEET, j, "state"), wire.encode(s),
+                              now - float(rng.uniform(0, 0.04))))
+        node.ingest_gossip(items)
+        if step == 10:
+            node._promised.pop(5, None)  # a peer without a promise: travel at v_top
+        delay = float(rng.uniform(0, 0.2))
+        clamped = node.limiter.clamped
+        fresh, rows, left = node.filter_rows(now, delay)
+        node.limiter.clamped = clamped
+        want_fresh = [node._aged(nb, now)
+                      for nb in node.bounded_neighbours(node.peers.fresh(now))]
+        promised = node._promised.get
+        want = [node._travelled(nb, now, delay, promised(nb.id)) for nb in want_fresh]
+        n = len(want_fresh)
+        assert fresh[:n] == want_fresh and rows[:n] == [r for r, _ in want]
+        assert left >= max((x for _, x in want), default=0.0)
+    assert node.limiter.clamped > 0 and node.limiter.rate_limited > 0
