@@ -99,6 +99,79 @@ def one(tree: Path, name: str, k: int, duration: float, scale: float, out: Path,
             "wall": time.monotonic() - t0, "out": str(out), "load": _load()}
 
 
+def phases(tree: Path, name: str, k: int, rounds: int) -> dict:
+    """Without a fleet: ``k`` agents of scenario ``name`` as one host holds them (the decode
+    memo on, and the shared bounds where ``tree`` has them), fed the states of every other
+    robot of the scenario, fresh each round, as the wildcard of the start delivers them:
+    thread CPU (ms) per agent-step of the screen (every state into every agent), the ingest
+    and the tick (rows, ``Agent.step``). Deterministic inputs; imported from ``tree``."""
+    sys.path.insert(0, str(tree))
+    import math
+
+    from swarm import keys, wire
+    from swarm.agent import Agent
+    from swarm.mission.build import agent_params_of, density_of, workspace_of
+    from swarm.mission.scenario import load_scenario
+    from swarm.node import AgentNode
+    from swarm.plausibility import PeerBounds
+
+    sc = load_scenario(name)
+    params = agent_params_of(sc)
+    ws, dens = workspace_of(sc), density_of(sc)
+    robots = list(sc.robots)
+    mine = robots[len(robots) // 2:len(robots) // 2 + k]
+    wall0 = time.time()
+    nodes = []
+    for r in mine:
+        a = Agent(int(r.id), params, ws, dens)
+        nodes.append((r, AgentNode("f", a, neighbour_timeout_s=1.0, pose_timeout_s=1.0,
+                                   epoch_ns=1, wall_clock=time.time,
+                                   wall_of=lambda t: wall0 + t,
+                                   bounds=PeerBounds.for_scenario(sc, a))))
+    wire.enable_decode_memo()
+    shared = False
+    try:
+        from swarm.plausibility import StaticMemo
+
+        memo = StaticMemo()
+        for _, n in nodes:
+            n.share_screen(memo)
+        shared = True
+    except ImportError:
+        pass
+    k0 = math.hypot(1 / 0.3, 1 / 0.3)
+    dt = 1.0 / sc.control_hz
+    acc = {"screen": 0.0, "ingest": 0.0, "tick": 0.0}
+    steps = 0
+    for rnd in range(rounds):
+        t = rnd * dt
+        samples = []
+        for r in robots:
+            x, y = float(r.pose[0]), float(r.pose[1])
+            st = wire.State(wire.Header(int(r.id), 7, rnd, wall0 + t), (x, y), float(r.radius),
+                            0.0, -k0, (), (x, y), (1 / 0.3, 1 / 0.3), 0.0, 0.0, 0.0)
+            samples.append((keys.topic("f", int(r.id), "state"), wire.encode(st)))
+        for r, n in nodes:
+            pose = wire.Pose(wire.Header(int(r.id), 1, rnd, wall0 + t), float(r.pose[0]),
+                             float(r.pose[1]), float(r.pose[2]), 0.0, 0.0, float(r.radius), t)
+            c0 = time.thread_time()
+            items = [(key, n.screen_state(key, data), t) for key, data in samples]
+            c1 = time.thread_time()
+            n.ingest_gossip([x for x in items if x[1] is not None])
+            c2 = time.thread_time()
+            res = n.tick(t, (), [(keys.topic("f", int(r.id), "pose"), wire.encode(pose), t)])
+            c3 = time.thread_time()
+            if rnd >= 2:  # the first rounds load the kernels and fill the tables
+                acc["screen"] += c1 - c0
+                acc["ingest"] += c2 - c1
+                acc["tick"] += c3 - c2
+                steps += res.stepped
+    per = {key: 1e3 * v / max(1, steps) for key, v in acc.items()}
+    return {"tree": str(tree), "scenario": name, "agents": k, "heard": len(robots) - 1,
+            "steps": steps, "shared": shared, "ms": per, "total": sum(per.values()),
+            "load": _load()}
+
+
 def run_tree(tree: Path, name: str, args, out: Path) -> dict:
     """``one`` in a child with ``tree`` first on PYTHONPATH (its fleet's children inherit it)."""
     env = dict(os.environ, PYTHONPATH=str(tree))
@@ -127,6 +200,39 @@ def _row(label: str, r: dict) -> str:
             f"{r['wall']:6.0f}  (load {r['load']})")
 
 
+def phase_table(args) -> int:
+    """``--phases``: both trees in turn, ``--repeat`` times; the medians per tree."""
+    import statistics
+
+    trees = ([("baseline", args.baseline_tree.resolve())] if args.baseline_tree else []) + \
+        [("this", args.this_tree.resolve())]
+    print(f"{os.cpu_count()} cores; load average {_load()}; {args.agents_per_process} agents of "
+          f"one host, {args.rounds} periods, every other robot heard (thread CPU, ms per "
+          f"agent-step)")
+    for name in [x for x in args.sizes.split(",") if x]:
+        got: dict[str, list[dict]] = {label: [] for label, _ in trees}
+        for _ in range(args.repeat):
+            for label, tree in trees:
+                cmd = [sys.executable, str(Path(__file__).resolve()), "--phases", "--one", name,
+                       "--tree", str(tree), "--agents-per-process",
+                       str(args.agents_per_process), "--rounds", str(args.rounds)]
+                res = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(tree)),
+                                     capture_output=True, text=True, cwd=str(tree))
+                lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+                if res.returncode != 0 or not lines:
+                    raise SystemExit(f"{name} with {tree} failed:\n{res.stderr[-3000:]}")
+                got[label].append(json.loads(lines[-1]))
+        for label, runs in got.items():
+            med = {key: statistics.median(r["ms"][key] for r in runs)
+                   for key in ("screen", "ingest", "tick")}
+            tot = [r["total"] for r in runs]
+            print(f"{label:8s} {name:10s} heard {runs[0]['heard']:4d}  screen {med['screen']:6.3f}"
+                  f"  ingest {med['ingest']:6.3f}  tick {med['tick']:6.3f}  total median "
+                  f"{statistics.median(tot):6.3f} (runs {', '.join(f'{x:.3f}' for x in tot)}; "
+                  f"load {runs[-1]['load']})", flush=True)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="paper-15,scale-200")
@@ -139,14 +245,25 @@ def main() -> int:
                     help="the sources to measure as 'this' (default this checkout; a snapshot, "
                     "e.g. git archive HEAD, lets the checkout change meanwhile)")
     ap.add_argument("--profile", action="store_true", help="cProfile the hosts (this tree)")
+    ap.add_argument("--phases", action="store_true",
+                    help="only: the screen, ingest and tick of one host's agents without a "
+                    "fleet (deterministic inputs), each tree --repeat times in turn")
+    ap.add_argument("--rounds", type=int, default=8, help="with --phases: periods (default 8)")
+    ap.add_argument("--repeat", type=int, default=3, help="with --phases: runs per tree")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tree", type=Path, default=HERE, help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.one is not None and args.phases:
+        print(json.dumps(phases(args.tree.resolve(), args.one, args.agents_per_process,
+                                args.rounds)))
+        return 0
     if args.one is not None:
         print(json.dumps(one(args.tree.resolve(), args.one, args.agents_per_process,
                              args.duration, args.time_scale, args.out, args.profile)))
         return 0
+    if args.phases:
+        return phase_table(args)
     tmp = Path(tempfile.mkdtemp(prefix="bench-hostcpu-"))
     print(f"{os.cpu_count()} cores; load average {_load()}; {args.agents_per_process} agents per "
           f"process, {args.duration:g} s of scenario time at time scale {args.time_scale:g}")

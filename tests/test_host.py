@@ -83,6 +83,14 @@ def test_a_fleet_three_agents_to_a_process_converges_as_one_to_a_process_and_loc
         assert all(int(a["steps"]) > 100 for a in f["agents"].values())
         assert all(int(a.get("host_crashes", 0)) == 0 for a in f["agents"].values())
         assert s["uncertified_steps"] == 0
+        if k == 1:  # the hosts' CPU by phase (swarm.cpu), merged; agent processes write none
+            assert "host_cpu" not in f
+        else:
+            cpu = f["host_cpu"]
+            assert (cpu["hosts"], cpu["missing"]) == (2, 0)
+            assert cpu["agent_steps"] >= f["agent_steps"] > 0 and 0 < cpu["timed_steps"]
+            per = cpu["ms_per_agent_step"]
+            assert per["step"] > 0 and per["receive"] > 0 and per["process"] >= per["step"]
         h = _final_h0(np.load(out / "timeseries.npz"))
         share = np.sort([a["region_ratio"] for a in s["agents"]])
         assert abs(h / h_lock - 1) < 0.01, (k, h, h_lock)
