@@ -104,10 +104,14 @@ def phases(tree: Path, name: str, k: int, rounds: int) -> dict:
     memo on, and the shared bounds where ``tree`` has them), fed the states of every other
     robot of the scenario, fresh each round, as the wildcard of the start delivers them:
     thread CPU (ms) per agent-step of the screen (every state into every agent), the ingest
-    and the tick (rows, ``Agent.step``). Deterministic inputs; imported from ``tree``."""
+    and the tick (rows, ``Agent.step``). Deterministic inputs (an agent's own state comes back
+    as its echo, as under the wildcard); imported from ``tree``."""
     sys.path.insert(0, str(tree))
     import math
 
+    from swarm import kernels
+
+    kernels.prepare_aot()  # as ``swarm host`` does: the ahead-of-time build, not the JIT
     from swarm import keys, wire
     from swarm.agent import Agent
     from swarm.mission.build import agent_params_of, density_of, workspace_of
@@ -125,7 +129,7 @@ def phases(tree: Path, name: str, k: int, rounds: int) -> dict:
     for r in mine:
         a = Agent(int(r.id), params, ws, dens)
         nodes.append((r, AgentNode("f", a, neighbour_timeout_s=1.0, pose_timeout_s=1.0,
-                                   epoch_ns=1, wall_clock=time.time,
+                                   epoch_ns=7, wall_clock=time.time,
                                    wall_of=lambda t: wall0 + t,
                                    bounds=PeerBounds.for_scenario(sc, a))))
     wire.enable_decode_memo()
