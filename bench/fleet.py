@@ -47,6 +47,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # procstat, beside this script
+
+from procstat import cpu_s as _cpu_s  # noqa: E402
 
 from simworld.experiments.runner import coverage_series, final_value  # noqa: E402
 from simworld.fleet.launcher import Fleet  # noqa: E402
@@ -55,7 +58,6 @@ from swarm.mission.faults import ProcessFault  # noqa: E402
 from swarm.mission.scenario import RobotSpec, load_scenario, resolve_scenario  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
-TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _rss_mb(pid: int) -> float | None:
@@ -79,13 +81,6 @@ def _private_anon_mb(pid: int) -> float | None:
     return None
 
 
-def _cpu_s(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / TICKS
-    except (OSError, ValueError, IndexError):
-        return None
 
 
 class Sampler:

@@ -34,17 +34,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
-TICKS = os.sysconf("SC_CLK_TCK")
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # procstat, beside this script
 
-
-def _cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of process ``pid`` (every thread), or None once gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / TICKS
-    except (OSError, ValueError, IndexError):
-        return None
+from procstat import cpu_s as _cpu_s  # noqa: E402
 
 
 def _load() -> str:
