@@ -188,7 +188,7 @@ def test_the_cpu_accounting_splits_by_phase_and_merges_hosts():
     per = r["ms_per_agent_step"]
     assert per["total"] == pytest.approx(sum(per[p] for p in PHASES), abs=1e-3)
     sampled = PhaseCpu(every=4)  # one period in four is timed; every one is counted
-    for k in range(8):
+    for _ in range(8):
         sampled.start()
         sampled.lap("step")
         sampled.count(True)
