@@ -24,7 +24,13 @@ from . import keys, wire
 from .agent import OBSTACLE_WEIGHT, Agent, AgentState, Neighbour, StepResult
 from .control import offset_point
 from .neighbours import PeerTable
-from .plausibility import ExchangeLimiter, PeerBounds, state_rejection
+from .plausibility import (
+    ExchangeLimiter,
+    PeerBounds,
+    StaticMemo,
+    exchange_rejection,
+    state_rejection,
+)
 from .ratelog import RejectionLog
 from .safety import OwnDelay, SpeedCommitment, committed_travel, delay_pace, top_speed
 from .weights import weight_delta
@@ -119,6 +125,8 @@ class AgentNode:
         self.stats = NodeStats()
         self.bounds = bounds if bounds is not None else PeerBounds.for_agent(
             agent, initial_weight=initial_weight)
+        self._static: StaticMemo | None = None  # ``share_screen``
+        self._delta_of: tuple[AgentState, float] | None = None  # ``_own_delta`` of a state
         self.limiter = ExchangeLimiter(self.bounds.exchange, self.bounds.exchange_step,
                                        agent.params.period_s)
         self._headers = wire.Sequencer(agent.id, epoch_ns, wall_clock)
@@ -193,14 +201,36 @@ class AgentNode:
 
     def implausible(self, msg: wire.State) -> str | None:
         """The bound a peer's state breaks (``swarm.plausibility``), its weight and delta taken
-        around this robot's own, or None."""
-        return state_rejection(msg, self.bounds, self.state.weight.w, self._own_delta())
+        around this robot's own, or None. With a shared memo (``share_screen``) the bounds
+        that do not depend on this robot come from it; its own weight and delta never do."""
+        memo = self._static
+        if memo is None:
+            return state_rejection(msg, self.bounds, self.state.weight.w, self._own_delta())
+        before, after = memo.get(msg, self.bounds)
+        if before is not None:
+            return before
+        return exchange_rejection(msg, self.bounds, self.state.weight.w,
+                                  self._own_delta()) or after
+
+    def share_screen(self, memo: StaticMemo) -> None:
+        """Screen peers' states with ``memo``, shared by the agents of one process
+        (``swarm.host``): the receiver-independent bounds of each state are computed once
+        there, for equal bounds (this node's become the memo's equal ones)."""
+        self.bounds = memo.canonical(self.bounds)
+        self._static = memo
 
     def _own_delta(self) -> float:
-        """delta_i of eq. 30 as ``Agent.step`` computes it this step (m^2)."""
-        k_hat = self.state.k_hat
+        """delta_i of eq. 30 as ``Agent.step`` computes it this step (m^2); computed once per
+        state (every received sample is screened around it)."""
+        st = self.state
+        held = self._delta_of
+        if held is not None and held[0] is st:
+            return held[1]
+        k_hat = st.k_hat
         assert k_hat is not None  # Agent.initial_state and every step set it
-        return weight_delta(self.state.weight.w, k_hat)
+        delta = weight_delta(st.weight.w, k_hat)
+        self._delta_of = (st, delta)
+        return delta
 
     def screen_state(self, key: str, payload: bytes) -> wire.State | OffClock | None:
         """Inbox screen for gossip (zenoh's thread): the decoded state, or None (counted)."""
@@ -308,17 +338,51 @@ class AgentNode:
         claims, each stamped when it was sent: `_aged`), the same rows restamped for the
         filter with the command ``delay`` (s) folded in (`_travelled`), and the delay (s) left
         for the step's own term (``swarm.safety.with_delays``)."""
-        fresh = [self._aged(nb, now)
-                 for nb in self.bounded_neighbours(self.peers.fresh(now))]
+        fresh, fresh_rows, left = self._fresh_rows(now, delay)
         silent = self.silent_peers(now, fresh)
         claims = self._claims(now, fresh)
         promised = self._promised.get
-        rows = [self._travelled(nb, now, delay, promised(nb.id)) for nb in fresh]
-        rows += [self._travelled(nb, now, delay, promised(nb.id), SILENT_MOTION_S)
-                 for nb in silent]
+        rows = [self._travelled(nb, now, delay, promised(nb.id), SILENT_MOTION_S)
+                for nb in silent]
         rows += [self._travelled(nb, now, delay, None) for nb in claims]
-        return fresh + silent + claims, [r for r, _ in rows], max((x for _, x in rows),
-                                                                  default=0.0)
+        left += [x for _, x in rows]
+        return fresh + silent + claims, fresh_rows + [r for r, _ in rows], max(left,
+                                                                               default=0.0)
+
+    def _fresh_rows(self, now: float, delay: float) -> tuple[list[Neighbour], list[Neighbour],
+                                                              list[float]]:
+        """`filter_rows` of the fresh peers in one pass: each with its bounded weight and delta
+        (`bounded_neighbours`) stamped when it was sent (`_aged`), the same restamped for the
+        filter (`_travelled` under its promise), and what each leaves over (s). The very
+        arithmetic of those three, without their intermediate rows: it runs for every peer
+        heard, every step."""
+        cap = self.agent.params.neighbour_timeout_s
+        v_top = self.v_top
+        own_w, own_d = self.state.weight.w, self._own_delta()
+        bounded, sent_at, promised = self.limiter.bounded, self._sent_at.get, self._promised.get
+        fresh: list[Neighbour] = []
+        rows: list[Neighbour] = []
+        left: list[float] = []
+        for nb in self.peers.fresh(now):
+            j = nb.id
+            w, d = bounded(j, nb.weight, nb.delta, own_w, own_d)
+            if w == nb.weight and d == nb.delta:  # unchanged: the published values, as is
+                w, d = nb.weight, nb.delta
+            stamp = now - min(now - sent_at(j, nb.stamp), cap)
+            while now - stamp > cap:  # rounding: the row must stay fresh for the agent
+                stamp = math.nextafter(stamp, math.inf)
+            fresh.append(Neighbour(j, nb.position, nb.radius, w, d, stamp, nb.neighbours))
+            tau = max(0.0, now - stamp) + delay
+            promise = promised(j)
+            travel = v_top * tau if promise is None else \
+                committed_travel(tau, promise[0], promise[1], v_top)
+            age = travel / v_top
+            restamp = now - min(age, cap)
+            while now - restamp > cap:
+                restamp = math.nextafter(restamp, math.inf)
+            rows.append(Neighbour(j, nb.position, nb.radius, w, d, restamp, nb.neighbours))
+            left.append(max(0.0, age - cap))
+        return fresh, rows, left
 
     def _pace(self, now: float, pose: wire.Pose, rows: list[Neighbour], delay: float) -> float:
         """`swarm.safety.delay_pace` of this step: P from ``pose``, the filter's ``rows``

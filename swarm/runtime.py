@@ -33,6 +33,7 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
+from .cpu import NO_CPU, SAMPLE_EVERY, NoCpu
 from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
 from .node import AgentNode
@@ -328,6 +329,8 @@ class AgentProcess:
         self.poses = Inbox(now, pose_delay, self.node.screen_pose)
         self.liveliness = Liveliness(now)
         self._gone_seen: dict[str, float] = {}
+        self._alive_keys: dict[int, str] = {}  # robot id -> its agent token's key
+        self._alive_held: tuple[int, frozenset[int]] | None = None  # (version, ids) read
         self._declarer: Declarer | None = None  # local gossip's subscriptions
         self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
@@ -338,31 +341,48 @@ class AgentProcess:
         self._last_start: float | None = None
         self._status_every = 1
         self._wall_period = self.period / cfg.time_scale
+        #: Where this agent's periods charge their CPU time (``swarm.cpu``; a host of several
+        #: agents sets its ``PhaseCpu``, a single agent times nothing).
+        self.cpu: NoCpu = NO_CPU
         #: Periods whose work raised out of ``iterate`` itself, caught by the host of several
         #: agents (``swarm.host``): the robot was stopped, the other agents went on.
         self.host_crashes = 0
 
     def _apply_liveliness(self) -> None:
+        """Tell the node (and local gossip) of every known robot whose token went since the
+        last look (one read of the tokens; nothing to do while none went)."""
+        went = self.liveliness.gone()
+        if not went:
+            return
         known = set(self.node.peers.ids())
         if self.tiles is not None:
             known |= set(self.tiles.beacons)
+        names = self._alive_keys
         for j in sorted(known):
-            key = keys.alive(self.cfg.fleet, j, "agent")
-            gone = self.liveliness.gone_since(key)
+            key = names.get(j)
+            if key is None:
+                key = names[j] = keys.alive(self.cfg.fleet, j, "agent")
+            gone = went.get(key)
             if gone is not None and self._gone_seen.get(key) != gone:
                 self._gone_seen[key] = gone
                 self.node.peer_gone(j, gone)
                 if self.tiles is not None:
                     self.tiles.robot_gone(j)
 
-    def _alive_ids(self) -> set[int]:
-        """Robots whose agent liveliness token is up."""
+    def _alive_ids(self) -> frozenset[int]:
+        """Robots whose agent liveliness token is up (read again only after a change)."""
+        version = self.liveliness.version
+        held = self._alive_held
+        if held is not None and held[0] == version:
+            return held[1]
         out = set()
         for key in self.liveliness.alive():
             parsed = keys.parse(key)
             if parsed is not None and parsed[0] == self.cfg.fleet:
                 out.add(parsed[1])
-        return out
+        ids = frozenset(out)
+        self._alive_held = (version, ids)
+        return ids
 
     def _status_extra(self) -> dict[str, float | int]:
         p = np.asarray(self.periods[-1000:]) if self.periods else np.zeros(1)
@@ -413,23 +433,34 @@ class AgentProcess:
         An exception of the tick or of the status is counted and logged, never raised; a
         failed tick publishes a stop command instead of its messages."""
         before = self.node.state
+        cpu = self.cpu
         try:
-            tick = self.node.tick(now, self.gossip.take(), self.poses.take())
+            self.node.ingest_gossip(self.gossip.take())  # what ``tick`` does first
+            cpu.lap("ingest")
+            tick = self.node.tick(now, (), self.poses.take())
+            cpu.count(tick.stepped)
+            cpu.lap("step")
             publish = tick.publish
             if self.tiles is None and self.impairment is not None \
                     and self.impairment.spec.range_m is not None:
                 self._note_told(publish)  # the range-limited radio needs where this robot is
             if self.tiles is not None:
-                t0 = time.thread_time()  # CPU time: not the waits for the GIL
+                # CPU time, not the waits for the GIL; in a host one step in SAMPLE_EVERY (the
+                # clock is a system call, and the host's phases time it already).
+                timed = cpu is NO_CPU or self._k % SAMPLE_EVERY == 0
+                t0 = time.thread_time() if timed else 0.0
                 publish = self._local_gossip(bus, now, before, tick.stepped, publish)
-                spent = time.thread_time() - t0
-                self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
+                if timed:
+                    spent = time.thread_time() - t0
+                    self._gossip_s = (self._gossip_s[0] + spent, self._gossip_s[1] + 1)
+                cpu.lap("gossip")
         except Exception as exc:  # a bug: the robot stops, the loop goes on
             self.loop_errors += 1
             self._errors.reject("loop_error", f"tick: {type(exc).__name__}: {exc}")
             publish = [self.node.stop_message()]
         for key, data in publish:
             self._put(bus, key, data)
+        cpu.lap("publish")
         if with_status:
             try:
                 status = self.node.status_message(self._status_extra())
@@ -438,6 +469,7 @@ class AgentProcess:
                 self._errors.reject("loop_error", f"status: {type(exc).__name__}: {exc}")
             else:
                 self._put(bus, *status)
+            cpu.lap("status")
 
     def _note_told(self, publish: list[tuple[str, bytes]]) -> None:
         """Keep P, r_i and w_i of the state among ``publish`` (what this robot told)."""
@@ -538,6 +570,7 @@ class AgentProcess:
                 del self.periods[:5000]
         self._last_start = start
         self._apply_liveliness()
+        self.cpu.lap("liveliness")
         now = self.clock.now()
         self.step_once(bus, now, self._k % self._status_every == 0)
         if self._k % 1200 == 0:
