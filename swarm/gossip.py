@@ -352,7 +352,7 @@ class TileGossip:
         return NeighbourArrays.from_neighbours(used if result.cell is None else [])
 
     def _heard(self, now: float, neighbours: list[Neighbour], r_i: float, before: AgentState,
-               point, alive: set[int]) -> tuple[list[Neighbour], FleetBounds, float]:
+               point, alive: AbstractSet[int]) -> tuple[list[Neighbour], FleetBounds, float]:
         """The generator rows among ``neighbours`` (obstacle rows skipped), the fleet bounds
         and the radius (m) around ``point`` within which every robot was heard."""
         used = [nb for nb in neighbours if not math.isnan(nb.weight)]
