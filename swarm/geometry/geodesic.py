@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 import shapely
@@ -137,63 +138,52 @@ def _sight(s: FloatMatrix, t: FloatMatrix, ax: FloatVector, ay: FloatVector, bx:
     return out
 
 
-@njit(cache=True, export=True)
-def _anchors(c: FloatMatrix, half: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
-             by: FloatVector, prev: IntVector, reflex: IntVector
-             ) -> tuple[FloatMatrix, FloatVector, IntVector]:
-    """For squares (centres c, half side ``half``, m) that meet F's boundary: a point a of F that
-    sees all of F within the square, so that every geodesic distance moves by at most the
-    square's diagonal from its value at a. Returns a (m, 2), a code per square (1.0: a found;
-    0.0: the square lies outside F; -1.0: no such point known) and the reflex vertex index of a
-    (-1 when a is not a vertex). Known cases: the square meets no edge (a: its centre, if in F);
-    one edge and no vertex (F in the square is convex; a: the corner farthest on F's side); one
-    reflex vertex v and only v's two edges (F in the square is the square minus a convex wedge
-    with apex v; a = v). ``prev[e]``: the edge ending where edge e starts; ``reflex[e]``: the
-    index in ``FreeSpaceGraph.vertices`` of edge e's start, -1 if it is not reflex."""
-    m_count, n_e = c.shape[0], ax.shape[0]
-    at = np.zeros((m_count, 2))
-    code = np.full(m_count, -1.0)
-    vid = np.full(m_count, -1, dtype=np.int64)
-    for m in range(m_count):
-        x0, y0, x1, y1 = c[m, 0] - half, c[m, 1] - half, c[m, 0] + half, c[m, 1] + half
-        nv, ev, ne, e1, e2 = 0, -1, 0, -1, -1
-        for e in range(n_e):
-            if x0 <= ax[e] <= x1 and y0 <= ay[e] <= y1:
-                nv += 1
-                ev = e
-            if _box_meets(x0, y0, x1, y1, ax[e], ay[e], bx[e], by[e]):
-                ne += 1
-                if e1 < 0:
-                    e1 = e
-                else:
-                    e2 = e
-        if nv == 0 and ne == 0:
-            odd = False
-            qx, qy = c[m, 0], c[m, 1]
-            for e in range(n_e):
-                if (ay[e] > qy) != (by[e] > qy):
-                    if ax[e] + (qy - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > qx:
-                        odd = not odd
-            if odd:
-                at[m, 0], at[m, 1], code[m] = qx, qy, 1.0
+@njit(cache=True)
+def _anchor(x: float, y: float, half: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+            by: FloatVector, prev: IntVector, reflex: IntVector) -> tuple[float, float, float, int]:
+    """For a square (centre (x, y), half side ``half``, m) that meets F's boundary: a point a of
+    F that sees all of F within the square, so that every geodesic distance moves by at most the
+    square's diagonal from its value at a. Returns a (m), a code (1.0: a found; 0.0: the square
+    lies outside F; -1.0: no such point known) and the reflex vertex index of a (-1 when a is
+    not a vertex). Known cases: the square meets no edge (a: its centre, if in F); one edge and
+    no vertex (F in the square is convex; a: the corner farthest on F's side); one reflex vertex
+    v and only v's two edges (F in the square is the square minus a convex wedge with apex v;
+    a = v). ``prev[e]``: the edge ending where edge e starts; ``reflex[e]``: the index in
+    ``FreeSpaceGraph.vertices`` of edge e's start, -1 if it is not reflex."""
+    n_e = ax.shape[0]
+    x0, y0, x1, y1 = x - half, y - half, x + half, y + half
+    nv, ev, ne, e1, e2 = 0, -1, 0, -1, -1
+    for e in range(n_e):
+        if x0 <= ax[e] <= x1 and y0 <= ay[e] <= y1:
+            nv += 1
+            ev = e
+        if _box_meets(x0, y0, x1, y1, ax[e], ay[e], bx[e], by[e]):
+            ne += 1
+            if e1 < 0:
+                e1 = e
             else:
-                code[m] = 0.0
-        elif nv == 0 and ne == 1:
-            ex, ey = bx[e1] - ax[e1], by[e1] - ay[e1]
-            best = 0.0
-            for k in range(4):
-                qx = x0 if k % 2 == 0 else x1
-                qy = y0 if k < 2 else y1
-                side = ex * (qy - ay[e1]) - ey * (qx - ax[e1])
-                if side > best:
-                    best = side
-                    at[m, 0], at[m, 1] = qx, qy
-            if best > 0.0:
-                code[m] = 1.0
-        elif nv == 1 and ne == 2 and reflex[ev] >= 0 and \
-                ((e1 == ev and e2 == prev[ev]) or (e2 == ev and e1 == prev[ev])):
-            at[m, 0], at[m, 1], code[m], vid[m] = ax[ev], ay[ev], 1.0, reflex[ev]
-    return at, code, vid
+                e2 = e
+    if nv == 0 and ne == 0:
+        odd = False
+        for e in range(n_e):
+            if (ay[e] > y) != (by[e] > y):
+                if ax[e] + (y - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > x:
+                    odd = not odd
+        return x, y, 1.0 if odd else 0.0, -1
+    if nv == 0 and ne == 1:
+        ex, ey = bx[e1] - ax[e1], by[e1] - ay[e1]
+        best, px, py = 0.0, 0.0, 0.0
+        for k in range(4):
+            qx = x0 if k % 2 == 0 else x1
+            qy = y0 if k < 2 else y1
+            side = ex * (qy - ay[e1]) - ey * (qx - ax[e1])
+            if side > best:
+                best, px, py = side, qx, qy
+        return px, py, 1.0 if best > 0.0 else -1.0, -1
+    if nv == 1 and ne == 2 and reflex[ev] >= 0 and \
+            ((e1 == ev and e2 == prev[ev]) or (e2 == ev and e1 == prev[ev])):
+        return ax[ev], ay[ev], 1.0, reflex[ev]
+    return 0.0, 0.0, -1.0, -1
 
 
 @njit(cache=True)
@@ -295,11 +285,7 @@ def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatV
             ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix,
             r: FloatVector, w: FloatVector, rho: float) -> FloatMatrix:
     """``_geodesic``'s g for the sources that can matter in the square of half-diagonal rho
-    about each q[m], inf for the others. Sources are taken in increasing order of the lower
-    bound max(|q - p_j| - r_j - rho, 0)^2 - w_j of their guard value (g_j >= |q - p_j|); once
-    that bound exceeds the second least upper bound max(g_k - r_k + rho, 0)^2 - w_k of those
-    computed, no further source is a possible owner or among the two least guard values (its
-    power and guard exceed them), so ``_classify_kernel`` decides the same with them at inf."""
+    about each q[m], inf for the others (``_needed_row``)."""
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
     g = np.full((m_count, n), np.inf)
     d = np.empty(t_count - n)
@@ -307,30 +293,70 @@ def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatV
     low = np.empty(n)
     order = np.empty(n, dtype=np.int64)
     for m in range(m_count):
-        qx, qy = q[m, 0], q[m, 1]
-        for j in range(n):  # insertion sort of the sources by their lower bound
-            e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
-            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j] if active[m, j] > 0.0 else np.inf
-            k = j
-            while k > 0 and low[order[k - 1]] > low[j]:
-                order[k] = order[k - 1]
-                k -= 1
-            order[k] = j
-        hi1 = hi2 = np.inf
-        ready = False
-        for jj in range(n):
-            j = order[jj]
-            if not (low[j] < np.inf and low[j] <= hi2):
-                break
-            gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
-            g[m, j] = gj
-            if np.isfinite(gj):
-                hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
-                if hi < hi1:
-                    hi1, hi2 = hi, hi1
-                elif hi < hi2:
-                    hi2 = hi
+        _needed_row(q[m, 0], q[m, 1], targets, roots, ax, ay, bx, by, active[m], r, w, rho, -1,
+                    g[m], d, seen, low, order)
     return g
+
+
+@njit(cache=True)
+def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
+                ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatVector,
+                r: FloatVector, w: FloatVector, rho: float, only: int, g: FloatVector,
+                d: FloatVector, seen: FloatVector, low: FloatVector, order: IntVector) -> bool:
+    """g (m, written into ``g``): the geodesic distances from q of the sources that can matter
+    in the square of half-diagonal rho about q, inf for the others. Sources are taken in
+    increasing order of the lower bound max(|q - p_j| - r_j - rho, 0)^2 - w_j of their guard
+    value (g_j >= |q - p_j|); once that bound exceeds the second least upper bound
+    max(g_k - r_k + rho, 0)^2 - w_k of those computed, no further source is a possible owner or
+    among the two least guard values (its power and guard exceed them), so ``_classify_row``
+    decides the same with them at inf. ``d``, ``seen``, ``low``, ``order``: scratch.
+
+    With ``only`` = i >= 0 it returns False, possibly before the end, as soon as cell i is
+    proved not to meet the square: ``_classify_row`` would find it impossible, its least power
+    max(g_i + r_i - rho, 0)^2 - w_i being above the least upper guard value of another source
+    (that least only falls as more sources are computed; before g_i is known, its Euclidean
+    lower bound, shrunk by 1e-12 relative against rounding, stands in for it). Otherwise True."""
+    n = roots.shape[0]
+    g[:] = np.inf
+    for j in range(n):  # insertion sort of the sources by their lower bound
+        e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+        low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j] if active[j] > 0.0 else np.inf
+        k = j
+        while k > 0 and low[order[k - 1]] > low[j]:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = j
+    least = np.inf  # with only >= 0: cell i's least power over the square, or a lower bound
+    if only >= 0:
+        e = math.hypot(targets[only, 0] - qx, targets[only, 1] - qy) * (1.0 - 1e-12)
+        least = max(e + r[only] - rho, 0.0) ** 2 - w[only]
+    rest = np.inf  # the least upper guard value of the sources other than only, so far
+    hi1 = hi2 = np.inf
+    ready = False
+    reached = False
+    for jj in range(n):
+        j = order[jj]
+        if not (low[j] < np.inf and low[j] <= hi2):
+            break
+        gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
+        g[j] = gj
+        if np.isfinite(gj):
+            hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+            if hi < hi1:
+                hi1, hi2 = hi, hi1
+            elif hi < hi2:
+                hi2 = hi
+            if j != only and hi < rest:
+                rest = hi
+        if only >= 0:
+            if j == only:
+                if not np.isfinite(gj):
+                    return False
+                reached = True
+                least = max(gj + r[j] - rho, 0.0) ** 2 - w[j]
+            if least > rest:
+                return False
+    return only < 0 or reached
 
 
 @njit(cache=True, export=True)
@@ -363,101 +389,286 @@ def _legs(q: FloatMatrix, at: FloatMatrix, site: FloatVector, n: int, targets: F
     return out
 
 
-@njit(cache=True, export=True)
-def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: FloatVector,
-                       by: FloatVector) -> tuple[FloatVector, FloatVector]:
-    """Distance (m) from each point to the nearest edge of F, and 1.0 where the point is inside
-    F (even-odd crossings over every ring), else 0.0."""
-    m_count = c.shape[0]
-    dist = np.empty(m_count)
-    inside = np.zeros(m_count)
-    for m in range(m_count):
-        qx, qy = c[m, 0], c[m, 1]
-        best = np.inf
-        odd = False
-        for e in range(ax.shape[0]):
-            x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
-            d = _point_gap(qx, qy, x0, y0, x1, y1)
-            if d < best:
-                best = d
-            if (y0 > qy) != (y1 > qy):
-                xc = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
-                if xc > qx:
-                    odd = not odd
-        dist[m] = best
-        inside[m] = 1.0 if odd else 0.0
-    return dist, inside
+@njit(cache=True)
+def _edge_gap(qx: float, qy: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+              by: FloatVector) -> tuple[float, bool]:
+    """Distance (m) from q to the nearest edge of F, and whether q is inside F (even-odd
+    crossings over every ring)."""
+    best = np.inf
+    odd = False
+    for e in range(ax.shape[0]):
+        x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
+        d = _point_gap(qx, qy, x0, y0, x1, y1)
+        if d < best:
+            best = d
+        if (y0 > qy) != (y1 > qy):
+            xc = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
+            if xc > qx:
+                odd = not odd
+    return best, odd
 
 
 @njit(cache=True, export=True)
 def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
                      ) -> tuple[FloatVector, FloatVector, FloatMatrix, FloatMatrix]:
-    """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n),
-    and the sources that can matter anywhere in the square (m, n): a possible owner, or a guard
-    value Q_j that is not above two others' everywhere (otherwise it never is the least of the
-    others, whichever cell is asked about)."""
+    """``_classify_row`` for each row of g: owner at the centre (-1: none), decided (1.0),
+    possible cells (m, n) and the sources that can matter (m, n)."""
     m_count, n = g.shape
     owner = np.full(m_count, -1.0)
     decided = np.zeros(m_count)
     possible = np.zeros((m_count, n))
     matter = np.zeros((m_count, n))
     for m in range(m_count):
-        # the two smallest of each guard value, with the index of the smallest
-        lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
-        ilo = ihi = ic = -1
-        best_power = np.inf
-        ibest = -1
-        for j in range(n):
-            gj = g[m, j]
-            if not np.isfinite(gj):
-                continue
-            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
-            q_hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
-            q_c = max(gj - r[j], 0.0) ** 2 - w[j]
-            if q_lo < lo1:
-                lo2, lo1, ilo = lo1, q_lo, j
-            elif q_lo < lo2:
-                lo2 = q_lo
-            if q_hi < hi1:
-                hi2, hi1, ihi = hi1, q_hi, j
-            elif q_hi < hi2:
-                hi2 = q_hi
-            if q_c < c1:
-                c2, c1, ic = c1, q_c, j
-            elif q_c < c2:
-                c2 = q_c
-            power = (gj + r[j]) ** 2 - w[j]
-            if power < best_power:
-                best_power, ibest = power, j
-        count = 0
-        certain_best = False
-        for i in range(n):
-            gi = g[m, i]
-            if not np.isfinite(gi):
-                continue
-            rest_lo = lo2 if i == ilo else lo1
-            rest_hi = hi2 if i == ihi else hi1
-            p_lo = max(gi + r[i] - rho, 0.0) ** 2 - w[i]
-            p_hi = (gi + r[i] + rho) ** 2 - w[i]
-            if p_lo <= rest_hi:
-                possible[m, i] = 1.0
-                count += 1
-            if i == ibest and p_hi <= rest_lo:
-                certain_best = True
-        if ibest >= 0:
-            rest_c = c2 if ibest == ic else c1
-            if best_power <= rest_c:
-                owner[m] = ibest
-        if count == 0 or (count == 1 and certain_best and owner[m] >= 0):
-            decided[m] = 1.0
-        for j in range(n):
-            gj = g[m, j]
-            if not np.isfinite(gj):
-                continue
-            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
-            if possible[m, j] > 0.0 or not q_lo > hi2:
-                matter[m, j] = 1.0
+        owner[m], sure = _classify_row(g[m], r, w, rho, possible[m], matter[m])
+        decided[m] = 1.0 if sure else 0.0
     return owner, decided, possible, matter
+
+
+@njit(cache=True)
+def _classify_row(g: FloatVector, r: FloatVector, w: FloatVector, rho: float,
+                  possible: FloatVector, matter: FloatVector) -> tuple[float, bool]:
+    """Owner at the centre of a square (-1.0: none) and whether the square is decided over its
+    whole extent (|q - c| <= rho moves every g by at most rho), from the distances g (m) at its
+    centre; writes the cells it may meet into ``possible`` and the sources that can matter
+    anywhere in it into ``matter`` (1.0 or 0.0): a possible owner, or a guard value Q_j that is
+    not above two others' everywhere (otherwise it never is the least of the others, whichever
+    cell is asked about)."""
+    n = g.shape[0]
+    possible[:] = 0.0
+    matter[:] = 0.0
+    # the two smallest of each guard value, with the index of the smallest
+    lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
+    ilo = ihi = ic = -1
+    best_power = np.inf
+    ibest = -1
+    for j in range(n):
+        gj = g[j]
+        if not np.isfinite(gj):
+            continue
+        q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+        q_hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+        q_c = max(gj - r[j], 0.0) ** 2 - w[j]
+        if q_lo < lo1:
+            lo2, lo1, ilo = lo1, q_lo, j
+        elif q_lo < lo2:
+            lo2 = q_lo
+        if q_hi < hi1:
+            hi2, hi1, ihi = hi1, q_hi, j
+        elif q_hi < hi2:
+            hi2 = q_hi
+        if q_c < c1:
+            c2, c1, ic = c1, q_c, j
+        elif q_c < c2:
+            c2 = q_c
+        power = (gj + r[j]) ** 2 - w[j]
+        if power < best_power:
+            best_power, ibest = power, j
+    count = 0
+    certain_best = False
+    for i in range(n):
+        gi = g[i]
+        if not np.isfinite(gi):
+            continue
+        rest_lo = lo2 if i == ilo else lo1
+        rest_hi = hi2 if i == ihi else hi1
+        p_lo = max(gi + r[i] - rho, 0.0) ** 2 - w[i]
+        p_hi = (gi + r[i] + rho) ** 2 - w[i]
+        if p_lo <= rest_hi:
+            possible[i] = 1.0
+            count += 1
+        if i == ibest and p_hi <= rest_lo:
+            certain_best = True
+    owner = -1.0
+    if ibest >= 0:
+        rest_c = c2 if ibest == ic else c1
+        if best_power <= rest_c:
+            owner = float(ibest)
+    for j in range(n):
+        gj = g[j]
+        if not np.isfinite(gj):
+            continue
+        q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+        if possible[j] > 0.0 or not q_lo > hi2:
+            matter[j] = 1.0
+    return owner, count == 0 or (count == 1 and certain_best and owner >= 0)
+
+
+#: F's edges as four coordinate arrays (ax, ay, bx, by), m: edge e runs from (ax, ay)[e] to
+#: (bx, by)[e] with F on its left.
+Edges: TypeAlias = tuple[FloatVector, FloatVector, FloatVector, FloatVector]
+#: ``_tree``'s result: the leaves (rows cx, cy, half side, owner's g, owner, level; m), the
+#: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
+#: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
+#: (centres (c, 2), m) and the sources that can matter in each (c, n), and the final half side
+#: (m; -1.0 when the quadtree ended before the leaf level).
+Tree: TypeAlias = tuple[FloatMatrix, FloatMatrix, FloatMatrix, FloatVector, FloatMatrix,
+                        FloatMatrix, float]
+
+
+@njit(cache=True)
+def _room(a: FloatMatrix, rows: int) -> FloatMatrix:
+    """``a`` if it has at least ``rows`` rows, else a copy with room for them (doubling)."""
+    if rows <= a.shape[0]:
+        return a
+    out = np.empty((max(rows, 2 * a.shape[0]), a.shape[1]))
+    out[:a.shape[0]] = a
+    return out
+
+
+@njit(cache=True)
+def _children(c: FloatMatrix, active: FloatMatrix, within: BoolArray, at: int, x: float,
+              y: float, h: float, matter: FloatVector, inside: bool) -> None:
+    """Write the four halves (half side h, m) of the square centred at (x, y) into rows at..at+3,
+    each with the sources ``matter`` and the flag ``inside`` (the square lies in F)."""
+    for k in range(4):
+        c[at + k, 0] = x - h if k % 2 == 0 else x + h
+        c[at + k, 1] = y - h if k < 2 else y + h
+        active[at + k, :] = matter
+        within[at + k] = inside
+
+
+@njit(cache=True, export=True)
+def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: int,
+          targets: FloatMatrix, roots: FloatMatrix, r: FloatVector, w: FloatVector, edges: Edges,
+          blocking: Edges, links: tuple[IntVector, IntVector]) -> Tree:
+    """The quadtree of ``geodesic_cells`` in one pass, from the root squares (``centres``, half
+    side ``half``, m) down to the leaf side ``sides[0]``, squares inside a cell split down to
+    the moment side ``sides[1]`` (m). Per level, in order: squares in F (the Lipschitz bound
+    over the half-diagonal decides them; decided ones are leaves), then squares across F's
+    boundary (kept where ``_anchor``'s point may see cell ``only`` (any cell if only < 0), with
+    the diagonal as the bound; clipped at the leaf level by the caller). With only >= 0, every
+    square proved to miss cell ``only`` is dropped, and only its leaves are returned.
+    ``targets``, ``roots``: ``FreeSpaceGraph.roots``; ``edges``: F's edges; ``blocking``: those
+    that can block a line of sight; ``links``: ``FreeSpaceGraph.prev`` and ``reflex_of``."""
+    ax, ay, bx, by = edges
+    cx, cy, dx, dy = blocking
+    prev, reflex = links
+    leaf_side, moment_side = sides
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    m_count = centres.shape[0]
+    active = np.ones((m_count, n))
+    within = np.zeros(m_count, dtype=np.bool_)
+    leaves = np.empty((256, 6))
+    und_g = np.empty((16, n))
+    und_c = np.empty((16, n))
+    counts = np.zeros(n)
+    clip_c = np.empty((16, 2))
+    clip_a = np.empty((16, n))
+    n_leaves = n_und = n_clip = 0
+    last = -1.0
+    g = np.empty(n)
+    possible = np.empty(n)
+    matter = np.empty(n)
+    d = np.empty(k)
+    seen = np.zeros(k)
+    low = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    level = 0
+    while m_count > 0:
+        final = 2.0 * half <= leaf_side * (1.0 + 1e-9)
+        big = 2.0 * half > moment_side * (1.0 + 1e-9)
+        diag = half * math.sqrt(2.0)
+        wide = 2.0 * math.sqrt(2.0) * half
+        h = half / 2.0
+        kind = np.zeros(m_count, dtype=np.int64)  # 1: in F, 2: across its boundary, 0: out
+        for m in range(m_count):
+            if within[m]:
+                kind[m] = 1
+                continue
+            dist, inside = _edge_gap(centres[m, 0], centres[m, 1], ax, ay, bx, by)
+            if inside and dist >= diag:
+                kind[m] = 1
+            elif dist < diag:
+                kind[m] = 2
+        nxt = np.empty((4 * m_count, 2))
+        nxt_active = np.empty((4 * m_count, n))
+        nxt_within = np.zeros(4 * m_count, dtype=np.bool_)
+        n_next = 0
+        # squares inside F: certified by the Lipschitz bound of the distances
+        for m in range(m_count):
+            if kind[m] != 1:
+                continue
+            x, y = centres[m, 0], centres[m, 1]
+            if not _needed_row(x, y, targets, roots, cx, cy, dx, dy, active[m], r, w, diag, only,
+                               g, d, seen, low, order):
+                continue  # cell ``only`` cannot be here: the square adds nothing to it
+            owner, decided = _classify_row(g, r, w, diag, possible, matter)
+            if only >= 0 and possible[only] <= 0.0:
+                continue
+            o = int(owner)
+            moment = decided and big and o >= 0
+            if final or (decided and not moment):  # a leaf
+                if o >= 0 and (only < 0 or o == only):
+                    leaves = _room(leaves, n_leaves + 1)
+                    leaves[n_leaves, 0], leaves[n_leaves, 1], leaves[n_leaves, 2] = x, y, half
+                    leaves[n_leaves, 3], leaves[n_leaves, 4] = g[o], owner
+                    leaves[n_leaves, 5] = level
+                    n_leaves += 1
+                if final and not decided:
+                    # an undecided leaf may belong to any cell it could meet: it bounds each
+                    mine = False
+                    for j in range(n):
+                        if possible[j] > 0.0:
+                            counts[j] += 1.0
+                            mine = mine or only < 0 or j == only
+                    if mine:
+                        und_g = _room(und_g, n_und + 1)
+                        und_c = _room(und_c, n_und + 1)
+                        und_g[n_und, :] = g
+                        und_c[n_und, :] = possible
+                        if only >= 0:
+                            und_c[n_und, :] = 0.0
+                            und_c[n_und, only] = possible[only]
+                        n_und += 1
+                continue
+            if moment:
+                # decided in one cell, split for its moments only: its owner alone matters in
+                # it (its halves are decided in the same cell by the same bound)
+                matter[:] = 0.0
+                matter[o] = 1.0
+            _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, True)
+            n_next += 4
+        # squares across F's boundary: halved down to the leaves, then clipped to F
+        for m in range(m_count):
+            if kind[m] != 2:
+                continue
+            x, y = centres[m, 0], centres[m, 1]
+            px, py, code, vid = _anchor(x, y, half, ax, ay, bx, by, prev, reflex)
+            if code == 0.0:
+                continue  # outside F
+            if code > 0.5:  # a sees all of F in the square: g moves by at most the diagonal
+                if vid >= 0:  # a is a reflex vertex: its distances are the graph's, exact
+                    for j in range(n):
+                        g[j] = roots[j, n + vid] if active[m, j] > 0.0 else np.inf
+                elif not _needed_row(px, py, targets, roots, cx, cy, dx, dy, active[m], r, w,
+                                     wide, only, g, d, seen, low, order):
+                    continue
+                _classify_row(g, r, w, wide, possible, matter)
+                keep = False
+                for j in range(n):
+                    keep = keep or (possible[j] > 0.0 and (only < 0 or j == only))
+                if not keep:
+                    continue
+            else:
+                matter[:] = active[m]
+            if final:
+                clip_c = _room(clip_c, n_clip + 1)
+                clip_a = _room(clip_a, n_clip + 1)
+                clip_c[n_clip, 0], clip_c[n_clip, 1] = x, y
+                clip_a[n_clip, :] = matter
+                n_clip += 1
+            else:
+                _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, False)
+                n_next += 4
+        if final:
+            last = half
+            break
+        centres, active, within = nxt[:n_next], nxt_active[:n_next], nxt_within[:n_next]
+        m_count = n_next
+        half = h
+        level += 1
+    return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
+            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
 
 
 class FreeSpaceGraph:
@@ -722,95 +933,17 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     k = np.arange(ROOT_SQUARES) * 2 * half + half
     cx, cy = np.meshgrid(xmin + k, ymin + k)
     centres = np.column_stack([cx.ravel(), cy.ravel()])
-    active = np.ones((len(centres), n))  # the sources that can matter in each square
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
-    within = np.zeros(len(centres), dtype=bool)  # halves of a square inside F are inside F
-    while len(centres):
-        final = 2 * half <= leaf_side * (1 + 1e-9)
-        diag = half * math.sqrt(2.0)
-        whole, mixed = within.copy(), np.zeros(len(centres), dtype=bool)
-        if not within.all():
-            dist, inside_f = _boundary_distance(np.ascontiguousarray(centres[~within]), graph.ax,
-                                                graph.ay, graph.bx, graph.by)
-            whole[~within] = (inside_f > 0.5) & (dist >= diag)
-            mixed[~within] = dist < diag
-        split: list[FloatArray] = []
-        split_active: list[FloatArray] = []
-        split_within: list[BoolArray] = []
-        # squares inside F: certified by the Lipschitz bound of the distances
-        if whole.any():
-            c, act = centres[whole], active[whole]
-            g = graph.needed(c, rooted, act, r, w, diag)
-            owner, decided, possible, matter = _classify(g, r, w, diag)
-            if only is not None:  # squares where cell i cannot be add nothing to it
-                mine = possible[:, only]
-                c, g, owner, decided, possible, matter = (
-                    c[mine], g[mine], owner[mine], decided[mine], possible[mine], matter[mine])
-            big = 2 * half > moment_side * (1 + 1e-9)
-            moment = decided & big & (owner >= 0)
-            done = decided & ~moment
-            if final:
-                acc.add(c, half, owner, g, possible & ~decided[:, None])
-            else:
-                acc.add(c[done], half, owner[done], g[done], None)
-                # a square decided in one cell is split for its moments only: its owner alone
-                # matters in it (its halves are decided in the same cell by the same bound)
-                matter[moment] = 0.0
-                matter[moment, owner[moment]] = 1.0
-                split.append(c[~done])
-                split_active.append(matter[~done])
-                split_within.append(np.ones(int((~done).sum()), dtype=bool))
-        # squares across F's boundary: halved down to the leaves, then clipped to F
-        if mixed.any():
-            keep, matter = _may_meet(graph, centres[mixed], half, rooted, r, w, only,
-                                     active[mixed])
-            c = centres[mixed][keep]
-            if final:
-                acc.add_clipped(graph, c, half, rooted, r, w, matter[keep])
-            else:
-                split.append(c)
-                split_active.append(matter[keep])
-                split_within.append(np.zeros(len(c), dtype=bool))
-        if final:
-            break
-        todo = np.concatenate(split) if split else np.empty((0, 2))
-        half /= 2
-        offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
-        centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
-        active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
-        within = np.repeat(np.concatenate(split_within), 4) if split else np.zeros(0, dtype=bool)
+    leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
+        centres, half, (leaf_side, moment_side), -1 if only is None else only, targets, roots,
+        r, w, (graph.ax, graph.ay, graph.bx, graph.by), (graph.cx, graph.cy, graph.dx, graph.dy),
+        (graph.prev, graph.reflex_of))
+    acc.add(leaves)
+    if last > 0.0:
+        acc.add_undecided(4.0 * last * last, counts, und_g, und_cells > 0.5)
+        if len(clip_c):
+            acc.add_clipped(graph, clip_c, last, rooted, r, w, clip_active)
     return acc
-
-
-def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
-              rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
-              i: int | None, active: FloatArray) -> tuple[BoolArray, FloatArray]:
-    """Squares across F's boundary (centres c, half side ``half``, m): which may meet cell i
-    (any cell if i is None), and the sources that can matter in each (m, n; 1.0 or 0.0, a
-    subset of ``active``). Where ``_anchors`` gives a point a seeing all of F in the square,
-    every g_j lies within the square's diagonal of g_j(a) there, and ``_classify``'s bound
-    decides both; a square outside F meets no cell; the others keep ``active``."""
-    at, code, vid = _anchors(np.ascontiguousarray(c), float(half), graph.ax, graph.ay, graph.bx,
-                             graph.by, graph.prev, graph.reflex_of)
-    keep: BoolArray = code != 0.0
-    matter = active.copy()
-    known = code > 0.5
-    if not known.any():
-        return keep, matter
-    targets, roots = rooted
-    n = roots.shape[0]
-    act = active[known]
-    g = np.empty((int(known.sum()), n))
-    on_vertex = vid[known] >= 0
-    if on_vertex.any():  # a is a reflex vertex: its distances are the graph's, exact
-        g[on_vertex] = np.where(act[on_vertex] > 0.0, roots[:, n + vid[known][on_vertex]].T,
-                                np.inf)
-    if (~on_vertex).any():
-        g[~on_vertex] = graph.needed(at[known][~on_vertex], rooted, act[~on_vertex], r, w,
-                                     2.0 * math.sqrt(2.0) * half)
-    _, _, possible, matter[known] = _classify(g, r, w, 2.0 * math.sqrt(2.0) * half)
-    keep[known] = possible.any(axis=1) if i is None else possible[:, i]
-    return keep, matter
 
 
 def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
@@ -853,19 +986,19 @@ class _Accumulator:
         phi: FloatArray = np.asarray(self.density(c), dtype=np.float64)
         return phi
 
-    def add(self, c: FloatArray, half: float, owner: IntArray, g: FloatArray,
-            undecided: BoolArray | None) -> None:
-        a = 4.0 * half * half
-        if undecided is not None:
-            # an undecided leaf may belong to any cell it could meet: it bounds each of them
-            self.bound += a * undecided.sum(axis=0)
-            self._bounding(g, self._mine(undecided))
-        keep = self._kept(owner)
-        if not keep.any():
-            return
-        c, o = c[keep], owner[keep]
-        gi = g[keep][np.arange(len(o)), o]
-        self._sum(c, np.full(len(o), a), o, gi, half, c)
+    def add(self, leaves: FloatArray) -> None:
+        """Add ``_tree``'s leaves (rows cx, cy, half side, owner's g, owner, level; m) in their
+        order, each level's as one batch (the density is called once per level)."""
+        if len(leaves):
+            self._sum(np.ascontiguousarray(leaves[:, :2]), 4.0 * leaves[:, 2] * leaves[:, 2],
+                      leaves[:, 4].astype(np.int64), leaves[:, 3], leaves[:, 2],
+                      np.ascontiguousarray(leaves[:, :2]), leaves[:, 5])
+
+    def add_undecided(self, a: float, counts: FloatArray, g: FloatArray, cells: BoolArray) -> None:
+        """Undecided leaves of area a (m^2): ``counts`` (n,) of them may belong to each cell, and
+        each of those in ``cells`` (m, n) bounds its cells there (``g``: its distances, m)."""
+        self.bound += a * counts
+        self._bounding(g, cells)
 
     def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
                     rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
@@ -887,20 +1020,13 @@ class _Accumulator:
             mine = np.zeros((len(o), self.n), dtype=bool)
             mine[np.arange(len(o)), o] = True
             self._bounding(g[keep], mine)
-            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half, at[keep])
+            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o],
+                      np.full(len(o), half), at[keep], np.zeros(len(o)))
 
     def _kept(self, owner: IntArray) -> BoolArray:
         """The leaves to add: owned by a cell (by cell ``only`` when one cell is resolved)."""
         keep: BoolArray = owner >= 0 if self.only is None else owner == self.only
         return keep
-
-    def _mine(self, cells: BoolArray) -> BoolArray:
-        """``cells`` (m, n) restricted to cell ``only`` when one cell is resolved."""
-        if self.only is None:
-            return cells
-        out = np.zeros_like(cells)
-        out[:, self.only] = cells[:, self.only]
-        return out
 
     def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
@@ -918,11 +1044,16 @@ class _Accumulator:
         for i in np.unique(cols).tolist():
             self.bounding[i].update(np.unique(other[cols == i]).tolist())
 
-    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float,
-             probe: FloatArray) -> None:
+    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: FloatArray,
+             probe: FloatArray, batch: FloatArray) -> None:
         """Add leaves of centres (or centroids) c, areas a, owners o, owner distances gi, half
-        side ``half``; ``probe``: points of the leaves inside F (visibility is tested there)."""
-        phi = self._phi(c)
+        sides ``half`` (m); ``probe``: points of the leaves inside F (visibility is tested
+        there); ``batch``: non-decreasing labels of the batches in which the leaves were found
+        (the density is called once per batch; each cell's gradient moment is summed per batch,
+        then added)."""
+        cuts = np.flatnonzero(batch[1:] != batch[:-1]) + 1
+        phi = self._phi(c) if not len(cuts) else \
+            np.concatenate([self._phi(part) for part in np.split(c, cuts)])
         np.add.at(self.area, o, a)
         np.add.at(self.first, o, c * a[:, None])
         m = phi * a
@@ -931,13 +1062,17 @@ class _Accumulator:
         # g_i(q)^2 over a square about its centre: g^2 + 2 h^2 / 3 (exact where g is Euclidean)
         np.add.at(self.second, o, m * (gi ** 2 + 2.0 * half * half / 3.0))
         g = self.graph
-        for k in np.unique(o):
-            sel = o == k
-            self.squares[k].append(np.column_stack([c[sel], np.full(int(sel.sum()), half)]))
-            legs = _legs(np.ascontiguousarray(probe[sel]), np.ascontiguousarray(c[sel]),
-                         self.p[k], self.n, self.targets, np.ascontiguousarray(self.roots[k]),
-                         np.ascontiguousarray(self.lead[k]), g.cx, g.cy, g.dx, g.dy)
-            self.grad[k] += (m[sel, None] * legs).sum(axis=0)
+        for k in np.unique(o).tolist():
+            sel = np.flatnonzero(o == k)
+            ck = np.ascontiguousarray(c[sel])
+            self.squares[k].append(np.column_stack([ck, half[sel]]))
+            legs = _legs(np.ascontiguousarray(probe[sel]), ck, self.p[k], self.n, self.targets,
+                         np.ascontiguousarray(self.roots[k]), np.ascontiguousarray(self.lead[k]),
+                         g.cx, g.cy, g.dx, g.dy)
+            part = m[sel, None] * legs
+            ends = np.flatnonzero(batch[sel][1:] != batch[sel][:-1]) + 1
+            for piece in np.split(part, ends):
+                self.grad[k] += piece.sum(axis=0)
 
     def cell(self, i: int) -> GeodesicCell:
         """Cell i from the sums."""
