@@ -50,6 +50,9 @@ MOMENT_FRACTION = 1.0 / 64
 ROOT_SQUARES = 16
 #: Clipped boundary squares a ``FreeSpaceGraph`` keeps (``pieces``; cleared when full).
 PIECES_KEPT = 200_000
+#: Quadtree levels (from the root squares) whose squares' place against F's boundary, and their
+#: ``_anchor``, a ``FreeSpaceGraph`` keeps (``grid``): 16^2 + 32^2 + 64^2 + 128^2 squares.
+GRID_LEVELS = 4
 
 
 @njit(cache=True, export=True)
@@ -319,8 +322,10 @@ def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, 
     n = roots.shape[0]
     g[:] = np.inf
     for j in range(n):  # insertion sort of the sources by their lower bound
-        e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
-        low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j] if active[j] > 0.0 else np.inf
+        low[j] = np.inf
+        if active[j] > 0.0:
+            e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j]
         k = j
         while k > 0 and low[order[k - 1]] > low[j]:
             order[k] = order[k - 1]
@@ -359,34 +364,94 @@ def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, 
     return only < 0 or reached
 
 
+#: F's edges as four coordinate arrays (ax, ay, bx, by), m: edge e runs from (ax, ay)[e] to
+#: (bx, by)[e] with F on its left.
+Edges: TypeAlias = tuple[FloatVector, FloatVector, FloatVector, FloatVector]
+#: The sums of the leaves per cell, updated in place by ``_moments``: area (n,), first moment
+#: (n, 2), mass (n,), first moment under the density (n, 2), second moment (n,) and gradient
+#: moment (n, 2).
+Sums: TypeAlias = tuple[FloatVector, FloatMatrix, FloatVector, FloatMatrix, FloatVector,
+                        FloatMatrix]
+#: Leaves to add: centres or centroids c (m, 2), areas a (m^2), owners (as floats), the
+#: owner's distance g (m), half sides (m), points inside F (m, 2, where visibility is tested)
+#: and non-decreasing batch labels.
+Leaves: TypeAlias = tuple[FloatMatrix, FloatVector, FloatVector, FloatVector, FloatVector,
+                          FloatMatrix, FloatVector]
+
+
 @njit(cache=True, export=True)
-def _legs(q: FloatMatrix, at: FloatMatrix, site: FloatVector, n: int, targets: FloatMatrix,
-          roots: FloatVector, lead: FloatMatrix, ax: FloatVector, ay: FloatVector,
-          bx: FloatVector, by: FloatVector) -> FloatMatrix:
-    """g_i(q) e_i(q) (m) at each point q[m] of cell i (site p_i): e_i(q) is the unit vector in
-    which a shortest path from p_i to q leaves p_i, so that -2 g_i e_i is the gradient of
-    g_i(q)^2 in p_i. Where q sees p_i it is at[m] - p_i (``at``: the point whose first moment is
-    wanted, a clipped leaf's centroid); otherwise g_i(q) times ``lead[t]``, the unit vector from
-    p_i toward the first reflex vertex of its shortest path to the vertex t through which q is
-    reached. ``roots``: p_i's row of ``FreeSpaceGraph.roots``, its first ``n`` entries the
-    sources (skipped: paths bend at vertices only)."""
-    m_count, k = q.shape[0], targets.shape[0] - n
-    px, py = site[0], site[1]
-    out = np.zeros((m_count, 2))
+def _moments(sums: Sums, leaves: Leaves, phi: FloatVector, targets: FloatMatrix,
+             roots: FloatMatrix, hops: FloatMatrix, blocking: Edges) -> int:
+    """Add the leaves to the sums, in order (as ``np.add.at`` would): area, first moment,
+    mass m = phi a, its first moment, the second moment m (g^2 + 2 h^2 / 3) (exact for a square
+    where g is Euclidean) and the gradient moment m g_i(q) e_i(q) (``_leg``), summed per cell
+    over each batch before it is added. ``targets``, ``roots``: ``FreeSpaceGraph.roots``;
+    ``hops``: ``roots_and_hops``'s hops (as floats); ``blocking``: the edges that can block a
+    line of sight. Returns the number of leaves."""
+    area, first, mass, mfirst, second, grad = sums
+    c, a, owner, gi, half, probe, batch = leaves
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    partial = np.zeros((n, 2))
+    started = np.zeros(n, dtype=np.bool_)
     d = np.empty(k)
     seen = np.zeros(k)
-    for m in range(m_count):
-        qx, qy = q[m, 0], q[m, 1]
-        if _visible(qx, qy, px, py, ax, ay, bx, by):
-            out[m, 0], out[m, 1] = at[m, 0] - px, at[m, 1] - py
-            continue
-        for t in range(k):
-            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-            seen[t] = 0.0
-        best, tbest = _via(qx, qy, roots, n, targets, d, seen, ax, ay, bx, by)
-        if tbest >= 0:
-            out[m, 0], out[m, 1] = best * lead[tbest, 0], best * lead[tbest, 1]
-    return out
+    count = len(a)
+    for m in range(count + 1):
+        if m == count or (m > 0 and batch[m] != batch[m - 1]):
+            for j in range(n):
+                if started[j]:
+                    grad[j, 0] += partial[j, 0]
+                    grad[j, 1] += partial[j, 1]
+                    started[j] = False
+            if m == count:
+                break
+        j = int(owner[m])
+        area[j] += a[m]
+        first[j, 0] += c[m, 0] * a[m]
+        first[j, 1] += c[m, 1] * a[m]
+        mm = phi[m] * a[m]
+        mass[j] += mm
+        mfirst[j, 0] += c[m, 0] * mm
+        mfirst[j, 1] += c[m, 1] * mm
+        second[j] += mm * (gi[m] ** 2 + 2.0 * half[m] * half[m] / 3.0)
+        lx, ly = _leg(probe[m, 0], probe[m, 1], c[m, 0], c[m, 1], j, targets, roots, hops, d,
+                      seen, blocking)
+        if started[j]:
+            partial[j, 0] += mm * lx
+            partial[j, 1] += mm * ly
+        else:
+            partial[j, 0], partial[j, 1] = mm * lx, mm * ly
+            started[j] = True
+    return count
+
+
+@njit(cache=True)
+def _leg(qx: float, qy: float, atx: float, aty: float, i: int, targets: FloatMatrix,
+         roots: FloatMatrix, hops: FloatMatrix, d: FloatVector, seen: FloatVector,
+         blocking: Edges) -> tuple[float, float]:
+    """g_i(q) e_i(q) (m) at a point q of cell i (site p_i = targets[i]): e_i(q) is the unit
+    vector in which a shortest path from p_i to q leaves p_i, so that -2 g_i e_i is the gradient
+    of g_i(q)^2 in p_i. Where q sees p_i it is at - p_i (``at``: the point whose first moment is
+    wanted, a clipped leaf's centroid); otherwise g_i(q) times the unit vector from p_i toward
+    the first reflex vertex (``hops``) of its shortest path to the vertex t through which q is
+    reached (0 where there is none)."""
+    cx, cy, dx, dy = blocking
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    px, py = targets[i, 0], targets[i, 1]
+    if _visible(qx, qy, px, py, cx, cy, dx, dy):
+        return atx - px, aty - py
+    for t in range(k):
+        d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
+        seen[t] = 0.0
+    best, tbest = _via(qx, qy, roots[i], n, targets, d, seen, cx, cy, dx, dy)
+    if tbest < 0 or hops[i, tbest] < 0.0:
+        return 0.0, 0.0
+    h = n + int(hops[i, tbest])
+    lx, ly = targets[h, 0] - px, targets[h, 1] - py
+    norm = math.sqrt(lx * lx + ly * ly)
+    if not norm > 0.0:
+        return 0.0, 0.0
+    return best * (lx / norm), best * (ly / norm)
 
 
 @njit(cache=True)
@@ -493,9 +558,6 @@ def _classify_row(g: FloatVector, r: FloatVector, w: FloatVector, rho: float,
     return owner, count == 0 or (count == 1 and certain_best and owner >= 0)
 
 
-#: F's edges as four coordinate arrays (ax, ay, bx, by), m: edge e runs from (ax, ay)[e] to
-#: (bx, by)[e] with F on its left.
-Edges: TypeAlias = tuple[FloatVector, FloatVector, FloatVector, FloatVector]
 #: ``_tree``'s result: the leaves (rows cx, cy, half side, owner's g, owner, level; m), the
 #: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
 #: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
@@ -530,7 +592,8 @@ def _children(c: FloatMatrix, active: FloatMatrix, within: BoolArray, at: int, x
 @njit(cache=True, export=True)
 def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: int,
           targets: FloatMatrix, roots: FloatMatrix, r: FloatVector, w: FloatVector, edges: Edges,
-          blocking: Edges, links: tuple[IntVector, IntVector]) -> Tree:
+          blocking: Edges, links: tuple[IntVector, IntVector],
+          grid: tuple[FloatMatrix, float, float]) -> Tree:
     """The quadtree of ``geodesic_cells`` in one pass, from the root squares (``centres``, half
     side ``half``, m) down to the leaf side ``sides[0]``, squares inside a cell split down to
     the moment side ``sides[1]`` (m). Per level, in order: squares in F (the Lipschitz bound
@@ -539,8 +602,11 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     the diagonal as the bound; clipped at the leaf level by the caller). With only >= 0, every
     square proved to miss cell ``only`` is dropped, and only its leaves are returned.
     ``targets``, ``roots``: ``FreeSpaceGraph.roots``; ``edges``: F's edges; ``blocking``: those
-    that can block a line of sight; ``links``: ``FreeSpaceGraph.prev`` and ``reflex_of``."""
+    that can block a line of sight; ``links``: ``FreeSpaceGraph.prev`` and ``reflex_of``;
+    ``grid``: ``FreeSpaceGraph.grid``'s table (filled in here) and the root grid's origin (m)."""
     ax, ay, bx, by = edges
+    table, x_min, y_min = grid
+    base = 0  # the table's first row of the level
     cx, cy, dx, dy = blocking
     prev, reflex = links
     leaf_side, moment_side = sides
@@ -571,15 +637,31 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         wide = 2.0 * math.sqrt(2.0) * half
         h = half / 2.0
         kind = np.zeros(m_count, dtype=np.int64)  # 1: in F, 2: across its boundary, 0: out
+        anchors = np.zeros((m_count, 4))  # _anchor's point, code and vertex for kind 2
+        side = ROOT_SQUARES << level
+        cached = base + side * side <= table.shape[0]
         for m in range(m_count):
             if within[m]:
                 kind[m] = 1
                 continue
-            dist, inside = _edge_gap(centres[m, 0], centres[m, 1], ax, ay, bx, by)
+            x, y = centres[m, 0], centres[m, 1]
+            row = base + int((y - y_min) / (2.0 * half)) * side + int((x - x_min) / (2.0 * half)) \
+                if cached else -1
+            if row >= 0 and table[row, 0] >= 0.0:
+                kind[m] = int(table[row, 0])
+                anchors[m, :] = table[row, 1:]
+                continue
+            dist, inside = _edge_gap(x, y, ax, ay, bx, by)
             if inside and dist >= diag:
                 kind[m] = 1
             elif dist < diag:
                 kind[m] = 2
+                px, py, code, vid = _anchor(x, y, half, ax, ay, bx, by, prev, reflex)
+                anchors[m, 0], anchors[m, 1], anchors[m, 2], anchors[m, 3] = px, py, code, vid
+            if row >= 0:
+                table[row, 0] = kind[m]
+                table[row, 1:] = anchors[m, :]
+        base += side * side
         nxt = np.empty((4 * m_count, 2))
         nxt_active = np.empty((4 * m_count, n))
         nxt_within = np.zeros(4 * m_count, dtype=np.bool_)
@@ -633,7 +715,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
             if kind[m] != 2:
                 continue
             x, y = centres[m, 0], centres[m, 1]
-            px, py, code, vid = _anchor(x, y, half, ax, ay, bx, by, prev, reflex)
+            px, py, code, vid = anchors[m, 0], anchors[m, 1], anchors[m, 2], int(anchors[m, 3])
             if code == 0.0:
                 continue  # outside F
             if code > 0.5:  # a sees all of F in the square: g moves by at most the diagonal
@@ -669,6 +751,44 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         level += 1
     return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
             clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
+
+
+@njit(cache=True, export=True)
+def _rooting(sources: FloatMatrix, vertices: FloatMatrix, between: FloatMatrix,
+             sight: FloatMatrix, mutual: FloatMatrix) -> tuple[FloatMatrix, IntArray]:
+    """Each source's geodesic distance (m) to every source and reflex vertex, (n, n + k), and the
+    first reflex vertex on a shortest path from source j to vertex t (n, k; -1 where t is
+    unreachable). ``between``: the vertices' shortest-path lengths; ``sight`` (n, k) and
+    ``mutual`` (n, n): 1.0 where a source sees a vertex or another source. A path leaves a
+    source straight to a vertex it sees, then follows ``between``; between two sources it is
+    straight or passes through vertices (the least over the last one, t)."""
+    n, k = sources.shape[0], vertices.shape[0]
+    first = np.full((n, k), np.inf)
+    for j in range(n):
+        for a in range(k):
+            if sight[j, a] > 0.5:
+                first[j, a] = math.hypot(sources[j, 0] - vertices[a, 0],
+                                         sources[j, 1] - vertices[a, 1])
+    roots = np.zeros((n, n + k))
+    hops = np.full((n, k), -1, dtype=np.int64)
+    for j in range(n):
+        for t in range(k):
+            best, arg = np.inf, 0
+            for a in range(k):
+                v = first[j, a] + between[a, t]
+                if v < best:
+                    best, arg = v, a
+            roots[j, n + t] = best
+            if np.isfinite(best):
+                hops[j, t] = arg
+    for j in range(n):
+        for m in range(j + 1, n):  # as seen from j, the lower index; symmetric
+            v = math.hypot(sources[j, 0] - sources[m, 0], sources[j, 1] - sources[m, 1]) \
+                if mutual[j, m] > 0.5 else np.inf
+            for t in range(k):
+                v = min(v, roots[j, n + t] + first[m, t])
+            roots[j, m] = roots[m, j] = v
+    return roots, hops
 
 
 class FreeSpaceGraph:
@@ -735,6 +855,11 @@ class FreeSpaceGraph:
                                                  method="D", directed=False) if k else direct
         self.size = float(max(np.ptp(a, axis=0)))
         self._pieces: dict[tuple[float, int, int], tuple[float, float, float, float, float]] = {}
+        #: Per square of the first ``GRID_LEVELS`` quadtree levels (row by row, level by level):
+        #: 0.0 outside F, 1.0 in F, 2.0 across its boundary (-1.0 not known yet), then
+        #: ``_anchor``'s point, code and vertex for the latter; filled in by ``_tree``.
+        self.grid: FloatArray = np.full(
+            (sum((ROOT_SQUARES << k) ** 2 for k in range(GRID_LEVELS)), 5), -1.0)
 
     def _sees(self, s: FloatArray, t: FloatArray) -> bool:
         """Two points of F see each other: the segment between them lies in F (closed).
@@ -798,25 +923,11 @@ class FreeSpaceGraph:
         """``roots``, and ``hops`` (n, k): the index of the first reflex vertex on a shortest
         path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
         unreachable)."""
-        n, k = len(sources), len(self.vertices)
-        sight = self._sight(sources, self.vertices)
-        first = np.where(sight, np.hypot(sources[:, None, 0] - self.vertices[None, :, 0],
-                                         sources[:, None, 1] - self.vertices[None, :, 1]), np.inf)
-        sees_source = self._sight(sources, sources)
-        via = first[:, :, None] + self.between[None, :, :]
-        to_vertex = via.min(axis=1) if k else first
-        hops = np.where(np.isfinite(to_vertex), via.argmin(axis=1), -1) if k else \
-            np.zeros((n, 0), dtype=np.int64)
-        targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
-        direct = np.hypot(sources[:, None, 0] - sources[None, :, 0],
-                          sources[:, None, 1] - sources[None, :, 1])
-        to_source = np.where(sees_source, direct, np.inf)
-        if k:
-            to_source = np.minimum(to_source, (to_vertex[:, None, :] + first[None, :, :]).min(axis=2))
-        upper = np.triu(to_source, 1)  # pair (j, m), j < m, as seen from j; symmetric
-        to_source = upper + upper.T
-        roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
-        return targets, roots, np.ascontiguousarray(hops, dtype=np.int64)
+        sources = np.ascontiguousarray(sources, dtype=np.float64).reshape(-1, 2)
+        sight = self._sight(sources, self.vertices).astype(np.float64)
+        mutual = self._sight(sources, sources).astype(np.float64)
+        roots, hops = _rooting(sources, self.vertices, self.between, sight, mutual)
+        return np.ascontiguousarray(np.concatenate([sources, self.vertices])), roots, hops
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
                   active: FloatArray | None = None) -> FloatArray:
@@ -937,7 +1048,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
         centres, half, (leaf_side, moment_side), -1 if only is None else only, targets, roots,
         r, w, (graph.ax, graph.ay, graph.bx, graph.by), (graph.cx, graph.cy, graph.dx, graph.dy),
-        (graph.prev, graph.reflex_of))
+        (graph.prev, graph.reflex_of), (graph.grid, xmin, ymin))
     acc.add(leaves)
     if last > 0.0:
         acc.add_undecided(4.0 * last * last, counts, und_g, und_cells > 0.5)
@@ -964,12 +1075,7 @@ class _Accumulator:
         self.n, self.p, self.density, self.only = n, p, density, only
         self.graph, self.roots, self.r, self.w = graph, roots, r, w
         self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
-        # unit vectors from each site toward the first vertex of its path to each vertex
-        lead = graph.vertices[np.maximum(hops, 0)] - p[:, None, :] if hops.size else \
-            np.zeros((n, 0, 2))
-        norm = np.linalg.norm(lead, axis=-1, keepdims=True)
-        self.lead = np.where((hops[..., None] >= 0) & (norm > 0), lead / np.where(norm > 0, norm, 1.0),
-                             0.0)
+        self.hops = np.ascontiguousarray(hops, dtype=np.float64)
         self.grad = np.zeros((n, 2))
         self.bounding: list[set[int]] = [set() for _ in range(n)]
         self.area = np.zeros(n)
@@ -978,7 +1084,8 @@ class _Accumulator:
         self.mfirst = np.zeros((n, 2))
         self.second = np.zeros(n)
         self.bound = np.zeros(n)
-        self.squares: list[list[FloatArray]] = [[] for _ in range(n)]
+        #: the leaves added, per call: centres or centroids (m, 2), half sides, owners
+        self.added: list[tuple[FloatArray, FloatArray, IntArray]] = []
 
     def _phi(self, c: FloatArray) -> FloatArray:
         if self.density is None:
@@ -1050,36 +1157,29 @@ class _Accumulator:
         sides ``half`` (m); ``probe``: points of the leaves inside F (visibility is tested
         there); ``batch``: non-decreasing labels of the batches in which the leaves were found
         (the density is called once per batch; each cell's gradient moment is summed per batch,
-        then added)."""
-        cuts = np.flatnonzero(batch[1:] != batch[:-1]) + 1
-        phi = self._phi(c) if not len(cuts) else \
-            np.concatenate([self._phi(part) for part in np.split(c, cuts)])
-        np.add.at(self.area, o, a)
-        np.add.at(self.first, o, c * a[:, None])
-        m = phi * a
-        np.add.at(self.mass, o, m)
-        np.add.at(self.mfirst, o, c * m[:, None])
-        # g_i(q)^2 over a square about its centre: g^2 + 2 h^2 / 3 (exact where g is Euclidean)
-        np.add.at(self.second, o, m * (gi ** 2 + 2.0 * half * half / 3.0))
+        then added): ``_moments``."""
+        c = np.ascontiguousarray(c)
+        if self.density is None:
+            phi = np.ones(len(c))
+        else:
+            cuts = np.flatnonzero(batch[1:] != batch[:-1]) + 1
+            phi = np.concatenate([self._phi(part) for part in np.split(c, cuts)])
         g = self.graph
-        for k in np.unique(o).tolist():
-            sel = np.flatnonzero(o == k)
-            ck = np.ascontiguousarray(c[sel])
-            self.squares[k].append(np.column_stack([ck, half[sel]]))
-            legs = _legs(np.ascontiguousarray(probe[sel]), ck, self.p[k], self.n, self.targets,
-                         np.ascontiguousarray(self.roots[k]), np.ascontiguousarray(self.lead[k]),
-                         g.cx, g.cy, g.dx, g.dy)
-            part = m[sel, None] * legs
-            ends = np.flatnonzero(batch[sel][1:] != batch[sel][:-1]) + 1
-            for piece in np.split(part, ends):
-                self.grad[k] += piece.sum(axis=0)
+        _moments((self.area, self.first, self.mass, self.mfirst, self.second, self.grad),
+                 (c, np.ascontiguousarray(a), o.astype(np.float64), np.ascontiguousarray(gi),
+                  np.ascontiguousarray(half), np.ascontiguousarray(probe),
+                  np.ascontiguousarray(batch, dtype=np.float64)),
+                 np.ascontiguousarray(phi, dtype=np.float64), self.targets, self.roots,
+                 self.hops, (g.cx, g.cy, g.dx, g.dy))
+        self.added.append((c, half, o))
 
     def cell(self, i: int) -> GeodesicCell:
         """Cell i from the sums."""
         a, m = float(self.area[i]), float(self.mass[i])
         cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
         mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
-        sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
+        mine = [np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
+        sq = np.concatenate(mine) if mine else np.empty((0, 3))
         grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
         return GeodesicCell(i, self.p[i].copy(), float(self.w[i]), a, cen, float(self.second[i]),
                             m, mcen, float(self.bound[i]), sq, grad,
