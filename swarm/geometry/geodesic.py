@@ -224,8 +224,11 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
          ) -> tuple[float, int]:
     """min over the reflex vertices t visible from q of row[n + t] + |q - t| (m) and its t (the
     lowest index among ties; inf and -1 if none): vertices are tried in increasing order of
-    that sum, so that usually one visibility test settles it. ``d[t]`` = |q - t|; ``seen[t]``:
-    1.0 visible, -1.0 hidden, 0.0 not tested yet (updated, shared between sources)."""
+    that sum, so that usually one visibility test settles it. ``d``, ``seen``: from ``_ready``
+    (updated, shared between sources): ``d[t]`` is |q - t| where ``seen[k + t]`` is 1.0, else
+    its lower bound max(|dx|, |dy|), made exact when t may give the least sum (the least of the
+    sums with the bounds, lowest index first, is exact when it is one of the sums); ``seen[t]``:
+    1.0 visible, -1.0 hidden, 0.0 not tested yet."""
     k = d.shape[0]
     while True:
         best, tb = np.inf, -1
@@ -237,6 +240,10 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
                 best, tb = v, t
         if tb < 0:
             return np.inf, -1
+        if seen[k + tb] == 0.0:  # a bound: make it exact and look again
+            d[tb] = math.hypot(targets[n + tb, 0] - qx, targets[n + tb, 1] - qy)
+            seen[k + tb] = 1.0
+            continue
         if seen[tb] == 0.0:
             seen[tb] = 1.0 if _visible(qx, qy, targets[n + tb, 0], targets[n + tb, 1], ax, ay,
                                        bx, by) else -1.0
@@ -245,18 +252,30 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
 
 
 @njit(cache=True)
+def _ready(qx: float, qy: float, n: int, targets: FloatMatrix, d: FloatVector,
+           seen: FloatVector) -> None:
+    """Set ``_via``'s scratch for the point q: d[t] the lower bound max(|dx|, |dy|) <= |q - t|
+    of every reflex vertex t (a hypot rounded to within one ulp, as libm's, is never
+    below it: the bound is a float), nothing seen yet
+    (``seen`` has twice d's length: visibility, then exactness)."""
+    k = d.shape[0]
+    for t in range(k):
+        d[t] = max(abs(targets[n + t, 0] - qx), abs(targets[n + t, 1] - qy))
+        seen[t] = 0.0
+        seen[k + t] = 0.0
+
+
+@njit(cache=True)
 def _one(qx: float, qy: float, j: int, targets: FloatMatrix, roots: FloatMatrix, d: FloatVector,
          seen: FloatVector, ready: bool, ax: FloatVector, ay: FloatVector, bx: FloatVector,
          by: FloatVector) -> tuple[float, bool]:
     """g_j(q) (m): |q - p_j| if q sees p_j, else through the reflex vertices (``_via``); ``d``
-    and ``seen`` are filled on the first call that needs them (``ready`` then True)."""
-    n, k = roots.shape[0], d.shape[0]
+    and ``seen`` are set on the first call that needs them (``ready`` then True)."""
+    n = roots.shape[0]
     if _visible(qx, qy, targets[j, 0], targets[j, 1], ax, ay, bx, by):
         return math.hypot(targets[j, 0] - qx, targets[j, 1] - qy), ready
     if not ready:
-        for t in range(k):
-            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-            seen[t] = 0.0
+        _ready(qx, qy, n, targets, d, seen)
     return _via(qx, qy, roots[j], n, targets, d, seen, ax, ay, bx, by)[0], True
 
 
@@ -273,7 +292,7 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
     g = np.full((m_count, n), np.inf)
     d = np.empty(t_count - n)
-    seen = np.zeros(t_count - n)
+    seen = np.zeros(2 * (t_count - n))
     for m in range(m_count):
         ready = False
         for j in range(n):
@@ -292,7 +311,7 @@ def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatV
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
     g = np.full((m_count, n), np.inf)
     d = np.empty(t_count - n)
-    seen = np.zeros(t_count - n)
+    seen = np.zeros(2 * (t_count - n))
     low = np.empty(n)
     order = np.empty(n, dtype=np.int64)
     for m in range(m_count):
@@ -394,7 +413,7 @@ def _moments(sums: Sums, leaves: Leaves, phi: FloatVector, targets: FloatMatrix,
     partial = np.zeros((n, 2))
     started = np.zeros(n, dtype=np.bool_)
     d = np.empty(k)
-    seen = np.zeros(k)
+    seen = np.zeros(2 * k)
     count = len(a)
     for m in range(count + 1):
         if m == count or (m > 0 and batch[m] != batch[m - 1]):
@@ -436,13 +455,11 @@ def _leg(qx: float, qy: float, atx: float, aty: float, i: int, targets: FloatMat
     the first reflex vertex (``hops``) of its shortest path to the vertex t through which q is
     reached (0 where there is none)."""
     cx, cy, dx, dy = blocking
-    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    n = roots.shape[0]
     px, py = targets[i, 0], targets[i, 1]
     if _visible(qx, qy, px, py, cx, cy, dx, dy):
         return atx - px, aty - py
-    for t in range(k):
-        d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-        seen[t] = 0.0
+    _ready(qx, qy, n, targets, d, seen)
     best, tbest = _via(qx, qy, roots[i], n, targets, d, seen, cx, cy, dx, dy)
     if tbest < 0 or hops[i, tbest] < 0.0:
         return 0.0, 0.0
@@ -626,7 +643,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     possible = np.empty(n)
     matter = np.empty(n)
     d = np.empty(k)
-    seen = np.zeros(k)
+    seen = np.zeros(2 * k)
     low = np.empty(n)
     order = np.empty(n, dtype=np.int64)
     level = 0
@@ -789,6 +806,46 @@ def _rooting(sources: FloatMatrix, vertices: FloatMatrix, between: FloatMatrix,
                 v = min(v, roots[j, n + t] + first[m, t])
             roots[j, m] = roots[m, j] = v
     return roots, hops
+
+
+@njit(cache=True, export=True)
+def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector) -> IntArray:
+    """For each leaf (distances g (m, n), m) and each cell i it may belong to (``cells`` > 0):
+    the other cell j whose guard value max(g_j - r_j, 0)^2 - w_j is the least there, the lowest
+    index first: rows (leaf, i, j), none where that value is infinite. A leaf whose least, second
+    or third guard values tie (finite) gives the row (leaf, -1, -1) instead, for the caller."""
+    m_count, n = g.shape
+    out = np.empty((m_count * n, 3), dtype=np.int64)
+    q = np.empty(n)
+    count = 0
+    for m in range(m_count):
+        if n < 2:
+            break
+        a = b = -1
+        for j in range(n):
+            q[j] = max(g[m, j] - r[j], 0.0) ** 2 - w[j] if np.isfinite(g[m, j]) else np.inf
+            if a < 0 or q[j] < q[a]:
+                a, b = j, a
+            elif b < 0 or q[j] < q[b]:
+                b = j
+        tie = np.isfinite(q[b]) and q[a] == q[b]
+        for j in range(n):
+            if j != a and j != b and np.isfinite(q[j]) and q[j] == q[b]:
+                tie = True
+        if tie:
+            for i in range(n):
+                if cells[m, i] > 0.0:
+                    out[count, 0], out[count, 1], out[count, 2] = m, -1, -1
+                    count += 1
+                    break
+            continue
+        for i in range(n):
+            if cells[m, i] > 0.0:
+                j = b if a == i else a
+                if np.isfinite(q[j]):
+                    out[count, 0], out[count, 1], out[count, 2] = m, i, j
+                    count += 1
+    return out[:count].copy()
 
 
 class FreeSpaceGraph:
@@ -1137,19 +1194,26 @@ class _Accumulator:
 
     def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
-        cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one."""
+        cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one
+        (``_bounders``; rows with tied guard values are settled here, by numpy's argsort as
+        before)."""
         if self.n < 2 or not cells.any():
             return
-        some = cells.any(axis=1)
-        g, cells = g[some], cells[some]
-        q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
-        order = np.argsort(q, axis=1)[:, :2]
-        rows, cols = np.nonzero(cells)
-        other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
-        ok = np.isfinite(q[rows, other])
-        cols, other = cols[ok], other[ok]
-        for i in np.unique(cols).tolist():
-            self.bounding[i].update(np.unique(other[cols == i]).tolist())
+        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells, dtype=np.float64),
+                          self.r, self.w)
+        tied = pairs[:, 1] < 0
+        for i, j in set(map(tuple, pairs[~tied, 1:].tolist())):
+            self.bounding[i].add(j)
+        if tied.any():
+            rows = pairs[tied, 0]
+            g, cells = g[rows], cells[rows]
+            q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
+            order = np.argsort(q, axis=1)[:, :2]
+            rows, cols = np.nonzero(cells)
+            other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
+            ok = np.isfinite(q[rows, other])
+            for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
+                self.bounding[i].add(j)
 
     def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: FloatArray,
              probe: FloatArray, batch: FloatArray) -> None:
