@@ -331,7 +331,10 @@ def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, 
     value (g_j >= |q - p_j|); once that bound exceeds the second least upper bound
     max(g_k - r_k + rho, 0)^2 - w_k of those computed, no further source is a possible owner or
     among the two least guard values (its power and guard exceed them), so ``_classify_row``
-    decides the same with them at inf. ``d``, ``seen``, ``low``, ``order``: scratch.
+    decides the same with them at inf. Ties are taken lowest index first, and |q - p_j| is
+    computed only for the sources that may come next (from the bound max(|dx|, |dy|) of it,
+    which a hypot rounded to within one ulp never falls below). ``d``, ``seen``, ``low``,
+    ``order``: scratch.
 
     With ``only`` = i >= 0 it returns False, possibly before the end, as soon as cell i is
     proved not to meet the square: ``_classify_row`` would find it impossible, its least power
@@ -340,16 +343,12 @@ def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, 
     lower bound, shrunk by 1e-12 relative against rounding, stands in for it). Otherwise True."""
     n = roots.shape[0]
     g[:] = np.inf
-    for j in range(n):  # insertion sort of the sources by their lower bound
+    for j in range(n):  # the bound of each source's, from max(|dx|, |dy|) <= |q - p_j|
         low[j] = np.inf
+        order[j] = 0  # 0: low[j] a bound of it, 1: exact, -1: source taken
         if active[j] > 0.0:
-            e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+            e = max(abs(targets[j, 0] - qx), abs(targets[j, 1] - qy))
             low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j]
-        k = j
-        while k > 0 and low[order[k - 1]] > low[j]:
-            order[k] = order[k - 1]
-            k -= 1
-        order[k] = j
     least = np.inf  # with only >= 0: cell i's least power over the square, or a lower bound
     if only >= 0:
         e = math.hypot(targets[only, 0] - qx, targets[only, 1] - qy) * (1.0 - 1e-12)
@@ -358,10 +357,23 @@ def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, 
     hi1 = hi2 = np.inf
     ready = False
     reached = False
-    for jj in range(n):
-        j = order[jj]
-        if not (low[j] < np.inf and low[j] <= hi2):
+    while True:
+        # the next source in increasing order of its lower bound (the lowest index first):
+        # the least of the values, bounds or exact, is the next when it is exact
+        j, best = -1, np.inf
+        for t in range(n):
+            if order[t] >= 0 and low[t] < best:
+                j, best = t, low[t]
+        if j < 0:
             break
+        if order[j] == 0:
+            e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
+            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j]
+            order[j] = 1
+            continue
+        if not low[j] <= hi2:
+            break
+        order[j] = -1
         gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
         g[j] = gj
         if np.isfinite(gj):
