@@ -923,6 +923,15 @@ class FreeSpaceGraph:
         self.between: FloatArray = shortest_path(np.where(np.isinf(direct), 0.0, direct),
                                                  method="D", directed=False) if k else direct
         self.size = float(max(np.ptp(a, axis=0)))
+        #: F's bounding box (xmin, ymin, xmax, ymax), m.
+        xmin, ymin, xmax, ymax = (float(b) for b in free.bounds)
+        self.bounds: tuple[float, float, float, float] = (xmin, ymin, xmax, ymax)
+        half = max(xmax - xmin, ymax - ymin) / ROOT_SQUARES / 2
+        steps = np.arange(ROOT_SQUARES) * 2 * half + half
+        cx, cy = np.meshgrid(xmin + steps, ymin + steps)
+        #: The quadtree's first squares: centres (ROOT_SQUARES^2, 2) row by row and half side, m.
+        self.root_squares: tuple[FloatArray, float] = (
+            np.column_stack([cx.ravel(), cy.ravel()]), half)
         self._pieces: dict[tuple[float, int, int], tuple[float, float, float, float, float]] = {}
         #: Per square of the first ``GRID_LEVELS`` quadtree levels (row by row, level by level):
         #: 0.0 outside F, 1.0 in F, 2.0 across its boundary (-1.0 not known yet), then
@@ -946,7 +955,7 @@ class FreeSpaceGraph:
         a point of each piece (shapely's point on surface) and its centroid (m). They depend
         on the room only: each square is clipped once (shapely) and kept, by its place in the
         quadtree's grid, for every later call."""
-        xmin, ymin = self.free.bounds[:2]
+        xmin, ymin = self.bounds[:2]
         ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
         iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
@@ -1105,14 +1114,11 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         raise ValueError("positions: every site must lie in the free space")
     targets, roots, hops = graph.roots_and_hops(p)
     rooted = (targets, roots)
-    xmin, ymin, xmax, ymax = graph.free.bounds
+    xmin, ymin, xmax, ymax = graph.bounds
     size = max(xmax - xmin, ymax - ymin)
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
     moment_side = size * MOMENT_FRACTION
-    half = size / ROOT_SQUARES / 2
-    k = np.arange(ROOT_SQUARES) * 2 * half + half
-    cx, cy = np.meshgrid(xmin + k, ymin + k)
-    centres = np.column_stack([cx.ravel(), cy.ravel()])
+    centres, half = graph.root_squares
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
     leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
         centres, half, (leaf_side, moment_side), -1 if only is None else only, targets, roots,
