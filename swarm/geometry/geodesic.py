@@ -58,19 +58,29 @@ GRID_LEVELS = 4
 @njit(cache=True, export=True)
 def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: FloatVector,
              bx: FloatVector, by: FloatVector) -> bool:
-    """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed)."""
+    """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed): for
+    no edge are both the edge's ends strictly on opposite sides of the segment's line and the
+    segment's ends strictly on opposite sides of the edge's (``_apart``)."""
     dx, dy = tx - qx, ty - qy
     for e in range(ax.shape[0]):
-        ex, ey = bx[e] - ax[e], by[e] - ay[e]
         o1 = dx * (ay[e] - qy) - dy * (ax[e] - qx)
         o2 = dx * (by[e] - qy) - dy * (bx[e] - qx)
-        if (o1 > 0.0 and o2 > 0.0) or (o1 < 0.0 and o2 < 0.0) or o1 == 0.0 or o2 == 0.0:
+        if not _apart(o1, o2):
             continue
+        ex, ey = bx[e] - ax[e], by[e] - ay[e]
         o3 = ex * (qy - ay[e]) - ey * (qx - ax[e])
         o4 = ex * (ty - ay[e]) - ey * (tx - ax[e])
-        if (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0):
+        if _apart(o3, o4):
             return False
     return True
+
+
+@njit(cache=True)
+def _apart(a: float, b: float) -> bool:
+    """Whether a and b (finite) have strictly opposite signs: a b < 0, or, where that product
+    underflows to 0, by their signs (one test in the common case instead of four)."""
+    p = a * b
+    return p < 0.0 or (p == 0.0 and a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0))
 
 
 @njit(cache=True)
