@@ -312,24 +312,6 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     return g
 
 
-@njit(cache=True, export=True)
-def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
-            ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix,
-            r: FloatVector, w: FloatVector, rho: float) -> FloatMatrix:
-    """``_geodesic``'s g for the sources that can matter in the square of half-diagonal rho
-    about each q[m], inf for the others (``_needed_row``)."""
-    m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
-    g = np.full((m_count, n), np.inf)
-    d = np.empty(t_count - n)
-    seen = np.zeros(2 * (t_count - n))
-    low = np.empty(n)
-    order = np.empty(n, dtype=np.int64)
-    for m in range(m_count):
-        _needed_row(q[m, 0], q[m, 1], targets, roots, ax, ay, bx, by, active[m], r, w, rho, -1,
-                    g[m], d, seen, low, order)
-    return g
-
-
 @njit(cache=True)
 def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
                 ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatVector,
@@ -512,22 +494,6 @@ def _edge_gap(qx: float, qy: float, ax: FloatVector, ay: FloatVector, bx: FloatV
     return best, odd
 
 
-@njit(cache=True, export=True)
-def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
-                     ) -> tuple[FloatVector, FloatVector, FloatMatrix, FloatMatrix]:
-    """``_classify_row`` for each row of g: owner at the centre (-1: none), decided (1.0),
-    possible cells (m, n) and the sources that can matter (m, n)."""
-    m_count, n = g.shape
-    owner = np.full(m_count, -1.0)
-    decided = np.zeros(m_count)
-    possible = np.zeros((m_count, n))
-    matter = np.zeros((m_count, n))
-    for m in range(m_count):
-        owner[m], sure = _classify_row(g[m], r, w, rho, possible[m], matter[m])
-        decided[m] = 1.0 if sure else 0.0
-    return owner, decided, possible, matter
-
-
 @njit(cache=True)
 def _classify_row(g: FloatVector, r: FloatVector, w: FloatVector, rho: float,
                   possible: FloatVector, matter: FloatVector) -> tuple[float, bool]:
@@ -597,7 +563,10 @@ def _classify_row(g: FloatVector, r: FloatVector, w: FloatVector, rho: float,
     return owner, count == 0 or (count == 1 and certain_best and owner >= 0)
 
 
-#: ``_tree``'s result: the leaves (rows cx, cy, half side, owner's g, owner, level; m), the
+#: The columns of a leaf row: centre or centroid (m), half side (m), the owner's distance g (m),
+#: owner, batch (the density is called once per batch), area (m^2), a point of it in F (m).
+LEAF_COLUMNS = ("cx", "cy", "half", "g", "owner", "batch", "area", "px", "py")
+#: ``_tree``'s result: the leaves (rows of ``LEAF_COLUMNS``; the level as batch), the
 #: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
 #: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
 #: (centres (c, 2), m) and the sources that can matter in each (c, n), and the final half side
@@ -653,7 +622,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     m_count = centres.shape[0]
     active = np.ones((m_count, n))
     within = np.zeros(m_count, dtype=np.bool_)
-    leaves = np.empty((256, 6))
+    leaves = np.empty((256, 9))
     und_g = np.empty((16, n))
     und_c = np.empty((16, n))
     counts = np.zeros(n)
@@ -688,7 +657,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
                 if cached else -1
             if row >= 0 and table[row, 0] >= 0.0:
                 kind[m] = int(table[row, 0])
-                anchors[m, :] = table[row, 1:]
+                anchors[m, :] = table[row, 1:5]
                 continue
             dist, inside = _edge_gap(x, y, ax, ay, bx, by)
             if inside and dist >= diag:
@@ -699,7 +668,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
                 anchors[m, 0], anchors[m, 1], anchors[m, 2], anchors[m, 3] = px, py, code, vid
             if row >= 0:
                 table[row, 0] = kind[m]
-                table[row, 1:] = anchors[m, :]
+                table[row, 1:5] = anchors[m, :]
         base += side * side
         nxt = np.empty((4 * m_count, 2))
         nxt_active = np.empty((4 * m_count, n))
@@ -723,7 +692,8 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
                     leaves = _room(leaves, n_leaves + 1)
                     leaves[n_leaves, 0], leaves[n_leaves, 1], leaves[n_leaves, 2] = x, y, half
                     leaves[n_leaves, 3], leaves[n_leaves, 4] = g[o], owner
-                    leaves[n_leaves, 5] = level
+                    leaves[n_leaves, 5], leaves[n_leaves, 6] = level, 4.0 * half * half
+                    leaves[n_leaves, 7], leaves[n_leaves, 8] = x, y
                     n_leaves += 1
                 if final and not decided:
                     # an undecided leaf may belong to any cell it could meet: it bounds each
@@ -790,6 +760,55 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         level += 1
     return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
             clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
+
+
+@njit(cache=True, export=True)
+def _clipped(pieces: FloatMatrix, active: FloatMatrix, half: float, counts: FloatVector,
+             only: int, batch: float, targets: FloatMatrix, roots: FloatMatrix, r: FloatVector,
+             w: FloatVector, blocking: Edges) -> tuple[FloatVector, FloatMatrix, FloatMatrix,
+                                                       FloatMatrix]:
+    """The final squares across F's boundary (half side ``half``, m), clipped to F: ``pieces``
+    rows (area (m^2), a point of the piece in F, its centroid; m), ``active`` the sources that
+    can matter in each. Each piece goes to the owner at its point; with ``only`` >= 0, only those
+    of cell ``only`` are kept. Returns the certified bounds per cell (n,: the area of the
+    undecided leaves, ``counts`` of side 2 half, then each kept piece's), the kept pieces as
+    leaf rows (``LEAF_COLUMNS``, batch ``batch``), and their distances and cells (one 1.0 per
+    row, the owner) for the bounding cells."""
+    cx, cy, dx, dy = blocking
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    a = 4.0 * half * half
+    bound = a * counts
+    m_count = pieces.shape[0]
+    leaves = np.empty((m_count, 9))
+    rows = np.empty((m_count, n))
+    cells = np.zeros((m_count, n))
+    g = np.empty(n)
+    possible = np.empty(n)
+    matter = np.empty(n)
+    d = np.empty(k)
+    seen = np.zeros(2 * k)
+    low = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    kept = 0
+    for m in range(m_count):
+        area = pieces[m, 0]
+        if not area > 0.0:
+            continue
+        px, py = pieces[m, 1], pieces[m, 2]
+        _needed_row(px, py, targets, roots, cx, cy, dx, dy, active[m], r, w, 0.0, -1, g, d,
+                    seen, low, order)
+        o = int(_classify_row(g, r, w, 0.0, possible, matter)[0])
+        if o < 0 or (only >= 0 and o != only):
+            continue
+        # these leaves straddle F's boundary: count them in the bound of their owner
+        bound[o] += area
+        leaves[kept, 0], leaves[kept, 1], leaves[kept, 2] = pieces[m, 3], pieces[m, 4], half
+        leaves[kept, 3], leaves[kept, 4], leaves[kept, 5] = g[o], o, batch
+        leaves[kept, 6], leaves[kept, 7], leaves[kept, 8] = area, px, py
+        rows[kept, :] = g
+        cells[kept, o] = 1.0
+        kept += 1
+    return bound, leaves[:kept].copy(), rows[:kept].copy(), cells[:kept].copy()
 
 
 @njit(cache=True, export=True)
@@ -946,8 +965,13 @@ class FreeSpaceGraph:
         #: Per square of the first ``GRID_LEVELS`` quadtree levels (row by row, level by level):
         #: 0.0 outside F, 1.0 in F, 2.0 across its boundary (-1.0 not known yet), then
         #: ``_anchor``'s point, code and vertex for the latter; filled in by ``_tree``.
+        #: Columns 5-9: the square clipped to F (``pieces``; -1.0 not known yet).
         self.grid: FloatArray = np.full(
-            (sum((ROOT_SQUARES << k) ** 2 for k in range(GRID_LEVELS)), 5), -1.0)
+            (sum((ROOT_SQUARES << k) ** 2 for k in range(GRID_LEVELS)), 10), -1.0)
+        #: Half side (m) of each kept level: its first row in ``grid`` and squares per side.
+        self._levels: dict[float, tuple[int, int]] = {
+            self.root_squares[1] / 2 ** k: (sum((ROOT_SQUARES << j) ** 2 for j in range(k)),
+                                            ROOT_SQUARES << k) for k in range(GRID_LEVELS)}
 
     def _sees(self, s: FloatArray, t: FloatArray) -> bool:
         """Two points of F see each other: the segment between them lies in F (closed).
@@ -961,32 +985,47 @@ class FreeSpaceGraph:
         return bool(self._closed.covers(shapely.LineString([s, t])))
 
     def pieces(self, c: FloatArray, half: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The squares of centres c (m, 2) and half side ``half`` (m) clipped to F: area (m^2),
-        a point of each piece (shapely's point on surface) and its centroid (m). They depend
-        on the room only: each square is clipped once (shapely) and kept, by its place in the
-        quadtree's grid, for every later call."""
+        """The squares of centres c (m, 2) and half side ``half`` (m) of the quadtree's grid
+        clipped to F: area (m^2), a point of each piece (shapely's point on surface) and its
+        centroid (m). They depend on the room only: each square is clipped once (shapely) and
+        kept, by its place in the grid (in ``grid`` for its first levels), for every later
+        call."""
         xmin, ymin = self.bounds[:2]
         ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
         iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
+        level = self._levels.get(half)
+        if level is not None:  # kept in the grid table, columns 5-9
+            base, side = level
+            rows = base + iy * side + ix
+            new = rows[self.grid[rows, 5] < 0.0]
+            if len(new):
+                new, first = np.unique(rows, return_index=True)
+                first = first[self.grid[new, 5] < 0.0]
+                self.grid[rows[first], 5:10] = self._clip(c[first], half)
+            out = self.grid[rows, 5:10]
+            return out[:, 0], out[:, 1:3], out[:, 3:5]
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
-        new = [k for k, key in enumerate(keys) if key not in self._pieces]
-        if new:
-            if len(self._pieces) + len(new) > PIECES_KEPT:
+        fresh = [k for k, key in enumerate(keys) if key not in self._pieces]
+        if fresh:
+            if len(self._pieces) + len(fresh) > PIECES_KEPT:
                 self._pieces.clear()
-            cn = c[new]
-            boxes = shapely.box(cn[:, 0] - half, cn[:, 1] - half, cn[:, 0] + half, cn[:, 1] + half)
-            clipped = shapely.intersection(boxes, self.free)
-            area = shapely.area(clipped)
-            at = np.full((len(new), 2), np.nan)
-            cen = np.full((len(new), 2), np.nan)
-            ok = area > 0.0
-            if ok.any():
-                at[ok] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
-                cen[ok] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
-            for k, a, p, q in zip(new, area.tolist(), at.tolist(), cen.tolist()):
-                self._pieces[keys[k]] = (a, p[0], p[1], q[0], q[1])
-        rows = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
-        return rows[:, 0], rows[:, 1:3], rows[:, 3:5]
+            for k, row in zip(fresh, self._clip(c[fresh], half).tolist()):
+                self._pieces[keys[k]] = (row[0], row[1], row[2], row[3], row[4])
+        kept = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
+        return kept[:, 0], kept[:, 1:3], kept[:, 3:5]
+
+    def _clip(self, c: FloatArray, half: float) -> FloatArray:
+        """Squares (centres c, half side ``half``, m) clipped to F by shapely: rows of area
+        (m^2), point on surface and centroid (m; NaN for an empty piece)."""
+        boxes = shapely.box(c[:, 0] - half, c[:, 1] - half, c[:, 0] + half, c[:, 1] + half)
+        clipped = shapely.intersection(boxes, self.free)
+        out = np.full((len(c), 5), np.nan)
+        out[:, 0] = shapely.area(clipped)
+        ok = out[:, 0] > 0.0
+        if ok.any():
+            out[ok, 1:3] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
+            out[ok, 3:5] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
+        return out
 
     def _sight(self, s: FloatArray, t: FloatArray) -> BoolArray:
         """``_sees`` for every pair of points s[a] (in F) and t[b] (in F or vertices of F), (a, b):
@@ -1028,18 +1067,6 @@ class FreeSpaceGraph:
             active = np.ones((len(q), roots.shape[0]))
         out: FloatArray = _geodesic(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
                                     np.ascontiguousarray(active, dtype=np.float64))
-        return out
-
-
-    def needed(self, points: FloatArray, rooted: tuple[FloatArray, FloatArray],
-               active: FloatArray, r: FloatArray, w: FloatArray, rho: float) -> FloatArray:
-        """``distances`` for the sources that can matter in the squares of half-diagonal rho
-        (m) about the points, inf for the others (``_needed``): what ``_classify`` needs."""
-        q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-        targets, roots = rooted
-        out: FloatArray = _needed(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
-                                  np.ascontiguousarray(active, dtype=np.float64), r, w,
-                                  float(rho))
         return out
 
 
@@ -1123,32 +1150,28 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
         raise ValueError("positions: every site must lie in the free space")
     targets, roots, hops = graph.roots_and_hops(p)
-    rooted = (targets, roots)
     xmin, ymin, xmax, ymax = graph.bounds
     size = max(xmax - xmin, ymax - ymin)
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
     moment_side = size * MOMENT_FRACTION
     centres, half = graph.root_squares
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
+    i = -1 if only is None else only
+    blocking = (graph.cx, graph.cy, graph.dx, graph.dy)
     leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
-        centres, half, (leaf_side, moment_side), -1 if only is None else only, targets, roots,
-        r, w, (graph.ax, graph.ay, graph.bx, graph.by), (graph.cx, graph.cy, graph.dx, graph.dy),
-        (graph.prev, graph.reflex_of), (graph.grid, xmin, ymin))
+        centres, half, (leaf_side, moment_side), i, targets, roots, r, w,
+        (graph.ax, graph.ay, graph.bx, graph.by), blocking, (graph.prev, graph.reflex_of),
+        (graph.grid, xmin, ymin))
+    if last > 0.0:  # the leaf level was reached: the squares across F's boundary, clipped
+        area, at, cen = graph.pieces(clip_c, last)
+        acc.bound, edge, edge_g, edge_cells = _clipped(
+            np.column_stack([area, at, cen]), clip_active, last, counts, i,
+            float(leaves[-1, 5] + 1.0) if len(leaves) else 0.0, targets, roots, r, w, blocking)
+        leaves = np.concatenate([leaves, edge])
+        und_g, und_cells = np.concatenate([und_g, edge_g]), np.concatenate([und_cells, edge_cells])
     acc.add(leaves)
-    if last > 0.0:
-        acc.add_undecided(4.0 * last * last, counts, und_g, und_cells > 0.5)
-        if len(clip_c):
-            acc.add_clipped(graph, clip_c, last, rooted, r, w, clip_active)
+    acc.bounding_leaves(und_g, und_cells > 0.5)
     return acc
-
-
-def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
-              ) -> tuple[IntArray, BoolArray, BoolArray, FloatArray]:
-    """Owner (-1: none) at the centres, whether the square is decided over its whole extent
-    (|q - c| <= rho moves every g by at most rho), which cells it may meet (m, n), and which
-    sources can matter in it (m, n; 1.0 or 0.0)."""
-    owner, decided, possible, matter = _classify_kernel(np.ascontiguousarray(g), r, w, float(rho))
-    return owner.astype(np.int64), decided > 0.5, possible > 0.5, matter
 
 
 class _Accumulator:
@@ -1179,48 +1202,12 @@ class _Accumulator:
         return phi
 
     def add(self, leaves: FloatArray) -> None:
-        """Add ``_tree``'s leaves (rows cx, cy, half side, owner's g, owner, level; m) in their
-        order, each level's as one batch (the density is called once per level)."""
+        """Add leaf rows (``LEAF_COLUMNS``) in their order, each batch as one (``_sum``)."""
         if len(leaves):
-            self._sum(np.ascontiguousarray(leaves[:, :2]), 4.0 * leaves[:, 2] * leaves[:, 2],
-                      leaves[:, 4].astype(np.int64), leaves[:, 3], leaves[:, 2],
-                      np.ascontiguousarray(leaves[:, :2]), leaves[:, 5])
+            self._sum(leaves[:, :2], leaves[:, 6], leaves[:, 4].astype(np.int64), leaves[:, 3],
+                      leaves[:, 2], leaves[:, 7:9], leaves[:, 5])
 
-    def add_undecided(self, a: float, counts: FloatArray, g: FloatArray, cells: BoolArray) -> None:
-        """Undecided leaves of area a (m^2): ``counts`` (n,) of them may belong to each cell, and
-        each of those in ``cells`` (m, n) bounds its cells there (``g``: its distances, m)."""
-        self.bound += a * counts
-        self._bounding(g, cells)
-
-    def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
-                    rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
-                    active: FloatArray) -> None:
-        """Leaves across F's boundary, clipped to F, each given to the owner of a point of its
-        piece; ``active``: the sources that can matter in each (the others change no owner)."""
-        area, at, cen = graph.pieces(c, half)
-        ok = area > 0.0
-        if not ok.any():
-            return
-        area, at, cen = area[ok], at[ok], cen[ok]
-        g = graph.needed(at, rooted, active[ok], r, w, 0.0)
-        owner = _classify(g, r, w, 0.0)[0]
-        keep = self._kept(owner)
-        # these leaves straddle F's boundary: count them in the bound of their owner
-        np.add.at(self.bound, owner[keep], area[keep])
-        if keep.any():
-            o = owner[keep]
-            mine = np.zeros((len(o), self.n), dtype=bool)
-            mine[np.arange(len(o)), o] = True
-            self._bounding(g[keep], mine)
-            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o],
-                      np.full(len(o), half), at[keep], np.zeros(len(o)))
-
-    def _kept(self, owner: IntArray) -> BoolArray:
-        """The leaves to add: owned by a cell (by cell ``only`` when one cell is resolved)."""
-        keep: BoolArray = owner >= 0 if self.only is None else owner == self.only
-        return keep
-
-    def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
+    def bounding_leaves(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
         cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one
         (``_bounders``; rows with tied guard values are settled here, by numpy's argsort as
