@@ -1001,7 +1001,7 @@ class FreeSpaceGraph:
             if len(new):
                 new, first = np.unique(rows, return_index=True)
                 first = first[self.grid[new, 5] < 0.0]
-                self.grid[rows[first], 5:10] = self._clip(c[first], half)
+                self.grid[rows[first], 5:10] = self._by_shapely(c[first], half)
             out = self.grid[rows, 5:10]
             return out[:, 0], out[:, 1:3], out[:, 3:5]
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
@@ -1009,12 +1009,12 @@ class FreeSpaceGraph:
         if fresh:
             if len(self._pieces) + len(fresh) > PIECES_KEPT:
                 self._pieces.clear()
-            for k, row in zip(fresh, self._clip(c[fresh], half).tolist()):
+            for k, row in zip(fresh, self._by_shapely(c[fresh], half).tolist()):
                 self._pieces[keys[k]] = (row[0], row[1], row[2], row[3], row[4])
         kept = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
         return kept[:, 0], kept[:, 1:3], kept[:, 3:5]
 
-    def _clip(self, c: FloatArray, half: float) -> FloatArray:
+    def _by_shapely(self, c: FloatArray, half: float) -> FloatArray:
         """Squares (centres c, half side ``half``, m) clipped to F by shapely: rows of area
         (m^2), point on surface and centroid (m; NaN for an empty piece)."""
         boxes = shapely.box(c[:, 0] - half, c[:, 1] - half, c[:, 0] + half, c[:, 1] + half)
