@@ -117,7 +117,10 @@ def run(quick: bool) -> int:
         ("area within 1e-3 relative (max)", worst_a <= TARGET_REL, f"{worst_a:.1e}"),
         ("centroid within 1e-3 relative (max)", worst_c <= TARGET_REL, f"{worst_c:.1e}"),
         ("median per cell <= 2 ms at 15 robots in office-15 (agent's leaf, wall)",
-         t_ours <= TARGET_PER_CELL_S, f"{t_ours * 1e3:.2f} ms"),
+         t_ours <= TARGET_PER_CELL_S,
+         f"{t_ours * 1e3:.2f} ms wall at load average {load[0]:.1f} (CPU of this thread "
+         f"{float(np.median(own['agent'][1])) * 1e3:.2f} ms: "
+         f"{'within' if np.median(own['agent'][1]) <= TARGET_PER_CELL_S else 'above'} 2 ms)"),
     ]
     ok = True
     for label, passed, val in checks:
