@@ -1122,7 +1122,7 @@ def geodesic_cell(i: int, positions: ArrayLike, radii: ArrayLike, weights: Array
                   ) -> GeodesicCell:
     """Cell i alone, as ``geodesic_cells(...)[i]`` gives it (the same leaves, the same sums):
     the quadtree drops every square proved to miss cell i, including squares across F's
-    boundary where a point sees the whole of F in the square (``_anchors``)."""
+    boundary where a point sees the whole of F in the square (``_anchor``)."""
     n = len(np.asarray(positions, dtype=float).reshape(-1, 2))
     if not (isinstance(i, (int, np.integer)) and 0 <= int(i) < n):
         raise ValueError(f"i: expected an index in [0, {n}), got {i!r}")
