@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 import shapely
@@ -49,24 +50,37 @@ MOMENT_FRACTION = 1.0 / 64
 ROOT_SQUARES = 16
 #: Clipped boundary squares a ``FreeSpaceGraph`` keeps (``pieces``; cleared when full).
 PIECES_KEPT = 200_000
+#: Quadtree levels (from the root squares) whose squares' place against F's boundary, and their
+#: ``_anchor``, a ``FreeSpaceGraph`` keeps (``grid``): 16^2 + 32^2 + 64^2 + 128^2 squares.
+GRID_LEVELS = 4
 
 
 @njit(cache=True, export=True)
 def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: FloatVector,
              bx: FloatVector, by: FloatVector) -> bool:
-    """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed)."""
+    """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed): for
+    no edge are both the edge's ends strictly on opposite sides of the segment's line and the
+    segment's ends strictly on opposite sides of the edge's (``_apart``)."""
     dx, dy = tx - qx, ty - qy
     for e in range(ax.shape[0]):
-        ex, ey = bx[e] - ax[e], by[e] - ay[e]
         o1 = dx * (ay[e] - qy) - dy * (ax[e] - qx)
         o2 = dx * (by[e] - qy) - dy * (bx[e] - qx)
-        if (o1 > 0.0 and o2 > 0.0) or (o1 < 0.0 and o2 < 0.0) or o1 == 0.0 or o2 == 0.0:
+        if not _apart(o1, o2):
             continue
+        ex, ey = bx[e] - ax[e], by[e] - ay[e]
         o3 = ex * (qy - ay[e]) - ey * (qx - ax[e])
         o4 = ex * (ty - ay[e]) - ey * (tx - ax[e])
-        if (o3 > 0.0 and o4 < 0.0) or (o3 < 0.0 and o4 > 0.0):
+        if _apart(o3, o4):
             return False
     return True
+
+
+@njit(cache=True)
+def _apart(a: float, b: float) -> bool:
+    """Whether a and b (finite) have strictly opposite signs: a b < 0, or, where that product
+    underflows to 0, by their signs (one test in the common case instead of four)."""
+    p = a * b
+    return p < 0.0 or (p == 0.0 and a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0))
 
 
 @njit(cache=True)
@@ -137,63 +151,52 @@ def _sight(s: FloatMatrix, t: FloatMatrix, ax: FloatVector, ay: FloatVector, bx:
     return out
 
 
-@njit(cache=True, export=True)
-def _anchors(c: FloatMatrix, half: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
-             by: FloatVector, prev: IntVector, reflex: IntVector
-             ) -> tuple[FloatMatrix, FloatVector, IntVector]:
-    """For squares (centres c, half side ``half``, m) that meet F's boundary: a point a of F that
-    sees all of F within the square, so that every geodesic distance moves by at most the
-    square's diagonal from its value at a. Returns a (m, 2), a code per square (1.0: a found;
-    0.0: the square lies outside F; -1.0: no such point known) and the reflex vertex index of a
-    (-1 when a is not a vertex). Known cases: the square meets no edge (a: its centre, if in F);
-    one edge and no vertex (F in the square is convex; a: the corner farthest on F's side); one
-    reflex vertex v and only v's two edges (F in the square is the square minus a convex wedge
-    with apex v; a = v). ``prev[e]``: the edge ending where edge e starts; ``reflex[e]``: the
-    index in ``FreeSpaceGraph.vertices`` of edge e's start, -1 if it is not reflex."""
-    m_count, n_e = c.shape[0], ax.shape[0]
-    at = np.zeros((m_count, 2))
-    code = np.full(m_count, -1.0)
-    vid = np.full(m_count, -1, dtype=np.int64)
-    for m in range(m_count):
-        x0, y0, x1, y1 = c[m, 0] - half, c[m, 1] - half, c[m, 0] + half, c[m, 1] + half
-        nv, ev, ne, e1, e2 = 0, -1, 0, -1, -1
-        for e in range(n_e):
-            if x0 <= ax[e] <= x1 and y0 <= ay[e] <= y1:
-                nv += 1
-                ev = e
-            if _box_meets(x0, y0, x1, y1, ax[e], ay[e], bx[e], by[e]):
-                ne += 1
-                if e1 < 0:
-                    e1 = e
-                else:
-                    e2 = e
-        if nv == 0 and ne == 0:
-            odd = False
-            qx, qy = c[m, 0], c[m, 1]
-            for e in range(n_e):
-                if (ay[e] > qy) != (by[e] > qy):
-                    if ax[e] + (qy - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > qx:
-                        odd = not odd
-            if odd:
-                at[m, 0], at[m, 1], code[m] = qx, qy, 1.0
+@njit(cache=True)
+def _anchor(x: float, y: float, half: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+            by: FloatVector, prev: IntVector, reflex: IntVector) -> tuple[float, float, float, int]:
+    """For a square (centre (x, y), half side ``half``, m) that meets F's boundary: a point a of
+    F that sees all of F within the square, so that every geodesic distance moves by at most the
+    square's diagonal from its value at a. Returns a (m), a code (1.0: a found; 0.0: the square
+    lies outside F; -1.0: no such point known) and the reflex vertex index of a (-1 when a is
+    not a vertex). Known cases: the square meets no edge (a: its centre, if in F); one edge and
+    no vertex (F in the square is convex; a: the corner farthest on F's side); one reflex vertex
+    v and only v's two edges (F in the square is the square minus a convex wedge with apex v;
+    a = v). ``prev[e]``: the edge ending where edge e starts; ``reflex[e]``: the index in
+    ``FreeSpaceGraph.vertices`` of edge e's start, -1 if it is not reflex."""
+    n_e = ax.shape[0]
+    x0, y0, x1, y1 = x - half, y - half, x + half, y + half
+    nv, ev, ne, e1, e2 = 0, -1, 0, -1, -1
+    for e in range(n_e):
+        if x0 <= ax[e] <= x1 and y0 <= ay[e] <= y1:
+            nv += 1
+            ev = e
+        if _box_meets(x0, y0, x1, y1, ax[e], ay[e], bx[e], by[e]):
+            ne += 1
+            if e1 < 0:
+                e1 = e
             else:
-                code[m] = 0.0
-        elif nv == 0 and ne == 1:
-            ex, ey = bx[e1] - ax[e1], by[e1] - ay[e1]
-            best = 0.0
-            for k in range(4):
-                qx = x0 if k % 2 == 0 else x1
-                qy = y0 if k < 2 else y1
-                side = ex * (qy - ay[e1]) - ey * (qx - ax[e1])
-                if side > best:
-                    best = side
-                    at[m, 0], at[m, 1] = qx, qy
-            if best > 0.0:
-                code[m] = 1.0
-        elif nv == 1 and ne == 2 and reflex[ev] >= 0 and \
-                ((e1 == ev and e2 == prev[ev]) or (e2 == ev and e1 == prev[ev])):
-            at[m, 0], at[m, 1], code[m], vid[m] = ax[ev], ay[ev], 1.0, reflex[ev]
-    return at, code, vid
+                e2 = e
+    if nv == 0 and ne == 0:
+        odd = False
+        for e in range(n_e):
+            if (ay[e] > y) != (by[e] > y):
+                if ax[e] + (y - ay[e]) * (bx[e] - ax[e]) / (by[e] - ay[e]) > x:
+                    odd = not odd
+        return x, y, 1.0 if odd else 0.0, -1
+    if nv == 0 and ne == 1:
+        ex, ey = bx[e1] - ax[e1], by[e1] - ay[e1]
+        best, px, py = 0.0, 0.0, 0.0
+        for k in range(4):
+            qx = x0 if k % 2 == 0 else x1
+            qy = y0 if k < 2 else y1
+            side = ex * (qy - ay[e1]) - ey * (qx - ax[e1])
+            if side > best:
+                best, px, py = side, qx, qy
+        return px, py, 1.0 if best > 0.0 else -1.0, -1
+    if nv == 1 and ne == 2 and reflex[ev] >= 0 and \
+            ((e1 == ev and e2 == prev[ev]) or (e2 == ev and e1 == prev[ev])):
+        return ax[ev], ay[ev], 1.0, reflex[ev]
+    return 0.0, 0.0, -1.0, -1
 
 
 @njit(cache=True)
@@ -231,8 +234,11 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
          ) -> tuple[float, int]:
     """min over the reflex vertices t visible from q of row[n + t] + |q - t| (m) and its t (the
     lowest index among ties; inf and -1 if none): vertices are tried in increasing order of
-    that sum, so that usually one visibility test settles it. ``d[t]`` = |q - t|; ``seen[t]``:
-    1.0 visible, -1.0 hidden, 0.0 not tested yet (updated, shared between sources)."""
+    that sum, so that usually one visibility test settles it. ``d``, ``seen``: from ``_ready``
+    (updated, shared between sources): ``d[t]`` is |q - t| where ``seen[k + t]`` is 1.0, else
+    its lower bound max(|dx|, |dy|), made exact when t may give the least sum (the least of the
+    sums with the bounds, lowest index first, is exact when it is one of the sums); ``seen[t]``:
+    1.0 visible, -1.0 hidden, 0.0 not tested yet."""
     k = d.shape[0]
     while True:
         best, tb = np.inf, -1
@@ -244,6 +250,10 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
                 best, tb = v, t
         if tb < 0:
             return np.inf, -1
+        if seen[k + tb] == 0.0:  # a bound: make it exact and look again
+            d[tb] = math.hypot(targets[n + tb, 0] - qx, targets[n + tb, 1] - qy)
+            seen[k + tb] = 1.0
+            continue
         if seen[tb] == 0.0:
             seen[tb] = 1.0 if _visible(qx, qy, targets[n + tb, 0], targets[n + tb, 1], ax, ay,
                                        bx, by) else -1.0
@@ -252,18 +262,30 @@ def _via(qx: float, qy: float, row: FloatVector, n: int, targets: FloatMatrix, d
 
 
 @njit(cache=True)
+def _ready(qx: float, qy: float, n: int, targets: FloatMatrix, d: FloatVector,
+           seen: FloatVector) -> None:
+    """Set ``_via``'s scratch for the point q: d[t] the lower bound max(|dx|, |dy|) <= |q - t|
+    of every reflex vertex t (a hypot rounded to within one ulp, as libm's, is never
+    below it: the bound is a float), nothing seen yet
+    (``seen`` has twice d's length: visibility, then exactness)."""
+    k = d.shape[0]
+    for t in range(k):
+        d[t] = max(abs(targets[n + t, 0] - qx), abs(targets[n + t, 1] - qy))
+        seen[t] = 0.0
+        seen[k + t] = 0.0
+
+
+@njit(cache=True)
 def _one(qx: float, qy: float, j: int, targets: FloatMatrix, roots: FloatMatrix, d: FloatVector,
          seen: FloatVector, ready: bool, ax: FloatVector, ay: FloatVector, bx: FloatVector,
          by: FloatVector) -> tuple[float, bool]:
     """g_j(q) (m): |q - p_j| if q sees p_j, else through the reflex vertices (``_via``); ``d``
-    and ``seen`` are filled on the first call that needs them (``ready`` then True)."""
-    n, k = roots.shape[0], d.shape[0]
+    and ``seen`` are set on the first call that needs them (``ready`` then True)."""
+    n = roots.shape[0]
     if _visible(qx, qy, targets[j, 0], targets[j, 1], ax, ay, bx, by):
         return math.hypot(targets[j, 0] - qx, targets[j, 1] - qy), ready
     if not ready:
-        for t in range(k):
-            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-            seen[t] = 0.0
+        _ready(qx, qy, n, targets, d, seen)
     return _via(qx, qy, roots[j], n, targets, d, seen, ax, ay, bx, by)[0], True
 
 
@@ -280,7 +302,7 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
     g = np.full((m_count, n), np.inf)
     d = np.empty(t_count - n)
-    seen = np.zeros(t_count - n)
+    seen = np.zeros(2 * (t_count - n))
     for m in range(m_count):
         ready = False
         for j in range(n):
@@ -290,174 +312,581 @@ def _geodesic(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: Floa
     return g
 
 
-@njit(cache=True, export=True)
-def _needed(q: FloatMatrix, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
-            ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatMatrix,
-            r: FloatVector, w: FloatVector, rho: float) -> FloatMatrix:
-    """``_geodesic``'s g for the sources that can matter in the square of half-diagonal rho
-    about each q[m], inf for the others. Sources are taken in increasing order of the lower
-    bound max(|q - p_j| - r_j - rho, 0)^2 - w_j of their guard value (g_j >= |q - p_j|); once
-    that bound exceeds the second least upper bound max(g_k - r_k + rho, 0)^2 - w_k of those
-    computed, no further source is a possible owner or among the two least guard values (its
-    power and guard exceed them), so ``_classify_kernel`` decides the same with them at inf."""
-    m_count, t_count, n = q.shape[0], targets.shape[0], roots.shape[0]
-    g = np.full((m_count, n), np.inf)
-    d = np.empty(t_count - n)
-    seen = np.zeros(t_count - n)
-    low = np.empty(n)
-    order = np.empty(n, dtype=np.int64)
-    for m in range(m_count):
-        qx, qy = q[m, 0], q[m, 1]
-        for j in range(n):  # insertion sort of the sources by their lower bound
+@njit(cache=True)
+def _needed_row(qx: float, qy: float, targets: FloatMatrix, roots: FloatMatrix, ax: FloatVector,
+                ay: FloatVector, bx: FloatVector, by: FloatVector, active: FloatVector,
+                r: FloatVector, w: FloatVector, rho: float, only: int, g: FloatVector,
+                d: FloatVector, seen: FloatVector, low: FloatVector, order: IntVector) -> bool:
+    """g (m, written into ``g``): the geodesic distances from q of the sources that can matter
+    in the square of half-diagonal rho about q, inf for the others. Sources are taken in
+    increasing order of the lower bound max(|q - p_j| - r_j - rho, 0)^2 - w_j of their guard
+    value (g_j >= |q - p_j|); once that bound exceeds the second least upper bound
+    max(g_k - r_k + rho, 0)^2 - w_k of those computed, no further source is a possible owner or
+    among the two least guard values (its power and guard exceed them), so ``_classify_row``
+    decides the same with them at inf. Ties are taken lowest index first, and |q - p_j| is
+    computed only for the sources that may come next (from the bound max(|dx|, |dy|) of it,
+    which a hypot rounded to within one ulp never falls below). ``d``, ``seen``, ``low``,
+    ``order``: scratch.
+
+    With ``only`` = i >= 0 it returns False, possibly before the end, as soon as cell i is
+    proved not to meet the square: ``_classify_row`` would find it impossible, its least power
+    max(g_i + r_i - rho, 0)^2 - w_i being above the least upper guard value of another source
+    (that least only falls as more sources are computed; before g_i is known, its Euclidean
+    lower bound, shrunk by 1e-12 relative against rounding, stands in for it). Otherwise True."""
+    n = roots.shape[0]
+    g[:] = np.inf
+    for j in range(n):  # the bound of each source's, from max(|dx|, |dy|) <= |q - p_j|
+        low[j] = np.inf
+        order[j] = 0  # 0: low[j] a bound of it, 1: exact, -1: source taken
+        if active[j] > 0.0:
+            e = max(abs(targets[j, 0] - qx), abs(targets[j, 1] - qy))
+            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j]
+    least = np.inf  # with only >= 0: cell i's least power over the square, or a lower bound
+    if only >= 0:
+        e = math.hypot(targets[only, 0] - qx, targets[only, 1] - qy) * (1.0 - 1e-12)
+        least = max(e + r[only] - rho, 0.0) ** 2 - w[only]
+    rest = np.inf  # the least upper guard value of the sources other than only, so far
+    hi1 = hi2 = np.inf
+    ready = False
+    reached = False
+    while True:
+        # the next source in increasing order of its lower bound (the lowest index first):
+        # the least of the values, bounds or exact, is the next when it is exact
+        j, best = -1, np.inf
+        for t in range(n):
+            if order[t] >= 0 and low[t] < best:
+                j, best = t, low[t]
+        if j < 0:
+            break
+        if order[j] == 0:
             e = math.hypot(targets[j, 0] - qx, targets[j, 1] - qy)
-            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j] if active[m, j] > 0.0 else np.inf
-            k = j
-            while k > 0 and low[order[k - 1]] > low[j]:
-                order[k] = order[k - 1]
-                k -= 1
-            order[k] = j
-        hi1 = hi2 = np.inf
-        ready = False
-        for jj in range(n):
-            j = order[jj]
-            if not (low[j] < np.inf and low[j] <= hi2):
-                break
-            gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
-            g[m, j] = gj
-            if np.isfinite(gj):
-                hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
-                if hi < hi1:
-                    hi1, hi2 = hi, hi1
-                elif hi < hi2:
-                    hi2 = hi
-    return g
+            low[j] = max(e - r[j] - rho, 0.0) ** 2 - w[j]
+            order[j] = 1
+            continue
+        if not low[j] <= hi2:
+            break
+        order[j] = -1
+        gj, ready = _one(qx, qy, j, targets, roots, d, seen, ready, ax, ay, bx, by)
+        g[j] = gj
+        if np.isfinite(gj):
+            hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+            if hi < hi1:
+                hi1, hi2 = hi, hi1
+            elif hi < hi2:
+                hi2 = hi
+            if j != only and hi < rest:
+                rest = hi
+        if only >= 0:
+            if j == only:
+                if not np.isfinite(gj):
+                    return False
+                reached = True
+                least = max(gj + r[j] - rho, 0.0) ** 2 - w[j]
+            if least > rest:
+                return False
+    return only < 0 or reached
+
+
+#: F's edges as four coordinate arrays (ax, ay, bx, by), m: edge e runs from (ax, ay)[e] to
+#: (bx, by)[e] with F on its left.
+Edges: TypeAlias = tuple[FloatVector, FloatVector, FloatVector, FloatVector]
+#: The sums of the leaves per cell, updated in place by ``_moments``: area (n,), first moment
+#: (n, 2), mass (n,), first moment under the density (n, 2), second moment (n,) and gradient
+#: moment (n, 2).
+Sums: TypeAlias = tuple[FloatVector, FloatMatrix, FloatVector, FloatMatrix, FloatVector,
+                        FloatMatrix]
+#: Leaves to add: centres or centroids c (m, 2), areas a (m^2), owners (as floats), the
+#: owner's distance g (m), half sides (m), points inside F (m, 2, where visibility is tested)
+#: and non-decreasing batch labels.
+Leaves: TypeAlias = tuple[FloatMatrix, FloatVector, FloatVector, FloatVector, FloatVector,
+                          FloatMatrix, FloatVector]
 
 
 @njit(cache=True, export=True)
-def _legs(q: FloatMatrix, at: FloatMatrix, site: FloatVector, n: int, targets: FloatMatrix,
-          roots: FloatVector, lead: FloatMatrix, ax: FloatVector, ay: FloatVector,
-          bx: FloatVector, by: FloatVector) -> FloatMatrix:
-    """g_i(q) e_i(q) (m) at each point q[m] of cell i (site p_i): e_i(q) is the unit vector in
-    which a shortest path from p_i to q leaves p_i, so that -2 g_i e_i is the gradient of
-    g_i(q)^2 in p_i. Where q sees p_i it is at[m] - p_i (``at``: the point whose first moment is
-    wanted, a clipped leaf's centroid); otherwise g_i(q) times ``lead[t]``, the unit vector from
-    p_i toward the first reflex vertex of its shortest path to the vertex t through which q is
-    reached. ``roots``: p_i's row of ``FreeSpaceGraph.roots``, its first ``n`` entries the
-    sources (skipped: paths bend at vertices only)."""
-    m_count, k = q.shape[0], targets.shape[0] - n
-    px, py = site[0], site[1]
-    out = np.zeros((m_count, 2))
+def _moments(sums: Sums, leaves: Leaves, phi: FloatVector, targets: FloatMatrix,
+             roots: FloatMatrix, hops: FloatMatrix, blocking: Edges) -> int:
+    """Add the leaves to the sums, in order (as ``np.add.at`` would): area, first moment,
+    mass m = phi a, its first moment, the second moment m (g^2 + 2 h^2 / 3) (exact for a square
+    where g is Euclidean) and the gradient moment m g_i(q) e_i(q) (``_leg``), summed per cell
+    over each batch before it is added. ``targets``, ``roots``: ``FreeSpaceGraph.roots``;
+    ``hops``: ``roots_and_hops``'s hops (as floats); ``blocking``: the edges that can block a
+    line of sight. Returns the number of leaves."""
+    area, first, mass, mfirst, second, grad = sums
+    c, a, owner, gi, half, probe, batch = leaves
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    partial = np.zeros((n, 2))
+    started = np.zeros(n, dtype=np.bool_)
     d = np.empty(k)
-    seen = np.zeros(k)
-    for m in range(m_count):
-        qx, qy = q[m, 0], q[m, 1]
-        if _visible(qx, qy, px, py, ax, ay, bx, by):
-            out[m, 0], out[m, 1] = at[m, 0] - px, at[m, 1] - py
+    seen = np.zeros(2 * k)
+    count = len(a)
+    for m in range(count + 1):
+        if m == count or (m > 0 and batch[m] != batch[m - 1]):
+            for j in range(n):
+                if started[j]:
+                    grad[j, 0] += partial[j, 0]
+                    grad[j, 1] += partial[j, 1]
+                    started[j] = False
+            if m == count:
+                break
+        j = int(owner[m])
+        area[j] += a[m]
+        first[j, 0] += c[m, 0] * a[m]
+        first[j, 1] += c[m, 1] * a[m]
+        mm = phi[m] * a[m]
+        mass[j] += mm
+        mfirst[j, 0] += c[m, 0] * mm
+        mfirst[j, 1] += c[m, 1] * mm
+        second[j] += mm * (gi[m] ** 2 + 2.0 * half[m] * half[m] / 3.0)
+        lx, ly = _leg(probe[m, 0], probe[m, 1], c[m, 0], c[m, 1], j, targets, roots, hops, d,
+                      seen, blocking)
+        if started[j]:
+            partial[j, 0] += mm * lx
+            partial[j, 1] += mm * ly
+        else:
+            partial[j, 0], partial[j, 1] = mm * lx, mm * ly
+            started[j] = True
+    return count
+
+
+@njit(cache=True)
+def _leg(qx: float, qy: float, atx: float, aty: float, i: int, targets: FloatMatrix,
+         roots: FloatMatrix, hops: FloatMatrix, d: FloatVector, seen: FloatVector,
+         blocking: Edges) -> tuple[float, float]:
+    """g_i(q) e_i(q) (m) at a point q of cell i (site p_i = targets[i]): e_i(q) is the unit
+    vector in which a shortest path from p_i to q leaves p_i, so that -2 g_i e_i is the gradient
+    of g_i(q)^2 in p_i. Where q sees p_i it is at - p_i (``at``: the point whose first moment is
+    wanted, a clipped leaf's centroid); otherwise g_i(q) times the unit vector from p_i toward
+    the first reflex vertex (``hops``) of its shortest path to the vertex t through which q is
+    reached (0 where there is none)."""
+    cx, cy, dx, dy = blocking
+    n = roots.shape[0]
+    px, py = targets[i, 0], targets[i, 1]
+    if _visible(qx, qy, px, py, cx, cy, dx, dy):
+        return atx - px, aty - py
+    _ready(qx, qy, n, targets, d, seen)
+    best, tbest = _via(qx, qy, roots[i], n, targets, d, seen, cx, cy, dx, dy)
+    if tbest < 0 or hops[i, tbest] < 0.0:
+        return 0.0, 0.0
+    h = n + int(hops[i, tbest])
+    lx, ly = targets[h, 0] - px, targets[h, 1] - py
+    norm = math.sqrt(lx * lx + ly * ly)
+    if not norm > 0.0:
+        return 0.0, 0.0
+    return best * (lx / norm), best * (ly / norm)
+
+
+@njit(cache=True)
+def _edge_gap(qx: float, qy: float, ax: FloatVector, ay: FloatVector, bx: FloatVector,
+              by: FloatVector) -> tuple[float, bool]:
+    """Distance (m) from q to the nearest edge of F, and whether q is inside F (even-odd
+    crossings over every ring)."""
+    best = np.inf
+    odd = False
+    for e in range(ax.shape[0]):
+        x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
+        d = _point_gap(qx, qy, x0, y0, x1, y1)
+        if d < best:
+            best = d
+        if (y0 > qy) != (y1 > qy):
+            xc = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
+            if xc > qx:
+                odd = not odd
+    return best, odd
+
+
+@njit(cache=True)
+def _classify_row(g: FloatVector, r: FloatVector, w: FloatVector, rho: float,
+                  possible: FloatVector, matter: FloatVector) -> tuple[float, bool]:
+    """Owner at the centre of a square (-1.0: none) and whether the square is decided over its
+    whole extent (|q - c| <= rho moves every g by at most rho), from the distances g (m) at its
+    centre; writes the cells it may meet into ``possible`` and the sources that can matter
+    anywhere in it into ``matter`` (1.0 or 0.0): a possible owner, or a guard value Q_j that is
+    not above two others' everywhere (otherwise it never is the least of the others, whichever
+    cell is asked about)."""
+    n = g.shape[0]
+    possible[:] = 0.0
+    matter[:] = 0.0
+    # the two smallest of each guard value, with the index of the smallest
+    lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
+    ilo = ihi = ic = -1
+    best_power = np.inf
+    ibest = -1
+    for j in range(n):
+        gj = g[j]
+        if not np.isfinite(gj):
             continue
-        for t in range(k):
-            d[t] = math.hypot(targets[n + t, 0] - qx, targets[n + t, 1] - qy)
-            seen[t] = 0.0
-        best, tbest = _via(qx, qy, roots, n, targets, d, seen, ax, ay, bx, by)
-        if tbest >= 0:
-            out[m, 0], out[m, 1] = best * lead[tbest, 0], best * lead[tbest, 1]
+        q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+        q_hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
+        q_c = max(gj - r[j], 0.0) ** 2 - w[j]
+        if q_lo < lo1:
+            lo2, lo1, ilo = lo1, q_lo, j
+        elif q_lo < lo2:
+            lo2 = q_lo
+        if q_hi < hi1:
+            hi2, hi1, ihi = hi1, q_hi, j
+        elif q_hi < hi2:
+            hi2 = q_hi
+        if q_c < c1:
+            c2, c1, ic = c1, q_c, j
+        elif q_c < c2:
+            c2 = q_c
+        power = (gj + r[j]) ** 2 - w[j]
+        if power < best_power:
+            best_power, ibest = power, j
+    count = 0
+    certain_best = False
+    for i in range(n):
+        gi = g[i]
+        if not np.isfinite(gi):
+            continue
+        rest_lo = lo2 if i == ilo else lo1
+        rest_hi = hi2 if i == ihi else hi1
+        p_lo = max(gi + r[i] - rho, 0.0) ** 2 - w[i]
+        p_hi = (gi + r[i] + rho) ** 2 - w[i]
+        if p_lo <= rest_hi:
+            possible[i] = 1.0
+            count += 1
+        if i == ibest and p_hi <= rest_lo:
+            certain_best = True
+    owner = -1.0
+    if ibest >= 0:
+        rest_c = c2 if ibest == ic else c1
+        if best_power <= rest_c:
+            owner = float(ibest)
+    for j in range(n):
+        gj = g[j]
+        if not np.isfinite(gj):
+            continue
+        q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
+        if possible[j] > 0.0 or not q_lo > hi2:
+            matter[j] = 1.0
+    return owner, count == 0 or (count == 1 and certain_best and owner >= 0)
+
+
+#: The columns of a leaf row: centre or centroid (m), half side (m), the owner's distance g (m),
+#: owner, batch (the density is called once per batch), area (m^2), a point of it in F (m).
+LEAF_COLUMNS = ("cx", "cy", "half", "g", "owner", "batch", "area", "px", "py")
+#: ``_tree``'s result: the leaves (rows of ``LEAF_COLUMNS``; the level as batch), the
+#: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
+#: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
+#: (centres (c, 2), m) and the sources that can matter in each (c, n), and the final half side
+#: (m; -1.0 when the quadtree ended before the leaf level).
+Tree: TypeAlias = tuple[FloatMatrix, FloatMatrix, FloatMatrix, FloatVector, FloatMatrix,
+                        FloatMatrix, float]
+
+
+@njit(cache=True)
+def _room(a: FloatMatrix, rows: int) -> FloatMatrix:
+    """``a`` if it has at least ``rows`` rows, else a copy with room for them (doubling)."""
+    if rows <= a.shape[0]:
+        return a
+    out = np.empty((max(rows, 2 * a.shape[0]), a.shape[1]))
+    out[:a.shape[0]] = a
     return out
 
 
+@njit(cache=True)
+def _children(c: FloatMatrix, active: FloatMatrix, within: BoolArray, at: int, x: float,
+              y: float, h: float, matter: FloatVector, inside: bool) -> None:
+    """Write the four halves (half side h, m) of the square centred at (x, y) into rows at..at+3,
+    each with the sources ``matter`` and the flag ``inside`` (the square lies in F)."""
+    for k in range(4):
+        c[at + k, 0] = x - h if k % 2 == 0 else x + h
+        c[at + k, 1] = y - h if k < 2 else y + h
+        active[at + k, :] = matter
+        within[at + k] = inside
+
+
 @njit(cache=True, export=True)
-def _boundary_distance(c: FloatMatrix, ax: FloatVector, ay: FloatVector, bx: FloatVector,
-                       by: FloatVector) -> tuple[FloatVector, FloatVector]:
-    """Distance (m) from each point to the nearest edge of F, and 1.0 where the point is inside
-    F (even-odd crossings over every ring), else 0.0."""
-    m_count = c.shape[0]
-    dist = np.empty(m_count)
-    inside = np.zeros(m_count)
+def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: int,
+          targets: FloatMatrix, roots: FloatMatrix, r: FloatVector, w: FloatVector, edges: Edges,
+          blocking: Edges, links: tuple[IntVector, IntVector],
+          grid: tuple[FloatMatrix, float, float]) -> Tree:
+    """The quadtree of ``geodesic_cells`` in one pass, from the root squares (``centres``, half
+    side ``half``, m) down to the leaf side ``sides[0]``, squares inside a cell split down to
+    the moment side ``sides[1]`` (m). Per level, in order: squares in F (the Lipschitz bound
+    over the half-diagonal decides them; decided ones are leaves), then squares across F's
+    boundary (kept where ``_anchor``'s point may see cell ``only`` (any cell if only < 0), with
+    the diagonal as the bound; clipped at the leaf level by the caller). With only >= 0, every
+    square proved to miss cell ``only`` is dropped, and only its leaves are returned.
+    ``targets``, ``roots``: ``FreeSpaceGraph.roots``; ``edges``: F's edges; ``blocking``: those
+    that can block a line of sight; ``links``: ``FreeSpaceGraph.prev`` and ``reflex_of``;
+    ``grid``: ``FreeSpaceGraph.grid``'s table (filled in here) and the root grid's origin (m)."""
+    ax, ay, bx, by = edges
+    table, x_min, y_min = grid
+    base = 0  # the table's first row of the level
+    cx, cy, dx, dy = blocking
+    prev, reflex = links
+    leaf_side, moment_side = sides
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    m_count = centres.shape[0]
+    active = np.ones((m_count, n))
+    within = np.zeros(m_count, dtype=np.bool_)
+    leaves = np.empty((256, 9))
+    und_g = np.empty((16, n))
+    und_c = np.empty((16, n))
+    counts = np.zeros(n)
+    clip_c = np.empty((16, 2))
+    clip_a = np.empty((16, n))
+    n_leaves = n_und = n_clip = 0
+    last = -1.0
+    g = np.empty(n)
+    possible = np.empty(n)
+    matter = np.empty(n)
+    d = np.empty(k)
+    seen = np.zeros(2 * k)
+    low = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    level = 0
+    while m_count > 0:
+        final = 2.0 * half <= leaf_side * (1.0 + 1e-9)
+        big = 2.0 * half > moment_side * (1.0 + 1e-9)
+        diag = half * math.sqrt(2.0)
+        wide = 2.0 * math.sqrt(2.0) * half
+        h = half / 2.0
+        kind = np.zeros(m_count, dtype=np.int64)  # 1: in F, 2: across its boundary, 0: out
+        anchors = np.zeros((m_count, 4))  # _anchor's point, code and vertex for kind 2
+        side = ROOT_SQUARES << level
+        cached = base + side * side <= table.shape[0]
+        for m in range(m_count):
+            if within[m]:
+                kind[m] = 1
+                continue
+            x, y = centres[m, 0], centres[m, 1]
+            row = base + int((y - y_min) / (2.0 * half)) * side + int((x - x_min) / (2.0 * half)) \
+                if cached else -1
+            if row >= 0 and table[row, 0] >= 0.0:
+                kind[m] = int(table[row, 0])
+                anchors[m, :] = table[row, 1:5]
+                continue
+            dist, inside = _edge_gap(x, y, ax, ay, bx, by)
+            if inside and dist >= diag:
+                kind[m] = 1
+            elif dist < diag:
+                kind[m] = 2
+                px, py, code, vid = _anchor(x, y, half, ax, ay, bx, by, prev, reflex)
+                anchors[m, 0], anchors[m, 1], anchors[m, 2], anchors[m, 3] = px, py, code, vid
+            if row >= 0:
+                table[row, 0] = kind[m]
+                table[row, 1:5] = anchors[m, :]
+        base += side * side
+        nxt = np.empty((4 * m_count, 2))
+        nxt_active = np.empty((4 * m_count, n))
+        nxt_within = np.zeros(4 * m_count, dtype=np.bool_)
+        n_next = 0
+        # squares inside F: certified by the Lipschitz bound of the distances
+        for m in range(m_count):
+            if kind[m] != 1:
+                continue
+            x, y = centres[m, 0], centres[m, 1]
+            if not _needed_row(x, y, targets, roots, cx, cy, dx, dy, active[m], r, w, diag, only,
+                               g, d, seen, low, order):
+                continue  # cell ``only`` cannot be here: the square adds nothing to it
+            owner, decided = _classify_row(g, r, w, diag, possible, matter)
+            if only >= 0 and possible[only] <= 0.0:
+                continue
+            o = int(owner)
+            moment = decided and big and o >= 0
+            if final or (decided and not moment):  # a leaf
+                if o >= 0 and (only < 0 or o == only):
+                    leaves = _room(leaves, n_leaves + 1)
+                    leaves[n_leaves, 0], leaves[n_leaves, 1], leaves[n_leaves, 2] = x, y, half
+                    leaves[n_leaves, 3], leaves[n_leaves, 4] = g[o], owner
+                    leaves[n_leaves, 5], leaves[n_leaves, 6] = level, 4.0 * half * half
+                    leaves[n_leaves, 7], leaves[n_leaves, 8] = x, y
+                    n_leaves += 1
+                if final and not decided:
+                    # an undecided leaf may belong to any cell it could meet: it bounds each
+                    mine = False
+                    for j in range(n):
+                        if possible[j] > 0.0:
+                            counts[j] += 1.0
+                            mine = mine or only < 0 or j == only
+                    if mine:
+                        und_g = _room(und_g, n_und + 1)
+                        und_c = _room(und_c, n_und + 1)
+                        und_g[n_und, :] = g
+                        und_c[n_und, :] = possible
+                        if only >= 0:
+                            und_c[n_und, :] = 0.0
+                            und_c[n_und, only] = possible[only]
+                        n_und += 1
+                continue
+            if moment:
+                # decided in one cell, split for its moments only: its owner alone matters in
+                # it (its halves are decided in the same cell by the same bound)
+                matter[:] = 0.0
+                matter[o] = 1.0
+            _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, True)
+            n_next += 4
+        # squares across F's boundary: halved down to the leaves, then clipped to F
+        for m in range(m_count):
+            if kind[m] != 2:
+                continue
+            x, y = centres[m, 0], centres[m, 1]
+            px, py, code, vid = anchors[m, 0], anchors[m, 1], anchors[m, 2], int(anchors[m, 3])
+            if code == 0.0:
+                continue  # outside F
+            if code > 0.5:  # a sees all of F in the square: g moves by at most the diagonal
+                if vid >= 0:  # a is a reflex vertex: its distances are the graph's, exact
+                    for j in range(n):
+                        g[j] = roots[j, n + vid] if active[m, j] > 0.0 else np.inf
+                elif not _needed_row(px, py, targets, roots, cx, cy, dx, dy, active[m], r, w,
+                                     wide, only, g, d, seen, low, order):
+                    continue
+                _classify_row(g, r, w, wide, possible, matter)
+                keep = False
+                for j in range(n):
+                    keep = keep or (possible[j] > 0.0 and (only < 0 or j == only))
+                if not keep:
+                    continue
+            else:
+                matter[:] = active[m]
+            if final:
+                clip_c = _room(clip_c, n_clip + 1)
+                clip_a = _room(clip_a, n_clip + 1)
+                clip_c[n_clip, 0], clip_c[n_clip, 1] = x, y
+                clip_a[n_clip, :] = matter
+                n_clip += 1
+            else:
+                _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, False)
+                n_next += 4
+        if final:
+            last = half
+            break
+        centres, active, within = nxt[:n_next], nxt_active[:n_next], nxt_within[:n_next]
+        m_count = n_next
+        half = h
+        level += 1
+    return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
+            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
+
+
+@njit(cache=True, export=True)
+def _clipped(pieces: FloatMatrix, active: FloatMatrix, half: float, counts: FloatVector,
+             only: int, batch: float, targets: FloatMatrix, roots: FloatMatrix, r: FloatVector,
+             w: FloatVector, blocking: Edges) -> tuple[FloatVector, FloatMatrix, FloatMatrix,
+                                                       FloatMatrix]:
+    """The final squares across F's boundary (half side ``half``, m), clipped to F: ``pieces``
+    rows (area (m^2), a point of the piece in F, its centroid; m), ``active`` the sources that
+    can matter in each. Each piece goes to the owner at its point; with ``only`` >= 0, only those
+    of cell ``only`` are kept. Returns the certified bounds per cell (n,: the area of the
+    undecided leaves, ``counts`` of side 2 half, then each kept piece's), the kept pieces as
+    leaf rows (``LEAF_COLUMNS``, batch ``batch``), and their distances and cells (one 1.0 per
+    row, the owner) for the bounding cells."""
+    cx, cy, dx, dy = blocking
+    n, k = roots.shape[0], targets.shape[0] - roots.shape[0]
+    a = 4.0 * half * half
+    bound = a * counts
+    m_count = pieces.shape[0]
+    leaves = np.empty((m_count, 9))
+    rows = np.empty((m_count, n))
+    cells = np.zeros((m_count, n))
+    g = np.empty(n)
+    possible = np.empty(n)
+    matter = np.empty(n)
+    d = np.empty(k)
+    seen = np.zeros(2 * k)
+    low = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    kept = 0
     for m in range(m_count):
-        qx, qy = c[m, 0], c[m, 1]
-        best = np.inf
-        odd = False
-        for e in range(ax.shape[0]):
-            x0, y0, x1, y1 = ax[e], ay[e], bx[e], by[e]
-            d = _point_gap(qx, qy, x0, y0, x1, y1)
-            if d < best:
-                best = d
-            if (y0 > qy) != (y1 > qy):
-                xc = x0 + (qy - y0) * (x1 - x0) / (y1 - y0)
-                if xc > qx:
-                    odd = not odd
-        dist[m] = best
-        inside[m] = 1.0 if odd else 0.0
-    return dist, inside
+        area = pieces[m, 0]
+        if not area > 0.0:
+            continue
+        px, py = pieces[m, 1], pieces[m, 2]
+        _needed_row(px, py, targets, roots, cx, cy, dx, dy, active[m], r, w, 0.0, -1, g, d,
+                    seen, low, order)
+        o = int(_classify_row(g, r, w, 0.0, possible, matter)[0])
+        if o < 0 or (only >= 0 and o != only):
+            continue
+        # these leaves straddle F's boundary: count them in the bound of their owner
+        bound[o] += area
+        leaves[kept, 0], leaves[kept, 1], leaves[kept, 2] = pieces[m, 3], pieces[m, 4], half
+        leaves[kept, 3], leaves[kept, 4], leaves[kept, 5] = g[o], o, batch
+        leaves[kept, 6], leaves[kept, 7], leaves[kept, 8] = area, px, py
+        rows[kept, :] = g
+        cells[kept, o] = 1.0
+        kept += 1
+    return bound, leaves[:kept].copy(), rows[:kept].copy(), cells[:kept].copy()
 
 
 @njit(cache=True, export=True)
-def _classify_kernel(g: FloatMatrix, r: FloatVector, w: FloatVector, rho: float
-                     ) -> tuple[FloatVector, FloatVector, FloatMatrix, FloatMatrix]:
-    """Owner at the centre (-1: none), decided (1.0) over the square, possible cells (m, n),
-    and the sources that can matter anywhere in the square (m, n): a possible owner, or a guard
-    value Q_j that is not above two others' everywhere (otherwise it never is the least of the
-    others, whichever cell is asked about)."""
+def _rooting(sources: FloatMatrix, vertices: FloatMatrix, between: FloatMatrix,
+             sight: FloatMatrix, mutual: FloatMatrix) -> tuple[FloatMatrix, IntArray]:
+    """Each source's geodesic distance (m) to every source and reflex vertex, (n, n + k), and the
+    first reflex vertex on a shortest path from source j to vertex t (n, k; -1 where t is
+    unreachable). ``between``: the vertices' shortest-path lengths; ``sight`` (n, k) and
+    ``mutual`` (n, n): 1.0 where a source sees a vertex or another source. A path leaves a
+    source straight to a vertex it sees, then follows ``between``; between two sources it is
+    straight or passes through vertices (the least over the last one, t)."""
+    n, k = sources.shape[0], vertices.shape[0]
+    first = np.full((n, k), np.inf)
+    for j in range(n):
+        for a in range(k):
+            if sight[j, a] > 0.5:
+                first[j, a] = math.hypot(sources[j, 0] - vertices[a, 0],
+                                         sources[j, 1] - vertices[a, 1])
+    roots = np.zeros((n, n + k))
+    hops = np.full((n, k), -1, dtype=np.int64)
+    for j in range(n):
+        for t in range(k):
+            best, arg = np.inf, 0
+            for a in range(k):
+                v = first[j, a] + between[a, t]
+                if v < best:
+                    best, arg = v, a
+            roots[j, n + t] = best
+            if np.isfinite(best):
+                hops[j, t] = arg
+    for j in range(n):
+        for m in range(j + 1, n):  # as seen from j, the lower index; symmetric
+            v = math.hypot(sources[j, 0] - sources[m, 0], sources[j, 1] - sources[m, 1]) \
+                if mutual[j, m] > 0.5 else np.inf
+            for t in range(k):
+                v = min(v, roots[j, n + t] + first[m, t])
+            roots[j, m] = roots[m, j] = v
+    return roots, hops
+
+
+@njit(cache=True, export=True)
+def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector) -> IntArray:
+    """For each leaf (distances g (m, n), m) and each cell i it may belong to (``cells`` > 0):
+    the other cell j whose guard value max(g_j - r_j, 0)^2 - w_j is the least there, the lowest
+    index first: rows (leaf, i, j), none where that value is infinite. A leaf whose least, second
+    or third guard values tie (finite) gives the row (leaf, -1, -1) instead, for the caller."""
     m_count, n = g.shape
-    owner = np.full(m_count, -1.0)
-    decided = np.zeros(m_count)
-    possible = np.zeros((m_count, n))
-    matter = np.zeros((m_count, n))
+    out = np.empty((m_count * n, 3), dtype=np.int64)
+    q = np.empty(n)
+    count = 0
     for m in range(m_count):
-        # the two smallest of each guard value, with the index of the smallest
-        lo1 = lo2 = hi1 = hi2 = c1 = c2 = np.inf
-        ilo = ihi = ic = -1
-        best_power = np.inf
-        ibest = -1
+        if n < 2:
+            break
+        a = b = -1
         for j in range(n):
-            gj = g[m, j]
-            if not np.isfinite(gj):
-                continue
-            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
-            q_hi = max(gj - r[j] + rho, 0.0) ** 2 - w[j]
-            q_c = max(gj - r[j], 0.0) ** 2 - w[j]
-            if q_lo < lo1:
-                lo2, lo1, ilo = lo1, q_lo, j
-            elif q_lo < lo2:
-                lo2 = q_lo
-            if q_hi < hi1:
-                hi2, hi1, ihi = hi1, q_hi, j
-            elif q_hi < hi2:
-                hi2 = q_hi
-            if q_c < c1:
-                c2, c1, ic = c1, q_c, j
-            elif q_c < c2:
-                c2 = q_c
-            power = (gj + r[j]) ** 2 - w[j]
-            if power < best_power:
-                best_power, ibest = power, j
-        count = 0
-        certain_best = False
+            q[j] = max(g[m, j] - r[j], 0.0) ** 2 - w[j] if np.isfinite(g[m, j]) else np.inf
+            if a < 0 or q[j] < q[a]:
+                a, b = j, a
+            elif b < 0 or q[j] < q[b]:
+                b = j
+        tie = np.isfinite(q[b]) and q[a] == q[b]
+        for j in range(n):
+            if j != a and j != b and np.isfinite(q[j]) and q[j] == q[b]:
+                tie = True
+        if tie:
+            for i in range(n):
+                if cells[m, i] > 0.0:
+                    out[count, 0], out[count, 1], out[count, 2] = m, -1, -1
+                    count += 1
+                    break
+            continue
         for i in range(n):
-            gi = g[m, i]
-            if not np.isfinite(gi):
-                continue
-            rest_lo = lo2 if i == ilo else lo1
-            rest_hi = hi2 if i == ihi else hi1
-            p_lo = max(gi + r[i] - rho, 0.0) ** 2 - w[i]
-            p_hi = (gi + r[i] + rho) ** 2 - w[i]
-            if p_lo <= rest_hi:
-                possible[m, i] = 1.0
-                count += 1
-            if i == ibest and p_hi <= rest_lo:
-                certain_best = True
-        if ibest >= 0:
-            rest_c = c2 if ibest == ic else c1
-            if best_power <= rest_c:
-                owner[m] = ibest
-        if count == 0 or (count == 1 and certain_best and owner[m] >= 0):
-            decided[m] = 1.0
-        for j in range(n):
-            gj = g[m, j]
-            if not np.isfinite(gj):
-                continue
-            q_lo = max(gj - r[j] - rho, 0.0) ** 2 - w[j]
-            if possible[m, j] > 0.0 or not q_lo > hi2:
-                matter[m, j] = 1.0
-    return owner, decided, possible, matter
+            if cells[m, i] > 0.0:
+                j = b if a == i else a
+                if np.isfinite(q[j]):
+                    out[count, 0], out[count, 1], out[count, 2] = m, i, j
+                    count += 1
+    return out[:count].copy()
 
 
 class FreeSpaceGraph:
@@ -523,7 +952,26 @@ class FreeSpaceGraph:
         self.between: FloatArray = shortest_path(np.where(np.isinf(direct), 0.0, direct),
                                                  method="D", directed=False) if k else direct
         self.size = float(max(np.ptp(a, axis=0)))
+        #: F's bounding box (xmin, ymin, xmax, ymax), m.
+        xmin, ymin, xmax, ymax = (float(b) for b in free.bounds)
+        self.bounds: tuple[float, float, float, float] = (xmin, ymin, xmax, ymax)
+        half = max(xmax - xmin, ymax - ymin) / ROOT_SQUARES / 2
+        steps = np.arange(ROOT_SQUARES) * 2 * half + half
+        cx, cy = np.meshgrid(xmin + steps, ymin + steps)
+        #: The quadtree's first squares: centres (ROOT_SQUARES^2, 2) row by row and half side, m.
+        self.root_squares: tuple[FloatArray, float] = (
+            np.column_stack([cx.ravel(), cy.ravel()]), half)
         self._pieces: dict[tuple[float, int, int], tuple[float, float, float, float, float]] = {}
+        #: Per square of the first ``GRID_LEVELS`` quadtree levels (row by row, level by level):
+        #: 0.0 outside F, 1.0 in F, 2.0 across its boundary (-1.0 not known yet), then
+        #: ``_anchor``'s point, code and vertex for the latter; filled in by ``_tree``.
+        #: Columns 5-9: the square clipped to F (``pieces``; -1.0 not known yet).
+        self.grid: FloatArray = np.full(
+            (sum((ROOT_SQUARES << k) ** 2 for k in range(GRID_LEVELS)), 10), -1.0)
+        #: Half side (m) of each kept level: its first row in ``grid`` and squares per side.
+        self._levels: dict[float, tuple[int, int]] = {
+            self.root_squares[1] / 2 ** k: (sum((ROOT_SQUARES << j) ** 2 for j in range(k)),
+                                            ROOT_SQUARES << k) for k in range(GRID_LEVELS)}
 
     def _sees(self, s: FloatArray, t: FloatArray) -> bool:
         """Two points of F see each other: the segment between them lies in F (closed).
@@ -537,32 +985,47 @@ class FreeSpaceGraph:
         return bool(self._closed.covers(shapely.LineString([s, t])))
 
     def pieces(self, c: FloatArray, half: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The squares of centres c (m, 2) and half side ``half`` (m) clipped to F: area (m^2),
-        a point of each piece (shapely's point on surface) and its centroid (m). They depend
-        on the room only: each square is clipped once (shapely) and kept, by its place in the
-        quadtree's grid, for every later call."""
-        xmin, ymin = self.free.bounds[:2]
+        """The squares of centres c (m, 2) and half side ``half`` (m) of the quadtree's grid
+        clipped to F: area (m^2), a point of each piece (shapely's point on surface) and its
+        centroid (m). They depend on the room only: each square is clipped once (shapely) and
+        kept, by its place in the grid (in ``grid`` for its first levels), for every later
+        call."""
+        xmin, ymin = self.bounds[:2]
         ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
         iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
+        level = self._levels.get(half)
+        if level is not None:  # kept in the grid table, columns 5-9
+            base, side = level
+            rows = base + iy * side + ix
+            new = rows[self.grid[rows, 5] < 0.0]
+            if len(new):
+                new, first = np.unique(rows, return_index=True)
+                first = first[self.grid[new, 5] < 0.0]
+                self.grid[rows[first], 5:10] = self._by_shapely(c[first], half)
+            out = self.grid[rows, 5:10]
+            return out[:, 0], out[:, 1:3], out[:, 3:5]
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
-        new = [k for k, key in enumerate(keys) if key not in self._pieces]
-        if new:
-            if len(self._pieces) + len(new) > PIECES_KEPT:
+        fresh = [k for k, key in enumerate(keys) if key not in self._pieces]
+        if fresh:
+            if len(self._pieces) + len(fresh) > PIECES_KEPT:
                 self._pieces.clear()
-            cn = c[new]
-            boxes = shapely.box(cn[:, 0] - half, cn[:, 1] - half, cn[:, 0] + half, cn[:, 1] + half)
-            clipped = shapely.intersection(boxes, self.free)
-            area = shapely.area(clipped)
-            at = np.full((len(new), 2), np.nan)
-            cen = np.full((len(new), 2), np.nan)
-            ok = area > 0.0
-            if ok.any():
-                at[ok] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
-                cen[ok] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
-            for k, a, p, q in zip(new, area.tolist(), at.tolist(), cen.tolist()):
-                self._pieces[keys[k]] = (a, p[0], p[1], q[0], q[1])
-        rows = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
-        return rows[:, 0], rows[:, 1:3], rows[:, 3:5]
+            for k, row in zip(fresh, self._by_shapely(c[fresh], half).tolist()):
+                self._pieces[keys[k]] = (row[0], row[1], row[2], row[3], row[4])
+        kept = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
+        return kept[:, 0], kept[:, 1:3], kept[:, 3:5]
+
+    def _by_shapely(self, c: FloatArray, half: float) -> FloatArray:
+        """Squares (centres c, half side ``half``, m) clipped to F by shapely: rows of area
+        (m^2), point on surface and centroid (m; NaN for an empty piece)."""
+        boxes = shapely.box(c[:, 0] - half, c[:, 1] - half, c[:, 0] + half, c[:, 1] + half)
+        clipped = shapely.intersection(boxes, self.free)
+        out = np.full((len(c), 5), np.nan)
+        out[:, 0] = shapely.area(clipped)
+        ok = out[:, 0] > 0.0
+        if ok.any():
+            out[ok, 1:3] = shapely.get_coordinates(shapely.point_on_surface(clipped[ok]))
+            out[ok, 3:5] = shapely.get_coordinates(shapely.centroid(clipped[ok]))
+        return out
 
     def _sight(self, s: FloatArray, t: FloatArray) -> BoolArray:
         """``_sees`` for every pair of points s[a] (in F) and t[b] (in F or vertices of F), (a, b):
@@ -587,25 +1050,11 @@ class FreeSpaceGraph:
         """``roots``, and ``hops`` (n, k): the index of the first reflex vertex on a shortest
         path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
         unreachable)."""
-        n, k = len(sources), len(self.vertices)
-        sight = self._sight(sources, self.vertices)
-        first = np.where(sight, np.hypot(sources[:, None, 0] - self.vertices[None, :, 0],
-                                         sources[:, None, 1] - self.vertices[None, :, 1]), np.inf)
-        sees_source = self._sight(sources, sources)
-        via = first[:, :, None] + self.between[None, :, :]
-        to_vertex = via.min(axis=1) if k else first
-        hops = np.where(np.isfinite(to_vertex), via.argmin(axis=1), -1) if k else \
-            np.zeros((n, 0), dtype=np.int64)
-        targets = np.ascontiguousarray(np.concatenate([sources, self.vertices]))
-        direct = np.hypot(sources[:, None, 0] - sources[None, :, 0],
-                          sources[:, None, 1] - sources[None, :, 1])
-        to_source = np.where(sees_source, direct, np.inf)
-        if k:
-            to_source = np.minimum(to_source, (to_vertex[:, None, :] + first[None, :, :]).min(axis=2))
-        upper = np.triu(to_source, 1)  # pair (j, m), j < m, as seen from j; symmetric
-        to_source = upper + upper.T
-        roots = np.ascontiguousarray(np.concatenate([to_source, to_vertex], axis=1))
-        return targets, roots, np.ascontiguousarray(hops, dtype=np.int64)
+        sources = np.ascontiguousarray(sources, dtype=np.float64).reshape(-1, 2)
+        sight = self._sight(sources, self.vertices).astype(np.float64)
+        mutual = self._sight(sources, sources).astype(np.float64)
+        roots, hops = _rooting(sources, self.vertices, self.between, sight, mutual)
+        return np.ascontiguousarray(np.concatenate([sources, self.vertices])), roots, hops
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
                   active: FloatArray | None = None) -> FloatArray:
@@ -618,18 +1067,6 @@ class FreeSpaceGraph:
             active = np.ones((len(q), roots.shape[0]))
         out: FloatArray = _geodesic(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
                                     np.ascontiguousarray(active, dtype=np.float64))
-        return out
-
-
-    def needed(self, points: FloatArray, rooted: tuple[FloatArray, FloatArray],
-               active: FloatArray, r: FloatArray, w: FloatArray, rho: float) -> FloatArray:
-        """``distances`` for the sources that can matter in the squares of half-diagonal rho
-        (m) about the points, inf for the others (``_needed``): what ``_classify`` needs."""
-        q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-        targets, roots = rooted
-        out: FloatArray = _needed(q, targets, roots, self.cx, self.cy, self.dx, self.dy,
-                                  np.ascontiguousarray(active, dtype=np.float64), r, w,
-                                  float(rho))
         return out
 
 
@@ -685,7 +1122,7 @@ def geodesic_cell(i: int, positions: ArrayLike, radii: ArrayLike, weights: Array
                   ) -> GeodesicCell:
     """Cell i alone, as ``geodesic_cells(...)[i]`` gives it (the same leaves, the same sums):
     the quadtree drops every square proved to miss cell i, including squares across F's
-    boundary where a point sees the whole of F in the square (``_anchors``)."""
+    boundary where a point sees the whole of F in the square (``_anchor``)."""
     n = len(np.asarray(positions, dtype=float).reshape(-1, 2))
     if not (isinstance(i, (int, np.integer)) and 0 <= int(i) < n):
         raise ValueError(f"i: expected an index in [0, {n}), got {i!r}")
@@ -713,113 +1150,28 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
         raise ValueError("positions: every site must lie in the free space")
     targets, roots, hops = graph.roots_and_hops(p)
-    rooted = (targets, roots)
-    xmin, ymin, xmax, ymax = graph.free.bounds
+    xmin, ymin, xmax, ymax = graph.bounds
     size = max(xmax - xmin, ymax - ymin)
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
     moment_side = size * MOMENT_FRACTION
-    half = size / ROOT_SQUARES / 2
-    k = np.arange(ROOT_SQUARES) * 2 * half + half
-    cx, cy = np.meshgrid(xmin + k, ymin + k)
-    centres = np.column_stack([cx.ravel(), cy.ravel()])
-    active = np.ones((len(centres), n))  # the sources that can matter in each square
+    centres, half = graph.root_squares
     acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
-    within = np.zeros(len(centres), dtype=bool)  # halves of a square inside F are inside F
-    while len(centres):
-        final = 2 * half <= leaf_side * (1 + 1e-9)
-        diag = half * math.sqrt(2.0)
-        whole, mixed = within.copy(), np.zeros(len(centres), dtype=bool)
-        if not within.all():
-            dist, inside_f = _boundary_distance(np.ascontiguousarray(centres[~within]), graph.ax,
-                                                graph.ay, graph.bx, graph.by)
-            whole[~within] = (inside_f > 0.5) & (dist >= diag)
-            mixed[~within] = dist < diag
-        split: list[FloatArray] = []
-        split_active: list[FloatArray] = []
-        split_within: list[BoolArray] = []
-        # squares inside F: certified by the Lipschitz bound of the distances
-        if whole.any():
-            c, act = centres[whole], active[whole]
-            g = graph.needed(c, rooted, act, r, w, diag)
-            owner, decided, possible, matter = _classify(g, r, w, diag)
-            if only is not None:  # squares where cell i cannot be add nothing to it
-                mine = possible[:, only]
-                c, g, owner, decided, possible, matter = (
-                    c[mine], g[mine], owner[mine], decided[mine], possible[mine], matter[mine])
-            big = 2 * half > moment_side * (1 + 1e-9)
-            moment = decided & big & (owner >= 0)
-            done = decided & ~moment
-            if final:
-                acc.add(c, half, owner, g, possible & ~decided[:, None])
-            else:
-                acc.add(c[done], half, owner[done], g[done], None)
-                # a square decided in one cell is split for its moments only: its owner alone
-                # matters in it (its halves are decided in the same cell by the same bound)
-                matter[moment] = 0.0
-                matter[moment, owner[moment]] = 1.0
-                split.append(c[~done])
-                split_active.append(matter[~done])
-                split_within.append(np.ones(int((~done).sum()), dtype=bool))
-        # squares across F's boundary: halved down to the leaves, then clipped to F
-        if mixed.any():
-            keep, matter = _may_meet(graph, centres[mixed], half, rooted, r, w, only,
-                                     active[mixed])
-            c = centres[mixed][keep]
-            if final:
-                acc.add_clipped(graph, c, half, rooted, r, w, matter[keep])
-            else:
-                split.append(c)
-                split_active.append(matter[keep])
-                split_within.append(np.zeros(len(c), dtype=bool))
-        if final:
-            break
-        todo = np.concatenate(split) if split else np.empty((0, 2))
-        half /= 2
-        offsets = np.array([[-half, -half], [half, -half], [-half, half], [half, half]])
-        centres = (todo[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
-        active = np.repeat(np.concatenate(split_active), 4, axis=0) if split else np.ones((0, n))
-        within = np.repeat(np.concatenate(split_within), 4) if split else np.zeros(0, dtype=bool)
+    i = -1 if only is None else only
+    blocking = (graph.cx, graph.cy, graph.dx, graph.dy)
+    leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
+        centres, half, (leaf_side, moment_side), i, targets, roots, r, w,
+        (graph.ax, graph.ay, graph.bx, graph.by), blocking, (graph.prev, graph.reflex_of),
+        (graph.grid, xmin, ymin))
+    if last > 0.0:  # the leaf level was reached: the squares across F's boundary, clipped
+        area, at, cen = graph.pieces(clip_c, last)
+        acc.bound, edge, edge_g, edge_cells = _clipped(
+            np.column_stack([area, at, cen]), clip_active, last, counts, i,
+            float(leaves[-1, 5] + 1.0) if len(leaves) else 0.0, targets, roots, r, w, blocking)
+        leaves = np.concatenate([leaves, edge])
+        und_g, und_cells = np.concatenate([und_g, edge_g]), np.concatenate([und_cells, edge_cells])
+    acc.add(leaves)
+    acc.bounding_leaves(und_g, und_cells > 0.5)
     return acc
-
-
-def _may_meet(graph: FreeSpaceGraph, c: FloatArray, half: float,
-              rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
-              i: int | None, active: FloatArray) -> tuple[BoolArray, FloatArray]:
-    """Squares across F's boundary (centres c, half side ``half``, m): which may meet cell i
-    (any cell if i is None), and the sources that can matter in each (m, n; 1.0 or 0.0, a
-    subset of ``active``). Where ``_anchors`` gives a point a seeing all of F in the square,
-    every g_j lies within the square's diagonal of g_j(a) there, and ``_classify``'s bound
-    decides both; a square outside F meets no cell; the others keep ``active``."""
-    at, code, vid = _anchors(np.ascontiguousarray(c), float(half), graph.ax, graph.ay, graph.bx,
-                             graph.by, graph.prev, graph.reflex_of)
-    keep: BoolArray = code != 0.0
-    matter = active.copy()
-    known = code > 0.5
-    if not known.any():
-        return keep, matter
-    targets, roots = rooted
-    n = roots.shape[0]
-    act = active[known]
-    g = np.empty((int(known.sum()), n))
-    on_vertex = vid[known] >= 0
-    if on_vertex.any():  # a is a reflex vertex: its distances are the graph's, exact
-        g[on_vertex] = np.where(act[on_vertex] > 0.0, roots[:, n + vid[known][on_vertex]].T,
-                                np.inf)
-    if (~on_vertex).any():
-        g[~on_vertex] = graph.needed(at[known][~on_vertex], rooted, act[~on_vertex], r, w,
-                                     2.0 * math.sqrt(2.0) * half)
-    _, _, possible, matter[known] = _classify(g, r, w, 2.0 * math.sqrt(2.0) * half)
-    keep[known] = possible.any(axis=1) if i is None else possible[:, i]
-    return keep, matter
-
-
-def _classify(g: FloatArray, r: FloatArray, w: FloatArray, rho: float
-              ) -> tuple[IntArray, BoolArray, BoolArray, FloatArray]:
-    """Owner (-1: none) at the centres, whether the square is decided over its whole extent
-    (|q - c| <= rho moves every g by at most rho), which cells it may meet (m, n), and which
-    sources can matter in it (m, n; 1.0 or 0.0)."""
-    owner, decided, possible, matter = _classify_kernel(np.ascontiguousarray(g), r, w, float(rho))
-    return owner.astype(np.int64), decided > 0.5, possible > 0.5, matter
 
 
 class _Accumulator:
@@ -831,12 +1183,7 @@ class _Accumulator:
         self.n, self.p, self.density, self.only = n, p, density, only
         self.graph, self.roots, self.r, self.w = graph, roots, r, w
         self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
-        # unit vectors from each site toward the first vertex of its path to each vertex
-        lead = graph.vertices[np.maximum(hops, 0)] - p[:, None, :] if hops.size else \
-            np.zeros((n, 0, 2))
-        norm = np.linalg.norm(lead, axis=-1, keepdims=True)
-        self.lead = np.where((hops[..., None] >= 0) & (norm > 0), lead / np.where(norm > 0, norm, 1.0),
-                             0.0)
+        self.hops = np.ascontiguousarray(hops, dtype=np.float64)
         self.grad = np.zeros((n, 2))
         self.bounding: list[set[int]] = [set() for _ in range(n)]
         self.area = np.zeros(n)
@@ -845,7 +1192,8 @@ class _Accumulator:
         self.mfirst = np.zeros((n, 2))
         self.second = np.zeros(n)
         self.bound = np.zeros(n)
-        self.squares: list[list[FloatArray]] = [[] for _ in range(n)]
+        #: the leaves added, per call: centres or centroids (m, 2), half sides, owners
+        self.added: list[tuple[FloatArray, FloatArray, IntArray]] = []
 
     def _phi(self, c: FloatArray) -> FloatArray:
         if self.density is None:
@@ -853,98 +1201,64 @@ class _Accumulator:
         phi: FloatArray = np.asarray(self.density(c), dtype=np.float64)
         return phi
 
-    def add(self, c: FloatArray, half: float, owner: IntArray, g: FloatArray,
-            undecided: BoolArray | None) -> None:
-        a = 4.0 * half * half
-        if undecided is not None:
-            # an undecided leaf may belong to any cell it could meet: it bounds each of them
-            self.bound += a * undecided.sum(axis=0)
-            self._bounding(g, self._mine(undecided))
-        keep = self._kept(owner)
-        if not keep.any():
-            return
-        c, o = c[keep], owner[keep]
-        gi = g[keep][np.arange(len(o)), o]
-        self._sum(c, np.full(len(o), a), o, gi, half, c)
+    def add(self, leaves: FloatArray) -> None:
+        """Add leaf rows (``LEAF_COLUMNS``) in their order, each batch as one (``_sum``)."""
+        if len(leaves):
+            self._sum(leaves[:, :2], leaves[:, 6], leaves[:, 4].astype(np.int64), leaves[:, 3],
+                      leaves[:, 2], leaves[:, 7:9], leaves[:, 5])
 
-    def add_clipped(self, graph: FreeSpaceGraph, c: FloatArray, half: float,
-                    rooted: tuple[FloatArray, FloatArray], r: FloatArray, w: FloatArray,
-                    active: FloatArray) -> None:
-        """Leaves across F's boundary, clipped to F, each given to the owner of a point of its
-        piece; ``active``: the sources that can matter in each (the others change no owner)."""
-        area, at, cen = graph.pieces(c, half)
-        ok = area > 0.0
-        if not ok.any():
-            return
-        area, at, cen = area[ok], at[ok], cen[ok]
-        g = graph.needed(at, rooted, active[ok], r, w, 0.0)
-        owner = _classify(g, r, w, 0.0)[0]
-        keep = self._kept(owner)
-        # these leaves straddle F's boundary: count them in the bound of their owner
-        np.add.at(self.bound, owner[keep], area[keep])
-        if keep.any():
-            o = owner[keep]
-            mine = np.zeros((len(o), self.n), dtype=bool)
-            mine[np.arange(len(o)), o] = True
-            self._bounding(g[keep], mine)
-            self._sum(cen[keep], area[keep], o, g[keep][np.arange(len(o)), o], half, at[keep])
-
-    def _kept(self, owner: IntArray) -> BoolArray:
-        """The leaves to add: owned by a cell (by cell ``only`` when one cell is resolved)."""
-        keep: BoolArray = owner >= 0 if self.only is None else owner == self.only
-        return keep
-
-    def _mine(self, cells: BoolArray) -> BoolArray:
-        """``cells`` (m, n) restricted to cell ``only`` when one cell is resolved."""
-        if self.only is None:
-            return cells
-        out = np.zeros_like(cells)
-        out[:, self.only] = cells[:, self.only]
-        return out
-
-    def _bounding(self, g: FloatArray, cells: BoolArray) -> None:
+    def bounding_leaves(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
-        cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one."""
+        cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one
+        (``_bounders``; rows with tied guard values are settled here, by numpy's argsort as
+        before)."""
         if self.n < 2 or not cells.any():
             return
-        some = cells.any(axis=1)
-        g, cells = g[some], cells[some]
-        q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
-        order = np.argsort(q, axis=1)[:, :2]
-        rows, cols = np.nonzero(cells)
-        other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
-        ok = np.isfinite(q[rows, other])
-        cols, other = cols[ok], other[ok]
-        for i in np.unique(cols).tolist():
-            self.bounding[i].update(np.unique(other[cols == i]).tolist())
+        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells, dtype=np.float64),
+                          self.r, self.w)
+        tied = pairs[:, 1] < 0
+        for i, j in set(map(tuple, pairs[~tied, 1:].tolist())):
+            self.bounding[i].add(j)
+        if tied.any():
+            rows = pairs[tied, 0]
+            g, cells = g[rows], cells[rows]
+            q = np.where(np.isfinite(g), np.maximum(g - self.r, 0.0) ** 2 - self.w, np.inf)
+            order = np.argsort(q, axis=1)[:, :2]
+            rows, cols = np.nonzero(cells)
+            other = np.where(order[rows, 0] == cols, order[rows, 1], order[rows, 0])
+            ok = np.isfinite(q[rows, other])
+            for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
+                self.bounding[i].add(j)
 
-    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: float,
-             probe: FloatArray) -> None:
+    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: FloatArray,
+             probe: FloatArray, batch: FloatArray) -> None:
         """Add leaves of centres (or centroids) c, areas a, owners o, owner distances gi, half
-        side ``half``; ``probe``: points of the leaves inside F (visibility is tested there)."""
-        phi = self._phi(c)
-        np.add.at(self.area, o, a)
-        np.add.at(self.first, o, c * a[:, None])
-        m = phi * a
-        np.add.at(self.mass, o, m)
-        np.add.at(self.mfirst, o, c * m[:, None])
-        # g_i(q)^2 over a square about its centre: g^2 + 2 h^2 / 3 (exact where g is Euclidean)
-        np.add.at(self.second, o, m * (gi ** 2 + 2.0 * half * half / 3.0))
+        sides ``half`` (m); ``probe``: points of the leaves inside F (visibility is tested
+        there); ``batch``: non-decreasing labels of the batches in which the leaves were found
+        (the density is called once per batch; each cell's gradient moment is summed per batch,
+        then added): ``_moments``."""
+        c = np.ascontiguousarray(c)
+        if self.density is None:
+            phi = np.ones(len(c))
+        else:
+            cuts = np.flatnonzero(batch[1:] != batch[:-1]) + 1
+            phi = np.concatenate([self._phi(part) for part in np.split(c, cuts)])
         g = self.graph
-        for k in np.unique(o):
-            sel = o == k
-            self.squares[k].append(np.column_stack([c[sel], np.full(int(sel.sum()), half)]))
-            legs = _legs(np.ascontiguousarray(probe[sel]), np.ascontiguousarray(c[sel]),
-                         self.p[k], self.n, self.targets, np.ascontiguousarray(self.roots[k]),
-                         np.ascontiguousarray(self.lead[k]), g.cx, g.cy, g.dx, g.dy)
-            self.grad[k] += (m[sel, None] * legs).sum(axis=0)
+        _moments((self.area, self.first, self.mass, self.mfirst, self.second, self.grad),
+                 (c, np.ascontiguousarray(a), o.astype(np.float64), np.ascontiguousarray(gi),
+                  np.ascontiguousarray(half), np.ascontiguousarray(probe),
+                  np.ascontiguousarray(batch, dtype=np.float64)),
+                 np.ascontiguousarray(phi, dtype=np.float64), self.targets, self.roots,
+                 self.hops, (g.cx, g.cy, g.dx, g.dy))
+        self.added.append((c, half, o))
 
     def cell(self, i: int) -> GeodesicCell:
         """Cell i from the sums."""
         a, m = float(self.area[i]), float(self.mass[i])
         cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
         mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
-        sq = np.concatenate(self.squares[i]) if self.squares[i] else np.empty((0, 3))
+        mine = [np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
+        sq = np.concatenate(mine) if mine else np.empty((0, 3))
         grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
         return GeodesicCell(i, self.p[i].copy(), float(self.w[i]), a, cen, float(self.second[i]),
                             m, mcen, float(self.bound[i]), sq, grad,
