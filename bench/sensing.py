@@ -49,18 +49,19 @@ def estimator_targets(name: str, lines: list[dict]) -> bool:
     return ok
 
 
-def time_ratio(repeat: int, duration: float) -> float:
-    """Median wall time ratio kobuki / ideal of lockstep paper-15 (alternating pairs)."""
+def time_ratio(repeat: int, duration: float, estimator: str = "hnn") -> float:
+    """Median wall time ratio kobuki / ideal of lockstep paper-15 (alternating pairs) with
+    ``estimator`` (``wls`` under kobuki sensing also fits the drive's lag: its own cost)."""
     sc = load_scenario("paper-15")
     ratios = []
     for _ in range(repeat):
         walls = {}
         for preset in ("ideal", "kobuki"):
-            rec = run_lockstep(dataclasses.replace(sc, sensing=sensing_preset(preset)), "hnn",
-                               duration_s=duration, frame_every_s=0)
+            rec = run_lockstep(dataclasses.replace(sc, sensing=sensing_preset(preset)),
+                               estimator, duration_s=duration, frame_every_s=0)
             walls[preset] = rec.wall_time_s
         ratios.append(walls["kobuki"] / walls["ideal"])
-        print(f"  paper-15 {duration:g} s: ideal {walls['ideal']:.2f} s, kobuki "
+        print(f"  paper-15 {duration:g} s, {estimator}: ideal {walls['ideal']:.2f} s, kobuki "
               f"{walls['kobuki']:.2f} s, ratio {ratios[-1]:.2f}")
     return float(np.median(ratios))
 
@@ -88,10 +89,12 @@ def main() -> int:
             ok = estimator_targets(f"{name} ({args.seeds} seeds, {args.duration:g} s)",
                                    sc_cmp.summarise(rows)) and ok
     print("lockstep cost of the Kobuki model:")
-    ratio = time_ratio(args.repeat, args.duration)
-    met = ratio <= TARGET_TIME_RATIO
-    print(f"  kobuki / ideal wall time: {ratio:.2f} (target <= {TARGET_TIME_RATIO}) "
-          f"({'met' if met else 'not met'})")
+    met = True
+    for estimator in ("hnn", "wls"):
+        ratio = time_ratio(args.repeat, args.duration, estimator)
+        met = met and ratio <= TARGET_TIME_RATIO
+        print(f"  kobuki / ideal wall time, {estimator}: {ratio:.2f} (target <= "
+              f"{TARGET_TIME_RATIO}) ({'met' if ratio <= TARGET_TIME_RATIO else 'not met'})")
     return 0 if ok and met else 1
 
 
