@@ -5,7 +5,7 @@ modules, tests/test_package_faces.py keeps the list whole).
 """
 
 __all__ = [
-    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "estimation",
+    "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "cpu", "estimation",
     "geometry", "gossip", "host", "impairment", "kernel_cache", "kernels", "keys", "lifeline",
     "locality", "mission", "neighbours", "node", "plausibility", "ratelog", "rooms", "runtime",
     "safety", "tiles", "transport", "validation", "version", "viz", "weights", "wire",
