@@ -12,7 +12,7 @@ from procs import gone, wait_for
 from bridge.kobuki.commands import encode_base_control
 from bridge.kobuki.feedback import decode_feedback
 from bridge.kobuki.finder import PacketFinder
-from bridge.kobuki.kinematics import speed_radius_to_velocity
+from bridge.kobuki.kinematics import speed_radius_to_velocity, velocity_to_speed_radius
 from bridge.kobuki.odometry import DiffDriveOdometry
 from simworld.fleet.launcher import Fleet, FleetError
 from simworld.process.kobuki_ports import KobukiPorts
@@ -203,9 +203,15 @@ def test_a_rehearsal_fleet_drives_real_bridges_and_ends_every_process(tmp_path):
         assert len(sent) > 20, rid
         executed = [c for c in ts["commands"][:, k] if abs(c[0]) + abs(c[1]) > 0]
         assert len(executed) > 10, rid
+        # The base's int16 radius saturates at 32.767 m, as on a real Kobuki (kobuki_core's
+        # conversion): a command with a small |w| executes as w = v / 32.767 m. So each sent
+        # command is compared also as the base executes it.
+        as_executed = np.array([speed_radius_to_velocity(*velocity_to_speed_radius(a, b))
+                                for a, b in sent])
         for v, w in executed:
-            d = np.abs(sent - (v, w))
-            assert ((d[:, 0] <= 0.002) & (d[:, 1] <= 0.01 + 0.01 * abs(w))).any(), (rid, v, w)
+            near = [(d[:, 0] <= 0.002) & (d[:, 1] <= 0.01 + 0.01 * abs(w))
+                    for d in (np.abs(sent - (v, w)), np.abs(as_executed - (v, w)))]
+            assert (near[0] | near[1]).any(), (rid, v, w)
         # ... and each robot's true path is its gain times the path of those commands, less
         # what the motor lag and the acceleration limits (0.5 m/s^2) take off short moves.
         true_path = np.linalg.norm(np.diff(ts["poses"][:, k, :2], axis=0), axis=1).sum()

@@ -576,6 +576,15 @@ Tree: TypeAlias = tuple[FloatMatrix, FloatMatrix, FloatMatrix, FloatVector, Floa
 
 
 @njit(cache=True)
+def _row_scratch(n: int, k: int) -> tuple[FloatVector, FloatVector, FloatVector, FloatVector,
+                                          FloatVector, FloatVector, IntVector]:
+    """The work arrays of ``_needed_row`` and ``_classify_row`` for n robots and k visible
+    vertices: g, possible, matter, d, seen (zeroed), low, order."""
+    return (np.empty(n), np.empty(n), np.empty(n), np.empty(k), np.zeros(2 * k), np.empty(n),
+            np.empty(n, dtype=np.int64))
+
+
+@njit(cache=True)
 def _room(a: FloatMatrix, rows: int) -> FloatMatrix:
     """``a`` if it has at least ``rows`` rows, else a copy with room for them (doubling)."""
     if rows <= a.shape[0]:
@@ -630,13 +639,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     clip_a = np.empty((16, n))
     n_leaves = n_und = n_clip = 0
     last = -1.0
-    g = np.empty(n)
-    possible = np.empty(n)
-    matter = np.empty(n)
-    d = np.empty(k)
-    seen = np.zeros(2 * k)
-    low = np.empty(n)
-    order = np.empty(n, dtype=np.int64)
+    g, possible, matter, d, seen, low, order = _row_scratch(n, k)
     level = 0
     while m_count > 0:
         final = 2.0 * half <= leaf_side * (1.0 + 1e-9)
@@ -782,13 +785,7 @@ def _clipped(pieces: FloatMatrix, active: FloatMatrix, half: float, counts: Floa
     leaves = np.empty((m_count, 9))
     rows = np.empty((m_count, n))
     cells = np.zeros((m_count, n))
-    g = np.empty(n)
-    possible = np.empty(n)
-    matter = np.empty(n)
-    d = np.empty(k)
-    seen = np.zeros(2 * k)
-    low = np.empty(n)
-    order = np.empty(n, dtype=np.int64)
+    g, possible, matter, d, seen, low, order = _row_scratch(n, k)
     kept = 0
     for m in range(m_count):
         area = pieces[m, 0]
