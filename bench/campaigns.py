@@ -49,6 +49,16 @@ def _table(rows: list[dict]) -> str:
     return table_text([{k: v for k, v in r.items() if k != "wall_s"} for r in rows])
 
 
+def start_cluster(workers: int):
+    """A Dask LocalCluster of ``workers`` one-thread worker processes, and its start-up (s)."""
+    from distributed import LocalCluster
+
+    t0 = time.perf_counter()
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return cluster, time.perf_counter() - t0
+
+
 #: Columns of a suite's table that are the runs' data, not their (real-time) measurements.
 SUITE_KEYS = ("run_id", "case", "fault", "seed_index", "seed", "severity", "at_s", "window_s",
               "robot", "baseline_run")
@@ -56,8 +66,6 @@ SUITE_KEYS = ("run_id", "case", "fault", "seed_index", "seed", "severity", "at_s
 
 def suite_bench(name: str, seeds: int | None, workers: int, keep: Path | None = None) -> int:
     """The fault suite ``name`` on the pool and on a Dask LocalCluster (module docstring)."""
-    from distributed import LocalCluster
-
     from simworld.experiments.runner import run_suite
     from simworld.experiments.suite import load_suite
     from simworld.experiments.table import flat_row
@@ -69,10 +77,7 @@ def suite_bench(name: str, seeds: int | None, workers: int, keep: Path | None = 
         t0 = time.perf_counter()
         local = run_suite(suite, Path(tmp) / "pool", seeds, jobs=workers, say=quiet)
         pool_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        start_s = time.perf_counter() - t0
+        cluster, start_s = start_cluster(workers)
         try:
             t0 = time.perf_counter()
             remote = run_suite(suite, Path(tmp) / "cluster", seeds, cluster=cluster.scheduler_address,
@@ -129,8 +134,6 @@ def compare_bench(scenario: str, seeds: int, duration: float | None, workers: in
     docstring), ``repeat`` passes of each, alternating: same table, and the engine's overhead.
     Beside each pass's wall time it prints the runs' own wall time: when that grew too, the
     machine's load moved, not the engine."""
-    from distributed import LocalCluster
-
     from simworld.sensing_compare import run_all
     from swarm.mission.scenario import load_scenario
 
@@ -143,10 +146,7 @@ def compare_bench(scenario: str, seeds: int, duration: float | None, workers: in
     same, errors, reference = True, 0, None
     idle: dict[str, list[float]] = {"pool": [], "cluster": []}
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        start_s = time.perf_counter() - t0
+        cluster, start_s = start_cluster(workers)
         try:
             for k in range(repeat):
                 for what, walls in (("pool", pool_s), ("cluster", cluster_s)):
@@ -201,7 +201,7 @@ def main() -> int:
                     help="issue 13's comparison of SCENARIO instead")
     a = ap.parse_args()
     try:
-        from distributed import LocalCluster
+        import distributed  # noqa: F401 - the cluster engine is needed for every bench here
     except ImportError:
         print("needs Dask distributed: pip install '.[cluster]'", file=sys.stderr)
         return 2
@@ -214,10 +214,7 @@ def main() -> int:
     quiet = lambda text: None  # noqa: E731
     pool_s, cluster_s, same = [], [], True
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        cluster = LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        start_s = time.perf_counter() - t0
+        cluster, start_s = start_cluster(a.workers)
         try:
             for k in range(a.repeat):  # alternating, so that a load change hits both
                 t0 = time.perf_counter()
