@@ -202,6 +202,47 @@ def _kill_worker_always(marker: str) -> dict:
     os._exit(1)
 
 
+def _interval(arg: tuple[str, float]) -> dict:
+    """Sleep ``arg[1]`` s and report when (monotonic s) the run started and ended."""
+    t0 = time.monotonic()
+    time.sleep(arg[1])
+    return {"start": t0, "end": time.monotonic(), "pid": os.getpid()}
+
+
+def _alone_tasks() -> list[Task]:
+    return [Task("fleet-a", _interval, ("a", 0.4), alone=True),
+            Task("short-1", _interval, ("1", 0.3)),
+            Task("fleet-b", _interval, ("b", 0.4), alone=True),
+            Task("short-2", _interval, ("2", 0.3)),
+            Task("short-3", _interval, ("3", 0.3))]
+
+
+def _check_alone(tasks: list[Task], res: list[dict]) -> None:
+    """The ``alone`` runs started after every other run ended and overlapped nothing."""
+    spans = {t.task_id: (r["start"], r["end"]) for t, r in zip(tasks, res, strict=True)}
+    shared_end = max(spans[t.task_id][1] for t in tasks if not t.alone)
+    alone = sorted(spans[t.task_id] for t in tasks if t.alone)
+    assert alone[0][0] >= shared_end
+    assert all(b[0] >= a[1] for a, b in zip(alone, alone[1:]))
+
+
+def test_runs_marked_alone_run_after_the_others_one_at_a_time_in_the_pool(tmp_path):
+    tasks = _alone_tasks()
+    res = execute(tasks, tmp_path, jobs=2, say=lambda s: None)
+    assert [r["task_id"] for r in res] == [t.task_id for t in tasks]  # the tasks' order
+    _check_alone(tasks, res)
+
+
+def test_a_suite_runs_its_big_fleets_alone():
+    from simworld.experiments.runner import runs_alone
+    from simworld.experiments.suite import expand, load_suite
+
+    suite = load_suite("full")
+    alone = {r.run_id for r in expand(suite, None) if runs_alone(suite, r)}
+    assert {"hostile-stranger-50-s0", "baseline-paper-15-s0", "swap-freeze-10-s0"} <= alone
+    assert "loss-0.1-s0" not in alone and "serial-2-s0" not in alone
+
+
 @pytest.fixture(scope="module")
 def dask_cluster():
     pytest.importorskip("distributed")
@@ -242,6 +283,13 @@ def test_a_run_whose_worker_dies_is_retried_or_reported(tmp_path, dask_cluster):
                   cluster=dask_cluster.scheduler_address, say=lambda s: None)
     assert res[0]["error"].startswith("lost_worker: KilledWorker")
     assert "lost_worker" in read_result(tmp_path / "b", "always")["error"]
+
+
+def test_runs_marked_alone_run_after_the_others_one_at_a_time_on_the_cluster(tmp_path,
+                                                                           dask_cluster):
+    tasks = _alone_tasks()
+    res = execute(tasks, tmp_path, cluster=dask_cluster.scheduler_address, say=lambda s: None)
+    _check_alone(tasks, res)
 
 
 def test_an_unreachable_cluster_is_a_clear_error(tmp_path):

@@ -231,6 +231,13 @@ def test_verdicts_per_kind():
     assert not ok(ser, {**good, "reconnected": False})
     assert not ok(ser, {**good, "driving_at_freeze": False})
     assert judge(loss(0.1), {}, "RuntimeError: boom")[0]["ok"] is False
+    # contacts are judged on every fleet run; goal mode (the swaps) on the goals, not the cost
+    assert not ok(loss(0.1), _metrics(cost_ratio=1.0, contacts=1))
+    assert ok(loss(0.1), _metrics(cost_ratio=1.0, contacts=0))
+    swap = Run("swap-latency", "latency", 0.2, 0, 3.0)
+    assert ok(swap, _metrics(cost_ratio=1.3, contacts=0, goals=8, goals_reached=8))
+    assert not ok(swap, _metrics(cost_ratio=1.0, contacts=0, goals=8, goals_reached=7))
+    assert not ok(swap, _metrics(cost_ratio=1.0, contacts=2, goals=8, goals_reached=8))
 
 
 def _phase(attack, **over):

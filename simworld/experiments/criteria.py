@@ -29,9 +29,11 @@ RATE_FRACTION = 0.95
 #: Relative final-cost tolerance under the hostile peer (issue 18).
 HOSTILE_COST_TOL = 0.10
 
-_COST = f"final cost <= {1 + COST_TOL:.2f} x the fault-free run of the same seed"
+_COST = (f"final cost <= {1 + COST_TOL:.2f} x the fault-free run of the same seed (in goal "
+         "mode, the swaps: every robot at its goal instead)")
 COMMON = ("0 crashes (no process exited non-zero unasked, none had to be SIGKILLed); "
-          "`moved_after_watchdog` = 0; maximum robot speed <= v_max")
+          "`moved_after_watchdog` = 0; maximum robot speed <= v_max; 0 contacts between robot "
+          "bodies (issue 15's guarantee)")
 
 #: The criterion of each kind, as the report states it.
 TEXT = {
@@ -75,6 +77,13 @@ def _check(name: str, ok: bool, value) -> dict:
 
 
 def _cost(m: dict) -> dict:
+    """The final cost against the fault-free run; in goal mode (``goals`` > 0: the robots
+    drive to given goals, and the coverage cost only follows the weights' estimates), every
+    robot at its goal instead."""
+    goals = m.get("goals")
+    if goals:
+        reached = m.get("goals_reached")
+        return _check("goals_reached = goals", reached == goals, f"{reached} of {goals}")
     r = m.get("cost_ratio")
     return _check(f"cost_ratio <= {1 + COST_TOL:.2f}", r is not None and r <= 1 + COST_TOL, r)
 
@@ -146,6 +155,8 @@ def judge(run: Run, m: dict, error: str | None, lease_s: float = 1.0) -> list[di
                   m.get("moved_after_watchdog")),
            _check("max_speed <= v_max", m.get("max_speed_m_s", 0.0) <=
                   m.get("v_max_m_s", 0.0) * (1 + 1e-6), m.get("max_speed_m_s"))]
+    if "contacts" in m:  # rows of older campaigns have no count: judged as they were
+        out.append(_check("contacts = 0", m["contacts"] == 0, m["contacts"]))
     if k == "loss" and sev <= LOSS_TARGET + 1e-9:
         out.append(_cost(m))
     elif k == "latency" and sev <= LATENCY_TARGET_S + 1e-9:

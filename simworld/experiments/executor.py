@@ -5,7 +5,8 @@ call it) hands ``execute`` a list of ``Task``: an id (a folder name), a top-leve
 the picklable data it takes. ``execute`` runs them on a local process pool (``jobs``) or on an
 existing Dask distributed cluster (``cluster="tcp://host:8786"``), writes each result as it
 arrives to ``OUT/runs/<id>/result.json`` (atomically: a temporary file, then ``os.replace``),
-and returns the results in the tasks' order. With ``reuse=True`` a task whose result file is
+and returns the results in the tasks' order. Tasks marked ``alone`` run after the others, one at
+a time (on the pool and on the cluster alike). With ``reuse=True`` a task whose result file is
 already there (and holds no ``error``) is not run again, so a campaign whose driver was killed
 resumes without losing or repeating a finished run. Each task carries its own seed in its data:
 the results do not depend on which worker, or how many, ran it.
@@ -44,6 +45,10 @@ class Task:
     task_id: str
     fn: Callable[[Any], dict]
     arg: Any
+    #: The run wants the host to itself (a real-time fleet of many processes): it runs after
+    #: the others, one at a time, on either executor, so that its measurements and verdict do
+    #: not depend on which other run shared the cores with it.
+    alone: bool = False
 
 
 class ClusterError(RuntimeError):
@@ -154,22 +159,27 @@ def execute(tasks: list[Task], out: Path, jobs: int = 1, cluster: str | None = N
 
 
 def _run(todo: list[Task], jobs: int, cluster: str | None) -> Iterator[tuple[Task, dict]]:
-    """(task, result) pairs as the runs finish, on the chosen executor."""
+    """(task, result) pairs as the runs finish, on the chosen executor: the shared tasks
+    ``jobs`` at a time (or all handed to the cluster), then the ``alone`` ones one by one."""
     if not todo:
         return
+    shared = [t for t in todo if not t.alone]
+    alone = [t for t in todo if t.alone]
     if cluster is not None:
-        yield from _run_dask(todo, cluster)
+        yield from _run_dask([shared] + [[t] for t in alone], cluster)
     elif jobs <= 1:
-        for t in todo:
+        for t in shared + alone:
             yield t, _call(t)
-    else:
+    elif shared or alone:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_call, t): t for t in todo}
+            futs = {ex.submit(_call, t): t for t in shared}
             for fut in as_completed(futs):
                 yield futs[fut], _future_result(fut)
+            for t in alone:
+                yield t, _future_result(ex.submit(_call, t))
 
 
 def _future_result(fut) -> dict:
@@ -193,25 +203,28 @@ def connect(address: str):
         raise ClusterError(f"--cluster {address}: cannot reach the scheduler ({exc})") from None
 
 
-def _run_dask(todo: list[Task], address: str) -> Iterator[tuple[Task, dict]]:
-    """The tasks on a Dask cluster, one future each. When a worker dies mid-run the scheduler
-    runs the task again on another worker, until ``distributed.scheduler.allowed-failures``
-    workers (Dask's default 3) died with it; then it raises KilledWorker, which becomes a
-    ``lost_worker`` error result."""
+def _run_dask(batches: list[list[Task]], address: str) -> Iterator[tuple[Task, dict]]:
+    """The tasks on a Dask cluster, one future each, one batch after the other (a batch's
+    tasks all at once). When a worker dies mid-run the scheduler runs the task again on
+    another worker, until ``distributed.scheduler.allowed-failures`` workers (Dask's default
+    3) died with it; then it raises KilledWorker, which becomes a ``lost_worker`` error
+    result."""
     client = connect(address)  # first: it says clearly when distributed is not installed
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:12]  # keys unique to this call on a shared scheduler
     try:
-        futs = {client.submit(_call, t, key=f"{t.task_id}-{token}", pure=False): t for t in todo}
-        for fut in as_completed(list(futs), loop=client.loop):
-            t = futs[fut]
-            try:
-                res = fut.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker and the like: report the run
-                res = {"error": f"lost_worker: {type(exc).__name__}: {exc}",
-                       "task_id": t.task_id}
-            fut.release()
-            yield t, res
+        for batch in batches:
+            futs = {client.submit(_call, t, key=f"{t.task_id}-{token}", pure=False): t
+                    for t in batch}
+            for fut in as_completed(list(futs), loop=client.loop):
+                t = futs[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # noqa: BLE001 - KilledWorker and the like: report it
+                    res = {"error": f"lost_worker: {type(exc).__name__}: {exc}",
+                           "task_id": t.task_id}
+                fut.release()
+                yield t, res
     finally:
         client.close()

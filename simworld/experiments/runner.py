@@ -175,6 +175,9 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
         "min_gap_m": round(float(np.min(gap)), 4),
         "contacts": (summary.get("safety") or {}).get("contacts"),
         "min_true_distance_m": (summary.get("safety") or {}).get("min_true_distance_m"),
+        # goal mode (the swaps): how many robots ended at their goal (issue 15)
+        "goals": (summary.get("safety") or {}).get("goals"),
+        "goals_reached": (summary.get("safety") or {}).get("goals_reached"),
         "max_outside_m": round(float(np.max(outside)), 4),
         "gossip": summary.get("gossip", "all"),
         "uncertified_steps": int(summary.get("uncertified_steps", 0)),
@@ -233,6 +236,19 @@ def run_fleet_case(suite: Suite, run: Run, out: Path) -> dict:
     summary = fleet.run()
     ts = dict(np.load(out / "timeseries.npz"))
     return fleet_metrics(summary, ts, run, sc, out)
+
+
+#: A fleet run of this many robots or more (one process each, and the world's) runs alone:
+#: two such fleets side by side overfill a 2-core host, the world falls behind real time and
+#: the verdict then says more about the neighbour run than about the fault.
+ALONE_ROBOTS = 8
+
+
+def runs_alone(suite: Suite, run: Run) -> bool:
+    """Whether ``run`` is a fleet run that the executor should give the host to itself."""
+    if run.kind == "serial_loss":
+        return False
+    return len(scenario_table(suite, run).get("robots", [])) >= ALONE_ROBOTS
 
 
 def run_one(job: dict) -> dict:
@@ -427,7 +443,8 @@ def run_runs(suite: Suite, runs: list[Run], out: Path, jobs: int = 1, say=None,
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [Task(r.run_id, run_one, {"suite": suite, "run": r, "out": str(out)}) for r in runs]
+    tasks = [Task(r.run_id, run_one, {"suite": suite, "run": r, "out": str(out)},
+                  alone=runs_alone(suite, r)) for r in runs]
     t0 = time.monotonic()
     where = f"on the cluster at {cluster}" if cluster else f"{jobs} at a time"
     say(f"experiments {suite.name}: {len(runs)} runs, {where}, outputs in {out}")
