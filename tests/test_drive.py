@@ -42,6 +42,27 @@ def test_commands_move_and_the_watchdog_stops_within_its_timeout():
     assert np.array_equal(node.world.poses[1], start[1])  # robot 2 never had a command
 
 
+def test_a_world_behind_the_wall_clock_still_stops_a_robot_that_lost_its_commands():
+    """A world 45 s behind the wall clock takes a command delivered at wall-derived time 60 s
+    while its own time is 15 s; the command must age on the world's time: the robot stops
+    ``command_timeout_s`` of world time after it, not once the world has caught up 45 s."""
+    sc = load_scenario("turtlebot-2")
+    dt = 1 / 60
+    node = WorldNode(sc, FLEET, dt, 1, time.time)
+    timeout = sc.drive.command_timeout_s
+    t0 = 15.0
+    node.tick(t0, [(*_cmd(1, 0.2, 0.0, 0), t0 + 45.0)])  # delivered at wall-derived 60 s
+    k = 1
+    while k * dt <= timeout + 1e-9:
+        node.tick(t0 + k * dt)
+        k += 1
+    held = node.world.poses.copy()
+    for j in range(k, k + 60):
+        node.tick(t0 + j * dt)
+    assert np.array_equal(node.world.poses, held)
+    assert node.stats.watchdog_events[0] == 1 and node.stats.moved_after_watchdog.sum() == 0
+
+
 def test_bad_commands_are_rejected_and_counted():
     sc = load_scenario("turtlebot-2")
     node = WorldNode(sc, FLEET, 1 / 60, 1, time.time)

@@ -1,11 +1,12 @@
 """The simulated drive layer of every robot, without I/O: commands in, physics, poses out.
 
 ``WorldNode.tick(t, commands)`` takes the command messages that arrived (raw key, payload,
-delivery time), validates them, applies the command watchdog (a robot whose newest command is
-older than ``command_timeout_s`` is driven with (0, 0): "a robot that loses its commands must
-stop"), integrates the unicycles for one sensor period (``simworld.world.dynamics.World``) and returns
-each robot's measured pose (``simworld.world.localisation``), ready to publish. Same physics and error
-model as the lockstep world.
+delivery time), validates them, applies the command watchdog (a robot whose newest command was
+taken more than ``command_timeout_s`` of the world's own time ago is driven with (0, 0): "a
+robot that loses its commands must stop"), integrates the unicycles for one sensor period
+(``simworld.world.dynamics.World``) and returns each robot's measured pose
+(``simworld.world.localisation``), ready to publish. Same physics and error model as the
+lockstep world.
 """
 
 from __future__ import annotations
@@ -86,8 +87,14 @@ class WorldNode:
             self.rejections.reject("internal", f"on {key[:80]}: {type(exc).__name__}: {exc}")
             return None
 
-    def ingest(self, items: Iterable[tuple[str, bytes, float]]) -> None:
-        """Validate command messages and keep each robot's newest."""
+    def ingest(self, items: Iterable[tuple[str, bytes, float]], t: float | None = None) -> None:
+        """Validate command messages and keep each robot's newest. ``t``: the world's own time
+        (s) at which they are taken, which stamps them for the watchdog (default: their
+        delivery time). The watchdog must age a command on the clock of the base that obeys
+        it: a world that has fallen behind the wall clock takes commands delivered at a
+        wall-clock time far ahead of its own, and aged on that time they would stay fresh for
+        as long as the lag (a starved fleet's world, 45 s behind, once drove every robot on
+        its last command for 26 s of world time after the agents had stopped)."""
         for key, payload, at in items:
             msg = self.screen(key, payload)
             if msg is None:
@@ -97,7 +104,7 @@ class WorldNode:
                 continue
             k = self.index[msg.header.id]
             self.commands[k] = (msg.v, msg.omega)
-            self.command_at[k] = at
+            self.command_at[k] = at if t is None else t
             self.command_seq[k] = msg.header.seq
             self.stats.commands[k] += 1
 
@@ -129,8 +136,10 @@ class WorldNode:
         return out
 
     def tick(self, t: float, items: Iterable[tuple[str, bytes, float]] = ()) -> np.ndarray:
-        """Apply the commands valid at ``t`` for one period; returns the commands applied."""
-        self.ingest(items)
+        """Apply the commands valid at ``t`` (the world's time, s) for one period; returns the
+        commands applied. A robot whose newest command was taken more than ``command_timeout_s``
+        of world time ago is driven with (0, 0)."""
+        self.ingest(items, t)
         stale = (t - self.command_at) > self.timeout
         fired = stale & ~self._holding & np.isfinite(self.command_at)
         self.stats.watchdog_events += fired

@@ -35,7 +35,6 @@ reason (``swarm.wire``, ``swarm.plausibility``), and a put that raises is counte
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -54,6 +53,7 @@ from swarm.impairment import Impairment
 from swarm.mission.scenario import Scenario
 from swarm.ratelog import RejectionLog
 from swarm.runtime import Delay, ScenarioClock, await_start_file, read_start_file
+from swarm.signals import stop_on_signals
 from swarm.transport import Bus, Inbox, ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -344,7 +344,7 @@ class WorldServer:
 
     def _hold(self, cmds, t: float) -> np.ndarray:
         """After the run's duration: accept commands (counted) but leave the robots still."""
-        self.node.ingest(cmds)
+        self.node.ingest(cmds, t)
         return np.zeros((len(self.node.ids), 2))
 
     def world_stats(self) -> dict:
@@ -442,14 +442,10 @@ def serve(sc: Scenario, opts: ServeOptions) -> int:
     """Open the session, serve until SIGINT/SIGTERM, close; the exit code."""
     server = WorldServer(sc, opts)
 
-    def on_signal(signum, frame) -> None:
-        server.stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = stop_on_signals(server.stop)
     bus = Bus.open(opts.zenoh)
     try:
         return server.run(bus)
     finally:
         bus.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()
