@@ -16,13 +16,14 @@ failure the supervisor could not catch) stops the robot and ends the process the
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
+
+from swarm.signals import stop_on_signals
 
 from .core import DriveCore
 from .link import DriveLink
@@ -256,11 +257,10 @@ class BackendBase(ABC):
 
 
 def install_stop_signals(stop_event: threading.Event) -> None:
-    """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread)."""
-    def handler(signum, _frame):
-        stop_event.set()
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    """Set ``stop_event`` on SIGTERM and SIGINT (call from the main thread), from a thread of
+    its own, never inside the handler (``swarm.signals``: no deadlock with a loop waiting on
+    the event)."""
+    stop_on_signals(stop_event)
 
 
 def run_until_signal(backend, link) -> int:

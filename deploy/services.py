@@ -12,11 +12,12 @@
 from __future__ import annotations
 
 import os
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from swarm.signals import stop_on_signals
 
 from .inventory import Inventory
 
@@ -28,8 +29,7 @@ def run_router(config: str | Path, ready=None) -> int:
     zenoh.init_log_from_env_or("error")
     conf = zenoh.Config.from_file(str(config))
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     session = zenoh.open(conf)
     try:
         print(f"zenoh router {session.info.zid()} up with {config}", flush=True)

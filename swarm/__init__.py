@@ -8,5 +8,5 @@ __all__ = [
     "agent", "angles", "arrays", "cli", "compile_progress", "config", "control", "cpu", "estimation",
     "geometry", "gossip", "host", "impairment", "kernel_cache", "kernels", "keys", "lifeline",
     "locality", "mission", "neighbours", "node", "plausibility", "ratelog", "rooms", "runtime",
-    "safety", "tiles", "transport", "validation", "version", "viz", "weights", "wire",
+    "safety", "signals", "tiles", "transport", "validation", "version", "viz", "weights", "wire",
 ]

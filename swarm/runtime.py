@@ -19,7 +19,6 @@ import faulthandler
 import logging
 import math
 import os
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +38,7 @@ from .impairment import Impairment
 from .node import AgentNode
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
+from .signals import stop_on_signals
 from .tiles import ALL
 from .transport import CLOSE_TIMEOUT_S, Bus, Inbox, Liveliness, ZenohSettings
 
@@ -656,11 +656,7 @@ def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str,
     starting (loading its kernels) ends it cleanly with 0 as soon as it can.
     """
     stop = threading.Event()
-
-    def on_signal(signum, frame) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = stop_on_signals(stop)
     try:
         proc = make()
         proc.stop = stop
@@ -688,5 +684,4 @@ def run_session(make: Callable[[], Loop], zenoh: ZenohSettings, name: str,
                 logging.shutdown()
                 os._exit(code)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()

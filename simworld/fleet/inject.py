@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -52,6 +51,7 @@ import numpy as np
 
 from swarm import keys, wire
 from swarm.mission.faults import HOSTILE_ATTACKS, HOSTILE_IDENTITIES, HostileOptions
+from swarm.signals import stop_on_signals
 from swarm.transport import Bus, Inbox, ZenohSettings
 
 if TYPE_CHECKING:
@@ -483,7 +483,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         return run_hostile(fleet, robots, target, rate, duration_s, settings, seed,
                            options or HostileOptions(), say, routes)
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = stop_on_signals(stop)
     bus = Bus.open(settings)
     sent = 0
     pubs: dict[str, zenoh.Publisher] = {}
@@ -528,8 +528,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         elapsed = time.monotonic() - t0
     finally:
         bus.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()
     return {"mode": mode, "sent": sent, "elapsed_s": elapsed, "rate": sent / max(elapsed, 1e-9),
             "gossip": gossip}
 
@@ -599,7 +598,7 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
     me = hostile_identity(roster, target, options)  # raises ValueError early for bad options
     per_attack = max(1, round(rate * options.attack_s))
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    restore_signals = stop_on_signals(stop)
     bus = Bus.open(settings)
     epoch = time.time_ns()
     watch = FleetWatch(fleet, roster, epoch)
@@ -664,7 +663,6 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
         elapsed = time.monotonic() - t0
     finally:
         bus.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()
     return {"mode": "hostile", "sent": sent, "elapsed_s": elapsed,
             "rate": sent / max(attacking_s, 1e-9)}

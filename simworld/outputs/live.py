@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import logging
 import math
-import signal
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,7 @@ from swarm import keys, wire
 from swarm.mission.scenario import Scenario
 from swarm.plausibility import PeerBounds, screen_sample
 from swarm.ratelog import RejectionLog
+from swarm.signals import stop_on_signals
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -493,9 +494,9 @@ def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = Non
     if not (opts.png_every_s > 0):
         raise ValueError(f"--every must be > 0, got {opts.png_every_s!r}")
     stop = stop or threading.Event()
-    old = {}
+    restore_signals: Callable[[], None] = lambda: None  # noqa: E731
     if threading.current_thread() is threading.main_thread():
-        old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+        restore_signals = stop_on_signals(stop)
     live = LiveState(sc, opts.fleet, opts.stale_s)
     live.warm_up()
     sinks: list = []
@@ -555,6 +556,5 @@ def run_view(sc: Scenario, opts: ViewOptions, stop: threading.Event | None = Non
                 log.info("%d PNG frames written, %d skipped (drawing busy)", s.written,
                          s.skipped)
         bus.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()
     return 0
