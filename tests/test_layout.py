@@ -111,12 +111,14 @@ def test_a_regular_install_then_an_editable_one_imports_the_project(tmp_path):
             shutil.copy2(ROOT / rel, source / rel)
     subprocess.run(pip + [str(source)], check=True, env=env, cwd=elsewhere, timeout=600)
     site = _site_packages_of(venv)
-    run = [py, "-c", "import numpy as np; from swarm.geometry import gpvd_cell, Workspace;"
-           "c = gpvd_cell(0, np.array([[2.0, 2.0], [7.0, 3.0]]), np.array([0.1, 0.1]),"
-           "np.zeros(2), Workspace.rectangle(0, 0, 10, 10)); print(round(c.area, 6))"]
+    # One small kernel of ours under the JIT (numba's cache files are what must not land in
+    # site-packages; a cell would compile the tracer's kernels, a minute cold on 2 cores).
+    run = [py, "-c", "from swarm.control import _offset_point_core;"
+           "print(_offset_point_core(1.0, 2.0, 0.0, 0.1))"]
     first = subprocess.run(run, capture_output=True, text=True, env=env, cwd=elsewhere,
                            timeout=600)
     assert first.returncode == 0, first.stderr[-4000:]
+    assert first.stdout.strip() == "(1.1, 2.0)"
     assert str(site) in subprocess.run(
         [py, "-c", "import swarm; print(swarm.__file__)"], capture_output=True, text=True,
         env=env, cwd=elsewhere).stdout
