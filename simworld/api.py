@@ -25,6 +25,7 @@ from simworld.lockstep import Recording, run_lockstep
 from simworld.outputs.report.files import write_run_outputs
 from simworld.outputs.report.timeseries import SERIES, frame_cells, timeseries_arrays
 from simworld.stepping import LockstepStepper, StepView
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.mission.scenario import Scenario, bundled_scenarios, load_scenario
 
 __all__ = ["LockstepStepper", "Recording", "RunRecord", "Scenario", "StepView",
@@ -32,7 +33,7 @@ __all__ = ["LockstepStepper", "Recording", "RunRecord", "Scenario", "StepView",
            "run", "stepper"]
 
 
-def run(scenario: Scenario | str, estimator: str = "hnn", duration_s: float | None = None,
+def run(scenario: Scenario | str, estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
         out_dir: str | Path | None = None, mcap: bool = False) -> Recording:
     """Simulate ``scenario`` (a Scenario, a bundled name or a TOML path) in the lockstep world for
     ``duration_s`` s (default: the scenario's); with ``out_dir``, also write the run's outputs
@@ -45,7 +46,7 @@ def run(scenario: Scenario | str, estimator: str = "hnn", duration_s: float | No
     return rec
 
 
-def stepper(scenario: Scenario | str, estimator: str = "hnn", seed: int | None = None
+def stepper(scenario: Scenario | str, estimator: str = DEFAULT_ESTIMATOR, seed: int | None = None
             ) -> LockstepStepper:
     """The lockstep world of ``scenario`` at step 0, to advance one control step per
     ``.step()`` (the agents' own commands) or ``.step(point_velocities)`` (yours, (n, 2) m/s)."""

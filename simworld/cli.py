@@ -23,8 +23,9 @@ class _Parser(argparse.ArgumentParser):
 
 EXAMPLES = """examples:
   simworld run paper-15                     # the paper's 15 robots, lockstep (outputs in out/)
+  simworld run paper-15 --sensing ideal --estimator hnn   # the paper's own setting
   simworld run turtlebot-2 --duration 10    # a short run of another bundled scenario
-  simworld compare paper-15                 # hnn and base estimators on the same seed
+  simworld compare paper-15 --sensing ideal # hnn and base estimators on the same seed
   simworld fleet paper-15 --duration 30     # one OS process per robot over Zenoh
   simworld summary out/paper-15             # print a run's summary
 
@@ -34,6 +35,7 @@ The first run compiles the numeric kernels (a minute or more, once; a progress l
 
 def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``simworld`` command and its subcommands."""
+    from swarm.config import DEFAULT_ESTIMATOR
     from swarm.estimation.registry import ESTIMATOR_NAMES  # imports numba: after announce_cold
     from swarm.mission.scenario import bundled_scenarios
     from swarm.mission.sensing import SENSING_PRESETS
@@ -50,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                          formatter_class=raw, epilog="example: simworld run paper-15 "
                          "--duration 20   # 20 s simulated, outputs in out/paper-15")
     run.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
-    run.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES,
-                     help="gain estimator (default hnn)")
+    run.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATOR_NAMES,
+                     help=f"gain estimator (default {DEFAULT_ESTIMATOR}; hnn: the paper's)")
     run.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/<scenario name>)")
     run.add_argument("--gossip", default="all", choices=("all", "local"),
@@ -65,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(run)
     cmp_ = sub.add_parser("compare", help="run hnn and base on the same seed, settling side by "
                           "side; with --seeds, every estimator on N seeds per sensing preset",
-                          formatter_class=raw, epilog="examples:\n  simworld compare paper-15\n"
+                          formatter_class=raw, epilog="examples:\n  simworld compare paper-15 "
+                          "--sensing ideal   # the paper's comparison\n"
                           "  simworld compare paper-15 --seeds 20 --sensing kobuki --jobs 2")
     cmp_.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
     cmp_.add_argument("--out", type=Path, default=None,
@@ -73,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--seeds", type=int, default=None,
                       help="statistics over this many seeds (seed, seed + 1, ...) per preset")
     cmp_.add_argument("--sensing", action="append", default=None, choices=SENSING_PRESETS,
-                      help="with --seeds: a sensing preset (repeatable; default all; ideal is "
-                      "always run, as the reference)")
+                      help="without --seeds: the drive and sensor model, overriding the "
+                      "scenario's [sensing] table (once); with --seeds: a sensing preset "
+                      "(repeatable; default all; ideal is always run, as the reference)")
     cmp_.add_argument("--estimators", default="hnn,base,wls",
                       help="with --seeds: estimators, comma separated (default hnn,base,wls)")
     cmp_.add_argument("--jobs", type=int, default=1, help="with --seeds: runs at a time")
@@ -96,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Markdown file whose generated section is replaced (default: print)")
     rep.add_argument("--out", type=Path, default=None,
                      help="output folder of the runs (default out/report)")
+    _sensing_flag(rep)
     _common(rep)
     smy = sub.add_parser("summary", help="print the summary of a run folder (simworld run or "
                          "fleet); exit 1 when the run was cut short or wrote no summary")
@@ -116,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="scenario seconds per wall second (default 1)")
     srv.add_argument("--duration", type=float, default=None,
                      help="record and move the robots for this long, s (default: until stopped)")
-    srv.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES,
+    srv.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATOR_NAMES,
                      help="the agents' estimator (for the recording's initial values)")
     srv.add_argument("--out", type=Path, default=None,
                      help="write summary, time series, figures and MCAP here when stopped")
@@ -131,7 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "world, over Zenoh on loopback, with its faults", formatter_class=raw,
                          epilog="example: simworld fleet paper-15 --duration 30 --view")
     flt.add_argument("scenario", help=f"bundled scenario name ({bundled}) or a .toml path")
-    flt.add_argument("--estimator", default="hnn", choices=ESTIMATOR_NAMES)
+    flt.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATOR_NAMES,
+                     help=f"the agents' gain estimator (default {DEFAULT_ESTIMATOR}; hnn: the "
+                     "paper's)")
     flt.add_argument("--out", type=Path, default=None,
                      help="output folder (default out/fleet-<scenario name>)")
     flt.add_argument("--time-scale", type=float, default=1.0,
@@ -584,7 +591,11 @@ def _main(argv: list[str] | None, compiling) -> int:
         elif args.command == "compare":
             from simworld.outputs.report.tables import settling_table
 
-            sc = runs.load(args.scenario)
+            if args.sensing is not None and len(args.sensing) > 1:
+                raise runs.RunError("--sensing: one preset without --seeds (got "
+                                    f"{', '.join(args.sensing)})")
+            sc = runs.with_sensing(runs.load(args.scenario),
+                                   args.sensing[0] if args.sensing else None)
             results = runs.compare(sc, args.duration, args.out, progress=progress,
                                    mcap=not args.no_mcap)
             print(f"{sc.name}: hnn and base on seed {sc.seed}")
@@ -604,10 +615,12 @@ def _main(argv: list[str] | None, compiling) -> int:
             return experiments(args)
         else:
             command = "simworld report " + " ".join(args.scenarios) + (
+                f" --sensing {args.sensing}" if args.sensing else "") + (
                 f" --docs {args.docs}" if args.docs else "") + (
                 f" --duration {args.duration:g}" if args.duration else "")
             section = runs.report(args.scenarios, args.docs, args.duration, args.out,
-                                  command, progress, mcap=not args.no_mcap)
+                                  command, progress, mcap=not args.no_mcap,
+                                  sensing=args.sensing)
             print(f"updated {args.docs}" if args.docs else section)
     except runs.RunError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)

@@ -30,6 +30,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from simworld.stepping import LockstepStepper, StepView
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.mission.scenario import Scenario, load_scenario
 
 OWN, NEIGHBOUR, CELL = 5, 5, 5
@@ -42,7 +43,7 @@ class CoverageEnv(ParallelEnv):
 
     metadata = {"name": "swarm_coverage_v0", "render_modes": []}
 
-    def __init__(self, scenario: Scenario | str = "paper-15", estimator: str = "hnn",
+    def __init__(self, scenario: Scenario | str = "paper-15", estimator: str = DEFAULT_ESTIMATOR,
                  max_neighbours: int = 6, duration_s: float | None = None) -> None:
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         if max_neighbours < 0:

@@ -28,6 +28,7 @@ from simworld.world.kobuki import make_world
 from simworld.world.localisation import LocalisationNoise
 from swarm.agent import Agent, AgentState, NeighbourArrays, StepResult
 from swarm.compile_progress import compile_seconds
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
@@ -84,7 +85,7 @@ class Recording:
 GOSSIP_MODES = ("all", "local")
 
 
-def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
+def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
                  weight_law: str = "paper", frame_every_s: float = 0.5,
                  progress: Callable[[int, int], None] | None = None,
                  gossip: str = "all", range_m: float | None = None,

@@ -16,6 +16,7 @@ from simworld.lockstep import Recording, run_lockstep
 from simworld.outputs.report.docs import results_section, splice_results_section
 from simworld.outputs.report.files import write_run_outputs
 from simworld.outputs.report.progress import Progress
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.estimation.registry import ESTIMATOR_NAMES
 from swarm.mission.scenario import Scenario, load_scenario
 from swarm.mission.sensing import sensing_preset
@@ -112,7 +113,7 @@ def check_request(estimator: str, duration_s: float | None) -> None:
         raise RunError(f"--duration must be a positive number of seconds, got {duration_s:g}")
 
 
-def run(sc: Scenario, estimator: str = "hnn", duration_s: float | None = None,
+def run(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
         out_dir: str | Path | None = None, progress: bool | TextIO = True,
         mcap: bool = True, weight_law: str = "paper", gossip: str = "all",
         range_m: float | None = None) -> RunResult:
@@ -153,10 +154,12 @@ def compare(sc: Scenario, duration_s: float | None = None, out_dir: str | Path |
 
 def report(refs: list[str], docs: str | Path | None, duration_s: float | None = None,
            out_dir: str | Path | None = None, command: str = "",
-           progress: bool | TextIO = True, mcap: bool = True) -> str:
+           progress: bool | TextIO = True, mcap: bool = True, sensing: str | None = None) -> str:
     """Compare hnn and base on each scenario, write the runs under out_dir/<name>/ (default
-    out/report) and return the results section; with ``docs``, replace that section there."""
-    scenarios = [load(r) for r in refs]
+    out/report) and return the results section; with ``docs``, replace that section there.
+    ``sensing``: a preset replacing every scenario's ``[sensing]`` table (None: the files');
+    the paper's results are ``"ideal"``."""
+    scenarios = [with_sensing(load(r), sensing) for r in refs]
     root = DEFAULT_OUT / "report" if out_dir is None else Path(out_dir)
     document = None
     if docs is not None:

@@ -7,7 +7,9 @@ paper's law), so a run of steps reproduces ``run_lockstep`` bit for bit
 (tests/test_stepping.py). With ``point_velocities`` (n, 2), m/s, P's velocity of each robot comes
 from the caller instead: it is turned into (v, omega) by eq. 15, saturated as the agents saturate
 theirs, and becomes the command the agent's estimator pairs with the motion it measures next
-(so K_hat keeps learning from what was really commanded).
+(so K_hat keeps learning from what was really commanded). The world is the scenario's
+``[sensing]`` one (``simworld.world.kobuki.make_world``, as ``run_lockstep``'s): the agents
+measure the twist its drive and sensors give.
 
 Each step returns a ``StepView``: what the agents computed at the step's time (cells, centroids,
 weights, their own commands) and the coverage cost H of eq. 7 as ``run_lockstep`` records it.
@@ -20,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simworld.world.dynamics import World
+from simworld.world.kobuki import make_world
 from simworld.world.localisation import LocalisationNoise
 from swarm.agent import Agent, AgentState, NeighbourArrays, StepResult
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point, point_velocity, saturate, unicycle_from_point_velocity
 from swarm.geometry import Cell, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
@@ -61,7 +64,7 @@ class LockstepStepper:
     """Scenario ``sc`` under ``estimator`` and ``weight_law``, one control step per ``step``
     (``seed``: the localisation noise's, default the scenario's)."""
 
-    def __init__(self, sc: Scenario, estimator: str = "hnn", weight_law: str = "paper",
+    def __init__(self, sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, weight_law: str = "paper",
                  seed: int | None = None) -> None:
         self.scenario = sc
         self.estimator = estimator
@@ -88,9 +91,8 @@ class LockstepStepper:
 
     def reset(self) -> StepView:
         """Back to the scenario's initial poses and states; the view of step 0."""
-        sc, pr = self.scenario, self.scenario.params
-        self.world = World(sc.poses(), sc.gains(), l=pr.l, v_max=pr.v_max,
-                           omega_max=pr.omega_max, physics_hz=pr.physics_hz)
+        sc = self.scenario
+        self.world = make_world(sc)  # the [sensing] table's drive and sensors
         self.noise = LocalisationNoise(self.radii, self.seed, ids=self.ids,
                                        tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                        heading_bound=sc.localisation.heading_bound_rad,
@@ -126,7 +128,7 @@ class LockstepStepper:
                 for i, s in enumerate(self.states)]
         self.world.step(np.array(commands), self.dt)
         self.noise.advance(self.dt)
-        self._twist = self.world.executed.copy()
+        self._twist = self.world.measured_twist
         self.k += 1
         self.view = self._compute()
         return self.view

@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .arrays import FloatMatrix, FloatVector, IntVector
+from .config import DEFAULT_ESTIMATOR
 from .control import (
     Command,
     CommandConstants,
@@ -88,8 +89,9 @@ from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, wei
 class AgentParams:
     """Parameters of one agent: control (eqs. 9, 14), weight law (eq. 31), estimator (eq. 13).
 
-    estimator: "hnn", "base" or "explicit" (``swarm.estimation.make_estimator``) with optional
-    overrides ``estimator_params`` (a dict or a params object). min_excitation (m/s): commanded
+    estimator: "wls" (the default, ``swarm.config.DEFAULT_ESTIMATOR``), "hnn" (the paper's),
+    "base" or "explicit" (``swarm.estimation.make_estimator``) with optional overrides
+    ``estimator_params`` (a dict or a params object). min_excitation (m/s): commanded
     speed of P below which an axis of the estimator is not updated. neighbour_timeout_s (s):
     neighbour information older than this is dropped. period_s (s): the control period, the
     horizon over which a command holds (the safety filter's look-ahead). r_max (m): the largest
@@ -102,7 +104,7 @@ class AgentParams:
 
     control: ControlParams = ControlParams()
     weights: WeightParams = WeightParams()
-    estimator: str = "hnn"
+    estimator: str = DEFAULT_ESTIMATOR
     estimator_params: Any = None
     min_excitation: float = 1e-3
     neighbour_timeout_s: float = 1.0

@@ -10,6 +10,7 @@ from pathlib import Path
 EXAMPLES = """examples:
   swarm demo                          # paper-15 as 15 agent processes over Zenoh (about 2 min)
   swarm demo --lockstep               # the same in one deterministic process, faster
+  swarm demo --lockstep --sensing ideal --estimator hnn   # the paper's own setting
   swarm demo --scenario turtlebot-2 --duration 20
   swarm cells --agents 15             # draw the GPVD cells of a random fleet
   swarm agent --config agent.toml     # one robot's agent (docs/protocol.md)
@@ -21,7 +22,9 @@ The first run compiles the numeric kernels (a minute or more, once; a progress l
 
 def build_parser() -> argparse.ArgumentParser:
     """Parser of the ``swarm`` command and its subcommands."""
+    from swarm.config import DEFAULT_ESTIMATOR, ESTIMATOR_NAMES
     from swarm.mission.scenario import bundled_scenarios
+    from swarm.mission.sensing import SENSING_PRESETS
     from swarm.version import version_text
 
     bundled = ", ".join(bundled_scenarios())
@@ -37,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "replay")
     demo.add_argument("--scenario", default="paper-15",
                       help=f"bundled scenario name ({bundled}) or TOML path (default paper-15)")
-    demo.add_argument("--estimator", default="hnn", help="hnn (default), base or explicit")
+    demo.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATOR_NAMES,
+                      help=f"gain estimator (default {DEFAULT_ESTIMATOR}; hnn: the paper's)")
+    demo.add_argument("--sensing", default=None, choices=SENSING_PRESETS,
+                      help="drive and sensor model, overriding the scenario's [sensing] table "
+                      "(paper-15's is kobuki; ideal: the paper's)")
     demo.add_argument("--duration", type=float, default=None,
                       help="simulated seconds (default: the scenario's)")
     demo.add_argument("--out", type=Path, default=Path("out/demo"),
@@ -157,6 +164,8 @@ def _demo(args) -> int:
             "--out", str(args.out)]
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
+    if args.sensing is not None:
+        argv += ["--sensing", args.sensing]
     return simworld_main(argv)
 
 

@@ -33,14 +33,20 @@ from .validation import (
     table,
 )
 
-__all__ = ["ESTIMATOR_NAMES", "WEIGHT_LAWS", "AgentConfig", "AgentConfigError", "ConfigError", "load_agent_config",
-           "parse_agent_config"]
+__all__ = ["DEFAULT_ESTIMATOR", "ESTIMATOR_NAMES", "WEIGHT_LAWS", "AgentConfig", "AgentConfigError",
+           "ConfigError", "load_agent_config", "parse_agent_config"]
 
 WEIGHT_LAWS = ("paper", "pierson")
 #: The estimators' names (``swarm.estimation.registry.ESTIMATOR_NAMES``; a test keeps them
 #: equal). Spelled out here so that reading a config does not import the numeric kernels: the
 #: bridge parses its Zenoh table with this module.
 ESTIMATOR_NAMES = ("hnn", "base", "explicit", "wls")
+#: The estimator used wherever none is named: the agent's config, its parameters, the scenario
+#: runs, the world and every command line (the one place that decides). Our windowed least
+#: squares (docs/estimation-and-control.md section 3b), chosen on the numbers of docs/results.md
+#: ("Under realistic sensing"); the paper's Hopfield network is ``"hnn"``, named explicitly for a
+#: reproduction of the paper.
+DEFAULT_ESTIMATOR = "wls"
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,7 @@ class AgentConfig:
     fleet: str
     robot: int
     scenario: str
-    estimator: str = "hnn"
+    estimator: str = DEFAULT_ESTIMATOR
     weight_law: str = "paper"
     initial_weight: float = 0.0
     control_hz: float | None = None
@@ -118,7 +124,7 @@ def parse_agent_config(data: Mapping[str, Any], robot: int | None = None,
     if "scenario" not in data:
         fail("scenario", "missing required key (a bundled name or a .toml path)")
     scenario = string(data["scenario"], "scenario")
-    estimator = get(data, "estimator", choice, "hnn", choices=ESTIMATOR_NAMES)
+    estimator = get(data, "estimator", choice, DEFAULT_ESTIMATOR, choices=ESTIMATOR_NAMES)
     law = get(data, "weight_law", choice, "paper", choices=WEIGHT_LAWS)
     emulate = get(data, "emulate_network", boolean, False)
     timeouts = get(data, "timeouts", table, {})

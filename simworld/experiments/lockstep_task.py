@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from simworld.experiments.executor import Task
+from swarm.config import DEFAULT_ESTIMATOR
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,7 @@ class LockstepRun:
     scenario: str
     seed: int
     duration_s: float | None = None
-    estimator: str = "hnn"
+    estimator: str = DEFAULT_ESTIMATOR
 
     @property
     def run_id(self) -> str:

@@ -476,9 +476,10 @@ def _warm(suite: Suite) -> None:
     """Compile or load the numeric kernels once before the pool starts, so that parallel
     workers do not all compile them at the same time on a fresh machine."""
     from simworld.fleet.launcher import warm_caches
+    from swarm.config import DEFAULT_ESTIMATOR
     from swarm.mission.scenario import load_scenario
 
-    warm_caches(load_scenario(suite.scenario), "hnn")
+    warm_caches(load_scenario(suite.scenario), DEFAULT_ESTIMATOR)  # the fleets' estimator
 
 
 def _line(row: dict, k: int, n: int, t0: float) -> str:

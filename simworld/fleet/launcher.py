@@ -62,6 +62,7 @@ from simworld.outputs.report.files import clear_outputs, read_summary, write_jso
 from simworld.outputs.report.summary import summary_gaps
 from simworld.process.kobuki_ports import R_MAX_M
 from swarm import keys, lifeline, wire
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.cpu import merge_reports
 from swarm.mission.faults import ProcessFault
 from swarm.mission.scenario import Scenario, resolve_scenario
@@ -231,7 +232,7 @@ class Fleet:
     """A running loopback fleet (see the module docstring)."""
 
     def __init__(self, sc: Scenario, scenario_ref: str, out_dir: Path, *,
-                 estimator: str = "hnn", duration_s: float | None = None,
+                 estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
                  startup_timeout_s: float = 180.0, progress=None, say=None,
                  view_port: int | None = None, part: HostPart | None = None,

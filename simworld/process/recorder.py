@@ -31,6 +31,7 @@ import numpy as np
 from simworld.lockstep import FRAME_TOL, Recording
 from swarm import wire
 from swarm.agent import Agent
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point
 from swarm.geometry import gpvd_cells, workspace_mass
 from swarm.mission.build import agent_params_of, density_of, workspace_of
@@ -48,7 +49,7 @@ ROOM_FRAME_EVERY_S = 2.0
 class FleetRecorder:
     """Newest validated state per robot, sampled into time series."""
 
-    def __init__(self, sc: Scenario, fleet: str, estimator: str = "hnn",
+    def __init__(self, sc: Scenario, fleet: str, estimator: str = DEFAULT_ESTIMATOR,
                  live_timeout_s: float = 1.0, frame_every_s: float = 0.5,
                  r_max: float | None = None) -> None:
         self.sc = sc

@@ -50,6 +50,7 @@ from simworld.process.recorder import FleetRecorder
 from simworld.process.safety_figures import RunningSafety
 from simworld.world.kobuki import KobukiWorld
 from swarm import keys, wire
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.impairment import Impairment
 from swarm.mission.scenario import Scenario
 from swarm.ratelog import RejectionLog
@@ -70,7 +71,7 @@ class ServeOptions:
     time_scale: float = 1.0
     duration_s: float | None = None  # stop recording (and moving robots) after this
     out_dir: Path | None = None
-    estimator: str = "hnn"
+    estimator: str = DEFAULT_ESTIMATOR
     emulate_network: bool = True
     mcap: bool = True
     status_hz: float = 1.0

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from swarm.agent import AgentParams
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import ControlParams
 from swarm.estimation.windowed import HOLD_LAGS
 from swarm.geometry import GaussianMixture, RasterDensity, Workspace
@@ -74,7 +75,7 @@ def velocity_noise(sensing: SensingSpec) -> float:
     return 1.0 / (ENCODER_TICKS_PER_M * sensing.feedback_period_s * math.sqrt(12.0))
 
 
-def agent_params_of(sc: Scenario, estimator: str = "hnn", weight_law: str = "paper"
+def agent_params_of(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, weight_law: str = "paper"
                     ) -> AgentParams:
     """Agent parameters from the scenario's [params] table (paper section 5 names)."""
     pr = sc.params

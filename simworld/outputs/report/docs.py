@@ -16,7 +16,8 @@ def scenario_section(runs: dict[str, dict[str, Any]]) -> str:
     lines = [f"### {first['scenario']}", "",
              f"{first['description']}. Simulated {first['sim_time_s']:g} s at "
              f"{1 / first['control_dt_s']:g} Hz, seed {first['seed']}, "
-             f"weight law {first['weight_law']!r}; wall time "
+             f"weight law {first['weight_law']!r}, sensing "
+             f"{first.get('sensing', {}).get('preset', 'ideal')!r}; wall time "
              + ", ".join(f"{k} {s['wall_time_s']:.1f} s" for k, s in runs.items()) + ".", "",
              settling_table(runs), "",
              f"Final region ratios ({first['estimator']}):", "",
