@@ -186,3 +186,48 @@ def test_config_obstacle_over_a_robots_start_is_refused_at_build(tmp_path):
                  '[[workspace.obstacles]]\npolygon = [[0, 0], [1, 0], [1, 1], [0, 1]]\n')
     with pytest.raises(ValueError, match=r"robots\[0\]\.pose: body overlaps an obstacle"):
         build_agent(load_agent_config(f))
+
+
+def test_the_default_estimator_is_ours_with_the_scenarios_drive_model():
+    """wls (swarm.config.DEFAULT_ESTIMATOR) where none is named; on paper-15, whose [sensing]
+    is the kobuki preset, with the lag fit of its drive model; hnn when asked for."""
+    from swarm.config import DEFAULT_ESTIMATOR
+    from swarm.runtime import build_agent
+
+    cfg = parse_agent_config(GOOD)
+    assert cfg.estimator == DEFAULT_ESTIMATOR == "wls"
+    agent, _ = build_agent(cfg)
+    assert agent.params.estimator == "wls" and agent.params.estimator_params["lag_s"] > 0
+    paper = parse_agent_config({**GOOD, "estimator": "hnn"})
+    assert paper.estimator == "hnn" and build_agent(paper)[0].params.estimator == "hnn"
+
+
+def test_one_constant_decides_every_default_estimator():
+    """Every function, parameter object and command line that picks an estimator picks
+    DEFAULT_ESTIMATOR."""
+    import dataclasses
+    import inspect
+
+    from simworld import api, coverage_env, lockstep, run, stepping
+    from simworld.cli import build_parser as simworld_parser
+    from simworld.experiments.lockstep_task import LockstepRun
+    from simworld.fleet.launcher import Fleet
+    from simworld.process.recorder import FleetRecorder
+    from simworld.process.server import ServeOptions
+    from swarm.agent import AgentParams
+    from swarm.cli import build_parser as swarm_parser
+    from swarm.config import DEFAULT_ESTIMATOR, AgentConfig
+    from swarm.mission.build import agent_params_of
+
+    for f in (lockstep.run_lockstep, stepping.LockstepStepper, api.run, api.stepper, run.run,
+              Fleet, FleetRecorder, coverage_env.CoverageEnv, agent_params_of):
+        assert inspect.signature(f).parameters["estimator"].default == DEFAULT_ESTIMATOR, f
+    for cls in (AgentParams, AgentConfig, LockstepRun, ServeOptions):
+        field = {x.name: x for x in dataclasses.fields(cls)}["estimator"]
+        assert field.default == DEFAULT_ESTIMATOR, cls
+    for parser, commands in ((simworld_parser(), ("run", "serve", "fleet")),
+                             (swarm_parser(), ("demo",))):
+        sub = next(a for a in parser._actions if a.dest == "command").choices
+        for name in commands:
+            flag = next(a for a in sub[name]._actions if a.dest == "estimator")
+            assert flag.default == DEFAULT_ESTIMATOR, name

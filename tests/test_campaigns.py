@@ -122,7 +122,7 @@ def test_a_lockstep_run_gives_the_same_result_in_a_pool_and_in_process(tmp_path)
     here = [lockstep_result(r) for r in runs]
     assert [p["raw"] for p in pooled] == [h["raw"] for h in here]
     assert pooled[1]["parameters"] == {"scenario": "faults-4", "seed": 1, "duration_s": RUN_S,
-                                       "estimator": "hnn"}
+                                       "estimator": "wls"}  # the default
     assert len({p["raw"]["final_cost"] for p in pooled}) == 3  # the seed is the run's own
 
 

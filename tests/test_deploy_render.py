@@ -175,11 +175,12 @@ def test_agent_config_is_what_swarm_agent_reads(example):
     inv, res, _ = example
     b = res.bundles[3]                              # robot 4, with an agent override
     cfg = load_agent_config(b.path / "agent.toml")
-    assert cfg.fleet == "lab" and cfg.robot == 4 and cfg.estimator == "hnn"
+    assert cfg.fleet == "lab" and cfg.robot == 4 and cfg.estimator == "wls"
     assert cfg.zenoh.config_file == str(b.path / "zenoh-agent.json5")
     assert cfg.neighbour_timeout_s == 1.0 and cfg.pose_timeout_s == 0.5
     sc = load_scenario(cfg.scenario_ref())
     assert [r.id for r in sc.robots] == [1, 2, 3, 4, 5]
+    assert sc.sensing.preset == "kobuki"  # the robots' drive model, for wls's lag fit
     assert sc.robots[3].radius == 0.15 and sc.robots[3].pose == (1.5, 0.5, 1.5708)
     assert sc.polygon[2] == (4.0, 3.0) and sc.params.v_max == 0.3
 

@@ -16,6 +16,7 @@ from procs import wait_for as _wait
 
 from simworld.fleet.launcher import Fleet, warm_caches
 from swarm import keys, wire
+from swarm.config import DEFAULT_ESTIMATOR
 from swarm.mission.scenario import load_scenario, resolve_scenario
 from swarm.transport import Bus, Inbox, Liveliness, ZenohSettings, endpoints, free_ports
 
@@ -33,7 +34,7 @@ def test_bad_agent_config_exits_2_with_the_key(tmp_path):
 def warm_kernels():
     """Compile (or load) the kernels once here, so that the processes started next load them
     from the on-disk cache instead of compiling on a cold machine within the test's wait."""
-    warm_caches(load_scenario("turtlebot-2"), "hnn")
+    warm_caches(load_scenario("turtlebot-2"), DEFAULT_ESTIMATOR)  # what the agents run
 
 
 def test_agent_process_drives_and_stops_cleanly_on_sigterm(tmp_path, warm_kernels):

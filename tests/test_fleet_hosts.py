@@ -64,8 +64,10 @@ def pair():
 
 
 def _launcher(scenario: str, out: Path, duration: float, scale: float, *host: str) -> list[str]:
+    # the paper's estimator on the executed twists, as the lockstep references below
     return [sys.executable, "-m", "simworld.cli", "fleet", scenario, "--duration", str(duration),
-            "--time-scale", str(scale), "--no-mcap", "--quiet", "--out", str(out), *host]
+            "--time-scale", str(scale), "--no-mcap", "--quiet", "--out", str(out),
+            "--estimator", "hnn", "--sensing", "ideal", *host]
 
 
 def _no_process_left(marker: str) -> None:
@@ -168,6 +170,7 @@ def test_four_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
 @pytest.mark.slow
 def test_fifteen_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
     from simworld.lockstep import run_lockstep
+    from simworld.run import with_sensing
     from swarm.mission.scenario import load_scenario
 
     # 16 processes of paper-15 at 20 Hz on 2 shared cores: at half speed, so that the agents
@@ -183,7 +186,8 @@ def test_fifteen_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
     # world. 15 robots reach another local optimum of the cost on another timing (generators
     # metres apart), so the cells are not compared one by one; the cost and the convergence
     # are (a one-host fleet run under this machine's load was no reference: see docs/fleet.md).
-    rec = run_lockstep(load_scenario("paper-15"), "hnn", duration, frame_every_s=0.0)
+    rec = run_lockstep(with_sensing(load_scenario("paper-15"), "ideal"), "hnn", duration,
+                       frame_every_s=0.0)
     k = _row(rec.t, at)
     ref_cost = float(rec.cost[k])
     assert gap <= CONVERGED_M, f"max |C - P| {gap:.3f} m at {at:g} s"

@@ -4,17 +4,21 @@ import numpy as np
 import pytest
 
 from simworld.lockstep import run_lockstep
+from simworld.run import with_sensing
 from swarm.mission.build import density_of
 from swarm.mission.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
 def turtlebots():
-    return run_lockstep(load_scenario("turtlebot-2"), duration_s=40.0, frame_every_s=0)
+    """The paper's setting: its HNN on the executed twists (Corollary 1 holds exactly)."""
+    return run_lockstep(with_sensing(load_scenario("turtlebot-2"), "ideal"), "hnn",
+                        duration_s=40.0, frame_every_s=0)
 
 
 def test_same_seed_same_run():
-    sc = load_scenario("paper-15")
+    sc = load_scenario("paper-15")  # the defaults: wls on the Kobuki's noisy measurements
+    assert sc.sensing.preset == "kobuki"
     a = run_lockstep(sc, duration_s=1.0, frame_every_s=0)
     b = run_lockstep(sc, duration_s=1.0, frame_every_s=0)
     for name in ("poses", "points", "k_hat", "weights", "cost"):

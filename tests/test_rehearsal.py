@@ -119,8 +119,13 @@ def test_the_base_keeps_its_last_command_without_a_bridge(tmp_path):
 
 
 def test_drive_kobuki_needs_a_kobuki_world(tmp_path):
+    import dataclasses
+
+    ideal = dataclasses.replace(load_scenario("turtlebot-2"), sensing=sensing_preset("ideal"))
     with pytest.raises(FleetError, match="sensing"):
-        Fleet(load_scenario("turtlebot-2"), "turtlebot-2", tmp_path, drive="kobuki")
+        Fleet(ideal, "turtlebot-2", tmp_path, drive="kobuki")
+    # the bundled turtlebot-2 measures with the kobuki preset: a rehearsal can drive it
+    Fleet(load_scenario("turtlebot-2"), "turtlebot-2", tmp_path / "ok", drive="kobuki")
     with pytest.raises(ValueError, match="keep_feedback"):
         KobukiPorts(KobukiWorld([(0, 0, 0)], [(1, 1)], sensing_preset("kobuki"), l=0.1, seed=1),
                     [1], tmp_path)

@@ -30,7 +30,7 @@ from simworld.outputs.report.settling import (
 )
 from simworld.outputs.report.tables import region_ratio_table, settling_table
 from simworld.outputs.report.timeseries import frame_cells, frames_flat
-from simworld.run import load, run
+from simworld.run import load, run, with_sensing
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"  # the last chunk of a complete PNG
@@ -153,19 +153,21 @@ def test_progress_prints_only_a_final_line_off_a_terminal():
 
 
 # ---------------------------------------------------------------------------------------------
-# A short turtlebot-2 run with every output
+# A short turtlebot-2 run with every output, in the paper's setting (its HNN on the executed
+# twists: --sensing ideal --estimator hnn)
 
 
 @pytest.fixture(scope="module")
 def turtlebot_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("turtlebot")
-    return run(load("turtlebot-2"), "hnn", 5.0, out, progress=False)
+    return run(with_sensing(load("turtlebot-2"), "ideal"), "hnn", 5.0, out, progress=False)
 
 
 def test_summary_keys_types_and_values(turtlebot_run):
     res = turtlebot_run
     s = json.loads((res.out_dir / "summary.json").read_text())
     assert s["scenario"] == "turtlebot-2" and s["estimator"] == "hnn" and s["seed"] == 2
+    assert s["sensing"] == {"preset": "ideal"}
     assert s["sim_time_s"] == pytest.approx(5.0) and s["wall_time_s"] > 0
     assert set(s["settling_time_s"]) == {"position", "estimate", "weights"}
     # The HNN finds both gains within 2 % in well under a second (docs/estimation-and-control.md).
@@ -260,24 +262,41 @@ def _status(argv: list[str]) -> int:
 
 
 def test_cli_run_paper_15(tmp_path, capsys):
+    """The defaults: our estimator (wls) on the Kobuki's measurements, paper-15's [sensing]."""
     out = tmp_path / "p15"
     assert main(["run", "paper-15", "--duration", "2", "--out", str(out), "--no-mcap"]) == 0
     captured = capsys.readouterr()
     text = captured.out
     # stderr is not a terminal here: no progress bar, one final line.
-    assert captured.err.startswith("paper-15 hnn: 40 steps (2 s simulated) in ")
+    assert captured.err.startswith("paper-15 wls: 40 steps (2 s simulated) in ")
     assert len(captured.err.splitlines()) == 1
-    assert "paper-15 (hnn)" in text and "settling:" in text and "(paper 0.58)" in text
+    assert "paper-15 (wls)" in text and "settling:" in text and "(paper 0.58)" in text
     s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == "wls" and s["sensing"]["preset"] == "kobuki"
     assert [a["id"] for a in s["agents"]] == list(range(1, 16))
     assert s["n_steps"] == 40 and not (out / "run.mcap").exists()
     assert "0.0349" in (out / "region_ratios.md").read_text()
 
 
+def test_cli_run_in_the_papers_setting_is_the_explicit_one(tmp_path, capsys):
+    """--sensing ideal --estimator hnn gives what the library gives for the paper's setting,
+    to the last bit (the figures of docs/results.md are made so)."""
+    out = tmp_path / "paper"
+    assert main(["run", "turtlebot-2", "--sensing", "ideal", "--estimator", "hnn", "--duration",
+                 "2", "--out", str(out), "--no-mcap", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["estimator"] == "hnn" and s["sensing"] == {"preset": "ideal"}
+    ref = run(with_sensing(load("turtlebot-2"), "ideal"), "hnn", 2.0, tmp_path / "ref",
+              progress=False, mcap=False).recording
+    with np.load(out / "timeseries.npz") as z:
+        for name in ("poses", "points", "k_hat", "weights", "areas", "cost", "commands"):
+            assert np.array_equal(z[name], getattr(ref, name)), name
+
+
 def test_cli_compare_prints_both(tmp_path, capsys):
     out = tmp_path / "cmp"
-    assert main(["compare", "turtlebot-2", "--duration", "3", "--out", str(out), "--quiet",
-                 "--no-mcap"]) == 0
+    assert main(["compare", "turtlebot-2", "--sensing", "ideal", "--duration", "3", "--out",
+                 str(out), "--quiet", "--no-mcap"]) == 0
     text = capsys.readouterr().out
     assert "| settling time (s) | hnn | base |" in text
     for row in ("position", "estimate", "weights"):
@@ -286,6 +305,7 @@ def test_cli_compare_prints_both(tmp_path, capsys):
     base = json.loads((out / "base" / "summary.json").read_text())
     assert hnn["estimator"] == "hnn" and base["estimator"] == "base"
     assert hnn["seed"] == base["seed"]
+    assert hnn["sensing"] == base["sensing"] == {"preset": "ideal"}
     # Same seed and start: the first step's measurements agree, the estimators differ after.
     with np.load(out / "hnn" / "timeseries.npz") as a, np.load(out / "base" / "timeseries.npz") as b:
         assert np.array_equal(a["points"][0], b["points"][0])
@@ -295,14 +315,16 @@ def test_cli_compare_prints_both(tmp_path, capsys):
 def test_cli_report_replaces_only_the_marked_section(tmp_path, capsys):
     doc = tmp_path / "results.md"
     doc.write_text(f"# Title\n\nkept text\n\n{RESULTS_BEGIN}\nplaceholder\n{RESULTS_END}\n\nafter\n")
-    assert main(["report", "turtlebot-2", "--docs", str(doc), "--duration", "2",
-                 "--out", str(tmp_path / "rep"), "--quiet", "--no-mcap"]) == 0
+    assert main(["report", "turtlebot-2", "--sensing", "ideal", "--docs", str(doc), "--duration",
+                 "2", "--out", str(tmp_path / "rep"), "--quiet", "--no-mcap"]) == 0
     text = doc.read_text()
     assert text.startswith("# Title\n\nkept text\n\n" + RESULTS_BEGIN) and text.endswith(RESULTS_END + "\n\nafter\n")
     assert "placeholder" not in text and "### turtlebot-2" in text
     assert "| settling time (s) | hnn | base |" in text and "0.6484" in text
-    assert "simworld report turtlebot-2 --docs" in text
-    assert (tmp_path / "rep" / "turtlebot-2" / "base" / "summary.json").is_file()
+    assert "simworld report turtlebot-2 --sensing ideal --docs" in text
+    assert "weight law 'paper', sensing 'ideal'; wall time" in text
+    base = json.loads((tmp_path / "rep" / "turtlebot-2" / "base" / "summary.json").read_text())
+    assert base["sensing"] == {"preset": "ideal"}
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -311,6 +333,8 @@ def test_cli_report_replaces_only_the_marked_section(tmp_path, capsys):
     (["run", "turtlebot-2", "--estimator", "magic"], "invalid choice: 'magic'"),
     (["run", "turtlebot-2", "--duration", "-1"], "--duration must be a positive number"),
     (["compare", "turtlebot-2", "--duration", "nan"], "--duration must be a positive number"),
+    (["compare", "turtlebot-2", "--sensing", "ideal", "--sensing", "kobuki"],
+     "--sensing: one preset without --seeds"),
     (["run"], "required: scenario"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
 ])

@@ -133,10 +133,11 @@ def test_same_seed_same_run_and_streams_per_robot():
 
 
 def test_make_world_ideal_is_the_plain_world():
-    sc = load_scenario("turtlebot-2")
+    kobuki = load_scenario("turtlebot-2")  # the paper's scenarios measure with kobuki
+    assert kobuki.sensing == sensing_preset("kobuki")
+    assert isinstance(make_world(kobuki), KobukiWorld)
+    sc = dataclasses.replace(kobuki, sensing=sensing_preset("ideal"))
     assert type(make_world(sc)) is World
-    kob = make_world(dataclasses.replace(sc, sensing=sensing_preset("kobuki")))
-    assert isinstance(kob, KobukiWorld)
     w = make_world(sc)
     w.step(np.array([[0.2, 0.1], [0.1, -0.2]]), 0.05)
     assert np.array_equal(w.measured_twist, w.executed)
@@ -188,9 +189,10 @@ def test_broken_sensing_table_is_rejected_with_its_key_path(table, path):
 
 
 def test_wls_takes_its_lag_from_the_sensing_table():
-    sc = load_scenario("turtlebot-2")
+    kob = load_scenario("turtlebot-2")  # its [sensing] table: the kobuki preset
+    sc = dataclasses.replace(kob, sensing=sensing_preset("ideal"))
     assert agent_params_of(sc, "wls").estimator_params is None  # the defaults: no drive model
-    kob = dataclasses.replace(sc, sensing=sensing_preset("kobuki"))
+    assert kob.sensing == sensing_preset("kobuki")
     assert drive_lag_s(kob.sensing) == pytest.approx(0.05 + 0.02)
     assert agent_params_of(kob, "wls").estimator_params == pytest.approx(
         {"lag_s": drive_lag_s(kob.sensing), "hold_s": 3 * 0.07, "lag_spread_s": 0.02,
@@ -354,9 +356,16 @@ def test_run_with_sensing_flag_records_the_preset(tmp_path):
     from simworld.cli import main
 
     out = tmp_path / "run"
-    assert main(["run", "turtlebot-2", "--sensing", "kobuki", "--estimator", "wls",
+    assert main(["run", "turtlebot-2", "--sensing", "kobuki-harsh", "--estimator", "wls",
                  "--duration", "1", "--no-mcap", "--quiet", "--out", str(out)]) == 0
-    s = json.loads((out / "summary.json").read_text())
+    s = json.loads((out / "summary.json").read_text())  # the flag over the file's kobuki
+    assert s["sensing"]["preset"] == "kobuki-harsh"
+    assert s["sensing"]["slip_std"] == pytest.approx(0.03)
+    assert s["estimator"] == "wls"
+    plain = tmp_path / "plain"  # no flag: the file's table, and the default estimator
+    assert main(["run", "turtlebot-2", "--duration", "1", "--no-mcap", "--quiet", "--out",
+                 str(plain)]) == 0
+    s = json.loads((plain / "summary.json").read_text())
     assert s["sensing"]["preset"] == "kobuki" and s["sensing"]["slip_std"] == 0.01
     assert s["estimator"] == "wls"
 
