@@ -62,7 +62,7 @@ class StepView:
 
 class LockstepStepper:
     """Scenario ``sc`` under ``estimator`` and ``weight_law``, one control step per ``step``
-    (``seed``: the localisation noise's, default the scenario's)."""
+    (``seed``: the localisation noise's and the Kobuki sensors', default the scenario's)."""
 
     def __init__(self, sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, weight_law: str = "paper",
                  seed: int | None = None) -> None:
@@ -92,7 +92,8 @@ class LockstepStepper:
     def reset(self) -> StepView:
         """Back to the scenario's initial poses and states; the view of step 0."""
         sc = self.scenario
-        self.world = make_world(sc)  # the [sensing] table's drive and sensors
+        # the [sensing] table's drive and sensors, their noise on the stepper's seed
+        self.world = make_world(sc if self.seed == sc.seed else dataclasses.replace(sc, seed=self.seed))
         self.noise = LocalisationNoise(self.radii, self.seed, ids=self.ids,
                                        tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                        heading_bound=sc.localisation.heading_bound_rad,
