@@ -75,8 +75,8 @@ class CoverageEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Back to the scenario's start; ``seed`` reseeds the localisation noise and the Kobuki sensors (default: the
-        scenario's seed)."""
+        """Back to the scenario's start; ``seed`` reseeds the localisation noise and the Kobuki
+        sensors (default: the scenario's seed)."""
         if seed is not None:
             self._stepper = LockstepStepper(self.scenario, self.estimator, seed=seed)
         view = self._stepper.reset()
