@@ -9,6 +9,9 @@ time per simulated second for fleets of 15, 50, 100 and 200 robots spread on a g
 area per robot as scale-100 (9 m^2), with the cost per robot-second beside it: with neighbour
 pruning it must grow no faster than about linearly in the number of robots (target: the cost
 per robot-second at 200 robots at most 2x that at 15). Exit code 0 when both targets are met.
+The runs are in the setting the target and baseline were set in, the paper's: its HNN on the
+executed twists (``--sensing ideal --estimator hnn``), not the defaults (``wls`` on paper-15's
+``kobuki`` sensing, whose cost bench/sensing.py measures).
 """
 
 from __future__ import annotations
@@ -25,7 +28,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone, no install
 
 from simworld.lockstep import run_lockstep  # noqa: E402
-from swarm.mission.scenario import RobotSpec, load_scenario  # noqa: E402
+from swarm.mission.scenario import RobotSpec  # noqa: E402
+from swarm.mission.scenario import load_scenario as load_file  # noqa: E402
+from swarm.mission.sensing import sensing_preset  # noqa: E402
+
+ESTIMATOR = "hnn"  # the paper's setting, with ideal sensing (load_scenario)
 
 TARGET_PAPER_S = 3.0
 #: paper-15, 60 s, before the columnar neighbour table and the fused agent kernel (commit
@@ -33,6 +40,11 @@ TARGET_PAPER_S = 3.0
 BASELINE_PAPER_S = 3.90
 TARGET_GROWTH = 2.0
 AREA_PER_ROBOT = 9.0  # m^2, as in scale-100 (100 robots in 30 x 30 m)
+
+
+def load_scenario(name: str):
+    """The bundled scenario in the paper's setting: ideal sensing."""
+    return replace(load_file(name), sensing=sensing_preset("ideal"))
 
 
 def fleet(n: int, seed: int = 3):
@@ -54,9 +66,9 @@ def fleet(n: int, seed: int = 3):
 
 
 def timed(sc, duration: float) -> float:
-    run_lockstep(sc, duration_s=sc.dt, frame_every_s=0)  # warm the compiled kernels
+    run_lockstep(sc, ESTIMATOR, duration_s=sc.dt, frame_every_s=0)  # warm the compiled kernels
     t0 = time.perf_counter()
-    run_lockstep(sc, duration_s=duration, frame_every_s=0)
+    run_lockstep(sc, ESTIMATOR, duration_s=duration, frame_every_s=0)
     return time.perf_counter() - t0
 
 
