@@ -17,7 +17,12 @@ def _cmd(robot, v, omega, seq, epoch=1):
 
 
 def test_commands_move_and_the_watchdog_stops_within_its_timeout():
-    sc = load_scenario("turtlebot-2")
+    import dataclasses
+
+    from swarm.mission.sensing import sensing_preset
+
+    # the ideal drive: a stopped robot stands at once (a Kobuki's decelerates over its lag)
+    sc = dataclasses.replace(load_scenario("turtlebot-2"), sensing=sensing_preset("ideal"))
     dt = 1 / 60
     node = WorldNode(sc, FLEET, dt, 1, time.time)
     timeout = sc.drive.command_timeout_s

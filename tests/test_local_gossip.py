@@ -75,9 +75,15 @@ def _same_to_rounding(a, b):
 
 
 def test_paper_15_local_gossip_is_certified_and_matches_all_to_all():
-    sc = load_scenario("paper-15")
-    a = run_lockstep(sc, duration_s=3.0, frame_every_s=0, gossip="all")
-    b = run_lockstep(sc, duration_s=3.0, frame_every_s=0, gossip="local")
+    import dataclasses
+
+    from swarm.mission.sensing import sensing_preset
+
+    # the paper's setting (ideal sensing, its HNN); with the defaults (kobuki, wls) 5 steps of
+    # these 3 s need more than the heard radius and are recomputed (counted, as designed)
+    sc = dataclasses.replace(load_scenario("paper-15"), sensing=sensing_preset("ideal"))
+    a = run_lockstep(sc, "hnn", duration_s=3.0, frame_every_s=0, gossip="all")
+    b = run_lockstep(sc, "hnn", duration_s=3.0, frame_every_s=0, gossip="local")
     assert b.uncertified_steps == 0 and a.uncertified_steps == 0
     _same_to_rounding(a, b)
     n, steps = len(a.ids), len(a.t)

@@ -18,7 +18,9 @@ FLEET = "t"
 
 def _node(robot, *, epoch=1, timeout=1.0, pose_timeout=0.5):
     sc = load_scenario("paper-15")
-    agent = Agent(robot, agent_params_of(sc), workspace_of(sc))
+    # the paper's estimator, which moves on every paired sample (wls holds samples after a
+    # change of the command for its drive's lag: not what the pairing tests below look at)
+    agent = Agent(robot, agent_params_of(sc, "hnn"), workspace_of(sc))
     return AgentNode(FLEET, agent, neighbour_timeout_s=timeout, pose_timeout_s=pose_timeout,
                      epoch_ns=epoch, wall_clock=time.time, wall_of=lambda t: t)
 
