@@ -224,18 +224,26 @@ class KobukiWorld(TrueState):
         end = self._time + dt
         for k in range(self.n):
             while self._next_sample[k] <= end + 1e-9:
-                self._packet(k, float(self._next_sample[k]), self._travel[k], float(self._gyro[k]))
+                ticks = encoder_ticks(self._enc_start[k], self._travel[k]).tolist()
+                self._packet(k, float(self._next_sample[k]), ticks, float(self._gyro[k]))
                 self._next_sample[k] += self.spec.feedback_period_s
         self._time = end
 
     # -- physics --------------------------------------------------------------------------------
-    def _draw(self) -> np.ndarray:
-        if self._cursor == _BLOCK:
-            for k, rng in enumerate(self._rngs):
-                self._buffer[k] = rng.standard_normal((_BLOCK, 3))
-            self._cursor = 0
-        out = self._buffer[:, self._cursor]
-        self._cursor += 1
+    def _draw(self, substeps: int) -> np.ndarray:
+        """The next ``substeps`` sub-steps' normal draws ``(n, substeps, 3)``: each robot's
+        stream in blocks of ``_BLOCK`` sub-steps, refilled when one is used up."""
+        out = np.empty((self.n, substeps, 3))
+        done = 0
+        while done < substeps:
+            if self._cursor == _BLOCK:
+                for k, rng in enumerate(self._rngs):
+                    self._buffer[k] = rng.standard_normal((_BLOCK, 3))
+                self._cursor = 0
+            take = min(substeps - done, _BLOCK - self._cursor)
+            out[:, done:done + take] = self._buffer[:, self._cursor:self._cursor + take]
+            self._cursor += take
+            done += take
         return out
 
     def step(self, commands: ArrayLike, dt: float) -> NDArray[np.float64]:
@@ -250,9 +258,7 @@ class KobukiWorld(TrueState):
         slip_decay = math.exp(-h / sp.slip_tau_s)
         slip_kick = sp.slip_std * math.sqrt(max(0.0, 1.0 - slip_decay * slip_decay))
         walk = math.radians(sp.gyro_noise) * math.sqrt(h)
-        noise = np.empty((self.n, substeps, 3))
-        for k in range(substeps):
-            noise[:, k] = self._draw()
+        noise = self._draw(substeps)
         cap = self.n * (int(dt * sp.feedback_hz) + 2)
         ev_robot = np.empty(cap, dtype=np.int64)
         ev_time = np.empty(cap)
@@ -266,14 +272,19 @@ class KobukiWorld(TrueState):
                               sp.feedback_period_s, self._time, ev_robot, ev_time, ev_travel,
                               ev_gyro)
         order = np.argsort(ev_time[:n_ev], kind="stable")
-        for e in order.tolist():
-            self._packet(int(ev_robot[e]), float(ev_time[e]), ev_travel[e], float(ev_gyro[e]))
+        robots = ev_robot[order]
+        # every packet's counters at once (elementwise: the same values as one by one)
+        ticks = encoder_ticks(self._enc_start[robots], ev_travel[order]).tolist()
+        for k, ts, lr, gyro in zip(robots.tolist(), ev_time[order].tolist(), ticks,
+                                   ev_gyro[order].tolist()):
+            self._packet(k, ts, lr, gyro)
         self._time = self._time + substeps * h
         return self.poses
 
-    def _packet(self, k: int, ts: float, travel: np.ndarray, gyro: float) -> None:
-        """Robot k's feedback packet at time ts (s) through its odometry."""
-        left, right = encoder_ticks(self._enc_start[k], travel).tolist()
+    def _packet(self, k: int, ts: float, ticks: list[int], gyro: float) -> None:
+        """Robot k's feedback packet at time ts (s), with its encoder counters ``ticks`` (left,
+        right; ``encoder_ticks``) and gyro heading change ``gyro`` (rad), through its odometry."""
+        left, right = ticks
         angle = firmware_angle_cdeg(self._angle0[k] + gyro)
         stamp = int(round(ts * 1000.0)) & 0xFFFF
         basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)

@@ -49,12 +49,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..arrays import FloatArray
 from .hnn import check_dt, check_measurement
 from .model import Measurement, as_pair, as_scalar, new_frozen
+
+try:  # the LAPACK solve numpy.linalg.solve calls, without its per-call checks (same bits)
+    from numpy.linalg import _umath_linalg
+
+    _SOLVE1: Any = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _SOLVE1 = None
+
+
+def _solve3(m: list[list[float]], v: list[float]) -> list[float]:
+    """x of m x = v for the lag fit's 3 x 3 system (lists of floats): the gufunc that
+    ``numpy.linalg.solve`` runs, called directly (it costs most of the fit's time there: 1-D
+    checks and type promotion per call); a result that is not finite (a singular m) goes through
+    ``numpy.linalg.solve`` itself, for its error."""
+    a, b = np.array(m), np.array(v)
+    if _SOLVE1 is not None:
+        with np.errstate(all="ignore"):
+            x = _SOLVE1(a, b, signature="dd->d")
+        if math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2]):
+            return list(x.tolist())
+    return list(np.linalg.solve(a, b).tolist())
 
 HOLD_LAGS = 3.0
 """hold_s for a drive with dynamics, in lags (``lag_s``): once the drive's limits stop binding,
@@ -202,7 +224,7 @@ class WindowedEstimator:
         cap = 1.0 / p.theta_floor
         if p.lag_spread_s > 0.0 and (state.used[0] or state.used[1]):
             return np.array([max(-cap, min(cap, g)) if g != 0.0 else cap
-                             for g in self.lag_fit(state)[:2]])
+                             for g in self._lag_fit(state)[:2]])
         raw = [state.i[k] / state.w[k] if state.used[k] else math.nan for k in range(2)]
         out = []
         for k in range(2):
@@ -221,17 +243,17 @@ class WindowedEstimator:
         three-neuron Hopfield network with connection matrix M and bias v, M (g_x, g_y, b) = v
         (1/s, 1/s, dimensionless; b / g is the lag error eps in s). An axis without a used sample
         takes the other's gain through the coupling (or the prior 1 / theta0 without one)."""
+        return np.array(self._lag_fit(state))
+
+    def _lag_fit(self, state: WindowedState) -> list[float]:
+        """:meth:`lag_fit` as floats: M and v as lists, one LAPACK solve (``_solve3``)."""
         p = self.params
         c = p.axis_coupling
-        m = np.zeros((3, 3))
-        v = np.zeros(3)
+        w, qs = state.w, state.qs
+        m = [[w[0] + c, -c, qs[0]], [-c, w[1] + c, qs[1]],
+             [qs[0], qs[1], state.ss[0] + state.ss[1] + p.lag_ridge]]
+        v = [state.i[0], state.i[1], 0.0 + state.sp[0] + state.sp[1]]
         for k in range(2):
-            m[k, k] = state.w[k] + c
-            m[k, 1 - k] = -c
-            m[k, 2] = m[2, k] = state.qs[k]
-            v[k] = state.i[k]
-            v[2] += state.sp[k]
             if state.used[k] == 0 and c == 0.0:
-                m[k, k], m[k, 2], m[2, k], v[k] = 1.0, 0.0, 0.0, 1.0 / p.theta0[k]
-        m[2, 2] = state.ss[0] + state.ss[1] + p.lag_ridge
-        return np.asarray(np.linalg.solve(m, v), dtype=float)
+                m[k][k], m[k][2], m[2][k], v[k] = 1.0, 0.0, 0.0, 1.0 / p.theta0[k]
+        return _solve3(m, v)
