@@ -78,6 +78,20 @@ class Recording:
     uncertified_steps: int = 0
     range_cut_steps: int = 0  # steps of the limited-range law (a cell cut at the radio's range)
     deliveries: int | None = None  # neighbour rows handed to agents, over agents and steps
+    misses: list = field(default_factory=list)  # local gossip's uncertified steps (``Miss``)
+
+
+@dataclass(frozen=True)
+class Miss:
+    """One uncertified step of local gossip: time t (s), the robot's id, the radius (m) its
+    certificate ``needed`` against the radius ``heard`` (m) of its first try, and the cell's
+    fallback ("" for a non-empty cell, "power-cell", "voronoi-cell", "hold")."""
+
+    t: float
+    id: int
+    needed: float
+    heard: float
+    fallback: str
 
 
 #: Gossip modes of ``run_lockstep``: every robot hears all, or what its certificate selects.
@@ -213,6 +227,7 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     else:
         rec.uncertified_steps, rec.deliveries = local.uncertified, local.deliveries
         rec.range_cut_steps = local.range_cut
+        rec.misses = local.misses
     return rec
 
 
@@ -253,6 +268,7 @@ class LocalGossip:
         self.uncertified = 0
         self.range_cut = 0
         self.deliveries = 0
+        self.misses: list[Miss] = []
 
     def step(self, table: NeighbourArrays, states: list[AgentState], poses: list, twists: list,
              radii: list[float], t: float) -> list[StepResult]:
@@ -308,6 +324,8 @@ class LocalGossip:
                     break
                 if heard == first:
                     self.uncertified += 1
+                    self.misses.append(Miss(t, agent.id, cert.needed, cert.heard,
+                                            res.diagnostics["fallback"]))
                 if len(rows) == n or heard >= limit:  # nothing more can be heard: hold
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
