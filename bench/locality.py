@@ -4,9 +4,12 @@ Usage: python bench/locality.py [--duration S] [--sizes 50,200] [--skip-1000]
 
 Everything at 10 Hz control, in one run:
 
-1. Cost per robot-second (wall s per robot per simulated s) of paper-15 with all-to-all and with
-   local gossip, and of scale-1000 with local gossip, ``--duration`` s each (default 60). Target:
-   scale-1000 at most 1.5x paper-15 with local gossip (and all-to-all printed beside it).
+1. Cost per robot-second (CPU s of this process per robot per simulated s; wall time printed
+   beside it) of paper-15 with all-to-all and with local gossip, and of scale-1000 with local
+   gossip, ``--duration`` s each (default 60). Target: scale-1000 at most 1.5x paper-15 with
+   local gossip (and all-to-all printed beside it). ``--repeat R`` runs the paper-15 local and
+   scale-1000 pair R times, alternating, and compares the median ratio (other jobs on the
+   machine move both).
 2. Deliveries per agent per simulated second (neighbour rows each agent was handed) with local
    and all-to-all gossip, from the same runs plus scale-50 and scale-200 at paper-15's density.
    Target: local at N = 200 at most 1.5x the figure at N = 15 (paper-15).
@@ -14,12 +17,14 @@ Everything at 10 Hz control, in one run:
 
 The all-to-all run of scale-1000 is not made (its deliveries are N - 1 per agent per step, and
 its cost grows with N). Exit code 0 when every target is met. Timings on a shared machine are
-noisy.
+noisy: the load average is printed beside every run.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
 import time
 from dataclasses import replace
@@ -39,17 +44,19 @@ def run(name: str, gossip: str, duration: float) -> dict[str, float]:
     """One lockstep run at 10 Hz: its cost per robot-second, deliveries and uncertified steps."""
     sc = replace(load_scenario(name), control_hz=CONTROL_HZ)
     run_lockstep(sc, duration_s=sc.dt, frame_every_s=0, gossip=gossip)  # warm the kernels
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = run_lockstep(sc, duration_s=duration, frame_every_s=0, gossip=gossip)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = len(rec.ids)
     sim = float(rec.t[-1])
-    out = {"n": n, "wall": wall, "cost": wall / n / sim,
+    out = {"n": n, "wall": wall, "cpu": cpu, "cost": cpu / n / sim,
            "deliveries": float(rec.deliveries or 0) / n / sim,
            "uncertified": rec.uncertified_steps}
-    print(f"  {name:11s} {gossip:5s} N = {n:4d}: {wall:7.1f} s wall for {sim:g} s, "
-          f"{out['cost'] * 1e3:6.2f} ms per robot-second, {out['deliveries']:7.1f} deliveries "
-          f"per agent-second, {rec.uncertified_steps} uncertified steps", flush=True)
+    print(f"  {name:11s} {gossip:5s} N = {n:4d}: {cpu:7.1f} s CPU ({wall:7.1f} s wall) for "
+          f"{sim:g} s, {out['cost'] * 1e3:6.2f} ms CPU per robot-second, "
+          f"{out['deliveries']:7.1f} deliveries per agent-second, {rec.uncertified_steps} "
+          f"uncertified steps; load {load0:.1f} -> {os.getloadavg()[0]:.1f}", flush=True)
     return out
 
 
@@ -58,23 +65,34 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated s per run")
     ap.add_argument("--sizes", default="50,200", help="scale-N scenarios for the deliveries")
     ap.add_argument("--skip-1000", action="store_true", help="no scale-1000 run (quick look)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of the paper-15 local / scale-1000 pair, alternating")
     args = ap.parse_args()
-    print(f"lockstep at {CONTROL_HZ:g} Hz, {args.duration:g} s per run")
+    if args.repeat < 1:
+        ap.error("--repeat: at least 1")
+    print(f"lockstep at {CONTROL_HZ:g} Hz, {args.duration:g} s per run; load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}")
     runs = {("paper-15", g): run("paper-15", g, args.duration) for g in ("all", "local")}
     for n in (int(s) for s in args.sizes.split(",") if s):
         for g in ("all", "local"):
             runs[(f"scale-{n}", g)] = run(f"scale-{n}", g, args.duration)
+    ratios = []
     if not args.skip_1000:
         runs[("scale-1000", "local")] = run("scale-1000", "local", args.duration)
+        ratios.append(runs[("scale-1000", "local")]["cost"] / runs[("paper-15", "local")]["cost"])
+        for _ in range(args.repeat - 1):
+            small = run("paper-15", "local", args.duration)
+            ratios.append(run("scale-1000", "local", args.duration)["cost"] / small["cost"])
     ok = True
     print("\ntarget | measured | met")
     base = runs[("paper-15", "local")]
-    if ("scale-1000", "local") in runs:
-        ratio = runs[("scale-1000", "local")]["cost"] / base["cost"]
+    if ratios:
+        ratio = statistics.median(ratios)
         met = ratio <= TARGET_COST
         ok &= met
-        print(f"scale-1000 local cost per robot-second <= {TARGET_COST}x paper-15 local | "
-              f"{ratio:.2f}x (paper-15 all: "
+        spread = f" (runs: {', '.join(f'{r:.2f}' for r in ratios)})" if len(ratios) > 1 else ""
+        print(f"scale-1000 local CPU per robot-second <= {TARGET_COST}x paper-15 local | "
+              f"{ratio:.2f}x{spread} (paper-15 all: "
               f"{runs[('paper-15', 'all')]['cost'] / base['cost']:.2f}x) | {'yes' if met else 'NO'}")
     if ("scale-200", "local") in runs:
         ratio = runs[("scale-200", "local")]["deliveries"] / base["deliveries"]

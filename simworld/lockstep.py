@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from itertools import chain
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,7 +32,7 @@ from swarm.compile_progress import compile_seconds
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
-from swarm.locality import RANGE_LAWS, fleet_bounds, range_step
+from swarm.locality import RANGE_LAWS, Certificate, fleet_bounds, range_step
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 
@@ -252,7 +253,8 @@ class LocalGossip:
     """
 
     def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float,
-                 range_m: float | None = None, range_law: str = "cut") -> None:
+                 range_m: float | None = None, range_law: str = "cut",
+                 memory_steps: int = 1) -> None:
         if range_m is not None and not (math.isfinite(range_m) and range_m > 0):
             raise ValueError(f"range_m: must be a finite distance > 0 m, got {range_m!r}")
         if range_law not in RANGE_LAWS:
@@ -265,6 +267,9 @@ class LocalGossip:
         self.range_m = None if range_m is None else float(range_m)
         self.range_law = range_law
         self.heard = np.full(len(agents), np.inf)
+        # The radii the last ``memory_steps`` certificates wanted (a ring, one row per step).
+        self.wanted = np.zeros((max(1, int(memory_steps)), len(agents)))
+        self.steps = 0
         self.uncertified = 0
         self.range_cut = 0
         self.deliveries = 0
@@ -275,37 +280,24 @@ class LocalGossip:
         """Every agent's step at time t (s) on its part of the fleet's ``table``."""
         n = len(self.agents)
         bounds = fleet_bounds(self.radii, table.weights)
-        row_of = {int(j): a for a, j in enumerate(table.ids.tolist())}
-        lists = [s.cell_neighbours for s in states]
-        exchange: list[set[int]] = [set() for _ in range(n)]
-        for a, named in enumerate(lists):
-            for j in named:
-                b = row_of.get(int(j))
-                if b is not None:
-                    exchange[b].add(a)  # a names b: b needs a's delta
-                    exchange[a].add(b)  # and a keeps hearing its last neighbour b
         pts = table.positions
         tree = cKDTree(pts)
-        everyone = np.arange(n)
         limit = math.inf if self.range_m is None else self.range_m
         law_limit = self.range_m if self.range_law == "cut" else None
+        partners = self._partners(table)
+        heard0 = np.minimum(self.heard, limit)
+        # Every agent's rows at once (the first try); a widened try selects its own.
+        starts, flat = self._select(tree, pts, heard0, partners)
+        subs = table.take_many(starts, flat)
+        wanted = np.empty(n)
         out = []
         for i, agent in enumerate(self.agents):
-            heard = min(float(self.heard[i]), limit)
-            first = heard
+            heard = first = float(heard0[i])
+            rows, sub = flat[starts[i]:starts[i + 1]], subs[i]
             while True:
-                if math.isfinite(heard):
-                    # A hair wider than the heard radius: the tree's rounding drops nobody.
-                    near = set(tree.query_ball_point(pts[i], heard * (1.0 + 1e-12) + 1e-12))
-                    if self.range_m is None:
-                        near.update(exchange[i])
-                    else:  # the radio reaches no partner beyond its range
-                        near.update(b for b in exchange[i] if math.dist(pts[i], pts[b]) <= limit)
-                    near.add(i)
-                    rows = np.array(sorted(near), dtype=np.int64)
-                else:
-                    rows = everyone
-                sub = table if len(rows) == n else table.take(rows)
+                if not math.isfinite(heard):
+                    rows, sub = np.arange(n), table
+                whole = len(rows) == n
 
                 def step(cut: float | None, agent: Agent = agent, i: int = i,
                          sub: NeighbourArrays = sub) -> StepResult:
@@ -317,8 +309,13 @@ class LocalGossip:
 
                 # Rows of the whole fleet: nothing else exists to be heard.
                 rs = range_step(agent, states[i], step, rows_of, radii[i], t, bounds,
-                                np.inf if len(rows) == n else heard, law_limit)
+                                np.inf if whole else heard, law_limit)
                 res, cert = rs.result, rs.certificate
+                if not (cert.certified or whole or self.range_m is not None):
+                    # Heard is the radius within which every robot was: up to the nearest robot
+                    # not among the rows (the partners and the query's hair may reach farther).
+                    cert = Certificate(cert.needed, _unheard(tree, pts[i], rows))
+                    rs = replace(rs, certificate=cert)
                 if cert.certified:
                     self.range_cut += rs.cut_m is not None
                     break
@@ -326,12 +323,82 @@ class LocalGossip:
                     self.uncertified += 1
                     self.misses.append(Miss(t, agent.id, cert.needed, cert.heard,
                                             res.diagnostics["fallback"]))
-                if len(rows) == n or heard >= limit:  # nothing more can be heard: hold
+                if whole or heard >= limit:  # nothing more can be heard: hold
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
                     break
                 heard = min(cert.needed * self.factor + self.margin, limit)
+                if math.isfinite(heard):
+                    one = np.array([heard])
+                    _, rows = self._select(tree, pts[i:i + 1], one, partners, i)
+                    sub = table.take(rows)
             self.deliveries += len(rows) - 1
-            self.heard[i] = rs.wanted * self.factor + self.margin
+            wanted[i] = rs.wanted
             out.append(res)
+        self.wanted[self.steps % len(self.wanted)] = wanted
+        self.steps += 1
+        self.heard = self.wanted.max(axis=0) * self.factor + self.margin
         return out
+
+    def _partners(self, table: NeighbourArrays) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's weight-exchange partners, as (starts (n + 1,), rows): the rows its
+        published list names and the rows whose list names it (a names b: b needs a's delta,
+        and a keeps hearing its last neighbour b); with a range, only those within it."""
+        ids, n = table.ids, len(table.ids)
+        order = np.argsort(ids, kind="stable")
+        known = ids[order]
+        a = np.repeat(np.arange(n), np.diff(table.offsets))
+        j = table.reported
+        at = np.minimum(np.searchsorted(known, j), max(n - 1, 0))
+        ok = known[at] == j if n else np.zeros(0, dtype=bool)
+        a, b = a[ok], order[at[ok]]
+        if self.range_m is not None:  # the radio reaches no partner beyond its range
+            pts, limit = table.positions, self.range_m
+            near = np.array([math.dist(pts[x], pts[y]) <= limit for x, y in zip(a, b)],
+                            dtype=bool)
+            a, b = a[near], b[near]
+        src, dst = np.concatenate([a, b]), np.concatenate([b, a])
+        k = np.argsort(src, kind="stable")
+        return np.searchsorted(src[k], np.arange(n + 1)), dst[k]
+
+    @staticmethod
+    def _select(tree: cKDTree, at: np.ndarray, heard: np.ndarray,
+                partners: tuple[np.ndarray, np.ndarray],
+                first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The rows heard by agents first, first + 1, ... at points ``at`` (m) with radii
+        ``heard`` (m): the robots within it (a hair wider: the tree's rounding drops nobody),
+        the agent's partners and itself, sorted, as (starts, rows); none for an infinite
+        radius (the caller takes the whole table)."""
+        m, n = len(at), tree.n
+        agents = np.arange(first, first + m)
+        fin = np.flatnonzero(np.isfinite(heard))
+        if not len(fin):
+            return np.zeros(m + 1, dtype=np.int64), np.empty(0, dtype=np.int64)
+        balls = tree.query_ball_point(at[fin], heard[fin] * (1.0 + 1e-12) + 1e-12)
+        sizes = np.fromiter(map(len, balls), dtype=np.int64, count=len(fin))
+        found = np.fromiter(chain.from_iterable(balls), dtype=np.int64, count=int(sizes.sum()))
+        p_starts, p_rows = partners
+        own = agents[fin]
+        p_sizes = p_starts[own + 1] - p_starts[own]
+        p_cum = np.zeros(len(fin) + 1, dtype=np.int64)
+        np.cumsum(p_sizes, out=p_cum[1:])
+        p_at = np.repeat(p_starts[own] - p_cum[:-1], p_sizes) + np.arange(p_cum[-1])
+        keys = np.concatenate([np.repeat(fin, sizes) * n + found,
+                               np.repeat(fin, p_sizes) * n + p_rows[p_at], fin * n + own])
+        keys = np.unique(keys)
+        return np.searchsorted(keys // n, np.arange(m + 1)), keys % n
+
+
+def _unheard(tree: cKDTree, point: np.ndarray, rows: np.ndarray) -> float:
+    """The distance (m, a hair less) from ``point`` to the nearest robot of the ``tree`` not
+    among ``rows`` (sorted indices): every robot closer was heard; inf when all were."""
+    n = tree.n
+    if len(rows) >= n:
+        return math.inf
+    d, idx = tree.query(point, k=np.arange(1, len(rows) + 2))
+    d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+    out = idx >= n  # tree.query pads with n when there are fewer points
+    at = np.minimum(np.searchsorted(rows, idx), len(rows) - 1)
+    out |= rows[at] != idx
+    k = int(np.argmax(out))
+    return float(d[k]) * (1.0 - 1e-12) if out[k] else math.inf

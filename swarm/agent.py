@@ -221,6 +221,32 @@ class NeighbourArrays:
                        out.offsets, out.reported)
         return out
 
+    def take_many(self, starts: IntVector, rows: IntVector) -> list[NeighbourArrays]:
+        """``take(rows[starts[a]:starts[a + 1]])`` for every a, with one gather per column for
+        all of them (each table's columns are slices of it): what every robot of the lockstep
+        fleet hears under local gossip, in one pass."""
+        ids, positions = self.ids[rows], self.positions[rows]
+        radii, weights = self.radii[rows], self.weights[rows]
+        deltas, stamps = self.deltas[rows], self.stamps[rows]
+        first = self.offsets[rows]
+        lengths = self.offsets[rows + 1] - first
+        cum = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=cum[1:])
+        reported = self.reported[np.repeat(first - cum[:-1], lengths)
+                                 + np.arange(cum[-1], dtype=np.int64)]
+        out = []
+        for s, e in zip(starts[:-1].tolist(), starts[1:].tolist()):
+            t: NeighbourArrays = object.__new__(NeighbourArrays)
+            t.ids, t.positions = ids[s:e], positions[s:e]
+            t.radii, t.weights, t.deltas, t.stamps = radii[s:e], weights[s:e], deltas[s:e], \
+                stamps[s:e]
+            t.offsets = cum[s:e + 1] - cum[s]
+            t.reported = reported[cum[s]:cum[e]]
+            t.columns = (t.ids, t.positions, t.radii, t.weights, t.deltas, t.stamps, t.offsets,
+                         t.reported)
+            out.append(t)
+        return out
+
     def __len__(self) -> int:
         return len(self.ids)
 
