@@ -31,8 +31,16 @@ from swarm.agent import Agent, AgentState, NeighbourArrays, StepResult
 from swarm.compile_progress import compile_seconds
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
-from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
-from swarm.locality import RANGE_LAWS, Certificate, fleet_bounds, range_step
+from swarm.gossip import HEARD_FACTOR, NEEDED_MEMORY_S  # as the agents' subscriptions
+from swarm.locality import (
+    RANGE_LAWS,
+    Certificate,
+    FleetBounds,
+    cell_radius,
+    fleet_bounds,
+    guard_reach,
+    range_step,
+)
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 
@@ -154,8 +162,8 @@ def run_lockstep(sc: Scenario, estimator: str = "hnn", duration_s: float | None 
     published_d = [a.delta(s) for a, s in zip(agents, states)]
     if range_m is not None and gossip != "local":
         raise ValueError("range_m: the range-limited radio needs gossip = \"local\"")
-    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law) \
-        if gossip == "local" else None
+    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law,
+                        max(1, int(round(NEEDED_MEMORY_S / dt)))) if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -315,6 +323,10 @@ class LocalGossip:
                     # Heard is the radius within which every robot was: up to the nearest robot
                     # not among the rows (the partners and the query's hair may reach farther).
                     cert = Certificate(cert.needed, _unheard(tree, pts[i], rows))
+                    if not cert.certified and _none_can_bound(agent, states[i], res, sub,
+                                                              radii[i], t, table, tree, rows,
+                                                              cert.needed):
+                        cert = Certificate(cert.needed, cert.needed)
                     rs = replace(rs, certificate=cert)
                 if cert.certified:
                     self.range_cut += rs.cut_m is not None
@@ -402,3 +414,23 @@ def _unheard(tree: cKDTree, point: np.ndarray, rows: np.ndarray) -> float:
     out |= rows[at] != idx
     k = int(np.argmax(out))
     return float(d[k]) * (1.0 - 1e-12) if out[k] else math.inf
+
+
+def _none_can_bound(agent: Agent, state: AgentState, res: StepResult, sub: NeighbourArrays,
+                    r_i: float, t: float, table: NeighbourArrays, tree: cKDTree,
+                    rows: np.ndarray, needed: float) -> bool:
+    """Whether no robot left out of ``rows`` can shape the step ``res``: each one within the
+    fleet-wide ``needed`` (m) is checked against the bound of its own radius and weight (what
+    its beacon gives: ``swarm.locality`` with ``FleetBounds(r_j, w_j)``), the cell's (or its
+    fallback's) D and the guard's reach; a robot beyond its own bound cannot, whatever the
+    others' weights (a fleet-wide w_max that one robot's weight raised says nothing of the rest)."""
+    p = res.point
+    near = tree.query_ball_point(p, needed * (1.0 + 1e-12) + 1e-12)
+    heard = set(rows.tolist())
+    for j in sorted(set(near) - heard):
+        own = FleetBounds(float(table.radii[j]), float(table.weights[j]))
+        reach = max(cell_radius(agent, state, res, sub, r_i, t, own),
+                    guard_reach(agent, res, r_i, own))
+        if math.dist(p, table.positions[j]) <= reach * (1.0 + 1e-12) + 1e-12:
+            return False
+    return True
