@@ -247,12 +247,15 @@ class LocalGossip:
     heard radius, of its last cell's neighbours and of those that name it (their weight
     exchange), plus the fleet-wide radius and weight bounds a beacon gives.
 
-    The heard radius of a step is what the last step's certificate needed, times ``factor``
-    (room for a cell that grows, or an empty cell whose fallback is wider), plus ``margin`` (m:
-    how far two robots can close in one step); the first step hears everyone.
-    A step whose certificate needs more than was heard is counted in ``uncertified`` and
-    recomputed with the rows it needed, so the run stays what the whole fleet heard would give.
-    ``deliveries`` counts the rows (other robots) handed to agents.
+    The heard radius of a step is the largest radius the certificates wanted over the last
+    ``memory_steps`` steps, times ``factor`` (room for a cell that grows, or an empty cell whose
+    fallback is wider), plus ``margin`` (m: how far two robots can close in one step); the first
+    step hears everyone. The rows of every agent's first try are selected at once (``_select``,
+    ``NeighbourArrays.take_many``). A step is certified against the distance to the nearest robot
+    not handed (``_unheard``), and beyond that by each robot left out against its own radius and
+    weight (``_none_can_bound``). One that is not is counted in ``uncertified`` (and recorded in
+    ``misses``) and recomputed with the rows it needed, so the run stays what the whole fleet
+    heard would give. ``deliveries`` counts the rows (other robots) handed to agents.
 
     With a radio of range ``range_m`` (m; None: unlimited) an agent hears only the robots within
     it (the exchange partners too), and a step whose cell needs more follows ``range_law``:
@@ -346,6 +349,10 @@ class LocalGossip:
                     sub = table.take(rows)
             self.deliveries += len(rows) - 1
             wanted[i] = rs.wanted
+            if heard != first and self.range_m is None:
+                # Certified only wider: the rows that proved the cell (an empty cell, or its
+                # power cell) stay heard, or the next first try sees a wider fallback again.
+                wanted[i] = max(wanted[i], heard)
             out.append(res)
         self.wanted[self.steps % len(self.wanted)] = wanted
         self.steps += 1
