@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from simworld.lockstep import LocalGossip, _unheard
-from swarm.agent import NeighbourArrays
+from simworld.lockstep import LocalGossip, _none_can_bound, _unheard, run_lockstep
+from swarm.agent import Agent, AgentParams, NeighbourArrays
+from swarm.geometry import Workspace
+from swarm.locality import certify, fleet_bounds
+from swarm.mission import load_scenario
 
 FIELDS = ("poses", "points", "k_hat", "weights", "areas", "cost", "commands")
 
@@ -82,3 +85,48 @@ def test_the_radius_heard_reaches_the_nearest_robot_not_heard():
         else:
             d = min(math.dist(pts[i], pts[k]) for k in left)
             assert got < d and got == pytest.approx(d, rel=1e-11)
+
+
+def test_a_robot_left_out_is_judged_by_its_own_weight():
+    """A heavy robot that is heard raises w_max and so the fleet-wide bound; a light robot left
+    out beyond its own bound cannot shape the cell, one within it can."""
+    ws = Workspace([[0, 0], [20, 0], [20, 20], [0, 20]])
+    ring = [(10 + 1.5 * math.cos(a), 10 + 1.5 * math.sin(a)) for a in np.arange(6) * math.pi / 3]
+    points = np.array([(10.0, 10.0), *ring, (12.0, 10.0), (10.0, 11.0)])
+    n = len(points)
+    weights = np.zeros(n)
+    weights[1] = 2.0  # heard, and heavier than the others
+    table = NeighbourArrays(np.arange(1, n + 1), points, np.full(n, 0.1), weights, np.zeros(n),
+                            np.zeros(n), [() for _ in range(n)])
+    agent = Agent(1, AgentParams(), ws)
+    state = agent.initial_state(0.0)
+    tree = cKDTree(points)
+    for far, can in ((7, False), (8, True)):  # leave out one at 2 m (shielded) or 1 m
+        rows = np.array([k for k in range(n) if k != far], dtype=np.int64)
+        sub = table.take(rows)
+        res = agent.step_table(state, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, sub, 0.0)
+        cert = certify(agent, state, res, sub, 0.1, 0.0, fleet_bounds(table.radii, weights),
+                       _unheard(tree, points[0], rows))
+        # the fleet-wide bound reaches the robot left out
+        assert not cert.certified, (far, cert)
+        ok = _none_can_bound(agent, state, res, sub, 0.1, 0.0, table, tree, rows, cert.needed)
+        assert ok is not can
+        if ok:  # and then the cell is the one from all of them
+            full = agent.step_table(state, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, table, 0.0)
+            assert res.cell.area == pytest.approx(full.cell.area, rel=1e-12)
+
+
+def _same_to_rounding(a, b):
+    for f in FIELDS:
+        assert np.allclose(getattr(a, f), getattr(b, f), rtol=0, atol=1e-10), f
+
+
+def test_hotspot_15_base_has_no_uncertified_step():
+    """At 5760e07 robot 8's cell emptied at 1.1 s and its power cell needed more than the
+    last step's radius: the certificate now reaches the nearest robot not heard and the heard
+    radius keeps the last second's largest."""
+    sc = load_scenario("hotspot-15")
+    a = run_lockstep(sc, "base", duration_s=1.5, frame_every_s=0, gossip="all")
+    b = run_lockstep(sc, "base", duration_s=1.5, frame_every_s=0, gossip="local")
+    assert b.uncertified_steps == 0, b.misses
+    _same_to_rounding(a, b)
