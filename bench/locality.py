@@ -80,9 +80,11 @@ def main() -> int:
     if not args.skip_1000:
         runs[("scale-1000", "local")] = run("scale-1000", "local", args.duration)
         ratios.append(runs[("scale-1000", "local")]["cost"] / runs[("paper-15", "local")]["cost"])
-        for _ in range(args.repeat - 1):
-            small = run("paper-15", "local", args.duration)
-            ratios.append(run("scale-1000", "local", args.duration)["cost"] / small["cost"])
+        for k in range(args.repeat - 1):
+            small = runs[(f"paper-15 #{k + 2}", "local")] = run("paper-15", "local", args.duration)
+            big = runs[(f"scale-1000 #{k + 2}", "local")] = run("scale-1000", "local",
+                                                                  args.duration)
+            ratios.append(big["cost"] / small["cost"])
     ok = True
     print("\ntarget | measured | met")
     base = runs[("paper-15", "local")]
