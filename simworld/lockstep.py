@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from itertools import chain
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,8 +32,16 @@ from swarm.compile_progress import compile_seconds
 from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
-from swarm.gossip import HEARD_FACTOR  # the heard over the needed radius, as the agents'
-from swarm.locality import RANGE_LAWS, fleet_bounds, range_step
+from swarm.gossip import HEARD_FACTOR, NEEDED_MEMORY_S  # as the agents' subscriptions
+from swarm.locality import (
+    RANGE_LAWS,
+    Certificate,
+    FleetBounds,
+    cell_radius,
+    fleet_bounds,
+    guard_reach,
+    range_step,
+)
 from swarm.mission.build import agent_params_of, density_of, workspace_of
 from swarm.mission.scenario import Scenario
 
@@ -79,6 +88,20 @@ class Recording:
     uncertified_steps: int = 0
     range_cut_steps: int = 0  # steps of the limited-range law (a cell cut at the radio's range)
     deliveries: int | None = None  # neighbour rows handed to agents, over agents and steps
+    misses: list = field(default_factory=list)  # local gossip's uncertified steps (``Miss``)
+
+
+@dataclass(frozen=True)
+class Miss:
+    """One uncertified step of local gossip: time t (s), the robot's id, the radius (m) its
+    certificate ``needed`` against the radius ``heard`` (m) of its first try, and the cell's
+    fallback ("" for a non-empty cell, "power-cell", "voronoi-cell", "hold")."""
+
+    t: float
+    id: int
+    needed: float
+    heard: float
+    fallback: str
 
 
 #: Gossip modes of ``run_lockstep``: every robot hears all, or what its certificate selects.
@@ -140,8 +163,8 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
     published_d = [a.delta(s) for a, s in zip(agents, states)]
     if range_m is not None and gossip != "local":
         raise ValueError("range_m: the range-limited radio needs gossip = \"local\"")
-    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law) \
-        if gossip == "local" else None
+    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law,
+                        max(1, int(round(NEEDED_MEMORY_S / dt)))) if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -214,6 +237,7 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
     else:
         rec.uncertified_steps, rec.deliveries = local.uncertified, local.deliveries
         rec.range_cut_steps = local.range_cut
+        rec.misses = local.misses
     return rec
 
 
@@ -224,12 +248,15 @@ class LocalGossip:
     heard radius, of its last cell's neighbours and of those that name it (their weight
     exchange), plus the fleet-wide radius and weight bounds a beacon gives.
 
-    The heard radius of a step is what the last step's certificate needed, times ``factor``
-    (room for a cell that grows, or an empty cell whose fallback is wider), plus ``margin`` (m:
-    how far two robots can close in one step); the first step hears everyone.
-    A step whose certificate needs more than was heard is counted in ``uncertified`` and
-    recomputed with the rows it needed, so the run stays what the whole fleet heard would give.
-    ``deliveries`` counts the rows (other robots) handed to agents.
+    The heard radius of a step is the largest radius the certificates wanted over the last
+    ``memory_steps`` steps, times ``factor`` (room for a cell that grows, or an empty cell whose
+    fallback is wider), plus ``margin`` (m: how far two robots can close in one step); the first
+    step hears everyone. The rows of every agent's first try are selected at once (``_select``,
+    ``NeighbourArrays.take_many``). A step is certified against the distance to the nearest robot
+    not handed (``_unheard``), and beyond that by each robot left out against its own radius and
+    weight (``_none_can_bound``). One that is not is counted in ``uncertified`` (and recorded in
+    ``misses``) and recomputed with the rows it needed, so the run stays what the whole fleet
+    heard would give. ``deliveries`` counts the rows (other robots) handed to agents.
 
     With a radio of range ``range_m`` (m; None: unlimited) an agent hears only the robots within
     it (the exchange partners too), and a step whose cell needs more follows ``range_law``:
@@ -238,7 +265,8 @@ class LocalGossip:
     """
 
     def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float,
-                 range_m: float | None = None, range_law: str = "cut") -> None:
+                 range_m: float | None = None, range_law: str = "cut",
+                 memory_steps: int = 1) -> None:
         if range_m is not None and not (math.isfinite(range_m) and range_m > 0):
             raise ValueError(f"range_m: must be a finite distance > 0 m, got {range_m!r}")
         if range_law not in RANGE_LAWS:
@@ -251,46 +279,37 @@ class LocalGossip:
         self.range_m = None if range_m is None else float(range_m)
         self.range_law = range_law
         self.heard = np.full(len(agents), np.inf)
+        # The radii the last ``memory_steps`` certificates wanted (a ring, one row per step).
+        self.wanted = np.zeros((max(1, int(memory_steps)), len(agents)))
+        self.steps = 0
         self.uncertified = 0
         self.range_cut = 0
         self.deliveries = 0
+        self.misses: list[Miss] = []
 
     def step(self, table: NeighbourArrays, states: list[AgentState], poses: list, twists: list,
              radii: list[float], t: float) -> list[StepResult]:
         """Every agent's step at time t (s) on its part of the fleet's ``table``."""
         n = len(self.agents)
         bounds = fleet_bounds(self.radii, table.weights)
-        row_of = {int(j): a for a, j in enumerate(table.ids.tolist())}
-        lists = [s.cell_neighbours for s in states]
-        exchange: list[set[int]] = [set() for _ in range(n)]
-        for a, named in enumerate(lists):
-            for j in named:
-                b = row_of.get(int(j))
-                if b is not None:
-                    exchange[b].add(a)  # a names b: b needs a's delta
-                    exchange[a].add(b)  # and a keeps hearing its last neighbour b
         pts = table.positions
         tree = cKDTree(pts)
-        everyone = np.arange(n)
         limit = math.inf if self.range_m is None else self.range_m
         law_limit = self.range_m if self.range_law == "cut" else None
+        partners = self._partners(table)
+        heard0 = np.minimum(self.heard, limit)
+        # Every agent's rows at once (the first try); a widened try selects its own.
+        starts, flat = self._select(tree, pts, heard0, partners)
+        subs = table.take_many(starts, flat)
+        wanted = np.empty(n)
         out = []
         for i, agent in enumerate(self.agents):
-            heard = min(float(self.heard[i]), limit)
-            first = heard
+            heard = first = float(heard0[i])
+            rows, sub = flat[starts[i]:starts[i + 1]], subs[i]
             while True:
-                if math.isfinite(heard):
-                    # A hair wider than the heard radius: the tree's rounding drops nobody.
-                    near = set(tree.query_ball_point(pts[i], heard * (1.0 + 1e-12) + 1e-12))
-                    if self.range_m is None:
-                        near.update(exchange[i])
-                    else:  # the radio reaches no partner beyond its range
-                        near.update(b for b in exchange[i] if math.dist(pts[i], pts[b]) <= limit)
-                    near.add(i)
-                    rows = np.array(sorted(near), dtype=np.int64)
-                else:
-                    rows = everyone
-                sub = table if len(rows) == n else table.take(rows)
+                if not math.isfinite(heard):
+                    rows, sub = np.arange(n), table
+                whole = len(rows) == n
 
                 def step(cut: float | None, agent: Agent = agent, i: int = i,
                          sub: NeighbourArrays = sub) -> StepResult:
@@ -302,19 +321,124 @@ class LocalGossip:
 
                 # Rows of the whole fleet: nothing else exists to be heard.
                 rs = range_step(agent, states[i], step, rows_of, radii[i], t, bounds,
-                                np.inf if len(rows) == n else heard, law_limit)
+                                np.inf if whole else heard, law_limit)
                 res, cert = rs.result, rs.certificate
+                if not (cert.certified or whole or self.range_m is not None):
+                    # Heard is the radius within which every robot was: up to the nearest robot
+                    # not among the rows (the partners and the query's hair may reach farther).
+                    cert = Certificate(cert.needed, _unheard(tree, pts[i], rows))
+                    if not cert.certified and _none_can_bound(agent, states[i], res, sub,
+                                                              radii[i], t, table, tree, rows,
+                                                              cert.needed):
+                        cert = Certificate(cert.needed, cert.needed)
+                    rs = replace(rs, certificate=cert)
                 if cert.certified:
                     self.range_cut += rs.cut_m is not None
                     break
                 if heard == first:
                     self.uncertified += 1
-                if len(rows) == n or heard >= limit:  # nothing more can be heard: hold
+                    self.misses.append(Miss(t, agent.id, cert.needed, cert.heard,
+                                            res.diagnostics["fallback"]))
+                if whole or heard >= limit:  # nothing more can be heard: hold
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
                     break
                 heard = min(cert.needed * self.factor + self.margin, limit)
+                if math.isfinite(heard):
+                    one = np.array([heard])
+                    _, rows = self._select(tree, pts[i:i + 1], one, partners, i)
+                    sub = table.take(rows)
             self.deliveries += len(rows) - 1
-            self.heard[i] = rs.wanted * self.factor + self.margin
+            wanted[i] = rs.wanted
+            if heard != first and self.range_m is None:
+                # Certified only wider: the rows that proved the cell (an empty cell, or its
+                # power cell) stay heard, or the next first try sees a wider fallback again.
+                wanted[i] = max(wanted[i], heard)
             out.append(res)
+        self.wanted[self.steps % len(self.wanted)] = wanted
+        self.steps += 1
+        self.heard = self.wanted.max(axis=0) * self.factor + self.margin
         return out
+
+    def _partners(self, table: NeighbourArrays) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's weight-exchange partners, as (starts (n + 1,), rows): the rows its
+        published list names and the rows whose list names it (a names b: b needs a's delta,
+        and a keeps hearing its last neighbour b); with a range, only those within it."""
+        ids, n = table.ids, len(table.ids)
+        order = np.argsort(ids, kind="stable")
+        known = ids[order]
+        a = np.repeat(np.arange(n), np.diff(table.offsets))
+        j = table.reported
+        at = np.minimum(np.searchsorted(known, j), max(n - 1, 0))
+        ok = known[at] == j if n else np.zeros(0, dtype=bool)
+        a, b = a[ok], order[at[ok]]
+        if self.range_m is not None:  # the radio reaches no partner beyond its range
+            pts, limit = table.positions, self.range_m
+            near = np.array([math.dist(pts[x], pts[y]) <= limit for x, y in zip(a, b)],
+                            dtype=bool)
+            a, b = a[near], b[near]
+        src, dst = np.concatenate([a, b]), np.concatenate([b, a])
+        k = np.argsort(src, kind="stable")
+        return np.searchsorted(src[k], np.arange(n + 1)), dst[k]
+
+    @staticmethod
+    def _select(tree: cKDTree, at: np.ndarray, heard: np.ndarray,
+                partners: tuple[np.ndarray, np.ndarray],
+                first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The rows heard by agents first, first + 1, ... at points ``at`` (m) with radii
+        ``heard`` (m): the robots within it (a hair wider: the tree's rounding drops nobody),
+        the agent's partners and itself, sorted, as (starts, rows); none for an infinite
+        radius (the caller takes the whole table)."""
+        m, n = len(at), tree.n
+        agents = np.arange(first, first + m)
+        fin = np.flatnonzero(np.isfinite(heard))
+        if not len(fin):
+            return np.zeros(m + 1, dtype=np.int64), np.empty(0, dtype=np.int64)
+        balls = tree.query_ball_point(at[fin], heard[fin] * (1.0 + 1e-12) + 1e-12)
+        sizes = np.fromiter(map(len, balls), dtype=np.int64, count=len(fin))
+        found = np.fromiter(chain.from_iterable(balls), dtype=np.int64, count=int(sizes.sum()))
+        p_starts, p_rows = partners
+        own = agents[fin]
+        p_sizes = p_starts[own + 1] - p_starts[own]
+        p_cum = np.zeros(len(fin) + 1, dtype=np.int64)
+        np.cumsum(p_sizes, out=p_cum[1:])
+        p_at = np.repeat(p_starts[own] - p_cum[:-1], p_sizes) + np.arange(p_cum[-1])
+        keys = np.concatenate([np.repeat(fin, sizes) * n + found,
+                               np.repeat(fin, p_sizes) * n + p_rows[p_at], fin * n + own])
+        keys = np.unique(keys)
+        return np.searchsorted(keys // n, np.arange(m + 1)), keys % n
+
+
+def _unheard(tree: cKDTree, point: np.ndarray, rows: np.ndarray) -> float:
+    """The distance (m, a hair less) from ``point`` to the nearest robot of the ``tree`` not
+    among ``rows`` (sorted indices): every robot closer was heard; inf when all were."""
+    n = tree.n
+    if len(rows) >= n:
+        return math.inf
+    d, idx = tree.query(point, k=np.arange(1, len(rows) + 2))
+    d, idx = np.atleast_1d(d), np.atleast_1d(idx)
+    out = idx >= n  # tree.query pads with n when there are fewer points
+    at = np.minimum(np.searchsorted(rows, idx), len(rows) - 1)
+    out |= rows[at] != idx
+    k = int(np.argmax(out))
+    return float(d[k]) * (1.0 - 1e-12) if out[k] else math.inf
+
+
+def _none_can_bound(agent: Agent, state: AgentState, res: StepResult, sub: NeighbourArrays,
+                    r_i: float, t: float, table: NeighbourArrays, tree: cKDTree,
+                    rows: np.ndarray, needed: float) -> bool:
+    """Whether no robot left out of ``rows`` can shape the step ``res``: each one within the
+    fleet-wide ``needed`` (m) is checked against the bound of its own radius and weight (what
+    its beacon gives: ``swarm.locality`` with ``FleetBounds(r_j, w_j)``), the cell's (or its
+    fallback's) D and the guard's reach; a robot beyond its own bound cannot, whatever the
+    others' weights (a fleet-wide w_max that one robot's weight raised says nothing of the rest)."""
+    p = res.point
+    near = tree.query_ball_point(p, needed * (1.0 + 1e-12) + 1e-12)
+    heard = set(rows.tolist())
+    for j in sorted(set(near) - heard):
+        own = FleetBounds(float(table.radii[j]), float(table.weights[j]))
+        reach = max(cell_radius(agent, state, res, sub, r_i, t, own),
+                    guard_reach(agent, res, r_i, own))
+        if math.dist(p, table.positions[j]) <= reach * (1.0 + 1e-12) + 1e-12:
+            return False
+    return True
