@@ -209,3 +209,56 @@ def test_fast_lines_of_sight_agree_with_shapely():
             fast = graph._sight(sources, targets)
             slow = np.array([[graph._sees(s, t) for t in targets] for s in sources])
             assert np.array_equal(fast, slow)
+
+
+def _crossing_in_order(q, t, edges) -> bool:
+    """The line-of-sight test as it was written before it became branch-free (for comparison):
+    edge by edge, the edge's ends against the segment's line first, stopping at the first edge
+    that crosses properly; strict opposite signs from the product, or the signs themselves
+    where the product underflows."""
+    def apart(a, b):
+        p = a * b
+        return p < 0.0 or (p == 0.0 and a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0))
+
+    dx, dy = t[0] - q[0], t[1] - q[1]
+    for ax, ay, bx, by in zip(*edges):
+        o1 = dx * (ay - q[1]) - dy * (ax - q[0])
+        o2 = dx * (by - q[1]) - dy * (bx - q[0])
+        if not apart(o1, o2):
+            continue
+        ex, ey = bx - ax, by - ay
+        if apart(ex * (q[1] - ay) - ey * (q[0] - ax), ex * (t[1] - ay) - ey * (t[0] - ax)):
+            return False
+    return True
+
+
+def test_branch_free_line_of_sight_is_the_test_in_order():
+    """_visible (every edge tested, vector code) gives the answer of the edge-by-edge test with
+    its early exit, on random points, the edges' ends, points on edges and on the edges' lines
+    beyond their ends (collinear to rounding: the signs there are rounding noise), with
+    axis-aligned and turned obstacles, and for tiny coordinates whose products underflow."""
+    from swarm.geometry.geodesic import _visible
+
+    for seed, ws in enumerate([_tilted_room(0)[0], _tilted_room(1)[0], _room(3)[0]]):
+        graph = FreeSpaceGraph(ws.free_polygon)
+        rng = np.random.default_rng(seed)
+        a = np.column_stack([graph.ax, graph.ay])
+        b = np.column_stack([graph.bx, graph.by])
+        picks = rng.integers(0, len(a), 40)
+        along = rng.choice([-1.5, -0.5, 0.0, 0.25, 0.5, 1.0, 1.5, 2.0], (40, 1))
+        pts = np.vstack([rng.uniform(-0.2, 3.6, (50, 2)), a, graph.vertices,
+                         a[picks] + along * (b[picks] - a[picks])])
+        for edges in ((graph.cx, graph.cy, graph.dx, graph.dy),
+                      (graph.ax, graph.ay, graph.bx, graph.by)):
+            answers = set()
+            for q in pts:
+                for t in pts:
+                    want = _crossing_in_order(q, t, edges)
+                    assert _visible(q[0], q[1], t[0], t[1], *edges) == want, (seed, q, t)
+                    answers.add(want)
+            assert answers == {True, False}
+    tiny = np.array([-1e-160, 1e-160]), np.array([-2e-160, 3e-160])  # x, y of the edge's ends
+    edges = (tiny[0][:1], tiny[1][:1], tiny[0][1:], tiny[1][1:])
+    for q, t in [((-1e-160, 1e-160), (1e-160, -1e-160)), ((0.0, 0.0), (1e-160, 1e-160)),
+                 ((-3e-160, 0.0), (3e-160, 1e-161))]:
+        assert _visible(*q, *t, *edges) == _crossing_in_order(q, t, edges), (q, t)

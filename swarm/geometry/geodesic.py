@@ -60,27 +60,27 @@ def _visible(qx: float, qy: float, tx: float, ty: float, ax: FloatVector, ay: Fl
              bx: FloatVector, by: FloatVector) -> bool:
     """Whether the segment q-t crosses no edge (a, b) of F properly (touching is allowed): for
     no edge are both the edge's ends strictly on opposite sides of the segment's line and the
-    segment's ends strictly on opposite sides of the edge's (``_apart``)."""
+    segment's ends strictly on opposite sides of the edge's (``_opposite``). Every edge is
+    tested, without branches (the compiler makes it vector code, 4 edges at a time): faster
+    than stopping at the first blocking edge, and the same answer, as nothing else differs."""
     dx, dy = tx - qx, ty - qy
+    blocked = False
     for e in range(ax.shape[0]):
         o1 = dx * (ay[e] - qy) - dy * (ax[e] - qx)
         o2 = dx * (by[e] - qy) - dy * (bx[e] - qx)
-        if not _apart(o1, o2):
-            continue
         ex, ey = bx[e] - ax[e], by[e] - ay[e]
         o3 = ex * (qy - ay[e]) - ey * (qx - ax[e])
         o4 = ex * (ty - ay[e]) - ey * (tx - ax[e])
-        if _apart(o3, o4):
-            return False
-    return True
+        blocked |= _opposite(o1, o2) & _opposite(o3, o4)
+    return not blocked
 
 
 @njit(cache=True)
-def _apart(a: float, b: float) -> bool:
-    """Whether a and b (finite) have strictly opposite signs: a b < 0, or, where that product
-    underflows to 0, by their signs (one test in the common case instead of four)."""
-    p = a * b
-    return p < 0.0 or (p == 0.0 and a != 0.0 and b != 0.0 and (a > 0.0) != (b > 0.0))
+def _opposite(a: float, b: float) -> bool:
+    """Whether a and b have strictly opposite signs (false where either is 0 or NaN), without
+    branches. The same as a b < 0 where that product does not underflow, and by the signs where
+    it does."""
+    return ((a > 0.0) & (b < 0.0)) | ((a < 0.0) & (b > 0.0))
 
 
 @njit(cache=True)
