@@ -21,7 +21,9 @@ Prints one line per target with PASS or FAIL. Exit code 0 when every target is m
 robot density) as a fleet with local gossip and ``--agents-per-process`` agents per process
 (``swarm host``), ``--duration`` s of scenario time at ``--time-scale``: deliveries per
 agent-second (target: the largest N at most 1.5x the smallest) and per agent-step, missed
-deadlines, uncertified steps (target 0), gossip p99, the load average beside each row. With
+deadlines, uncertified steps (target 0), gossip p99, the states each agent dropped at its screen
+as too far per agent-step (``dropped``: delivered, counted above, not used) and the agents whose
+tiles the beacons bootstrapped (``boot``), the load average beside each row. With
 ``--scales A,B,..`` the largest size again at each time scale until one holds < 1 % missed
 deadlines; with ``--final`` its whole scenario at that scale, final coverage cost H0 against the
 lockstep world's (target within 1 %) and the sorted area shares.
@@ -255,7 +257,11 @@ def _hosted_run(name: str, k: int, duration: float, scale: float, tmp: Path,
     s = fleet.run()
     f = s["fleet"]
     periods = max(1, int(f.get("agent_steps", 0)) + int(f.get("deadline_misses", 0)))
+    agents = f.get("agents", {}).values()
+    dropped = sum(float(a.get("far_dropped", 0)) for a in agents)
+    booted = sum(float(a.get("bootstrap_m", -1)) > 0 for a in agents)
     fig = {"n": len(sc.robots), "hz": sc.control_hz, "processes": f["processes"],
+           "dropped": dropped / max(1, int(f.get("agent_steps", 0))), "booted": booted,
            "deliveries": f["deliveries_per_agent_s"],
            "per_step": f["deliveries_per_agent_s"] / sc.control_hz,
            "missed": 100.0 * f["deadline_misses"] / periods,
@@ -264,7 +270,8 @@ def _hosted_run(name: str, k: int, duration: float, scale: float, tmp: Path,
     print(f"{name:10s} {fig['n']:4d} {k:3d} {fig['processes']:5d} {scale:6g} "
           f"{fig['deliveries']:12.1f} {fig['per_step']:9.2f} {fig['missed']:8.2f} "
           f"{fig['uncertified']:6d} {fig['p99'] if fig['p99'] is not None else float('nan'):8.1f} "
-          f"{fig['crashes']:4d} {fig['wall']:7.0f}   ({_uptime()})", flush=True)
+          f"{fig['crashes']:4d} {fig['wall']:7.0f} {fig['dropped']:8.2f} {booted:5d}   "
+          f"({_uptime()})", flush=True)
     return s, fig
 
 
@@ -275,7 +282,7 @@ def hosted(sizes: list[str], k: int, duration: float, scale: float, scales: list
     ok = True
     print(f"{os.cpu_count()} cores; {_uptime()}")
     head = ("scenario      N   K procs  scale  deliv/ag-s  per-step  missed%  uncert  p99 ms "
-            "crash  wall s")
+            "crash  wall s  dropped  boot")
     print(head)
     figs = {name: _hosted_run(name, k, duration, scale, tmp)[1] for name in sizes}
     lo, hi = figs[sizes[0]], figs[sizes[-1]]

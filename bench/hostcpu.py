@@ -14,7 +14,8 @@ that tree), then with this tree, one after the other in the same run. Figures, p
 - ``thread ms`` and its phases: the host thread's CPU per agent-step by phase (``swarm.cpu``,
   from the hosts' ``--cpu-report``; this tree only: the baseline has no report).
 - missed deadlines, states and beacons heard per agent-step (``deliveries_per_agent_s`` over
-  the control rate: a starved fleet hears more, so compare the CPU where these agree),
+  the control rate: a starved fleet hears more, so compare the CPU where these agree; of
+  these, ``dropped`` per agent-step were dropped at the screen as too far, this tree only),
   uncertified steps, and the load average at the end of the row.
 
 ``--profile``: each host also dumps a cProfile of its periods (``logs/host-A-B.prof``; this tree
@@ -81,12 +82,14 @@ def one(tree: Path, name: str, k: int, duration: float, scale: float, out: Path,
     sampled = (span[1] - span[0]) if span[0] is not None else 0.0
     steps_sampled = steps * sampled / duration if duration > 0 else 0.0
     proc = sum(last[p] - first[p] for p in last)
+    dropped = sum(float(a.get("far_dropped", 0)) for a in f.get("agents", {}).values())
     return {"tree": str(tree), "scenario": name, "n": len(sc.robots), "k": k, "scale": scale,
             "steps": steps, "sampled_s": sampled,
             "proc_ms": 1e3 * proc / steps_sampled if steps_sampled > 0 else None,
             "host_cpu": f.get("host_cpu"),
             "missed": 100.0 * f["deadline_misses"] / periods,
             "per_step": f["deliveries_per_agent_s"] / sc.control_hz,
+            "dropped": dropped / max(1, steps),
             "uncertified": s["uncertified_steps"], "crashes": f["crashes"],
             "wall": time.monotonic() - t0, "out": str(out), "load": _load()}
 
@@ -193,7 +196,7 @@ def _row(label: str, r: dict) -> str:
     return (f"{label:8s} {r['scenario']:10s} {r['n']:4d} {r['scale']:6g} {proc:8.2f} "
             f"{per.get('total', float('nan')):8.2f} {per.get('process', float('nan')):8.2f}  "
             f"{phases}  {r['missed']:7.2f} {r['per_step']:7.2f} {r['uncertified']:5d} "
-            f"{r['wall']:6.0f}  (load {r['load']})")
+            f"{r['wall']:6.0f} {r.get('dropped', 0.0):7.2f}  (load {r['load']})")
 
 
 def phase_table(args) -> int:
@@ -264,7 +267,7 @@ def main() -> int:
     print(f"{os.cpu_count()} cores; load average {_load()}; {args.agents_per_process} agents per "
           f"process, {args.duration:g} s of scenario time at time scale {args.time_scale:g}")
     print("tree     scenario      N  scale  proc ms thread ms proc(rep)  receive  liveln ingest "
-          "  step gossip publsh status  missed% heard/s uncrt  wall s")
+          "  step gossip publsh status  missed% heard/s uncrt  wall s dropped")
     trees = ([("baseline", args.baseline_tree.resolve())] if args.baseline_tree else []) + \
         [("this", args.this_tree.resolve())]
     for name in [x for x in args.sizes.split(",") if x]:

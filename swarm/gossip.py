@@ -17,6 +17,15 @@ declares what this module asks for). docs/fleet.md ("Local gossip") describes th
   (``v_P`` times the beacon's age plus the window). A step that fails is counted
   (``stats.uncertified_steps``); the runtime then holds the robot for that step and the
   subscription widens at once.
+- a host of many agents (``swarm.host``) also turns on two options (``GossipParams``):
+  ``bootstrap``, a first subscribed radius from the beacons of every live robot (the cell of P
+  among the beacons' points, its D_i, plus twice how far a robot can have moved since its
+  beacon), so that an agent starts on tiles instead of the wildcard (``bootstrap``); and
+  ``drop_far``, which drops at the screen every state whose point lies beyond the subscribed
+  radius of the agent's last point, even while a wider subscription (the wildcard) is still
+  declared (``keep_near``). The certificate then counts as heard no more than that radius less
+  how far P moved since (``screen_heard``). One agent per process (``swarm agent``) keeps both
+  off.
 - with a radio of known range R (``range_m``), a step whose cell needs more than the radio can
   reach (R less the motion margin) follows the limited-range law instead (``step_law``,
   ``swarm.locality.range_step``): the cell cut at the radius whose bound is what was heard,
@@ -79,6 +88,10 @@ class GossipParams:
     window_s: float = 0.25
     linger_s: float = 2.0
     hysteresis_m: float | None = None
+    #: A first subscribed radius from the beacons (``TileGossip.bootstrap``), not the wildcard.
+    bootstrap: bool = False
+    #: Drop at the screen the states from beyond the subscribed radius (``keep_near``).
+    drop_far: bool = False
 
     def __post_init__(self) -> None:
         for name in ("tile_m", "factor", "window_s", "linger_s"):
@@ -100,6 +113,8 @@ class GossipStats:
     beacons_accepted: int = 0
     states_in_tiles: int = 0  # tiled states whose tile matched their point
     needed_max: float = 0.0  # the largest finite radius a certificate needed (m)
+    far_dropped: int = 0  # states dropped at the screen: beyond the subscribed radius
+    bootstrap_m: float = -1.0  # the last radius the beacons bootstrapped (m; -1: none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +169,11 @@ class TileGossip:
         self._seq = wire.SequenceFilter(stale_s=BEACON_TIMEOUT_S)
         self.radius = math.inf  # the subscribed radius (m): the whole fleet until a step
         self._needed: deque[tuple[float, float]] = deque()  # (time, radius needed) of steps
+        #: ``drop_far``'s disk in force at the screen: (x, y, radius) (m), None: keep all.
+        self._near: tuple[float, float, float] | None = None
+        #: The disks set (time, x, y, radius), for the radius they let the certificate count.
+        self._nears: deque[tuple[float, float, float, float]] = deque()
+        self._boot_seen: tuple | None = None  # the inputs of the last ``bootstrap``
 
     # -- keys -------------------------------------------------------------------------------
 
@@ -184,6 +204,53 @@ class TileGossip:
             return None
         self.stats.states_in_tiles += 1
         return msg
+
+    def keep_near(self, msg):
+        """``msg`` unless it is a state whose point lies beyond ``drop_far``'s disk (the
+        subscribed radius plus the hysteresis, about the agent's last point): then None, counted in
+        ``stats.far_dropped`` (not a rejection: the robot is merely too far to matter).
+        Screened messages only: what the screen rejects is counted before."""
+        near = self._near
+        if near is None or not isinstance(msg, wire.State):
+            return msg
+        dx, dy = msg.point[0] - near[0], msg.point[1] - near[1]
+        if dx * dx + dy * dy > near[2] * near[2]:
+            self.stats.far_dropped += 1
+            return None
+        return msg
+
+    def _set_near(self, now: float, point) -> None:
+        """``drop_far``: screen from now on against the disk about ``point`` of the subscribed
+        radius plus the tiles' hysteresis (a cell that breathes keeps its robots, as it keeps
+        its tiles; none while the radius is unbounded)."""
+        if not self.params.drop_far:
+            return
+        x, y = float(point[0]), float(point[1])
+        r = float(self.radius) + float(self.subs.hysteresis_m)
+        self._near = (x, y, r) if math.isfinite(r) else None
+        held = self._nears
+        if held and held[-1][1:] == (x, y, r):
+            return
+        held.append((float(now), x, y, r))
+        settle = self.subs.settle_s
+        while len(held) > 1 and held[1][0] <= now - settle:
+            held.popleft()
+
+    def screen_heard(self, now: float, point) -> float:
+        """The radius (m) about ``point`` within which ``drop_far`` kept every robot's newest
+        state: the least, over the disks in force within the last ``settle_s`` (a robot's
+        next state arrives within it, as for a tile), of the disk's radius less the distance
+        from its centre; inf without ``drop_far`` or with no disk set."""
+        px, py = float(point[0]), float(point[1])
+        settle = self.subs.settle_s
+        best = math.inf
+        held = self._nears
+        for k, (_t, x, y, r) in enumerate(held):
+            if k + 1 < len(held) and held[k + 1][0] <= now - settle:
+                continue  # replaced before the window
+            if math.isfinite(r):
+                best = min(best, r - math.hypot(px - x, py - y))
+        return best
 
     def screen_beacon(self, key: str, payload, wall_now: float) -> wire.Beacon | None:
         """A received beacon, validated and bounded, or None with the rejection counted."""
@@ -223,6 +290,74 @@ class TileGossip:
             self.beacons[msg.header.id] = HeardBeacon(msg, float(at))
             self.stats.beacons_accepted += 1
 
+    def restart(self, now: float, beacons=()) -> None:
+        """The agent's clock was replaced at ``now`` (s, the new clock; the fleet's start became
+        known): ``beacons`` ((key, Beacon, arrival) heard before) are kept as heard at
+        min(now, 0), since robots are held before scenario time 0 (an older arrival would
+        only understate their motion); the subscriptions and ``drop_far``'s disks declared
+        before count as declared before the clock began (``TileSubscriptions.restart``)."""
+        at = min(float(now), 0.0)
+        self.ingest_beacons([(k, m, at) for k, m, _ in beacons])
+        self.subs.restart(now)
+        if self._near is not None:
+            self._nears = deque([(-math.inf, *self._near)])
+        else:
+            self._nears.clear()
+
+    @property
+    def bounded(self) -> bool:
+        """Whether a step's certificate has set the subscribed radius already."""
+        return self.stats.certified_steps + self.stats.uncertified_steps > 0
+
+    def bootstrap(self, now: float, point, r_i: float, w_i: float,
+                  alive: AbstractSet[int], beacons=None, held_s: float | None = None) -> float:
+        """A first subscribed radius (m) from the beacons, before any step has bounded the
+        cell: the cell of ``point`` (own radius r_i m, weight w_i m^2) among the beacons'
+        points, radii and weights; its D_i (``cell_locality_radius``) plus 2 s, s = v_P (the
+        oldest beacon's age + a period + the window) the farthest a robot can have moved from
+        its beacon by the next step; then the subscription's factor and margin as a step's
+        certificate would set them. It is only where to start: the first step's certificate
+        decides (and holds and widens if it was short). inf (the wildcard stays) when a live
+        robot (``alive``) has no beacon, or the cell is empty or unbounded.
+
+        ``beacons``: (Beacon, age s) pairs (default: the fresh ones heard, aged at ``now``);
+        ``held_s``: the age to give every beacon instead (robots held before the start: 0).
+        Sets ``radius`` and ``drop_far``'s disk when finite, and lets the wildcard go as soon
+        as the tiles are heard (``TileSubscriptions.leave_all_early``)."""
+        if beacons is None:
+            beacons = [(hb.beacon, max(0.0, now - hb.received)) for hb in self.beacons.values()
+                       if now - hb.received <= BEACON_TIMEOUT_S]
+        # Only live robots' beacons: a robot left out makes the cell larger (safe), one that
+        # is gone would make it smaller than the step's.
+        got = {b.header.id: (b, age if held_s is None else held_s) for b, age in beacons
+               if b.header.id != self.id and b.header.id in alive}
+        if any(j != self.id and j not in got for j in alive):
+            return math.inf
+        key = (round(float(point[0]), 3), round(float(point[1]), 3), len(got),
+               tuple(sorted(got)))
+        if key == self._boot_seen and math.isfinite(self.radius):
+            return self.radius
+        self._boot_seen = key
+        ids = sorted(got)
+        p = np.array([point, *(got[j][0].point for j in ids)], dtype=float)
+        r = np.array([r_i, *(got[j][0].radius for j in ids)], dtype=float)
+        w = np.array([w_i, *(got[j][0].weight for j in ids)], dtype=float)
+        cell = build_cell(0, p, r, w, self.agent.ws)
+        if cell.is_empty:
+            return math.inf
+        r_max = float(self.bounds.r_max) if math.isfinite(self.bounds.r_max) else 0.0
+        reach = cell_locality_radius(cell, r_i, max(r_max, float(r.max())), float(w.max()))
+        if not math.isfinite(reach):
+            return math.inf
+        oldest = max((age for _, age in got.values()), default=0.0)
+        spread = self.v_point * (oldest + self.agent.params.period_s + self.params.window_s)
+        needed = reach + 2.0 * spread
+        self.radius = needed * self.params.factor + self.margin
+        self.stats.bootstrap_m = float(self.radius)
+        self._set_near(now, point)
+        self.subs.leave_all_early()
+        return self.radius
+
     def robot_gone(self, robot: int) -> None:
         """Robot ``robot``'s liveliness token went: forget its beacon."""
         self.beacons.pop(int(robot), None)
@@ -256,9 +391,10 @@ class TileGossip:
                       alive: AbstractSet[int]) -> float:
         """The distance (m) from ``point`` within which no live robot can be that was not
         heard: for each robot alive (token) or with a fresh beacon, not in ``heard``, the
-        larger of the settled tiles' radius (at most the radio range) and its beacon's
-        distance less its possible motion; inf when there is none."""
-        tiles = self.subs.heard_radius(now, point)
+        larger of the settled tiles' radius (at most the radio range and ``screen_heard``,
+        what ``drop_far`` kept) and its beacon's distance less its possible motion; inf when
+        there is none."""
+        tiles = min(self.subs.heard_radius(now, point), self.screen_heard(now, point))
         if self.limit is not None:
             tiles = min(tiles, self.limit)
         px, py = float(point[0]), float(point[1])
@@ -315,6 +451,7 @@ class TileGossip:
             self._needed.popleft()
         needed = max(n for _, n in self._needed)
         self.radius = needed * self.params.factor + self.margin
+        self._set_near(now, result.point)
         return cert
 
     def _ahead(self, now: float, neighbours: list[Neighbour], result: StepResult, r_i: float,
@@ -385,5 +522,7 @@ class TileGossip:
         return {"uncertified_steps": s.uncertified_steps, "range_cut_steps": s.range_cut_steps,
                 "tiles": len(self.subs.declared),
                 "tile_declares": self.subs.declares,
-                "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0}
+                "subscribed_radius_m": float(self.radius) if math.isfinite(self.radius) else -1.0,
+                **({"far_dropped": s.far_dropped} if self.params.drop_far else {}),
+                **({"bootstrap_m": s.bootstrap_m} if self.params.bootstrap else {})}
 

@@ -16,6 +16,11 @@ the other agents are not touched. SIGINT or SIGTERM ends every agent (each sends
 commands and last status), then the session; a killed process takes every token with it, so the
 peers drop all of its agents (liveliness).
 
+With local gossip, a hosted agent hears only what it needs from the start
+(``AgentProcess(hosted=True)``): while waiting for the start it beacons and bootstraps its
+tiles from the beacons heard (``AgentProcess.pre_start``, ``TileGossip.bootstrap``), and it
+drops at its screen the states from beyond its subscribed radius (``TileGossip.keep_near``).
+
 One agent per process (``swarm agent``) stays what robots run; this is for simulation only.
 """
 
@@ -72,7 +77,7 @@ class AgentHost:
                  profile: Path | None = None) -> None:
         check_host_configs(cfgs)
         self.cfgs = list(cfgs)
-        self.agents = [AgentProcess(c) for c in self.cfgs]
+        self.agents = [AgentProcess(c, hosted=True) for c in self.cfgs]
         #: CPU time of the periods by phase (``swarm.cpu``), written to ``cpu_report`` at the
         #: end when given.
         self.cpu = PhaseCpu()
@@ -110,6 +115,8 @@ class AgentHost:
         first = self.cfgs[0]
         while first.start_file is not None and start is None:
             bus.pump()  # the tokens and states heard meanwhile
+            for a in self.agents:  # local gossip: beacons out, tiles from the beacons heard
+                a.pre_start(bus)
             start = read_start_file(first.start_file)
             if start is None and self.stop.wait(START_POLL_S):
                 return 0
@@ -127,11 +134,20 @@ class AgentHost:
 
             prof = cProfile.Profile()
             prof.enable()
+        early = any(a.tiles is not None and a.tiles.params.bootstrap for a in self.agents)
         try:
             while not self.stop.is_set():
                 at, k = due[0]
-                if self.stop.wait(max(0.0, at - time.monotonic())):
+                wait = max(0.0, at - time.monotonic())
+                if self.stop.wait(min(wait, START_POLL_S) if early else wait):
                     break
+                if early:  # before time 0: beacons out, tiles from the beacons heard
+                    bus.pump()
+                    for a in self.agents:
+                        a.pre_start(bus)
+                    early = self.agents[0].clock.now() < 0.0
+                    if time.monotonic() < at:
+                        continue
                 heapq.heappop(due)
                 a = self.agents[k]
                 cpu.start()

@@ -33,6 +33,7 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent
 from .config import AgentConfig
+from .control import offset_point
 from .cpu import NO_CPU, SAMPLE_EVERY, NoCpu
 from .gossip import BEACON_PERIOD_S, GossipParams, TileGossip
 from .impairment import Impairment
@@ -73,6 +74,8 @@ class ScenarioClock:
 
 #: Seconds within which the same sample on the same key is a second subscription's copy.
 OVERLAP_S = 0.05
+#: Wall seconds between two beacons of a hosted agent before the start (``pre_start``).
+PRE_START_BEACON_S = 1.0
 #: Golden-ratio fraction: ``frac(id * GOLDEN)`` spreads any set of robot ids over a period.
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
@@ -252,7 +255,10 @@ class Declarer:
 class AgentProcess:
     """Everything one agent process holds; ``run()`` until ``stop`` is set."""
 
-    def __init__(self, cfg: AgentConfig) -> None:
+    def __init__(self, cfg: AgentConfig, hosted: bool = False) -> None:
+        """``hosted``: one of several agents of a ``swarm host`` process; with local gossip
+        it then bootstraps its tiles from the beacons and drops far states at its screen
+        (``GossipParams.bootstrap``, ``drop_far``)."""
         self.cfg = cfg
         self.agent, self.scenario = build_agent(cfg)
         warm_up(self.agent)
@@ -283,7 +289,8 @@ class AgentProcess:
         screen = self.node.screen_state
         if cfg.gossip == "local":
             tiles = self.tiles = TileGossip(cfg.fleet, self.agent, bounds, self.node.rejections,
-                                            GossipParams(tile_m=cfg.tile_m),
+                                            GossipParams(tile_m=cfg.tile_m, bootstrap=hosted,
+                                                         drop_far=hosted),
                                             range_m=None if imp is None else imp.spec.range_m)
             self.node.state_key = tiles.state_key
             if tiles.range_m is not None:  # the limited-range law, inside the node's step
@@ -291,7 +298,7 @@ class AgentProcess:
                     law(step, before, nbs, r_i, now, self._alive_ids)
 
             def screen(key: str, payload: bytes, inner=self.node.screen_state, check=tiles):
-                return check.check_tile(key, inner(key, payload))
+                return check.keep_near(check.check_tile(key, inner(key, payload)))
 
             mine = keys.topic(cfg.fleet, cfg.robot, "beacon")
 
@@ -334,6 +341,8 @@ class AgentProcess:
         self._declarer: Declarer | None = None  # local gossip's subscriptions
         self._gossip_s = (0.0, 0)  # local gossip's own CPU time per step: sum (s), count
         self._beacon_due = -math.inf  # agent clock (s) of the next beacon
+        self._pre_due = -math.inf  # monotonic s of the next beacon before the start
+        self._begun = False  # ``begin`` anchored the clock on the fleet's start
         # The schedule of the loop (``begin``, ``iterate``): the next tick (monotonic s), the
         # ticks done, when the last one began, and the status and wall periods.
         self.next_tick = 0.0
@@ -487,6 +496,10 @@ class AgentProcess:
         assert tiles is not None
         tiles.ingest_beacons(self.beacons.take())
         self._note_told(publish)
+        if tiles.params.bootstrap and not tiles.bounded and not stepped \
+                and self._told is not None:  # a tick before the start: robots held
+            x, y, r, w = self._told
+            tiles.bootstrap(now, (x, y), r, w, self._alive_ids(), held_s=0.0)
         res = self.node.last_result
         if stepped and res is not None and self._told is not None:
             cert = tiles.certify_step(before, res, self.node.last_neighbours, self._told[2], now,
@@ -533,9 +546,58 @@ class AgentProcess:
             # the token says the agent is up (a launcher then waits a margin before time 0).
             self._declarer = Declarer(bus, self.gossip, lambda: self.clock.now())
             self._declarer.adopt(ALL, bus.subscribe(keys.every(fleet, "state"), self.gossip))
+            if self.tiles.params.bootstrap:  # ``pre_start`` may leave it before the start
+                self.tiles.subs.adopt(ALL, -math.inf)
         bus.subscribe(keys.topic(fleet, me, "pose"), self.poses)
         bus.watch(keys.every_alive(fleet, "agent"), self.liveliness)
         bus.token(keys.alive(fleet, me, "agent"))
+
+    def pre_start(self, bus: Bus) -> None:
+        """Before scenario time 0 (robots held), between the agent's ticks, with
+        ``GossipParams.bootstrap`` and no step made yet: every ``PRE_START_BEACON_S`` publish
+        this robot's beacon (P from its last told state, else its newest pose), and bootstrap
+        the subscribed radius from the beacons heard so far (``TileGossip.bootstrap``; no
+        motion since the beacons), declaring its tiles: the wildcard then goes as soon as they
+        are heard, and states beyond the radius are dropped at the screen meanwhile. A host
+        calls it while it waits for the start file and until time 0 (``swarm.host``).
+        Nothing without a pose or without local gossip. An exception is counted
+        (``loop_errors``) and logged, never raised: the agent then starts on the wildcard."""
+        try:
+            self._pre_start(bus)
+        except Exception as exc:  # a bug: the agent keeps the wildcard, the host goes on
+            self.loop_errors += 1
+            self._errors.reject("loop_error", f"pre-start: {type(exc).__name__}: {exc}")
+
+    def _pre_start(self, bus: Bus) -> None:
+        tiles = self.tiles
+        if tiles is None or not tiles.params.bootstrap or tiles.bounded \
+                or self.node.stats.steps > 0:
+            return
+        begun = self._begun
+        now = self.clock.now()
+        if begun and now >= 0.0:
+            return
+        if self._told is not None:
+            px, py, r, w = self._told
+        else:
+            poses = [p for _, p, _ in self.poses.peek() if isinstance(p, wire.Pose)]
+            if not poses:  # no pose yet: look again at the next call
+                return
+            pose = poses[-1]
+            px, py = (float(v) for v in offset_point((pose.x, pose.y, pose.theta),
+                                                      self.agent.params.control.l))
+            r, w = float(pose.radius), float(self.node.state.weight.w)
+        t = time.monotonic()
+        if t >= self._pre_due:
+            self._pre_due = t + PRE_START_BEACON_S
+            self._put(bus, *tiles.beacon_message(self._beacon_headers.next(), (px, py), r, w))
+        if begun:  # on this clock: what ``begin`` and the ticks ingested
+            tiles.ingest_beacons(self.beacons.take())
+            heard = None
+        else:  # stamped on the clock before the start's: their points only (robots held)
+            heard = [(b, 0.0) for _, b, _ in self.beacons.peek() if isinstance(b, wire.Beacon)]
+        if math.isfinite(tiles.bootstrap(now, (px, py), r, w, self._alive_ids(), heard, 0.0)):
+            self._move_subscriptions(bus, now, (px, py))
 
     def begin(self, start_wall: float | None) -> None:
         """Anchor the clock on the fleet's scenario time 0 (``start_wall``, wall-clock s; None:
@@ -545,7 +607,14 @@ class AgentProcess:
         if start_wall is not None:
             self.clock = ScenarioClock.started(start_wall, self.cfg.time_scale)
             self.node.rebase(self.clock.wall_of)
-        if self.tiles is not None:
+        self._begun = True
+        if self.tiles is not None and self.tiles.params.bootstrap:
+            # What was heard and declared before the start (``pre_start``), on this clock.
+            if self._declarer is not None:
+                for sub, _at in self._declarer.done():
+                    self.tiles.subs.confirm(sub, -math.inf)
+            self.tiles.restart(self.clock.now(), self.beacons.take())
+        elif self.tiles is not None:
             self.beacons.take()  # stamped on the clock before the start's: heard again in 1 s
             # The wildcard was declared before this clock began (and before the token).
             self.tiles.subs.adopt(ALL, -math.inf)

@@ -155,6 +155,27 @@ class TileSubscriptions:
         if sub in self.declared:
             self.declared[sub] = float(at)
 
+    def leave_all_early(self) -> None:
+        """The radius is known to be bounded from before the clock began (a bootstrap from
+        the beacons): ``ALL`` is left as soon as the wanted tiles are heard, without the
+        ``linger_s`` below the grid's radius."""
+        if ALL in self.declared:
+            self._below_all_at = -math.inf
+
+    def restart(self, at: float) -> None:
+        """The caller's clock was replaced (the fleet's start became known) at ``at`` (s on the
+        new clock): what was declared and confirmed before counts as declared before the
+        clock began (as ``adopt`` with -inf: heard from then on), pending declarations stay
+        pending, and the memories of times on the old clock are reset."""
+        for sub, t in self.declared.items():
+            if math.isfinite(t):
+                self.declared[sub] = -math.inf
+            self._kept_at[sub] = float(at)
+        if self._below_all_at is not None:
+            self._below_all_at = -math.inf
+        self._done = None
+        self._heard = None
+
     def settled(self, now: float) -> set:
         """Subscriptions declared at least ``settle_s`` before ``now``."""
         return {k for k, at in self.declared.items() if now - at >= self.settle_s}
@@ -182,7 +203,9 @@ class TileSubscriptions:
         returns (to declare, to undeclare).
 
         The wanted set is computed for ``radius`` plus a quarter of the hysteresis and kept
-        while the disk asked for stays inside that one (no pass over the grid for most steps).
+        while the disk asked for stays inside that one (no pass over the grid for most steps;
+        under ``ALL`` after ``leave_all_early``, every time, so that it goes once the tiles
+        are heard).
         ``ALL`` is taken at once when the wanted tiles are the whole grid, and left only after
         the radius has stayed below that for ``linger_s`` and every wanted tile has settled,
         so that nothing heard is lost in the switch and a radius about the grid's size does
@@ -190,8 +213,9 @@ class TileSubscriptions:
         px, py = float(point[0]), float(point[1])
         done = self._done
         if (done is not None and math.isfinite(radius) and now - done[3] < 0.5 * self.linger_s
-                and radius + math.hypot(px - done[0], py - done[1]) <= done[2]):
-            return [], []
+                and radius + math.hypot(px - done[0], py - done[1]) <= done[2]
+                and not (ALL in self.declared and self._below_all_at == -math.inf)):
+            return [], []  # (after ``leave_all_early``: look every time whether ALL may go)
         slack = 0.25 * self.hysteresis_m
         if not math.isfinite(radius):
             want: set = {ALL}

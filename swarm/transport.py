@@ -181,6 +181,13 @@ class Inbox:
             return
         self._latest[key] = (payload, at)
 
+    def peek(self) -> list[tuple[str, Any, float]]:
+        """The newest sample stored per key, as ``take`` gives them, left in the inbox (the
+        delayed ones not yet due are not included)."""
+        with self._lock:
+            items = [(k, p, at) for k, (p, at) in self._latest.items()]
+        return sorted(items, key=lambda item: item[2])
+
     def take(self) -> list[tuple[str, Any, float]]:
         """Everything delivered by now, as (key, payload, delivery time), oldest first; the
         inbox is empty of them afterwards."""
