@@ -333,8 +333,7 @@ class TileGossip:
                if b.header.id != self.id and b.header.id in alive}
         if any(j != self.id and j not in got for j in alive):
             return math.inf
-        key = (round(float(point[0]), 3), round(float(point[1]), 3), len(got),
-               tuple(sorted(got)))
+        key = (len(got), tuple(sorted(got)))  # robots held: P moves by its noise alone
         if key == self._boot_seen and math.isfinite(self.radius):
             return self.radius
         self._boot_seen = key

@@ -45,6 +45,8 @@ log = logging.getLogger(__name__)
 
 #: Seconds between two looks at the start file (the samples are handed on meanwhile).
 START_POLL_S = 0.02
+#: Wall seconds between two calls of the agents' ``pre_start`` before time 0.
+PRE_START_POLL_S = 0.1
 
 
 class HostError(ValueError):
@@ -113,10 +115,13 @@ class AgentHost:
             a.declare(bus)
         start = None
         first = self.cfgs[0]
+        pre_due = 0.0
         while first.start_file is not None and start is None:
             bus.pump()  # the tokens and states heard meanwhile
-            for a in self.agents:  # local gossip: beacons out, tiles from the beacons heard
-                a.pre_start(bus)
+            if time.monotonic() >= pre_due:  # local gossip: beacons, tiles from the beacons
+                pre_due = time.monotonic() + PRE_START_POLL_S
+                for a in self.agents:
+                    a.pre_start(bus)
             start = read_start_file(first.start_file)
             if start is None and self.stop.wait(START_POLL_S):
                 return 0
@@ -135,16 +140,19 @@ class AgentHost:
             prof = cProfile.Profile()
             prof.enable()
         early = any(a.tiles is not None and a.tiles.params.bootstrap for a in self.agents)
+        pre_due = 0.0
         try:
             while not self.stop.is_set():
                 at, k = due[0]
                 wait = max(0.0, at - time.monotonic())
                 if self.stop.wait(min(wait, START_POLL_S) if early else wait):
                     break
-                if early:  # before time 0: beacons out, tiles from the beacons heard
+                if early:  # before time 0: the start told, beacons, tiles from the beacons
                     bus.pump()
-                    for a in self.agents:
-                        a.pre_start(bus)
+                    if time.monotonic() >= pre_due:
+                        pre_due = time.monotonic() + PRE_START_POLL_S
+                        for a in self.agents:
+                            a.pre_start(bus)
                     early = self.agents[0].clock.now() < 0.0
                     if time.monotonic() < at:
                         continue

@@ -559,7 +559,10 @@ class AgentProcess:
         the subscribed radius from the beacons heard so far (``TileGossip.bootstrap``; no
         motion since the beacons), declaring its tiles: the wildcard then goes as soon as they
         are heard, and states beyond the radius are dropped at the screen meanwhile. A host
-        calls it while it waits for the start file and until time 0 (``swarm.host``).
+        calls it while it waits for the start file and until time 0 (``swarm.host``). Once
+        the clock is the fleet's, the agent first tells its start: one tick before time 0
+        (the start exchange of docs/protocol.md, which a short launcher margin would leave to
+        the agents whose tick phase falls in it).
         Nothing without a pose or without local gossip. An exception is counted
         (``loop_errors``) and logged, never raised: the agent then starts on the wildcard."""
         try:
@@ -577,6 +580,13 @@ class AgentProcess:
         now = self.clock.now()
         if begun and now >= 0.0:
             return
+        if begun and self.node.stats.before_start == 0:
+            # Tell the start now, whatever the tick phase (the launcher's margin may be shorter
+            # than a period on the agent clock): a tick before time 0 publishes the state and
+            # the beacon, and the robot is held (``AgentNode.tick``); the schedule is not moved.
+            self.step_once(bus, now, False)
+            if self.node.stats.before_start == 0:  # no pose yet: again at the next call
+                return
         if self._told is not None:
             px, py, r, w = self._told
         else:
