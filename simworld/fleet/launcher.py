@@ -71,6 +71,11 @@ log = logging.getLogger(__name__)
 
 #: Seconds between "everyone is up" and scenario time 0.
 START_MARGIN_S = 1.0
+#: With several agents per process, at least this many seconds per robot: before time 0 each
+#: hosted agent tells its start and beacons, and bootstraps its tiles from every robot's
+#: beacon (``swarm.runtime.AgentProcess.pre_start``); 200 robots on 2 loaded cores did not
+#: exchange their beacons within 1 s (docs/fleet.md, "What a hosted agent hears").
+HOSTED_MARGIN_PER_ROBOT_S = 0.03
 #: Seconds a process gets to exit after SIGTERM before SIGKILL.
 GRACE_S = 10.0
 #: Seconds a hung child gets to write its stacks (``lifeline.STACKS_SIGNAL``) before SIGKILL.
@@ -602,6 +607,8 @@ class Fleet:
             startup_s = time.monotonic() - t_launch
             if self.runs_world:
                 margin = START_MARGIN_S if self.part is None else SPREAD_START_MARGIN_S
+                if self.per_process > 1:
+                    margin = max(margin, HOSTED_MARGIN_PER_ROBOT_S * len(self.ids))
                 self.start_wall = time.time() + margin
                 end_wall = self.start_wall + self.duration / self.time_scale
             assert self.start_wall is not None and end_wall is not None
