@@ -206,8 +206,8 @@ class TileGossip:
         return msg
 
     def keep_near(self, msg):
-        """``msg`` unless it is a state whose point lies beyond ``drop_far``'s disk (the
-        subscribed radius plus the hysteresis, about the agent's last point): then None, counted in
+        """``msg`` unless it is a state whose point lies beyond ``drop_far``'s disk (what the
+        tiles keep, about the agent's last point, ``_set_near``): then None, counted in
         ``stats.far_dropped`` (not a rejection: the robot is merely too far to matter).
         Screened messages only: what the screen rejects is counted before."""
         near = self._near
@@ -220,13 +220,17 @@ class TileGossip:
         return msg
 
     def _set_near(self, now: float, point) -> None:
-        """``drop_far``: screen from now on against the disk about ``point`` of the subscribed
-        radius plus the tiles' hysteresis (a cell that breathes keeps its robots, as it keeps
-        its tiles; none while the radius is unbounded)."""
+        """``drop_far``: screen from now on against the disk about ``point`` within which the
+        tiles keep their subscriptions (``TileSubscriptions``: the subscribed radius plus 20 %
+        and half a tile), so that the screen drops nothing the tiles would deliver and a cell
+        that breathes keeps its robots (none while the radius is unbounded). A disk of the
+        subscribed radius plus half a tile held 228 steps (uncertified) in a scale-200 fleet
+        where the baseline held 18 (docs/fleet.md)."""
         if not self.params.drop_far:
             return
         x, y = float(point[0]), float(point[1])
-        r = float(self.radius) + float(self.subs.hysteresis_m)
+        subs = self.subs
+        r = float(self.radius) * (1.0 + subs.hysteresis_rel) + float(subs.hysteresis_m)
         self._near = (x, y, r) if math.isfinite(r) else None
         held = self._nears
         if held and held[-1][1:] == (x, y, r):

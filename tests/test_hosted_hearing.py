@@ -170,18 +170,19 @@ def test_states_beyond_the_subscribed_radius_are_dropped_and_the_certificate_cou
     cert = tg.certify_step(st, res, rows, R_BODY, 0.0, alive)
     assert cert.certified and math.isinf(cert.heard)  # everyone heard under the wildcard
     radius = tg.radius
-    assert math.isfinite(radius) and radius + tg.subs.hysteresis_m < 8.0
+    assert math.isfinite(radius) and 1.2 * radius + tg.subs.hysteresis_m < 8.0
     far = max(pts, key=lambda j: math.dist(pts[j], pts[ME]))
     close = min((j for j in pts if j != ME), key=lambda j: math.dist(pts[j], pts[ME]))
     assert tg.keep_near(_state(far, pts[far])) is None
     assert tg.keep_near(_state(close, pts[close])) is not None
     assert tg.stats.far_dropped == 1
-    # What the screen lets through is the disk (the subscribed radius and the tiles'
-    # hysteresis): the heard radius is its radius less the distance P moved from its centre,
+    # What the screen lets through is the disk (what the tiles keep: the subscribed radius
+    # and the tiles' hysteresis): the heard radius is its radius less the distance P moved from its centre,
     # although the wildcard is still declared.
     moved = (pts[ME][0] + 0.3, pts[ME][1])
     hb = tg.unheard_bound(0.05, moved, set(), alive)
-    assert abs(hb - (radius + tg.subs.hysteresis_m - 0.3)) < 1e-9
+    disk = radius * (1 + tg.subs.hysteresis_rel) + tg.subs.hysteresis_m  # what tiles keep
+    assert abs(hb - (disk - 0.3)) < 1e-9
     # The same step without the option: the wildcard alone, every robot counted as heard.
     _, plain = _gossip(len(pts))
     plain.subscriptions(-10.0, pts[ME])
