@@ -16,6 +16,11 @@ the other agents are not touched. SIGINT or SIGTERM ends every agent (each sends
 commands and last status), then the session; a killed process takes every token with it, so the
 peers drop all of its agents (liveliness).
 
+With local gossip, a hosted agent hears only what it needs from the start
+(``AgentProcess(hosted=True)``): while waiting for the start it beacons and bootstraps its
+tiles from the beacons heard (``AgentProcess.pre_start``, ``TileGossip.bootstrap``), and it
+drops at its screen the states from beyond its subscribed radius (``TileGossip.keep_near``).
+
 One agent per process (``swarm agent``) stays what robots run; this is for simulation only.
 """
 
@@ -40,6 +45,8 @@ log = logging.getLogger(__name__)
 
 #: Seconds between two looks at the start file (the samples are handed on meanwhile).
 START_POLL_S = 0.02
+#: Wall seconds between two calls of the agents' ``pre_start`` before time 0.
+PRE_START_POLL_S = 0.1
 
 
 class HostError(ValueError):
@@ -72,7 +79,7 @@ class AgentHost:
                  profile: Path | None = None) -> None:
         check_host_configs(cfgs)
         self.cfgs = list(cfgs)
-        self.agents = [AgentProcess(c) for c in self.cfgs]
+        self.agents = [AgentProcess(c, hosted=True) for c in self.cfgs]
         #: CPU time of the periods by phase (``swarm.cpu``), written to ``cpu_report`` at the
         #: end when given.
         self.cpu = PhaseCpu()
@@ -108,8 +115,13 @@ class AgentHost:
             a.declare(bus)
         start = None
         first = self.cfgs[0]
+        pre_due = 0.0
         while first.start_file is not None and start is None:
             bus.pump()  # the tokens and states heard meanwhile
+            if time.monotonic() >= pre_due:  # local gossip: beacons, tiles from the beacons
+                pre_due = time.monotonic() + PRE_START_POLL_S
+                for a in self.agents:
+                    a.pre_start(bus)
             start = read_start_file(first.start_file)
             if start is None and self.stop.wait(START_POLL_S):
                 return 0
@@ -127,11 +139,23 @@ class AgentHost:
 
             prof = cProfile.Profile()
             prof.enable()
+        early = any(a.tiles is not None and a.tiles.params.bootstrap for a in self.agents)
+        pre_due = 0.0
         try:
             while not self.stop.is_set():
                 at, k = due[0]
-                if self.stop.wait(max(0.0, at - time.monotonic())):
+                wait = max(0.0, at - time.monotonic())
+                if self.stop.wait(min(wait, START_POLL_S) if early else wait):
                     break
+                if early:  # before time 0: the start told, beacons, tiles from the beacons
+                    bus.pump()
+                    if time.monotonic() >= pre_due:
+                        pre_due = time.monotonic() + PRE_START_POLL_S
+                        for a in self.agents:
+                            a.pre_start(bus)
+                    early = self.agents[0].clock.now() < 0.0
+                    if time.monotonic() < at:
+                        continue
                 heapq.heappop(due)
                 a = self.agents[k]
                 cpu.start()
