@@ -255,12 +255,10 @@ def test_the_sum_of_weights_is_conserved_among_honest_robots():
     assert any(n.limiter.clamped for n in nodes.values())  # the second run hit the clamp
 
 
-@pytest.mark.xfail(strict=True, reason="open: with wls (lag fit, paper-15's kobuki) on these "
-                   "static poses (robots commanded, never moving) the sum drifts by 24.7 m^2; "
-                   "suspected, not checked: wls's first used samples move K_hat by more than the "
-                   "exchange bound's estimator jump (derived for the HNN's start), so the "
-                   "receivers' clamp is not symmetric")
 def test_the_sum_of_weights_is_conserved_with_the_default_estimator():
+    """The same with wls (the default) on static poses: robots commanded that never move fit a
+    gain of 0, which wls once mapped to its largest gain (the sum drifted by 24.7 m^2, and a
+    starved demo's robot 1 claimed the workspace); it is now its smallest."""
     for initial in ({1: 0.0, 2: 1.0, 3: 3.0, 4: -1.5}, {1: 0.0, 2: 20.0, 3: 0.0, 4: 0.0}):
         weights, _ = _run(initial)
         sums = [sum(w.values()) for w in weights]

@@ -87,7 +87,8 @@ left (0.21 s for the ``kobuki`` preset)."""
 @dataclass(frozen=True)
 class WindowedParams:
     """lag_s (s), memory_s (s), min_reference (m), max_accel (m/s^2), hold_s (s),
-    axis_coupling (m^2), theta0 (s) per axis, theta_floor (s); lag_spread_s (s, 0: no lag fit)
+    axis_coupling (m^2), theta0 (s) per axis, theta_floor and theta_ceiling (s: the estimate
+    g = 1 / theta stays in [1 / theta_ceiling, 1 / theta_floor]); lag_spread_s (s, 0: no lag fit)
     and velocity_noise (m/s, the per-sample noise of the measured velocity of P) of the lag fit.
 
     The defaults suit the ideal world (no drive dynamics: no lag, no hold); for a Kobuki model
@@ -103,6 +104,7 @@ class WindowedParams:
     axis_coupling: float = 0.01
     theta0: tuple[float, float] = (0.3, 0.3)
     theta_floor: float = 1e-3
+    theta_ceiling: float = 1e3
     lag_spread_s: float = 0.0
     velocity_noise: float = 1e-3
 
@@ -121,6 +123,11 @@ class WindowedParams:
         object.__setattr__(self, "theta0", t0)
         object.__setattr__(self, "theta_floor",
                            as_scalar("theta_floor", self.theta_floor, positive=True))
+        object.__setattr__(self, "theta_ceiling",
+                           as_scalar("theta_ceiling", self.theta_ceiling, positive=True))
+        if self.theta_ceiling <= self.theta_floor:
+            raise ValueError(f"theta_ceiling: must be > theta_floor ({self.theta_floor}), "
+                             f"got {self.theta_ceiling}")
         object.__setattr__(self, "lag_spread_s",
                            as_scalar("lag_spread_s", self.lag_spread_s, nonnegative=True))
         object.__setattr__(self, "velocity_noise",
@@ -219,12 +226,15 @@ class WindowedEstimator:
     def gain(self, state: WindowedState) -> FloatArray:
         """K_hat per axis (1/s): I / W, shrunk toward the other axis's I / W with the weight
         ``axis_coupling`` (an axis the robot hardly moves along borrows the other's estimate);
-        the prior 1 / theta0 before any used sample; magnitude bounded by 1 / theta_floor."""
+        the prior 1 / theta0 before any used sample; kept in [1 / theta_ceiling, 1 /
+        theta_floor]. The model's gain is positive (a drive that answers its command): a fit at
+        or below 0, a robot commanded that does not move (a starved world's frozen poses) or
+        moves against its command, gives the smallest gain, never the largest, so that such a
+        robot's weight shrinks its cell instead of claiming the workspace."""
         p = self.params
-        cap = 1.0 / p.theta_floor
+        cap, low = 1.0 / p.theta_floor, 1.0 / p.theta_ceiling
         if p.lag_spread_s > 0.0 and (state.used[0] or state.used[1]):
-            return np.array([max(-cap, min(cap, g)) if g != 0.0 else cap
-                             for g in self._lag_fit(state)[:2]])
+            return np.array([max(low, min(cap, g)) for g in self._lag_fit(state)[:2]])
         raw = [state.i[k] / state.w[k] if state.used[k] else math.nan for k in range(2)]
         out = []
         for k in range(2):
@@ -235,7 +245,7 @@ class WindowedEstimator:
                 g = raw[k]
             else:
                 g = (state.i[k] + p.axis_coupling * other) / (state.w[k] + p.axis_coupling)
-            out.append(max(-cap, min(cap, g)) if g != 0.0 else cap)
+            out.append(max(low, min(cap, g)))
         return np.array(out)
 
     def lag_fit(self, state: WindowedState) -> FloatArray:
