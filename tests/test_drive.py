@@ -47,25 +47,50 @@ def test_commands_move_and_the_watchdog_stops_within_its_timeout():
     assert np.array_equal(node.world.poses[1], start[1])  # robot 2 never had a command
 
 
+def _ideal():
+    import dataclasses
+
+    from swarm.mission.sensing import sensing_preset
+
+    return dataclasses.replace(load_scenario("turtlebot-2"), sensing=sensing_preset("ideal"))
+
+
 def test_a_world_behind_the_wall_clock_still_stops_a_robot_that_lost_its_commands():
-    """A world 45 s behind the wall clock takes a command delivered at wall-derived time 60 s
-    while its own time is 15 s; the command must age on the world's time: the robot stops
-    ``command_timeout_s`` of world time after it, not once the world has caught up 45 s."""
-    sc = load_scenario("turtlebot-2")
+    """A world 45 s behind the clock takes a command delivered at clock time 60 s while its
+    own time is 15 s, and no command comes after it: the robot stops ``command_timeout_s`` of
+    world time after it, not once the world has caught up 45 s."""
+    sc = _ideal()  # a stopped robot stands at once
     dt = 1 / 60
     node = WorldNode(sc, FLEET, dt, 1, time.time)
     timeout = sc.drive.command_timeout_s
-    t0 = 15.0
-    node.tick(t0, [(*_cmd(1, 0.2, 0.0, 0), t0 + 45.0)])  # delivered at wall-derived 60 s
+    t0, lag = 15.0, 45.0
+    node.tick(t0, [(*_cmd(1, 0.2, 0.0, 0), t0 + lag)], now=t0 + lag)
     k = 1
     while k * dt <= timeout + 1e-9:
-        node.tick(t0 + k * dt)
+        node.tick(t0 + k * dt, now=t0 + lag + k * dt)
         k += 1
     held = node.world.poses.copy()
     for j in range(k, k + 60):
-        node.tick(t0 + j * dt)
+        node.tick(t0 + j * dt, now=t0 + lag + j * dt)
     assert np.array_equal(node.world.poses, held)
     assert node.stats.watchdog_events[0] == 1 and node.stats.moved_after_watchdog.sum() == 0
+
+
+def test_a_world_catching_up_does_not_stop_robots_whose_commands_keep_coming():
+    """After a stall the world ticks ten times faster than the clock: 1 s of world time
+    passes between two commands of a live agent (20 Hz on the clock). No watchdog stop."""
+    sc = _ideal()  # a stopped robot stands at once
+    dt = 1 / 60
+    node = WorldNode(sc, FLEET, dt, 1, time.time)
+    t, now = 0.0, 30.0
+    for seq in range(40):
+        node.tick(t, [(*_cmd(1, 0.2, 0.0, seq), now)], now=now)
+        for _ in range(59):  # 1 s of world time within the clock's 0.05 s
+            t += dt
+            node.tick(t, now=now)
+        t += dt
+        now += 0.05
+    assert node.stats.watchdog_events[0] == 0 and node.stats.watchdog_stops[0] == 0
 
 
 def test_bad_commands_are_rejected_and_counted():

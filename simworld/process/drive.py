@@ -59,7 +59,8 @@ class WorldNode:
         self.timeout = sc.drive.command_timeout_s
         n = len(self.ids)
         self.commands = np.zeros((n, 2))
-        self.command_at = np.full(n, -math.inf)
+        self.command_at = np.full(n, -math.inf)  # delivery, the clock's scenario time (s)
+        self.taken_at = np.full(n, -math.inf)  # the world's time when a tick took it (s)
         self.command_seq = np.full(n, -1, dtype=np.int64)  # seq of each robot's newest command
         self.applied_seq = np.full(n, -1, dtype=np.int64)  # seq executed over the last tick
         self._holding = np.zeros(n, dtype=bool)
@@ -88,13 +89,9 @@ class WorldNode:
             return None
 
     def ingest(self, items: Iterable[tuple[str, bytes, float]], t: float | None = None) -> None:
-        """Validate command messages and keep each robot's newest. ``t``: the world's own time
-        (s) at which they are taken, which stamps them for the watchdog (default: their
-        delivery time). The watchdog must age a command on the clock of the base that obeys
-        it: a world that has fallen behind the wall clock takes commands delivered at a
-        wall-clock time far ahead of its own, and aged on that time they would stay fresh for
-        as long as the lag (a starved fleet's world, 45 s behind, once drove every robot on
-        its last command for 26 s of world time after the agents had stopped)."""
+        """Validate command messages and keep each robot's newest, with its delivery time (the
+        clock's scenario time) and ``t``, the world's own time (s) at which a tick took it
+        (default: the delivery time). The watchdog (``tick``) reads both."""
         for key, payload, at in items:
             msg = self.screen(key, payload)
             if msg is None:
@@ -104,7 +101,8 @@ class WorldNode:
                 continue
             k = self.index[msg.header.id]
             self.commands[k] = (msg.v, msg.omega)
-            self.command_at[k] = at if t is None else t
+            self.command_at[k] = at
+            self.taken_at[k] = at if t is None else t
             self.command_seq[k] = msg.header.seq
             self.stats.commands[k] += 1
 
@@ -135,12 +133,23 @@ class WorldNode:
             out.append((keys.topic(self.fleet, rid, "fix"), wire.encode(msg)))
         return out
 
-    def tick(self, t: float, items: Iterable[tuple[str, bytes, float]] = ()) -> np.ndarray:
+    def tick(self, t: float, items: Iterable[tuple[str, bytes, float]] = (),
+             now: float | None = None) -> np.ndarray:
         """Apply the commands valid at ``t`` (the world's time, s) for one period; returns the
-        commands applied. A robot whose newest command was taken more than ``command_timeout_s``
-        of world time ago is driven with (0, 0)."""
+        commands applied. ``now``: the clock's scenario time (s; default ``t``), which runs
+        ahead of ``t`` when the world has fallen behind the wall clock.
+
+        The watchdog drives a robot with (0, 0) once its newest command is older than
+        ``command_timeout_s`` on both clocks: delivered that long before ``now`` (no command
+        is coming: the agent is gone or frozen) and taken that long before ``t`` (the world
+        has moved the robot that long on it). Aged as ``t`` less the delivery time, a starved
+        world 45 s behind drove every robot on its last command for the 26 s of world time it
+        simulated after the agents had stopped (one left the workspace); aged on the world's
+        time alone, a world catching up after a stall runs faster than the commands come and
+        stops live robots."""
         self.ingest(items, t)
-        stale = (t - self.command_at) > self.timeout
+        now = t if now is None else now
+        stale = ((now - self.command_at) > self.timeout) & ((t - self.taken_at) > self.timeout)
         fired = stale & ~self._holding & np.isfinite(self.command_at)
         self.stats.watchdog_events += fired
         self._holding = stale

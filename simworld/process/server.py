@@ -235,7 +235,8 @@ class WorldServer:
                 for key, data in self.node.pose_messages(self.node.measured()):
                     put(key, data)
                 cmds = self.commands.take()
-                applied = self.node.tick(t, cmds) if moving else self._hold(cmds, t)
+                applied = (self.node.tick(t, cmds, self.clock.now()) if moving
+                           else self._hold(cmds, t))
                 if moving and k % self.record_every == 0:
                     self.recorder.ingest(self.states.take())
                     self.sample(t, self.node.world.poses, applied)
