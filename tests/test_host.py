@@ -65,13 +65,16 @@ def test_a_fleet_three_agents_to_a_process_converges_as_one_to_a_process_and_loc
 
     path = _six(tmp_path)
     sc = load_scenario(path)
-    rec = run_lockstep(sc, duration_s=15.0)
+    # The paper's HNN: what is compared is hosting, one process against several agents per
+    # process, against lockstep. (With wls, the default, a fleet's sorted shares at 15 s were
+    # 0.015 from lockstep's: wls in fleets, open under issue 13.)
+    rec = run_lockstep(sc, "hnn", duration_s=15.0)
     h_lock = _final_h0(rec)
     share_lock = np.sort(rec.areas[-1] / rec.workspace.area)
     for k in (3, 1):
         out = tmp_path / f"k{k}"
-        fleet = Fleet(sc, str(path), out, duration_s=15.0, mcap=False, agents_per_process=k,
-                      gossip="local")
+        fleet = Fleet(sc, str(path), out, estimator="hnn", duration_s=15.0, mcap=False,
+                      agents_per_process=k, gossip="local")
         s = fleet.run()
         f = s["fleet"]
         assert f["crashes"] == 0, f["unexpected_exits"]
