@@ -170,7 +170,7 @@ def _run(todo: list[Task], jobs: int, cluster: str | None) -> Iterator[tuple[Tas
     elif jobs <= 1:
         for t in shared + alone:
             yield t, _call(t)
-    elif shared or alone:
+    else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 

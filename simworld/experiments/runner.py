@@ -135,6 +135,7 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
     f = summary["fleet"]
     agents = f.get("agents", {})
     world = f.get("world", {})
+    safety = summary.get("safety") or {}
     reasons: dict[str, int] = {}
     for a in agents.values():
         for k, v in a.items():
@@ -173,11 +174,11 @@ def fleet_metrics(summary: dict, ts: dict, run: Run, sc, out: Path) -> dict:
                                         t[-1]),
         "r_robot_m": r_robot,
         "min_gap_m": round(float(np.min(gap)), 4),
-        "contacts": (summary.get("safety") or {}).get("contacts"),
-        "min_true_distance_m": (summary.get("safety") or {}).get("min_true_distance_m"),
+        "contacts": safety.get("contacts"),
+        "min_true_distance_m": safety.get("min_true_distance_m"),
         # goal mode (the swaps): how many robots ended at their goal (issue 15)
-        "goals": (summary.get("safety") or {}).get("goals"),
-        "goals_reached": (summary.get("safety") or {}).get("goals_reached"),
+        "goals": safety.get("goals"),
+        "goals_reached": safety.get("goals_reached"),
         "max_outside_m": round(float(np.max(outside)), 4),
         "gossip": summary.get("gossip", "all"),
         "uncertified_steps": int(summary.get("uncertified_steps", 0)),
