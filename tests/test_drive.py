@@ -55,6 +55,39 @@ def _ideal():
     return dataclasses.replace(load_scenario("turtlebot-2"), sensing=sensing_preset("ideal"))
 
 
+def _kobuki_watchdog_run(node, dt):
+    """Robot 1 at 0.2 m/s for 1 s, then no command for 2 s; the tick times of the held ticks."""
+    t = 0.0
+    for seq in range(20):
+        node.tick(t, [(*_cmd(1, 0.2, 0.0, seq), t)])
+        for _ in range(2):
+            t += dt
+            node.tick(t)
+        t += dt
+    for _ in range(int(2.0 / dt)):
+        node.tick(t)
+        t += dt
+
+
+def test_a_kobuki_base_held_by_the_watchdog_decelerates_within_its_stopping_time():
+    """turtlebot-2's Kobuki drive: once the watchdog holds, the base slows through its
+    deceleration limit and its lag (so it moves on for a few ticks, which is no fault), and
+    is still after ``stop_time``; measured from a stopping time of 0 (an instant stop, the
+    ideal drive's) the same run counts the decelerating ticks as moves."""
+    sc = load_scenario("turtlebot-2")
+    assert not sc.sensing.is_ideal
+    dt = 1 / 60
+    node = WorldNode(sc, FLEET, dt, 1, time.time)
+    _kobuki_watchdog_run(node, dt)
+    assert node.stats.watchdog_events[0] == 1
+    assert node.stats.moved_after_watchdog.sum() == 0
+    assert np.abs(node.world.executed[0]).max() <= 1e-3
+    strict = WorldNode(sc, FLEET, dt, 1, time.time)
+    strict.world.stop_time = lambda vw: np.zeros(len(vw))  # as if the base stopped at once
+    _kobuki_watchdog_run(strict, dt)
+    assert strict.stats.moved_after_watchdog[0] > 3
+
+
 def test_a_world_behind_the_wall_clock_still_stops_a_robot_that_lost_its_commands():
     """A world 45 s behind the clock takes a command delivered at clock time 60 s while its
     own time is 15 s, and no command comes after it: the robot stops ``command_timeout_s`` of

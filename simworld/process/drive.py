@@ -34,7 +34,9 @@ class DriveStats:
     commands: np.ndarray
     watchdog_stops: np.ndarray  # ticks in which the robot was stopped by the watchdog
     watchdog_events: np.ndarray  # times the watchdog fired (a running robot lost its commands)
-    moved_after_watchdog: np.ndarray  # ticks with a nonzero twist while the watchdog held
+    # ticks at which a robot held by the watchdog still moved after its drive's stopping time
+    # (``stop_time``: 0 for the ideal drive, which stops at once; a Kobuki decelerates)
+    moved_after_watchdog: np.ndarray
     max_speed: np.ndarray  # highest executed |v| (m/s)
     rejected: dict = field(default_factory=dict)
 
@@ -64,6 +66,7 @@ class WorldNode:
         self.command_seq = np.full(n, -1, dtype=np.int64)  # seq of each robot's newest command
         self.applied_seq = np.full(n, -1, dtype=np.int64)  # seq executed over the last tick
         self._holding = np.zeros(n, dtype=bool)
+        self._stopped_by = np.zeros(n)  # world time (s) by which a held robot must be still
         self.seq = wire.SequenceFilter(stale_s=self.timeout)
         self.rejections = RejectionLog(log)
         self.stats = DriveStats(np.zeros(n, int), np.zeros(n, int), np.zeros(n, int),
@@ -152,6 +155,10 @@ class WorldNode:
         stale = ((now - self.command_at) > self.timeout) & ((t - self.taken_at) > self.timeout)
         fired = stale & ~self._holding & np.isfinite(self.command_at)
         self.stats.watchdog_events += fired
+        onset = stale & ~self._holding
+        if onset.any():
+            self._stopped_by = np.where(onset, t + self.world.stop_time(self.world.executed),
+                                        self._stopped_by)
         self._holding = stale
         applied = np.where(stale[:, None], 0.0, self.commands)
         self.applied_seq = np.where(stale, -2, self.command_seq)  # -2: held by the watchdog
@@ -159,7 +166,9 @@ class WorldNode:
         self.world.step(applied, self.dt)
         self.loc.advance(self.dt)
         ex = self.world.executed
-        self.stats.moved_after_watchdog += stale & (np.abs(ex).max(axis=1) > 0)
+        tol_v, tol_w = self.world.STOP_TOLERANCE
+        moving = (np.abs(ex[:, 0]) > tol_v) | (np.abs(ex[:, 1]) > tol_w)
+        self.stats.moved_after_watchdog += stale & (t + self.dt > self._stopped_by) & moving
         self.stats.max_speed = np.maximum(self.stats.max_speed, np.abs(ex[:, 0]))
         self.t = t + self.dt
         return applied

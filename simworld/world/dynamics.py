@@ -326,6 +326,16 @@ class World(TrueState):
         """The twist the agent measures ``(n, 2)``: with ideal sensing, the executed one."""
         return self._executed.copy()
 
+    #: Speeds (m/s, rad/s) at or below which a base counts as stopped: the ideal drive stops
+    #: exactly.
+    STOP_TOLERANCE = (0.0, 0.0)
+
+    def stop_time(self, vw: ArrayLike) -> np.ndarray:
+        """Seconds a base running at ``vw`` ``(n, 2)`` (m/s, rad/s) needs, once commanded
+        (0, 0), to be within :attr:`STOP_TOLERANCE`: 0, the ideal drive executes each command
+        at once."""
+        return np.zeros(len(np.asarray(vw)))
+
     def offset_points(self) -> np.ndarray:
         """True positions of the offset points P ``(n, 2)`` (m)."""
         return offset_point(self._poses, self.l)

@@ -202,6 +202,21 @@ class KobukiWorld(TrueState):
         feedback packet (0 before the second packet)."""
         return self._twist.copy()
 
+    #: Speeds (m/s, rad/s) at or below which a base counts as stopped (the lag's tail decays
+    #: exponentially and never reaches 0 exactly).
+    STOP_TOLERANCE = (1e-3, 1e-2)
+
+    def stop_time(self, vw: ArrayLike) -> np.ndarray:
+        """Seconds a base running at ``vw`` ``(n, 2)`` (m/s, rad/s) needs, once commanded
+        (0, 0), to be within :attr:`STOP_TOLERANCE`: the deceleration limit brings each speed
+        down to about ``decel tau`` (``|v| / decel`` s at most), then the lag's tail decays as
+        exp(-t / tau) and is within the tolerance after ln(decel tau / tol) < 7 lags at the
+        presets' values; so ``max(|v| / decel_v, |omega| / decel_w) + 7 tau``."""
+        a = np.abs(np.asarray(vw, dtype=float).reshape(-1, 2))
+        sp = self.spec
+        return np.maximum(a[:, 0] / sp.linear_decel, a[:, 1] / sp.angular_decel) \
+            + 7.0 * sp.motor_tau_s
+
     def offset_points(self) -> np.ndarray:
         """True positions of the offset points P ``(n, 2)`` (m)."""
         return offset_point(self._poses, self.l)
