@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--out", type=Path, default=None,
                      help="write summary, time series, figures and MCAP here when stopped")
     srv.add_argument("--no-mcap", action="store_true", help="do not write run.mcap")
+    srv.add_argument("--no-figures", action="store_true",
+                     help="do not draw the PNG figures (summary, time series and MCAP only)")
     srv.add_argument("--drive", default="sim", choices=("sim", "kobuki"),
                      help="sim: the world is every robot's drive layer (default); kobuki: "
                      "every robot's swarm-bridge kobuki drives an emulated Kobuki on a pty of "
@@ -177,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     _sensing_flag(flt)
     _cells_flag(flt)
     _common(flt)
+    _figures_flag(flt)
     inj = sub.add_parser("inject", help="a hostile peer for fault experiments: floods, NaN "
                          "states or spoofed ids on a fleet's keys")
     inj.add_argument("--fleet", required=True)
@@ -226,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "(repeatable; the replaced row is kept under 'previous')")
     exp.add_argument("--docs", type=Path, default=None,
                      help="also write the report (with the command) to this Markdown file")
+    _figures_flag(exp)
     return parser
 
 
@@ -241,6 +245,12 @@ def _sensing_flag(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--sensing", default=None, choices=SENSING_PRESETS,
                    help="drive and sensor model, overriding the scenario's [sensing] table")
+
+
+def _figures_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-figures", action="store_true",
+                   help="do not draw the PNG figures of each run (they take seconds of CPU "
+                   "per run; summary, time series and MCAP are written as usual)")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -327,7 +337,7 @@ def _serve(args) -> int:
     opts = ServeOptions(fleet=args.fleet, zenoh=z, start_file=args.start_file,
                         time_scale=args.time_scale, duration_s=args.duration,
                         out_dir=args.out, estimator=args.estimator, mcap=not args.no_mcap,
-                        drive=args.drive, kobuki_dir=args.kobuki_dir)
+                        figures=not args.no_figures, drive=args.drive, kobuki_dir=args.kobuki_dir)
     if args.drive == "kobuki" and (args.kobuki_dir is None or sc.sensing.is_ideal):
         raise runs.RunError("--drive kobuki needs --kobuki-dir and a scenario with a Kobuki "
                             "[sensing] preset (kobuki or kobuki-harsh)")
@@ -439,7 +449,8 @@ def _fleet(args, progress: bool) -> int:
     try:
         fleet = Fleet(sc, ref, out, estimator=args.estimator, duration_s=args.duration,
                       time_scale=args.time_scale, lease_ms=args.lease_ms,
-                      mcap=not args.no_mcap, progress=FleetProgress(sc) if progress else None,
+                      mcap=not args.no_mcap, figures=not args.no_figures,
+                      progress=FleetProgress(sc) if progress else None,
                       say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True),
                       view_port=args.view, part=part, fleet_name=args.fleet,
                       drive=args.drive, gossip=args.gossip, tile_m=args.tile_m,

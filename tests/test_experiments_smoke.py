@@ -1,5 +1,7 @@
-"""The smoke suite end to end (CI): `simworld experiments smoke --jobs 2` runs real fleets (and
-the serial rig) on loopback; every run must pass and no process may be left behind."""
+"""The smoke suite end to end (CI): `simworld experiments smoke --jobs 2 --no-figures` runs real
+fleets (and the serial rig) on loopback; every run must pass and no process may be left behind.
+The runs' own figures are left out (seconds of CPU each, beside the next fleet); the suite's
+report and its figures are checked."""
 
 import json
 import os
@@ -29,7 +31,7 @@ def _ours(marker: str) -> list[int]:
 def test_smoke_suite_passes_every_case(tmp_path):
     out = tmp_path / "smoke"
     p = subprocess.run([sys.executable, "-m", "simworld.cli", "experiments", "smoke",
-                        "--jobs", "2", "--out", str(out)],
+                        "--jobs", "2", "--out", str(out), "--no-figures"],
                        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stdout + p.stderr
     doc = json.loads((out / "results.json").read_text())
@@ -46,5 +48,8 @@ def test_smoke_suite_passes_every_case(tmp_path):
     report = (out / "report.md").read_text()
     assert "### Targets" in report and "(figures/cost.png)" in report
     assert (out / "figures" / "cost.png").is_file()
+    runs_drawn = sorted(p.name for p in out.rglob("fig4_position_error.png"))
+    assert runs_drawn == [], "--no-figures: a run drew its figures"
+    assert any(out.rglob("timeseries.npz"))
     assert "[1/" in p.stderr  # progress lines
     assert _ours(str(tmp_path)) == [], "a process of the suite was left behind"

@@ -66,7 +66,7 @@ def pair():
 def _launcher(scenario: str, out: Path, duration: float, scale: float, *host: str) -> list[str]:
     # the paper's estimator on the executed twists, as the lockstep references below
     return [sys.executable, "-m", "simworld.cli", "fleet", scenario, "--duration", str(duration),
-            "--time-scale", str(scale), "--no-mcap", "--quiet", "--out", str(out),
+            "--time-scale", str(scale), "--no-mcap", "--no-figures", "--quiet", "--out", str(out),
             "--estimator", "hnn", "--sensing", "ideal", *host]
 
 

@@ -73,7 +73,7 @@ def test_a_fleet_three_agents_to_a_process_converges_as_one_to_a_process_and_loc
     share_lock = np.sort(rec.areas[-1] / rec.workspace.area)
     for k in (3, 1):
         out = tmp_path / f"k{k}"
-        fleet = Fleet(sc, str(path), out, estimator="hnn", duration_s=15.0, mcap=False,
+        fleet = Fleet(sc, str(path), out, estimator="hnn", duration_s=15.0, mcap=False, figures=False,
                       agents_per_process=k, gossip="local")
         s = fleet.run()
         f = s["fleet"]
@@ -117,7 +117,7 @@ def test_killing_a_host_process_drops_all_of_its_agents(tmp_path):
         elif "killed_at" in seen and "dropped_s" not in seen and view["alive"] == 3:
             seen["dropped_s"] = time.monotonic() - seen["killed_at"]
 
-    fleet = Fleet(sc, str(path), tmp_path / "out", duration_s=10.0, mcap=False,
+    fleet = Fleet(sc, str(path), tmp_path / "out", duration_s=10.0, mcap=False, figures=False,
                   agents_per_process=3, progress=progress)
     s = fleet.run()
     assert "killed_at" in seen, "the run ended before the kill"

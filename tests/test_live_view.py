@@ -299,7 +299,7 @@ def test_fleet_with_view_serves_the_running_fleet(tmp_path):
 
     t = threading.Thread(target=watch, daemon=True)
     t.start()
-    code = main(["fleet", "turtlebot-2", "--duration", "6", "--out", str(out), "--no-mcap",
+    code = main(["fleet", "turtlebot-2", "--duration", "6", "--out", str(out), "--no-mcap", "--no-figures",
                  "--quiet", "--view", str(ws_port)])
     t.join(10)
     summary = json.loads((out / "summary.json").read_text())

@@ -106,7 +106,7 @@ def test_agents_on_three_hosts_discover_each_other_and_converge(lab, tmp_path, d
     procs = {"world": lab.spawn(WORLD_HOST, [
         sys.executable, "-m", "simworld.cli", "serve", str(scenario), "--fleet", fleet,
         "--zenoh-config", str(tmp_path / "world.json5"), "--start-file", str(start_file),
-        "--no-mcap"], tmp_path / "world.log", env={"PYTHONUNBUFFERED": "1"})}
+        "--no-mcap", "--no-figures"], tmp_path / "world.log", env={"PYTHONUNBUFFERED": "1"})}
     for rid in ROBOTS:
         cfg = tmp_path / f"agent-{rid}.toml"
         cfg.write_text(_agent_config(lab, fleet, rid, scenario, start_file, multicast))

@@ -168,7 +168,7 @@ def test_a_rehearsal_fleet_drives_real_bridges_and_ends_every_process(tmp_path):
             msg = wire.decode(payload, "cmd", rid)
             heard[rid].append((msg.v, msg.omega))
 
-    fleet = Fleet(sc, str(path), tmp_path / "out", mcap=False, drive="kobuki", estimator="wls",
+    fleet = Fleet(sc, str(path), tmp_path / "out", mcap=False, figures=False, drive="kobuki", estimator="wls",
                   progress=progress)
     try:
         summary = fleet.run()

@@ -343,7 +343,7 @@ def test_a_short_fleet_with_local_gossip_is_certified_and_hears_less(tmp_path):
     sc = load_scenario("paper-15")
     out = {}
     for gossip in ("all", "local"):
-        fleet = Fleet(sc, "paper-15", tmp_path / gossip, duration_s=10.0, time_scale=0.25,
+        fleet = Fleet(sc, "paper-15", tmp_path / gossip, duration_s=10.0, time_scale=0.25, figures=False,
                       mcap=False, gossip=gossip)
         out[gossip] = fleet.run()
         assert all(c.popen.poll() is not None for c in fleet.children)

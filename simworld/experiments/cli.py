@@ -32,6 +32,8 @@ def command_line(args) -> str:
         parts += ["--rerun", repr(g) if any(c in g for c in "*?[") else g]
     if getattr(args, "report_only", False):
         parts.append("--report-only")
+    if getattr(args, "no_figures", False):
+        parts.append("--no-figures")
     return " ".join(parts)
 
 
@@ -49,6 +51,8 @@ def experiments(args) -> int:
         raise RunError(str(exc)) from None
     if getattr(args, "gossip", None):  # the command line's over the suite file's
         suite = replace(suite, gossip=args.gossip)
+    if getattr(args, "no_figures", False):
+        suite = replace(suite, figures=False)
     if args.seeds is not None and args.seeds < 1:
         raise RunError(f"--seeds must be >= 1, got {args.seeds}")
     if args.jobs < 1:

@@ -233,7 +233,8 @@ def run_fleet_case(suite: Suite, run: Run, out: Path) -> dict:
     path.write_text(dumps(scenario_table(suite, run)))
     sc = load_scenario(path)
     fleet = Fleet(sc, str(path), out, duration_s=sc.duration_s, lease_ms=suite.lease_ms,
-                  mcap=False, say=lambda text: None, gossip=suite.gossip)
+                  mcap=False, figures=suite.figures, say=lambda text: None,
+                  gossip=suite.gossip)
     summary = fleet.run()
     ts = dict(np.load(out / "timeseries.npz"))
     return fleet_metrics(summary, ts, run, sc, out)

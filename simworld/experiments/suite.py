@@ -146,6 +146,7 @@ class Suite:
     cases: tuple[Case, ...]
     path: Path | None = None
     gossip: str = "all"
+    figures: bool = True  # each fleet run's PNG figures (``--no-figures``: off)
 
 
 @dataclass(frozen=True)

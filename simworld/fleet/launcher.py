@@ -239,6 +239,7 @@ class Fleet:
     def __init__(self, sc: Scenario, scenario_ref: str, out_dir: Path, *,
                  estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
                  time_scale: float = 1.0, lease_ms: int = 1000, mcap: bool = True,
+                 figures: bool = True,
                  startup_timeout_s: float = 180.0, progress=None, say=None,
                  view_port: int | None = None, part: HostPart | None = None,
                  fleet_name: str | None = None, gossip: str = "all", tile_m: float = 1.0,
@@ -263,6 +264,7 @@ class Fleet:
         self.time_scale = float(time_scale)
         self.lease_ms = int(lease_ms)
         self.mcap = mcap
+        self.figures = bool(figures)
         self.startup_timeout_s = float(startup_timeout_s)
         self.progress = progress
         self.say = say or (lambda text: log.info("%s", text))
@@ -548,6 +550,8 @@ class Fleet:
                       "--estimator", self.estimator, "--lease-ms", str(self.lease_ms)]
         if not self.mcap:
             world_argv.append("--no-mcap")
+        if not self.figures:
+            world_argv.append("--no-figures")
         if self.drive == "kobuki":
             world_argv += ["--drive", "kobuki", "--kobuki-dir", str(self.kobuki_dir)]
         warm = self.warm_s = warm_caches(self.sc, self.estimator)

@@ -74,6 +74,7 @@ class ServeOptions:
     estimator: str = DEFAULT_ESTIMATOR
     emulate_network: bool = True
     mcap: bool = True
+    figures: bool = True  # the run's PNG figures (fig4-fig9, fig16)
     status_hz: float = 1.0
     extra_summary: dict = field(default_factory=dict)
     drive: str = "sim"  # "sim": the world's drive layer; "kobuki": bridges on ptys (rehearsal)
@@ -414,7 +415,8 @@ class WorldServer:
             cut = f"the launcher died; the world stopped at scenario time {t_stop:.2f} s{of}"
         elif end is not None and t_stop < end:
             cut = f"stopped at scenario time {t_stop:.2f} s{of}"
-        missing = (["figures", "run.mcap"] if self.opts.mcap else ["figures"]) if orphan else []
+        missing = ((["figures"] if self.opts.figures else [])
+                   + (["run.mcap"] if self.opts.mcap else [])) if orphan else []
         if lifeline.launcher_pid() is not None:
             missing.append(LAUNCHER_SECTION)
         summary.update(completeness(cut, missing))
@@ -422,7 +424,8 @@ class WorldServer:
 
         mcap_log = fault_log(self.sc.faults) + rejection_log(float(rec.t[-1]), r.rejections)
         summary, _ = write_run_outputs(rec, out, mcap=self.opts.mcap and not orphan,
-                                       summary=_finite(summary), draw=not orphan,
+                                       summary=_finite(summary),
+                                       draw=self.opts.figures and not orphan,
                                        arrays={"state_age.npy": r.ages()}, mcap_log=mcap_log)
         return summary
 
