@@ -10,6 +10,7 @@ exits with status 2 and one line on stderr.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -202,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     inj.add_argument("--gossip", default="all", choices=("all", "local"),
                      help="the fleet's gossip: with local, publish on the tile and beacon keys "
                      "local agents listen to (default all: the plain state keys)")
+    inj.add_argument("--start-file", default=None, metavar="PATH",
+                     help="connect now, begin --at s after the wall-clock start in PATH (the "
+                     "fleet launcher's start_time file; default: begin at once)")
+    inj.add_argument("--at", type=float, default=0.0, metavar="S",
+                     help="with --start-file: wall seconds after the start (default 0)")
     inj.add_argument("--tile-m", type=float, default=1.0,
                      help="with --gossip local: the fleet's tile side, m (default 1)")
     exp = sub.add_parser("experiments", help="run a fault-injection suite (smoke, full or a "
@@ -346,15 +352,19 @@ def _serve(args) -> int:
 
 def _inject(args) -> int:
     from simworld import run as runs
-    from simworld.fleet.inject import hostile_options, run_injector
+    from simworld.fleet.inject import Begin, hostile_options, run_injector
     from swarm.transport import ZenohSettings
 
     try:
         robots = [int(x) for x in args.robots.split(",") if x]
         z = ZenohSettings(connect=tuple(args.connect))
         options = hostile_options(args) if args.mode == "hostile" else None
+        if not (math.isfinite(args.at) and args.at >= 0):
+            raise ValueError(f"--at: must be a finite number >= 0, got {args.at!r}")
+        begin = None if args.start_file is None else Begin(args.start_file, args.at)
         out = run_injector(args.fleet, robots, args.robot, args.mode, args.rate, args.duration,
-                           z, args.seed, options, gossip=args.gossip, tile_m=args.tile_m)
+                           z, args.seed, options, gossip=args.gossip, tile_m=args.tile_m,
+                           begin=begin)
     except ValueError as exc:
         raise runs.RunError(str(exc)) from None
     print(f"sent {out['sent']} {out['mode']} messages in {out['elapsed_s']:.2f} s "

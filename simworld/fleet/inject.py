@@ -51,6 +51,7 @@ import numpy as np
 
 from swarm import keys, wire
 from swarm.mission.faults import HOSTILE_ATTACKS, HOSTILE_IDENTITIES, HostileOptions
+from swarm.runtime import await_start_file
 from swarm.signals import stop_on_signals
 from swarm.transport import Bus, Inbox, ZenohSettings
 
@@ -463,15 +464,36 @@ def _put_all(bus: Bus, pubs: dict[str, zenoh.Publisher], msgs: list[Injected]) -
     return len(msgs)
 
 
+@dataclass(frozen=True)
+class Begin:
+    """When an injector started ahead of its fault begins: ``at_s`` wall seconds after the
+    fleet's start, read from the launcher's ``start_file`` (``swarm.runtime.await_start_file``).
+    Started with the fleet, an injector is connected when its window opens; started at the
+    window, its imports alone took longer than a 3 s window on a loaded 2-core host, and the
+    launcher's stop found it still starting."""
+
+    start_file: str
+    at_s: float
+
+    def wait(self, stop: threading.Event) -> bool:
+        """Sleep until the window opens; False if stopped first."""
+        start = await_start_file(self.start_file, stop)
+        if start is None:
+            return False
+        delay = start + self.at_s - time.time()
+        return not (delay > 0 and stop.wait(delay))
+
+
 def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, rate: float,
                  duration_s: float, settings: ZenohSettings, seed: int = 0,
                  options: HostileOptions | None = None,
                  say: Callable[[str], None] | None = None, gossip: str = "all",
-                 tile_m: float = 1.0) -> dict:
+                 tile_m: float = 1.0, begin: Begin | None = None) -> dict:
     """Publish ``mode`` messages at ``rate`` per second for ``duration_s`` s (or until
     SIGTERM); returns what was sent. ``hostile``: one pass through ``options.attacks`` (see
     ``run_hostile``; ``say`` prints its phase lines). ``gossip = "local"``: where local agents
-    listen (``LocalRoutes`` with tiles of ``tile_m`` m; each put counts as a message)."""
+    listen (``LocalRoutes`` with tiles of ``tile_m`` m; each put counts as a message).
+    ``begin``: connect and prepare now, send from then on (default: at once)."""
     if not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"rate: must be > 0, got {rate!r}")
     if gossip not in INJECTOR_GOSSIP:
@@ -481,7 +503,7 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         if target is None:
             raise ValueError("robot: the hostile mode needs a target robot (the one pinned)")
         return run_hostile(fleet, robots, target, rate, duration_s, settings, seed,
-                           options or HostileOptions(), say, routes)
+                           options or HostileOptions(), say, routes, begin)
     stop = threading.Event()
     restore_signals = stop_on_signals(stop)
     bus = Bus.open(settings)
@@ -497,6 +519,8 @@ def run_injector(fleet: str, robots: list[int], target: int | None, mode: str, r
         gen = hostile_messages(mode, fleet, robots, target, seed, epoch_ns=epoch)
         pool = [next(gen) for _ in range(min(4096, max(64, int(rate * duration_s))))]
         prepared = [routes.prepare(m) for m in pool] if routes is not None else []
+        if begin is not None and not begin.wait(stop):
+            return {"mode": mode, "sent": 0, "elapsed_s": 0.0, "rate": 0.0}
         t0 = time.monotonic()
         batch = max(1, int(rate / 200))  # pace in 5 ms batches
         k = 0
@@ -587,13 +611,13 @@ def counters_moved(before: Mapping[int, tuple[float, dict[str, int]]],
 def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duration_s: float,
                 settings: ZenohSettings, seed: int, options: HostileOptions,
                 say: Callable[[str], None] | None = None,
-                routes: LocalRoutes | None = None) -> dict:
+                routes: LocalRoutes | None = None, begin: Begin | None = None) -> dict:
     """One pass through ``options.attacks``: after a lead-in (a status of every agent, or
     HOSTILE_LEAD_IN_S), each attack for ``options.attack_s`` s at ``rate`` messages per second,
     then HOSTILE_QUIET_S s without sending; after each, one ``hostile-phase {json}`` line via
     ``say`` (default print) with what that attack moved. Ends after the last attack, after
     ``duration_s`` s or at SIGTERM; returns what was sent. ``routes``: local gossip's keys
-    (every put counts as a message)."""
+    (every put counts as a message); ``begin``: as ``run_injector``'s."""
     say = say or (lambda text: print(text, flush=True))
     me = hostile_identity(roster, target, options)  # raises ValueError early for bad options
     per_attack = max(1, round(rate * options.attack_s))
@@ -608,6 +632,8 @@ def run_hostile(fleet: str, roster: list[int], target: int, rate: float, duratio
     try:
         bus.subscribe(keys.every(fleet, "state"), states)
         bus.subscribe(keys.every(fleet, "status"), statuses)
+        if begin is not None and not begin.wait(stop):
+            return {"mode": "hostile", "sent": 0, "elapsed_s": 0.0, "rate": 0.0}
         t0 = time.monotonic()
         agents = sorted({int(r) for r in roster})
         while not stop.is_set() and time.monotonic() - t0 < min(HOSTILE_LEAD_IN_S, duration_s) \
