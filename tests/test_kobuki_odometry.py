@@ -118,3 +118,22 @@ def test_acceleration_limiter_as_kobuki_core():
     assert (v, w) == (0.5, 2.0)
     v, w = lim.limit(-0.5, 0.0, 2.0)                     # deceleration bound 0.6 m/s^2, 4.2 rad/s^2
     assert v == pytest.approx(0.5 - 0.06) and w == pytest.approx(2.0 - 0.42)
+
+
+def test_update_counts_is_update_on_the_numbers():
+    # the simulated world feeds the numbers without the records: the same steps and poses,
+    # through baselines, a missing gyro, wraps, a rejected jump and its re-baseline
+    a, b = DiffDriveOdometry(), DiffDriveOdometry()
+    samples = [(65530, 65500, 10, 17990), (14, 65520, 40, None), (34, 2, 75, -17995),
+               (54, 30, 95, -17950), (74, 9000, 95, -17900), (94, 9020, 120, -17850),
+               (114, 9040, 140, -17800), (134, 9060, 160, -17790), (154, 9100, 200, -17700)]
+    for stamp, left, right, angle in samples:
+        step = a.update(BasicSensorData(timestamp_ms=stamp, left_encoder=left,
+                                        right_encoder=right),
+                        None if angle is None else Inertial(angle, 0))
+        ds, dtheta, dt, missed, initialised, rejected = b.update_counts(stamp, left, right, angle)
+        assert (step.ds, step.dtheta, step.dt, step.missed_packets, step.initialised,
+                step.rejected) == (ds, dtheta, dt, missed, initialised, rejected)
+        assert (step.v, step.omega) == ((0.0, 0.0) if initialised else (b.v, b.omega))
+        assert (a.x, a.y, a.theta, a.v, a.omega) == (b.x, b.y, b.theta, b.v, b.omega)
+    assert a.rejected_samples == b.rejected_samples == 3

@@ -16,6 +16,8 @@ from simworld.world.kobuki import (
     KobukiWorld,
     encoder_ticks,
     firmware_angle_cdeg,
+    firmware_angles_cdeg,
+    firmware_stamps_ms,
     make_world,
     rate_limited_lag,
 )
@@ -46,6 +48,19 @@ def test_firmware_angle_wraps_at_180_degrees():
     assert firmware_angle_cdeg(math.radians(179.995)) == -18000 + 0  # rounds to 18000 -> -18000
     assert firmware_angle_cdeg(math.radians(-90.0)) == -9000
     assert firmware_angle_cdeg(math.radians(190.0)) == -17000
+
+
+def test_packet_numbers_at_once_are_the_scalar_formulas():
+    # the world computes every packet's angle and stamp in one array operation: the same
+    # integers as Python's round (half to even) and % one by one, ties and wraps included
+    rng = np.random.default_rng(7)
+    heading = np.concatenate([rng.uniform(-20.0, 20.0, 20000),
+                              np.radians(np.arange(-36000, 36001, 25) / 100.0 + 0.005),
+                              [math.radians(179.995), math.radians(-180.0), 0.0]])
+    want = [int(round(math.degrees(x) * 100.0) + 18000) % 36000 - 18000 for x in heading]
+    assert firmware_angles_cdeg(heading).tolist() == want
+    t = np.concatenate([rng.uniform(0.0, 200.0, 20000), np.arange(0, 70000) * 0.0005])
+    assert firmware_stamps_ms(t).tolist() == [int(round(x * 1000.0)) & 0xFFFF for x in t]
 
 
 def test_rate_limited_lag():

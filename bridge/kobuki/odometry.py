@@ -96,16 +96,30 @@ class DiffDriveOdometry:
 
     def update(self, basic: BasicSensorData, inertial: Inertial | None = None) -> OdometryStep:
         """Integrate one sample; ``inertial`` is needed when the heading comes from the gyro."""
-        cur = (basic.timestamp_ms, basic.left_encoder, basic.right_encoder)
+        ds, dtheta, dt, missed, initialised, rejected = self.update_counts(
+            basic.timestamp_ms, basic.left_encoder, basic.right_encoder,
+            None if inertial is None else inertial.angle_cdeg)
+        v, omega = (0.0, 0.0) if initialised else (self.v, self.omega)
+        return OdometryStep(ds=ds, dtheta=dtheta, dt=dt, v=v, omega=omega,
+                            missed_packets=missed, initialised=initialised, rejected=rejected)
+
+    def update_counts(self, timestamp_ms: int, left: int, right: int, angle_cdeg: int | None
+                      ) -> tuple[float, float, float, int, bool, bool]:
+        """:meth:`update` on the sample's numbers: firmware timestamp (ms), left and right encoder
+        counters (ticks, 16 bit) and the gyro's heading (0.01 deg; None: no Inertial). Returns the
+        step's (ds, dtheta, dt, missed_packets, initialised, rejected); the twist is ``(v,
+        omega)`` after it (the simulated world's packets come here without the records)."""
+        cur = (timestamp_ms, left, right)
         need_gyro = self.heading == "gyro"
         if self._last is None or (need_gyro and self._last_angle is None):
-            if need_gyro and inertial is None:
-                return OdometryStep(initialised=True)  # wait for a sample with the gyro
+            if need_gyro and angle_cdeg is None:
+                return 0.0, 0.0, 0.0, 0, True, False  # wait for a sample with the gyro
             self._last = cur
-            self._last_angle = inertial.angle_cdeg if inertial is not None else None
-            return OdometryStep(initialised=True)
-        dt_ms = wrap16(cur[0] - self._last[0])
-        tl, tr = wrap16(cur[1] - self._last[1]), wrap16(cur[2] - self._last[2])
+            self._last_angle = angle_cdeg
+            return 0.0, 0.0, 0.0, 0, True, False
+        last = self._last
+        dt_ms = wrap16(timestamp_ms - last[0])
+        tl, tr = wrap16(left - last[1]), wrap16(right - last[2])
         if max(abs(tl), abs(tr)) > MAX_STEP_TICKS or dt_ms < 0:
             self.rejected_samples += 1
             self._rejected_run += 1
@@ -113,21 +127,21 @@ class DiffDriveOdometry:
                 self._rejected_run = 0
                 self.reinit()
                 self._last = cur
-                self._last_angle = inertial.angle_cdeg if inertial is not None else None
-                return OdometryStep(initialised=True, rejected=True)
-            return OdometryStep(v=self.v, omega=self.omega, rejected=True)
+                self._last_angle = angle_cdeg
+                return 0.0, 0.0, 0.0, 0, True, True
+            return 0.0, 0.0, 0.0, 0, False, True
         self._rejected_run = 0
         dl, dr = tl * self.k, tr * self.k
         self._last = cur
         ds = self.r * (dl + dr) / 2.0
         d_enc = self.r * (dr - dl) / self.b
         self._enc_rad += d_enc
-        if self.heading == "gyro":
+        if need_gyro:
             # a sample without its gyro: its turn shows up in the next. (_last_angle is always
             # set when the heading is the gyro's; its test is for the type checker.)
-            if inertial is not None and self._last_angle is not None:
-                d_cdeg = angle_delta_cdeg(inertial.angle_cdeg, self._last_angle)
-                self._last_angle = inertial.angle_cdeg
+            if angle_cdeg is not None and self._last_angle is not None:
+                d_cdeg = angle_delta_cdeg(angle_cdeg, self._last_angle)
+                self._last_angle = angle_cdeg
                 self._gyro_acc += d_cdeg
             new_theta = self._theta0 + math.radians(self._gyro_acc / 100.0)
         else:
@@ -140,11 +154,10 @@ class DiffDriveOdometry:
         self.y += chord * math.sin(mid)
         self.theta = wrap_angle(new_theta)
         self.distance += abs(ds)
-        step = OdometryStep(ds=ds, dtheta=dtheta)
+        dt, missed = 0.0, 0
         if dt_ms > 0:
-            step.dt = dt_ms / 1000.0
-            self.v = ds / step.dt
-            self.omega = dtheta / step.dt
-            step.missed_packets = max(0, round(dt_ms / PACKET_PERIOD_MS) - 1)
-        step.v, step.omega = self.v, self.omega
-        return step
+            dt = dt_ms / 1000.0
+            self.v = ds / dt
+            self.omega = dtheta / dt
+            missed = max(0, round(dt_ms / PACKET_PERIOD_MS) - 1)
+        return ds, dtheta, dt, missed, False, False

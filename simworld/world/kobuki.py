@@ -79,7 +79,19 @@ def encoder_ticks(start: ArrayLike, travel_m: ArrayLike) -> NDArray[np.int64]:
 
 def firmware_angle_cdeg(heading_rad: float) -> int:
     """The gyro's heading (0.01 deg) as the firmware reports it, wrapped to [-18000, 18000)."""
-    return int(round(math.degrees(heading_rad) * 100.0) + 18000) % 36000 - 18000
+    return int(firmware_angles_cdeg(np.array([float(heading_rad)]))[0])
+
+
+def firmware_angles_cdeg(heading_rad: NDArray[np.float64]) -> NDArray[np.int64]:
+    """:func:`firmware_angle_cdeg` of every heading (rad) of an array: ``round(degrees x 100)``
+    (half to even, as Python's ``round``) wrapped to [-18000, 18000)."""
+    cdeg = np.rint(np.degrees(np.asarray(heading_rad, dtype=float)) * 100.0).astype(np.int64)
+    return (cdeg + 18000) % 36000 - 18000
+
+
+def firmware_stamps_ms(t_s: NDArray[np.float64]) -> NDArray[np.int64]:
+    """The 16-bit firmware timestamps (ms) of instants ``t_s`` (s): ``round(t 1000) & 0xFFFF``."""
+    return np.rint(np.asarray(t_s, dtype=float) * 1000.0).astype(np.int64) & 0xFFFF
 
 
 def rate_limited_lag(v: NDArray[np.float64], target: NDArray[np.float64], h: float, tau: float,
@@ -222,11 +234,15 @@ class KobukiWorld(TrueState):
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         end = self._time + dt
+        robots, times = [], []
         for k in range(self.n):
             while self._next_sample[k] <= end + 1e-9:
-                ticks = encoder_ticks(self._enc_start[k], self._travel[k]).tolist()
-                self._packet(k, float(self._next_sample[k]), ticks, float(self._gyro[k]))
+                robots.append(k)
+                times.append(float(self._next_sample[k]))
                 self._next_sample[k] += self.spec.feedback_period_s
+        at = np.array(robots, dtype=np.int64)
+        self._packets(at, np.array(times), encoder_ticks(self._enc_start[at], self._travel[at]),
+                      self._gyro[at])
         self._time = end
 
     # -- physics --------------------------------------------------------------------------------
@@ -273,29 +289,33 @@ class KobukiWorld(TrueState):
                               ev_gyro)
         order = np.argsort(ev_time[:n_ev], kind="stable")
         robots = ev_robot[order]
-        # every packet's counters at once (elementwise: the same values as one by one)
-        ticks = encoder_ticks(self._enc_start[robots], ev_travel[order]).tolist()
-        for k, ts, lr, gyro in zip(robots.tolist(), ev_time[order].tolist(), ticks,
-                                   ev_gyro[order].tolist()):
-            self._packet(k, ts, lr, gyro)
+        self._packets(robots, ev_time[order], encoder_ticks(self._enc_start[robots],
+                                                            ev_travel[order]), ev_gyro[order])
         self._time = self._time + substeps * h
         return self.poses
 
-    def _packet(self, k: int, ts: float, ticks: list[int], gyro: float) -> None:
-        """Robot k's feedback packet at time ts (s), with its encoder counters ``ticks`` (left,
-        right; ``encoder_ticks``) and gyro heading change ``gyro`` (rad), through its odometry."""
-        left, right = ticks
-        angle = firmware_angle_cdeg(self._angle0[k] + gyro)
-        stamp = int(round(ts * 1000.0)) & 0xFFFF
-        basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left, right_encoder=right)
-        inertial = Inertial(angle, 0)
-        step = self._odometry[k].update(basic, inertial)
-        if not step.initialised:
-            self._twist[k] = (step.v, step.omega)
-        self.packets += 1
-        if self.keep_feedback:
-            rate = int(round(math.degrees(self._vw[k, 1]) * 100.0))
-            self._feedback.append((k, basic, Inertial(angle, max(-0x8000, min(0x7FFF, rate)))))
+    def _packets(self, robots: NDArray[np.int64], times: NDArray[np.float64],
+                 ticks: NDArray[np.int64], gyro: NDArray[np.float64]) -> None:
+        """Feedback packets in order, through each robot's odometry: packet j is robot
+        ``robots[j]``'s at time ``times[j]`` (s) with its encoder counters ``ticks[j]`` (left,
+        right; ``encoder_ticks``) and gyro heading change ``gyro[j]`` (rad). The packets' numbers
+        are computed for all at once (elementwise: the same values as one by one); the records
+        (``BasicSensorData``, ``Inertial``) are made only for ``keep_feedback``."""
+        angles = firmware_angles_cdeg(self._angle0[robots] + gyro).tolist()
+        stamps = firmware_stamps_ms(times).tolist()
+        odometry, twist = self._odometry, self._twist
+        rows = robots.tolist()
+        for k, stamp, (left, right), angle in zip(rows, stamps, ticks.tolist(), angles):
+            odo = odometry[k]
+            if not odo.update_counts(stamp, left, right, angle)[4]:  # not only a baseline
+                twist[k, 0], twist[k, 1] = odo.v, odo.omega
+            if self.keep_feedback:
+                basic = BasicSensorData(timestamp_ms=stamp, left_encoder=left,
+                                        right_encoder=right)
+                rate = int(round(math.degrees(self._vw[k, 1]) * 100.0))
+                self._feedback.append((k, basic,
+                                       Inertial(angle, max(-0x8000, min(0x7FFF, rate)))))
+        self.packets += len(rows)
 
 
 def _normal_from_uniform(u: np.ndarray) -> np.ndarray:
