@@ -48,7 +48,7 @@ estimators start (K_hat about 3.3 /s); the first used sample replaces it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -65,6 +65,12 @@ except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
     _SOLVE1 = None
 
 
+@np.errstate(all="ignore")  # a singular m gives NaN here, not a warning; see _solve3
+def _quiet_solve(a: np.ndarray, b: np.ndarray) -> list[float]:
+    """The LAPACK gufunc on float64 ``a`` (3, 3) and ``b`` (3,), as floats."""
+    return list(_SOLVE1(a, b, signature="dd->d").tolist())
+
+
 def _solve3(m: list[list[float]], v: list[float]) -> list[float]:
     """x of m x = v for the lag fit's 3 x 3 system (lists of floats): the gufunc that
     ``numpy.linalg.solve`` runs, called directly (it costs most of the fit's time there: 1-D
@@ -72,11 +78,11 @@ def _solve3(m: list[list[float]], v: list[float]) -> list[float]:
     ``numpy.linalg.solve`` itself, for its error."""
     a, b = np.array(m), np.array(v)
     if _SOLVE1 is not None:
-        with np.errstate(all="ignore"):
-            x = _SOLVE1(a, b, signature="dd->d")
+        x = _quiet_solve(a, b)
         if math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2]):
-            return list(x.tolist())
+            return x
     return list(np.linalg.solve(a, b).tolist())
+
 
 HOLD_LAGS = 3.0
 """hold_s for a drive with dynamics, in lags (``lag_s``): once the drive's limits stop binding,
@@ -159,6 +165,10 @@ class WindowedState:
     qs: tuple[float, float] = (0.0, 0.0)
     ss: tuple[float, float] = (0.0, 0.0)
     sp: tuple[float, float] = (0.0, 0.0)
+    # The lag fit of these memories, (params, [g_x, g_y, b]): filled by the first ``gain`` and
+    # carried by ``step`` while no sample is used (the memories, hence M and v, are then the
+    # same floats, so is the solve). A cache: not part of the state's value.
+    fit: tuple[Any, tuple[float, ...]] | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -215,9 +225,11 @@ class WindowedEstimator:
                         ss[k] = lam * ss[k] + sn[k] * sn[k]
                         sp[k] = lam * sp[k] + sn[k] * pd[k]
                     used[k] += 1
+        used_t = (used[0], used[1])
         return new_frozen(WindowedState, w=(w[0], w[1]), i=(i[0], i[1]), q=q, pdot_prev=pd,
-                          since_gate_s=since, used=(used[0], used[1]), heading=m.heading,
-                          s=sn, qs=(qs[0], qs[1]), ss=(ss[0], ss[1]), sp=(sp[0], sp[1]))
+                          since_gate_s=since, used=used_t, heading=m.heading,
+                          s=sn, qs=(qs[0], qs[1]), ss=(ss[0], ss[1]), sp=(sp[0], sp[1]),
+                          fit=state.fit if used_t == state.used else None)
 
     def theta(self, state: WindowedState) -> FloatArray:
         """Estimate of 1 / (K Kp) per axis, in s: 1 / K_hat."""
@@ -255,8 +267,18 @@ class WindowedEstimator:
         takes the other's gain through the coupling (or the prior 1 / theta0 without one)."""
         return np.array(self._lag_fit(state))
 
-    def _lag_fit(self, state: WindowedState) -> list[float]:
-        """:meth:`lag_fit` as floats: M and v as lists, one LAPACK solve (``_solve3``)."""
+    def _lag_fit(self, state: WindowedState) -> tuple[float, ...]:
+        """:meth:`lag_fit` as floats: M and v as lists, one LAPACK solve (``_solve3``), kept in
+        the state (``WindowedState.fit``) for the states that carry the same memories."""
+        p = self.params
+        if state.fit is not None and state.fit[0] is p:
+            return state.fit[1]
+        x = tuple(self._solve_lag_fit(state))
+        object.__setattr__(state, "fit", (p, x))  # a cache of a frozen state (its docstring)
+        return x
+
+    def _solve_lag_fit(self, state: WindowedState) -> list[float]:
+        """The lag fit's M and v of ``state``'s memories, solved."""
         p = self.params
         c = p.axis_coupling
         w, qs = state.w, state.qs
