@@ -12,8 +12,8 @@ ideal-sensing value; kobuki-harsh error median <= 1.5 %), beside the paper's HNN
 base law on the same runs (the baseline); (2) the CPU time of lockstep paper-15 (``--duration``
 s) with kobuki sensing against ideal sensing, for hnn and wls (target <= 1.3x): ``--repeat``
 rounds, each a fresh process per estimator that first warms the kernels (its warm-up and compile
-time reported apart) and then times ``--pairs`` interleaved ideal/kobuki pairs on the process's
-CPU clock; the median of the pairs' ratios with its IQR and range, and the load average beside
+time reported apart) and then times ``--pairs`` pairs (two runs of each preset, ABBA order) on
+the process's CPU clock; the median of the pairs' ratios with its IQR and range, and the load average beside
 every figure (other jobs share the machine's cores: CPU time is what the target counts). With
 ``--baseline DIR`` (another checkout, e.g. ``git archive BASE | tar -x -C DIR``) the same is
 measured on that tree's code in the same run, the rounds alternating between the trees, and
@@ -64,8 +64,11 @@ def load_text() -> str:
 #: The timing worker, run in a fresh process with PYTHONPATH at the tree it times (this clone or
 #: ``--baseline``): it uses only what the base commit has. argv: estimator, duration (s), pairs.
 #: Warm-up runs of both presets (0.5 s) load or compile the kernels first; their CPU time and
-#: numba's compile time are reported apart. Then ``pairs`` ideal/kobuki pairs, the order
-#: alternating, each run timed on the process's CPU clock. Prints one JSON line.
+#: numba's compile time are reported apart. Then ``pairs`` pairs, each two runs of each preset in
+#: the order ABBA (ideal, kobuki, kobuki, ideal; the next pair BAAB), each run timed on the
+#: process's CPU clock: a drift of the process's speed over the pair cancels (the first timed
+#: run of a process was found faster than the later ones). A pair's time per preset is the mean
+#: of its two runs. Prints one JSON line.
 WORKER = r"""
 import dataclasses, json, sys, time
 from simworld.lockstep import run_lockstep
@@ -81,11 +84,15 @@ for world in worlds.values():
 out = {"warm_cpu_s": time.process_time() - c0, "compile_s": compile_seconds() - k0,
        "ideal": [], "kobuki": [], "compile_in_runs_s": 0.0}
 for j in range(pairs):
-    for preset in (("ideal", "kobuki") if j % 2 == 0 else ("kobuki", "ideal")):
+    cpu = {"ideal": 0.0, "kobuki": 0.0}
+    for preset in (("ideal", "kobuki", "kobuki", "ideal") if j % 2 == 0
+                   else ("kobuki", "ideal", "ideal", "kobuki")):
         k1, c1 = compile_seconds(), time.process_time()
         run_lockstep(worlds[preset], est, duration_s=duration, frame_every_s=0)
-        out[preset].append(time.process_time() - c1)
+        cpu[preset] += time.process_time() - c1
         out["compile_in_runs_s"] += compile_seconds() - k1
+    for preset, total in cpu.items():
+        out[preset].append(total / 2.0)
 print(json.dumps(out))
 """
 
@@ -158,7 +165,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3,
                     help="rounds of the timing: a fresh process per estimator and tree each")
     ap.add_argument("--pairs", type=int, default=2,
-                    help="interleaved ideal/kobuki pairs per round and process")
+                    help="pairs (ideal, kobuki, kobuki, ideal runs) per round and process")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="another checkout (e.g. `git archive BASE | tar -x -C DIR`) timed "
                          "in the same run, its figures printed beside")

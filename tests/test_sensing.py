@@ -473,3 +473,23 @@ def test_held_area_ratio_compares_the_weights_at_one_configuration():
     assert sc_cmp.held_area_ratio(rec(w_star)) == pytest.approx(1.0, rel=1e-12)
     assert sc_cmp.held_area_ratio(rec(w_star + [0.02, -0.02])) > 1.01
     assert sc_cmp.held_area_ratio(rec(w_star + [-0.02, 0.02])) < 0.99
+
+
+def test_wls_lag_fit_carried_by_the_state_is_the_fresh_solve():
+    # the state keeps its lag fit while no sample is used; along a run with gated, idle and
+    # used steps, every gain equals the solve of a copy without the kept fit
+    est = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21, lag_spread_s=0.02))
+    other = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21, lag_spread_s=0.05))
+    rng = np.random.default_rng(3)
+    s, carried = est.initial_state(), 0
+    for k in range(400):
+        r = (0.0, 0.0) if (k // 40) % 2 else (0.3 * math.sin(0.05 * k), 0.2)
+        pdot = (0.5 * r[0] + 1e-3 * rng.standard_normal(), 0.5 * r[1])
+        new = est.step(s, Measurement(pdot=pdot, y=(-r[0], -r[1]), heading=0.01 * k), 0.05)
+        carried += new.fit is not None
+        fresh = dataclasses.replace(new, fit=None)
+        assert est.gain(new).tolist() == est.gain(fresh).tolist()
+        assert other.gain(new).tolist() == other.gain(dataclasses.replace(new, fit=None)).tolist()
+        assert est.gain(new).tolist() == est.gain(fresh).tolist()  # not the other's fit
+        s = new
+    assert carried > 100  # the idle stretches carried it
