@@ -205,7 +205,8 @@ def main() -> int:
                            f"{'met' if ratio <= TARGET_TIME_RATIO else 'not met'})")
             print(f"  [{name}] kobuki / ideal CPU time, {est}: {spread(t.ratios)}{verdict}; CPU "
                   f"ideal median {np.median(t.ideal):.2f} s, kobuki {np.median(t.kobuki):.2f} s; "
-                  f"warm-up {t.warm_cpu_s:.1f} s CPU of which compiling {t.compile_s:.1f} s")
+                  f"warm-up {t.warm_cpu_s:.1f} s CPU, numba compiling in it {t.compile_s:.1f} s "
+                  f"(wall)")
     print(f"  ({load_text()})")
     return 0 if ok and met else 1
 

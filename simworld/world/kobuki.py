@@ -22,9 +22,10 @@ Per physics sub-step of h seconds, for every robot:
 Feedback packets: every ``1 / feedback_hz`` s on each robot's own clock (a phase drawn once per
 robot, whole milliseconds, so the packets are not aligned with the control period), the encoder
 counters (``floor(travel * 11724.41658)`` from a random 16-bit start, wrapped to 16 bits), the
-firmware angle (0.01 deg, wrapped to +-180 deg) and the timestamp (ms, 16 bits) go into
-``bridge.kobuki.feedback`` records and through the bridge's ``DiffDriveOdometry``, the code a real
-robot runs. Travel and heading at a packet instant inside a sub-step are interpolated linearly
+firmware angle (0.01 deg, wrapped to +-180 deg) and the timestamp (ms, 16 bits) go through the
+bridge's ``DiffDriveOdometry``, the code a real robot runs (``update_counts``, which its
+``update`` runs on a packet's records; the ``bridge.kobuki.feedback`` records themselves are made
+only for ``keep_feedback``). Travel and heading at a packet instant inside a sub-step are interpolated linearly
 (exact: the twist is constant over the sub-step). The agent's measured twist
 (:attr:`KobukiWorld.measured_twist`) is the odometry's (v, omega) of the latest packet, as the
 bridge publishes it; the measured pose stays the localisation model's (an external fix bounded by
@@ -32,8 +33,10 @@ r_i), since raw odometry drifts without bound and would break the guarantee of e
 
 The physics of a control period runs as one compiled kernel over robots and sub-steps
 (``_period_kernel``, the same arithmetic as ``actuate``, :func:`rate_limited_lag` and
-``integrate_unicycle``); it returns the packet instants with their travel and heading, and each
-packet then goes through the robot's ``DiffDriveOdometry`` in Python.
+``integrate_unicycle``); it returns the packet instants with their travel and heading. The
+packets' counters, angles and stamps are then computed for all of them at once (numpy,
+elementwise: the same integers as one by one), and each packet goes through its robot's
+``DiffDriveOdometry`` in Python (:meth:`KobukiWorld._packets`).
 
 A world process that hands the feedback to real bridges over ptys (``simworld fleet --drive
 kobuki``) keeps the packets (``keep_feedback``; :meth:`KobukiWorld.take_feedback`) and, before
