@@ -16,6 +16,8 @@ from simworld.world.kobuki import (
     KobukiWorld,
     encoder_ticks,
     firmware_angle_cdeg,
+    firmware_angles_cdeg,
+    firmware_stamps_ms,
     make_world,
     rate_limited_lag,
 )
@@ -46,6 +48,19 @@ def test_firmware_angle_wraps_at_180_degrees():
     assert firmware_angle_cdeg(math.radians(179.995)) == -18000 + 0  # rounds to 18000 -> -18000
     assert firmware_angle_cdeg(math.radians(-90.0)) == -9000
     assert firmware_angle_cdeg(math.radians(190.0)) == -17000
+
+
+def test_packet_numbers_at_once_are_the_scalar_formulas():
+    # the world computes every packet's angle and stamp in one array operation: the same
+    # integers as Python's round (half to even) and % one by one, ties and wraps included
+    rng = np.random.default_rng(7)
+    heading = np.concatenate([rng.uniform(-20.0, 20.0, 20000),
+                              np.radians(np.arange(-36000, 36001, 25) / 100.0 + 0.005),
+                              [math.radians(179.995), math.radians(-180.0), 0.0]])
+    want = [int(round(math.degrees(x) * 100.0) + 18000) % 36000 - 18000 for x in heading]
+    assert firmware_angles_cdeg(heading).tolist() == want
+    t = np.concatenate([rng.uniform(0.0, 200.0, 20000), np.arange(0, 70000) * 0.0005])
+    assert firmware_stamps_ms(t).tolist() == [int(round(x * 1000.0)) & 0xFFFF for x in t]
 
 
 def test_rate_limited_lag():
@@ -458,3 +473,23 @@ def test_held_area_ratio_compares_the_weights_at_one_configuration():
     assert sc_cmp.held_area_ratio(rec(w_star)) == pytest.approx(1.0, rel=1e-12)
     assert sc_cmp.held_area_ratio(rec(w_star + [0.02, -0.02])) > 1.01
     assert sc_cmp.held_area_ratio(rec(w_star + [-0.02, 0.02])) < 0.99
+
+
+def test_wls_lag_fit_carried_by_the_state_is_the_fresh_solve():
+    # the state keeps its lag fit while no sample is used; along a run with gated, idle and
+    # used steps, every gain equals the solve of a copy without the kept fit
+    est = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21, lag_spread_s=0.02))
+    other = WindowedEstimator(WindowedParams(lag_s=0.07, hold_s=0.21, lag_spread_s=0.05))
+    rng = np.random.default_rng(3)
+    s, carried = est.initial_state(), 0
+    for k in range(400):
+        r = (0.0, 0.0) if (k // 40) % 2 else (0.3 * math.sin(0.05 * k), 0.2)
+        pdot = (0.5 * r[0] + 1e-3 * rng.standard_normal(), 0.5 * r[1])
+        new = est.step(s, Measurement(pdot=pdot, y=(-r[0], -r[1]), heading=0.01 * k), 0.05)
+        carried += new.fit is not None
+        fresh = dataclasses.replace(new, fit=None)
+        assert est.gain(new).tolist() == est.gain(fresh).tolist()
+        assert other.gain(new).tolist() == other.gain(dataclasses.replace(new, fit=None)).tolist()
+        assert est.gain(new).tolist() == est.gain(fresh).tolist()  # not the other's fit
+        s = new
+    assert carried > 100  # the idle stretches carried it
