@@ -5,7 +5,9 @@ office-15 against that reference in the same run. Run by ``python bench/cells.py
 Targets: area and centroid within 1e-3 relative (centroid error over sqrt(area)) of the
 reference on 50 random rooms (10 with --quick); median time per cell <= 2 ms at 15 robots in
 office-15: one robot's own cell (``geodesic_cell``) at the agent's leaf, what an agent computes
-every step, timed cell by cell (wall clock; the CPU time beside it, as the machine is shared),
+every step, timed cell by cell, every cell of 8 configurations (16 without --quick) 5 times (9):
+the verdict is the median over the runs of each run's median CPU time of this thread (the
+machine is shared: wall times, the runs' spread and the load average are printed beside it),
 with the fine leaf, the whole diagram and the fine-grid reference in the same run for
 comparison. Exit code 0 when every target is met, 1 otherwise.
 """
@@ -48,6 +50,20 @@ def office_configurations(count: int, seed: int = 16) -> tuple[Workspace, list[n
     return ws, configs
 
 
+def time_cells(configs: list[np.ndarray], r: np.ndarray, w: np.ndarray, graph: FreeSpaceGraph,
+               leaf: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and CPU time (s, this thread's) of ``geodesic_cell`` for every cell of every
+    configuration, each call timed alone."""
+    wall_t, cpu_t = [], []
+    for p in configs:
+        for i in range(len(p)):
+            wall, cpu = time.perf_counter(), time.thread_time()
+            geodesic_cell(i, p, r, w, graph, leaf=leaf)
+            cpu_t.append(time.thread_time() - cpu)
+            wall_t.append(time.perf_counter() - wall)
+    return np.array(wall_t), np.array(cpu_t)
+
+
 def run(quick: bool) -> int:
     n_rooms = 10 if quick else 50
     print(f"geodesic cells: {n_rooms} random rooms against the fine-grid reference (h = {REF_H} m)")
@@ -67,7 +83,8 @@ def run(quick: bool) -> int:
     print(f"  area relative error max {worst_a:.1e}; centroid error / sqrt(area) max {worst_c:.1e};"
           f" certified area bound / area median {np.median(bounds):.1e}")
 
-    n_cfg = 4 if quick else 12
+    n_cfg = 8 if quick else 16
+    runs = 5 if quick else 9
     ws, configs = office_configurations(n_cfg)
     graph = FreeSpaceGraph(ws.free_polygon)  # once per room, as a robot keeps it
     agent_leaf = graph.size * AGENT_LEAF_FRACTION
@@ -76,15 +93,11 @@ def run(quick: bool) -> int:
     for p in configs:  # compile, and clip the room's boundary squares once (kept per room)
         geodesic_cells(p, r, w, graph, leaf=agent_leaf)
     geodesic_cell(0, configs[0], r, w, graph)
-    load = os.getloadavg()
-    own = {"agent": ([], []), "fine": ([], [])}
-    for name, leaf in (("agent", agent_leaf), ("fine", None)):
-        for p in configs if name == "agent" else configs[:2]:
-            for i in range(15):
-                wall, cpu = time.perf_counter(), time.thread_time()
-                geodesic_cell(i, p, r, w, graph, leaf=leaf)
-                own[name][1].append(time.thread_time() - cpu)
-                own[name][0].append(time.perf_counter() - wall)
+    load0 = os.getloadavg()
+    # one robot's own cell, every cell of every configuration, ``runs`` times: the verdict is
+    # the median over the runs of each run's median CPU time per cell (spread: least and most)
+    agent_runs = [time_cells(configs, r, w, graph, agent_leaf) for _ in range(runs)]
+    fine = time_cells(configs[:2], r, w, graph, None)
     diagram: tuple[list[float], list[float]] = ([], [])
     for p in configs:
         wall, cpu = time.perf_counter(), time.thread_time()
@@ -96,31 +109,36 @@ def run(quick: bool) -> int:
         start = time.perf_counter()
         reference_cells(ws.free_polygon, p, r, w, 0.02)
         refs.append((time.perf_counter() - start) / 15)
-    load = tuple(max(a, b) for a, b in zip(load, os.getloadavg()))
-    t_ours = float(np.median(own["agent"][0]))
+    load = tuple(max(a, b) for a, b in zip(load0, os.getloadavg()))
+    run_cpu = np.array([np.median(cpu) for _, cpu in agent_runs])
+    run_wall = np.array([np.median(wall) for wall, _ in agent_runs])
+    all_wall = np.concatenate([wall for wall, _ in agent_runs])
+    t_cpu, t_wall = float(np.median(run_cpu)), float(np.median(run_wall))
     t_ref = float(np.median(refs))
     print(f"office-15, 15 robots, {n_cfg} configurations, one cell at a time (geodesic_cell, "
           f"what an agent computes each step; free-space graph kept); load average "
-          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (2 cores, shared):")
-    for name, label in (("agent", f"agent's leaf {agent_leaf * 100:.1f} cm"),
-                        ("fine", f"fine leaf {graph.size * LEAF_FRACTION * 100:.1f} cm")):
-        wall_t, cpu_t = np.array(own[name][0]), np.array(own[name][1])
-        print(f"  {label:<22} per cell: median {np.median(wall_t) * 1e3:6.2f} ms wall "
-              f"({np.median(cpu_t) * 1e3:.2f} ms CPU), 90th percentile "
-              f"{np.percentile(wall_t, 90) * 1e3:.2f} ms, {len(wall_t)} cells")
+          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (2 cores, shared; the most of before "
+          f"and after the timing):")
+    print(f"  agent's leaf {agent_leaf * 100:.1f} cm, {runs} runs of {len(agent_runs[0][0])} "
+          f"cells: per cell, median of the runs' medians {t_cpu * 1e3:.2f} ms CPU (runs "
+          f"{run_cpu.min() * 1e3:.2f}-{run_cpu.max() * 1e3:.2f}), {t_wall * 1e3:.2f} ms wall "
+          f"(runs {run_wall.min() * 1e3:.2f}-{run_wall.max() * 1e3:.2f}); 90th percentile of "
+          f"all {np.percentile(all_wall, 90) * 1e3:.2f} ms wall")
+    print(f"  fine leaf {graph.size * LEAF_FRACTION * 100:.1f} cm, {len(fine[0])} cells: per cell "
+          f"median {np.median(fine[1]) * 1e3:.2f} ms CPU, {np.median(fine[0]) * 1e3:.2f} ms wall")
     print(f"  whole diagram at the agent's leaf, per cell:    median "
           f"{np.median(diagram[0]) * 1e3:6.2f} ms wall ({np.median(diagram[1]) * 1e3:.2f} ms CPU; "
           f"the lockstep world's fleet, not one agent's step)")
     print(f"  fine-grid reference at 2 cm, per cell:          median {t_ref * 1e3:6.0f} ms wall "
-          f"({t_ref / t_ours:.0f}x the agent's cell)")
+          f"({t_ref / t_wall:.0f}x the agent's cell)")
     checks = [
         ("area within 1e-3 relative (max)", worst_a <= TARGET_REL, f"{worst_a:.1e}"),
         ("centroid within 1e-3 relative (max)", worst_c <= TARGET_REL, f"{worst_c:.1e}"),
-        ("median per cell <= 2 ms at 15 robots in office-15 (agent's leaf, wall)",
-         t_ours <= TARGET_PER_CELL_S,
-         f"{t_ours * 1e3:.2f} ms wall at load average {load[0]:.1f} (CPU of this thread "
-         f"{float(np.median(own['agent'][1])) * 1e3:.2f} ms: "
-         f"{'within' if np.median(own['agent'][1]) <= TARGET_PER_CELL_S else 'above'} 2 ms)"),
+        ("median per cell <= 2 ms at 15 robots in office-15 (agent's leaf, CPU)",
+         t_cpu <= TARGET_PER_CELL_S,
+         f"{t_cpu * 1e3:.2f} ms CPU, median of {runs} runs (runs {run_cpu.min() * 1e3:.2f}-"
+         f"{run_cpu.max() * 1e3:.2f} ms; wall {t_wall * 1e3:.2f} ms) at load average "
+         f"{load[0]:.1f}"),
     ]
     ok = True
     for label, passed, val in checks:

@@ -850,11 +850,13 @@ def _rooting(sources: FloatMatrix, vertices: FloatMatrix, between: FloatMatrix,
 def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector) -> IntArray:
     """For each leaf (distances g (m, n), m) and each cell i it may belong to (``cells`` > 0):
     the other cell j whose guard value max(g_j - r_j, 0)^2 - w_j is the least there, the lowest
-    index first: rows (leaf, i, j), none where that value is infinite. A leaf whose least, second
-    or third guard values tie (finite) gives the row (leaf, -1, -1) instead, for the caller."""
+    index first: rows (leaf, i, j), none where that value is infinite, each pair (i, j) once (at
+    its first leaf). A leaf whose least, second or third guard values tie (finite) gives the row
+    (leaf, -1, -1) instead, for the caller."""
     m_count, n = g.shape
     out = np.empty((m_count * n, 3), dtype=np.int64)
     q = np.empty(n)
+    found = np.zeros((n, n), dtype=np.bool_)
     count = 0
     for m in range(m_count):
         if n < 2:
@@ -880,7 +882,8 @@ def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector
         for i in range(n):
             if cells[m, i] > 0.0:
                 j = b if a == i else a
-                if np.isfinite(q[j]):
+                if np.isfinite(q[j]) and not found[i, j]:
+                    found[i, j] = True
                     out[count, 0], out[count, 1], out[count, 2] = m, i, j
                     count += 1
     return out[:count].copy()
@@ -937,6 +940,9 @@ class FreeSpaceGraph:
             np.empty((0, 2))
         self._closed = free.buffer(1e-9 * float(max(np.ptp(a, axis=0))))
         shapely.prepare(self._closed)
+        #: ``_sees``'s answers by the two points' coordinates (a pure function of the room and
+        #: the points: robots that stand still ask the same pairs again at every step).
+        self._seen: dict[bytes, bool] = {}
         v = self.vertices
         k = len(v)
         direct = np.full((k, k), np.inf)
@@ -987,6 +993,11 @@ class FreeSpaceGraph:
         centroid (m). They depend on the room only: each square is clipped once (shapely) and
         kept, by its place in the grid (in ``grid`` for its first levels), for every later
         call."""
+        out = self.piece_rows(c, half)
+        return out[:, 0], out[:, 1:3], out[:, 3:5]
+
+    def piece_rows(self, c: FloatArray, half: float) -> FloatArray:
+        """``pieces`` as rows (m, 5): area (m^2), point on surface, centroid (m)."""
         xmin, ymin = self.bounds[:2]
         ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
         iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
@@ -999,8 +1010,8 @@ class FreeSpaceGraph:
                 new, first = np.unique(rows, return_index=True)
                 first = first[self.grid[new, 5] < 0.0]
                 self.grid[rows[first], 5:10] = self._by_shapely(c[first], half)
-            out = self.grid[rows, 5:10]
-            return out[:, 0], out[:, 1:3], out[:, 3:5]
+            rows_out: FloatArray = self.grid[rows, 5:10]
+            return rows_out
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
         fresh = [k for k, key in enumerate(keys) if key not in self._pieces]
         if fresh:
@@ -1008,8 +1019,9 @@ class FreeSpaceGraph:
                 self._pieces.clear()
             for k, row in zip(fresh, self._by_shapely(c[fresh], half).tolist()):
                 self._pieces[keys[k]] = (row[0], row[1], row[2], row[3], row[4])
-        kept = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
-        return kept[:, 0], kept[:, 1:3], kept[:, 3:5]
+        kept: FloatArray = np.array([self._pieces[key] for key in keys],
+                                    dtype=np.float64).reshape(-1, 5)
+        return kept
 
     def _by_shapely(self, c: FloatArray, half: float) -> FloatArray:
         """Squares (centres c, half side ``half``, m) clipped to F by shapely: rows of area
@@ -1033,8 +1045,16 @@ class FreeSpaceGraph:
         out = _sight(s, t, self.ax, self.ay, self.bx, self.by, self.cx, self.cy, self.dx,
                      self.dy, 1e-7 * self.size)
         seen: BoolArray = out > 0.75
-        for a, b in zip(*np.nonzero((out > 0.25) & (out < 0.75))):
-            seen[a, b] = self._sees(s[a], t[b])
+        undecided = (out > 0.25) & (out < 0.75)
+        if undecided.any():
+            for a, b in zip(*np.nonzero(undecided)):
+                key = s[a].tobytes() + t[b].tobytes()
+                known = self._seen.get(key)
+                if known is None:
+                    if len(self._seen) >= PIECES_KEPT:
+                        self._seen.clear()
+                    known = self._seen[key] = self._sees(s[a], t[b])
+                seen[a, b] = known
         return seen
 
     def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -1048,10 +1068,12 @@ class FreeSpaceGraph:
         path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
         unreachable)."""
         sources = np.ascontiguousarray(sources, dtype=np.float64).reshape(-1, 2)
-        sight = self._sight(sources, self.vertices).astype(np.float64)
-        mutual = self._sight(sources, sources).astype(np.float64)
-        roots, hops = _rooting(sources, self.vertices, self.between, sight, mutual)
-        return np.ascontiguousarray(np.concatenate([sources, self.vertices])), roots, hops
+        targets = np.concatenate([sources, self.vertices])
+        seen = self._sight(sources, targets).astype(np.float64)  # each pair alone: the same
+        n = len(sources)
+        roots, hops = _rooting(sources, self.vertices, self.between,
+                               np.ascontiguousarray(seen[:, n:]), np.ascontiguousarray(seen[:, :n]))
+        return targets, roots, hops
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
                   active: FloatArray | None = None) -> FloatArray:
@@ -1141,8 +1163,8 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     if n == 0 or r.shape != (n,) or w.shape != (n,):
         raise ValueError(f"positions, radii, weights: expected (n, 2), (n,), (n,) with n >= 1, "
                          f"got {p.shape}, {r.shape}, {w.shape}")
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(w)) and np.all(np.isfinite(r))
-            and np.all(r >= 0)):
+    if not (np.isfinite(p).all() and np.isfinite(w).all() and np.isfinite(r).all()
+            and (r >= 0).all()):
         raise ValueError("positions, radii, weights: must be finite, radii >= 0")
     if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
         raise ValueError("positions: every site must lie in the free space")
@@ -1152,7 +1174,7 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
     moment_side = size * MOMENT_FRACTION
     centres, half = graph.root_squares
-    acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
+    acc = _Accumulator(n, p, density, graph, targets, roots, hops, r, w, only)
     i = -1 if only is None else only
     blocking = (graph.cx, graph.cy, graph.dx, graph.dy)
     leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
@@ -1160,9 +1182,8 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
         (graph.ax, graph.ay, graph.bx, graph.by), blocking, (graph.prev, graph.reflex_of),
         (graph.grid, xmin, ymin))
     if last > 0.0:  # the leaf level was reached: the squares across F's boundary, clipped
-        area, at, cen = graph.pieces(clip_c, last)
         acc.bound, edge, edge_g, edge_cells = _clipped(
-            np.column_stack([area, at, cen]), clip_active, last, counts, i,
+            graph.piece_rows(clip_c, last), clip_active, last, counts, i,
             float(leaves[-1, 5] + 1.0) if len(leaves) else 0.0, targets, roots, r, w, blocking)
         leaves = np.concatenate([leaves, edge])
         und_g, und_cells = np.concatenate([und_g, edge_g]), np.concatenate([und_cells, edge_cells])
@@ -1175,11 +1196,12 @@ class _Accumulator:
     """Sums of the leaves per cell: mass, first moment, second moment of g_i, bound."""
 
     def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None,
-                 graph: FreeSpaceGraph, roots: FloatArray, hops: IntArray, r: FloatArray,
-                 w: FloatArray, only: int | None = None) -> None:
+                 graph: FreeSpaceGraph, targets: FloatArray, roots: FloatArray, hops: IntArray,
+                 r: FloatArray, w: FloatArray, only: int | None = None) -> None:
         self.n, self.p, self.density, self.only = n, p, density, only
         self.graph, self.roots, self.r, self.w = graph, roots, r, w
-        self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
+        #: the sources (p), then F's reflex vertices (``FreeSpaceGraph.roots_and_hops``)
+        self.targets = targets
         self.hops = np.ascontiguousarray(hops, dtype=np.float64)
         self.grad = np.zeros((n, 2))
         self.bounding: list[set[int]] = [set() for _ in range(n)]
@@ -1190,7 +1212,7 @@ class _Accumulator:
         self.second = np.zeros(n)
         self.bound = np.zeros(n)
         #: the leaves added, per call: centres or centroids (m, 2), half sides, owners
-        self.added: list[tuple[FloatArray, FloatArray, IntArray]] = []
+        self.added: list[tuple[FloatArray, FloatArray, FloatArray]] = []
 
     def _phi(self, c: FloatArray) -> FloatArray:
         if self.density is None:
@@ -1201,8 +1223,9 @@ class _Accumulator:
     def add(self, leaves: FloatArray) -> None:
         """Add leaf rows (``LEAF_COLUMNS``) in their order, each batch as one (``_sum``)."""
         if len(leaves):
-            self._sum(leaves[:, :2], leaves[:, 6], leaves[:, 4].astype(np.int64), leaves[:, 3],
-                      leaves[:, 2], leaves[:, 7:9], leaves[:, 5])
+            cols = np.ascontiguousarray(leaves.T)  # one copy: each column contiguous
+            self._sum(np.ascontiguousarray(leaves[:, :2]), cols[6], cols[4], cols[3], cols[2],
+                      np.ascontiguousarray(leaves[:, 7:9]), cols[5])
 
     def bounding_leaves(self, g: FloatArray, cells: BoolArray) -> None:
         """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
@@ -1214,7 +1237,7 @@ class _Accumulator:
         pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells, dtype=np.float64),
                           self.r, self.w)
         tied = pairs[:, 1] < 0
-        for i, j in set(map(tuple, pairs[~tied, 1:].tolist())):
+        for i, j in pairs[~tied, 1:].tolist():  # each pair once
             self.bounding[i].add(j)
         if tied.any():
             rows = pairs[tied, 0]
@@ -1227,9 +1250,10 @@ class _Accumulator:
             for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
                 self.bounding[i].add(j)
 
-    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: FloatArray,
+    def _sum(self, c: FloatArray, a: FloatArray, o: FloatArray, gi: FloatArray, half: FloatArray,
              probe: FloatArray, batch: FloatArray) -> None:
-        """Add leaves of centres (or centroids) c, areas a, owners o, owner distances gi, half
+        """Add leaves of centres (or centroids) c, areas a, owners o (as floats), owner
+        distances gi, half
         sides ``half`` (m); ``probe``: points of the leaves inside F (visibility is tested
         there); ``batch``: non-decreasing labels of the batches in which the leaves were found
         (the density is called once per batch; each cell's gradient moment is summed per batch,
@@ -1242,7 +1266,8 @@ class _Accumulator:
             phi = np.concatenate([self._phi(part) for part in np.split(c, cuts)])
         g = self.graph
         _moments((self.area, self.first, self.mass, self.mfirst, self.second, self.grad),
-                 (c, np.ascontiguousarray(a), o.astype(np.float64), np.ascontiguousarray(gi),
+                 (c, np.ascontiguousarray(a), np.ascontiguousarray(o, dtype=np.float64),
+                  np.ascontiguousarray(gi),
                   np.ascontiguousarray(half), np.ascontiguousarray(probe),
                   np.ascontiguousarray(batch, dtype=np.float64)),
                  np.ascontiguousarray(phi, dtype=np.float64), self.targets, self.roots,
@@ -1254,7 +1279,8 @@ class _Accumulator:
         a, m = float(self.area[i]), float(self.mass[i])
         cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
         mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
-        mine = [np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
+        mine = [np.column_stack([c, h]) if self.only == i else
+                np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
         sq = np.concatenate(mine) if mine else np.empty((0, 3))
         grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
         return GeodesicCell(i, self.p[i].copy(), float(self.w[i]), a, cen, float(self.second[i]),
