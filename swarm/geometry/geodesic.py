@@ -569,10 +569,11 @@ LEAF_COLUMNS = ("cx", "cy", "half", "g", "owner", "batch", "area", "px", "py")
 #: ``_tree``'s result: the leaves (rows of ``LEAF_COLUMNS``; the level as batch), the
 #: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
 #: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
-#: (centres (c, 2), m) and the sources that can matter in each (c, n), and the final half side
-#: (m; -1.0 when the quadtree ended before the leaf level).
+#: (centres (c, 2), m), the sources that can matter in each (c, n) and each one's row in
+#: ``FreeSpaceGraph.grid`` (c,; -1.0 for a level not kept there), and the final half side (m;
+#: -1.0 when the quadtree ended before the leaf level).
 Tree: TypeAlias = tuple[FloatMatrix, FloatMatrix, FloatMatrix, FloatVector, FloatMatrix,
-                        FloatMatrix, float]
+                        FloatMatrix, FloatVector, float]
 
 
 @njit(cache=True)
@@ -637,6 +638,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     counts = np.zeros(n)
     clip_c = np.empty((16, 2))
     clip_a = np.empty((16, n))
+    clip_r = np.empty((16, 1))  # each one's row in the grid table (-1.0: a level not kept)
     n_leaves = n_und = n_clip = 0
     last = -1.0
     g, possible, matter, d, seen, low, order = _row_scratch(n, k)
@@ -648,6 +650,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         wide = 2.0 * math.sqrt(2.0) * half
         h = half / 2.0
         kind = np.zeros(m_count, dtype=np.int64)  # 1: in F, 2: across its boundary, 0: out
+        rows = np.full(m_count, -1.0)  # each square's row in the grid table
         anchors = np.zeros((m_count, 4))  # _anchor's point, code and vertex for kind 2
         side = ROOT_SQUARES << level
         cached = base + side * side <= table.shape[0]
@@ -658,6 +661,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
             x, y = centres[m, 0], centres[m, 1]
             row = base + int((y - y_min) / (2.0 * half)) * side + int((x - x_min) / (2.0 * half)) \
                 if cached else -1
+            rows[m] = row
             if row >= 0 and table[row, 0] >= 0.0:
                 kind[m] = int(table[row, 0])
                 anchors[m, :] = table[row, 1:5]
@@ -748,8 +752,10 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
             if final:
                 clip_c = _room(clip_c, n_clip + 1)
                 clip_a = _room(clip_a, n_clip + 1)
+                clip_r = _room(clip_r, n_clip + 1)
                 clip_c[n_clip, 0], clip_c[n_clip, 1] = x, y
                 clip_a[n_clip, :] = matter
+                clip_r[n_clip, 0] = rows[m]
                 n_clip += 1
             else:
                 _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, False)
@@ -762,7 +768,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         half = h
         level += 1
     return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
-            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
+            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), clip_r[:n_clip, 0].copy(), last)
 
 
 @njit(cache=True, export=True)
@@ -1177,18 +1183,22 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     acc = _Accumulator(n, p, density, graph, targets, roots, hops, r, w, only)
     i = -1 if only is None else only
     blocking = (graph.cx, graph.cy, graph.dx, graph.dy)
-    leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
+    leaves, und_g, und_cells, counts, clip_c, clip_active, clip_rows, last = _tree(
         centres, half, (leaf_side, moment_side), i, targets, roots, r, w,
         (graph.ax, graph.ay, graph.bx, graph.by), blocking, (graph.prev, graph.reflex_of),
         (graph.grid, xmin, ymin))
     if last > 0.0:  # the leaf level was reached: the squares across F's boundary, clipped
+        pieces = graph.grid[clip_rows.astype(np.int64), 5:10] if len(clip_rows) and \
+            clip_rows[0] >= 0.0 else None
+        if pieces is None or (pieces[:, 0] < 0.0).any():  # a level not kept, or not clipped yet
+            pieces = graph.piece_rows(clip_c, last)
         acc.bound, edge, edge_g, edge_cells = _clipped(
-            graph.piece_rows(clip_c, last), clip_active, last, counts, i,
+            pieces, clip_active, last, counts, i,
             float(leaves[-1, 5] + 1.0) if len(leaves) else 0.0, targets, roots, r, w, blocking)
         leaves = np.concatenate([leaves, edge])
         und_g, und_cells = np.concatenate([und_g, edge_g]), np.concatenate([und_cells, edge_cells])
     acc.add(leaves)
-    acc.bounding_leaves(und_g, und_cells > 0.5)
+    acc.bounding_leaves(und_g, und_cells)
     return acc
 
 
@@ -1227,15 +1237,15 @@ class _Accumulator:
             self._sum(np.ascontiguousarray(leaves[:, :2]), cols[6], cols[4], cols[3], cols[2],
                       np.ascontiguousarray(leaves[:, 7:9]), cols[5])
 
-    def bounding_leaves(self, g: FloatArray, cells: BoolArray) -> None:
-        """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
+    def bounding_leaves(self, g: FloatArray, cells: FloatArray) -> None:
+        """Record, for each leaf and each cell i it may belong to (``cells`` (m, n), 1.0 where it
+        may, else 0.0), the other
         cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one
         (``_bounders``; rows with tied guard values are settled here, by numpy's argsort as
         before)."""
         if self.n < 2 or not cells.any():
             return
-        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells, dtype=np.float64),
-                          self.r, self.w)
+        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells), self.r, self.w)
         tied = pairs[:, 1] < 0
         for i, j in pairs[~tied, 1:].tolist():  # each pair once
             self.bounding[i].add(j)
