@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from itertools import chain
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -108,6 +109,15 @@ class Miss:
 GOSSIP_MODES = ("all", "local")
 
 
+def mass_and_second(cell: Any, density: Any) -> tuple[float, float]:
+    """An agent's cell's mass and second moment under the density (eqs. 4 and 7; m^2 and
+    m^4 for phi = 1; None: uniform): the terms of the run's cost."""
+    if density is None:
+        return float(cell.area), float(cell.second)
+    m = cell.moments(density)
+    return float(m.mass), float(m.second)
+
+
 def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: float | None = None,
                  weight_law: str = "paper", frame_every_s: float = 0.5,
                  progress: Callable[[int, int], None] | None = None,
@@ -135,7 +145,7 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
     loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(), tau_s=sc.localisation.tau_s,
                             spread=sc.localisation.spread,
                             heading_bound=sc.localisation.heading_bound_rad,
-                            grid_s=sc.dt)
+                            grid_s=sc.dt, drift=sc.localisation.drift)
     ids = sc.ids()
     n = len(ids)
     radii = sc.radii()
@@ -187,11 +197,7 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
                 areas.append(0.0)
                 masses.append(0.0)
             else:
-                if density is None:
-                    mass, second = cell.area, cell.second
-                else:
-                    m = cell.moments(density)
-                    mass, second = m.mass, m.second
+                mass, second = mass_and_second(cell, density)
                 cost += second - cell.weight * mass
                 areas.append(cell.area)
                 masses.append(mass)

@@ -97,7 +97,7 @@ class LockstepStepper:
         self.noise = LocalisationNoise(self.radii, self.seed, ids=self.ids,
                                        tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                        heading_bound=sc.localisation.heading_bound_rad,
-                                       grid_s=sc.dt)
+                                       grid_s=sc.dt, drift=sc.localisation.drift)
         self.agents = [Agent(int(i), self._params, self.workspace, self.density) for i in self.ids]
         self.states: list[AgentState] = [a.initial_state(0.0) for a in self.agents]
         self._published_w = [s.weight.w for s in self.states]

@@ -200,3 +200,20 @@ def test_a_grid_gives_one_realisation_whatever_the_sampling_rate():
     for _ in range(3):
         other.advance(0.05 / 3)
     assert not np.allclose(other.position_error, e0, atol=1e-6)
+
+
+@pytest.mark.parametrize("grid_s", [None, 0.05])
+def test_without_drift_the_first_error_is_kept(grid_s):
+    drifting = LocalisationNoise([0.1, 0.05, 0.2], seed=3, grid_s=grid_s)
+    frozen = LocalisationNoise([0.1, 0.05, 0.2], seed=3, grid_s=grid_s, drift=False)
+    first = frozen.position_error
+    assert np.array_equal(first, drifting.position_error)  # the same draw at t = 0
+    assert np.all(np.hypot(*first.T) < [0.1, 0.05, 0.2]) and np.all(np.hypot(*first.T) > 0.0)
+    for _ in range(40):
+        frozen.advance(0.05)
+        drifting.advance(0.05)
+        assert np.array_equal(frozen.position_error, first)
+        truth = np.array([[1.0, 2.0, 0.3], [0.0, 0.5, -1.0], [4.0, 4.0, 3.0]])
+        assert np.array_equal(frozen.measure(truth)[:, :2], truth[:, :2] + first)
+    assert frozen.time == pytest.approx(2.0)
+    assert not np.allclose(drifting.position_error, first)  # the default drifts

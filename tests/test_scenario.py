@@ -136,6 +136,7 @@ def test_defaults_and_scalar_kp():
     assert scn.params.v_max == 0.65 and scn.params.omega_max == math.pi and scn.params.physics_hz == 200.0
     assert isinstance(scn.density, UniformDensitySpec)
     assert scn.localisation.tau_s == 5.0 and scn.localisation.heading_bound_rad == 0.0
+    assert scn.localisation.drift is True
     assert scn.dt == pytest.approx(0.05) and scn.n_steps == 200
 
 
@@ -281,6 +282,7 @@ BAD = [
      r"^localisation\.heading_bound_rad: must be in \[0, 3\.14159\], got 4\.0"),
     (_set(("localisation",), {"tau_s": 0}), r"^localisation\.tau_s: must be > 0"),
     (_set(("localisation",), {"sigma": 1}), r"^localisation\.sigma: unknown key"),
+    (_set(("localisation",), {"drift": "no"}), r"^localisation\.drift: "),
 ]
 
 
@@ -377,3 +379,9 @@ def test_raster_file_errors(tmp_path):
     path.write_text(TOML_HEAD + missing.replace("absent.npy", "nan.npy"))
     with pytest.raises(ValueError, match=r"density\.values\[0\]\[1\]: must be a finite number"):
         load_scenario(path)
+
+
+def test_localisation_drift_can_be_switched_off():
+    data = _base()
+    data["localisation"] = {"drift": False}
+    assert parse_scenario(data).localisation.drift is False

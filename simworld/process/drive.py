@@ -54,7 +54,7 @@ class WorldNode:
         self.loc = LocalisationNoise(sc.radii(), sc.seed, ids=sc.ids(),
                                      tau_s=sc.localisation.tau_s, spread=sc.localisation.spread,
                                      heading_bound=sc.localisation.heading_bound_rad,
-                                     grid_s=sc.dt)
+                                     grid_s=sc.dt, drift=sc.localisation.drift)
         self.radii = sc.radii()
         self.timeout = sc.drive.command_timeout_s
         n = len(self.ids)

@@ -25,6 +25,9 @@ per control period, grid_s = its period) and the world process (poses at three t
 see one realisation of the noise, so their runs can be compared robot by robot. Without a grid,
 every ``advance`` is one exact step of its own length.
 
+Without drift (``drift=False``, ``[localisation] drift = false``) the error drawn at t = 0 is kept
+for the whole run: each measured point is its true point plus a constant offset of norm < r_i.
+
 Randomness: robot i has its own ``numpy.random.Generator`` seeded by ``SeedSequence([seed, TAG,
 id_i])``, so its error sequence depends only on the seed, its id and its sequence of steps, not on
 the rest of the fleet, and no other subsystem shares its stream.
@@ -119,6 +122,7 @@ class LocalisationNoise:
         spread: float = 1.0,
         heading_bound: float = 0.0,
         grid_s: float | None = None,
+        drift: bool = True,
     ) -> None:
         r = np.array(radii, dtype=float).reshape(-1)
         if not np.all(np.isfinite(r)) or np.any(r < 0.0):
@@ -151,6 +155,8 @@ class LocalisationNoise:
         self._time = 0.0
         self._step_cache: tuple[float, np.ndarray, np.ndarray] = (math.nan, np.eye(2), np.zeros((2, 2)))
         self.grid_s = None if grid_s is None else float(grid_s)
+        #: False: ``advance`` moves the time only, the error stays the one drawn at t = 0.
+        self.drift = bool(drift)
         if self.grid_s is not None:
             # Latent states at the grid points k and k + 1 around the current time; _s is the
             # interpolated state at _time.
@@ -202,6 +208,8 @@ class LocalisationNoise:
         if not (math.isfinite(dt) and dt >= 0.0):
             raise ValueError(f"dt: must be finite and >= 0, got {dt!r}")
         self._time += dt
+        if not self.drift:
+            return
         if self.grid_s is None:
             self._s = self._exact_step(self._s, dt)
             return

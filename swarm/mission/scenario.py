@@ -31,8 +31,9 @@ Schema (units m, s, rad; keys not listed are rejected):
   radius), ``l`` (offset of P, eq. 14), ``alpha`` and ``beta`` (eq. 13), all required; optional
   ``v_max`` (default 0.65 m/s, the paper's Turtlebot 2), ``omega_max`` (default pi rad/s, Kobuki's
   180 deg/s) and ``physics_hz`` (default 200 Hz, must be >= ``control_hz``);
-- ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1) and
-  ``heading_bound_rad`` (default 0), see :mod:`simworld.world.localisation`;
+- ``[localisation]`` (optional): ``tau_s`` (default 5 s), ``spread`` (default 1),
+  ``heading_bound_rad`` (default 0) and ``drift`` (default true; false keeps the error drawn at
+  t = 0, a constant offset), see :mod:`simworld.world.localisation`;
 - ``[drive]`` (optional): ``sensor_hz`` (pose rate of ``simworld serve``, default the smallest
   multiple of the control rate that is at least 50 Hz) and ``command_timeout_s`` (default 0.5 s:
   a robot with no command for that long stops);
@@ -218,6 +219,9 @@ class LocalisationSpec:
     tau_s: float = DEFAULT_TAU_S
     spread: float = 1.0
     heading_bound_rad: float = 0.0
+    #: False: the error drawn at t = 0 is kept for the whole run (a constant offset within r_i,
+    #: no drift), to tell the error's motion from its size (docs/estimation-and-control.md).
+    drift: bool = True
 
 
 @dataclass(frozen=True)
@@ -446,13 +450,14 @@ def _params(value: Any, control_hz: float) -> Params:
 
 def _localisation(value: Any) -> LocalisationSpec:
     t = table(value, "localisation")
-    check_keys(t, "localisation", (), ("tau_s", "spread", "heading_bound_rad"))
+    check_keys(t, "localisation", (), ("tau_s", "spread", "heading_bound_rad", "drift"))
     return LocalisationSpec(
         tau_s=number(t.get("tau_s", DEFAULT_TAU_S), "localisation.tau_s", gt=0.0),
         spread=number(t.get("spread", 1.0), "localisation.spread", gt=0.0),
         heading_bound_rad=number(
             t.get("heading_bound_rad", 0.0), "localisation.heading_bound_rad", ge=0.0, le=math.pi
         ),
+        drift=boolean(t.get("drift", True), "localisation.drift"),
     )
 
 
