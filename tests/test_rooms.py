@@ -179,3 +179,31 @@ def test_cells_override_names_the_baseline_run():
     assert with_cells(sc, None) is sc and with_cells(sc, "geodesic") is sc
     base = with_cells(sc, "clipped")
     assert base.cells == "clipped" and base.name == "two-room-10-clipped"
+
+
+def test_decomposed_cost_changes_add_up_without_drift():
+    """two-room-10 with ``[localisation] drift = false``: every measured point keeps its offset
+    from the true one, the agents' cells give the run's own cost, and bench/rooms.py's three parts
+    add up to each step's change, the drift part being rounding."""
+    import sys
+    from pathlib import Path
+
+    from simworld.lockstep import run_lockstep
+    from swarm.control import offset_point
+    from swarm.mission.build import density_of
+    from swarm.mission.scenario import load_scenario
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from rooms import decompose
+
+    sc = load_scenario("two-room-10")
+    sc = dataclasses.replace(sc, localisation=dataclasses.replace(sc.localisation, drift=False))
+    rec = run_lockstep(sc, duration_s=0.6, frame_every_s=0)
+    err = rec.points - np.array([offset_point(p, sc.params.l) for p in rec.poses])
+    assert np.allclose(err, err[0], rtol=0.0, atol=1e-12)
+    assert np.all(np.hypot(*err[0].T) < rec.radii) and np.all(np.hypot(*err[0].T) > 0.0)
+    out = decompose(rec, 0, density_of(sc))
+    assert out["steps"] == len(rec.t) - 2
+    assert out["cost_check_max_abs"] == 0.0 and out["sum_residual_max_abs"] < 1e-9
+    assert abs(out["drift"]["max"]) < 1e-9 and abs(out["drift"]["sum"]) < 1e-9
+    assert out["motion"]["sum"] < 0.0  # the robots spread out: the cost falls
