@@ -569,10 +569,11 @@ LEAF_COLUMNS = ("cx", "cy", "half", "g", "owner", "batch", "area", "px", "py")
 #: ``_tree``'s result: the leaves (rows of ``LEAF_COLUMNS``; the level as batch), the
 #: undecided final leaves' distances (u, n; m) and cells (u, n; 1.0 where the leaf may belong to
 #: the cell), the undecided final leaves per cell (n,), the final squares across F's boundary
-#: (centres (c, 2), m) and the sources that can matter in each (c, n), and the final half side
-#: (m; -1.0 when the quadtree ended before the leaf level).
+#: (centres (c, 2), m), the sources that can matter in each (c, n) and each one's row in
+#: ``FreeSpaceGraph.grid`` (c,; -1.0 for a level not kept there), and the final half side (m;
+#: -1.0 when the quadtree ended before the leaf level).
 Tree: TypeAlias = tuple[FloatMatrix, FloatMatrix, FloatMatrix, FloatVector, FloatMatrix,
-                        FloatMatrix, float]
+                        FloatMatrix, FloatVector, float]
 
 
 @njit(cache=True)
@@ -637,6 +638,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
     counts = np.zeros(n)
     clip_c = np.empty((16, 2))
     clip_a = np.empty((16, n))
+    clip_r = np.empty((16, 1))  # each one's row in the grid table (-1.0: a level not kept)
     n_leaves = n_und = n_clip = 0
     last = -1.0
     g, possible, matter, d, seen, low, order = _row_scratch(n, k)
@@ -648,6 +650,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         wide = 2.0 * math.sqrt(2.0) * half
         h = half / 2.0
         kind = np.zeros(m_count, dtype=np.int64)  # 1: in F, 2: across its boundary, 0: out
+        rows = np.full(m_count, -1.0)  # each square's row in the grid table
         anchors = np.zeros((m_count, 4))  # _anchor's point, code and vertex for kind 2
         side = ROOT_SQUARES << level
         cached = base + side * side <= table.shape[0]
@@ -658,6 +661,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
             x, y = centres[m, 0], centres[m, 1]
             row = base + int((y - y_min) / (2.0 * half)) * side + int((x - x_min) / (2.0 * half)) \
                 if cached else -1
+            rows[m] = row
             if row >= 0 and table[row, 0] >= 0.0:
                 kind[m] = int(table[row, 0])
                 anchors[m, :] = table[row, 1:5]
@@ -748,8 +752,10 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
             if final:
                 clip_c = _room(clip_c, n_clip + 1)
                 clip_a = _room(clip_a, n_clip + 1)
+                clip_r = _room(clip_r, n_clip + 1)
                 clip_c[n_clip, 0], clip_c[n_clip, 1] = x, y
                 clip_a[n_clip, :] = matter
+                clip_r[n_clip, 0] = rows[m]
                 n_clip += 1
             else:
                 _children(nxt, nxt_active, nxt_within, n_next, x, y, h, matter, False)
@@ -762,7 +768,7 @@ def _tree(centres: FloatMatrix, half: float, sides: tuple[float, float], only: i
         half = h
         level += 1
     return (leaves[:n_leaves].copy(), und_g[:n_und].copy(), und_c[:n_und].copy(), counts,
-            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), last)
+            clip_c[:n_clip].copy(), clip_a[:n_clip].copy(), clip_r[:n_clip, 0].copy(), last)
 
 
 @njit(cache=True, export=True)
@@ -850,11 +856,13 @@ def _rooting(sources: FloatMatrix, vertices: FloatMatrix, between: FloatMatrix,
 def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector) -> IntArray:
     """For each leaf (distances g (m, n), m) and each cell i it may belong to (``cells`` > 0):
     the other cell j whose guard value max(g_j - r_j, 0)^2 - w_j is the least there, the lowest
-    index first: rows (leaf, i, j), none where that value is infinite. A leaf whose least, second
-    or third guard values tie (finite) gives the row (leaf, -1, -1) instead, for the caller."""
+    index first: rows (leaf, i, j), none where that value is infinite, each pair (i, j) once (at
+    its first leaf). A leaf whose least, second or third guard values tie (finite) gives the row
+    (leaf, -1, -1) instead, for the caller."""
     m_count, n = g.shape
     out = np.empty((m_count * n, 3), dtype=np.int64)
     q = np.empty(n)
+    found = np.zeros((n, n), dtype=np.bool_)
     count = 0
     for m in range(m_count):
         if n < 2:
@@ -880,7 +888,8 @@ def _bounders(g: FloatMatrix, cells: FloatMatrix, r: FloatVector, w: FloatVector
         for i in range(n):
             if cells[m, i] > 0.0:
                 j = b if a == i else a
-                if np.isfinite(q[j]):
+                if np.isfinite(q[j]) and not found[i, j]:
+                    found[i, j] = True
                     out[count, 0], out[count, 1], out[count, 2] = m, i, j
                     count += 1
     return out[:count].copy()
@@ -937,6 +946,9 @@ class FreeSpaceGraph:
             np.empty((0, 2))
         self._closed = free.buffer(1e-9 * float(max(np.ptp(a, axis=0))))
         shapely.prepare(self._closed)
+        #: ``_sees``'s answers by the two points' coordinates (a pure function of the room and
+        #: the points: robots that stand still ask the same pairs again at every step).
+        self._seen: dict[bytes, bool] = {}
         v = self.vertices
         k = len(v)
         direct = np.full((k, k), np.inf)
@@ -987,6 +999,11 @@ class FreeSpaceGraph:
         centroid (m). They depend on the room only: each square is clipped once (shapely) and
         kept, by its place in the grid (in ``grid`` for its first levels), for every later
         call."""
+        out = self.piece_rows(c, half)
+        return out[:, 0], out[:, 1:3], out[:, 3:5]
+
+    def piece_rows(self, c: FloatArray, half: float) -> FloatArray:
+        """``pieces`` as rows (m, 5): area (m^2), point on surface, centroid (m)."""
         xmin, ymin = self.bounds[:2]
         ix = np.floor((c[:, 0] - xmin) / (2.0 * half)).astype(np.int64)
         iy = np.floor((c[:, 1] - ymin) / (2.0 * half)).astype(np.int64)
@@ -999,8 +1016,8 @@ class FreeSpaceGraph:
                 new, first = np.unique(rows, return_index=True)
                 first = first[self.grid[new, 5] < 0.0]
                 self.grid[rows[first], 5:10] = self._by_shapely(c[first], half)
-            out = self.grid[rows, 5:10]
-            return out[:, 0], out[:, 1:3], out[:, 3:5]
+            rows_out: FloatArray = self.grid[rows, 5:10]
+            return rows_out
         keys = [(half, a, b) for a, b in zip(ix.tolist(), iy.tolist())]
         fresh = [k for k, key in enumerate(keys) if key not in self._pieces]
         if fresh:
@@ -1008,8 +1025,9 @@ class FreeSpaceGraph:
                 self._pieces.clear()
             for k, row in zip(fresh, self._by_shapely(c[fresh], half).tolist()):
                 self._pieces[keys[k]] = (row[0], row[1], row[2], row[3], row[4])
-        kept = np.array([self._pieces[key] for key in keys], dtype=np.float64).reshape(-1, 5)
-        return kept[:, 0], kept[:, 1:3], kept[:, 3:5]
+        kept: FloatArray = np.array([self._pieces[key] for key in keys],
+                                    dtype=np.float64).reshape(-1, 5)
+        return kept
 
     def _by_shapely(self, c: FloatArray, half: float) -> FloatArray:
         """Squares (centres c, half side ``half``, m) clipped to F by shapely: rows of area
@@ -1033,8 +1051,16 @@ class FreeSpaceGraph:
         out = _sight(s, t, self.ax, self.ay, self.bx, self.by, self.cx, self.cy, self.dx,
                      self.dy, 1e-7 * self.size)
         seen: BoolArray = out > 0.75
-        for a, b in zip(*np.nonzero((out > 0.25) & (out < 0.75))):
-            seen[a, b] = self._sees(s[a], t[b])
+        undecided = (out > 0.25) & (out < 0.75)
+        if undecided.any():
+            for a, b in zip(*np.nonzero(undecided)):
+                key = s[a].tobytes() + t[b].tobytes()
+                known = self._seen.get(key)
+                if known is None:
+                    if len(self._seen) >= PIECES_KEPT:
+                        self._seen.clear()
+                    known = self._seen[key] = self._sees(s[a], t[b])
+                seen[a, b] = known
         return seen
 
     def roots(self, sources: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -1048,10 +1074,12 @@ class FreeSpaceGraph:
         path from source j to vertex t (the direction in which p_j leaves for t; -1 where t is
         unreachable)."""
         sources = np.ascontiguousarray(sources, dtype=np.float64).reshape(-1, 2)
-        sight = self._sight(sources, self.vertices).astype(np.float64)
-        mutual = self._sight(sources, sources).astype(np.float64)
-        roots, hops = _rooting(sources, self.vertices, self.between, sight, mutual)
-        return np.ascontiguousarray(np.concatenate([sources, self.vertices])), roots, hops
+        targets = np.concatenate([sources, self.vertices])
+        seen = self._sight(sources, targets).astype(np.float64)  # each pair alone: the same
+        n = len(sources)
+        roots, hops = _rooting(sources, self.vertices, self.between,
+                               np.ascontiguousarray(seen[:, n:]), np.ascontiguousarray(seen[:, :n]))
+        return targets, roots, hops
 
     def distances(self, points: ArrayLike, rooted: tuple[FloatArray, FloatArray],
                   active: FloatArray | None = None) -> FloatArray:
@@ -1141,8 +1169,8 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     if n == 0 or r.shape != (n,) or w.shape != (n,):
         raise ValueError(f"positions, radii, weights: expected (n, 2), (n,), (n,) with n >= 1, "
                          f"got {p.shape}, {r.shape}, {w.shape}")
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(w)) and np.all(np.isfinite(r))
-            and np.all(r >= 0)):
+    if not (np.isfinite(p).all() and np.isfinite(w).all() and np.isfinite(r).all()
+            and (r >= 0).all()):
         raise ValueError("positions, radii, weights: must be finite, radii >= 0")
     if not np.all(shapely.intersects_xy(graph.free, p[:, 0], p[:, 1])):
         raise ValueError("positions: every site must lie in the free space")
@@ -1152,22 +1180,25 @@ def _resolve(positions: ArrayLike, radii: ArrayLike, weights: ArrayLike,
     leaf_side = size * LEAF_FRACTION if leaf is None else float(leaf)
     moment_side = size * MOMENT_FRACTION
     centres, half = graph.root_squares
-    acc = _Accumulator(n, p, density, graph, roots, hops, r, w, only)
+    acc = _Accumulator(n, p, density, graph, targets, roots, hops, r, w, only)
     i = -1 if only is None else only
     blocking = (graph.cx, graph.cy, graph.dx, graph.dy)
-    leaves, und_g, und_cells, counts, clip_c, clip_active, last = _tree(
+    leaves, und_g, und_cells, counts, clip_c, clip_active, clip_rows, last = _tree(
         centres, half, (leaf_side, moment_side), i, targets, roots, r, w,
         (graph.ax, graph.ay, graph.bx, graph.by), blocking, (graph.prev, graph.reflex_of),
         (graph.grid, xmin, ymin))
     if last > 0.0:  # the leaf level was reached: the squares across F's boundary, clipped
-        area, at, cen = graph.pieces(clip_c, last)
+        pieces = graph.grid[clip_rows.astype(np.int64), 5:10] if len(clip_rows) and \
+            clip_rows[0] >= 0.0 else None
+        if pieces is None or (pieces[:, 0] < 0.0).any():  # a level not kept, or not clipped yet
+            pieces = graph.piece_rows(clip_c, last)
         acc.bound, edge, edge_g, edge_cells = _clipped(
-            np.column_stack([area, at, cen]), clip_active, last, counts, i,
+            pieces, clip_active, last, counts, i,
             float(leaves[-1, 5] + 1.0) if len(leaves) else 0.0, targets, roots, r, w, blocking)
         leaves = np.concatenate([leaves, edge])
         und_g, und_cells = np.concatenate([und_g, edge_g]), np.concatenate([und_cells, edge_cells])
     acc.add(leaves)
-    acc.bounding_leaves(und_g, und_cells > 0.5)
+    acc.bounding_leaves(und_g, und_cells)
     return acc
 
 
@@ -1175,11 +1206,12 @@ class _Accumulator:
     """Sums of the leaves per cell: mass, first moment, second moment of g_i, bound."""
 
     def __init__(self, n: int, p: FloatArray, density: Callable[[FloatArray], ArrayLike] | None,
-                 graph: FreeSpaceGraph, roots: FloatArray, hops: IntArray, r: FloatArray,
-                 w: FloatArray, only: int | None = None) -> None:
+                 graph: FreeSpaceGraph, targets: FloatArray, roots: FloatArray, hops: IntArray,
+                 r: FloatArray, w: FloatArray, only: int | None = None) -> None:
         self.n, self.p, self.density, self.only = n, p, density, only
         self.graph, self.roots, self.r, self.w = graph, roots, r, w
-        self.targets = np.ascontiguousarray(np.concatenate([p, graph.vertices]))
+        #: the sources (p), then F's reflex vertices (``FreeSpaceGraph.roots_and_hops``)
+        self.targets = targets
         self.hops = np.ascontiguousarray(hops, dtype=np.float64)
         self.grad = np.zeros((n, 2))
         self.bounding: list[set[int]] = [set() for _ in range(n)]
@@ -1190,7 +1222,7 @@ class _Accumulator:
         self.second = np.zeros(n)
         self.bound = np.zeros(n)
         #: the leaves added, per call: centres or centroids (m, 2), half sides, owners
-        self.added: list[tuple[FloatArray, FloatArray, IntArray]] = []
+        self.added: list[tuple[FloatArray, FloatArray, FloatArray]] = []
 
     def _phi(self, c: FloatArray) -> FloatArray:
         if self.density is None:
@@ -1201,20 +1233,21 @@ class _Accumulator:
     def add(self, leaves: FloatArray) -> None:
         """Add leaf rows (``LEAF_COLUMNS``) in their order, each batch as one (``_sum``)."""
         if len(leaves):
-            self._sum(leaves[:, :2], leaves[:, 6], leaves[:, 4].astype(np.int64), leaves[:, 3],
-                      leaves[:, 2], leaves[:, 7:9], leaves[:, 5])
+            cols = np.ascontiguousarray(leaves.T)  # one copy: each column contiguous
+            self._sum(np.ascontiguousarray(leaves[:, :2]), cols[6], cols[4], cols[3], cols[2],
+                      np.ascontiguousarray(leaves[:, 7:9]), cols[5])
 
-    def bounding_leaves(self, g: FloatArray, cells: BoolArray) -> None:
-        """Record, for each leaf and each cell i it may belong to (``cells`` (m, n)), the other
+    def bounding_leaves(self, g: FloatArray, cells: FloatArray) -> None:
+        """Record, for each leaf and each cell i it may belong to (``cells`` (m, n), 1.0 where it
+        may, else 0.0), the other
         cell whose guard value max(g_j - r_j, 0)^2 - w_j is the least there: i's bounding one
         (``_bounders``; rows with tied guard values are settled here, by numpy's argsort as
         before)."""
         if self.n < 2 or not cells.any():
             return
-        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells, dtype=np.float64),
-                          self.r, self.w)
+        pairs = _bounders(np.ascontiguousarray(g), np.ascontiguousarray(cells), self.r, self.w)
         tied = pairs[:, 1] < 0
-        for i, j in set(map(tuple, pairs[~tied, 1:].tolist())):
+        for i, j in pairs[~tied, 1:].tolist():  # each pair once
             self.bounding[i].add(j)
         if tied.any():
             rows = pairs[tied, 0]
@@ -1227,9 +1260,10 @@ class _Accumulator:
             for i, j in zip(cols[ok].tolist(), other[ok].tolist()):
                 self.bounding[i].add(j)
 
-    def _sum(self, c: FloatArray, a: FloatArray, o: IntArray, gi: FloatArray, half: FloatArray,
+    def _sum(self, c: FloatArray, a: FloatArray, o: FloatArray, gi: FloatArray, half: FloatArray,
              probe: FloatArray, batch: FloatArray) -> None:
-        """Add leaves of centres (or centroids) c, areas a, owners o, owner distances gi, half
+        """Add leaves of centres (or centroids) c, areas a, owners o (as floats), owner
+        distances gi, half
         sides ``half`` (m); ``probe``: points of the leaves inside F (visibility is tested
         there); ``batch``: non-decreasing labels of the batches in which the leaves were found
         (the density is called once per batch; each cell's gradient moment is summed per batch,
@@ -1242,7 +1276,8 @@ class _Accumulator:
             phi = np.concatenate([self._phi(part) for part in np.split(c, cuts)])
         g = self.graph
         _moments((self.area, self.first, self.mass, self.mfirst, self.second, self.grad),
-                 (c, np.ascontiguousarray(a), o.astype(np.float64), np.ascontiguousarray(gi),
+                 (c, np.ascontiguousarray(a), np.ascontiguousarray(o, dtype=np.float64),
+                  np.ascontiguousarray(gi),
                   np.ascontiguousarray(half), np.ascontiguousarray(probe),
                   np.ascontiguousarray(batch, dtype=np.float64)),
                  np.ascontiguousarray(phi, dtype=np.float64), self.targets, self.roots,
@@ -1254,7 +1289,8 @@ class _Accumulator:
         a, m = float(self.area[i]), float(self.mass[i])
         cen = self.first[i] / a if a > 0 else np.full(2, np.nan)
         mcen = self.mfirst[i] / m if m > 0 else np.full(2, np.nan)
-        mine = [np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
+        mine = [np.column_stack([c, h]) if self.only == i else
+                np.column_stack([c[o == i], h[o == i]]) for c, h, o in self.added]
         sq = np.concatenate(mine) if mine else np.empty((0, 3))
         grad = self.grad[i] / m if m > 0 else np.full(2, np.nan)
         return GeodesicCell(i, self.p[i].copy(), float(self.w[i]), a, cen, float(self.second[i]),
