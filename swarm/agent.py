@@ -84,6 +84,9 @@ from .safety import (
 )
 from .weights import WeightParams, WeightState, mass_gain, neighbour_deltas, weight_advance, weight_delta
 
+Pieces: TypeAlias = Sequence[tuple[float, float, float, float]]
+"""The drive's timeline of ``Agent.step_table``: (duration s, u_x m/s, u_y m/s, heading rad)."""
+
 
 @dataclass(frozen=True)
 class AgentParams:
@@ -411,6 +414,24 @@ class Agent:
             return self._walls
         return np.ascontiguousarray(np.vstack([self.ws.edge_rows, rows])), self.ws.vertices
 
+    def _timed_sample(self, est_state: Any, pieces: Pieces, v_meas: float, w_meas: float,
+                      dt: float) -> Any:
+        """Step 1 on the drive's timeline (``step_table``'s ``pieces``): the twist mapped with
+        the heading of the command it was executed under, paired with that command's y =
+        -u / Kp, and every interval's command for the estimator's lag (``Measurement.pieces``).
+        Both axes go in: the estimator gates on its own lagged command."""
+        if not pieces:
+            raise ValueError("pieces: the drive's timeline has no interval")
+        kx, ky = self._kp
+        ys = tuple((float(d), -float(ux) / kx, -float(uy) / ky, float(h))
+                   for d, ux, uy, h in pieces)
+        _, yx, yy, h = ys[-1]
+        c0, s0 = math.cos(h), math.sin(h)
+        l = self.params.control.l
+        sample = Measurement(pdot=(c0 * v_meas - s0 * l * w_meas, s0 * v_meas + c0 * l * w_meas),
+                             y=(yx, yy), heading=h, pieces=ys)
+        return self.estimator.step(est_state, sample, dt)
+
     def delta(self, state: AgentState) -> float:
         """delta_i = w_i - f(K_hat_i) of eq. 30 (m^2): what the agent tells its neighbours."""
         return state.weight.w - math.hypot(*_k_hat(state))
@@ -418,7 +439,7 @@ class Agent:
     def step(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
              neighbours: Iterable[Neighbour], t: float, estimate: bool = True,
              delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf,
-             cut_m: float | None = None) -> StepResult:
+             cut_m: float | None = None, pieces: Pieces | None = None) -> StepResult:
         """One control step at time t (s) from measured pose (x, y, th), measured twist
         (v, omega) over the last step, own uncertainty radius (m) and the neighbour table
         (a sequence of ``Neighbour``). ``estimate=False``: the drive reports that the twist was
@@ -428,23 +449,30 @@ class Agent:
         pose and command are delivered at once). ``speed_cap`` (m/s): the fastest P may be
         commanded, to keep the speed promises of the robot's states
         (``swarm.safety.SpeedCommitment``; inf: none, the lockstep world); a faster command is
-        scaled down, direction kept (``diagnostics["capped"]``). ``cut_m``: see
+        scaled down, direction kept (``diagnostics["capped"]``). ``cut_m``, ``pieces``: see
         ``step_table``."""
         return self.step_table(state, pose, twist, radius,
                                NeighbourArrays.from_neighbours(neighbours), t, estimate, delays,
-                               speed_cap, cut_m)
+                               speed_cap, cut_m, pieces)
 
     def step_table(self, state: AgentState, pose: ArrayLike, twist: ArrayLike, radius: float,
                    table: NeighbourArrays, t: float, estimate: bool = True,
                    delays: tuple[float, float] = (0.0, 0.0), speed_cap: float = math.inf,
-                   cut_m: float | None = None) -> StepResult:
+                   cut_m: float | None = None, pieces: Pieces | None = None) -> StepResult:
         """``step`` with the neighbours as ``NeighbourArrays`` (the same algorithm, no
         per-neighbour objects); rows with the agent's own id are skipped.
 
         ``cut_m`` (m): the limited-range law (``swarm.locality.range_step``): the cell, and the
         fallbacks of an empty one, are computed in S cut to the disk of that radius about P
         (``geometry.cut_workspace``; ``diagnostics["cut_workspace"]``), the command still
-        against S's walls. None: the paper's cell. Not with obstacles (ValueError)."""
+        against S's walls. None: the paper's cell. Not with obstacles (ValueError).
+
+        ``pieces``: the drive's timeline since the last sample (``swarm.estimation.timeline``:
+        per interval between its poses, duration s, P's commanded velocity u_x, u_y m/s and the
+        heading rad of the command executed there; the last one the twist's). An estimator that
+        follows it (``drive_timeline``, "wls") pairs the twist with the last interval's command
+        and propagates its lag through all of them, instead of the lockstep pairing (the last
+        command held over dt); the others ignore it. None: the lockstep pairing."""
         p = self.params
         safety = self._safety if delays == (0.0, 0.0) else with_delays(self._safety, *delays)
         cp = p.control
@@ -466,7 +494,10 @@ class Agent:
 
         # 1. Estimator: pdot over the last step against the command of that step.
         est_state = state.estimator
-        if dt > 0 and estimate:
+        if dt > 0 and estimate and pieces is not None \
+                and getattr(self.estimator, "drive_timeline", False):
+            est_state = self._timed_sample(est_state, pieces, v_meas, w_meas, dt)
+        elif dt > 0 and estimate:
             kp = self._kp
             ux, uy = state.command
             live_x, live_y = abs(ux) >= p.min_excitation, abs(uy) >= p.min_excitation

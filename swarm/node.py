@@ -23,6 +23,7 @@ import numpy as np
 from . import keys, wire
 from .agent import OBSTACLE_WEIGHT, Agent, AgentState, Neighbour, StepResult
 from .control import offset_point
+from .estimation.timeline import DriveTimeline
 from .neighbours import PeerTable
 from .plausibility import (
     ExchangeLimiter,
@@ -134,6 +135,10 @@ class AgentNode:
         self._wall_of = wall_of
         self._pose: wire.Pose | None = None
         self._last_cmd_seq = -1
+        #: The drive's poses and our commands on its clock, for an estimator that follows the
+        #: drive's timeline (``swarm.estimation.timeline``; "wls").
+        self.timeline = DriveTimeline()
+        self._timed = bool(getattr(agent.estimator, "drive_timeline", False))
         self._pose_at = -math.inf
         self._keys = {name: keys.topic(fleet, agent.id, name) for name in ("state", "cmd",
                                                                              "status")}
@@ -458,6 +463,7 @@ class AgentNode:
             self._pose_measured = at - self._agent_seconds(self._wall_of(at) - msg.header.t,
                                                            self.pose_timeout_s)
             self.own_delay.applied(msg.cmd_seq, self._pose_measured)
+            self.timeline.pose(msg.stamp, msg.cmd_seq)
 
     def peer_gone(self, robot: int, at: float) -> None:
         """Peer ``robot``'s liveliness token disappeared at ``at`` (agent clock, s)."""
@@ -504,7 +510,9 @@ class AgentNode:
 
     def stop_message(self) -> tuple[str, bytes]:
         """A (0, 0) command, sent on shutdown and whenever the agent cannot step."""
-        return self._cmd(0.0, 0.0)
+        out = self._cmd(0.0, 0.0)
+        self.timeline.sent(self._last_cmd_seq, (0.0, 0.0), self.state.heading)
+        return out
 
     def tick(self, now: float, gossip: Iterable[tuple[str, bytes, float]] = (),
              poses: Iterable[tuple[str, bytes, float]] = ()) -> TickResult:
@@ -522,7 +530,15 @@ class AgentNode:
         # The drive names the command its twist was executed under: an older one than the last
         # sent, or none (-2: the drive held the robot), means the sample would pair y and pdot
         # of different instants (eq. 24). -1: the drive cannot tell; pair as before.
-        paired = pose.cmd_seq == -1 or pose.cmd_seq == self._last_cmd_seq
+        # With an estimator that follows the drive's timeline the twist is paired with the
+        # command the pose names, whichever it is, and the lag runs through the drive's
+        # intervals (``DriveTimeline.pieces``); no new pose since the last step: no sample.
+        pieces = None
+        if self._timed and pose.cmd_seq != -1:
+            pieces = self.timeline.pieces()
+            paired = pieces is not None
+        else:
+            paired = pose.cmd_seq == -1 or pose.cmd_seq == self._last_cmd_seq
         if not paired:
             self.stats.unpaired += 1
         try:
@@ -532,7 +548,7 @@ class AgentNode:
                 return self.agent.step(self.state, (pose.x, pose.y, pose.theta),
                                        (pose.v, pose.omega), pose.radius, rows, now,
                                        estimate=paired, delays=(spread, left), speed_cap=cap,
-                                       cut_m=cut_m)
+                                       cut_m=cut_m, pieces=pieces)
 
             res = run(None) if self.step_law is None else \
                 self.step_law(run, self.state, neighbours, float(pose.radius), now)
@@ -543,6 +559,7 @@ class AgentNode:
                 log.exception("first failed step (the robot is stopped while steps fail)")
             return TickResult([self.stop_message()], False, 0.0, 0.0, len(neighbours))
         self.state = res.state
+        self.timeline.mark()
         self.last_neighbours = neighbours
         self.stats.steps += 1
         self.stats.filtered += bool(res.diagnostics["guarded"])
@@ -556,6 +573,7 @@ class AgentNode:
             told = (self.state_key((float(res.point[0]), float(res.point[1]))),
                     wire.encode(self._state_of(res, pose, promise)))
             out = [self._cmd(float(res.v), float(res.omega)), told]
+            self.timeline.sent(self._last_cmd_seq, res.state.command, res.state.heading)
             self.own_delay.sent(self._last_cmd_seq, now, speed)
         except Exception as exc:  # e.g. a non-finite figure: say nothing wrong, stop the robot
             self.stats.encode_errors += 1
@@ -590,6 +608,7 @@ class AgentNode:
         st = self.state
         assert st.k_hat is not None  # Agent.initial_state and every step set it
         self.stats.before_start += 1
+        self.timeline.mark()
         try:
             promise = self.commitment.commit(now, self.own_delay.running_speed(now))
             state = wire.State(

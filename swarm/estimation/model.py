@@ -99,11 +99,17 @@ class Measurement:
     heading: the robot's heading when the paired command was issued (rad), or None when unknown;
     an estimator that models the drive's lag in the robot's frame uses its change from sample to
     sample (the paper's network does not use it).
+    pieces: the drive's own timeline since the last sample (``swarm.estimation.timeline``), or
+    None (the lockstep pairing: the command y held over the whole step): per interval between
+    two of the drive's measurements, (duration s, y_x m, y_y m, heading rad) of the command it
+    executed there, the last one y's; an estimator with a drive lag propagates it through them
+    (the paper's network does not use them).
     """
 
     pdot: tuple[float, float]
     y: tuple[float, float]
     heading: float | None = None
+    pieces: tuple[tuple[float, float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         pdot, y = as_pair("pdot", self.pdot), as_pair("y", self.y)
@@ -113,6 +119,17 @@ class Measurement:
             object.__setattr__(self, "y", y)
         if self.heading is not None:
             object.__setattr__(self, "heading", as_scalar("heading", self.heading))
+        if self.pieces is not None:
+            out = []
+            for k, piece in enumerate(self.pieces):
+                if len(piece) != 4:
+                    raise ValueError(f"pieces[{k}]: expected (duration, y_x, y_y, heading), "
+                                     f"got {piece!r}")
+                out.append((as_scalar(f"pieces[{k}].duration", piece[0], nonnegative=True),
+                            as_scalar(f"pieces[{k}].y_x", piece[1]),
+                            as_scalar(f"pieces[{k}].y_y", piece[2]),
+                            as_scalar(f"pieces[{k}].heading", piece[3])))
+            object.__setattr__(self, "pieces", tuple(out))
 
     @property
     def regressor(self) -> FloatArray:

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -167,6 +167,8 @@ class WindowedEstimator:
 
     params: WindowedParams = WindowedParams()
     name: str = "wls"
+    #: The agent passes the drive's timeline (``Measurement.pieces``) when it has one.
+    drive_timeline: ClassVar[bool] = True
 
     def initial_state(self) -> WindowedState:
         return WindowedState(w=(0.0, 0.0), i=(0.0, 0.0))
@@ -180,8 +182,18 @@ class WindowedEstimator:
         if dt == 0.0:
             return state
         p = self.params
-        follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
         fit = p.lag_spread_s > 0.0
+        if m.pieces is not None:
+            q, sn, heading = self._through(state, m.pieces)
+            # On the drive's timeline a sample can come a fraction of a period after a change
+            # of the command, before the measured twist shows that the drive's limits bind
+            # (the lockstep pairing reads it a whole period later): a change of the modelled
+            # velocity g q beyond max_accel dt holds the samples as a measured one does.
+            g = self.gain(state)
+            jump = math.hypot(g[0] * (q[0] - state.q[0]), g[1] * (q[1] - state.q[1])) \
+                > p.max_accel * dt
+            return self._use(state, m, dt, q, sn, heading, jump)
+        follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
         q0, s0 = state.q, state.s
         if m.heading is not None and state.heading is not None and follow < 1.0:
             # the drive lags in the robot's frame: the lagged command turns with the robot
@@ -197,10 +209,48 @@ class WindowedEstimator:
         else:
             sn = s0
         q = (q0[0] + (-m.y[0] - q0[0]) * follow, q0[1] + (-m.y[1] - q0[1]) * follow)
+        return self._use(state, m, dt, q, sn, m.heading)
+
+    def _through(self, state: WindowedState, pieces: tuple[tuple[float, float, float, float], ...]
+                 ) -> tuple[tuple[float, float], tuple[float, float], float | None]:
+        """q and s = dq / d lag_s at the drive's measurement (step 1 on the drive's timeline,
+        ``Measurement.pieces``): from the last sample through each interval (duration d s, y,
+        heading) with f = 1 - exp(-d / lag_s), the state turned by the heading change of each
+        command first; and the last command's heading."""
+        p = self.params
+        fit = p.lag_spread_s > 0.0
+        q, sv, heading = state.q, state.s, state.heading
+        for d, yx, yy, h in pieces:
+            if p.lag_s == 0.0:
+                q, heading = (-yx, -yy), h
+                continue
+            if heading is not None and h != heading:
+                c, s = math.cos(h - heading), math.sin(h - heading)
+                q = (c * q[0] - s * q[1], s * q[0] + c * q[1])
+                if fit:
+                    sv = (c * sv[0] - s * sv[1], s * sv[0] + c * sv[1])
+            heading = h
+            follow = -math.expm1(-d / p.lag_s)
+            if fit:
+                df = -(1.0 - follow) * d / (p.lag_s * p.lag_s)
+                sv = (sv[0] * (1.0 - follow) + (-yx - q[0]) * df,
+                      sv[1] * (1.0 - follow) + (-yy - q[1]) * df)
+            q = (q[0] + (-yx - q[0]) * follow, q[1] + (-yy - q[1]) * follow)
+        return q, sv, heading
+
+    def _use(self, state: WindowedState, m: Measurement, dt: float, q: tuple[float, float],
+             sn: tuple[float, float], heading: float | None, jump: bool = False
+             ) -> WindowedState:
+        """Steps 2-3 of one control step over dt (s): gate the sample (q, measured pdot) and add
+        it to the memory; ``sn`` the new s, ``heading`` the one the state keeps; ``jump``: the
+        modelled velocity changed too fast (gated as a measured change is)."""
+        p = self.params
+        fit = p.lag_spread_s > 0.0
         pd = m.pdot
         since = state.since_gate_s + dt
         prev = state.pdot_prev
-        if prev is None or math.hypot(pd[0] - prev[0], pd[1] - prev[1]) > p.max_accel * dt:
+        if prev is None or jump or math.hypot(pd[0] - prev[0], pd[1] - prev[1]) \
+                > p.max_accel * dt:
             since = 0.0  # the start from rest counts as a gated sample
         w, i, used = list(state.w), list(state.i), list(state.used)
         qs, ss, sp = list(state.qs), list(state.ss), list(state.sp)
@@ -216,7 +266,7 @@ class WindowedEstimator:
                         sp[k] = lam * sp[k] + sn[k] * pd[k]
                     used[k] += 1
         return new_frozen(WindowedState, w=(w[0], w[1]), i=(i[0], i[1]), q=q, pdot_prev=pd,
-                          since_gate_s=since, used=(used[0], used[1]), heading=m.heading,
+                          since_gate_s=since, used=(used[0], used[1]), heading=heading,
                           s=sn, qs=(qs[0], qs[1]), ss=(ss[0], ss[1]), sp=(sp[0], sp[1]))
 
     def theta(self, state: WindowedState) -> FloatArray:
