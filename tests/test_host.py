@@ -67,7 +67,9 @@ def test_a_fleet_three_agents_to_a_process_converges_as_one_to_a_process_and_loc
     sc = load_scenario(path)
     # The paper's HNN: what is compared is hosting, one process against several agents per
     # process, against lockstep. (With wls, the default, a fleet's sorted shares at 15 s were
-    # 0.015 from lockstep's: wls in fleets, open under issue 13.)
+    # 0.015 from lockstep's: wls in fleets, open under issue 13. With the drive's timeline
+    # pairing, on a machine at load 11-16, the three-agent hosts' final cost H0 was 1.44 % from
+    # lockstep's: still over the 1 % of this test, so it stays on hnn.)
     rec = run_lockstep(sc, "hnn", duration_s=15.0)
     h_lock = _final_h0(rec)
     share_lock = np.sort(rec.areas[-1] / rec.workspace.area)
