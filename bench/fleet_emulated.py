@@ -45,6 +45,28 @@ FLEET = "emu"
 GRID_HZ = 600
 
 
+class Links:
+    """Every message delivered ``latency_units`` grid steps after it is sent, in send order."""
+
+    def __init__(self, latency_units: int) -> None:
+        self.latency = latency_units
+        self._queue: list[tuple[int, int, int, str, bytes]] = []
+        self._order = 0
+
+    def send(self, g: int, dest: int, key: str, payload: bytes) -> None:
+        """Sent at grid step ``g`` to ``dest`` (an agent's index; -1: the world)."""
+        heapq.heappush(self._queue, (g + self.latency, self._order, dest, key, payload))
+        self._order += 1
+
+    def due(self, g: int) -> list[tuple[int, str, bytes]]:
+        """(dest, key, payload) of the messages due by grid step ``g``."""
+        out = []
+        while self._queue and self._queue[0][0] <= g:
+            _, _, dest, key, payload = heapq.heappop(self._queue)
+            out.append((dest, key, payload))
+        return out
+
+
 def run(sc: Scenario, estimator: str, duration: float, pairing: str,
         latency_units: int) -> tuple[np.ndarray, np.ndarray]:
     """(t (T,), K_hat (T, n, 2)) at the control rate of the emulated fleet."""
@@ -72,41 +94,31 @@ def run(sc: Scenario, estimator: str, duration: float, pairing: str,
                          f"{GRID_HZ} Hz grid")
     phase = [round(aper * k / n) for k in range(n)]
     pose_dest = {keys.topic(FLEET, r.id, "pose"): k for k, r in enumerate(robots)}
-    queue: list[tuple[int, int, int, str, bytes]] = []
-    order = 0
+    links = Links(latency_units)
     inbox: list[list[tuple[str, bytes, float]]] = [[] for _ in robots]
     cmdbox: list[tuple[str, bytes, float]] = []
     ts, ks = [], []
     for g in range(-wper, round(duration * GRID_HZ) + 1):
         t = g / GRID_HZ
         clock[0] = t
-        while queue and queue[0][0] <= g:
-            _, _, dest, key, payload = heapq.heappop(queue)
+        for dest, key, payload in links.due(g):
             (cmdbox if dest < 0 else inbox[dest]).append((key, payload, t))
         if g % wper == 0:
             for key, data in world.pose_messages(world.measured()):
-                heapq.heappush(queue, (g + latency_units, order, pose_dest[key], key, data))
-                order += 1
+                links.send(g, pose_dest[key], key, data)
             if g >= 0:
                 world.tick(t, cmdbox, t)
                 cmdbox = []
-        if g < 0:
-            continue
-        for k, node in enumerate(nodes):
-            if g % aper != phase[k]:
-                continue
+        due = [] if g < 0 else [k for k in range(n) if g % aper == phase[k]]
+        for k in due:
             got, inbox[k] = inbox[k], []
-            res = node.tick(t, gossip=[x for x in got if "/state" in x[0]],
-                            poses=[x for x in got if x[0].endswith("/pose")])
-            for key, payload in res.publish:
-                if key.endswith("/cmd"):
-                    heapq.heappush(queue, (g + latency_units, order, -1, key, payload))
-                    order += 1
-                elif "/state" in key:
-                    for d in range(n):
-                        if d != k:
-                            heapq.heappush(queue, (g + latency_units, order, d, key, payload))
-                            order += 1
+            res = nodes[k].tick(t, gossip=[x for x in got if "/state" in x[0]],
+                                poses=[x for x in got if x[0].endswith("/pose")])
+            for key, payload in res.publish:  # commands to the world, states to the others
+                to = [-1] if key.endswith("/cmd") else [d for d in range(n) if d != k] \
+                    if "/state" in key else []
+                for dest in to:
+                    links.send(g, dest, key, payload)
         if g % aper == 0:
             ts.append(t)
             ks.append([list(nd.state.k_hat or (math.nan, math.nan)) for nd in nodes])

@@ -184,3 +184,20 @@ def test_wls_on_a_fleet_pose_stream_pairs_on_the_drive_timeline(phase_ms):
     assert _run_fleet_stream(True, phase_ms) < 1e-9
     if phase_ms == 0:  # the worst phase: the lockstep pairing is off by 0.49 %
         assert _run_fleet_stream(False, phase_ms) > 4e-3
+
+
+def test_wls_on_pieces_takes_a_moving_robots_first_sample():
+    """The gate on the modelled velocity's change waits for an estimate: with the prior gain
+    (3.3 /s against 0.5) every step of a robot whose command ramps by 1 cm per step would look
+    like a jump, and its first sample would never come."""
+    tau, g, dt = 0.07, 0.5, 0.05
+    est = WindowedEstimator(WindowedParams(lag_s=tau, hold_s=3 * tau))
+    st = est.initial_state()
+    v = 0.0
+    for k in range(40):
+        r = 0.1 + 0.01 * k
+        v = g * r + (v - g * r) * math.exp(-dt / tau)
+        st = est.step(st, Measurement(pdot=(v, 0.0), y=(-r, 0.0), heading=0.0,
+                                      pieces=((dt, -r, 0.0, 0.0),)), dt)
+    assert st.used[0] > 30
+    assert abs(est.gain(st)[0] / g - 1.0) < 1e-3

@@ -188,10 +188,14 @@ class WindowedEstimator:
             # On the drive's timeline a sample can come a fraction of a period after a change
             # of the command, before the measured twist shows that the drive's limits bind
             # (the lockstep pairing reads it a whole period later): a change of the modelled
-            # velocity g q beyond max_accel dt holds the samples as a measured one does.
-            g = self.gain(state)
-            jump = math.hypot(g[0] * (q[0] - state.q[0]), g[1] * (q[1] - state.q[1])) \
-                > p.max_accel * dt
+            # velocity g q beyond max_accel dt holds the samples as a measured one does, once
+            # g is estimated (the prior 1 / theta0 can be far off, and would hold a moving
+            # robot's first sample back indefinitely).
+            jump = False
+            if state.used[0] or state.used[1]:
+                g = self.gain(state)
+                jump = math.hypot(g[0] * (q[0] - state.q[0]), g[1] * (q[1] - state.q[1])) \
+                    > p.max_accel * dt
             return self._use(state, m, dt, q, sn, heading, jump)
         follow = 1.0 if p.lag_s == 0.0 else -math.expm1(-dt / p.lag_s)
         q0, s0 = state.q, state.s
