@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from itertools import chain
 
 import numpy as np
@@ -32,11 +33,13 @@ from swarm.compile_progress import compile_seconds
 from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
-from swarm.gossip import HEARD_FACTOR, NEEDED_MEMORY_S  # as the agents' subscriptions
 from swarm.locality import (
+    HEARD_FACTOR,
+    NEEDED_MEMORY_S,
     RANGE_LAWS,
     Certificate,
     FleetBounds,
+    Foresight,
     cell_radius,
     fleet_bounds,
     guard_reach,
@@ -164,7 +167,7 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
     if range_m is not None and gossip != "local":
         raise ValueError("range_m: the range-limited radio needs gossip = \"local\"")
     local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law,
-                        max(1, int(round(NEEDED_MEMORY_S / dt)))) if gossip == "local" else None
+                        NEEDED_MEMORY_S) if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -248,10 +251,11 @@ class LocalGossip:
     heard radius, of its last cell's neighbours and of those that name it (their weight
     exchange), plus the fleet-wide radius and weight bounds a beacon gives.
 
-    The heard radius of a step is the largest radius the certificates wanted over the last
-    ``memory_steps`` steps, times ``factor`` (room for a cell that grows, or an empty cell whose
-    fallback is wider), plus ``margin`` (m: how far two robots can close in one step); the first
-    step hears everyone. The rows of every agent's first try are selected at once (``_select``,
+    The heard radius of a step is each agent's ``swarm.locality.Foresight`` (the agents' rule):
+    the largest radius its steps wanted over the last ``memory_s`` s (the certificate's need,
+    the witnesses of an empty cell, the next fallback's bound when what was taken may empty,
+    a growth), times ``HEARD_FACTOR``, plus ``margin`` (m: how far two robots can close in one
+    step); the first step hears everyone. The rows of every agent's first try are selected at once (``_select``,
     ``NeighbourArrays.take_many``). A step is certified against the distance to the nearest robot
     not handed (``_unheard``), and beyond that by each robot left out against its own radius and
     weight (``_none_can_bound``). One that is not is counted in ``uncertified`` (and recorded in
@@ -266,7 +270,7 @@ class LocalGossip:
 
     def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float,
                  range_m: float | None = None, range_law: str = "cut",
-                 memory_steps: int = 1) -> None:
+                 memory_s: float = NEEDED_MEMORY_S) -> None:
         if range_m is not None and not (math.isfinite(range_m) and range_m > 0):
             raise ValueError(f"range_m: must be a finite distance > 0 m, got {range_m!r}")
         if range_law not in RANGE_LAWS:
@@ -275,13 +279,10 @@ class LocalGossip:
         self.agents = agents
         self.radii = np.asarray(radii, dtype=float)
         self.margin = float(margin)
-        self.factor = HEARD_FACTOR
         self.range_m = None if range_m is None else float(range_m)
         self.range_law = range_law
         self.heard = np.full(len(agents), np.inf)
-        # The radii the last ``memory_steps`` certificates wanted (a ring, one row per step).
-        self.wanted = np.zeros((max(1, int(memory_steps)), len(agents)))
-        self.steps = 0
+        self.foresight = [Foresight(self.margin, memory_s=float(memory_s)) for _ in agents]
         self.uncertified = 0
         self.range_cut = 0
         self.deliveries = 0
@@ -297,11 +298,10 @@ class LocalGossip:
         limit = math.inf if self.range_m is None else self.range_m
         law_limit = self.range_m if self.range_law == "cut" else None
         partners = self._partners(table)
-        heard0 = np.minimum(self.heard, limit)
+        heard0 = np.minimum(self._beyond(table, tree), limit)
         # Every agent's rows at once (the first try); a widened try selects its own.
         starts, flat = self._select(tree, pts, heard0, partners)
         subs = table.take_many(starts, flat)
-        wanted = np.empty(n)
         out = []
         for i, agent in enumerate(self.agents):
             heard = first = float(heard0[i])
@@ -343,22 +343,42 @@ class LocalGossip:
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
                     break
-                heard = min(cert.needed * self.factor + self.margin, limit)
+                heard = min(cert.needed * HEARD_FACTOR + self.margin, limit)
                 if math.isfinite(heard):
                     one = np.array([heard])
                     _, rows = self._select(tree, pts[i:i + 1], one, partners, i)
                     sub = table.take(rows)
             self.deliveries += len(rows) - 1
-            wanted[i] = rs.wanted
-            if heard != first and self.range_m is None:
-                # Certified only wider: the rows that proved the cell (an empty cell, or its
-                # power cell) stay heard, or the next first try sees a wider fallback again.
-                wanted[i] = max(wanted[i], heard)
+            self.foresight[i].want(agent, states[i], res, partial(rows_of, res), radii[i], t,
+                                   bounds, rs.wanted)
+            self.heard[i] = self.foresight[i].radius()
             out.append(res)
-        self.wanted[self.steps % len(self.wanted)] = wanted
-        self.steps += 1
-        self.heard = self.wanted.max(axis=0) * self.factor + self.margin
         return out
+
+    def _beyond(self, table: NeighbourArrays, tree: cKDTree) -> np.ndarray:
+        """The heard radii (m) of this step: each agent's ``Foresight.radius``, widened to
+        reach a robot whose radius or weight exceeds the bounds the agent's last step assumed,
+        as far as ``Foresight.beyond`` says (the beacons' bounds, here the table's)."""
+        heard = self.heard.copy()
+        known = [f.assumed for f in self.foresight if f.assumed is not None]
+        if not known:
+            return heard
+        r_low = min(b.r_max for b in known)
+        w_low = min(b.w_max for b in known)
+        over = np.flatnonzero((self.radii > r_low) | (np.asarray(table.weights) > w_low))
+        if not len(over):
+            return heard
+        top = float(np.max(heard[np.isfinite(heard)], initial=0.0))
+        pts = table.positions
+        for j in over.tolist():
+            rj, wj = float(self.radii[j]), float(table.weights[j])
+            most = max(f.beyond(rj, wj) for f in self.foresight)
+            for i in tree.query_ball_point(pts[j], top + most):
+                if i != j and math.isfinite(heard[i]):
+                    d = math.dist(pts[i], pts[j])
+                    if d <= self.heard[i] + self.foresight[i].beyond(rj, wj):
+                        heard[i] = max(heard[i], d * (1.0 + 1e-9) + 1e-9)
+        return heard
 
     def _partners(self, table: NeighbourArrays) -> tuple[np.ndarray, np.ndarray]:
         """Each row's weight-exchange partners, as (starts (n + 1,), rows): the rows its

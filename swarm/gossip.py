@@ -53,20 +53,25 @@ import numpy as np
 from . import keys, wire
 from .agent import Agent, AgentState, Neighbour, NeighbourArrays, StepResult
 from .geometry import Cell, build_cell, cell_locality_radius
-from .locality import RANGE_LAWS, Certificate, FleetBounds, RangeStep, certify, range_step
+from .locality import (
+    HEARD_FACTOR,
+    NEEDED_MEMORY_S,
+    RANGE_LAWS,
+    Certificate,
+    FleetBounds,
+    Foresight,
+    RangeStep,
+    certify,
+    range_step,
+)
 from .plausibility import PeerBounds
 from .ratelog import RejectionLog
 from .tiles import ALL, TileGrid, TileSubscriptions
 
 log = logging.getLogger(__name__)
 
-#: The subscribed (heard) radius over the radius the certificates needed; the lockstep world's
-#: ``LocalGossip`` uses it too.
-HEARD_FACTOR = 1.25
 #: Default tile side (m).
 TILE_M = 1.0
-#: Seconds over which the largest radius a certificate needed sets the subscription.
-NEEDED_MEMORY_S = 1.0
 #: Seconds between two beacons of one agent.
 BEACON_PERIOD_S = 1.0
 #: A beacon older than this (s) is forgotten (its robot is then bounded by the tiles alone).
@@ -168,7 +173,8 @@ class TileGossip:
         self.beacons: dict[int, HeardBeacon] = {}
         self._seq = wire.SequenceFilter(stale_s=BEACON_TIMEOUT_S)
         self.radius = math.inf  # the subscribed radius (m): the whole fleet until a step
-        self._needed: deque[tuple[float, float]] = deque()  # (time, radius needed) of steps
+        #: The selection rule (the lockstep world's too): what the steps want kept heard.
+        self.foresight = Foresight(self.margin, float(self.params.factor), NEEDED_MEMORY_S)
         #: ``drop_far``'s disk in force at the screen: (x, y, radius) (m), None: keep all.
         self._near: tuple[float, float, float] | None = None
         #: The disks set (time, x, y, radius), for the radius they let the certificate count.
@@ -427,6 +433,8 @@ class TileGossip:
             cert, wanted = ranged.certificate, ranged.wanted
             if cert.certified and ranged.cut_m is not None:
                 self.stats.range_cut_steps += 1
+            used = [nb for nb in neighbours if not math.isnan(nb.weight)]
+            bounds = self.fleet_bounds(now, used, r_i, float(before.weight.w))
         else:
             used, bounds, heard = self._heard(now, neighbours, r_i, before, result.point, alive)
             cert = certify(self.agent, before, result, self._rows(used, result), r_i, now,
@@ -442,18 +450,15 @@ class TileGossip:
                          self.subs.heard_radius(now, result.point), self.radius)
         if math.isfinite(cert.needed):
             self.stats.needed_max = max(self.stats.needed_max, cert.needed)
-        # The largest radius needed over the last second, not the last step's alone: a cell
-        # that breathes (a neighbour coming and going) keeps its tiles.
-        # Ahead of a silent neighbour's timeout: what the cell will need without it.
-        wanted = max(wanted, self._ahead(now, neighbours, result, r_i, before))
-        # With a range, no wider than the radio reaches (a cut cell needed more than that).
-        if self.range_m is not None:
-            wanted = min(wanted, float(self.range_m))
-        self._needed.append((now, wanted))
-        while self._needed and now - self._needed[0][0] > NEEDED_MEMORY_S:
-            self._needed.popleft()
-        needed = max(n for _, n in self._needed)
-        self.radius = needed * self.params.factor + self.margin
+        # What the step wants kept heard (``Foresight``: the need, an empty cell's witnesses,
+        # the next fallback's bound, the growth), the largest over the last second; ahead of a
+        # silent neighbour's timeout, what the cell will need without it; with a range, no
+        # wider than the radio reaches (a cut cell needed more than that).
+        self.foresight.want(self.agent, before, result,
+                            lambda: NeighbourArrays.from_neighbours(used), r_i, now, bounds,
+                            wanted, self._ahead(now, neighbours, result, r_i, before),
+                            math.inf if self.range_m is None else float(self.range_m))
+        self.radius = self.foresight.radius()
         self._set_near(now, result.point)
         return cert
 
@@ -516,8 +521,14 @@ class TileGossip:
         return ranged.result
 
     def subscriptions(self, now: float, point) -> tuple[list, list]:
-        """(to declare, to undeclare) for P at ``now`` and the radius the last step set."""
-        return self.subs.update(now, point, self.radius)
+        """(to declare, to undeclare) for P at ``now`` and the radius the last step set,
+        widened as far as a fresh beacon's radius or weight above the bounds that step assumed
+        requires (``Foresight.beyond``)."""
+        extra = 0.0
+        for hb in self.beacons.values():
+            if now - hb.received <= BEACON_TIMEOUT_S:
+                extra = max(extra, self.foresight.beyond(hb.beacon.radius, hb.beacon.weight))
+        return self.subs.update(now, point, self.radius + extra)
 
     def status_values(self) -> dict[str, float | int]:
         """Local gossip's figures for the status message."""

@@ -88,19 +88,18 @@ def test_paper_15_local_gossip_is_certified_and_matches_all_to_all():
     _same_to_rounding(a, b)
     n, steps = len(a.ids), len(a.t)
     assert a.deliveries == n * (n - 1) * steps
-    assert 0 < b.deliveries < 0.8 * a.deliveries
+    # 0.79 with the selection of the last second alone, 0.81 with the foresight (the bunched
+    # start: witnesses of empty cells and the next fallbacks are heard ahead)
+    assert 0 < b.deliveries < 0.85 * a.deliveries
 
 
 def test_a_heard_radius_too_small_is_counted_and_widened(monkeypatch):
-    """With no room over the last certificate, cells that grow are not certified from what was
-    heard: those steps are counted, recomputed wider, and the run stays the all-to-all one."""
-    monkeypatch.setattr(lockstep, "HEARD_FACTOR", 1.0)
+    """With a heard radius below what the steps wanted (factor 0.8, no margin), cells are not
+    certified from what was heard: those steps are counted, recomputed wider, and the run
+    stays the all-to-all one."""
     sc = load_scenario("paper-15-5x5")
-    orig = lockstep.LocalGossip.__init__
-
-    def tight(self, agents, radii, margin, *rest):
-        orig(self, agents, radii, 0.0, *rest)
-    monkeypatch.setattr(lockstep.LocalGossip, "__init__", tight)
+    rule = lockstep.Foresight
+    monkeypatch.setattr(lockstep, "Foresight", lambda margin, memory_s: rule(0.0, 0.8, memory_s))
     a = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="all")
     b = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="local")
     assert b.uncertified_steps > 0
