@@ -12,8 +12,8 @@ from scipy.spatial import cKDTree
 
 from simworld.lockstep import LocalGossip, _none_can_bound, _unheard, run_lockstep
 from swarm.agent import Agent, AgentParams, NeighbourArrays
-from swarm.geometry import Workspace
-from swarm.locality import certify, fleet_bounds
+from swarm.geometry import Workspace, build_cell, locality_radius
+from swarm.locality import FleetBounds, Foresight, certify, empty_witness, fleet_bounds
 from swarm.mission import load_scenario
 
 FIELDS = ("poses", "points", "k_hat", "weights", "areas", "cost", "commands")
@@ -130,3 +130,67 @@ def test_hotspot_15_base_has_no_uncertified_step():
     b = run_lockstep(sc, "base", duration_s=1.5, frame_every_s=0, gossip="local")
     assert b.uncertified_steps == 0, b.misses
     _same_to_rounding(a, b)
+
+
+def test_scale_100_packed_start_is_certified_in_advance():
+    """scale-100 starts packed in one corner: with the last second's need alone, 5 steps of the
+    first 1.5 s were uncertified (a cell growing by 0.8 m a step; cells emptying whose power cell
+    reached 8-16 m; an empty cell whose Voronoi fallback needed 1 m but whose emptiness needed
+    robots 2 m away). The foresight (``swarm.locality.Foresight``) hears them ahead, and the run
+    is the all-to-all one."""
+    sc = load_scenario("scale-100")
+    a = run_lockstep(sc, "hnn", duration_s=1.5, frame_every_s=0, gossip="all")
+    b = run_lockstep(sc, "hnn", duration_s=1.5, frame_every_s=0, gossip="local")
+    assert b.uncertified_steps == 0, b.misses
+    _same_to_rounding(a, b)
+    assert b.deliveries < a.deliveries
+
+
+def test_the_witness_of_an_empty_cell_is_the_fewest_nearest_rows_that_empty_it():
+    rng = np.random.default_rng(21)
+    ws = Workspace([[0, 0], [6, 0], [6, 6], [0, 6]])
+    agent = Agent(1, AgentParams(), ws)
+    state = agent.initial_state(0.0)
+    seen = 0
+    for _ in range(60):
+        n = int(rng.integers(3, 14))
+        pts = np.vstack([[3.0, 3.0], rng.normal(3.0, 0.6, (n - 1, 2))])
+        radii = rng.uniform(0.05, 0.4, n)
+        table = NeighbourArrays(np.arange(1, n + 1), pts, radii, rng.normal(0, 0.3, n),
+                                np.zeros(n), np.zeros(n), [() for _ in range(n)])
+        for kind in ("cell", "power-cell"):
+            wit = empty_witness(agent, state, pts[0], table, float(radii[0]), 0.0, kind)
+            d = np.hypot(*(pts[1:] - pts[0]).T)
+            r = radii if kind == "cell" else np.zeros(n)
+            w = np.concatenate([[state.weight.w], table.weights[1:]])  # row 0 is the agent
+
+            def empty(rho: float, d=d, pts=pts, r=r, w=w) -> bool:
+                keep = np.concatenate([[0], 1 + np.flatnonzero(d <= rho)])
+                return build_cell(0, pts[keep], r[keep], w[keep], ws).is_empty
+            if wit == 0.0:
+                assert not empty(math.inf)
+                continue
+            seen += 1
+            assert empty(wit)
+            last = float(np.max(d[d <= wit]))  # the farthest row of the witness
+            assert not empty(float(np.max(d[d < last], initial=-1.0)))
+            # a hint that still empties the cell is kept; one that does not is searched again
+            assert empty_witness(agent, state, pts[0], table, float(radii[0]), 0.0, kind,
+                                 hint=wit * 1.01) >= wit
+            assert empty_witness(agent, state, pts[0], table, float(radii[0]), 0.0, kind,
+                                 hint=0.0) == wit
+    assert seen > 20
+
+
+def test_a_robot_beyond_the_assumed_bounds_is_heard_as_far_as_its_own_bound_reaches():
+    fs = Foresight(0.1)
+    assert fs.beyond(0.5, 100.0) == 0.0  # before a step: nothing assumed yet
+    fs.assumed = FleetBounds(0.2, 1.0)
+    assert fs.beyond(0.1, 0.5) == 0.0
+    rng = np.random.default_rng(4)
+    for _ in range(500):  # D grows by at most what ``beyond`` adds (before the factor)
+        reach, r_i, w_i = rng.uniform(0, 3), rng.uniform(0, 0.3), rng.normal(0, 2)
+        r_j, w_j = rng.uniform(0.2, 0.8), rng.uniform(1.0, 20.0)
+        d0 = locality_radius(reach, r_i, w_i, 0.2, 1.0)
+        d1 = locality_radius(reach, r_i, w_i, r_j, w_j)
+        assert d1 <= d0 + fs.beyond(r_j, w_j) / fs.factor + 1e-12
