@@ -34,8 +34,6 @@ from swarm.config import DEFAULT_ESTIMATOR
 from swarm.control import offset_point
 from swarm.geometry import Workspace, workspace_mass
 from swarm.locality import (
-    HEARD_FACTOR,
-    NEEDED_MEMORY_S,
     RANGE_LAWS,
     Certificate,
     FleetBounds,
@@ -166,8 +164,8 @@ def run_lockstep(sc: Scenario, estimator: str = DEFAULT_ESTIMATOR, duration_s: f
     published_d = [a.delta(s) for a, s in zip(agents, states)]
     if range_m is not None and gossip != "local":
         raise ValueError("range_m: the range-limited radio needs gossip = \"local\"")
-    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m, range_law,
-                        NEEDED_MEMORY_S) if gossip == "local" else None
+    local = LocalGossip(agents, radii, 2.0 * pr.v_max * dt, range_m,
+                        range_law) if gossip == "local" else None
     for k in range(rows):
         t = k * dt
         measured = loc.measure(world.poses)
@@ -251,11 +249,13 @@ class LocalGossip:
     heard radius, of its last cell's neighbours and of those that name it (their weight
     exchange), plus the fleet-wide radius and weight bounds a beacon gives.
 
-    The heard radius of a step is each agent's ``swarm.locality.Foresight`` (the agents' rule):
-    the largest radius its steps wanted over the last ``memory_s`` s (the certificate's need,
-    the witnesses of an empty cell, the next fallback's bound when what was taken may empty,
-    a growth), times ``HEARD_FACTOR``, plus ``margin`` (m: how far two robots can close in one
-    step); the first step hears everyone. The rows of every agent's first try are selected at once (``_select``,
+    The heard radius of a step is each agent's ``swarm.locality.Foresight`` (the agents'
+    rule): the largest radius its steps wanted over the last ``memory_s`` s (default 1 s; the
+    certificate's need, the witnesses of an empty cell, the next fallback's bound when what
+    was taken may empty, a growth), times ``HEARD_FACTOR``, plus ``margin`` (m: how far two
+    robots can close in one step), widened toward robots above the bounds it assumed
+    (``_beyond``); the first step hears everyone. The rows of every agent's first try are
+    selected at once (``_select``,
     ``NeighbourArrays.take_many``). A step is certified against the distance to the nearest robot
     not handed (``_unheard``), and beyond that by each robot left out against its own radius and
     weight (``_none_can_bound``). One that is not is counted in ``uncertified`` (and recorded in
@@ -270,7 +270,7 @@ class LocalGossip:
 
     def __init__(self, agents: list[Agent], radii: np.ndarray, margin: float,
                  range_m: float | None = None, range_law: str = "cut",
-                 memory_s: float = NEEDED_MEMORY_S) -> None:
+                 memory_s: float | None = None) -> None:
         if range_m is not None and not (math.isfinite(range_m) and range_m > 0):
             raise ValueError(f"range_m: must be a finite distance > 0 m, got {range_m!r}")
         if range_law not in RANGE_LAWS:
@@ -282,7 +282,8 @@ class LocalGossip:
         self.range_m = None if range_m is None else float(range_m)
         self.range_law = range_law
         self.heard = np.full(len(agents), np.inf)
-        self.foresight = [Foresight(self.margin, memory_s=float(memory_s)) for _ in agents]
+        self.foresight = [Foresight(self.margin) if memory_s is None else
+                          Foresight(self.margin, memory_s=float(memory_s)) for _ in agents]
         self.uncertified = 0
         self.range_cut = 0
         self.deliveries = 0
@@ -343,7 +344,7 @@ class LocalGossip:
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
                     break
-                heard = min(cert.needed * HEARD_FACTOR + self.margin, limit)
+                heard = min(cert.needed * self.foresight[i].factor + self.margin, limit)
                 if math.isfinite(heard):
                     one = np.array([heard])
                     _, rows = self._select(tree, pts[i:i + 1], one, partners, i)

@@ -99,7 +99,7 @@ def test_a_heard_radius_too_small_is_counted_and_widened(monkeypatch):
     stays the all-to-all one."""
     sc = load_scenario("paper-15-5x5")
     rule = lockstep.Foresight
-    monkeypatch.setattr(lockstep, "Foresight", lambda margin, memory_s: rule(0.0, 0.8, memory_s))
+    monkeypatch.setattr(lockstep, "Foresight", lambda margin: rule(0.0, 0.8))
     a = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="all")
     b = run_lockstep(sc, duration_s=2.0, frame_every_s=0, gossip="local")
     assert b.uncertified_steps > 0
