@@ -417,3 +417,29 @@ def test_a_silent_bounding_neighbour_widens_the_subscription_before_it_times_out
     from swarm.geometry import cell_locality_radius
     need = cell_locality_radius(without.cell, 0.1, bounds.r_max, bounds.w_max)
     assert silent_tg.radius >= need * silent_tg.params.factor
+
+
+def test_a_beacon_heavier_than_the_last_step_assumed_widens_the_subscription():
+    """The agents' side of ``Foresight.beyond``: a fresh beacon whose weight exceeds the bound
+    the last step's want assumed widens the wanted tiles by sqrt(w_j - w_max) times the factor;
+    within the bounds it changes nothing."""
+    node = _node(1)
+    tg = _gossip(node)
+    agent = node.agent
+    st = agent.initial_state(0.0)
+    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
+            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
+    res = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+    tg.subscriptions(-10.0, (10.0, 10.0))
+    tg.certify_step(st, res, ring, 0.1, 0.0, alive=set(range(2, 8)))
+    assert tg.foresight.assumed is not None and tg.foresight.assumed.w_max == 0.0
+    assert tg.foresight.beyond(0.1, 0.0) == 0.0
+    tg.ingest_beacons([("b", wire.Beacon(wire.Header(9, 7, 0, time.time()), (16.0, 10.0), 0.1,
+                                         4.0), 0.0)])
+    grown = tg.foresight.beyond(0.1, 4.0)
+    assert grown == pytest.approx(tg.params.factor * 2.0)
+    calls = []
+    orig = tg.subs.update
+    tg.subs.update = lambda now, point, radius: calls.append(radius) or orig(now, point, radius)
+    tg.subscriptions(0.1, (10.0, 10.0))
+    assert calls == [pytest.approx(tg.radius + grown)]
