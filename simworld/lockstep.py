@@ -105,6 +105,10 @@ class Miss:
     fallback: str
 
 
+#: A step recomputed wider hears its need times this (above 1, whatever the selection's
+#: factor: the widening settles, docs/geometry.md "Locality").
+WIDEN = 1.25
+
 #: Gossip modes of ``run_lockstep``: every robot hears all, or what its certificate selects.
 GOSSIP_MODES = ("all", "local")
 
@@ -344,7 +348,7 @@ class LocalGossip:
                     res = replace(res, v=0.0, omega=0.0,
                                   state=replace(res.state, command=(0.0, 0.0)))
                     break
-                heard = min(cert.needed * self.foresight[i].factor + self.margin, limit)
+                heard = min(cert.needed * WIDEN + self.margin, limit)
                 if math.isfinite(heard):
                     one = np.array([heard])
                     _, rows = self._select(tree, pts[i:i + 1], one, partners, i)
