@@ -256,14 +256,19 @@ def test_a_robot_that_dies_inside_a_tile_is_dropped():
     assert tg.unheard_bound(1.4, (3.0, 4.5), set(), set()) == math.inf
 
 
+def _ring_step(agent: Agent):
+    """The agent's first step at (9.9, 10) among six robots on a 2 m ring about (10, 10)."""
+    st = agent.initial_state(0.0)
+    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
+            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
+    return st, ring, agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+
+
 def test_the_certificate_of_a_step_counts_an_unheard_neighbour():
     node = _node(1)
     tg = _gossip(node)
     agent = node.agent
-    st = agent.initial_state(0.0)
-    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
-            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
-    res = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+    st, ring, res = _ring_step(agent)
     tg.subscriptions(-10.0, (10.0, 10.0))  # ALL, settled
     cert = tg.certify_step(st, res, ring, 0.1, 0.0, alive=set(range(2, 8)))
     assert cert.certified and tg.stats.uncertified_steps == 0
@@ -396,10 +401,7 @@ def test_a_silent_bounding_neighbour_widens_the_subscription_before_it_times_out
     the cell will need without it."""
     node = _node(1)
     agent = node.agent
-    st = agent.initial_state(0.0)
-    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
-            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
-    res = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+    st, ring, res = _ring_step(agent)
     assert set(res.state.cell_neighbours) == set(range(2, 8))
     fresh_tg, silent_tg = _gossip(node), _gossip(node)
     for tg in (fresh_tg, silent_tg):
@@ -426,10 +428,7 @@ def test_a_beacon_heavier_than_the_last_step_assumed_widens_the_subscription():
     node = _node(1)
     tg = _gossip(node)
     agent = node.agent
-    st = agent.initial_state(0.0)
-    ring = [Neighbour(j, (10 + 2 * math.cos(a), 10 + 2 * math.sin(a)), 0.1, 0.0, 0.0, 0.0, ())
-            for j, a in zip(range(2, 8), np.linspace(0, 2 * math.pi, 6, endpoint=False))]
-    res = agent.step(st, (9.9, 10.0, 0.0), (0.0, 0.0), 0.1, ring, 0.0)
+    st, ring, res = _ring_step(agent)
     tg.subscriptions(-10.0, (10.0, 10.0))
     tg.certify_step(st, res, ring, 0.1, 0.0, alive=set(range(2, 8)))
     assert tg.foresight.assumed is not None and tg.foresight.assumed.w_max == 0.0
