@@ -496,6 +496,7 @@ def _door_4(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow  # 45-61 s; tests/test_rooms.py checks the same rules in lockstep
 def test_a_fleet_in_a_room_keeps_every_body_out_of_the_obstacles(tmp_path, warm_kernels):
     """Four agent processes and the world in two rooms joined by a door, 6 s: the agents read
     the obstacles from the scenario, compute geodesic cells (one reaches the right room: at

@@ -149,6 +149,7 @@ def _check_cells(areas, points, ref_areas, ref_points, workspace_area: float) ->
     return da, dp
 
 
+@pytest.mark.slow  # 26 s; tests/test_multihost_netns.py keeps three hosts in the default suite
 def test_four_robots_on_two_hosts_converge_like_one_host(pair, tmp_path):
     from simworld.lockstep import run_lockstep
     from swarm.mission.scenario import load_scenario

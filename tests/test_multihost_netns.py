@@ -90,7 +90,9 @@ def _gap(s: wire.State) -> float:
     return math.hypot(s.target[0] - s.point[0], s.target[1] - s.point[1])
 
 
-@pytest.mark.parametrize("discovery", ["multicast", "static"])
+# multicast scouting inside the namespaces: slow-marked (11 s; static discovery stays default)
+@pytest.mark.parametrize("discovery", [pytest.param("multicast", marks=pytest.mark.slow),
+                                       "static"])
 def test_agents_on_three_hosts_discover_each_other_and_converge(lab, tmp_path, discovery):
     from simworld.fleet.launcher import warm_caches
     from swarm.mission.scenario import load_scenario

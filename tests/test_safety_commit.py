@@ -214,7 +214,8 @@ def test_a_node_keeps_the_promises_of_its_states(monkeypatch):
     assert capped > 0  # the robots did speed up after some promises
 
 
-@pytest.mark.parametrize("lat_from", [0.0, 3.0])
+# from the start: slow-marked (10 s; the default suite keeps the safety suite's case, from 3 s)
+@pytest.mark.parametrize("lat_from", [pytest.param(0.0, marks=pytest.mark.slow), 3.0])
 def test_a_swap_with_every_link_delayed_completes_without_contact(lat_from):
     """swap-8 with 200 ms on every link in the in-process fleet (tests/node_fleet.py), from
     the start or from 3 s (the safety suite's latency case): every P within 5 cm of its goal
