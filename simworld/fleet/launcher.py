@@ -104,8 +104,9 @@ SPREAD_START_MARGIN_S = 2.0
 #: Process faults that a launcher runs itself on one of its robots' agents; the others (the
 #: injectors) run on the world's host.
 AGENT_FAULTS = ("kill", "freeze", "restart", "duplicate_id")
-#: Process faults run by an injector process (``simworld inject``), started with the fleet.
-INJECTOR_FAULTS = ("flood", "nan_state", "spoof", "hostile")
+#: Process faults run by an injector process (``simworld inject``, started with the fleet), and
+#: the injector's ``--mode`` for each.
+INJECTOR_MODES = {"flood": "flood", "nan_state": "nan", "spoof": "spoof", "hostile": "hostile"}
 
 
 class FleetError(RuntimeError):
@@ -450,7 +451,7 @@ class Fleet:
     def _injector_argv(self, f: ProcessFault) -> list[str]:
         """The injector of fault ``f``, started with the fleet: it connects at once and begins
         at the fault's time (``--start-file``, ``--at``; ``inject.Begin``)."""
-        mode = {"flood": "flood", "nan_state": "nan", "spoof": "spoof", "hostile": "hostile"}[f.kind]
+        mode = INJECTOR_MODES[f.kind]
         argv = ["simworld.cli", "inject", "--fleet", self.fleet,
                 "--connect", self.world_endpoint, "--mode", mode, "--rate", str(f.rate),
                 "--duration", str(f.duration_s / self.time_scale),
@@ -468,7 +469,7 @@ class Fleet:
     def _do_fault(self, f: ProcessFault, phase: str) -> None:
         entry = {"kind": f.kind, "robot": f.robot, "at_s": f.at_s, "phase": phase,
                  "wall": time.time()}
-        if f.kind in INJECTOR_FAULTS:  # its injector, started with the fleet, begins itself
+        if f.kind in INJECTOR_MODES:  # its injector, started with the fleet, begins itself
             self.fault_log.append(entry)
             return
         robot = f.robot
@@ -576,7 +577,7 @@ class Fleet:
                 else:
                     self._spawn("host", None, self._host_argv(group), robots=group)
             for f in self.sc.faults:
-                if f.kind in INJECTOR_FAULTS and self._mine(f):
+                if f.kind in INJECTOR_MODES and self._mine(f):
                     self._spawn("injector", f.robot, self._injector_argv(f))
             if self.drive == "kobuki":  # one host (see __init__): local_ids are all the ids
                 self._await_ptys(t_launch)

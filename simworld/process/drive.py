@@ -1,9 +1,9 @@
 """The simulated drive layer of every robot, without I/O: commands in, physics, poses out.
 
 ``WorldNode.tick(t, commands)`` takes the command messages that arrived (raw key, payload,
-delivery time), validates them, applies the command watchdog (a robot whose newest command was
-taken more than ``command_timeout_s`` of the world's own time ago is driven with (0, 0): "a
-robot that loses its commands must stop"), integrates the unicycles for one sensor period
+delivery time), validates them, applies the command watchdog (a robot whose newest command is
+older than ``command_timeout_s`` on both the clock and the world's own time is driven with
+(0, 0): "a robot that loses its commands must stop"; see ``tick``), integrates the unicycles for one sensor period
 (``simworld.world.dynamics.World``) and returns each robot's measured pose
 (``simworld.world.localisation``), ready to publish. Same physics and error model as the
 lockstep world.
@@ -153,9 +153,8 @@ class WorldNode:
         self.ingest(items, t)
         now = t if now is None else now
         stale = ((now - self.command_at) > self.timeout) & ((t - self.taken_at) > self.timeout)
-        fired = stale & ~self._holding & np.isfinite(self.command_at)
-        self.stats.watchdog_events += fired
         onset = stale & ~self._holding
+        self.stats.watchdog_events += onset & np.isfinite(self.command_at)  # it fired
         if onset.any():
             self._stopped_by = np.where(onset, t + self.world.stop_time(self.world.executed),
                                         self._stopped_by)
